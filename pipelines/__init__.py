@@ -1,0 +1,1 @@
+"""pipelines: the command-line entry points (thin: parse, call the library, write)."""
