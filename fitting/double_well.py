@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,7 +22,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["DoubleWell", "DoubleWellError", "WellFeatures"]
+__all__ = ["DoubleWell", "DoubleWellError", "OutsideDomainWarning", "WellFeatures"]
 
 SCHEMA = 1
 _ROOT_IMAG_TOL = 1e-10  # relative imaginary part below which a root of chi' is real
@@ -29,6 +30,10 @@ _ROOT_IMAG_TOL = 1e-10  # relative imaginary part below which a root of chi' is 
 
 class DoubleWellError(ValueError):
     """A polynomial that is not an admissible (double-)well energy."""
+
+
+class OutsideDomainWarning(UserWarning):
+    """A fitted double well evaluated at strains outside the interval it was fitted on."""
 
 
 @dataclass(frozen=True)
@@ -113,7 +118,8 @@ class DoubleWell:
         degree = len(c) + 1
         if c[0] <= 0.0:
             raise DoubleWellError(
-                f"coeffs: c2 must be > 0 so that the closed state eps = 0 is a well, got c2 = {c[0]}"
+                "coeffs: c2 must be > 0 so that the closed state eps = 0 is a well, "
+                f"got c2 = {c[0]}"
             )
         if degree % 2 == 1 or c[-1] <= 0.0:
             raise DoubleWellError(
@@ -169,6 +175,41 @@ class DoubleWell:
         for k, ck in zip(reversed(self.powers), reversed(self.coeffs), strict=True):
             out = out * e + k * (k - 1) * ck
         return out
+
+    def check_domain(self, eps: ArrayLike, *, stacklevel: int = 2) -> bool:
+        """Warn (:class:`OutsideDomainWarning`) if any ``eps`` lies outside ``domain``.
+
+        ``chi`` itself never checks (it runs inside the continuum's Newton loop); call this
+        once on the strains a simulation reaches.
+
+        Parameters
+        ----------
+        eps
+            Strains, any shape.
+        stacklevel
+            Passed on to :func:`warnings.warn`.
+
+        Returns
+        -------
+        bool
+            ``True`` when every strain lies inside ``domain`` (or no domain is set).
+        """
+        if self.domain is None:
+            return True
+        e = np.asarray(eps, dtype=float)
+        if e.size == 0:
+            return True
+        lo, hi = self.domain
+        e_min, e_max = float(np.min(e)), float(np.max(e))
+        if e_min >= lo and e_max <= hi:
+            return True
+        warnings.warn(
+            f"DoubleWell {self.name or ''}: strains [{e_min:.4g}, {e_max:.4g}] reach outside "
+            f"the fitted domain [{lo:.4g}, {hi:.4g}]; the polynomial is extrapolated there",
+            OutsideDomainWarning,
+            stacklevel=stacklevel,
+        )
+        return False
 
     # -- features ----------------------------------------------------------------------
     @property

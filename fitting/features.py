@@ -1,0 +1,409 @@
+r"""Features of a sampled energy curve W(eps_vol): the wells and the barrier between them.
+
+A bistable cell's energy density (DESIGN.md, "Conventions every stage shares") has
+
+- the closed well at :math:`\varepsilon = 0`, :math:`W(0) = 0`;
+- the barrier, a maximum at :math:`\varepsilon_b` with :math:`W_b = W(\varepsilon_b)`;
+- the open well, a second minimum at :math:`\varepsilon_s > \varepsilon_b` with
+  :math:`W_s = W(\varepsilon_s)`;
+- past the open well the curve rises again with the stiffness
+  :math:`k_s = W''(\varepsilon_s)` (the paper's "stiffness upon straining past the open
+  configuration").
+
+Samples are what the cell FEA gives, so the extrema are located by local interpolation
+(a least-squares cubic through the neighbouring samples, exact for a cubic), not at the
+nearest sample. The lower envelope of the FEA's two branches (closed branch swept forward,
+open branch swept backward) has a kink where they cross, and that kink is its maximum: a
+kinked maximum is recognised by a jump of the discrete slope and located as the
+intersection of the two one-sided local fits. A curve without a resolved second minimum
+(no maximum, or still falling at the last sample) is reported as monostable, never as a
+fake well.
+
+Reference: Khajehtourian & Kochmann, Front. Robot. AI 8:673478 (2021),
+doi 10.3389/frobt.2021.673478, Fig. 2B.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+if TYPE_CHECKING:  # pragma: no cover
+    from cellfea.curve import EnergyCurve
+
+__all__ = ["CurveFeatures", "curve_features", "energy_features"]
+
+logger = logging.getLogger(__name__)
+
+_DEPTH_RTOL = 1e-8  # extrema pairs shallower than this times the W range are sampling noise
+_KINK_FACTOR = 8.0  # a second difference this many times its neighbours' marks a kink
+_WINDOW = 2  # half-width (samples) of the local cubic around a discrete extremum
+_NAN = float("nan")
+
+
+@dataclass(frozen=True)
+class CurveFeatures:
+    """Wells and barrier of a sampled W(eps) (energy densities in Pa).
+
+    Attributes
+    ----------
+    bistable
+        Whether an open well (a resolved second minimum) exists.
+    W0
+        W at eps = 0 (interpolated) [Pa]; 0 for a curve referred to the closed state.
+    eps_b, W_b
+        Barrier strain and energy density there [Pa]; ``nan`` when monostable.
+    eps_s, W_s
+        Open-state strain and energy density there [Pa]; ``nan`` when monostable.
+    barrier
+        ``W_b - W_s``, the barrier seen from the open state [Pa] (the paper's
+        ``chi(eps_b) - chi(eps_s)`` up to the factor chi = W/3).
+    barrier_closed
+        ``W_b - W0``, the barrier seen from the closed state [Pa].
+    stiffness_open
+        ``W''(eps_s)`` from the local cubic [Pa].
+    stiffness_past
+        Secant stiffness past the open state: least-squares ``k`` in
+        ``W(e) = W_s + k (e - eps_s)^2 / 2`` over the samples with ``e > eps_s`` [Pa];
+        ``nan`` when fewer than two such samples exist.
+    barrier_kink
+        Whether the barrier is a kink (two branches crossing) rather than a smooth maximum.
+    n_wells
+        Minima found on eps > 0 after noise filtering (1 for the usual double well; more
+        for a multistable curve, whose first open well is reported).
+    domain
+        ``(eps_min, eps_max)`` of the samples.
+    reason
+        Why the curve is monostable ("" when bistable).
+    """
+
+    bistable: bool
+    W0: float
+    eps_b: float
+    W_b: float
+    eps_s: float
+    W_s: float
+    barrier: float
+    barrier_closed: float
+    stiffness_open: float
+    stiffness_past: float
+    barrier_kink: bool
+    n_wells: int
+    domain: tuple[float, float]
+    reason: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable dict, ``None`` for the missing (``nan``) features."""
+
+        def _f(x: float) -> float | None:
+            return None if math.isnan(x) else float(x)
+
+        return {
+            "bistable": self.bistable,
+            "W0": _f(self.W0),
+            "eps_b": _f(self.eps_b),
+            "W_b": _f(self.W_b),
+            "eps_s": _f(self.eps_s),
+            "W_s": _f(self.W_s),
+            "barrier": _f(self.barrier),
+            "barrier_closed": _f(self.barrier_closed),
+            "stiffness_open": _f(self.stiffness_open),
+            "stiffness_past": _f(self.stiffness_past),
+            "barrier_kink": self.barrier_kink,
+            "n_wells": self.n_wells,
+            "domain": list(self.domain),
+            "reason": self.reason,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> CurveFeatures:
+        """Inverse of :meth:`to_dict`."""
+
+        def _g(key: str) -> float:
+            v = data.get(key)
+            return _NAN if v is None else float(v)
+
+        return cls(
+            bistable=bool(data["bistable"]),
+            W0=_g("W0"),
+            eps_b=_g("eps_b"),
+            W_b=_g("W_b"),
+            eps_s=_g("eps_s"),
+            W_s=_g("W_s"),
+            barrier=_g("barrier"),
+            barrier_closed=_g("barrier_closed"),
+            stiffness_open=_g("stiffness_open"),
+            stiffness_past=_g("stiffness_past"),
+            barrier_kink=bool(data.get("barrier_kink", False)),
+            n_wells=int(data.get("n_wells", 0)),
+            domain=(float(data["domain"][0]), float(data["domain"][1])),
+            reason=str(data.get("reason", "")),
+        )
+
+
+def _prepare(eps: ArrayLike, W: ArrayLike) -> tuple[NDArray, NDArray]:
+    e = np.asarray(eps, dtype=float).ravel()
+    w = np.asarray(W, dtype=float).ravel()
+    if e.shape != w.shape:
+        raise ValueError(f"eps and W: need the same length, got {e.size} and {w.size}")
+    keep = np.isfinite(e) & np.isfinite(w)
+    if not keep.all():
+        logger.warning("dropping %d non-finite samples of W(eps)", int((~keep).sum()))
+    e, w = e[keep], w[keep]
+    order = np.argsort(e, kind="stable")
+    e, w = e[order], w[order]
+    uniq = np.concatenate([[True], np.diff(e) > 0.0])
+    if not uniq.all():
+        # repeated strains (e.g. a branch's turning point sampled twice): keep the lower W
+        idx = np.cumsum(uniq) - 1
+        w_min = np.full(int(uniq.sum()), np.inf)
+        np.minimum.at(w_min, idx, w)
+        e, w = e[uniq], w_min
+    if e.size < 4:
+        raise ValueError(f"eps, W: need at least 4 distinct samples, got {e.size}")
+    return e, w
+
+
+def _alternating_extrema(w: NDArray, tol: float) -> list[tuple[int, str]]:
+    """Interior discrete extrema as ``(index, 'max'|'min')``, alternating, noise removed."""
+    dw = np.diff(w)
+    sign = np.sign(dw)
+    # carry the last nonzero sign over flat steps so that a plateau is one extremum
+    for k in range(1, sign.size):
+        if sign[k] == 0:
+            sign[k] = sign[k - 1]
+    ext: list[tuple[int, str]] = []
+    for k in range(1, sign.size):
+        if sign[k - 1] > 0 and sign[k] < 0:
+            ext.append((k, "max"))
+        elif sign[k - 1] < 0 and sign[k] > 0:
+            ext.append((k, "min"))
+    # drop the shallowest adjacent max/min pair until every pair is deeper than tol
+    while len(ext) >= 2:
+        gaps = [abs(w[ext[j + 1][0]] - w[ext[j][0]]) for j in range(len(ext) - 1)]
+        j = int(np.argmin(gaps))
+        if gaps[j] > tol:
+            break
+        del ext[j : j + 2]
+    # a leading minimum (the curve first falls below W(0)) or repeated kinds are merged
+    merged: list[tuple[int, str]] = []
+    for i, kind in ext:
+        if merged and merged[-1][1] == kind:
+            keep_new = (w[i] > w[merged[-1][0]]) if kind == "max" else (w[i] < w[merged[-1][0]])
+            if keep_new:
+                merged[-1] = (i, kind)
+            continue
+        merged.append((i, kind))
+    return merged
+
+
+def _local_cubic(e: NDArray, w: NDArray, i: int, half: int = _WINDOW) -> tuple[NDArray, float]:
+    """Least-squares cubic around sample ``i`` in ``t = e - e[i]``; returns (coeffs, h)."""
+    lo, hi = max(0, i - half), min(e.size, i + half + 1)
+    if hi - lo < 4:  # widen to four samples at the ends
+        lo, hi = max(0, min(lo, hi - 4)), min(e.size, max(hi, lo + 4))
+    h = float(np.median(np.diff(e[lo:hi])))
+    t = (e[lo:hi] - e[i]) / h
+    deg = min(3, hi - lo - 1)
+    p = np.polynomial.polynomial.polyfit(t, w[lo:hi], deg)
+    return p, h
+
+
+def _quadratic_roots(c0: float, c1: float, c2: float) -> list[float]:
+    """Real roots of ``c0 + c1 t + c2 t^2``, stable for a vanishing ``c2`` (Numerical Recipes)."""
+    if c2 == 0.0:
+        return [] if c1 == 0.0 else [-c0 / c1]
+    disc = c1 * c1 - 4.0 * c2 * c0
+    if disc < 0.0:
+        return []
+    q = -0.5 * (c1 + math.copysign(math.sqrt(disc), c1))
+    roots = [q / c2]
+    if q != 0.0:
+        roots.append(c0 / q)
+    return roots
+
+
+def _refine_smooth(e: NDArray, w: NDArray, i: int, kind: str) -> tuple[float, float, float]:
+    """Extremum near sample ``i`` from the local cubic: (eps, W, W'')."""
+    P = np.polynomial.Polynomial
+    p, h = _local_cubic(e, w, i)
+    poly = P(p)
+    d1, d2 = poly.deriv(1), poly.deriv(2)
+    t_lo, t_hi = (e[max(i - 1, 0)] - e[i]) / h, (e[min(i + 1, e.size - 1)] - e[i]) / h
+    best: tuple[float, float] | None = None
+    for t in _quadratic_roots(*[*d1.coef, 0.0, 0.0, 0.0][:3]):
+        if not t_lo <= t <= t_hi:
+            continue
+        curv = float(d2(t))
+        if (kind == "max" and curv < 0.0) or (kind == "min" and curv > 0.0):
+            val = float(poly(t))
+            if best is None or abs(t) < abs(best[0]):
+                best = (t, val)
+    if best is None:  # no stationary point in the bracket: the nearest sample it is
+        logger.debug("local cubic at eps = %.6g has no %s in its bracket", e[i], kind)
+        return float(e[i]), float(w[i]), float(d2(0.0)) / h**2
+    t, val = best
+    return float(e[i] + t * h), val, float(d2(t)) / h**2
+
+
+def _second_differences(e: NDArray, w: NDArray) -> NDArray:
+    """Second divided differences at the interior samples (index j -> sample j + 1)."""
+    s = np.diff(w) / np.diff(e)
+    return 2.0 * np.diff(s) / (e[2:] - e[:-2])
+
+
+def _is_kink(d2: NDArray, i: int) -> bool:
+    """Whether the curvature near sample ``i`` spikes against the samples further out."""
+    n = d2.size
+    near = [abs(d2[j - 1]) for j in (i - 1, i, i + 1) if 1 <= j <= n]
+    far = [abs(d2[j - 1]) for j in (i - 4, i - 3, i + 3, i + 4) if 1 <= j <= n]
+    if not near or len(far) < 2:
+        return False
+    return max(near) > _KINK_FACTOR * max(max(far), 1e-300)
+
+
+def _refine_kink(e: NDArray, w: NDArray, i: int) -> tuple[float, float] | None:
+    """Kinked maximum near ``i``: intersection of one-sided quadratics, or ``None``."""
+    best: tuple[float, float] | None = None
+    for s in (i - 1, i):  # the kink lies in [e[s], e[s + 1]]
+        left = np.arange(max(0, s - 2), s + 1)
+        right = np.arange(s + 1, min(e.size, s + 4))
+        if left.size < 2 or right.size < 2:
+            continue
+        x0 = e[s]
+        fit = np.polynomial.polynomial.polyfit
+        pl = np.polynomial.Polynomial(fit(e[left] - x0, w[left], min(2, left.size - 1)))
+        pr = np.polynomial.Polynomial(fit(e[right] - x0, w[right], min(2, right.size - 1)))
+        for r in (pl - pr).roots():
+            if abs(r.imag) > 1e-12:
+                continue
+            t = float(r.real)
+            if 0.0 <= t <= e[s + 1] - x0:
+                val = float(pl(t))
+                if best is None or val > best[1]:
+                    best = (x0 + t, val)
+    return best
+
+
+def energy_features(
+    eps: ArrayLike, W: ArrayLike, *, min_depth: float = 0.0, kink: bool | None = None
+) -> CurveFeatures:
+    """Wells and barrier of the sampled energy density W(eps).
+
+    Parameters
+    ----------
+    eps
+        Volumetric strains of the samples, any order, shape ``(n,)``.
+    W
+        Energy density at the samples [Pa], shape ``(n,)``. A lower envelope of two
+        branches (with a kink at their crossing) is accepted.
+    min_depth
+        Maxima/minima pairs whose energy difference is below
+        ``max(min_depth, 1e-8 * (max W - min W))`` [Pa] are treated as sampling noise.
+    kink
+        Force (``True``) or forbid (``False``) the kinked-barrier model; ``None`` detects
+        a kink from a spike of the discrete curvature.
+
+    Returns
+    -------
+    CurveFeatures
+        ``bistable = False`` (and ``nan`` features, with a ``reason``) when no second
+        minimum is resolved by the samples.
+
+    Examples
+    --------
+    >>> e = np.linspace(0.0, 0.4, 81)
+    >>> energy_features(e, 1.4e5 * e**2).bistable  # a mechanism: hinge bending only
+    False
+    >>> W = 3 * (585000 * e**2 - 3677630 * e**3 + 6041910 * e**4)  # the paper's quartic
+    >>> f = energy_features(e, W)
+    >>> round(f.eps_b, 4), round(f.eps_s, 4), round(f.W_s / 3, 1)
+    (0.1675, 0.289, 2237.6)
+    """
+    e, w = _prepare(eps, W)
+    span = float(w.max() - w.min())
+    tol = max(float(min_depth), _DEPTH_RTOL * span)
+    W0 = float(np.interp(0.0, e, w)) if e[0] <= 0.0 <= e[-1] else _NAN
+    domain = (float(e[0]), float(e[-1]))
+    nan = _NAN
+
+    def _mono(reason: str, n_wells: int = 0) -> CurveFeatures:
+        logger.debug("monostable: %s", reason)
+        return CurveFeatures(
+            False, W0, nan, nan, nan, nan, nan, nan, nan, nan, False, n_wells, domain, reason
+        )
+
+    ext = [(i, k) for i, k in _alternating_extrema(w, tol) if e[i] > 0.0]
+    while ext and ext[0][1] == "min":  # a minimum before any barrier is not the open well
+        ext.pop(0)
+    n_wells = sum(1 for _, k in ext if k == "min")
+    if not ext:
+        return _mono("W has no maximum on eps > 0 (rises or falls monotonically)")
+    if len(ext) < 2:
+        return _mono(
+            f"W has a maximum near eps = {e[ext[0][0]]:.4g} but still falls at the last "
+            f"sample eps = {e[-1]:.4g}: the open well is not resolved"
+        )
+    (ib, _), (i_s, _) = ext[0], ext[1]
+
+    d2 = _second_differences(e, w)
+    use_kink = _is_kink(d2, ib) if kink is None else kink
+    eps_b = W_b = nan
+    if use_kink:
+        found = _refine_kink(e, w, ib)
+        if found is not None:
+            eps_b, W_b = found
+        else:
+            use_kink = False
+    if not use_kink:
+        eps_b, W_b, _ = _refine_smooth(e, w, ib, "max")
+    eps_s, W_s, k_open = _refine_smooth(e, w, i_s, "min")
+    if not eps_b < eps_s:
+        return _mono(f"refined barrier {eps_b:.4g} is not left of the open well {eps_s:.4g}")
+    if W_b - W_s <= tol:
+        return _mono(f"barrier W_b - W_s = {W_b - W_s:.3g} Pa is not positive", n_wells)
+
+    past = e > eps_s
+    if past.sum() >= 2:
+        x = 0.5 * (e[past] - eps_s) ** 2
+        k_past = float(np.dot(x, w[past] - W_s) / np.dot(x, x))
+    else:
+        k_past = nan
+    return CurveFeatures(
+        bistable=True,
+        W0=W0,
+        eps_b=float(eps_b),
+        W_b=float(W_b),
+        eps_s=float(eps_s),
+        W_s=float(W_s),
+        barrier=float(W_b - W_s),
+        barrier_closed=float(W_b - (0.0 if math.isnan(W0) else W0)),
+        stiffness_open=float(k_open),
+        stiffness_past=k_past,
+        barrier_kink=bool(use_kink),
+        n_wells=n_wells,
+        domain=domain,
+    )
+
+
+def curve_features(curve: EnergyCurve, **kwargs: Any) -> CurveFeatures:
+    """:func:`energy_features` of an :class:`cellfea.curve.EnergyCurve`'s lower envelope.
+
+    Parameters
+    ----------
+    curve
+        The cell's energy curve; both branches are combined by its ``lower_envelope()``.
+    **kwargs
+        Passed on to :func:`energy_features`.
+
+    Returns
+    -------
+    CurveFeatures
+    """
+    eps, W = curve.lower_envelope()
+    return energy_features(eps, W, **kwargs)

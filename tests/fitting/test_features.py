@@ -1,0 +1,108 @@
+"""Features of sampled energy curves: closed forms, kinks, monostable curves, noise."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+from fitting import DoubleWell
+from fitting.features import CurveFeatures, energy_features
+
+PAPER = DoubleWell((585000.0, -3677630.0, 6041910.0))  # Fig. 3 quartic [Pa]
+
+
+@pytest.mark.parametrize("n", [145, 146])  # a sample at the extremum or not
+def test_features_of_sampled_quartic_match_closed_form(n):
+    e = np.linspace(0.0, 0.36, n)
+    f = energy_features(e, 3.0 * PAPER.chi(e))
+    g = PAPER.features
+    assert f.bistable
+    # local cubic through 5 samples of a quartic, h = 2.5e-3: error O(h^2) * c4/c2 ~ 1e-6
+    assert abs(f.eps_b - g.eps_b) < 1e-5, f"eps_b {f.eps_b} vs {g.eps_b}"
+    assert abs(f.eps_s - g.eps_s) < 1e-5, f"eps_s {f.eps_s} vs {g.eps_s}"
+    assert f.W_b / 3 == pytest.approx(g.chi_b, rel=1e-5)
+    assert f.W_s / 3 == pytest.approx(g.chi_s, rel=1e-5)
+    assert f.barrier / 3 == pytest.approx(g.barrier, rel=1e-5)
+    assert f.barrier_closed == pytest.approx(f.W_b)
+    # W'' from a local cubic: O(h) error, h = 2.5e-3 against W'' ~ 7.6e6
+    assert f.stiffness_open / 3 == pytest.approx(float(PAPER.d2chi(g.eps_s)), rel=2e-3)
+    assert not f.barrier_kink
+    assert f.n_wells == 1
+
+
+def test_extrema_are_interpolated_not_nearest_sample():
+    e = np.linspace(0.0, 0.36, 37)  # h = 0.01: nearest sample is up to 5e-3 away
+    f = energy_features(e, 3.0 * PAPER.chi(e))
+    g = PAPER.features
+    nearest_b = np.min(np.abs(e - g.eps_b))
+    assert abs(f.eps_b - g.eps_b) < 0.1 * nearest_b, f"eps_b error {f.eps_b - g.eps_b}"
+    assert abs(f.eps_s - g.eps_s) < 1e-4, f"eps_s error {f.eps_s - g.eps_s}"
+
+
+@pytest.mark.parametrize("n", [37, 50, 91])
+def test_kinked_lower_envelope_of_two_branches(n):
+    e = np.linspace(0.0, 0.36, n)
+    closed = 1.0e5 * e**2  # closed branch [Pa]
+    opened = 40.0 + 3.0e4 * (e - 0.28) ** 2  # open branch with its well at 0.28
+    f = energy_features(e, np.minimum(closed, opened))
+    x = brentq(lambda t: 1.0e5 * t**2 - 40.0 - 3.0e4 * (t - 0.28) ** 2, 0.01, 0.28)
+    assert f.bistable
+    assert f.barrier_kink
+    # both branches are quadratics: the one-sided quadratics are exact
+    assert abs(f.eps_b - x) < 1e-10, f"kink at {f.eps_b}, crossing at {x}"
+    assert f.W_b == pytest.approx(1.0e5 * x**2, rel=1e-10)
+    assert f.eps_s == pytest.approx(0.28, abs=1e-10)
+    assert f.W_s == pytest.approx(40.0, rel=1e-10)
+    assert f.stiffness_past == pytest.approx(6.0e4, rel=1e-8)
+
+
+def test_monostable_curve_is_reported_as_monostable():
+    e = np.linspace(0.0, 0.5, 51)
+    f = energy_features(e, 1.4e5 * e**2)  # a mechanism: hinge bending only
+    assert not f.bistable
+    assert np.isnan(f.eps_s)
+    assert np.isnan(f.barrier)
+    assert "no maximum" in f.reason
+
+
+def test_curve_ending_before_the_open_well_is_not_a_fake_well():
+    e = np.linspace(0.0, 0.25, 51)  # stops between eps_b = 0.168 and eps_s = 0.289
+    f = energy_features(e, 3.0 * PAPER.chi(e))
+    assert not f.bistable, f
+    assert "not resolved" in f.reason
+
+
+def test_shoulder_without_second_minimum_is_monostable():
+    dw = DoubleWell((585000.0, -3677630.0, 6041910.0 * 1.2), allow_monostable=True)
+    assert not dw.bistable
+    e = np.linspace(0.0, 0.4, 81)
+    assert not energy_features(e, 3.0 * dw.chi(e)).bistable
+
+
+def test_small_noise_does_not_create_wells():
+    rng = np.random.default_rng(0)
+    e = np.linspace(0.0, 0.5, 101)
+    W = 1.4e5 * e**2 + rng.normal(0.0, 1e-3, e.size)  # noise 1e-3 Pa on 3.5e4 Pa
+    f = energy_features(e, W, min_depth=1e-2)
+    assert not f.bistable, f
+
+
+def test_unsorted_input_and_round_trip():
+    e = np.linspace(0.0, 0.36, 73)
+    perm = np.random.default_rng(1).permutation(e.size)
+    f = energy_features(e[perm], 3.0 * PAPER.chi(e[perm]))
+    g = energy_features(e, 3.0 * PAPER.chi(e))
+    assert f == g
+    assert CurveFeatures.from_dict(f.to_dict()) == f
+    mono = energy_features(e, e**2)
+    back = CurveFeatures.from_dict(mono.to_dict())
+    assert back.reason == mono.reason
+    assert not back.bistable
+
+
+def test_bad_input_raises():
+    with pytest.raises(ValueError, match="same length"):
+        energy_features([0.0, 0.1], [0.0])
+    with pytest.raises(ValueError, match="at least 4"):
+        energy_features([0.0, 0.1, 0.2], [0.0, 1.0, 2.0])
