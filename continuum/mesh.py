@@ -1,0 +1,226 @@
+"""Structures: gmsh meshes of scene geometries, and per-element regions and designs.
+
+Regions are assigned by element centroid, so that a rule (a box, a polygon, a grading
+along x or y) is evaluated once per element and the mesher needs no knowledge of the
+designs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from collections.abc import Iterator
+
+import numpy as np
+from matplotlib.path import Path as MplPath
+from numpy.typing import NDArray
+
+from continuum.model import CSTMesh, ElementProperties
+from continuum.scene import Box, Geometry, Region, Scene, SceneError
+from fitting import DoubleWell, DoubleWellError
+
+__all__ = [
+    "build_mesh",
+    "defect_bars",
+    "element_properties",
+    "select",
+]
+
+logger = logging.getLogger(__name__)
+
+DEFECT_STIFFNESS_FACTOR = 1000.0  # default bar EA = factor * mu * mesh_size [N/m]
+
+
+@contextlib.contextmanager
+def _gmsh_session() -> Iterator[object]:
+    import gmsh
+
+    gmsh.initialize(interruptible=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.option.setNumber("General.Verbosity", 1)
+        yield gmsh
+    finally:
+        gmsh.finalize()
+
+
+def _gmsh_mesh(geom: Geometry) -> tuple[NDArray, NDArray]:
+    with _gmsh_session() as gmsh:
+        gmsh.model.add("structure")  # type: ignore[attr-defined]
+        occ = gmsh.model.occ  # type: ignore[attr-defined]
+        if geom.kind == "rectangle":
+            occ.addRectangle(0.0, 0.0, 0.0, geom.length, geom.width)
+        elif geom.kind == "polygon":
+            pts = [occ.addPoint(x, y, 0.0) for x, y in geom.vertices]  # type: ignore[union-attr]
+            lines = [occ.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
+            occ.addPlaneSurface([occ.addCurveLoop(lines)])
+        else:
+            tags = [occ.addRectangle(x0, y0, 0.0, x1 - x0, y1 - y0)
+                    for x0, y0, x1, y1 in geom.rectangles]  # type: ignore[union-attr]
+            if len(tags) > 1:
+                occ.fuse([(2, tags[0])], [(2, t) for t in tags[1:]])
+                occ.removeAllDuplicates()
+        occ.synchronize()
+        gmsh.option.setNumber("Mesh.MeshSizeMin", geom.mesh_size)  # type: ignore[attr-defined]
+        gmsh.option.setNumber("Mesh.MeshSizeMax", geom.mesh_size)  # type: ignore[attr-defined]
+        gmsh.option.setNumber("Mesh.Algorithm", 6)  # type: ignore[attr-defined]  # Frontal-Delaunay
+        gmsh.model.mesh.generate(2)  # type: ignore[attr-defined]
+        tags, coords, _ = gmsh.model.mesh.getNodes()  # type: ignore[attr-defined]
+        etypes, _, enodes = gmsh.model.mesh.getElements(2)  # type: ignore[attr-defined]
+    if 2 not in list(etypes):
+        raise SceneError("geometry: gmsh produced no triangles (is the shape degenerate?)")
+    tri = np.asarray(enodes[list(etypes).index(2)], dtype=np.int64).reshape(-1, 3)
+    index = np.full(int(np.max(tags)) + 1, -1, dtype=np.int64)
+    index[np.asarray(tags, dtype=np.int64)] = np.arange(len(tags))
+    p = np.asarray(coords).reshape(-1, 3)[:, :2].T.copy()
+    t = index[tri].T
+    used = np.unique(t)
+    if used.size != p.shape[1]:  # drop geometry-only nodes
+        remap = np.full(p.shape[1], -1, dtype=np.int64)
+        remap[used] = np.arange(used.size)
+        p, t = p[:, used], remap[t]
+    return p, t
+
+
+def _crossed_mesh(length: float, width: float, h: float) -> tuple[NDArray, NDArray]:
+    nx = max(1, round(length / h))
+    ny = max(1, round(width / h))
+    xs, ys = np.linspace(0.0, length, nx + 1), np.linspace(0.0, width, ny + 1)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    corner = np.arange((nx + 1) * (ny + 1)).reshape(nx + 1, ny + 1)
+    cx, cy = np.meshgrid(0.5 * (xs[:-1] + xs[1:]), 0.5 * (ys[:-1] + ys[1:]), indexing="ij")
+    centre = corner.size + np.arange(nx * ny).reshape(nx, ny)
+    p = np.vstack([np.concatenate([X.ravel(), cx.ravel()]),
+                   np.concatenate([Y.ravel(), cy.ravel()])])
+    a, b = corner[:-1, :-1].ravel(), corner[1:, :-1].ravel()
+    c, d = corner[1:, 1:].ravel(), corner[:-1, 1:].ravel()
+    m = centre.ravel()
+    t = np.hstack([np.vstack([a, b, m]), np.vstack([b, c, m]), np.vstack([c, d, m]),
+                   np.vstack([d, a, m])])
+    return p, t
+
+
+def build_mesh(geom: Geometry) -> CSTMesh:
+    """Mesh a scene geometry with constant-strain triangles."""
+    if geom.mesher == "crossed":
+        p, t = _crossed_mesh(float(geom.length), float(geom.width), geom.mesh_size)
+    else:
+        p, t = _gmsh_mesh(geom)
+    mesh = CSTMesh.from_arrays(p, t)
+    logger.info("mesh: %d nodes, %d triangles (%s, h = %g m)", mesh.n_nodes, mesh.n_elems,
+                geom.mesher, geom.mesh_size)
+    return mesh
+
+
+def select(box: Box, xy: NDArray) -> NDArray:
+    """Boolean mask of the points ``xy`` (2, n) inside a selector."""
+    x, y = xy
+    inside = (x >= box.x_min) & (x <= box.x_max) & (y >= box.y_min) & (y <= box.y_max)
+    if box.polygon is not None:
+        inside &= MplPath(np.asarray(box.polygon)).contains_points(xy.T)
+    return inside
+
+
+def _graded_coeffs(reg: Region, scene: Scene, xy: NDArray, mask: NDArray) -> NDArray:
+    g = reg.grading
+    assert g is not None
+    a, b = scene.designs[g.start], scene.designs[g.end]
+    n = max(len(a.coeffs), len(b.coeffs))
+    ca = np.pad(np.asarray(a.coeffs), (0, n - len(a.coeffs)))
+    cb = np.pad(np.asarray(b.coeffs), (0, n - len(b.coeffs)))
+    coord = xy[0] if g.along == "x" else xy[1]
+    x0, y0, x1, y1 = scene.geometry.bounds
+    if reg.where is not None:
+        w = reg.where
+        lo_d = max(w.x_min, x0) if g.along == "x" else max(w.y_min, y0)
+        hi_d = min(w.x_max, x1) if g.along == "x" else min(w.y_max, y1)
+    else:
+        lo_d, hi_d = (x0, x1) if g.along == "x" else (y0, y1)
+    lo = g.lo if g.lo is not None else lo_d
+    hi = g.hi if g.hi is not None else hi_d
+    s = np.clip((coord[mask] - lo) / (hi - lo), 0.0, 1.0)
+    if g.layers >= 2:
+        s = np.minimum(np.floor(s * g.layers), g.layers - 1) / (g.layers - 1)
+    return ca[:, None] * (1.0 - s) + cb[:, None] * s
+
+
+def element_properties(scene: Scene, mesh: CSTMesh) -> ElementProperties:
+    """Per-element coefficients, mu, beta and open-well strain from the scene's regions.
+
+    The base ``[material]`` covers every element; ``[[regions]]`` override it in order.
+    Every distinct coefficient set is checked as a :class:`fitting.DoubleWell` (a graded
+    blend that loses its second well is reported with the region that made it).
+    """
+    xy = mesh.centroids
+    n_e = mesh.n_elems
+    n_pow = max(len(d.coeffs) for d in scene.designs.values())
+    coeffs = np.zeros((n_pow, n_e))
+    mu = np.zeros(n_e)
+    beta = np.zeros(n_e)
+    origin = np.full(n_e, -1)
+    for i, reg in enumerate((scene.material, *scene.regions)):
+        mask = np.ones(n_e, dtype=bool) if reg.where is None else select(reg.where, xy)
+        if not np.any(mask):
+            logger.warning("regions[%d]: selects no element", i - 1)
+            continue
+        if reg.design is not None:
+            c = np.asarray(scene.designs[reg.design].coeffs)
+            coeffs[:, mask] = 0.0
+            coeffs[: c.size, mask] = c[:, None]
+        elif reg.grading is not None:
+            cg = _graded_coeffs(reg, scene, xy, mask)
+            coeffs[:, mask] = 0.0
+            coeffs[: cg.shape[0], mask] = cg
+        if reg.mu is not None:
+            mu[mask] = reg.mu
+        if reg.beta is not None:
+            beta[mask] = reg.beta
+        if reg.design is not None or reg.grading is not None:
+            origin[mask] = i
+    allow_mono = {tuple(d.coeffs) for d in scene.designs.values() if d.allow_monostable}
+    uniq, inv = np.unique(coeffs.T, axis=0, return_inverse=True)
+    eps_open_u = np.empty(len(uniq))
+    for k, row in enumerate(uniq):
+        trimmed = tuple(np.trim_zeros(row, "b"))
+        try:
+            dw = DoubleWell(trimmed, allow_monostable=trimmed in allow_mono)
+        except DoubleWellError as exc:
+            i = int(origin[np.flatnonzero(inv.ravel() == k)[0]])
+            where = "material" if i == 0 else f"regions[{i - 1}]"
+            raise SceneError(f"{where}: design of some elements is not admissible: {exc}") from exc
+        eps_open_u[k] = dw.eps_open
+    return ElementProperties(coeffs=coeffs, mu=mu, beta=beta, eps_open=eps_open_u[inv.ravel()])
+
+
+def _segment_distance(pts: NDArray, a: NDArray, b: NDArray) -> NDArray:
+    ab = b - a
+    s = np.clip(((pts - a[:, None]).T @ ab) / float(ab @ ab), 0.0, 1.0)
+    proj = a[:, None] + ab[:, None] * s
+    return np.linalg.norm(pts - proj, axis=0)
+
+
+def defect_bars(scene: Scene, mesh: CSTMesh, props: ElementProperties) -> tuple[NDArray, NDArray]:
+    """Stiff bars on every mesh edge whose two nodes lie within ``mesh_size / 2`` of a defect.
+
+    Returns ``(nodes (2, n_bars), EA (n_bars,))``; raises when a defect catches no edge.
+    """
+    edges = np.sort(np.hstack([mesh.t[[0, 1]], mesh.t[[1, 2]], mesh.t[[2, 0]]]), axis=0)
+    edges = np.unique(edges, axis=1)
+    tol = 0.5 * scene.geometry.mesh_size
+    all_nodes, all_ea = [], []
+    mu_ref = float(np.max(props.mu))
+    for i, d in enumerate(scene.defects):
+        line = np.asarray(d.polyline).T
+        near = np.full(mesh.n_nodes, np.inf)
+        for k in range(line.shape[1] - 1):
+            near = np.minimum(near, _segment_distance(mesh.p, line[:, k], line[:, k + 1]))
+        on = near <= tol
+        sel = edges[:, on[edges[0]] & on[edges[1]]]
+        if sel.shape[1] == 0:
+            raise SceneError(f"defects[{i}].polyline: no mesh edge lies along it (tolerance "
+                             f"{tol:g} m); is it inside the structure?")
+        ea = d.stiffness if d.stiffness is not None else (
+            DEFECT_STIFFNESS_FACTOR * mu_ref * scene.geometry.mesh_size)
+        all_nodes.append(sel)
+        all_ea.append(np.full(sel.shape[1], ea))
+    return np.hstack(all_nodes), np.concatenate(all_ea)

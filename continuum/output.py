@@ -1,0 +1,135 @@
+"""Files a simulation writes: summary.json, PNG plots, a VTU series for ParaView."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from continuum.model import CSTMesh
+
+__all__ = ["VtuSeries", "plot_front", "plot_snapshots", "plot_xt", "write_json"]
+
+
+def _clean(obj: Any) -> Any:
+    """JSON-safe copy: numpy scalars to Python, non-finite floats to ``None``."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _clean(obj.tolist())
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, float | np.floating):
+        return float(obj) if math.isfinite(obj) else None
+    return obj
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    """Write ``data`` atomically (temporary file, then rename); nan becomes ``null``."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(_clean(data), indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def _mpl():  # type: ignore[no-untyped-def]
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_xt(path: Path, s: NDArray, times: NDArray, profiles: NDArray, title: str) -> None:
+    """x-t diagram of eps_vol along the probe (distance on x, time upward)."""
+    plt = _mpl()
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), constrained_layout=True)
+    mesh = ax.pcolormesh(s, times, profiles, shading="nearest", cmap="viridis")
+    fig.colorbar(mesh, ax=ax, label=r"$\varepsilon_{vol}$")
+    ax.set_xlabel("distance along probe line [m]")
+    ax.set_ylabel("t [s]")
+    ax.set_title(title)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def plot_front(path: Path, t: NDArray, x: NDArray, velocity: float, title: str) -> None:
+    """Front position over time, with the fitted steady velocity."""
+    plt = _mpl()
+    fig, ax = plt.subplots(figsize=(5.0, 3.6), constrained_layout=True)
+    ax.plot(t, x, ".", ms=3, label="front position")
+    ok = np.isfinite(x)
+    if math.isfinite(velocity) and ok.any():
+        tm, xm = float(np.mean(t[ok])), float(np.mean(x[ok]))
+        ax.plot(t[ok], xm + velocity * (t[ok] - tm), "-", lw=1,
+                label=f"fit: v = {velocity:.3g} m/s")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("front position [m]")
+    ax.set_title(title)
+    ax.legend()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def plot_snapshots(path: Path, mesh: CSTMesh, frames: list[tuple[float, NDArray, NDArray]],
+                   vmax: float, title: str) -> None:
+    """eps_vol on the deformed mesh (true scale) at each frame ``(t, u, eps_vol)``."""
+    plt = _mpl()
+    n = len(frames)
+    x0, x1 = float(mesh.p[0].min()), float(mesh.p[0].max())
+    y0, y1 = float(mesh.p[1].min()), float(mesh.p[1].max())
+    aspect = (y1 - y0) / max(x1 - x0, 1e-300)
+    fig, axes = plt.subplots(n, 1, figsize=(7.0, 0.6 + n * max(1.2, 7.0 * aspect * 1.5)),
+                             squeeze=False, constrained_layout=True)
+    art = None
+    for ax, (t, u, ev) in zip(axes[:, 0], frames, strict=True):
+        xd = mesh.p[0] + u[0::2]
+        yd = mesh.p[1] + u[1::2]
+        art = ax.tripcolor(xd, yd, mesh.t.T, facecolors=ev, vmin=0.0, vmax=vmax, cmap="viridis")
+        ax.set_aspect("equal")
+        ax.set_title(f"t = {t:.4g} s", fontsize=9)
+        ax.tick_params(labelsize=7)
+    if art is not None:
+        fig.colorbar(art, ax=axes[:, 0].tolist(), label=r"$\varepsilon_{vol}$", shrink=0.8)
+    fig.suptitle(title, fontsize=10)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+class VtuSeries:
+    """A time series of VTU files plus a ``.pvd`` collection that ParaView opens."""
+
+    def __init__(self, directory: Path, stem: str = "fields") -> None:
+        self.dir = directory
+        self.stem = stem
+        (directory / stem).mkdir(parents=True, exist_ok=True)
+        self.entries: list[tuple[float, str]] = []
+
+    def write(self, t: float, mesh: CSTMesh, u: NDArray, cell_data: dict[str, NDArray]) -> None:
+        """Add one frame (displacement as point data, element fields as cell data)."""
+        import meshio
+
+        name = f"{self.stem}/{self.stem}_{len(self.entries):05d}.vtu"
+        points = np.column_stack([mesh.p.T, np.zeros(mesh.n_nodes)])
+        disp = np.column_stack([u[0::2], u[1::2], np.zeros(mesh.n_nodes)])
+        m = meshio.Mesh(points, [("triangle", mesh.t.T)], point_data={"displacement": disp},
+                        cell_data={k: [np.asarray(v)] for k, v in cell_data.items()})
+        m.write(self.dir / name)
+        self.entries.append((t, name))
+        self._write_pvd()
+
+    def _write_pvd(self) -> None:
+        rows = "\n".join(
+            f'    <DataSet timestep="{t:.9g}" group="" part="0" file="{f}"/>'
+            for t, f in self.entries
+        )
+        text = ('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n'
+                f"  <Collection>\n{rows}\n  </Collection>\n</VTKFile>\n")
+        (self.dir / f"{self.stem}.pvd").write_text(text)

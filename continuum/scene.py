@@ -1,0 +1,708 @@
+"""Scenes: one continuum simulation described in a TOML file (SI units).
+
+``load_scene(path)`` reads the file with :mod:`tomllib` into frozen dataclasses. Every
+table accepts a fixed set of keys: an unknown key or a value out of range raises
+:class:`SceneError` naming the key (as ``table.key``) and the allowed range, before any
+mesh is built. ``Scene.to_dict()`` gives back a table that loads to an equal scene.
+
+Minimal scene::
+
+    schema = 1
+    name = "strip"
+    [geometry]
+    kind = "rectangle"
+    length = 3.0
+    width = 0.3
+    mesh_size = 0.025
+    [designs.paper]
+    quartic = [585000.0, -3677630.0, 6041910.0]
+    [material]
+    design = "paper"
+    mu = 1.0e6
+    beta = 200.0
+    [impact]
+    x_max = 0.3
+    [time]
+    dt = 1.0e-3
+    t_end = 0.5
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from continuum.solve import NewtonOptions
+from fitting import DoubleWell, DoubleWellError
+
+__all__ = [
+    "SCHEMA",
+    "Box",
+    "Defect",
+    "Geometry",
+    "Grading",
+    "Output",
+    "Region",
+    "Scene",
+    "SceneError",
+    "Solver",
+    "Stop",
+    "TimeSpec",
+    "load_scene",
+    "scene_from_dict",
+]
+
+SCHEMA = 1
+
+
+class SceneError(ValueError):
+    """A scene file that cannot be run; the message names the key."""
+
+
+# -- small checked readers ---------------------------------------------------------------
+def _check_keys(table: dict[str, Any], allowed: set[str], where: str) -> None:
+    if not isinstance(table, dict):
+        raise SceneError(f"{where}: expected a table, got {type(table).__name__}")
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise SceneError(
+            f"{where}: unknown key(s) {unknown}; allowed keys are {sorted(allowed)}"
+        )
+
+
+def _num(
+    table: dict[str, Any],
+    key: str,
+    where: str,
+    *,
+    lo: float = -math.inf,
+    hi: float = math.inf,
+    lo_open: bool = False,
+    default: float | None = None,
+    integer: bool = False,
+) -> float:
+    name = f"{where}.{key}" if where else key
+    if key not in table:
+        if default is None:
+            raise SceneError(f"{name}: required")
+        return default
+    val = table[key]
+    if isinstance(val, bool) or not isinstance(val, int | float):
+        raise SceneError(f"{name}: expected a number, got {val!r}")
+    if integer and int(val) != val:
+        raise SceneError(f"{name}: expected an integer, got {val!r}")
+    val = float(val)
+    bad = not math.isfinite(val) or val > hi or (val <= lo if lo_open else val < lo)
+    if bad:
+        lb = "(" if lo_open else "["
+        raise SceneError(f"{name}: must be in {lb}{lo:g}, {hi:g}], got {val!r}")
+    return int(val) if integer else val
+
+
+def _str(table: dict[str, Any], key: str, where: str, choices: tuple[str, ...] | None = None,
+         default: str | None = None) -> str:
+    name = f"{where}.{key}"
+    if key not in table:
+        if default is None:
+            raise SceneError(f"{name}: required")
+        return default
+    val = table[key]
+    if not isinstance(val, str):
+        raise SceneError(f"{name}: expected a string, got {val!r}")
+    if choices is not None and val not in choices:
+        raise SceneError(f"{name}: must be one of {list(choices)}, got {val!r}")
+    return val
+
+
+def _points(val: Any, name: str, min_len: int) -> tuple[tuple[float, float], ...]:
+    try:
+        pts = tuple((float(x), float(y)) for x, y in val)
+    except (TypeError, ValueError) as exc:
+        raise SceneError(f"{name}: expected a list of [x, y] pairs, got {val!r}") from exc
+    if len(pts) < min_len or not all(math.isfinite(c) for pt in pts for c in pt):
+        raise SceneError(f"{name}: need at least {min_len} finite [x, y] points, got {val!r}")
+    return pts
+
+
+def _drop_none(d: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in d.items() if v is not None}
+
+
+# -- the scene's parts -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Box:
+    """Axis-aligned selector (any bound may be omitted) or a polygon; elements by centroid."""
+
+    x_min: float = -math.inf
+    x_max: float = math.inf
+    y_min: float = -math.inf
+    y_max: float = math.inf
+    polygon: tuple[tuple[float, float], ...] | None = None
+
+    @classmethod
+    def from_table(cls, table: dict[str, Any], where: str) -> Box:
+        """Read ``{x_min, x_max, y_min, y_max}`` and/or ``polygon``."""
+        _check_keys(table, {"x_min", "x_max", "y_min", "y_max", "polygon"}, where)
+        kw: dict[str, Any] = {}
+        for k in ("x_min", "x_max", "y_min", "y_max"):
+            if k in table:
+                kw[k] = _num(table, k, where)
+        poly = table.get("polygon")
+        if poly is not None:
+            kw["polygon"] = _points(poly, f"{where}.polygon", 3)
+        box = cls(**kw)
+        if box.x_min >= box.x_max or box.y_min >= box.y_max:
+            raise SceneError(f"{where}: empty box (need x_min < x_max and y_min < y_max)")
+        if not kw:
+            raise SceneError(f"{where}: give at least one of x_min, x_max, y_min, y_max, polygon")
+        return box
+
+    def to_dict(self) -> dict[str, Any]:
+        """Table form, infinite bounds left out."""
+        d: dict[str, Any] = {
+            k: getattr(self, k)
+            for k in ("x_min", "x_max", "y_min", "y_max")
+            if math.isfinite(getattr(self, k))
+        }
+        if self.polygon is not None:
+            d["polygon"] = [list(p) for p in self.polygon]
+        return d
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """The structure's shape and mesh.
+
+    ``kind`` is ``"rectangle"`` (``length`` x ``width``, lower-left corner at the origin),
+    ``"polygon"`` (``vertices``) or ``"union"`` (``rectangles = [[x0, y0, x1, y1], ...]``,
+    fused by gmsh). ``mesher``: ``"gmsh"`` (unstructured, the default) or ``"crossed"``
+    (rectangles only: each square cell of side ``mesh_size`` cut into four triangles by its
+    diagonals; symmetric about both axes).
+    """
+
+    kind: str
+    mesh_size: float
+    length: float | None = None
+    width: float | None = None
+    vertices: tuple[tuple[float, float], ...] | None = None
+    rectangles: tuple[tuple[float, float, float, float], ...] | None = None
+    mesher: str = "gmsh"
+
+    @classmethod
+    def from_table(cls, t: dict[str, Any]) -> Geometry:
+        """Read ``[geometry]``."""
+        w = "geometry"
+        _check_keys(t, {"kind", "length", "width", "mesh_size", "vertices", "rectangles",
+                        "mesher"}, w)
+        kind = _str(t, "kind", w, ("rectangle", "polygon", "union"))
+        mesher = _str(t, "mesher", w, ("gmsh", "crossed"), default="gmsh")
+        h = _num(t, "mesh_size", w, lo=0.0, lo_open=True)
+        kw: dict[str, Any] = {"kind": kind, "mesh_size": h, "mesher": mesher}
+        if kind == "rectangle":
+            kw["length"] = _num(t, "length", w, lo=0.0, lo_open=True)
+            kw["width"] = _num(t, "width", w, lo=0.0, lo_open=True)
+            if h > min(kw["length"], kw["width"]):
+                raise SceneError(
+                    f"geometry.mesh_size: must be <= min(length, width) = "
+                    f"{min(kw['length'], kw['width']):g}, got {h:g}"
+                )
+        elif kind == "polygon":
+            kw["vertices"] = _points(t.get("vertices"), "geometry.vertices", 3)
+        else:
+            rects = t.get("rectangles")
+            try:
+                rs = tuple(tuple(float(v) for v in r) for r in rects)  # type: ignore[union-attr]
+            except (TypeError, ValueError) as exc:
+                raise SceneError("geometry.rectangles: expected [[x0, y0, x1, y1], ...]") from exc
+            if not rs or any(len(r) != 4 or r[0] >= r[2] or r[1] >= r[3] for r in rs):
+                raise SceneError(
+                    "geometry.rectangles: each must be [x0, y0, x1, y1] with x0 < x1, y0 < y1"
+                )
+            kw["rectangles"] = rs
+        if mesher == "crossed" and kind != "rectangle":
+            raise SceneError("geometry.mesher: 'crossed' is only available for kind = 'rectangle'")
+        return cls(**kw)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Table form."""
+        d: dict[str, Any] = {"kind": self.kind, "mesh_size": self.mesh_size, "mesher": self.mesher}
+        if self.length is not None:
+            d["length"], d["width"] = self.length, self.width
+        if self.vertices is not None:
+            d["vertices"] = [list(v) for v in self.vertices]
+        if self.rectangles is not None:
+            d["rectangles"] = [list(r) for r in self.rectangles]
+        return d
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """``(x0, y0, x1, y1)`` of the structure."""
+        if self.kind == "rectangle":
+            return (0.0, 0.0, float(self.length), float(self.width))  # type: ignore[arg-type]
+        if self.kind == "polygon":
+            xs = [v[0] for v in self.vertices]  # type: ignore[union-attr]
+            ys = [v[1] for v in self.vertices]  # type: ignore[union-attr]
+            return (min(xs), min(ys), max(xs), max(ys))
+        rs = self.rectangles or ()
+        return (min(r[0] for r in rs), min(r[1] for r in rs),
+                max(r[2] for r in rs), max(r[3] for r in rs))
+
+
+@dataclass(frozen=True)
+class Grading:
+    """Designs interpolated over a region: coefficients blend linearly from ``start`` to ``end``.
+
+    Along ``along`` ("x" or "y") between ``lo`` and ``hi`` (default: the region's or the
+    structure's extent), continuously or in ``layers`` equal steps (the paper's layers).
+    """
+
+    start: str
+    end: str
+    along: str = "x"
+    layers: int = 0
+    lo: float | None = None
+    hi: float | None = None
+
+    @classmethod
+    def from_table(cls, t: dict[str, Any], where: str) -> Grading:
+        """Read ``grading = {start, end, along, layers, lo, hi}``."""
+        _check_keys(t, {"start", "end", "along", "layers", "lo", "hi"}, where)
+        g = cls(
+            start=_str(t, "start", where),
+            end=_str(t, "end", where),
+            along=_str(t, "along", where, ("x", "y"), default="x"),
+            layers=int(_num(t, "layers", where, lo=0, hi=10000, default=0, integer=True)),
+            lo=_num(t, "lo", where) if "lo" in t else None,
+            hi=_num(t, "hi", where) if "hi" in t else None,
+        )
+        if g.layers == 1:
+            raise SceneError(f"{where}.layers: must be 0 (continuous) or >= 2, got 1")
+        if g.lo is not None and g.hi is not None and not g.lo < g.hi:
+            raise SceneError(f"{where}: need lo < hi, got lo = {g.lo}, hi = {g.hi}")
+        return g
+
+    def to_dict(self) -> dict[str, Any]:
+        """Table form."""
+        return _drop_none({"start": self.start, "end": self.end, "along": self.along,
+                           "layers": self.layers, "lo": self.lo, "hi": self.hi})
+
+
+@dataclass(frozen=True)
+class Region:
+    """Material of a set of elements: a design or grading, mu [Pa], beta [Pa s], rho.
+
+    The base ``[material]`` table is a region that covers everything; each ``[[regions]]``
+    entry overrides it where its selector ``where`` holds (later entries win).
+    """
+
+    where: Box | None = None
+    design: str | None = None
+    grading: Grading | None = None
+    mu: float | None = None
+    beta: float | None = None
+    rho: float | None = None
+    name: str = ""
+
+    @classmethod
+    def from_table(cls, t: dict[str, Any], where: str, base: bool) -> Region:
+        """Read ``[material]`` (``base``) or one ``[[regions]]`` entry."""
+        keys = {"design", "grading", "mu", "beta", "rho", "name"} | (set() if base else {"where"})
+        _check_keys(t, keys, where)
+        r = cls(
+            where=None if base else Box.from_table(t.get("where", {}), f"{where}.where"),
+            design=_str(t, "design", where) if "design" in t else None,
+            grading=Grading.from_table(t["grading"], f"{where}.grading") if "grading" in t
+            else None,
+            mu=_num(t, "mu", where, lo=0.0, lo_open=True) if "mu" in t else None,
+            beta=_num(t, "beta", where, lo=0.0, lo_open=True) if "beta" in t else None,
+            rho=_num(t, "rho", where, lo=0.0) if "rho" in t else None,
+            name=_str(t, "name", where, default=""),
+        )
+        if r.design is not None and r.grading is not None:
+            raise SceneError(f"{where}: give either 'design' or 'grading', not both")
+        if base:
+            missing = [k for k in ("mu", "beta") if getattr(r, k) is None]
+            if r.design is None and r.grading is None:
+                missing.insert(0, "design")
+            if missing:
+                raise SceneError(f"material: required key(s) {missing}")
+        return r
+
+    def to_dict(self) -> dict[str, Any]:
+        """Table form."""
+        d = _drop_none({"design": self.design, "mu": self.mu, "beta": self.beta,
+                        "rho": self.rho})
+        if self.name:
+            d["name"] = self.name
+        if self.where is not None:
+            d["where"] = self.where.to_dict()
+        if self.grading is not None:
+            d["grading"] = self.grading.to_dict()
+        return d
+
+
+@dataclass(frozen=True)
+class Defect:
+    """Stiff bars along a polyline (a rigid defect): every mesh edge within ``mesh_size / 2``.
+
+    ``stiffness`` is the bars' axial stiffness per unit thickness ``EA`` [N/m]; the default,
+    ``1000 mu h``, makes them rigid next to the continuum.
+    """
+
+    polyline: tuple[tuple[float, float], ...]
+    stiffness: float | None = None
+
+    @classmethod
+    def from_table(cls, t: dict[str, Any], where: str) -> Defect:
+        """Read one ``[[defects]]`` entry."""
+        _check_keys(t, {"polyline", "stiffness"}, where)
+        return cls(
+            polyline=_points(t.get("polyline"), f"{where}.polyline", 2),
+            stiffness=_num(t, "stiffness", where, lo=0.0, lo_open=True)
+            if "stiffness" in t else None,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Table form."""
+        return _drop_none({"polyline": [list(p) for p in self.polyline],
+                           "stiffness": self.stiffness})
+
+
+@dataclass(frozen=True)
+class TimeSpec:
+    """Time step ``dt`` [s], end time ``t_end`` [s] and a cap on the number of steps."""
+
+    dt: float
+    t_end: float
+    max_steps: int = 100000
+
+    @classmethod
+    def from_table(cls, t: dict[str, Any]) -> TimeSpec:
+        """Read ``[time]``."""
+        _check_keys(t, {"dt", "t_end", "max_steps"}, "time")
+        dt = _num(t, "dt", "time", lo=0.0, lo_open=True)
+        t_end = _num(t, "t_end", "time", lo=0.0, lo_open=True)
+        if dt > t_end:
+            raise SceneError(f"time.dt: must be <= time.t_end = {t_end:g}, got {dt:g}")
+        n = int(_num(t, "max_steps", "time", lo=1, hi=10**7, default=100000, integer=True))
+        return cls(dt=dt, t_end=t_end, max_steps=n)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Table form."""
+        return {"dt": self.dt, "t_end": self.t_end, "max_steps": self.max_steps}
+
+
+@dataclass(frozen=True)
+class Stop:
+    """Stop rules besides the end time and step cap (each optional).
+
+    Attributes
+    ----------
+    front_reached
+        Stop when the front passes this distance along the probe line [m]; ``"end"`` means
+        two mesh sizes before the line's end.
+    front_stalled
+        Stop when the front has moved less than ``stall_distance`` over this many steps (or
+        no front exists for that many steps).
+    stall_distance
+        [m]; default: a quarter of the mesh size.
+    all_switched
+        Stop when every element is closer to its closed well than to its open one.
+    """
+
+    front_reached: float | str | None = None
+    front_stalled: int | None = None
+    stall_distance: float | None = None
+    all_switched: bool = False
+
+    @classmethod
+    def from_table(cls, t: dict[str, Any]) -> Stop:
+        """Read ``[stop]``."""
+        _check_keys(t, {"front_reached", "front_stalled", "stall_distance", "all_switched"},
+                    "stop")
+        fr = t.get("front_reached")
+        if fr is not None and fr != "end":
+            fr = _num(t, "front_reached", "stop", lo=0.0)
+        if isinstance(fr, str) and fr != "end":
+            raise SceneError(f"stop.front_reached: a distance [m] or 'end', got {fr!r}")
+        fs = t.get("front_stalled")
+        if fs is not None:
+            fs = int(_num(t, "front_stalled", "stop", lo=1, hi=10**6, integer=True))
+        sd = _num(t, "stall_distance", "stop", lo=0.0, lo_open=True) \
+            if "stall_distance" in t else None
+        al = t.get("all_switched", False)
+        if not isinstance(al, bool):
+            raise SceneError(f"stop.all_switched: expected true or false, got {al!r}")
+        return cls(front_reached=fr, front_stalled=fs, stall_distance=sd, all_switched=al)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Table form."""
+        return _drop_none({"front_reached": self.front_reached,
+                           "front_stalled": self.front_stalled,
+                           "stall_distance": self.stall_distance,
+                           "all_switched": self.all_switched})
+
+
+@dataclass(frozen=True)
+class Output:
+    """What to write.
+
+    Attributes
+    ----------
+    probe
+        Line ``[[x0, y0], [x1, y1]]`` along which the profile, the front and the x-t diagram
+        are measured; default: the centre line of the bounding box, left to right.
+    every
+        Write fields (VTU) every this many steps (0: no field output).
+    snapshots
+        Times [s] of PNG snapshots of eps_vol on the deformed mesh.
+    xt
+        Write the x-t diagram (PNG) of eps_vol along the probe.
+    vtu
+        Write a VTU time series (``fields.pvd``) that ParaView opens.
+    """
+
+    probe: tuple[tuple[float, float], ...] | None = None
+    every: int = 0
+    snapshots: tuple[float, ...] = ()
+    xt: bool = True
+    vtu: bool = False
+
+    @classmethod
+    def from_table(cls, t: dict[str, Any]) -> Output:
+        """Read ``[output]``."""
+        _check_keys(t, {"probe", "every", "snapshots", "xt", "vtu"}, "output")
+        probe = _points(t["probe"], "output.probe", 2) if "probe" in t else None
+        if probe is not None and len(probe) != 2:
+            raise SceneError("output.probe: expected exactly two points [[x0, y0], [x1, y1]]")
+        snaps = t.get("snapshots", [])
+        try:
+            snaps_t = tuple(float(s) for s in snaps)
+        except (TypeError, ValueError) as exc:
+            raise SceneError(f"output.snapshots: expected a list of times, got {snaps!r}") from exc
+        if any(s < 0 or not math.isfinite(s) for s in snaps_t):
+            raise SceneError(f"output.snapshots: times must be >= 0, got {snaps!r}")
+        for k in ("xt", "vtu"):
+            if not isinstance(t.get(k, True), bool):
+                raise SceneError(f"output.{k}: expected true or false, got {t[k]!r}")
+        every = int(_num(t, "every", "output", lo=0, hi=10**6, default=0, integer=True))
+        vtu = bool(t.get("vtu", every > 0))
+        if vtu and every == 0:
+            every = 10
+        return cls(probe=probe, every=every, snapshots=tuple(sorted(snaps_t)),
+                   xt=bool(t.get("xt", True)), vtu=vtu)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Table form."""
+        d: dict[str, Any] = {"every": self.every, "snapshots": list(self.snapshots),
+                             "xt": self.xt, "vtu": self.vtu}
+        if self.probe is not None:
+            d["probe"] = [list(p) for p in self.probe]
+        return d
+
+
+@dataclass(frozen=True)
+class Solver:
+    """Newton settings (see :class:`continuum.solve.NewtonOptions`)."""
+
+    rtol: float = 1e-8
+    max_iter: int = 30
+    max_cutbacks: int = 6
+    linear_solver: str = "superlu"
+    newmark_beta: float = 0.25
+    newmark_gamma: float = 0.5
+
+    @classmethod
+    def from_table(cls, t: dict[str, Any]) -> Solver:
+        """Read ``[solver]``; the Newton options check the ranges."""
+        _check_keys(t, {"rtol", "max_iter", "max_cutbacks", "linear_solver", "newmark"},
+                    "solver")
+        nm = t.get("newmark", {})
+        _check_keys(nm, {"beta", "gamma"}, "solver.newmark")
+        s = cls(
+            rtol=_num(t, "rtol", "solver", lo=0.0, lo_open=True, default=1e-8),
+            max_iter=int(_num(t, "max_iter", "solver", lo=1, hi=1000, default=30, integer=True)),
+            max_cutbacks=int(_num(t, "max_cutbacks", "solver", lo=0, hi=20, default=6,
+                                  integer=True)),
+            linear_solver=_str(t, "linear_solver", "solver", default="superlu"),
+            newmark_beta=_num(nm, "beta", "solver.newmark", default=0.25),
+            newmark_gamma=_num(nm, "gamma", "solver.newmark", default=0.5),
+        )
+        try:
+            s.options()
+        except ValueError as exc:
+            raise SceneError(str(exc)) from exc
+        return s
+
+    def options(self) -> NewtonOptions:
+        """The :class:`continuum.solve.NewtonOptions` these settings describe."""
+        return NewtonOptions(rtol=self.rtol, max_iter=self.max_iter,
+                             max_cutbacks=self.max_cutbacks, linear_solver=self.linear_solver,
+                             newmark_beta=self.newmark_beta, newmark_gamma=self.newmark_gamma)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Table form."""
+        return {"rtol": self.rtol, "max_iter": self.max_iter, "max_cutbacks": self.max_cutbacks,
+                "linear_solver": self.linear_solver,
+                "newmark": {"beta": self.newmark_beta, "gamma": self.newmark_gamma}}
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A continuum simulation: geometry, designs, material regions, impact, time, stops, output."""
+
+    name: str
+    geometry: Geometry
+    designs: dict[str, DoubleWell]
+    material: Region
+    time: TimeSpec
+    regions: tuple[Region, ...] = ()
+    impact: tuple[Box, ...] = ()
+    defects: tuple[Defect, ...] = ()
+    stop: Stop = field(default_factory=Stop)
+    output: Output = field(default_factory=Output)
+    solver: Solver = field(default_factory=Solver)
+    source: str = ""  # file the scene was read from ("" when built in code)
+
+    def __post_init__(self) -> None:
+        for i, reg in enumerate((self.material, *self.regions)):
+            where = "material" if i == 0 else f"regions[{i - 1}]"
+            names = [reg.design] if reg.design else []
+            if reg.grading is not None:
+                names += [reg.grading.start, reg.grading.end]
+            for n in names:
+                if n not in self.designs:
+                    raise SceneError(
+                        f"{where}.design: unknown design {n!r}; defined designs are "
+                        f"{sorted(self.designs)}"
+                    )
+
+    @property
+    def rho_max(self) -> float:
+        """Largest mass density of any region (0: overdamped everywhere)."""
+        return max((r.rho or 0.0) for r in (self.material, *self.regions))
+
+    def to_dict(self) -> dict[str, Any]:
+        """A table that :func:`scene_from_dict` turns back into an equal scene."""
+        d: dict[str, Any] = {
+            "schema": SCHEMA,
+            "name": self.name,
+            "geometry": self.geometry.to_dict(),
+            "designs": {k: _design_to_dict(v) for k, v in self.designs.items()},
+            "material": self.material.to_dict(),
+            "time": self.time.to_dict(),
+            "stop": self.stop.to_dict(),
+            "output": self.output.to_dict(),
+            "solver": self.solver.to_dict(),
+        }
+        if self.regions:
+            d["regions"] = [r.to_dict() for r in self.regions]
+        if self.impact:
+            d["impact"] = [b.to_dict() for b in self.impact]
+        if self.defects:
+            d["defects"] = [x.to_dict() for x in self.defects]
+        return d
+
+    def dumps(self) -> str:
+        """TOML text of :meth:`to_dict`."""
+        import tomli_w
+
+        return tomli_w.dumps(self.to_dict())
+
+
+def _design_to_dict(dw: DoubleWell) -> dict[str, Any]:
+    d: dict[str, Any] = {"coeffs": list(dw.coeffs)}
+    if dw.allow_monostable:
+        d["monostable"] = True
+    return d
+
+
+def _read_design(t: dict[str, Any], where: str, base_dir: Path | None) -> DoubleWell:
+    _check_keys(t, {"quartic", "coeffs", "file", "monostable"}, where)
+    mono = t.get("monostable", False)
+    if not isinstance(mono, bool):
+        raise SceneError(f"{where}.monostable: expected true or false, got {mono!r}")
+    given = [k for k in ("quartic", "coeffs", "file") if k in t]
+    if len(given) != 1:
+        raise SceneError(f"{where}: give exactly one of 'quartic', 'coeffs', 'file'; got {given}")
+    key = given[0]
+    try:
+        if key == "file":
+            path = Path(t["file"])
+            if not path.is_absolute() and base_dir is not None:
+                path = base_dir / path
+            if not path.is_file():
+                raise SceneError(f"{where}.file: no such DoubleWell file {str(path)!r}")
+            dw = DoubleWell.load(path)
+            if mono and not dw.allow_monostable:
+                dw = DoubleWell(dw.coeffs, allow_monostable=True, name=dw.name, fit=dw.fit,
+                                domain=dw.domain)
+            return dw
+        vals = t[key]
+        if key == "quartic" and (not isinstance(vals, list) or len(vals) != 3):
+            raise SceneError(f"{where}.quartic: expected [c2, c3, c4] in Pa, got {vals!r}")
+        if not isinstance(vals, list) or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) for v in vals
+        ):
+            raise SceneError(f"{where}.{key}: expected a list of numbers [Pa], got {vals!r}")
+        return DoubleWell(tuple(float(v) for v in vals), allow_monostable=mono,
+                          name=where.split(".")[-1])
+    except DoubleWellError as exc:
+        raise SceneError(f"{where}: {exc}") from exc
+
+
+def scene_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: str = "") -> Scene:
+    """Build a :class:`Scene` from a parsed TOML table (relative files resolve in ``base_dir``)."""
+    _check_keys(data, {"schema", "name", "geometry", "designs", "material", "regions", "impact",
+                       "defects", "time", "stop", "output", "solver"}, "scene")
+    if data.get("schema") != SCHEMA:
+        raise SceneError(f"schema: this samm reads schema = {SCHEMA}, got {data.get('schema')!r}")
+    for key in ("geometry", "designs", "material", "time"):
+        if key not in data:
+            raise SceneError(f"{key}: required table missing")
+    designs_t = data["designs"]
+    _check_keys(designs_t, set(designs_t), "designs")
+    if not designs_t:
+        raise SceneError("designs: define at least one design")
+    designs = {n: _read_design(t, f"designs.{n}", base_dir) for n, t in designs_t.items()}
+    regions = data.get("regions", [])
+    if not isinstance(regions, list):
+        raise SceneError("regions: expected an array of tables [[regions]]")
+    impact = data.get("impact", [])
+    impact_list = [impact] if isinstance(impact, dict) else impact
+    defects = data.get("defects", [])
+    name = data.get("name", "scene")
+    if not isinstance(name, str):
+        raise SceneError(f"name: expected a string, got {name!r}")
+    return Scene(
+        name=name,
+        geometry=Geometry.from_table(data["geometry"]),
+        designs=designs,
+        material=Region.from_table(data["material"], "material", base=True),
+        regions=tuple(Region.from_table(r, f"regions[{i}]", base=False)
+                      for i, r in enumerate(regions)),
+        impact=tuple(Box.from_table(b, f"impact[{i}]" if len(impact_list) > 1 else "impact")
+                     for i, b in enumerate(impact_list)),
+        defects=tuple(Defect.from_table(x, f"defects[{i}]") for i, x in enumerate(defects)),
+        time=TimeSpec.from_table(data["time"]),
+        stop=Stop.from_table(data.get("stop", {})),
+        output=Output.from_table(data.get("output", {})),
+        solver=Solver.from_table(data.get("solver", {})),
+        source=source,
+    )
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Read a scene TOML file; raises :class:`SceneError` naming any bad key."""
+    path = Path(path)
+    if not path.is_file():
+        raise SceneError(f"scene: no such file {str(path)!r}")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"scene {path}: not valid TOML: {exc}") from exc
+    return scene_from_dict(data, base_dir=path.parent, source=str(path))
+

@@ -1,0 +1,306 @@
+"""Run a scene: mesh, initial state, time stepping with stop rules, observables, files.
+
+The initial state. Every element starts in the open well ``eps_s`` of its own design,
+except the elements of the impact region (selected by centroid), which start closed
+(``eps = 0``). Such a target strain field is incompatible wherever designs change, so
+the initial displacement is its least-squares fit,
+
+    u0 = argmin_u  sum_e A_e |eps(u)_e - eps*_e|^2,   eps*_e = eps_open,e I  or  0,
+
+a linear solve with the rigid-body modes supported. Nothing is held afterwards: from
+t = 0 the closed region evolves freely, and a front forms if the released energy
+suffices. A homogeneous open structure without impact is exactly an equilibrium.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.sparse.linalg as spla
+from numpy.typing import NDArray
+from threadpoolctl import threadpool_limits
+from tqdm import tqdm
+
+from cellfea.provenance import samm_version
+from continuum.mesh import build_mesh, defect_bars, element_properties, select
+from continuum.model import CSTMesh, ElementProperties, SparsityPattern
+from continuum.observables import Probe, fit_velocity, front_state
+from continuum.output import VtuSeries, plot_front, plot_snapshots, plot_xt, write_json
+from continuum.scene import Scene
+from continuum.solve import StepFailure, Stepper, rigid_supports
+
+__all__ = ["SimulationResult", "initial_displacement", "simulate"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class SimulationResult:
+    """Everything a run produced (also written to ``summary.json`` when an out dir is given)."""
+
+    status: str
+    stop_reason: str
+    mesh: CSTMesh
+    props: ElementProperties
+    u: NDArray
+    eps_vol: NDArray
+    times: NDArray
+    front_positions: NDArray
+    front_widths: NDArray
+    probe_s: NDArray
+    profiles: NDArray
+    stored_energy: NDArray
+    dissipated: NDArray
+    kinetic: NDArray
+    newton_iterations: int
+    steps: int
+    wall_s: float
+    velocity: float
+    width: float
+    timings: dict[str, float] = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def summary(self, scene: Scene) -> dict[str, Any]:
+        """The ``summary.json`` content."""
+        return {
+            "status": self.status,
+            "stop_reason": self.stop_reason,
+            "front": {
+                "velocity": self.velocity,
+                "width": self.width,
+                "positions": [[float(t), float(x)] for t, x in
+                              zip(self.times, self.front_positions, strict=True)],
+            },
+            "steps": self.steps,
+            "newton_iterations": self.newton_iterations,
+            "wall_s": self.wall_s,
+            "t_final": float(self.times[-1]) if self.times.size else 0.0,
+            "energy": {
+                "stored_initial": float(self.stored_energy[0]),
+                "stored_final": float(self.stored_energy[-1]),
+                "dissipated": float(self.dissipated[-1]),
+                "kinetic_final": float(self.kinetic[-1]),
+            },
+            "timings": self.timings,
+            "mesh": self.info,
+            "scene": scene.to_dict(),
+            "version": samm_version(),
+        }
+
+
+def initial_displacement(mesh: CSTMesh, target_vol: NDArray) -> NDArray:
+    """Least-squares displacement whose strain is closest to ``target_vol * I`` per element."""
+    fixed = rigid_supports(mesh.p)
+    pat = SparsityPattern(mesh.dofs, 2 * mesh.n_nodes, fixed)
+    B = mesh.bmatrix()
+    ke = np.einsum("mie,mje,e->ije", B, B, mesh.area)
+    g_star = np.vstack([target_vol, target_vol, np.zeros_like(target_vol)])
+    fe = np.einsum("mie,me,e->ie", B, g_star, mesh.area)
+    k = pat.matrix(ke).tocsc()
+    u = np.zeros(2 * mesh.n_nodes)
+    u[pat.free] = spla.splu(k, permc_spec="MMD_AT_PLUS_A").solve(pat.vector(fe))
+    return u
+
+
+def _probe_line(scene: Scene) -> tuple[tuple[float, float], tuple[float, float]]:
+    if scene.output.probe is not None:
+        return scene.output.probe[0], scene.output.probe[1]
+    x0, y0, x1, y1 = scene.geometry.bounds
+    ym = 0.5 * (y0 + y1)
+    return (x0, ym), (x1, ym)
+
+
+class _Stops:
+    """The scene's stop rules, evaluated after every step."""
+
+    def __init__(self, scene: Scene, probe: Probe) -> None:
+        st = scene.stop
+        h = scene.geometry.mesh_size
+        self.reach = None
+        if st.front_reached == "end":
+            self.reach = float(probe.s[-1]) - 2.0 * h
+        elif st.front_reached is not None:
+            self.reach = float(st.front_reached)
+        self.stall_n = st.front_stalled
+        self.stall_d = st.stall_distance if st.stall_distance is not None else 0.25 * h
+        self.all_switched = st.all_switched
+
+    def check(self, positions: list[float], switched_all: bool) -> tuple[str, str] | None:
+        x = positions[-1]
+        if self.reach is not None and math.isfinite(x) and x >= self.reach:
+            return "completed", f"front reached {self.reach:.4g} m"
+        if self.all_switched and switched_all:
+            return "completed", "all elements switched"
+        n = self.stall_n
+        if n is not None and len(positions) > n:
+            window = np.asarray(positions[-(n + 1):])
+            if not np.all(np.isfinite(window)):
+                if not np.any(np.isfinite(window)):
+                    return "stalled", f"no front for {n} steps"
+            elif float(window.max() - window.min()) < self.stall_d:
+                return "stalled", f"front moved < {self.stall_d:.3g} m in {n} steps"
+        return None
+
+
+def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = True
+             ) -> SimulationResult:
+    """Run ``scene``; write its files into ``out_dir`` (when given) as the run goes.
+
+    A step that cannot be solved ends the run with ``status = "failed: ..."`` (naming
+    the step, the time and the residual); everything computed so far is returned and
+    written.
+    """
+    t_start = time.perf_counter()
+    out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    mesh = build_mesh(scene.geometry)
+    t_mesh = time.perf_counter() - t0
+    props = element_properties(scene, mesh)
+    xy = mesh.centroids
+    closed = np.zeros(mesh.n_elems, dtype=bool)
+    for box in scene.impact:
+        closed |= select(box, xy)
+    target = np.where(closed, 0.0, props.eps_open)
+    u0 = initial_displacement(mesh, target)
+    rho = np.zeros(mesh.n_elems)
+    for reg in (scene.material, *scene.regions):
+        if reg.rho is not None:
+            rho[np.ones(mesh.n_elems, bool) if reg.where is None else select(reg.where, xy)] = \
+                reg.rho
+    bars = defect_bars(scene, mesh, props) if scene.defects else None
+    stepper = Stepper(mesh, props, rho, u0, scene.solver.options(), bars=bars)
+    info = stepper.info()
+    logger.info("scene %r: %d dofs, %s, %d closed elements at t = 0", scene.name,
+                info["n_dofs"], "Newmark" if stepper.dynamic else "overdamped (no mass)",
+                int(closed.sum()))
+    probe = Probe(mesh, *_probe_line(scene), spacing=0.5 * scene.geometry.mesh_size)
+    eo_probe = probe.sample(props.eps_open)
+    stops = _Stops(scene, probe)
+
+    def ev_of(g: NDArray) -> NDArray:
+        return 0.5 * (g[0] + g[1])
+
+    times, positions, widths, profiles = [0.0], [], [], []
+    stored, dissipated, kinetic = [stepper.stored_energy()], [0.0], [stepper.kinetic_energy()]
+    ev = ev_of(stepper.g)
+    prof = probe.sample(ev)
+    fs = front_state(probe.s, prof, eo_probe)
+    positions.append(fs.position)
+    widths.append(fs.width)
+    profiles.append(prof)
+    vtu = VtuSeries(out) if (out is not None and scene.output.vtu) else None
+    snap_times = list(scene.output.snapshots)
+    frames: list[tuple[float, NDArray, NDArray]] = []
+
+    def maybe_output(n: int, t: float) -> None:
+        if vtu is not None and n % scene.output.every == 0:
+            vtu.write(t, mesh, stepper.u, {"eps_vol": ev, "eps_open": props.eps_open})
+        while snap_times and t >= snap_times[0] - 1e-9 * scene.time.dt:
+            snap_times.pop(0)
+            frames.append((t, stepper.u.copy(), ev.copy()))
+
+    maybe_output(0, 0.0)
+    dt, t_end = scene.time.dt, scene.time.t_end
+    n_steps = min(scene.time.max_steps, math.ceil(t_end / dt - 1e-9))
+    status, reason = "completed", f"reached t_end = {t_end:g} s"
+    newton_total = 0
+    timing = {"mesh": t_mesh, "assemble": 0.0, "factor": 0.0, "solve": 0.0}
+    step = 0
+    bar = tqdm(total=n_steps, desc=scene.name, unit="step", disable=None if progress else True,
+               leave=False)
+    try:
+        with threadpool_limits(limits=1):
+            for step in range(1, n_steps + 1):
+                t = step * dt
+                try:
+                    rec, diss = stepper.step(dt)
+                except StepFailure as exc:
+                    status = (f"failed: step {step} (t = {t:.6g} s) could not be solved: "
+                              f"{exc} (residual {exc.residual:.3e})")
+                    reason = "solver failure"
+                    logger.error("%s", status)
+                    step -= 1
+                    break
+                newton_total += rec.iterations
+                timing["assemble"] += rec.t_assemble
+                timing["factor"] += rec.t_factor
+                timing["solve"] += rec.t_solve
+                ev = ev_of(stepper.g)
+                prof = probe.sample(ev)
+                fs = front_state(probe.s, prof, eo_probe)
+                times.append(t)
+                positions.append(fs.position)
+                widths.append(fs.width)
+                profiles.append(prof)
+                stored.append(stepper.stored_energy())
+                dissipated.append(dissipated[-1] + diss)
+                kinetic.append(stepper.kinetic_energy())
+                maybe_output(step, t)
+                bar.update(1)
+                if n_steps >= 10 and step % max(1, n_steps // 10) == 0:
+                    logger.info("step %d/%d t = %.4g s front at %.4g m, %d Newton its",
+                                step, n_steps, t, fs.position, rec.iterations)
+                switched_all = bool(np.all(ev[props.eps_open > 0] <
+                                           0.5 * props.eps_open[props.eps_open > 0]))
+                hit = stops.check(positions, switched_all)
+                if hit is not None:
+                    status, reason = hit
+                    break
+            else:
+                if n_steps < math.ceil(t_end / dt - 1e-9):
+                    reason = f"reached max_steps = {scene.time.max_steps}"
+    finally:
+        bar.close()
+    T = np.asarray(times)
+    X = np.asarray(positions)
+    Wd = np.asarray(widths)
+    velocity, _ = fit_velocity(T, X)
+    steady = _steady_mask(X)
+    width = float(np.nanmedian(Wd[steady])) if np.any(steady & np.isfinite(Wd)) else float("nan")
+    result = SimulationResult(
+        status=status, stop_reason=reason, mesh=mesh, props=props, u=stepper.u.copy(),
+        eps_vol=ev, times=T, front_positions=X, front_widths=Wd, probe_s=probe.s,
+        profiles=np.asarray(profiles), stored_energy=np.asarray(stored),
+        dissipated=np.asarray(dissipated), kinetic=np.asarray(kinetic),
+        newton_iterations=newton_total, steps=step, wall_s=time.perf_counter() - t_start,
+        velocity=velocity, width=width, timings=timing, info=info,
+    )
+    logger.info("%s after %d steps (%s): v = %.4g m/s, width = %.4g m, %.2f s wall",
+                status, step, reason, velocity, width, result.wall_s)
+    if out is not None:
+        _write_outputs(out, scene, result, frames)
+    return result
+
+
+def _steady_mask(x: NDArray, window: tuple[float, float] = (0.25, 0.85)) -> NDArray:
+    ok = np.isfinite(x)
+    if ok.sum() < 3:
+        return np.zeros_like(ok)
+    x0, x1 = float(x[ok][0]), float(np.max(x[ok]))
+    lo, hi = x0 + window[0] * (x1 - x0), x0 + window[1] * (x1 - x0)
+    return ok & (x >= lo) & (x <= hi)
+
+
+def _write_outputs(out: Path, scene: Scene, res: SimulationResult,
+                   frames: list[tuple[float, NDArray, NDArray]]) -> None:
+    write_json(out / "summary.json", res.summary(scene))
+    np.savez_compressed(out / "history.npz", t=res.times, front=res.front_positions,
+                        width=res.front_widths, probe_s=res.probe_s, profiles=res.profiles,
+                        stored=res.stored_energy, dissipated=res.dissipated, kinetic=res.kinetic)
+    vmax = float(max(np.max(res.props.eps_open), 1e-12)) * 1.1
+    if scene.output.xt:
+        plot_xt(out / "xt.png", res.probe_s, res.times, res.profiles,
+                f"{scene.name}: eps_vol along the probe line")
+        plot_front(out / "front.png", res.times, res.front_positions, res.velocity,
+                   f"{scene.name}: front position")
+    if frames:
+        plot_snapshots(out / "snapshots.png", res.mesh, frames, vmax,
+                       f"{scene.name}: eps_vol on the deformed structure")

@@ -1,0 +1,460 @@
+r"""Time stepping of Eq. 5: variational updates minimised by Newton with an energy line search.
+
+Each step minimises the incremental energy (see :mod:`continuum.model`)
+
+.. math:: I_n(u) = \sum_e A_e \big[W(\varepsilon_e) + \Delta t\,\Phi(\dot\varepsilon_e)\big]
+          + \frac{1}{2\beta_N\Delta t^2}(u - u^\ast)^T M (u - u^\ast),
+
+the last (Newmark-beta) term only when ``rho > 0``; ``u*`` is the Newmark predictor
+``u_n + dt v_n + dt^2 (1/2 - beta_N) a_n``. With ``rho = 0`` (the paper's overdamped case)
+it is a pure gradient flow: no mass matrix is built and the three rigid-body modes, which
+the energy does not see, are removed by a statically determinate support (two dofs of
+one node, one of another), which restrains no deformation. With ``rho > 0`` the mass
+makes the system definite and nothing is supported: momentum is conserved.
+
+Newton uses the full tangent when it yields a descent direction, otherwise a
+positive-definite modification of the element tangents (eigenvalues floored), always
+with an Armijo backtracking on ``I_n``; a step that fails is cut in halves.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from numpy.typing import NDArray
+
+from continuum.model import (
+    CSTMesh,
+    ElementProperties,
+    SparsityPattern,
+    dissipation_density,
+    energy_density,
+    make_psd,
+    stress_and_tangent,
+)
+
+__all__ = [
+    "LINEAR_SOLVERS",
+    "NewtonOptions",
+    "NewtonRecord",
+    "StepFailure",
+    "Stepper",
+    "rigid_supports",
+]
+
+logger = logging.getLogger(__name__)
+
+_ARMIJO = 1e-4  # sufficient-decrease constant of the line search
+_PSD_FLOOR = 1e-6  # floor of modified element eigenvalues, relative to the element's mu + 3 c2
+
+
+class StepFailure(RuntimeError):
+    """A time step whose incremental energy could not be minimised."""
+
+    def __init__(self, message: str, residual: float) -> None:
+        super().__init__(message)
+        self.residual = residual
+
+
+@dataclass(frozen=True)
+class NewtonOptions:
+    """Newton settings.
+
+    Attributes
+    ----------
+    rtol
+        Converged when ``|r| <= rtol * |f_int|`` (internal-force magnitude) or below an
+        absolute floor ``1e-12 * stress_unit * sqrt(area)``.
+    max_iter
+        Newton iterations per (sub)step before a cut-back.
+    max_cutbacks
+        How many times a failing step may be halved.
+    max_backtracks
+        Line-search halvings per Newton iteration.
+    linear_solver
+        One of :data:`LINEAR_SOLVERS`.
+    newmark_beta, newmark_gamma
+        Newmark parameters (only used when ``rho > 0``).
+    """
+
+    rtol: float = 1e-8
+    max_iter: int = 30
+    max_cutbacks: int = 6
+    max_backtracks: int = 30
+    linear_solver: str = "superlu"
+    newmark_beta: float = 0.25
+    newmark_gamma: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.rtol < 1e-2:
+            raise ValueError(f"solver.rtol: must be in (0, 1e-2), got {self.rtol}")
+        for name in ("max_iter", "max_backtracks"):
+            if not 1 <= getattr(self, name) <= 1000:
+                raise ValueError(f"solver.{name}: must be in [1, 1000], got {getattr(self, name)}")
+        if not 0 <= self.max_cutbacks <= 20:
+            raise ValueError(f"solver.max_cutbacks: must be in [0, 20], got {self.max_cutbacks}")
+        if self.linear_solver not in LINEAR_SOLVERS:
+            raise ValueError(
+                f"solver.linear_solver: must be one of {sorted(LINEAR_SOLVERS)}, "
+                f"got {self.linear_solver!r}"
+            )
+        if not 0.0 < self.newmark_beta <= 0.5:
+            raise ValueError(f"solver.newmark.beta: must be in (0, 0.5], got {self.newmark_beta}")
+        if not 0.5 <= self.newmark_gamma <= 1.0:
+            raise ValueError(
+                f"solver.newmark.gamma: must be in [0.5, 1], got {self.newmark_gamma}"
+            )
+
+
+@dataclass
+class NewtonRecord:
+    """What one (sub)step's Newton did."""
+
+    iterations: int = 0
+    residual: float = float("nan")
+    modified: int = 0  # iterations that used the positive-definite modification
+    backtracks: int = 0
+    cutbacks: int = 0
+    t_assemble: float = 0.0
+    t_factor: float = 0.0
+    t_solve: float = 0.0
+    history: list[tuple[int, float, float]] = field(default_factory=list)
+
+
+def _splu_solver(permc: str):  # type: ignore[no-untyped-def]
+    def solve(k: sp.csr_matrix, b: NDArray, rec: NewtonRecord) -> NDArray:
+        t0 = time.perf_counter()
+        lu = spla.splu(k.tocsc(), permc_spec=permc)
+        t1 = time.perf_counter()
+        x = lu.solve(b)
+        rec.t_factor += t1 - t0
+        rec.t_solve += time.perf_counter() - t1
+        return x
+
+    return solve
+
+
+def _spsolve(k: sp.csr_matrix, b: NDArray, rec: NewtonRecord) -> NDArray:
+    t0 = time.perf_counter()
+    x = spla.spsolve(k.tocsc(), b, use_umfpack=False)
+    rec.t_factor += time.perf_counter() - t0
+    return np.asarray(x)
+
+
+def _pypardiso(k: sp.csr_matrix, b: NDArray, rec: NewtonRecord) -> NDArray:
+    import pypardiso  # optional extra; brings MKL
+
+    t0 = time.perf_counter()
+    x = pypardiso.spsolve(k.tocsr(), b)
+    rec.t_factor += time.perf_counter() - t0
+    return np.asarray(x)
+
+
+LINEAR_SOLVERS = {
+    "superlu": _splu_solver("MMD_AT_PLUS_A"),
+    "superlu-colamd": _splu_solver("COLAMD"),
+    "spsolve": _spsolve,
+    "pypardiso": _pypardiso,
+}
+
+
+def rigid_supports(p: NDArray) -> NDArray:
+    """Three dofs that remove the 2D rigid-body modes without restraining deformation.
+
+    Both dofs of the node nearest the centroid, and the y-dof of the node farthest from
+    it in x (a rotation moves that dof by ``theta * dx``).
+    """
+    c = p.mean(axis=1)
+    a = int(np.argmin(np.sum((p - c[:, None]) ** 2, axis=0)))
+    b = int(np.argmax(np.abs(p[0] - p[0, a])))
+    if abs(p[0, b] - p[0, a]) <= 0.0:
+        b = int(np.argmax(np.abs(p[1] - p[1, a])))
+        return np.array([2 * a, 2 * a + 1, 2 * b], dtype=np.int64)
+    return np.array([2 * a, 2 * a + 1, 2 * b + 1], dtype=np.int64)
+
+
+class Stepper:
+    """Advances the state of one structure by variational updates.
+
+    Parameters
+    ----------
+    mesh
+        CST mesh.
+    props
+        Per-element Eq. 5 data.
+    rho
+        Mass density per element [kg/m^3] (per unit thickness: mass per area), or a scalar;
+        0 everywhere selects the overdamped gradient flow.
+    u0
+        Initial nodal displacements (2 n_nodes,).
+    options
+        Newton settings.
+    bars
+        Optional stiff bars ``(nodes (2, n_bars), stiffness EA (n_bars,))`` [N] superimposed
+        on the mesh (defects); none are built when ``None``.
+    """
+
+    def __init__(
+        self,
+        mesh: CSTMesh,
+        props: ElementProperties,
+        rho: NDArray | float,
+        u0: NDArray,
+        options: NewtonOptions | None = None,
+        bars: tuple[NDArray, NDArray] | None = None,
+    ) -> None:
+        self.mesh = mesh
+        self.props = props
+        self.options = options or NewtonOptions()
+        n_dofs = 2 * mesh.n_nodes
+        rho_e = np.broadcast_to(np.asarray(rho, dtype=float), (mesh.n_elems,))
+        self.dynamic = bool(np.any(rho_e > 0.0))
+        if self.dynamic:
+            # lumped mass: a third of each element's mass to each of its nodes
+            m_node = np.bincount(mesh.t.reshape(-1), np.repeat(rho_e * mesh.area / 3.0, 3)
+                                 .reshape(mesh.n_elems, 3).T.reshape(-1),
+                                 minlength=mesh.n_nodes)
+            self.mass = np.repeat(m_node, 2)
+            fixed = None
+        else:
+            self.mass = None
+            fixed = rigid_supports(mesh.p)
+        self.fixed = np.zeros(0, dtype=np.int64) if fixed is None else fixed
+        self.pattern = SparsityPattern(mesh.dofs, n_dofs, fixed)
+        self.B = mesh.bmatrix()
+        self._solve = LINEAR_SOLVERS[self.options.linear_solver]
+        self.bars = None
+        if bars is not None:
+            self._setup_bars(*bars)
+        self.u = np.asarray(u0, dtype=float).copy()
+        self.v = np.zeros(n_dofs)
+        self.a = np.zeros(n_dofs)
+        self.g = mesh.strain(self.u)
+        self._stress_unit = float(np.max(props.mu + np.abs(props.coeffs[0])))
+        self._f_floor = 1e-12 * self._stress_unit * float(np.sqrt(mesh.area.sum()))
+        self._psd_floor = _PSD_FLOOR * (props.mu + np.abs(props.coeffs[0]))
+
+    # -- bars (defects) -------------------------------------------------------------------
+    def _setup_bars(self, nodes: NDArray, ea: NDArray) -> None:
+        nodes = np.asarray(nodes, dtype=np.int64)
+        x = self.mesh.p[:, nodes]  # (2, 2, n_bars)
+        d = x[:, 1] - x[:, 0]
+        length = np.linalg.norm(d, axis=0)
+        if np.any(length <= 0):
+            raise ValueError("defects: a bar joins a node to itself")
+        n = d / length
+        # axial strain (small strain) = n . (u1 - u0) / L ; energy EA L / 2 strain^2
+        bdof = np.empty((4, nodes.shape[1]), dtype=np.int64)
+        bdof[0::2] = 2 * nodes
+        bdof[1::2] = 2 * nodes + 1
+        bvec = np.stack([-n[0], -n[1], n[0], n[1]]) / length  # d strain / d u
+        self.bars = (bdof, bvec, np.asarray(ea, dtype=float) * length)
+        # extend the pattern: rebuild with bar couplings padded into 6x6 blocks is wasteful;
+        # keep a separate small COO pattern and add it.
+        renum = self.pattern.renum
+        ld = renum[bdof]
+        rows = np.broadcast_to(ld[:, None, :], (4, 4, ld.shape[1])).reshape(-1)
+        cols = np.broadcast_to(ld[None, :, :], (4, 4, ld.shape[1])).reshape(-1)
+        self._bar_keep = (rows >= 0) & (cols >= 0)
+        self._bar_rows = rows[self._bar_keep]
+        self._bar_cols = cols[self._bar_keep]
+
+    def _bar_terms(self, u: NDArray) -> tuple[float, NDArray, sp.csr_matrix] | None:
+        if self.bars is None:
+            return None
+        bdof, bvec, kl = self.bars
+        strain = np.einsum("ib,ib->b", bvec, u[bdof])
+        energy = 0.5 * float(np.sum(kl * strain**2))
+        fe = bvec * (kl * strain)
+        ld = self.pattern.renum[bdof]
+        keep = ld >= 0
+        f = np.bincount(ld[keep], weights=fe[keep], minlength=self.pattern.n_free)
+        ke = np.einsum("ib,jb,b->ijb", bvec, bvec, kl).reshape(-1)[self._bar_keep]
+        n = self.pattern.n_free
+        k = sp.csr_matrix((ke, (self._bar_rows, self._bar_cols)), shape=(n, n))
+        return energy, f, k
+
+    # -- incremental energy ----------------------------------------------------------------
+    def _predictor(self, dt: float) -> NDArray | None:
+        if not self.dynamic:
+            return None
+        bn = self.options.newmark_beta
+        return self.u + dt * self.v + dt * dt * (0.5 - bn) * self.a
+
+    def incremental_energy(self, u: NDArray, dt: float, u_star: NDArray | None) -> float:
+        """``I_n(u)`` [J per unit thickness]."""
+        g = self.mesh.strain(u)
+        e = energy_density(self.props, g) + dissipation_density(self.props, g - self.g, dt)
+        total = float(np.dot(self.mesh.area, e))
+        if u_star is not None:
+            du = u - u_star
+            total += 0.5 / (self.options.newmark_beta * dt * dt) * float(
+                np.dot(du * self.mass, du)
+            )
+        bars = self._bar_terms(u)
+        if bars is not None:
+            total += bars[0]
+        return total
+
+    def _residual(
+        self, u: NDArray, dt: float, u_star: NDArray | None, with_tangent: bool
+    ) -> tuple[NDArray, float, NDArray | None, NDArray]:
+        g = self.mesh.strain(u)
+        s, D = stress_and_tangent(self.props, g, g - self.g, dt)
+        A = self.mesh.area
+        fe = np.einsum("ije,ie->je", self.B, s) * A
+        r = self.pattern.vector(fe)
+        scale = float(np.linalg.norm(self.pattern.vector(np.abs(fe))))
+        if u_star is not None:
+            inertia = (self.mass * (u - u_star) / (self.options.newmark_beta * dt * dt))
+            r = r + inertia[self.pattern.free]
+        bars = self._bar_terms(u)
+        if bars is not None:
+            r = r + bars[1]
+        return r, scale, (D if with_tangent else None), g
+
+    def _tangent(self, D: NDArray, dt: float, modified: bool) -> sp.csr_matrix:
+        if modified:
+            D = make_psd(D, self._psd_floor)
+        ke = np.einsum("mie,mne,nje,e->ije", self.B, D, self.B, self.mesh.area, optimize=True)
+        diag = None
+        if self.dynamic:
+            diag = self.mass / (self.options.newmark_beta * dt * dt)
+        k = self.pattern.matrix(ke, diag)
+        bars = self._bar_terms(self.u) if self.bars is not None else None
+        if bars is not None:
+            k = k + bars[2]
+        return k
+
+    # -- one (sub)step -------------------------------------------------------------------------
+    def _minimise(self, dt: float, u_guess: NDArray, rec: NewtonRecord) -> NDArray:
+        opt = self.options
+        u_star = self._predictor(dt)
+        free = self.pattern.free
+        u = u_guess.copy()
+        energy = self.incremental_energy(u, dt, u_star)
+        for it in range(opt.max_iter + 1):
+            t0 = time.perf_counter()
+            r, scale, D, _ = self._residual(u, dt, u_star, with_tangent=True)
+            rn = float(np.linalg.norm(r))
+            rec.t_assemble += time.perf_counter() - t0
+            rec.residual = rn
+            if not np.isfinite(rn) or not np.isfinite(energy):
+                raise StepFailure("non-finite residual or energy", rn)
+            tol = max(opt.rtol * scale, self._f_floor)
+            logger.debug("newton iter %d |r| = %.3e tol = %.3e", it, rn, tol)
+            if rn <= tol:
+                rec.iterations += it
+                return u
+            if it == opt.max_iter:
+                break
+            du = None
+            for modified in (False, True):
+                t0 = time.perf_counter()
+                k = self._tangent(D, dt, modified)
+                rec.t_assemble += time.perf_counter() - t0
+                try:
+                    step = self._solve(k, -r, rec)
+                except RuntimeError:  # singular factor
+                    continue
+                if not np.all(np.isfinite(step)):
+                    continue
+                slope = float(np.dot(r, step))
+                if slope < 0.0:
+                    du, modified_used = step, modified
+                    break
+            if du is None:
+                raise StepFailure(f"no descent direction at Newton iteration {it}", rn)
+            rec.modified += int(modified_used)
+            # Armijo backtracking on the incremental energy
+            alpha, accepted = 1.0, False
+            e_tol = 1e-13 * (abs(energy) + self._stress_unit * float(self.mesh.area.sum()) * 1e-12)
+            for _ in range(opt.max_backtracks):
+                trial = u.copy()
+                trial[free] += alpha * du
+                e_trial = self.incremental_energy(trial, dt, u_star)
+                if np.isfinite(e_trial) and e_trial <= energy + _ARMIJO * alpha * slope + e_tol:
+                    accepted = True
+                    break
+                alpha *= 0.5
+                rec.backtracks += 1
+            if not accepted:
+                raise StepFailure(f"line search failed at Newton iteration {it}", rn)
+            rec.history.append((it, rn, alpha * float(np.linalg.norm(du))))
+            u, energy = trial, e_trial
+        rec.iterations += opt.max_iter
+        raise StepFailure(f"no convergence in {opt.max_iter} Newton iterations", rec.residual)
+
+    def _accept(self, u: NDArray, dt: float, u_star: NDArray | None) -> float:
+        """Commit ``u``; return the energy dissipated over the step (2 dt Phi, J/thickness)."""
+        g = self.mesh.strain(u)
+        diss = 2.0 * float(np.dot(self.mesh.area, dissipation_density(self.props, g - self.g, dt)))
+        if self.dynamic:
+            bn, gm = self.options.newmark_beta, self.options.newmark_gamma
+            a_new = (u - u_star) / (bn * dt * dt)
+            self.v = self.v + dt * ((1.0 - gm) * self.a + gm * a_new)
+            self.a = a_new
+        self.u, self.g = u, g
+        return diss
+
+    def step(self, dt: float) -> tuple[NewtonRecord, float]:
+        """Advance by ``dt``, halving on failure; return the record and the dissipation.
+
+        Raises
+        ------
+        StepFailure
+            When even the smallest sub-step cannot be solved; the state is unchanged.
+        """
+        rec = NewtonRecord()
+        dissipated = self._advance(dt, rec, depth=0)
+        return rec, dissipated
+
+    def _advance(self, dt: float, rec: NewtonRecord, depth: int) -> float:
+        saved = (self.u, self.v, self.a, self.g)
+        guess = self.u if not self.dynamic else self._predictor(dt)
+        try:
+            u = self._minimise(dt, guess, rec)
+        except StepFailure as exc:
+            if depth >= self.options.max_cutbacks:
+                raise
+            logger.info("step failed (%s); cutting dt %.3e in half", exc, dt)
+            rec.cutbacks += 1
+            self.u, self.v, self.a, self.g = saved
+            try:
+                d1 = self._advance(0.5 * dt, rec, depth + 1)
+                d2 = self._advance(0.5 * dt, rec, depth + 1)
+            except StepFailure:
+                self.u, self.v, self.a, self.g = saved
+                raise
+            return d1 + d2
+        return self._accept(u, dt, self._predictor(dt) if self.dynamic else None)
+
+    # -- energies --------------------------------------------------------------------------
+    def stored_energy(self) -> float:
+        """Stored energy ``sum_e A_e W(eps_e)`` (+ bars) [J per unit thickness]."""
+        e = float(np.dot(self.mesh.area, energy_density(self.props, self.g)))
+        bars = self._bar_terms(self.u)
+        return e + (bars[0] if bars is not None else 0.0)
+
+    def kinetic_energy(self) -> float:
+        """``v^T M v / 2`` [J per unit thickness] (0 when overdamped)."""
+        if not self.dynamic:
+            return 0.0
+        return 0.5 * float(np.dot(self.v * self.mass, self.v))
+
+    def info(self) -> dict[str, Any]:
+        """Sizes, for logs and summaries."""
+        return {
+            "n_nodes": self.mesh.n_nodes,
+            "n_elems": self.mesh.n_elems,
+            "n_dofs": self.pattern.n_free,
+            "nnz": self.pattern.nnz,
+            "dynamic": self.dynamic,
+            "bars": 0 if self.bars is None else int(self.bars[0].shape[1]),
+        }
