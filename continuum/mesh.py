@@ -12,8 +12,10 @@ import logging
 from collections.abc import Iterator
 
 import numpy as np
+import scipy.sparse as sp
 from matplotlib.path import Path as MplPath
 from numpy.typing import NDArray
+from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from continuum.model import CSTMesh, ElementProperties
 from continuum.scene import Box, Geometry, Region, Scene, SceneError
@@ -100,12 +102,25 @@ def _crossed_mesh(length: float, width: float, h: float) -> tuple[NDArray, NDArr
     return p, t
 
 
+def _rcm_order(p: NDArray, t: NDArray) -> tuple[NDArray, NDArray]:
+    """Renumber nodes by reverse Cuthill-McKee: gmsh's order makes SuperLU 2-3x slower."""
+    n = p.shape[1]
+    rows = np.repeat(t, 3, axis=0).reshape(-1)
+    cols = np.tile(t, (3, 1)).reshape(-1)
+    adj = sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n, n))
+    perm = reverse_cuthill_mckee(adj, symmetric_mode=True)
+    inv = np.empty(n, dtype=np.int64)
+    inv[perm] = np.arange(n)
+    return p[:, perm], inv[t]
+
+
 def build_mesh(geom: Geometry) -> CSTMesh:
     """Mesh a scene geometry with constant-strain triangles."""
     if geom.mesher == "crossed":
         p, t = _crossed_mesh(float(geom.length), float(geom.width), geom.mesh_size)
     else:
         p, t = _gmsh_mesh(geom)
+    p, t = _rcm_order(p, t)
     mesh = CSTMesh.from_arrays(p, t)
     logger.info("mesh: %d nodes, %d triangles (%s, h = %g m)", mesh.n_nodes, mesh.n_elems,
                 geom.mesher, geom.mesh_size)

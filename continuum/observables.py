@@ -17,7 +17,14 @@ from numpy.typing import NDArray
 
 from continuum.model import CSTMesh
 
-__all__ = ["FrontState", "Probe", "fit_velocity", "front_state", "nodal_average_matrix"]
+__all__ = [
+    "FrontState",
+    "Probe",
+    "fit_velocity",
+    "front_state",
+    "nodal_average_matrix",
+    "remove_rigid_motion",
+]
 
 SWITCH_LEVEL = 0.5  # fraction of eps_s below which a point counts as switched (closed)
 WIDTH_LEVELS = (0.1, 0.9)  # fractions of eps_s between which the front width is measured
@@ -137,3 +144,22 @@ def fit_velocity(t: NDArray, x: NDArray, window: tuple[float, float] = (0.25, 0.
     if sel.sum() < 3:
         return float("nan"), int(sel.sum())
     return float(np.polyfit(t[sel], x[sel], 1)[0]), int(sel.sum())
+
+
+def remove_rigid_motion(mesh: CSTMesh, u: NDArray) -> NDArray:
+    """``u`` less its best-fit rigid motion (translation and infinitesimal rotation).
+
+    The overdamped continuum does not see rigid motions, so the frame of a displacement
+    is arbitrary; this gives the one with zero mean translation and rotation (nodal
+    weights = a third of the adjacent element areas), used for pictures and VTU files.
+    """
+    w = np.bincount(mesh.t.reshape(-1), np.tile(mesh.area / 3.0, 3), minlength=mesh.n_nodes)
+    x = mesh.p - (mesh.p @ w / w.sum())[:, None]
+    ux, uy = u[0::2], u[1::2]
+    tx, ty = float(ux @ w / w.sum()), float(uy @ w / w.sum())
+    # rotation theta minimising sum w |u - t - theta (-y, x)|^2
+    theta = float(((uy - ty) * x[0] - (ux - tx) * x[1]) @ w / ((x[0] ** 2 + x[1] ** 2) @ w))
+    out = np.empty_like(u)
+    out[0::2] = ux - tx + theta * x[1]
+    out[1::2] = uy - ty - theta * x[0]
+    return out

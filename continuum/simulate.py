@@ -30,7 +30,7 @@ from tqdm import tqdm
 from cellfea.provenance import samm_version
 from continuum.mesh import build_mesh, defect_bars, element_properties, select
 from continuum.model import CSTMesh, ElementProperties, SparsityPattern
-from continuum.observables import Probe, fit_velocity, front_state
+from continuum.observables import Probe, fit_velocity, front_state, remove_rigid_motion
 from continuum.output import VtuSeries, plot_front, plot_snapshots, plot_xt, write_json
 from continuum.scene import Scene
 from continuum.solve import StepFailure, Stepper, rigid_supports
@@ -202,10 +202,11 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
 
     def maybe_output(n: int, t: float) -> None:
         if vtu is not None and n % scene.output.every == 0:
-            vtu.write(t, mesh, stepper.u, {"eps_vol": ev, "eps_open": props.eps_open})
+            vtu.write(t, mesh, remove_rigid_motion(mesh, stepper.u),
+                      {"eps_vol": ev, "eps_open": props.eps_open})
         while snap_times and t >= snap_times[0] - 1e-9 * scene.time.dt:
             snap_times.pop(0)
-            frames.append((t, stepper.u.copy(), ev.copy()))
+            frames.append((t, remove_rigid_motion(mesh, stepper.u), ev.copy()))
 
     maybe_output(0, 0.0)
     dt, t_end = scene.time.dt, scene.time.t_end

@@ -1,0 +1,76 @@
+"""``samm simulate SCENE.toml --out DIR``: run one continuum scene and write its outputs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from importlib import resources
+from pathlib import Path
+
+from cellfea.provenance import Provenance
+from continuum.output import write_json
+from continuum.scene import SceneError, load_scene
+from continuum.simulate import simulate
+
+__all__ = ["add_parser", "main", "run"]
+
+logger = logging.getLogger(__name__)
+
+
+def default_scene_path() -> Path:
+    """The built-in strip scene (Fig. 3A), shipped inside the package."""
+    return Path(str(resources.files("pipelines") / "data" / "strip.toml"))
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``samm simulate``."""
+    p = sub.add_parser(
+        "simulate",
+        help="run a continuum scene (transition fronts, Eq. 5)",
+        description=(
+            "Simulate a structure of bistable cells with the continuum model of Eq. 5 "
+            "(constant-strain triangles, variational updates, Newton). Writes summary.json "
+            "(front velocity, width, positions, status), an x-t diagram and snapshots (PNG), "
+            "history.npz and, if the scene asks, a VTU series (fields.pvd) for ParaView."
+        ),
+    )
+    p.add_argument("scene", nargs="?", type=Path, default=None,
+                   help="scene TOML file (default: the built-in Fig. 3A strip)")
+    p.add_argument("--out", type=Path, default=Path("out/simulate"),
+                   help="output directory (default: out/simulate)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.set_defaults(run=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the command; 0 on a completed or stalled run, 1 on a failed one, 2 on bad input."""
+    path = args.scene if args.scene is not None else default_scene_path()
+    try:
+        scene = load_scene(path)
+    except SceneError as exc:
+        logger.error("%s", exc)
+        return 2
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "scene.toml").write_text(scene.dumps())
+    prov = Provenance(settings={"command": "simulate", "scene": str(path)})
+    write_json(out / "run.json", {"provenance": prov.to_dict(), "argv": sys.argv[1:]})
+    result = simulate(scene, out, progress=not args.no_progress)
+    summary = json.loads((out / "summary.json").read_text())
+    logger.info("wrote %s: status %s, front velocity %s m/s, width %s m", out,
+                summary["status"], summary["front"]["velocity"], summary["front"]["width"])
+    return 1 if result.status.startswith("failed") else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m pipelines.simulate``: same as ``samm simulate``."""
+    from pipelines.cli import main as cli_main
+
+    return cli_main(["simulate", *(argv if argv is not None else sys.argv[1:])])
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
