@@ -1,0 +1,882 @@
+r"""Design maps: features of the cell's double well over a grid of two cell parameters.
+
+The paper's Fig. 2C and 2E (Khajehtourian & Kochmann, Front. Robot. AI 8:673478 (2021),
+doi 10.3389/frobt.2021.673478) map the open-state energy W(eps_s), the barrier
+W(eps_b) - W(eps_s) and the open-state strain eps_s over (a, b) at c = 0.025 L and over
+(a, c) at b = 0.1 L. A map here is a sweep of a *point function* ``params -> record``
+over the grid of any two parameters (the others fixed):
+
+- :func:`fitting.map_points.cell_point` builds the cell, runs the cell FEA and fits it;
+- :func:`fitting.map_points.analytic_point` is a closed-form family of double wells
+  with the paper's trends, for tests, demos and benchmarks.
+
+The sweep is embarrassingly parallel. An :class:`Executor` runs the points: local
+processes by default (:class:`LocalExecutor`, :mod:`concurrent.futures`), or a Dask
+distributed cluster (:class:`DaskExecutor`, imported only when used). Every finished
+point is written atomically (temporary file, then :func:`os.replace`) to a
+:class:`PointCache` keyed by the point function, its parameters and the code version, so
+a killed sweep resumes where it stopped. A point that raises is recorded with its error
+(and cached, unless ``retry_failed``) while the others go on.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import hashlib
+import itertools
+import json
+import logging
+import math
+import multiprocessing
+import os
+import tempfile
+import time
+import traceback
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from cellfea.provenance import Provenance, samm_version
+
+__all__ = [
+    "FIELDS",
+    "Axis",
+    "DaskExecutor",
+    "DesignMap",
+    "DesignMapError",
+    "Executor",
+    "InverseMatch",
+    "LocalExecutor",
+    "PointCache",
+    "PointOutcome",
+    "axis",
+    "code_version",
+    "make_executor",
+    "sweep",
+]
+
+logger = logging.getLogger(__name__)
+
+SCHEMA = 1
+# scalar fields of a map, from a point record (energies in W units [Pa], strains [-])
+FIELDS: tuple[str, ...] = (
+    "bistable",
+    "eps_b",
+    "W_b",
+    "eps_s",
+    "W_s",
+    "barrier",
+    "barrier_closed",
+    "stiffness_open",
+    "stiffness_past",
+    "eps_b_shift",
+    "residual_rms",
+    "wall_s",
+)
+STATUS_OK, STATUS_FAILED, STATUS_MISSING = 0, 1, 2
+
+PointFunction = Callable[[dict[str, float]], dict[str, Any]]
+
+
+class DesignMapError(ValueError):
+    """A bad sweep specification or an unreadable design-map file."""
+
+
+# -- code version and cache ---------------------------------------------------------------
+def code_version(packages: Sequence[str] = ("cellfea", "fitting")) -> str:
+    """``samm`` version plus a hash of the sources a point depends on.
+
+    Parameters
+    ----------
+    packages
+        Import packages whose ``.py`` files are hashed (default: the cell FEA and fitting).
+
+    Returns
+    -------
+    str
+        ``"<version>+<sha256[:12]>"``; a changed source file changes it, so cached points
+        of older code are not reused.
+    """
+    import importlib
+
+    h = hashlib.sha256()
+    for name in packages:
+        mod = importlib.import_module(name)
+        root = Path(mod.__file__ or "").parent
+        for path in sorted(root.rglob("*.py")):
+            h.update(path.relative_to(root.parent).as_posix().encode())
+            h.update(path.read_bytes())
+    return f"{samm_version()}+{h.hexdigest()[:12]}"
+
+
+def _canonical_params(params: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k in sorted(params):
+        v = params[k]
+        out[k] = float(v) if isinstance(v, int | float | np.floating | np.integer) else v
+    return out
+
+
+def _jsonable(x: Any) -> Any:
+    """Record values as JSON: nan -> None, numpy scalars and arrays -> Python."""
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, np.bool_ | bool):
+        return bool(x)
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, float | np.floating):
+        return None if not math.isfinite(float(x)) else float(x)
+    return x
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` via a temporary file in the same folder and os.replace."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+class PointCache:
+    """One JSON file per finished point, keyed by point function, parameters and code.
+
+    Parameters
+    ----------
+    root
+        Cache folder (created on demand).
+    point
+        Name of the point function (``module.qualname``).
+    version
+        Code version (see :func:`code_version`).
+    """
+
+    def __init__(self, root: str | Path, point: str, version: str) -> None:
+        self.root = Path(root)
+        self.point = point
+        self.version = version
+
+    def key(self, params: Mapping[str, Any]) -> str:
+        """SHA-256 (24 hex digits) of point name, code version and parameters."""
+        text = json.dumps(
+            {"point": self.point, "version": self.version, "params": _canonical_params(params)},
+            sort_keys=True,
+        )
+        return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+    def path(self, params: Mapping[str, Any]) -> Path:
+        """File of the point ``params``."""
+        return self.root / f"{self.key(params)}.json"
+
+    def get(self, params: Mapping[str, Any]) -> dict[str, Any] | None:
+        """The cached record of ``params``, or ``None`` (also for an unreadable file)."""
+        p = self.path(params)
+        if not p.exists():
+            return None
+        try:
+            rec = json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError) as exc:  # a torn file cannot exist, but be safe
+            logger.warning("ignoring unreadable cache file %s: %s", p, exc)
+            return None
+        if rec.get("params") != _jsonable(_canonical_params(params)):
+            logger.warning("cache file %s holds other parameters; ignoring it", p)
+            return None
+        return dict(rec)
+
+    def put(self, params: Mapping[str, Any], record: Mapping[str, Any]) -> Path:
+        """Write ``record`` for ``params`` atomically; returns its path."""
+        p = self.path(params)
+        data = {
+            **_jsonable(dict(record)),
+            "params": _jsonable(_canonical_params(params)),
+            "point": self.point,
+            "version": self.version,
+        }
+        _atomic_write_text(p, json.dumps(data, indent=1, sort_keys=True) + "\n")
+        return p
+
+    def __len__(self) -> int:
+        return sum(1 for _ in self.root.glob("*.json")) if self.root.exists() else 0
+
+
+# -- running one point ---------------------------------------------------------------------
+def _run_point(fn: PointFunction, params: dict[str, float]) -> dict[str, Any]:
+    """Run ``fn(params)``; an ``Exception`` becomes a failed record (BaseException escapes)."""
+    t0 = time.perf_counter()
+    try:
+        result = fn(dict(params))
+    except Exception as exc:
+        return {
+            "ok": False,
+            "error": f"{type(exc).__name__}: {exc}",
+            "traceback": traceback.format_exc(),
+            "wall_s": time.perf_counter() - t0,
+        }
+    return {"ok": True, "result": dict(result), "wall_s": time.perf_counter() - t0}
+
+
+@dataclass(frozen=True)
+class PointOutcome:
+    """What the sweep learned about one grid point.
+
+    Attributes
+    ----------
+    index
+        ``(i, j)``: position along the x and y axes.
+    params
+        All parameters of the point (fixed and swept).
+    record
+        ``{"ok", "result" | "error", "wall_s", ...}``.
+    cached
+        Whether it came from the cache (not recomputed).
+    """
+
+    index: tuple[int, int]
+    params: dict[str, float]
+    record: dict[str, Any]
+    cached: bool
+
+    @property
+    def ok(self) -> bool:
+        """Whether the point function returned."""
+        return bool(self.record.get("ok"))
+
+
+# -- executors -----------------------------------------------------------------------------
+class Executor(Protocol):
+    """Runs point functions; yields ``(item index, record)`` as points finish."""
+
+    name: str
+
+    def run(
+        self, fn: PointFunction, items: Sequence[dict[str, float]]
+    ) -> Iterator[tuple[int, dict[str, Any]]]:
+        """Run ``fn`` on every item, in any order; a crash of a worker gives an error record."""
+        ...
+
+    def close(self) -> None:
+        """Release workers."""
+        ...
+
+
+def _crash_record(exc: BaseException) -> dict[str, Any]:
+    return {
+        "ok": False,
+        "error": f"{type(exc).__name__}: {exc} (executor failure, not cached)",
+        "infrastructure": True,
+        "wall_s": math.nan,
+    }
+
+
+@dataclass
+class LocalExecutor:
+    """Points on this machine: ``"process"`` pool (default), ``"thread"`` pool or ``"serial"``.
+
+    Parameters
+    ----------
+    kind
+        ``"process"``, ``"thread"`` or ``"serial"`` (in this process, in order: debugging).
+    workers
+        Pool size (default: ``os.cpu_count()``).
+    start_method
+        Multiprocessing start method for ``"process"``; ``"spawn"`` by default, since gmsh
+        and threaded BLAS are not fork-safe. The point function must then be importable
+        (a module-level function).
+    """
+
+    kind: str = "process"
+    workers: int | None = None
+    start_method: str = "spawn"
+    name: str = field(init=False, default="local")
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("process", "thread", "serial"):
+            raise DesignMapError(f"kind: 'process', 'thread' or 'serial', got {self.kind!r}")
+        if self.workers is not None and self.workers < 1:
+            raise DesignMapError(f"workers: need >= 1, got {self.workers}")
+        self.name = f"local-{self.kind}"
+
+    def run(
+        self, fn: PointFunction, items: Sequence[dict[str, float]]
+    ) -> Iterator[tuple[int, dict[str, Any]]]:
+        """Yield ``(index, record)`` as points finish."""
+        if self.kind == "serial":
+            for k, params in enumerate(items):
+                yield k, _run_point(fn, params)
+            return
+        n = self.workers or os.cpu_count() or 1
+        pool: cf.Executor
+        if self.kind == "thread":
+            pool = cf.ThreadPoolExecutor(max_workers=n)
+        else:
+            ctx = multiprocessing.get_context(self.start_method)
+            pool = cf.ProcessPoolExecutor(max_workers=n, mp_context=ctx)
+        try:
+            futures = {pool.submit(_run_point, fn, params): k for k, params in enumerate(items)}
+            for fut in cf.as_completed(futures):
+                k = futures[fut]
+                try:
+                    rec = fut.result()
+                except Exception as exc:  # worker died (BrokenProcessPool), pickling, ...
+                    logger.error("point %d: executor failure: %s", k, exc)
+                    rec = _crash_record(exc)
+                yield k, rec
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+    def close(self) -> None:
+        """Nothing to release (a pool lives for one :meth:`run`)."""
+
+
+class DaskExecutor:
+    """Points on a Dask distributed cluster (``dask[distributed]``, imported lazily).
+
+    Parameters
+    ----------
+    address
+        Scheduler address (``"tcp://host:8786"``) or anything ``distributed.Client``
+        accepts (e.g. a ``LocalCluster``). Ignored when ``client`` is given.
+    client
+        An existing ``distributed.Client`` (not closed by :meth:`close`).
+    """
+
+    name = "dask"
+
+    def __init__(self, address: Any = None, *, client: Any = None) -> None:
+        try:
+            import distributed
+        except ImportError as exc:  # pragma: no cover - dask is a test dependency
+            raise DesignMapError(
+                "the Dask executor needs dask[distributed]: pip install 'samm[dask]'"
+            ) from exc
+        self._distributed = distributed
+        if client is None:
+            if address is None:
+                raise DesignMapError("DaskExecutor: give a scheduler address or a client")
+            client = distributed.Client(address)
+            self._owns = True
+        else:
+            self._owns = False
+        self.client = client
+
+    def run(
+        self, fn: PointFunction, items: Sequence[dict[str, float]]
+    ) -> Iterator[tuple[int, dict[str, Any]]]:
+        """Yield ``(index, record)`` as points finish on the cluster."""
+        futures = [self.client.submit(_run_point, fn, p, pure=False) for p in items]
+        index = {f.key: k for k, f in enumerate(futures)}
+        try:
+            for fut in self._distributed.as_completed(futures):
+                k = index[fut.key]
+                try:
+                    rec = fut.result()
+                except Exception as exc:  # worker lost, deserialisation, ...
+                    logger.error("point %d: dask failure: %s", k, exc)
+                    rec = _crash_record(exc)
+                yield k, rec
+        finally:
+            self.client.cancel([f for f in futures if not f.done()])
+
+    def close(self) -> None:
+        """Close the client if this executor opened it."""
+        if self._owns:
+            self.client.close()
+
+
+def make_executor(
+    kind: str = "process", workers: int | None = None, address: str | None = None
+) -> Executor:
+    """An executor from a config: a Dask one when ``address`` is given, else local.
+
+    Parameters
+    ----------
+    kind
+        ``"process"``, ``"thread"``, ``"serial"`` or ``"dask"``.
+    workers
+        Local pool size.
+    address
+        Dask scheduler address; implies ``kind = "dask"``.
+
+    Returns
+    -------
+    Executor
+    """
+    if address or kind == "dask":
+        if not address:
+            raise DesignMapError("executor kind 'dask' needs a scheduler address")
+        return DaskExecutor(address)
+    return LocalExecutor(kind=kind, workers=workers)
+
+
+# -- the map -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Axis:
+    """One swept parameter.
+
+    Attributes
+    ----------
+    name
+        Parameter name as the point function knows it (``"a"``, ``"b"``, ``"c"``, ...).
+    values
+        Grid values, strictly increasing [m for lengths].
+    """
+
+    name: str
+    values: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        v = tuple(float(x) for x in self.values)
+        object.__setattr__(self, "values", v)
+        if not self.name:
+            raise DesignMapError("axis name: must not be empty")
+        if len(v) < 1 or not all(math.isfinite(x) for x in v):
+            raise DesignMapError(f"axis {self.name!r}: need finite values, got {v}")
+        if any(b <= a for a, b in itertools.pairwise(v)):
+            raise DesignMapError(f"axis {self.name!r}: values must increase, got {v}")
+
+    @property
+    def array(self) -> NDArray:
+        """Values as an array."""
+        return np.asarray(self.values)
+
+
+@dataclass(frozen=True, eq=False)
+class DesignMap:
+    """Features of the double well over a grid of two cell parameters.
+
+    Attributes
+    ----------
+    x, y
+        The two swept axes; arrays below have shape ``(len(x), len(y))``.
+    fields
+        ``name -> array`` for every name in :data:`FIELDS` (``nan`` where missing;
+        ``bistable`` is 1.0/0.0). Energies are W [Pa] (chi = W / 3).
+    coeffs
+        Double-well coefficients ``(c2, ..., cn)`` [Pa] per point,
+        shape ``(len(x), len(y), n_coef)``, ``nan``-padded.
+    status
+        ``0`` ok, ``1`` failed, ``2`` not computed; shape ``(len(x), len(y))``.
+    errors
+        ``"i,j" -> error message`` of the failed points.
+    fixed
+        The parameters held fixed.
+    point
+        Name of the point function.
+    provenance
+        Code version, executor, timing, creation record.
+    name
+        Label.
+    """
+
+    x: Axis
+    y: Axis
+    fields: dict[str, NDArray]
+    coeffs: NDArray
+    status: NDArray
+    errors: dict[str, str]
+    fixed: dict[str, Any]
+    point: str
+    provenance: dict[str, Any] = field(default_factory=dict)
+    name: str = ""
+    schema: int = SCHEMA
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(len(x), len(y))``."""
+        return (len(self.x.values), len(self.y.values))
+
+    def params(self, i: int, j: int) -> dict[str, Any]:
+        """All parameters of grid point ``(i, j)``."""
+        return {**self.fixed, self.x.name: self.x.values[i], self.y.name: self.y.values[j]}
+
+    @property
+    def bistable(self) -> NDArray:
+        """Boolean mask of the bistable points."""
+        return np.asarray(self.fields["bistable"] == 1.0)
+
+    def well(self, i: int, j: int) -> Any:
+        """The :class:`~fitting.DoubleWell` of point ``(i, j)`` (``None`` if it failed)."""
+        from fitting.double_well import DoubleWell
+
+        c = self.coeffs[i, j]
+        c = c[np.isfinite(c)]
+        if self.status[i, j] != STATUS_OK or c.size == 0:
+            return None
+        return DoubleWell(tuple(c), allow_monostable=True, name=f"{self.name}[{i},{j}]")
+
+    def same_as(self, other: DesignMap, *, compare_timing: bool = False) -> bool:
+        """Whether two maps hold the same grid, features, coefficients and failures."""
+        if (self.x, self.y, self.point) != (other.x, other.y, other.point):
+            return False
+        if self.fixed != other.fixed or self.errors != other.errors:
+            return False
+        if not np.array_equal(self.status, other.status):
+            return False
+        if self.coeffs.shape != other.coeffs.shape or not np.array_equal(
+            self.coeffs, other.coeffs, equal_nan=True
+        ):
+            return False
+        names = [n for n in FIELDS if compare_timing or n != "wall_s"]
+        return all(np.array_equal(self.fields[n], other.fields[n], equal_nan=True) for n in names)
+
+    # -- IO ------------------------------------------------------------------------------
+    def save(self, stem: str | Path) -> tuple[Path, Path]:
+        """Write ``stem.npz`` (arrays) and ``stem.json`` (metadata); returns both paths."""
+        stem = Path(stem)
+        stem.parent.mkdir(parents=True, exist_ok=True)
+        arrays = {f"field_{k}": np.asarray(v, dtype=float) for k, v in self.fields.items()}
+        npz = stem.with_name(stem.name + ".npz")
+        with open(npz, "wb") as fh:
+            np.savez(
+                fh,
+                x=self.x.array,
+                y=self.y.array,
+                coeffs=self.coeffs,
+                status=self.status,
+                **arrays,
+            )
+        meta = {
+            "schema": self.schema,
+            "kind": "design_map",
+            "name": self.name,
+            "x": self.x.name,
+            "y": self.y.name,
+            "fields": sorted(self.fields),
+            "fixed": _jsonable(self.fixed),
+            "point": self.point,
+            "errors": self.errors,
+            "provenance": _jsonable(self.provenance),
+        }
+        js = stem.with_name(stem.name + ".json")
+        _atomic_write_text(js, json.dumps(meta, indent=2) + "\n")
+        return npz, js
+
+    @classmethod
+    def load(cls, stem: str | Path) -> DesignMap:
+        """Read a map written by :meth:`save`; refuses an unknown schema or kind."""
+        stem = Path(stem)
+        if stem.suffix in (".npz", ".json"):
+            stem = stem.with_suffix("")
+        meta = json.loads(stem.with_name(stem.name + ".json").read_text())
+        if meta.get("schema") != SCHEMA:
+            raise DesignMapError(f"schema: expected {SCHEMA}, got {meta.get('schema')!r}")
+        if meta.get("kind") != "design_map":
+            raise DesignMapError(f"kind: expected 'design_map', got {meta.get('kind')!r}")
+        with np.load(stem.with_name(stem.name + ".npz")) as z:
+            fields = {k: z[f"field_{k}"].copy() for k in meta["fields"]}
+            return cls(
+                x=Axis(meta["x"], tuple(z["x"].tolist())),
+                y=Axis(meta["y"], tuple(z["y"].tolist())),
+                fields=fields,
+                coeffs=z["coeffs"].copy(),
+                status=z["status"].copy(),
+                errors=dict(meta["errors"]),
+                fixed=dict(meta["fixed"]),
+                point=meta["point"],
+                provenance=dict(meta["provenance"]),
+                name=meta.get("name", ""),
+            )
+
+    # -- inverse use ---------------------------------------------------------------------
+    def inverse(
+        self,
+        targets: Mapping[str, float],
+        *,
+        scales: Mapping[str, float] | None = None,
+        bistable_only: bool = True,
+        refine: int = 8,
+    ) -> InverseMatch:
+        r"""Cell parameters whose interpolated features come closest to ``targets``.
+
+        Minimises :math:`\sum_k ((f_k(x, y) - t_k) / s_k)^2` over the map's rectangle,
+        with :math:`f_k` the bilinear interpolant of field ``k`` over the grid and
+        :math:`s_k` = ``scales[k]`` (default ``|t_k|``): a coarse search over the grid
+        refined ``refine`` times per cell, then a bounded Nelder-Mead polish.
+
+        Parameters
+        ----------
+        targets
+            Field name -> wanted value, e.g. ``{"W_s": 6000.0, "eps_s": 0.25}``.
+        scales
+            Field name -> scale of its mismatch (same units as the field).
+        bistable_only
+            Only consider cells whose four corners are bistable.
+        refine
+            Subdivisions per grid interval for the coarse search.
+
+        Returns
+        -------
+        InverseMatch
+        """
+        return _inverse(self, targets, scales, bistable_only, refine)
+
+
+@dataclass(frozen=True)
+class InverseMatch:
+    """The closest design on a map to some target features.
+
+    Attributes
+    ----------
+    params
+        All cell parameters of the match (fixed ones included).
+    predicted
+        Interpolated features there.
+    targets
+        The targets asked for.
+    rel_error
+        ``(predicted - target) / scale`` per target.
+    error
+        RMS of ``rel_error``: 0 for a target the map reaches.
+    nearest
+        ``(i, j)`` of the nearest grid point.
+    """
+
+    params: dict[str, Any]
+    predicted: dict[str, float]
+    targets: dict[str, float]
+    rel_error: dict[str, float]
+    error: float
+    nearest: tuple[int, int]
+
+
+def _inverse(
+    dm: DesignMap,
+    targets: Mapping[str, float],
+    scales: Mapping[str, float] | None,
+    bistable_only: bool,
+    refine: int,
+) -> InverseMatch:
+    from scipy.interpolate import RegularGridInterpolator
+    from scipy.optimize import minimize
+
+    if not targets:
+        raise DesignMapError("targets: give at least one feature")
+    unknown = [k for k in targets if k not in dm.fields]
+    if unknown:
+        raise DesignMapError(f"targets: unknown fields {unknown}; known: {sorted(dm.fields)}")
+    x, y = dm.x.array, dm.y.array
+    if x.size < 2 or y.size < 2:
+        raise DesignMapError("inverse: needs at least two values on each axis")
+    sc = {k: float((scales or {}).get(k, abs(t) or 1.0)) for k, t in targets.items()}
+    ok = dm.status == STATUS_OK
+    if bistable_only:
+        ok &= dm.bistable
+    interps = {}
+    for k in targets:
+        vals = np.where(ok, dm.fields[k], np.nan)
+        interps[k] = RegularGridInterpolator((x, y), vals, bounds_error=False, fill_value=np.nan)
+
+    def cost(pt: NDArray) -> NDArray:
+        pts = np.atleast_2d(pt)
+        c = np.zeros(pts.shape[0])
+        for k, t in targets.items():
+            c += ((interps[k](pts) - t) / sc[k]) ** 2
+        return np.where(np.isfinite(c), c, np.inf)
+
+    xf = np.interp(np.linspace(0, x.size - 1, refine * (x.size - 1) + 1), np.arange(x.size), x)
+    yf = np.interp(np.linspace(0, y.size - 1, refine * (y.size - 1) + 1), np.arange(y.size), y)
+    XX, YY = np.meshgrid(xf, yf, indexing="ij")
+    grid = np.column_stack([XX.ravel(), YY.ravel()])
+    cg = cost(grid)
+    if not np.isfinite(cg).any():
+        raise DesignMapError("inverse: no admissible (bistable, computed) cell on the map")
+    start = grid[int(np.argmin(cg))]
+    span = np.array([x[-1] - x[0], y[-1] - y[0]])
+
+    def f(z: NDArray) -> float:
+        v = float(cost(start + z * span)[0])
+        return v if math.isfinite(v) else 1e300
+
+    lo = (np.array([x[0], y[0]]) - start) / span
+    hi = (np.array([x[-1], y[-1]]) - start) / span
+    res = minimize(
+        f,
+        np.zeros(2),
+        method="Nelder-Mead",
+        bounds=list(zip(lo, hi, strict=True)),
+        options={"xatol": 1e-9, "fatol": 1e-14, "initial_simplex": [[0, 0], [0.02, 0], [0, 0.02]]},
+    )
+    best = start + res.x * span if res.fun <= cg.min() else start
+    pred = {k: float(interps[k](best[None, :])[0]) for k in targets}
+    rel = {k: (pred[k] - float(t)) / sc[k] for k, t in targets.items()}
+    err = float(np.sqrt(np.mean(np.square(list(rel.values())))))
+    nearest = (int(np.argmin(np.abs(x - best[0]))), int(np.argmin(np.abs(y - best[1]))))
+    params = {**dm.fixed, dm.x.name: float(best[0]), dm.y.name: float(best[1])}
+    logger.info("inverse: %s -> %s (rms relative error %.3g)", dict(targets), params, err)
+    return InverseMatch(params, pred, {k: float(v) for k, v in targets.items()}, rel, err, nearest)
+
+
+# -- the sweep -----------------------------------------------------------------------------
+def _point_name(fn: Callable[..., Any]) -> str:
+    name = getattr(fn, "point_name", None)
+    if name:
+        return str(name)
+    mod = getattr(fn, "__module__", "?")
+    qual = getattr(fn, "__qualname__", type(fn).__name__)
+    return f"{mod}.{qual}"
+
+
+def _assemble(
+    x: Axis,
+    y: Axis,
+    fixed: dict[str, Any],
+    point: str,
+    outcomes: dict[tuple[int, int], PointOutcome],
+    provenance: dict[str, Any],
+    name: str,
+) -> DesignMap:
+    shape = (len(x.values), len(y.values))
+    fields = {k: np.full(shape, np.nan) for k in FIELDS}
+    status = np.full(shape, STATUS_MISSING, dtype=np.int8)
+    errors: dict[str, str] = {}
+    rows: dict[tuple[int, int], list[float]] = {}
+    for (i, j), out in outcomes.items():
+        rec = out.record
+        if not rec.get("ok"):
+            status[i, j] = STATUS_FAILED
+            errors[f"{i},{j}"] = str(rec.get("error", "unknown error"))
+            continue
+        status[i, j] = STATUS_OK
+        res = rec.get("result", {})
+        for k in FIELDS:
+            v = rec.get("wall_s") if k == "wall_s" else res.get(k)
+            if v is None:
+                continue
+            fields[k][i, j] = float(v)
+        rows[(i, j)] = [float(c) for c in res.get("coeffs", [])]
+    n_coef = max((len(c) for c in rows.values()), default=0)
+    coeffs = np.full((*shape, n_coef), np.nan)
+    for (i, j), c in rows.items():
+        coeffs[i, j, : len(c)] = c
+    return DesignMap(x, y, fields, coeffs, status, errors, fixed, point, provenance, name)
+
+
+def sweep(
+    point_fn: PointFunction,
+    x: Axis,
+    y: Axis,
+    *,
+    fixed: Mapping[str, Any] | None = None,
+    cache_dir: str | Path | None = None,
+    executor: Executor | None = None,
+    version: str | None = None,
+    retry_failed: bool = False,
+    on_point: Callable[[PointOutcome, int, int], None] | None = None,
+    name: str = "",
+) -> DesignMap:
+    """Run ``point_fn`` over the grid ``x`` by ``y`` and collect a :class:`DesignMap`.
+
+    Parameters
+    ----------
+    point_fn
+        ``params -> record`` with the keys of :data:`FIELDS` (missing ones become ``nan``)
+        and ``"coeffs"``; must be picklable for process or Dask executors.
+    x, y
+        The swept axes (their names must differ and not be in ``fixed``).
+    fixed
+        The parameters held fixed.
+    cache_dir
+        Folder of the point cache; ``None`` keeps nothing (no resume).
+    executor
+        Where points run (default: :class:`LocalExecutor` with processes).
+    version
+        Code version in the cache key (default :func:`code_version`).
+    retry_failed
+        Recompute points cached as failed.
+    on_point
+        Called as ``on_point(outcome, n_done, n_total)`` after every point, cached or not
+        (progress bars).
+    name
+        Label of the map.
+
+    Returns
+    -------
+    DesignMap
+    """
+    fixed = dict(fixed or {})
+    if x.name == y.name:
+        raise DesignMapError(f"axes: x and y must differ, both are {x.name!r}")
+    clash = {x.name, y.name} & set(fixed)
+    if clash:
+        raise DesignMapError(f"fixed: {sorted(clash)} are also swept")
+    point = _point_name(point_fn)
+    version = version if version is not None else code_version()
+    cache = PointCache(cache_dir, point, version) if cache_dir is not None else None
+    grid = [(i, j) for i in range(len(x.values)) for j in range(len(y.values))]
+    params_of = {ij: {**fixed, x.name: x.values[ij[0]], y.name: y.values[ij[1]]} for ij in grid}
+    total = len(grid)
+    outcomes: dict[tuple[int, int], PointOutcome] = {}
+    todo: list[tuple[int, int]] = []
+    for ij in grid:
+        rec = cache.get(params_of[ij]) if cache is not None else None
+        if rec is not None and (rec.get("ok") or not retry_failed):
+            outcomes[ij] = PointOutcome(ij, params_of[ij], rec, cached=True)
+            if on_point is not None:
+                on_point(outcomes[ij], len(outcomes), total)
+        else:
+            todo.append(ij)
+    logger.info(
+        "sweep %s: %d points, %d cached, %d to compute (%s over %s x %s)",
+        name or point,
+        total,
+        total - len(todo),
+        len(todo),
+        point,
+        x.name,
+        y.name,
+    )
+    own = executor is None
+    ex: Executor = executor if executor is not None else LocalExecutor()
+    t0 = time.perf_counter()
+    n_computed = n_failed = 0
+    try:
+        if todo:
+            for k, rec in ex.run(point_fn, [params_of[ij] for ij in todo]):
+                ij = todo[k]
+                out = PointOutcome(ij, params_of[ij], rec, cached=False)
+                outcomes[ij] = out
+                n_computed += 1
+                if not out.ok:
+                    n_failed += 1
+                    logger.warning("point %s %s failed: %s", ij, params_of[ij], rec.get("error"))
+                if cache is not None and not rec.get("infrastructure"):
+                    cache.put(params_of[ij], {k2: v for k2, v in rec.items()})
+                if on_point is not None:
+                    on_point(out, len(outcomes), total)
+    finally:
+        if own:
+            ex.close()
+    wall = time.perf_counter() - t0
+    prov = Provenance(
+        settings={
+            "code_version": version,
+            "executor": getattr(ex, "name", type(ex).__name__),
+            "n_points": total,
+            "n_computed": n_computed,
+            "n_cached": total - len(todo),
+            "n_failed": n_failed,
+            "sweep_wall_s": wall,
+            "cache_dir": None if cache_dir is None else str(cache_dir),
+        }
+    ).to_dict()
+    return _assemble(x, y, fixed, point, outcomes, prov, name)
+
+
+def axis(name: str, values: Iterable[float] | ArrayLike) -> Axis:
+    """Shorthand: :class:`Axis` from any iterable of values."""
+    return Axis(name, tuple(float(v) for v in np.asarray(list(values), dtype=float)))
