@@ -1,5 +1,41 @@
 """fitting: from energy curves W(eps_vol) to the double well chi(eps), and design maps."""
 
-from fitting.double_well import DoubleWell, DoubleWellError, WellFeatures
+from fitting.design_map import Axis, DesignMap, InverseMatch, LocalExecutor, axis, sweep
+from fitting.double_well import DoubleWell, DoubleWellError, OutsideDomainWarning, WellFeatures
+from fitting.features import CurveFeatures, curve_features, energy_features
+from fitting.fit import (
+    CHI_PER_W,
+    CurveFit,
+    FitResult,
+    W_from_chi,
+    chi_from_W,
+    fit_curve,
+    fit_energy_curve,
+    fit_polynomial,
+    fit_quartic_to_features,
+)
 
-__all__ = ["DoubleWell", "DoubleWellError", "WellFeatures"]
+__all__ = [
+    "CHI_PER_W",
+    "Axis",
+    "CurveFeatures",
+    "CurveFit",
+    "DesignMap",
+    "DoubleWell",
+    "DoubleWellError",
+    "FitResult",
+    "InverseMatch",
+    "LocalExecutor",
+    "OutsideDomainWarning",
+    "W_from_chi",
+    "WellFeatures",
+    "axis",
+    "chi_from_W",
+    "curve_features",
+    "energy_features",
+    "fit_curve",
+    "fit_energy_curve",
+    "fit_polynomial",
+    "fit_quartic_to_features",
+    "sweep",
+]
