@@ -663,6 +663,8 @@ def scene_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: 
     for key in ("geometry", "designs", "material", "time"):
         if key not in data:
             raise SceneError(f"{key}: required table missing")
+        if key == "geometry":  # check the geometry's own keys before the next table
+            geometry = Geometry.from_table(data["geometry"])
     designs_t = data["designs"]
     _check_keys(designs_t, set(designs_t), "designs")
     if not designs_t:
@@ -679,7 +681,7 @@ def scene_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: 
         raise SceneError(f"name: expected a string, got {name!r}")
     return Scene(
         name=name,
-        geometry=Geometry.from_table(data["geometry"]),
+        geometry=geometry,
         designs=designs,
         material=Region.from_table(data["material"], "material", base=True),
         regions=tuple(Region.from_table(r, f"regions[{i}]", base=False)

@@ -1,0 +1,90 @@
+"""Time stepping: equilibria stay put, energy decays, Newmark balances, failures are reported."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from continuum.scene import scene_from_dict
+from continuum.simulate import simulate
+from continuum.solve import NewtonOptions
+
+
+def test_open_equilibrium_stays_put(strip):
+    res = simulate(scene_from_dict(strip(impact=None, time__t_end=0.02, stop={})),
+                   progress=False)
+    assert res.status == "completed"
+    eo = res.props.eps_open
+    ev = res.eps_vol
+    assert np.max(np.abs(ev - eo)) < 1e-10, f"drift {np.max(np.abs(ev - eo)):.2e}"
+    assert res.newton_iterations == 0, "an exact equilibrium needs no Newton iteration"
+
+
+def test_stored_energy_plus_dissipation_never_increases(strip):
+    res = simulate(scene_from_dict(strip(time__t_end=0.08, stop={})), progress=False)
+    W = res.stored_energy
+    diss_step = np.diff(res.dissipated)  # 2 dt Phi per step
+    # the minimiser beats the previous state: W_{n+1} + dt Phi_{n+1} <= W_n
+    bound = W[1:] + 0.5 * diss_step - W[:-1]
+    tol = 1e-8 * W[0]
+    assert np.all(bound <= tol), f"largest increase {bound.max():.3e} J/m (tol {tol:.1e})"
+    assert np.all(np.diff(W) <= tol), "stored energy rose during a gradient-flow step"
+    assert diss_step.min() >= 0.0
+
+
+def test_newmark_energy_balance_converges_with_dt(strip):
+    errs = []
+    for dt in (1e-3, 5e-4):
+        sc = scene_from_dict(strip(material__rho=1000.0, time__dt=dt, time__t_end=0.04, stop={}))
+        res = simulate(sc, progress=False)
+        e0 = res.stored_energy[0]
+        total = res.stored_energy + res.kinetic + res.dissipated
+        assert res.kinetic.max() > 0.01 * e0, "the test needs real kinetic energy"
+        errs.append(float(np.max(np.abs(total - e0)) / e0))
+    # backward-Euler rates make the balance first order in dt (observed 1.3e-3 and 6e-4)
+    assert errs[0] < 5e-3, errs
+    assert errs[1] < 0.65 * errs[0], f"balance error does not drop with dt: {errs}"
+
+
+def test_no_mass_matrix_when_overdamped(strip):
+    from continuum.mesh import build_mesh, element_properties
+    from continuum.solve import Stepper
+
+    sc = scene_from_dict(strip())
+    mesh = build_mesh(sc.geometry)
+    st = Stepper(mesh, element_properties(sc, mesh), 0.0, np.zeros(2 * mesh.n_nodes))
+    assert st.mass is None
+    assert not st.dynamic
+    assert st.bars is None
+    assert st.fixed.size == 3
+
+
+def test_failed_step_reports_step_time_and_residual(strip, tmp_path):
+    sc = scene_from_dict(strip(solver={"max_iter": 1, "max_cutbacks": 0}))
+    res = simulate(sc, tmp_path, progress=False)
+    assert res.status.startswith("failed: step 1 (t = 0.001 s)"), res.status
+    assert "residual" in res.status
+    assert (tmp_path / "summary.json").is_file(), "results so far must be written"
+    assert np.all(np.isfinite(res.stored_energy))
+
+
+def test_stall_is_detected(strip):
+    # at mu = 0.5 MPa the paper's quartic does not carry a front on this strip
+    res = simulate(scene_from_dict(strip(material__mu=0.5e6)), progress=False)
+    assert res.status == "stalled", res.status
+    assert res.steps <= 61
+
+
+def test_newton_options_validate():
+    with pytest.raises(ValueError, match=r"solver\.linear_solver"):
+        NewtonOptions(linear_solver="magic")
+    with pytest.raises(ValueError, match=r"solver\.rtol"):
+        NewtonOptions(rtol=0.5)
+
+
+@pytest.mark.parametrize("solver", ["superlu", "superlu-pivot", "spsolve"])
+def test_linear_solvers_agree(strip, solver):
+    sc = scene_from_dict(strip(time__t_end=0.02, stop={}, solver={"linear_solver": solver}))
+    res = simulate(sc, progress=False)
+    ref = simulate(scene_from_dict(strip(time__t_end=0.02, stop={})), progress=False)
+    np.testing.assert_allclose(res.eps_vol, ref.eps_vol, atol=1e-7)
