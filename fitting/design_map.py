@@ -56,6 +56,7 @@ __all__ = [
     "axis",
     "code_version",
     "make_executor",
+    "map_trends",
     "sweep",
 ]
 
@@ -795,7 +796,8 @@ def sweep(
     executor
         Where points run (default: :class:`LocalExecutor` with processes).
     version
-        Code version in the cache key (default :func:`code_version`).
+        Code version in the cache key (default :func:`code_version` of the packages in
+        ``point_fn.code_packages``, else of ``cellfea`` and ``fitting``).
     retry_failed
         Recompute points cached as failed.
     on_point
@@ -815,7 +817,8 @@ def sweep(
     if clash:
         raise DesignMapError(f"fixed: {sorted(clash)} are also swept")
     point = _point_name(point_fn)
-    version = version if version is not None else code_version()
+    if version is None:
+        version = code_version(getattr(point_fn, "code_packages", ("cellfea", "fitting")))
     cache = PointCache(cache_dir, point, version) if cache_dir is not None else None
     grid = [(i, j) for i in range(len(x.values)) for j in range(len(y.values))]
     params_of = {ij: {**fixed, x.name: x.values[ij[0]], y.name: y.values[ij[1]]} for ij in grid}
@@ -880,3 +883,69 @@ def sweep(
 def axis(name: str, values: Iterable[float] | ArrayLike) -> Axis:
     """Shorthand: :class:`Axis` from any iterable of values."""
     return Axis(name, tuple(float(v) for v in np.asarray(list(values), dtype=float)))
+
+
+def map_trends(dm: DesignMap) -> dict[str, Any]:
+    """The paper's Fig. 2 trends, as numbers computed on a map.
+
+    Over the bistable points:
+
+    - ``W_s_rel_spread``: ``(max - min) / mean`` of W(eps_s) over the whole map (the
+      paper: nearly constant over (a, b) at fixed c);
+    - ``W_s_rel_spread_along_<p>``: the same along each axis, averaged over the other;
+    - ``W_s_loglog_slope_<p>``: d ln W_s / d ln p, averaged over the other axis (the
+      paper: W_s grows with c; a c^3 hinge-bending law gives 3);
+    - ``eps_s_slope_<p>``: d eps_s / d (p / L) and ``eps_s_linearity_<p>``: R^2 of a line
+      (the paper: eps_s grows about linearly with a);
+    - ``stiffness_past_rel_spread``: ``(max - min) / mean`` of the stiffness past the
+      open state (the paper: approximately independent of the parameters).
+
+    Parameters
+    ----------
+    dm
+        The map.
+
+    Returns
+    -------
+    dict
+        Numbers (``None`` where the map has too few bistable points).
+    """
+    ok = (dm.status == STATUS_OK) & dm.bistable
+    L = dm.fixed.get("L")
+    scale = float(L) if isinstance(L, int | float) and L > 0 else 1.0
+    out: dict[str, Any] = {"n_bistable": int(ok.sum()), "n_points": int(ok.size)}
+
+    def spread(v: NDArray) -> float | None:
+        v = v[np.isfinite(v)]
+        return float(np.ptp(v) / np.mean(v)) if v.size >= 2 and np.mean(v) != 0 else None
+
+    Ws = np.where(ok, dm.fields["W_s"], np.nan)
+    es = np.where(ok, dm.fields["eps_s"], np.nan)
+    out["W_s_rel_spread"] = spread(Ws)
+    out["stiffness_past_rel_spread"] = spread(np.where(ok, dm.fields["stiffness_past"], np.nan))
+    for ax_k, (ax, along) in enumerate(((dm.x, 0), (dm.y, 1))):
+        p = ax.array
+        sp, ll, sl, r2 = [], [], [], []
+        n_other = dm.shape[1 - ax_k]
+        for m in range(n_other):
+            w = Ws[:, m] if along == 0 else Ws[m, :]
+            e = es[:, m] if along == 0 else es[m, :]
+            good = np.isfinite(w) & np.isfinite(e)
+            if good.sum() < 2:
+                continue
+            s = spread(w[good])
+            if s is not None:
+                sp.append(s)
+            if (w[good] > 0).all() and (p[good] > 0).all():
+                ll.append(np.polyfit(np.log(p[good]), np.log(w[good]), 1)[0])
+            coef = np.polyfit(p[good] / scale, e[good], 1)
+            sl.append(coef[0])
+            resid = e[good] - np.polyval(coef, p[good] / scale)
+            tot = np.sum((e[good] - e[good].mean()) ** 2)
+            if good.sum() >= 3 and tot > 0:
+                r2.append(1.0 - np.sum(resid**2) / tot)
+        out[f"W_s_rel_spread_along_{ax.name}"] = float(np.mean(sp)) if sp else None
+        out[f"W_s_loglog_slope_{ax.name}"] = float(np.mean(ll)) if ll else None
+        out[f"eps_s_slope_{ax.name}"] = float(np.mean(sl)) if sl else None
+        out[f"eps_s_linearity_{ax.name}"] = float(np.mean(r2)) if r2 else None
+    return out

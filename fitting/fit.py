@@ -58,6 +58,7 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 CHI_PER_W = 1.0 / 3.0  # [-] chi = W / 3: Psi = 3 chi for the three lattice directions
+_TRIM_RTOL = 1e-9  # leading terms below this fraction of the largest one are round-off
 
 
 def chi_from_W(W: ArrayLike) -> NDArray:
@@ -149,14 +150,24 @@ class FitResult:
         }
 
 
-def _make_well(coeffs: NDArray, **kwargs: Any) -> DoubleWell:
-    """DoubleWell, falling back to ``allow_monostable`` for a monostable polynomial."""
+def _make_well(coeffs: NDArray, *, eps_max: float | None = None, **kwargs: Any) -> DoubleWell:
+    """DoubleWell, falling back to ``allow_monostable`` for a monostable polynomial.
+
+    Leading coefficients whose term is round-off over ``|eps| <= eps_max`` (below
+    ``1e-9`` of the largest term) are set to zero, so that e.g. a quartic fitted to a
+    parabola is a parabola rather than a polynomial with a tiny negative ``c4``.
+    """
+    c = np.array(coeffs, dtype=float)
+    if eps_max is not None and eps_max > 0:
+        terms = np.abs(c) * eps_max ** np.arange(2, c.size + 2, dtype=float)
+        while c.size > 1 and terms[c.size - 1] < _TRIM_RTOL * terms.max():
+            c = c[:-1]
     try:
-        return DoubleWell(tuple(coeffs), **kwargs)
+        return DoubleWell(tuple(c), **kwargs)
     except DoubleWellError as exc:
         if "monostable" not in str(exc):
             raise
-        well = DoubleWell(tuple(coeffs), allow_monostable=True, **kwargs)
+        well = DoubleWell(tuple(c), allow_monostable=True, **kwargs)
         logger.info("fitted polynomial is monostable: %s", well.describe())
         return well
 
@@ -220,7 +231,7 @@ def fit_quartic_to_features(
     coeffs = np.linalg.solve(A, b)
     e = None if eps is None else np.asarray(eps, dtype=float)
     x = None if chi is None else np.asarray(chi, dtype=float)
-    well = _make_well(coeffs, name=name)
+    well = _make_well(coeffs, eps_max=eps_s, name=name)
     f = well.features
     shift = f.eps_b - eps_b if f.bistable else math.nan
     rms, rmax = _residuals(well, e, x)
@@ -314,7 +325,7 @@ def fit_polynomial(
     coeffs = y / colscale
     cov = cov_y / np.outer(colscale, colscale)
     domain = (float(e.min()), float(e.max())) if e.min() < e.max() else None
-    well = _make_well(coeffs, name=name, domain=domain)
+    well = _make_well(coeffs, eps_max=scale, name=name, domain=domain)
     rms, rmax = _residuals(well, e, x)
     f = well.features
     shift = f.eps_b - eps_b if (eps_b is not None and f.bistable) else math.nan

@@ -148,7 +148,7 @@ def plot_map_wells(
     ax.set_xlabel(r"$\varepsilon_{vol}$")
     ax.set_ylabel(r"$W = 3\chi$ [Pa]")
     ax.axhline(0.0, color="0.7", lw=0.5)
-    ax.legend(fontsize=7, title=f"({unit.strip('[]/ ') or 'm'})", title_fontsize=7)
+    ax.legend(fontsize=7, title=f"lengths {unit}", title_fontsize=7)
     return fig
 
 

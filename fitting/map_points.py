@@ -98,6 +98,9 @@ def analytic_point(params: dict[str, float]) -> dict[str, Any]:
     return fit_energy_curve(eps, W).point_record()
 
 
+analytic_point.code_packages = ("fitting",)  # type: ignore[attr-defined]
+
+
 # the cell FEA point ----------------------------------------------------------------------
 _CELL_DEFAULTS: dict[str, Any] = {
     "material": "latex",  # cellfea.material.Material preset

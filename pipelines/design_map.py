@@ -1,0 +1,329 @@
+"""``samm design-map CONFIG.toml --out DIR``: sweep two cell parameters, map the features.
+
+Also ``python -m pipelines.design_map CONFIG.toml --out DIR``. The config (TOML, SI
+units; lengths in units of L when ``lengths = "L"``)::
+
+    schema = 1
+    name = "small"
+    point = "cell"            # "cell": cell FEA + fit; "analytic": closed-form family
+    lengths = "L"             # "L": a, b, c, d, kerf, mesh_size given as fractions of L; "m"
+
+    [fixed]                   # parameters held fixed (L always in m)
+    L = 0.027
+    c = 0.025
+
+    [x]                       # first swept parameter: values = [...] or start/stop/num
+    name = "a"
+    values = [0.45, 0.50, 0.55]
+
+    [y]
+    name = "b"
+    start = 0.06
+    stop = 0.14
+    num = 3
+
+    [executor]
+    kind = "process"          # "process", "thread", "serial" or "dask"
+    workers = 2
+    address = ""              # Dask scheduler address; given -> Dask
+
+    [cell]                    # settings for point = "cell" (see fitting.map_points)
+    material = "latex"
+    eps_max = 0.34
+
+    [plot]
+    fields = ["W_s", "barrier", "eps_s"]
+    wells = [[0, 0], [2, 2]]  # grid points whose double wells are overlaid
+
+Writes ``design_map.npz`` + ``design_map.json`` (the :class:`fitting.DesignMap`),
+``design_map.png`` (Fig. 2C/E style), ``wells.png`` (Fig. 2D/F style), ``trends.json``
+(the paper's trends as numbers), ``inverse.json`` (with ``--target``), ``config.toml``
+and ``run.json``. Finished points are cached under ``DIR/cache`` (or ``--cache``), so a
+killed run resumes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import shutil
+import sys
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cellfea.provenance import Provenance
+
+__all__ = ["ConfigError", "MapConfig", "add_parser", "load_config", "main", "run"]
+
+logger = logging.getLogger(__name__)
+
+SCHEMA = 1
+LENGTH_KEYS = frozenset({"a", "b", "c", "d", "kerf", "mesh_size"})  # scaled by L if "L"
+_TOP = {"schema", "name", "point", "lengths", "fixed", "x", "y", "executor", "cell", "plot"}
+_AXIS = {"name", "values", "start", "stop", "num"}
+_EXEC = {"kind", "workers", "address"}
+_PLOT = {"fields", "wells"}
+
+
+class ConfigError(ValueError):
+    """A design-map config that is malformed; the message names the key."""
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    """A parsed design-map config (lengths already in m).
+
+    Attributes
+    ----------
+    name
+        Map label.
+    point
+        ``"cell"`` or ``"analytic"``.
+    fixed
+        Fixed parameters (geometry in m, plus the ``[cell]`` settings for cell maps).
+    x, y
+        ``(name, values in m)`` of the swept parameters.
+    executor
+        ``{"kind", "workers", "address"}``.
+    plot_fields, plot_wells
+        Panels of the contour figure and points of the well figure.
+    """
+
+    name: str
+    point: str
+    fixed: dict[str, Any]
+    x: tuple[str, tuple[float, ...]]
+    y: tuple[str, tuple[float, ...]]
+    executor: dict[str, Any] = field(default_factory=dict)
+    plot_fields: tuple[str, ...] = ("W_s", "barrier", "eps_s")
+    plot_wells: tuple[tuple[int, int], ...] = ()
+
+
+def _check_keys(table: dict[str, Any], allowed: set[str] | frozenset[str], where: str) -> None:
+    unknown = sorted(set(table) - set(allowed))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
+
+
+def _axis_values(t: dict[str, Any], where: str) -> tuple[str, list[float]]:
+    _check_keys(t, _AXIS, where)
+    if "name" not in t:
+        raise ConfigError(f"{where}.name: missing")
+    if "values" in t:
+        if {"start", "stop", "num"} & set(t):
+            raise ConfigError(f"{where}: give either values or start/stop/num, not both")
+        vals = [float(v) for v in t["values"]]
+    else:
+        try:
+            vals = np.linspace(float(t["start"]), float(t["stop"]), int(t["num"])).tolist()
+        except KeyError as exc:
+            raise ConfigError(f"{where}: need values or start/stop/num ({exc} missing)") from exc
+    if not vals:
+        raise ConfigError(f"{where}: no values")
+    return str(t["name"]), vals
+
+
+def load_config(path: str | Path) -> MapConfig:
+    """Read and check a design-map config (see the module docstring).
+
+    Parameters
+    ----------
+    path
+        TOML file.
+
+    Returns
+    -------
+    MapConfig
+
+    Raises
+    ------
+    ConfigError
+        Unknown keys, a wrong schema, missing parameters.
+    """
+    data = tomllib.loads(Path(path).read_text())
+    _check_keys(data, _TOP, "config")
+    if data.get("schema") != SCHEMA:
+        raise ConfigError(f"schema: expected {SCHEMA}, got {data.get('schema')!r}")
+    point = data.get("point", "cell")
+    if point not in ("cell", "analytic"):
+        raise ConfigError(f"point: 'cell' or 'analytic', got {point!r}")
+    lengths = data.get("lengths", "L")
+    if lengths not in ("L", "m"):
+        raise ConfigError(f"lengths: 'L' or 'm', got {lengths!r}")
+    fixed = dict(data.get("fixed", {}))
+    if "L" not in fixed:
+        raise ConfigError("fixed.L: the block size L [m] is required")
+    L = float(fixed["L"])
+    if not L > 0:
+        raise ConfigError(f"fixed.L: must be > 0, got {L}")
+    scale = L if lengths == "L" else 1.0
+
+    def _scaled(k: str, v: Any) -> Any:
+        return float(v) * scale if k in LENGTH_KEYS and isinstance(v, int | float) else v
+
+    fixed = {k: (L if k == "L" else _scaled(k, v)) for k, v in fixed.items()}
+    xn, xv = _axis_values(dict(data.get("x", {})), "x")
+    yn, yv = _axis_values(dict(data.get("y", {})), "y")
+    if "L" in (xn, yn):
+        raise ConfigError("x/y: sweeping L itself is not supported (lengths scale with it)")
+    cell = dict(data.get("cell", {}))
+    if cell and point != "cell":
+        raise ConfigError("cell: settings given but point is not 'cell'")
+    fixed.update({k: _scaled(k, v) for k, v in cell.items()})
+    ex = dict(data.get("executor", {}))
+    _check_keys(ex, _EXEC, "executor")
+    plot = dict(data.get("plot", {}))
+    _check_keys(plot, _PLOT, "plot")
+    return MapConfig(
+        name=str(data.get("name", Path(path).stem)),
+        point=point,
+        fixed=fixed,
+        x=(xn, tuple(_scaled(xn, v) for v in xv)),
+        y=(yn, tuple(_scaled(yn, v) for v in yv)),
+        executor={
+            "kind": str(ex.get("kind", "process")),
+            "workers": ex.get("workers"),
+            "address": str(ex.get("address", "")) or None,
+        },
+        plot_fields=tuple(plot.get("fields", ("W_s", "barrier", "eps_s"))),
+        plot_wells=tuple((int(i), int(j)) for i, j in plot.get("wells", ())),
+    )
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``samm design-map``."""
+    p = sub.add_parser(
+        "design-map",
+        help="sweep two cell parameters and map the double-well features (Fig. 2)",
+        description=(
+            "Run the cell FEA and the double-well fit over a grid of two cell parameters "
+            "(locally in processes, or on a Dask cluster), caching every finished point so "
+            "that a killed run resumes. Writes design_map.{npz,json,png}, wells.png, "
+            "trends.json, config.toml and run.json."
+        ),
+    )
+    p.add_argument("config", type=Path, help="design-map TOML config")
+    p.add_argument("--out", type=Path, default=Path("out/design_map"),
+                   help="output directory (default: out/design_map)")
+    p.add_argument("--cache", type=Path, default=None,
+                   help="point cache folder (default: OUT/cache)")
+    p.add_argument("--workers", type=int, default=None, help="override executor.workers")
+    p.add_argument("--executor", choices=["process", "thread", "serial", "dask"], default=None,
+                   help="override executor.kind")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address (implies dask)")
+    p.add_argument("--retry-failed", action="store_true", help="recompute cached failures")
+    p.add_argument("--target", action="append", default=[], metavar="FIELD=VALUE",
+                   help="inverse use: find the cell closest to these features "
+                        "(repeatable, e.g. --target W_s=6000 --target eps_s=0.25)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.set_defaults(run=run)
+    return p
+
+
+def _point_function(point: str) -> Any:
+    from fitting.map_points import analytic_point, cell_point
+
+    return analytic_point if point == "analytic" else cell_point
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the command; 0 when every point finished, 1 when some failed, 2 on bad input."""
+    from tqdm import tqdm
+    from tqdm.contrib.logging import logging_redirect_tqdm
+
+    from fitting.design_map import Axis, make_executor, map_trends, sweep
+    from fitting.map_plots import plot_design_map, plot_map_wells
+
+    try:
+        cfg = load_config(args.config)
+        targets = {}
+        for t in args.target:
+            k, _, v = t.partition("=")
+            targets[k.strip()] = float(v)
+    except (ConfigError, OSError, tomllib.TOMLDecodeError, ValueError) as exc:
+        logger.error("%s: %s", args.config, exc)
+        return 2
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(args.config, out / "config.toml")
+    exc_cfg = dict(cfg.executor)
+    if args.executor:
+        exc_cfg["kind"] = args.executor
+    if args.workers:
+        exc_cfg["workers"] = args.workers
+    if args.scheduler:
+        exc_cfg["address"] = args.scheduler
+    executor = make_executor(exc_cfg["kind"], exc_cfg["workers"], exc_cfg["address"])
+    x, y = Axis(cfg.x[0], cfg.x[1]), Axis(cfg.y[0], cfg.y[1])
+    total = len(x.values) * len(y.values)
+    bar = tqdm(total=total, unit="pt", desc=cfg.name, disable=args.no_progress,
+               dynamic_ncols=True, smoothing=0.1)
+
+    def on_point(outcome: Any, done: int, n: int) -> None:
+        bar.update(1)
+        if not outcome.ok:
+            bar.set_postfix_str("failed: " + str(outcome.record.get("error", ""))[:40])
+
+    try:
+        with logging_redirect_tqdm():
+            dm = sweep(
+                _point_function(cfg.point),
+                x,
+                y,
+                fixed=cfg.fixed,
+                cache_dir=args.cache or (out / "cache"),
+                executor=executor,
+                retry_failed=args.retry_failed,
+                on_point=on_point,
+                name=cfg.name,
+            )
+    finally:
+        bar.close()
+        executor.close()
+    dm.save(out / "design_map")
+    marks = [ij for ij in cfg.plot_wells if ij[0] < dm.shape[0] and ij[1] < dm.shape[1]]
+    plot_design_map(dm, cfg.plot_fields, marks=marks).savefig(out / "design_map.png", dpi=130)
+    wells = marks or [(i, j) for i in (0, dm.shape[0] - 1) for j in (0, dm.shape[1] - 1)]
+    plot_map_wells(dm, wells).savefig(out / "wells.png", dpi=130)
+    trends = map_trends(dm)
+    (out / "trends.json").write_text(json.dumps(trends, indent=2) + "\n")
+    if targets:
+        try:
+            m = dm.inverse(targets)
+            (out / "inverse.json").write_text(json.dumps(
+                {"targets": m.targets, "params": m.params, "predicted": m.predicted,
+                 "rel_error": m.rel_error, "error": m.error, "nearest": list(m.nearest)},
+                indent=2) + "\n")
+        except ValueError as exc:
+            logger.error("inverse: %s", exc)
+    prov = Provenance(settings={"command": "design-map", "config": str(args.config),
+                                "executor": exc_cfg, **dm.provenance.get("settings", {})})
+    (out / "run.json").write_text(
+        json.dumps({"provenance": prov.to_dict(), "argv": sys.argv[1:]}, indent=2,
+                   default=str) + "\n"
+    )
+    n_failed = int((dm.status == 1).sum())
+    logger.info(
+        "wrote %s: %d points, %d bistable, %d failed, %d computed, %d from cache",
+        out, total, int(dm.bistable.sum()), n_failed,
+        dm.provenance["settings"]["n_computed"], dm.provenance["settings"]["n_cached"],
+    )
+    for key, msg in dm.errors.items():
+        logger.warning("point %s failed: %s", key, msg)
+    return 1 if n_failed else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m pipelines.design_map``: same as ``samm design-map``."""
+    from pipelines.cli import main as cli_main
+
+    return cli_main(["design-map", *(argv if argv is not None else sys.argv[1:])])
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

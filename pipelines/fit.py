@@ -1,0 +1,194 @@
+"""``samm fit CURVE --out DIR``: fit the double well chi(eps) to a cell's energy curve.
+
+CURVE is an :class:`cellfea.curve.EnergyCurve` (``stem``, ``stem.npz`` or ``stem.json``
+of a saved curve; its branches' lower envelope is fitted), or a plain table of
+``eps_vol, W [Pa]`` (``.csv``/``.txt``, two columns, ``#`` comments; or an ``.npz`` with
+arrays ``eps_vol`` (or ``eps``) and ``W``). Writes
+
+- ``double_well.json``: the :class:`fitting.DoubleWell` for the continuum (the paper's
+  quartic through the features when bistable, else the least-squares fit), with the
+  features, fit conditions and residuals in its ``fit`` record;
+- ``fit.json``: features, every fit's coefficients, exact conditions, barrier shift and
+  residuals;
+- ``fit.png``: data, fits and features, and the residuals;
+- ``run.json``: provenance.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cellfea.provenance import Provenance, hash_inputs
+from fitting.fit import CurveFit, fit_energy_curve
+
+__all__ = ["add_parser", "load_curve_samples", "main", "run"]
+
+logger = logging.getLogger(__name__)
+
+
+class CurveInputError(ValueError):
+    """A CURVE argument that cannot be read."""
+
+
+def load_curve_samples(path: Path) -> tuple[NDArray, NDArray, dict[str, Any]]:
+    """``(eps, W, info)`` from an EnergyCurve or a plain table; see the module docstring.
+
+    Parameters
+    ----------
+    path
+        Curve stem or file.
+
+    Returns
+    -------
+    tuple
+        Strains, energy densities [Pa] (a lower envelope for an EnergyCurve) and a
+        description of the source.
+    """
+    path = Path(path)
+    stem = path.with_suffix("") if path.suffix in (".npz", ".json") else path
+    js = stem.with_suffix(".json")  # as EnergyCurve.save names it
+    if js.exists() and json.loads(js.read_text()).get("kind", "EnergyCurve") == "EnergyCurve":
+        from cellfea.curve import EnergyCurve
+
+        curve = EnergyCurve.load(stem)
+        eps, W = curve.lower_envelope()
+        info = {
+            "kind": "EnergyCurve",
+            "path": str(stem),
+            "n_points": curve.n,
+            "branches": sorted(int(b) for b in np.unique(curve.branch)),
+            "geometry": curve.geometry,
+        }
+        return eps, W, info
+    if path.suffix == ".npz" and path.exists():
+        with np.load(path, allow_pickle=False) as z:
+            key = "eps_vol" if "eps_vol" in z.files else "eps"
+            if key not in z.files or "W" not in z.files:
+                raise CurveInputError(f"{path}: need arrays 'eps_vol' (or 'eps') and 'W'")
+            return z[key].astype(float), z["W"].astype(float), {"kind": "npz", "path": str(path)}
+    if path.suffix in (".csv", ".txt", ".dat") and path.exists():
+        delim = "," if path.suffix == ".csv" else None
+        data = np.loadtxt(path, delimiter=delim, comments="#", ndmin=2)
+        if data.shape[1] < 2:
+            raise CurveInputError(f"{path}: need two columns eps_vol, W [Pa]")
+        return data[:, 0], data[:, 1], {"kind": "table", "path": str(path)}
+    raise CurveInputError(
+        f"{path}: not an EnergyCurve (stem.npz + stem.json) nor a .csv/.txt/.npz table"
+    )
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``samm fit``."""
+    p = sub.add_parser(
+        "fit",
+        help="fit the double well chi(eps) to a cell energy curve",
+        description=(
+            "Fit chi(eps) = sum c_k eps^k (chi = W / 3) to a cell's W(eps_vol): the paper's "
+            "quartic through the barrier and the open well, and least squares over the whole "
+            "curve. Writes double_well.json (for scenes), fit.json, fit.png and run.json."
+        ),
+    )
+    p.add_argument("curve", type=Path, help="EnergyCurve stem/.npz/.json, or a .csv/.txt table")
+    p.add_argument("--out", type=Path, default=Path("out/fit"),
+                   help="output directory (default: out/fit)")
+    p.add_argument("--lsq-degree", type=int, default=4,
+                   help="degree of the least-squares fit over the whole curve (default 4)")
+    p.add_argument("--extra-degree", type=int, action="append", default=[],
+                   help="also fit this even degree with the features imposed exactly "
+                        "(repeatable)")
+    p.add_argument("--use", choices=["features", "lsq"], default="features",
+                   help="which fit goes to double_well.json when bistable (default features)")
+    p.add_argument("--name", default="", help="label of the double well")
+    p.add_argument("--min-depth", type=float, default=0.0,
+                   help="wells shallower than this [Pa] count as noise (default 0)")
+    p.set_defaults(run=run)
+    return p
+
+
+def _report(fit: CurveFit) -> dict[str, Any]:
+    fits = {"quartic_features": fit.quartic, "lsq": fit.lsq}
+    fits.update({f"lsq_features_exact_deg{r.well.powers[-1]}": r for r in fit.extra})
+    return {
+        "features_W": fit.features.to_dict(),
+        "convention": "chi = W / 3",
+        "fits": {
+            k: None
+            if r is None
+            else {**r.summary(), "coeffs": list(r.well.coeffs), "features_chi":
+                  r.well.features.to_dict()}
+            for k, r in fits.items()
+        },
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the command; 0 on success, 2 on unreadable input."""
+    from fitting.map_plots import plot_fit
+
+    try:
+        eps, W, info = load_curve_samples(args.curve)
+        fit = fit_energy_curve(
+            eps,
+            W,
+            lsq_degree=args.lsq_degree,
+            extra_degrees=tuple(args.extra_degree),
+            name=args.name,
+            min_depth=args.min_depth,
+        )
+    except (CurveInputError, ValueError, OSError) as exc:
+        logger.error("%s", exc)
+        return 2
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    if args.use == "lsq" and fit.quartic is not None:
+        fit = CurveFit(fit.eps, fit.W, fit.features, None, fit.lsq, fit.extra)
+    well = fit.well(source=info["path"])
+    well.save(out / "double_well.json")
+    report = _report(fit) | {"source": info}
+    (out / "fit.json").write_text(json.dumps(report, indent=2) + "\n")
+    fig = plot_fit(fit, title=args.name or Path(info["path"]).name)
+    fig.savefig(out / "fit.png", dpi=130)
+    prov = Provenance(
+        settings={
+            "command": "fit",
+            "curve": info["path"],
+            "input_hash": hash_inputs([np.asarray(eps).tolist(), np.asarray(W).tolist()]),
+            "lsq_degree": args.lsq_degree,
+            "extra_degrees": list(args.extra_degree),
+        }
+    )
+    (out / "run.json").write_text(
+        json.dumps({"provenance": prov.to_dict(), "argv": sys.argv[1:]}, indent=2) + "\n"
+    )
+    logger.info("%s", well.describe())
+    if fit.quartic is not None:
+        logger.info(
+            "quartic through features: eps_b shift %.3g, rms residual %.3g Pa (chi); "
+            "least squares rms %.3g Pa",
+            fit.quartic.eps_b_shift,
+            fit.quartic.residual_rms,
+            fit.lsq.residual_rms,
+        )
+    else:
+        logger.info("monostable: %s", fit.features.reason)
+    logger.info("wrote %s", out)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m pipelines.fit``: same as ``samm fit``."""
+    from pipelines.cli import main as cli_main
+
+    return cli_main(["fit", *(argv if argv is not None else sys.argv[1:])])
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

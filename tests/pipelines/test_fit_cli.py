@@ -1,0 +1,146 @@
+"""``samm fit`` and ``samm design-map`` run in-process on small inputs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from fitting import DesignMap, DoubleWell
+from pipelines.design_map import ConfigError, load_config
+from pipelines.design_map import main as design_map_main
+from pipelines.fit import main as fit_main
+
+PAPER = DoubleWell((585000.0, -3677630.0, 6041910.0))  # Fig. 3 quartic [Pa]
+
+
+def test_fit_cli_on_a_table(tmp_path):
+    e = np.linspace(0.0, 0.36, 145)
+    table = tmp_path / "curve.csv"
+    np.savetxt(
+        table, np.column_stack([e, 3.0 * PAPER.chi(e)]), delimiter=",", header="eps_vol, W [Pa]"
+    )
+    out = tmp_path / "out"
+    assert fit_main([str(table), "--out", str(out), "--extra-degree", "6"]) == 0
+    dw = DoubleWell.load(out / "double_well.json")
+    # features from a local cubic at h = 2.5e-3: coefficients to ~1e-5
+    np.testing.assert_allclose(dw.coeffs, PAPER.coeffs, rtol=1e-4)
+    assert dw.fit["method"] == "features"
+    report = json.loads((out / "fit.json").read_text())
+    assert report["features_W"]["bistable"]
+    lsq = report["fits"]["lsq"]
+    np.testing.assert_allclose(lsq["coeffs"], PAPER.coeffs, rtol=1e-10)
+    assert "lsq_features_exact_deg6" in report["fits"]
+    assert (out / "fit.png").stat().st_size > 10_000
+    assert json.loads((out / "run.json").read_text())["provenance"]["settings"]["command"] == "fit"
+
+
+def test_fit_cli_on_an_energy_curve(tmp_path):
+    curve_mod = pytest.importorskip("cellfea.curve")
+    material_mod = pytest.importorskip("cellfea.material")
+    e_f = np.linspace(0.0, 0.34, 69)
+    e_b = e_f[::-1]
+    closed, opened = 1.0e5 * e_f**2, 40.0 + 3.0e4 * (e_b - 0.28) ** 2
+    eps = np.concatenate([e_f, e_b])
+    W = np.concatenate([closed, opened])
+    n = eps.size
+    curve = curve_mod.EnergyCurve(
+        eps_vol=eps,
+        W=W,
+        P=np.zeros((n, 2, 2)),
+        branch=np.repeat([0, 1], e_f.size),
+        material=material_mod.Material.latex(),
+    )
+    curve.save(tmp_path / "cell")
+    out = tmp_path / "out"
+    assert fit_main([str(tmp_path / "cell"), "--out", str(out)]) == 0
+    report = json.loads((out / "fit.json").read_text())
+    f = report["features_W"]
+    assert f["barrier_kink"]
+    assert f["eps_s"] == pytest.approx(0.28, abs=1e-9)
+    assert f["W_s"] == pytest.approx(40.0, rel=1e-9)
+    assert report["source"]["kind"] == "EnergyCurve"
+
+
+def test_fit_cli_monostable_and_bad_input(tmp_path):
+    e = np.linspace(0.0, 0.4, 41)
+    path = tmp_path / "mono.npz"
+    np.savez(path, eps_vol=e, W=1.4e5 * e**2)
+    assert fit_main([str(path), "--out", str(tmp_path / "o")]) == 0
+    dw = DoubleWell.load(tmp_path / "o" / "double_well.json")
+    assert not dw.bistable
+    assert dw.coeffs[0] == pytest.approx(1.4e5 / 3, rel=1e-10)
+    assert fit_main([str(tmp_path / "missing.csv"), "--out", str(tmp_path / "x")]) == 2
+
+
+CONFIG = """
+schema = 1
+name = "tiny"
+point = "analytic"
+lengths = "L"
+[fixed]
+L = 0.027
+c = 0.025
+[x]
+name = "a"
+values = [0.45, 0.50, 0.55]
+[y]
+name = "b"
+start = 0.06
+stop = 0.22
+num = 3
+[executor]
+kind = "thread"
+workers = 2
+[plot]
+wells = [[0, 0], [2, 1]]
+"""
+
+
+def test_design_map_cli_and_resume(tmp_path):
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(CONFIG)
+    out = tmp_path / "out"
+    args = [str(cfg), "--out", str(out), "--no-progress", "--target", "eps_s=0.22"]
+    assert design_map_main(args) == 0
+    dm = DesignMap.load(out / "design_map")
+    assert dm.shape == (3, 3)
+    assert dm.fixed["c"] == pytest.approx(0.025 * 0.027)
+    assert dm.y.values[-1] == pytest.approx(0.22 * 0.027)
+    assert not dm.bistable[:, 2].any()
+    for name in ("design_map.png", "wells.png", "trends.json", "inverse.json", "run.json"):
+        assert (out / name).exists(), name
+    trends = json.loads((out / "trends.json").read_text())
+    assert trends["eps_s_slope_a"] == pytest.approx(0.3, rel=1e-3)
+    inv = json.loads((out / "inverse.json").read_text())
+    assert inv["predicted"]["eps_s"] == pytest.approx(0.22, abs=1e-6)
+    assert design_map_main(args) == 0  # second run: everything from the cache
+    run = json.loads((out / "run.json").read_text())
+    assert run["provenance"]["settings"]["n_cached"] == 9
+    assert run["provenance"]["settings"]["n_computed"] == 0
+    assert DesignMap.load(out / "design_map").same_as(dm)
+
+
+def test_design_map_config_errors(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(CONFIG.replace('kind = "thread"', 'knid = "thread"'))
+    with pytest.raises(ConfigError, match="knid"):
+        load_config(bad)
+    assert design_map_main([str(bad), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    bad.write_text(CONFIG.replace("schema = 1", "schema = 2"))
+    with pytest.raises(ConfigError, match="schema"):
+        load_config(bad)
+
+
+@pytest.mark.parametrize(
+    "name", ["small.toml", "paper_fig2c.toml", "paper_fig2e.toml", "analytic.toml"]
+)
+def test_shipped_configs_load(name):
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2] / "examples" / "design_maps"
+    cfg = load_config(root / name)
+    assert cfg.fixed["L"] == 0.027
+    assert len(cfg.x[1]) >= 3
+    assert len(cfg.y[1]) >= 3
