@@ -40,6 +40,7 @@ from numpy.typing import NDArray
 logger = logging.getLogger(__name__)
 
 __all__ = [
+    "DEFAULT_FRACTIONS",
     "DEFAULT_LAM_OPEN",
     "DEFAULT_THETA_OPEN_DEG",
     "TUNING_HINGE",
@@ -62,7 +63,7 @@ DEFAULT_LAM_OPEN = 1.25
 DEFAULT_THETA_OPEN_DEG = (58.1, -65.0, 32.6, -18.7)
 #: Index of the hinge whose position along its slit is the parameter ``a`` (see
 #: ``docs/cell_design.md``: moving it tunes eps_s the most).
-TUNING_HINGE = 0
+TUNING_HINGE = 4
 
 Point = tuple[float, float]
 
@@ -392,3 +393,10 @@ def bistable_supercell(
     base = triangle_supercell(L)
     pat, _ = place_hinges_at_poles(base, lam_open, np.deg2rad(np.asarray(theta_open_deg)))
     return replace(pat, name="bistable-supercell")
+
+
+#: Pin fractions of the default design, in slit order (``DESIGN.md`` quotes them
+#: rounded: 0.204, 0.289, 0.414, 0.900, 0.447, 0.100).
+DEFAULT_FRACTIONS: tuple[float, ...] = tuple(
+    float(h.fraction) for h in bistable_supercell().hinges if h.fraction is not None
+)

@@ -1,0 +1,169 @@
+"""CellGeometry validation and the periodic gmsh mesh of the bistable cell."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from cellfea.geometry import CellGeometry, build_cell_mesh
+from cellfea.kinematics import classify
+
+L = 0.027
+
+
+def test_default_is_the_bistable_design():
+    g = CellGeometry.default()
+    assert g.L == L
+    assert g.b == pytest.approx(0.1 * L)
+    assert g.c == pytest.approx(0.025 * L)
+    c = classify(g.pattern())
+    assert c.kind == "bistable"
+    # exact by construction: only round-off of the 12x12 pole placement
+    assert c.eps_states[0] == pytest.approx(0.25, abs=1e-10), c.eps_states
+
+
+def test_default_scales_with_L():
+    g = CellGeometry.default(L=1.0)
+    assert g.b == pytest.approx(0.1)
+    assert g.a / g.L == pytest.approx(CellGeometry().a / L)
+
+
+@pytest.mark.parametrize(
+    ("change", "name"),
+    [
+        ({"L": -1.0}, "L ="),
+        ({"a": L}, "a ="),
+        ({"a": 0.0}, "a ="),
+        ({"c": 0.0}, "c ="),
+        ({"c": 0.3 * L}, "c ="),
+        ({"d": 0.0}, "d ="),
+        ({"kerf": 0.2 * L}, "kerf ="),
+        ({"b": 0.6 * L}, "b ="),
+        ({"pocket": -1e-4}, "pocket ="),
+        ({"notch_angle": 150.0}, "notch_angle ="),
+        ({"fractions": (0.5,) * 5}, "fractions ="),
+        ({"fractions": (0.5, 0.5, 0.5, 1.2, 0.5, 0.5)}, "fractions ="),
+    ],
+)
+def test_bad_parameters_name_themselves(change, name):
+    with pytest.raises(ValueError, match=name):
+        replace(CellGeometry.default(), **change)
+
+
+def test_too_long_hinge_reports_allowed_range():
+    with pytest.raises(ValueError, match=r"b allowed in \(kerf, ") as err:
+        replace(CellGeometry.default(), b=0.3 * L)
+    bmax = float(str(err.value).rsplit(", ", 1)[1].removesuffix("))"))
+    ok = replace(CellGeometry.default(), b=0.98 * bmax)  # just inside: valid
+    assert ok.b < bmax
+
+
+def _expected_area(g: CellGeometry) -> float:
+    inset = np.sqrt(3) / 4 * (g.L - np.sqrt(3) * g.kerf) ** 2
+    per_hinge = g.c * g.b - (g.c + 2 * g.pocket) * (g.b - g.kerf)
+    return 4 * inset + 6 * per_hinge
+
+
+def _tri_area(m):
+    x0, x1, x2 = (m.p[:, m.t[k]] for k in range(3))
+    return 0.5 * ((x1[0] - x0[0]) * (x2[1] - x0[1]) - (x1[1] - x0[1]) * (x2[0] - x0[0]))
+
+
+@pytest.fixture(scope="module")
+def coarse():
+    g = CellGeometry.default()
+    return g, build_cell_mesh(g, h_hinge=0.5, h_max=0.1)
+
+
+@pytest.mark.gmsh
+def test_mesh_is_ccw_and_has_the_right_area(coarse):
+    g, m = coarse
+    area = _tri_area(m)
+    assert area.min() > 0, f"inverted triangle, min area {area.min():.3e}"
+    # straight-sided geometry: the mesh area is exact up to round-off
+    assert area.sum() == pytest.approx(_expected_area(g), rel=1e-9)
+    assert m.cell_area == pytest.approx(2 * np.sqrt(3) / 2 * L**2, rel=1e-12)
+    assert not np.any(np.isnan(m.p))
+
+
+@pytest.mark.gmsh
+def test_mesh_is_periodic(coarse):
+    _, m = coarse
+    A = m.lattice
+    xi = np.linalg.solve(A, m.p)
+    tol = 1e-9
+    for k in (0, 1):
+        lo = np.flatnonzero(np.abs(xi[k]) < tol)
+        hi = np.flatnonzero(np.abs(xi[k] - 1) < tol)
+        assert len(lo) > 0, f"side {k}: no vertices"
+        assert len(lo) == len(hi), f"side {k}: {len(lo)} vs {len(hi)} vertices"
+        moved = m.p[:, lo] + A[:, [k]]
+        d = np.linalg.norm(moved[:, :, None] - m.p[:, None, hi], axis=0).min(axis=1)
+        assert d.max() < 1e-9 * L, f"side {k}: unmatched vertex, distance {d.max():.3e} m"
+
+
+@pytest.mark.gmsh
+def test_contact_pairs_are_the_two_faces_of_each_slit(coarse):
+    g, m = coarse
+    assert [c.name for c in m.contact] == [f"slit{i}" for i in range(6)]
+    shifts = [c.shift_b for c in m.contact]
+    assert shifts == [(0, -1), (0, 0), (-1, 0), (0, 0), (0, -1), (0, 0)]
+    pat = g.pattern()
+    for c, s in zip(m.contact, pat.slits, strict=True):
+        p0 = complex(*s.start)
+        t = (complex(*s.end) - p0) / s.length
+        S = complex(*(m.lattice @ np.asarray(c.shift_b, float)))
+        for f, sign, off in ((c.facets_a, 1, 0), (c.facets_b, -1, S)):
+            assert f.shape[0] == 2
+            assert f.shape[1] > 5
+            mid = 0.5 * (m.p[:, f[0]] + m.p[:, f[1]])
+            loc = (mid[0] + 1j * mid[1] + off - p0) / t
+            r = sign * loc.imag
+            assert r.min() > 0.5 * g.kerf * (1 - 1e-6), f"{c.name}: face inside the slit"
+            assert r.max() < 0.5 * g.b * (1 + 1e-6), f"{c.name}: face far from the slit"
+            assert loc.real.min() > -1e-9
+            assert loc.real.max() < s.length + 1e-9
+
+
+@pytest.mark.gmsh
+def test_hinges_are_refined():
+    g = CellGeometry.default()
+    m = build_cell_mesh(g, h_hinge=0.25, h_max=0.1)
+    hinge = m.subdomains["hinge"]
+    assert len(hinge) > 6 * 50
+    t = m.t[:, hinge]
+    edges = np.concatenate([m.p[:, t[k]] - m.p[:, t[(k + 1) % 3]] for k in range(3)], axis=1)
+    h = np.linalg.norm(edges, axis=0)
+    # gmsh meets the target size to within its usual ~1.5x
+    assert h.max() < 1.6 * 0.25 * g.c, f"hinge edge {h.max() / g.c:.3f} c"
+    area = _tri_area(m)[hinge].sum()
+    # the six ligament strips are b x c each (half-strips on the seam add up to one);
+    # elements are picked by centroid and the strip ends are not mesh lines: 5 %
+    assert area == pytest.approx(6 * g.b * g.c, rel=0.05)
+    assert m.meta["n_elems"] == m.t.shape[1]
+    assert m.meta["gmsh_version"]
+
+
+@pytest.mark.gmsh
+def test_gmsh_is_quiet_and_finalized(capfd):
+    import gmsh
+
+    build_cell_mesh(CellGeometry.default(), h_hinge=0.6, h_max=0.12)
+    out, err = capfd.readouterr()
+    assert out == "", f"gmsh printed: {out[:200]!r}"
+    assert err == "", f"gmsh printed: {err[:200]!r}"
+    assert not gmsh.isInitialized()
+    with pytest.raises(ValueError, match="h_hinge"):
+        build_cell_mesh(CellGeometry.default(), h_hinge=-1.0)
+    assert not gmsh.isInitialized()
+
+
+@pytest.mark.gmsh
+def test_notches_remove_material():
+    g = replace(CellGeometry.default(), notch_angle=30.0, notch_length=0.08 * L)
+    m = build_cell_mesh(g, h_hinge=0.6, h_max=0.12)
+    area = _tri_area(m)
+    assert area.min() > 0
+    assert area.sum() < _expected_area(g) * (1 - 1e-4)
