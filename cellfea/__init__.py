@@ -4,6 +4,29 @@ Gives the energy density ``W(eps_vol)`` of a periodic cell under
 ``Fbar = (1 + eps_vol) I``.
 """
 
+from cellfea.cellmesh import CellMesh, ContactPair
+from cellfea.geometry import CellGeometry, build_cell_mesh
+from cellfea.kinematics import Compatibility, RigidState, classify, frustration, frustration_curve
+from cellfea.pattern import CutPattern, Hinge, Piece, Slit, bistable_supercell
 from cellfea.provenance import Provenance, git_describe, hash_inputs, samm_version
 
-__all__ = ["Provenance", "git_describe", "hash_inputs", "samm_version"]
+__all__ = [
+    "CellGeometry",
+    "CellMesh",
+    "Compatibility",
+    "ContactPair",
+    "CutPattern",
+    "Hinge",
+    "Piece",
+    "Provenance",
+    "RigidState",
+    "Slit",
+    "bistable_supercell",
+    "build_cell_mesh",
+    "classify",
+    "frustration",
+    "frustration_curve",
+    "git_describe",
+    "hash_inputs",
+    "samm_version",
+]
