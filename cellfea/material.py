@@ -1,0 +1,285 @@
+r"""Compressible neo-Hookean material in plane stress (S33 = 0 enforced exactly).
+
+The three-dimensional stored energy per reference volume is
+
+.. math::
+    \psi_{3D}(\mathbf F_3) = \tfrac{\mu}{2}(I_1 - 3) - \mu \ln J + \tfrac{\lambda}{2}(\ln J)^2,
+    \qquad I_1 = \operatorname{tr}(\mathbf F_3^T \mathbf F_3), \quad J = \det \mathbf F_3 .
+
+In plane stress the sheet deforms as :math:`\mathbf F_3 = \operatorname{diag}(\mathbf F, s)`
+with the in-plane deformation gradient :math:`\mathbf F` (2 x 2) and the out-of-plane
+stretch :math:`s`. The condition :math:`S_{33} = 0`, i.e. :math:`\partial\psi_{3D}/\partial s
+= 0`, reads
+
+.. math:: g(x) = \mu (e^{2x} - 1) + \lambda (\ln J_2 + x) = 0, \qquad x = \ln s,
+          \quad J_2 = \det \mathbf F ,
+
+and is solved at every quadrature point by a vectorised Newton iteration (``g`` is convex in
+``x``, so Newton converges monotonically after its first step). The plane-stress energy is
+:math:`\psi(\mathbf F) = \psi_{3D}(\operatorname{diag}(\mathbf F, s(\mathbf F)))`. Because
+:math:`\partial \psi_{3D}/\partial s = 0` at the solution, the first Piola stress is the
+in-plane block at fixed ``s``, and the tangent follows by static condensation of ``s``:
+
+.. math::
+    P_{iJ} = \mu F_{iJ} + (\lambda L - \mu) F^{-1}_{Ji}, \qquad L = \ln(J_2 s),
+
+    A_{iJkL} = \mu \delta_{ik}\delta_{JL} + \lambda^* F^{-1}_{Ji}F^{-1}_{Lk}
+               + (\mu - \lambda L) F^{-1}_{Jk} F^{-1}_{Li},
+    \qquad \lambda^* = \frac{2\mu s^2 \lambda}{2 \mu s^2 + \lambda}.
+
+In the small-strain limit :math:`\lambda^* \to 2\mu\lambda/(2\mu + \lambda)`, the
+plane-stress Lamé constant.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "Material",
+    "neo_hookean_P",
+    "neo_hookean_psi",
+    "neo_hookean_tangent",
+    "out_of_plane_stretch",
+]
+
+logger = logging.getLogger(__name__)
+
+ACETAL_E = 2.306e9  # [Pa], Khajehtourian & Kochmann (2021)
+ACETAL_NU = 0.35  # [-]
+LATEX_E = 1.5e6  # [Pa], natural latex rubber
+LATEX_NU = 0.45  # [-]
+
+_S_TOL = 1e-14  # relative tolerance on g / (mu + |lam|) of the local plane-stress solve
+_S_MAX_ITER = 60
+
+
+@dataclass(frozen=True)
+class Material:
+    """Compressible neo-Hookean sheet material in plane stress.
+
+    Attributes
+    ----------
+    E
+        Young's modulus [Pa], ``E > 0``.
+    nu
+        Poisson's ratio [-], ``-1 < nu < 0.5``.
+    name
+        Label for provenance (``"acetal"``, ``"latex"``, ``"user"``).
+    model
+        Constitutive model; only ``"neo-hookean"`` exists.
+
+    Examples
+    --------
+    >>> m = Material.acetal()
+    >>> round(m.mu / 1e6, 3)
+    854.074
+    """
+
+    E: float
+    nu: float
+    name: str = "user"
+    model: str = "neo-hookean"
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.E) and self.E > 0):
+            raise ValueError(f"Material: E must be a finite value > 0 Pa, got E = {self.E!r}")
+        if not (np.isfinite(self.nu) and -1.0 < self.nu < 0.5):
+            raise ValueError(
+                f"Material: nu must lie in the open range (-1, 0.5), got nu = {self.nu!r}"
+            )
+        if self.model != "neo-hookean":
+            raise ValueError(f"Material: model must be 'neo-hookean', got {self.model!r}")
+
+    @property
+    def mu(self) -> float:
+        """Shear modulus ``E / (2 (1 + nu))`` [Pa]."""
+        return self.E / (2.0 * (1.0 + self.nu))
+
+    @property
+    def lam(self) -> float:
+        """Three-dimensional Lamé constant ``E nu / ((1 + nu)(1 - 2 nu))`` [Pa]."""
+        return self.E * self.nu / ((1.0 + self.nu) * (1.0 - 2.0 * self.nu))
+
+    @classmethod
+    def acetal(cls) -> Material:
+        """Acetal (POM) sheet, E = 2.306 GPa, nu = 0.35, as in the paper."""
+        return cls(E=ACETAL_E, nu=ACETAL_NU, name="acetal")
+
+    @classmethod
+    def latex(cls) -> Material:
+        """Natural latex rubber, E = 1.5 MPa, nu = 0.45."""
+        return cls(E=LATEX_E, nu=LATEX_NU, name="latex")
+
+    @classmethod
+    def preset(cls, name: str) -> Material:
+        """Return the preset ``"acetal"`` or ``"latex"``."""
+        presets = {"acetal": cls.acetal, "latex": cls.latex}
+        if name not in presets:
+            raise ValueError(
+                f"Material.preset: name must be one of {sorted(presets)}, got {name!r}"
+            )
+        return presets[name]()
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return a JSON-serialisable dictionary."""
+        return {"E": self.E, "nu": self.nu, "name": self.name, "model": self.model}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Material:
+        """Inverse of :meth:`to_dict`."""
+        return cls(E=float(data["E"]), nu=float(data["nu"]), name=data["name"], model=data["model"])
+
+    def psi(self, F: NDArray) -> NDArray:
+        """Plane-stress energy density, see :func:`neo_hookean_psi`."""
+        return neo_hookean_psi(F, self.mu, self.lam)
+
+    def P(self, F: NDArray) -> NDArray:
+        """First Piola stress, see :func:`neo_hookean_P`."""
+        return neo_hookean_P(F, self.mu, self.lam)
+
+    def tangent(self, F: NDArray) -> NDArray:
+        """Tangent ``dP/dF``, see :func:`neo_hookean_tangent`."""
+        return neo_hookean_tangent(F, self.mu, self.lam)
+
+
+def _det2(F: NDArray) -> NDArray:
+    return F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
+
+
+def _inv2(F: NDArray, J: NDArray) -> NDArray:
+    return np.stack([np.stack([F[1, 1], -F[0, 1]]), np.stack([-F[1, 0], F[0, 0]])]) / J
+
+
+def out_of_plane_stretch(J2: NDArray, mu: float, lam: float) -> NDArray:
+    r"""Out-of-plane stretch ``s`` with S33 = 0 for in-plane area ratio ``J2``.
+
+    Solves :math:`\mu (s^2 - 1) + \lambda \ln(J_2 s) = 0` for ``x = ln s`` by Newton.
+
+    Parameters
+    ----------
+    J2
+        In-plane Jacobian ``det F > 0``, any shape.
+    mu, lam
+        Lamé parameters [Pa].
+
+    Returns
+    -------
+    NDArray
+        ``s``, the shape of ``J2``; NaN where no root exists (``nu < 0`` under extreme
+        compression), which the solver treats as an inadmissible state.
+
+    Examples
+    --------
+    >>> float(out_of_plane_stretch(np.array(1.0), 1.0, 1.0))
+    1.0
+    """
+    J2 = np.asarray(J2, dtype=float)
+    lnJ2 = np.log(J2)
+    # linearised guess; g is convex in x, so after the first Newton step the iterates
+    # decrease monotonically onto the (largest) root wherever g' > 0
+    x = -lam * lnJ2 / (2.0 * mu + lam)
+    if lam < 0.0:
+        # g has its minimum at x_star; start right of it so Newton finds the largest root
+        x_star = 0.5 * np.log(-lam / (2.0 * mu))
+        x = np.maximum(x, x_star + 0.5)
+        g_star = mu * (np.exp(2.0 * x_star) - 1.0) + lam * (lnJ2 + x_star)
+        x = np.where(g_star > 0.0, np.nan, x)  # no plane-stress state exists
+    scale = mu + abs(lam)
+    for _ in range(_S_MAX_ITER):
+        e2x = np.exp(2.0 * x)
+        g = mu * (e2x - 1.0) + lam * (lnJ2 + x)
+        if np.all((np.abs(g) <= _S_TOL * scale) | np.isnan(g)):
+            break
+        dg = 2.0 * mu * e2x + lam
+        x = x - g / dg
+    else:  # pragma: no cover - convex Newton always converges for admissible input
+        logger.warning("out_of_plane_stretch: local Newton did not reach %.1e", _S_TOL)
+    return np.exp(x)
+
+
+def neo_hookean_psi(F: NDArray, mu: float, lam: float) -> NDArray:
+    r"""Stored energy per reference volume in plane stress.
+
+    .. math:: \psi = \tfrac{\mu}{2}(\operatorname{tr}\mathbf F^T\mathbf F + s^2 - 3)
+              - \mu \ln(J_2 s) + \tfrac{\lambda}{2} \ln^2(J_2 s)
+
+    Parameters
+    ----------
+    F
+        In-plane deformation gradient, shape ``(2, 2, ...)``, ``det F > 0``.
+    mu, lam
+        Lamé parameters [Pa] (three-dimensional ``lam``).
+
+    Returns
+    -------
+    NDArray
+        psi, shape ``F.shape[2:]`` [Pa].
+
+    Examples
+    --------
+    >>> float(neo_hookean_psi(np.eye(2), 1.0, 1.0))
+    0.0
+    """
+    J2 = _det2(F)
+    s = out_of_plane_stretch(J2, mu, lam)
+    L = np.log(J2 * s)
+    I1 = np.einsum("ij...,ij...->...", F, F) + s**2
+    return 0.5 * mu * (I1 - 3.0) - mu * L + 0.5 * lam * L**2
+
+
+def neo_hookean_P(F: NDArray, mu: float, lam: float) -> NDArray:
+    r"""First Piola stress :math:`P = \partial\psi/\partial F` in plane stress.
+
+    .. math:: P_{iJ} = \mu F_{iJ} + (\lambda \ln(J_2 s) - \mu) F^{-1}_{Ji}
+
+    Parameters
+    ----------
+    F
+        Shape ``(2, 2, ...)``.
+    mu, lam
+        Lamé parameters [Pa].
+
+    Returns
+    -------
+    NDArray
+        P, shape ``F.shape`` [Pa].
+    """
+    J2 = _det2(F)
+    s = out_of_plane_stretch(J2, mu, lam)
+    L = np.log(J2 * s)
+    FinvT = np.swapaxes(_inv2(F, J2), 0, 1)
+    return mu * F + (lam * L - mu) * FinvT
+
+
+def neo_hookean_tangent(F: NDArray, mu: float, lam: float) -> NDArray:
+    r"""Tangent :math:`A_{iJkL} = \partial P_{iJ}/\partial F_{kL}` with ``s`` condensed.
+
+    Parameters
+    ----------
+    F
+        Shape ``(2, 2, ...)``.
+    mu, lam
+        Lamé parameters [Pa].
+
+    Returns
+    -------
+    NDArray
+        A, shape ``(2, 2, 2, 2) + F.shape[2:]`` [Pa], major-symmetric.
+    """
+    J2 = _det2(F)
+    s = out_of_plane_stretch(J2, mu, lam)
+    L = np.log(J2 * s)
+    Finv = _inv2(F, J2)  # Finv[J, i]
+    lam_star = 2.0 * mu * s**2 * lam / (2.0 * mu * s**2 + lam)
+    eye = np.eye(2)
+    batch = F.shape[2:]
+    A = mu * np.einsum("ik,JL->iJkL", eye, eye).reshape((2, 2, 2, 2) + (1,) * len(batch))
+    A = A + lam_star * np.einsum("Ji...,Lk...->iJkL...", Finv, Finv)
+    A = A + (mu - lam * L) * np.einsum("Jk...,Li...->iJkL...", Finv, Finv)
+    return A
