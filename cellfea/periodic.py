@@ -1,0 +1,167 @@
+r"""Periodic constraint for the fluctuation formulation of a cell.
+
+The displacement of a periodic cell under the macroscopic deformation gradient
+:math:`\bar{\mathbf F}` is split as
+
+.. math:: \mathbf u(\mathbf X) = (\bar{\mathbf F} - \mathbf I)\mathbf X + \mathbf w(\mathbf X),
+          \qquad \mathbf w(\mathbf X + \mathbf A_k) = \mathbf w(\mathbf X),
+
+with the fluctuation ``w`` periodic under the lattice vectors :math:`\mathbf A_k`. The
+nodes of a periodic mesh are grouped into classes of nodes that map onto each other by
+lattice translations; every class carries one pair of unknowns. One class is pinned
+(``w = 0``) to remove the rigid translation. The constraint is the selection matrix
+``T`` (``w_full = T q``) with one nonzero per row, so the reduced tangent is
+:math:`T^T K T` and the reduced residual :math:`T^T r`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+__all__ = ["PeriodicMap", "build_periodic_map", "periodic_pairs"]
+
+logger = logging.getLogger(__name__)
+
+_MATCH_RTOL = 1e-7  # matching tolerance relative to the smallest lattice vector length
+
+
+def periodic_pairs(X: NDArray, lattice: NDArray, tol: float | None = None) -> NDArray:
+    """Return node pairs ``(i, j)`` with ``X[:, j] = X[:, i] + n1 A1 + n2 A2``.
+
+    Parameters
+    ----------
+    X
+        Node (dof) locations, shape ``(2, n_nodes)`` [m].
+    lattice
+        Lattice vectors as columns, shape ``(2, 2)`` [m].
+    tol
+        Matching distance [m]; default ``1e-7`` times the shorter lattice vector.
+
+    Returns
+    -------
+    NDArray
+        Integer array ``(n_pairs, 2)`` of ``(i, j)`` with ``i != j``, translations by
+        ``n1, n2`` in ``{-1, 0, 1}`` (corner nodes pair with all their images).
+    """
+    X = np.asarray(X, dtype=float)
+    A = np.asarray(lattice, dtype=float)
+    if tol is None:
+        tol = _MATCH_RTOL * float(min(np.linalg.norm(A[:, 0]), np.linalg.norm(A[:, 1])))
+    tree = cKDTree(X.T)
+    pairs = []
+    for n1, n2 in itertools.product((-1, 0, 1), repeat=2):
+        if n1 == 0 and n2 == 0:
+            continue
+        shift = n1 * A[:, 0] + n2 * A[:, 1]
+        dist, j = tree.query((X + shift[:, None]).T, distance_upper_bound=tol)
+        hit = np.isfinite(dist)
+        i = np.nonzero(hit)[0]
+        pairs.append(np.stack([i, j[hit]], axis=1))
+    out = np.concatenate(pairs, axis=0) if pairs else np.zeros((0, 2), dtype=int)
+    return out.astype(np.int64)
+
+
+@dataclass(frozen=True)
+class PeriodicMap:
+    """Map from full (per-node, per-component) dofs to reduced periodic unknowns.
+
+    Attributes
+    ----------
+    node_class
+        Class index of every node, shape ``(n_nodes,)``; ``-1`` for the pinned class.
+    n_classes
+        Number of free node classes (the pinned class excluded).
+    pairs
+        The node pairs found by :func:`periodic_pairs`, shape ``(n_pairs, 2)``.
+    pinned
+        Node index whose class is pinned.
+    """
+
+    node_class: NDArray
+    n_classes: int
+    pairs: NDArray
+    pinned: int
+
+    @property
+    def n_nodes(self) -> int:
+        """Number of nodes."""
+        return int(self.node_class.shape[0])
+
+    @property
+    def n_dofs(self) -> int:
+        """Number of reduced unknowns (2 per free class)."""
+        return 2 * self.n_classes
+
+    @property
+    def dof_map(self) -> NDArray:
+        """Reduced dof of full dof ``2 * node + comp``, shape ``(2 n_nodes,)``; ``-1`` if pinned."""
+        c = self.node_class
+        out = np.empty(2 * c.shape[0], dtype=np.int64)
+        out[0::2] = np.where(c >= 0, 2 * c, -1)
+        out[1::2] = np.where(c >= 0, 2 * c + 1, -1)
+        return out
+
+    def matrix(self) -> sp.csr_matrix:
+        """Constraint matrix ``T``, shape ``(2 n_nodes, n_dofs)``: ``w_full = T q``."""
+        m = self.dof_map
+        rows = np.nonzero(m >= 0)[0]
+        return sp.csr_matrix(
+            (np.ones(rows.shape[0]), (rows, m[rows])), shape=(m.shape[0], self.n_dofs)
+        )
+
+    def expand(self, q: NDArray) -> NDArray:
+        """Return the full fluctuation, shape ``(2, n_nodes)``, from ``q`` (``(n_dofs,)``)."""
+        m = self.dof_map
+        w = np.where(m >= 0, q[np.maximum(m, 0)], 0.0)
+        return w.reshape(-1, 2).T.copy()
+
+
+def build_periodic_map(
+    X: NDArray, lattice: NDArray, pinned: int | None = None, tol: float | None = None
+) -> PeriodicMap:
+    """Group periodic images of nodes into classes and pin one class.
+
+    Parameters
+    ----------
+    X
+        Node (dof) locations, shape ``(2, n_nodes)`` [m].
+    lattice
+        Lattice vectors as columns, shape ``(2, 2)`` [m].
+    pinned
+        Node whose class is pinned (``w = 0``); default the node nearest the centroid.
+    tol
+        Matching distance, see :func:`periodic_pairs`.
+
+    Returns
+    -------
+    PeriodicMap
+    """
+    X = np.asarray(X, dtype=float)
+    n = X.shape[1]
+    pairs = periodic_pairs(X, lattice, tol)
+    graph = sp.coo_matrix((np.ones(pairs.shape[0]), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    n_comp, labels = sp.csgraph.connected_components(graph, directed=False)
+    if pairs.shape[0] == 0:
+        logger.warning("build_periodic_map: no periodic node pairs found; is the mesh periodic?")
+    if pinned is None:
+        c = X.mean(axis=1)
+        pinned = int(np.argmin(np.sum((X - c[:, None]) ** 2, axis=0)))
+    pc = labels[pinned]
+    # renumber classes 0..n_comp-2 in order of first appearance, pinned class -> -1
+    order = np.full(n_comp, -1, dtype=np.int64)
+    _, first = np.unique(labels, return_index=True)
+    k = 0
+    for lab in labels[np.sort(first)]:
+        if lab != pc:
+            order[lab] = k
+            k += 1
+    node_class = order[labels]
+    logger.debug("periodic map: %d nodes, %d pairs, %d free classes", n, pairs.shape[0], k)
+    return PeriodicMap(node_class=node_class, n_classes=k, pairs=pairs, pinned=int(pinned))

@@ -1,0 +1,88 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from cellfea.material import Material
+from cellfea.periodic import build_periodic_map, periodic_pairs
+from cellfea.solve import CellProblem, SolverOptions
+from cellfea.testmeshes import RHOMBUS, block_cell
+
+
+@pytest.mark.parametrize("lattice", [np.eye(2), RHOMBUS], ids=["square", "rhombus"])
+def test_classes_of_a_periodic_grid(lattice):
+    n = 4
+    mesh = block_cell(n, lattice=lattice)
+    pm = build_periodic_map(mesh.p, mesh.lattice)
+    # (n+1)^2 vertices -> n^2 classes; one pinned
+    assert pm.n_classes == n * n - 1, pm.n_classes
+    # corners are one class
+    corners = [0, n, n * (n + 1), (n + 1) ** 2 - 1]
+    X = mesh.p
+    idx = [
+        int(np.argmin(np.sum((X - (lattice @ np.array(c))[:, None]) ** 2, axis=0)))
+        for c in ([0, 0], [1, 0], [0, 1], [1, 1])
+    ]
+    assert len({int(pm.node_class[i]) for i in idx}) == 1, corners
+
+
+def test_pairs_match_translations():
+    mesh = block_cell(3, lattice=RHOMBUS, size=0.027)
+    pairs = periodic_pairs(mesh.p, mesh.lattice)
+    d = mesh.p[:, pairs[:, 1]] - mesh.p[:, pairs[:, 0]]
+    n = np.linalg.solve(mesh.lattice, d)
+    assert np.allclose(n, np.round(n), atol=1e-9)
+    assert np.all(np.abs(np.round(n)).sum(axis=0) > 0)
+
+
+def test_constraint_matrix_and_expand():
+    mesh = block_cell(3)
+    pm = build_periodic_map(mesh.p, mesh.lattice, pinned=0)
+    T = pm.matrix()
+    assert T.shape == (2 * mesh.p.shape[1], pm.n_dofs)
+    rng = np.random.default_rng(0)
+    q = rng.standard_normal(pm.n_dofs)
+    w = pm.expand(q)
+    assert np.array_equal((T @ q).reshape(-1, 2).T, w)
+    # paired nodes carry the same fluctuation, the pinned node none
+    i, j = pm.pairs.T
+    assert np.array_equal(w[:, i], w[:, j])
+    assert np.all(w[:, 0] == 0.0)
+    # every row of T holds at most one 1
+    assert set(np.unique(T.sum(axis=1).A1)) <= {0.0, 1.0}
+
+
+def test_reduced_assembly_equals_PtKP():
+    mesh = block_cell(3, lattice=RHOMBUS, hole_radius=0.2)
+    prob = CellProblem(mesh, Material.latex(), SolverOptions(order=2))
+    rng = np.random.default_rng(1)
+    q = 1e-3 * rng.standard_normal(prob.n_dofs)
+    ev = prob.evaluate(q, 0.05)
+    # full (unconstrained) assembly from the element kernels
+    from cellfea.solve import element_residual_tangent
+
+    _, r_e, K_e, _, _, _ = element_residual_tangent(
+        prob.G, prob.dx, prob._w_e(q), prob.Fbar(0.05), prob.material
+    )
+    n_full = 2 * prob.X.shape[1]
+    dofs = np.stack([2 * prob.edofs + i for i in range(2)])  # (2, n_loc, ne)
+    ne = K_e.shape[-1]
+    d = dofs.reshape(-1, ne)
+    rows = np.broadcast_to(d[:, None, :], (d.shape[0], d.shape[0], ne))
+    cols = np.broadcast_to(d[None, :, :], rows.shape)
+    K_full = sp.csr_matrix(
+        (K_e.reshape(d.shape[0], d.shape[0], ne).ravel(), (rows.ravel(), cols.ravel())),
+        shape=(n_full, n_full),
+    )
+    r_full = np.bincount(d.ravel(), weights=r_e.reshape(-1, ne).ravel(), minlength=n_full)
+    T = prob.pmap.matrix()
+    assert np.allclose((T.T @ K_full @ T).toarray(), ev.K.toarray(), rtol=1e-12, atol=1e-9)
+    assert np.allclose(T.T @ r_full, ev.r, rtol=1e-12, atol=1e-9)
+
+
+def test_no_pairs_warns(caplog):
+    X = np.array([[0.0, 0.3], [0.0, 0.2]])
+    pm = build_periodic_map(X, np.eye(2))
+    assert pm.n_classes == 1
+    assert "no periodic node pairs" in caplog.text
