@@ -79,6 +79,7 @@ class Probe:
             (bary.T.reshape(-1), (np.repeat(np.arange(ns), 3), mesh.t[:, elem].T.reshape(-1))),
             shape=(ns, mesh.n_nodes),
         )
+        self.node_matrix = interp  # nodal field -> samples
         self.matrix = (interp @ nodal_average_matrix(mesh)).tocsr()
 
     def sample(self, values: NDArray) -> NDArray:

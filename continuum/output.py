@@ -13,7 +13,14 @@ from numpy.typing import NDArray
 
 from continuum.model import CSTMesh
 
-__all__ = ["VtuSeries", "plot_front", "plot_snapshots", "plot_xt", "write_json"]
+__all__ = [
+    "VtuSeries",
+    "plot_front",
+    "plot_monitors",
+    "plot_snapshots",
+    "plot_xt",
+    "write_json",
+]
 
 
 def _clean(obj: Any) -> Any:
@@ -98,6 +105,43 @@ def plot_snapshots(path: Path, mesh: CSTMesh, frames: list[tuple[float, NDArray,
         ax.tick_params(labelsize=7)
     if art is not None:
         fig.colorbar(art, ax=axes[:, 0].tolist(), label=r"$\varepsilon_{vol}$", shrink=0.8)
+    fig.suptitle(title, fontsize=10)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+_MONITOR_LABELS = {
+    "bend_angle": "bend angle [deg]",
+    "arrival": r"$\varepsilon_{vol}$ at the point",
+    "switched": "switched fraction",
+}
+
+
+def plot_monitors(path: Path, times: NDArray, series: dict[str, NDArray],
+                  summary: dict[str, Any], title: str) -> None:
+    """One panel per monitor: scalar series over time; lateral profiles at the peak."""
+    plt = _mpl()
+    names = list(series)
+    fig, axes = plt.subplots(len(names), 1, figsize=(6.0, 2.4 * len(names)), squeeze=False,
+                             constrained_layout=True)
+    for ax, name in zip(axes[:, 0], names, strict=True):
+        kind = summary[name]["kind"]
+        if kind == "lateral":
+            prof = series[name]
+            s = np.asarray(summary[name]["s"])
+            i_max = int(np.argmax(np.max(np.abs(prof), axis=1)))
+            for i in np.unique(np.linspace(0, i_max, 5).astype(int)):
+                ax.plot(s, prof[i], lw=1, label=f"t = {times[i]:.3g} s")
+            ax.set_xlabel("distance along probe line [m]")
+            ax.set_ylabel("lateral displacement [m]")
+            ax.legend(fontsize=7)
+        else:
+            ax.plot(times[: len(series[name])], series[name], lw=1.2)
+            ax.set_xlabel("t [s]")
+            ax.set_ylabel(_MONITOR_LABELS[kind])
+            if kind == "arrival" and summary[name]["time"] is not None:
+                ax.axvline(summary[name]["time"], ls="--", lw=0.8, color="k")
+        ax.set_title(name, fontsize=9)
     fig.suptitle(title, fontsize=10)
     fig.savefig(path, dpi=130)
     plt.close(fig)

@@ -44,6 +44,7 @@ __all__ = [
     "Defect",
     "Geometry",
     "Grading",
+    "Monitor",
     "Output",
     "Region",
     "Scene",
@@ -371,6 +372,55 @@ class Defect:
                            "stiffness": self.stiffness})
 
 
+MONITOR_KINDS = ("bend_angle", "arrival", "switched", "lateral")
+
+
+@dataclass(frozen=True)
+class Monitor:
+    """A quantity to record every step (see :mod:`continuum.monitors`).
+
+    ``kind`` is one of ``bend_angle``, ``arrival`` (needs ``at = [x, y]``), ``switched``
+    (needs ``where``) or ``lateral``; ``name`` labels it in ``summary.json``.
+    """
+
+    kind: str
+    name: str = ""
+    at: tuple[float, float] | None = None
+    where: Box | None = None
+
+    @classmethod
+    def from_table(cls, t: dict[str, Any], where: str) -> Monitor:
+        """Read one ``[[monitors]]`` entry."""
+        _check_keys(t, {"kind", "name", "at", "where"}, where)
+        kind = _str(t, "kind", where, MONITOR_KINDS)
+        at = None
+        if kind == "arrival":
+            if "at" not in t:
+                raise SceneError(f"{where}.at: required for kind = 'arrival'")
+            at = _points([t["at"]], f"{where}.at", 1)[0]
+        box = None
+        if kind == "switched":
+            if "where" not in t:
+                raise SceneError(f"{where}.where: required for kind = 'switched'")
+            box = Box.from_table(t["where"], f"{where}.where")
+        extra = {k for k, owner in (("at", "arrival"), ("where", "switched"))
+                 if k in t and kind != owner}
+        if extra:
+            raise SceneError(f"{where}: key(s) {sorted(extra)} do not apply to kind = {kind!r}")
+        return cls(kind=kind, name=_str(t, "name", where, default=""), at=at, where=box)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Table form."""
+        d: dict[str, Any] = {"kind": self.kind}
+        if self.name:
+            d["name"] = self.name
+        if self.at is not None:
+            d["at"] = list(self.at)
+        if self.where is not None:
+            d["where"] = self.where.to_dict()
+        return d
+
+
 @dataclass(frozen=True)
 class TimeSpec:
     """Time step ``dt`` [s], end time ``t_end`` [s] and a cap on the number of steps."""
@@ -562,6 +612,7 @@ class Scene:
     regions: tuple[Region, ...] = ()
     impact: tuple[Box, ...] = ()
     defects: tuple[Defect, ...] = ()
+    monitors: tuple[Monitor, ...] = ()
     stop: Stop = field(default_factory=Stop)
     output: Output = field(default_factory=Output)
     solver: Solver = field(default_factory=Solver)
@@ -604,6 +655,8 @@ class Scene:
             d["impact"] = [b.to_dict() for b in self.impact]
         if self.defects:
             d["defects"] = [x.to_dict() for x in self.defects]
+        if self.monitors:
+            d["monitors"] = [m.to_dict() for m in self.monitors]
         return d
 
     def dumps(self) -> str:
@@ -657,7 +710,7 @@ def _read_design(t: dict[str, Any], where: str, base_dir: Path | None) -> Double
 def scene_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: str = "") -> Scene:
     """Build a :class:`Scene` from a parsed TOML table (relative files resolve in ``base_dir``)."""
     _check_keys(data, {"schema", "name", "geometry", "designs", "material", "regions", "impact",
-                       "defects", "time", "stop", "output", "solver"}, "scene")
+                       "defects", "monitors", "time", "stop", "output", "solver"}, "scene")
     if data.get("schema") != SCHEMA:
         raise SceneError(f"schema: this samm reads schema = {SCHEMA}, got {data.get('schema')!r}")
     for key in ("geometry", "designs", "material", "time"):
@@ -689,6 +742,8 @@ def scene_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: 
         impact=tuple(Box.from_table(b, f"impact[{i}]" if len(impact_list) > 1 else "impact")
                      for i, b in enumerate(impact_list)),
         defects=tuple(Defect.from_table(x, f"defects[{i}]") for i, x in enumerate(defects)),
+        monitors=tuple(Monitor.from_table(m, f"monitors[{i}]")
+                       for i, m in enumerate(data.get("monitors", []))),
         time=TimeSpec.from_table(data["time"]),
         stop=Stop.from_table(data.get("stop", {})),
         output=Output.from_table(data.get("output", {})),

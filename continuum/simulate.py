@@ -30,8 +30,16 @@ from tqdm import tqdm
 from cellfea.provenance import samm_version
 from continuum.mesh import build_mesh, defect_bars, element_properties, select
 from continuum.model import CSTMesh, ElementProperties, SparsityPattern
+from continuum.monitors import MonitorSet
 from continuum.observables import Probe, fit_velocity, front_state, remove_rigid_motion
-from continuum.output import VtuSeries, plot_front, plot_snapshots, plot_xt, write_json
+from continuum.output import (
+    VtuSeries,
+    plot_front,
+    plot_monitors,
+    plot_snapshots,
+    plot_xt,
+    write_json,
+)
 from continuum.scene import Scene
 from continuum.solve import StepFailure, Stepper, rigid_supports
 
@@ -65,6 +73,8 @@ class SimulationResult:
     width: float
     timings: dict[str, float] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
+    monitors: dict[str, Any] = field(default_factory=dict)
+    monitor_series: dict[str, NDArray] = field(default_factory=dict)
 
     def summary(self, scene: Scene) -> dict[str, Any]:
         """The ``summary.json`` content."""
@@ -87,6 +97,7 @@ class SimulationResult:
                 "dissipated": float(self.dissipated[-1]),
                 "kinetic_final": float(self.kinetic[-1]),
             },
+            "monitors": self.monitors,
             "timings": self.timings,
             "mesh": self.info,
             "scene": scene.to_dict(),
@@ -184,6 +195,7 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     probe = Probe(mesh, *_probe_line(scene), spacing=0.5 * scene.geometry.mesh_size)
     eo_probe = probe.sample(props.eps_open)
     stops = _Stops(scene, probe)
+    monitors = MonitorSet(scene.monitors, mesh, props, probe)
 
     def ev_of(g: NDArray) -> NDArray:
         return 0.5 * (g[0] + g[1])
@@ -196,6 +208,7 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     positions.append(fs.position)
     widths.append(fs.width)
     profiles.append(prof)
+    monitors.record(mesh, stepper.u, ev, 0.0)
     vtu = VtuSeries(out) if (out is not None and scene.output.vtu) else None
     snap_times = list(scene.output.snapshots)
     frames: list[tuple[float, NDArray, NDArray]] = []
@@ -244,6 +257,7 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
                 stored.append(stepper.stored_energy())
                 dissipated.append(dissipated[-1] + diss)
                 kinetic.append(stepper.kinetic_energy())
+                monitors.record(mesh, stepper.u, ev, t)
                 maybe_output(step, t)
                 bar.update(1)
                 if n_steps >= 10 and step % max(1, n_steps // 10) == 0:
@@ -273,6 +287,7 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
         dissipated=np.asarray(dissipated), kinetic=np.asarray(kinetic),
         newton_iterations=newton_total, steps=step, wall_s=time.perf_counter() - t_start,
         velocity=velocity, width=width, timings=timing, info=info,
+        monitors=monitors.summary(T), monitor_series=monitors.series(),
     )
     logger.info("%s after %d steps (%s): v = %.4g m/s, width = %.4g m, %.2f s wall",
                 status, step, reason, velocity, width, result.wall_s)
@@ -295,13 +310,17 @@ def _write_outputs(out: Path, scene: Scene, res: SimulationResult,
     write_json(out / "summary.json", res.summary(scene))
     np.savez_compressed(out / "history.npz", t=res.times, front=res.front_positions,
                         width=res.front_widths, probe_s=res.probe_s, profiles=res.profiles,
-                        stored=res.stored_energy, dissipated=res.dissipated, kinetic=res.kinetic)
+                        stored=res.stored_energy, dissipated=res.dissipated, kinetic=res.kinetic,
+                        **{f"monitor_{k}": v for k, v in res.monitor_series.items()})
     vmax = float(max(np.max(res.props.eps_open), 1e-12)) * 1.1
     if scene.output.xt:
         plot_xt(out / "xt.png", res.probe_s, res.times, res.profiles,
                 f"{scene.name}: eps_vol along the probe line")
         plot_front(out / "front.png", res.times, res.front_positions, res.velocity,
                    f"{scene.name}: front position")
+    if res.monitor_series:
+        plot_monitors(out / "monitors.png", res.times, res.monitor_series, res.monitors,
+                      f"{scene.name}: monitors")
     if frames:
         plot_snapshots(out / "snapshots.png", res.mesh, frames, vmax,
                        f"{scene.name}: eps_vol on the deformed structure")

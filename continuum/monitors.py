@@ -1,0 +1,179 @@
+"""Monitors: the quantities a structure reports besides the front (``[[monitors]]``).
+
+Each monitor records one value (or profile) per step and condenses it into a summary:
+
+``bend_angle``
+    Angle [deg] between the deformed left and right end faces (the lines through the
+    nodes at the structure's smallest and largest x): the bend of Fig. 3D-F. Summary:
+    the largest magnitude over time, its sign and time.
+``arrival``
+    Time [s] at which the element at ``at = [x, y]`` switches (eps_vol below half its
+    eps_s): arrival of a front at a branch end (Fig. 4H-K).
+``switched``
+    Fraction of switched elements in a region ``where`` over time; summary: the final
+    fraction and ``switched = fraction >= 0.5`` (the logic output of Fig. 4E-G).
+``lateral``
+    Lateral (y) displacement along the probe line with rigid motion removed, over time;
+    summary: the profile of largest amplitude and its number of sign changes (the
+    serpentine of Fig. 4L-N).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from continuum.mesh import select
+from continuum.model import CSTMesh, ElementProperties
+from continuum.observables import Probe, remove_rigid_motion
+from continuum.scene import Monitor, SceneError
+
+__all__ = ["MonitorSet"]
+
+SWITCH_LEVEL = 0.5
+
+
+@dataclass
+class _Bend:
+    name: str
+    left: NDArray
+    right: NDArray
+    values: list[float]
+
+    def record(self, mesh: CSTMesh, u: NDArray, ev: NDArray, t: float) -> None:
+        x = mesh.p[0] + u[0::2]
+        y = mesh.p[1] + u[1::2]
+        a = _face_angle(x[self.left], y[self.left])
+        b = _face_angle(x[self.right], y[self.right])
+        d = math.degrees(b - a)
+        d = (d + 90.0) % 180.0 - 90.0  # faces are lines: angles modulo 180 deg
+        self.values.append(d)
+
+    def summary(self, times: NDArray) -> dict[str, Any]:
+        v = np.asarray(self.values)
+        i = int(np.argmax(np.abs(v)))
+        return {"kind": "bend_angle", "max_abs_deg": float(abs(v[i])), "signed_deg": float(v[i]),
+                "t_max": float(times[i]), "final_deg": float(v[-1])}
+
+
+def _face_angle(x: NDArray, y: NDArray) -> float:
+    """Direction angle of the best-fit line through the face nodes (principal axis)."""
+    pts = np.vstack([x - x.mean(), y - y.mean()])
+    w, v = np.linalg.eigh(pts @ pts.T)
+    d = v[:, int(np.argmax(w))]
+    if d[1] < 0:
+        d = -d
+    return math.atan2(d[1], d[0])
+
+
+@dataclass
+class _Arrival:
+    name: str
+    elem: int
+    threshold: float
+    values: list[float]
+    arrived: float = float("nan")
+
+    def record(self, mesh: CSTMesh, u: NDArray, ev: NDArray, t: float) -> None:
+        self.values.append(float(ev[self.elem]))
+        if math.isnan(self.arrived) and ev[self.elem] < self.threshold:
+            self.arrived = t
+
+    def summary(self, times: NDArray) -> dict[str, Any]:
+        return {"kind": "arrival", "time": None if math.isnan(self.arrived) else self.arrived,
+                "arrived": not math.isnan(self.arrived)}
+
+
+@dataclass
+class _Switched:
+    name: str
+    mask: NDArray
+    threshold: NDArray
+    area: NDArray
+    values: list[float]
+
+    def record(self, mesh: CSTMesh, u: NDArray, ev: NDArray, t: float) -> None:
+        sw = ev[self.mask] < self.threshold
+        self.values.append(float(np.dot(self.area, sw) / self.area.sum()))
+
+    def summary(self, times: NDArray) -> dict[str, Any]:
+        final = self.values[-1]
+        return {"kind": "switched", "final_fraction": final, "switched": final >= 0.5,
+                "max_fraction": float(max(self.values))}
+
+
+@dataclass
+class _Lateral:
+    name: str
+    probe: Probe
+    values: list[NDArray]
+
+    def record(self, mesh: CSTMesh, u: NDArray, ev: NDArray, t: float) -> None:
+        ur = remove_rigid_motion(mesh, u)
+        self.values.append(self.probe.node_matrix @ ur[1::2])
+
+    def summary(self, times: NDArray) -> dict[str, Any]:
+        prof = np.asarray(self.values)
+        amp = np.max(np.abs(prof), axis=1)
+        i = int(np.argmax(amp))
+        p = prof[i]
+        big = np.abs(p) > 0.05 * amp[i]
+        signs = np.sign(p[big])
+        changes = int(np.sum(signs[1:] != signs[:-1]))
+        return {"kind": "lateral", "max_amplitude": float(amp[i]), "t_max": float(times[i]),
+                "sign_changes": changes, "s": self.probe.s.tolist(), "profile": p.tolist()}
+
+
+class MonitorSet:
+    """All monitors of a scene, built once per mesh and fed every step."""
+
+    def __init__(self, monitors: tuple[Monitor, ...], mesh: CSTMesh, props: ElementProperties,
+                 probe: Probe) -> None:
+        self.items: list[Any] = []
+        xy = mesh.centroids
+        for i, m in enumerate(monitors):
+            where = f"monitors[{i}]"
+            name = m.name or f"{m.kind}{i}"
+            if m.kind == "bend_angle":
+                x = mesh.p[0]
+                tol = 1e-9 * max(1.0, float(np.ptp(x)))
+                left = np.flatnonzero(x <= x.min() + tol)
+                right = np.flatnonzero(x >= x.max() - tol)
+                if left.size < 2 or right.size < 2:
+                    raise SceneError(f"{where}: bend_angle needs straight end faces at min/max x")
+                self.items.append(_Bend(name, left, right, []))
+            elif m.kind == "arrival":
+                assert m.at is not None
+                d = np.sum((xy - np.asarray(m.at)[:, None]) ** 2, axis=0)
+                e = int(np.argmin(d))
+                if math.sqrt(d[e]) > 2.0 * math.sqrt(2.0 * float(mesh.area.max())):
+                    raise SceneError(f"{where}.at: point {m.at} lies outside the structure")
+                if props.eps_open[e] <= 0:
+                    raise SceneError(f"{where}.at: the element there has a monostable design")
+                self.items.append(_Arrival(name, e, SWITCH_LEVEL * props.eps_open[e], []))
+            elif m.kind == "switched":
+                assert m.where is not None
+                mask = select(m.where, xy) & (props.eps_open > 0)
+                if not np.any(mask):
+                    raise SceneError(f"{where}.where: selects no bistable element")
+                self.items.append(_Switched(name, mask, SWITCH_LEVEL * props.eps_open[mask],
+                                            mesh.area[mask], []))
+            else:
+                self.items.append(_Lateral(name, probe, []))
+
+    def record(self, mesh: CSTMesh, u: NDArray, ev: NDArray, t: float) -> None:
+        """Feed the state after a step (and at t = 0)."""
+        for m in self.items:
+            m.record(mesh, u, ev, t)
+
+    def summary(self, times: NDArray) -> dict[str, Any]:
+        """Per-monitor summaries, by name."""
+        return {m.name: m.summary(times) for m in self.items}
+
+    def series(self) -> dict[str, NDArray]:
+        """Time series per monitor (for history.npz and plots)."""
+        return {m.name: np.asarray(m.values) for m in self.items}

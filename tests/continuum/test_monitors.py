@@ -1,0 +1,74 @@
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from continuum.mesh import _crossed_mesh
+from continuum.model import CSTMesh, ElementProperties
+from continuum.monitors import MonitorSet
+from continuum.observables import Probe
+from continuum.scene import Monitor, SceneError, scene_from_dict
+
+
+def _setup(monitors):
+    mesh = CSTMesh.from_arrays(*_crossed_mesh(2.0, 0.4, 0.1))
+    n = mesh.n_elems
+    props = ElementProperties(np.tile([[585000.0], [-3677630.0], [6041910.0]], n),
+                              np.full(n, 1e6), np.full(n, 200.0), np.full(n, 0.289))
+    probe = Probe(mesh, (0.0, 0.2), (2.0, 0.2), 0.05)
+    return mesh, MonitorSet(tuple(monitors), mesh, props, probe)
+
+
+def test_bend_angle_of_a_circular_bend():
+    mesh, ms = _setup([Monitor("bend_angle", name="b")])
+    # small-strain pure bending: faces x = 0 and x = 2 rotate by -/+ kappa x
+    kappa = 0.05
+    x, y = mesh.p
+    u = np.empty(2 * mesh.n_nodes)
+    u[0::2] = -kappa * (x - 1.0) * (y - 0.2)
+    u[1::2] = 0.5 * kappa * (x - 1.0) ** 2
+    ms.record(mesh, u, np.zeros(mesh.n_elems), 0.0)
+    got = ms.summary(np.array([0.0]))["b"]["signed_deg"]
+    # face normals turn by atan(kappa * 1) each way
+    assert got == pytest.approx(math.degrees(2 * math.atan(kappa)), rel=1e-9)
+
+
+def test_arrival_and_switched_and_lateral():
+    mesh, ms = _setup([Monitor("arrival", name="a", at=(1.9, 0.2)),
+                       Monitor("switched", name="s",
+                               where=scene_from_dict_box({"x_min": 1.0})),
+                       Monitor("lateral", name="l")])
+    x = mesh.centroids[0]
+    u = np.zeros(2 * mesh.n_nodes)
+    u[1::2] = 0.01 * np.sin(2 * np.pi * mesh.p[0] / 2.0)
+    for k, t in enumerate((0.0, 0.1, 0.2)):
+        front = (0.1, 1.05, 1.95)[k]
+        ev = np.where(x < front, 0.0, 0.289)
+        ms.record(mesh, u, ev, t)
+    out = ms.summary(np.array([0.0, 0.1, 0.2]))
+    assert out["a"]["time"] == pytest.approx(0.2)
+    assert out["s"]["final_fraction"] > 0.9
+    assert ms.series()["s"][1] == pytest.approx(0.05, abs=0.02)
+    assert out["s"]["switched"]
+    assert out["l"]["sign_changes"] == 1
+
+
+def scene_from_dict_box(table):
+    from continuum.scene import Box
+
+    return Box.from_table(table, "where")
+
+
+def test_monitor_keys_are_checked(strip):
+    t = strip()
+    t["monitors"] = [{"kind": "arrival"}]
+    with pytest.raises(SceneError, match=r"monitors\[0\]\.at: required"):
+        scene_from_dict(t)
+    t["monitors"] = [{"kind": "bend_angle", "at": [0.0, 0.0]}]
+    with pytest.raises(SceneError, match="do not apply"):
+        scene_from_dict(t)
+    t["monitors"] = [{"kind": "bend", "name": "x"}]
+    with pytest.raises(SceneError, match=r"monitors\[0\]\.kind: must be one of"):
+        scene_from_dict(t)
