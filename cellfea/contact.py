@@ -1,0 +1,380 @@
+r"""Penalty contact between the faces of slits, including across periodic images.
+
+Each :class:`cellfea.cellmesh.ContactPair` names two faces a and b (boundary edges of
+the linear mesh) and a lattice offset of b. Contact is node-to-segment and two-pass
+(a's nodes against b's segments, then b's nodes against a's segments). With P2 elements
+every face edge is split at its midpoint node into two segments, and the nodes carry
+Simpson weights (l/6, 4l/6, l/6), the consistent loads of a uniform pressure.
+
+For a slave node at :math:`\mathbf x_s` and a segment :math:`\mathbf x_1 \to \mathbf x_2`
+oriented so that the solid lies on its left, the signed gap is
+
+.. math:: g = (\mathbf x_s - \mathbf x_1)\cdot\mathbf n, \qquad
+          \mathbf n = \frac{(t_y, -t_x)}{|\mathbf t|}, \quad \mathbf t = \mathbf x_2 - \mathbf x_1,
+
+negative when the node has entered the solid. The penalty energy per unit thickness is
+:math:`\Pi_c = \tfrac{\kappa}{2}\sum_s w_s \langle -g_s\rangle^2` with the penalty
+stiffness :math:`\kappa` [Pa/m] and the reference tributary length :math:`w_s` [m].
+Positions are current: :math:`\mathbf x = \bar{\mathbf F}(\mathbf X + \mathbf S) +
+\mathbf w` where :math:`\mathbf S` is the lattice shift of an image, so contact
+contributes to the homogenised stress through :math:`\partial\Pi_c/\partial\bar{\mathbf F}
+= \sum_n \mathbf f_n \otimes (\mathbf X_n + \mathbf S_n)`.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from cellfea.cellmesh import CellMesh
+
+__all__ = ["ContactForces", "ContactSide", "ContactSurface", "contact_forces", "prepare_contact"]
+
+logger = logging.getLogger(__name__)
+
+_N_CANDIDATES = 4  # nearest segments (by midpoint) examined per slave node
+
+
+@dataclass(frozen=True)
+class ContactSide:
+    """One pass of a contact pair: slave nodes of one face against segments of the other.
+
+    Attributes
+    ----------
+    slaves
+        P-node indices of the slave face, shape ``(n_s,)``.
+    weights
+        Reference tributary length of each slave node [m], shape ``(n_s,)``.
+    segments
+        Node indices ``(2, n_seg)`` of the master face, oriented with the solid on the left.
+    shift
+        Reference lattice shift added to the master face, shape ``(2,)`` [m].
+    """
+
+    slaves: NDArray
+    weights: NDArray
+    segments: NDArray
+    shift: NDArray
+
+
+@dataclass(frozen=True)
+class ContactSurface:
+    """Both passes of one contact pair."""
+
+    name: str
+    sides: tuple[ContactSide, ContactSide]
+
+
+@dataclass(frozen=True)
+class ContactForces:
+    """Active contact interactions of one configuration.
+
+    Attributes
+    ----------
+    energy
+        Penalty energy per unit thickness [J/m].
+    nodes
+        Node indices ``(3, k)``: slave, segment start, segment end.
+    X_eff
+        Reference positions of those node instances (image shift included), ``(2, 3, k)``.
+    grad
+        ``dPi_c/dx``, shape ``(2, 3, k)`` [N/m].
+    hess
+        ``d2Pi_c/dx2``, shape ``(2, 3, 2, 3, k)`` [Pa].
+    max_penetration
+        Largest ``-g`` over all slave nodes [m] (0 when nothing penetrates).
+    """
+
+    energy: float
+    nodes: NDArray
+    X_eff: NDArray
+    grad: NDArray
+    hess: NDArray
+    max_penetration: float
+
+    @property
+    def n_active(self) -> int:
+        """Number of active node-segment interactions."""
+        return int(self.nodes.shape[1])
+
+    def dPi_dFbar(self) -> NDArray:
+        """Contribution ``sum_n f_n (x) X_eff_n`` to ``dPi/dFbar``, shape ``(2, 2)``."""
+        return np.einsum("iak,Jak->iJ", self.grad, self.X_eff)
+
+
+def _facet_lookup(facets: NDArray) -> dict[tuple[int, int], int]:
+    return {(int(a), int(b)): k for k, (a, b) in enumerate(facets.T)}
+
+
+def _oriented_face(
+    edges: NDArray, mesh_t: NDArray, p: NDArray, f2t: NDArray, lookup: dict
+) -> tuple[NDArray, NDArray]:
+    """Orient face edges with the solid on the left; return (edges (2, k), facet ids)."""
+    edges = np.asarray(edges, dtype=np.int64).reshape(2, -1)
+    fids = np.array([lookup[tuple(sorted((int(a), int(b))))] for a, b in edges.T], dtype=np.int64)
+    out = edges.copy()
+    for k, (a, b) in enumerate(edges.T):
+        e = f2t[0, fids[k]]
+        tri = mesh_t[:, e]
+        third = next(v for v in tri if v not in (a, b))
+        ta, tb, tc = p[:, a], p[:, b], p[:, third]
+        area = (tb[0] - ta[0]) * (tc[1] - ta[1]) - (tb[1] - ta[1]) * (tc[0] - ta[0])
+        if area < 0:  # third vertex on the right of a -> b: flip
+            out[:, k] = (b, a)
+    return out, fids
+
+
+def _side(
+    slave_edges: NDArray,
+    slave_fids: NDArray,
+    master_edges: NDArray,
+    master_fids: NDArray,
+    p: NDArray,
+    n_vertices: int,
+    order: int,
+    shift: NDArray,
+) -> ContactSide:
+    n_total = n_vertices + (int(max(slave_fids.max(), master_fids.max())) + 1 if order == 2 else 0)
+    w = np.zeros(max(n_total, n_vertices))
+    ell = np.linalg.norm(p[:, slave_edges[1]] - p[:, slave_edges[0]], axis=0)
+    if order == 2:
+        np.add.at(w, slave_edges[0], ell / 6.0)
+        np.add.at(w, slave_edges[1], ell / 6.0)
+        np.add.at(w, n_vertices + slave_fids, 4.0 * ell / 6.0)
+        mid = n_vertices + master_fids
+        segs = np.concatenate(
+            [np.stack([master_edges[0], mid]), np.stack([mid, master_edges[1]])], axis=1
+        )
+    else:
+        np.add.at(w, slave_edges[0], ell / 2.0)
+        np.add.at(w, slave_edges[1], ell / 2.0)
+        segs = master_edges
+    slaves = np.nonzero(w > 0)[0]
+    return ContactSide(
+        slaves=slaves, weights=w[slaves], segments=segs, shift=np.asarray(shift, dtype=float)
+    )
+
+
+def prepare_contact(mesh: CellMesh, skfem_mesh, order: int) -> tuple[ContactSurface, ...]:
+    """Turn the contact pairs of ``mesh`` into node-to-segment data for P``order`` nodes.
+
+    Parameters
+    ----------
+    mesh
+        The cell mesh with its contact pairs.
+    skfem_mesh
+        ``skfem.MeshTri`` of the same ``p, t`` (its facet numbering fixes the P2
+        midpoint nodes, ``n_vertices + facet``).
+    order
+        Element order, 1 or 2.
+
+    Returns
+    -------
+    tuple of ContactSurface
+    """
+    if not mesh.contact:
+        return ()
+    lookup = _facet_lookup(skfem_mesh.facets)
+    p = np.asarray(mesh.p, dtype=float)
+    nv = p.shape[1]
+    A = np.asarray(mesh.lattice, dtype=float)
+    out = []
+    for pair in mesh.contact:
+        ea, fa = _oriented_face(pair.facets_a, skfem_mesh.t, p, skfem_mesh.f2t, lookup)
+        eb, fb = _oriented_face(pair.facets_b, skfem_mesh.t, p, skfem_mesh.f2t, lookup)
+        S = pair.shift_b[0] * A[:, 0] + pair.shift_b[1] * A[:, 1]
+        out.append(
+            ContactSurface(
+                name=pair.name,
+                sides=(
+                    _side(ea, fa, eb, fb, p, nv, order, S),
+                    _side(eb, fb, ea, fa, p, nv, order, -S),
+                ),
+            )
+        )
+    return tuple(out)
+
+
+def _gap_derivatives(d: NDArray, t: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """Gap g(d, t) = (d_x t_y - d_y t_x)/|t| and its derivatives, batch axis last."""
+    m = np.sqrt(t[0] ** 2 + t[1] ** 2)
+    c = d[0] * t[1] - d[1] * t[0]
+    g = c / m
+    g_d = np.stack([t[1], -t[0]]) / m
+    e = np.stack([-d[1], d[0]])
+    g_t = e / m - c * t / m**3
+    m3 = m**3
+    H_dt = np.stack(
+        [
+            np.stack([-t[0] * t[1] / m3, 1.0 / m - t[1] ** 2 / m3]),
+            np.stack([-1.0 / m + t[0] ** 2 / m3, t[0] * t[1] / m3]),
+        ]
+    )
+    eye = np.eye(2)[:, :, None]
+    H_tt = (
+        -(np.einsum("ik,jk->ijk", e, t) + np.einsum("ik,jk->ijk", t, e)) / m3
+        - c * eye / m3
+        + 3.0 * c * np.einsum("ik,jk->ijk", t, t) / m**5
+    )
+    grad = np.stack([g_d, -g_d - g_t, g_t], axis=1)  # (2, 3, k)
+    cd = np.array([1.0, -1.0, 0.0])
+    ct = np.array([0.0, -1.0, 1.0])
+    hess = (
+        np.einsum("a,b,ijk->iajbk", cd, ct, H_dt)
+        + np.einsum("a,b,jik->iajbk", ct, cd, H_dt)
+        + np.einsum("a,b,ijk->iajbk", ct, ct, H_tt)
+    )
+    return g, grad, hess, m
+
+
+def _vertex_gap(dv: NDArray, end: int) -> tuple[NDArray, NDArray, NDArray]:
+    """Gap ``g = -|d|``, ``d = x_s - x_end``, of a slave inside the solid beyond a segment end."""
+    r = np.sqrt(np.sum(dv * dv, axis=0))
+    nhat = dv / r
+    g = -r
+    k = dv.shape[1]
+    grad = np.zeros((2, 3, k))
+    grad[:, 0] = -nhat
+    grad[:, end] = nhat
+    H = -(np.eye(2)[:, :, None] - np.einsum("ik,jk->ijk", nhat, nhat)) / r
+    hess = np.zeros((2, 3, 2, 3, k))
+    hess[:, 0, :, 0] = H
+    hess[:, end, :, end] = H
+    hess[:, 0, :, end] = -H
+    hess[:, end, :, 0] = -H
+    return g, grad, hess
+
+
+def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
+    """Node-to-segment search and penalty terms of one pass; None when nothing touches."""
+    if lattice is None:
+        images = [np.zeros(2)]
+    else:
+        A = np.asarray(lattice, dtype=float)
+        images = [i * A[:, 0] + j * A[:, 1] for i in (0, -1, 1) for j in (0, -1, 1)]
+    n_seg = side.segments.shape[1]
+    seg = np.tile(side.segments, (1, len(images)))
+    S_all = np.repeat(np.stack([side.shift + im for im in images], axis=1), n_seg, axis=1)
+    off = Fbar @ S_all
+    xs = x[:, side.slaves]
+    x1 = x[:, seg[0]] + off
+    x2 = x[:, seg[1]] + off
+    k = min(_N_CANDIDATES, seg.shape[1])
+    tree = cKDTree((0.5 * (x1 + x2)).T)
+    _, cand = tree.query(xs.T, k=k)
+    cand = cand.reshape(xs.shape[1], k)
+    best_d = np.full(xs.shape[1], np.inf)
+    best_g = np.zeros(xs.shape[1])
+    best_seg = np.full(xs.shape[1], -1, dtype=np.int64)
+    zero_shift = np.all(S_all == 0.0, axis=0)
+    for j in range(k):
+        sg = cand[:, j]
+        a, b = x1[:, sg], x2[:, sg]
+        t = b - a
+        dd = xs - a
+        tt = np.sum(t * t, axis=0)
+        xi = np.clip(np.sum(dd * t, axis=0) / tt, 0.0, 1.0)
+        dvec = dd - xi * t
+        dist = np.sqrt(np.sum(dvec * dvec, axis=0))
+        side_sign = np.sign(dvec[0] * t[1] - dvec[1] * t[0])
+        shared = (side.slaves == seg[0, sg]) | (side.slaves == seg[1, sg])
+        better = ~(shared & zero_shift[sg]) & (dist < best_d)
+        best_d = np.where(better, dist, best_d)
+        best_g = np.where(better, side_sign * dist, best_g)
+        best_seg = np.where(better, sg, best_seg)
+    active = (best_seg >= 0) & (best_g < 0.0) & (best_g > -gap_max)
+    if not np.any(active):
+        return None
+    sl = np.nonzero(active)[0]
+    sg = best_seg[sl]
+    ids = np.stack([side.slaves[sl], seg[0, sg], seg[1, sg]])
+    d = xs[:, sl] - x1[:, sg]
+    t = x2[:, sg] - x1[:, sg]
+    g, dg, d2g, _ = _gap_derivatives(d, t)
+    # slaves whose closest point is a segment end: g = -|x_s - x_end|
+    xi = np.sum(d * t, axis=0) / np.sum(t * t, axis=0)
+    for end, mask in ((1, xi < 0.0), (2, xi > 1.0)):
+        if not np.any(mask):
+            continue
+        ve = x1[:, sg[mask]] if end == 1 else x2[:, sg[mask]]
+        gv, dgv, d2gv = _vertex_gap(xs[:, sl[mask]] - ve, end)
+        g[mask], dg[:, :, mask], d2g[..., mask] = gv, dgv, d2gv
+    wk = kappa * side.weights[sl]
+    energy = float(0.5 * np.sum(wk * g**2))
+    pen = float(np.max(-g))
+    grad = wk * g * dg
+    hess = wk * (np.einsum("iak,jbk->iajbk", dg, dg) + g * d2g)
+    Xr = X[:, ids]
+    Xr[:, 1:, :] += S_all[:, sg][:, None, :]
+    return energy, pen, ids, Xr, grad, hess
+
+
+def contact_forces(
+    surfaces: tuple[ContactSurface, ...],
+    X: NDArray,
+    x: NDArray,
+    Fbar: NDArray,
+    kappa: float,
+    gap_max: float,
+    lattice: NDArray | None = None,
+) -> ContactForces:
+    """Evaluate the penalty contact of the current configuration.
+
+    Parameters
+    ----------
+    surfaces
+        From :func:`prepare_contact`.
+    X, x
+        Reference and current node positions, shape ``(2, n_nodes)`` [m].
+    Fbar
+        Macroscopic deformation gradient (maps the image shifts), shape ``(2, 2)``.
+    kappa
+        Penalty stiffness [Pa/m].
+    gap_max
+        Penetrations deeper than this [m] are ignored (node behind the far side of a
+        thin piece, not in contact).
+    lattice
+        Lattice vectors (columns) [m]. When given, the master face is seen with all its
+        images ``n1 A1 + n2 A2`` (``n1, n2`` in -1..1) as well, so a face that runs across
+        the periodic seam stays covered.
+
+    Returns
+    -------
+    ContactForces
+    """
+    nodes, Xe, grads, hesss = [], [], [], []
+    energy = 0.0
+    max_pen = 0.0
+    for surf in surfaces:
+        for side in surf.sides:
+            out = _one_side(side, X, x, Fbar, lattice, kappa, gap_max)
+            if out is None:
+                continue
+            e, pen, ids, Xr, gr, he = out
+            energy += e
+            max_pen = max(max_pen, pen)
+            nodes.append(ids)
+            Xe.append(Xr)
+            grads.append(gr)
+            hesss.append(he)
+    if nodes:
+        return ContactForces(
+            energy=energy,
+            nodes=np.concatenate(nodes, axis=1),
+            X_eff=np.concatenate(Xe, axis=2),
+            grad=np.concatenate(grads, axis=2),
+            hess=np.concatenate(hesss, axis=4),
+            max_penetration=max_pen,
+        )
+    return ContactForces(
+        energy=0.0,
+        nodes=np.zeros((3, 0), dtype=np.int64),
+        X_eff=np.zeros((2, 3, 0)),
+        grad=np.zeros((2, 3, 0)),
+        hess=np.zeros((2, 3, 2, 3, 0)),
+        max_penetration=0.0,
+    )

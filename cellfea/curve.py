@@ -1,0 +1,201 @@
+"""The cell stage's result: the energy density W(eps_vol) of a periodic cell.
+
+An :class:`EnergyCurve` is what ``cellfea.solve_cell`` returns and what the fitter reads.
+Arrays go to ``stem.npz``, metadata to ``stem.json``; ``load(save(c)) == c`` exactly.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cellfea.material import Material
+from cellfea.provenance import Provenance
+
+__all__ = ["SCHEMA", "EnergyCurve"]
+
+logger = logging.getLogger(__name__)
+
+SCHEMA = 1
+
+_ARRAYS = (
+    "eps_vol",
+    "W",
+    "P",
+    "branch",
+    "newton_iters",
+    "residual",
+    "cutbacks",
+    "line_search_evals",
+    "penetration",
+    "neg_pivots",
+    "branch_switch",
+)
+
+
+def _empty_int() -> NDArray:
+    return np.zeros(0, dtype=np.int64)
+
+
+@dataclass(frozen=True, eq=False)
+class EnergyCurve:
+    """Stored energy of a periodic cell along ``Fbar = (1 + eps_vol) I``.
+
+    Attributes
+    ----------
+    eps_vol
+        ``(n,)`` applied volumetric strain, in path order (forward then backward).
+    W
+        ``(n,)`` stored energy per reference volume [Pa] (energy / (cell area * d);
+        plane stress per unit thickness: energy per cell area).
+    P
+        ``(n, 2, 2)`` homogenised first Piola stress [Pa]; ``dW/deps = tr P``.
+    branch
+        ``(n,)`` 0 for the forward sweep, 1 for the backward sweep.
+    newton_iters, residual, cutbacks, line_search_evals
+        ``(n,)`` per-step Newton records: iterations, final ``|r| / (mu sqrt(A))``,
+        cut-backs before the step converged, energy evaluations in line searches.
+    penetration
+        ``(n,)`` largest contact penetration [m].
+    neg_pivots
+        ``(n,)`` negative pivots of the converged tangent (``> 0``: unstable state).
+    branch_switch
+        ``(n,)`` True where the step jumped to another equilibrium branch.
+    material
+        The sheet material.
+    geometry
+        JSON description of the cell (L, a, b, c, d, kerf, ... as given by the mesher).
+    provenance
+        Version, git state, time, mesh size, element order, tolerances, input hash.
+    schema
+        File format version.
+    """
+
+    eps_vol: NDArray
+    W: NDArray
+    P: NDArray
+    branch: NDArray
+    material: Material
+    newton_iters: NDArray = field(default_factory=_empty_int)
+    residual: NDArray = field(default_factory=lambda: np.zeros(0))
+    cutbacks: NDArray = field(default_factory=_empty_int)
+    line_search_evals: NDArray = field(default_factory=_empty_int)
+    penetration: NDArray = field(default_factory=lambda: np.zeros(0))
+    neg_pivots: NDArray = field(default_factory=_empty_int)
+    branch_switch: NDArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    geometry: dict[str, Any] = field(default_factory=dict)
+    provenance: Provenance = field(default_factory=Provenance)
+    schema: int = SCHEMA
+
+    def __post_init__(self) -> None:
+        n = np.asarray(self.eps_vol).shape[0]
+        if np.asarray(self.W).shape != (n,):
+            raise ValueError(f"EnergyCurve: W must have shape ({n},), got {np.shape(self.W)}")
+        if np.asarray(self.P).shape != (n, 2, 2):
+            raise ValueError(f"EnergyCurve: P must have shape ({n}, 2, 2), got {np.shape(self.P)}")
+        if np.asarray(self.branch).shape != (n,):
+            raise ValueError(f"EnergyCurve: branch must have shape ({n},)")
+        for name in _ARRAYS[4:]:
+            a = np.asarray(getattr(self, name))
+            if a.shape not in ((n,), (0,)):
+                raise ValueError(f"EnergyCurve: {name} must have shape ({n},) or (0,)")
+
+    @property
+    def n(self) -> int:
+        """Number of points."""
+        return int(np.asarray(self.eps_vol).shape[0])
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, EnergyCurve):
+            return NotImplemented
+        same_arrays = all(
+            np.array_equal(np.asarray(getattr(self, k)), np.asarray(getattr(other, k)))
+            and np.asarray(getattr(self, k)).dtype == np.asarray(getattr(other, k)).dtype
+            for k in _ARRAYS
+        )
+        return (
+            same_arrays
+            and self.material == other.material
+            and self.geometry == other.geometry
+            and self.provenance == other.provenance
+            and self.schema == other.schema
+        )
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def branch_curve(self, branch: int) -> tuple[NDArray, NDArray]:
+        """Return ``(eps, W)`` of one branch, sorted by ``eps``."""
+        m = np.asarray(self.branch) == branch
+        e, W = np.asarray(self.eps_vol)[m], np.asarray(self.W)[m]
+        order = np.argsort(e, kind="stable")
+        return e[order], W[order]
+
+    def lower_envelope(self) -> tuple[NDArray, NDArray]:
+        """Lower envelope of W over the branches, for the fitter.
+
+        Each branch is interpolated linearly onto the union of all branches' strains
+        (within its own range) and the smallest value is kept, so the kink where the
+        branches cross is kept at the resolution of the sampled points.
+
+        Returns
+        -------
+        tuple of NDArray
+            ``(eps, W)``, ``eps`` strictly increasing.
+        """
+        branches = np.unique(np.asarray(self.branch))
+        eps = np.unique(np.asarray(self.eps_vol))
+        W = np.full(eps.shape, np.inf)
+        for b in branches:
+            e, w = self.branch_curve(int(b))
+            e, idx = np.unique(e, return_index=True)
+            w = w[idx]
+            inside = (eps >= e[0]) & (eps <= e[-1])
+            W[inside] = np.minimum(W[inside], np.interp(eps[inside], e, w))
+        return eps, W
+
+    # ---------------------------------------------------------------- I/O
+
+    def _meta(self) -> dict[str, Any]:
+        return {
+            "schema": self.schema,
+            "kind": "EnergyCurve",
+            "material": self.material.to_dict(),
+            "geometry": self.geometry,
+            "provenance": self.provenance.to_dict(),
+            "n_points": self.n,
+        }
+
+    def save(self, stem: str | Path) -> None:
+        """Write ``stem.npz`` (arrays) and ``stem.json`` (metadata)."""
+        stem = Path(stem)
+        stem.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(stem.with_suffix(".npz"), **{k: np.asarray(getattr(self, k)) for k in _ARRAYS})
+        stem.with_suffix(".json").write_text(json.dumps(self._meta(), indent=2, sort_keys=True))
+        logger.debug("saved EnergyCurve to %s.{npz,json}", stem)
+
+    @classmethod
+    def load(cls, stem: str | Path) -> EnergyCurve:
+        """Read a curve written by :meth:`save`; refuse an unknown schema."""
+        stem = Path(stem)
+        meta = json.loads(stem.with_suffix(".json").read_text())
+        if meta.get("schema") != SCHEMA or meta.get("kind", "EnergyCurve") != "EnergyCurve":
+            raise ValueError(
+                f"EnergyCurve.load: unknown schema {meta.get('schema')!r} "
+                f"(kind {meta.get('kind')!r}) in {stem}.json; this version reads schema {SCHEMA}"
+            )
+        with np.load(stem.with_suffix(".npz"), allow_pickle=False) as data:
+            arrays = {k: data[k] for k in _ARRAYS if k in data.files}
+        known = {f.name for f in fields(cls)}
+        return cls(
+            **{k: v for k, v in arrays.items() if k in known},
+            material=Material.from_dict(meta["material"]),
+            geometry=meta["geometry"],
+            provenance=Provenance.from_dict(meta["provenance"]),
+            schema=meta["schema"],
+        )

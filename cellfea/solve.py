@@ -1,0 +1,798 @@
+r"""Strain-controlled periodic cell solve: W(eps_vol) of a cell under Fbar = (1 + eps_vol) I.
+
+The cell carries the displacement :math:`\mathbf u = (\bar{\mathbf F} - \mathbf I)\mathbf X
++ \mathbf w` with the periodic fluctuation ``w`` (see :mod:`cellfea.periodic`), discretised
+with Lagrange triangles of order 1 or 2 (scikit-fem bases, vectorised assembly with a fixed
+sparsity pattern). The total energy per unit thickness is
+
+.. math:: \Pi(\mathbf w, \varepsilon) = \int_{\Omega_0} \psi(\bar{\mathbf F}(\varepsilon)
+          + \nabla_0 \mathbf w)\, dA + \Pi_c,
+
+and the homogenised quantities are :math:`W = \Pi / |\det[\mathbf A_1\,\mathbf A_2]|` and
+:math:`\bar{\mathbf P} = |\det \mathbf A|^{-1} \partial \Pi / \partial \bar{\mathbf F}`,
+so that Hill-Mandel, :math:`dW/d\varepsilon = \bar{\mathbf P} : \mathbf I`, holds exactly
+at equilibrium (contact across periodic images included).
+
+Load stepping: each increment :math:`\Delta\varepsilon` enters the linearised system
+(tangent predictor :math:`\mathbf K \Delta\mathbf q = -\partial_\varepsilon \mathbf r\,
+\Delta\varepsilon`) instead of moving the boundary first; Newton corrections follow with
+an energy line search that rejects any trial state with ``J <= 0``. An indefinite tangent
+(negative pivots in a symmetric LU, Sylvester's law of inertia) is shifted until positive
+definite, so the iteration descends to a local minimiser. Failed increments are cut back;
+a jump in energy (the trapezoidal Hill-Mandel estimate of ``W`` misses the converged one)
+marks a branch switch, which is localised by halving the increment.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+from scipy.sparse.linalg import splu
+from skfem import Basis, ElementTriP1, ElementTriP2, MeshTri
+
+from cellfea.cellmesh import CellMesh
+from cellfea.contact import ContactForces, contact_forces, prepare_contact
+from cellfea.curve import EnergyCurve
+from cellfea.material import Material, neo_hookean_P, neo_hookean_psi, neo_hookean_tangent
+from cellfea.periodic import PeriodicMap, build_periodic_map
+from cellfea.provenance import Provenance, hash_inputs
+
+__all__ = [
+    "CellProblem",
+    "CellSolveError",
+    "SolverOptions",
+    "element_energy",
+    "element_residual_tangent",
+    "solve_cell",
+]
+
+logger = logging.getLogger(__name__)
+
+
+class CellSolveError(RuntimeError):
+    """The cell solve could not continue (step, eps and residual are in the message)."""
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Settings of :func:`solve_cell`.
+
+    Attributes
+    ----------
+    order
+        Element order, 1 or 2.
+    intorder
+        Quadrature order; default ``2 (order - 1)`` (exact linearised stiffness), at least 1.
+    rtol
+        Newton tolerance on ``|r| / (mu sqrt(cell_area))``, a residual in strain units.
+    max_iter
+        Newton iterations per increment before a cut-back.
+    d_eps0, d_eps_max, d_eps_min
+        First, largest and smallest increment; defaults ``span / 20``, ``span / 40``
+        and ``span * 1e-6`` with ``span`` the strain range of the sweep.
+    d_eps_fold
+        Increments at or below this size accept an energy jump as a branch switch;
+        default ``span / 400``.
+    jump_rtol
+        Branch-switch threshold: ``|W - W_trapezoid| > jump_rtol * (|W| + |dW|)``.
+    penalty
+        Dimensionless contact penalty: ``kappa = penalty * E / h_c`` with ``h_c`` the
+        median contact segment length.
+    gap_max_factor
+        Penetrations beyond ``gap_max_factor * h_c`` are not contact.
+    """
+
+    order: int = 2
+    intorder: int | None = None
+    rtol: float = 1e-9
+    max_iter: int = 40
+    d_eps0: float | None = None
+    d_eps_max: float | None = None
+    d_eps_min: float | None = None
+    d_eps_fold: float | None = None
+    jump_rtol: float = 2e-3
+    penalty: float = 10.0
+    gap_max_factor: float = 3.0
+
+    def __post_init__(self) -> None:
+        if self.order not in (1, 2):
+            raise ValueError(f"SolverOptions: order must be 1 or 2, got {self.order!r}")
+        if not self.rtol > 0:
+            raise ValueError(f"SolverOptions: rtol must be > 0, got {self.rtol!r}")
+        if not self.penalty > 0:
+            raise ValueError(f"SolverOptions: penalty must be > 0, got {self.penalty!r}")
+        if self.max_iter < 1:
+            raise ValueError(f"SolverOptions: max_iter must be >= 1, got {self.max_iter!r}")
+
+
+# --------------------------------------------------------------------------- kernels
+
+
+def element_energy(G: NDArray, dx: NDArray, w_e: NDArray, Fbar: NDArray, material: Material):
+    """Element energies and the smallest Jacobian.
+
+    Parameters
+    ----------
+    G
+        Shape-function gradients, ``(n_loc, 2, n_elems, n_qp)`` [1/m].
+    dx
+        Quadrature weights times Jacobian, ``(n_elems, n_qp)`` [m^2].
+    w_e
+        Element fluctuation dofs, ``(2, n_loc, n_elems)`` [m].
+    Fbar
+        Macroscopic deformation gradient, ``(2, 2)``.
+    material
+        The material.
+
+    Returns
+    -------
+    tuple
+        ``(energy (n_elems,), J_min)``; energy is ``inf`` where ``J <= 0``.
+    """
+    F = Fbar[:, :, None, None] + np.einsum("iae,aJeq->iJeq", w_e, G)
+    J = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
+    J_min = float(np.min(J)) if J.size else 1.0
+    if not J_min > 0.0:
+        return np.full(dx.shape[0], np.inf), J_min
+    psi = neo_hookean_psi(F, material.mu, material.lam)
+    energy = np.sum(psi * dx, axis=1)
+    if not np.all(np.isfinite(energy)):
+        return np.full(dx.shape[0], np.inf), J_min
+    return energy, J_min
+
+
+def element_residual_tangent(
+    G: NDArray, dx: NDArray, w_e: NDArray, Fbar: NDArray, material: Material
+) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray, float]:
+    r"""Element residual, tangent, load vector and stress integral.
+
+    .. math:: r_{ia} = \int P_{iJ} \partial_J N_a \,dA, \quad
+              K_{iakb} = \int \partial_J N_a A_{iJkL} \partial_L N_b \,dA, \quad
+              \partial_\varepsilon r_{ia} = \int \partial_J N_a A_{iJkk} \,dA
+
+    Parameters
+    ----------
+    G, dx, w_e, Fbar, material
+        See :func:`element_energy`.
+
+    Returns
+    -------
+    tuple
+        ``(energy (n_elems,), r (2, n_loc, n_elems), K (2, n_loc, 2, n_loc, n_elems),
+        r_eps (2, n_loc, n_elems), int_P (2, 2), J_min)``.
+    """
+    F = Fbar[:, :, None, None] + np.einsum("iae,aJeq->iJeq", w_e, G)
+    J = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
+    J_min = float(np.min(J)) if J.size else 1.0
+    if not J_min > 0.0:
+        raise FloatingPointError(f"J <= 0 in the elements (J_min = {J_min:.3e})")
+    mu, lam = material.mu, material.lam
+    psi = neo_hookean_psi(F, mu, lam)
+    P = neo_hookean_P(F, mu, lam)
+    A = neo_hookean_tangent(F, mu, lam) * dx
+    energy = np.sum(psi * dx, axis=1)
+    if not np.all(np.isfinite(energy)):
+        raise FloatingPointError("no plane-stress state (S33 = 0 has no root) in some element")
+    r = np.einsum("iJeq,aJeq,eq->iae", P, G, dx)
+    AG = np.einsum("iJkLeq,bLeq->iJkbeq", A, G)
+    K = np.einsum("aJeq,iJkbeq->iakbe", G, AG)
+    r_eps = np.einsum("aJeq,iJkkeq->iae", G, A)
+    int_P = np.einsum("iJeq,eq->iJ", P, dx)
+    return energy, r, K, r_eps, int_P, J_min
+
+
+# --------------------------------------------------------------------------- problem
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Energy, reduced residual, tangent and homogenised stress at ``(q, eps)``."""
+
+    Pi: float
+    r: NDArray
+    K: sp.csc_matrix
+    r_eps: NDArray
+    dPi_dFbar: NDArray
+    J_min: float
+    penetration: float
+    n_contacts: int
+
+
+class CellProblem:
+    """The discretised periodic cell: energy, residual and tangent in the reduced unknowns.
+
+    Parameters
+    ----------
+    mesh
+        Periodic cell mesh.
+    material
+        Sheet material.
+    options
+        Solver settings (element order, quadrature, penalty).
+    """
+
+    def __init__(self, mesh: CellMesh, material: Material, options: SolverOptions) -> None:
+        t0 = time.perf_counter()
+        self.mesh = mesh
+        self.material = material
+        self.options = options
+        self.sk_mesh = MeshTri(np.asarray(mesh.p, dtype=float), np.asarray(mesh.t, dtype=np.int64))
+        elem = ElementTriP2() if options.order == 2 else ElementTriP1()
+        intorder = options.intorder
+        if intorder is None:
+            intorder = max(1, 2 * (options.order - 1))
+        self.intorder = intorder
+        basis = Basis(self.sk_mesh, elem, intorder=intorder)
+        self.X = np.asarray(basis.doflocs, dtype=float)
+        self.edofs = np.asarray(basis.element_dofs, dtype=np.int64)
+        self.G = np.stack([basis.basis[a][0].grad for a in range(self.edofs.shape[0])])
+        self.dx = np.asarray(basis.dx, dtype=float)
+        self.n_loc = self.edofs.shape[0]
+        self.cell_area = mesh.cell_area
+        self.pmap: PeriodicMap = build_periodic_map(self.X, mesh.lattice)
+        self.n_dofs = self.pmap.n_dofs
+        dmap = self.pmap.dof_map
+        # element dof (i, a) -> reduced dof
+        self.red_e = np.stack([dmap[2 * self.edofs + i] for i in range(2)])  # (2, n_loc, ne)
+        self._setup_pattern()
+        self.surfaces = prepare_contact(mesh, self.sk_mesh, options.order)
+        if self.surfaces:
+            seg_len = np.concatenate(
+                [
+                    np.linalg.norm(self.X[:, s.segments[1]] - self.X[:, s.segments[0]], axis=0)
+                    for surf in self.surfaces
+                    for s in surf.sides
+                ]
+            )
+            self.h_c = float(np.median(seg_len))
+        else:
+            self.h_c = float(np.sqrt(np.median(self.dx.sum(axis=1))))
+        self.kappa = options.penalty * material.E / self.h_c
+        self.gap_max = options.gap_max_factor * self.h_c
+        self.f_ref = material.mu * np.sqrt(self.cell_area)
+        self.setup_s = time.perf_counter() - t0
+        self.timing = {"assembly_s": 0.0, "contact_s": 0.0, "linear_solve_s": 0.0}
+
+    def _setup_pattern(self) -> None:
+        n = self.n_dofs
+        re = self.red_e.reshape(2 * self.n_loc, -1)
+        rows = np.broadcast_to(re[:, None, :], (re.shape[0], re.shape[0], re.shape[1]))
+        cols = np.broadcast_to(re[None, :, :], rows.shape)
+        mask = (rows >= 0) & (cols >= 0)
+        keys = rows[mask].astype(np.int64) * n + cols[mask]
+        uniq, inv = np.unique(keys, return_inverse=True)
+        self._mask = mask
+        self._inv = inv
+        r_u, c_u = uniq // n, uniq % n
+        indptr = np.searchsorted(r_u, np.arange(n + 1))
+        self._csr_indices = c_u.astype(np.int32)
+        self._csr_indptr = indptr.astype(np.int32)
+        self._nnz = uniq.shape[0]
+        rv = self.red_e.reshape(-1)
+        self._vmask = rv >= 0
+        self._vidx = rv[self._vmask]
+
+    # ---------------------------------------------------------------- helpers
+
+    def Fbar(self, eps: float) -> NDArray:
+        """``(1 + eps) I``."""
+        return (1.0 + eps) * np.eye(2)
+
+    def fluctuation(self, q: NDArray) -> NDArray:
+        """Full fluctuation ``w``, shape ``(2, n_nodes)``."""
+        return self.pmap.expand(q)
+
+    def positions(self, q: NDArray, eps: float) -> NDArray:
+        """Current node positions ``x = Fbar X + w``, shape ``(2, n_nodes)``."""
+        return self.Fbar(eps) @ self.X + self.fluctuation(q)
+
+    def _w_e(self, q: NDArray) -> NDArray:
+        w = self.fluctuation(q)
+        return w[:, self.edofs]
+
+    def _vec(self, v_e: NDArray) -> NDArray:
+        return np.bincount(self._vidx, weights=v_e.reshape(-1)[self._vmask], minlength=self.n_dofs)
+
+    def _contact(self, q: NDArray, eps: float) -> ContactForces | None:
+        if not self.surfaces:
+            return None
+        t0 = time.perf_counter()
+        cf = contact_forces(
+            self.surfaces,
+            self.X,
+            self.positions(q, eps),
+            self.Fbar(eps),
+            self.kappa,
+            self.gap_max,
+            self.mesh.lattice,
+        )
+        self.timing["contact_s"] += time.perf_counter() - t0
+        return cf
+
+    # ---------------------------------------------------------------- evaluation
+
+    def energy(self, q: NDArray, eps: float) -> tuple[float, float]:
+        """Total energy per unit thickness [J/m] and ``J_min``; ``inf`` if ``J <= 0``."""
+        t0 = time.perf_counter()
+        e, J_min = element_energy(self.G, self.dx, self._w_e(q), self.Fbar(eps), self.material)
+        self.timing["assembly_s"] += time.perf_counter() - t0
+        Pi = float(np.sum(e))
+        if not np.isfinite(Pi):
+            return np.inf, J_min
+        cf = self._contact(q, eps)
+        if cf is not None:
+            Pi += cf.energy
+        return Pi, J_min
+
+    def evaluate(self, q: NDArray, eps: float) -> Evaluation:
+        """Energy, reduced residual, tangent, load vector and ``dPi/dFbar`` at ``(q, eps)``."""
+        t0 = time.perf_counter()
+        e, r_e, K_e, reps_e, int_P, J_min = element_residual_tangent(
+            self.G, self.dx, self._w_e(q), self.Fbar(eps), self.material
+        )
+        n = self.n_dofs
+        ne = K_e.shape[-1]
+        Kf = K_e.reshape(2 * self.n_loc, 2 * self.n_loc, ne)
+        data = np.bincount(self._inv, weights=Kf[self._mask], minlength=self._nnz)
+        K = sp.csr_matrix((data, self._csr_indices, self._csr_indptr), shape=(n, n))
+        r = self._vec(r_e)
+        r_eps = self._vec(reps_e)
+        self.timing["assembly_s"] += time.perf_counter() - t0
+        Pi = float(np.sum(e))
+        dPi = int_P.copy()
+        pen, n_c = 0.0, 0
+        cf = self._contact(q, eps)
+        if cf is not None and cf.n_active:
+            Pi += cf.energy
+            dPi += cf.dPi_dFbar()
+            pen, n_c = cf.max_penetration, cf.n_active
+            dmap = self.pmap.dof_map
+            red = np.stack([dmap[2 * cf.nodes + i] for i in range(2)])  # (2, 3, k)
+            ok = red >= 0
+            np.add.at(r, red[ok], cf.grad[ok])
+            # d r / d eps = H . dx/deps with dx/deps = X_eff
+            reps_c = np.einsum("iajbk,jbk->iak", cf.hess, cf.X_eff)
+            np.add.at(r_eps, red[ok], reps_c[ok])
+            rr = np.broadcast_to(red[:, :, None, None, :], cf.hess.shape)
+            cc = np.broadcast_to(red[None, None, :, :, :], cf.hess.shape)
+            m = (rr >= 0) & (cc >= 0)
+            K = K + sp.csr_matrix((cf.hess[m], (rr[m], cc[m])), shape=(n, n))
+        return Evaluation(
+            Pi=Pi,
+            r=r,
+            K=K.tocsc(),
+            r_eps=r_eps,
+            dPi_dFbar=dPi,
+            J_min=J_min,
+            penetration=pen,
+            n_contacts=n_c,
+        )
+
+
+# --------------------------------------------------------------------------- linear algebra
+
+
+def _factor(K: sp.csc_matrix) -> tuple[Any, int]:
+    """Symmetric-mode LU and the number of negative pivots (the tangent's inertia)."""
+    t = time.perf_counter()
+    lu = splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    diag = lu.U.diagonal()
+    if not np.array_equal(lu.perm_r, lu.perm_c):  # pragma: no cover - pivoting happened
+        n_neg = -1
+    else:
+        n_neg = int(np.count_nonzero(diag < 0))
+    if not np.all(np.isfinite(diag)) or np.any(diag == 0):
+        n_neg = max(n_neg, 1)
+    _factor.last_s = time.perf_counter() - t  # type: ignore[attr-defined]
+    return lu, n_neg
+
+
+def _factor_pd(K: sp.csc_matrix) -> tuple[Any, int, float]:
+    """Factor ``K``; if indefinite, shift by ``tau diag|K|`` until positive definite.
+
+    Returns the factorisation, the negative pivots of the unshifted ``K`` and the shift.
+    """
+    lu, n_neg = _factor(K)
+    if n_neg == 0:
+        return lu, 0, 0.0
+    d = np.abs(K.diagonal())
+    d = np.where(d > 0, d, np.max(d) if d.size and np.max(d) > 0 else 1.0)
+    D = sp.diags(d).tocsc()
+    tau = 1e-4
+    for _ in range(12):
+        lu_s, neg_s = _factor(K + tau * D)
+        if neg_s == 0:
+            return lu_s, n_neg, tau
+        tau *= 10.0
+    raise np.linalg.LinAlgError("tangent stays indefinite after shifting by 1e8 diag|K|")
+
+
+# --------------------------------------------------------------------------- Newton
+
+
+@dataclass
+class _StepResult:
+    q: NDArray
+    ev: Evaluation
+    iters: int
+    n_ls: int
+    n_neg_seen: int
+    residual: float
+    converged: bool
+    message: str = ""
+
+
+def _line_search(problem: CellProblem, q, d, eps, Pi0, gd) -> tuple[float, int]:
+    """Backtracking on the energy with ``J > 0``; returns (alpha, evaluations), alpha 0 = fail."""
+    alpha = 1.0
+    roundoff = 1e-11 * max(abs(Pi0), 1e-300)
+    for k in range(1, 25):
+        Pi, J_min = problem.energy(q + alpha * d, eps)
+        if np.isfinite(Pi) and J_min > 0:
+            if Pi <= Pi0 + 1e-4 * alpha * gd + roundoff:
+                return alpha, k
+            denom = 2.0 * (Pi - Pi0 - gd * alpha)
+            a_new = -gd * alpha**2 / denom if denom > 0 else 0.5 * alpha
+            alpha = float(np.clip(a_new, 0.1 * alpha, 0.5 * alpha))
+        else:
+            alpha *= 0.5
+    return 0.0, 24
+
+
+def _newton(problem: CellProblem, q: NDArray, eps: float, max_iter: int) -> _StepResult:
+    """Minimise Pi(., eps) from ``q`` by modified Newton with an energy line search."""
+    tol = problem.options.rtol * problem.f_ref
+    n_ls = 0
+    n_neg_seen = 0
+    try:
+        ev = problem.evaluate(q, eps)
+    except FloatingPointError as exc:
+        return _StepResult(q, None, 0, 0, 0, np.inf, False, str(exc))  # type: ignore[arg-type]
+    for it in range(1, max_iter + 1):
+        rn = float(np.linalg.norm(ev.r))
+        if not np.isfinite(rn):
+            return _StepResult(q, ev, it, n_ls, n_neg_seen, rn, False, "non-finite residual")
+        if rn <= tol:
+            return _StepResult(q, ev, it - 1, n_ls, n_neg_seen, rn / problem.f_ref, True)
+        t0 = time.perf_counter()
+        try:
+            lu, n_neg, tau = _factor_pd(ev.K)
+        except (RuntimeError, np.linalg.LinAlgError) as exc:
+            return _StepResult(q, ev, it, n_ls, n_neg_seen, rn / problem.f_ref, False, str(exc))
+        n_neg_seen = max(n_neg_seen, n_neg)
+        d = -lu.solve(ev.r)
+        problem.timing["linear_solve_s"] += time.perf_counter() - t0
+        gd = float(ev.r @ d)
+        if not gd < 0:
+            d, gd = -ev.r, -float(ev.r @ ev.r)
+        alpha, k = _line_search(problem, q, d, eps, ev.Pi, gd)
+        n_ls += k
+        if alpha == 0.0:
+            if rn <= 1e3 * tol:  # at the round-off floor of the energy
+                return _StepResult(q, ev, it, n_ls, n_neg_seen, rn / problem.f_ref, True)
+            return _StepResult(
+                q, ev, it, n_ls, n_neg_seen, rn / problem.f_ref, False, "line search failed"
+            )
+        du = alpha * d
+        q = q + du
+        ev = problem.evaluate(q, eps)
+        logger.debug(
+            "newton eps=%.6g iter %d |r|=%.3e |r|/f_ref=%.3e |du|=%.3e alpha=%.3g neg=%d tau=%.1e",
+            eps,
+            it,
+            rn,
+            rn / problem.f_ref,
+            float(np.linalg.norm(du)),
+            alpha,
+            n_neg,
+            tau,
+        )
+    rn = float(np.linalg.norm(ev.r))
+    ok = rn <= tol
+    return _StepResult(
+        q,
+        ev,
+        max_iter,
+        n_ls,
+        n_neg_seen,
+        rn / problem.f_ref,
+        ok,
+        "" if ok else f"no convergence in {max_iter} iterations",
+    )
+
+
+# --------------------------------------------------------------------------- path
+
+
+@dataclass
+class _Records:
+    eps: list = field(default_factory=list)
+    W: list = field(default_factory=list)
+    P: list = field(default_factory=list)
+    branch: list = field(default_factory=list)
+    iters: list = field(default_factory=list)
+    residual: list = field(default_factory=list)
+    cutbacks: list = field(default_factory=list)
+    line_search: list = field(default_factory=list)
+    penetration: list = field(default_factory=list)
+    n_neg: list = field(default_factory=list)
+    switch: list = field(default_factory=list)
+    mismatch: list = field(default_factory=list)
+
+    def add(self, problem, eps, ev, branch, iters, res, cut, nls, n_neg, switch, mismatch):
+        A = problem.cell_area
+        self.eps.append(eps)
+        self.W.append(ev.Pi / A)
+        self.P.append(ev.dPi_dFbar / A)
+        self.branch.append(branch)
+        self.iters.append(iters)
+        self.residual.append(res)
+        self.cutbacks.append(cut)
+        self.line_search.append(nls)
+        self.penetration.append(ev.penetration)
+        self.n_neg.append(n_neg)
+        self.switch.append(switch)
+        self.mismatch.append(mismatch)
+
+
+def _predict(problem: CellProblem, q, ev: Evaluation, d_eps: float) -> NDArray:
+    """Tangent predictor: the increment of Fbar enters ``K dq = -dr/deps d_eps``."""
+    lu, _, _ = _factor_pd(ev.K)
+    return q - lu.solve(ev.r_eps * d_eps)
+
+
+def _sweep(
+    problem: CellProblem,
+    q: NDArray,
+    ev: Evaluation,
+    eps0: float,
+    eps1: float,
+    branch: int,
+    rec: _Records,
+    sizes: dict[str, float],
+) -> tuple[NDArray, Evaluation]:
+    direction = 1.0 if eps1 > eps0 else -1.0
+    eps = eps0
+    d = sizes["d_eps0"]
+    step = 0
+    A = problem.cell_area
+    while direction * (eps1 - eps) > 1e-12 * max(1.0, abs(eps1)):
+        d = min(d, abs(eps1 - eps))
+        cut = 0
+        while True:
+            eps_t = eps + direction * d
+            res = None
+            try:
+                q_pred = _predict(problem, q, ev, eps_t - eps)
+                Pi_pred, J_pred = problem.energy(q_pred, eps_t)
+                if not (np.isfinite(Pi_pred) and J_pred > 0):
+                    q_pred = q  # predictor inverts elements: fall back on the old fluctuation
+                res = _newton(problem, q_pred, eps_t, problem.options.max_iter)
+            except (np.linalg.LinAlgError, RuntimeError, FloatingPointError) as exc:
+                res = _StepResult(q, ev, 0, 0, 0, np.inf, False, str(exc))
+            mismatch = 0.0
+            if res.converged:
+                W0, W1 = ev.Pi / A, res.ev.Pi / A
+                tr0, tr1 = np.trace(ev.dPi_dFbar) / A, np.trace(res.ev.dPi_dFbar) / A
+                W_trap = W0 + 0.5 * (tr0 + tr1) * (eps_t - eps)
+                mismatch = abs(W1 - W_trap) / (abs(W1) + abs(W1 - W0) + 1e-30)
+                if mismatch > problem.options.jump_rtol and d > sizes["d_eps_fold"]:
+                    res.converged = False
+                    res.message = f"energy jump (mismatch {mismatch:.2e}), localising"
+            if res.converged:
+                break
+            cut += 1
+            d *= 0.5
+            logger.info(
+                "cut-back: step %d eps %.6g -> %.6g failed (%s); new increment %.3g",
+                step + 1,
+                eps,
+                eps_t,
+                res.message,
+                d,
+            )
+            if d < sizes["d_eps_min"]:
+                raise CellSolveError(
+                    f"solve_cell: increment below d_eps_min = {sizes['d_eps_min']:.3g} at step "
+                    f"{step + 1} (branch {branch}), eps = {eps:.6g} -> {eps_t:.6g}, "
+                    f"residual |r|/f_ref = {res.residual:.3e}: {res.message}"
+                )
+        step += 1
+        eps = eps_t
+        q = res.q
+        switch = mismatch > problem.options.jump_rtol
+        try:
+            _, n_neg = _factor(res.ev.K)
+        except RuntimeError:
+            n_neg = -1
+        ev = res.ev
+        rec.add(
+            problem,
+            eps,
+            ev,
+            branch,
+            res.iters,
+            res.residual,
+            cut,
+            res.n_ls,
+            n_neg,
+            switch,
+            mismatch,
+        )
+        logger.info(
+            "step %d branch %d eps %.6g W %.6g Pa iters %d |r|/f_ref %.2e pen %.2e%s%s",
+            step,
+            branch,
+            eps,
+            ev.Pi / A,
+            res.iters,
+            res.residual,
+            ev.penetration,
+            " BRANCH SWITCH" if switch else "",
+            f" unstable ({n_neg} neg pivots)" if n_neg else "",
+        )
+        if cut == 0 and res.iters <= 5:
+            d = min(1.5 * d, sizes["d_eps_max"])
+        elif res.iters > 12:
+            d = max(0.7 * d, sizes["d_eps_min"])
+    return q, ev
+
+
+def solve_cell(
+    mesh: CellMesh,
+    material: Material,
+    eps_max: float,
+    *,
+    options: SolverOptions | None = None,
+    backward: bool = False,
+    eps_min_backward: float = 0.0,
+    geometry: dict[str, Any] | None = None,
+) -> EnergyCurve:
+    """Energy density ``W(eps_vol)`` of a periodic cell along ``Fbar = (1 + eps_vol) I``.
+
+    Parameters
+    ----------
+    mesh
+        Periodic cell mesh (linear triangles; P2 nodes are added here).
+    material
+        Sheet material.
+    eps_max
+        Largest volumetric strain of the forward sweep, ``eps_max > 0``.
+    options
+        Solver settings, :class:`SolverOptions`.
+    backward
+        Also sweep back from ``eps_max`` to ``eps_min_backward`` from the end state
+        (branch 1), to find the other branch and the hysteresis.
+    eps_min_backward
+        End of the backward sweep, ``-1 < eps_min_backward < eps_max``.
+    geometry
+        JSON-serialisable description of the cell for the curve's record (default
+        ``mesh.meta.get("geometry", {})``).
+
+    Returns
+    -------
+    EnergyCurve
+        One point at ``eps = 0`` and one per converged increment.
+
+    Raises
+    ------
+    ValueError
+        Bad input (``eps_max <= 0``, bad options).
+    CellSolveError
+        An increment failed even at the smallest step; the message names step, eps and
+        the residual.
+    """
+    if not (np.isfinite(eps_max) and eps_max > 0):
+        raise ValueError(f"solve_cell: eps_max must be a finite value > 0, got {eps_max!r}")
+    if backward and not (-1.0 < eps_min_backward < eps_max):
+        raise ValueError(
+            f"solve_cell: eps_min_backward must lie in (-1, eps_max = {eps_max}), "
+            f"got {eps_min_backward!r}"
+        )
+    opts = options or SolverOptions()
+    t0 = time.perf_counter()
+    problem = CellProblem(mesh, material, opts)
+    logger.info(
+        "solve_cell: %d elements (P%d), %d unknowns, %d contact pairs, eps_max %.4g, %s",
+        mesh.t.shape[1],
+        opts.order,
+        problem.n_dofs,
+        len(problem.surfaces),
+        eps_max,
+        material.name,
+    )
+    q = np.zeros(problem.n_dofs)
+    ev = problem.evaluate(q, 0.0)
+    rec = _Records()
+    rec.add(
+        problem, 0.0, ev, 0, 0, float(np.linalg.norm(ev.r)) / problem.f_ref, 0, 0, 0, False, 0.0
+    )
+    sizes = _step_sizes(opts, eps_max)
+    q, ev = _sweep(problem, q, ev, 0.0, eps_max, 0, rec, sizes)
+    if backward:
+        _sweep(
+            problem,
+            q,
+            ev,
+            eps_max,
+            eps_min_backward,
+            1,
+            rec,
+            _step_sizes(opts, eps_max - eps_min_backward),
+        )
+    wall = time.perf_counter() - t0
+    settings = {
+        "n_elems": int(mesh.t.shape[1]),
+        "n_nodes": int(problem.X.shape[1]),
+        "n_dofs": int(problem.n_dofs),
+        "order": opts.order,
+        "intorder": problem.intorder,
+        "rtol": opts.rtol,
+        "penalty": opts.penalty,
+        "kappa": problem.kappa,
+        "eps_max": eps_max,
+        "backward": backward,
+        "step_sizes": sizes,
+        "mesh_meta": {k: v for k, v in mesh.meta.items() if _jsonable(v)},
+        "wall_s": wall,
+        "timing": {"setup_s": problem.setup_s, **problem.timing},
+        "input_hash": hash_inputs(
+            {
+                "p": np.asarray(mesh.p).round(15).tolist(),
+                "t": np.asarray(mesh.t).tolist(),
+                "material": material.to_dict(),
+                "eps_max": eps_max,
+                "options": opts.__dict__,
+            }
+        ),
+    }
+    n_switch = int(np.sum(rec.switch))
+    logger.info(
+        "solve_cell: %d points, %d branch switch(es), %.2f s (assembly %.2f, contact %.2f, "
+        "linear %.2f)",
+        len(rec.eps),
+        n_switch,
+        wall,
+        problem.timing["assembly_s"],
+        problem.timing["contact_s"],
+        problem.timing["linear_solve_s"],
+    )
+    geo = geometry if geometry is not None else mesh.meta.get("geometry", {})
+    return EnergyCurve(
+        eps_vol=np.array(rec.eps),
+        W=np.array(rec.W),
+        P=np.array(rec.P).reshape(-1, 2, 2),
+        branch=np.array(rec.branch, dtype=np.int64),
+        newton_iters=np.array(rec.iters, dtype=np.int64),
+        residual=np.array(rec.residual),
+        cutbacks=np.array(rec.cutbacks, dtype=np.int64),
+        line_search_evals=np.array(rec.line_search, dtype=np.int64),
+        penetration=np.array(rec.penetration),
+        neg_pivots=np.array(rec.n_neg, dtype=np.int64),
+        branch_switch=np.array(rec.switch, dtype=bool),
+        material=material,
+        geometry=dict(geo) if isinstance(geo, dict) else {"repr": repr(geo)},
+        provenance=Provenance(settings=settings),
+    )
+
+
+def _step_sizes(opts: SolverOptions, span: float) -> dict[str, float]:
+    """Increment sizes of one sweep over ``span`` (option values win over the defaults)."""
+    sizes = {
+        "d_eps0": opts.d_eps0 or span / 20.0,
+        "d_eps_max": opts.d_eps_max or span / 40.0,
+        "d_eps_min": opts.d_eps_min or span * 1e-6,
+        "d_eps_fold": opts.d_eps_fold or span / 400.0,
+    }
+    sizes["d_eps0"] = min(sizes["d_eps0"], sizes["d_eps_max"])
+    return sizes
+
+
+def _jsonable(v: Any) -> bool:
+    return isinstance(v, (str, int, float, bool, type(None), list, tuple, dict))

@@ -1,0 +1,142 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cellfea.contact import contact_forces, prepare_contact
+from cellfea.material import Material
+from cellfea.solve import CellProblem, SolverOptions, solve_cell
+from cellfea.testmeshes import layer_cell, slit_cell
+
+
+def _setup(mesh):
+    prob = CellProblem(mesh, Material.latex(), SolverOptions(order=2))
+    return prob, prob.X
+
+
+def _full(cf, n):
+    g = np.zeros((2, n))
+    for a in range(3):
+        np.add.at(g.T, cf.nodes[a], cf.grad[:, a].T)
+    return g
+
+
+def _pushed(X, dy, y_cut, rng, noise=2e-3):
+    x = X.copy()
+    x[1, X[1] > y_cut] -= dy
+    return x + noise * rng.standard_normal(X.shape)
+
+
+@pytest.mark.parametrize("builder", ["slit", "layer"])
+def test_gradient_and_hessian_by_finite_differences(builder):
+    rng = np.random.default_rng(0)
+    if builder == "slit":
+        mesh = slit_cell(8)
+        prob, X = _setup(mesh)
+        x = _pushed(X, 0.14, 0.55, rng)  # gap 0.125: penetration about 0.015
+        Fbar = np.eye(2)
+    else:
+        mesh = layer_cell(8)
+        prob, X = _setup(mesh)
+        Fbar = 0.9 * np.eye(2)
+        x = Fbar @ X
+        x[1] += 0.15 * (X[1] - 0.125)  # the layer grows into its image: penetration 0.019
+        x += 2e-3 * rng.standard_normal(X.shape)
+    args = (prob.surfaces, X, x, Fbar, prob.kappa, prob.gap_max, mesh.lattice)
+    cf = contact_forces(*args)
+    assert cf.n_active > 4
+    assert cf.max_penetration > 1e-3
+    n = X.shape[1]
+    g = _full(cf, n)
+    nodes = np.unique(cf.nodes)
+    h = 1e-7
+    for node in nodes[:: max(1, nodes.size // 12)]:
+        for i in range(2):
+            xp, xm = x.copy(), x.copy()
+            xp[i, node] += h
+            xm[i, node] -= h
+            cfp = contact_forces(prob.surfaces, X, xp, Fbar, prob.kappa, prob.gap_max, mesh.lattice)
+            cfm = contact_forces(prob.surfaces, X, xm, Fbar, prob.kappa, prob.gap_max, mesh.lattice)
+            fd = (cfp.energy - cfm.energy) / (2 * h)
+            # central differences of a C1, piecewise smooth energy: rtol 1e-6 of the force scale
+            scale = np.max(np.abs(g))
+            assert abs(fd - g[i, node]) < 1e-6 * scale, (node, i, fd, g[i, node])
+            # Hessian column by differences of the gradient
+            Hfd = (_full(cfp, n) - _full(cfm, n)) / (2 * h)
+            Hcol = np.zeros((2, n))
+            for a in range(3):
+                for b in range(3):
+                    m = cf.nodes[b] == node
+                    np.add.at(Hcol.T, cf.nodes[a][m], cf.hess[:, a, i, b][:, m].T)
+            hs = np.max(np.abs(cf.hess))
+            assert np.max(np.abs(Hfd - Hcol)) < 1e-5 * hs, np.max(np.abs(Hfd - Hcol)) / hs
+
+
+def test_homogenised_contact_stress_is_dPi_dFbar():
+    mesh = layer_cell(8)
+    prob, X = _setup(mesh)
+    rng = np.random.default_rng(1)
+    w = 0.15 * (X[1] - 0.125) * np.array([[0.0], [1.0]]) + 1e-3 * rng.standard_normal(X.shape)
+    Fb = 0.9 * np.eye(2) + np.array([[0.0, 0.01], [0.0, 0.0]])
+
+    def energy(F):
+        return contact_forces(
+            prob.surfaces, X, F @ X + w, F, prob.kappa, prob.gap_max, mesh.lattice
+        ).energy
+
+    D = contact_forces(
+        prob.surfaces, X, Fb @ X + w, Fb, prob.kappa, prob.gap_max, mesh.lattice
+    ).dPi_dFbar()
+    h = 1e-7
+    for i in range(2):
+        for J in range(2):
+            dF = np.zeros((2, 2))
+            dF[i, J] = h
+            fd = (energy(Fb + dF) - energy(Fb - dF)) / (2 * h)
+            assert abs(fd - D[i, J]) < 1e-6 * np.max(np.abs(D)), (i, J, fd, D[i, J])
+
+
+def test_no_contact_in_reference_state():
+    for mesh in (slit_cell(8), layer_cell(8)):
+        prob, X = _setup(mesh)
+        cf = contact_forces(prob.surfaces, X, X, np.eye(2), prob.kappa, prob.gap_max, mesh.lattice)
+        assert cf.n_active == 0
+        assert cf.energy == 0.0
+        assert cf.max_penetration == 0.0
+
+
+def test_faces_are_oriented_and_weighted():
+    mesh = slit_cell(8)
+    prob, X = _setup(mesh)
+    (surf,) = prepare_contact(mesh, prob.sk_mesh, 2)
+    for side in surf.sides:
+        # Simpson weights sum to the face length (0.5)
+        assert np.isclose(side.weights.sum(), 0.5, rtol=1e-12)
+        # every master segment has the solid on its left: its outward normal points into the slit
+        a, b = X[:, side.segments[0]], X[:, side.segments[1]]
+        t = b - a
+        n = np.stack([t[1], -t[0]])
+        mid_y = 0.5 * (a[1] + b[1])
+        into_slit = np.sign(0.5625 - mid_y)  # slit centre at y = 9/16
+        assert np.all(np.sign(n[1]) == into_slit)
+
+
+def test_layer_compression_stays_closed():
+    # a layer cut across the cell: under compression it meets its own image below across
+    # the seam; penalty contact keeps the penetration a small fraction of the gap
+    mesh = layer_cell(4)
+    gap = mesh.meta["gap"]
+    curve = solve_cell(
+        mesh,
+        Material.latex(),
+        0.02,
+        backward=True,
+        eps_min_backward=-0.35,
+        options=SolverOptions(penalty=100.0),
+    )
+    closed = curve.eps_vol < -0.3
+    assert np.any(closed)
+    assert np.all(curve.penetration[closed] > 0), "contact never became active"
+    assert np.max(curve.penetration) < 0.01 * gap, np.max(curve.penetration)
+    # the layer carries compression through the contact: P_yy < 0
+    assert np.all(curve.P[closed, 1, 1] < 0)
