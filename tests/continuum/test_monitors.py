@@ -50,7 +50,8 @@ def test_arrival_and_switched_and_lateral():
     out = ms.summary(np.array([0.0, 0.1, 0.2]))
     assert out["a"]["time"] == pytest.approx(0.2)
     assert out["s"]["final_fraction"] > 0.9
-    assert ms.series()["s"][1] == pytest.approx(0.05, abs=0.02)
+    # front at 1.05: of the column of cells [1.0, 1.1] only the left quarter triangles switched
+    assert ms.series()["s"][1] == pytest.approx(0.025, abs=1e-12)
     assert out["s"]["switched"]
     assert out["l"]["sign_changes"] == 1
 
