@@ -42,7 +42,7 @@ def test_arrival_and_switched_and_lateral():
                        Monitor("lateral", name="l")])
     x = mesh.centroids[0]
     u = np.zeros(2 * mesh.n_nodes)
-    u[1::2] = 0.01 * np.sin(2 * np.pi * mesh.p[0] / 2.0)
+    u[1::2] = 0.01 * np.cos(2 * np.pi * mesh.p[0] / 2.0)  # symmetric: no rigid part
     for k, t in enumerate((0.0, 0.1, 0.2)):
         front = (0.1, 1.05, 1.95)[k]
         ev = np.where(x < front, 0.0, 0.289)
@@ -53,7 +53,7 @@ def test_arrival_and_switched_and_lateral():
     # front at 1.05: of the column of cells [1.0, 1.1] only the left quarter triangles switched
     assert ms.series()["s"][1] == pytest.approx(0.025, abs=1e-12)
     assert out["s"]["switched"]
-    assert out["l"]["sign_changes"] == 1
+    assert out["l"]["sign_changes"] == 2
 
 
 def scene_from_dict_box(table):
