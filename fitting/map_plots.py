@@ -137,9 +137,8 @@ def plot_map_wells(
             logger.warning("point (%d, %d) has no fit; not plotted", i, j)
             continue
         p = dm.params(i, j)
-        lab = (
-            f"{dm.x.name} = {p[dm.x.name] / s:.3g}, {dm.y.name} = {p[dm.y.name] / s:.3g}"
-            + ("" if w.bistable else " (monostable)")
+        lab = f"{dm.x.name} = {p[dm.x.name] / s:.3g}, {dm.y.name} = {p[dm.y.name] / s:.3g}" + (
+            "" if w.bistable else " (monostable)"
         )
         ax.plot(e, W_from_chi(w.chi(e)), color=f"C{k % 10}", label=lab)
         if w.bistable:
@@ -178,19 +177,27 @@ def plot_fit(fit: CurveFit, *, title: str = "") -> Figure:
         if r is None:
             continue
         ax.plot(e, W_from_chi(r.well.chi(e)), color=f"C{k}", label=lab)
-        axr.plot(fit.eps, W_from_chi(r.well.chi(fit.eps)) - fit.W, ".-", color=f"C{k}", ms=3,
-                 label=f"{lab}: rms {W_from_chi(r.residual_rms):.3g} Pa")
+        axr.plot(
+            fit.eps,
+            W_from_chi(r.well.chi(fit.eps)) - fit.W,
+            ".-",
+            color=f"C{k}",
+            ms=3,
+            label=f"{lab}: rms {W_from_chi(r.residual_rms):.3g} Pa",
+        )
     f = fit.features
     if f.bistable:
         ax.plot([f.eps_b], [f.W_b], "v", color="C3", ms=8, label=r"barrier $\varepsilon_b$")
         ax.plot([f.eps_s], [f.W_s], "^", color="C2", ms=8, label=r"open well $\varepsilon_s$")
         ax.annotate(
-            f"barrier {f.barrier:.3g} Pa", (f.eps_s, f.W_s), textcoords="offset points",
-            xytext=(5, 10), fontsize=7,
+            f"barrier {f.barrier:.3g} Pa",
+            (f.eps_s, f.W_s),
+            textcoords="offset points",
+            xytext=(5, 10),
+            fontsize=7,
         )
     else:
-        ax.text(0.05, 0.9, f"monostable: {f.reason}", transform=ax.transAxes, fontsize=7,
-                wrap=True)
+        ax.text(0.05, 0.9, f"monostable: {f.reason}", transform=ax.transAxes, fontsize=7, wrap=True)
     ax.set_xlabel(r"$\varepsilon_{vol}$")
     ax.set_ylabel("W [Pa]")
     ax.legend(fontsize=7)

@@ -25,7 +25,7 @@ import numpy as np
 
 from fitting.fit import fit_energy_curve
 
-__all__ = ["ANALYTIC_CHI_S", "analytic_point", "analytic_well", "cell_point"]
+__all__ = ["ANALYTIC_CHI_S", "analytic_point", "analytic_well", "cell_point", "kinematic_point"]
 
 logger = logging.getLogger(__name__)
 
@@ -106,28 +106,56 @@ _CELL_DEFAULTS: dict[str, Any] = {
     "material": "latex",  # cellfea.material.Material preset
     "eps_max": 0.34,  # [-] end of the forward sweep, past the open well
     "backward": True,  # also sweep back from eps_max (the open branch)
-    "mesh_size": None,  # [m] passed to the geometry if it takes one
+    "eps_min_backward": 0.0,  # [-] end of the backward sweep
 }
 
 
-def cell_point(params: dict[str, float]) -> dict[str, Any]:
+def _split_cell_params(
+    params: dict[str, Any], geo_fields: set[str], mesh_keys: set[str], solver_keys: set[str]
+) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any], dict[str, Any]]:
+    geo: dict[str, Any] = {}
+    mesh: dict[str, Any] = {}
+    solver: dict[str, Any] = {}
+    settings = dict(_CELL_DEFAULTS)
+    for k, v in params.items():
+        if k in geo_fields:
+            geo[k] = tuple(v) if isinstance(v, list) else v
+        elif k in settings:
+            settings[k] = v
+        elif k in mesh_keys:
+            mesh[k] = v
+        elif k in solver_keys:
+            solver[k] = v
+        else:
+            raise ValueError(
+                f"cell_point: unknown parameter {k!r}; geometry fields are "
+                f"{sorted(geo_fields)}, mesh settings {sorted(mesh_keys)}, solver settings "
+                f"{sorted(solver_keys)}, others {sorted(_CELL_DEFAULTS)}"
+            )
+    return geo, mesh, solver, settings
+
+
+def cell_point(params: dict[str, Any]) -> dict[str, Any]:
     """Design-map record of the cell FEA at ``params``.
 
-    Builds ``cellfea.geometry.CellGeometry(**geometry params)``, meshes it with
-    ``cellfea.geometry.build_cell_mesh``, solves
-    ``cellfea.solve.solve_cell(mesh, material, eps_max, backward=...)`` and fits the
-    lower envelope of the curve's branches. Keys of ``params`` that are not geometry
-    fields but in ``material``, ``eps_max``, ``backward``, ``mesh_size`` set the solve.
+    Builds ``cellfea.geometry.CellGeometry(**geometry)`` (unset fields keep the class
+    defaults), meshes it with ``cellfea.geometry.build_cell_mesh(geometry, **mesh)``,
+    solves ``cellfea.solve.solve_cell(mesh, material, eps_max, backward=...,
+    options=SolverOptions(**solver))`` and fits the lower envelope of the branches.
 
     Parameters
     ----------
     params
-        Geometry fields (``L``, ``a``, ``b``, ``c``, ``d``, ... in m) and solve settings.
+        Geometry fields (``L``, ``a``, ``b``, ``c``, ``d``, ``kerf``, ... in m), mesh
+        settings (``h_hinge``, ``h_max``, ...), solver options (``rtol``, ``d_eps_max``,
+        ...) and ``material`` (a preset name), ``eps_max``, ``backward``,
+        ``eps_min_backward``. Unknown keys raise.
 
     Returns
     -------
     dict
-        :meth:`~fitting.fit.CurveFit.point_record` plus ``n_steps`` and ``fea_wall_s``.
+        :meth:`~fitting.fit.CurveFit.point_record` plus ``n_steps``, ``fea_wall_s`` and
+        ``n_elems``.
 
     Raises
     ------
@@ -135,9 +163,10 @@ def cell_point(params: dict[str, float]) -> dict[str, Any]:
         When ``cellfea.geometry`` (the mesher) is not available.
     """
     import dataclasses
+    import inspect
 
     from cellfea.material import Material
-    from cellfea.solve import solve_cell
+    from cellfea.solve import SolverOptions, solve_cell
 
     try:
         from cellfea.geometry import CellGeometry, build_cell_mesh
@@ -147,34 +176,89 @@ def cell_point(params: dict[str, float]) -> dict[str, Any]:
             f"which is not available: {exc}"
         ) from exc
 
-    settings = {**_CELL_DEFAULTS}
     geo_fields = {f.name for f in dataclasses.fields(CellGeometry)}
-    geo: dict[str, Any] = {}
-    for k, v in params.items():
-        if k in geo_fields:
-            geo[k] = v
-        elif k in settings:
-            settings[k] = v
-        else:
-            raise ValueError(
-                f"cell_point: unknown parameter {k!r}; geometry fields are "
-                f"{sorted(geo_fields)}, solve settings {sorted(settings)}"
-            )
-    if settings["mesh_size"] is not None and "mesh_size" in geo_fields:
-        geo["mesh_size"] = settings["mesh_size"]
+    mesh_keys = set(inspect.signature(build_cell_mesh).parameters) - {"geometry"}
+    solver_keys = {f.name for f in dataclasses.fields(SolverOptions)}
+    geo, mesh_kw, solver_kw, settings = _split_cell_params(
+        params, geo_fields, mesh_keys, solver_keys
+    )
     geometry = CellGeometry(**geo)
     material = Material.preset(str(settings["material"]))
     t0 = time.perf_counter()
-    mesh = build_cell_mesh(geometry)
+    mesh = build_cell_mesh(geometry, **mesh_kw)
     curve = solve_cell(
-        mesh, material, float(settings["eps_max"]), backward=bool(settings["backward"])
+        mesh,
+        material,
+        float(settings["eps_max"]),
+        options=SolverOptions(**solver_kw),
+        backward=bool(settings["backward"]),
+        eps_min_backward=float(settings["eps_min_backward"]),
     )
     wall = time.perf_counter() - t0
     eps, W = curve.lower_envelope()
     rec = fit_energy_curve(eps, W).point_record()
     rec["n_steps"] = int(curve.n)
+    rec["n_elems"] = int(mesh.t.shape[1])
     rec["fea_wall_s"] = wall
     logger.info(
-        "cell point %s: %s in %.1f s", params, "bistable" if rec["bistable"] else "monostable", wall
+        "cell point %s: %s in %.1f s",
+        params,
+        "bistable" if rec["bistable"] else "monostable",
+        wall,
     )
     return rec
+
+
+_KIN_EPS = np.linspace(0.0, 0.36, 37)  # strains of the rigid-unit frustration curve
+
+
+def kinematic_point(params: dict[str, Any]) -> dict[str, Any]:
+    r"""Design-map record of the rigid-unit (pin) model of the cell: no FEA, ~0.1 s.
+
+    Computes the hinge mismatch :math:`g(\varepsilon)` of
+    :func:`cellfea.kinematics.frustration_curve` (pieces rigid, hinges pins) for
+    ``cellfea.geometry.CellGeometry(**params)`` and runs it through
+    :func:`~fitting.features.energy_features`: ``eps_s`` is the compatible open state
+    (the FEA's open well sits near it), ``eps_b`` the strain of largest frustration.
+    The "energies" ``W_b``, ``W_s``, ``barrier`` are values of ``g`` (a dimensionless
+    mismatch), not Pa, and ``coeffs`` is empty: use it to check bistability and place
+    eps_s over a map before running the FEA (DESIGN.md: "bistability must be designed
+    in, and checked before any FEA").
+
+    Parameters
+    ----------
+    params
+        Geometry fields of ``CellGeometry`` [m].
+
+    Returns
+    -------
+    dict
+    """
+    import dataclasses
+
+    from cellfea.geometry import CellGeometry
+    from cellfea.kinematics import frustration_curve
+
+    fields = {f.name for f in dataclasses.fields(CellGeometry)}
+    unknown = sorted(set(params) - fields)
+    if unknown:
+        raise ValueError(f"kinematic_point: unknown parameters {unknown}; known {sorted(fields)}")
+    geometry = CellGeometry(
+        **{k: tuple(v) if isinstance(v, list) else v for k, v in params.items()}
+    )
+    g, _ = frustration_curve(geometry.pattern(), _KIN_EPS, n_starts=4)
+    from fitting.features import energy_features
+
+    f = energy_features(_KIN_EPS, g)
+    rec: dict[str, Any] = {
+        k: (math.nan if v is None else v)
+        for k, v in f.to_dict().items()
+        if k not in ("domain", "reason")
+    }
+    rec["reason"] = f.reason
+    rec["coeffs"] = []
+    rec["units"] = "g (dimensionless mismatch), not Pa"
+    return rec
+
+
+kinematic_point.code_packages = ("cellfea", "fitting")  # type: ignore[attr-defined]

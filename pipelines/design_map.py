@@ -5,8 +5,8 @@ units; lengths in units of L when ``lengths = "L"``)::
 
     schema = 1
     name = "small"
-    point = "cell"            # "cell": cell FEA + fit; "analytic": closed-form family
-    lengths = "L"             # "L": a, b, c, d, kerf, mesh_size given as fractions of L; "m"
+    point = "cell"            # "cell": FEA + fit; "kinematic": pin model; "analytic": family
+    lengths = "L"             # "L": a, b, c, d, kerf, pocket, notch_length in units of L; "m"
 
     [fixed]                   # parameters held fixed (L always in m)
     L = 0.027
@@ -63,7 +63,8 @@ __all__ = ["ConfigError", "MapConfig", "add_parser", "load_config", "main", "run
 logger = logging.getLogger(__name__)
 
 SCHEMA = 1
-LENGTH_KEYS = frozenset({"a", "b", "c", "d", "kerf", "mesh_size"})  # scaled by L if "L"
+# lengths given in units of L when lengths = "L"
+LENGTH_KEYS = frozenset({"a", "b", "c", "d", "kerf", "pocket", "notch_length"})
 _TOP = {"schema", "name", "point", "lengths", "fixed", "x", "y", "executor", "cell", "plot"}
 _AXIS = {"name", "values", "start", "stop", "num"}
 _EXEC = {"kind", "workers", "address"}
@@ -83,7 +84,7 @@ class MapConfig:
     name
         Map label.
     point
-        ``"cell"`` or ``"analytic"``.
+        ``"cell"``, ``"kinematic"`` or ``"analytic"`` (see :mod:`fitting.map_points`).
     fixed
         Fixed parameters (geometry in m, plus the ``[cell]`` settings for cell maps).
     x, y
@@ -150,8 +151,8 @@ def load_config(path: str | Path) -> MapConfig:
     if data.get("schema") != SCHEMA:
         raise ConfigError(f"schema: expected {SCHEMA}, got {data.get('schema')!r}")
     point = data.get("point", "cell")
-    if point not in ("cell", "analytic"):
-        raise ConfigError(f"point: 'cell' or 'analytic', got {point!r}")
+    if point not in ("cell", "kinematic", "analytic"):
+        raise ConfigError(f"point: 'cell', 'kinematic' or 'analytic', got {point!r}")
     lengths = data.get("lengths", "L")
     if lengths not in ("L", "m"):
         raise ConfigError(f"lengths: 'L' or 'm', got {lengths!r}")
@@ -208,27 +209,41 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         ),
     )
     p.add_argument("config", type=Path, help="design-map TOML config")
-    p.add_argument("--out", type=Path, default=Path("out/design_map"),
-                   help="output directory (default: out/design_map)")
-    p.add_argument("--cache", type=Path, default=None,
-                   help="point cache folder (default: OUT/cache)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/design_map"),
+        help="output directory (default: out/design_map)",
+    )
+    p.add_argument(
+        "--cache", type=Path, default=None, help="point cache folder (default: OUT/cache)"
+    )
     p.add_argument("--workers", type=int, default=None, help="override executor.workers")
-    p.add_argument("--executor", choices=["process", "thread", "serial", "dask"], default=None,
-                   help="override executor.kind")
+    p.add_argument(
+        "--executor",
+        choices=["process", "thread", "serial", "dask"],
+        default=None,
+        help="override executor.kind",
+    )
     p.add_argument("--scheduler", default=None, help="Dask scheduler address (implies dask)")
     p.add_argument("--retry-failed", action="store_true", help="recompute cached failures")
-    p.add_argument("--target", action="append", default=[], metavar="FIELD=VALUE",
-                   help="inverse use: find the cell closest to these features "
-                        "(repeatable, e.g. --target W_s=6000 --target eps_s=0.25)")
+    p.add_argument(
+        "--target",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="inverse use: find the cell closest to these features "
+        "(repeatable, e.g. --target W_s=6000 --target eps_s=0.25)",
+    )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(run=run)
     return p
 
 
 def _point_function(point: str) -> Any:
-    from fitting.map_points import analytic_point, cell_point
+    from fitting.map_points import analytic_point, cell_point, kinematic_point
 
-    return analytic_point if point == "analytic" else cell_point
+    return {"cell": cell_point, "kinematic": kinematic_point, "analytic": analytic_point}[point]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -261,8 +276,14 @@ def run(args: argparse.Namespace) -> int:
     executor = make_executor(exc_cfg["kind"], exc_cfg["workers"], exc_cfg["address"])
     x, y = Axis(cfg.x[0], cfg.x[1]), Axis(cfg.y[0], cfg.y[1])
     total = len(x.values) * len(y.values)
-    bar = tqdm(total=total, unit="pt", desc=cfg.name, disable=args.no_progress,
-               dynamic_ncols=True, smoothing=0.1)
+    bar = tqdm(
+        total=total,
+        unit="pt",
+        desc=cfg.name,
+        disable=args.no_progress,
+        dynamic_ncols=True,
+        smoothing=0.1,
+    )
 
     def on_point(outcome: Any, done: int, n: int) -> None:
         bar.update(1)
@@ -295,23 +316,43 @@ def run(args: argparse.Namespace) -> int:
     if targets:
         try:
             m = dm.inverse(targets)
-            (out / "inverse.json").write_text(json.dumps(
-                {"targets": m.targets, "params": m.params, "predicted": m.predicted,
-                 "rel_error": m.rel_error, "error": m.error, "nearest": list(m.nearest)},
-                indent=2) + "\n")
+            (out / "inverse.json").write_text(
+                json.dumps(
+                    {
+                        "targets": m.targets,
+                        "params": m.params,
+                        "predicted": m.predicted,
+                        "rel_error": m.rel_error,
+                        "error": m.error,
+                        "nearest": list(m.nearest),
+                    },
+                    indent=2,
+                )
+                + "\n"
+            )
         except ValueError as exc:
             logger.error("inverse: %s", exc)
-    prov = Provenance(settings={"command": "design-map", "config": str(args.config),
-                                "executor": exc_cfg, **dm.provenance.get("settings", {})})
+    prov = Provenance(
+        settings={
+            "command": "design-map",
+            "config": str(args.config),
+            "executor": exc_cfg,
+            **dm.provenance.get("settings", {}),
+        }
+    )
     (out / "run.json").write_text(
-        json.dumps({"provenance": prov.to_dict(), "argv": sys.argv[1:]}, indent=2,
-                   default=str) + "\n"
+        json.dumps({"provenance": prov.to_dict(), "argv": sys.argv[1:]}, indent=2, default=str)
+        + "\n"
     )
     n_failed = int((dm.status == 1).sum())
     logger.info(
         "wrote %s: %d points, %d bistable, %d failed, %d computed, %d from cache",
-        out, total, int(dm.bistable.sum()), n_failed,
-        dm.provenance["settings"]["n_computed"], dm.provenance["settings"]["n_cached"],
+        out,
+        total,
+        int(dm.bistable.sum()),
+        n_failed,
+        dm.provenance["settings"]["n_computed"],
+        dm.provenance["settings"]["n_cached"],
     )
     for key, msg in dm.errors.items():
         logger.warning("point %s failed: %s", key, msg)

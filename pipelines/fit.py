@@ -97,18 +97,35 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         ),
     )
     p.add_argument("curve", type=Path, help="EnergyCurve stem/.npz/.json, or a .csv/.txt table")
-    p.add_argument("--out", type=Path, default=Path("out/fit"),
-                   help="output directory (default: out/fit)")
-    p.add_argument("--lsq-degree", type=int, default=4,
-                   help="degree of the least-squares fit over the whole curve (default 4)")
-    p.add_argument("--extra-degree", type=int, action="append", default=[],
-                   help="also fit this even degree with the features imposed exactly "
-                        "(repeatable)")
-    p.add_argument("--use", choices=["features", "lsq"], default="features",
-                   help="which fit goes to double_well.json when bistable (default features)")
+    p.add_argument(
+        "--out", type=Path, default=Path("out/fit"), help="output directory (default: out/fit)"
+    )
+    p.add_argument(
+        "--lsq-degree",
+        type=int,
+        default=4,
+        help="degree of the least-squares fit over the whole curve (default 4)",
+    )
+    p.add_argument(
+        "--extra-degree",
+        type=int,
+        action="append",
+        default=[],
+        help="also fit this even degree with the features imposed exactly (repeatable)",
+    )
+    p.add_argument(
+        "--use",
+        choices=["features", "lsq"],
+        default="features",
+        help="which fit goes to double_well.json when bistable (default features)",
+    )
     p.add_argument("--name", default="", help="label of the double well")
-    p.add_argument("--min-depth", type=float, default=0.0,
-                   help="wells shallower than this [Pa] count as noise (default 0)")
+    p.add_argument(
+        "--min-depth",
+        type=float,
+        default=0.0,
+        help="wells shallower than this [Pa] count as noise (default 0)",
+    )
     p.set_defaults(run=run)
     return p
 
@@ -122,8 +139,11 @@ def _report(fit: CurveFit) -> dict[str, Any]:
         "fits": {
             k: None
             if r is None
-            else {**r.summary(), "coeffs": list(r.well.coeffs), "features_chi":
-                  r.well.features.to_dict()}
+            else {
+                **r.summary(),
+                "coeffs": list(r.well.coeffs),
+                "features_chi": r.well.features.to_dict(),
+            }
             for k, r in fits.items()
         },
     }

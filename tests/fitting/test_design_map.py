@@ -235,3 +235,35 @@ def test_plots(tmp_path):
     plot_fit(cf, title="paper").savefig(tmp_path / "fit.png")
     for name in ("map.png", "wells.png", "fit.png"):
         assert (tmp_path / name).stat().st_size > 10_000
+
+
+def test_kinematic_point_of_the_default_cell():
+    pytest.importorskip("cellfea.geometry")
+    from fitting.map_points import kinematic_point
+
+    rec = kinematic_point({"L": L})
+    # the default design's pins make eps = 0.25 exactly compatible; sampled every 0.01
+    assert rec["bistable"]
+    assert rec["eps_s"] == pytest.approx(0.25, abs=2e-3)
+    assert 0.0 < rec["eps_b"] < rec["eps_s"]
+
+
+def test_cell_point_rejects_unknown_parameters_before_meshing():
+    pytest.importorskip("cellfea.geometry")
+    from fitting.map_points import cell_point
+
+    with pytest.raises(ValueError, match="unknown parameter 'hinge_len'"):
+        cell_point({"L": L, "hinge_len": 0.1})
+
+
+@pytest.mark.slow
+@pytest.mark.gmsh
+def test_cell_point_of_the_default_cell_is_bistable():
+    pytest.importorskip("gmsh")
+    from fitting.map_points import cell_point
+
+    rec = cell_point({"L": L, "h_hinge": 0.5, "h_max": 0.1})
+    assert rec["bistable"], rec
+    # DESIGN.md: the open well of this design family lies near its kinematic eps_s = 0.25
+    assert 0.2 < rec["eps_s"] < 0.32, rec
+    assert rec["W_s"] > 0
