@@ -18,6 +18,7 @@ hinge thickness, ``d`` sheet thickness, ``kerf`` slit width.
 
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass, field, replace
 
@@ -25,11 +26,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellfea.cellmesh import CellMesh, ContactPair
+from cellfea.kinematics import RigidState, _area, _clip, classify, near_states
 from cellfea.pattern import (
     DEFAULT_FRACTIONS,
-    DEFAULT_THETA_OPEN_DEG,
+    DEFAULT_LAM_OPEN,
     TUNING_HINGE,
     CutPattern,
+    hinge_rotations,
     triangle_supercell,
     with_fractions,
 )
@@ -70,6 +73,21 @@ def _other_edges(
     return out
 
 
+@functools.lru_cache(maxsize=128)
+def _open_state(L: float, fractions: tuple[float, ...]) -> RigidState:
+    pat = with_fractions(triangle_supercell(L), fractions)
+    comp = classify(pat)
+    if comp.kind == "bistable":
+        return comp.states[0]
+    near = near_states(pat, eps_max=0.6, n_eps=61)
+    if not near:
+        raise ValueError(
+            f"fractions = {fractions!r}: the pin pattern has no open state "
+            f"(kinematics: {comp.kind}, no local minimum of the frustration)"
+        )
+    return min(near, key=lambda st: abs(st.lam - DEFAULT_LAM_OPEN))
+
+
 def _dist_to_line(x: complex, p: complex, q: complex) -> float:
     t = (q - p) / abs(q - p)
     return abs(((x - p) / t).imag)
@@ -97,11 +115,13 @@ class CellGeometry:
         Slit width.
     pocket
         Free slot either side of the ligament, along the slit, cut back to ``|r| = b/2``.
-    notch_angle
-        Opening angle [deg] of the V-notch on the closing side of each hinge (0: none).
-    notch_length
-        Length of the V-notch along the slit (clipped, per hinge, to half the distance
-        from the pin to the slit's end on the closing side).
+    notch
+        V-notches on the closing side of the hinges: ``None`` for none, else the margin
+        [deg] over each hinge's open-state rotation ``psi``. The notch of a hinge is the
+        wedge with apex at the pin between the slit and the rays at ``+-(|psi| +
+        notch) / 2``, clipped to the two pieces: it removes exactly the material that
+        the rigid pieces would overlap in the open state, and its two faces meet along
+        the bisector there.
     fractions
         Positions of the six pins along their slits (fractions from each slit's start);
         the entry ``TUNING_HINGE`` is replaced by ``a / L``.
@@ -114,8 +134,7 @@ class CellGeometry:
     d: float = 1.0e-3
     kerf: float = 0.01 * L_DEFAULT
     pocket: float = 0.025 * L_DEFAULT
-    notch_angle: float = 0.0
-    notch_length: float = 0.0
+    notch: float | None = 2.0
     fractions: tuple[float, ...] = field(default=DEFAULT_FRACTIONS)
 
     @classmethod
@@ -163,10 +182,9 @@ class CellGeometry:
             f"c = {self.c:.4g} m: hinge thickness allowed in (0, 0.2 L = {0.2 * L:.4g})",
         )
         need(
-            0 <= self.notch_angle < 120,
-            f"notch_angle = {self.notch_angle!r} deg: allowed [0, 120)",
+            self.notch is None or 0 <= self.notch < 30,
+            f"notch = {self.notch!r} deg: the notch margin must be None or in [0, 30)",
         )
-        need(self.notch_length >= 0, f"notch_length = {self.notch_length!r} m: must be >= 0")
         need(
             len(self.fractions) == 6 and all(0 < f < 1 for f in self.fractions),
             f"fractions = {self.fractions!r}: need six pin positions in (0, 1)",
@@ -183,6 +201,40 @@ class CellGeometry:
                     f"next slit, need >= {self._min_material:.3g} m "
                     f"(at these c and pocket: b allowed in (kerf, {bmax:.4g}))"
                 )
+
+        if self.notch is not None:
+            self._check_notches(pat)
+
+    def _check_notches(self, pat: CutPattern) -> None:
+        psi = self.hinge_rotations()
+        for i, ps in enumerate(psi):
+            beta = 0.5 * (abs(ps) + np.deg2rad(self.notch))
+            if 0.5 * self.c * np.tan(beta) >= 0.5 * self.b - 0.5 * self.kerf:
+                raise ValueError(
+                    f"notch = {self.notch} deg: hinge {i} turns {np.rad2deg(abs(ps)):.1f} deg "
+                    f"in the open state and its notch would cut the ligament's root; need "
+                    f"c tan(beta) < b - kerf (beta = {np.rad2deg(beta):.1f} deg): lengthen b, "
+                    f"thin c, or use notch=None"
+                )
+        by_piece: dict[int, list[tuple[int, NDArray]]] = {}
+        for i, s in enumerate(pat.slits):
+            for side, poly, _ in self.notch_polygons(pat, i):
+                k, back = (s.piece_a, 0j) if side == "a" else (s.piece_b, pat.shift_vector(s.shift))
+                q = poly - back
+                if _area(list(q)) < 0:
+                    q = q[::-1]
+                by_piece.setdefault(k, []).append((i, q))
+        for k, polys in by_piece.items():
+            for m in range(len(polys)):
+                for n in range(m + 1, len(polys)):
+                    (i, p), (j, q) = polys[m], polys[n]
+                    ov = abs(_area(_clip(list(p), q)))
+                    if ov > 1e-9 * self.L**2:
+                        raise ValueError(
+                            f"notch = {self.notch} deg: the notches of hinges {i} and {j} "
+                            f"overlap on piece {pat.pieces[k].name} ({ov:.3g} m^2), which "
+                            f"would cut it apart; use notch=None or move the pins (fractions, a)"
+                        )
 
     # ------------------------------------------------------------------ derived
     @property
@@ -205,31 +257,52 @@ class CellGeometry:
     def _min_material(self) -> float:
         return 0.5 * self.c
 
-    @property
-    def closing_sign(self) -> tuple[int, ...]:
-        """Side of each hinge (+1: towards the slit's end) that closes on opening."""
-        th = np.deg2rad(np.asarray(DEFAULT_THETA_OPEN_DEG))
-        pat = triangle_supercell(1.0)
-        return tuple(-1 if th[s.piece_a] - th[s.piece_b] > 0 else 1 for s in pat.slits)
+    def open_state(self) -> RigidState:
+        """Kinematic open state of this cell's pin pattern (exact or nearest).
+
+        The exact second state when the pattern is a bistable candidate, else the
+        near-compatible state (local minimum of the frustration) closest to the
+        default eps_s = 0.25.
+        """
+        return _open_state(self.L, self.pin_fractions)
+
+    def hinge_rotations(self) -> NDArray:
+        """Open-state relative rotation ``psi = theta_a - theta_b`` of each hinge [rad]."""
+        return hinge_rotations(self.pattern(), self.open_state().theta)
 
     def cut_polygons(self, pattern: CutPattern, i: int) -> list[NDArray]:
-        """Cut-outs (pocket window, notch) of hinge ``i`` as complex vertex arrays [m]."""
-        X, t, _n = _frame(pattern, i)
+        """Pocket window of hinge ``i`` (``c/2 + pocket`` along, ``b/2`` across), complex [m]."""
+        X, t, _ = _frame(pattern, i)
         w = 0.5 * self.c + self.pocket
         hb = 0.5 * self.b
-        polys = [X + np.array([-w - hb * 1j, w - hb * 1j, w + hb * 1j, -w + hb * 1j]) * t]
-        if self.notch_angle > 0 and self.notch_length > 0:
-            sg = self.closing_sign[i]
-            # at most half the free length between the pin and the slit's end on that side
-            f = pattern.hinges[i].fraction or 0.5
-            free = (1.0 - f if sg > 0 else f) * pattern.slits[i].length
-            ln = min(self.notch_length, 0.5 * free)
-            hw = ln * np.tan(0.5 * np.deg2rad(self.notch_angle))
-            tri = np.array([0.0, sg * ln - 1j * hw, sg * ln + 1j * hw])
-            if sg < 0:
-                tri = tri[[0, 2, 1]]
-            polys.append(X + tri * t)
-        return polys
+        return [X + np.array([-w - hb * 1j, w - hb * 1j, w + hb * 1j, -w + hb * 1j]) * t]
+
+    def notch_polygons(self, pattern: CutPattern, i: int) -> list[tuple[str, NDArray, complex]]:
+        """V-notch of hinge ``i``: ``(side, polygon, ray)`` for pieces a and b, complex [m].
+
+        ``ray`` is the unit direction of the notch face from the pin (the face lies on
+        ``X + u ray``, ``u > 0``).
+        """
+        if self.notch is None:
+            return []
+        psi = float(self.hinge_rotations()[i])
+        X, t, _ = _frame(pattern, i)
+        sg = -1.0 if psi > 0 else 1.0  # closing side along the slit
+        beta = 0.5 * (abs(psi) + np.deg2rad(self.notch))
+        R = 3.0 * self.L
+        s = pattern.slits[i]
+        out = []
+        for side, piece, image, turn in (
+            ("a", s.piece_a, 0j, sg),
+            ("b", s.piece_b, pattern.shift_vector(s.shift), -sg),
+        ):
+            ray = sg * t * np.exp(1j * turn * beta)
+            wedge = [X, X + R * sg * t, X + R * ray]
+            verts = np.array([complex(*v) for v in pattern.pieces[piece].vertices]) + image
+            poly = _clip(wedge, _inset_polygon(verts, 0.5 * self.kerf))
+            if len(poly) >= 3 and abs(_area(poly)) > 1e-12 * self.L**2:
+                out.append((side, np.asarray(poly), complex(ray)))
+        return out
 
     def ligament_polygon(self, pattern: CutPattern, i: int, overlap: float = 0.0) -> NDArray:
         """The ligament strip of hinge ``i`` (``b`` across, ``c`` along), complex [m]."""
@@ -396,12 +469,17 @@ def build_cell_mesh(
             )
 
         cuts, ligs = [], []
+        notch_rays: list[tuple[int, str, tuple[int, int], complex, complex]] = []
         lig_polys = []  # (hinge, complex polygon) including images, for subdomains
         for i in range(len(pat.hinges)):
-            for _, S in images:
+            for off, S in images:
                 for poly in g.cut_polygons(pat, i):
                     if near_cell(poly + S):
                         cuts.append(_occ_polygon(occ, poly + S))
+                for side, poly, ray in g.notch_polygons(pat, i):
+                    if near_cell(poly + S):
+                        cuts.append(_occ_polygon(occ, poly + S))
+                        notch_rays.append((i, side, off, complex(*pat.hinges[i].point) + S, ray))
                 lp = g.ligament_polygon(pat, i, overlap=0.25 * g.c) + S
                 if near_cell(lp):
                     ligs.append(_occ_polygon(occ, lp))
@@ -440,6 +518,14 @@ def build_cell_mesh(
                     on = name
             if on is not None:
                 side_of[cv] = on
+                continue
+            on_notch = [
+                (i, sd, off)
+                for i, sd, off, X0, ray in notch_rays
+                if abs(((m - X0) / ray).imag) < tol and ((m - X0) / ray).real > 0
+            ]
+            if on_notch:
+                groups.setdefault(on_notch[0], []).append(cv)
                 continue
             best = (np.inf, -1, (0, 0), 0.0, 0.0)
             for i, s in enumerate(pat.slits):

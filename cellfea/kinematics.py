@@ -52,6 +52,9 @@ __all__ = [
     "classify",
     "frustration",
     "frustration_curve",
+    "hinge_strain",
+    "near_states",
+    "overlap_area",
     "pin_matrix",
     "pin_residual",
 ]
@@ -362,3 +365,137 @@ def classify(pattern: CutPattern, rtol: float = 1e-9) -> Compatibility:
     state = _state_from_s(pattern, v, 1.0 / q)
     logger.info("bistable candidate: eps_s = %.6f, mismatch %.3g", state.eps, state.mismatch)
     return Compatibility("bistable", nullity, (state,))
+
+
+def near_states(
+    pattern: CutPattern, eps_max: float = 0.6, n_eps: int = 61, n_starts: int = 6
+) -> tuple[RigidState, ...]:
+    """Local minima of the frustration ``g(eps)`` for ``0 < eps <= eps_max``.
+
+    A near-compatible state (small but nonzero ``g``) is what a slightly detuned
+    design has instead of an exact open state; compliant ligaments absorb the
+    mismatch, so FEA may still find an open well there.
+
+    Parameters
+    ----------
+    pattern
+        The cut pattern.
+    eps_max, n_eps
+        Scan ``eps`` on ``linspace(0, eps_max, n_eps)``.
+    n_starts
+        Random starts per scan point.
+
+    Returns
+    -------
+    tuple of RigidState
+        The minima, refined by golden-section search on the bracketing interval.
+    """
+    from scipy.optimize import minimize_scalar
+
+    eps = np.linspace(0.0, eps_max, n_eps)
+    g, states = frustration_curve(pattern, eps, n_starts=n_starts)
+    out = []
+    for k in range(1, n_eps - 1):
+        if g[k] < g[k - 1] and g[k] <= g[k + 1]:
+            th0 = states[k].theta
+
+            def gk(e: float, th0: NDArray = th0) -> float:
+                return frustration(pattern, e, theta0=th0, n_starts=0).mismatch
+
+            r = minimize_scalar(
+                gk, bracket=(eps[k - 1], eps[k], eps[k + 1]), method="brent", tol=1e-10
+            )
+            out.append(frustration(pattern, float(r.x), theta0=th0, n_starts=0))
+    return tuple(out)
+
+
+def _clip(subject: list[complex], clipper: NDArray) -> list[complex]:
+    """Sutherland-Hodgman: part of a polygon inside a convex CCW polygon."""
+    out = list(subject)
+    n = len(clipper)
+    for i in range(n):
+        a, b = clipper[i], clipper[(i + 1) % n]
+        inp, out = out, []
+        if not inp:
+            break
+
+        def side(p: complex, a: complex = a, b: complex = b) -> float:
+            return ((p - a) * (b - a).conjugate()).imag
+
+        for j in range(len(inp)):
+            p, q = inp[j], inp[(j + 1) % len(inp)]
+            sp, sq = side(p), side(q)
+            if sq >= 0:
+                if sp < 0:
+                    out.append(p + (q - p) * sp / (sp - sq))
+                out.append(q)
+            elif sp >= 0:
+                out.append(p + (q - p) * sp / (sp - sq))
+    return out
+
+
+def _area(poly: list[complex]) -> float:
+    if len(poly) < 3:
+        return 0.0
+    z = np.asarray(poly)
+    return 0.5 * float(np.sum((z.conjugate() * np.roll(z, -1)).imag))
+
+
+def overlap_area(pattern: CutPattern, state: RigidState) -> float:
+    """Total area where rigid pieces (convex polygons) overlap in a state [m^2].
+
+    Counts each overlapping pair of pieces once, including lattice images (offsets
+    ``-1..1``). The as-cut state has none; an open state with overlap cannot be
+    reached by the real sheet unless notches remove that material.
+
+    Parameters
+    ----------
+    pattern
+        The cut pattern (convex pieces).
+    state
+        A configuration.
+
+    Returns
+    -------
+    float
+        Overlap area per cell [m^2].
+    """
+    polys = [
+        state.z[k] * np.array([complex(*v) for v in pc.vertices]) + state.w[k]
+        for k, pc in enumerate(pattern.pieces)
+    ]
+    total = 0.0
+    for k in range(len(polys)):
+        for m in range(len(polys)):
+            for n1 in (-1, 0, 1):
+                for n2 in (-1, 0, 1):
+                    if (m, n1, n2) <= (k, 0, 0):  # each unordered pair once
+                        continue
+                    S = state.lam * pattern.shift_vector((n1, n2))
+                    total += _area(_clip(list(polys[k]), polys[m] + S))
+    return total
+
+
+def hinge_strain(rotation: NDArray, b: float, c: float) -> NDArray:
+    r"""Peak bending strain of a ligament of length ``b``, thickness ``c``.
+
+    .. math:: \varepsilon_{max} \approx \frac{c\,|\psi|}{2 b}
+
+    Parameters
+    ----------
+    rotation
+        Relative hinge rotation ``psi`` [rad].
+    b, c
+        Ligament length and thickness [m].
+
+    Returns
+    -------
+    NDArray
+        Surface strain of the uniformly bent strip.
+
+    Examples
+    --------
+    >>> float(hinge_strain(np.array(1.0), b=0.1, c=0.025))
+    0.125
+    """
+    return c * np.abs(np.asarray(rotation)) / (2.0 * b)

@@ -42,7 +42,7 @@ def test_default_scales_with_L():
         ({"kerf": 0.2 * L}, "kerf ="),
         ({"b": 0.6 * L}, "b ="),
         ({"pocket": -1e-4}, "pocket ="),
-        ({"notch_angle": 150.0}, "notch_angle ="),
+        ({"notch": 45.0}, "notch ="),
         ({"fractions": (0.5,) * 5}, "fractions ="),
         ({"fractions": (0.5, 0.5, 0.5, 1.2, 0.5, 0.5)}, "fractions ="),
     ],
@@ -78,8 +78,9 @@ def coarse():
 
 
 @pytest.mark.gmsh
-def test_mesh_is_ccw_and_has_the_right_area(coarse):
-    g, m = coarse
+def test_mesh_is_ccw_and_has_the_right_area():
+    g = replace(CellGeometry.default(), notch=None)
+    m = build_cell_mesh(g, h_hinge=0.5, h_max=0.1)
     area = _tri_area(m)
     assert area.min() > 0, f"inverted triangle, min area {area.min():.3e}"
     # straight-sided geometry: the mesh area is exact up to round-off
@@ -111,7 +112,7 @@ def test_contact_pairs_are_the_two_faces_of_each_slit(coarse):
     shifts = [c.shift_b for c in m.contact]
     assert shifts == [(0, -1), (0, 0), (-1, 0), (0, 0), (0, -1), (0, 0)]
     pat = g.pattern()
-    for c, s in zip(m.contact, pat.slits, strict=True):
+    for i, (c, s) in enumerate(zip(m.contact, pat.slits, strict=True)):
         p0 = complex(*s.start)
         t = (complex(*s.end) - p0) / s.length
         S = complex(*(m.lattice @ np.asarray(c.shift_b, float)))
@@ -122,7 +123,13 @@ def test_contact_pairs_are_the_two_faces_of_each_slit(coarse):
             loc = (mid[0] + 1j * mid[1] + off - p0) / t
             r = sign * loc.imag
             assert r.min() > 0.5 * g.kerf * (1 - 1e-6), f"{c.name}: face inside the slit"
-            assert r.max() < 0.5 * g.b * (1 + 1e-6), f"{c.name}: face far from the slit"
+            # faces off the slit line (|r| > b/2) are notch faces: on the notch's ray
+            far = r > 0.5 * g.b * (1 + 1e-6)
+            rays = [ray for sd, _, ray in g.notch_polygons(pat, i) if sd == "ab"[sign < 0]]
+            X = complex(*pat.hinges[i].point)
+            for z in mid[0, far] + 1j * mid[1, far] + off:
+                d = min(abs(((z - X) / ray).imag) for ray in rays)
+                assert d < 1e-9 * L, f"{c.name}: face {z} neither on the slit nor on a notch"
             assert loc.real.min() > -1e-9
             assert loc.real.max() < s.length + 1e-9
 
@@ -160,10 +167,76 @@ def test_gmsh_is_quiet_and_finalized(capfd):
     assert not gmsh.isInitialized()
 
 
+def _piece_of_elements(g, m):
+    """Piece index and lattice image of each non-hinge element (by centroid)."""
+    pat = g.pattern()
+    cen = m.p[:, m.t].mean(axis=1)
+    cz = cen[0] + 1j * cen[1]
+    owner = -np.ones(m.t.shape[1], dtype=int)
+    image = np.zeros(m.t.shape[1], dtype=complex)
+    for k, pc in enumerate(pat.pieces):
+        V = np.array([complex(*v) for v in pc.vertices])
+        for n1 in (-1, 0, 1):
+            for n2 in (-1, 0, 1):
+                S = complex(*(m.lattice @ np.array([n1, n2], dtype=float)))
+                W = V + S
+                inside = np.ones(len(cz), dtype=bool)
+                for j in range(3):
+                    inside &= ((cz - W[j]) * np.conj(W[(j + 1) % 3] - W[j])).imag >= 0
+                owner[inside], image[inside] = k, S
+    owner[m.subdomains["hinge"]] = -1
+    return owner, image
+
+
+def _open_overlap(g, m) -> float:
+    """Area of rigid pieces (the mesh, moved to the kinematic open state) that overlap."""
+    st = g.open_state()
+    owner, image = _piece_of_elements(g, m)
+    P = m.p[0] + 1j * m.p[1]
+    moved = {}
+    for k in range(4):
+        e = np.flatnonzero(owner == k)
+        moved[k] = st.z[k] * (P[m.t[:, e]] - image[e]) + st.w[k]
+
+    def cross(u, v):
+        return (np.conj(u) * v).imag
+
+    total = 0.0
+    for k in range(4):
+        zk = moved[k]
+        for n in range(4):
+            for n1 in (-1, 0, 1):
+                for n2 in (-1, 0, 1):
+                    if (n, n1, n2) <= (k, 0, 0):
+                        continue
+                    zl = moved[n] + st.lam * complex(*(m.lattice @ np.array([n1, n2], float)))
+                    c = zl.mean(axis=0)[:, None]
+                    z0, z1, z2 = (zk[j][None, :] for j in range(3))
+                    inside = (
+                        (cross(z1 - z0, c - z0) >= 0)
+                        & (cross(z2 - z1, c - z1) >= 0)
+                        & (cross(z0 - z2, c - z2) >= 0)
+                    ).any(axis=1)
+                    a = 0.5 * np.abs(cross(zl[1] - zl[0], zl[2] - zl[0]))
+                    total += a[inside].sum()
+    return total
+
+
 @pytest.mark.gmsh
-def test_notches_remove_material():
-    g = replace(CellGeometry.default(), notch_angle=30.0, notch_length=0.08 * L)
-    m = build_cell_mesh(g, h_hinge=0.6, h_max=0.12)
-    area = _tri_area(m)
-    assert area.min() > 0
-    assert area.sum() < _expected_area(g) * (1 - 1e-4)
+def test_notches_remove_the_open_state_overlap():
+    g = CellGeometry.default()
+    assert g.notch is not None
+    m = build_cell_mesh(g, h_hinge=0.6, h_max=0.08)
+    bare = replace(g, notch=None)
+    mb = build_cell_mesh(bare, h_hinge=0.6, h_max=0.08)
+    solid = _tri_area(m).sum() / m.cell_area
+    # the notches cost about the rigid overlap (0.29 L^2 of 1.73 L^2): 16 %
+    assert 0.75 < solid < 0.85, f"solid fraction with notches {solid:.3f}"
+    assert _tri_area(m).min() > 0
+    # without notches, the rigid open state overlaps by about 0.25 L^2 (centroid test)
+    ov_bare = _open_overlap(bare, mb) / L**2
+    assert ov_bare > 0.2, f"overlap without notches {ov_bare:.3f} L^2"
+    # with notches none is left, apart from elements whose centroids sit on a shared
+    # notch face (the faces meet along the bisector in the open state): < 1e-3 L^2
+    ov = _open_overlap(g, m) / L**2
+    assert ov < 1e-3, f"overlap with notches {ov:.2e} L^2"
