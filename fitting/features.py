@@ -42,6 +42,7 @@ logger = logging.getLogger(__name__)
 
 _DEPTH_RTOL = 1e-8  # extrema pairs shallower than this times the W range are sampling noise
 _KINK_FACTOR = 8.0  # a second difference this many times its neighbours' marks a kink
+_SAME_EPS_RTOL = 1e-9  # samples closer than this times the strain range are one strain
 _WINDOW = 2  # half-width (samples) of the local cubic around a discrete extremum
 _NAN = float("nan")
 
@@ -157,9 +158,11 @@ def _prepare(eps: ArrayLike, W: ArrayLike) -> tuple[NDArray, NDArray]:
     e, w = e[keep], w[keep]
     order = np.argsort(e, kind="stable")
     e, w = e[order], w[order]
-    uniq = np.concatenate([[True], np.diff(e) > 0.0])
+    tol = _SAME_EPS_RTOL * max(float(e[-1] - e[0]), 1e-300) if e.size else 0.0
+    uniq = np.concatenate([[True], np.diff(e) > tol])
     if not uniq.all():
-        # repeated strains (e.g. a branch's turning point sampled twice): keep the lower W
+        # repeated strains (two branches sampled at the same strain up to round-off, a
+        # turning point sampled twice): keep the lower W
         idx = np.cumsum(uniq) - 1
         w_min = np.full(int(uniq.sum()), np.inf)
         np.minimum.at(w_min, idx, w)
@@ -275,18 +278,18 @@ def _refine_kink(e: NDArray, w: NDArray, i: int) -> tuple[float, float] | None:
         right = np.arange(s + 1, min(e.size, s + 4))
         if left.size < 2 or right.size < 2:
             continue
-        x0 = e[s]
+        x0, h = e[s], e[s + 1] - e[s]
         fit = np.polynomial.polynomial.polyfit
-        pl = np.polynomial.Polynomial(fit(e[left] - x0, w[left], min(2, left.size - 1)))
-        pr = np.polynomial.Polynomial(fit(e[right] - x0, w[right], min(2, right.size - 1)))
-        for r in (pl - pr).roots():
-            if abs(r.imag) > 1e-12:
-                continue
-            t = float(r.real)
-            if 0.0 <= t <= e[s + 1] - x0:
-                val = float(pl(t))
+        cl = fit((e[left] - x0) / h, w[left], min(2, left.size - 1))
+        cr = fit((e[right] - x0) / h, w[right], min(2, right.size - 1))
+        diff = np.zeros(3)
+        diff[: cl.size] += cl
+        diff[: cr.size] -= cr
+        for t in _quadratic_roots(*diff):
+            if 0.0 <= t <= 1.0:
+                val = float(np.polynomial.polynomial.polyval(t, cl))
                 if best is None or val > best[1]:
-                    best = (x0 + t, val)
+                    best = (float(x0 + t * h), val)
     return best
 
 

@@ -106,3 +106,45 @@ def test_bad_input_raises():
         energy_features([0.0, 0.1], [0.0])
     with pytest.raises(ValueError, match="at least 4"):
         energy_features([0.0, 0.1, 0.2], [0.0, 1.0, 2.0])
+
+
+def test_noisy_samples_give_close_features_and_no_false_kink():
+    g = PAPER.features
+    e = np.linspace(0.0, 0.36, 73)
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        W = 3.0 * PAPER.chi(e) + rng.normal(0.0, 1.0, e.size)  # 1 Pa on W_b = 1.2e4 Pa
+        f = energy_features(e, W)
+        assert f.bistable
+        assert not f.barrier_kink, f"seed {seed}: smooth barrier taken for a kink"
+        # observed scatter ~3e-4 in strain, ~0.5 Pa in chi (50 seeds); 3x margin
+        assert abs(f.eps_b - g.eps_b) < 1e-3, f"seed {seed}: eps_b {f.eps_b}"
+        assert abs(f.eps_s - g.eps_s) < 1e-3, f"seed {seed}: eps_s {f.eps_s}"
+        assert abs(f.W_s / 3 - g.chi_s) < 1.5, f"seed {seed}: chi_s {f.W_s / 3}"
+
+
+def test_curve_features_of_an_energy_curve():
+    curve_mod = pytest.importorskip("cellfea.curve")
+    material_mod = pytest.importorskip("cellfea.material")
+    from fitting.features import curve_features
+
+    e_f = np.linspace(0.0, 0.30, 61)  # closed branch up to its fold
+    e_b = np.linspace(0.34, 0.0, 69)  # open branch swept back, other strains
+    eps = np.concatenate([e_f, e_b])
+    W = np.concatenate([1.0e5 * e_f**2, 40.0 + 3.0e4 * (e_b - 0.28) ** 2])
+    n = eps.size
+    curve = curve_mod.EnergyCurve(
+        eps_vol=eps,
+        W=W,
+        P=np.zeros((n, 2, 2)),
+        branch=np.repeat([0, 1], [e_f.size, e_b.size]),
+        material=material_mod.Material.latex(),
+    )
+    f = curve_features(curve)
+    x = brentq(lambda t: 1.0e5 * t**2 - 40.0 - 3.0e4 * (t - 0.28) ** 2, 0.01, 0.28)
+    assert f.bistable
+    assert f.barrier_kink
+    # lower_envelope interpolates each branch linearly: kink located to O(h^2) = 2.5e-5
+    assert abs(f.eps_b - x) < 1e-4, f"kink at {f.eps_b}, crossing at {x}"
+    assert f.eps_s == pytest.approx(0.28, abs=1e-3)
+    assert f.W_s == pytest.approx(40.0, abs=0.1)
