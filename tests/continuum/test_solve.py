@@ -88,3 +88,38 @@ def test_linear_solvers_agree(strip, solver):
     res = simulate(sc, progress=False)
     ref = simulate(scene_from_dict(strip(time__t_end=0.02, stop={})), progress=False)
     np.testing.assert_allclose(res.eps_vol, ref.eps_vol, atol=1e-7)
+
+
+def test_indefinite_tangent_falls_back_to_modified_newton(strip):
+    """Indefinite element tangents are handled by the modified-Newton fallback.
+
+    At beta/dt = 0.02 MPa, 3 chi'' + 3 beta/dt < 0 in the spinodal; the full Newton step is
+    then not always a descent direction and the positive-definite modification must
+    carry the step to a minimiser.
+    """
+    from continuum.mesh import build_mesh, element_properties
+    from continuum.simulate import initial_displacement
+    from continuum.solve import Stepper
+
+    sc = scene_from_dict(strip(material__beta=20.0))
+    mesh = build_mesh(sc.geometry)
+    props = element_properties(sc, mesh)
+    closed = mesh.centroids[0] <= 0.3
+    st = Stepper(mesh, props, 0.0, initial_displacement(mesh, np.where(closed, 0, props.eps_open)))
+    modified = 0
+    w_prev = st.stored_energy()
+    for _ in range(10):
+        g_n = st.g
+        rec, _ = st.step(1e-3)
+        modified += rec.modified
+        w = st.stored_energy()
+        assert np.isfinite(w)
+        assert w <= w_prev + 1e-9 * abs(w_prev)
+        w_prev = w
+        if rec.cutbacks == 0:  # the step's own residual, viscous stress from g - g_n included
+            g_new = st.g
+            st.g = g_n
+            r, scale, _, _ = st._residual(st.u, 1e-3, None, with_tangent=False)
+            st.g = g_new
+            assert np.linalg.norm(r) <= 1e-8 * scale + st._f_floor
+    assert modified > 0, "the modified tangent was never needed: test state too benign"
