@@ -240,3 +240,13 @@ def test_notches_remove_the_open_state_overlap():
     # notch face (the faces meet along the bisector in the open state): < 1e-3 L^2
     ov = _open_overlap(g, m) / L**2
     assert ov < 1e-3, f"overlap with notches {ov:.2e} L^2"
+
+
+@pytest.mark.gmsh
+def test_drawings_are_written(tmp_path):
+    from cellfea.drawing import save_drawings
+
+    paths = save_drawings(tmp_path, dpi=40)
+    assert [p.name for p in paths] == ["cell_states.png", "cell_dimensions.png"]
+    for p in paths:
+        assert p.stat().st_size > 5_000, f"{p.name}: {p.stat().st_size} bytes"
