@@ -336,7 +336,7 @@ def run(args: argparse.Namespace) -> int:
         settings={
             "command": "design-map",
             "config": str(args.config),
-            "executor": exc_cfg,
+            "executor_config": exc_cfg,
             **dm.provenance.get("settings", {}),
         }
     )

@@ -144,3 +144,22 @@ def test_shipped_configs_load(name):
     assert cfg.fixed["L"] == 0.027
     assert len(cfg.x[1]) >= 3
     assert len(cfg.y[1]) >= 3
+
+
+def test_design_map_cli_on_a_dask_scheduler_address(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(CONFIG)
+    local = tmp_path / "local"
+    assert design_map_main([str(cfg), "--out", str(local), "--no-progress"]) == 0
+    with distributed.LocalCluster(
+        n_workers=1, processes=False, threads_per_worker=1, dashboard_address=None
+    ) as cluster:
+        out = tmp_path / "dask"
+        args = [str(cfg), "--out", str(out), "--no-progress"]
+        assert design_map_main([*args, "--scheduler", cluster.scheduler_address]) == 0
+    run = json.loads((out / "run.json").read_text())
+    settings = run["provenance"]["settings"]
+    assert settings["executor_config"]["address"] == cluster.scheduler_address
+    assert settings["executor"] == "dask"
+    assert DesignMap.load(out / "design_map").same_as(DesignMap.load(local / "design_map"))
