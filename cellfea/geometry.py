@@ -39,7 +39,7 @@ from cellfea.pattern import (
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["CellGeometry", "build_cell_mesh"]
+__all__ = ["CellGeometry", "build_cell_mesh", "rigid_positions"]
 
 L_DEFAULT = 0.027  # block side [m] (the paper's L)
 
@@ -689,3 +689,63 @@ def build_cell_mesh(
         else:
             gmsh.model.setCurrent(model_name)
             gmsh.model.remove()
+
+
+def rigid_positions(
+    geometry: CellGeometry, mesh: CellMesh, state: RigidState | None = None
+) -> NDArray:
+    r"""Node positions of the mesh in a rigid-unit state (e.g. the open state).
+
+    Each node moves with its piece, ``x = z_k (X - S) + w_k + lam S`` for a node of
+    the image ``S`` of piece ``k``; ligament nodes are bent between the two pieces,
+    ``x = x_pin + exp(i theta(r)) (X - X_pin)`` with ``theta`` linear in the distance
+    ``r`` across the slit, which is continuous with both pieces and keeps every
+    element positive (``1 +- psi c / (2 b) > 0``). A start for Newton on the open
+    branch: the fluctuation ``x - lam X`` is periodic.
+
+    Parameters
+    ----------
+    geometry
+        The cell.
+    mesh
+        Its mesh.
+    state
+        Rigid-unit state; the kinematic open state by default.
+
+    Returns
+    -------
+    NDArray
+        Positions, shape ``(2, n_nodes)`` [m].
+    """
+    st = state if state is not None else geometry.open_state()
+    pat = geometry.pattern()
+    A = np.asarray(mesh.lattice, dtype=float)
+    P = mesh.p[0] + 1j * mesh.p[1]
+    x = np.full(P.shape, np.nan, dtype=complex)
+    tol = 1e-9 * geometry.L
+    for k, pc in enumerate(pat.pieces):
+        V = np.array([complex(*v) for v in pc.vertices])
+        for off, S in _images(A):
+            W = V + S
+            inside = np.isnan(x.real)
+            for j in range(len(W)):
+                e = W[(j + 1) % len(W)] - W[j]
+                inside &= ((P - W[j]) * np.conj(e)).imag / abs(e) >= -tol
+            x[inside] = st.z[k] * (P[inside] - S) + st.w[k] + st.lam * S
+    for i, h in enumerate(pat.hinges):
+        X0, t, _ = _frame(pat, i)
+        psi = st.theta[h.piece_a] - st.theta[h.piece_b]
+        psi = float(np.angle(np.exp(1j * psi)))
+        for _, S in _images(A):
+            loc = (P - X0 - S) / t
+            lig = (np.abs(loc.real) <= 0.5 * geometry.c + tol) & (
+                np.abs(loc.imag) <= 0.5 * geometry.b + tol
+            )
+            if not lig.any():
+                continue
+            X_open = st.z[h.piece_a] * X0 + st.w[h.piece_a] + st.lam * S
+            th = st.theta[h.piece_b] + psi * (loc.imag[lig] / geometry.b + 0.5)
+            x[lig] = X_open + np.exp(1j * th) * (P[lig] - X0 - S)
+    if np.isnan(x.real).any():
+        raise RuntimeError(f"{int(np.isnan(x.real).sum())} mesh nodes lie in no piece")
+    return np.vstack((x.real, x.imag))

@@ -250,3 +250,25 @@ def test_drawings_are_written(tmp_path):
     assert [p.name for p in paths] == ["cell_states.png", "cell_dimensions.png"]
     for p in paths:
         assert p.stat().st_size > 5_000, f"{p.name}: {p.stat().st_size} bytes"
+
+
+@pytest.mark.gmsh
+def test_rigid_open_positions_are_periodic_and_not_inverted(coarse):
+    from cellfea.geometry import rigid_positions
+
+    g, m = coarse
+    st = g.open_state()
+    x = rigid_positions(g, m)
+    ratio = _tri_area(replace(m, p=x)) / _tri_area(m)
+    # ligaments bend by psi: element area ratio about 1 +- psi c / (2 b) = 1 +- 0.27
+    assert ratio.min() > 0.5, f"element inverted or crushed: J min {ratio.min():.3f}"
+    assert ratio.max() < 1.6, f"J max {ratio.max():.3f}"
+    A = m.lattice
+    xi = np.linalg.solve(A, m.p)
+    for k in (0, 1):
+        lo = np.flatnonzero(np.abs(xi[k]) < 1e-9)
+        hi = np.flatnonzero(np.abs(xi[k] - 1) < 1e-9)
+        d = np.linalg.norm((m.p[:, lo] + A[:, [k]])[:, :, None] - m.p[:, None, hi], axis=0)
+        j = hi[d.argmin(axis=1)]
+        jump = np.abs(x[:, j] - x[:, lo] - st.lam * A[:, [k]]).max()
+        assert jump < 1e-12 * L, f"fluctuation not periodic across side {k}: {jump:.3e} m"
