@@ -725,7 +725,7 @@ def rigid_positions(
     tol = 1e-9 * geometry.L
     for k, pc in enumerate(pat.pieces):
         V = np.array([complex(*v) for v in pc.vertices])
-        for off, S in _images(A):
+        for _, S in _images(A):
             W = V + S
             inside = np.isnan(x.real)
             for j in range(len(W)):
