@@ -942,7 +942,7 @@ def map_trends(dm: DesignMap) -> dict[str, Any]:
             sl.append(coef[0])
             resid = e[good] - np.polyval(coef, p[good] / scale)
             tot = np.sum((e[good] - e[good].mean()) ** 2)
-            if good.sum() >= 3 and tot > 0:
+            if good.sum() >= 3 and tot > (1e-9 * np.abs(e[good]).mean()) ** 2 * good.sum():
                 r2.append(1.0 - np.sum(resid**2) / tot)
         out[f"W_s_rel_spread_along_{ax.name}"] = float(np.mean(sp)) if sp else None
         out[f"W_s_loglog_slope_{ax.name}"] = float(np.mean(ll)) if ll else None

@@ -95,7 +95,7 @@ def plot_design_map(
         if mono.any():
             ax.plot(X[mono], Y[mono], "x", color="0.4", ms=6, label="monostable")
         if failed.any():
-            ax.plot(X[failed], Y[failed], "r$!$", ms=8, label="failed")
+            ax.plot(X[failed], Y[failed], ls="none", marker="$!$", color="r", ms=8, label="failed")
         for k, (i, j) in enumerate(marks):
             ax.plot(X[i, j], Y[i, j], "o", mfc="none", mec=colors[k % 10], mew=2, ms=9)
         ax.set_xlabel(f"{dm.x.name} {unit}")
@@ -147,7 +147,12 @@ def plot_map_wells(
     ax.set_xlabel(r"$\varepsilon_{vol}$")
     ax.set_ylabel(r"$W = 3\chi$ [Pa]")
     ax.axhline(0.0, color="0.7", lw=0.5)
-    ax.legend(fontsize=7, title=f"lengths {unit}", title_fontsize=7)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, title=f"lengths {unit}", title_fontsize=7)
+    else:
+        ax.text(
+            0.5, 0.5, "no fitted double wells at these points", ha="center", transform=ax.transAxes
+        )
     return fig
 
 

@@ -227,9 +227,15 @@ def test_plots(tmp_path):
     from fitting.fit import fit_energy_curve
     from fitting.map_plots import plot_design_map, plot_fit, plot_map_wells
 
-    dm = _map()
-    plot_design_map(dm, marks=[(0, 0), (3, 2)]).savefig(tmp_path / "map.png")
-    plot_map_wells(dm, [(0, 0), (3, 2), (1, 3)]).savefig(tmp_path / "wells.png")
+    def flaky(params):
+        if params["a"] == AX_A.values[0] and params["b"] == AX_B.values[0]:
+            raise RuntimeError("no convergence")
+        return analytic_point(params)
+
+    dm = _map(flaky)
+    assert dm.status[0, 0] == 1
+    plot_design_map(dm, marks=[(1, 0), (3, 2)]).savefig(tmp_path / "map.png")
+    plot_map_wells(dm, [(0, 0), (3, 2), (1, 3)]).savefig(tmp_path / "wells.png")  # (0, 0) failed
     e = np.linspace(0.0, 0.36, 73)
     cf = fit_energy_curve(e, 3.0 * DoubleWell((585000.0, -3677630.0, 6041910.0)).chi(e))
     plot_fit(cf, title="paper").savefig(tmp_path / "fit.png")
