@@ -240,8 +240,8 @@ def draw_cell(geometry: CellGeometry | None = None, mesh: CellMesh | None = None
     # L along the bottom edge of U0, a along the tuning slit
     _dim(ax, 0j, complex(L, 0), "L", -0.12j * L)
     s = pat.slits[TUNING_HINGE]
-    p0, X = complex(*s.start), complex(*pat.hinges[TUNING_HINGE].point)
-    _dim(ax, p0, X, "a", -0.22j * L, colour="tab:blue")
+    p1, X = complex(*s.end), complex(*pat.hinges[TUNING_HINGE].point)
+    _dim(ax, X, p1, "a", -0.22j * L, colour="tab:blue")
     for pc in pat.pieces:
         c0 = np.mean([complex(*v) for v in pc.vertices])
         ax.annotate(pc.name, (c0.real, c0.imag), ha="center", fontsize=11, weight="bold")

@@ -103,8 +103,10 @@ class CellGeometry:
         Block side (the triangle tiling's edge length).
     a
         Position of the tuning hinge (hinge ``TUNING_HINGE``, slit ``U1|D1'``) along its
-        slit, measured from the slit's start; ``0 < a < L``. The default design puts it
-        at ``0.448 L``.
+        slit, measured from the slit's end (vertex ``2 A1``) back to the pin, so that
+        ``a / L = 1 - fraction``; ``0 < a < L``. The default design puts it at
+        ``0.552 L``; eps_s grows about linearly with ``a`` (0.15 at 0.40 L, 0.30 at
+        0.70 L), as the paper's open strain does with its rotating-unit length.
     b
         Hinge length: the ligament strip bridges the slit over ``b``.
     c
@@ -124,11 +126,11 @@ class CellGeometry:
         the bisector there.
     fractions
         Positions of the six pins along their slits (fractions from each slit's start);
-        the entry ``TUNING_HINGE`` is replaced by ``a / L``.
+        the entry ``TUNING_HINGE`` is replaced by ``1 - a / L``.
     """
 
     L: float = L_DEFAULT
-    a: float = DEFAULT_FRACTIONS[TUNING_HINGE] * L_DEFAULT
+    a: float = (1.0 - DEFAULT_FRACTIONS[TUNING_HINGE]) * L_DEFAULT
     b: float = 0.1 * L_DEFAULT
     c: float = 0.025 * L_DEFAULT
     d: float = 1.0e-3
@@ -239,9 +241,9 @@ class CellGeometry:
     # ------------------------------------------------------------------ derived
     @property
     def pin_fractions(self) -> tuple[float, ...]:
-        """The six pin fractions with the tuning hinge at ``a / L``."""
+        """The six pin fractions with the tuning hinge at ``1 - a / L``."""
         fr = list(self.fractions)
-        fr[TUNING_HINGE] = self.a / self.L
+        fr[TUNING_HINGE] = 1.0 - self.a / self.L
         return tuple(float(f) for f in fr)
 
     def pattern(self) -> CutPattern:

@@ -272,3 +272,18 @@ def test_rigid_open_positions_are_periodic_and_not_inverted(coarse):
         j = hi[d.argmin(axis=1)]
         jump = np.abs(x[:, j] - x[:, lo] - st.lam * A[:, [k]]).max()
         assert jump < 1e-12 * L, f"fluctuation not periodic across side {k}: {jump:.3e} m"
+
+
+def test_eps_s_grows_with_a():
+    """The tuning hinge: kinematic (near-)open strain rises with a, like the paper's."""
+    eps = []
+    for a_rel in (0.43, 0.49, 0.552, 0.61):
+        g = replace(CellGeometry.default(), a=a_rel * L)
+        st = g.open_state()
+        eps.append(st.eps)
+        # detuned pins leave a residual frustration, small against the barrier (2.1e-4)
+        assert st.mismatch < 0.05 * 2.1e-4, f"a = {a_rel} L: g* = {st.mismatch:.2e}"
+    assert np.all(np.diff(eps) > 0.01), f"eps_s(a) = {eps}"
+    assert eps[2] == pytest.approx(0.25, abs=1e-9)
+    assert eps[0] == pytest.approx(0.168, abs=0.005)
+    assert eps[3] == pytest.approx(0.289, abs=0.005)
