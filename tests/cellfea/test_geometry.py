@@ -277,7 +277,7 @@ def test_rigid_open_positions_are_periodic_and_not_inverted(coarse):
 def test_eps_s_grows_with_a():
     """The tuning hinge: kinematic (near-)open strain rises with a, like the paper's."""
     eps = []
-    for a_rel in (0.43, 0.49, 0.552, 0.61):
+    for a_rel in (0.43, 0.49, CellGeometry().a / L, 0.61):
         g = replace(CellGeometry.default(), a=a_rel * L)
         st = g.open_state()
         eps.append(st.eps)
