@@ -70,6 +70,7 @@ ROOT = Path(__file__).resolve().parents[1]
 H = 0.3  # strip width h [m]
 E_OPEN = 0.289  # open-well strain of the paper's quartic, kept by the designed wells
 C2_PAPER = 585000.0  # [Pa]
+MESH_LENGTH = 1.0  # strip length of the mesh and dt series [m] (group "length" checks it)
 STRESS_LIMIT_S = 300.0  # wall-clock limit of one stress case [s]; beyond it: "hang"
 
 
@@ -274,32 +275,41 @@ def convergence(recs: list[dict[str, Any]], key: str, qty: str) -> dict[str, Any
 def analyse(recs: list[dict[str, Any]]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     by = lambda g: [r for r in recs if r.get("group") == g]  # noqa: E731
-    ln = by("length")
-    if ln:
-        ref = next((r for r in ln if r["length"] == 3.0), ln[-1])
-        out["length"] = {f"{r['length']:g}": {"velocity": r["velocity"], "width": r["width"],
-                                              "dv_rel_to_3m": r["velocity"] / ref["velocity"] - 1}
-                         for r in ln}
     mesh = by("mesh")
+    ln = by("length") + [r for r in mesh if r["mesher"] == "gmsh" and r["across"] in (12, 24)]
+    out["length"] = {}
+    for n in sorted({r["across"] for r in by("length")}):
+        rs = sorted((r for r in ln if r["across"] == n), key=lambda r: r["length"])
+        longest = rs[-1]
+        out["length"][f"n{n}"] = {
+            f"l{r['length']:g}": {"velocity": r["velocity"], "width": r["width"],
+                                   f"dv_rel_to_l{longest['length']:g}":
+                                   r["velocity"] / longest["velocity"] - 1.0}
+            for r in rs}
     out["mesh"] = {}
     for m in sorted({r["mesher"] for r in mesh}):
         rs = sorted((r for r in mesh if r["mesher"] == m), key=lambda r: r["across"])
         out["mesh"][m] = {q: convergence(rs, "h_rel", q) for q in ("velocity", "width")}
     refs = {}
-    for q in ("velocity", "width"):
-        vals = [out["mesh"][m][q]["richardson3"].get("value", math.nan) for m in out["mesh"]]
-        vals = [x for x in vals if math.isfinite(x)]
-        refs[q] = float(np.mean(vals)) if vals else math.nan
-    out["mesh_reference"] = refs
+    for q in ("velocity", "width"):  # the gmsh series' Richardson value (else its power fit)
+        g = out["mesh"].get("gmsh", {}).get(q, {})
+        refs[q] = g.get("richardson3", {}).get("value", math.nan)
+        if not math.isfinite(refs[q]):
+            refs[q] = g.get("fit", {}).get("value", math.nan)
+    out["mesh_reference"] = {**refs, "rule": "Richardson of the three finest gmsh levels"}
     for r in mesh:
         for q in ("velocity", "width"):
             r[f"{q}_rel_err"] = abs(r[q] / refs[q] - 1.0) if math.isfinite(refs[q]) else math.nan
     dts = sorted(by("dt"), key=lambda r: r["dt"])
     if dts:
-        out["dt"] = {q: convergence(dts, "dt", q) for q in ("velocity", "width")}
+        clean = [r for r in dts if r.get("cutbacks", 0) == 0]  # a cut step is not at its dt
+        out["dt"] = {q: convergence(clean, "dt", q) for q in ("velocity", "width")}
+        out["dt"]["cut_back"] = {f"{r['dt']:g}": r["cutbacks"] for r in dts if r["cutbacks"]}
         ref = out["dt"]["velocity"]["richardson3"].get("value", math.nan)
         for r in dts:
             r["velocity_rel_err_dt"] = abs(r["velocity"] / ref - 1.0)
+            r["width_rel_err_dt"] = abs(r["width"] / out["dt"]["width"]["richardson3"].get(
+                "value", math.nan) - 1.0)
     sol = by("solver")
     out["solver"] = {}
     for n_across in sorted({r["across"] for r in sol}):
@@ -350,21 +360,23 @@ def cases(quick: bool, scene: Path, repeats: int
           ) -> Iterator[tuple[str, str, dict[str, Any], Callable[..., dict[str, Any]]]]:
     """``(group, case, meta, run)``: ``run()`` returns the measured part of the record."""
     mk = lambda **kw: strip_table(scene, **kw)  # noqa: E731
-    lengths = (1.5, 3.0) if quick else (1.0, 1.5, 3.0)
-    for ln in lengths:
-        yield "length", f"length/l{ln:g}", {"length": ln, "across": 12, "mesher": "gmsh"}, \
-            (lambda ln=ln: run_samm(mk(length=ln)))
+    lengths = ((12, 1.0), (12, 1.5)) if quick else ((12, 1.0), (12, 1.5), (12, 3.0), (24, 1.5))
+    for n, ln in lengths:
+        yield "length", f"length/n{n}/l{ln:g}", {"length": ln, "across": n, "mesher": "gmsh"}, \
+            (lambda n=n, ln=ln: run_samm(mk(across=n, length=ln)))
     levels = {"gmsh": (6, 9, 12, 18) if quick else (6, 9, 12, 18, 24, 36),
-              "crossed": (6, 9, 12, 18) if quick else (6, 9, 12, 18, 24)}
+              "crossed": (6, 9, 12, 18) if quick else (6, 9, 12, 18, 24, 36)}
     for mesher, ns in levels.items():
         for n in ns:
-            yield "mesh", f"mesh/{mesher}/n{n}", {"length": 1.5, "across": n, "mesher": mesher,
-                                                  "h_rel": 1.0 / n}, \
-                (lambda n=n, mesher=mesher: run_samm(mk(across=n, mesher=mesher)))
-    dts = (4e-3, 2e-3, 1e-3, 5e-4) if quick else (4e-3, 2e-3, 1e-3, 5e-4, 2.5e-4)
+            yield "mesh", f"mesh/{mesher}/n{n}", {"length": MESH_LENGTH, "across": n,
+                                                  "mesher": mesher, "h_rel": 1.0 / n}, \
+                (lambda n=n, mesher=mesher: run_samm(mk(across=n, mesher=mesher,
+                                                        length=MESH_LENGTH)))
+    dts = (2e-3, 1e-3, 5e-4, 2.5e-4) if quick else (4e-3, 2e-3, 1e-3, 5e-4, 2.5e-4, 1.25e-4)
     for dt in dts:
-        yield "dt", f"dt/{dt:g}", {"length": 1.5, "across": 12, "mesher": "gmsh", "dt": dt}, \
-            (lambda dt=dt: run_samm(mk(dt=dt)))
+        yield "dt", f"dt/{dt:g}", {"length": MESH_LENGTH, "across": 12, "mesher": "gmsh",
+                                   "dt": dt}, \
+            (lambda dt=dt: run_samm(mk(dt=dt, length=MESH_LENGTH)))
     solvers = [s for s in csolve.LINEAR_SOLVERS
                if s != "pypardiso" or importlib.util.find_spec("pypardiso") is not None]
     sizes = ((12, 1.5),) if quick else ((12, 1.5), (24, 1.0))
@@ -395,14 +407,16 @@ def cases(quick: bool, scene: Path, repeats: int
         stress.append(("dt0.01_mu4MPa", {"dt": 1e-2, "mu": 4e6}))
         stress.append(("dt0.01_barrier2pct", {"dt": 1e-2,
                                               "quartic": designed_well(0.02, "barrier")}))
+        # is the low-mu stall a property of the continuum or of the mesh?
+        stress.append(("mu0.25MPa_n24", {"mu": 0.25e6, "across": 24, "t_end": 0.3}))
     for name, kw in stress:
         meta = {"length": 1.0, "across": 12, "mesher": "gmsh", **kw}
         if "quartic" in kw:
             feats = DoubleWell(kw["quartic"]).features
             meta["design"] = {"coeffs": list(kw["quartic"]), **feats.to_dict()}
+        args = {"length": 1.0, "t_end": 2.0, "max_steps": 5000, **kw}
         yield "stress", f"stress/{name}", meta, \
-            (lambda kw=kw: run_limited(mk(length=1.0, t_end=2.0, max_steps=5000, **kw),
-                                       STRESS_LIMIT_S))
+            (lambda args=args: run_limited(mk(**args), STRESS_LIMIT_S))
 
 
 # -- plots ----------------------------------------------------------------------------------------
@@ -432,12 +446,12 @@ def plots(recs: list[dict[str, Any]], ana: dict[str, Any], out: Path) -> None:
     ax[2].loglog(nn, 0.5 * (6 / nn) ** 2, "k:", lw=0.8, label="order 2")
     ax[0].set(xlabel="elements across h", ylabel="front velocity [m/s]", title="velocity")
     ax[1].set(xlabel="elements across h", ylabel="front width [m]", title="width (10-90 %)")
-    ax[2].set(xlabel="elements across h", ylabel="relative error vs common reference",
+    ax[2].set(xlabel="elements across h", ylabel="relative error vs gmsh Richardson value",
               title="error")
     for a in ax:
         a.legend(fontsize=7)
         a.grid(alpha=0.3)
-    fig.suptitle("strip, dt = 1e-3 s, beta = 200 Pa s, l = 1.5 m: mesh convergence")
+    fig.suptitle(f"strip, dt = 1e-3 s, beta = 200 Pa s, l = {MESH_LENGTH:g} m: mesh convergence")
     fig.tight_layout()
     fig.savefig(out / "continuum_mesh.png", dpi=120)
     plt.close(fig)
@@ -465,6 +479,10 @@ def plots(recs: list[dict[str, Any]], ana: dict[str, Any], out: Path) -> None:
         fig, ax = plt.subplots(1, 2, figsize=(10, 4.2))
         d = [r["dt"] for r in dts]
         ax[0].semilogx(d, [r["velocity"] for r in dts], "o-")
+        cut = [r for r in dts if r.get("cutbacks", 0)]
+        if cut:
+            ax[0].semilogx([r["dt"] for r in cut], [r["velocity"] for r in cut], "rx", ms=10,
+                           label="steps cut back (not at this dt)")
         ref = ana["dt"]["velocity"]["richardson3"].get("value", math.nan)
         if math.isfinite(ref):
             ax[0].axhline(ref, ls="--", lw=0.8, label=f"Richardson {ref:.4g}")
@@ -472,6 +490,9 @@ def plots(recs: list[dict[str, Any]], ana: dict[str, Any], out: Path) -> None:
         ax[0].set(xlabel="dt [s]", ylabel="front velocity [m/s]",
                   title="beta = 200 Pa s, 12 across (gmsh)")
         ax[1].loglog(d, [r["velocity_rel_err_dt"] for r in dts], "o-", label="velocity")
+        ax[1].loglog(d, [r["width_rel_err_dt"] for r in dts], "^-", label="width")
+        dd = np.array([min(d), max(d)])
+        ax[1].loglog(dd, 0.1 * dd / 1e-3, "k--", lw=0.8, label="order 1")
         ax[1].loglog(d, [r["wall_s"] / max(r["wall_s"] for r in dts) for r in dts], "s:",
                      label="wall time (relative)")
         ax[1].set(xlabel="dt [s]", ylabel="relative error / relative time",
