@@ -417,6 +417,11 @@ def cases(quick: bool, scene: Path, repeats: int
         args = {"length": 1.0, "t_end": 2.0, "max_steps": 5000, **kw}
         yield "stress", f"stress/{name}", meta, \
             (lambda args=args: run_limited(mk(**args), STRESS_LIMIT_S))
+    if not quick:  # the dt error on a finer mesh (dt = 1e-3 is mesh/gmsh/n24)
+        for dt in (5e-4, 2.5e-4):
+            yield "dt24", f"dt24/{dt:g}", {"length": MESH_LENGTH, "across": 24,
+                                           "mesher": "gmsh", "dt": dt}, \
+                (lambda dt=dt: run_samm(mk(dt=dt, across=24, length=MESH_LENGTH)))
 
 
 # -- plots ----------------------------------------------------------------------------------------
@@ -521,7 +526,7 @@ def plots(recs: list[dict[str, Any]], ana: dict[str, Any], out: Path) -> None:
         x0 += 1
     ax[0].set_xticks(ticks, labels, fontsize=7, rotation=30)
     ax[0].set(ylabel="ms per time step (median)", title="linear solvers, same runs")
-    ax[0].legend()
+    ax[0].legend(loc="lower right", fontsize=8, framealpha=0.9)
     g = sorted((r for r in mesh if r["mesher"] == "gmsh"), key=lambda r: r["n_dofs"])
     for k in ("assemble", "factor", "solve"):
         ax[1].loglog([r["n_dofs"] for r in g], [r["per_iter_ms"][k] for r in g], "o-", label=k)
@@ -534,6 +539,101 @@ def plots(recs: list[dict[str, Any]], ana: dict[str, Any], out: Path) -> None:
     plt.close(fig)
 
 
+# -- tables -----------------------------------------------------------------------------------
+def _f(x: Any, fmt: str = ".4g") -> str:
+    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, fmt)
+
+
+def tables(recs: list[dict[str, Any]], ana: dict[str, Any]) -> str:
+    """Markdown tables of a run (for ``benchmarks/README.md``)."""
+    out: list[str] = []
+    add = out.append
+    add("| case | l [m] | dofs | v [m/s] | width [m] | dv vs longest |")
+    add("|---|---|---|---|---|---|")
+    for n, blk in ana.get("length", {}).items():
+        rs = {f"l{r['length']:g}": r for r in recs
+              if f"n{r['across']}" == n and r["group"] in ("length", "mesh")
+              and r["mesher"] == "gmsh"}
+        for key, row in blk.items():
+            dv = next(v for k, v in row.items() if k.startswith("dv_rel"))
+            add(f"| {n} across | {key[1:]} | {rs[key]['n_dofs']} | {_f(row['velocity'])} | "
+                f"{_f(row['width'])} | {_f(100 * dv, '+.2f')} % |")
+    add("")
+    ref = ana["mesh_reference"]
+    add(f"Reference ({ref['rule']}): v = {_f(ref['velocity'])} m/s, "
+        f"width = {_f(ref['width'])} m.")
+    add("")
+    add("| mesher | across h | dofs | steps | Newton its | cut-backs | wall [s] | v [m/s] | "
+        "err v | width [m] | err w |")
+    add("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in sorted((r for r in recs if r["group"] == "mesh"),
+                    key=lambda r: (r["mesher"], r["across"])):
+        add(f"| {r['mesher']} | {r['across']} | {r['n_dofs']} | {r['steps']} | "
+            f"{r['newton_iters']} | {r['cutbacks']} | {r['wall_s']:.1f} | {_f(r['velocity'])} | "
+            f"{_f(100 * r.get('velocity_rel_err', math.nan), '.1f')} % | {_f(r['width'])} | "
+            f"{_f(100 * r.get('width_rel_err', math.nan), '.1f')} % |")
+    add("")
+    add("| series | quantity | Richardson order (3 finest) | Richardson value | "
+        "fit order (all) | fit value |")
+    add("|---|---|---|---|---|---|")
+    series = {f"mesh {m}": ana["mesh"][m] for m in ana["mesh"]}
+    if "dt" in ana:
+        series["dt"] = {q: ana["dt"][q] for q in ("velocity", "width")}
+    for name, blk in series.items():
+        for q in ("velocity", "width"):
+            r3, fit = blk[q].get("richardson3", {}), blk[q].get("fit", {})
+            add(f"| {name} | {q} | {_f(r3.get('order'), '.2f')} | {_f(r3.get('value'))} | "
+                f"{_f(fit.get('order'), '.2f')} | {_f(fit.get('value'))} |")
+    add("")
+    add("| across | dt [s] | steps | Newton its | its/step | cut-backs | wall [s] | v [m/s] | "
+        "width [m] |")
+    add("|---|---|---|---|---|---|---|---|---|")
+    dt_rows = [r for r in recs if r["group"] in ("dt", "dt24")]
+    if any(r["group"] == "dt24" for r in recs):
+        dt_rows += [r for r in recs if r["case"] == "mesh/gmsh/n24"]
+    for r in sorted(dt_rows, key=lambda r: (r["across"], -r["dt"])):
+        add(f"| {r['across']} | {r['dt']:g} | {r['steps']} | {r['newton_iters']} | "
+            f"{r['iters_per_step']:.2f} | {r['cutbacks']} | {r['wall_s']:.1f} | "
+            f"{_f(r['velocity'])} | {_f(r['width'])} |")
+    add("")
+    add("| across | solver | dofs | repeats | wall [s] median | ms/step assemble | factor | "
+        "solve | its/step |")
+    add("|---|---|---|---|---|---|---|---|---|")
+    for n, blk in ana["solver"].items():
+        for name, b in sorted(blk["solvers"].items(), key=lambda kv: kv[1]["wall_s_median"]):
+            ps = b["per_step_ms_median"]
+            add(f"| {n} | {name}{' (fastest)' if name == blk['fastest'] else ''} | "
+                f"{b['n_dofs']} | {b['repeats']} | {b['wall_s_median']:.2f} | "
+                f"{ps['assemble']:.1f} | {ps['factor']:.1f} | {ps['solve']:.1f} | "
+                f"{b['iters_per_step']:.2f} |")
+    add("")
+    add("| across | dofs | repeats | samm [s] | scikit-fem [s] | ratio of medians | "
+        "ratios per pair | same steps/its/velocity |")
+    add("|---|---|---|---|---|---|---|---|")
+    for n, b in ana["baseline"].items():
+        same = (b["samm"]["steps"] == b["skfem"]["steps"]
+                and b["samm"]["newton_iters"] == b["skfem"]["newton_iters"])
+        add(f"| {n} | {b['n_dofs']} | {b['repeats']} | {b['samm_wall_s_median']:.2f} | "
+            f"{b['skfem_wall_s_median']:.2f} | {b['ratio_of_medians']:.2f} | "
+            f"{', '.join(f'{x:.2f}' for x in b['ratio_per_pair'])} | "
+            f"{'yes' if same else 'no'}, dv = {b['velocity_rel_diff']:.1e} |")
+    add("")
+    add("| stress case | status | reason | steps | Newton its | cut-backs | wall [s] | "
+        "v [m/s] | width [m] | finite |")
+    add("|---|---|---|---|---|---|---|---|---|---|")
+    for r in (r for r in recs if r["group"] == "stress"):
+        add(f"| {r['case'].split('/', 1)[1]} | {str(r.get('status'))[:60]} | "
+            f"{r.get('stop_reason', '-')} | {r.get('steps', '-')} | "
+            f"{r.get('newton_iters', '-')} | {r.get('cutbacks', '-')} | {r['wall_s']:.1f} | "
+            f"{_f(r.get('velocity'))} | {_f(r.get('width'))} | {r.get('finite_state', '-')} |")
+    add("")
+    add(f"Total {ana['total_wall_s']:.0f} s; commit {ana['provenance']['describe']}, "
+        f"Python {ana['provenance']['python']}, numpy {ana['provenance']['numpy']}, "
+        f"scipy {ana['provenance']['scipy']}, scikit-fem {ana['provenance']['skfem']}, "
+        f"{ana['provenance']['cpus']} CPUs.")
+    return "\n".join(out) + "\n"
+
+
 # -- main -------------------------------------------------------------------------------------
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -543,6 +643,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=None, help="repeats of timed comparisons")
     ap.add_argument("--only", default="", help="comma-separated groups to run")
     ap.add_argument("--plots", action="store_true", help="write plots also with --quick")
+    ap.add_argument("--append", action="store_true",
+                    help="keep the records already in --out (cases run again are replaced)")
+    ap.add_argument("--replot", action="store_true",
+                    help="no runs: analyse and plot the records already in --out")
     ap.add_argument("--log-level", default="WARNING")
     args = ap.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s: %(message)s")
@@ -554,23 +658,44 @@ def main(argv: list[str] | None = None) -> int:
     prov = provenance()
     recs: list[dict[str, Any]] = []
     t_all = time.perf_counter()
+    if args.replot:
+        recs = json.loads((args.out / f"{stem}.json").read_text())
+        prev_path = args.out / f"{stem}_analysis.json"
+        prev = json.loads(prev_path.read_text()) if prev_path.is_file() else {}
+        ana = analyse(recs)
+        ana["total_wall_s"] = prev.get("total_wall_s", sum(r["wall_s"] for r in recs))
+        ana["provenance"] = prev.get("provenance", prov)
+        (args.out / f"{stem}_analysis.json").write_text(json.dumps(ana, indent=1, default=float))
+        plots(recs, ana, args.out)
+        (args.out / f"{stem}_tables.md").write_text(tables(recs, ana))
+        return 0
+    kept: list[dict[str, Any]] = []
+    if args.append and (args.out / f"{stem}.json").is_file():
+        kept = json.loads((args.out / f"{stem}.json").read_text())
     for group, case, meta, fn in cases(args.quick, args.scene, repeats):
         if only and group not in only:
             continue
+        kept = [r for r in kept if r["case"] != case]
         res = fn()
         rec = {"case": case, "group": group, "dt": 1e-3, "linear_solver": "superlu",
                "beta": 200.0, "mu": 1e6, **meta, **res, **prov}
         recs.append(rec)
+        recs_all = kept + recs
         logger.info("%-34s %-10s %6s dofs %7.2f s %4s steps %5s its v = %s w = %s",
                     case, str(rec.get("status"))[:10], rec.get("n_dofs"), rec["wall_s"],
                     rec.get("steps"), rec.get("newton_iters"), f"{rec.get('velocity', 0):.4g}",
                     f"{rec.get('width', 0):.4g}")
-        (args.out / f"{stem}.json").write_text(json.dumps(recs, indent=1, default=float))
+        (args.out / f"{stem}.json").write_text(json.dumps(recs_all, indent=1, default=float))
+    recs = kept + recs
     ana = analyse(recs)
     ana["total_wall_s"] = time.perf_counter() - t_all
+    prev_path = args.out / f"{stem}_analysis.json"
+    if kept and prev_path.is_file():  # --append: the earlier invocation's time counts too
+        ana["total_wall_s"] += json.loads(prev_path.read_text()).get("total_wall_s", 0.0)
     ana["provenance"] = prov
     (args.out / f"{stem}.json").write_text(json.dumps(recs, indent=1, default=float))
     (args.out / f"{stem}_analysis.json").write_text(json.dumps(ana, indent=1, default=float))
+    (args.out / f"{stem}_tables.md").write_text(tables(recs, ana))
     if not args.quick or args.plots:
         plots(recs, ana, args.out)
     logger.info("done in %.1f s; wrote %s", ana["total_wall_s"], args.out)
