@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -36,12 +37,12 @@ from numpy.typing import ArrayLike, NDArray
 if TYPE_CHECKING:  # pragma: no cover
     from cellfea.curve import EnergyCurve
 
-__all__ = ["CurveFeatures", "curve_features", "energy_features"]
+__all__ = ["CurveFeatures", "branch_crossings", "curve_features", "curve_kinks", "energy_features"]
 
 logger = logging.getLogger(__name__)
 
 _DEPTH_RTOL = 1e-8  # extrema pairs shallower than this times the W range are sampling noise
-_KINK_FACTOR = 8.0  # a second difference this many times its neighbours' marks a kink
+_KINK_FACTOR = 5.0  # a second difference this many times its neighbours' marks a kink
 _SAME_EPS_RTOL = 1e-9  # samples closer than this times the strain range are one strain
 _WINDOW = 2  # half-width (samples) of the local cubic around a discrete extremum
 _NAN = float("nan")
@@ -261,13 +262,26 @@ def _second_differences(e: NDArray, w: NDArray) -> NDArray:
 
 
 def _is_kink(d2: NDArray, i: int) -> bool:
-    """Whether the curvature near sample ``i`` spikes against the samples further out."""
+    """Whether the maximum at sample ``i`` is a kink rather than a resolved smooth maximum.
+
+    Either the curvature near ``i`` spikes (``_KINK_FACTOR`` times the curvature three
+    and four samples away), or the concave region around the maximum is narrower than
+    three samples on either side (convex further out on both sides): the two one-sided
+    fits are then the better local model, for a kink and an unresolved maximum alike.
+    """
     n = d2.size
-    near = [abs(d2[j - 1]) for j in (i - 1, i, i + 1) if 1 <= j <= n]
-    far = [abs(d2[j - 1]) for j in (i - 4, i - 3, i + 3, i + 4) if 1 <= j <= n]
-    if not near or len(far) < 2:
+
+    def at(js: tuple[int, ...]) -> list[float]:
+        return [float(d2[j - 1]) for j in js if 1 <= j <= n]
+
+    near = at((i - 1, i, i + 1))
+    left, right = at((i - 4, i - 3)), at((i + 3, i + 4))
+    if not near or not left or not right:
         return False
-    return max(near) > _KINK_FACTOR * max(max(far), 1e-300)
+    far = [abs(v) for v in left + right]
+    if max(abs(v) for v in near) > _KINK_FACTOR * max(max(far), 1e-300):
+        return True
+    return min(near) < 0.0 and min(left) > 0.0 and min(right) > 0.0
 
 
 def _refine_kink(e: NDArray, w: NDArray, i: int) -> tuple[float, float] | None:
@@ -293,8 +307,65 @@ def _refine_kink(e: NDArray, w: NDArray, i: int) -> tuple[float, float] | None:
     return best
 
 
+def branch_crossings(
+    branches: Sequence[tuple[ArrayLike, ArrayLike]],
+) -> list[tuple[float, float]]:
+    """Strains and energies where two sampled branches W_k(eps) cross.
+
+    On the overlap of each pair of branches, a sign change of their difference
+    (linear interpolation on the union of their strains) brackets a crossing; it is then
+    located as the root of the difference of two local quadratics, one per branch,
+    through each branch's three samples nearest the bracket.
+
+    Parameters
+    ----------
+    branches
+        ``(eps, W)`` per branch, any order.
+
+    Returns
+    -------
+    list of tuple
+        ``(eps, W)`` of each crossing, sorted by strain.
+    """
+    prepared = [_prepare(e, w) for e, w in branches]
+    out: list[tuple[float, float]] = []
+    fit = np.polynomial.polynomial.polyfit
+    for a in range(len(prepared)):
+        for b in range(a + 1, len(prepared)):
+            (ea, wa), (eb, wb) = prepared[a], prepared[b]
+            lo, hi = max(ea[0], eb[0]), min(ea[-1], eb[-1])
+            if not lo < hi:
+                continue
+            grid = np.unique(np.concatenate([ea, eb]))
+            grid = grid[(grid >= lo) & (grid <= hi)]
+            d = np.interp(grid, ea, wa) - np.interp(grid, eb, wb)
+            for j in np.flatnonzero(np.sign(d[:-1]) * np.sign(d[1:]) < 0):
+                x0, h = grid[j], grid[j + 1] - grid[j]
+                polys = []
+                for e, w in ((ea, wa), (eb, wb)):
+                    near = np.sort(np.argsort(np.abs(e - (x0 + 0.5 * h)))[:3])
+                    polys.append(fit((e[near] - x0) / h, w[near], min(2, near.size - 1)))
+                diff = np.zeros(3)
+                diff[: polys[0].size] += polys[0]
+                diff[: polys[1].size] -= polys[1]
+                roots = [t for t in _quadratic_roots(*diff) if -1e-9 <= t <= 1.0 + 1e-9]
+                if roots:
+                    t = min(roots, key=lambda r: abs(r - 0.5))
+                    val = float(np.polynomial.polynomial.polyval(t, polys[0]))
+                else:  # the quadratics disagree with the bracket: linear crossing
+                    t = float(d[j] / (d[j] - d[j + 1]))
+                    val = float(np.interp(x0 + t * h, ea, wa))
+                out.append((float(x0 + t * h), val))
+    return sorted(out)
+
+
 def energy_features(
-    eps: ArrayLike, W: ArrayLike, *, min_depth: float = 0.0, kink: bool | None = None
+    eps: ArrayLike,
+    W: ArrayLike,
+    *,
+    min_depth: float = 0.0,
+    kink: bool | None = None,
+    kinks: Sequence[tuple[float, float]] = (),
 ) -> CurveFeatures:
     """Wells and barrier of the sampled energy density W(eps).
 
@@ -311,6 +382,10 @@ def energy_features(
     kink
         Force (``True``) or forbid (``False``) the kinked-barrier model; ``None`` detects
         a kink from a spike of the discrete curvature.
+    kinks
+        Known kinks ``(eps, W)`` of the curve, e.g. the crossings of an FEA curve's
+        branches (:func:`branch_crossings`); a barrier within two samples of one is
+        taken to be that kink (unless ``kink = False``).
 
     Returns
     -------
@@ -355,9 +430,14 @@ def energy_features(
     (ib, _), (i_s, _) = ext[0], ext[1]
 
     d2 = _second_differences(e, w)
-    use_kink = _is_kink(d2, ib) if kink is None else kink
     eps_b = W_b = nan
-    if use_kink:
+    lo, hi = e[max(ib - 2, 0)], e[min(ib + 2, e.size - 1)]
+    known = [k for k in kinks if lo <= k[0] <= hi] if kink is not False else []
+    use_kink = _is_kink(d2, ib) if kink is None else kink
+    if known:
+        eps_b, W_b = max(known, key=lambda k: k[1])
+        use_kink = True
+    elif use_kink:
         found = _refine_kink(e, w, ib)
         if found is not None:
             eps_b, W_b = found
@@ -400,7 +480,8 @@ def curve_features(curve: EnergyCurve, **kwargs: Any) -> CurveFeatures:
     Parameters
     ----------
     curve
-        The cell's energy curve; both branches are combined by its ``lower_envelope()``.
+        The cell's energy curve; both branches are combined by its ``lower_envelope()``,
+        and the crossings of the branches are passed as known ``kinks``.
     **kwargs
         Passed on to :func:`energy_features`.
 
@@ -409,4 +490,11 @@ def curve_features(curve: EnergyCurve, **kwargs: Any) -> CurveFeatures:
     CurveFeatures
     """
     eps, W = curve.lower_envelope()
+    kwargs.setdefault("kinks", curve_kinks(curve))
     return energy_features(eps, W, **kwargs)
+
+
+def curve_kinks(curve: EnergyCurve) -> list[tuple[float, float]]:
+    """Crossings of an EnergyCurve's branches (the kinks of its lower envelope)."""
+    branches = [curve.branch_curve(int(b)) for b in np.unique(np.asarray(curve.branch))]
+    return branch_crossings(branches) if len(branches) > 1 else []

@@ -461,5 +461,8 @@ def fit_energy_curve(
 
 def fit_curve(curve: EnergyCurve, **kwargs: Any) -> CurveFit:
     """:func:`fit_energy_curve` of an :class:`cellfea.curve.EnergyCurve`'s lower envelope."""
+    from fitting.features import curve_kinks
+
     eps, W = curve.lower_envelope()
+    kwargs.setdefault("kinks", curve_kinks(curve))
     return fit_energy_curve(eps, W, **kwargs)

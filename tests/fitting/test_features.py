@@ -148,3 +148,31 @@ def test_curve_features_of_an_energy_curve():
     assert abs(f.eps_b - x) < 1e-4, f"kink at {f.eps_b}, crossing at {x}"
     assert f.eps_s == pytest.approx(0.28, abs=1e-3)
     assert f.W_s == pytest.approx(40.0, abs=0.1)
+
+
+@pytest.mark.parametrize("n", [35, 69, 137])
+def test_shallow_kinked_well_like_the_fea_cell(n):
+    """DESIGN.md's cell: branches cross 1.2 Pa above an open well of 51.2 Pa at 0.28."""
+    e = np.linspace(0.0, 0.34, n)
+    k_closed = 52.4 / 0.268**2  # closed branch through (0.268, 52.4 Pa)
+    k_open = 2.0 * 1.2 / 0.012**2  # open branch: 51.2 Pa at 0.28, 52.4 Pa at 0.268
+    W = np.minimum(k_closed * e**2, 51.2 + 0.5 * k_open * (e - 0.28) ** 2)
+    f = energy_features(e, W)
+    assert f.barrier_kink
+    # both branches are quadratics: the one-sided fits are exact wherever they are pure
+    assert f.eps_b == pytest.approx(0.268, abs=1e-9)
+    assert f.W_b == pytest.approx(52.4, rel=1e-9)
+    # coarsest sampling (h = 0.01): the cubic around the open well straddles the kink
+    assert f.barrier == pytest.approx(1.2, abs=0.35 if n == 35 else 1e-6)
+
+
+def test_branch_crossings_locate_the_kink():
+    from fitting.features import branch_crossings
+
+    k_closed, k_open = 52.4 / 0.268**2, 2.0 * 1.2 / 0.012**2
+    ef = np.linspace(0.0, 0.30, 61)
+    eb = np.linspace(0.34, 0.0, 57)  # other strains than the forward sweep
+    x = branch_crossings([(ef, k_closed * ef**2), (eb, 51.2 + 0.5 * k_open * (eb - 0.28) ** 2)])
+    assert len(x) == 1
+    assert x[0][0] == pytest.approx(0.268, abs=1e-12)
+    assert x[0][1] == pytest.approx(52.4, rel=1e-12)
