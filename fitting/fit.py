@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -46,6 +46,7 @@ __all__ = [
     "CHI_PER_W",
     "Condition",
     "CurveFit",
+    "FitError",
     "FitResult",
     "W_from_chi",
     "chi_from_W",
@@ -58,7 +59,12 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 CHI_PER_W = 1.0 / 3.0  # [-] chi = W / 3: Psi = 3 chi for the three lattice directions
+_SHIFT_WARN = 0.5  # warn when the quartic's barrier moves by this fraction of eps_s - eps_b
 _TRIM_RTOL = 1e-9  # leading terms below this fraction of the largest one are round-off
+
+
+class FitError(ValueError):
+    """No admissible double well could be fitted."""
 
 
 def chi_from_W(W: ArrayLike) -> NDArray:
@@ -113,7 +119,8 @@ class FitResult:
     well
         The fitted :class:`~fitting.DoubleWell` (``allow_monostable`` if the fit is one).
     method
-        ``"features"`` (the paper's quartic) or ``"lsq"``.
+        ``"features"`` (the paper's quartic), ``"lsq"`` or ``"lsq+features"`` (least
+        squares with the features exact).
     exact
         The conditions the polynomial meets exactly (to round-off), as text.
     eps_b_shift
@@ -347,7 +354,12 @@ class CurveFit:
     quartic
         The paper's quartic through the features (``None`` when monostable).
     lsq
-        Least-squares fit over the whole curve (degree ``lsq_degree``).
+        Least-squares fit over the whole curve (degree ``lsq_degree``); ``None`` if it is
+        not an admissible well.
+    extra
+        Least-squares fits of higher degree with the features imposed exactly.
+    failures
+        Fit name -> why it gave no admissible well.
     primary
         ``quartic`` when bistable, else ``lsq``: the one handed to the continuum.
     """
@@ -356,13 +368,18 @@ class CurveFit:
     W: NDArray
     features: CurveFeatures
     quartic: FitResult | None
-    lsq: FitResult
+    lsq: FitResult | None
     extra: tuple[FitResult, ...] = ()
+    failures: dict[str, str] = field(default_factory=dict)
 
     @property
     def primary(self) -> FitResult:
-        """The fit handed to the continuum."""
-        return self.quartic if self.quartic is not None else self.lsq
+        """The fit handed to the continuum (raises :class:`FitError` when there is none)."""
+        if self.quartic is not None:
+            return self.quartic
+        if self.lsq is not None:
+            return self.lsq
+        raise FitError(f"no admissible double well fits this curve: {self.failures}")
 
     def well(self, source: str = "") -> DoubleWell:
         """The primary DoubleWell with features, fit summary and residuals in ``fit``."""
@@ -371,8 +388,12 @@ class CurveFit:
             **p.summary(),
             "convention": "chi = W / 3 (DESIGN.md)",
             "curve_features_W": self.features.to_dict(),
-            "lsq": self.lsq.summary() | {"coeffs": list(self.lsq.well.coeffs)},
+            "lsq": None
+            if self.lsq is None
+            else self.lsq.summary() | {"coeffs": list(self.lsq.well.coeffs)},
         }
+        if self.failures:
+            info["failures"] = dict(self.failures)
         if source:
             info["source"] = source
         return DoubleWell(
@@ -397,7 +418,7 @@ class CurveFit:
         rec["fit_method"] = p.method
         rec["eps_b_shift"] = p.eps_b_shift
         rec["residual_rms"] = p.residual_rms
-        rec["lsq_residual_rms"] = self.lsq.residual_rms
+        rec["lsq_residual_rms"] = math.nan if self.lsq is None else self.lsq.residual_rms
         return rec
 
 
@@ -436,27 +457,49 @@ def fit_energy_curve(
     chi = chi_from_W(w)  # the one hand-over from W to chi
     quartic = None
     extra: list[FitResult] = []
+    failures: dict[str, str] = {}
     eps_b = feats.eps_b if feats.bistable else None
     if feats.bistable:
-        quartic = fit_quartic_to_features(
-            feats.eps_b,
-            float(chi_from_W(feats.W_b)),
-            feats.eps_s,
-            float(chi_from_W(feats.W_s)),
-            eps=e,
-            chi=chi,
-            name=name,
+        chi_b, chi_s = float(chi_from_W(feats.W_b)), float(chi_from_W(feats.W_s))
+        try:
+            quartic = fit_quartic_to_features(
+                feats.eps_b, chi_b, feats.eps_s, chi_s, eps=e, chi=chi, name=name
+            )
+        except DoubleWellError as exc:
+            failures["quartic_features"] = str(exc)
+            logger.warning("no admissible quartic through the features: %s", exc)
+        if quartic is not None and quartic.well.bistable:
+            own = quartic.well.features
+            if abs(quartic.eps_b_shift) > _SHIFT_WARN * (feats.eps_s - feats.eps_b):
+                logger.warning(
+                    "the paper's quartic puts its own barrier at eps = %.4f (curve: %.4f) with "
+                    "chi = %.4g Pa (curve: %.4g Pa at eps_b); a richer well "
+                    "(extra_degrees) may follow the curve better",
+                    own.eps_b,
+                    feats.eps_b,
+                    own.chi_b,
+                    chi_b,
+                )
+        conds = (
+            Condition(feats.eps_b, chi_b),
+            Condition(feats.eps_b, 0.0, 1),
+            Condition(feats.eps_s, chi_s),
+            Condition(feats.eps_s, 0.0, 1),
         )
         for deg in extra_degrees:
-            conds = (
-                Condition(feats.eps_b, float(chi_from_W(feats.W_b))),
-                Condition(feats.eps_b, 0.0, 1),
-                Condition(feats.eps_s, float(chi_from_W(feats.W_s))),
-                Condition(feats.eps_s, 0.0, 1),
-            )
-            extra.append(fit_polynomial(e, chi, deg, conditions=conds, eps_b=eps_b, name=name))
-    lsq = fit_polynomial(e, chi, lsq_degree, eps_b=eps_b, name=name)
-    return CurveFit(e, w, feats, quartic, lsq, tuple(extra))
+            try:
+                r = fit_polynomial(e, chi, deg, conditions=conds, eps_b=eps_b, name=name)
+                extra.append(replace(r, method="lsq+features"))
+            except (DoubleWellError, ValueError) as exc:
+                failures[f"lsq_features_exact_deg{deg}"] = str(exc)
+                logger.warning("degree-%d fit with exact features failed: %s", deg, exc)
+    lsq = None
+    try:
+        lsq = fit_polynomial(e, chi, lsq_degree, eps_b=eps_b, name=name)
+    except DoubleWellError as exc:
+        failures["lsq"] = str(exc)
+        logger.warning("least-squares degree-%d fit is not an admissible well: %s", lsq_degree, exc)
+    return CurveFit(e, w, feats, quartic, lsq, tuple(extra), failures)
 
 
 def fit_curve(curve: EnergyCurve, **kwargs: Any) -> CurveFit:

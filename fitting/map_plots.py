@@ -21,7 +21,7 @@ from fitting.fit import W_from_chi
 
 if TYPE_CHECKING:  # pragma: no cover
     from fitting.design_map import DesignMap
-    from fitting.fit import CurveFit
+    from fitting.fit import CurveFit, FitResult
 
 __all__ = ["FIELD_LABELS", "plot_design_map", "plot_fit", "plot_map_wells"]
 
@@ -176,7 +176,9 @@ def plot_fit(fit: CurveFit, *, title: str = "") -> Figure:
     ax, axr = fig.subplots(1, 2)
     e = np.linspace(float(fit.eps.min()), float(fit.eps.max()), 400)
     ax.plot(fit.eps, fit.W, "k.", ms=4, label="data (lower envelope)")
-    fits = [("quartic (features)", fit.quartic), (f"lsq degree {fit.lsq.well.powers[-1]}", fit.lsq)]
+    fits: list[tuple[str, FitResult | None]] = [("quartic (features)", fit.quartic)]
+    if fit.lsq is not None:
+        fits.append((f"lsq degree {fit.lsq.well.powers[-1]}", fit.lsq))
     fits += [(f"lsq degree {r.well.powers[-1]}, features exact", r) for r in fit.extra]
     for k, (lab, r) in enumerate(fits):
         if r is None:

@@ -17,8 +17,10 @@ arrays ``eps_vol`` (or ``eps``) and ``W``). Writes
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -27,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellfea.provenance import Provenance, hash_inputs
-from fitting.fit import CurveFit, fit_energy_curve
+from fitting.fit import CurveFit, FitError, fit_energy_curve
 
 __all__ = ["add_parser", "load_curve_samples", "main", "run"]
 
@@ -59,8 +61,11 @@ def load_curve_samples(path: Path) -> tuple[NDArray, NDArray, dict[str, Any]]:
         from cellfea.curve import EnergyCurve
 
         curve = EnergyCurve.load(stem)
+        from fitting.features import curve_kinks
+
         eps, W = curve.lower_envelope()
         info = {
+            "kinks": [list(k) for k in curve_kinks(curve)],
             "kind": "EnergyCurve",
             "path": str(stem),
             "n_points": curve.n,
@@ -115,9 +120,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--use",
-        choices=["features", "lsq"],
+        choices=["features", "lsq", "exact"],
         default="features",
-        help="which fit goes to double_well.json when bistable (default features)",
+        help="which fit goes to double_well.json when bistable: the paper's quartic "
+        "(features, default), the least-squares fit (lsq), or the first --extra-degree fit "
+        "with the features exact (exact)",
     )
     p.add_argument("--name", default="", help="label of the double well")
     p.add_argument(
@@ -146,6 +153,7 @@ def _report(fit: CurveFit) -> dict[str, Any]:
             }
             for k, r in fits.items()
         },
+        "failures": dict(fit.failures),
     }
 
 
@@ -162,15 +170,26 @@ def run(args: argparse.Namespace) -> int:
             extra_degrees=tuple(args.extra_degree),
             name=args.name,
             min_depth=args.min_depth,
+            kinks=[tuple(k) for k in info.get("kinks", [])],
         )
     except (CurveInputError, ValueError, OSError) as exc:
         logger.error("%s", exc)
         return 2
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    if args.use == "lsq" and fit.quartic is not None:
-        fit = CurveFit(fit.eps, fit.W, fit.features, None, fit.lsq, fit.extra)
-    well = fit.well(source=info["path"])
+    chosen = fit
+    if args.use == "lsq" and fit.lsq is not None:
+        chosen = dataclasses.replace(fit, quartic=None)
+    elif args.use == "exact":
+        if not fit.extra:
+            logger.error("--use exact needs --extra-degree N and a bistable curve")
+            return 2
+        chosen = dataclasses.replace(fit, quartic=fit.extra[0])
+    try:
+        well = chosen.well(source=info["path"])
+    except FitError as exc:
+        logger.error("%s", exc)
+        return 1
     well.save(out / "double_well.json")
     report = _report(fit) | {"source": info}
     (out / "fit.json").write_text(json.dumps(report, indent=2) + "\n")
@@ -195,7 +214,7 @@ def run(args: argparse.Namespace) -> int:
             "least squares rms %.3g Pa",
             fit.quartic.eps_b_shift,
             fit.quartic.residual_rms,
-            fit.lsq.residual_rms,
+            math.nan if fit.lsq is None else fit.lsq.residual_rms,
         )
     else:
         logger.info("monostable: %s", fit.features.reason)

@@ -173,3 +173,24 @@ def test_outside_domain_warns():
     with pytest.warns(OutsideDomainWarning, match="outside the fitted domain"):
         assert not dw.check_domain([0.5])
     assert DoubleWell(tuple(C_PAPER)).check_domain([5.0])  # no domain: nothing to check
+
+
+def test_shallow_kinked_fea_like_curve_fits_and_reports_the_barrier_shift(caplog):
+    """DESIGN.md's cell: the paper's quartic keeps the well but moves its barrier."""
+    e = np.linspace(0.0, 0.34, 69)
+    k_closed, k_open = 52.4 / 0.268**2, 2.0 * 1.2 / 0.012**2
+    W = np.minimum(k_closed * e**2, 51.2 + 0.5 * k_open * (e - 0.28) ** 2)
+    with caplog.at_level("WARNING", logger="fitting.fit"):
+        cf = fit_energy_curve(e, W, extra_degrees=(6, 8))
+    q = cf.quartic
+    assert q is not None
+    assert q.well.bistable
+    assert float(q.well.chi(0.268)) == pytest.approx(52.4 / 3, rel=1e-10)  # exact condition
+    assert q.well.features.eps_s == pytest.approx(0.28, abs=1e-10)
+    # the quartic's own barrier lands near 0.17, far from the kink at 0.268
+    assert q.eps_b_shift < -0.05, q.eps_b_shift
+    assert "own barrier" in caplog.text
+    # inadmissible richer fits are reported, not raised
+    assert cf.primary is q
+    assert all(r.method == "lsq+features" for r in cf.extra)
+    assert len(cf.extra) + len([k for k in cf.failures if k.startswith("lsq_features")]) == 2
