@@ -63,7 +63,8 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 SCHEMA = 1
-# scalar fields of a map, from a point record (energies in W units [Pa], strains [-])
+# scalar fields of a map, from a point record (energies in W units [Pa], strains [-]);
+# open_* / eps_cross / eps_fold / hidden_open_well come from the FEA's branches (cell_point)
 FIELDS: tuple[str, ...] = (
     "bistable",
     "eps_b",
@@ -76,6 +77,11 @@ FIELDS: tuple[str, ...] = (
     "stiffness_past",
     "eps_b_shift",
     "residual_rms",
+    "open_eps_s",
+    "open_W_s",
+    "eps_cross",
+    "eps_fold",
+    "hidden_open_well",
     "wall_s",
 )
 STATUS_OK, STATUS_FAILED, STATUS_MISSING = 0, 1, 2

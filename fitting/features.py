@@ -28,7 +28,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -37,7 +37,16 @@ from numpy.typing import ArrayLike, NDArray
 if TYPE_CHECKING:  # pragma: no cover
     from cellfea.curve import EnergyCurve
 
-__all__ = ["CurveFeatures", "branch_crossings", "curve_features", "curve_kinks", "energy_features"]
+__all__ = [
+    "BranchFeatures",
+    "CurveFeatures",
+    "branch_crossings",
+    "branch_features",
+    "curve_branch_features",
+    "curve_features",
+    "curve_kinks",
+    "energy_features",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -491,10 +500,111 @@ def curve_features(curve: EnergyCurve, **kwargs: Any) -> CurveFeatures:
     """
     eps, W = curve.lower_envelope()
     kwargs.setdefault("kinks", curve_kinks(curve))
-    return energy_features(eps, W, **kwargs)
+    f = energy_features(eps, W, **kwargs)
+    if not f.bistable:
+        bf = curve_branch_features(curve, min_depth=kwargs.get("min_depth", 0.0))
+        if bf.hidden_open_well:
+            hidden = ", ".join(
+                f"branch {b} at eps = {e:.4g} (W = {w:.4g} Pa)"
+                for b, (e, w) in bf.branch_minima.items()
+            )
+            f = replace(
+                f,
+                reason=f"{f.reason}; but a branch has its own strict minimum below which "
+                f"another branch lies ({hidden}; crossings {list(bf.crossings)}): the open "
+                "well is hidden under the lower envelope",
+            )
+            logger.warning("%s", f.reason)
+    return f
 
 
 def curve_kinks(curve: EnergyCurve) -> list[tuple[float, float]]:
     """Crossings of an EnergyCurve's branches (the kinks of its lower envelope)."""
     branches = [curve.branch_curve(int(b)) for b in np.unique(np.asarray(curve.branch))]
     return branch_crossings(branches) if len(branches) > 1 else []
+
+
+@dataclass(frozen=True)
+class BranchFeatures:
+    """What each equilibrium branch of a cell FEA says, beyond the lower envelope.
+
+    Attributes
+    ----------
+    branch_minima
+        ``branch -> (eps, W)`` of each branch's first strict interior minimum on
+        eps > 0 (local cubic), for the branches that have one [Pa].
+    branch_ends
+        ``branch -> (eps_min, eps_max)`` strain range of each branch; the end of the
+        forward (closed) branch is its fold when the solver stopped there.
+    crossings
+        ``(eps, W)`` where two branches cross (the envelope's kinks).
+    hidden_open_well
+        A branch has a strict minimum that the lower envelope does not show (another
+        branch lies below it there): the cell is bistable as a set of branches, but the
+        single-valued envelope is not.
+    """
+
+    branch_minima: dict[int, tuple[float, float]]
+    branch_ends: dict[int, tuple[float, float]]
+    crossings: tuple[tuple[float, float], ...]
+    hidden_open_well: bool
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable dict."""
+        return {
+            "branch_minima": {str(k): list(v) for k, v in self.branch_minima.items()},
+            "branch_ends": {str(k): list(v) for k, v in self.branch_ends.items()},
+            "crossings": [list(c) for c in self.crossings],
+            "hidden_open_well": self.hidden_open_well,
+        }
+
+
+def branch_features(
+    branches: dict[int, tuple[ArrayLike, ArrayLike]], *, min_depth: float = 0.0
+) -> BranchFeatures:
+    """Per-branch minima, strain ranges and crossings of a multi-branch W(eps).
+
+    Parameters
+    ----------
+    branches
+        ``branch id -> (eps, W)``.
+    min_depth
+        Noise floor of :func:`energy_features` [Pa].
+
+    Returns
+    -------
+    BranchFeatures
+    """
+    minima: dict[int, tuple[float, float]] = {}
+    ends: dict[int, tuple[float, float]] = {}
+    env_e: list[NDArray] = []
+    for b, (eps, W) in branches.items():
+        e, w = _prepare(eps, W) if np.size(eps) >= 4 else (np.asarray(eps), np.asarray(W))
+        if e.size == 0:
+            continue
+        ends[b] = (float(np.min(e)), float(np.max(e)))
+        env_e.append(e)
+        if e.size < 4:
+            continue
+        tol = max(float(min_depth), _DEPTH_RTOL * float(w.max() - w.min()))
+        mins = [i for i, k in _alternating_extrema(w, tol) if k == "min" and e[i] > 0.0]
+        if mins:
+            es, ws, _ = _refine_smooth(e, w, mins[0], "min")
+            minima[b] = (es, ws)
+    crossings = tuple(branch_crossings(list(branches.values()))) if len(branches) > 1 else ()
+    hidden = False
+    for b, (es, ws) in minima.items():
+        others = [
+            float(np.interp(es, *_prepare(*branches[o])))
+            for o in branches
+            if o != b and np.size(branches[o][0]) >= 4 and ends[o][0] <= es <= ends[o][1]
+        ]
+        if others and min(others) < ws:
+            hidden = True
+    return BranchFeatures(minima, ends, crossings, hidden)
+
+
+def curve_branch_features(curve: EnergyCurve, **kwargs: Any) -> BranchFeatures:
+    """:func:`branch_features` of an :class:`cellfea.curve.EnergyCurve`."""
+    ids = [int(b) for b in np.unique(np.asarray(curve.branch))]
+    return branch_features({b: curve.branch_curve(b) for b in ids}, **kwargs)

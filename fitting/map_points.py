@@ -154,8 +154,10 @@ def cell_point(params: dict[str, Any]) -> dict[str, Any]:
     Returns
     -------
     dict
-        :meth:`~fitting.fit.CurveFit.point_record` plus ``n_steps``, ``fea_wall_s`` and
-        ``n_elems``.
+        :meth:`~fitting.fit.CurveFit.point_record` of the lower envelope plus the
+        branches' own features (``open_eps_s``, ``open_W_s``: the open branch's minimum;
+        ``eps_cross``: where the branches cross; ``eps_fold``: end of the forward
+        branch; ``hidden_open_well``), ``n_steps``, ``fea_wall_s`` and ``n_elems``.
 
     Raises
     ------
@@ -195,8 +197,18 @@ def cell_point(params: dict[str, Any]) -> dict[str, Any]:
         eps_min_backward=float(settings["eps_min_backward"]),
     )
     wall = time.perf_counter() - t0
+    from fitting.features import curve_branch_features, curve_kinks
+
     eps, W = curve.lower_envelope()
-    rec = fit_energy_curve(eps, W).point_record()
+    rec = fit_energy_curve(eps, W, kinks=curve_kinks(curve)).point_record()
+    bf = curve_branch_features(curve)
+    opened = bf.branch_minima.get(1)
+    rec["open_eps_s"] = opened[0] if opened else math.nan
+    rec["open_W_s"] = opened[1] if opened else math.nan
+    rec["eps_cross"] = bf.crossings[0][0] if bf.crossings else math.nan
+    rec["eps_fold"] = bf.branch_ends.get(0, (math.nan, math.nan))[1]
+    rec["hidden_open_well"] = bool(bf.hidden_open_well)
+    rec["branches"] = bf.to_dict()
     rec["n_steps"] = int(curve.n)
     rec["n_elems"] = int(mesh.t.shape[1])
     rec["fea_wall_s"] = wall

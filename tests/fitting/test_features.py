@@ -176,3 +176,47 @@ def test_branch_crossings_locate_the_kink():
     assert len(x) == 1
     assert x[0][0] == pytest.approx(0.268, abs=1e-12)
     assert x[0][1] == pytest.approx(52.4, rel=1e-12)
+
+
+# The notched default cell's first FEA (docs/cell_design.md): closed branch to its fold,
+# open branch relaxed from the rigid open state (latex, coarse P2 mesh) [eps, W in Pa]
+CLOSED = ([0.0, 0.05, 0.155, 0.252, 0.295, 0.3157], [0.0, 1.32, 14.75, 48.47, 75.0, 88.3])
+OPENED = (
+    [0.0, 0.10, 0.20, 0.25, 0.27, 0.28, 0.29, 0.30, 0.31, 0.32, 0.34],
+    [311.0, 217.1, 124.1, 92.5, 84.9, 82.5, 81.2, 81.4, 83.4, 88.0, 114.6],
+)
+
+
+def test_open_well_hidden_under_the_envelope_is_reported():
+    from fitting.features import branch_features
+
+    bf = branch_features({0: CLOSED, 1: OPENED})
+    assert set(bf.branch_minima) == {1}
+    e_s, W_s = bf.branch_minima[1]
+    # local cubic through 0.27 ... 0.31 (h = 0.01): between the tabulated 0.29 and 0.30
+    assert 0.285 < e_s < 0.30, e_s
+    assert 80.5 < W_s < 81.2, W_s
+    assert len(bf.crossings) == 1
+    assert 0.30 < bf.crossings[0][0] < 0.31  # crosses right of the open minimum
+    assert bf.hidden_open_well
+    assert bf.branch_ends[0] == (0.0, 0.3157)
+
+
+def test_curve_features_says_why_the_envelope_is_monostable():
+    curve_mod = pytest.importorskip("cellfea.curve")
+    material_mod = pytest.importorskip("cellfea.material")
+    from fitting.features import curve_features
+
+    eps = np.concatenate([CLOSED[0], OPENED[0][::-1]])
+    W = np.concatenate([CLOSED[1], OPENED[1][::-1]])
+    n = eps.size
+    curve = curve_mod.EnergyCurve(
+        eps_vol=eps,
+        W=W,
+        P=np.zeros((n, 2, 2)),
+        branch=np.repeat([0, 1], [len(CLOSED[0]), len(OPENED[0])]),
+        material=material_mod.Material.latex(),
+    )
+    f = curve_features(curve)
+    assert not f.bistable
+    assert "hidden under the lower envelope" in f.reason
