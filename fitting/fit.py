@@ -60,6 +60,7 @@ logger = logging.getLogger(__name__)
 
 CHI_PER_W = 1.0 / 3.0  # [-] chi = W / 3: Psi = 3 chi for the three lattice directions
 _SHIFT_WARN = 0.5  # warn when the quartic's barrier moves by this fraction of eps_s - eps_b
+_SAME_WELL_ATOL = 1e-6  # [-] a richer fit must keep its first open well at the curve's eps_s
 _TRIM_RTOL = 1e-9  # leading terms below this fraction of the largest one are round-off
 
 
@@ -489,6 +490,12 @@ def fit_energy_curve(
         for deg in extra_degrees:
             try:
                 r = fit_polynomial(e, chi, deg, conditions=conds, eps_b=eps_b, name=name)
+                own = r.well.features
+                if not (own.bistable and abs(own.eps_s - feats.eps_s) < _SAME_WELL_ATOL):
+                    raise DoubleWellError(
+                        f"the degree-{deg} polynomial meets the features but its own first "
+                        f"wells are elsewhere ({r.well.describe()})"
+                    )
                 extra.append(replace(r, method="lsq+features"))
             except (DoubleWellError, ValueError) as exc:
                 failures[f"lsq_features_exact_deg{deg}"] = str(exc)

@@ -193,4 +193,8 @@ def test_shallow_kinked_fea_like_curve_fits_and_reports_the_barrier_shift(caplog
     # inadmissible richer fits are reported, not raised
     assert cf.primary is q
     assert all(r.method == "lsq+features" for r in cf.extra)
-    assert len(cf.extra) + len([k for k in cf.failures if k.startswith("lsq_features")]) == 2
+    # degree 6 meets the features but has its own first wells at 0.06 / 0.16; degree 8
+    # has c2 < 0: both are reported, neither is handed on
+    assert cf.extra == ()
+    assert set(cf.failures) == {"lsq_features_exact_deg6", "lsq_features_exact_deg8"}
+    assert "elsewhere" in cf.failures["lsq_features_exact_deg6"]
