@@ -290,13 +290,18 @@ def analyse(recs: list[dict[str, Any]]) -> dict[str, Any]:
     for m in sorted({r["mesher"] for r in mesh}):
         rs = sorted((r for r in mesh if r["mesher"] == m), key=lambda r: r["across"])
         out["mesh"][m] = {q: convergence(rs, "h_rel", q) for q in ("velocity", "width")}
-    refs = {}
-    for q in ("velocity", "width"):  # the gmsh series' Richardson value (else its power fit)
-        g = out["mesh"].get("gmsh", {}).get(q, {})
-        refs[q] = g.get("richardson3", {}).get("value", math.nan)
-        if not math.isfinite(refs[q]):
-            refs[q] = g.get("fit", {}).get("value", math.nan)
-    out["mesh_reference"] = {**refs, "rule": "Richardson of the three finest gmsh levels"}
+    refs: dict[str, Any] = {}
+    for q in ("velocity", "width"):  # mean of the meshers' Richardson values (else power fits)
+        est = [out["mesh"][m][q].get("richardson3", {}).get("value", math.nan)
+               for m in out["mesh"]]
+        est = [x for x in est if math.isfinite(x)]
+        if not est:
+            est = [out["mesh"][m][q]["fit"]["value"] for m in out["mesh"]
+                   if math.isfinite(out["mesh"][m][q]["fit"]["value"])]
+        refs[q] = float(np.mean(est)) if est else math.nan
+        refs[f"{q}_spread"] = 0.5 * float(np.ptp(est)) if len(est) > 1 else math.nan
+    out["mesh_reference"] = {**refs, "rule": "mean of the Richardson values (three finest "
+                             "levels) of both meshers; spread = half their difference"}
     for r in mesh:
         for q in ("velocity", "width"):
             r[f"{q}_rel_err"] = abs(r[q] / refs[q] - 1.0) if math.isfinite(refs[q]) else math.nan
@@ -364,8 +369,8 @@ def cases(quick: bool, scene: Path, repeats: int
     for n, ln in lengths:
         yield "length", f"length/n{n}/l{ln:g}", {"length": ln, "across": n, "mesher": "gmsh"}, \
             (lambda n=n, ln=ln: run_samm(mk(across=n, length=ln)))
-    levels = {"gmsh": (6, 9, 12, 18) if quick else (6, 9, 12, 18, 24, 36),
-              "crossed": (6, 9, 12, 18) if quick else (6, 9, 12, 18, 24, 36)}
+    levels = {"gmsh": (6, 9, 12, 18) if quick else (6, 9, 12, 18, 24, 36, 48),
+              "crossed": (6, 9, 12, 18) if quick else (6, 9, 12, 18, 24, 36, 48)}
     for mesher, ns in levels.items():
         for n in ns:
             yield "mesh", f"mesh/{mesher}/n{n}", {"length": MESH_LENGTH, "across": n,
@@ -451,7 +456,7 @@ def plots(recs: list[dict[str, Any]], ana: dict[str, Any], out: Path) -> None:
     ax[2].loglog(nn, 0.5 * (6 / nn) ** 2, "k:", lw=0.8, label="order 2")
     ax[0].set(xlabel="elements across h", ylabel="front velocity [m/s]", title="velocity")
     ax[1].set(xlabel="elements across h", ylabel="front width [m]", title="width (10-90 %)")
-    ax[2].set(xlabel="elements across h", ylabel="relative error vs gmsh Richardson value",
+    ax[2].set(xlabel="elements across h", ylabel="relative error vs reference (mean Richardson)",
               title="error")
     for a in ax:
         a.legend(fontsize=7)
@@ -560,8 +565,9 @@ def tables(recs: list[dict[str, Any]], ana: dict[str, Any]) -> str:
                 f"{_f(row['width'])} | {_f(100 * dv, '+.2f')} % |")
     add("")
     ref = ana["mesh_reference"]
-    add(f"Reference ({ref['rule']}): v = {_f(ref['velocity'])} m/s, "
-        f"width = {_f(ref['width'])} m.")
+    add(f"Reference ({ref['rule']}): v = {_f(ref['velocity'])} +- "
+        f"{_f(ref['velocity_spread'], '.2g')} m/s, width = {_f(ref['width'])} +- "
+        f"{_f(ref['width_spread'], '.2g')} m.")
     add("")
     add("| mesher | across h | dofs | steps | Newton its | cut-backs | wall [s] | v [m/s] | "
         "err v | width [m] | err w |")
@@ -642,6 +648,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scene", type=Path, default=ROOT / "scenes" / "strip.toml")
     ap.add_argument("--repeats", type=int, default=None, help="repeats of timed comparisons")
     ap.add_argument("--only", default="", help="comma-separated groups to run")
+    ap.add_argument("--cases", default="", help="comma-separated case names to run")
     ap.add_argument("--plots", action="store_true", help="write plots also with --quick")
     ap.add_argument("--append", action="store_true",
                     help="keep the records already in --out (cases run again are replaced)")
@@ -655,6 +662,7 @@ def main(argv: list[str] | None = None) -> int:
     stem = "continuum_quick" if args.quick else "continuum"
     repeats = args.repeats or (1 if args.quick else 3)
     only = {g for g in args.only.split(",") if g}
+    picked = {c for c in args.cases.split(",") if c}
     prov = provenance()
     recs: list[dict[str, Any]] = []
     t_all = time.perf_counter()
@@ -673,7 +681,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.append and (args.out / f"{stem}.json").is_file():
         kept = json.loads((args.out / f"{stem}.json").read_text())
     for group, case, meta, fn in cases(args.quick, args.scene, repeats):
-        if only and group not in only:
+        if (only and group not in only) or (picked and case not in picked):
             continue
         kept = [r for r in kept if r["case"] != case]
         res = fn()
