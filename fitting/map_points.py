@@ -16,16 +16,27 @@ module-level function so that process pools and Dask can ship it.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
+import signal
+import threading
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 
 from fitting.fit import fit_energy_curve
 
-__all__ = ["ANALYTIC_CHI_S", "analytic_point", "analytic_well", "cell_point", "kinematic_point"]
+__all__ = [
+    "ANALYTIC_CHI_S",
+    "PointTimeoutError",
+    "analytic_point",
+    "analytic_well",
+    "cell_point",
+    "kinematic_point",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -107,7 +118,35 @@ _CELL_DEFAULTS: dict[str, Any] = {
     "eps_max": 0.34,  # [-] end of the forward sweep, past the open well
     "backward": True,  # also sweep back from eps_max (the open branch)
     "eps_min_backward": 0.0,  # [-] end of the backward sweep
+    "timeout_s": 0.0,  # [s] give up on a point after this long (0: never; main thread only)
 }
+
+
+class PointTimeoutError(TimeoutError):
+    """A cell point ran past its ``timeout_s``."""
+
+
+@contextlib.contextmanager
+def _time_limit(seconds: float) -> Iterator[None]:
+    """Raise :class:`PointTimeoutError` after ``seconds`` (SIGALRM; main thread only)."""
+    usable = seconds > 0 and hasattr(signal, "setitimer")
+    if usable and threading.current_thread() is not threading.main_thread():
+        logger.warning("timeout_s = %g ignored: not in the main thread", seconds)
+        usable = False
+    if not usable:
+        yield
+        return
+
+    def _raise(signum: int, frame: Any) -> None:
+        raise PointTimeoutError(f"cell point exceeded timeout_s = {seconds:g} s")
+
+    old = signal.signal(signal.SIGALRM, _raise)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, old)
 
 
 def _split_cell_params(
@@ -149,7 +188,9 @@ def cell_point(params: dict[str, Any]) -> dict[str, Any]:
         Geometry fields (``L``, ``a``, ``b``, ``c``, ``d``, ``kerf``, ... in m), mesh
         settings (``h_hinge``, ``h_max``, ...), solver options (``rtol``, ``d_eps_max``,
         ...) and ``material`` (a preset name), ``eps_max``, ``backward``,
-        ``eps_min_backward``. Unknown keys raise.
+        ``eps_min_backward``, ``timeout_s`` (give up after this long: the point is then
+        recorded as failed; works in process-pool workers, not in threads). Unknown
+        keys raise.
 
     Returns
     -------
@@ -187,15 +228,16 @@ def cell_point(params: dict[str, Any]) -> dict[str, Any]:
     geometry = CellGeometry(**geo)
     material = Material.preset(str(settings["material"]))
     t0 = time.perf_counter()
-    mesh = build_cell_mesh(geometry, **mesh_kw)
-    curve = solve_cell(
-        mesh,
-        material,
-        float(settings["eps_max"]),
-        options=SolverOptions(**solver_kw),
-        backward=bool(settings["backward"]),
-        eps_min_backward=float(settings["eps_min_backward"]),
-    )
+    with _time_limit(float(settings["timeout_s"])):
+        mesh = build_cell_mesh(geometry, **mesh_kw)
+        curve = solve_cell(
+            mesh,
+            material,
+            float(settings["eps_max"]),
+            options=SolverOptions(**solver_kw),
+            backward=bool(settings["backward"]),
+            eps_min_backward=float(settings["eps_min_backward"]),
+        )
     wall = time.perf_counter() - t0
     from fitting.features import curve_branch_features, curve_kinks
 

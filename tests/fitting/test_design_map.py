@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import time
 
 import numpy as np
 import pytest
@@ -278,3 +279,25 @@ def test_cell_point_of_the_default_cell_is_bistable():
     # DESIGN.md: the open well of this design family lies near its kinematic eps_s = 0.25
     assert 0.2 < rec["eps_s"] < 0.32, rec
     assert rec["W_s"] > 0
+
+
+def test_point_time_limit_records_a_failed_point():
+    from fitting.map_points import PointTimeoutError, _time_limit
+
+    def slow(params):
+        with _time_limit(0.05):
+            time.sleep(2.0)
+        return analytic_point(params)
+
+    t0 = time.perf_counter()
+    dm = sweep(
+        slow,
+        axis("a", [0.5 * L]),
+        axis("b", [0.1 * L]),
+        fixed=FIXED,
+        executor=SERIAL,
+        version="t",
+    )
+    assert time.perf_counter() - t0 < 1.0
+    assert dm.status[0, 0] == 1
+    assert dm.errors["0,0"].startswith(PointTimeoutError.__name__)
