@@ -2,10 +2,17 @@
 
 from fitting.design_map import Axis, DesignMap, InverseMatch, LocalExecutor, axis, sweep
 from fitting.double_well import DoubleWell, DoubleWellError, OutsideDomainWarning, WellFeatures
-from fitting.features import CurveFeatures, curve_features, energy_features
+from fitting.features import (
+    BranchFeatures,
+    CurveFeatures,
+    branch_features,
+    curve_features,
+    energy_features,
+)
 from fitting.fit import (
     CHI_PER_W,
     CurveFit,
+    FitError,
     FitResult,
     W_from_chi,
     chi_from_W,
@@ -18,11 +25,13 @@ from fitting.fit import (
 __all__ = [
     "CHI_PER_W",
     "Axis",
+    "BranchFeatures",
     "CurveFeatures",
     "CurveFit",
     "DesignMap",
     "DoubleWell",
     "DoubleWellError",
+    "FitError",
     "FitResult",
     "InverseMatch",
     "LocalExecutor",
@@ -30,6 +39,7 @@ __all__ = [
     "W_from_chi",
     "WellFeatures",
     "axis",
+    "branch_features",
     "chi_from_W",
     "curve_features",
     "energy_features",
