@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from continuum.model import CSTMesh, ElementProperties
-from continuum.scene import Box, Geometry, Region, Scene, SceneError
+from continuum.scene import Box, Geometry, Grading, Region, Scene, SceneError
 from fitting import DoubleWell, DoubleWellError
 
 __all__ = [
@@ -102,6 +102,26 @@ def _crossed_mesh(length: float, width: float, h: float) -> tuple[NDArray, NDArr
     return p, t
 
 
+def _crossed_union(rects: tuple[tuple[float, float, float, float], ...], h: float
+                   ) -> tuple[NDArray, NDArray]:
+    """Crossed meshes of grid-aligned rectangles, glued at their shared nodes."""
+    ps, ts, off = [], [], 0
+    for x0, y0, x1, y1 in rects:
+        p, t = _crossed_mesh(x1 - x0, y1 - y0, h)
+        p = p + np.array([[x0], [y0]])
+        ps.append(p)
+        ts.append(t + off)
+        off += p.shape[1]
+    p = np.hstack(ps)
+    t = np.hstack(ts)
+    key = np.round(p / (0.25 * h)).astype(np.int64)  # nodes sit on a quarter-h grid
+    _, first, inv = np.unique(key.T, axis=0, return_index=True, return_inverse=True)
+    p, t = p[:, first], inv.ravel()[t]
+    cent = np.round(p[:, t].mean(axis=1) / (0.25 * h)).astype(np.int64)  # overlapping cells
+    _, keep = np.unique(cent.T, axis=0, return_index=True)
+    return p, t[:, np.sort(keep)]
+
+
 def _rcm_order(p: NDArray, t: NDArray) -> tuple[NDArray, NDArray]:
     """Renumber nodes by reverse Cuthill-McKee: gmsh's order makes SuperLU 2-3x slower."""
     n = p.shape[1]
@@ -116,7 +136,9 @@ def _rcm_order(p: NDArray, t: NDArray) -> tuple[NDArray, NDArray]:
 
 def build_mesh(geom: Geometry) -> CSTMesh:
     """Mesh a scene geometry with constant-strain triangles."""
-    if geom.mesher == "crossed":
+    if geom.mesher == "crossed" and geom.kind == "union":
+        p, t = _crossed_union(geom.rectangles or (), geom.mesh_size)  # type: ignore[arg-type]
+    elif geom.mesher == "crossed":
         p, t = _crossed_mesh(float(geom.length), float(geom.width), geom.mesh_size)
     else:
         p, t = _gmsh_mesh(geom)
@@ -136,6 +158,40 @@ def select(box: Box, xy: NDArray) -> NDArray:
     return inside
 
 
+def _extent(reg: Region, scene: Scene, axis: str) -> tuple[float, float]:
+    """The region's extent along ``axis`` (its box clipped to the structure's bounds)."""
+    x0, y0, x1, y1 = scene.geometry.bounds
+    if reg.where is None:
+        return (x0, x1) if axis == "x" else (y0, y1)
+    w = reg.where
+    if axis == "x":
+        return max(w.x_min, x0), min(w.x_max, x1)
+    return max(w.y_min, y0), min(w.y_max, y1)
+
+
+def _section_mix(g: Grading, s: NDArray, other: NDArray, lo2: float, hi2: float,
+                 layer_width: float) -> NDArray:
+    """Grading parameter with ``g.sections`` alternating sections along the other axis."""
+    n_sec = g.sections
+    sec_len = (hi2 - lo2) / n_sec
+    k = np.clip(np.floor((other - lo2) / sec_len), 0, n_sec - 1).astype(int)
+    flip = (k % 2) == 1
+    out = np.where(flip, 1.0 - s, s)
+    if g.smoothing == 0:
+        return out
+    width = g.smoothing_width if g.smoothing_width is not None else g.smoothing * layer_width
+    for b in range(1, n_sec):  # boundary between sections b - 1 and b
+        xb = lo2 + b * sec_len
+        z = (other - (xb - 0.5 * width)) / width
+        inside = (z >= 0.0) & (z < 1.0)
+        step = np.floor(z[inside] * g.smoothing)
+        f = (np.clip(step, 0, g.smoothing - 1) + 1.0) / (g.smoothing + 1.0)
+        left = s[inside] if (b - 1) % 2 == 0 else 1.0 - s[inside]
+        right = 1.0 - left
+        out[inside] = (1.0 - f) * left + f * right
+    return out
+
+
 def _graded_coeffs(reg: Region, scene: Scene, xy: NDArray, mask: NDArray) -> NDArray:
     g = reg.grading
     assert g is not None
@@ -144,18 +200,18 @@ def _graded_coeffs(reg: Region, scene: Scene, xy: NDArray, mask: NDArray) -> NDA
     ca = np.pad(np.asarray(a.coeffs), (0, n - len(a.coeffs)))
     cb = np.pad(np.asarray(b.coeffs), (0, n - len(b.coeffs)))
     coord = xy[0] if g.along == "x" else xy[1]
-    x0, y0, x1, y1 = scene.geometry.bounds
-    if reg.where is not None:
-        w = reg.where
-        lo_d = max(w.x_min, x0) if g.along == "x" else max(w.y_min, y0)
-        hi_d = min(w.x_max, x1) if g.along == "x" else min(w.y_max, y1)
-    else:
-        lo_d, hi_d = (x0, x1) if g.along == "x" else (y0, y1)
+    lo_d, hi_d = _extent(reg, scene, g.along)
     lo = g.lo if g.lo is not None else lo_d
     hi = g.hi if g.hi is not None else hi_d
     s = np.clip((coord[mask] - lo) / (hi - lo), 0.0, 1.0)
     if g.layers >= 2:
         s = np.minimum(np.floor(s * g.layers), g.layers - 1) / (g.layers - 1)
+    if g.sections >= 2:
+        other_axis = "y" if g.along == "x" else "x"
+        lo2, hi2 = _extent(reg, scene, other_axis)
+        other = (xy[1] if other_axis == "y" else xy[0])[mask]
+        layer_width = (hi - lo) / max(g.layers, 1)
+        s = _section_mix(g, s, other, lo2, hi2, layer_width)
     return ca[:, None] * (1.0 - s) + cb[:, None] * s
 
 

@@ -14,14 +14,17 @@ Each monitor records one value (or profile) per step and condenses it into a sum
     fraction and ``switched = fraction >= 0.5`` (the logic output of Fig. 4E-G).
 ``lateral``
     Lateral (y) displacement along the probe line with rigid motion removed, over time;
-    summary: the profile of largest amplitude and its number of sign changes (the
-    serpentine of Fig. 4L-N).
+    summary: the profile of largest amplitude and its number of sign changes along the
+    line, and over time the signed deflection of the line from its chord (the kink at
+    the front: ``deflection``), the signs of its successive swings
+    (``deflection_signs``) and their number of changes (``sign_changes_t``): the
+    serpentine of Fig. 4L-N.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -111,10 +114,13 @@ class _Lateral:
     name: str
     probe: Probe
     values: list[NDArray]
+    deflection: list[float] = field(default_factory=list)
 
     def record(self, mesh: CSTMesh, u: NDArray, ev: NDArray, t: float) -> None:
         ur = remove_rigid_motion(mesh, u)
-        self.values.append(self.probe.node_matrix @ ur[1::2])
+        prof = self.probe.node_matrix @ ur[1::2]
+        self.values.append(prof)
+        self.deflection.append(_chord_deflection(self.probe.s, prof))
 
     def summary(self, times: NDArray) -> dict[str, Any]:
         prof = np.asarray(self.values)
@@ -124,8 +130,45 @@ class _Lateral:
         big = np.abs(p) > 0.05 * amp[i]
         signs = np.sign(p[big])
         changes = int(np.sum(signs[1:] != signs[:-1]))
+        d = np.asarray(self.deflection)
+        runs = _sign_runs(d)
         return {"kind": "lateral", "max_amplitude": float(amp[i]), "t_max": float(times[i]),
-                "sign_changes": changes, "s": self.probe.s.tolist(), "profile": p.tolist()}
+                "sign_changes": changes, "s": self.probe.s.tolist(), "profile": p.tolist(),
+                "deflection": d.tolist(), "deflection_signs": runs,
+                "sign_changes_t": max(len(runs) - 1, 0),
+                "max_deflection": float(np.max(np.abs(d))) if d.size else 0.0}
+
+
+def _chord_deflection(s: NDArray, prof: NDArray) -> float:
+    """Signed largest deflection of a profile from the chord through its end points."""
+    if s.size < 3 or s[-1] == s[0]:
+        return 0.0
+    chord = prof[0] + (prof[-1] - prof[0]) * (s - s[0]) / (s[-1] - s[0])
+    d = prof - chord
+    return float(d[int(np.argmax(np.abs(d)))])
+
+
+def _sign_runs(d: NDArray, level: float = 0.1, min_run: int = 3) -> list[int]:
+    """Signs of the successive runs of ``d`` over time (+1 / -1).
+
+    Values within ``level`` times the largest magnitude count as zero and are skipped;
+    a run shorter than ``min_run`` steps is ignored (a pinning wiggle, not a swing).
+    """
+    if d.size == 0 or not np.any(d):
+        return []
+    big = np.abs(d) > level * float(np.max(np.abs(d)))
+    sg = np.sign(d[big]).astype(int)
+    runs: list[list[int]] = []
+    for v in sg:
+        if runs and runs[-1][0] == v:
+            runs[-1][1] += 1
+        else:
+            runs.append([int(v), 1])
+    out: list[int] = []
+    for v, n in runs:
+        if n >= min_run and (not out or out[-1] != v):
+            out.append(v)
+    return out
 
 
 class MonitorSet:

@@ -8,6 +8,7 @@ the distance between the 10 % and 90 % crossings around the front.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,6 +25,7 @@ __all__ = [
     "front_state",
     "nodal_average_matrix",
     "remove_rigid_motion",
+    "velocity_profile",
 ]
 
 SWITCH_LEVEL = 0.5  # fraction of eps_s below which a point counts as switched (closed)
@@ -145,6 +147,32 @@ def fit_velocity(t: NDArray, x: NDArray, window: tuple[float, float] = (0.25, 0.
     if sel.sum() < 3:
         return float("nan"), int(sel.sum())
     return float(np.polyfit(t[sel], x[sel], 1)[0]), int(sel.sum())
+
+
+def velocity_profile(t: NDArray, x: NDArray, n_bins: int = 12,
+                     window: tuple[float, float] = (0.05, 0.95)) -> NDArray:
+    """Local front velocity against position: ``[[x_mid, v], ...]`` [m, m/s].
+
+    The travel of the front between ``window`` fractions of its total travel is cut into
+    ``n_bins`` equal bins; in each bin, a linear fit of ``x(t)`` over the steps whose
+    front lies in it gives the velocity, reported at the mean position of those steps.
+    Bins with fewer than three steps are left out (a fast front crosses a short bin in
+    fewer steps: fewer bins then). Shape ``(n, 2)``, empty without a travelling front.
+    """
+    ok = np.isfinite(x)
+    t, x = np.asarray(t)[ok], np.asarray(x)[ok]
+    if x.size < 3:
+        return np.zeros((0, 2))
+    x0, x1 = float(x[0]), float(np.max(x))
+    if not x1 > x0:
+        return np.zeros((0, 2))
+    edges = x0 + (x1 - x0) * np.linspace(window[0], window[1], n_bins + 1)
+    rows = []
+    for lo, hi in itertools.pairwise(edges):
+        sel = (x >= lo) & (x < hi)
+        if sel.sum() >= 3 and np.ptp(t[sel]) > 0:
+            rows.append((float(np.mean(x[sel])), float(np.polyfit(t[sel], x[sel], 1)[0])))
+    return np.asarray(rows, dtype=float).reshape(-1, 2)
 
 
 def remove_rigid_motion(mesh: CSTMesh, u: NDArray) -> NDArray:

@@ -44,6 +44,7 @@ __all__ = [
     "Defect",
     "Geometry",
     "Grading",
+    "Logic",
     "Monitor",
     "Output",
     "Region",
@@ -180,7 +181,8 @@ class Geometry:
     ``kind`` is ``"rectangle"`` (``length`` x ``width``, lower-left corner at the origin),
     ``"polygon"`` (``vertices``) or ``"union"`` (``rectangles = [[x0, y0, x1, y1], ...]``,
     fused by gmsh). ``mesher``: ``"gmsh"`` (unstructured, the default) or ``"crossed"``
-    (rectangles only: each square cell of side ``mesh_size`` cut into four triangles by its
+    (rectangles, and unions of rectangles whose corners lie on a grid of spacing
+    ``mesh_size``: each square cell of side ``mesh_size`` cut into four triangles by its
     diagonals; symmetric about both axes).
     """
 
@@ -223,8 +225,16 @@ class Geometry:
                     "geometry.rectangles: each must be [x0, y0, x1, y1] with x0 < x1, y0 < y1"
                 )
             kw["rectangles"] = rs
-        if mesher == "crossed" and kind != "rectangle":
-            raise SceneError("geometry.mesher: 'crossed' is only available for kind = 'rectangle'")
+        if mesher == "crossed" and kind == "polygon":
+            raise SceneError("geometry.mesher: 'crossed' is only available for kind = "
+                             "'rectangle' or 'union'")
+        if mesher == "crossed" and kind == "union":
+            for r in kw["rectangles"]:
+                q = [v / h for v in r]
+                if any(abs(v - round(v)) > 1e-6 for v in q):
+                    raise SceneError(
+                        f"geometry.rectangles: with mesher = 'crossed' every corner must lie on "
+                        f"the grid of spacing mesh_size = {h:g}; {list(r)} does not")
         return cls(**kw)
 
     def to_dict(self) -> dict[str, Any]:
@@ -258,6 +268,15 @@ class Grading:
 
     Along ``along`` ("x" or "y") between ``lo`` and ``hi`` (default: the region's or the
     structure's extent), continuously or in ``layers`` equal steps (the paper's layers).
+
+    ``sections >= 2`` splits the region into that many equal sections along the *other*
+    axis (x when ``along = "y"``), and the grading alternates between them: it runs from
+    ``start`` to ``end`` in the first, third, ... section and from ``end`` to ``start`` in
+    the second, fourth, ... (the serpentine of Fig. 4L). Across each section boundary a
+    zone of width ``smoothing_width`` [m] (centred on the boundary; default: ``smoothing``
+    times the thickness of one grading layer) blends the two sections' gradings in
+    ``smoothing`` equal steps, fractions ``1/(n+1), ..., n/(n+1)`` of the way from one
+    section to the next (``smoothing = 0``: abrupt).
     """
 
     start: str
@@ -266,11 +285,15 @@ class Grading:
     layers: int = 0
     lo: float | None = None
     hi: float | None = None
+    sections: int = 0
+    smoothing: int = 0
+    smoothing_width: float | None = None
 
     @classmethod
     def from_table(cls, t: dict[str, Any], where: str) -> Grading:
-        """Read ``grading = {start, end, along, layers, lo, hi}``."""
-        _check_keys(t, {"start", "end", "along", "layers", "lo", "hi"}, where)
+        """Read ``grading = {start, end, along, layers, lo, hi, sections, smoothing, ...}``."""
+        _check_keys(t, {"start", "end", "along", "layers", "lo", "hi", "sections", "smoothing",
+                        "smoothing_width"}, where)
         g = cls(
             start=_str(t, "start", where),
             end=_str(t, "end", where),
@@ -278,17 +301,33 @@ class Grading:
             layers=int(_num(t, "layers", where, lo=0, hi=10000, default=0, integer=True)),
             lo=_num(t, "lo", where) if "lo" in t else None,
             hi=_num(t, "hi", where) if "hi" in t else None,
+            sections=int(_num(t, "sections", where, lo=0, hi=10000, default=0, integer=True)),
+            smoothing=int(_num(t, "smoothing", where, lo=0, hi=10000, default=0, integer=True)),
+            smoothing_width=_num(t, "smoothing_width", where, lo=0.0, lo_open=True)
+            if "smoothing_width" in t else None,
         )
         if g.layers == 1:
             raise SceneError(f"{where}.layers: must be 0 (continuous) or >= 2, got 1")
+        if g.sections == 1:
+            raise SceneError(f"{where}.sections: must be 0 (none) or >= 2, got 1")
         if g.lo is not None and g.hi is not None and not g.lo < g.hi:
             raise SceneError(f"{where}: need lo < hi, got lo = {g.lo}, hi = {g.hi}")
+        if g.sections == 0 and (g.smoothing or g.smoothing_width is not None):
+            raise SceneError(f"{where}.smoothing: only with sections >= 2")
+        if g.smoothing_width is not None and g.smoothing == 0:
+            raise SceneError(f"{where}.smoothing_width: needs smoothing >= 1")
+        if g.smoothing and g.smoothing_width is None and g.layers < 2:
+            raise SceneError(f"{where}.smoothing_width: required when layers is 0 (continuous)")
         return g
 
     def to_dict(self) -> dict[str, Any]:
-        """Table form."""
-        return _drop_none({"start": self.start, "end": self.end, "along": self.along,
-                           "layers": self.layers, "lo": self.lo, "hi": self.hi})
+        """Table form (section keys only when used)."""
+        d = _drop_none({"start": self.start, "end": self.end, "along": self.along,
+                        "layers": self.layers, "lo": self.lo, "hi": self.hi})
+        if self.sections:
+            d.update(_drop_none({"sections": self.sections, "smoothing": self.smoothing,
+                                 "smoothing_width": self.smoothing_width}))
+        return d
 
 
 @dataclass(frozen=True)
@@ -419,6 +458,37 @@ class Monitor:
         if self.where is not None:
             d["where"] = self.where.to_dict()
         return d
+
+
+@dataclass(frozen=True)
+class Logic:
+    """Named inputs of a logic structure and its output (``[logic]``, Fig. 4E-G).
+
+    ``inputs`` maps an input's name to the selector of the cells an impact on it closes;
+    ``output`` names the ``switched`` monitor that reads the result. A single run uses the
+    scene's ``[impact]`` as usual; :func:`continuum.studies.logic_table` runs every subset
+    of the inputs.
+    """
+
+    inputs: dict[str, Box]
+    output: str
+
+    @classmethod
+    def from_table(cls, t: dict[str, Any]) -> Logic:
+        """Read ``[logic]`` with ``output`` and ``[logic.inputs.NAME]`` selectors."""
+        _check_keys(t, {"inputs", "output"}, "logic")
+        output = _str(t, "output", "logic")
+        ins = t.get("inputs")
+        if not isinstance(ins, dict) or not ins:
+            raise SceneError("logic.inputs: expected a table of named selectors "
+                             "([logic.inputs.A], ...)")
+        return cls(inputs={n: Box.from_table(b, f"logic.inputs.{n}") for n, b in ins.items()},
+                   output=output)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Table form."""
+        return {"output": self.output,
+                "inputs": {n: b.to_dict() for n, b in self.inputs.items()}}
 
 
 @dataclass(frozen=True)
@@ -616,6 +686,7 @@ class Scene:
     stop: Stop = field(default_factory=Stop)
     output: Output = field(default_factory=Output)
     solver: Solver = field(default_factory=Solver)
+    logic: Logic | None = None
     source: str = ""  # file the scene was read from ("" when built in code)
 
     def __post_init__(self) -> None:
@@ -630,6 +701,11 @@ class Scene:
                         f"{where}.design: unknown design {n!r}; defined designs are "
                         f"{sorted(self.designs)}"
                     )
+        if self.logic is not None:
+            switched = [m.name for m in self.monitors if m.kind == "switched"]
+            if self.logic.output not in switched:
+                raise SceneError(f"logic.output: no switched monitor named "
+                                 f"{self.logic.output!r}; switched monitors are {switched}")
 
     @property
     def rho_max(self) -> float:
@@ -657,6 +733,8 @@ class Scene:
             d["defects"] = [x.to_dict() for x in self.defects]
         if self.monitors:
             d["monitors"] = [m.to_dict() for m in self.monitors]
+        if self.logic is not None:
+            d["logic"] = self.logic.to_dict()
         return d
 
     def dumps(self) -> str:
@@ -710,7 +788,8 @@ def _read_design(t: dict[str, Any], where: str, base_dir: Path | None) -> Double
 def scene_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: str = "") -> Scene:
     """Build a :class:`Scene` from a parsed TOML table (relative files resolve in ``base_dir``)."""
     _check_keys(data, {"schema", "name", "geometry", "designs", "material", "regions", "impact",
-                       "defects", "monitors", "time", "stop", "output", "solver"}, "scene")
+                       "defects", "monitors", "time", "stop", "output", "solver", "logic"},
+                 "scene")
     if data.get("schema") != SCHEMA:
         raise SceneError(f"schema: this samm reads schema = {SCHEMA}, got {data.get('schema')!r}")
     for key in ("geometry", "designs", "material", "time"):
@@ -748,6 +827,7 @@ def scene_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: 
         stop=Stop.from_table(data.get("stop", {})),
         output=Output.from_table(data.get("output", {})),
         solver=Solver.from_table(data.get("solver", {})),
+        logic=Logic.from_table(data["logic"]) if "logic" in data else None,
         source=source,
     )
 

@@ -31,7 +31,13 @@ from cellfea.provenance import samm_version
 from continuum.mesh import build_mesh, defect_bars, element_properties, select
 from continuum.model import CSTMesh, ElementProperties, SparsityPattern
 from continuum.monitors import MonitorSet
-from continuum.observables import Probe, fit_velocity, front_state, remove_rigid_motion
+from continuum.observables import (
+    Probe,
+    fit_velocity,
+    front_state,
+    remove_rigid_motion,
+    velocity_profile,
+)
 from continuum.output import (
     VtuSeries,
     plot_front,
@@ -75,6 +81,7 @@ class SimulationResult:
     info: dict[str, Any] = field(default_factory=dict)
     monitors: dict[str, Any] = field(default_factory=dict)
     monitor_series: dict[str, NDArray] = field(default_factory=dict)
+    velocity_profile: NDArray = field(default_factory=lambda: np.zeros((0, 2)))
 
     def summary(self, scene: Scene) -> dict[str, Any]:
         """The ``summary.json`` content."""
@@ -84,6 +91,7 @@ class SimulationResult:
             "front": {
                 "velocity": self.velocity,
                 "width": self.width,
+                "velocity_profile": self.velocity_profile.tolist(),
                 "positions": [[float(t), float(x)] for t, x in
                               zip(self.times, self.front_positions, strict=True)],
             },
@@ -288,6 +296,7 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
         newton_iterations=newton_total, steps=step, wall_s=time.perf_counter() - t_start,
         velocity=velocity, width=width, timings=timing, info=info,
         monitors=monitors.summary(T), monitor_series=monitors.series(),
+        velocity_profile=velocity_profile(T, X),
     )
     logger.info("%s after %d steps (%s): v = %.4g m/s, width = %.4g m, %.2f s wall",
                 status, step, reason, velocity, width, result.wall_s)
@@ -318,9 +327,28 @@ def _write_outputs(out: Path, scene: Scene, res: SimulationResult,
                 f"{scene.name}: eps_vol along the probe line")
         plot_front(out / "front.png", res.times, res.front_positions, res.velocity,
                    f"{scene.name}: front position")
+        if res.velocity_profile.shape[0] >= 2:
+            _plot_velocity_profile(out / "velocity.png", res.velocity_profile,
+                                  f"{scene.name}: front velocity along the probe")
     if res.monitor_series:
         plot_monitors(out / "monitors.png", res.times, res.monitor_series, res.monitors,
                       f"{scene.name}: monitors")
     if frames:
         plot_snapshots(out / "snapshots.png", res.mesh, frames, vmax,
                        f"{scene.name}: eps_vol on the deformed structure")
+
+
+def _plot_velocity_profile(path: Path, profile: NDArray, title: str) -> None:
+    """Local front velocity against front position (``[[x, v], ...]``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.0, 3.6), constrained_layout=True)
+    ax.plot(profile[:, 0], profile[:, 1], "o-", ms=4)
+    ax.set_xlabel("front position along probe [m]")
+    ax.set_ylabel("front velocity [m/s]")
+    ax.set_title(title)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
