@@ -1,0 +1,141 @@
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+
+from cellfea.material import Material
+from cellfea.solve import (
+    CellProblem,
+    CellSolveError,
+    SolverOptions,
+    element_energy,
+    element_residual_tangent,
+    solve_cell,
+)
+from cellfea.testmeshes import RHOMBUS, block_cell, layer_cell
+
+
+def test_element_residual_and_tangent_by_finite_differences():
+    mesh = block_cell(2, lattice=RHOMBUS)
+    prob = CellProblem(mesh, Material.latex(), SolverOptions(order=2, intorder=4))
+    rng = np.random.default_rng(0)
+    w_e = 0.01 * rng.standard_normal((2, prob.n_loc, prob.G.shape[2]))
+    Fbar = np.array([[1.1, 0.05], [-0.02, 0.95]])
+    _e, r, K, _, _, _ = element_residual_tangent(prob.G, prob.dx, w_e, Fbar, prob.material)
+    h = 1e-7
+    mu = prob.material.mu
+    for i in range(2):
+        for a in range(prob.n_loc):
+            dw = np.zeros_like(w_e)
+            dw[i, a] = h
+            ep, _ = element_energy(prob.G, prob.dx, w_e + dw, Fbar, prob.material)
+            em, _ = element_energy(prob.G, prob.dx, w_e - dw, Fbar, prob.material)
+            # central differences: truncation h^2 ~ 1e-14, round-off 1e-16 |e| / h ~ 1e-9 mu
+            assert np.allclose((ep - em) / (2 * h), r[i, a], atol=1e-7 * mu), (i, a)
+            _, rp, *_ = element_residual_tangent(prob.G, prob.dx, w_e + dw, Fbar, prob.material)
+            _, rm, *_ = element_residual_tangent(prob.G, prob.dx, w_e - dw, Fbar, prob.material)
+            assert np.allclose((rp - rm) / (2 * h), K[:, :, i, a], atol=1e-6 * mu), (i, a)
+
+
+@pytest.mark.parametrize("builder", ["hole", "layer-contact"])
+def test_assembled_periodic_system_by_finite_differences(builder):
+    if builder == "hole":
+        mesh = block_cell(3, lattice=RHOMBUS, hole_radius=0.25)
+        eps = 0.05
+    else:
+        mesh = layer_cell(4)
+        eps = -0.1
+    prob = CellProblem(mesh, Material.latex(), SolverOptions(order=2))
+    rng = np.random.default_rng(1)
+    q = 2e-3 * rng.standard_normal(prob.n_dofs)
+    if builder == "layer-contact":
+        # grow the layer into its image below: contact active across the seam
+        w = np.zeros_like(prob.X)
+        w[1] = 0.4 * (prob.X[1] - 0.25)
+        q = q + np.linalg.lstsq(prob.pmap.matrix().toarray(), w.T.ravel(), rcond=None)[0]
+    ev = prob.evaluate(q, eps)
+    if builder == "layer-contact":
+        assert ev.n_contacts > 0 and ev.penetration > 1e-3, (ev.n_contacts, ev.penetration)
+    h = 1e-7
+    f = np.max(np.abs(ev.r))
+    Kd = ev.K.toarray()
+    for j in rng.choice(prob.n_dofs, 10, replace=False):
+        dq = np.zeros(prob.n_dofs)
+        dq[j] = h
+        fd = (prob.energy(q + dq, eps)[0] - prob.energy(q - dq, eps)[0]) / (2 * h)
+        assert abs(fd - ev.r[j]) < 1e-5 * f, (j, fd, ev.r[j])
+        col = (prob.evaluate(q + dq, eps).r - prob.evaluate(q - dq, eps).r) / (2 * h)
+        assert np.max(np.abs(col - Kd[:, j])) < 1e-5 * np.max(np.abs(Kd)), j
+    # load vector and homogenised stress: derivatives with respect to eps at fixed q
+    he = 1e-7
+    evp, evm = prob.evaluate(q, eps + he), prob.evaluate(q, eps - he)
+    r_eps_fd = (evp.r - evm.r) / (2 * he)
+    assert np.max(np.abs(r_eps_fd - ev.r_eps)) < 1e-5 * np.max(np.abs(ev.r_eps)) + 1e-9 * f
+    dPi_fd = (evp.Pi - evm.Pi) / (2 * he)
+    assert abs(dPi_fd - np.trace(ev.dPi_dFbar)) < 1e-6 * abs(dPi_fd), (dPi_fd, ev.dPi_dFbar)
+
+
+def test_newton_converges_quadratically(caplog):
+    mesh = block_cell(4, hole_radius=0.3)
+    with caplog.at_level(logging.DEBUG, logger="cellfea.solve"):
+        solve_cell(
+            mesh,
+            Material.latex(),
+            0.2,
+            options=SolverOptions(d_eps0=0.2, d_eps_max=0.2, d_eps_fold=1.0),
+        )
+    res = [float(m.split("|r|=")[1].split()[0]) for m in caplog.messages if "newton eps=0.2 " in m]
+    assert len(res) >= 3, res
+    r = np.array(res)
+    # last iterations: |r_k+1| <~ C |r_k|^2 (observed rate close to 2)
+    big = r[r > 1e-12 * r[0]]
+    rates = np.log(big[2:] / big[1:-1]) / np.log(big[1:-1] / big[:-2])
+    assert rates.size and rates[-1] > 1.6, (r, rates)
+
+
+def test_bad_input():
+    mesh = block_cell(2)
+    with pytest.raises(ValueError, match="eps_max must be a finite value > 0"):
+        solve_cell(mesh, Material.latex(), 0.0)
+    with pytest.raises(ValueError, match="eps_max"):
+        solve_cell(mesh, Material.latex(), -0.1)
+    with pytest.raises(ValueError, match="eps_min_backward must lie in"):
+        solve_cell(mesh, Material.latex(), 0.1, backward=True, eps_min_backward=0.2)
+    with pytest.raises(ValueError, match="order must be 1 or 2"):
+        SolverOptions(order=3)
+
+
+@pytest.mark.parametrize("material", [Material.latex(), Material.acetal()], ids=["latex", "acetal"])
+def test_large_steps_converge_or_fail_cleanly(material):
+    mesh = block_cell(4, hole_radius=0.3)
+    opts = SolverOptions(d_eps0=0.4, d_eps_max=0.4)
+    curve = solve_cell(mesh, material, 0.4, options=opts)
+    assert np.all(np.isfinite(curve.W))
+    assert np.all(np.isfinite(curve.P))
+    assert np.isclose(curve.eps_vol[-1], 0.4)
+    assert np.all(np.diff(curve.W) > 0)
+
+
+def test_failure_message_names_step_eps_and_residual():
+    mesh = block_cell(4, hole_radius=0.3)
+    opts = SolverOptions(max_iter=1, rtol=1e-30, d_eps_min=0.05)
+    with pytest.raises(CellSolveError, match=r"at step 1 .*eps = 0 .*residual") as info:
+        solve_cell(mesh, Material.latex(), 0.2, options=opts)
+    assert info.value.curve is not None
+    assert info.value.curve.n == 1  # the reference point
+
+
+def test_inverting_state_is_rejected():
+    mesh = block_cell(2)
+    prob = CellProblem(mesh, Material.latex(), SolverOptions())
+    q = np.zeros(prob.n_dofs)
+    Pi, _ = prob.energy(q, -0.5)  # Fbar = 0.5 I: admissible
+    assert np.isfinite(Pi)
+    w = np.zeros_like(prob.X)
+    w[0] = -1.5 * prob.X[0]  # folds the cell over in x
+    q2 = np.linalg.lstsq(prob.pmap.matrix().toarray(), w.T.ravel(), rcond=None)[0]
+    Pi2, J2 = prob.energy(q2, 0.0)
+    assert J2 <= 0
+    assert Pi2 == np.inf
