@@ -57,7 +57,8 @@ def test_assembled_periodic_system_by_finite_differences(builder):
         q = q + np.linalg.lstsq(prob.pmap.matrix().toarray(), w.T.ravel(), rcond=None)[0]
     ev = prob.evaluate(q, eps)
     if builder == "layer-contact":
-        assert ev.n_contacts > 0 and ev.penetration > 1e-3, (ev.n_contacts, ev.penetration)
+        assert ev.n_contacts > 0
+        assert ev.penetration > 1e-3, ev.penetration
     h = 1e-7
     f = np.max(np.abs(ev.r))
     Kd = ev.K.toarray()
@@ -92,7 +93,8 @@ def test_newton_converges_quadratically(caplog):
     # last iterations: |r_k+1| <~ C |r_k|^2 (observed rate close to 2)
     big = r[r > 1e-12 * r[0]]
     rates = np.log(big[2:] / big[1:-1]) / np.log(big[1:-1] / big[:-2])
-    assert rates.size and rates[-1] > 1.6, (r, rates)
+    assert rates.size, r
+    assert rates[-1] > 1.6, (r, rates)
 
 
 def test_bad_input():
