@@ -309,7 +309,8 @@ def run(args: argparse.Namespace) -> int:
     dm.save(out / "design_map")
     marks = [ij for ij in cfg.plot_wells if ij[0] < dm.shape[0] and ij[1] < dm.shape[1]]
     plot_design_map(dm, cfg.plot_fields, marks=marks).savefig(out / "design_map.png", dpi=130)
-    wells = marks or [(i, j) for i in (0, dm.shape[0] - 1) for j in (0, dm.shape[1] - 1)]
+    corners = [(i, j) for i in (0, dm.shape[0] - 1) for j in (0, dm.shape[1] - 1)]
+    wells = marks or list(dict.fromkeys(corners))
     plot_map_wells(dm, wells).savefig(out / "wells.png", dpi=130)
     trends = map_trends(dm)
     (out / "trends.json").write_text(json.dumps(trends, indent=2) + "\n")
