@@ -148,9 +148,6 @@ class Material:
         return neo_hookean_tangent(F, self.mu, self.lam)
 
 
-def _det2(F: NDArray) -> NDArray:
-    return F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
-
 
 def _inv2(F: NDArray, J: NDArray) -> NDArray:
     return np.stack([np.stack([F[1, 1], -F[0, 1]]), np.stack([-F[1, 0], F[0, 0]])]) / J
@@ -179,8 +176,11 @@ def out_of_plane_stretch(J2: NDArray, mu: float, lam: float) -> NDArray:
     >>> float(out_of_plane_stretch(np.array(1.0), 1.0, 1.0))
     1.0
     """
-    J2 = np.asarray(J2, dtype=float)
-    lnJ2 = np.log(J2)
+    return np.exp(_log_stretch(np.log(np.asarray(J2, dtype=float)), mu, lam))
+
+
+def _log_stretch(lnJ2: NDArray, mu: float, lam: float) -> NDArray:
+    """``x = ln s`` from ``ln J2`` (see :func:`out_of_plane_stretch`)."""
     # linearised guess; g is convex in x, so after the first Newton step the iterates
     # decrease monotonically onto the (largest) root wherever g' > 0
     x = -lam * lnJ2 / (2.0 * mu + lam)
@@ -188,19 +188,26 @@ def out_of_plane_stretch(J2: NDArray, mu: float, lam: float) -> NDArray:
         # g has its minimum at x_star; start right of it so Newton finds the largest root
         x_star = 0.5 * np.log(-lam / (2.0 * mu))
         x = np.maximum(x, x_star + 0.5)
-        g_star = mu * (np.exp(2.0 * x_star) - 1.0) + lam * (lnJ2 + x_star)
+        g_star = mu * np.expm1(2.0 * x_star) + lam * (lnJ2 + x_star)
         x = np.where(g_star > 0.0, np.nan, x)  # no plane-stress state exists
     scale = mu + abs(lam)
     for _ in range(_S_MAX_ITER):
-        e2x = np.exp(2.0 * x)
-        g = mu * (e2x - 1.0) + lam * (lnJ2 + x)
+        g = mu * np.expm1(2.0 * x) + lam * (lnJ2 + x)
         if np.all((np.abs(g) <= _S_TOL * scale) | np.isnan(g)):
             break
-        dg = 2.0 * mu * e2x + lam
-        x = x - g / dg
+        x = x - g / (2.0 * mu * np.exp(2.0 * x) + lam)
     else:  # pragma: no cover - convex Newton always converges for admissible input
         logger.warning("out_of_plane_stretch: local Newton did not reach %.1e", _S_TOL)
-    return np.exp(x)
+    return x
+
+
+def _kinematics(F: NDArray, mu: float, lam: float):
+    """``(J2, x = ln s, L = ln(J2 s))`` computed without cancellation near ``F = I``."""
+    H00, H11 = F[0, 0] - 1.0, F[1, 1] - 1.0
+    a = H00 + H11 + H00 * H11 - F[0, 1] * F[1, 0]  # J2 - 1
+    lnJ2 = np.log1p(a)
+    x = _log_stretch(lnJ2, mu, lam)
+    return 1.0 + a, a, lnJ2, x, lnJ2 + x
 
 
 def neo_hookean_psi(F: NDArray, mu: float, lam: float) -> NDArray:
@@ -208,6 +215,11 @@ def neo_hookean_psi(F: NDArray, mu: float, lam: float) -> NDArray:
 
     .. math:: \psi = \tfrac{\mu}{2}(\operatorname{tr}\mathbf F^T\mathbf F + s^2 - 3)
               - \mu \ln(J_2 s) + \tfrac{\lambda}{2} \ln^2(J_2 s)
+
+    evaluated as :math:`\tfrac{\mu}{2}|\mathbf H|^2 - \mu \det\mathbf H
+    + \mu (a - \ln(1 + a)) + \tfrac{\mu}{2}(e^{2x} - 1 - 2x) + \tfrac{\lambda}{2} L^2`
+    with :math:`\mathbf H = \mathbf F - \mathbf I`, :math:`a = J_2 - 1`, :math:`x = \ln s`,
+    so that every term is of second order and small strains keep full relative accuracy.
 
     Parameters
     ----------
@@ -226,11 +238,17 @@ def neo_hookean_psi(F: NDArray, mu: float, lam: float) -> NDArray:
     >>> float(neo_hookean_psi(np.eye(2), 1.0, 1.0))
     0.0
     """
-    J2 = _det2(F)
-    s = out_of_plane_stretch(J2, mu, lam)
-    L = np.log(J2 * s)
-    I1 = np.einsum("ij...,ij...->...", F, F) + s**2
-    return 0.5 * mu * (I1 - 3.0) - mu * L + 0.5 * lam * L**2
+    _, a, lnJ2, x, L = _kinematics(F, mu, lam)
+    H00, H11 = F[0, 0] - 1.0, F[1, 1] - 1.0
+    HH = H00**2 + H11**2 + F[0, 1] ** 2 + F[1, 0] ** 2
+    detH = H00 * H11 - F[0, 1] * F[1, 0]
+    return (
+        0.5 * mu * HH
+        - mu * detH
+        + mu * (a - lnJ2)
+        + 0.5 * mu * (np.expm1(2.0 * x) - 2.0 * x)
+        + 0.5 * lam * L**2
+    )
 
 
 def neo_hookean_P(F: NDArray, mu: float, lam: float) -> NDArray:
@@ -250,9 +268,7 @@ def neo_hookean_P(F: NDArray, mu: float, lam: float) -> NDArray:
     NDArray
         P, shape ``F.shape`` [Pa].
     """
-    J2 = _det2(F)
-    s = out_of_plane_stretch(J2, mu, lam)
-    L = np.log(J2 * s)
+    J2, _, _, _, L = _kinematics(F, mu, lam)
     FinvT = np.swapaxes(_inv2(F, J2), 0, 1)
     return mu * F + (lam * L - mu) * FinvT
 
@@ -272,9 +288,8 @@ def neo_hookean_tangent(F: NDArray, mu: float, lam: float) -> NDArray:
     NDArray
         A, shape ``(2, 2, 2, 2) + F.shape[2:]`` [Pa], major-symmetric.
     """
-    J2 = _det2(F)
-    s = out_of_plane_stretch(J2, mu, lam)
-    L = np.log(J2 * s)
+    J2, _, _, x, L = _kinematics(F, mu, lam)
+    s = np.exp(x)
     Finv = _inv2(F, J2)  # Finv[J, i]
     lam_star = 2.0 * mu * s**2 * lam / (2.0 * mu * s**2 + lam)
     eye = np.eye(2)

@@ -37,7 +37,12 @@ from scipy.sparse.linalg import splu
 from skfem import Basis, ElementTriP1, ElementTriP2, MeshTri
 
 from cellfea.cellmesh import CellMesh
-from cellfea.contact import ContactForces, contact_forces, prepare_contact
+from cellfea.contact import (
+    ContactForces,
+    contact_forces,
+    exclude_reference_contacts,
+    prepare_contact,
+)
 from cellfea.curve import EnergyCurve
 from cellfea.material import Material, neo_hookean_P, neo_hookean_psi, neo_hookean_tangent
 from cellfea.periodic import PeriodicMap, build_periodic_map
@@ -56,7 +61,16 @@ logger = logging.getLogger(__name__)
 
 
 class CellSolveError(RuntimeError):
-    """The cell solve could not continue (step, eps and residual are in the message)."""
+    """The cell solve could not continue (step, eps and residual are in the message).
+
+    Attributes
+    ----------
+    curve
+        The :class:`EnergyCurve` of the converged points up to the failure (set by
+        :func:`solve_cell`; ``None`` if the failure came before the first point).
+    """
+
+    curve: EnergyCurve | None = None
 
 
 @dataclass(frozen=True)
@@ -71,6 +85,8 @@ class SolverOptions:
         Quadrature order; default ``2 (order - 1)`` (exact linearised stiffness), at least 1.
     rtol
         Newton tolerance on ``|r| / (mu sqrt(cell_area))``, a residual in strain units.
+    etol
+        Newton tolerance on the decrement ``-r . dq`` relative to the energy ``|Pi|``.
     max_iter
         Newton iterations per increment before a cut-back.
     d_eps0, d_eps_max, d_eps_min
@@ -91,6 +107,7 @@ class SolverOptions:
     order: int = 2
     intorder: int | None = None
     rtol: float = 1e-9
+    etol: float = 1e-14
     max_iter: int = 40
     d_eps0: float | None = None
     d_eps_max: float | None = None
@@ -255,6 +272,9 @@ class CellProblem:
             self.h_c = float(np.sqrt(np.median(self.dx.sum(axis=1))))
         self.kappa = options.penalty * material.E / self.h_c
         self.gap_max = options.gap_max_factor * self.h_c
+        self.surfaces, self.n_excluded_slaves = exclude_reference_contacts(
+            self.surfaces, self.X, mesh.lattice, self.gap_max
+        )
         self.f_ref = material.mu * np.sqrt(self.cell_area)
         self.setup_s = time.perf_counter() - t0
         self.timing = {"assembly_s": 0.0, "contact_s": 0.0, "linear_solve_s": 0.0}
@@ -374,6 +394,29 @@ class CellProblem:
             n_contacts=n_c,
         )
 
+    def minimize(self, q: NDArray, eps: float, max_iter: int | None = None) -> tuple[NDArray, Any]:
+        """Relax the fluctuation at fixed ``eps`` from ``q`` (Newton, energy line search).
+
+        Returns
+        -------
+        tuple
+            ``(q, Evaluation)`` of the converged state.
+
+        Raises
+        ------
+        CellSolveError
+            Newton did not converge.
+        """
+        res = _newton(
+            self, np.asarray(q, dtype=float), float(eps), max_iter or self.options.max_iter
+        )
+        if not res.converged:
+            raise CellSolveError(
+                f"CellProblem.minimize: eps = {eps:.6g}, residual |r|/f_ref = {res.residual:.3e}: "
+                f"{res.message}"
+            )
+        return res.q, res.ev
+
 
 # --------------------------------------------------------------------------- linear algebra
 
@@ -426,6 +469,8 @@ class _StepResult:
     residual: float
     converged: bool
     message: str = ""
+    lu: Any = None
+    n_neg: int = 0
 
 
 def _line_search(problem: CellProblem, q, d, eps, Pi0, gd) -> tuple[float, int]:
@@ -446,55 +491,70 @@ def _line_search(problem: CellProblem, q, d, eps, Pi0, gd) -> tuple[float, int]:
 
 
 def _newton(problem: CellProblem, q: NDArray, eps: float, max_iter: int) -> _StepResult:
-    """Minimise Pi(., eps) from ``q`` by modified Newton with an energy line search."""
-    tol = problem.options.rtol * problem.f_ref
+    """Minimise Pi(., eps) from ``q`` by modified Newton with an energy line search.
+
+    Converged when ``|r| <= rtol mu sqrt(A)`` and the Newton decrement ``-r . dq`` (twice
+    the remaining energy error) is below ``etol max(|Pi|, 1e-12 mu A)``; the decrement
+    test keeps soft mechanisms (W many orders below mu) accurate.
+    """
+    opts = problem.options
+    tol = opts.rtol * problem.f_ref
+    e_floor = 1e-12 * problem.material.mu * problem.cell_area
     n_ls = 0
     n_neg_seen = 0
     try:
         ev = problem.evaluate(q, eps)
     except FloatingPointError as exc:
         return _StepResult(q, None, 0, 0, 0, np.inf, False, str(exc))  # type: ignore[arg-type]
-    for it in range(1, max_iter + 1):
-        rn = float(np.linalg.norm(ev.r))
+    rn = float(np.linalg.norm(ev.r))
+    for it in range(1, max_iter + 2):
         if not np.isfinite(rn):
             return _StepResult(q, ev, it, n_ls, n_neg_seen, rn, False, "non-finite residual")
-        if rn <= tol:
-            return _StepResult(q, ev, it - 1, n_ls, n_neg_seen, rn / problem.f_ref, True)
         t0 = time.perf_counter()
         try:
             lu, n_neg, tau = _factor_pd(ev.K)
         except (RuntimeError, np.linalg.LinAlgError) as exc:
             return _StepResult(q, ev, it, n_ls, n_neg_seen, rn / problem.f_ref, False, str(exc))
-        n_neg_seen = max(n_neg_seen, n_neg)
         d = -lu.solve(ev.r)
         problem.timing["linear_solve_s"] += time.perf_counter() - t0
         gd = float(ev.r @ d)
+        if rn <= tol and abs(gd) <= opts.etol * max(abs(ev.Pi), e_floor):
+            return _StepResult(
+                q, ev, it - 1, n_ls, n_neg_seen, rn / problem.f_ref, True, lu=lu, n_neg=n_neg
+            )
+        if it > max_iter:
+            break
+        n_neg_seen = max(n_neg_seen, n_neg)
         if not gd < 0:
             d, gd = -ev.r, -float(ev.r @ ev.r)
         alpha, k = _line_search(problem, q, d, eps, ev.Pi, gd)
         n_ls += k
         if alpha == 0.0:
-            if rn <= 1e3 * tol:  # at the round-off floor of the energy
-                return _StepResult(q, ev, it, n_ls, n_neg_seen, rn / problem.f_ref, True)
+            if rn <= tol:  # the energy cannot resolve the remaining decrease: round-off floor
+                return _StepResult(
+                    q, ev, it, n_ls, n_neg_seen, rn / problem.f_ref, True, lu=lu, n_neg=n_neg
+                )
             return _StepResult(
                 q, ev, it, n_ls, n_neg_seen, rn / problem.f_ref, False, "line search failed"
             )
         du = alpha * d
         q = q + du
         ev = problem.evaluate(q, eps)
+        rn_new = float(np.linalg.norm(ev.r))
         logger.debug(
-            "newton eps=%.6g iter %d |r|=%.3e |r|/f_ref=%.3e |du|=%.3e alpha=%.3g neg=%d tau=%.1e",
+            "newton eps=%.6g iter %d |r|=%.3e |r|/f_ref=%.3e |du|=%.3e "
+            "decrement=%.3e alpha=%.3g neg=%d tau=%.1e",
             eps,
             it,
-            rn,
-            rn / problem.f_ref,
+            rn_new,
+            rn_new / problem.f_ref,
             float(np.linalg.norm(du)),
+            -gd,
             alpha,
             n_neg,
             tau,
         )
-    rn = float(np.linalg.norm(ev.r))
-    ok = rn <= tol
+        rn = rn_new
     return _StepResult(
         q,
         ev,
@@ -502,8 +562,8 @@ def _newton(problem: CellProblem, q: NDArray, eps: float, max_iter: int) -> _Ste
         n_ls,
         n_neg_seen,
         rn / problem.f_ref,
-        ok,
-        "" if ok else f"no convergence in {max_iter} iterations",
+        False,
+        f"no convergence in {max_iter} iterations",
     )
 
 
@@ -541,9 +601,11 @@ class _Records:
         self.mismatch.append(mismatch)
 
 
-def _predict(problem: CellProblem, q, ev: Evaluation, d_eps: float) -> NDArray:
-    """Tangent predictor: the increment of Fbar enters ``K dq = -dr/deps d_eps``."""
-    lu, _, _ = _factor_pd(ev.K)
+def _predict(q: NDArray, ev: Evaluation, lu: Any, d_eps: float) -> NDArray:
+    """Tangent predictor: the increment of Fbar enters ``K dq = -dr/deps d_eps``.
+
+    ``lu`` factors the converged tangent (shifted to positive definite if it was not).
+    """
     return q - lu.solve(ev.r_eps * d_eps)
 
 
@@ -551,12 +613,13 @@ def _sweep(
     problem: CellProblem,
     q: NDArray,
     ev: Evaluation,
+    lu: Any,
     eps0: float,
     eps1: float,
     branch: int,
     rec: _Records,
     sizes: dict[str, float],
-) -> tuple[NDArray, Evaluation]:
+) -> tuple[NDArray, Evaluation, Any]:
     direction = 1.0 if eps1 > eps0 else -1.0
     eps = eps0
     d = sizes["d_eps0"]
@@ -569,7 +632,7 @@ def _sweep(
             eps_t = eps + direction * d
             res = None
             try:
-                q_pred = _predict(problem, q, ev, eps_t - eps)
+                q_pred = _predict(q, ev, lu, eps_t - eps)
                 Pi_pred, J_pred = problem.energy(q_pred, eps_t)
                 if not (np.isfinite(Pi_pred) and J_pred > 0):
                     q_pred = q  # predictor inverts elements: fall back on the old fluctuation
@@ -607,11 +670,9 @@ def _sweep(
         eps = eps_t
         q = res.q
         switch = mismatch > problem.options.jump_rtol
-        try:
-            _, n_neg = _factor(res.ev.K)
-        except RuntimeError:
-            n_neg = -1
+        n_neg = res.n_neg
         ev = res.ev
+        lu = res.lu
         rec.add(
             problem,
             eps,
@@ -641,7 +702,7 @@ def _sweep(
             d = min(1.5 * d, sizes["d_eps_max"])
         elif res.iters > 12:
             d = max(0.7 * d, sizes["d_eps_min"])
-    return q, ev
+    return q, ev, lu
 
 
 def solve_cell(
@@ -714,18 +775,24 @@ def solve_cell(
         problem, 0.0, ev, 0, 0, float(np.linalg.norm(ev.r)) / problem.f_ref, 0, 0, 0, False, 0.0
     )
     sizes = _step_sizes(opts, eps_max)
-    q, ev = _sweep(problem, q, ev, 0.0, eps_max, 0, rec, sizes)
-    if backward:
-        _sweep(
-            problem,
-            q,
-            ev,
-            eps_max,
-            eps_min_backward,
-            1,
-            rec,
-            _step_sizes(opts, eps_max - eps_min_backward),
-        )
+    failure: CellSolveError | None = None
+    try:
+        lu, _, _ = _factor_pd(ev.K)
+        q, ev, lu = _sweep(problem, q, ev, lu, 0.0, eps_max, 0, rec, sizes)
+        if backward:
+            _sweep(
+                problem,
+                q,
+                ev,
+                lu,
+                eps_max,
+                eps_min_backward,
+                1,
+                rec,
+                _step_sizes(opts, eps_max - eps_min_backward),
+            )
+    except CellSolveError as exc:
+        failure = exc
     wall = time.perf_counter() - t0
     settings = {
         "n_elems": int(mesh.t.shape[1]),
@@ -764,7 +831,9 @@ def solve_cell(
         problem.timing["linear_solve_s"],
     )
     geo = geometry if geometry is not None else mesh.meta.get("geometry", {})
-    return EnergyCurve(
+    if failure is not None:
+        settings["failure"] = str(failure)
+    curve = EnergyCurve(
         eps_vol=np.array(rec.eps),
         W=np.array(rec.W),
         P=np.array(rec.P).reshape(-1, 2, 2),
@@ -780,6 +849,10 @@ def solve_cell(
         geometry=dict(geo) if isinstance(geo, dict) else {"repr": repr(geo)},
         provenance=Provenance(settings=settings),
     )
+    if failure is not None:
+        failure.curve = curve
+        raise failure
+    return curve
 
 
 def _step_sizes(opts: SolverOptions, span: float) -> dict[str, float]:
