@@ -558,6 +558,7 @@ def search_open_state(
     n_samples: int = 20000,
     seed: int = 0,
     theta0: NDArray | None = None,
+    maxfev: int = 400,
 ) -> DesignCandidate | None:
     """Search the constructed designs for the smallest largest hinge rotation.
 
@@ -584,6 +585,8 @@ def search_open_state(
         Seed of ``np.random.default_rng``.
     theta0
         An extra start (e.g. the default design's rotations) [rad].
+    maxfev
+        Objective evaluations of the Nelder-Mead polish (0: no polish).
 
     Returns
     -------
@@ -626,11 +629,13 @@ def search_open_state(
         gp = _g_peak(pat, lam) if viol == 0 else 0.0
         return rot + 20.0 * viol + 5.0 * max(0.0, (g_min - gp) / g_min)
 
+    if maxfev <= 0:
+        return best
     res = minimize(
         objective,
         best.theta,
         method="Nelder-Mead",
-        options={"maxfev": 400, "xatol": 1e-5, "fatol": 1e-7},
+        options={"maxfev": maxfev, "xatol": 1e-5, "fatol": 1e-7},
     )
     polished = _candidate(base, lam, res.x)
     if polished is not None:

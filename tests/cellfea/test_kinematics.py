@@ -174,3 +174,28 @@ def test_default_design_reproduces_design_md():
     assert g[nz].min() > 1e-7, f"spurious zero of g: {g[nz].min():.3e}"
     peak = eps[np.argmax(np.where(eps < 0.25, g, 0))]
     assert 0.17 <= peak <= 0.21, f"frustration peaks at eps = {peak}"
+
+
+def test_search_returns_an_exact_admissible_design():
+    from cellfea.kinematics import search_open_state
+
+    th0 = np.deg2rad([-58.1, 47.3, -34.3, 47.3])  # near the eps_s = 0.25, g_min = 5e-5 optimum
+    best = search_open_state(
+        triangle_supercell(1.0),
+        1.25,
+        4e-5,
+        f_bounds=(0.1, 0.9),
+        n_samples=50,
+        theta0=th0,
+        maxfev=40,
+    )
+    assert best is not None
+    fr = np.array([h.fraction for h in best.pattern.hinges])
+    assert fr.min() >= 0.1 - 1e-9, fr
+    assert fr.max() <= 0.9 + 1e-9, fr
+    assert best.g_peak >= 4e-5
+    c = classify(best.pattern)
+    assert c.kind == "bistable"
+    assert c.eps_states[0] == pytest.approx(0.25, abs=1e-9)
+    # smaller than the default design's 123.1 deg (the price: a lower barrier)
+    assert np.rad2deg(best.max_rotation) < 110.0, np.rad2deg(best.max_rotation)
