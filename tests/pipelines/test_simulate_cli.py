@@ -1,22 +1,17 @@
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import pytest
 
 from pipelines.cli import main
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "continuum"))
-
 
 @pytest.fixture
-def tiny_scene(tmp_path):
+def tiny_scene(tmp_path, strip):
     import tomli_w
-    from conftest import strip_table
 
-    t = strip_table(output={"snapshots": [0.0, 0.02], "every": 10, "vtu": True, "xt": True},
+    t = strip(output={"snapshots": [0.0, 0.02], "every": 10, "vtu": True, "xt": True},
                     time__t_end=0.04, stop={})
     p = tmp_path / "tiny.toml"
     p.write_text(tomli_w.dumps(t))
