@@ -1,0 +1,224 @@
+"""``samm cell --out DIR``: the energy curve W(eps_vol) of one periodic kirigami cell.
+
+Builds the cell (:class:`cellfea.geometry.CellGeometry`, the default bistable design unless
+dimensions are given), meshes it with gmsh, and runs the finite-strain periodic solve
+(:func:`cellfea.solve.solve_cell`) forward from the closed state to ``--eps-max`` and,
+unless ``--no-backward``, back from the end state. Writes
+
+- ``curve.npz`` + ``curve.json``: the :class:`cellfea.curve.EnergyCurve` (for ``samm fit``);
+- ``curve.png``: W(eps_vol) of both branches and their lower envelope;
+- ``mesh.vtu``: the reference mesh (meshio), with subdomain tags;
+- ``cell_states.png``, ``cell_dimensions.png`` with ``--plot``: drawings of the cell;
+- ``run.json``: provenance, timings, step counts, branch switches, failure if any.
+
+Exit status: 0 on success, 1 if the solve stopped early (the partial curve is written),
+2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cellfea.provenance import Provenance
+
+__all__ = ["add_parser", "main", "run"]
+
+logger = logging.getLogger(__name__)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``samm cell``."""
+    p = sub.add_parser(
+        "cell",
+        help="finite-strain FEA of one periodic cell: W(eps_vol), plot and mesh",
+        description=(
+            "Mesh the periodic kirigami cell (gmsh) and compute its stored energy per "
+            "reference volume W(eps_vol) under Fbar = (1 + eps_vol) I (plane-stress "
+            "neo-Hookean, P2, penalty contact), forward and backward. Writes curve.npz/.json, "
+            "curve.png, mesh.vtu and run.json."
+        ),
+    )
+    p.add_argument("--out", type=Path, default=Path("out/cell"), help="output directory")
+    p.add_argument(
+        "--material",
+        choices=["acetal", "latex"],
+        default="acetal",
+        help="material preset (default acetal, E = 2.306 GPa, nu = 0.35)",
+    )
+    p.add_argument("--E", type=float, default=None, help="Young's modulus [Pa] (overrides)")
+    p.add_argument("--nu", type=float, default=None, help="Poisson's ratio (overrides)")
+    p.add_argument("--eps-max", type=float, default=0.35, help="largest eps_vol (default 0.35)")
+    p.add_argument("--no-backward", action="store_true", help="skip the backward sweep")
+    p.add_argument("--order", type=int, choices=[1, 2], default=2, help="element order")
+    p.add_argument("--h-hinge", type=float, default=0.5, help="hinge mesh size / c")
+    p.add_argument("--h-max", type=float, default=0.1, help="largest mesh size / L")
+    p.add_argument("--penalty", type=float, default=10.0, help="contact penalty (kappa h / E)")
+    for name, unit in (("L", "m"), ("a", "m"), ("b", "m"), ("c", "m"), ("kerf", "m")):
+        p.add_argument(
+            f"--{name}", type=float, default=None, help=f"cell dimension {name} [{unit}]"
+        )
+    p.add_argument("--plot", action="store_true", help="also draw the cell (PNG)")
+    p.set_defaults(run=run)
+    return p
+
+
+def _geometry(args: argparse.Namespace):
+    from cellfea.geometry import CellGeometry
+
+    g = CellGeometry.default(L=args.L) if args.L is not None else CellGeometry.default()
+    changes = {k: getattr(args, k) for k in ("a", "b", "c", "kerf") if getattr(args, k) is not None}
+    return dataclasses.replace(g, **changes) if changes else g
+
+
+def _material(args: argparse.Namespace):
+    from cellfea.material import Material
+
+    m = Material.preset(args.material)
+    if args.E is not None or args.nu is not None:
+        m = Material(
+            E=args.E if args.E is not None else m.E,
+            nu=args.nu if args.nu is not None else m.nu,
+            name="user",
+        )
+    return m
+
+
+def _write_vtu(mesh: Any, path: Path) -> None:
+    import meshio
+
+    pts = np.zeros((mesh.p.shape[1], 3))
+    pts[:, :2] = np.asarray(mesh.p).T
+    tags = np.zeros(mesh.t.shape[1], dtype=np.int32)
+    for k, (_, idx) in enumerate(sorted(mesh.subdomains.items()), start=1):
+        tags[np.asarray(idx, dtype=np.int64)] = k
+    meshio.write(
+        path,
+        meshio.Mesh(pts, [("triangle", np.asarray(mesh.t).T)], cell_data={"subdomain": [tags]}),
+    )
+
+
+def _plot_curve(curve: Any, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    labels = {0: "forward (from closed)", 1: "backward (from end state)"}
+    for b in np.unique(curve.branch):
+        e, W = curve.branch_curve(int(b))
+        ax.plot(e, W, "o-", ms=2.5, lw=1, label=labels.get(int(b), f"branch {b}"))
+    e, W = curve.lower_envelope()
+    ax.plot(e, W, "k--", lw=0.8, label="lower envelope")
+    sw = np.asarray(curve.branch_switch)
+    if np.any(sw):
+        ax.plot(curve.eps_vol[sw], curve.W[sw], "rx", label="branch switch")
+    ax.set_xlabel(r"$\varepsilon_{vol}$")
+    ax.set_ylabel(r"$W$ [Pa]")
+    ax.set_title(f"cell energy, {curve.material.name}")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the command; 0 on success, 1 if the solve stopped early, 2 on bad input."""
+    from cellfea.solve import CellSolveError, SolverOptions, solve_cell
+
+    try:
+        from cellfea.geometry import build_cell_mesh
+    except ImportError as exc:  # pragma: no cover - geometry module missing
+        logger.error("samm cell needs cellfea.geometry (CellGeometry, build_cell_mesh): %s", exc)
+        return 2
+    try:
+        geometry = _geometry(args)
+        material = _material(args)
+        options = SolverOptions(order=args.order, penalty=args.penalty)
+        if not args.eps_max > 0:
+            raise ValueError(f"--eps-max must be > 0, got {args.eps_max}")
+    except (ValueError, TypeError) as exc:
+        logger.error("%s", exc)
+        return 2
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    mesh = build_cell_mesh(geometry, h_hinge=args.h_hinge, h_max=args.h_max)
+    t_mesh = time.perf_counter() - t0
+    _write_vtu(mesh, out / "mesh.vtu")
+    status, failure = 0, None
+    try:
+        curve = solve_cell(
+            mesh,
+            material,
+            args.eps_max,
+            options=options,
+            backward=not args.no_backward,
+            geometry=mesh.meta.get("geometry", dataclasses.asdict(geometry)),
+        )
+    except CellSolveError as exc:
+        logger.error("%s", exc)
+        failure = str(exc)
+        status = 1
+        curve = exc.curve
+        if curve is None:  # pragma: no cover - fails before the first point
+            return 1
+    curve.save(out / "curve")
+    _plot_curve(curve, out / "curve.png")
+    files = ["curve.npz", "curve.json", "curve.png", "mesh.vtu"]
+    if args.plot:
+        from cellfea.drawing import save_drawings
+
+        files += [p.name for p in save_drawings(out, geometry)]
+    settings = curve.provenance.settings
+    record = Provenance(
+        settings={
+            "command": "samm cell",
+            "args": {
+                k: (str(v) if isinstance(v, Path) else v)
+                for k, v in vars(args).items()
+                if k != "run"
+            },
+            "material": material.to_dict(),
+            "geometry": mesh.meta.get("geometry", {}),
+            "n_elems": int(mesh.t.shape[1]),
+            "n_dofs": settings.get("n_dofs"),
+            "n_points": curve.n,
+            "n_branch_switches": int(np.sum(curve.branch_switch)),
+            "eps_branch_switches": [float(e) for e in curve.eps_vol[curve.branch_switch]],
+            "newton_iters_total": int(np.sum(curve.newton_iters)),
+            "cutbacks_total": int(np.sum(curve.cutbacks)),
+            "max_penetration_m": float(np.max(curve.penetration)) if curve.n else 0.0,
+            "timing_s": {
+                "mesh": t_mesh,
+                "solve": settings.get("wall_s"),
+                **settings.get("timing", {}),
+            },
+            "failure": failure,
+            "files": files,
+        }
+    ).to_dict()
+    (out / "run.json").write_text(json.dumps(record, indent=2, default=str))
+    logger.info(
+        "samm cell: %d points, %d branch switch(es), written to %s",
+        curve.n,
+        int(np.sum(curve.branch_switch)),
+        out,
+    )
+    return status
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``samm cell`` with ``argv`` (in-process entry for tests)."""
+    from pipelines.cli import main as cli_main
+
+    return cli_main(["cell", *(argv or [])])
