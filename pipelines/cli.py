@@ -18,6 +18,7 @@ __all__ = ["main"]
 
 # (module, subcommand) in the order ``samm --help`` lists them
 _SUBCOMMANDS: tuple[str, ...] = (
+    "pipelines.cell",
     "pipelines.fit",
     "pipelines.design_map",
     "pipelines.simulate",
