@@ -301,3 +301,46 @@ def test_point_time_limit_records_a_failed_point():
     assert time.perf_counter() - t0 < 1.0
     assert dm.status[0, 0] == 1
     assert dm.errors["0,0"].startswith(PointTimeoutError.__name__)
+
+
+def test_trends_of_the_analytic_family():
+    from fitting.design_map import map_trends
+
+    dm = sweep(
+        analytic_point,
+        axis("a", np.array([0.45, 0.50, 0.55]) * L),
+        axis("c", np.array([0.015, 0.020, 0.025, 0.030]) * L),
+        fixed={"L": L, "b": 0.1 * L},
+        executor=SERIAL,
+        version="test",
+    )
+    t = map_trends(dm)
+    assert t["n_bistable"] == 12
+    # built in: chi_s ~ c^3 at b = 0.1 L, eps_s = 0.05 + 0.3 a/L + const
+    assert t["W_s_loglog_slope_c"] == pytest.approx(3.0, abs=1e-3)
+    assert t["eps_s_slope_a"] == pytest.approx(0.3, rel=1e-3)
+    assert t["eps_s_linearity_a"] > 0.9999
+    assert t["W_s_rel_spread_along_a"] < 1e-3  # W_s independent of a at b = 0.1 L
+
+
+def test_trends_of_the_cell_pin_model():
+    """eps_s of the real cell's pin model over the tuning-hinge position a (no FEA)."""
+    pytest.importorskip("cellfea.geometry")
+    from fitting.design_map import map_trends
+    from fitting.map_points import kinematic_point
+
+    dm = sweep(
+        kinematic_point,
+        axis("a", np.array([0.45, 0.525, 0.60]) * L),
+        axis("c", np.array([0.02, 0.025]) * L),
+        fixed={"L": L, "b": 0.1 * L},
+        executor=SERIAL,
+        version="test",
+    )
+    t = map_trends(dm)
+    assert t["n_bistable"] == 6, dm.errors
+    # the paper: eps_s grows about linearly with a; the pin model: about 0.68 per unit
+    # a/L over 0.45 ... 0.60 L (measured on 0.01-spaced strain samples, hence the band)
+    assert 0.6 < t["eps_s_slope_a"] < 0.75, t
+    assert t["eps_s_linearity_a"] > 0.99, t
+    assert t["W_s_rel_spread_along_c"] == 0.0  # pins: the hinge thickness does not enter
