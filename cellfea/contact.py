@@ -23,8 +23,9 @@ contributes to the homogenised stress through :math:`\partial\Pi_c/\partial\bar{
 
 from __future__ import annotations
 
+import dataclasses
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,11 +33,19 @@ from scipy.spatial import cKDTree
 
 from cellfea.cellmesh import CellMesh
 
-__all__ = ["ContactForces", "ContactSide", "ContactSurface", "contact_forces", "prepare_contact"]
+__all__ = [
+    "ContactForces",
+    "ContactSide",
+    "ContactSurface",
+    "contact_forces",
+    "exclude_reference_contacts",
+    "prepare_contact",
+]
 
 logger = logging.getLogger(__name__)
 
-_N_CANDIDATES = 4  # nearest segments (by midpoint) examined per slave node
+_N_CANDIDATES = 8  # nearest segments (by midpoint) examined per slave node
+_IMAGE_MARGIN = 0.3  # periodic images of a face within this fraction of |A| are searched
 
 
 @dataclass(frozen=True)
@@ -53,12 +62,17 @@ class ContactSide:
         Node indices ``(2, n_seg)`` of the master face, oriented with the solid on the left.
     shift
         Reference lattice shift added to the master face, shape ``(2,)`` [m].
+    images
+        Further lattice translations of the master face that come near the slaves
+        (``(2, n_img)`` [m], the zero translation included), chosen once from the
+        reference configuration by :func:`prepare_contact`.
     """
 
     slaves: NDArray
     weights: NDArray
     segments: NDArray
     shift: NDArray
+    images: NDArray = dataclasses.field(default_factory=lambda: np.zeros((2, 1)))
 
 
 @dataclass(frozen=True)
@@ -137,6 +151,7 @@ def _side(
     n_vertices: int,
     order: int,
     shift: NDArray,
+    lattice: NDArray,
 ) -> ContactSide:
     n_total = n_vertices + (int(max(slave_fids.max(), master_fids.max())) + 1 if order == 2 else 0)
     w = np.zeros(max(n_total, n_vertices))
@@ -155,8 +170,31 @@ def _side(
         segs = master_edges
     slaves = np.nonzero(w > 0)[0]
     return ContactSide(
-        slaves=slaves, weights=w[slaves], segments=segs, shift=np.asarray(shift, dtype=float)
+        slaves=slaves,
+        weights=w[slaves],
+        segments=segs,
+        shift=np.asarray(shift, dtype=float),
+        images=_near_images(p, slaves, segs, np.asarray(shift, dtype=float), lattice),
     )
+
+
+def _near_images(p, slaves, segs, shift, lattice) -> NDArray:
+    """Lattice translations (n1, n2 in -1..1) that bring the master face near the slaves."""
+    A = np.asarray(lattice, dtype=float)
+    margin = _IMAGE_MARGIN * float(min(np.linalg.norm(A[:, 0]), np.linalg.norm(A[:, 1])))
+    ps = p[:, slaves[slaves < p.shape[1]]] if np.any(slaves < p.shape[1]) else p[:, :1]
+    mv = np.unique(segs)
+    pm = p[:, mv[mv < p.shape[1]]] + shift[:, None]
+    lo_s, hi_s = ps.min(axis=1), ps.max(axis=1)
+    keep = []
+    for i in (0, -1, 1):
+        for j in (0, -1, 1):
+            t = i * A[:, 0] + j * A[:, 1]
+            lo_m, hi_m = pm.min(axis=1) + t, pm.max(axis=1) + t
+            gap = np.maximum(0.0, np.maximum(lo_m - hi_s, lo_s - hi_m))
+            if (i == 0 and j == 0) or np.linalg.norm(gap) < margin:
+                keep.append(t)
+    return np.stack(keep, axis=1)
 
 
 def prepare_contact(mesh: CellMesh, skfem_mesh, order: int) -> tuple[ContactSurface, ...]:
@@ -191,8 +229,8 @@ def prepare_contact(mesh: CellMesh, skfem_mesh, order: int) -> tuple[ContactSurf
             ContactSurface(
                 name=pair.name,
                 sides=(
-                    _side(ea, fa, eb, fb, p, nv, order, S),
-                    _side(eb, fb, ea, fa, p, nv, order, -S),
+                    _side(ea, fa, eb, fb, p, nv, order, S, A),
+                    _side(eb, fb, ea, fa, p, nv, order, -S, A),
                 ),
             )
         )
@@ -252,7 +290,7 @@ def _vertex_gap(dv: NDArray, end: int) -> tuple[NDArray, NDArray, NDArray]:
 def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
     """Node-to-segment search and penalty terms of one pass; None when nothing touches."""
     if lattice is None:
-        images = [np.zeros(2)]
+        images = list(side.images.T)
     else:
         A = np.asarray(lattice, dtype=float)
         images = [i * A[:, 0] + j * A[:, 1] for i in (0, -1, 1) for j in (0, -1, 1)]
@@ -267,25 +305,23 @@ def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
     tree = cKDTree((0.5 * (x1 + x2)).T)
     _, cand = tree.query(xs.T, k=k)
     cand = cand.reshape(xs.shape[1], k)
-    best_d = np.full(xs.shape[1], np.inf)
-    best_g = np.zeros(xs.shape[1])
-    best_seg = np.full(xs.shape[1], -1, dtype=np.int64)
     zero_shift = np.all(S_all == 0.0, axis=0)
-    for j in range(k):
-        sg = cand[:, j]
-        a, b = x1[:, sg], x2[:, sg]
-        t = b - a
-        dd = xs - a
-        tt = np.sum(t * t, axis=0)
-        xi = np.clip(np.sum(dd * t, axis=0) / tt, 0.0, 1.0)
-        dvec = dd - xi * t
-        dist = np.sqrt(np.sum(dvec * dvec, axis=0))
-        side_sign = np.sign(dvec[0] * t[1] - dvec[1] * t[0])
-        shared = (side.slaves == seg[0, sg]) | (side.slaves == seg[1, sg])
-        better = ~(shared & zero_shift[sg]) & (dist < best_d)
-        best_d = np.where(better, dist, best_d)
-        best_g = np.where(better, side_sign * dist, best_g)
-        best_seg = np.where(better, sg, best_seg)
+    a, b = x1[:, cand], x2[:, cand]  # (2, n_s, k)
+    t = b - a
+    dd = xs[:, :, None] - a
+    tt = np.einsum("isk,isk->sk", t, t)
+    xi = np.clip(np.einsum("isk,isk->sk", dd, t) / tt, 0.0, 1.0)
+    dvec = dd - xi * t
+    dist = np.sqrt(np.einsum("isk,isk->sk", dvec, dvec))
+    side_sign = np.sign(dvec[0] * t[1] - dvec[1] * t[0])
+    sl_ = side.slaves[:, None]
+    shared = ((sl_ == seg[0, cand]) | (sl_ == seg[1, cand])) & zero_shift[cand]
+    dist = np.where(shared, np.inf, dist)
+    jbest = np.argmin(dist, axis=1)
+    rows = np.arange(xs.shape[1])
+    best_d = dist[rows, jbest]
+    best_g = side_sign[rows, jbest] * best_d
+    best_seg = np.where(np.isfinite(best_d), cand[rows, jbest], -1)
     active = (best_seg >= 0) & (best_g < 0.0) & (best_g > -gap_max)
     if not np.any(active):
         return None
@@ -339,8 +375,8 @@ def contact_forces(
         thin piece, not in contact).
     lattice
         Lattice vectors (columns) [m]. When given, the master face is seen with all its
-        images ``n1 A1 + n2 A2`` (``n1, n2`` in -1..1) as well, so a face that runs across
-        the periodic seam stays covered.
+        images ``n1 A1 + n2 A2`` (``n1, n2`` in -1..1); by default only with the images
+        that :func:`prepare_contact` found near the slaves (``ContactSide.images``).
 
     Returns
     -------
@@ -378,3 +414,35 @@ def contact_forces(
         hess=np.zeros((2, 3, 2, 3, 0)),
         max_penetration=0.0,
     )
+
+
+def exclude_reference_contacts(
+    surfaces: tuple[ContactSurface, ...], X: NDArray, gap_max: float
+) -> tuple[tuple[ContactSurface, ...], int]:
+    """Drop slave nodes that already 'penetrate' in the reference configuration.
+
+    Near a slit's end the two faces meet at a concave corner, and a node of one face can
+    lie behind the other face's last segment although nothing touches. Such nodes are
+    removed from the slave sets once, before the solve.
+
+    Returns
+    -------
+    tuple
+        The cleaned surfaces and the number of slave nodes removed.
+    """
+    out = []
+    n_removed = 0
+    for surf in surfaces:
+        sides = []
+        for side in surf.sides:
+            res = _one_side(side, X, X, np.eye(2), None, 1.0, gap_max)
+            if res is None:
+                sides.append(side)
+                continue
+            bad = np.isin(side.slaves, res[2][0])
+            n_removed += int(np.count_nonzero(bad))
+            sides.append(replace(side, slaves=side.slaves[~bad], weights=side.weights[~bad]))
+        out.append(replace(surf, sides=(sides[0], sides[1])))
+    if n_removed:
+        logger.info("contact: %d slave node(s) inside the other face at rest, excluded", n_removed)
+    return tuple(out), n_removed

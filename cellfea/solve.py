@@ -273,7 +273,7 @@ class CellProblem:
         self.kappa = options.penalty * material.E / self.h_c
         self.gap_max = options.gap_max_factor * self.h_c
         self.surfaces, self.n_excluded_slaves = exclude_reference_contacts(
-            self.surfaces, self.X, mesh.lattice, self.gap_max
+            self.surfaces, self.X, self.gap_max
         )
         self.f_ref = material.mu * np.sqrt(self.cell_area)
         self.setup_s = time.perf_counter() - t0
@@ -330,7 +330,6 @@ class CellProblem:
             self.Fbar(eps),
             self.kappa,
             self.gap_max,
-            self.mesh.lattice,
         )
         self.timing["contact_s"] += time.perf_counter() - t0
         return cf
