@@ -161,6 +161,35 @@ def newton_stats() -> Iterator[dict[str, Any]]:
         csolve.Stepper.step = orig  # type: ignore[method-assign]
 
 
+def _crossing(s: np.ndarray, p: np.ndarray, level: float, after: float = -math.inf) -> float:
+    """First point past ``after`` where ``p`` rises through ``level`` (linear in between)."""
+    i = np.flatnonzero((p[:-1] < level) & (p[1:] >= level) & (s[1:] > after))
+    if i.size == 0:
+        return math.nan
+    k = int(i[0])
+    return float(s[k] + (s[k + 1] - s[k]) * (level - p[k]) / (p[k + 1] - p[k]))
+
+
+def front_core(res: Any, x_mid: float) -> dict[str, float]:
+    """Shape of the front when it is nearest ``x_mid``.
+
+    Returns its 30-70 % and 10-90 % widths [m] and the largest slope of eps_vol along the
+    probe [1/m]: is the core of the front resolved by the mesh?
+    """
+    x = res.front_positions
+    if not np.any(np.isfinite(x)):
+        return {}
+    k = int(np.nanargmin(np.abs(x - x_mid)))
+    s, p = res.probe_s, res.profiles[k]
+    eo = float(np.max(res.props.eps_open))
+    out = {"x": float(x[k]), "max_slope": float(np.max(np.abs(np.diff(p) / np.diff(s))))}
+    for lo, hi in ((0.3, 0.7), (0.1, 0.9)):
+        a = _crossing(s, p, lo * eo, after=float(x[k]) - 0.5)
+        b = _crossing(s, p, hi * eo, after=a)
+        out[f"w{int(100 * lo)}_{int(100 * hi)}"] = b - a
+    return out
+
+
 def run_samm(table: dict[str, Any]) -> dict[str, Any]:
     scene = scene_from_dict(table)
     with newton_stats() as st:
@@ -182,6 +211,7 @@ def run_samm(table: dict[str, Any]) -> dict[str, Any]:
         "velocity": res.velocity, "width": res.width,
         "t_final": float(res.times[-1]) if res.times.size else 0.0,
         "finite_state": bool(np.all(np.isfinite(res.u))),
+        "front_core": front_core(res, 0.6 * float(res.probe_s[-1])),
         "timings": tm,
         "per_step_ms": {k: 1e3 * tm[k] / n for k in ("assemble", "factor", "solve")},
         "per_iter_ms": {k: 1e3 * tm[k] / max(res.newton_iterations, 1)
@@ -422,6 +452,9 @@ def cases(quick: bool, scene: Path, repeats: int
         args = {"length": 1.0, "t_end": 2.0, "max_steps": 5000, **kw}
         yield "stress", f"stress/{name}", meta, \
             (lambda args=args: run_limited(mk(**args), STRESS_LIMIT_S))
+    for n in (6, 12, 24):  # the front's core against the mesh (front_core in the record)
+        yield "core", f"core/gmsh/n{n}", {"length": MESH_LENGTH, "across": n, "mesher": "gmsh"}, \
+            (lambda n=n: run_samm(mk(across=n, length=MESH_LENGTH)))
     if not quick:  # the dt error on a finer mesh (dt = 1e-3 is mesh/gmsh/n24)
         for dt in (5e-4, 2.5e-4):
             yield "dt24", f"dt24/{dt:g}", {"length": MESH_LENGTH, "across": 24,
@@ -435,6 +468,7 @@ def plots(recs: list[dict[str, Any]], ana: dict[str, Any], out: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     mesh = [r for r in recs if r["group"] == "mesh" and r["status"] == "completed"]
     marks = {"gmsh": "o-", "crossed": "s-"}
@@ -477,7 +511,7 @@ def plots(recs: list[dict[str, Any]], ana: dict[str, Any], out: Path) -> None:
                                fontsize=7, xytext=(3, 3), textcoords="offset points")
     for a, q in zip(ax, ("velocity", "width"), strict=True):
         a.set(xlabel=f"relative error of the front {q}", ylabel="wall time [s]",
-              title=f"{q}: wall time against error (labels: elements across h)")
+              title=f"{q} (labels: elements across h)")
         a.legend()
         a.grid(alpha=0.3, which="both")
     fig.tight_layout()
@@ -510,6 +544,7 @@ def plots(recs: list[dict[str, Any]], ana: dict[str, Any], out: Path) -> None:
         ax[1].legend()
         for a in ax:
             a.grid(alpha=0.3, which="both")
+            a.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         fig.tight_layout()
         fig.savefig(out / "continuum_dt.png", dpi=120)
         plt.close(fig)
@@ -632,6 +667,14 @@ def tables(recs: list[dict[str, Any]], ana: dict[str, Any]) -> str:
             f"{r.get('stop_reason', '-')} | {r.get('steps', '-')} | "
             f"{r.get('newton_iters', '-')} | {r.get('cutbacks', '-')} | {r['wall_s']:.1f} | "
             f"{_f(r.get('velocity'))} | {_f(r.get('width'))} | {r.get('finite_state', '-')} |")
+    add("")
+    add("| front core | across | v [m/s] | max d(eps_vol)/dx [1/m] | 30-70 % width [m] | "
+        "10-90 % width [m] |")
+    add("|---|---|---|---|---|---|")
+    for r in sorted((r for r in recs if r.get("front_core")), key=lambda r: r["case"]):
+        c = r["front_core"]
+        add(f"| {r['case']} | {r['across']} | {_f(r['velocity'])} | {_f(c['max_slope'])} | "
+            f"{_f(c['w30_70'])} | {_f(c['w10_90'])} |")
     add("")
     add(f"Total {ana['total_wall_s']:.0f} s; commit {ana['provenance']['describe']}, "
         f"Python {ana['provenance']['python']}, numpy {ana['provenance']['numpy']}, "
