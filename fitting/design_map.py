@@ -16,31 +16,36 @@ distributed cluster (:class:`DaskExecutor`, imported only when used). Every fini
 point is written atomically (temporary file, then :func:`os.replace`) to a
 :class:`PointCache` keyed by the point function, its parameters and the code version, so
 a killed sweep resumes where it stopped. A point that raises is recorded with its error
-(and cached, unless ``retry_failed``) while the others go on.
+(and cached, unless ``retry_failed``) while the others go on. The executors live in
+:mod:`fitting.executors`, the cache in :mod:`fitting.point_cache`; both are re-exported
+here.
 """
 
 from __future__ import annotations
 
-import concurrent.futures as cf
-import hashlib
 import itertools
 import json
 import logging
 import math
-import multiprocessing
-import os
-import tempfile
 import time
-import traceback
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cellfea.provenance import Provenance, samm_version
+from cellfea.provenance import Provenance
+from fitting.executors import (
+    DaskExecutor,
+    DesignMapError,
+    Executor,
+    LocalExecutor,
+    PointFunction,
+    make_executor,
+)
+from fitting.point_cache import PointCache, atomic_write_text, code_version, jsonable
 
 __all__ = [
     "FIELDS",
@@ -86,156 +91,6 @@ FIELDS: tuple[str, ...] = (
 )
 STATUS_OK, STATUS_FAILED, STATUS_MISSING = 0, 1, 2
 
-PointFunction = Callable[[dict[str, float]], dict[str, Any]]
-
-
-class DesignMapError(ValueError):
-    """A bad sweep specification or an unreadable design-map file."""
-
-
-# -- code version and cache ---------------------------------------------------------------
-def code_version(packages: Sequence[str] = ("cellfea", "fitting")) -> str:
-    """``samm`` version plus a hash of the sources a point depends on.
-
-    Parameters
-    ----------
-    packages
-        Import packages whose ``.py`` files are hashed (default: the cell FEA and fitting).
-
-    Returns
-    -------
-    str
-        ``"<version>+<sha256[:12]>"``; a changed source file changes it, so cached points
-        of older code are not reused.
-    """
-    import importlib
-
-    h = hashlib.sha256()
-    for name in packages:
-        mod = importlib.import_module(name)
-        root = Path(mod.__file__ or "").parent
-        for path in sorted(root.rglob("*.py")):
-            h.update(path.relative_to(root.parent).as_posix().encode())
-            h.update(path.read_bytes())
-    return f"{samm_version()}+{h.hexdigest()[:12]}"
-
-
-def _canonical_params(params: Mapping[str, Any]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k in sorted(params):
-        v = params[k]
-        out[k] = float(v) if isinstance(v, int | float | np.floating | np.integer) else v
-    return out
-
-
-def _jsonable(x: Any) -> Any:
-    """Record values as JSON: nan -> None, numpy scalars and arrays -> Python."""
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, np.bool_ | bool):
-        return bool(x)
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, float | np.floating):
-        return None if not math.isfinite(float(x)) else float(x)
-    return x
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file in the same folder and os.replace."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-class PointCache:
-    """One JSON file per finished point, keyed by point function, parameters and code.
-
-    Parameters
-    ----------
-    root
-        Cache folder (created on demand).
-    point
-        Name of the point function (``module.qualname``).
-    version
-        Code version (see :func:`code_version`).
-    """
-
-    def __init__(self, root: str | Path, point: str, version: str) -> None:
-        self.root = Path(root)
-        self.point = point
-        self.version = version
-
-    def key(self, params: Mapping[str, Any]) -> str:
-        """SHA-256 (24 hex digits) of point name, code version and parameters."""
-        text = json.dumps(
-            {"point": self.point, "version": self.version, "params": _canonical_params(params)},
-            sort_keys=True,
-        )
-        return hashlib.sha256(text.encode()).hexdigest()[:24]
-
-    def path(self, params: Mapping[str, Any]) -> Path:
-        """File of the point ``params``."""
-        return self.root / f"{self.key(params)}.json"
-
-    def get(self, params: Mapping[str, Any]) -> dict[str, Any] | None:
-        """The cached record of ``params``, or ``None`` (also for an unreadable file)."""
-        p = self.path(params)
-        if not p.exists():
-            return None
-        try:
-            rec = json.loads(p.read_text())
-        except (OSError, json.JSONDecodeError) as exc:  # a torn file cannot exist, but be safe
-            logger.warning("ignoring unreadable cache file %s: %s", p, exc)
-            return None
-        if rec.get("params") != _jsonable(_canonical_params(params)):
-            logger.warning("cache file %s holds other parameters; ignoring it", p)
-            return None
-        return dict(rec)
-
-    def put(self, params: Mapping[str, Any], record: Mapping[str, Any]) -> Path:
-        """Write ``record`` for ``params`` atomically; returns its path."""
-        p = self.path(params)
-        data = {
-            **_jsonable(dict(record)),
-            "params": _jsonable(_canonical_params(params)),
-            "point": self.point,
-            "version": self.version,
-        }
-        _atomic_write_text(p, json.dumps(data, indent=1, sort_keys=True) + "\n")
-        return p
-
-    def __len__(self) -> int:
-        return sum(1 for _ in self.root.glob("*.json")) if self.root.exists() else 0
-
-
-# -- running one point ---------------------------------------------------------------------
-def _run_point(fn: PointFunction, params: dict[str, float]) -> dict[str, Any]:
-    """Run ``fn(params)``; an ``Exception`` becomes a failed record (BaseException escapes)."""
-    t0 = time.perf_counter()
-    try:
-        result = fn(dict(params))
-    except Exception as exc:
-        return {
-            "ok": False,
-            "error": f"{type(exc).__name__}: {exc}",
-            "traceback": traceback.format_exc(),
-            "wall_s": time.perf_counter() - t0,
-        }
-    return {"ok": True, "result": dict(result), "wall_s": time.perf_counter() - t0}
-
 
 @dataclass(frozen=True)
 class PointOutcome:
@@ -262,172 +117,6 @@ class PointOutcome:
     def ok(self) -> bool:
         """Whether the point function returned."""
         return bool(self.record.get("ok"))
-
-
-# -- executors -----------------------------------------------------------------------------
-class Executor(Protocol):
-    """Runs point functions; yields ``(item index, record)`` as points finish."""
-
-    name: str
-
-    def run(
-        self, fn: PointFunction, items: Sequence[dict[str, float]]
-    ) -> Iterator[tuple[int, dict[str, Any]]]:
-        """Run ``fn`` on every item, in any order; a crash of a worker gives an error record."""
-        ...
-
-    def close(self) -> None:
-        """Release workers."""
-        ...
-
-
-def _crash_record(exc: BaseException) -> dict[str, Any]:
-    return {
-        "ok": False,
-        "error": f"{type(exc).__name__}: {exc} (executor failure, not cached)",
-        "infrastructure": True,
-        "wall_s": math.nan,
-    }
-
-
-@dataclass
-class LocalExecutor:
-    """Points on this machine: ``"process"`` pool (default), ``"thread"`` pool or ``"serial"``.
-
-    Parameters
-    ----------
-    kind
-        ``"process"``, ``"thread"`` or ``"serial"`` (in this process, in order: debugging).
-    workers
-        Pool size (default: ``os.cpu_count()``).
-    start_method
-        Multiprocessing start method for ``"process"``; ``"spawn"`` by default, since gmsh
-        and threaded BLAS are not fork-safe. The point function must then be importable
-        (a module-level function).
-    """
-
-    kind: str = "process"
-    workers: int | None = None
-    start_method: str = "spawn"
-    name: str = field(init=False, default="local")
-
-    def __post_init__(self) -> None:
-        if self.kind not in ("process", "thread", "serial"):
-            raise DesignMapError(f"kind: 'process', 'thread' or 'serial', got {self.kind!r}")
-        if self.workers is not None and self.workers < 1:
-            raise DesignMapError(f"workers: need >= 1, got {self.workers}")
-        self.name = f"local-{self.kind}"
-
-    def run(
-        self, fn: PointFunction, items: Sequence[dict[str, float]]
-    ) -> Iterator[tuple[int, dict[str, Any]]]:
-        """Yield ``(index, record)`` as points finish."""
-        if self.kind == "serial":
-            for k, params in enumerate(items):
-                yield k, _run_point(fn, params)
-            return
-        n = self.workers or os.cpu_count() or 1
-        pool: cf.Executor
-        if self.kind == "thread":
-            pool = cf.ThreadPoolExecutor(max_workers=n)
-        else:
-            ctx = multiprocessing.get_context(self.start_method)
-            pool = cf.ProcessPoolExecutor(max_workers=n, mp_context=ctx)
-        try:
-            futures = {pool.submit(_run_point, fn, params): k for k, params in enumerate(items)}
-            for fut in cf.as_completed(futures):
-                k = futures[fut]
-                try:
-                    rec = fut.result()
-                except Exception as exc:  # worker died (BrokenProcessPool), pickling, ...
-                    logger.error("point %d: executor failure: %s", k, exc)
-                    rec = _crash_record(exc)
-                yield k, rec
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
-
-    def close(self) -> None:
-        """Nothing to release (a pool lives for one :meth:`run`)."""
-
-
-class DaskExecutor:
-    """Points on a Dask distributed cluster (``dask[distributed]``, imported lazily).
-
-    Parameters
-    ----------
-    address
-        Scheduler address (``"tcp://host:8786"``) or anything ``distributed.Client``
-        accepts (e.g. a ``LocalCluster``). Ignored when ``client`` is given.
-    client
-        An existing ``distributed.Client`` (not closed by :meth:`close`).
-    """
-
-    name = "dask"
-
-    def __init__(self, address: Any = None, *, client: Any = None) -> None:
-        try:
-            import distributed
-        except ImportError as exc:  # pragma: no cover - dask is a test dependency
-            raise DesignMapError(
-                "the Dask executor needs dask[distributed]: pip install 'samm[dask]'"
-            ) from exc
-        self._distributed = distributed
-        if client is None:
-            if address is None:
-                raise DesignMapError("DaskExecutor: give a scheduler address or a client")
-            client = distributed.Client(address)
-            self._owns = True
-        else:
-            self._owns = False
-        self.client = client
-
-    def run(
-        self, fn: PointFunction, items: Sequence[dict[str, float]]
-    ) -> Iterator[tuple[int, dict[str, Any]]]:
-        """Yield ``(index, record)`` as points finish on the cluster."""
-        futures = [self.client.submit(_run_point, fn, p, pure=False) for p in items]
-        index = {f.key: k for k, f in enumerate(futures)}
-        try:
-            for fut in self._distributed.as_completed(futures):
-                k = index[fut.key]
-                try:
-                    rec = fut.result()
-                except Exception as exc:  # worker lost, deserialisation, ...
-                    logger.error("point %d: dask failure: %s", k, exc)
-                    rec = _crash_record(exc)
-                yield k, rec
-        finally:
-            self.client.cancel([f for f in futures if not f.done()])
-
-    def close(self) -> None:
-        """Close the client if this executor opened it."""
-        if self._owns:
-            self.client.close()
-
-
-def make_executor(
-    kind: str = "process", workers: int | None = None, address: str | None = None
-) -> Executor:
-    """An executor from a config: a Dask one when ``address`` is given, else local.
-
-    Parameters
-    ----------
-    kind
-        ``"process"``, ``"thread"``, ``"serial"`` or ``"dask"``.
-    workers
-        Local pool size.
-    address
-        Dask scheduler address; implies ``kind = "dask"``.
-
-    Returns
-    -------
-    Executor
-    """
-    if address or kind == "dask":
-        if not address:
-            raise DesignMapError("executor kind 'dask' needs a scheduler address")
-        return DaskExecutor(address)
-    return LocalExecutor(kind=kind, workers=workers)
 
 
 # -- the map -------------------------------------------------------------------------------
@@ -564,13 +253,13 @@ class DesignMap:
             "x": self.x.name,
             "y": self.y.name,
             "fields": sorted(self.fields),
-            "fixed": _jsonable(self.fixed),
+            "fixed": jsonable(self.fixed),
             "point": self.point,
             "errors": self.errors,
-            "provenance": _jsonable(self.provenance),
+            "provenance": jsonable(self.provenance),
         }
         js = stem.with_name(stem.name + ".json")
-        _atomic_write_text(js, json.dumps(meta, indent=2) + "\n")
+        atomic_write_text(js, json.dumps(meta, indent=2) + "\n")
         return npz, js
 
     @classmethod
