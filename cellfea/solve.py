@@ -107,7 +107,7 @@ class SolverOptions:
     order: int = 2
     intorder: int | None = None
     rtol: float = 1e-9
-    etol: float = 1e-14
+    etol: float = 1e-10
     max_iter: int = 40
     d_eps0: float | None = None
     d_eps_max: float | None = None
@@ -501,6 +501,7 @@ def _newton(problem: CellProblem, q: NDArray, eps: float, max_iter: int) -> _Ste
     e_floor = 1e-12 * problem.material.mu * problem.cell_area
     n_ls = 0
     n_neg_seen = 0
+    decrements: list[float] = []
     try:
         ev = problem.evaluate(q, eps)
     except FloatingPointError as exc:
@@ -517,7 +518,10 @@ def _newton(problem: CellProblem, q: NDArray, eps: float, max_iter: int) -> _Ste
         d = -lu.solve(ev.r)
         problem.timing["linear_solve_s"] += time.perf_counter() - t0
         gd = float(ev.r @ d)
-        if rn <= tol and abs(gd) <= opts.etol * max(abs(ev.Pi), e_floor):
+        decrements.append(abs(gd))
+        # the decrement stops falling at the round-off floor of an ill-conditioned tangent
+        stalled = len(decrements) > 3 and min(decrements[-3:]) >= 0.5 * decrements[-4]
+        if rn <= tol and (abs(gd) <= opts.etol * max(abs(ev.Pi), e_floor) or stalled):
             return _StepResult(
                 q, ev, it - 1, n_ls, n_neg_seen, rn / problem.f_ref, True, lu=lu, n_neg=n_neg
             )

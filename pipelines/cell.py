@@ -57,6 +57,12 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--nu", type=float, default=None, help="Poisson's ratio (overrides)")
     p.add_argument("--eps-max", type=float, default=0.35, help="largest eps_vol (default 0.35)")
     p.add_argument("--no-backward", action="store_true", help="skip the backward sweep")
+    p.add_argument(
+        "--d-eps-max",
+        type=float,
+        default=None,
+        help="largest strain increment (default: 1/40 of each sweep's range)",
+    )
     p.add_argument("--order", type=int, choices=[1, 2], default=2, help="element order")
     p.add_argument("--h-hinge", type=float, default=0.5, help="hinge mesh size / c")
     p.add_argument("--h-max", type=float, default=0.1, help="largest mesh size / L")
@@ -143,7 +149,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         geometry = _geometry(args)
         material = _material(args)
-        options = SolverOptions(order=args.order, penalty=args.penalty)
+        options = SolverOptions(order=args.order, penalty=args.penalty, d_eps_max=args.d_eps_max)
         if not args.eps_max > 0:
             raise ValueError(f"--eps-max must be > 0, got {args.eps_max}")
     except (ValueError, TypeError) as exc:
