@@ -19,6 +19,9 @@ Each monitor records one value (or profile) per step and condenses it into a sum
     the front: ``deflection``), the signs of its successive swings
     (``deflection_signs``) and their number of changes (``sign_changes_t``): the
     serpentine of Fig. 4L-N.
+``profile``
+    eps_vol along a line ``line`` over time (e.g. the right edge of the comb of
+    Fig. 4K); summary: the sample positions and the time each sample switched.
 """
 
 from __future__ import annotations
@@ -171,6 +174,25 @@ def _sign_runs(d: NDArray, level: float = 0.1, min_run: int = 3) -> list[int]:
     return out
 
 
+@dataclass
+class _Profile:
+    name: str
+    probe: Probe
+    threshold: NDArray
+    values: list[NDArray]
+
+    def record(self, mesh: CSTMesh, u: NDArray, ev: NDArray, t: float) -> None:
+        self.values.append(self.probe.sample(ev))
+
+    def summary(self, times: NDArray) -> dict[str, Any]:
+        prof = np.asarray(self.values)
+        sw = prof < self.threshold[None, :]
+        first = np.where(sw.any(axis=0), np.argmax(sw, axis=0), -1)
+        t_sw = [float(times[i]) if i >= 0 else None for i in first]
+        return {"kind": "profile", "s": self.probe.s.tolist(), "switch_times": t_sw,
+                "switched_fraction": float(np.mean(first >= 0))}
+
+
 class MonitorSet:
     """All monitors of a scene, built once per mesh and fed every step."""
 
@@ -205,6 +227,15 @@ class MonitorSet:
                     raise SceneError(f"{where}.where: selects no bistable element")
                 self.items.append(_Switched(name, mask, SWITCH_LEVEL * props.eps_open[mask],
                                             mesh.area[mask], []))
+            elif m.kind == "profile":
+                assert m.line is not None
+                spacing = 0.5 * math.sqrt(2.0 * float(np.median(mesh.area)))
+                try:
+                    pr = Probe(mesh, m.line[0], m.line[1], spacing=spacing)
+                except ValueError as exc:
+                    raise SceneError(f"{where}.line: {exc}") from exc
+                self.items.append(_Profile(name, pr, SWITCH_LEVEL * pr.sample(props.eps_open),
+                                           []))
             else:
                 self.items.append(_Lateral(name, probe, []))
 

@@ -411,7 +411,7 @@ class Defect:
                            "stiffness": self.stiffness})
 
 
-MONITOR_KINDS = ("bend_angle", "arrival", "switched", "lateral")
+MONITOR_KINDS = ("bend_angle", "arrival", "switched", "lateral", "profile")
 
 
 @dataclass(frozen=True)
@@ -419,19 +419,28 @@ class Monitor:
     """A quantity to record every step (see :mod:`continuum.monitors`).
 
     ``kind`` is one of ``bend_angle``, ``arrival`` (needs ``at = [x, y]``), ``switched``
-    (needs ``where``) or ``lateral``; ``name`` labels it in ``summary.json``.
+    (needs ``where``), ``lateral`` or ``profile`` (eps_vol along ``line = [[x0, y0],
+    [x1, y1]]``, e.g. a right edge); ``name`` labels it in ``summary.json``.
     """
 
     kind: str
     name: str = ""
     at: tuple[float, float] | None = None
     where: Box | None = None
+    line: tuple[tuple[float, float], ...] | None = None
 
     @classmethod
     def from_table(cls, t: dict[str, Any], where: str) -> Monitor:
         """Read one ``[[monitors]]`` entry."""
-        _check_keys(t, {"kind", "name", "at", "where"}, where)
+        _check_keys(t, {"kind", "name", "at", "where", "line"}, where)
         kind = _str(t, "kind", where, MONITOR_KINDS)
+        line = None
+        if kind == "profile":
+            if "line" not in t:
+                raise SceneError(f"{where}.line: required for kind = 'profile'")
+            line = _points(t["line"], f"{where}.line", 2)
+            if len(line) != 2:
+                raise SceneError(f"{where}.line: expected exactly two points [[x0, y0], [x1, y1]]")
         at = None
         if kind == "arrival":
             if "at" not in t:
@@ -442,11 +451,12 @@ class Monitor:
             if "where" not in t:
                 raise SceneError(f"{where}.where: required for kind = 'switched'")
             box = Box.from_table(t["where"], f"{where}.where")
-        extra = {k for k, owner in (("at", "arrival"), ("where", "switched"))
+        extra = {k for k, owner in (("at", "arrival"), ("where", "switched"), ("line", "profile"))
                  if k in t and kind != owner}
         if extra:
             raise SceneError(f"{where}: key(s) {sorted(extra)} do not apply to kind = {kind!r}")
-        return cls(kind=kind, name=_str(t, "name", where, default=""), at=at, where=box)
+        return cls(kind=kind, name=_str(t, "name", where, default=""), at=at, where=box,
+                   line=line)
 
     def to_dict(self) -> dict[str, Any]:
         """Table form."""
@@ -457,6 +467,8 @@ class Monitor:
             d["at"] = list(self.at)
         if self.where is not None:
             d["where"] = self.where.to_dict()
+        if self.line is not None:
+            d["line"] = [list(p) for p in self.line]
         return d
 
 

@@ -330,9 +330,15 @@ def _write_outputs(out: Path, scene: Scene, res: SimulationResult,
         if res.velocity_profile.shape[0] >= 2:
             _plot_velocity_profile(out / "velocity.png", res.velocity_profile,
                                   f"{scene.name}: front velocity along the probe")
-    if res.monitor_series:
-        plot_monitors(out / "monitors.png", res.times, res.monitor_series, res.monitors,
+    plain = {k: v for k, v in res.monitor_series.items()
+             if res.monitors[k]["kind"] != "profile"}
+    if plain:
+        plot_monitors(out / "monitors.png", res.times, plain, res.monitors,
                       f"{scene.name}: monitors")
+    for k, v in res.monitor_series.items():
+        if res.monitors[k]["kind"] == "profile":
+            plot_xt(out / f"profile_{k}.png", np.asarray(res.monitors[k]["s"]), res.times, v,
+                    f"{scene.name}: eps_vol along monitor {k!r}")
     if frames:
         plot_snapshots(out / "snapshots.png", res.mesh, frames, vmax,
                        f"{scene.name}: eps_vol on the deformed structure")

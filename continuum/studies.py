@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 from continuum.output import write_json
 from continuum.scene import Box, Scene, SceneError
 from continuum.simulate import SimulationResult, simulate
-from fitting import DoubleWell, fit_quartic_to_features
+from fitting import DoubleWell, DoubleWellError, fit_quartic_to_features
 
 __all__ = [
     "PAPER_FEATURES",
@@ -85,8 +85,11 @@ def design_quartic(chi_s: float, *, eps_b: float = PAPER_FEATURES[0],
     >>> [round(c) for c in design_quartic(2237.6).coeffs]
     [585007, -3677683, 6042005]
     """
-    fit = fit_quartic_to_features(eps_b, chi_b, eps_s, chi_s, name=name)
-    dw = DoubleWell(tuple(float(round(c)) for c in fit.well.coeffs), name=name)
+    try:
+        fit = fit_quartic_to_features(eps_b, chi_b, eps_s, chi_s, name=name)
+        dw = DoubleWell(tuple(float(round(c)) for c in fit.well.coeffs), name=name)
+    except DoubleWellError as exc:
+        raise ValueError(f"chi_s = {chi_s:g} Pa: the quartic is not bistable: {exc}") from exc
     f = dw.features
     if not f.bistable or abs(f.eps_s - eps_s) > 1e-3 or not f.barrier > 0.0:
         raise ValueError(f"chi_s = {chi_s:g} Pa: the quartic {dw.coeffs} is not bistable with "

@@ -1,0 +1,131 @@
+"""The five structures of Figs. 3D-F and 4 (scenes/*.toml): each one's qualitative claim.
+
+The default tests run the shipped scenes on coarse crossed meshes (4 elements across h,
+3 for the comb): a few seconds each. The ``slow`` tests run them at the shipped
+resolution. Thresholds are claims of the paper, not fitted numbers: a direction, an
+order, a sign pattern, a logic table.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from continuum.scene import Scene, load_scene
+from continuum.simulate import simulate
+from continuum.studies import bend_map, logic_table
+
+SCENES = Path(__file__).resolve().parents[2] / "scenes"
+
+
+def _scene(name: str, mesh_size: float | None = None, mesher: str = "crossed") -> Scene:
+    s = load_scene(SCENES / name)
+    if mesh_size is None:
+        return s
+    return dc.replace(s, geometry=dc.replace(s.geometry, mesh_size=mesh_size, mesher=mesher))
+
+
+# -- claims, shared by the coarse and the shipped-resolution tests ------------------------------
+def _check_bending(s: Scene, ms: list[int], ds: list[float]) -> None:
+    bm = bend_map(s, ms, ds)
+    assert all(st == "completed" for row in bm.status for st in row), bm.status
+    # bends toward the top (the high-energy side, where the front runs ahead): positive
+    assert np.all(bm.max_deg > 0.5), f"bend angles {bm.max_deg} [deg]"
+    # grows with delta_chi at every m (steady bend and largest bend)
+    assert np.all(np.diff(bm.steady_deg, axis=1) > 0), f"steady bend {bm.steady_deg}"
+    assert np.all(np.diff(bm.max_deg, axis=1) > 0), f"max bend {bm.max_deg}"
+    # shrinks as m grows at fixed thickness, at every delta_chi
+    assert np.all(np.diff(bm.steady_deg, axis=0) < 0), f"steady bend {bm.steady_deg}"
+
+
+def _check_accelerating(s: Scene) -> None:
+    r = simulate(s, None, progress=False)
+    assert r.status == "completed", r.stop_reason
+    vp = r.velocity_profile
+    assert vp.shape[0] >= 6, vp
+    # the front speeds up all along the slab: every bin faster than the one before
+    # (pinning noise on the coarse mesh is a few % of a bin-to-bin rise of >= 7 %)
+    assert np.all(np.diff(vp[:, 1]) > 0), f"velocity profile {vp.tolist()}"
+    assert vp[-1, 1] > 2.0 * vp[0, 1], f"velocity profile {vp.tolist()}"
+
+
+def _check_or_gate(s: Scene) -> None:
+    lt = logic_table(s)
+    table = {(r["A"], r["B"]): r["out"] for r in lt.table()}
+    assert table == {(0, 0): 0, (1, 0): 1, (0, 1): 1, (1, 1): 1}, lt.markdown()
+    # no impact: nothing switches (the rigid defect alone does not start a front)
+    assert lt.table()[0] == {"A": 0, "B": 0, "out": 0, "A_branch": 0, "B_branch": 0}
+
+
+def _check_comb(s: Scene) -> None:
+    r = simulate(s, None, progress=False)
+    arr = {k: v["time"] for k, v in r.monitors.items() if v["kind"] == "arrival"}
+    assert all(t is not None for t in arr.values()), arr
+    chi_s = {f"b{k}": s.designs[reg.design].features.chi_s  # type: ignore[index]
+             for k, reg in enumerate(s.regions)}
+    by_energy = sorted(arr, key=lambda b: -chi_s[b])
+    by_time = sorted(arr, key=lambda b: arr[b])
+    assert by_time == by_energy, f"arrivals {arr}, chi_s {chi_s}"
+    assert r.monitors["right_edge"]["switched_fraction"] == 1.0
+
+
+def _check_serpentine(s: Scene) -> None:
+    r = simulate(s, None, progress=False)
+    assert r.status == "completed", r.stop_reason
+    lat = r.monitors["lateral"]
+    # four sections, four swings of alternating sign: three sign changes over time
+    assert lat["deflection_signs"] in ([1, -1, 1, -1], [-1, 1, -1, 1]), lat["deflection_signs"]
+    assert lat["sign_changes_t"] == 3
+    bend = np.asarray(r.monitor_series["bend"])
+    assert bend.max() > 1.0, f"bend range {bend.min()}, {bend.max()}"
+    assert bend.min() < -1.0, f"bend range {bend.min()}, {bend.max()}"
+
+
+# -- coarse meshes (default test set) -----------------------------------------------------------
+def test_bending_grows_with_delta_chi_and_shrinks_with_m() -> None:
+    _check_bending(_scene("bending.toml", 0.075), [2, 4], [250.0, 1000.0])
+
+
+def test_accelerating_front() -> None:
+    _check_accelerating(_scene("accelerating.toml", 0.075))
+
+
+def test_or_gate_table() -> None:
+    _check_or_gate(_scene("or_gate.toml", 0.1))
+
+
+def test_comb_arrival_order_follows_energy_release() -> None:
+    _check_comb(_scene("timed_comb.toml", 0.1))
+
+
+def test_serpentine_alternates() -> None:
+    _check_serpentine(_scene("serpentine.toml", 0.075))
+
+
+# -- shipped resolution -------------------------------------------------------------------------
+@pytest.mark.slow
+def test_bending_shipped() -> None:
+    _check_bending(_scene("bending.toml"), [2, 4, 6], [250.0, 500.0, 1000.0])
+
+
+@pytest.mark.slow
+def test_accelerating_shipped() -> None:
+    _check_accelerating(_scene("accelerating.toml"))
+
+
+@pytest.mark.slow
+def test_or_gate_shipped() -> None:
+    _check_or_gate(_scene("or_gate.toml"))
+
+
+@pytest.mark.slow
+def test_comb_shipped() -> None:
+    _check_comb(_scene("timed_comb.toml"))
+
+
+@pytest.mark.slow
+def test_serpentine_shipped() -> None:
+    _check_serpentine(_scene("serpentine.toml"))
