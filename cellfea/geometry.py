@@ -21,6 +21,7 @@ from __future__ import annotations
 import functools
 import logging
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -159,6 +160,23 @@ class CellGeometry:
             pocket=base.pocket * k,
             d=base.d * k,
         )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-ready parameters (``fractions`` as a list)."""
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        d["fractions"] = list(self.fractions)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> CellGeometry:
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError``."""
+        unknown = set(d) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"CellGeometry: unknown parameters {sorted(unknown)}")
+        kw = dict(d)
+        if "fractions" in kw:
+            kw["fractions"] = tuple(float(f) for f in kw["fractions"])
+        return cls(**kw)
 
     def __post_init__(self) -> None:
         def need(ok: bool, msg: str) -> None:
@@ -673,7 +691,7 @@ def build_cell_mesh(
             "n_elems": int(t.shape[1]),
             "n_periodic_curves": int(n_top + n_right),
             "pin_fractions": list(g.pin_fractions),
-            "geometry": {k: getattr(g, k) for k in g.__dataclass_fields__},
+            "geometry": g.to_dict(),
         }
         logger.info(
             "cell mesh: %d nodes, %d triangles, hinge size %.3g m, max size %.3g m",

@@ -288,3 +288,13 @@ def test_eps_s_grows_with_a():
     assert eps[2] == pytest.approx(0.25, abs=1e-9)
     assert eps[0] == pytest.approx(0.168, abs=0.005)
     assert eps[3] == pytest.approx(0.289, abs=0.005)
+
+
+def test_geometry_round_trips_through_json():
+    import json
+
+    g = replace(CellGeometry.default(), c=0.02 * L, notch=None)
+    back = CellGeometry.from_dict(json.loads(json.dumps(g.to_dict())))
+    assert back == g
+    with pytest.raises(ValueError, match="unknown parameters"):
+        CellGeometry.from_dict({**g.to_dict(), "tilt": 12.0})
