@@ -78,6 +78,20 @@ def _crash_record(exc: BaseException) -> dict[str, Any]:
     }
 
 
+_WORKER_LIMITS: list[Any] = []  # keeps the worker's threadpool limits alive
+
+
+def _init_worker(blas_threads: int | None) -> None:
+    """Process-pool initializer: cap BLAS/OpenMP threads in this worker."""
+    if blas_threads is None:
+        return
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl is a dependency
+        return
+    _WORKER_LIMITS.append(threadpool_limits(limits=blas_threads))
+
+
 @dataclass
 class LocalExecutor:
     """Points on this machine: ``"process"`` pool (default), ``"thread"`` pool or ``"serial"``.
@@ -92,11 +106,15 @@ class LocalExecutor:
         Multiprocessing start method for ``"process"``; ``"spawn"`` by default, since gmsh
         and threaded BLAS are not fork-safe. The point function must then be importable
         (a module-level function).
+    blas_threads
+        BLAS/OpenMP threads per worker process (``threadpoolctl``), 1 by default so that
+        ``workers`` processes do not oversubscribe the cores; ``None`` leaves them.
     """
 
     kind: str = "process"
     workers: int | None = None
     start_method: str = "spawn"
+    blas_threads: int | None = 1
     name: str = field(init=False, default="local")
 
     def __post_init__(self) -> None:
@@ -120,7 +138,12 @@ class LocalExecutor:
             pool = cf.ThreadPoolExecutor(max_workers=n)
         else:
             ctx = multiprocessing.get_context(self.start_method)
-            pool = cf.ProcessPoolExecutor(max_workers=n, mp_context=ctx)
+            pool = cf.ProcessPoolExecutor(
+                max_workers=n,
+                mp_context=ctx,
+                initializer=_init_worker,
+                initargs=(self.blas_threads,),
+            )
         try:
             futures = {pool.submit(run_point, fn, params): k for k, params in enumerate(items)}
             for fut in cf.as_completed(futures):
