@@ -124,3 +124,31 @@ def test_cell_energy_is_frame_invariant():
         Q = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
         QF = np.einsum("ij,jk...->ik...", Q, F)
         assert np.allclose(prob.material.psi(QF), prob.material.psi(F), rtol=1e-11, atol=1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.gmsh
+def test_default_bistable_cell_has_a_fold_and_an_open_well():
+    # the default design in latex (DESIGN.md): the closed branch folds (snaps open) near
+    # eps = 0.3 and the branch swept back from the end state has a strict minimum below
+    # the fold's energy. Observed at h_hinge = 0.5, h_max = 0.1 (2269 P2 elements):
+    # fold at 0.3155 (W = 88.3 Pa), open minimum near 0.287 (W = 81.4 Pa).
+    pytest.importorskip("gmsh")
+    from cellfea.geometry import CellGeometry, build_cell_mesh
+
+    mesh = build_cell_mesh(CellGeometry.default(), h_hinge=0.5, h_max=0.1)
+    try:
+        curve = solve_cell(mesh, Material.latex(), 0.35, backward=True, eps_min_backward=0.2)
+    except Exception as exc:  # the partial curve still carries both features
+        curve = getattr(exc, "curve", None)
+        assert curve is not None, exc
+    fwd = (curve.branch == 0) & curve.branch_switch
+    assert np.any(fwd), "no fold on the forward branch"
+    i = np.nonzero(fwd)[0][0]
+    eps_fold, W_fold = curve.eps_vol[i - 1], curve.W[i - 1]
+    assert 0.28 < eps_fold < 0.34, eps_fold
+    e1, W1 = curve.branch_curve(1)
+    k = int(np.argmin(np.where(e1 > 0.22, W1, np.inf)))
+    assert 0 < k < e1.size - 1, "open-branch minimum at the end of the sweep"
+    assert 0.25 < e1[k] < 0.31, e1[k]
+    assert W1[k] < W_fold, (W1[k], W_fold)
