@@ -7,7 +7,7 @@ import pytest
 from scipy.optimize import brentq
 
 from cellfea.material import Material
-from cellfea.solve import CellProblem, SolverOptions, solve_cell
+from cellfea.solve import CellProblem, CellSolveError, SolverOptions, solve_cell
 from cellfea.testmeshes import RHOMBUS, block_cell
 
 
@@ -139,9 +139,8 @@ def test_default_bistable_cell_has_a_fold_and_an_open_well():
     mesh = build_cell_mesh(CellGeometry.default(), h_hinge=0.5, h_max=0.1)
     try:
         curve = solve_cell(mesh, Material.latex(), 0.35, backward=True, eps_min_backward=0.2)
-    except Exception as exc:  # the partial curve still carries both features
-        curve = getattr(exc, "curve", None)
-        assert curve is not None, exc
+    except CellSolveError as exc:  # the partial curve still carries both features
+        curve = exc.curve
     fwd = (curve.branch == 0) & curve.branch_switch
     assert np.any(fwd), "no fold on the forward branch"
     i = np.nonzero(fwd)[0][0]
