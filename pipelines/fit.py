@@ -1,7 +1,8 @@
 """``samm fit CURVE --out DIR``: fit the double well chi(eps) to a cell's energy curve.
 
 CURVE is an :class:`cellfea.curve.EnergyCurve` (``stem``, ``stem.npz`` or ``stem.json``
-of a saved curve; its branches' lower envelope is fitted), or a plain table of
+of a saved curve, or the output folder of ``samm cell`` holding ``curve.npz/.json``; its
+branches' lower envelope is fitted, with their crossings as known kinks), or a plain table of
 ``eps_vol, W [Pa]`` (``.csv``/``.txt``, two columns, ``#`` comments; or an ``.npz`` with
 arrays ``eps_vol`` (or ``eps``) and ``W``). Writes
 
@@ -55,6 +56,8 @@ def load_curve_samples(path: Path) -> tuple[NDArray, NDArray, dict[str, Any]]:
         description of the source.
     """
     path = Path(path)
+    if path.is_dir() and (path / "curve.json").exists():  # a `samm cell --out DIR` folder
+        path = path / "curve"
     stem = path.with_suffix("") if path.suffix in (".npz", ".json") else path
     js = stem.with_suffix(".json")  # as EnergyCurve.save names it
     if js.exists() and json.loads(js.read_text()).get("kind", "EnergyCurve") == "EnergyCurve":

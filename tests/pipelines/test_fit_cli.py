@@ -52,9 +52,10 @@ def test_fit_cli_on_an_energy_curve(tmp_path):
         branch=np.repeat([0, 1], e_f.size),
         material=material_mod.Material.latex(),
     )
-    curve.save(tmp_path / "cell")
+    curve.save(tmp_path / "cell" / "curve")  # as `samm cell --out cell` writes it
     out = tmp_path / "out"
     assert fit_main([str(tmp_path / "cell"), "--out", str(out)]) == 0
+    assert fit_main([str(tmp_path / "cell" / "curve.npz"), "--out", str(tmp_path / "o2")]) == 0
     report = json.loads((out / "fit.json").read_text())
     f = report["features_W"]
     assert f["barrier_kink"]
