@@ -678,7 +678,21 @@ def build_cell_mesh(
             hinge_any |= inside
         subdomains["hinge"] = np.flatnonzero(hinge_any)
 
+        e0, e1, e2 = x1 - x0, x2 - x1, x0 - x2
+        lens = np.stack([np.hypot(*e) for e in (e0, e1, e2)])
+        ang = np.arccos(
+            np.clip(
+                [
+                    -(e2 * e0).sum(0) / (lens[2] * lens[0]),
+                    -(e0 * e1).sum(0) / (lens[0] * lens[1]),
+                    -(e1 * e2).sum(0) / (lens[1] * lens[2]),
+                ],
+                -1.0,
+                1.0,
+            )
+        )
         meta = {
+            "min_angle_deg": float(np.rad2deg(ang.min())),
             "mesher": "gmsh",
             "gmsh_version": gmsh.__version__,
             "h_hinge_rel_c": h_hinge,

@@ -87,6 +87,8 @@ def test_mesh_is_ccw_and_has_the_right_area():
     assert area.sum() == pytest.approx(_expected_area(g), rel=1e-9)
     assert m.cell_area == pytest.approx(2 * np.sqrt(3) / 2 * L**2, rel=1e-12)
     assert not np.any(np.isnan(m.p))
+    # Frontal-Delaunay triangles: no slivers
+    assert m.meta["min_angle_deg"] > 15.0, m.meta["min_angle_deg"]
 
 
 @pytest.mark.gmsh
