@@ -273,7 +273,11 @@ def run(args: argparse.Namespace) -> int:
         exc_cfg["workers"] = args.workers
     if args.scheduler:
         exc_cfg["address"] = args.scheduler
-    executor = make_executor(exc_cfg["kind"], exc_cfg["workers"], exc_cfg["address"])
+    try:
+        executor = make_executor(exc_cfg["kind"], exc_cfg["workers"], exc_cfg["address"])
+    except (ValueError, OSError) as exc:  # DesignMapError, unreachable scheduler
+        logger.error("executor %s: %s", exc_cfg, exc)
+        return 2
     x, y = Axis(cfg.x[0], cfg.x[1]), Axis(cfg.y[0], cfg.y[1])
     total = len(x.values) * len(y.values)
     bar = tqdm(

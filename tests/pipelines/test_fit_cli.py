@@ -164,3 +164,10 @@ def test_design_map_cli_on_a_dask_scheduler_address(tmp_path):
     assert settings["executor_config"]["address"] == cluster.scheduler_address
     assert settings["executor"] == "dask"
     assert DesignMap.load(out / "design_map").same_as(DesignMap.load(local / "design_map"))
+
+
+def test_design_map_cli_dask_without_address_is_bad_input(tmp_path):
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(CONFIG)
+    args = [str(cfg), "--out", str(tmp_path / "o"), "--no-progress", "--executor", "dask"]
+    assert design_map_main(args) == 2
