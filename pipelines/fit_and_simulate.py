@@ -1,0 +1,489 @@
+"""``samm run [PIPELINE.toml] --out DIR``: cell designs -> cell FEA -> fits -> scene -> motion.
+
+One command from cell designs to the motion of a structure built from them. A pipeline
+file (TOML) lists ``[[cells]]`` and a ``[scene]``:
+
+``[[cells]]``
+    ``name`` and exactly one source:
+
+    - ``geometry = {L, a, b, c, ...}``: the cell FEA (:class:`cellfea.geometry.CellGeometry`
+      fields in m, unset ones keep the defaults; ``{}`` is the default bistable cell),
+      with ``material`` (preset name), ``eps_max``, ``backward``, ``eps_min_backward``,
+      ``mesh = {h_hinge, h_max, ...}`` (:func:`cellfea.geometry.build_cell_mesh`) and
+      ``solver = {order, rtol, ...}`` (:class:`cellfea.solve.SolverOptions`). The curve is
+      cached under ``--cache`` (default ``DIR/cache``) by a hash of these inputs: a rerun
+      with the same cell does not recompute its FEA.
+    - ``curve = "stem"``: an :class:`cellfea.curve.EnergyCurve` (``stem.npz`` +
+      ``stem.json``) or an ``eps_vol, W`` table (as ``samm fit`` reads).
+    - ``quartic = [c2, c3, c4]`` or ``coeffs = [...]`` [Pa]: chi directly.
+    - ``file = "well.json"``: a :class:`fitting.DoubleWell` (``samm fit`` writes one).
+
+    Curves are fitted with :func:`fitting.fit_energy_curve` (chi = W / 3).
+``[scene]``
+    A scene table (README "Scenes") whose ``[scene.designs.NAME]`` entries may say
+    ``cell = "cell name"``: the cell's fitted double well. Cells that no design names are
+    computed and reported only.
+
+Writes into ``--out``: ``cells/NAME/`` (``curve.npz/json``, ``curve.png``, ``mesh.vtu`` for
+FEA cells, ``double_well.json``, ``cell.json``), ``cells.png`` (every W(eps) with its fit
+3 chi), ``chi.png``, ``scene.toml``, ``simulation/`` (``summary.json`` and the plots of
+``samm simulate``), ``report.json`` (every number), ``report.md`` (the same numbers beside
+the plots) and ``run.json``. Relative paths in the pipeline file resolve next to it.
+Exit status: 0 when the simulation ran (completed or stalled), 1 when it failed, 2 on bad
+input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import json
+import logging
+import math
+import shutil
+import sys
+import time
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cellfea.provenance import Provenance, hash_inputs, samm_version
+from continuum.output import write_json
+from continuum.scene import SceneError, scene_from_dict
+from continuum.simulate import simulate
+from fitting import DoubleWell, DoubleWellError
+
+__all__ = ["PipelineError", "add_parser", "default_pipeline_path", "main", "run", "run_pipeline"]
+
+logger = logging.getLogger(__name__)
+
+SCHEMA = 1
+_FEA_KEYS = {"geometry", "material", "eps_max", "backward", "eps_min_backward", "mesh", "solver"}
+_SOURCES = ("geometry", "curve", "quartic", "coeffs", "file")
+
+
+class PipelineError(ValueError):
+    """A pipeline file that cannot be run; the message names the key."""
+
+
+def default_pipeline_path() -> Path:
+    """The built-in pipeline (three designs into a graded strip, plus one FEA cell)."""
+    return Path(str(resources.files("pipelines") / "data" / "fit_and_simulate.toml"))
+
+
+# -- reading -------------------------------------------------------------------------------
+def _check_keys(t: Any, allowed: set[str], where: str) -> None:
+    if not isinstance(t, dict):
+        raise PipelineError(f"{where}: expected a table, got {type(t).__name__}")
+    unknown = sorted(set(t) - allowed)
+    if unknown:
+        raise PipelineError(f"{where}: unknown key(s) {unknown}; allowed keys are "
+                            f"{sorted(allowed)}")
+
+
+def load_pipeline(path: Path) -> dict[str, Any]:
+    """Read and check a pipeline file (keys and sources; the scene is checked when built)."""
+    if not path.is_file():
+        raise PipelineError(f"pipeline: no such file {str(path)!r}")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise PipelineError(f"pipeline {path}: not valid TOML: {exc}") from exc
+    _check_keys(data, {"schema", "name", "cells", "scene"}, "pipeline")
+    if data.get("schema") != SCHEMA:
+        raise PipelineError(f"schema: this samm reads schema = {SCHEMA}, got "
+                            f"{data.get('schema')!r}")
+    cells = data.get("cells")
+    if not isinstance(cells, list) or not cells:
+        raise PipelineError("cells: give at least one [[cells]] entry")
+    names = set()
+    for i, c in enumerate(cells):
+        where = f"cells[{i}]"
+        _check_keys(c, {"name", *_SOURCES, *_FEA_KEYS}, where)
+        name = c.get("name")
+        if not isinstance(name, str) or not name:
+            raise PipelineError(f"{where}.name: required (a string)")
+        if name in names:
+            raise PipelineError(f"{where}.name: duplicate cell name {name!r}")
+        names.add(name)
+        given = [k for k in _SOURCES if k in c]
+        if len(given) != 1:
+            raise PipelineError(f"{where}: give exactly one of {list(_SOURCES)}; got {given}")
+        extra = sorted((set(c) & _FEA_KEYS) - {"geometry"})
+        if given[0] != "geometry" and extra:
+            raise PipelineError(f"{where}: key(s) {extra} apply only to cells with 'geometry'")
+    if "scene" not in data:
+        raise PipelineError("scene: required table missing")
+    for dn, d in data["scene"].get("designs", {}).items():
+        if isinstance(d, dict) and "cell" in d:
+            _check_keys(d, {"cell"}, f"scene.designs.{dn}")
+            if d["cell"] not in names:
+                raise PipelineError(f"scene.designs.{dn}.cell: unknown cell {d['cell']!r}; "
+                                    f"cells are {sorted(names)}")
+    return data
+
+
+# -- cells -----------------------------------------------------------------------------------
+def _fea_inputs(cell: dict[str, Any], smoke: bool) -> dict[str, Any]:
+    inp = {"geometry": dict(cell.get("geometry", {})),
+           "material": cell.get("material", "acetal"),
+           "eps_max": float(cell.get("eps_max", 0.35)),
+           "backward": bool(cell.get("backward", True)),
+           "eps_min_backward": float(cell.get("eps_min_backward", 0.0)),
+           "mesh": dict(cell.get("mesh", {})), "solver": dict(cell.get("solver", {}))}
+    if smoke:  # tiny mesh, a few increments: checks the plumbing, not the physics
+        inp.update(eps_max=min(inp["eps_max"], 0.02), backward=False)
+        inp["mesh"].update(h_hinge=1.0, h_max=0.2)
+        inp["solver"].update(order=1)
+    return inp
+
+
+def _run_fea(inp: dict[str, Any], cell_dir: Path, cache: Path) -> tuple[Any, dict[str, Any]]:
+    """The cell's EnergyCurve, from the cache when its inputs were solved before."""
+    from cellfea.curve import EnergyCurve
+    from cellfea.geometry import CellGeometry, build_cell_mesh
+    from cellfea.material import Material
+    from cellfea.solve import CellSolveError, SolverOptions, solve_cell
+
+    key = hash_inputs({"fea": inp, "version": samm_version().split("+")[0]})
+    entry = cache / key
+    info: dict[str, Any] = {"cache_key": key}
+    if (entry / "curve.json").is_file():
+        curve = EnergyCurve.load(entry / "curve")
+        info.update(cached=True, fea_wall_s=0.0,
+                    failure=json.loads((entry / "fea.json").read_text()).get("failure"))
+        logger.info("cell FEA %s: cached (%s)", key, entry)
+    else:
+        geo = CellGeometry(**{k: tuple(v) if isinstance(v, list) else v
+                              for k, v in inp["geometry"].items()})
+        t0 = time.perf_counter()
+        mesh = build_cell_mesh(geo, **inp["mesh"])
+        failure = None
+        try:
+            curve = solve_cell(mesh, Material.preset(inp["material"]), inp["eps_max"],
+                               options=SolverOptions(**inp["solver"]),
+                               backward=inp["backward"],
+                               eps_min_backward=inp["eps_min_backward"],
+                               geometry=mesh.meta.get("geometry", dataclasses.asdict(geo)))
+        except CellSolveError as exc:  # keep the partial curve, say so
+            if exc.curve is None:
+                raise
+            curve, failure = exc.curve, str(exc)
+            logger.warning("cell FEA stopped early: %s", exc)
+        wall = time.perf_counter() - t0
+        entry.mkdir(parents=True, exist_ok=True)
+        curve.save(entry / "curve")
+        _write_mesh_vtu(mesh, entry / "mesh.vtu")
+        write_json(entry / "fea.json", {"inputs": inp, "failure": failure, "wall_s": wall,
+                                        "n_elems": int(mesh.t.shape[1])})
+        info.update(cached=False, fea_wall_s=wall, failure=failure)
+    rec = json.loads((entry / "fea.json").read_text())
+    info.update(n_elems=rec["n_elems"], fea_wall_s_original=rec["wall_s"], n_points=curve.n)
+    for f in ("curve.npz", "curve.json", "mesh.vtu"):
+        shutil.copyfile(entry / f, cell_dir / f)
+    return curve, info
+
+
+def _write_mesh_vtu(mesh: Any, path: Path) -> None:
+    import meshio
+
+    pts = np.zeros((mesh.p.shape[1], 3))
+    pts[:, :2] = np.asarray(mesh.p).T
+    meshio.write(path, meshio.Mesh(pts, [("triangle", np.asarray(mesh.t).T)]))
+
+
+def _fit(eps: Any, W: Any, kinks: Any = None) -> tuple[DoubleWell | None, dict[str, Any]]:
+    from fitting.fit import FitError, fit_energy_curve
+
+    kw = {} if kinks is None else {"kinks": kinks}
+    cf = fit_energy_curve(eps, W, **kw)
+    info: dict[str, Any] = {"curve_features_W": cf.features.to_dict()}
+    try:
+        return cf.well(), info
+    except (FitError, DoubleWellError) as exc:
+        info["fit_failure"] = str(exc)
+        return None, info
+
+
+def _cell(cell: dict[str, Any], base: Path, out: Path, cache: Path, smoke: bool
+          ) -> dict[str, Any]:
+    """Compute, fit and record one cell; returns its report entry (with ``well``)."""
+    name = cell["name"]
+    cell_dir = out / "cells" / name
+    cell_dir.mkdir(parents=True, exist_ok=True)
+    rec: dict[str, Any] = {"name": name}
+    eps = W = None
+    if "geometry" in cell:
+        from fitting.features import curve_kinks
+
+        curve, info = _run_fea(_fea_inputs(cell, smoke), cell_dir, cache)
+        rec.update(source="fea", **info)
+        eps, W = curve.lower_envelope()
+        well, finfo = _fit(eps, W, curve_kinks(curve))
+    elif "curve" in cell:
+        from pipelines.fit import load_curve_samples
+
+        path = Path(cell["curve"])
+        path = path if path.is_absolute() else base / path
+        eps, W, src = load_curve_samples(path)
+        rec.update(source="curve", path=str(path), curve=src)
+        for suffix in (".npz", ".json"):
+            if path.with_suffix(suffix).is_file():
+                shutil.copyfile(path.with_suffix(suffix), cell_dir / f"curve{suffix}")
+        well, finfo = _fit(eps, W)
+    else:
+        if "file" in cell:
+            p = Path(cell["file"])
+            well = DoubleWell.load(p if p.is_absolute() else base / p)
+            rec["source"] = "file"
+        else:
+            key = "quartic" if "quartic" in cell else "coeffs"
+            well = DoubleWell(tuple(float(c) for c in cell[key]), name=name)
+            rec["source"] = key
+        finfo = {}
+    rec.update(finfo)
+    if well is not None:
+        well = dataclasses.replace(well, name=name)
+        well.save(cell_dir / "double_well.json")
+        f = well.features
+        rec.update(coeffs=list(well.coeffs), bistable=f.bistable, eps_b=f.eps_b, chi_b=f.chi_b,
+                   eps_s=f.eps_s, chi_s=f.chi_s, barrier=f.barrier)
+    else:
+        rec.update(coeffs=None, bistable=False)
+    if eps is not None:
+        rec["W_max"] = float(np.max(W))
+        _plot_cell(cell_dir / "curve.png", name, np.asarray(eps), np.asarray(W), well)
+    write_json(cell_dir / "cell.json", rec)
+    rec["well"] = well
+    return rec
+
+
+# -- plots -----------------------------------------------------------------------------------------
+def _mpl() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _plot_cell(path: Path, name: str, eps: Any, W: Any, well: DoubleWell | None) -> None:
+    plt = _mpl()
+    fig, ax = plt.subplots(figsize=(5.0, 3.6), constrained_layout=True)
+    ax.plot(eps, W, ".", ms=3, label="W (curve)")
+    if well is not None:
+        e = np.linspace(0.0, float(np.max(eps)), 200)
+        ax.plot(e, 3.0 * well.chi(e), "-", lw=1, label="3 chi (fit)")
+    ax.set_xlabel(r"$\varepsilon_{vol}$")
+    ax.set_ylabel("W [Pa]")
+    ax.set_title(f"cell {name}")
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _plot_wells(path: Path, cells: list[dict[str, Any]]) -> None:
+    plt = _mpl()
+    fig, ax = plt.subplots(figsize=(5.6, 3.8), constrained_layout=True)
+    e = np.linspace(0.0, 0.36, 300)
+    for c in cells:
+        if c["well"] is not None:
+            ax.plot(e, c["well"].chi(e), lw=1.2, label=c["name"])
+    ax.set_xlabel(r"$\varepsilon_{vol}$")
+    ax.set_ylabel(r"$\chi$ [Pa]")
+    ax.set_ylim(bottom=min(0.0, ax.get_ylim()[0]), top=min(ax.get_ylim()[1], 1.5e4))
+    ax.set_title("fitted double wells chi(eps)")
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# -- the scene and the report -------------------------------------------------------------
+def _scene_table(data: dict[str, Any], cells: dict[str, dict[str, Any]], smoke: bool
+                 ) -> dict[str, Any]:
+    t = copy.deepcopy(data["scene"])
+    for dn, d in t.get("designs", {}).items():
+        if isinstance(d, dict) and "cell" in d:
+            well = cells[d["cell"]]["well"]
+            if well is None or not well.features.bistable:
+                why = cells[d["cell"]].get("fit_failure", "its fit is monostable")
+                raise PipelineError(f"scene.designs.{dn}: cell {d['cell']!r} has no bistable "
+                                    f"double well ({why})")
+            t["designs"][dn] = {"coeffs": list(well.coeffs)}
+    if smoke:
+        g = t.setdefault("geometry", {})
+        g["mesh_size"] = 3.0 * float(g.get("mesh_size", 0.025))
+    return t
+
+
+def _fmt(v: Any) -> str:
+    """How report.md writes a number (the test reads it back against report.json)."""
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+CELL_COLUMNS = ("source", "cached", "fea_wall_s", "n_points", "bistable", "eps_b", "chi_b",
+                "eps_s", "chi_s", "barrier")
+SIM_KEYS = ("status", "stop_reason", "velocity", "width", "steps", "newton_iterations",
+            "wall_s", "t_final")
+
+
+def _markdown(rep: dict[str, Any]) -> str:
+    lines = [f"# samm run: {rep['name']}", "",
+             f"samm {rep['version']}, {rep['created']}; total wall time "
+             f"{_fmt(rep['wall_s'])} s.", "", "## Cells", "",
+             "chi = W / 3; features of the fitted chi (eps_b, eps_s dimensionless; chi_b, "
+             "chi_s, barrier = chi_b - chi_s in Pa).", "",
+             "| cell | " + " | ".join(CELL_COLUMNS) + " |",
+             "|---|" + "---|" * len(CELL_COLUMNS)]
+    for c in rep["cells"]:
+        lines.append(f"| {c['name']} | " + " | ".join(_fmt(c.get(k)) for k in CELL_COLUMNS)
+                     + " |")
+    lines += ["", "Coefficients (c2, c3, c4, ...) [Pa]:", ""]
+    for c in rep["cells"]:
+        co = c.get("coeffs")
+        lines.append(f"- {c['name']}: " + (", ".join(_fmt(x) for x in co) if co else "none")
+                     + (f" (fit failed: {c['fit_failure']})" if c.get("fit_failure") else "")
+                     + (f" (FEA stopped early: {c['failure']})" if c.get("failure") else ""))
+    lines += ["", "![fitted wells](chi.png)", "", "![cell curves](cells.png)", ""]
+    sim = rep["simulation"]
+    lines += ["## Simulation", "", f"Scene `{rep['scene']}` (scene.toml); designs from cells: "
+              + ", ".join(f"{k} <- {v}" for k, v in rep["design_cells"].items()) + ".", "",
+              "| quantity | value |", "|---|---|"]
+    lines += [f"| {k} | {_fmt(sim.get(k))} |" for k in SIM_KEYS]
+    lines += ["", "Front velocity along the strip (position [m], velocity [m/s]):", "",
+              "| x | v |", "|---|---|"]
+    lines += [f"| {_fmt(x)} | {_fmt(v)} |" for x, v in sim["velocity_profile"]]
+    lines += ["", "![x-t diagram](simulation/xt.png)", "",
+              "![front velocity](simulation/velocity.png)", "",
+              "![snapshots](simulation/snapshots.png)", "", "## Files", ""]
+    lines += [f"- `{f}`" for f in rep["files"]]
+    return "\n".join(lines) + "\n"
+
+
+def _cells_plot(path: Path, out: Path, cells: list[dict[str, Any]]) -> None:
+    plt = _mpl()
+    fig, ax = plt.subplots(figsize=(5.6, 3.8), constrained_layout=True)
+    for c in cells:
+        p = out / "cells" / c["name"] / "curve.npz"
+        if p.is_file() and c["source"] in ("fea", "curve"):
+            from pipelines.fit import load_curve_samples
+
+            e, W, _ = load_curve_samples(p.with_suffix(""))
+            ax.plot(e, W, ".", ms=2, label=f"{c['name']} ({c['source']})")
+    ax.set_xlabel(r"$\varepsilon_{vol}$")
+    ax.set_ylabel("W [Pa]")
+    ax.set_yscale("symlog", linthresh=1e3)
+    ax.set_title("cell energy curves W(eps)")
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def run_pipeline(path: Path, out: Path, cache: Path | None = None, smoke: bool = False
+                 ) -> dict[str, Any]:
+    """Run a pipeline file; returns the report (also written to ``out/report.json``)."""
+    t0 = time.perf_counter()
+    data = load_pipeline(path)
+    out.mkdir(parents=True, exist_ok=True)
+    cache = cache if cache is not None else out / "cache"
+    base = path.parent
+    cells = [_cell(c, base, out, cache, smoke) for c in data["cells"]]
+    by_name = {c["name"]: c for c in cells}
+    _plot_wells(out / "chi.png", cells)
+    _cells_plot(out / "cells.png", out, cells)
+    table = _scene_table(data, by_name, smoke)
+    try:
+        scene = scene_from_dict(table, base_dir=base, source=str(path))
+    except SceneError as exc:
+        raise PipelineError(f"scene: {exc}") from exc
+    (out / "scene.toml").write_text(scene.dumps())
+    res = simulate(scene, out / "simulation", progress=False)
+    summary = json.loads((out / "simulation" / "summary.json").read_text())
+    sim = {k: summary[k] for k in ("status", "stop_reason", "steps", "newton_iterations",
+                                   "wall_s", "t_final")}
+    sim.update(velocity=summary["front"]["velocity"], width=summary["front"]["width"],
+               velocity_profile=summary["front"]["velocity_profile"],
+               monitors=summary["monitors"])
+    files = sorted(str(p.relative_to(out)) for p in out.rglob("*")
+                   if p.is_file() and "cache" not in p.relative_to(out).parts)
+    files += ["report.json", "report.md", "run.json"]
+    rep = {
+        "schema": 1, "name": data.get("name", path.stem), "version": samm_version(),
+        "created": Provenance().created, "pipeline": str(path), "scene": scene.name,
+        "smoke": smoke,
+        "cells": [{k: v for k, v in c.items() if k != "well"} for c in cells],
+        "design_cells": {dn: d["cell"] for dn, d in data["scene"].get("designs", {}).items()
+                         if isinstance(d, dict) and "cell" in d},
+        "simulation": sim, "files": sorted(set(files)),
+        "wall_s": time.perf_counter() - t0,
+    }
+    write_json(out / "report.json", rep)
+    rep = json.loads((out / "report.json").read_text())  # the numbers exactly as written
+    (out / "report.md").write_text(_markdown(rep))
+    write_json(out / "run.json", {"provenance": Provenance(settings={
+        "command": "samm run", "pipeline": str(path), "smoke": smoke,
+        "cache": str(cache)}).to_dict(), "argv": sys.argv[1:]})
+    logger.info("samm run %s: %s, v = %s m/s, %.1f s; report in %s", rep["name"], res.status,
+                sim["velocity"], rep["wall_s"], out / "report.md")
+    return rep
+
+
+# -- command line ------------------------------------------------------------------------------
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``samm run``."""
+    p = sub.add_parser(
+        "run",
+        help="fit-and-simulate: cell designs -> cell FEA -> fits -> scene -> report",
+        description=(
+            "Run a fit-and-simulate pipeline: compute (or read) the energy curves of the "
+            "cell designs, fit their double wells, put them into a scene, simulate it and "
+            "write a report directory (report.md, report.json, every intermediate file). "
+            "Without PIPELINE: the built-in graded strip."
+        ),
+    )
+    p.add_argument("pipeline", nargs="?", type=Path, default=None,
+                   help="pipeline TOML file (default: the built-in graded strip)")
+    p.add_argument("--out", type=Path, default=Path("out/run"),
+                   help="report directory (default: out/run)")
+    p.add_argument("--cache", type=Path, default=None,
+                   help="cell-FEA cache directory (default: OUT/cache)")
+    p.add_argument("--smoke", action="store_true",
+                   help="tiny meshes (cell FEA and scene): checks the plumbing in seconds; "
+                        "the numbers are not converged")
+    p.set_defaults(run=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the command; 0 when the simulation ran, 1 when it failed, 2 on bad input."""
+    path = args.pipeline if args.pipeline is not None else default_pipeline_path()
+    try:
+        rep = run_pipeline(path, args.out, cache=args.cache, smoke=args.smoke)
+    except (PipelineError, SceneError) as exc:
+        logger.error("%s", exc)
+        return 2
+    return 1 if rep["simulation"]["status"].startswith("failed") else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m pipelines.fit_and_simulate``: same as ``samm run``."""
+    from pipelines.cli import main as cli_main
+
+    return cli_main(["run", *(argv if argv is not None else sys.argv[1:])])
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
