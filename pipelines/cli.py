@@ -22,6 +22,7 @@ _SUBCOMMANDS: tuple[str, ...] = (
     "pipelines.fit",
     "pipelines.design_map",
     "pipelines.simulate",
+    "pipelines.fit_and_simulate",
 )
 
 
