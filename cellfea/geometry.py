@@ -707,6 +707,12 @@ def build_cell_mesh(
             "pin_fractions": list(g.pin_fractions),
             "geometry": g.to_dict(),
         }
+        if meta["min_angle_deg"] < 10.0:
+            logger.warning(
+                "cell mesh has a sliver: smallest angle %.1f deg (a notch or pocket corner "
+                "nearly meets another edge); refine h_hinge or move the hinge",
+                meta["min_angle_deg"],
+            )
         logger.info(
             "cell mesh: %d nodes, %d triangles, hinge size %.3g m, max size %.3g m",
             p.shape[1],
