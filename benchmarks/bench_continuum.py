@@ -488,6 +488,13 @@ def plots(recs: list[dict[str, Any]], ana: dict[str, Any], out: Path) -> None:
     nn = np.array([6.0, 36.0])
     ax[2].loglog(nn, 1.5 * 6 / nn, "k--", lw=0.8, label="order 1")
     ax[2].loglog(nn, 0.5 * (6 / nn) ** 2, "k:", lw=0.8, label="order 2")
+    for i, q in enumerate(("velocity", "width")):
+        ref, spread = ana["mesh_reference"][q], ana["mesh_reference"][f"{q}_spread"]
+        if math.isfinite(ref) and math.isfinite(spread):
+            ax[i].axhspan(ref - spread, ref + spread, color="0.85", zorder=0,
+                          label=f"reference {ref:.4g} +- {spread:.2g}")
+    ax[2].xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    ax[2].set_xticks([6, 9, 12, 18, 24, 36, 48], ["6", "9", "12", "18", "24", "36", "48"])
     ax[0].set(xlabel="elements across h", ylabel="front velocity [m/s]", title="velocity")
     ax[1].set(xlabel="elements across h", ylabel="front width [m]", title="width (10-90 %)")
     ax[2].set(xlabel="elements across h", ylabel="relative error vs reference (mean Richardson)",
