@@ -6,8 +6,9 @@ Run::
 
 Every case is the shipped strip (``scenes/strip.toml``: paper quartic, mu = 1 MPa,
 beta = 200 Pa s, dt = 1e-3 s) with a few values changed, run to ``stop.front_reached =
-"end"`` on a shorter strip (1.5 m instead of 3 m; the ``length`` group checks that the
-velocity does not change). It writes, into ``--out``:
+"end"`` on a shorter strip (1 m for the mesh, dt and stress series, 1.5 m for the timed
+comparisons, instead of 3 m; the ``length`` group measures how little the velocity
+changes). It writes, into ``--out``:
 
 - ``continuum[_quick].json``: one record per case, ``{case, group, n_dofs, wall_s,
   newton_iters, steps, velocity, width, status, timings, ..., commit, python, numpy}``;
@@ -16,7 +17,7 @@ velocity does not change). It writes, into ``--out``:
 
 Groups:
 
-``length``    l = 1.0, 1.5, 3.0 m at 12 elements across h: is the steady velocity unchanged?
+``length``    l = 1.0, 1.5, 3.0 m at 12 and 24 elements across h: is the velocity unchanged?
 ``mesh``      elements across h for both meshers (gmsh, crossed): orders, Richardson
               references, wall time against relative error.
 ``dt``        dt at fixed beta: observed order in dt.
@@ -27,6 +28,8 @@ Groups:
 ``stress``    dt 10x smaller to 10x larger, mu 0.25 to 4 MPa, barely bistable designs, run
               in a child process with a wall-clock limit: completed, stalled or failed,
               never NaN, never a hang.
+``dt24``      dt series on the 24-across mesh (the dt error grows with refinement).
+``core``      the front's 30-70 % width and largest slope at 6, 12, 24 across.
 
 Timings are wall-clock on a shared machine; only medians and ratios from one run are
 quoted. Nothing here asserts a time.
