@@ -73,6 +73,7 @@ class ContactSide:
     segments: NDArray
     shift: NDArray
     images: NDArray = dataclasses.field(default_factory=lambda: np.zeros((2, 1)))
+    ends: NDArray | None = None  # (2, n_seg) free-end flags of the segments' nodes
 
 
 @dataclass(frozen=True)
@@ -175,6 +176,7 @@ def _side(
         segments=segs,
         shift=np.asarray(shift, dtype=float),
         images=_near_images(p, slaves, segs, np.asarray(shift, dtype=float), lattice),
+        ends=_face_ends(segs),
     )
 
 
@@ -287,6 +289,13 @@ def _vertex_gap(dv: NDArray, end: int) -> tuple[NDArray, NDArray, NDArray]:
     return g, grad, hess
 
 
+def _face_ends(segments: NDArray) -> NDArray:
+    """``(2, n_seg)`` flags: the segment's start / end node is a free end of its face."""
+    nodes, counts = np.unique(segments, return_counts=True)
+    single = nodes[counts == 1]
+    return np.isin(segments, single)
+
+
 def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
     """Node-to-segment search and penalty terms of one pass; None when nothing touches."""
     if lattice is None:
@@ -310,13 +319,19 @@ def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
     t = b - a
     dd = xs[:, :, None] - a
     tt = np.einsum("isk,isk->sk", t, t)
-    xi = np.clip(np.einsum("isk,isk->sk", dd, t) / tt, 0.0, 1.0)
+    xi_raw = np.einsum("isk,isk->sk", dd, t) / tt
+    xi = np.clip(xi_raw, 0.0, 1.0)
     dvec = dd - xi * t
     dist = np.sqrt(np.einsum("isk,isk->sk", dvec, dvec))
     side_sign = np.sign(dvec[0] * t[1] - dvec[1] * t[0])
     sl_ = side.slaves[:, None]
     shared = ((sl_ == seg[0, cand]) | (sl_ == seg[1, cand])) & zero_shift[cand]
-    dist = np.where(shared, np.inf, dist)
+    # beyond the free end of a face the signed gap flips sign around the end vertex:
+    # a node there is not in contact with that face
+    ends = side.ends if side.ends is not None else _face_ends(side.segments)
+    ends = np.tile(ends, (1, len(images)))
+    off_end = ((xi_raw < 0.0) & ends[0, cand]) | ((xi_raw > 1.0) & ends[1, cand])
+    dist = np.where(shared | off_end, np.inf, dist)
     jbest = np.argmin(dist, axis=1)
     rows = np.arange(xs.shape[1])
     best_d = dist[rows, jbest]

@@ -71,6 +71,7 @@ class CellSolveError(RuntimeError):
     """
 
     curve: EnergyCurve | None = None
+    state: tuple[NDArray, float] | None = None  # last converged (q, eps), for diagnosis
 
 
 @dataclass(frozen=True)
@@ -502,6 +503,7 @@ def _newton(problem: CellProblem, q: NDArray, eps: float, max_iter: int) -> _Ste
     n_ls = 0
     n_neg_seen = 0
     decrements: list[float] = []
+    small_steps = 0
     try:
         ev = problem.evaluate(q, eps)
     except FloatingPointError as exc:
@@ -532,6 +534,18 @@ def _newton(problem: CellProblem, q: NDArray, eps: float, max_iter: int) -> _Ste
             d, gd = -ev.r, -float(ev.r @ ev.r)
         alpha, k = _line_search(problem, q, d, eps, ev.Pi, gd)
         n_ls += k
+        small_steps = small_steps + 1 if 0.0 < alpha < 1e-3 else 0
+        if small_steps >= 4:
+            return _StepResult(
+                q,
+                ev,
+                it,
+                n_ls,
+                n_neg_seen,
+                rn / problem.f_ref,
+                False,
+                "line search stagnates (4 steps with alpha < 1e-3)",
+            )
         if alpha == 0.0:
             if rn <= tol:  # the energy cannot resolve the remaining decrease: round-off floor
                 return _StepResult(
@@ -664,11 +678,13 @@ def _sweep(
                 d,
             )
             if d < sizes["d_eps_min"]:
-                raise CellSolveError(
+                err = CellSolveError(
                     f"solve_cell: increment below d_eps_min = {sizes['d_eps_min']:.3g} at step "
                     f"{step + 1} (branch {branch}), eps = {eps:.6g} -> {eps_t:.6g}, "
                     f"residual |r|/f_ref = {res.residual:.3e}: {res.message}"
                 )
+                err.state = (q.copy(), eps)
+                raise err
         step += 1
         eps = eps_t
         q = res.q
