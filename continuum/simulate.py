@@ -82,6 +82,8 @@ class SimulationResult:
     monitors: dict[str, Any] = field(default_factory=dict)
     monitor_series: dict[str, NDArray] = field(default_factory=dict)
     velocity_profile: NDArray = field(default_factory=lambda: np.zeros((0, 2)))
+    solver_stats: dict[str, Any] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
 
     def summary(self, scene: Scene) -> dict[str, Any]:
         """The ``summary.json`` content."""
@@ -95,8 +97,10 @@ class SimulationResult:
                 "positions": [[float(t), float(x)] for t, x in
                               zip(self.times, self.front_positions, strict=True)],
             },
+            "notes": self.notes,
             "steps": self.steps,
             "newton_iterations": self.newton_iterations,
+            "solver": self.solver_stats,
             "wall_s": self.wall_s,
             "t_final": float(self.times[-1]) if self.times.size else 0.0,
             "energy": {
@@ -234,7 +238,9 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     n_steps = min(scene.time.max_steps, math.ceil(t_end / dt - 1e-9))
     status, reason = "completed", f"reached t_end = {t_end:g} s"
     newton_total = 0
-    timing = {"mesh": t_mesh, "assemble": 0.0, "factor": 0.0, "solve": 0.0}
+    timing = {"mesh": t_mesh, "assemble": 0.0, "factor": 0.0, "solve": 0.0, "energy": 0.0}
+    stats: dict[str, Any] = {"modified_iterations": 0, "backtracks": 0, "cutbacks": 0,
+                             "steps_cut": 0, "min_dt": dt}
     step = 0
     bar = tqdm(total=n_steps, desc=scene.name, unit="step", disable=None if progress else True,
                leave=False)
@@ -255,6 +261,12 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
                 timing["assemble"] += rec.t_assemble
                 timing["factor"] += rec.t_factor
                 timing["solve"] += rec.t_solve
+                timing["energy"] += rec.t_energy
+                stats["modified_iterations"] += rec.modified
+                stats["backtracks"] += rec.backtracks
+                stats["cutbacks"] += rec.cutbacks
+                stats["steps_cut"] += int(rec.min_dt < dt * (1 - 1e-12))
+                stats["min_dt"] = min(stats["min_dt"], rec.min_dt)
                 ev = ev_of(stepper.g)
                 prof = probe.sample(ev)
                 fs = front_state(probe.s, prof, eo_probe)
@@ -285,9 +297,12 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     T = np.asarray(times)
     X = np.asarray(positions)
     Wd = np.asarray(widths)
-    velocity, _ = fit_velocity(T, X)
+    velocity, n_fit = fit_velocity(T, X)
     steady = _steady_mask(X)
     width = float(np.nanmedian(Wd[steady])) if np.any(steady & np.isfinite(Wd)) else float("nan")
+    notes = _diagnose(velocity, n_fit, width, stats, scene)
+    for note in notes:
+        logger.warning("%s", note)
     result = SimulationResult(
         status=status, stop_reason=reason, mesh=mesh, props=props, u=stepper.u.copy(),
         eps_vol=ev, times=T, front_positions=X, front_widths=Wd, probe_s=probe.s,
@@ -296,13 +311,33 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
         newton_iterations=newton_total, steps=step, wall_s=time.perf_counter() - t_start,
         velocity=velocity, width=width, timings=timing, info=info,
         monitors=monitors.summary(T), monitor_series=monitors.series(),
-        velocity_profile=velocity_profile(T, X),
+        velocity_profile=velocity_profile(T, X), solver_stats=stats, notes=notes,
     )
     logger.info("%s after %d steps (%s): v = %.4g m/s, width = %.4g m, %.2f s wall",
                 status, step, reason, velocity, width, result.wall_s)
     if out is not None:
         _write_outputs(out, scene, result, frames)
     return result
+
+
+FRONT_MIN_ELEMENTS = 3.0  # a front narrower than this many elements is mesh-dominated
+
+
+def _diagnose(velocity: float, n_fit: int, width: float, stats: dict[str, Any],
+              scene: Scene) -> list[str]:
+    """Plain-language notes on numbers a user should not take at face value."""
+    notes = []
+    if not math.isfinite(velocity):
+        notes.append(f"front.velocity is null: only {n_fit} front positions lie in the steady "
+                     "window (the front crossed too fast for dt, never formed, or stopped)")
+    h = scene.geometry.mesh_size
+    if math.isfinite(width) and width < FRONT_MIN_ELEMENTS * h:
+        notes.append(f"the front spans {width / h:.1f} elements (< {FRONT_MIN_ELEMENTS:g}): its "
+                     "velocity is mesh-dominated and a stall may be mesh pinning; refine the mesh")
+    if stats["steps_cut"]:
+        notes.append(f"{stats['steps_cut']} steps needed sub-steps (smallest dt "
+                     f"{stats['min_dt']:.3g} s): the scene's dt is too large for Newton there")
+    return notes
 
 
 def _steady_mask(x: NDArray, window: tuple[float, float] = (0.25, 0.85)) -> NDArray:

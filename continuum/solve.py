@@ -20,6 +20,7 @@ with an Armijo backtracking on ``I_n``; a step that fails is cut in halves.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -51,6 +52,7 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 _ARMIJO = 1e-4  # sufficient-decrease constant of the line search
+_CALM_STEPS = 4  # clean steps before a remembered cut-back is undone by one halving
 _PSD_FLOOR = 1e-6  # floor of modified element eigenvalues, relative to the element's mu + 3 c2
 
 
@@ -121,15 +123,17 @@ class NewtonRecord:
     modified: int = 0  # iterations that used the positive-definite modification
     backtracks: int = 0
     cutbacks: int = 0
+    min_dt: float = float("inf")  # smallest sub-step taken [s]
     t_assemble: float = 0.0
     t_factor: float = 0.0
     t_solve: float = 0.0
+    t_energy: float = 0.0  # incremental-energy evaluations (guess and line search)
     history: list[tuple[int, float, float]] = field(default_factory=list)
 
 
 def _splu_solver(permc: str, symmetric: bool):  # type: ignore[no-untyped-def]
     kw: dict[str, Any] = {"permc_spec": permc}
-    if symmetric:  # diagonal pivots on a symmetric ordering: 1.5-2x faster here
+    if symmetric:  # diagonal pivots, symmetric ordering: ~10 % faster (benchmarks/README.md)
         kw.update(diag_pivot_thresh=0.0, options={"SymmetricMode": True})
 
     def solve(k: sp.csr_matrix, b: NDArray, rec: NewtonRecord) -> NDArray:
@@ -238,6 +242,8 @@ class Stepper:
         if bars is not None:
             self._setup_bars(*bars)
         self.u = np.asarray(u0, dtype=float).copy()
+        self._depth = 0  # halvings the next step starts with (remembered cut-back)
+        self._calm = 0  # clean steps since the last cut-back
         self.u_prev: NDArray | None = None  # last accepted state, for the extrapolated guess
         self.dt_prev = 0.0
         self.v = np.zeros(n_dofs)
@@ -345,7 +351,9 @@ class Stepper:
         u_star = self._predictor(dt)
         free = self.pattern.free
         u = u_guess.copy()
+        t0 = time.perf_counter()
         energy = self.incremental_energy(u, dt, u_star)
+        rec.t_energy += time.perf_counter() - t0
         for it in range(opt.max_iter + 1):
             t0 = time.perf_counter()
             r, scale, D, _ = self._residual(u, dt, u_star, with_tangent=True)
@@ -382,6 +390,7 @@ class Stepper:
             # Armijo backtracking on the incremental energy
             alpha, accepted = 1.0, False
             e_tol = 1e-13 * (abs(energy) + self._stress_unit * float(self.mesh.area.sum()) * 1e-12)
+            t0 = time.perf_counter()
             for _ in range(opt.max_backtracks):
                 trial = u.copy()
                 trial[free] += alpha * du
@@ -391,6 +400,7 @@ class Stepper:
                     break
                 alpha *= 0.5
                 rec.backtracks += 1
+            rec.t_energy += time.perf_counter() - t0
             if not accepted:
                 raise StepFailure(f"line search failed at Newton iteration {it}", rn)
             rec.history.append((it, rn, alpha * float(np.linalg.norm(du))))
@@ -431,16 +441,38 @@ class Stepper:
             When even the smallest sub-step cannot be solved; the state is unchanged.
         """
         rec = NewtonRecord()
-        dissipated = self._advance(dt, rec, depth=0)
+        # a step that needed halving is likely followed by more: start the next one at the
+        # depth that worked, and coarsen again after _CALM_STEPS clean steps
+        depth = self._depth
+        n_sub = 2**depth
+        saved = (self.u, self.v, self.a, self.g)
+        dissipated = 0.0
+        try:
+            for _ in range(n_sub):
+                dissipated += self._advance(dt / n_sub, rec, depth)
+        except StepFailure:
+            self.u, self.v, self.a, self.g = saved
+            raise
+        if rec.cutbacks > 0:
+            self._depth = min(self.options.max_cutbacks, round(math.log2(dt / rec.min_dt)))
+            self._calm = 0
+        else:
+            self._calm += 1
+            if self._depth > 0 and self._calm >= _CALM_STEPS:
+                self._depth -= 1
+                self._calm = 0
         return rec, dissipated
 
     def _advance(self, dt: float, rec: NewtonRecord, depth: int) -> float:
         saved = (self.u, self.v, self.a, self.g)
+        t0 = time.perf_counter()
         guess = self._guess(dt)
+        rec.t_energy += time.perf_counter() - t0
         try:
             u = self._minimise(dt, guess, rec)
         except StepFailure as exc:
             if depth >= self.options.max_cutbacks:
+                exc.args = (f"{exc.args[0]} (after halving dt {depth} times to {dt:.3e} s)",)
                 raise
             logger.info("step failed (%s); cutting dt %.3e in half", exc, dt)
             rec.cutbacks += 1
@@ -452,6 +484,7 @@ class Stepper:
                 self.u, self.v, self.a, self.g = saved
                 raise
             return d1 + d2
+        rec.min_dt = min(rec.min_dt, dt)
         return self._accept(u, dt, self._predictor(dt) if self.dynamic else None)
 
     # -- energies --------------------------------------------------------------------------

@@ -116,10 +116,23 @@ def test_indefinite_tangent_falls_back_to_modified_newton(strip):
         assert np.isfinite(w)
         assert w <= w_prev + 1e-9 * abs(w_prev)
         w_prev = w
-        if rec.cutbacks == 0:  # the step's own residual, viscous stress from g - g_n included
+        if rec.min_dt == 1e-3:  # one full step: its residual, viscous stress from g - g_n included
             g_new = st.g
             st.g = g_n
             r, scale, _, _ = st._residual(st.u, 1e-3, None, with_tangent=False)
             st.g = g_new
             assert np.linalg.norm(r) <= 1e-8 * scale + st._f_floor
     assert modified > 0, "the modified tangent was never needed: test state too benign"
+
+
+def test_cut_back_is_remembered_and_reported(strip):
+    # beta/dt = 0.02 MPa: the front runs through in a few steps, which Newton must halve
+    sc = scene_from_dict(strip(material__beta=20.0, time__t_end=0.03, stop={}))
+    res = simulate(sc, progress=False)
+    st = res.solver_stats
+    assert res.status == "completed"
+    assert st["steps_cut"] > 0
+    assert st["min_dt"] < 4e-3
+    # remembered: later steps start halved, so far fewer failed attempts than cut steps
+    assert st["cutbacks"] < st["steps_cut"], st
+    assert any("sub-steps" in n for n in res.notes)
