@@ -89,7 +89,8 @@ class SolverOptions:
     etol
         Newton tolerance on the decrement ``-r . dq`` relative to the energy ``|Pi|``.
     max_iter
-        Newton iterations per increment before a cut-back.
+        Newton iterations per increment before a cut-back (four times as many once the
+        increment is at or below ``d_eps_fold``, where a snap may need them).
     d_eps0, d_eps_max, d_eps_min
         First, largest and smallest increment; defaults ``span / 20``, ``span / 40``
         and ``span * 1e-6`` with ``span`` the strain range of the sweep.
@@ -653,7 +654,11 @@ def _sweep(
                 Pi_pred, J_pred = problem.energy(q_pred, eps_t)
                 if not (np.isfinite(Pi_pred) and J_pred > 0):
                     q_pred = q  # predictor inverts elements: fall back on the old fluctuation
-                res = _newton(problem, q_pred, eps_t, problem.options.max_iter)
+                # a snap to another branch needs more iterations than a step along one
+                n_it = problem.options.max_iter
+                if d <= sizes["d_eps_fold"]:
+                    n_it *= 4
+                res = _newton(problem, q_pred, eps_t, n_it)
             except (np.linalg.LinAlgError, RuntimeError, FloatingPointError) as exc:
                 res = _StepResult(q, ev, 0, 0, 0, np.inf, False, str(exc))
             mismatch = 0.0

@@ -11,8 +11,9 @@ unless ``--no-backward``, back from the end state. Writes
 - ``cell_states.png``, ``cell_dimensions.png`` with ``--plot``: drawings of the cell;
 - ``run.json``: provenance, timings, step counts, branch switches, failure if any.
 
-Exit status: 0 on success, 1 if the solve stopped early (the partial curve is written),
-2 on bad input.
+Exit status: 0 on success (also when only the backward sweep stopped early: a warning,
+and ``failure`` in ``run.json``), 1 if the forward sweep stopped early (the partial curve
+is written), 2 on bad input.
 """
 
 from __future__ import annotations
@@ -172,12 +173,17 @@ def run(args: argparse.Namespace) -> int:
             geometry=mesh.meta.get("geometry", dataclasses.asdict(geometry)),
         )
     except CellSolveError as exc:
-        logger.error("%s", exc)
         failure = str(exc)
-        status = 1
         curve = exc.curve
         if curve is None:  # pragma: no cover - fails before the first point
+            logger.error("%s", exc)
             return 1
+        if np.any(curve.branch == 1):
+            # the forward sweep is complete; the backward sweep stopped early
+            logger.warning("backward sweep stopped early (curve kept): %s", exc)
+        else:
+            logger.error("%s", exc)
+            status = 1
     curve.save(out / "curve")
     _plot_curve(curve, out / "curve.png")
     files = ["curve.npz", "curve.json", "curve.png", "mesh.vtu"]
@@ -210,6 +216,9 @@ def run(args: argparse.Namespace) -> int:
                 **settings.get("timing", {}),
             },
             "failure": failure,
+            "backward_end_eps": (
+                float(curve.eps_vol[curve.branch == 1][-1]) if np.any(curve.branch == 1) else None
+            ),
             "files": files,
         }
     ).to_dict()
