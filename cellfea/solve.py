@@ -619,6 +619,45 @@ class _Records:
         self.mismatch.append(mismatch)
 
 
+def _negative_curvature_direction(K: sp.csc_matrix) -> NDArray | None:
+    """A direction ``x`` with ``x^T K x < 0`` from the symmetric LU ``K = Pr^T L D L^T Pr``.
+
+    With ``y = L^{-T} e_j`` for the most negative pivot ``D_jj``, ``x = Pr^T y`` gives
+    ``x^T K x = D_jj`` (Sylvester). ``None`` if the factorisation pivoted off the diagonal.
+    """
+    from scipy.sparse.linalg import spsolve_triangular
+
+    lu = splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    if not np.array_equal(lu.perm_r, lu.perm_c):
+        return None
+    D = lu.U.diagonal()
+    j = int(np.argmin(D))
+    if not D[j] < 0:
+        return None
+    e = np.zeros(K.shape[0])
+    e[j] = 1.0
+    y = spsolve_triangular(lu.L.T.tocsr(), e, lower=False, unit_diagonal=True)
+    x = y[lu.perm_r]
+    return x if float(x @ (K @ x)) < 0 else None
+
+
+def _escape_saddle(problem: CellProblem, res: _StepResult, eps: float) -> NDArray | None:
+    """Step off an unstable equilibrium along negative curvature, downhill in energy."""
+    x = _negative_curvature_direction(res.ev.K)
+    if x is None:
+        return None
+    # scale: largest nodal move 1e-3 of the cell size, then halve until the energy drops
+    x = x / np.max(np.abs(x)) * 1e-3 * np.sqrt(problem.cell_area)
+    Pi0 = res.ev.Pi
+    for _ in range(12):
+        for sgn in (1.0, -1.0):
+            Pi, J_min = problem.energy(res.q + sgn * x, eps)
+            if np.isfinite(Pi) and J_min > 0 and Pi < Pi0:
+                return res.q + sgn * x
+        x = 0.5 * x
+    return None
+
+
 def _predict(q: NDArray, ev: Evaluation, lu: Any, d_eps: float) -> NDArray:
     """Tangent predictor: the increment of Fbar enters ``K dq = -dr/deps d_eps``.
 
@@ -661,6 +700,25 @@ def _sweep(
                 res = _newton(problem, q_pred, eps_t, n_it)
             except (np.linalg.LinAlgError, RuntimeError, FloatingPointError) as exc:
                 res = _StepResult(q, ev, 0, 0, 0, np.inf, False, str(exc))
+            if res.converged and res.n_neg > 0:
+                # an unstable equilibrium (saddle past a fold): leave it downhill
+                for _ in range(3):
+                    q_esc = _escape_saddle(problem, res, eps_t)
+                    if q_esc is None:
+                        break
+                    res2 = _newton(problem, q_esc, eps_t, 4 * problem.options.max_iter)
+                    if not (res2.converged and res2.ev.Pi < res.ev.Pi):
+                        break
+                    logger.info(
+                        "left an unstable state at eps %.6g (%d neg pivots): W %.6g -> %.6g Pa",
+                        eps_t,
+                        res.n_neg,
+                        res.ev.Pi / A,
+                        res2.ev.Pi / A,
+                    )
+                    res = res2
+                    if res.n_neg == 0:
+                        break
             mismatch = 0.0
             if res.converged:
                 W0, W1 = ev.Pi / A, res.ev.Pi / A

@@ -141,3 +141,18 @@ def test_inverting_state_is_rejected():
     Pi2, J2 = prob.energy(q2, 0.0)
     assert J2 <= 0
     assert Pi2 == np.inf
+
+
+def test_negative_curvature_direction():
+    import scipy.sparse as sp
+
+    from cellfea.solve import _negative_curvature_direction
+
+    n = 60
+    B = sp.random(n, n, density=0.1, random_state=4)
+    K = (B @ B.T + sp.diags(np.linspace(1.0, 2.0, n))).tocsc()
+    assert _negative_curvature_direction(K) is None  # positive definite
+    K2 = (K - 1.5 * sp.eye(n)).tocsc()
+    x = _negative_curvature_direction(K2)
+    assert x is not None
+    assert float(x @ (K2 @ x)) < 0

@@ -37,7 +37,7 @@ def test_samm_cell_writes_curve_plot_mesh_and_run_record(tmp_path):
     assert np.isclose(curve.eps_vol[-1], 0.01)
     assert np.all(np.diff(curve.W) > 0), "the closed branch rises from W = 0"
     assert curve.W[-1] > 0
-    assert curve.material.name == "acetal"
+    assert curve.material.name == "latex"
     assert curve.geometry["L"] == pytest.approx(0.027)
     run = json.loads((out / "run.json").read_text())
     assert run["settings"]["failure"] is None
