@@ -59,6 +59,8 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
+_CURVATURE_STEP = 1e-4  # first negative-curvature step: largest nodal move / sqrt(cell area)
+
 
 class CellSolveError(RuntimeError):
     """The cell solve could not continue (step, eps and residual are in the message).
@@ -531,6 +533,18 @@ def _newton(problem: CellProblem, q: NDArray, eps: float, max_iter: int) -> _Ste
         if it > max_iter:
             break
         n_neg_seen = max(n_neg_seen, n_neg)
+        if n_neg > 0:
+            # indefinite tangent: the shifted Newton step crawls along the unstable mode,
+            # so first move along negative curvature as far as the energy keeps falling
+            q_nc = _curvature_step(problem, q, ev, eps)
+            if q_nc is not None:
+                q = q_nc
+                ev = problem.evaluate(q, eps)
+                rn = float(np.linalg.norm(ev.r))
+                logger.debug(
+                    "newton eps=%.6g iter %d negative-curvature step, |r|=%.3e", eps, it, rn
+                )
+                continue
         if not gd < 0:
             d, gd = -ev.r, -float(ev.r @ ev.r)
         alpha, k = _line_search(problem, q, d, eps, ev.Pi, gd)
@@ -639,6 +653,25 @@ def _negative_curvature_direction(K: sp.csc_matrix) -> NDArray | None:
     y = spsolve_triangular(lu.L.T.tocsr(), e, lower=False, unit_diagonal=True)
     x = y[lu.perm_r]
     return x if float(x @ (K @ x)) < 0 else None
+
+
+def _curvature_step(problem: CellProblem, q: NDArray, ev: Evaluation, eps: float):
+    """Expanding search along a downhill negative-curvature direction; None if no descent."""
+    x = _negative_curvature_direction(ev.K)
+    if x is None:
+        return None
+    if float(ev.r @ x) > 0:
+        x = -x
+    x = x / np.max(np.abs(x)) * _CURVATURE_STEP * np.sqrt(problem.cell_area)
+    best, Pi_best = 0.0, ev.Pi
+    a = 1.0
+    for _ in range(16):
+        Pi, J_min = problem.energy(q + a * x, eps)
+        if not (np.isfinite(Pi) and J_min > 0 and Pi < Pi_best):
+            break
+        best, Pi_best = a, Pi
+        a *= 2.0
+    return q + best * x if best > 0 else None
 
 
 def _escape_saddle(problem: CellProblem, res: _StepResult, eps: float) -> NDArray | None:
