@@ -86,7 +86,9 @@ FIELDS: tuple[str, ...] = (
     "open_W_s",
     "eps_cross",
     "eps_fold",
+    "W_fold",
     "hidden_open_well",
+    "fea_complete",
     "wall_s",
 )
 STATUS_OK, STATUS_FAILED, STATUS_MISSING = 0, 1, 2

@@ -56,7 +56,8 @@ def plot_design_map(
 ) -> Figure:
     """Filled contours of ``fields`` over the map's two parameters (Fig. 2C/E).
 
-    Monostable points are marked with a grey ``x``, failed points with a red ``!``;
+    Monostable points are marked with a grey ``x``, failed points with a red ``!``,
+    points whose FEA stopped early (``fea_complete = 0``) with an orange ``?``;
     ``marks`` (grid indices) get coloured circles matching :func:`plot_map_wells`.
 
     Parameters
@@ -79,7 +80,8 @@ def plot_design_map(
     s, unit = _axis_scale(dm)
     x, y = dm.x.array / s, dm.y.array / s
     X, Y = np.meshgrid(x, y, indexing="ij")
-    mono = (dm.status == 0) & ~dm.bistable
+    incomplete = (dm.status == 0) & (dm.fields.get("fea_complete", np.ones(dm.shape)) == 0.0)
+    mono = (dm.status == 0) & ~dm.bistable & ~incomplete
     failed = dm.status == 1
     colors = [f"C{k}" for k in range(10)]
     for ax, name in zip(axes, fields, strict=True):
@@ -94,6 +96,16 @@ def plot_design_map(
         ax.plot(X.ravel(), Y.ravel(), ".", color="k", ms=2, alpha=0.4)
         if mono.any():
             ax.plot(X[mono], Y[mono], "x", color="0.4", ms=6, label="monostable")
+        if incomplete.any():
+            ax.plot(
+                X[incomplete],
+                Y[incomplete],
+                ls="none",
+                marker="$?$",
+                color="C1",
+                ms=8,
+                label="FEA incomplete",
+            )
         if failed.any():
             ax.plot(X[failed], Y[failed], ls="none", marker="$!$", color="r", ms=8, label="failed")
         for k, (i, j) in enumerate(marks):
@@ -101,7 +113,7 @@ def plot_design_map(
         ax.set_xlabel(f"{dm.x.name} {unit}")
         ax.set_ylabel(f"{dm.y.name} {unit}")
         ax.set_title(FIELD_LABELS.get(name, name), fontsize=9)
-        if mono.any() or failed.any():
+        if mono.any() or failed.any() or incomplete.any():
             ax.legend(loc="best", fontsize=7)
     fig.suptitle(dm.name or f"design map over ({dm.x.name}, {dm.y.name})", fontsize=10)
     return fig

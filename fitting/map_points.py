@@ -119,6 +119,8 @@ _CELL_DEFAULTS: dict[str, Any] = {
     "backward": True,  # also sweep back from eps_max (the open branch)
     "eps_min_backward": 0.0,  # [-] end of the backward sweep
     "timeout_s": 0.0,  # [s] give up on a point after this long (0: never; main thread only)
+    "on_solver_error": "fail",  # "fail": a CellSolveError fails the point; "keep": its partial
+    #                             curve (e.g. the closed branch up to its fold) is recorded
 }
 
 
@@ -189,16 +191,19 @@ def cell_point(params: dict[str, Any]) -> dict[str, Any]:
         settings (``h_hinge``, ``h_max``, ...), solver options (``rtol``, ``d_eps_max``,
         ...) and ``material`` (a preset name), ``eps_max``, ``backward``,
         ``eps_min_backward``, ``timeout_s`` (give up after this long: the point is then
-        recorded as failed; works in process-pool workers, not in threads). Unknown
-        keys raise.
+        recorded as failed; works in process-pool workers, not in threads),
+        ``on_solver_error`` (``"fail"``, default: a ``CellSolveError`` fails the point;
+        ``"keep"``: the converged part of the curve, ``CellSolveError.curve``, is fitted
+        and recorded with ``fea_complete = False``). Unknown keys raise.
 
     Returns
     -------
     dict
         :meth:`~fitting.fit.CurveFit.point_record` of the lower envelope plus the
         branches' own features (``open_eps_s``, ``open_W_s``: the open branch's minimum;
-        ``eps_cross``: where the branches cross; ``eps_fold``: end of the forward
-        branch; ``hidden_open_well``), ``n_steps``, ``fea_wall_s`` and ``n_elems``.
+        ``eps_cross``: where the branches cross; ``eps_fold``, ``W_fold``: end of the
+        forward branch, its fold when the solver stopped there; ``hidden_open_well``;
+        ``fea_complete``), ``n_steps``, ``fea_wall_s`` and ``n_elems``.
 
     Raises
     ------
@@ -209,7 +214,7 @@ def cell_point(params: dict[str, Any]) -> dict[str, Any]:
     import inspect
 
     from cellfea.material import Material
-    from cellfea.solve import SolverOptions, solve_cell
+    from cellfea.solve import CellSolveError, SolverOptions, solve_cell
 
     try:
         from cellfea.geometry import CellGeometry, build_cell_mesh
@@ -227,17 +232,28 @@ def cell_point(params: dict[str, Any]) -> dict[str, Any]:
     )
     geometry = CellGeometry(**geo)
     material = Material.preset(str(settings["material"]))
+    policy = str(settings["on_solver_error"])
+    if policy not in ("fail", "keep"):
+        raise ValueError(f"cell_point: on_solver_error must be 'fail' or 'keep', got {policy!r}")
     t0 = time.perf_counter()
+    fea_error = ""
     with _time_limit(float(settings["timeout_s"])):
         mesh = build_cell_mesh(geometry, **mesh_kw)
-        curve = solve_cell(
-            mesh,
-            material,
-            float(settings["eps_max"]),
-            options=SolverOptions(**solver_kw),
-            backward=bool(settings["backward"]),
-            eps_min_backward=float(settings["eps_min_backward"]),
-        )
+        try:
+            curve = solve_cell(
+                mesh,
+                material,
+                float(settings["eps_max"]),
+                options=SolverOptions(**solver_kw),
+                backward=bool(settings["backward"]),
+                eps_min_backward=float(settings["eps_min_backward"]),
+            )
+        except CellSolveError as exc:
+            partial = getattr(exc, "curve", None)
+            if policy == "fail" or partial is None or partial.n < 4:
+                raise
+            curve, fea_error = partial, str(exc)
+            logger.warning("cell point %s: keeping the partial curve: %s", params, exc)
     wall = time.perf_counter() - t0
     from fitting.features import curve_branch_features, curve_kinks
 
@@ -248,8 +264,14 @@ def cell_point(params: dict[str, Any]) -> dict[str, Any]:
     rec["open_eps_s"] = opened[0] if opened else math.nan
     rec["open_W_s"] = opened[1] if opened else math.nan
     rec["eps_cross"] = bf.crossings[0][0] if bf.crossings else math.nan
-    rec["eps_fold"] = bf.branch_ends.get(0, (math.nan, math.nan))[1]
+    e0, W0 = curve.branch_curve(0)
+    rec["eps_fold"] = float(e0[-1]) if e0.size else math.nan
+    rec["W_fold"] = float(W0[-1]) if W0.size else math.nan
     rec["hidden_open_well"] = bool(bf.hidden_open_well)
+    rec["fea_complete"] = not fea_error
+    if fea_error:
+        rec["fea_error"] = fea_error
+        rec["reason"] = f"FEA incomplete ({fea_error}); {rec.get('reason', '')}"
     rec["branches"] = bf.to_dict()
     rec["n_steps"] = int(curve.n)
     rec["n_elems"] = int(mesh.t.shape[1])

@@ -344,3 +344,41 @@ def test_trends_of_the_cell_pin_model():
     assert 0.6 < t["eps_s_slope_a"] < 0.75, t
     assert t["eps_s_linearity_a"] > 0.99, t
     assert t["W_s_rel_spread_along_c"] == 0.0  # pins: the hinge thickness does not enter
+
+
+def test_cell_point_fails_or_keeps_a_partial_curve(monkeypatch):
+    """A CellSolveError at the closed branch's fold: a failed point, or its partial curve."""
+    import types
+
+    solve = pytest.importorskip("cellfea.solve")
+    geo = pytest.importorskip("cellfea.geometry")
+    from cellfea.curve import EnergyCurve
+    from cellfea.material import Material
+    from fitting.map_points import cell_point
+
+    e = np.linspace(0.0, 0.3157, 40)
+    partial = EnergyCurve(
+        eps_vol=e,
+        W=88.3 * (e / 0.3157) ** 2,
+        P=np.zeros((e.size, 2, 2)),
+        branch=np.zeros(e.size, dtype=int),
+        material=Material.latex(),
+    )
+
+    def fake_solve(*args, **kwargs):
+        err = solve.CellSolveError("increment below d_eps_min at eps = 0.3157 (fold)")
+        err.curve = partial
+        raise err
+
+    monkeypatch.setattr(solve, "solve_cell", fake_solve)
+    monkeypatch.setattr(
+        geo, "build_cell_mesh", lambda g, **kw: types.SimpleNamespace(t=np.zeros((3, 10)))
+    )
+    with pytest.raises(solve.CellSolveError, match="fold"):
+        cell_point({"L": L})
+    rec = cell_point({"L": L, "on_solver_error": "keep"})
+    assert rec["fea_complete"] is False
+    assert rec["eps_fold"] == pytest.approx(0.3157)
+    assert rec["W_fold"] == pytest.approx(88.3)
+    assert not rec["bistable"]
+    assert rec["reason"].startswith("FEA incomplete")
