@@ -52,8 +52,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "--material",
         choices=["acetal", "latex"],
         default="latex",
-        help="material preset (default latex, E = 1.5 MPa, nu = 0.45; acetal: E = 2.306 GPa, "
-        "nu = 0.35, whose snap at the fold the solver does not yet get through)",
+        help="material preset (default latex, E = 1.5 MPa, nu = 0.45, which tolerates the "
+        "design's large hinge rotations; acetal: E = 2.306 GPa, nu = 0.35)",
     )
     p.add_argument("--E", type=float, default=None, help="Young's modulus [Pa] (overrides)")
     p.add_argument("--nu", type=float, default=None, help="Poisson's ratio (overrides)")
