@@ -33,11 +33,12 @@ from continuum.studies import logic_table, steady_bend
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 logger = logging.getLogger("bench_structures")
 
-# structure -> (scene file, coarser mesh size, shipped mesh size is the scene's own)
+# structure -> (scene file, the other mesh size; the shipped one is the scene's own). The OR
+# gate ships at 0.05 m and is compared with the finer 0.025 m (see scenes/or_gate.toml).
 CASES: dict[str, tuple[str, float]] = {
     "bending": ("bending.toml", 0.05),
     "accelerating": ("accelerating.toml", 0.05),
-    "or_gate": ("or_gate.toml", 0.05),
+    "or_gate": ("or_gate.toml", 0.025),
     "timed_comb": ("timed_comb.toml", 0.1),
     "serpentine": ("serpentine.toml", 0.05),
 }
@@ -75,7 +76,7 @@ def _run(name: str, s: Scene) -> dict[str, Any]:
 
 
 def _change(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
-    """Relative change of every numeric entry from the coarser (a) to the shipped mesh (b)."""
+    """Relative change of every numeric entry from the coarser (a) to the finer mesh (b)."""
     out = {}
     for k, va in a.items():
         vb = b.get(k)
@@ -100,13 +101,14 @@ def main(argv: list[str] | None = None) -> int:
         fname, h_coarse = CASES[name]
         s = load_scene(SCENES / fname)
         runs = {}
-        for h in (h_coarse, s.geometry.mesh_size):
+        for h in sorted((h_coarse, s.geometry.mesh_size), reverse=True):
             rec = {"case": name, "mesh_size": h, **_run(name, _with_mesh(s, h)), **meta}
             logger.info("%s h = %g: %.1f s, %s", name, h, rec["wall_s"], rec["quantity"])
             records.append(rec)
             runs[h] = rec
-        a, b = runs[h_coarse]["quantity"], runs[s.geometry.mesh_size]["quantity"]
-        records.append({"case": f"{name}:change", "meshes": [h_coarse, s.geometry.mesh_size],
+        coarse, fine = sorted(runs, reverse=True)
+        a, b = runs[coarse]["quantity"], runs[fine]["quantity"]
+        records.append({"case": f"{name}:change", "meshes": [coarse, fine],
                         "relative_change": _change(a, b), **meta})
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(records, indent=1, default=float) + "\n")

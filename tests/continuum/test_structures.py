@@ -56,8 +56,15 @@ def _check_or_gate(s: Scene) -> None:
     lt = logic_table(s)
     table = {(r["A"], r["B"]): r["out"] for r in lt.table()}
     assert table == {(0, 0): 0, (1, 0): 1, (0, 1): 1, (1, 1): 1}, lt.markdown()
-    # no impact: nothing switches (the rigid defect alone does not start a front)
-    assert lt.table()[0] == {"A": 0, "B": 0, "out": 0, "A_branch": 0, "B_branch": 0}
+    # the full table with the input branches: no impact, nothing switches (the rigid
+    # defect alone does not start a front); a front from one input does not run back up
+    # the other
+    assert lt.table() == [
+        {"A": 0, "B": 0, "out": 0, "A_branch": 0, "B_branch": 0},
+        {"A": 1, "B": 0, "out": 1, "A_branch": 1, "B_branch": 0},
+        {"A": 0, "B": 1, "out": 1, "A_branch": 0, "B_branch": 1},
+        {"A": 1, "B": 1, "out": 1, "A_branch": 1, "B_branch": 1},
+    ], lt.markdown()
 
 
 def _check_comb(s: Scene) -> None:
@@ -94,7 +101,7 @@ def test_accelerating_front() -> None:
 
 
 def test_or_gate_table() -> None:
-    _check_or_gate(_scene("or_gate.toml", 0.1))
+    _check_or_gate(_scene("or_gate.toml", 0.05))
 
 
 def test_comb_arrival_order_follows_energy_release() -> None:
