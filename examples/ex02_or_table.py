@@ -11,10 +11,13 @@ other input's neck meets that input's band with the wide open input ahead of it 
 stops. So the output switches exactly when A or B (or both) are impacted, and a front from
 one input does not run back up the other.
 
-Importing the module runs the four cases on a coarse mesh (``TABLE``, about 20 s); as a
-script it runs them at the shipped resolution and writes each case and the table::
+Importing the module runs the four cases (``TABLE``, about 30 s on 2 cores, at the
+shipped 0.05 m: the necks' corners lie on a 0.05 m grid, so no coarser crossed mesh fits);
+as a script it also writes each case's files and the table::
 
     python examples/ex02_or_table.py --out out/or_table
+
+At 0.025 m the direction effect is lost (see the note in ``scenes/or_gate.toml``).
 """
 
 from __future__ import annotations
@@ -30,13 +33,13 @@ from continuum.studies import logic_table
 SCENE = Path(__file__).resolve().parents[1] / "scenes" / "or_gate.toml"
 
 
-def coarse_scene(mesh_size: float = 0.05):
-    """The OR gate on a coarser crossed mesh (6 elements across a branch)."""
+def scene_at(mesh_size: float = 0.05):
+    """The OR gate on a crossed mesh of ``mesh_size`` (0.05 m: 6 elements across a branch)."""
     s = load_scene(SCENE)
     return dataclasses.replace(s, geometry=dataclasses.replace(s.geometry, mesh_size=mesh_size))
 
 
-TABLE = logic_table(coarse_scene())
+TABLE = logic_table(scene_at())
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
