@@ -507,6 +507,7 @@ def _newton(problem: CellProblem, q: NDArray, eps: float, max_iter: int) -> _Ste
     n_neg_seen = 0
     decrements: list[float] = []
     small_steps = 0
+    last_was_curvature = False
     try:
         ev = problem.evaluate(q, eps)
     except FloatingPointError as exc:
@@ -533,7 +534,7 @@ def _newton(problem: CellProblem, q: NDArray, eps: float, max_iter: int) -> _Ste
         if it > max_iter:
             break
         n_neg_seen = max(n_neg_seen, n_neg)
-        if n_neg > 0:
+        if n_neg > 0 and not last_was_curvature:
             # indefinite tangent: the shifted Newton step crawls along the unstable mode,
             # so first move along negative curvature as far as the energy keeps falling
             q_nc = _curvature_step(problem, q, ev, eps)
@@ -544,7 +545,9 @@ def _newton(problem: CellProblem, q: NDArray, eps: float, max_iter: int) -> _Ste
                 logger.debug(
                     "newton eps=%.6g iter %d negative-curvature step, |r|=%.3e", eps, it, rn
                 )
+                last_was_curvature = True
                 continue
+        last_was_curvature = False
         if not gd < 0:
             d, gd = -ev.r, -float(ev.r @ ev.r)
         alpha, k = _line_search(problem, q, d, eps, ev.Pi, gd)
@@ -691,6 +694,21 @@ def _escape_saddle(problem: CellProblem, res: _StepResult, eps: float) -> NDArra
     return None
 
 
+def _scaled_predictor(problem: CellProblem, q: NDArray, q_pred: NDArray, eps: float) -> NDArray:
+    """The admissible point of lowest energy among ``q + a (q_pred - q)``, a = 1, 1/2, .., 0.
+
+    Near a mechanism the tangent is almost singular and the full predictor can overshoot
+    far; a trial that inverts an element (``J <= 0``) is never taken.
+    """
+    dq = q_pred - q
+    best, Pi_best = q, np.inf
+    for a in (1.0, 0.5, 0.25, 0.125, 0.0):
+        Pi, J_min = problem.energy(q + a * dq, eps)
+        if np.isfinite(Pi) and J_min > 0 and Pi < Pi_best:
+            best, Pi_best = q + a * dq, Pi
+    return best
+
+
 def _predict(q: NDArray, ev: Evaluation, lu: Any, d_eps: float) -> NDArray:
     """Tangent predictor: the increment of Fbar enters ``K dq = -dr/deps d_eps``.
 
@@ -722,10 +740,7 @@ def _sweep(
             eps_t = eps + direction * d
             res = None
             try:
-                q_pred = _predict(q, ev, lu, eps_t - eps)
-                Pi_pred, J_pred = problem.energy(q_pred, eps_t)
-                if not (np.isfinite(Pi_pred) and J_pred > 0):
-                    q_pred = q  # predictor inverts elements: fall back on the old fluctuation
+                q_pred = _scaled_predictor(problem, q, _predict(q, ev, lu, eps_t - eps), eps_t)
                 # a snap to another branch needs more iterations than a step along one
                 n_it = problem.options.max_iter
                 if d <= sizes["d_eps_fold"]:
