@@ -326,17 +326,22 @@ def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
     side_sign = np.sign(dvec[0] * t[1] - dvec[1] * t[0])
     sl_ = side.slaves[:, None]
     shared = ((sl_ == seg[0, cand]) | (sl_ == seg[1, cand])) & zero_shift[cand]
-    # beyond the free end of a face the signed gap flips sign around the end vertex:
-    # a node there is not in contact with that face
-    ends = side.ends if side.ends is not None else _face_ends(side.segments)
-    ends = np.tile(ends, (1, len(images)))
-    off_end = ((xi_raw < 0.0) & ends[0, cand]) | ((xi_raw > 1.0) & ends[1, cand])
-    dist = np.where(shared | off_end, np.inf, dist)
+    dist = np.where(shared, np.inf, dist)
     jbest = np.argmin(dist, axis=1)
     rows = np.arange(xs.shape[1])
     best_d = dist[rows, jbest]
     best_g = side_sign[rows, jbest] * best_d
-    best_seg = np.where(np.isfinite(best_d), cand[rows, jbest], -1)
+    # beyond the free end of a face the signed gap flips sign around the end vertex: a
+    # node whose closest point on the face is a free end is not in contact with that face.
+    # It is decided on the closest segment; masking that segment and taking the next one
+    # instead measured the gap to a far vertex (an energy jump of kappa/2 w gap_max^2 when
+    # that distance crossed gap_max, which stalled the backward sweep)
+    ends = side.ends if side.ends is not None else _face_ends(side.segments)
+    ends = np.tile(ends, (1, len(images)))
+    jb_seg = cand[rows, jbest]
+    xi_b = xi_raw[rows, jbest]
+    off_end = ((xi_b < 0.0) & ends[0, jb_seg]) | ((xi_b > 1.0) & ends[1, jb_seg])
+    best_seg = np.where(np.isfinite(best_d) & ~off_end, jb_seg, -1)
     active = (best_seg >= 0) & (best_g < 0.0) & (best_g > -gap_max)
     if not np.any(active):
         return None

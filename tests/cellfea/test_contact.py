@@ -140,3 +140,32 @@ def test_layer_compression_stays_closed():
     assert np.max(curve.penetration) < 0.01 * gap, np.max(curve.penetration)
     # the layer carries compression through the contact: P_yy < 0
     assert np.all(curve.P[closed, 1, 1] < 0)
+
+
+def test_no_contact_past_a_free_end_even_near_another_vertex():
+    # master face 0 -> 1 -> 2 along +x, solid on its left (y > 0), node 0 a free end. The
+    # slave at x < 0 is closest to the free end: beyond the face, no contact. Masking that
+    # segment and measuring to the next one gave g = -|x_s - X_1| (here -1.5 ... -1.0, inside
+    # gap_max = 2): an energy that jumped on and off as |x_s - X_1| crossed gap_max.
+    from cellfea.contact import ContactSide, ContactSurface
+
+    side = ContactSide(
+        slaves=np.array([3]),
+        weights=np.array([1.0]),
+        segments=np.array([[0, 1], [1, 2]]),
+        shift=np.zeros(2),
+    )
+    surf = (ContactSurface("t", (side, side)),)
+    X = np.array([[0.0, 1.0, 2.0, -0.5], [0.0, 0.0, 0.0, 0.3]])
+    for xs in np.linspace(-0.5, -0.01, 7):
+        x = X.copy()
+        x[0, 3] = xs
+        cf = contact_forces(surf, X, x, np.eye(2), 1.0, 2.0)
+        assert cf.n_active == 0, f"slave at x = {xs:.3f} in contact: energy {cf.energy:.3g}"
+    # on the face (0 < xi < 1) the node is in contact, with g = -0.3 (the surface holds the
+    # same pass twice: two interactions, twice kappa/2 w g^2)
+    x = X.copy()
+    x[0, 3] = 0.5
+    cf = contact_forces(surf, X, x, np.eye(2), 1.0, 2.0)
+    assert cf.n_active == 2
+    assert cf.energy == pytest.approx(0.3**2, rel=1e-12), cf.energy
