@@ -21,7 +21,6 @@ from __future__ import annotations
 import itertools
 import json
 import logging
-import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -311,7 +310,3 @@ def logic_table(scene: Scene, out_dir: Path | None = None) -> LogicTable:
         write_json(Path(out_dir) / "logic_table.json", lt.to_dict())
         (Path(out_dir) / "logic_table.md").write_text(lt.markdown() + "\n")
     return lt
-
-
-def _finite(x: float) -> float | None:
-    return x if math.isfinite(x) else None
