@@ -13,7 +13,8 @@ oriented so that the solid lies on its left, the signed gap is
           \mathbf n = \frac{(t_y, -t_x)}{|\mathbf t|}, \quad \mathbf t = \mathbf x_2 - \mathbf x_1,
 
 negative when the node has entered the solid. The penalty energy per unit thickness is
-:math:`\Pi_c = \tfrac{\kappa}{2}\sum_s w_s \langle -g_s\rangle^2` with the penalty
+:math:`\Pi_c = \tfrac{\kappa}{2}\sum_s w_s \langle -g_s\rangle^2` (tapered to zero,
+C1, between ``gap_max / 2`` and ``gap_max``: :func:`_penalty`) with the penalty
 stiffness :math:`\kappa` [Pa/m] and the reference tributary length :math:`w_s` [m].
 Positions are current: :math:`\mathbf x = \bar{\mathbf F}(\mathbf X + \mathbf S) +
 \mathbf w` where :math:`\mathbf S` is the lattice shift of an image, so contact
@@ -296,6 +297,32 @@ def _face_ends(segments: NDArray) -> NDArray:
     return np.isin(segments, single)
 
 
+def _penalty(p: NDArray, kappa: float, gap_max: float) -> tuple[NDArray, NDArray, NDArray]:
+    r"""Penalty energy per tributary length of a penetration ``p = -g >= 0`` and its derivatives.
+
+    .. math:: \phi(p) = \tfrac{\kappa}{2} p^2 \quad (p \le p_1 = g_{max}/2),
+
+    then a cubic Hermite from :math:`(\phi(p_1), \kappa p_1)` down to
+    :math:`(0, 0)` at :math:`p = g_{max}`, beyond which a node is not in contact. The
+    energy is C1 at the cut-off: a hard cut switched :math:`\tfrac{\kappa}{8} w g_{max}^2`
+    on and off when a node far behind a face (not a real contact; real penetrations are
+    orders of magnitude below ``g_max``) crossed ``g_max``, and stalled the line search.
+    """
+    p1 = 0.5 * gap_max
+    L = gap_max - p1
+    t = np.clip((p - p1) / L, 0.0, 1.0)
+    E1, D1 = 0.5 * kappa * p1**2, kappa * p1
+    h00, h10 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t
+    h00_t, h10_t = 6 * t**2 - 6 * t, 3 * t**2 - 4 * t + 1
+    h00_tt, h10_tt = 12 * t - 6, 6 * t - 4
+    taper = p > p1
+    phi = np.where(taper, E1 * h00 + L * D1 * h10, 0.5 * kappa * p**2)
+    phi_p = np.where(taper, (E1 * h00_t + L * D1 * h10_t) / L, kappa * p)
+    phi_pp = np.where(taper, (E1 * h00_tt + L * D1 * h10_tt) / L**2, kappa)
+    phi_pp = np.where(p < gap_max, phi_pp, 0.0)
+    return phi, phi_p, phi_pp
+
+
 def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
     """Node-to-segment search and penalty terms of one pass; None when nothing touches."""
     if lattice is None:
@@ -359,11 +386,13 @@ def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
         ve = x1[:, sg[mask]] if end == 1 else x2[:, sg[mask]]
         gv, dgv, d2gv = _vertex_gap(xs[:, sl[mask]] - ve, end)
         g[mask], dg[:, :, mask], d2g[..., mask] = gv, dgv, d2gv
-    wk = kappa * side.weights[sl]
-    energy = float(0.5 * np.sum(wk * g**2))
+    w = side.weights[sl]
+    phi, phi_p, phi_pp = _penalty(-g, kappa, gap_max)
+    energy = float(np.sum(w * phi))
     pen = float(np.max(-g))
-    grad = wk * g * dg
-    hess = wk * (np.einsum("iak,jbk->iajbk", dg, dg) + g * d2g)
+    # d/dg = -d/dp with p = -g
+    grad = w * (-phi_p) * dg
+    hess = w * (phi_pp * np.einsum("iak,jbk->iajbk", dg, dg) - phi_p * d2g)
     Xr = X[:, ids]
     Xr[:, 1:, :] += S_all[:, sg][:, None, :]
     return energy, pen, ids, Xr, grad, hess

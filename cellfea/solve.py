@@ -105,7 +105,11 @@ class SolverOptions:
         Dimensionless contact penalty: ``kappa = penalty * E / h_c`` with ``h_c`` the
         median contact segment length.
     gap_max_factor
-        Penetrations beyond ``gap_max_factor * h_c`` are not contact.
+        Penetrations beyond ``gap_max_factor * h_c`` are not contact (the penalty tapers
+        to zero from half of that). Real penetrations stay near ``1e-2 h_c`` (largest
+        1e-5 m on the default cell); a window of 3 ``h_c`` took in nodes across hinges,
+        more than a ligament width behind a face, whose sign flips at a sharp face vertex
+        stalled the line search (P1, ``h_hinge`` 0.7, eps 0.295).
     """
 
     order: int = 2
@@ -119,7 +123,7 @@ class SolverOptions:
     d_eps_fold: float | None = None
     jump_rtol: float = 2e-3
     penalty: float = 10.0
-    gap_max_factor: float = 3.0
+    gap_max_factor: float = 0.5
 
     def __post_init__(self) -> None:
         if self.order not in (1, 2):
