@@ -169,3 +169,24 @@ def test_no_contact_past_a_free_end_even_near_another_vertex():
     cf = contact_forces(surf, X, x, np.eye(2), 1.0, 2.0)
     assert cf.n_active == 2
     assert cf.energy == pytest.approx(0.3**2, rel=1e-12), cf.energy
+
+
+def test_penalty_is_continuous_at_the_contact_window():
+    # a node behind a face by more than gap_max is not in contact; the energy fades to 0
+    # (C1) on the way there instead of jumping by kappa/2 w gap_max^2
+    from cellfea.contact import _penalty
+
+    kappa, gap_max = 7.0, 0.2
+    p = np.linspace(1e-3, 1.2 * gap_max, 2001)
+    phi, phi_p, phi_pp = _penalty(p, kappa, gap_max)
+    assert np.all(phi >= 0.0)
+    assert phi[-1] == 0.0
+    assert np.max(np.abs(np.diff(phi))) < 2 * kappa * gap_max * (p[1] - p[0]), "jump in phi"
+    h = 1e-7
+    for f, df in ((0, phi_p), (1, phi_pp)):
+        fd = (_penalty(p + h, kappa, gap_max)[f] - _penalty(p - h, kappa, gap_max)[f]) / (2 * h)
+        far = (np.abs(p - gap_max / 2) > 1e-5) & (np.abs(p - gap_max) > 1e-5)
+        np.testing.assert_allclose(fd[far], df[far], rtol=1e-6, atol=1e-6 * kappa)
+    # the real-contact range is the plain quadratic penalty
+    small = p < gap_max / 2
+    np.testing.assert_allclose(phi[small], 0.5 * kappa * p[small] ** 2, rtol=1e-14)

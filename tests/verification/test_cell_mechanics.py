@@ -151,3 +151,33 @@ def test_default_bistable_cell_has_a_fold_and_an_open_well():
     assert 0 < k < e1.size - 1, "open-branch minimum at the end of the sweep"
     assert 0.25 < e1[k] < 0.31, e1[k]
     assert W1[k] < W_fold, (W1[k], W_fold)
+
+
+@pytest.mark.slow
+@pytest.mark.gmsh
+def test_backward_sweep_follows_the_open_branch_to_eps_zero():
+    # coarsest cell mesh (803 P1 elements, 10-30 s): the backward sweep stalled at eps =
+    # 0.2465 (a contact energy switched on and off, see test_contact). Now it runs from
+    # 0.35 to 0: the open branch, in contact from eps ~ 0.26 down, snaps back onto the
+    # closed branch near eps = 0.11 (observed 0.109 on this mesh, W 699 -> 10.9 Pa)
+    pytest.importorskip("gmsh")
+    from cellfea.geometry import CellGeometry, build_cell_mesh
+
+    mesh = build_cell_mesh(CellGeometry.default(), h_hinge=1.0, h_max=0.2)
+    curve = solve_cell(mesh, Material.latex(), 0.35, options=SolverOptions(order=1), backward=True)
+    b1 = curve.branch == 1
+    assert curve.eps_vol[b1][-1] == pytest.approx(0.0, abs=1e-12)
+    back = np.nonzero(curve.branch_switch & b1)[0]
+    assert back.size == 1, f"switches on the backward sweep at {curve.eps_vol[back]}"
+    assert 0.08 < curve.eps_vol[back[0]] < 0.15, curve.eps_vol[back[0]]
+    # after the snap back the closed branch is the same curve whichever way it is swept.
+    # The two sweeps' strains differ: a cubic spline through the forward points (spacing
+    # h <= 0.009, W ~ k eps^2) interpolates to well below 1e-3 of W for eps >= 0.02
+    from scipy.interpolate import CubicSpline
+
+    e0, W0 = curve.branch_curve(0)
+    e_low, W_low = curve.eps_vol[b1], curve.W[b1]
+    m = (e_low >= 0.02) & (e_low < 0.1)
+    W_fwd = CubicSpline(e0, W0)(e_low[m])
+    rel = np.max(np.abs(W_low[m] - W_fwd) / W_fwd)
+    assert rel < 1e-3, f"closed branch forward vs backward: {rel:.2e}"
