@@ -27,6 +27,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import brentq
 
 from cellfea.geometry import CellGeometry, build_cell_mesh
 from cellfea.material import Material
@@ -48,7 +50,15 @@ def _features(curve) -> dict:
     e0, W0 = curve.branch_curve(0)
     out["W_at"] = {str(e): float(np.interp(e, e0, W0)) for e in W_AT if e <= e0[-1]}
     if np.any(curve.branch == 1):
-        e1, W1 = curve.branch_curve(1)
+        # the open branch: the backward sweep up to its own snap back (if any)
+        b1 = np.nonzero(curve.branch == 1)[0]
+        back = np.nonzero(curve.branch_switch[b1])[0]
+        if back.size:
+            out["eps_snap_back"] = float(curve.eps_vol[b1[back[0]] - 1])
+            b1 = b1[: back[0]]
+        out["eps_backward_end"] = float(curve.eps_vol[curve.branch == 1][-1])
+        order = np.argsort(curve.eps_vol[b1])
+        e1, W1 = curve.eps_vol[b1][order], curve.W[b1][order]
         m = e1 > 0.05
         if np.count_nonzero(m) >= 3:
             k = int(np.argmin(np.where(m, W1, np.inf)))
@@ -60,7 +70,14 @@ def _features(curve) -> dict:
     return out
 
 
-def run_case(order: int, h_hinge: float, h_max: float, eps_max: float, material: Material):
+def run_case(
+    order: int,
+    h_hinge: float,
+    h_max: float,
+    eps_max: float,
+    material: Material,
+    curve_dir: Path | None = None,
+):
     """Mesh and solve one case; return its JSON record."""
     t0 = time.perf_counter()
     mesh = build_cell_mesh(CellGeometry.default(), h_hinge=h_hinge, h_max=h_max)
@@ -85,6 +102,8 @@ def run_case(order: int, h_hinge: float, h_max: float, eps_max: float, material:
     except CellSolveError as exc:
         curve = exc.curve
         rec["failure"] = str(exc)
+    if curve_dir is not None:
+        curve.save(curve_dir / rec["case"].replace(".", "p"))
     s = curve.provenance.settings
     rec.update(
         {
@@ -103,6 +122,105 @@ def run_case(order: int, h_hinge: float, h_max: float, eps_max: float, material:
     return rec
 
 
+FEATURES = ("eps_fold", "W_fold", "eps_open", "W_open")
+
+
+def _richardson(h: NDArray, f: NDArray) -> tuple[float, float]:
+    """Limit and order of ``f = f_inf + C h^p`` through the three finest points.
+
+    Returns ``(f_inf, p)``; ``p`` is NaN (and ``f_inf`` the finest value) when the three
+    differences do not shrink monotonically (not yet asymptotic).
+    """
+    i = np.argsort(h)[:3]
+    (h1, h2, h3), (f1, f2, f3) = h[i], f[i]
+    d12, d23 = f1 - f2, f2 - f3
+    if d12 == 0.0 or d23 == 0.0 or np.sign(d12) != np.sign(d23) or abs(d12) >= abs(d23):
+        return float(f1), float("nan")
+
+    def g(p: float) -> float:
+        return (h1**p - h2**p) / (h2**p - h3**p) - d12 / d23
+
+    try:
+        p = brentq(g, 0.05, 12.0)
+    except ValueError:
+        return float(f1), float("nan")
+    C = d12 / (h1**p - h2**p)
+    return float(f1 - C * h1**p), float(p)
+
+
+def analyse(records: list[dict], png: Path | None = None) -> str:
+    """Convergence orders, Richardson references, errors and the time split (markdown)."""
+    lines = []
+    ref: dict[str, float] = {}
+    lines.append("| feature | order | h_hinge levels | observed order p | Richardson limit |")
+    lines.append("|---|---|---|---|---|")
+    for k in FEATURES:
+        for o in (2, 1):
+            rs = [r for r in records if r["order"] == o and k in r]
+            if len(rs) < 3:
+                continue
+            h = np.array([r["h_hinge"] for r in rs])
+            f = np.array([r[k] for r in rs])
+            f_inf, p = _richardson(h, f)
+            if o == 2 or k not in ref:
+                ref[k] = f_inf  # P2's extrapolation is the reference when it exists
+            lev = ", ".join(f"{x:g}" for x in sorted(h, reverse=True))
+            lines.append(f"| {k} | P{o} | {lev} | {p:.2f} | {f_inf:.5g} |")
+    lines.append("")
+    lines.append(
+        "| case | n_dofs | wall [s] | mesh | assembly | contact | linear | other | "
+        + " | ".join(f"{k} (err %)" for k in FEATURES)
+        + " | max err % |"
+    )
+    lines.append("|---" * (9 + len(FEATURES)) + "|")
+    pts = []
+    for r in records:
+        t_other = r["wall_s"] - r["t_mesh_s"] - r["t_assembly_s"] - r["t_contact_s"]
+        t_other -= r["t_linear_s"]
+        cells, errs = [], []
+        for k in FEATURES:
+            if k in r and k in ref:
+                e = 100.0 * abs(r[k] - ref[k]) / abs(ref[k])
+                errs.append(e)
+                cells.append(f"{r[k]:.5g} ({e:.2f})")
+            else:
+                cells.append("-")
+        emax = max(errs) if len(errs) == len(FEATURES) else float("nan")
+        pts.append((r["order"], r["wall_s"], emax, r["case"]))
+        lines.append(
+            f"| {r['case']} | {r['n_dofs']} | {r['wall_s']:.1f} | {r['t_mesh_s']:.1f} | "
+            f"{r['t_assembly_s']:.1f} | {r['t_contact_s']:.1f} | {r['t_linear_s']:.1f} | "
+            f"{t_other:.1f} | " + " | ".join(cells) + f" | {emax:.2f} |"
+        )
+    good = [p for p in pts if p[2] < 1.0]
+    lines.append("")
+    if good:
+        best = min(good, key=lambda p: p[1])
+        lines.append(f"Fastest case under 1 % on all features: {best[3]} ({best[1]:.1f} s).")
+    else:
+        lines.append("No case reaches 1 % on all features.")
+    if png is not None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        for o, mk in ((1, "s-"), (2, "o-")):
+            q = sorted((w, e) for oo, w, e, _ in pts if oo == o and np.isfinite(e) and e > 0)
+            if q:
+                ax.loglog(*zip(*q, strict=True), mk, label=f"P{o}")
+        ax.axhline(1.0, color="k", lw=0.8, ls="--")
+        ax.set_xlabel("wall time per curve [s] (2 shared cores)")
+        ax.set_ylabel("largest feature error [%]")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(png, dpi=120)
+        plt.close(fig)
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the ladder and write the records."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -110,16 +228,28 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="two coarse P1/P2 cases only")
     ap.add_argument("--eps-max", type=float, default=0.35)
     ap.add_argument("--material", choices=["latex", "acetal"], default="latex")
+    ap.add_argument(
+        "--analyse", type=Path, default=None, help="analyse this JSON (no runs); print markdown"
+    )
     args = ap.parse_args(argv)
+    if args.analyse is not None:
+        recs = json.loads(args.analyse.read_text())
+        print(analyse(recs, args.analyse.with_suffix(".png")))
+        return 0
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     material = Material.preset(args.material)
     if args.quick:
         cases = [(1, 1.0, 0.2), (2, 1.0, 0.2)]
     else:
-        cases = [(o, hh, 0.1) for o in (1, 2) for hh in (1.0, 0.7, 0.5, 0.35)]
-    records = [run_case(o, hh, hm, args.eps_max, material) for o, hh, hm in cases]
+        # h_hinge and h_max refined together (ratio sqrt(2) per level), coarse first, so
+        # that a run cut short still has the lower levels of both orders
+        levels = [(1.0, 0.2), (0.7, 0.14), (0.5, 0.1), (0.35, 0.07)]
+        cases = [(o, hh, hm) for hh, hm in levels for o in (1, 2)] + [(1, 0.25, 0.05)]
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(records, indent=2))
+    records = []
+    for o, hh, hm in cases:
+        records.append(run_case(o, hh, hm, args.eps_max, material, args.out.parent))
+        args.out.write_text(json.dumps(records, indent=2))  # as it goes
     return 0
 
 
