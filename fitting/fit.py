@@ -406,7 +406,11 @@ class CurveFit:
         )
 
     def point_record(self) -> dict[str, Any]:
-        """Flat dict of the features and coefficients (what a design-map point returns)."""
+        """Flat dict of the features and coefficients (what a design-map point returns).
+
+        Without an admissible fit the features are still returned, with ``coeffs = []``
+        and ``fit_error``.
+        """
         f = self.features
         rec: dict[str, Any] = {
             k: v for k, v in f.to_dict().items() if k not in ("domain", "reason")
@@ -414,12 +418,17 @@ class CurveFit:
         rec = {k: (math.nan if v is None else v) for k, v in rec.items()}
         rec["bistable"] = bool(f.bistable)
         rec["reason"] = f.reason
-        p = self.primary
+        rec["lsq_residual_rms"] = math.nan if self.lsq is None else self.lsq.residual_rms
+        try:
+            p = self.primary
+        except FitError as exc:  # the features still count; there is just no chi to hand on
+            rec.update(coeffs=[], fit_method="none", fit_error=str(exc))
+            rec.update(eps_b_shift=math.nan, residual_rms=math.nan)
+            return rec
         rec["coeffs"] = [float(c) for c in p.well.coeffs]
         rec["fit_method"] = p.method
         rec["eps_b_shift"] = p.eps_b_shift
         rec["residual_rms"] = p.residual_rms
-        rec["lsq_residual_rms"] = math.nan if self.lsq is None else self.lsq.residual_rms
         return rec
 
 

@@ -198,3 +198,17 @@ def test_shallow_kinked_fea_like_curve_fits_and_reports_the_barrier_shift(caplog
     assert cf.extra == ()
     assert set(cf.failures) == {"lsq_features_exact_deg6", "lsq_features_exact_deg8"}
     assert "elsewhere" in cf.failures["lsq_features_exact_deg6"]
+
+
+def test_point_record_without_an_admissible_fit_keeps_the_features():
+    e = np.linspace(0.0, 0.3, 31)
+    W = 300.0 * e**2 - 2400.0 * e**4  # a maximum at 0.25, still falling at 0.3
+    cf = fit_energy_curve(e, W)
+    assert cf.quartic is None  # monostable: the open well is not resolved
+    assert cf.lsq is None  # the exact quartic has c4 < 0: not a well
+    rec = cf.point_record()
+    assert rec["coeffs"] == []
+    assert rec["fit_method"] == "none"
+    assert "no admissible" in rec["fit_error"]
+    assert rec["bistable"] is False
+    assert "not resolved" in rec["reason"]
