@@ -323,6 +323,21 @@ def _penalty(p: NDArray, kappa: float, gap_max: float) -> tuple[NDArray, NDArray
     return phi, phi_p, phi_pp
 
 
+def _segment_normals(x1: NDArray, x2: NDArray) -> NDArray:
+    """Unit outward normals ``(t_y, -t_x) / |t|`` of segments ``x1 -> x2``, shape ``(2, k)``."""
+    t = x2 - x1
+    return np.stack([t[1], -t[0]]) / np.sqrt(np.sum(t * t, axis=0))
+
+
+def _neighbours(segments: NDArray) -> tuple[NDArray, NDArray]:
+    """Index of the segment ending at each segment's start, and starting at its end (-1: none)."""
+    start = {int(a): k for k, a in enumerate(segments[0])}
+    end = {int(b): k for k, b in enumerate(segments[1])}
+    prev = np.array([end.get(int(a), -1) for a in segments[0]], dtype=np.int64)
+    nxt = np.array([start.get(int(b), -1) for b in segments[1]], dtype=np.int64)
+    return prev, nxt
+
+
 def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
     """Node-to-segment search and penalty terms of one pass; None when nothing touches."""
     if lattice is None:
@@ -350,7 +365,19 @@ def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
     xi = np.clip(xi_raw, 0.0, 1.0)
     dvec = dd - xi * t
     dist = np.sqrt(np.einsum("isk,isk->sk", dvec, dvec))
-    side_sign = np.sign(dvec[0] * t[1] - dvec[1] * t[0])
+    # which side: the segment's outward normal, or at a vertex (closest point a segment
+    # end) the sum of the normals of the two segments meeting there. With the segment's
+    # own normal alone, a node in a vertex's region is "inside" for one neighbour and
+    # "outside" for the other, and the tie between the two flipped the contact on and off
+    nrm = _segment_normals(x[:, side.segments[0]], x[:, side.segments[1]])  # (2, n_seg)
+    prev, nxt = _neighbours(side.segments)
+    loc = cand % n_seg
+    N = nrm[:, loc]
+    for adj, mask in ((prev, xi_raw < 0.0), (nxt, xi_raw > 1.0)):
+        j = adj[loc]
+        use = mask & (j >= 0)
+        N = np.where(use, N + nrm[:, np.where(j >= 0, j, 0)], N)
+    side_sign = np.sign(np.einsum("isk,isk->sk", dvec, N))
     sl_ = side.slaves[:, None]
     shared = ((sl_ == seg[0, cand]) | (sl_ == seg[1, cand])) & zero_shift[cand]
     dist = np.where(shared, np.inf, dist)

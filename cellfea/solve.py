@@ -106,10 +106,8 @@ class SolverOptions:
         median contact segment length.
     gap_max_factor
         Penetrations beyond ``gap_max_factor * h_c`` are not contact (the penalty tapers
-        to zero from half of that). Real penetrations stay near ``1e-2 h_c`` (largest
-        1e-5 m on the default cell); a window of 3 ``h_c`` took in nodes across hinges,
-        more than a ligament width behind a face, whose sign flips at a sharp face vertex
-        stalled the line search (P1, ``h_hinge`` 0.7, eps 0.295).
+        to zero, C1, from half of that). Real penetrations reach about ``0.25 h_c``
+        (82 um at ``h_c`` = 0.34 mm, P1, in the compressed open state).
     """
 
     order: int = 2
@@ -123,7 +121,7 @@ class SolverOptions:
     d_eps_fold: float | None = None
     jump_rtol: float = 2e-3
     penalty: float = 10.0
-    gap_max_factor: float = 0.5
+    gap_max_factor: float = 3.0
 
     def __post_init__(self) -> None:
         if self.order not in (1, 2):

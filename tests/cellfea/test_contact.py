@@ -190,3 +190,29 @@ def test_penalty_is_continuous_at_the_contact_window():
     # the real-contact range is the plain quadratic penalty
     small = p < gap_max / 2
     np.testing.assert_allclose(phi[small], 0.5 * kappa * p[small] ** 2, rtol=1e-14)
+
+
+def test_side_at_a_sharp_vertex_does_not_depend_on_the_segment():
+    # face (-1, 0) -> (0, 0) -> (-1, 0.2), solid on the left: a thin wedge pointing to -x.
+    # A node at x > 0 is closest to the vertex (0, 0) for both segments, and outside. The
+    # first segment's own normal calls it inside, the second's outside; the tie between the
+    # two (equal distances) switched a contact of g = -|d| on and off (P1, eps 0.295 stall)
+    from cellfea.contact import ContactSide, ContactSurface
+
+    side = ContactSide(
+        slaves=np.array([3]),
+        weights=np.array([1.0]),
+        segments=np.array([[0, 1], [1, 2]]),
+        shift=np.zeros(2),
+    )
+    surf = (ContactSurface("t", (side, side)),)
+    X = np.array([[-1.0, 0.0, -1.0, 0.5], [0.0, 0.0, 0.2, 0.04]])
+    for dy in np.linspace(-0.03, 0.03, 7):
+        x = X.copy()
+        x[1, 3] += dy
+        cf = contact_forces(surf, X, x, np.eye(2), 1.0, 2.0)
+        assert cf.n_active == 0, f"node at y = {x[1, 3]:.3f} in contact: g = {-cf.max_penetration}"
+    # inside the wedge, near its tip, it is in contact
+    x = X.copy()
+    x[:, 3] = (-0.2, 0.02)
+    assert contact_forces(surf, X, x, np.eye(2), 1.0, 2.0).n_active == 2

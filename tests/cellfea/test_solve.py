@@ -47,10 +47,7 @@ def test_assembled_periodic_system_by_finite_differences(builder):
     else:
         mesh = layer_cell(4)
         eps = -0.1
-    # the layer case pushes nodes deep (a derivative check, not a physical state): a
-    # contact window of 3 h_c keeps them in contact, on both sides of the taper
-    gap = 3.0 if builder == "layer-contact" else 0.5
-    prob = CellProblem(mesh, Material.latex(), SolverOptions(order=2, gap_max_factor=gap))
+    prob = CellProblem(mesh, Material.latex(), SolverOptions(order=2))
     rng = np.random.default_rng(1)
     q = 2e-3 * rng.standard_normal(prob.n_dofs)
     if builder == "layer-contact":
