@@ -26,6 +26,8 @@ __all__ = ["PointCache", "atomic_write_text", "code_version", "jsonable"]
 
 logger = logging.getLogger(__name__)
 
+_FILE_MODE = 0o644  # permissions of cache and map files
+
 
 def code_version(packages: Sequence[str] = ("cellfea", "fitting")) -> str:
     """``samm`` version plus a hash of the sources a point depends on.
@@ -87,6 +89,7 @@ def atomic_write_text(path: Path, text: str) -> None:
             fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, _FILE_MODE)  # mkstemp makes 0600; results are meant to be shared
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

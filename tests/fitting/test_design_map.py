@@ -382,3 +382,22 @@ def test_cell_point_fails_or_keeps_a_partial_curve(monkeypatch):
     assert rec["W_fold"] == pytest.approx(88.3)
     assert not rec["bistable"]
     assert rec["reason"].startswith("FEA incomplete")
+
+
+def test_recorded_small_cell_map_shows_the_paper_trends():
+    """The shipped small map as computed by the cell FEA (examples/design_maps/results)."""
+    from pathlib import Path
+
+    from fitting.design_map import map_trends
+
+    stem = Path(__file__).resolve().parents[2] / "examples/design_maps/results/small/design_map"
+    if not stem.with_suffix(".json").exists():
+        pytest.skip("no recorded small map")
+    dm = DesignMap.load(stem)
+    t = map_trends(dm)
+    # the paper: W(eps_s) grows with the hinge thickness c (here ~c^3: hinge bending)
+    assert 2.5 < t["open_W_s_loglog_slope_c"] < 3.5, t
+    # ... stays nearly constant over a, and eps_s grows with a
+    assert t["open_W_s_rel_spread_along_a"] < 0.2, t
+    assert t["open_eps_s_slope_a"] > 0.5, t
+    assert not dm.bistable[2].any()  # a = 0.60 L: no open well
