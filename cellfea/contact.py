@@ -75,6 +75,7 @@ class ContactSide:
     shift: NDArray
     images: NDArray = dataclasses.field(default_factory=lambda: np.zeros((2, 1)))
     ends: NDArray | None = None  # (2, n_seg) free-end flags of the segments' nodes
+    adjacent: NDArray | None = None  # (2, n_seg) previous / next segment of the face, -1: none
 
 
 @dataclass(frozen=True)
@@ -178,6 +179,7 @@ def _side(
         shift=np.asarray(shift, dtype=float),
         images=_near_images(p, slaves, segs, np.asarray(shift, dtype=float), lattice),
         ends=_face_ends(segs),
+        adjacent=np.stack(_neighbours(segs)),
     )
 
 
@@ -370,7 +372,7 @@ def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
     # own normal alone, a node in a vertex's region is "inside" for one neighbour and
     # "outside" for the other, and the tie between the two flipped the contact on and off
     nrm = _segment_normals(x[:, side.segments[0]], x[:, side.segments[1]])  # (2, n_seg)
-    prev, nxt = _neighbours(side.segments)
+    prev, nxt = side.adjacent if side.adjacent is not None else _neighbours(side.segments)
     loc = cand % n_seg
     N = nrm[:, loc]
     for adj, mask in ((prev, xi_raw < 0.0), (nxt, xi_raw > 1.0)):
