@@ -240,7 +240,7 @@ class Stepper:
         self._solve = LINEAR_SOLVERS[self.options.linear_solver]
         self.bars = None
         if bars is not None:
-            self._setup_bars(*bars)
+            self._setup_bars(*bars, u0=np.asarray(u0, dtype=float))
         self.u = np.asarray(u0, dtype=float).copy()
         self._depth = 0  # halvings the next step starts with (remembered cut-back)
         self._calm = 0  # clean steps since the last cut-back
@@ -254,7 +254,7 @@ class Stepper:
         self._psd_floor = _PSD_FLOOR * (props.mu + np.abs(props.coeffs[0]))
 
     # -- bars (defects) -------------------------------------------------------------------
-    def _setup_bars(self, nodes: NDArray, ea: NDArray) -> None:
+    def _setup_bars(self, nodes: NDArray, ea: NDArray, u0: NDArray) -> None:
         nodes = np.asarray(nodes, dtype=np.int64)
         x = self.mesh.p[:, nodes]  # (2, 2, n_bars)
         d = x[:, 1] - x[:, 0]
@@ -268,6 +268,9 @@ class Stepper:
         bdof[1::2] = 2 * nodes + 1
         bvec = np.stack([-n[0], -n[1], n[0], n[1]]) / length  # d strain / d u
         self.bars = (bdof, bvec, np.asarray(ea, dtype=float) * length)
+        # a defect is a spacer that holds its cells in the state they start in (the open
+        # state, Fig. 2A): the bars are unstrained in the initial configuration
+        self._bar_strain0 = np.einsum("ib,ib->b", bvec, u0[bdof])
         # extend the pattern: rebuild with bar couplings padded into 6x6 blocks is wasteful;
         # keep a separate small COO pattern and add it.
         renum = self.pattern.renum
@@ -282,7 +285,7 @@ class Stepper:
         if self.bars is None:
             return None
         bdof, bvec, kl = self.bars
-        strain = np.einsum("ib,ib->b", bvec, u[bdof])
+        strain = np.einsum("ib,ib->b", bvec, u[bdof]) - self._bar_strain0
         energy = 0.5 * float(np.sum(kl * strain**2))
         fe = bvec * (kl * strain)
         ld = self.pattern.renum[bdof]

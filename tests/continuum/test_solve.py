@@ -136,3 +136,12 @@ def test_cut_back_is_remembered_and_reported(strip):
     # remembered: later steps start halved, so far fewer failed attempts than cut steps
     assert st["cutbacks"] < st["steps_cut"], st
     assert any("sub-steps" in n for n in res.notes)
+
+
+def test_defect_holds_its_cells_in_the_initial_open_state(strip):
+    """A rigid defect is a spacer in the open state: an open strip with one stays put."""
+    t = strip(impact=None, time__t_end=0.01, stop={})
+    t["defects"] = [{"polyline": [[0.5, 0.1], [0.5, 0.2]]}]
+    res = simulate(scene_from_dict(t), progress=False)
+    assert res.info["bars"] > 0
+    assert np.max(np.abs(res.eps_vol - res.props.eps_open)) < 1e-10
