@@ -6,13 +6,15 @@ JSON record per case::
 
     {case, order, h_hinge, h_max, n_elems, n_dofs, wall_s, t_mesh_s, t_assembly_s,
      t_contact_s, t_linear_s, newton_iters, n_points, n_switch, eps_fold, W_fold,
-     eps_open, W_open, W_at, commit, python, numpy}
+     eps_open, W_open, eps_snap_back, eps_backward_end, W_at, commit, python, numpy}
 
 ``eps_fold``/``W_fold``: the first branch switch of the forward sweep (the closed branch's
-fold); ``eps_open``/``W_open``: the minimum of the backward (open) branch; ``W_at``: W of
-the forward branch at fixed strains. Run::
+fold); ``eps_open``/``W_open``: the minimum of the open branch (the backward sweep before
+it snaps back at ``eps_snap_back``); ``W_at``: W of the forward branch at fixed strains.
+Each case's curve is saved next to the JSON. Run::
 
     python benchmarks/bench_cell.py --out benchmarks/results/bench_cell.json [--quick]
+    python benchmarks/bench_cell.py --analyse benchmarks/results/bench_cell.json
 
 Not part of the test suite (minutes per case on 2 cores).
 """
@@ -128,8 +130,8 @@ FEATURES = ("eps_fold", "W_fold", "eps_open", "W_open")
 def _richardson(h: NDArray, f: NDArray) -> tuple[float, float]:
     """Limit and order of ``f = f_inf + C h^p`` through the three finest points.
 
-    Returns ``(f_inf, p)``; ``p`` is NaN (and ``f_inf`` the finest value) when the three
-    differences do not shrink monotonically (not yet asymptotic).
+    Returns ``(f_inf, p)``. ``f_inf`` is the finest value when the differences do not
+    shrink monotonically (``p`` NaN) or shrink slower than ``p = 0.5`` (not asymptotic).
     """
     i = np.argsort(h)[:3]
     (h1, h2, h3), (f1, f2, f3) = h[i], f[i]
@@ -144,6 +146,8 @@ def _richardson(h: NDArray, f: NDArray) -> tuple[float, float]:
         p = brentq(g, 0.05, 12.0)
     except ValueError:
         return float(f1), float("nan")
+    if p < 0.5:  # the last two differences barely shrink: extrapolation runs off
+        return float(f1), float(p)
     C = d12 / (h1**p - h2**p)
     return float(f1 - C * h1**p), float(p)
 
@@ -152,8 +156,10 @@ def analyse(records: list[dict], png: Path | None = None) -> str:
     """Convergence orders, Richardson references, errors and the time split (markdown)."""
     lines = []
     ref: dict[str, float] = {}
-    lines.append("| feature | order | h_hinge levels | observed order p | Richardson limit |")
-    lines.append("|---|---|---|---|---|")
+    lines.append(
+        "| feature | order | h_hinge levels | observed order p | reference | two finest differ % |"
+    )
+    lines.append("|---|---|---|---|---|---|")
     for k in FEATURES:
         for o in (2, 1):
             rs = [r for r in records if r["order"] == o and k in r]
@@ -165,7 +171,8 @@ def analyse(records: list[dict], png: Path | None = None) -> str:
             if o == 2 or k not in ref:
                 ref[k] = f_inf  # P2's extrapolation is the reference when it exists
             lev = ", ".join(f"{x:g}" for x in sorted(h, reverse=True))
-            lines.append(f"| {k} | P{o} | {lev} | {p:.2f} | {f_inf:.5g} |")
+            d_fine = 100.0 * abs(f[np.argsort(h)[0]] - f[np.argsort(h)[1]]) / abs(f_inf)
+            lines.append(f"| {k} | P{o} | {lev} | {p:.2f} | {f_inf:.5g} | {d_fine:.2f} |")
     lines.append("")
     lines.append(
         "| case | n_dofs | wall [s] | mesh | assembly | contact | linear | other | "
