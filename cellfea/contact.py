@@ -46,6 +46,7 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 _N_CANDIDATES = 8  # nearest segments (by midpoint) examined per slave node
+_END_FADE = 0.15  # past a free end, contact fades out over this many segment lengths
 _IMAGE_MARGIN = 0.3  # periodic images of a face within this fraction of |A| are searched
 
 
@@ -274,6 +275,32 @@ def _gap_derivatives(d: NDArray, t: NDArray) -> tuple[NDArray, NDArray, NDArray,
     return g, grad, hess, m
 
 
+def _xi_derivatives(d: NDArray, t: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """Segment coordinate ``xi = d.t / t.t`` and its derivatives over (slave, x1, x2)."""
+    tt = np.sum(t * t, axis=0)
+    dt = np.sum(d * t, axis=0)
+    xi = dt / tt
+    x_d = t / tt
+    x_t = d / tt - 2.0 * dt * t / tt**2
+    eye = np.eye(2)[:, :, None]
+    tt_ = np.einsum("ik,jk->ijk", t, t)
+    H_dt = eye / tt - 2.0 * tt_ / tt**2
+    H_tt = (
+        -2.0 * (np.einsum("ik,jk->ijk", d, t) + np.einsum("ik,jk->ijk", t, d)) / tt**2
+        - 2.0 * dt * eye / tt**2
+        + 8.0 * dt * tt_ / tt**3
+    )
+    grad = np.stack([x_d, -x_d - x_t, x_t], axis=1)
+    cd = np.array([1.0, -1.0, 0.0])
+    ct = np.array([0.0, -1.0, 1.0])
+    hess = (
+        np.einsum("a,b,ijk->iajbk", cd, ct, H_dt)
+        + np.einsum("a,b,jik->iajbk", ct, cd, H_dt)
+        + np.einsum("a,b,ijk->iajbk", ct, ct, H_tt)
+    )
+    return xi, grad, hess
+
+
 def _vertex_gap(dv: NDArray, end: int) -> tuple[NDArray, NDArray, NDArray]:
     """Gap ``g = -|d|``, ``d = x_s - x_end``, of a slave inside the solid beyond a segment end."""
     r = np.sqrt(np.sum(dv * dv, axis=0))
@@ -396,20 +423,34 @@ def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
     ends = np.tile(ends, (1, len(images)))
     jb_seg = cand[rows, jbest]
     xi_b = xi_raw[rows, jbest]
-    off_end = ((xi_b < 0.0) & ends[0, jb_seg]) | ((xi_b > 1.0) & ends[1, jb_seg])
-    best_seg = np.where(np.isfinite(best_d) & ~off_end, jb_seg, -1)
+    beyond = np.where(ends[0, jb_seg] & (xi_b < 0.0), -xi_b, 0.0)
+    beyond = np.where(ends[1, jb_seg] & (xi_b > 1.0), xi_b - 1.0, beyond)
+    off_end = beyond > 0.0
+    # a node just past a free end keeps the contact of the face's line, faded out (C1)
+    # over _END_FADE segment lengths, instead of losing it at once: a penetrating node
+    # sliding past the end switched kappa/2 w g^2 off (stall near the snap back, P2
+    # h_hinge 0.7, eps 0.126). A fade of 0.5 segments added small energy jumps on the open
+    # branch (P1, eps 0.24 and 0.22); 0.15 does not
+    tb = t[:, rows, jbest]
+    g_line = (dd[0, rows, jbest] * tb[1] - dd[1, rows, jbest] * tb[0]) / np.sqrt(
+        np.sum(tb * tb, axis=0)
+    )
+    fade = off_end & (beyond < _END_FADE) & np.isfinite(best_d)
+    best_g = np.where(fade, g_line, best_g)
+    best_seg = np.where(np.isfinite(best_d) & (~off_end | fade), jb_seg, -1)
     active = (best_seg >= 0) & (best_g < 0.0) & (best_g > -gap_max)
     if not np.any(active):
         return None
     sl = np.nonzero(active)[0]
     sg = best_seg[sl]
+    fd = fade[sl]
     ids = np.stack([side.slaves[sl], seg[0, sg], seg[1, sg]])
     d = xs[:, sl] - x1[:, sg]
     t = x2[:, sg] - x1[:, sg]
     g, dg, d2g, _ = _gap_derivatives(d, t)
     # slaves whose closest point is a segment end: g = -|x_s - x_end|
     xi = np.sum(d * t, axis=0) / np.sum(t * t, axis=0)
-    for end, mask in ((1, xi < 0.0), (2, xi > 1.0)):
+    for end, mask in ((1, (xi < 0.0) & ~fd), (2, (xi > 1.0) & ~fd)):
         if not np.any(mask):
             continue
         ve = x1[:, sg[mask]] if end == 1 else x2[:, sg[mask]]
@@ -417,11 +458,28 @@ def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
         g[mask], dg[:, :, mask], d2g[..., mask] = gv, dgv, d2gv
     w = side.weights[sl]
     phi, phi_p, phi_pp = _penalty(-g, kappa, gap_max)
-    energy = float(np.sum(w * phi))
     pen = float(np.max(-g))
-    # d/dg = -d/dp with p = -g
-    grad = w * (-phi_p) * dg
-    hess = w * (phi_pp * np.einsum("iak,jbk->iajbk", dg, dg) - phi_p * d2g)
+    A, B = -phi_p, phi_pp  # d phi / dg, d2 phi / dg2 (p = -g)
+    grad = w * A * dg
+    hess = w * (B * np.einsum("iak,jbk->iajbk", dg, dg) + A * d2g)
+    if np.any(fd):
+        xi_f, dxi, d2xi = _xi_derivatives(d[:, fd], t[:, fd])
+        sgn = np.where(xi_f < 0.0, -1.0, 1.0)  # beyond = -xi or xi - 1
+        u = np.where(xi_f < 0.0, -xi_f, xi_f - 1.0) / _END_FADE
+        sf = 1.0 - 3.0 * u**2 + 2.0 * u**3
+        s1 = sgn * (-6.0 * u + 6.0 * u**2) / _END_FADE  # d s / d xi
+        s2 = (-6.0 + 12.0 * u) / _END_FADE**2  # d2 s / d xi2
+        gf, Af, Bf, phif, wf = dg[:, :, fd], A[fd], B[fd], phi[fd], w[fd]
+        grad[:, :, fd] = wf * (sf * Af * gf + phif * s1 * dxi)
+        cross = np.einsum("iak,jbk->iajbk", gf, dxi) + np.einsum("iak,jbk->iajbk", dxi, gf)
+        hess[..., fd] = wf * (
+            sf * (Bf * np.einsum("iak,jbk->iajbk", gf, gf) + Af * d2g[..., fd])
+            + Af * s1 * cross
+            + phif * (s2 * np.einsum("iak,jbk->iajbk", dxi, dxi) + s1 * d2xi)
+        )
+        phi = phi.copy()
+        phi[fd] = phif * sf
+    energy = float(np.sum(w * phi))
     Xr = X[:, ids]
     Xr[:, 1:, :] += S_all[:, sg][:, None, :]
     return energy, pen, ids, Xr, grad, hess

@@ -143,10 +143,11 @@ def test_layer_compression_stays_closed():
 
 
 def test_no_contact_past_a_free_end_even_near_another_vertex():
-    # master face 0 -> 1 -> 2 along +x, solid on its left (y > 0), node 0 a free end. The
-    # slave at x < 0 is closest to the free end: beyond the face, no contact. Masking that
-    # segment and measuring to the next one gave g = -|x_s - X_1| (here -1.5 ... -1.0, inside
-    # gap_max = 2): an energy that jumped on and off as |x_s - X_1| crossed gap_max.
+    # master face 0 -> 1 -> 2 along +x, solid on its left (y > 0), node 0 a free end. A
+    # slave past the free end (x < 0) is not in contact beyond _END_FADE segments; closer,
+    # the face line's contact fades out (C1). Masking the end segment and measuring to the next
+    # one gave g = -|x_s - X_1| (here about -1.5, inside gap_max = 2): an energy that jumped
+    # on and off as |x_s - X_1| crossed gap_max.
     from cellfea.contact import ContactSide, ContactSurface
 
     side = ContactSide(
@@ -155,20 +156,63 @@ def test_no_contact_past_a_free_end_even_near_another_vertex():
         segments=np.array([[0, 1], [1, 2]]),
         shift=np.zeros(2),
     )
-    surf = (ContactSurface("t", (side, side)),)
+    surf = (ContactSurface("t", (side,)),)
     X = np.array([[0.0, 1.0, 2.0, -0.5], [0.0, 0.0, 0.0, 0.3]])
-    for xs in np.linspace(-0.5, -0.01, 7):
+
+    def energy(xs: float) -> float:
         x = X.copy()
         x[0, 3] = xs
-        cf = contact_forces(surf, X, x, np.eye(2), 1.0, 2.0)
-        assert cf.n_active == 0, f"slave at x = {xs:.3f} in contact: energy {cf.energy:.3g}"
-    # on the face (0 < xi < 1) the node is in contact, with g = -0.3 (the surface holds the
-    # same pass twice: two interactions, twice kappa/2 w g^2)
-    x = X.copy()
-    x[0, 3] = 0.5
+        return contact_forces(surf, X, x, np.eye(2), 1.0, 2.0).energy
+
+    from cellfea.contact import _END_FADE
+
+    for xs in np.linspace(-0.9, -_END_FADE, 5):
+        assert energy(xs) == 0.0, f"slave at x = {xs:.3f} in contact: energy {energy(xs):.3g}"
+    # on the face (0 < xi < 1) the node is in contact, with g = -0.3
+    assert energy(0.5) == pytest.approx(0.5 * 0.3**2, rel=1e-12)
+    # past the end the energy falls smoothly from the face's value to 0 at -_END_FADE
+    xs = np.linspace(-_END_FADE, 0.0, 51)
+    e = np.array([energy(v) for v in xs])
+    assert np.all(np.diff(e) >= 0.0), "not monotone past the free end"
+    assert e[-1] == pytest.approx(0.5 * 0.3**2, rel=1e-9)
+    assert np.max(np.abs(np.diff(e))) < 0.1 * 0.5 * 0.3**2, "jump past the free end"
+
+
+def test_contact_past_a_free_end_by_finite_differences():
+    from cellfea.contact import ContactSide, ContactSurface
+
+    side = ContactSide(
+        slaves=np.array([3]),
+        weights=np.array([1.0]),
+        segments=np.array([[0, 1], [1, 2]]),
+        shift=np.zeros(2),
+    )
+    surf = (ContactSurface("t", (side,)),)
+    X = np.array([[0.0, 1.0, 2.0, -0.07], [0.0, 0.0, 0.0, 0.05]])
+    x = X + 1e-3 * np.random.default_rng(0).standard_normal(X.shape)
     cf = contact_forces(surf, X, x, np.eye(2), 1.0, 2.0)
-    assert cf.n_active == 2
-    assert cf.energy == pytest.approx(0.3**2, rel=1e-12), cf.energy
+    assert cf.n_active == 1
+
+    def grad(x):
+        return _full(contact_forces(surf, X, x, np.eye(2), 1.0, 2.0), 4)
+
+    g = grad(x)
+    H = cf.hess[..., 0]  # (2, 3, 2, 3): slave 3, segment 0 -> 1
+    h = 1e-6
+    for n in range(4):
+        for i in range(2):
+            xp, xm = x.copy(), x.copy()
+            xp[i, n] += h
+            xm[i, n] -= h
+            e_p = contact_forces(surf, X, xp, np.eye(2), 1.0, 2.0).energy
+            e_m = contact_forces(surf, X, xm, np.eye(2), 1.0, 2.0).energy
+            assert (e_p - e_m) / (2 * h) == pytest.approx(g[i, n], abs=1e-9)
+            col = (grad(xp) - grad(xm)) / (2 * h)
+            if n not in cf.nodes[:, 0]:
+                assert np.max(np.abs(col)) < 1e-8
+                continue
+            a = list(cf.nodes[:, 0]).index(n)
+            np.testing.assert_allclose(col[:, cf.nodes[:, 0]], H[:, :, i, a], atol=1e-8)
 
 
 def test_penalty_is_continuous_at_the_contact_window():
