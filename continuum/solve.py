@@ -271,17 +271,18 @@ class Stepper:
         # a defect is a spacer that holds its cells in the state they start in (the open
         # state, Fig. 2A): the bars are unstrained in the initial configuration
         self._bar_strain0 = np.einsum("ib,ib->b", bvec, u0[bdof])
-        # extend the pattern: rebuild with bar couplings padded into 6x6 blocks is wasteful;
-        # keep a separate small COO pattern and add it.
-        renum = self.pattern.renum
-        ld = renum[bdof]
+        # linear bars: their stiffness is constant, assembled once (a small separate
+        # matrix added to the element tangent) rather than at every evaluation
+        ld = self.pattern.renum[bdof]
         rows = np.broadcast_to(ld[:, None, :], (4, 4, ld.shape[1])).reshape(-1)
         cols = np.broadcast_to(ld[None, :, :], (4, 4, ld.shape[1])).reshape(-1)
-        self._bar_keep = (rows >= 0) & (cols >= 0)
-        self._bar_rows = rows[self._bar_keep]
-        self._bar_cols = cols[self._bar_keep]
+        keep = (rows >= 0) & (cols >= 0)
+        ke = np.einsum("ib,jb,b->ijb", bvec, bvec, self.bars[2]).reshape(-1)[keep]
+        n_free = self.pattern.n_free
+        self._bar_k = sp.csr_matrix((ke, (rows[keep], cols[keep])), shape=(n_free, n_free))
 
-    def _bar_terms(self, u: NDArray) -> tuple[float, NDArray, sp.csr_matrix] | None:
+    def _bar_terms(self, u: NDArray) -> tuple[float, NDArray] | None:
+        """Bar energy and force on the free dofs at ``u`` (``None`` without defects)."""
         if self.bars is None:
             return None
         bdof, bvec, kl = self.bars
@@ -291,10 +292,7 @@ class Stepper:
         ld = self.pattern.renum[bdof]
         keep = ld >= 0
         f = np.bincount(ld[keep], weights=fe[keep], minlength=self.pattern.n_free)
-        ke = np.einsum("ib,jb,b->ijb", bvec, bvec, kl).reshape(-1)[self._bar_keep]
-        n = self.pattern.n_free
-        k = sp.csr_matrix((ke, (self._bar_rows, self._bar_cols)), shape=(n, n))
-        return energy, f, k
+        return energy, f
 
     # -- incremental energy ----------------------------------------------------------------
     def _predictor(self, dt: float) -> NDArray | None:
@@ -343,9 +341,8 @@ class Stepper:
         if self.dynamic:
             diag = self.mass / (self.options.newmark_beta * dt * dt)
         k = self.pattern.matrix(ke, diag)
-        bars = self._bar_terms(self.u) if self.bars is not None else None
-        if bars is not None:
-            k = k + bars[2]
+        if self.bars is not None:
+            k = k + self._bar_k
         return k
 
     # -- one (sub)step -------------------------------------------------------------------------
