@@ -216,7 +216,7 @@ def _graded_coeffs(reg: Region, scene: Scene, xy: NDArray, mask: NDArray) -> NDA
 
 
 def element_properties(scene: Scene, mesh: CSTMesh) -> ElementProperties:
-    """Per-element coefficients, mu, beta and open-well strain from the scene's regions.
+    """Per-element coefficients, mu, beta, rho and open-well strain from the scene's regions.
 
     The base ``[material]`` covers every element; ``[[regions]]`` override it in order.
     Every distinct coefficient set is checked as a :class:`fitting.DoubleWell` (a graded
@@ -228,6 +228,7 @@ def element_properties(scene: Scene, mesh: CSTMesh) -> ElementProperties:
     coeffs = np.zeros((n_pow, n_e))
     mu = np.zeros(n_e)
     beta = np.zeros(n_e)
+    rho = np.zeros(n_e)
     origin = np.full(n_e, -1)
     for i, reg in enumerate((scene.material, *scene.regions)):
         mask = np.ones(n_e, dtype=bool) if reg.where is None else select(reg.where, xy)
@@ -246,6 +247,8 @@ def element_properties(scene: Scene, mesh: CSTMesh) -> ElementProperties:
             mu[mask] = reg.mu
         if reg.beta is not None:
             beta[mask] = reg.beta
+        if reg.rho is not None:
+            rho[mask] = reg.rho
         if reg.design is not None or reg.grading is not None:
             origin[mask] = i
     allow_mono = {tuple(d.coeffs) for d in scene.designs.values() if d.allow_monostable}
@@ -260,7 +263,8 @@ def element_properties(scene: Scene, mesh: CSTMesh) -> ElementProperties:
             where = "material" if i == 0 else f"regions[{i - 1}]"
             raise SceneError(f"{where}: design of some elements is not admissible: {exc}") from exc
         eps_open_u[k] = dw.eps_open
-    return ElementProperties(coeffs=coeffs, mu=mu, beta=beta, eps_open=eps_open_u[inv.ravel()])
+    return ElementProperties(coeffs=coeffs, mu=mu, beta=beta, eps_open=eps_open_u[inv.ravel()],
+                             rho=rho)
 
 
 def _segment_distance(pts: NDArray, a: NDArray, b: NDArray) -> NDArray:

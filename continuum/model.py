@@ -142,12 +142,15 @@ class ElementProperties:
         Viscosity, shape ``(n_elems,)`` [Pa s].
     eps_open
         Open-well strain of each element's design (0 for monostable), ``(n_elems,)``.
+    rho
+        Mass density per element [kg/m^3], ``(n_elems,)``; ``None``: 0 (overdamped).
     """
 
     coeffs: NDArray
     mu: NDArray
     beta: NDArray
     eps_open: NDArray
+    rho: NDArray | None = None
 
     def chi(self, ev: NDArray) -> tuple[NDArray, NDArray, NDArray]:
         """``chi, chi', chi''`` at per-element volumetric strains ``ev`` (Horner, vectorised)."""

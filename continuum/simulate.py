@@ -193,11 +193,7 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
         closed |= select(box, xy)
     target = np.where(closed, 0.0, props.eps_open)
     u0 = initial_displacement(mesh, target)
-    rho = np.zeros(mesh.n_elems)
-    for reg in (scene.material, *scene.regions):
-        if reg.rho is not None:
-            rho[np.ones(mesh.n_elems, bool) if reg.where is None else select(reg.where, xy)] = \
-                reg.rho
+    rho = props.rho if props.rho is not None else 0.0
     bars = defect_bars(scene, mesh, props) if scene.defects else None
     stepper = Stepper(mesh, props, rho, u0, scene.solver.options(), bars=bars)
     info = stepper.info()
