@@ -129,6 +129,20 @@ def front_state(s: NDArray, profile: NDArray, eps_open: NDArray) -> FrontState:
     return FrontState(pos, s_hi - s_lo)
 
 
+def steady_mask(x: NDArray, window: tuple[float, float] = (0.25, 0.85)) -> NDArray:
+    """Steps whose front has travelled between ``window`` fractions of its total travel.
+
+    Travel is measured from the first finite position to the largest one; fewer than
+    three finite positions give an all-false mask.
+    """
+    ok = np.isfinite(x)
+    if ok.sum() < 3:
+        return np.zeros_like(ok)
+    x0, x1 = float(x[ok][0]), float(np.max(x[ok]))
+    lo, hi = x0 + window[0] * (x1 - x0), x0 + window[1] * (x1 - x0)
+    return ok & (x >= lo) & (x <= hi)
+
+
 def fit_velocity(t: NDArray, x: NDArray, window: tuple[float, float] = (0.25, 0.85)
                  ) -> tuple[float, int]:
     """Front velocity [m/s]: a linear fit of ``x(t)`` over the steady part.
@@ -137,13 +151,10 @@ def fit_velocity(t: NDArray, x: NDArray, window: tuple[float, float] = (0.25, 0.
     total travel (this leaves out its formation and the free end). Returns
     ``(velocity, points used)``; ``nan`` with fewer than three points.
     """
-    ok = np.isfinite(x)
-    t, x = t[ok], x[ok]
-    if x.size < 3:
-        return float("nan"), int(x.size)
-    x0, x1 = float(x[0]), float(np.max(x))
-    lo, hi = x0 + window[0] * (x1 - x0), x0 + window[1] * (x1 - x0)
-    sel = (x >= lo) & (x <= hi)
+    n_ok = int(np.isfinite(x).sum())
+    if n_ok < 3:
+        return float("nan"), n_ok
+    sel = steady_mask(x, window)
     if sel.sum() < 3:
         return float("nan"), int(sel.sum())
     return float(np.polyfit(t[sel], x[sel], 1)[0]), int(sel.sum())

@@ -36,6 +36,7 @@ from continuum.observables import (
     fit_velocity,
     front_state,
     remove_rigid_motion,
+    steady_mask,
     velocity_profile,
 )
 from continuum.output import (
@@ -203,6 +204,7 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     probe = Probe(mesh, *_probe_line(scene), spacing=0.5 * scene.geometry.mesh_size)
     eo_probe = probe.sample(props.eps_open)
     stops = _Stops(scene, probe)
+    bistable = props.eps_open > 0
     monitors = MonitorSet(scene.monitors, mesh, props, probe)
 
     def ev_of(g: NDArray) -> NDArray:
@@ -279,8 +281,7 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
                 if n_steps >= 10 and step % max(1, n_steps // 10) == 0:
                     logger.info("step %d/%d t = %.4g s front at %.4g m, %d Newton its",
                                 step, n_steps, t, fs.position, rec.iterations)
-                switched_all = bool(np.all(ev[props.eps_open > 0] <
-                                           0.5 * props.eps_open[props.eps_open > 0]))
+                switched_all = bool(np.all(ev[bistable] < 0.5 * props.eps_open[bistable]))
                 hit = stops.check(positions, switched_all)
                 if hit is not None:
                     status, reason = hit
@@ -294,7 +295,7 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     X = np.asarray(positions)
     Wd = np.asarray(widths)
     velocity, n_fit = fit_velocity(T, X)
-    steady = _steady_mask(X)
+    steady = steady_mask(X)
     width = float(np.nanmedian(Wd[steady])) if np.any(steady & np.isfinite(Wd)) else float("nan")
     notes = _diagnose(velocity, n_fit, width, stats, scene)
     for note in notes:
@@ -334,15 +335,6 @@ def _diagnose(velocity: float, n_fit: int, width: float, stats: dict[str, Any],
         notes.append(f"{stats['steps_cut']} steps needed sub-steps (smallest dt "
                      f"{stats['min_dt']:.3g} s): the scene's dt is too large for Newton there")
     return notes
-
-
-def _steady_mask(x: NDArray, window: tuple[float, float] = (0.25, 0.85)) -> NDArray:
-    ok = np.isfinite(x)
-    if ok.sum() < 3:
-        return np.zeros_like(ok)
-    x0, x1 = float(x[ok][0]), float(np.max(x[ok]))
-    lo, hi = x0 + window[0] * (x1 - x0), x0 + window[1] * (x1 - x0)
-    return ok & (x >= lo) & (x <= hi)
 
 
 def _write_outputs(out: Path, scene: Scene, res: SimulationResult,
