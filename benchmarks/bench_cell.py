@@ -69,6 +69,22 @@ def _features(curve) -> dict:
                 c = np.polyfit(e1[k - 1 : k + 2], W1[k - 1 : k + 2], 2)
                 e_min = -c[1] / (2 * c[0]) if c[0] > 0 else e1[k]
                 out["eps_open"], out["W_open"] = float(e_min), float(np.polyval(c, e_min))
+    # the lower envelope's features (what the fitter sees): barrier at the branch crossing
+    try:
+        from fitting.features import curve_features
+
+        f = curve_features(curve)
+        if f.bistable:
+            out.update(
+                eps_b=float(f.eps_b),
+                W_b=float(f.W_b),
+                eps_s=float(f.eps_s),
+                W_s=float(f.W_s),
+                barrier=float(f.barrier),
+            )
+        out["envelope_bistable"] = bool(f.bistable)
+    except Exception as exc:  # noqa: BLE001 - a record, not a crash
+        out["features_error"] = repr(exc)
     return out
 
 
@@ -79,6 +95,7 @@ def run_case(
     eps_max: float,
     material: Material,
     curve_dir: Path | None = None,
+    eps_min_backward: float = 0.0,
 ):
     """Mesh and solve one case; return its JSON record."""
     t0 = time.perf_counter()
@@ -90,6 +107,8 @@ def run_case(
         "h_hinge": h_hinge,
         "h_max": h_max,
         "material": material.to_dict(),
+        "geometry": CellGeometry.default().to_dict(),
+        "eps_min_backward": eps_min_backward,
         "n_elems": int(mesh.t.shape[1]),
         "t_mesh_s": t_mesh,
         "commit": git_describe(),
@@ -98,7 +117,12 @@ def run_case(
     }
     try:
         curve = solve_cell(
-            mesh, material, eps_max, options=SolverOptions(order=order), backward=True
+            mesh,
+            material,
+            eps_max,
+            options=SolverOptions(order=order),
+            backward=True,
+            eps_min_backward=eps_min_backward,
         )
         rec["failure"] = None
     except CellSolveError as exc:
@@ -124,7 +148,7 @@ def run_case(
     return rec
 
 
-FEATURES = ("eps_fold", "W_fold", "eps_open", "W_open")
+FEATURES = ("eps_b", "W_b", "eps_s", "W_s", "barrier", "eps_fold", "W_fold")
 
 
 def _richardson(h: NDArray, f: NDArray) -> tuple[float, float]:
@@ -236,6 +260,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--eps-max", type=float, default=0.35)
     ap.add_argument("--material", choices=["latex", "acetal"], default="latex")
     ap.add_argument(
+        "--eps-min-backward",
+        type=float,
+        default=0.15,
+        help="end of the backward sweep (the features need the open branch near its well)",
+    )
+    ap.add_argument(
+        "--levels",
+        type=str,
+        default=None,
+        help="mesh levels 'hh:hm,hh:hm,...' (default: the built-in ladder)",
+    )
+    ap.add_argument("--orders", type=str, default="1,2", help="element orders, e.g. '2'")
+    ap.add_argument(
         "--analyse", type=Path, default=None, help="analyse this JSON (no runs); print markdown"
     )
     args = ap.parse_args(argv)
@@ -250,12 +287,19 @@ def main(argv: list[str] | None = None) -> int:
     else:
         # h_hinge and h_max refined together (ratio sqrt(2) per level), coarse first, so
         # that a run cut short still has the lower levels of both orders
-        levels = [(1.0, 0.2), (0.7, 0.14), (0.5, 0.1), (0.35, 0.07)]
-        cases = [(o, hh, hm) for hh, hm in levels for o in (1, 2)] + [(1, 0.25, 0.05)]
+        levels = [(1.0, 0.12), (0.7, 0.1), (0.5, 0.08), (0.35, 0.06), (0.25, 0.045)]
+        if args.levels:
+            levels = [tuple(float(x) for x in lv.split(":")) for lv in args.levels.split(",")]
+        orders = [int(o) for o in args.orders.split(",")]
+        cases = [(o, hh, hm) for hh, hm in levels for o in orders]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     records = []
     for o, hh, hm in cases:
-        records.append(run_case(o, hh, hm, args.eps_max, material, args.out.parent))
+        records.append(
+            run_case(
+                o, hh, hm, args.eps_max, material, args.out.parent, args.eps_min_backward
+            )
+        )
         args.out.write_text(json.dumps(records, indent=2))  # as it goes
     return 0
 

@@ -132,8 +132,8 @@ class CellGeometry:
 
     L: float = L_DEFAULT
     a: float = (1.0 - DEFAULT_FRACTIONS[TUNING_HINGE]) * L_DEFAULT
-    b: float = 0.1 * L_DEFAULT
-    c: float = 0.025 * L_DEFAULT
+    b: float = 0.06 * L_DEFAULT
+    c: float = 0.01 * L_DEFAULT
     d: float = 1.0e-3
     kerf: float = 0.01 * L_DEFAULT
     pocket: float = 0.025 * L_DEFAULT
@@ -144,9 +144,12 @@ class CellGeometry:
     def default(cls, L: float = L_DEFAULT) -> CellGeometry:
         """The default bistable design scaled to block side ``L`` [m].
 
-        ``b = 0.1 L``, ``c = 0.025 L``, ``kerf = 0.01 L``, ``pocket = 0.025 L``,
+        ``b = 0.06 L``, ``c = 0.01 L``, ``kerf = 0.01 L``, ``pocket = 0.025 L``,
         pins at the open-state poles of :func:`cellfea.pattern.bistable_supercell`
-        (kinematic eps_s = 0.25).
+        (kinematic eps_s = 0.25). The paper's ``b = 0.1 L``, ``c = 0.025 L`` are not
+        bistable in this cell (the open well hides under the closed branch); shorter,
+        thinner ligaments make the barrier large against the hinges' bending energy
+        (``docs/cell_design.md``).
         """
         k = L / L_DEFAULT
         base = cls()

@@ -16,8 +16,10 @@ L = 0.027
 def test_default_is_the_bistable_design():
     g = CellGeometry.default()
     assert g.L == L
-    assert g.b == pytest.approx(0.1 * L)
-    assert g.c == pytest.approx(0.025 * L)
+    # short, thin ligaments: the paper's b = 0.1 L, c = 0.025 L hide the open well under
+    # the closed branch in this cell (docs/cell_design.md)
+    assert g.b == pytest.approx(0.06 * L)
+    assert g.c == pytest.approx(0.01 * L)
     c = classify(g.pattern())
     assert c.kind == "bistable"
     # exact by construction: only round-off of the 12x12 pole placement
@@ -26,7 +28,7 @@ def test_default_is_the_bistable_design():
 
 def test_default_scales_with_L():
     g = CellGeometry.default(L=1.0)
-    assert g.b == pytest.approx(0.1)
+    assert g.b == pytest.approx(0.06)
     assert g.a / g.L == pytest.approx(CellGeometry().a / L)
 
 

@@ -128,29 +128,37 @@ def test_cell_energy_is_frame_invariant():
 
 @pytest.mark.slow
 @pytest.mark.gmsh
-def test_default_bistable_cell_has_a_fold_and_an_open_well():
-    # the default design in latex (DESIGN.md): the closed branch folds (snaps open) near
-    # eps = 0.3 and the branch swept back from the end state has a strict minimum below
-    # the fold's energy. Observed at h_hinge = 0.5, h_max = 0.1 (2269 P2 elements):
-    # fold at 0.3155 (W = 88.3 Pa), open minimum near 0.287 (W = 81.4 Pa).
+@pytest.mark.parametrize("preset", ["latex", "acetal"])
+def test_default_cell_is_bistable(preset):
+    # the default design (b = 0.06 L, c = 0.01 L): the closed branch folds (snaps open)
+    # near eps = 0.29, the branch swept back from the end state has a strict minimum, and
+    # the lower envelope of the two branches, what the fitter sees, has a barrier (the
+    # branch crossing) and an open well. Observed on this coarse mesh (h_hinge = 1.0,
+    # h_max = 0.12, P2), latex: crossing 0.232, open well 0.267 at 9.0 Pa, 5.4 Pa deep;
+    # acetal the same strains and 1540 x the energies. The bounds are the kinematic
+    # eps_s = 0.25 pushed open by the bent ligaments (0.26 - 0.29 on every mesh) and a
+    # barrier of at least a fifth of the open energy (0.60 observed: a mesh cannot move it
+    # by 3x; the ladder in benchmarks/README.md moves it by a few per cent).
     pytest.importorskip("gmsh")
     from cellfea.geometry import CellGeometry, build_cell_mesh
+    from fitting.features import curve_features
 
-    mesh = build_cell_mesh(CellGeometry.default(), h_hinge=0.5, h_max=0.1)
-    try:
-        curve = solve_cell(mesh, Material.latex(), 0.35, backward=True, eps_min_backward=0.2)
-    except CellSolveError as exc:  # the partial curve still carries both features
-        curve = exc.curve
+    mesh = build_cell_mesh(CellGeometry.default(), h_hinge=1.0, h_max=0.12)
+    curve = solve_cell(
+        mesh, Material.preset(preset), 0.34, backward=True, eps_min_backward=0.15
+    )
     fwd = (curve.branch == 0) & curve.branch_switch
     assert np.any(fwd), "no fold on the forward branch"
     i = np.nonzero(fwd)[0][0]
-    eps_fold, W_fold = curve.eps_vol[i - 1], curve.W[i - 1]
-    assert 0.28 < eps_fold < 0.34, eps_fold
-    e1, W1 = curve.branch_curve(1)
-    k = int(np.argmin(np.where(e1 > 0.22, W1, np.inf)))
-    assert 0 < k < e1.size - 1, "open-branch minimum at the end of the sweep"
-    assert 0.25 < e1[k] < 0.31, e1[k]
-    assert W1[k] < W_fold, (W1[k], W_fold)
+    assert 0.26 < curve.eps_vol[i - 1] < 0.32, curve.eps_vol[i - 1]
+    f = curve_features(curve)
+    assert f.bistable, f.reason
+    assert 0.2 < f.eps_b < f.eps_s, (f.eps_b, f.eps_s)
+    assert 0.25 < f.eps_s < 0.30, f.eps_s
+    assert f.barrier > 0.2 * f.W_s, (f.barrier, f.W_s)
+    # penetration of slit faces stays a small fraction of the kerf along the whole path
+    kerf = CellGeometry.default().kerf
+    assert np.max(curve.penetration) < 0.05 * kerf, np.max(curve.penetration) / kerf
 
 
 @pytest.mark.slow
