@@ -83,7 +83,7 @@ def _features(curve) -> dict:
                 barrier=float(f.barrier),
             )
         out["envelope_bistable"] = bool(f.bistable)
-    except Exception as exc:  # noqa: BLE001 - a record, not a crash
+    except Exception as exc:  # a record, not a crash
         out["features_error"] = repr(exc)
     return out
 

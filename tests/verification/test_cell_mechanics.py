@@ -7,7 +7,7 @@ import pytest
 from scipy.optimize import brentq
 
 from cellfea.material import Material
-from cellfea.solve import CellProblem, CellSolveError, SolverOptions, solve_cell
+from cellfea.solve import CellProblem, SolverOptions, solve_cell
 from cellfea.testmeshes import RHOMBUS, block_cell
 
 
