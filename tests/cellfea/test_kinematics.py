@@ -199,3 +199,20 @@ def test_search_returns_an_exact_admissible_design():
     assert c.eps_states[0] == pytest.approx(0.25, abs=1e-9)
     # smaller than the default design's 123.1 deg (the price: a lower barrier)
     assert np.rad2deg(best.max_rotation) < 110.0, np.rad2deg(best.max_rotation)
+
+
+def test_default_supercell_with_centred_pins_is_not_bistable():
+    # the control for the default design (the "tilt 0" of the paper's motif): the same
+    # four blocks with every pin at its edge's midpoint are a mechanism that only
+    # contracts; under tension the frustration grows as eps^2 with no second zero, so
+    # there is no open state. Only the pole positions make the cell bistable.
+    from cellfea.pattern import bistable_supercell, with_fractions
+
+    base = bistable_supercell()
+    centred = with_fractions(base, (0.5,) * 6)
+    assert classify(centred).kind == "mechanism"
+    eps = np.linspace(0.05, 0.4, 8)
+    g, _ = frustration_curve(centred, eps)
+    assert g.min() > 1e-4, g  # far from compatible anywhere in tension (g(0.25) ~ 1e-20)
+    assert np.all(np.diff(g) > 0), g  # monotone: no near-compatible open state either
+    assert classify(base).kind == "bistable"
