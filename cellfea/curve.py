@@ -172,24 +172,28 @@ class EnergyCurve:
         }
 
     def save(self, stem: str | Path) -> None:
-        """Write ``stem.npz`` (arrays) and ``stem.json`` (metadata)."""
-        stem = Path(stem)
-        stem.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(stem.with_suffix(".npz"), **{k: np.asarray(getattr(self, k)) for k in _ARRAYS})
-        stem.with_suffix(".json").write_text(json.dumps(self._meta(), indent=2, sort_keys=True))
+        """Write ``stem.npz`` (arrays) and ``stem.json`` (metadata).
+
+        ``stem`` may contain dots (``b0.06_c0.01``): only a trailing ``.npz``/``.json``
+        is taken as a suffix.
+        """
+        npz, js = _paths(stem)
+        npz.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(npz, **{k: np.asarray(getattr(self, k)) for k in _ARRAYS})
+        js.write_text(json.dumps(self._meta(), indent=2, sort_keys=True))
         logger.debug("saved EnergyCurve to %s.{npz,json}", stem)
 
     @classmethod
     def load(cls, stem: str | Path) -> EnergyCurve:
         """Read a curve written by :meth:`save`; refuse an unknown schema."""
-        stem = Path(stem)
-        meta = json.loads(stem.with_suffix(".json").read_text())
+        npz, js = _paths(stem)
+        meta = json.loads(js.read_text())
         if meta.get("schema") != SCHEMA or meta.get("kind", "EnergyCurve") != "EnergyCurve":
             raise ValueError(
                 f"EnergyCurve.load: unknown schema {meta.get('schema')!r} "
-                f"(kind {meta.get('kind')!r}) in {stem}.json; this version reads schema {SCHEMA}"
+                f"(kind {meta.get('kind')!r}) in {js}; this version reads schema {SCHEMA}"
             )
-        with np.load(stem.with_suffix(".npz"), allow_pickle=False) as data:
+        with np.load(npz, allow_pickle=False) as data:
             arrays = {k: data[k] for k in _ARRAYS if k in data.files}
         known = {f.name for f in fields(cls)}
         return cls(
@@ -199,3 +203,11 @@ class EnergyCurve:
             provenance=Provenance.from_dict(meta["provenance"]),
             schema=meta["schema"],
         )
+
+
+def _paths(stem: str | Path) -> tuple[Path, Path]:
+    """``(stem.npz, stem.json)``; a trailing ``.npz``/``.json`` on ``stem`` is dropped."""
+    stem = Path(stem)
+    if stem.suffix in (".npz", ".json"):
+        stem = stem.with_suffix("")
+    return stem.parent / (stem.name + ".npz"), stem.parent / (stem.name + ".json")

@@ -114,26 +114,50 @@ def _write_vtu(mesh: Any, path: Path) -> None:
 
 
 def _plot_curve(curve: Any, path: Path) -> None:
+    """W(eps) of both branches and the lower envelope; a second panel zooms on the well."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+    from fitting.features import curve_features
+
+    try:
+        feat = curve_features(curve)
+    except ValueError:
+        feat = None
+    well = feat is not None and feat.bistable
+    fig, axes = plt.subplots(1, 2 if well else 1, figsize=(10 if well else 6, 4), squeeze=False)
     labels = {0: "forward (from closed)", 1: "backward (from end state)"}
-    for b in np.unique(curve.branch):
-        e, W = curve.branch_curve(int(b))
-        ax.plot(e, W, "o-", ms=2.5, lw=1, label=labels.get(int(b), f"branch {b}"))
-    e, W = curve.lower_envelope()
-    ax.plot(e, W, "k--", lw=0.8, label="lower envelope")
+    e_env, W_env = curve.lower_envelope()
     sw = np.asarray(curve.branch_switch)
-    if np.any(sw):
-        ax.plot(curve.eps_vol[sw], curve.W[sw], "rx", label="branch switch")
-    ax.set_xlabel(r"$\varepsilon_{vol}$")
-    ax.set_ylabel(r"$W$ [Pa]")
-    ax.set_title(f"cell energy, {curve.material.name}")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    for ax in axes[0]:
+        for b in np.unique(curve.branch):
+            e, W = curve.branch_curve(int(b))
+            ax.plot(e, W, "o-", ms=2.5, lw=1, label=labels.get(int(b), f"branch {b}"))
+        ax.plot(e_env, W_env, "k--", lw=0.8, label="lower envelope")
+        if np.any(sw):
+            ax.plot(curve.eps_vol[sw], curve.W[sw], "rx", label="branch switch")
+        if well:
+            ax.plot([feat.eps_b], [feat.W_b], "v", color="C3", ms=8, label="barrier")
+            ax.plot([feat.eps_s], [feat.W_s], "^", color="C2", ms=8, label="open well")
+        ax.set_xlabel(r"$\varepsilon_{vol}$")
+        ax.set_ylabel(r"$W$ [Pa]")
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_title(f"cell energy, {curve.material.name}")
+    axes[0, 0].legend(fontsize=8)
+    if well:
+        ax = axes[0, 1]
+        lo, hi = feat.eps_b - 0.05, min(feat.eps_s + 0.04, float(curve.eps_vol.max()))
+        m = (e_env >= lo) & (e_env <= hi)
+        span = float(np.ptp(W_env[m])) if np.any(m) else 1.0
+        ax.set_xlim(lo, hi)
+        ax.set_ylim(float(W_env[m].min()) - 0.3 * span, float(W_env[m].max()) + 0.3 * span)
+        ax.set_title(
+            f"the well: barrier {feat.barrier:.4g} Pa from the open state "
+            f"({100 * feat.barrier / feat.W_s:.0f} % of W_s)",
+            fontsize=9,
+        )
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

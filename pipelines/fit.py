@@ -59,7 +59,7 @@ def load_curve_samples(path: Path) -> tuple[NDArray, NDArray, dict[str, Any]]:
     if path.is_dir() and (path / "curve.json").exists():  # a `samm cell --out DIR` folder
         path = path / "curve"
     stem = path.with_suffix("") if path.suffix in (".npz", ".json") else path
-    js = stem.with_suffix(".json")  # as EnergyCurve.save names it
+    js = stem.parent / (stem.name + ".json")  # as EnergyCurve.save names it
     if js.exists() and json.loads(js.read_text()).get("kind", "EnergyCurve") == "EnergyCurve":
         from cellfea.curve import EnergyCurve
 

@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+from dataclasses import replace
+
 import json
 
 import numpy as np
@@ -45,6 +47,17 @@ def test_round_trip_exact(tmp_path):
     assert back == c
     assert back.W.dtype == c.W.dtype
     assert back.branch.dtype == c.branch.dtype
+
+
+def test_stem_with_dots_keeps_its_name(tmp_path):
+    # "b0.06_c0.01" must not lose ".01" as a suffix (two such curves once overwrote
+    # each other); a trailing .npz / .json names the same pair
+    a, b = _two_branch_curve(), replace(_two_branch_curve(), W=2.0 * _two_branch_curve().W)
+    a.save(tmp_path / "b0.06_c0.01_latex")
+    b.save(tmp_path / "b0.06_c0.01_acetal")
+    assert EnergyCurve.load(tmp_path / "b0.06_c0.01_latex") == a
+    assert EnergyCurve.load(tmp_path / "b0.06_c0.01_acetal.json") == b
+    assert sorted(p.name for p in tmp_path.iterdir())[0] == "b0.06_c0.01_acetal.json"
 
 
 def test_round_trip_of_a_solved_curve(tmp_path):
