@@ -605,6 +605,25 @@ def branch_features(
 
 
 def curve_branch_features(curve: EnergyCurve, **kwargs: Any) -> BranchFeatures:
-    """:func:`branch_features` of an :class:`cellfea.curve.EnergyCurve`."""
-    ids = [int(b) for b in np.unique(np.asarray(curve.branch))]
-    return branch_features({b: curve.branch_curve(b) for b in ids}, **kwargs)
+    """:func:`branch_features` of an :class:`cellfea.curve.EnergyCurve`.
+
+    Each sweep is cut at its first branch switch: the forward sweep before it is the
+    closed branch (after the fold it runs on the open branch, which the backward sweep
+    covers), the backward sweep before it is the open branch (after a snap back it runs
+    on the closed branch again, whose low energies are not the open well).
+    """
+    branch = np.asarray(curve.branch)
+    switch = np.asarray(curve.branch_switch, dtype=bool)
+    if switch.shape != branch.shape:  # no switch record: whole sweeps
+        switch = np.zeros(branch.shape, dtype=bool)
+    eps, W = np.asarray(curve.eps_vol), np.asarray(curve.W)
+    parts = {}
+    for b in (int(v) for v in np.unique(branch)):
+        idx = np.nonzero(branch == b)[0]
+        sw = np.nonzero(switch[idx])[0]
+        sw = sw[sw > 0]  # a sweep that starts with a switch keeps its first segment
+        if sw.size:
+            idx = idx[: sw[0]]
+        order = np.argsort(eps[idx], kind="stable")
+        parts[b] = (eps[idx][order], W[idx][order])
+    return branch_features(parts, **kwargs)

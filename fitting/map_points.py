@@ -201,8 +201,8 @@ def cell_point(params: dict[str, Any]) -> dict[str, Any]:
     dict
         :meth:`~fitting.fit.CurveFit.point_record` of the lower envelope plus the
         branches' own features (``open_eps_s``, ``open_W_s``: the open branch's minimum;
-        ``eps_cross``: where the branches cross; ``eps_fold``, ``W_fold``: end of the
-        forward branch, its fold when the solver stopped there; ``hidden_open_well``;
+        ``eps_cross``: where the branches cross; ``eps_fold``, ``W_fold``: the forward
+        branch's last point before it snaps (its end when it never does); ``hidden_open_well``;
         ``fea_complete``), ``n_steps``, ``fea_wall_s`` and ``n_elems``.
 
     Raises
@@ -264,9 +264,17 @@ def cell_point(params: dict[str, Any]) -> dict[str, Any]:
     rec["open_eps_s"] = opened[0] if opened else math.nan
     rec["open_W_s"] = opened[1] if opened else math.nan
     rec["eps_cross"] = bf.crossings[0][0] if bf.crossings else math.nan
-    e0, W0 = curve.branch_curve(0)
-    rec["eps_fold"] = float(e0[-1]) if e0.size else math.nan
-    rec["W_fold"] = float(W0[-1]) if W0.size else math.nan
+    # the fold: the forward sweep's last point before its first branch switch (after it
+    # the sweep runs on the open branch); its end when it never switched
+    branch = np.asarray(curve.branch)
+    switch = np.asarray(curve.branch_switch, dtype=bool)
+    if switch.shape != branch.shape:  # no switch record
+        switch = np.zeros(branch.shape, dtype=bool)
+    fwd = np.nonzero(branch == 0)[0]
+    sw = np.nonzero(switch[fwd])[0]
+    i_fold = fwd[sw[0] - 1] if sw.size and sw[0] > 0 else (fwd[-1] if fwd.size else None)
+    rec["eps_fold"] = float(curve.eps_vol[i_fold]) if i_fold is not None else math.nan
+    rec["W_fold"] = float(curve.W[i_fold]) if i_fold is not None else math.nan
     rec["hidden_open_well"] = bool(bf.hidden_open_well)
     rec["fea_complete"] = not fea_error
     if fea_error:

@@ -220,3 +220,41 @@ def test_curve_features_says_why_the_envelope_is_monostable():
     f = curve_features(curve)
     assert not f.bistable
     assert "hidden under the lower envelope" in f.reason
+
+
+def test_branch_features_cut_each_sweep_at_its_first_switch():
+    # forward: closed branch W = 100 e^2 up to its fold at 0.29, then (after the switch)
+    # the open branch W = 5 + 400 (e - 0.27)^2 to 0.34; backward: the open branch down
+    # to 0.19, where it snaps back onto the closed branch (low W down to 0.15). The open
+    # well is the backward sweep's minimum before that snap (0.27, 5 Pa), not the
+    # closed-branch tail (W(0.15) = 2.25 Pa), and the fold is the last point before the
+    # forward switch.
+    pytest.importorskip("cellfea.curve")
+    from cellfea.curve import EnergyCurve
+    from cellfea.material import Material
+    from fitting.features import curve_branch_features
+
+    closed = lambda e: 100.0 * e**2  # noqa: E731
+    opened = lambda e: 5.0 + 400.0 * (e - 0.27) ** 2  # noqa: E731
+    e_f1 = np.linspace(0.0, 0.29, 30)
+    e_f2 = np.linspace(0.295, 0.34, 6)
+    e_b1 = np.linspace(0.335, 0.19, 30)
+    e_b2 = np.linspace(0.185, 0.15, 5)
+    eps = np.concatenate([e_f1, e_f2, e_b1, e_b2])
+    W = np.concatenate([closed(e_f1), opened(e_f2), opened(e_b1), closed(e_b2)])
+    branch = np.r_[np.zeros(36, int), np.ones(35, int)]
+    switch = np.zeros(eps.size, bool)
+    switch[30] = True  # the fold's snap
+    switch[66] = True  # the snap back
+    curve = EnergyCurve(
+        eps_vol=eps,
+        W=W,
+        P=np.zeros((eps.size, 2, 2)),
+        branch=branch,
+        branch_switch=switch,
+        material=Material.latex(),
+    )
+    bf = curve_branch_features(curve)
+    e_open, W_open = bf.branch_minima[1]
+    assert e_open == pytest.approx(0.27, abs=0.01)
+    assert W_open == pytest.approx(5.0, abs=0.05)
