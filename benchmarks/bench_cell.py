@@ -92,6 +92,7 @@ def run_case(
     order: int,
     h_hinge: float,
     h_max: float,
+    h_corner: float | None,
     eps_max: float,
     material: Material,
     curve_dir: Path | None = None,
@@ -99,13 +100,16 @@ def run_case(
 ):
     """Mesh and solve one case; return its JSON record."""
     t0 = time.perf_counter()
-    mesh = build_cell_mesh(CellGeometry.default(), h_hinge=h_hinge, h_max=h_max)
+    mesh = build_cell_mesh(
+        CellGeometry.default(), h_hinge=h_hinge, h_max=h_max, h_corner=h_corner
+    )
     t_mesh = time.perf_counter() - t0
     rec = {
-        "case": f"P{order}-hh{h_hinge}-hm{h_max}",
+        "case": f"P{order}-hh{h_hinge}-hm{h_max}" + (f"-hc{h_corner}" if h_corner else ""),
         "order": order,
         "h_hinge": h_hinge,
         "h_max": h_max,
+        "h_corner": h_corner,
         "material": material.to_dict(),
         "geometry": CellGeometry.default().to_dict(),
         "eps_min_backward": eps_min_backward,
@@ -269,7 +273,8 @@ def main(argv: list[str] | None = None) -> int:
         "--levels",
         type=str,
         default=None,
-        help="mesh levels 'hh:hm,hh:hm,...' (default: the built-in ladder)",
+        help="mesh levels 'hh:hm[:hc],...' (h_hinge / c, h_max / L, h_corner / c; "
+        "default: the built-in ladder)",
     )
     ap.add_argument("--orders", type=str, default="1,2", help="element orders, e.g. '2'")
     ap.add_argument(
@@ -283,21 +288,26 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     material = Material.preset(args.material)
     if args.quick:
-        cases = [(1, 1.0, 0.2), (2, 1.0, 0.2)]
+        cases = [(1, 1.0, 0.2, None), (2, 1.0, 0.2, None)]
     else:
         # h_hinge and h_max refined together (ratio sqrt(2) per level), coarse first, so
         # that a run cut short still has the lower levels of both orders
-        levels = [(1.0, 0.12), (0.7, 0.1), (0.5, 0.08), (0.35, 0.06), (0.25, 0.045)]
+        # h_hinge, h_max refined together by about sqrt(2) per level, the ligament
+        # corners (singular strain) at h_corner = h_hinge / 5
+        levels = [(1.0, 0.12, 0.2), (0.7, 0.1, 0.14), (0.5, 0.08, 0.1), (0.35, 0.06, 0.07)]
         if args.levels:
-            levels = [tuple(float(x) for x in lv.split(":")) for lv in args.levels.split(",")]
+            levels = []
+            for lv in args.levels.split(","):
+                v = [float(x) for x in lv.split(":")]
+                levels.append((v[0], v[1], v[2] if len(v) > 2 else None))
         orders = [int(o) for o in args.orders.split(",")]
-        cases = [(o, hh, hm) for hh, hm in levels for o in orders]
+        cases = [(o, hh, hm, hc) for hh, hm, hc in levels for o in orders]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     records = []
-    for o, hh, hm in cases:
+    for o, hh, hm, hc in cases:
         records.append(
             run_case(
-                o, hh, hm, args.eps_max, material, args.out.parent, args.eps_min_backward
+                o, hh, hm, hc, args.eps_max, material, args.out.parent, args.eps_min_backward
             )
         )
         args.out.write_text(json.dumps(records, indent=2))  # as it goes

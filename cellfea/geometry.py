@@ -414,6 +414,7 @@ def build_cell_mesh(
     h_max: float = 0.06,
     grading: float = 0.15,
     algorithm: int = 6,
+    h_corner: float | None = None,
 ) -> CellMesh:
     """Mesh the periodic ``2L x L`` cell with gmsh: linear triangles, refined hinges.
 
@@ -430,6 +431,11 @@ def build_cell_mesh(
         relative to ``L``.
     algorithm
         gmsh 2D algorithm (6: Frontal-Delaunay).
+    h_corner
+        Mesh size at the four re-entrant corners of each ligament (where the strip meets
+        the blocks), relative to ``c``, growing to ``h_hinge c`` over ``c``; ``None``: no
+        corner refinement. The strain is singular there, so the energy converges slowly
+        under uniform refinement.
 
     Returns
     -------
@@ -461,6 +467,8 @@ def build_cell_mesh(
             f"h_hinge = {h_hinge!r} (x c) and h_max = {h_max!r} (x L): need "
             f"0 < h_hinge c <= h_max L"
         )
+    if h_corner is not None and not (0 < h_corner <= h_hinge):
+        raise ValueError(f"h_corner = {h_corner!r} (x c): need 0 < h_corner <= h_hinge = {h_hinge}")
     own = not gmsh.isInitialized()
     if own:
         gmsh.initialize(readConfigFiles=False)
@@ -613,6 +621,17 @@ def build_cell_mesh(
             gmsh.model.mesh.field.setNumber(f, "VIn", size_h)
             gmsh.model.mesh.field.setNumber(f, "VOut", size_max)
             balls.append(f)
+            if h_corner is not None:
+                for z in poly:
+                    fc = gmsh.model.mesh.field.add("Ball")
+                    gmsh.model.mesh.field.setNumber(fc, "XCenter", z.real)
+                    gmsh.model.mesh.field.setNumber(fc, "YCenter", z.imag)
+                    gmsh.model.mesh.field.setNumber(fc, "ZCenter", 0.0)
+                    gmsh.model.mesh.field.setNumber(fc, "Radius", 0.25 * g.c)
+                    gmsh.model.mesh.field.setNumber(fc, "Thickness", g.c)
+                    gmsh.model.mesh.field.setNumber(fc, "VIn", h_corner * g.c)
+                    gmsh.model.mesh.field.setNumber(fc, "VOut", size_max)
+                    balls.append(fc)
         fmin = gmsh.model.mesh.field.add("Min")
         gmsh.model.mesh.field.setNumbers(fmin, "FieldsList", balls)
         gmsh.model.mesh.field.setAsBackgroundMesh(fmin)

@@ -60,14 +60,28 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--eps-max", type=float, default=0.35, help="largest eps_vol (default 0.35)")
     p.add_argument("--no-backward", action="store_true", help="skip the backward sweep")
     p.add_argument(
+        "--eps-min-backward",
+        type=float,
+        default=0.15,
+        help="end of the backward sweep (default 0.15: the open well of the default cell "
+        "lies near 0.27; below 0.2 its open branch runs into contact)",
+    )
+    p.add_argument(
         "--d-eps-max",
         type=float,
         default=None,
         help="largest strain increment (default: 1/40 of each sweep's range)",
     )
     p.add_argument("--order", type=int, choices=[1, 2], default=2, help="element order")
-    p.add_argument("--h-hinge", type=float, default=0.5, help="hinge mesh size / c")
+    p.add_argument("--h-hinge", type=float, default=0.7, help="hinge mesh size / c")
     p.add_argument("--h-max", type=float, default=0.1, help="largest mesh size / L")
+    p.add_argument(
+        "--h-corner",
+        type=float,
+        default=None,
+        help="mesh size at the ligaments' re-entrant corners / c (default h_hinge / 5; "
+        "0: no corner refinement)",
+    )
     p.add_argument("--penalty", type=float, default=10.0, help="contact penalty (kappa h / E)")
     for name, unit in (("L", "m"), ("a", "m"), ("b", "m"), ("c", "m"), ("kerf", "m")):
         p.add_argument(
@@ -178,14 +192,26 @@ def run(args: argparse.Namespace) -> int:
         options = SolverOptions(order=args.order, penalty=args.penalty, d_eps_max=args.d_eps_max)
         if not args.eps_max > 0:
             raise ValueError(f"--eps-max must be > 0, got {args.eps_max}")
+        if not args.no_backward and not (-1.0 < args.eps_min_backward < args.eps_max):
+            raise ValueError(
+                f"--eps-min-backward must lie in (-1, eps_max = {args.eps_max}), "
+                f"got {args.eps_min_backward}"
+            )
     except (ValueError, TypeError) as exc:
         logger.error("%s", exc)
         return 2
+    h_corner = args.h_hinge / 5.0 if args.h_corner is None else (args.h_corner or None)
+    t0 = time.perf_counter()
+    try:
+        mesh = build_cell_mesh(
+            geometry, h_hinge=args.h_hinge, h_max=args.h_max, h_corner=h_corner
+        )
+    except ValueError as exc:
+        logger.error("%s", exc)
+        return 2
+    t_mesh = time.perf_counter() - t0
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    mesh = build_cell_mesh(geometry, h_hinge=args.h_hinge, h_max=args.h_max)
-    t_mesh = time.perf_counter() - t0
     _write_vtu(mesh, out / "mesh.vtu")
     status, failure = 0, None
     try:
@@ -195,6 +221,7 @@ def run(args: argparse.Namespace) -> int:
             args.eps_max,
             options=options,
             backward=not args.no_backward,
+            eps_min_backward=args.eps_min_backward,
             geometry=mesh.meta.get("geometry", dataclasses.asdict(geometry)),
         )
     except CellSolveError as exc:

@@ -171,6 +171,30 @@ def test_gmsh_is_quiet_and_finalized(capfd):
     assert not gmsh.isInitialized()
 
 
+@pytest.mark.gmsh
+def test_corner_refinement_grades_the_mesh_into_the_ligament_corners():
+    # h_corner: elements at the ligaments' re-entrant corners shrink to h_corner c; the
+    # rest of the mesh is unchanged in size (only the corners gain elements)
+    g = CellGeometry.default()
+    plain = build_cell_mesh(g, h_hinge=1.0, h_max=0.12)
+    graded = build_cell_mesh(g, h_hinge=1.0, h_max=0.12, h_corner=0.2)
+    assert graded.t.shape[1] > plain.t.shape[1]
+
+    def edge_near_corners(m):
+        pat = g.pattern()
+        corners = np.concatenate([g.ligament_polygon(pat, i) for i in range(6)])
+        xy = m.p[0] + 1j * m.p[1]
+        near = np.min(np.abs(xy[:, None] - corners[None, :]), axis=1) < 0.3 * g.c
+        e = np.concatenate([m.t[[0, 1]], m.t[[1, 2]], m.t[[2, 0]]], axis=1)
+        both = near[e[0]] & near[e[1]]
+        return np.median(np.abs(xy[e[0, both]] - xy[e[1, both]]))
+
+    assert edge_near_corners(graded) < 0.5 * edge_near_corners(plain)
+    assert edge_near_corners(graded) < 0.4 * g.c
+    with pytest.raises(ValueError, match="h_corner"):
+        build_cell_mesh(g, h_hinge=0.5, h_corner=0.8)
+
+
 def _piece_of_elements(g, m):
     """Piece index and lattice image of each non-hinge element (by centroid)."""
     pat = g.pattern()

@@ -97,3 +97,6 @@ def test_samm_cell_bad_input_exits_2(tmp_path):
     assert main(["cell", "--out", str(tmp_path), "--eps-max", "-0.1"]) == 2
     assert main(["cell", "--out", str(tmp_path), "--E", "-5"]) == 2
     assert main(["cell", "--out", str(tmp_path), "--nu", "0.5"]) == 2
+    # corner size above the hinge size, backward end past the forward end: before gmsh
+    assert main(["cell", "--out", str(tmp_path), "--h-corner", "2.0"]) == 2
+    assert main(["cell", "--out", str(tmp_path), "--eps-min-backward", "0.4"]) == 2
