@@ -36,11 +36,13 @@ from cellfea.cellmesh import CellMesh
 
 __all__ = [
     "ContactForces",
+    "ContactSearch",
     "ContactSide",
     "ContactSurface",
     "contact_forces",
     "exclude_reference_contacts",
     "prepare_contact",
+    "prepare_search",
 ]
 
 logger = logging.getLogger(__name__)
@@ -485,6 +487,218 @@ def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
     return energy, pen, ids, Xr, grad, hess
 
 
+@dataclass(frozen=True)
+class ContactSearch:
+    """All passes of all contact pairs stacked into one node-to-segment search.
+
+    Built once per cell by :func:`prepare_search`; :func:`contact_forces` then runs the
+    search of every pass in one set of array operations (the same arithmetic, node by
+    node, as one pass at a time). Master segments are listed once per image translation
+    (``T`` instances in all), slave nodes once per pass (``n_sl`` in all).
+    """
+
+    seg: NDArray  # (2, T) node indices of each segment instance
+    S: NDArray  # (2, T) reference shift (pass shift + image) of each instance
+    zero_shift: NDArray  # (T,) the instance is not shifted
+    ends: NDArray  # (2, T) free-end flags of the instance's nodes
+    base: NDArray  # (T,) index of the instance's segment in the untranslated list
+    seg_side: NDArray  # (T,) pass of the instance
+    base_seg: NDArray  # (2, n_base) untranslated segments of all passes
+    prev: NDArray  # (n_base,) previous segment of the face (untranslated index), -1: none
+    nxt: NDArray  # (n_base,) next segment of the face, -1: none
+    slaves: NDArray  # (n_sl,) slave nodes
+    weights: NDArray  # (n_sl,) tributary lengths [m]
+    slave_side: NDArray  # (n_sl,) pass of each slave
+    side_bounds: NDArray  # (n_pass + 1,) slave ranges of the passes
+    k: int  # candidates per slave (the largest of the per-pass counts)
+
+
+def prepare_search(
+    surfaces: tuple[ContactSurface, ...], lattice: NDArray | None = None
+) -> ContactSearch:
+    """Stack the passes of ``surfaces`` for :func:`contact_forces` (see :class:`ContactSearch`).
+
+    ``lattice`` as in :func:`contact_forces` (all nine images instead of the near ones).
+    """
+    seg, S, zs, ends, base, sside, bseg, prev, nxt = [], [], [], [], [], [], [], [], []
+    slaves, weights, slside, bounds = [], [], [], [0]
+    n_base = 0
+    k = 1
+    sides = [side for surf in surfaces for side in surf.sides]
+    for p, side in enumerate(sides):
+        if lattice is None:
+            images = list(side.images.T)
+        else:
+            A = np.asarray(lattice, dtype=float)
+            images = [i * A[:, 0] + j * A[:, 1] for i in (0, -1, 1) for j in (0, -1, 1)]
+        n_seg = side.segments.shape[1]
+        S_all = np.repeat(np.stack([side.shift + im for im in images], axis=1), n_seg, axis=1)
+        seg.append(np.tile(side.segments, (1, len(images))))
+        S.append(S_all)
+        zs.append(np.all(S_all == 0.0, axis=0))
+        e = side.ends if side.ends is not None else _face_ends(side.segments)
+        ends.append(np.tile(e, (1, len(images))))
+        base.append(n_base + np.tile(np.arange(n_seg), len(images)))
+        sside.append(np.full(n_seg * len(images), p))
+        pv, nx = side.adjacent if side.adjacent is not None else _neighbours(side.segments)
+        prev.append(np.where(pv >= 0, pv + n_base, -1))
+        nxt.append(np.where(nx >= 0, nx + n_base, -1))
+        bseg.append(side.segments)
+        n_base += n_seg
+        k = max(k, min(_N_CANDIDATES, n_seg * len(images)))
+        slaves.append(side.slaves)
+        weights.append(side.weights)
+        slside.append(np.full(side.slaves.shape[0], p))
+        bounds.append(bounds[-1] + side.slaves.shape[0])
+
+    def cat(v, axis=-1, shape=(0,), dtype=float):
+        return np.concatenate(v, axis=axis) if v else np.zeros(shape, dtype=dtype)
+
+    return ContactSearch(
+        seg=cat(seg, shape=(2, 0), dtype=np.int64),
+        S=cat(S, shape=(2, 0)),
+        zero_shift=cat(zs, dtype=bool),
+        ends=cat(ends, shape=(2, 0), dtype=bool),
+        base=cat(base, dtype=np.int64),
+        seg_side=cat(sside, dtype=np.int64),
+        base_seg=cat(bseg, shape=(2, 0), dtype=np.int64),
+        prev=cat(prev, dtype=np.int64),
+        nxt=cat(nxt, dtype=np.int64),
+        slaves=cat(slaves, dtype=np.int64),
+        weights=cat(weights),
+        slave_side=cat(slside, dtype=np.int64),
+        side_bounds=np.asarray(bounds, dtype=np.int64),
+        k=k,
+    )
+
+
+def _all_sides(cs: ContactSearch, X, x, Fbar, kappa, gap_max, derivatives: bool):
+    """:func:`_one_side` of every pass at once.
+
+    Returns a list with one entry per pass: None, or the pass's terms (with ``ids`` and
+    the rest None unless ``derivatives``: energy only).
+    """
+    n_pass = cs.side_bounds.shape[0] - 1
+    seg = cs.seg
+    off = Fbar @ cs.S
+    xs = x[:, cs.slaves]
+    x1 = x[:, seg[0]] + off
+    x2 = x[:, seg[1]] + off
+    k = min(cs.k, seg.shape[1])
+    # one tree for all passes: a third coordinate, equal within a pass and far apart
+    # between passes, keeps each slave's nearest midpoints on its own pass's master face
+    mid = 0.5 * (x1 + x2)
+    big = 1e3 * (float(np.max(np.abs(x))) + float(np.max(np.abs(off))) + 1.0)
+    tree = cKDTree(np.column_stack([mid.T, big * cs.seg_side]))
+    _, cand = tree.query(np.column_stack([xs.T, big * cs.slave_side]), k=k)
+    cand = cand.reshape(xs.shape[1], k)
+    a, b = x1[:, cand], x2[:, cand]  # (2, n_s, k)
+    t = b - a
+    dd = xs[:, :, None] - a
+    tt = np.einsum("isk,isk->sk", t, t)
+    xi_raw = np.einsum("isk,isk->sk", dd, t) / tt
+    xi = np.clip(xi_raw, 0.0, 1.0)
+    dvec = dd - xi * t
+    dist = np.sqrt(np.einsum("isk,isk->sk", dvec, dvec))
+    nrm = _segment_normals(x[:, cs.base_seg[0]], x[:, cs.base_seg[1]])
+    loc = cs.base[cand]
+    N = nrm[:, loc]
+    for adj, mask in ((cs.prev, xi_raw < 0.0), (cs.nxt, xi_raw > 1.0)):
+        j = adj[loc]
+        use = mask & (j >= 0)
+        N = np.where(use, N + nrm[:, np.where(j >= 0, j, 0)], N)
+    side_sign = np.sign(np.einsum("isk,isk->sk", dvec, N))
+    sl_ = cs.slaves[:, None]
+    shared = ((sl_ == seg[0, cand]) | (sl_ == seg[1, cand])) & cs.zero_shift[cand]
+    other = cs.seg_side[cand] != cs.slave_side[:, None]  # fewer segments than k in a pass
+    dist = np.where(shared | other, np.inf, dist)
+    jbest = np.argmin(dist, axis=1)
+    rows = np.arange(xs.shape[1])
+    best_d = dist[rows, jbest]
+    best_g = side_sign[rows, jbest] * best_d
+    jb_seg = cand[rows, jbest]
+    xi_b = xi_raw[rows, jbest]
+    beyond = np.where(cs.ends[0, jb_seg] & (xi_b < 0.0), -xi_b, 0.0)
+    beyond = np.where(cs.ends[1, jb_seg] & (xi_b > 1.0), xi_b - 1.0, beyond)
+    off_end = beyond > 0.0
+    tb = t[:, rows, jbest]
+    g_line = (dd[0, rows, jbest] * tb[1] - dd[1, rows, jbest] * tb[0]) / np.sqrt(
+        np.sum(tb * tb, axis=0)
+    )
+    fade = off_end & (beyond < _END_FADE) & np.isfinite(best_d)
+    best_g = np.where(fade, g_line, best_g)
+    best_seg = np.where(np.isfinite(best_d) & (~off_end | fade), jb_seg, -1)
+    active = (best_seg >= 0) & (best_g < 0.0) & (best_g > -gap_max)
+    out: list = [None] * n_pass
+    if not np.any(active):
+        return out
+    sl_all = np.nonzero(active)[0]
+    for p in np.unique(cs.slave_side[sl_all]):
+        lo, hi = cs.side_bounds[p], cs.side_bounds[p + 1]
+        sl = sl_all[(sl_all >= lo) & (sl_all < hi)]
+        out[p] = _terms(cs, sl, best_seg[sl], fade[sl], xs, x1, x2, X, kappa, gap_max, derivatives)
+    return out
+
+
+def _terms(cs, sl, sg, fd, xs, x1, x2, X, kappa, gap_max, derivatives):
+    """Penalty terms of the active slaves ``sl`` of one pass (the tail of :func:`_one_side`)."""
+    seg = cs.seg
+    d = xs[:, sl] - x1[:, sg]
+    t = x2[:, sg] - x1[:, sg]
+    xi = np.sum(d * t, axis=0) / np.sum(t * t, axis=0)
+    w = cs.weights[sl]
+    if not derivatives:  # the gaps of _gap_derivatives and _vertex_gap, nothing else
+        g = (d[0] * t[1] - d[1] * t[0]) / np.sqrt(t[0] ** 2 + t[1] ** 2)
+        for end, mask in ((1, (xi < 0.0) & ~fd), (2, (xi > 1.0) & ~fd)):
+            if np.any(mask):
+                dv = xs[:, sl[mask]] - (x1[:, sg[mask]] if end == 1 else x2[:, sg[mask]])
+                g[mask] = -np.sqrt(np.sum(dv * dv, axis=0))
+        phi, _, _ = _penalty(-g, kappa, gap_max)
+        pen = float(np.max(-g))
+        if np.any(fd):
+            df, tf = d[:, fd], t[:, fd]
+            xi_f = np.sum(df * tf, axis=0) / np.sum(tf * tf, axis=0)  # as in _xi_derivatives
+            u = np.where(xi_f < 0.0, -xi_f, xi_f - 1.0) / _END_FADE
+            sf = 1.0 - 3.0 * u**2 + 2.0 * u**3
+            phi = phi.copy()
+            phi[fd] = phi[fd] * sf
+        return float(np.sum(w * phi)), pen, None, None, None, None
+    g, dg, d2g, _ = _gap_derivatives(d, t)
+    for end, mask in ((1, (xi < 0.0) & ~fd), (2, (xi > 1.0) & ~fd)):
+        if not np.any(mask):
+            continue
+        ve = x1[:, sg[mask]] if end == 1 else x2[:, sg[mask]]
+        gv, dgv, d2gv = _vertex_gap(xs[:, sl[mask]] - ve, end)
+        g[mask], dg[:, :, mask], d2g[..., mask] = gv, dgv, d2gv
+    phi, phi_p, phi_pp = _penalty(-g, kappa, gap_max)
+    pen = float(np.max(-g))
+    A, B = -phi_p, phi_pp
+    grad = w * A * dg
+    hess = w * (B * np.einsum("iak,jbk->iajbk", dg, dg) + A * d2g)
+    if np.any(fd):
+        xi_f, dxi, d2xi = _xi_derivatives(d[:, fd], t[:, fd])
+        sgn = np.where(xi_f < 0.0, -1.0, 1.0)
+        u = np.where(xi_f < 0.0, -xi_f, xi_f - 1.0) / _END_FADE
+        sf = 1.0 - 3.0 * u**2 + 2.0 * u**3
+        s1 = sgn * (-6.0 * u + 6.0 * u**2) / _END_FADE
+        s2 = (-6.0 + 12.0 * u) / _END_FADE**2
+        gf, Af, Bf, phif, wf = dg[:, :, fd], A[fd], B[fd], phi[fd], w[fd]
+        grad[:, :, fd] = wf * (sf * Af * gf + phif * s1 * dxi)
+        cross = np.einsum("iak,jbk->iajbk", gf, dxi) + np.einsum("iak,jbk->iajbk", dxi, gf)
+        hess[..., fd] = wf * (
+            sf * (Bf * np.einsum("iak,jbk->iajbk", gf, gf) + Af * d2g[..., fd])
+            + Af * s1 * cross
+            + phif * (s2 * np.einsum("iak,jbk->iajbk", dxi, dxi) + s1 * d2xi)
+        )
+        phi = phi.copy()
+        phi[fd] = phif * sf
+    energy = float(np.sum(w * phi))
+    ids = np.stack([cs.slaves[sl], seg[0, sg], seg[1, sg]])
+    Xr = X[:, ids]
+    Xr[:, 1:, :] += cs.S[:, sg][:, None, :]
+    return energy, pen, ids, Xr, grad, hess
+
+
 def contact_forces(
     surfaces: tuple[ContactSurface, ...],
     X: NDArray,
@@ -493,6 +707,9 @@ def contact_forces(
     kappa: float,
     gap_max: float,
     lattice: NDArray | None = None,
+    *,
+    search: ContactSearch | None = None,
+    derivatives: bool = True,
 ) -> ContactForces:
     """Evaluate the penalty contact of the current configuration.
 
@@ -513,22 +730,28 @@ def contact_forces(
         Lattice vectors (columns) [m]. When given, the master face is seen with all its
         images ``n1 A1 + n2 A2`` (``n1, n2`` in -1..1); by default only with the images
         that :func:`prepare_contact` found near the slaves (``ContactSide.images``).
+    search
+        ``prepare_search(surfaces, lattice)``, made once by the caller (made here if not).
+    derivatives
+        ``False``: only ``energy`` and ``max_penetration`` (no interactions listed), for
+        line searches.
 
     Returns
     -------
     ContactForces
     """
+    if search is None:
+        search = prepare_search(surfaces, lattice)
     nodes, Xe, grads, hesss = [], [], [], []
     energy = 0.0
     max_pen = 0.0
-    for surf in surfaces:
-        for side in surf.sides:
-            out = _one_side(side, X, x, Fbar, lattice, kappa, gap_max)
-            if out is None:
-                continue
-            e, pen, ids, Xr, gr, he = out
-            energy += e
-            max_pen = max(max_pen, pen)
+    for out in _all_sides(search, X, x, Fbar, kappa, gap_max, derivatives):
+        if out is None:
+            continue
+        e, pen, ids, Xr, gr, he = out
+        energy += e
+        max_pen = max(max_pen, pen)
+        if derivatives:
             nodes.append(ids)
             Xe.append(Xr)
             grads.append(gr)
@@ -543,12 +766,12 @@ def contact_forces(
             max_penetration=max_pen,
         )
     return ContactForces(
-        energy=0.0,
+        energy=energy,
         nodes=np.zeros((3, 0), dtype=np.int64),
         X_eff=np.zeros((2, 3, 0)),
         grad=np.zeros((2, 3, 0)),
         hess=np.zeros((2, 3, 2, 3, 0)),
-        max_penetration=0.0,
+        max_penetration=max_pen,
     )
 
 

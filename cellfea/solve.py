@@ -42,6 +42,7 @@ from cellfea.contact import (
     contact_forces,
     exclude_reference_contacts,
     prepare_contact,
+    prepare_search,
 )
 from cellfea.curve import EnergyCurve
 from cellfea.material import Material, neo_hookean_P, neo_hookean_psi, neo_hookean_tangent
@@ -281,6 +282,7 @@ class CellProblem:
         self.surfaces, self.n_excluded_slaves = exclude_reference_contacts(
             self.surfaces, self.X, self.gap_max
         )
+        self.search = prepare_search(self.surfaces)
         self.f_ref = material.mu * np.sqrt(self.cell_area)
         self.setup_s = time.perf_counter() - t0
         self.timing = {"assembly_s": 0.0, "contact_s": 0.0, "linear_solve_s": 0.0}
@@ -291,14 +293,15 @@ class CellProblem:
         rows = np.broadcast_to(re[:, None, :], (re.shape[0], re.shape[0], re.shape[1]))
         cols = np.broadcast_to(re[None, :, :], rows.shape)
         mask = (rows >= 0) & (cols >= 0)
-        keys = rows[mask].astype(np.int64) * n + cols[mask]
+        # column-major keys: the tangent is assembled directly in CSC (SuperLU's format)
+        keys = cols[mask].astype(np.int64) * n + rows[mask]
         uniq, inv = np.unique(keys, return_inverse=True)
         self._mask = mask
         self._inv = inv
-        r_u, c_u = uniq // n, uniq % n
-        indptr = np.searchsorted(r_u, np.arange(n + 1))
-        self._csr_indices = c_u.astype(np.int32)
-        self._csr_indptr = indptr.astype(np.int32)
+        c_u, r_u = uniq // n, uniq % n
+        indptr = np.searchsorted(c_u, np.arange(n + 1))
+        self._csc_indices = r_u.astype(np.int32)
+        self._csc_indptr = indptr.astype(np.int32)
         self._nnz = uniq.shape[0]
         rv = self.red_e.reshape(-1)
         self._vmask = rv >= 0
@@ -325,7 +328,7 @@ class CellProblem:
     def _vec(self, v_e: NDArray) -> NDArray:
         return np.bincount(self._vidx, weights=v_e.reshape(-1)[self._vmask], minlength=self.n_dofs)
 
-    def _contact(self, q: NDArray, eps: float) -> ContactForces | None:
+    def _contact(self, q: NDArray, eps: float, derivatives: bool = True) -> ContactForces | None:
         if not self.surfaces:
             return None
         t0 = time.perf_counter()
@@ -336,6 +339,8 @@ class CellProblem:
             self.Fbar(eps),
             self.kappa,
             self.gap_max,
+            search=self.search,
+            derivatives=derivatives,
         )
         self.timing["contact_s"] += time.perf_counter() - t0
         return cf
@@ -350,7 +355,7 @@ class CellProblem:
         Pi = float(np.sum(e))
         if not np.isfinite(Pi):
             return np.inf, J_min
-        cf = self._contact(q, eps)
+        cf = self._contact(q, eps, derivatives=False)
         if cf is not None:
             Pi += cf.energy
         return Pi, J_min
@@ -365,7 +370,7 @@ class CellProblem:
         ne = K_e.shape[-1]
         Kf = K_e.reshape(2 * self.n_loc, 2 * self.n_loc, ne)
         data = np.bincount(self._inv, weights=Kf[self._mask], minlength=self._nnz)
-        K = sp.csr_matrix((data, self._csr_indices, self._csr_indptr), shape=(n, n))
+        K = sp.csc_matrix((data, self._csc_indices, self._csc_indptr), shape=(n, n))
         r = self._vec(r_e)
         r_eps = self._vec(reps_e)
         self.timing["assembly_s"] += time.perf_counter() - t0
@@ -387,11 +392,12 @@ class CellProblem:
             rr = np.broadcast_to(red[:, :, None, None, :], cf.hess.shape)
             cc = np.broadcast_to(red[None, None, :, :, :], cf.hess.shape)
             m = (rr >= 0) & (cc >= 0)
-            K = K + sp.csr_matrix((cf.hess[m], (rr[m], cc[m])), shape=(n, n))
+            # duplicates summed in CSR (as before), then only the small contact part moves
+            K = K + sp.csr_matrix((cf.hess[m], (rr[m], cc[m])), shape=(n, n)).tocsc()
         return Evaluation(
             Pi=Pi,
             r=r,
-            K=K.tocsc(),
+            K=K,
             r_eps=r_eps,
             dPi_dFbar=dPi,
             J_min=J_min,
@@ -441,14 +447,34 @@ def _factor(K: sp.csc_matrix) -> tuple[Any, int]:
     return lu, n_neg
 
 
+@dataclass
+class _Factorisation:
+    """:func:`_factor_pd_full` of one tangent."""
+
+    lu: Any  # the factor used: of K, or of the shifted K when K is indefinite
+    n_neg: int  # negative pivots of the unshifted K
+    tau: float  # the shift, 0 when K is positive definite
+    lu_K: Any  # the factor of the unshifted K when indefinite (negative curvature), else None
+
+
 def _factor_pd(K: sp.csc_matrix) -> tuple[Any, int, float]:
     """Factor ``K``; if indefinite, shift by ``tau diag|K|`` until positive definite.
 
     Returns the factorisation, the negative pivots of the unshifted ``K`` and the shift.
     """
+    f = _factor_pd_full(K)
+    return f.lu, f.n_neg, f.tau
+
+
+def _factor_pd_full(K: sp.csc_matrix) -> _Factorisation:
+    """:func:`_factor_pd` that also keeps the factor of the unshifted, indefinite ``K``.
+
+    :func:`_negative_curvature_direction` needs that factor; keeping it saves factoring
+    ``K`` a second time.
+    """
     lu, n_neg = _factor(K)
     if n_neg == 0:
-        return lu, 0, 0.0
+        return _Factorisation(lu, 0, 0.0, None)
     d = np.abs(K.diagonal())
     d = np.where(d > 0, d, np.max(d) if d.size and np.max(d) > 0 else 1.0)
     D = sp.diags(d).tocsc()
@@ -456,7 +482,7 @@ def _factor_pd(K: sp.csc_matrix) -> tuple[Any, int, float]:
     for _ in range(12):
         lu_s, neg_s = _factor(K + tau * D)
         if neg_s == 0:
-            return lu_s, n_neg, tau
+            return _Factorisation(lu_s, n_neg, tau, lu)
         tau *= 10.0
     raise np.linalg.LinAlgError("tangent stays indefinite after shifting by 1e8 diag|K|")
 
@@ -476,6 +502,7 @@ class _StepResult:
     message: str = ""
     lu: Any = None
     n_neg: int = 0
+    lu_K: Any = None  # factor of the unshifted tangent when indefinite (for the saddle escape)
 
 
 def _line_search(problem: CellProblem, q, d, eps, Pi0, gd) -> tuple[float, int]:
@@ -520,9 +547,10 @@ def _newton(problem: CellProblem, q: NDArray, eps: float, max_iter: int) -> _Ste
             return _StepResult(q, ev, it, n_ls, n_neg_seen, rn, False, "non-finite residual")
         t0 = time.perf_counter()
         try:
-            lu, n_neg, tau = _factor_pd(ev.K)
+            fac = _factor_pd_full(ev.K)
         except (RuntimeError, np.linalg.LinAlgError) as exc:
             return _StepResult(q, ev, it, n_ls, n_neg_seen, rn / problem.f_ref, False, str(exc))
+        lu, n_neg, tau = fac.lu, fac.n_neg, fac.tau
         d = -lu.solve(ev.r)
         problem.timing["linear_solve_s"] += time.perf_counter() - t0
         gd = float(ev.r @ d)
@@ -531,7 +559,16 @@ def _newton(problem: CellProblem, q: NDArray, eps: float, max_iter: int) -> _Ste
         stalled = len(decrements) > 3 and min(decrements[-3:]) >= 0.5 * decrements[-4]
         if rn <= tol and (abs(gd) <= opts.etol * max(abs(ev.Pi), e_floor) or stalled):
             return _StepResult(
-                q, ev, it - 1, n_ls, n_neg_seen, rn / problem.f_ref, True, lu=lu, n_neg=n_neg
+                q,
+                ev,
+                it - 1,
+                n_ls,
+                n_neg_seen,
+                rn / problem.f_ref,
+                True,
+                lu=lu,
+                n_neg=n_neg,
+                lu_K=fac.lu_K,
             )
         if it > max_iter:
             break
@@ -539,7 +576,7 @@ def _newton(problem: CellProblem, q: NDArray, eps: float, max_iter: int) -> _Ste
         if n_neg > 0 and not last_was_curvature:
             # indefinite tangent: the shifted Newton step crawls along the unstable mode,
             # so first move along negative curvature as far as the energy keeps falling
-            q_nc = _curvature_step(problem, q, ev, eps)
+            q_nc = _curvature_step(problem, q, ev, eps, fac.lu_K)
             if q_nc is not None:
                 q = q_nc
                 ev = problem.evaluate(q, eps)
@@ -569,7 +606,16 @@ def _newton(problem: CellProblem, q: NDArray, eps: float, max_iter: int) -> _Ste
         if alpha == 0.0:
             if rn <= tol:  # the energy cannot resolve the remaining decrease: round-off floor
                 return _StepResult(
-                    q, ev, it, n_ls, n_neg_seen, rn / problem.f_ref, True, lu=lu, n_neg=n_neg
+                    q,
+                    ev,
+                    it,
+                    n_ls,
+                    n_neg_seen,
+                    rn / problem.f_ref,
+                    True,
+                    lu=lu,
+                    n_neg=n_neg,
+                    lu_K=fac.lu_K,
                 )
             return _StepResult(
                 q, ev, it, n_ls, n_neg_seen, rn / problem.f_ref, False, "line search failed"
@@ -638,15 +684,19 @@ class _Records:
         self.mismatch.append(mismatch)
 
 
-def _negative_curvature_direction(K: sp.csc_matrix) -> NDArray | None:
+def _negative_curvature_direction(K: sp.csc_matrix, lu: Any = None) -> NDArray | None:
     """A direction ``x`` with ``x^T K x < 0`` from the symmetric LU ``K = Pr^T L D L^T Pr``.
 
     With ``y = L^{-T} e_j`` for the most negative pivot ``D_jj``, ``x = Pr^T y`` gives
     ``x^T K x = D_jj`` (Sylvester). ``None`` if the factorisation pivoted off the diagonal.
+    ``lu`` is that factorisation of ``K`` if the caller already has it (:func:`_factor`).
     """
     from scipy.sparse.linalg import spsolve_triangular
 
-    lu = splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    if lu is None:
+        lu = splu(
+            K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
+        )
     if not np.array_equal(lu.perm_r, lu.perm_c):
         return None
     D = lu.U.diagonal()
@@ -660,9 +710,9 @@ def _negative_curvature_direction(K: sp.csc_matrix) -> NDArray | None:
     return x if float(x @ (K @ x)) < 0 else None
 
 
-def _curvature_step(problem: CellProblem, q: NDArray, ev: Evaluation, eps: float):
+def _curvature_step(problem: CellProblem, q: NDArray, ev: Evaluation, eps: float, lu_K: Any = None):
     """Expanding search along a downhill negative-curvature direction; None if no descent."""
-    x = _negative_curvature_direction(ev.K)
+    x = _negative_curvature_direction(ev.K, lu_K)
     if x is None:
         return None
     if float(ev.r @ x) > 0:
@@ -681,7 +731,7 @@ def _curvature_step(problem: CellProblem, q: NDArray, ev: Evaluation, eps: float
 
 def _escape_saddle(problem: CellProblem, res: _StepResult, eps: float) -> NDArray | None:
     """Step off an unstable equilibrium along negative curvature, downhill in energy."""
-    x = _negative_curvature_direction(res.ev.K)
+    x = _negative_curvature_direction(res.ev.K, res.lu_K)
     if x is None:
         return None
     # scale: largest nodal move 1e-3 of the cell size, then halve until the energy drops

@@ -260,3 +260,34 @@ def test_side_at_a_sharp_vertex_does_not_depend_on_the_segment():
     x = X.copy()
     x[:, 3] = (-0.2, 0.02)
     assert contact_forces(surf, X, x, np.eye(2), 1.0, 2.0).n_active == 2
+
+
+@pytest.mark.parametrize("builder", ["slit", "layer"])
+def test_stacked_search_equals_one_pass_at_a_time(builder):
+    from cellfea.contact import _one_side
+
+    rng = np.random.default_rng(2)
+    mesh = slit_cell(8) if builder == "slit" else layer_cell(8)
+    prob, X = _setup(mesh)
+    for trial in range(6):
+        if builder == "slit":
+            x, Fbar = _pushed(X, 0.1 + 0.01 * trial, 0.55, rng), np.eye(2)
+        else:
+            Fbar = 0.9 * np.eye(2)
+            x = Fbar @ X
+            x[1] += 0.03 * trial * (X[1] - 0.125)
+            x += 2e-3 * rng.standard_normal(X.shape)
+        for lattice in (None, mesh.lattice):
+            args = (X, x, Fbar, lattice, prob.kappa, prob.gap_max)
+            ref = [o for s in prob.surfaces for side in s.sides if (o := _one_side(side, *args))]
+            cf = contact_forces(prob.surfaces, X, x, Fbar, prob.kappa, prob.gap_max, lattice)
+            e_only = contact_forces(
+                prob.surfaces, X, x, Fbar, prob.kappa, prob.gap_max, lattice, derivatives=False
+            )
+            assert cf.energy == e_only.energy == sum(o[0] for o in ref)
+            assert cf.max_penetration == e_only.max_penetration
+            assert cf.n_active == sum(o[2].shape[1] for o in ref)
+            if ref:
+                assert np.array_equal(cf.nodes, np.concatenate([o[2] for o in ref], axis=1))
+                assert np.array_equal(cf.grad, np.concatenate([o[4] for o in ref], axis=2))
+                assert np.array_equal(cf.hess, np.concatenate([o[5] for o in ref], axis=4))
