@@ -138,6 +138,28 @@ class SolverOptions:
 # --------------------------------------------------------------------------- kernels
 
 
+def _displacement_gradient(w_e: NDArray, G: NDArray) -> NDArray:
+    """``grad w = w_ia dN_a/dX_J``, shape ``(2, 2, n_elems, n_qp)`` (a batched matmul)."""
+    n_loc, _, ne, nq = G.shape
+    Ge = G.transpose(2, 0, 1, 3).reshape(ne, n_loc, 2 * nq)  # (e, a, J q)
+    return (w_e.transpose(2, 0, 1) @ Ge).reshape(ne, 2, 2, nq).transpose(1, 2, 0, 3)
+
+
+def _element_stiffness(G: NDArray, A: NDArray) -> NDArray:
+    """``K_iakb = sum_q dN_a/dX_J A_iJkL dN_b/dX_L``, shape ``(2, n_loc, 2, n_loc, n_elems)``.
+
+    ``A`` carries the quadrature weights. Two batched matmuls over the elements (the
+    same sums as ``einsum("aJeq,iJkLeq,bLeq->iakbe")``, about three times faster).
+    """
+    n_loc, _, ne, nq = G.shape
+    Aq = A.transpose(4, 5, 0, 1, 2, 3).reshape(ne, nq, 8, 2)  # (e, q, iJk, L)
+    AG = Aq @ G.transpose(2, 3, 1, 0)  # (e, q, iJk, b)
+    AG = AG.reshape(ne, nq, 2, 2, 2 * n_loc).transpose(0, 3, 1, 2, 4)  # (e, J, q, i, kb)
+    Ge = G.transpose(2, 0, 1, 3).reshape(ne, n_loc, 2 * nq)  # (e, a, J q)
+    K = Ge @ AG.reshape(ne, 2 * nq, 4 * n_loc)  # (e, a, i k b)
+    return K.reshape(ne, n_loc, 2, 2, n_loc).transpose(2, 1, 3, 4, 0)
+
+
 def element_energy(G: NDArray, dx: NDArray, w_e: NDArray, Fbar: NDArray, material: Material):
     """Element energies and the smallest Jacobian.
 
@@ -159,7 +181,7 @@ def element_energy(G: NDArray, dx: NDArray, w_e: NDArray, Fbar: NDArray, materia
     tuple
         ``(energy (n_elems,), J_min)``; energy is ``inf`` where ``J <= 0``.
     """
-    F = Fbar[:, :, None, None] + np.einsum("iae,aJeq->iJeq", w_e, G)
+    F = Fbar[:, :, None, None] + _displacement_gradient(w_e, G)
     J = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
     J_min = float(np.min(J)) if J.size else 1.0
     if not J_min > 0.0:
@@ -191,7 +213,7 @@ def element_residual_tangent(
         ``(energy (n_elems,), r (2, n_loc, n_elems), K (2, n_loc, 2, n_loc, n_elems),
         r_eps (2, n_loc, n_elems), int_P (2, 2), J_min)``.
     """
-    F = Fbar[:, :, None, None] + np.einsum("iae,aJeq->iJeq", w_e, G)
+    F = Fbar[:, :, None, None] + _displacement_gradient(w_e, G)
     J = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
     J_min = float(np.min(J)) if J.size else 1.0
     if not J_min > 0.0:
@@ -204,8 +226,7 @@ def element_residual_tangent(
     if not np.all(np.isfinite(energy)):
         raise FloatingPointError("no plane-stress state (S33 = 0 has no root) in some element")
     r = np.einsum("iJeq,aJeq,eq->iae", P, G, dx)
-    AG = np.einsum("iJkLeq,bLeq->iJkbeq", A, G)
-    K = np.einsum("aJeq,iJkbeq->iakbe", G, AG)
+    K = _element_stiffness(G, A)
     r_eps = np.einsum("aJeq,iJkkeq->iae", G, A)
     int_P = np.einsum("iJeq,eq->iJ", P, dx)
     return energy, r, K, r_eps, int_P, J_min
