@@ -579,9 +579,12 @@ def _all_sides(cs: ContactSearch, X, x, Fbar, kappa, gap_max, derivatives: bool)
     the rest None unless ``derivatives``: energy only).
     """
     n_pass = cs.side_bounds.shape[0] - 1
+    out: list = [None] * n_pass
     seg = cs.seg
+    if seg.shape[1] == 0 or cs.slaves.shape[0] == 0:
+        return out
     off = Fbar @ cs.S
-    xs = x[:, cs.slaves]
+    xs_all = x[:, cs.slaves]
     x1 = x[:, seg[0]] + off
     x2 = x[:, seg[1]] + off
     k = min(cs.k, seg.shape[1])
@@ -590,8 +593,26 @@ def _all_sides(cs: ContactSearch, X, x, Fbar, kappa, gap_max, derivatives: bool)
     mid = 0.5 * (x1 + x2)
     big = 1e3 * (float(np.max(np.abs(x))) + float(np.max(np.abs(off))) + 1.0)
     tree = cKDTree(np.column_stack([mid.T, big * cs.seg_side]))
-    _, cand = tree.query(np.column_stack([xs.T, big * cs.slave_side]), k=k)
-    cand = cand.reshape(xs.shape[1], k)
+    # A slave in contact has its segment within sqrt(gap_max^2 + (_END_FADE l)^2) (the
+    # faded end included), so that segment's midpoint lies within R of it; candidates
+    # beyond R (distance > gap_max) can neither be chosen nor change the choice, and a
+    # slave without any is not in contact. Only the midpoints within R are searched.
+    tl = x2 - x1
+    ell = float(np.sqrt(np.max(np.sum(tl * tl, axis=0))))
+    R = 1.01 * (float(np.hypot(gap_max, _END_FADE * ell)) + 0.5 * ell)
+    dq, cand = tree.query(
+        np.column_stack([xs_all.T, big * cs.slave_side]), k=k, distance_upper_bound=R
+    )
+    dq, cand = dq.reshape(xs_all.shape[1], k), cand.reshape(xs_all.shape[1], k)
+    found = np.isfinite(dq)  # sorted by distance: the found ones come first
+    near = np.nonzero(found[:, 0])[0]
+    if near.size == 0:
+        return out
+    k = int(np.max(np.sum(found[near], axis=1)))
+    missing = ~found[near, :k]
+    cand = np.where(missing, 0, cand[near, :k])
+    xs = xs_all[:, near]
+    slaves, slave_side = cs.slaves[near], cs.slave_side[near]
     a, b = x1[:, cand], x2[:, cand]  # (2, n_s, k)
     t = b - a
     dd = xs[:, :, None] - a
@@ -608,10 +629,10 @@ def _all_sides(cs: ContactSearch, X, x, Fbar, kappa, gap_max, derivatives: bool)
         use = mask & (j >= 0)
         N = np.where(use, N + nrm[:, np.where(j >= 0, j, 0)], N)
     side_sign = np.sign(np.einsum("isk,isk->sk", dvec, N))
-    sl_ = cs.slaves[:, None]
+    sl_ = slaves[:, None]
     shared = ((sl_ == seg[0, cand]) | (sl_ == seg[1, cand])) & cs.zero_shift[cand]
-    other = cs.seg_side[cand] != cs.slave_side[:, None]  # fewer segments than k in a pass
-    dist = np.where(shared | other, np.inf, dist)
+    other = cs.seg_side[cand] != slave_side[:, None]  # fewer segments than k in a pass
+    dist = np.where(shared | other | missing, np.inf, dist)
     jbest = np.argmin(dist, axis=1)
     rows = np.arange(xs.shape[1])
     best_d = dist[rows, jbest]
@@ -629,14 +650,16 @@ def _all_sides(cs: ContactSearch, X, x, Fbar, kappa, gap_max, derivatives: bool)
     best_g = np.where(fade, g_line, best_g)
     best_seg = np.where(np.isfinite(best_d) & (~off_end | fade), jb_seg, -1)
     active = (best_seg >= 0) & (best_g < 0.0) & (best_g > -gap_max)
-    out: list = [None] * n_pass
     if not np.any(active):
         return out
-    sl_all = np.nonzero(active)[0]
+    act = np.nonzero(active)[0]
+    sl_all, sg_all, fd_all = near[act], best_seg[act], fade[act]
     for p in np.unique(cs.slave_side[sl_all]):
         lo, hi = cs.side_bounds[p], cs.side_bounds[p + 1]
-        sl = sl_all[(sl_all >= lo) & (sl_all < hi)]
-        out[p] = _terms(cs, sl, best_seg[sl], fade[sl], xs, x1, x2, X, kappa, gap_max, derivatives)
+        m = (sl_all >= lo) & (sl_all < hi)
+        out[p] = _terms(
+            cs, sl_all[m], sg_all[m], fd_all[m], xs_all, x1, x2, X, kappa, gap_max, derivatives
+        )
     return out
 
 

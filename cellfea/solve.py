@@ -329,6 +329,12 @@ class CellProblem:
         uniq, inv = np.unique(keys, return_inverse=True)
         self._mask = mask
         self._inv = inv
+        # the same sums as bincount(inv, Kf[mask]), in the same order, as one CSR matvec
+        flat = np.nonzero(mask.reshape(-1))[0]
+        self._scatter = sp.csr_matrix(
+            (np.ones(flat.size), (inv, flat)), shape=(uniq.shape[0], mask.size)
+        )
+        self._scatter.sort_indices()
         c_u, r_u = uniq // n, uniq % n
         indptr = np.searchsorted(c_u, np.arange(n + 1))
         self._csc_indices = r_u.astype(np.int32)
@@ -400,7 +406,7 @@ class CellProblem:
         n = self.n_dofs
         ne = K_e.shape[-1]
         Kf = K_e.reshape(2 * self.n_loc, 2 * self.n_loc, ne)
-        data = np.bincount(self._inv, weights=Kf[self._mask], minlength=self._nnz)
+        data = self._scatter @ Kf.reshape(-1)
         K = sp.csc_matrix((data, self._csc_indices, self._csc_indptr), shape=(n, n))
         r = self._vec(r_e)
         r_eps = self._vec(reps_e)
