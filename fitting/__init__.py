@@ -20,6 +20,7 @@ from fitting.fit import (
     fit_energy_curve,
     fit_polynomial,
     fit_quartic_to_features,
+    fit_window,
 )
 
 __all__ = [
@@ -47,5 +48,6 @@ __all__ = [
     "fit_energy_curve",
     "fit_polynomial",
     "fit_quartic_to_features",
+    "fit_window",
     "sweep",
 ]

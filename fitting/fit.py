@@ -21,6 +21,10 @@ Two fits are offered, both of :math:`\chi(\varepsilon) = \sum_{k=2}^n c_k \varep
 - :func:`fit_polynomial`, least squares over the whole curve, of any even degree, with
   optional exact (equality) conditions at chosen strains, e.g. a degree-6 well that has
   exactly the curve's barrier and open well *and* follows the curve in between.
+- :func:`fit_window`, least squares of chosen degree on a strain window
+  :math:`[0, \varepsilon_{max}]`, the curve resampled on uniform strains, with relative
+  weights: it follows a cell-FEA curve whose stiff tail past the open well and kinked
+  barrier (a branch crossing) defeat the two above.
 
 Both return a :class:`FitResult` whose ``well`` is a :class:`~fitting.DoubleWell`, so the
 continuum consumes any of them the same way.
@@ -54,6 +58,7 @@ __all__ = [
     "fit_energy_curve",
     "fit_polynomial",
     "fit_quartic_to_features",
+    "fit_window",
 ]
 
 logger = logging.getLogger(__name__)
@@ -62,6 +67,8 @@ CHI_PER_W = 1.0 / 3.0  # [-] chi = W / 3: Psi = 3 chi for the three lattice dire
 _SHIFT_WARN = 0.5  # warn when the quartic's barrier moves by this fraction of eps_s - eps_b
 _SAME_WELL_ATOL = 1e-6  # [-] a richer fit must keep its first open well at the curve's eps_s
 _TRIM_RTOL = 1e-9  # leading terms below this fraction of the largest one are round-off
+WINDOW_FLOOR = 0.1  # [-] relative weights 1 / (chi + floor max chi)^2 in fit_window
+WINDOW_SAMPLES = 200  # uniform strains the curve is resampled on in fit_window
 
 
 class FitError(ValueError):
@@ -340,6 +347,84 @@ def fit_polynomial(
     exact = ("chi(0) = 0", "chi'(0) = 0", *(c.describe() for c in conditions))
     logger.debug("least-squares degree %d: %s, rms %.3g Pa", degree, well.describe(), rms)
     return FitResult(well, "lsq", exact, shift, rms, rmax, cov)
+
+
+def fit_window(
+    eps: ArrayLike,
+    chi: ArrayLike,
+    degree: int = 8,
+    *,
+    eps_max: float | None = None,
+    weight: str = "relative",
+    n_samples: int = WINDOW_SAMPLES,
+    eps_b: float | None = None,
+    name: str = "",
+) -> FitResult:
+    r"""Least-squares double well on the window :math:`[0, \varepsilon_{max}]` of a curve.
+
+    The samples with :math:`\varepsilon \le \varepsilon_{max}` are interpolated
+    linearly onto ``n_samples`` uniform strains (so that densely sampled stretches, e.g.
+    the FEA's cut-backs near a fold, do not dominate) and fitted by :func:`fit_polynomial`
+    with weights
+
+    .. math:: w_i = (\chi_i + f \max_j \chi_j)^{-2}, \quad f = 0.1
+
+    (``weight = "relative"``: the relative error counts, so the small energies near the
+    closed state are followed too and the polynomial grows no spurious well there) or
+    :math:`w_i = 1` (``"uniform"``). A window that ends a little past the open well
+    keeps the steep rise beyond it (contact, stretched ligaments) from pulling the
+    polynomial off the wells.
+
+    Parameters
+    ----------
+    eps, chi
+        Samples, chi in Pa (apply :func:`chi_from_W` to a cell's W first).
+    degree
+        Even degree ``>= 4``.
+    eps_max
+        Upper end of the window (default: the largest sample).
+    weight
+        ``"relative"`` or ``"uniform"``.
+    n_samples
+        Number of uniform strains of the resampled curve.
+    eps_b
+        The curve's barrier strain, to report ``eps_b_shift``.
+    name
+        Label of the well.
+
+    Returns
+    -------
+    FitResult
+        ``method = "lsq"``; the residuals are over the resampled window [Pa].
+
+    Examples
+    --------
+    >>> e = np.linspace(0.0, 0.4, 801)
+    >>> chi = 585000 * e**2 - 3677630 * e**3 + 6041910 * e**4
+    >>> r = fit_window(e, chi, 8, eps_max=0.35)
+    >>> round(r.well.features.eps_s, 3), round(r.well.features.chi_s)
+    (0.289, 2238)
+    """
+    if degree < 4 or degree % 2:
+        raise ValueError(f"degree: an even integer >= 4, got {degree}")
+    if weight not in ("relative", "uniform"):
+        raise ValueError(f"weight: 'relative' or 'uniform', got {weight!r}")
+    e = np.asarray(eps, dtype=float).ravel()
+    x = np.asarray(chi, dtype=float).ravel()
+    order = np.argsort(e, kind="stable")
+    e, x = e[order], x[order]
+    hi = float(e.max()) if eps_max is None else float(eps_max)
+    if not e.min() < hi:
+        raise ValueError(f"eps_max: need a window above the smallest strain {e.min():.4g}, "
+                         f"got {hi:.4g}")
+    hi = min(hi, float(e.max()))
+    g = np.linspace(float(e.min()), hi, int(n_samples))
+    y = np.interp(g, e, x)
+    w = None
+    if weight == "relative":
+        w = 1.0 / (np.abs(y) + WINDOW_FLOOR * float(np.max(np.abs(y)))) ** 2
+    r = fit_polynomial(g, y, degree, weights=w, eps_b=eps_b, name=name)
+    return replace(r, exact=(*r.exact, f"window [{g[0]:.4g}, {hi:.4g}], {weight} weights"))
 
 
 @dataclass(frozen=True)

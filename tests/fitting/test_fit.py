@@ -15,6 +15,7 @@ from fitting.fit import (
     fit_energy_curve,
     fit_polynomial,
     fit_quartic_to_features,
+    fit_window,
 )
 
 C_PAPER = np.array([585000.0, -3677630.0, 6041910.0])  # Fig. 3 quartic [Pa]
@@ -212,3 +213,30 @@ def test_point_record_without_an_admissible_fit_keeps_the_features():
     assert "no admissible" in rec["fit_error"]
     assert rec["bistable"] is False
     assert "not resolved" in rec["reason"]
+
+
+def test_window_fit_follows_a_kinked_curve_with_a_stiff_tail():
+    """An FEA-like envelope: a kink at the crossing, a steep rise past the open well.
+
+    The windowed, relatively weighted degree-8 fit keeps both wells near the curve's;
+    the whole-curve least squares of the same degree (uniform weights) is pulled off by
+    the tail.
+    """
+    e = np.linspace(0.0, 0.34, 137)
+    W = np.minimum(4.0e5 * e**2, 13850.0 + 0.5 * 1.4e7 * (e - 0.267) ** 2)
+    W = W + 2.0e9 * np.clip(e - 0.29, 0.0, None) ** 3  # contact: a stiff tail past the well
+    chi = chi_from_W(W)
+    r = fit_window(e, chi, 8, eps_max=0.30)
+    f = r.well.features
+    assert f.bistable
+    # 0.012 in strain and 3 % in chi_s: a smooth polynomial through a kinked envelope
+    assert abs(f.eps_s - 0.267) < 0.012, f.eps_s
+    assert f.chi_s == pytest.approx(13850.0 / 3, rel=0.03)
+    assert "relative weights" in r.exact[-1]
+    whole = fit_polynomial(e, chi, 8).well.features  # eps_s 0.281, chi_s 4289 Pa
+    assert abs(whole.eps_s - 0.267) > abs(f.eps_s - 0.267), (whole.eps_s, f.eps_s)
+    assert abs(whole.chi_s / f.chi_s - 1.0) > 0.05, (whole.chi_s, f.chi_s)
+    with pytest.raises(ValueError, match="degree: an even integer >= 4"):
+        fit_window(e, chi, 5)
+    with pytest.raises(ValueError, match="weight: 'relative' or 'uniform'"):
+        fit_window(e, chi, 8, weight="log")
