@@ -18,7 +18,20 @@ file (TOML) lists ``[[cells]]`` and a ``[scene]``:
     - ``quartic = [c2, c3, c4]`` or ``coeffs = [...]`` [Pa]: chi directly.
     - ``file = "well.json"``: a :class:`fitting.DoubleWell` (``samm fit`` writes one).
 
-    Curves are fitted with :func:`fitting.fit_energy_curve` (chi = W / 3).
+    Cells with a curve (``geometry`` or ``curve``) may say how it is fitted (chi = W / 3),
+    ``fit = {method = ...}``:
+
+    - ``{method = "lsq", degree = 8, eps_max = ..., weight = "relative"}`` (the default,
+      :func:`fitting.fit.fit_window`): least squares of even ``degree >= 4`` on the window
+      ``[0, eps_max]`` (default: eps_s + (eps_s - eps_b) of the curve's features, all of
+      it for a monostable curve), resampled on uniform strains, with ``"relative"`` or
+      ``"uniform"`` weights. It follows an FEA curve's wells closely.
+    - ``{method = "features"}``: the paper's quartic through the curve's features
+      (:func:`fitting.fit.fit_quartic_to_features`); exact at eps_b, eps_s, but its own
+      barrier lands elsewhere for a kinked FEA curve.
+
+    FEA cells that are not cached are computed in parallel (``--jobs`` processes, 2 by
+    default) before the cells are fitted.
 ``[scene]``
     A scene table (README "Scenes") whose ``[scene.designs.NAME]`` entries may say
     ``cell = "cell name"``: the cell's fitted double well. Cells that no design names are
@@ -45,6 +58,7 @@ import shutil
 import sys
 import time
 import tomllib
+from collections.abc import Collection
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -64,6 +78,8 @@ logger = logging.getLogger(__name__)
 SCHEMA = 1
 _FEA_KEYS = {"geometry", "material", "eps_max", "backward", "eps_min_backward", "mesh", "solver"}
 _SOURCES = ("geometry", "curve", "quartic", "coeffs", "file")
+_FIT_KEYS = {"features": {"method"}, "lsq": {"method", "degree", "eps_max", "weight"}}
+DEFAULT_FIT = {"method": "lsq", "degree": 8, "weight": "relative"}  # eps_max from features
 
 
 class PipelineError(ValueError):
@@ -71,7 +87,7 @@ class PipelineError(ValueError):
 
 
 def default_pipeline_path() -> Path:
-    """The built-in pipeline (three designs into a graded strip, plus one FEA cell)."""
+    """The built-in pipeline (three FEA cells into a graded strip, plus the paper's quartic)."""
     return Path(str(resources.files("pipelines") / "data" / "fit_and_simulate.toml"))
 
 
@@ -103,7 +119,7 @@ def load_pipeline(path: Path) -> dict[str, Any]:
     names = set()
     for i, c in enumerate(cells):
         where = f"cells[{i}]"
-        _check_keys(c, {"name", *_SOURCES, *_FEA_KEYS}, where)
+        _check_keys(c, {"name", "fit", *_SOURCES, *_FEA_KEYS}, where)
         name = c.get("name")
         if not isinstance(name, str) or not name:
             raise PipelineError(f"{where}.name: required (a string)")
@@ -116,6 +132,11 @@ def load_pipeline(path: Path) -> dict[str, Any]:
         extra = sorted((set(c) & _FEA_KEYS) - {"geometry"})
         if given[0] != "geometry" and extra:
             raise PipelineError(f"{where}: key(s) {extra} apply only to cells with 'geometry'")
+        if "fit" in c:
+            if given[0] not in ("geometry", "curve"):
+                raise PipelineError(f"{where}.fit: applies only to cells with 'geometry' or "
+                                    f"'curve' (a {given[0]!r} cell is not fitted)")
+            _check_fit(c["fit"], f"{where}.fit")
     if "scene" not in data:
         raise PipelineError("scene: required table missing")
     for dn, d in data["scene"].get("designs", {}).items():
@@ -127,6 +148,31 @@ def load_pipeline(path: Path) -> dict[str, Any]:
     return data
 
 
+def _check_fit(fit: Any, where: str) -> dict[str, Any]:
+    """Check a ``fit`` table; returns it with the defaults filled in."""
+    if not isinstance(fit, dict):
+        raise PipelineError(f"{where}: expected a table such as {{method = \"lsq\"}}, got "
+                            f"{type(fit).__name__}")
+    method = fit.get("method")
+    if method not in _FIT_KEYS:
+        raise PipelineError(f"{where}.method: one of {sorted(_FIT_KEYS)}, got {method!r}")
+    _check_keys(fit, _FIT_KEYS[method], where)
+    spec = dict(DEFAULT_FIT) if method == "lsq" else {}
+    spec.update(fit)
+    if method == "lsq":
+        deg = spec["degree"]
+        if isinstance(deg, bool) or not isinstance(deg, int) or deg < 4 or deg % 2:
+            raise PipelineError(f"{where}.degree: an even integer >= 4, got {deg!r}")
+        if spec["weight"] not in ("relative", "uniform"):
+            raise PipelineError(f"{where}.weight: 'relative' or 'uniform', got "
+                                f"{spec['weight']!r}")
+        em = spec.get("eps_max")
+        if em is not None and (isinstance(em, bool) or not isinstance(em, int | float)
+                               or not em > 0):
+            raise PipelineError(f"{where}.eps_max: a strain > 0, got {em!r}")
+    return spec
+
+
 # -- cells -----------------------------------------------------------------------------------
 def _fea_inputs(cell: dict[str, Any], smoke: bool) -> dict[str, Any]:
     inp = {"geometry": dict(cell.get("geometry", {})),
@@ -135,52 +181,103 @@ def _fea_inputs(cell: dict[str, Any], smoke: bool) -> dict[str, Any]:
            "backward": bool(cell.get("backward", True)),
            "eps_min_backward": float(cell.get("eps_min_backward", 0.0)),
            "mesh": dict(cell.get("mesh", {})), "solver": dict(cell.get("solver", {}))}
-    if smoke:  # tiny mesh, a few increments: checks the plumbing, not the physics
-        inp.update(eps_max=min(inp["eps_max"], 0.02), backward=False)
-        inp["mesh"].update(h_hinge=1.0, h_max=0.2)
+    if smoke:  # a tiny P1 mesh on the same strain path: still bistable (P1 hinges are
+        # about 3x too stiff, so chi_s is too), it checks the plumbing, not the numbers
+        inp["mesh"].update(h_hinge=2.0, h_max=0.3)
         inp["solver"].update(order=1)
     return inp
 
 
-def _run_fea(inp: dict[str, Any], cell_dir: Path, cache: Path) -> tuple[Any, dict[str, Any]]:
-    """The cell's EnergyCurve, from the cache when its inputs were solved before."""
-    from cellfea.curve import EnergyCurve
+def _cache_entry(inp: dict[str, Any], cache: Path) -> Path:
+    return cache / hash_inputs({"fea": inp, "version": samm_version().split("+")[0]})
+
+
+def _compute_fea(inp: dict[str, Any], entry: Path) -> dict[str, Any]:
+    """Solve one cell and write its cache entry (``curve``, ``mesh.vtu``, ``fea.json``)."""
     from cellfea.geometry import CellGeometry, build_cell_mesh
     from cellfea.material import Material
     from cellfea.solve import CellSolveError, SolverOptions, solve_cell
 
-    key = hash_inputs({"fea": inp, "version": samm_version().split("+")[0]})
-    entry = cache / key
-    info: dict[str, Any] = {"cache_key": key}
+    geo = CellGeometry(**{k: tuple(v) if isinstance(v, list) else v
+                          for k, v in inp["geometry"].items()})
+    t0 = time.perf_counter()
+    mesh = build_cell_mesh(geo, **inp["mesh"])
+    failure = None
+    try:
+        curve = solve_cell(mesh, Material.preset(inp["material"]), inp["eps_max"],
+                           options=SolverOptions(**inp["solver"]),
+                           backward=inp["backward"],
+                           eps_min_backward=inp["eps_min_backward"],
+                           geometry=mesh.meta.get("geometry", dataclasses.asdict(geo)))
+    except CellSolveError as exc:  # keep the partial curve, say so
+        if exc.curve is None:
+            raise
+        curve, failure = exc.curve, str(exc)
+        logger.warning("cell FEA stopped early: %s", exc)
+    wall = time.perf_counter() - t0
+    tmp = entry.with_name(entry.name + ".part")  # a killed run leaves no half entry
+    tmp.mkdir(parents=True, exist_ok=True)
+    curve.save(tmp / "curve")
+    _write_mesh_vtu(mesh, tmp / "mesh.vtu")
+    write_json(tmp / "fea.json", {"inputs": inp, "failure": failure, "wall_s": wall,
+                                  "n_elems": int(mesh.t.shape[1])})
+    if entry.exists():
+        shutil.rmtree(entry)
+    tmp.rename(entry)
+    return {"wall_s": wall, "failure": failure}
+
+
+def _fea_point(params: dict[str, Any]) -> dict[str, Any]:
+    """Process-pool entry point: one cell FEA into its cache entry."""
+    return _compute_fea(params["inp"], Path(params["entry"]))
+
+
+def _precompute_fea(todo: list[tuple[dict[str, Any], Path]], jobs: int) -> set[Path]:
+    """Solve the uncached cells, ``jobs`` at a time; returns the entries written now.
+
+    One cell, or ``jobs = 1``, runs in this process. A cell that fails in a worker is
+    left to :func:`_run_fea`, which solves it again here so that its error surfaces.
+    """
+    if len(todo) < 2 or jobs < 2:
+        return set()
+    from fitting.executors import LocalExecutor
+
+    ex = LocalExecutor(workers=min(jobs, len(todo)))
+    logger.info("cell FEA: %d cells in %d processes", len(todo), ex.workers)
+    done = set()
+    items = [{"inp": inp, "entry": str(entry)} for inp, entry in todo]
+    for k, rec in ex.run(_fea_point, items):
+        if rec["ok"]:
+            done.add(todo[k][1])
+            logger.info("cell FEA %s: %.1f s", todo[k][1].name, rec["result"]["wall_s"])
+        else:
+            logger.warning("cell FEA %s failed in a worker: %s", todo[k][1].name, rec["error"])
+    return done
+
+
+def _run_fea(inp: dict[str, Any], cell_dir: Path, cache: Path,
+             fresh: Collection[Path] = ()) -> tuple[Any, dict[str, Any]]:
+    """The cell's EnergyCurve, from the cache when its inputs were solved before.
+
+    ``fresh``: entries that :func:`_precompute_fea` wrote in this run (reported as
+    computed, not cached).
+    """
+    from cellfea.curve import EnergyCurve
+
+    entry = _cache_entry(inp, cache)
+    info: dict[str, Any] = {"cache_key": entry.name}
     if (entry / "curve.json").is_file():
-        curve = EnergyCurve.load(entry / "curve")
-        info.update(cached=True, fea_wall_s=0.0,
-                    failure=json.loads((entry / "fea.json").read_text()).get("failure"))
-        logger.info("cell FEA %s: cached (%s)", key, entry)
+        rec = json.loads((entry / "fea.json").read_text())
+        if entry in fresh:
+            info.update(cached=False, fea_wall_s=rec["wall_s"])
+        else:
+            info.update(cached=True, fea_wall_s=0.0)
+            logger.info("cell FEA %s: cached (%s)", entry.name, entry)
+        info["failure"] = rec.get("failure")
     else:
-        geo = CellGeometry(**{k: tuple(v) if isinstance(v, list) else v
-                              for k, v in inp["geometry"].items()})
-        t0 = time.perf_counter()
-        mesh = build_cell_mesh(geo, **inp["mesh"])
-        failure = None
-        try:
-            curve = solve_cell(mesh, Material.preset(inp["material"]), inp["eps_max"],
-                               options=SolverOptions(**inp["solver"]),
-                               backward=inp["backward"],
-                               eps_min_backward=inp["eps_min_backward"],
-                               geometry=mesh.meta.get("geometry", dataclasses.asdict(geo)))
-        except CellSolveError as exc:  # keep the partial curve, say so
-            if exc.curve is None:
-                raise
-            curve, failure = exc.curve, str(exc)
-            logger.warning("cell FEA stopped early: %s", exc)
-        wall = time.perf_counter() - t0
-        entry.mkdir(parents=True, exist_ok=True)
-        curve.save(entry / "curve")
-        _write_mesh_vtu(mesh, entry / "mesh.vtu")
-        write_json(entry / "fea.json", {"inputs": inp, "failure": failure, "wall_s": wall,
-                                        "n_elems": int(mesh.t.shape[1])})
-        info.update(cached=False, fea_wall_s=wall, failure=failure)
+        r = _compute_fea(inp, entry)
+        info.update(cached=False, fea_wall_s=r["wall_s"], failure=r["failure"])
+    curve = EnergyCurve.load(entry / "curve")
     rec = json.loads((entry / "fea.json").read_text())
     info.update(n_elems=rec["n_elems"], fea_wall_s_original=rec["wall_s"], n_points=curve.n)
     for f in ("curve.npz", "curve.json", "mesh.vtu"):
@@ -196,21 +293,50 @@ def _write_mesh_vtu(mesh: Any, path: Path) -> None:
     meshio.write(path, meshio.Mesh(pts, [("triangle", np.asarray(mesh.t).T)]))
 
 
-def _fit(eps: Any, W: Any, kinks: Any = None) -> tuple[DoubleWell | None, dict[str, Any]]:
-    from fitting.fit import FitError, fit_energy_curve
+def _fit(eps: Any, W: Any, spec: dict[str, Any], kinks: Any = None
+         ) -> tuple[DoubleWell | None, dict[str, Any]]:
+    """Fit chi = W / 3 as ``spec`` says; returns the well and the fit's record.
+
+    The record holds the curve's features (``curve_features_W``, W units, and
+    ``curve_eps_b, curve_chi_b, curve_eps_s, curve_chi_s``, chi units), the fit actually
+    used (``fit``, with its window) and its residuals (``fit_residual_rms``,
+    ``fit_residual_max`` [Pa]).
+    """
+    from fitting.fit import CHI_PER_W, FitError, chi_from_W, fit_energy_curve, fit_window
 
     kw = {} if kinks is None else {"kinks": kinks}
     cf = fit_energy_curve(eps, W, **kw)
-    info: dict[str, Any] = {"curve_features_W": cf.features.to_dict()}
+    f = cf.features
+    info: dict[str, Any] = {"curve_features_W": f.to_dict(), "fit": dict(spec)}
+    if f.bistable:
+        info.update(curve_eps_b=f.eps_b, curve_chi_b=CHI_PER_W * f.W_b, curve_eps_s=f.eps_s,
+                    curve_chi_s=CHI_PER_W * f.W_s)
     try:
-        return cf.well(), info
-    except (FitError, DoubleWellError) as exc:
+        if spec["method"] == "features":
+            if cf.quartic is None:
+                raise FitError(f"no quartic through the features ({f.reason or cf.failures})")
+            r = cf.quartic
+        else:
+            em = spec.get("eps_max")
+            if em is None:
+                em = f.eps_s + (f.eps_s - f.eps_b) if f.bistable else float(np.max(eps))
+            info["fit"]["eps_max"] = float(em)
+            r = fit_window(eps, chi_from_W(W), spec["degree"], eps_max=float(em),
+                           weight=spec["weight"], eps_b=f.eps_b if f.bistable else None)
+        info.update(fit_residual_rms=r.residual_rms, fit_residual_max=r.residual_max)
+        well = DoubleWell(r.well.coeffs, allow_monostable=r.well.allow_monostable,
+                          fit={**r.summary(), "spec": info["fit"],
+                               "convention": "chi = W / 3 (DESIGN.md)",
+                               "curve_features_W": f.to_dict()},
+                          domain=(float(np.min(eps)), float(np.max(eps))))
+        return well, info
+    except (FitError, DoubleWellError, ValueError) as exc:
         info["fit_failure"] = str(exc)
         return None, info
 
 
-def _cell(cell: dict[str, Any], base: Path, out: Path, cache: Path, smoke: bool
-          ) -> dict[str, Any]:
+def _cell(cell: dict[str, Any], base: Path, out: Path, cache: Path, smoke: bool,
+          fresh: Collection[Path] = ()) -> dict[str, Any]:
     """Compute, fit and record one cell; returns its report entry (with ``well``)."""
     name = cell["name"]
     cell_dir = out / "cells" / name
@@ -220,10 +346,11 @@ def _cell(cell: dict[str, Any], base: Path, out: Path, cache: Path, smoke: bool
     if "geometry" in cell:
         from fitting.features import curve_kinks
 
-        curve, info = _run_fea(_fea_inputs(cell, smoke), cell_dir, cache)
+        curve, info = _run_fea(_fea_inputs(cell, smoke), cell_dir, cache, fresh)
         rec.update(source="fea", **info)
         eps, W = curve.lower_envelope()
-        well, finfo = _fit(eps, W, curve_kinks(curve))
+        well, finfo = _fit(eps, W, _check_fit(cell.get("fit", DEFAULT_FIT), "fit"),
+                           curve_kinks(curve))
     elif "curve" in cell:
         from pipelines.fit import load_curve_samples
 
@@ -231,10 +358,14 @@ def _cell(cell: dict[str, Any], base: Path, out: Path, cache: Path, smoke: bool
         path = path if path.is_absolute() else base / path
         eps, W, src = load_curve_samples(path)
         rec.update(source="curve", path=str(path), curve=src)
-        for suffix in (".npz", ".json"):
-            if path.with_suffix(suffix).is_file():
+        if src.get("kind") == "EnergyCurve":
+            for suffix in (".npz", ".json"):
                 shutil.copyfile(path.with_suffix(suffix), cell_dir / f"curve{suffix}")
-        well, finfo = _fit(eps, W)
+        else:  # a table: its samples as an eps_vol, W table
+            np.savez(cell_dir / "curve.npz", eps_vol=np.asarray(eps), W=np.asarray(W))
+        kinks = src.get("kinks")
+        well, finfo = _fit(eps, W, _check_fit(cell.get("fit", DEFAULT_FIT), "fit"),
+                           None if kinks is None else [tuple(k) for k in kinks])
     else:
         if "file" in cell:
             p = Path(cell["file"])
@@ -336,14 +467,35 @@ def _fmt(v: Any) -> str:
 
 CELL_COLUMNS = ("source", "cached", "fea_wall_s", "n_points", "bistable", "eps_b", "chi_b",
                 "eps_s", "chi_s", "barrier")
+FIT_COLUMNS = ("fit", "curve_eps_b", "eps_b", "curve_chi_b", "chi_b", "curve_eps_s", "eps_s",
+               "curve_chi_s", "chi_s", "fit_residual_rms", "fit_residual_max")
 SIM_KEYS = ("status", "stop_reason", "velocity", "width", "steps", "newton_iterations",
             "wall_s", "t_final")
+
+
+def _fit_spec(spec: dict[str, Any]) -> str:
+    """``lsq degree 8, eps <= 0.302, relative`` style text of a fit table."""
+    if spec["method"] != "lsq":
+        return spec["method"]
+    em = spec.get("eps_max")
+    return (f"lsq degree {spec['degree']}, " + ("" if em is None else f"eps <= {em:.4g}, ")
+            + spec["weight"])
+
+
+def _fea_line(rep: dict[str, Any]) -> str:
+    n_fea = sum(c["source"] == "fea" for c in rep["cells"])
+    n_cached = sum(bool(c.get("cached")) for c in rep["cells"] if c["source"] == "fea")
+    par = rep["fea_parallel"]
+    where = (f" in {par['jobs']} processes ({_fmt(par['wall_s'])} s wall)"
+             if par["in_parallel"] else "")
+    return (f"Cell FEA: {n_fea} cells, {n_cached} from the cache, {par['computed']} "
+            f"computed{where}.")
 
 
 def _markdown(rep: dict[str, Any]) -> str:
     lines = [f"# samm run: {rep['name']}", "",
              f"samm {rep['version']}, {rep['created']}; total wall time "
-             f"{_fmt(rep['wall_s'])} s.", "", "## Cells", "",
+             f"{_fmt(rep['wall_s'])} s.", "", "## Cells", "", _fea_line(rep), "",
              "chi = W / 3; features of the fitted chi (eps_b, eps_s dimensionless; chi_b, "
              "chi_s, barrier = chi_b - chi_s in Pa).", "",
              "| cell | " + " | ".join(CELL_COLUMNS) + " |",
@@ -351,6 +503,18 @@ def _markdown(rep: dict[str, Any]) -> str:
     for c in rep["cells"]:
         lines.append(f"| {c['name']} | " + " | ".join(_fmt(c.get(k)) for k in CELL_COLUMNS)
                      + " |")
+    fitted = [c for c in rep["cells"] if c.get("fit")]
+    if fitted:
+        lines += ["", "Fits: the curve's features (chi = W / 3 of the FEA or curve samples) "
+                  "against the fitted chi's own; residuals |chi_fit - chi| [Pa] (rms, max) over "
+                  "the samples fitted (lsq: the curve resampled on uniform strains up to "
+                  "eps_max; features: every sample).", "",
+                  "| cell | " + " | ".join(FIT_COLUMNS) + " |",
+                  "|---|" + "---|" * len(FIT_COLUMNS)]
+        for c in fitted:
+            lines.append(f"| {c['name']} | " + " | ".join(
+                _fmt(_fit_spec(c["fit"]) if k == "fit" else c.get(k)) for k in FIT_COLUMNS)
+                + " |")
     lines += ["", "Coefficients (c2, c3, c4, ...) [Pa]:", ""]
     for c in rep["cells"]:
         co = c.get("coeffs")
@@ -381,26 +545,41 @@ def _cells_plot(path: Path, out: Path, cells: list[dict[str, Any]]) -> None:
         if p.is_file() and c["source"] in ("fea", "curve"):
             from pipelines.fit import load_curve_samples
 
-            e, W, _ = load_curve_samples(p.with_suffix(""))
+            e, W, _ = load_curve_samples(p.with_suffix("") if p.with_suffix(".json").is_file()
+                                         else p)
             ax.plot(e, W, ".", ms=2, label=f"{c['name']} ({c['source']})")
     ax.set_xlabel(r"$\varepsilon_{vol}$")
     ax.set_ylabel("W [Pa]")
     ax.set_yscale("symlog", linthresh=1e3)
     ax.set_title("cell energy curves W(eps)")
-    ax.legend(fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
 
-def run_pipeline(path: Path, out: Path, cache: Path | None = None, smoke: bool = False
-                 ) -> dict[str, Any]:
-    """Run a pipeline file; returns the report (also written to ``out/report.json``)."""
+def run_pipeline(path: Path, out: Path, cache: Path | None = None, smoke: bool = False,
+                 jobs: int = 2) -> dict[str, Any]:
+    """Run a pipeline file; returns the report (also written to ``out/report.json``).
+
+    ``jobs``: processes for the uncached cell FEAs (they run before the fits).
+    """
     t0 = time.perf_counter()
     data = load_pipeline(path)
     out.mkdir(parents=True, exist_ok=True)
     cache = cache if cache is not None else out / "cache"
     base = path.parent
-    cells = [_cell(c, base, out, cache, smoke) for c in data["cells"]]
+    todo = {}
+    for c in data["cells"]:
+        if "geometry" in c:
+            inp = _fea_inputs(c, smoke)
+            entry = _cache_entry(inp, cache)
+            if not (entry / "curve.json").is_file():
+                todo[entry] = inp
+    t_fea = time.perf_counter()
+    fresh = _precompute_fea([(inp, e) for e, inp in todo.items()], jobs)
+    fea_wall = time.perf_counter() - t_fea
+    cells = [_cell(c, base, out, cache, smoke, fresh) for c in data["cells"]]
     by_name = {c["name"]: c for c in cells}
     _plot_wells(out / "chi.png", cells)
     _cells_plot(out / "cells.png", out, cells)
@@ -428,6 +607,8 @@ def run_pipeline(path: Path, out: Path, cache: Path | None = None, smoke: bool =
         "design_cells": {dn: d["cell"] for dn, d in data["scene"].get("designs", {}).items()
                          if isinstance(d, dict) and "cell" in d},
         "simulation": sim, "files": sorted(set(files)),
+        "fea_parallel": {"jobs": jobs, "computed": len(todo), "in_parallel": len(fresh),
+                         "wall_s": fea_wall},
         "wall_s": time.perf_counter() - t0,
     }
     write_json(out / "report.json", rep)
@@ -460,9 +641,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="report directory (default: out/run)")
     p.add_argument("--cache", type=Path, default=None,
                    help="cell-FEA cache directory (default: OUT/cache)")
+    p.add_argument("--jobs", type=int, default=2,
+                   help="processes for the cell FEAs that are not cached (default: 2)")
     p.add_argument("--smoke", action="store_true",
-                   help="tiny meshes (cell FEA and scene): checks the plumbing in seconds; "
-                        "the numbers are not converged")
+                   help="tiny meshes (P1 cell FEA, coarse scene): checks the plumbing in "
+                        "about a minute; the numbers are not converged")
     p.set_defaults(run=run)
     return p
 
@@ -471,7 +654,9 @@ def run(args: argparse.Namespace) -> int:
     """Run the command; 0 when the simulation ran, 1 when it failed, 2 on bad input."""
     path = args.pipeline if args.pipeline is not None else default_pipeline_path()
     try:
-        rep = run_pipeline(path, args.out, cache=args.cache, smoke=args.smoke)
+        if args.jobs < 1:
+            raise PipelineError(f"--jobs: need >= 1, got {args.jobs}")
+        rep = run_pipeline(path, args.out, cache=args.cache, smoke=args.smoke, jobs=args.jobs)
     except (PipelineError, SceneError) as exc:
         logger.error("%s", exc)
         return 2

@@ -3,10 +3,25 @@ from __future__ import annotations
 import json
 import re
 
+import numpy as np
 import pytest
 
 from pipelines import fit_and_simulate as fas
 from pipelines.cli import main
+
+FEA_CELLS = ("c009", "c010", "c011")  # the default's FEA cells, hinge c = 0.009 ... 0.011 L
+
+
+def _kinked_curve(W_s: float = 13850.0) -> tuple[np.ndarray, np.ndarray]:
+    """Lower envelope of a closed and an open branch, like a bistable cell's FEA curve.
+
+    Closed branch 4e5 eps^2 (W = 21.6 kPa at 0.232), open branch a parabola about
+    eps_s = 0.267 with its minimum W_s; they cross (a kink) near eps = 0.232.
+    """
+    e = np.linspace(0.0, 0.34, 137)
+    closed = 4.0e5 * e**2
+    opened = W_s + 0.5 * 1.4e7 * (e - 0.267) ** 2
+    return e, np.minimum(closed, opened)
 
 
 def _table(md: str, header_start: str) -> list[list[str]]:
@@ -23,12 +38,14 @@ def _table(md: str, header_start: str) -> list[list[str]]:
 
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
+    """The built-in pipeline with --smoke: three P1 cell FEAs (2 processes, ~40-60 s)."""
     pytest.importorskip("gmsh")
     out = tmp_path_factory.mktemp("run") / "out"
     assert main(["run", "--out", str(out), "--smoke"]) == 0
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.gmsh
 def test_default_pipeline_writes_every_report_file(smoke_run):
     rep = json.loads((smoke_run / "report.json").read_text())
@@ -36,19 +53,31 @@ def test_default_pipeline_writes_every_report_file(smoke_run):
         assert (smoke_run / f).is_file(), f
     for f in ("report.md", "report.json", "run.json", "scene.toml", "chi.png", "cells.png",
               "simulation/summary.json", "simulation/xt.png", "simulation/velocity.png",
-              "cells/fea/curve.npz", "cells/fea/mesh.vtu", "cells/fea/double_well.json",
-              "cells/mid/curve.json", "cells/mid/double_well.json",
+              *(f"cells/{n}/{f}" for n in FEA_CELLS
+                for f in ("curve.npz", "mesh.vtu", "double_well.json")),
               "cells/paper/double_well.json"):
         assert f in rep["files"], f
     assert {c["name"]: c["source"] for c in rep["cells"]} == {
-        "fea": "fea", "paper": "quartic", "mid": "curve", "fast": "curve"}
+        **dict.fromkeys(FEA_CELLS, "fea"), "paper": "quartic"}
+    cells = {c["name"]: c for c in rep["cells"]}
+    for n in FEA_CELLS:  # every FEA cell is bistable and fitted by the default lsq fit
+        c = cells[n]
+        assert c["bistable"], (n, c.get("fit_failure"))
+        assert (c["fit"]["method"], c["fit"]["degree"]) == ("lsq", 8), c["fit"]
+    chi_s = [cells[n]["chi_s"] for n in FEA_CELLS]
+    assert chi_s == sorted(chi_s), f"chi_s not graded by c: {chi_s}"
     sim = rep["simulation"]
     assert sim["status"] == "completed", sim["stop_reason"]
-    # the strip is graded from chi_s = 2237.6 to 3400 Pa: the front accelerates
+    # the strip is graded from the thinnest hinge (lowest chi_s) to the thickest: the
+    # front runs through all three and accelerates
+    x = [p[0] for p in sim["velocity_profile"]]
     v = [p[1] for p in sim["velocity_profile"]]
-    assert v[-1] > v[0]
+    assert x[0] < 1.0, x
+    assert x[-1] > 2.5, x
+    assert v[-1] > v[0], v
 
 
+@pytest.mark.slow
 @pytest.mark.gmsh
 def test_report_md_numbers_equal_report_json(smoke_run):
     rep = json.loads((smoke_run / "report.json").read_text())
@@ -67,10 +96,17 @@ def test_report_md_numbers_equal_report_json(smoke_run):
     summ = json.loads((smoke_run / "simulation" / "summary.json").read_text())
     assert rep["simulation"]["velocity"] == summ["front"]["velocity"]
     assert rep["simulation"]["steps"] == summ["steps"]
-    well = json.loads((smoke_run / "cells" / "mid" / "double_well.json").read_text())
-    assert next(c["coeffs"] for c in rep["cells"] if c["name"] == "mid") == well["coeffs"]
+    well = json.loads((smoke_run / "cells" / "c010" / "double_well.json").read_text())
+    assert next(c["coeffs"] for c in rep["cells"] if c["name"] == "c010") == well["coeffs"]
+    fits = {r[0]: r[1:] for r in _table(md, "| cell | fit |")}
+    assert set(fits) == set(FEA_CELLS)
+    for c in rep["cells"]:
+        if c["name"] in fits:
+            assert fits[c["name"]] == [fas._fit_spec(c["fit"]) if k == "fit"
+                                       else fas._fmt(c.get(k)) for k in fas.FIT_COLUMNS]
 
 
+@pytest.mark.slow
 @pytest.mark.gmsh
 def test_rerun_reuses_the_cell_fea(smoke_run, tmp_path, monkeypatch):
     import cellfea.solve
@@ -82,27 +118,132 @@ def test_rerun_reuses_the_cell_fea(smoke_run, tmp_path, monkeypatch):
     out = tmp_path / "again"
     assert fas.main(["--out", str(out), "--smoke", "--cache", str(smoke_run / "cache")]) == 0
     rep = json.loads((out / "report.json").read_text())
-    fea = next(c for c in rep["cells"] if c["name"] == "fea")
-    assert fea["cached"] is True
-    first = json.loads((smoke_run / "report.json").read_text())
-    assert fea["cache_key"] == next(c for c in first["cells"] if c["name"] == "fea")["cache_key"]
+    first = {c["name"]: c for c in json.loads((smoke_run / "report.json").read_text())["cells"]}
+    assert first["c009"]["cached"] is False  # the first run computed them ...
+    assert json.loads((smoke_run / "report.json").read_text())["fea_parallel"]["computed"] == 3
+    assert rep["fea_parallel"]["computed"] == 0
+    for fea in (c for c in rep["cells"] if c["source"] == "fea"):  # ... this one did not
+        assert fea["cached"] is True, fea["name"]
+        assert fea["cache_key"] == first[fea["name"]]["cache_key"]
 
 
-def test_curves_and_quartics_without_fea(tmp_path):
-    data = fas.default_pipeline_path().parent
+_NO_FEA = """schema = 1
+[[cells]]
+name = "paper"
+quartic = [585000.0, -3677630.0, 6041910.0]
+[[cells]]
+name = "kinked"
+curve = "kinked.csv"
+{fit}
+[scene]
+schema = 1
+name = "strip"
+[scene.geometry]
+kind = "rectangle"
+length = 3.0
+width = 0.3
+mesh_size = 0.075
+[scene.designs.paper]
+cell = "paper"
+[scene.designs.kinked]
+cell = "kinked"
+[scene.material]
+design = "paper"
+mu = 1.0e7
+beta = 2000.0
+[[scene.regions]]
+where = {{ x_min = 1.5 }}
+design = "kinked"
+[scene.impact]
+x_max = 0.3
+[scene.time]
+dt = 1.0e-3
+t_end = 1.0
+[scene.stop]
+front_reached = "end"
+front_stalled = 100
+"""
+
+
+def _no_fea_pipeline(tmp_path, fit: str = ""):
+    e, W = _kinked_curve()
+    np.savetxt(tmp_path / "kinked.csv", np.column_stack([e, W]), delimiter=",")
     p = tmp_path / "p.toml"
-    text = fas.default_pipeline_path().read_text()
-    text = text.replace('curve = "curves/', f'curve = "{data}/curves/')
-    start = text.index("[[cells]]\nname = \"fea\"")
-    end = text.index("[[cells]]\nname = \"paper\"")
-    text = text[:start] + text[end:]
-    text = text.replace("mesh_size = 0.025", "mesh_size = 0.075")
-    p.write_text(text)
-    rep = fas.run_pipeline(p, tmp_path / "out")
-    assert [c["name"] for c in rep["cells"]] == ["paper", "mid", "fast"]
+    p.write_text(_NO_FEA.format(fit=fit))
+    return p
+
+
+def test_curve_cells_with_the_default_lsq_fit(tmp_path):
+    rep = fas.run_pipeline(_no_fea_pipeline(tmp_path), tmp_path / "out")
+    assert [c["name"] for c in rep["cells"]] == ["paper", "kinked"]
     assert all(c["bistable"] for c in rep["cells"])
-    mid = next(c for c in rep["cells"] if c["name"] == "mid")
-    assert abs(mid["chi_s"] - 2800.0) < 1.0  # the fitter recovers the sampled quartic
+    k = rep["cells"][1]
+    assert k["fit"] == {**fas.DEFAULT_FIT, "eps_max": pytest.approx(
+        2 * k["curve_eps_s"] - k["curve_eps_b"])}
+    # the degree-8 fit keeps the open well near the curve's: a smooth polynomial through
+    # a kinked envelope puts it up to ~0.01 further out (0.008 on the FEA curves) and
+    # within 3 % in chi_s; and it has a real barrier
+    assert abs(k["eps_s"] - k["curve_eps_s"]) < 0.012, (k["eps_s"], k["curve_eps_s"])
+    assert abs(k["chi_s"] / k["curve_chi_s"] - 1.0) < 0.03, (k["chi_s"], k["curve_chi_s"])
+    assert k["eps_b"] == pytest.approx(k["curve_eps_b"], abs=0.01)
+    assert k["barrier"] > 0.3 * (k["curve_chi_b"] - k["curve_chi_s"]), k
+    # rms misfit ~6 % of chi_s, most of it at the kink (5-7 % on the FEA curves)
+    assert 0.0 < k["fit_residual_rms"] < 0.08 * k["curve_chi_s"], k["fit_residual_rms"]
+    assert rep["simulation"]["status"] == "completed", rep["simulation"]["stop_reason"]
+    md = (tmp_path / "out" / "report.md").read_text()
+    assert "| kinked | lsq degree 8, eps <= " in md
+
+
+def test_fit_option_features_and_degree(tmp_path):
+    e, W = _kinked_curve()
+    q, info = fas._fit(e, W, fas._check_fit({"method": "features"}, "fit"))
+    f = q.features
+    # the paper's quartic is exact at eps_s but its own barrier lands far below the kink
+    assert f.bistable
+    assert f.eps_s == pytest.approx(info["curve_eps_s"], abs=1e-9)
+    assert f.eps_b < info["curve_eps_b"] - 0.05, (f.eps_b, info["curve_eps_b"])
+    assert info["fit_residual_rms"] > 10 * fas._fit(e, W, fas._check_fit(
+        {"method": "lsq"}, "fit"))[1]["fit_residual_rms"]
+    for deg in (6, 8):
+        w, info = fas._fit(e, W, fas._check_fit({"method": "lsq", "degree": deg}, "fit"))
+        assert w.features.bistable, deg
+        assert abs(w.features.eps_s - info["curve_eps_s"]) < 0.01, (deg, w.features.eps_s)
+        assert len(w.coeffs) == deg - 1
+    w, info = fas._fit(e, W, fas._check_fit({"method": "lsq", "eps_max": 0.3}, "fit"))
+    assert info["fit"] == {"method": "lsq", "degree": 8, "weight": "relative", "eps_max": 0.3}
+    assert w.features.bistable
+    # uniform weights follow the large energies and lose the closed well (c2 < 0) here:
+    # no well, and the record says why
+    w, info = fas._fit(e, W, fas._check_fit({"method": "lsq", "weight": "uniform"}, "fit"))
+    assert w is None
+    assert "c2 must be > 0" in info["fit_failure"], info
+
+
+@pytest.mark.parametrize(("fit", "match"), [
+    ('fit = { method = "lsq", degre = 8 }', r"cells\[1\]\.fit: unknown key\(s\) \['degre'\]"),
+    ('fit = { method = "spline" }', r"cells\[1\]\.fit\.method: one of \['features', 'lsq'\]"),
+    ('fit = { degree = 8 }', r"cells\[1\]\.fit\.method: one of"),
+    ('fit = { method = "lsq", degree = 7 }', r"cells\[1\]\.fit\.degree: an even integer"),
+    ('fit = { method = "lsq", degree = 2 }', r"cells\[1\]\.fit\.degree: an even integer"),
+    ('fit = { method = "lsq", eps_max = -0.1 }', r"cells\[1\]\.fit\.eps_max: a strain > 0"),
+    ('fit = { method = "lsq", weight = "log" }', r"cells\[1\]\.fit\.weight: 'relative'"),
+    ('fit = { method = "features", degree = 8 }',
+     r"cells\[1\]\.fit: unknown key\(s\) \['degree'\]"),
+    ('fit = "lsq"', r"cells\[1\]\.fit: expected a table"),
+])
+def test_bad_fit_option_names_the_key(tmp_path, fit, match):
+    p = _no_fea_pipeline(tmp_path, fit)
+    with pytest.raises(fas.PipelineError, match=match):
+        fas.load_pipeline(p)
+
+
+def test_fit_option_only_on_fitted_cells(tmp_path):
+    p = tmp_path / "p.toml"
+    p.write_text('schema = 1\n[[cells]]\nname = "x"\nquartic = [585000.0, -3677630.0, '
+                 '6041910.0]\nfit = { method = "lsq" }\n[scene]\n')
+    with pytest.raises(fas.PipelineError, match=r"cells\[0\]\.fit: applies only to cells "
+                       r"with 'geometry' or 'curve'"):
+        fas.load_pipeline(p)
 
 
 def test_bad_pipelines_name_the_key(tmp_path, capsys):
