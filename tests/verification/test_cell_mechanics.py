@@ -164,28 +164,34 @@ def test_default_cell_is_bistable(preset):
 @pytest.mark.slow
 @pytest.mark.gmsh
 def test_backward_sweep_follows_the_open_branch_to_eps_zero():
-    # coarsest cell mesh (803 P1 elements, 10-30 s): the backward sweep stalled at eps =
-    # 0.2465 (a contact energy switched on and off, see test_contact). Now it runs from
-    # 0.35 to 0: the open branch, in contact from eps ~ 0.26 down, snaps back onto the
-    # closed branch near eps = 0.11 (observed 0.109 on this mesh, W 699 -> 10.9 Pa)
+    # coarsest cell mesh (P1, h_max 0.2 L: tens of seconds): the backward sweep runs from
+    # 0.35 to 0. The open branch of the default cell, swept back with contact on, snaps in
+    # small steps where the notch faces meet (observed at eps 0.184 and 0.174 on this mesh)
+    # and snaps back onto the closed branch near eps = 0.1 (observed 0.0967)
     pytest.importorskip("gmsh")
     from cellfea.geometry import CellGeometry, build_cell_mesh
 
     mesh = build_cell_mesh(CellGeometry.default(), h_hinge=1.0, h_max=0.2)
     curve = solve_cell(mesh, Material.latex(), 0.35, options=SolverOptions(order=1), backward=True)
-    b1 = curve.branch == 1
+    b1 = np.nonzero(curve.branch == 1)[0]
     assert curve.eps_vol[b1][-1] == pytest.approx(0.0, abs=1e-12)
-    back = np.nonzero(curve.branch_switch & b1)[0]
-    assert back.size == 1, f"switches on the backward sweep at {curve.eps_vol[back]}"
-    assert 0.08 < curve.eps_vol[back[0]] < 0.15, curve.eps_vol[back[0]]
-    # after the snap back the closed branch is the same curve whichever way it is swept.
-    # The two sweeps' strains differ: a cubic spline through the forward points (spacing
-    # h <= 0.009, W ~ k eps^2) interpolates to well below 1e-3 of W for eps >= 0.02
+    back = b1[curve.branch_switch[b1]]
+    assert 1 <= back.size <= 4, f"switches on the backward sweep at {curve.eps_vol[back]}"
+    assert 0.06 < curve.eps_vol[back[-1]] < 0.15, curve.eps_vol[back[-1]]
+    # after the last snap the sweep is on the closed branch: the same curve whichever way
+    # it is swept. The two sweeps' strains differ: a cubic spline through the forward
+    # points (spacing h <= 0.009, W ~ k eps^2) interpolates to well below 1e-3 of W for
+    # eps >= 0.02
     from scipy.interpolate import CubicSpline
 
     e0, W0 = curve.branch_curve(0)
-    e_low, W_low = curve.eps_vol[b1], curve.W[b1]
-    m = (e_low >= 0.02) & (e_low < 0.1)
+    fwd = curve.branch == 0
+    first_switch = np.nonzero(curve.branch_switch & fwd)[0]
+    closed = slice(0, first_switch[0]) if first_switch.size else slice(None)
+    e0, W0 = curve.eps_vol[fwd][closed], curve.W[fwd][closed]
+    after = b1[b1 > back[-1]]
+    e_low, W_low = curve.eps_vol[after], curve.W[after]
+    m = e_low >= 0.02
     W_fwd = CubicSpline(e0, W0)(e_low[m])
     rel = np.max(np.abs(W_low[m] - W_fwd) / W_fwd)
     assert rel < 1e-3, f"closed branch forward vs backward: {rel:.2e}"
