@@ -69,28 +69,32 @@ def test_samm_cell_writes_curve_plot_mesh_and_run_record(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.gmsh
-def test_samm_cell_default_resolution_finds_fold_and_open_branch(tmp_path):
-    # the shipped defaults (P2, h_hinge 0.5 c, h_max 0.1 L, eps to 0.35 and back): minutes
+def test_samm_cell_default_resolution_finds_barrier_and_open_well(tmp_path):
+    # the shipped defaults (P2, h_hinge 0.7 c, h_max 0.1 L, corners 0.14 c, eps to 0.35
+    # and back to 0.15): a few minutes. benchmarks/README.md (cell mechanics) measured on
+    # this mesh: fold at 0.288, barrier (branch crossing) eps_b = 0.2327, open well
+    # eps_s = 0.2676 with W_s = 8.94 Pa (latex), 5.26 Pa deep; the mesh ladder moves W_s
+    # by 0.6 % per level and the strains by 0.05 %, so 3 % and 0.005 hold any rerun.
     pytest.importorskip("gmsh")
     meshio = pytest.importorskip("meshio")
+    from fitting.features import curve_features
+
     out = tmp_path / "cell"
     assert main(["cell", "--out", str(out)]) == 0
     curve, run = _check_outputs(out, meshio)
     assert run["settings"]["failure"] is None, run["settings"]["failure"]
-    # the closed branch folds (snaps open) once, near eps = 0.31 at this resolution
     sw = np.nonzero(curve.branch_switch & (curve.branch == 0))[0]
     assert sw.size >= 1, "no fold on the forward sweep"
     eps_fold = curve.eps_vol[sw[0] - 1]
-    assert 0.28 < eps_fold < 0.34, f"fold at eps = {eps_fold:.4f}"
-    # the open branch's minimum (benchmarks/README.md, cell mechanics: eps_s ~ 0.29,
-    # W_s ~ 81 Pa for latex); 5 % covers this mesh's distance from the Richardson limit
-    e1, W1 = curve.branch_curve(1)
-    m = (e1 > 0.2) & (e1 < 0.34)
-    k = int(np.argmin(np.where(m, W1, np.inf)))
-    assert e1[k] == pytest.approx(0.29, abs=0.015), f"open minimum at eps = {e1[k]:.4f}"
-    assert W1[k] == pytest.approx(81.0, rel=0.05), f"open minimum W = {W1[k]:.2f} Pa"
-    # the backward sweep is complete (it stalled at eps ~ 0.14 before the contact fix)
-    assert e1[0] == pytest.approx(0.0, abs=1e-9), f"backward sweep ends at {e1[0]:.4f}"
+    assert 0.27 < eps_fold < 0.31, f"fold at eps = {eps_fold:.4f}"
+    f = curve_features(curve)
+    assert f.bistable, f.reason
+    assert f.eps_b == pytest.approx(0.2327, abs=0.005), f.eps_b
+    assert f.eps_s == pytest.approx(0.2676, abs=0.005), f.eps_s
+    assert f.W_s == pytest.approx(8.94, rel=0.03), f.W_s
+    assert f.barrier > 0.4 * f.W_s, (f.barrier, f.W_s)
+    e1, _ = curve.branch_curve(1)
+    assert e1[0] == pytest.approx(0.15, abs=1e-9), f"backward sweep ends at {e1[0]:.4f}"
 
 
 def test_samm_cell_bad_input_exits_2(tmp_path):
