@@ -215,14 +215,38 @@ class CellGeometry:
         pat = self.pattern()
         for i in range(len(pat.hinges)):
             clear = self._clearance(pat, i)
+            if clear == -np.inf and (
+                self.b <= self._max_b(pat, i) or self._max_b(pat, i) <= 1.001 * self.kerf
+            ):
+                what = (
+                    f"a = {self.a:.4g} m (a / L = {self.a / L:.3f})"
+                    if i == TUNING_HINGE
+                    else f"fractions[{i}] = {pat.hinges[i].fraction:.3f}"
+                )
+                raise ValueError(
+                    f"{what}: the hinge window of hinge {i} ({pat.slits[i].name}, at fraction "
+                    f"{pat.hinges[i].fraction:.3f}) runs past the corner of its block; move "
+                    f"the pin inward (the tuning hinge validates for a / L in about 0.30 ... "
+                    f"0.70 at the default b and c)"
+                )
             if clear < self._min_material:
                 bmax = self._max_b(pat, i)
+                hint = (
+                    f"at these c and pocket: b allowed in (kerf, {bmax:.4g})"
+                    if self.b > bmax
+                    else "the hinge is too thick for its window here: reduce c or pocket"
+                )
                 raise ValueError(
                     f"b = {self.b:.4g} m, c = {self.c:.4g} m, pocket = {self.pocket:.4g} m: "
                     f"the hinge window of hinge {i} ({pat.slits[i].name}, at fraction "
-                    f"{pat.hinges[i].fraction:.3f}) leaves {clear:.3g} m of material to the "
-                    f"next slit, need >= {self._min_material:.3g} m "
-                    f"(at these c and pocket: b allowed in (kerf, {bmax:.4g}))"
+                    f"{pat.hinges[i].fraction:.3f}) "
+                    + (
+                        "runs past the corner of its block"
+                        if clear == -np.inf
+                        else f"leaves {clear:.4g} m of material to the next slit, need >= "
+                        f"{self._min_material:.4g} m"
+                    )
+                    + f" ({hint})"
                 )
 
         if self.notch is not None:

@@ -171,6 +171,14 @@ def test_gmsh_is_quiet_and_finalized(capfd):
     assert not gmsh.isInitialized()
 
 
+def test_tuning_hinge_off_its_slit_names_a():
+    # a near 0 or near L: the tuning hinge's window runs past its block's corner; the
+    # message names a and the range, not an infinite clearance
+    for a_rel in (0.02, 0.98):
+        with pytest.raises(ValueError, match=r"a = .*runs past the corner.*0\.30 \.\.\. 0\.70"):
+            replace(CellGeometry.default(), a=a_rel * L)
+
+
 @pytest.mark.gmsh
 def test_corner_refinement_grades_the_mesh_into_the_ligament_corners():
     # h_corner: elements at the ligaments' re-entrant corners shrink to h_corner c; the
