@@ -73,8 +73,10 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="largest strain increment (default: 1/40 of each sweep's range)",
     )
     p.add_argument("--order", type=int, choices=[1, 2], default=2, help="element order")
-    p.add_argument("--h-hinge", type=float, default=0.7, help="hinge mesh size / c")
-    p.add_argument("--h-max", type=float, default=0.1, help="largest mesh size / L")
+    # the defaults: the coarsest level of the corner-refined ladder whose features are
+    # within 1 % of the Richardson limit (benchmarks/README.md, cell mechanics)
+    p.add_argument("--h-hinge", type=float, default=0.5, help="hinge mesh size / c")
+    p.add_argument("--h-max", type=float, default=0.08, help="largest mesh size / L")
     p.add_argument(
         "--h-corner",
         type=float,
