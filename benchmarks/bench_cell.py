@@ -153,6 +153,8 @@ def run_case(
 
 
 FEATURES = ("eps_b", "W_b", "eps_s", "W_s", "barrier", "eps_fold", "W_fold")
+#: the features the 1 % rule applies to (issue 3: eps_b, eps_s, W(eps_b), W(eps_s))
+RULE = ("eps_b", "W_b", "eps_s", "W_s")
 
 
 def _richardson(h: NDArray, f: NDArray) -> tuple[float, float]:
@@ -205,7 +207,7 @@ def analyse(records: list[dict], png: Path | None = None) -> str:
     lines.append(
         "| case | n_dofs | wall [s] | mesh | assembly | contact | linear | other | "
         + " | ".join(f"{k} (err %)" for k in FEATURES)
-        + " | max err % |"
+        + " | max err % (eps_b, W_b, eps_s, W_s) |"
     )
     lines.append("|---" * (9 + len(FEATURES)) + "|")
     pts = []
@@ -216,11 +218,12 @@ def analyse(records: list[dict], png: Path | None = None) -> str:
         for k in FEATURES:
             if k in r and k in ref:
                 e = 100.0 * abs(r[k] - ref[k]) / abs(ref[k])
-                errs.append(e)
+                if k in RULE:
+                    errs.append(e)
                 cells.append(f"{r[k]:.5g} ({e:.2f})")
             else:
                 cells.append("-")
-        emax = max(errs) if len(errs) == len(FEATURES) else float("nan")
+        emax = max(errs) if len(errs) == len(RULE) else float("nan")
         pts.append((r["order"], r["wall_s"], emax, r["case"]))
         lines.append(
             f"| {r['case']} | {r['n_dofs']} | {r['wall_s']:.1f} | {r['t_mesh_s']:.1f} | "
@@ -231,9 +234,11 @@ def analyse(records: list[dict], png: Path | None = None) -> str:
     lines.append("")
     if good:
         best = min(good, key=lambda p: p[1])
-        lines.append(f"Fastest case under 1 % on all features: {best[3]} ({best[1]:.1f} s).")
+        lines.append(
+            f"Fastest case under 1 % on eps_b, W_b, eps_s, W_s: {best[3]} ({best[1]:.1f} s)."
+        )
     else:
-        lines.append("No case reaches 1 % on all features.")
+        lines.append("No case reaches 1 % on eps_b, W_b, eps_s, W_s.")
     if png is not None:
         import matplotlib
 
