@@ -258,3 +258,30 @@ def test_branch_features_cut_each_sweep_at_its_first_switch():
     e_open, W_open = bf.branch_minima[1]
     assert e_open == pytest.approx(0.27, abs=0.01)
     assert W_open == pytest.approx(5.0, abs=0.05)
+
+
+def test_a_backward_sweep_cut_off_below_the_closed_branch_is_not_a_well():
+    # a monotone closed branch W = 400 e^2 and an open branch (swept back from 0.34,
+    # stopped at eps_min_backward = 0.15) lying below it there: the envelope steps down
+    # at 0.15, which curve_features must not report as an open well
+    pytest.importorskip("cellfea.curve")
+    from cellfea.curve import EnergyCurve
+    from cellfea.material import Material
+    from fitting.features import curve_features
+
+    e0 = np.linspace(0.0, 0.34, 40)
+    e1 = np.linspace(0.34, 0.15, 25)
+    eps = np.concatenate([e0, e1])
+    W = np.concatenate([400.0 * e0**2, 2.0 + 300.0 * (e1 - 0.1) ** 2])
+    branch = np.r_[np.zeros(e0.size, int), np.ones(e1.size, int)]
+    curve = EnergyCurve(
+        eps_vol=eps,
+        W=W,
+        P=np.zeros((eps.size, 2, 2)),
+        branch=branch,
+        branch_switch=np.zeros(eps.size, bool),
+        material=Material.latex(),
+    )
+    f = curve_features(curve)
+    assert not f.bistable
+    assert "cut off" in f.reason
