@@ -369,6 +369,70 @@ def _neighbours(segments: NDArray) -> tuple[NDArray, NDArray]:
     return prev, nxt
 
 
+def _closest_points(xs, a, b, nrm, loc, prev, nxt):
+    """Closest points of slaves ``xs`` (2, n_s) on candidate segments ``a -> b`` (2, n_s, k).
+
+    Returns ``t = b - a``, ``dd = xs - a``, the raw parameter ``xi_raw`` (outside [0, 1]
+    past an end), the distance and the side sign. Which side: the segment's outward normal
+    ``nrm[:, loc]``, or at a vertex (closest point a segment end) the sum of the normals of
+    the two segments meeting there (``prev``/``nxt`` neighbours, -1 at a free end). With
+    the segment's own normal alone, a node in a vertex's region is "inside" for one
+    neighbour and "outside" for the other, and the tie flipped the contact on and off.
+    """
+    t = b - a
+    dd = xs[:, :, None] - a
+    tt = np.einsum("isk,isk->sk", t, t)
+    xi_raw = np.einsum("isk,isk->sk", dd, t) / tt
+    xi = np.clip(xi_raw, 0.0, 1.0)
+    dvec = dd - xi * t
+    dist = np.sqrt(np.einsum("isk,isk->sk", dvec, dvec))
+    N = nrm[:, loc]
+    for adj, mask in ((prev, xi_raw < 0.0), (nxt, xi_raw > 1.0)):
+        j = adj[loc]
+        use = mask & (j >= 0)
+        N = np.where(use, N + nrm[:, np.where(j >= 0, j, 0)], N)
+    side_sign = np.sign(np.einsum("isk,isk->sk", dvec, N))
+    return t, dd, xi_raw, dist, side_sign
+
+
+def _select_contacts(dist, side_sign, cand, xi_raw, t, dd, ends, gap_max):
+    """Each slave's closest segment and whether it is in contact there.
+
+    Returns ``(best_seg, fade, active)``: the chosen segment (-1: none), whether the slave
+    lies just past a free end (faded contact of the face's line) and whether it is in
+    contact (penetrating, within ``gap_max``).
+
+    Beyond the free end of a face the signed gap flips sign around the end vertex: a node
+    whose closest point on the face is a free end is not in contact with that face. It is
+    decided on the closest segment; masking that segment and taking the next one instead
+    measured the gap to a far vertex (an energy jump of kappa/2 w gap_max^2 when that
+    distance crossed gap_max, which stalled the backward sweep). A node just past a free
+    end keeps the contact of the face's line, faded out (C1) over ``_END_FADE`` segment
+    lengths, instead of losing it at once: a penetrating node sliding past the end switched
+    kappa/2 w g^2 off (stall near the snap back, P2 h_hinge 0.7, eps 0.126). A fade of 0.5
+    segments added small energy jumps on the open branch (P1, eps 0.24 and 0.22); 0.15
+    does not.
+    """
+    jbest = np.argmin(dist, axis=1)
+    rows = np.arange(dist.shape[0])
+    best_d = dist[rows, jbest]
+    best_g = side_sign[rows, jbest] * best_d
+    jb_seg = cand[rows, jbest]
+    xi_b = xi_raw[rows, jbest]
+    beyond = np.where(ends[0, jb_seg] & (xi_b < 0.0), -xi_b, 0.0)
+    beyond = np.where(ends[1, jb_seg] & (xi_b > 1.0), xi_b - 1.0, beyond)
+    off_end = beyond > 0.0
+    tb = t[:, rows, jbest]
+    g_line = (dd[0, rows, jbest] * tb[1] - dd[1, rows, jbest] * tb[0]) / np.sqrt(
+        np.sum(tb * tb, axis=0)
+    )
+    fade = off_end & (beyond < _END_FADE) & np.isfinite(best_d)
+    best_g = np.where(fade, g_line, best_g)
+    best_seg = np.where(np.isfinite(best_d) & (~off_end | fade), jb_seg, -1)
+    active = (best_seg >= 0) & (best_g < 0.0) & (best_g > -gap_max)
+    return best_seg, fade, active
+
+
 def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
     """Node-to-segment search and penalty terms of one pass; None when nothing touches."""
     if lattice is None:
@@ -388,59 +452,19 @@ def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
     _, cand = tree.query(xs.T, k=k)
     cand = cand.reshape(xs.shape[1], k)
     zero_shift = np.all(S_all == 0.0, axis=0)
-    a, b = x1[:, cand], x2[:, cand]  # (2, n_s, k)
-    t = b - a
-    dd = xs[:, :, None] - a
-    tt = np.einsum("isk,isk->sk", t, t)
-    xi_raw = np.einsum("isk,isk->sk", dd, t) / tt
-    xi = np.clip(xi_raw, 0.0, 1.0)
-    dvec = dd - xi * t
-    dist = np.sqrt(np.einsum("isk,isk->sk", dvec, dvec))
-    # which side: the segment's outward normal, or at a vertex (closest point a segment
-    # end) the sum of the normals of the two segments meeting there. With the segment's
-    # own normal alone, a node in a vertex's region is "inside" for one neighbour and
-    # "outside" for the other, and the tie between the two flipped the contact on and off
     nrm = _segment_normals(x[:, side.segments[0]], x[:, side.segments[1]])  # (2, n_seg)
     prev, nxt = side.adjacent if side.adjacent is not None else _neighbours(side.segments)
-    loc = cand % n_seg
-    N = nrm[:, loc]
-    for adj, mask in ((prev, xi_raw < 0.0), (nxt, xi_raw > 1.0)):
-        j = adj[loc]
-        use = mask & (j >= 0)
-        N = np.where(use, N + nrm[:, np.where(j >= 0, j, 0)], N)
-    side_sign = np.sign(np.einsum("isk,isk->sk", dvec, N))
+    t, dd, xi_raw, dist, side_sign = _closest_points(
+        xs, x1[:, cand], x2[:, cand], nrm, cand % n_seg, prev, nxt
+    )
     sl_ = side.slaves[:, None]
     shared = ((sl_ == seg[0, cand]) | (sl_ == seg[1, cand])) & zero_shift[cand]
     dist = np.where(shared, np.inf, dist)
-    jbest = np.argmin(dist, axis=1)
-    rows = np.arange(xs.shape[1])
-    best_d = dist[rows, jbest]
-    best_g = side_sign[rows, jbest] * best_d
-    # beyond the free end of a face the signed gap flips sign around the end vertex: a
-    # node whose closest point on the face is a free end is not in contact with that face.
-    # It is decided on the closest segment; masking that segment and taking the next one
-    # instead measured the gap to a far vertex (an energy jump of kappa/2 w gap_max^2 when
-    # that distance crossed gap_max, which stalled the backward sweep)
     ends = side.ends if side.ends is not None else _face_ends(side.segments)
     ends = np.tile(ends, (1, len(images)))
-    jb_seg = cand[rows, jbest]
-    xi_b = xi_raw[rows, jbest]
-    beyond = np.where(ends[0, jb_seg] & (xi_b < 0.0), -xi_b, 0.0)
-    beyond = np.where(ends[1, jb_seg] & (xi_b > 1.0), xi_b - 1.0, beyond)
-    off_end = beyond > 0.0
-    # a node just past a free end keeps the contact of the face's line, faded out (C1)
-    # over _END_FADE segment lengths, instead of losing it at once: a penetrating node
-    # sliding past the end switched kappa/2 w g^2 off (stall near the snap back, P2
-    # h_hinge 0.7, eps 0.126). A fade of 0.5 segments added small energy jumps on the open
-    # branch (P1, eps 0.24 and 0.22); 0.15 does not
-    tb = t[:, rows, jbest]
-    g_line = (dd[0, rows, jbest] * tb[1] - dd[1, rows, jbest] * tb[0]) / np.sqrt(
-        np.sum(tb * tb, axis=0)
+    best_seg, fade, active = _select_contacts(
+        dist, side_sign, cand, xi_raw, t, dd, ends, gap_max
     )
-    fade = off_end & (beyond < _END_FADE) & np.isfinite(best_d)
-    best_g = np.where(fade, g_line, best_g)
-    best_seg = np.where(np.isfinite(best_d) & (~off_end | fade), jb_seg, -1)
-    active = (best_seg >= 0) & (best_g < 0.0) & (best_g > -gap_max)
     if not np.any(active):
         return None
     sl = np.nonzero(active)[0]
@@ -613,43 +637,17 @@ def _all_sides(cs: ContactSearch, X, x, Fbar, kappa, gap_max, derivatives: bool)
     cand = np.where(missing, 0, cand[near, :k])
     xs = xs_all[:, near]
     slaves, slave_side = cs.slaves[near], cs.slave_side[near]
-    a, b = x1[:, cand], x2[:, cand]  # (2, n_s, k)
-    t = b - a
-    dd = xs[:, :, None] - a
-    tt = np.einsum("isk,isk->sk", t, t)
-    xi_raw = np.einsum("isk,isk->sk", dd, t) / tt
-    xi = np.clip(xi_raw, 0.0, 1.0)
-    dvec = dd - xi * t
-    dist = np.sqrt(np.einsum("isk,isk->sk", dvec, dvec))
     nrm = _segment_normals(x[:, cs.base_seg[0]], x[:, cs.base_seg[1]])
-    loc = cs.base[cand]
-    N = nrm[:, loc]
-    for adj, mask in ((cs.prev, xi_raw < 0.0), (cs.nxt, xi_raw > 1.0)):
-        j = adj[loc]
-        use = mask & (j >= 0)
-        N = np.where(use, N + nrm[:, np.where(j >= 0, j, 0)], N)
-    side_sign = np.sign(np.einsum("isk,isk->sk", dvec, N))
+    t, dd, xi_raw, dist, side_sign = _closest_points(
+        xs, x1[:, cand], x2[:, cand], nrm, cs.base[cand], cs.prev, cs.nxt
+    )
     sl_ = slaves[:, None]
     shared = ((sl_ == seg[0, cand]) | (sl_ == seg[1, cand])) & cs.zero_shift[cand]
     other = cs.seg_side[cand] != slave_side[:, None]  # fewer segments than k in a pass
     dist = np.where(shared | other | missing, np.inf, dist)
-    jbest = np.argmin(dist, axis=1)
-    rows = np.arange(xs.shape[1])
-    best_d = dist[rows, jbest]
-    best_g = side_sign[rows, jbest] * best_d
-    jb_seg = cand[rows, jbest]
-    xi_b = xi_raw[rows, jbest]
-    beyond = np.where(cs.ends[0, jb_seg] & (xi_b < 0.0), -xi_b, 0.0)
-    beyond = np.where(cs.ends[1, jb_seg] & (xi_b > 1.0), xi_b - 1.0, beyond)
-    off_end = beyond > 0.0
-    tb = t[:, rows, jbest]
-    g_line = (dd[0, rows, jbest] * tb[1] - dd[1, rows, jbest] * tb[0]) / np.sqrt(
-        np.sum(tb * tb, axis=0)
+    best_seg, fade, active = _select_contacts(
+        dist, side_sign, cand, xi_raw, t, dd, cs.ends, gap_max
     )
-    fade = off_end & (beyond < _END_FADE) & np.isfinite(best_d)
-    best_g = np.where(fade, g_line, best_g)
-    best_seg = np.where(np.isfinite(best_d) & (~off_end | fade), jb_seg, -1)
-    active = (best_seg >= 0) & (best_g < 0.0) & (best_g > -gap_max)
     if not np.any(active):
         return out
     act = np.nonzero(active)[0]
