@@ -433,6 +433,32 @@ def _select_contacts(dist, side_sign, cand, xi_raw, t, dd, ends, gap_max):
     return best_seg, fade, active
 
 
+def _fade(d, t, fd, dg, d2g, A, B, phi, w, grad, hess):
+    """Fade the contact of slaves ``fd`` just past a free end by ``s(xi)`` (C1, in place).
+
+    ``s = 1 - 3 u^2 + 2 u^3`` with ``u = beyond / _END_FADE`` (``beyond = -xi`` or
+    ``xi - 1``); the gradient and Hessian (``grad``, ``hess``, updated in place) get the
+    product-rule terms of ``s(xi(x)) phi(g(x))``. Returns the faded ``phi``.
+    """
+    xi_f, dxi, d2xi = _xi_derivatives(d[:, fd], t[:, fd])
+    sgn = np.where(xi_f < 0.0, -1.0, 1.0)  # beyond = -xi or xi - 1
+    u = np.where(xi_f < 0.0, -xi_f, xi_f - 1.0) / _END_FADE
+    sf = 1.0 - 3.0 * u**2 + 2.0 * u**3
+    s1 = sgn * (-6.0 * u + 6.0 * u**2) / _END_FADE  # d s / d xi
+    s2 = (-6.0 + 12.0 * u) / _END_FADE**2  # d2 s / d xi2
+    gf, Af, Bf, phif, wf = dg[:, :, fd], A[fd], B[fd], phi[fd], w[fd]
+    grad[:, :, fd] = wf * (sf * Af * gf + phif * s1 * dxi)
+    cross = np.einsum("iak,jbk->iajbk", gf, dxi) + np.einsum("iak,jbk->iajbk", dxi, gf)
+    hess[..., fd] = wf * (
+        sf * (Bf * np.einsum("iak,jbk->iajbk", gf, gf) + Af * d2g[..., fd])
+        + Af * s1 * cross
+        + phif * (s2 * np.einsum("iak,jbk->iajbk", dxi, dxi) + s1 * d2xi)
+    )
+    phi = phi.copy()
+    phi[fd] = phif * sf
+    return phi
+
+
 def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
     """Node-to-segment search and penalty terms of one pass; None when nothing touches."""
     if lattice is None:
@@ -489,22 +515,7 @@ def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
     grad = w * A * dg
     hess = w * (B * np.einsum("iak,jbk->iajbk", dg, dg) + A * d2g)
     if np.any(fd):
-        xi_f, dxi, d2xi = _xi_derivatives(d[:, fd], t[:, fd])
-        sgn = np.where(xi_f < 0.0, -1.0, 1.0)  # beyond = -xi or xi - 1
-        u = np.where(xi_f < 0.0, -xi_f, xi_f - 1.0) / _END_FADE
-        sf = 1.0 - 3.0 * u**2 + 2.0 * u**3
-        s1 = sgn * (-6.0 * u + 6.0 * u**2) / _END_FADE  # d s / d xi
-        s2 = (-6.0 + 12.0 * u) / _END_FADE**2  # d2 s / d xi2
-        gf, Af, Bf, phif, wf = dg[:, :, fd], A[fd], B[fd], phi[fd], w[fd]
-        grad[:, :, fd] = wf * (sf * Af * gf + phif * s1 * dxi)
-        cross = np.einsum("iak,jbk->iajbk", gf, dxi) + np.einsum("iak,jbk->iajbk", dxi, gf)
-        hess[..., fd] = wf * (
-            sf * (Bf * np.einsum("iak,jbk->iajbk", gf, gf) + Af * d2g[..., fd])
-            + Af * s1 * cross
-            + phif * (s2 * np.einsum("iak,jbk->iajbk", dxi, dxi) + s1 * d2xi)
-        )
-        phi = phi.copy()
-        phi[fd] = phif * sf
+        phi = _fade(d, t, fd, dg, d2g, A, B, phi, w, grad, hess)
     energy = float(np.sum(w * phi))
     Xr = X[:, ids]
     Xr[:, 1:, :] += S_all[:, sg][:, None, :]
@@ -697,22 +708,7 @@ def _terms(cs, sl, sg, fd, xs, x1, x2, X, kappa, gap_max, derivatives):
     grad = w * A * dg
     hess = w * (B * np.einsum("iak,jbk->iajbk", dg, dg) + A * d2g)
     if np.any(fd):
-        xi_f, dxi, d2xi = _xi_derivatives(d[:, fd], t[:, fd])
-        sgn = np.where(xi_f < 0.0, -1.0, 1.0)
-        u = np.where(xi_f < 0.0, -xi_f, xi_f - 1.0) / _END_FADE
-        sf = 1.0 - 3.0 * u**2 + 2.0 * u**3
-        s1 = sgn * (-6.0 * u + 6.0 * u**2) / _END_FADE
-        s2 = (-6.0 + 12.0 * u) / _END_FADE**2
-        gf, Af, Bf, phif, wf = dg[:, :, fd], A[fd], B[fd], phi[fd], w[fd]
-        grad[:, :, fd] = wf * (sf * Af * gf + phif * s1 * dxi)
-        cross = np.einsum("iak,jbk->iajbk", gf, dxi) + np.einsum("iak,jbk->iajbk", dxi, gf)
-        hess[..., fd] = wf * (
-            sf * (Bf * np.einsum("iak,jbk->iajbk", gf, gf) + Af * d2g[..., fd])
-            + Af * s1 * cross
-            + phif * (s2 * np.einsum("iak,jbk->iajbk", dxi, dxi) + s1 * d2xi)
-        )
-        phi = phi.copy()
-        phi[fd] = phif * sf
+        phi = _fade(d, t, fd, dg, d2g, A, B, phi, w, grad, hess)
     energy = float(np.sum(w * phi))
     ids = np.stack([cs.slaves[sl], seg[0, sg], seg[1, sg]])
     Xr = X[:, ids]
