@@ -405,3 +405,28 @@ def test_recorded_small_cell_map_shows_the_paper_trends():
     assert t["eps_s_linearity_a"] > 0.99, t
     # W(eps_s) "nearly constant" over a: within a third here (recorded 24 %)
     assert t["W_s_rel_spread_along_a"] < 0.35, t
+
+
+@pytest.mark.parametrize("name", ["paper_fig2c", "paper_fig2e"])
+def test_recorded_paper_map_analogues_show_the_trends(name):
+    """The two recorded 4 x 4 paper-map analogues (examples/design_maps/results)."""
+    from pathlib import Path
+
+    from fitting.design_map import map_trends
+
+    root = Path(__file__).resolve().parents[2] / "examples/design_maps/results"
+    stem = root / name / "design_map"
+    if not stem.with_suffix(".json").exists():
+        pytest.skip(f"no recorded {name} map")
+    dm = DesignMap.load(stem)
+    t = map_trends(dm)
+    # 13 of 16 bistable: a = 0.65 L folds only for the thinnest / shortest hinge below 0.34
+    assert t["n_bistable"] == 13, t
+    assert dm.bistable[:3].all()
+    # eps_s linear in a (recorded 0.759 and 0.788 per a/L, R^2 0.998 / 0.993)
+    assert 0.6 < t["eps_s_slope_a"] < 0.95, t
+    assert t["eps_s_linearity_a"] > 0.98, t
+    if name == "paper_fig2e":  # W_s ~ c^3 (recorded 2.95)
+        assert 2.5 < t["W_s_loglog_slope_c"] < 3.5, t
+    else:  # W_s falls with the hinge length (bending ~ 1/b; recorded b^-0.83)
+        assert -1.2 < t["W_s_loglog_slope_b"] < -0.5, t
