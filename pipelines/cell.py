@@ -73,8 +73,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="largest strain increment (default: 1/40 of each sweep's range)",
     )
     p.add_argument("--order", type=int, choices=[1, 2], default=2, help="element order")
-    # the defaults: the coarsest level of the corner-refined ladder whose features are
-    # within 1 % of the Richardson limit (benchmarks/README.md, cell mechanics)
+    # the defaults: level 3 of the corner-refined ladder (benchmarks/README.md, cell
+    # mechanics): W_b 1.4 %, W_s 0.5 %, strains < 0.05 % from the Richardson limit; the
+    # 1 % level (h_hinge 0.35) costs 2.2x the time
     p.add_argument("--h-hinge", type=float, default=0.5, help="hinge mesh size / c")
     p.add_argument("--h-max", type=float, default=0.08, help="largest mesh size / L")
     p.add_argument(
