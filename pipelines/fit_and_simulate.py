@@ -184,6 +184,7 @@ def _fea_inputs(cell: dict[str, Any], smoke: bool) -> dict[str, Any]:
     if smoke:  # a tiny P1 mesh on the same strain path: still bistable (P1 hinges are
         # about 3x too stiff, so chi_s is too), it checks the plumbing, not the numbers
         inp["mesh"].update(h_hinge=2.0, h_max=0.3)
+        inp["mesh"].pop("h_corner", None)  # corner grading on a 2 c mesh makes slivers
         inp["solver"].update(order=1)
     return inp
 
