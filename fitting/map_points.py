@@ -117,7 +117,8 @@ _CELL_DEFAULTS: dict[str, Any] = {
     "material": "latex",  # cellfea.material.Material preset
     "eps_max": 0.34,  # [-] end of the forward sweep, past the open well
     "backward": True,  # also sweep back from eps_max (the open branch)
-    "eps_min_backward": 0.0,  # [-] end of the backward sweep
+    "eps_min_backward": 0.15,  # [-] end of the backward sweep: the open well of the
+    # default cell family lies near 0.23 - 0.31; below 0.2 its open branch runs into contact
     "timeout_s": 0.0,  # [s] give up on a point after this long (0: never; main thread only)
     "on_solver_error": "fail",  # "fail": a CellSolveError fails the point; "keep": its partial
     #                             curve (e.g. the closed branch up to its fold) is recorded

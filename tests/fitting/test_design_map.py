@@ -265,20 +265,21 @@ def test_cell_point_rejects_unknown_parameters_before_meshing():
 
 @pytest.mark.slow
 @pytest.mark.gmsh
-@pytest.mark.xfail(
-    reason="2026-12-13: solve_cell stops at the closed branch's fold (CellSolveError at "
-    "eps ~ 0.316, increments below d_eps_min), so no open branch yet",
-    strict=False,
-)
 def test_cell_point_of_the_default_cell_is_bistable():
+    # the default cell on the design maps' coarse mesh (benchmarks/README.md: envelope
+    # barrier 0.2326, open well 0.2676, W_s 8.99 Pa on this mesh, latex)
     pytest.importorskip("gmsh")
     from fitting.map_points import cell_point
 
-    rec = cell_point({"L": L, "h_hinge": 0.5, "h_max": 0.1})
+    rec = cell_point(
+        {"L": L, "h_hinge": 1.0, "h_max": 0.12, "h_corner": 0.2, "eps_min_backward": 0.15}
+    )
     assert rec["bistable"], rec
+    assert rec["fea_complete"], rec
     # DESIGN.md: the open well of this design family lies near its kinematic eps_s = 0.25
-    assert 0.2 < rec["eps_s"] < 0.32, rec
-    assert rec["W_s"] > 0
+    assert 0.25 < rec["eps_s"] < 0.29, rec
+    assert rec["eps_b"] < rec["eps_s"], rec
+    assert rec["W_s"] == pytest.approx(8.99, rel=0.03), rec
 
 
 def test_point_time_limit_records_a_failed_point():
