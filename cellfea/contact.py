@@ -245,6 +245,24 @@ def prepare_contact(mesh: CellMesh, skfem_mesh, order: int) -> tuple[ContactSurf
     return tuple(out)
 
 
+def _to_nodes(f_d: NDArray, f_t: NDArray, H_dt: NDArray, H_tt: NDArray):
+    """Gradient and Hessian over the nodes (slave, x1, x2) from derivatives in d and t.
+
+    For ``f(d, t)`` with ``d = x_s - x1``, ``t = x2 - x1``: gradient ``(2, 3, k)`` and
+    Hessian ``(2, 3, 2, 3, k)``; ``H_dd = 0`` in both uses (the gap and the segment
+    coordinate are linear in ``d``).
+    """
+    grad = np.stack([f_d, -f_d - f_t, f_t], axis=1)
+    cd = np.array([1.0, -1.0, 0.0])
+    ct = np.array([0.0, -1.0, 1.0])
+    hess = (
+        np.einsum("a,b,ijk->iajbk", cd, ct, H_dt)
+        + np.einsum("a,b,jik->iajbk", ct, cd, H_dt)
+        + np.einsum("a,b,ijk->iajbk", ct, ct, H_tt)
+    )
+    return grad, hess
+
+
 def _gap_derivatives(d: NDArray, t: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:
     """Gap g(d, t) = (d_x t_y - d_y t_x)/|t| and its derivatives, batch axis last."""
     m = np.sqrt(t[0] ** 2 + t[1] ** 2)
@@ -266,14 +284,7 @@ def _gap_derivatives(d: NDArray, t: NDArray) -> tuple[NDArray, NDArray, NDArray,
         - c * eye / m3
         + 3.0 * c * np.einsum("ik,jk->ijk", t, t) / m**5
     )
-    grad = np.stack([g_d, -g_d - g_t, g_t], axis=1)  # (2, 3, k)
-    cd = np.array([1.0, -1.0, 0.0])
-    ct = np.array([0.0, -1.0, 1.0])
-    hess = (
-        np.einsum("a,b,ijk->iajbk", cd, ct, H_dt)
-        + np.einsum("a,b,jik->iajbk", ct, cd, H_dt)
-        + np.einsum("a,b,ijk->iajbk", ct, ct, H_tt)
-    )
+    grad, hess = _to_nodes(g_d, g_t, H_dt, H_tt)
     return g, grad, hess, m
 
 
@@ -292,14 +303,7 @@ def _xi_derivatives(d: NDArray, t: NDArray) -> tuple[NDArray, NDArray, NDArray]:
         - 2.0 * dt * eye / tt**2
         + 8.0 * dt * tt_ / tt**3
     )
-    grad = np.stack([x_d, -x_d - x_t, x_t], axis=1)
-    cd = np.array([1.0, -1.0, 0.0])
-    ct = np.array([0.0, -1.0, 1.0])
-    hess = (
-        np.einsum("a,b,ijk->iajbk", cd, ct, H_dt)
-        + np.einsum("a,b,jik->iajbk", ct, cd, H_dt)
-        + np.einsum("a,b,ijk->iajbk", ct, ct, H_tt)
-    )
+    grad, hess = _to_nodes(x_d, x_t, H_dt, H_tt)
     return xi, grad, hess
 
 
