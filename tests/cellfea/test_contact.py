@@ -142,20 +142,27 @@ def test_layer_compression_stays_closed():
     assert np.all(curve.P[closed, 1, 1] < 0)
 
 
+def _two_segment_side():
+    """A master face 0 -> 1 -> 2 (two segments) with slave node 3, unit weight."""
+    from cellfea.contact import ContactSide
+
+    return ContactSide(
+        slaves=np.array([3]),
+        weights=np.array([1.0]),
+        segments=np.array([[0, 1], [1, 2]]),
+        shift=np.zeros(2),
+    )
+
+
 def test_no_contact_past_a_free_end_even_near_another_vertex():
     # master face 0 -> 1 -> 2 along +x, solid on its left (y > 0), node 0 a free end. A
     # slave past the free end (x < 0) is not in contact beyond _END_FADE segments; closer,
     # the face line's contact fades out (C1). Masking the end segment and measuring to the next
     # one gave g = -|x_s - X_1| (here about -1.5, inside gap_max = 2): an energy that jumped
     # on and off as |x_s - X_1| crossed gap_max.
-    from cellfea.contact import ContactSide, ContactSurface
+    from cellfea.contact import ContactSurface
 
-    side = ContactSide(
-        slaves=np.array([3]),
-        weights=np.array([1.0]),
-        segments=np.array([[0, 1], [1, 2]]),
-        shift=np.zeros(2),
-    )
+    side = _two_segment_side()
     surf = (ContactSurface("t", (side,)),)
     X = np.array([[0.0, 1.0, 2.0, -0.5], [0.0, 0.0, 0.0, 0.3]])
 
@@ -179,14 +186,9 @@ def test_no_contact_past_a_free_end_even_near_another_vertex():
 
 
 def test_contact_past_a_free_end_by_finite_differences():
-    from cellfea.contact import ContactSide, ContactSurface
+    from cellfea.contact import ContactSurface
 
-    side = ContactSide(
-        slaves=np.array([3]),
-        weights=np.array([1.0]),
-        segments=np.array([[0, 1], [1, 2]]),
-        shift=np.zeros(2),
-    )
+    side = _two_segment_side()
     surf = (ContactSurface("t", (side,)),)
     X = np.array([[0.0, 1.0, 2.0, -0.07], [0.0, 0.0, 0.0, 0.05]])
     x = X + 1e-3 * np.random.default_rng(0).standard_normal(X.shape)
@@ -241,14 +243,9 @@ def test_side_at_a_sharp_vertex_does_not_depend_on_the_segment():
     # A node at x > 0 is closest to the vertex (0, 0) for both segments, and outside. The
     # first segment's own normal calls it inside, the second's outside; the tie between the
     # two (equal distances) switched a contact of g = -|d| on and off (P1, eps 0.295 stall)
-    from cellfea.contact import ContactSide, ContactSurface
+    from cellfea.contact import ContactSurface
 
-    side = ContactSide(
-        slaves=np.array([3]),
-        weights=np.array([1.0]),
-        segments=np.array([[0, 1], [1, 2]]),
-        shift=np.zeros(2),
-    )
+    side = _two_segment_side()
     surf = (ContactSurface("t", (side, side)),)
     X = np.array([[-1.0, 0.0, -1.0, 0.5], [0.0, 0.0, 0.2, 0.04]])
     for dy in np.linspace(-0.03, 0.03, 7):
