@@ -486,7 +486,7 @@ def _factor(K: sp.csc_matrix) -> tuple[Any, int]:
 
 @dataclass
 class _Factorisation:
-    """:func:`_factor_pd_full` of one tangent."""
+    """:func:`_factor_pd` of one tangent."""
 
     lu: Any  # the factor used: of K, or of the shifted K when K is indefinite
     n_neg: int  # negative pivots of the unshifted K
@@ -494,20 +494,12 @@ class _Factorisation:
     lu_K: Any  # the factor of the unshifted K when indefinite (negative curvature), else None
 
 
-def _factor_pd(K: sp.csc_matrix) -> tuple[Any, int, float]:
+def _factor_pd(K: sp.csc_matrix) -> _Factorisation:
     """Factor ``K``; if indefinite, shift by ``tau diag|K|`` until positive definite.
 
-    Returns the factorisation, the negative pivots of the unshifted ``K`` and the shift.
-    """
-    f = _factor_pd_full(K)
-    return f.lu, f.n_neg, f.tau
-
-
-def _factor_pd_full(K: sp.csc_matrix) -> _Factorisation:
-    """:func:`_factor_pd` that also keeps the factor of the unshifted, indefinite ``K``.
-
-    :func:`_negative_curvature_direction` needs that factor; keeping it saves factoring
-    ``K`` a second time.
+    The factor of the unshifted, indefinite ``K`` is kept too:
+    :func:`_negative_curvature_direction` needs it, and keeping it saves factoring ``K``
+    a second time.
     """
     lu, n_neg = _factor(K)
     if n_neg == 0:
@@ -540,6 +532,13 @@ class _StepResult:
     lu: Any = None
     n_neg: int = 0
     lu_K: Any = None  # factor of the unshifted tangent when indefinite (for the saddle escape)
+
+
+def _converged(q, ev, iters, n_ls, n_neg, residual, fac: _Factorisation) -> _StepResult:
+    """A converged Newton result that hands on the factorisation at the solution."""
+    return _StepResult(
+        q, ev, iters, n_ls, n_neg, residual, True, lu=fac.lu, n_neg=fac.n_neg, lu_K=fac.lu_K
+    )
 
 
 def _line_search(problem: CellProblem, q, d, eps, Pi0, gd) -> tuple[float, int]:
@@ -584,7 +583,7 @@ def _newton(problem: CellProblem, q: NDArray, eps: float, max_iter: int) -> _Ste
             return _StepResult(q, ev, it, n_ls, n_neg_seen, rn, False, "non-finite residual")
         t0 = time.perf_counter()
         try:
-            fac = _factor_pd_full(ev.K)
+            fac = _factor_pd(ev.K)
         except (RuntimeError, np.linalg.LinAlgError) as exc:
             return _StepResult(q, ev, it, n_ls, n_neg_seen, rn / problem.f_ref, False, str(exc))
         lu, n_neg, tau = fac.lu, fac.n_neg, fac.tau
@@ -595,18 +594,7 @@ def _newton(problem: CellProblem, q: NDArray, eps: float, max_iter: int) -> _Ste
         # the decrement stops falling at the round-off floor of an ill-conditioned tangent
         stalled = len(decrements) > 3 and min(decrements[-3:]) >= 0.5 * decrements[-4]
         if rn <= tol and (abs(gd) <= opts.etol * max(abs(ev.Pi), e_floor) or stalled):
-            return _StepResult(
-                q,
-                ev,
-                it - 1,
-                n_ls,
-                n_neg_seen,
-                rn / problem.f_ref,
-                True,
-                lu=lu,
-                n_neg=n_neg,
-                lu_K=fac.lu_K,
-            )
+            return _converged(q, ev, it - 1, n_ls, n_neg_seen, rn / problem.f_ref, fac)
         if it > max_iter:
             break
         n_neg_seen = max(n_neg_seen, n_neg)
@@ -642,18 +630,7 @@ def _newton(problem: CellProblem, q: NDArray, eps: float, max_iter: int) -> _Ste
             )
         if alpha == 0.0:
             if rn <= tol:  # the energy cannot resolve the remaining decrease: round-off floor
-                return _StepResult(
-                    q,
-                    ev,
-                    it,
-                    n_ls,
-                    n_neg_seen,
-                    rn / problem.f_ref,
-                    True,
-                    lu=lu,
-                    n_neg=n_neg,
-                    lu_K=fac.lu_K,
-                )
+                return _converged(q, ev, it, n_ls, n_neg_seen, rn / problem.f_ref, fac)
             return _StepResult(
                 q, ev, it, n_ls, n_neg_seen, rn / problem.f_ref, False, "line search failed"
             )
@@ -994,7 +971,7 @@ def solve_cell(
     sizes = _step_sizes(opts, eps_max)
     failure: CellSolveError | None = None
     try:
-        lu, _, _ = _factor_pd(ev.K)
+        lu = _factor_pd(ev.K).lu
         q, ev, lu = _sweep(problem, q, ev, lu, 0.0, eps_max, 0, rec, sizes)
         if backward:
             _sweep(
