@@ -463,8 +463,12 @@ def _fade(d, t, fd, dg, d2g, A, B, phi, w, grad, hess):
     return phi
 
 
-def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
-    """Node-to-segment search and penalty terms of one pass; None when nothing touches."""
+def _instances(side: ContactSide, lattice):
+    """The master segments of a pass, once per image: ``(images, seg (2, T), S (2, T))``.
+
+    ``lattice`` None: the images near the slaves (``side.images``); else all nine
+    ``n1 A1 + n2 A2`` with ``n1, n2`` in -1..1. ``S`` is the pass shift plus the image.
+    """
     if lattice is None:
         images = list(side.images.T)
     else:
@@ -473,6 +477,13 @@ def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
     n_seg = side.segments.shape[1]
     seg = np.tile(side.segments, (1, len(images)))
     S_all = np.repeat(np.stack([side.shift + im for im in images], axis=1), n_seg, axis=1)
+    return images, seg, S_all
+
+
+def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
+    """Node-to-segment search and penalty terms of one pass; None when nothing touches."""
+    images, seg, S_all = _instances(side, lattice)
+    n_seg = side.segments.shape[1]
     off = Fbar @ S_all
     xs = x[:, side.slaves]
     x1 = x[:, seg[0]] + off
@@ -565,14 +576,9 @@ def prepare_search(
     k = 1
     sides = [side for surf in surfaces for side in surf.sides]
     for p, side in enumerate(sides):
-        if lattice is None:
-            images = list(side.images.T)
-        else:
-            A = np.asarray(lattice, dtype=float)
-            images = [i * A[:, 0] + j * A[:, 1] for i in (0, -1, 1) for j in (0, -1, 1)]
+        images, seg_p, S_all = _instances(side, lattice)
         n_seg = side.segments.shape[1]
-        S_all = np.repeat(np.stack([side.shift + im for im in images], axis=1), n_seg, axis=1)
-        seg.append(np.tile(side.segments, (1, len(images))))
+        seg.append(seg_p)
         S.append(S_all)
         zs.append(np.all(S_all == 0.0, axis=0))
         e = side.ends if side.ends is not None else _face_ends(side.segments)
