@@ -46,6 +46,7 @@ __all__ = [
     "curve_features",
     "curve_kinks",
     "energy_features",
+    "sweep_segments",
 ]
 
 logger = logging.getLogger(__name__)
@@ -631,18 +632,30 @@ def curve_branch_features(curve: EnergyCurve, **kwargs: Any) -> BranchFeatures:
     covers), the backward sweep before it is the open branch (after a snap back it runs
     on the closed branch again, whose low energies are not the open well).
     """
+    eps, W = np.asarray(curve.eps_vol), np.asarray(curve.W)
+    parts = {}
+    for b, idx in sweep_segments(curve).items():
+        order = np.argsort(eps[idx], kind="stable")
+        parts[b] = (eps[idx][order], W[idx][order])
+    return branch_features(parts, **kwargs)
+
+
+def sweep_segments(curve: EnergyCurve) -> dict[int, NDArray]:
+    """Indices (in sweep order) of each sweep of ``curve`` up to its first branch switch.
+
+    The forward sweep's segment is the closed branch up to its fold, the backward
+    sweep's the open branch down to its snap back; a sweep without a switch (or a curve
+    without a switch record) is kept whole, and a switch at a sweep's first point does
+    not cut it.
+    """
     branch = np.asarray(curve.branch)
     switch = np.asarray(curve.branch_switch, dtype=bool)
     if switch.shape != branch.shape:  # no switch record: whole sweeps
         switch = np.zeros(branch.shape, dtype=bool)
-    eps, W = np.asarray(curve.eps_vol), np.asarray(curve.W)
-    parts = {}
+    out = {}
     for b in (int(v) for v in np.unique(branch)):
         idx = np.nonzero(branch == b)[0]
         sw = np.nonzero(switch[idx])[0]
-        sw = sw[sw > 0]  # a sweep that starts with a switch keeps its first segment
-        if sw.size:
-            idx = idx[: sw[0]]
-        order = np.argsort(eps[idx], kind="stable")
-        parts[b] = (eps[idx][order], W[idx][order])
-    return branch_features(parts, **kwargs)
+        sw = sw[sw > 0]
+        out[b] = idx[: sw[0]] if sw.size else idx
+    return out

@@ -256,7 +256,7 @@ def cell_point(params: dict[str, Any]) -> dict[str, Any]:
             curve, fea_error = partial, str(exc)
             logger.warning("cell point %s: keeping the partial curve: %s", params, exc)
     wall = time.perf_counter() - t0
-    from fitting.features import curve_branch_features, curve_kinks
+    from fitting.features import curve_branch_features, curve_kinks, sweep_segments
 
     eps, W = curve.lower_envelope()
     rec = fit_energy_curve(eps, W, kinks=curve_kinks(curve)).point_record()
@@ -267,13 +267,8 @@ def cell_point(params: dict[str, Any]) -> dict[str, Any]:
     rec["eps_cross"] = bf.crossings[0][0] if bf.crossings else math.nan
     # the fold: the forward sweep's last point before its first branch switch (after it
     # the sweep runs on the open branch); its end when it never switched
-    branch = np.asarray(curve.branch)
-    switch = np.asarray(curve.branch_switch, dtype=bool)
-    if switch.shape != branch.shape:  # no switch record
-        switch = np.zeros(branch.shape, dtype=bool)
-    fwd = np.nonzero(branch == 0)[0]
-    sw = np.nonzero(switch[fwd])[0]
-    i_fold = fwd[sw[0] - 1] if sw.size and sw[0] > 0 else (fwd[-1] if fwd.size else None)
+    fwd = sweep_segments(curve).get(0, np.zeros(0, dtype=int))
+    i_fold = fwd[-1] if fwd.size else None
     rec["eps_fold"] = float(curve.eps_vol[i_fold]) if i_fold is not None else math.nan
     rec["W_fold"] = float(curve.W[i_fold]) if i_fold is not None else math.nan
     rec["hidden_open_well"] = bool(bf.hidden_open_well)
