@@ -137,27 +137,44 @@ class EnergyCurve:
         return e[order], W[order]
 
     def lower_envelope(self) -> tuple[NDArray, NDArray]:
-        """Lower envelope of W over the branches, for the fitter.
+        """Lower envelope of W over the branches, for the fitter: samples only.
 
-        Each branch is interpolated linearly onto the union of all branches' strains
-        (within its own range) and the smallest value is kept, so the kink where the
-        branches cross is kept at the resolution of the sampled points.
+        A sample of one branch is kept where no other branch lies below it (the other
+        branches are interpolated linearly between their own samples for the test), so
+        every point of the envelope is a computed equilibrium. Interpolated values are
+        never inserted: a chord between two samples lies above a convex well, and such
+        points next to the open well's minimum moved eps_s by 0.8 % in the cell FEA. The
+        kink where the branches cross is located separately
+        (:func:`fitting.features.branch_crossings`).
 
         Returns
         -------
         tuple of NDArray
-            ``(eps, W)``, ``eps`` strictly increasing.
+            ``(eps, W)``, ``eps`` strictly increasing (at equal strains the lower sample).
         """
-        branches = np.unique(np.asarray(self.branch))
-        eps = np.unique(np.asarray(self.eps_vol))
-        W = np.full(eps.shape, np.inf)
-        for b in branches:
+        curves = []
+        for b in np.unique(np.asarray(self.branch)):
             e, w = self.branch_curve(int(b))
             e, idx = np.unique(e, return_index=True)
-            w = w[idx]
-            inside = (eps >= e[0]) & (eps <= e[-1])
-            W[inside] = np.minimum(W[inside], np.interp(eps[inside], e, w))
-        return eps, W
+            curves.append((e, w[idx]))
+        keep_e, keep_w = [], []
+        for i, (e, w) in enumerate(curves):
+            ok = np.ones(e.shape, dtype=bool)
+            for j, (e2, w2) in enumerate(curves):
+                if j == i:
+                    continue
+                inside = (e >= e2[0]) & (e <= e2[-1])
+                other = np.interp(e[inside], e2, w2)
+                tol = 1e-9 * np.maximum(np.abs(other), np.abs(w[inside]))
+                ok[inside] &= w[inside] <= other + tol
+            keep_e.append(e[ok])
+            keep_w.append(w[ok])
+        eps = np.concatenate(keep_e)
+        W = np.concatenate(keep_w)
+        order = np.lexsort((W, eps))
+        eps, W = eps[order], W[order]
+        first = np.concatenate([[True], np.diff(eps) > 0])
+        return eps[first], W[first]
 
     # ---------------------------------------------------------------- I/O
 

@@ -27,13 +27,13 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
-from scipy.sparse.linalg import splu
 from skfem import Basis, ElementTriP1, ElementTriP2, MeshTri
 
 from cellfea.cellmesh import CellMesh
@@ -45,6 +45,7 @@ from cellfea.contact import (
     prepare_search,
 )
 from cellfea.curve import EnergyCurve
+from cellfea.linalg import BACKENDS, Factor, Factoriser
 from cellfea.material import Material, neo_hookean_P, neo_hookean_psi, neo_hookean_tangent
 from cellfea.periodic import PeriodicMap, build_periodic_map
 from cellfea.provenance import Provenance, hash_inputs
@@ -61,16 +62,6 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 _CURVATURE_STEP = 1e-4  # first negative-curvature step: largest nodal move / sqrt(cell area)
-# symmetric-mode SuperLU of the tangent. relax = panel_size = 1 (no relaxed supernodes,
-# one-column panels; SuperLU's defaults are 10 and 20) factors these 2D P2 tangents
-# about 1.4 times faster, with the same fill
-_SPLU = {
-    "permc_spec": "MMD_AT_PLUS_A",
-    "diag_pivot_thresh": 0.0,
-    "relax": 1,
-    "panel_size": 1,
-    "options": {"SymmetricMode": True},
-}
 
 
 class CellSolveError(RuntimeError):
@@ -115,6 +106,9 @@ class SolverOptions:
     penalty
         Dimensionless contact penalty: ``kappa = penalty * E / h_c`` with ``h_c`` the
         median contact segment length.
+    linear_solver
+        Factorisation of the tangent: ``"auto"`` (qdldl's LDL^T when installed, else
+        SuperLU), ``"qdldl"`` or ``"superlu"`` (:mod:`cellfea.linalg`).
     gap_max_factor
         Penetrations beyond ``gap_max_factor * h_c`` are not contact (the penalty tapers
         to zero, C1, from half of that). Real penetrations reach about ``0.25 h_c``
@@ -133,8 +127,14 @@ class SolverOptions:
     jump_rtol: float = 2e-3
     penalty: float = 10.0
     gap_max_factor: float = 3.0
+    linear_solver: str = "auto"
 
     def __post_init__(self) -> None:
+        if self.linear_solver not in BACKENDS:
+            raise ValueError(
+                f"SolverOptions: linear_solver must be one of {BACKENDS}, "
+                f"got {self.linear_solver!r}"
+            )
         if self.order not in (1, 2):
             raise ValueError(f"SolverOptions: order must be 1 or 2, got {self.order!r}")
         if not self.rtol > 0:
@@ -315,6 +315,7 @@ class CellProblem:
         )
         self.search = prepare_search(self.surfaces)
         self.f_ref = material.mu * np.sqrt(self.cell_area)
+        self.factor = Factoriser(options.linear_solver)
         self.setup_s = time.perf_counter() - t0
         self.timing = {"assembly_s": 0.0, "contact_s": 0.0, "linear_solve_s": 0.0}
 
@@ -469,39 +470,24 @@ class CellProblem:
 # --------------------------------------------------------------------------- linear algebra
 
 
-def _factor(K: sp.csc_matrix) -> tuple[Any, int]:
-    """Symmetric-mode LU and the number of negative pivots (the tangent's inertia)."""
-    t = time.perf_counter()
-    lu = splu(K, **_SPLU)
-    diag = lu.U.diagonal()
-    if not np.array_equal(lu.perm_r, lu.perm_c):  # pragma: no cover - pivoting happened
-        n_neg = -1
-    else:
-        n_neg = int(np.count_nonzero(diag < 0))
-    if not np.all(np.isfinite(diag)) or np.any(diag == 0):
-        n_neg = max(n_neg, 1)
-    _factor.last_s = time.perf_counter() - t  # type: ignore[attr-defined]
-    return lu, n_neg
-
-
 @dataclass
 class _Factorisation:
     """:func:`_factor_pd` of one tangent."""
 
-    lu: Any  # the factor used: of K, or of the shifted K when K is indefinite
+    lu: Factor  # the factor used: of K, or of the shifted K when K is indefinite
     n_neg: int  # negative pivots of the unshifted K
     tau: float  # the shift, 0 when K is positive definite
-    lu_K: Any  # the factor of the unshifted K when indefinite (negative curvature), else None
+    lu_K: Factor | None  # the factor of the unshifted K when indefinite, else None
 
 
-def _factor_pd(K: sp.csc_matrix) -> _Factorisation:
+def _factor_pd(K: sp.csc_matrix, factor: Factoriser) -> _Factorisation:
     """Factor ``K``; if indefinite, shift by ``tau diag|K|`` until positive definite.
 
-    The factor of the unshifted, indefinite ``K`` is kept too:
-    :func:`_negative_curvature_direction` needs it, and keeping it saves factoring ``K``
-    a second time.
+    The factor of the unshifted, indefinite ``K`` is kept too: its negative-curvature
+    direction (:meth:`Factor.negative_curvature_direction`) serves the saddle escape.
     """
-    lu, n_neg = _factor(K)
+    lu = factor(K)
+    n_neg = lu.n_neg
     if n_neg == 0:
         return _Factorisation(lu, 0, 0.0, None)
     d = np.abs(K.diagonal())
@@ -509,8 +495,8 @@ def _factor_pd(K: sp.csc_matrix) -> _Factorisation:
     D = sp.diags(d).tocsc()
     tau = 1e-4
     for _ in range(12):
-        lu_s, neg_s = _factor(K + tau * D)
-        if neg_s == 0:
+        lu_s = factor(K + tau * D)
+        if lu_s.n_neg == 0:
             return _Factorisation(lu_s, n_neg, tau, lu)
         tau *= 10.0
     raise np.linalg.LinAlgError("tangent stays indefinite after shifting by 1e8 diag|K|")
@@ -583,7 +569,7 @@ def _newton(problem: CellProblem, q: NDArray, eps: float, max_iter: int) -> _Ste
             return _StepResult(q, ev, it, n_ls, n_neg_seen, rn, False, "non-finite residual")
         t0 = time.perf_counter()
         try:
-            fac = _factor_pd(ev.K)
+            fac = _factor_pd(ev.K, problem.factor)
         except (RuntimeError, np.linalg.LinAlgError) as exc:
             return _StepResult(q, ev, it, n_ls, n_neg_seen, rn / problem.f_ref, False, str(exc))
         lu, n_neg, tau = fac.lu, fac.n_neg, fac.tau
@@ -698,28 +684,15 @@ class _Records:
         self.mismatch.append(mismatch)
 
 
-def _negative_curvature_direction(K: sp.csc_matrix, lu: Any = None) -> NDArray | None:
-    """A direction ``x`` with ``x^T K x < 0`` from the symmetric LU ``K = Pr^T L D L^T Pr``.
+def _negative_curvature_direction(K: sp.csc_matrix, lu: Factor | None = None) -> NDArray | None:
+    """A direction ``x`` with ``x^T K x < 0`` from the factorisation ``lu`` of ``K``.
 
-    With ``y = L^{-T} e_j`` for the most negative pivot ``D_jj``, ``x = Pr^T y`` gives
-    ``x^T K x = D_jj`` (Sylvester). ``None`` if the factorisation pivoted off the diagonal.
-    ``lu`` is that factorisation of ``K`` if the caller already has it (:func:`_factor`).
+    ``None`` if ``K`` is positive definite or the factorisation pivoted off the diagonal;
+    ``lu`` defaults to a fresh SuperLU factorisation of ``K``.
     """
-    from scipy.sparse.linalg import spsolve_triangular
-
     if lu is None:
-        lu = splu(K, **_SPLU)
-    if not np.array_equal(lu.perm_r, lu.perm_c):
-        return None
-    D = lu.U.diagonal()
-    j = int(np.argmin(D))
-    if not D[j] < 0:
-        return None
-    e = np.zeros(K.shape[0])
-    e[j] = 1.0
-    y = spsolve_triangular(lu.L.T.tocsr(), e, lower=False, unit_diagonal=True)
-    x = y[lu.perm_r]
-    return x if float(x @ (K @ x)) < 0 else None
+        lu = Factoriser("superlu")(K)
+    return lu.negative_curvature_direction(K)
 
 
 def _curvature_step(problem: CellProblem, q: NDArray, ev: Evaluation, eps: float, lu_K: Any = None):
@@ -791,6 +764,7 @@ def _sweep(
     branch: int,
     rec: _Records,
     sizes: dict[str, float],
+    stop: Callable[[float, float], bool] | None = None,
 ) -> tuple[NDArray, Evaluation, Any]:
     direction = 1.0 if eps1 > eps0 else -1.0
     eps = eps0
@@ -892,11 +866,45 @@ def _sweep(
             " BRANCH SWITCH" if switch else "",
             f" unstable ({n_neg} neg pivots)" if n_neg else "",
         )
+        if stop is not None and stop(eps, ev.Pi / A):
+            logger.info(
+                "step %d eps %.6g: past the crossing with the forward branch, stop", step, eps
+            )
+            break
         if cut == 0 and res.iters <= 5:
             d = min(1.5 * d, sizes["d_eps_max"])
         elif res.iters > 12:
             d = max(0.7 * d, sizes["d_eps_min"])
     return q, ev, lu
+
+
+def _past_crossing(rec: _Records, n_past: int = 2) -> Callable[[float, float], bool] | None:
+    """A stop test for the backward sweep: ``n_past`` points beyond its crossing.
+
+    The forward sweep up to its first branch switch is the closed branch ``W_c``. Once the
+    backward (open) branch has been below ``W_c`` and then lies above it for ``n_past``
+    consecutive points, the rest of it is above the lower envelope: no feature reads it.
+    ``None`` (never stop) when the forward sweep did not switch.
+    """
+    sw = np.flatnonzero(rec.switch)
+    if not sw.size or sw[0] < 2:
+        return None
+    e_c = np.asarray(rec.eps[: sw[0]])
+    W_c = np.asarray(rec.W[: sw[0]])
+    seen = {"below": False, "above": 0}
+
+    def stop(eps: float, W: float) -> bool:
+        if not e_c[0] <= eps <= e_c[-1]:
+            return False
+        Wc = float(np.interp(eps, e_c, W_c))
+        tol = 1e-3 * max(abs(Wc), 1e-300)
+        if W < Wc - tol:
+            seen["below"], seen["above"] = True, 0
+        elif W > Wc + tol and seen["below"]:
+            seen["above"] += 1
+        return seen["above"] >= n_past
+
+    return stop
 
 
 def solve_cell(
@@ -907,6 +915,7 @@ def solve_cell(
     options: SolverOptions | None = None,
     backward: bool = False,
     eps_min_backward: float = 0.0,
+    stop_past_crossing: bool = True,
     geometry: dict[str, Any] | None = None,
 ) -> EnergyCurve:
     """Energy density ``W(eps_vol)`` of a periodic cell along ``Fbar = (1 + eps_vol) I``.
@@ -926,6 +935,11 @@ def solve_cell(
         (branch 1), to find the other branch and the hysteresis.
     eps_min_backward
         End of the backward sweep, ``-1 < eps_min_backward < eps_max``.
+    stop_past_crossing
+        End the backward sweep earlier, two points after it crossed the forward (closed)
+        branch: below that crossing the open branch lies above the lower envelope, so no
+        feature or fit reads it (it halves the backward sweep of the default cell).
+        ``False`` sweeps on to ``eps_min_backward`` (the whole hysteresis loop).
     geometry
         JSON-serialisable description of the cell for the curve's record (default
         ``mesh.meta.get("geometry", {})``).
@@ -971,7 +985,7 @@ def solve_cell(
     sizes = _step_sizes(opts, eps_max)
     failure: CellSolveError | None = None
     try:
-        lu = _factor_pd(ev.K).lu
+        lu = _factor_pd(ev.K, problem.factor).lu
         q, ev, lu = _sweep(problem, q, ev, lu, 0.0, eps_max, 0, rec, sizes)
         if backward:
             _sweep(
@@ -984,6 +998,7 @@ def solve_cell(
                 1,
                 rec,
                 _step_sizes(opts, eps_max - eps_min_backward),
+                _past_crossing(rec) if stop_past_crossing else None,
             )
     except CellSolveError as exc:
         failure = exc
@@ -999,6 +1014,8 @@ def solve_cell(
         "kappa": problem.kappa,
         "eps_max": eps_max,
         "backward": backward,
+        "eps_min_backward": eps_min_backward if backward else None,
+        "stop_past_crossing": stop_past_crossing if backward else None,
         "step_sizes": sizes,
         "mesh_meta": {k: v for k, v in mesh.meta.items() if _jsonable(v)},
         "wall_s": wall,

@@ -90,12 +90,44 @@ def test_lower_envelope_takes_the_lower_branch():
     c = _two_branch_curve()
     eps, W = c.lower_envelope()
     assert np.all(np.diff(eps) > 0)
-    # below the crossing the forward branch is lower, above it the backward branch
-    w0 = 100 * eps**2
-    w1 = 9.0 - 20 * (eps - 0.3)
-    ref = np.where(eps >= 0.1, np.minimum(w0, w1), w0)
-    # the forward branch is piecewise linear between its samples (spacing 0.05)
-    e0, W0 = c.branch_curve(0)
-    ref = np.where(eps >= 0.1, np.minimum(np.interp(eps, e0, W0), w1), np.interp(eps, e0, W0))
-    assert np.allclose(W, ref, rtol=1e-12), (W, ref)
-    assert W[-1] == pytest.approx(9.0)
+    # forward samples 0, 0.05, .., 0.3 on 100 e^2; backward 0.3, 0.25, .., 0.1 on the line
+    # 9 - 20 (e - 0.3), which touches the parabola only at 0.3 and lies above it below:
+    # the envelope is the forward samples
+    e_ref = np.linspace(0.0, 0.3, 7)
+    assert np.allclose(eps, e_ref, rtol=0, atol=1e-15)
+    assert np.allclose(W, 100 * e_ref**2, rtol=1e-12)
+
+
+def test_lower_envelope_is_made_of_samples_only():
+    """Offset samples of two branches near a well: no chord point shifts the minimum.
+
+    The old envelope inserted each branch's linear interpolant at the other branch's
+    strains; next to the well those chord points lie up to h^2 W''/8 above the curve.
+    """
+    e0 = np.arange(0.0, 0.30, 0.00875)  # forward: closed branch, then open after 0.2882
+    e_c = e0[e0 <= 0.2882]
+    e_open_fwd = e0[e0 > 0.2882]
+    e1 = np.arange(0.35, 0.2, -0.005)  # backward: open branch
+    closed = lambda e: 250.0 * e**2  # noqa: E731
+    opened = lambda e: 9.0 + 1.0e4 * (e - 0.2685) ** 2  # noqa: E731
+    eps = np.concatenate([e_c, e_open_fwd, e1])
+    W = np.concatenate([closed(e_c), opened(e_open_fwd), opened(e1)])
+    n = eps.size
+    c = EnergyCurve(
+        eps_vol=eps,
+        W=W,
+        P=np.zeros((n, 2, 2)),
+        branch=np.repeat([0, 1], [e_c.size + e_open_fwd.size, e1.size]),
+        material=Material.latex(),
+    )
+    e, w = c.lower_envelope()
+    assert np.all(np.diff(e) > 0)
+    samples = set(zip(np.round(eps, 12).tolist(), W.tolist(), strict=True))
+    assert all((round(float(x), 12), y) in samples for x, y in zip(e, w, strict=True))
+    ref = np.where(e <= 0.2882, np.minimum(closed(e), opened(e)), opened(e))
+    assert np.allclose(w, ref, rtol=1e-12)
+    # the well's samples all survive, the forward (closed) ones past the crossing (0.2442)
+    # do not
+    well = np.sort(np.concatenate([e1, e_open_fwd]))
+    well = well[(well > 0.25) & (well < 0.29)]
+    assert np.array_equal(e[(e > 0.25) & (e < 0.29)], well)

@@ -1,0 +1,75 @@
+"""The tangent factorisations: both backends agree on solves, inertia and curvature."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from cellfea.linalg import Factoriser, available_backend
+
+qdldl = pytest.importorskip("qdldl")
+
+
+def _symmetric(n: int, shift: float, seed: int) -> sp.csc_matrix:
+    B = sp.random(n, n, density=0.05, random_state=seed)
+    return (B @ B.T + sp.diags(np.linspace(1.0, 2.0, n)) - shift * sp.eye(n)).tocsc()
+
+
+@pytest.mark.parametrize("shift", [0.0, 1.5])
+def test_backends_agree_on_solve_and_inertia(shift):
+    K = _symmetric(80, shift, 3)
+    b = np.random.default_rng(0).normal(size=80)
+    eig = np.linalg.eigvalsh(K.toarray())
+    results = {}
+    for backend in ("qdldl", "superlu"):
+        f = Factoriser(backend)(K)
+        x = f.solve(b)
+        # relative residual at round-off of the condition number (< 1e4 here)
+        assert np.linalg.norm(K @ x - b) <= 1e-10 * np.linalg.norm(b)
+        # Sylvester: the pivots' signs are the eigenvalues' signs
+        assert f.n_neg == int(np.count_nonzero(eig < 0))
+        results[backend] = x
+        x_nc = f.negative_curvature_direction(K)
+        if f.n_neg == 0:
+            assert x_nc is None
+        else:
+            # x^T K x is the most negative pivot exactly (to round-off)
+            assert float(x_nc @ (K @ x_nc)) == pytest.approx(float(np.min(f.d)), rel=1e-8)
+    assert np.allclose(results["qdldl"], results["superlu"], rtol=1e-9, atol=1e-12)
+
+
+def test_pattern_is_kept_and_grown():
+    n = 60
+    K = sp.diags([-np.ones(n - 1), 3.0 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1], format="csc")
+    fac = Factoriser("qdldl")
+    fac(K)
+    fac(2.0 * K)  # same pattern: numeric refactorisation only
+    assert fac.n_symbolic == 1
+    # a new coupling (a contact pair) grows the kept pattern once
+    extra = sp.csc_matrix(([0.1, 0.1], ([0, 59], [59, 0])), shape=(n, n))
+    K2 = (K + extra).tocsc()
+    f2 = fac(K2)
+    assert fac.n_symbolic == 2
+    # and the old pattern is a subset of the grown one: numeric only
+    f3 = fac(K)
+    assert fac.n_symbolic == 2
+    b = np.arange(n, dtype=float)
+    assert np.allclose(K @ f3.solve(b), b, rtol=1e-10, atol=1e-10)
+    # f2 was superseded by f3 on the shared solver: it still solves with K2
+    assert np.allclose(K2 @ f2.solve(b), b, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("backend", ["qdldl", "superlu"])
+def test_singular_tangent_raises_runtime_error(backend):
+    """qdldl stops at the zero pivot and hands over to SuperLU, which refuses it too:
+    Newton catches the RuntimeError and cuts the step back."""
+    K = sp.csc_matrix(np.array([[1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 2.0]]))
+    with pytest.raises(RuntimeError, match="singular"):
+        Factoriser(backend)(K)
+
+
+def test_unknown_backend_is_refused():
+    with pytest.raises(ValueError, match="linear_solver must be one of"):
+        available_backend("cholmod")
+    assert available_backend("auto") == "qdldl"
