@@ -503,9 +503,7 @@ def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
     dist = np.where(shared, np.inf, dist)
     ends = side.ends if side.ends is not None else _face_ends(side.segments)
     ends = np.tile(ends, (1, len(images)))
-    best_seg, fade, active = _select_contacts(
-        dist, side_sign, cand, xi_raw, t, dd, ends, gap_max
-    )
+    best_seg, fade, active = _select_contacts(dist, side_sign, cand, xi_raw, t, dd, ends, gap_max)
     if not np.any(active):
         return None
     sl = np.nonzero(active)[0]

@@ -169,56 +169,121 @@ class Factoriser:
         self._keys: NDArray | None = None  # column-major keys of the kept upper pattern
         self._indices: NDArray | None = None
         self._indptr: NDArray | None = None
+        self._fixed_ref: tuple[NDArray, NDArray] | None = None
+        self._fixed_pos: NDArray | None = None
         self.n_symbolic = 0  # how many times the pattern (ordering, analysis) was built
         self.n_numeric = 0
 
-    def __call__(self, K: sp.spmatrix) -> Factor:
-        """Factor the symmetric ``K`` (CSC or any SciPy sparse format).
+    def __call__(
+        self,
+        K: sp.spmatrix,
+        *,
+        parts: tuple[sp.csc_matrix, NDArray, NDArray, NDArray] | None = None,
+        diag_shift: NDArray | None = None,
+    ) -> Factor:
+        """Factor the symmetric ``K + diag(diag_shift)``.
 
-        A zero pivot stops qdldl; that tangent is then factored by SuperLU, whose zero
-        pivot counts as negative (the caller shifts the tangent).
+        Parameters
+        ----------
+        K
+            The matrix (any SciPy sparse format).
+        parts
+            ``K`` as ``(K_fixed, rows, cols, vals)``: a CSC matrix whose sparsity pattern
+            stays the same from call to call plus triplets (duplicates summed). With it,
+            qdldl maps the values into its kept pattern by precomputed positions instead
+            of extracting and searching the upper triangle of ``K`` each time.
+        diag_shift
+            Added to the diagonal before factoring (``None``: nothing).
+
+        A zero pivot stops qdldl; that matrix is then factored by SuperLU, which raises
+        ``RuntimeError`` if it is singular.
         """
         self.n_numeric += 1
-        if self.backend == "superlu":
-            return _SuperLUFactor(sp.csc_matrix(K))
-        try:
-            return self._qdldl(K)
-        except RuntimeError as exc:
-            logger.debug("qdldl: %s; SuperLU factors this tangent", exc)
-            self._solver = None
-            return _SuperLUFactor(sp.csc_matrix(K))
+        if self.backend == "qdldl":
+            try:
+                if parts is not None:
+                    return self._qdldl_parts(*parts, diag_shift)
+                return self._qdldl(K if diag_shift is None else K + sp.diags(diag_shift))
+            except RuntimeError as exc:
+                logger.debug("qdldl: %s; SuperLU factors this tangent", exc)
+                self._solver = None
+                self._keys = None
+        K = sp.csc_matrix(K if diag_shift is None else K + sp.diags(diag_shift))
+        return _SuperLUFactor(K)
 
-    def _qdldl(self, K: sp.spmatrix) -> Factor:
+    # ------------------------------------------------------------------ qdldl
+
+    def _set_pattern(self, keys: NDArray, n: int) -> None:
+        self._n = n
+        self._keys = keys
+        self._indices = (keys % n).astype(np.int32)
+        self._indptr = np.searchsorted(keys // n, np.arange(n + 1)).astype(np.int32)
+        self._solver = None
+        self._fixed_pos = None
+
+    def _refactor(self, data: NDArray) -> Factor:
         import qdldl
 
+        n = self._n
+        U_kept = sp.csc_matrix((data, self._indices, self._indptr), shape=(n, n))
+        if self._solver is None:
+            self._solver = qdldl.Solver(U_kept, upper=True)
+            self.n_symbolic += 1
+        else:
+            self._solver.update(U_kept, upper=True)
+        self._generation += 1
+        return _QDLDLFactor(self, U_kept)
+
+    def _contains(self, keys: NDArray) -> NDArray | None:
+        """Positions of ``keys`` in the kept pattern, ``None`` if one is missing."""
+        if self._keys is None:
+            return None
+        pos = np.searchsorted(self._keys, keys)
+        pos_ok = np.minimum(pos, self._keys.size - 1)
+        return pos if np.all(self._keys[pos_ok] == keys) else None
+
+    def _qdldl(self, K: sp.spmatrix) -> Factor:
+        self._fixed_ref = None  # the kept pattern need not contain a fixed part's any more
         U = sp.triu(K, format="csc")
         U.sort_indices()
         n = U.shape[0]
         keys = np.repeat(np.arange(n, dtype=np.int64), np.diff(U.indptr)) * n + U.indices
-        if self._solver is not None and n == self._n:
-            assert self._keys is not None
-            pos = np.searchsorted(self._keys, keys)
-            pos_ok = np.minimum(pos, self._keys.size - 1)
-            if np.all(self._keys[pos_ok] == keys):
-                data = np.zeros(self._keys.size)
-                data[pos] = U.data
-                U_kept = sp.csc_matrix((data, self._indices, self._indptr), shape=(n, n))
-                self._solver.update(U_kept, upper=True)
-                self._generation += 1
-                return _QDLDLFactor(self, U_kept)
-            new_keys = keys
-            keys = np.union1d(self._keys, keys)  # contact added entries: grow the pattern
-            data = np.zeros(keys.size)
-            data[np.searchsorted(keys, new_keys)] = U.data
-        else:
-            data = U.data.copy()
-        self._n = n
-        self._keys = keys
-        cols = keys // n
-        self._indices = (keys % n).astype(np.int32)
-        self._indptr = np.searchsorted(cols, np.arange(n + 1)).astype(np.int32)
-        U_kept = sp.csc_matrix((data, self._indices, self._indptr), shape=(n, n))
-        self._solver = qdldl.Solver(U_kept, upper=True)
-        self._generation += 1
-        self.n_symbolic += 1
-        return _QDLDLFactor(self, U_kept)
+        pos = self._contains(keys) if n == self._n else None
+        if pos is None:
+            grown = keys if self._keys is None or n != self._n else np.union1d(self._keys, keys)
+            self._set_pattern(grown, n)
+            pos = np.searchsorted(grown, keys)
+        data = np.zeros(self._keys.size)  # type: ignore[union-attr]
+        data[pos] = U.data
+        return self._refactor(data)
+
+    def _qdldl_parts(self, K_fixed, rows, cols, vals, diag_shift) -> Factor:
+        n = K_fixed.shape[0]
+        ref = self._fixed_ref
+        if ref is None or not (
+            ref[0].shape == K_fixed.indices.shape
+            and np.array_equal(ref[0], K_fixed.indices)
+            and np.array_equal(ref[1], K_fixed.indptr)
+        ):
+            col = np.repeat(np.arange(n, dtype=np.int64), np.diff(K_fixed.indptr))
+            up = K_fixed.indices <= col
+            self._fixed_ref = (K_fixed.indices.copy(), K_fixed.indptr.copy())
+            self._fixed_sel = np.flatnonzero(up)
+            self._fixed_keys = col[up] * n + K_fixed.indices[up]
+            self._set_pattern(self._fixed_keys, n)
+        up = rows <= cols
+        c_keys = cols[up].astype(np.int64) * n + rows[up]
+        c_pos = self._contains(c_keys)
+        if c_pos is None:  # contact couples new pairs of unknowns: grow the pattern
+            self._set_pattern(np.union1d(self._keys, c_keys), n)
+            c_pos = np.searchsorted(self._keys, c_keys)
+        if self._fixed_pos is None:
+            self._fixed_pos = np.searchsorted(self._keys, self._fixed_keys)
+            self._diag_pos = np.searchsorted(self._keys, np.arange(n, dtype=np.int64) * (n + 1))
+        data = np.zeros(self._keys.size)
+        data[self._fixed_pos] = K_fixed.data[self._fixed_sel]
+        if c_pos.size:
+            data += np.bincount(c_pos, weights=vals[up], minlength=data.size)
+        if diag_shift is not None:
+            data[self._diag_pos] += diag_shift
+        return self._refactor(data)

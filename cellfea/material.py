@@ -148,7 +148,6 @@ class Material:
         return neo_hookean_tangent(F, self.mu, self.lam)
 
 
-
 def _inv2(F: NDArray, J: NDArray) -> NDArray:
     return np.stack([np.stack([F[1, 1], -F[0, 1]]), np.stack([-F[1, 0], F[0, 0]])]) / J
 
