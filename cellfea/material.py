@@ -44,6 +44,7 @@ __all__ = [
     "Material",
     "neo_hookean_P",
     "neo_hookean_psi",
+    "neo_hookean_response",
     "neo_hookean_tangent",
     "out_of_plane_stretch",
 ]
@@ -237,7 +238,11 @@ def neo_hookean_psi(F: NDArray, mu: float, lam: float) -> NDArray:
     >>> float(neo_hookean_psi(np.eye(2), 1.0, 1.0))
     0.0
     """
-    _, a, lnJ2, x, L = _kinematics(F, mu, lam)
+    return _psi(F, mu, lam, _kinematics(F, mu, lam))
+
+
+def _psi(F: NDArray, mu: float, lam: float, kin: tuple) -> NDArray:
+    _, a, lnJ2, x, L = kin
     H00, H11 = F[0, 0] - 1.0, F[1, 1] - 1.0
     HH = H00**2 + H11**2 + F[0, 1] ** 2 + F[1, 0] ** 2
     detH = H00 * H11 - F[0, 1] * F[1, 0]
@@ -267,7 +272,11 @@ def neo_hookean_P(F: NDArray, mu: float, lam: float) -> NDArray:
     NDArray
         P, shape ``F.shape`` [Pa].
     """
-    J2, _, _, _, L = _kinematics(F, mu, lam)
+    return _P(F, mu, lam, _kinematics(F, mu, lam))
+
+
+def _P(F: NDArray, mu: float, lam: float, kin: tuple) -> NDArray:
+    J2, _, _, _, L = kin
     FinvT = np.swapaxes(_inv2(F, J2), 0, 1)
     return mu * F + (lam * L - mu) * FinvT
 
@@ -287,7 +296,11 @@ def neo_hookean_tangent(F: NDArray, mu: float, lam: float) -> NDArray:
     NDArray
         A, shape ``(2, 2, 2, 2) + F.shape[2:]`` [Pa], major-symmetric.
     """
-    J2, _, _, x, L = _kinematics(F, mu, lam)
+    return _A(F, mu, lam, _kinematics(F, mu, lam))
+
+
+def _A(F: NDArray, mu: float, lam: float, kin: tuple) -> NDArray:
+    J2, _, _, x, L = kin
     s = np.exp(x)
     Finv = _inv2(F, J2)  # Finv[J, i]
     lam_star = 2.0 * mu * s**2 * lam / (2.0 * mu * s**2 + lam)
@@ -297,3 +310,14 @@ def neo_hookean_tangent(F: NDArray, mu: float, lam: float) -> NDArray:
     A = A + lam_star * np.einsum("Ji...,Lk...->iJkL...", Finv, Finv)
     A = A + (mu - lam * L) * np.einsum("Jk...,Li...->iJkL...", Finv, Finv)
     return A
+
+
+def neo_hookean_response(F: NDArray, mu: float, lam: float) -> tuple[NDArray, NDArray, NDArray]:
+    """``(psi, P, A)``: the three functions above with one local solve for ``s``.
+
+    The out-of-plane stretch is a local Newton solve; the element kernels need all three
+    at once and share it (:func:`neo_hookean_psi`, :func:`neo_hookean_P`,
+    :func:`neo_hookean_tangent`).
+    """
+    kin = _kinematics(F, mu, lam)
+    return _psi(F, mu, lam, kin), _P(F, mu, lam, kin), _A(F, mu, lam, kin)

@@ -46,7 +46,7 @@ from cellfea.contact import (
 )
 from cellfea.curve import EnergyCurve
 from cellfea.linalg import BACKENDS, Factor, Factoriser
-from cellfea.material import Material, neo_hookean_P, neo_hookean_psi, neo_hookean_tangent
+from cellfea.material import Material, neo_hookean_psi, neo_hookean_response
 from cellfea.periodic import PeriodicMap, build_periodic_map
 from cellfea.provenance import Provenance, hash_inputs
 
@@ -164,6 +164,18 @@ def _displacement_gradient(w_e: NDArray, G: NDArray) -> NDArray:
     return (w_e.transpose(2, 0, 1) @ Ge).reshape(ne, 2, 2, nq).transpose(1, 2, 0, 3)
 
 
+def _contract_gradients(T: NDArray, G: NDArray) -> NDArray:
+    """``sum_q T_iJq dN_a/dX_J``, shape ``(2, n_loc, n_elems)``, for ``T (2, 2, e, q)``.
+
+    One batched matmul (the same sums as ``einsum("iJeq,aJeq->iae")``, which NumPy
+    runs unoptimised and about 20 times slower for three operands).
+    """
+    n_loc, _, ne, nq = G.shape
+    Te = T.transpose(2, 0, 1, 3).reshape(ne, 2, 2 * nq)  # (e, i, J q)
+    Ge = G.transpose(2, 1, 3, 0).reshape(ne, 2 * nq, n_loc)  # (e, J q, a)
+    return (Te @ Ge).transpose(1, 2, 0)
+
+
 def _element_stiffness(G: NDArray, A: NDArray) -> NDArray:
     """``K_iakb = sum_q dN_a/dX_J A_iJkL dN_b/dX_L``, shape ``(2, n_loc, 2, n_loc, n_elems)``.
 
@@ -238,15 +250,14 @@ def element_residual_tangent(
     if not J_min > 0.0:
         raise FloatingPointError(f"J <= 0 in the elements (J_min = {J_min:.3e})")
     mu, lam = material.mu, material.lam
-    psi = neo_hookean_psi(F, mu, lam)
-    P = neo_hookean_P(F, mu, lam)
-    A = neo_hookean_tangent(F, mu, lam) * dx
+    psi, P, A = neo_hookean_response(F, mu, lam)
+    A = A * dx
     energy = np.sum(psi * dx, axis=1)
     if not np.all(np.isfinite(energy)):
         raise FloatingPointError("no plane-stress state (S33 = 0 has no root) in some element")
-    r = np.einsum("iJeq,aJeq,eq->iae", P, G, dx)
+    r = _contract_gradients(P * dx, G)
     K = _element_stiffness(G, A)
-    r_eps = np.einsum("aJeq,iJkkeq->iae", G, A)
+    r_eps = _contract_gradients(A[:, :, 0, 0] + A[:, :, 1, 1], G)
     int_P = np.einsum("iJeq,eq->iJ", P, dx)
     return energy, r, K, r_eps, int_P, J_min
 

@@ -62,8 +62,10 @@ def test_pattern_is_kept_and_grown():
 
 @pytest.mark.parametrize("backend", ["qdldl", "superlu"])
 def test_singular_tangent_raises_runtime_error(backend):
-    """qdldl stops at the zero pivot and hands over to SuperLU, which refuses it too:
-    Newton catches the RuntimeError and cuts the step back."""
+    """A singular tangent: qdldl hands it to SuperLU, which refuses it.
+
+    Newton catches the RuntimeError and cuts the step back.
+    """
     K = sp.csc_matrix(np.array([[1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 2.0]]))
     with pytest.raises(RuntimeError, match="singular"):
         Factoriser(backend)(K)

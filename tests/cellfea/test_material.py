@@ -148,3 +148,15 @@ def test_no_plane_stress_state_is_nan():
     s = out_of_plane_stretch(np.array([0.3, 0.9]), m.mu, m.lam)
     assert np.isnan(s[0])
     assert np.isfinite(s[1])
+
+
+def test_response_is_the_three_functions_at_once():
+    from cellfea.material import neo_hookean_response
+
+    mat = Material.latex()
+    rng = np.random.default_rng(7)
+    F = np.eye(2)[:, :, None] + 0.3 * rng.uniform(-1, 1, (2, 2, 50))
+    psi, P, A = neo_hookean_response(F, mat.mu, mat.lam)
+    assert np.array_equal(psi, neo_hookean_psi(F, mat.mu, mat.lam))
+    assert np.array_equal(P, neo_hookean_P(F, mat.mu, mat.lam))
+    assert np.array_equal(A, neo_hookean_tangent(F, mat.mu, mat.lam))
