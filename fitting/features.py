@@ -45,6 +45,7 @@ __all__ = [
     "curve_branch_features",
     "curve_features",
     "curve_kinks",
+    "cut_off_well",
     "energy_features",
     "sweep_segments",
 ]
@@ -484,6 +485,29 @@ def energy_features(
     )
 
 
+def cut_off_well(curve: EnergyCurve, eps_s: float) -> str:
+    """Why the envelope's open "well" at ``eps_s`` is a cut, or ``""`` if it is not.
+
+    A backward sweep stopped short (``eps_min_backward``) ends inside the closed branch's
+    range; where its end lies below the closed branch the envelope steps down there, and
+    the minimum found at that step is a cut, not a well. Shared by
+    :func:`curve_features` and the design-map points
+    (:func:`fitting.map_points.cell_point`).
+    """
+    e_all = np.asarray(curve.eps_vol)
+    for b in (int(v) for v in np.unique(np.asarray(curve.branch)) if v != 0):
+        e_b = e_all[np.asarray(curve.branch) == b]
+        end = float(e_b.min())
+        gap = float(np.median(np.abs(np.diff(np.sort(e_b))))) if e_b.size > 2 else 0.0
+        if end > e_all.min() + 1e-12 and abs(eps_s - end) <= 1.5 * gap:
+            return (
+                f"the envelope's open 'well' at eps = {eps_s:.4g} is where branch {b} was "
+                f"cut off (its sweep ended at eps = {end:.4g}): extend the backward sweep "
+                "(eps_min_backward) to see the open well"
+            )
+    return ""
+
+
 def curve_features(curve: EnergyCurve, **kwargs: Any) -> CurveFeatures:
     """:func:`energy_features` of an :class:`cellfea.curve.EnergyCurve`'s lower envelope.
 
@@ -503,24 +527,10 @@ def curve_features(curve: EnergyCurve, **kwargs: Any) -> CurveFeatures:
     kwargs.setdefault("kinks", curve_kinks(curve))
     f = energy_features(eps, W, **kwargs)
     if f.bistable:
-        # a backward sweep stopped short (eps_min_backward) ends inside the closed
-        # branch's range; where its end lies below the closed branch the envelope steps
-        # down there, which is a cut, not a well
-        e_all = np.asarray(curve.eps_vol)
-        for b in (int(v) for v in np.unique(np.asarray(curve.branch)) if v != 0):
-            e_b = e_all[np.asarray(curve.branch) == b]
-            end = float(e_b.min())
-            gap = float(np.median(np.abs(np.diff(np.sort(e_b))))) if e_b.size > 2 else 0.0
-            if end > e_all.min() + 1e-12 and abs(f.eps_s - end) <= 1.5 * gap:
-                f = replace(
-                    f,
-                    bistable=False,
-                    reason=f"the envelope's open 'well' at eps = {f.eps_s:.4g} is where "
-                    f"branch {b} was cut off (its sweep ended at eps = {end:.4g}): extend "
-                    "the backward sweep (eps_min_backward) to see the open well",
-                )
-                logger.warning("%s", f.reason)
-                break
+        cut = cut_off_well(curve, f.eps_s)
+        if cut:
+            f = replace(f, bistable=False, reason=cut)
+            logger.warning("%s", f.reason)
     if not f.bistable and "cut off" not in f.reason:
         bf = curve_branch_features(curve, min_depth=kwargs.get("min_depth", 0.0))
         if bf.hidden_open_well:

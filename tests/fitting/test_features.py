@@ -285,3 +285,8 @@ def test_a_backward_sweep_cut_off_below_the_closed_branch_is_not_a_well():
     f = curve_features(curve)
     assert not f.bistable
     assert "cut off" in f.reason
+    # the shared test (design-map points use it too): only a "well" at the cut is one
+    from fitting.features import cut_off_well
+
+    assert "branch 1 was cut off" in cut_off_well(curve, 0.15)
+    assert cut_off_well(curve, 0.25) == ""
