@@ -591,6 +591,7 @@ def _newton(
     decrements: list[float] = []
     small_steps = 0
     last_was_curvature = False
+    fac_full: _Factorisation | None = None  # factor of the last full step's PD tangent
     try:
         ev = problem.evaluate(q, eps)
     except FloatingPointError as exc:
@@ -600,6 +601,16 @@ def _newton(
         if not np.isfinite(rn):
             return _StepResult(q, ev, it, n_ls, n_neg_seen, rn, False, "non-finite residual")
         t0 = time.perf_counter()
+        if rn <= tol and fac_full is not None:
+            # after a full Newton step from a positive definite tangent, test convergence
+            # with that factor before refactoring: the states differ by the last (tiny)
+            # update, and a converged step saves one factorisation
+            gd = -float(ev.r @ fac_full.lu.solve(ev.r))
+            problem.timing["linear_solve_s"] += time.perf_counter() - t0
+            if abs(gd) <= opts.etol * max(abs(ev.Pi), e_floor):
+                return _converged(q, ev, it - 1, n_ls, n_neg_seen, rn / problem.f_ref, fac_full)
+            t0 = time.perf_counter()
+        fac_full = None
         try:
             fac = _factor_pd(ev, problem.factor)
         except (RuntimeError, np.linalg.LinAlgError) as exc:
@@ -654,6 +665,7 @@ def _newton(
             )
         du = alpha * d
         q = q + du
+        fac_full = fac if (alpha == 1.0 and n_neg == 0) else None
         ev = problem.evaluate(q, eps)
         rn_new = float(np.linalg.norm(ev.r))
         if Pi_abort is not None and ev.Pi < Pi_abort:

@@ -156,3 +156,41 @@ def test_negative_curvature_direction():
     x = _negative_curvature_direction(K2)
     assert x is not None
     assert float(x @ (K2 @ x)) < 0
+
+
+def test_newton_gives_up_once_the_energy_falls_below_pi_abort():
+    """A snap on a too-large increment is rejected without being converged."""
+    from cellfea.solve import _newton
+
+    mesh = block_cell(4, hole_radius=0.3)
+    prob = CellProblem(mesh, Material.latex(), SolverOptions())
+    q0 = np.zeros(prob.n_dofs)
+    Pi0, _ = prob.energy(q0, 0.1)  # the affine state; relaxing the hole lowers it
+    converged = _newton(prob, q0, 0.1, 40)
+    assert converged.converged and converged.ev.Pi < Pi0
+    # a threshold between the start and the minimum: the first iterate below it stops
+    res = _newton(prob, q0, 0.1, 40, Pi_abort=0.5 * (Pi0 + converged.ev.Pi))
+    assert not res.converged
+    assert "energy jump" in res.message
+    assert res.iters < converged.iters
+
+
+def test_backward_sweep_stop_after_the_crossing():
+    from cellfea.solve import _past_crossing, _Records
+
+    rec = _Records()
+    e_f = np.linspace(0.0, 0.3, 31)
+    for i, e in enumerate(e_f):  # closed branch W = 100 e^2, switch at 0.3
+        rec.eps.append(float(e))
+        rec.W.append(100.0 * e**2 if e < 0.295 else 1.0)
+        rec.switch.append(bool(i == 30))
+    stop = _past_crossing(rec)
+    assert stop is not None
+    # the open branch W = 4 + 300 (0.25 - e) (flat at 4 above 0.25) on the way down:
+    # below the closed one down to 0.25, crossing it at 0.2438, above it from 0.24
+    seq = [(e, 4.0 + 300.0 * max(0.25 - e, 0.0)) for e in np.arange(0.29, 0.15, -0.01)]
+    stops = [e for e, W in seq if stop(e, W)]
+    assert stops and stops[0] == pytest.approx(0.23), seq  # 0.24 and 0.23 lie above it
+    # no switch forward: nothing to cross, never stop
+    rec.switch[30] = False
+    assert _past_crossing(rec) is None
