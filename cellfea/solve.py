@@ -681,7 +681,7 @@ def _newton(
             )
         logger.debug(
             "newton eps=%.6g iter %d |r|=%.3e |r|/f_ref=%.3e |du|=%.3e "
-            "decrement=%.3e alpha=%.3g neg=%d tau=%.1e",
+            "decrement=%.3e alpha=%.3g neg=%d tau=%.1e contacts=%d",
             eps,
             it,
             rn_new,
@@ -691,6 +691,7 @@ def _newton(
             alpha,
             n_neg,
             tau,
+            ev.n_contacts,
         )
         rn = rn_new
     return _StepResult(
