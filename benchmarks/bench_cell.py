@@ -97,6 +97,7 @@ def run_case(
     material: Material,
     curve_dir: Path | None = None,
     eps_min_backward: float = 0.0,
+    series: str = "ladder",
 ):
     """Mesh and solve one case; return its JSON record."""
     t0 = time.perf_counter()
@@ -106,6 +107,7 @@ def run_case(
     t_mesh = time.perf_counter() - t0
     rec = {
         "case": f"P{order}-hh{h_hinge}-hm{h_max}" + (f"-hc{h_corner}" if h_corner else ""),
+        "series": series,
         "order": order,
         "h_hinge": h_hinge,
         "h_max": h_max,
@@ -182,34 +184,64 @@ def _richardson(h: NDArray, f: NDArray) -> tuple[float, float]:
     return float(f1 - C * h1**p), float(p)
 
 
+#: energy singularity exponent 2 lambda of a 270-degree re-entrant corner in plane
+#: elasticity (lambda = 0.5445, Williams 1952): with the corners refined in proportion to
+#: the rest of the mesh, the energy error of any element order ends up ~ h^1.09
+P_CORNER = 1.09
+
+
+def _singular_fit(h: NDArray, f: NDArray) -> tuple[float, float]:
+    """Limit of ``f = f_inf + C1 h^1.09 + C2 h^2`` by least squares over all levels.
+
+    The corner singularity's term and the smooth (P2) term together; Richardson with one
+    free order through three levels fitted orders from 1.0 to 2.6 depending on which
+    three, because the levels are pre-asymptotic for the corner term. Returns
+    ``(f_inf, largest residual)``; NaN with fewer than four levels.
+    """
+    if h.size < 4:
+        return float("nan"), float("nan")
+    A = np.c_[np.ones_like(h), h**P_CORNER, h**2]
+    c, *_ = np.linalg.lstsq(A, f, rcond=None)
+    return float(c[0]), float(np.max(np.abs(f - A @ c)))
+
+
 def analyse(records: list[dict], png: Path | None = None) -> str:
     """Convergence orders, Richardson references, errors and the time split (markdown)."""
     lines = []
     ref: dict[str, float] = {}
     lines.append(
-        "| feature | order | h_hinge levels | observed order p | reference | two finest differ % |"
+        "| feature | order | h_hinge levels | Richardson (three finest): limit, order p | "
+        f"reference: fit f_inf + C1 h^{P_CORNER} + C2 h^2, largest residual | "
+        "two finest differ % |"
     )
     lines.append("|---|---|---|---|---|---|")
+    ladder = [r for r in records if r.get("series", "ladder") == "ladder"]
     for k in FEATURES:
         for o in (2, 1):
-            rs = [r for r in records if r["order"] == o and k in r]
+            rs = [r for r in ladder if r["order"] == o and k in r]
             if len(rs) < 3:
                 continue
             h = np.array([r["h_hinge"] for r in rs])
             f = np.array([r[k] for r in rs])
-            f_inf, p = _richardson(h, f)
+            f_r, p = _richardson(h, f)
+            f_inf, res = _singular_fit(h, f)
+            if not np.isfinite(f_inf):
+                f_inf = f_r
             if o == 2 or k not in ref:
                 ref[k] = f_inf  # P2's extrapolation is the reference when it exists
             lev = ", ".join(f"{x:g}" for x in sorted(h, reverse=True))
             d_fine = 100.0 * abs(f[np.argsort(h)[0]] - f[np.argsort(h)[1]]) / abs(f_inf)
-            lines.append(f"| {k} | P{o} | {lev} | {p:.2f} | {f_inf:.5g} | {d_fine:.2f} |")
+            lines.append(
+                f"| {k} | P{o} | {lev} | {f_r:.5g}, {p:.2f} | {f_inf:.5g}, {res:.2g} | "
+                f"{d_fine:.2f} |"
+            )
     lines.append("")
     lines.append(
-        "| case | n_dofs | wall [s] | mesh | assembly | contact | linear | other | "
+        "| case | series | n_dofs | wall [s] | mesh | assembly | contact | linear | other | "
         + " | ".join(f"{k} (err %)" for k in FEATURES)
         + " | max err % (eps_b, W_b, eps_s, W_s) |"
     )
-    lines.append("|---" * (9 + len(FEATURES)) + "|")
+    lines.append("|---" * (10 + len(FEATURES)) + "|")
     pts = []
     for r in records:
         t_other = r["wall_s"] - r["t_mesh_s"] - r["t_assembly_s"] - r["t_contact_s"]
@@ -226,7 +258,8 @@ def analyse(records: list[dict], png: Path | None = None) -> str:
         emax = max(errs) if len(errs) == len(RULE) else float("nan")
         pts.append((r["order"], r["wall_s"], emax, r["case"]))
         lines.append(
-            f"| {r['case']} | {r['n_dofs']} | {r['wall_s']:.1f} | {r['t_mesh_s']:.1f} | "
+            f"| {r['case']} | {r.get('series', 'ladder')} | {r['n_dofs']} | {r['wall_s']:.1f} | "
+            f"{r['t_mesh_s']:.1f} | "
             f"{r['t_assembly_s']:.1f} | {r['t_contact_s']:.1f} | {r['t_linear_s']:.1f} | "
             f"{t_other:.1f} | " + " | ".join(cells) + f" | {emax:.2f} |"
         )
@@ -283,12 +316,26 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--orders", type=str, default="1,2", help="element orders, e.g. '2'")
     ap.add_argument(
-        "--analyse", type=Path, default=None, help="analyse this JSON (no runs); print markdown"
+        "--analyse",
+        type=Path,
+        nargs="+",
+        default=None,
+        help="analyse these JSONs (no runs; the references come from the 'ladder' series); "
+        "print markdown, write the PNG next to the first",
+    )
+    ap.add_argument(
+        "--series",
+        default="ladder",
+        help="label of these runs: 'ladder' (refined together, the reference) or e.g. "
+        "'candidate' (other meshes, timed against it)",
+    )
+    ap.add_argument(
+        "--repeat", type=int, default=1, help="run the case list this many times, interleaved"
     )
     args = ap.parse_args(argv)
     if args.analyse is not None:
-        recs = json.loads(args.analyse.read_text())
-        print(analyse(recs, args.analyse.with_suffix(".png")))
+        recs = [r for path in args.analyse for r in json.loads(path.read_text())]
+        print(analyse(recs, args.analyse[0].with_suffix(".png")))
         return 0
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     material = Material.preset(args.material)
@@ -309,13 +356,22 @@ def main(argv: list[str] | None = None) -> int:
         cases = [(o, hh, hm, hc) for hh, hm, hc in levels for o in orders]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     records = []
-    for o, hh, hm, hc in cases:
-        records.append(
-            run_case(
-                o, hh, hm, hc, args.eps_max, material, args.out.parent, args.eps_min_backward
+    for rep in range(args.repeat):
+        for o, hh, hm, hc in cases:
+            rec = run_case(
+                o,
+                hh,
+                hm,
+                hc,
+                args.eps_max,
+                material,
+                args.out.parent,
+                args.eps_min_backward,
+                args.series,
             )
-        )
-        args.out.write_text(json.dumps(records, indent=2))  # as it goes
+            rec["repeat"] = rep
+            records.append(rec)
+            args.out.write_text(json.dumps(records, indent=2))  # as it goes
     return 0
 
 
