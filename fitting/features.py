@@ -47,12 +47,24 @@ __all__ = [
     "curve_kinks",
     "cut_off_well",
     "energy_features",
+    "envelope_min_depth",
     "sweep_segments",
 ]
 
 logger = logging.getLogger(__name__)
 
 _DEPTH_RTOL = 1e-8  # extrema pairs shallower than this times the W range are sampling noise
+#: noise floor of an FEA envelope's extrema, relative to its range of W: contact events
+#: on the open branch leave steps of 1e-3 of W_s in it (a 0.013 Pa dip 0.3 % left of the
+#: default cell's open well made a spurious "well" there), the default cell's barrier is
+#: 4 % of the range
+FEA_DEPTH_RTOL = 5e-4
+
+
+def envelope_min_depth(W: ArrayLike) -> float:
+    """``min_depth`` [Pa] for the features of an FEA lower envelope (``FEA_DEPTH_RTOL``)."""
+    w = np.asarray(W, dtype=float)
+    return FEA_DEPTH_RTOL * float(np.max(w) - np.min(w)) if w.size else 0.0
 _KINK_FACTOR = 5.0  # a second difference this many times its neighbours' marks a kink
 _SAME_EPS_RTOL = 1e-9  # samples closer than this times the strain range are one strain
 _WINDOW = 2  # half-width (samples) of the local cubic around a discrete extremum
@@ -525,6 +537,7 @@ def curve_features(curve: EnergyCurve, **kwargs: Any) -> CurveFeatures:
     """
     eps, W = curve.lower_envelope()
     kwargs.setdefault("kinks", curve_kinks(curve))
+    kwargs.setdefault("min_depth", envelope_min_depth(W))
     f = energy_features(eps, W, **kwargs)
     if f.bistable:
         cut = cut_off_well(curve, f.eps_s)

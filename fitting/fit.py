@@ -605,8 +605,9 @@ def fit_energy_curve(
 
 def fit_curve(curve: EnergyCurve, **kwargs: Any) -> CurveFit:
     """:func:`fit_energy_curve` of an :class:`cellfea.curve.EnergyCurve`'s lower envelope."""
-    from fitting.features import curve_kinks
+    from fitting.features import curve_kinks, envelope_min_depth
 
     eps, W = curve.lower_envelope()
     kwargs.setdefault("kinks", curve_kinks(curve))
+    kwargs.setdefault("min_depth", envelope_min_depth(W))
     return fit_energy_curve(eps, W, **kwargs)

@@ -67,6 +67,18 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "lies near 0.27; below 0.2 its open branch runs into contact)",
     )
     p.add_argument(
+        "--full-backward",
+        action="store_true",
+        help="sweep back all the way to --eps-min-backward (default: stop two points past "
+        "the crossing with the closed branch, below which no feature reads the open branch)",
+    )
+    p.add_argument(
+        "--linear-solver",
+        choices=["auto", "qdldl", "superlu"],
+        default="auto",
+        help="factorisation of the tangent (auto: qdldl's LDL^T if installed, else SuperLU)",
+    )
+    p.add_argument(
         "--d-eps-max",
         type=float,
         default=None,
@@ -192,7 +204,12 @@ def run(args: argparse.Namespace) -> int:
     try:
         geometry = _geometry(args)
         material = _material(args)
-        options = SolverOptions(order=args.order, penalty=args.penalty, d_eps_max=args.d_eps_max)
+        options = SolverOptions(
+            order=args.order,
+            penalty=args.penalty,
+            d_eps_max=args.d_eps_max,
+            linear_solver=args.linear_solver,
+        )
         if not args.eps_max > 0:
             raise ValueError(f"--eps-max must be > 0, got {args.eps_max}")
         if not args.no_backward and not (-1.0 < args.eps_min_backward < args.eps_max):
@@ -225,6 +242,7 @@ def run(args: argparse.Namespace) -> int:
             options=options,
             backward=not args.no_backward,
             eps_min_backward=args.eps_min_backward,
+            stop_past_crossing=not args.full_backward,
             geometry=mesh.meta.get("geometry", dataclasses.asdict(geometry)),
         )
     except CellSolveError as exc:

@@ -303,9 +303,11 @@ def _fit(eps: Any, W: Any, spec: dict[str, Any], kinks: Any = None
     used (``fit``, with its window) and its residuals (``fit_residual_rms``,
     ``fit_residual_max`` [Pa]).
     """
+    from fitting.features import envelope_min_depth
     from fitting.fit import CHI_PER_W, FitError, chi_from_W, fit_energy_curve, fit_window
 
-    kw = {} if kinks is None else {"kinks": kinks}
+    # an FEA envelope (kinks given) gets the FEA noise floor for its extrema
+    kw = {} if kinks is None else {"kinks": kinks, "min_depth": envelope_min_depth(W)}
     cf = fit_energy_curve(eps, W, **kw)
     f = cf.features
     info: dict[str, Any] = {"curve_features_W": f.to_dict(), "fit": dict(spec)}

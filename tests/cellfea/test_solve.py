@@ -167,7 +167,8 @@ def test_newton_gives_up_once_the_energy_falls_below_pi_abort():
     q0 = np.zeros(prob.n_dofs)
     Pi0, _ = prob.energy(q0, 0.1)  # the affine state; relaxing the hole lowers it
     converged = _newton(prob, q0, 0.1, 40)
-    assert converged.converged and converged.ev.Pi < Pi0
+    assert converged.converged
+    assert converged.ev.Pi < Pi0
     # a threshold between the start and the minimum: the first iterate below it stops
     res = _newton(prob, q0, 0.1, 40, Pi_abort=0.5 * (Pi0 + converged.ev.Pi))
     assert not res.converged
@@ -190,7 +191,8 @@ def test_backward_sweep_stop_after_the_crossing():
     # below the closed one down to 0.25, crossing it at 0.2438, above it from 0.24
     seq = [(e, 4.0 + 300.0 * max(0.25 - e, 0.0)) for e in np.arange(0.29, 0.15, -0.01)]
     stops = [e for e, W in seq if stop(e, W)]
-    assert stops and stops[0] == pytest.approx(0.23), seq  # 0.24 and 0.23 lie above it
+    assert stops, seq
+    assert stops[0] == pytest.approx(0.23), seq  # 0.24 and 0.23 lie above it
     # no switch forward: nothing to cross, never stop
     rec.switch[30] = False
     assert _past_crossing(rec) is None

@@ -290,3 +290,38 @@ def test_a_backward_sweep_cut_off_below_the_closed_branch_is_not_a_well():
 
     assert "branch 1 was cut off" in cut_off_well(curve, 0.15)
     assert cut_off_well(curve, 0.25) == ""
+
+
+def test_a_contact_dip_beside_the_open_well_is_noise():
+    """A contact event 0.005 left of the open well leaves a dip, not a second well.
+
+    As in the FEA of the default cell (P2, h_hinge 0.6 c): on the way down the open branch
+    drops by about 0.02 Pa at 0.2642 and then rises faster; the sample there is a local
+    minimum 0.006 Pa below its neighbour.
+    """
+    pytest.importorskip("cellfea.curve")
+    from cellfea.curve import EnergyCurve
+    from cellfea.material import Material
+    from fitting.features import curve_features, envelope_min_depth
+
+    e0 = np.linspace(0.0, 0.29, 34)
+    e1 = np.union1d(np.linspace(0.22, 0.35, 53), [0.2639, 0.2642, 0.2646])[::-1]
+    W0 = 250.0 * e0**2
+    W1 = 8.9 + 3.0e3 * (e1 - 0.269) ** 2
+    W1 = np.where(e1 < 0.2643, W1 - 0.02 + 30.0 * (0.2643 - e1), W1)
+    eps = np.concatenate([e0, e1])
+    W = np.concatenate([W0, W1])
+    curve = EnergyCurve(
+        eps_vol=eps,
+        W=W,
+        P=np.zeros((eps.size, 2, 2)),
+        branch=np.r_[np.zeros(e0.size, int), np.ones(e1.size, int)],
+        material=Material.latex(),
+    )
+    # without the floor the dip at 0.264 is the first minimum past the barrier
+    _, Wenv = curve.lower_envelope()
+    assert curve_features(curve, min_depth=0.0).eps_s < 0.266
+    f = curve_features(curve)
+    assert f.bistable
+    assert f.eps_s == pytest.approx(0.269, abs=2e-4)
+    assert 0.013 < envelope_min_depth(Wenv) < 0.2 * (f.W_b - f.W_s)
