@@ -324,6 +324,12 @@ def main(argv: list[str] | None = None) -> int:
         "print markdown, write the PNG next to the first",
     )
     ap.add_argument(
+        "--refeature",
+        action="store_true",
+        help="with --analyse: recompute each record's features from its saved curve (and "
+        "rewrite the JSON)",
+    )
+    ap.add_argument(
         "--series",
         default="ladder",
         help="label of these runs: 'ladder' (refined together, the reference) or e.g. "
@@ -334,7 +340,19 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = ap.parse_args(argv)
     if args.analyse is not None:
-        recs = [r for path in args.analyse for r in json.loads(path.read_text())]
+        recs = []
+        for path in args.analyse:
+            file_recs = json.loads(path.read_text())
+            if args.refeature:
+                # the features again from the saved curves, with the current fitting code
+                from cellfea.curve import EnergyCurve
+
+                for r in file_recs:
+                    stem = path.parent / r["case"].replace(".", "p")
+                    if stem.with_suffix(".npz").exists():
+                        r.update(_features(EnergyCurve.load(stem)))
+                path.write_text(json.dumps(file_recs, indent=2))
+            recs.extend(file_recs)
         print(analyse(recs, args.analyse[0].with_suffix(".png")))
         return 0
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")

@@ -85,16 +85,16 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="largest strain increment (default: 1/40 of each sweep's range)",
     )
     p.add_argument("--order", type=int, choices=[1, 2], default=2, help="element order")
-    # the defaults: level 3 of the corner-refined ladder (benchmarks/README.md, cell
-    # mechanics): W_b 1.4 %, W_s 0.5 %, strains < 0.05 % from the Richardson limit; the
-    # 1 % level (h_hinge 0.35) costs 2.2x the time
-    p.add_argument("--h-hinge", type=float, default=0.5, help="hinge mesh size / c")
-    p.add_argument("--h-max", type=float, default=0.08, help="largest mesh size / L")
+    # the defaults: the fastest mesh under 1 % on eps_b, W_b, eps_s, W_s among the timed
+    # candidates (benchmarks/README.md, cell mechanics): W_b 0.83 %, W_s 0.3 %, strains
+    # < 0.1 % from the extrapolated limit, 40 s a curve on 2 cores
+    p.add_argument("--h-hinge", type=float, default=0.6, help="hinge mesh size / c")
+    p.add_argument("--h-max", type=float, default=0.1, help="largest mesh size / L")
     p.add_argument(
         "--h-corner",
         type=float,
         default=None,
-        help="mesh size at the ligaments' re-entrant corners / c (default h_hinge / 5; "
+        help="mesh size at the ligaments' re-entrant corners / c (default h_hinge / 10; "
         "0: no corner refinement)",
     )
     p.add_argument("--penalty", type=float, default=10.0, help="contact penalty (kappa h / E)")
@@ -220,7 +220,7 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, TypeError) as exc:
         logger.error("%s", exc)
         return 2
-    h_corner = args.h_hinge / 5.0 if args.h_corner is None else (args.h_corner or None)
+    h_corner = args.h_hinge / 10.0 if args.h_corner is None else (args.h_corner or None)
     t0 = time.perf_counter()
     try:
         mesh = build_cell_mesh(

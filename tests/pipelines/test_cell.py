@@ -70,11 +70,12 @@ def test_samm_cell_writes_curve_plot_mesh_and_run_record(tmp_path):
 @pytest.mark.slow
 @pytest.mark.gmsh
 def test_samm_cell_default_resolution_finds_barrier_and_open_well(tmp_path):
-    # the shipped defaults (P2, h_hinge 0.5 c, h_max 0.08 L, corners 0.1 c, eps to 0.35
-    # and back to 0.15): a few minutes. benchmarks/README.md (cell mechanics) measured on
-    # this mesh: fold at 0.288, barrier (branch crossing) eps_b = 0.2328, open well
-    # eps_s = 0.2676 with W_s = 8.913 Pa (latex), 5.19 Pa deep; the mesh ladder moves W_s
-    # by 0.3 - 0.6 % per level and the strains by 0.05 %, so 3 % and 0.005 hold any rerun.
+    # the shipped defaults (P2, h_hinge 0.6 c, h_max 0.1 L, corners 0.06 c, eps to 0.35
+    # and back past the branch crossing): under a minute. benchmarks/README.md (cell
+    # mechanics) measured on this mesh: fold at 0.283, barrier (branch crossing)
+    # eps_b = 0.2329, open well eps_s = 0.2691 with W_s = 8.922 Pa (latex), 5.15 Pa deep;
+    # the extrapolated limits are 0.2331, 0.2690, 8.895 Pa, and W_s moves by 0.2 - 0.5 %
+    # per mesh level, so 3 % and 0.005 hold any rerun.
     pytest.importorskip("gmsh")
     meshio = pytest.importorskip("meshio")
     from fitting.features import curve_features
@@ -89,12 +90,13 @@ def test_samm_cell_default_resolution_finds_barrier_and_open_well(tmp_path):
     assert 0.27 < eps_fold < 0.31, f"fold at eps = {eps_fold:.4f}"
     f = curve_features(curve)
     assert f.bistable, f.reason
-    assert f.eps_b == pytest.approx(0.2327, abs=0.005), f.eps_b
-    assert f.eps_s == pytest.approx(0.2676, abs=0.005), f.eps_s
-    assert f.W_s == pytest.approx(8.913, rel=0.03), f.W_s
+    assert f.eps_b == pytest.approx(0.2331, abs=0.005), f.eps_b
+    assert f.eps_s == pytest.approx(0.2690, abs=0.005), f.eps_s
+    assert f.W_s == pytest.approx(8.895, rel=0.03), f.W_s
     assert f.barrier > 0.4 * f.W_s, (f.barrier, f.W_s)
+    # the backward sweep ends two points (increments of 0.005 or less) past the crossing
     e1, _ = curve.branch_curve(1)
-    assert e1[0] == pytest.approx(0.15, abs=1e-9), f"backward sweep ends at {e1[0]:.4f}"
+    assert f.eps_b - 0.011 <= e1[0] < f.eps_b, f"backward sweep ends at {e1[0]:.4f}"
 
 
 def test_samm_cell_bad_input_exits_2(tmp_path):
