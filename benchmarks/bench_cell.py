@@ -101,9 +101,7 @@ def run_case(
 ):
     """Mesh and solve one case; return its JSON record."""
     t0 = time.perf_counter()
-    mesh = build_cell_mesh(
-        CellGeometry.default(), h_hinge=h_hinge, h_max=h_max, h_corner=h_corner
-    )
+    mesh = build_cell_mesh(CellGeometry.default(), h_hinge=h_hinge, h_max=h_max, h_corner=h_corner)
     t_mesh = time.perf_counter() - t0
     rec = {
         "case": f"P{order}-hh{h_hinge}-hm{h_max}" + (f"-hc{h_corner}" if h_corner else ""),
@@ -256,19 +254,26 @@ def analyse(records: list[dict], png: Path | None = None) -> str:
             else:
                 cells.append("-")
         emax = max(errs) if len(errs) == len(RULE) else float("nan")
-        pts.append((r["order"], r["wall_s"], emax, r["case"]))
+        pts.append((r["order"], r["wall_s"], emax, r["case"], r.get("series", "ladder")))
         lines.append(
             f"| {r['case']} | {r.get('series', 'ladder')} | {r['n_dofs']} | {r['wall_s']:.1f} | "
             f"{r['t_mesh_s']:.1f} | "
             f"{r['t_assembly_s']:.1f} | {r['t_contact_s']:.1f} | {r['t_linear_s']:.1f} | "
             f"{t_other:.1f} | " + " | ".join(cells) + f" | {emax:.2f} |"
         )
-    good = [p for p in pts if p[2] < 1.0]
+    # the median wall time of each case over its runs (repeats, ladder and candidates)
+    walls: dict[str, list[float]] = {}
+    worst: dict[str, float] = {}
+    for _, wall, emax, case, _ in pts:
+        walls.setdefault(case, []).append(wall)
+        worst[case] = max(worst.get(case, 0.0), emax)
+    good = [(float(np.median(w)), c) for c, w in walls.items() if worst[c] < 1.0]
     lines.append("")
     if good:
-        best = min(good, key=lambda p: p[1])
+        t_best, best = min(good)
         lines.append(
-            f"Fastest case under 1 % on eps_b, W_b, eps_s, W_s: {best[3]} ({best[1]:.1f} s)."
+            f"Fastest case under 1 % on eps_b, W_b, eps_s, W_s: {best} (median "
+            f"{t_best:.1f} s over {len(walls[best])} run(s))."
         )
     else:
         lines.append("No case reaches 1 % on eps_b, W_b, eps_s, W_s.")
@@ -277,15 +282,37 @@ def analyse(records: list[dict], png: Path | None = None) -> str:
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+        from matplotlib.ticker import NullFormatter, ScalarFormatter
 
-        fig, ax = plt.subplots(figsize=(5, 3.5))
-        for o, mk in ((1, "s-"), (2, "o-")):
-            q = sorted((w, e) for oo, w, e, _ in pts if oo == o and np.isfinite(e) and e > 0)
+        fig, ax = plt.subplots(figsize=(5.5, 3.8))
+        for o in (1, 2):
+            q = sorted((w, e) for oo, w, e, _, sr in pts if oo == o and sr == "ladder" and e > 0)
             if q:
-                ax.loglog(*zip(*q, strict=True), mk, label=f"P{o}")
+                ax.loglog(*zip(*q, strict=True), "o-", label=f"P{o} ladder (loaded)")
+            q = [(w, e, c) for oo, w, e, c, sr in pts if oo == o and sr != "ladder" and e > 0]
+            if q:
+                ax.loglog(
+                    [x[0] for x in q],
+                    [x[1] for x in q],
+                    "s",
+                    mfc="none",
+                    label=f"P{o} candidates (alone)",
+                )
+        if good:
+            ax.annotate(
+                best.replace(f"P{2}-", ""),
+                (t_best, worst[best]),
+                xytext=(8, 12),
+                textcoords="offset points",
+                fontsize=7,
+                arrowprops={"arrowstyle": "->", "lw": 0.6},
+            )
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.set_major_formatter(ScalarFormatter())
+            axis.set_minor_formatter(NullFormatter())
         ax.axhline(1.0, color="k", lw=0.8, ls="--")
-        ax.set_xlabel("wall time per curve [s] (2 shared cores)")
-        ax.set_ylabel("largest feature error [%]")
+        ax.set_xlabel("wall time per curve [s] (2 cores)")
+        ax.set_ylabel("largest error of eps_b, W_b, eps_s, W_s [%]")
         ax.grid(alpha=0.3, which="both")
         ax.legend()
         fig.tight_layout()
