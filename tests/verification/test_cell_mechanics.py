@@ -172,7 +172,14 @@ def test_backward_sweep_follows_the_open_branch_to_eps_zero():
     from cellfea.geometry import CellGeometry, build_cell_mesh
 
     mesh = build_cell_mesh(CellGeometry.default(), h_hinge=1.0, h_max=0.2)
-    curve = solve_cell(mesh, Material.latex(), 0.35, options=SolverOptions(order=1), backward=True)
+    curve = solve_cell(
+        mesh,
+        Material.latex(),
+        0.35,
+        options=SolverOptions(order=1),
+        backward=True,
+        stop_past_crossing=False,  # the whole open branch, not only down to the crossing
+    )
     b1 = np.nonzero(curve.branch == 1)[0]
     assert curve.eps_vol[b1][-1] == pytest.approx(0.0, abs=1e-12)
     back = b1[curve.branch_switch[b1]]
