@@ -47,6 +47,7 @@ CASES: dict[str, tuple[dict, str, dict]] = {
     "large steps (d_eps 0.05)": ({}, "latex", {"d_eps0": 0.05, "d_eps_max": 0.05}),
     "stiff: acetal": ({}, "acetal", {}),
     "acetal, large steps": ({}, "acetal", {"d_eps0": 0.05, "d_eps_max": 0.05}),
+    "SuperLU instead of qdldl": ({}, "latex", {"linear_solver": "superlu"}),
 }
 
 
