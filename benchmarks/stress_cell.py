@@ -16,7 +16,7 @@ inside gmsh or scipy) or a hang. Run::
 
     python benchmarks/stress_cell.py --out benchmarks/results/stress_cell.json
 
-Not part of the test suite (about 10 min on 2 shared cores).
+Not part of the test suite (about 2 min on 2 cores).
 """
 
 from __future__ import annotations
