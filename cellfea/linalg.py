@@ -10,7 +10,8 @@ without pivoting (the tangent is symmetric and, where it matters, nearly definit
   fixed by the mesh except for the contact entries, so the factoriser keeps one pattern,
   the union of all it has seen, and refactors numerically on it (``update``): the
   ordering and the symbolic analysis are done once per pattern instead of once per
-  Newton iteration. 2.0 to 2.3 times faster than SuperLU on the default cell's tangents.
+  Newton iteration: about twice as fast as SuperLU on the default cell's tangents (a whole
+  curve 1.95x).
 - ``"superlu"`` (SciPy): symmetric-mode LU with ``diag_pivot_thresh = 0``, whose
   ``U`` diagonal is ``D``; the fallback when qdldl is not installed.
 
