@@ -55,10 +55,12 @@ logger = logging.getLogger(__name__)
 
 _DEPTH_RTOL = 1e-8  # extrema pairs shallower than this times the W range are sampling noise
 #: noise floor of an FEA envelope's extrema, relative to its range of W: contact events
-#: on the open branch leave steps of 1e-3 of W_s in it (a 0.013 Pa dip 0.3 % left of the
-#: default cell's open well made a spurious "well" there), the default cell's barrier is
-#: 4 % of the range
-FEA_DEPTH_RTOL = 5e-4
+#: leave steps in the branches, and a step where W drops and then rises faster is a dip:
+#: 0.006 Pa (5e-5 of the range) 0.005 left of the default cell's open well, and 99 Pa
+#: (5.7e-4 of the range) just past the crossing on the tiny P1 mesh of `samm run --smoke`,
+#: each taken for the open well. The default cell's barrier is 4 % of the range, the
+#: thickest hinge's of the stress set (c = 0.025 L) 0.25 %
+FEA_DEPTH_RTOL = 1e-3
 
 
 def envelope_min_depth(W: ArrayLike) -> float:
