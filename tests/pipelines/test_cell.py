@@ -106,3 +106,20 @@ def test_samm_cell_bad_input_exits_2(tmp_path):
     # corner size above the hinge size, backward end past the forward end: before gmsh
     assert main(["cell", "--out", str(tmp_path), "--h-corner", "2.0"]) == 2
     assert main(["cell", "--out", str(tmp_path), "--eps-min-backward", "0.4"]) == 2
+
+
+@pytest.mark.gmsh
+def test_samm_cell_linear_solvers_give_the_same_curve(tmp_path):
+    # the same coarse closed-branch run with qdldl's LDL^T and with SciPy's SuperLU: the
+    # same increments, and W to the Newton tolerance (decrement 1e-7 of the energy)
+    pytest.importorskip("gmsh")
+    common = ["--h-hinge", "1.0", "--h-max", "0.2", "--order", "1", "--eps-max", "0.01"]
+    curves = {}
+    for solver in ("qdldl", "superlu"):
+        out = tmp_path / solver
+        args = ["cell", "--out", str(out), *common, "--no-backward", "--linear-solver", solver]
+        assert main(args) == 0
+        curves[solver] = EnergyCurve.load(out / "curve")
+    a, b = curves["qdldl"], curves["superlu"]
+    assert np.array_equal(a.eps_vol, b.eps_vol)
+    np.testing.assert_allclose(a.W, b.W, rtol=1e-6, atol=1e-12)
