@@ -41,6 +41,17 @@ class CurveInputError(ValueError):
     """A CURVE argument that cannot be read."""
 
 
+def _min_depth(given: float | None, W: NDArray, info: dict[str, Any]) -> float:
+    """``--min-depth``, or the FEA envelope's noise floor for a cell curve, else 0."""
+    if given is not None:
+        return given
+    if info.get("kind") == "EnergyCurve":
+        from fitting.features import envelope_min_depth
+
+        return envelope_min_depth(W)
+    return 0.0
+
+
 def load_curve_samples(path: Path) -> tuple[NDArray, NDArray, dict[str, Any]]:
     """``(eps, W, info)`` from an EnergyCurve or a plain table; see the module docstring.
 
@@ -133,8 +144,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument(
         "--min-depth",
         type=float,
-        default=0.0,
-        help="wells shallower than this [Pa] count as noise (default 0)",
+        default=None,
+        help="wells shallower than this [Pa] count as noise (default: for a cell FEA curve "
+        "1e-3 of its W range, fitting.features.envelope_min_depth, else 0)",
     )
     p.set_defaults(run=run)
     return p
@@ -172,7 +184,7 @@ def run(args: argparse.Namespace) -> int:
             lsq_degree=args.lsq_degree,
             extra_degrees=tuple(args.extra_degree),
             name=args.name,
-            min_depth=args.min_depth,
+            min_depth=_min_depth(args.min_depth, W, info),
             kinks=[tuple(k) for k in info.get("kinks", [])],
         )
     except (CurveInputError, ValueError, OSError) as exc:

@@ -64,6 +64,32 @@ def test_fit_cli_on_an_energy_curve(tmp_path):
     assert report["source"]["kind"] == "EnergyCurve"
 
 
+def test_fit_cli_ignores_a_contact_dip_of_an_energy_curve(tmp_path):
+    # the default cell's curve at samm cell's mesh has a 0.006 Pa dip 0.005 left of its
+    # open well (a contact event); samm fit reads an EnergyCurve with the FEA noise floor
+    curve_mod = pytest.importorskip("cellfea.curve")
+    material_mod = pytest.importorskip("cellfea.material")
+    e0 = np.linspace(0.0, 0.29, 34)
+    e1 = np.union1d(np.linspace(0.22, 0.35, 53), [0.2639, 0.2642, 0.2646])[::-1]
+    W1 = 8.9 + 3.0e3 * (e1 - 0.269) ** 2
+    W1 = np.where(e1 < 0.2643, W1 - 0.02 + 30.0 * (0.2643 - e1), W1)
+    eps = np.concatenate([e0, e1])
+    n = eps.size
+    curve = curve_mod.EnergyCurve(
+        eps_vol=eps,
+        W=np.concatenate([250.0 * e0**2, W1]),
+        P=np.zeros((n, 2, 2)),
+        branch=np.r_[np.zeros(e0.size, int), np.ones(e1.size, int)],
+        material=material_mod.Material.latex(),
+    )
+    curve.save(tmp_path / "cell" / "curve")
+    for extra, eps_s in (([], 0.269), (["--min-depth", "0"], 0.2642)):
+        out = tmp_path / f"out{len(extra)}"
+        assert fit_main([str(tmp_path / "cell"), "--out", str(out), *extra]) == 0
+        f = json.loads((out / "fit.json").read_text())["features_W"]
+        assert f["eps_s"] == pytest.approx(eps_s, abs=3e-4), extra
+
+
 def test_fit_cli_monostable_and_bad_input(tmp_path):
     e = np.linspace(0.0, 0.4, 41)
     path = tmp_path / "mono.npz"
