@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from fitting.fit import fit_energy_curve
+from fitting.fit import fit_curve, fit_energy_curve
 
 __all__ = [
     "ANALYTIC_CHI_S",
@@ -256,18 +256,9 @@ def cell_point(params: dict[str, Any]) -> dict[str, Any]:
             curve, fea_error = partial, str(exc)
             logger.warning("cell point %s: keeping the partial curve: %s", params, exc)
     wall = time.perf_counter() - t0
-    from fitting.features import (
-        curve_branch_features,
-        curve_kinks,
-        cut_off_well,
-        envelope_min_depth,
-        sweep_segments,
-    )
+    from fitting.features import curve_branch_features, cut_off_well, sweep_segments
 
-    eps, W = curve.lower_envelope()
-    rec = fit_energy_curve(
-        eps, W, kinks=curve_kinks(curve), min_depth=envelope_min_depth(W)
-    ).point_record()
+    rec = fit_curve(curve).point_record()  # the envelope, its kinks and noise floor
     cut = cut_off_well(curve, float(rec["eps_s"])) if rec.get("bistable") else ""
     if cut:
         rec["bistable"] = False
