@@ -439,7 +439,6 @@ def build_cell_mesh(
     grading: float = 0.15,
     algorithm: int = 6,
     h_corner: float | None = None,
-    corner_growth: float | None = None,
 ) -> CellMesh:
     """Mesh the periodic ``2L x L`` cell with gmsh: linear triangles, refined hinges.
 
@@ -652,15 +651,8 @@ def build_cell_mesh(
                     gmsh.model.mesh.field.setNumber(fc, "XCenter", z.real)
                     gmsh.model.mesh.field.setNumber(fc, "YCenter", z.imag)
                     gmsh.model.mesh.field.setNumber(fc, "ZCenter", 0.0)
-                    if corner_growth is None:
-                        gmsh.model.mesh.field.setNumber(fc, "Radius", 0.25 * g.c)
-                        gmsh.model.mesh.field.setNumber(fc, "Thickness", g.c)
-                    else:
-                        # size h_corner c + corner_growth r at distance r from the corner
-                        gmsh.model.mesh.field.setNumber(fc, "Radius", 0.0)
-                        gmsh.model.mesh.field.setNumber(
-                            fc, "Thickness", (size_max - h_corner * g.c) / corner_growth
-                        )
+                    gmsh.model.mesh.field.setNumber(fc, "Radius", 0.25 * g.c)
+                    gmsh.model.mesh.field.setNumber(fc, "Thickness", g.c)
                     gmsh.model.mesh.field.setNumber(fc, "VIn", h_corner * g.c)
                     gmsh.model.mesh.field.setNumber(fc, "VOut", size_max)
                     balls.append(fc)
