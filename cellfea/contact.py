@@ -510,26 +510,9 @@ def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
     sg = best_seg[sl]
     fd = fade[sl]
     ids = np.stack([side.slaves[sl], seg[0, sg], seg[1, sg]])
-    d = xs[:, sl] - x1[:, sg]
-    t = x2[:, sg] - x1[:, sg]
-    g, dg, d2g, _ = _gap_derivatives(d, t)
-    # slaves whose closest point is a segment end: g = -|x_s - x_end|
-    xi = np.sum(d * t, axis=0) / np.sum(t * t, axis=0)
-    for end, mask in ((1, (xi < 0.0) & ~fd), (2, (xi > 1.0) & ~fd)):
-        if not np.any(mask):
-            continue
-        ve = x1[:, sg[mask]] if end == 1 else x2[:, sg[mask]]
-        gv, dgv, d2gv = _vertex_gap(xs[:, sl[mask]] - ve, end)
-        g[mask], dg[:, :, mask], d2g[..., mask] = gv, dgv, d2gv
-    w = side.weights[sl]
-    phi, phi_p, phi_pp = _penalty(-g, kappa, gap_max)
-    pen = float(np.max(-g))
-    A, B = -phi_p, phi_pp  # d phi / dg, d2 phi / dg2 (p = -g)
-    grad = w * A * dg
-    hess = w * (B * np.einsum("iak,jbk->iajbk", dg, dg) + A * d2g)
-    if np.any(fd):
-        phi = _fade(d, t, fd, dg, d2g, A, B, phi, w, grad, hess)
-    energy = float(np.sum(w * phi))
+    energy, pen, grad, hess = _penalty_derivatives(
+        xs[:, sl], x1[:, sg], x2[:, sg], fd, side.weights[sl], kappa, gap_max
+    )
     Xr = X[:, ids]
     Xr[:, 1:, :] += S_all[:, sg][:, None, :]
     return energy, pen, ids, Xr, grad, hess
@@ -680,14 +663,41 @@ def _all_sides(cs: ContactSearch, X, x, Fbar, kappa, gap_max, derivatives: bool)
     return out
 
 
+def _penalty_derivatives(xs, v1, v2, fd, w, kappa, gap_max):
+    """Energy, largest penetration, gradient and Hessian of contact pairs (columns).
+
+    ``xs`` the slaves, ``v1, v2`` the ends of their segments (current positions), ``fd``
+    the pairs past a free end (faded), ``w`` the slaves' weights. A slave whose closest
+    point is a segment end has the vertex gap ``g = -|x_s - x_end|``.
+    """
+    d = xs - v1
+    t = v2 - v1
+    xi = np.sum(d * t, axis=0) / np.sum(t * t, axis=0)
+    g, dg, d2g, _ = _gap_derivatives(d, t)
+    for end, mask in ((1, (xi < 0.0) & ~fd), (2, (xi > 1.0) & ~fd)):
+        if not np.any(mask):
+            continue
+        ve = v1[:, mask] if end == 1 else v2[:, mask]
+        gv, dgv, d2gv = _vertex_gap(xs[:, mask] - ve, end)
+        g[mask], dg[:, :, mask], d2g[..., mask] = gv, dgv, d2gv
+    phi, phi_p, phi_pp = _penalty(-g, kappa, gap_max)
+    pen = float(np.max(-g))
+    A, B = -phi_p, phi_pp  # d phi / dg, d2 phi / dg2 (p = -g)
+    grad = w * A * dg
+    hess = w * (B * np.einsum("iak,jbk->iajbk", dg, dg) + A * d2g)
+    if np.any(fd):
+        phi = _fade(d, t, fd, dg, d2g, A, B, phi, w, grad, hess)
+    return float(np.sum(w * phi)), pen, grad, hess
+
+
 def _terms(cs, sl, sg, fd, xs, x1, x2, X, kappa, gap_max, derivatives):
     """Penalty terms of the active slaves ``sl`` of one pass (the tail of :func:`_one_side`)."""
     seg = cs.seg
-    d = xs[:, sl] - x1[:, sg]
-    t = x2[:, sg] - x1[:, sg]
-    xi = np.sum(d * t, axis=0) / np.sum(t * t, axis=0)
     w = cs.weights[sl]
     if not derivatives:  # the gaps of _gap_derivatives and _vertex_gap, nothing else
+        d = xs[:, sl] - x1[:, sg]
+        t = x2[:, sg] - x1[:, sg]
+        xi = np.sum(d * t, axis=0) / np.sum(t * t, axis=0)
         g = (d[0] * t[1] - d[1] * t[0]) / np.sqrt(t[0] ** 2 + t[1] ** 2)
         for end, mask in ((1, (xi < 0.0) & ~fd), (2, (xi > 1.0) & ~fd)):
             if np.any(mask):
@@ -703,21 +713,9 @@ def _terms(cs, sl, sg, fd, xs, x1, x2, X, kappa, gap_max, derivatives):
             phi = phi.copy()
             phi[fd] = phi[fd] * sf
         return float(np.sum(w * phi)), pen, None, None, None, None
-    g, dg, d2g, _ = _gap_derivatives(d, t)
-    for end, mask in ((1, (xi < 0.0) & ~fd), (2, (xi > 1.0) & ~fd)):
-        if not np.any(mask):
-            continue
-        ve = x1[:, sg[mask]] if end == 1 else x2[:, sg[mask]]
-        gv, dgv, d2gv = _vertex_gap(xs[:, sl[mask]] - ve, end)
-        g[mask], dg[:, :, mask], d2g[..., mask] = gv, dgv, d2gv
-    phi, phi_p, phi_pp = _penalty(-g, kappa, gap_max)
-    pen = float(np.max(-g))
-    A, B = -phi_p, phi_pp
-    grad = w * A * dg
-    hess = w * (B * np.einsum("iak,jbk->iajbk", dg, dg) + A * d2g)
-    if np.any(fd):
-        phi = _fade(d, t, fd, dg, d2g, A, B, phi, w, grad, hess)
-    energy = float(np.sum(w * phi))
+    energy, pen, grad, hess = _penalty_derivatives(
+        xs[:, sl], x1[:, sg], x2[:, sg], fd, w, kappa, gap_max
+    )
     ids = np.stack([cs.slaves[sl], seg[0, sg], seg[1, sg]])
     Xr = X[:, ids]
     Xr[:, 1:, :] += cs.S[:, sg][:, None, :]
