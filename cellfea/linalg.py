@@ -31,7 +31,7 @@ from scipy.sparse.linalg import splu, spsolve_triangular
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["BACKENDS", "Factor", "Factoriser", "available_backend"]
+__all__ = ["BACKENDS", "Factor", "Factoriser", "assemble_parts", "available_backend"]
 
 BACKENDS = ("auto", "qdldl", "superlu")
 
@@ -63,6 +63,14 @@ def available_backend(name: str = "auto") -> str:
             ) from None
         return "superlu"
     return "qdldl"
+
+
+def assemble_parts(parts: tuple[sp.csc_matrix, NDArray, NDArray, NDArray]) -> sp.csc_matrix:
+    """``K_fixed + sum of the triplets`` as one CSC matrix (duplicates summed in CSR)."""
+    K_fixed, rows, cols, vals = parts
+    if rows.size == 0:
+        return K_fixed
+    return K_fixed + sp.csr_matrix((vals, (rows, cols)), shape=K_fixed.shape).tocsc()
 
 
 class Factor:
@@ -177,7 +185,7 @@ class Factoriser:
 
     def __call__(
         self,
-        K: sp.spmatrix,
+        K: sp.spmatrix | None = None,
         *,
         parts: tuple[sp.csc_matrix, NDArray, NDArray, NDArray] | None = None,
         diag_shift: NDArray | None = None,
@@ -187,18 +195,20 @@ class Factoriser:
         Parameters
         ----------
         K
-            The matrix (any SciPy sparse format).
+            The matrix (any SciPy sparse format); assembled from ``parts`` when ``None``.
         parts
             ``K`` as ``(K_fixed, rows, cols, vals)``: a CSC matrix whose sparsity pattern
             stays the same from call to call plus triplets (duplicates summed). With it,
             qdldl maps the values into its kept pattern by precomputed positions instead
-            of extracting and searching the upper triangle of ``K`` each time.
+            of assembling ``K`` and extracting and searching its upper triangle.
         diag_shift
             Added to the diagonal before factoring (``None``: nothing).
 
         A zero pivot stops qdldl; that matrix is then factored by SuperLU, which raises
         ``RuntimeError`` if it is singular.
         """
+        if K is None and parts is None:
+            raise ValueError("Factoriser: give K or its parts")
         self.n_numeric += 1
         if self.backend == "qdldl":
             try:
@@ -209,6 +219,8 @@ class Factoriser:
                 logger.debug("qdldl: %s; SuperLU factors this tangent", exc)
                 self._solver = None
                 self._keys = None
+        if K is None:
+            K = assemble_parts(parts)  # type: ignore[arg-type]
         K = sp.csc_matrix(K if diag_shift is None else K + sp.diags(diag_shift))
         return _SuperLUFactor(K)
 

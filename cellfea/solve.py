@@ -29,6 +29,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -45,7 +46,7 @@ from cellfea.contact import (
     prepare_search,
 )
 from cellfea.curve import EnergyCurve
-from cellfea.linalg import BACKENDS, Factor, Factoriser
+from cellfea.linalg import BACKENDS, Factor, Factoriser, assemble_parts
 from cellfea.material import Material, neo_hookean_psi, neo_hookean_response
 from cellfea.periodic import PeriodicMap, build_periodic_map
 from cellfea.provenance import Provenance, hash_inputs
@@ -271,15 +272,19 @@ class Evaluation:
 
     Pi: float
     r: NDArray
-    K: sp.csc_matrix
     r_eps: NDArray
     dPi_dFbar: NDArray
     J_min: float
     penetration: float
     n_contacts: int
-    # K as (elastic part with the mesh's fixed pattern, contact rows, cols, values), for
-    # the factoriser (cellfea.linalg.Factoriser)
-    parts: tuple[sp.csc_matrix, NDArray, NDArray, NDArray] | None = None
+    # the tangent as (elastic part with the mesh's fixed pattern, contact rows, cols,
+    # values): what the factoriser reads (cellfea.linalg.Factoriser)
+    parts: tuple[sp.csc_matrix, NDArray, NDArray, NDArray]
+
+    @cached_property
+    def K(self) -> sp.csc_matrix:
+        """The reduced tangent, elastic plus contact, assembled on first use."""
+        return assemble_parts(self.parts)
 
 
 class CellProblem:
@@ -455,12 +460,9 @@ class CellProblem:
             cc = np.broadcast_to(red[None, None, :, :, :], cf.hess.shape)
             m = (rr >= 0) & (cc >= 0)
             parts = (K, rr[m], cc[m], cf.hess[m])
-            # duplicates summed in CSR (as before), then only the small contact part moves
-            K = K + sp.csr_matrix((cf.hess[m], (rr[m], cc[m])), shape=(n, n)).tocsc()
         return Evaluation(
             Pi=Pi,
             r=r,
-            K=K,
             r_eps=r_eps,
             dPi_dFbar=dPi,
             J_min=J_min,
@@ -512,16 +514,15 @@ def _factor_pd(ev: Evaluation, factor: Factoriser) -> _Factorisation:
     The factor of the unshifted, indefinite ``K`` is kept too: its negative-curvature
     direction (:meth:`Factor.negative_curvature_direction`) serves the saddle escape.
     """
-    K = ev.K
-    lu = factor(K, parts=ev.parts)
+    lu = factor(parts=ev.parts)
     n_neg = lu.n_neg
     if n_neg == 0:
         return _Factorisation(lu, 0, 0.0, None)
-    d = np.abs(K.diagonal())
+    d = np.abs(ev.K.diagonal())
     d = np.where(d > 0, d, np.max(d) if d.size and np.max(d) > 0 else 1.0)
     tau = 1e-4
     for _ in range(12):
-        lu_s = factor(K, parts=ev.parts, diag_shift=tau * d)
+        lu_s = factor(parts=ev.parts, diag_shift=tau * d)
         if lu_s.n_neg == 0:
             return _Factorisation(lu_s, n_neg, tau, lu)
         tau *= 10.0
