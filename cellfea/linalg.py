@@ -217,14 +217,20 @@ class Factoriser:
                 return self._qdldl(K if diag_shift is None else K + sp.diags(diag_shift))
             except RuntimeError as exc:
                 logger.debug("qdldl: %s; SuperLU factors this tangent", exc)
-                self._solver = None
-                self._keys = None
+                self._forget_pattern()
         if K is None:
             K = assemble_parts(parts)  # type: ignore[arg-type]
         K = sp.csc_matrix(K if diag_shift is None else K + sp.diags(diag_shift))
         return _SuperLUFactor(K)
 
     # ------------------------------------------------------------------ qdldl
+
+    def _forget_pattern(self) -> None:
+        """Drop the kept pattern and solver (a failed factorisation leaves them unusable)."""
+        self._solver = None
+        self._keys = None
+        self._fixed_ref = None
+        self._fixed_pos = None
 
     def _set_pattern(self, keys: NDArray, n: int) -> None:
         self._n = n

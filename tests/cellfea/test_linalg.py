@@ -75,3 +75,19 @@ def test_unknown_backend_is_refused():
     with pytest.raises(ValueError, match="linear_solver must be one of"):
         available_backend("cholmod")
     assert available_backend("auto") == "qdldl"
+
+
+def test_a_failed_factorisation_leaves_the_factoriser_usable():
+    """After a zero pivot on the parts path the next tangent is factored from scratch."""
+    n = 30
+    K = sp.diags([-np.ones(n - 1), 3.0 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1], format="csc")
+    bad = K.copy()
+    bad.data[bad.indptr[0] : bad.indptr[1]] = 0.0  # column 0 explicitly zero: singular
+    none = np.zeros(0, dtype=np.int64)
+    fac = Factoriser("qdldl")
+    with pytest.raises(RuntimeError):
+        fac(parts=(bad, none, none, np.zeros(0)))
+    f = fac(parts=(K, none, none, np.zeros(0)))
+    b = np.arange(n, dtype=float)
+    assert np.allclose(K @ f.solve(b), b, rtol=1e-10, atol=1e-10)
+    assert f.n_neg == 0
