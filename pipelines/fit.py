@@ -41,17 +41,6 @@ class CurveInputError(ValueError):
     """A CURVE argument that cannot be read."""
 
 
-def _min_depth(given: float | None, W: NDArray, info: dict[str, Any]) -> float:
-    """``--min-depth``, or the FEA envelope's noise floor for a cell curve, else 0."""
-    if given is not None:
-        return given
-    if info.get("kind") == "EnergyCurve":
-        from fitting.features import envelope_min_depth
-
-        return envelope_min_depth(W)
-    return 0.0
-
-
 def load_curve_samples(path: Path) -> tuple[NDArray, NDArray, dict[str, Any]]:
     """``(eps, W, info)`` from an EnergyCurve or a plain table; see the module docstring.
 
@@ -75,11 +64,12 @@ def load_curve_samples(path: Path) -> tuple[NDArray, NDArray, dict[str, Any]]:
         from cellfea.curve import EnergyCurve
 
         curve = EnergyCurve.load(stem)
-        from fitting.features import curve_kinks
+        from fitting.features import curve_kinks, envelope_min_depth
 
         eps, W = curve.lower_envelope()
         info = {
             "kinks": [list(k) for k in curve_kinks(curve)],
+            "min_depth": envelope_min_depth(W),  # the FEA envelope's noise floor
             "kind": "EnergyCurve",
             "path": str(stem),
             "n_points": curve.n,
@@ -184,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
             lsq_degree=args.lsq_degree,
             extra_degrees=tuple(args.extra_degree),
             name=args.name,
-            min_depth=_min_depth(args.min_depth, W, info),
+            min_depth=info.get("min_depth", 0.0) if args.min_depth is None else args.min_depth,
             kinks=[tuple(k) for k in info.get("kinks", [])],
         )
     except (CurveInputError, ValueError, OSError) as exc:

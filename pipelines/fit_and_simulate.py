@@ -294,7 +294,7 @@ def _write_mesh_vtu(mesh: Any, path: Path) -> None:
     meshio.write(path, meshio.Mesh(pts, [("triangle", np.asarray(mesh.t).T)]))
 
 
-def _fit(eps: Any, W: Any, spec: dict[str, Any], kinks: Any = None
+def _fit(eps: Any, W: Any, spec: dict[str, Any], kinks: Any = None, min_depth: float = 0.0
          ) -> tuple[DoubleWell | None, dict[str, Any]]:
     """Fit chi = W / 3 as ``spec`` says; returns the well and the fit's record.
 
@@ -303,12 +303,10 @@ def _fit(eps: Any, W: Any, spec: dict[str, Any], kinks: Any = None
     used (``fit``, with its window) and its residuals (``fit_residual_rms``,
     ``fit_residual_max`` [Pa]).
     """
-    from fitting.features import envelope_min_depth
     from fitting.fit import CHI_PER_W, FitError, chi_from_W, fit_energy_curve, fit_window
 
-    # an FEA envelope (kinks given) gets the FEA noise floor for its extrema
-    kw = {} if kinks is None else {"kinks": kinks, "min_depth": envelope_min_depth(W)}
-    cf = fit_energy_curve(eps, W, **kw)
+    kw = {} if kinks is None else {"kinks": kinks}
+    cf = fit_energy_curve(eps, W, min_depth=min_depth, **kw)
     f = cf.features
     info: dict[str, Any] = {"curve_features_W": f.to_dict(), "fit": dict(spec)}
     if f.bistable:
@@ -347,13 +345,13 @@ def _cell(cell: dict[str, Any], base: Path, out: Path, cache: Path, smoke: bool,
     rec: dict[str, Any] = {"name": name}
     eps = W = None
     if "geometry" in cell:
-        from fitting.features import curve_kinks
+        from fitting.features import curve_kinks, envelope_min_depth
 
         curve, info = _run_fea(_fea_inputs(cell, smoke), cell_dir, cache, fresh)
         rec.update(source="fea", **info)
         eps, W = curve.lower_envelope()
         well, finfo = _fit(eps, W, _check_fit(cell.get("fit", DEFAULT_FIT), "fit"),
-                           curve_kinks(curve))
+                           curve_kinks(curve), envelope_min_depth(W))
     elif "curve" in cell:
         from pipelines.fit import load_curve_samples
 
@@ -368,7 +366,8 @@ def _cell(cell: dict[str, Any], base: Path, out: Path, cache: Path, smoke: bool,
             np.savez(cell_dir / "curve.npz", eps_vol=np.asarray(eps), W=np.asarray(W))
         kinks = src.get("kinks")
         well, finfo = _fit(eps, W, _check_fit(cell.get("fit", DEFAULT_FIT), "fit"),
-                           None if kinks is None else [tuple(k) for k in kinks])
+                           None if kinks is None else [tuple(k) for k in kinks],
+                           src.get("min_depth", 0.0))
     else:
         if "file" in cell:
             p = Path(cell["file"])
