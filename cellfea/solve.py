@@ -670,16 +670,8 @@ def _newton(
         ev = problem.evaluate(q, eps)
         rn_new = float(np.linalg.norm(ev.r))
         if Pi_abort is not None and ev.Pi < Pi_abort:
-            return _StepResult(
-                q,
-                ev,
-                it,
-                n_ls,
-                n_neg_seen,
-                rn_new / problem.f_ref,
-                False,
-                "energy jump (the iterate fell below the branch's extrapolation), localising",
-            )
+            msg = "energy jump (the iterate fell below the branch's extrapolation), localising"
+            return _StepResult(q, ev, it, n_ls, n_neg_seen, rn_new / problem.f_ref, False, msg)
         logger.debug(
             "newton eps=%.6g iter %d |r|=%.3e |r|/f_ref=%.3e |du|=%.3e "
             "decrement=%.3e alpha=%.3g neg=%d tau=%.1e contacts=%d",
