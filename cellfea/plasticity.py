@@ -355,11 +355,14 @@ def j2_response(
     alpha = alpha_n + out["dgamma"]
     hard = material.hardening
     diss = np.where(plastic, hard.plastic_work(alpha) - hard.plastic_work(alpha_n), 0.0)
+    bad = ~(J > 0.0)
+    psi = np.where(bad, np.nan, out["psi"])
+    diss = np.where(bad, np.nan, diss)
     A = None
     if tangent:
         A = _tangent(F, Finv, Cpi, bv, n, tau, out, material.mu)
     return J2Response(
-        P=P, A=A, psi=out["psi"], dissipation=diss,
+        P=P, A=A, psi=psi, dissipation=diss,
         history=PlasticHistory(Cp_inv=Cpi_new, alpha=alpha), s=np.exp(out["x"]), tau=tau,
         plastic=plastic,
     )  # fmt: skip
