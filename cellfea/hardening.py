@@ -156,8 +156,8 @@ class IsotropicHardening:
         Solves :math:`q^{tr} - 3G\,\Delta\gamma = \tau_y(\alpha_n + \Delta\gamma)` where
         :math:`q^{tr} > \tau_y(\alpha_n)`. The left side minus the right is strictly
         decreasing in :math:`a = \alpha_n + \Delta\gamma` and linear on every segment, so
-        the root lies on the last point with :math:`f(\alpha_k) > 0` and is found in closed
-        form (no iteration, no tolerance).
+        the segment is found by a sorted search and the root in closed form on it (no
+        iteration, no tolerance).
 
         Parameters
         ----------
@@ -175,16 +175,10 @@ class IsotropicHardening:
             yield surface) and the hardening slope of the segment at the end of the step.
         """
         a, t, H, _ = self._tables()
-        shape = np.shape(q_trial)
-        q = np.reshape(q_trial, -1)
-        an = np.reshape(alpha_n, -1)
-        # f at the points past alpha_n; points before alpha_n have f > f(alpha_n) > 0
-        f = q[None, :] + three_G * (an[None, :] - a[:, None]) - t[:, None]
-        k0 = self._segment(an)
-        idx = np.arange(a.size)[:, None]
-        positive = (f > 0.0) | (idx <= k0[None, :])
-        k = np.sum(positive, axis=0) - 1  # last point with f > 0 (or the segment of alpha_n)
-        a_left = np.maximum(a[k], an)
-        f_left = q + three_G * (an - a_left) - (t[k] + H[k] * (a_left - a[k]))
-        dgamma = np.maximum(a_left + f_left / (three_G + H[k]) - an, 0.0)
-        return dgamma.reshape(shape), H[k].reshape(shape)
+        # g(a) = 3 G a + tau_y(a) is strictly increasing and linear on every segment:
+        # the root of g(a) = q_trial + 3 G alpha_n lies on the segment found by bisection
+        g = three_G * a + t
+        c = q_trial + three_G * alpha_n
+        k = np.maximum(np.searchsorted(g, c, side="right") - 1, self._segment(alpha_n))
+        dgamma = np.maximum(a[k] + (c - g[k]) / (three_G + H[k]) - alpha_n, 0.0)
+        return dgamma, H[k]

@@ -44,7 +44,7 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-_X_TOL = 1e-14  # Newton step on x = ln s at which the plane-stress solve stops [-]
+_X_TOL = 1e-10  # Newton step on x = ln s after which one last step is taken [-]
 _X_MAX_ITER = 60
 _YIELD_STRAIN_RANGE = (1e-5, 0.2)  # admissible tau_y(0) / E [-]
 _SQRT6 = np.sqrt(6.0)
@@ -267,25 +267,37 @@ def _principal_return(e: NDArray, alpha_n: NDArray, mat: J2Material) -> dict[str
 
 
 def _plane_stress_solve(ln_b: NDArray, ln_c33: NDArray, alpha_n: NDArray, mat: J2Material):
-    """Newton on ``x = ln s`` for ``tau33 = 0`` around the return; bisection safeguard."""
+    """Newton on ``x = ln s`` for ``tau33 = 0`` around the return; bisection safeguard.
+
+    ``tau33`` increases strictly with ``x`` (``D33 > 0``) and is smooth between the yield
+    onset and the table points, so Newton converges quadratically after at most a few
+    steps; a step that leaves the bracket of sign changes seen so far is replaced by
+    bisection. Once every step is below ``_X_TOL`` one more Newton step is taken, which
+    leaves ``x`` at round-off (``|dx| ~ 1e-20``).
+    """
     lam, G = mat.lam, mat.mu
     e12 = 0.5 * ln_b
     x = -lam * (e12[0] + e12[1]) / (lam + 2.0 * G) - 0.5 * ln_c33  # elastic plane stress
     lo = np.full_like(x, -np.inf)
     hi = np.full_like(x, np.inf)
+    polish = False
     for it in range(_X_MAX_ITER):
         out = _principal_return(np.stack([e12[0], e12[1], x + 0.5 * ln_c33]), alpha_n, mat)
-        g, dg = out["tau"][2], out["D"][2, 2]
-        step = g / dg
-        if not np.any(np.abs(step) >= _X_TOL):  # NaN (no admissible state) does not block
+        if polish:
             out["x"], out["iterations"] = x, it
             return out
-        # tau33 increases with x: g > 0 bounds the root from above
+        g, dg = out["tau"][2], out["D"][2, 2]
+        step = g / dg
+        done = ~(np.abs(step) >= _X_TOL)  # NaN (no admissible state) does not block
+        if np.all(done):
+            x, polish = x - np.where(np.isfinite(step), step, 0.0), True
+            continue
+        # g > 0 bounds the root from above, g < 0 from below
         hi = np.where(g > 0.0, np.minimum(hi, x), hi)
         lo = np.where(g < 0.0, np.maximum(lo, x), lo)
         x_new = x - step
         outside = ~((x_new > lo) & (x_new < hi)) & np.isfinite(lo) & np.isfinite(hi)
-        x = np.where(outside, 0.5 * (lo + hi), x_new)
+        x = np.where(done, x, np.where(outside, 0.5 * (lo + hi), x_new))
     logger.warning("j2_response: plane-stress Newton did not reach |dx| < %.0e", _X_TOL)
     out["x"], out["iterations"] = x, _X_MAX_ITER
     return out
