@@ -321,3 +321,43 @@ def test_work_on_a_closed_cycle_is_stored_plus_dissipated():
     e1, e2 = abs(w1 - s1 - d1), abs(w2 - s2 - d2)
     assert e2 / w2 < 5e-4, f"imbalance {e2 / w2:.2e} of the work"
     assert e1 / e2 > 3.0, f"imbalance ratio {e1 / e2:.2f} on halving the step"
+
+
+# ------------------------------------------------------------------ solver hook
+
+
+def test_element_hook_residual_and_tangent_are_derivatives_of_the_energy():
+    from cellfea.plasticity import element_plastic_response
+
+    rng = np.random.default_rng(8)
+    n_loc, n_e, n_q = 6, 3, 3
+    G = rng.standard_normal((n_loc, 2, n_e, n_q))
+    G -= G.mean(axis=0)  # partition of unity: sum_a dN_a = 0
+    dx = rng.uniform(0.5, 1.0, (n_e, n_q))
+    w0 = 0.01 * rng.standard_normal((2, n_loc, n_e))
+    hist = element_plastic_response(G, dx, w0, 1.02 * np.eye(2), MAT, PlasticHistory.initial(
+        (n_e, n_q))).response.history  # fmt: skip
+    assert np.mean(hist.alpha > 0) > 0.5
+    w = w0 + 0.004 * rng.standard_normal(w0.shape)
+    eps = 0.025
+    res = element_plastic_response(G, dx, w, (1 + eps) * np.eye(2), MAT, hist)
+    assert np.mean(res.response.plastic) > 0.5
+    h = 1e-7
+    r_fd = np.zeros_like(res.r)
+    K_fd = np.zeros_like(res.K)
+    for i in range(2):
+        for a in range(n_loc):
+            dw = np.zeros_like(w)
+            dw[i, a] = h
+            rp = element_plastic_response(G, dx, w + dw, (1 + eps) * np.eye(2), MAT, hist)
+            rm = element_plastic_response(G, dx, w - dw, (1 + eps) * np.eye(2), MAT, hist)
+            r_fd[i, a] = (rp.energy - rm.energy) / (2 * h)
+            K_fd[:, :, i, a] = (rp.r - rm.r) / (2 * h)
+    rp = element_plastic_response(G, dx, w, (1 + eps + h) * np.eye(2), MAT, hist)
+    rm = element_plastic_response(G, dx, w, (1 + eps - h) * np.eye(2), MAT, hist)
+    reps_fd = (rp.r - rm.r) / (2 * h)
+    # central differences at h = 1e-7 on dofs of size 1e-2: relative error ~1e-7
+    for name, got, fd in (("r", res.r, r_fd), ("K", res.K, K_fd), ("r_eps", res.r_eps, reps_fd)):
+        err = np.max(np.abs(got - fd)) / np.max(np.abs(got))
+        assert err < 1e-6, f"{name}: |analytic - FD| / |analytic| = {err:.2e}"
+    assert res.stored + res.dissipated == pytest.approx(float(res.energy.sum()), rel=1e-14)
