@@ -80,7 +80,7 @@ def test_assembled_periodic_system_by_finite_differences(builder):
 
 def test_newton_converges_quadratically(caplog):
     mesh = block_cell(4, hole_radius=0.3)
-    with caplog.at_level(logging.DEBUG, logger="cellfea.solve"):
+    with caplog.at_level(logging.DEBUG, logger="cellfea.newton"):
         solve_cell(
             mesh,
             Material.latex(),
@@ -143,49 +143,52 @@ def test_inverting_state_is_rejected():
     assert Pi2 == np.inf
 
 
-def test_negative_curvature_direction():
+def testnegative_curvature_direction():
     import scipy.sparse as sp
 
-    from cellfea.solve import _negative_curvature_direction
+    from cellfea.newton import negative_curvature_direction
 
     n = 60
     B = sp.random(n, n, density=0.1, random_state=4)
     K = (B @ B.T + sp.diags(np.linspace(1.0, 2.0, n))).tocsc()
-    assert _negative_curvature_direction(K) is None  # positive definite
+    assert negative_curvature_direction(K) is None  # positive definite
     K2 = (K - 1.5 * sp.eye(n)).tocsc()
-    x = _negative_curvature_direction(K2)
+    x = negative_curvature_direction(K2)
     assert x is not None
     assert float(x @ (K2 @ x)) < 0
 
 
 def test_newton_gives_up_once_the_energy_falls_below_pi_abort():
     """A snap on a too-large increment is rejected without being converged."""
-    from cellfea.solve import _newton
+    from cellfea.newton import newton
 
     mesh = block_cell(4, hole_radius=0.3)
     prob = CellProblem(mesh, Material.latex(), SolverOptions())
     q0 = np.zeros(prob.n_dofs)
     Pi0, _ = prob.energy(q0, 0.1)  # the affine state; relaxing the hole lowers it
-    converged = _newton(prob, q0, 0.1, 40)
+    converged = newton(prob, q0, 0.1, 40)
     assert converged.converged
     assert converged.ev.Pi < Pi0
     # a threshold between the start and the minimum: the first iterate below it stops
-    res = _newton(prob, q0, 0.1, 40, Pi_abort=0.5 * (Pi0 + converged.ev.Pi))
+    res = newton(prob, q0, 0.1, 40, Pi_abort=0.5 * (Pi0 + converged.ev.Pi))
     assert not res.converged
     assert "energy jump" in res.message
     assert res.iters < converged.iters
 
 
 def test_backward_sweep_stop_after_the_crossing():
-    from cellfea.solve import _past_crossing, _Records
+    from cellfea.path import past_crossing
+    from cellfea.records import PathRecord, StepRecord
 
-    rec = _Records()
+    def point(e: float, W: float, switch: bool) -> StepRecord:
+        counts = dict(iters=0, residual=0.0, cutbacks=0, line_search=0, n_neg=0, mismatch=0.0)
+        return StepRecord(e, W, np.zeros((2, 2)), 0, penetration=0.0, switch=switch, **counts)
+
+    rec = PathRecord()
     e_f = np.linspace(0.0, 0.3, 31)
     for i, e in enumerate(e_f):  # closed branch W = 100 e^2, switch at 0.3
-        rec.eps.append(float(e))
-        rec.W.append(100.0 * e**2 if e < 0.295 else 1.0)
-        rec.switch.append(bool(i == 30))
-    stop = _past_crossing(rec)
+        rec.add(point(float(e), 100.0 * e**2 if e < 0.295 else 1.0, bool(i == 30)))
+    stop = past_crossing(rec)
     assert stop is not None
     # the open branch W = 4 + 300 (0.25 - e) (flat at 4 above 0.25) on the way down:
     # below the closed one down to 0.25, crossing it at 0.2438, above it from 0.24
@@ -194,5 +197,38 @@ def test_backward_sweep_stop_after_the_crossing():
     assert stops, seq
     assert stops[0] == pytest.approx(0.23), seq  # 0.24 and 0.23 lie above it
     # no switch forward: nothing to cross, never stop
-    rec.switch[30] = False
-    assert _past_crossing(rec) is None
+    rec.steps[30] = point(0.3, 1.0, False)
+    assert past_crossing(rec) is None
+
+
+def test_step_sizes_defaults_and_overrides():
+    from cellfea.options import StepSizes
+
+    s = StepSizes.for_span(SolverOptions(), 0.4)  # span / 20 capped at span / 40
+    assert (s.d_eps0, s.d_eps_max, s.d_eps_min, s.d_eps_fold) == pytest.approx(
+        (0.01, 0.01, 4e-7, 1e-3), rel=1e-15
+    )
+    s = StepSizes.for_span(SolverOptions(d_eps0=0.002, d_eps_max=0.05), 0.4)
+    assert (s.d_eps0, s.d_eps_max) == (0.002, 0.05)
+
+
+def test_newton_plugins_are_used():
+    """A line search and a convergence test given to newton replace the defaults."""
+    from cellfea.newton import DecrementTest, energy_line_search, newton
+
+    mesh = block_cell(4, hole_radius=0.3)
+    prob = CellProblem(mesh, Material.latex(), SolverOptions())
+    q0 = np.zeros(prob.n_dofs)
+    calls = []
+
+    def counted(*args):
+        calls.append(1)
+        return energy_line_search(*args)
+
+    ref = newton(prob, q0, 0.1, 40)
+    res = newton(prob, q0, 0.1, 40, line_search=counted)
+    assert res.converged
+    assert len(calls) == ref.iters  # one line search per Newton step
+    assert np.array_equal(res.q, ref.q)
+    loose = DecrementTest(tol=np.inf, etol=np.inf, e_floor=0.0)  # accepts the start
+    assert newton(prob, q0, 0.1, 40, test=loose).iters == 0

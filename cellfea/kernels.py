@@ -1,0 +1,127 @@
+r"""Element kernels of the cell solve: energy, residual, tangent and stress integral.
+
+Pure, vectorised functions of the shape-function gradients ``G (n_loc, 2, n_elems, n_qp)``,
+the quadrature weights ``dx (n_elems, n_qp)`` and the element fluctuation dofs
+``w_e (2, n_loc, n_elems)`` under the macroscopic deformation gradient ``Fbar``:
+
+.. math:: \mathbf F = \bar{\mathbf F} + \nabla_0 \mathbf w, \qquad
+          r_{ia} = \int P_{iJ} \partial_J N_a \,dA, \qquad
+          K_{iakb} = \int \partial_J N_a A_{iJkL} \partial_L N_b \,dA
+
+with the neo-Hookean plane-stress response of :mod:`cellfea.material`. The problem
+(:mod:`cellfea.problem`) scatters them into the reduced periodic unknowns.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cellfea.material import Material, neo_hookean_psi, neo_hookean_response
+
+__all__ = ["element_energy", "element_residual_tangent"]
+
+
+def _displacement_gradient(w_e: NDArray, G: NDArray) -> NDArray:
+    """``grad w = w_ia dN_a/dX_J``, shape ``(2, 2, n_elems, n_qp)`` (a batched matmul)."""
+    n_loc, _, ne, nq = G.shape
+    Ge = G.transpose(2, 0, 1, 3).reshape(ne, n_loc, 2 * nq)  # (e, a, J q)
+    return (w_e.transpose(2, 0, 1) @ Ge).reshape(ne, 2, 2, nq).transpose(1, 2, 0, 3)
+
+
+def _contract_gradients(T: NDArray, G: NDArray) -> NDArray:
+    """``sum_q T_iJq dN_a/dX_J``, shape ``(2, n_loc, n_elems)``, for ``T (2, 2, e, q)``.
+
+    One batched matmul (the same sums as ``einsum("iJeq,aJeq->iae")``, which NumPy
+    runs unoptimised and about 20 times slower for three operands).
+    """
+    n_loc, _, ne, nq = G.shape
+    Te = T.transpose(2, 0, 1, 3).reshape(ne, 2, 2 * nq)  # (e, i, J q)
+    Ge = G.transpose(2, 1, 3, 0).reshape(ne, 2 * nq, n_loc)  # (e, J q, a)
+    return (Te @ Ge).transpose(1, 2, 0)
+
+
+def _element_stiffness(G: NDArray, A: NDArray) -> NDArray:
+    """``K_iakb = sum_q dN_a/dX_J A_iJkL dN_b/dX_L``, shape ``(2, n_loc, 2, n_loc, n_elems)``.
+
+    ``A`` carries the quadrature weights. Two batched matmuls over the elements (the
+    same sums as ``einsum("aJeq,iJkLeq,bLeq->iakbe")``, about three times faster).
+    """
+    n_loc, _, ne, nq = G.shape
+    Aq = A.transpose(4, 5, 0, 1, 2, 3).reshape(ne, nq, 8, 2)  # (e, q, iJk, L)
+    AG = Aq @ G.transpose(2, 3, 1, 0)  # (e, q, iJk, b)
+    AG = AG.reshape(ne, nq, 2, 2, 2 * n_loc).transpose(0, 3, 1, 2, 4)  # (e, J, q, i, kb)
+    Ge = G.transpose(2, 0, 1, 3).reshape(ne, n_loc, 2 * nq)  # (e, a, J q)
+    K = Ge @ AG.reshape(ne, 2 * nq, 4 * n_loc)  # (e, a, i k b)
+    return K.reshape(ne, n_loc, 2, 2, n_loc).transpose(2, 1, 3, 4, 0)
+
+
+def element_energy(G: NDArray, dx: NDArray, w_e: NDArray, Fbar: NDArray, material: Material):
+    """Element energies and the smallest Jacobian.
+
+    Parameters
+    ----------
+    G
+        Shape-function gradients, ``(n_loc, 2, n_elems, n_qp)`` [1/m].
+    dx
+        Quadrature weights times Jacobian, ``(n_elems, n_qp)`` [m^2].
+    w_e
+        Element fluctuation dofs, ``(2, n_loc, n_elems)`` [m].
+    Fbar
+        Macroscopic deformation gradient, ``(2, 2)``.
+    material
+        The material.
+
+    Returns
+    -------
+    tuple
+        ``(energy (n_elems,), J_min)``; energy is ``inf`` where ``J <= 0``.
+    """
+    F = Fbar[:, :, None, None] + _displacement_gradient(w_e, G)
+    J = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
+    J_min = float(np.min(J)) if J.size else 1.0
+    if not J_min > 0.0:
+        return np.full(dx.shape[0], np.inf), J_min
+    psi = neo_hookean_psi(F, material.mu, material.lam)
+    energy = np.sum(psi * dx, axis=1)
+    if not np.all(np.isfinite(energy)):
+        return np.full(dx.shape[0], np.inf), J_min
+    return energy, J_min
+
+
+def element_residual_tangent(
+    G: NDArray, dx: NDArray, w_e: NDArray, Fbar: NDArray, material: Material
+) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray, float]:
+    r"""Element residual, tangent, load vector and stress integral.
+
+    .. math:: r_{ia} = \int P_{iJ} \partial_J N_a \,dA, \quad
+              K_{iakb} = \int \partial_J N_a A_{iJkL} \partial_L N_b \,dA, \quad
+              \partial_\varepsilon r_{ia} = \int \partial_J N_a A_{iJkk} \,dA
+
+    Parameters
+    ----------
+    G, dx, w_e, Fbar, material
+        See :func:`element_energy`.
+
+    Returns
+    -------
+    tuple
+        ``(energy (n_elems,), r (2, n_loc, n_elems), K (2, n_loc, 2, n_loc, n_elems),
+        r_eps (2, n_loc, n_elems), int_P (2, 2), J_min)``.
+    """
+    F = Fbar[:, :, None, None] + _displacement_gradient(w_e, G)
+    J = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
+    J_min = float(np.min(J)) if J.size else 1.0
+    if not J_min > 0.0:
+        raise FloatingPointError(f"J <= 0 in the elements (J_min = {J_min:.3e})")
+    mu, lam = material.mu, material.lam
+    psi, P, A = neo_hookean_response(F, mu, lam)
+    A = A * dx
+    energy = np.sum(psi * dx, axis=1)
+    if not np.all(np.isfinite(energy)):
+        raise FloatingPointError("no plane-stress state (S33 = 0 has no root) in some element")
+    r = _contract_gradients(P * dx, G)
+    K = _element_stiffness(G, A)
+    r_eps = _contract_gradients(A[:, :, 0, 0] + A[:, :, 1, 1], G)
+    int_P = np.einsum("iJeq,eq->iJ", P, dx)
+    return energy, r, K, r_eps, int_P, J_min

@@ -1,0 +1,393 @@
+r"""One Newton solve of the cell at fixed strain, with its plug-ins.
+
+:func:`newton` minimises :math:`\Pi(\mathbf q, \varepsilon)` over the reduced fluctuation
+``q`` by modified Newton. Three steps are arguments, each with the default the path uses:
+
+- the **PD modification** (``factorise``, default :func:`factor_pd`): an indefinite
+  tangent (negative pivots of a symmetric factorisation, Sylvester's law of inertia) is
+  shifted by ``tau diag|K|`` until positive definite, so each step descends;
+- the **line search** (``line_search``, default :func:`energy_line_search`):
+  backtracking on the energy, rejecting any trial state with ``J <= 0``;
+- the **convergence test** (``test``, default :class:`DecrementTest`): residual and Newton
+  decrement.
+
+Where the tangent is indefinite, the iteration first moves along a direction of negative
+curvature as far as the energy keeps falling (:func:`curvature_step`).
+
+The problem is any object with the interface of :class:`cellfea.problem.CellProblem`
+(``evaluate``, ``energy``, ``factor``, ``options``, ``material``, ``cell_area``,
+``f_ref``, ``timing``).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from cellfea.linalg import Factor, Factoriser
+
+if TYPE_CHECKING:
+    from cellfea.problem import CellProblem, Evaluation
+
+__all__ = [
+    "DecrementTest",
+    "Factorisation",
+    "NewtonResult",
+    "energy_line_search",
+    "factor_pd",
+    "negative_curvature_direction",
+    "newton",
+]
+
+logger = logging.getLogger(__name__)
+
+_CURVATURE_STEP = 1e-4  # first negative-curvature step: largest nodal move / sqrt(cell area)
+
+
+# --------------------------------------------------------------------------- PD modification
+
+
+@dataclass(frozen=True)
+class Factorisation:
+    """:func:`factor_pd` of one tangent."""
+
+    lu: Factor  # the factor used: of K, or of the shifted K when K is indefinite
+    n_neg: int  # negative pivots of the unshifted K
+    tau: float  # the shift, 0 when K is positive definite
+    lu_K: Factor | None  # the factor of the unshifted K when indefinite, else None
+
+
+def factor_pd(ev: Evaluation, factor: Factoriser) -> Factorisation:
+    """Factor ``K``; if indefinite, shift by ``tau diag|K|`` until positive definite.
+
+    The factor of the unshifted, indefinite ``K`` is kept too: its negative-curvature
+    direction (:meth:`Factor.negative_curvature_direction`) serves the saddle escape.
+    """
+    lu = factor(parts=ev.parts)
+    n_neg = lu.n_neg
+    if n_neg == 0:
+        return Factorisation(lu, 0, 0.0, None)
+    d = np.abs(ev.K.diagonal())
+    d = np.where(d > 0, d, np.max(d) if d.size and np.max(d) > 0 else 1.0)
+    tau = 1e-4
+    for _ in range(12):
+        lu_s = factor(parts=ev.parts, diag_shift=tau * d)
+        if lu_s.n_neg == 0:
+            return Factorisation(lu_s, n_neg, tau, lu)
+        tau *= 10.0
+    raise np.linalg.LinAlgError("tangent stays indefinite after shifting by 1e8 diag|K|")
+
+
+def negative_curvature_direction(K: sp.csc_matrix, lu: Factor | None = None) -> NDArray | None:
+    """A direction ``x`` with ``x^T K x < 0`` from the factorisation ``lu`` of ``K``.
+
+    ``None`` if ``K`` is positive definite or the factorisation pivoted off the diagonal;
+    ``lu`` defaults to a fresh SuperLU factorisation of ``K``.
+    """
+    if lu is None:
+        lu = Factoriser("superlu")(K)
+    return lu.negative_curvature_direction(K)
+
+
+def curvature_step(
+    problem: CellProblem, q: NDArray, ev: Evaluation, eps: float, lu_K: Factor | None = None
+) -> NDArray | None:
+    """Expanding search along a downhill negative-curvature direction; None if no descent."""
+    x = negative_curvature_direction(ev.K, lu_K)
+    if x is None:
+        return None
+    if float(ev.r @ x) > 0:
+        x = -x
+    x = x / np.max(np.abs(x)) * _CURVATURE_STEP * np.sqrt(problem.cell_area)
+    best, Pi_best = 0.0, ev.Pi
+    a = 1.0
+    for _ in range(16):
+        Pi, J_min = problem.energy(q + a * x, eps)
+        if not (np.isfinite(Pi) and J_min > 0 and Pi < Pi_best):
+            break
+        best, Pi_best = a, Pi
+        a *= 2.0
+    return q + best * x if best > 0 else None
+
+
+# --------------------------------------------------------------------------- line search
+
+
+def energy_line_search(problem: CellProblem, q, d, eps, Pi0, gd) -> tuple[float, int]:
+    """Backtracking on the energy with ``J > 0``; returns (alpha, evaluations), alpha 0 = fail.
+
+    Armijo test with a round-off allowance, quadratic interpolation clipped to
+    ``[0.1, 0.5] alpha``; an inadmissible trial (``J <= 0``) halves the step.
+    """
+    alpha = 1.0
+    roundoff = 1e-11 * max(abs(Pi0), 1e-300)
+    for k in range(1, 25):
+        Pi, J_min = problem.energy(q + alpha * d, eps)
+        if np.isfinite(Pi) and J_min > 0:
+            if Pi <= Pi0 + 1e-4 * alpha * gd + roundoff:
+                return alpha, k
+            denom = 2.0 * (Pi - Pi0 - gd * alpha)
+            a_new = -gd * alpha**2 / denom if denom > 0 else 0.5 * alpha
+            alpha = float(np.clip(a_new, 0.1 * alpha, 0.5 * alpha))
+        else:
+            alpha *= 0.5
+    return 0.0, 24
+
+
+# --------------------------------------------------------------------------- convergence
+
+
+@dataclass(frozen=True)
+class DecrementTest:
+    """Converged when ``|r| <= rtol mu sqrt(A)`` and the decrement is small.
+
+    The Newton decrement ``-r . dq`` (twice the remaining energy error) must be below
+    ``etol max(|Pi|, 1e-12 mu A)``; the decrement test keeps soft mechanisms (W many
+    orders below mu) accurate.
+    """
+
+    tol: float  # on |r| [N/m]
+    etol: float
+    e_floor: float  # [J/m]
+
+    @classmethod
+    def of(cls, problem: CellProblem) -> DecrementTest:
+        """The test with the problem's tolerances (:class:`cellfea.options.SolverOptions`)."""
+        opts = problem.options
+        return cls(
+            tol=opts.rtol * problem.f_ref,
+            etol=opts.etol,
+            e_floor=1e-12 * problem.material.mu * problem.cell_area,
+        )
+
+    def residual_ok(self, rn: float) -> bool:
+        """The residual norm ``rn`` is small enough."""
+        return rn <= self.tol
+
+    def decrement_ok(self, gd: float, Pi: float) -> bool:
+        """The decrement ``|gd|`` is small against the energy ``Pi``."""
+        return abs(gd) <= self.etol * max(abs(Pi), self.e_floor)
+
+
+# --------------------------------------------------------------------------- Newton
+
+
+@dataclass(frozen=True)
+class NewtonResult:
+    """Outcome of :func:`newton` (``ev`` is None when the start could not be evaluated)."""
+
+    q: NDArray
+    ev: Evaluation
+    iters: int
+    n_ls: int
+    n_neg_seen: int
+    residual: float  # |r| / f_ref
+    converged: bool
+    message: str = ""
+    lu: Any = None
+    n_neg: int = 0
+    lu_K: Any = None  # factor of the unshifted tangent when indefinite (for the saddle escape)
+
+
+@dataclass
+class _Iterate:
+    """The running state of one :func:`newton` (internal, changed in place)."""
+
+    q: NDArray
+    ev: Evaluation
+    rn: float
+    n_ls: int = 0
+    n_neg_seen: int = 0
+    decrements: list[float] = field(default_factory=list)
+    small_steps: int = 0
+    last_was_curvature: bool = False
+    fac_full: Factorisation | None = None  # factor of the last full step's PD tangent
+
+    def fail(self, iters: int, residual: float, message: str) -> NewtonResult:
+        return NewtonResult(
+            self.q, self.ev, iters, self.n_ls, self.n_neg_seen, residual, False, message
+        )
+
+    def done(self, iters: int, residual: float, fac: Factorisation) -> NewtonResult:
+        """A converged result that hands on the factorisation at the solution."""
+        return NewtonResult(
+            self.q,
+            self.ev,
+            iters,
+            self.n_ls,
+            self.n_neg_seen,
+            residual,
+            True,
+            lu=fac.lu,
+            n_neg=fac.n_neg,
+            lu_K=fac.lu_K,
+        )
+
+
+FactoriseFn = Callable[["Evaluation", Factoriser], Factorisation]
+LineSearchFn = Callable[..., tuple[float, int]]
+
+
+def newton(
+    problem: CellProblem,
+    q: NDArray,
+    eps: float,
+    max_iter: int,
+    Pi_abort: float | None = None,
+    *,
+    line_search: LineSearchFn = energy_line_search,
+    factorise: FactoriseFn = factor_pd,
+    test: DecrementTest | None = None,
+) -> NewtonResult:
+    """Minimise Pi(., eps) from ``q`` by modified Newton with an energy line search.
+
+    Parameters
+    ----------
+    problem
+        The discretised cell (:class:`cellfea.problem.CellProblem`).
+    q, eps
+        Start and the fixed strain.
+    max_iter
+        Newton iterations before giving up.
+    Pi_abort
+        Give up as soon as an iterate's energy falls below it. The line search only ever
+        lowers the energy, so the converged state would lie below it too; the path uses it
+        to reject a snap on a too-large increment without converging it.
+    line_search, factorise, test
+        The plug-ins (see the module docstring); ``test`` defaults to
+        ``DecrementTest.of(problem)``.
+
+    Returns
+    -------
+    NewtonResult
+    """
+    test = test if test is not None else DecrementTest.of(problem)
+    try:
+        ev = problem.evaluate(q, eps)
+    except FloatingPointError as exc:
+        return NewtonResult(q, None, 0, 0, 0, np.inf, False, str(exc))  # type: ignore[arg-type]
+    s = _Iterate(q=q, ev=ev, rn=float(np.linalg.norm(ev.r)))
+    for it in range(1, max_iter + 2):
+        if not np.isfinite(s.rn):
+            return s.fail(it, s.rn, "non-finite residual")
+        step = _newton_direction(problem, s, it, factorise, test)
+        if isinstance(step, NewtonResult):
+            return step
+        fac, d, gd = step
+        if it > max_iter:
+            break
+        s.n_neg_seen = max(s.n_neg_seen, fac.n_neg)
+        if fac.n_neg > 0 and not s.last_was_curvature:
+            # indefinite tangent: the shifted Newton step crawls along the unstable mode,
+            # so first move along negative curvature as far as the energy keeps falling
+            q_nc = curvature_step(problem, s.q, s.ev, eps, fac.lu_K)
+            if q_nc is not None:
+                s.q = q_nc
+                s.ev = problem.evaluate(s.q, eps)
+                s.rn = float(np.linalg.norm(s.ev.r))
+                logger.debug(
+                    "newton eps=%.6g iter %d negative-curvature step, |r|=%.3e", eps, it, s.rn
+                )
+                s.last_was_curvature = True
+                continue
+        s.last_was_curvature = False
+        out = _descend(problem, s, it, eps, fac, d, gd, line_search, test, Pi_abort)
+        if out is not None:
+            return out
+    return s.fail(max_iter, s.rn / problem.f_ref, f"no convergence in {max_iter} iterations")
+
+
+def _newton_direction(
+    problem: CellProblem, s: _Iterate, it: int, factorise: FactoriseFn, test: DecrementTest
+) -> NewtonResult | tuple[Factorisation, NDArray, float]:
+    """The Newton step of iterate ``s``: ``(factorisation, d, r . d)``, or the result.
+
+    After a full Newton step from a positive definite tangent, convergence is tested with
+    that factor before refactoring: the states differ by the last (tiny) update, and a
+    converged step saves one factorisation. The decrement stops falling at the round-off
+    floor of an ill-conditioned tangent (``stalled``), which counts as converged too.
+    """
+    ev, rn = s.ev, s.rn
+    t0 = time.perf_counter()
+    if test.residual_ok(rn) and s.fac_full is not None:
+        gd = -float(ev.r @ s.fac_full.lu.solve(ev.r))
+        problem.timing["linear_solve_s"] += time.perf_counter() - t0
+        if test.decrement_ok(gd, ev.Pi):
+            return s.done(it - 1, rn / problem.f_ref, s.fac_full)
+        t0 = time.perf_counter()
+    s.fac_full = None
+    try:
+        fac = factorise(ev, problem.factor)
+    except (RuntimeError, np.linalg.LinAlgError) as exc:
+        return s.fail(it, rn / problem.f_ref, str(exc))
+    d = -fac.lu.solve(ev.r)
+    problem.timing["linear_solve_s"] += time.perf_counter() - t0
+    gd = float(ev.r @ d)
+    s.decrements.append(abs(gd))
+    dec = s.decrements
+    stalled = len(dec) > 3 and min(dec[-3:]) >= 0.5 * dec[-4]
+    if test.residual_ok(rn) and (test.decrement_ok(gd, ev.Pi) or stalled):
+        return s.done(it - 1, rn / problem.f_ref, fac)
+    return fac, d, gd
+
+
+def _descend(
+    problem: CellProblem,
+    s: _Iterate,
+    it: int,
+    eps: float,
+    fac: Factorisation,
+    d: NDArray,
+    gd: float,
+    line_search: LineSearchFn,
+    test: DecrementTest,
+    Pi_abort: float | None,
+) -> NewtonResult | None:
+    """Line search along ``d`` (steepest descent if ``d`` is not downhill) and update ``s``.
+
+    Returns the result when the solve ends here (converged at the round-off floor, or
+    failed), else None.
+    """
+    ev, rn = s.ev, s.rn
+    if not gd < 0:
+        d, gd = -ev.r, -float(ev.r @ ev.r)
+    alpha, k = line_search(problem, s.q, d, eps, ev.Pi, gd)
+    s.n_ls += k
+    s.small_steps = s.small_steps + 1 if 0.0 < alpha < 1e-3 else 0
+    if s.small_steps >= 4:
+        return s.fail(it, rn / problem.f_ref, "line search stagnates (4 steps with alpha < 1e-3)")
+    if alpha == 0.0:
+        if test.residual_ok(rn):  # the energy cannot resolve the remaining decrease
+            return s.done(it, rn / problem.f_ref, fac)
+        return s.fail(it, rn / problem.f_ref, "line search failed")
+    du = alpha * d
+    s.q = s.q + du
+    s.fac_full = fac if (alpha == 1.0 and fac.n_neg == 0) else None
+    s.ev = problem.evaluate(s.q, eps)
+    rn_new = float(np.linalg.norm(s.ev.r))
+    if Pi_abort is not None and s.ev.Pi < Pi_abort:
+        msg = "energy jump (the iterate fell below the branch's extrapolation), localising"
+        return s.fail(it, rn_new / problem.f_ref, msg)
+    logger.debug(
+        "newton eps=%.6g iter %d |r|=%.3e |r|/f_ref=%.3e |du|=%.3e "
+        "decrement=%.3e alpha=%.3g neg=%d tau=%.1e contacts=%d",
+        eps,
+        it,
+        rn_new,
+        rn_new / problem.f_ref,
+        float(np.linalg.norm(du)),
+        -gd,
+        alpha,
+        fac.n_neg,
+        fac.tau,
+        s.ev.n_contacts,
+    )
+    s.rn = rn_new
+    return None

@@ -1,0 +1,277 @@
+r"""The discretised periodic cell: energy, reduced residual and tangent with contact.
+
+The cell carries the displacement :math:`\mathbf u = (\bar{\mathbf F} - \mathbf I)\mathbf X
++ \mathbf w` with the periodic fluctuation ``w`` (see :mod:`cellfea.periodic`), discretised
+with Lagrange triangles of order 1 or 2 (scikit-fem bases; the element kernels of
+:mod:`cellfea.kernels` are scattered with a fixed sparsity pattern). The total energy per
+unit thickness is
+
+.. math:: \Pi(\mathbf w, \varepsilon) = \int_{\Omega_0} \psi(\bar{\mathbf F}(\varepsilon)
+          + \nabla_0 \mathbf w)\, dA + \Pi_c
+
+with the penalty contact :math:`\Pi_c` of :mod:`cellfea.contact` (across periodic images
+too). :class:`CellProblem` evaluates it, its gradient ``r`` and tangent ``K`` in the
+reduced unknowns ``q``, the load vector :math:`\partial_\varepsilon \mathbf r` and
+:math:`\partial\Pi/\partial\bar{\mathbf F}` (:class:`Evaluation`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+from skfem import Basis, ElementTriP1, ElementTriP2, MeshTri
+
+from cellfea.cellmesh import CellMesh
+from cellfea.contact import (
+    ContactForces,
+    contact_forces,
+    exclude_reference_contacts,
+    prepare_contact,
+    prepare_search,
+)
+from cellfea.kernels import element_energy, element_residual_tangent
+from cellfea.linalg import Factoriser, assemble_parts
+from cellfea.material import Material
+from cellfea.newton import newton
+from cellfea.options import CellSolveError, SolverOptions
+from cellfea.periodic import PeriodicMap, build_periodic_map
+
+__all__ = ["CellProblem", "Evaluation"]
+
+_NO_INDEX = np.zeros(0, dtype=np.int64)
+_NO_VALUE = np.zeros(0)
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Energy, reduced residual, tangent and homogenised stress at ``(q, eps)``."""
+
+    Pi: float
+    r: NDArray
+    r_eps: NDArray
+    dPi_dFbar: NDArray
+    J_min: float
+    penetration: float
+    n_contacts: int
+    # the tangent as (elastic part with the mesh's fixed pattern, contact rows, cols,
+    # values): what the factoriser reads (cellfea.linalg.Factoriser)
+    parts: tuple[sp.csc_matrix, NDArray, NDArray, NDArray]
+
+    @cached_property
+    def K(self) -> sp.csc_matrix:
+        """The reduced tangent, elastic plus contact, assembled on first use."""
+        return assemble_parts(self.parts)
+
+
+class CellProblem:
+    """The discretised periodic cell: energy, residual and tangent in the reduced unknowns.
+
+    Parameters
+    ----------
+    mesh
+        Periodic cell mesh.
+    material
+        Sheet material.
+    options
+        Solver settings (element order, quadrature, penalty).
+    """
+
+    def __init__(self, mesh: CellMesh, material: Material, options: SolverOptions) -> None:
+        t0 = time.perf_counter()
+        self.mesh = mesh
+        self.material = material
+        self.options = options
+        self.sk_mesh = MeshTri(np.asarray(mesh.p, dtype=float), np.asarray(mesh.t, dtype=np.int64))
+        elem = ElementTriP2() if options.order == 2 else ElementTriP1()
+        intorder = options.intorder
+        if intorder is None:
+            intorder = max(1, 2 * (options.order - 1))
+        self.intorder = intorder
+        basis = Basis(self.sk_mesh, elem, intorder=intorder)
+        self.X = np.asarray(basis.doflocs, dtype=float)
+        self.edofs = np.asarray(basis.element_dofs, dtype=np.int64)
+        self.G = np.stack([basis.basis[a][0].grad for a in range(self.edofs.shape[0])])
+        self.dx = np.asarray(basis.dx, dtype=float)
+        self.n_loc = self.edofs.shape[0]
+        self.cell_area = mesh.cell_area
+        self.pmap: PeriodicMap = build_periodic_map(self.X, mesh.lattice)
+        self.n_dofs = self.pmap.n_dofs
+        dmap = self.pmap.dof_map
+        # element dof (i, a) -> reduced dof
+        self.red_e = np.stack([dmap[2 * self.edofs + i] for i in range(2)])  # (2, n_loc, ne)
+        self._setup_pattern()
+        self.surfaces = prepare_contact(mesh, self.sk_mesh, options.order)
+        if self.surfaces:
+            seg_len = np.concatenate(
+                [
+                    np.linalg.norm(self.X[:, s.segments[1]] - self.X[:, s.segments[0]], axis=0)
+                    for surf in self.surfaces
+                    for s in surf.sides
+                ]
+            )
+            self.h_c = float(np.median(seg_len))
+        else:
+            self.h_c = float(np.sqrt(np.median(self.dx.sum(axis=1))))
+        self.kappa = options.penalty * material.E / self.h_c
+        self.gap_max = options.gap_max_factor * self.h_c
+        self.surfaces, self.n_excluded_slaves = exclude_reference_contacts(
+            self.surfaces, self.X, self.gap_max
+        )
+        self.search = prepare_search(self.surfaces)
+        self.f_ref = material.mu * np.sqrt(self.cell_area)
+        self.factor = Factoriser(options.linear_solver)
+        self.setup_s = time.perf_counter() - t0
+        self.timing = {"assembly_s": 0.0, "contact_s": 0.0, "linear_solve_s": 0.0}
+
+    def _setup_pattern(self) -> None:
+        n = self.n_dofs
+        re = self.red_e.reshape(2 * self.n_loc, -1)
+        rows = np.broadcast_to(re[:, None, :], (re.shape[0], re.shape[0], re.shape[1]))
+        cols = np.broadcast_to(re[None, :, :], rows.shape)
+        mask = (rows >= 0) & (cols >= 0)
+        # column-major keys: the tangent is assembled directly in CSC (SuperLU's format)
+        keys = cols[mask].astype(np.int64) * n + rows[mask]
+        uniq, inv = np.unique(keys, return_inverse=True)
+        self._mask = mask
+        self._inv = inv
+        # the same sums as bincount(inv, Kf[mask]), in the same order, as one CSR matvec
+        flat = np.nonzero(mask.reshape(-1))[0]
+        self._scatter = sp.csr_matrix(
+            (np.ones(flat.size), (inv, flat)), shape=(uniq.shape[0], mask.size)
+        )
+        self._scatter.sort_indices()
+        c_u, r_u = uniq // n, uniq % n
+        indptr = np.searchsorted(c_u, np.arange(n + 1))
+        self._csc_indices = r_u.astype(np.int32)
+        self._csc_indptr = indptr.astype(np.int32)
+        self._nnz = uniq.shape[0]
+        rv = self.red_e.reshape(-1)
+        self._vmask = rv >= 0
+        self._vidx = rv[self._vmask]
+
+    # ---------------------------------------------------------------- helpers
+
+    def Fbar(self, eps: float) -> NDArray:
+        """``(1 + eps) I``."""
+        return (1.0 + eps) * np.eye(2)
+
+    def fluctuation(self, q: NDArray) -> NDArray:
+        """Full fluctuation ``w``, shape ``(2, n_nodes)``."""
+        return self.pmap.expand(q)
+
+    def positions(self, q: NDArray, eps: float) -> NDArray:
+        """Current node positions ``x = Fbar X + w``, shape ``(2, n_nodes)``."""
+        return self.Fbar(eps) @ self.X + self.fluctuation(q)
+
+    def _w_e(self, q: NDArray) -> NDArray:
+        w = self.fluctuation(q)
+        return w[:, self.edofs]
+
+    def _vec(self, v_e: NDArray) -> NDArray:
+        return np.bincount(self._vidx, weights=v_e.reshape(-1)[self._vmask], minlength=self.n_dofs)
+
+    def _contact(self, q: NDArray, eps: float, derivatives: bool = True) -> ContactForces | None:
+        if not self.surfaces:
+            return None
+        t0 = time.perf_counter()
+        cf = contact_forces(
+            self.surfaces,
+            self.X,
+            self.positions(q, eps),
+            self.Fbar(eps),
+            self.kappa,
+            self.gap_max,
+            search=self.search,
+            derivatives=derivatives,
+        )
+        self.timing["contact_s"] += time.perf_counter() - t0
+        return cf
+
+    # ---------------------------------------------------------------- evaluation
+
+    def energy(self, q: NDArray, eps: float) -> tuple[float, float]:
+        """Total energy per unit thickness [J/m] and ``J_min``; ``inf`` if ``J <= 0``."""
+        t0 = time.perf_counter()
+        e, J_min = element_energy(self.G, self.dx, self._w_e(q), self.Fbar(eps), self.material)
+        self.timing["assembly_s"] += time.perf_counter() - t0
+        Pi = float(np.sum(e))
+        if not np.isfinite(Pi):
+            return np.inf, J_min
+        cf = self._contact(q, eps, derivatives=False)
+        if cf is not None:
+            Pi += cf.energy
+        return Pi, J_min
+
+    def evaluate(self, q: NDArray, eps: float) -> Evaluation:
+        """Energy, reduced residual, tangent, load vector and ``dPi/dFbar`` at ``(q, eps)``."""
+        t0 = time.perf_counter()
+        e, r_e, K_e, reps_e, int_P, J_min = element_residual_tangent(
+            self.G, self.dx, self._w_e(q), self.Fbar(eps), self.material
+        )
+        n = self.n_dofs
+        ne = K_e.shape[-1]
+        Kf = K_e.reshape(2 * self.n_loc, 2 * self.n_loc, ne)
+        data = self._scatter @ Kf.reshape(-1)
+        K = sp.csc_matrix((data, self._csc_indices, self._csc_indptr), shape=(n, n))
+        r = self._vec(r_e)
+        r_eps = self._vec(reps_e)
+        self.timing["assembly_s"] += time.perf_counter() - t0
+        Pi = float(np.sum(e))
+        dPi = int_P.copy()
+        pen, n_c = 0.0, 0
+        parts = (K, _NO_INDEX, _NO_INDEX, _NO_VALUE)
+        cf = self._contact(q, eps)
+        if cf is not None and cf.n_active:
+            Pi += cf.energy
+            dPi += cf.dPi_dFbar()
+            pen, n_c = cf.max_penetration, cf.n_active
+            dmap = self.pmap.dof_map
+            red = np.stack([dmap[2 * cf.nodes + i] for i in range(2)])  # (2, 3, k)
+            ok = red >= 0
+            np.add.at(r, red[ok], cf.grad[ok])
+            # d r / d eps = H . dx/deps with dx/deps = X_eff
+            reps_c = np.einsum("iajbk,jbk->iak", cf.hess, cf.X_eff)
+            np.add.at(r_eps, red[ok], reps_c[ok])
+            rr = np.broadcast_to(red[:, :, None, None, :], cf.hess.shape)
+            cc = np.broadcast_to(red[None, None, :, :, :], cf.hess.shape)
+            m = (rr >= 0) & (cc >= 0)
+            parts = (K, rr[m], cc[m], cf.hess[m])
+        return Evaluation(
+            Pi=Pi,
+            r=r,
+            r_eps=r_eps,
+            dPi_dFbar=dPi,
+            J_min=J_min,
+            penetration=pen,
+            n_contacts=n_c,
+            parts=parts,
+        )
+
+    def minimize(self, q: NDArray, eps: float, max_iter: int | None = None) -> tuple[NDArray, Any]:
+        """Relax the fluctuation at fixed ``eps`` from ``q`` (Newton, energy line search).
+
+        Returns
+        -------
+        tuple
+            ``(q, Evaluation)`` of the converged state.
+
+        Raises
+        ------
+        CellSolveError
+            Newton did not converge.
+        """
+        res = newton(
+            self, np.asarray(q, dtype=float), float(eps), max_iter or self.options.max_iter
+        )
+        if not res.converged:
+            raise CellSolveError(
+                f"CellProblem.minimize: eps = {eps:.6g}, residual |r|/f_ref = {res.residual:.3e}: "
+                f"{res.message}"
+            )
+        return res.q, res.ev
