@@ -77,8 +77,6 @@ class ContactSide:
     segments: NDArray
     shift: NDArray
     images: NDArray = dataclasses.field(default_factory=lambda: np.zeros((2, 1)))
-    ends: NDArray | None = None  # (2, n_seg) free-end flags of the segments' nodes
-    adjacent: NDArray | None = None  # (2, n_seg) previous / next segment of the face, -1: none
 
 
 @dataclass(frozen=True)
@@ -181,8 +179,6 @@ def _side(
         segments=segs,
         shift=np.asarray(shift, dtype=float),
         images=_near_images(p, slaves, segs, np.asarray(shift, dtype=float), lattice),
-        ends=_face_ends(segs),
-        adjacent=np.stack(_neighbours(segs)),
     )
 
 
@@ -463,59 +459,17 @@ def _fade(d, t, fd, dg, d2g, A, B, phi, w, grad, hess):
     return phi
 
 
-def _instances(side: ContactSide, lattice):
-    """The master segments of a pass, once per image: ``(images, seg (2, T), S (2, T))``.
+def _instances(side: ContactSide) -> tuple[int, NDArray, NDArray]:
+    """The master segments of a pass, once per image: ``(n_images, seg (2, T), S (2, T))``.
 
-    ``lattice`` None: the images near the slaves (``side.images``); else all nine
-    ``n1 A1 + n2 A2`` with ``n1, n2`` in -1..1. ``S`` is the pass shift plus the image.
+    The images are those near the slaves (``side.images``); ``S`` is the pass shift plus
+    the image.
     """
-    if lattice is None:
-        images = list(side.images.T)
-    else:
-        A = np.asarray(lattice, dtype=float)
-        images = [i * A[:, 0] + j * A[:, 1] for i in (0, -1, 1) for j in (0, -1, 1)]
+    n_img = side.images.shape[1]
     n_seg = side.segments.shape[1]
-    seg = np.tile(side.segments, (1, len(images)))
-    S_all = np.repeat(np.stack([side.shift + im for im in images], axis=1), n_seg, axis=1)
-    return images, seg, S_all
-
-
-def _one_side(side: ContactSide, X, x, Fbar, lattice, kappa, gap_max):
-    """Node-to-segment search and penalty terms of one pass; None when nothing touches."""
-    images, seg, S_all = _instances(side, lattice)
-    n_seg = side.segments.shape[1]
-    off = Fbar @ S_all
-    xs = x[:, side.slaves]
-    x1 = x[:, seg[0]] + off
-    x2 = x[:, seg[1]] + off
-    k = min(_N_CANDIDATES, seg.shape[1])
-    tree = cKDTree((0.5 * (x1 + x2)).T)
-    _, cand = tree.query(xs.T, k=k)
-    cand = cand.reshape(xs.shape[1], k)
-    zero_shift = np.all(S_all == 0.0, axis=0)
-    nrm = _segment_normals(x[:, side.segments[0]], x[:, side.segments[1]])  # (2, n_seg)
-    prev, nxt = side.adjacent if side.adjacent is not None else _neighbours(side.segments)
-    t, dd, xi_raw, dist, side_sign = _closest_points(
-        xs, x1[:, cand], x2[:, cand], nrm, cand % n_seg, prev, nxt
-    )
-    sl_ = side.slaves[:, None]
-    shared = ((sl_ == seg[0, cand]) | (sl_ == seg[1, cand])) & zero_shift[cand]
-    dist = np.where(shared, np.inf, dist)
-    ends = side.ends if side.ends is not None else _face_ends(side.segments)
-    ends = np.tile(ends, (1, len(images)))
-    best_seg, fade, active = _select_contacts(dist, side_sign, cand, xi_raw, t, dd, ends, gap_max)
-    if not np.any(active):
-        return None
-    sl = np.nonzero(active)[0]
-    sg = best_seg[sl]
-    fd = fade[sl]
-    ids = np.stack([side.slaves[sl], seg[0, sg], seg[1, sg]])
-    energy, pen, grad, hess = _penalty_derivatives(
-        xs[:, sl], x1[:, sg], x2[:, sg], fd, side.weights[sl], kappa, gap_max
-    )
-    Xr = X[:, ids]
-    Xr[:, 1:, :] += S_all[:, sg][:, None, :]
-    return energy, pen, ids, Xr, grad, hess
+    seg = np.tile(side.segments, (1, n_img))
+    S_all = np.repeat(np.stack([side.shift + im for im in side.images.T], axis=1), n_seg, axis=1)
+    return n_img, seg, S_all
 
 
 @dataclass(frozen=True)
@@ -544,12 +498,12 @@ class ContactSearch:
     k: int  # candidates per slave (the largest of the per-pass counts)
 
 
-def prepare_search(
-    surfaces: tuple[ContactSurface, ...], lattice: NDArray | None = None
-) -> ContactSearch:
+def prepare_search(surfaces: tuple[ContactSurface, ...]) -> ContactSearch:
     """Stack the passes of ``surfaces`` for :func:`contact_forces` (see :class:`ContactSearch`).
 
-    ``lattice`` as in :func:`contact_forces` (all nine images instead of the near ones).
+    Each pass's master segments are listed once per image of ``ContactSide.images``, with
+    the free-end flags (:func:`_face_ends`) and the neighbours (:func:`_neighbours`) of
+    its face.
     """
     seg, S, zs, ends, base, sside, bseg, prev, nxt = [], [], [], [], [], [], [], [], []
     slaves, weights, slside, bounds = [], [], [], [0]
@@ -557,21 +511,20 @@ def prepare_search(
     k = 1
     sides = [side for surf in surfaces for side in surf.sides]
     for p, side in enumerate(sides):
-        images, seg_p, S_all = _instances(side, lattice)
+        n_img, seg_p, S_all = _instances(side)
         n_seg = side.segments.shape[1]
         seg.append(seg_p)
         S.append(S_all)
         zs.append(np.all(S_all == 0.0, axis=0))
-        e = side.ends if side.ends is not None else _face_ends(side.segments)
-        ends.append(np.tile(e, (1, len(images))))
-        base.append(n_base + np.tile(np.arange(n_seg), len(images)))
-        sside.append(np.full(n_seg * len(images), p))
-        pv, nx = side.adjacent if side.adjacent is not None else _neighbours(side.segments)
+        ends.append(np.tile(_face_ends(side.segments), (1, n_img)))
+        base.append(n_base + np.tile(np.arange(n_seg), n_img))
+        sside.append(np.full(n_seg * n_img, p))
+        pv, nx = _neighbours(side.segments)
         prev.append(np.where(pv >= 0, pv + n_base, -1))
         nxt.append(np.where(nx >= 0, nx + n_base, -1))
         bseg.append(side.segments)
         n_base += n_seg
-        k = max(k, min(_N_CANDIDATES, n_seg * len(images)))
+        k = max(k, min(_N_CANDIDATES, n_seg * n_img))
         slaves.append(side.slaves)
         weights.append(side.weights)
         slside.append(np.full(side.slaves.shape[0], p))
@@ -598,17 +551,17 @@ def prepare_search(
     )
 
 
-def _all_sides(cs: ContactSearch, X, x, Fbar, kappa, gap_max, derivatives: bool):
-    """:func:`_one_side` of every pass at once.
+def _active_pairs(cs: ContactSearch, x: NDArray, Fbar: NDArray, gap_max: float):
+    """The node-to-segment search of every pass at once: which slaves touch which segment.
 
-    Returns a list with one entry per pass: None, or the pass's terms (with ``ids`` and
-    the rest None unless ``derivatives``: energy only).
+    Returns None when nothing touches, else ``(sl, sg, fd, xs, x1, x2)``: the active
+    slaves (indices into ``cs.slaves``), their segment instances, whether each lies just
+    past a free end (faded), and the current positions of all slaves and all segment
+    instances' ends.
     """
-    n_pass = cs.side_bounds.shape[0] - 1
-    out: list = [None] * n_pass
     seg = cs.seg
     if seg.shape[1] == 0 or cs.slaves.shape[0] == 0:
-        return out
+        return None
     off = Fbar @ cs.S
     xs_all = x[:, cs.slaves]
     x1 = x[:, seg[0]] + off
@@ -633,7 +586,7 @@ def _all_sides(cs: ContactSearch, X, x, Fbar, kappa, gap_max, derivatives: bool)
     found = np.isfinite(dq)  # sorted by distance: the found ones come first
     near = np.nonzero(found[:, 0])[0]
     if near.size == 0:
-        return out
+        return None
     k = int(np.max(np.sum(found[near], axis=1)))
     missing = ~found[near, :k]
     cand = np.where(missing, 0, cand[near, :k])
@@ -651,9 +604,23 @@ def _all_sides(cs: ContactSearch, X, x, Fbar, kappa, gap_max, derivatives: bool)
         dist, side_sign, cand, xi_raw, t, dd, cs.ends, gap_max
     )
     if not np.any(active):
-        return out
+        return None
     act = np.nonzero(active)[0]
-    sl_all, sg_all, fd_all = near[act], best_seg[act], fade[act]
+    return near[act], best_seg[act], fade[act], xs_all, x1, x2
+
+
+def _all_sides(cs: ContactSearch, X, x, Fbar, kappa, gap_max, derivatives: bool):
+    """The penalty terms of every pass (:func:`_active_pairs`, then :func:`_terms`).
+
+    Returns a list with one entry per pass: None, or the pass's terms (with ``ids`` and
+    the rest None unless ``derivatives``: energy only).
+    """
+    n_pass = cs.side_bounds.shape[0] - 1
+    out: list = [None] * n_pass
+    pairs = _active_pairs(cs, x, Fbar, gap_max)
+    if pairs is None:
+        return out
+    sl_all, sg_all, fd_all, xs_all, x1, x2 = pairs
     for p in np.unique(cs.slave_side[sl_all]):
         lo, hi = cs.side_bounds[p], cs.side_bounds[p + 1]
         m = (sl_all >= lo) & (sl_all < hi)
@@ -691,7 +658,7 @@ def _penalty_derivatives(xs, v1, v2, fd, w, kappa, gap_max):
 
 
 def _terms(cs, sl, sg, fd, xs, x1, x2, X, kappa, gap_max, derivatives):
-    """Penalty terms of the active slaves ``sl`` of one pass (the tail of :func:`_one_side`)."""
+    """Penalty terms of the active slaves ``sl`` (in ``cs.slaves``) of one pass."""
     seg = cs.seg
     w = cs.weights[sl]
     if not derivatives:  # the gaps of _gap_derivatives and _vertex_gap, nothing else
@@ -729,7 +696,6 @@ def contact_forces(
     Fbar: NDArray,
     kappa: float,
     gap_max: float,
-    lattice: NDArray | None = None,
     *,
     search: ContactSearch | None = None,
     derivatives: bool = True,
@@ -749,12 +715,10 @@ def contact_forces(
     gap_max
         Penetrations deeper than this [m] are ignored (node behind the far side of a
         thin piece, not in contact).
-    lattice
-        Lattice vectors (columns) [m]. When given, the master face is seen with all its
-        images ``n1 A1 + n2 A2`` (``n1, n2`` in -1..1); by default only with the images
-        that :func:`prepare_contact` found near the slaves (``ContactSide.images``).
     search
-        ``prepare_search(surfaces, lattice)``, made once by the caller (made here if not).
+        ``prepare_search(surfaces)``, made once by the caller (made here if not). The master
+        faces are seen with the images that :func:`prepare_contact` found near the slaves
+        (``ContactSide.images``).
     derivatives
         ``False``: only ``energy`` and ``max_penetration`` (no interactions listed), for
         line searches.
@@ -764,7 +728,7 @@ def contact_forces(
     ContactForces
     """
     if search is None:
-        search = prepare_search(surfaces, lattice)
+        search = prepare_search(surfaces)
     nodes, Xe, grads, hesss = [], [], [], []
     energy = 0.0
     max_pen = 0.0
@@ -812,19 +776,22 @@ def exclude_reference_contacts(
     tuple
         The cleaned surfaces and the number of slave nodes removed.
     """
+    cs = prepare_search(surfaces)
+    touching = np.zeros(cs.slaves.shape[0], dtype=bool)
+    pairs = _active_pairs(cs, X, np.eye(2), gap_max)
+    if pairs is not None:
+        touching[pairs[0]] = True
     out = []
     n_removed = 0
+    p = 0
     for surf in surfaces:
         sides = []
         for side in surf.sides:
-            res = _one_side(side, X, X, np.eye(2), None, 1.0, gap_max)
-            if res is None:
-                sides.append(side)
-                continue
-            bad = np.isin(side.slaves, res[2][0])
+            bad = touching[cs.side_bounds[p] : cs.side_bounds[p + 1]]
+            p += 1
             n_removed += int(np.count_nonzero(bad))
             sides.append(replace(side, slaves=side.slaves[~bad], weights=side.weights[~bad]))
-        out.append(replace(surf, sides=(sides[0], sides[1])))
+        out.append(replace(surf, sides=tuple(sides)))
     if n_removed:
         logger.info("contact: %d slave node(s) inside the other face at rest, excluded", n_removed)
     return tuple(out), n_removed

@@ -28,7 +28,7 @@ def _pushed(X, dy, y_cut, rng, noise=2e-3):
 
 
 @pytest.mark.parametrize("builder", ["slit", "layer"])
-def test_gradient_and_hessian_by_finite_differences(builder):
+def test_gradient_and_hessian_by_finite_differences(builder, nine_images):
     rng = np.random.default_rng(0)
     if builder == "slit":
         mesh = slit_cell(8)
@@ -42,8 +42,8 @@ def test_gradient_and_hessian_by_finite_differences(builder):
         x = Fbar @ X
         x[1] += 0.15 * (X[1] - 0.125)  # the layer grows into its image: penetration 0.019
         x += 2e-3 * rng.standard_normal(X.shape)
-    args = (prob.surfaces, X, x, Fbar, prob.kappa, prob.gap_max, mesh.lattice)
-    cf = contact_forces(*args)
+    surfaces = nine_images(prob.surfaces, mesh.lattice)
+    cf = contact_forces(surfaces, X, x, Fbar, prob.kappa, prob.gap_max)
     assert cf.n_active > 4
     assert cf.max_penetration > 1e-3
     n = X.shape[1]
@@ -55,8 +55,8 @@ def test_gradient_and_hessian_by_finite_differences(builder):
             xp, xm = x.copy(), x.copy()
             xp[i, node] += h
             xm[i, node] -= h
-            cfp = contact_forces(prob.surfaces, X, xp, Fbar, prob.kappa, prob.gap_max, mesh.lattice)
-            cfm = contact_forces(prob.surfaces, X, xm, Fbar, prob.kappa, prob.gap_max, mesh.lattice)
+            cfp = contact_forces(surfaces, X, xp, Fbar, prob.kappa, prob.gap_max)
+            cfm = contact_forces(surfaces, X, xm, Fbar, prob.kappa, prob.gap_max)
             fd = (cfp.energy - cfm.energy) / (2 * h)
             # central differences of a C1, piecewise smooth energy: rtol 1e-6 of the force scale
             scale = np.max(np.abs(g))
@@ -72,21 +72,18 @@ def test_gradient_and_hessian_by_finite_differences(builder):
             assert np.max(np.abs(Hfd - Hcol)) < 1e-5 * hs, np.max(np.abs(Hfd - Hcol)) / hs
 
 
-def test_homogenised_contact_stress_is_dPi_dFbar():
+def test_homogenised_contact_stress_is_dPi_dFbar(nine_images):
     mesh = layer_cell(8)
     prob, X = _setup(mesh)
+    surfaces = nine_images(prob.surfaces, mesh.lattice)
     rng = np.random.default_rng(1)
     w = 0.15 * (X[1] - 0.125) * np.array([[0.0], [1.0]]) + 1e-3 * rng.standard_normal(X.shape)
     Fb = 0.9 * np.eye(2) + np.array([[0.0, 0.01], [0.0, 0.0]])
 
     def energy(F):
-        return contact_forces(
-            prob.surfaces, X, F @ X + w, F, prob.kappa, prob.gap_max, mesh.lattice
-        ).energy
+        return contact_forces(surfaces, X, F @ X + w, F, prob.kappa, prob.gap_max).energy
 
-    D = contact_forces(
-        prob.surfaces, X, Fb @ X + w, Fb, prob.kappa, prob.gap_max, mesh.lattice
-    ).dPi_dFbar()
+    D = contact_forces(surfaces, X, Fb @ X + w, Fb, prob.kappa, prob.gap_max).dPi_dFbar()
     h = 1e-7
     for i in range(2):
         for J in range(2):
@@ -96,10 +93,11 @@ def test_homogenised_contact_stress_is_dPi_dFbar():
             assert abs(fd - D[i, J]) < 1e-6 * np.max(np.abs(D)), (i, J, fd, D[i, J])
 
 
-def test_no_contact_in_reference_state():
+def test_no_contact_in_reference_state(nine_images):
     for mesh in (slit_cell(8), layer_cell(8)):
         prob, X = _setup(mesh)
-        cf = contact_forces(prob.surfaces, X, X, np.eye(2), prob.kappa, prob.gap_max, mesh.lattice)
+        surfaces = nine_images(prob.surfaces, mesh.lattice)
+        cf = contact_forces(surfaces, X, X, np.eye(2), prob.kappa, prob.gap_max)
         assert cf.n_active == 0
         assert cf.energy == 0.0
         assert cf.max_penetration == 0.0
@@ -260,9 +258,7 @@ def test_side_at_a_sharp_vertex_does_not_depend_on_the_segment():
 
 
 @pytest.mark.parametrize("builder", ["slit", "layer"])
-def test_stacked_search_equals_one_pass_at_a_time(builder):
-    from cellfea.contact import _one_side
-
+def test_stacked_search_equals_one_pass_at_a_time(builder, contact_one_pass, nine_images):
     rng = np.random.default_rng(2)
     mesh = slit_cell(8) if builder == "slit" else layer_cell(8)
     prob, X = _setup(mesh)
@@ -274,12 +270,12 @@ def test_stacked_search_equals_one_pass_at_a_time(builder):
             x = Fbar @ X
             x[1] += 0.03 * trial * (X[1] - 0.125)
             x += 2e-3 * rng.standard_normal(X.shape)
-        for lattice in (None, mesh.lattice):
-            args = (X, x, Fbar, lattice, prob.kappa, prob.gap_max)
-            ref = [o for s in prob.surfaces for side in s.sides if (o := _one_side(side, *args))]
-            cf = contact_forces(prob.surfaces, X, x, Fbar, prob.kappa, prob.gap_max, lattice)
+        for surfaces in (prob.surfaces, nine_images(prob.surfaces, mesh.lattice)):
+            args = (X, x, Fbar, prob.kappa, prob.gap_max)
+            ref = [o for s in surfaces for side in s.sides if (o := contact_one_pass(side, *args))]
+            cf = contact_forces(surfaces, X, x, Fbar, prob.kappa, prob.gap_max)
             e_only = contact_forces(
-                prob.surfaces, X, x, Fbar, prob.kappa, prob.gap_max, lattice, derivatives=False
+                surfaces, X, x, Fbar, prob.kappa, prob.gap_max, derivatives=False
             )
             assert cf.energy == e_only.energy == sum(o[0] for o in ref)
             assert cf.max_penetration == e_only.max_penetration
@@ -288,3 +284,30 @@ def test_stacked_search_equals_one_pass_at_a_time(builder):
                 assert np.array_equal(cf.nodes, np.concatenate([o[2] for o in ref], axis=1))
                 assert np.array_equal(cf.grad, np.concatenate([o[4] for o in ref], axis=2))
                 assert np.array_equal(cf.hess, np.concatenate([o[5] for o in ref], axis=4))
+
+
+@pytest.mark.parametrize("builder", ["slit", "layer", "pushed"])
+def test_reference_exclusion_equals_the_one_pass_search(builder, contact_one_pass):
+    """The slaves dropped at rest are those the per-pass search finds in contact there.
+
+    ``pushed``: the slit cell with its upper part moved into the lower one (penetration
+    about 0.015 against gap_max 0.07), as a reference state with nodes behind a face.
+    """
+    from cellfea.contact import exclude_reference_contacts, prepare_contact
+
+    mesh = layer_cell(8) if builder == "layer" else slit_cell(8)
+    prob, X = _setup(mesh)
+    if builder == "pushed":
+        X = _pushed(X, 0.14, 0.55, np.random.default_rng(0))
+    raw = prepare_contact(mesh, prob.sk_mesh, 2)
+    kept, n_dropped = exclude_reference_contacts(raw, X, prob.gap_max)
+    n_bad = 0
+    for s_raw, s_kept in zip(raw, kept, strict=True):
+        for side, side_k in zip(s_raw.sides, s_kept.sides, strict=True):
+            hit = contact_one_pass(side, X, X, np.eye(2), 1.0, prob.gap_max)
+            bad = np.isin(side.slaves, hit[2][0] if hit is not None else [])
+            n_bad += int(np.count_nonzero(bad))
+            assert np.array_equal(side_k.slaves, side.slaves[~bad])
+            assert np.array_equal(side_k.weights, side.weights[~bad])
+    assert n_dropped == n_bad
+    assert (n_dropped > 0) == (builder == "pushed"), n_dropped
