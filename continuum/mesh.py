@@ -17,6 +17,7 @@ from matplotlib.path import Path as MplPath
 from numpy.typing import NDArray
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
+from continuum.gradient import check_resolution, gradient_term
 from continuum.model import CSTMesh, ElementProperties
 from continuum.scene import Box, Geometry, Grading, Region, Scene, SceneError
 from fitting import DoubleWell, DoubleWellError
@@ -220,7 +221,9 @@ def element_properties(scene: Scene, mesh: CSTMesh) -> ElementProperties:
 
     The base ``[material]`` covers every element; ``[[regions]]`` override it in order.
     Every distinct coefficient set is checked as a :class:`fitting.DoubleWell` (a graded
-    blend that loses its second well is reported with the region that made it).
+    blend that loses its second well is reported with the region that made it). With
+    ``[model] length > 0`` the micromorphic term (:mod:`continuum.gradient`) is attached,
+    and a length too small for the mesh warns (``ResolutionWarning``) here, before any step.
     """
     xy = mesh.centroids
     n_e = mesh.n_elems
@@ -263,8 +266,13 @@ def element_properties(scene: Scene, mesh: CSTMesh) -> ElementProperties:
             where = "material" if i == 0 else f"regions[{i - 1}]"
             raise SceneError(f"{where}: design of some elements is not admissible: {exc}") from exc
         eps_open_u[k] = dw.eps_open
-    return ElementProperties(coeffs=coeffs, mu=mu, beta=beta, eps_open=eps_open_u[inv.ravel()],
-                             rho=rho)
+    eps_open = eps_open_u[inv.ravel()]
+    gradient = None
+    if scene.model.length > 0.0:
+        gradient = gradient_term(coeffs, eps_open, scene.model.length, scene.model.penalty)
+        check_resolution(mesh, scene.model.length)
+    return ElementProperties(coeffs=coeffs, mu=mu, beta=beta, eps_open=eps_open, rho=rho,
+                             gradient=gradient)
 
 
 def _segment_distance(pts: NDArray, a: NDArray, b: NDArray) -> NDArray:

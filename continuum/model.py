@@ -23,10 +23,14 @@ Strains are carried in engineering Voigt form ``g = (e11, e22, 2 e12)``, shape
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from continuum.gradient import GradientTerm
 
 __all__ = [
     "CSTMesh",
@@ -144,6 +148,9 @@ class ElementProperties:
         Open-well strain of each element's design (0 for monostable), ``(n_elems,)``.
     rho
         Mass density per element [kg/m^3], ``(n_elems,)``; ``None``: 0 (overdamped).
+    gradient
+        The micromorphic length term (:mod:`continuum.gradient`); ``None``: Eq. 5 as in
+        the paper (no auxiliary field is built).
     """
 
     coeffs: NDArray
@@ -151,6 +158,7 @@ class ElementProperties:
     beta: NDArray
     eps_open: NDArray
     rho: NDArray | None = None
+    gradient: GradientTerm | None = None
 
     def chi(self, ev: NDArray) -> tuple[NDArray, NDArray, NDArray]:
         """``chi, chi', chi''`` at per-element volumetric strains ``ev`` (Horner, vectorised)."""
@@ -278,7 +286,8 @@ class SparsityPattern:
     Parameters
     ----------
     dofs
-        Element dofs, shape ``(6, n_elems)``.
+        Element dofs, shape ``(n_el_dofs, n_elems)`` (6 for a CST; 9 with the
+        micromorphic field).
     n_dofs
         Total number of dofs.
     fixed
@@ -294,9 +303,11 @@ class SparsityPattern:
         renum = np.full(n_dofs, -1, dtype=np.int64)
         renum[self.free] = np.arange(self.n_free)
         self.renum = renum
-        ld = renum[dofs]  # (6, n_elems), -1 where fixed
-        rows = np.broadcast_to(ld[:, None, :], (6, 6, ld.shape[1])).reshape(-1)
-        cols = np.broadcast_to(ld[None, :, :], (6, 6, ld.shape[1])).reshape(-1)
+        nd = dofs.shape[0]
+        self._nd = nd
+        ld = renum[dofs]  # (nd, n_elems), -1 where fixed
+        rows = np.broadcast_to(ld[:, None, :], (nd, nd, ld.shape[1])).reshape(-1)
+        cols = np.broadcast_to(ld[None, :, :], (nd, nd, ld.shape[1])).reshape(-1)
         keep = (rows >= 0) & (cols >= 0)
         self._keep = keep
         key = rows[keep] * self.n_free + cols[keep]
@@ -309,8 +320,28 @@ class SparsityPattern:
         self._dof_rows = ld.reshape(-1)
         self._dof_keep = self._dof_rows >= 0
 
+    def block_map(self, k: int) -> tuple[NDArray, NDArray]:
+        """Where the leading ``k x k`` block of each element matrix lands in ``data``.
+
+        Returns ``(keep, pos)``: for ``ke`` of shape ``(k, k, n_elems)``,
+        ``bincount(pos, ke.reshape(-1)[keep], minlength=nnz)`` adds it to a matrix's data.
+        """
+        pos = np.full(self._keep.size, -1, dtype=np.int64)
+        pos[self._keep] = self._map
+        pos = pos.reshape(self._nd, self._nd, -1)[:k, :k].reshape(-1)
+        keep = pos >= 0
+        return keep, pos[keep]
+
+    def data(self, ke: NDArray) -> NDArray:
+        """The CSR data of element matrices ``ke`` (nd, nd, n_elems)."""
+        return np.bincount(self._map, weights=ke.reshape(-1)[self._keep], minlength=self.nnz)
+
+    def from_data(self, data: NDArray) -> sp.csr_matrix:
+        """A CSR matrix on this pattern with the given data."""
+        return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n_free, self.n_free))
+
     def matrix(self, ke: NDArray, diag: NDArray | None = None) -> sp.csr_matrix:
-        """Assemble element matrices ``ke`` (6, 6, n_elems) (+ a diagonal over all dofs)."""
+        """Assemble element matrices ``ke`` (nd, nd, n_elems) (+ a diagonal over all dofs)."""
         data = np.bincount(self._map, weights=ke.reshape(-1)[self._keep], minlength=self.nnz)
         k = sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n_free, self.n_free))
         if diag is not None:
@@ -318,7 +349,7 @@ class SparsityPattern:
         return k
 
     def vector(self, fe: NDArray) -> NDArray:
-        """Assemble element vectors ``fe`` (6, n_elems) into the free dofs."""
+        """Assemble element vectors ``fe`` (nd, n_elems) into the free dofs."""
         return np.bincount(
             self._dof_rows[self._dof_keep],
             weights=fe.reshape(-1)[self._dof_keep],

@@ -45,6 +45,7 @@ __all__ = [
     "Geometry",
     "Grading",
     "Logic",
+    "Model",
     "Monitor",
     "Output",
     "Region",
@@ -683,6 +684,35 @@ class Solver:
 
 
 @dataclass(frozen=True)
+class Model:
+    """``[model]``: the continuum's physical length (``docs/continuum_length.md``).
+
+    Attributes
+    ----------
+    length
+        ``ell`` [m] of the micromorphic volumetric strain; 0 (default) is the paper's
+        Eq. 5 exactly (no auxiliary field). Its meaning is the cell size ``L``.
+    penalty
+        ``kappa``: the coupling penalty ``H = kappa max |Psi''|`` (default 100).
+    """
+
+    length: float = 0.0
+    penalty: float = 100.0
+
+    @classmethod
+    def from_table(cls, t: dict[str, Any]) -> Model:
+        """Read ``[model]``."""
+        _check_keys(t, {"length", "penalty"}, "model")
+        length = _num(t, "length", "model", lo=0.0, default=0.0)
+        penalty = _num(t, "penalty", "model", lo=0.0, lo_open=True, default=100.0)
+        return cls(length=length, penalty=penalty)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Table form."""
+        return {"length": self.length, "penalty": self.penalty}
+
+
+@dataclass(frozen=True)
 class Scene:
     """A continuum simulation: geometry, designs, material regions, impact, time, stops, output."""
 
@@ -699,6 +729,7 @@ class Scene:
     output: Output = field(default_factory=Output)
     solver: Solver = field(default_factory=Solver)
     logic: Logic | None = None
+    model: Model = field(default_factory=Model)
     source: str = ""  # file the scene was read from ("" when built in code)
 
     def __post_init__(self) -> None:
@@ -747,6 +778,8 @@ class Scene:
             d["monitors"] = [m.to_dict() for m in self.monitors]
         if self.logic is not None:
             d["logic"] = self.logic.to_dict()
+        if self.model != Model():
+            d["model"] = self.model.to_dict()
         return d
 
     def dumps(self) -> str:
@@ -800,7 +833,8 @@ def _read_design(t: dict[str, Any], where: str, base_dir: Path | None) -> Double
 def scene_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: str = "") -> Scene:
     """Build a :class:`Scene` from a parsed TOML table (relative files resolve in ``base_dir``)."""
     _check_keys(data, {"schema", "name", "geometry", "designs", "material", "regions", "impact",
-                       "defects", "monitors", "time", "stop", "output", "solver", "logic"},
+                       "defects", "monitors", "time", "stop", "output", "solver", "logic",
+                       "model"},
                  "scene")
     if data.get("schema") != SCHEMA:
         raise SceneError(f"schema: this samm reads schema = {SCHEMA}, got {data.get('schema')!r}")
@@ -840,6 +874,7 @@ def scene_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: 
         output=Output.from_table(data.get("output", {})),
         solver=Solver.from_table(data.get("solver", {})),
         logic=Logic.from_table(data["logic"]) if "logic" in data else None,
+        model=Model.from_table(data.get("model", {})),
         source=source,
     )
 

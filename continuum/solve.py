@@ -15,6 +15,12 @@ makes the system definite and nothing is supported: momentum is conserved.
 Newton uses the full tangent when it yields a descent direction, otherwise a
 positive-definite modification of the element tangents (eigenvalues floored), always
 with an Armijo backtracking on ``I_n``; a step that fails is cut in halves.
+
+With a length (``props.gradient``, :mod:`continuum.gradient`) the unknowns are
+``x = (u, phi)``: the micromorphic field ``phi`` adds the constant positive semi-definite
+quadratic form ``x^T Q x / 2`` to ``I_n``; ``Q`` is assembled once, the rigid supports
+restrain ``u`` only, and the PD modification acts on the element tangents of
+``W + dt Phi`` as before. Without a length no ``phi`` is built and nothing changes.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numpy.typing import NDArray
 
+from continuum.gradient import assemble_full, quadratic_form
 from continuum.model import (
     CSTMesh,
     ElementProperties,
@@ -221,7 +228,9 @@ class Stepper:
         self.mesh = mesh
         self.props = props
         self.options = options or NewtonOptions()
-        n_dofs = 2 * mesh.n_nodes
+        self.grad = props.gradient
+        self._n_u = 2 * mesh.n_nodes
+        n_dofs = self._n_u + (mesh.n_nodes if self.grad is not None else 0)
         rho_e = np.broadcast_to(np.asarray(rho, dtype=float), (mesh.n_elems,))
         self.dynamic = bool(np.any(rho_e > 0.0))
         if self.dynamic:
@@ -230,21 +239,28 @@ class Stepper:
                                  .reshape(mesh.n_elems, 3).T.reshape(-1),
                                  minlength=mesh.n_nodes)
             self.mass = np.repeat(m_node, 2)
+            if self.grad is not None:  # phi carries no mass
+                self.mass = np.concatenate([self.mass, np.zeros(mesh.n_nodes)])
             fixed = None
         else:
             self.mass = None
             fixed = rigid_supports(mesh.p)
         self.fixed = np.zeros(0, dtype=np.int64) if fixed is None else fixed
-        self.pattern = SparsityPattern(mesh.dofs, n_dofs, fixed)
+        if self.grad is None:
+            self.pattern = SparsityPattern(mesh.dofs, n_dofs, fixed)
+        else:
+            self._setup_gradient(n_dofs, fixed)
         self.B = mesh.bmatrix()
         self._solve = LINEAR_SOLVERS[self.options.linear_solver]
         self.bars = None
         if bars is not None:
             self._setup_bars(*bars, u0=np.asarray(u0, dtype=float))
-        self.u = np.asarray(u0, dtype=float).copy()
+        self.x = np.asarray(u0, dtype=float).copy()
+        if self.grad is not None:
+            self.x = np.concatenate([self.x, self._phi_of(self.x)])
         self._depth = 0  # halvings the next step starts with (remembered cut-back)
         self._calm = 0  # clean steps since the last cut-back
-        self.u_prev: NDArray | None = None  # last accepted state, for the extrapolated guess
+        self.u_prev: NDArray | None = None  # last accepted x, for the extrapolated guess
         self.dt_prev = 0.0
         self.v = np.zeros(n_dofs)
         self.a = np.zeros(n_dofs)
@@ -252,6 +268,37 @@ class Stepper:
         self._stress_unit = float(np.max(props.mu + np.abs(props.coeffs[0])))
         self._f_floor = 1e-12 * self._stress_unit * float(np.sqrt(mesh.area.sum()))
         self._psd_floor = _PSD_FLOOR * (props.mu + np.abs(props.coeffs[0]))
+
+    @property
+    def u(self) -> NDArray:
+        """Nodal displacements (2 n_nodes,) of the current state."""
+        return self.x if self.grad is None else self.x[: self._n_u]
+
+    @property
+    def phi(self) -> NDArray | None:
+        """The micromorphic field (n_nodes,), ``None`` without a length."""
+        return None if self.grad is None else self.x[self._n_u :]
+
+    # -- micromorphic field -----------------------------------------------------------------
+    def _setup_gradient(self, n_dofs: int, fixed: NDArray | None) -> None:
+        assert self.grad is not None
+        qe, dofs = quadratic_form(self.mesh, self.grad)
+        self.pattern = SparsityPattern(dofs, n_dofs, fixed)
+        self._Q = assemble_full(qe, dofs, n_dofs)
+        self._Q_abs = abs(self._Q)
+        self._q_data = self.pattern.data(qe)  # the constant part of every tangent
+        self._u_keep, self._u_pos = self.pattern.block_map(6)
+        self._edofs = self.mesh.dofs.reshape(-1)
+
+    def _phi_of(self, u: NDArray) -> NDArray:
+        """``argmin_phi x^T Q x / 2`` at fixed ``u``: the phi in balance with the strains."""
+        n_u = self._n_u
+        q = self._Q.tocsc()
+        rhs = -(q[n_u:, :n_u] @ u)
+        return np.asarray(spla.spsolve(q[n_u:, n_u:], rhs))
+
+    def _q_energy(self, x: NDArray) -> float:
+        return 0.5 * float(np.dot(x, self._Q @ x)) if self.grad is not None else 0.0
 
     # -- bars (defects) -------------------------------------------------------------------
     def _setup_bars(self, nodes: NDArray, ea: NDArray, u0: NDArray) -> None:
@@ -299,13 +346,15 @@ class Stepper:
         if not self.dynamic:
             return None
         bn = self.options.newmark_beta
-        return self.u + dt * self.v + dt * dt * (0.5 - bn) * self.a
+        return self.x + dt * self.v + dt * dt * (0.5 - bn) * self.a
 
     def incremental_energy(self, u: NDArray, dt: float, u_star: NDArray | None) -> float:
-        """``I_n(u)`` [J per unit thickness]."""
-        g = self.mesh.strain(u)
+        """``I_n(x)`` [J per unit thickness]; ``u`` is ``x = (u, phi)`` with a length."""
+        g = self.mesh.strain(u[: self._n_u])
         e = energy_density(self.props, g) + dissipation_density(self.props, g - self.g, dt)
         total = float(np.dot(self.mesh.area, e))
+        if self.grad is not None:
+            total += self._q_energy(u)
         if u_star is not None:
             du = u - u_star
             total += 0.5 / (self.options.newmark_beta * dt * dt) * float(
@@ -319,12 +368,18 @@ class Stepper:
     def _residual(
         self, u: NDArray, dt: float, u_star: NDArray | None, with_tangent: bool
     ) -> tuple[NDArray, float, NDArray | None, NDArray]:
-        g = self.mesh.strain(u)
+        g = self.mesh.strain(u[: self._n_u])
         s, D = stress_and_tangent(self.props, g, g - self.g, dt)
         A = self.mesh.area
         fe = np.einsum("ije,ie->je", self.B, s) * A
-        r = self.pattern.vector(fe)
-        scale = float(np.linalg.norm(self.pattern.vector(np.abs(fe))))
+        if self.grad is None:
+            r = self.pattern.vector(fe)
+            scale = float(np.linalg.norm(self.pattern.vector(np.abs(fe))))
+        else:
+            n, free = u.size, self.pattern.free
+            r = (np.bincount(self._edofs, fe.reshape(-1), minlength=n) + self._Q @ u)[free]
+            mag = np.bincount(self._edofs, np.abs(fe).reshape(-1), minlength=n)
+            scale = float(np.linalg.norm((mag + self._Q_abs @ np.abs(u))[free]))
         if u_star is not None:
             inertia = (self.mass * (u - u_star) / (self.options.newmark_beta * dt * dt))
             r = r + inertia[self.pattern.free]
@@ -340,7 +395,15 @@ class Stepper:
         diag = None
         if self.dynamic:
             diag = self.mass / (self.options.newmark_beta * dt * dt)
-        k = self.pattern.matrix(ke, diag)
+        if self.grad is None:
+            k = self.pattern.matrix(ke, diag)
+        else:  # the constant Q plus the u-u block of W + dt Phi
+            pat = self.pattern
+            data = self._q_data + np.bincount(self._u_pos, weights=ke.reshape(-1)[self._u_keep],
+                                              minlength=pat.nnz)
+            k = pat.from_data(data)
+            if diag is not None:
+                k = k + sp.diags(diag[pat.free])
         if self.bars is not None:
             k = k + self._bar_k
         return k
@@ -413,23 +476,23 @@ class Stepper:
         if self.dynamic:
             return self._predictor(dt)  # type: ignore[return-value]
         if self.u_prev is None or self.dt_prev <= 0.0:
-            return self.u
-        extra = self.u + (dt / self.dt_prev) * (self.u - self.u_prev)
-        if self.incremental_energy(extra, dt, None) < self.incremental_energy(self.u, dt, None):
+            return self.x
+        extra = self.x + (dt / self.dt_prev) * (self.x - self.u_prev)
+        if self.incremental_energy(extra, dt, None) < self.incremental_energy(self.x, dt, None):
             return extra
-        return self.u
+        return self.x
 
     def _accept(self, u: NDArray, dt: float, u_star: NDArray | None) -> float:
         """Commit ``u``; return the energy dissipated over the step (2 dt Phi, J/thickness)."""
-        g = self.mesh.strain(u)
+        g = self.mesh.strain(u[: self._n_u])
         diss = 2.0 * float(np.dot(self.mesh.area, dissipation_density(self.props, g - self.g, dt)))
         if self.dynamic:
             bn, gm = self.options.newmark_beta, self.options.newmark_gamma
             a_new = (u - u_star) / (bn * dt * dt)
             self.v = self.v + dt * ((1.0 - gm) * self.a + gm * a_new)
             self.a = a_new
-        self.u_prev, self.dt_prev = self.u, dt
-        self.u, self.g = u, g
+        self.u_prev, self.dt_prev = self.x, dt
+        self.x, self.g = u, g
         return diss
 
     def step(self, dt: float) -> tuple[NewtonRecord, float]:
@@ -445,13 +508,13 @@ class Stepper:
         # depth that worked, and coarsen again after _CALM_STEPS clean steps
         depth = self._depth
         n_sub = 2**depth
-        saved = (self.u, self.v, self.a, self.g)
+        saved = (self.x, self.v, self.a, self.g)
         dissipated = 0.0
         try:
             for _ in range(n_sub):
                 dissipated += self._advance(dt / n_sub, rec, depth)
         except StepFailure:
-            self.u, self.v, self.a, self.g = saved
+            self.x, self.v, self.a, self.g = saved
             raise
         if rec.cutbacks > 0:
             self._depth = min(self.options.max_cutbacks, round(math.log2(dt / rec.min_dt)))
@@ -464,7 +527,7 @@ class Stepper:
         return rec, dissipated
 
     def _advance(self, dt: float, rec: NewtonRecord, depth: int) -> float:
-        saved = (self.u, self.v, self.a, self.g)
+        saved = (self.x, self.v, self.a, self.g)
         t0 = time.perf_counter()
         guess = self._guess(dt)
         rec.t_energy += time.perf_counter() - t0
@@ -476,12 +539,12 @@ class Stepper:
                 raise
             logger.info("step failed (%s); cutting dt %.3e in half", exc, dt)
             rec.cutbacks += 1
-            self.u, self.v, self.a, self.g = saved
+            self.x, self.v, self.a, self.g = saved
             try:
                 d1 = self._advance(0.5 * dt, rec, depth + 1)
                 d2 = self._advance(0.5 * dt, rec, depth + 1)
             except StepFailure:
-                self.u, self.v, self.a, self.g = saved
+                self.x, self.v, self.a, self.g = saved
                 raise
             return d1 + d2
         rec.min_dt = min(rec.min_dt, dt)
@@ -489,9 +552,10 @@ class Stepper:
 
     # -- energies --------------------------------------------------------------------------
     def stored_energy(self) -> float:
-        """Stored energy ``sum_e A_e W(eps_e)`` (+ bars) [J per unit thickness]."""
+        """Stored energy ``sum_e A_e W(eps_e)`` (+ the length term, bars) [J per thickness]."""
         e = float(np.dot(self.mesh.area, energy_density(self.props, self.g)))
-        bars = self._bar_terms(self.u)
+        e += self._q_energy(self.x)
+        bars = self._bar_terms(self.x)
         return e + (bars[0] if bars is not None else 0.0)
 
     def kinetic_energy(self) -> float:
@@ -509,4 +573,5 @@ class Stepper:
             "nnz": self.pattern.nnz,
             "dynamic": self.dynamic,
             "bars": 0 if self.bars is None else int(self.bars[0].shape[1]),
+            "length": 0.0 if self.grad is None else self.grad.length,
         }
