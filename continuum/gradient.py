@@ -5,27 +5,38 @@ model adds a nodal P1 field :math:`\varphi` (one extra unknown per node) and sto
 element,
 
 .. math::
-    \Psi_e = W(\varepsilon_e) + \frac{H_e}{2\,A_e}\int_e (\varepsilon_{vol,e} - \varphi)^2\,dA
-             + \frac{\lambda_e}{2}\,|\nabla\varphi|^2 ,
+    \Psi_e = W(\varepsilon_e) + \frac{H_e}{2}(\varepsilon_{vol,e} - \bar\varphi_e)^2
+             + \frac{\lambda_e}{2}\,|\nabla\varphi|^2 ,\qquad
+    \bar\varphi_e = \tfrac13(\varphi_1 + \varphi_2 + \varphi_3),
 
 with :math:`\lambda_e = \Psi''(0)\,\ell^2 = 6 c_2 \ell^2` (:math:`\Psi = 3\chi`, so the
 closed well's healing length is :math:`\ell`) and the penalty
 :math:`H_e = \kappa \max_{[0, 1.2\,\varepsilon_s]} |\Psi''|` of the element's design. As
-:math:`\kappa \to \infty`, :math:`\varphi \to \varepsilon_{vol}` and the model tends to the
-gradient model :math:`W + (\lambda/2)|\nabla\varepsilon_{vol}|^2` (``docs/continuum_length.md``
-derives the 1D limit and the size of the finite-:math:`\kappa` difference).
+:math:`\kappa \to \infty`, :math:`\bar\varphi \to \varepsilon_{vol}` and the model tends to
+the gradient model :math:`W + (\lambda/2)|\nabla\varepsilon_{vol}|^2`
+(``docs/continuum_length.md`` derives the 1D limit and measures the finite-:math:`\kappa`
+difference).
 
-Because :math:`\varepsilon_{vol,e} = m_e \cdot u_e` is constant on the element and
-:math:`\varphi = N \varphi_e` is linear, the coupling integrates exactly:
+**Why the element mean.** :math:`\varepsilon_{vol,e} = m_e \cdot u_e` is constant on the
+element and :math:`\varphi` linear, so the exact integral is
 
 .. math::
-    \int_e (\varepsilon_{vol} - \varphi)^2 dA = A_e \varepsilon_{vol}^2
-        - 2 \varepsilon_{vol} \frac{A_e}{3} \textstyle\sum_i \varphi_i
-        + \varphi_e^T M_e \varphi_e, \qquad M_e = \frac{A_e}{12}(1 + \delta_{ij}),
+    \frac{1}{A_e}\int_e (\varepsilon_{vol} - \varphi)^2 dA
+        = (\varepsilon_{vol} - \bar\varphi_e)^2
+        + \frac{1}{A_e}\int_e (\varphi - \bar\varphi_e)^2 dA
+        = (\varepsilon_{vol} - \bar\varphi_e)^2
+        + \frac{1}{A_e}\varphi_e^T \big(M_e - \tfrac{A_e}{9} 1 1^T\big)\varphi_e,
+    \qquad M_e = \tfrac{A_e}{12}(1 + \delta_{ij}).
 
-and :math:`A_e|\nabla\varphi|^2 = \varphi_e^T K_e \varphi_e` with
-:math:`K_e = A_e (b_x b_x^T + b_y b_y^T)`. Both added terms are therefore one constant,
-positive semi-definite quadratic form :math:`\tfrac12 x^T Q x` of the unknowns
+The second term is a spurious gradient energy of order :math:`H h^2 |\nabla\varphi|^2`: at
+:math:`\kappa = 100` and :math:`h = \ell/4` it adds about a third to :math:`\lambda`
+(the exact-integral variant ran the uniaxial front 16 % fast and 16 % wide there, the
+element-mean one within 1 %). The element-mean coupling keeps the variational
+structure, the constant Hessian and the convexity in :math:`\varepsilon_{vol}`.
+
+With :math:`A_e|\nabla\varphi|^2 = \varphi_e^T K_e \varphi_e`,
+:math:`K_e = A_e (b_x b_x^T + b_y b_y^T)`, both added terms are one constant, positive
+semi-definite quadratic form :math:`\tfrac12 x^T Q x` of the unknowns
 :math:`x = (u, \varphi)`: it is assembled once per mesh, and its energy, force and tangent
 are ``x @ Q @ x / 2``, ``Q @ x`` and ``Q``. Only :math:`W` and the dissipation change per
 Newton iteration, so the positive-definite modification of the element tangents of
@@ -161,7 +172,7 @@ def quadratic_form(mesh: CSTMesh, term: GradientTerm) -> tuple[NDArray, NDArray]
     qe
         ``(9, 9, n_elems)`` for the element unknowns ``(ux0, uy0, ux1, uy1, ux2, uy2,
         phi0, phi1, phi2)``: ``H A m m^T`` (u-u), ``-H A m / 3`` (u-phi),
-        ``H M_e + lambda K_e`` (phi-phi), with ``eps_vol = m . u_e``.
+        ``H A 1 1^T / 9 + lambda K_e`` (phi-phi), with ``eps_vol = m . u_e``.
     dofs
         Global unknowns of each element, ``(9, n_elems)`` (phi after all displacements).
     """
@@ -175,10 +186,12 @@ def quadratic_form(mesh: CSTMesh, term: GradientTerm) -> tuple[NDArray, NDArray]
     cross = -np.einsum("ie,e->ie", m, H * A / 3.0)  # d^2/du dphi_j, the same for each j
     qe[:6, 6:] = cross[:, None, :]
     qe[6:, :6] = cross[None, :, :]
-    mass = (np.ones((3, 3)) + np.eye(3))[:, :, None] / 12.0 * A  # P1 mass, exact
+    # the coupling sees the element mean of phi (``docs/continuum_length.md``): the exact
+    # integral would add (H/2) int (phi - mean phi)^2, a spurious gradient energy ~ H h^2
+    mean = np.ones((3, 3))[:, :, None] / 9.0 * A
     stiff = (np.einsum("ie,je->ije", mesh.bx, mesh.bx)
              + np.einsum("ie,je->ije", mesh.by, mesh.by)) * A
-    qe[6:, 6:] = H * mass + lam * stiff
+    qe[6:, 6:] = H * mean + lam * stiff
     dofs = np.vstack([mesh.dofs, 2 * mesh.n_nodes + mesh.t])
     return qe, dofs
 

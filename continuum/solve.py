@@ -214,6 +214,9 @@ class Stepper:
     bars
         Optional stiff bars ``(nodes (2, n_bars), stiffness EA (n_bars,))`` [N] superimposed
         on the mesh (defects); none are built when ``None``.
+    held
+        Optional displacement dofs held at their values in ``u0`` (e.g. every ``uy`` for
+        uniaxial strain), in addition to the rigid supports.
     """
 
     def __init__(
@@ -224,6 +227,7 @@ class Stepper:
         u0: NDArray,
         options: NewtonOptions | None = None,
         bars: tuple[NDArray, NDArray] | None = None,
+        held: NDArray | None = None,
     ) -> None:
         self.mesh = mesh
         self.props = props
@@ -245,6 +249,9 @@ class Stepper:
         else:
             self.mass = None
             fixed = rigid_supports(mesh.p)
+        if held is not None:
+            held = np.asarray(held, dtype=np.int64)
+            fixed = held if fixed is None else np.union1d(fixed, held)
         self.fixed = np.zeros(0, dtype=np.int64) if fixed is None else fixed
         if self.grad is None:
             self.pattern = SparsityPattern(mesh.dofs, n_dofs, fixed)
