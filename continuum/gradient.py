@@ -141,8 +141,10 @@ def gradient_term(
 
 
 def element_size(mesh: CSTMesh) -> NDArray:
-    """Element size ``h_e = sqrt(2 A_e)`` (the leg of the right triangle of that area) [m]."""
-    return np.sqrt(2.0 * mesh.area)
+    """Element size ``h_e``: the longest edge (a crossed cell's side, gmsh's mesh_size) [m]."""
+    x = mesh.p[:, mesh.t]  # (2, 3, n_elems)
+    edges = x - np.roll(x, 1, axis=1)
+    return np.sqrt(np.max(np.sum(edges**2, axis=0), axis=0))
 
 
 def check_resolution(mesh: CSTMesh, length: float) -> float:
@@ -157,7 +159,8 @@ def check_resolution(mesh: CSTMesh, length: float) -> float:
         warnings.warn(
             f"model.length = {length:g} m is {ratio:.3g} element sizes (h = {h:.3g} m); the "
             f"front (about 4 ell wide) is not resolved below ell / h = "
-            f"{MIN_LENGTH_PER_ELEMENT:g}: refine mesh_size to <= {length / 2:.3g} m",
+            f"{MIN_LENGTH_PER_ELEMENT:g}; mesh_size <= {length / 2:.3g} m (ell / 2) gives "
+            f"the front speed to about 1 % (docs/continuum_length.md)",
             ResolutionWarning,
             stacklevel=2,
         )
