@@ -292,10 +292,10 @@ class Stepper:
         qe, dofs = quadratic_form(self.mesh, self.grad)
         self.pattern = SparsityPattern(dofs, n_dofs, fixed)
         self._Q = assemble_full(qe, dofs, n_dofs)
-        self._Q_abs = abs(self._Q)
+        self._qe, self._qdofs = qe, dofs
+        self._q_rows = dofs.reshape(-1)
         self._q_data = self.pattern.data(qe)  # the constant part of every tangent
         self._u_keep, self._u_pos = self.pattern.block_map(6)
-        self._edofs = self.mesh.dofs.reshape(-1)
 
     def _phi_of(self, u: NDArray) -> NDArray:
         """``argmin_phi x^T Q x / 2`` at fixed ``u``: the phi in balance with the strains."""
@@ -382,11 +382,16 @@ class Stepper:
         if self.grad is None:
             r = self.pattern.vector(fe)
             scale = float(np.linalg.norm(self.pattern.vector(np.abs(fe))))
-        else:
+        else:  # element forces of W + dt Phi and of Q: the scale sums |element forces|
             n, free = u.size, self.pattern.free
-            r = (np.bincount(self._edofs, fe.reshape(-1), minlength=n) + self._Q @ u)[free]
-            mag = np.bincount(self._edofs, np.abs(fe).reshape(-1), minlength=n)
-            scale = float(np.linalg.norm((mag + self._Q_abs @ np.abs(u))[free]))
+            fq = np.einsum("ije,je->ie", self._qe, u[self._qdofs])
+            f9 = fq.copy()
+            f9[:6] += fe
+            r = np.bincount(self._q_rows, f9.reshape(-1), minlength=n)[free]
+            fq = np.abs(fq)
+            fq[:6] += np.abs(fe)
+            mag = np.bincount(self._q_rows, fq.reshape(-1), minlength=n)
+            scale = float(np.linalg.norm(mag[free]))
         if u_star is not None:
             inertia = (self.mass * (u - u_star) / (self.options.newmark_beta * dt * dt))
             r = r + inertia[self.pattern.free]

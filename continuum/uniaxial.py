@@ -122,7 +122,7 @@ def run_uniaxial(quartic: tuple[float, float, float], *, mu: float, beta: float,
     u0 = np.zeros(2 * mesh.n_nodes)
     u0[0::2] = ux
     held = 2 * np.arange(mesh.n_nodes) + 1
-    st = Stepper(mesh, props, 0.0, u0, NewtonOptions(rtol=1e-9), held=held)
+    st = Stepper(mesh, props, 0.0, u0, NewtonOptions(), held=held)
     bottom = np.flatnonzero(np.abs(mesh.p[1]) < 1e-12)
     bottom = bottom[np.argsort(x[bottom])]
     xb = x[bottom]
