@@ -292,8 +292,9 @@ class Stepper:
         qe, dofs = quadratic_form(self.mesh, self.grad)
         self.pattern = SparsityPattern(dofs, n_dofs, fixed)
         self._Q = assemble_full(qe, dofs, n_dofs)
-        self._qe, self._qdofs = qe, dofs
         self._q_rows = dofs.reshape(-1)
+        self._phi_nodes = self.mesh.t + self._n_u  # (3, n_elems)
+        self._kphi = qe[6:, 6:] - self.grad.H * self.mesh.area / 9.0  # lambda K_e
         self._q_data = self.pattern.data(qe)  # the constant part of every tangent
         self._u_keep, self._u_pos = self.pattern.block_map(6)
 
@@ -304,8 +305,25 @@ class Stepper:
         rhs = -(q[n_u:, :n_u] @ u)
         return np.asarray(spla.spsolve(q[n_u:, n_u:], rhs))
 
-    def _q_energy(self, x: NDArray) -> float:
-        return 0.5 * float(np.dot(x, self._Q @ x)) if self.grad is not None else 0.0
+    def _q_terms(self, x: NDArray, g: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        """Per element: ``ev - mean phi``, ``lambda K_e phi_e`` and the energy of Q.
+
+        Evaluated from the strain rather than as ``x @ Q @ x``, whose terms are
+        ``H u^2 / h^2`` and cancel to the much smaller ``H (ev - mean phi)^2``: the global
+        product loses the digits the line search needs near convergence.
+        """
+        assert self.grad is not None
+        ph = x[self._phi_nodes]
+        gap = 0.5 * (g[0] + g[1]) - ph.mean(axis=0)
+        kp = np.einsum("ije,je->ie", self._kphi, ph)
+        e = 0.5 * self.grad.H * self.mesh.area * gap**2 + 0.5 * np.einsum("ie,ie->e", ph, kp)
+        return gap, kp, e
+
+    def _q_energy(self, x: NDArray, g: NDArray | None = None) -> float:
+        if self.grad is None:
+            return 0.0
+        g = self.mesh.strain(x[: self._n_u]) if g is None else g
+        return float(np.sum(self._q_terms(x, g)[2]))
 
     # -- bars (defects) -------------------------------------------------------------------
     def _setup_bars(self, nodes: NDArray, ea: NDArray, u0: NDArray) -> None:
@@ -361,7 +379,7 @@ class Stepper:
         e = energy_density(self.props, g) + dissipation_density(self.props, g - self.g, dt)
         total = float(np.dot(self.mesh.area, e))
         if self.grad is not None:
-            total += self._q_energy(u)
+            total += self._q_energy(u, g)
         if u_star is not None:
             du = u - u_star
             total += 0.5 / (self.options.newmark_beta * dt * dt) * float(
@@ -384,7 +402,12 @@ class Stepper:
             scale = float(np.linalg.norm(self.pattern.vector(np.abs(fe))))
         else:  # element forces of W + dt Phi and of Q: the scale sums |element forces|
             n, free = u.size, self.pattern.free
-            fq = np.einsum("ije,je->ie", self._qe, u[self._qdofs])
+            gap, kp, _ = self._q_terms(u, g)
+            hg = self.grad.H * A * gap
+            fq = np.empty((9, A.size))
+            fq[0:6:2] = 0.5 * self.mesh.bx * hg  # d(ev)/du = m = (bx, by) / 2
+            fq[1:6:2] = 0.5 * self.mesh.by * hg
+            fq[6:] = kp - hg / 3.0
             f9 = fq.copy()
             f9[:6] += fe
             r = np.bincount(self._q_rows, f9.reshape(-1), minlength=n)[free]
@@ -566,7 +589,7 @@ class Stepper:
     def stored_energy(self) -> float:
         """Stored energy ``sum_e A_e W(eps_e)`` (+ the length term, bars) [J per thickness]."""
         e = float(np.dot(self.mesh.area, energy_density(self.props, self.g)))
-        e += self._q_energy(self.x)
+        e += self._q_energy(self.x, self.g)
         bars = self._bar_terms(self.x)
         return e + (bars[0] if bars is not None else 0.0)
 
