@@ -19,18 +19,20 @@ MU, BETA, ELL = 5.0e4, 200.0, 0.027
 
 
 def test_front_speed_and_width_match_the_closed_form():
-    """h = ell / 2, dt = 2e-4 s: measured +0.9 % (speed) and +1.0 % (width).
+    """h = ell / 2; dt = 2e-4 and 1e-4 s extrapolated (backward Euler: first order in dt).
 
-    The budget: backward Euler's dt error at c dt / w = 0.17 (about 0.5 %, from the
-    dt = 1e-4 / 5e-5 pair), the finite penalty kappa = 100 (+0.5 %, against kappa = 1e4),
-    the mesh (0.5 %, observed second order). 3 % is three times their sum.
+    Measured: +0.6 % (speed), +0.8 % (width) at dt -> 0 on this mesh (+0.3 % / +0.3 % at
+    h = ell / 4, second order); kappa = 100 against 1e4 changes the speed by < 0.2 %.
+    2 % is twice the largest of these; a wrong beta', lambda' or A is off by >= 15 %.
     """
     ref = nagumo_front(PAPER, MU, BETA, ELL)
     assert ref.speed == pytest.approx(24.93, rel=1e-3)  # the formula itself, by hand
-    run = run_uniaxial(PAPER, mu=MU, beta=BETA, length=ELL, h=ELL / 2, dt=2e-4,
-                       t_end=0.008, x0=0.1, domain=0.4)
-    assert run.speed() == pytest.approx(ref.speed, rel=0.03)
-    assert run.width() == pytest.approx(ref.width, rel=0.03)
+    runs = [run_uniaxial(PAPER, mu=MU, beta=BETA, length=ELL, h=ELL / 2, dt=dt,
+                         t_end=0.008, x0=0.1, domain=0.4) for dt in (2e-4, 1e-4)]
+    speed = 2.0 * runs[1].speed() - runs[0].speed()
+    width = 2.0 * runs[1].width() - runs[0].width()
+    assert speed == pytest.approx(ref.speed, rel=0.02)
+    assert width == pytest.approx(ref.width, rel=0.02)
 
 
 def test_without_a_length_nothing_propagates():
