@@ -70,7 +70,7 @@ def test_tangent_is_the_derivative_of_the_residual():
     mesh = _random_mesh()
     st, x = _state(mesh)
     dt = 1e-3
-    r, _, D, _ = st._residual(x, dt, None, with_tangent=True)
+    _, _, D, _ = st._residual(x, dt, None, with_tangent=True)
     K = st._tangent(D, dt, modified=False).toarray()
     free = st.pattern.free
     h = 1e-7
@@ -142,7 +142,8 @@ def test_length_zero_is_bit_identical_to_the_paper_solver(model):
     props = element_properties(sc, mesh)
     assert props.gradient is None
     st = Stepper(mesh, props, 0.0, np.zeros(2 * mesh.n_nodes))
-    assert st.phi is None and st.x.size == 2 * mesh.n_nodes
+    assert st.phi is None
+    assert st.x.size == 2 * mesh.n_nodes
     assert not hasattr(st, "_Q")
     res = simulate(sc, progress=False)
     assert res.velocity == _FROZEN_VELOCITY
