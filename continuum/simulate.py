@@ -18,6 +18,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -50,16 +51,76 @@ from continuum.output import (
 from continuum.scene import Scene
 from continuum.solve import StepFailure, Stepper, rigid_supports
 
-__all__ = ["SimulationResult", "initial_displacement", "simulate"]
+__all__ = [
+    "RunStatus",
+    "SimulationResult",
+    "SimulationStatus",
+    "initial_displacement",
+    "simulate",
+]
 
 logger = logging.getLogger(__name__)
 
 
+class SimulationStatus(StrEnum):
+    """How a run ended."""
+
+    COMPLETED = "completed"  #: a stop rule or t_end / max_steps was reached
+    STALLED = "stalled"  #: the front stopped moving (the scene's ``front_stalled`` rule)
+    FAILED = "failed"  #: a step could not be solved
+
+
+@dataclass(frozen=True)
+class RunStatus:
+    """A run's :class:`SimulationStatus` and, for a failed run, what failed.
+
+    ``str(status)`` is the text ``summary.json`` carries: ``"completed"``, ``"stalled"``
+    or ``"failed: <message>"``; :meth:`parse` reads it back.
+
+    Examples
+    --------
+    >>> s = RunStatus(SimulationStatus.FAILED, "step 3 (t = 0.003 s) could not be solved")
+    >>> str(s)
+    'failed: step 3 (t = 0.003 s) could not be solved'
+    >>> RunStatus.parse(str(s)) == s, RunStatus.parse("stalled").failed
+    (True, False)
+    """
+
+    code: SimulationStatus
+    message: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "code", SimulationStatus(self.code))
+
+    @property
+    def failed(self) -> bool:
+        """Whether the run failed (a step could not be solved)."""
+        return self.code is SimulationStatus.FAILED
+
+    def __str__(self) -> str:
+        return f"{self.code.value}: {self.message}" if self.message else self.code.value
+
+    @classmethod
+    def parse(cls, text: str) -> RunStatus:
+        """Inverse of ``str()``: ``"failed: ..."`` -> ``RunStatus(FAILED, "...")``."""
+        code, sep, message = str(text).partition(": ")
+        try:
+            return cls(SimulationStatus(code), message if sep else "")
+        except ValueError:
+            raise ValueError(
+                f"status: one of {[s.value for s in SimulationStatus]} (optionally "
+                f"followed by ': message'), got {text!r}"
+            ) from None
+
+
 @dataclass
 class SimulationResult:
-    """Everything a run produced (also written to ``summary.json`` when an out dir is given)."""
+    """Everything a run produced (also written to ``summary.json`` when an out dir is given).
 
-    status: str
+    ``outcome`` is how the run ended; ``status`` is its text (``str(outcome)``).
+    """
+
+    outcome: RunStatus
     stop_reason: str
     mesh: CSTMesh
     props: ElementProperties
@@ -85,6 +146,11 @@ class SimulationResult:
     velocity_profile: NDArray = field(default_factory=lambda: np.zeros((0, 2)))
     solver_stats: dict[str, Any] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+
+    @property
+    def status(self) -> str:
+        """``"completed"``, ``"stalled"`` or ``"failed: ..."`` (as ``summary.json`` says)."""
+        return str(self.outcome)
 
     def summary(self, scene: Scene) -> dict[str, Any]:
         """The ``summary.json`` content."""
@@ -155,20 +221,21 @@ class _Stops:
         self.stall_d = st.stall_distance if st.stall_distance is not None else 0.25 * h
         self.all_switched = st.all_switched
 
-    def check(self, positions: list[float], switched_all: bool) -> tuple[str, str] | None:
+    def check(self, positions: list[float], switched_all: bool
+              ) -> tuple[SimulationStatus, str] | None:
         x = positions[-1]
         if self.reach is not None and math.isfinite(x) and x >= self.reach:
-            return "completed", f"front reached {self.reach:.4g} m"
+            return SimulationStatus.COMPLETED, f"front reached {self.reach:.4g} m"
         if self.all_switched and switched_all:
-            return "completed", "all elements switched"
+            return SimulationStatus.COMPLETED, "all elements switched"
         n = self.stall_n
         if n is not None and len(positions) > n:
             window = np.asarray(positions[-(n + 1):])
             if not np.all(np.isfinite(window)):
                 if not np.any(np.isfinite(window)):
-                    return "stalled", f"no front for {n} steps"
+                    return SimulationStatus.STALLED, f"no front for {n} steps"
             elif float(window.max() - window.min()) < self.stall_d:
-                return "stalled", f"front moved < {self.stall_d:.3g} m in {n} steps"
+                return SimulationStatus.STALLED, f"front moved < {self.stall_d:.3g} m in {n} steps"
         return None
 
 
@@ -234,7 +301,7 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     maybe_output(0, 0.0)
     dt, t_end = scene.time.dt, scene.time.t_end
     n_steps = min(scene.time.max_steps, math.ceil(t_end / dt - 1e-9))
-    status, reason = "completed", f"reached t_end = {t_end:g} s"
+    status, reason = RunStatus(SimulationStatus.COMPLETED), f"reached t_end = {t_end:g} s"
     newton_total = 0
     timing = {"mesh": t_mesh, "assemble": 0.0, "factor": 0.0, "solve": 0.0, "energy": 0.0}
     stats: dict[str, Any] = {"modified_iterations": 0, "backtracks": 0, "cutbacks": 0,
@@ -249,8 +316,9 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
                 try:
                     rec, diss = stepper.step(dt)
                 except StepFailure as exc:
-                    status = (f"failed: step {step} (t = {t:.6g} s) could not be solved: "
-                              f"{exc} (residual {exc.residual:.3e})")
+                    status = RunStatus(SimulationStatus.FAILED,
+                                       f"step {step} (t = {t:.6g} s) could not be solved: "
+                                       f"{exc} (residual {exc.residual:.3e})")
                     reason = "solver failure"
                     logger.error("%s", status)
                     step -= 1
@@ -284,7 +352,7 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
                 switched_all = bool(np.all(ev[bistable] < 0.5 * props.eps_open[bistable]))
                 hit = stops.check(positions, switched_all)
                 if hit is not None:
-                    status, reason = hit
+                    status, reason = RunStatus(hit[0]), hit[1]
                     break
             else:
                 if n_steps < math.ceil(t_end / dt - 1e-9):
@@ -301,7 +369,7 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     for note in notes:
         logger.warning("%s", note)
     result = SimulationResult(
-        status=status, stop_reason=reason, mesh=mesh, props=props, u=stepper.u.copy(),
+        outcome=status, stop_reason=reason, mesh=mesh, props=props, u=stepper.u.copy(),
         eps_vol=ev, times=T, front_positions=X, front_widths=Wd, probe_s=probe.s,
         profiles=np.asarray(profiles), stored_energy=np.asarray(stored),
         dissipated=np.asarray(dissipated), kinetic=np.asarray(kinetic),

@@ -1,10 +1,21 @@
-"""fitting: from energy curves W(eps_vol) to the double well chi(eps), and design maps."""
+"""fitting: from energy curves W(eps_vol) to the double well chi(eps), and design maps.
+
+The one fit of a curve is :func:`fitting.fit.fit` ``(samples, spec)`` (not re-exported
+here: the name ``fitting.fit`` stays the module).
+"""
 
 from fitting.design_map import Axis, DesignMap, InverseMatch, LocalExecutor, axis, sweep
-from fitting.double_well import DoubleWell, DoubleWellError, OutsideDomainWarning, WellFeatures
+from fitting.double_well import (
+    DoubleWell,
+    DoubleWellError,
+    MonostableError,
+    OutsideDomainWarning,
+    WellFeatures,
+)
 from fitting.features import (
     BranchFeatures,
     CurveFeatures,
+    FeatureReason,
     branch_features,
     curve_features,
     energy_features,
@@ -22,6 +33,8 @@ from fitting.fit import (
     fit_quartic_to_features,
     fit_window,
 )
+from fitting.samples import EnvelopeSamples
+from fitting.spec import FitSpec
 
 __all__ = [
     "CHI_PER_W",
@@ -32,10 +45,14 @@ __all__ = [
     "DesignMap",
     "DoubleWell",
     "DoubleWellError",
+    "EnvelopeSamples",
+    "FeatureReason",
     "FitError",
     "FitResult",
+    "FitSpec",
     "InverseMatch",
     "LocalExecutor",
+    "MonostableError",
     "OutsideDomainWarning",
     "W_from_chi",
     "WellFeatures",

@@ -22,7 +22,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["DoubleWell", "DoubleWellError", "OutsideDomainWarning", "WellFeatures"]
+__all__ = [
+    "DoubleWell",
+    "DoubleWellError",
+    "MonostableError",
+    "OutsideDomainWarning",
+    "WellFeatures",
+]
 
 SCHEMA = 1
 _ROOT_IMAG_TOL = 1e-10  # relative imaginary part below which a root of chi' is real
@@ -30,6 +36,15 @@ _ROOT_IMAG_TOL = 1e-10  # relative imaginary part below which a root of chi' is 
 
 class DoubleWellError(ValueError):
     """A polynomial that is not an admissible (double-)well energy."""
+
+
+class MonostableError(DoubleWellError):
+    """An admissible energy (bounded below, a well at eps = 0) without a second well.
+
+    Raised by :class:`DoubleWell` unless ``allow_monostable``; catch it to accept a
+    monostable polynomial (``allow_monostable=True``) and let every other
+    :class:`DoubleWellError` through.
+    """
 
 
 class OutsideDomainWarning(UserWarning):
@@ -134,7 +149,7 @@ class DoubleWell:
         feats = self._compute_features()
         object.__setattr__(self, "_features", feats)
         if not feats.bistable and not self.allow_monostable:
-            raise DoubleWellError(
+            raise MonostableError(
                 f"coeffs {self.coeffs}: chi has no second well on eps > 0 (chi' has no "
                 "positive maximum followed by a minimum), so the design is monostable; "
                 "pass allow_monostable=True (scene key 'monostable = true') to accept it"

@@ -29,6 +29,7 @@ import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from enum import StrEnum
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -40,6 +41,7 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = [
     "BranchFeatures",
     "CurveFeatures",
+    "FeatureReason",
     "branch_crossings",
     "branch_features",
     "curve_branch_features",
@@ -71,6 +73,22 @@ _KINK_FACTOR = 5.0  # a second difference this many times its neighbours' marks 
 _SAME_EPS_RTOL = 1e-9  # samples closer than this times the strain range are one strain
 _WINDOW = 2  # half-width (samples) of the local cubic around a discrete extremum
 _NAN = float("nan")
+
+
+class FeatureReason(StrEnum):
+    """Why a curve's features are not those of a double well (its value goes to JSON).
+
+    The text beside it (:attr:`CurveFeatures.reason`) says it with the curve's numbers.
+    """
+
+    NONE = ""  #: bistable: a barrier and a resolved open well
+    NO_MAXIMUM = "no_maximum"  #: W rises or falls monotonically on eps > 0
+    OPEN_WELL_UNRESOLVED = "open_well_unresolved"  #: W still falls at the last sample
+    BARRIER_ORDER = "barrier_order"  #: the refined barrier is not left of the open well
+    NO_BARRIER = "no_barrier"  #: W_b - W_s is not above the noise floor
+    CUT_OFF = "cut_off"  #: the open "well" is where a backward sweep was cut off
+    HIDDEN_OPEN_WELL = "hidden_open_well"  #: a branch's own well lies above another branch
+    UNKNOWN = "unknown"  #: read from a record that predates the codes
 
 
 @dataclass(frozen=True)
@@ -106,7 +124,10 @@ class CurveFeatures:
     domain
         ``(eps_min, eps_max)`` of the samples.
     reason
-        Why the curve is monostable ("" when bistable).
+        Why the curve is monostable, in words with the curve's numbers ("" when
+        bistable).
+    reason_code
+        The same as a :class:`FeatureReason` (``NONE`` when bistable), for control flow.
     """
 
     bistable: bool
@@ -123,6 +144,7 @@ class CurveFeatures:
     n_wells: int
     domain: tuple[float, float]
     reason: str = ""
+    reason_code: FeatureReason = FeatureReason.NONE
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable dict, ``None`` for the missing (``nan``) features."""
@@ -145,6 +167,7 @@ class CurveFeatures:
             "n_wells": self.n_wells,
             "domain": list(self.domain),
             "reason": self.reason,
+            "reason_code": self.reason_code.value,
         }
 
     @classmethod
@@ -155,8 +178,13 @@ class CurveFeatures:
             v = data.get(key)
             return _NAN if v is None else float(v)
 
+        bistable = bool(data["bistable"])
+        if "reason_code" in data:
+            code = FeatureReason(data["reason_code"])
+        else:  # a record written before the codes: its text is all there is
+            code = FeatureReason.NONE if bistable else FeatureReason.UNKNOWN
         return cls(
-            bistable=bool(data["bistable"]),
+            bistable=bistable,
             W0=_g("W0"),
             eps_b=_g("eps_b"),
             W_b=_g("W_b"),
@@ -170,6 +198,7 @@ class CurveFeatures:
             n_wells=int(data.get("n_wells", 0)),
             domain=(float(data["domain"][0]), float(data["domain"][1])),
             reason=str(data.get("reason", "")),
+            reason_code=code,
         )
 
 
@@ -435,10 +464,11 @@ def energy_features(
     domain = (float(e[0]), float(e[-1]))
     nan = _NAN
 
-    def _mono(reason: str, n_wells: int = 0) -> CurveFeatures:
+    def _mono(code: FeatureReason, reason: str, n_wells: int = 0) -> CurveFeatures:
         logger.debug("monostable: %s", reason)
         return CurveFeatures(
-            False, W0, nan, nan, nan, nan, nan, nan, nan, nan, False, n_wells, domain, reason
+            False, W0, nan, nan, nan, nan, nan, nan, nan, nan, False, n_wells, domain, reason,
+            code,
         )
 
     ext = [(i, k) for i, k in _alternating_extrema(w, tol) if e[i] > 0.0]
@@ -446,9 +476,12 @@ def energy_features(
         ext.pop(0)
     n_wells = sum(1 for _, k in ext if k == "min")
     if not ext:
-        return _mono("W has no maximum on eps > 0 (rises or falls monotonically)")
+        return _mono(
+            FeatureReason.NO_MAXIMUM, "W has no maximum on eps > 0 (rises or falls monotonically)"
+        )
     if len(ext) < 2:
         return _mono(
+            FeatureReason.OPEN_WELL_UNRESOLVED,
             f"W has a maximum near eps = {e[ext[0][0]]:.4g} but still falls at the last "
             f"sample eps = {e[-1]:.4g}: the open well is not resolved"
         )
@@ -472,9 +505,16 @@ def energy_features(
         eps_b, W_b, _ = _refine_smooth(e, w, ib, "max")
     eps_s, W_s, k_open = _refine_smooth(e, w, i_s, "min")
     if not eps_b < eps_s:
-        return _mono(f"refined barrier {eps_b:.4g} is not left of the open well {eps_s:.4g}")
+        return _mono(
+            FeatureReason.BARRIER_ORDER,
+            f"refined barrier {eps_b:.4g} is not left of the open well {eps_s:.4g}",
+        )
     if W_b - W_s <= tol:
-        return _mono(f"barrier W_b - W_s = {W_b - W_s:.3g} Pa is not positive", n_wells)
+        return _mono(
+            FeatureReason.NO_BARRIER,
+            f"barrier W_b - W_s = {W_b - W_s:.3g} Pa is not positive",
+            n_wells,
+        )
 
     past = e > eps_s
     if past.sum() >= 2:
@@ -544,9 +584,9 @@ def curve_features(curve: EnergyCurve, **kwargs: Any) -> CurveFeatures:
     if f.bistable:
         cut = cut_off_well(curve, f.eps_s)
         if cut:
-            f = replace(f, bistable=False, reason=cut)
+            f = replace(f, bistable=False, reason=cut, reason_code=FeatureReason.CUT_OFF)
             logger.warning("%s", f.reason)
-    if not f.bistable and "cut off" not in f.reason:
+    if not f.bistable and f.reason_code is not FeatureReason.CUT_OFF:
         bf = curve_branch_features(curve, min_depth=kwargs.get("min_depth", 0.0))
         if bf.hidden_open_well:
             hidden = ", ".join(
@@ -555,6 +595,7 @@ def curve_features(curve: EnergyCurve, **kwargs: Any) -> CurveFeatures:
             )
             f = replace(
                 f,
+                reason_code=FeatureReason.HIDDEN_OPEN_WELL,
                 reason=f"{f.reason}; but a branch has its own strict minimum below which "
                 f"another branch lies ({hidden}; crossings {list(bf.crossings)}): the open "
                 "well is hidden under the lower envelope",

@@ -27,10 +27,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from cellfea.provenance import Provenance, hash_inputs
-from fitting.fit import CurveFit, FitError, fit_energy_curve
+from fitting.fit import CurveFit, FitError, FitSpec, fit
+from fitting.samples import EnvelopeSamples
 
 __all__ = ["add_parser", "load_curve_samples", "main", "run"]
 
@@ -41,8 +41,8 @@ class CurveInputError(ValueError):
     """A CURVE argument that cannot be read."""
 
 
-def load_curve_samples(path: Path) -> tuple[NDArray, NDArray, dict[str, Any]]:
-    """``(eps, W, info)`` from an EnergyCurve or a plain table; see the module docstring.
+def load_curve_samples(path: Path) -> tuple[EnvelopeSamples, dict[str, Any]]:
+    """``(samples, info)`` from an EnergyCurve or a plain table; see the module docstring.
 
     Parameters
     ----------
@@ -52,7 +52,8 @@ def load_curve_samples(path: Path) -> tuple[NDArray, NDArray, dict[str, Any]]:
     Returns
     -------
     tuple
-        Strains, energy densities [Pa] (a lower envelope for an EnergyCurve) and a
+        The :class:`~fitting.samples.EnvelopeSamples` (for an EnergyCurve its lower
+        envelope, kinks and noise floor; a table sorted by strain, without kinks) and a
         description of the source.
     """
     path = Path(path)
@@ -64,31 +65,30 @@ def load_curve_samples(path: Path) -> tuple[NDArray, NDArray, dict[str, Any]]:
         from cellfea.curve import EnergyCurve
 
         curve = EnergyCurve.load(stem)
-        from fitting.features import curve_kinks, envelope_min_depth
-
-        eps, W = curve.lower_envelope()
+        samples = EnvelopeSamples.from_curve(curve)
         info = {
-            "kinks": [list(k) for k in curve_kinks(curve)],
-            "min_depth": envelope_min_depth(W),  # the FEA envelope's noise floor
+            **samples.to_dict(),  # kinks, and min_depth: the FEA envelope's noise floor
             "kind": "EnergyCurve",
             "path": str(stem),
             "n_points": curve.n,
             "branches": sorted(int(b) for b in np.unique(curve.branch)),
             "geometry": curve.geometry,
         }
-        return eps, W, info
+        return samples, info
     if path.suffix == ".npz" and path.exists():
         with np.load(path, allow_pickle=False) as z:
             key = "eps_vol" if "eps_vol" in z.files else "eps"
             if key not in z.files or "W" not in z.files:
                 raise CurveInputError(f"{path}: need arrays 'eps_vol' (or 'eps') and 'W'")
-            return z[key].astype(float), z["W"].astype(float), {"kind": "npz", "path": str(path)}
+            samples = EnvelopeSamples.from_table(z[key].astype(float), z["W"].astype(float))
+            return samples, {"kind": "npz", "path": str(path)}
     if path.suffix in (".csv", ".txt", ".dat") and path.exists():
         delim = "," if path.suffix == ".csv" else None
         data = np.loadtxt(path, delimiter=delim, comments="#", ndmin=2)
         if data.shape[1] < 2:
             raise CurveInputError(f"{path}: need two columns eps_vol, W [Pa]")
-        return data[:, 0], data[:, 1], {"kind": "table", "path": str(path)}
+        samples = EnvelopeSamples.from_table(data[:, 0], data[:, 1])
+        return samples, {"kind": "table", "path": str(path)}
     raise CurveInputError(
         f"{path}: not an EnergyCurve (stem.npz + stem.json) nor a .csv/.txt/.npz table"
     )
@@ -167,44 +167,35 @@ def run(args: argparse.Namespace) -> int:
     from fitting.map_plots import plot_fit
 
     try:
-        eps, W, info = load_curve_samples(args.curve)
-        fit = fit_energy_curve(
-            eps,
-            W,
-            lsq_degree=args.lsq_degree,
-            extra_degrees=tuple(args.extra_degree),
-            name=args.name,
-            min_depth=info.get("min_depth", 0.0) if args.min_depth is None else args.min_depth,
-            kinks=[tuple(k) for k in info.get("kinks", [])],
-        )
+        samples, info = load_curve_samples(args.curve)
+        if args.min_depth is not None:
+            samples = dataclasses.replace(samples, min_depth=args.min_depth)
+        spec = FitSpec(method=args.use, degree=args.lsq_degree,
+                       extra_degrees=tuple(args.extra_degree))
+        cf = fit(samples, spec, name=args.name)
     except (CurveInputError, ValueError, OSError) as exc:
         logger.error("%s", exc)
         return 2
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    chosen = fit
-    if args.use == "lsq" and fit.lsq is not None:
-        chosen = dataclasses.replace(fit, quartic=None)
-    elif args.use == "exact":
-        if not fit.extra:
-            logger.error("--use exact needs --extra-degree N and a bistable curve")
-            return 2
-        chosen = dataclasses.replace(fit, quartic=fit.extra[0])
+    if args.use == "exact" and not cf.extra:
+        logger.error("--use exact needs --extra-degree N and a bistable curve")
+        return 2
     try:
-        well = chosen.well(source=info["path"])
+        well = cf.well(source=info["path"])
     except FitError as exc:
         logger.error("%s", exc)
         return 1
     well.save(out / "double_well.json")
-    report = _report(fit) | {"source": info}
+    report = _report(cf) | {"source": info}
     (out / "fit.json").write_text(json.dumps(report, indent=2) + "\n")
-    fig = plot_fit(fit, title=args.name or Path(info["path"]).name)
+    fig = plot_fit(cf, title=args.name or Path(info["path"]).name)
     fig.savefig(out / "fit.png", dpi=130)
     prov = Provenance(
         settings={
             "command": "fit",
             "curve": info["path"],
-            "input_hash": hash_inputs([np.asarray(eps).tolist(), np.asarray(W).tolist()]),
+            "input_hash": hash_inputs([samples.eps.tolist(), samples.W.tolist()]),
             "lsq_degree": args.lsq_degree,
             "extra_degrees": list(args.extra_degree),
         }
@@ -213,16 +204,16 @@ def run(args: argparse.Namespace) -> int:
         json.dumps({"provenance": prov.to_dict(), "argv": sys.argv[1:]}, indent=2) + "\n"
     )
     logger.info("%s", well.describe())
-    if fit.quartic is not None:
+    if cf.quartic is not None:
         logger.info(
             "quartic through features: eps_b shift %.3g, rms residual %.3g Pa (chi); "
             "least squares rms %.3g Pa",
-            fit.quartic.eps_b_shift,
-            fit.quartic.residual_rms,
-            math.nan if fit.lsq is None else fit.lsq.residual_rms,
+            cf.quartic.eps_b_shift,
+            cf.quartic.residual_rms,
+            math.nan if cf.lsq is None else cf.lsq.residual_rms,
         )
     else:
-        logger.info("monostable: %s", fit.features.reason)
+        logger.info("monostable: %s", cf.features.reason)
     logger.info("wrote %s", out)
     return 0
 

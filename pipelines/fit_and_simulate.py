@@ -68,8 +68,10 @@ import numpy as np
 from cellfea.provenance import Provenance, hash_inputs, samm_version
 from continuum.output import write_json
 from continuum.scene import SceneError, scene_from_dict
-from continuum.simulate import simulate
-from fitting import DoubleWell, DoubleWellError
+from continuum.simulate import RunStatus, simulate
+from fitting import DoubleWell
+from fitting.fit import CHI_PER_W, CONVENTION, FitError, FitSpec, fit
+from fitting.samples import EnvelopeSamples
 
 __all__ = ["PipelineError", "add_parser", "default_pipeline_path", "main", "run", "run_pipeline"]
 
@@ -294,46 +296,45 @@ def _write_mesh_vtu(mesh: Any, path: Path) -> None:
     meshio.write(path, meshio.Mesh(pts, [("triangle", np.asarray(mesh.t).T)]))
 
 
-def _fit(eps: Any, W: Any, spec: dict[str, Any], kinks: Any = None, min_depth: float = 0.0
+def _fit_spec_of(table: dict[str, Any]) -> FitSpec:
+    """The :class:`~fitting.spec.FitSpec` of a checked ``fit`` table (see the docstring).
+
+    ``lsq`` is least squares on a window (``eps_max``, default from the features), and
+    neither method falls back on the other: a cell whose fit fails has no well.
+    """
+    window = table["method"] == "lsq"
+    kw = {k: table[k] for k in ("degree", "eps_max", "weight") if k in table}
+    return FitSpec(method=table["method"], window=window, fallback=False, **kw)
+
+
+def _fit(samples: EnvelopeSamples, table: dict[str, Any]
          ) -> tuple[DoubleWell | None, dict[str, Any]]:
-    """Fit chi = W / 3 as ``spec`` says; returns the well and the fit's record.
+    """Fit chi = W / 3 as the ``fit`` table says; returns the well and the fit's record.
 
     The record holds the curve's features (``curve_features_W``, W units, and
     ``curve_eps_b, curve_chi_b, curve_eps_s, curve_chi_s``, chi units), the fit actually
     used (``fit``, with its window) and its residuals (``fit_residual_rms``,
     ``fit_residual_max`` [Pa]).
     """
-    from fitting.fit import CHI_PER_W, FitError, chi_from_W, fit_energy_curve, fit_window
-
-    kw = {} if kinks is None else {"kinks": kinks}
-    cf = fit_energy_curve(eps, W, min_depth=min_depth, **kw)
+    cf = fit(samples, _fit_spec_of(table))
     f = cf.features
-    info: dict[str, Any] = {"curve_features_W": f.to_dict(), "fit": dict(spec)}
+    info: dict[str, Any] = {"curve_features_W": f.to_dict(), "fit": dict(table)}
+    if cf.spec.window:
+        info["fit"]["eps_max"] = cf.spec.eps_max
     if f.bistable:
         info.update(curve_eps_b=f.eps_b, curve_chi_b=CHI_PER_W * f.W_b, curve_eps_s=f.eps_s,
                     curve_chi_s=CHI_PER_W * f.W_s)
     try:
-        if spec["method"] == "features":
-            if cf.quartic is None:
-                raise FitError(f"no quartic through the features ({f.reason or cf.failures})")
-            r = cf.quartic
-        else:
-            em = spec.get("eps_max")
-            if em is None:
-                em = f.eps_s + (f.eps_s - f.eps_b) if f.bistable else float(np.max(eps))
-            info["fit"]["eps_max"] = float(em)
-            r = fit_window(eps, chi_from_W(W), spec["degree"], eps_max=float(em),
-                           weight=spec["weight"], eps_b=f.eps_b if f.bistable else None)
-        info.update(fit_residual_rms=r.residual_rms, fit_residual_max=r.residual_max)
-        well = DoubleWell(r.well.coeffs, allow_monostable=r.well.allow_monostable,
-                          fit={**r.summary(), "spec": info["fit"],
-                               "convention": "chi = W / 3 (DESIGN.md)",
-                               "curve_features_W": f.to_dict()},
-                          domain=(float(np.min(eps)), float(np.max(eps))))
-        return well, info
-    except (FitError, DoubleWellError, ValueError) as exc:
+        r = cf.primary
+    except FitError as exc:
         info["fit_failure"] = str(exc)
         return None, info
+    info.update(fit_residual_rms=r.residual_rms, fit_residual_max=r.residual_max)
+    well = DoubleWell(r.well.coeffs, allow_monostable=r.well.allow_monostable,
+                      fit={**r.summary(), "spec": info["fit"], "convention": CONVENTION,
+                           "curve_features_W": f.to_dict()},
+                      domain=(float(np.min(samples.eps)), float(np.max(samples.eps))))
+    return well, info
 
 
 def _cell(cell: dict[str, Any], base: Path, out: Path, cache: Path, smoke: bool,
@@ -345,29 +346,25 @@ def _cell(cell: dict[str, Any], base: Path, out: Path, cache: Path, smoke: bool,
     rec: dict[str, Any] = {"name": name}
     eps = W = None
     if "geometry" in cell:
-        from fitting.features import curve_kinks, envelope_min_depth
-
         curve, info = _run_fea(_fea_inputs(cell, smoke), cell_dir, cache, fresh)
         rec.update(source="fea", **info)
-        eps, W = curve.lower_envelope()
-        well, finfo = _fit(eps, W, _check_fit(cell.get("fit", DEFAULT_FIT), "fit"),
-                           curve_kinks(curve), envelope_min_depth(W))
+        samples = EnvelopeSamples.from_curve(curve)
+        eps, W = samples.eps, samples.W
+        well, finfo = _fit(samples, _check_fit(cell.get("fit", DEFAULT_FIT), "fit"))
     elif "curve" in cell:
         from pipelines.fit import load_curve_samples
 
         path = Path(cell["curve"])
         path = path if path.is_absolute() else base / path
-        eps, W, src = load_curve_samples(path)
+        samples, src = load_curve_samples(path)
+        eps, W = samples.eps, samples.W
         rec.update(source="curve", path=str(path), curve=src)
         if src.get("kind") == "EnergyCurve":
             for suffix in (".npz", ".json"):
                 shutil.copyfile(path.with_suffix(suffix), cell_dir / f"curve{suffix}")
         else:  # a table: its samples as an eps_vol, W table
             np.savez(cell_dir / "curve.npz", eps_vol=np.asarray(eps), W=np.asarray(W))
-        kinks = src.get("kinks")
-        well, finfo = _fit(eps, W, _check_fit(cell.get("fit", DEFAULT_FIT), "fit"),
-                           None if kinks is None else [tuple(k) for k in kinks],
-                           src.get("min_depth", 0.0))
+        well, finfo = _fit(samples, _check_fit(cell.get("fit", DEFAULT_FIT), "fit"))
     else:
         if "file" in cell:
             p = Path(cell["file"])
@@ -547,9 +544,9 @@ def _cells_plot(path: Path, out: Path, cells: list[dict[str, Any]]) -> None:
         if p.is_file() and c["source"] in ("fea", "curve"):
             from pipelines.fit import load_curve_samples
 
-            e, W, _ = load_curve_samples(p.with_suffix("") if p.with_suffix(".json").is_file()
-                                         else p)
-            ax.plot(e, W, ".", ms=2, label=f"{c['name']} ({c['source']})")
+            s, _ = load_curve_samples(p.with_suffix("") if p.with_suffix(".json").is_file()
+                                      else p)
+            ax.plot(s.eps, s.W, ".", ms=2, label=f"{c['name']} ({c['source']})")
     ax.set_xlabel(r"$\varepsilon_{vol}$")
     ax.set_ylabel("W [Pa]")
     ax.set_yscale("symlog", linthresh=1e3)
@@ -662,7 +659,7 @@ def run(args: argparse.Namespace) -> int:
     except (PipelineError, SceneError) as exc:
         logger.error("%s", exc)
         return 2
-    return 1 if rep["simulation"]["status"].startswith("failed") else 0
+    return 1 if RunStatus.parse(rep["simulation"]["status"]).failed else 0
 
 
 def main(argv: list[str] | None = None) -> int:

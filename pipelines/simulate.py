@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     summary = json.loads((out / "summary.json").read_text())
     logger.info("wrote %s: status %s, front velocity %s m/s, width %s m", out,
                 summary["status"], summary["front"]["velocity"], summary["front"]["width"])
-    return 1 if result.status.startswith("failed") else 0
+    return 1 if result.outcome.failed else 0
 
 
 def main(argv: list[str] | None = None) -> int:

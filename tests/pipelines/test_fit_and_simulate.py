@@ -6,6 +6,7 @@ import re
 import numpy as np
 import pytest
 
+from fitting.samples import EnvelopeSamples
 from pipelines import fit_and_simulate as fas
 from pipelines.cli import main
 
@@ -195,26 +196,26 @@ def test_curve_cells_with_the_default_lsq_fit(tmp_path):
 
 
 def test_fit_option_features_and_degree(tmp_path):
-    e, W = _kinked_curve()
-    q, info = fas._fit(e, W, fas._check_fit({"method": "features"}, "fit"))
+    s = EnvelopeSamples.from_table(*_kinked_curve())
+    q, info = fas._fit(s, fas._check_fit({"method": "features"}, "fit"))
     f = q.features
     # the paper's quartic is exact at eps_s but its own barrier lands far below the kink
     assert f.bistable
     assert f.eps_s == pytest.approx(info["curve_eps_s"], abs=1e-9)
     assert f.eps_b < info["curve_eps_b"] - 0.05, (f.eps_b, info["curve_eps_b"])
-    assert info["fit_residual_rms"] > 10 * fas._fit(e, W, fas._check_fit(
+    assert info["fit_residual_rms"] > 10 * fas._fit(s, fas._check_fit(
         {"method": "lsq"}, "fit"))[1]["fit_residual_rms"]
     for deg in (6, 8):
-        w, info = fas._fit(e, W, fas._check_fit({"method": "lsq", "degree": deg}, "fit"))
+        w, info = fas._fit(s, fas._check_fit({"method": "lsq", "degree": deg}, "fit"))
         assert w.features.bistable, deg
         assert abs(w.features.eps_s - info["curve_eps_s"]) < 0.01, (deg, w.features.eps_s)
         assert len(w.coeffs) == deg - 1
-    w, info = fas._fit(e, W, fas._check_fit({"method": "lsq", "eps_max": 0.3}, "fit"))
+    w, info = fas._fit(s, fas._check_fit({"method": "lsq", "eps_max": 0.3}, "fit"))
     assert info["fit"] == {"method": "lsq", "degree": 8, "weight": "relative", "eps_max": 0.3}
     assert w.features.bistable
     # uniform weights follow the large energies and lose the closed well (c2 < 0) here:
     # no well, and the record says why
-    w, info = fas._fit(e, W, fas._check_fit({"method": "lsq", "weight": "uniform"}, "fit"))
+    w, info = fas._fit(s, fas._check_fit({"method": "lsq", "weight": "uniform"}, "fit"))
     assert w is None
     assert "c2 must be > 0" in info["fit_failure"], info
 
