@@ -23,8 +23,8 @@ Conventions
 
 The default bistable design (:func:`bistable_supercell`) is a ``2L x L`` supercell of
 the triangle tiling with four triangles ``U0, D0, U1, D1`` and one pin on each of the
-six shared edges, derived by the constructive recipe of ``DESIGN.md``: prescribe the
-open state (each piece's rotation at ``lam_s``), then put each pin at the pole of the
+six shared edges, derived by the constructive recipe of ``docs/cell_design.md``:
+prescribe the open state (each piece's rotation at ``lam_s``), then put each pin at the pole of the
 closed-to-open relative motion of the two pieces it joins
 (:func:`place_hinges_at_poles`).
 """
@@ -59,7 +59,8 @@ SQRT3 = float(np.sqrt(3.0))
 
 #: Open-state lattice stretch of the default design, ``lam_s = 1 + eps_s``.
 DEFAULT_LAM_OPEN = 1.25
-#: Open-state rotations of ``U0, D0, U1, D1`` in degrees (``DESIGN.md``).
+#: Open-state rotations of ``U0, D0, U1, D1`` in degrees (``docs/cell_design.md``,
+#: "The design").
 DEFAULT_THETA_OPEN_DEG = (58.1, -65.0, 32.6, -18.7)
 #: Index of the hinge whose position along its slit is the parameter ``a`` (see
 #: ``docs/cell_design.md``: moving it tunes eps_s the most).
@@ -395,7 +396,7 @@ def bistable_supercell(
     return replace(pat, name="bistable-supercell")
 
 
-#: Pin fractions of the default design, in slit order (``DESIGN.md`` quotes them
+#: Pin fractions of the default design, in slit order (``docs/cell_design.md`` quotes them
 #: rounded: 0.204, 0.289, 0.414, 0.900, 0.447, 0.100).
 DEFAULT_FRACTIONS: tuple[float, ...] = tuple(
     float(h.fraction) for h in bistable_supercell().hinges if h.fraction is not None

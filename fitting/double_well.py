@@ -7,7 +7,7 @@ chi(0) = chi'(0) = 0 by construction: the closed (as-cut) state is the reference
 A bistable chi has, on eps > 0, a maximum at the barrier strain ``eps_b`` followed by
 a second minimum at the open-state strain ``eps_s``. Units: chi in Pa (J/m^3),
 strains dimensionless. The continuum stores ``Psi = 3 chi(eps_vol)`` in a
-homogeneous state (DESIGN.md: "Conventions every stage shares").
+homogeneous state (docs/conventions.md, "chi = W / 3").
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 r"""Features of a sampled energy curve W(eps_vol): the wells and the barrier between them.
 
-A bistable cell's energy density (DESIGN.md, "Conventions every stage shares") has
+A bistable cell's energy density (docs/conventions.md, "States and fronts") has
 
 - the closed well at :math:`\varepsilon = 0`, :math:`W(0) = 0`;
 - the barrier, a maximum at :math:`\varepsilon_b` with :math:`W_b = W(\varepsilon_b)`;

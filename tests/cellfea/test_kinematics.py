@@ -158,7 +158,7 @@ def test_constructed_second_state_is_found_again(seed):
 def test_default_design_reproduces_design_md():
     pat = bistable_supercell()
     fr = np.array([h.fraction for h in pat.hinges])
-    # DESIGN.md quotes 3 digits from rotations rounded to 0.1 deg: 2e-3 covers both
+    # docs/cell_design.md quotes 3 digits from rotations rounded to 0.1 deg: 2e-3 covers both
     ref = np.array([0.204, 0.289, 0.414, 0.900, 0.447, 0.100])
     assert np.abs(fr - ref).max() < 2e-3, f"pin fractions {fr}"
     rot = np.abs(np.rad2deg(hinge_rotations(pat, np.array(pat.theta_open))))

@@ -276,7 +276,8 @@ def test_cell_point_of_the_default_cell_is_bistable():
     )
     assert rec["bistable"], rec
     assert rec["fea_complete"], rec
-    # DESIGN.md: the open well of this design family lies near its kinematic eps_s = 0.25
+    # docs/cell_design.md: the open well of this design family lies near its kinematic
+    # eps_s = 0.25
     assert 0.25 < rec["eps_s"] < 0.29, rec
     assert rec["eps_b"] < rec["eps_s"], rec
     assert rec["W_s"] == pytest.approx(8.99, rel=0.03), rec

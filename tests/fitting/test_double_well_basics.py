@@ -10,9 +10,9 @@ from fitting import DoubleWell, DoubleWellError
 PAPER = (585000.0, -3677630.0, 6041910.0)
 
 
-def test_paper_quartic_features_match_design_md():
+def test_paper_quartic_features_match_the_quoted_numbers():
     f = DoubleWell(PAPER).features
-    # DESIGN.md quotes 5 significant figures
+    # docs/conventions.md quotes 5 significant figures
     assert f.eps_b == pytest.approx(0.16752, abs=5e-6)
     assert f.chi_b == pytest.approx(3886.1, abs=0.05)
     assert f.eps_s == pytest.approx(0.28900, abs=5e-6)

@@ -152,7 +152,10 @@ def test_curve_features_of_an_energy_curve():
 
 @pytest.mark.parametrize("n", [35, 69, 137])
 def test_shallow_kinked_well_like_the_fea_cell(n):
-    """DESIGN.md's cell: branches cross 1.2 Pa above an open well of 51.2 Pa at 0.28."""
+    """Branches crossing 1.2 Pa above an open well of 51.2 Pa at 0.28.
+
+    The curve is that of the unnotched cell (docs/cell_design.md, "The first FEA").
+    """
     e = np.linspace(0.0, 0.34, n)
     k_closed = 52.4 / 0.268**2  # closed branch through (0.268, 52.4 Pa)
     k_open = 2.0 * 1.2 / 0.012**2  # open branch: 51.2 Pa at 0.28, 52.4 Pa at 0.268

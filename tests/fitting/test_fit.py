@@ -177,7 +177,10 @@ def test_outside_domain_warns():
 
 
 def test_shallow_kinked_fea_like_curve_fits_and_reports_the_barrier_shift(caplog):
-    """DESIGN.md's cell: the paper's quartic keeps the well but moves its barrier."""
+    """The paper's quartic keeps the well but moves the barrier of a shallow kinked curve.
+
+    The curve is that of the unnotched cell (docs/cell_design.md, "The first FEA").
+    """
     e = np.linspace(0.0, 0.34, 69)
     k_closed, k_open = 52.4 / 0.268**2, 2.0 * 1.2 / 0.012**2
     W = np.minimum(k_closed * e**2, 51.2 + 0.5 * k_open * (e - 0.28) ** 2)
