@@ -20,6 +20,7 @@ __all__ = [
     "plot_snapshots",
     "plot_xt",
     "write_json",
+    "write_vtu",
 ]
 
 
@@ -147,6 +148,36 @@ def plot_monitors(path: Path, times: NDArray, series: dict[str, NDArray],
     plt.close(fig)
 
 
+def write_vtu(path: str | Path, p: NDArray, t: NDArray, *,
+              point_data: dict[str, NDArray] | None = None,
+              cell_data: dict[str, NDArray] | None = None) -> None:
+    """Write a triangle mesh with its fields to one VTU file (meshio), for ParaView.
+
+    The one VTU writer of samm: the continuum's field series (:class:`VtuSeries`) and
+    the cell FEA's reference mesh (``samm cell``'s ``mesh.vtu``) both go through it.
+
+    Parameters
+    ----------
+    path
+        File to write (``.vtu``).
+    p
+        Node coordinates, shape ``(2, n_nodes)`` [m]; written with z = 0.
+    t
+        Triangles (node indices), shape ``(3, n_elems)`` (linear: the corner nodes).
+    point_data, cell_data
+        Fields per node, shape ``(n_nodes, ...)``, and per triangle, shape
+        ``(n_elems, ...)``.
+    """
+    import meshio
+
+    pts = np.asarray(p)
+    points = np.column_stack([pts.T, np.zeros(pts.shape[1])])
+    mesh = meshio.Mesh(points, [("triangle", np.asarray(t).T)],
+                       point_data=dict(point_data or {}),
+                       cell_data={k: [np.asarray(v)] for k, v in (cell_data or {}).items()})
+    mesh.write(path)
+
+
 class VtuSeries:
     """A time series of VTU files plus a ``.pvd`` collection that ParaView opens."""
 
@@ -158,14 +189,10 @@ class VtuSeries:
 
     def write(self, t: float, mesh: CSTMesh, u: NDArray, cell_data: dict[str, NDArray]) -> None:
         """Add one frame (displacement as point data, element fields as cell data)."""
-        import meshio
-
         name = f"{self.stem}/{self.stem}_{len(self.entries):05d}.vtu"
-        points = np.column_stack([mesh.p.T, np.zeros(mesh.n_nodes)])
         disp = np.column_stack([u[0::2], u[1::2], np.zeros(mesh.n_nodes)])
-        m = meshio.Mesh(points, [("triangle", mesh.t.T)], point_data={"displacement": disp},
-                        cell_data={k: [np.asarray(v)] for k, v in cell_data.items()})
-        m.write(self.dir / name)
+        write_vtu(self.dir / name, mesh.p, mesh.t, point_data={"displacement": disp},
+                  cell_data=cell_data)
         self.entries.append((t, name))
         self._write_pvd()
 

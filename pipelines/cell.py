@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from cellfea.provenance import Provenance
+from continuum.output import write_vtu
 
 __all__ = ["add_parser", "main", "run"]
 
@@ -129,17 +130,11 @@ def _material(args: argparse.Namespace):
 
 
 def _write_vtu(mesh: Any, path: Path) -> None:
-    import meshio
-
-    pts = np.zeros((mesh.p.shape[1], 3))
-    pts[:, :2] = np.asarray(mesh.p).T
+    """The reference mesh with its subdomain tags (1, 2, ... in name order; 0 elsewhere)."""
     tags = np.zeros(mesh.t.shape[1], dtype=np.int32)
     for k, (_, idx) in enumerate(sorted(mesh.subdomains.items()), start=1):
         tags[np.asarray(idx, dtype=np.int64)] = k
-    meshio.write(
-        path,
-        meshio.Mesh(pts, [("triangle", np.asarray(mesh.t).T)], cell_data={"subdomain": [tags]}),
-    )
+    write_vtu(path, mesh.p, mesh.t, cell_data={"subdomain": tags})
 
 
 def _plot_curve(curve: Any, path: Path) -> None:
