@@ -7,7 +7,7 @@ chi(0) = chi'(0) = 0 by construction: the closed (as-cut) state is the reference
 A bistable chi has, on eps > 0, a maximum at the barrier strain ``eps_b`` followed by
 a second minimum at the open-state strain ``eps_s``. Units: chi in Pa (J/m^3),
 strains dimensionless. The continuum stores ``Psi = 3 chi(eps_vol)`` in a
-homogeneous state (DESIGN.md: "Conventions every stage shares").
+homogeneous state (docs/conventions.md, "chi = W / 3").
 """
 
 from __future__ import annotations
@@ -22,7 +22,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["DoubleWell", "DoubleWellError", "OutsideDomainWarning", "WellFeatures"]
+__all__ = [
+    "DoubleWell",
+    "DoubleWellError",
+    "MonostableError",
+    "OutsideDomainWarning",
+    "WellFeatures",
+]
 
 SCHEMA = 1
 _ROOT_IMAG_TOL = 1e-10  # relative imaginary part below which a root of chi' is real
@@ -30,6 +36,15 @@ _ROOT_IMAG_TOL = 1e-10  # relative imaginary part below which a root of chi' is 
 
 class DoubleWellError(ValueError):
     """A polynomial that is not an admissible (double-)well energy."""
+
+
+class MonostableError(DoubleWellError):
+    """An admissible energy (bounded below, a well at eps = 0) without a second well.
+
+    Raised by :class:`DoubleWell` unless ``allow_monostable``; catch it to accept a
+    monostable polynomial (``allow_monostable=True``) and let every other
+    :class:`DoubleWellError` through.
+    """
 
 
 class OutsideDomainWarning(UserWarning):
@@ -134,7 +149,7 @@ class DoubleWell:
         feats = self._compute_features()
         object.__setattr__(self, "_features", feats)
         if not feats.bistable and not self.allow_monostable:
-            raise DoubleWellError(
+            raise MonostableError(
                 f"coeffs {self.coeffs}: chi has no second well on eps > 0 (chi' has no "
                 "positive maximum followed by a minimum), so the design is monostable; "
                 "pass allow_monostable=True (scene key 'monostable = true') to accept it"
