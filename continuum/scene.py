@@ -37,6 +37,7 @@ from typing import Any
 
 from continuum.solve import NewtonOptions
 from fitting import DoubleWell, DoubleWellError
+from fitting.io import check_keys
 
 __all__ = [
     "SCHEMA",
@@ -66,13 +67,7 @@ class SceneError(ValueError):
 
 # -- small checked readers ---------------------------------------------------------------
 def _check_keys(table: dict[str, Any], allowed: set[str], where: str) -> None:
-    if not isinstance(table, dict):
-        raise SceneError(f"{where}: expected a table, got {type(table).__name__}")
-    unknown = sorted(set(table) - allowed)
-    if unknown:
-        raise SceneError(
-            f"{where}: unknown key(s) {unknown}; allowed keys are {sorted(allowed)}"
-        )
+    check_keys(table, allowed, where, SceneError)
 
 
 def _num(

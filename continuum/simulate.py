@@ -27,7 +27,6 @@ from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
-from cellfea.provenance import samm_version
 from continuum.mesh import build_mesh, defect_bars, element_properties, select
 from continuum.model import CSTMesh, ElementProperties, SparsityPattern
 from continuum.monitors import MonitorSet
@@ -49,6 +48,7 @@ from continuum.output import (
 )
 from continuum.scene import Scene
 from continuum.solve import StepFailure, Stepper, rigid_supports
+from fitting.io import samm_version
 
 __all__ = ["SimulationResult", "initial_displacement", "simulate"]
 
