@@ -22,7 +22,6 @@ import argparse
 import dataclasses
 import json
 import logging
-import time
 from pathlib import Path
 from typing import Any
 
@@ -128,20 +127,6 @@ def _material(args: argparse.Namespace):
     return m
 
 
-def _write_vtu(mesh: Any, path: Path) -> None:
-    import meshio
-
-    pts = np.zeros((mesh.p.shape[1], 3))
-    pts[:, :2] = np.asarray(mesh.p).T
-    tags = np.zeros(mesh.t.shape[1], dtype=np.int32)
-    for k, (_, idx) in enumerate(sorted(mesh.subdomains.items()), start=1):
-        tags[np.asarray(idx, dtype=np.int64)] = k
-    meshio.write(
-        path,
-        meshio.Mesh(pts, [("triangle", np.asarray(mesh.t).T)], cell_data={"subdomain": [tags]}),
-    )
-
-
 def _plot_curve(curve: Any, path: Path) -> None:
     """W(eps) of both branches and the lower envelope; a second panel zooms on the well."""
     import matplotlib
@@ -192,71 +177,58 @@ def _plot_curve(curve: Any, path: Path) -> None:
     plt.close(fig)
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the command; 0 on success, 1 if the solve stopped early, 2 on bad input."""
-    from cellfea.solve import CellSolveError, SolverOptions, solve_cell
+def _job(args: argparse.Namespace):
+    """The :class:`cellfea.job.CellJob` of the command line (``ValueError`` on bad input)."""
+    from cellfea.job import CellJob, MeshSpec, SweepSpec
+    from cellfea.solve import SolverOptions
 
-    try:
-        from cellfea.geometry import build_cell_mesh
-    except ImportError as exc:  # pragma: no cover - geometry module missing
-        logger.error("samm cell needs cellfea.geometry (CellGeometry, build_cell_mesh): %s", exc)
-        return 2
-    try:
-        geometry = _geometry(args)
-        material = _material(args)
-        options = SolverOptions(
+    h_corner = args.h_hinge / 10.0 if args.h_corner is None else (args.h_corner or None)
+    return CellJob(
+        geometry=_geometry(args),
+        material=_material(args),
+        mesh=MeshSpec(h_hinge=args.h_hinge, h_max=args.h_max, h_corner=h_corner),
+        solver=SolverOptions(
             order=args.order,
             penalty=args.penalty,
             d_eps_max=args.d_eps_max,
             linear_solver=args.linear_solver,
-        )
-        if not args.eps_max > 0:
-            raise ValueError(f"--eps-max must be > 0, got {args.eps_max}")
-        if not args.no_backward and not (-1.0 < args.eps_min_backward < args.eps_max):
-            raise ValueError(
-                f"--eps-min-backward must lie in (-1, eps_max = {args.eps_max}), "
-                f"got {args.eps_min_backward}"
-            )
-    except (ValueError, TypeError) as exc:
-        logger.error("%s", exc)
-        return 2
-    h_corner = args.h_hinge / 10.0 if args.h_corner is None else (args.h_corner or None)
-    t0 = time.perf_counter()
-    try:
-        mesh = build_cell_mesh(
-            geometry, h_hinge=args.h_hinge, h_max=args.h_max, h_corner=h_corner
-        )
-    except ValueError as exc:
-        logger.error("%s", exc)
-        return 2
-    t_mesh = time.perf_counter() - t0
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    _write_vtu(mesh, out / "mesh.vtu")
-    status, failure = 0, None
-    try:
-        curve = solve_cell(
-            mesh,
-            material,
-            args.eps_max,
-            options=options,
+        ),
+        sweep=SweepSpec(
+            eps_max=args.eps_max,
             backward=not args.no_backward,
             eps_min_backward=args.eps_min_backward,
             stop_past_crossing=not args.full_backward,
-            geometry=mesh.meta.get("geometry", dataclasses.asdict(geometry)),
-        )
-    except CellSolveError as exc:
-        failure = str(exc)
-        curve = exc.curve
-        if curve is None:  # pragma: no cover - fails before the first point
-            logger.error("%s", exc)
-            return 1
-        if np.any(curve.branch == 1):
-            # the forward sweep is complete; the backward sweep stopped early
-            logger.warning("backward sweep stopped early (curve kept): %s", exc)
-        else:
-            logger.error("%s", exc)
-            status = 1
+        ),
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the command; 0 on success, 1 if the solve stopped early, 2 on bad input."""
+    from cellfea.job import run_cell, write_mesh_vtu
+
+    try:
+        job = _job(args)
+    except (ValueError, TypeError) as exc:
+        logger.error("%s", exc)
+        return 2
+    try:
+        cell = run_cell(job)
+    except ValueError as exc:  # the mesher refused the geometry
+        logger.error("%s", exc)
+        return 2
+    except RuntimeError as exc:  # pragma: no cover - failed before the first point
+        logger.error("%s", exc)
+        return 1
+    geometry, material, mesh, curve = job.geometry, job.material, cell.mesh, cell.curve
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    write_mesh_vtu(mesh, out / "mesh.vtu")
+    status, failure = 0, cell.failure
+    if not cell.forward_complete:
+        logger.error("forward sweep stopped early (partial curve written): %s", failure)
+        status = 1
+    elif not cell.complete:
+        logger.warning("backward sweep stopped early (curve kept): %s", failure)
     curve.save(out / "curve")
     _plot_curve(curve, out / "curve.png")
     files = ["curve.npz", "curve.json", "curve.png", "mesh.vtu"]
@@ -273,6 +245,7 @@ def run(args: argparse.Namespace) -> int:
                 for k, v in vars(args).items()
                 if k != "run"
             },
+            "job": job.to_dict(),
             "material": material.to_dict(),
             "geometry": mesh.meta.get("geometry", {}),
             "n_elems": int(mesh.t.shape[1]),
@@ -284,7 +257,7 @@ def run(args: argparse.Namespace) -> int:
             "cutbacks_total": int(np.sum(curve.cutbacks)),
             "max_penetration_m": float(np.max(curve.penetration)) if curve.n else 0.0,
             "timing_s": {
-                "mesh": t_mesh,
+                "mesh": cell.mesh_s,
                 "solve": settings.get("wall_s"),
                 **settings.get("timing", {}),
             },

@@ -1,0 +1,325 @@
+"""One cell computation: a frozen :class:`CellJob` and :func:`run_cell`.
+
+A job is everything that determines a cell's energy curve W(eps_vol): the geometry
+(:class:`~cellfea.geometry.CellGeometry`), the material, the mesh (:class:`MeshSpec`,
+the arguments of :func:`~cellfea.geometry.build_cell_mesh`), the solver
+(:class:`~cellfea.solve.SolverOptions`) and the strain path (:class:`SweepSpec`). It is
+validated on construction and round-trips through :meth:`CellJob.to_dict` /
+:meth:`CellJob.from_dict` (plain JSON), so its ``to_dict`` keys a cache. ``samm cell``,
+``samm run`` and the design-map cell points all build a job and call :func:`run_cell`.
+
+The defaults (one set, used wherever a field is not given) are ``samm cell``'s: the
+benchmarked mesh (``h_hinge = 0.6 c``, ``h_max = 0.1 L``, corners ``0.06 c``, P2, the
+fastest mesh within 1 % of the extrapolated features of the default cell:
+``benchmarks/README.md``, cell mechanics), latex, forward to ``eps_max = 0.35`` and back
+to ``eps_min_backward = 0.15`` (the default cell's open well lies near 0.27; below 0.2 its
+open branch runs into contact), stopping two points past the branch crossing. Commands
+with other defaults pass them explicitly (``samm run``: :data:`pipelines.fit_and_simulate`
+``FEA_DEFAULTS``; design maps: ``fitting.maps.map_points``).
+
+A solve that stops early is a result, not an exception: :class:`CellRun` carries the
+converged part of the curve with ``complete = False`` and the failure message.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cellfea import geometry as _geometry
+from cellfea import solve as _solve
+from cellfea.cellmesh import CellMesh
+from cellfea.curve import EnergyCurve
+from cellfea.geometry import CellGeometry
+from cellfea.material import Material
+from cellfea.solve import SolverOptions
+
+__all__ = ["CellJob", "CellRun", "MeshSpec", "SweepSpec", "run_cell", "write_mesh_vtu"]
+
+logger = logging.getLogger(__name__)
+
+
+def _finite(name: str, v: Any, owner: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise ValueError(f"{owner}: {name} must be a finite number, got {v!r}")
+    return float(v)
+
+
+def _from_table(cls: type, d: Mapping[str, Any], owner: str) -> Any:
+    """``cls(**d)`` after checking ``d``'s keys against the dataclass fields."""
+    if not isinstance(d, Mapping):
+        raise ValueError(f"{owner}: expected a table, got {type(d).__name__}")
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ValueError(f"{owner}: unknown key(s) {unknown}; allowed keys are {sorted(names)}")
+    return cls(**d)
+
+
+@dataclass(frozen=True)
+class MeshSpec:
+    """Mesh settings: the arguments of :func:`cellfea.geometry.build_cell_mesh`.
+
+    Attributes
+    ----------
+    h_hinge
+        Mesh size in and around the ligaments, relative to the hinge thickness ``c``.
+    h_max
+        Mesh size far from the hinges, relative to the block side ``L``.
+    grading
+        Distance over which the size grows from ``h_hinge c`` to ``h_max L``, over ``L``.
+    algorithm
+        gmsh 2D algorithm (6: Frontal-Delaunay).
+    h_corner
+        Mesh size at the ligaments' re-entrant corners over ``c``, ``0 < h_corner <=
+        h_hinge``; ``None``: no corner refinement.
+    """
+
+    h_hinge: float = 0.6
+    h_max: float = 0.1
+    grading: float = 0.15
+    algorithm: int = 6
+    h_corner: float | None = 0.06
+
+    def __post_init__(self) -> None:
+        for name in ("h_hinge", "h_max", "grading"):
+            if not _finite(name, getattr(self, name), "MeshSpec") > 0:
+                raise ValueError(f"MeshSpec: {name} must be > 0, got {getattr(self, name)!r}")
+        if isinstance(self.algorithm, bool) or not isinstance(self.algorithm, int):
+            raise ValueError(f"MeshSpec: algorithm must be a gmsh algorithm number, got "
+                             f"{self.algorithm!r}")
+        hc = self.h_corner
+        if hc is not None and not (0 < _finite("h_corner", hc, "MeshSpec") <= self.h_hinge):
+            raise ValueError(f"MeshSpec: h_corner = {hc!r} (x c): need 0 < h_corner <= "
+                             f"h_hinge = {self.h_hinge}, or None")
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """The strain path of :func:`cellfea.solve.solve_cell`.
+
+    Attributes
+    ----------
+    eps_max
+        End of the forward sweep (from the closed state ``eps = 0``), ``> 0``.
+    backward
+        Also sweep back from ``eps_max`` from the end state (the open branch).
+    eps_min_backward
+        End of the backward sweep, ``-1 < eps_min_backward < eps_max`` (checked only
+        when ``backward``).
+    stop_past_crossing
+        End the backward sweep two points past its crossing with the forward branch.
+    """
+
+    eps_max: float = 0.35
+    backward: bool = True
+    eps_min_backward: float = 0.15
+    stop_past_crossing: bool = True
+
+    def __post_init__(self) -> None:
+        em = _finite("eps_max", self.eps_max, "SweepSpec")
+        if not em > 0:
+            raise ValueError(f"SweepSpec: eps_max must be > 0, got {self.eps_max!r}")
+        for name in ("backward", "stop_past_crossing"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"SweepSpec: {name} must be true or false, got "
+                                 f"{getattr(self, name)!r}")
+        eb = _finite("eps_min_backward", self.eps_min_backward, "SweepSpec")
+        if self.backward and not (-1.0 < eb < em):
+            raise ValueError(f"SweepSpec: eps_min_backward must lie in (-1, eps_max = {em}), "
+                             f"got {self.eps_min_backward!r}")
+
+
+def _material(m: Any) -> Material:
+    if isinstance(m, Material):
+        return m
+    if isinstance(m, str):
+        return Material.preset(m)
+    if isinstance(m, Mapping):
+        return Material.from_dict(dict(m))
+    raise ValueError(f"CellJob: material must be a preset name or a table {{E, nu, name, "
+                     f"model}}, got {m!r}")
+
+
+@dataclass(frozen=True)
+class CellJob:
+    """One cell computation; the defaults are documented in the module docstring.
+
+    Attributes
+    ----------
+    geometry
+        The cell.
+    material
+        Sheet material.
+    mesh
+        Mesh settings.
+    solver
+        Solver settings.
+    sweep
+        Strain path.
+    """
+
+    geometry: CellGeometry = field(default_factory=CellGeometry)
+    material: Material = field(default_factory=Material.latex)
+    mesh: MeshSpec = field(default_factory=MeshSpec)
+    solver: SolverOptions = field(default_factory=SolverOptions)
+    sweep: SweepSpec = field(default_factory=SweepSpec)
+
+    def __post_init__(self) -> None:
+        for name, kind in (("geometry", CellGeometry), ("material", Material),
+                           ("mesh", MeshSpec), ("solver", SolverOptions), ("sweep", SweepSpec)):
+            if not isinstance(getattr(self, name), kind):
+                raise ValueError(f"CellJob: {name} must be a {kind.__name__}, got "
+                                 f"{type(getattr(self, name)).__name__}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-ready form; :meth:`from_dict` inverts it."""
+        return {
+            "geometry": self.geometry.to_dict(),
+            "material": self.material.to_dict(),
+            "mesh": dataclasses.asdict(self.mesh),
+            "solver": dataclasses.asdict(self.solver),
+            "sweep": dataclasses.asdict(self.sweep),
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> CellJob:
+        """A job from tables; a missing table or key keeps the default.
+
+        Parameters
+        ----------
+        d
+            ``geometry`` (:class:`CellGeometry` fields [m]), ``material`` (a preset name
+            or ``{E, nu, name, model}``), ``mesh`` (:class:`MeshSpec`), ``solver``
+            (:class:`SolverOptions`), ``sweep`` (:class:`SweepSpec`). Unknown keys raise
+            ``ValueError`` naming them.
+        """
+        tables = {"geometry", "material", "mesh", "solver", "sweep"}
+        if not isinstance(d, Mapping):
+            raise ValueError(f"CellJob: expected a table, got {type(d).__name__}")
+        unknown = sorted(set(d) - tables)
+        if unknown:
+            raise ValueError(f"CellJob: unknown key(s) {unknown}; allowed keys are "
+                             f"{sorted(tables)}")
+        geo = d.get("geometry", {})
+        if not isinstance(geo, Mapping):
+            raise ValueError(f"CellJob: geometry must be a table, got {type(geo).__name__}")
+        return cls(
+            geometry=CellGeometry.from_dict(dict(geo)),
+            material=_material(d.get("material", "latex")),
+            mesh=_from_table(MeshSpec, d.get("mesh", {}), "CellJob.mesh"),
+            solver=_from_table(SolverOptions, d.get("solver", {}), "CellJob.solver"),
+            sweep=_from_table(SweepSpec, d.get("sweep", {}), "CellJob.sweep"),
+        )
+
+
+@dataclass(frozen=True)
+class CellRun:
+    """What :func:`run_cell` computed.
+
+    Attributes
+    ----------
+    job
+        The job.
+    curve
+        The energy curve: all of it when ``complete``, else its converged part.
+    mesh
+        The reference mesh.
+    complete
+        Whether both sweeps ran to their ends.
+    failure
+        Why the solve stopped early (``None`` when ``complete``).
+    mesh_s, solve_s
+        Wall times [s] of meshing and of the solve.
+    """
+
+    job: CellJob
+    curve: EnergyCurve
+    mesh: CellMesh
+    complete: bool
+    failure: str | None
+    mesh_s: float
+    solve_s: float
+
+    @property
+    def forward_complete(self) -> bool:
+        """Whether the forward sweep reached ``eps_max`` (the backward one may have stopped)."""
+        return self.complete or bool(np.any(self.curve.branch == 1))
+
+    @property
+    def wall_s(self) -> float:
+        """Meshing plus solve [s]."""
+        return self.mesh_s + self.solve_s
+
+
+def run_cell(job: CellJob) -> CellRun:
+    """Mesh the job's cell and run its sweeps; a solve that stops early is a result.
+
+    Parameters
+    ----------
+    job
+        The computation.
+
+    Returns
+    -------
+    CellRun
+        With ``complete = False``, the curve of the converged points and the failure
+        message when an increment failed even at the smallest step.
+
+    Raises
+    ------
+    ValueError
+        A mesh that cannot be built (gmsh) or bad input.
+    RuntimeError
+        (:class:`cellfea.solve.CellSolveError`) only when the solve failed before its
+        first point, so there is no curve at all.
+    """
+    t0 = time.perf_counter()
+    mesh = _geometry.build_cell_mesh(job.geometry, **dataclasses.asdict(job.mesh))
+    t_mesh = time.perf_counter() - t0
+    sw = job.sweep
+    failure = None
+    try:
+        curve = _solve.solve_cell(
+            mesh,
+            job.material,
+            sw.eps_max,
+            options=job.solver,
+            backward=sw.backward,
+            eps_min_backward=sw.eps_min_backward,
+            stop_past_crossing=sw.stop_past_crossing,
+            geometry=mesh.meta.get("geometry", job.geometry.to_dict()),
+        )
+    except _solve.CellSolveError as exc:
+        if exc.curve is None:
+            raise
+        curve, failure = exc.curve, str(exc)
+        logger.warning("cell solve stopped early (partial curve kept): %s", exc)
+    return CellRun(job, curve, mesh, failure is None, failure, t_mesh,
+                   time.perf_counter() - t0 - t_mesh)
+
+
+def write_mesh_vtu(mesh: CellMesh, path: str | Path) -> None:
+    """The reference mesh as VTU (meshio) with a ``subdomain`` tag per triangle.
+
+    Tags number the mesh's subdomains in sorted name order from 1; 0 is the rest.
+    """
+    import meshio
+
+    pts = np.zeros((mesh.p.shape[1], 3))
+    pts[:, :2] = np.asarray(mesh.p).T
+    tags = np.zeros(mesh.t.shape[1], dtype=np.int32)
+    for k, (_, idx) in enumerate(sorted(mesh.subdomains.items()), start=1):
+        tags[np.asarray(idx, dtype=np.int64)] = k
+    meshio.write(
+        path,
+        meshio.Mesh(pts, [("triangle", np.asarray(mesh.t).T)], cell_data={"subdomain": [tags]}),
+    )
