@@ -31,8 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from cellfea.provenance import git_describe
-from fitting.design_map import DaskExecutor, LocalExecutor, axis, sweep
-from fitting.map_points import analytic_point
+from fitting.maps.design_map import DaskExecutor, LocalExecutor, axis, sweep
+from fitting.maps.map_points import analytic_point
 
 L = 0.027
 REPEAT = {"n": 1}
@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
             _case(name, ex, w, 64, 1, 0.0, fn=analytic_point, fixed={"L": L, "c": 0.025 * L})
         )
     if args.cell:
-        from fitting.map_points import cell_point
+        from fitting.maps.map_points import cell_point
 
         ex = LocalExecutor("process", workers=2)
         records.append(

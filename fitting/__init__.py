@@ -1,6 +1,10 @@
-"""fitting: from energy curves W(eps_vol) to the double well chi(eps), and design maps."""
+"""fitting: from energy curves W(eps_vol) to the double well chi(eps).
 
-from fitting.design_map import Axis, DesignMap, InverseMatch, LocalExecutor, axis, sweep
+Only the curve -> well half: it needs neither the cell FEA nor a solver (the continuum
+model imports :class:`DoubleWell` from here). Design maps, which run the cell FEA, are
+the subpackage :mod:`fitting.maps` (``from fitting.maps import DesignMap, sweep``).
+"""
+
 from fitting.double_well import DoubleWell, DoubleWellError, OutsideDomainWarning, WellFeatures
 from fitting.features import (
     BranchFeatures,
@@ -25,21 +29,16 @@ from fitting.fit import (
 
 __all__ = [
     "CHI_PER_W",
-    "Axis",
     "BranchFeatures",
     "CurveFeatures",
     "CurveFit",
-    "DesignMap",
     "DoubleWell",
     "DoubleWellError",
     "FitError",
     "FitResult",
-    "InverseMatch",
-    "LocalExecutor",
     "OutsideDomainWarning",
     "W_from_chi",
     "WellFeatures",
-    "axis",
     "branch_features",
     "chi_from_W",
     "curve_features",
@@ -49,5 +48,4 @@ __all__ = [
     "fit_polynomial",
     "fit_quartic_to_features",
     "fit_window",
-    "sweep",
 ]

@@ -506,7 +506,7 @@ def cut_off_well(curve: EnergyCurve, eps_s: float) -> str:
     range; where its end lies below the closed branch the envelope steps down there, and
     the minimum found at that step is a cut, not a well. Shared by
     :func:`curve_features` and the design-map points
-    (:func:`fitting.map_points.cell_point`).
+    (:func:`fitting.maps.map_points.cell_point`).
     """
     e_all = np.asarray(curve.eps_vol)
     for b in (int(v) for v in np.unique(np.asarray(curve.branch)) if v != 0):

@@ -27,7 +27,7 @@ units; lengths in units of L when ``lengths = "L"``)::
     workers = 2
     address = ""              # Dask scheduler address; given -> Dask
 
-    [cell]                    # settings for point = "cell" (see fitting.map_points)
+    [cell]                    # settings for point = "cell" (see fitting.maps.map_points)
     material = "latex"
     eps_max = 0.34
 
@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 
 from cellfea.provenance import Provenance
+from fitting.io import check_keys
 
 __all__ = ["ConfigError", "MapConfig", "add_parser", "load_config", "main", "run"]
 
@@ -84,7 +85,7 @@ class MapConfig:
     name
         Map label.
     point
-        ``"cell"``, ``"kinematic"`` or ``"analytic"`` (see :mod:`fitting.map_points`).
+        ``"cell"``, ``"kinematic"`` or ``"analytic"`` (see :mod:`fitting.maps.map_points`).
     fixed
         Fixed parameters (geometry in m, plus the ``[cell]`` settings for cell maps).
     x, y
@@ -106,9 +107,7 @@ class MapConfig:
 
 
 def _check_keys(table: dict[str, Any], allowed: set[str] | frozenset[str], where: str) -> None:
-    unknown = sorted(set(table) - set(allowed))
-    if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
+    check_keys(table, allowed, where, ConfigError)
 
 
 def _axis_values(t: dict[str, Any], where: str) -> tuple[str, list[float]]:
@@ -241,7 +240,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def _point_function(point: str) -> Any:
-    from fitting.map_points import analytic_point, cell_point, kinematic_point
+    from fitting.maps.map_points import analytic_point, cell_point, kinematic_point
 
     return {"cell": cell_point, "kinematic": kinematic_point, "analytic": analytic_point}[point]
 
@@ -251,8 +250,8 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
     from tqdm.contrib.logging import logging_redirect_tqdm
 
-    from fitting.design_map import Axis, make_executor, map_trends, sweep
-    from fitting.map_plots import plot_design_map, plot_map_wells
+    from fitting.maps.design_map import Axis, make_executor, map_trends, sweep
+    from fitting.maps.map_plots import plot_design_map, plot_map_wells
 
     try:
         cfg = load_config(args.config)
@@ -292,7 +291,7 @@ def run(args: argparse.Namespace) -> int:
     def on_point(outcome: Any, done: int, n: int) -> None:
         bar.update(1)
         if not outcome.ok:
-            bar.set_postfix_str("failed: " + str(outcome.record.get("error", ""))[:40])
+            bar.set_postfix_str("failed: " + outcome.record.error[:40])
 
     try:
         with logging_redirect_tqdm():

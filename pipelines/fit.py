@@ -164,7 +164,7 @@ def _report(fit: CurveFit) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     """Run the command; 0 on success, 2 on unreadable input."""
-    from fitting.map_plots import plot_fit
+    from fitting.maps.map_plots import plot_fit
 
     try:
         eps, W, info = load_curve_samples(args.curve)

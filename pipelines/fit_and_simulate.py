@@ -241,7 +241,7 @@ def _precompute_fea(todo: list[tuple[dict[str, Any], Path]], jobs: int) -> set[P
     """
     if len(todo) < 2 or jobs < 2:
         return set()
-    from fitting.executors import LocalExecutor
+    from fitting.maps.executors import LocalExecutor
 
     ex = LocalExecutor(workers=min(jobs, len(todo)))
     logger.info("cell FEA: %d cells in %d processes", len(todo), ex.workers)

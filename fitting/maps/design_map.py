@@ -6,8 +6,8 @@ W(eps_b) - W(eps_s) and the open-state strain eps_s over (a, b) at c = 0.025 L a
 (a, c) at b = 0.1 L. A map here is a sweep of a *point function* ``params -> record``
 over the grid of any two parameters (the others fixed):
 
-- :func:`fitting.map_points.cell_point` builds the cell, runs the cell FEA and fits it;
-- :func:`fitting.map_points.analytic_point` is a closed-form family of double wells
+- :func:`fitting.maps.map_points.cell_point` builds the cell, runs the cell FEA and fits it;
+- :func:`fitting.maps.map_points.analytic_point` is a closed-form family of double wells
   with the paper's trends, for tests, demos and benchmarks.
 
 The sweep is embarrassingly parallel. An :class:`Executor` runs the points: local
@@ -17,8 +17,8 @@ point is written atomically (temporary file, then :func:`os.replace`) to a
 :class:`PointCache` keyed by the point function, its parameters and the code version, so
 a killed sweep resumes where it stopped. A point that raises is recorded with its error
 (and cached, unless ``retry_failed``) while the others go on. The executors live in
-:mod:`fitting.executors`, the cache in :mod:`fitting.point_cache`; both are re-exported
-here.
+:mod:`fitting.maps.executors`, the cache in :mod:`fitting.maps.point_cache`; both are
+re-exported here.
 """
 
 from __future__ import annotations
@@ -37,15 +37,18 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cellfea.provenance import Provenance
-from fitting.executors import (
+from fitting.io import atomic_write_text, jsonable
+from fitting.maps.executors import (
     DaskExecutor,
     DesignMapError,
     Executor,
     LocalExecutor,
     PointFunction,
+    PointRecord,
+    PointStatus,
     make_executor,
 )
-from fitting.point_cache import PointCache, atomic_write_text, code_version, jsonable
+from fitting.maps.point_cache import PointCache, code_version
 
 __all__ = [
     "FIELDS",
@@ -58,6 +61,8 @@ __all__ = [
     "LocalExecutor",
     "PointCache",
     "PointOutcome",
+    "PointRecord",
+    "PointStatus",
     "axis",
     "code_version",
     "make_executor",
@@ -105,20 +110,20 @@ class PointOutcome:
     params
         All parameters of the point (fixed and swept).
     record
-        ``{"ok", "result" | "error", "wall_s", ...}``.
+        The :class:`PointRecord` (status, result or error, wall time).
     cached
         Whether it came from the cache (not recomputed).
     """
 
     index: tuple[int, int]
     params: dict[str, float]
-    record: dict[str, Any]
+    record: PointRecord
     cached: bool
 
     @property
     def ok(self) -> bool:
         """Whether the point function returned."""
-        return bool(self.record.get("ok"))
+        return self.record.ok
 
 
 # -- the map -------------------------------------------------------------------------------
@@ -445,14 +450,14 @@ def _assemble(
     rows: dict[tuple[int, int], list[float]] = {}
     for (i, j), out in outcomes.items():
         rec = out.record
-        if not rec.get("ok"):
+        if not rec.ok:
             status[i, j] = STATUS_FAILED
-            errors[f"{i},{j}"] = str(rec.get("error", "unknown error"))
+            errors[f"{i},{j}"] = rec.error
             continue
         status[i, j] = STATUS_OK
-        res = rec.get("result", {})
+        res = rec.result
         for k in FIELDS:
-            v = rec.get("wall_s") if k == "wall_s" else res.get(k)
+            v = rec.wall_s if k == "wall_s" else res.get(k)
             if v is None:
                 continue
             fields[k][i, j] = float(v)
@@ -524,7 +529,7 @@ def sweep(
     todo: list[tuple[int, int]] = []
     for ij in grid:
         rec = cache.get(params_of[ij]) if cache is not None else None
-        if rec is not None and (rec.get("ok") or not retry_failed):
+        if rec is not None and (rec.ok or not retry_failed):
             outcomes[ij] = PointOutcome(ij, params_of[ij], rec, cached=True)
             if on_point is not None:
                 on_point(outcomes[ij], len(outcomes), total)
@@ -553,9 +558,9 @@ def sweep(
                 n_computed += 1
                 if not out.ok:
                     n_failed += 1
-                    logger.warning("point %s %s failed: %s", ij, params_of[ij], rec.get("error"))
-                if cache is not None and not rec.get("infrastructure"):
-                    cache.put(params_of[ij], {k2: v for k2, v in rec.items()})
+                    logger.warning("point %s %s failed: %s", ij, params_of[ij], rec.error)
+                if cache is not None and rec.cacheable:
+                    cache.put(params_of[ij], rec)
                 if on_point is not None:
                     on_point(out, len(outcomes), total)
     finally:

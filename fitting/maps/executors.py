@@ -1,14 +1,17 @@
 """Executors for design-map sweeps: local processes or threads, or a Dask cluster.
 
 An executor runs a point function on many parameter sets and yields ``(index, record)``
-as points finish. :func:`run_point` wraps the point function so that an ``Exception``
-becomes a failed record (the sweep goes on) while a ``BaseException`` (a kill, Ctrl-C)
-escapes. ``distributed`` is imported only by :class:`DaskExecutor`.
+as points finish, each record a :class:`PointRecord`. :func:`run_point` wraps the point
+function so that an ``Exception`` becomes a failed record (status ``FAILED``: the sweep
+goes on, and the failure is cached like a result) while a ``BaseException`` (a kill,
+Ctrl-C) escapes; a worker that dies gives status ``INFRASTRUCTURE`` (never cached).
+``distributed`` is imported only by :class:`DaskExecutor`.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import enum
 import logging
 import math
 import multiprocessing
@@ -25,6 +28,8 @@ __all__ = [
     "Executor",
     "LocalExecutor",
     "PointFunction",
+    "PointRecord",
+    "PointStatus",
     "make_executor",
     "run_point",
 ]
@@ -38,19 +43,102 @@ class DesignMapError(ValueError):
     """A bad sweep specification or an unreadable design-map file."""
 
 
-def run_point(fn: PointFunction, params: dict[str, float]) -> dict[str, Any]:
+class PointStatus(enum.Enum):
+    """How a point ended."""
+
+    OK = "ok"  # the point function returned its record
+    FAILED = "failed"  # it raised (bad parameters, a solve that failed): cached
+    INFRASTRUCTURE = "infrastructure"  # the executor failed (worker lost): not cached
+
+
+@dataclass(frozen=True)
+class PointRecord:
+    """The outcome of one point function call.
+
+    Attributes
+    ----------
+    status
+        :class:`PointStatus`.
+    result
+        The point function's record (``OK`` only; ``{}`` otherwise).
+    error
+        ``"ExceptionType: message"`` of a failure (``""`` when ``OK``).
+    traceback
+        The failure's traceback text, if any.
+    wall_s
+        Wall time of the call [s] (``nan`` when unknown).
+    """
+
+    status: PointStatus
+    result: dict[str, Any] = field(default_factory=dict)
+    error: str = ""
+    traceback: str = ""
+    wall_s: float = math.nan
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.status, PointStatus):
+            raise TypeError(f"PointRecord: status must be a PointStatus, got {self.status!r}")
+        if self.status is PointStatus.OK and self.error:
+            raise ValueError("PointRecord: an OK record carries no error")
+        if self.status is not PointStatus.OK and not self.error:
+            raise ValueError(f"PointRecord: a {self.status.value} record needs its error")
+
+    @property
+    def ok(self) -> bool:
+        """Whether the point function returned."""
+        return self.status is PointStatus.OK
+
+    @property
+    def cacheable(self) -> bool:
+        """Results and failures of the point itself are cached; executor failures not."""
+        return self.status is not PointStatus.INFRASTRUCTURE
+
+    def to_dict(self) -> dict[str, Any]:
+        """The cache file's form: ``{"ok", "result" | "error", "traceback", "wall_s"}``."""
+        if self.ok:
+            return {"ok": True, "result": dict(self.result), "wall_s": self.wall_s}
+        out: dict[str, Any] = {"ok": False, "error": self.error, "traceback": self.traceback,
+                               "wall_s": self.wall_s}
+        if self.status is PointStatus.INFRASTRUCTURE:
+            out["infrastructure"] = True
+        return out
+
+    @classmethod
+    def from_dict(cls, d: Any) -> PointRecord:
+        """Inverse of :meth:`to_dict`; ``ValueError`` for a malformed record."""
+        if not isinstance(d, dict) or not isinstance(d.get("ok"), bool):
+            raise ValueError("point record: need a table with a boolean 'ok'")
+        wall = d.get("wall_s")
+        if wall is None:
+            wall = math.nan
+        if isinstance(wall, bool) or not isinstance(wall, int | float):
+            raise ValueError(f"point record: wall_s must be a number, got {wall!r}")
+        if d["ok"]:
+            res = d.get("result")
+            if not isinstance(res, dict):
+                raise ValueError("point record: an ok record needs a 'result' table")
+            return cls(PointStatus.OK, dict(res), wall_s=float(wall))
+        err, tb = d.get("error"), d.get("traceback", "")
+        if not isinstance(err, str) or not err or not isinstance(tb, str):
+            raise ValueError("point record: a failed record needs an 'error' text")
+        infra = d.get("infrastructure", False) is True
+        status = PointStatus.INFRASTRUCTURE if infra else PointStatus.FAILED
+        return cls(status, error=err, traceback=tb, wall_s=float(wall))
+
+
+def run_point(fn: PointFunction, params: dict[str, float]) -> PointRecord:
     """Run ``fn(params)``; an ``Exception`` becomes a failed record (BaseException escapes)."""
     t0 = time.perf_counter()
     try:
         result = fn(dict(params))
     except Exception as exc:
-        return {
-            "ok": False,
-            "error": f"{type(exc).__name__}: {exc}",
-            "traceback": traceback.format_exc(),
-            "wall_s": time.perf_counter() - t0,
-        }
-    return {"ok": True, "result": dict(result), "wall_s": time.perf_counter() - t0}
+        return PointRecord(
+            PointStatus.FAILED,
+            error=f"{type(exc).__name__}: {exc}",
+            traceback=traceback.format_exc(),
+            wall_s=time.perf_counter() - t0,
+        )
+    return PointRecord(PointStatus.OK, dict(result), wall_s=time.perf_counter() - t0)
 
 
 class Executor(Protocol):
@@ -60,7 +148,7 @@ class Executor(Protocol):
 
     def run(
         self, fn: PointFunction, items: Sequence[dict[str, float]]
-    ) -> Iterator[tuple[int, dict[str, Any]]]:
+    ) -> Iterator[tuple[int, PointRecord]]:
         """Run ``fn`` on every item, in any order; a crash of a worker gives an error record."""
         ...
 
@@ -69,13 +157,11 @@ class Executor(Protocol):
         ...
 
 
-def _crash_record(exc: BaseException) -> dict[str, Any]:
-    return {
-        "ok": False,
-        "error": f"{type(exc).__name__}: {exc} (executor failure, not cached)",
-        "infrastructure": True,
-        "wall_s": math.nan,
-    }
+def _crash_record(exc: BaseException) -> PointRecord:
+    return PointRecord(
+        PointStatus.INFRASTRUCTURE,
+        error=f"{type(exc).__name__}: {exc} (executor failure, not cached)",
+    )
 
 
 _WORKER_LIMITS: list[Any] = []  # keeps the worker's threadpool limits alive
@@ -126,7 +212,7 @@ class LocalExecutor:
 
     def run(
         self, fn: PointFunction, items: Sequence[dict[str, float]]
-    ) -> Iterator[tuple[int, dict[str, Any]]]:
+    ) -> Iterator[tuple[int, PointRecord]]:
         """Yield ``(index, record)`` as points finish."""
         if self.kind == "serial":
             for k, params in enumerate(items):
@@ -194,7 +280,7 @@ class DaskExecutor:
 
     def run(
         self, fn: PointFunction, items: Sequence[dict[str, float]]
-    ) -> Iterator[tuple[int, dict[str, Any]]]:
+    ) -> Iterator[tuple[int, PointRecord]]:
         """Yield ``(index, record)`` as points finish on the cluster."""
         futures = [self.client.submit(run_point, fn, p, pure=False) for p in items]
         index = {f.key: k for k, f in enumerate(futures)}

@@ -20,8 +20,8 @@ from matplotlib.figure import Figure
 from fitting.fit import W_from_chi
 
 if TYPE_CHECKING:  # pragma: no cover
-    from fitting.design_map import DesignMap
     from fitting.fit import CurveFit, FitResult
+    from fitting.maps.design_map import DesignMap
 
 __all__ = ["FIELD_LABELS", "plot_design_map", "plot_fit", "plot_map_wells"]
 

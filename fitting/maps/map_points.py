@@ -6,8 +6,8 @@ units, Pa), the fitted coefficients (chi units, Pa) and fit diagnostics. It must
 module-level function so that process pools and Dask can ship it.
 
 - :func:`cell_point`: the real thing: build the cell, mesh it, run the cell FEA forward
-  (and backward from the open state), fit the lower envelope. Imports ``cellfea``'s
-  geometry and solver lazily.
+  (and backward from the open state) through :func:`cellfea.job.run_cell`, fit the lower
+  envelope.
 - :func:`analytic_point`: a closed-form family of double wells with the trends the paper
   reports for Fig. 2 (eps_s linear in a; W(eps_s) set by the hinge thickness c, nearly
   independent of a and b; the barrier closing as b grows, monostable beyond), sampled and
@@ -17,6 +17,7 @@ module-level function so that process pools and Dask can ship it.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import math
 import signal
@@ -27,13 +28,23 @@ from typing import Any
 
 import numpy as np
 
+from cellfea.curve import EnergyCurve
+from cellfea.geometry import CellGeometry
+from cellfea.job import CellJob, MeshSpec, SweepSpec, run_cell
+from cellfea.kinematics import frustration_curve
+from cellfea.material import Material
+from cellfea.solve import SolverOptions
+from fitting.features import curve_branch_features, cut_off_well, energy_features, sweep_segments
 from fitting.fit import fit_curve, fit_energy_curve
 
 __all__ = [
     "ANALYTIC_CHI_S",
+    "MAP_MESH_DEFAULTS",
+    "IncompleteCurveError",
     "PointTimeoutError",
     "analytic_point",
     "analytic_well",
+    "cell_job",
     "cell_point",
     "kinematic_point",
 ]
@@ -113,6 +124,11 @@ analytic_point.code_packages = ("fitting",)  # type: ignore[attr-defined]
 
 
 # the cell FEA point ----------------------------------------------------------------------
+# the design maps' own defaults where they differ from cellfea.job's (passed explicitly, so
+# that maps computed before the one CellJob keep their numbers): the mesh of
+# cellfea.geometry.build_cell_mesh's signature (hinges 0.25 c, far field 0.06 L, no corner
+# refinement) and a forward sweep to 0.34, past the open well
+MAP_MESH_DEFAULTS: dict[str, Any] = {"h_hinge": 0.25, "h_max": 0.06, "h_corner": None}
 _CELL_DEFAULTS: dict[str, Any] = {
     "material": "latex",  # cellfea.material.Material preset
     "eps_max": 0.34,  # [-] end of the forward sweep, past the open well
@@ -120,9 +136,16 @@ _CELL_DEFAULTS: dict[str, Any] = {
     "eps_min_backward": 0.15,  # [-] end of the backward sweep: the open well of the
     # default cell family lies near 0.23 - 0.31; below 0.2 its open branch runs into contact
     "timeout_s": 0.0,  # [s] give up on a point after this long (0: never; main thread only)
-    "on_solver_error": "fail",  # "fail": a CellSolveError fails the point; "keep": its partial
-    #                             curve (e.g. the closed branch up to its fold) is recorded
+    "on_solver_error": "fail",  # "fail": a solve that stops early fails the point; "keep":
+    #                             its partial curve (e.g. the closed branch up to its fold)
 }
+_GEO_FIELDS = frozenset(f.name for f in dataclasses.fields(CellGeometry))
+_MESH_KEYS = frozenset(f.name for f in dataclasses.fields(MeshSpec))
+_SOLVER_KEYS = frozenset(f.name for f in dataclasses.fields(SolverOptions))
+
+
+class IncompleteCurveError(RuntimeError):
+    """The cell solve stopped early and ``on_solver_error = "fail"`` (the default)."""
 
 
 class PointTimeoutError(TimeoutError):
@@ -152,50 +175,79 @@ def _time_limit(seconds: float) -> Iterator[None]:
         signal.signal(signal.SIGALRM, old)
 
 
-def _split_cell_params(
-    params: dict[str, Any], geo_fields: set[str], mesh_keys: set[str], solver_keys: set[str]
-) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any], dict[str, Any]]:
+def cell_job(params: dict[str, Any]) -> tuple[CellJob, dict[str, Any]]:
+    """The :class:`cellfea.job.CellJob` of a cell point, and the point's own settings.
+
+    Parameters
+    ----------
+    params
+        Flat parameters: geometry fields, mesh and solver settings, ``material``,
+        ``eps_max``, ``backward``, ``eps_min_backward``, ``timeout_s``,
+        ``on_solver_error`` (see :func:`cell_point`).
+
+    Returns
+    -------
+    tuple
+        The job (unset values: :data:`MAP_MESH_DEFAULTS` and ``_CELL_DEFAULTS``, then
+        the :class:`~cellfea.job.CellJob` defaults) and ``{"timeout_s",
+        "on_solver_error"}``.
+    """
     geo: dict[str, Any] = {}
-    mesh: dict[str, Any] = {}
+    mesh: dict[str, Any] = dict(MAP_MESH_DEFAULTS)
     solver: dict[str, Any] = {}
     settings = dict(_CELL_DEFAULTS)
     for k, v in params.items():
-        if k in geo_fields:
-            geo[k] = tuple(v) if isinstance(v, list) else v
+        if k in _GEO_FIELDS:
+            geo[k] = v
         elif k in settings:
             settings[k] = v
-        elif k in mesh_keys:
+        elif k in _MESH_KEYS:
             mesh[k] = v
-        elif k in solver_keys:
+        elif k in _SOLVER_KEYS:
             solver[k] = v
         else:
             raise ValueError(
                 f"cell_point: unknown parameter {k!r}; geometry fields are "
-                f"{sorted(geo_fields)}, mesh settings {sorted(mesh_keys)}, solver settings "
-                f"{sorted(solver_keys)}, others {sorted(_CELL_DEFAULTS)}"
+                f"{sorted(_GEO_FIELDS)}, mesh settings {sorted(_MESH_KEYS)}, solver settings "
+                f"{sorted(_SOLVER_KEYS)}, others {sorted(_CELL_DEFAULTS)}"
             )
-    return geo, mesh, solver, settings
+    policy = settings["on_solver_error"]
+    if policy not in ("fail", "keep"):
+        raise ValueError(f"cell_point: on_solver_error must be 'fail' or 'keep', got {policy!r}")
+    job = CellJob(
+        geometry=CellGeometry.from_dict(geo),
+        material=Material.preset(str(settings["material"])),
+        mesh=MeshSpec(**mesh),
+        solver=SolverOptions(**solver),
+        sweep=SweepSpec(
+            eps_max=float(settings["eps_max"]),
+            backward=bool(settings["backward"]),
+            eps_min_backward=float(settings["eps_min_backward"]),
+        ),
+    )
+    return job, {"timeout_s": float(settings["timeout_s"]), "on_solver_error": policy}
 
 
 def cell_point(params: dict[str, Any]) -> dict[str, Any]:
     """Design-map record of the cell FEA at ``params``.
 
-    Builds ``cellfea.geometry.CellGeometry(**geometry)`` (unset fields keep the class
-    defaults), meshes it with ``cellfea.geometry.build_cell_mesh(geometry, **mesh)``,
-    solves ``cellfea.solve.solve_cell(mesh, material, eps_max, backward=...,
-    options=SolverOptions(**solver))`` and fits the lower envelope of the branches.
+    Builds the :class:`cellfea.job.CellJob` of ``params`` (:func:`cell_job`), runs it
+    (:func:`cellfea.job.run_cell`: mesh, forward and backward sweeps) and fits the lower
+    envelope of the branches.
 
     Parameters
     ----------
     params
-        Geometry fields (``L``, ``a``, ``b``, ``c``, ``d``, ``kerf``, ... in m), mesh
-        settings (``h_hinge``, ``h_max``, ...), solver options (``rtol``, ``d_eps_max``,
-        ...) and ``material`` (a preset name), ``eps_max``, ``backward``,
-        ``eps_min_backward``, ``timeout_s`` (give up after this long: the point is then
-        recorded as failed; works in process-pool workers, not in threads),
-        ``on_solver_error`` (``"fail"``, default: a ``CellSolveError`` fails the point;
-        ``"keep"``: the converged part of the curve, ``CellSolveError.curve``, is fitted
-        and recorded with ``fea_complete = False``). Unknown keys raise.
+        Geometry fields (``L``, ``a``, ``b``, ``c``, ``d``, ``kerf``, ... in m; unset ones
+        keep the :class:`~cellfea.geometry.CellGeometry` defaults), mesh settings
+        (``h_hinge``, ``h_max``, ... of :class:`~cellfea.job.MeshSpec`; unset:
+        :data:`MAP_MESH_DEFAULTS`), solver options (``rtol``, ``d_eps_max``, ...) and
+        ``material`` (a preset name), ``eps_max``, ``backward``, ``eps_min_backward``,
+        ``timeout_s`` (give up after this long: the point is then recorded as failed;
+        works in process-pool workers, not in threads), ``on_solver_error`` (``"fail"``,
+        default: a solve that stops early fails the point, :class:`IncompleteCurveError`;
+        ``"keep"``: the converged part of the curve (at least 4 points) is fitted and
+        recorded with ``fea_complete = False``). Unknown keys raise.
 
     Returns
     -------
@@ -205,59 +257,33 @@ def cell_point(params: dict[str, Any]) -> dict[str, Any]:
         ``eps_cross``: where the branches cross; ``eps_fold``, ``W_fold``: the forward
         branch's last point before it snaps (its end when it never does); ``hidden_open_well``;
         ``fea_complete``), ``n_steps``, ``fea_wall_s`` and ``n_elems``.
-
-    Raises
-    ------
-    ImportError
-        When ``cellfea.geometry`` (the mesher) is not available.
     """
-    import dataclasses
-    import inspect
-
-    from cellfea.material import Material
-    from cellfea.solve import CellSolveError, SolverOptions, solve_cell
-
-    try:
-        from cellfea.geometry import CellGeometry, build_cell_mesh
-    except ImportError as exc:
-        raise ImportError(
-            "cell_point needs cellfea.geometry (CellGeometry, build_cell_mesh), "
-            f"which is not available: {exc}"
-        ) from exc
-
-    geo_fields = {f.name for f in dataclasses.fields(CellGeometry)}
-    mesh_keys = set(inspect.signature(build_cell_mesh).parameters) - {"geometry"}
-    solver_keys = {f.name for f in dataclasses.fields(SolverOptions)}
-    geo, mesh_kw, solver_kw, settings = _split_cell_params(
-        params, geo_fields, mesh_keys, solver_keys
+    job, settings = cell_job(params)
+    with _time_limit(settings["timeout_s"]):
+        run = run_cell(job)
+    if not run.complete:
+        if settings["on_solver_error"] == "fail" or run.curve.n < 4:
+            raise IncompleteCurveError(run.failure)
+        logger.warning("cell point %s: keeping the partial curve: %s", params, run.failure)
+    rec = _curve_record(run.curve, params)
+    rec["fea_complete"] = run.complete
+    if not run.complete:
+        rec["fea_error"] = run.failure
+        rec["reason"] = f"FEA incomplete ({run.failure}); {rec.get('reason', '')}"
+    rec["n_steps"] = int(run.curve.n)
+    rec["n_elems"] = int(run.mesh.t.shape[1])
+    rec["fea_wall_s"] = run.wall_s
+    logger.info(
+        "cell point %s: %s in %.1f s",
+        params,
+        "bistable" if rec["bistable"] else "monostable",
+        run.wall_s,
     )
-    geometry = CellGeometry(**geo)
-    material = Material.preset(str(settings["material"]))
-    policy = str(settings["on_solver_error"])
-    if policy not in ("fail", "keep"):
-        raise ValueError(f"cell_point: on_solver_error must be 'fail' or 'keep', got {policy!r}")
-    t0 = time.perf_counter()
-    fea_error = ""
-    with _time_limit(float(settings["timeout_s"])):
-        mesh = build_cell_mesh(geometry, **mesh_kw)
-        try:
-            curve = solve_cell(
-                mesh,
-                material,
-                float(settings["eps_max"]),
-                options=SolverOptions(**solver_kw),
-                backward=bool(settings["backward"]),
-                eps_min_backward=float(settings["eps_min_backward"]),
-            )
-        except CellSolveError as exc:
-            partial = getattr(exc, "curve", None)
-            if policy == "fail" or partial is None or partial.n < 4:
-                raise
-            curve, fea_error = partial, str(exc)
-            logger.warning("cell point %s: keeping the partial curve: %s", params, exc)
-    wall = time.perf_counter() - t0
-    from fitting.features import curve_branch_features, cut_off_well, sweep_segments
+    return rec
 
+
+def _curve_record(curve: EnergyCurve, params: dict[str, Any]) -> dict[str, Any]:
+    """The fit of the envelope plus the branches' own features (see :func:`cell_point`)."""
     rec = fit_curve(curve).point_record()  # the envelope, its kinks and noise floor
     cut = cut_off_well(curve, float(rec["eps_s"])) if rec.get("bistable") else ""
     if cut:
@@ -276,20 +302,7 @@ def cell_point(params: dict[str, Any]) -> dict[str, Any]:
     rec["eps_fold"] = float(curve.eps_vol[i_fold]) if i_fold is not None else math.nan
     rec["W_fold"] = float(curve.W[i_fold]) if i_fold is not None else math.nan
     rec["hidden_open_well"] = bool(bf.hidden_open_well)
-    rec["fea_complete"] = not fea_error
-    if fea_error:
-        rec["fea_error"] = fea_error
-        rec["reason"] = f"FEA incomplete ({fea_error}); {rec.get('reason', '')}"
     rec["branches"] = bf.to_dict()
-    rec["n_steps"] = int(curve.n)
-    rec["n_elems"] = int(mesh.t.shape[1])
-    rec["fea_wall_s"] = wall
-    logger.info(
-        "cell point %s: %s in %.1f s",
-        params,
-        "bistable" if rec["bistable"] else "monostable",
-        wall,
-    )
     return rec
 
 
@@ -318,21 +331,13 @@ def kinematic_point(params: dict[str, Any]) -> dict[str, Any]:
     -------
     dict
     """
-    import dataclasses
-
-    from cellfea.geometry import CellGeometry
-    from cellfea.kinematics import frustration_curve
-
-    fields = {f.name for f in dataclasses.fields(CellGeometry)}
-    unknown = sorted(set(params) - fields)
+    unknown = sorted(set(params) - _GEO_FIELDS)
     if unknown:
-        raise ValueError(f"kinematic_point: unknown parameters {unknown}; known {sorted(fields)}")
-    geometry = CellGeometry(
-        **{k: tuple(v) if isinstance(v, list) else v for k, v in params.items()}
-    )
+        raise ValueError(
+            f"kinematic_point: unknown parameters {unknown}; known {sorted(_GEO_FIELDS)}"
+        )
+    geometry = CellGeometry.from_dict(dict(params))
     g, _ = frustration_curve(geometry.pattern(), _KIN_EPS, n_starts=4)
-    from fitting.features import energy_features
-
     f = energy_features(_KIN_EPS, g)
     rec: dict[str, Any] = {
         k: (math.nan if v is None else v)

@@ -1,36 +1,59 @@
-r"""The design-map point cache: one JSON file per finished point, written atomically.
+r"""The result cache of design-map points and of ``samm run``'s cell FEAs: one key, two stores.
 
-A point is keyed by the point function's name, the code version and its parameters
-(SHA-256), so a killed sweep resumes without recomputing and a code change recomputes.
-Files are written to a temporary file in the same folder and :func:`os.replace`\ d, so
-a reader never sees a torn file.
+Every cached result is keyed by :func:`cache_key`: a SHA-256 of what computes it (a point
+function's name, or ``"cellfea.job.run_cell"``), its inputs as canonical JSON (a point's
+parameters; a :class:`cellfea.job.CellJob`'s ``to_dict``) and :func:`code_version`, a
+hash of the sources of the packages that compute it. A changed source file therefore
+changes every key, and results of older code are recomputed, never served.
+
+- :class:`PointCache`: one JSON file per finished design-map point (a
+  :class:`~fitting.maps.executors.PointRecord`), read back into the type and validated;
+  a malformed file is recomputed.
+- :class:`CellCache`: one folder per cell job (``curve.npz/json``, ``mesh.vtu``,
+  ``fea.json``), written as a whole (a temporary folder, then renamed).
+
+Files are written through a temporary file in the same folder and :func:`os.replace`\ d
+(:func:`fitting.io.atomic_write_text`), so a reader never sees a torn file.
 """
 
 from __future__ import annotations
 
 import hashlib
+import importlib
 import json
 import logging
-import math
-import os
-import tempfile
+import shutil
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from cellfea.provenance import samm_version
+from cellfea.curve import EnergyCurve
+from cellfea.job import CellJob, CellRun, write_mesh_vtu
+from fitting.io import atomic_write_text, jsonable, samm_version, write_json
+from fitting.maps.executors import PointRecord
 
-__all__ = ["PointCache", "atomic_write_text", "code_version", "jsonable"]
+__all__ = [
+    "CELL_JOB",
+    "CachedCell",
+    "CellCache",
+    "PointCache",
+    "atomic_write_text",
+    "cache_key",
+    "code_version",
+    "jsonable",
+]
 
 logger = logging.getLogger(__name__)
 
-_FILE_MODE = 0o644  # permissions of cache and map files
+CELL_JOB = "cellfea.job.run_cell"  # what computes a CellCache entry
+CELL_PACKAGES = ("cellfea",)  # whose sources a cell curve depends on
 
 
 def code_version(packages: Sequence[str] = ("cellfea", "fitting")) -> str:
-    """``samm`` version plus a hash of the sources a point depends on.
+    """``samm`` version plus a hash of the sources a result depends on.
 
     Parameters
     ----------
@@ -40,11 +63,9 @@ def code_version(packages: Sequence[str] = ("cellfea", "fitting")) -> str:
     Returns
     -------
     str
-        ``"<version>+<sha256[:12]>"``; a changed source file changes it, so cached points
+        ``"<version>+<sha256[:12]>"``; a changed source file changes it, so cached results
         of older code are not reused.
     """
-    import importlib
-
     h = hashlib.sha256()
     for name in packages:
         mod = importlib.import_module(name)
@@ -55,45 +76,22 @@ def code_version(packages: Sequence[str] = ("cellfea", "fitting")) -> str:
     return f"{samm_version()}+{h.hexdigest()[:12]}"
 
 
+def cache_key(what: str, inputs: Mapping[str, Any], version: str) -> str:
+    """SHA-256 (24 hex digits) of ``what`` computes, its ``inputs`` and the code ``version``."""
+    text = json.dumps(
+        {"point": what, "version": version, "params": jsonable(dict(inputs))},
+        sort_keys=True,
+        allow_nan=False,
+    )
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
 def _canonical_params(params: Mapping[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for k in sorted(params):
         v = params[k]
         out[k] = float(v) if isinstance(v, int | float | np.floating | np.integer) else v
     return out
-
-
-def jsonable(x: Any) -> Any:
-    """Record values as JSON: nan -> None, numpy scalars and arrays -> Python."""
-    if isinstance(x, dict):
-        return {str(k): jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return jsonable(x.tolist())
-    if isinstance(x, np.bool_ | bool):
-        return bool(x)
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, float | np.floating):
-        return None if not math.isfinite(float(x)) else float(x)
-    return x
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file in the same folder and os.replace."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, _FILE_MODE)  # mkstemp makes 0600; results are meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 class PointCache:
@@ -115,43 +113,129 @@ class PointCache:
         self.version = version
 
     def key(self, params: Mapping[str, Any]) -> str:
-        """SHA-256 (24 hex digits) of point name, code version and parameters."""
-        text = json.dumps(
-            {"point": self.point, "version": self.version, "params": _canonical_params(params)},
-            sort_keys=True,
-        )
-        return hashlib.sha256(text.encode()).hexdigest()[:24]
+        """:func:`cache_key` of the point (numbers as floats)."""
+        return cache_key(self.point, _canonical_params(params), self.version)
 
     def path(self, params: Mapping[str, Any]) -> Path:
         """File of the point ``params``."""
         return self.root / f"{self.key(params)}.json"
 
-    def get(self, params: Mapping[str, Any]) -> dict[str, Any] | None:
-        """The cached record of ``params``, or ``None`` (also for an unreadable file)."""
+    def get(self, params: Mapping[str, Any]) -> PointRecord | None:
+        """The cached record of ``params``, or ``None`` (also for a malformed file)."""
         p = self.path(params)
         if not p.exists():
             return None
         try:
-            rec = json.loads(p.read_text())
-        except (OSError, json.JSONDecodeError) as exc:  # a torn file cannot exist, but be safe
-            logger.warning("ignoring unreadable cache file %s: %s", p, exc)
+            data = json.loads(p.read_text())
+            if not isinstance(data, dict):
+                raise ValueError("not a JSON object")
+            if data.get("params") != jsonable(_canonical_params(params)):
+                raise ValueError("it holds other parameters")
+            rec = PointRecord.from_dict(data)
+            if not rec.cacheable:
+                raise ValueError("it holds an executor failure")
+        except (OSError, ValueError) as exc:  # JSONDecodeError is a ValueError
+            logger.warning("ignoring cache file %s (recomputing the point): %s", p, exc)
             return None
-        if rec.get("params") != jsonable(_canonical_params(params)):
-            logger.warning("cache file %s holds other parameters; ignoring it", p)
-            return None
-        return dict(rec)
+        return rec
 
-    def put(self, params: Mapping[str, Any], record: Mapping[str, Any]) -> Path:
+    def put(self, params: Mapping[str, Any], record: PointRecord) -> Path:
         """Write ``record`` for ``params`` atomically; returns its path."""
+        if not record.cacheable:
+            raise ValueError("PointCache.put: executor failures are not cached")
         p = self.path(params)
         data = {
-            **jsonable(dict(record)),
+            **jsonable(record.to_dict()),
             "params": jsonable(_canonical_params(params)),
             "point": self.point,
             "version": self.version,
         }
-        atomic_write_text(p, json.dumps(data, indent=1, sort_keys=True) + "\n")
+        write_json(p, data, indent=1, sort_keys=True)
         return p
 
     def __len__(self) -> int:
         return sum(1 for _ in self.root.glob("*.json")) if self.root.exists() else 0
+
+
+@dataclass(frozen=True)
+class CachedCell:
+    """A :class:`CellCache` entry read back.
+
+    Attributes
+    ----------
+    path
+        The entry's folder (``curve.npz``, ``curve.json``, ``mesh.vtu``, ``fea.json``).
+    curve
+        The energy curve (partial when ``failure``).
+    failure
+        Why the solve stopped early, or ``None``.
+    wall_s
+        Wall time of the original computation [s].
+    n_elems
+        Triangles of the mesh.
+    """
+
+    path: Path
+    curve: EnergyCurve
+    failure: str | None
+    wall_s: float
+    n_elems: int
+
+
+class CellCache:
+    """One folder per cell job, keyed by the job and the cell FEA's code.
+
+    Parameters
+    ----------
+    root
+        Cache folder (created on demand).
+    version
+        Code version in the key (default :func:`code_version` of ``cellfea``).
+    """
+
+    def __init__(self, root: str | Path, version: str | None = None) -> None:
+        self.root = Path(root)
+        self.version = code_version(CELL_PACKAGES) if version is None else version
+
+    def path(self, job: CellJob) -> Path:
+        """The entry folder of ``job``."""
+        return self.root / cache_key(CELL_JOB, job.to_dict(), self.version)
+
+    def get(self, job: CellJob) -> CachedCell | None:
+        """The cached entry of ``job``, or ``None`` (also for a malformed entry)."""
+        entry = self.path(job)
+        if not (entry / "fea.json").is_file():
+            return None
+        try:
+            rec = json.loads((entry / "fea.json").read_text())
+            if not isinstance(rec, dict) or rec.get("job") != jsonable(job.to_dict()):
+                raise ValueError("it holds another job")
+            failure, wall, n = rec.get("failure"), rec.get("wall_s"), rec.get("n_elems")
+            if not (failure is None or isinstance(failure, str)):
+                raise ValueError(f"failure must be a text or null, got {failure!r}")
+            if isinstance(wall, bool) or not isinstance(wall, int | float):
+                raise ValueError(f"wall_s must be a number, got {wall!r}")
+            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+                raise ValueError(f"n_elems must be a positive integer, got {n!r}")
+            curve = EnergyCurve.load(entry / "curve")
+        except (OSError, ValueError, KeyError) as exc:
+            logger.warning("ignoring cache entry %s (recomputing the cell): %s", entry, exc)
+            return None
+        return CachedCell(entry, curve, failure, float(wall), n)
+
+    def put(self, run: CellRun) -> Path:
+        """Write the entry of ``run`` as a whole; returns its folder."""
+        entry = self.path(run.job)
+        tmp = entry.with_name(entry.name + ".part")  # a killed run leaves no half entry
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        tmp.mkdir(parents=True)
+        run.curve.save(tmp / "curve")
+        write_mesh_vtu(run.mesh, tmp / "mesh.vtu")
+        write_json(tmp / "fea.json", {"job": run.job.to_dict(), "failure": run.failure,
+                                      "wall_s": run.wall_s, "n_elems": int(run.mesh.t.shape[1]),
+                                      "code_version": self.version})
+        if entry.exists():
+            shutil.rmtree(entry)
+        tmp.rename(entry)
+        return entry

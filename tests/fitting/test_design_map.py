@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from fitting import DoubleWell
-from fitting.design_map import (
+from fitting.maps.design_map import (
     FIELDS,
     DaskExecutor,
     DesignMap,
@@ -20,7 +20,7 @@ from fitting.design_map import (
     axis,
     sweep,
 )
-from fitting.map_points import analytic_point, analytic_well
+from fitting.maps.map_points import analytic_point, analytic_well
 
 L = 0.027  # [m], the paper's cell
 FIXED = {"L": L, "c": 0.025 * L}
@@ -167,7 +167,7 @@ def test_process_executor_and_dask_give_the_same_map(tmp_path):
     assert dm.same_as(ref)
     # and the Dask-filled cache serves a local sweep
     fn = Counting()
-    fn.point_name = "fitting.map_points.analytic_point"
+    fn.point_name = "fitting.maps.map_points.analytic_point"
     assert _map(fn, cache_dir=tmp_path).same_as(ref)
     assert fn.calls == 0
 
@@ -226,7 +226,7 @@ def test_bad_specs_raise():
 
 def test_plots(tmp_path):
     from fitting.fit import fit_energy_curve
-    from fitting.map_plots import plot_design_map, plot_fit, plot_map_wells
+    from fitting.maps.map_plots import plot_design_map, plot_fit, plot_map_wells
 
     def flaky(params):
         if params["a"] == AX_A.values[0] and params["b"] == AX_B.values[0]:
@@ -246,7 +246,7 @@ def test_plots(tmp_path):
 
 def test_kinematic_point_of_the_default_cell():
     pytest.importorskip("cellfea.geometry")
-    from fitting.map_points import kinematic_point
+    from fitting.maps.map_points import kinematic_point
 
     rec = kinematic_point({"L": L})
     # the default design's pins make eps = 0.25 exactly compatible; sampled every 0.01
@@ -257,7 +257,7 @@ def test_kinematic_point_of_the_default_cell():
 
 def test_cell_point_rejects_unknown_parameters_before_meshing():
     pytest.importorskip("cellfea.geometry")
-    from fitting.map_points import cell_point
+    from fitting.maps.map_points import cell_point
 
     with pytest.raises(ValueError, match="unknown parameter 'hinge_len'"):
         cell_point({"L": L, "hinge_len": 0.1})
@@ -269,7 +269,7 @@ def test_cell_point_of_the_default_cell_is_bistable():
     # the default cell on the design maps' coarse mesh (benchmarks/README.md: envelope
     # barrier 0.2326, open well 0.2676, W_s 8.99 Pa on this mesh, latex)
     pytest.importorskip("gmsh")
-    from fitting.map_points import cell_point
+    from fitting.maps.map_points import cell_point
 
     rec = cell_point(
         {"L": L, "h_hinge": 1.0, "h_max": 0.12, "h_corner": 0.2, "eps_min_backward": 0.15}
@@ -283,7 +283,7 @@ def test_cell_point_of_the_default_cell_is_bistable():
 
 
 def test_point_time_limit_records_a_failed_point():
-    from fitting.map_points import PointTimeoutError, _time_limit
+    from fitting.maps.map_points import PointTimeoutError, _time_limit
 
     def slow(params):
         with _time_limit(0.05):
@@ -305,7 +305,7 @@ def test_point_time_limit_records_a_failed_point():
 
 
 def test_trends_of_the_analytic_family():
-    from fitting.design_map import map_trends
+    from fitting.maps.design_map import map_trends
 
     dm = sweep(
         analytic_point,
@@ -327,8 +327,8 @@ def test_trends_of_the_analytic_family():
 def test_trends_of_the_cell_pin_model():
     """eps_s of the real cell's pin model over the tuning-hinge position a (no FEA)."""
     pytest.importorskip("cellfea.geometry")
-    from fitting.design_map import map_trends
-    from fitting.map_points import kinematic_point
+    from fitting.maps.design_map import map_trends
+    from fitting.maps.map_points import kinematic_point
 
     dm = sweep(
         kinematic_point,
@@ -355,7 +355,7 @@ def test_cell_point_fails_or_keeps_a_partial_curve(monkeypatch):
     geo = pytest.importorskip("cellfea.geometry")
     from cellfea.curve import EnergyCurve
     from cellfea.material import Material
-    from fitting.map_points import cell_point
+    from fitting.maps.map_points import cell_point
 
     e = np.linspace(0.0, 0.3157, 40)
     partial = EnergyCurve(
@@ -389,7 +389,7 @@ def test_recorded_small_cell_map_shows_the_paper_trends():
     """The shipped small map as computed by the cell FEA (examples/design_maps/results)."""
     from pathlib import Path
 
-    from fitting.design_map import map_trends
+    from fitting.maps.design_map import map_trends
 
     stem = Path(__file__).resolve().parents[2] / "examples/design_maps/results/small/design_map"
     if not stem.with_suffix(".json").exists():
@@ -413,7 +413,7 @@ def test_recorded_paper_map_analogues_show_the_trends(name):
     """The two recorded 4 x 4 paper-map analogues (examples/design_maps/results)."""
     from pathlib import Path
 
-    from fitting.design_map import map_trends
+    from fitting.maps.design_map import map_trends
 
     root = Path(__file__).resolve().parents[2] / "examples/design_maps/results"
     stem = root / name / "design_map"

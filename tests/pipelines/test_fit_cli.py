@@ -7,7 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from fitting import DesignMap, DoubleWell
+from fitting import DoubleWell
+from fitting.maps import DesignMap
 from pipelines.design_map import ConfigError, load_config
 from pipelines.design_map import main as design_map_main
 from pipelines.fit import main as fit_main
