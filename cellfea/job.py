@@ -14,8 +14,9 @@ fastest mesh within 1 % of the extrapolated features of the default cell:
 ``benchmarks/README.md``, cell mechanics), latex, forward to ``eps_max = 0.35`` and back
 to ``eps_min_backward = 0.15`` (the default cell's open well lies near 0.27; below 0.2 its
 open branch runs into contact), stopping two points past the branch crossing. Commands
-with other defaults pass them explicitly (``samm run``: :data:`pipelines.fit_and_simulate`
-``FEA_DEFAULTS``; design maps: ``fitting.maps.map_points``).
+with other defaults pass them explicitly (``samm run``: ``FEA_DEFAULTS`` and
+``FEA_MESH_DEFAULTS`` in ``pipelines/fit_and_simulate.py``; design maps:
+``MAP_MESH_DEFAULTS`` and ``_CELL_DEFAULTS`` in ``fitting/maps/map_points.py``).
 
 A solve that stops early is a result, not an exception: :class:`CellRun` carries the
 converged part of the curve with ``complete = False`` and the failure message.

@@ -9,10 +9,13 @@ file (TOML) lists ``[[cells]]`` and a ``[scene]``:
     - ``geometry = {L, a, b, c, ...}``: the cell FEA (:class:`cellfea.geometry.CellGeometry`
       fields in m, unset ones keep the defaults; ``{}`` is the default bistable cell),
       with ``material`` (preset name), ``eps_max``, ``backward``, ``eps_min_backward``,
-      ``mesh = {h_hinge, h_max, ...}`` (:func:`cellfea.geometry.build_cell_mesh`) and
-      ``solver = {order, rtol, ...}`` (:class:`cellfea.solve.SolverOptions`). The curve is
-      cached under ``--cache`` (default ``DIR/cache``) by a hash of these inputs: a rerun
-      with the same cell does not recompute its FEA.
+      ``mesh = {h_hinge, h_max, ...}`` (:class:`cellfea.job.MeshSpec`) and
+      ``solver = {order, rtol, ...}`` (:class:`cellfea.solve.SolverOptions`): a
+      :class:`cellfea.job.CellJob` (unset values: :data:`FEA_DEFAULTS` and
+      :data:`FEA_MESH_DEFAULTS`, then the job's own defaults). The curve is cached under
+      ``--cache`` (default ``DIR/cache``, :class:`fitting.maps.CellCache`) by the job and a
+      hash of the cell FEA's source code: a rerun with the same cell on the same code does
+      not recompute its FEA, and a code change does.
     - ``curve = "stem"``: an :class:`cellfea.curve.EnergyCurve` (``stem.npz`` +
       ``stem.json``) or an ``eps_vol, W`` table (as ``samm fit`` reads).
     - ``quartic = [c2, c3, c4]`` or ``coeffs = [...]`` [Pa]: chi directly.
@@ -65,11 +68,13 @@ from typing import Any
 
 import numpy as np
 
-from cellfea.provenance import Provenance, hash_inputs, samm_version
-from continuum.output import write_json
+from cellfea.job import CellJob, run_cell
+from cellfea.provenance import Provenance
 from continuum.scene import SceneError, scene_from_dict
 from continuum.simulate import simulate
 from fitting import DoubleWell, DoubleWellError
+from fitting.io import check_keys, samm_version, write_json
+from fitting.maps import CellCache, LocalExecutor
 
 __all__ = ["PipelineError", "add_parser", "default_pipeline_path", "main", "run", "run_pipeline"]
 
@@ -93,12 +98,7 @@ def default_pipeline_path() -> Path:
 
 # -- reading -------------------------------------------------------------------------------
 def _check_keys(t: Any, allowed: set[str], where: str) -> None:
-    if not isinstance(t, dict):
-        raise PipelineError(f"{where}: expected a table, got {type(t).__name__}")
-    unknown = sorted(set(t) - allowed)
-    if unknown:
-        raise PipelineError(f"{where}: unknown key(s) {unknown}; allowed keys are "
-                            f"{sorted(allowed)}")
+    check_keys(t, allowed, where, PipelineError)
 
 
 def load_pipeline(path: Path) -> dict[str, Any]:
@@ -174,124 +174,97 @@ def _check_fit(fit: Any, where: str) -> dict[str, Any]:
 
 
 # -- cells -----------------------------------------------------------------------------------
-def _fea_inputs(cell: dict[str, Any], smoke: bool) -> dict[str, Any]:
-    inp = {"geometry": dict(cell.get("geometry", {})),
-           "material": cell.get("material", "acetal"),
-           "eps_max": float(cell.get("eps_max", 0.35)),
-           "backward": bool(cell.get("backward", True)),
-           "eps_min_backward": float(cell.get("eps_min_backward", 0.0)),
-           "mesh": dict(cell.get("mesh", {})), "solver": dict(cell.get("solver", {}))}
+# samm run's defaults where they differ from cellfea.job's (passed explicitly, so that the
+# command's numbers stay): acetal, a full backward sweep to eps = 0 and the mesh of
+# cellfea.geometry.build_cell_mesh's signature (hinges 0.25 c, far field 0.06 L, no corner
+# refinement)
+FEA_DEFAULTS: dict[str, Any] = {"material": "acetal", "eps_max": 0.35, "backward": True,
+                                "eps_min_backward": 0.0}
+FEA_MESH_DEFAULTS: dict[str, Any] = {"h_hinge": 0.25, "h_max": 0.06, "h_corner": None}
+
+
+def _fea_job(cell: dict[str, Any], smoke: bool, where: str = "cell") -> CellJob:
+    """The :class:`cellfea.job.CellJob` of a ``[[cells]]`` entry with ``geometry``."""
+    s = {k: cell.get(k, v) for k, v in FEA_DEFAULTS.items()}
+    mesh = {**FEA_MESH_DEFAULTS, **cell.get("mesh", {})}
+    solver = dict(cell.get("solver", {}))
     if smoke:  # a tiny P1 mesh on the same strain path: still bistable (P1 hinges are
         # about 3x too stiff, so chi_s is too), it checks the plumbing, not the numbers
-        inp["mesh"].update(h_hinge=2.0, h_max=0.3)
-        inp["mesh"].pop("h_corner", None)  # corner grading on a 2 c mesh makes slivers
-        inp["solver"].update(order=1)
-    return inp
-
-
-def _cache_entry(inp: dict[str, Any], cache: Path) -> Path:
-    return cache / hash_inputs({"fea": inp, "version": samm_version().split("+")[0]})
-
-
-def _compute_fea(inp: dict[str, Any], entry: Path) -> dict[str, Any]:
-    """Solve one cell and write its cache entry (``curve``, ``mesh.vtu``, ``fea.json``)."""
-    from cellfea.geometry import CellGeometry, build_cell_mesh
-    from cellfea.material import Material
-    from cellfea.solve import CellSolveError, SolverOptions, solve_cell
-
-    geo = CellGeometry(**{k: tuple(v) if isinstance(v, list) else v
-                          for k, v in inp["geometry"].items()})
-    t0 = time.perf_counter()
-    mesh = build_cell_mesh(geo, **inp["mesh"])
-    failure = None
+        mesh.update(h_hinge=2.0, h_max=0.3, h_corner=None)  # corners on 2 c make slivers
+        solver.update(order=1)
     try:
-        curve = solve_cell(mesh, Material.preset(inp["material"]), inp["eps_max"],
-                           options=SolverOptions(**inp["solver"]),
-                           backward=inp["backward"],
-                           eps_min_backward=inp["eps_min_backward"],
-                           geometry=mesh.meta.get("geometry", dataclasses.asdict(geo)))
-    except CellSolveError as exc:  # keep the partial curve, say so
-        if exc.curve is None:
-            raise
-        curve, failure = exc.curve, str(exc)
-        logger.warning("cell FEA stopped early: %s", exc)
-    wall = time.perf_counter() - t0
-    tmp = entry.with_name(entry.name + ".part")  # a killed run leaves no half entry
-    tmp.mkdir(parents=True, exist_ok=True)
-    curve.save(tmp / "curve")
-    _write_mesh_vtu(mesh, tmp / "mesh.vtu")
-    write_json(tmp / "fea.json", {"inputs": inp, "failure": failure, "wall_s": wall,
-                                  "n_elems": int(mesh.t.shape[1])})
-    if entry.exists():
-        shutil.rmtree(entry)
-    tmp.rename(entry)
-    return {"wall_s": wall, "failure": failure}
+        return CellJob.from_dict({
+            "geometry": cell.get("geometry", {}), "material": s["material"], "mesh": mesh,
+            "solver": solver, "sweep": {"eps_max": s["eps_max"], "backward": s["backward"],
+                                        "eps_min_backward": s["eps_min_backward"]}})
+    except (ValueError, TypeError) as exc:
+        raise PipelineError(f"{where}: {exc}") from exc
+
+
+def _compute_fea(job: CellJob, cache: CellCache) -> dict[str, Any]:
+    """Run one cell job and write its cache entry (``curve``, ``mesh.vtu``, ``fea.json``)."""
+    run = run_cell(job)
+    if not run.complete:  # the partial curve is kept and reported
+        logger.warning("cell FEA stopped early: %s", run.failure)
+    cache.put(run)
+    return {"wall_s": run.wall_s, "failure": run.failure}
 
 
 def _fea_point(params: dict[str, Any]) -> dict[str, Any]:
-    """Process-pool entry point: one cell FEA into its cache entry."""
-    return _compute_fea(params["inp"], Path(params["entry"]))
+    """Process-pool entry point: one cell job into its cache entry."""
+    return _compute_fea(CellJob.from_dict(params["job"]),
+                        CellCache(params["cache"], params["version"]))
 
 
-def _precompute_fea(todo: list[tuple[dict[str, Any], Path]], jobs: int) -> set[Path]:
+def _precompute_fea(jobs_todo: list[CellJob], cache: CellCache, jobs: int) -> set[Path]:
     """Solve the uncached cells, ``jobs`` at a time; returns the entries written now.
 
     One cell, or ``jobs = 1``, runs in this process. A cell that fails in a worker is
     left to :func:`_run_fea`, which solves it again here so that its error surfaces.
     """
-    if len(todo) < 2 or jobs < 2:
+    if len(jobs_todo) < 2 or jobs < 2:
         return set()
-    from fitting.maps.executors import LocalExecutor
-
-    ex = LocalExecutor(workers=min(jobs, len(todo)))
-    logger.info("cell FEA: %d cells in %d processes", len(todo), ex.workers)
+    ex = LocalExecutor(workers=min(jobs, len(jobs_todo)))
+    logger.info("cell FEA: %d cells in %d processes", len(jobs_todo), ex.workers)
     done = set()
-    items = [{"inp": inp, "entry": str(entry)} for inp, entry in todo]
+    items = [{"job": job.to_dict(), "cache": str(cache.root), "version": cache.version}
+             for job in jobs_todo]
     for k, rec in ex.run(_fea_point, items):
-        if rec["ok"]:
-            done.add(todo[k][1])
-            logger.info("cell FEA %s: %.1f s", todo[k][1].name, rec["result"]["wall_s"])
+        entry = cache.path(jobs_todo[k])
+        if rec.ok:
+            done.add(entry)
+            logger.info("cell FEA %s: %.1f s", entry.name, rec.result["wall_s"])
         else:
-            logger.warning("cell FEA %s failed in a worker: %s", todo[k][1].name, rec["error"])
+            logger.warning("cell FEA %s failed in a worker: %s", entry.name, rec.error)
     return done
 
 
-def _run_fea(inp: dict[str, Any], cell_dir: Path, cache: Path,
+def _run_fea(job: CellJob, cell_dir: Path, cache: CellCache,
              fresh: Collection[Path] = ()) -> tuple[Any, dict[str, Any]]:
-    """The cell's EnergyCurve, from the cache when its inputs were solved before.
+    """The cell's EnergyCurve, from the cache when the same job ran on the same code.
 
     ``fresh``: entries that :func:`_precompute_fea` wrote in this run (reported as
     computed, not cached).
     """
-    from cellfea.curve import EnergyCurve
-
-    entry = _cache_entry(inp, cache)
+    entry = cache.path(job)
     info: dict[str, Any] = {"cache_key": entry.name}
-    if (entry / "curve.json").is_file():
-        rec = json.loads((entry / "fea.json").read_text())
-        if entry in fresh:
-            info.update(cached=False, fea_wall_s=rec["wall_s"])
-        else:
-            info.update(cached=True, fea_wall_s=0.0)
-            logger.info("cell FEA %s: cached (%s)", entry.name, entry)
-        info["failure"] = rec.get("failure")
+    hit = cache.get(job)
+    if hit is None:
+        _compute_fea(job, cache)
+        hit = cache.get(job)
+        if hit is None:  # pragma: no cover - the entry was just written
+            raise PipelineError(f"cell FEA cache entry {entry} unreadable after writing it")
+        info.update(cached=False, fea_wall_s=hit.wall_s)
+    elif entry in fresh:
+        info.update(cached=False, fea_wall_s=hit.wall_s)
     else:
-        r = _compute_fea(inp, entry)
-        info.update(cached=False, fea_wall_s=r["wall_s"], failure=r["failure"])
-    curve = EnergyCurve.load(entry / "curve")
-    rec = json.loads((entry / "fea.json").read_text())
-    info.update(n_elems=rec["n_elems"], fea_wall_s_original=rec["wall_s"], n_points=curve.n)
+        info.update(cached=True, fea_wall_s=0.0)
+        logger.info("cell FEA %s: cached (%s)", entry.name, entry)
+    info.update(failure=hit.failure, n_elems=hit.n_elems, fea_wall_s_original=hit.wall_s,
+                n_points=hit.curve.n)
     for f in ("curve.npz", "curve.json", "mesh.vtu"):
         shutil.copyfile(entry / f, cell_dir / f)
-    return curve, info
-
-
-def _write_mesh_vtu(mesh: Any, path: Path) -> None:
-    import meshio
-
-    pts = np.zeros((mesh.p.shape[1], 3))
-    pts[:, :2] = np.asarray(mesh.p).T
-    meshio.write(path, meshio.Mesh(pts, [("triangle", np.asarray(mesh.t).T)]))
+    return hit.curve, info
 
 
 def _fit(eps: Any, W: Any, spec: dict[str, Any], kinks: Any = None, min_depth: float = 0.0
@@ -336,18 +309,21 @@ def _fit(eps: Any, W: Any, spec: dict[str, Any], kinks: Any = None, min_depth: f
         return None, info
 
 
-def _cell(cell: dict[str, Any], base: Path, out: Path, cache: Path, smoke: bool,
+def _cell(cell: dict[str, Any], base: Path, out: Path, cache: CellCache, job: CellJob | None,
           fresh: Collection[Path] = ()) -> dict[str, Any]:
-    """Compute, fit and record one cell; returns its report entry (with ``well``)."""
+    """Compute (``job``, for a cell with ``geometry``), fit and record one cell.
+
+    Returns its report entry (with ``well``).
+    """
     name = cell["name"]
     cell_dir = out / "cells" / name
     cell_dir.mkdir(parents=True, exist_ok=True)
     rec: dict[str, Any] = {"name": name}
     eps = W = None
-    if "geometry" in cell:
+    if job is not None:
         from fitting.features import curve_kinks, envelope_min_depth
 
-        curve, info = _run_fea(_fea_inputs(cell, smoke), cell_dir, cache, fresh)
+        curve, info = _run_fea(job, cell_dir, cache, fresh)
         rec.update(source="fea", **info)
         eps, W = curve.lower_envelope()
         well, finfo = _fit(eps, W, _check_fit(cell.get("fit", DEFAULT_FIT), "fit"),
@@ -571,17 +547,16 @@ def run_pipeline(path: Path, out: Path, cache: Path | None = None, smoke: bool =
     out.mkdir(parents=True, exist_ok=True)
     cache = cache if cache is not None else out / "cache"
     base = path.parent
-    todo = {}
-    for c in data["cells"]:
-        if "geometry" in c:
-            inp = _fea_inputs(c, smoke)
-            entry = _cache_entry(inp, cache)
-            if not (entry / "curve.json").is_file():
-                todo[entry] = inp
+    fea_jobs = {c["name"]: _fea_job(c, smoke, f"cells.{c['name']}")
+                for c in data["cells"] if "geometry" in c}  # all checked before any FEA
+    cell_cache = CellCache(cache)
+    todo = {cell_cache.path(j): j for j in fea_jobs.values()}
+    todo = {e: j for e, j in todo.items() if cell_cache.get(j) is None}
     t_fea = time.perf_counter()
-    fresh = _precompute_fea([(inp, e) for e, inp in todo.items()], jobs)
+    fresh = _precompute_fea(list(todo.values()), cell_cache, jobs)
     fea_wall = time.perf_counter() - t_fea
-    cells = [_cell(c, base, out, cache, smoke, fresh) for c in data["cells"]]
+    cells = [_cell(c, base, out, cell_cache, fea_jobs.get(c["name"]), fresh)
+             for c in data["cells"]]
     by_name = {c["name"]: c for c in cells}
     _plot_wells(out / "chi.png", cells)
     _cells_plot(out / "cells.png", out, cells)
