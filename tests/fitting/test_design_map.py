@@ -348,14 +348,14 @@ def test_trends_of_the_cell_pin_model():
 
 
 def test_cell_point_fails_or_keeps_a_partial_curve(monkeypatch):
-    """A CellSolveError at the closed branch's fold: a failed point, or its partial curve."""
+    """A solve stopped at the closed branch's fold: a failed point, or its partial curve."""
     import types
 
     solve = pytest.importorskip("cellfea.solve")
     geo = pytest.importorskip("cellfea.geometry")
     from cellfea.curve import EnergyCurve
     from cellfea.material import Material
-    from fitting.maps.map_points import cell_point
+    from fitting.maps.map_points import IncompleteCurveError, cell_point
 
     e = np.linspace(0.0, 0.3157, 40)
     partial = EnergyCurve(
@@ -373,9 +373,11 @@ def test_cell_point_fails_or_keeps_a_partial_curve(monkeypatch):
 
     monkeypatch.setattr(solve, "solve_cell", fake_solve)
     monkeypatch.setattr(
-        geo, "build_cell_mesh", lambda g, **kw: types.SimpleNamespace(t=np.zeros((3, 10)))
+        geo,
+        "build_cell_mesh",
+        lambda g, **kw: types.SimpleNamespace(t=np.zeros((3, 10)), meta={}),
     )
-    with pytest.raises(solve.CellSolveError, match="fold"):
+    with pytest.raises(IncompleteCurveError, match="fold"):
         cell_point({"L": L})
     rec = cell_point({"L": L, "on_solver_error": "keep"})
     assert rec["fea_complete"] is False
