@@ -1,7 +1,9 @@
 """Provenance records shared by every stage: samm version, git state, time, inputs.
 
-Lives in ``cellfea`` because it is the bottom of the import chain
-(``pipelines -> continuum -> fitting -> cellfea``), so every stage may use it.
+Used by the cell FEA and by the stages above it that import ``cellfea`` anyway
+(design maps, pipelines). ``continuum`` and the curve -> well half of ``fitting`` do
+not import ``cellfea`` (importing ``cellfea.provenance`` runs ``cellfea/__init__``, which
+loads the solver): they take the version from :func:`fitting.io.samm_version`.
 """
 
 from __future__ import annotations

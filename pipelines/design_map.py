@@ -35,7 +35,7 @@ units; lengths in units of L when ``lengths = "L"``)::
     fields = ["W_s", "barrier", "eps_s"]
     wells = [[0, 0], [2, 2]]  # grid points whose double wells are overlaid
 
-Writes ``design_map.npz`` + ``design_map.json`` (the :class:`fitting.DesignMap`),
+Writes ``design_map.npz`` + ``design_map.json`` (the :class:`fitting.maps.DesignMap`),
 ``design_map.png`` (Fig. 2C/E style), ``wells.png`` (Fig. 2D/F style), ``trends.json``
 (the paper's trends as numbers), ``inverse.json`` (with ``--target``), ``config.toml``
 and ``run.json``. Finished points are cached under ``DIR/cache`` (or ``--cache``), so a
