@@ -469,6 +469,34 @@ def _assemble(
     return DesignMap(x, y, fields, coeffs, status, errors, fixed, point, provenance, name)
 
 
+def _compute(
+    point_fn: PointFunction,
+    ex: Executor,
+    todo: list[tuple[tuple[int, int], dict[str, Any]]],
+    cache: PointCache | None,
+    outcomes: dict[tuple[int, int], PointOutcome],
+    on_point: Callable[[PointOutcome, int, int], None] | None,
+    total: int,
+) -> tuple[int, int]:
+    """Run the ``todo`` points into ``outcomes`` (and the cache); ``(n_computed, n_failed)``."""
+    n_computed = n_failed = 0
+    if not todo:
+        return 0, 0
+    for k, rec in ex.run(point_fn, [params for _, params in todo]):
+        ij, params = todo[k]
+        out = PointOutcome(ij, params, rec, cached=False)
+        outcomes[ij] = out
+        n_computed += 1
+        if not out.ok:
+            n_failed += 1
+            logger.warning("point %s %s failed: %s", ij, params, rec.error)
+        if cache is not None and rec.cacheable:
+            cache.put(params, rec)
+        if on_point is not None:
+            on_point(out, len(outcomes), total)
+    return n_computed, n_failed
+
+
 def sweep(
     point_fn: PointFunction,
     x: Axis,
@@ -548,21 +576,10 @@ def sweep(
     own = executor is None
     ex: Executor = executor if executor is not None else LocalExecutor()
     t0 = time.perf_counter()
-    n_computed = n_failed = 0
     try:
-        if todo:
-            for k, rec in ex.run(point_fn, [params_of[ij] for ij in todo]):
-                ij = todo[k]
-                out = PointOutcome(ij, params_of[ij], rec, cached=False)
-                outcomes[ij] = out
-                n_computed += 1
-                if not out.ok:
-                    n_failed += 1
-                    logger.warning("point %s %s failed: %s", ij, params_of[ij], rec.error)
-                if cache is not None and rec.cacheable:
-                    cache.put(params_of[ij], rec)
-                if on_point is not None:
-                    on_point(out, len(outcomes), total)
+        n_computed, n_failed = _compute(
+            point_fn, ex, [(ij, params_of[ij]) for ij in todo], cache, outcomes, on_point, total
+        )
     finally:
         if own:
             ex.close()
