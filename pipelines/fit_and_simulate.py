@@ -186,6 +186,10 @@ FEA_MESH_DEFAULTS: dict[str, Any] = {"h_hinge": 0.25, "h_max": 0.06, "h_corner":
 def _fea_job(cell: dict[str, Any], smoke: bool, where: str = "cell") -> CellJob:
     """The :class:`cellfea.job.CellJob` of a ``[[cells]]`` entry with ``geometry``."""
     s = {k: cell.get(k, v) for k, v in FEA_DEFAULTS.items()}
+    for key in ("mesh", "solver"):
+        if not isinstance(cell.get(key, {}), dict):
+            raise PipelineError(f"{where}.{key}: expected a table, got "
+                                f"{type(cell[key]).__name__}")
     mesh = {**FEA_MESH_DEFAULTS, **cell.get("mesh", {})}
     solver = dict(cell.get("solver", {}))
     if smoke:  # a tiny P1 mesh on the same strain path: still bistable (P1 hinges are
