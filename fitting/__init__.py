@@ -1,10 +1,13 @@
-"""fitting: from energy curves W(eps_vol) to the double well chi(eps), and design maps.
+"""fitting: from energy curves W(eps_vol) to the double well chi(eps).
 
 The one fit of a curve is :func:`fitting.fit.fit` ``(samples, spec)`` (not re-exported
 here: the name ``fitting.fit`` stays the module).
+
+Only the curve -> well half: it needs neither the cell FEA nor a solver (the continuum
+model imports :class:`DoubleWell` from here). Design maps, which run the cell FEA, are
+the subpackage :mod:`fitting.maps` (``from fitting.maps import DesignMap, sweep``).
 """
 
-from fitting.design_map import Axis, DesignMap, InverseMatch, LocalExecutor, axis, sweep
 from fitting.double_well import (
     DoubleWell,
     DoubleWellError,
@@ -38,11 +41,9 @@ from fitting.spec import FitSpec
 
 __all__ = [
     "CHI_PER_W",
-    "Axis",
     "BranchFeatures",
     "CurveFeatures",
     "CurveFit",
-    "DesignMap",
     "DoubleWell",
     "DoubleWellError",
     "EnvelopeSamples",
@@ -50,13 +51,10 @@ __all__ = [
     "FitError",
     "FitResult",
     "FitSpec",
-    "InverseMatch",
-    "LocalExecutor",
     "MonostableError",
     "OutsideDomainWarning",
     "W_from_chi",
     "WellFeatures",
-    "axis",
     "branch_features",
     "chi_from_W",
     "curve_features",
@@ -66,5 +64,4 @@ __all__ = [
     "fit_polynomial",
     "fit_quartic_to_features",
     "fit_window",
-    "sweep",
 ]
