@@ -69,3 +69,10 @@ class CellMesh:
     def cell_area(self) -> float:
         """Area of the periodic cell ``|det [A1 A2]|`` [m^2] (holes and slits included)."""
         return float(abs(np.linalg.det(np.asarray(self.lattice, dtype=float))))
+
+    def subdomain_tags(self) -> NDArray:
+        """A tag per triangle: subdomains numbered from 1 in sorted name order, 0 elsewhere."""
+        tags = np.zeros(self.t.shape[1], dtype=np.int32)
+        for k, (_, idx) in enumerate(sorted(self.subdomains.items()), start=1):
+            tags[np.asarray(idx, dtype=np.int64)] = k
+        return tags

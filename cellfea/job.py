@@ -30,7 +30,6 @@ import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -43,7 +42,7 @@ from cellfea.geometry import CellGeometry
 from cellfea.material import Material
 from cellfea.solve import SolverOptions
 
-__all__ = ["CellJob", "CellRun", "MeshSpec", "SweepSpec", "run_cell", "write_mesh_vtu"]
+__all__ = ["CellJob", "CellRun", "MeshSpec", "SweepSpec", "run_cell"]
 
 logger = logging.getLogger(__name__)
 
@@ -307,20 +306,3 @@ def run_cell(job: CellJob) -> CellRun:
     return CellRun(job, curve, mesh, failure is None, failure, t_mesh,
                    time.perf_counter() - t0 - t_mesh)
 
-
-def write_mesh_vtu(mesh: CellMesh, path: str | Path) -> None:
-    """The reference mesh as VTU (meshio) with a ``subdomain`` tag per triangle.
-
-    Tags number the mesh's subdomains in sorted name order from 1; 0 is the rest.
-    """
-    import meshio
-
-    pts = np.zeros((mesh.p.shape[1], 3))
-    pts[:, :2] = np.asarray(mesh.p).T
-    tags = np.zeros(mesh.t.shape[1], dtype=np.int32)
-    for k, (_, idx) in enumerate(sorted(mesh.subdomains.items()), start=1):
-        tags[np.asarray(idx, dtype=np.int64)] = k
-    meshio.write(
-        path,
-        meshio.Mesh(pts, [("triangle", np.asarray(mesh.t).T)], cell_data={"subdomain": [tags]}),
-    )

@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from continuum.model import CSTMesh
-from fitting.io import jsonable, write_json
+from fitting.io import jsonable, write_json, write_vtu
 
 __all__ = [
     "VtuSeries",
@@ -128,34 +128,6 @@ def plot_monitors(path: Path, times: NDArray, series: dict[str, NDArray],
     plt.close(fig)
 
 
-def write_vtu(path: str | Path, p: NDArray, t: NDArray, *,
-              point_data: dict[str, NDArray] | None = None,
-              cell_data: dict[str, NDArray] | None = None) -> None:
-    """Write a triangle mesh with its fields to one VTU file (meshio), for ParaView.
-
-    The one VTU writer of samm: the continuum's field series (:class:`VtuSeries`) and
-    the cell FEA's reference mesh (``samm cell``'s ``mesh.vtu``) both go through it.
-
-    Parameters
-    ----------
-    path
-        File to write (``.vtu``).
-    p
-        Node coordinates, shape ``(2, n_nodes)`` [m]; written with z = 0.
-    t
-        Triangles (node indices), shape ``(3, n_elems)`` (linear: the corner nodes).
-    point_data, cell_data
-        Fields per node, shape ``(n_nodes, ...)``, and per triangle, shape
-        ``(n_elems, ...)``.
-    """
-    import meshio
-
-    pts = np.asarray(p)
-    points = np.column_stack([pts.T, np.zeros(pts.shape[1])])
-    mesh = meshio.Mesh(points, [("triangle", np.asarray(t).T)],
-                       point_data=dict(point_data or {}),
-                       cell_data={k: [np.asarray(v)] for k, v in (cell_data or {}).items()})
-    mesh.write(path)
 
 
 class VtuSeries:

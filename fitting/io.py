@@ -25,8 +25,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-__all__ = ["atomic_write_text", "check_keys", "jsonable", "samm_version", "write_json"]
+__all__ = [
+    "atomic_write_text",
+    "check_keys",
+    "jsonable",
+    "samm_version",
+    "write_json",
+    "write_vtu",
+]
 
 FILE_MODE = 0o644  # permissions of written files (mkstemp makes 0600; results are shared)
 
@@ -128,3 +136,34 @@ def check_keys(
     unknown = sorted(set(table) - set(allowed))
     if unknown:
         raise error(f"{where}: unknown key(s) {unknown}; allowed keys are {sorted(allowed)}")
+
+def write_vtu(path: str | Path, p: NDArray, t: NDArray, *,
+              point_data: dict[str, NDArray] | None = None,
+              cell_data: dict[str, NDArray] | None = None) -> None:
+    """Write a triangle mesh with its fields to one VTU file (meshio), for ParaView.
+
+    The one VTU writer of samm: the continuum's field series
+    (:class:`continuum.output.VtuSeries`), the cell FEA's reference mesh (``samm cell``'s
+    ``mesh.vtu``) and the design-map point cache all go through it. meshio is imported
+    on first use.
+
+    Parameters
+    ----------
+    path
+        File to write (``.vtu``).
+    p
+        Node coordinates, shape ``(2, n_nodes)`` [m]; written with z = 0.
+    t
+        Triangles (node indices), shape ``(3, n_elems)`` (linear: the corner nodes).
+    point_data, cell_data
+        Fields per node, shape ``(n_nodes, ...)``, and per triangle, shape
+        ``(n_elems, ...)``.
+    """
+    import meshio
+
+    pts = np.asarray(p)
+    points = np.column_stack([pts.T, np.zeros(pts.shape[1])])
+    mesh = meshio.Mesh(points, [("triangle", np.asarray(t).T)],
+                       point_data=dict(point_data or {}),
+                       cell_data={k: [np.asarray(v)] for k, v in (cell_data or {}).items()})
+    mesh.write(path)

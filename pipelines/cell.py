@@ -204,7 +204,8 @@ def _job(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     """Run the command; 0 on success, 1 if the solve stopped early, 2 on bad input."""
-    from cellfea.job import run_cell, write_mesh_vtu
+    from cellfea.job import run_cell
+    from fitting.io import write_vtu
 
     try:
         job = _job(args)
@@ -222,7 +223,7 @@ def run(args: argparse.Namespace) -> int:
     geometry, material, mesh, curve = job.geometry, job.material, cell.mesh, cell.curve
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    write_mesh_vtu(mesh, out / "mesh.vtu")
+    write_vtu(out / "mesh.vtu", mesh.p, mesh.t, cell_data={"subdomain": mesh.subdomain_tags()})
     status, failure = 0, cell.failure
     if not cell.forward_complete:
         logger.error("forward sweep stopped early (partial curve written): %s", failure)

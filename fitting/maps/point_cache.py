@@ -31,8 +31,8 @@ from typing import Any
 import numpy as np
 
 from cellfea.curve import EnergyCurve
-from cellfea.job import CellJob, CellRun, write_mesh_vtu
-from fitting.io import atomic_write_text, jsonable, samm_version, write_json
+from cellfea.job import CellJob, CellRun
+from fitting.io import atomic_write_text, jsonable, samm_version, write_json, write_vtu
 from fitting.maps.executors import PointRecord
 
 __all__ = [
@@ -231,7 +231,8 @@ class CellCache:
             shutil.rmtree(tmp)
         tmp.mkdir(parents=True)
         run.curve.save(tmp / "curve")
-        write_mesh_vtu(run.mesh, tmp / "mesh.vtu")
+        write_vtu(tmp / "mesh.vtu", run.mesh.p, run.mesh.t,
+                  cell_data={"subdomain": run.mesh.subdomain_tags()})
         write_json(tmp / "fea.json", {"job": run.job.to_dict(), "failure": run.failure,
                                       "wall_s": run.wall_s, "n_elems": int(run.mesh.t.shape[1]),
                                       "code_version": self.version})

@@ -5,11 +5,11 @@ from __future__ import annotations
 import json
 import math
 import sys
-import types
 
 import numpy as np
 import pytest
 
+from cellfea.cellmesh import CellMesh
 from cellfea.curve import EnergyCurve
 from cellfea.job import CellJob, CellRun, MeshSpec, SweepSpec
 from cellfea.material import Material
@@ -62,8 +62,8 @@ def _fake_run(job: CellJob, complete: bool = True) -> CellRun:
     e = np.linspace(0.0, job.sweep.eps_max, 6)
     curve = EnergyCurve(eps_vol=e, W=100.0 * e**2, P=np.zeros((6, 2, 2)),
                         branch=np.zeros(6, dtype=int), material=job.material)
-    mesh = types.SimpleNamespace(p=np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),
-                                 t=np.array([[0], [1], [2]]), subdomains={}, meta={})
+    mesh = CellMesh(p=np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]), t=np.array([[0], [1], [2]]),
+                    lattice=np.eye(2))
     return CellRun(job, curve, mesh, complete, None if complete else "stopped (fold)",
                    0.25, 1.0)
 
