@@ -10,13 +10,16 @@ import json
 import logging
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from cellfea.material import Material
 from cellfea.provenance import Provenance
+
+if TYPE_CHECKING:
+    from cellfea.material import AnyMaterial
 
 __all__ = ["SCHEMA", "EnergyCurve"]
 
@@ -36,6 +39,8 @@ _ARRAYS = (
     "penetration",
     "neg_pivots",
     "branch_switch",
+    "stored",
+    "dissipated",
 )
 
 
@@ -67,8 +72,14 @@ class EnergyCurve:
         ``(n,)`` negative pivots of the converged tangent (``> 0``: unstable state).
     branch_switch
         ``(n,)`` True where the step jumped to another equilibrium branch.
+    stored, dissipated
+        ``(n,)`` for an elastoplastic cell, else ``(0,)``: the stored energy (elastic and
+        contact) and the plastic dissipation since the virgin state [Pa];
+        ``W = stored + dissipated`` is the work done along the path
+        (``docs/plasticity.md``). Files written before they existed load with ``(0,)``.
     material
-        The sheet material.
+        The sheet material, :class:`cellfea.material.Material` (neo-Hookean) or
+        :class:`cellfea.plasticity.J2Material` (its JSON records the model and table).
     geometry
         JSON description of the cell (L, a, b, c, d, kerf, ... as given by the mesher).
     provenance
@@ -81,7 +92,7 @@ class EnergyCurve:
     W: NDArray
     P: NDArray
     branch: NDArray
-    material: Material
+    material: AnyMaterial
     newton_iters: NDArray = field(default_factory=_empty_int)
     residual: NDArray = field(default_factory=lambda: np.zeros(0))
     cutbacks: NDArray = field(default_factory=_empty_int)
@@ -89,6 +100,8 @@ class EnergyCurve:
     penetration: NDArray = field(default_factory=lambda: np.zeros(0))
     neg_pivots: NDArray = field(default_factory=_empty_int)
     branch_switch: NDArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    stored: NDArray = field(default_factory=lambda: np.zeros(0))
+    dissipated: NDArray = field(default_factory=lambda: np.zeros(0))
     geometry: dict[str, Any] = field(default_factory=dict)
     provenance: Provenance = field(default_factory=Provenance)
     schema: int = SCHEMA
@@ -136,8 +149,23 @@ class EnergyCurve:
         order = np.argsort(e, kind="stable")
         return e[order], W[order]
 
+    @property
+    def elastoplastic(self) -> bool:
+        """The curve is the work along a path of an elastoplastic cell (not a potential)."""
+        return getattr(self.material, "model", "") == "j2-hencky"
+
+    def loading_curve(self) -> tuple[NDArray, NDArray]:
+        """``(eps, W)`` of the loading sweep (branch 0) from the virgin state, path order."""
+        m = np.asarray(self.branch) == 0
+        return np.asarray(self.eps_vol)[m], np.asarray(self.W)[m]
+
     def lower_envelope(self) -> tuple[NDArray, NDArray]:
         """Lower envelope of W over the branches, for the fitter: samples only.
+
+        For an elastoplastic curve (:attr:`elastoplastic`) the branches are works along
+        different paths, not samples of one potential, and the fitter receives the
+        **loading curve** (branch 0, the forward sweep from the virgin closed state past
+        the snap), as in the paper (``docs/plasticity.md``).
 
         A sample of one branch is kept where no other branch lies below it (the other
         branches are interpolated linearly between their own samples for the test), so
@@ -152,6 +180,10 @@ class EnergyCurve:
         tuple of NDArray
             ``(eps, W)``, ``eps`` strictly increasing (at equal strains the lower sample).
         """
+        if self.elastoplastic:
+            e, w = self.loading_curve()
+            e, idx = np.unique(e, return_index=True)
+            return e, w[idx]
         curves = []
         for b in np.unique(np.asarray(self.branch)):
             e, w = self.branch_curve(int(b))

@@ -8,7 +8,9 @@ the quadrature weights ``dx (n_elems, n_qp)`` and the element fluctuation dofs
           r_{ia} = \int P_{iJ} \partial_J N_a \,dA, \qquad
           K_{iakb} = \int \partial_J N_a A_{iJkL} \partial_L N_b \,dA
 
-with the neo-Hookean plane-stress response of :mod:`cellfea.material`. The problem
+with the neo-Hookean plane-stress response of :mod:`cellfea.material`, or the
+finite-strain J2 response of :mod:`cellfea.plasticity` from a committed history
+(:func:`plastic_element_energy`, :func:`plastic_element_residual_tangent`). The problem
 (:mod:`cellfea.problem`) scatters them into the reduced periodic unknowns.
 """
 
@@ -18,8 +20,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellfea.material import Material, neo_hookean_psi, neo_hookean_response
+from cellfea.plasticity import J2Material, J2Response, PlasticHistory, j2_response
 
-__all__ = ["element_energy", "element_residual_tangent"]
+__all__ = [
+    "element_energy",
+    "element_residual_tangent",
+    "plastic_element_energy",
+    "plastic_element_residual_tangent",
+]
 
 
 def _displacement_gradient(w_e: NDArray, G: NDArray) -> NDArray:
@@ -125,3 +133,71 @@ def element_residual_tangent(
     r_eps = _contract_gradients(A[:, :, 0, 0] + A[:, :, 1, 1], G)
     int_P = np.einsum("iJeq,eq->iJ", P, dx)
     return energy, r, K, r_eps, int_P, J_min
+
+
+def plastic_element_energy(
+    G: NDArray,
+    dx: NDArray,
+    w_e: NDArray,
+    Fbar: NDArray,
+    material: J2Material,
+    history: PlasticHistory,
+    Phi_n: NDArray,
+) -> tuple[NDArray, float]:
+    r"""Element work ``int (psi + Phi(alpha_n+1)) dA`` from the committed ``history``.
+
+    ``Phi_n`` is the committed plastic work per point (``Phi(alpha_n)``, shape of ``dx``);
+    with it the element energy is the work done since the virgin state, stored plus
+    dissipated, and differs from the incremental potential of the step only by a
+    constant (see ``docs/plasticity.md``).
+
+    Returns
+    -------
+    tuple
+        ``(energy (n_elems,), J_min)``; energy is ``inf`` where ``J <= 0``.
+    """
+    F = Fbar[:, :, None, None] + _displacement_gradient(w_e, G)
+    J = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
+    J_min = float(np.min(J)) if J.size else 1.0
+    if not J_min > 0.0:
+        return np.full(dx.shape[0], np.inf), J_min
+    res = j2_response(F, history, material, tangent=False)
+    energy = np.sum((res.psi + res.dissipation + Phi_n) * dx, axis=1)
+    if not np.all(np.isfinite(energy)):
+        return np.full(dx.shape[0], np.inf), J_min
+    return energy, J_min
+
+
+def plastic_element_residual_tangent(
+    G: NDArray,
+    dx: NDArray,
+    w_e: NDArray,
+    Fbar: NDArray,
+    material: J2Material,
+    history: PlasticHistory,
+    Phi_n: NDArray,
+) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray, float, J2Response]:
+    """:func:`element_residual_tangent` of the J2 solid from the committed ``history``.
+
+    Returns
+    -------
+    tuple
+        ``(energy, r, K, r_eps, int_P, J_min, response)`` with the energy of
+        :func:`plastic_element_energy` and the point ``response`` (its ``history`` is the
+        trial history, committed by the path only at an accepted step).
+    """
+    F = Fbar[:, :, None, None] + _displacement_gradient(w_e, G)
+    J = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
+    J_min = float(np.min(J)) if J.size else 1.0
+    if not J_min > 0.0:
+        raise FloatingPointError(f"J <= 0 in the elements (J_min = {J_min:.3e})")
+    res = j2_response(F, history, material, tangent=True)
+    energy = np.sum((res.psi + res.dissipation + Phi_n) * dx, axis=1)
+    if not np.all(np.isfinite(energy)):
+        raise FloatingPointError("no plane-stress J2 state in some element")
+    A = res.A * dx
+    r = _contract_gradients(res.P * dx, G)
+    K = _element_stiffness(G, A)
+    r_eps = _contract_gradients(A[:, :, 0, 0] + A[:, :, 1, 1], G)
+    int_P = np.einsum("iJeq,eq->iJ", res.P, dx)
+    return energy, r, K, r_eps, int_P, J_min, res

@@ -33,15 +33,22 @@ plane-stress Lamé constant.
 
 from __future__ import annotations
 
+import json
 import logging
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+if TYPE_CHECKING:
+    from cellfea.plasticity import J2Material
+
 __all__ = [
+    "PRESETS",
     "Material",
+    "material_from_spec",
     "neo_hookean_P",
     "neo_hookean_psi",
     "neo_hookean_response",
@@ -55,6 +62,10 @@ ACETAL_E = 2.306e9  # [Pa], Khajehtourian & Kochmann (2021)
 ACETAL_NU = 0.35  # [-]
 LATEX_E = 1.5e6  # [Pa], natural latex rubber
 LATEX_NU = 0.45  # [-]
+
+# preset names: "acetal" is the elastoplastic (J2) acetal of cellfea.plasticity, the
+# neo-Hookean acetal of earlier samm versions is "acetal-elastic"
+PRESETS = ("acetal", "acetal-elastic", "latex")
 
 _S_TOL = 1e-14  # relative tolerance on g / (mu + |lam|) of the local plane-stress solve
 _S_MAX_ITER = 60
@@ -109,7 +120,11 @@ class Material:
 
     @classmethod
     def acetal(cls) -> Material:
-        """Acetal (POM) sheet, E = 2.306 GPa, nu = 0.35, as in the paper."""
+        """Elastic (neo-Hookean) acetal, E = 2.306 GPa, nu = 0.35: preset ``acetal-elastic``.
+
+        Valid only below acetal's yield strain (1.76 %); ``Material.preset("acetal")`` is
+        the elastoplastic model (:meth:`cellfea.plasticity.J2Material.acetal`).
+        """
         return cls(E=ACETAL_E, nu=ACETAL_NU, name="acetal")
 
     @classmethod
@@ -118,22 +133,35 @@ class Material:
         return cls(E=LATEX_E, nu=LATEX_NU, name="latex")
 
     @classmethod
-    def preset(cls, name: str) -> Material:
-        """Return the preset ``"acetal"`` or ``"latex"``."""
-        presets = {"acetal": cls.acetal, "latex": cls.latex}
-        if name not in presets:
-            raise ValueError(
-                f"Material.preset: name must be one of {sorted(presets)}, got {name!r}"
-            )
-        return presets[name]()
+    def preset(cls, name: str) -> Material | J2Material:
+        """Return the preset ``"acetal"``, ``"acetal-elastic"`` or ``"latex"``.
+
+        ``"acetal"`` is the elastoplastic acetal (:class:`cellfea.plasticity.J2Material`,
+        Jin et al.'s hardening table), ``"acetal-elastic"`` the neo-Hookean one
+        (:meth:`acetal`), ``"latex"`` neo-Hookean latex.
+        """
+        if name not in PRESETS:
+            raise ValueError(f"Material.preset: name must be one of {list(PRESETS)}, got {name!r}")
+        if name == "acetal":
+            from cellfea.plasticity import J2Material
+
+            return J2Material.acetal()
+        return cls.acetal() if name == "acetal-elastic" else cls.latex()
 
     def to_dict(self) -> dict[str, Any]:
         """Return a JSON-serialisable dictionary."""
         return {"E": self.E, "nu": self.nu, "name": self.name, "model": self.model}
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> Material:
-        """Inverse of :meth:`to_dict`."""
+    def from_dict(cls, data: dict[str, Any]) -> Material | J2Material:
+        """Inverse of :meth:`to_dict` (and of :meth:`cellfea.plasticity.J2Material.to_dict`).
+
+        A dictionary with ``model = "j2-hencky"`` is an elastoplastic material.
+        """
+        if data.get("model") == "j2-hencky":
+            from cellfea.plasticity import J2Material
+
+            return J2Material.from_dict(data)
         return cls(E=float(data["E"]), nu=float(data["nu"]), name=data["name"], model=data["model"])
 
     def psi(self, F: NDArray) -> NDArray:
@@ -147,6 +175,46 @@ class Material:
     def tangent(self, F: NDArray) -> NDArray:
         """Tangent ``dP/dF``, see :func:`neo_hookean_tangent`."""
         return neo_hookean_tangent(F, self.mu, self.lam)
+
+
+def material_from_spec(spec: str | Path | dict[str, Any]) -> Material | J2Material:
+    """A material from a preset name, a JSON file of a material dictionary, or the dictionary.
+
+    A dictionary with ``model = "j2-hencky"`` (or a ``hardening`` table) is elastoplastic
+    (:meth:`cellfea.plasticity.J2Material.from_dict`); else neo-Hookean with ``E``, ``nu``.
+    Errors name the field (``ValueError``).
+
+    >>> material_from_spec("latex").E
+    1500000.0
+    """
+    if isinstance(spec, str) and spec in PRESETS:
+        return Material.preset(spec)
+    if isinstance(spec, (str, Path)):
+        path = Path(spec)
+        if path.suffix != ".json" or not path.is_file():
+            raise ValueError(
+                f"material: must be a preset {list(PRESETS)} or an existing .json file of a "
+                f"material dictionary, got {str(spec)!r}"
+            )
+        try:
+            spec = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"material: {path} is not valid JSON: {exc}") from exc
+    if not isinstance(spec, dict):
+        raise ValueError(f"material: must be a preset name or a dictionary, got {spec!r}")
+    if spec.get("model") == "j2-hencky" or "hardening" in spec:
+        from cellfea.plasticity import J2Material
+
+        return J2Material.from_dict({"model": "j2-hencky", **spec})
+    for key in ("E", "nu"):
+        if key not in spec:
+            raise ValueError(f"material: field {key!r} is missing in {spec!r}")
+    try:
+        E, nu = float(spec["E"]), float(spec["nu"])
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"material: E and nu must be numbers, got {spec!r}") from exc
+    return Material(E=E, nu=nu, name=str(spec.get("name", "user")),
+                    model=str(spec.get("model", "neo-hookean")))  # fmt: skip
 
 
 def _inv2(F: NDArray, J: NDArray) -> NDArray:
@@ -321,3 +389,7 @@ def neo_hookean_response(F: NDArray, mu: float, lam: float) -> tuple[NDArray, ND
     """
     kin = _kinematics(F, mu, lam)
     return _psi(F, mu, lam, kin), _P(F, mu, lam, kin), _A(F, mu, lam, kin)
+
+
+if TYPE_CHECKING:
+    AnyMaterial = Material | J2Material

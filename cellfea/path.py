@@ -7,6 +7,13 @@ Failed increments are cut back; a jump in energy (the trapezoidal Hill-Mandel es
 ``W`` misses the converged one) marks a branch switch, which is localised by halving the
 increment until it is at or below ``d_eps_fold``. A converged saddle (negative pivots) is
 left downhill along negative curvature.
+
+With an elastoplastic material each :class:`PathPoint` carries the history committed at
+it. Every attempt of an increment from ``pt`` (predictor, Newton iterates, line-search
+trials, cut-backs, snap aborts, saddle escapes) first makes ``pt.history`` the problem's
+committed history, so a rejected attempt leaves no trace; the converged state's trial
+history becomes the next point's history only when the increment is accepted. A sweep
+starts from its start point's history (``docs/plasticity.md``).
 """
 
 from __future__ import annotations
@@ -43,6 +50,7 @@ class PathPoint:
     eps: float
     ev: Evaluation
     lu: Any  # factor of the tangent at the point (shifted to positive definite if it was not)
+    history: Any = None  # committed plastic history at the point (None: elastic)
 
 
 def _predict(q: NDArray, ev: Evaluation, lu: Any, d_eps: float) -> NDArray:
@@ -116,7 +124,11 @@ def _leave_unstable(problem: CellProblem, res: NewtonResult, eps: float) -> Newt
 def _attempt(
     problem: CellProblem, pt: PathPoint, eps_t: float, d: float, sizes: StepSizes
 ) -> NewtonResult:
-    """Predict and correct one increment from ``pt`` to ``eps_t`` (size ``d``)."""
+    """Predict and correct one increment from ``pt`` to ``eps_t`` (size ``d``).
+
+    Starts from ``pt``'s committed history, whatever an earlier attempt evaluated.
+    """
+    problem.set_history(pt.history)
     q, ev, eps = pt.q, pt.ev, pt.eps
     A = problem.cell_area
     try:
@@ -251,7 +263,8 @@ def sweep(
         d = min(d, abs(eps1 - pt.eps))
         res, eps, mismatch, cut, d = _increment(problem, pt, direction, d, sizes, step + 1, branch)
         step += 1
-        pt = PathPoint(q=res.q, eps=eps, ev=res.ev, lu=res.lu)
+        pt = PathPoint(q=res.q, eps=eps, ev=res.ev, lu=res.lu, history=res.ev.history)
+        problem.set_history(pt.history)  # the accepted step commits its history
         switch = mismatch > problem.options.jump_rtol
         rec.add(
             StepRecord.at(

@@ -149,14 +149,38 @@ class J2Material:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> J2Material:
-        """Inverse of :meth:`to_dict`."""
+        """Inverse of :meth:`to_dict`; a bad or missing field raises ``ValueError`` naming it.
+
+        ``yield_stress`` defaults to ``hardening.tau_y[0]``, ``name`` to ``"user"``; a
+        ``hardening.measure`` other than ``"kirchhoff"`` is refused (convert a Cauchy table
+        with :meth:`cellfea.hardening.IsotropicHardening.from_uniaxial_cauchy`).
+        """
+        for key in ("E", "nu", "hardening"):
+            if key not in data:
+                raise ValueError(f"J2Material: field {key!r} is missing in the material {data!r}")
         h = data["hardening"]
+        if not isinstance(h, dict) or "alpha" not in h or "tau_y" not in h:
+            raise ValueError(
+                "J2Material: field 'hardening' must be a table {'alpha': [...], 'tau_y': [...]} "
+                f"(equivalent plastic strain, Kirchhoff flow stress in Pa), got {h!r}"
+            )
         if h.get("measure", "kirchhoff") != "kirchhoff":
-            raise ValueError(f"J2Material: hardening measure must be 'kirchhoff', got {h!r}")
-        hard = IsotropicHardening(alpha=tuple(h["alpha"]), tau_y=tuple(h["tau_y"]))
+            raise ValueError(
+                f"J2Material: field 'hardening.measure' must be 'kirchhoff', got {h['measure']!r}"
+            )
+        vals = {}
+        for key, raw in (("E", data["E"]), ("nu", data["nu"]),
+                         ("hardening.alpha", h["alpha"]), ("hardening.tau_y", h["tau_y"])):
+            try:
+                vals[key] = (tuple(float(v) for v in raw) if key.startswith("hardening")
+                             else float(raw))
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"J2Material: field {key!r} must be numeric, got {raw!r}") from exc
+        hard = IsotropicHardening(alpha=vals["hardening.alpha"], tau_y=vals["hardening.tau_y"])
+        y = data.get("yield_stress", hard.yield_stress)
         return cls(
-            E=float(data["E"]), nu=float(data["nu"]), yield_stress=float(data["yield_stress"]),
-            hardening=hard, name=data["name"], model=data["model"],
+            E=vals["E"], nu=vals["nu"], yield_stress=float(y), hardening=hard,
+            name=str(data.get("name", "user")), model=str(data.get("model", "j2-hencky")),
         )  # fmt: skip
 
 

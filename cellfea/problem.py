@@ -13,6 +13,13 @@ with the penalty contact :math:`\Pi_c` of :mod:`cellfea.contact` (across periodi
 too). :class:`CellProblem` evaluates it, its gradient ``r`` and tangent ``K`` in the
 reduced unknowns ``q``, the load vector :math:`\partial_\varepsilon \mathbf r` and
 :math:`\partial\Pi/\partial\bar{\mathbf F}` (:class:`Evaluation`).
+
+With an elastoplastic material (:class:`cellfea.plasticity.J2Material`) the problem holds
+the **committed** history of the last accepted state (:attr:`CellProblem.history`); every
+evaluation starts from it, and only the path (:mod:`cellfea.path`) replaces it, with
+:meth:`CellProblem.set_history`, at an accepted step. ``Pi`` is then the work done since the
+virgin state, ``int (psi + Phi(alpha_n+1)) dA`` plus contact, which differs from the step's
+incremental potential by the constant ``int Phi(alpha_n) dA`` (``docs/plasticity.md``).
 """
 
 from __future__ import annotations
@@ -35,12 +42,18 @@ from cellfea.contact import (
     prepare_contact,
     prepare_search,
 )
-from cellfea.kernels import element_energy, element_residual_tangent
+from cellfea.kernels import (
+    element_energy,
+    element_residual_tangent,
+    plastic_element_energy,
+    plastic_element_residual_tangent,
+)
 from cellfea.linalg import Factoriser, assemble_parts
 from cellfea.material import Material
 from cellfea.newton import newton
 from cellfea.options import CellSolveError, SolverOptions
 from cellfea.periodic import PeriodicMap, build_periodic_map
+from cellfea.plasticity import J2Material, PlasticHistory
 
 __all__ = ["CellProblem", "Evaluation"]
 
@@ -62,6 +75,12 @@ class Evaluation:
     # the tangent as (elastic part with the mesh's fixed pattern, contact rows, cols,
     # values): what the factoriser reads (cellfea.linalg.Factoriser)
     parts: tuple[sp.csc_matrix, NDArray, NDArray, NDArray]
+    # elastoplastic problems only (None for an elastic one): stored energy (psi and
+    # contact) and dissipation since the virgin state [J/m], and the trial history of
+    # this state (committed by the path only if the step is accepted)
+    stored: float | None = None
+    dissipated: float | None = None
+    history: PlasticHistory | None = None
 
     @cached_property
     def K(self) -> sp.csc_matrix:
@@ -77,12 +96,21 @@ class CellProblem:
     mesh
         Periodic cell mesh.
     material
-        Sheet material.
+        Sheet material: :class:`cellfea.material.Material` (elastic) or
+        :class:`cellfea.plasticity.J2Material` (elastoplastic, with history).
     options
         Solver settings (element order, quadrature, penalty).
+
+    Attributes
+    ----------
+    history
+        The committed :class:`cellfea.plasticity.PlasticHistory` (``None`` for an elastic
+        material); virgin at construction.
     """
 
-    def __init__(self, mesh: CellMesh, material: Material, options: SolverOptions) -> None:
+    def __init__(
+        self, mesh: CellMesh, material: Material | J2Material, options: SolverOptions
+    ) -> None:
         t0 = time.perf_counter()
         self.mesh = mesh
         self.material = material
@@ -126,6 +154,10 @@ class CellProblem:
         self.search = prepare_search(self.surfaces)
         self.f_ref = material.mu * np.sqrt(self.cell_area)
         self.factor = Factoriser(options.linear_solver)
+        self.history: PlasticHistory | None = None
+        self._Phi_n = _NO_VALUE
+        if isinstance(material, J2Material):
+            self.set_history(PlasticHistory.initial(self.dx.shape))
         self.setup_s = time.perf_counter() - t0
         self.timing = {"assembly_s": 0.0, "contact_s": 0.0, "linear_solve_s": 0.0}
 
@@ -154,6 +186,29 @@ class CellProblem:
         rv = self.red_e.reshape(-1)
         self._vmask = rv >= 0
         self._vidx = rv[self._vmask]
+
+    # ---------------------------------------------------------------- history
+
+    @property
+    def plastic(self) -> bool:
+        """The material carries history (elastoplastic)."""
+        return self.history is not None
+
+    def set_history(self, history: PlasticHistory | None) -> None:
+        """Make ``history`` the committed one (the path calls it; no-op when elastic).
+
+        Every later evaluation starts from it; an evaluation never changes it, so a
+        rejected trial leaves no trace.
+        """
+        if not isinstance(self.material, J2Material) or history is self.history:
+            return
+        if history is None or history.alpha.shape != self.dx.shape:
+            raise ValueError(
+                f"CellProblem.set_history: history must be a PlasticHistory with alpha of "
+                f"shape {self.dx.shape}, got {None if history is None else history.alpha.shape}"
+            )
+        self.history = history
+        self._Phi_n = self.material.hardening.plastic_work(history.alpha)
 
     # ---------------------------------------------------------------- helpers
 
@@ -198,7 +253,15 @@ class CellProblem:
     def energy(self, q: NDArray, eps: float) -> tuple[float, float]:
         """Total energy per unit thickness [J/m] and ``J_min``; ``inf`` if ``J <= 0``."""
         t0 = time.perf_counter()
-        e, J_min = element_energy(self.G, self.dx, self._w_e(q), self.Fbar(eps), self.material)
+        if self.history is None:
+            e, J_min = element_energy(
+                self.G, self.dx, self._w_e(q), self.Fbar(eps), self.material
+            )
+        else:
+            e, J_min = plastic_element_energy(
+                self.G, self.dx, self._w_e(q), self.Fbar(eps), self.material, self.history,
+                self._Phi_n,
+            )  # fmt: skip
         self.timing["assembly_s"] += time.perf_counter() - t0
         Pi = float(np.sum(e))
         if not np.isfinite(Pi):
@@ -211,9 +274,16 @@ class CellProblem:
     def evaluate(self, q: NDArray, eps: float) -> Evaluation:
         """Energy, reduced residual, tangent, load vector and ``dPi/dFbar`` at ``(q, eps)``."""
         t0 = time.perf_counter()
-        e, r_e, K_e, reps_e, int_P, J_min = element_residual_tangent(
-            self.G, self.dx, self._w_e(q), self.Fbar(eps), self.material
-        )
+        resp = None
+        if self.history is None:
+            e, r_e, K_e, reps_e, int_P, J_min = element_residual_tangent(
+                self.G, self.dx, self._w_e(q), self.Fbar(eps), self.material
+            )
+        else:
+            e, r_e, K_e, reps_e, int_P, J_min, resp = plastic_element_residual_tangent(
+                self.G, self.dx, self._w_e(q), self.Fbar(eps), self.material, self.history,
+                self._Phi_n,
+            )  # fmt: skip
         n = self.n_dofs
         ne = K_e.shape[-1]
         Kf = K_e.reshape(2 * self.n_loc, 2 * self.n_loc, ne)
@@ -242,6 +312,10 @@ class CellProblem:
             cc = np.broadcast_to(red[None, None, :, :, :], cf.hess.shape)
             m = (rr >= 0) & (cc >= 0)
             parts = (K, rr[m], cc[m], cf.hess[m])
+        plastic = {}
+        if resp is not None:
+            D = float(np.sum((self._Phi_n + resp.dissipation) * self.dx))
+            plastic = {"stored": Pi - D, "dissipated": D, "history": resp.history}
         return Evaluation(
             Pi=Pi,
             r=r,
@@ -251,6 +325,7 @@ class CellProblem:
             penetration=pen,
             n_contacts=n_c,
             parts=parts,
+            **plastic,
         )
 
     def minimize(self, q: NDArray, eps: float, max_iter: int | None = None) -> tuple[NDArray, Any]:

@@ -15,10 +15,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellfea.curve import EnergyCurve
-from cellfea.material import Material
 from cellfea.provenance import Provenance
 
 if TYPE_CHECKING:
+    from cellfea.material import AnyMaterial
     from cellfea.problem import Evaluation
 
 __all__ = ["PathRecord", "StepRecord"]
@@ -52,6 +52,10 @@ class StepRecord:
         The point lies on another branch than the one before (energy jump).
     mismatch
         Relative miss of the trapezoidal Hill-Mandel estimate of ``W``.
+    stored, dissipated
+        Elastoplastic cells: stored energy (elastic and contact) and plastic dissipation
+        since the virgin state per cell area [Pa], ``W = stored + dissipated``; NaN for an
+        elastic cell (there ``W`` is all stored).
     """
 
     eps: float
@@ -66,6 +70,8 @@ class StepRecord:
     n_neg: int
     switch: bool
     mismatch: float
+    stored: float = float("nan")
+    dissipated: float = float("nan")
 
     @classmethod
     def at(cls, cell_area: float, eps: float, ev: Evaluation, branch: int, **counts: Any):
@@ -73,12 +79,16 @@ class StepRecord:
 
         ``W`` and ``P`` are the energy and ``dPi/dFbar`` per cell area ``A`` [m^2].
         """
+        plastic = {}
+        if ev.stored is not None:
+            plastic = {"stored": ev.stored / cell_area, "dissipated": ev.dissipated / cell_area}
         return cls(
             eps=eps,
             W=ev.Pi / cell_area,
             P=ev.dPi_dFbar / cell_area,
             branch=branch,
             penetration=ev.penetration,
+            **plastic,
             **counts,
         )
 
@@ -115,10 +125,13 @@ class PathRecord:
         return np.array([getattr(s, name) for s in self.steps], dtype=dtype)
 
     def to_curve(
-        self, material: Material, geometry: dict[str, Any], provenance: Provenance
+        self, material: AnyMaterial, geometry: dict[str, Any], provenance: Provenance
     ) -> EnergyCurve:
-        """The :class:`EnergyCurve` of the points."""
+        """The :class:`EnergyCurve` of the points (stored/dissipated only if recorded)."""
         col = self._column
+        stored, dissipated = col("stored"), col("dissipated")
+        if not np.any(np.isfinite(stored)):
+            stored, dissipated = np.zeros(0), np.zeros(0)
         return EnergyCurve(
             eps_vol=col("eps"),
             W=col("W"),
@@ -131,6 +144,8 @@ class PathRecord:
             penetration=col("penetration"),
             neg_pivots=col("n_neg", np.int64),
             branch_switch=col("switch", bool),
+            stored=stored,
+            dissipated=dissipated,
             material=material,
             geometry=geometry,
             provenance=provenance,

@@ -39,6 +39,7 @@ from cellfea.material import Material
 from cellfea.newton import factor_pd
 from cellfea.options import CellSolveError, SolverOptions, StepSizes
 from cellfea.path import PathPoint, past_crossing, sweep
+from cellfea.plasticity import J2Material
 from cellfea.problem import CellProblem
 from cellfea.provenance import Provenance, hash_inputs
 from cellfea.records import PathRecord, StepRecord
@@ -57,13 +58,14 @@ logger = logging.getLogger(__name__)
 
 def solve_cell(
     mesh: CellMesh,
-    material: Material,
+    material: Material | J2Material,
     eps_max: float,
     *,
     options: SolverOptions | None = None,
     backward: bool = False,
     eps_min_backward: float = 0.0,
     stop_past_crossing: bool = True,
+    reload: bool = False,
     geometry: dict[str, Any] | None = None,
 ) -> EnergyCurve:
     """Energy density ``W(eps_vol)`` of a periodic cell along ``Fbar = (1 + eps_vol) I``.
@@ -73,7 +75,10 @@ def solve_cell(
     mesh
         Periodic cell mesh (linear triangles; P2 nodes are added here).
     material
-        Sheet material.
+        Sheet material: neo-Hookean :class:`Material`, or elastoplastic
+        :class:`cellfea.plasticity.J2Material`, whose history is carried along the path
+        (each sweep continues from the history where the previous one ended; ``W`` is the
+        work done, stored plus dissipated, both on the curve).
     eps_max
         Largest volumetric strain of the forward sweep, ``eps_max > 0``.
     options
@@ -88,6 +93,9 @@ def solve_cell(
         branch: below that crossing the open branch lies above the lower envelope, so no
         feature or fit reads it (it halves the backward sweep of the default cell).
         ``False`` sweeps on to ``eps_min_backward`` (the whole hysteresis loop).
+    reload
+        After the backward sweep, sweep forward again to ``eps_max`` from where it ended
+        (branch 2): the reloading of an elastoplastic cell. Needs ``backward``.
     geometry
         JSON-serialisable description of the cell for the curve's record (default
         ``mesh.meta.get("geometry", {})``).
@@ -106,13 +114,15 @@ def solve_cell(
         the residual. Its ``curve`` holds the converged points up to the failure.
     """
     _check_input(eps_max, backward, eps_min_backward)
+    if reload and not backward:
+        raise ValueError("solve_cell: reload=True needs backward=True (it reloads from there)")
     opts = options or SolverOptions()
     t0 = time.perf_counter()
     problem = CellProblem(mesh, material, opts)
     _log_start(problem, eps_max)
     rec = PathRecord()
     sizes = StepSizes.for_span(opts, eps_max)
-    back = (eps_min_backward, stop_past_crossing) if backward else None
+    back = (eps_min_backward, stop_past_crossing, reload) if backward else None
     failure: CellSolveError | None = None
     try:
         _sweeps(problem, rec, eps_max, sizes, back)
@@ -150,11 +160,14 @@ def _sweeps(
     rec: PathRecord,
     eps_max: float,
     sizes: StepSizes,
-    back: tuple[float, bool] | None,
+    back: tuple[float, bool, bool] | None,
 ) -> None:
     """The rest state, the forward sweep to ``eps_max`` and, with ``back``, the backward one.
 
-    ``back`` is ``(eps_min_backward, stop_past_crossing)``; the points go to ``rec``.
+    ``back`` is ``(eps_min_backward, stop_past_crossing, reload)``; with ``reload`` a third
+    sweep (branch 2) goes forward again from the backward sweep's end to ``eps_max``. Each
+    sweep starts from the state, and history, where the previous one ended. The points go
+    to ``rec``.
     """
     q = np.zeros(problem.n_dofs)
     ev = problem.evaluate(q, 0.0)
@@ -173,19 +186,23 @@ def _sweeps(
             mismatch=0.0,
         )
     )
-    start = PathPoint(q=q, eps=0.0, ev=ev, lu=factor_pd(ev, problem.factor).lu)
+    start = PathPoint(
+        q=q, eps=0.0, ev=ev, lu=factor_pd(ev, problem.factor).lu, history=problem.history
+    )
     end = sweep(problem, start, eps_max, 0, rec, sizes)
     if back is not None:
-        eps_min, stop_early = back
+        eps_min, stop_early, reload = back
         sizes_b = StepSizes.for_span(problem.options, eps_max - eps_min)
         stop = past_crossing(rec) if stop_early else None
-        sweep(problem, end, eps_min, 1, rec, sizes_b, stop)
+        end = sweep(problem, end, eps_min, 1, rec, sizes_b, stop)
+        if reload:
+            sweep(problem, end, eps_max, 2, rec, sizes_b)
 
 
 def _settings(
     problem: CellProblem,
     eps_max: float,
-    back: tuple[float, bool] | None,
+    back: tuple[float, bool, bool] | None,
     sizes: StepSizes,
     wall: float,
 ) -> dict[str, Any]:
@@ -204,6 +221,8 @@ def _settings(
         "backward": back is not None,
         "eps_min_backward": back[0] if back is not None else None,
         "stop_past_crossing": back[1] if back is not None else None,
+        **({"reload": True} if back is not None and back[2] else {}),
+        "material_model": material.model,
         "step_sizes": dataclasses.asdict(sizes),
         "mesh_meta": {k: v for k, v in mesh.meta.items() if _jsonable(v)},
         "wall_s": wall,

@@ -50,10 +50,18 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("out/cell"), help="output directory")
     p.add_argument(
         "--material",
-        choices=["acetal", "latex"],
         default="latex",
-        help="material preset (default latex, E = 1.5 MPa, nu = 0.45, which tolerates the "
-        "design's large hinge rotations; acetal: E = 2.306 GPa, nu = 0.35)",
+        help="material preset or a .json material dictionary (default latex, E = 1.5 MPa, "
+        "nu = 0.45, which tolerates the design's large hinge rotations; acetal: elastoplastic "
+        "J2 acetal, E = 2.306 GPa, nu = 0.35, yield 40.62 MPa, Jin et al.'s hardening; "
+        "acetal-elastic: the neo-Hookean acetal; a dictionary with a 'hardening' table "
+        "{'alpha': [...], 'tau_y': [...] Pa} is elastoplastic)",
+    )
+    p.add_argument(
+        "--reload",
+        action="store_true",
+        help="after the backward sweep, reload forward to --eps-max (elastoplastic "
+        "loading / unloading / reloading; use with --full-backward)",
     )
     p.add_argument("--E", type=float, default=None, help="Young's modulus [Pa] (overrides)")
     p.add_argument("--nu", type=float, default=None, help="Poisson's ratio (overrides)")
@@ -116,10 +124,17 @@ def _geometry(args: argparse.Namespace):
 
 
 def _material(args: argparse.Namespace):
-    from cellfea.material import Material
+    from cellfea.material import Material, material_from_spec
 
-    m = Material.preset(args.material)
-    if args.E is not None or args.nu is not None:
+    m = material_from_spec(args.material)
+    if m.model == "j2-hencky" and (args.E is not None or args.nu is not None):
+        m = dataclasses.replace(
+            m,
+            E=args.E if args.E is not None else m.E,
+            nu=args.nu if args.nu is not None else m.nu,
+            name="user",
+        )
+    elif args.E is not None or args.nu is not None:
         m = Material(
             E=args.E if args.E is not None else m.E,
             nu=args.nu if args.nu is not None else m.nu,
@@ -157,7 +172,7 @@ def _plot_curve(curve: Any, path: Path) -> None:
         feat = None
     well = feat is not None and feat.bistable
     fig, axes = plt.subplots(1, 2 if well else 1, figsize=(10 if well else 6, 4), squeeze=False)
-    labels = {0: "forward (from closed)", 1: "backward (from end state)"}
+    labels = {0: "forward (from closed)", 1: "backward (from end state)", 2: "reloading"}
     e_env, W_env = curve.lower_envelope()
     sw = np.asarray(curve.branch_switch)
     for ax in axes[0]:
@@ -243,6 +258,7 @@ def run(args: argparse.Namespace) -> int:
             backward=not args.no_backward,
             eps_min_backward=args.eps_min_backward,
             stop_past_crossing=not args.full_backward,
+            reload=args.reload and not args.no_backward,
             geometry=mesh.meta.get("geometry", dataclasses.asdict(geometry)),
         )
     except CellSolveError as exc:
@@ -293,6 +309,7 @@ def run(args: argparse.Namespace) -> int:
                 float(curve.eps_vol[curve.branch == 1][-1]) if np.any(curve.branch == 1) else None
             ),
             "files": files,
+            **_energies(curve),
         }
     ).to_dict()
     (out / "run.json").write_text(json.dumps(record, indent=2, default=str))
@@ -303,6 +320,23 @@ def run(args: argparse.Namespace) -> int:
         out,
     )
     return status
+
+
+def _energies(curve: Any) -> dict[str, Any]:
+    """Stored and dissipated energy at each sweep's end (elastoplastic curves), logged."""
+    if not np.asarray(curve.dissipated).size:
+        return {}
+    ends = {}
+    for b in (int(v) for v in np.unique(curve.branch)):
+        i = int(np.nonzero(curve.branch == b)[0][-1])
+        ends[str(b)] = {"eps": float(curve.eps_vol[i]), "W": float(curve.W[i]),
+                        "stored": float(curve.stored[i]),
+                        "dissipated": float(curve.dissipated[i])}  # fmt: skip
+        logger.info(
+            "branch %d ends at eps %.4g: W %.6g Pa = stored %.6g + dissipated %.6g",
+            b, curve.eps_vol[i], curve.W[i], curve.stored[i], curve.dissipated[i],
+        )  # fmt: skip
+    return {"energies_at_sweep_ends": ends, "fit_input": "loading curve (branch 0)"}
 
 
 def main(argv: list[str] | None = None) -> int:
