@@ -78,13 +78,14 @@ class IsotropicHardening:
             )
         if not np.all(np.isfinite(a)) or a[0] != 0.0:
             raise ValueError(
-                f"IsotropicHardening: alpha must be finite and start at 0, got alpha[0] = {a[0]!r}"
+                "IsotropicHardening: alpha must be finite and start at 0, "
+                f"got alpha[0] = {float(a[0])!r}"
             )
         if np.any(np.diff(a) <= 0.0):
             k = int(np.argmax(np.diff(a) <= 0.0)) + 1
             raise ValueError(
                 f"IsotropicHardening: alpha must be strictly increasing, "
-                f"got alpha[{k}] = {a[k]!r} <= alpha[{k - 1}] = {a[k - 1]!r}"
+                f"got alpha[{k}] = {float(a[k])!r} <= alpha[{k - 1}] = {float(a[k - 1])!r}"
             )
         if not (np.all(np.isfinite(t)) and np.all(t > 0.0)):
             raise ValueError(f"IsotropicHardening: tau_y must be finite and > 0 Pa, got {t}")
@@ -92,7 +93,7 @@ class IsotropicHardening:
             k = int(np.argmax(np.diff(t) < 0.0)) + 1
             raise ValueError(
                 f"IsotropicHardening: tau_y must be non-decreasing (no softening), "
-                f"got tau_y[{k}] = {t[k]!r} < tau_y[{k - 1}] = {t[k - 1]!r}"
+                f"got tau_y[{k}] = {float(t[k])!r} < tau_y[{k - 1}] = {float(t[k - 1])!r}"
             )
         # tuples keep the dataclass hashable and its fields immutable
         object.__setattr__(self, "alpha", tuple(float(v) for v in a))

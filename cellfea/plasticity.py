@@ -169,11 +169,16 @@ class J2Material:
                 f"J2Material: field 'hardening.measure' must be 'kirchhoff', got {h['measure']!r}"
             )
         vals = {}
-        for key, raw in (("E", data["E"]), ("nu", data["nu"]),
-                         ("hardening.alpha", h["alpha"]), ("hardening.tau_y", h["tau_y"])):
+        for key, raw in (
+            ("E", data["E"]),
+            ("nu", data["nu"]),
+            ("hardening.alpha", h["alpha"]),
+            ("hardening.tau_y", h["tau_y"]),
+        ):
             try:
-                vals[key] = (tuple(float(v) for v in raw) if key.startswith("hardening")
-                             else float(raw))
+                vals[key] = (
+                    tuple(float(v) for v in raw) if key.startswith("hardening") else float(raw)
+                )
             except (TypeError, ValueError) as exc:
                 raise ValueError(f"J2Material: field {key!r} must be numeric, got {raw!r}") from exc
         hard = IsotropicHardening(alpha=vals["hardening.alpha"], tau_y=vals["hardening.tau_y"])

@@ -254,9 +254,7 @@ class CellProblem:
         """Total energy per unit thickness [J/m] and ``J_min``; ``inf`` if ``J <= 0``."""
         t0 = time.perf_counter()
         if self.history is None:
-            e, J_min = element_energy(
-                self.G, self.dx, self._w_e(q), self.Fbar(eps), self.material
-            )
+            e, J_min = element_energy(self.G, self.dx, self._w_e(q), self.Fbar(eps), self.material)
         else:
             e, J_min = plastic_element_energy(
                 self.G, self.dx, self._w_e(q), self.Fbar(eps), self.material, self.history,
