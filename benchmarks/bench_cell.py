@@ -327,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/bench_cell.json"))
     ap.add_argument("--quick", action="store_true", help="two coarse P1/P2 cases only")
     ap.add_argument("--eps-max", type=float, default=0.35)
-    ap.add_argument("--material", choices=["latex", "acetal"], default="latex")
+    ap.add_argument("--material", choices=["latex", "acetal-elastic", "acetal"], default="latex")
     ap.add_argument(
         "--eps-min-backward",
         type=float,

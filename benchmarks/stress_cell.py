@@ -45,8 +45,8 @@ CASES: dict[str, tuple[dict, str, dict]] = {
     "a = 0.30 L (smallest valid)": ({"a": 0.30}, "latex", {}),
     "a = 0.70 L (largest valid)": ({"a": 0.70}, "latex", {}),
     "large steps (d_eps 0.05)": ({}, "latex", {"d_eps0": 0.05, "d_eps_max": 0.05}),
-    "stiff: acetal": ({}, "acetal", {}),
-    "acetal, large steps": ({}, "acetal", {"d_eps0": 0.05, "d_eps_max": 0.05}),
+    "stiff: acetal": ({}, "acetal-elastic", {}),
+    "acetal, large steps": ({}, "acetal-elastic", {"d_eps0": 0.05, "d_eps_max": 0.05}),
     "SuperLU instead of qdldl": ({}, "latex", {"linear_solver": "superlu"}),
 }
 

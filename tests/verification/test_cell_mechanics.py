@@ -128,7 +128,7 @@ def test_cell_energy_is_frame_invariant():
 
 @pytest.mark.slow
 @pytest.mark.gmsh
-@pytest.mark.parametrize("preset", ["latex", "acetal"])
+@pytest.mark.parametrize("preset", ["latex", "acetal-elastic"])
 def test_default_cell_is_bistable(preset):
     # the default design (b = 0.06 L, c = 0.01 L): the closed branch folds (snaps open)
     # near eps = 0.29, the branch swept back from the end state has a strict minimum, and
