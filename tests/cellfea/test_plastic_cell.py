@@ -197,3 +197,35 @@ def test_cli_bad_hardening_is_bad_input(tmp_path, capfd):
     assert "tau_y must be non-decreasing" in capfd.readouterr().err
     assert main(["--material", "steel", "--out", str(tmp_path)]) == 2
     assert "acetal-elastic" in capfd.readouterr().err
+
+
+@pytest.mark.slow
+@pytest.mark.gmsh
+def test_default_cell_in_acetal_loading_unloading_reloading():
+    # the physical load path of the default cell in J2 acetal on a coarse P1 mesh
+    # (benchmarks/results/plastic_path.json, about 3 min): forward from the virgin closed
+    # state to 0.34, back to 0, forward again. Found: no snap on loading (the hinges yield
+    # at 1.8 % strain and turn plastic: W rises monotonically, 94 % of it dissipated at
+    # 0.34); unloaded, the cell rests open at eps = 0.330 (tr P = 0, no negative pivot)
+    # and must be pushed closed against compression; dissipation only grows.
+    pytest.importorskip("gmsh")
+    from cellfea.geometry import CellGeometry, build_cell_mesh
+
+    mesh = build_cell_mesh(CellGeometry.default(), h_hinge=1.0, h_max=0.2)
+    c = solve_cell(
+        mesh, Material.preset("acetal"), 0.34, options=SolverOptions(order=1), backward=True,
+        eps_min_backward=0.0, stop_past_crossing=False, reload=True,
+    )  # fmt: skip
+    assert set(np.unique(c.branch)) == {0, 1, 2}
+    assert np.allclose(c.W, c.stored + c.dissipated, rtol=1e-12)
+    D = c.dissipated
+    assert np.all(np.diff(D) >= -1e-9 * D.max())
+    load = c.branch == 0
+    assert not np.any(c.branch_switch[load])  # no snap: plastic hinges, not a fold
+    assert D[load][-1] > 0.8 * c.W[load][-1]
+    back = np.nonzero(c.branch == 1)[0]
+    trP = np.trace(c.P[back], axis1=1, axis2=2)
+    k = int(np.nonzero(trP < 0)[0][0])  # the unloaded rest state lies between k-1 and k
+    assert 0.30 < c.eps_vol[back[k]] < 0.34
+    assert c.neg_pivots[back[k - 1]] == 0
+    assert c.neg_pivots[back[k]] == 0

@@ -1,0 +1,141 @@
+"""Elastoplastic (J2) acetal default cell: cost against the elastic acetal and mesh convergence.
+
+For each mesh ``order:h_hinge:h_max`` the default cell is solved in J2 acetal (preset
+``acetal``) along the physical load path: forward from the virgin closed state to
+``--eps-max``, back (unloading, from the state reached with its history) to
+``--eps-min-backward``, and, with ``--reload``, forward again. On the first mesh the elastic
+acetal (``acetal-elastic``) runs the same path in the same process, for the cost ratio.
+Writes ``benchmarks/results/plastic.json`` (features per mesh, timings) and saves the
+curves next to it (``plastic_<mesh>_<material>.npz/.json``).
+
+Features of an elastoplastic curve (``plastic_features``): loading work ``W`` and its
+dissipated part at a few strains, the loading sweep's branch switches (a snap), and on the
+unloading branch the rest strain where ``tr P = 0`` (the unloaded equilibrium), with the
+tangent's negative pivots there (0: stable). Run from the repository root:
+``PYTHONPATH=$PWD python benchmarks/bench_plastic.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+_EPS_REPORT = (0.1, 0.2, 0.25, 0.3, 0.34)
+
+
+def plastic_features(curve: Any) -> dict[str, Any]:
+    """Loading, snap and unloading features of an (elastoplastic or elastic) cell curve."""
+    b = np.asarray(curve.branch)
+    e0, W0 = curve.eps_vol[b == 0], curve.W[b == 0]
+    out: dict[str, Any] = {"eps_reached": float(e0.max())}
+    plastic = np.asarray(curve.dissipated).size > 0
+    D0 = curve.dissipated[b == 0] if plastic else np.zeros_like(W0)
+    for e in _EPS_REPORT:
+        if e <= e0.max() + 1e-12:
+            out[f"W_load_{e:g}"] = float(np.interp(e, e0, W0))
+            out[f"D_load_{e:g}"] = float(np.interp(e, e0, D0))
+    sw = np.asarray(curve.branch_switch)
+    out["loading_switches"] = [float(v) for v in curve.eps_vol[(b == 0) & sw]]
+    out["unloading_switches"] = [float(v) for v in curve.eps_vol[(b == 1) & sw]]
+    if np.any(b == 1):
+        idx = np.nonzero(b == 1)[0]
+        trP = np.trace(curve.P[idx], axis1=1, axis2=2)
+        e1 = curve.eps_vol[idx]
+        # first sign change of tr P from the end state: tension (> 0) to compression
+        ch = np.nonzero(np.sign(trP[1:]) != np.sign(trP[:-1]))[0]
+        rest = []
+        for k in ch:
+            t = trP[k] / (trP[k] - trP[k + 1])
+            rest.append({
+                "eps": float(e1[k] + t * (e1[k + 1] - e1[k])),
+                "W": float(curve.W[idx[k]] + t * (curve.W[idx[k + 1]] - curve.W[idx[k]])),
+                "stable": bool(curve.neg_pivots[idx[k]] == 0 and curve.neg_pivots[idx[k + 1]] == 0),
+                "sign": "tension->compression" if trP[k] > 0 else "compression->tension",
+            })  # fmt: skip
+        out["unloading_rest_states"] = rest
+        out["eps_unloading_end"] = float(e1[-1])
+        if plastic:
+            out["D_unloading_end"] = float(curve.dissipated[idx[-1]])
+            out["stored_unloading_end"] = float(curve.stored[idx[-1]])
+    if plastic and np.any(b == 2):
+        i2 = np.nonzero(b == 2)[0]
+        out["W_reload_end"] = float(curve.W[i2[-1]])
+        out["D_reload_end"] = float(curve.dissipated[i2[-1]])
+        out["eps_reload_end"] = float(curve.eps_vol[i2[-1]])
+    return out
+
+
+def _run(mesh, name: str, args, stem: Path) -> dict[str, Any]:
+    from cellfea.material import Material
+    from cellfea.solve import CellSolveError, SolverOptions, solve_cell
+
+    order = int(stem.name.split("_")[1][1])
+    t0 = time.perf_counter()
+    failure = None
+    try:
+        curve = solve_cell(
+            mesh, Material.preset(name), args.eps_max, options=SolverOptions(order=order),
+            backward=True, eps_min_backward=args.eps_min_backward, stop_past_crossing=False,
+            reload=args.reload,
+        )  # fmt: skip
+    except CellSolveError as exc:
+        curve, failure = exc.curve, str(exc)
+    wall = time.perf_counter() - t0
+    curve.save(stem.parent / f"{stem.name}_{name}")
+    rec = {
+        "material": name,
+        "wall_s": wall,
+        "n_points": curve.n,
+        "newton_iters": int(np.sum(curve.newton_iters)),
+        "cutbacks": int(np.sum(curve.cutbacks)),
+        "timing": curve.provenance.settings.get("timing", {}),
+        "failure": failure,
+        "features": plastic_features(curve),
+    }
+    logger.info("%s %s: %.1f s, %d points", stem.name, name, wall, curve.n)
+    return rec
+
+
+def main() -> None:
+    """Run the meshes and write the record."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results/plastic.json"))
+    ap.add_argument("--meshes", default="1:1.0:0.2,1:0.6:0.15", help="order:h_hinge:h_max,...")
+    ap.add_argument("--eps-max", type=float, default=0.34)
+    ap.add_argument("--eps-min-backward", type=float, default=0.0)
+    ap.add_argument("--reload", action="store_true")
+    ap.add_argument("--no-elastic", action="store_true", help="skip the elastic reference")
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    logging.getLogger("cellfea.path").setLevel(logging.WARNING)
+    from cellfea.geometry import CellGeometry, build_cell_mesh
+
+    records = []
+    for k, spec in enumerate(args.meshes.split(",")):
+        order, hh, hm = spec.split(":")
+        mesh = build_cell_mesh(CellGeometry.default(), h_hinge=float(hh), h_max=float(hm))
+        stem = args.out.parent / f"plastic_P{order}_h{hh}_{hm}"
+        rec = {"mesh": spec, "n_elems": int(mesh.t.shape[1]), "runs": []}
+        names = ["acetal"] if (k > 0 or args.no_elastic) else ["acetal-elastic", "acetal"]
+        for name in names:
+            rec["runs"].append(_run(mesh, name, args, stem))
+        if len(rec["runs"]) == 2:
+            rec["cost_ratio_plastic_over_elastic"] = (
+                rec["runs"][1]["wall_s"] / rec["runs"][0]["wall_s"]
+            )
+        records.append(rec)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps({"args": vars(args) | {"out": str(args.out)},
+                                        "meshes": records}, indent=1))  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
