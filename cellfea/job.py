@@ -39,7 +39,8 @@ from cellfea import solve as _solve
 from cellfea.cellmesh import CellMesh
 from cellfea.curve import EnergyCurve
 from cellfea.geometry import CellGeometry
-from cellfea.material import Material
+from cellfea.material import Material, material_from_spec
+from cellfea.plasticity import J2Material
 from cellfea.solve import SolverOptions
 
 __all__ = ["CellJob", "CellRun", "MeshSpec", "SweepSpec", "run_cell"]
@@ -117,18 +118,22 @@ class SweepSpec:
         when ``backward``).
     stop_past_crossing
         End the backward sweep two points past its crossing with the forward branch.
+    reload
+        After the backward sweep, reload forward to ``eps_max`` (a third sweep, branch 2:
+        the loading / unloading / reloading path of an elastoplastic cell).
     """
 
     eps_max: float = 0.35
     backward: bool = True
     eps_min_backward: float = 0.15
     stop_past_crossing: bool = True
+    reload: bool = False
 
     def __post_init__(self) -> None:
         em = _finite("eps_max", self.eps_max, "SweepSpec")
         if not em > 0:
             raise ValueError(f"SweepSpec: eps_max must be > 0, got {self.eps_max!r}")
-        for name in ("backward", "stop_past_crossing"):
+        for name in ("backward", "stop_past_crossing", "reload"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"SweepSpec: {name} must be true or false, got "
                                  f"{getattr(self, name)!r}")
@@ -138,15 +143,13 @@ class SweepSpec:
                              f"got {self.eps_min_backward!r}")
 
 
-def _material(m: Any) -> Material:
-    if isinstance(m, Material):
+def _material(m: Any) -> Material | J2Material:
+    if isinstance(m, (Material, J2Material)):
         return m
-    if isinstance(m, str):
-        return Material.preset(m)
-    if isinstance(m, Mapping):
-        return Material.from_dict(dict(m))
+    if isinstance(m, (str, Mapping)):
+        return material_from_spec(m if isinstance(m, str) else dict(m))
     raise ValueError(f"CellJob: material must be a preset name or a table {{E, nu, name, "
-                     f"model}}, got {m!r}")
+                     f"model}} (or a j2-hencky table with a hardening), got {m!r}")
 
 
 @dataclass(frozen=True)
@@ -168,16 +171,18 @@ class CellJob:
     """
 
     geometry: CellGeometry = field(default_factory=CellGeometry)
-    material: Material = field(default_factory=Material.latex)
+    material: Material | J2Material = field(default_factory=Material.latex)
     mesh: MeshSpec = field(default_factory=MeshSpec)
     solver: SolverOptions = field(default_factory=SolverOptions)
     sweep: SweepSpec = field(default_factory=SweepSpec)
 
     def __post_init__(self) -> None:
-        for name, kind in (("geometry", CellGeometry), ("material", Material),
+        for name, kind in (("geometry", CellGeometry), ("material", (Material, J2Material)),
                            ("mesh", MeshSpec), ("solver", SolverOptions), ("sweep", SweepSpec)):
             if not isinstance(getattr(self, name), kind):
-                raise ValueError(f"CellJob: {name} must be a {kind.__name__}, got "
+                kinds = kind if isinstance(kind, tuple) else (kind,)
+                names = " or ".join(k.__name__ for k in kinds)
+                raise ValueError(f"CellJob: {name} must be a {names}, got "
                                  f"{type(getattr(self, name)).__name__}")
 
     def to_dict(self) -> dict[str, Any]:
@@ -296,6 +301,7 @@ def run_cell(job: CellJob) -> CellRun:
             backward=sw.backward,
             eps_min_backward=sw.eps_min_backward,
             stop_past_crossing=sw.stop_past_crossing,
+            reload=sw.reload,
             geometry=mesh.meta.get("geometry", job.geometry.to_dict()),
         )
     except _solve.CellSolveError as exc:

@@ -180,7 +180,7 @@ def _check_fit(fit: Any, where: str) -> dict[str, Any]:
 # command's numbers stay): acetal, a full backward sweep to eps = 0 and the mesh of
 # cellfea.geometry.build_cell_mesh's signature (hinges 0.25 c, far field 0.06 L, no corner
 # refinement)
-FEA_DEFAULTS: dict[str, Any] = {"material": "acetal", "eps_max": 0.35, "backward": True,
+FEA_DEFAULTS: dict[str, Any] = {"material": "acetal-elastic", "eps_max": 0.35, "backward": True,
                                 "eps_min_backward": 0.0}
 FEA_MESH_DEFAULTS: dict[str, Any] = {"h_hinge": 0.25, "h_max": 0.06, "h_corner": None}
 
