@@ -15,6 +15,7 @@ from cellfea.curve import EnergyCurve
 from cellfea.geometry import CellGeometry
 from cellfea.job import CellJob, MeshSpec, SweepSpec, run_cell
 from cellfea.material import Material
+from cellfea.plasticity import J2Material
 from cellfea.solve import SolverOptions
 
 
@@ -47,9 +48,11 @@ def test_job_defaults_are_samm_cells():
     assert job.solver == SolverOptions()
     # partial tables keep the other defaults; a preset name is a material
     j2 = CellJob.from_dict(
-        {"material": "acetal", "mesh": {"h_hinge": 1.0}, "geometry": {"c": 3e-4}}
+        {"material": "acetal-elastic", "mesh": {"h_hinge": 1.0}, "geometry": {"c": 3e-4}}
     )
     assert j2.material == Material.acetal()
+    # "acetal" is the elastoplastic J2 acetal (docs/plasticity.md)
+    assert CellJob.from_dict({"material": "acetal"}).material == J2Material.acetal()
     assert j2.mesh == dataclasses.replace(MeshSpec(), h_hinge=1.0)
     assert j2.geometry == dataclasses.replace(CellGeometry(), c=3e-4)
 
@@ -122,7 +125,7 @@ def test_run_cell_returns_a_partial_curve_as_a_result(monkeypatch):
     m, material, eps_max, kw = seen["solve"]
     assert (m, material, eps_max) == (mesh, job.material, 0.3)
     assert kw == {"options": job.solver, "backward": False, "eps_min_backward": 0.0,
-                  "stop_past_crossing": True, "geometry": {"L": 1.0}}
+                  "stop_past_crossing": True, "reload": False, "geometry": {"L": 1.0}}
 
     def no_point(*a, **kw):
         raise solve.CellSolveError("first increment failed")
