@@ -1,0 +1,231 @@
+r"""Error-controlled time stepping of the variational update (``[solver] accuracy``).
+
+The variational update of an overdamped structure is backward Euler for the gradient flow
+``beta-terms * x' = -grad W``. Its local error is ``-(dt^2/2) x'' + O(dt^3)``; with the last
+two accepted states ``x_{n-1}, x_n`` (steps ``dt_p``) and the new one ``x_{n+1}`` (step
+``dt``) the second divided difference estimates ``x''`` and gives the embedded estimate
+
+.. math:: \tau_{n+1} = \frac{\Delta t}{\Delta t + \Delta t_p}\Big[(x_{n+1} - x_n)
+          - \frac{\Delta t}{\Delta t_p}(x_n - x_{n-1})\Big],
+
+the difference between backward Euler and the second-order (linear-extrapolation)
+estimate of the same step, scaled by ``dt/(dt + dt_p)``. It costs no solve: the
+extrapolation is the Newton guess the stepper already forms. Step doubling would give an
+estimate of the same order at three solves per step (``docs/continuum_adapt.md``).
+
+The controlled quantity is the **relative error of the step's increment**, measured on the
+element strains ``g`` with the area as weight,
+
+.. math:: e_{n+1} = \|\tau_{n+1}\|_A \,/\, \|g_{n+1} - g_n\|_A ,
+
+a dimensionless number that is the relative error of the rate over the step: for a
+homogeneous relaxation with rate constant ``k`` it is ``k dt/2``, for a travelling front
+of speed ``V`` and width ``w`` about ``V dt/(2 w)``; both are the relative errors of
+backward Euler in the decay rate and in the front speed. So ``accuracy = 0.02`` asks
+for rates (front speeds) within about 2 %. A step with ``e > tol`` is rejected and
+repeated with a smaller step; the next step is ``dt * clip(0.8 tol/e, 0.2, 2)``, capped
+by the scene's ``dt``. The first step has no history: it is tried at ``dt / 16`` and
+estimated by step doubling (the two halves are kept). A step already at the smallest
+allowed size (``dt_min``) that still misses the tolerance is accepted and counted; the
+run's status says so.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from continuum.solve import NewtonRecord, StepFailure, Stepper
+
+__all__ = ["StepOutcome", "TimeControl", "TimeController"]
+
+logger = logging.getLogger(__name__)
+
+_SAFETY = 0.8
+_GROW = 2.0
+_SHRINK = 0.2
+
+
+@dataclass(frozen=True)
+class TimeControl:
+    """Settings of the error-controlled step.
+
+    Attributes
+    ----------
+    tolerance
+        Allowed relative error of each step's increment, in (0, 0.5].
+    dt_max
+        Largest step [s] (the scene's ``dt``).
+    dt_min
+        Smallest step [s]; below it a step is accepted even when it misses the tolerance.
+    first_fraction
+        The first step is tried at ``first_fraction * dt_max`` (estimated by doubling).
+    """
+
+    tolerance: float
+    dt_max: float
+    dt_min: float
+    first_fraction: float = 1.0 / 16.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.tolerance <= 0.5:
+            raise ValueError(f"solver.accuracy: must be in (0, 0.5], got {self.tolerance}")
+        if not 0.0 < self.dt_min <= self.dt_max:
+            raise ValueError(f"time control: need 0 < dt_min <= dt_max, got {self.dt_min}, "
+                             f"{self.dt_max}")
+        if not 0.0 < self.first_fraction <= 1.0:
+            raise ValueError(f"time control: first_fraction in (0, 1], got {self.first_fraction}")
+
+
+@dataclass(frozen=True)
+class StepOutcome:
+    """One accepted step of the controller."""
+
+    dt: float  #: the accepted step [s]
+    record: NewtonRecord  #: Newton's record of the accepted attempt
+    dissipated: float  #: energy dissipated over the step [J per thickness]
+    error: float  #: the estimate e of the accepted step (nan for the first)
+    rejected: int  #: attempts rejected by the estimate before this one
+    failed: int  #: attempts whose Newton failed (after the stepper's own cut-backs)
+    met: bool  #: whether the accepted step meets the tolerance
+
+
+def _merge(*recs: NewtonRecord) -> NewtonRecord:
+    """One record of several Newton solves (counts and times added)."""
+    out = NewtonRecord()
+    for r in recs:
+        for name in ("iterations", "modified", "backtracks", "cutbacks", "t_assemble",
+                     "t_factor", "t_solve", "t_energy"):
+            setattr(out, name, getattr(out, name) + getattr(r, name))
+        out.min_dt = min(out.min_dt, r.min_dt)
+        out.residual = r.residual
+    return out
+
+
+def _norm(g: NDArray, area: NDArray) -> float:
+    return float(np.sqrt(np.dot(area, np.sum(g * g, axis=0))))
+
+
+class TimeController:
+    """Wraps a :class:`~continuum.solve.Stepper` and chooses each step by the estimate.
+
+    Parameters
+    ----------
+    stepper
+        The structure's stepper (overdamped or Newmark; the estimate is that of backward
+        Euler and is used for both).
+    control
+        Tolerance and step bounds.
+    """
+
+    def __init__(self, stepper: Stepper, control: TimeControl) -> None:
+        self.stepper = stepper
+        self.control = control
+        self.dt_next = control.first_fraction * control.dt_max
+        self.x_old: NDArray | None = None  # x_{n-1}
+        self.dt_old = 0.0
+
+    def rebind(self, stepper: Stepper, x_old: NDArray | None) -> None:
+        """Continue on a new stepper (a new mesh) with the transferred ``x_{n-1}``."""
+        self.stepper = stepper
+        self.x_old = x_old
+
+    def estimate(self, x_old: NDArray, x_now: NDArray, x_new: NDArray, dt_old: float,
+                 dt: float) -> float:
+        """The relative increment error ``e`` of the step ``x_now -> x_new``."""
+        st = self.stepper
+        n_u = 2 * st.mesh.n_nodes
+        g0, g1, g2 = (st.mesh.strain(x[:n_u]) for x in (x_old, x_now, x_new))
+        inc = g2 - g1
+        tau = dt / (dt + dt_old) * (inc - (dt / dt_old) * (g1 - g0))
+        area = st.mesh.area
+        floor = 1e-12 * math.sqrt(float(area.sum()))
+        return _norm(tau, area) / max(_norm(inc, area), floor)
+
+    def _halves(self, saved: tuple, dt: float) -> tuple[float, NDArray] | None:
+        """Redo the step just taken as two halves; ``(e, midpoint x)``, ``None`` on failure.
+
+        Backward Euler's error is ``C dt^2`` per step, so the full step and the two halves
+        differ by ``C dt^2 / 2``, the halves' own error: ``e`` is that difference relative
+        to the increment, the same measure as the embedded estimate.
+        """
+        st = self.stepper
+        n_u = 2 * st.mesh.n_nodes
+        x_full = st.x
+        st.x, st.v, st.a, st.g, st.u_prev, st.dt_prev = saved
+        try:
+            rec1, d1 = st.step(0.5 * dt)
+            x_mid = st.x
+            rec2, d2 = st.step(0.5 * dt)
+        except StepFailure:
+            st.x, st.v, st.a, st.g, st.u_prev, st.dt_prev = saved
+            return None
+        self._half_record = (rec1, rec2, d1 + d2)
+        g0 = st.mesh.strain(saved[0][:n_u])
+        diff = st.mesh.strain(x_full[:n_u]) - st.g
+        area = st.mesh.area
+        floor = 1e-12 * math.sqrt(float(area.sum()))
+        return _norm(diff, area) / max(_norm(st.g - g0, area), floor), x_mid
+
+    def step(self, t_left: float) -> StepOutcome:
+        """Take one accepted step of at most ``t_left`` seconds.
+
+        Raises
+        ------
+        StepFailure
+            When Newton fails even at ``dt_min``; the state is unchanged.
+        """
+        st, c = self.stepper, self.control
+        rejected = failed = 0
+        dt = min(self.dt_next, c.dt_max)
+        while True:
+            last = t_left <= dt * (1.0 + 1e-9)
+            dt_try = t_left if last else dt
+            saved = (st.x, st.v, st.a, st.g, st.u_prev, st.dt_prev)
+            try:
+                rec, diss = st.step(dt_try)
+            except StepFailure:
+                if dt_try <= c.dt_min * (1.0 + 1e-9):
+                    raise
+                failed += 1
+                dt = max(c.dt_min, 0.25 * dt_try)
+                continue
+            if self.x_old is None:  # no history: step doubling, the halves are kept
+                half = self._halves(saved, dt_try)
+                if half is None:
+                    failed += 1
+                    dt = max(c.dt_min, 0.25 * dt_try)
+                    continue
+                err, x_mid = half
+                met = err <= c.tolerance
+                if met or dt_try <= c.dt_min * (1.0 + 1e-9):
+                    self.x_old, self.dt_old = x_mid, 0.5 * dt_try
+                    rec1, rec2, diss = self._half_record
+                    rec = _merge(rec, rec1, rec2)
+                    break
+                st.x, st.v, st.a, st.g, st.u_prev, st.dt_prev = saved
+                rejected += 1
+                dt = max(c.dt_min, dt_try * max(_SHRINK, _SAFETY * c.tolerance / err))
+                continue
+            else:
+                err = self.estimate(self.x_old, saved[0], st.x, self.dt_old, dt_try)
+                met = err <= c.tolerance
+            if not met and dt_try > c.dt_min * (1.0 + 1e-9):
+                st.x, st.v, st.a, st.g, st.u_prev, st.dt_prev = saved
+                rejected += 1
+                dt = max(c.dt_min, dt_try * max(_SHRINK, _SAFETY * c.tolerance / err))
+                logger.debug("step %.3e s rejected (e = %.3g > %.3g)", dt_try, err, c.tolerance)
+                continue
+            self.x_old, self.dt_old = saved[0], dt_try
+            break
+        factor = _GROW if not math.isfinite(err) or err <= 0.0 else min(
+            _GROW, max(_SHRINK, _SAFETY * c.tolerance / err))
+        # a shortened last step says nothing about the size the error allows
+        base = dt if last else dt_try
+        self.dt_next = min(c.dt_max, max(c.dt_min, base * factor))
+        return StepOutcome(dt=dt_try, record=rec, dissipated=diss, error=err,
+                           rejected=rejected, failed=failed, met=met)
