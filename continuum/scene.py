@@ -647,12 +647,31 @@ class Solver:
     linear_solver: str = "superlu"
     newmark_beta: float = 0.25
     newmark_gamma: float = 0.5
+    # issue 13 (continuum/timestep.py, continuum/adapt.py): None = fixed dt, uniform mesh
+    accuracy: float | None = None
+    adapt_mesh: bool = False
+    front_size: float | None = None
 
     @classmethod
     def from_table(cls, t: dict[str, Any]) -> Solver:
-        """Read ``[solver]``; the Newton options check the ranges."""
-        _check_keys(t, {"rtol", "max_iter", "max_cutbacks", "linear_solver", "newmark"},
-                    "solver")
+        """Read ``[solver]``; the Newton options check the ranges.
+
+        ``accuracy`` (in (0, 0.5]) turns on the error-controlled step
+        (:mod:`continuum.timestep`); ``adapt_mesh = true`` the front-following remeshing
+        (:mod:`continuum.adapt`), with the front's element size ``front_size`` [m]
+        (default from ``[model] length`` and the accuracy).
+        """
+        _check_keys(t, {"rtol", "max_iter", "max_cutbacks", "linear_solver", "newmark",
+                        "accuracy", "adapt_mesh", "front_size"}, "solver")
+        acc = t.get("accuracy")
+        if acc is not None:
+            acc = _num(t, "accuracy", "solver", lo=0.0, lo_open=True, hi=0.5)
+        adapt = t.get("adapt_mesh", False)
+        if not isinstance(adapt, bool):
+            raise SceneError(f"solver.adapt_mesh: must be true or false, got {adapt!r}")
+        fs = t.get("front_size")
+        if fs is not None:
+            fs = _num(t, "front_size", "solver", lo=0.0, lo_open=True)
         nm = t.get("newmark", {})
         _check_keys(nm, {"beta", "gamma"}, "solver.newmark")
         s = cls(
@@ -663,6 +682,7 @@ class Solver:
             linear_solver=_str(t, "linear_solver", "solver", default="superlu"),
             newmark_beta=_num(nm, "beta", "solver.newmark", default=0.25),
             newmark_gamma=_num(nm, "gamma", "solver.newmark", default=0.5),
+            accuracy=acc, adapt_mesh=adapt, front_size=fs,
         )
         try:
             s.options()
@@ -680,7 +700,10 @@ class Solver:
         """Table form."""
         return {"rtol": self.rtol, "max_iter": self.max_iter, "max_cutbacks": self.max_cutbacks,
                 "linear_solver": self.linear_solver,
-                "newmark": {"beta": self.newmark_beta, "gamma": self.newmark_gamma}}
+                "newmark": {"beta": self.newmark_beta, "gamma": self.newmark_gamma},
+                **({"accuracy": self.accuracy} if self.accuracy is not None else {}),
+                **({"adapt_mesh": True} if self.adapt_mesh else {}),
+                **({"front_size": self.front_size} if self.front_size is not None else {})}
 
 
 @dataclass(frozen=True)

@@ -50,6 +50,7 @@ from continuum.output import (
 )
 from continuum.scene import Scene
 from continuum.solve import StepFailure, Stepper, rigid_supports
+from continuum.timestep import StepOutcome, TimeController, time_controller
 
 __all__ = [
     "RunStatus",
@@ -301,6 +302,12 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     maybe_output(0, 0.0)
     dt, t_end = scene.time.dt, scene.time.t_end
     n_steps = min(scene.time.max_steps, math.ceil(t_end / dt - 1e-9))
+    # issue 13: error-controlled dt ([solver] accuracy) and front-following remeshing
+    clock = time_controller(stepper, dt, scene.solver.accuracy)
+    if clock is not None:
+        n_steps = scene.time.max_steps
+    t_now = 0.0
+    tc_stats = {"rejected": 0, "failed": 0, "not_met": 0, "errors": []}
     status, reason = RunStatus(SimulationStatus.COMPLETED), f"reached t_end = {t_end:g} s"
     newton_total = 0
     timing = {"mesh": t_mesh, "assemble": 0.0, "factor": 0.0, "solve": 0.0, "energy": 0.0}
@@ -312,10 +319,22 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     try:
         with threadpool_limits(limits=1):
             for step in range(1, n_steps + 1):
-                t = step * dt
+                if clock is None:
+                    t = step * dt
+                elif t_now >= t_end * (1.0 - 1e-12):
+                    step -= 1
+                    break
                 try:
-                    rec, diss = stepper.step(dt)
+                    if clock is None:
+                        rec, diss = stepper.step(dt)
+                    else:
+                        oc = clock.step(t_end - t_now)
+                        rec, diss = oc.record, oc.dissipated
+                        t = t_now = t_now + oc.dt
+                        _count(tc_stats, oc)
                 except StepFailure as exc:
+                    if clock is not None:
+                        t = t_now + clock.dt_next
                     status = RunStatus(SimulationStatus.FAILED,
                                        f"step {step} (t = {t:.6g} s) could not be solved: "
                                        f"{exc} (residual {exc.residual:.3e})")
@@ -331,7 +350,8 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
                 stats["modified_iterations"] += rec.modified
                 stats["backtracks"] += rec.backtracks
                 stats["cutbacks"] += rec.cutbacks
-                stats["steps_cut"] += int(rec.min_dt < dt * (1 - 1e-12))
+                stats["steps_cut"] += int(rec.min_dt < (dt if clock is None else oc.dt)
+                                          * (1 - 1e-12))
                 stats["min_dt"] = min(stats["min_dt"], rec.min_dt)
                 ev = ev_of(stepper.g)
                 prof = probe.sample(ev)
@@ -355,10 +375,12 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
                     status, reason = RunStatus(hit[0]), hit[1]
                     break
             else:
-                if n_steps < math.ceil(t_end / dt - 1e-9):
+                if n_steps < math.ceil(t_end / dt - 1e-9) or clock is not None:
                     reason = f"reached max_steps = {scene.time.max_steps}"
     finally:
         bar.close()
+    if clock is not None:
+        status = _time_control_summary(clock, tc_stats, stats, status)
     T = np.asarray(times)
     X = np.asarray(positions)
     Wd = np.asarray(widths)
@@ -383,6 +405,33 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     if out is not None:
         _write_outputs(out, scene, result, frames)
     return result
+
+
+def _count(tc: dict[str, Any], oc: StepOutcome) -> None:
+    tc["rejected"] += oc.rejected
+    tc["failed"] += oc.failed
+    tc["not_met"] += int(not oc.met)
+    tc["errors"].append(oc.error)
+
+
+def _time_control_summary(clock: TimeController, tc: dict[str, Any], stats: dict[str, Any],
+                          status: RunStatus) -> RunStatus:
+    """``solver.time_control`` in the summary; a missed tolerance is told in the status."""
+    err = np.asarray(tc["errors"], dtype=float)
+    fin = err[np.isfinite(err)]
+    c = clock.control
+    stats["time_control"] = {
+        "tolerance": c.tolerance, "dt_max": c.dt_max, "dt_min": c.dt_min,
+        "rejected": tc["rejected"], "failed": tc["failed"], "not_met": tc["not_met"],
+        "error_max": float(fin.max()) if fin.size else None,
+        "error_median": float(np.median(fin)) if fin.size else None,
+    }
+    if tc["not_met"] and not status.failed:
+        msg = (f"{tc['not_met']} steps at dt_min = {c.dt_min:.3g} s missed the time "
+               f"tolerance {c.tolerance:g} (largest estimate {float(fin.max()):.3g})")
+        logger.warning("%s", msg)
+        status = RunStatus(status.code, (status.message + "; " if status.message else "") + msg)
+    return status
 
 
 FRONT_MIN_ELEMENTS = 3.0  # a front narrower than this many elements is mesh-dominated

@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 
 from continuum.solve import NewtonRecord, StepFailure, Stepper
 
-__all__ = ["StepOutcome", "TimeControl", "TimeController"]
+__all__ = ["DT_MIN_FRACTION", "StepOutcome", "TimeControl", "TimeController", "time_controller"]
 
 logger = logging.getLogger(__name__)
 
@@ -229,3 +229,19 @@ class TimeController:
         self.dt_next = min(c.dt_max, max(c.dt_min, base * factor))
         return StepOutcome(dt=dt_try, record=rec, dissipated=diss, error=err,
                            rejected=rejected, failed=failed, met=met)
+
+
+DT_MIN_FRACTION = 1e-4  # dt_min = DT_MIN_FRACTION * the scene's dt
+
+
+def time_controller(stepper: Stepper, dt: float, accuracy: float | None
+                    ) -> TimeController | None:
+    """The scene's controller: ``None`` (fixed ``dt``) unless ``[solver] accuracy`` is set.
+
+    The tolerance is the accuracy itself: the relative error of the rates (front speeds)
+    is of the order of the estimate (measured in ``docs/continuum_adapt.md``).
+    """
+    if accuracy is None:
+        return None
+    return TimeController(stepper, TimeControl(tolerance=accuracy, dt_max=dt,
+                                               dt_min=DT_MIN_FRACTION * dt))

@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from continuum.mesh import build_mesh, element_properties
 from continuum.scene import scene_from_dict
 from continuum.solve import NewtonOptions, Stepper
+from continuum.timestep import time_controller
 
 __all__ = ["NagumoFront", "UniaxialRun", "nagumo_front", "run_uniaxial"]
 
@@ -96,10 +97,13 @@ def _crossing(x: NDArray, f: NDArray, level: float) -> float:
 
 def run_uniaxial(quartic: tuple[float, float, float], *, mu: float, beta: float,
                  length: float, h: float, dt: float, t_end: float, domain: float = 0.6,
-                 x0: float = 0.45, penalty: float = 100.0) -> UniaxialRun:
+                 x0: float = 0.45, penalty: float = 100.0,
+                 accuracy: float | None = None) -> UniaxialRun:
     """A strip one crossed cell high, ``u_y`` held everywhere, the exact front put at ``x0``.
 
     ``length = 0`` runs Eq. 5 itself (then no phi exists and the probe is ``eps_vol``).
+    ``accuracy`` runs the error-controlled step (:mod:`continuum.timestep`) with ``dt`` as
+    the largest step.
     """
     table = {
         "schema": 1, "name": "uniaxial",
@@ -136,13 +140,21 @@ def run_uniaxial(quartic: tuple[float, float, float], *, mu: float, beta: float,
         return np.interp(xb, mesh.centroids[0], ev)  # coarse: only for the no-front check
 
     n_steps = round(t_end / dt)
+    clock = time_controller(st, dt, accuracy)
     times, pos, wid, its = [], [], [], 0
-    for k in range(1, n_steps + 1):
-        rec, _ = st.step(dt)
+    k, t = 0, 0.0
+    while (k < n_steps) if clock is None else (t < t_end * (1.0 - 1e-12)):
+        k += 1
+        if clock is None:
+            rec, _ = st.step(dt)
+            t = k * dt
+        else:
+            oc = clock.step(t_end - t)
+            rec, t = oc.record, t + oc.dt
         its += rec.iterations
         f = probe()
         xs = [_crossing(xb, f, lv) for lv in level]
-        times.append(k * dt)
+        times.append(t)
         pos.append(xs[1])
         wid.append(xs[2] - xs[0])
     return UniaxialRun(times=np.asarray(times), positions=np.asarray(pos),
