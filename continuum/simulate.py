@@ -29,6 +29,9 @@ from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from cellfea.provenance import samm_version
+from continuum.adapt import adapt as adapt_mesh
+from continuum.adapt import adapt_summary, rebuild_monitors
+from continuum.adapt import for_scene as adapt_for_scene
 from continuum.mesh import build_mesh, defect_bars, element_properties, select
 from continuum.model import CSTMesh, ElementProperties, SparsityPattern
 from continuum.monitors import MonitorSet
@@ -199,6 +202,19 @@ def initial_displacement(mesh: CSTMesh, target_vol: NDArray) -> NDArray:
     return u
 
 
+def _initial_target(scene: Scene, mesh: CSTMesh) -> tuple[NDArray, NDArray, ElementProperties]:
+    """Target eps_vol per element (0 in the impact, the open well elsewhere).
+
+    Returns the target, the impact mask and the element properties.
+    """
+    props = element_properties(scene, mesh)
+    xy = mesh.centroids
+    closed = np.zeros(mesh.n_elems, dtype=bool)
+    for box in scene.impact:
+        closed |= select(box, xy)
+    return np.where(closed, 0.0, props.eps_open), closed, props
+
+
 def _probe_line(scene: Scene) -> tuple[tuple[float, float], tuple[float, float]]:
     if scene.output.probe is not None:
         return scene.output.probe[0], scene.output.probe[1]
@@ -253,14 +269,16 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    adapter = adapt_for_scene(scene)  # issue 13: None unless [solver] adapt_mesh
     mesh = build_mesh(scene.geometry)
+    if adapter is not None:
+        def target_of(m: CSTMesh) -> tuple[NDArray, NDArray]:
+            target, _, pr = _initial_target(scene, m)
+            return target, pr.eps_open
+
+        mesh = adapter.initial_mesh(mesh, target_of)
     t_mesh = time.perf_counter() - t0
-    props = element_properties(scene, mesh)
-    xy = mesh.centroids
-    closed = np.zeros(mesh.n_elems, dtype=bool)
-    for box in scene.impact:
-        closed |= select(box, xy)
-    target = np.where(closed, 0.0, props.eps_open)
+    target, closed, props = _initial_target(scene, mesh)
     u0 = initial_displacement(mesh, target)
     rho = props.rho if props.rho is not None else 0.0
     bars = defect_bars(scene, mesh, props) if scene.defects else None
@@ -269,7 +287,8 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     logger.info("scene %r: %d dofs, %s, %d closed elements at t = 0", scene.name,
                 info["n_dofs"], "Newmark" if stepper.dynamic else "overdamped (no mass)",
                 int(closed.sum()))
-    probe = Probe(mesh, *_probe_line(scene), spacing=0.5 * scene.geometry.mesh_size)
+    probe_h = 0.5 * (scene.geometry.mesh_size if adapter is None else adapter.settings.h_front)
+    probe = Probe(mesh, *_probe_line(scene), spacing=probe_h)
     eo_probe = probe.sample(props.eps_open)
     stops = _Stops(scene, probe)
     bistable = props.eps_open > 0
@@ -293,8 +312,10 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
 
     def maybe_output(n: int, t: float) -> None:
         if vtu is not None and n % scene.output.every == 0:
-            vtu.write(t, mesh, remove_rigid_motion(mesh, stepper.u),
-                      {"eps_vol": ev, "eps_open": props.eps_open})
+            cells = {"eps_vol": ev, "eps_open": props.eps_open}
+            if adapter is not None:
+                cells["element_size"] = np.sqrt(2.0 * mesh.area)
+            vtu.write(t, mesh, remove_rigid_motion(mesh, stepper.u), cells)
         while snap_times and t >= snap_times[0] - 1e-9 * scene.time.dt:
             snap_times.pop(0)
             frames.append((t, remove_rigid_motion(mesh, stepper.u), ev.copy()))
@@ -365,6 +386,17 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
                 kinetic.append(stepper.kinetic_energy())
                 monitors.record(mesh, stepper.u, ev, t)
                 maybe_output(step, t)
+                front_xy = None if adapter is None else adapter.due(mesh, ev, props)
+                if front_xy is not None:  # issue 13: remesh, transfer, rebuild the probes
+                    mesh, props, stepper, hist = adapt_mesh(
+                        adapter, t, front_xy, stepper, None if clock is None else clock.x_old)
+                    if clock is not None:
+                        clock.rebind(stepper, hist)
+                    ev = ev_of(stepper.g)
+                    probe = Probe(mesh, *_probe_line(scene), spacing=probe_h)
+                    eo_probe = probe.sample(props.eps_open)
+                    bistable = props.eps_open > 0
+                    monitors = rebuild_monitors(monitors, scene, mesh, props, probe)
                 bar.update(1)
                 if n_steps >= 10 and step % max(1, n_steps // 10) == 0:
                     logger.info("step %d/%d t = %.4g s front at %.4g m, %d Newton its",
@@ -381,13 +413,16 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
         bar.close()
     if clock is not None:
         status = _time_control_summary(clock, tc_stats, stats, status)
+    if adapter is not None:
+        stats["adapt"] = adapt_summary(adapter, info["n_elems"])
     T = np.asarray(times)
     X = np.asarray(positions)
     Wd = np.asarray(widths)
     velocity, n_fit = fit_velocity(T, X)
     steady = steady_mask(X)
     width = float(np.nanmedian(Wd[steady])) if np.any(steady & np.isfinite(Wd)) else float("nan")
-    notes = _diagnose(velocity, n_fit, width, stats, scene)
+    notes = _diagnose(velocity, n_fit, width, stats, scene,
+                      None if adapter is None else adapter.settings.h_front)
     for note in notes:
         logger.warning("%s", note)
     result = SimulationResult(
@@ -438,13 +473,13 @@ FRONT_MIN_ELEMENTS = 3.0  # a front narrower than this many elements is mesh-dom
 
 
 def _diagnose(velocity: float, n_fit: int, width: float, stats: dict[str, Any],
-              scene: Scene) -> list[str]:
+              scene: Scene, h_front: float | None = None) -> list[str]:
     """Plain-language notes on numbers a user should not take at face value."""
     notes = []
     if not math.isfinite(velocity):
         notes.append(f"front.velocity is null: only {n_fit} front positions lie in the steady "
                      "window (the front crossed too fast for dt, never formed, or stopped)")
-    h = scene.geometry.mesh_size
+    h = scene.geometry.mesh_size if h_front is None else h_front
     if math.isfinite(width) and width < FRONT_MIN_ELEMENTS * h:
         notes.append(f"the front spans {width / h:.1f} elements (< {FRONT_MIN_ELEMENTS:g}): its "
                      "velocity is mesh-dominated and a stall may be mesh pinning; refine the mesh")

@@ -1,0 +1,418 @@
+r"""Front-following meshes: a size field from a front indicator, gmsh remeshing, transfer.
+
+Choice (``docs/continuum_adapt.md``): **remeshing with a gmsh size field** rather than
+newest-vertex bisection. One mechanism refines ahead of the front and coarsens behind it,
+on every geometry the scenes use (rectangles, polygons, unions of rectangles), with
+gmsh's element quality; bisection needs a marked initial mesh and a coarsening history
+and keeps the initial mesh's worst angles. The price is a full transfer (interpolation)
+instead of an exact nodal one and a new sparsity pattern per remesh.
+
+**Indicator.** An element is *in the front* when its volumetric strain lies between
+its wells, ``FRONT_LEVELS[0] < eps_vol / eps_open < FRONT_LEVELS[1]``, or when it
+jumps against an edge neighbour by more than ``JUMP_LEVEL eps_open``. With a length the
+front is smooth and wide (``docs/continuum_length.md``): the band of intermediate strain
+is the front itself.
+
+**Size field.** ``h(x) = h_front`` within ``pad`` of the front's elements, growing by
+``GRADING`` per unit distance beyond, capped at the scene's ``mesh_size``; sampled on a
+regular grid and handed to gmsh as a background view. A new mesh is made when the front
+has moved more than ``pad / 2`` from where the last mesh put it (refine ahead), which
+also coarsens everything it has left behind.
+
+**Transfer.** Nodal ``u`` (and ``v``, ``a`` with inertia; the history used by the time
+estimate) are interpolated linearly from the old triangles at the new nodes, and ``phi``
+is put in balance with the new strains (the minimiser of the length term at fixed ``u``);
+the previous strain of each new element is that of the transferred ``u``, so a
+homogeneous (affine) state is carried exactly and the transfer adds no spurious rate.
+Properties, designs, gradings and regions are re-evaluated on the new elements by
+:func:`continuum.mesh.element_properties`. The stored-energy change of each transfer is
+recorded (interpolation of a resolved front changes it by less than the
+front's discretisation error).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from matplotlib.tri import Triangulation
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from continuum.mesh import _gmsh_session, _rcm_order, element_properties
+from continuum.model import CSTMesh, ElementProperties
+from continuum.monitors import MonitorSet, _Profile
+from continuum.observables import Probe
+from continuum.scene import Geometry, Scene, SceneError
+from continuum.solve import NewtonOptions, Stepper
+
+__all__ = [
+    "FRONT_LEVELS",
+    "AdaptSettings",
+    "MeshAdapter",
+    "TransferRecord",
+    "adapt",
+    "adapt_summary",
+    "for_scene",
+    "front_elements",
+    "interpolate_nodal",
+    "interpolation_weights",
+    "rebuild_monitors",
+    "remesh",
+    "size_field",
+    "transfer",
+]
+
+logger = logging.getLogger(__name__)
+
+FRONT_LEVELS = (0.02, 0.98)  # eps_vol / eps_open inside these: the element is in the front
+JUMP_LEVEL = 0.05  # an edge jump of eps_vol larger than this times eps_open marks the front
+GRADING = 0.25  # size growth per unit distance away from the refined zone
+PAD_ELEMENTS = 8.0  # default pad: this many front elements around the front
+_GRID_CELLS = 200_000  # cap on the background grid
+
+
+@dataclass(frozen=True)
+class AdaptSettings:
+    """Sizes of the front-following mesh.
+
+    Attributes
+    ----------
+    h_front
+        Element size in the front [m].
+    h_max
+        Element size away from it [m] (the scene's ``mesh_size``).
+    pad
+        Half-width of the refined zone around the front's elements [m].
+    """
+
+    h_front: float
+    h_max: float
+    pad: float
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.h_front <= self.h_max:
+            raise SceneError(f"solver.front_size: must be in (0, mesh_size = {self.h_max:g}], "
+                             f"got {self.h_front:g}")
+        if self.pad <= 0.0:
+            raise ValueError(f"adapt: pad must be > 0, got {self.pad}")
+
+    @classmethod
+    def from_scene(cls, scene: Scene) -> AdaptSettings:
+        """``front_size`` from the scene, else from the length and the accuracy.
+
+        With a length, the uniaxial front's speed error is about ``1.65 % (h/ell)^2``
+        (``docs/continuum_length.md``): half the accuracy goes to space,
+        ``h = ell sqrt(accuracy / 0.033)`` (``ell / 2`` for 0.8 %), at most ``ell``.
+        """
+        s, h_max = scene.solver, scene.geometry.mesh_size
+        if s.front_size is not None:
+            h = s.front_size
+        elif scene.model.length > 0.0:
+            acc = s.accuracy if s.accuracy is not None else 0.01
+            h = scene.model.length * min(1.0, math.sqrt(acc / 0.033))
+        else:
+            raise SceneError("solver.adapt_mesh: needs solver.front_size [m] without a "
+                             "[model] length (Eq. 5 has no front width to resolve)")
+        h = min(h, h_max)
+        return cls(h_front=h, h_max=h_max, pad=PAD_ELEMENTS * h)
+
+
+def _edge_neighbours(mesh: CSTMesh) -> NDArray:
+    """Pairs of elements sharing an edge, shape ``(2, n_pairs)``."""
+    e = np.hstack([mesh.t[[0, 1]], mesh.t[[1, 2]], mesh.t[[2, 0]]])
+    e = np.sort(e, axis=0)
+    owner = np.tile(np.arange(mesh.n_elems), 3)
+    key = e[0] * mesh.n_nodes + e[1]
+    order = np.argsort(key, kind="stable")
+    k, o = key[order], owner[order]
+    same = np.flatnonzero(k[1:] == k[:-1])
+    return np.vstack([o[same], o[same + 1]])
+
+
+def front_elements(mesh: CSTMesh, ev: NDArray, eps_open: NDArray) -> NDArray:
+    """Boolean mask of the elements in a front (intermediate strain or a large edge jump)."""
+    bist = eps_open > 0.0
+    ref = np.where(bist, eps_open, 1.0)
+    s = ev / ref
+    mask = bist & (s > FRONT_LEVELS[0]) & (s < FRONT_LEVELS[1])
+    nb = _edge_neighbours(mesh)
+    jump = np.abs(ev[nb[0]] - ev[nb[1]]) > JUMP_LEVEL * np.minimum(ref[nb[0]], ref[nb[1]])
+    mask[nb[0, jump]] = True
+    mask[nb[1, jump]] = True
+    return mask
+
+
+def size_field(points: NDArray, front_xy: NDArray, st: AdaptSettings) -> NDArray:
+    """Target element size at ``points`` (2, n) for a front at ``front_xy`` (2, m)."""
+    if front_xy.shape[1] == 0:
+        return np.full(points.shape[1], st.h_max)
+    d, _ = cKDTree(front_xy.T).query(points.T)
+    return np.minimum(st.h_max, st.h_front + GRADING * np.maximum(0.0, d - st.pad))
+
+
+def _add_geometry(occ: Any, geom: Geometry) -> None:
+    """The scene's shape in OCC (as :func:`continuum.mesh.build_mesh` builds it)."""
+    if geom.kind == "rectangle":
+        occ.addRectangle(0.0, 0.0, 0.0, geom.length, geom.width)
+    elif geom.kind == "polygon":
+        pts = [occ.addPoint(x, y, 0.0) for x, y in geom.vertices]
+        lines = [occ.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
+        occ.addPlaneSurface([occ.addCurveLoop(lines)])
+    else:
+        tags = [occ.addRectangle(x0, y0, 0.0, x1 - x0, y1 - y0)
+                for x0, y0, x1, y1 in geom.rectangles]
+        if len(tags) > 1:
+            occ.fuse([(2, tags[0])], [(2, t) for t in tags[1:]])
+            occ.removeAllDuplicates()
+    occ.synchronize()
+
+
+def _background(gmsh: Any, geom: Geometry, front_xy: NDArray, st: AdaptSettings) -> int:
+    """A list-based quad view of the size field on a regular grid over the bounds."""
+    x0, y0, x1, y1 = geom.bounds
+    pad = 2.0 * st.h_front
+    x0, y0, x1, y1 = x0 - pad, y0 - pad, x1 + pad, y1 + pad
+    dx = max(st.h_front, math.sqrt((x1 - x0) * (y1 - y0) / _GRID_CELLS))
+    nx, ny = max(1, math.ceil((x1 - x0) / dx)), max(1, math.ceil((y1 - y0) / dx))
+    xs, ys = np.linspace(x0, x1, nx + 1), np.linspace(y0, y1, ny + 1)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    H = size_field(np.vstack([X.ravel(), Y.ravel()]), front_xy, st).reshape(X.shape)
+    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    i, j = i.ravel(), j.ravel()
+    ci, cj = [i, i + 1, i + 1, i], [j, j, j + 1, j + 1]
+    data = np.concatenate([np.stack([X[a, b] for a, b in zip(ci, cj, strict=True)]),
+                           np.stack([Y[a, b] for a, b in zip(ci, cj, strict=True)]),
+                           np.zeros((4, i.size)),
+                           np.stack([H[a, b] for a, b in zip(ci, cj, strict=True)])])
+    view = gmsh.view.add("size")
+    gmsh.view.addListData(view, "SQ", i.size, data.T.ravel().tolist())
+    return view
+
+
+def remesh(geom: Geometry, front_xy: NDArray, st: AdaptSettings) -> CSTMesh:
+    """A gmsh mesh of ``geom`` graded by :func:`size_field` around ``front_xy``."""
+    with _gmsh_session() as gmsh:
+        gmsh.model.add("adapt")
+        _add_geometry(gmsh.model.occ, geom)
+        view = _background(gmsh, geom, front_xy, st)
+        fld = gmsh.model.mesh.field.add("PostView")
+        gmsh.model.mesh.field.setNumber(fld, "ViewTag", view)
+        gmsh.model.mesh.field.setAsBackgroundMesh(fld)
+        for name in ("MeshSizeExtendFromBoundary", "MeshSizeFromPoints",
+                     "MeshSizeFromCurvature"):
+            gmsh.option.setNumber(f"Mesh.{name}", 0)
+        gmsh.option.setNumber("Mesh.MeshSizeMin", 0.5 * st.h_front)
+        gmsh.option.setNumber("Mesh.MeshSizeMax", st.h_max)
+        gmsh.option.setNumber("Mesh.Algorithm", 6)
+        gmsh.model.mesh.generate(2)
+        tags, coords, _ = gmsh.model.mesh.getNodes()
+        etypes, _, enodes = gmsh.model.mesh.getElements(2)
+    if 2 not in list(etypes):
+        raise SceneError("geometry: gmsh produced no triangles while remeshing")
+    tri = np.asarray(enodes[list(etypes).index(2)], dtype=np.int64).reshape(-1, 3)
+    index = np.full(int(np.max(tags)) + 1, -1, dtype=np.int64)
+    index[np.asarray(tags, dtype=np.int64)] = np.arange(len(tags))
+    p = np.asarray(coords).reshape(-1, 3)[:, :2].T.copy()
+    t = index[tri].T
+    used = np.unique(t)
+    remap = np.full(p.shape[1], -1, dtype=np.int64)
+    remap[used] = np.arange(used.size)
+    p, t = _rcm_order(p[:, used], remap[t])
+    return CSTMesh.from_arrays(p, t)
+
+
+def interpolation_weights(old: CSTMesh, points: NDArray) -> tuple[NDArray, NDArray]:
+    """Old nodes ``(3, n)`` and barycentric weights ``(3, n)`` of ``points`` (2, n).
+
+    A point outside every old triangle (a curved or re-discretised boundary, round-off)
+    takes the nearest old element by centroid, with its barycentric coordinates clipped
+    to the triangle.
+    """
+    tri = Triangulation(old.p[0], old.p[1], old.t.T)
+    elem = np.asarray(tri.get_trifinder()(points[0], points[1]), dtype=np.int64)
+    miss = elem < 0
+    if np.any(miss):
+        _, near = cKDTree(old.centroids.T).query(points[:, miss].T)
+        elem[miss] = near
+    x, y = old.p[0][old.t[:, elem]], old.p[1][old.t[:, elem]]
+    det = (x[1] - x[0]) * (y[2] - y[0]) - (x[2] - x[0]) * (y[1] - y[0])
+    px, py = points
+    l1 = ((x[1] - px) * (y[2] - py) - (x[2] - px) * (y[1] - py)) / det
+    l2 = ((x[2] - px) * (y[0] - py) - (x[0] - px) * (y[2] - py)) / det
+    w = np.vstack([l1, l2, 1.0 - l1 - l2])
+    if np.any(miss):
+        wm = np.clip(w[:, miss], 0.0, None)
+        w[:, miss] = wm / wm.sum(axis=0)
+    return old.t[:, elem], w
+
+
+def interpolate_nodal(weights: tuple[NDArray, NDArray], f: NDArray, per_node: int) -> NDArray:
+    """Interpolate a nodal vector with ``per_node`` interleaved components (u: 2, phi: 1)."""
+    nodes, w = weights
+    out = np.empty(nodes.shape[1] * per_node)
+    for c in range(per_node):
+        out[c::per_node] = np.einsum("ie,ie->e", w, f[c::per_node][nodes])
+    return out
+
+
+@dataclass
+class TransferRecord:
+    """One remesh: when, the sizes, and the stored-energy change it caused."""
+
+    t: float
+    n_elems_before: int
+    n_elems_after: int
+    energy_before: float
+    energy_after: float
+
+    def to_dict(self) -> dict[str, float]:
+        """Summary form."""
+        de = self.energy_after - self.energy_before
+        return {"t": self.t, "n_elems_before": self.n_elems_before,
+                "n_elems_after": self.n_elems_after, "energy_change": de,
+                "energy_change_rel": de / self.energy_before if self.energy_before else 0.0}
+
+
+@dataclass
+class MeshAdapter:
+    """Decides when to remesh and makes the new mesh and properties for a scene."""
+
+    scene: Scene
+    settings: AdaptSettings
+    front_xy: NDArray = field(default_factory=lambda: np.zeros((2, 0)))
+    records: list[TransferRecord] = field(default_factory=list)
+
+    def initial_mesh(self, coarse: CSTMesh,
+                     target_of: Callable[[CSTMesh], tuple[NDArray, NDArray]]) -> CSTMesh:
+        """Refine the uniform mesh around the front of the initial target strain.
+
+        ``target_of(mesh)`` gives the target ``eps_vol`` per element and ``eps_open``.
+        """
+        mesh = coarse
+        for _ in range(2):  # the second pass sees the front at the refined resolution
+            target, eps_open = target_of(mesh)
+            mask = front_elements(mesh, target, eps_open)
+            if not np.any(mask):
+                break
+            self.front_xy = mesh.centroids[:, mask]
+            mesh = remesh(self.scene.geometry, self.front_xy, self.settings)
+        return mesh
+
+    def due(self, mesh: CSTMesh, ev: NDArray, props: ElementProperties) -> NDArray | None:
+        """The front's element centroids when the front left the refined zone, else ``None``.
+
+        Due when a front element lies farther than ``pad / 2`` from the front the current
+        mesh was made for; never without a front (a state without one is left alone).
+        """
+        mask = front_elements(mesh, ev, props.eps_open)
+        if not np.any(mask):
+            return None
+        xy = mesh.centroids[:, mask]
+        if self.front_xy.shape[1] == 0:
+            return xy
+        d, _ = cKDTree(self.front_xy.T).query(xy.T)
+        return xy if float(d.max()) > 0.5 * self.settings.pad else None
+
+
+def transfer(old: Stepper, mesh: CSTMesh, props: ElementProperties, rho: NDArray | float,
+             options: NewtonOptions, bars: tuple[NDArray, NDArray] | None,
+             x_hist: NDArray | None = None) -> tuple[Stepper, NDArray | None]:
+    """A stepper on ``mesh`` carrying ``old``'s state; also returns the transferred history.
+
+    ``u`` (and ``phi``, ``v``, ``a``) are interpolated at the new nodes; the new elements'
+    previous strain is that of the new ``u``. ``x_hist`` (the state before the last step,
+    for the time estimate and the extrapolated Newton guess) is carried the same way.
+    """
+    w = interpolation_weights(old.mesh, mesh.p)
+    n_u_old = 2 * old.mesh.n_nodes
+
+    def carry(x: NDArray) -> NDArray:
+        u = interpolate_nodal(w, x[:n_u_old], 2)
+        if old.grad is None:
+            return u
+        return np.concatenate([u, interpolate_nodal(w, x[n_u_old:], 1)])
+
+    # with a length the Stepper puts phi in balance with the transferred strains
+    # (argmin of the quadratic form at fixed u): interpolating phi as well leaves
+    # H (eps_vol - mean phi)^2 out of balance on the new elements (+2-6 % energy measured)
+    new = Stepper(mesh, props, rho, carry(old.x)[: 2 * mesh.n_nodes], options, bars=bars)
+    if (new.grad is None) != (old.grad is None):
+        raise ValueError("transfer: the length term must exist on both meshes or neither")
+    if new.dynamic:
+        new.v, new.a = carry(old.v), carry(old.a)
+    hist = None
+    if x_hist is not None:
+        hist = carry(x_hist)
+        if new.grad is not None:
+            hist[2 * mesh.n_nodes:] = new._phi_of(hist[: 2 * mesh.n_nodes])
+    if hist is not None and old.u_prev is not None:
+        new.u_prev, new.dt_prev = hist, old.dt_prev
+    new._depth = old._depth
+    return new, hist
+
+
+def rebuild_monitors(old: MonitorSet, scene: Scene, mesh: CSTMesh, props: ElementProperties,
+                     probe: Probe) -> MonitorSet:
+    """The scene's monitors on a new mesh (from their coordinates), histories kept.
+
+    A profile monitor keeps its sample spacing, so its samples stay the same points.
+    """
+    new = MonitorSet(scene.monitors, mesh, props, probe)
+    for i, (a, b) in enumerate(zip(old.items, new.items, strict=True)):
+        b.values = a.values
+        if hasattr(a, "deflection"):
+            b.deflection = a.deflection
+        if isinstance(a, _Profile):
+            line = scene.monitors[i].line
+            assert line is not None
+            spacing = float(np.min(np.diff(a.probe.s))) * (1.0 + 1e-9)
+            b.probe = Probe(mesh, line[0], line[1], spacing=spacing)
+            b.threshold = a.threshold
+    return new
+
+
+def for_scene(scene: Scene) -> MeshAdapter | None:
+    """The scene's adapter (``None`` unless ``[solver] adapt_mesh``); checks what it supports."""
+    if not scene.solver.adapt_mesh:
+        return None
+    if scene.geometry.mesher != "gmsh":
+        raise SceneError("solver.adapt_mesh: needs geometry.mesher = 'gmsh' (remeshing), got "
+                         f"{scene.geometry.mesher!r}")
+    if scene.defects:
+        raise SceneError("solver.adapt_mesh: defects are not supported yet (their bars are "
+                         "mesh edges; the remesh would have to keep them)")
+    return MeshAdapter(scene, AdaptSettings.from_scene(scene))
+
+
+def adapt(adapter: MeshAdapter, t: float, front_xy: NDArray, stepper: Stepper,
+          x_hist: NDArray | None) -> tuple[CSTMesh, ElementProperties, Stepper, NDArray | None]:
+    """Remesh around ``front_xy`` and transfer the state; records the energy change."""
+    scene = adapter.scene
+    adapter.front_xy = front_xy
+    mesh = remesh(scene.geometry, front_xy, adapter.settings)
+    props = element_properties(scene, mesh)
+    rho = props.rho if props.rho is not None else 0.0
+    e0 = stepper.stored_energy()
+    new, hist = transfer(stepper, mesh, props, rho, stepper.options, None, x_hist)
+    rec = TransferRecord(t, stepper.mesh.n_elems, mesh.n_elems, e0, new.stored_energy())
+    adapter.records.append(rec)
+    logger.info("remesh at t = %.4g s: %d -> %d elements, stored energy %+.3g %%", t,
+                rec.n_elems_before, rec.n_elems_after,
+                100.0 * rec.to_dict()["energy_change_rel"])
+    return mesh, props, new, hist
+
+
+def adapt_summary(adapter: MeshAdapter, n0: int) -> dict[str, Any]:
+    """``solver.adapt`` of the summary: sizes, remeshes, element counts, energy changes."""
+    recs = [r.to_dict() for r in adapter.records]
+    counts = [n0] + [r.n_elems_after for r in adapter.records]
+    rel = [abs(r["energy_change_rel"]) for r in recs]
+    return {"h_front": adapter.settings.h_front, "h_max": adapter.settings.h_max,
+            "pad": adapter.settings.pad, "remeshes": len(recs),
+            "n_elems_initial": n0, "n_elems_final": counts[-1], "n_elems_max": max(counts),
+            "energy_change_rel_max": max(rel) if rel else 0.0, "transfers": recs}
