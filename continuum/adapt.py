@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import logging
 import math
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -43,6 +44,7 @@ from matplotlib.tri import Triangulation
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from continuum.gradient import MIN_LENGTH_PER_ELEMENT, ResolutionWarning
 from continuum.mesh import _gmsh_session, _rcm_order, element_properties
 from continuum.model import CSTMesh, ElementProperties
 from continuum.monitors import MonitorSet, _Profile
@@ -57,6 +59,7 @@ __all__ = [
     "TransferRecord",
     "adapt",
     "adapt_summary",
+    "adapted_properties",
     "for_scene",
     "front_elements",
     "interpolate_nodal",
@@ -112,6 +115,9 @@ class AdaptSettings:
         s, h_max = scene.solver, scene.geometry.mesh_size
         if s.front_size is not None:
             h = s.front_size
+            if h > h_max:
+                raise SceneError(f"solver.front_size: must be in (0, geometry.mesh_size = "
+                                 f"{h_max:g}], got {h:g}")
         elif scene.model.length > 0.0:
             acc = s.accuracy if s.accuracy is not None else 0.01
             h = scene.model.length * min(1.0, math.sqrt(acc / 0.033))
@@ -119,7 +125,23 @@ class AdaptSettings:
             raise SceneError("solver.adapt_mesh: needs solver.front_size [m] without a "
                              "[model] length (Eq. 5 has no front width to resolve)")
         h = min(h, h_max)
+        if scene.model.length > 0.0 and scene.model.length / h < MIN_LENGTH_PER_ELEMENT:
+            warnings.warn(f"solver.front_size = {h:g} m exceeds model.length = "
+                          f"{scene.model.length:g} m: the front is not resolved",
+                          ResolutionWarning, stacklevel=2)
         return cls(h_front=h, h_max=h_max, pad=PAD_ELEMENTS * h)
+
+
+def adapted_properties(scene: Scene, mesh: CSTMesh) -> ElementProperties:
+    """:func:`continuum.mesh.element_properties` without its uniform-mesh resolution check.
+
+    On a graded mesh the median element is the coarse one away from the front; the
+    resolution that matters, ``ell / h_front``, is checked by
+    :meth:`AdaptSettings.from_scene`.
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ResolutionWarning)
+        return element_properties(scene, mesh)
 
 
 def _edge_neighbours(mesh: CSTMesh) -> NDArray:
@@ -395,7 +417,7 @@ def adapt(adapter: MeshAdapter, t: float, front_xy: NDArray, stepper: Stepper,
     scene = adapter.scene
     adapter.front_xy = front_xy
     mesh = remesh(scene.geometry, front_xy, adapter.settings)
-    props = element_properties(scene, mesh)
+    props = adapted_properties(scene, mesh)
     rho = props.rho if props.rho is not None else 0.0
     e0 = stepper.stored_energy()
     new, hist = transfer(stepper, mesh, props, rho, stepper.options, None, x_hist)

@@ -30,7 +30,7 @@ from tqdm import tqdm
 
 from cellfea.provenance import samm_version
 from continuum.adapt import adapt as adapt_mesh
-from continuum.adapt import adapt_summary, rebuild_monitors
+from continuum.adapt import adapt_summary, adapted_properties, rebuild_monitors
 from continuum.adapt import for_scene as adapt_for_scene
 from continuum.mesh import build_mesh, defect_bars, element_properties, select
 from continuum.model import CSTMesh, ElementProperties, SparsityPattern
@@ -202,12 +202,14 @@ def initial_displacement(mesh: CSTMesh, target_vol: NDArray) -> NDArray:
     return u
 
 
-def _initial_target(scene: Scene, mesh: CSTMesh) -> tuple[NDArray, NDArray, ElementProperties]:
+def _initial_target(scene: Scene, mesh: CSTMesh, graded: bool = False
+                    ) -> tuple[NDArray, NDArray, ElementProperties]:
     """Target eps_vol per element (0 in the impact, the open well elsewhere).
 
-    Returns the target, the impact mask and the element properties.
+    Returns the target, the impact mask and the element properties (``graded``: of an
+    adapted mesh, whose resolution :mod:`continuum.adapt` checks).
     """
-    props = element_properties(scene, mesh)
+    props = adapted_properties(scene, mesh) if graded else element_properties(scene, mesh)
     xy = mesh.centroids
     closed = np.zeros(mesh.n_elems, dtype=bool)
     for box in scene.impact:
@@ -273,12 +275,12 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     mesh = build_mesh(scene.geometry)
     if adapter is not None:
         def target_of(m: CSTMesh) -> tuple[NDArray, NDArray]:
-            target, _, pr = _initial_target(scene, m)
+            target, _, pr = _initial_target(scene, m, True)
             return target, pr.eps_open
 
         mesh = adapter.initial_mesh(mesh, target_of)
     t_mesh = time.perf_counter() - t0
-    target, closed, props = _initial_target(scene, mesh)
+    target, closed, props = _initial_target(scene, mesh, adapter is not None)
     u0 = initial_displacement(mesh, target)
     rho = props.rho if props.rho is not None else 0.0
     bars = defect_bars(scene, mesh, props) if scene.defects else None

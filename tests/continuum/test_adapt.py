@@ -1,0 +1,118 @@
+"""Front-following remeshing: conformity, area, exact transfer, no front -> no change."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from continuum.adapt import (
+    AdaptSettings,
+    adapted_properties,
+    for_scene,
+    front_elements,
+    remesh,
+    size_field,
+    transfer,
+)
+from continuum.mesh import build_mesh
+from continuum.scene import SceneError, scene_from_dict
+from continuum.simulate import simulate
+from continuum.solve import NewtonOptions, Stepper
+
+PAPER = [585000.0, -3677630.0, 6041910.0]
+
+
+def _table(**solver: object) -> dict:
+    return {"schema": 1, "name": "ad",
+            "geometry": {"kind": "rectangle", "length": 0.6, "width": 0.2, "mesh_size": 0.05},
+            "designs": {"p": {"quartic": PAPER}},
+            "material": {"design": "p", "mu": 1e6, "beta": 200.0},
+            "impact": {"x_max": 0.1}, "time": {"dt": 1e-4, "t_end": 2e-3},
+            "model": {"length": 0.027}, "output": {"xt": False},
+            "solver": {"adapt_mesh": True, "front_size": 0.02, **solver}}
+
+
+def _edges_conforming(t: np.ndarray) -> bool:
+    """Every edge is shared by at most two triangles and boundary edges form closed loops."""
+    e = np.sort(np.hstack([t[[0, 1]], t[[1, 2]], t[[2, 0]]]), axis=0)
+    _, counts = np.unique(e, axis=1, return_counts=True)
+    if np.any(counts > 2):
+        return False
+    b = np.unique(e, axis=1)[:, counts == 1]
+    deg = np.bincount(b.ravel())
+    return bool(np.all(deg[deg > 0] == 2))  # no hanging node on the boundary
+
+
+def test_remesh_is_conforming_conserves_area_and_follows_the_front():
+    sc = scene_from_dict(_table())
+    st = AdaptSettings(h_front=0.02, h_max=0.05, pad=0.05)
+    front = np.vstack([np.full(11, 0.3), np.linspace(0.0, 0.2, 11)])
+    m = remesh(sc.geometry, front, st)
+    assert _edges_conforming(m.t)
+    assert m.area.sum() == pytest.approx(0.6 * 0.2, rel=1e-12)  # straight boundary: exact
+    h = np.sqrt(2.0 * m.area)
+    c = m.centroids
+    near, far = np.abs(c[0] - 0.3) < 0.04, np.abs(c[0] - 0.3) > 0.2
+    # size field: h_front near, h_max far (gmsh meets a target within ~25 %)
+    assert np.median(h[near]) == pytest.approx(0.02, rel=0.25)
+    assert np.median(h[far]) == pytest.approx(0.05, rel=0.25)
+    np.testing.assert_allclose(size_field(front[:, :1], front, st), 0.02)
+
+
+def test_homogeneous_state_is_transferred_exactly():
+    """An affine u (any homogeneous strain) is carried to the new mesh to round-off."""
+    sc = scene_from_dict(_table())
+    st = AdaptSettings(h_front=0.02, h_max=0.05, pad=0.05)
+    old = remesh(sc.geometry, np.zeros((2, 0)), st)
+    new = remesh(sc.geometry, np.array([[0.2], [0.1]]), st)
+    F = np.array([[0.21, 0.03], [-0.01, 0.19]])
+    u0 = np.zeros(2 * old.n_nodes)
+    u0[0::2], u0[1::2] = F[0] @ old.p, F[1] @ old.p
+    props_old, props_new = adapted_properties(sc, old), adapted_properties(sc, new)
+    a = Stepper(old, props_old, 0.0, u0)
+    b, _ = transfer(a, new, props_new, 0.0, NewtonOptions(), None)
+    np.testing.assert_allclose(b.u[0::2], F[0] @ new.p, atol=1e-14)
+    np.testing.assert_allclose(b.u[1::2], F[1] @ new.p, atol=1e-14)
+    g = b.g
+    np.testing.assert_allclose(g[0], 0.21, atol=1e-12)
+    np.testing.assert_allclose(g[2], 0.02, atol=1e-12)
+    # energy per area unchanged: a homogeneous state's energy is area * W, area conserved
+    assert b.stored_energy() == pytest.approx(a.stored_energy(), rel=1e-10)
+    np.testing.assert_allclose(b.phi, 0.5 * (0.21 + 0.19), atol=1e-9)
+
+
+def test_state_without_a_front_triggers_no_refinement():
+    """No impact: the open strip is an equilibrium, no element is in a front, no remesh."""
+    t = _table()
+    del t["impact"]
+    res = simulate(scene_from_dict(t), progress=False)
+    ad = res.solver_stats["adapt"]
+    assert ad["remeshes"] == 0
+    assert ad["n_elems_final"] == build_mesh(scene_from_dict(t).geometry).n_elems
+    assert not np.any(front_elements(res.mesh, res.eps_vol, res.props.eps_open))
+
+
+def test_front_run_remeshes_and_reports():
+    """A front from the impact: refined where it runs, energy change per remesh recorded."""
+    res = simulate(scene_from_dict(_table()), progress=False)
+    assert not res.outcome.failed
+    ad = res.solver_stats["adapt"]
+    assert ad["n_elems_initial"] > build_mesh(scene_from_dict(_table()).geometry).n_elems
+    assert len(ad["transfers"]) == ad["remeshes"]
+    for r in ad["transfers"]:
+        assert np.isfinite(r["energy_change"])
+    assert np.all(np.isfinite(res.front_positions[1:]))
+
+
+def test_adapt_needs_a_front_size_or_a_length():
+    t = _table()
+    del t["model"]
+    del t["solver"]["front_size"]
+    with pytest.raises(SceneError, match="front_size"):
+        for_scene(scene_from_dict(t))
+    t = _table()
+    t["geometry"]["mesher"] = "crossed"
+    with pytest.raises(SceneError, match="mesher"):
+        for_scene(scene_from_dict(t))
+    with pytest.raises(SceneError, match="front_size"):
+        for_scene(scene_from_dict(_table(front_size=0.5)))
