@@ -26,6 +26,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from fitting.candidates import Candidate, choose, evaluate
+from fitting.constrained import EXACT_DEGREES, fit_shape_constrained
 from fitting.double_well import DoubleWell, DoubleWellError
 from fitting.features import CurveFeatures, energy_features
 from fitting.polynomial import (
@@ -48,6 +50,7 @@ __all__ = [
     "CONVENTION",
     "WINDOW_FLOOR",
     "WINDOW_SAMPLES",
+    "Candidate",
     "Condition",
     "CurveFit",
     "FitError",
@@ -69,7 +72,6 @@ CHI_PER_W = 1.0 / 3.0  # [-] chi = W / 3: Psi = 3 chi for the three lattice dire
 #: what every fitted well's ``fit`` record says about the hand-over
 CONVENTION = "chi = W / 3 (docs/conventions.md)"
 _SHIFT_WARN = 0.5  # warn when the quartic's barrier moves by this fraction of eps_s - eps_b
-_SAME_WELL_ATOL = 1e-6  # [-] a richer fit must keep its first open well at the curve's eps_s
 
 
 class FitError(ValueError):
@@ -102,12 +104,18 @@ class CurveFit:
         The least-squares fit of the specification (over the whole curve, or on its
         window); ``None`` if it is not an admissible well.
     extra
-        Least-squares fits of higher degree with the features imposed exactly.
+        The shape-constrained fits with the open well and the barrier height exact
+        (:func:`~fitting.constrained.fit_shape_constrained`), one per degree that has one.
     failures
         Fit name -> why it gave no admissible well.
     spec
-        The :class:`~fitting.spec.FitSpec` fitted, its window resolved (``eps_max`` set
-        when ``window``).
+        The :class:`~fitting.spec.FitSpec` fitted, its window resolved (``eps_max`` set).
+    candidates
+        Every candidate with its error on the curve (:class:`~fitting.candidates.Candidate`).
+    chosen
+        Name of the candidate handed on (``""``: none, see ``choice``).
+    choice
+        Why that one (or why none): the text of the warning or error, if any.
     primary
         The fit ``spec`` hands on to the continuum.
     """
@@ -120,32 +128,25 @@ class CurveFit:
     extra: tuple[FitResult, ...] = ()
     failures: dict[str, str] = field(default_factory=dict)
     spec: FitSpec = field(default_factory=FitSpec)
+    candidates: tuple[Candidate, ...] = ()
+    chosen: str = ""
+    choice: str = ""
+
+    def candidate(self, name: str) -> Candidate | None:
+        """The candidate called ``name`` (``None`` if there is none)."""
+        return next((c for c in self.candidates if c.name == name), None)
 
     @property
     def primary(self) -> FitResult:
         """The fit handed to the continuum (:class:`FitError` when there is none).
 
-        ``spec.method``'s fit (the quartic, the least-squares fit or the first fit with
-        the features exact); with ``spec.fallback``, when it is missing, the quartic and
-        then the least-squares fit.
+        The candidate ``chosen`` by :func:`fit` (``spec.method``'s fit, or by error on the
+        curve for ``auto``; see :mod:`fitting.spec`).
         """
-        chosen = {"features": self.quartic, "lsq": self.lsq,
-                  "exact": self.extra[0] if self.extra else None}[self.spec.method]
-        if chosen is not None:
-            return chosen
-        if self.spec.fallback:
-            for r in (self.quartic, self.lsq):
-                if r is not None:
-                    return r
-            raise FitError(f"no admissible double well fits this curve: {self.failures}")
-        if self.spec.method == "features":
-            raise FitError(
-                f"no quartic through the features ({self.features.reason or self.failures})"
-            )
-        if self.spec.method == "lsq":
-            raise FitError(self.failures.get("lsq", "no least-squares fit"))
-        raise FitError(f"no fit with the features exact (degrees {list(self.spec.extra_degrees)}"
-                       f"; {self.features.reason or self.failures})")
+        c = self.candidate(self.chosen) if self.chosen else None
+        if c is None or c.result is None:
+            raise FitError(self.choice or "no admissible double well fits this curve")
+        return c.result
 
     def well(self, source: str = "") -> DoubleWell:
         """The primary DoubleWell with features, fit summary and residuals in ``fit``."""
@@ -236,84 +237,130 @@ def fit(samples: EnvelopeSamples, spec: FitSpec | None = None, *, name: str = ""
     return _fit_all(np.asarray(samples.eps), np.asarray(samples.W), feats, spec, name)
 
 
-def _fit_all(e: NDArray, w: NDArray, feats: CurveFeatures, spec: FitSpec, name: str
-             ) -> CurveFit:
-    """The fits of ``spec`` to the samples ``e, w`` with features ``feats``."""
+def _fit_all(e: NDArray, w: NDArray, feats: CurveFeatures, spec: FitSpec, name: str,
+             *, exact_default: bool = True) -> CurveFit:
+    """The fits of ``spec`` to the samples ``e, w`` with features ``feats``, and the choice."""
     chi = chi_from_W(w)  # the one hand-over from W to chi
-    quartic, extra, failures = _feature_fits(e, chi, feats, spec.extra_degrees, name)
+    em = spec.eps_max
+    if em is None:
+        em = feats.eps_s + (feats.eps_s - feats.eps_b) if feats.bistable else float(e.max())
+    spec = replace(spec, eps_max=float(em))
+    quartic, failures = _quartic(e, chi, feats, name)
+    degrees = spec.extra_degrees or (EXACT_DEGREES if exact_default else ())
+    extra = _exact_fits(e, chi, feats, spec, degrees, name, failures)
     eps_b = feats.eps_b if feats.bistable else None
     lsq = None
-    if spec.window:
-        em = spec.eps_max
-        if em is None:
-            em = feats.eps_s + (feats.eps_s - feats.eps_b) if feats.bistable else float(e.max())
-        spec = replace(spec, eps_max=float(em))
-        try:
+    try:
+        if spec.window:
             lsq = fit_window(e, chi, spec.degree, eps_max=spec.eps_max, weight=spec.weight,
                              eps_b=eps_b, name=name)
-        except (DoubleWellError, ValueError) as exc:
-            failures["lsq"] = str(exc)
-            logger.warning("least-squares fit on the window failed: %s", exc)
-    else:
-        try:
+        else:
             lsq = fit_polynomial(e, chi, spec.degree, eps_b=eps_b, name=name)
-        except DoubleWellError as exc:
-            failures["lsq"] = str(exc)
-            logger.warning("least-squares degree-%d fit is not an admissible well: %s",
-                           spec.degree, exc)
-    return CurveFit(e, w, feats, quartic, lsq, tuple(extra), failures, spec)
+    except (DoubleWellError, ValueError) as exc:
+        failures["lsq"] = str(exc)
+        logger.info("least-squares degree-%d fit is not an admissible well: %s",
+                    spec.degree, exc)
+    named = [("features", quartic), ("lsq", lsq)]
+    named += [(f"exact_deg{r.well.powers[-1]}", r) for r in extra]
+    named += [(k.replace("lsq_features_exact_deg", "exact_deg"), None) for k in failures
+              if k.startswith("lsq_features_exact_deg")]
+    reasons = {"features": failures.get("quartic_features", feats.reason),
+               "lsq": failures.get("lsq", "")}
+    reasons.update({k.replace("lsq_features_exact_deg", "exact_deg"): v
+                    for k, v in failures.items() if k.startswith("lsq_features_exact_deg")})
+    cands = tuple(evaluate(n, r, reasons.get(n, ""), feats, e, chi, spec.eps_max,
+                           spec.tolerance) for n, r in named)
+    chosen, choice = _choose(cands, feats, spec)
+    return CurveFit(e, w, feats, quartic, lsq, tuple(extra), failures, spec, cands, chosen,
+                    choice)
 
 
-def _feature_fits(e: NDArray, chi: NDArray, feats: CurveFeatures,
-                  extra_degrees: tuple[int, ...], name: str
-                  ) -> tuple[FitResult | None, list[FitResult], dict[str, str]]:
-    """The quartic through the features and the fits with the features exact."""
-    quartic = None
-    extra: list[FitResult] = []
+def _choose(cands: tuple[Candidate, ...], feats: CurveFeatures, spec: FitSpec
+            ) -> tuple[str, str]:
+    """``(name of the candidate handed on, why)``; logs the warnings (module spec)."""
+    by = {c.name: c for c in cands}
+    table = "; ".join(f"{c.name}: {c.reason or 'ok'}" for c in cands)
+    if not feats.bistable:
+        lsq = by.get("lsq")
+        if spec.allow_monostable and lsq is not None and lsq.result is not None:
+            logger.warning("the curve is monostable (%s); handing on the monostable "
+                           "least-squares fit (allow_monostable)", feats.reason)
+            return "lsq", f"monostable curve ({feats.reason}); allow_monostable"
+        return "", (f"the curve is monostable ({feats.reason}): no double well to hand on "
+                    "(allow_monostable hands on the monostable least-squares fit)")
+    auto = choose(cands)
+    if spec.method == "auto":
+        if auto is not None:
+            return auto.name, f"auto: {auto.name}, the smallest rms within the tolerance"
+        return "", (f"no candidate holds the barrier height from the open well and the open "
+                    f"well's strain within {100 * spec.tolerance:.3g} % of the curve's: "
+                    f"{table}. The FEA barrier is a kink where the closed and the open branch "
+                    "cross, which a polynomial reaches only by a shape constraint "
+                    "(method 'exact', docs/fitting.md)")
+    asked = [c for c in cands if c.name == spec.method or (
+        spec.method == "exact" and c.name.startswith("exact_deg"))]
+    ok = [c for c in asked if c.admissible]
+    if ok:
+        best = min(ok, key=lambda c: (not c.meets, c.rms))
+        if not best.meets:
+            logger.warning("the %s fit handed on is outside the tolerance: %s%s", best.name,
+                           best.reason, "" if auto is None else
+                           f" ('auto' would hand on {auto.name})")
+        return best.name, f"{spec.method}: {best.name}" + ("" if best.meets else
+                                                          f" ({best.reason})")
+    why = "; ".join(f"{c.name}: {c.reason}" for c in asked) or "not fitted"
+    alt = (auto.name if auto is not None else
+           next((c.name for c in cands if c.admissible), ""))
+    if spec.fallback and alt:
+        logger.warning("the %s fit was rejected (%s); handing on %s instead (fallback)",
+                       spec.method, why, alt)
+        return alt, f"{spec.method} rejected ({why}); fallback: {alt}"
+    hint = f"; the fit chosen by its error on the curve would be {alt!r}" if alt else ""
+    return "", f"the {spec.method} fit was rejected ({why}){hint}"
+
+
+def _quartic(e: NDArray, chi: NDArray, feats: CurveFeatures, name: str
+             ) -> tuple[FitResult | None, dict[str, str]]:
+    """The paper's quartic through the features (``None`` when monostable), failures."""
     failures: dict[str, str] = {}
     if not feats.bistable:
-        return quartic, extra, failures
-    eps_b = feats.eps_b
-    chi_b, chi_s = float(chi_from_W(feats.W_b)), float(chi_from_W(feats.W_s))
+        return None, failures
+    chi_b = float(chi_from_W(feats.W_b))
     try:
-        quartic = fit_quartic_to_features(
-            feats.eps_b, chi_b, feats.eps_s, chi_s, eps=e, chi=chi, name=name
-        )
+        quartic = fit_quartic_to_features(feats.eps_b, chi_b, feats.eps_s,
+                                          float(chi_from_W(feats.W_s)), eps=e, chi=chi,
+                                          name=name)
     except DoubleWellError as exc:
         failures["quartic_features"] = str(exc)
-        logger.warning("no admissible quartic through the features: %s", exc)
-    if quartic is not None and quartic.well.bistable:
+        logger.info("no admissible quartic through the features: %s", exc)
+        return None, failures
+    if quartic.well.bistable and abs(quartic.eps_b_shift) > _SHIFT_WARN * (
+            feats.eps_s - feats.eps_b):
         own = quartic.well.features
-        if abs(quartic.eps_b_shift) > _SHIFT_WARN * (feats.eps_s - feats.eps_b):
-            logger.warning(
-                "the paper's quartic puts its own barrier at eps = %.4f (curve: %.4f) with "
-                "chi = %.4g Pa (curve: %.4g Pa at eps_b); a richer well "
-                "(extra_degrees) may follow the curve better",
-                own.eps_b,
-                feats.eps_b,
-                own.chi_b,
-                chi_b,
-            )
-    conds = (
-        Condition(feats.eps_b, chi_b),
-        Condition(feats.eps_b, 0.0, 1),
-        Condition(feats.eps_s, chi_s),
-        Condition(feats.eps_s, 0.0, 1),
-    )
-    for deg in extra_degrees:
+        logger.info("the paper's quartic puts its own barrier at eps = %.4f (curve: %.4f) "
+                    "with chi = %.4g Pa (curve: %.4g Pa at eps_b)", own.eps_b, feats.eps_b,
+                    own.chi_b, chi_b)
+    return quartic, failures
+
+
+def _exact_fits(e: NDArray, chi: NDArray, feats: CurveFeatures, spec: FitSpec,
+                degrees: tuple[int, ...], name: str, failures: dict[str, str]
+                ) -> list[FitResult]:
+    """The shape-constrained fits of ``degrees`` (failures recorded in ``failures``)."""
+    out: list[FitResult] = []
+    if not feats.bistable:
+        return out
+    for deg in degrees:
         try:
-            r = fit_polynomial(e, chi, deg, conditions=conds, eps_b=eps_b, name=name)
-            own = r.well.features
-            if not (own.bistable and abs(own.eps_s - feats.eps_s) < _SAME_WELL_ATOL):
-                raise DoubleWellError(
-                    f"the degree-{deg} polynomial meets the features but its own first "
-                    f"wells are elsewhere ({r.well.describe()})"
-                )
-            extra.append(replace(r, method="lsq+features"))
+            out.append(fit_shape_constrained(
+                e, chi, deg, eps_b=feats.eps_b, chi_b=float(chi_from_W(feats.W_b)),
+                eps_s=feats.eps_s, chi_s=float(chi_from_W(feats.W_s)),
+                eps_max=spec.eps_max, weight=spec.weight, barrier_at=spec.barrier_at,
+                name=name))
         except (DoubleWellError, ValueError) as exc:
             failures[f"lsq_features_exact_deg{deg}"] = str(exc)
-            logger.warning("degree-%d fit with exact features failed: %s", deg, exc)
-    return quartic, extra, failures
+            logger.info("degree-%d fit with exact features failed: %s", deg, exc)
+    return out
 
 
 def fit_energy_curve(
@@ -350,9 +397,10 @@ def fit_energy_curve(
     """
     e = np.asarray(eps, dtype=float).ravel()
     w = np.asarray(W, dtype=float).ravel()
-    spec = FitSpec(degree=lsq_degree, extra_degrees=tuple(extra_degrees))
+    spec = FitSpec(method="features", degree=lsq_degree, window=False, weight="uniform",
+                   extra_degrees=tuple(extra_degrees), fallback=True, allow_monostable=True)
     feats = energy_features(e, w, **feature_kwargs)
-    return _fit_all(e, w, feats, spec, name)
+    return _fit_all(e, w, feats, spec, name, exact_default=False)
 
 
 def fit_curve(curve: EnergyCurve, **kwargs: Any) -> CurveFit:

@@ -6,23 +6,35 @@ fits with the features exact (:func:`fitting.fit.fit`). The specification says h
 least-squares fit is made and which of these is handed on to the continuum
 (:attr:`fitting.fit.CurveFit.primary`):
 
+``method = "auto"`` (the default)
+    every candidate below is fitted and measured on the curve
+    (:mod:`fitting.candidates`: barrier strain and height seen from the open well, open
+    well's strain and level, rms over the window); the one handed on is the admissible
+    candidate within ``tolerance`` (relative, on the barrier height from the open well
+    and on the open-well strain) with the smallest rms. None within it is a
+    :class:`fitting.fit.FitError` that lists every candidate and why;
 ``method = "features"``
     the paper's quartic through the barrier and the open well
     (:func:`fitting.fit.fit_quartic_to_features`);
 ``method = "lsq"``
-    the least-squares fit of ``degree``: over the samples as they are
-    (:func:`fitting.fit.fit_polynomial`), or with ``window`` on
+    the least-squares fit of ``degree``: with ``window`` (the default) on
     :math:`[\varepsilon_{min}, \varepsilon_{max}]` resampled on uniform strains with
-    ``weight`` (:func:`fitting.fit.fit_window`); ``eps_max = None`` there means
+    ``weight`` (:func:`fitting.fit.fit_window`), else over the samples as they are
+    (:func:`fitting.fit.fit_polynomial`); ``eps_max = None`` means
     :math:`\varepsilon_s + (\varepsilon_s - \varepsilon_b)` of the curve's features, or
     the whole curve when it is monostable;
 ``method = "exact"``
-    the first of ``extra_degrees``, least squares with chi and chi' = 0 imposed at
-    eps_b and eps_s.
+    the shape-constrained polynomial with the open well and the barrier height exact
+    (:func:`fitting.constrained.fit_shape_constrained`), of the degree in
+    ``extra_degrees`` (default :data:`fitting.constrained.EXACT_DEGREES`) with the
+    smallest rms; ``barrier_at`` says whether its barrier strain is the curve's or
+    chosen by least squares.
 
-With ``fallback`` a missing fit (no quartic for a monostable curve, an inadmissible
-least-squares polynomial) hands on the other one (quartic <-> least squares); without
-it, a missing fit is a :class:`fitting.fit.FitError`.
+A method other than ``auto`` hands on its fit when it is admissible (a warning when it
+misses the tolerance); when it is not, that is a :class:`fitting.fit.FitError` naming
+the fit ``auto`` would choose, or, with ``fallback``, the ``auto`` choice with a warning
+naming both. A monostable curve is a :class:`fitting.fit.FitError` unless
+``allow_monostable`` (then the least-squares fit, monostable, is handed on).
 """
 
 from __future__ import annotations
@@ -31,9 +43,10 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-__all__ = ["FIT_METHODS", "FIT_WEIGHTS", "FitSpec"]
+__all__ = ["BARRIER_AT", "FIT_METHODS", "FIT_WEIGHTS", "FitSpec"]
 
-FIT_METHODS = ("features", "lsq", "exact")
+FIT_METHODS = ("auto", "features", "lsq", "exact")
+BARRIER_AT = ("free", "curve")
 FIT_WEIGHTS = ("relative", "uniform")
 
 
@@ -44,7 +57,7 @@ class FitSpec:
     Attributes
     ----------
     method
-        ``"features"``, ``"lsq"`` or ``"exact"``: the fit handed on.
+        ``"auto"``, ``"features"``, ``"lsq"`` or ``"exact"``: the fit handed on.
     degree
         Even degree of the least-squares fit (``>= 2``; ``>= 4`` with ``window``).
     window
@@ -55,25 +68,37 @@ class FitSpec:
     weight
         Window weights, ``"relative"`` or ``"uniform"``.
     extra_degrees
-        Degrees of the least-squares fits with the features exact (even, ``>= 6``; a
-        degree that cannot meet the four conditions is reported in ``failures``).
+        Degrees of the fits with the features exact (even, ``>= 6``; default: those of
+        :data:`fitting.constrained.EXACT_DEGREES` for ``auto`` and ``exact``); a degree
+        that cannot meet the conditions is reported in ``failures``.
     fallback
-        Hand on the other fit when the method's is missing.
+        Hand on the ``auto`` choice, with a warning naming both, when the method's fit
+        is not admissible (default: an error).
+    tolerance
+        Relative tolerance on the barrier height from the open well and on the open-well
+        strain (``0 < tolerance < 1``).
+    allow_monostable
+        Hand on a monostable least-squares fit of a monostable curve.
+    barrier_at
+        ``"free"`` or ``"curve"``: the exact fit's barrier strain.
 
     Examples
     --------
-    >>> s = FitSpec.from_dict({"method": "lsq", "degree": 8, "window": True})
-    >>> s.weight, s.eps_max, FitSpec.from_dict(s.to_dict()) == s
-    ('uniform', None, True)
+    >>> s = FitSpec.from_dict({"method": "lsq", "degree": 8})
+    >>> s.window, s.weight, s.eps_max, FitSpec.from_dict(s.to_dict()) == s
+    (True, 'relative', None, True)
     """
 
-    method: str = "features"
-    degree: int = 4
-    window: bool = False
+    method: str = "auto"
+    degree: int = 8
+    window: bool = True
     eps_max: float | None = None
-    weight: str = "uniform"
+    weight: str = "relative"
     extra_degrees: tuple[int, ...] = ()
-    fallback: bool = True
+    fallback: bool = False
+    tolerance: float = 0.05
+    allow_monostable: bool = False
+    barrier_at: str = "free"
 
     def __post_init__(self) -> None:
         if self.method not in FIT_METHODS:
@@ -91,10 +116,15 @@ class FitSpec:
                 raise ValueError(f"eps_max: a strain > 0 or None, got {em!r}")
             object.__setattr__(self, "eps_max", float(em))
         extra = tuple(self.extra_degrees)
-        if not all(isinstance(d, int) and not isinstance(d, bool) and d > 0 for d in extra):
-            raise ValueError(f"extra_degrees: positive integers, got {list(extra)}")
+        if not all(_even_int(d, 6) for d in extra):
+            raise ValueError(f"extra_degrees: even integers >= 6, got {list(extra)}")
         object.__setattr__(self, "extra_degrees", extra)
-        for name in ("window", "fallback"):
+        tol = self.tolerance
+        if isinstance(tol, bool) or not isinstance(tol, int | float) or not 0.0 < tol < 1.0:
+            raise ValueError(f"tolerance: a fraction in (0, 1), got {tol!r}")
+        if self.barrier_at not in BARRIER_AT:
+            raise ValueError(f"barrier_at: one of {list(BARRIER_AT)}, got {self.barrier_at!r}")
+        for name in ("window", "fallback", "allow_monostable"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name}: true or false, got {getattr(self, name)!r}")
 

@@ -193,15 +193,19 @@ def test_shallow_kinked_fea_like_curve_fits_and_reports_the_barrier_shift(caplog
     assert q.well.features.eps_s == pytest.approx(0.28, abs=1e-10)
     # the quartic's own barrier lands near 0.17, far from the kink at 0.268
     assert q.eps_b_shift < -0.05, q.eps_b_shift
-    assert "own barrier" in caplog.text
-    # inadmissible richer fits are reported, not raised
+    assert "outside the tolerance" in caplog.text  # asked for, handed on, but loudly
     assert cf.primary is q
-    assert all(r.method == "lsq+features" for r in cf.extra)
-    # degree 6 meets the features but has its own first wells at 0.06 / 0.16; degree 8
-    # has c2 < 0: both are reported, neither is handed on
-    assert cf.extra == ()
-    assert set(cf.failures) == {"lsq_features_exact_deg6", "lsq_features_exact_deg8"}
-    assert "elsewhere" in cf.failures["lsq_features_exact_deg6"]
+    # the shape-constrained fits (fitting.constrained) hold the open well and the barrier
+    # height from it exactly where the unconstrained null-space fits of degree 6 / 8 had
+    # their own first wells at 0.06 / 0.16 or c2 < 0; at degree 6 (q quadratic) no
+    # positive q falls 1.2 Pa within 0.012 and rises 52.4 Pa before: reported, not raised
+    assert [(r.method, r.well.powers[-1]) for r in cf.extra] == [("exact", 8)]
+    assert "cannot all hold" in cf.failures["lsq_features_exact_deg6"]
+    for r in cf.extra:
+        f = r.well.features
+        assert f.eps_s == pytest.approx(0.28, abs=1e-6)
+        assert f.barrier == pytest.approx((52.4 - 51.2) / 3, rel=1e-6)
+    assert cf.candidate("exact_deg8").meets and not cf.candidate("features").meets
 
 
 def test_point_record_without_an_admissible_fit_keeps_the_features():
@@ -213,7 +217,7 @@ def test_point_record_without_an_admissible_fit_keeps_the_features():
     rec = cf.point_record()
     assert rec["coeffs"] == []
     assert rec["fit_method"] == "none"
-    assert "no admissible" in rec["fit_error"]
+    assert "monostable" in rec["fit_error"]
     assert rec["bistable"] is False
     assert "not resolved" in rec["reason"]
 

@@ -43,7 +43,9 @@ def test_fit_spec_round_trips_and_names_bad_keys():
 
 def test_fit_is_fit_energy_curve_and_the_window_fit():
     s = EnvelopeSamples.from_table(E, KINKED)
-    a, b = fit(s), fit_energy_curve(E, KINKED)
+    legacy = FitSpec("features", 4, window=False, weight="uniform", fallback=True,
+                     allow_monostable=True)
+    a, b = fit(s, legacy), fit_energy_curve(E, KINKED)
     assert a.primary.well.coeffs == b.primary.well.coeffs
     cf = fit(s, FitSpec("lsq", 8, window=True, weight="relative", fallback=False))
     f = cf.features
@@ -54,9 +56,9 @@ def test_fit_is_fit_energy_curve_and_the_window_fit():
 
 def test_strict_and_fallback_policies_on_a_monostable_curve():
     s = EnvelopeSamples.from_table(E, 1.4e5 * E**2)  # a mechanism: hinge bending only
-    with pytest.raises(FitError, match="no quartic through the features"):
-        _ = fit(s, FitSpec(fallback=False)).primary
-    p = fit(s).primary  # falls back on the least-squares fit: the parabola itself
+    with pytest.raises(FitError, match="the curve is monostable .* allow_monostable"):
+        _ = fit(s).primary
+    p = fit(s, FitSpec(allow_monostable=True)).primary  # the least-squares parabola
     assert p.method == "lsq"
     assert p.well.coeffs == pytest.approx((1.4e5 / 3,), rel=1e-9)
 

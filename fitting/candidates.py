@@ -1,0 +1,141 @@
+r"""Each candidate double well's error on the curve, and the choice among them.
+
+A candidate (the paper's quartic, the least-squares fit, the fits with the features
+exact) is measured against the curve it was fitted to, in chi units
+(:math:`\chi = W / 3`, docs/conventions.md):
+
+- the barrier strain :math:`\varepsilon_b` and its height **seen from the open well**,
+  :math:`\chi_b - \chi_s` (what a front must overcome to leave the open state);
+- the open well's strain :math:`\varepsilon_s` and level :math:`\chi_s`;
+- the rms of :math:`\chi_{fit} - \chi` over the samples in the window
+  :math:`[0, \varepsilon_{max}]` (the same window for every candidate).
+
+A candidate is *admissible* when it is a double well whose only stationary points on
+:math:`(0, \varepsilon_{max}]` are one barrier and one open well; it *meets the
+tolerance* when, besides, the barrier height from the open well and the open-well strain
+are within ``tolerance`` (relative) of the curve's. :func:`choose` picks the admissible
+candidate that meets the tolerance with the smallest rms.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fitting.features import CurveFeatures
+from fitting.polynomial import FitResult
+
+__all__ = ["Candidate", "choose", "evaluate"]
+
+_KEYS = ("eps_b", "barrier", "eps_s", "chi_s")
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A candidate fit, its error on the curve and whether it may be handed on.
+
+    Attributes
+    ----------
+    name
+        ``"features"``, ``"lsq"`` or ``"exact_degN"``.
+    result
+        The fit (``None`` when it could not be made).
+    reason
+        Why it is not admissible, or why it misses the tolerance; ``""`` when it meets it.
+    curve, fitted
+        ``eps_b, barrier, eps_s, chi_s`` of the curve and of the fit (chi units [Pa]);
+        ``barrier = chi_b - chi_s``.
+    rel_error
+        ``fitted / curve - 1`` of each.
+    rms
+        rms of ``chi_fit - chi`` over the window's samples [Pa].
+    admissible, meets
+        A double well with one barrier and one open well in the window; and within the
+        tolerance on ``barrier`` and ``eps_s``.
+    """
+
+    name: str
+    result: FitResult | None
+    reason: str
+    curve: dict[str, float] = field(default_factory=dict)
+    fitted: dict[str, float] = field(default_factory=dict)
+    rel_error: dict[str, float] = field(default_factory=dict)
+    rms: float = math.nan
+    admissible: bool = False
+    meets: bool = False
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable row of the candidate table (``None`` for ``nan``)."""
+
+        def _f(d: dict[str, float]) -> dict[str, float | None]:
+            return {k: None if math.isnan(v) else float(v) for k, v in d.items()}
+
+        r = self.result
+        return {
+            "name": self.name,
+            "admissible": self.admissible,
+            "meets_tolerance": self.meets,
+            "reason": self.reason,
+            "curve": _f(self.curve),
+            "fit": _f(self.fitted),
+            "rel_error": _f(self.rel_error),
+            "rms_window": None if math.isnan(self.rms) else float(self.rms),
+            "coeffs": None if r is None else list(r.well.coeffs),
+            "summary": None if r is None else r.summary(),
+        }
+
+
+def evaluate(name: str, result: FitResult | None, reason: str, feats: CurveFeatures,
+             eps: NDArray, chi: NDArray, eps_max: float, tolerance: float) -> Candidate:
+    """The :class:`Candidate` of ``result`` against the curve ``eps, chi`` (chi units).
+
+    ``reason`` says why ``result`` is ``None``; ``feats`` are the curve's (W units).
+    """
+    nan = math.nan
+    curve = {"eps_b": feats.eps_b, "barrier": (feats.W_b - feats.W_s) / 3.0,
+             "eps_s": feats.eps_s, "chi_s": feats.W_s / 3.0} if feats.bistable else {
+        k: nan for k in _KEYS}
+    if result is None:
+        return Candidate(name, None, reason or "not fitted", curve)
+    well = result.well
+    m = eps <= eps_max
+    rms = float(np.sqrt(np.mean((well.chi(eps[m]) - chi[m]) ** 2))) if m.any() else nan
+    f = well.features
+    fitted = {"eps_b": f.eps_b, "barrier": f.barrier, "eps_s": f.eps_s, "chi_s": f.chi_s}
+    rel = {k: fitted[k] / curve[k] - 1.0 if curve[k] else nan for k in _KEYS}
+    base = Candidate(name, result, "", curve, fitted, rel, rms)
+    if not f.bistable:
+        return _with(base, f"monostable: {well.describe()}")
+    sp = [float(r) for r in well.stationary_points() if 0.0 < r <= eps_max]
+    if len(sp) != 2:
+        return _with(base, f"{len(sp)} stationary points on (0, {eps_max:.4g}] "
+                           f"({np.round(sp, 4).tolist()}), not one barrier and one open well")
+    if not feats.bistable:
+        return _with(base, "", admissible=True)
+    worst = [k for k in ("barrier", "eps_s") if not abs(rel[k]) <= tolerance]
+    if worst:
+        why = "; ".join(f"{k} {fitted[k]:.4g} against the curve's {curve[k]:.4g} "
+                        f"({100 * rel[k]:+.1f} %)" for k in worst)
+        return _with(base, f"outside the {100 * tolerance:.3g} % tolerance: {why}",
+                     admissible=True)
+    return _with(base, "", admissible=True, meets=True)
+
+
+def _with(c: Candidate, reason: str, *, admissible: bool = False, meets: bool = False
+          ) -> Candidate:
+    return Candidate(c.name, c.result, reason, c.curve, c.fitted, c.rel_error, c.rms,
+                     admissible, meets)
+
+
+def choose(candidates: tuple[Candidate, ...], names: tuple[str, ...] | None = None
+           ) -> Candidate | None:
+    """The candidate meeting the tolerance with the smallest rms (``None``: none does).
+
+    ``names`` restricts the choice (default: every candidate).
+    """
+    ok = [c for c in candidates if c.meets and (names is None or c.name in names)]
+    return min(ok, key=lambda c: c.rms) if ok else None
