@@ -56,9 +56,9 @@ def test_fit_is_fit_energy_curve_and_the_window_fit():
 
 def test_strict_and_fallback_policies_on_a_monostable_curve():
     s = EnvelopeSamples.from_table(E, 1.4e5 * E**2)  # a mechanism: hinge bending only
-    with pytest.raises(FitError, match="the curve is monostable .* allow_monostable"):
+    with pytest.raises(FitError, match="the curve is monostable.*allow_monostable"):
         _ = fit(s).primary
-    p = fit(s, FitSpec(allow_monostable=True)).primary  # the least-squares parabola
+    p = fit(s, FitSpec(degree=4, window=False, allow_monostable=True)).primary  # parabola
     assert p.method == "lsq"
     assert p.well.coeffs == pytest.approx((1.4e5 / 3,), rel=1e-9)
 
