@@ -315,7 +315,8 @@ def _choose(cands: tuple[Candidate, ...], feats: CurveFeatures, spec: FitSpec
         logger.warning("the %s fit was rejected (%s); handing on %s instead (fallback)",
                        spec.method, why, alt)
         return alt, f"{spec.method} rejected ({why}); fallback: {alt}"
-    hint = f"; the fit chosen by its error on the curve would be {alt!r}" if alt else ""
+    hint = (f"; the fit chosen by its error on the curve would be {alt!r}" if auto else
+            f"; no candidate is within the tolerance (admissible: {alt!r})" if alt else "")
     return "", f"the {spec.method} fit was rejected ({why}){hint}"
 
 

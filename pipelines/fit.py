@@ -6,11 +6,15 @@ branches' lower envelope is fitted, with their crossings as known kinks), or a p
 ``eps_vol, W [Pa]`` (``.csv``/``.txt``, two columns, ``#`` comments; or an ``.npz`` with
 arrays ``eps_vol`` (or ``eps``) and ``W``). Writes
 
-- ``double_well.json``: the :class:`fitting.DoubleWell` for the continuum (the paper's
-  quartic through the features when bistable, else the least-squares fit), with the
-  features, fit conditions and residuals in its ``fit`` record;
-- ``fit.json``: features, every fit's coefficients, exact conditions, barrier shift and
-  residuals;
+- ``double_well.json``: the :class:`fitting.DoubleWell` for the continuum, the fit that
+  :class:`fitting.spec.FitSpec` chooses (``--use auto``, the default: the candidate that
+  holds the barrier height from the open well and the open-well strain within
+  ``--tolerance`` with the smallest rms), with the features, fit conditions and residuals
+  in its ``fit`` record; not written when no fit is admissible (exit status 1, the
+  message says why) or the curve is monostable (unless ``--allow-monostable``);
+- ``fit.json``: features, every candidate's error on the curve (barrier strain and
+  height from the open well, open-well strain and level, rms over the window; admissible,
+  within the tolerance, and why not), the choice, every fit's coefficients;
 - ``fit.png``: data, fits and features, and the residuals;
 - ``run.json``: provenance.
 """
@@ -21,7 +25,6 @@ import argparse
 import dataclasses
 import json
 import logging
-import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -101,8 +104,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="fit the double well chi(eps) to a cell energy curve",
         description=(
             "Fit chi(eps) = sum c_k eps^k (chi = W / 3) to a cell's W(eps_vol): the paper's "
-            "quartic through the barrier and the open well, and least squares over the whole "
-            "curve. Writes double_well.json (for scenes), fit.json, fit.png and run.json."
+            "quartic through the features, least squares, and the shape-constrained "
+            "polynomials with the open well and the barrier height exact; each measured on "
+            "the curve, the one handed on chosen by that error (--use auto). The same "
+            "options as samm run's fit table. Writes double_well.json (for scenes), fit.json "
+            "(every candidate's error), fit.png and run.json."
         ),
     )
     p.add_argument("curve", type=Path, help="EnergyCurve stem/.npz/.json, or a .csv/.txt table")
@@ -110,26 +116,43 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "--out", type=Path, default=Path("out/fit"), help="output directory (default: out/fit)"
     )
     p.add_argument(
-        "--lsq-degree",
-        type=int,
-        default=4,
-        help="degree of the least-squares fit over the whole curve (default 4)",
+        "--use",
+        choices=["auto", "features", "lsq", "exact"],
+        default="auto",
+        help="which fit goes to double_well.json: auto (default: the candidate within "
+        "--tolerance of the curve's barrier height from the open well and open-well strain "
+        "with the smallest rms), the paper's quartic (features), least squares (lsq), or the "
+        "shape-constrained polynomial with the open well and barrier height exact (exact)",
     )
+    p.add_argument("--degree", "--lsq-degree", dest="degree", type=int, default=8,
+                   help="even degree of the least-squares fit (default 8)")
+    p.add_argument("--window", action=argparse.BooleanOptionalAction, default=True,
+                   help="least squares on [0, --eps-max] resampled uniformly (default) or "
+                   "over the samples as they are (--no-window)")
+    p.add_argument("--eps-max", type=float, default=None,
+                   help="end of the fitted window (default eps_s + (eps_s - eps_b))")
+    p.add_argument("--weight", choices=["relative", "uniform"], default="relative",
+                   help="window weights (default relative)")
     p.add_argument(
         "--extra-degree",
         type=int,
         action="append",
         default=[],
-        help="also fit this even degree with the features imposed exactly (repeatable)",
+        help="degrees of the exact fit to try (repeatable; default 6, 8, 10, 12, 14; "
+        "--use exact hands on the one with the smallest rms)",
     )
-    p.add_argument(
-        "--use",
-        choices=["features", "lsq", "exact"],
-        default="features",
-        help="which fit goes to double_well.json when bistable: the paper's quartic "
-        "(features, default), the least-squares fit (lsq), or the first --extra-degree fit "
-        "with the features exact (exact)",
-    )
+    p.add_argument("--barrier-at", choices=["free", "curve"], default="free",
+                   help="the exact fit's barrier strain: by least squares (free, default) "
+                   "or the curve's")
+    p.add_argument("--tolerance", type=float, default=0.05,
+                   help="relative tolerance on the barrier height from the open well and "
+                   "the open-well strain (default 0.05)")
+    p.add_argument("--fallback", action="store_true",
+                   help="if the --use fit is rejected, hand on the auto choice (a warning "
+                   "names both) instead of failing")
+    p.add_argument("--allow-monostable", action="store_true",
+                   help="for a monostable curve, write the monostable least-squares fit "
+                   "(default: exit status 1)")
     p.add_argument("--name", default="", help="label of the double well")
     p.add_argument(
         "--min-depth",
@@ -144,10 +167,14 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def _report(fit: CurveFit) -> dict[str, Any]:
     fits = {"quartic_features": fit.quartic, "lsq": fit.lsq}
-    fits.update({f"lsq_features_exact_deg{r.well.powers[-1]}": r for r in fit.extra})
+    fits.update({f"exact_deg{r.well.powers[-1]}": r for r in fit.extra})
     return {
         "features_W": fit.features.to_dict(),
         "convention": "chi = W / 3",
+        "spec": fit.spec.to_dict(),
+        "chosen": fit.chosen or None,
+        "choice": fit.choice,
+        "candidates": [c.to_dict() for c in fit.candidates],
         "fits": {
             k: None
             if r is None
@@ -163,59 +190,62 @@ def _report(fit: CurveFit) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the command; 0 on success, 2 on unreadable input."""
+    """Run the command; 0 on success, 1 when no fit is handed on, 2 on bad input."""
     from fitting.map_plots import plot_fit
 
     try:
         samples, info = load_curve_samples(args.curve)
         if args.min_depth is not None:
             samples = dataclasses.replace(samples, min_depth=args.min_depth)
-        spec = FitSpec(method=args.use, degree=args.lsq_degree,
-                       extra_degrees=tuple(args.extra_degree))
+        spec = FitSpec(method=args.use, degree=args.degree, window=args.window,
+                       eps_max=args.eps_max, weight=args.weight,
+                       extra_degrees=tuple(args.extra_degree), fallback=args.fallback,
+                       tolerance=args.tolerance, allow_monostable=args.allow_monostable,
+                       barrier_at=args.barrier_at)
         cf = fit(samples, spec, name=args.name)
     except (CurveInputError, ValueError, OSError) as exc:
         logger.error("%s", exc)
         return 2
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    if args.use == "exact" and not cf.extra:
-        logger.error("--use exact needs --extra-degree N and a bistable curve")
-        return 2
-    try:
-        well = cf.well(source=info["path"])
-    except FitError as exc:
-        logger.error("%s", exc)
-        return 1
-    well.save(out / "double_well.json")
+    (out / "double_well.json").unlink(missing_ok=True)  # never leave a stale well behind
     report = _report(cf) | {"source": info}
     (out / "fit.json").write_text(json.dumps(report, indent=2) + "\n")
     fig = plot_fit(cf, title=args.name or Path(info["path"]).name)
     fig.savefig(out / "fit.png", dpi=130)
+    for c in cf.candidates:
+        logger.info("candidate %s: %s", c.name, _candidate_line(c))
+    try:
+        well = cf.well(source=info["path"])
+    except FitError as exc:
+        logger.error("no double_well.json written: %s (see %s)", exc, out / "fit.json")
+        return 1
+    well.save(out / "double_well.json")
     prov = Provenance(
         settings={
             "command": "fit",
             "curve": info["path"],
             "input_hash": hash_inputs([samples.eps.tolist(), samples.W.tolist()]),
-            "lsq_degree": args.lsq_degree,
-            "extra_degrees": list(args.extra_degree),
+            "spec": cf.spec.to_dict(),
         }
     )
     (out / "run.json").write_text(
         json.dumps({"provenance": prov.to_dict(), "argv": sys.argv[1:]}, indent=2) + "\n"
     )
-    logger.info("%s", well.describe())
-    if cf.quartic is not None:
-        logger.info(
-            "quartic through features: eps_b shift %.3g, rms residual %.3g Pa (chi); "
-            "least squares rms %.3g Pa",
-            cf.quartic.eps_b_shift,
-            cf.quartic.residual_rms,
-            math.nan if cf.lsq is None else cf.lsq.residual_rms,
-        )
-    else:
-        logger.info("monostable: %s", cf.features.reason)
+    logger.info("%s (%s)", well.describe(), cf.choice)
     logger.info("wrote %s", out)
     return 0
+
+
+def _candidate_line(c: Any) -> str:
+    if c.result is None or not c.admissible:
+        return f"rejected: {c.reason}"
+    e = c.rel_error
+    return (f"barrier from the open well {c.fitted['barrier']:.4g} Pa "
+            f"({100 * e['barrier']:+.1f} %), eps_s {c.fitted['eps_s']:.4f} "
+            f"({100 * e['eps_s']:+.2f} %), eps_b {c.fitted['eps_b']:.4f} "
+            f"({100 * e['eps_b']:+.2f} %), rms {c.rms:.3g} Pa"
+            + ("" if c.meets else f"; {c.reason}"))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -19,16 +19,16 @@ file (TOML) lists ``[[cells]]`` and a ``[scene]``:
     - ``file = "well.json"``: a :class:`fitting.DoubleWell` (``samm fit`` writes one).
 
     Cells with a curve (``geometry`` or ``curve``) may say how it is fitted (chi = W / 3),
-    ``fit = {method = ...}``:
-
-    - ``{method = "lsq", degree = 8, eps_max = ..., weight = "relative"}`` (the default,
-      :func:`fitting.fit.fit_window`): least squares of even ``degree >= 4`` on the window
-      ``[0, eps_max]`` (default: eps_s + (eps_s - eps_b) of the curve's features, all of
-      it for a monostable curve), resampled on uniform strains, with ``"relative"`` or
-      ``"uniform"`` weights. It follows an FEA curve's wells closely.
-    - ``{method = "features"}``: the paper's quartic through the curve's features
-      (:func:`fitting.fit.fit_quartic_to_features`); exact at eps_b, eps_s, but its own
-      barrier lands elsewhere for a kinked FEA curve.
+    ``fit = {method = ..., ...}`` with the keys of :class:`fitting.spec.FitSpec`, the same
+    as ``samm fit``'s options (``method`` = ``"auto"`` (default), ``"features"``, ``"lsq"``,
+    ``"exact"``; ``degree``, ``window``, ``eps_max``, ``weight``, ``extra_degrees``,
+    ``tolerance``, ``barrier_at``, ``fallback``, ``allow_monostable``). The default
+    (``auto``) fits every candidate, measures each on the curve (barrier strain and height
+    seen from the open well, open-well strain and level, rms) and hands on the one within
+    ``tolerance`` (5 %) of the curve's barrier height and open-well strain with the
+    smallest rms: for the FEA cells, the shape-constrained polynomial with the open well
+    and the barrier height exact (:func:`fitting.constrained.fit_shape_constrained`).
+    ``report.json`` lists every candidate (``fit_candidates``).
 
     FEA cells that are not cached are computed in parallel (``--jobs`` processes, 2 by
     default) before the cells are fitted.
@@ -80,8 +80,7 @@ logger = logging.getLogger(__name__)
 SCHEMA = 1
 _FEA_KEYS = {"geometry", "material", "eps_max", "backward", "eps_min_backward", "mesh", "solver"}
 _SOURCES = ("geometry", "curve", "quartic", "coeffs", "file")
-_FIT_KEYS = {"features": {"method"}, "lsq": {"method", "degree", "eps_max", "weight"}}
-DEFAULT_FIT = {"method": "lsq", "degree": 8, "weight": "relative"}  # eps_max from features
+DEFAULT_FIT: dict[str, Any] = {}  # FitSpec(): method auto, chosen by the error on the curve
 
 
 class PipelineError(ValueError):
@@ -151,28 +150,19 @@ def load_pipeline(path: Path) -> dict[str, Any]:
 
 
 def _check_fit(fit: Any, where: str) -> dict[str, Any]:
-    """Check a ``fit`` table; returns it with the defaults filled in."""
+    """Check a ``fit`` table; returns it with the defaults filled in.
+
+    Its keys are the fields of :class:`fitting.spec.FitSpec`, as ``samm fit``'s options.
+    """
     if not isinstance(fit, dict):
-        raise PipelineError(f"{where}: expected a table such as {{method = \"lsq\"}}, got "
+        raise PipelineError(f"{where}: expected a table such as {{method = \"auto\"}}, got "
                             f"{type(fit).__name__}")
-    method = fit.get("method")
-    if method not in _FIT_KEYS:
-        raise PipelineError(f"{where}.method: one of {sorted(_FIT_KEYS)}, got {method!r}")
-    _check_keys(fit, _FIT_KEYS[method], where)
-    spec = dict(DEFAULT_FIT) if method == "lsq" else {}
-    spec.update(fit)
-    if method == "lsq":
-        deg = spec["degree"]
-        if isinstance(deg, bool) or not isinstance(deg, int) or deg < 4 or deg % 2:
-            raise PipelineError(f"{where}.degree: an even integer >= 4, got {deg!r}")
-        if spec["weight"] not in ("relative", "uniform"):
-            raise PipelineError(f"{where}.weight: 'relative' or 'uniform', got "
-                                f"{spec['weight']!r}")
-        em = spec.get("eps_max")
-        if em is not None and (isinstance(em, bool) or not isinstance(em, int | float)
-                               or not em > 0):
-            raise PipelineError(f"{where}.eps_max: a strain > 0, got {em!r}")
-    return spec
+    _check_keys(fit, {f.name for f in dataclasses.fields(FitSpec)}, where)
+    try:
+        spec = FitSpec.from_dict(dict(fit))
+    except ValueError as exc:
+        raise PipelineError(f"{where}.{exc}") from exc
+    return spec.to_dict()
 
 
 # -- cells -----------------------------------------------------------------------------------
@@ -297,14 +287,8 @@ def _write_mesh_vtu(mesh: Any, path: Path) -> None:
 
 
 def _fit_spec_of(table: dict[str, Any]) -> FitSpec:
-    """The :class:`~fitting.spec.FitSpec` of a checked ``fit`` table (see the docstring).
-
-    ``lsq`` is least squares on a window (``eps_max``, default from the features), and
-    neither method falls back on the other: a cell whose fit fails has no well.
-    """
-    window = table["method"] == "lsq"
-    kw = {k: table[k] for k in ("degree", "eps_max", "weight") if k in table}
-    return FitSpec(method=table["method"], window=window, fallback=False, **kw)
+    """The :class:`~fitting.spec.FitSpec` of a checked ``fit`` table (as ``samm fit``)."""
+    return FitSpec.from_dict(table)
 
 
 def _fit(samples: EnvelopeSamples, table: dict[str, Any]
@@ -318,18 +302,22 @@ def _fit(samples: EnvelopeSamples, table: dict[str, Any]
     """
     cf = fit(samples, _fit_spec_of(table))
     f = cf.features
-    info: dict[str, Any] = {"curve_features_W": f.to_dict(), "fit": dict(table)}
-    if cf.spec.window:
-        info["fit"]["eps_max"] = cf.spec.eps_max
+    info: dict[str, Any] = {"curve_features_W": f.to_dict(), "fit": cf.spec.to_dict(),
+                            "fit_candidates": [c.to_dict() for c in cf.candidates],
+                            "fit_chosen": cf.chosen or None, "fit_choice": cf.choice}
     if f.bistable:
         info.update(curve_eps_b=f.eps_b, curve_chi_b=CHI_PER_W * f.W_b, curve_eps_s=f.eps_s,
-                    curve_chi_s=CHI_PER_W * f.W_s)
+                    curve_chi_s=CHI_PER_W * f.W_s,
+                    curve_barrier=CHI_PER_W * (f.W_b - f.W_s))
     try:
         r = cf.primary
     except FitError as exc:
         info["fit_failure"] = str(exc)
         return None, info
-    info.update(fit_residual_rms=r.residual_rms, fit_residual_max=r.residual_max)
+    c = cf.candidate(cf.chosen)
+    info.update(fit_residual_rms=r.residual_rms, fit_residual_max=r.residual_max,
+                fit_rms_window=c.rms, barrier_error=c.rel_error.get("barrier"),
+                eps_s_error=c.rel_error.get("eps_s"))
     well = DoubleWell(r.well.coeffs, allow_monostable=r.well.allow_monostable,
                       fit={**r.summary(), "spec": info["fit"], "convention": CONVENTION,
                            "curve_features_W": f.to_dict()},
@@ -466,19 +454,17 @@ def _fmt(v: Any) -> str:
 
 CELL_COLUMNS = ("source", "cached", "fea_wall_s", "n_points", "bistable", "eps_b", "chi_b",
                 "eps_s", "chi_s", "barrier")
-FIT_COLUMNS = ("fit", "curve_eps_b", "eps_b", "curve_chi_b", "chi_b", "curve_eps_s", "eps_s",
-               "curve_chi_s", "chi_s", "fit_residual_rms", "fit_residual_max")
+FIT_COLUMNS = ("fit", "curve_eps_b", "eps_b", "curve_barrier", "barrier", "barrier_error",
+               "curve_eps_s", "eps_s", "eps_s_error", "curve_chi_s", "chi_s", "fit_rms_window")
 SIM_KEYS = ("status", "stop_reason", "velocity", "width", "steps", "newton_iterations",
             "wall_s", "t_final")
 
 
-def _fit_spec(spec: dict[str, Any]) -> str:
-    """``lsq degree 8, eps <= 0.302, relative`` style text of a fit table."""
-    if spec["method"] != "lsq":
-        return spec["method"]
+def _fit_spec(spec: dict[str, Any], chosen: str | None = None) -> str:
+    """``auto: exact_deg14, eps <= 0.302, relative`` style text of a fit (spec and choice)."""
     em = spec.get("eps_max")
-    return (f"lsq degree {spec['degree']}, " + ("" if em is None else f"eps <= {em:.4g}, ")
-            + spec["weight"])
+    head = spec["method"] + ("" if not chosen or chosen == spec["method"] else f": {chosen}")
+    return head + ("" if em is None else f", eps <= {em:.4g}") + f", {spec['weight']}"
 
 
 def _fea_line(rep: dict[str, Any]) -> str:
@@ -505,14 +491,16 @@ def _markdown(rep: dict[str, Any]) -> str:
     fitted = [c for c in rep["cells"] if c.get("fit")]
     if fitted:
         lines += ["", "Fits: the curve's features (chi = W / 3 of the FEA or curve samples) "
-                  "against the fitted chi's own; residuals |chi_fit - chi| [Pa] (rms, max) over "
-                  "the samples fitted (lsq: the curve resampled on uniform strains up to "
-                  "eps_max; features: every sample).", "",
+                  "against the fitted chi's own; barrier = chi_b - chi_s, seen from the open "
+                  "well; *_error = fit / curve - 1; fit_rms_window = rms of chi_fit - chi [Pa] "
+                  "over the samples up to eps_max. Every candidate's error is in "
+                  "report.json (fit_candidates).", "",
                   "| cell | " + " | ".join(FIT_COLUMNS) + " |",
                   "|---|" + "---|" * len(FIT_COLUMNS)]
         for c in fitted:
             lines.append(f"| {c['name']} | " + " | ".join(
-                _fmt(_fit_spec(c["fit"]) if k == "fit" else c.get(k)) for k in FIT_COLUMNS)
+                _fmt(_fit_spec(c["fit"], c.get("fit_chosen")) if k == "fit" else c.get(k))
+                for k in FIT_COLUMNS)
                 + " |")
     lines += ["", "Coefficients (c2, c3, c4, ...) [Pa]:", ""]
     for c in rep["cells"]:

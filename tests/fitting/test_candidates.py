@@ -1,0 +1,120 @@
+"""The fit handed on holds the curve's open well and barrier (issue 16, item 8).
+
+The curve is a kinked envelope like the default cell's FEA curve (docs/fitting.md): a
+closed branch ``4e5 eps^2`` and an open parabola about ``eps_s = 0.267`` cross at
+``eps_b = 0.2333`` (a kink), with a contact-stiffened tail past 0.29. Its features are
+known in closed form: ``W_s = 13850 Pa``, ``W_b = 4e5 eps_b^2``.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+
+from fitting.constrained import fit_shape_constrained, lsi
+from fitting.fit import FitError, FitSpec, chi_from_W, fit
+from fitting.samples import EnvelopeSamples
+
+E = np.linspace(0.0, 0.34, 137)
+K_C, K_O, W_S, EPS_S = 4.0e5, 1.4e7, 13850.0, 0.267
+W = np.minimum(K_C * E**2, W_S + 0.5 * K_O * (E - EPS_S) ** 2)
+W = W + 2.0e9 * np.clip(E - 0.29, 0.0, None) ** 3
+# the crossing: K_C e^2 = W_S + K_O/2 (e - EPS_S)^2, the root left of EPS_S
+_a, _b, _c = K_C - K_O / 2, K_O * EPS_S, -(W_S + K_O / 2 * EPS_S**2)
+EPS_B = (-_b + np.sqrt(_b**2 - 4 * _a * _c)) / (2 * _a)
+BARRIER = (K_C * EPS_B**2 - W_S) / 3.0  # chi_b - chi_s [Pa]
+SAMPLES = EnvelopeSamples.from_table(E, W, kinks=[(EPS_B, K_C * EPS_B**2)])
+
+
+def test_lsi_against_the_projection_onto_a_box():
+    # min |x - y| with x >= 0 and x0 + x1 = 1: the projection, known in closed form
+    y = np.array([2.0, -1.0, 0.5])
+    x = lsi(np.eye(3), y, np.array([[1.0, 1.0, 0.0]]), np.array([1.0]), np.eye(3),
+            np.zeros(3))
+    np.testing.assert_allclose(x, [1.0, 0.0, 0.5], atol=1e-12)
+    with pytest.raises(ValueError, match="cannot all hold"):
+        lsi(np.eye(2), y[:2], np.array([[1.0, 1.0]]), np.array([-1.0]), np.eye(2),
+            np.zeros(2))
+
+
+def test_auto_holds_the_kinked_barrier_and_open_well_within_5_percent():
+    cf = fit(SAMPLES)
+    assert cf.features.eps_b == pytest.approx(EPS_B, abs=1e-9)  # the known kink
+    assert cf.chosen.startswith("exact_deg"), cf.choice
+    f = cf.primary.well.features
+    # exact by construction (to the root finder), far inside the 5 % criterion
+    assert f.barrier == pytest.approx(BARRIER, rel=1e-6)
+    assert f.eps_s == pytest.approx(EPS_S, abs=1e-6)
+    assert f.chi_s == pytest.approx(W_S / 3, rel=1e-6)
+    # one barrier, no spurious well on the fitted domain, chi'' < 0 at the barrier
+    sp = [r for r in cf.primary.well.stationary_points() if 0 < r <= E.max()]
+    assert len(sp) == 2
+    assert cf.primary.well.d2chi(f.eps_b) < 0 < cf.primary.well.d2chi(f.eps_s)
+    # its barrier strain moves left of the kink by least squares: 2.2 % here (0.7-0.8 %
+    # on the default cells' FEA curves, docs/fitting.md)
+    assert abs(f.eps_b / EPS_B - 1.0) < 0.03, f.eps_b
+    c = cf.candidate(cf.chosen)
+    assert c.meets and c.rms < 0.06 * W_S / 3, c.rms  # ~5 % of chi_s, most at the kink
+
+
+def test_candidate_table_lists_every_fit_with_its_error_and_reason():
+    cf = fit(SAMPLES)
+    rows = {c.name: c.to_dict() for c in cf.candidates}
+    assert {"features", "lsq", "exact_deg6", "exact_deg14"} <= set(rows)
+    for r in rows.values():
+        assert r["curve"]["barrier"] == pytest.approx(BARRIER, rel=1e-9)
+        assert r["curve"]["eps_s"] == pytest.approx(EPS_S, abs=1e-9)
+    # the paper's quartic: exact open well, barrier from it about 4x too high
+    q = rows["features"]
+    assert q["admissible"] and not q["meets_tolerance"]
+    assert q["rel_error"]["barrier"] > 2.0 and "outside the 5 % tolerance" in q["reason"]
+    assert abs(q["rel_error"]["eps_s"]) < 1e-9
+    # samm run's former default, windowed degree-8 least squares: the barrier ~45 % low
+    lsq = rows["lsq"]
+    assert lsq["admissible"] and not lsq["meets_tolerance"]
+    assert -0.6 < lsq["rel_error"]["barrier"] < -0.3, lsq["rel_error"]
+    chosen = rows[cf.chosen]
+    assert chosen["rms_window"] == min(r["rms_window"] for r in rows.values()
+                                       if r["meets_tolerance"])
+
+
+def test_exact_with_degree_6_works_and_is_reported():
+    cf = fit(SAMPLES, FitSpec("exact", extra_degrees=(6,)))
+    assert cf.chosen == "exact_deg6"
+    well = cf.primary.well
+    assert len(well.coeffs) == 5
+    assert well.features.barrier == pytest.approx(BARRIER, rel=1e-6)
+    assert well.features.eps_s == pytest.approx(EPS_S, abs=1e-6)
+    # with its barrier pinned at the kink (barrier_at = "curve") no degree-6 polynomial
+    # with a positive q exists (docs/fitting.md): rejected, with the reason
+    with pytest.raises(FitError, match="exact fit was rejected.*cannot all hold"):
+        _ = fit(SAMPLES, FitSpec("exact", extra_degrees=(6,), barrier_at="curve")).primary
+    with pytest.raises(ValueError, match="degree: an even integer >= 6"):
+        fit_shape_constrained(E, chi_from_W(W), 4, eps_b=0.23, chi_b=7000.0, eps_s=0.267,
+                              chi_s=4600.0)
+
+
+def test_no_silent_fallback(caplog):
+    bad = FitSpec("lsq", 10, window=False)  # whole-curve degree 10: c2 < 0 on this curve
+    with pytest.raises(FitError, match=r"lsq fit was rejected \(lsq: coeffs: c2 must be > 0"
+                       r".*would be 'exact_deg"):
+        _ = fit(SAMPLES, bad).primary
+    with caplog.at_level(logging.WARNING, logger="fitting.fit"):
+        cf = fit(SAMPLES, FitSpec("lsq", 10, window=False, fallback=True))
+    assert cf.chosen.startswith("exact_deg")
+    assert "lsq fit was rejected" in caplog.text and cf.chosen in caplog.text
+    # an admissible fit outside the tolerance is handed on when asked for, loudly
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="fitting.fit"):
+        cf = fit(SAMPLES, FitSpec("features"))
+    assert cf.chosen == "features"
+    assert "outside the tolerance" in caplog.text and "'auto' would hand on" in caplog.text
+
+
+def test_monostable_is_an_error_unless_allowed():
+    s = EnvelopeSamples.from_table(E, K_C * E**2)
+    with pytest.raises(FitError, match="monostable"):
+        _ = fit(s).primary
+    assert not fit(s, FitSpec(allow_monostable=True)).primary.well.bistable
