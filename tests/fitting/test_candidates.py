@@ -56,7 +56,8 @@ def test_auto_holds_the_kinked_barrier_and_open_well_within_5_percent():
     # on the default cells' FEA curves, docs/fitting.md)
     assert abs(f.eps_b / EPS_B - 1.0) < 0.03, f.eps_b
     c = cf.candidate(cf.chosen)
-    assert c.meets and c.rms < 0.06 * W_S / 3, c.rms  # ~5 % of chi_s, most at the kink
+    assert c.meets
+    assert c.rms < 0.06 * W_S / 3, c.rms  # ~5 % of chi_s, most of it at the kink
 
 
 def test_candidate_table_lists_every_fit_with_its_error_and_reason():
@@ -68,12 +69,15 @@ def test_candidate_table_lists_every_fit_with_its_error_and_reason():
         assert r["curve"]["eps_s"] == pytest.approx(EPS_S, abs=1e-9)
     # the paper's quartic: exact open well, barrier from it about 4x too high
     q = rows["features"]
-    assert q["admissible"] and not q["meets_tolerance"]
-    assert q["rel_error"]["barrier"] > 2.0 and "outside the 5 % tolerance" in q["reason"]
+    assert q["admissible"]
+    assert not q["meets_tolerance"]
+    assert q["rel_error"]["barrier"] > 2.0
+    assert "outside the 5 % tolerance" in q["reason"]
     assert abs(q["rel_error"]["eps_s"]) < 1e-9
     # samm run's former default, windowed degree-8 least squares: the barrier ~45 % low
     lsq = rows["lsq"]
-    assert lsq["admissible"] and not lsq["meets_tolerance"]
+    assert lsq["admissible"]
+    assert not lsq["meets_tolerance"]
     assert -0.6 < lsq["rel_error"]["barrier"] < -0.3, lsq["rel_error"]
     chosen = rows[cf.chosen]
     assert chosen["rms_window"] == min(r["rms_window"] for r in rows.values()
@@ -89,7 +93,7 @@ def test_exact_with_degree_6_works_and_is_reported():
     assert well.features.eps_s == pytest.approx(EPS_S, abs=1e-6)
     # with its barrier pinned at the kink (barrier_at = "curve") no degree-6 polynomial
     # with a positive q exists (docs/fitting.md): rejected, with the reason
-    with pytest.raises(FitError, match="exact fit was rejected.*cannot all hold"):
+    with pytest.raises(FitError, match=r"exact fit was rejected.*cannot all hold"):
         _ = fit(SAMPLES, FitSpec("exact", extra_degrees=(6,), barrier_at="curve")).primary
     with pytest.raises(ValueError, match="degree: an even integer >= 6"):
         fit_shape_constrained(E, chi_from_W(W), 4, eps_b=0.23, chi_b=7000.0, eps_s=0.267,
@@ -104,13 +108,15 @@ def test_no_silent_fallback(caplog):
     with caplog.at_level(logging.WARNING, logger="fitting.fit"):
         cf = fit(SAMPLES, FitSpec("lsq", 10, window=False, fallback=True))
     assert cf.chosen.startswith("exact_deg")
-    assert "lsq fit was rejected" in caplog.text and cf.chosen in caplog.text
+    assert "lsq fit was rejected" in caplog.text
+    assert cf.chosen in caplog.text
     # an admissible fit outside the tolerance is handed on when asked for, loudly
     caplog.clear()
     with caplog.at_level(logging.WARNING, logger="fitting.fit"):
         cf = fit(SAMPLES, FitSpec("features"))
     assert cf.chosen == "features"
-    assert "outside the tolerance" in caplog.text and "'auto' would hand on" in caplog.text
+    assert "outside the tolerance" in caplog.text
+    assert "'auto' would hand on" in caplog.text
 
 
 def test_monostable_is_an_error_unless_allowed():

@@ -205,7 +205,8 @@ def test_shallow_kinked_fea_like_curve_fits_and_reports_the_barrier_shift(caplog
         f = r.well.features
         assert f.eps_s == pytest.approx(0.28, abs=1e-6)
         assert f.barrier == pytest.approx((52.4 - 51.2) / 3, rel=1e-6)
-    assert cf.candidate("exact_deg8").meets and not cf.candidate("features").meets
+    assert cf.candidate("exact_deg8").meets
+    assert not cf.candidate("features").meets
 
 
 def test_point_record_without_an_admissible_fit_keeps_the_features():

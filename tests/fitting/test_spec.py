@@ -56,7 +56,7 @@ def test_fit_is_fit_energy_curve_and_the_window_fit():
 
 def test_strict_and_fallback_policies_on_a_monostable_curve():
     s = EnvelopeSamples.from_table(E, 1.4e5 * E**2)  # a mechanism: hinge bending only
-    with pytest.raises(FitError, match="the curve is monostable.*allow_monostable"):
+    with pytest.raises(FitError, match=r"the curve is monostable.*allow_monostable"):
         _ = fit(s).primary
     p = fit(s, FitSpec(degree=4, window=False, allow_monostable=True)).primary  # parabola
     assert p.method == "lsq"
