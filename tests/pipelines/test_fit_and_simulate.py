@@ -65,6 +65,9 @@ def test_default_pipeline_writes_every_report_file(smoke_run):
         c = cells[n]
         assert c["bistable"], (n, c.get("fit_failure"))
         assert (c["fit"]["method"], c["fit"]["degree"]) == ("lsq", 8), c["fit"]
+        assert c["fit_chosen"] == "lsq"
+        assert any(r["name"].startswith("exact_deg") and r["meets_tolerance"]
+                   for r in c["fit_candidates"])
     chi_s = [cells[n]["chi_s"] for n in FEA_CELLS]
     assert chi_s == sorted(chi_s), f"chi_s not graded by c: {chi_s}"
     sim = rep["simulation"]
@@ -174,13 +177,17 @@ def _no_fea_pipeline(tmp_path, fit: str = ""):
     return p
 
 
-def test_curve_cells_with_the_default_lsq_fit(tmp_path):
-    rep = fas.run_pipeline(_no_fea_pipeline(tmp_path), tmp_path / "out")
+def test_curve_cells_with_the_lsq_fit(tmp_path):
+    # the windowed lsq fit, asked for (the auto choice's sharp barrier stops Newton here)
+    rep = fas.run_pipeline(_no_fea_pipeline(tmp_path, 'fit = { method = "lsq" }'),
+                           tmp_path / "out")
     assert [c["name"] for c in rep["cells"]] == ["paper", "kinked"]
     assert all(c["bistable"] for c in rep["cells"])
     k = rep["cells"][1]
-    assert k["fit"] == {**fas.DEFAULT_FIT, "eps_max": pytest.approx(
-        2 * k["curve_eps_s"] - k["curve_eps_b"])}
+    assert k["fit"]["eps_max"] == pytest.approx(2 * k["curve_eps_s"] - k["curve_eps_b"])
+    assert (k["fit"]["method"], k["fit"]["degree"], k["fit_chosen"]) == ("lsq", 8, "lsq")
+    # its barrier from the open well is ~45 % low: reported against the curve's
+    assert -0.6 < k["barrier_error"] < -0.3, k["barrier_error"]
     # the degree-8 fit keeps the open well near the curve's: a smooth polynomial through
     # a kinked envelope puts it up to ~0.01 further out (0.008 on the FEA curves) and
     # within 3 % in chi_s; and it has a real barrier
@@ -192,11 +199,16 @@ def test_curve_cells_with_the_default_lsq_fit(tmp_path):
     assert 0.0 < k["fit_residual_rms"] < 0.08 * k["curve_chi_s"], k["fit_residual_rms"]
     assert rep["simulation"]["status"] == "completed", rep["simulation"]["stop_reason"]
     md = (tmp_path / "out" / "report.md").read_text()
-    assert "| kinked | lsq degree 8, eps <= " in md
+    assert "| kinked | lsq, eps <= " in md
 
 
 def test_fit_option_features_and_degree(tmp_path):
     s = EnvelopeSamples.from_table(*_kinked_curve())
+    w, info = fas._fit(s, fas._check_fit({}, "fit"))  # auto: the exact fit, within 5 %
+    assert info["fit_chosen"].startswith("exact_deg"), info["fit_choice"]
+    assert abs(info["barrier_error"]) < 1e-6
+    assert abs(info["eps_s_error"]) < 1e-6
+    assert w.features.barrier == pytest.approx(info["curve_barrier"], rel=1e-6)
     q, info = fas._fit(s, fas._check_fit({"method": "features"}, "fit"))
     f = q.features
     # the paper's quartic is exact at eps_s but its own barrier lands far below the kink
@@ -211,25 +223,28 @@ def test_fit_option_features_and_degree(tmp_path):
         assert abs(w.features.eps_s - info["curve_eps_s"]) < 0.01, (deg, w.features.eps_s)
         assert len(w.coeffs) == deg - 1
     w, info = fas._fit(s, fas._check_fit({"method": "lsq", "eps_max": 0.3}, "fit"))
-    assert info["fit"] == {"method": "lsq", "degree": 8, "weight": "relative", "eps_max": 0.3}
+    assert (info["fit"]["method"], info["fit"]["degree"], info["fit"]["weight"],
+            info["fit"]["eps_max"]) == ("lsq", 8, "relative", 0.3)
     assert w.features.bistable
     # uniform weights follow the large energies and lose the closed well (c2 < 0) here:
     # no well, and the record says why
     w, info = fas._fit(s, fas._check_fit({"method": "lsq", "weight": "uniform"}, "fit"))
     assert w is None
     assert "c2 must be > 0" in info["fit_failure"], info
+    assert "would be 'exact_deg" in info["fit_failure"]  # no silent fallback
 
 
 @pytest.mark.parametrize(("fit", "match"), [
     ('fit = { method = "lsq", degre = 8 }', r"cells\[1\]\.fit: unknown key\(s\) \['degre'\]"),
-    ('fit = { method = "spline" }', r"cells\[1\]\.fit\.method: one of \['features', 'lsq'\]"),
-    ('fit = { degree = 8 }', r"cells\[1\]\.fit\.method: one of"),
+    ('fit = { method = "spline" }',
+     r"cells\[1\]\.fit\.method: one of \['auto', 'features', 'lsq', 'exact'\]"),
+    ('fit = { extra_degrees = [5] }', r"cells\[1\]\.fit\.extra_degrees: even integers"),
     ('fit = { method = "lsq", degree = 7 }', r"cells\[1\]\.fit\.degree: an even integer"),
     ('fit = { method = "lsq", degree = 2 }', r"cells\[1\]\.fit\.degree: an even integer"),
     ('fit = { method = "lsq", eps_max = -0.1 }', r"cells\[1\]\.fit\.eps_max: a strain > 0"),
-    ('fit = { method = "lsq", weight = "log" }', r"cells\[1\]\.fit\.weight: 'relative'"),
-    ('fit = { method = "features", degree = 8 }',
-     r"cells\[1\]\.fit: unknown key\(s\) \['degree'\]"),
+    ('fit = { method = "lsq", weight = "log" }', r"cells\[1\]\.fit\.weight: one of"),
+    ('fit = { method = "features", tolerance = 1.5 }',
+     r"cells\[1\]\.fit\.tolerance: a fraction in \(0, 1\)"),
     ('fit = "lsq"', r"cells\[1\]\.fit: expected a table"),
 ])
 def test_bad_fit_option_names_the_key(tmp_path, fit, match):

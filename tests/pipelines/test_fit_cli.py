@@ -22,7 +22,8 @@ def test_fit_cli_on_a_table(tmp_path):
         table, np.column_stack([e, 3.0 * PAPER.chi(e)]), delimiter=",", header="eps_vol, W [Pa]"
     )
     out = tmp_path / "out"
-    assert fit_main([str(table), "--out", str(out), "--extra-degree", "6"]) == 0
+    assert fit_main([str(table), "--out", str(out), "--use", "features",
+                     "--no-window", "--degree", "4", "--extra-degree", "6"]) == 0
     dw = DoubleWell.load(out / "double_well.json")
     # features from a local cubic at h = 2.5e-3: coefficients to ~1e-5
     np.testing.assert_allclose(dw.coeffs, PAPER.coeffs, rtol=1e-4)
@@ -31,7 +32,15 @@ def test_fit_cli_on_a_table(tmp_path):
     assert report["features_W"]["bistable"]
     lsq = report["fits"]["lsq"]
     np.testing.assert_allclose(lsq["coeffs"], PAPER.coeffs, rtol=1e-10)
-    assert "lsq_features_exact_deg6" in report["fits"]
+    assert "exact_deg6" in report["fits"]
+    rows = {r["name"]: r for r in report["candidates"]}
+    assert set(rows) == {"features", "lsq", "exact_deg6"}
+    # the paper's quartic is its own curve: every candidate within 5 %, the barrier
+    # from the open well to the features' accuracy
+    for r in rows.values():
+        assert r["meets_tolerance"], r
+        assert abs(r["rel_error"]["barrier"]) < 1e-4, r
+    assert report["chosen"] == "features"
     assert (out / "fit.png").stat().st_size > 10_000
     assert json.loads((out / "run.json").read_text())["provenance"]["settings"]["command"] == "fit"
 
@@ -94,7 +103,11 @@ def test_fit_cli_monostable_and_bad_input(tmp_path):
     e = np.linspace(0.0, 0.4, 41)
     path = tmp_path / "mono.npz"
     np.savez(path, eps_vol=e, W=1.4e5 * e**2)
-    assert fit_main([str(path), "--out", str(tmp_path / "o")]) == 0
+    assert fit_main([str(path), "--out", str(tmp_path / "o")]) == 1  # monostable: refused
+    assert not (tmp_path / "o" / "double_well.json").exists()
+    assert "monostable" in json.loads((tmp_path / "o" / "fit.json").read_text())["choice"]
+    assert fit_main([str(path), "--out", str(tmp_path / "o"), "--allow-monostable",
+                     "--no-window", "--degree", "4"]) == 0
     dw = DoubleWell.load(tmp_path / "o" / "double_well.json")
     assert not dw.bistable
     assert dw.coeffs[0] == pytest.approx(1.4e5 / 3, rel=1e-10)
@@ -197,3 +210,30 @@ def test_design_map_cli_dask_without_address_is_bad_input(tmp_path):
     cfg.write_text(CONFIG)
     args = [str(cfg), "--out", str(tmp_path / "o"), "--no-progress", "--executor", "dask"]
     assert design_map_main(args) == 2
+
+
+def test_fit_cli_every_method_on_a_kinked_curve(tmp_path):
+    """The issue-16 user's commands on a kinked envelope like the default cell's."""
+    e = np.linspace(0.0, 0.34, 137)
+    W = np.minimum(4.0e5 * e**2, 13850.0 + 0.5 * 1.4e7 * (e - 0.267) ** 2)
+    table = tmp_path / "kinked.csv"
+    np.savetxt(table, np.column_stack([e, W]), delimiter=",")
+    out = tmp_path / "auto"
+    assert fit_main([str(table), "--out", str(out)]) == 0
+    rep = json.loads((out / "fit.json").read_text())
+    chosen = {r["name"]: r for r in rep["candidates"]}[rep["chosen"]]
+    assert rep["chosen"].startswith("exact_deg")
+    assert abs(chosen["rel_error"]["barrier"]) < 0.05
+    assert abs(chosen["rel_error"]["eps_s"]) < 0.05
+    dw = DoubleWell.load(out / "double_well.json")
+    assert dw.features.eps_s == pytest.approx(chosen["curve"]["eps_s"], abs=1e-6)
+    out6 = tmp_path / "exact6"
+    assert fit_main([str(table), "--out", str(out6), "--use", "exact",
+                     "--extra-degree", "6"]) == 0
+    assert len(DoubleWell.load(out6 / "double_well.json").coeffs) == 5
+    # a rejected fit is an error naming the fit the error on the curve would choose
+    bad = tmp_path / "bad"
+    assert fit_main([str(table), "--out", str(bad), "--use", "lsq", "--no-window",
+                     "--degree", "10"]) == 1
+    assert not (bad / "double_well.json").exists()
+    assert "would be 'exact_deg" in json.loads((bad / "fit.json").read_text())["choice"]
