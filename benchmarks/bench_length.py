@@ -1,8 +1,11 @@
 """The regularised continuum (``[model] length``): strip speed/width against the mesh, cost.
 
-Writes ``benchmarks/results/length_<tag>.json``. Runs: ``--part strip`` (the paper's strip,
-shortened to 1 m x 0.3 m, ell = 0.027 m, crossed meshes ``--h``), ``--part cost`` (seconds
-per Newton iteration with length = ell and length = 0 on the same mesh, in the same run).
+Writes ``benchmarks/results/length_<part><tag>.json`` (after every run). Parts: ``strip``
+(the paper's strip, shortened to 1 m x 0.3 m, ell = 0.027 m, crossed meshes ``--h``),
+``cost`` (seconds per Newton iteration with length = ell and length = 0 on the same mesh,
+in the same run), ``dt`` (the time-step error, ``--dt``), ``mu05`` (mu = 0.5 MPa on crossed
+and gmsh meshes), ``shallow`` (a barely bistable well), ``ell`` (v against ell / h at fixed
+h, ``--ratios``).
 
     PYTHONPATH=$PWD python benchmarks/bench_length.py --part cost --h 0.027 0.0135
 """
@@ -17,22 +20,25 @@ from typing import Any
 
 from continuum.scene import scene_from_dict
 from continuum.simulate import simulate
+from continuum.studies import design_quartic
 
 PAPER = [585000.0, -3677630.0, 6041910.0]
+SHALLOW_CHI_S = 3700.0  # [Pa]: design_quartic: barrier 388 Pa above the open well
 OUT = Path(__file__).parent / "results"
 
 
 def strip(h: float, length: float, *, mu: float = 1.0e6, mesher: str = "crossed",
-          t_end: float = 0.1, size: tuple[float, float] = (1.0, 0.3)) -> dict[str, Any]:
+          t_end: float = 0.1, size: tuple[float, float] = (1.0, 0.3), dt: float = 1.0e-3,
+          quartic: tuple[float, ...] | list[float] = tuple(PAPER)) -> dict[str, Any]:
     """The strip scene table (impact: the first width of the strip closed)."""
     return {
         "schema": 1, "name": "length-strip",
         "geometry": {"kind": "rectangle", "length": size[0], "width": size[1], "mesh_size": h,
                      "mesher": mesher},
-        "designs": {"paper": {"quartic": PAPER}},
+        "designs": {"paper": {"quartic": list(quartic)}},
         "material": {"design": "paper", "mu": mu, "beta": 200.0},
         "impact": {"x_max": size[1]},
-        "time": {"dt": 1.0e-3, "t_end": t_end},
+        "time": {"dt": dt, "t_end": t_end},
         "stop": {"front_reached": "end", "front_stalled": 60},
         "output": {"xt": False},
         "model": {"length": length},
@@ -47,34 +53,50 @@ def run(table: dict[str, Any]) -> dict[str, Any]:
     its = max(r.newton_iterations, 1)
     return {"h": table["geometry"]["mesh_size"], "length": table["model"]["length"],
             "mesher": table["geometry"]["mesher"], "mu": table["material"]["mu"],
+            "dt": table["time"]["dt"], "quartic": table["designs"]["paper"]["quartic"],
+            "strip_length": table["geometry"]["length"],
             "status": r.status, "velocity": r.velocity, "width": r.width, "steps": r.steps,
             "newton_iterations": r.newton_iterations, "wall_s": wall,
             "s_per_iteration": wall / its, "timings": r.timings, "n_dofs": r.info["n_dofs"]}
 
 
+def _tables(part: str, h: float, args: argparse.Namespace) -> list[dict[str, Any]]:
+    """The scene tables of one part at mesh size ``h``."""
+    kw: dict[str, Any] = {"t_end": args.t_end, "size": (args.strip_length, 0.3)}
+    if part == "strip":
+        return [strip(h, args.ell, **kw)]
+    if part == "cost":
+        return [strip(h, args.ell, **kw), strip(h, 0.0, **kw)]
+    if part == "dt":
+        return [strip(h, args.ell, dt=dt, **kw) for dt in args.dt]
+    if part == "mu05":
+        return [strip(h, args.ell, mu=5.0e5, mesher=m, **kw) for m in ("crossed", "gmsh")]
+    if part == "shallow":  # a barely bistable well: the open well 388 Pa deep
+        q = design_quartic(SHALLOW_CHI_S).coeffs
+        return [strip(h, args.ell, quartic=q, **kw), strip(h, 0.0, quartic=q, **kw)]
+    return [strip(h, r * h, **kw) for r in args.ratios]  # v against ell / h at fixed h
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--part", choices=["strip", "cost", "mu05", "ell"], required=True)
+    ap.add_argument("--part", choices=["strip", "cost", "dt", "mu05", "ell", "shallow"],
+                    required=True)
     ap.add_argument("--h", type=float, nargs="+", default=[0.027, 0.0135])
     ap.add_argument("--ell", type=float, default=0.027)
     ap.add_argument("--t-end", type=float, default=0.1)
+    ap.add_argument("--strip-length", type=float, default=1.0)
+    ap.add_argument("--dt", type=float, nargs="+", default=[1.0e-3, 5.0e-4, 2.5e-4])
+    ap.add_argument("--ratios", type=float, nargs="+", default=[0.25, 0.5, 1.0, 2.0])
+    ap.add_argument("--tag", default="", help="suffix of the JSON file name")
     args = ap.parse_args()
+    OUT.mkdir(exist_ok=True)
+    path = OUT / f"length_{args.part}{args.tag}.json"
     rows = []
     for h in args.h:
-        if args.part == "strip":
-            rows.append(run(strip(h, args.ell, t_end=args.t_end)))
-        elif args.part == "cost":
-            rows.append(run(strip(h, args.ell, t_end=args.t_end)))
-            rows.append(run(strip(h, 0.0, t_end=args.t_end)))
-        elif args.part == "mu05":
-            for mesher in ("crossed", "gmsh"):
-                rows.append(run(strip(h, args.ell, mu=5.0e5, mesher=mesher, t_end=args.t_end)))
-        else:  # v against ell / h at fixed h
-            for ratio in (0.25, 0.5, 1.0, 2.0):
-                rows.append(run(strip(h, ratio * h, t_end=args.t_end)))
-        print(json.dumps(rows[-1]))
-    OUT.mkdir(exist_ok=True)
-    (OUT / f"length_{args.part}.json").write_text(json.dumps(rows, indent=1))
+        for table in _tables(args.part, h, args):
+            rows.append(run(table))
+            print(json.dumps({k: v for k, v in rows[-1].items() if k != "timings"}), flush=True)
+            path.write_text(json.dumps(rows, indent=1))  # after each run: partial results
 
 
 if __name__ == "__main__":
