@@ -4,7 +4,8 @@ Run::
 
     python benchmarks/bench_continuum.py [--quick] --out benchmarks/results/
 
-Every case is the shipped strip (``scenes/strip.toml``: paper quartic, mu = 1 MPa,
+Every case is the paper's strip (``scenes/eq5/strip.toml``, Eq. 5 without a length: paper
+quartic, mu = 1 MPa,
 beta = 200 Pa s, dt = 1e-3 s) with a few values changed, run to ``stop.front_reached =
 "end"`` on a shorter strip (1 m for the mesh, dt and stress series, 1.5 m for the timed
 comparisons, instead of 3 m; the ``length`` group measures how little the velocity
@@ -698,7 +699,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="reduced set to iterate on")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
-    ap.add_argument("--scene", type=Path, default=ROOT / "scenes" / "strip.toml")
+    ap.add_argument("--scene", type=Path, default=ROOT / "scenes" / "eq5" / "strip.toml")
     ap.add_argument("--repeats", type=int, default=None, help="repeats of timed comparisons")
     ap.add_argument("--only", default="", help="comma-separated groups to run")
     ap.add_argument("--cases", default="", help="comma-separated case names to run")

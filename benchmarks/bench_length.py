@@ -5,7 +5,8 @@ Writes ``benchmarks/results/length_<part><tag>.json`` (after every run). Parts: 
 ``cost`` (seconds per Newton iteration with length = ell and length = 0 on the same mesh,
 in the same run), ``dt`` (the time-step error, ``--dt``), ``mu05`` (mu = 0.5 MPa on crossed
 and gmsh meshes), ``shallow`` (a barely bistable well), ``ell`` (v against ell / h at fixed
-h, ``--ratios``).
+h, ``--ratios``), ``scene`` (a shipped scene ``--scene`` at its mesh and one twice as
+fine).
 
     PYTHONPATH=$PWD python benchmarks/bench_length.py --part cost --h 0.027 0.0135
 """
@@ -13,18 +14,22 @@ h, ``--ratios``).
 from __future__ import annotations
 
 import argparse
+import dataclasses as dc
 import json
 import time
 from pathlib import Path
 from typing import Any
 
-from continuum.scene import scene_from_dict
+import numpy as np
+
+from continuum.scene import load_scene, scene_from_dict
 from continuum.simulate import simulate
 from continuum.studies import design_quartic
 
 PAPER = [585000.0, -3677630.0, 6041910.0]
 SHALLOW_CHI_S = 3700.0  # [Pa]: design_quartic: barrier 388 Pa above the open well
 OUT = Path(__file__).parent / "results"
+SCENES = Path(__file__).resolve().parents[1] / "scenes"
 
 
 def strip(h: float, length: float, *, mu: float = 1.0e6, mesher: str = "crossed",
@@ -77,9 +82,25 @@ def _tables(part: str, h: float, args: argparse.Namespace) -> list[dict[str, Any
     return [strip(h, r * h, **kw) for r in args.ratios]  # v against ell / h at fixed h
 
 
+def scene_pair(name: str, factor: float = 2.0) -> list[dict[str, Any]]:
+    """A shipped scene at its mesh and at ``mesh_size / factor``: the headline numbers."""
+    base = load_scene(SCENES / name)
+    rows = []
+    for h in (base.geometry.mesh_size, base.geometry.mesh_size / factor):
+        sc = dc.replace(base, geometry=dc.replace(base.geometry, mesh_size=h))
+        t0 = time.perf_counter()
+        r = simulate(sc, progress=False)
+        vp = np.asarray(r.velocity_profile, dtype=float)
+        rows.append({"scene": name, "h": h, "length": sc.model.length, "status": r.status,
+                     "velocity": r.velocity, "width": r.width, "steps": r.steps,
+                     "velocity_profile": vp.tolist(), "newton_iterations": r.newton_iterations,
+                     "wall_s": time.perf_counter() - t0, "n_dofs": r.info["n_dofs"]})
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--part", choices=["strip", "cost", "dt", "mu05", "ell", "shallow"],
+    ap.add_argument("--part", choices=["strip", "cost", "dt", "mu05", "ell", "shallow", "scene"],
                     required=True)
     ap.add_argument("--h", type=float, nargs="+", default=[0.027, 0.0135])
     ap.add_argument("--ell", type=float, default=0.027)
@@ -88,8 +109,13 @@ def main() -> None:
     ap.add_argument("--dt", type=float, nargs="+", default=[1.0e-3, 5.0e-4, 2.5e-4])
     ap.add_argument("--ratios", type=float, nargs="+", default=[0.25, 0.5, 1.0, 2.0])
     ap.add_argument("--tag", default="", help="suffix of the JSON file name")
+    ap.add_argument("--scene", default="strip.toml", help="scenes/<name> for --part scene")
     args = ap.parse_args()
     OUT.mkdir(exist_ok=True)
+    if args.part == "scene":
+        rows = scene_pair(args.scene)
+        (OUT / f"length_scene_{Path(args.scene).stem}.json").write_text(json.dumps(rows, indent=1))
+        return
     path = OUT / f"length_{args.part}{args.tag}.json"
     rows = []
     for h in args.h:

@@ -19,6 +19,12 @@ def test_shipped_strip_scene_loads():
     f = sc.designs["paper"].features
     assert f.eps_s == pytest.approx(0.28900, abs=5e-6)
     assert f.chi_b == pytest.approx(3886.1, abs=0.05)
+    # the regularised model at the paper cell's size, resolved (docs/continuum_length.md)
+    assert sc.model.length == 0.027
+    assert sc.geometry.mesh_size <= sc.model.length
+    eq5 = load_scene(ROOT / "scenes" / "eq5" / "strip.toml")  # the paper's Eq. 5
+    assert eq5.model.length == 0.0
+    assert eq5.to_dict()["geometry"] == sc.to_dict()["geometry"]
 
 
 def test_round_trip_load_dump_load(tmp_path):

@@ -99,9 +99,9 @@ def test_shipped_strip_front_velocity_and_width():
     from continuum.scene import load_scene
 
     root = Path(__file__).resolve().parents[2]
-    res = simulate(load_scene(root / "scenes" / "strip.toml"), progress=False)
+    res = simulate(load_scene(root / "scenes" / "eq5" / "strip.toml"), progress=False)
     assert res.status == "completed"
-    # at 12 elements across h (gmsh): v = 8.574 m/s, width = 0.134 m; the benchmark
-    # (benchmarks/README.md) puts the mesh error of v at the percent level
+    # Eq. 5 (length = 0) at 12 elements across h (gmsh): v = 8.574 m/s, width = 0.134 m;
+    # the benchmark (benchmarks/README.md) puts the mesh error of v at the percent level
     assert res.velocity == pytest.approx(8.57, rel=0.02)
     assert res.width == pytest.approx(0.134, rel=0.05)
