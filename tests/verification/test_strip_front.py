@@ -105,3 +105,23 @@ def test_shipped_strip_front_velocity_and_width():
     # the benchmark (benchmarks/README.md) puts the mesh error of v at the percent level
     assert res.velocity == pytest.approx(8.57, rel=0.02)
     assert res.width == pytest.approx(0.134, rel=0.05)
+
+
+@pytest.mark.slow
+def test_shipped_regularised_strip_front_velocity_and_width():
+    from pathlib import Path
+
+    from continuum.scene import load_scene
+
+    root = Path(__file__).resolve().parents[2]
+    sc = load_scene(root / "scenes" / "strip.toml")
+    assert sc.model.length == 0.027
+    res = simulate(sc, progress=False)
+    assert res.status == "completed"
+    # ell = 0.027 m at mesh_size 0.025 (gmsh): v = 28.99 m/s, width 0.202 m
+    # (benchmarks/README.md); at mesh_size 0.0125 28.35 m/s and 0.195 m, so the shipped
+    # numbers are the model's to 2.2 % / 3.5 %. 1 % / 2 % cover gmsh versions' meshes.
+    assert res.velocity == pytest.approx(28.99, rel=0.01)
+    assert res.width == pytest.approx(0.202, rel=0.02)
+    # and far from Eq. 5's 8.57 m/s on the same mesh: the length sets the speed
+    assert res.velocity > 2.5 * 8.57
