@@ -24,7 +24,7 @@ import numpy as np
 
 from continuum.scene import load_scene, scene_from_dict
 from continuum.simulate import simulate
-from continuum.studies import design_quartic
+from continuum.studies import design_quartic, steady_bend
 
 PAPER = [585000.0, -3677630.0, 6041910.0]
 SHALLOW_CHI_S = 3700.0  # [Pa]: design_quartic: barrier 388 Pa above the open well
@@ -94,7 +94,10 @@ def scene_pair(name: str, factor: float = 2.0) -> list[dict[str, Any]]:
         rows.append({"scene": name, "h": h, "length": sc.model.length, "status": r.status,
                      "velocity": r.velocity, "width": r.width, "steps": r.steps,
                      "velocity_profile": vp.tolist(), "newton_iterations": r.newton_iterations,
-                     "wall_s": time.perf_counter() - t0, "n_dofs": r.info["n_dofs"]})
+                     "wall_s": time.perf_counter() - t0, "n_dofs": r.info["n_dofs"],
+                     "monitors": json.loads(json.dumps(r.monitors, default=str))})
+        if "bend" in r.monitor_series:
+            rows[-1]["steady_bend_deg"] = steady_bend(r)
     return rows
 
 
