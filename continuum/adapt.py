@@ -40,6 +40,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 from matplotlib.tri import Triangulation
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
@@ -64,9 +66,12 @@ __all__ = [
     "front_elements",
     "interpolate_nodal",
     "interpolation_weights",
+    "project_displacement",
     "rebuild_monitors",
     "remesh",
+    "settle_initial",
     "size_field",
+    "space_error_estimate",
     "transfer",
 ]
 
@@ -76,6 +81,7 @@ FRONT_LEVELS = (0.02, 0.98)  # eps_vol / eps_open inside these: the element is i
 JUMP_LEVEL = 0.05  # an edge jump of eps_vol larger than this times eps_open marks the front
 GRADING = 0.25  # size growth per unit distance away from the refined zone
 PAD_ELEMENTS = 8.0  # default pad: this many front elements around the front
+SPACE_ERROR_COEFF = 0.0165  # front speed error ~ SPACE_ERROR_COEFF (h / ell)^2 (uniaxial)
 _GRID_CELLS = 200_000  # cap on the background grid
 
 
@@ -120,7 +126,7 @@ class AdaptSettings:
                                  f"{h_max:g}], got {h:g}")
         elif scene.model.length > 0.0:
             acc = s.accuracy if s.accuracy is not None else 0.01
-            h = scene.model.length * min(1.0, math.sqrt(acc / 0.033))
+            h = scene.model.length * min(1.0, math.sqrt(0.5 * acc / SPACE_ERROR_COEFF))
         else:
             raise SceneError("solver.adapt_mesh: needs solver.front_size [m] without a "
                              "[model] length (Eq. 5 has no front width to resolve)")
@@ -341,37 +347,105 @@ class MeshAdapter:
         return xy if float(d.max()) > 0.5 * self.settings.pad else None
 
 
+def project_displacement(mesh: CSTMesh, u_i: NDArray, phi: NDArray, H: NDArray,
+                         mu: NDArray) -> NDArray:
+    r"""Displacement on ``mesh`` whose strains sit on the slow manifold of the length term.
+
+    Minimises, over ``u``, the quadratic
+
+    .. math:: \sum_e A_e\big[H_e(\varepsilon_{vol}(u) - \bar\varphi_e)^2
+              + \mu_e |\mathrm{dev}\,\varepsilon(u) - \mathrm{dev}\,\varepsilon(u_i)|^2\big]
+              + w_0 |u - u_i|^2 ,
+
+    i.e. the volumetric strain follows the (smooth, interpolated) ``phi`` and the
+    deviatoric strain follows the interpolant ``u_i``; ``w_0 = 1e-9 max H`` only fixes the
+    rigid-body modes at those of ``u_i``. Interpolating ``u`` alone leaves element-level
+    errors ``delta`` of the volumetric strain of order ``h |grad eps_vol|``, which the stiff
+    coupling ``H (eps_vol - mean phi)^2`` (``H = kappa max |Psi''|``) turns into stored
+    energy and a fast transient (rate ``H / beta``) that drives the time step down.
+    An affine ``u`` with ``phi = eps_vol`` is reproduced (to the ``w_0`` regularisation).
+    """
+    bx, by, A = mesh.bx, mesh.by, mesh.area
+    m = np.zeros((6, mesh.n_elems))
+    m[0::2], m[1::2] = 0.5 * bx, 0.5 * by  # eps_vol
+    d1 = np.zeros_like(m)
+    d1[0::2], d1[1::2] = 0.5 * bx, -0.5 * by  # (e11 - e22) / 2
+    d2 = np.zeros_like(m)
+    d2[0::2], d2[1::2] = 0.5 * by, 0.5 * bx  # e12
+    ue = u_i[mesh.dofs]
+    t1, t2 = np.einsum("ie,ie->e", d1, ue), np.einsum("ie,ie->e", d2, ue)
+    pm = phi[mesh.t].mean(axis=0)
+    ke = (np.einsum("ie,je,e->ije", m, m, A * H)
+          + np.einsum("ie,je,e->ije", d1, d1, A * mu) + np.einsum("ie,je,e->ije", d2, d2, A * mu))
+    fe = m * (A * H * pm) + d1 * (A * mu * t1) + d2 * (A * mu * t2)
+    n, dofs = 2 * mesh.n_nodes, mesh.dofs
+    rows = np.broadcast_to(dofs[:, None, :], ke.shape).reshape(-1)
+    cols = np.broadcast_to(dofs[None, :, :], ke.shape).reshape(-1)
+    w0 = 1e-9 * float(np.max(H))
+    k = sp.csc_matrix((ke.reshape(-1), (rows, cols)), shape=(n, n)) + w0 * sp.identity(n,
+                                                                                       format="csc")
+    f = np.bincount(dofs.reshape(-1), fe.reshape(-1), minlength=n) + w0 * u_i
+    return np.asarray(spla.splu(k, permc_spec="MMD_AT_PLUS_A").solve(f))
+
+
+def settle_initial(stepper: Stepper, sweeps: int = 2) -> None:
+    """Put an initial state with a length on the slow manifold of the coupling (in place).
+
+    The imposed closed/open jump has ``eps_vol`` jumping by ``eps_s`` across one element
+    while ``phi`` (balanced, smooth at ``ell``) cannot: the gap relaxes at the stiff rate
+    ``H / beta`` and an error-controlled step resolves that transient at ``dt ~ beta / H``
+    for hundreds of steps. Alternating ``phi`` in balance with ``u`` and ``u``
+    :func:`project_displacement`-ed onto ``phi`` (``sweeps`` times) gives the jump
+    smoothed at ``ell``, the state the stiff transient would reach, without it. Used only
+    with ``[solver] accuracy`` (the fixed-``dt`` path keeps its initial state).
+    """
+    if stepper.grad is None:
+        return
+    n_u = 2 * stepper.mesh.n_nodes
+    u, phi = stepper.x[:n_u], stepper.x[n_u:]
+    for _ in range(sweeps):
+        u = project_displacement(stepper.mesh, u, phi, stepper.grad.H, stepper.props.mu)
+        phi = stepper._phi_of(u)
+    stepper.x = np.concatenate([u, phi])
+    stepper.g = stepper.mesh.strain(u)
+
+
 def transfer(old: Stepper, mesh: CSTMesh, props: ElementProperties, rho: NDArray | float,
              options: NewtonOptions, bars: tuple[NDArray, NDArray] | None,
              x_hist: NDArray | None = None) -> tuple[Stepper, NDArray | None]:
     """A stepper on ``mesh`` carrying ``old``'s state; also returns the transferred history.
 
-    ``u`` (and ``phi``, ``v``, ``a``) are interpolated at the new nodes; the new elements'
-    previous strain is that of the new ``u``. ``x_hist`` (the state before the last step,
-    for the time estimate and the extrapolated Newton guess) is carried the same way.
+    Without a length ``u`` (and ``v``, ``a``) are interpolated at the new nodes. With one,
+    ``phi`` (smooth: it carries the front) is interpolated and ``u`` is
+    :func:`project_displacement`-ed onto it (measured in ``docs/continuum_adapt.md``: the
+    stored-energy change per remesh falls from +1.4 % to +0.1 %). The new elements'
+    previous strain is that of the new ``u``; ``x_hist`` (the state before the last step,
+    for the time estimate and the extrapolated Newton guess) is carried the same way, so
+    the estimate compares states on the same manifold.
     """
     w = interpolation_weights(old.mesh, mesh.p)
     n_u_old = 2 * old.mesh.n_nodes
-
-    def carry(x: NDArray) -> NDArray:
-        u = interpolate_nodal(w, x[:n_u_old], 2)
-        if old.grad is None:
-            return u
-        return np.concatenate([u, interpolate_nodal(w, x[n_u_old:], 1)])
-
-    # with a length the Stepper puts phi in balance with the transferred strains
-    # (argmin of the quadratic form at fixed u): interpolating phi as well leaves
-    # H (eps_vol - mean phi)^2 out of balance on the new elements (+2-6 % energy measured)
-    new = Stepper(mesh, props, rho, carry(old.x)[: 2 * mesh.n_nodes], options, bars=bars)
-    if (new.grad is None) != (old.grad is None):
+    grad = props.gradient
+    if (grad is None) != (old.grad is None):
         raise ValueError("transfer: the length term must exist on both meshes or neither")
+
+    def carry(x: NDArray, project: bool = True) -> NDArray:
+        u = interpolate_nodal(w, x[:n_u_old], 2)
+        if grad is None:
+            return u
+        phi = interpolate_nodal(w, x[n_u_old:], 1)
+        if project:
+            u = project_displacement(mesh, u, phi, grad.H, props.mu)
+        return np.concatenate([u, phi])
+
+    x_new = carry(old.x)
+    new = Stepper(mesh, props, rho, x_new[: 2 * mesh.n_nodes], options, bars=bars)
+    if grad is not None:
+        new.x = x_new
+        new.g = mesh.strain(new.u)
     if new.dynamic:
-        new.v, new.a = carry(old.v), carry(old.a)
-    hist = None
-    if x_hist is not None:
-        hist = carry(x_hist)
-        if new.grad is not None:
-            hist[2 * mesh.n_nodes:] = new._phi_of(hist[: 2 * mesh.n_nodes])
+        new.v, new.a = carry(old.v, False), carry(old.a, False)
+    hist = None if x_hist is None else carry(x_hist)
     if hist is not None and old.u_prev is not None:
         new.u_prev, new.dt_prev = hist, old.dt_prev
     new._depth = old._depth
@@ -427,6 +501,17 @@ def adapt(adapter: MeshAdapter, t: float, front_xy: NDArray, stepper: Stepper,
                 rec.n_elems_before, rec.n_elems_after,
                 100.0 * rec.to_dict()["energy_change_rel"])
     return mesh, props, new, hist
+
+
+def space_error_estimate(h_front: float, length: float) -> float | None:
+    """Relative front-speed error of the mesh, ``SPACE_ERROR_COEFF (h / ell)^2``.
+
+    From the uniaxial front at ``h = ell/4 .. ell`` (``docs/continuum_length.md``);
+    ``None`` without a length (Eq. 5's error has no such closed form).
+    """
+    if length <= 0.0:
+        return None
+    return SPACE_ERROR_COEFF * (h_front / length) ** 2
 
 
 def adapt_summary(adapter: MeshAdapter, n0: int) -> dict[str, Any]:

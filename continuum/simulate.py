@@ -29,7 +29,13 @@ from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from continuum.adapt import adapt as adapt_mesh
-from continuum.adapt import adapt_summary, adapted_properties, rebuild_monitors
+from continuum.adapt import (
+    adapt_summary,
+    adapted_properties,
+    rebuild_monitors,
+    settle_initial,
+    space_error_estimate,
+)
 from continuum.adapt import for_scene as adapt_for_scene
 from continuum.mesh import build_mesh, defect_bars, element_properties, select
 from continuum.model import CSTMesh, ElementProperties, SparsityPattern
@@ -150,6 +156,7 @@ class SimulationResult:
     velocity_profile: NDArray = field(default_factory=lambda: np.zeros((0, 2)))
     solver_stats: dict[str, Any] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    velocity_error_estimate: dict[str, float | None] | None = None
 
     @property
     def status(self) -> str:
@@ -163,6 +170,7 @@ class SimulationResult:
             "stop_reason": self.stop_reason,
             "front": {
                 "velocity": self.velocity,
+                "velocity_error_estimate": self.velocity_error_estimate,
                 "width": self.width,
                 "velocity_profile": self.velocity_profile.tolist(),
                 "positions": [[float(t), float(x)] for t, x in
@@ -275,8 +283,11 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     mesh = build_mesh(scene.geometry)
     if adapter is not None:
         def target_of(m: CSTMesh) -> tuple[NDArray, NDArray]:
+            # the front of the initial state itself (the least-squares fit smears the
+            # imposed jump over about the strip's width), not that of the target
             target, _, pr = _initial_target(scene, m, True)
-            return target, pr.eps_open
+            g = m.strain(initial_displacement(m, target))
+            return 0.5 * (g[0] + g[1]), pr.eps_open
 
         mesh = adapter.initial_mesh(mesh, target_of)
     t_mesh = time.perf_counter() - t0
@@ -285,6 +296,8 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     rho = props.rho if props.rho is not None else 0.0
     bars = defect_bars(scene, mesh, props) if scene.defects else None
     stepper = Stepper(mesh, props, rho, u0, scene.solver.options(), bars=bars)
+    if scene.solver.accuracy is not None:  # issue 13: no stiff initial transient to resolve
+        settle_initial(stepper)
     info = stepper.info()
     logger.info("scene %r: %d dofs, %s, %d closed elements at t = 0", scene.name,
                 info["n_dofs"], "Newmark" if stepper.dynamic else "overdamped (no mass)",
@@ -390,10 +403,10 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
                 maybe_output(step, t)
                 front_xy = None if adapter is None else adapter.due(mesh, ev, props)
                 if front_xy is not None:  # issue 13: remesh, transfer, rebuild the probes
-                    mesh, props, stepper, hist = adapt_mesh(
+                    mesh, props, stepper, _hist = adapt_mesh(
                         adapter, t, front_xy, stepper, None if clock is None else clock.x_old)
                     if clock is not None:
-                        clock.rebind(stepper, hist)
+                        clock.rebind(stepper, None)  # restart: step doubling
                     ev = ev_of(stepper.g)
                     probe = Probe(mesh, *_probe_line(scene), spacing=probe_h)
                     eo_probe = probe.sample(props.eps_open)
@@ -417,6 +430,7 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
         status = _time_control_summary(clock, tc_stats, stats, status)
     if adapter is not None:
         stats["adapt"] = adapt_summary(adapter, info["n_elems"])
+    v_err = _velocity_error_estimate(scene, stats, adapter)
     T = np.asarray(times)
     X = np.asarray(positions)
     Wd = np.asarray(widths)
@@ -436,12 +450,32 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
         velocity=velocity, width=width, timings=timing, info=info,
         monitors=monitors.summary(T), monitor_series=monitors.series(),
         velocity_profile=velocity_profile(T, X), solver_stats=stats, notes=notes,
+        velocity_error_estimate=v_err,
     )
     logger.info("%s after %d steps (%s): v = %.4g m/s, width = %.4g m, %.2f s wall",
                 status, step, reason, velocity, width, result.wall_s)
     if out is not None:
         _write_outputs(out, scene, result, frames)
     return result
+
+
+def _velocity_error_estimate(scene: Scene, stats: dict[str, Any], adapter: Any
+                             ) -> dict[str, float | None] | None:
+    """Relative error estimate of ``front.velocity``: time part, mesh part, their sum.
+
+    Time: the median of the controller's per-step estimates (the relative error of the
+    rate, ``docs/continuum_adapt.md``; the measured error is a third of it or less). Mesh:
+    ``SPACE_ERROR_COEFF (h / ell)^2`` with a length (``h``: the front size when adapting,
+    else the mesh size); ``None`` parts are unknown. ``None`` without accuracy control.
+    """
+    tc = stats.get("time_control")
+    if tc is None:
+        return None
+    h = scene.geometry.mesh_size if adapter is None else adapter.settings.h_front
+    space = space_error_estimate(h, scene.model.length)
+    time_part = tc.get("error_median")
+    total = None if space is None or time_part is None else space + time_part
+    return {"time": time_part, "mesh": space, "total": total}
 
 
 def _count(tc: dict[str, Any], oc: StepOutcome) -> None:

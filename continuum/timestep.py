@@ -128,23 +128,41 @@ class TimeController:
         self.dt_next = control.first_fraction * control.dt_max
         self.x_old: NDArray | None = None  # x_{n-1}
         self.dt_old = 0.0
+        self._node_area: NDArray | None = None
 
     def rebind(self, stepper: Stepper, x_old: NDArray | None) -> None:
         """Continue on a new stepper (a new mesh) with the transferred ``x_{n-1}``."""
         self.stepper = stepper
         self.x_old = x_old
 
+    def _observed(self, x: NDArray) -> tuple[NDArray, NDArray]:
+        """The field the estimate measures and its weights: ``(k, n)`` values, ``(n,)``.
+
+        Without a length: the element strains, area-weighted. With one: the nodal ``phi``
+        with the lumped nodal areas. ``phi`` is the smooth field that carries the front;
+        the element strains also carry the stiff modes of the coupling (rate
+        ``H / beta``, ``H = kappa max |Psi''|``) that a remesh excites at a tiny amplitude
+        and backward Euler damps correctly, but whose *relative* increment error would
+        hold the step at ``~ beta / H`` (measured in ``docs/continuum_adapt.md``).
+        """
+        st = self.stepper
+        n_u = 2 * st.mesh.n_nodes
+        if st.grad is None:
+            return st.mesh.strain(x[:n_u]), st.mesh.area
+        if self._node_area is None or self._node_area.size != st.mesh.n_nodes:
+            self._node_area = np.bincount(st.mesh.t.reshape(-1),
+                                          np.repeat(st.mesh.area / 3.0, 3).reshape(-1, 3)
+                                          .T.reshape(-1), minlength=st.mesh.n_nodes)
+        return x[n_u:][None, :], self._node_area
+
     def estimate(self, x_old: NDArray, x_now: NDArray, x_new: NDArray, dt_old: float,
                  dt: float) -> float:
         """The relative increment error ``e`` of the step ``x_now -> x_new``."""
-        st = self.stepper
-        n_u = 2 * st.mesh.n_nodes
-        g0, g1, g2 = (st.mesh.strain(x[:n_u]) for x in (x_old, x_now, x_new))
+        (g0, w), (g1, _), (g2, _) = (self._observed(x) for x in (x_old, x_now, x_new))
         inc = g2 - g1
         tau = dt / (dt + dt_old) * (inc - (dt / dt_old) * (g1 - g0))
-        area = st.mesh.area
-        floor = 1e-12 * math.sqrt(float(area.sum()))
-        return _norm(tau, area) / max(_norm(inc, area), floor)
+        floor = 1e-12 * math.sqrt(float(w.sum()))
+        return _norm(tau, w) / max(_norm(inc, w), floor)
 
     def _halves(self, saved: tuple, dt: float) -> tuple[float, NDArray] | None:
         """Redo the step just taken as two halves; ``(e, midpoint x)``, ``None`` on failure.
@@ -154,7 +172,6 @@ class TimeController:
         to the increment, the same measure as the embedded estimate.
         """
         st = self.stepper
-        n_u = 2 * st.mesh.n_nodes
         x_full = st.x
         st.x, st.v, st.a, st.g, st.u_prev, st.dt_prev = saved
         try:
@@ -165,11 +182,9 @@ class TimeController:
             st.x, st.v, st.a, st.g, st.u_prev, st.dt_prev = saved
             return None
         self._half_record = (rec1, rec2, d1 + d2)
-        g0 = st.mesh.strain(saved[0][:n_u])
-        diff = st.mesh.strain(x_full[:n_u]) - st.g
-        area = st.mesh.area
-        floor = 1e-12 * math.sqrt(float(area.sum()))
-        return _norm(diff, area) / max(_norm(st.g - g0, area), floor), x_mid
+        (g0, w), (gf, _), (g2, _) = (self._observed(x) for x in (saved[0], x_full, st.x))
+        floor = 1e-12 * math.sqrt(float(w.sum()))
+        return _norm(gf - g2, w) / max(_norm(g2 - g0, w), floor), x_mid
 
     def step(self, t_left: float) -> StepOutcome:
         """Take one accepted step of at most ``t_left`` seconds.

@@ -10,6 +10,8 @@ from continuum.adapt import (
     adapted_properties,
     for_scene,
     front_elements,
+    interpolate_nodal,
+    interpolation_weights,
     remesh,
     size_field,
     transfer,
@@ -116,3 +118,46 @@ def test_adapt_needs_a_front_size_or_a_length():
         for_scene(scene_from_dict(t))
     with pytest.raises(SceneError, match="front_size"):
         for_scene(scene_from_dict(_table(front_size=0.5)))
+
+
+def test_transfer_energy_change_is_bounded():
+    """A running front remeshed mid-run changes the stored energy by < 0.5 % per remesh.
+
+    The bound: phi interpolated, u projected onto it (``project_displacement``); measured
+    +0.05 to +0.23 % per remesh on the 1 m strip at h_front = ell/2 (plain interpolation of
+    u with phi rebalanced: +1.4 %, ``docs/continuum_adapt.md``). The initial transient is
+    not remeshed: the initial mesh is refined around the initial state's own front.
+    """
+    t = _table(accuracy=0.05)
+    t["time"].update(dt=1e-3, t_end=8e-3)
+    res = simulate(scene_from_dict(t), progress=False)
+    assert not res.outcome.failed
+    ad = res.solver_stats["adapt"]
+    assert ad["remeshes"] >= 1
+    assert ad["transfers"][0]["t"] > 5e-4  # not in the initial transient
+    for r in ad["transfers"]:
+        assert abs(r["energy_change_rel"]) < 5e-3
+
+
+def test_projection_beats_interpolation_on_a_front():
+    """Projecting u onto the interpolated phi beats interpolating u (the former transfer).
+
+    Both on the same front state and new mesh; the stored energy is the measure.
+    """
+    t = _table()
+    t["time"]["t_end"] = 1.5e-3
+    sc = scene_from_dict(t)
+    res = simulate(sc, progress=False)
+    old = Stepper(res.mesh, res.props, 0.0, res.u)
+    st = AdaptSettings(h_front=0.02, h_max=0.05, pad=0.1)
+    mask = front_elements(res.mesh, res.eps_vol, res.props.eps_open)
+    new_mesh = remesh(sc.geometry, res.mesh.centroids[:, mask] + np.array([[0.013], [0.0]]), st)
+    props = adapted_properties(sc, new_mesh)
+    e0 = old.stored_energy()
+    proj, _ = transfer(old, new_mesh, props, 0.0, NewtonOptions(), None)
+    w = interpolation_weights(old.mesh, new_mesh.p)
+    interp = Stepper(new_mesh, props, 0.0, interpolate_nodal(w, old.u, 2))  # phi rebalanced
+    d_proj = abs(proj.stored_energy() / e0 - 1.0)
+    d_interp = abs(interp.stored_energy() / e0 - 1.0)
+    assert d_proj < 0.5 * d_interp
+    assert d_proj < 5e-3
