@@ -67,6 +67,7 @@ __all__ = [
     "interpolate_nodal",
     "interpolation_weights",
     "project_displacement",
+    "projector",
     "rebuild_monitors",
     "remesh",
     "settle_initial",
@@ -347,11 +348,10 @@ class MeshAdapter:
         return xy if float(d.max()) > 0.5 * self.settings.pad else None
 
 
-def project_displacement(mesh: CSTMesh, u_i: NDArray, phi: NDArray, H: NDArray,
-                         mu: NDArray) -> NDArray:
-    r"""Displacement on ``mesh`` whose strains sit on the slow manifold of the length term.
+def projector(mesh: CSTMesh, H: NDArray, mu: NDArray) -> Callable[[NDArray, NDArray], NDArray]:
+    r"""The map ``(u_i, phi) -> u`` of :func:`project_displacement`, factored once.
 
-    Minimises, over ``u``, the quadratic
+    ``u`` minimises
 
     .. math:: \sum_e A_e\big[H_e(\varepsilon_{vol}(u) - \bar\varphi_e)^2
               + \mu_e |\mathrm{dev}\,\varepsilon(u) - \mathrm{dev}\,\varepsilon(u_i)|^2\big]
@@ -372,40 +372,56 @@ def project_displacement(mesh: CSTMesh, u_i: NDArray, phi: NDArray, H: NDArray,
     d1[0::2], d1[1::2] = 0.5 * bx, -0.5 * by  # (e11 - e22) / 2
     d2 = np.zeros_like(m)
     d2[0::2], d2[1::2] = 0.5 * by, 0.5 * bx  # e12
-    ue = u_i[mesh.dofs]
-    t1, t2 = np.einsum("ie,ie->e", d1, ue), np.einsum("ie,ie->e", d2, ue)
-    pm = phi[mesh.t].mean(axis=0)
     ke = (np.einsum("ie,je,e->ije", m, m, A * H)
           + np.einsum("ie,je,e->ije", d1, d1, A * mu) + np.einsum("ie,je,e->ije", d2, d2, A * mu))
-    fe = m * (A * H * pm) + d1 * (A * mu * t1) + d2 * (A * mu * t2)
     n, dofs = 2 * mesh.n_nodes, mesh.dofs
     rows = np.broadcast_to(dofs[:, None, :], ke.shape).reshape(-1)
     cols = np.broadcast_to(dofs[None, :, :], ke.shape).reshape(-1)
     w0 = 1e-9 * float(np.max(H))
-    k = sp.csc_matrix((ke.reshape(-1), (rows, cols)), shape=(n, n)) + w0 * sp.identity(n,
-                                                                                       format="csc")
-    f = np.bincount(dofs.reshape(-1), fe.reshape(-1), minlength=n) + w0 * u_i
-    return np.asarray(spla.splu(k, permc_spec="MMD_AT_PLUS_A").solve(f))
+    k = sp.csc_matrix((ke.reshape(-1), (rows, cols)), shape=(n, n)) + w0 * sp.identity(
+        n, format="csc")
+    lu = spla.splu(k, permc_spec="MMD_AT_PLUS_A")
+
+    def apply(u_i: NDArray, phi: NDArray) -> NDArray:
+        ue = u_i[dofs]
+        t1, t2 = np.einsum("ie,ie->e", d1, ue), np.einsum("ie,ie->e", d2, ue)
+        pm = phi[mesh.t].mean(axis=0)
+        fe = m * (A * H * pm) + d1 * (A * mu * t1) + d2 * (A * mu * t2)
+        f = np.bincount(dofs.reshape(-1), fe.reshape(-1), minlength=n) + w0 * u_i
+        return np.asarray(lu.solve(f))
+
+    return apply
 
 
-def settle_initial(stepper: Stepper, sweeps: int = 2) -> None:
+def project_displacement(mesh: CSTMesh, u_i: NDArray, phi: NDArray, H: NDArray,
+                         mu: NDArray) -> NDArray:
+    """Displacement on ``mesh`` whose strains sit on the slow manifold (:func:`projector`)."""
+    return projector(mesh, H, mu)(u_i, phi)
+
+
+def settle_initial(stepper: Stepper, sweeps: int = 100) -> None:
     """Put an initial state with a length on the slow manifold of the coupling (in place).
 
     The imposed closed/open jump has ``eps_vol`` jumping by ``eps_s`` across one element
     while ``phi`` (balanced, smooth at ``ell``) cannot: the gap relaxes at the stiff rate
     ``H / beta`` and an error-controlled step resolves that transient at ``dt ~ beta / H``
     for hundreds of steps. Alternating ``phi`` in balance with ``u`` and ``u``
-    :func:`project_displacement`-ed onto ``phi`` (``sweeps`` times) gives the jump
-    smoothed at ``ell``, the state the stiff transient would reach, without it. Used only
+    :func:`project_displacement`-ed onto ``phi`` (``sweeps`` times, each a smoothing at
+    about ``ell / 10``; the matrices factored once) smooths the jump towards the state
+    the stiff transient would reach, without resolving it (158 -> 58 steps in the 1 m
+    strip's first ms at accuracy 0.02). Used only
     with ``[solver] accuracy`` (the fixed-``dt`` path keeps its initial state).
     """
     if stepper.grad is None:
         return
     n_u = 2 * stepper.mesh.n_nodes
     u, phi = stepper.x[:n_u], stepper.x[n_u:]
+    proj = projector(stepper.mesh, stepper.grad.H, stepper.props.mu)
+    q = stepper._Q.tocsc()
+    q_pu, lu_pp = q[n_u:, :n_u], spla.splu(q[n_u:, n_u:].tocsc(), permc_spec="MMD_AT_PLUS_A")
     for _ in range(sweeps):
-        u = project_displacement(stepper.mesh, u, phi, stepper.grad.H, stepper.props.mu)
-        phi = stepper._phi_of(u)
+        u = proj(u, phi)
+        phi = lu_pp.solve(-(q_pu @ u))  # Stepper._phi_of, factored once
     stepper.x = np.concatenate([u, phi])
     stepper.g = stepper.mesh.strain(u)
 

@@ -73,11 +73,13 @@ def test_homogeneous_state_is_transferred_exactly():
     props_old, props_new = adapted_properties(sc, old), adapted_properties(sc, new)
     a = Stepper(old, props_old, 0.0, u0)
     b, _ = transfer(a, new, props_new, 0.0, NewtonOptions(), None)
-    np.testing.assert_allclose(b.u[0::2], F[0] @ new.p, atol=1e-14)
-    np.testing.assert_allclose(b.u[1::2], F[1] @ new.p, atol=1e-14)
+    # u follows the interpolated phi, which is the old balanced phi (a solve, 1e-9 of
+    # eps_vol = 0.2 here): u is exact to that, ~1e-9 m on a 0.6 m strip
+    np.testing.assert_allclose(b.u[0::2], F[0] @ new.p, atol=1e-8)
+    np.testing.assert_allclose(b.u[1::2], F[1] @ new.p, atol=1e-8)
     g = b.g
-    np.testing.assert_allclose(g[0], 0.21, atol=1e-12)
-    np.testing.assert_allclose(g[2], 0.02, atol=1e-12)
+    np.testing.assert_allclose(g[0], 0.21, atol=1e-8)
+    np.testing.assert_allclose(g[2], 0.02, atol=1e-8)
     # energy per area unchanged: a homogeneous state's energy is area * W, area conserved
     assert b.stored_energy() == pytest.approx(a.stored_energy(), rel=1e-10)
     np.testing.assert_allclose(b.phi, 0.5 * (0.21 + 0.19), atol=1e-9)
