@@ -34,7 +34,9 @@ def _scene(h: float, dt: float, solver: dict) -> dict:
 
 
 CONFIGS = {
-    "uniform h=ell/2 dt=1e-4": (ELL / 2, 1e-4, {}),
+    "uniform h=ell dt=2e-4": (ELL, 2e-4, {}),
+    "adaptive h_front=ell h_max=0.1 accuracy=0.05": (
+        0.1, 1e-3, {"accuracy": 0.05, "adapt_mesh": True, "front_size": ELL}),
     "adaptive h_front=ell/2 h_max=0.1 accuracy=0.02": (
         0.1, 1e-3, {"accuracy": 0.02, "adapt_mesh": True, "front_size": ELL / 2}),
 }
@@ -63,7 +65,9 @@ def main() -> None:
                      "n_elems_max": ad.get("n_elems_max", res.info["n_elems"]),
                      "remeshes": ad.get("remeshes", 0),
                      "energy_change_rel_max": ad.get("energy_change_rel_max"),
-                     "time_control": res.solver_stats.get("time_control")})
+                     "time_control": res.solver_stats.get("time_control"),
+                     "velocity_error_estimate": res.velocity_error_estimate,
+                     "transfers": ad.get("transfers")})
         print(json.dumps(rows[-1]), flush=True)
     Path(args.out).write_text(json.dumps({"t_end": T_END, "ell": ELL, "runs": rows}, indent=1))
 
