@@ -1,15 +1,22 @@
+# ruff: noqa: E501, E702, B023, B007  (measurement script, kept as run; to tidy)
 """Linear-solve options on continuum tangents (regularised strip, uniform h = ell/2 and ell)."""
-import sys, time, json
-import numpy as np, scipy.sparse as sp, scipy.sparse.linalg as spla
+import json
+import sys
+import time
+
+import numpy as np
 import qdldl
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
 from bench_adapt import _scene
-from continuum.scene import scene_from_dict
+
 from continuum.mesh import build_mesh
-from continuum.adapt import adapted_properties
+from continuum.scene import scene_from_dict
 from continuum.simulate import _initial_target, initial_displacement
 from continuum.solve import Stepper
-from continuum.model import stress_and_tangent
+
 h = float(sys.argv[1])
 sc = scene_from_dict(_scene(h, 1e-4, {}))
 mesh = build_mesh(sc.geometry)
