@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from cellfea.newton import NewtonResult, negative_curvature_direction, newton
 from cellfea.options import CellSolveError, StepSizes
+from cellfea.polish import polish
 from cellfea.records import PathRecord, StepRecord
 
 if TYPE_CHECKING:
@@ -212,6 +213,7 @@ def sweep(
     rec: PathRecord,
     sizes: StepSizes,
     stop: Callable[[float, float], bool] | None = None,
+    on_point: Callable[[PathPoint], None] | None = None,
 ) -> PathPoint:
     """Follow the path from ``start`` to ``eps1``, one record per converged increment.
 
@@ -231,6 +233,9 @@ def sweep(
         Increment sizes of this sweep.
     stop
         ``stop(eps, W)`` ends the sweep early when true (:func:`past_crossing`).
+    on_point
+        Called with each converged :class:`PathPoint` after its record is appended (to
+        keep the states, e.g. for :mod:`cellfea.limits` or :mod:`cellfea.homogenise`).
 
     Returns
     -------
@@ -250,6 +255,7 @@ def sweep(
     while direction * (eps1 - pt.eps) > 1e-12 * max(1.0, abs(eps1)):
         d = min(d, abs(eps1 - pt.eps))
         res, eps, mismatch, cut, d = _increment(problem, pt, direction, d, sizes, step + 1, branch)
+        res = polish(problem, res, eps)  # the stress as good as the energy (cellfea.polish)
         step += 1
         pt = PathPoint(q=res.q, eps=eps, ev=res.ev, lu=res.lu)
         switch = mismatch > problem.options.jump_rtol
@@ -269,6 +275,8 @@ def sweep(
             )
         )
         _log_step(step, branch, pt, res, switch, A)
+        if on_point is not None:
+            on_point(pt)
         if stop is not None and stop(eps, res.ev.Pi / A):
             logger.info(
                 "step %d eps %.6g: past the crossing with the forward branch, stop", step, eps

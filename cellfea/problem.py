@@ -17,6 +17,7 @@ reduced unknowns ``q``, the load vector :math:`\partial_\varepsilon \mathbf r` a
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass
 from functools import cached_property
@@ -157,9 +158,26 @@ class CellProblem:
 
     # ---------------------------------------------------------------- helpers
 
+    # ---- general macroscopic deformation (cellfea.homogenise): Fbar = (1 + eps) I + offset
+    Fbar_offset: NDArray = np.zeros((2, 2))
+
     def Fbar(self, eps: float) -> NDArray:
-        """``(1 + eps) I``."""
-        return (1.0 + eps) * np.eye(2)
+        """``(1 + eps) I + Fbar_offset`` (the offset is zero unless :meth:`with_offset`)."""
+        return (1.0 + eps) * np.eye(2) + self.Fbar_offset
+
+    def with_offset(self, H: NDArray) -> CellProblem:
+        """A shallow copy with ``Fbar = (1 + eps) I + H`` (e.g. an isochoric shear ``gamma S``).
+
+        The copy shares the mesh, bases, contact search and factoriser; ``eps`` still
+        moves ``Fbar`` along ``I`` (so ``r_eps`` keeps its meaning).
+        """
+        H = np.asarray(H, dtype=float)
+        if H.shape != (2, 2) or not np.all(np.isfinite(H)):
+            raise ValueError(f"CellProblem.with_offset: H must be a finite 2 x 2 matrix, got {H!r}")
+        other = copy.copy(self)
+        other.Fbar_offset = H.copy()
+        return other
+    # ---- end general macroscopic deformation
 
     def fluctuation(self, q: NDArray) -> NDArray:
         """Full fluctuation ``w``, shape ``(2, n_nodes)``."""

@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -65,6 +66,7 @@ def solve_cell(
     eps_min_backward: float = 0.0,
     stop_past_crossing: bool = True,
     geometry: dict[str, Any] | None = None,
+    on_point: Callable[[PathPoint], None] | None = None,
 ) -> EnergyCurve:
     """Energy density ``W(eps_vol)`` of a periodic cell along ``Fbar = (1 + eps_vol) I``.
 
@@ -91,6 +93,10 @@ def solve_cell(
     geometry
         JSON-serialisable description of the cell for the curve's record (default
         ``mesh.meta.get("geometry", {})``).
+    on_point
+        Called with every converged :class:`cellfea.path.PathPoint` (the rest state
+        first), in path order: the states for :func:`cellfea.limits.elastic_limit_check`
+        and :func:`cellfea.homogenise.cell_mu` (which keep what they need).
 
     Returns
     -------
@@ -115,7 +121,7 @@ def solve_cell(
     back = (eps_min_backward, stop_past_crossing) if backward else None
     failure: CellSolveError | None = None
     try:
-        _sweeps(problem, rec, eps_max, sizes, back)
+        _sweeps(problem, rec, eps_max, sizes, back, on_point)
     except CellSolveError as exc:
         failure = exc
     wall = time.perf_counter() - t0
@@ -151,6 +157,7 @@ def _sweeps(
     eps_max: float,
     sizes: StepSizes,
     back: tuple[float, bool] | None,
+    on_point: Callable[[PathPoint], None] | None = None,
 ) -> None:
     """The rest state, the forward sweep to ``eps_max`` and, with ``back``, the backward one.
 
@@ -174,12 +181,14 @@ def _sweeps(
         )
     )
     start = PathPoint(q=q, eps=0.0, ev=ev, lu=factor_pd(ev, problem.factor).lu)
-    end = sweep(problem, start, eps_max, 0, rec, sizes)
+    if on_point is not None:
+        on_point(start)
+    end = sweep(problem, start, eps_max, 0, rec, sizes, on_point=on_point)
     if back is not None:
         eps_min, stop_early = back
         sizes_b = StepSizes.for_span(problem.options, eps_max - eps_min)
         stop = past_crossing(rec) if stop_early else None
-        sweep(problem, end, eps_min, 1, rec, sizes_b, stop)
+        sweep(problem, end, eps_min, 1, rec, sizes_b, stop, on_point=on_point)
 
 
 def _settings(
