@@ -172,6 +172,11 @@ def _side(
         np.add.at(w, slave_edges[0], ell / 2.0)
         np.add.at(w, slave_edges[1], ell / 2.0)
         segs = master_edges
+    if not np.any(shift):
+        # a vertex of both faces (the corner where a ligament side meets a slit face) is
+        # no slave of the other face: it lies on the master face's extension at rest, and
+        # any deformation would read as a penetration
+        w[np.intersect1d(slave_edges, master_edges)] = 0.0
     slaves = np.nonzero(w > 0)[0]
     return ContactSide(
         slaves=slaves,

@@ -85,6 +85,7 @@ def build_cell_mesh(
     grading: float = 0.15,
     algorithm: int = 6,
     h_corner: float | None = None,
+    ligament_contact: bool = True,
 ) -> CellMesh:
     """Mesh the periodic ``2L x L`` cell with gmsh: linear triangles, refined hinges.
 
@@ -106,12 +107,17 @@ def build_cell_mesh(
         the blocks), relative to ``c``, growing to ``h_hinge c`` over ``c``; ``None``: no
         corner refinement. The strain is singular there, so the energy converges slowly
         under uniform refinement.
+    ligament_contact
+        Also pair each ligament's side faces (``hinge_faces``) with both faces of its
+        slit (``hinge<i>_...`` pairs); ``False``: slit faces only (the meshes before
+        issue 16's contact change, for comparison).
 
     Returns
     -------
     CellMesh
         Vertices, CCW triangles, lattice ``[2L e_x, L e_60]``, one :class:`ContactPair`
-        per slit (``shift_b`` nonzero for the three slits on the cell boundary),
+        per slit (``shift_b`` nonzero for the three slits on the cell boundary) and,
+        with ``ligament_contact``, one per ligament side-face image and slit face;
         subdomains ``"hinge"`` and ``"hinge<i>"`` (ligament elements), and ``meta``.
 
     Notes
@@ -154,7 +160,8 @@ def build_cell_mesh(
         gmsh.option.setNumber("Mesh.ElementOrder", 1)
         gmsh.model.mesh.generate(2)
         p, t, index = _extract(gmsh)
-        contact = _contact_pairs(gmsh, cut.pattern, faces.groups, index)
+        hinge_groups = _hinge_groups(cut.pattern, faces) if ligament_contact else None
+        contact = _contact_pairs(gmsh, cut.pattern, faces.groups, index, hinge_groups)
         subdomains = _subdomains(g, cut, p, t)
         sizes = dict(h_hinge=h_hinge, h_max=h_max, grading=grading, size_h=size_h)
         meta = _meta(gmsh, g, p, t, sizes, size_max, algorithm, n_periodic)
@@ -400,10 +407,37 @@ def _extract(gmsh: Any) -> tuple[NDArray, NDArray, NDArray]:
     return p, t, index
 
 
+def _hinge_groups(pat: CutPattern, faces: _Faces) -> dict[tuple[int, tuple[int, int]], list[int]]:
+    """The ligament side faces (``hinge_faces``) by (hinge, image offset) of the nearest slit."""
+    out: dict[tuple[int, tuple[int, int]], list[int]] = {}
+    for cv in faces.hinge_curves:
+        m = faces.centre[cv]
+        best = (np.inf, -1, (0, 0))
+        for i, s in enumerate(pat.slits):
+            p0, p1 = complex(*s.start), complex(*s.end)
+            t = (p1 - p0) / abs(p1 - p0)
+            for off, S in _images(pat.A):
+                loc = (m - p0 - S) / t
+                dist = abs(loc - min(max(loc.real, 0.0), abs(p1 - p0)))
+                if dist < best[0]:
+                    best = (dist, i, off)
+        out.setdefault((best[1], best[2]), []).append(cv)
+    return out
+
+
 def _contact_pairs(
-    gmsh: Any, pat: CutPattern, groups: dict[_FaceKey, list[int]], index: NDArray
+    gmsh: Any,
+    pat: CutPattern,
+    groups: dict[_FaceKey, list[int]],
+    index: NDArray,
+    hinge_groups: dict[tuple[int, tuple[int, int]], list[int]] | None = None,
 ) -> tuple[ContactPair, ...]:
-    """Contact pairs: per slit, each image of face a against each image of face b."""
+    """Contact pairs: per slit, each image of face a against each image of face b.
+
+    With ``hinge_groups`` also each ligament's side faces against both faces of its slit
+    (every image): the ligament sides press into the opposite block's pocket end as the
+    cell closes (``hinge<i>_<off>_<a|b>_<off>``).
+    """
 
     def facets(cvs: list[int]) -> NDArray:
         segs = []
@@ -425,6 +459,14 @@ def _contact_pairs(
                 name = f"slit{i}" if len(sides_a) * len(sides_b) == 1 else f"slit{i}_{oa}_{ob}"
                 shift = (oa[0] - ob[0], oa[1] - ob[1])
                 contact.append(ContactPair(name, fa, fb, shift))
+    for (i, oh), cvs in sorted((hinge_groups or {}).items()):
+        fh = facets(cvs)
+        for j, sd, oa in sorted(groups):
+            if j != i:
+                continue
+            shift = (oh[0] - oa[0], oh[1] - oa[1])
+            name = f"hinge{i}_{oh[0]}_{oh[1]}_{sd}_{oa[0]}_{oa[1]}"
+            contact.append(ContactPair(name, fh, facets(groups[(j, sd, oa)]), shift))
     return tuple(contact)
 
 
