@@ -1,0 +1,111 @@
+"""Homogenised deviatoric stiffness (cellfea.homogenise): closed forms and differences."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cellfea.homogenise import (
+    MU_PER_G,
+    SHEAR_DIRECTIONS,
+    affine_derivatives,
+    cell_mu,
+    deviatoric_stiffness,
+    relaxed_energy,
+)
+from cellfea.material import Material, out_of_plane_stretch
+from cellfea.solve import CellProblem, SolverOptions, solve_cell
+from cellfea.states import PathStates
+from cellfea.testmeshes import RHOMBUS, block_cell, layer_cell
+
+
+def _neo_hookean_G(m: Material, eps: float) -> float:
+    """``d2 psi / d gamma2`` at ``F = (1 + eps) I`` along a symmetric traceless ``S``.
+
+    ``S : A : S`` with the plane-stress tangent: ``mu S:S + (mu - lam L) S:S / f^2``
+    (the ``lam*`` term vanishes, ``tr S = 0``), ``S:S = 2``, ``L = ln(f^2 s)``.
+    """
+    f = 1.0 + eps
+    s = float(out_of_plane_stretch(np.array(f * f), m.mu, m.lam))
+    return 2.0 * (m.mu + (m.mu - m.lam * np.log(f * f * s)) / f**2)
+
+
+@pytest.mark.parametrize("eps", [0.0, 0.1, 0.25])
+def test_slit_free_cell_gives_the_neo_hookean_shear_modulus(eps):
+    m = Material.latex()
+    prob = CellProblem(block_cell(3, 0.01, lattice=RHOMBUS), m, SolverOptions())
+    q, _ = prob.minimize(np.zeros(prob.n_dofs), eps)
+    st = deviatoric_stiffness(prob, q, eps)
+    G = _neo_hookean_G(m, eps)
+    # homogeneous state: exact up to round-off
+    assert st.G1 == pytest.approx(G, rel=1e-10)
+    assert st.G2 == pytest.approx(G, rel=1e-10)
+    assert st.mu == pytest.approx(MU_PER_G * G, rel=1e-10)
+    assert st.n_neg == 0
+    if eps == 0.0:
+        # a linear sheet stores mu_L e_dev:e_dev = 2 mu_L gamma^2: mu = (2/3) 4 mu_L
+        assert st.mu == pytest.approx(8.0 / 3.0 * m.mu, rel=1e-12)
+
+
+def test_condensed_stiffness_matches_relaxed_energy_differences():
+    # a hole: the fluctuation relaxes the shear (G below its affine bound)
+    prob = CellProblem(
+        block_cell(8, 0.01, lattice=RHOMBUS, hole_radius=0.3), Material.latex(), SolverOptions()
+    )
+    eps, h = 0.05, 1e-3
+    q, _ = prob.minimize(np.zeros(prob.n_dofs), eps)
+    st = deviatoric_stiffness(prob, q, eps)
+    W0, q0 = relaxed_energy(prob, q, eps, np.zeros((2, 2)))
+    for S, G, G_aff in zip(SHEAR_DIRECTIONS, (st.G1, st.G2), (st.G1_affine, st.G2_affine)):
+        Wp, _ = relaxed_energy(prob, q0, eps, h * S)
+        Wm, _ = relaxed_energy(prob, q0, eps, -h * S)
+        # central difference: truncation O(h^2 W''''/G) ~ 1e-6, measured 1e-7
+        assert (Wp + Wm - 2.0 * W0) / h**2 == pytest.approx(G, rel=1e-5)
+        assert G < 0.8 * G_aff
+
+
+def test_shear_derivatives_with_contact_match_differences():
+    # two layers pressed together across the periodic seam: the contact carries load; a
+    # pre-shear H0 moves the slave nodes off the master segments' joints, where the
+    # node-to-segment tangent is one-sided
+    base = CellProblem(layer_cell(4, 0.01, n_cut=1), Material.latex(), SolverOptions())
+    H0 = np.array([[0.0, 0.2], [0.0, 0.0]])
+    prob = base.with_offset(H0)
+    eps = -0.3  # compresses the 25 % gap shut
+    q, ev = prob.minimize(np.zeros(prob.n_dofs), eps)
+    assert ev.n_contacts > 0
+    h = 1e-6
+    for S in SHEAR_DIRECTIONS:
+        d1, d2, r_S = affine_derivatives(prob, q, eps, S)
+        evp = base.with_offset(H0 + h * S).evaluate(q, eps)
+        evm = base.with_offset(H0 - h * S).evaluate(q, eps)
+        # central differences: O(h^2) truncation, round-off ~1e-16 |r| / h
+        fd = (evp.r - evm.r) / (2 * h)
+        assert np.linalg.norm(fd - r_S) < 1e-6 * np.linalg.norm(r_S)
+        assert (evp.Pi - evm.Pi) / (2 * h) == pytest.approx(d1, rel=1e-6)
+        assert (evp.Pi + evm.Pi - 2 * ev.Pi) / h**2 == pytest.approx(d2, rel=1e-3)
+
+
+def test_cell_mu_of_a_monostable_cell_has_no_open_well():
+    m = Material.latex()
+    mesh = block_cell(3, 0.01, lattice=RHOMBUS)
+    states = PathStates()
+    curve = solve_cell(mesh, m, 0.05, backward=True, eps_min_backward=0.0, on_point=states)
+    assert len(states) == curve.n
+    res = cell_mu(CellProblem(mesh, m, SolverOptions()), curve, states)
+    assert res.open is None and res.mu_open is None
+    assert res.mu_closed == pytest.approx(8.0 / 3.0 * m.mu, rel=1e-12)
+    # an explicit well strain re-solves there
+    res2 = cell_mu(CellProblem(mesh, m, SolverOptions()), curve, states, eps_s=0.03)
+    assert res2.mu_open == pytest.approx(MU_PER_G * _neo_hookean_G(m, 0.03), rel=1e-9)
+    assert set(res2.to_dict()) >= {"mu_closed", "mu_open"}
+
+
+def test_bad_input():
+    prob = CellProblem(block_cell(2, 0.01), Material.latex(), SolverOptions())
+    with pytest.raises(ValueError, match="q must have shape"):
+        deviatoric_stiffness(prob, np.zeros(3), 0.0)
+    with pytest.raises(ValueError, match="no offset"):
+        deviatoric_stiffness(prob.with_offset(0.1 * np.eye(2)), np.zeros(prob.n_dofs), 0.0)
+    with pytest.raises(ValueError, match="H must be a finite 2 x 2"):
+        prob.with_offset(np.zeros(3))
