@@ -100,8 +100,8 @@ def state_measures(problem: CellProblem, q: NDArray, eps: float) -> dict[str, ND
     l1, l2 = np.sqrt(half_tr + rad), np.sqrt(np.maximum(half_tr - rad, 0.0))
     J2 = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
     mat = problem.material
-    mu, lam = mat.mu, getattr(mat, "lam", mat.E * mat.nu / ((1 + mat.nu) * (1 - 2 * mat.nu)))
-    s = out_of_plane_stretch(J2, mu, lam)
+    mu, lam = mat.mu, mat.lam
+    s = out_of_plane_stretch(J2, mu, lam)  # elastic plane stress (an estimate under plasticity)
     strain = np.maximum.reduce([np.abs(l1 - 1), np.abs(l2 - 1), np.abs(s - 1)])
     p = lam * np.log(J2 * s)
     t1, t2 = mu * (l1**2 - 1) + p, mu * (l2**2 - 1) + p
