@@ -40,13 +40,15 @@ def test_measures_of_a_homogeneous_expansion():
 def test_acetal_past_yield_warns_and_names_the_place(caplog):
     prob, st = _homogeneous(Material.acetal(), [0.0, 0.005, 0.03])
     lim = elastic_limit(prob.material)
-    assert lim.measure == "von_mises_kirchhoff" and lim.value == pytest.approx(40.62e6)
+    assert lim.measure == "von_mises_kirchhoff"
+    assert lim.value == pytest.approx(40.62e6)
     # tag element 0 as ligament 3: the largest value of a homogeneous state is element 0
     mesh = replace(prob.mesh, subdomains={"hinge": np.array([0]), "hinge3": np.array([0])})
     prob.mesh = mesh
     with caplog.at_level(logging.WARNING, logger="cellfea.limits"):
         rep = elastic_limit_check(prob, st, branch=np.array([0, 0, 1]))
-    assert rep.exceeded and rep.eps == 0.03 and rep.branch == 1 and rep.point == 2
+    assert rep.exceeded
+    assert (rep.eps, rep.branch, rep.point) == (0.03, 1, 2)
     assert rep.region == "hinge3"
     assert rep.margin > 1
     assert any("EXCEEDED" in r.message for r in caplog.records if r.levelno == logging.WARNING)
@@ -58,7 +60,9 @@ def test_latex_within_its_limit_does_not_warn(caplog):
     prob, st = _homogeneous(Material.latex(), [0.0, 0.3])
     with caplog.at_level(logging.WARNING, logger="cellfea.limits"):
         rep = elastic_limit_check(prob, st)
-    assert rep.limit == 3.0 and not rep.exceeded and rep.region == "block"
+    assert rep.limit == 3.0
+    assert not rep.exceeded
+    assert rep.region == "block"
     assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
     # a user limit overrides the preset
     rep2 = elastic_limit_check(prob, st, limit=ElasticLimit("principal_strain", 0.1))
@@ -71,7 +75,9 @@ def test_elastoplastic_material_is_reported_not_warned(caplog):
     prob_j2.material = J2Material.acetal()
     with caplog.at_level(logging.WARNING, logger="cellfea.limits"):
         rep = elastic_limit_check(prob_j2, st)
-    assert rep.elastoplastic and rep.max_value > rep.limit and not rep.exceeded
+    assert rep.elastoplastic
+    assert rep.max_value > rep.limit
+    assert not rep.exceeded
     assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
 
 
