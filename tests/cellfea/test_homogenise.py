@@ -56,7 +56,9 @@ def test_condensed_stiffness_matches_relaxed_energy_differences():
     q, _ = prob.minimize(np.zeros(prob.n_dofs), eps)
     st = deviatoric_stiffness(prob, q, eps)
     W0, q0 = relaxed_energy(prob, q, eps, np.zeros((2, 2)))
-    for S, G, G_aff in zip(SHEAR_DIRECTIONS, (st.G1, st.G2), (st.G1_affine, st.G2_affine)):
+    for S, G, G_aff in zip(
+        SHEAR_DIRECTIONS, (st.G1, st.G2), (st.G1_affine, st.G2_affine), strict=True
+    ):
         Wp, _ = relaxed_energy(prob, q0, eps, h * S)
         Wm, _ = relaxed_energy(prob, q0, eps, -h * S)
         # central difference: truncation O(h^2 W''''/G) ~ 1e-6, measured 1e-7
@@ -93,7 +95,8 @@ def test_cell_mu_of_a_monostable_cell_has_no_open_well():
     curve = solve_cell(mesh, m, 0.05, backward=True, eps_min_backward=0.0, on_point=states)
     assert len(states) == curve.n
     res = cell_mu(CellProblem(mesh, m, SolverOptions()), curve, states)
-    assert res.open is None and res.mu_open is None
+    assert res.open is None
+    assert res.mu_open is None
     assert res.mu_closed == pytest.approx(8.0 / 3.0 * m.mu, rel=1e-12)
     # an explicit well strain re-solves there
     res2 = cell_mu(CellProblem(mesh, m, SolverOptions()), curve, states, eps_s=0.03)
