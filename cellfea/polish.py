@@ -32,12 +32,13 @@ __all__ = ["polish"]
 logger = logging.getLogger(__name__)
 
 
-def polish(problem: CellProblem, res: NewtonResult, eps: float) -> NewtonResult:
-    """One full Newton step from the converged ``res`` at ``eps``; ``res`` if it does not help.
+def polish(problem: CellProblem, res: NewtonResult, eps: float, steps: int = 2) -> NewtonResult:
+    """Up to ``steps`` full Newton steps from the converged ``res`` at ``eps``.
 
-    The step uses the factor ``res`` hands on (of the unshifted tangent where that was
-    indefinite). It is kept only if the residual falls and the energy does not rise beyond
-    round-off; otherwise ``res`` is returned unchanged.
+    The steps use the factor ``res`` hands on (of the unshifted tangent where that was
+    indefinite). A step is kept only if the residual falls and the energy does not rise
+    beyond round-off; the polishing stops at the first step that does not (``res``
+    unchanged if the first does not) or that gains less than a factor 10 on the residual.
 
     Parameters
     ----------
@@ -47,6 +48,9 @@ def polish(problem: CellProblem, res: NewtonResult, eps: float) -> NewtonResult:
         A converged :class:`cellfea.newton.NewtonResult` (others are returned as they are).
     eps
         Its strain.
+    steps
+        Most Newton steps (the second takes the residual that the factor of a slightly
+        different tangent left: 1.5e-6 -> below 1e-6 on the default cell's stress).
 
     Returns
     -------
@@ -58,17 +62,21 @@ def polish(problem: CellProblem, res: NewtonResult, eps: float) -> NewtonResult:
     lu = res.lu_K if (res.n_neg and res.lu_K is not None) else res.lu
     if lu is None:
         return res
-    rn0 = float(np.linalg.norm(res.ev.r))
-    if rn0 == 0.0:
-        return res
-    q1 = res.q - lu.solve(res.ev.r)
-    try:
-        ev1 = problem.evaluate(q1, eps)
-    except FloatingPointError:
-        return res
-    rn1 = float(np.linalg.norm(ev1.r))
-    roundoff = 1e-12 * max(abs(res.ev.Pi), 1e-300)
-    if not (np.isfinite(rn1) and rn1 < rn0 and ev1.Pi <= res.ev.Pi + roundoff):
-        logger.debug("polish at eps %.6g rejected: |r| %.3e -> %.3e", eps, rn0, rn1)
-        return res
-    return replace(res, q=q1, ev=ev1, residual=rn1 / problem.f_ref)
+    for _ in range(steps):
+        rn0 = float(np.linalg.norm(res.ev.r))
+        if rn0 == 0.0:
+            break
+        q1 = res.q - lu.solve(res.ev.r)
+        try:
+            ev1 = problem.evaluate(q1, eps)
+        except FloatingPointError:
+            break
+        rn1 = float(np.linalg.norm(ev1.r))
+        roundoff = 1e-12 * max(abs(res.ev.Pi), 1e-300)
+        if not (np.isfinite(rn1) and rn1 < rn0 and ev1.Pi <= res.ev.Pi + roundoff):
+            logger.debug("polish at eps %.6g rejected: |r| %.3e -> %.3e", eps, rn0, rn1)
+            break
+        res = replace(res, q=q1, ev=ev1, residual=rn1 / problem.f_ref)
+        if rn1 > 0.1 * rn0:
+            break
+    return res
