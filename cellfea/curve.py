@@ -73,6 +73,10 @@ class EnergyCurve:
         JSON description of the cell (L, a, b, c, d, kerf, ... as given by the mesher).
     provenance
         Version, git state, time, mesh size, element order, tolerances, input hash.
+    homogenised
+        Optional JSON record of what the cell hands the continuum besides W: ``mu_closed``,
+        ``mu_open`` [Pa] (:class:`cellfea.homogenise.CellMu`) and the run's checks
+        (:class:`cellfea.limits.LimitReport`, :class:`cellfea.branches.LowestWell`).
     schema
         File format version.
     """
@@ -92,6 +96,9 @@ class EnergyCurve:
     geometry: dict[str, Any] = field(default_factory=dict)
     provenance: Provenance = field(default_factory=Provenance)
     schema: int = SCHEMA
+    # issue 16: homogenised hand-over (cellfea.homogenise.CellMu.to_dict(): mu_closed,
+    # mu_open, ...) and checks (elastic limit, lowest well); JSON, optional ({} in old files)
+    homogenised: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         n = np.asarray(self.eps_vol).shape[0]
@@ -125,6 +132,7 @@ class EnergyCurve:
             and self.geometry == other.geometry
             and self.provenance == other.provenance
             and self.schema == other.schema
+            and self.homogenised == other.homogenised
         )
 
     __hash__ = None  # type: ignore[assignment]
@@ -186,6 +194,7 @@ class EnergyCurve:
             "geometry": self.geometry,
             "provenance": self.provenance.to_dict(),
             "n_points": self.n,
+            "homogenised": self.homogenised,
         }
 
     def save(self, stem: str | Path) -> None:
@@ -219,6 +228,7 @@ class EnergyCurve:
             geometry=meta["geometry"],
             provenance=Provenance.from_dict(meta["provenance"]),
             schema=meta["schema"],
+            homogenised=meta.get("homogenised", {}),
         )
 
 

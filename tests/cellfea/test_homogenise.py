@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -112,3 +114,24 @@ def test_bad_input():
         deviatoric_stiffness(prob.with_offset(0.1 * np.eye(2)), np.zeros(prob.n_dofs), 0.0)
     with pytest.raises(ValueError, match="H must be a finite 2 x 2"):
         prob.with_offset(np.zeros(3))
+
+
+def test_curve_carries_mu_and_old_files_load(tmp_path):
+    import json
+
+    m = Material.latex()
+    mesh = block_cell(2, 0.01, lattice=RHOMBUS)
+    states = PathStates()
+    curve = solve_cell(mesh, m, 0.02, on_point=states)
+    mu = cell_mu(CellProblem(mesh, m, SolverOptions()), curve, states)
+    c2 = replace(curve, homogenised=mu.to_dict())
+    c2.save(tmp_path / "c")
+    back = type(curve).load(tmp_path / "c")
+    assert back == c2
+    assert back.homogenised["mu_closed"] == pytest.approx(8.0 / 3.0 * m.mu, rel=1e-12)
+    # a file written before the field existed loads with an empty record
+    js = tmp_path / "c.json"
+    meta = json.loads(js.read_text())
+    del meta["homogenised"]
+    js.write_text(json.dumps(meta))
+    assert type(curve).load(tmp_path / "c").homogenised == {}
