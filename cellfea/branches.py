@@ -5,7 +5,7 @@ can sit on a metastable sub-branch (one ligament folded the other way, a block r
 slightly differently) above a lower equilibrium at the same strain. Two probes look for
 a lower one at a converged state ``(q, eps)``:
 
-- **perturbed re-solves** (:func:`probe_lower_state`): ``q +- a phi_k`` along the ``k``
+- **perturbed re-solves** (:func:`probe_lower_state`): ``q +- a phi_k`` along the three
   lowest-curvature modes of the tangent (shift-invert Lanczos), at growing amplitudes
   ``a`` (largest nodal move a fraction of ``sqrt(A)``), each minimised by Newton (the
   energy line search only descends, so a re-solve ends at or below its start);
@@ -73,8 +73,8 @@ def probe_lower_state(
     problem: CellProblem,
     q: NDArray,
     eps: float,
-    n_modes: int = 4,
-    amplitudes: tuple[float, ...] = (3e-3, 1e-2, 3e-2),
+    n_modes: int = 3,
+    amplitudes: tuple[float, ...] = (1e-2, 3e-2),
 ) -> tuple[NDArray, float, int]:
     """The lowest stable equilibrium reached from ``q +- a phi_k`` (and ``q`` itself).
 
@@ -102,6 +102,13 @@ def probe_lower_state(
         for a in amplitudes:
             for sgn in (1.0, -1.0):
                 out = _solve(problem, q + sgn * a * scale * phi, eps)
+                logger.info(
+                    "probe eps %.6g mode %d amplitude %+.0e: %s",
+                    eps,
+                    j,
+                    sgn * a,
+                    "failed" if out is None else f"W {out[1]:.8g} Pa (start {W0:.8g})",
+                )
                 if out is None:
                     continue
                 if out[1] < W0 - _LOWER * abs(W0):
@@ -185,7 +192,7 @@ def lowest_open_well(
     curve: EnergyCurve,
     states: PathStates,
     geometry: CellGeometry | None = None,
-    n_modes: int = 4,
+    n_modes: int = 3,
 ) -> LowestWell:
     """Probe the backward sweep's lowest sample for a lower equilibrium (see module doc).
 
