@@ -69,6 +69,7 @@ def solved(coarse_mesh):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # the module's solve: 2-7 min on 2 shared cores
 def test_penetration_stays_below_two_percent_of_the_kerf(solved):
     _, _, curve, _, _ = solved
     kerf = CellGeometry.default().kerf
@@ -77,6 +78,7 @@ def test_penetration_stays_below_two_percent_of_the_kerf(solved):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # the module's solve: 2-7 min on 2 shared cores
 def test_recorded_stress_is_the_derivative_of_the_energy(solved):
     _, _, curve, states, prob = solved
     h = 1e-4
@@ -93,6 +95,7 @@ def test_recorded_stress_is_the_derivative_of_the_energy(solved):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # the module's solve: 2-7 min on 2 shared cores
 def test_mu_closed_is_isotropic_and_both_states_are_stable(solved):
     _, _, curve, states, prob = solved
     res = cell_mu(prob, curve, states)
@@ -106,6 +109,7 @@ def test_mu_closed_is_isotropic_and_both_states_are_stable(solved):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # the module's solve: 2-7 min on 2 shared cores
 def test_lowest_open_well_agrees_with_an_independent_minimisation(solved):
     _, _, curve, states, prob = solved
     lw = lowest_open_well(prob, curve, states, CellGeometry.default())
@@ -115,6 +119,7 @@ def test_lowest_open_well_agrees_with_an_independent_minimisation(solved):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # the module's solve: 2-7 min on 2 shared cores
 def test_latex_stays_within_its_elastic_limit_acetal_does_not(solved):
     mesh, _, curve, states, prob = solved
     rep = elastic_limit_check(prob, states, curve.branch)

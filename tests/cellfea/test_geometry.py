@@ -112,11 +112,15 @@ def test_mesh_is_periodic(coarse):
 @pytest.mark.gmsh
 def test_contact_pairs_are_the_two_faces_of_each_slit(coarse):
     g, m = coarse
-    assert [c.name for c in m.contact] == [f"slit{i}" for i in range(6)]
-    shifts = [c.shift_b for c in m.contact]
+    # the slit pairs first; then the ligament sides' pairs (tests/cellfea/test_cell_checks.py)
+    slits = [c for c in m.contact if c.name.startswith("slit")]
+    assert [c.name for c in slits] == [f"slit{i}" for i in range(6)]
+    assert [c.name for c in m.contact[:6]] == [c.name for c in slits]
+    assert all(c.name.startswith("hinge") for c in m.contact[6:])
+    shifts = [c.shift_b for c in slits]
     assert shifts == [(0, -1), (0, 0), (-1, 0), (0, 0), (0, -1), (0, 0)]
     pat = g.pattern()
-    for i, (c, s) in enumerate(zip(m.contact, pat.slits, strict=True)):
+    for i, (c, s) in enumerate(zip(slits, pat.slits, strict=True)):
         p0 = complex(*s.start)
         t = (complex(*s.end) - p0) / s.length
         S = complex(*(m.lattice @ np.asarray(c.shift_b, float)))
