@@ -135,3 +135,20 @@ def test_curve_carries_mu_and_old_files_load(tmp_path):
     del meta["homogenised"]
     js.write_text(json.dumps(meta))
     assert type(curve).load(tmp_path / "c").homogenised == {}
+
+
+def test_cell_handover_fills_the_curve_record(tmp_path):
+    from cellfea.handover import cell_handover
+
+    m = Material.latex()
+    mesh = block_cell(2, 0.01, lattice=RHOMBUS)
+    states = PathStates()
+    curve = solve_cell(mesh, m, 0.04, backward=True, eps_min_backward=0.0, on_point=states)
+    out = cell_handover(mesh, m, curve, states, eps_s=0.02)
+    rec = out.curve.homogenised
+    assert rec["mu_closed"] == pytest.approx(8.0 / 3.0 * m.mu, rel=1e-12)
+    assert rec["mu_open"] == pytest.approx(MU_PER_G * _neo_hookean_G(m, 0.02), rel=1e-9)
+    assert rec["elastic_limit"]["limit"] == 3.0
+    assert rec["elastic_limit"]["exceeded"] is False
+    out.curve.save(tmp_path / "c")
+    assert type(curve).load(tmp_path / "c").homogenised["mu_closed"] == rec["mu_closed"]
