@@ -10,9 +10,12 @@ stress is first order: with the exact equilibrium ``q* = q - K^{-1} r``,
 
 and the reduced tangent of a cell near a mechanism is ill-conditioned (about 3e7 on the
 default cell), so the recorded ``P`` missed ``dW/deps`` by about 1e-3 while ``W`` was good
-to 1e-8. :func:`polish` takes the full Newton step ``q* = q - K^{-1} r`` with the factor
-Newton already holds and evaluates there: ``P`` (and ``W``) then carry the second-order
-error only (about 1e-9 relative on the test cells, tests/cellfea/test_polish.py).
+to 1e-8. :func:`polish` takes up to two full Newton steps ``q <- q - K^{-1} r`` with the
+factor Newton already holds and evaluates there: ``P`` (and ``W``) then carry the
+second-order error only (``tr P`` within 8e-8 of ``dW/deps`` along the default cell's path
+on a coarse mesh, against 2e-3 before; tests/cellfea/test_polish.py and
+tests/cellfea/test_cell_checks.py). The path (:func:`cellfea.path.sweep`) polishes every
+converged increment.
 """
 
 from __future__ import annotations
