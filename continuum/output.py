@@ -14,16 +14,56 @@ from fitting.io import jsonable, write_json, write_vtu
 
 __all__ = [
     "VtuSeries",
+    "energy_balance",
     "plot_front",
     "plot_monitors",
     "plot_snapshots",
     "plot_xt",
+    "quantity",
     "write_json",
     "write_vtu",
 ]
 
 
 _clean = jsonable  # the project's one JSON cleaner (fitting.io)
+
+
+def quantity(value: float | None, unit: str = "", digits: int = 4) -> str:
+    """``value`` for a log or report line: ``digits`` significant digits and its unit.
+
+    A missing value (``None``, ``nan``, ``inf``) is written ``null``, as in the JSON files.
+
+    >>> quantity(8.574123, "m/s"), quantity(float("nan"), "m"), quantity(0.1336, "m")
+    ('8.574 m/s', 'null', '0.1336 m')
+    """
+    if value is None or not math.isfinite(float(value)):
+        return "null"
+    text = f"{float(value):.{digits}g}"
+    return f"{text} {unit}" if unit else text
+
+
+def energy_balance(stored: NDArray, dissipated: NDArray, kinetic: NDArray, dt: float,
+                   velocity: float, width: float) -> dict[str, Any]:
+    """Energy released against energy dissipated over a run [J per unit thickness].
+
+    ``released = stored[0] - stored[-1] - kinetic[-1]``. The discrete balance is not exact:
+    each variational (backward-Euler) step loses the second-order remainder of the stored
+    energy along its increment, so the gap ``(released - dissipated) / released`` is first
+    order in ``dt``. Its expected size is of the order of ``dt / tau``, with
+    ``tau = width / velocity`` the time the front takes to pass one of its own widths
+    (``expected_gap_scale``; ``None`` without a measured front). Halving ``dt`` should
+    about halve the gap; a gap far above that scale points at a solver problem.
+    """
+    released = float(stored[0] - stored[-1] - kinetic[-1])
+    diss = float(dissipated[-1])
+    gap = (released - diss) / released if released > 0 else None
+    scale = None
+    if math.isfinite(velocity) and math.isfinite(width) and width > 0 and velocity > 0:
+        scale = dt * velocity / width
+    return {"released": released, "dissipated": diss, "relative_gap": gap,
+            "expected_gap_scale": scale,
+            "note": "J per unit thickness; relative_gap = (released - dissipated) / released, "
+                    "first order in dt; expected_gap_scale = dt velocity / width"}
 
 
 def _mpl():  # type: ignore[no-untyped-def]

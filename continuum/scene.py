@@ -808,9 +808,14 @@ def _read_design(t: dict[str, Any], where: str, base_dir: Path | None) -> Double
             if not path.is_file():
                 raise SceneError(f"{where}.file: no such DoubleWell file {str(path)!r}")
             dw = DoubleWell.load(path)
-            if mono and not dw.allow_monostable:
-                dw = DoubleWell(dw.coeffs, allow_monostable=True, name=dw.name, fit=dw.fit,
-                                domain=dw.domain)
+            if dw.allow_monostable != mono:  # the scene decides, not the file: a file's
+                # allow_monostable (samm fit writes one for a monostable curve) is ignored
+                try:
+                    dw = DoubleWell(dw.coeffs, allow_monostable=mono, name=dw.name,
+                                    fit=dw.fit, domain=dw.domain)
+                except DoubleWellError as exc:
+                    raise SceneError(f"{where}.file {str(path)!r}: {exc}; the file's own "
+                                     "allow_monostable does not count") from exc
             return dw
         vals = t[key]
         if key == "quartic" and (not isinstance(vals, list) or len(vals) != 3):

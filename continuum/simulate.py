@@ -41,10 +41,12 @@ from continuum.observables import (
 )
 from continuum.output import (
     VtuSeries,
+    energy_balance,
     plot_front,
     plot_monitors,
     plot_snapshots,
     plot_xt,
+    quantity,
     write_json,
 )
 from continuum.scene import Scene
@@ -171,10 +173,13 @@ class SimulationResult:
             "wall_s": self.wall_s,
             "t_final": float(self.times[-1]) if self.times.size else 0.0,
             "energy": {
+                "unit": "J per unit thickness (J/m)",
                 "stored_initial": float(self.stored_energy[0]),
                 "stored_final": float(self.stored_energy[-1]),
                 "dissipated": float(self.dissipated[-1]),
                 "kinetic_final": float(self.kinetic[-1]),
+                "balance": energy_balance(self.stored_energy, self.dissipated, self.kinetic,
+                                          scene.time.dt, self.velocity, self.width),
             },
             "monitors": self.monitors,
             "timings": self.timings,
@@ -347,8 +352,8 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
                 maybe_output(step, t)
                 bar.update(1)
                 if n_steps >= 10 and step % max(1, n_steps // 10) == 0:
-                    logger.info("step %d/%d t = %.4g s front at %.4g m, %d Newton its",
-                                step, n_steps, t, fs.position, rec.iterations)
+                    logger.info("step %d/%d t = %.4g s front at %s, %d Newton its",
+                                step, n_steps, t, quantity(fs.position, "m"), rec.iterations)
                 switched_all = bool(np.all(ev[bistable] < 0.5 * props.eps_open[bistable]))
                 hit = stops.check(positions, switched_all)
                 if hit is not None:
@@ -359,6 +364,9 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
                     reason = f"reached max_steps = {scene.time.max_steps}"
     finally:
         bar.close()
+    if vtu is not None and (not vtu.entries or vtu.entries[-1][0] < times[-1]):
+        vtu.write(times[-1], mesh, remove_rigid_motion(mesh, stepper.u),
+                  {"eps_vol": ev, "eps_open": props.eps_open})  # the final state, always
     T = np.asarray(times)
     X = np.asarray(positions)
     Wd = np.asarray(widths)
@@ -378,8 +386,8 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
         monitors=monitors.summary(T), monitor_series=monitors.series(),
         velocity_profile=velocity_profile(T, X), solver_stats=stats, notes=notes,
     )
-    logger.info("%s after %d steps (%s): v = %.4g m/s, width = %.4g m, %.2f s wall",
-                status, step, reason, velocity, width, result.wall_s)
+    logger.info("%s after %d steps (%s): v = %s, width = %s, %.3g s wall", status, step,
+                reason, quantity(velocity, "m/s"), quantity(width, "m"), result.wall_s)
     if out is not None:
         _write_outputs(out, scene, result, frames)
     return result

@@ -27,9 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from cellfea.provenance import Provenance
-
-__all__ = ["add_parser", "main", "run"]
+__all__ = ["add_parser", "main", "plot_curve", "run", "verdict_line"]
 
 logger = logging.getLogger(__name__)
 
@@ -41,20 +39,23 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="finite-strain FEA of one periodic cell: W(eps_vol), plot and mesh",
         description=(
             "Mesh the periodic kirigami cell (gmsh) and compute its stored energy per "
-            "reference volume W(eps_vol) under Fbar = (1 + eps_vol) I (plane-stress "
-            "neo-Hookean, P2, penalty contact), forward and backward. Writes curve.npz/.json, "
-            "curve.png, mesh.vtu and run.json."
+            "reference volume W(eps_vol) under Fbar = (1 + eps_vol) I (plane stress, "
+            "finite strain, penalty contact), forward from the closed state and back from the "
+            "end state, and says whether the cell is bistable: the barrier (eps_b, W_b) and "
+            "the open well (eps_s, W_s) of the branches' lower envelope. Writes curve.npz/.json "
+            "(with the verdict and features), curve.png, mesh.vtu and run.json."
         ),
     )
-    p.add_argument("--out", type=Path, default=Path("out/cell"), help="output directory")
+    p.add_argument("--out", type=Path, default=Path("out/cell"),
+                   help="output directory (default: out/cell)")
     p.add_argument(
         "--material",
         default="latex",
-        help="material preset or a .json material dictionary (default latex, E = 1.5 MPa, "
-        "nu = 0.45, which tolerates the design's large hinge rotations; acetal: elastoplastic "
-        "J2 acetal, E = 2.306 GPa, nu = 0.35, yield 40.62 MPa, Jin et al.'s hardening; "
-        "acetal-elastic: the neo-Hookean acetal; a dictionary with a 'hardening' table "
-        "{'alpha': [...], 'tau_y': [...] Pa} is elastoplastic)",
+        help="material preset or a .json material dictionary (default latex: neo-Hookean, "
+        "E = 1.5 MPa, nu = 0.45, which tolerates the design's large hinge rotations; "
+        "acetal: elastoplastic J2 acetal, E = 2.306 GPa, nu = 0.35, yield 40.62 MPa, Jin et "
+        "al.'s hardening; acetal-elastic: the neo-Hookean acetal; a dictionary with a "
+        "'hardening' table {'alpha': [...], 'tau_y': [...] Pa} is elastoplastic)",
     )
     p.add_argument(
         "--reload",
@@ -62,63 +63,119 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="after the backward sweep, reload forward to --eps-max (elastoplastic "
         "loading / unloading / reloading; use with --full-backward)",
     )
-    p.add_argument("--E", type=float, default=None, help="Young's modulus [Pa] (overrides)")
-    p.add_argument("--nu", type=float, default=None, help="Poisson's ratio (overrides)")
-    p.add_argument("--eps-max", type=float, default=0.35, help="largest eps_vol (default 0.35)")
-    p.add_argument("--no-backward", action="store_true", help="skip the backward sweep")
-    p.add_argument(
+    p.add_argument("--E", type=float, default=None,
+                   help="Young's modulus [Pa] (default: the material's)")
+    p.add_argument("--nu", type=float, default=None,
+                   help="Poisson's ratio [-] (default: the material's)")
+    g = p.add_argument_group(
+        "cell dimensions",
+        "Lengths in metres, or as fractions of the block side L with a trailing L "
+        "(--c 0.012L). Unset dimensions keep the default bistable design scaled to L "
+        "(docs/cell_design.md draws them).",
+    )
+    for name, meaning, default in _DIMENSIONS:
+        g.add_argument(f"--{name}", type=_length, default=None, metavar="LENGTH",
+                       help=f"{meaning} (default: {default})")
+    s = p.add_argument_group("strain path", "eps_vol = tr(eps) / 2 of the cell, 0 = closed")
+    s.add_argument("--eps-max", type=float, default=0.35,
+                   help="largest eps_vol of the forward sweep (default: 0.35)")
+    s.add_argument("--no-backward", action="store_true",
+                   help="skip the backward sweep (the open branch; needed for the open well)")
+    s.add_argument(
         "--eps-min-backward",
         type=float,
         default=0.15,
-        help="end of the backward sweep (default 0.15: the open well of the default cell "
-        "lies near 0.27; below 0.2 its open branch runs into contact)",
+        help="end of the backward sweep (default: 0.15; the open well of the default cell "
+        "lies near 0.27, and below 0.2 its open branch runs into contact)",
     )
-    p.add_argument(
+    s.add_argument(
         "--full-backward",
         action="store_true",
         help="sweep back all the way to --eps-min-backward (default: stop two points past "
         "the crossing with the closed branch, below which no feature reads the open branch)",
     )
-    p.add_argument(
-        "--linear-solver",
-        choices=["auto", "qdldl", "superlu"],
-        default="auto",
-        help="factorisation of the tangent (auto: qdldl's LDL^T if installed, else SuperLU)",
-    )
-    p.add_argument(
+    s.add_argument(
         "--d-eps-max",
         type=float,
         default=None,
         help="largest strain increment (default: 1/40 of each sweep's range)",
     )
-    p.add_argument("--order", type=int, choices=[1, 2], default=2, help="element order")
+    m = p.add_argument_group(
+        "mesh and solver",
+        "The defaults give eps_b, W_b, eps_s, W_s of the default cell within 1 % of their "
+        "mesh-converged limits (W_b 0.83 %, the worst). For a quick look use --order 1 "
+        "--h-hinge 2 --h-max 0.3 (seconds; energies a few times too stiff).",
+    )
+    m.add_argument("--order", type=int, choices=[1, 2], default=2,
+                   help="element order: 1 (linear, fast, stiff hinges) or 2 (quadratic) "
+                   "(default: 2)")
     # the defaults: the fastest mesh under 1 % on eps_b, W_b, eps_s, W_s among the timed
-    # candidates (benchmarks/README.md, cell mechanics): W_b 0.83 %, W_s 0.3 %, strains
-    # < 0.1 % from the extrapolated limit, 40 s a curve on 2 cores
-    p.add_argument("--h-hinge", type=float, default=0.6, help="hinge mesh size / c")
-    p.add_argument("--h-max", type=float, default=0.1, help="largest mesh size / L")
-    p.add_argument(
+    # candidates (benchmarks/README.md, cell mechanics)
+    m.add_argument("--h-hinge", type=float, default=0.6,
+                   help="mesh size in the hinges, as a fraction of the hinge thickness c "
+                   "(default: 0.6, i.e. 0.6 c)")
+    m.add_argument("--h-max", type=float, default=0.1,
+                   help="largest mesh size, as a fraction of L (default: 0.1, i.e. 0.1 L)")
+    m.add_argument(
         "--h-corner",
         type=float,
         default=None,
-        help="mesh size at the ligaments' re-entrant corners / c (default h_hinge / 10; "
-        "0: no corner refinement)",
+        help="mesh size at the ligaments' re-entrant corners, as a fraction of c "
+        "(default: h_hinge / 10; 0: no corner refinement)",
     )
-    p.add_argument("--penalty", type=float, default=10.0, help="contact penalty (kappa h / E)")
-    for name, unit in (("L", "m"), ("a", "m"), ("b", "m"), ("c", "m"), ("kerf", "m")):
-        p.add_argument(
-            f"--{name}", type=float, default=None, help=f"cell dimension {name} [{unit}]"
-        )
-    p.add_argument("--plot", action="store_true", help="also draw the cell (PNG)")
+    m.add_argument("--penalty", type=float, default=10.0,
+                   help="contact penalty kappa h / E [-] (default: 10)")
+    m.add_argument(
+        "--linear-solver",
+        choices=["auto", "qdldl", "superlu"],
+        default="auto",
+        help="factorisation of the tangent (default: auto, qdldl's LDL^T if installed, "
+        "else SuperLU)",
+    )
+    p.add_argument("--plot", action="store_true",
+                   help="also draw the cell: cell_dimensions.png, cell_states.png")
     p.set_defaults(run=run)
     return p
 
 
+#: (option, meaning, default) of the cell dimensions ``samm cell`` accepts
+_DIMENSIONS: tuple[tuple[str, str, str], ...] = (
+    ("L", "block side: the edge length of the triangle tiling", "0.027 m = 27 mm"),
+    ("a", "position of the tuning hinge along its slit, from the slit's end", "0.552 L"),
+    ("b", "hinge length: the span of the ligament bridging the slit", "0.06 L"),
+    ("c", "hinge thickness: the ligament's width along the slit", "0.01 L"),
+    ("kerf", "slit width", "0.01 L"),
+)
+
+
+def _length(text: str) -> tuple[float, bool]:
+    """``(value, relative)`` of a length option: ``0.0003`` [m] or ``0.012L`` (of L)."""
+    t = text.strip().replace(" ", "")
+    rel = t[-1:] in ("L", "l") and t not in ("L", "l")
+    num = t[:-1].rstrip("*") if rel else t
+    try:
+        v = float(num)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: a length in metres (0.00027) or a fraction of L (0.01L)") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: a length must be > 0")
+    return v, rel
+
+
 def _geometry(args: argparse.Namespace):
+    """The cell of the command line: lengths in m, or fractions of L (``0.012L``)."""
     from cellfea.geometry import CellGeometry
 
-    g = CellGeometry.default(L=args.L) if args.L is not None else CellGeometry.default()
-    changes = {k: getattr(args, k) for k in ("a", "b", "c", "kerf") if getattr(args, k) is not None}
+    L_opt = args.L
+    if L_opt is not None and L_opt[1]:
+        raise ValueError("--L: the block side itself is given in metres (0.027), not in L")
+    g = CellGeometry.default(L=L_opt[0]) if L_opt is not None else CellGeometry.default()
+    changes = {}
+    for k in ("a", "b", "c", "kerf"):
+        v = getattr(args, k)
+        if v is not None:
+            changes[k] = v[0] * g.L if v[1] else v[0]
     return dataclasses.replace(g, **changes) if changes else g
 
 
@@ -142,7 +199,7 @@ def _material(args: argparse.Namespace):
     return m
 
 
-def _plot_curve(curve: Any, path: Path) -> None:
+def plot_curve(curve: Any, path: Path) -> None:
     """W(eps) of both branches and the lower envelope; a second panel zooms on the well."""
     import matplotlib
 
@@ -167,13 +224,18 @@ def _plot_curve(curve: Any, path: Path) -> None:
         ax.plot(e_env, W_env, "k--", lw=0.8, label="lower envelope")
         if np.any(sw):
             ax.plot(curve.eps_vol[sw], curve.W[sw], "rx", label="branch switch")
-        if well:
-            ax.plot([feat.eps_b], [feat.W_b], "v", color="C3", ms=8, label="barrier")
-            ax.plot([feat.eps_s], [feat.W_s], "^", color="C2", ms=8, label="open well")
-        ax.set_xlabel(r"$\varepsilon_{vol}$")
-        ax.set_ylabel(r"$W$ [Pa]")
+        if well:  # on the envelope at the features' strains (a kink's W_b is the crossing
+            # of the branches' interpolants, which can lie a little above the samples)
+            wb, ws = np.interp([feat.eps_b, feat.eps_s], e_env, W_env)
+            ax.plot([feat.eps_b], [wb], "v", color="C3", ms=8,
+                    label=f"barrier eps_b = {feat.eps_b:.4g}, W_b = {feat.W_b:.4g} Pa")
+            ax.plot([feat.eps_s], [ws], "^", color="C2", ms=8,
+                    label=f"open well eps_s = {feat.eps_s:.4g}, W_s = {feat.W_s:.4g} Pa")
+        ax.set_xlabel(r"$\varepsilon_{vol}$ = tr $\varepsilon$ / 2 [-]")
+        ax.set_ylabel(r"$W$ [Pa] (per reference volume)")
         ax.grid(alpha=0.3)
-    axes[0, 0].set_title(f"cell energy, {curve.material.name}")
+    verdict = "bistable" if well else "not bistable"
+    axes[0, 0].set_title(f"cell energy W(eps_vol), {curve.material.name}: {verdict}")
     axes[0, 0].legend(fontsize=8)
     if well:
         ax = axes[0, 1]
@@ -221,6 +283,7 @@ def _job(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     """Run the command; 0 on success, 1 if the solve stopped early, 2 on bad input."""
     from cellfea.job import run_cell
+    from cellfea.provenance import Provenance
     from fitting.io import write_vtu
 
     try:
@@ -247,7 +310,9 @@ def run(args: argparse.Namespace) -> int:
     elif not cell.complete:
         logger.warning("backward sweep stopped early (curve kept): %s", failure)
     curve.save(out / "curve")
-    _plot_curve(curve, out / "curve.png")
+    feat = _features(curve)
+    verdict = _store_verdict(out / "curve.json", feat)
+    plot_curve(curve, out / "curve.png")
     files = ["curve.npz", "curve.json", "curve.png", "mesh.vtu"]
     if args.plot:
         from cellfea.drawing import save_drawings
@@ -283,6 +348,8 @@ def run(args: argparse.Namespace) -> int:
                 float(curve.eps_vol[curve.branch == 1][-1]) if np.any(curve.branch == 1) else None
             ),
             "files": files,
+            "verdict": verdict,
+            "features_W": None if feat is None else feat.to_dict(),
             **_energies(curve),
         }
     ).to_dict()
@@ -293,7 +360,52 @@ def run(args: argparse.Namespace) -> int:
         int(np.sum(curve.branch_switch)),
         out,
     )
+    print(verdict_line(feat, curve.material.name))
     return status
+
+
+def _features(curve: Any):
+    """The envelope's :class:`fitting.features.CurveFeatures`, ``None`` if unreadable."""
+    from fitting.features import curve_features
+
+    try:
+        return curve_features(curve)
+    except ValueError as exc:  # too few points (a forward sweep that stopped at once)
+        logger.warning("no features: %s", exc)
+        return None
+
+
+def _store_verdict(path: Path, feat: Any) -> str:
+    """Add ``verdict`` and ``features_W`` to the saved ``curve.json``; return the verdict.
+
+    ``verdict`` is ``"bistable"``, ``"monostable"`` or ``"unknown"`` (no features);
+    ``features_W`` holds the features in W units (Pa, JSON null where missing).
+    :meth:`cellfea.curve.EnergyCurve.load` ignores both keys.
+    """
+    verdict = "unknown" if feat is None else ("bistable" if feat.bistable else "monostable")
+    meta = json.loads(path.read_text())
+    meta.update(verdict=verdict, features_W=None if feat is None else feat.to_dict())
+    path.write_text(json.dumps(meta, indent=2, sort_keys=True))
+    return verdict
+
+
+def verdict_line(feat: Any, material: str = "") -> str:
+    """One line saying what the cell is: bistable with its features (units), or why not.
+
+    Numbers to 4 significant digits; ``W`` is the energy per reference volume [Pa].
+    """
+    head = "samm cell" + (f" ({material})" if material else "")
+    if feat is None:
+        return f"{head}: verdict unknown: too few points for features (see run.json failure)"
+    if not feat.bistable:
+        return (f"{head}: NOT BISTABLE (monostable): {feat.reason}. samm fit refuses it and "
+                "a scene accepts it only with monostable = true")
+    kind = ("a kink: the fold where the closed and open branches cross"
+            if feat.barrier_kink else "a smooth maximum")
+    return (f"{head}: BISTABLE: barrier eps_b = {feat.eps_b:.4g}, W_b = {feat.W_b:.4g} Pa "
+            f"({kind}); open well eps_s = {feat.eps_s:.4g}, W_s = {feat.W_s:.4g} Pa; barrier "
+            f"from the open state W_b - W_s = {feat.barrier:.4g} Pa "
+            f"({100 * feat.barrier / feat.W_b:.3g} % of W_b)")
 
 
 def _energies(curve: Any) -> dict[str, Any]:

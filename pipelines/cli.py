@@ -3,6 +3,10 @@
 Each subcommand lives in its own module that defines ``add_parser(subparsers)`` and
 ``run(args) -> int``; this file only lists them, so a stage adds its command
 without touching the others.
+
+Only the module of the subcommand being run is imported: ``samm --version`` and
+``samm --help`` load no solver (they list the subcommands from :data:`SUBCOMMANDS`), and
+``samm cell`` does not load the continuum solver.
 """
 
 from __future__ import annotations
@@ -11,19 +15,51 @@ import argparse
 import importlib
 import logging
 import sys
+from importlib import metadata
 
-from cellfea.provenance import samm_version
+__all__ = ["SUBCOMMANDS", "HelpFormatter", "build_parser", "main"]
 
-__all__ = ["main"]
-
-# (module, subcommand) in the order ``samm --help`` lists them
-_SUBCOMMANDS: tuple[str, ...] = (
-    "pipelines.cell",
-    "pipelines.fit",
-    "pipelines.design_map",
-    "pipelines.simulate",
-    "pipelines.fit_and_simulate",
+#: (subcommand, module, one-line help) in the order ``samm --help`` lists them
+SUBCOMMANDS: tuple[tuple[str, str, str], ...] = (
+    ("cell", "pipelines.cell",
+     "finite-strain FEA of one periodic cell: W(eps_vol), its verdict (bistable or not), "
+     "plot and mesh"),
+    ("fit", "pipelines.fit", "fit the double well chi(eps) = W / 3 to a cell energy curve"),
+    ("design-map", "pipelines.design_map",
+     "sweep two cell parameters (cell FEA per point) and draw the Fig. 2 design maps"),
+    ("simulate", "pipelines.simulate", "run a continuum scene (transition fronts, Eq. 5)"),
+    ("run", "pipelines.fit_and_simulate",
+     "fit-and-simulate: cell designs -> cell FEA -> fits -> scene -> report"),
 )
+
+#: third-party loggers that speak at INFO about their own internals (scikit-fem prints
+#: one line per assembly); shown only with ``--log-level DEBUG``
+QUIET_LOGGERS: tuple[str, ...] = ("skfem", "matplotlib", "PIL", "distributed", "numba")
+
+EPILOG = (
+    "Every subcommand has --help with its defaults and units. Conventions: SI units "
+    "(lengths in m, energy densities in Pa); eps_vol = tr(eps) / 2 is the volumetric strain "
+    "of the cell (0: closed state); chi = W / 3 is the continuum's double well. "
+    "A newcomer's walk-through: docs/tutorial.md."
+)
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """Appends ``(default: X)`` to every option whose help does not state its default."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if ("default" in text or action.default in (None, False, argparse.SUPPRESS)
+                or not action.option_strings):
+            return text
+        return text + " (default: %(default)s)"
+
+
+def _version() -> str:
+    try:
+        return metadata.version("samm")
+    except metadata.PackageNotFoundError:  # pragma: no cover - running from a bare tree
+        return "unknown"
 
 
 def _configure_logging(level: str) -> None:
@@ -34,10 +70,37 @@ def _configure_logging(level: str) -> None:
         stream=sys.stderr,
         force=True,
     )
+    if level.upper() != "DEBUG":
+        for name in QUIET_LOGGERS:
+            logging.getLogger(name).setLevel(logging.WARNING)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Return the top-level parser with every subcommand registered."""
+def _chosen(argv: list[str]) -> str | None:
+    """The subcommand named in ``argv`` (its first word that is not an option)."""
+    names = {s[0] for s in SUBCOMMANDS}
+    skip = False
+    for a in argv:
+        if skip:
+            skip = False
+            continue
+        if a == "--log-level":
+            skip = True
+            continue
+        if not a.startswith("-"):
+            return a if a in names else None
+    return None
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """Return the top-level parser.
+
+    Parameters
+    ----------
+    argv
+        The command line about to be parsed: only the subcommand it names gets its full
+        parser (its module is imported); the others are listed with their one-line help.
+        ``None`` registers every subcommand in full.
+    """
     parser = argparse.ArgumentParser(
         prog="samm",
         description=(
@@ -45,23 +108,32 @@ def build_parser() -> argparse.ArgumentParser:
             "(cell FEA) to its double-well energy (fit) to the motion of a structure "
             "(continuum simulation)."
         ),
+        epilog=EPILOG,
     )
-    parser.add_argument("--version", action="version", version=f"samm {samm_version()}")
+    parser.add_argument("--version", action="version", version=f"samm {_version()}")
     parser.add_argument(
         "--log-level",
         default="INFO",
         choices=["DEBUG", "INFO", "WARNING", "ERROR"],
-        help="logging verbosity (default: INFO)",
+        help="logging verbosity; DEBUG also shows third-party libraries' INFO lines "
+        "(default: INFO)",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in _SUBCOMMANDS:
-        importlib.import_module(name).add_parser(sub)
+    chosen = None if argv is None else _chosen(argv)
+    for name, module, text in SUBCOMMANDS:
+        if argv is None or name == chosen:
+            p = importlib.import_module(module).add_parser(sub)
+            p.epilog = p.epilog or EPILOG
+            p.formatter_class = HelpFormatter
+        else:
+            sub.add_parser(name, help=text, add_help=False)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run ``samm`` with ``argv`` (default: ``sys.argv[1:]``); return the exit status."""
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     _configure_logging(args.log_level)
     if args.command is None:

@@ -70,6 +70,7 @@ import numpy as np
 
 from cellfea.job import CellJob, run_cell
 from cellfea.provenance import Provenance
+from continuum.output import quantity
 from continuum.scene import SceneError, scene_from_dict
 from continuum.simulate import RunStatus, simulate
 from fitting import DoubleWell
@@ -440,8 +441,21 @@ def _fmt(v: Any) -> str:
     if isinstance(v, int):
         return str(v)
     if isinstance(v, float):
-        return f"{v:.6g}"
+        return f"{v:.4g}"
     return str(v)
+
+
+#: units of the report's columns and rows ("" for dimensionless or text)
+UNITS: dict[str, str] = {
+    "fea_wall_s": "s", "chi_b": "Pa", "chi_s": "Pa", "barrier": "Pa", "curve_chi_b": "Pa",
+    "curve_chi_s": "Pa", "fit_residual_rms": "Pa", "fit_residual_max": "Pa", "velocity": "m/s",
+    "width": "m", "wall_s": "s", "t_final": "s",
+}
+
+
+def _head(key: str) -> str:
+    """A column heading with its unit: ``chi_b [Pa]``."""
+    return f"{key} [{UNITS[key]}]" if key in UNITS else key
 
 
 CELL_COLUMNS = ("source", "cached", "fea_wall_s", "n_points", "bistable", "eps_b", "chi_b",
@@ -477,7 +491,7 @@ def _markdown(rep: dict[str, Any]) -> str:
              f"{_fmt(rep['wall_s'])} s.", "", "## Cells", "", _fea_line(rep), "",
              "chi = W / 3; features of the fitted chi (eps_b, eps_s dimensionless; chi_b, "
              "chi_s, barrier = chi_b - chi_s in Pa).", "",
-             "| cell | " + " | ".join(CELL_COLUMNS) + " |",
+             "| cell | " + " | ".join(_head(k) for k in CELL_COLUMNS) + " |",
              "|---|" + "---|" * len(CELL_COLUMNS)]
     for c in rep["cells"]:
         lines.append(f"| {c['name']} | " + " | ".join(_fmt(c.get(k)) for k in CELL_COLUMNS)
@@ -488,7 +502,7 @@ def _markdown(rep: dict[str, Any]) -> str:
                   "against the fitted chi's own; residuals |chi_fit - chi| [Pa] (rms, max) over "
                   "the samples fitted (lsq: the curve resampled on uniform strains up to "
                   "eps_max; features: every sample).", "",
-                  "| cell | " + " | ".join(FIT_COLUMNS) + " |",
+                  "| cell | " + " | ".join(_head(k) for k in FIT_COLUMNS) + " |",
                   "|---|" + "---|" * len(FIT_COLUMNS)]
         for c in fitted:
             lines.append(f"| {c['name']} | " + " | ".join(
@@ -504,10 +518,21 @@ def _markdown(rep: dict[str, Any]) -> str:
     sim = rep["simulation"]
     lines += ["## Simulation", "", f"Scene `{rep['scene']}` (scene.toml); designs from cells: "
               + ", ".join(f"{k} <- {v}" for k, v in rep["design_cells"].items()) + ".", "",
-              "| quantity | value |", "|---|---|"]
-    lines += [f"| {k} | {_fmt(sim.get(k))} |" for k in SIM_KEYS]
-    lines += ["", "Front velocity along the strip (position [m], velocity [m/s]):", "",
-              "| x | v |", "|---|---|"]
+              "| quantity | value | unit |", "|---|---|---|"]
+    lines += [f"| {k} | {_fmt(sim.get(k))} | {UNITS.get(k, '')} |" for k in SIM_KEYS]
+    bal = sim.get("energy_balance") or {}
+    if bal:
+        lines += ["", f"Energy balance (J per unit thickness): released {_fmt(bal['released'])}, "
+                  f"dissipated {_fmt(bal['dissipated'])}, relative gap "
+                  f"{_fmt(bal['relative_gap'])}; the time discretisation makes it first order "
+                  f"in dt, of order {_fmt(bal['expected_gap_scale'])} here (dt velocity / "
+                  "width)."]
+    lines += ["", *(f"Note: {n}" for n in sim.get("notes", []))] if sim.get("notes") else []
+    lines += ["", "Accuracy: the front velocity and width are those of the scene's mesh and "
+              "dt; on the shipped strip mesh (12 elements across) the velocity is tens of per "
+              "cent above its converged value (README, benchmarks/README.md); refine "
+              "mesh_size and dt for absolute numbers.", "",
+              "Front velocity along the strip:", "", "| x [m] | v [m/s] |", "|---|---|"]
     lines += [f"| {_fmt(x)} | {_fmt(v)} |" for x, v in sim["velocity_profile"]]
     lines += ["", "![x-t diagram](simulation/xt.png)", "",
               "![front velocity](simulation/velocity.png)", "",
@@ -573,7 +598,8 @@ def run_pipeline(path: Path, out: Path, cache: Path | None = None, smoke: bool =
                                    "wall_s", "t_final")}
     sim.update(velocity=summary["front"]["velocity"], width=summary["front"]["width"],
                velocity_profile=summary["front"]["velocity_profile"],
-               monitors=summary["monitors"])
+               monitors=summary["monitors"], notes=summary.get("notes", []),
+               energy_balance=summary["energy"].get("balance"))
     files = sorted(str(p.relative_to(out)) for p in out.rglob("*")
                    if p.is_file() and "cache" not in p.relative_to(out).parts)
     files += ["report.json", "report.md", "run.json"]
@@ -595,8 +621,9 @@ def run_pipeline(path: Path, out: Path, cache: Path | None = None, smoke: bool =
     write_json(out / "run.json", {"provenance": Provenance(settings={
         "command": "samm run", "pipeline": str(path), "smoke": smoke,
         "cache": str(cache)}).to_dict(), "argv": sys.argv[1:]})
-    logger.info("samm run %s: %s, v = %s m/s, %.1f s; report in %s", rep["name"], res.status,
-                sim["velocity"], rep["wall_s"], out / "report.md")
+    logger.info("samm run %s: %s, v = %s, %s; report in %s", rep["name"], res.status,
+                quantity(sim["velocity"], "m/s"), quantity(rep["wall_s"], "s", 3),
+                out / "report.md")
     return rep
 
 

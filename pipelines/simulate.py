@@ -10,7 +10,7 @@ from importlib import resources
 from pathlib import Path
 
 from cellfea.provenance import Provenance
-from continuum.output import write_json
+from continuum.output import quantity, write_json
 from continuum.scene import SceneError, load_scene
 from continuum.simulate import simulate
 
@@ -60,8 +60,14 @@ def run(args: argparse.Namespace) -> int:
     write_json(out / "run.json", {"provenance": prov.to_dict(), "argv": sys.argv[1:]})
     result = simulate(scene, out, progress=not args.no_progress)
     summary = json.loads((out / "summary.json").read_text())
-    logger.info("wrote %s: status %s, front velocity %s m/s, width %s m", out,
-                summary["status"], summary["front"]["velocity"], summary["front"]["width"])
+    logger.info("wrote %s: status %s, front velocity %s, width %s", out, summary["status"],
+                quantity(summary["front"]["velocity"], "m/s"),
+                quantity(summary["front"]["width"], "m"))
+    bal = summary["energy"]["balance"]
+    logger.info("energy balance: released %s, dissipated %s J/m, gap %s (expected of order %s)",
+                quantity(bal["released"]), quantity(bal["dissipated"]),
+                quantity(bal["relative_gap"], digits=2), quantity(bal["expected_gap_scale"],
+                                                                  digits=2))
     return 1 if result.outcome.failed else 0
 
 

@@ -91,7 +91,7 @@ def test_report_md_numbers_equal_report_json(smoke_run):
         assert co.split(" (")[0] == ", ".join(fas._fmt(x) for x in c["coeffs"])
     sim = {r[0]: r[1] for r in _table(md, "| quantity |")}
     assert sim == {k: fas._fmt(rep["simulation"].get(k)) for k in fas.SIM_KEYS}
-    vel = _table(md, "| x | v |")
+    vel = _table(md, "| x [m] | v [m/s] |")
     assert vel == [[fas._fmt(x), fas._fmt(v)] for x, v in rep["simulation"]["velocity_profile"]]
     # and report.json's simulation numbers are those of the simulation's own summary
     summ = json.loads((smoke_run / "simulation" / "summary.json").read_text())
