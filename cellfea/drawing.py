@@ -143,28 +143,34 @@ def draw_states(
         ax.set_title(title)
         ax.set_aspect("equal")
         ax.set_axis_off()
-    # labels: pieces at their centroids, hinges at the pins
+    # labels: pieces at their centroids (and their lattice images), hinges at the pins
+    centres: tuple[list[complex], list[complex]] = ([], [])
     for k, pc in enumerate(pat.pieces):
         c0 = np.mean([complex(*v) for v in pc.vertices])
-        axes[0].annotate(pc.name, (c0.real, c0.imag), ha="center", fontsize=11, weight="bold")
+        axes[0].annotate(pc.name, (c0.real, c0.imag), ha="center", va="center", fontsize=11,
+                         weight="bold")
         c1 = st.z[k] * c0 + st.w[k]
-        axes[1].annotate(pc.name, (c1.real, c1.imag), ha="center", fontsize=11, weight="bold")
+        axes[1].annotate(pc.name, (c1.real, c1.imag), ha="center", va="center", fontsize=11,
+                         weight="bold")
+        for lam, c, out in ((1.0, c0, centres[0]), (st.lam, c1, centres[1])):
+            for n1 in (-1, 0, 1):
+                for n2 in (-1, 0, 1):
+                    out.append(c + lam * complex(*(m.lattice @ np.array([n1, n2], float))))
     psi = np.rad2deg(g.hinge_rotations())
+    box = {"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8}
     for i, h in enumerate(pat.hinges):
         X = complex(*h.point)
-        axes[0].plot(X.real, X.imag, "k.", ms=4)
-        axes[0].annotate(
-            f"h{i}", (X.real, X.imag), xytext=(3, 3), textcoords="offset points", fontsize=8
-        )
         Xo = st.z[h.piece_a] * X + st.w[h.piece_a]
-        axes[1].plot(Xo.real, Xo.imag, "k.", ms=4)
-        axes[1].annotate(
-            f"h{i} {psi[i]:+.0f}°",
-            (Xo.real, Xo.imag),
-            xytext=(3, 3),
-            textcoords="offset points",
-            fontsize=8,
-        )
+        for ax, P, text, cen in (
+            (axes[0], X, f"h{i}", centres[0]),
+            (axes[1], Xo, f"h{i} {psi[i]:+.0f}°", centres[1]),
+        ):
+            ax.plot(P.real, P.imag, "k.", ms=4)
+            d = _away(P, cen, g.L)  # off the pin, away from the nearest piece labels
+            ax.annotate(text, (P.real, P.imag), xytext=(14 * d.real, 14 * d.imag),
+                        textcoords="offset points", fontsize=8, bbox=box,
+                        ha="left" if d.real >= 0 else "right",
+                        va="bottom" if d.imag >= 0 else "top")
     for ax, lam in ((axes[0], 1.0), (axes[1], st.lam)):
         A = lam * m.lattice
         span = A[:, 0] + A[:, 1]
@@ -172,6 +178,31 @@ def draw_states(
         ax.set_xlim(-pad, span[0] + pad)
         ax.set_ylim(-pad, span[1] + pad)
     return fig
+
+
+def _away(P: complex, centres: list[complex], L: float) -> complex:
+    """Unit direction from the piece labels near ``P`` (within 0.6 L) to ``P``."""
+    near = [c for c in centres if abs(c - P) < 0.6 * L] or centres
+    w = sum((P - c) / max(abs(P - c), 1e-12) ** 2 for c in near)
+    return w / abs(w) if abs(w) > 0 else complex(1, 1) / abs(complex(1, 1))
+
+
+def _dim_small(ax, p: complex, q: complex, text: str, offset: complex, reach: float,
+               colour: str = "k") -> None:
+    """A dimension too short for ``<->``: arrows from outside pointing at p and q.
+
+    The extension lines run from p and q by ``offset``; the arrows come in from ``reach``
+    beyond each end, and the label sits past the second arrow's tail.
+    """
+    p2, q2 = p + offset, q + offset
+    u = (q - p) / abs(q - p)
+    for a, b in ((p, p2), (q, q2)):
+        ax.plot([a.real, b.real], [a.imag, b.imag], color=colour, lw=0.5)
+    for tip, tail in ((p2, p2 - reach * u), (q2, q2 + reach * u)):
+        ax.annotate("", xy=(tip.real, tip.imag), xytext=(tail.real, tail.imag),
+                    arrowprops={"arrowstyle": "->", "color": colour, "lw": 1.0})
+    lab = q2 + 1.5 * reach * u
+    ax.annotate(text, (lab.real, lab.imag), ha="center", va="center", color=colour, fontsize=10)
 
 
 def _dim(ax, p: complex, q: complex, text: str, offset: complex, colour: str = "k") -> None:
@@ -261,15 +292,15 @@ def draw_cell(geometry: CellGeometry | None = None, mesh: CellMesh | None = None
         t, n = -t, n
     hb, hc = 0.5 * g.b, 0.5 * g.c
     _dim(axz, X - hb * n - hc * t, X + hb * n - hc * t, "b", -(hc + 0.03 * L) * t)
-    _dim(axz, X + hb * n - hc * t, X + hb * n + hc * t, "c", 0.035 * L * n)
-    far = X + 0.2 * L * t
-    _dim(axz, far - 0.5 * g.kerf * n, far + 0.5 * g.kerf * n, "kerf", 0.05 * L * t)
+    _dim_small(axz, X + hb * n - hc * t, X + hb * n + hc * t, "c", 0.03 * L * n, 0.025 * L)
+    far = X - (hc + 0.12 * L) * t  # on the open slit beyond the b dimension
+    _dim_small(axz, far - 0.5 * g.kerf * n, far + 0.5 * g.kerf * n, "kerf", 0.0j, 0.025 * L)
     w = 0.3 * L
     axz.set_xlim(X.real - 0.5 * w, X.real + 0.5 * w)
     axz.set_ylim(X.imag - 0.5 * w, X.imag + 0.5 * w)
     axz.set_title(
-        f"hinge h{zoom}: b = {g.b / L:.3f} L, c = {g.c / L:.3f} L,\n"
-        f"kerf = {g.kerf / L:.3f} L, V-notch on the closing side"
+        f"hinge h{zoom}: b = {g.b / L:.3g} L (hinge length),\nc = {g.c / L:.3g} L (hinge "
+        f"thickness), kerf = {g.kerf / L:.3g} L (slit)"
     )
     return fig
 
