@@ -114,8 +114,9 @@ def plot_snapshots(path: Path, mesh: CSTMesh, frames: list[tuple[float, NDArray,
     x0, x1 = float(mesh.p[0].min()), float(mesh.p[0].max())
     y0, y1 = float(mesh.p[1].min()), float(mesh.p[1].max())
     aspect = (y1 - y0) / max(x1 - x0, 1e-300)
-    fig, axes = plt.subplots(n, 1, figsize=(7.0, 0.6 + n * max(1.2, 7.0 * aspect * 1.5)),
-                             squeeze=False, constrained_layout=True)
+    # each panel at least 0.95 in tall, so that the y ticks and their label fit
+    fig, axes = plt.subplots(n, 1, figsize=(7.5, 0.9 + n * max(0.95, 6.5 * aspect * 1.6)),
+                             squeeze=False, constrained_layout=True, sharex=True)
     art = None
     for ax, (t, u, ev) in zip(axes[:, 0], frames, strict=True):
         xd = mesh.p[0] + u[0::2]
@@ -123,9 +124,12 @@ def plot_snapshots(path: Path, mesh: CSTMesh, frames: list[tuple[float, NDArray,
         art = ax.tripcolor(xd, yd, mesh.t.T, facecolors=ev, vmin=0.0, vmax=vmax, cmap="viridis")
         ax.set_aspect("equal")
         ax.set_title(f"t = {t:.4g} s", fontsize=9)
-        ax.tick_params(labelsize=7)
+        ax.set_ylabel("y [m]", fontsize=8)
+        ax.tick_params(labelsize=8)
+    axes[-1, 0].set_xlabel("x [m] (deformed positions, true scale)", fontsize=8)
     if art is not None:
-        fig.colorbar(art, ax=axes[:, 0].tolist(), label=r"$\varepsilon_{vol}$", shrink=0.8)
+        fig.colorbar(art, ax=axes[:, 0].tolist(),
+                     label=r"$\varepsilon_{vol}$ = tr $\varepsilon$ / 2 [-]", shrink=0.8)
     fig.suptitle(title, fontsize=10)
     fig.savefig(path, dpi=130)
     plt.close(fig)

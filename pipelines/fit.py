@@ -189,7 +189,10 @@ def run(args: argparse.Namespace) -> int:
     well.save(out / "double_well.json")
     report = _report(cf) | {"source": info}
     (out / "fit.json").write_text(json.dumps(report, indent=2) + "\n")
-    fig = plot_fit(cf, title=args.name or Path(info["path"]).name)
+    verdict = "bistable" if cf.features.bistable else "monostable"
+    label = f" {args.name}" if args.name else ""
+    fig = plot_fit(cf, title=f"double well chi = W / 3 fitted to the cell curve{label} "
+                   f"({verdict}): samples, fits, features and residuals")
     fig.savefig(out / "fit.png", dpi=130)
     prov = Provenance(
         settings={

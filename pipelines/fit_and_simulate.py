@@ -402,13 +402,22 @@ def _plot_wells(path: Path, cells: list[dict[str, Any]]) -> None:
     plt = _mpl()
     fig, ax = plt.subplots(figsize=(5.6, 3.8), constrained_layout=True)
     e = np.linspace(0.0, 0.36, 300)
+    lo, hi = 0.0, 0.0
     for c in cells:
-        if c["well"] is not None:
-            ax.plot(e, c["well"].chi(e), lw=1.2, label=c["name"])
-    ax.set_xlabel(r"$\varepsilon_{vol}$")
+        w = c["well"]
+        if w is not None:
+            chi = w.chi(e)
+            ax.plot(e, chi, lw=1.2, label=c["name"])
+            lo = min(lo, float(chi.min()))
+            # the scale of the well: its barrier, or what it reaches by its open well
+            f = w.features
+            ref = f.chi_b if f.bistable else float(np.interp(0.3, e, chi))
+            hi = max(hi, 2.0 * ref)
+    if hi > lo:  # the wells in view; the steep rise past eps_s runs off the top
+        ax.set_ylim(lo - 0.04 * (hi - lo), hi)
+    ax.set_xlabel(r"$\varepsilon_{vol}$ = tr $\varepsilon$ / 2 [-]")
     ax.set_ylabel(r"$\chi$ [Pa]")
-    ax.set_ylim(bottom=min(0.0, ax.get_ylim()[0]), top=min(ax.get_ylim()[1], 1.5e4))
-    ax.set_title("fitted double wells chi(eps)")
+    ax.set_title(r"fitted double wells $\chi(\varepsilon_{vol})$ = W / 3, per cell")
     ax.legend(fontsize=8)
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -552,10 +561,16 @@ def _cells_plot(path: Path, out: Path, cells: list[dict[str, Any]]) -> None:
             s, _ = load_curve_samples(p.with_suffix("") if p.with_suffix(".json").is_file()
                                       else p)
             ax.plot(s.eps, s.W, ".", ms=2, label=f"{c['name']} ({c['source']})")
-    ax.set_xlabel(r"$\varepsilon_{vol}$")
-    ax.set_ylabel("W [Pa]")
-    ax.set_yscale("symlog", linthresh=1e3)
-    ax.set_title("cell energy curves W(eps)")
+    ax.set_xlabel(r"$\varepsilon_{vol}$ = tr $\varepsilon$ / 2 [-]")
+    top = max((float(np.max(line.get_ydata())) for line in ax.get_lines()), default=1.0)
+    # linear up to the wells' scale, logarithmic above it; ticks at 0 and whole decades
+    # from the threshold up (a tick inside the linear part would print over "0")
+    lin = 10.0 ** math.floor(math.log10(max(top, 10.0)) - 1.0)
+    ax.set_yscale("symlog", linthresh=lin)
+    decades = range(round(math.log10(lin)), math.floor(math.log10(max(top, lin))) + 1)
+    ax.set_yticks([0.0, *(10.0 ** k for k in decades)])
+    ax.set_ylabel(f"W [Pa] (symlog, linear below {lin:.0e})")
+    ax.set_title(r"cell energy curves $W(\varepsilon_{vol})$ (FEA or table samples)")
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)
     fig.savefig(path, dpi=120)
