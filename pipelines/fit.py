@@ -21,7 +21,6 @@ import argparse
 import dataclasses
 import json
 import logging
-import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -210,10 +209,10 @@ def run(args: argparse.Namespace) -> int:
     if cf.quartic is not None:
         logger.info(
             "quartic through features: eps_b shift %.3g, rms residual %.3g Pa (chi); "
-            "least squares rms %.3g Pa",
+            "least squares rms %s",
             cf.quartic.eps_b_shift,
             cf.quartic.residual_rms,
-            math.nan if cf.lsq is None else cf.lsq.residual_rms,
+            "null" if cf.lsq is None else f"{cf.lsq.residual_rms:.3g} Pa",
         )
     else:
         logger.info("monostable: %s", cf.features.reason)
