@@ -131,7 +131,7 @@ def plot_snapshots(path: Path, mesh: CSTMesh, frames: list[tuple[float, NDArray,
         fig.colorbar(art, ax=axes[:, 0].tolist(),
                      label=r"$\varepsilon_{vol}$ = tr $\varepsilon$ / 2 [-]", shrink=0.8)
     fig.suptitle(title, fontsize=10)
-    fig.savefig(path, dpi=130)
+    fig.savefig(path, dpi=130, bbox_inches="tight", pad_inches=0.08)  # no label cut off
     plt.close(fig)
 
 
