@@ -49,8 +49,9 @@ class HelpFormatter(argparse.HelpFormatter):
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
-        if ("default" in text or action.default in (None, False, argparse.SUPPRESS)
-                or not action.option_strings):
+        d = action.default
+        if ("default" in text or not action.option_strings or d is None or d is False
+                or d is argparse.SUPPRESS or (isinstance(d, str | list) and not d)):
             return text
         return text + " (default: %(default)s)"
 

@@ -33,7 +33,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
             "Simulate a structure of bistable cells with the continuum model of Eq. 5 "
             "(constant-strain triangles, variational updates, Newton). Writes summary.json "
             "(front velocity, width, positions, status), an x-t diagram and snapshots (PNG), "
-            "history.npz and, if the scene asks, a VTU series (fields.pvd) for ParaView."
+            "history.npz and, if the scene asks, a VTU series (fields.pvd, ending with the final "
+            "state) for ParaView. Scene keys, units and ranges: README 'Scenes' and the "
+            "annotated scenes/strip.toml; a walk-through: docs/tutorial.md."
         ),
     )
     p.add_argument("scene", nargs="?", type=Path, default=None,

@@ -105,7 +105,8 @@ def test_every_option_of_every_command_states_its_default(command, capsys):
     for action in p._actions:
         if not action.option_strings or action.help == argparse.SUPPRESS:
             continue
-        if action.default not in (None, False) and action.dest != "help":
+        empty = action.default is None or action.default is False or action.default in ("", [])
+        if not empty and action.dest != "help":  # an empty default (none given) says nothing
             assert "default" in (action.help or "") or f"(default: {action.default})" in text, (
                 command, action.dest)
     if command == "cell":
@@ -188,8 +189,9 @@ def test_final_state_is_the_last_vtu_frame_and_the_summary_has_the_balance(tmp_p
 # -- every figure function runs ---------------------------------------------------------------
 def test_every_figure_function_runs(tmp_path, strip):
     from continuum.mesh import build_mesh
-    from continuum.output import plot_snapshots
+    from continuum.output import plot_front, plot_monitors, plot_snapshots, plot_xt
     from continuum.scene import scene_from_dict
+    from continuum.simulate import _plot_velocity_profile
     from fitting import DoubleWell
     from fitting.fit import FitSpec, fit
     from fitting.maps.map_plots import plot_fit
@@ -205,6 +207,13 @@ def test_every_figure_function_runs(tmp_path, strip):
     u = np.zeros(2 * mesh.n_nodes)
     ev = np.full(mesh.n_elems, 0.2)
     plot_snapshots(tmp_path / "snap.png", mesh, [(0.1, u, ev), (0.2, u, ev)], 0.3, "t")
+    ts = np.linspace(0.0, 0.3, 31)
+    s = np.linspace(0.0, 1.5, 40)
+    plot_xt(tmp_path / "xt.png", s, ts, (s[None, :] > 5.0 * ts[:, None]) * 0.3, "t")
+    plot_front(tmp_path / "front.png", ts, 5.0 * ts, 5.0, "t")
+    plot_monitors(tmp_path / "mon.png", ts, {"sw": ts / 0.3}, {"sw": {"kind": "switched"}},
+                  "t")
+    _plot_velocity_profile(tmp_path / "vel.png", np.column_stack([s[:5], 5.0 + s[:5]]), "t")
     well = DoubleWell((585000.0, -3677630.0, 6041910.0), name="paper")
     d = tmp_path / "cells" / "paper"
     d.mkdir(parents=True)
@@ -213,7 +222,8 @@ def test_every_figure_function_runs(tmp_path, strip):
     cells = [{"name": "paper", "well": well, "source": "curve"}]
     fas._plot_wells(tmp_path / "chi.png", cells)
     fas._cells_plot(tmp_path / "cells.png", tmp_path, cells)
-    for name in ("curve.png", "fit.png", "snap.png", "chi.png", "cells.png"):
+    for name in ("curve.png", "fit.png", "snap.png", "xt.png", "front.png", "mon.png",
+                 "vel.png", "chi.png", "cells.png"):
         assert (tmp_path / name).stat().st_size > 5_000, name
 
 
