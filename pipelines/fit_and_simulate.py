@@ -497,7 +497,11 @@ def _fea_line(rep: dict[str, Any]) -> str:
 def _markdown(rep: dict[str, Any]) -> str:
     lines = [f"# samm run: {rep['name']}", "",
              f"samm {rep['version']}, {rep['created']}; total wall time "
-             f"{_fmt(rep['wall_s'])} s.", "", "## Cells", "", _fea_line(rep), "",
+             f"{_fmt(rep['wall_s'])} s.", "",
+             *(["**Smoke run** (`--smoke`): tiny P1 cell meshes and a coarse scene; the "
+                "numbers check the plumbing and are not converged.", ""]
+               if rep.get("smoke") else []),
+             "## Cells", "", _fea_line(rep), "",
              "chi = W / 3; features of the fitted chi (eps_b, eps_s dimensionless; chi_b, "
              "chi_s, barrier = chi_b - chi_s in Pa).", "",
              "| cell | " + " | ".join(_head(k) for k in CELL_COLUMNS) + " |",
@@ -517,7 +521,8 @@ def _markdown(rep: dict[str, Any]) -> str:
             lines.append(f"| {c['name']} | " + " | ".join(
                 _fmt(_fit_spec(c["fit"]) if k == "fit" else c.get(k)) for k in FIT_COLUMNS)
                 + " |")
-    lines += ["", "Coefficients (c2, c3, c4, ...) [Pa]:", ""]
+    lines += ["", "Coefficients (c2, c3, c4, ...) [Pa], to 4 digits (exact: report.json and "
+              "cells/NAME/double_well.json):", ""]
     for c in rep["cells"]:
         co = c.get("coeffs")
         lines.append(f"- {c['name']}: " + (", ".join(_fmt(x) for x in co) if co else "none")
