@@ -105,7 +105,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "The defaults give eps_b, W_b, eps_s, W_s of the default cell within 1 % of their "
         "mesh-converged limits (W_b 0.83 %, the worst). For a quick look use --order 1 "
         "--h-hinge 2 --h-max 0.3 (about 20 s of CPU; the stiff P1 hinges put the energies "
-        "about 1.7x too high, the strains within about 0.01).",
+        "about 1.7x too high, the strains less so).",
     )
     m.add_argument("--order", type=int, choices=[1, 2], default=2,
                    help="element order: 1 (linear, fast, stiff hinges) or 2 (quadratic) "
