@@ -211,7 +211,10 @@ def run(args: argparse.Namespace) -> int:
     (out / "double_well.json").unlink(missing_ok=True)  # never leave a stale well behind
     report = _report(cf) | {"source": info}
     (out / "fit.json").write_text(json.dumps(report, indent=2) + "\n")
-    fig = plot_fit(cf, title=args.name or Path(info["path"]).name)
+    verdict = "bistable" if cf.features.bistable else "monostable"
+    label = f" {args.name}" if args.name else ""
+    fig = plot_fit(cf, title=f"double well chi = W / 3 fitted to the cell curve{label} "
+                   f"({verdict}): samples, fits, features and residuals")
     fig.savefig(out / "fit.png", dpi=130)
     for c in cf.candidates:
         logger.info("candidate %s: %s", c.name, _candidate_line(c))

@@ -70,6 +70,7 @@ import numpy as np
 
 from cellfea.job import CellJob, run_cell
 from cellfea.provenance import Provenance
+from continuum.output import quantity
 from continuum.scene import SceneError, scene_from_dict
 from continuum.simulate import RunStatus, simulate
 from fitting import DoubleWell
@@ -389,13 +390,22 @@ def _plot_wells(path: Path, cells: list[dict[str, Any]]) -> None:
     plt = _mpl()
     fig, ax = plt.subplots(figsize=(5.6, 3.8), constrained_layout=True)
     e = np.linspace(0.0, 0.36, 300)
+    lo, hi = 0.0, 0.0
     for c in cells:
-        if c["well"] is not None:
-            ax.plot(e, c["well"].chi(e), lw=1.2, label=c["name"])
-    ax.set_xlabel(r"$\varepsilon_{vol}$")
+        w = c["well"]
+        if w is not None:
+            chi = w.chi(e)
+            ax.plot(e, chi, lw=1.2, label=c["name"])
+            lo = min(lo, float(chi.min()))
+            # the scale of the well: its barrier, or what it reaches by its open well
+            f = w.features
+            ref = f.chi_b if f.bistable else float(np.interp(0.3, e, chi))
+            hi = max(hi, 2.0 * ref)
+    if hi > lo:  # the wells in view; the steep rise past eps_s runs off the top
+        ax.set_ylim(lo - 0.04 * (hi - lo), hi)
+    ax.set_xlabel(r"$\varepsilon_{vol}$ = tr $\varepsilon$ / 2 [-]")
     ax.set_ylabel(r"$\chi$ [Pa]")
-    ax.set_ylim(bottom=min(0.0, ax.get_ylim()[0]), top=min(ax.get_ylim()[1], 1.5e4))
-    ax.set_title("fitted double wells chi(eps)")
+    ax.set_title(r"fitted double wells $\chi(\varepsilon_{vol})$ = W / 3, per cell")
     ax.legend(fontsize=8)
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -428,8 +438,21 @@ def _fmt(v: Any) -> str:
     if isinstance(v, int):
         return str(v)
     if isinstance(v, float):
-        return f"{v:.6g}"
+        return f"{v:.4g}"
     return str(v)
+
+
+#: units of the report's columns and rows ("" for dimensionless or text)
+UNITS: dict[str, str] = {
+    "fea_wall_s": "s", "chi_b": "Pa", "chi_s": "Pa", "barrier": "Pa", "curve_chi_b": "Pa",
+    "curve_chi_s": "Pa", "fit_residual_rms": "Pa", "fit_residual_max": "Pa", "velocity": "m/s",
+    "width": "m", "wall_s": "s", "t_final": "s",
+}
+
+
+def _head(key: str) -> str:
+    """A column heading with its unit: ``chi_b [Pa]``."""
+    return f"{key} [{UNITS[key]}]" if key in UNITS else key
 
 
 CELL_COLUMNS = ("source", "cached", "fea_wall_s", "n_points", "bistable", "eps_b", "chi_b",
@@ -460,10 +483,14 @@ def _fea_line(rep: dict[str, Any]) -> str:
 def _markdown(rep: dict[str, Any]) -> str:
     lines = [f"# samm run: {rep['name']}", "",
              f"samm {rep['version']}, {rep['created']}; total wall time "
-             f"{_fmt(rep['wall_s'])} s.", "", "## Cells", "", _fea_line(rep), "",
+             f"{_fmt(rep['wall_s'])} s.", "",
+             *(["**Smoke run** (`--smoke`): tiny P1 cell meshes and a coarse scene; the "
+                "numbers check the plumbing and are not converged.", ""]
+               if rep.get("smoke") else []),
+             "## Cells", "", _fea_line(rep), "",
              "chi = W / 3; features of the fitted chi (eps_b, eps_s dimensionless; chi_b, "
              "chi_s, barrier = chi_b - chi_s in Pa).", "",
-             "| cell | " + " | ".join(CELL_COLUMNS) + " |",
+             "| cell | " + " | ".join(_head(k) for k in CELL_COLUMNS) + " |",
              "|---|" + "---|" * len(CELL_COLUMNS)]
     for c in rep["cells"]:
         lines.append(f"| {c['name']} | " + " | ".join(_fmt(c.get(k)) for k in CELL_COLUMNS)
@@ -475,14 +502,15 @@ def _markdown(rep: dict[str, Any]) -> str:
                   "well; *_error = fit / curve - 1; fit_rms_window = rms of chi_fit - chi [Pa] "
                   "over the samples up to eps_max. Every candidate's error is in "
                   "report.json (fit_candidates).", "",
-                  "| cell | " + " | ".join(FIT_COLUMNS) + " |",
+                  "| cell | " + " | ".join(_head(k) for k in FIT_COLUMNS) + " |",
                   "|---|" + "---|" * len(FIT_COLUMNS)]
         for c in fitted:
             lines.append(f"| {c['name']} | " + " | ".join(
                 _fmt(_fit_spec(c["fit"], c.get("fit_chosen")) if k == "fit" else c.get(k))
                 for k in FIT_COLUMNS)
                 + " |")
-    lines += ["", "Coefficients (c2, c3, c4, ...) [Pa]:", ""]
+    lines += ["", "Coefficients (c2, c3, c4, ...) [Pa], to 4 digits (exact: report.json and "
+              "cells/NAME/double_well.json):", ""]
     for c in rep["cells"]:
         co = c.get("coeffs")
         lines.append(f"- {c['name']}: " + (", ".join(_fmt(x) for x in co) if co else "none")
@@ -492,10 +520,21 @@ def _markdown(rep: dict[str, Any]) -> str:
     sim = rep["simulation"]
     lines += ["## Simulation", "", f"Scene `{rep['scene']}` (scene.toml); designs from cells: "
               + ", ".join(f"{k} <- {v}" for k, v in rep["design_cells"].items()) + ".", "",
-              "| quantity | value |", "|---|---|"]
-    lines += [f"| {k} | {_fmt(sim.get(k))} |" for k in SIM_KEYS]
-    lines += ["", "Front velocity along the strip (position [m], velocity [m/s]):", "",
-              "| x | v |", "|---|---|"]
+              "| quantity | value | unit |", "|---|---|---|"]
+    lines += [f"| {k} | {_fmt(sim.get(k))} | {UNITS.get(k, '')} |" for k in SIM_KEYS]
+    bal = sim.get("energy_balance") or {}
+    if bal:
+        lines += ["", f"Energy balance (J per unit thickness): released {_fmt(bal['released'])}, "
+                  f"dissipated {_fmt(bal['dissipated'])}, relative gap "
+                  f"{_fmt(bal['relative_gap'])}; the time discretisation makes it first order "
+                  f"in dt, of order {_fmt(bal['expected_gap_scale'])} here (dt velocity / "
+                  "width)."]
+    lines += ["", *(f"Note: {n}" for n in sim.get("notes", []))] if sim.get("notes") else []
+    lines += ["", "Accuracy: the front velocity and width are those of the scene's mesh and "
+              "dt; on the shipped strip mesh (12 elements across) the velocity is tens of per "
+              "cent above its converged value (README, benchmarks/README.md); refine "
+              "mesh_size and dt for absolute numbers.", "",
+              "Front velocity along the strip:", "", "| x [m] | v [m/s] |", "|---|---|"]
     lines += [f"| {_fmt(x)} | {_fmt(v)} |" for x, v in sim["velocity_profile"]]
     lines += ["", "![x-t diagram](simulation/xt.png)", "",
               "![front velocity](simulation/velocity.png)", "",
@@ -515,10 +554,16 @@ def _cells_plot(path: Path, out: Path, cells: list[dict[str, Any]]) -> None:
             s, _ = load_curve_samples(p.with_suffix("") if p.with_suffix(".json").is_file()
                                       else p)
             ax.plot(s.eps, s.W, ".", ms=2, label=f"{c['name']} ({c['source']})")
-    ax.set_xlabel(r"$\varepsilon_{vol}$")
-    ax.set_ylabel("W [Pa]")
-    ax.set_yscale("symlog", linthresh=1e3)
-    ax.set_title("cell energy curves W(eps)")
+    ax.set_xlabel(r"$\varepsilon_{vol}$ = tr $\varepsilon$ / 2 [-]")
+    top = max((float(np.max(line.get_ydata())) for line in ax.get_lines()), default=1.0)
+    # linear up to the wells' scale, logarithmic above it; ticks at 0 and whole decades
+    # from the threshold up (a tick inside the linear part would print over "0")
+    lin = 10.0 ** math.floor(math.log10(max(top, 10.0)) - 1.0)
+    ax.set_yscale("symlog", linthresh=lin)
+    decades = range(round(math.log10(lin)), math.floor(math.log10(max(top, lin))) + 1)
+    ax.set_yticks([0.0, *(10.0 ** k for k in decades)])
+    ax.set_ylabel(f"W [Pa] (symlog, linear below {lin:.0e})")
+    ax.set_title(r"cell energy curves $W(\varepsilon_{vol})$ (FEA or table samples)")
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)
     fig.savefig(path, dpi=120)
@@ -561,7 +606,8 @@ def run_pipeline(path: Path, out: Path, cache: Path | None = None, smoke: bool =
                                    "wall_s", "t_final")}
     sim.update(velocity=summary["front"]["velocity"], width=summary["front"]["width"],
                velocity_profile=summary["front"]["velocity_profile"],
-               monitors=summary["monitors"])
+               monitors=summary["monitors"], notes=summary.get("notes", []),
+               energy_balance=summary["energy"].get("balance"))
     files = sorted(str(p.relative_to(out)) for p in out.rglob("*")
                    if p.is_file() and "cache" not in p.relative_to(out).parts)
     files += ["report.json", "report.md", "run.json"]
@@ -583,8 +629,9 @@ def run_pipeline(path: Path, out: Path, cache: Path | None = None, smoke: bool =
     write_json(out / "run.json", {"provenance": Provenance(settings={
         "command": "samm run", "pipeline": str(path), "smoke": smoke,
         "cache": str(cache)}).to_dict(), "argv": sys.argv[1:]})
-    logger.info("samm run %s: %s, v = %s m/s, %.1f s; report in %s", rep["name"], res.status,
-                sim["velocity"], rep["wall_s"], out / "report.md")
+    logger.info("samm run %s: %s, v = %s, %s; report in %s", rep["name"], res.status,
+                quantity(sim["velocity"], "m/s"), quantity(rep["wall_s"], "s", 3),
+                out / "report.md")
     return rep
 
 
