@@ -35,8 +35,7 @@ from cellfea.kinematics import frustration_curve
 from cellfea.material import Material
 from cellfea.solve import SolverOptions
 from fitting.features import curve_branch_features, cut_off_well, energy_features, sweep_segments
-from fitting.fit import fit
-from fitting.samples import EnvelopeSamples
+from fitting.fit import fit_curve, fit_energy_curve
 
 __all__ = [
     "ANALYTIC_CHI_S",
@@ -97,7 +96,7 @@ def analytic_point(params: dict[str, float]) -> dict[str, Any]:
     """Design-map record of the synthetic family (see :func:`analytic_well`).
 
     ``W = 3 chi`` is sampled at 81 strains on ``[0, 1.3 (m + r0)]`` and run through
-    :func:`~fitting.fit.fit`. An optional ``sleep_s`` parameter delays the
+    :func:`~fitting.fit.fit_energy_curve`. An optional ``sleep_s`` parameter delays the
     point (to emulate a costly FEA point in benchmarks).
 
     Parameters
@@ -118,7 +117,7 @@ def analytic_point(params: dict[str, float]) -> dict[str, Any]:
     delay = float(params.get("sleep_s", 0.0))
     if delay > 0:
         time.sleep(delay)
-    return fit(EnvelopeSamples.from_table(eps, W)).point_record()
+    return fit_energy_curve(eps, W).point_record()
 
 
 analytic_point.code_packages = ("fitting",)  # type: ignore[attr-defined]
@@ -285,7 +284,7 @@ def cell_point(params: dict[str, Any]) -> dict[str, Any]:
 
 def _curve_record(curve: EnergyCurve, params: dict[str, Any]) -> dict[str, Any]:
     """The fit of the envelope plus the branches' own features (see :func:`cell_point`)."""
-    rec = fit(EnvelopeSamples.from_curve(curve)).point_record()  # envelope, kinks, noise floor
+    rec = fit_curve(curve).point_record()  # the envelope, its kinks and noise floor
     cut = cut_off_well(curve, float(rec["eps_s"])) if rec.get("bistable") else ""
     if cut:
         rec["bistable"] = False
