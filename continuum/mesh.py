@@ -19,7 +19,15 @@ from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from continuum.gradient import check_resolution, gradient_term
 from continuum.model import CSTMesh, ElementProperties
-from continuum.scene import Box, Geometry, Grading, Region, Scene, SceneError
+from continuum.scene import (
+    DEFAULT_MAX_ELEMENTS,
+    Box,
+    Geometry,
+    Grading,
+    Region,
+    Scene,
+    SceneError,
+)
 from fitting import DoubleWell, DoubleWellError
 
 __all__ = [
@@ -135,8 +143,17 @@ def _rcm_order(p: NDArray, t: NDArray) -> tuple[NDArray, NDArray]:
     return p[:, perm], inv[t]
 
 
-def build_mesh(geom: Geometry) -> CSTMesh:
-    """Mesh a scene geometry with constant-strain triangles."""
+def build_mesh(geom: Geometry, max_elements: int | None = DEFAULT_MAX_ELEMENTS) -> CSTMesh:
+    """Mesh a scene geometry with constant-strain triangles.
+
+    ``max_elements``: refuse (:class:`SceneError`, before any allocation) a geometry whose
+    estimated mesh (:meth:`Geometry.estimated_elements`) has more triangles; ``None``: no
+    limit.
+    """
+    if max_elements is not None and geom.estimated_elements() > max_elements:
+        raise SceneError(f"geometry.mesh_size = {geom.mesh_size:g}: about "
+                         f"{geom.estimated_elements():,} triangles, more than the limit "
+                         f"{max_elements:,} ([solver] max_elements)")
     if geom.mesher == "crossed" and geom.kind == "union":
         p, t = _crossed_union(geom.rectangles or (), geom.mesh_size)  # type: ignore[arg-type]
     elif geom.mesher == "crossed":

@@ -40,6 +40,7 @@ from fitting import DoubleWell, DoubleWellError
 from fitting.io import check_keys
 
 __all__ = [
+    "DEFAULT_MAX_ELEMENTS",
     "SCHEMA",
     "Box",
     "Defect",
@@ -55,11 +56,16 @@ __all__ = [
     "Solver",
     "Stop",
     "TimeSpec",
+    "check_polygon",
     "load_scene",
     "scene_from_dict",
 ]
 
 SCHEMA = 1
+# the continuum's cost guard: meshes estimated beyond this many triangles are refused before
+# gmsh runs ([solver] max_elements or samm simulate --max-elements raises it); 23x the largest
+# shipped scene (timed_comb, 21 600 crossed triangles)
+DEFAULT_MAX_ELEMENTS = 500_000
 
 
 class SceneError(ValueError):
@@ -95,8 +101,10 @@ def _num(
     val = float(val)
     bad = not math.isfinite(val) or val > hi or (val <= lo if lo_open else val < lo)
     if bad:
-        lb = "(" if lo_open else "["
-        raise SceneError(f"{name}: must be in {lb}{lo:g}, {hi:g}], got {val!r}")
+        lb = "(" if lo_open or math.isinf(lo) else "["
+        rb = ")" if math.isinf(hi) else "]"
+        finite = "a finite number " if not math.isfinite(val) else ""
+        raise SceneError(f"{name}: must be {finite}in {lb}{lo:g}, {hi:g}{rb}, got {val!r}")
     return int(val) if integer else val
 
 
@@ -209,7 +217,8 @@ class Geometry:
                     f"{min(kw['length'], kw['width']):g}, got {h:g}"
                 )
         elif kind == "polygon":
-            kw["vertices"] = _points(t.get("vertices"), "geometry.vertices", 3)
+            kw["vertices"] = check_polygon(_points(t.get("vertices"), "geometry.vertices", 3),
+                                           "geometry.vertices")
         else:
             rects = t.get("rectangles")
             try:
@@ -221,6 +230,11 @@ class Geometry:
                     "geometry.rectangles: each must be [x0, y0, x1, y1] with x0 < x1, y0 < y1"
                 )
             kw["rectangles"] = rs
+        if kind != "rectangle":
+            x0, y0, x1, y1 = _bounds(kw.get("vertices"), kw.get("rectangles"))
+            if h > min(x1 - x0, y1 - y0):
+                raise SceneError(f"geometry.mesh_size: must be <= the structure's smallest "
+                                 f"extent {min(x1 - x0, y1 - y0):g}, got {h:g}")
         if mesher == "crossed" and kind == "polygon":
             raise SceneError("geometry.mesher: 'crossed' is only available for kind = "
                              "'rectangle' or 'union'")
@@ -249,13 +263,118 @@ class Geometry:
         """``(x0, y0, x1, y1)`` of the structure."""
         if self.kind == "rectangle":
             return (0.0, 0.0, float(self.length), float(self.width))  # type: ignore[arg-type]
+        return _bounds(self.vertices, self.rectangles)
+
+    @property
+    def area(self) -> float:
+        """Area of the structure [m^2] (of a union: the sum of its rectangles, an upper bound)."""
+        if self.kind == "rectangle":
+            return float(self.length) * float(self.width)  # type: ignore[arg-type]
         if self.kind == "polygon":
-            xs = [v[0] for v in self.vertices]  # type: ignore[union-attr]
-            ys = [v[1] for v in self.vertices]  # type: ignore[union-attr]
-            return (min(xs), min(ys), max(xs), max(ys))
-        rs = self.rectangles or ()
-        return (min(r[0] for r in rs), min(r[1] for r in rs),
-                max(r[2] for r in rs), max(r[3] for r in rs))
+            return abs(_signed_area(self.vertices or ()))
+        return sum((r[2] - r[0]) * (r[3] - r[1]) for r in self.rectangles or ())
+
+    def contains(self, xy: Any, tol: float = 0.0) -> Any:
+        """Boolean mask: which points ``xy`` (shape ``(2, n)``) lie in the structure (+ ``tol``)."""
+        import numpy as np
+
+        x, y = np.asarray(xy, dtype=float)
+        if self.kind == "polygon":
+            from matplotlib.path import Path as MplPath
+
+            path = MplPath(np.asarray(self.vertices))
+            pts = np.column_stack([x, y])
+            # a radius of either sign: matplotlib's sign convention follows the orientation
+            return path.contains_points(pts, radius=tol) | path.contains_points(pts, radius=-tol)
+        rects = ([(0.0, 0.0, float(self.length), float(self.width))]  # type: ignore[arg-type]
+                 if self.kind == "rectangle" else list(self.rectangles or ()))
+        inside = np.zeros(x.shape, dtype=bool)
+        for x0, y0, x1, y1 in rects:
+            inside |= (x >= x0 - tol) & (x <= x1 + tol) & (y >= y0 - tol) & (y <= y1 + tol)
+        return inside
+
+    def estimated_elements(self) -> int:
+        """Triangles the mesher will make, from the area and ``mesh_size`` (before meshing).
+
+        gmsh's Frontal-Delaunay makes near-equilateral triangles of side ``mesh_size``
+        (area ``sqrt(3) / 4 h^2``); the crossed mesh cuts each ``h x h`` square into four.
+        """
+        per = 4.0 if self.mesher == "crossed" else 4.0 / math.sqrt(3.0)
+        n = per * self.area / self.mesh_size**2
+        return math.ceil(min(n, 1e18)) if math.isfinite(n) else 10**18
+
+
+def _signed_area(v: Any) -> float:
+    n = len(v)
+    return 0.5 * sum(v[i][0] * v[(i + 1) % n][1] - v[(i + 1) % n][0] * v[i][1]
+                     for i in range(n))
+
+
+def _bounds(vertices: Any, rectangles: Any) -> tuple[float, float, float, float]:
+    if vertices is not None:
+        xs = [v[0] for v in vertices]
+        ys = [v[1] for v in vertices]
+        return (min(xs), min(ys), max(xs), max(ys))
+    rs = rectangles or ()
+    return (min(r[0] for r in rs), min(r[1] for r in rs),
+            max(r[2] for r in rs), max(r[3] for r in rs))
+
+
+def _cross(o: Any, a: Any, b: Any) -> float:
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+
+def _segments_meet(p1: Any, p2: Any, q1: Any, q2: Any, eps: float) -> bool:
+    """Whether the closed segments p1-p2 and q1-q2 touch (``eps``: the collinearity slack)."""
+    d1, d2 = _cross(q1, q2, p1), _cross(q1, q2, p2)
+    d3, d4 = _cross(p1, p2, q1), _cross(p1, p2, q2)
+    if ((d1 > eps and d2 < -eps) or (d1 < -eps and d2 > eps)) and \
+            ((d3 > eps and d4 < -eps) or (d3 < -eps and d4 > eps)):
+        return True
+
+    def on(a: Any, b: Any, c: Any, d: float) -> bool:  # c on segment a-b, given collinear
+        return abs(d) <= eps and min(a[0], b[0]) - 1e-15 <= c[0] <= max(a[0], b[0]) + 1e-15 \
+            and min(a[1], b[1]) - 1e-15 <= c[1] <= max(a[1], b[1]) + 1e-15
+
+    return on(q1, q2, p1, d1) or on(q1, q2, p2, d2) or on(p1, p2, q1, d3) or on(p1, p2, q2, d4)
+
+
+MAX_POLYGON_VERTICES = 2000  # the simplicity check is O(n^2)
+
+
+def check_polygon(vertices: tuple[tuple[float, float], ...], where: str
+                  ) -> tuple[tuple[float, float], ...]:
+    """A polygon gmsh can mesh: >= 3 distinct vertices, simple (no crossing), area > 0.
+
+    A closing vertex equal to the first is dropped. Raises :class:`SceneError` naming
+    ``where`` (a self-intersecting outline makes gmsh's mesher hang).
+    """
+    v = list(vertices)
+    if len(v) > 1 and v[0] == v[-1]:
+        v.pop()
+    if len(v) > MAX_POLYGON_VERTICES:
+        raise SceneError(f"{where}: at most {MAX_POLYGON_VERTICES} vertices, got {len(v)}")
+    if len(set(v)) < 3 or len(set(v)) != len(v):
+        raise SceneError(f"{where}: need at least 3 distinct vertices and no repeated vertex, "
+                         f"got {[list(p) for p in vertices]}")
+    x0, y0, x1, y1 = _bounds(v, None)
+    scale = max(x1 - x0, y1 - y0)
+    if not abs(_signed_area(v)) > 1e-12 * scale**2:
+        raise SceneError(f"{where}: the polygon has zero area (collinear vertices)")
+    n, eps = len(v), 1e-12 * scale**2
+    for i in range(n):
+        a, b, c = v[i], v[(i + 1) % n], v[(i + 2) % n]
+        back = (b[0] - a[0]) * (c[0] - b[0]) + (b[1] - a[1]) * (c[1] - b[1]) < 0
+        if abs(_cross(a, b, c)) <= eps and back:
+            raise SceneError(f"{where}: the outline folds back on itself at vertex "
+                             f"{(i + 1) % n} (a zero-width spike)")
+        for j in range(i + 1, n):
+            if j == i or (j + 1) % n == i or j == (i + 1) % n:
+                continue  # adjacent edges share a vertex
+            if _segments_meet(a, b, v[j], v[(j + 1) % n], eps):
+                raise SceneError(f"{where}: the outline crosses itself (edge {i} meets edge "
+                                 f"{j}); give the vertices in order around a simple polygon")
+    return tuple(v)
 
 
 @dataclass(frozen=True)
@@ -437,6 +556,9 @@ class Monitor:
             line = _points(t["line"], f"{where}.line", 2)
             if len(line) != 2:
                 raise SceneError(f"{where}.line: expected exactly two points [[x0, y0], [x1, y1]]")
+            if line[0] == line[1]:
+                raise SceneError(f"{where}.line: the two points coincide; the line needs a "
+                                 "length")
         at = None
         if kind == "arrival":
             if "at" not in t:
@@ -606,6 +728,9 @@ class Output:
         probe = _points(t["probe"], "output.probe", 2) if "probe" in t else None
         if probe is not None and len(probe) != 2:
             raise SceneError("output.probe: expected exactly two points [[x0, y0], [x1, y1]]")
+        if probe is not None and probe[0] == probe[1]:
+            raise SceneError(f"output.probe: the two points coincide ({list(probe[0])}); "
+                             "the probe line needs a length")
         snaps = t.get("snapshots", [])
         try:
             snaps_t = tuple(float(s) for s in snaps)
@@ -642,12 +767,13 @@ class Solver:
     linear_solver: str = "superlu"
     newmark_beta: float = 0.25
     newmark_gamma: float = 0.5
+    max_elements: int = DEFAULT_MAX_ELEMENTS
 
     @classmethod
     def from_table(cls, t: dict[str, Any]) -> Solver:
         """Read ``[solver]``; the Newton options check the ranges."""
-        _check_keys(t, {"rtol", "max_iter", "max_cutbacks", "linear_solver", "newmark"},
-                    "solver")
+        _check_keys(t, {"rtol", "max_iter", "max_cutbacks", "linear_solver", "newmark",
+                        "max_elements"}, "solver")
         nm = t.get("newmark", {})
         _check_keys(nm, {"beta", "gamma"}, "solver.newmark")
         s = cls(
@@ -658,6 +784,8 @@ class Solver:
             linear_solver=_str(t, "linear_solver", "solver", default="superlu"),
             newmark_beta=_num(nm, "beta", "solver.newmark", default=0.25),
             newmark_gamma=_num(nm, "gamma", "solver.newmark", default=0.5),
+            max_elements=int(_num(t, "max_elements", "solver", lo=1, hi=1e9,
+                                  default=DEFAULT_MAX_ELEMENTS, integer=True)),
         )
         try:
             s.options()
@@ -673,9 +801,12 @@ class Solver:
 
     def to_dict(self) -> dict[str, Any]:
         """Table form."""
-        return {"rtol": self.rtol, "max_iter": self.max_iter, "max_cutbacks": self.max_cutbacks,
-                "linear_solver": self.linear_solver,
-                "newmark": {"beta": self.newmark_beta, "gamma": self.newmark_gamma}}
+        d = {"rtol": self.rtol, "max_iter": self.max_iter, "max_cutbacks": self.max_cutbacks,
+             "linear_solver": self.linear_solver,
+             "newmark": {"beta": self.newmark_beta, "gamma": self.newmark_gamma}}
+        if self.max_elements != DEFAULT_MAX_ELEMENTS:
+            d["max_elements"] = self.max_elements
+        return d
 
 
 @dataclass(frozen=True)
@@ -739,6 +870,13 @@ class Scene:
                         f"{where}.design: unknown design {n!r}; defined designs are "
                         f"{sorted(self.designs)}"
                     )
+        seen: dict[str, int] = {}
+        for i, m in enumerate(self.monitors):
+            name = m.name or f"{m.kind}{i}"  # as continuum.monitors names it
+            if name in seen:
+                raise SceneError(f"monitors[{i}].name: {name!r} is already the name of "
+                                 f"monitors[{seen[name]}]; monitor names must be unique")
+            seen[name] = i
         if self.logic is not None:
             switched = [m.name for m in self.monitors if m.kind == "switched"]
             if self.logic.output not in switched:
@@ -807,7 +945,11 @@ def _read_design(t: dict[str, Any], where: str, base_dir: Path | None) -> Double
                 path = base_dir / path
             if not path.is_file():
                 raise SceneError(f"{where}.file: no such DoubleWell file {str(path)!r}")
-            dw = DoubleWell.load(path)
+            try:
+                dw = DoubleWell.load(path)
+            except (OSError, ValueError, TypeError, KeyError, IndexError) as exc:
+                raise SceneError(f"{where}.file: {str(path)!r} is not a DoubleWell JSON file "
+                                 f"(samm fit writes one): {type(exc).__name__}: {exc}") from exc
             if mono and not dw.allow_monostable:
                 dw = DoubleWell(dw.coeffs, allow_monostable=True, name=dw.name, fit=dw.fit,
                                 domain=dw.domain)
@@ -880,7 +1022,10 @@ def load_scene(path: str | Path) -> Scene:
     if not path.is_file():
         raise SceneError(f"scene: no such file {str(path)!r}")
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise SceneError(f"scene {path}: not UTF-8 text ({exc.reason} at byte {exc.start})"
+                         ) from exc
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(f"scene {path}: not valid TOML: {exc}") from exc
     return scene_from_dict(data, base_dir=path.parent, source=str(path))

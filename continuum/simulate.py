@@ -47,7 +47,8 @@ from continuum.output import (
     plot_xt,
     write_json,
 )
-from continuum.scene import Scene
+from continuum.preflight import preflight
+from continuum.scene import Scene, SceneError
 from continuum.solve import StepFailure, Stepper, rigid_supports
 from fitting.io import samm_version
 
@@ -251,14 +252,23 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
+    pre_notes = preflight(scene)  # mesh-free checks (cost, selectors, lines) first
     t0 = time.perf_counter()
-    mesh = build_mesh(scene.geometry)
+    mesh = build_mesh(scene.geometry, max_elements=scene.solver.max_elements)
     t_mesh = time.perf_counter() - t0
     props = element_properties(scene, mesh)
     xy = mesh.centroids
     closed = np.zeros(mesh.n_elems, dtype=bool)
-    for box in scene.impact:
-        closed |= select(box, xy)
+    for i, box in enumerate(scene.impact):
+        hit = select(box, xy)
+        if not np.any(hit):
+            where = f"impact[{i}]" if len(scene.impact) > 1 else "impact"
+            raise SceneError(f"{where}: the box {box.to_dict()} selects no element (by "
+                             "centroid); widen it or refine the mesh")
+        closed |= hit
+    pre_notes += [f"regions[{i}]: selects no element, so it changes nothing"
+                  for i, r in enumerate(scene.regions)
+                  if r.where is not None and not np.any(select(r.where, xy))]
     target = np.where(closed, 0.0, props.eps_open)
     u0 = initial_displacement(mesh, target)
     rho = props.rho if props.rho is not None else 0.0
@@ -365,7 +375,7 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     velocity, n_fit = fit_velocity(T, X)
     steady = steady_mask(X)
     width = float(np.nanmedian(Wd[steady])) if np.any(steady & np.isfinite(Wd)) else float("nan")
-    notes = _diagnose(velocity, n_fit, width, stats, scene)
+    notes = pre_notes + _diagnose(velocity, n_fit, width, stats, scene)
     for note in notes:
         logger.warning("%s", note)
     result = SimulationResult(

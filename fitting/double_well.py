@@ -296,7 +296,13 @@ class DoubleWell:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DoubleWell:
-        """Inverse of :meth:`to_dict`; refuses an unknown schema or kind."""
+        """Inverse of :meth:`to_dict`; refuses an unknown schema or kind, or no coefficients."""
+        if not isinstance(data, dict):
+            raise DoubleWellError(f"expected a JSON object, got {type(data).__name__}")
+        co = data.get("coeffs")
+        if not isinstance(co, list) or not all(
+                isinstance(c, int | float) and not isinstance(c, bool) for c in co):
+            raise DoubleWellError(f"coeffs: expected a list of numbers [Pa], got {co!r}")
         if data.get("schema") != SCHEMA:
             raise DoubleWellError(f"schema: expected {SCHEMA}, got {data.get('schema')!r}")
         if data.get("kind", "polynomial") != "polynomial":
@@ -314,8 +320,10 @@ class DoubleWell:
         )
 
     def save(self, path: str | Path) -> None:
-        """Write JSON to ``path``."""
-        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+        """Write standard JSON to ``path`` (non-finite numbers in ``fit`` become null)."""
+        from fitting.io import write_json
+
+        write_json(path, self.to_dict())
 
     @classmethod
     def load(cls, path: str | Path) -> DoubleWell:

@@ -116,6 +116,39 @@ class EnvelopeSamples:
         order = np.argsort(e, kind="stable")
         return cls(e[order], w[order], tuple(tuple(k) for k in kinks), min_depth)
 
+    def check_plausible(self, where: str = "curve") -> EnvelopeSamples:
+        """``self`` if it looks like a cell's W(eps) table, else ``ValueError`` saying why.
+
+        A user's table is read as ``eps_vol, W [Pa]``; this catches what fits quietly but
+        means something else: at least 3 distinct strains; strains in ``(-1, 1)``
+        (``eps_vol <= -1`` is a collapsed cell, and a column of thousands is an energy:
+        the columns are then swapped); no strain given twice with different energies
+        (the table would not be a function); ``W >= 0`` at the strain nearest 0 (the
+        reference state stores no energy; a little noise, 1 % of max |W|, is allowed).
+        """
+        e, w = self.eps, self.W
+        if np.unique(e).size < 3:
+            raise ValueError(f"{where}: need at least 3 distinct strains, got {np.unique(e).size}")
+        big = np.abs(e) >= 1.0
+        if np.any(big):
+            swapped = np.all(np.abs(w) < 1.0) and np.ptp(e) > 1.0
+            hint = (" The columns look swapped: give eps_vol first, then W [Pa]." if swapped
+                    else " Strains are dimensionless eps_vol (0.3 is 30 %), not percent.")
+            raise ValueError(f"{where}: {int(big.sum())} strain(s) outside (-1, 1), e.g. "
+                             f"{float(e[big][0]):g}.{hint}")
+        same = np.diff(e) == 0.0
+        if np.any(same & (np.diff(w) != 0.0)):
+            k = int(np.flatnonzero(same & (np.diff(w) != 0.0))[0])
+            raise ValueError(f"{where}: strain {float(e[k]):g} is given twice with different "
+                             f"energies ({float(w[k]):g}, {float(w[k + 1]):g} Pa)")
+        i0 = int(np.argmin(np.abs(e)))
+        scale = float(np.max(np.abs(w)))
+        if w[i0] < -0.01 * scale:
+            raise ValueError(f"{where}: W = {float(w[i0]):g} Pa < 0 at eps = {float(e[i0]):g}, "
+                             "the strain nearest 0: the reference state stores no energy "
+                             "(shift W so that W(0) = 0)")
+        return self
+
     def to_dict(self) -> dict[str, Any]:
         """The kinks and the noise floor (what a report says about the samples)."""
         return {"kinks": [list(k) for k in self.kinks], "min_depth": self.min_depth}

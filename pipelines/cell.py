@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import logging
 from pathlib import Path
 from typing import Any
@@ -28,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from cellfea.provenance import Provenance
+from pipelines.errors import command
 
 __all__ = ["add_parser", "main", "run"]
 
@@ -110,6 +110,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
             f"--{name}", type=float, default=None, help=f"cell dimension {name} [{unit}]"
         )
     p.add_argument("--plot", action="store_true", help="also draw the cell (PNG)")
+    p.add_argument("--max-elements", type=int, default=None,
+                   help="refuse cell meshes estimated beyond this many triangles (default "
+                        "100000; the default mesh has about 4300)")
     p.set_defaults(run=run)
     return p
 
@@ -192,11 +195,22 @@ def _plot_curve(curve: Any, path: Path) -> None:
     plt.close(fig)
 
 
+def _check_args(args: argparse.Namespace) -> None:
+    """Early checks of the numbers (``InputError``): finite, positive where they must be."""
+    from pipelines.errors import check_finite
+
+    for name in ("E", "nu", "eps_min_backward", "L", "a", "b", "c", "kerf", "h_corner"):
+        check_finite(f"--{name.replace('_', '-')}", getattr(args, name))
+    for name in ("eps_max", "d_eps_max", "h_hinge", "h_max", "penalty"):
+        check_finite(f"--{name.replace('_', '-')}", getattr(args, name), positive=True)
+
+
 def _job(args: argparse.Namespace):
     """The :class:`cellfea.job.CellJob` of the command line (``ValueError`` on bad input)."""
     from cellfea.job import CellJob, MeshSpec, SweepSpec
     from cellfea.solve import SolverOptions
 
+    _check_args(args)
     h_corner = args.h_hinge / 10.0 if args.h_corner is None else (args.h_corner or None)
     return CellJob(
         geometry=_geometry(args),
@@ -218,13 +232,19 @@ def _job(args: argparse.Namespace):
     )
 
 
+@command
 def run(args: argparse.Namespace) -> int:
-    """Run the command; 0 on success, 1 if the solve stopped early, 2 on bad input."""
+    """Run the command; 0 on success, 1 if the solve stopped early, 2 on bad input.
+
+    3 on an internal error (:mod:`pipelines.errors`).
+    """
     from cellfea.job import run_cell
-    from fitting.io import write_vtu
+    from fitting.io import write_json, write_vtu
+    from pipelines.errors import check_cell_cost
 
     try:
         job = _job(args)
+        check_cell_cost(job.mesh.h_hinge, job.mesh.h_max, getattr(args, "max_elements", None))
     except (ValueError, TypeError) as exc:
         logger.error("%s", exc)
         return 2
@@ -286,7 +306,7 @@ def run(args: argparse.Namespace) -> int:
             **_energies(curve),
         }
     ).to_dict()
-    (out / "run.json").write_text(json.dumps(record, indent=2, default=str))
+    write_json(out / "run.json", record)  # standard JSON (no Infinity, no NaN)
     logger.info(
         "samm cell: %d points, %d branch switch(es), written to %s",
         curve.n,

@@ -23,6 +23,7 @@ import json
 import logging
 import math
 import sys
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +32,7 @@ import numpy as np
 from cellfea.provenance import Provenance, hash_inputs
 from fitting.fit import CurveFit, FitError, FitSpec, fit
 from fitting.samples import EnvelopeSamples
+from pipelines.errors import command
 
 __all__ = ["add_parser", "load_curve_samples", "main", "run"]
 
@@ -61,10 +63,14 @@ def load_curve_samples(path: Path) -> tuple[EnvelopeSamples, dict[str, Any]]:
         path = path / "curve"
     stem = path.with_suffix("") if path.suffix in (".npz", ".json") else path
     js = stem.parent / (stem.name + ".json")  # as EnergyCurve.save names it
-    if js.exists() and json.loads(js.read_text()).get("kind", "EnergyCurve") == "EnergyCurve":
+    if js.is_file() and _json_kind(js) == "EnergyCurve":
         from cellfea.curve import EnergyCurve
 
-        curve = EnergyCurve.load(stem)
+        try:
+            curve = EnergyCurve.load(stem)
+        except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile) as exc:
+            raise CurveInputError(f"{stem}: not a readable EnergyCurve (stem.npz + stem.json): "
+                                  f"{type(exc).__name__}: {exc}") from exc
         samples = EnvelopeSamples.from_curve(curve)
         info = {
             **samples.to_dict(),  # kinks, and min_depth: the FEA envelope's noise floor
@@ -75,23 +81,55 @@ def load_curve_samples(path: Path) -> tuple[EnvelopeSamples, dict[str, Any]]:
             "geometry": curve.geometry,
         }
         return samples, info
-    if path.suffix == ".npz" and path.exists():
-        with np.load(path, allow_pickle=False) as z:
-            key = "eps_vol" if "eps_vol" in z.files else "eps"
-            if key not in z.files or "W" not in z.files:
-                raise CurveInputError(f"{path}: need arrays 'eps_vol' (or 'eps') and 'W'")
-            samples = EnvelopeSamples.from_table(z[key].astype(float), z["W"].astype(float))
-            return samples, {"kind": "npz", "path": str(path)}
-    if path.suffix in (".csv", ".txt", ".dat") and path.exists():
+    if path.suffix == ".npz" and path.is_file():
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                key = "eps_vol" if "eps_vol" in z.files else "eps"
+                if key not in z.files or "W" not in z.files:
+                    raise CurveInputError(f"{path}: need arrays 'eps_vol' (or 'eps') and 'W'")
+                eps, W = z[key].astype(float), z["W"].astype(float)
+        except (OSError, EOFError, zipfile.BadZipFile) as exc:
+            raise CurveInputError(f"{path}: not a readable .npz file: {exc}") from exc
+        return _table(eps, W, path), {"kind": "npz", "path": str(path)}
+    if path.suffix in (".csv", ".txt", ".dat") and path.is_file():
         delim = "," if path.suffix == ".csv" else None
-        data = np.loadtxt(path, delimiter=delim, comments="#", ndmin=2)
+        try:
+            data = np.loadtxt(path, delimiter=delim, comments="#", ndmin=2)
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise CurveInputError(f"{path}: not a table of numbers eps_vol, W [Pa]: "
+                                  f"{exc}") from exc
         if data.shape[1] < 2:
             raise CurveInputError(f"{path}: need two columns eps_vol, W [Pa]")
-        samples = EnvelopeSamples.from_table(data[:, 0], data[:, 1])
-        return samples, {"kind": "table", "path": str(path)}
+        return _table(data[:, 0], data[:, 1], path), {"kind": "table", "path": str(path)}
     raise CurveInputError(
         f"{path}: not an EnergyCurve (stem.npz + stem.json) nor a .csv/.txt/.npz table"
     )
+
+
+def _json_kind(path: Path) -> str | None:
+    """The ``kind`` of a curve's JSON (``EnergyCurve`` when absent); ``CurveInputError``."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:  # JSONDecodeError, UnicodeDecodeError
+        raise CurveInputError(f"{path}: not a readable JSON file: {exc}") from exc
+    if not isinstance(data, dict):
+        raise CurveInputError(f"{path}: expected a JSON object (an EnergyCurve), got "
+                              f"{type(data).__name__}")
+    return data.get("kind", "EnergyCurve")
+
+
+def _table(eps: Any, W: Any, path: Path) -> EnvelopeSamples:
+    """Samples of a user's table, checked finite and plausible (``CurveInputError``)."""
+    e, w = np.asarray(eps, dtype=float).ravel(), np.asarray(W, dtype=float).ravel()
+    bad = ~(np.isfinite(e) & np.isfinite(w)) if e.shape == w.shape else None
+    if bad is not None and np.any(bad):
+        raise CurveInputError(f"{path}: {int(bad.sum())} row(s) with a non-finite value (NaN "
+                              f"or inf), the first at row {int(np.flatnonzero(bad)[0])}; "
+                              "remove them")
+    try:
+        return EnvelopeSamples.from_table(e, w).check_plausible(str(path))
+    except ValueError as exc:
+        raise CurveInputError(str(exc)) from exc
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -162,11 +200,17 @@ def _report(fit: CurveFit) -> dict[str, Any]:
     }
 
 
+@command
 def run(args: argparse.Namespace) -> int:
-    """Run the command; 0 on success, 2 on unreadable input."""
+    """Run the command; 0 on success, 2 on unreadable input, 3 on an internal error."""
+    from fitting.io import write_json
     from fitting.maps.map_plots import plot_fit
 
     try:
+        if args.min_depth is not None and not (math.isfinite(args.min_depth)
+                                               and args.min_depth >= 0):
+            raise CurveInputError(f"--min-depth: a finite energy density >= 0 [Pa], got "
+                                  f"{args.min_depth!r}")
         samples, info = load_curve_samples(args.curve)
         if args.min_depth is not None:
             samples = dataclasses.replace(samples, min_depth=args.min_depth)
@@ -177,7 +221,6 @@ def run(args: argparse.Namespace) -> int:
         logger.error("%s", exc)
         return 2
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     if args.use == "exact" and not cf.extra:
         logger.error("--use exact needs --extra-degree N and a bistable curve")
         return 2
@@ -188,7 +231,7 @@ def run(args: argparse.Namespace) -> int:
         return 1
     well.save(out / "double_well.json")
     report = _report(cf) | {"source": info}
-    (out / "fit.json").write_text(json.dumps(report, indent=2) + "\n")
+    write_json(out / "fit.json", report)
     fig = plot_fit(cf, title=args.name or Path(info["path"]).name)
     fig.savefig(out / "fit.png", dpi=130)
     prov = Provenance(
@@ -200,9 +243,7 @@ def run(args: argparse.Namespace) -> int:
             "extra_degrees": list(args.extra_degree),
         }
     )
-    (out / "run.json").write_text(
-        json.dumps({"provenance": prov.to_dict(), "argv": sys.argv[1:]}, indent=2) + "\n"
-    )
+    write_json(out / "run.json", {"provenance": prov.to_dict(), "argv": sys.argv[1:]})
     logger.info("%s", well.describe())
     if cf.quartic is not None:
         logger.info(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import sys
@@ -11,8 +12,10 @@ from pathlib import Path
 
 from cellfea.provenance import Provenance
 from continuum.output import write_json
+from continuum.preflight import preflight
 from continuum.scene import SceneError, load_scene
 from continuum.simulate import simulate
+from pipelines.errors import InputError, command
 
 __all__ = ["add_parser", "main", "run"]
 
@@ -41,20 +44,32 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("out/simulate"),
                    help="output directory (default: out/simulate)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.add_argument("--max-elements", type=int, default=None,
+                   help="refuse meshes estimated beyond this many triangles (default: the "
+                        "scene's [solver] max_elements, 500000)")
     p.set_defaults(run=run)
     return p
 
 
+@command
 def run(args: argparse.Namespace) -> int:
-    """Run the command; 0 on a completed or stalled run, 1 on a failed one, 2 on bad input."""
+    """Run the command; 0 on a completed or stalled run, 1 on a failed one, 2 on bad input.
+
+    3 on an internal error (:mod:`pipelines.errors`).
+    """
     path = args.scene if args.scene is not None else default_scene_path()
     try:
         scene = load_scene(path)
+        if getattr(args, "max_elements", None) is not None:
+            if args.max_elements < 1:
+                raise InputError(f"--max-elements: must be >= 1, got {args.max_elements}")
+            scene = dataclasses.replace(scene, solver=dataclasses.replace(
+                scene.solver, max_elements=args.max_elements))
+        preflight(scene)  # cost, impact, monitors, probe, defects: before any file
     except SceneError as exc:
         logger.error("%s", exc)
         return 2
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     (out / "scene.toml").write_text(scene.dumps())
     prov = Provenance(settings={"command": "simulate", "scene": str(path)})
     write_json(out / "run.json", {"provenance": prov.to_dict(), "argv": sys.argv[1:]})

@@ -35,7 +35,7 @@ def test_round_trip_load_dump_load(tmp_path):
     [
         ({"geometry__lenght": 3.0}, r"geometry: unknown key\(s\) \['lenght'\]"),
         ({"colour": "red"}, r"scene: unknown key\(s\) \['colour'\]"),
-        ({"material__mu": -1.0}, r"material.mu: must be in \(0, inf\]"),
+        ({"material__mu": -1.0}, r"material.mu: must be in \(0, inf\)"),
         ({"time__dt": 0.0}, r"time.dt: must be in \(0"),
         ({"time__dt": 1.0}, r"time.dt: must be <= time.t_end"),
         ({"geometry__mesh_size": 0.5}, r"geometry.mesh_size: must be <="),

@@ -1,0 +1,77 @@
+"""Checks of a scene that need no mesh, run before meshing (cost, selectors, lines).
+
+:func:`preflight` is what ``samm simulate`` (and :func:`continuum.simulate.simulate`)
+runs after :func:`continuum.scene.load_scene` and before gmsh: the mesh's size from the
+geometry's area and ``mesh_size`` against the limit (``[solver] max_elements``), and
+the impact boxes, monitor points and lines, the probe line and the defect polylines
+against the structure's outline. What would otherwise be found after meshing (or never:
+an impact that closes no element) is a :class:`continuum.scene.SceneError` here.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from continuum.scene import Box, Geometry, Scene, SceneError
+
+__all__ = ["preflight"]
+
+
+def _line_hits(geom: Geometry, pts: tuple[tuple[float, float], ...], tol: float) -> bool:
+    """Whether the polyline ``pts`` passes through the structure (within ``tol``)."""
+    s = np.linspace(0.0, 1.0, 401)
+    for a, b in itertools.pairwise(pts):
+        xy = np.vstack([a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1])])
+        if np.any(geom.contains(xy, tol)):
+            return True
+    return False
+
+
+def _box_hits(geom: Geometry, box: Box) -> bool:
+    """Whether the selector's box overlaps the structure's bounding box."""
+    x0, y0, x1, y1 = geom.bounds
+    return not (box.x_max < x0 or box.x_min > x1 or box.y_max < y0 or box.y_min > y1)
+
+
+def preflight(scene: Scene, max_elements: int | None = None) -> list[str]:
+    """The checks that need no mesh, run before meshing; returns warnings for the summary.
+
+    Raises :class:`SceneError` when the mesh would exceed ``max_elements`` (default the
+    scene's ``[solver] max_elements``), or when an impact, a monitor point, the probe, a
+    profile line or a defect lies outside the structure. Snapshot times past ``t_end``
+    are a warning (harmless, but likely a typo); regions that select nothing are noted by
+    :func:`continuum.simulate.simulate` once the mesh exists.
+    """
+    g, notes = scene.geometry, []
+    limit = scene.solver.max_elements if max_elements is None else int(max_elements)
+    n = g.estimated_elements()
+    if n > limit:
+        raise SceneError(
+            f"geometry.mesh_size = {g.mesh_size:g}: the mesh would have about {n:,} triangles "
+            f"(area {g.area:.4g} m^2), more than the limit {limit:,}; coarsen mesh_size or "
+            f"raise [solver] max_elements (samm simulate --max-elements) if you mean it")
+    h = g.mesh_size
+    for i, box in enumerate(scene.impact):
+        if not _box_hits(g, box):
+            where = f"impact[{i}]" if len(scene.impact) > 1 else "impact"
+            raise SceneError(f"{where}: the box {box.to_dict()} lies outside the structure "
+                             f"(bounds {list(g.bounds)}); it would close no element")
+    for i, m in enumerate(scene.monitors):
+        if m.at is not None and not bool(g.contains([[m.at[0]], [m.at[1]]], h)[0]):
+            raise SceneError(f"monitors[{i}].at: point {list(m.at)} lies outside the structure "
+                             f"(bounds {list(g.bounds)})")
+        if m.line is not None and not _line_hits(g, m.line, 0.5 * h):
+            raise SceneError(f"monitors[{i}].line: the line does not run through the structure")
+    if scene.output.probe is not None and not _line_hits(g, scene.output.probe, 0.5 * h):
+        raise SceneError(f"output.probe: the line {[list(p) for p in scene.output.probe]} does "
+                         "not run through the structure")
+    for i, d in enumerate(scene.defects):
+        if not _line_hits(g, d.polyline, 0.5 * h):
+            raise SceneError(f"defects[{i}].polyline: it does not pass through the structure")
+    late = [t for t in scene.output.snapshots if t > scene.time.t_end]
+    if late:
+        notes.append(f"output.snapshots: times {late} lie past time.t_end = "
+                     f"{scene.time.t_end:g} s and are never drawn")
+    return notes

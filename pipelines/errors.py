@@ -1,0 +1,216 @@
+"""The error boundary of every ``samm`` command, and the checks that run before any work.
+
+Every command's ``run(args)`` is wrapped by :func:`command`, which turns what can go
+wrong into one clear line on the log and an exit status:
+
+======  ==================================================================================
+status  meaning
+======  ==================================================================================
+0       success (each command's own docstring says what else it counts as success)
+1       the computation ran and failed (a solve that stopped early, failed sweep points)
+2       bad input, found early or late: a value out of range, a malformed or missing file,
+        a geometry the mesher refuses, an unwritable ``--out``, a problem too large for
+        its limit (:class:`InputError`, and every ``ValueError`` or ``OSError`` that
+        escapes the command: its message names the input)
+3       internal error: anything else; the traceback goes to a log file
+        (``OUT/error.log`` when the output folder exists, else a file in the temporary
+        folder) and the one line names it
+130     interrupted (Ctrl-C, or SIGTERM while the command runs): what was finished is
+        kept (the design-map cache keeps every finished point)
+======  ==================================================================================
+
+:func:`check_out_dir` refuses an ``--out`` that is a file, lies under a file or cannot be
+written, before anything is computed; :func:`command` applies it to ``args.out`` (and
+``args.cache``) of every command. :func:`estimate_cell_elements` is the cost guard of
+the cell FEA (``samm cell``, ``samm run``), the continuum's is
+:func:`continuum.mesh.estimate_elements`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import logging
+import math
+import os
+import signal
+import tempfile
+import traceback
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "CELL_MAX_ELEMENTS",
+    "EXIT_INPUT",
+    "EXIT_INTERNAL",
+    "EXIT_INTERRUPTED",
+    "InputError",
+    "check_cell_cost",
+    "check_finite",
+    "check_out_dir",
+    "command",
+    "estimate_cell_elements",
+    "sigterm_as_interrupt",
+]
+
+logger = logging.getLogger(__name__)
+
+EXIT_INPUT = 2
+EXIT_INTERNAL = 3
+EXIT_INTERRUPTED = 130
+
+# cell FEA cost guard: triangles of a cell mesh ~ A / h_max^2 + B / h_hinge^2 (sizes in
+# units of L and c), fitted to the default cell's gmsh meshes at (h_hinge, h_max) = (0.6,
+# 0.1) -> 4285 and (0.3, 0.1) -> 12165 triangles (corners at h_hinge / 10); it
+# over-estimates (0.6, 0.05) -> 6551 and (0.3, 0.05) -> 15996 by 40 % and 7 %
+_CELL_FAR, _CELL_HINGE = 17.0, 950.0
+CELL_MAX_ELEMENTS = 100_000  # 23x the default mesh (4285 triangles, 40 s a curve)
+
+
+class InputError(ValueError):
+    """Bad input found by a command; the message names the input and what is allowed."""
+
+
+def check_finite(name: str, value: float | None, *, positive: bool = False) -> None:
+    """Raise :class:`InputError` unless ``value`` is ``None`` or finite (and ``> 0``)."""
+    if value is None:
+        return
+    if not math.isfinite(value):
+        raise InputError(f"{name}: must be a finite number, got {value!r}")
+    if positive and not value > 0:
+        raise InputError(f"{name}: must be > 0, got {value!r}")
+
+
+def check_out_dir(path: Path, name: str = "--out") -> Path:
+    """Create the output folder ``path`` (parents too), or say why it cannot be.
+
+    Raises
+    ------
+    InputError
+        ``path`` is an existing file, lies under a file, or cannot be created or written.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{name}: {str(path)!r} is an existing file, not a folder")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(f"{name}: {str(path)!r} lies under the file {str(parent)!r}")
+            break
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{name}: cannot create the folder {str(path)!r}: "
+                         f"{exc.strerror or exc}") from exc
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise InputError(f"{name}: the folder {str(path)!r} is not writable")
+    return path
+
+
+def estimate_cell_elements(h_hinge: float, h_max: float) -> int:
+    """Triangles of a cell mesh with these sizes (``h_hinge`` over c, ``h_max`` over L)."""
+    n = _CELL_FAR / h_max**2 + _CELL_HINGE / h_hinge**2
+    return int(min(n, 1e18)) if math.isfinite(n) else 10**18
+
+
+def check_cell_cost(h_hinge: float, h_max: float, max_elements: int | None = None,
+                    flag: str = "--max-elements") -> int:
+    """Refuse a cell mesh estimated beyond ``max_elements`` (default :data:`CELL_MAX_ELEMENTS`).
+
+    Returns the estimate; raises :class:`InputError` naming the sizes and ``flag``.
+    """
+    limit = CELL_MAX_ELEMENTS if max_elements is None else int(max_elements)
+    if limit < 1:
+        raise InputError(f"{flag}: must be >= 1, got {limit}")
+    n = estimate_cell_elements(h_hinge, h_max)
+    if n > limit:
+        raise InputError(
+            f"h_hinge = {h_hinge:g}, h_max = {h_max:g}: the cell mesh would have about {n:,} "
+            f"triangles, more than the limit {limit:,} (the default mesh has about 4,300; "
+            f"raise the limit with {flag} N if you mean it)")
+    return n
+
+
+@contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """While inside, SIGTERM raises ``KeyboardInterrupt`` in the main thread (as Ctrl-C)."""
+    def _handler(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    try:
+        old = signal.signal(signal.SIGTERM, _handler)
+    except ValueError:  # not the main thread: leave the signal alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def _log_path(args: argparse.Namespace) -> Path:
+    out = getattr(args, "out", None)
+    if isinstance(out, Path) and out.is_dir() and os.access(out, os.W_OK):
+        return out / "error.log"
+    fd, name = tempfile.mkstemp(prefix="samm-error-", suffix=".log")
+    os.close(fd)
+    return Path(name)
+
+
+def _report_internal(args: argparse.Namespace, exc: BaseException) -> int:
+    text = traceback.format_exc()
+    try:
+        path = _log_path(args)
+        path.write_text(f"samm {getattr(args, 'command', '')}: internal error\n{text}")
+        where = f"the traceback is in {path}"
+    except OSError:  # pragma: no cover - nowhere to write
+        where = "no log file could be written"
+    logger.error("internal error (a bug in samm, please report it): %s: %s; %s",
+                 type(exc).__name__, exc, where)
+    return EXIT_INTERNAL
+
+
+def command(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """Wrap a command's ``run(args)`` in the error boundary (see the module docstring).
+
+    Before ``run``: ``args.out`` and ``args.cache`` (when set) are checked and created
+    (:func:`check_out_dir`). Then expected failures give one line and status 2,
+    interrupts status 130, anything else status 3 with the traceback in a log file.
+    """
+    @functools.wraps(run)
+    def guarded(args: argparse.Namespace) -> int:
+        try:
+            with sigterm_as_interrupt():
+                for attr in ("out", "cache"):
+                    p = getattr(args, attr, None)
+                    if isinstance(p, Path):
+                        check_out_dir(p, f"--{attr}")
+                return int(run(args))
+        except KeyboardInterrupt:
+            logger.error("interrupted: finished results are kept (a design-map sweep resumes "
+                         "from its cache)")
+            return EXIT_INTERRUPTED
+        except MemoryError:
+            logger.error("out of memory: the problem is too large for this machine (coarsen "
+                         "the mesh or lower the limits)")
+            return EXIT_INPUT
+        except (ValueError, OSError) as exc:  # bad input found late; the message names it
+            logger.error("%s", _one_line(exc))
+            return EXIT_INPUT
+        except Exception as exc:
+            return _report_internal(args, exc)
+
+    return guarded
+
+
+def _one_line(exc: BaseException) -> str:
+    """The message of ``exc`` (with its file for an ``OSError``) on one line."""
+    if isinstance(exc, OSError) and exc.filename is not None:
+        msg = f"{exc.filename}: {exc.strerror or exc}"
+    else:
+        msg = str(exc) or type(exc).__name__
+    if isinstance(exc, UnicodeDecodeError):
+        msg = f"a file is not UTF-8 text: {exc}"
+    return " ".join(msg.split())
