@@ -45,7 +45,7 @@ killed run resumes.
 from __future__ import annotations
 
 import argparse
-import json
+import itertools
 import logging
 import shutil
 import sys
@@ -57,7 +57,8 @@ from typing import Any
 import numpy as np
 
 from cellfea.provenance import Provenance
-from fitting.io import check_keys
+from fitting.io import check_keys, write_json
+from pipelines.errors import command
 
 __all__ = ["ConfigError", "MapConfig", "add_parser", "load_config", "main", "run"]
 
@@ -70,6 +71,7 @@ _TOP = {"schema", "name", "point", "lengths", "fixed", "x", "y", "executor", "ce
 _AXIS = {"name", "values", "start", "stop", "num"}
 _EXEC = {"kind", "workers", "address"}
 _PLOT = {"fields", "wells"}
+MAX_AXIS = 1000  # values on one axis (a 1000 x 1000 map is a million cell FEAs)
 
 
 class ConfigError(ValueError):
@@ -114,18 +116,36 @@ def _axis_values(t: dict[str, Any], where: str) -> tuple[str, list[float]]:
     _check_keys(t, _AXIS, where)
     if "name" not in t:
         raise ConfigError(f"{where}.name: missing")
-    if "values" in t:
-        if {"start", "stop", "num"} & set(t):
-            raise ConfigError(f"{where}: give either values or start/stop/num, not both")
-        vals = [float(v) for v in t["values"]]
-    else:
-        try:
-            vals = np.linspace(float(t["start"]), float(t["stop"]), int(t["num"])).tolist()
-        except KeyError as exc:
-            raise ConfigError(f"{where}: need values or start/stop/num ({exc} missing)") from exc
+    if not isinstance(t["name"], str) or not t["name"]:
+        raise ConfigError(f"{where}.name: a parameter name (text), got {t['name']!r}")
+    try:
+        if "values" in t:
+            if {"start", "stop", "num"} & set(t):
+                raise ConfigError(f"{where}: give either values or start/stop/num, not both")
+            if not isinstance(t["values"], list):
+                raise ConfigError(f"{where}.values: a list of numbers, got {t['values']!r}")
+            vals = [_number(v, f"{where}.values") for v in t["values"]]
+        else:
+            num = t["num"]
+            if isinstance(num, bool) or not isinstance(num, int) or not 1 <= num <= MAX_AXIS:
+                raise ConfigError(f"{where}.num: an integer in [1, {MAX_AXIS}], got {num!r}")
+            lo, hi = _number(t["start"], f"{where}.start"), _number(t["stop"], f"{where}.stop")
+            vals = np.linspace(lo, hi, num).tolist()
+    except KeyError as exc:
+        raise ConfigError(f"{where}: need values or start/stop/num ({exc} missing)") from exc
     if not vals:
         raise ConfigError(f"{where}: no values")
-    return str(t["name"]), vals
+    if len(vals) > MAX_AXIS:
+        raise ConfigError(f"{where}.values: at most {MAX_AXIS} values, got {len(vals)}")
+    if any(b <= a for a, b in itertools.pairwise(vals)):
+        raise ConfigError(f"{where}: values must increase strictly, got {vals}")
+    return t["name"], vals
+
+
+def _number(v: Any, where: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
+        raise ConfigError(f"{where}: expected finite numbers, got {v!r}")
+    return float(v)
 
 
 def load_config(path: str | Path) -> MapConfig:
@@ -145,7 +165,10 @@ def load_config(path: str | Path) -> MapConfig:
     ConfigError
         Unknown keys, a wrong schema, missing parameters.
     """
-    data = tomllib.loads(Path(path).read_text())
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config: no such file {str(path)!r}")
+    data = tomllib.loads(path.read_text(encoding="utf-8"))
     _check_keys(data, _TOP, "config")
     if data.get("schema") != SCHEMA:
         raise ConfigError(f"schema: expected {SCHEMA}, got {data.get('schema')!r}")
@@ -155,10 +178,10 @@ def load_config(path: str | Path) -> MapConfig:
     lengths = data.get("lengths", "L")
     if lengths not in ("L", "m"):
         raise ConfigError(f"lengths: 'L' or 'm', got {lengths!r}")
-    fixed = dict(data.get("fixed", {}))
+    fixed = _table(data, "fixed")
     if "L" not in fixed:
         raise ConfigError("fixed.L: the block size L [m] is required")
-    L = float(fixed["L"])
+    L = _number(fixed["L"], "fixed.L")
     if not L > 0:
         raise ConfigError(f"fixed.L: must be > 0, got {L}")
     scale = L if lengths == "L" else 1.0
@@ -167,18 +190,28 @@ def load_config(path: str | Path) -> MapConfig:
         return float(v) * scale if k in LENGTH_KEYS and isinstance(v, int | float) else v
 
     fixed = {k: (L if k == "L" else _scaled(k, v)) for k, v in fixed.items()}
-    xn, xv = _axis_values(dict(data.get("x", {})), "x")
-    yn, yv = _axis_values(dict(data.get("y", {})), "y")
+    xn, xv = _axis_values(_table(data, "x"), "x")
+    yn, yv = _axis_values(_table(data, "y"), "y")
     if "L" in (xn, yn):
         raise ConfigError("x/y: sweeping L itself is not supported (lengths scale with it)")
-    cell = dict(data.get("cell", {}))
+    if xn == yn:
+        raise ConfigError(f"x.name, y.name: the two swept parameters must differ, both are "
+                          f"{xn!r}")
+    cell = _table(data, "cell")
     if cell and point != "cell":
         raise ConfigError("cell: settings given but point is not 'cell'")
     fixed.update({k: _scaled(k, v) for k, v in cell.items()})
-    ex = dict(data.get("executor", {}))
+    clash = sorted({xn, yn} & set(fixed))
+    if clash:
+        raise ConfigError(f"fixed: {clash} also swept (as x or y); give each parameter once")
+    ex = _table(data, "executor")
     _check_keys(ex, _EXEC, "executor")
-    plot = dict(data.get("plot", {}))
+    w = ex.get("workers")
+    if w is not None and (isinstance(w, bool) or not isinstance(w, int) or w < 1):
+        raise ConfigError(f"executor.workers: an integer >= 1, got {w!r}")
+    plot = _table(data, "plot")
     _check_keys(plot, _PLOT, "plot")
+    _check_plot(plot)
     return MapConfig(
         name=str(data.get("name", Path(path).stem)),
         point=point,
@@ -193,6 +226,43 @@ def load_config(path: str | Path) -> MapConfig:
         plot_fields=tuple(plot.get("fields", ("W_s", "barrier", "eps_s"))),
         plot_wells=tuple((int(i), int(j)) for i, j in plot.get("wells", ())),
     )
+
+
+def _table(data: dict[str, Any], key: str) -> dict[str, Any]:
+    t = data.get(key, {})
+    if not isinstance(t, dict):
+        raise ConfigError(f"{key}: expected a table [{key}], got {type(t).__name__}")
+    return dict(t)
+
+
+def _check_plot(plot: dict[str, Any]) -> None:
+    from fitting.maps.design_map import FIELDS
+
+    fields = plot.get("fields", [])
+    if not isinstance(fields, list) or any(f not in FIELDS for f in fields):
+        raise ConfigError(f"plot.fields: a list of map fields {list(FIELDS)}, got {fields!r}")
+    wells = plot.get("wells", [])
+    if not isinstance(wells, list) or not all(
+            isinstance(ij, list) and len(ij) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in ij)
+            for ij in wells):
+        raise ConfigError(f"plot.wells: a list of grid indices [[i, j], ...], got {wells!r}")
+
+
+def _check_cost(cfg: MapConfig, max_elements: int | None) -> None:
+    """Refuse a cell map whose meshes would be too fine (before any point runs)."""
+    if cfg.point != "cell":
+        return
+    from fitting.maps.map_points import MAP_MESH_DEFAULTS
+    from pipelines.errors import check_cell_cost
+
+    sizes = {}
+    for k in ("h_hinge", "h_max"):
+        v = cfg.fixed.get(k, MAP_MESH_DEFAULTS[k])
+        sizes[k] = _number(v, f"cell.{k}")
+        if not sizes[k] > 0:
+            raise ConfigError(f"cell.{k}: must be > 0, got {v!r}")
+    check_cell_cost(sizes["h_hinge"], sizes["h_max"], max_elements)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -235,6 +305,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "(repeatable, e.g. --target W_s=6000 --target eps_s=0.25)",
     )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.add_argument("--max-elements", type=int, default=None,
+                   help="refuse cell meshes estimated beyond this many triangles (default "
+                        "100000)")
     p.set_defaults(run=run)
     return p
 
@@ -245,8 +318,12 @@ def _point_function(point: str) -> Any:
     return {"cell": cell_point, "kinematic": kinematic_point, "analytic": analytic_point}[point]
 
 
+@command
 def run(args: argparse.Namespace) -> int:
-    """Run the command; 0 when every point finished, 1 when some failed, 2 on bad input."""
+    """Run the command; 0 when every point finished, 1 when some failed, 2 on bad input.
+
+    3 on an internal error, 130 when interrupted (finished points stay in the cache).
+    """
     from tqdm import tqdm
     from tqdm.contrib.logging import logging_redirect_tqdm
 
@@ -259,11 +336,13 @@ def run(args: argparse.Namespace) -> int:
         for t in args.target:
             k, _, v = t.partition("=")
             targets[k.strip()] = float(v)
+            if not np.isfinite(targets[k.strip()]):
+                raise ConfigError(f"--target {t}: the value must be finite")
+        _check_cost(cfg, args.max_elements)
     except (ConfigError, OSError, tomllib.TOMLDecodeError, ValueError) as exc:
         logger.error("%s: %s", args.config, exc)
         return 2
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(args.config, out / "config.toml")
     exc_cfg = dict(cfg.executor)
     if args.executor:
@@ -316,24 +395,13 @@ def run(args: argparse.Namespace) -> int:
     wells = marks or list(dict.fromkeys(corners))
     plot_map_wells(dm, wells).savefig(out / "wells.png", dpi=130)
     trends = map_trends(dm)
-    (out / "trends.json").write_text(json.dumps(trends, indent=2) + "\n")
+    write_json(out / "trends.json", trends)
     if targets:
         try:
             m = dm.inverse(targets)
-            (out / "inverse.json").write_text(
-                json.dumps(
-                    {
-                        "targets": m.targets,
-                        "params": m.params,
-                        "predicted": m.predicted,
-                        "rel_error": m.rel_error,
-                        "error": m.error,
-                        "nearest": list(m.nearest),
-                    },
-                    indent=2,
-                )
-                + "\n"
-            )
+            write_json(out / "inverse.json", {
+                "targets": m.targets, "params": m.params, "predicted": m.predicted,
+                "rel_error": m.rel_error, "error": m.error, "nearest": list(m.nearest)})
         except ValueError as exc:
             logger.error("inverse: %s", exc)
     prov = Provenance(
@@ -344,10 +412,7 @@ def run(args: argparse.Namespace) -> int:
             **dm.provenance.get("settings", {}),
         }
     )
-    (out / "run.json").write_text(
-        json.dumps({"provenance": prov.to_dict(), "argv": sys.argv[1:]}, indent=2, default=str)
-        + "\n"
-    )
+    write_json(out / "run.json", {"provenance": prov.to_dict(), "argv": sys.argv[1:]})
     n_failed = int((dm.status == 1).sum())
     logger.info(
         "wrote %s: %d points, %d bistable, %d failed, %d computed, %d from cache",

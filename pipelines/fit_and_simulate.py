@@ -57,6 +57,7 @@ import dataclasses
 import json
 import logging
 import math
+import re
 import shutil
 import sys
 import time
@@ -77,6 +78,7 @@ from fitting.fit import CHI_PER_W, CONVENTION, FitError, FitSpec, fit
 from fitting.io import check_keys, samm_version, write_json
 from fitting.maps import CellCache, LocalExecutor
 from fitting.samples import EnvelopeSamples
+from pipelines.errors import command
 
 __all__ = ["PipelineError", "add_parser", "default_pipeline_path", "main", "run", "run_pipeline"]
 
@@ -87,6 +89,9 @@ _FEA_KEYS = {"geometry", "material", "eps_max", "backward", "eps_min_backward", 
 _SOURCES = ("geometry", "curve", "quartic", "coeffs", "file")
 _FIT_KEYS = {"features": {"method"}, "lsq": {"method", "degree", "eps_max", "weight"}}
 DEFAULT_FIT = {"method": "lsq", "degree": 8, "weight": "relative"}  # eps_max from features
+
+
+SAFE_NAME = re.compile(r"[A-Za-z0-9_.-]{1,64}")  # cell names are folder names under --out
 
 
 class PipelineError(ValueError):
@@ -125,6 +130,10 @@ def load_pipeline(path: Path) -> dict[str, Any]:
         name = c.get("name")
         if not isinstance(name, str) or not name:
             raise PipelineError(f"{where}.name: required (a string)")
+        if not SAFE_NAME.fullmatch(name) or set(name) == {"."}:
+            raise PipelineError(f"{where}.name: {name!r} names the folder cells/NAME, so it "
+                                "may hold only letters, digits, '_', '-' and '.' (no path "
+                                "separators, not '.' or '..'), at most 64 characters")
         if name in names:
             raise PipelineError(f"{where}.name: duplicate cell name {name!r}")
         names.add(name)
@@ -628,8 +637,12 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     return p
 
 
+@command
 def run(args: argparse.Namespace) -> int:
-    """Run the command; 0 when the simulation ran, 1 when it failed, 2 on bad input."""
+    """Run the command; 0 when the simulation ran, 1 when it failed, 2 on bad input.
+
+    3 on an internal error (:mod:`pipelines.errors`).
+    """
     path = args.pipeline if args.pipeline is not None else default_pipeline_path()
     try:
         if args.jobs < 1:

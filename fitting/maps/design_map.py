@@ -73,6 +73,7 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 SCHEMA = 1
+CLAIM_POLL_S = 0.5  # how often a sweep looks for points another sweep is computing [s]
 # scalar fields of a map, from a point record (energies in W units [Pa], strains [-]);
 # open_* / eps_cross / eps_fold / hidden_open_well come from the FEA's branches (cell_point)
 FIELDS: tuple[str, ...] = (
@@ -490,8 +491,10 @@ def _compute(
         if not out.ok:
             n_failed += 1
             logger.warning("point %s %s failed: %s", ij, params, rec.error)
-        if cache is not None and rec.cacheable:
-            cache.put(params, rec)
+        if cache is not None:
+            if rec.cacheable:
+                cache.put(params, rec)
+            cache.release(params)
         if on_point is not None:
             on_point(out, len(outcomes), total)
     return n_computed, n_failed
@@ -555,9 +558,17 @@ def sweep(
     total = len(grid)
     outcomes: dict[tuple[int, int], PointOutcome] = {}
     todo: list[tuple[int, int]] = []
-    for ij in grid:
+    def cached(ij: tuple[int, int]) -> PointRecord | None:
         rec = cache.get(params_of[ij]) if cache is not None else None
-        if rec is not None and (rec.ok or not retry_failed):
+        if rec is not None and not _valid_result(rec):
+            logger.warning("ignoring cache file %s (recomputing the point): a field is not a "
+                           "number", cache.path(params_of[ij]))  # type: ignore[union-attr]
+            return None
+        return rec if rec is not None and (rec.ok or not retry_failed) else None
+
+    for ij in grid:
+        rec = cached(ij)
+        if rec is not None:
             outcomes[ij] = PointOutcome(ij, params_of[ij], rec, cached=True)
             if on_point is not None:
                 on_point(outcomes[ij], len(outcomes), total)
@@ -576,13 +587,35 @@ def sweep(
     own = executor is None
     ex: Executor = executor if executor is not None else LocalExecutor()
     t0 = time.perf_counter()
+    n_computed = n_failed = n_shared = 0
     try:
-        n_computed, n_failed = _compute(
-            point_fn, ex, [(ij, params_of[ij]) for ij in todo], cache, outcomes, on_point, total
-        )
+        waiting = list(todo)
+        while waiting:  # claim what no other sweep computes; wait for the others' points
+            mine = [ij for ij in waiting if cache is None or cache.claim(params_of[ij])]
+            if mine:
+                nc, nf = _compute(point_fn, ex, [(ij, params_of[ij]) for ij in mine], cache,
+                                  outcomes, on_point, total)
+                n_computed, n_failed = n_computed + nc, n_failed + nf
+            rest = [ij for ij in waiting if ij not in outcomes]
+            for ij in rest:
+                rec = cached(ij)
+                if rec is not None:  # finished by another sweep on the same cache
+                    outcomes[ij] = PointOutcome(ij, params_of[ij], rec, cached=True)
+                    n_shared += 1
+                    if on_point is not None:
+                        on_point(outcomes[ij], len(outcomes), total)
+            if not mine and len(rest) == len(waiting) and not any(ij in outcomes for ij in rest):
+                time.sleep(CLAIM_POLL_S)
+            waiting = [ij for ij in rest if ij not in outcomes]
     finally:
+        if cache is not None:
+            for ij in todo:
+                cache.release(params_of[ij])
         if own:
             ex.close()
+    if n_shared:
+        logger.info("sweep %s: %d points computed by another sweep on the same cache",
+                    name or point, n_shared)
     wall = time.perf_counter() - t0
     prov = Provenance(
         settings={
@@ -591,12 +624,26 @@ def sweep(
             "n_points": total,
             "n_computed": n_computed,
             "n_cached": total - len(todo),
+            "n_shared": n_shared,
             "n_failed": n_failed,
             "sweep_wall_s": wall,
             "cache_dir": None if cache_dir is None else str(cache_dir),
         }
     ).to_dict()
     return _assemble(x, y, fixed, point, outcomes, prov, name)
+
+
+def _valid_result(rec: PointRecord) -> bool:
+    """Whether a cached record's fields are what :func:`_assemble` reads (numbers)."""
+    if not rec.ok:
+        return True
+    res = rec.result
+    num = (int, float)
+    if any(not (res.get(k) is None or isinstance(res.get(k), num)) for k in FIELDS):
+        return False
+    co = res.get("coeffs", [])
+    return isinstance(co, list) and all(isinstance(c, num) and not isinstance(c, bool)
+                                        for c in co)
 
 
 def axis(name: str, values: Iterable[float] | ArrayLike) -> Axis:

@@ -16,6 +16,8 @@ import logging
 import math
 import multiprocessing
 import os
+import signal
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator, Sequence
@@ -167,8 +169,28 @@ def _crash_record(exc: BaseException) -> PointRecord:
 _WORKER_LIMITS: list[Any] = []  # keeps the worker's threadpool limits alive
 
 
-def _init_worker(blas_threads: int | None) -> None:
-    """Process-pool initializer: cap BLAS/OpenMP threads in this worker."""
+WATCHDOG_S = 1.0  # how often a pool worker checks that its parent is alive [s]
+
+
+def _watch_parent(parent: int) -> None:
+    """Exit this worker as soon as its parent process is gone (it was killed, SIGKILL)."""
+    while True:
+        time.sleep(WATCHDOG_S)
+        if os.getppid() != parent:
+            os._exit(70)
+
+
+def _init_worker(blas_threads: int | None, parent: int | None = None) -> None:
+    """Process-pool initializer: ignore Ctrl-C, watch the parent, cap BLAS threads.
+
+    Ctrl-C in a terminal reaches the whole process group; the parent handles it (it
+    terminates the workers), so a worker ignores SIGINT instead of printing a traceback.
+    A watchdog thread ends the worker when its parent dies (no orphaned workers).
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if parent is not None:
+        threading.Thread(target=_watch_parent, args=(parent,), daemon=True,
+                         name="samm-parent-watchdog").start()
     if blas_threads is None:
         return
     try:
@@ -228,8 +250,10 @@ class LocalExecutor:
                 max_workers=n,
                 mp_context=ctx,
                 initializer=_init_worker,
-                initargs=(self.blas_threads,),
+                initargs=(self.blas_threads, os.getpid()),
             )
+        finished = False
+        futures: dict[cf.Future, int] = {}
         try:
             futures = {pool.submit(run_point, fn, params): k for k, params in enumerate(items)}
             for fut in cf.as_completed(futures):
@@ -240,11 +264,39 @@ class LocalExecutor:
                     logger.error("point %d: executor failure: %s", k, exc)
                     rec = _crash_record(exc)
                 yield k, rec
+            finished = True
         finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+            if finished:
+                pool.shutdown(wait=True)
+            else:  # interrupted (Ctrl-C, SIGTERM) or abandoned: stop now, not after the points
+                _abort(pool, futures)
 
     def close(self) -> None:
         """Nothing to release (a pool lives for one :meth:`run`)."""
+
+
+def _abort(pool: cf.Executor, futures: dict[cf.Future, int], grace_s: float = 5.0) -> None:
+    """Cancel the pending points and terminate the running ones (process pools).
+
+    A thread pool's running points cannot be stopped; they finish in the background and
+    their results are dropped.
+    """
+    for fut in futures:
+        fut.cancel()
+    procs = list((getattr(pool, "_processes", None) or {}).values())  # CPython: {pid: Process}
+    for proc in procs:
+        if proc.is_alive():
+            proc.terminate()
+    pool.shutdown(wait=False, cancel_futures=True)
+    deadline = time.monotonic() + grace_s
+    for proc in procs:
+        proc.join(max(0.0, deadline - time.monotonic()))
+        if proc.is_alive():  # pragma: no cover - ignored SIGTERM
+            proc.kill()
+    if procs:
+        logger.warning("sweep interrupted: %d worker process(es) terminated, %d point(s) "
+                       "cancelled", len(procs), sum(not f.done() or f.cancelled()
+                                                    for f in futures))
 
 
 class DaskExecutor:

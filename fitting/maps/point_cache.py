@@ -8,7 +8,9 @@ changes every key, and results of older code are recomputed, never served.
 
 - :class:`PointCache`: one JSON file per finished design-map point (a
   :class:`~fitting.maps.executors.PointRecord`), read back into the type and validated;
-  a malformed file is recomputed.
+  a malformed file is recomputed. A point being computed has a claim file
+  (:meth:`PointCache.claim`), so that two sweeps on one cache share the points instead
+  of both computing every one.
 - :class:`CellCache`: one folder per cell job (``curve.npz/json``, ``mesh.vtu``,
   ``fea.json``), written as a whole (a temporary folder, then renamed).
 
@@ -22,7 +24,11 @@ import hashlib
 import importlib
 import json
 import logging
+import os
 import shutil
+import socket
+import time
+import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,6 +56,8 @@ logger = logging.getLogger(__name__)
 
 CELL_JOB = "cellfea.job.run_cell"  # what computes a CellCache entry
 CELL_PACKAGES = ("cellfea",)  # whose sources a cell curve depends on
+CLAIM_STALE_S = 6 * 3600.0  # a claim older than this is stale even if its process lives
+ENTRY_FILES = ("curve.npz", "curve.json", "mesh.vtu", "fea.json")  # of a CellCache entry
 
 
 def code_version(packages: Sequence[str] = ("cellfea", "fitting")) -> str:
@@ -156,6 +164,79 @@ class PointCache:
     def __len__(self) -> int:
         return sum(1 for _ in self.root.glob("*.json")) if self.root.exists() else 0
 
+    # -- claims: two sweeps on one cache share the work -----------------------------------
+    def claim_path(self, params: Mapping[str, Any]) -> Path:
+        """Claim file of the point ``params`` (``<key>.claim``)."""
+        return self.root / f"{self.key(params)}.claim"
+
+    def claim(self, params: Mapping[str, Any], stale_s: float = CLAIM_STALE_S) -> bool:
+        """Claim the point for this process; ``False`` if another live sweep holds it.
+
+        The claim is a file created with ``O_CREAT | O_EXCL`` (atomic on local and NFSv3+
+        file systems) holding the claimer's host, pid and time. A claim is stale, and
+        taken over, when its process is gone (same host) or it is older than ``stale_s``.
+        """
+        p = self.claim_path(params)
+        self.root.mkdir(parents=True, exist_ok=True)
+        for _ in range(2):
+            try:
+                fd = os.open(p, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                if not _stale(p, stale_s):
+                    return False
+                logger.warning("taking over the stale claim %s", p)
+                p.unlink(missing_ok=True)
+                continue
+            with os.fdopen(fd, "w") as fh:
+                json.dump({"host": socket.gethostname(), "pid": os.getpid(),
+                           "time": time.time()}, fh)
+            return True
+        return False
+
+    def release(self, params: Mapping[str, Any]) -> None:
+        """Remove this process's claim of ``params`` (another's is left alone)."""
+        p = self.claim_path(params)
+        info = _claim_info(p)
+        if info is not None and info.get("pid") == os.getpid() and \
+                info.get("host") == socket.gethostname():
+            p.unlink(missing_ok=True)
+
+
+def _claim_info(p: Path) -> dict[str, Any] | None:
+    try:
+        info = json.loads(p.read_text())
+    except (OSError, ValueError):
+        return None
+    return info if isinstance(info, dict) else None
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    return True
+
+
+def _stale(p: Path, stale_s: float) -> bool:
+    """Whether the claim file ``p`` belongs to no live sweep."""
+    try:
+        age = time.time() - p.stat().st_mtime
+    except FileNotFoundError:
+        return True  # released meanwhile
+    if age > stale_s:
+        return True
+    info = _claim_info(p)
+    if info is None:  # being written, or garbage: stale once it is a few seconds old
+        return age > 10.0
+    pid = info.get("pid")
+    if info.get("host") == socket.gethostname() and isinstance(pid, int) and \
+            not isinstance(pid, bool):
+        return not _pid_alive(pid)
+    return False
+
 
 @dataclass(frozen=True)
 class CachedCell:
@@ -217,8 +298,14 @@ class CellCache:
                 raise ValueError(f"wall_s must be a number, got {wall!r}")
             if isinstance(n, bool) or not isinstance(n, int) or n < 1:
                 raise ValueError(f"n_elems must be a positive integer, got {n!r}")
+            missing = [f for f in ENTRY_FILES if not (entry / f).is_file()]
+            if missing:
+                raise ValueError(f"missing {missing}")
             curve = EnergyCurve.load(entry / "curve")
-        except (OSError, ValueError, KeyError) as exc:
+            if curve.n < 1:
+                raise ValueError("the curve has no point")
+        except (OSError, ValueError, KeyError, TypeError, IndexError, EOFError,
+                zipfile.BadZipFile) as exc:  # a truncated curve.npz is a BadZipFile
             logger.warning("ignoring cache entry %s (recomputing the cell): %s", entry, exc)
             return None
         return CachedCell(entry, curve, failure, float(wall), n)
