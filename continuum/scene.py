@@ -359,8 +359,6 @@ def check_polygon(vertices: tuple[tuple[float, float], ...], where: str
                          f"got {[list(p) for p in vertices]}")
     x0, y0, x1, y1 = _bounds(v, None)
     scale = max(x1 - x0, y1 - y0)
-    if not abs(_signed_area(v)) > 1e-12 * scale**2:
-        raise SceneError(f"{where}: the polygon has zero area (collinear vertices)")
     n, eps = len(v), 1e-12 * scale**2
     for i in range(n):
         a, b, c = v[i], v[(i + 1) % n], v[(i + 2) % n]
@@ -374,6 +372,8 @@ def check_polygon(vertices: tuple[tuple[float, float], ...], where: str
             if _segments_meet(a, b, v[j], v[(j + 1) % n], eps):
                 raise SceneError(f"{where}: the outline crosses itself (edge {i} meets edge "
                                  f"{j}); give the vertices in order around a simple polygon")
+    if not abs(_signed_area(v)) > 1e-12 * scale**2:
+        raise SceneError(f"{where}: the polygon has zero area (collinear vertices)")
     return tuple(v)
 
 

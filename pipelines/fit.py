@@ -83,12 +83,14 @@ def load_curve_samples(path: Path) -> tuple[EnvelopeSamples, dict[str, Any]]:
         return samples, info
     if path.suffix == ".npz" and path.is_file():
         try:
-            with np.load(path, allow_pickle=False) as z:
+            with path.open("rb") as fh, np.load(fh, allow_pickle=False) as z:
                 key = "eps_vol" if "eps_vol" in z.files else "eps"
                 if key not in z.files or "W" not in z.files:
                     raise CurveInputError(f"{path}: need arrays 'eps_vol' (or 'eps') and 'W'")
                 eps, W = z[key].astype(float), z["W"].astype(float)
-        except (OSError, EOFError, zipfile.BadZipFile) as exc:
+        except CurveInputError:
+            raise
+        except (OSError, EOFError, ValueError, zipfile.BadZipFile) as exc:
             raise CurveInputError(f"{path}: not a readable .npz file: {exc}") from exc
         return _table(eps, W, path), {"kind": "npz", "path": str(path)}
     if path.suffix in (".csv", ".txt", ".dat") and path.is_file():

@@ -88,7 +88,7 @@ def test_out_that_is_a_file_is_refused_before_any_work(tmp_path, strip, capsys, 
          "geometry.vertices: the outline crosses itself"),
         ({"geometry": {"kind": "polygon", "mesh_size": 0.1,
                        "vertices": [[0, 0], [1, 0], [2, 0]]}},
-         "geometry.vertices: the polygon has zero area"),
+         "geometry.vertices: the outline folds back on itself at vertex 2"),
         ({"geometry": {"kind": "polygon", "mesh_size": 0.1,
                        "vertices": [[0, 0], [1, 0], [1, 0], [0, 1]]}},
          "geometry.vertices: need at least 3 distinct vertices"),
@@ -112,7 +112,7 @@ def test_max_elements_limit_and_override(tmp_path, strip, capsys):
     # the 1.5 x 0.3 m strip at h = 0.05, crossed: 4 * 0.45 / 0.0025 = 720 triangles
     scene = _scene(tmp_path, strip, time__t_end=0.002)
     assert _sim(tmp_path, scene, "--max-elements", "719")[0] == 2
-    assert "about 720 triangles, more than the limit 719" in capsys.readouterr().err
+    assert "about 720 triangles (area 0.45 m^2), more than the limit 719" in capsys.readouterr().err
     assert _sim(tmp_path, scene, "--max-elements", "720")[0] == 0
     assert _sim(tmp_path, scene, "--max-elements", "0")[0] == 2
     assert "--max-elements: must be >= 1" in capsys.readouterr().err
