@@ -592,6 +592,15 @@ def sweep(
         waiting = list(todo)
         while waiting:  # claim what no other sweep computes; wait for the others' points
             mine = [ij for ij in waiting if cache is None or cache.claim(params_of[ij])]
+            for ij in list(mine) if cache is not None else ():
+                rec = cached(ij)  # finished by another sweep since we looked
+                if rec is not None:
+                    cache.release(params_of[ij])
+                    mine.remove(ij)
+                    outcomes[ij] = PointOutcome(ij, params_of[ij], rec, cached=True)
+                    n_shared += 1
+                    if on_point is not None:
+                        on_point(outcomes[ij], len(outcomes), total)
             if mine:
                 nc, nf = _compute(point_fn, ex, [(ij, params_of[ij]) for ij in mine], cache,
                                   outcomes, on_point, total)
