@@ -500,6 +500,57 @@ def _compute(
     return n_computed, n_failed
 
 
+def _claim_and_compute(
+    point_fn: PointFunction,
+    ex: Executor,
+    todo: list[tuple[int, int]],
+    params_of: dict[tuple[int, int], dict[str, Any]],
+    cache: PointCache | None,
+    cached: Callable[[tuple[int, int]], PointRecord | None],
+    outcomes: dict[tuple[int, int], PointOutcome],
+    on_point: Callable[[PointOutcome, int, int], None] | None,
+    total: int,
+) -> tuple[int, int, int]:
+    """Compute the ``todo`` points this sweep can claim; wait for those another sweep holds.
+
+    Returns ``(n_computed, n_failed, n_shared)``, ``n_shared``: points another sweep on the
+    same cache computed. A point whose claim is released without a result (the other
+    sweep was interrupted) or goes stale is claimed and computed here.
+    """
+    n_computed = n_failed = n_shared = 0
+
+    def take(ij: tuple[int, int], rec: PointRecord) -> None:
+        nonlocal n_shared
+        outcomes[ij] = PointOutcome(ij, params_of[ij], rec, cached=True)
+        n_shared += 1
+        if on_point is not None:
+            on_point(outcomes[ij], len(outcomes), total)
+
+    waiting = list(todo)
+    while waiting:
+        mine = [ij for ij in waiting if cache is None or cache.claim(params_of[ij])]
+        for ij in list(mine) if cache is not None else ():
+            rec = cached(ij)  # finished by another sweep since this one looked
+            if rec is not None:
+                cache.release(params_of[ij])  # type: ignore[union-attr]
+                mine.remove(ij)
+                take(ij, rec)
+        if mine:
+            nc, nf = _compute(point_fn, ex, [(ij, params_of[ij]) for ij in mine], cache,
+                              outcomes, on_point, total)
+            n_computed, n_failed = n_computed + nc, n_failed + nf
+        rest = [ij for ij in waiting if ij not in outcomes]
+        for ij in rest:
+            rec = cached(ij)
+            if rec is not None:
+                take(ij, rec)
+        left = [ij for ij in rest if ij not in outcomes]
+        if left and len(left) == len(waiting):  # nothing moved: the others are computing
+            time.sleep(CLAIM_POLL_S)
+        waiting = left
+    return n_computed, n_failed, n_shared
+
+
 def sweep(
     point_fn: PointFunction,
     x: Axis,
@@ -558,6 +609,7 @@ def sweep(
     total = len(grid)
     outcomes: dict[tuple[int, int], PointOutcome] = {}
     todo: list[tuple[int, int]] = []
+
     def cached(ij: tuple[int, int]) -> PointRecord | None:
         rec = cache.get(params_of[ij]) if cache is not None else None
         if rec is not None and not _valid_result(rec):
@@ -587,35 +639,9 @@ def sweep(
     own = executor is None
     ex: Executor = executor if executor is not None else LocalExecutor()
     t0 = time.perf_counter()
-    n_computed = n_failed = n_shared = 0
     try:
-        waiting = list(todo)
-        while waiting:  # claim what no other sweep computes; wait for the others' points
-            mine = [ij for ij in waiting if cache is None or cache.claim(params_of[ij])]
-            for ij in list(mine) if cache is not None else ():
-                rec = cached(ij)  # finished by another sweep since we looked
-                if rec is not None:
-                    cache.release(params_of[ij])
-                    mine.remove(ij)
-                    outcomes[ij] = PointOutcome(ij, params_of[ij], rec, cached=True)
-                    n_shared += 1
-                    if on_point is not None:
-                        on_point(outcomes[ij], len(outcomes), total)
-            if mine:
-                nc, nf = _compute(point_fn, ex, [(ij, params_of[ij]) for ij in mine], cache,
-                                  outcomes, on_point, total)
-                n_computed, n_failed = n_computed + nc, n_failed + nf
-            rest = [ij for ij in waiting if ij not in outcomes]
-            for ij in rest:
-                rec = cached(ij)
-                if rec is not None:  # finished by another sweep on the same cache
-                    outcomes[ij] = PointOutcome(ij, params_of[ij], rec, cached=True)
-                    n_shared += 1
-                    if on_point is not None:
-                        on_point(outcomes[ij], len(outcomes), total)
-            if not mine and len(rest) == len(waiting) and not any(ij in outcomes for ij in rest):
-                time.sleep(CLAIM_POLL_S)
-            waiting = [ij for ij in rest if ij not in outcomes]
+        n_computed, n_failed, n_shared = _claim_and_compute(
+            point_fn, ex, todo, params_of, cache, cached, outcomes, on_point, total)
     finally:
         if cache is not None:
             for ij in todo:

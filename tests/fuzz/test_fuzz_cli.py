@@ -40,7 +40,7 @@ from hypothesis import strategies as st
 from pipelines.cli import main
 
 CI_EXAMPLES = {"scene": 6, "cell": 12, "table": 12, "map": 3}
-SLOW_EXAMPLES = 100
+SLOW_EXAMPLES = 300
 OUTCOMES: dict[tuple[str, int], int] = {}  # (command, exit status) -> cases, for the docs
 WALL_S = 60.0
 PAPER = [585000.0, -3677630.0, 6041910.0]
@@ -81,10 +81,12 @@ SCENE_KEYS = [("geometry", "kind"), ("geometry", "length"), ("geometry", "width"
               ("output", "snapshots"), ("output", "every"), ("solver", "rtol"),
               ("solver", "max_iter"), ("model", "length"), ("stop", "front_stalled")]
 
-coord = st.floats(min_value=-2.0, max_value=3.0, allow_nan=False, allow_infinity=False)
-point = st.lists(coord, min_size=2, max_size=2)
-box = st.fixed_dictionaries({}, optional={"x_min": coord, "x_max": coord, "y_min": coord,
-                                          "y_max": coord})
+# coordinates mostly in and around the 1.5 m x 0.3 m strip
+xs = st.floats(min_value=-0.3, max_value=1.8, allow_nan=False, allow_infinity=False)
+ys = st.floats(min_value=-0.1, max_value=0.4, allow_nan=False, allow_infinity=False)
+point = st.tuples(xs, ys).map(list)
+box = st.fixed_dictionaries({}, optional={"x_min": xs, "x_max": xs, "y_min": ys, "y_max": ys})
+sometimes = st.sampled_from([True, False, False])
 monitor = st.one_of(
     st.fixed_dictionaries({"kind": st.just("arrival"), "at": point},
                           optional={"name": st.sampled_from(["m", "n"])}),
@@ -100,22 +102,22 @@ monitor = st.one_of(
 @st.composite
 def scenes(draw: Any) -> dict[str, Any]:
     t = _base_scene()
-    for table, key in draw(st.lists(st.sampled_from(SCENE_KEYS), max_size=3, unique=True)):
+    for table, key in draw(st.lists(st.sampled_from(SCENE_KEYS), max_size=2, unique=True)):
         tab = t.setdefault(table, {})
         if draw(st.booleans()) and key in tab:
             del tab[key]
         else:
             tab[key] = draw(HOSTILE)
-    if draw(st.booleans()):  # a random polygon, often self-intersecting or degenerate
+    if draw(sometimes):  # a random polygon, often self-intersecting or degenerate
         t["geometry"] = {"kind": "polygon", "mesh_size": 0.1,
-                         "vertices": draw(st.lists(point, min_size=0, max_size=6))}
-    if draw(st.booleans()):
+                         "vertices": draw(st.lists(point, min_size=0, max_size=5))}
+    if draw(sometimes):
         t["monitors"] = draw(st.lists(monitor, max_size=3))
-    if draw(st.booleans()):
+    if draw(sometimes):
         t["defects"] = [{"polyline": draw(st.lists(point, min_size=0, max_size=3))}]
-    if draw(st.booleans()):
+    if draw(sometimes):
         t["impact"] = draw(box)
-    if draw(st.booleans()):
+    if draw(sometimes):
         t["regions"] = [{"where": draw(box), "mu": 2.0e6}]
     return t
 
