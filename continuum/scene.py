@@ -300,7 +300,7 @@ class Geometry:
         (area ``sqrt(3) / 4 h^2``); the crossed mesh cuts each ``h x h`` square into four.
         """
         per = 4.0 if self.mesher == "crossed" else 4.0 / math.sqrt(3.0)
-        n = per * self.area / self.mesh_size**2
+        n = per * self.area / self.mesh_size / self.mesh_size  # h^2 could underflow to 0
         return math.ceil(min(n, 1e18)) if math.isfinite(n) else 10**18
 
 

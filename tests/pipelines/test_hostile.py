@@ -95,6 +95,7 @@ def test_out_that_is_a_file_is_refused_before_any_work(tmp_path, strip, capsys, 
         ({"geometry": {"kind": "polygon", "mesh_size": 0.1,
                        "vertices": [[0, 0], [1, 0], [1, 1], [1, 0.5]]}},
          "geometry.vertices: the outline folds back"),
+        ({"geometry__mesh_size": 1e-300}, "about 1,000,000,000,000,000,000 triangles"),
         ({"geometry__mesh_size": 1e-6, "geometry__mesher": "gmsh"},
          "the mesh would have about 1,039,230,484,542 triangles"),
     ],
@@ -165,6 +166,8 @@ def test_malformed_scene_files(tmp_path, strip, capsys):
         (["--L", "nan"], "--L: must be a finite number"),
         (["--h-hinge", "0.05"], "the cell mesh would have about 381,699 triangles"),
         (["--h-max", "0.005", "--max-elements", "500000"], "about 682,638 triangles"),
+        # found by the fuzz suite: h^2 underflowed to 0 in the estimate (internal error)
+        (["--h-hinge", "1e-300"], "about 1,000,000,000,000,000,000 triangles"),
     ],
 )
 def test_cell_refuses_before_meshing(tmp_path, capsys, argv, message):
