@@ -27,6 +27,8 @@ import itertools
 import json
 import logging
 import math
+import os
+import socket
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
@@ -485,6 +487,8 @@ def _compute(
         return 0, 0
     for k, rec in ex.run(point_fn, [params for _, params in todo]):
         ij, params = todo[k]
+        if rec.ok and rec.result.get(ELSEWHERE):
+            continue  # another sweep computes it (see _Claimed)
         out = PointOutcome(ij, params, rec, cached=False)
         outcomes[ij] = out
         n_computed += 1
@@ -500,6 +504,32 @@ def _compute(
     return n_computed, n_failed
 
 
+ELSEWHERE = "__claimed_elsewhere__"  # result key: another sweep holds (or finished) the point
+
+
+@dataclass(frozen=True)
+class _Claimed:
+    """A point function that first claims its point for the sweep (run in the worker).
+
+    Claiming where the point starts, not when the sweep submits it, lets two sweeps on
+    one cache split the grid as they go. A point another sweep holds, or has finished,
+    returns ``{ELSEWHERE: True}`` at once; the sweep then waits for it.
+    """
+
+    fn: PointFunction
+    cache: PointCache
+    owner: tuple[str, int]
+    retry_failed: bool = False
+
+    def __call__(self, params: dict[str, Any]) -> dict[str, Any]:
+        if not self.cache.claim(params, owner=self.owner):
+            return {ELSEWHERE: True}
+        if _usable(self.cache.get(params), self.retry_failed):  # finished meanwhile
+            self.cache.release(params, owner=self.owner)
+            return {ELSEWHERE: True}
+        return self.fn(params)
+
+
 def _claim_and_compute(
     point_fn: PointFunction,
     ex: Executor,
@@ -510,6 +540,7 @@ def _claim_and_compute(
     outcomes: dict[tuple[int, int], PointOutcome],
     on_point: Callable[[PointOutcome, int, int], None] | None,
     total: int,
+    retry_failed: bool = False,
 ) -> tuple[int, int, int]:
     """Compute the ``todo`` points this sweep can claim; wait for those another sweep holds.
 
@@ -526,29 +557,25 @@ def _claim_and_compute(
         if on_point is not None:
             on_point(outcomes[ij], len(outcomes), total)
 
-    waiting = list(todo)
-    while waiting:
-        mine = [ij for ij in waiting if cache is None or cache.claim(params_of[ij])]
-        for ij in list(mine) if cache is not None else ():
-            rec = cached(ij)  # finished by another sweep since this one looked
-            if rec is not None:
-                cache.release(params_of[ij])  # type: ignore[union-attr]
-                mine.remove(ij)
-                take(ij, rec)
-        if mine:
-            nc, nf = _compute(point_fn, ex, [(ij, params_of[ij]) for ij in mine], cache,
-                              outcomes, on_point, total)
+    fn: PointFunction = point_fn
+    if cache is not None:
+        fn = _Claimed(point_fn, cache, (socket.gethostname(), os.getpid()), retry_failed)
+    batch = list(todo)
+    while True:
+        if batch:
+            nc, nf = _compute(fn, ex, [(ij, params_of[ij]) for ij in batch], cache, outcomes,
+                              on_point, total)
             n_computed, n_failed = n_computed + nc, n_failed + nf
-        rest = [ij for ij in waiting if ij not in outcomes]
-        for ij in rest:
-            rec = cached(ij)
-            if rec is not None:
-                take(ij, rec)
-        left = [ij for ij in rest if ij not in outcomes]
-        if left and len(left) == len(waiting):  # nothing moved: the others are computing
+        for ij in todo:
+            if ij not in outcomes and (rec := cached(ij)) is not None:
+                take(ij, rec)  # finished by another sweep on the same cache
+        left = [ij for ij in todo if ij not in outcomes]
+        if not left:
+            return n_computed, n_failed, n_shared
+        # points whose claim was released without a result, or went stale: ours now
+        batch = [ij for ij in left if cache is None or not cache.held(params_of[ij])]
+        if not batch:  # the others are computing them: look again shortly
             time.sleep(CLAIM_POLL_S)
-        waiting = left
-    return n_computed, n_failed, n_shared
 
 
 def sweep(
@@ -615,8 +642,7 @@ def sweep(
         if rec is not None and not _valid_result(rec):
             logger.warning("ignoring cache file %s (recomputing the point): a field is not a "
                            "number", cache.path(params_of[ij]))  # type: ignore[union-attr]
-            return None
-        return rec if rec is not None and (rec.ok or not retry_failed) else None
+        return rec if _usable(rec, retry_failed) else None
 
     for ij in grid:
         rec = cached(ij)
@@ -641,7 +667,8 @@ def sweep(
     t0 = time.perf_counter()
     try:
         n_computed, n_failed, n_shared = _claim_and_compute(
-            point_fn, ex, todo, params_of, cache, cached, outcomes, on_point, total)
+            point_fn, ex, todo, params_of, cache, cached, outcomes, on_point, total,
+            retry_failed)
     finally:
         if cache is not None:
             for ij in todo:
@@ -666,6 +693,11 @@ def sweep(
         }
     ).to_dict()
     return _assemble(x, y, fixed, point, outcomes, prov, name)
+
+
+def _usable(rec: PointRecord | None, retry_failed: bool) -> bool:
+    """Whether a cached record is served (valid, and not a failure to retry)."""
+    return rec is not None and _valid_result(rec) and (rec.ok or not retry_failed)
 
 
 def _valid_result(rec: PointRecord) -> bool:

@@ -169,13 +169,17 @@ class PointCache:
         """Claim file of the point ``params`` (``<key>.claim``)."""
         return self.root / f"{self.key(params)}.claim"
 
-    def claim(self, params: Mapping[str, Any], stale_s: float = CLAIM_STALE_S) -> bool:
-        """Claim the point for this process; ``False`` if another live sweep holds it.
+    def claim(self, params: Mapping[str, Any], stale_s: float = CLAIM_STALE_S,
+              owner: tuple[str, int] | None = None) -> bool:
+        """Claim the point for a sweep; ``False`` if another live sweep holds it.
 
         The claim is a file created with ``O_CREAT | O_EXCL`` (atomic on local and NFSv3+
-        file systems) holding the claimer's host, pid and time. A claim is stale, and
-        taken over, when its process is gone (same host) or it is older than ``stale_s``.
+        file systems) holding the owner's host, pid and time; ``owner`` is the sweep's
+        ``(host, pid)`` (default: this process), so that a pool worker claims for its
+        sweep. A claim is stale, and taken over, when its process is gone (same host) or
+        it is older than ``stale_s``.
         """
+        host, pid = owner if owner is not None else (socket.gethostname(), os.getpid())
         p = self.claim_path(params)
         self.root.mkdir(parents=True, exist_ok=True)
         for _ in range(2):
@@ -188,18 +192,22 @@ class PointCache:
                 p.unlink(missing_ok=True)
                 continue
             with os.fdopen(fd, "w") as fh:
-                json.dump({"host": socket.gethostname(), "pid": os.getpid(),
-                           "time": time.time()}, fh)
+                json.dump({"host": host, "pid": pid, "time": time.time()}, fh)
             return True
         return False
 
-    def release(self, params: Mapping[str, Any]) -> None:
-        """Remove this process's claim of ``params`` (another's is left alone)."""
+    def release(self, params: Mapping[str, Any], owner: tuple[str, int] | None = None) -> None:
+        """Remove the claim of ``params`` if ``owner`` (default: this process) holds it."""
+        host, pid = owner if owner is not None else (socket.gethostname(), os.getpid())
         p = self.claim_path(params)
         info = _claim_info(p)
-        if info is not None and info.get("pid") == os.getpid() and \
-                info.get("host") == socket.gethostname():
+        if info is not None and info.get("pid") == pid and info.get("host") == host:
             p.unlink(missing_ok=True)
+
+    def held(self, params: Mapping[str, Any], stale_s: float = CLAIM_STALE_S) -> bool:
+        """Whether a live sweep holds the claim of ``params`` (any sweep, this one too)."""
+        p = self.claim_path(params)
+        return p.exists() and not _stale(p, stale_s)
 
 
 def _claim_info(p: Path) -> dict[str, Any] | None:
