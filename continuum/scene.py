@@ -301,7 +301,7 @@ class Geometry:
         """
         per = 4.0 if self.mesher == "crossed" else 4.0 / math.sqrt(3.0)
         n = per * self.area / self.mesh_size / self.mesh_size  # h^2 could underflow to 0
-        return math.ceil(min(n, 1e18)) if math.isfinite(n) else 10**18
+        return min(math.ceil(n * (1 - 1e-12)), 10**18) if math.isfinite(n) else 10**18
 
 
 def _signed_area(v: Any) -> float:

@@ -112,7 +112,7 @@ def check_out_dir(path: Path, name: str = "--out") -> Path:
 def estimate_cell_elements(h_hinge: float, h_max: float) -> int:
     """Triangles of a cell mesh with these sizes (``h_hinge`` over c, ``h_max`` over L)."""
     n = _CELL_FAR / h_max / h_max + _CELL_HINGE / h_hinge / h_hinge  # no underflow to 0
-    return int(min(n, 1e18)) if math.isfinite(n) else 10**18
+    return round(min(n, 1e18)) if math.isfinite(n) else 10**18
 
 
 def check_cell_cost(h_hinge: float, h_max: float, max_elements: int | None = None,

@@ -97,7 +97,7 @@ def test_out_that_is_a_file_is_refused_before_any_work(tmp_path, strip, capsys, 
          "geometry.vertices: the outline folds back"),
         ({"geometry__mesh_size": 1e-300}, "about 1,000,000,000,000,000,000 triangles"),
         ({"geometry__mesh_size": 1e-6, "geometry__mesher": "gmsh"},
-         "the mesh would have about 1,039,230,484,542 triangles"),
+         "the mesh would have about 1,039,230,484,541 triangles"),
     ],
 )
 def test_simulate_refuses_before_meshing(tmp_path, strip, capsys, over, message):
@@ -164,8 +164,8 @@ def test_malformed_scene_files(tmp_path, strip, capsys):
         (["--eps-max", "inf"], "--eps-max: must be a finite number"),
         (["--penalty", "inf"], "--penalty: must be a finite number"),
         (["--L", "nan"], "--L: must be a finite number"),
-        (["--h-hinge", "0.05"], "the cell mesh would have about 381,699 triangles"),
-        (["--h-max", "0.005", "--max-elements", "500000"], "about 682,638 triangles"),
+        (["--h-hinge", "0.05"], "the cell mesh would have about 381,700 triangles"),
+        (["--h-max", "0.005", "--max-elements", "500000"], "about 682,639 triangles"),
         # found by the fuzz suite: h^2 underflowed to 0 in the estimate (internal error)
         (["--h-hinge", "1e-300"], "about 1,000,000,000,000,000,000 triangles"),
     ],
