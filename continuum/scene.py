@@ -98,7 +98,10 @@ def _num(
         raise SceneError(f"{name}: expected a number, got {val!r}")
     if integer and int(val) != val:
         raise SceneError(f"{name}: expected an integer, got {val!r}")
-    val = float(val)
+    try:
+        val = float(val)
+    except OverflowError:  # an integer beyond the float range
+        val = math.inf
     bad = not math.isfinite(val) or val > hi or (val <= lo if lo_open else val < lo)
     if bad:
         lb = "(" if lo_open or math.isinf(lo) else "["
@@ -476,6 +479,8 @@ class Region:
             rho=_num(t, "rho", where, lo=0.0) if "rho" in t else None,
             name=_str(t, "name", where, default=""),
         )
+        if r.design == "":
+            raise SceneError(f"{where}.design: the name of a design, got ''")
         if r.design is not None and r.grading is not None:
             raise SceneError(f"{where}: give either 'design' or 'grading', not both")
         if base:

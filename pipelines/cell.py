@@ -199,9 +199,9 @@ def _check_args(args: argparse.Namespace) -> None:
     """Early checks of the numbers (``InputError``): finite, positive where they must be."""
     from pipelines.errors import check_finite
 
-    for name in ("E", "nu", "eps_min_backward", "L", "a", "b", "c", "kerf", "h_corner"):
+    for name in ("E", "nu", "eps_min_backward", "kerf", "h_corner"):
         check_finite(f"--{name.replace('_', '-')}", getattr(args, name))
-    for name in ("eps_max", "d_eps_max", "h_hinge", "h_max", "penalty"):
+    for name in ("eps_max", "d_eps_max", "h_hinge", "h_max", "penalty", "L", "a", "b", "c"):
         check_finite(f"--{name.replace('_', '-')}", getattr(args, name), positive=True)
 
 

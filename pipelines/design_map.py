@@ -47,6 +47,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import logging
+import math
 import shutil
 import sys
 import tomllib
@@ -143,9 +144,13 @@ def _axis_values(t: dict[str, Any], where: str) -> tuple[str, list[float]]:
 
 
 def _number(v: Any, where: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
+    try:
+        x = float(v) if isinstance(v, int | float) and not isinstance(v, bool) else math.nan
+    except OverflowError:  # an integer beyond the float range
+        x = math.nan
+    if not math.isfinite(x):
         raise ConfigError(f"{where}: expected finite numbers, got {v!r}")
-    return float(v)
+    return x
 
 
 def load_config(path: str | Path) -> MapConfig:

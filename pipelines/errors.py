@@ -11,7 +11,8 @@ status  meaning
 2       bad input, found early or late: a value out of range, a malformed or missing file,
         a geometry the mesher refuses, an unwritable ``--out``, a problem too large for
         its limit (:class:`InputError`, and every ``ValueError`` or ``OSError`` that
-        escapes the command: its message names the input)
+        escapes the command: its message names the input; an ``ArithmeticError``, the
+        overflow of a value far out of scale)
 3       internal error: anything else; the traceback goes to a log file
         (``OUT/error.log`` when the output folder exists, else a file in the temporary
         folder) and the one line names it
@@ -198,6 +199,11 @@ def command(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Name
             return EXIT_INPUT
         except (ValueError, OSError) as exc:  # bad input found late; the message names it
             logger.error("%s", _one_line(exc))
+            return EXIT_INPUT
+        except ArithmeticError as exc:  # overflow, division by an underflowed zero
+            logger.error("arithmetic error (%s: %s): an input value is far out of scale "
+                         "(e.g. 1e-308 m or 1e308 Pa); use values in physical units",
+                         type(exc).__name__, exc)
             return EXIT_INPUT
         except Exception as exc:
             return _report_internal(args, exc)

@@ -96,6 +96,9 @@ def test_out_that_is_a_file_is_refused_before_any_work(tmp_path, strip, capsys, 
                        "vertices": [[0, 0], [1, 0], [1, 1], [1, 0.5]]}},
          "geometry.vertices: the outline folds back"),
         ({"geometry__mesh_size": 1e-300}, "about 1,000,000,000,000,000,000 triangles"),
+        # found by the fuzz suite: an empty design name reached the mesh (KeyError: '')
+        ({"material__design": ""}, "material.design: the name of a design, got ''"),
+        ({"material__mu": 10**400}, "material.mu: must be a finite number"),
         ({"geometry__mesh_size": 1e-6, "geometry__mesher": "gmsh"},
          "the mesh would have about 1,039,230,484,541 triangles"),
     ],
@@ -168,6 +171,8 @@ def test_malformed_scene_files(tmp_path, strip, capsys):
         (["--h-max", "0.005", "--max-elements", "500000"], "about 682,639 triangles"),
         # found by the fuzz suite: h^2 underflowed to 0 in the estimate (internal error)
         (["--h-hinge", "1e-300"], "about 1,000,000,000,000,000,000 triangles"),
+        (["--L", "0"], "--L: must be > 0"),
+        (["--L", "1e-300"], "an input value is far out of scale"),  # fuzz: ZeroDivisionError
     ],
 )
 def test_cell_refuses_before_meshing(tmp_path, capsys, argv, message):
@@ -255,6 +260,12 @@ def test_fit_malformed_curve_files(tmp_path, capsys):
          '[executor]\nworkers = "two"\n', "executor.workers: an integer >= 1"),
         ('[x]\nname = "a"\nvalues = [0.5]\n[y]\nname = "b"\nvalues = [0.1]\n'
          '[plot]\nfields = ["nope"]\n', "plot.fields: a list of map fields"),
+        # found by the fuzz suite: an integer beyond int64 failed np.isfinite (TypeError);
+        # 1e400 also overflows float()
+        ('[x]\nname = "a"\nvalues = [1' + "0" * 400 + ']\n'
+         '[y]\nname = "b"\nvalues = [0.1]\n', "x.values: expected finite numbers"),
+        ('[x]\nname = 0\nvalues = [0.5]\n[y]\nname = "b"\nvalues = [0.1]\n',
+         "x.name: a parameter name (text), got 0"),
     ],
 )
 def test_design_map_config_refused_before_any_point(tmp_path, capsys, body, message):
@@ -299,7 +310,7 @@ def test_internal_error_names_the_log(tmp_path, capsys, monkeypatch):
     import pipelines.fit
 
     def boom(*a, **k):
-        raise ZeroDivisionError("synthetic bug")
+        raise KeyError("synthetic bug")
 
     monkeypatch.setattr(pipelines.fit, "load_curve_samples", boom)
     out = tmp_path / "o"
@@ -307,4 +318,4 @@ def test_internal_error_names_the_log(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert "internal error" in err
     assert str(out / "error.log") in err
-    assert "ZeroDivisionError: synthetic bug" in (out / "error.log").read_text()
+    assert "KeyError: 'synthetic bug'" in (out / "error.log").read_text()
