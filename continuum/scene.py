@@ -29,6 +29,7 @@ Minimal scene::
 
 from __future__ import annotations
 
+import itertools
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -519,8 +520,12 @@ class Defect:
     def from_table(cls, t: dict[str, Any], where: str) -> Defect:
         """Read one ``[[defects]]`` entry."""
         _check_keys(t, {"polyline", "stiffness"}, where)
+        line = _points(t.get("polyline"), f"{where}.polyline", 2)
+        if any(a == b for a, b in itertools.pairwise(line)):
+            raise SceneError(f"{where}.polyline: two consecutive points coincide (a segment "
+                             "of zero length)")
         return cls(
-            polyline=_points(t.get("polyline"), f"{where}.polyline", 2),
+            polyline=line,
             stiffness=_num(t, "stiffness", where, lo=0.0, lo_open=True)
             if "stiffness" in t else None,
         )

@@ -72,6 +72,8 @@ def test_out_that_is_a_file_is_refused_before_any_work(tmp_path, strip, capsys, 
     [
         ({"defects": [{"polyline": [[5.0, 5.0], [6.0, 5.0]]}]},
          "defects[0].polyline: it does not pass through the structure"),
+        ({"defects": [{"polyline": [[0.5, 0.1], [0.5, 0.1]]}]},
+         "defects[0].polyline: two consecutive points coincide"),
         ({"monitors": [{"kind": "arrival", "at": [9.0, 0.1]}]},
          "monitors[0].at: point [9.0, 0.1] lies outside the structure"),
         ({"output": {"probe": [[0.0, 5.0], [1.0, 5.0]]}},
@@ -130,6 +132,18 @@ def test_impact_that_selects_no_element_is_an_error(tmp_path, strip, capsys):
     assert code == 2
     assert "impact: the box" in err
     assert "selects no element" in err
+
+
+def test_defect_on_no_mesh_edge_found_after_meshing_is_exit_2(tmp_path, strip, capsys):
+    # inside the strip, but a 2 mm segment far from any edge of the 0.3 m gmsh mesh
+    code, _ = _sim(tmp_path, _scene(
+        tmp_path, strip, geometry={"kind": "rectangle", "length": 1.5, "width": 0.3,
+                                   "mesh_size": 0.3, "mesher": "gmsh"},
+        defects=[{"polyline": [[0.75, 0.15], [0.752, 0.15]]}]))
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "defects[0].polyline: no mesh edge lies along it" in err
+    _no_traceback(err)
 
 
 def test_empty_region_and_late_snapshots_are_notes_in_the_summary(tmp_path, strip):
