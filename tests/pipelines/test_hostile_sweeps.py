@@ -223,7 +223,7 @@ def test_workers_exit_when_the_sweep_is_killed_and_a_rerun_resumes(tmp_path):
         workers = _children(proc.pid)
         assert workers
         proc.send_signal(signal.SIGKILL)
-        proc.wait(10)
+        proc.communicate(timeout=10)  # also closes its stderr pipe
         t0 = time.monotonic()
         while _alive(workers) and time.monotonic() - t0 < 10:
             time.sleep(0.1)
