@@ -29,17 +29,21 @@ Minimal scene::
 
 from __future__ import annotations
 
+import itertools
 import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from continuum.polygons import bounds as polygon_bounds
+from continuum.polygons import check_polygon, signed_area
 from continuum.solve import NewtonOptions
 from fitting import DoubleWell, DoubleWellError
 from fitting.io import check_keys
 
 __all__ = [
+    "DEFAULT_MAX_ELEMENTS",
     "SCHEMA",
     "Box",
     "Defect",
@@ -60,6 +64,10 @@ __all__ = [
 ]
 
 SCHEMA = 1
+# the continuum's cost guard: meshes estimated beyond this many triangles are refused before
+# gmsh runs ([solver] max_elements or samm simulate --max-elements raises it); 23x the largest
+# shipped scene (timed_comb, 21 600 crossed triangles)
+DEFAULT_MAX_ELEMENTS = 500_000
 
 
 class SceneError(ValueError):
@@ -92,11 +100,16 @@ def _num(
         raise SceneError(f"{name}: expected a number, got {val!r}")
     if integer and int(val) != val:
         raise SceneError(f"{name}: expected an integer, got {val!r}")
-    val = float(val)
+    try:
+        val = float(val)
+    except OverflowError:  # an integer beyond the float range
+        val = math.inf
     bad = not math.isfinite(val) or val > hi or (val <= lo if lo_open else val < lo)
     if bad:
-        lb = "(" if lo_open else "["
-        raise SceneError(f"{name}: must be in {lb}{lo:g}, {hi:g}], got {val!r}")
+        lb = "(" if lo_open or math.isinf(lo) else "["
+        rb = ")" if math.isinf(hi) else "]"
+        finite = "a finite number " if not math.isfinite(val) else ""
+        raise SceneError(f"{name}: must be {finite}in {lb}{lo:g}, {hi:g}{rb}, got {val!r}")
     return int(val) if integer else val
 
 
@@ -209,7 +222,11 @@ class Geometry:
                     f"{min(kw['length'], kw['width']):g}, got {h:g}"
                 )
         elif kind == "polygon":
-            kw["vertices"] = _points(t.get("vertices"), "geometry.vertices", 3)
+            try:
+                kw["vertices"] = check_polygon(_points(t.get("vertices"), "geometry.vertices",
+                                                       3), "geometry.vertices")
+            except ValueError as exc:
+                raise SceneError(str(exc)) from exc
         else:
             rects = t.get("rectangles")
             try:
@@ -221,6 +238,11 @@ class Geometry:
                     "geometry.rectangles: each must be [x0, y0, x1, y1] with x0 < x1, y0 < y1"
                 )
             kw["rectangles"] = rs
+        if kind != "rectangle":
+            x0, y0, x1, y1 = polygon_bounds(kw.get("vertices"), kw.get("rectangles"))
+            if h > min(x1 - x0, y1 - y0):
+                raise SceneError(f"geometry.mesh_size: must be <= the structure's smallest "
+                                 f"extent {min(x1 - x0, y1 - y0):g}, got {h:g}")
         if mesher == "crossed" and kind == "polygon":
             raise SceneError("geometry.mesher: 'crossed' is only available for kind = "
                              "'rectangle' or 'union'")
@@ -249,13 +271,45 @@ class Geometry:
         """``(x0, y0, x1, y1)`` of the structure."""
         if self.kind == "rectangle":
             return (0.0, 0.0, float(self.length), float(self.width))  # type: ignore[arg-type]
+        return polygon_bounds(self.vertices, self.rectangles)
+
+    @property
+    def area(self) -> float:
+        """Area of the structure [m^2] (of a union: the sum of its rectangles, an upper bound)."""
+        if self.kind == "rectangle":
+            return float(self.length) * float(self.width)  # type: ignore[arg-type]
         if self.kind == "polygon":
-            xs = [v[0] for v in self.vertices]  # type: ignore[union-attr]
-            ys = [v[1] for v in self.vertices]  # type: ignore[union-attr]
-            return (min(xs), min(ys), max(xs), max(ys))
-        rs = self.rectangles or ()
-        return (min(r[0] for r in rs), min(r[1] for r in rs),
-                max(r[2] for r in rs), max(r[3] for r in rs))
+            return abs(signed_area(self.vertices or ()))
+        return sum((r[2] - r[0]) * (r[3] - r[1]) for r in self.rectangles or ())
+
+    def contains(self, xy: Any, tol: float = 0.0) -> Any:
+        """Boolean mask: which points ``xy`` (shape ``(2, n)``) lie in the structure (+ ``tol``)."""
+        import numpy as np
+
+        x, y = np.asarray(xy, dtype=float)
+        if self.kind == "polygon":
+            from matplotlib.path import Path as MplPath
+
+            path = MplPath(np.asarray(self.vertices))
+            pts = np.column_stack([x, y])
+            # a radius of either sign: matplotlib's sign convention follows the orientation
+            return path.contains_points(pts, radius=tol) | path.contains_points(pts, radius=-tol)
+        rects = ([(0.0, 0.0, float(self.length), float(self.width))]  # type: ignore[arg-type]
+                 if self.kind == "rectangle" else list(self.rectangles or ()))
+        inside = np.zeros(x.shape, dtype=bool)
+        for x0, y0, x1, y1 in rects:
+            inside |= (x >= x0 - tol) & (x <= x1 + tol) & (y >= y0 - tol) & (y <= y1 + tol)
+        return inside
+
+    def estimated_elements(self) -> int:
+        """Triangles the mesher will make, from the area and ``mesh_size`` (before meshing).
+
+        gmsh's Frontal-Delaunay makes near-equilateral triangles of side ``mesh_size``
+        (area ``sqrt(3) / 4 h^2``); the crossed mesh cuts each ``h x h`` square into four.
+        """
+        per = 4.0 if self.mesher == "crossed" else 4.0 / math.sqrt(3.0)
+        n = per * self.area / self.mesh_size / self.mesh_size  # h^2 could underflow to 0
+        return min(math.ceil(n * (1 - 1e-12)), 10**18) if math.isfinite(n) else 10**18
 
 
 @dataclass(frozen=True)
@@ -357,6 +411,8 @@ class Region:
             rho=_num(t, "rho", where, lo=0.0) if "rho" in t else None,
             name=_str(t, "name", where, default=""),
         )
+        if r.design == "":
+            raise SceneError(f"{where}.design: the name of a design, got ''")
         if r.design is not None and r.grading is not None:
             raise SceneError(f"{where}: give either 'design' or 'grading', not both")
         if base:
@@ -395,8 +451,12 @@ class Defect:
     def from_table(cls, t: dict[str, Any], where: str) -> Defect:
         """Read one ``[[defects]]`` entry."""
         _check_keys(t, {"polyline", "stiffness"}, where)
+        line = _points(t.get("polyline"), f"{where}.polyline", 2)
+        if any(a == b for a, b in itertools.pairwise(line)):
+            raise SceneError(f"{where}.polyline: two consecutive points coincide (a segment "
+                             "of zero length)")
         return cls(
-            polyline=_points(t.get("polyline"), f"{where}.polyline", 2),
+            polyline=line,
             stiffness=_num(t, "stiffness", where, lo=0.0, lo_open=True)
             if "stiffness" in t else None,
         )
@@ -437,6 +497,9 @@ class Monitor:
             line = _points(t["line"], f"{where}.line", 2)
             if len(line) != 2:
                 raise SceneError(f"{where}.line: expected exactly two points [[x0, y0], [x1, y1]]")
+            if line[0] == line[1]:
+                raise SceneError(f"{where}.line: the two points coincide; the line needs a "
+                                 "length")
         at = None
         if kind == "arrival":
             if "at" not in t:
@@ -606,6 +669,9 @@ class Output:
         probe = _points(t["probe"], "output.probe", 2) if "probe" in t else None
         if probe is not None and len(probe) != 2:
             raise SceneError("output.probe: expected exactly two points [[x0, y0], [x1, y1]]")
+        if probe is not None and probe[0] == probe[1]:
+            raise SceneError(f"output.probe: the two points coincide ({list(probe[0])}); "
+                             "the probe line needs a length")
         snaps = t.get("snapshots", [])
         try:
             snaps_t = tuple(float(s) for s in snaps)
@@ -646,6 +712,7 @@ class Solver:
     accuracy: float | None = None
     adapt_mesh: bool = False
     front_size: float | None = None
+    max_elements: int = DEFAULT_MAX_ELEMENTS
 
     @classmethod
     def from_table(cls, t: dict[str, Any]) -> Solver:
@@ -654,10 +721,11 @@ class Solver:
         ``accuracy`` (in (0, 0.5]) turns on the error-controlled step
         (:mod:`continuum.timestep`); ``adapt_mesh = true`` the front-following remeshing
         (:mod:`continuum.adapt`), with the front's element size ``front_size`` [m]
-        (default from ``[model] length`` and the accuracy).
+        (default from ``[model] length`` and the accuracy); ``max_elements`` caps the mesh
+        (checked before meshing).
         """
         _check_keys(t, {"rtol", "max_iter", "max_cutbacks", "linear_solver", "newmark",
-                        "accuracy", "adapt_mesh", "front_size"}, "solver")
+                        "accuracy", "adapt_mesh", "front_size", "max_elements"}, "solver")
         acc = t.get("accuracy")
         if acc is not None:
             acc = _num(t, "accuracy", "solver", lo=0.0, lo_open=True, hi=0.5)
@@ -678,6 +746,8 @@ class Solver:
             newmark_beta=_num(nm, "beta", "solver.newmark", default=0.25),
             newmark_gamma=_num(nm, "gamma", "solver.newmark", default=0.5),
             accuracy=acc, adapt_mesh=adapt, front_size=fs,
+            max_elements=int(_num(t, "max_elements", "solver", lo=1, hi=1e9,
+                                  default=DEFAULT_MAX_ELEMENTS, integer=True)),
         )
         try:
             s.options()
@@ -693,12 +763,18 @@ class Solver:
 
     def to_dict(self) -> dict[str, Any]:
         """Table form."""
-        return {"rtol": self.rtol, "max_iter": self.max_iter, "max_cutbacks": self.max_cutbacks,
-                "linear_solver": self.linear_solver,
-                "newmark": {"beta": self.newmark_beta, "gamma": self.newmark_gamma},
-                **({"accuracy": self.accuracy} if self.accuracy is not None else {}),
-                **({"adapt_mesh": True} if self.adapt_mesh else {}),
-                **({"front_size": self.front_size} if self.front_size is not None else {})}
+        d = {"rtol": self.rtol, "max_iter": self.max_iter, "max_cutbacks": self.max_cutbacks,
+             "linear_solver": self.linear_solver,
+             "newmark": {"beta": self.newmark_beta, "gamma": self.newmark_gamma}}
+        if self.accuracy is not None:
+            d["accuracy"] = self.accuracy
+        if self.adapt_mesh:
+            d["adapt_mesh"] = True
+        if self.front_size is not None:
+            d["front_size"] = self.front_size
+        if self.max_elements != DEFAULT_MAX_ELEMENTS:
+            d["max_elements"] = self.max_elements
+        return d
 
 
 @dataclass(frozen=True)
@@ -762,6 +838,13 @@ class Scene:
                         f"{where}.design: unknown design {n!r}; defined designs are "
                         f"{sorted(self.designs)}"
                     )
+        seen: dict[str, int] = {}
+        for i, m in enumerate(self.monitors):
+            name = m.name or f"{m.kind}{i}"  # as continuum.monitors names it
+            if name in seen:
+                raise SceneError(f"monitors[{i}].name: {name!r} is already the name of "
+                                 f"monitors[{seen[name]}]; monitor names must be unique")
+            seen[name] = i
         if self.logic is not None:
             switched = [m.name for m in self.monitors if m.kind == "switched"]
             if self.logic.output not in switched:
@@ -830,7 +913,11 @@ def _read_design(t: dict[str, Any], where: str, base_dir: Path | None) -> Double
                 path = base_dir / path
             if not path.is_file():
                 raise SceneError(f"{where}.file: no such DoubleWell file {str(path)!r}")
-            dw = DoubleWell.load(path)
+            try:
+                dw = DoubleWell.load(path)
+            except (OSError, ValueError, TypeError, KeyError, IndexError) as exc:
+                raise SceneError(f"{where}.file: {str(path)!r} is not a DoubleWell JSON file "
+                                 f"(samm fit writes one): {type(exc).__name__}: {exc}") from exc
             if dw.allow_monostable != mono:  # the scene decides, not the file: a file's
                 # allow_monostable (samm fit writes one for a monostable curve) is ignored
                 try:
@@ -908,7 +995,10 @@ def load_scene(path: str | Path) -> Scene:
     if not path.is_file():
         raise SceneError(f"scene: no such file {str(path)!r}")
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise SceneError(f"scene {path}: not UTF-8 text ({exc.reason} at byte {exc.start})"
+                         ) from exc
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(f"scene {path}: not valid TOML: {exc}") from exc
     return scene_from_dict(data, base_dir=path.parent, source=str(path))

@@ -58,7 +58,8 @@ from continuum.output import (
     quantity,
     write_json,
 )
-from continuum.scene import Scene
+from continuum.preflight import preflight
+from continuum.scene import Scene, SceneError
 from continuum.solve import StepFailure, Stepper, rigid_supports
 from continuum.timestep import StepOutcome, TimeController, time_controller
 from fitting.io import samm_version
@@ -225,8 +226,13 @@ def _initial_target(scene: Scene, mesh: CSTMesh, graded: bool = False
     props = adapted_properties(scene, mesh) if graded else element_properties(scene, mesh)
     xy = mesh.centroids
     closed = np.zeros(mesh.n_elems, dtype=bool)
-    for box in scene.impact:
-        closed |= select(box, xy)
+    for i, box in enumerate(scene.impact):
+        hit = select(box, xy)
+        if not np.any(hit):
+            where = f"impact[{i}]" if len(scene.impact) > 1 else "impact"
+            raise SceneError(f"{where}: the box {box.to_dict()} selects no element (by "
+                             "centroid); widen it or refine the mesh")
+        closed |= hit
     return np.where(closed, 0.0, props.eps_open), closed, props
 
 
@@ -283,9 +289,10 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
+    pre_notes = preflight(scene)  # mesh-free checks (cost, selectors, lines) first
     t0 = time.perf_counter()
     adapter = adapt_for_scene(scene)  # issue 13: None unless [solver] adapt_mesh
-    mesh = build_mesh(scene.geometry)
+    mesh = build_mesh(scene.geometry, max_elements=scene.solver.max_elements)
     if adapter is not None:
         def target_of(m: CSTMesh) -> tuple[NDArray, NDArray]:
             # the front of the initial state itself (the least-squares fit smears the
@@ -297,6 +304,9 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
         mesh = adapter.initial_mesh(mesh, target_of)
     t_mesh = time.perf_counter() - t0
     target, closed, props = _initial_target(scene, mesh, adapter is not None)
+    pre_notes += [f"regions[{i}]: selects no element, so it changes nothing"
+                  for i, r in enumerate(scene.regions)
+                  if r.where is not None and not np.any(select(r.where, mesh.centroids))]
     u0 = initial_displacement(mesh, target)
     rho = props.rho if props.rho is not None else 0.0
     bars = defect_bars(scene, mesh, props) if scene.defects else None
@@ -447,8 +457,8 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     velocity, n_fit = fit_velocity(T, X)
     steady = steady_mask(X)
     width = float(np.nanmedian(Wd[steady])) if np.any(steady & np.isfinite(Wd)) else float("nan")
-    notes = _diagnose(velocity, n_fit, width, stats, scene,
-                      None if adapter is None else adapter.settings.h_front)
+    notes = pre_notes + _diagnose(velocity, n_fit, width, stats, scene,
+                                  None if adapter is None else adapter.settings.h_front)
     for note in notes:
         logger.warning("%s", note)
     result = SimulationResult(

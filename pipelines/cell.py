@@ -22,10 +22,13 @@ import argparse
 import dataclasses
 import json
 import logging
+import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from pipelines.errors import command
 
 __all__ = ["add_parser", "main", "plot_curve", "run", "verdict_line"]
 
@@ -135,6 +138,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     p.add_argument("--plot", action="store_true",
                    help="also draw the cell: cell_dimensions.png, cell_states.png")
+    p.add_argument("--max-elements", type=int, default=None,
+                   help="refuse cell meshes estimated beyond this many triangles (default "
+                        "100000; the default mesh has about 4300)")
     p.set_defaults(run=run)
     return p
 
@@ -159,8 +165,8 @@ def _length(text: str) -> tuple[float, bool]:
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"{text!r}: a length in metres (0.00027) or a fraction of L (0.01L)") from None
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: a length must be > 0")
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"{text!r}: a length must be finite and > 0")
     return v, rel
 
 
@@ -255,11 +261,25 @@ def plot_curve(curve: Any, path: Path) -> None:
     plt.close(fig)
 
 
+def _check_args(args: argparse.Namespace) -> None:
+    """Early checks of the numbers (``InputError``): finite, positive where they must be."""
+    from pipelines.errors import check_finite
+
+    for name in ("E", "nu", "eps_min_backward", "h_corner"):
+        check_finite(f"--{name.replace('_', '-')}", getattr(args, name))
+    for name in ("eps_max", "d_eps_max", "h_hinge", "h_max", "penalty"):
+        check_finite(f"--{name.replace('_', '-')}", getattr(args, name), positive=True)
+    for name in ("L", "a", "b", "c", "kerf"):  # lengths: (value, relative to L) or None
+        length = getattr(args, name)
+        check_finite(f"--{name}", None if length is None else length[0], positive=True)
+
+
 def _job(args: argparse.Namespace):
     """The :class:`cellfea.job.CellJob` of the command line (``ValueError`` on bad input)."""
     from cellfea.job import CellJob, MeshSpec, SweepSpec
     from cellfea.solve import SolverOptions
 
+    _check_args(args)
     h_corner = args.h_hinge / 10.0 if args.h_corner is None else (args.h_corner or None)
     return CellJob(
         geometry=_geometry(args),
@@ -281,14 +301,20 @@ def _job(args: argparse.Namespace):
     )
 
 
+@command
 def run(args: argparse.Namespace) -> int:
-    """Run the command; 0 on success, 1 if the solve stopped early, 2 on bad input."""
+    """Run the command; 0 on success, 1 if the solve stopped early, 2 on bad input.
+
+    3 on an internal error (:mod:`pipelines.errors`).
+    """
     from cellfea.job import run_cell
     from cellfea.provenance import Provenance
-    from fitting.io import write_vtu
+    from fitting.io import write_json, write_vtu
+    from pipelines.errors import check_cell_cost
 
     try:
         job = _job(args)
+        check_cell_cost(job.mesh.h_hinge, job.mesh.h_max, getattr(args, "max_elements", None))
     except (ValueError, TypeError) as exc:
         logger.error("%s", exc)
         return 2
@@ -354,7 +380,7 @@ def run(args: argparse.Namespace) -> int:
             **_energies(curve),
         }
     ).to_dict()
-    (out / "run.json").write_text(json.dumps(record, indent=2, default=str))
+    write_json(out / "run.json", record)  # standard JSON (no Infinity, no NaN)
     logger.info(
         "samm cell: %d points, %d branch switch(es), written to %s",
         curve.n,
@@ -384,9 +410,11 @@ def _store_verdict(path: Path, feat: Any) -> str:
     :meth:`cellfea.curve.EnergyCurve.load` ignores both keys.
     """
     verdict = "unknown" if feat is None else ("bistable" if feat.bistable else "monostable")
+    from fitting.io import write_json
+
     meta = json.loads(path.read_text())
     meta.update(verdict=verdict, features_W=None if feat is None else feat.to_dict())
-    path.write_text(json.dumps(meta, indent=2, sort_keys=True))
+    write_json(path, meta, sort_keys=True)
     return verdict
 
 

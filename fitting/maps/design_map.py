@@ -27,6 +27,8 @@ import itertools
 import json
 import logging
 import math
+import os
+import socket
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
@@ -73,6 +75,7 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 SCHEMA = 1
+CLAIM_POLL_S = 0.5  # how often a sweep looks for points another sweep is computing [s]
 # scalar fields of a map, from a point record (energies in W units [Pa], strains [-]);
 # open_* / eps_cross / eps_fold / hidden_open_well come from the FEA's branches (cell_point)
 FIELDS: tuple[str, ...] = (
@@ -484,17 +487,95 @@ def _compute(
         return 0, 0
     for k, rec in ex.run(point_fn, [params for _, params in todo]):
         ij, params = todo[k]
+        if rec.ok and rec.result.get(ELSEWHERE):
+            continue  # another sweep computes it (see _Claimed)
         out = PointOutcome(ij, params, rec, cached=False)
         outcomes[ij] = out
         n_computed += 1
         if not out.ok:
             n_failed += 1
             logger.warning("point %s %s failed: %s", ij, params, rec.error)
-        if cache is not None and rec.cacheable:
-            cache.put(params, rec)
+        if cache is not None:
+            if rec.cacheable:
+                cache.put(params, rec)
+            cache.release(params)
         if on_point is not None:
             on_point(out, len(outcomes), total)
     return n_computed, n_failed
+
+
+ELSEWHERE = "__claimed_elsewhere__"  # result key: another sweep holds (or finished) the point
+
+
+@dataclass(frozen=True)
+class _Claimed:
+    """A point function that first claims its point for the sweep (run in the worker).
+
+    Claiming where the point starts, not when the sweep submits it, lets two sweeps on
+    one cache split the grid as they go. A point another sweep holds, or has finished,
+    returns ``{ELSEWHERE: True}`` at once; the sweep then waits for it.
+    """
+
+    fn: PointFunction
+    cache: PointCache
+    owner: tuple[str, int]
+    retry_failed: bool = False
+
+    def __call__(self, params: dict[str, Any]) -> dict[str, Any]:
+        if not self.cache.claim(params, owner=self.owner):
+            return {ELSEWHERE: True}
+        if _usable(self.cache.get(params), self.retry_failed):  # finished meanwhile
+            self.cache.release(params, owner=self.owner)
+            return {ELSEWHERE: True}
+        return self.fn(params)
+
+
+def _claim_and_compute(
+    point_fn: PointFunction,
+    ex: Executor,
+    todo: list[tuple[int, int]],
+    params_of: dict[tuple[int, int], dict[str, Any]],
+    cache: PointCache | None,
+    cached: Callable[[tuple[int, int]], PointRecord | None],
+    outcomes: dict[tuple[int, int], PointOutcome],
+    on_point: Callable[[PointOutcome, int, int], None] | None,
+    total: int,
+    retry_failed: bool = False,
+) -> tuple[int, int, int]:
+    """Compute the ``todo`` points this sweep can claim; wait for those another sweep holds.
+
+    Returns ``(n_computed, n_failed, n_shared)``, ``n_shared``: points another sweep on the
+    same cache computed. A point whose claim is released without a result (the other
+    sweep was interrupted) or goes stale is claimed and computed here.
+    """
+    n_computed = n_failed = n_shared = 0
+
+    def take(ij: tuple[int, int], rec: PointRecord) -> None:
+        nonlocal n_shared
+        outcomes[ij] = PointOutcome(ij, params_of[ij], rec, cached=True)
+        n_shared += 1
+        if on_point is not None:
+            on_point(outcomes[ij], len(outcomes), total)
+
+    fn: PointFunction = point_fn
+    if cache is not None:
+        fn = _Claimed(point_fn, cache, (socket.gethostname(), os.getpid()), retry_failed)
+    batch = list(todo)
+    while True:
+        if batch:
+            nc, nf = _compute(fn, ex, [(ij, params_of[ij]) for ij in batch], cache, outcomes,
+                              on_point, total)
+            n_computed, n_failed = n_computed + nc, n_failed + nf
+        for ij in todo:
+            if ij not in outcomes and (rec := cached(ij)) is not None:
+                take(ij, rec)  # finished by another sweep on the same cache
+        left = [ij for ij in todo if ij not in outcomes]
+        if not left:
+            return n_computed, n_failed, n_shared
+        # points whose claim was released without a result, or went stale: ours now
+        batch = [ij for ij in left if cache is None or not cache.held(params_of[ij])]
+        if not batch:  # the others are computing them: look again shortly
+            time.sleep(CLAIM_POLL_S)
 
 
 def sweep(
@@ -555,9 +636,17 @@ def sweep(
     total = len(grid)
     outcomes: dict[tuple[int, int], PointOutcome] = {}
     todo: list[tuple[int, int]] = []
-    for ij in grid:
+
+    def cached(ij: tuple[int, int]) -> PointRecord | None:
         rec = cache.get(params_of[ij]) if cache is not None else None
-        if rec is not None and (rec.ok or not retry_failed):
+        if rec is not None and not _valid_result(rec):
+            logger.warning("ignoring cache file %s (recomputing the point): a field is not a "
+                           "number", cache.path(params_of[ij]))  # type: ignore[union-attr]
+        return rec if _usable(rec, retry_failed) else None
+
+    for ij in grid:
+        rec = cached(ij)
+        if rec is not None:
             outcomes[ij] = PointOutcome(ij, params_of[ij], rec, cached=True)
             if on_point is not None:
                 on_point(outcomes[ij], len(outcomes), total)
@@ -577,12 +666,18 @@ def sweep(
     ex: Executor = executor if executor is not None else LocalExecutor()
     t0 = time.perf_counter()
     try:
-        n_computed, n_failed = _compute(
-            point_fn, ex, [(ij, params_of[ij]) for ij in todo], cache, outcomes, on_point, total
-        )
+        n_computed, n_failed, n_shared = _claim_and_compute(
+            point_fn, ex, todo, params_of, cache, cached, outcomes, on_point, total,
+            retry_failed)
     finally:
+        if cache is not None:
+            for ij in todo:
+                cache.release(params_of[ij])
         if own:
             ex.close()
+    if n_shared:
+        logger.info("sweep %s: %d points computed by another sweep on the same cache",
+                    name or point, n_shared)
     wall = time.perf_counter() - t0
     prov = Provenance(
         settings={
@@ -591,12 +686,31 @@ def sweep(
             "n_points": total,
             "n_computed": n_computed,
             "n_cached": total - len(todo),
+            "n_shared": n_shared,
             "n_failed": n_failed,
             "sweep_wall_s": wall,
             "cache_dir": None if cache_dir is None else str(cache_dir),
         }
     ).to_dict()
     return _assemble(x, y, fixed, point, outcomes, prov, name)
+
+
+def _usable(rec: PointRecord | None, retry_failed: bool) -> bool:
+    """Whether a cached record is served (valid, and not a failure to retry)."""
+    return rec is not None and _valid_result(rec) and (rec.ok or not retry_failed)
+
+
+def _valid_result(rec: PointRecord) -> bool:
+    """Whether a cached record's fields are what :func:`_assemble` reads (numbers)."""
+    if not rec.ok:
+        return True
+    res = rec.result
+    num = (int, float)
+    if any(not (res.get(k) is None or isinstance(res.get(k), num)) for k in FIELDS):
+        return False
+    co = res.get("coeffs", [])
+    return isinstance(co, list) and all(isinstance(c, num) and not isinstance(c, bool)
+                                        for c in co)
 
 
 def axis(name: str, values: Iterable[float] | ArrayLike) -> Axis:
