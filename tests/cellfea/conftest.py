@@ -1,6 +1,6 @@
 """Test helpers of the cell FEA.
 
-The per-pass contact search (an oracle for the stacked search of :mod:`cellfea.contact`)
+The per-pass contact search (an oracle for the stacked search of :mod:`cellfea.contact_search`)
 and contact surfaces seen with all nine images.
 Fixtures, because the tests import the installed package only (``--import-mode=importlib``
 puts no test directory on ``sys.path``).
@@ -14,16 +14,15 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from cellfea.contact import (
-    _N_CANDIDATES,
-    ContactSide,
-    ContactSurface,
-    _closest_points,
-    _face_ends,
-    _neighbours,
-    _penalty_derivatives,
-    _segment_normals,
-    _select_contacts,
+from cellfea.contact import ContactSide, ContactSurface
+from cellfea.contact_kernels import penalty_derivatives
+from cellfea.contact_search import (
+    N_CANDIDATES,
+    closest_points,
+    face_ends,
+    neighbours,
+    segment_normals,
+    select_contacts,
 )
 
 
@@ -31,7 +30,7 @@ def one_pass(side: ContactSide, X, x, Fbar, kappa: float, gap_max: float):
     """Node-to-segment search and penalty terms of one pass, on its own.
 
     The search of :func:`cellfea.contact.contact_forces` one pass at a time, with the
-    ``_N_CANDIDATES`` nearest midpoints of every slave (no distance bound) and one tree per
+    ``N_CANDIDATES`` nearest midpoints of every slave (no distance bound) and one tree per
     pass. Returns None when nothing touches, else ``(energy, penetration, ids (3, k),
     X_eff (2, 3, k), grad, hess)`` like one pass of the stacked search.
     """
@@ -43,26 +42,26 @@ def one_pass(side: ContactSide, X, x, Fbar, kappa: float, gap_max: float):
     xs = x[:, side.slaves]
     x1 = x[:, seg[0]] + off
     x2 = x[:, seg[1]] + off
-    k = min(_N_CANDIDATES, seg.shape[1])
+    k = min(N_CANDIDATES, seg.shape[1])
     _, cand = cKDTree((0.5 * (x1 + x2)).T).query(xs.T, k=k)
     cand = cand.reshape(xs.shape[1], k)
     zero_shift = np.all(S_all == 0.0, axis=0)
-    nrm = _segment_normals(x[:, side.segments[0]], x[:, side.segments[1]])
-    prev, nxt = _neighbours(side.segments)
-    t, dd, xi_raw, dist, side_sign = _closest_points(
+    nrm = segment_normals(x[:, side.segments[0]], x[:, side.segments[1]])
+    prev, nxt = neighbours(side.segments)
+    t, dd, xi_raw, dist, side_sign = closest_points(
         xs, x1[:, cand], x2[:, cand], nrm, cand % n_seg, prev, nxt
     )
     sl_ = side.slaves[:, None]
     shared = ((sl_ == seg[0, cand]) | (sl_ == seg[1, cand])) & zero_shift[cand]
     dist = np.where(shared, np.inf, dist)
-    ends = np.tile(_face_ends(side.segments), (1, n_img))
-    best_seg, fade, active = _select_contacts(dist, side_sign, cand, xi_raw, t, dd, ends, gap_max)
+    ends = np.tile(face_ends(side.segments), (1, n_img))
+    best_seg, fade, active = select_contacts(dist, side_sign, cand, xi_raw, t, dd, ends, gap_max)
     if not np.any(active):
         return None
     sl = np.nonzero(active)[0]
     sg = best_seg[sl]
     ids = np.stack([side.slaves[sl], seg[0, sg], seg[1, sg]])
-    energy, pen, grad, hess = _penalty_derivatives(
+    energy, pen, grad, hess = penalty_derivatives(
         xs[:, sl], x1[:, sg], x2[:, sg], fade[sl], side.weights[sl], kappa, gap_max
     )
     Xr = X[:, ids]

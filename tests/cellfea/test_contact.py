@@ -154,7 +154,7 @@ def _two_segment_side():
 
 def test_no_contact_past_a_free_end_even_near_another_vertex():
     # master face 0 -> 1 -> 2 along +x, solid on its left (y > 0), node 0 a free end. A
-    # slave past the free end (x < 0) is not in contact beyond _END_FADE segments; closer,
+    # slave past the free end (x < 0) is not in contact beyond END_FADE segments; closer,
     # the face line's contact fades out (C1). Masking the end segment and measuring to the next
     # one gave g = -|x_s - X_1| (here about -1.5, inside gap_max = 2): an energy that jumped
     # on and off as |x_s - X_1| crossed gap_max.
@@ -169,14 +169,14 @@ def test_no_contact_past_a_free_end_even_near_another_vertex():
         x[0, 3] = xs
         return contact_forces(surf, X, x, np.eye(2), 1.0, 2.0).energy
 
-    from cellfea.contact import _END_FADE
+    from cellfea.contact_kernels import END_FADE
 
-    for xs in np.linspace(-0.9, -_END_FADE, 5):
+    for xs in np.linspace(-0.9, -END_FADE, 5):
         assert energy(xs) == 0.0, f"slave at x = {xs:.3f} in contact: energy {energy(xs):.3g}"
     # on the face (0 < xi < 1) the node is in contact, with g = -0.3
     assert energy(0.5) == pytest.approx(0.5 * 0.3**2, rel=1e-12)
-    # past the end the energy falls smoothly from the face's value to 0 at -_END_FADE
-    xs = np.linspace(-_END_FADE, 0.0, 51)
+    # past the end the energy falls smoothly from the face's value to 0 at -END_FADE
+    xs = np.linspace(-END_FADE, 0.0, 51)
     e = np.array([energy(v) for v in xs])
     assert np.all(np.diff(e) >= 0.0), "not monotone past the free end"
     assert e[-1] == pytest.approx(0.5 * 0.3**2, rel=1e-9)
@@ -218,17 +218,17 @@ def test_contact_past_a_free_end_by_finite_differences():
 def test_penalty_is_continuous_at_the_contact_window():
     # a node behind a face by more than gap_max is not in contact; the energy fades to 0
     # (C1) on the way there instead of jumping by kappa/2 w gap_max^2
-    from cellfea.contact import _penalty
+    from cellfea.contact_kernels import penalty
 
     kappa, gap_max = 7.0, 0.2
     p = np.linspace(1e-3, 1.2 * gap_max, 2001)
-    phi, phi_p, phi_pp = _penalty(p, kappa, gap_max)
+    phi, phi_p, phi_pp = penalty(p, kappa, gap_max)
     assert np.all(phi >= 0.0)
     assert phi[-1] == 0.0
     assert np.max(np.abs(np.diff(phi))) < 2 * kappa * gap_max * (p[1] - p[0]), "jump in phi"
     h = 1e-7
     for f, df in ((0, phi_p), (1, phi_pp)):
-        fd = (_penalty(p + h, kappa, gap_max)[f] - _penalty(p - h, kappa, gap_max)[f]) / (2 * h)
+        fd = (penalty(p + h, kappa, gap_max)[f] - penalty(p - h, kappa, gap_max)[f]) / (2 * h)
         far = (np.abs(p - gap_max / 2) > 1e-5) & (np.abs(p - gap_max) > 1e-5)
         np.testing.assert_allclose(fd[far], df[far], rtol=1e-6, atol=1e-6 * kappa)
     # the real-contact range is the plain quadratic penalty
