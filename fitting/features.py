@@ -19,6 +19,10 @@ intersection of the two one-sided local fits. A curve without a resolved second 
 (no maximum, or still falling at the last sample) is reported as monostable, never as a
 fake well.
 
+The interpolation of sampled extrema is :mod:`fitting.extrema`; the features of the
+separate branches of an FEA curve (their own minima, crossings, sweep segments) are
+:mod:`fitting.branches`, whose names are re-exported here.
+
 Reference: Khajehtourian & Kochmann, Front. Robot. AI 8:673478 (2021),
 doi 10.3389/frobt.2021.673478, Fig. 2B.
 """
@@ -34,6 +38,24 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from fitting.branches import (
+    BranchFeatures,
+    branch_crossings,
+    branch_features,
+    curve_branch_features,
+    curve_kinks,
+    sweep_segments,
+)
+from fitting.extrema import (
+    DEPTH_RTOL,
+    alternating_extrema,
+    is_kink,
+    prepare_samples,
+    refine_kink,
+    refine_smooth,
+    second_differences,
+)
 
 if TYPE_CHECKING:  # pragma: no cover
     from cellfea.curve import EnergyCurve
@@ -55,7 +77,6 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-_DEPTH_RTOL = 1e-8  # extrema pairs shallower than this times the W range are sampling noise
 #: noise floor of an FEA envelope's extrema, relative to its range of W: contact events
 #: leave steps in the branches, and a step where W drops and then rises faster is a dip:
 #: 0.006 Pa (5e-5 of the range) 0.005 left of the default cell's open well, and 99 Pa
@@ -69,9 +90,8 @@ def envelope_min_depth(W: ArrayLike) -> float:
     """``min_depth`` [Pa] for the features of an FEA lower envelope (``FEA_DEPTH_RTOL``)."""
     w = np.asarray(W, dtype=float)
     return FEA_DEPTH_RTOL * float(np.max(w) - np.min(w)) if w.size else 0.0
-_KINK_FACTOR = 5.0  # a second difference this many times its neighbours' marks a kink
-_SAME_EPS_RTOL = 1e-9  # samples closer than this times the strain range are one strain
-_WINDOW = 2  # half-width (samples) of the local cubic around a discrete extremum
+
+
 _NAN = float("nan")
 
 
@@ -202,217 +222,6 @@ class CurveFeatures:
         )
 
 
-def _prepare(eps: ArrayLike, W: ArrayLike) -> tuple[NDArray, NDArray]:
-    e = np.asarray(eps, dtype=float).ravel()
-    w = np.asarray(W, dtype=float).ravel()
-    if e.shape != w.shape:
-        raise ValueError(f"eps and W: need the same length, got {e.size} and {w.size}")
-    keep = np.isfinite(e) & np.isfinite(w)
-    if not keep.all():
-        logger.warning("dropping %d non-finite samples of W(eps)", int((~keep).sum()))
-    e, w = e[keep], w[keep]
-    order = np.argsort(e, kind="stable")
-    e, w = e[order], w[order]
-    tol = _SAME_EPS_RTOL * max(float(e[-1] - e[0]), 1e-300) if e.size else 0.0
-    uniq = np.concatenate([[True], np.diff(e) > tol])
-    if not uniq.all():
-        # repeated strains (two branches sampled at the same strain up to round-off, a
-        # turning point sampled twice): keep the lower W
-        idx = np.cumsum(uniq) - 1
-        w_min = np.full(int(uniq.sum()), np.inf)
-        np.minimum.at(w_min, idx, w)
-        e, w = e[uniq], w_min
-    if e.size < 4:
-        raise ValueError(f"eps, W: need at least 4 distinct samples, got {e.size}")
-    return e, w
-
-
-def _alternating_extrema(w: NDArray, tol: float) -> list[tuple[int, str]]:
-    """Interior discrete extrema as ``(index, 'max'|'min')``, alternating, noise removed."""
-    dw = np.diff(w)
-    sign = np.sign(dw)
-    # carry the last nonzero sign over flat steps so that a plateau is one extremum
-    for k in range(1, sign.size):
-        if sign[k] == 0:
-            sign[k] = sign[k - 1]
-    ext: list[tuple[int, str]] = []
-    for k in range(1, sign.size):
-        if sign[k - 1] > 0 and sign[k] < 0:
-            ext.append((k, "max"))
-        elif sign[k - 1] < 0 and sign[k] > 0:
-            ext.append((k, "min"))
-    # drop the shallowest adjacent max/min pair until every pair is deeper than tol
-    while len(ext) >= 2:
-        gaps = [abs(w[ext[j + 1][0]] - w[ext[j][0]]) for j in range(len(ext) - 1)]
-        j = int(np.argmin(gaps))
-        if gaps[j] > tol:
-            break
-        del ext[j : j + 2]
-    # a leading minimum (the curve first falls below W(0)) or repeated kinds are merged
-    merged: list[tuple[int, str]] = []
-    for i, kind in ext:
-        if merged and merged[-1][1] == kind:
-            keep_new = (w[i] > w[merged[-1][0]]) if kind == "max" else (w[i] < w[merged[-1][0]])
-            if keep_new:
-                merged[-1] = (i, kind)
-            continue
-        merged.append((i, kind))
-    return merged
-
-
-def _local_cubic(e: NDArray, w: NDArray, i: int, half: int = _WINDOW) -> tuple[NDArray, float]:
-    """Least-squares cubic around sample ``i`` in ``t = e - e[i]``; returns (coeffs, h)."""
-    lo, hi = max(0, i - half), min(e.size, i + half + 1)
-    if hi - lo < 4:  # widen to four samples at the ends
-        lo, hi = max(0, min(lo, hi - 4)), min(e.size, max(hi, lo + 4))
-    h = float(np.median(np.diff(e[lo:hi])))
-    t = (e[lo:hi] - e[i]) / h
-    deg = min(3, hi - lo - 1)
-    p = np.polynomial.polynomial.polyfit(t, w[lo:hi], deg)
-    return p, h
-
-
-def _quadratic_roots(c0: float, c1: float, c2: float) -> list[float]:
-    """Real roots of ``c0 + c1 t + c2 t^2``, stable for a vanishing ``c2`` (Numerical Recipes)."""
-    if c2 == 0.0:
-        return [] if c1 == 0.0 else [-c0 / c1]
-    disc = c1 * c1 - 4.0 * c2 * c0
-    if disc < 0.0:
-        return []
-    q = -0.5 * (c1 + math.copysign(math.sqrt(disc), c1))
-    roots = [q / c2]
-    if q != 0.0:
-        roots.append(c0 / q)
-    return roots
-
-
-def _refine_smooth(e: NDArray, w: NDArray, i: int, kind: str) -> tuple[float, float, float]:
-    """Extremum near sample ``i`` from the local cubic: (eps, W, W'')."""
-    P = np.polynomial.Polynomial
-    p, h = _local_cubic(e, w, i)
-    poly = P(p)
-    d1, d2 = poly.deriv(1), poly.deriv(2)
-    t_lo, t_hi = (e[max(i - 1, 0)] - e[i]) / h, (e[min(i + 1, e.size - 1)] - e[i]) / h
-    best: tuple[float, float] | None = None
-    for t in _quadratic_roots(*[*d1.coef, 0.0, 0.0, 0.0][:3]):
-        if not t_lo <= t <= t_hi:
-            continue
-        curv = float(d2(t))
-        if (kind == "max" and curv < 0.0) or (kind == "min" and curv > 0.0):
-            val = float(poly(t))
-            if best is None or abs(t) < abs(best[0]):
-                best = (t, val)
-    if best is None:  # no stationary point in the bracket: the nearest sample it is
-        logger.debug("local cubic at eps = %.6g has no %s in its bracket", e[i], kind)
-        return float(e[i]), float(w[i]), float(d2(0.0)) / h**2
-    t, val = best
-    return float(e[i] + t * h), val, float(d2(t)) / h**2
-
-
-def _second_differences(e: NDArray, w: NDArray) -> NDArray:
-    """Second divided differences at the interior samples (index j -> sample j + 1)."""
-    s = np.diff(w) / np.diff(e)
-    return 2.0 * np.diff(s) / (e[2:] - e[:-2])
-
-
-def _is_kink(d2: NDArray, i: int) -> bool:
-    """Whether the maximum at sample ``i`` is a kink rather than a resolved smooth maximum.
-
-    Either the curvature near ``i`` spikes (``_KINK_FACTOR`` times the curvature three
-    and four samples away), or the concave region around the maximum is narrower than
-    three samples on either side (convex further out on both sides): the two one-sided
-    fits are then the better local model, for a kink and an unresolved maximum alike.
-    """
-    n = d2.size
-
-    def at(js: tuple[int, ...]) -> list[float]:
-        return [float(d2[j - 1]) for j in js if 1 <= j <= n]
-
-    near = at((i - 1, i, i + 1))
-    left, right = at((i - 4, i - 3)), at((i + 3, i + 4))
-    if not near or not left or not right:
-        return False
-    far = [abs(v) for v in left + right]
-    if max(abs(v) for v in near) > _KINK_FACTOR * max(max(far), 1e-300):
-        return True
-    return min(near) < 0.0 and min(left) > 0.0 and min(right) > 0.0
-
-
-def _refine_kink(e: NDArray, w: NDArray, i: int) -> tuple[float, float] | None:
-    """Kinked maximum near ``i``: intersection of one-sided quadratics, or ``None``."""
-    best: tuple[float, float] | None = None
-    for s in (i - 1, i):  # the kink lies in [e[s], e[s + 1]]
-        left = np.arange(max(0, s - 2), s + 1)
-        right = np.arange(s + 1, min(e.size, s + 4))
-        if left.size < 2 or right.size < 2:
-            continue
-        x0, h = e[s], e[s + 1] - e[s]
-        fit = np.polynomial.polynomial.polyfit
-        cl = fit((e[left] - x0) / h, w[left], min(2, left.size - 1))
-        cr = fit((e[right] - x0) / h, w[right], min(2, right.size - 1))
-        diff = np.zeros(3)
-        diff[: cl.size] += cl
-        diff[: cr.size] -= cr
-        for t in _quadratic_roots(*diff):
-            if 0.0 <= t <= 1.0:
-                val = float(np.polynomial.polynomial.polyval(t, cl))
-                if best is None or val > best[1]:
-                    best = (float(x0 + t * h), val)
-    return best
-
-
-def branch_crossings(
-    branches: Sequence[tuple[ArrayLike, ArrayLike]],
-) -> list[tuple[float, float]]:
-    """Strains and energies where two sampled branches W_k(eps) cross.
-
-    On the overlap of each pair of branches, a sign change of their difference
-    (linear interpolation on the union of their strains) brackets a crossing; it is then
-    located as the root of the difference of two local quadratics, one per branch,
-    through each branch's three samples nearest the bracket.
-
-    Parameters
-    ----------
-    branches
-        ``(eps, W)`` per branch, any order.
-
-    Returns
-    -------
-    list of tuple
-        ``(eps, W)`` of each crossing, sorted by strain.
-    """
-    prepared = [_prepare(e, w) for e, w in branches]
-    out: list[tuple[float, float]] = []
-    fit = np.polynomial.polynomial.polyfit
-    for a in range(len(prepared)):
-        for b in range(a + 1, len(prepared)):
-            (ea, wa), (eb, wb) = prepared[a], prepared[b]
-            lo, hi = max(ea[0], eb[0]), min(ea[-1], eb[-1])
-            if not lo < hi:
-                continue
-            grid = np.unique(np.concatenate([ea, eb]))
-            grid = grid[(grid >= lo) & (grid <= hi)]
-            d = np.interp(grid, ea, wa) - np.interp(grid, eb, wb)
-            for j in np.flatnonzero(np.sign(d[:-1]) * np.sign(d[1:]) < 0):
-                x0, h = grid[j], grid[j + 1] - grid[j]
-                polys = []
-                for e, w in ((ea, wa), (eb, wb)):
-                    near = np.sort(np.argsort(np.abs(e - (x0 + 0.5 * h)))[:3])
-                    polys.append(fit((e[near] - x0) / h, w[near], min(2, near.size - 1)))
-                diff = np.zeros(3)
-                diff[: polys[0].size] += polys[0]
-                diff[: polys[1].size] -= polys[1]
-                roots = [t for t in _quadratic_roots(*diff) if -1e-9 <= t <= 1.0 + 1e-9]
-                if roots:
-                    t = min(roots, key=lambda r: abs(r - 0.5))
-                    val = float(np.polynomial.polynomial.polyval(t, polys[0]))
-                else:  # the quadratics disagree with the bracket: linear crossing
-                    t = float(d[j] / (d[j] - d[j + 1]))
-                    val = float(np.interp(x0 + t * h, ea, wa))
-                out.append((float(x0 + t * h), val))
-    return sorted(out)
-
-
 def energy_features(
     eps: ArrayLike,
     W: ArrayLike,
@@ -457,71 +266,33 @@ def energy_features(
     >>> round(f.eps_b, 4), round(f.eps_s, 4), round(f.W_s / 3, 1)
     (0.1675, 0.289, 2237.6)
     """
-    e, w = _prepare(eps, W)
+    e, w = prepare_samples(eps, W)
     span = float(w.max() - w.min())
-    tol = max(float(min_depth), _DEPTH_RTOL * span)
+    tol = max(float(min_depth), DEPTH_RTOL * span)
     W0 = float(np.interp(0.0, e, w)) if e[0] <= 0.0 <= e[-1] else _NAN
     domain = (float(e[0]), float(e[-1]))
-    nan = _NAN
-
-    def _mono(code: FeatureReason, reason: str, n_wells: int = 0) -> CurveFeatures:
-        logger.debug("monostable: %s", reason)
-        return CurveFeatures(
-            False, W0, nan, nan, nan, nan, nan, nan, nan, nan, False, n_wells, domain, reason,
-            code,
-        )
-
-    ext = [(i, k) for i, k in _alternating_extrema(w, tol) if e[i] > 0.0]
-    while ext and ext[0][1] == "min":  # a minimum before any barrier is not the open well
-        ext.pop(0)
-    n_wells = sum(1 for _, k in ext if k == "min")
-    if not ext:
-        return _mono(
-            FeatureReason.NO_MAXIMUM, "W has no maximum on eps > 0 (rises or falls monotonically)"
-        )
-    if len(ext) < 2:
-        return _mono(
-            FeatureReason.OPEN_WELL_UNRESOLVED,
-            f"W has a maximum near eps = {e[ext[0][0]]:.4g} but still falls at the last "
-            f"sample eps = {e[-1]:.4g}: the open well is not resolved"
-        )
+    ext, n_wells = _well_extrema(e, w, tol)
+    unresolved = _unresolved(e, ext)
+    if unresolved is not None:
+        return _monostable(W0, domain, *unresolved)
     (ib, _), (i_s, _) = ext[0], ext[1]
-
-    d2 = _second_differences(e, w)
-    eps_b = W_b = nan
-    lo, hi = e[max(ib - 2, 0)], e[min(ib + 2, e.size - 1)]
-    known = [k for k in kinks if lo <= k[0] <= hi] if kink is not False else []
-    use_kink = _is_kink(d2, ib) if kink is None else kink
-    if known:
-        eps_b, W_b = max(known, key=lambda k: k[1])
-        use_kink = True
-    elif use_kink:
-        found = _refine_kink(e, w, ib)
-        if found is not None:
-            eps_b, W_b = found
-        else:
-            use_kink = False
-    if not use_kink:
-        eps_b, W_b, _ = _refine_smooth(e, w, ib, "max")
-    eps_s, W_s, k_open = _refine_smooth(e, w, i_s, "min")
+    eps_b, W_b, use_kink = _refine_barrier(e, w, ib, kink, kinks)
+    eps_s, W_s, k_open = refine_smooth(e, w, i_s, "min")
     if not eps_b < eps_s:
-        return _mono(
+        return _monostable(
+            W0,
+            domain,
             FeatureReason.BARRIER_ORDER,
             f"refined barrier {eps_b:.4g} is not left of the open well {eps_s:.4g}",
         )
     if W_b - W_s <= tol:
-        return _mono(
+        return _monostable(
+            W0,
+            domain,
             FeatureReason.NO_BARRIER,
             f"barrier W_b - W_s = {W_b - W_s:.3g} Pa is not positive",
             n_wells,
         )
-
-    past = e > eps_s
-    if past.sum() >= 2:
-        x = 0.5 * (e[past] - eps_s) ** 2
-        k_past = float(np.dot(x, w[past] - W_s) / np.dot(x, x))
-    else:
-        k_past = nan
     return CurveFeatures(
         bistable=True,
         W0=W0,
@@ -532,11 +303,86 @@ def energy_features(
         barrier=float(W_b - W_s),
         barrier_closed=float(W_b - (0.0 if math.isnan(W0) else W0)),
         stiffness_open=float(k_open),
-        stiffness_past=k_past,
+        stiffness_past=_stiffness_past(e, w, eps_s, W_s),
         barrier_kink=bool(use_kink),
         n_wells=n_wells,
         domain=domain,
     )
+
+
+def _monostable(
+    W0: float, domain: tuple[float, float], code: FeatureReason, reason: str, n_wells: int = 0
+) -> CurveFeatures:
+    """The features of a curve without a resolved double well (``nan`` wells, a reason)."""
+    logger.debug("monostable: %s", reason)
+    nan = _NAN
+    return CurveFeatures(
+        False, W0, nan, nan, nan, nan, nan, nan, nan, nan, False, n_wells, domain, reason, code
+    )
+
+
+def _well_extrema(e: NDArray, w: NDArray, tol: float) -> tuple[list[tuple[int, str]], int]:
+    """Discrete extrema on eps > 0 from the first maximum on, and the number of minima."""
+    ext = [(i, k) for i, k in alternating_extrema(w, tol) if e[i] > 0.0]
+    while ext and ext[0][1] == "min":  # a minimum before any barrier is not the open well
+        ext.pop(0)
+    return ext, sum(1 for _, k in ext if k == "min")
+
+
+def _unresolved(e: NDArray, ext: list[tuple[int, str]]) -> tuple[FeatureReason, str] | None:
+    """Why the extrema ``ext`` hold no barrier and open well, or None when they do."""
+    if not ext:
+        return (
+            FeatureReason.NO_MAXIMUM,
+            "W has no maximum on eps > 0 (rises or falls monotonically)",
+        )
+    if len(ext) < 2:
+        return (
+            FeatureReason.OPEN_WELL_UNRESOLVED,
+            f"W has a maximum near eps = {e[ext[0][0]]:.4g} but still falls at the last "
+            f"sample eps = {e[-1]:.4g}: the open well is not resolved",
+        )
+    return None
+
+
+def _refine_barrier(
+    e: NDArray,
+    w: NDArray,
+    ib: int,
+    kink: bool | None,
+    kinks: Sequence[tuple[float, float]],
+) -> tuple[float, float, bool]:
+    """Barrier ``(eps_b, W_b, kinked)`` near sample ``ib``.
+
+    A known kink within two samples (unless ``kink = False``), else the intersection of
+    one-sided quadratics when the maximum is kinked (``kink``, or detected by
+    :func:`~fitting.extrema.is_kink`), else the local cubic's maximum.
+    """
+    eps_b = W_b = _NAN
+    lo, hi = e[max(ib - 2, 0)], e[min(ib + 2, e.size - 1)]
+    known = [k for k in kinks if lo <= k[0] <= hi] if kink is not False else []
+    use_kink = is_kink(second_differences(e, w), ib) if kink is None else kink
+    if known:
+        eps_b, W_b = max(known, key=lambda k: k[1])
+        use_kink = True
+    elif use_kink:
+        found = refine_kink(e, w, ib)
+        if found is not None:
+            eps_b, W_b = found
+        else:
+            use_kink = False
+    if not use_kink:
+        eps_b, W_b, _ = refine_smooth(e, w, ib, "max")
+    return eps_b, W_b, use_kink
+
+
+def _stiffness_past(e: NDArray, w: NDArray, eps_s: float, W_s: float) -> float:
+    """Least-squares ``k`` of ``W - W_s = k (eps - eps_s)^2 / 2`` past the open well."""
+    past = e > eps_s
+    if past.sum() < 2:
+        return _NAN
+    x = 0.5 * (e[past] - eps_s) ** 2
+    return float(np.dot(x, w[past] - W_s) / np.dot(x, x))
 
 
 def cut_off_well(curve: EnergyCurve, eps_s: float) -> str:
@@ -602,126 +448,3 @@ def curve_features(curve: EnergyCurve, **kwargs: Any) -> CurveFeatures:
             )
             logger.warning("%s", f.reason)
     return f
-
-
-def curve_kinks(curve: EnergyCurve) -> list[tuple[float, float]]:
-    """Crossings of an EnergyCurve's branches (the kinks of its lower envelope)."""
-    branches = [curve.branch_curve(int(b)) for b in np.unique(np.asarray(curve.branch))]
-    return branch_crossings(branches) if len(branches) > 1 else []
-
-
-@dataclass(frozen=True)
-class BranchFeatures:
-    """What each equilibrium branch of a cell FEA says, beyond the lower envelope.
-
-    Attributes
-    ----------
-    branch_minima
-        ``branch -> (eps, W)`` of each branch's first strict interior minimum on
-        eps > 0 (local cubic), for the branches that have one [Pa].
-    branch_ends
-        ``branch -> (eps_min, eps_max)`` strain range of each branch; the end of the
-        forward (closed) branch is its fold when the solver stopped there.
-    crossings
-        ``(eps, W)`` where two branches cross (the envelope's kinks).
-    hidden_open_well
-        A branch has a strict minimum that the lower envelope does not show (another
-        branch lies below it there): the cell is bistable as a set of branches, but the
-        single-valued envelope is not.
-    """
-
-    branch_minima: dict[int, tuple[float, float]]
-    branch_ends: dict[int, tuple[float, float]]
-    crossings: tuple[tuple[float, float], ...]
-    hidden_open_well: bool
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-serialisable dict."""
-        return {
-            "branch_minima": {str(k): list(v) for k, v in self.branch_minima.items()},
-            "branch_ends": {str(k): list(v) for k, v in self.branch_ends.items()},
-            "crossings": [list(c) for c in self.crossings],
-            "hidden_open_well": self.hidden_open_well,
-        }
-
-
-def branch_features(
-    branches: dict[int, tuple[ArrayLike, ArrayLike]], *, min_depth: float = 0.0
-) -> BranchFeatures:
-    """Per-branch minima, strain ranges and crossings of a multi-branch W(eps).
-
-    Parameters
-    ----------
-    branches
-        ``branch id -> (eps, W)``.
-    min_depth
-        Noise floor of :func:`energy_features` [Pa].
-
-    Returns
-    -------
-    BranchFeatures
-    """
-    minima: dict[int, tuple[float, float]] = {}
-    ends: dict[int, tuple[float, float]] = {}
-    env_e: list[NDArray] = []
-    for b, (eps, W) in branches.items():
-        e, w = _prepare(eps, W) if np.size(eps) >= 4 else (np.asarray(eps), np.asarray(W))
-        if e.size == 0:
-            continue
-        ends[b] = (float(np.min(e)), float(np.max(e)))
-        env_e.append(e)
-        if e.size < 4:
-            continue
-        tol = max(float(min_depth), _DEPTH_RTOL * float(w.max() - w.min()))
-        mins = [i for i, k in _alternating_extrema(w, tol) if k == "min" and e[i] > 0.0]
-        if mins:
-            es, ws, _ = _refine_smooth(e, w, mins[0], "min")
-            minima[b] = (es, ws)
-    crossings = tuple(branch_crossings(list(branches.values()))) if len(branches) > 1 else ()
-    hidden = False
-    for b, (es, ws) in minima.items():
-        others = [
-            float(np.interp(es, *_prepare(*branches[o])))
-            for o in branches
-            if o != b and np.size(branches[o][0]) >= 4 and ends[o][0] <= es <= ends[o][1]
-        ]
-        if others and min(others) < ws:
-            hidden = True
-    return BranchFeatures(minima, ends, crossings, hidden)
-
-
-def curve_branch_features(curve: EnergyCurve, **kwargs: Any) -> BranchFeatures:
-    """:func:`branch_features` of an :class:`cellfea.curve.EnergyCurve`.
-
-    Each sweep is cut at its first branch switch: the forward sweep before it is the
-    closed branch (after the fold it runs on the open branch, which the backward sweep
-    covers), the backward sweep before it is the open branch (after a snap back it runs
-    on the closed branch again, whose low energies are not the open well).
-    """
-    eps, W = np.asarray(curve.eps_vol), np.asarray(curve.W)
-    parts = {}
-    for b, idx in sweep_segments(curve).items():
-        order = np.argsort(eps[idx], kind="stable")
-        parts[b] = (eps[idx][order], W[idx][order])
-    return branch_features(parts, **kwargs)
-
-
-def sweep_segments(curve: EnergyCurve) -> dict[int, NDArray]:
-    """Indices (in sweep order) of each sweep of ``curve`` up to its first branch switch.
-
-    The forward sweep's segment is the closed branch up to its fold, the backward
-    sweep's the open branch down to its snap back; a sweep without a switch (or a curve
-    without a switch record) is kept whole, and a switch at a sweep's first point does
-    not cut it.
-    """
-    branch = np.asarray(curve.branch)
-    switch = np.asarray(curve.branch_switch, dtype=bool)
-    if switch.shape != branch.shape:  # no switch record: whole sweeps
-        switch = np.zeros(branch.shape, dtype=bool)
-    out = {}
-    for b in (int(v) for v in np.unique(branch)):
-        idx = np.nonzero(branch == b)[0]
-        sw = np.nonzero(switch[idx])[0]
-        sw = sw[sw > 0]
-        out[b] = idx[: sw[0]] if sw.size else idx
-    return out
