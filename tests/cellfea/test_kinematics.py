@@ -177,7 +177,7 @@ def test_default_design_reproduces_design_md():
 
 
 def test_search_returns_an_exact_admissible_design():
-    from cellfea.kinematics import search_open_state
+    from cellfea.design_search import search_open_state
 
     th0 = np.deg2rad([-58.1, 47.3, -34.3, 47.3])  # near the eps_s = 0.25, g_min = 5e-5 optimum
     best = search_open_state(
