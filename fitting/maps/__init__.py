@@ -3,7 +3,9 @@
 The orchestration layer above ``cellfea`` (the cell FEA) and the curve -> well half of
 ``fitting``; it imports both explicitly. Modules:
 
-- :mod:`fitting.maps.design_map`: :func:`sweep`, :class:`DesignMap`, trends, inverse;
+- :mod:`fitting.maps.design_map`: :func:`sweep` (re-exports the two below);
+- :mod:`fitting.maps.map_data`: :class:`DesignMap`, :class:`Axis`, save/load, inverse;
+- :mod:`fitting.maps.trends`: :func:`map_trends`, the paper's Fig. 2 trends;
 - :mod:`fitting.maps.executors`: local processes or threads, Dask; :class:`PointRecord`;
 - :mod:`fitting.maps.map_points`: point functions (cell FEA, pin model, analytic family);
 - :mod:`fitting.maps.point_cache`: the result cache of map points and cell jobs;
