@@ -53,13 +53,17 @@ import sys
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from cellfea.provenance import Provenance
 from fitting.io import check_keys, write_json
 from pipelines.errors import command
+
+if TYPE_CHECKING:
+    from fitting.maps.executors import Executor
+    from fitting.maps.map_data import Axis, DesignMap
 
 __all__ = ["ConfigError", "MapConfig", "add_parser", "load_config", "main", "run"]
 
@@ -241,7 +245,7 @@ def _table(data: dict[str, Any], key: str) -> dict[str, Any]:
 
 
 def _check_plot(plot: dict[str, Any]) -> None:
-    from fitting.maps.design_map import FIELDS
+    from fitting.maps.map_data import FIELDS
 
     fields = plot.get("fields", [])
     if not isinstance(fields, list) or any(f not in FIELDS for f in fields):
@@ -329,26 +333,44 @@ def run(args: argparse.Namespace) -> int:
 
     3 on an internal error, 130 when interrupted (finished points stay in the cache).
     """
-    from tqdm import tqdm
-    from tqdm.contrib.logging import logging_redirect_tqdm
-
-    from fitting.maps.design_map import Axis, make_executor, map_trends, sweep
-    from fitting.maps.map_plots import plot_design_map, plot_map_wells
+    from fitting.maps.design_map import make_executor
+    from fitting.maps.map_data import Axis
 
     try:
-        cfg = load_config(args.config)
-        targets = {}
-        for t in args.target:
-            k, _, v = t.partition("=")
-            targets[k.strip()] = float(v)
-            if not np.isfinite(targets[k.strip()]):
-                raise ConfigError(f"--target {t}: the value must be finite")
-        _check_cost(cfg, args.max_elements)
+        cfg, targets = _read_inputs(args)
     except (ConfigError, OSError, tomllib.TOMLDecodeError, ValueError) as exc:
         logger.error("%s: %s", args.config, exc)
         return 2
     out: Path = args.out
     shutil.copyfile(args.config, out / "config.toml")
+    exc_cfg = _executor_config(cfg, args)
+    try:
+        executor = make_executor(exc_cfg["kind"], exc_cfg["workers"], exc_cfg["address"])
+    except (ValueError, OSError) as exc:  # DesignMapError, unreachable scheduler
+        logger.error("executor %s: %s", exc_cfg, exc)
+        return 2
+    x, y = Axis(cfg.x[0], cfg.x[1]), Axis(cfg.y[0], cfg.y[1])
+    dm = _run_sweep(cfg, args, executor, x, y)
+    _write_outputs(dm, cfg, args, exc_cfg, targets)
+    return _report(dm, out)
+
+
+# -- the steps of run ----------------------------------------------------------------------
+def _read_inputs(args: argparse.Namespace) -> tuple[MapConfig, dict[str, float]]:
+    """The checked config and ``--target`` values; raises on bad input, before any work."""
+    cfg = load_config(args.config)
+    targets = {}
+    for t in args.target:
+        k, _, v = t.partition("=")
+        targets[k.strip()] = float(v)
+        if not np.isfinite(targets[k.strip()]):
+            raise ConfigError(f"--target {t}: the value must be finite")
+    _check_cost(cfg, args.max_elements)
+    return cfg, targets
+
+
+def _executor_config(cfg: MapConfig, args: argparse.Namespace) -> dict[str, Any]:
+    """The config's ``[executor]`` with the command line's overrides."""
     exc_cfg = dict(cfg.executor)
     if args.executor:
         exc_cfg["kind"] = args.executor
@@ -356,15 +378,19 @@ def run(args: argparse.Namespace) -> int:
         exc_cfg["workers"] = args.workers
     if args.scheduler:
         exc_cfg["address"] = args.scheduler
-    try:
-        executor = make_executor(exc_cfg["kind"], exc_cfg["workers"], exc_cfg["address"])
-    except (ValueError, OSError) as exc:  # DesignMapError, unreachable scheduler
-        logger.error("executor %s: %s", exc_cfg, exc)
-        return 2
-    x, y = Axis(cfg.x[0], cfg.x[1]), Axis(cfg.y[0], cfg.y[1])
-    total = len(x.values) * len(y.values)
+    return exc_cfg
+
+
+def _run_sweep(cfg: MapConfig, args: argparse.Namespace, executor: Executor, x: Axis,
+               y: Axis) -> DesignMap:
+    """The sweep under a progress bar; closes the bar and ``executor`` however it ends."""
+    from tqdm import tqdm
+    from tqdm.contrib.logging import logging_redirect_tqdm
+
+    from fitting.maps.design_map import sweep
+
     bar = tqdm(
-        total=total,
+        total=len(x.values) * len(y.values),
         unit="pt",
         desc=cfg.name,
         disable=args.no_progress,
@@ -379,12 +405,12 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         with logging_redirect_tqdm():
-            dm = sweep(
+            return sweep(
                 _point_function(cfg.point),
                 x,
                 y,
                 fixed=cfg.fixed,
-                cache_dir=args.cache or (out / "cache"),
+                cache_dir=args.cache or (args.out / "cache"),
                 executor=executor,
                 retry_failed=args.retry_failed,
                 on_point=on_point,
@@ -393,6 +419,15 @@ def run(args: argparse.Namespace) -> int:
     finally:
         bar.close()
         executor.close()
+
+
+def _write_outputs(dm: DesignMap, cfg: MapConfig, args: argparse.Namespace, exc_cfg: dict[str, Any],
+                   targets: dict[str, float]) -> None:
+    """The map, its plots, trends, the inverse (with ``--target``) and ``run.json``."""
+    from fitting.maps.map_plots import plot_design_map, plot_map_wells
+    from fitting.maps.trends import map_trends
+
+    out: Path = args.out
     dm.save(out / "design_map")
     marks = [ij for ij in cfg.plot_wells if ij[0] < dm.shape[0] and ij[1] < dm.shape[1]]
     plot_design_map(dm, cfg.plot_fields, marks=marks).savefig(out / "design_map.png", dpi=130)
@@ -418,11 +453,15 @@ def run(args: argparse.Namespace) -> int:
         }
     )
     write_json(out / "run.json", {"provenance": prov.to_dict(), "argv": sys.argv[1:]})
+
+
+def _report(dm: DesignMap, out: Path) -> int:
+    """Log the summary and the failed points; the exit status (1 when some failed)."""
     n_failed = int((dm.status == 1).sum())
     logger.info(
         "wrote %s: %d points, %d bistable, %d failed, %d computed, %d from cache",
         out,
-        total,
+        dm.shape[0] * dm.shape[1],
         int(dm.bistable.sum()),
         n_failed,
         dm.provenance["settings"]["n_computed"],
