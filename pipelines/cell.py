@@ -22,7 +22,6 @@ import argparse
 import dataclasses
 import json
 import logging
-import math
 from pathlib import Path
 from typing import Any
 
@@ -165,9 +164,7 @@ def _length(text: str) -> tuple[float, bool]:
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"{text!r}: a length in metres (0.00027) or a fraction of L (0.01L)") from None
-    if not (v > 0 and math.isfinite(v)):
-        raise argparse.ArgumentTypeError(f"{text!r}: a length must be finite and > 0")
-    return v, rel
+    return v, rel  # finite and > 0: checked by _check_args, naming the option
 
 
 def _geometry(args: argparse.Namespace):

@@ -231,7 +231,8 @@ def test_fit_writes_standard_json_and_rejects_nan_min_depth(tmp_path, capsys):
     out = tmp_path / "o"
     assert main(["fit", str(table), "--out", str(out), "--min-depth", "nan"]) == 2
     assert "--min-depth: a finite energy density >= 0" in capsys.readouterr().err
-    assert main(["fit", str(table), "--out", str(out), "--use", "lsq"]) == 0
+    assert main(["fit", str(table), "--out", str(out), "--use", "lsq", "--degree", "4",
+                 "--no-window"]) == 0
 
     def refuse(token):
         raise AssertionError(f"non-standard JSON constant {token}")

@@ -80,9 +80,12 @@ def test_cell_lengths_in_metres_or_fractions_of_L():
     assert _length("0.012L") == (0.012, True)
     assert _length("0.012 L") == (0.012, True)
     assert _length("3.24e-4") == (3.24e-4, False)
-    for bad in ("L", "abc", "-0.01L", "0"):
+    for bad in ("L", "abc"):
         with pytest.raises(argparse.ArgumentTypeError, match="length"):
             _length(bad)
+    # a number of the right form parses; its range is checked by the command, which names
+    # the option (tests/pipelines/test_hostile.py: "--L: must be > 0")
+    assert _length("-0.01L") == (-0.01, True)
     ns = argparse.Namespace(L=(0.054, False), a=None, b=(0.1, True), c=(3.0e-4, False),
                             kerf=None)
     g = _geometry(ns)
