@@ -38,9 +38,7 @@ from cellfea.material import ACETAL_E, ACETAL_NU
 __all__ = [
     "J2Material",
     "J2Response",
-    "PlasticElementResult",
     "PlasticHistory",
-    "element_plastic_response",
     "j2_response",
 ]
 
@@ -440,101 +438,3 @@ def _tangent(F, Finv, Cpi, bv, n, tau, out, G: float) -> NDArray:
 
 
 # --------------------------------------------------------------------------- solver hook
-
-
-@dataclass(frozen=True)
-class PlasticElementResult:
-    """Element quantities at one trial state (see :func:`element_plastic_response`).
-
-    Attributes
-    ----------
-    energy
-        Incremental energy per element ``int (psi + dissipation) dA``, ``(n_elems,)``
-        [J/m = Pa m^2 per unit thickness]; its gradient is ``r``.
-    r
-        Residual ``int P_iJ dN_a/dX_J dA``, ``(2, n_loc, n_elems)``.
-    K
-        Tangent ``(2, n_loc, 2, n_loc, n_elems)`` (``None`` without tangent).
-    r_eps
-        ``d r / d eps`` for ``Fbar = (1 + eps) I``, ``(2, n_loc, n_elems)`` (or ``None``).
-    int_P
-        ``int P dA`` over the mesh, ``(2, 2)``.
-    stored, dissipated
-        ``int psi dA`` and ``int dissipation dA`` over the mesh (floats).
-    J_min
-        Smallest in-plane Jacobian at the quadrature points.
-    response
-        The point response; ``response.history`` is the trial history, to be committed
-        by the path driver only when the step is accepted.
-    """
-
-    energy: NDArray
-    r: NDArray
-    K: NDArray | None
-    r_eps: NDArray | None
-    int_P: NDArray
-    stored: float
-    dissipated: float
-    J_min: float
-    response: J2Response
-
-
-def element_plastic_response(
-    G: NDArray,
-    dx: NDArray,
-    w_e: NDArray,
-    Fbar: NDArray,
-    material: J2Material,
-    history: PlasticHistory,
-    tangent: bool = True,
-) -> PlasticElementResult:
-    r"""Element residual and tangent of the incremental problem from a committed history.
-
-    The sketch of the cell-solver hook, with the shapes of the elastic element kernel:
-    the fluctuation Newton iteration at a load step minimises
-    :math:`\Pi_{n+1}(\mathbf w) = \int (\psi + \Phi(\alpha_{n+1}) - \Phi(\alpha_n))\,dA`
-    (the incremental potential), whose gradient is the residual and whose Hessian is the
-    consistent tangent, so energy line search, positive-definiteness checks and the
-    tangent predictor of the elastic solver carry over unchanged. ``history`` is the one
-    committed at the last accepted step and stays fixed for all iterates of this step.
-
-    Parameters
-    ----------
-    G
-        Shape-function gradients, ``(n_loc, 2, n_elems, n_qp)`` [1/m].
-    dx
-        Quadrature weights times Jacobian, ``(n_elems, n_qp)`` [m^2].
-    w_e
-        Element fluctuation dofs, ``(2, n_loc, n_elems)`` [m].
-    Fbar
-        Macroscopic deformation gradient, ``(2, 2)``.
-    material
-        The elastoplastic material.
-    history
-        Committed history with batch shape ``(n_elems, n_qp)``.
-    tangent
-        Assemble ``K`` and ``r_eps`` (``False`` for line-search energies).
-
-    Returns
-    -------
-    PlasticElementResult
-        Raises ``FloatingPointError`` where ``J <= 0``, like the elastic kernel.
-    """
-    F = Fbar[:, :, None, None] + np.einsum("iae,aJeq->iJeq", w_e, G)
-    J = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
-    J_min = float(np.min(J)) if J.size else 1.0
-    if not J_min > 0.0:
-        raise FloatingPointError(f"J <= 0 in the elements (J_min = {J_min:.3e})")
-    res = j2_response(F, history, material, tangent=tangent)
-    energy = np.sum((res.psi + res.dissipation) * dx, axis=1)
-    r = np.einsum("iJeq,aJeq,eq->iae", res.P, G, dx)
-    K = r_eps = None
-    if tangent:
-        Adx = res.A * dx
-        K = np.einsum("aJeq,iJkLeq,bLeq->iakbe", G, Adx, G, optimize=True)
-        r_eps = np.einsum("iJeq,aJeq->iae", Adx[:, :, 0, 0] + Adx[:, :, 1, 1], G)
-    return PlasticElementResult(
-        energy=energy, r=r, K=K, r_eps=r_eps, int_P=np.einsum("iJeq,eq->iJ", res.P, dx),
-        stored=float(np.sum(res.psi * dx)), dissipated=float(np.sum(res.dissipation * dx)),
-        J_min=J_min, response=res,
-    )  # fmt: skip

@@ -326,8 +326,9 @@ def test_work_on_a_closed_cycle_is_stored_plus_dissipated():
 # ------------------------------------------------------------------ solver hook
 
 
-def test_element_hook_residual_and_tangent_are_derivatives_of_the_energy():
-    from cellfea.plasticity import element_plastic_response
+def test_solver_kernels_residual_and_tangent_are_derivatives_of_the_energy():
+    # the element kernels the cell solver uses (cellfea.kernels) on a plastic history
+    from cellfea.kernels import plastic_element_energy, plastic_element_residual_tangent
 
     rng = np.random.default_rng(8)
     n_loc, n_e, n_q = 6, 3, 3
@@ -335,29 +336,35 @@ def test_element_hook_residual_and_tangent_are_derivatives_of_the_energy():
     G -= G.mean(axis=0)  # partition of unity: sum_a dN_a = 0
     dx = rng.uniform(0.5, 1.0, (n_e, n_q))
     w0 = 0.01 * rng.standard_normal((2, n_loc, n_e))
-    hist = element_plastic_response(G, dx, w0, 1.02 * np.eye(2), MAT, PlasticHistory.initial(
-        (n_e, n_q))).response.history  # fmt: skip
+    virgin = PlasticHistory.initial((n_e, n_q))
+    zero = np.zeros((n_e, n_q))
+    hist = plastic_element_residual_tangent(G, dx, w0, 1.02 * np.eye(2), MAT, virgin,
+                                            zero)[-1].history
     assert np.mean(hist.alpha > 0) > 0.5
+    Phi_n = MAT.hardening.plastic_work(hist.alpha)
     w = w0 + 0.004 * rng.standard_normal(w0.shape)
     eps = 0.025
-    res = element_plastic_response(G, dx, w, (1 + eps) * np.eye(2), MAT, hist)
-    assert np.mean(res.response.plastic) > 0.5
+    F1 = (1 + eps) * np.eye(2)
+    energy, r, K, r_eps, _, _, resp = plastic_element_residual_tangent(G, dx, w, F1, MAT, hist,
+                                                                       Phi_n)
+    assert np.mean(resp.plastic) > 0.5
+    assert np.allclose(energy, plastic_element_energy(G, dx, w, F1, MAT, hist, Phi_n)[0],
+                       rtol=1e-14, atol=0.0)
     h = 1e-7
-    r_fd = np.zeros_like(res.r)
-    K_fd = np.zeros_like(res.K)
+    r_fd = np.zeros_like(r)
+    K_fd = np.zeros_like(K)
     for i in range(2):
         for a in range(n_loc):
             dw = np.zeros_like(w)
             dw[i, a] = h
-            rp = element_plastic_response(G, dx, w + dw, (1 + eps) * np.eye(2), MAT, hist)
-            rm = element_plastic_response(G, dx, w - dw, (1 + eps) * np.eye(2), MAT, hist)
-            r_fd[i, a] = (rp.energy - rm.energy) / (2 * h)
-            K_fd[:, :, i, a] = (rp.r - rm.r) / (2 * h)
-    rp = element_plastic_response(G, dx, w, (1 + eps + h) * np.eye(2), MAT, hist)
-    rm = element_plastic_response(G, dx, w, (1 + eps - h) * np.eye(2), MAT, hist)
-    reps_fd = (rp.r - rm.r) / (2 * h)
+            ep = plastic_element_residual_tangent(G, dx, w + dw, F1, MAT, hist, Phi_n)
+            em = plastic_element_residual_tangent(G, dx, w - dw, F1, MAT, hist, Phi_n)
+            r_fd[i, a] = (ep[0] - em[0]) / (2 * h)
+            K_fd[:, :, i, a] = (ep[1] - em[1]) / (2 * h)
+    ep = plastic_element_residual_tangent(G, dx, w, F1 + h * np.eye(2), MAT, hist, Phi_n)
+    em = plastic_element_residual_tangent(G, dx, w, F1 - h * np.eye(2), MAT, hist, Phi_n)
+    reps_fd = (ep[1] - em[1]) / (2 * h)
     # central differences at h = 1e-7 on dofs of size 1e-2: relative error ~1e-7
-    for name, got, fd in (("r", res.r, r_fd), ("K", res.K, K_fd), ("r_eps", res.r_eps, reps_fd)):
+    for name, got, fd in (("r", r, r_fd), ("K", K, K_fd), ("r_eps", r_eps, reps_fd)):
         err = np.max(np.abs(got - fd)) / np.max(np.abs(got))
         assert err < 1e-6, f"{name}: |analytic - FD| / |analytic| = {err:.2e}"
-    assert res.stored + res.dissipated == pytest.approx(float(res.energy.sum()), rel=1e-14)
