@@ -47,7 +47,13 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from continuum.gradient import MIN_LENGTH_PER_ELEMENT, ResolutionWarning
-from continuum.mesh import _gmsh_session, _rcm_order, element_properties
+from continuum.mesh import (
+    _gmsh_session,
+    _rcm_order,
+    add_geometry,
+    element_properties,
+    read_triangles,
+)
 from continuum.model import CSTMesh, ElementProperties
 from continuum.monitors import MonitorSet, _Profile
 from continuum.observables import Probe
@@ -184,23 +190,6 @@ def size_field(points: NDArray, front_xy: NDArray, st: AdaptSettings) -> NDArray
     return np.minimum(st.h_max, st.h_front + GRADING * np.maximum(0.0, d - st.pad))
 
 
-def _add_geometry(occ: Any, geom: Geometry) -> None:
-    """The scene's shape in OCC (as :func:`continuum.mesh.build_mesh` builds it)."""
-    if geom.kind == "rectangle":
-        occ.addRectangle(0.0, 0.0, 0.0, geom.length, geom.width)
-    elif geom.kind == "polygon":
-        pts = [occ.addPoint(x, y, 0.0) for x, y in geom.vertices]
-        lines = [occ.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
-        occ.addPlaneSurface([occ.addCurveLoop(lines)])
-    else:
-        tags = [occ.addRectangle(x0, y0, 0.0, x1 - x0, y1 - y0)
-                for x0, y0, x1, y1 in geom.rectangles]
-        if len(tags) > 1:
-            occ.fuse([(2, tags[0])], [(2, t) for t in tags[1:]])
-            occ.removeAllDuplicates()
-    occ.synchronize()
-
-
 def _background(gmsh: Any, geom: Geometry, front_xy: NDArray, st: AdaptSettings) -> int:
     """A list-based quad view of the size field on a regular grid over the bounds."""
     x0, y0, x1, y1 = geom.bounds
@@ -227,7 +216,7 @@ def remesh(geom: Geometry, front_xy: NDArray, st: AdaptSettings) -> CSTMesh:
     """A gmsh mesh of ``geom`` graded by :func:`size_field` around ``front_xy``."""
     with _gmsh_session() as gmsh:
         gmsh.model.add("adapt")
-        _add_geometry(gmsh.model.occ, geom)
+        add_geometry(gmsh.model.occ, geom)
         view = _background(gmsh, geom, front_xy, st)
         fld = gmsh.model.mesh.field.add("PostView")
         gmsh.model.mesh.field.setNumber(fld, "ViewTag", view)
@@ -239,19 +228,8 @@ def remesh(geom: Geometry, front_xy: NDArray, st: AdaptSettings) -> CSTMesh:
         gmsh.option.setNumber("Mesh.MeshSizeMax", st.h_max)
         gmsh.option.setNumber("Mesh.Algorithm", 6)
         gmsh.model.mesh.generate(2)
-        tags, coords, _ = gmsh.model.mesh.getNodes()
-        etypes, _, enodes = gmsh.model.mesh.getElements(2)
-    if 2 not in list(etypes):
-        raise SceneError("geometry: gmsh produced no triangles while remeshing")
-    tri = np.asarray(enodes[list(etypes).index(2)], dtype=np.int64).reshape(-1, 3)
-    index = np.full(int(np.max(tags)) + 1, -1, dtype=np.int64)
-    index[np.asarray(tags, dtype=np.int64)] = np.arange(len(tags))
-    p = np.asarray(coords).reshape(-1, 3)[:, :2].T.copy()
-    t = index[tri].T
-    used = np.unique(t)
-    remap = np.full(p.shape[1], -1, dtype=np.int64)
-    remap[used] = np.arange(used.size)
-    p, t = _rcm_order(p[:, used], remap[t])
+        p, t = read_triangles(gmsh, "remeshing")
+    p, t = _rcm_order(p, t)
     return CSTMesh.from_arrays(p, t)
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import logging
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -55,31 +56,33 @@ def _gmsh_session() -> Iterator[object]:
         gmsh.finalize()
 
 
-def _gmsh_mesh(geom: Geometry) -> tuple[NDArray, NDArray]:
-    with _gmsh_session() as gmsh:
-        gmsh.model.add("structure")  # type: ignore[attr-defined]
-        occ = gmsh.model.occ  # type: ignore[attr-defined]
-        if geom.kind == "rectangle":
-            occ.addRectangle(0.0, 0.0, 0.0, geom.length, geom.width)
-        elif geom.kind == "polygon":
-            pts = [occ.addPoint(x, y, 0.0) for x, y in geom.vertices]  # type: ignore[union-attr]
-            lines = [occ.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
-            occ.addPlaneSurface([occ.addCurveLoop(lines)])
-        else:
-            tags = [occ.addRectangle(x0, y0, 0.0, x1 - x0, y1 - y0)
-                    for x0, y0, x1, y1 in geom.rectangles]  # type: ignore[union-attr]
-            if len(tags) > 1:
-                occ.fuse([(2, tags[0])], [(2, t) for t in tags[1:]])
-                occ.removeAllDuplicates()
-        occ.synchronize()
-        gmsh.option.setNumber("Mesh.MeshSizeMin", geom.mesh_size)  # type: ignore[attr-defined]
-        gmsh.option.setNumber("Mesh.MeshSizeMax", geom.mesh_size)  # type: ignore[attr-defined]
-        gmsh.option.setNumber("Mesh.Algorithm", 6)  # type: ignore[attr-defined]  # Frontal-Delaunay
-        gmsh.model.mesh.generate(2)  # type: ignore[attr-defined]
-        tags, coords, _ = gmsh.model.mesh.getNodes()  # type: ignore[attr-defined]
-        etypes, _, enodes = gmsh.model.mesh.getElements(2)  # type: ignore[attr-defined]
+def add_geometry(occ: Any, geom: Geometry) -> None:
+    """The scene's shape in gmsh's OCC kernel (rectangle, polygon or union), synchronised."""
+    if geom.kind == "rectangle":
+        occ.addRectangle(0.0, 0.0, 0.0, geom.length, geom.width)
+    elif geom.kind == "polygon":
+        pts = [occ.addPoint(x, y, 0.0) for x, y in geom.vertices]  # type: ignore[union-attr]
+        lines = [occ.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
+        occ.addPlaneSurface([occ.addCurveLoop(lines)])
+    else:
+        tags = [occ.addRectangle(x0, y0, 0.0, x1 - x0, y1 - y0)
+                for x0, y0, x1, y1 in geom.rectangles]  # type: ignore[union-attr]
+        if len(tags) > 1:
+            occ.fuse([(2, tags[0])], [(2, t) for t in tags[1:]])
+            occ.removeAllDuplicates()
+    occ.synchronize()
+
+
+def read_triangles(gmsh: Any, what: str = "meshing") -> tuple[NDArray, NDArray]:
+    """Nodes ``(2, n)`` and triangles ``(3, m)`` of gmsh's current 2D mesh, unused nodes dropped.
+
+    Raises :class:`SceneError` (naming ``what``) when gmsh produced no triangles.
+    """
+    tags, coords, _ = gmsh.model.mesh.getNodes()
+    etypes, _, enodes = gmsh.model.mesh.getElements(2)
     if 2 not in list(etypes):
-        raise SceneError("geometry: gmsh produced no triangles (is the shape degenerate?)")
+        raise SceneError(f"geometry: gmsh produced no triangles while {what} (is the shape "
+                         "degenerate?)")
     tri = np.asarray(enodes[list(etypes).index(2)], dtype=np.int64).reshape(-1, 3)
     index = np.full(int(np.max(tags)) + 1, -1, dtype=np.int64)
     index[np.asarray(tags, dtype=np.int64)] = np.arange(len(tags))
@@ -91,6 +94,17 @@ def _gmsh_mesh(geom: Geometry) -> tuple[NDArray, NDArray]:
         remap[used] = np.arange(used.size)
         p, t = p[:, used], remap[t]
     return p, t
+
+
+def _gmsh_mesh(geom: Geometry) -> tuple[NDArray, NDArray]:
+    with _gmsh_session() as gmsh:
+        gmsh.model.add("structure")  # type: ignore[attr-defined]
+        add_geometry(gmsh.model.occ, geom)  # type: ignore[attr-defined]
+        gmsh.option.setNumber("Mesh.MeshSizeMin", geom.mesh_size)  # type: ignore[attr-defined]
+        gmsh.option.setNumber("Mesh.MeshSizeMax", geom.mesh_size)  # type: ignore[attr-defined]
+        gmsh.option.setNumber("Mesh.Algorithm", 6)  # type: ignore[attr-defined]  # Frontal-Delaunay
+        gmsh.model.mesh.generate(2)  # type: ignore[attr-defined]
+        return read_triangles(gmsh)
 
 
 def _crossed_mesh(length: float, width: float, h: float) -> tuple[NDArray, NDArray]:
