@@ -71,8 +71,25 @@ _S_TOL = 1e-14  # relative tolerance on g / (mu + |lam|) of the local plane-stre
 _S_MAX_ITER = 60
 
 
+class LameConstants:
+    """``mu`` and ``lam`` of an isotropic solid from its ``E`` and ``nu`` attributes."""
+
+    E: float
+    nu: float
+
+    @property
+    def mu(self) -> float:
+        """Shear modulus ``E / (2 (1 + nu))`` [Pa]."""
+        return self.E / (2.0 * (1.0 + self.nu))
+
+    @property
+    def lam(self) -> float:
+        """Three-dimensional Lamé constant ``E nu / ((1 + nu)(1 - 2 nu))`` [Pa]."""
+        return self.E * self.nu / ((1.0 + self.nu) * (1.0 - 2.0 * self.nu))
+
+
 @dataclass(frozen=True)
-class Material:
+class Material(LameConstants):
     """Compressible neo-Hookean sheet material in plane stress.
 
     Attributes
@@ -107,16 +124,6 @@ class Material:
             )
         if self.model != "neo-hookean":
             raise ValueError(f"Material: model must be 'neo-hookean', got {self.model!r}")
-
-    @property
-    def mu(self) -> float:
-        """Shear modulus ``E / (2 (1 + nu))`` [Pa]."""
-        return self.E / (2.0 * (1.0 + self.nu))
-
-    @property
-    def lam(self) -> float:
-        """Three-dimensional Lamé constant ``E nu / ((1 + nu)(1 - 2 nu))`` [Pa]."""
-        return self.E * self.nu / ((1.0 + self.nu) * (1.0 - 2.0 * self.nu))
 
     @classmethod
     def acetal(cls) -> Material:

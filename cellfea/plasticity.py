@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellfea.hardening import ACETAL_HARDENING_ALPHA, ACETAL_HARDENING_TAU, IsotropicHardening
-from cellfea.material import ACETAL_E, ACETAL_NU
+from cellfea.material import ACETAL_E, ACETAL_NU, LameConstants
 
 __all__ = [
     "J2Material",
@@ -51,7 +51,7 @@ _SQRT6 = np.sqrt(6.0)
 
 
 @dataclass(frozen=True)
-class J2Material:
+class J2Material(LameConstants):
     """Elastoplastic sheet: Hencky elasticity (E, nu) and J2 flow with a hardening table.
 
     Attributes
@@ -111,16 +111,6 @@ class J2Material:
             )
         if self.model != "j2-hencky":
             raise ValueError(f"J2Material: model must be 'j2-hencky', got {self.model!r}")
-
-    @property
-    def mu(self) -> float:
-        """Shear modulus ``G = E / (2 (1 + nu))`` [Pa]."""
-        return self.E / (2.0 * (1.0 + self.nu))
-
-    @property
-    def lam(self) -> float:
-        """Three-dimensional Lamé constant [Pa]."""
-        return self.E * self.nu / ((1.0 + self.nu) * (1.0 - 2.0 * self.nu))
 
     @property
     def K(self) -> float:
