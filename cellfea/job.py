@@ -30,7 +30,7 @@ import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -42,6 +42,10 @@ from cellfea.geometry import CellGeometry
 from cellfea.material import Material, material_from_spec
 from cellfea.plasticity import J2Material
 from cellfea.solve import SolverOptions
+from cellfea.states import PathStates
+
+if TYPE_CHECKING:
+    from cellfea.handover import Handover
 
 __all__ = ["CellJob", "CellRun", "MeshSpec", "SweepSpec", "run_cell"]
 
@@ -121,6 +125,14 @@ class SweepSpec:
     reload
         After the backward sweep, reload forward to ``eps_max`` (a third sweep, branch 2:
         the loading / unloading / reloading path of an elastoplastic cell).
+    handover
+        After the solve, compute what the cell hands the continuum besides W
+        (:func:`cellfea.handover.cell_handover`): Eq. 5's mu at the closed state and the
+        open well and the elastic-limit report, into ``curve.homogenised``. Cheap (a few
+        linear solves per state); on by default.
+    probe_lowest
+        With ``handover``, also probe the open well for a lower equilibrium (10-20 Newton
+        solves; off by default).
     """
 
     eps_max: float = 0.35
@@ -128,12 +140,14 @@ class SweepSpec:
     eps_min_backward: float = 0.15
     stop_past_crossing: bool = True
     reload: bool = False
+    handover: bool = True
+    probe_lowest: bool = False
 
     def __post_init__(self) -> None:
         em = _finite("eps_max", self.eps_max, "SweepSpec")
         if not em > 0:
             raise ValueError(f"SweepSpec: eps_max must be > 0, got {self.eps_max!r}")
-        for name in ("backward", "stop_past_crossing", "reload"):
+        for name in ("backward", "stop_past_crossing", "reload", "handover", "probe_lowest"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"SweepSpec: {name} must be true or false, got "
                                  f"{getattr(self, name)!r}")
@@ -243,7 +257,12 @@ class CellRun:
     failure
         Why the solve stopped early (``None`` when ``complete``).
     mesh_s, solve_s
-        Wall times [s] of meshing and of the solve.
+        Wall times [s] of meshing and of the solve (the hand-over included).
+    states
+        The converged states, one per curve point (:class:`cellfea.states.PathStates`).
+    handover
+        The hand-over (:class:`cellfea.handover.Handover`: mu, elastic limit) when the
+        sweep asked for it and it could be computed, else ``None``.
     """
 
     job: CellJob
@@ -253,6 +272,8 @@ class CellRun:
     failure: str | None
     mesh_s: float
     solve_s: float
+    states: PathStates | None = field(default=None, compare=False, repr=False)
+    handover: Handover | None = field(default=None, compare=False, repr=False)
 
     @property
     def forward_complete(self) -> bool:
@@ -292,6 +313,7 @@ def run_cell(job: CellJob) -> CellRun:
     t_mesh = time.perf_counter() - t0
     sw = job.sweep
     failure = None
+    states = PathStates()
     try:
         curve = _solve.solve_cell(
             mesh,
@@ -303,12 +325,37 @@ def run_cell(job: CellJob) -> CellRun:
             stop_past_crossing=sw.stop_past_crossing,
             reload=sw.reload,
             geometry=mesh.meta.get("geometry", job.geometry.to_dict()),
+            on_point=states,
         )
     except _solve.CellSolveError as exc:
         if exc.curve is None:
             raise
         curve, failure = exc.curve, str(exc)
         logger.warning("cell solve stopped early (partial curve kept): %s", exc)
+    ho = _handover(job, mesh, curve, states) if sw.handover else None
+    if ho is not None:
+        curve = ho.curve
     return CellRun(job, curve, mesh, failure is None, failure, t_mesh,
-                   time.perf_counter() - t0 - t_mesh)
+                   time.perf_counter() - t0 - t_mesh, states=states, handover=ho)
+
+
+def _handover(job: CellJob, mesh: CellMesh, curve: EnergyCurve,
+              states: PathStates) -> Handover | None:
+    """:func:`cellfea.handover.cell_handover` of a solved run; ``None`` (logged) if it fails.
+
+    A partial curve may lack the open well or hold fewer states than points: the hand-over
+    is then skipped with a warning, never the curve.
+    """
+    from cellfea.handover import cell_handover
+
+    if len(states) != curve.n:
+        logger.warning("cell hand-over skipped: %d states for %d curve points", len(states),
+                       curve.n)
+        return None
+    try:
+        return cell_handover(mesh, job.material, curve, states, options=job.solver,
+                             geometry=job.geometry, probe_lowest=job.sweep.probe_lowest)
+    except (ValueError, RuntimeError, np.linalg.LinAlgError) as exc:
+        logger.warning("cell hand-over (mu, elastic limit) failed: %s", exc)
+        return None
 
