@@ -8,6 +8,10 @@ unless ``--no-backward``, back from the end state. Writes
 - ``curve.npz`` + ``curve.json``: the :class:`cellfea.curve.EnergyCurve` (for ``samm fit``);
 - ``curve.png``: W(eps_vol) of both branches and their lower envelope;
 - ``mesh.vtu``: the reference mesh (meshio), with subdomain tags;
+- ``states.pvd`` + ``states/*.vtu`` + ``states.json``: the deformed states along the path
+  (displacement, principal strain, von Mises stress; every ``--states-every``-th sample
+  plus the rest state, barrier, fold and open well; all with ``--all-states``;
+  :mod:`pipelines.cell_states`);
 - ``cell_states.png``, ``cell_dimensions.png`` with ``--plot``: drawings of the cell;
 - ``run.json``: provenance, timings, step counts, branch switches, failure if any.
 
@@ -110,6 +114,13 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
             f"--{name}", type=float, default=None, help=f"cell dimension {name} [{unit}]"
         )
     p.add_argument("--plot", action="store_true", help="also draw the cell (PNG)")
+    # -- issue 16: deformed states (PVD) --
+    p.add_argument("--states-every", type=int, default=5,
+                   help="write every k-th sample's deformed state to states.pvd (default 5; "
+                   "the rest state, barrier, fold and open well always)")
+    p.add_argument("--all-states", action="store_true",
+                   help="write every sample's deformed state (states.pvd)")
+    # -- end issue 16 --
     p.set_defaults(run=run)
     return p
 
@@ -142,8 +153,11 @@ def _material(args: argparse.Namespace):
     return m
 
 
-def _plot_curve(curve: Any, path: Path) -> None:
-    """W(eps) of both branches and the lower envelope; a second panel zooms on the well."""
+def _plot_curve(curve: Any, path: Path, states: dict[str, Any] | None = None) -> None:
+    """W(eps) of both branches and the lower envelope; a second panel zooms on the well.
+
+    ``states``: ``states.json``'s record; its tagged samples are marked and named by file.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -170,6 +184,7 @@ def _plot_curve(curve: Any, path: Path) -> None:
         if well:
             ax.plot([feat.eps_b], [feat.W_b], "v", color="C3", ms=8, label="barrier")
             ax.plot([feat.eps_s], [feat.W_s], "^", color="C2", ms=8, label="open well")
+        _mark_states(ax, states)
         ax.set_xlabel(r"$\varepsilon_{vol}$")
         ax.set_ylabel(r"$W$ [Pa]")
         ax.grid(alpha=0.3)
@@ -187,9 +202,25 @@ def _plot_curve(curve: Any, path: Path) -> None:
             f"({100 * feat.barrier / feat.W_s:.0f} % of W_s)",
             fontsize=9,
         )
-    fig.tight_layout()
+    if states:
+        named = [f"{Path(r['file']).name}: {'+'.join(r['tags'])}" for r in states["states"]
+                 if r["tags"]]
+        fig.text(0.01, 0.005, "deformed states (ParaView): states.pvd, "
+                 f"{len(states['states'])} files; " + ", ".join(named), fontsize=6)
+        fig.tight_layout(rect=(0, 0.04, 1, 1))
+    else:
+        fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def _mark_states(ax: Any, states: dict[str, Any] | None) -> None:
+    """Open circles at the samples written to ``states.pvd``."""
+    if not states:
+        return
+    e = [r["eps_vol"] for r in states["states"]]
+    W = [r["W"] for r in states["states"]]
+    ax.plot(e, W, "o", mfc="none", mec="0.3", ms=6, lw=0, label="in states.pvd")
 
 
 def _job(args: argparse.Namespace):
@@ -224,6 +255,8 @@ def run(args: argparse.Namespace) -> int:
     from fitting.io import write_vtu
 
     try:
+        if args.states_every < 1:
+            raise ValueError(f"--states-every: need an integer >= 1, got {args.states_every}")
         job = _job(args)
     except (ValueError, TypeError) as exc:
         logger.error("%s", exc)
@@ -247,8 +280,10 @@ def run(args: argparse.Namespace) -> int:
     elif not cell.complete:
         logger.warning("backward sweep stopped early (curve kept): %s", failure)
     curve.save(out / "curve")
-    _plot_curve(curve, out / "curve.png")
-    files = ["curve.npz", "curve.json", "curve.png", "mesh.vtu"]
+    states, state_files = _write_states(out, cell, args)
+    _plot_curve(curve, out / "curve.png", states)
+    files = ["curve.npz", "curve.json", "curve.png", "mesh.vtu", *state_files]
+    _log_handover(cell)
     if args.plot:
         from cellfea.drawing import save_drawings
 
@@ -294,6 +329,39 @@ def run(args: argparse.Namespace) -> int:
         out,
     )
     return status
+
+
+# -- issue 16: hand-over summary and deformed states --
+def _log_handover(cell: Any) -> None:
+    """Log mu (closed, open) with units and the elastic-limit margin line."""
+    h = cell.curve.homogenised
+    if not h or cell.handover is None:
+        logger.warning("samm cell: no hand-over (mu, elastic limit) for this curve")
+        return
+    mo = h.get("mu_open")
+    logger.info("samm cell: Eq. 5 mu: closed %.6g Pa, open %s (curve.json homogenised)",
+                h["mu_closed"], "- (no open well)" if mo is None else f"{mo:.6g} Pa")
+    logger.info("samm cell: %s", cell.handover.limit.message())
+
+
+def _write_states(out: Path, cell: Any, args: argparse.Namespace
+                  ) -> tuple[dict[str, Any] | None, list[str]]:
+    """``states.pvd`` of the path; ``(states.json record, files)``, ``(None, [])`` if none."""
+    from fitting.features import curve_features
+    from pipelines.cell_states import write_state_series
+
+    if cell.states is None or len(cell.states) != cell.curve.n:
+        logger.warning("samm cell: no states kept; states.pvd not written")
+        return None, []
+    try:
+        f = curve_features(cell.curve)
+        eps_b, eps_s = (f.eps_b, f.eps_s) if f.bistable else (None, None)
+    except ValueError:
+        eps_b = eps_s = None
+    every = 1 if args.all_states else args.states_every
+    files = write_state_series(out, cell, every, eps_b, eps_s)
+    return json.loads((out / "states.json").read_text()), files
+# -- end issue 16 --
 
 
 def _energies(curve: Any) -> dict[str, Any]:
