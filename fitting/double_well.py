@@ -107,6 +107,12 @@ class DoubleWell:
         How it was obtained (method, conditions, residuals, source); free-form JSON.
     domain
         Strain interval over which it was fitted, if any.
+    handover
+        What the cell hands the continuum besides chi, if known (``samm fit`` of a cell
+        FEA curve): ``{"mu_closed", "mu_open"}`` [Pa] (Eq. 5's mu at the closed state and
+        the open well, docs/homogenisation.md) and ``"L"`` [m] (the cell size, the
+        continuum's ``[model] length``, docs/continuum_length.md). Written to JSON only
+        when given; older files without it load with ``None``.
 
     Examples
     --------
@@ -120,6 +126,7 @@ class DoubleWell:
     name: str = ""
     fit: dict[str, Any] = field(default_factory=dict, compare=False)
     domain: tuple[float, float] | None = None
+    handover: dict[str, Any] | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         c = tuple(float(x) for x in self.coeffs)
@@ -292,6 +299,7 @@ class DoubleWell:
             "domain": None if self.domain is None else list(self.domain),
             "features": self.features.to_dict(),
             "fit": self.fit,
+            **({} if self.handover is None else {"handover": dict(self.handover)}),
         }
 
     @classmethod
@@ -311,6 +319,7 @@ class DoubleWell:
             name=str(data.get("name", "")),
             fit=dict(data.get("fit", {})),
             domain=None if dom is None else (float(dom[0]), float(dom[1])),
+            handover=None if data.get("handover") is None else dict(data["handover"]),
         )
 
     def save(self, path: str | Path) -> None:

@@ -76,6 +76,7 @@ def load_curve_samples(path: Path) -> tuple[EnvelopeSamples, dict[str, Any]]:
             "n_points": curve.n,
             "branches": sorted(int(b) for b in np.unique(curve.branch)),
             "geometry": curve.geometry,
+            "handover": curve_handover(curve.homogenised, curve.geometry),
         }
         return samples, info
     if path.suffix == ".npz" and path.exists():
@@ -95,6 +96,27 @@ def load_curve_samples(path: Path) -> tuple[EnvelopeSamples, dict[str, Any]]:
     raise CurveInputError(
         f"{path}: not an EnergyCurve (stem.npz + stem.json) nor a .csv/.txt/.npz table"
     )
+
+
+def curve_handover(homogenised: dict[str, Any], geometry: dict[str, Any]
+                   ) -> dict[str, Any] | None:
+    """``{mu_closed, mu_open [Pa], L [m]}`` of a cell curve's hand-over, ``None`` if absent.
+
+    ``homogenised``: :attr:`cellfea.curve.EnergyCurve.homogenised` (filled by the cell
+    FEA's hand-over, :func:`cellfea.handover.cell_handover`); ``geometry``: the curve's
+    cell geometry (``L``, the cell size, is the continuum's ``[model] length``).
+    """
+    if not homogenised or homogenised.get("mu_closed") is None:
+        return None
+    L = geometry.get("L") if isinstance(geometry, dict) else None
+    lim = homogenised.get("elastic_limit") or {}
+    return {"mu_closed": float(homogenised["mu_closed"]),
+            "mu_open": None if homogenised.get("mu_open") is None
+            else float(homogenised["mu_open"]),
+            "L": None if L is None else float(L),
+            "units": {"mu_closed": "Pa", "mu_open": "Pa", "L": "m"},
+            "elastic_limit_margin": lim.get("margin"),
+            "elastic_limit_exceeded": lim.get("exceeded")}
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -220,6 +242,11 @@ def run(args: argparse.Namespace) -> int:
     except FitError as exc:
         logger.error("no double_well.json written: %s (see %s)", exc, out / "fit.json")
         return 1
+    if info.get("handover") is not None:  # issue 16: mu (closed, open) and L beside chi
+        well = dataclasses.replace(well, handover=info["handover"])
+        h = info["handover"]
+        logger.info("hand-over: mu closed %.6g Pa, open %s, L = %s m", h["mu_closed"],
+                    "-" if h["mu_open"] is None else f"{h['mu_open']:.6g} Pa", h["L"])
     well.save(out / "double_well.json")
     prov = Provenance(
         settings={
