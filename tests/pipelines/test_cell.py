@@ -65,6 +65,37 @@ def test_samm_cell_writes_curve_plot_mesh_and_run_record(tmp_path):
     # the Newton tolerance. A wrong stress (or a wrong dPi/dFbar of contact) misses by O(1).
     gap = _hill_mandel_gap(curve)
     assert gap < 1e-4, f"W(0.01) = {curve.W[-1]:.4g} Pa, |W - int tr P deps| / W = {gap:.2e}"
+    _check_states_and_handover(out, curve, meshio)
+
+
+def _check_states_and_handover(out, curve, meshio):
+    """states.pvd / states.json and the hand-over record of a closed-branch-only run."""
+    # the hand-over ran: a closed-state mu, no open one (no backward sweep)
+    h = curve.homogenised
+    assert h["mu_closed"] > 0 and h["mu_open"] is None
+    assert h["elastic_limit"]["exceeded"] is False
+    meta = json.loads((out / "states.json").read_text())
+    idx = [r["index"] for r in meta["states"]]
+    # every 5th sample plus the last one (tagged) and the rest state
+    assert idx == sorted({*range(0, curve.n, 5), curve.n - 1})
+    assert "rest" in meta["states"][0]["tags"] and "sweep_end" in meta["states"][-1]["tags"]
+    pvd = (out / "states.pvd").read_text()
+    assert pvd.count("<DataSet") == len(idx)
+    rest = meshio.read(out / meta["states"][0]["file"])
+    assert np.all(rest.point_data["displacement"] == 0.0)  # q = 0, eps = 0: no motion
+    assert np.all(rest.cell_data["von_mises_kirchhoff"][0] == 0.0)
+    end = meshio.read(out / meta["states"][-1]["file"])
+    eps = meta["states"][-1]["eps_vol"]
+    assert eps == pytest.approx(curve.eps_vol[-1])
+    # u = (Fbar - I) X + w with Fbar = (1 + eps) I: displacement - fluctuation = eps X
+    du = end.point_data["displacement"] - end.point_data["fluctuation"]
+    np.testing.assert_allclose(du[:, :2], eps * end.points[:, :2], rtol=0, atol=1e-14)
+    ps = end.cell_data["principal_strain"][0]
+    # the largest element strain is the elastic-limit record's maximum at that state
+    # (both: max over the quadrature points of max |lambda_i - 1|)
+    assert ps.max() == pytest.approx(meta["states"][-1]["max_principal_strain"], rel=1e-12)
+    assert ps.max() <= h["elastic_limit"]["max_value"] * (1 + 1e-12)
+    assert ps.max() >= eps  # the ligaments strain more than the mean dilation
 
 
 @pytest.mark.slow
