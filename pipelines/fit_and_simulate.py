@@ -39,6 +39,17 @@ file (TOML) lists ``[[cells]]`` and a ``[scene]``:
     A scene table (README "Scenes") whose ``[scene.designs.NAME]`` entries may say
     ``cell = "cell name"``: the cell's fitted double well. Cells that no design names are
     computed and reported only.
+``[handover]`` (optional)
+    What the cells hand the scene besides chi (issue 16). Every FEA cell computes Eq. 5's
+    mu at its closed state and its open well (:func:`cellfea.handover.cell_handover`) and
+    has the size ``L`` (``CellGeometry.L``). A ``[scene.material]`` or ``[[scene.regions]]``
+    table without ``mu`` gets the mu of the cell its ``design`` names, or for a
+    ``grading`` the mean of its two end cells' mu (one mu per region); the scene's
+    ``[model] length`` (if not given) is the cells' ``L``. ``mu = "open"`` (default: the
+    structure starts open) or ``"closed"``: which state's mu; ``length = true`` (default);
+    ``compare_mu = false`` (default): also simulate with the other state's mu into
+    ``simulation_<state>/`` and put both fronts in the report. ``beta`` [Pa s] is never
+    derived (an elastic cell has no dissipation): the scene gives it.
 
 Writes into ``--out``: ``cells/NAME/`` (``curve.npz/json``, ``curve.png``, ``mesh.vtu`` for
 FEA cells, ``double_well.json``, ``cell.json``), ``cells.png`` (every W(eps) with its fit
@@ -110,7 +121,7 @@ def load_pipeline(path: Path) -> dict[str, Any]:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise PipelineError(f"pipeline {path}: not valid TOML: {exc}") from exc
-    _check_keys(data, {"schema", "name", "cells", "scene"}, "pipeline")
+    _check_keys(data, {"schema", "name", "cells", "scene", "handover"}, "pipeline")
     if data.get("schema") != SCHEMA:
         raise PipelineError(f"schema: this samm reads schema = {SCHEMA}, got "
                             f"{data.get('schema')!r}")
@@ -140,6 +151,7 @@ def load_pipeline(path: Path) -> dict[str, Any]:
             _check_fit(c["fit"], f"{where}.fit")
     if "scene" not in data:
         raise PipelineError("scene: required table missing")
+    data["handover"] = _check_handover(data.get("handover", {}))
     for dn, d in data["scene"].get("designs", {}).items():
         if isinstance(d, dict) and "cell" in d:
             _check_keys(d, {"cell"}, f"scene.designs.{dn}")
@@ -167,10 +179,11 @@ def _check_fit(fit: Any, where: str) -> dict[str, Any]:
 
 # -- cells -----------------------------------------------------------------------------------
 # samm run's defaults where they differ from cellfea.job's (passed explicitly, so that the
-# command's numbers stay): acetal, a full backward sweep to eps = 0 and the mesh of
+# command's numbers stay): a full backward sweep to eps = 0 and the mesh of
 # cellfea.geometry.build_cell_mesh's signature (hinges 0.25 c, far field 0.06 L, no corner
-# refinement)
-FEA_DEFAULTS: dict[str, Any] = {"material": "acetal-elastic", "eps_max": 0.35, "backward": True,
+# refinement); latex (issue 16: elastic acetal exceeds its elastic limit 20-150x in the
+# ligaments, latex stays elastic along the whole path)
+FEA_DEFAULTS: dict[str, Any] = {"material": "latex", "eps_max": 0.35, "backward": True,
                                 "eps_min_backward": 0.0}
 FEA_MESH_DEFAULTS: dict[str, Any] = {"h_hinge": 0.25, "h_max": 0.06, "h_corner": None}
 
@@ -312,10 +325,10 @@ def _cell(cell: dict[str, Any], base: Path, out: Path, cache: CellCache, job: Ce
     cell_dir = out / "cells" / name
     cell_dir.mkdir(parents=True, exist_ok=True)
     rec: dict[str, Any] = {"name": name}
-    eps = W = None
+    eps = W = curve = None
     if job is not None:
         curve, info = _run_fea(job, cell_dir, cache, fresh)
-        rec.update(source="fea", **info)
+        rec.update(source="fea", geometry=curve.geometry, **info)
         samples = EnvelopeSamples.from_curve(curve)
         eps, W = samples.eps, samples.W
         well, finfo = _fit(samples, _check_fit(cell.get("fit", DEFAULT_FIT), "fit"))
@@ -344,8 +357,9 @@ def _cell(cell: dict[str, Any], base: Path, out: Path, cache: CellCache, job: Ce
             rec["source"] = key
         finfo = {}
     rec.update(finfo)
+    rec["handover"] = _cell_handover(job, curve if job is not None else None, rec, well)
     if well is not None:
-        well = dataclasses.replace(well, name=name)
+        well = dataclasses.replace(well, name=name, handover=rec["handover"] or well.handover)
         well.save(cell_dir / "double_well.json")
         f = well.features
         rec.update(coeffs=list(well.coeffs), bistable=f.bistable, eps_b=f.eps_b, chi_b=f.chi_b,
@@ -419,6 +433,130 @@ def _scene_table(data: dict[str, Any], cells: dict[str, dict[str, Any]], smoke: 
     return t
 
 
+# -- issue 16: the cells' hand-over (mu, L) into the scene ------------------------------------
+MU_STATES = ("open", "closed")
+HANDOVER_DEFAULTS: dict[str, Any] = {"mu": "open", "length": True, "compare_mu": False}
+
+
+def _check_handover(t: Any) -> dict[str, Any]:
+    """The ``[handover]`` table with its defaults (:data:`HANDOVER_DEFAULTS`).
+
+    ``mu``: which state's Eq. 5 mu the cells hand over (``"open"``: the structure starts
+    open; ``"closed"``); ``length``: set the scene's ``[model] length`` to the cells' size
+    ``L`` when the scene does not give one; ``compare_mu``: also simulate with the other
+    state's mu (``simulation_<state>/``) and report the difference.
+    """
+    _check_keys(t, set(HANDOVER_DEFAULTS), "handover")
+    h = {**HANDOVER_DEFAULTS, **t}
+    if h["mu"] not in MU_STATES:
+        raise PipelineError(f"handover.mu: one of {list(MU_STATES)}, got {h['mu']!r}")
+    for k in ("length", "compare_mu"):
+        if not isinstance(h[k], bool):
+            raise PipelineError(f"handover.{k}: true or false, got {h[k]!r}")
+    return h
+
+
+def _cell_handover(job: CellJob | None, curve: Any, rec: dict[str, Any],
+                   well: DoubleWell | None) -> dict[str, Any] | None:
+    """``{mu_closed, mu_open, L, ...}`` of a cell, ``None`` when it has none (a quartic).
+
+    From its FEA curve, its curve file or its double_well.json.
+    """
+    from pipelines.fit import curve_handover
+
+    if curve is not None:
+        return curve_handover(curve.homogenised, curve.geometry)
+    if isinstance(rec.get("curve"), dict) and rec["curve"].get("handover"):
+        return rec["curve"]["handover"]
+    return None if well is None else well.handover
+
+
+def _mu_of(cell: dict[str, Any], state: str, where: str) -> float:
+    h = cell.get("handover") or {}
+    mu = h.get(f"mu_{state}")
+    if mu is None:
+        raise PipelineError(f"{where}: cell {cell['name']!r} hands over no {state}-state mu "
+                            f"(give mu [Pa] explicitly)")
+    return float(mu)
+
+
+def _region_mu(region: dict[str, Any], design_cell: dict[str, str],
+               cells: dict[str, dict[str, Any]], state: str, where: str) -> float | None:
+    """The derived mu of a region table; ``None`` when it names no design (base's mu).
+
+    Its design's cell mu, or for a grading the mean of its two end cells' mu (one mu per
+    region: Eq. 5 has one mu per element and the scene one per region).
+    """
+    names = ([region["design"]] if "design" in region else
+             [region["grading"]["start"], region["grading"]["end"]] if "grading" in region
+             else [])
+    if not names:
+        return None
+    mus = []
+    for dn in names:
+        if dn not in design_cell:
+            raise PipelineError(f"{where}: design {dn!r} comes from no cell, so it has no "
+                                f"derived mu; give mu [Pa] explicitly")
+        mus.append(_mu_of(cells[design_cell[dn]], state, where))
+    return float(np.mean(mus))
+
+
+def _apply_handover(t: dict[str, Any], data: dict[str, Any], cells: dict[str, dict[str, Any]],
+                    state: str, smoke: bool) -> dict[str, Any]:
+    """Fill the scene table's mu (per region) and ``[model] length`` from the cells.
+
+    A ``mu`` or ``[model] length`` the scene gives is kept (reported as ``given``).
+    Returns the record of what was set: ``regions`` (name, designs, mu, source), ``length``.
+    """
+    design_cell = {dn: d["cell"] for dn, d in data["scene"].get("designs", {}).items()
+                   if isinstance(d, dict) and "cell" in d}
+    rec: dict[str, Any] = {"mu_state": state, "regions": []}
+    tables = [("material", t.get("material", {}))] + [
+        (f"regions[{i}]", r) for i, r in enumerate(t.get("regions", []))]
+    for where, r in tables:
+        given = "mu" in r
+        if not given:
+            mu = _region_mu(r, design_cell, cells, state, f"scene.{where}")
+            if mu is not None:
+                r["mu"] = mu
+        rec["regions"].append({"region": where, "design": r.get("design"),
+                               "grading": None if "grading" not in r else
+                               [r["grading"]["start"], r["grading"]["end"]],
+                               "mu": r.get("mu"), "mu_source": "given" if given else
+                               ("cell" if "mu" in r else "base")})
+    Ls = sorted({cells[c]["handover"]["L"] for c in design_cell.values()
+                 if (cells[c].get("handover") or {}).get("L") is not None})
+    model = t.setdefault("model", {})
+    if "length" in model:
+        rec["length"], rec["length_source"] = model["length"], "given"
+    elif data["handover"]["length"] and Ls:
+        if Ls[-1] > Ls[0] * (1 + 1e-9):
+            raise PipelineError(f"scene.model.length: the cells have different sizes L {Ls} "
+                                f"m; give [scene.model] length explicitly")
+        model["length"] = Ls[0]
+        rec["length"], rec["length_source"] = Ls[0], "cell L"
+    else:
+        rec["length"], rec["length_source"] = model.get("length", 0.0), "default"
+    if not model:
+        t.pop("model")
+    if smoke and rec["length"]:  # the smoke scene's coarse mesh may not under-resolve ell
+        g = t["geometry"]
+        g["mesh_size"] = min(float(g["mesh_size"]), float(rec["length"]))
+    return rec
+
+
+def _sim_record(out: Path) -> dict[str, Any]:
+    """The report's simulation numbers from ``out/summary.json``."""
+    summary = json.loads((out / "summary.json").read_text())
+    sim = {k: summary[k] for k in ("status", "stop_reason", "steps", "newton_iterations",
+                                   "wall_s", "t_final")}
+    sim.update(velocity=summary["front"]["velocity"], width=summary["front"]["width"],
+               velocity_profile=summary["front"]["velocity_profile"],
+               monitors=summary["monitors"])
+    return sim
+# -- end issue 16 --
+
+
 def _fmt(v: Any) -> str:
     """How report.md writes a number (the test reads it back against report.json)."""
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
@@ -489,6 +627,7 @@ def _markdown(rep: dict[str, Any]) -> str:
                      + (f" (fit failed: {c['fit_failure']})" if c.get("fit_failure") else "")
                      + (f" (FEA stopped early: {c['failure']})" if c.get("failure") else ""))
     lines += ["", "![fitted wells](chi.png)", "", "![cell curves](cells.png)", ""]
+    lines += _handover_markdown(rep)
     sim = rep["simulation"]
     lines += ["## Simulation", "", f"Scene `{rep['scene']}` (scene.toml); designs from cells: "
               + ", ".join(f"{k} <- {v}" for k, v in rep["design_cells"].items()) + ".", "",
@@ -502,6 +641,61 @@ def _markdown(rep: dict[str, Any]) -> str:
               "![snapshots](simulation/snapshots.png)", "", "## Files", ""]
     lines += [f"- `{f}`" for f in rep["files"]]
     return "\n".join(lines) + "\n"
+
+
+# -- issue 16: the chain per cell in report.md --
+CHAIN_COLUMNS = ("c", "L", "curve_eps_b", "eps_b", "curve_barrier", "barrier",
+                 "barrier_error", "curve_eps_s", "eps_s", "eps_s_error", "mu_closed", "mu_open",
+                 "limit_margin")
+
+
+def _chain_row(c: dict[str, Any]) -> list[Any]:
+    h = c.get("handover") or {}
+    geo = (c.get("geometry") or {})
+    vals = {"c": geo.get("c"), "L": h.get("L", geo.get("L")), "mu_closed": h.get("mu_closed"),
+            "mu_open": h.get("mu_open"), "limit_margin": h.get("elastic_limit_margin")}
+    return [vals[k] if k in vals else c.get(k) for k in CHAIN_COLUMNS]
+
+
+def _handover_markdown(rep: dict[str, Any]) -> list[str]:
+    """The chain per cell (geometry -> W features -> chi fit -> mu, L) and the scene."""
+    sh = rep.get("scene_handover")
+    cells = [c for c in rep["cells"] if c.get("handover")]
+    if not sh or not cells:
+        return []
+    lines = ["## Hand-over: cell -> chi, mu, L -> scene", "",
+             "Per cell: hinge thickness c and cell size L [m] (geometry); the curve's barrier "
+             "strain eps_b, barrier seen from the open well (chi units, W/3) and open-well "
+             "strain eps_s beside the fitted chi's (curve_* = FEA curve, *_error = fit / "
+             "curve - 1, held within 5 %); Eq. 5's mu [Pa] at the closed state and at the "
+             "open well, from the cell FEA's isochoric shear (docs/homogenisation.md); "
+             "limit_margin = largest strain along the path / the material's elastic limit "
+             "(< 1: elastic).", "",
+             "| cell | " + " | ".join(CHAIN_COLUMNS) + " |",
+             "|---|" + "---|" * len(CHAIN_COLUMNS)]
+    lines += [f"| {c['name']} | " + " | ".join(_fmt(v) for v in _chain_row(c)) + " |"
+              for c in cells]
+    lines += ["", f"Scene: mu of the **{sh['mu_state']}** state, per region (a graded region "
+              "takes the mean of its two end cells' mu; Eq. 5 has one mu per element); "
+              f"[model] length = {_fmt(sh['length'])} m ({sh['length_source']}); beta is the "
+              "scene's explicit input.", "", "| region | design | mu [Pa] | mu from |",
+              "|---|---|---|---|"]
+    for r in sh["regions"]:
+        d = r["design"] or ("" if not r["grading"] else " -> ".join(r["grading"]))
+        lines.append(f"| {r['region']} | {d} | {_fmt(r['mu'])} | {r['mu_source']} |")
+    cmp_ = sh.get("compare")
+    if cmp_:
+        a, b = rep["simulation"], cmp_["simulation"]
+        lines += ["", f"The front with the {sh['mu_state']}-state mu against the "
+                  f"{cmp_['mu_state']}-state mu (same scene otherwise; "
+                  f"`simulation_{cmp_['mu_state']}/`):", "",
+                  f"| front | mu {sh['mu_state']} | mu {cmp_['mu_state']} |", "|---|---|---|"]
+        lines += [f"| {k} | {_fmt(a.get(k))} | {_fmt(b.get(k))} |"
+                  for k in ("status", "velocity", "width", "steps", "t_final")]
+        lines += [f"| mu ({r['region']}) | {_fmt(r['mu'])} | {_fmt(q['mu'])} |"
+                  for r, q in zip(sh["regions"], cmp_["regions"], strict=True)]
+    return [*lines, ""]
+# -- end issue 16 --
 
 
 def _cells_plot(path: Path, out: Path, cells: list[dict[str, Any]]) -> None:
@@ -550,18 +744,26 @@ def run_pipeline(path: Path, out: Path, cache: Path | None = None, smoke: bool =
     _plot_wells(out / "chi.png", cells)
     _cells_plot(out / "cells.png", out, cells)
     table = _scene_table(data, by_name, smoke)
+    state = data["handover"]["mu"]
+    scene_handover = _apply_handover(table, data, by_name, state, smoke)
     try:
         scene = scene_from_dict(table, base_dir=base, source=str(path))
     except SceneError as exc:
         raise PipelineError(f"scene: {exc}") from exc
     (out / "scene.toml").write_text(scene.dumps())
     res = simulate(scene, out / "simulation", progress=False)
-    summary = json.loads((out / "simulation" / "summary.json").read_text())
-    sim = {k: summary[k] for k in ("status", "stop_reason", "steps", "newton_iterations",
-                                   "wall_s", "t_final")}
-    sim.update(velocity=summary["front"]["velocity"], width=summary["front"]["width"],
-               velocity_profile=summary["front"]["velocity_profile"],
-               monitors=summary["monitors"])
+    sim = _sim_record(out / "simulation")
+    if data["handover"]["compare_mu"]:  # the same scene with the other state's mu
+        other = next(m for m in MU_STATES if m != state)
+        t2 = _scene_table(data, by_name, smoke)
+        scene_handover["compare"] = _apply_handover(t2, data, by_name, other, smoke)
+        try:
+            scene2 = scene_from_dict(t2, base_dir=base, source=str(path))
+        except SceneError as exc:
+            raise PipelineError(f"scene ({other}-state mu): {exc}") from exc
+        (out / f"scene_{other}.toml").write_text(scene2.dumps())
+        simulate(scene2, out / f"simulation_{other}", progress=False)
+        scene_handover["compare"]["simulation"] = _sim_record(out / f"simulation_{other}")
     files = sorted(str(p.relative_to(out)) for p in out.rglob("*")
                    if p.is_file() and "cache" not in p.relative_to(out).parts)
     files += ["report.json", "report.md", "run.json"]
@@ -572,7 +774,7 @@ def run_pipeline(path: Path, out: Path, cache: Path | None = None, smoke: bool =
         "cells": [{k: v for k, v in c.items() if k != "well"} for c in cells],
         "design_cells": {dn: d["cell"] for dn, d in data["scene"].get("designs", {}).items()
                          if isinstance(d, dict) and "cell" in d},
-        "simulation": sim, "files": sorted(set(files)),
+        "simulation": sim, "scene_handover": scene_handover, "files": sorted(set(files)),
         "fea_parallel": {"jobs": jobs, "computed": len(todo), "in_parallel": len(fresh),
                          "wall_s": fea_wall},
         "wall_s": time.perf_counter() - t0,

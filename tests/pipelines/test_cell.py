@@ -72,13 +72,15 @@ def _check_states_and_handover(out, curve, meshio):
     """states.pvd / states.json and the hand-over record of a closed-branch-only run."""
     # the hand-over ran: a closed-state mu, no open one (no backward sweep)
     h = curve.homogenised
-    assert h["mu_closed"] > 0 and h["mu_open"] is None
+    assert h["mu_closed"] > 0
+    assert h["mu_open"] is None
     assert h["elastic_limit"]["exceeded"] is False
     meta = json.loads((out / "states.json").read_text())
     idx = [r["index"] for r in meta["states"]]
     # every 5th sample plus the last one (tagged) and the rest state
     assert idx == sorted({*range(0, curve.n, 5), curve.n - 1})
-    assert "rest" in meta["states"][0]["tags"] and "sweep_end" in meta["states"][-1]["tags"]
+    assert "rest" in meta["states"][0]["tags"]
+    assert "sweep_end" in meta["states"][-1]["tags"]
     pvd = (out / "states.pvd").read_text()
     assert pvd.count("<DataSet") == len(idx)
     rest = meshio.read(out / meta["states"][0]["file"])

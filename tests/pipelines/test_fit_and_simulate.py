@@ -276,3 +276,67 @@ def test_bad_pipelines_name_the_key(tmp_path, capsys):
                  '6041910.0]\n[scene.designs.d]\ncell = "y"\n')
     with pytest.raises(fas.PipelineError, match=r"scene\.designs\.d\.cell: unknown cell 'y'"):
         fas.load_pipeline(p)
+
+
+# -- issue 16: the cells' mu and L into the scene ------------------------------------------
+def _handover_data(**handover):
+    return {"handover": fas._check_handover(handover), "scene": {"designs": {
+        "a": {"cell": "A"}, "b": {"cell": "B"}, "q": {"coeffs": [1.0, -3.0, 2.5]}}}}
+
+
+def _cells(L_b: float = 0.027):
+    return {"A": {"name": "A", "handover": {"mu_closed": 100.0, "mu_open": 110.0, "L": 0.027}},
+            "B": {"name": "B", "handover": {"mu_closed": 300.0, "mu_open": 330.0, "L": L_b}}}
+
+
+def _scene_t():
+    return {"geometry": {"mesh_size": 0.025},
+            "material": {"design": "a", "beta": 1.0},
+            "regions": [{"where": {"x_min": 1.0}, "grading": {"start": "a", "end": "b"}},
+                        {"where": {"x_min": 2.0}, "design": "q", "mu": 7.0},
+                        {"where": {"x_min": 2.5}, "beta": 2.0}]}
+
+
+@pytest.mark.parametrize(("state", "mu_a", "mu_ab"), [("open", 110.0, 220.0),
+                                                      ("closed", 100.0, 200.0)])
+def test_scene_gets_the_cells_mu_per_region_and_their_length(state, mu_a, mu_ab):
+    t = _scene_t()
+    rec = fas._apply_handover(t, _handover_data(mu=state), _cells(), state, smoke=False)
+    # a design: its cell's mu; a grading: the mean of its end cells' (exact arithmetic);
+    # a given mu is kept; a region that names no design keeps the base's (no mu key)
+    assert t["material"]["mu"] == mu_a
+    assert t["regions"][0]["mu"] == mu_ab
+    assert t["regions"][1]["mu"] == 7.0
+    assert "mu" not in t["regions"][2]
+    assert [r["mu_source"] for r in rec["regions"]] == ["cell", "cell", "given", "base"]
+    assert t["model"] == {"length": 0.027}
+    assert rec["length_source"] == "cell L"
+
+
+def test_handover_keeps_a_given_length_and_refuses_mixed_sizes():
+    t = _scene_t()
+    t["model"] = {"length": 0.05}
+    rec = fas._apply_handover(t, _handover_data(), _cells(), "open", smoke=False)
+    assert t["model"]["length"] == 0.05
+    assert rec["length_source"] == "given"
+    with pytest.raises(fas.PipelineError, match="different sizes L"):
+        fas._apply_handover(_scene_t(), _handover_data(), _cells(L_b=0.03), "open", False)
+    t = _scene_t()
+    t["regions"][1].pop("mu")  # a quartic design has no cell mu: say so, name the region
+    with pytest.raises(fas.PipelineError, match=r"scene.regions\[1\].*design 'q'"):
+        fas._apply_handover(t, _handover_data(), _cells(), "open", smoke=False)
+    with pytest.raises(fas.PipelineError, match=r"handover\.mu"):
+        fas._check_handover({"mu": "middle"})
+
+
+def test_double_well_carries_the_handover_and_reads_old_files(tmp_path):
+    from fitting import DoubleWell
+
+    h = {"mu_closed": 6074.0, "mu_open": 6225.0, "L": 0.027}
+    w = DoubleWell((585000.0, -3677630.0, 6041910.0), handover=h)
+    w.save(tmp_path / "w.json")
+    assert DoubleWell.load(tmp_path / "w.json").handover == h
+    old = w.to_dict()
+    old.pop("handover")  # a file written before the hand-over existed
+    assert "handover" not in DoubleWell((585000.0, -3677630.0, 6041910.0)).to_dict()
+    assert DoubleWell.from_dict(old).handover is None
