@@ -54,6 +54,7 @@ def test_default_pipeline_writes_every_report_file(smoke_run):
         assert (smoke_run / f).is_file(), f
     for f in ("report.md", "report.json", "run.json", "scene.toml", "chi.png", "cells.png",
               "simulation/summary.json", "simulation/xt.png", "simulation/velocity.png",
+              "simulation_closed/summary.json", "scene_closed.toml",
               *(f"cells/{n}/{f}" for n in FEA_CELLS
                 for f in ("curve.npz", "mesh.vtu", "double_well.json")),
               "cells/paper/double_well.json"):
@@ -61,15 +62,33 @@ def test_default_pipeline_writes_every_report_file(smoke_run):
     assert {c["name"]: c["source"] for c in rep["cells"]} == {
         **dict.fromkeys(FEA_CELLS, "fea"), "paper": "quartic"}
     cells = {c["name"]: c for c in rep["cells"]}
-    for n in FEA_CELLS:  # every FEA cell is bistable and fitted by the default lsq fit
+    for n in FEA_CELLS:  # every FEA cell is bistable, fitted with the features exact
         c = cells[n]
         assert c["bistable"], (n, c.get("fit_failure"))
-        assert (c["fit"]["method"], c["fit"]["degree"]) == ("lsq", 8), c["fit"]
-        assert c["fit_chosen"] == "lsq"
-        assert any(r["name"].startswith("exact_deg") and r["meets_tolerance"]
-                   for r in c["fit_candidates"])
+        assert c["fit"]["method"] == "exact", c["fit"]
+        assert c["fit_chosen"] == "exact_deg6"
+        # the handed-on well holds the curve's barrier (from the open well) and open well
+        # (exact by construction; 5 % is the pipeline's tolerance)
+        assert abs(c["barrier_error"]) < 0.05
+        assert abs(c["eps_s_error"]) < 0.05
+        # issue 16: each FEA cell hands over mu (closed, open) and its size L; latex
+        # stays elastic (margin < 1)
+        h = c["handover"]
+        assert h["L"] == pytest.approx(0.027)
+        assert h["mu_closed"] > 0
+        assert h["mu_open"] > 0
+        assert h["elastic_limit_exceeded"] is False
     chi_s = [cells[n]["chi_s"] for n in FEA_CELLS]
     assert chi_s == sorted(chi_s), f"chi_s not graded by c: {chi_s}"
+    # the scene's mu is the cells' open-state mu per region (graded: the mean of the two
+    # end cells) and its length the cells' L: nothing tuned
+    sh = rep["scene_handover"]
+    mu = {n: cells[n]["handover"]["mu_open"] for n in FEA_CELLS}
+    assert [r["mu"] for r in sh["regions"]] == pytest.approx(
+        [mu["c009"], (mu["c009"] + mu["c010"]) / 2, (mu["c010"] + mu["c011"]) / 2], rel=1e-12)
+    assert sh["length"] == pytest.approx(0.027)
+    assert sh["compare"]["mu_state"] == "closed"
+    assert sh["compare"]["simulation"]["status"] == "completed"
     sim = rep["simulation"]
     assert sim["status"] == "completed", sim["stop_reason"]
     # the strip is graded from the thinnest hinge (lowest chi_s) to the thickest: the
@@ -102,6 +121,10 @@ def test_report_md_numbers_equal_report_json(smoke_run):
     assert rep["simulation"]["steps"] == summ["steps"]
     well = json.loads((smoke_run / "cells" / "c010" / "double_well.json").read_text())
     assert next(c["coeffs"] for c in rep["cells"] if c["name"] == "c010") == well["coeffs"]
+    c010 = next(c for c in rep["cells"] if c["name"] == "c010")
+    assert well["handover"] == c010["handover"]  # mu and L travel beside chi
+    chain = {r[0]: r[1:] for r in _table(md, "| cell | c |")}
+    assert chain["c010"] == [fas._fmt(v) for v in fas._chain_row(c010)]
     fits = {r[0]: r[1:] for r in _table(md, "| cell | fit |")}
     assert set(fits) == set(FEA_CELLS)
     for c in rep["cells"]:
