@@ -430,8 +430,6 @@ def _scene_table(data: dict[str, Any], cells: dict[str, dict[str, Any]], smoke: 
     if smoke:
         g = t.setdefault("geometry", {})
         g["mesh_size"] = 3.0 * float(g.get("mesh_size", 0.025))
-        if "dt" in t.get("time", {}):  # issue 16: the mesh stays <= the length (below),
-            t["time"]["dt"] = 4.0 * float(t["time"]["dt"])  # so coarsen the time step
     return t
 
 

@@ -124,6 +124,8 @@ def test_run_cell_returns_a_partial_curve_as_a_result(monkeypatch):
     assert seen["mesh"] == dataclasses.asdict(job.mesh)
     m, material, eps_max, kw = seen["solve"]
     assert (m, material, eps_max) == (mesh, job.material, 0.3)
+    assert kw.pop("on_point") is run.states  # the states kept for the hand-over
+    assert run.handover is None  # a partial curve without its states: skipped, logged
     assert kw == {"options": job.solver, "backward": False, "eps_min_backward": 0.0,
                   "stop_past_crossing": True, "reload": False, "geometry": {"L": 1.0}}
 
