@@ -348,6 +348,11 @@ def _handover(job: CellJob, mesh: CellMesh, curve: EnergyCurve,
     """
     from cellfea.handover import cell_handover
 
+    if isinstance(job.material, J2Material):  # mu is an elastic cell's second derivative
+        logger.info("cell hand-over skipped: %s is elastoplastic (its path's energy holds "
+                    "dissipation; mu and the elastic limit are defined for elastic cells)",
+                    job.material.name)
+        return None
     if len(states) != curve.n:
         logger.warning("cell hand-over skipped: %d states for %d curve points", len(states),
                        curve.n)
