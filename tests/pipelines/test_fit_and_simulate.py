@@ -129,7 +129,7 @@ def test_report_md_numbers_equal_report_json(smoke_run):
     assert set(fits) == set(FEA_CELLS)
     for c in rep["cells"]:
         if c["name"] in fits:
-            assert fits[c["name"]] == [fas._fit_spec(c["fit"]) if k == "fit"
+            assert fits[c["name"]] == [fas._fit_spec(c["fit"], c.get("fit_chosen")) if k == "fit"
                                        else fas._fmt(c.get(k)) for k in fas.FIT_COLUMNS]
 
 
