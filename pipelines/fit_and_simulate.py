@@ -485,20 +485,23 @@ def _region_mu(region: dict[str, Any], design_cell: dict[str, str],
     """The derived mu of a region table; ``None`` when it names no design (base's mu).
 
     Its design's cell mu, or for a grading the mean of its two end cells' mu (one mu per
-    region: Eq. 5 has one mu per element and the scene one per region).
+    region: Eq. 5 has one mu per element and the scene one per region). A region whose
+    designs hand over no mu (no cell FEA) keeps the base's; the base table then needs one.
     """
     names = ([region["design"]] if "design" in region else
              [region["grading"]["start"], region["grading"]["end"]] if "grading" in region
              else [])
     if not names:
         return None
-    mus = []
-    for dn in names:
-        if dn not in design_cell:
-            raise PipelineError(f"{where}: design {dn!r} comes from no cell, so it has no "
-                                f"derived mu; give mu [Pa] explicitly")
-        mus.append(_mu_of(cells[design_cell[dn]], state, where))
-    return float(np.mean(mus))
+    derived = [dn in design_cell and (cells[design_cell[dn]].get("handover") or {}).get(
+        f"mu_{state}") is not None for dn in names]
+    if not all(derived):
+        if where.endswith("material"):  # the base table must have a mu
+            dn = names[derived.index(False)]
+            raise PipelineError(f"{where}: design {dn!r} hands over no {state}-state mu (a "
+                                f"cell without cell FEA); give mu [Pa] explicitly")
+        return None  # a region whose designs hand over no mu keeps the base's mu
+    return float(np.mean([_mu_of(cells[design_cell[dn]], state, where) for dn in names]))
 
 
 def _apply_handover(t: dict[str, Any], data: dict[str, Any], cells: dict[str, dict[str, Any]],

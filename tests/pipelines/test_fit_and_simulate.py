@@ -345,8 +345,13 @@ def test_handover_keeps_a_given_length_and_refuses_mixed_sizes():
     with pytest.raises(fas.PipelineError, match="different sizes L"):
         fas._apply_handover(_scene_t(), _handover_data(), _cells(L_b=0.03), "open", False)
     t = _scene_t()
-    t["regions"][1].pop("mu")  # a quartic design has no cell mu: say so, name the region
-    with pytest.raises(fas.PipelineError, match=r"scene.regions\[1\].*design 'q'"):
+    t["regions"][1].pop("mu")  # a quartic design has no cell mu: the region keeps the base's
+    rec = fas._apply_handover(t, _handover_data(), _cells(), "open", smoke=False)
+    assert "mu" not in t["regions"][1]
+    assert rec["regions"][2]["mu_source"] == "base"  # [0] is the base material
+    t = _scene_t()
+    t["material"]["design"] = "q"  # ... but the base table must have one: name it
+    with pytest.raises(fas.PipelineError, match=r"scene.material.*design 'q'"):
         fas._apply_handover(t, _handover_data(), _cells(), "open", smoke=False)
     with pytest.raises(fas.PipelineError, match=r"handover\.mu"):
         fas._check_handover({"mu": "middle"})
