@@ -8,6 +8,10 @@ unless ``--no-backward``, back from the end state. Writes
 - ``curve.npz`` + ``curve.json``: the :class:`cellfea.curve.EnergyCurve` (for ``samm fit``);
 - ``curve.png``: W(eps_vol) of both branches and their lower envelope;
 - ``mesh.vtu``: the reference mesh (meshio), with subdomain tags;
+- ``states.pvd`` + ``states/*.vtu`` + ``states.json``: the deformed states along the path
+  (displacement, principal strain, von Mises stress; every ``--states-every``-th sample
+  plus the rest state, barrier, fold and open well; all with ``--all-states``;
+  :mod:`pipelines.cell_states`);
 - ``cell_states.png``, ``cell_dimensions.png`` with ``--plot``: drawings of the cell;
 - ``run.json``: provenance, timings, step counts, branch switches, failure if any.
 
@@ -140,6 +144,13 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--max-elements", type=int, default=None,
                    help="refuse cell meshes estimated beyond this many triangles (default "
                         "100000; the default mesh has about 4300)")
+    # -- issue 16: deformed states (PVD) --
+    p.add_argument("--states-every", type=int, default=5,
+                   help="write every k-th sample's deformed state to states.pvd (default 5; "
+                   "the rest state, barrier, fold and open well always)")
+    p.add_argument("--all-states", action="store_true",
+                   help="write every sample's deformed state (states.pvd)")
+    # -- end issue 16 --
     p.set_defaults(run=run)
     return p
 
@@ -203,8 +214,11 @@ def _material(args: argparse.Namespace):
     return m
 
 
-def plot_curve(curve: Any, path: Path) -> None:
-    """W(eps) of both branches and the lower envelope; a second panel zooms on the well."""
+def plot_curve(curve: Any, path: Path, states: dict[str, Any] | None = None) -> None:
+    """W(eps) of both branches and the lower envelope; a second panel zooms on the well.
+
+    ``states``: ``states.json``'s record; its tagged samples are marked and named by file.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -235,6 +249,7 @@ def plot_curve(curve: Any, path: Path) -> None:
                     label=f"barrier eps_b = {feat.eps_b:.4g}, W_b = {feat.W_b:.4g} Pa")
             ax.plot([feat.eps_s], [ws], "^", color="C2", ms=8,
                     label=f"open well eps_s = {feat.eps_s:.4g}, W_s = {feat.W_s:.4g} Pa")
+        _mark_states(ax, states)
         ax.set_xlabel(r"$\varepsilon_{vol}$ = tr $\varepsilon$ / 2 [-]")
         ax.set_ylabel(r"$W$ [Pa] (per reference volume)")
         ax.grid(alpha=0.3)
@@ -253,7 +268,14 @@ def plot_curve(curve: Any, path: Path) -> None:
             f"({100 * feat.barrier / feat.W_s:.0f} % of W_s)",
             fontsize=9,
         )
-    fig.tight_layout()
+    if states:
+        named = [f"{Path(r['file']).name}: {'+'.join(r['tags'])}" for r in states["states"]
+                 if r["tags"]]
+        fig.text(0.01, 0.005, "deformed states (ParaView): states.pvd, "
+                 f"{len(states['states'])} files; " + ", ".join(named), fontsize=6)
+        fig.tight_layout(rect=(0, 0.04, 1, 1))
+    else:
+        fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
@@ -269,6 +291,15 @@ def _check_args(args: argparse.Namespace) -> None:
     for name in ("L", "a", "b", "c", "kerf"):  # lengths: (value, relative to L) or None
         length = getattr(args, name)
         check_finite(f"--{name}", None if length is None else length[0], positive=True)
+
+
+def _mark_states(ax: Any, states: dict[str, Any] | None) -> None:
+    """Open circles at the samples written to ``states.pvd``."""
+    if not states:
+        return
+    e = [r["eps_vol"] for r in states["states"]]
+    W = [r["W"] for r in states["states"]]
+    ax.plot(e, W, "o", mfc="none", mec="0.3", ms=6, lw=0, label="in states.pvd")
 
 
 def _job(args: argparse.Namespace):
@@ -310,6 +341,8 @@ def run(args: argparse.Namespace) -> int:
     from pipelines.errors import check_cell_cost
 
     try:
+        if args.states_every < 1:
+            raise ValueError(f"--states-every: need an integer >= 1, got {args.states_every}")
         job = _job(args)
         check_cell_cost(job.mesh.h_hinge, job.mesh.h_max, getattr(args, "max_elements", None))
     except (ValueError, TypeError) as exc:
@@ -336,8 +369,10 @@ def run(args: argparse.Namespace) -> int:
     curve.save(out / "curve")
     feat = _features(curve)
     verdict = _store_verdict(out / "curve.json", feat)
-    plot_curve(curve, out / "curve.png")
-    files = ["curve.npz", "curve.json", "curve.png", "mesh.vtu"]
+    states, state_files = _write_states(out, cell, args, feat)
+    plot_curve(curve, out / "curve.png", states)
+    files = ["curve.npz", "curve.json", "curve.png", "mesh.vtu", *state_files]
+    _log_handover(cell)
     if args.plot:
         from cellfea.drawing import save_drawings
 
@@ -432,6 +467,39 @@ def verdict_line(feat: Any, material: str = "") -> str:
             f"({kind}); open well eps_s = {feat.eps_s:.4g}, W_s = {feat.W_s:.4g} Pa; barrier "
             f"from the open state W_b - W_s = {feat.barrier:.4g} Pa "
             f"({100 * feat.barrier / feat.W_b:.3g} % of W_b)")
+
+
+# -- issue 16: hand-over summary and deformed states --
+def _log_handover(cell: Any) -> None:
+    """Log mu (closed, open) with units and the elastic-limit margin line."""
+    h = cell.curve.homogenised
+    if not h or cell.handover is None:
+        logger.warning("samm cell: no hand-over (mu, elastic limit) for this curve")
+        return
+    mo = h.get("mu_open")
+    logger.info("samm cell: Eq. 5 mu: closed %.6g Pa, open %s (curve.json homogenised)",
+                h["mu_closed"], "- (no open well)" if mo is None else f"{mo:.6g} Pa")
+    logger.info("samm cell: %s", cell.handover.limit.message())
+
+
+def _write_states(out: Path, cell: Any, args: argparse.Namespace, feat: Any
+                  ) -> tuple[dict[str, Any] | None, list[str]]:
+    """``states.pvd`` of the path; ``(states.json record, files)``, ``(None, [])`` if none.
+
+    ``feat``: the curve's features (:func:`_features`), whose barrier and open well are
+    always written; ``None`` if there are none.
+    """
+    from pipelines.cell_states import write_state_series
+
+    if cell.states is None or len(cell.states) != cell.curve.n:
+        logger.warning("samm cell: no states kept; states.pvd not written")
+        return None, []
+    bistable = feat is not None and feat.bistable
+    eps_b, eps_s = (feat.eps_b, feat.eps_s) if bistable else (None, None)
+    every = 1 if args.all_states else args.states_every
+    files = write_state_series(out, cell, every, eps_b, eps_s)
+    return json.loads((out / "states.json").read_text()), files
+# -- end issue 16 --
 
 
 def _energies(curve: Any) -> dict[str, Any]:

@@ -223,6 +223,7 @@ def cell_job(params: dict[str, Any]) -> tuple[CellJob, dict[str, Any]]:
             eps_max=float(settings["eps_max"]),
             backward=bool(settings["backward"]),
             eps_min_backward=float(settings["eps_min_backward"]),
+            handover=False,  # a map point records features, not mu: skip the shear solves
         ),
     )
     return job, {"timeout_s": float(settings["timeout_s"]), "on_solver_error": policy}

@@ -54,6 +54,7 @@ def test_default_pipeline_writes_every_report_file(smoke_run):
         assert (smoke_run / f).is_file(), f
     for f in ("report.md", "report.json", "run.json", "scene.toml", "chi.png", "cells.png",
               "simulation/summary.json", "simulation/xt.png", "simulation/velocity.png",
+              "simulation_closed/summary.json", "scene_closed.toml",
               *(f"cells/{n}/{f}" for n in FEA_CELLS
                 for f in ("curve.npz", "mesh.vtu", "double_well.json")),
               "cells/paper/double_well.json"):
@@ -61,15 +62,33 @@ def test_default_pipeline_writes_every_report_file(smoke_run):
     assert {c["name"]: c["source"] for c in rep["cells"]} == {
         **dict.fromkeys(FEA_CELLS, "fea"), "paper": "quartic"}
     cells = {c["name"]: c for c in rep["cells"]}
-    for n in FEA_CELLS:  # every FEA cell is bistable and fitted by the default lsq fit
+    for n in FEA_CELLS:  # every FEA cell is bistable, fitted with the features exact
         c = cells[n]
         assert c["bistable"], (n, c.get("fit_failure"))
-        assert (c["fit"]["method"], c["fit"]["degree"]) == ("lsq", 8), c["fit"]
-        assert c["fit_chosen"] == "lsq"
-        assert any(r["name"].startswith("exact_deg") and r["meets_tolerance"]
-                   for r in c["fit_candidates"])
+        assert c["fit"]["method"] == "exact", c["fit"]
+        assert c["fit_chosen"] == "exact_deg6"
+        # the handed-on well holds the curve's barrier (from the open well) and open well
+        # (exact by construction; 5 % is the pipeline's tolerance)
+        assert abs(c["barrier_error"]) < 0.05
+        assert abs(c["eps_s_error"]) < 0.05
+        # issue 16: each FEA cell hands over mu (closed, open) and its size L; latex
+        # stays elastic (margin < 1)
+        h = c["handover"]
+        assert h["L"] == pytest.approx(0.027)
+        assert h["mu_closed"] > 0
+        assert h["mu_open"] > 0
+        assert h["elastic_limit_exceeded"] is False
     chi_s = [cells[n]["chi_s"] for n in FEA_CELLS]
     assert chi_s == sorted(chi_s), f"chi_s not graded by c: {chi_s}"
+    # the scene's mu is the cells' open-state mu per region (graded: the mean of the two
+    # end cells) and its length the cells' L: nothing tuned
+    sh = rep["scene_handover"]
+    mu = {n: cells[n]["handover"]["mu_open"] for n in FEA_CELLS}
+    assert [r["mu"] for r in sh["regions"]] == pytest.approx(
+        [mu["c009"], (mu["c009"] + mu["c010"]) / 2, (mu["c010"] + mu["c011"]) / 2], rel=1e-12)
+    assert sh["length"] == pytest.approx(0.027)
+    assert sh["compare"]["mu_state"] == "closed"
+    assert sh["compare"]["simulation"]["status"] == "completed"
     sim = rep["simulation"]
     assert sim["status"] == "completed", sim["stop_reason"]
     # the strip is graded from the thinnest hinge (lowest chi_s) to the thickest: the
@@ -102,11 +121,15 @@ def test_report_md_numbers_equal_report_json(smoke_run):
     assert rep["simulation"]["steps"] == summ["steps"]
     well = json.loads((smoke_run / "cells" / "c010" / "double_well.json").read_text())
     assert next(c["coeffs"] for c in rep["cells"] if c["name"] == "c010") == well["coeffs"]
+    c010 = next(c for c in rep["cells"] if c["name"] == "c010")
+    assert well["handover"] == c010["handover"]  # mu and L travel beside chi
+    chain = {r[0]: r[1:] for r in _table(md, "| cell | c |")}
+    assert chain["c010"] == [fas._fmt(v) for v in fas._chain_row(c010)]
     fits = {r[0]: r[1:] for r in _table(md, "| cell | fit |")}
     assert set(fits) == set(FEA_CELLS)
     for c in rep["cells"]:
         if c["name"] in fits:
-            assert fits[c["name"]] == [fas._fit_spec(c["fit"]) if k == "fit"
+            assert fits[c["name"]] == [fas._fit_spec(c["fit"], c.get("fit_chosen")) if k == "fit"
                                        else fas._fmt(c.get(k)) for k in fas.FIT_COLUMNS]
 
 
@@ -276,3 +299,72 @@ def test_bad_pipelines_name_the_key(tmp_path, capsys):
                  '6041910.0]\n[scene.designs.d]\ncell = "y"\n')
     with pytest.raises(fas.PipelineError, match=r"scene\.designs\.d\.cell: unknown cell 'y'"):
         fas.load_pipeline(p)
+
+
+# -- issue 16: the cells' mu and L into the scene ------------------------------------------
+def _handover_data(**handover):
+    return {"handover": fas._check_handover(handover), "scene": {"designs": {
+        "a": {"cell": "A"}, "b": {"cell": "B"}, "q": {"coeffs": [1.0, -3.0, 2.5]}}}}
+
+
+def _cells(L_b: float = 0.027):
+    return {"A": {"name": "A", "handover": {"mu_closed": 100.0, "mu_open": 110.0, "L": 0.027}},
+            "B": {"name": "B", "handover": {"mu_closed": 300.0, "mu_open": 330.0, "L": L_b}}}
+
+
+def _scene_t():
+    return {"geometry": {"mesh_size": 0.025},
+            "material": {"design": "a", "beta": 1.0},
+            "regions": [{"where": {"x_min": 1.0}, "grading": {"start": "a", "end": "b"}},
+                        {"where": {"x_min": 2.0}, "design": "q", "mu": 7.0},
+                        {"where": {"x_min": 2.5}, "beta": 2.0}]}
+
+
+@pytest.mark.parametrize(("state", "mu_a", "mu_ab"), [("open", 110.0, 220.0),
+                                                      ("closed", 100.0, 200.0)])
+def test_scene_gets_the_cells_mu_per_region_and_their_length(state, mu_a, mu_ab):
+    t = _scene_t()
+    rec = fas._apply_handover(t, _handover_data(mu=state), _cells(), state, smoke=False)
+    # a design: its cell's mu; a grading: the mean of its end cells' (exact arithmetic);
+    # a given mu is kept; a region that names no design keeps the base's (no mu key)
+    assert t["material"]["mu"] == mu_a
+    assert t["regions"][0]["mu"] == mu_ab
+    assert t["regions"][1]["mu"] == 7.0
+    assert "mu" not in t["regions"][2]
+    assert [r["mu_source"] for r in rec["regions"]] == ["cell", "cell", "given", "base"]
+    assert t["model"] == {"length": 0.027}
+    assert rec["length_source"] == "cell L"
+
+
+def test_handover_keeps_a_given_length_and_refuses_mixed_sizes():
+    t = _scene_t()
+    t["model"] = {"length": 0.05}
+    rec = fas._apply_handover(t, _handover_data(), _cells(), "open", smoke=False)
+    assert t["model"]["length"] == 0.05
+    assert rec["length_source"] == "given"
+    with pytest.raises(fas.PipelineError, match="different sizes L"):
+        fas._apply_handover(_scene_t(), _handover_data(), _cells(L_b=0.03), "open", False)
+    t = _scene_t()
+    t["regions"][1].pop("mu")  # a quartic design has no cell mu: the region keeps the base's
+    rec = fas._apply_handover(t, _handover_data(), _cells(), "open", smoke=False)
+    assert "mu" not in t["regions"][1]
+    assert rec["regions"][2]["mu_source"] == "base"  # [0] is the base material
+    t = _scene_t()
+    t["material"]["design"] = "q"  # ... but the base table must have one: name it
+    with pytest.raises(fas.PipelineError, match=r"scene.material.*design 'q'"):
+        fas._apply_handover(t, _handover_data(), _cells(), "open", smoke=False)
+    with pytest.raises(fas.PipelineError, match=r"handover\.mu"):
+        fas._check_handover({"mu": "middle"})
+
+
+def test_double_well_carries_the_handover_and_reads_old_files(tmp_path):
+    from fitting import DoubleWell
+
+    h = {"mu_closed": 6074.0, "mu_open": 6225.0, "L": 0.027}
+    w = DoubleWell((585000.0, -3677630.0, 6041910.0), handover=h)
+    w.save(tmp_path / "w.json")
+    assert DoubleWell.load(tmp_path / "w.json").handover == h
+    old = w.to_dict()
+    old.pop("handover")  # a file written before the hand-over existed
+    assert "handover" not in DoubleWell((585000.0, -3677630.0, 6041910.0)).to_dict()
+    assert DoubleWell.from_dict(old).handover is None
