@@ -68,13 +68,10 @@ import dataclasses
 import json
 import logging
 import math
-import re
 import shutil
 import sys
 import time
-import tomllib
 from collections.abc import Collection
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -87,105 +84,40 @@ from continuum.scene import SceneError, scene_from_dict
 from continuum.simulate import RunStatus, simulate
 from fitting import DoubleWell
 from fitting.fit import CHI_PER_W, CONVENTION, FitError, FitSpec, fit
-from fitting.io import check_keys, samm_version, write_json
+from fitting.io import samm_version, write_json
 from fitting.maps import CellCache, LocalExecutor
 from fitting.samples import EnvelopeSamples
 from pipelines.errors import command
+from pipelines.run_config import (  # noqa: F401  (re-exported: the module's reading API)
+    DEFAULT_FIT,
+    HANDOVER_DEFAULTS,
+    MU_STATES,
+    SAFE_NAME,
+    SCHEMA,
+    PipelineError,
+    _check_fit,
+    _check_handover,
+    _check_keys,
+    default_pipeline_path,
+    load_pipeline,
+)
+from pipelines.run_handover import _apply_handover, _cell_handover, _sim_record
+from pipelines.run_report import (  # noqa: F401  (re-exported: the report's columns)
+    CELL_COLUMNS,
+    CHAIN_COLUMNS,
+    FIT_COLUMNS,
+    SIM_KEYS,
+    UNITS,
+    _chain_row,
+    _fit_spec,
+    _fmt,
+    _head,
+    _markdown,
+)
 
 __all__ = ["PipelineError", "add_parser", "default_pipeline_path", "main", "run", "run_pipeline"]
 
 logger = logging.getLogger(__name__)
-
-SCHEMA = 1
-_FEA_KEYS = {"geometry", "material", "eps_max", "backward", "eps_min_backward", "mesh", "solver"}
-_SOURCES = ("geometry", "curve", "quartic", "coeffs", "file")
-DEFAULT_FIT: dict[str, Any] = {}  # FitSpec(): method auto, chosen by the error on the curve
-
-
-SAFE_NAME = re.compile(r"[A-Za-z0-9_.-]{1,64}")  # cell names are folder names under --out
-
-
-class PipelineError(ValueError):
-    """A pipeline file that cannot be run; the message names the key."""
-
-
-def default_pipeline_path() -> Path:
-    """The built-in pipeline (three FEA cells into a graded strip, plus the paper's quartic)."""
-    return Path(str(resources.files("pipelines") / "data" / "fit_and_simulate.toml"))
-
-
-# -- reading -------------------------------------------------------------------------------
-def _check_keys(t: Any, allowed: set[str], where: str) -> None:
-    check_keys(t, allowed, where, PipelineError)
-
-
-def load_pipeline(path: Path) -> dict[str, Any]:
-    """Read and check a pipeline file (keys and sources; the scene is checked when built)."""
-    if not path.is_file():
-        raise PipelineError(f"pipeline: no such file {str(path)!r}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise PipelineError(f"pipeline {path}: not valid TOML: {exc}") from exc
-    _check_keys(data, {"schema", "name", "cells", "scene", "handover"}, "pipeline")
-    if data.get("schema") != SCHEMA:
-        raise PipelineError(f"schema: this samm reads schema = {SCHEMA}, got "
-                            f"{data.get('schema')!r}")
-    cells = data.get("cells")
-    if not isinstance(cells, list) or not cells:
-        raise PipelineError("cells: give at least one [[cells]] entry")
-    names = set()
-    for i, c in enumerate(cells):
-        where = f"cells[{i}]"
-        _check_keys(c, {"name", "fit", *_SOURCES, *_FEA_KEYS}, where)
-        name = c.get("name")
-        if not isinstance(name, str) or not name:
-            raise PipelineError(f"{where}.name: required (a string)")
-        if not SAFE_NAME.fullmatch(name) or set(name) == {"."}:
-            raise PipelineError(f"{where}.name: {name!r} names the folder cells/NAME, so it "
-                                "may hold only letters, digits, '_', '-' and '.' (no path "
-                                "separators, not '.' or '..'), at most 64 characters")
-        if name in names:
-            raise PipelineError(f"{where}.name: duplicate cell name {name!r}")
-        names.add(name)
-        given = [k for k in _SOURCES if k in c]
-        if len(given) != 1:
-            raise PipelineError(f"{where}: give exactly one of {list(_SOURCES)}; got {given}")
-        extra = sorted((set(c) & _FEA_KEYS) - {"geometry"})
-        if given[0] != "geometry" and extra:
-            raise PipelineError(f"{where}: key(s) {extra} apply only to cells with 'geometry'")
-        if "fit" in c:
-            if given[0] not in ("geometry", "curve"):
-                raise PipelineError(f"{where}.fit: applies only to cells with 'geometry' or "
-                                    f"'curve' (a {given[0]!r} cell is not fitted)")
-            _check_fit(c["fit"], f"{where}.fit")
-    if "scene" not in data:
-        raise PipelineError("scene: required table missing")
-    data["handover"] = _check_handover(data.get("handover", {}))
-    for dn, d in data["scene"].get("designs", {}).items():
-        if isinstance(d, dict) and "cell" in d:
-            _check_keys(d, {"cell"}, f"scene.designs.{dn}")
-            if d["cell"] not in names:
-                raise PipelineError(f"scene.designs.{dn}.cell: unknown cell {d['cell']!r}; "
-                                    f"cells are {sorted(names)}")
-    return data
-
-
-def _check_fit(fit: Any, where: str) -> dict[str, Any]:
-    """Check a ``fit`` table; returns it with the defaults filled in.
-
-    Its keys are the fields of :class:`fitting.spec.FitSpec`, as ``samm fit``'s options.
-    """
-    if not isinstance(fit, dict):
-        raise PipelineError(f"{where}: expected a table such as {{method = \"auto\"}}, got "
-                            f"{type(fit).__name__}")
-    _check_keys(fit, {f.name for f in dataclasses.fields(FitSpec)}, where)
-    try:
-        spec = FitSpec.from_dict(dict(fit))
-    except ValueError as exc:
-        raise PipelineError(f"{where}.{exc}") from exc
-    return spec.to_dict()
-
 
 # -- cells -----------------------------------------------------------------------------------
 # samm run's defaults where they differ from cellfea.job's (passed explicitly, so that the
@@ -453,301 +385,8 @@ def _scene_table(data: dict[str, Any], cells: dict[str, dict[str, Any]], smoke: 
 
 
 # -- issue 16: the cells' hand-over (mu, L) into the scene ------------------------------------
-MU_STATES = ("open", "closed")
-HANDOVER_DEFAULTS: dict[str, Any] = {"mu": "open", "length": True, "compare_mu": False}
 
 
-def _check_handover(t: Any) -> dict[str, Any]:
-    """The ``[handover]`` table with its defaults (:data:`HANDOVER_DEFAULTS`).
-
-    ``mu``: which state's Eq. 5 mu the cells hand over (``"open"``: the structure starts
-    open; ``"closed"``); ``length``: set the scene's ``[model] length`` to the cells' size
-    ``L`` when the scene does not give one; ``compare_mu``: also simulate with the other
-    state's mu (``simulation_<state>/``) and report the difference.
-    """
-    _check_keys(t, set(HANDOVER_DEFAULTS), "handover")
-    h = {**HANDOVER_DEFAULTS, **t}
-    if h["mu"] not in MU_STATES:
-        raise PipelineError(f"handover.mu: one of {list(MU_STATES)}, got {h['mu']!r}")
-    for k in ("length", "compare_mu"):
-        if not isinstance(h[k], bool):
-            raise PipelineError(f"handover.{k}: true or false, got {h[k]!r}")
-    return h
-
-
-def _cell_handover(job: CellJob | None, curve: Any, rec: dict[str, Any],
-                   well: DoubleWell | None) -> dict[str, Any] | None:
-    """``{mu_closed, mu_open, L, ...}`` of a cell, ``None`` when it has none (a quartic).
-
-    From its FEA curve, its curve file or its double_well.json.
-    """
-    from pipelines.fit import curve_handover
-
-    if curve is not None:
-        return curve_handover(curve.homogenised, curve.geometry)
-    if isinstance(rec.get("curve"), dict) and rec["curve"].get("handover"):
-        return rec["curve"]["handover"]
-    return None if well is None else well.handover
-
-
-def _mu_of(cell: dict[str, Any], state: str, where: str) -> float:
-    h = cell.get("handover") or {}
-    mu = h.get(f"mu_{state}")
-    if mu is None:
-        raise PipelineError(f"{where}: cell {cell['name']!r} hands over no {state}-state mu "
-                            f"(give mu [Pa] explicitly)")
-    return float(mu)
-
-
-def _region_mu(region: dict[str, Any], design_cell: dict[str, str],
-               cells: dict[str, dict[str, Any]], state: str, where: str) -> float | None:
-    """The derived mu of a region table; ``None`` when it names no design (base's mu).
-
-    Its design's cell mu, or for a grading the mean of its two end cells' mu (one mu per
-    region: Eq. 5 has one mu per element and the scene one per region). A region whose
-    designs hand over no mu (no cell FEA) keeps the base's; the base table then needs one.
-    """
-    names = ([region["design"]] if "design" in region else
-             [region["grading"]["start"], region["grading"]["end"]] if "grading" in region
-             else [])
-    if not names:
-        return None
-    derived = [dn in design_cell and (cells[design_cell[dn]].get("handover") or {}).get(
-        f"mu_{state}") is not None for dn in names]
-    if not all(derived):
-        if where.endswith("material"):  # the base table must have a mu
-            dn = names[derived.index(False)]
-            raise PipelineError(f"{where}: design {dn!r} hands over no {state}-state mu (a "
-                                f"cell without cell FEA); give mu [Pa] explicitly")
-        return None  # a region whose designs hand over no mu keeps the base's mu
-    return float(np.mean([_mu_of(cells[design_cell[dn]], state, where) for dn in names]))
-
-
-def _apply_handover(t: dict[str, Any], data: dict[str, Any], cells: dict[str, dict[str, Any]],
-                    state: str, smoke: bool) -> dict[str, Any]:
-    """Fill the scene table's mu (per region) and ``[model] length`` from the cells.
-
-    A ``mu`` or ``[model] length`` the scene gives is kept (reported as ``given``).
-    Returns the record of what was set: ``regions`` (name, designs, mu, source), ``length``.
-    """
-    design_cell = {dn: d["cell"] for dn, d in data["scene"].get("designs", {}).items()
-                   if isinstance(d, dict) and "cell" in d}
-    rec: dict[str, Any] = {"mu_state": state, "regions": []}
-    tables = [("material", t.get("material", {}))] + [
-        (f"regions[{i}]", r) for i, r in enumerate(t.get("regions", []))]
-    for where, r in tables:
-        given = "mu" in r
-        if not given:
-            mu = _region_mu(r, design_cell, cells, state, f"scene.{where}")
-            if mu is not None:
-                r["mu"] = mu
-        rec["regions"].append({"region": where, "design": r.get("design"),
-                               "grading": None if "grading" not in r else
-                               [r["grading"]["start"], r["grading"]["end"]],
-                               "mu": r.get("mu"), "mu_source": "given" if given else
-                               ("cell" if "mu" in r else "base")})
-    Ls = sorted({cells[c]["handover"]["L"] for c in design_cell.values()
-                 if (cells[c].get("handover") or {}).get("L") is not None})
-    model = t.setdefault("model", {})
-    if "length" in model:
-        rec["length"], rec["length_source"] = model["length"], "given"
-    elif data["handover"]["length"] and Ls:
-        if Ls[-1] > Ls[0] * (1 + 1e-9):
-            raise PipelineError(f"scene.model.length: the cells have different sizes L {Ls} "
-                                f"m; give [scene.model] length explicitly")
-        model["length"] = Ls[0]
-        rec["length"], rec["length_source"] = Ls[0], "cell L"
-    else:
-        rec["length"], rec["length_source"] = model.get("length", 0.0), "default"
-    if not model:
-        t.pop("model")
-    if smoke and rec["length"]:  # the smoke scene's coarse mesh may not under-resolve ell
-        g = t["geometry"]
-        g["mesh_size"] = min(float(g["mesh_size"]), float(rec["length"]))
-    return rec
-
-
-def _sim_record(out: Path) -> dict[str, Any]:
-    """The report's simulation numbers from ``out/summary.json``."""
-    summary = json.loads((out / "summary.json").read_text())
-    sim = {k: summary[k] for k in ("status", "stop_reason", "steps", "newton_iterations",
-                                   "wall_s", "t_final")}
-    sim.update(velocity=summary["front"]["velocity"], width=summary["front"]["width"],
-               velocity_profile=summary["front"]["velocity_profile"],
-               monitors=summary["monitors"], notes=summary.get("notes", []),
-               energy_balance=summary["energy"].get("balance"))
-    return sim
-# -- end issue 16 --
-
-
-def _fmt(v: Any) -> str:
-    """How report.md writes a number (the test reads it back against report.json)."""
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "-"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return str(v)
-
-
-#: units of the report's columns and rows ("" for dimensionless or text)
-UNITS: dict[str, str] = {
-    "fea_wall_s": "s", "chi_b": "Pa", "chi_s": "Pa", "barrier": "Pa", "curve_chi_b": "Pa",
-    "curve_chi_s": "Pa", "fit_residual_rms": "Pa", "fit_residual_max": "Pa", "velocity": "m/s",
-    "width": "m", "wall_s": "s", "t_final": "s",
-}
-
-
-def _head(key: str) -> str:
-    """A column heading with its unit: ``chi_b [Pa]``."""
-    return f"{key} [{UNITS[key]}]" if key in UNITS else key
-
-
-CELL_COLUMNS = ("source", "cached", "fea_wall_s", "n_points", "bistable", "eps_b", "chi_b",
-                "eps_s", "chi_s", "barrier")
-FIT_COLUMNS = ("fit", "curve_eps_b", "eps_b", "curve_barrier", "barrier", "barrier_error",
-               "curve_eps_s", "eps_s", "eps_s_error", "curve_chi_s", "chi_s", "fit_rms_window")
-SIM_KEYS = ("status", "stop_reason", "velocity", "width", "steps", "newton_iterations",
-            "wall_s", "t_final")
-
-
-def _fit_spec(spec: dict[str, Any], chosen: str | None = None) -> str:
-    """``auto: exact_deg14, eps <= 0.302, relative`` style text of a fit (spec and choice)."""
-    em = spec.get("eps_max")
-    head = spec["method"] + ("" if not chosen or chosen == spec["method"] else f": {chosen}")
-    return head + ("" if em is None else f", eps <= {em:.4g}") + f", {spec['weight']}"
-
-
-def _fea_line(rep: dict[str, Any]) -> str:
-    n_fea = sum(c["source"] == "fea" for c in rep["cells"])
-    n_cached = sum(bool(c.get("cached")) for c in rep["cells"] if c["source"] == "fea")
-    par = rep["fea_parallel"]
-    where = (f" in {par['jobs']} processes ({_fmt(par['wall_s'])} s wall)"
-             if par["in_parallel"] else "")
-    return (f"Cell FEA: {n_fea} cells, {n_cached} from the cache, {par['computed']} "
-            f"computed{where}.")
-
-
-def _markdown(rep: dict[str, Any]) -> str:
-    lines = [f"# samm run: {rep['name']}", "",
-             f"samm {rep['version']}, {rep['created']}; total wall time "
-             f"{_fmt(rep['wall_s'])} s.", "",
-             *(["**Smoke run** (`--smoke`): tiny P1 cell meshes and a coarse scene; the "
-                "numbers check the plumbing and are not converged.", ""]
-               if rep.get("smoke") else []),
-             "## Cells", "", _fea_line(rep), "",
-             "chi = W / 3; features of the fitted chi (eps_b, eps_s dimensionless; chi_b, "
-             "chi_s, barrier = chi_b - chi_s in Pa).", "",
-             "| cell | " + " | ".join(_head(k) for k in CELL_COLUMNS) + " |",
-             "|---|" + "---|" * len(CELL_COLUMNS)]
-    for c in rep["cells"]:
-        lines.append(f"| {c['name']} | " + " | ".join(_fmt(c.get(k)) for k in CELL_COLUMNS)
-                     + " |")
-    fitted = [c for c in rep["cells"] if c.get("fit")]
-    if fitted:
-        lines += ["", "Fits: the curve's features (chi = W / 3 of the FEA or curve samples) "
-                  "against the fitted chi's own; barrier = chi_b - chi_s, seen from the open "
-                  "well; *_error = fit / curve - 1; fit_rms_window = rms of chi_fit - chi [Pa] "
-                  "over the samples up to eps_max. Every candidate's error is in "
-                  "report.json (fit_candidates).", "",
-                  "| cell | " + " | ".join(_head(k) for k in FIT_COLUMNS) + " |",
-                  "|---|" + "---|" * len(FIT_COLUMNS)]
-        for c in fitted:
-            lines.append(f"| {c['name']} | " + " | ".join(
-                _fmt(_fit_spec(c["fit"], c.get("fit_chosen")) if k == "fit" else c.get(k))
-                for k in FIT_COLUMNS)
-                + " |")
-    lines += ["", "Coefficients (c2, c3, c4, ...) [Pa], to 4 digits (exact: report.json and "
-              "cells/NAME/double_well.json):", ""]
-    for c in rep["cells"]:
-        co = c.get("coeffs")
-        lines.append(f"- {c['name']}: " + (", ".join(_fmt(x) for x in co) if co else "none")
-                     + (f" (fit failed: {c['fit_failure']})" if c.get("fit_failure") else "")
-                     + (f" (FEA stopped early: {c['failure']})" if c.get("failure") else ""))
-    lines += ["", "![fitted wells](chi.png)", "", "![cell curves](cells.png)", ""]
-    lines += _handover_markdown(rep)
-    sim = rep["simulation"]
-    lines += ["## Simulation", "", f"Scene `{rep['scene']}` (scene.toml); designs from cells: "
-              + ", ".join(f"{k} <- {v}" for k, v in rep["design_cells"].items()) + ".", "",
-              "| quantity | value | unit |", "|---|---|---|"]
-    lines += [f"| {k} | {_fmt(sim.get(k))} | {UNITS.get(k, '')} |" for k in SIM_KEYS]
-    bal = sim.get("energy_balance") or {}
-    if bal:
-        lines += ["", f"Energy balance (J per unit thickness): released {_fmt(bal['released'])}, "
-                  f"dissipated {_fmt(bal['dissipated'])}, relative gap "
-                  f"{_fmt(bal['relative_gap'])}; the time discretisation makes it first order "
-                  f"in dt, of order {_fmt(bal['expected_gap_scale'])} here (dt velocity / "
-                  "width)."]
-    lines += ["", *(f"Note: {n}" for n in sim.get("notes", []))] if sim.get("notes") else []
-    lines += ["", "Accuracy: the front velocity and width are those of the scene's mesh and "
-              "dt; on the shipped strip mesh (12 elements across) the velocity is tens of per "
-              "cent above its converged value (README, benchmarks/README.md); refine "
-              "mesh_size and dt for absolute numbers.", "",
-              "Front velocity along the strip:", "", "| x [m] | v [m/s] |", "|---|---|"]
-    lines += [f"| {_fmt(x)} | {_fmt(v)} |" for x, v in sim["velocity_profile"]]
-    lines += ["", "![x-t diagram](simulation/xt.png)", "",
-              "![front velocity](simulation/velocity.png)", "",
-              "![snapshots](simulation/snapshots.png)", "", "## Files", ""]
-    lines += [f"- `{f}`" for f in rep["files"]]
-    return "\n".join(lines) + "\n"
-
-
-# -- issue 16: the chain per cell in report.md --
-CHAIN_COLUMNS = ("c", "L", "curve_eps_b", "eps_b", "curve_barrier", "barrier",
-                 "barrier_error", "curve_eps_s", "eps_s", "eps_s_error", "mu_closed", "mu_open",
-                 "limit_margin")
-
-
-def _chain_row(c: dict[str, Any]) -> list[Any]:
-    h = c.get("handover") or {}
-    geo = (c.get("geometry") or {})
-    vals = {"c": geo.get("c"), "L": h.get("L", geo.get("L")), "mu_closed": h.get("mu_closed"),
-            "mu_open": h.get("mu_open"), "limit_margin": h.get("elastic_limit_margin")}
-    return [vals[k] if k in vals else c.get(k) for k in CHAIN_COLUMNS]
-
-
-def _handover_markdown(rep: dict[str, Any]) -> list[str]:
-    """The chain per cell (geometry -> W features -> chi fit -> mu, L) and the scene."""
-    sh = rep.get("scene_handover")
-    cells = [c for c in rep["cells"] if c.get("handover")]
-    if not sh or not cells:
-        return []
-    lines = ["## Hand-over: cell -> chi, mu, L -> scene", "",
-             "Per cell: hinge thickness c and cell size L [m] (geometry); the curve's barrier "
-             "strain eps_b, barrier seen from the open well (chi units, W/3) and open-well "
-             "strain eps_s beside the fitted chi's (curve_* = FEA curve, *_error = fit / "
-             "curve - 1, held within 5 %); Eq. 5's mu [Pa] at the closed state and at the "
-             "open well, from the cell FEA's isochoric shear (docs/homogenisation.md); "
-             "limit_margin = largest strain along the path / the material's elastic limit "
-             "(< 1: elastic).", "",
-             "| cell | " + " | ".join(CHAIN_COLUMNS) + " |",
-             "|---|" + "---|" * len(CHAIN_COLUMNS)]
-    lines += [f"| {c['name']} | " + " | ".join(_fmt(v) for v in _chain_row(c)) + " |"
-              for c in cells]
-    lines += ["", f"Scene: mu of the **{sh['mu_state']}** state, per region (a graded region "
-              "takes the mean of its two end cells' mu; Eq. 5 has one mu per element); "
-              f"[model] length = {_fmt(sh['length'])} m ({sh['length_source']}); beta is the "
-              "scene's explicit input.", "", "| region | design | mu [Pa] | mu from |",
-              "|---|---|---|---|"]
-    for r in sh["regions"]:
-        d = r["design"] or ("" if not r["grading"] else " -> ".join(r["grading"]))
-        lines.append(f"| {r['region']} | {d} | {_fmt(r['mu'])} | {r['mu_source']} |")
-    cmp_ = sh.get("compare")
-    if cmp_:
-        a, b = rep["simulation"], cmp_["simulation"]
-        lines += ["", f"The front with the {sh['mu_state']}-state mu against the "
-                  f"{cmp_['mu_state']}-state mu (same scene otherwise; "
-                  f"`simulation_{cmp_['mu_state']}/`):", "",
-                  f"| front | mu {sh['mu_state']} | mu {cmp_['mu_state']} |", "|---|---|---|"]
-        lines += [f"| {k} | {_fmt(a.get(k))} | {_fmt(b.get(k))} |"
-                  for k in ("status", "velocity", "width", "steps", "t_final")]
-        lines += [f"| mu ({r['region']}) | {_fmt(r['mu'])} | {_fmt(q['mu'])} |"
-                  for r, q in zip(sh["regions"], cmp_["regions"], strict=True)]
-    return [*lines, ""]
-# -- end issue 16 --
 
 
 def _cells_plot(path: Path, out: Path, cells: list[dict[str, Any]]) -> None:

@@ -120,7 +120,9 @@ def test_samm_run_keeps_its_own_cell_defaults():
     import pipelines.fit_and_simulate as fas
 
     job = fas._fea_job({"name": "c", "geometry": {"c": 3e-4}, "eps_max": 0.34}, smoke=False)
-    assert job.material == Material.acetal()
+    # latex since the cells hand over mu and L (issue 16): acetal-elastic exceeds its
+    # elastic limit in the ligaments, and the J2 acetal cell is not bistable
+    assert job.material == Material.latex()
     assert job.sweep == SweepSpec(eps_max=0.34, backward=True, eps_min_backward=0.0)
     assert job.mesh == MeshSpec(h_hinge=0.25, h_max=0.06, h_corner=None)
     assert job.solver == SolverOptions()
@@ -136,7 +138,9 @@ def test_design_map_cell_points_keep_their_defaults():
 
     job, settings = cell_job({"L": L, "h_corner": 0.2, "rtol": 1e-7})
     assert job.mesh == MeshSpec(h_hinge=0.25, h_max=0.06, h_corner=0.2)
-    assert job.sweep == SweepSpec(eps_max=0.34, backward=True, eps_min_backward=0.15)
+    # a map point records features, not mu: no hand-over solves
+    assert job.sweep == SweepSpec(eps_max=0.34, backward=True, eps_min_backward=0.15,
+                                  handover=False)
     assert job.material == Material.latex()
     assert job.solver == SolverOptions(rtol=1e-7)
     assert settings == {"timeout_s": 0.0, "on_solver_error": "fail"}

@@ -1,0 +1,177 @@
+"""`samm run`'s report.md: tables of cells, fits, hand-over chain and simulation, with units."""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any
+
+logger = logging.getLogger(__name__)
+
+def _fmt(v: Any) -> str:
+    """How report.md writes a number (the test reads it back against report.json)."""
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+#: units of the report's columns and rows ("" for dimensionless or text)
+UNITS: dict[str, str] = {
+    "fea_wall_s": "s", "chi_b": "Pa", "chi_s": "Pa", "barrier": "Pa", "curve_chi_b": "Pa",
+    "curve_chi_s": "Pa", "fit_residual_rms": "Pa", "fit_residual_max": "Pa", "velocity": "m/s",
+    "width": "m", "wall_s": "s", "t_final": "s",
+}
+
+
+def _head(key: str) -> str:
+    """A column heading with its unit: ``chi_b [Pa]``."""
+    return f"{key} [{UNITS[key]}]" if key in UNITS else key
+
+
+CELL_COLUMNS = ("source", "cached", "fea_wall_s", "n_points", "bistable", "eps_b", "chi_b",
+                "eps_s", "chi_s", "barrier")
+FIT_COLUMNS = ("fit", "curve_eps_b", "eps_b", "curve_barrier", "barrier", "barrier_error",
+               "curve_eps_s", "eps_s", "eps_s_error", "curve_chi_s", "chi_s", "fit_rms_window")
+SIM_KEYS = ("status", "stop_reason", "velocity", "width", "steps", "newton_iterations",
+            "wall_s", "t_final")
+
+
+def _fit_spec(spec: dict[str, Any], chosen: str | None = None) -> str:
+    """``auto: exact_deg14, eps <= 0.302, relative`` style text of a fit (spec and choice)."""
+    em = spec.get("eps_max")
+    head = spec["method"] + ("" if not chosen or chosen == spec["method"] else f": {chosen}")
+    return head + ("" if em is None else f", eps <= {em:.4g}") + f", {spec['weight']}"
+
+
+def _fea_line(rep: dict[str, Any]) -> str:
+    n_fea = sum(c["source"] == "fea" for c in rep["cells"])
+    n_cached = sum(bool(c.get("cached")) for c in rep["cells"] if c["source"] == "fea")
+    par = rep["fea_parallel"]
+    where = (f" in {par['jobs']} processes ({_fmt(par['wall_s'])} s wall)"
+             if par["in_parallel"] else "")
+    return (f"Cell FEA: {n_fea} cells, {n_cached} from the cache, {par['computed']} "
+            f"computed{where}.")
+
+
+def _markdown(rep: dict[str, Any]) -> str:
+    lines = [f"# samm run: {rep['name']}", "",
+             f"samm {rep['version']}, {rep['created']}; total wall time "
+             f"{_fmt(rep['wall_s'])} s.", "",
+             *(["**Smoke run** (`--smoke`): tiny P1 cell meshes and a coarse scene; the "
+                "numbers check the plumbing and are not converged.", ""]
+               if rep.get("smoke") else []),
+             "## Cells", "", _fea_line(rep), "",
+             "chi = W / 3; features of the fitted chi (eps_b, eps_s dimensionless; chi_b, "
+             "chi_s, barrier = chi_b - chi_s in Pa).", "",
+             "| cell | " + " | ".join(_head(k) for k in CELL_COLUMNS) + " |",
+             "|---|" + "---|" * len(CELL_COLUMNS)]
+    for c in rep["cells"]:
+        lines.append(f"| {c['name']} | " + " | ".join(_fmt(c.get(k)) for k in CELL_COLUMNS)
+                     + " |")
+    fitted = [c for c in rep["cells"] if c.get("fit")]
+    if fitted:
+        lines += ["", "Fits: the curve's features (chi = W / 3 of the FEA or curve samples) "
+                  "against the fitted chi's own; barrier = chi_b - chi_s, seen from the open "
+                  "well; *_error = fit / curve - 1; fit_rms_window = rms of chi_fit - chi [Pa] "
+                  "over the samples up to eps_max. Every candidate's error is in "
+                  "report.json (fit_candidates).", "",
+                  "| cell | " + " | ".join(_head(k) for k in FIT_COLUMNS) + " |",
+                  "|---|" + "---|" * len(FIT_COLUMNS)]
+        for c in fitted:
+            lines.append(f"| {c['name']} | " + " | ".join(
+                _fmt(_fit_spec(c["fit"], c.get("fit_chosen")) if k == "fit" else c.get(k))
+                for k in FIT_COLUMNS)
+                + " |")
+    lines += ["", "Coefficients (c2, c3, c4, ...) [Pa], to 4 digits (exact: report.json and "
+              "cells/NAME/double_well.json):", ""]
+    for c in rep["cells"]:
+        co = c.get("coeffs")
+        lines.append(f"- {c['name']}: " + (", ".join(_fmt(x) for x in co) if co else "none")
+                     + (f" (fit failed: {c['fit_failure']})" if c.get("fit_failure") else "")
+                     + (f" (FEA stopped early: {c['failure']})" if c.get("failure") else ""))
+    lines += ["", "![fitted wells](chi.png)", "", "![cell curves](cells.png)", ""]
+    lines += _handover_markdown(rep)
+    sim = rep["simulation"]
+    lines += ["## Simulation", "", f"Scene `{rep['scene']}` (scene.toml); designs from cells: "
+              + ", ".join(f"{k} <- {v}" for k, v in rep["design_cells"].items()) + ".", "",
+              "| quantity | value | unit |", "|---|---|---|"]
+    lines += [f"| {k} | {_fmt(sim.get(k))} | {UNITS.get(k, '')} |" for k in SIM_KEYS]
+    bal = sim.get("energy_balance") or {}
+    if bal:
+        lines += ["", f"Energy balance (J per unit thickness): released {_fmt(bal['released'])}, "
+                  f"dissipated {_fmt(bal['dissipated'])}, relative gap "
+                  f"{_fmt(bal['relative_gap'])}; the time discretisation makes it first order "
+                  f"in dt, of order {_fmt(bal['expected_gap_scale'])} here (dt velocity / "
+                  "width)."]
+    lines += ["", *(f"Note: {n}" for n in sim.get("notes", []))] if sim.get("notes") else []
+    lines += ["", "Accuracy: the front velocity and width are those of the scene's mesh and "
+              "dt; on the shipped strip mesh (12 elements across) the velocity is tens of per "
+              "cent above its converged value (README, benchmarks/README.md); refine "
+              "mesh_size and dt for absolute numbers.", "",
+              "Front velocity along the strip:", "", "| x [m] | v [m/s] |", "|---|---|"]
+    lines += [f"| {_fmt(x)} | {_fmt(v)} |" for x, v in sim["velocity_profile"]]
+    lines += ["", "![x-t diagram](simulation/xt.png)", "",
+              "![front velocity](simulation/velocity.png)", "",
+              "![snapshots](simulation/snapshots.png)", "", "## Files", ""]
+    lines += [f"- `{f}`" for f in rep["files"]]
+    return "\n".join(lines) + "\n"
+
+
+# -- issue 16: the chain per cell in report.md --
+CHAIN_COLUMNS = ("c", "L", "curve_eps_b", "eps_b", "curve_barrier", "barrier",
+                 "barrier_error", "curve_eps_s", "eps_s", "eps_s_error", "mu_closed", "mu_open",
+                 "limit_margin")
+
+
+def _chain_row(c: dict[str, Any]) -> list[Any]:
+    h = c.get("handover") or {}
+    geo = (c.get("geometry") or {})
+    vals = {"c": geo.get("c"), "L": h.get("L", geo.get("L")), "mu_closed": h.get("mu_closed"),
+            "mu_open": h.get("mu_open"), "limit_margin": h.get("elastic_limit_margin")}
+    return [vals[k] if k in vals else c.get(k) for k in CHAIN_COLUMNS]
+
+
+def _handover_markdown(rep: dict[str, Any]) -> list[str]:
+    """The chain per cell (geometry -> W features -> chi fit -> mu, L) and the scene."""
+    sh = rep.get("scene_handover")
+    cells = [c for c in rep["cells"] if c.get("handover")]
+    if not sh or not cells:
+        return []
+    lines = ["## Hand-over: cell -> chi, mu, L -> scene", "",
+             "Per cell: hinge thickness c and cell size L [m] (geometry); the curve's barrier "
+             "strain eps_b, barrier seen from the open well (chi units, W/3) and open-well "
+             "strain eps_s beside the fitted chi's (curve_* = FEA curve, *_error = fit / "
+             "curve - 1, held within 5 %); Eq. 5's mu [Pa] at the closed state and at the "
+             "open well, from the cell FEA's isochoric shear (docs/homogenisation.md); "
+             "limit_margin = largest strain along the path / the material's elastic limit "
+             "(< 1: elastic).", "",
+             "| cell | " + " | ".join(CHAIN_COLUMNS) + " |",
+             "|---|" + "---|" * len(CHAIN_COLUMNS)]
+    lines += [f"| {c['name']} | " + " | ".join(_fmt(v) for v in _chain_row(c)) + " |"
+              for c in cells]
+    lines += ["", f"Scene: mu of the **{sh['mu_state']}** state, per region (a graded region "
+              "takes the mean of its two end cells' mu; Eq. 5 has one mu per element); "
+              f"[model] length = {_fmt(sh['length'])} m ({sh['length_source']}); beta is the "
+              "scene's explicit input.", "", "| region | design | mu [Pa] | mu from |",
+              "|---|---|---|---|"]
+    for r in sh["regions"]:
+        d = r["design"] or ("" if not r["grading"] else " -> ".join(r["grading"]))
+        lines.append(f"| {r['region']} | {d} | {_fmt(r['mu'])} | {r['mu_source']} |")
+    cmp_ = sh.get("compare")
+    if cmp_:
+        a, b = rep["simulation"], cmp_["simulation"]
+        lines += ["", f"The front with the {sh['mu_state']}-state mu against the "
+                  f"{cmp_['mu_state']}-state mu (same scene otherwise; "
+                  f"`simulation_{cmp_['mu_state']}/`):", "",
+                  f"| front | mu {sh['mu_state']} | mu {cmp_['mu_state']} |", "|---|---|---|"]
+        lines += [f"| {k} | {_fmt(a.get(k))} | {_fmt(b.get(k))} |"
+                  for k in ("status", "velocity", "width", "steps", "t_final")]
+        lines += [f"| mu ({r['region']}) | {_fmt(r['mu'])} | {_fmt(q['mu'])} |"
+                  for r, q in zip(sh["regions"], cmp_["regions"], strict=True)]
+    return [*lines, ""]
