@@ -38,6 +38,11 @@ CELL_ARGS: tuple[str, ...] = (
     "--d-eps-max", "0.025", "--eps-max", "0.33",
 )
 
+#: ``samm fit``'s options of step 2: the paper's quartic through the features, named
+#: explicitly (the default ``auto`` would hand on the candidate closest to the curve, a
+#: sharper high-degree polynomial that this tutorial's coarse strip does not need).
+FIT_ARGS: tuple[str, ...] = ("--use", "features")
+
 #: The scene of step 3. Energies in Pa: this latex cell's quartic has chi_b ~ 30 Pa, about
 #: 1/125 of the paper's (3.9 kPa), so mu and beta are the paper's strip's (1 MPa, 200 Pa s)
 #: divided by 100 and 125: scaling chi, mu and beta by one factor leaves Eq. 5's motion
@@ -97,7 +102,7 @@ def run_tutorial(out: Path, log_level: str = "WARNING") -> dict[str, Any]:
         raise RuntimeError("samm cell failed; see its log")
     curve = json.loads((cell_dir / "curve.json").read_text())
     # 2. its double well
-    if samm([*lv, "fit", str(cell_dir), "--out", str(fit_dir)]) != 0:
+    if samm([*lv, "fit", str(cell_dir), "--out", str(fit_dir), *FIT_ARGS]) != 0:
         raise RuntimeError("samm fit failed; see its log")
     well = json.loads((fit_dir / "double_well.json").read_text())
     # 3. the scene, by hand (here from the template above)

@@ -64,4 +64,5 @@ def test_tutorial_page_shows_the_example_commands():
     doc = DOC.read_text()
     tut = _module()
     assert " ".join(tut.CELL_ARGS) in doc
+    assert "samm fit out/tutorial/cell --out out/tutorial/fit " + " ".join(tut.FIT_ARGS) in doc
     assert tut.SCENE in doc, "the page's scene block is the script's SCENE"
