@@ -37,6 +37,13 @@ def _displacement_gradient(w_e: NDArray, G: NDArray) -> NDArray:
     return (w_e.transpose(2, 0, 1) @ Ge).reshape(ne, 2, 2, nq).transpose(1, 2, 0, 3)
 
 
+def _deformation(Fbar: NDArray, w_e: NDArray, G: NDArray) -> tuple[NDArray, float]:
+    """``F = Fbar + grad w`` at every quadrature point and the smallest ``J = det F``."""
+    F = Fbar[:, :, None, None] + _displacement_gradient(w_e, G)
+    J = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
+    return F, float(np.min(J)) if J.size else 1.0
+
+
 def _contract_gradients(T: NDArray, G: NDArray) -> NDArray:
     """``sum_q T_iJq dN_a/dX_J``, shape ``(2, n_loc, n_elems)``, for ``T (2, 2, e, q)``.
 
@@ -85,9 +92,7 @@ def element_energy(G: NDArray, dx: NDArray, w_e: NDArray, Fbar: NDArray, materia
     tuple
         ``(energy (n_elems,), J_min)``; energy is ``inf`` where ``J <= 0``.
     """
-    F = Fbar[:, :, None, None] + _displacement_gradient(w_e, G)
-    J = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
-    J_min = float(np.min(J)) if J.size else 1.0
+    F, J_min = _deformation(Fbar, w_e, G)
     if not J_min > 0.0:
         return np.full(dx.shape[0], np.inf), J_min
     psi = neo_hookean_psi(F, material.mu, material.lam)
@@ -117,9 +122,7 @@ def element_residual_tangent(
         ``(energy (n_elems,), r (2, n_loc, n_elems), K (2, n_loc, 2, n_loc, n_elems),
         r_eps (2, n_loc, n_elems), int_P (2, 2), J_min)``.
     """
-    F = Fbar[:, :, None, None] + _displacement_gradient(w_e, G)
-    J = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
-    J_min = float(np.min(J)) if J.size else 1.0
+    F, J_min = _deformation(Fbar, w_e, G)
     if not J_min > 0.0:
         raise FloatingPointError(f"J <= 0 in the elements (J_min = {J_min:.3e})")
     mu, lam = material.mu, material.lam
@@ -156,9 +159,7 @@ def plastic_element_energy(
     tuple
         ``(energy (n_elems,), J_min)``; energy is ``inf`` where ``J <= 0``.
     """
-    F = Fbar[:, :, None, None] + _displacement_gradient(w_e, G)
-    J = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
-    J_min = float(np.min(J)) if J.size else 1.0
+    F, J_min = _deformation(Fbar, w_e, G)
     if not J_min > 0.0:
         return np.full(dx.shape[0], np.inf), J_min
     res = j2_response(F, history, material, tangent=False)
@@ -186,9 +187,7 @@ def plastic_element_residual_tangent(
         :func:`plastic_element_energy` and the point ``response`` (its ``history`` is the
         trial history, committed by the path only at an accepted step).
     """
-    F = Fbar[:, :, None, None] + _displacement_gradient(w_e, G)
-    J = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
-    J_min = float(np.min(J)) if J.size else 1.0
+    F, J_min = _deformation(Fbar, w_e, G)
     if not J_min > 0.0:
         raise FloatingPointError(f"J <= 0 in the elements (J_min = {J_min:.3e})")
     res = j2_response(F, history, material, tangent=True)
