@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from continuum.linsolve import DEFAULT_SOLVER
 from continuum.scene_readers import SceneError, _check_keys, _drop_none, _num, _points, _str
 from continuum.scene_shapes import Box
 from continuum.solve import NewtonOptions
@@ -270,7 +271,7 @@ class Solver:
     rtol: float = 1e-8
     max_iter: int = 30
     max_cutbacks: int = 6
-    linear_solver: str = "superlu"
+    linear_solver: str = DEFAULT_SOLVER
     newmark_beta: float = 0.25
     newmark_gamma: float = 0.5
     # issue 13 (continuum/timestep.py, continuum/adapt.py): None = fixed dt, uniform mesh
@@ -307,7 +308,7 @@ class Solver:
             max_iter=int(_num(t, "max_iter", "solver", lo=1, hi=1000, default=30, integer=True)),
             max_cutbacks=int(_num(t, "max_cutbacks", "solver", lo=0, hi=20, default=6,
                                   integer=True)),
-            linear_solver=_str(t, "linear_solver", "solver", default="superlu"),
+            linear_solver=_str(t, "linear_solver", "solver", default=DEFAULT_SOLVER),
             newmark_beta=_num(nm, "beta", "solver.newmark", default=0.25),
             newmark_gamma=_num(nm, "gamma", "solver.newmark", default=0.5),
             accuracy=acc, adapt_mesh=adapt, front_size=fs,

@@ -37,6 +37,7 @@ import scipy.sparse.linalg as spla
 from numpy.typing import NDArray
 
 from continuum.gradient import assemble_full, quadratic_form
+from continuum.linsolve import DEFAULT_SOLVER, LINEAR_SOLVERS, check_solver_name, make_solver
 from continuum.model import (
     CSTMesh,
     ElementProperties,
@@ -87,7 +88,8 @@ class NewtonOptions:
     max_backtracks
         Line-search halvings per Newton iteration.
     linear_solver
-        One of :data:`LINEAR_SOLVERS`.
+        One of :data:`LINEAR_SOLVERS` (:mod:`continuum.linsolve`); ``"auto"``: qdldl's
+        LDL^T with the pattern kept, SuperLU without qdldl or when qdldl fails.
     newmark_beta, newmark_gamma
         Newmark parameters (only used when ``rho > 0``).
     """
@@ -96,7 +98,7 @@ class NewtonOptions:
     max_iter: int = 30
     max_cutbacks: int = 6
     max_backtracks: int = 30
-    linear_solver: str = "superlu"
+    linear_solver: str = DEFAULT_SOLVER
     newmark_beta: float = 0.25
     newmark_gamma: float = 0.5
 
@@ -108,11 +110,7 @@ class NewtonOptions:
                 raise ValueError(f"solver.{name}: must be in [1, 1000], got {getattr(self, name)}")
         if not 0 <= self.max_cutbacks <= 20:
             raise ValueError(f"solver.max_cutbacks: must be in [0, 20], got {self.max_cutbacks}")
-        if self.linear_solver not in LINEAR_SOLVERS:
-            raise ValueError(
-                f"solver.linear_solver: must be one of {sorted(LINEAR_SOLVERS)}, "
-                f"got {self.linear_solver!r}"
-            )
+        check_solver_name(self.linear_solver)
         if not 0.0 < self.newmark_beta <= 0.5:
             raise ValueError(f"solver.newmark.beta: must be in (0, 0.5], got {self.newmark_beta}")
         if not 0.5 <= self.newmark_gamma <= 1.0:
@@ -136,48 +134,6 @@ class NewtonRecord:
     t_solve: float = 0.0
     t_energy: float = 0.0  # incremental-energy evaluations (guess and line search)
     history: list[tuple[int, float, float]] = field(default_factory=list)
-
-
-def _splu_solver(permc: str, symmetric: bool):  # type: ignore[no-untyped-def]
-    kw: dict[str, Any] = {"permc_spec": permc}
-    if symmetric:  # diagonal pivots, symmetric ordering: ~10 % faster (benchmarks/README.md)
-        kw.update(diag_pivot_thresh=0.0, options={"SymmetricMode": True})
-
-    def solve(k: sp.csr_matrix, b: NDArray, rec: NewtonRecord) -> NDArray:
-        t0 = time.perf_counter()
-        lu = spla.splu(k.tocsc(), **kw)
-        t1 = time.perf_counter()
-        x = lu.solve(b)
-        rec.t_factor += t1 - t0
-        rec.t_solve += time.perf_counter() - t1
-        return x
-
-    return solve
-
-
-def _spsolve(k: sp.csr_matrix, b: NDArray, rec: NewtonRecord) -> NDArray:
-    t0 = time.perf_counter()
-    x = spla.spsolve(k.tocsc(), b, use_umfpack=False)
-    rec.t_factor += time.perf_counter() - t0
-    return np.asarray(x)
-
-
-def _pypardiso(k: sp.csr_matrix, b: NDArray, rec: NewtonRecord) -> NDArray:
-    import pypardiso  # optional extra; brings MKL
-
-    t0 = time.perf_counter()
-    x = pypardiso.spsolve(k.tocsr(), b)
-    rec.t_factor += time.perf_counter() - t0
-    return np.asarray(x)
-
-
-LINEAR_SOLVERS = {
-    "superlu": _splu_solver("MMD_AT_PLUS_A", symmetric=True),
-    "superlu-pivot": _splu_solver("MMD_AT_PLUS_A", symmetric=False),
-    "superlu-colamd": _splu_solver("COLAMD", symmetric=False),
-    "spsolve": _spsolve,
-    "pypardiso": _pypardiso,
-}
 
 
 def rigid_supports(p: NDArray) -> NDArray:
@@ -258,7 +214,10 @@ class Stepper:
         else:
             self._setup_gradient(n_dofs, fixed)
         self.B = mesh.bmatrix()
-        self._solve = LINEAR_SOLVERS[self.options.linear_solver]
+        # one solver per Stepper, so per mesh: a remesh builds a new Stepper and with it a
+        # new pattern (the solver also checks the pattern of every tangent it is given)
+        self.linear_solver = make_solver(self.options.linear_solver)
+        self._solve = self.linear_solver
         self.bars = None
         if bars is not None:
             self._setup_bars(*bars, u0=np.asarray(u0, dtype=float))
