@@ -19,9 +19,11 @@ symmetric mode (``diag_pivot_thresh = 0``), the project's previous default.
 **Safety.** ``qdldl.Solver.update`` trusts its input: a matrix with another pattern, or a
 zero pivot, gives a wrong answer without an error. So every call
 
-- compares the pattern (``indptr`` and ``indices``) with the kept one and redoes the
-  ordering and the analysis when it changed (a new mesh after a remesh, bars added): the
-  pattern is part of the factorisation object, never assumed;
+- compares the pattern (``indptr`` and ``indices``) with the kept one; a pattern inside
+  it (SciPy's sums drop explicit zeros) is mapped into it, one with a new entry (a new
+  mesh after a remesh, a new bar) makes the kept pattern their union and redoes the
+  ordering and the analysis: the pattern is part of the factorisation object, never
+  assumed;
 - checks the solve: a non-finite solution or a relative residual
   ``|K x - b| / |b|`` above :data:`RESIDUAL_TOL` sends this tangent to SuperLU;
 
@@ -155,11 +157,11 @@ class KeptPatternLDL:
 
     def __init__(self) -> None:
         self.fallback = SuperLU()
-        self._indptr: NDArray | None = None
-        self._indices: NDArray | None = None
-        self._sel: NDArray | None = None  # CSR positions of the lower triangle
+        self._n = -1
+        self._keys: NDArray | None = None  # sorted keys col * n + row of the kept upper part
         self._u_indices: NDArray | None = None
         self._u_indptr: NDArray | None = None
+        self._seen: tuple[NDArray, NDArray, NDArray, NDArray] | None = None
         self._solver: Any = None
         self.n_symbolic = 0
         self.n_numeric = 0
@@ -169,38 +171,61 @@ class KeptPatternLDL:
 
     def reset(self) -> None:
         """Forget the kept pattern and factor (the next call analyses afresh)."""
-        self._indptr = self._indices = self._sel = None
-        self._solver = None
+        self._n, self._keys, self._seen, self._solver = -1, None, None, None
 
-    def _same_pattern(self, k: sp.csr_matrix) -> bool:
-        return (self._indptr is not None and self._indices is not None
-                and k.indptr.size == self._indptr.size and k.indices.size == self._indices.size
-                and np.array_equal(k.indptr, self._indptr)
-                and np.array_equal(k.indices, self._indices))
+    def _map(self, k: sp.csr_matrix) -> tuple[NDArray, NDArray]:
+        """``(sel, pos)``: ``upper_data[pos] = k.data[sel]`` on the kept pattern.
 
-    def _set_pattern(self, k: sp.csr_matrix) -> None:
-        if self._indptr is not None:
-            self.n_pattern_changes += 1
-            logger.debug("linear solver: the tangent's pattern changed (%d -> %d nonzeros); "
-                         "ordering and analysis redone", self._indices.size, k.indices.size)
+        The last CSR pattern seen is cached (the usual case: one pattern per mesh). A
+        pattern inside the kept one (SciPy's sums drop explicit zeros) maps into it; one
+        with an entry outside it (a new mesh, a new bar) grows it: ordering and analysis
+        are redone (:attr:`n_pattern_changes`).
+        """
+        seen = self._seen
+        if (seen is not None and k.indptr.size == seen[0].size
+                and k.indices.size == seen[1].size and np.array_equal(k.indptr, seen[0])
+                and np.array_equal(k.indices, seen[1])):
+            return seen[2], seen[3]
         n = k.shape[0]
-        row = np.repeat(np.arange(n), np.diff(k.indptr))
-        low = k.indices <= row
-        self._sel = np.flatnonzero(low)
-        self._u_indices = k.indices[low].astype(np.int32)
-        self._u_indptr = np.concatenate([[0], np.cumsum(np.bincount(row[low], minlength=n))]
-                                        ).astype(np.int32)
-        self._indptr, self._indices = k.indptr.copy(), k.indices.copy()
-        self._solver = None
+        row = np.repeat(np.arange(n, dtype=np.int64), np.diff(k.indptr))
+        low = k.indices <= row  # lower CSR triangle = upper CSC triangle (symmetric K)
+        keys = row[low] * n + k.indices[low]
+        pos = None
+        if n == self._n and self._keys is not None:
+            pos = np.searchsorted(self._keys, keys)
+            ok = np.minimum(pos, self._keys.size - 1)
+            if not np.array_equal(self._keys[ok], keys):
+                pos = None
+        if pos is None:
+            if self._keys is not None:
+                self.n_pattern_changes += 1
+                logger.debug("linear solver: the tangent's pattern changed (n = %d, %d upper "
+                             "entries); ordering and analysis redone", n, keys.size)
+            if n == self._n and self._keys is not None:
+                keys_all = np.union1d(self._keys, keys)
+            else:
+                keys_all = keys
+            self._n, self._keys = n, keys_all
+            self._u_indices = (keys_all % n).astype(np.int32)
+            self._u_indptr = np.searchsorted(keys_all // n, np.arange(n + 1)).astype(np.int32)
+            self._solver = None
+            pos = np.searchsorted(keys_all, keys)
+        sel = np.flatnonzero(low)
+        self._seen = (k.indptr.copy(), k.indices.copy(), sel, pos)
+        return sel, pos
 
     def _factor(self, k: sp.csr_matrix) -> None:
         import qdldl
 
-        if not self._same_pattern(k):
-            self._set_pattern(k)
-        n = k.shape[0]
-        upper = sp.csc_matrix((k.data[self._sel], self._u_indices, self._u_indptr),
-                              shape=(n, n))
+        sel, pos = self._map(k)
+        assert self._keys is not None
+        if pos.size == self._keys.size:  # the kept pattern itself: a gather
+            data = k.data[sel]
+        else:
+            data = np.zeros(self._keys.size)
+            data[pos] = k.data[sel]
+        n = self._n
+        upper = sp.csc_matrix((data, self._u_indices, self._u_indptr), shape=(n, n))
         if self._solver is None:
             self._solver = qdldl.Solver(upper, upper=True)
             self.n_symbolic += 1

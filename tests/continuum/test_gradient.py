@@ -137,7 +137,9 @@ def _tiny_strip(**model: float) -> dict:
 
 @pytest.mark.parametrize("model", [{}, {"length": 0.0}, {"length": 0.0, "penalty": 7.0}])
 def test_length_zero_is_bit_identical_to_the_paper_solver(model):
-    sc = scene_from_dict(_tiny_strip(**model))
+    # the frozen run factored with SuperLU; the default solver ("auto", qdldl) agrees with
+    # it to round-off (tests/continuum/test_linsolve.py), not bit for bit
+    sc = scene_from_dict({**_tiny_strip(**model), "solver": {"linear_solver": "superlu"}})
     mesh = build_mesh(sc.geometry)
     props = element_properties(sc, mesh)
     assert props.gradient is None
