@@ -33,7 +33,8 @@ def _tiny_strip(length: float = 0.0, solver: str | None = None) -> dict:
     return t
 
 
-def _tangents(length: float, steps: int = 3) -> tuple[Stepper, list[tuple[sp.csr_matrix, np.ndarray]]]:
+def _tangents(length: float, steps: int = 3
+              ) -> tuple[Stepper, list[tuple[sp.csr_matrix, np.ndarray]]]:
     """Full and modified tangents with their residuals after ``steps`` steps of the strip."""
     sc = scene_from_dict(_tiny_strip(length, "superlu"))
     mesh = build_mesh(sc.geometry)
@@ -65,7 +66,8 @@ def test_ldl_matches_superlu_on_real_tangents(tangents):
         assert np.linalg.norm(x - ref) <= 100.0 * cond * EPS * np.linalg.norm(ref)
     assert ldl.n_symbolic == 1, "one pattern per mesh: analysed once"
     assert ldl.n_numeric == len(ks)
-    assert ldl.n_fallback == 0 and ldl.last_fallback is None
+    assert ldl.n_fallback == 0
+    assert ldl.last_fallback is None
 
 
 def test_symbolic_reuse_equals_a_fresh_factorisation(tangents):
@@ -76,7 +78,8 @@ def test_symbolic_reuse_equals_a_fresh_factorisation(tangents):
         x_kept = kept(k, -r, NewtonRecord())
         x_fresh = KeptPatternLDL()(k, -r, NewtonRecord())
         np.testing.assert_array_equal(x_kept, x_fresh)  # same ordering, same operations
-    assert kept.n_symbolic == 1 and kept.n_numeric == len(ks)
+    assert kept.n_symbolic == 1
+    assert kept.n_numeric == len(ks)
 
 
 def test_pattern_change_is_detected(tangents):
@@ -86,11 +89,13 @@ def test_pattern_change_is_detected(tangents):
     n = k.shape[0]
     extra = sp.csr_matrix(([1e3, 1e3], ([0, n - 1], [n - 1, 0])), shape=(n, n))
     k2 = (k + extra).tocsr()  # couples the first and last dof: a new pair in the pattern
-    assert k2[0, n - 1] == 1e3 and k[0, n - 1] == 0.0
+    assert k2[0, n - 1] == 1e3
+    assert k[0, n - 1] == 0.0
     ldl = KeptPatternLDL()
     ldl(k, -r, NewtonRecord())
     x2 = ldl(k2, -r, NewtonRecord())
-    assert ldl.n_pattern_changes == 1 and ldl.n_symbolic == 2
+    assert ldl.n_pattern_changes == 1
+    assert ldl.n_symbolic == 2
     np.testing.assert_allclose(x2, SuperLU()(k2, -r, NewtonRecord()), rtol=1e-9, atol=0)
     # back to the first tangent (inside the grown pattern) and the same without its
     # explicit zeros (what a SciPy sum drops): mapped into the kept pattern, no analysis
@@ -99,13 +104,15 @@ def test_pattern_change_is_detected(tangents):
     k0.eliminate_zeros()
     assert k0.nnz < k.nnz, "the tangent stores structural zeros"
     x0 = ldl(k0, -r, NewtonRecord())
-    assert ldl.n_symbolic == 2 and ldl.n_pattern_changes == 1
+    assert ldl.n_symbolic == 2
+    assert ldl.n_pattern_changes == 1
     np.testing.assert_allclose(x, SuperLU()(k, -r, NewtonRecord()), rtol=1e-9, atol=0)
     np.testing.assert_array_equal(x0, x)
     # a new mesh: another size
     small = sp.csr_matrix(k[:-3, :-3])
     xs = ldl(small, -r[:-3], NewtonRecord())
-    assert ldl.n_symbolic == 3 and ldl.n_pattern_changes == 2
+    assert ldl.n_symbolic == 3
+    assert ldl.n_pattern_changes == 2
     assert np.linalg.norm(small @ xs + r[:-3]) <= 1e-10 * np.linalg.norm(r)
 
 
@@ -119,7 +126,7 @@ def test_singular_tangent_falls_back_to_superlu_and_logs(tangents, caplog):
     ldl = KeptPatternLDL()
     b = np.ones(k.shape[0])
     with caplog.at_level(logging.INFO, logger="continuum.linsolve"), \
-            pytest.raises(RuntimeError, match="(?i)singular"):
+            pytest.raises(RuntimeError, match=r"(?i)singular"):
         ldl(k, b, NewtonRecord())
     assert ldl.n_fallback == 1
     assert "qdldl" in ldl.last_fallback
@@ -132,7 +139,8 @@ def test_zero_pivot_of_a_nonsingular_matrix_is_solved_by_superlu():
     ldl = KeptPatternLDL()
     x = ldl(k, np.array([1.0, 2.0, 3.0]), NewtonRecord())
     np.testing.assert_allclose(x, [2.0, 1.0, 1.5], rtol=1e-14)
-    assert ldl.n_fallback == 1 and "qdldl factorisation failed" in ldl.last_fallback
+    assert ldl.n_fallback == 1
+    assert "qdldl factorisation failed" in ldl.last_fallback
 
 
 def test_a_bad_qdldl_solve_is_caught(tangents, monkeypatch):
