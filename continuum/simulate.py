@@ -365,8 +365,8 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     status, reason = RunStatus(SimulationStatus.COMPLETED), f"reached t_end = {t_end:g} s"
     newton_total = 0
     timing = {"mesh": t_mesh, "assemble": 0.0, "factor": 0.0, "solve": 0.0, "energy": 0.0}
-    stats: dict[str, Any] = {"modified_iterations": 0, "backtracks": 0, "cutbacks": 0,
-                             "steps_cut": 0, "min_dt": dt}
+    stats: dict[str, Any] = {"modified_iterations": 0, "factorisations": 0, "backtracks": 0,
+                             "cutbacks": 0, "steps_cut": 0, "min_dt": dt}
     step = 0
     bar = tqdm(total=n_steps, desc=scene.name, unit="step", disable=None if progress else True,
                leave=False)
@@ -402,6 +402,7 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
                 timing["solve"] += rec.t_solve
                 timing["energy"] += rec.t_energy
                 stats["modified_iterations"] += rec.modified
+                stats["factorisations"] += rec.factorisations
                 stats["backtracks"] += rec.backtracks
                 stats["cutbacks"] += rec.cutbacks
                 stats["steps_cut"] += int(rec.min_dt < (dt if clock is None else oc.dt)

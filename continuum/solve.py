@@ -126,6 +126,7 @@ class NewtonRecord:
     iterations: int = 0
     residual: float = float("nan")
     modified: int = 0  # iterations that used the positive-definite modification
+    factorisations: int = 0  # linear solves (each factors a tangent)
     backtracks: int = 0
     cutbacks: int = 0
     min_dt: float = float("inf")  # smallest sub-step taken [s]
@@ -431,6 +432,7 @@ class Stepper:
                 t0 = time.perf_counter()
                 k = self._tangent(D, dt, modified)
                 rec.t_assemble += time.perf_counter() - t0
+                rec.factorisations += 1
                 try:
                     step = self._solve(k, -r, rec)
                 except RuntimeError:  # singular factor
