@@ -42,14 +42,20 @@ from continuum.solve import NewtonRecord, Stepper
 OUT = Path(__file__).parent / "results"
 ELL = 0.027
 SOLVERS = ("superlu", "auto")
+KEYS = ("wall_s", "cpu_s", "ms_per_iteration", "cpu_ms_per_iteration",
+        "factor_ms_per_factorisation")
 
 
 def _median_time(f: Any, repeats: int) -> tuple[float, Any]:
+    """Median CPU time of ``f()`` and its last result.
+
+    CPU time of this (single-threaded) process: steadier than wall time on a shared machine.
+    """
     ts, out = [], None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         out = f()
-        ts.append(time.perf_counter() - t0)
+        ts.append(time.process_time() - t0)
     return statistics.median(ts), out
 
 
@@ -99,14 +105,15 @@ def part_tangents(repeats: int) -> list[dict[str, Any]]:
 
 
 def _run(table: dict[str, Any]) -> dict[str, Any]:
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     r = simulate(scene_from_dict(table), progress=False)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     its, nf = max(r.newton_iterations, 1), max(r.solver_stats.get("factorisations", 0), 1)
     return {"status": r.status, "velocity": r.velocity, "width": r.width, "steps": r.steps,
             "newton_iterations": r.newton_iterations,
             "factorisations": r.solver_stats.get("factorisations"), "wall_s": wall,
-            "ms_per_iteration": 1e3 * wall / its,
+            "cpu_s": cpu, "ms_per_iteration": 1e3 * wall / its,
+            "cpu_ms_per_iteration": 1e3 * cpu / its,
             "factor_ms_per_factorisation": 1e3 * r.timings["factor"] / nf,
             "timings": r.timings, "n_dofs": r.info["n_dofs"]}
 
@@ -122,19 +129,17 @@ def _summary(rows: list[dict[str, Any]], hs: list[float]) -> dict[str, Any]:
         for solver in SOLVERS:
             for length in (ELL, 0.0):
                 tag = f"{solver}/length={length:g}"
-                s[tag] = {k: med(k, h=h, solver=solver, length=length)
-                          for k in ("wall_s", "ms_per_iteration", "factor_ms_per_factorisation")}
-            s[f"{solver}: per-iteration ratio length / no length"] = (
-                s[f"{solver}/length={ELL:g}"]["ms_per_iteration"]
-                / s[f"{solver}/length=0"]["ms_per_iteration"])
+                s[tag] = {k: med(k, h=h, solver=solver, length=length) for k in KEYS}
+            for key in ("ms_per_iteration", "cpu_ms_per_iteration"):
+                s[f"{solver}: {key} ratio length / no length"] = (
+                    s[f"{solver}/length={ELL:g}"][key] / s[f"{solver}/length=0"][key])
             s[f"{solver}: per-factorisation ratio length / no length"] = (
                 s[f"{solver}/length={ELL:g}"]["factor_ms_per_factorisation"]
                 / s[f"{solver}/length=0"]["factor_ms_per_factorisation"])
         for length in (ELL, 0.0):
             a, b = s[f"superlu/length={length:g}"], s[f"auto/length={length:g}"]
             s[f"speedup superlu / auto, length={length:g}"] = {
-                k: a[k] / b[k] for k in ("wall_s", "ms_per_iteration",
-                                         "factor_ms_per_factorisation")}
+                k: a[k] / b[k] for k in KEYS}
         out[f"h={h:g}"] = s
     return out
 
@@ -167,16 +172,20 @@ def part_scene(repeats: int) -> dict[str, Any]:
     for rep in range(repeats):
         for solver in SOLVERS:
             sc = dc.replace(base, solver=dc.replace(base.solver, linear_solver=solver))
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             r = simulate(sc, progress=False)
             rows.append({"rep": rep, "solver": solver, "wall_s": time.perf_counter() - t0,
+                         "cpu_s": time.process_time() - c0,
                          "status": r.status, "velocity": r.velocity, "width": r.width,
                          "newton_iterations": r.newton_iterations,
                          "factorisations": r.solver_stats.get("factorisations"),
                          "timings": r.timings, "n_dofs": r.info["n_dofs"]})
             print(json.dumps({k: v for k, v in rows[-1].items() if k != "timings"}), flush=True)
-    med = {s: statistics.median(r["wall_s"] for r in rows if r["solver"] == s) for s in SOLVERS}
-    res = {"rows": rows, "median_wall_s": med, "speedup": med["superlu"] / med["auto"]}
+    res: dict[str, Any] = {"rows": rows}
+    for key in ("wall_s", "cpu_s"):
+        med = {s: statistics.median(r[key] for r in rows if r["solver"] == s) for s in SOLVERS}
+        res[f"median_{key}"] = med
+        res[f"speedup_{key}"] = med["superlu"] / med["auto"]
     (OUT / "linsolve_scene_strip.json").write_text(json.dumps(res, indent=1))
     return res
 

@@ -223,3 +223,28 @@ def test_default_run_agrees_with_the_frozen_superlu_run():
     np.testing.assert_allclose(new.stored_energy, ref.stored_energy, rtol=1e-9)
     np.testing.assert_allclose(new.dissipated, ref.dissipated, rtol=1e-9)
     assert new.velocity == pytest.approx(ref.velocity, rel=1e-9)
+
+
+def test_a_remesh_brings_its_own_pattern():
+    """The adaptive transfer builds a new Stepper, so a new solver analyses the new mesh."""
+    from continuum.adapt import AdaptSettings, adapted_properties, remesh, transfer
+
+    t = _tiny_strip(0.027)
+    t["geometry"].pop("mesher")
+    t["solver"] = {"adapt_mesh": True, "front_size": 0.025}
+    sc = scene_from_dict(t)
+    st = AdaptSettings(h_front=0.025, h_max=0.05, pad=0.05)
+    old = remesh(sc.geometry, np.array([[0.15], [0.07]]), st)
+    new = remesh(sc.geometry, np.array([[0.3], [0.07]]), st)
+    props_old = adapted_properties(sc, old)
+    target = np.where(old.centroids[0] <= 0.15, 0.0, props_old.eps_open)
+    a = Stepper(old, props_old, 0.0, initial_displacement(old, target))
+    a.step(1e-3)
+    b, _ = transfer(a, new, adapted_properties(sc, new), 0.0, NewtonOptions(), None)
+    assert b.linear_solver is not a.linear_solver
+    assert b.pattern.n_free != a.pattern.n_free
+    b.step(1e-3)
+    for s in (a, b):
+        assert s.linear_solver.n_symbolic == 1
+        assert s.linear_solver.n_pattern_changes == 0
+        assert s.linear_solver.n_fallback == 0
