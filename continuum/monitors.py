@@ -4,8 +4,14 @@ Each monitor records one value (or profile) per step and condenses it into a sum
 
 ``bend_angle``
     Angle [deg] between the deformed left and right end faces (the lines through the
-    nodes at the structure's smallest and largest x): the bend of Fig. 3D-F. Summary:
-    the largest magnitude over time, its sign and time.
+    nodes at the structure's smallest and largest x): the bend of Fig. 3D-F. Each face's
+    turn is ``atan(du_x/dy)`` of the least-squares slope of ``u_x`` along it, the rotation
+    of the small-strain kinematics the continuum uses: independent of the rigid rotation
+    of the frame, which the overdamped continuum does not see and holds nowhere (the
+    angle between the lines through the deformed nodes ``x + u`` is not: a face at
+    ``eps_s`` stretched by ``1 + eps_s`` scales the rigid rotation by ``1 / (1 + eps_s)``
+    there, which on ``scenes/bending.toml`` put a mesh-dependent 0.2-0.6 deg into a bend
+    of 0.7 deg). Summary: the largest magnitude over time, its sign and time.
 ``arrival``
     Time [s] at which the element at ``at = [x, y]`` switches (eps_vol below half its
     eps_s): arrival of a front at a branch end (Fig. 4H-K).
@@ -51,13 +57,10 @@ class _Bend:
     values: list[float]
 
     def record(self, mesh: CSTMesh, u: NDArray, ev: NDArray, t: float) -> None:
-        x = mesh.p[0] + u[0::2]
-        y = mesh.p[1] + u[1::2]
-        a = _face_angle(x[self.left], y[self.left])
-        b = _face_angle(x[self.right], y[self.right])
-        d = math.degrees(b - a)
-        d = (d + 90.0) % 180.0 - 90.0  # faces are lines: angles modulo 180 deg
-        self.values.append(d)
+        y, ux = mesh.p[1], u[0::2]
+        a = _face_turn(y[self.left], ux[self.left])
+        b = _face_turn(y[self.right], ux[self.right])
+        self.values.append(math.degrees(a - b))  # > 0: bent toward +y
 
     def summary(self, times: NDArray) -> dict[str, Any]:
         v = np.asarray(self.values)
@@ -66,14 +69,10 @@ class _Bend:
                 "t_max": float(times[i]), "final_deg": float(v[-1])}
 
 
-def _face_angle(x: NDArray, y: NDArray) -> float:
-    """Direction angle of the best-fit line through the face nodes (principal axis)."""
-    pts = np.vstack([x - x.mean(), y - y.mean()])
-    w, v = np.linalg.eigh(pts @ pts.T)
-    d = v[:, int(np.argmax(w))]
-    if d[1] < 0:
-        d = -d
-    return math.atan2(d[1], d[0])
+def _face_turn(y: NDArray, ux: NDArray) -> float:
+    """``atan`` of the least-squares slope ``du_x/dy`` along a face (its clockwise turn)."""
+    dy = y - y.mean()
+    return math.atan(float(dy @ (ux - ux.mean())) / float(dy @ dy))
 
 
 @dataclass
