@@ -82,23 +82,48 @@ def _tables(part: str, h: float, args: argparse.Namespace) -> list[dict[str, Any
     return [strip(h, r * h, **kw) for r in args.ratios]  # v against ell / h at fixed h
 
 
-def scene_pair(name: str, factor: float = 2.0) -> list[dict[str, Any]]:
-    """A shipped scene at its mesh and at ``mesh_size / factor``: the headline numbers."""
+def scene_pair(name: str, factor: float = 2.0, fine_t_end: float | None = None
+               ) -> list[dict[str, Any]]:
+    """A shipped scene at its mesh and at ``mesh_size / factor``: the headline numbers.
+
+    ``fine_t_end`` shortens the finer run (for headlines reached before it: the steady
+    bend of ``bending``, the first swings of ``serpentine``).
+    """
     base = load_scene(SCENES / name)
     rows = []
     for h in (base.geometry.mesh_size, base.geometry.mesh_size / factor):
         sc = dc.replace(base, geometry=dc.replace(base.geometry, mesh_size=h))
+        if fine_t_end is not None and h < base.geometry.mesh_size:
+            sc = dc.replace(sc, time=dc.replace(sc.time, t_end=fine_t_end))
         t0 = time.perf_counter()
         r = simulate(sc, progress=False)
         vp = np.asarray(r.velocity_profile, dtype=float)
         rows.append({"scene": name, "h": h, "length": sc.model.length, "status": r.status,
-                     "velocity": r.velocity, "width": r.width, "steps": r.steps,
-                     "velocity_profile": vp.tolist(), "newton_iterations": r.newton_iterations,
+                     "t_end": sc.time.t_end, "velocity": r.velocity, "width": r.width,
+                     "steps": r.steps, "velocity_profile": vp.tolist(),
+                     "newton_iterations": r.newton_iterations,
                      "wall_s": time.perf_counter() - t0, "n_dofs": r.info["n_dofs"],
                      "monitors": json.loads(json.dumps(r.monitors, default=str))})
         if "bend" in r.monitor_series:
             rows[-1]["steady_bend_deg"] = steady_bend(r)
+            rows[-1]["bend_window_deg"] = _bend_in(r, BEND_WINDOW)
+            rows[-1]["bend_series"] = np.asarray(r.monitor_series["bend"]).tolist()
+            rows[-1]["front_positions"] = np.asarray(r.front_positions).tolist()
+        print(json.dumps({k: v for k, v in rows[-1].items()
+                          if k not in ("velocity_profile", "monitors", "bend_series",
+                                       "front_positions")}), flush=True)
     return rows
+
+
+BEND_WINDOW = (0.55, 1.1)  # [m]: front positions of a window common to full and short runs
+
+
+def _bend_in(r: Any, window: tuple[float, float]) -> float:
+    """Mean bend angle [deg] while the front (probe line) lies in ``window`` [m]."""
+    x = np.asarray(r.front_positions, dtype=float)
+    b = np.asarray(r.monitor_series["bend"], dtype=float)
+    sel = np.isfinite(x) & (x >= window[0]) & (x <= window[1])
+    return float(np.mean(b[sel])) if sel.any() else float("nan")
 
 
 def main() -> None:
@@ -113,10 +138,12 @@ def main() -> None:
     ap.add_argument("--ratios", type=float, nargs="+", default=[0.25, 0.5, 1.0, 2.0])
     ap.add_argument("--tag", default="", help="suffix of the JSON file name")
     ap.add_argument("--scene", default="strip.toml", help="scenes/<name> for --part scene")
+    ap.add_argument("--fine-t-end", type=float, default=None,
+                    help="t_end [s] of the finer run of --part scene (default: the scene's)")
     args = ap.parse_args()
     OUT.mkdir(exist_ok=True)
     if args.part == "scene":
-        rows = scene_pair(args.scene)
+        rows = scene_pair(args.scene, fine_t_end=args.fine_t_end)
         (OUT / f"length_scene_{Path(args.scene).stem}.json").write_text(json.dumps(rows, indent=1))
         return
     path = OUT / f"length_{args.part}{args.tag}.json"

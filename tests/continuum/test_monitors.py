@@ -35,6 +35,27 @@ def test_bend_angle_of_a_circular_bend():
     assert got == pytest.approx(math.degrees(2 * math.atan(kappa)), rel=1e-9)
 
 
+def test_bend_angle_ignores_the_rigid_rotation_of_the_frame():
+    # the overdamped continuum holds no rigid rotation; a face stretched by eps_s = 0.289
+    # (the open state) must not turn the frame's rotation into a bend. The angle between
+    # the lines through the deformed nodes x + u would: omega (1 - 1/1.289) = 0.45 deg here
+    mesh, ms = _setup([Monitor("bend_angle", name="b")])
+    kappa, eps_s, omega = 0.05, 0.289, 0.035
+    x, y = mesh.p
+    u = np.empty(2 * mesh.n_nodes)
+    u[0::2] = -kappa * (x - 1.0) * (y - 0.2)
+    u[1::2] = 0.5 * kappa * (x - 1.0) ** 2 + eps_s * (y - 0.2) * x / 2.0  # right face open
+    rigid = np.empty_like(u)
+    rigid[0::2], rigid[1::2] = -omega * y, omega * x
+    for w in (u, u + rigid):
+        ms.record(mesh, w, np.zeros(mesh.n_elems), 0.0)
+    a, b = ms.series()["b"]
+    assert a == pytest.approx(math.degrees(2 * math.atan(kappa)), rel=1e-9)
+    # second order in omega only: atan(kappa - omega) - atan(-kappa - omega) = 2 atan(kappa)
+    # (1 - 1.2e-3); 0.01 deg against the deformed-node angle's 0.45 deg
+    assert abs(b - a) < 0.01, (a, b)
+
+
 def test_arrival_and_switched_and_lateral():
     mesh, ms = _setup([Monitor("arrival", name="a", at=(1.9, 0.2)),
                        Monitor("switched", name="s",
