@@ -1,9 +1,10 @@
 """The five structures of Figs. 3D-F and 4 (scenes/*.toml): each one's qualitative claim.
 
 The default tests run the shipped scenes on coarse crossed meshes (4 elements across h,
-3 for the comb): a few seconds each; the accelerating slab's is the paper's Eq. 5
-(``scenes/eq5``), since the shipped one has a length (``[model] length = 0.027``) that
-needs mesh_size <= 0.027 m. The ``slow`` tests run them at the shipped resolution.
+3 for the comb): a few seconds each; the accelerating slab's, the bending's and the
+serpentine's are the paper's Eq. 5 (``scenes/eq5``), since the shipped ones have a
+length (``[model] length = 0.027``) that needs mesh_size <= 0.027 m. The ``slow`` tests
+run them at the shipped resolution.
 Thresholds are claims of the paper, not fitted numbers: a direction, an order, a sign
 pattern, a logic table; the regularised scenes' numbers are asserted where their mesh
 change is measured under 5 % (``benchmarks/README.md``).
@@ -19,7 +20,7 @@ import pytest
 
 from continuum.scene import Scene, load_scene
 from continuum.simulate import simulate
-from continuum.studies import bend_map, logic_table
+from continuum.studies import bend_map, logic_table, steady_bend
 
 SCENES = Path(__file__).resolve().parents[2] / "scenes"
 
@@ -97,7 +98,8 @@ def _check_serpentine(s: Scene) -> None:
 
 # -- coarse meshes (default test set) -----------------------------------------------------------
 def test_bending_grows_with_delta_chi_and_shrinks_with_m() -> None:
-    _check_bending(_scene("bending.toml", 0.075), [2, 4], [250.0, 1000.0])
+    # Eq. 5 (scenes/eq5): the shipped scene's length needs mesh_size <= 0.027 m
+    _check_bending(_scene("eq5/bending.toml", 0.075), [2, 4], [250.0, 1000.0])
 
 
 def test_accelerating_front() -> None:
@@ -114,13 +116,29 @@ def test_comb_arrival_order_follows_energy_release() -> None:
 
 
 def test_serpentine_alternates() -> None:
-    _check_serpentine(_scene("serpentine.toml", 0.075))
+    # Eq. 5 (scenes/eq5): the shipped scene's length needs mesh_size <= 0.027 m
+    _check_serpentine(_scene("eq5/serpentine.toml", 0.075))
 
 
 # -- shipped resolution -------------------------------------------------------------------------
 @pytest.mark.slow
-def test_bending_shipped() -> None:
-    _check_bending(_scene("bending.toml"), [2, 4, 6], [250.0, 500.0, 1000.0])
+def test_bending_shipped_is_mesh_objective() -> None:
+    s = _scene("bending.toml")
+    assert s.model.length == 0.027
+    assert s.geometry.mesher == "crossed"
+    r = simulate(s, None, progress=False)
+    assert r.status == "completed", r.stop_reason
+    bend = steady_bend(r)
+    # ell = 0.027 m, crossed 0.025 m: steady bend 0.8455 deg; 0.8426 at 0.0125 m (-0.3 %,
+    # benchmarks/README.md). The crossed mesh is the project's own (no mesher version):
+    # 1 % is the platform's room, far below the 20 % the mesh frame's rotation once put in
+    assert bend == pytest.approx(0.8455, rel=0.01), bend
+    # half the mesh size, cut at t = 0.03 s (front at 1.27 m, past the steady window's
+    # start): the issue's 5 %
+    fine = _scene("bending.toml", 0.0125, mesher="crossed")
+    fine = dc.replace(fine, time=dc.replace(fine.time, t_end=0.03))
+    rf = simulate(fine, None, progress=False)
+    assert steady_bend(rf) == pytest.approx(bend, rel=0.05), (steady_bend(rf), bend)
 
 
 @pytest.mark.slow
