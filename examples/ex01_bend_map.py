@@ -9,9 +9,10 @@ layers share :math:`\varepsilon_s` = 0.289 and :math:`\chi(\varepsilon_b = 0.167
 runs fastest in the top layer and the strip bends toward its top. The paper's claim: the
 bend angle grows with :math:`\delta\chi` and shrinks as m grows at fixed thickness.
 
-Run as a script for the map at the shipped resolution (12 runs, a few minutes on 2
-cores) and its plot; importing the module computes a coarse 2 x 2 map in seconds
-(``MAP``)::
+Run as a script for the map of the shipped scene (the regularised continuum, ``[model]
+length = 0.027``, crossed 0.025 m: 12 runs of about a minute each on 2 cores) and its
+plot; importing the module computes a coarse 2 x 2 map in seconds (``MAP``) of the
+paper's Eq. 5 (``scenes/eq5/bending.toml``: a mesh of 0.075 m cannot resolve the length)::
 
     python examples/ex01_bend_map.py --out out/bend_map
 """
@@ -27,13 +28,14 @@ from continuum.scene import load_scene
 from continuum.studies import BendMap, bend_map
 
 SCENE = Path(__file__).resolve().parents[1] / "scenes" / "bending.toml"
+SCENE_EQ5 = SCENE.parent / "eq5" / "bending.toml"
 MS = [2, 3, 4, 6]
 DELTA_CHI = [250.0, 500.0, 1000.0]  # [Pa]
 
 
 def coarse_scene(mesh_size: float = 0.075):
-    """The bending scene on a crossed mesh of ``mesh_size`` (4 elements across h)."""
-    s = load_scene(SCENE)
+    """The Eq. 5 bending scene on a crossed mesh of ``mesh_size`` (4 elements across h)."""
+    s = load_scene(SCENE_EQ5)
     return dataclasses.replace(s, geometry=dataclasses.replace(s.geometry, mesh_size=mesh_size,
                                                                mesher="crossed"))
 
