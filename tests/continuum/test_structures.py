@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from continuum.scene import Scene, load_scene
-from continuum.simulate import simulate
+from continuum.simulate import SimulationResult, simulate
 from continuum.studies import bend_map, logic_table, steady_bend
 
 SCENES = Path(__file__).resolve().parents[2] / "scenes"
@@ -84,7 +84,7 @@ def _check_comb(s: Scene) -> None:
     assert r.monitors["right_edge"]["switched_fraction"] == 1.0
 
 
-def _check_serpentine(s: Scene) -> None:
+def _check_serpentine(s: Scene) -> SimulationResult:
     r = simulate(s, None, progress=False)
     assert r.status == "completed", r.stop_reason
     lat = r.monitors["lateral"]
@@ -94,6 +94,7 @@ def _check_serpentine(s: Scene) -> None:
     bend = np.asarray(r.monitor_series["bend"])
     assert bend.max() > 1.0, f"bend range {bend.min()}, {bend.max()}"
     assert bend.min() < -1.0, f"bend range {bend.min()}, {bend.max()}"
+    return r
 
 
 # -- coarse meshes (default test set) -----------------------------------------------------------
@@ -166,5 +167,18 @@ def test_comb_shipped() -> None:
 
 
 @pytest.mark.slow
-def test_serpentine_shipped() -> None:
-    _check_serpentine(_scene("serpentine.toml"))
+def test_serpentine_shipped_is_mesh_objective() -> None:
+    s = _scene("serpentine.toml")
+    assert s.model.length == 0.027
+    lat = _check_serpentine(s).monitors["lateral"]
+    # ell = 0.027 m, crossed 0.025 m: swings [-1, 1, -1, 1], max deflection 16.36 mm;
+    # 16.47 mm at 0.0125 m (+0.7 %, benchmarks/README.md); 1 %: the platform's room on the
+    # project's own crossed mesh. The finer mesh (about 5 min): the same swings, the
+    # issue's 5 %
+    assert lat["deflection_signs"] == [-1, 1, -1, 1], lat["deflection_signs"]
+    assert lat["max_deflection"] == pytest.approx(0.01636, rel=0.01), lat["max_deflection"]
+    fine = simulate(_scene("serpentine.toml", 0.0125, mesher="crossed"), None,
+                    progress=False).monitors["lateral"]
+    assert fine["deflection_signs"] == lat["deflection_signs"], fine["deflection_signs"]
+    assert fine["max_deflection"] == pytest.approx(lat["max_deflection"], rel=0.05), (
+        fine["max_deflection"], lat["max_deflection"])
