@@ -36,11 +36,11 @@ logger = logging.getLogger("bench_structures")
 # structure -> (scene file, the other mesh size; the shipped one is the scene's own). The OR
 # gate ships at 0.05 m and is compared with the finer 0.025 m (see scenes/or_gate.toml).
 CASES: dict[str, tuple[str, float]] = {
-    "bending": ("bending.toml", 0.05),
+    "bending": ("bending.toml", 0.0125),  # regularised (length 0.027): half the mesh size
     "accelerating": ("accelerating.toml", 0.05),
     "or_gate": ("or_gate.toml", 0.025),
     "timed_comb": ("timed_comb.toml", 0.1),
-    "serpentine": ("serpentine.toml", 0.05),
+    "serpentine": ("serpentine.toml", 0.0125),  # regularised: half the mesh size
 }
 
 
