@@ -10,8 +10,8 @@ Each monitor records one value (or profile) per step and condenses it into a sum
     of the frame, which the overdamped continuum does not see and holds nowhere (the
     angle between the lines through the deformed nodes ``x + u`` is not: a face at
     ``eps_s`` stretched by ``1 + eps_s`` scales the rigid rotation by ``1 / (1 + eps_s)``
-    there, which on ``scenes/bending.toml`` put a mesh-dependent 0.2-0.6 deg into a bend
-    of 0.7 deg). Summary: the largest magnitude over time, its sign and time.
+    there, which on ``scenes/bending.toml`` put a mesh-dependent -0.2 to +0.45 deg into
+    a bend of 0.7-0.8 deg). Summary: the largest magnitude over time, its sign and time.
 ``arrival``
     Time [s] at which the element at ``at = [x, y]`` switches (eps_vol below half its
     eps_s): arrival of a front at a branch end (Fig. 4H-K).
