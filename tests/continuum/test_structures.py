@@ -123,6 +123,13 @@ def test_serpentine_alternates() -> None:
 
 # -- shipped resolution -------------------------------------------------------------------------
 @pytest.mark.slow
+def test_bending_shipped_trends() -> None:
+    # the regularised scene (crossed 0.025 m): steady bend 0.52 / 2.37 deg (m = 2) and
+    # 0.41 / 1.84 deg (m = 4) at delta_chi = 250 / 1000 Pa (benchmarks/README.md); 3 min
+    _check_bending(_scene("bending.toml"), [2, 4], [250.0, 1000.0])
+
+
+@pytest.mark.slow
 def test_bending_shipped_is_mesh_objective() -> None:
     s = _scene("bending.toml")
     assert s.model.length == 0.027
