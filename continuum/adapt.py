@@ -356,19 +356,35 @@ def projector(mesh: CSTMesh, H: NDArray, mu: NDArray) -> Callable[[NDArray, NDAr
     rows = np.broadcast_to(dofs[:, None, :], ke.shape).reshape(-1)
     cols = np.broadcast_to(dofs[None, :, :], ke.shape).reshape(-1)
     w0 = 1e-9 * float(np.max(H))
-    k = sp.csc_matrix((ke.reshape(-1), (rows, cols)), shape=(n, n)) + w0 * sp.identity(
-        n, format="csc")
-    lu = spla.splu(k, permc_spec="MMD_AT_PLUS_A")
+    k = sp.csc_matrix((ke.reshape(-1), (rows, cols)), shape=(n, n))
+    lu = spla.splu((k + w0 * sp.identity(n, format="csc")).tocsc(), permc_spec="MMD_AT_PLUS_A")
+    rigid = _rigid_modes(mesh.p)
 
     def apply(u_i: NDArray, phi: NDArray) -> NDArray:
+        # solved for the correction u - u_i: the right-hand side is the residual of u_i,
+        # zero (to round-off) for a homogeneous state, so the weak rigid-mode pinning
+        # (condition ~ 1 / 1e-9) amplifies round-off of the correction, not of u
         ue = u_i[dofs]
         t1, t2 = np.einsum("ie,ie->e", d1, ue), np.einsum("ie,ie->e", d2, ue)
         pm = phi[mesh.t].mean(axis=0)
         fe = m * (A * H * pm) + d1 * (A * mu * t1) + d2 * (A * mu * t2)
-        f = np.bincount(dofs.reshape(-1), fe.reshape(-1), minlength=n) + w0 * u_i
-        return np.asarray(lu.solve(f))
+        r = np.bincount(dofs.reshape(-1), fe.reshape(-1), minlength=n) - k @ u_i
+        du = np.asarray(lu.solve(r))
+        return u_i + du - rigid @ (rigid.T @ du)  # the w0 -> 0 limit: du has no rigid part
 
     return apply
+
+
+def _rigid_modes(p: NDArray) -> NDArray:
+    """Orthonormal basis ``(2 n, 3)`` of the plane rigid motions at nodes ``p`` (2, n)."""
+    n = p.shape[1]
+    r = np.zeros((2 * n, 3))
+    r[0::2, 0] = 1.0
+    r[1::2, 1] = 1.0
+    c = p - p.mean(axis=1, keepdims=True)
+    r[0::2, 2], r[1::2, 2] = -c[1], c[0]
+    q, _ = np.linalg.qr(r)
+    return q
 
 
 def project_displacement(mesh: CSTMesh, u_i: NDArray, phi: NDArray, H: NDArray,

@@ -3,15 +3,21 @@ r"""Error-controlled time stepping of the variational update (``[solver] accurac
 The variational update of an overdamped structure is backward Euler for the gradient flow
 ``beta-terms * x' = -grad W``. Its local error is ``-(dt^2/2) x'' + O(dt^3)``; with the last
 two accepted states ``x_{n-1}, x_n`` (steps ``dt_p``) and the new one ``x_{n+1}`` (step
-``dt``) the second divided difference estimates ``x''`` and gives the embedded estimate
+``dt``) the difference of the last two increments gives the embedded estimate
 
-.. math:: \tau_{n+1} = \frac{\Delta t}{\Delta t + \Delta t_p}\Big[(x_{n+1} - x_n)
+.. math:: \tau_{n+1} = \frac{1}{2}\Big[(x_{n+1} - x_n)
           - \frac{\Delta t}{\Delta t_p}(x_n - x_{n-1})\Big],
 
-the difference between backward Euler and the second-order (linear-extrapolation)
-estimate of the same step, scaled by ``dt/(dt + dt_p)``. It costs no solve: the
-extrapolation is the Newton guess the stepper already forms. Step doubling would give an
-estimate of the same order at three solves per step (``docs/continuum_adapt.md``).
+half the difference between backward Euler and the linear extrapolation of the last
+increment. BE's difference quotients are the end-point slopes, ``(x_{n+1} - x_n)/dt =
+f(x_{n+1})``, so the bracket is ``dt (f_{n+1} - f_n) = dt^2 x'' + O(dt^3)`` for any step
+ratio and ``tau`` is the local error ``dt^2 x''/2`` at leading order (the textbook
+factor ``dt/(dt + dt_p)`` of a second divided difference assumes midpoint slopes: it
+under-estimates by ``2 dt/(dt + dt_p)`` after a cut and over-estimates after growth;
+measured against the closed form in ``tests/continuum/test_timestep.py``). It costs no
+solve: the extrapolation is the Newton guess the stepper already forms. Step doubling
+would give an estimate of the same order at three solves per step
+(``docs/continuum_adapt.md``).
 
 The controlled quantity is the **relative error of the step's increment**, measured on the
 element strains ``g`` with the area as weight,
@@ -160,7 +166,7 @@ class TimeController:
         """The relative increment error ``e`` of the step ``x_now -> x_new``."""
         (g0, w), (g1, _), (g2, _) = (self._observed(x) for x in (x_old, x_now, x_new))
         inc = g2 - g1
-        tau = dt / (dt + dt_old) * (inc - (dt / dt_old) * (g1 - g0))
+        tau = 0.5 * (inc - (dt / dt_old) * (g1 - g0))
         floor = 1e-12 * math.sqrt(float(w.sum()))
         return _norm(tau, w) / max(_norm(inc, w), floor)
 

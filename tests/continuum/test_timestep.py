@@ -41,7 +41,7 @@ def _t_of(v: float, v0: float) -> float:
 def _v_of(t: float, v0: float) -> float:
     r = _roots()
     vf = r[2] if v0 > r[1] else r[0]
-    return brentq(lambda v: _t_of(v, v0) - t, v0, vf - (vf - v0) * 1e-14, xtol=1e-15)
+    return brentq(lambda v: _t_of(v, v0) - t, v0, vf - (vf - v0) * 1e-12, xtol=1e-15)
 
 
 def _relax(tol: float | None, dt_max: float = 1e-3, t_end: float = 3e-3, v0: float = 0.2,
@@ -80,6 +80,55 @@ def test_closed_form_relaxation_itself():
     dvdt = 2 * h / (_t_of(v + h, v0) - _t_of(v - h, v0))
     c2, c3, c4 = PAPER.coeffs
     assert dvdt == pytest.approx(-(2 * c2 * v + 3 * c3 * v**2 + 4 * c4 * v**3) / BETA, rel=1e-6)
+
+
+def _chi2(v: float) -> float:
+    c2, c3, c4 = PAPER.coeffs
+    return 2.0 * c2 + 6.0 * c3 * v + 12.0 * c4 * v * v
+
+
+@pytest.mark.parametrize("tol", [0.1, 0.03])
+def test_estimate_matches_the_true_local_error(tol):
+    """Each step's estimate against the exact local error of that step (closed form).
+
+    True: start the exact relaxation from the step's initial state ``v_n`` and compare
+    with the backward-Euler result, relative to the increment. Both are ``dt^2 x''/2`` at
+    leading order for any step ratio ``dt / dt_p`` (BE's difference quotients are the
+    end-point slopes, so the second difference of the BE trajectory is ``dt x''`` and the
+    estimate's factor is 1/2); the next terms are relative ``O(k dt)`` with ``k dt ~ 2 e``,
+    so the ratio is ``1 +- 2 tol``. Measured 0.96-1.11 at tol 0.1, 0.98-1.03 at 0.03 (the
+    former factor ``dt/(dt + dt_p)`` gave 0.55-1.37: low after a cut, high after growth).
+    Left out: steps near the inflection of the trajectory (``|chi''| < chi''(eps_s)/4``),
+    where ``x''`` and both errors pass through 0 and their ratio means nothing.
+    """
+    p, t = _crossed_mesh(0.1, 0.1, 0.05)
+    mesh = CSTMesh.from_arrays(p, t)
+    n = mesh.n_elems
+    props = ElementProperties(np.repeat(np.asarray(PAPER.coeffs)[:, None], n, axis=1),
+                              np.full(n, 1e6), np.full(n, BETA), np.full(n, PAPER.eps_open))
+    u0 = np.zeros(2 * mesh.n_nodes)
+    u0[0::2], u0[1::2] = 0.2 * mesh.p[0], 0.2 * mesh.p[1]
+    st = Stepper(mesh, props, 0.0, u0)
+    tc = TimeController(st, TimeControl(tol, 1e-3, 1e-9))
+    v_s = _roots()[2]
+    tt, ratios, grew, cut = 0.0, [], 0, 0
+    while tt < 3e-3 * (1 - 1e-12):
+        v_n, dt_p = float(np.mean(0.5 * (st.g[0] + st.g[1]))), tc.dt_old
+        oc = tc.step(3e-3 - tt)
+        tt += oc.dt
+        v_be = float(np.mean(0.5 * (st.g[0] + st.g[1])))
+        if (dt_p == 0.0 or not math.isfinite(oc.error) or v_s - v_n < 1e-3
+                or abs(_chi2(v_n)) < 0.25 * abs(_chi2(v_s))):
+            continue
+        true = abs(v_be - _v_of(oc.dt, v_n)) / abs(v_be - v_n)
+        ratios.append(oc.error / true)
+        grew += oc.dt > 1.05 * dt_p
+        cut += oc.dt < 0.95 * dt_p
+    assert len(ratios) >= 15
+    assert grew > 0
+    assert cut > 0
+    assert 1.0 - 2.0 * tol < min(ratios)
+    assert max(ratios) < 1.0 + 2.0 * tol
 
 
 def test_achieved_error_is_below_the_requested_accuracy():
