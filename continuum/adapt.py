@@ -84,11 +84,16 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-FRONT_LEVELS = (0.02, 0.98)  # eps_vol / eps_open inside these: the element is in the front
+# eps_vol / eps_open inside these: the element is in the front. (0.02, 0.98) refined the
+# front's exponential tails too: 30 % more elements, the speed within +-0.3 % of this
+FRONT_LEVELS = (0.1, 0.9)
 JUMP_LEVEL = 0.05  # an edge jump of eps_vol larger than this times eps_open marks the front
-GRADING = 0.25  # size growth per unit distance away from the refined zone
+GRADING = 0.5  # size growth per unit distance away from the refined zone
 PAD_ELEMENTS = 8.0  # default pad: this many front elements around the front
-SPACE_ERROR_COEFF = 0.0165  # front speed error ~ SPACE_ERROR_COEFF (h / ell)^2 (uniaxial)
+SPACE_SHARE = 2.0 / 3.0  # the share of [solver] accuracy given to the mesh
+# front-speed error of the mesh ~ COEFF (h / ell)^ORDER, measured on the 1 m strip
+# (docs/continuum_adapt.md): gmsh meshes (adaptive; uniform alike), crossed meshes
+SPACE_ERROR_MODEL = {"gmsh": (0.05, 1.4), "crossed": (0.026, 2.0)}
 _GRID_CELLS = 200_000  # cap on the background grid
 
 
@@ -121,9 +126,10 @@ class AdaptSettings:
     def from_scene(cls, scene: Scene) -> AdaptSettings:
         """``front_size`` from the scene, else from the length and the accuracy.
 
-        With a length, the uniaxial front's speed error is about ``1.65 % (h/ell)^2``
-        (``docs/continuum_length.md``): half the accuracy goes to space,
-        ``h = ell sqrt(accuracy / 0.033)`` (``ell / 2`` for 0.8 %), at most ``ell``.
+        With a length the strip's front-speed error on gmsh meshes is about
+        ``5 % (h/ell)^1.4`` (:data:`SPACE_ERROR_MODEL`, ``docs/continuum_adapt.md``);
+        :data:`SPACE_SHARE` of the accuracy goes to the mesh: ``h = ell (2/3 acc /
+        0.05)^(1/1.4)`` (0.39 ell at accuracy 0.02, 0.75 ell at 0.05), at most ``ell``.
         """
         s, h_max = scene.solver, scene.geometry.mesh_size
         if s.front_size is not None:
@@ -133,7 +139,8 @@ class AdaptSettings:
                                  f"{h_max:g}], got {h:g}")
         elif scene.model.length > 0.0:
             acc = s.accuracy if s.accuracy is not None else 0.01
-            h = scene.model.length * min(1.0, math.sqrt(0.5 * acc / SPACE_ERROR_COEFF))
+            coeff, order = SPACE_ERROR_MODEL["gmsh"]
+            h = scene.model.length * min(1.0, (SPACE_SHARE * acc / coeff) ** (1.0 / order))
         else:
             raise SceneError("solver.adapt_mesh: needs solver.front_size [m] without a "
                              "[model] length (Eq. 5 has no front width to resolve)")
@@ -169,13 +176,18 @@ def _edge_neighbours(mesh: CSTMesh) -> NDArray:
     return np.vstack([o[same], o[same + 1]])
 
 
-def front_elements(mesh: CSTMesh, ev: NDArray, eps_open: NDArray) -> NDArray:
-    """Boolean mask of the elements in a front (intermediate strain or a large edge jump)."""
+def front_elements(mesh: CSTMesh, ev: NDArray, eps_open: NDArray,
+                   neighbours: NDArray | None = None) -> NDArray:
+    """Boolean mask of the elements in a front (intermediate strain or a large edge jump).
+
+    ``neighbours``: the mesh's :func:`_edge_neighbours` when already known (they depend on
+    the mesh only; the adapter keeps them between steps).
+    """
     bist = eps_open > 0.0
     ref = np.where(bist, eps_open, 1.0)
     s = ev / ref
     mask = bist & (s > FRONT_LEVELS[0]) & (s < FRONT_LEVELS[1])
-    nb = _edge_neighbours(mesh)
+    nb = _edge_neighbours(mesh) if neighbours is None else neighbours
     jump = np.abs(ev[nb[0]] - ev[nb[1]]) > JUMP_LEVEL * np.minimum(ref[nb[0]], ref[nb[1]])
     mask[nb[0, jump]] = True
     mask[nb[1, jump]] = True
@@ -293,6 +305,23 @@ class MeshAdapter:
     settings: AdaptSettings
     front_xy: NDArray = field(default_factory=lambda: np.zeros((2, 0)))
     records: list[TransferRecord] = field(default_factory=list)
+    # per-step work kept between steps: the mesh's edge neighbours, the front's k-d tree
+    _nb: tuple[CSTMesh | None, NDArray | None] = field(default=(None, None), repr=False)
+    _tree: tuple[NDArray | None, cKDTree | None] = field(default=(None, None), repr=False)
+
+    def _neighbours(self, mesh: CSTMesh) -> NDArray:
+        if self._nb[0] is not mesh:
+            self._nb = (mesh, _edge_neighbours(mesh))
+        nb = self._nb[1]
+        assert nb is not None
+        return nb
+
+    def _front_tree(self) -> cKDTree:
+        if self._tree[0] is not self.front_xy:
+            self._tree = (self.front_xy, cKDTree(self.front_xy.T))
+        tree = self._tree[1]
+        assert tree is not None
+        return tree
 
     def initial_mesh(self, coarse: CSTMesh,
                      target_of: Callable[[CSTMesh], tuple[NDArray, NDArray]]) -> CSTMesh:
@@ -316,13 +345,13 @@ class MeshAdapter:
         Due when a front element lies farther than ``pad / 2`` from the front the current
         mesh was made for; never without a front (a state without one is left alone).
         """
-        mask = front_elements(mesh, ev, props.eps_open)
+        mask = front_elements(mesh, ev, props.eps_open, self._neighbours(mesh))
         if not np.any(mask):
             return None
         xy = mesh.centroids[:, mask]
         if self.front_xy.shape[1] == 0:
             return xy
-        d, _ = cKDTree(self.front_xy.T).query(xy.T)
+        d, _ = self._front_tree().query(xy.T, distance_upper_bound=0.5 * self.settings.pad)
         return xy if float(d.max()) > 0.5 * self.settings.pad else None
 
 
@@ -513,15 +542,18 @@ def adapt(adapter: MeshAdapter, t: float, front_xy: NDArray, stepper: Stepper,
     return mesh, props, new, hist
 
 
-def space_error_estimate(h_front: float, length: float) -> float | None:
-    """Relative front-speed error of the mesh, ``SPACE_ERROR_COEFF (h / ell)^2``.
+def space_error_estimate(h_front: float, length: float, mesher: str = "gmsh"
+                         ) -> float | None:
+    """Relative front-speed error of the mesh, ``COEFF (h / ell)^ORDER``.
 
-    From the uniaxial front at ``h = ell/4 .. ell`` (``docs/continuum_length.md``);
-    ``None`` without a length (Eq. 5's error has no such closed form).
+    :data:`SPACE_ERROR_MODEL` of the mesher, measured on the 1 m strip at ``h = ell/3 ..
+    ell`` (``docs/continuum_adapt.md``); ``None`` without a length (Eq. 5's error has no
+    such closed form).
     """
     if length <= 0.0:
         return None
-    return SPACE_ERROR_COEFF * (h_front / length) ** 2
+    coeff, order = SPACE_ERROR_MODEL.get(mesher, SPACE_ERROR_MODEL["gmsh"])
+    return coeff * (h_front / length) ** order
 
 
 def adapt_summary(adapter: MeshAdapter, n0: int) -> dict[str, Any]:

@@ -61,7 +61,13 @@ from continuum.output import (
 from continuum.preflight import preflight
 from continuum.scene import Scene, SceneError
 from continuum.solve import StepFailure, Stepper, rigid_supports
-from continuum.timestep import StepOutcome, TimeController, time_controller
+from continuum.timestep import (
+    RELAX_FIRST,
+    StepOutcome,
+    TimeController,
+    speed_error,
+    time_controller,
+)
 from fitting.io import samm_version
 
 __all__ = [
@@ -258,17 +264,29 @@ class _Stops:
         self.stall_n = st.front_stalled
         self.stall_d = st.stall_distance if st.stall_distance is not None else 0.25 * h
         self.all_switched = st.all_switched
+        self.dt = scene.time.dt
 
-    def check(self, positions: list[float], switched_all: bool
-              ) -> tuple[SimulationStatus, str] | None:
+    def check(self, positions: list[float], switched_all: bool,
+              times: list[float] | None = None) -> tuple[SimulationStatus, str] | None:
+        """A stop rule that holds after this step, else ``None``.
+
+        ``times`` (with ``[solver] accuracy``): the stall window is the last
+        ``front_stalled`` scene steps of *time* (at least as many steps), so a run of short
+        controlled steps (an initial transient) is not taken for a stall.
+        """
         x = positions[-1]
         if self.reach is not None and math.isfinite(x) and x >= self.reach:
             return SimulationStatus.COMPLETED, f"front reached {self.reach:.4g} m"
         if self.all_switched and switched_all:
             return SimulationStatus.COMPLETED, "all elements switched"
         n = self.stall_n
-        if n is not None and len(positions) > n:
-            window = np.asarray(positions[-(n + 1):])
+        k = None if n is None or len(positions) <= n else len(positions) - (n + 1)
+        if k is not None and times is not None:  # the window spans n scene steps of time
+            t = np.asarray(times)
+            k = min(k, int(np.searchsorted(t, t[-1] - n * self.dt * (1.0 - 1e-9), "right")) - 1)
+            k = None if k < 0 else k
+        if n is not None and k is not None:
+            window = np.asarray(positions[k:])
             if not np.all(np.isfinite(window)):
                 if not np.any(np.isfinite(window)):
                     return SimulationStatus.STALLED, f"no front for {n} steps"
@@ -357,7 +375,7 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     dt, t_end = scene.time.dt, scene.time.t_end
     n_steps = min(scene.time.max_steps, math.ceil(t_end / dt - 1e-9))
     # issue 13: error-controlled dt ([solver] accuracy) and front-following remeshing
-    clock = time_controller(stepper, dt, scene.solver.accuracy)
+    clock = time_controller(stepper, dt, scene.solver.accuracy, RELAX_FIRST)
     if clock is not None:
         n_steps = scene.time.max_steps
     t_now = 0.0
@@ -424,7 +442,7 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
                     mesh, props, stepper, _hist = adapt_mesh(
                         adapter, t, front_xy, stepper, None if clock is None else clock.x_old)
                     if clock is not None:
-                        clock.rebind(stepper, None)  # restart: step doubling
+                        clock.rebind(stepper, None, relax=True)  # relax, then doubling
                     ev = ev_of(stepper.g)
                     probe = Probe(mesh, *_probe_line(scene), spacing=probe_h)
                     eo_probe = probe.sample(props.eps_open)
@@ -435,7 +453,7 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
                     logger.info("step %d/%d t = %.4g s front at %s, %d Newton its",
                                 step, n_steps, t, quantity(fs.position, "m"), rec.iterations)
                 switched_all = bool(np.all(ev[bistable] < 0.5 * props.eps_open[bistable]))
-                hit = stops.check(positions, switched_all)
+                hit = stops.check(positions, switched_all, None if clock is None else times)
                 if hit is not None:
                     status, reason = RunStatus(hit[0]), hit[1]
                     break
@@ -483,19 +501,20 @@ def _velocity_error_estimate(scene: Scene, stats: dict[str, Any], adapter: Any
                              ) -> dict[str, float | None] | None:
     """Relative error estimate of ``front.velocity``: time part, mesh part, their sum.
 
-    Time: the median of the controller's per-step estimates (the relative error of the
-    rate, ``docs/continuum_adapt.md``; the measured error is a third of it or less). Mesh:
-    ``SPACE_ERROR_COEFF (h / ell)^2`` with a length (``h``: the front size when adapting,
-    else the mesh size); ``None`` parts are unknown. ``None`` without accuracy control.
+    Time: :func:`continuum.timestep.speed_error` of the median per-step estimate (the
+    front-speed error per estimate measured in ``docs/continuum_adapt.md``). Mesh:
+    :func:`continuum.adapt.space_error_estimate` with a length (``h``: the front size
+    when adapting, else the mesh size); ``None`` parts are unknown. ``None`` without
+    accuracy control.
     """
     tc = stats.get("time_control")
     if tc is None:
         return None
     h = scene.geometry.mesh_size if adapter is None else adapter.settings.h_front
-    space = space_error_estimate(h, scene.model.length)
-    time_part = tc.get("error_median")
+    space = space_error_estimate(h, scene.model.length, scene.geometry.mesher)
+    time_part = speed_error(tc.get("error_median"))
     total = None if space is None or time_part is None else space + time_part
-    return {"time": time_part, "mesh": space, "total": total}
+    return {"time": time_part, "mesh": space, "total": total, "accuracy": scene.solver.accuracy}
 
 
 def _count(tc: dict[str, Any], oc: StepOutcome) -> None:
@@ -513,6 +532,7 @@ def _time_control_summary(clock: TimeController, tc: dict[str, Any], stats: dict
     c = clock.control
     stats["time_control"] = {
         "tolerance": c.tolerance, "dt_max": c.dt_max, "dt_min": c.dt_min,
+        "relax_first": c.relax_first * c.dt_max,
         "rejected": tc["rejected"], "failed": tc["failed"], "not_met": tc["not_met"],
         "error_max": float(fin.max()) if fin.size else None,
         "error_median": float(np.median(fin)) if fin.size else None,

@@ -47,7 +47,19 @@ from numpy.typing import NDArray
 
 from continuum.solve import NewtonRecord, StepFailure, Stepper
 
-__all__ = ["DT_MIN_FRACTION", "StepOutcome", "TimeControl", "TimeController", "time_controller"]
+__all__ = [
+    "DT_MIN_FRACTION",
+    "RELAX_FIRST",
+    "SPEED_ERROR_PER_ESTIMATE",
+    "SPEED_ERROR_PER_TOLERANCE",
+    "TIME_SHARE",
+    "StepOutcome",
+    "TimeControl",
+    "TimeController",
+    "speed_error",
+    "time_controller",
+    "tolerance_for",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -70,12 +82,17 @@ class TimeControl:
         Smallest step [s]; below it a step is accepted even when it misses the tolerance.
     first_fraction
         The first step is tried at ``first_fraction * dt_max`` (estimated by doubling).
+    relax_first
+        ``> 0``: the very first step is one uncontrolled backward-Euler step of
+        ``relax_first * dt_max`` (the relaxation of an imposed initial state, whose stiff
+        modes BE damps; :func:`time_controller`); ``0``: every step is controlled.
     """
 
     tolerance: float
     dt_max: float
     dt_min: float
     first_fraction: float = 1.0 / 16.0
+    relax_first: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 < self.tolerance <= 0.5:
@@ -85,6 +102,8 @@ class TimeControl:
                              f"{self.dt_max}")
         if not 0.0 < self.first_fraction <= 1.0:
             raise ValueError(f"time control: first_fraction in (0, 1], got {self.first_fraction}")
+        if not 0.0 <= self.relax_first <= 1.0:
+            raise ValueError(f"time control: relax_first in [0, 1], got {self.relax_first}")
 
 
 @dataclass(frozen=True)
@@ -135,11 +154,24 @@ class TimeController:
         self.x_old: NDArray | None = None  # x_{n-1}
         self.dt_old = 0.0
         self._node_area: NDArray | None = None
+        self._relax = control.relax_first > 0.0  # an uncontrolled step is pending
+        self._relax_dt = control.relax_first * control.dt_max
 
-    def rebind(self, stepper: Stepper, x_old: NDArray | None) -> None:
-        """Continue on a new stepper (a new mesh) with the transferred ``x_{n-1}``."""
+    def rebind(self, stepper: Stepper, x_old: NDArray | None, relax: bool = False) -> None:
+        """Continue on a new stepper (a new mesh) with the transferred ``x_{n-1}``.
+
+        ``relax``: the next step is one uncontrolled step of the size the controller chose
+        last (then a restart by doubling). A transfer leaves a small stiff transient (the
+        interpolation's element-level strain errors, rate up to ``H / beta``) that the
+        estimate would measure instead of the front's motion: restarting on it cut the
+        step to 1/3 for 3-10 steps after every remesh, and to ``1e-7`` s twice in a strip
+        run (``docs/continuum_adapt.md``). Backward Euler damps it in one step, whose
+        error in the front's motion is that of any step of that size.
+        """
         self.stepper = stepper
         self.x_old = x_old
+        if relax:
+            self._relax, self._relax_dt = True, self.dt_next
 
     def _observed(self, x: NDArray) -> tuple[NDArray, NDArray]:
         """The field the estimate measures and its weights: ``(k, n)`` values, ``(n,)``.
@@ -192,6 +224,24 @@ class TimeController:
         floor = 1e-12 * math.sqrt(float(w.sum()))
         return _norm(gf - g2, w) / max(_norm(g2 - g0, w), floor), x_mid
 
+    def _relax_step(self, t_left: float) -> StepOutcome:
+        """An uncontrolled step (the first, ``relax_first``, or after a remesh, :meth:`rebind`).
+
+        The next step restarts by doubling.
+
+        An imposed initial state (a closed/open jump) relaxes through modes up to the
+        length term's ``H / beta`` (``docs/continuum_adapt.md``): resolving them costs
+        hundreds of steps at ``dt ~ beta / H`` at small tolerances and changes nothing
+        the run reports (the velocity fit leaves out the front's formation). Backward
+        Euler is L-stable: one step of ``relax_first * dt_max`` damps them, and the
+        controller takes over from its end.
+        """
+        dt = min(self._relax_dt, t_left)
+        rec, diss = self.stepper.step(dt)
+        self.x_old, self.dt_next = None, dt
+        return StepOutcome(dt=dt, record=rec, dissipated=diss, error=float("nan"), rejected=0,
+                           failed=0, met=True)
+
     def step(self, t_left: float) -> StepOutcome:
         """Take one accepted step of at most ``t_left`` seconds.
 
@@ -201,6 +251,9 @@ class TimeController:
             When Newton fails even at ``dt_min``; the state is unchanged.
         """
         st, c = self.stepper, self.control
+        if self._relax:
+            self._relax = False
+            return self._relax_step(t_left)
         rejected = failed = 0
         dt = min(self.dt_next, c.dt_max)
         while True:
@@ -253,16 +306,36 @@ class TimeController:
 
 
 DT_MIN_FRACTION = 1e-4  # dt_min = DT_MIN_FRACTION * the scene's dt
+TIME_SHARE = 1.0 / 3.0  # the share of [solver] accuracy given to the time step
+# front-speed error of backward Euler per unit tolerance, measured with this controller
+# (docs/continuum_adapt.md): exact Nagumo front 0.28-0.35 (tol 0.03-0.1), the 1 m strip
+# 0.33 (tol 0.05 -> 0.025, extrapolated in tol); the homogeneous relaxation <= 1/3
+SPEED_ERROR_PER_TOLERANCE = 0.35
+# the same against the median per-step estimate e (the controller keeps e ~ 0.8 tol):
+# Nagumo 0.36-0.43, strip 0.41
+SPEED_ERROR_PER_ESTIMATE = 0.43
+RELAX_FIRST = 1.0 / 16.0  # the uncontrolled first step, as a fraction of the scene's dt
 
 
-def time_controller(stepper: Stepper, dt: float, accuracy: float | None
-                    ) -> TimeController | None:
+def tolerance_for(accuracy: float) -> float:
+    """The per-step tolerance that keeps the front-speed time error to ``TIME_SHARE`` of it."""
+    return min(0.5, TIME_SHARE * accuracy / SPEED_ERROR_PER_TOLERANCE)
+
+
+def speed_error(error_median: float | None) -> float | None:
+    """Front-speed time error [relative] of a run whose median step estimate is given."""
+    return None if error_median is None else SPEED_ERROR_PER_ESTIMATE * error_median
+
+
+def time_controller(stepper: Stepper, dt: float, accuracy: float | None,
+                    relax_first: float = 0.0) -> TimeController | None:
     """The scene's controller: ``None`` (fixed ``dt``) unless ``[solver] accuracy`` is set.
 
-    The tolerance is the accuracy itself: the relative error of the rates (front speeds)
-    is of the order of the estimate (measured in ``docs/continuum_adapt.md``).
+    The tolerance is :func:`tolerance_for` the accuracy; ``relax_first``: see
+    :class:`TimeControl` (scene runs pass :data:`RELAX_FIRST`).
     """
     if accuracy is None:
         return None
-    return TimeController(stepper, TimeControl(tolerance=accuracy, dt_max=dt,
-                                               dt_min=DT_MIN_FRACTION * dt))
+    return TimeController(stepper, TimeControl(tolerance=tolerance_for(accuracy), dt_max=dt,
+                                               dt_min=DT_MIN_FRACTION * dt,
+                                               relax_first=relax_first))

@@ -80,6 +80,14 @@ def run(args: argparse.Namespace) -> int:
     logger.info("wrote %s: status %s, front velocity %s, width %s", out, summary["status"],
                 quantity(summary["front"]["velocity"], "m/s"),
                 quantity(summary["front"]["width"], "m"))
+    est = summary["front"].get("velocity_error_estimate")
+    if est is not None:  # issue 13: [solver] accuracy
+        def pct(x: float | None) -> str:
+            return "unknown" if x is None else f"{100.0 * x:.2g} %"
+
+        logger.info("front velocity error estimate: %s (time %s, mesh %s) for accuracy %s",
+                    pct(est.get("total")), pct(est.get("time")), pct(est.get("mesh")),
+                    pct(est.get("accuracy")))
     bal = summary["energy"]["balance"]
     logger.info("energy balance: released %s, dissipated %s J/m, gap %s (expected of order %s)",
                 quantity(bal["released"]), quantity(bal["dissipated"]),

@@ -13,7 +13,7 @@ from continuum.model import CSTMesh, ElementProperties
 from continuum.scene import SceneError, scene_from_dict
 from continuum.simulate import simulate
 from continuum.solve import Stepper
-from continuum.timestep import TimeControl, TimeController
+from continuum.timestep import TimeControl, TimeController, tolerance_for
 from fitting import DoubleWell
 
 PAPER = DoubleWell.quartic(585000.0, -3677630.0, 6041910.0)
@@ -188,7 +188,7 @@ def test_scene_run_reports_the_time_control():
     res = simulate(scene_from_dict(_tiny(accuracy=0.05)), progress=False)
     assert not res.outcome.failed
     tc = res.solver_stats["time_control"]
-    assert tc["tolerance"] == 0.05
+    assert tc["tolerance"] == pytest.approx(tolerance_for(0.05), rel=1e-12)
     assert tc["error_max"] <= 0.05 or tc["not_met"] > 0
     assert res.times[-1] == pytest.approx(0.01, rel=1e-12)
     assert np.all(np.diff(res.times) <= 1e-3 * (1 + 1e-12))
