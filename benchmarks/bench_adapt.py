@@ -145,27 +145,34 @@ ADAPTIVE = [0.05, 0.03, 0.02]  # [solver] accuracy alone: front size and dt from
 
 
 def _plot(rows: list[dict[str, Any]], v_ref: float, path: Path) -> None:
+    """Error against wall seconds and against CPU seconds (the machine is shared)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
-    fig, ax = plt.subplots(figsize=(6, 4.2))
-    for fam, mark in (("uniform gmsh", "s"), ("uniform crossed", "D"), ("adaptive", "o")):
-        sel = [r for r in rows if r["family"] == fam]
-        if not sel:
-            continue
-        ax.loglog([r["wall_s_median"] for r in sel], [100 * abs(r["error"]) for r in sel],
-                  mark + "-", label=fam)
-        for r in sel:
-            ax.annotate(r["label"], (r["wall_s_median"], 100 * abs(r["error"])), fontsize=6,
-                        xytext=(3, 3), textcoords="offset points")
-    ax.axhline(2.0, color="grey", lw=0.8, ls="--")
-    ax.axvline(60.0, color="grey", lw=0.8, ls=":")
-    ax.set_xlabel("wall time [s] (one thread, shared 2-core machine)")
-    ax.set_ylabel(f"|v - v_inf| / v_inf [%]  (v_inf = {v_ref:.2f} m/s)")
-    ax.set_title("1 m regularised strip: error against wall time")
-    ax.legend(fontsize=8)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), sharey=True)
+    for ax, key, what in ((axes[0], "wall_s_median", "wall"), (axes[1], "cpu_s_median", "CPU")):
+        for fam, mark in (("uniform gmsh", "s"), ("uniform crossed", "D"), ("adaptive", "o")):
+            sel = [r for r in rows if r["family"] == fam]
+            if not sel:
+                continue
+            ax.loglog([r[key] for r in sel], [100 * abs(r["error"]) for r in sel],
+                      mark + "-", label=fam)
+            for r in sel:
+                ax.annotate(r["label"], (r[key], 100 * abs(r["error"])), fontsize=6,
+                            xytext=(3, 3), textcoords="offset points")
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+            axis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        ax.set_yticks([2, 3, 4, 5, 6, 8])
+        ax.axhline(2.0, color="grey", lw=0.8, ls="--")
+        ax.axvline(60.0, color="grey", lw=0.8, ls=":")
+        ax.set_xlabel(f"{what} time [s] (one thread, shared 2-core machine, load 5-7)")
+        ax.legend(fontsize=8)
+    axes[0].set_ylabel(f"|v - v_inf| / v_inf [%]  (v_inf = {v_ref:.2f} m/s)")
+    fig.suptitle("1 m regularised strip: front-speed error against run time")
     fig.tight_layout()
     fig.savefig(path, dpi=130)
 
@@ -202,7 +209,12 @@ def main() -> None:
     ap.add_argument("--h", type=float, default=ELL)
     ap.add_argument("--dt", type=float, nargs="*", default=[1.25e-4])
     ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--plot-only", action="store_true", help="redraw from the JSON")
     args = ap.parse_args()
+    if args.plot_only:
+        d = json.loads((OUT / "adapt_error_time.json").read_text())
+        _plot(d["runs"], d["v_ref"], OUT / "adapt_error_time.png")
+        return
     {"converged": part_converged, "error_time": part_error_time}[args.part](args)
 
 
