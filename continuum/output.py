@@ -106,9 +106,12 @@ def plot_front(path: Path, t: NDArray, x: NDArray, velocity: float, title: str) 
     plt.close(fig)
 
 
-def plot_snapshots(path: Path, mesh: CSTMesh, frames: list[tuple[float, NDArray, NDArray]],
+def plot_snapshots(path: Path, mesh: CSTMesh, frames: list[tuple[Any, ...]],
                    vmax: float, title: str) -> None:
-    """eps_vol on the deformed mesh (true scale) at each frame ``(t, u, eps_vol)``."""
+    """eps_vol on the deformed mesh (true scale) at each frame ``(t, u, eps_vol)``.
+
+    A frame ``(t, u, eps_vol, frame_mesh)`` is drawn on its own mesh (adaptive runs).
+    """
     plt = _mpl()
     n = len(frames)
     x0, x1 = float(mesh.p[0].min()), float(mesh.p[0].max())
@@ -118,10 +121,12 @@ def plot_snapshots(path: Path, mesh: CSTMesh, frames: list[tuple[float, NDArray,
     fig, axes = plt.subplots(n, 1, figsize=(7.5, 0.9 + n * max(0.95, 6.5 * aspect * 1.6)),
                              squeeze=False, constrained_layout=True, sharex=True)
     art = None
-    for ax, (t, u, ev) in zip(axes[:, 0], frames, strict=True):
-        xd = mesh.p[0] + u[0::2]
-        yd = mesh.p[1] + u[1::2]
-        art = ax.tripcolor(xd, yd, mesh.t.T, facecolors=ev, vmin=0.0, vmax=vmax, cmap="viridis")
+    for ax, frame in zip(axes[:, 0], frames, strict=True):
+        t, u, ev = frame[:3]
+        m = frame[3] if len(frame) > 3 else mesh
+        xd = m.p[0] + u[0::2]
+        yd = m.p[1] + u[1::2]
+        art = ax.tripcolor(xd, yd, m.t.T, facecolors=ev, vmin=0.0, vmax=vmax, cmap="viridis")
         ax.set_aspect("equal")
         ax.set_title(f"t = {t:.4g} s", fontsize=9)
         ax.set_ylabel("y [m]", fontsize=8)

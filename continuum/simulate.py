@@ -356,7 +356,7 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     monitors.record(mesh, stepper.u, ev, 0.0)
     vtu = VtuSeries(out) if (out is not None and scene.output.vtu) else None
     snap_times = list(scene.output.snapshots)
-    frames: list[tuple[float, NDArray, NDArray]] = []
+    frames: list[tuple[Any, ...]] = []  # (t, u, eps_vol, mesh): meshes change when adapting
 
     def write_frame(t: float) -> None:
         cells = {"eps_vol": ev, "eps_open": props.eps_open}
@@ -369,7 +369,7 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
             write_frame(t)
         while snap_times and t >= snap_times[0] - 1e-9 * scene.time.dt:
             snap_times.pop(0)
-            frames.append((t, remove_rigid_motion(mesh, stepper.u), ev.copy()))
+            frames.append((t, remove_rigid_motion(mesh, stepper.u), ev.copy(), mesh))
 
     maybe_output(0, 0.0)
     dt, t_end = scene.time.dt, scene.time.t_end
@@ -566,7 +566,7 @@ def _diagnose(velocity: float, n_fit: int, width: float, stats: dict[str, Any],
 
 
 def _write_outputs(out: Path, scene: Scene, res: SimulationResult,
-                   frames: list[tuple[float, NDArray, NDArray]]) -> None:
+                   frames: list[tuple[Any, ...]]) -> None:
     write_json(out / "summary.json", res.summary(scene))
     np.savez_compressed(out / "history.npz", t=res.times, front=res.front_positions,
                         width=res.front_widths, probe_s=res.probe_s, profiles=res.profiles,

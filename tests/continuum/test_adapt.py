@@ -163,3 +163,19 @@ def test_projection_beats_interpolation_on_a_front():
     d_interp = abs(interp.stored_energy() / e0 - 1.0)
     assert d_proj < 0.5 * d_interp
     assert d_proj < 5e-3
+
+
+def test_outputs_across_remeshes(tmp_path):
+    """Snapshots and VTU frames of an adaptive run are each drawn on their own mesh.
+
+    (The snapshot figure used the final mesh for every frame: a shape error after the
+    first remesh.)
+    """
+    t = _table(accuracy=0.05)
+    t["time"].update(dt=1e-3, t_end=8e-3)
+    t["output"] = {"xt": True, "vtu": True, "every": 5, "snapshots": [1e-3, 8e-3]}
+    res = simulate(scene_from_dict(t), tmp_path, progress=False)
+    assert res.solver_stats["adapt"]["remeshes"] >= 1
+    assert (tmp_path / "snapshots.png").stat().st_size > 0
+    pvd = (tmp_path / "fields.pvd").read_text()
+    assert pvd.count("<DataSet") >= 2

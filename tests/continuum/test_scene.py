@@ -5,6 +5,7 @@ from pathlib import Path
 
 import pytest
 
+from continuum.adapt import AdaptSettings
 from continuum.scene import SceneError, load_scene, scene_from_dict
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -20,11 +21,14 @@ def test_shipped_strip_scene_loads():
     assert f.eps_s == pytest.approx(0.28900, abs=5e-6)
     assert f.chi_b == pytest.approx(3886.1, abs=0.05)
     # the regularised model at the paper cell's size, resolved (docs/continuum_length.md)
+    # in the front by the adaptive mesh (docs/continuum_adapt.md)
     assert sc.model.length == 0.027
-    assert sc.geometry.mesh_size <= sc.model.length
+    assert sc.solver.adapt_mesh
+    assert AdaptSettings.from_scene(sc).h_front <= sc.model.length
     eq5 = load_scene(ROOT / "scenes" / "eq5" / "strip.toml")  # the paper's Eq. 5
     assert eq5.model.length == 0.0
-    assert eq5.to_dict()["geometry"] == sc.to_dict()["geometry"]
+    for key in ("kind", "length", "width"):
+        assert eq5.to_dict()["geometry"][key] == sc.to_dict()["geometry"][key]
 
 
 def test_round_trip_load_dump_load(tmp_path):
