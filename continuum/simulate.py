@@ -253,9 +253,9 @@ def _probe_line(scene: Scene) -> tuple[tuple[float, float], tuple[float, float]]
 class _Stops:
     """The scene's stop rules, evaluated after every step."""
 
-    def __init__(self, scene: Scene, probe: Probe) -> None:
+    def __init__(self, scene: Scene, probe: Probe, h: float | None = None) -> None:
         st = scene.stop
-        h = scene.geometry.mesh_size
+        h = scene.geometry.mesh_size if h is None else h  # the front's size when adapting
         self.reach = None
         if st.front_reached == "end":
             self.reach = float(probe.s[-1]) - 2.0 * h
@@ -338,7 +338,7 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     probe_h = 0.5 * (scene.geometry.mesh_size if adapter is None else adapter.settings.h_front)
     probe = Probe(mesh, *_probe_line(scene), spacing=probe_h)
     eo_probe = probe.sample(props.eps_open)
-    stops = _Stops(scene, probe)
+    stops = _Stops(scene, probe, None if adapter is None else adapter.settings.h_front)
     bistable = props.eps_open > 0
     monitors = MonitorSet(scene.monitors, mesh, props, probe)
 

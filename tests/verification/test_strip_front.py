@@ -118,10 +118,15 @@ def test_shipped_regularised_strip_front_velocity_and_width():
     assert sc.model.length == 0.027
     res = simulate(sc, progress=False)
     assert res.status == "completed"
-    # ell = 0.027 m at mesh_size 0.025 (gmsh): v = 28.99 m/s, width 0.202 m
-    # (benchmarks/README.md); at mesh_size 0.0125 28.35 m/s and 0.195 m, so the shipped
-    # numbers are the model's to 2.2 % / 3.5 %. 1 % / 2 % cover gmsh versions' meshes.
-    assert res.velocity == pytest.approx(28.99, rel=0.01)
-    assert res.width == pytest.approx(0.202, rel=0.02)
-    # and far from Eq. 5's 8.57 m/s on the same mesh: the length sets the speed
+    # adaptive at accuracy 0.05 (h_front = 0.75 ell): v = 27.26 m/s, width 0.1935 m
+    # (benchmarks/README.md, "Space-time adaptivity"); 1 % / 2 % cover gmsh versions'
+    # meshes and remesh times. The stated accuracy against the converged 26.20 +- 0.06 m/s
+    # (1 m strip, h and dt -> 0): measured +4.0 %, the run's own estimate 5.0 %.
+    assert res.velocity == pytest.approx(27.26, rel=0.01)
+    assert res.width == pytest.approx(0.1935, rel=0.02)
+    assert abs(res.velocity / 26.20 - 1.0) < sc.solver.accuracy
+    est = res.velocity_error_estimate
+    assert est is not None
+    assert est["total"] == pytest.approx(0.05, abs=0.005)
+    # and far from Eq. 5's 8.57 m/s (scenes/eq5/strip.toml): the length sets the speed
     assert res.velocity > 2.5 * 8.57
