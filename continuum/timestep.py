@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.typing import NDArray
@@ -122,9 +122,10 @@ class StepOutcome:
 def _merge(*recs: NewtonRecord) -> NewtonRecord:
     """One record of several Newton solves (counts and times added)."""
     out = NewtonRecord()
+    summed = [f.name for f in fields(NewtonRecord)
+              if f.name not in ("residual", "min_dt", "history")]  # counts and times
     for r in recs:
-        for name in ("iterations", "modified", "backtracks", "cutbacks", "t_assemble",
-                     "t_factor", "t_solve", "t_energy"):
+        for name in summed:
             setattr(out, name, getattr(out, name) + getattr(r, name))
         out.min_dt = min(out.min_dt, r.min_dt)
         out.residual = r.residual
