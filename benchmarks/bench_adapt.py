@@ -198,6 +198,7 @@ def part_error_time(args: argparse.Namespace) -> None:
                  error=r["velocity"] / v_ref - 1.0)
         rows.append(r)
         out = {"v_ref": v_ref, "v_ref_error": conv["v_inf_error"], "stop_x": STOP_X,
+               "linear_solver": "default (auto: kept-pattern qdldl, SuperLU fallback)",
                "runs": rows}
         (OUT / "adapt_error_time.json").write_text(json.dumps(out, indent=1))
     _plot(rows, v_ref, OUT / "adapt_error_time.png")

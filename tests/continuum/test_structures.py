@@ -127,14 +127,15 @@ def test_bending_shipped() -> None:
 def test_accelerating_shipped() -> None:
     s = _scene("accelerating.toml")
     assert s.model.length == 0.027
-    # with the length the front gains 1.77x over the slab (Eq. 5: more than 2x, the mesh's
-    # speed); 1.6 leaves the 0.01 change between the two meshes and gmsh versions room
-    vp = _check_accelerating(s, gain=1.6)
-    # ell = 0.027 m at mesh_size 0.025 (gmsh): first / last bin 29.86 / 53.00 m/s; at
-    # 0.0125 29.37 / 51.74 (-1.6 % / -2.4 %, benchmarks/README.md); 2 % covers gmsh
-    # versions' meshes
-    assert vp[0, 1] == pytest.approx(29.86, rel=0.02), vp.tolist()
-    assert vp[-1, 1] == pytest.approx(53.00, rel=0.02), vp.tolist()
+    assert s.solver.adapt_mesh
+    # adaptive at accuracy 0.05: the front gains 1.60x over the slab (the former uniform
+    # run at fixed dt = 1e-3 s: 1.77x, its dt error growing with the speed); 1.5 leaves
+    # room for gmsh versions' meshes and remesh times
+    vp = _check_accelerating(s, gain=1.5)
+    # first / last bin 28.06 / 44.83 m/s (x = 0.54 / 2.74 m, benchmarks/README.md); 2 %
+    # covers gmsh versions' meshes and remesh times
+    assert vp[0, 1] == pytest.approx(28.06, rel=0.02), vp.tolist()
+    assert vp[-1, 1] == pytest.approx(44.83, rel=0.02), vp.tolist()
 
 
 @pytest.mark.slow
