@@ -141,7 +141,7 @@ UNIFORM = [  # (mesher, h, dt): fixed dt, about halved with h (the time and spac
     ("crossed", ELL, 2.5e-4),
     ("crossed", ELL / 2, 5e-4),
 ]
-ADAPTIVE = [0.05, 0.03, 0.02]  # [solver] accuracy alone: front size and dt from it
+ADAPTIVE = [0.05, 0.03, 0.02, 0.015]  # [solver] accuracy alone: front size and dt from it
 
 
 def _plot(rows: list[dict[str, Any]], v_ref: float, path: Path) -> None:
