@@ -169,7 +169,7 @@ def _plot(rows: list[dict[str, Any]], v_ref: float, path: Path) -> None:
         ax.set_yticks([2, 3, 4, 5, 6, 8])
         ax.axhline(2.0, color="grey", lw=0.8, ls="--")
         ax.axvline(60.0, color="grey", lw=0.8, ls=":")
-        ax.set_xlabel(f"{what} time [s] (one thread, shared 2-core machine, load 5-7)")
+        ax.set_xlabel(f"{what} time [s] (one thread, shared 2-core machine under load)")
         ax.legend(fontsize=8)
     axes[0].set_ylabel(f"|v - v_inf| / v_inf [%]  (v_inf = {v_ref:.2f} m/s)")
     fig.suptitle("1 m regularised strip: front-speed error against run time")
