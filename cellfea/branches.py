@@ -13,8 +13,9 @@ a lower one at a converged state ``(q, eps)``:
   rigid-unit open state of the geometry (:func:`cellfea.geometry.rigid_positions`), which
   shares nothing with the sweep.
 
-:func:`lowest_open_well` applies both at the backward sweep's lowest samples and reports
-the lowest equilibrium found (:class:`LowestWell`).
+:func:`lowest_state` applies both at one state of a sweep and reports the lowest
+equilibrium found (:class:`LowestWell`); :func:`lowest_open_well` at the backward sweep's
+lowest sample.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ __all__ = [
     "independent_open_state",
     "lowest_modes",
     "lowest_open_well",
+    "lowest_state",
     "probe_lower_state",
 ]
 
@@ -85,7 +87,8 @@ def probe_lower_state(
     n_modes
         Lowest modes of the tangent to perturb along.
     amplitudes
-        Largest nodal move of a perturbation, relative to ``sqrt(cell_area)``.
+        Largest nodal move of a perturbation, relative to ``sqrt(cell_area)``; empty: no
+        re-solves (``(q, W(q), 0)``).
 
     Returns
     -------
@@ -95,6 +98,8 @@ def probe_lower_state(
     """
     W0 = problem.energy(q, eps)[0] / problem.cell_area
     best_q, best_W, n_lower = q, W0, 0
+    if not amplitudes or n_modes < 1:
+        return best_q, best_W, n_lower
     modes = lowest_modes(problem, q, eps, n_modes)
     scale = np.sqrt(problem.cell_area)
     for j in range(modes.shape[1]):
@@ -187,6 +192,43 @@ class LowestWell:
         }
 
 
+def lowest_state(
+    problem: CellProblem,
+    q: NDArray,
+    eps: float,
+    geometry: CellGeometry | None = None,
+    n_modes: int = 3,
+    amplitudes: tuple[float, ...] = (1e-2, 3e-2),
+) -> LowestWell:
+    """The lowest equilibrium found from the converged state ``(q, eps)`` of a sweep.
+
+    Perturbed re-solves (:func:`probe_lower_state` with ``n_modes`` and ``amplitudes``)
+    and, with ``geometry``, the independent minimisation (:func:`independent_open_state`);
+    a warning when the state is metastable (a lower one found).
+    """
+    W_sweep = problem.energy(q, eps)[0] / problem.cell_area
+    q_best, W_best, n_lower = probe_lower_state(problem, q, eps, n_modes, amplitudes)
+    source = "perturbed" if W_best < W_sweep - _LOWER * abs(W_sweep) else "sweep"
+    W_ind = None
+    if geometry is not None:
+        ind = independent_open_state(problem, geometry, eps)
+        if ind is not None:
+            W_ind = ind[1]
+            if ind[1] < W_best - _LOWER * abs(W_best):
+                q_best, W_best, source = ind[0], ind[1], "independent"
+    out = LowestWell(eps, W_sweep, W_best, W_ind, n_lower, source, q_best)
+    if out.metastable:
+        logger.warning(
+            "eps %.6g: the sweep's state (W %.6g Pa) is metastable, a lower equilibrium "
+            "has W %.6g Pa (%s)",
+            eps,
+            W_sweep,
+            W_best,
+            source,
+        )
+    return out
+
+
 def lowest_open_well(
     problem: CellProblem,
     curve: EnergyCurve,
@@ -194,7 +236,7 @@ def lowest_open_well(
     geometry: CellGeometry | None = None,
     n_modes: int = 3,
 ) -> LowestWell:
-    """Probe the backward sweep's lowest sample for a lower equilibrium (see module doc).
+    """Probe the backward sweep's lowest sample for a lower equilibrium (:func:`lowest_state`).
 
     Raises
     ------
@@ -210,25 +252,4 @@ def lowest_open_well(
     if not back.size:
         raise ValueError("lowest_open_well: the curve has no backward sweep (branch 1)")
     i = int(back[np.argmin(np.asarray(curve.W)[back])])
-    eps, q = states.eps[i], states.q[i]
-    W_sweep = problem.energy(q, eps)[0] / problem.cell_area
-    q_best, W_best, n_lower = probe_lower_state(problem, q, eps, n_modes)
-    source = "perturbed" if W_best < W_sweep - _LOWER * abs(W_sweep) else "sweep"
-    W_ind = None
-    if geometry is not None:
-        ind = independent_open_state(problem, geometry, eps)
-        if ind is not None:
-            W_ind = ind[1]
-            if ind[1] < W_best - _LOWER * abs(W_best):
-                q_best, W_best, source = ind[0], ind[1], "independent"
-    out = LowestWell(eps, W_sweep, W_best, W_ind, n_lower, source, q_best)
-    if out.metastable:
-        logger.warning(
-            "open well at eps %.6g: the sweep (W %.6g Pa) is metastable, a lower equilibrium "
-            "has W %.6g Pa (%s)",
-            eps,
-            W_sweep,
-            W_best,
-            source,
-        )
-    return out
+    return lowest_state(problem, states.q[i], states.eps[i], geometry, n_modes)

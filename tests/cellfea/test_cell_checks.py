@@ -1,8 +1,13 @@
 """The default cell's hand-over checks (issue 16): ligament contact, stress, mu, lowest well.
 
-The fast tests build the coarse mesh only; the slow ones solve the default cell (latex,
-P2) on a coarse corner-refined mesh (h_hinge 1.0 c, h_corner 0.1 c: about 2400
-elements, 2-5 min on 2 shared cores) once per module.
+The fast tests solve a short piece of the default cell's path (latex, P2, a coarser mesh:
+h_max 0.2 L, h_corner 0.3 c, about 1300 elements): the closed branch in four large
+increments to eps 0.22 (no contact yet: the energy-jump test relaxed, the branch is
+unique there), then 0.22 -> 0.24 at the path's settings, across the barrier (eps_b
+0.233) where the h1 ligament's sides press into the opposite block's pocket end. About
+10 s on 2 shared cores. The slow ones solve the whole path on a finer corner-refined mesh
+(h_hinge 1.0 c, h_corner 0.1 c: about 2400 elements, 2-5 min on 2 shared cores) once per
+module.
 """
 
 from __future__ import annotations
@@ -10,12 +15,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cellfea.branches import lowest_open_well
+import cellfea.path
+from cellfea.branches import lowest_open_well, lowest_state
 from cellfea.contact import prepare_contact
 from cellfea.geometry import CellGeometry, build_cell_mesh
 from cellfea.homogenise import cell_mu, relaxed_energy
 from cellfea.limits import elastic_limit_check
 from cellfea.material import Material
+from cellfea.newton import factor_pd
+from cellfea.options import StepSizes
+from cellfea.path import PathPoint, sweep
+from cellfea.records import PathRecord
 from cellfea.solve import CellProblem, SolverOptions, solve_cell
 from cellfea.states import PathStates
 
@@ -56,6 +66,101 @@ def test_no_node_is_a_slave_of_a_face_it_belongs_to(coarse_mesh):
         for side in surf.sides:
             if not np.any(side.shift):
                 assert np.intersect1d(side.slaves, side.segments).size == 0
+
+
+_FAST = {"h_hinge": 1.0, "h_max": 0.2, "h_corner": 0.3}
+
+
+def _point(prob: CellProblem, q, eps: float) -> PathPoint:
+    ev = prob.evaluate(q, eps)
+    return PathPoint(q=q, eps=eps, ev=ev, lu=factor_pd(ev, prob.factor).lu)
+
+
+def _segment(prob: CellProblem, start: PathPoint, eps1: float, d: float):
+    """The path from ``start`` to ``eps1`` in increments ``d``: (records, states)."""
+    rec, states = PathRecord(), PathStates()
+    sweep(prob, start, eps1, 0, rec, StepSizes(d, d, 1e-6, 6e-4), on_point=states)
+    return rec, states
+
+
+def _dW(prob: CellProblem, q, eps: float, h: float = 1e-4) -> float:
+    """dW/deps by Richardson-extrapolated central differences of tightly relaxed W.
+
+    Truncation O(h^4 W^(5)), round-off ~1e-13 W / h: both below 1e-8 of P here.
+    """
+    D = []
+    for hh in (h, 2 * h):
+        Wp, _ = relaxed_energy(prob, q, eps + hh, np.zeros((2, 2)))
+        Wm, _ = relaxed_energy(prob, q, eps - hh, np.zeros((2, 2)))
+        D.append((Wp - Wm) / (2 * hh))
+    return (4 * D[0] - D[1]) / 3
+
+
+@pytest.fixture(scope="module")
+def barrier_segment():
+    """The closed branch from eps 0.22 across the barrier, three ways.
+
+    With the ligament pairs (the default, to 0.26), without them (the slit pairs alone,
+    from the same state at 0.22, to 0.24) and with the ligament pairs but no polishing step
+    (to 0.24).
+    """
+    g = CellGeometry.default()
+    mesh = build_cell_mesh(g, **_FAST)
+    old = build_cell_mesh(g, ligament_contact=False, **_FAST)
+    mat = Material.latex()
+    prob = CellProblem(mesh, mat, SolverOptions())
+    # the approach: no contact below 0.2275, one branch; large steps, energy jumps allowed
+    rough = CellProblem(mesh, mat, SolverOptions(jump_rtol=0.1))
+    rest = _point(rough, np.zeros(rough.n_dofs), 0.0)
+    at22 = sweep(rough, rest, 0.22, 0, PathRecord(), StepSizes(0.055, 0.055, 1e-6, 6e-4))
+    new = _segment(prob, _point(prob, at22.q, 0.22), 0.26, 0.01)
+    p_old = CellProblem(old, mat, SolverOptions())
+    slits = _segment(p_old, _point(p_old, at22.q, 0.22), 0.24, 0.01)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(cellfea.path, "polish", lambda problem, res, eps: res)
+        raw = _segment(prob, _point(prob, at22.q, 0.22), 0.23, 0.01)
+    return g, prob, new, slits, raw
+
+
+@pytest.mark.timeout(300)
+def test_ligament_sides_keep_the_penetration_below_two_percent_at_the_barrier(barrier_segment):
+    g, prob, (rec, states), (_, st_old), _ = barrier_segment
+    assert np.allclose(states.eps, [0.23, 0.24, 0.25, 0.26])
+    # measured 0.03 % to 0.15 % of the kerf (the issue's bound: 2 %)
+    assert max(s.penetration for s in rec.steps) < 0.02 * g.kerf
+    # without the ligament pairs the sides press into the pocket end: 38 % and 46 % of
+    # the kerf measured (with the ligament pairs' search, on the same nodes)
+    pen_old = [prob.evaluate(q, e).penetration for q, e in zip(st_old.q, st_old.eps, strict=True)]
+    assert min(pen_old) > 0.1 * g.kerf
+
+
+@pytest.mark.timeout(300)
+def test_recorded_stress_at_the_barrier_is_the_derivative_of_the_energy(barrier_segment):
+    _, prob, (rec, states), _, (raw, _) = barrier_segment
+    i = 0  # eps 0.23: ligament contact active, just before the barrier
+    fd = _dW(prob, states.q[i], states.eps[i])
+    # measured 4e-8 polished; the Newton state's stress alone misses by 2.7e-4
+    assert np.trace(rec.steps[i].P) == pytest.approx(fd, rel=1e-6)
+    assert abs(np.trace(raw.steps[i].P) / fd - 1) > 1e-5
+
+
+@pytest.mark.timeout(300)
+def test_the_lowest_state_past_the_barrier_is_the_open_one(barrier_segment):
+    g, prob, (_, states), _, _ = barrier_segment
+    q, eps = states.q[-1], states.eps[-1]  # eps 0.26: closed branch past the crossing
+    assert eps == pytest.approx(0.26)
+    # without a probe the sweep's own state is all there is
+    alone = lowest_state(prob, q, eps, None, amplitudes=())
+    assert not alone.metastable
+    assert alone.W_lowest == alone.W_sweep
+    lw = lowest_state(prob, q, eps, g, amplitudes=())
+    assert lw.source == "independent"
+    assert lw.metastable
+    assert lw.W_lowest == lw.W_independent
+    # the open branch, far below the closed one (measured 9.28 Pa against 20.12 Pa)
+    assert lw.W_lowest < 0.7 * lw.W_sweep
+    # the state handed back is that equilibrium
+    assert prob.energy(lw.q, eps)[0] / prob.cell_area == pytest.approx(lw.W_lowest, rel=1e-12)
 
 
 @pytest.fixture(scope="module")
