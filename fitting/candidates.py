@@ -10,11 +10,24 @@ exact) is measured against the curve it was fitted to, in chi units
 - the rms of :math:`\chi_{fit} - \chi` over the samples in the window
   :math:`[0, \varepsilon_{max}]` (the same window for every candidate).
 
+- the **spinodal curvature** :math:`\kappa = -\min \chi''` over the window (the
+  steepest negative curvature, at the barrier) and :math:`\chi''(0)`.
+
 A candidate is *admissible* when it is a double well whose only stationary points on
 :math:`(0, \varepsilon_{max}]` are one barrier and one open well; it *meets the
 tolerance* when, besides, the barrier height from the open well and the open-well strain
-are within ``tolerance`` (relative) of the curve's. :func:`choose` picks the admissible
-candidate that meets the tolerance with the smallest rms.
+are within ``tolerance`` (relative) of the curve's, and it is *smooth enough*
+(:func:`limit_curvature`): its spinodal curvature at most ``SPINODAL_FACTOR`` times the
+smallest among the candidates within the tolerance. :func:`choose` picks the candidate
+that meets both with the smallest rms.
+
+Why the curvature bound (docs/fitting.md, "Why auto bounds the curvature"): the FEA
+barrier is a kink, so a smooth fit that puts its barrier closer to the kink must turn
+faster, :math:`\kappa \ge 2 (\chi_b - \chi_s) / (\varepsilon_s - \hat\varepsilon_b)^2`,
+and the high-degree fits that win on rms do (degree 14 on the default cells: 2.8 times
+the degree-6 fit's :math:`\kappa`). The continuum's implicit step is convex only for
+:math:`\Delta t \lesssim \beta / \kappa` (overdamped), so such a fit cuts the scene's
+time step.
 """
 
 from __future__ import annotations
@@ -29,14 +42,16 @@ from numpy.typing import NDArray
 from fitting.features import CurveFeatures
 from fitting.polynomial import FitResult
 
-__all__ = ["Candidate", "choose", "evaluate"]
+__all__ = ["SPINODAL_FACTOR", "Candidate", "choose", "evaluate", "limit_curvature"]
 
 _KEYS = ("eps_b", "barrier", "eps_s", "chi_s")
+SPINODAL_FACTOR = 2.0  # a candidate's kappa over the smoothest one's within the tolerance
+_N_CURV = 2001  # strains on which chi'' is sampled over the window
 
 
 @dataclass(frozen=True)
 class Candidate:
-    """A candidate fit, its error on the curve and whether it may be handed on.
+    r"""A candidate fit, its error on the curve and whether it may be handed on.
 
     Attributes
     ----------
@@ -55,7 +70,10 @@ class Candidate:
         rms of ``chi_fit - chi`` over the window's samples [Pa].
     admissible, meets
         A double well with one barrier and one open well in the window; and within the
-        tolerance on ``barrier`` and ``eps_s``.
+        tolerance on ``barrier`` and ``eps_s`` and smooth enough (:func:`limit_curvature`).
+    curvature
+        ``spinodal`` (:math:`-\min \chi''` over the window), ``max`` (:math:`\max
+        \chi''` there) and ``closed`` (:math:`\chi''(0)`) [Pa].
     """
 
     name: str
@@ -67,6 +85,7 @@ class Candidate:
     rms: float = math.nan
     admissible: bool = False
     meets: bool = False
+    curvature: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable row of the candidate table (``None`` for ``nan``)."""
@@ -84,6 +103,7 @@ class Candidate:
             "fit": _f(self.fitted),
             "rel_error": _f(self.rel_error),
             "rms_window": None if math.isnan(self.rms) else float(self.rms),
+            "curvature": _f(self.curvature),
             "coeffs": None if r is None else list(r.well.coeffs),
             "summary": None if r is None else r.summary(),
         }
@@ -107,7 +127,10 @@ def evaluate(name: str, result: FitResult | None, reason: str, feats: CurveFeatu
     f = well.features
     fitted = {"eps_b": f.eps_b, "barrier": f.barrier, "eps_s": f.eps_s, "chi_s": f.chi_s}
     rel = {k: fitted[k] / curve[k] - 1.0 if curve[k] else nan for k in _KEYS}
-    base = Candidate(name, result, "", curve, fitted, rel, rms)
+    k2 = well.d2chi(np.linspace(0.0, eps_max, _N_CURV))
+    curv = {"spinodal": float(-np.min(k2)), "max": float(np.max(k2)),
+            "closed": float(well.d2chi(0.0))}
+    base = Candidate(name, result, "", curve, fitted, rel, rms, curvature=curv)
     if not f.bistable:
         return _with(base, f"monostable: {well.describe()}")
     sp = [float(r) for r in well.stationary_points() if 0.0 < r <= eps_max]
@@ -128,12 +151,41 @@ def evaluate(name: str, result: FitResult | None, reason: str, feats: CurveFeatu
 def _with(c: Candidate, reason: str, *, admissible: bool = False, meets: bool = False
           ) -> Candidate:
     return Candidate(c.name, c.result, reason, c.curve, c.fitted, c.rel_error, c.rms,
-                     admissible, meets)
+                     admissible, meets, c.curvature)
+
+
+def limit_curvature(candidates: tuple[Candidate, ...], factor: float = SPINODAL_FACTOR
+                    ) -> tuple[Candidate, ...]:
+    """``candidates`` with those too sharp for the continuum no longer meeting the tolerance.
+
+    Among the candidates that meet the tolerance, the smallest spinodal curvature
+    ``kappa_ref`` is the smoothest way to hold the curve; one with ``kappa > factor
+    kappa_ref`` would need a time step ``factor`` times smaller in the continuum's
+    implicit step (module doc) and is kept admissible, with the reason, but not met.
+    """
+    ok = [c.curvature["spinodal"] for c in candidates if c.meets]
+    if not ok:
+        return candidates
+    ref = min(ok)
+    ref_name = next(c.name for c in candidates if c.meets and c.curvature["spinodal"] == ref)
+    out = []
+    for c in candidates:
+        k = c.curvature.get("spinodal", math.nan)
+        if c.meets and ref > 0.0 and k > factor * ref:
+            why = (f"too sharp for the continuum: spinodal curvature -min chi'' {k:.4g} Pa, "
+                   f"{k / ref:.2f} times the smoothest fit within the tolerance ({ref_name}, "
+                   f"{ref:.4g} Pa; at most {factor:g}): the continuum's implicit step would "
+                   f"need a {k / ref:.2f} times smaller time step")
+            c = _with(c, why, admissible=True)
+        out.append(c)
+    return tuple(out)
 
 
 def choose(candidates: tuple[Candidate, ...], names: tuple[str, ...] | None = None
            ) -> Candidate | None:
     """The candidate meeting the tolerance with the smallest rms (``None``: none does).
+
+    Apply :func:`limit_curvature` first for the curvature bound.
 
     ``names`` restricts the choice (default: every candidate).
     """

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from fitting.candidates import Candidate, choose, evaluate
+from fitting.candidates import Candidate, choose, evaluate, limit_curvature
 from fitting.constrained import EXACT_DEGREES, fit_shape_constrained
 from fitting.double_well import DoubleWell, DoubleWellError
 from fitting.features import CurveFeatures, energy_features
@@ -268,8 +268,8 @@ def _fit_all(e: NDArray, w: NDArray, feats: CurveFeatures, spec: FitSpec, name: 
                "lsq": failures.get("lsq", "")}
     reasons.update({k.replace("lsq_features_exact_deg", "exact_deg"): v
                     for k, v in failures.items() if k.startswith("lsq_features_exact_deg")})
-    cands = tuple(evaluate(n, r, reasons.get(n, ""), feats, e, chi, spec.eps_max,
-                           spec.tolerance) for n, r in named)
+    cands = limit_curvature(tuple(evaluate(n, r, reasons.get(n, ""), feats, e, chi,
+                                           spec.eps_max, spec.tolerance) for n, r in named))
     chosen, choice = _choose(cands, feats, spec)
     return CurveFit(e, w, feats, quartic, lsq, tuple(extra), failures, spec, cands, chosen,
                     choice)
@@ -291,7 +291,8 @@ def _choose(cands: tuple[Candidate, ...], feats: CurveFeatures, spec: FitSpec
     auto = choose(cands)
     if spec.method == "auto":
         if auto is not None:
-            return auto.name, f"auto: {auto.name}, the smallest rms within the tolerance"
+            return auto.name, (f"auto: {auto.name}, the smallest rms within the tolerance "
+                               "and the curvature bound")
         return "", (f"no candidate holds the barrier height from the open well and the open "
                     f"well's strain within {100 * spec.tolerance:.3g} % of the curve's: "
                     f"{table}. The FEA barrier is a kink where the closed and the open branch "

@@ -52,12 +52,41 @@ def test_auto_holds_the_kinked_barrier_and_open_well_within_5_percent():
     sp = [r for r in cf.primary.well.stationary_points() if 0 < r <= E.max()]
     assert len(sp) == 2
     assert cf.primary.well.d2chi(f.eps_b) < 0 < cf.primary.well.d2chi(f.eps_s)
-    # its barrier strain moves left of the kink by least squares: 2.2 % here (0.7-0.8 %
-    # on the default cells' FEA curves, docs/fitting.md)
-    assert abs(f.eps_b / EPS_B - 1.0) < 0.03, f.eps_b
+    # its barrier strain lies left of the kink (a smooth fit cannot turn at a kink):
+    # 8.7 % here with degree 10 (5.6-6.2 % on the default cells' FEA curves)
+    assert -0.10 < f.eps_b / EPS_B - 1.0 < 0.0, f.eps_b
     c = cf.candidate(cf.chosen)
     assert c.meets
-    assert c.rms < 0.06 * W_S / 3, c.rms  # ~5 % of chi_s, most of it at the kink
+    assert c.rms < 0.15 * W_S / 3, c.rms  # 12.8 % of chi_s, most of it at the kink
+
+
+def test_auto_bounds_the_spinodal_curvature():
+    cf = fit(SAMPLES)
+    ok = [c for c in cf.candidates if c.meets]
+    kappa = {c.name: c.curvature["spinodal"] for c in cf.candidates if c.result is not None}
+    ref = min(c.curvature["spinodal"] for c in ok)
+    # the chosen fit is at most SPINODAL_FACTOR = 2 times as sharp as the smoothest that
+    # holds the curve; degrees 12 and 14 (2.3 and 2.8 times, with the smaller rms) are not
+    assert kappa[cf.chosen] <= 2.0 * ref
+    for name in ("exact_deg12", "exact_deg14"):
+        c = cf.candidate(name)
+        assert c.admissible
+        assert not c.meets
+        assert "too sharp for the continuum" in c.reason
+        assert c.rms < cf.candidate(cf.chosen).rms
+    # the bound behind it: chi' falls from 0 at the barrier eps_b^ and returns to 0 at the
+    # open well, so chi_b - chi_s <= kappa (eps_s - eps_b^)^2 / 2 for every smooth fit;
+    # the closer to the kink the barrier, the sharper (measured 1.8-2.1 times the bound)
+    for c in cf.candidates:
+        if c.name.startswith("exact_deg"):
+            lower = 2 * c.fitted["barrier"] / (c.fitted["eps_s"] - c.fitted["eps_b"]) ** 2
+            assert lower <= kappa[c.name] <= 3 * lower
+    # chi'' sampled over the window, FD check of the recorded minimum
+    w = cf.primary.well
+    e = np.linspace(0.0, cf.spec.eps_max, 2001)
+    h = 1e-5
+    fd = (w.chi(e + h) - 2 * w.chi(e) + w.chi(e - h)) / h**2
+    assert -np.min(fd) == pytest.approx(kappa[cf.chosen], rel=1e-4)
 
 
 def test_candidate_table_lists_every_fit_with_its_error_and_reason():
@@ -82,6 +111,7 @@ def test_candidate_table_lists_every_fit_with_its_error_and_reason():
     chosen = rows[cf.chosen]
     assert chosen["rms_window"] == min(r["rms_window"] for r in rows.values()
                                        if r["meets_tolerance"])
+    assert chosen["curvature"]["spinodal"] > 0  # reported: -min chi'' over the window
 
 
 def test_exact_with_degree_6_works_and_is_reported():
