@@ -31,6 +31,7 @@ __all__ = [
     "prepare_search",
     "segment_normals",
     "select_contacts",
+    "slave_gaps",
 ]
 
 logger = logging.getLogger(__name__)
@@ -122,6 +123,49 @@ def select_contacts(dist, side_sign, cand, xi_raw, t, dd, ends, gap_max):
     best_seg = np.where(np.isfinite(best_d) & (~off_end | fade), jb_seg, -1)
     active = (best_seg >= 0) & (best_g < 0.0) & (best_g > -gap_max)
     return best_seg, fade, active
+
+
+def slave_gaps(cs: ContactSearch, x: NDArray, Fbar: NDArray) -> NDArray:
+    """Signed gap of every slave (``cs.slaves`` order) to its pass's closest master segment.
+
+    The gap of :func:`select_contacts` without the ``gap_max`` cut (negative: the node has
+    entered the other face; a node whose closest point is past a free end, and not within
+    the faded margin, has the distance to it, positive); ``inf`` where the pass has no
+    segment. For output (the deformed states), not for the solve: one unbounded kd-tree
+    query per pass.
+    """
+    gaps = np.full(cs.slaves.shape[0], np.inf)
+    if cs.seg.shape[1] == 0:
+        return gaps
+    off = Fbar @ cs.S
+    x1 = x[:, cs.seg[0]] + off
+    x2 = x[:, cs.seg[1]] + off
+    nrm = segment_normals(x[:, cs.base_seg[0]], x[:, cs.base_seg[1]])
+    for p in range(cs.side_bounds.shape[0] - 1):
+        lo, hi = cs.side_bounds[p], cs.side_bounds[p + 1]
+        inst = np.flatnonzero(cs.seg_side == p)
+        if hi == lo or inst.size == 0:
+            continue
+        xs = x[:, cs.slaves[lo:hi]]
+        k = min(N_CANDIDATES, inst.size)
+        _, c = cKDTree((0.5 * (x1[:, inst] + x2[:, inst])).T).query(xs.T, k=k)
+        cand = inst[np.asarray(c).reshape(hi - lo, k)]
+        t, dd, xi_raw, dist, sign = closest_points(
+            xs, x1[:, cand], x2[:, cand], nrm, cs.base[cand], cs.prev, cs.nxt
+        )
+        sl_ = cs.slaves[lo:hi, None]
+        shared = ((sl_ == cs.seg[0, cand]) | (sl_ == cs.seg[1, cand])) & cs.zero_shift[cand]
+        dist = np.where(shared, np.inf, dist)
+        best, fade, _ = select_contacts(dist, sign, cand, xi_raw, t, dd, cs.ends, np.inf)
+        rows = np.arange(hi - lo)
+        j = np.argmin(dist, axis=1)
+        d, sg = dist[rows, j], sign[rows, j]
+        tb = t[:, rows, j]
+        g_line = (dd[0, rows, j] * tb[1] - dd[1, rows, j] * tb[0]) / np.sqrt(
+            np.sum(tb * tb, axis=0)
+        )
+        gaps[lo:hi] = np.where(best < 0, d, np.where(fade, g_line, sg * d))
+    return gaps
 
 
 def _instances(side: ContactSide) -> tuple[int, NDArray, NDArray]:

@@ -4,6 +4,9 @@
 the strain and the reduced fluctuation ``q`` of every converged point, in the order of the
 curve's points (the rest state first), so that ``states.q[i]`` is the state of
 ``curve.eps_vol[i]``. :mod:`cellfea.homogenise` and :mod:`cellfea.limits` read them.
+
+:func:`contact_fields` gives a state's contact gap and pressure at the nodes (the
+deformed states' VTU files, :mod:`pipelines.cell_states`).
 """
 
 from __future__ import annotations
@@ -16,8 +19,9 @@ from numpy.typing import NDArray
 
 if TYPE_CHECKING:
     from cellfea.path import PathPoint
+    from cellfea.problem import CellProblem
 
-__all__ = ["PathStates"]
+__all__ = ["PathStates", "contact_fields"]
 
 
 @dataclass
@@ -62,3 +66,41 @@ class PathStates:
             raise ValueError("PathStates.nearest: no state kept (or none selected by mask)")
         idx = np.flatnonzero(sel)
         return int(idx[np.argmin(np.abs(e[idx] - eps))])
+
+
+def contact_fields(problem: CellProblem, q: NDArray, eps: float) -> tuple[NDArray, NDArray]:
+    """Contact gap [m] and pressure [Pa] at every node of ``problem`` in state ``(q, eps)``.
+
+    The gap of a node on a contact face is the smallest signed gap over its passes to the
+    other face (:func:`cellfea.contact_search.slave_gaps`; negative: penetration); ``nan``
+    on nodes of no contact face. The pressure is the penalty force on the node over its
+    tributary length, ``|dPi_c/dx_s| / w_s`` (the largest over its passes), zero where
+    nothing touches.
+
+    Returns
+    -------
+    tuple
+        ``(gap, pressure)``, each of shape ``(n_nodes,)``.
+    """
+    from cellfea.contact_search import slave_gaps
+
+    n = problem.X.shape[1]
+    gap = np.full(n, np.nan)
+    pressure = np.zeros(n)
+    cs = getattr(problem, "search", None)
+    if not problem.surfaces or cs is None:
+        return gap, pressure
+    x = problem.positions(q, eps)
+    g = slave_gaps(cs, x, problem.Fbar(eps))
+    fin = np.isfinite(g)
+    gap[:] = np.inf
+    np.minimum.at(gap, cs.slaves[fin], g[fin])
+    gap[np.isinf(gap)] = np.nan
+    cf = problem._contact(q, eps)
+    if cf is not None and cf.n_active:
+        w = np.zeros(n)
+        np.maximum.at(w, cs.slaves, cs.weights)
+        s = cf.nodes[0]
+        p = np.sqrt(np.sum(cf.grad[:, 0, :] ** 2, axis=0)) / w[s]
+        np.maximum.at(pressure, s, p)
+    return gap, pressure

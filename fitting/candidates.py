@@ -27,7 +27,9 @@ faster, :math:`\kappa \ge 2 (\chi_b - \chi_s) / (\varepsilon_s - \hat\varepsilon
 and the high-degree fits that win on rms do (degree 14 on the default cells: 2.8 times
 the degree-6 fit's :math:`\kappa`). The continuum's implicit step is convex only for
 :math:`\Delta t \lesssim \beta / \kappa` (overdamped), so such a fit cuts the scene's
-time step.
+time step. On ``samm run``'s strip the degree-6 fits (the smoothest) run without a cut,
+degree 10 (1.5-1.6 times as sharp) with one cut-back and 40 line-search backtracks in
+150 steps, degrees 12 and 14 (2.3-3 times) cut most steps.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ from fitting.polynomial import FitResult
 __all__ = ["SPINODAL_FACTOR", "Candidate", "choose", "evaluate", "limit_curvature"]
 
 _KEYS = ("eps_b", "barrier", "eps_s", "chi_s")
-SPINODAL_FACTOR = 2.0  # a candidate's kappa over the smoothest one's within the tolerance
+SPINODAL_FACTOR = 1.5  # most kappa of a candidate over the smoothest one within the tolerance
 _N_CURV = 2001  # strains on which chi'' is sampled over the window
 
 

@@ -9,13 +9,15 @@ P2 midside values are not written):
 
 - point data ``displacement`` ``u = x - X = (Fbar - I) X + w`` [m] (ParaView's "Warp By
   Vector" with scale 1 shows the deformed cell) and ``fluctuation`` ``w`` [m];
+- point data ``contact_gap`` [m] (on the nodes of contact faces: the signed gap to the
+  other face of the pair, negative where the penalty lets it penetrate; ``nan`` on all
+  other nodes) and ``contact_pressure`` [Pa] (the penalty force over the node's
+  tributary length; zero where nothing touches), :func:`cellfea.states.contact_fields`;
 - cell data, the largest value over the element's quadrature points of
   ``principal_strain`` (``max |lambda_i - 1|`` over the in-plane principal stretches and the
   out-of-plane stretch, the elastic-limit measure of :mod:`cellfea.limits`),
   ``von_mises_kirchhoff`` [Pa] (von Mises of the Kirchhoff stress) and
   ``out_of_plane_stretch`` ``s`` (plane stress), and the mesh's ``subdomain`` tag.
-
-Contact gaps are not written (the contact search would have to be rerun per state).
 
 Which samples: every ``every``-th sample of each branch plus the tagged ones, the rest
 state, the barrier (the closed branch's sample nearest the curve's ``eps_b``), the fold
@@ -82,6 +84,7 @@ def select_states(curve: Any, every: int, eps_b: float | None = None,
 def _fields(problem: Any, q: Any, eps: float, n_vertices: int) -> tuple[dict, dict]:
     from cellfea.limits import state_measures
     from cellfea.material import out_of_plane_stretch
+    from cellfea.states import contact_fields
 
     w = problem.fluctuation(q)
     X = problem.X
@@ -93,12 +96,19 @@ def _fields(problem: Any, q: Any, eps: float, n_vertices: int) -> tuple[dict, di
     mat = problem.material
     s = out_of_plane_stretch(J2, mat.mu, mat.lam)
     pad = np.zeros((1, n_vertices))
+    gap, pressure = contact_fields(problem, q, eps)
     point = {"displacement": np.vstack([u[:, :n_vertices], pad]).T,
-             "fluctuation": np.vstack([w[:, :n_vertices], pad]).T}
+             "fluctuation": np.vstack([w[:, :n_vertices], pad]).T,
+             "contact_gap": gap[:n_vertices], "contact_pressure": pressure[:n_vertices]}
     cell = {"principal_strain": m["principal_strain"].max(axis=1),
             "von_mises_kirchhoff": m["von_mises_kirchhoff"].max(axis=1),
             "out_of_plane_stretch": s[np.arange(s.shape[0]), np.argmax(np.abs(s - 1), axis=1)]}
     return point, cell
+
+
+def _nanmin(a: Any) -> float | None:
+    a = np.asarray(a, dtype=float)
+    return float(np.nanmin(a)) if np.any(np.isfinite(a)) else None
 
 
 def write_state_series(out: Path, run: Any, every: int = DEFAULT_EVERY,
@@ -143,12 +153,15 @@ def write_state_series(out: Path, run: Any, every: int = DEFAULT_EVERY,
         index.append({"file": name, "index": i, "eps_vol": float(curve.eps_vol[i]),
                       "branch": int(curve.branch[i]), "W": float(curve.W[i]), "tags": tags,
                       "max_principal_strain": float(cell["principal_strain"].max()),
-                      "max_von_mises_kirchhoff": float(cell["von_mises_kirchhoff"].max())})
+                      "max_von_mises_kirchhoff": float(cell["von_mises_kirchhoff"].max()),
+                      "max_contact_pressure": float(point["contact_pressure"].max()),
+                      "min_contact_gap": _nanmin(point["contact_gap"])})
     (out / "states.pvd").write_text(
         '<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n  <Collection>\n'
         + "\n".join(rows) + "\n  </Collection>\n</VTKFile>\n")
     meta = {"every": every, "time": "sample index along the path (see eps_vol)",
-            "fields": {"point": ["displacement [m]", "fluctuation [m]"],
+            "fields": {"point": ["displacement [m]", "fluctuation [m]", "contact_gap [m]",
+                                 "contact_pressure [Pa]"],
                        "cell": ["principal_strain [-]", "von_mises_kirchhoff [Pa]",
                                 "out_of_plane_stretch [-]", "subdomain", "eps_vol [-]"]},
             "states": index}

@@ -27,7 +27,7 @@ from cellfea.options import StepSizes
 from cellfea.path import PathPoint, sweep
 from cellfea.records import PathRecord
 from cellfea.solve import CellProblem, SolverOptions, solve_cell
-from cellfea.states import PathStates
+from cellfea.states import PathStates, contact_fields
 
 pytestmark = pytest.mark.gmsh
 
@@ -232,3 +232,24 @@ def test_latex_stays_within_its_elastic_limit_acetal_does_not(solved):
     assert rep.region.startswith("hinge")
     rep_ac = elastic_limit_check(CellProblem(mesh, Material.acetal(), SolverOptions()), states)
     assert rep_ac.exceeded
+
+
+@pytest.mark.timeout(300)
+def test_contact_gap_and_pressure_of_the_states(barrier_segment):
+    _, prob, (rec, states), _, _ = barrier_segment
+    on_face = np.zeros(prob.X.shape[1], dtype=bool)
+    on_face[prob.search.slaves] = True
+    for step, q, eps in zip(rec.steps, states.q, states.eps, strict=True):
+        gap, p = contact_fields(prob, q, eps)
+        # a gap on every contact-face node, none elsewhere; no pull, nothing where open
+        assert np.all(np.isfinite(gap[on_face]))
+        assert np.all(np.isnan(gap[~on_face]))
+        assert np.all(p >= 0.0)
+        assert np.all(p[gap > 0.0] == 0.0)
+        # the deepest penetration is the one the path records
+        assert -np.nanmin(gap) == pytest.approx(step.penetration, rel=1e-9)
+        # the penalty's pressure kappa (-g) at the touching nodes (below the taper; one node,
+        # the h1 ligament's corner, on this mesh: 12 kPa at eps 0.23, 55 kPa at 0.26)
+        touch = (gap < 0.0) & (-gap < 0.5 * prob.gap_max) & (p > 0.0)
+        assert touch.any()
+        np.testing.assert_allclose(p[touch], prob.kappa * -gap[touch], rtol=1e-9)  # 2e-15

@@ -53,7 +53,7 @@ def test_auto_holds_the_kinked_barrier_and_open_well_within_5_percent():
     assert len(sp) == 2
     assert cf.primary.well.d2chi(f.eps_b) < 0 < cf.primary.well.d2chi(f.eps_s)
     # its barrier strain lies left of the kink (a smooth fit cannot turn at a kink):
-    # 8.7 % here with degree 10 (5.6-6.2 % on the default cells' FEA curves)
+    # 8.7 % here with degree 10 (degree 6 on samm run's FEA cells: 10.1-10.6 %)
     assert -0.10 < f.eps_b / EPS_B - 1.0 < 0.0, f.eps_b
     c = cf.candidate(cf.chosen)
     assert c.meets
@@ -65,9 +65,10 @@ def test_auto_bounds_the_spinodal_curvature():
     ok = [c for c in cf.candidates if c.meets]
     kappa = {c.name: c.curvature["spinodal"] for c in cf.candidates if c.result is not None}
     ref = min(c.curvature["spinodal"] for c in ok)
-    # the chosen fit is at most SPINODAL_FACTOR = 2 times as sharp as the smoothest that
-    # holds the curve; degrees 12 and 14 (2.3 and 2.8 times, with the smaller rms) are not
-    assert kappa[cf.chosen] <= 2.0 * ref
+    # the chosen fit is at most SPINODAL_FACTOR = 1.5 times as sharp as the smoothest that
+    # holds the curve (degree 10 here, 1.49 times degree 6's); degrees 12 and 14 (2.3 and
+    # 2.8 times, with the smaller rms) are not
+    assert kappa[cf.chosen] <= 1.5 * ref
     for name in ("exact_deg12", "exact_deg14"):
         c = cf.candidate(name)
         assert c.admissible

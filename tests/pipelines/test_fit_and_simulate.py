@@ -65,8 +65,8 @@ def test_default_pipeline_writes_every_report_file(smoke_run):
     for n in FEA_CELLS:  # every FEA cell is bistable, fitted with the features exact
         c = cells[n]
         assert c["bistable"], (n, c.get("fit_failure"))
-        assert c["fit"]["method"] == "exact", c["fit"]
-        assert c["fit_chosen"] == "exact_deg6"
+        assert c["fit"]["method"] == "auto", c["fit"]
+        assert c["fit_chosen"].startswith("exact_deg"), c["fit_choice"]
         # the handed-on well holds the curve's barrier (from the open well) and open well
         # (exact by construction; 5 % is the pipeline's tolerance)
         assert abs(c["barrier_error"]) < 0.05
@@ -200,8 +200,25 @@ def _no_fea_pipeline(tmp_path, fit: str = ""):
     return p
 
 
+def test_curve_cells_with_the_auto_fit_run_without_a_cut(tmp_path):
+    # auto with the curvature bound: before it, auto handed on a degree-12/14 polynomial
+    # whose sharp barrier stopped the strip's Newton at t = 0.26 s (docs/fitting.md)
+    rep = fas.run_pipeline(_no_fea_pipeline(tmp_path), tmp_path / "out")
+    k = rep["cells"][1]
+    assert k["fit"]["method"] == "auto"
+    assert k["fit_chosen"].startswith("exact_deg"), k["fit_choice"]
+    assert abs(k["barrier_error"]) < 0.05
+    assert abs(k["eps_s_error"]) < 0.05
+    sm = json.loads((tmp_path / "out" / "simulation" / "summary.json").read_text())
+    assert sm["status"] == "completed", sm["stop_reason"]
+    assert "front reached" in sm["stop_reason"]
+    # no step needed a smaller dt (measured: none, no line-search backtrack either)
+    assert sm["solver"]["steps_cut"] == 0
+    assert sm["solver"]["cutbacks"] == 0
+
+
 def test_curve_cells_with_the_lsq_fit(tmp_path):
-    # the windowed lsq fit, asked for (the auto choice's sharp barrier stops Newton here)
+    # the windowed lsq fit, asked for
     rep = fas.run_pipeline(_no_fea_pipeline(tmp_path, 'fit = { method = "lsq" }'),
                            tmp_path / "out")
     assert [c["name"] for c in rep["cells"]] == ["paper", "kinked"]
