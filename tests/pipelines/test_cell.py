@@ -98,6 +98,16 @@ def _check_states_and_handover(out, curve, meshio):
     assert ps.max() == pytest.approx(meta["states"][-1]["max_principal_strain"], rel=1e-12)
     assert ps.max() <= h["elastic_limit"]["max_value"] * (1 + 1e-12)
     assert ps.max() >= eps  # the ligaments strain more than the mean dilation
+    # contact: a gap on the contact faces' nodes, nan elsewhere; at eps 0.01 every slit is
+    # open (closed-branch sweeps touch from about 0.2275 on), so no node presses
+    for st in (rest, end):
+        gap, p = st.point_data["contact_gap"], st.point_data["contact_pressure"]
+        assert np.isfinite(gap).any()
+        assert np.all(gap[np.isfinite(gap)] > 0.0)
+        assert np.all(p == 0.0)
+    assert meta["states"][-1]["max_contact_pressure"] == 0.0
+    assert meta["states"][-1]["min_contact_gap"] > 0.0
+    assert "contact_gap [m]" in meta["fields"]["point"]
 
 
 @pytest.mark.slow
