@@ -9,12 +9,13 @@ arrays ``eps_vol`` (or ``eps``) and ``W``). Writes
 - ``double_well.json``: the :class:`fitting.DoubleWell` for the continuum, the fit that
   :class:`fitting.spec.FitSpec` chooses (``--use auto``, the default: the candidate that
   holds the barrier height from the open well and the open-well strain within
-  ``--tolerance`` with the smallest rms), with the features, fit conditions and residuals
+  ``--tolerance`` and the curvature bound of :func:`fitting.candidates.limit_curvature`,
+  with the smallest rms), with the features, fit conditions and residuals
   in its ``fit`` record; not written when no fit is admissible (exit status 1, the
   message says why) or the curve is monostable (unless ``--allow-monostable``);
 - ``fit.json``: features, every candidate's error on the curve (barrier strain and
-  height from the open well, open-well strain and level, rms over the window; admissible,
-  within the tolerance, and why not), the choice, every fit's coefficients;
+  height from the open well, open-well strain and level, rms over the window, curvature;
+  admissible, within the tolerance, and why not), the choice, every fit's coefficients;
 - ``fit.png``: data, fits and features, and the residuals;
 - ``run.json``: provenance.
 """
@@ -183,8 +184,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         choices=["auto", "features", "lsq", "exact"],
         default="auto",
         help="which fit goes to double_well.json: auto (default: the candidate within "
-        "--tolerance of the curve's barrier height from the open well and open-well strain "
-        "with the smallest rms), the paper's quartic (features), least squares (lsq), or the "
+        "--tolerance of the curve's barrier height from the open well and open-well strain, "
+        "at most 1.5 times as sharp (-min chi'') as the smoothest such candidate, with the "
+        "smallest rms), the paper's quartic (features), least squares (lsq), or the "
         "shape-constrained polynomial with the open well and barrier height exact (exact)",
     )
     p.add_argument("--degree", "--lsq-degree", dest="degree", type=int, default=8,
