@@ -92,8 +92,10 @@ GRADING = 0.5  # size growth per unit distance away from the refined zone
 PAD_ELEMENTS = 8.0  # default pad: this many front elements around the front
 SPACE_SHARE = 2.0 / 3.0  # the share of [solver] accuracy given to the mesh
 # front-speed error of the mesh ~ COEFF (h / ell)^ORDER, measured on the 1 m strip
-# (docs/continuum_adapt.md): gmsh meshes (adaptive; uniform alike), crossed meshes
-SPACE_ERROR_MODEL = {"gmsh": (0.05, 1.4), "crossed": (0.026, 2.0)}
+# (docs/continuum_adapt.md): gmsh meshes (adaptive: fitted to eight accuracy runs at
+# h = 0.32-0.79 ell, each run's error less its time estimate, COEFF the bound of all
+# eight), crossed meshes
+SPACE_ERROR_MODEL = {"gmsh": (0.053, 1.35), "crossed": (0.026, 2.0)}
 _GRID_CELLS = 200_000  # cap on the background grid
 
 
@@ -126,10 +128,10 @@ class AdaptSettings:
     def from_scene(cls, scene: Scene) -> AdaptSettings:
         """``front_size`` from the scene, else from the length and the accuracy.
 
-        With a length the strip's front-speed error on gmsh meshes is about
-        ``5 % (h/ell)^1.4`` (:data:`SPACE_ERROR_MODEL`, ``docs/continuum_adapt.md``);
+        With a length the strip's front-speed error on gmsh meshes is at most about
+        ``5.3 % (h/ell)^1.35`` (:data:`SPACE_ERROR_MODEL`, ``docs/continuum_adapt.md``);
         :data:`SPACE_SHARE` of the accuracy goes to the mesh: ``h = ell (2/3 acc /
-        0.05)^(1/1.4)`` (0.39 ell at accuracy 0.02, 0.75 ell at 0.05), at most ``ell``.
+        0.053)^(1/1.35)`` (0.36 ell at accuracy 0.02, 0.71 ell at 0.05), at most ``ell``.
         """
         s, h_max = scene.solver, scene.geometry.mesh_size
         if s.front_size is not None:
@@ -546,8 +548,8 @@ def space_error_estimate(h_front: float, length: float, mesher: str = "gmsh"
                          ) -> float | None:
     """Relative front-speed error of the mesh, ``COEFF (h / ell)^ORDER``.
 
-    :data:`SPACE_ERROR_MODEL` of the mesher, measured on the 1 m strip at ``h = ell/3 ..
-    ell`` (``docs/continuum_adapt.md``); ``None`` without a length (Eq. 5's error has no
+    :data:`SPACE_ERROR_MODEL` of the mesher, measured on the 1 m strip at ``h = 0.32 ..
+    0.79 ell`` (``docs/continuum_adapt.md``); ``None`` without a length (Eq. 5's error has no
     such closed form).
     """
     if length <= 0.0:
