@@ -158,10 +158,10 @@ def test_accelerating_shipped() -> None:
     # run at fixed dt = 1e-3 s: 1.77x, its dt error growing with the speed); 1.5 leaves
     # room for gmsh versions' meshes and remesh times
     vp = _check_accelerating(s, gain=1.5)
-    # first / last bin 28.06 / 44.83 m/s (x = 0.54 / 2.74 m, benchmarks/README.md); 2 %
+    # first / last bin 27.95 / 44.81 m/s (x = 0.53 / 2.73 m, benchmarks/README.md); 2 %
     # covers gmsh versions' meshes and remesh times
-    assert vp[0, 1] == pytest.approx(28.06, rel=0.02), vp.tolist()
-    assert vp[-1, 1] == pytest.approx(44.83, rel=0.02), vp.tolist()
+    assert vp[0, 1] == pytest.approx(27.95, rel=0.02), vp.tolist()
+    assert vp[-1, 1] == pytest.approx(44.81, rel=0.02), vp.tolist()
 
 
 @pytest.mark.slow

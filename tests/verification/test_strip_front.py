@@ -118,12 +118,12 @@ def test_shipped_regularised_strip_front_velocity_and_width():
     assert sc.model.length == 0.027
     res = simulate(sc, progress=False)
     assert res.status == "completed"
-    # adaptive at accuracy 0.05 (h_front = 0.75 ell): v = 27.26 m/s, width 0.1935 m
+    # adaptive at accuracy 0.05 (h_front = 0.71 ell): v = 27.22 m/s, width 0.193 m
     # (benchmarks/README.md, "Space-time adaptivity"); 1 % / 2 % cover gmsh versions'
     # meshes and remesh times. The stated accuracy against the converged 26.20 +- 0.06 m/s
-    # (1 m strip, h and dt -> 0): measured +4.0 %, the run's own estimate 5.0 %.
-    assert res.velocity == pytest.approx(27.26, rel=0.01)
-    assert res.width == pytest.approx(0.1935, rel=0.02)
+    # (1 m strip, h and dt -> 0): measured +3.9 %, the run's own estimate 5.0 %.
+    assert res.velocity == pytest.approx(27.22, rel=0.01)
+    assert res.width == pytest.approx(0.1931, rel=0.02)
     assert abs(res.velocity / 26.20 - 1.0) < sc.solver.accuracy
     est = res.velocity_error_estimate
     assert est is not None
