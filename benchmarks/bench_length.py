@@ -6,7 +6,10 @@ Writes ``benchmarks/results/length_<part><tag>.json`` (after every run). Parts: 
 in the same run), ``dt`` (the time-step error, ``--dt``), ``mu05`` (mu = 0.5 MPa on crossed
 and gmsh meshes), ``shallow`` (a barely bistable well), ``ell`` (v against ell / h at fixed
 h, ``--ratios``), ``scene`` (a shipped scene ``--scene`` at its mesh and one twice as
-fine).
+fine; a scene with ``[logic]`` runs its whole table), ``window`` (a logic scene's single
+input ``--case`` at the meshes ``--h`` with design ``--design`` replaced by
+``design_quartic(chi_s)`` for each ``--chi``: the tuning window; appended to
+``length_scene_<scene>.json``).
 
     PYTHONPATH=$PWD python benchmarks/bench_length.py --part cost --h 0.027 0.0135
 """
@@ -22,9 +25,9 @@ from typing import Any
 
 import numpy as np
 
-from continuum.scene import load_scene, scene_from_dict
+from continuum.scene import Scene, load_scene, scene_from_dict
 from continuum.simulate import simulate
-from continuum.studies import design_quartic, steady_bend
+from continuum.studies import design_quartic, logic_table, steady_bend
 
 PAPER = [585000.0, -3677630.0, 6041910.0]
 SHALLOW_CHI_S = 3700.0  # [Pa]: design_quartic: barrier 388 Pa above the open well
@@ -82,6 +85,13 @@ def _tables(part: str, h: float, args: argparse.Namespace) -> list[dict[str, Any
     return [strip(h, r * h, **kw) for r in args.ratios]  # v against ell / h at fixed h
 
 
+def _logic_row(sc: Scene) -> dict[str, Any]:
+    """A logic scene's whole table (``continuum.studies.logic_table``)."""
+    lt = logic_table(sc)
+    return {"table": lt.table(), "fractions": [list(f) for f in lt.fractions],
+            "status": list(lt.status)}
+
+
 def scene_pair(name: str, factor: float = 2.0) -> list[dict[str, Any]]:
     """A shipped scene at its mesh and at ``mesh_size / factor``: the headline numbers."""
     base = load_scene(SCENES / name)
@@ -89,6 +99,10 @@ def scene_pair(name: str, factor: float = 2.0) -> list[dict[str, Any]]:
     for h in (base.geometry.mesh_size, base.geometry.mesh_size / factor):
         sc = dc.replace(base, geometry=dc.replace(base.geometry, mesh_size=h))
         t0 = time.perf_counter()
+        if sc.logic is not None:
+            rows.append({"scene": name, "part": "table", "h": h, "length": sc.model.length,
+                         **_logic_row(sc), "wall_s": time.perf_counter() - t0})
+            continue
         r = simulate(sc, progress=False)
         vp = np.asarray(r.velocity_profile, dtype=float)
         rows.append({"scene": name, "h": h, "length": sc.model.length, "status": r.status,
@@ -101,10 +115,34 @@ def scene_pair(name: str, factor: float = 2.0) -> list[dict[str, Any]]:
     return rows
 
 
+def window_case(name: str, h: float, design: str, chi_s: float, case: str) -> dict[str, Any]:
+    """One case of a logic scene, ``design`` set to open-state energy ``chi_s`` [Pa].
+
+    ``case`` names the impacted inputs: ``"A"``, ``"A+B"`` or ``"none"``.
+    """
+    base = load_scene(SCENES / name)
+    names = [] if case == "none" else case.split("+")
+    if base.logic is None or any(n not in base.logic.inputs for n in names):
+        raise SystemExit(f"--case: {case!r} is not 'none' or logic inputs of {name} joined by +")
+    sc = dc.replace(base, name=f"{base.name}-{case}",
+                    impact=tuple(base.logic.inputs[n] for n in names),
+                    geometry=dc.replace(base.geometry, mesh_size=h),
+                    designs={**base.designs, design: design_quartic(chi_s, name=design)})
+    t0 = time.perf_counter()
+    r = simulate(sc, progress=False)
+    sw = {k: [v["final_fraction"], bool(v["switched"])] for k, v in r.monitors.items()
+          if v["kind"] == "switched"}
+    return {"scene": name, "part": "window", "h": h, "length": sc.model.length,
+            "design": design, "chi_s": chi_s, "case": case, "switched": sw,
+            "status": r.status, "stop_reason": r.stop_reason, "steps": r.steps,
+            "newton_iterations": r.newton_iterations, "n_dofs": r.info["n_dofs"],
+            "wall_s": time.perf_counter() - t0}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--part", choices=["strip", "cost", "dt", "mu05", "ell", "shallow", "scene"],
-                    required=True)
+    ap.add_argument("--part", choices=["strip", "cost", "dt", "mu05", "ell", "shallow", "scene",
+                                       "window"], required=True)
     ap.add_argument("--h", type=float, nargs="+", default=[0.027, 0.0135])
     ap.add_argument("--ell", type=float, default=0.027)
     ap.add_argument("--t-end", type=float, default=0.1)
@@ -113,11 +151,25 @@ def main() -> None:
     ap.add_argument("--ratios", type=float, nargs="+", default=[0.25, 0.5, 1.0, 2.0])
     ap.add_argument("--tag", default="", help="suffix of the JSON file name")
     ap.add_argument("--scene", default="strip.toml", help="scenes/<name> for --part scene")
+    ap.add_argument("--design", default="barrier", help="design replaced by --part window")
+    ap.add_argument("--chi", type=float, nargs="+", default=[], help="chi_s [Pa], --part window")
+    ap.add_argument("--case", nargs="+", default=["A"],
+                    help="impacted logic inputs (A, A+B, none), --part window")
     args = ap.parse_args()
     OUT.mkdir(exist_ok=True)
-    if args.part == "scene":
-        rows = scene_pair(args.scene)
-        (OUT / f"length_scene_{Path(args.scene).stem}.json").write_text(json.dumps(rows, indent=1))
+    scene_out = OUT / f"length_scene_{Path(args.scene).stem}.json"
+    old = json.loads(scene_out.read_text()) if scene_out.exists() else []
+    if args.part == "scene":  # the window rows of the same scene are kept
+        rows = [r for r in old if r.get("part") == "window"] + scene_pair(args.scene)
+        scene_out.write_text(json.dumps(rows, indent=1))
+        return
+    if args.part == "window":  # (h, chi, case) in this order
+        for h in args.h:
+            for chi in args.chi:
+                for case in args.case:
+                    old.append(window_case(args.scene, h, args.design, chi, case))
+                print(json.dumps(old[-1]), flush=True)
+                scene_out.write_text(json.dumps(old, indent=1))  # after each run
         return
     path = OUT / f"length_{args.part}{args.tag}.json"
     rows = []

@@ -11,13 +11,17 @@ other input's neck meets that input's band with the wide open input ahead of it 
 stops. So the output switches exactly when A or B (or both) are impacted, and a front from
 one input does not run back up the other.
 
-Importing the module runs the four cases (``TABLE``, about 30 s on 2 cores, at the
-shipped 0.05 m: the necks' corners lie on a 0.05 m grid, so no coarser crossed mesh fits);
-as a script it also writes each case's files and the table::
+The shipped gate has the paper cell's length (``[model] length = 0.027``) and runs at
+0.025 m (12 elements across a branch), about a minute per case on 2 cores, so importing
+the module runs the four cases of the paper's Eq. 5 gate (``scenes/eq5/or_gate.toml``,
+``TABLE``, about 30 s at 0.05 m: the necks' corners lie on a 0.05 m grid, so no coarser
+crossed mesh fits); as a script it writes each case's files and the table of the
+shipped gate::
 
     python examples/ex02_or_table.py --out out/or_table
 
-At 0.025 m the direction effect is lost (see the note in ``scenes/or_gate.toml``).
+Eq. 5's table holds on the 0.05 m mesh only (its direction effect is lost at 0.025 m);
+the shipped gate's table and tuning window at two meshes: ``scenes/or_gate.toml``.
 """
 
 from __future__ import annotations
@@ -31,11 +35,15 @@ from continuum.scene import load_scene
 from continuum.studies import logic_table
 
 SCENE = Path(__file__).resolve().parents[1] / "scenes" / "or_gate.toml"
+SCENE_EQ5 = SCENE.parent / "eq5" / "or_gate.toml"
 
 
-def scene_at(mesh_size: float = 0.05):
-    """The OR gate on a crossed mesh of ``mesh_size`` (0.05 m: 6 elements across a branch)."""
-    s = load_scene(SCENE)
+def scene_at(mesh_size: float = 0.05, scene: Path = SCENE_EQ5):
+    """The OR gate ``scene`` on a crossed mesh of ``mesh_size`` [m].
+
+    The default is Eq. 5's gate at 0.05 m (6 elements across a branch).
+    """
+    s = load_scene(scene)
     return dataclasses.replace(s, geometry=dataclasses.replace(s.geometry, mesh_size=mesh_size))
 
 

@@ -106,7 +106,8 @@ def test_accelerating_front() -> None:
 
 
 def test_or_gate_table() -> None:
-    _check_or_gate(_scene("or_gate.toml", 0.05))
+    # Eq. 5 (scenes/eq5): the shipped gate's length needs mesh_size <= 0.027 m, minutes
+    _check_or_gate(_scene("eq5/or_gate.toml", 0.05))
 
 
 def test_comb_arrival_order_follows_energy_release() -> None:
