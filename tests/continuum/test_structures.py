@@ -1,9 +1,10 @@
 """The five structures of Figs. 3D-F and 4 (scenes/*.toml): each one's qualitative claim.
 
 The default tests run the shipped scenes on coarse crossed meshes (4 elements across h,
-3 for the comb): a few seconds each; the accelerating slab's is the paper's Eq. 5
-(``scenes/eq5``), since the shipped one has a length (``[model] length = 0.027``) that
-needs mesh_size <= 0.027 m. The ``slow`` tests run them at the shipped resolution.
+3 for the comb): a few seconds each; the accelerating slab's and the OR gate's are the
+paper's Eq. 5 (``scenes/eq5``), since the shipped ones have a length (``[model] length =
+0.027``) that needs mesh_size <= 0.027 m. The ``slow`` tests run them at the shipped
+resolution.
 Thresholds are claims of the paper, not fitted numbers: a direction, an order, a sign
 pattern, a logic table; the regularised scenes' numbers are asserted where their mesh
 change is measured under 5 % (``benchmarks/README.md``).
@@ -19,7 +20,7 @@ import pytest
 
 from continuum.scene import Scene, load_scene
 from continuum.simulate import simulate
-from continuum.studies import bend_map, logic_table
+from continuum.studies import bend_map, design_quartic, logic_table
 
 SCENES = Path(__file__).resolve().parents[2] / "scenes"
 
@@ -140,7 +141,25 @@ def test_accelerating_shipped() -> None:
 
 @pytest.mark.slow
 def test_or_gate_shipped() -> None:
-    _check_or_gate(_scene("or_gate.toml"))
+    s = _scene("or_gate.toml")
+    assert s.model.length == 0.027
+    _check_or_gate(s)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("chi_s", "runs_back"), [(1900.0, False), (2400.0, True)])
+def test_or_gate_window_shipped(chi_s: float, runs_back: bool) -> None:
+    # the band's tuning window at the shipped mesh (benchmarks/README.md, "Regularised
+    # continuum"): case A gives the OR row (out switched, B not) from chi_s <= 1900 Pa up to
+    # 2250 Pa; at 2400 Pa the front also runs back up input B
+    s = _scene("or_gate.toml")
+    assert s.logic is not None
+    case = dc.replace(s, impact=(s.logic.inputs["A"],),
+                      designs={**s.designs, "barrier": design_quartic(chi_s, name="barrier")})
+    mon = simulate(case, None, progress=False).monitors
+    assert mon["out"]["switched"], mon
+    assert mon["A_branch"]["switched"], mon
+    assert mon["B_branch"]["switched"] == runs_back, mon
 
 
 @pytest.mark.slow
