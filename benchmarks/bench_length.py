@@ -159,6 +159,7 @@ def main() -> None:
     OUT.mkdir(exist_ok=True)
     scene_out = OUT / f"length_scene_{Path(args.scene).stem}.json"
     old = json.loads(scene_out.read_text()) if scene_out.exists() else []
+    old = old if isinstance(old, list) else []
     if args.part == "scene":  # the window rows of the same scene are kept
         rows = [r for r in old if r.get("part") == "window"] + scene_pair(args.scene)
         scene_out.write_text(json.dumps(rows, indent=1))
@@ -168,8 +169,8 @@ def main() -> None:
             for chi in args.chi:
                 for case in args.case:
                     old.append(window_case(args.scene, h, args.design, chi, case))
-                print(json.dumps(old[-1]), flush=True)
-                scene_out.write_text(json.dumps(old, indent=1))  # after each run
+                    print(json.dumps(old[-1]), flush=True)
+                    scene_out.write_text(json.dumps(old, indent=1))  # after each run
         return
     path = OUT / f"length_{args.part}{args.tag}.json"
     rows = []
