@@ -34,11 +34,12 @@ SCENES = Path(__file__).resolve().parents[1] / "scenes"
 logger = logging.getLogger("bench_structures")
 
 # structure -> (scene file, the other mesh size; the shipped one is the scene's own). The OR
-# gate ships at 0.05 m and is compared with the finer 0.025 m (see scenes/or_gate.toml).
+# gate ships at 0.025 m (length 0.027) and is compared with the finer 0.0125 m (see
+# scenes/or_gate.toml; about an hour for the finer table on 2 cores).
 CASES: dict[str, tuple[str, float]] = {
     "bending": ("bending.toml", 0.05),
     "accelerating": ("accelerating.toml", 0.05),
-    "or_gate": ("or_gate.toml", 0.025),
+    "or_gate": ("or_gate.toml", 0.0125),
     "timed_comb": ("timed_comb.toml", 0.1),
     "serpentine": ("serpentine.toml", 0.05),
 }
