@@ -73,18 +73,23 @@ def plastic_features(curve: Any) -> dict[str, Any]:
     return out
 
 
-def _run(mesh, name: str, args, stem: Path) -> dict[str, Any]:
+def _progress(pt: Any) -> None:
+    """Log each converged point (eps, W per cell area): the progress of a long run."""
+    logger.info("point eps %.4f Pi %.6g", pt.eps, pt.ev.Pi)
+
+
+def _run(mesh, name: str, args, stem: Path, order: int) -> dict[str, Any]:
     from cellfea.material import Material
     from cellfea.solve import CellSolveError, SolverOptions, solve_cell
 
-    order = int(stem.name.split("_")[1][1])
     t0 = time.perf_counter()
     failure = None
+    opts = SolverOptions(order=order, d_eps_max=args.d_eps_max)
     try:
         curve = solve_cell(
-            mesh, Material.preset(name), args.eps_max, options=SolverOptions(order=order),
+            mesh, Material.preset(name), args.eps_max, options=opts,
             backward=True, eps_min_backward=args.eps_min_backward, stop_past_crossing=False,
-            reload=args.reload,
+            reload=args.reload, geometry=args.geometry.to_dict(), on_point=_progress,
         )  # fmt: skip
     except CellSolveError as exc:
         curve, failure = exc.curve, str(exc)
@@ -113,28 +118,45 @@ def main() -> None:
     ap.add_argument("--eps-min-backward", type=float, default=0.0)
     ap.add_argument("--reload", action="store_true")
     ap.add_argument("--no-elastic", action="store_true", help="skip the elastic reference")
-    args = ap.parse_args()
+    ap.add_argument("--materials", default="acetal-elastic,acetal",
+                    help="materials on the first mesh (the later meshes run the last one)")
+    ap.add_argument("--b", type=float, default=None, help="hinge length / L (default design's)")
+    ap.add_argument("--c", type=float, default=None, help="hinge thickness / L (default's)")
+    ap.add_argument("--grading", type=float, default=0.15, help="size-field grading / L")
+    ap.add_argument("--hinge-zone", type=float, default=None,
+                    help="refined zone around each ligament's axis / c (default: the ball)")
+    ap.add_argument("--d-eps-max", type=float, default=None, help="largest strain increment")
+    ap.add_argument("--prefix", default="plastic", help="file-name prefix of the curves")
+    args = ap.parse_args()  # fmt: skip
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     logging.getLogger("cellfea.path").setLevel(logging.WARNING)
+    from dataclasses import replace
+
     from cellfea.geometry import CellGeometry, build_cell_mesh
 
+    geo = CellGeometry.default()
+    L = geo.L
+    geo = replace(geo, **{k: getattr(args, k) * L for k in ("b", "c") if getattr(args, k)})
+    args.geometry = geo
+    materials = args.materials.split(",")
     records = []
     for k, spec in enumerate(args.meshes.split(",")):
         order, hh, hm = spec.split(":")
-        mesh = build_cell_mesh(CellGeometry.default(), h_hinge=float(hh), h_max=float(hm))
-        stem = args.out.parent / f"plastic_P{order}_h{hh}_{hm}"
+        mesh = build_cell_mesh(geo, h_hinge=float(hh), h_max=float(hm), grading=args.grading,
+                               hinge_zone=args.hinge_zone)  # fmt: skip
+        stem = args.out.parent / f"{args.prefix}_P{order}_h{hh}_{hm}"
         rec = {"mesh": spec, "n_elems": int(mesh.t.shape[1]), "runs": []}
-        names = ["acetal"] if (k > 0 or args.no_elastic) else ["acetal-elastic", "acetal"]
+        names = materials[-1:] if (k > 0 or args.no_elastic) else materials
         for name in names:
-            rec["runs"].append(_run(mesh, name, args, stem))
+            rec["runs"].append(_run(mesh, name, args, stem, int(order)))
         if len(rec["runs"]) == 2:
             rec["cost_ratio_plastic_over_elastic"] = (
                 rec["runs"][1]["wall_s"] / rec["runs"][0]["wall_s"]
             )
         records.append(rec)
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps({"args": vars(args) | {"out": str(args.out)},
-                                        "meshes": records}, indent=1))  # fmt: skip
+        head = vars(args) | {"out": str(args.out), "geometry": geo.to_dict()}
+        args.out.write_text(json.dumps({"args": head, "meshes": records}, indent=1))
 
 
 if __name__ == "__main__":

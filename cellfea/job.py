@@ -86,6 +86,10 @@ class MeshSpec:
     h_corner
         Mesh size at the ligaments' re-entrant corners over ``c``, ``0 < h_corner <=
         h_hinge``; ``None``: no corner refinement.
+    hinge_zone
+        Radius of the refined zone around each ligament's axis over ``c`` (``>= 1``);
+        ``None``: one ball of radius ``b/2 + c`` per ligament (see
+        :func:`cellfea.geometry.build_cell_mesh`).
     """
 
     h_hinge: float = 0.6
@@ -93,6 +97,7 @@ class MeshSpec:
     grading: float = 0.15
     algorithm: int = 6
     h_corner: float | None = 0.06
+    hinge_zone: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("h_hinge", "h_max", "grading"):
@@ -105,6 +110,9 @@ class MeshSpec:
         if hc is not None and not (0 < _finite("h_corner", hc, "MeshSpec") <= self.h_hinge):
             raise ValueError(f"MeshSpec: h_corner = {hc!r} (x c): need 0 < h_corner <= "
                              f"h_hinge = {self.h_hinge}, or None")
+        hz = self.hinge_zone
+        if hz is not None and not _finite("hinge_zone", hz, "MeshSpec") >= 1.0:
+            raise ValueError(f"MeshSpec: hinge_zone = {hz!r} (x c): need >= 1, or None")
 
 
 @dataclass(frozen=True)

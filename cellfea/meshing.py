@@ -86,6 +86,7 @@ def build_cell_mesh(
     algorithm: int = 6,
     h_corner: float | None = None,
     ligament_contact: bool = True,
+    hinge_zone: float | None = None,
 ) -> CellMesh:
     """Mesh the periodic ``2L x L`` cell with gmsh: linear triangles, refined hinges.
 
@@ -111,6 +112,14 @@ def build_cell_mesh(
         Also pair each ligament's side faces (``hinge_faces``) with both faces of its
         slit (``hinge<i>_...`` pairs); ``False``: slit faces only (the meshes before
         issue 16's contact change, for comparison).
+    hinge_zone
+        Radius of the ``h_hinge c`` zone around each ligament's axis, relative to ``c``
+        (``>= 1``): a chain of balls along the strip, from ``radius`` before one root to
+        ``radius`` past the other, grading to ``h_max L`` over ``grading L``. ``None``
+        (the default): one ball of radius ``b/2 + c`` around the ligament's centre. The
+        ball refines a disc of about ``(b / c)^2`` elements, most of it piece material
+        far from the strip; for long thin ligaments (``b / c`` of 30 and more, the
+        elastoplastic designs of ``docs/plasticity.md``) the zone costs about ``b / c``.
 
     Returns
     -------
@@ -140,6 +149,11 @@ def build_cell_mesh(
         )
     if h_corner is not None and not (0 < h_corner <= h_hinge):
         raise ValueError(f"h_corner = {h_corner!r} (x c): need 0 < h_corner <= h_hinge = {h_hinge}")
+    if hinge_zone is not None and not (np.isfinite(hinge_zone) and hinge_zone >= 1.0):
+        raise ValueError(
+            f"hinge_zone = {hinge_zone!r} (x c): need >= 1 (the zone must cover the "
+            f"ligament's width), or None for the ball of radius b/2 + c"
+        )
     own = not gmsh.isInitialized()
     if own:
         gmsh.initialize(readConfigFiles=False)
@@ -155,7 +169,7 @@ def build_cell_mesh(
             gmsh.model.addPhysicalGroup(1, cvs, name=f"slit{i}_{sd}_{off[0]}_{off[1]}")
         if faces.hinge_curves:
             gmsh.model.addPhysicalGroup(1, faces.hinge_curves, name="hinge_faces")
-        _size_field(gmsh, g, cut, size_h, size_max, grading, h_corner)
+        _size_field(gmsh, g, cut, (size_h, size_max, grading), h_corner, hinge_zone)
         gmsh.option.setNumber("Mesh.Algorithm", algorithm)
         gmsh.option.setNumber("Mesh.ElementOrder", 1)
         gmsh.model.mesh.generate(2)
@@ -163,7 +177,8 @@ def build_cell_mesh(
         hinge_groups = _hinge_groups(cut.pattern, faces) if ligament_contact else None
         contact = _contact_pairs(gmsh, cut.pattern, faces.groups, index, hinge_groups)
         subdomains = _subdomains(g, cut, p, t)
-        sizes = dict(h_hinge=h_hinge, h_max=h_max, grading=grading, size_h=size_h)
+        sizes = dict(h_hinge=h_hinge, h_max=h_max, grading=grading, size_h=size_h,
+                     hinge_zone=hinge_zone)  # fmt: skip
         meta = _meta(gmsh, g, p, t, sizes, size_max, algorithm, n_periodic)
         return CellMesh(
             p=p, t=t, lattice=cut.A.copy(), contact=contact, subdomains=subdomains, meta=meta
@@ -366,14 +381,32 @@ def _ball(gmsh: Any, z: complex, radius: float, thickness: float, v_in: float, v
     return f
 
 
-def _size_field(gmsh: Any, g, cut: _Cut, size_h, size_max, grading, h_corner) -> None:
-    """Size field: a ball per ligament (``size_h``), optionally one per strip corner."""
+def _zone_centres(poly: NDArray, radius: float) -> NDArray:
+    """Ball centres along a ligament strip's axis, ``radius`` apart, ``radius`` past its ends.
+
+    The union of the balls covers the strip's axis and a band of half-width
+    ``sqrt(3) / 2 radius`` around it (centres ``radius`` apart).
+    """
+    p0, p1 = 0.5 * (poly[0] + poly[1]), 0.5 * (poly[2] + poly[3])  # the two roots
+    u = (p1 - p0) / abs(p1 - p0)
+    n = int(np.ceil(abs(p1 - p0) / radius)) + 2
+    return p0 - radius * u + np.linspace(0.0, abs(p1 - p0) + 2 * radius, n + 1) * u
+
+
+def _size_field(gmsh: Any, g, cut: _Cut, sizes, h_corner, hinge_zone) -> None:
+    """Size field: a ball (or a zone of balls) per ligament, optionally one per strip corner."""
+    size_h, size_max, grading = sizes
     balls = []
     for _, poly in cut.lig_polys:
         ctr = complex(np.mean(poly))
         if not cut.near_cell(np.array([ctr])):
             continue
-        balls.append(_ball(gmsh, ctr, 0.5 * g.b + g.c, grading * g.L, size_h, size_max))
+        if hinge_zone is None:
+            balls.append(_ball(gmsh, ctr, 0.5 * g.b + g.c, grading * g.L, size_h, size_max))
+        else:
+            r = hinge_zone * g.c
+            for z in _zone_centres(poly, r):
+                balls.append(_ball(gmsh, complex(z), r, grading * g.L, size_h, size_max))
         if h_corner is not None:
             for z in poly:
                 balls.append(_ball(gmsh, z, 0.25 * g.c, g.c, h_corner * g.c, size_max))
@@ -521,6 +554,7 @@ def _meta(gmsh: Any, g, p, t, sizes: dict[str, float], size_max, algorithm, n_pe
         "h_max_rel_L": sizes["h_max"],
         "grading_rel_L": sizes["grading"],
         "size_hinge": sizes["size_h"],
+        "hinge_zone_rel_c": sizes.get("hinge_zone"),
         "size_max": size_max,
         "algorithm": algorithm,
         "n_nodes": int(p.shape[1]),

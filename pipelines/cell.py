@@ -130,6 +130,14 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="mesh size at the ligaments' re-entrant corners, as a fraction of c "
         "(default: h_hinge / 10; 0: no corner refinement)",
     )
+    m.add_argument("--hinge-zone", type=float, default=None,
+                   help="refine a zone of this radius around each ligament's axis, as a "
+                   "fraction of c, instead of the disc of radius b/2 + c around its centre "
+                   "(default: the disc; long thin ligaments, b / c of 30 or more, need far "
+                   "fewer elements with a zone of 2 c)")
+    m.add_argument("--grading", type=float, default=0.15,
+                   help="distance over which the mesh size grows from the hinge size to "
+                   "--h-max, as a fraction of L (default: 0.15)")
     m.add_argument("--penalty", type=float, default=10.0,
                    help="contact penalty kappa h / E [-] (default: 10)")
     m.add_argument(
@@ -286,7 +294,8 @@ def _check_args(args: argparse.Namespace) -> None:
 
     for name in ("E", "nu", "eps_min_backward", "h_corner"):
         check_finite(f"--{name.replace('_', '-')}", getattr(args, name))
-    for name in ("eps_max", "d_eps_max", "h_hinge", "h_max", "penalty"):
+    for name in ("eps_max", "d_eps_max", "h_hinge", "h_max", "penalty", "grading",
+                 "hinge_zone"):
         check_finite(f"--{name.replace('_', '-')}", getattr(args, name), positive=True)
     for name in ("L", "a", "b", "c", "kerf"):  # lengths: (value, relative to L) or None
         length = getattr(args, name)
@@ -312,7 +321,8 @@ def _job(args: argparse.Namespace):
     return CellJob(
         geometry=_geometry(args),
         material=_material(args),
-        mesh=MeshSpec(h_hinge=args.h_hinge, h_max=args.h_max, h_corner=h_corner),
+        mesh=MeshSpec(h_hinge=args.h_hinge, h_max=args.h_max, h_corner=h_corner,
+                      grading=args.grading, hinge_zone=args.hinge_zone),
         solver=SolverOptions(
             order=args.order,
             penalty=args.penalty,

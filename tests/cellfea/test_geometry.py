@@ -338,3 +338,24 @@ def test_geometry_round_trips_through_json():
     assert back == g
     with pytest.raises(ValueError, match="unknown parameters"):
         CellGeometry.from_dict({**g.to_dict(), "tilt": 12.0})
+
+
+@pytest.mark.gmsh
+def test_hinge_zone_refines_long_thin_ligaments_at_a_fraction_of_the_disc():
+    # b / c = 50 (hinge bending strain c psi / 2b near acetal's yield strain): the zone of
+    # 2 c around each ligament's axis gives the ligaments the same size (edges <= 1.6
+    # h_hinge c, the six b x c strips covered) at under half the disc's elements (the disc
+    # of radius b/2 + c holds ~(b / c)^2 elements at size c), and no slivers
+    g = replace(CellGeometry.default(), b=0.1 * L, c=0.002 * L)
+    disc = build_cell_mesh(g, h_hinge=1.0, h_max=0.1, grading=0.2)
+    zone = build_cell_mesh(g, h_hinge=1.0, h_max=0.1, grading=0.2, hinge_zone=2.0)
+    assert zone.t.shape[1] < 0.5 * disc.t.shape[1]
+    assert zone.meta["min_angle_deg"] > 20.0
+    assert zone.meta["hinge_zone_rel_c"] == 2.0
+    hinge = zone.subdomains["hinge"]
+    t = zone.t[:, hinge]
+    edges = np.concatenate([zone.p[:, t[k]] - zone.p[:, t[(k + 1) % 3]] for k in range(3)], axis=1)
+    assert np.linalg.norm(edges, axis=0).max() < 1.6 * g.c
+    assert _tri_area(zone)[hinge].sum() == pytest.approx(6 * g.b * g.c, rel=0.05)
+    with pytest.raises(ValueError, match="hinge_zone"):
+        build_cell_mesh(g, h_hinge=1.0, h_max=0.1, hinge_zone=0.5)
