@@ -31,6 +31,34 @@ logger = logging.getLogger(__name__)
 _EPS_REPORT = (0.1, 0.2, 0.25, 0.3, 0.34)
 
 
+def _extrema(curve: Any, idx: np.ndarray) -> list[dict[str, Any]]:
+    """Stationary points of ``W`` along a sweep: sign changes of ``tr P = dW/deps``.
+
+    A change from ``+`` to ``-`` in increasing ``eps`` (whichever way the sweep runs) is a
+    barrier (a maximum of ``W(eps)``), from ``-`` to ``+`` a well; a branch switch between
+    the two samples (a snap) is marked, its ``W`` jumps there. ``W`` and the dissipated
+    part are interpolated linearly in ``tr P``.
+    """
+    trP = np.trace(curve.P[idx], axis1=1, axis2=2)
+    e = curve.eps_vol[idx]
+    plastic = np.asarray(curve.dissipated).size > 0
+    out = []
+    sg = np.sign(trP)
+    for k in np.nonzero((sg[1:] * sg[:-1]) < 0)[0]:  # a zero (the closed state) is no change
+        t = trP[k] / (trP[k] - trP[k + 1])
+        i, j = idx[k], idx[k + 1]
+        below = trP[k] if e[k] < e[k + 1] else trP[k + 1]  # tr P on the smaller-eps side
+        rec = {"kind": "barrier" if below > 0 else "well",
+               "eps": float(e[k] + t * (e[k + 1] - e[k])),
+               "W": float(curve.W[i] + t * (curve.W[j] - curve.W[i])),
+               "snap": bool(np.asarray(curve.branch_switch)[j])}  # fmt: skip
+        if plastic:
+            D = curve.dissipated[i] + t * (curve.dissipated[j] - curve.dissipated[i])
+            rec["dissipated_fraction"] = float(D / rec["W"]) if rec["W"] else float("nan")
+        out.append(rec)
+    return out
+
+
 def plastic_features(curve: Any) -> dict[str, Any]:
     """Loading, snap and unloading features of an (elastoplastic or elastic) cell curve."""
     b = np.asarray(curve.branch)
@@ -42,6 +70,7 @@ def plastic_features(curve: Any) -> dict[str, Any]:
         if e <= e0.max() + 1e-12:
             out[f"W_load_{e:g}"] = float(np.interp(e, e0, W0))
             out[f"D_load_{e:g}"] = float(np.interp(e, e0, D0))
+    out["loading_extrema"] = _extrema(curve, np.nonzero(b == 0)[0])
     sw = np.asarray(curve.branch_switch)
     out["loading_switches"] = [float(v) for v in curve.eps_vol[(b == 0) & sw]]
     out["unloading_switches"] = [float(v) for v in curve.eps_vol[(b == 1) & sw]]
@@ -61,6 +90,7 @@ def plastic_features(curve: Any) -> dict[str, Any]:
                 "sign": "tension->compression" if trP[k] > 0 else "compression->tension",
             })  # fmt: skip
         out["unloading_rest_states"] = rest
+        out["unloading_extrema"] = _extrema(curve, idx)
         out["eps_unloading_end"] = float(e1[-1])
         if plastic:
             out["D_unloading_end"] = float(curve.dissipated[idx[-1]])
@@ -73,23 +103,47 @@ def plastic_features(curve: Any) -> dict[str, Any]:
     return out
 
 
-def _progress(pt: Any) -> None:
-    """Log each converged point (eps, W per cell area): the progress of a long run."""
-    logger.info("point eps %.4f Pi %.6g", pt.eps, pt.ev.Pi)
+class _Progress:
+    """Logs each converged point and keeps the largest equivalent plastic strain on the path."""
+
+    def __init__(self, mesh: Any) -> None:
+        self.mesh = mesh
+        self.alpha_max, self.elem, self.eps_at = 0.0, -1, float("nan")
+
+    def __call__(self, pt: Any) -> None:
+        a = 0.0
+        if pt.history is not None:
+            am = np.asarray(pt.history.alpha).max(axis=1)
+            k = int(np.argmax(am))
+            a = float(am[k])
+            if a > self.alpha_max:
+                self.alpha_max, self.elem, self.eps_at = a, k, float(pt.eps)
+        logger.info("point eps %.4f Pi %.6g alpha_max %.4g", pt.eps, pt.ev.Pi, a)
+
+    def record(self) -> dict[str, Any]:
+        """Largest alpha on the path, where (hinge subdomain or piece) and at which eps."""
+        where = "piece"
+        for name, els in self.mesh.subdomains.items():
+            if name.startswith("hinge") and name != "hinge" and self.elem in set(els):
+                where = name
+        return {"alpha_max": self.alpha_max, "eps": self.eps_at, "where": where,
+                "element": self.elem}  # fmt: skip
 
 
 def _run(mesh, name: str, args, stem: Path, order: int) -> dict[str, Any]:
     from cellfea.material import Material
     from cellfea.solve import CellSolveError, SolverOptions, solve_cell
 
+    progress = _Progress(mesh)
     t0 = time.perf_counter()
     failure = None
     opts = SolverOptions(order=order, d_eps_max=args.d_eps_max)
     try:
         curve = solve_cell(
             mesh, Material.preset(name), args.eps_max, options=opts,
-            backward=True, eps_min_backward=args.eps_min_backward, stop_past_crossing=False,
-            reload=args.reload, geometry=args.geometry.to_dict(), on_point=_progress,
+            backward=not args.no_backward, eps_min_backward=args.eps_min_backward,
+            stop_past_crossing=False, reload=args.reload and not args.no_backward,
+            geometry=args.geometry.to_dict(), on_point=progress,
         )  # fmt: skip
     except CellSolveError as exc:
         curve, failure = exc.curve, str(exc)
@@ -104,6 +158,7 @@ def _run(mesh, name: str, args, stem: Path, order: int) -> dict[str, Any]:
         "timing": curve.provenance.settings.get("timing", {}),
         "failure": failure,
         "features": plastic_features(curve),
+        "plastic_strain": progress.record(),
     }
     logger.info("%s %s: %.1f s, %d points", stem.name, name, wall, curve.n)
     return rec
@@ -117,6 +172,7 @@ def main() -> None:
     ap.add_argument("--eps-max", type=float, default=0.34)
     ap.add_argument("--eps-min-backward", type=float, default=0.0)
     ap.add_argument("--reload", action="store_true")
+    ap.add_argument("--no-backward", action="store_true", help="the loading sweep only")
     ap.add_argument("--no-elastic", action="store_true", help="skip the elastic reference")
     ap.add_argument("--materials", default="acetal-elastic,acetal",
                     help="materials on the first mesh (the later meshes run the last one)")
@@ -126,10 +182,11 @@ def main() -> None:
     ap.add_argument("--hinge-zone", type=float, default=None,
                     help="refined zone around each ligament's axis / c (default: the ball)")
     ap.add_argument("--d-eps-max", type=float, default=None, help="largest strain increment")
+    ap.add_argument("--verbose", action="store_true", help="log the path's steps and cut-backs")
     ap.add_argument("--prefix", default="plastic", help="file-name prefix of the curves")
     args = ap.parse_args()  # fmt: skip
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    logging.getLogger("cellfea.path").setLevel(logging.WARNING)
+    logging.getLogger("cellfea.path").setLevel(logging.INFO if args.verbose else logging.WARNING)
     from dataclasses import replace
 
     from cellfea.geometry import CellGeometry, build_cell_mesh

@@ -64,6 +64,8 @@ def test_job_defaults_are_samm_cells():
         ({"mesh": {"h_hinge": 0.5, "hh": 1}}, r"CellJob.mesh: unknown key\(s\) \['hh'\]"),
         ({"mesh": {"h_hinge": -1.0}}, "h_hinge must be > 0"),
         ({"mesh": {"h_hinge": 0.5, "h_corner": 0.6}}, "h_corner"),
+        ({"mesh": {"hinge_zone": 0.5}}, r"hinge_zone = 0.5 \(x c\): need >= 1"),
+        ({"mesh": {"hinge_zone": float("inf")}}, "hinge_zone must be a finite number"),
         ({"sweep": {"eps_max": 0.0}}, "eps_max must be > 0"),
         ({"sweep": {"eps_max": float("nan")}}, "eps_max must be a finite number"),
         ({"sweep": {"eps_max": 0.3, "eps_min_backward": 0.3}}, "eps_min_backward"),
