@@ -131,7 +131,7 @@ class _Progress:
 
 
 def _run(mesh, name: str, args, stem: Path, order: int) -> dict[str, Any]:
-    from cellfea.material import Material
+    from cellfea.material import material_from_spec
     from cellfea.solve import CellSolveError, SolverOptions, solve_cell
 
     progress = _Progress(mesh)
@@ -140,7 +140,7 @@ def _run(mesh, name: str, args, stem: Path, order: int) -> dict[str, Any]:
     opts = SolverOptions(order=order, d_eps_max=args.d_eps_max)
     try:
         curve = solve_cell(
-            mesh, Material.preset(name), args.eps_max, options=opts,
+            mesh, material_from_spec(name), args.eps_max, options=opts,
             backward=not args.no_backward, eps_min_backward=args.eps_min_backward,
             stop_past_crossing=False, reload=args.reload and not args.no_backward,
             geometry=args.geometry.to_dict(), on_point=progress,
@@ -148,9 +148,9 @@ def _run(mesh, name: str, args, stem: Path, order: int) -> dict[str, Any]:
     except CellSolveError as exc:
         curve, failure = exc.curve, str(exc)
     wall = time.perf_counter() - t0
-    curve.save(stem.parent / f"{stem.name}_{name}")
+    curve.save(stem.parent / f"{stem.name}_{Path(name).stem}")
     rec = {
-        "material": name,
+        "material": Path(name).stem if name.endswith(".json") else name,
         "wall_s": wall,
         "n_points": curve.n,
         "newton_iters": int(np.sum(curve.newton_iters)),
