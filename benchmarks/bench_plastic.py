@@ -118,7 +118,9 @@ class _Progress:
             a = float(am[k])
             if a > self.alpha_max:
                 self.alpha_max, self.elem, self.eps_at = a, k, float(pt.eps)
-        logger.info("point eps %.4f Pi %.6g alpha_max %.4g", pt.eps, pt.ev.Pi, a)
+        ev = pt.ev
+        logger.info("point eps %.4f Pi %.6g alpha_max %.4g trP %.6g stored %s dissipated %s",
+                    pt.eps, ev.Pi, a, np.trace(ev.dPi_dFbar), ev.stored, ev.dissipated)
 
     def record(self) -> dict[str, Any]:
         """Largest alpha on the path, where (hinge subdomain or piece) and at which eps."""
