@@ -139,6 +139,9 @@ def test_samm_cell_bad_input_exits_2(tmp_path):
     # corner size above the hinge size, backward end past the forward end: before gmsh
     assert main(["cell", "--out", str(tmp_path), "--h-corner", "2.0"]) == 2
     assert main(["cell", "--out", str(tmp_path), "--eps-min-backward", "0.4"]) == 2
+    # the thin-ligament mesh options: a zone narrower than the ligament, a zero grading
+    assert main(["cell", "--out", str(tmp_path), "--hinge-zone", "0.5"]) == 2
+    assert main(["cell", "--out", str(tmp_path), "--grading", "0"]) == 2
 
 
 @pytest.mark.gmsh
