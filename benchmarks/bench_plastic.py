@@ -8,6 +8,12 @@ acetal (``acetal-elastic``) runs the same path in the same process, for the cost
 Writes ``benchmarks/results/plastic.json`` (features per mesh, timings) and saves the
 curves next to it (``plastic_<mesh>_<material>.npz/.json``).
 
+Other cells: ``--b`` and ``--c`` (over L) change the ligaments, ``--grading`` and
+``--hinge-zone`` the mesh around them (thin ligaments, ``benchmarks/README.md``), and
+``--materials`` takes preset names or material JSON files. ``--verbose`` logs every step;
+the progress log carries eps, the work, tr P, the stored and dissipated parts and the
+largest plastic strain of every converged point, so a run stopped by hand still reports.
+
 Features of an elastoplastic curve (``plastic_features``): loading work ``W`` and its
 dissipated part at a few strains, the loading sweep's branch switches (a snap), and on the
 unloading branch the rest strain where ``tr P = 0`` (the unloaded equilibrium), with the
