@@ -28,7 +28,7 @@ import numpy as np
 
 from cellfea.branches import lowest_open_well
 from cellfea.geometry import CellGeometry, build_cell_mesh
-from cellfea.homogenise import cell_mu, relaxed_energy
+from cellfea.homogenise import cell_mu, energy_slope_fd
 from cellfea.limits import elastic_limit_check
 from cellfea.material import Material
 from cellfea.problem import CellProblem
@@ -46,13 +46,7 @@ def _stress_check(prob: CellProblem, curve, states: PathStates, every: int = 6) 
     for i in range(1, curve.n, every):
         if curve.branch_switch[i]:
             continue
-        D = []
-        for hh in (h, 2 * h):
-            e, q = states.eps[i], states.q[i]
-            Wp, _ = relaxed_energy(prob, q, e + hh, np.zeros((2, 2)))
-            Wm, _ = relaxed_energy(prob, q, e - hh, np.zeros((2, 2)))
-            D.append((Wp - Wm) / (2 * hh))
-        fd = (4 * D[0] - D[1]) / 3
+        fd = energy_slope_fd(prob, states.q[i], states.eps[i], h)
         worst = max(worst, abs(np.trace(curve.P[i]) / fd - 1))
     return worst
 

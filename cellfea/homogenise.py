@@ -212,6 +212,22 @@ def relaxed_energy(
     return res.ev.Pi / p.cell_area, res.q
 
 
+def energy_slope_fd(problem: CellProblem, q: NDArray, eps: float, h: float = 1e-4) -> float:
+    """``dW/deps`` at ``eps`` by Richardson-extrapolated central differences of relaxed W.
+
+    Steps ``h`` and ``2h`` from the state ``q``; truncation ``O(h^4 W^(5))``, round-off about
+    ``1e-13 W / h``: both below 1e-8 of the stress on the cells samm meshes. The oracle of
+    the stress checks (``tr P`` against this slope).
+    """
+    zero = np.zeros((2, 2))
+    d = []
+    for hh in (h, 2 * h):
+        w_p, _ = relaxed_energy(problem, q, eps + hh, zero)
+        w_m, _ = relaxed_energy(problem, q, eps - hh, zero)
+        d.append((w_p - w_m) / (2 * hh))
+    return (4 * d[0] - d[1]) / 3
+
+
 @dataclass(frozen=True)
 class CellMu:
     """Eq. 5's ``mu`` at the closed state (``eps = 0``) and at the open well ``eps_s``."""

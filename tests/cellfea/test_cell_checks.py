@@ -19,7 +19,7 @@ import cellfea.path
 from cellfea.branches import lowest_open_well, lowest_state
 from cellfea.contact import prepare_contact
 from cellfea.geometry import CellGeometry, build_cell_mesh
-from cellfea.homogenise import cell_mu, relaxed_energy
+from cellfea.homogenise import cell_mu, energy_slope_fd
 from cellfea.limits import elastic_limit_check
 from cellfea.material import Material
 from cellfea.newton import factor_pd
@@ -83,18 +83,6 @@ def _segment(prob: CellProblem, start: PathPoint, eps1: float, d: float):
     return rec, states
 
 
-def _dW(prob: CellProblem, q, eps: float, h: float = 1e-4) -> float:
-    """dW/deps by Richardson-extrapolated central differences of tightly relaxed W.
-
-    Truncation O(h^4 W^(5)), round-off ~1e-13 W / h: both below 1e-8 of P here.
-    """
-    D = []
-    for hh in (h, 2 * h):
-        Wp, _ = relaxed_energy(prob, q, eps + hh, np.zeros((2, 2)))
-        Wm, _ = relaxed_energy(prob, q, eps - hh, np.zeros((2, 2)))
-        D.append((Wp - Wm) / (2 * hh))
-    return (4 * D[0] - D[1]) / 3
-
 
 @pytest.fixture(scope="module")
 def barrier_segment():
@@ -138,7 +126,7 @@ def test_ligament_sides_keep_the_penetration_below_two_percent_at_the_barrier(ba
 def test_recorded_stress_at_the_barrier_is_the_derivative_of_the_energy(barrier_segment):
     _, prob, (rec, states), _, (raw, _) = barrier_segment
     i = 0  # eps 0.23: ligament contact active, just before the barrier
-    fd = _dW(prob, states.q[i], states.eps[i])
+    fd = energy_slope_fd(prob, states.q[i], states.eps[i])
     # measured 4e-8 polished; the Newton state's stress alone misses by 2.7e-4
     assert np.trace(rec.steps[i].P) == pytest.approx(fd, rel=1e-6)
     assert abs(np.trace(raw.steps[i].P) / fd - 1) > 1e-5
@@ -190,12 +178,7 @@ def test_recorded_stress_is_the_derivative_of_the_energy(solved):
     for i in range(1, curve.n, 6):
         if curve.branch_switch[i]:
             continue
-        D = []
-        for hh in (h, 2 * h):
-            Wp, _ = relaxed_energy(prob, states.q[i], states.eps[i] + hh, np.zeros((2, 2)))
-            Wm, _ = relaxed_energy(prob, states.q[i], states.eps[i] - hh, np.zeros((2, 2)))
-            D.append((Wp - Wm) / (2 * hh))
-        fd = (4 * D[0] - D[1]) / 3  # Richardson: truncation O(h^4)
+        fd = energy_slope_fd(prob, states.q[i], states.eps[i], h)  # Richardson: O(h^4)
         assert np.trace(curve.P[i]) == pytest.approx(fd, rel=1e-6)
 
 

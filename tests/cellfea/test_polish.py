@@ -5,26 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cellfea.homogenise import relaxed_energy
+from cellfea.homogenise import energy_slope_fd, relaxed_energy
 from cellfea.material import Material
 from cellfea.newton import DecrementTest, newton
 from cellfea.polish import polish
 from cellfea.solve import CellProblem, SolverOptions, solve_cell
 from cellfea.states import PathStates
 from cellfea.testmeshes import slit_cell
-
-
-def _dW(prob, q, eps, h=1e-4):
-    """dW/deps by Richardson-extrapolated central differences of tightly relaxed W.
-
-    Truncation O(h^4 W^(5)), round-off ~1e-13 W / h: both below 1e-9 of P here.
-    """
-    D = []
-    for hh in (h, 2 * h):
-        Wp, _ = relaxed_energy(prob, q, eps + hh, np.zeros((2, 2)))
-        Wm, _ = relaxed_energy(prob, q, eps - hh, np.zeros((2, 2)))
-        D.append((Wp - Wm) / (2 * hh))
-    return (4 * D[0] - D[1]) / 3
 
 
 def test_recorded_stress_is_the_derivative_of_the_energy_along_the_path():
@@ -34,7 +21,7 @@ def test_recorded_stress_is_the_derivative_of_the_energy_along_the_path():
     curve = solve_cell(mesh, m, 0.1, on_point=states)
     prob = CellProblem(mesh, m, SolverOptions())
     for i in range(2, curve.n, 6):
-        fd = _dW(prob, states.q[i], states.eps[i])
+        fd = energy_slope_fd(prob, states.q[i], states.eps[i])
         assert np.trace(curve.P[i]) == pytest.approx(fd, rel=1e-6)
 
 

@@ -44,13 +44,8 @@ def _v_of(t: float, v0: float) -> float:
     return brentq(lambda v: _t_of(v, v0) - t, v0, vf - (vf - v0) * 1e-12, xtol=1e-15)
 
 
-def _relax(tol: float | None, dt_max: float = 1e-3, t_end: float = 3e-3, v0: float = 0.2,
-           dt_min: float = 1e-9) -> tuple[float, int, TimeController | None]:
-    """A free square dilated to v0 relaxes homogeneously: sigma = 0 gives beta v' = -chi'(v).
-
-    (W = 3 chi(v), Phi = 3/2 beta v'^2 under eps = v I.) Returns the largest error of v
-    along the run relative to the total change, the number of steps and the controller.
-    """
+def _homogeneous(v0: float) -> Stepper:
+    """A 0.1 m square of the paper's well, homogeneously at ``eps_vol = v0``, unloaded."""
     p, t = _crossed_mesh(0.1, 0.1, 0.05)
     mesh = CSTMesh.from_arrays(p, t)
     n = mesh.n_elems
@@ -58,7 +53,17 @@ def _relax(tol: float | None, dt_max: float = 1e-3, t_end: float = 3e-3, v0: flo
                               np.full(n, 1e6), np.full(n, BETA), np.full(n, PAPER.eps_open))
     u0 = np.zeros(2 * mesh.n_nodes)
     u0[0::2], u0[1::2] = v0 * mesh.p[0], v0 * mesh.p[1]
-    st = Stepper(mesh, props, 0.0, u0)
+    return Stepper(mesh, props, 0.0, u0)
+
+
+def _relax(tol: float | None, dt_max: float = 1e-3, t_end: float = 3e-3, v0: float = 0.2,
+           dt_min: float = 1e-9) -> tuple[float, int, TimeController | None]:
+    """A free square dilated to v0 relaxes homogeneously: sigma = 0 gives beta v' = -chi'(v).
+
+    (W = 3 chi(v), Phi = 3/2 beta v'^2 under eps = v I.) Returns the largest error of v
+    along the run relative to the total change, the number of steps and the controller.
+    """
+    st = _homogeneous(v0)
     tc = None if tol is None else TimeController(st, TimeControl(tol, dt_max, dt_min))
     tt, err, n_steps = 0.0, 0.0, 0
     while tt < t_end * (1 - 1e-12):
@@ -101,14 +106,7 @@ def test_estimate_matches_the_true_local_error(tol):
     Left out: steps near the inflection of the trajectory (``|chi''| < chi''(eps_s)/4``),
     where ``x''`` and both errors pass through 0 and their ratio means nothing.
     """
-    p, t = _crossed_mesh(0.1, 0.1, 0.05)
-    mesh = CSTMesh.from_arrays(p, t)
-    n = mesh.n_elems
-    props = ElementProperties(np.repeat(np.asarray(PAPER.coeffs)[:, None], n, axis=1),
-                              np.full(n, 1e6), np.full(n, BETA), np.full(n, PAPER.eps_open))
-    u0 = np.zeros(2 * mesh.n_nodes)
-    u0[0::2], u0[1::2] = 0.2 * mesh.p[0], 0.2 * mesh.p[1]
-    st = Stepper(mesh, props, 0.0, u0)
+    st = _homogeneous(0.2)
     tc = TimeController(st, TimeControl(tol, 1e-3, 1e-9))
     v_s = _roots()[2]
     tt, ratios, grew, cut = 0.0, [], 0, 0
@@ -160,14 +158,7 @@ def test_achieved_error_follows_the_requested_accuracy():
 
 def test_a_tolerance_out_of_reach_is_reported_not_hidden():
     """dt_min = dt_max: nothing to cut; the steps are taken and flagged."""
-    p, t = _crossed_mesh(0.1, 0.1, 0.05)
-    mesh = CSTMesh.from_arrays(p, t)
-    n = mesh.n_elems
-    props = ElementProperties(np.repeat(np.asarray(PAPER.coeffs)[:, None], n, axis=1),
-                              np.full(n, 1e6), np.full(n, BETA), np.full(n, PAPER.eps_open))
-    u0 = np.zeros(2 * mesh.n_nodes)
-    u0[0::2], u0[1::2] = 0.2 * mesh.p[0], 0.2 * mesh.p[1]
-    tc = TimeController(Stepper(mesh, props, 0.0, u0), TimeControl(1e-3, 1e-4, 1e-4, 1.0))
+    tc = TimeController(_homogeneous(0.2), TimeControl(1e-3, 1e-4, 1e-4, 1.0))
     out = [tc.step(1.0) for _ in range(3)]
     assert all(o.dt == 1e-4 for o in out)
     assert not out[1].met
