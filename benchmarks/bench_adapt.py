@@ -144,8 +144,30 @@ UNIFORM = [  # (mesher, h, dt): fixed dt, about halved with h (the time and spac
 ADAPTIVE = [0.05, 0.03, 0.02, 0.015]  # [solver] accuracy alone: front size and dt from it
 
 
+def _recalibrated_runs() -> list[dict[str, Any]]:
+    """The shipped mesh model's adaptive runs of ``adapt_target.json``, medians of repeats."""
+    path = OUT / "adapt_target.json"
+    if not path.exists():
+        return []
+    runs = [r for r in json.loads(path.read_text())["runs"] if r.get("shipped_model")]
+    rows = []
+    for acc in sorted({r["accuracy"] for r in runs}, reverse=True):
+        reps = [r for r in runs if r["accuracy"] == acc]
+        rows.append({**reps[0], "family": "adaptive, shipped mesh model",
+                     "label": f"accuracy={acc:g}",
+                     "wall_s_median": float(np.median([r["wall_s"] for r in reps])),
+                     "cpu_s_median": float(np.median([r["cpu_s"] for r in reps]))})
+    return rows
+
+
 def _plot(rows: list[dict[str, Any]], v_ref: float, path: Path) -> None:
-    """Error against wall seconds and against CPU seconds (the machine is shared)."""
+    """Error against wall seconds and against CPU seconds (the machine is shared).
+
+    The adaptive runs of this benchmark used the first mesh-error model; the runs with the
+    shipped (recalibrated) model, from ``adapt_target.json``, are drawn beside them.
+    """
+    rows = [dict(r, family="adaptive, first mesh model") if r["family"] == "adaptive" else r
+            for r in rows] + _recalibrated_runs()
     import matplotlib
 
     matplotlib.use("Agg")
@@ -154,7 +176,9 @@ def _plot(rows: list[dict[str, Any]], v_ref: float, path: Path) -> None:
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), sharey=True)
     for ax, key, what in ((axes[0], "wall_s_median", "wall"), (axes[1], "cpu_s_median", "CPU")):
-        for fam, mark in (("uniform gmsh", "s"), ("uniform crossed", "D"), ("adaptive", "o")):
+        for fam, mark in (("uniform gmsh", "s"), ("uniform crossed", "D"),
+                          ("adaptive, first mesh model", "o"),
+                          ("adaptive, shipped mesh model", "^")):
             sel = [r for r in rows if r["family"] == fam]
             if not sel:
                 continue
