@@ -504,6 +504,8 @@ def rebuild_monitors(old: MonitorSet, scene: Scene, mesh: CSTMesh, props: Elemen
         b.values = a.values
         if hasattr(a, "deflection"):
             b.deflection = a.deflection
+        if hasattr(a, "arrived"):  # an arrival already seen stays (it was reset per remesh)
+            b.arrived = a.arrived
         if isinstance(a, _Profile):
             line = scene.monitors[i].line
             assert line is not None

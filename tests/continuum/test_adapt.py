@@ -179,3 +179,25 @@ def test_outputs_across_remeshes(tmp_path):
     assert (tmp_path / "snapshots.png").stat().st_size > 0
     pvd = (tmp_path / "fields.pvd").read_text()
     assert pvd.count("<DataSet") >= 2
+
+
+def test_arrival_time_survives_remeshes():
+    """An arrival monitor reports the first step its point switched, not the last remesh.
+
+    (Rebuilding the monitors on a new mesh reset the arrival: every branch of the adaptive
+    comb reported the time of the last remesh after it had switched.)
+    """
+    t = _table(accuracy=0.1)
+    t["time"].update(dt=1e-3, t_end=0.02)
+    t["monitors"] = [{"kind": "arrival", "name": "mid", "at": [0.3, 0.1]}]
+    res = simulate(scene_from_dict(t), progress=False)
+    ad = res.solver_stats["adapt"]
+    arrived = res.monitors["mid"]["time"]
+    assert arrived is not None
+    # the paper quartic's open well: the larger root of chi'(e) / e = 2 c2 + 3 c3 e + 4 c4 e^2
+    eps_open = max(np.roots([4.0 * PAPER[2], 3.0 * PAPER[1], 2.0 * PAPER[0]]).real)
+    first = int(np.argmax(res.monitor_series["mid"] < 0.5 * eps_open))
+    assert first > 0
+    assert arrived == res.times[first]
+    # remeshes happened after the arrival (the case that reset it)
+    assert max(r["t"] for r in ad["transfers"]) > arrived
