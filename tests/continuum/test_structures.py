@@ -1,10 +1,9 @@
 """The five structures of Figs. 3D-F and 4 (scenes/*.toml): each one's qualitative claim.
 
 The default tests run the shipped scenes on coarse crossed meshes (4 elements across h,
-3 for the comb): a few seconds each; the accelerating slab's, the bending's, the
-serpentine's and the OR gate's are the paper's Eq. 5 (``scenes/eq5``), since the shipped
-ones have a length (``[model] length = 0.027``) that needs mesh_size <= 0.027 m. The
-``slow`` tests run them at the shipped resolution.
+3 for the comb): a few seconds each; they are the paper's Eq. 5 (``scenes/eq5``), since
+the shipped ones have a length (``[model] length = 0.027``) that needs mesh_size <= 0.027
+m or an adaptive mesh. The ``slow`` tests run them at the shipped resolution.
 Thresholds are claims of the paper, not fitted numbers: a direction, an order, a sign
 pattern, a logic table; the regularised scenes' numbers are asserted where their mesh
 change is measured under 5 % (``benchmarks/README.md``).
@@ -72,7 +71,7 @@ def _check_or_gate(s: Scene) -> None:
     ], lt.markdown()
 
 
-def _check_comb(s: Scene) -> None:
+def _check_comb(s: Scene) -> dict[str, float]:
     r = simulate(s, None, progress=False)
     arr = {k: v["time"] for k, v in r.monitors.items() if v["kind"] == "arrival"}
     assert all(t is not None for t in arr.values()), arr
@@ -82,6 +81,7 @@ def _check_comb(s: Scene) -> None:
     by_time = sorted(arr, key=lambda b: arr[b])
     assert by_time == by_energy, f"arrivals {arr}, chi_s {chi_s}"
     assert r.monitors["right_edge"]["switched_fraction"] == 1.0
+    return arr
 
 
 def _check_serpentine(s: Scene) -> SimulationResult:
@@ -114,7 +114,8 @@ def test_or_gate_table() -> None:
 
 
 def test_comb_arrival_order_follows_energy_release() -> None:
-    _check_comb(_scene("timed_comb.toml", 0.1))
+    # Eq. 5 (scenes/eq5): the shipped comb's length runs adaptively (gmsh), 2-3 min
+    _check_comb(_scene("eq5/timed_comb.toml", 0.1))
 
 
 def test_serpentine_alternates() -> None:
@@ -190,7 +191,16 @@ def test_or_gate_window_shipped(chi_s: float, runs_back: bool) -> None:
 
 @pytest.mark.slow
 def test_comb_shipped() -> None:
-    _check_comb(_scene("timed_comb.toml"))
+    s = _scene("timed_comb.toml")
+    assert s.model.length == 0.027
+    assert s.solver.adapt_mesh
+    arr = _check_comb(s)
+    # adaptive at accuracy 0.05: 59.6 / 65.1 / 70.7 / 76.5 / 83.6 ms for b2 / b4 / b0 / b3 /
+    # b1, within 5 % of accuracy 0.025 (benchmarks/README.md, "Regularised continuum"); 2 %
+    # covers gmsh versions' meshes and remesh times, as for the accelerating slab
+    ref = {"b2": 0.05959, "b4": 0.06513, "b0": 0.07073, "b3": 0.07647, "b1": 0.08355}
+    for b, t in ref.items():
+        assert arr[b] == pytest.approx(t, rel=0.02), (b, arr)
 
 
 @pytest.mark.slow
