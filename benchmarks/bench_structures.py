@@ -38,15 +38,29 @@ logger = logging.getLogger("bench_structures")
 # scenes/or_gate.toml; about an hour for the finer table on 2 cores).
 CASES: dict[str, tuple[str, float]] = {
     "bending": ("bending.toml", 0.0125),  # regularised (length 0.027): half the mesh size
-    "accelerating": ("accelerating.toml", 0.05),
+    "accelerating": ("accelerating.toml", 0.05),  # adaptive: compared at half its accuracy
     "or_gate": ("or_gate.toml", 0.0125),
-    "timed_comb": ("timed_comb.toml", 0.1),
+    "timed_comb": ("timed_comb.toml", 0.1),  # adaptive: compared at half its accuracy
     "serpentine": ("serpentine.toml", 0.0125),  # regularised: half the mesh size
 }
 
 
 def _with_mesh(s: Scene, h: float) -> Scene:
     return dc.replace(s, geometry=dc.replace(s.geometry, mesh_size=h))
+
+
+def _refined(s: Scene, h_other: float) -> list[tuple[str, Scene]]:
+    """The shipped scene and its comparison run.
+
+    An adaptive scene is compared at half its accuracy (its front's elements and dt both
+    shrink; the far-field size does not matter), any other at the other mesh size.
+    """
+    if s.solver.adapt_mesh and s.solver.accuracy is not None:
+        acc = s.solver.accuracy
+        finer = dc.replace(s, solver=dc.replace(s.solver, accuracy=acc / 2))
+        return [(f"accuracy {acc:g}", s), (f"accuracy {acc / 2:g}", finer)]
+    hs = sorted((h_other, s.geometry.mesh_size), reverse=True)
+    return [(f"mesh {h:g}", _with_mesh(s, h)) for h in hs]
 
 
 def _run(name: str, s: Scene) -> dict[str, Any]:
@@ -101,15 +115,16 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.only or CASES:
         fname, h_coarse = CASES[name]
         s = load_scene(SCENES / fname)
-        runs = {}
-        for h in sorted((h_coarse, s.geometry.mesh_size), reverse=True):
-            rec = {"case": name, "mesh_size": h, **_run(name, _with_mesh(s, h)), **meta}
-            logger.info("%s h = %g: %.1f s, %s", name, h, rec["wall_s"], rec["quantity"])
+        runs = []
+        for label, sc in _refined(s, h_coarse):
+            rec = {"case": name, "resolution": label, "mesh_size": sc.geometry.mesh_size,
+                   **_run(name, sc), **meta}
+            logger.info("%s %s: %.1f s, %s", name, label, rec["wall_s"], rec["quantity"])
             records.append(rec)
-            runs[h] = rec
-        coarse, fine = sorted(runs, reverse=True)
-        a, b = runs[coarse]["quantity"], runs[fine]["quantity"]
-        records.append({"case": f"{name}:change", "meshes": [coarse, fine],
+            runs.append(rec)
+        a, b = runs[0]["quantity"], runs[1]["quantity"]
+        records.append({"case": f"{name}:change",
+                        "resolutions": [runs[0]["resolution"], runs[1]["resolution"]],
                         "relative_change": _change(a, b), **meta})
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(records, indent=1, default=float) + "\n")
