@@ -329,8 +329,15 @@ def sweep(
     )
     ex: Executor = executor if executor is not None else LocalExecutor()
     t0 = time.perf_counter()
-    counts = _run_points(point_fn, ex, executor is None, todo, params_of, cache, cached,
-                         outcomes, on_point, total, retry_failed)
+    try:
+        counts = _claim_and_compute(point_fn, ex, todo, params_of, cache, cached, outcomes,
+                                    on_point, total, retry_failed)
+    finally:  # claims released (and our executor closed) whatever happened
+        if cache is not None:
+            for ij in todo:
+                cache.release(params_of[ij])
+        if executor is None:
+            ex.close()
     if counts[2]:
         logger.info("sweep %s: %d points computed by another sweep on the same cache",
                     name or point, counts[2])
@@ -386,32 +393,6 @@ def _serve_cached(
         else:
             todo.append(ij)
     return todo
-
-
-def _run_points(
-    point_fn: PointFunction,
-    ex: Executor,
-    own: bool,
-    todo: list[tuple[int, int]],
-    params_of: dict[tuple[int, int], dict[str, Any]],
-    cache: PointCache | None,
-    cached: Callable[[tuple[int, int]], PointRecord | None],
-    outcomes: dict[tuple[int, int], PointOutcome],
-    on_point: Callable[[PointOutcome, int, int], None] | None,
-    total: int,
-    retry_failed: bool,
-) -> tuple[int, int, int]:
-    """Compute ``todo``, then release its claims (and close ``ex`` if ``own``), always."""
-    try:
-        return _claim_and_compute(
-            point_fn, ex, todo, params_of, cache, cached, outcomes, on_point, total,
-            retry_failed)
-    finally:
-        if cache is not None:
-            for ij in todo:
-                cache.release(params_of[ij])
-        if own:
-            ex.close()
 
 
 def _sweep_provenance(
