@@ -51,6 +51,11 @@ logger = logging.getLogger(__name__)
 _LOWER = 1e-6  # a state counts as lower when W falls by more than this (relative)
 
 
+def _is_lower(W: float, W_ref: float) -> bool:
+    """Whether ``W`` lies below ``W_ref`` by more than the relative margin ``_LOWER``."""
+    return W < W_ref - _LOWER * abs(W_ref)
+
+
 def lowest_modes(problem: CellProblem, q: NDArray, eps: float, k: int = 4) -> NDArray:
     """The ``k`` lowest-curvature modes of the tangent at ``(q, eps)``, shape ``(n_dofs, k)``."""
     K = problem.evaluate(q, eps).K
@@ -116,7 +121,7 @@ def probe_lower_state(
                 )
                 if out is None:
                     continue
-                if out[1] < W0 - _LOWER * abs(W0):
+                if _is_lower(out[1], W0):
                     n_lower += 1
                 if out[1] < best_W:
                     best_q, best_W = out
@@ -177,7 +182,7 @@ class LowestWell:
     @property
     def metastable(self) -> bool:
         """The sweep sits measurably above a lower equilibrium."""
-        return self.W_lowest < self.W_sweep - _LOWER * abs(self.W_sweep)
+        return _is_lower(self.W_lowest, self.W_sweep)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable record (without ``q``)."""
@@ -208,13 +213,13 @@ def lowest_state(
     """
     W_sweep = problem.energy(q, eps)[0] / problem.cell_area
     q_best, W_best, n_lower = probe_lower_state(problem, q, eps, n_modes, amplitudes)
-    source = "perturbed" if W_best < W_sweep - _LOWER * abs(W_sweep) else "sweep"
+    source = "perturbed" if _is_lower(W_best, W_sweep) else "sweep"
     W_ind = None
     if geometry is not None:
         ind = independent_open_state(problem, geometry, eps)
         if ind is not None:
             W_ind = ind[1]
-            if ind[1] < W_best - _LOWER * abs(W_best):
+            if _is_lower(ind[1], W_best):
                 q_best, W_best, source = ind[0], ind[1], "independent"
     out = LowestWell(eps, W_sweep, W_best, W_ind, n_lower, source, q_best)
     if out.metastable:
