@@ -218,7 +218,6 @@ class Stepper:
         # one solver per Stepper, so per mesh: a remesh builds a new Stepper and with it a
         # new pattern (the solver also checks the pattern of every tangent it is given)
         self.linear_solver = make_solver(self.options.linear_solver)
-        self._solve = self.linear_solver
         self.bars = None
         if bars is not None:
             self._setup_bars(*bars, u0=np.asarray(u0, dtype=float))
@@ -434,7 +433,7 @@ class Stepper:
                 rec.t_assemble += time.perf_counter() - t0
                 rec.factorisations += 1
                 try:
-                    step = self._solve(k, -r, rec)
+                    step = self.linear_solver(k, -r, rec)
                 except RuntimeError:  # singular factor
                     continue
                 if not np.all(np.isfinite(step)):
