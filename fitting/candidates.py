@@ -35,7 +35,7 @@ degree 10 (1.5-1.6 times as sharp) with one cut-back and 40 line-search backtrac
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -152,8 +152,7 @@ def evaluate(name: str, result: FitResult | None, reason: str, feats: CurveFeatu
 
 def _with(c: Candidate, reason: str, *, admissible: bool = False, meets: bool = False
           ) -> Candidate:
-    return Candidate(c.name, c.result, reason, c.curve, c.fitted, c.rel_error, c.rms,
-                     admissible, meets, c.curvature)
+    return replace(c, reason=reason, admissible=admissible, meets=meets)
 
 
 def limit_curvature(candidates: tuple[Candidate, ...], factor: float = SPINODAL_FACTOR
@@ -165,11 +164,11 @@ def limit_curvature(candidates: tuple[Candidate, ...], factor: float = SPINODAL_
     kappa_ref`` would need a time step ``factor`` times smaller in the continuum's
     implicit step (module doc) and is kept admissible, with the reason, but not met.
     """
-    ok = [c.curvature["spinodal"] for c in candidates if c.meets]
+    ok = [c for c in candidates if c.meets]
     if not ok:
         return candidates
-    ref = min(ok)
-    ref_name = next(c.name for c in candidates if c.meets and c.curvature["spinodal"] == ref)
+    smoothest = min(ok, key=lambda c: c.curvature["spinodal"])
+    ref, ref_name = smoothest.curvature["spinodal"], smoothest.name
     out = []
     for c in candidates:
         k = c.curvature.get("spinodal", math.nan)
