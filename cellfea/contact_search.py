@@ -90,9 +90,10 @@ def closest_points(xs, a, b, nrm, loc, prev, nxt):
 def select_contacts(dist, side_sign, cand, xi_raw, t, dd, ends, gap_max):
     """Each slave's closest segment and whether it is in contact there.
 
-    Returns ``(best_seg, fade, active)``: the chosen segment (-1: none), whether the slave
-    lies just past a free end (faded contact of the face's line) and whether it is in
-    contact (penetrating, within ``gap_max``).
+    Returns ``(best_seg, fade, active, gap)``: the chosen segment (-1: none), whether the
+    slave lies just past a free end (faded contact of the face's line), whether it is in
+    contact (penetrating, within ``gap_max``) and its signed gap to the closest segment
+    (the face's line where faded; negative: penetrating).
 
     Beyond the free end of a face the signed gap flips sign around the end vertex: a node
     whose closest point on the face is a free end is not in contact with that face. It is
@@ -122,7 +123,7 @@ def select_contacts(dist, side_sign, cand, xi_raw, t, dd, ends, gap_max):
     best_g = np.where(fade, g_line, best_g)
     best_seg = np.where(np.isfinite(best_d) & (~off_end | fade), jb_seg, -1)
     active = (best_seg >= 0) & (best_g < 0.0) & (best_g > -gap_max)
-    return best_seg, fade, active
+    return best_seg, fade, active, best_g
 
 
 def slave_gaps(cs: ContactSearch, x: NDArray, Fbar: NDArray) -> NDArray:
@@ -156,15 +157,8 @@ def slave_gaps(cs: ContactSearch, x: NDArray, Fbar: NDArray) -> NDArray:
         sl_ = cs.slaves[lo:hi, None]
         shared = ((sl_ == cs.seg[0, cand]) | (sl_ == cs.seg[1, cand])) & cs.zero_shift[cand]
         dist = np.where(shared, np.inf, dist)
-        best, fade, _ = select_contacts(dist, sign, cand, xi_raw, t, dd, cs.ends, np.inf)
-        rows = np.arange(hi - lo)
-        j = np.argmin(dist, axis=1)
-        d, sg = dist[rows, j], sign[rows, j]
-        tb = t[:, rows, j]
-        g_line = (dd[0, rows, j] * tb[1] - dd[1, rows, j] * tb[0]) / np.sqrt(
-            np.sum(tb * tb, axis=0)
-        )
-        gaps[lo:hi] = np.where(best < 0, d, np.where(fade, g_line, sg * d))
+        best, _, _, g = select_contacts(dist, sign, cand, xi_raw, t, dd, cs.ends, np.inf)
+        gaps[lo:hi] = np.where(best < 0, dist.min(axis=1), g)  # no segment: the distance
     return gaps
 
 
@@ -309,7 +303,8 @@ def active_pairs(cs: ContactSearch, x: NDArray, Fbar: NDArray, gap_max: float):
     shared = ((sl_ == seg[0, cand]) | (sl_ == seg[1, cand])) & cs.zero_shift[cand]
     other = cs.seg_side[cand] != slave_side[:, None]  # fewer segments than k in a pass
     dist = np.where(shared | other | missing, np.inf, dist)
-    best_seg, fade, active = select_contacts(dist, side_sign, cand, xi_raw, t, dd, cs.ends, gap_max)
+    best_seg, fade, active, _ = select_contacts(dist, side_sign, cand, xi_raw, t, dd, cs.ends,
+                                                gap_max)
     if not np.any(active):
         return None
     act = np.nonzero(active)[0]

@@ -55,7 +55,8 @@ def one_pass(side: ContactSide, X, x, Fbar, kappa: float, gap_max: float):
     shared = ((sl_ == seg[0, cand]) | (sl_ == seg[1, cand])) & zero_shift[cand]
     dist = np.where(shared, np.inf, dist)
     ends = np.tile(face_ends(side.segments), (1, n_img))
-    best_seg, fade, active = select_contacts(dist, side_sign, cand, xi_raw, t, dd, ends, gap_max)
+    best_seg, fade, active, _ = select_contacts(dist, side_sign, cand, xi_raw, t, dd, ends,
+                                                gap_max)
     if not np.any(active):
         return None
     sl = np.nonzero(active)[0]
