@@ -48,9 +48,12 @@ from scipy.spatial import cKDTree
 
 from continuum.gradient import MIN_LENGTH_PER_ELEMENT, ResolutionWarning
 from continuum.mesh import (
+    Segment,
     _gmsh_session,
     _rcm_order,
     add_geometry,
+    defect_bars,
+    design_lines,
     element_properties,
     read_triangles,
 )
@@ -226,11 +229,16 @@ def _background(gmsh: Any, geom: Geometry, front_xy: NDArray, st: AdaptSettings)
     return view
 
 
-def remesh(geom: Geometry, front_xy: NDArray, st: AdaptSettings) -> CSTMesh:
-    """A gmsh mesh of ``geom`` graded by :func:`size_field` around ``front_xy``."""
+def remesh(geom: Geometry, front_xy: NDArray, st: AdaptSettings,
+           lines: tuple[Segment, ...] = ()) -> CSTMesh:
+    """A gmsh mesh of ``geom`` graded by :func:`size_field` around ``front_xy``.
+
+    ``lines`` (the scene's :func:`continuum.mesh.design_lines`) are embedded: every mesh
+    conforms to the design boundaries and defects, however it is refined or coarsened.
+    """
     with _gmsh_session() as gmsh:
         gmsh.model.add("adapt")
-        add_geometry(gmsh.model.occ, geom)
+        add_geometry(gmsh.model.occ, geom, lines)
         view = _background(gmsh, geom, front_xy, st)
         fld = gmsh.model.mesh.field.add("PostView")
         gmsh.model.mesh.field.setNumber(fld, "ViewTag", view)
@@ -307,6 +315,10 @@ class MeshAdapter:
     settings: AdaptSettings
     front_xy: NDArray = field(default_factory=lambda: np.zeros((2, 0)))
     records: list[TransferRecord] = field(default_factory=list)
+    lines: tuple[Segment, ...] = ()  # embedded in every mesh (design_lines of the scene)
+    # the initial mesh and displacement: the defects' bars are unstrained there (their
+    # rest state is carried to each new mesh by interpolation, not reset at a remesh)
+    bar_rest: tuple[CSTMesh, NDArray] | None = None
     # per-step work kept between steps: the mesh's edge neighbours, the front's k-d tree
     _nb: tuple[CSTMesh | None, NDArray | None] = field(default=(None, None), repr=False)
     _tree: tuple[NDArray | None, cKDTree | None] = field(default=(None, None), repr=False)
@@ -338,7 +350,7 @@ class MeshAdapter:
             if not np.any(mask):
                 break
             self.front_xy = mesh.centroids[:, mask]
-            mesh = remesh(self.scene.geometry, self.front_xy, self.settings)
+            mesh = remesh(self.scene.geometry, self.front_xy, self.settings, self.lines)
         return mesh
 
     def due(self, mesh: CSTMesh, ev: NDArray, props: ElementProperties) -> NDArray | None:
@@ -453,7 +465,8 @@ def settle_initial(stepper: Stepper, sweeps: int = 100) -> None:
 
 def transfer(old: Stepper, mesh: CSTMesh, props: ElementProperties, rho: NDArray | float,
              options: NewtonOptions, bars: tuple[NDArray, NDArray] | None,
-             x_hist: NDArray | None = None) -> tuple[Stepper, NDArray | None]:
+             x_hist: NDArray | None = None, bar_rest: NDArray | None = None
+             ) -> tuple[Stepper, NDArray | None]:
     """A stepper on ``mesh`` carrying ``old``'s state; also returns the transferred history.
 
     Without a length ``u`` (and ``v``, ``a``) are interpolated at the new nodes. With one,
@@ -462,7 +475,8 @@ def transfer(old: Stepper, mesh: CSTMesh, props: ElementProperties, rho: NDArray
     stored-energy change per remesh falls from +1.4 % to +0.1 %). The new elements'
     previous strain is that of the new ``u``; ``x_hist`` (the state before the last step,
     for the time estimate and the extrapolated Newton guess) is carried the same way, so
-    the estimate compares states on the same manifold.
+    the estimate compares states on the same manifold. ``bar_rest``: the displacement on
+    ``mesh`` at which the ``bars`` are unstrained (default: the transferred one).
     """
     w = interpolation_weights(old.mesh, mesh.p)
     n_u_old = 2 * old.mesh.n_nodes
@@ -480,7 +494,8 @@ def transfer(old: Stepper, mesh: CSTMesh, props: ElementProperties, rho: NDArray
         return np.concatenate([u, phi])
 
     x_new = carry(old.x)
-    new = Stepper(mesh, props, rho, x_new[: 2 * mesh.n_nodes], options, bars=bars)
+    new = Stepper(mesh, props, rho, x_new[: 2 * mesh.n_nodes], options, bars=bars,
+                  bar_rest=bar_rest)
     if grad is not None:
         new.x = x_new
         new.g = mesh.strain(new.u)
@@ -522,22 +537,30 @@ def for_scene(scene: Scene) -> MeshAdapter | None:
     if scene.geometry.mesher != "gmsh":
         raise SceneError("solver.adapt_mesh: needs geometry.mesher = 'gmsh' (remeshing), got "
                          f"{scene.geometry.mesher!r}")
-    if scene.defects:
-        raise SceneError("solver.adapt_mesh: defects are not supported yet (their bars are "
-                         "mesh edges; the remesh would have to keep them)")
-    return MeshAdapter(scene, AdaptSettings.from_scene(scene))
+    return MeshAdapter(scene, AdaptSettings.from_scene(scene), lines=design_lines(scene))
 
 
 def adapt(adapter: MeshAdapter, t: float, front_xy: NDArray, stepper: Stepper,
           x_hist: NDArray | None) -> tuple[CSTMesh, ElementProperties, Stepper, NDArray | None]:
-    """Remesh around ``front_xy`` and transfer the state; records the energy change."""
+    """Remesh around ``front_xy`` and transfer the state; records the energy change.
+
+    Defects: their bars are rebuilt on the new mesh's edges along the (embedded)
+    polylines, unstrained at the initial displacement ``adapter.bar_rest`` interpolated
+    to the new nodes (exact along the lines: both meshes have edges on them).
+    """
     scene = adapter.scene
     adapter.front_xy = front_xy
-    mesh = remesh(scene.geometry, front_xy, adapter.settings)
+    mesh = remesh(scene.geometry, front_xy, adapter.settings, adapter.lines)
     props = adapted_properties(scene, mesh)
     rho = props.rho if props.rho is not None else 0.0
     e0 = stepper.stored_energy()
-    new, hist = transfer(stepper, mesh, props, rho, stepper.options, None, x_hist)
+    bars, rest = None, None
+    if scene.defects:
+        bars = defect_bars(scene, mesh, props)
+        if adapter.bar_rest is not None:
+            m0, u0 = adapter.bar_rest
+            rest = interpolate_nodal(interpolation_weights(m0, mesh.p), u0, 2)
+    new, hist = transfer(stepper, mesh, props, rho, stepper.options, bars, x_hist, rest)
     rec = TransferRecord(t, stepper.mesh.n_elems, mesh.n_elems, e0, new.stored_energy())
     adapter.records.append(rec)
     logger.info("remesh at t = %.4g s: %d -> %d elements, stored energy %+.3g %%", t,

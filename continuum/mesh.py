@@ -8,7 +8,9 @@ designs.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import logging
+import math
 from collections.abc import Iterator
 from typing import Any
 
@@ -32,15 +34,21 @@ from continuum.scene import (
 from fitting import DoubleWell, DoubleWellError
 
 __all__ = [
+    "Segment",
     "build_mesh",
     "defect_bars",
+    "design_lines",
     "element_properties",
     "select",
+    "straddling_elements",
 ]
 
 logger = logging.getLogger(__name__)
 
 DEFECT_STIFFNESS_FACTOR = 1000.0  # default bar EA = factor * mu * mesh_size [N/m]
+ON_LINE_RTOL = 1e-6  # a node lies on an embedded line within this fraction of its edge
+
+Segment = tuple[tuple[float, float], tuple[float, float]]
 
 
 @contextlib.contextmanager
@@ -56,20 +64,41 @@ def _gmsh_session() -> Iterator[object]:
         gmsh.finalize()
 
 
-def add_geometry(occ: Any, geom: Geometry) -> None:
-    """The scene's shape in gmsh's OCC kernel (rectangle, polygon or union), synchronised."""
+def add_geometry(occ: Any, geom: Geometry, lines: tuple[Segment, ...] = ()) -> None:
+    """The scene's shape in gmsh's OCC kernel (rectangle, polygon or union), synchronised.
+
+    ``lines`` (:func:`design_lines`) are embedded: the surfaces are fragmented by them, so
+    the mesh has element edges along every line; the parts of a line outside the shape
+    (free curves after the fragment) are removed.
+    """
+    import gmsh
+
     if geom.kind == "rectangle":
         occ.addRectangle(0.0, 0.0, 0.0, geom.length, geom.width)
     elif geom.kind == "polygon":
         pts = [occ.addPoint(x, y, 0.0) for x, y in geom.vertices]  # type: ignore[union-attr]
-        lines = [occ.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
-        occ.addPlaneSurface([occ.addCurveLoop(lines)])
+        edges = [occ.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
+        occ.addPlaneSurface([occ.addCurveLoop(edges)])
     else:
         tags = [occ.addRectangle(x0, y0, 0.0, x1 - x0, y1 - y0)
                 for x0, y0, x1, y1 in geom.rectangles]  # type: ignore[union-attr]
         if len(tags) > 1:
             occ.fuse([(2, tags[0])], [(2, t) for t in tags[1:]])
             occ.removeAllDuplicates()
+    if lines:
+        surfaces = occ.getEntities(2)
+        curves = [(1, occ.addLine(occ.addPoint(a[0], a[1], 0.0), occ.addPoint(b[0], b[1], 0.0)))
+                  for a, b in lines]
+        occ.fragment(surfaces, curves)
+        occ.synchronize()
+        free = [(1, c) for _, c in gmsh.model.getEntities(1)
+                if len(gmsh.model.getAdjacencies(1, c)[0]) == 0]
+        if free:
+            occ.remove(free, recursive=True)
+        free_pts = [(0, q) for _, q in gmsh.model.getEntities(0)
+                    if len(gmsh.model.getAdjacencies(0, q)[0]) == 0]
+        if free_pts:
+            occ.remove(free_pts)
     occ.synchronize()
 
 
@@ -96,10 +125,10 @@ def read_triangles(gmsh: Any, what: str = "meshing") -> tuple[NDArray, NDArray]:
     return p, t
 
 
-def _gmsh_mesh(geom: Geometry) -> tuple[NDArray, NDArray]:
+def _gmsh_mesh(geom: Geometry, lines: tuple[Segment, ...] = ()) -> tuple[NDArray, NDArray]:
     with _gmsh_session() as gmsh:
         gmsh.model.add("structure")  # type: ignore[attr-defined]
-        add_geometry(gmsh.model.occ, geom)  # type: ignore[attr-defined]
+        add_geometry(gmsh.model.occ, geom, lines)  # type: ignore[attr-defined]
         gmsh.option.setNumber("Mesh.MeshSizeMin", geom.mesh_size)  # type: ignore[attr-defined]
         gmsh.option.setNumber("Mesh.MeshSizeMax", geom.mesh_size)  # type: ignore[attr-defined]
         gmsh.option.setNumber("Mesh.Algorithm", 6)  # type: ignore[attr-defined]  # Frontal-Delaunay
@@ -157,12 +186,15 @@ def _rcm_order(p: NDArray, t: NDArray) -> tuple[NDArray, NDArray]:
     return p[:, perm], inv[t]
 
 
-def build_mesh(geom: Geometry, max_elements: int | None = DEFAULT_MAX_ELEMENTS) -> CSTMesh:
+def build_mesh(geom: Geometry, max_elements: int | None = DEFAULT_MAX_ELEMENTS,
+               lines: tuple[Segment, ...] = ()) -> CSTMesh:
     """Mesh a scene geometry with constant-strain triangles.
 
     ``max_elements``: refuse (:class:`SceneError`, before any allocation) a geometry whose
     estimated mesh (:meth:`Geometry.estimated_elements`) has more triangles; ``None``: no
-    limit.
+    limit. ``lines``: segments the gmsh mesh must have element edges along (the scene's
+    :func:`design_lines`); a crossed mesh ignores them (its designs are laid out on its
+    cells).
     """
     if max_elements is not None and geom.estimated_elements() > max_elements:
         raise SceneError(f"geometry.mesh_size = {geom.mesh_size:g}: about "
@@ -173,7 +205,7 @@ def build_mesh(geom: Geometry, max_elements: int | None = DEFAULT_MAX_ELEMENTS) 
     elif geom.mesher == "crossed":
         p, t = _crossed_mesh(float(geom.length), float(geom.width), geom.mesh_size)
     else:
-        p, t = _gmsh_mesh(geom)
+        p, t = _gmsh_mesh(geom, lines)
     p, t = _rcm_order(p, t)
     mesh = CSTMesh.from_arrays(p, t)
     logger.info("mesh: %d nodes, %d triangles (%s, h = %g m)", mesh.n_nodes, mesh.n_elems,
@@ -247,6 +279,140 @@ def _graded_coeffs(reg: Region, scene: Scene, xy: NDArray, mask: NDArray) -> NDA
     return ca[:, None] * (1.0 - s) + cb[:, None] * s
 
 
+def _clip_segment(a: tuple[float, float], b: tuple[float, float],
+                  bounds: tuple[float, float, float, float]) -> Segment | None:
+    """The part of the segment ``a b`` inside the box ``bounds`` (Liang-Barsky), or ``None``."""
+    x0, y0, x1, y1 = bounds
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    t0, t1 = 0.0, 1.0
+    for p, q in ((-dx, a[0] - x0), (dx, x1 - a[0]), (-dy, a[1] - y0), (dy, y1 - a[1])):
+        if p == 0.0:
+            if q < 0.0:
+                return None
+        elif p < 0.0:
+            t0 = max(t0, q / p)
+        else:
+            t1 = min(t1, q / p)
+    if t1 <= t0:
+        return None
+    return ((a[0] + t0 * dx, a[1] + t0 * dy), (a[0] + t1 * dx, a[1] + t1 * dy))
+
+
+def _section_cuts(g: Grading, lo2: float, hi2: float, layer_width: float) -> list[float]:
+    """Coordinates (along the other axis) where :func:`_section_mix` changes the design."""
+    sec_len = (hi2 - lo2) / g.sections
+    if g.smoothing == 0:
+        return [lo2 + b * sec_len for b in range(1, g.sections)]
+    width = g.smoothing_width if g.smoothing_width is not None else g.smoothing * layer_width
+    return [lo2 + b * sec_len - 0.5 * width + j * width / g.smoothing
+            for b in range(1, g.sections) for j in range(g.smoothing + 1)]
+
+
+def design_lines(scene: Scene) -> tuple[Segment, ...]:
+    """Every straight line across which the per-element properties can jump.
+
+    The edges of each ``[[regions]]`` box (clipped to the structure's bounds) and of its
+    polygon; the layer boundaries of a grading with ``layers``; the section boundaries of
+    a grading with ``sections`` (with ``smoothing``: the boundaries of its smoothing
+    steps instead, as :func:`_section_mix` assigns them); the defects' polylines. Lines on
+    the bounds' edges are left out; parts outside the shape itself are dropped when the
+    lines are embedded (:func:`add_geometry`). A gmsh mesh with these lines embedded
+    assigns every element one design, as the crossed meshes whose cells the scenes align
+    their designs with.
+
+    Returns
+    -------
+    tuple of Segment
+        ``((xa, ya), (xb, yb))`` per line [m], without duplicates.
+    """
+    bounds = scene.geometry.bounds
+    bx0, by0, bx1, by1 = bounds
+    segs: list[Segment] = []
+
+    def add(a: tuple[float, float], b: tuple[float, float]) -> None:
+        c = _clip_segment(a, b, bounds)
+        if c is None:
+            return
+        (xa, ya), (xb, yb) = c
+        on_edge = ((xa == xb and xa in (bx0, bx1)) or (ya == yb and ya in (by0, by1)))
+        if not on_edge and math.hypot(xb - xa, yb - ya) > 0.0:
+            segs.append(c)
+
+    def across(axis: str, c: float, lo: float, hi: float) -> None:
+        """A line ``axis = c`` from ``lo`` to ``hi`` along the other axis."""
+        if math.isfinite(c):
+            add((c, lo), (c, hi)) if axis == "x" else add((lo, c), (hi, c))
+
+    for reg in (scene.material, *scene.regions):
+        xa, xb = _extent(reg, scene, "x")
+        ya, yb = _extent(reg, scene, "y")
+        if reg.where is not None:
+            w = reg.where
+            across("x", w.x_min, ya, yb)
+            across("x", w.x_max, ya, yb)
+            across("y", w.y_min, xa, xb)
+            across("y", w.y_max, xa, xb)
+            if w.polygon is not None:
+                for a, b in zip(w.polygon, (*w.polygon[1:], w.polygon[0]), strict=True):
+                    add(a, b)
+        g = reg.grading
+        if g is None:
+            continue
+        other = "y" if g.along == "x" else "x"
+        lo_d, hi_d = _extent(reg, scene, g.along)
+        lo2, hi2 = _extent(reg, scene, other)
+        lo = g.lo if g.lo is not None else lo_d
+        hi = g.hi if g.hi is not None else hi_d
+        if g.layers >= 2:
+            for k in range(1, g.layers):
+                across(g.along, lo + k * (hi - lo) / g.layers, lo2, hi2)
+        if g.sections >= 2:
+            for c in _section_cuts(g, lo2, hi2, (hi - lo) / max(g.layers, 1)):
+                if lo2 < c < hi2:
+                    across(other, c, lo_d, hi_d)
+    for d in scene.defects:
+        for a, b in itertools.pairwise(d.polyline):
+            add(a, b)
+    unique: dict[tuple[float, ...], Segment] = {}
+    for a, b in segs:
+        a, b = min(a, b), max(a, b)
+        unique.setdefault(tuple(round(v, 12) for v in (*a, *b)), (a, b))
+    return tuple(unique.values())
+
+
+def straddling_elements(mesh: CSTMesh, lines: tuple[Segment, ...]) -> NDArray:
+    """Boolean mask of the elements that a line crosses through their interior.
+
+    An element straddles a segment when the segment's line cuts it into two parts and the
+    cut overlaps the segment by more than round-off. A mesh conforms to ``lines``
+    (:func:`design_lines`) when no element does.
+    """
+    p = mesh.p[:, mesh.t]  # (2, 3, n_elems)
+    out = np.zeros(mesh.n_elems, dtype=bool)
+    for a, b in lines:
+        a_, d = np.asarray(a, dtype=float), np.subtract(b, a, dtype=float)
+        length = float(np.hypot(*d))
+        tang = d / length
+        rel = p - a_[:, None, None]
+        s = tang[0] * rel[1] - tang[1] * rel[0]  # signed distance from the line
+        t = tang[0] * rel[0] + tang[1] * rel[1]  # position along it
+        tol = 1e-9 * max(length, float(np.max(np.abs(mesh.p))))
+        s = np.where(np.abs(s) <= tol, 0.0, s)
+        cut = (s.max(axis=0) > 0.0) & (s.min(axis=0) < 0.0)
+        lo = np.full(mesh.n_elems, np.inf)
+        hi = np.full(mesh.n_elems, -np.inf)
+        for i, j in ((0, 1), (1, 2), (2, 0)):
+            cross = s[i] * s[j] < 0.0
+            tc = np.where(cross, t[i] + (t[j] - t[i]) * s[i] / np.where(cross, s[i] - s[j], 1.0),
+                          np.nan)
+            at = np.where(s[i] == 0.0, t[i], np.nan)
+            for v in (tc, at):
+                lo = np.fmin(lo, v)
+                hi = np.fmax(hi, v)
+        out |= cut & (np.minimum(hi, length) - np.maximum(lo, 0.0) > tol)
+    return out
+
+
 def element_properties(scene: Scene, mesh: CSTMesh) -> ElementProperties:
     """Per-element coefficients, mu, beta, rho and open-well strain from the scene's regions.
 
@@ -314,25 +480,44 @@ def _segment_distance(pts: NDArray, a: NDArray, b: NDArray) -> NDArray:
 
 
 def defect_bars(scene: Scene, mesh: CSTMesh, props: ElementProperties) -> tuple[NDArray, NDArray]:
-    """Stiff bars on every mesh edge whose two nodes lie within ``mesh_size / 2`` of a defect.
+    """Stiff bars along the defects' polylines.
+
+    On a gmsh mesh (which embeds the polylines, :func:`design_lines`) the bars are the
+    edges *on* a polyline: both nodes and the midpoint within :data:`ON_LINE_RTOL` of the
+    edge's length, so that a refined mesh does not catch the parallel edges next to the
+    line. On a crossed mesh (which cannot embed them) every edge whose two nodes lie
+    within ``mesh_size / 2``. Each bar has the defect's ``EA``; bars in series along a
+    line of length ``l`` have the stiffness ``EA / l`` however the line is subdivided.
 
     Returns ``(nodes (2, n_bars), EA (n_bars,))``; raises when a defect catches no edge.
     """
     edges = np.sort(np.hstack([mesh.t[[0, 1]], mesh.t[[1, 2]], mesh.t[[2, 0]]]), axis=0)
     edges = np.unique(edges, axis=1)
-    tol = 0.5 * scene.geometry.mesh_size
+    embedded = scene.geometry.mesher == "gmsh"
+    if embedded:
+        tol = ON_LINE_RTOL * np.linalg.norm(mesh.p[:, edges[1]] - mesh.p[:, edges[0]], axis=0)
+        mid = 0.5 * (mesh.p[:, edges[0]] + mesh.p[:, edges[1]])
+    else:
+        tol = np.full(edges.shape[1], 0.5 * scene.geometry.mesh_size)
     all_nodes, all_ea = [], []
     mu_ref = float(np.max(props.mu))
     for i, d in enumerate(scene.defects):
         line = np.asarray(d.polyline).T
         near = np.full(mesh.n_nodes, np.inf)
+        near_mid = np.full(edges.shape[1], np.inf)
         for k in range(line.shape[1] - 1):
             near = np.minimum(near, _segment_distance(mesh.p, line[:, k], line[:, k + 1]))
-        on = near <= tol
-        sel = edges[:, on[edges[0]] & on[edges[1]]]
+            if embedded:
+                near_mid = np.minimum(near_mid, _segment_distance(mid, line[:, k],
+                                                                  line[:, k + 1]))
+        on = (near[edges[0]] <= tol) & (near[edges[1]] <= tol)
+        if embedded:
+            on &= near_mid <= tol
+        sel = edges[:, on]
         if sel.shape[1] == 0:
-            raise SceneError(f"defects[{i}].polyline: no mesh edge lies along it (tolerance "
-                             f"{tol:g} m); is it inside the structure?")
+            what = "on it" if embedded else f"(tolerance {0.5 * scene.geometry.mesh_size:g} m)"
+            raise SceneError(f"defects[{i}].polyline: no mesh edge lies along it {what}; is "
+                             "it inside the structure?")
         ea = d.stiffness if d.stiffness is not None else (
             DEFECT_STIFFNESS_FACTOR * mu_ref * scene.geometry.mesh_size)
         all_nodes.append(sel)

@@ -37,7 +37,7 @@ from continuum.adapt import (
     space_error_estimate,
 )
 from continuum.adapt import for_scene as adapt_for_scene
-from continuum.mesh import build_mesh, defect_bars, element_properties, select
+from continuum.mesh import build_mesh, defect_bars, design_lines, element_properties, select
 from continuum.model import CSTMesh, ElementProperties, SparsityPattern
 from continuum.monitors import MonitorSet
 from continuum.observables import (
@@ -310,7 +310,8 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     pre_notes = preflight(scene)  # mesh-free checks (cost, selectors, lines) first
     t0 = time.perf_counter()
     adapter = adapt_for_scene(scene)  # issue 13: None unless [solver] adapt_mesh
-    mesh = build_mesh(scene.geometry, max_elements=scene.solver.max_elements)
+    lines = design_lines(scene) if scene.geometry.mesher == "gmsh" else ()
+    mesh = build_mesh(scene.geometry, max_elements=scene.solver.max_elements, lines=lines)
     if adapter is not None:
         def target_of(m: CSTMesh) -> tuple[NDArray, NDArray]:
             # the front of the initial state itself (the least-squares fit smears the
@@ -329,6 +330,8 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     rho = props.rho if props.rho is not None else 0.0
     bars = defect_bars(scene, mesh, props) if scene.defects else None
     stepper = Stepper(mesh, props, rho, u0, scene.solver.options(), bars=bars)
+    if adapter is not None and bars is not None:
+        adapter.bar_rest = (mesh, u0)
     if scene.solver.accuracy is not None:  # issue 13: no stiff initial transient to resolve
         settle_initial(stepper)
     info = stepper.info()

@@ -174,6 +174,9 @@ class Stepper:
     held
         Optional displacement dofs held at their values in ``u0`` (e.g. every ``uy`` for
         uniaxial strain), in addition to the rigid supports.
+    bar_rest
+        Displacements (2 n_nodes,) at which the bars are unstrained (default ``u0``; a
+        remeshed state keeps the rest state of the initial mesh, :func:`continuum.adapt.adapt`).
     """
 
     def __init__(
@@ -185,6 +188,7 @@ class Stepper:
         options: NewtonOptions | None = None,
         bars: tuple[NDArray, NDArray] | None = None,
         held: NDArray | None = None,
+        bar_rest: NDArray | None = None,
     ) -> None:
         self.mesh = mesh
         self.props = props
@@ -220,7 +224,8 @@ class Stepper:
         self.linear_solver = make_solver(self.options.linear_solver)
         self.bars = None
         if bars is not None:
-            self._setup_bars(*bars, u0=np.asarray(u0, dtype=float))
+            rest = u0 if bar_rest is None else bar_rest
+            self._setup_bars(*bars, u0=np.asarray(rest, dtype=float))
         self.x = np.asarray(u0, dtype=float).copy()
         if self.grad is not None:
             self.x = np.concatenate([self.x, self._phi_of(self.x)])

@@ -135,10 +135,11 @@ def test_impact_that_selects_no_element_is_an_error(tmp_path, strip, capsys):
 
 
 def test_defect_on_no_mesh_edge_found_after_meshing_is_exit_2(tmp_path, strip, capsys):
-    # inside the strip, but a 2 mm segment far from any edge of the 0.3 m gmsh mesh
+    # inside the strip, but a 2 mm segment far from any edge of the 0.3 m crossed mesh
+    # (a gmsh mesh embeds the polyline, so it always has edges on it)
     code, _ = _sim(tmp_path, _scene(
         tmp_path, strip, geometry={"kind": "rectangle", "length": 1.5, "width": 0.3,
-                                   "mesh_size": 0.3, "mesher": "gmsh"},
+                                   "mesh_size": 0.3, "mesher": "crossed"},
         defects=[{"polyline": [[0.75, 0.15], [0.752, 0.15]]}]))
     err = capsys.readouterr().err
     assert code == 2
