@@ -32,11 +32,14 @@ ROOT = Path(__file__).parent.parent
 OUT = Path(__file__).parent / "results" / "adapt_lines.json"
 
 
-def adaptive_table(scene: str, accuracy: float, mesh_size: float) -> dict[str, Any]:
-    """The shipped scene's table on an adaptive gmsh mesh."""
+def adaptive_table(scene: str, accuracy: float, mesh_size: float,
+                   front_size: float | None = None) -> dict[str, Any]:
+    """The shipped scene's table on an adaptive gmsh mesh (``front_size``: else from accuracy)."""
     t = tomllib.loads((ROOT / "scenes" / f"{scene}.toml").read_text())
     t["geometry"].update(mesher="gmsh", mesh_size=mesh_size)
     t["solver"] = {"accuracy": accuracy, "adapt_mesh": True}
+    if front_size is not None:
+        t["solver"]["front_size"] = front_size
     t.setdefault("output", {})["xt"] = False
     return t
 
@@ -60,13 +63,16 @@ def main() -> None:
     ap.add_argument("--scene", required=True, choices=("bending", "serpentine", "or_gate"))
     ap.add_argument("--accuracy", type=float, default=0.05)
     ap.add_argument("--mesh-size", type=float, required=True)
+    ap.add_argument("--front-size", type=float, default=None,
+                    help="[solver] front_size [m] (default: from the accuracy)")
     a = ap.parse_args()
-    table = adaptive_table(a.scene, a.accuracy, a.mesh_size)
+    table = adaptive_table(a.scene, a.accuracy, a.mesh_size, a.front_size)
     t0, c0 = time.perf_counter(), time.process_time()
     res = simulate(scene_from_dict(table), progress=False)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     ad = res.solver_stats.get("adapt", {})
     row = {"scene": a.scene, "accuracy": a.accuracy, "mesh_size": a.mesh_size,
+           "front_size": a.front_size,
            "status": res.status, "stop_reason": res.stop_reason, "t_final":
            float(res.times[-1]), "steps": res.steps, "newton": res.newton_iterations,
            "velocity": res.velocity, "cpu_s": cpu, "wall_s": wall,

@@ -140,10 +140,13 @@ def _bend_in(r: Any, window: tuple[float, float]) -> float:
     return float(np.mean(b[sel])) if sel.any() else float("nan")
 
 
-def window_case(name: str, h: float, design: str, chi_s: float, case: str) -> dict[str, Any]:
+def window_case(name: str, h: float, design: str, chi_s: float, case: str,
+                accuracy: float | None = None, front_size: float | None = None
+                ) -> dict[str, Any]:
     """One case of a logic scene, ``design`` set to open-state energy ``chi_s`` [Pa].
 
-    ``case`` names the impacted inputs: ``"A"``, ``"A+B"`` or ``"none"``.
+    ``case`` names the impacted inputs: ``"A"``, ``"A+B"`` or ``"none"``. ``accuracy`` and
+    ``front_size`` replace the scene's ``[solver]`` values when given (adaptive scenes).
     """
     base = load_scene(SCENES / name)
     names = [] if case == "none" else case.split("+")
@@ -153,6 +156,10 @@ def window_case(name: str, h: float, design: str, chi_s: float, case: str) -> di
                     impact=tuple(base.logic.inputs[n] for n in names),
                     geometry=dc.replace(base.geometry, mesh_size=h),
                     designs={**base.designs, design: design_quartic(chi_s, name=design)})
+    over = {k: v for k, v in (("accuracy", accuracy), ("front_size", front_size))
+            if v is not None}
+    if over:
+        sc = dc.replace(sc, solver=dc.replace(sc.solver, **over))
     t0 = time.perf_counter()
     r = simulate(sc, progress=False)
     sw = {k: [v["final_fraction"], bool(v["switched"])] for k, v in r.monitors.items()
@@ -161,7 +168,8 @@ def window_case(name: str, h: float, design: str, chi_s: float, case: str) -> di
             "design": design, "chi_s": chi_s, "case": case, "switched": sw,
             "status": r.status, "stop_reason": r.stop_reason, "steps": r.steps,
             "newton_iterations": r.newton_iterations, "n_dofs": r.info["n_dofs"],
-            "wall_s": time.perf_counter() - t0}
+            "wall_s": time.perf_counter() - t0, "mesher": sc.geometry.mesher,
+            "accuracy": sc.solver.accuracy, "adapt": r.solver_stats.get("adapt")}
 
 
 def main() -> None:
@@ -182,9 +190,13 @@ def main() -> None:
     ap.add_argument("--chi", type=float, nargs="+", default=[], help="chi_s [Pa], --part window")
     ap.add_argument("--case", nargs="+", default=["A"],
                     help="impacted logic inputs (A, A+B, none), --part window")
+    ap.add_argument("--accuracy", type=float, default=None,
+                    help="[solver] accuracy of --part window (default: the scene's)")
+    ap.add_argument("--front-size", type=float, default=None,
+                    help="[solver] front_size [m] of --part window (default: the scene's)")
     args = ap.parse_args()
     OUT.mkdir(exist_ok=True)
-    scene_out = OUT / f"length_scene_{Path(args.scene).stem}.json"
+    scene_out = OUT / f"length_scene_{Path(args.scene).stem}{args.tag}.json"
     old = json.loads(scene_out.read_text()) if scene_out.exists() else []
     old = old if isinstance(old, list) else []
     if args.part == "scene":  # the window rows of the same scene are kept
@@ -196,7 +208,8 @@ def main() -> None:
         for h in args.h:
             for chi in args.chi:
                 for case in args.case:
-                    old.append(window_case(args.scene, h, args.design, chi, case))
+                    old.append(window_case(args.scene, h, args.design, chi, case,
+                                           args.accuracy, args.front_size))
                     print(json.dumps(old[-1]), flush=True)
                     scene_out.write_text(json.dumps(old, indent=1))  # after each run
         return

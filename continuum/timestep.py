@@ -136,6 +136,23 @@ def _norm(g: NDArray, area: NDArray) -> float:
     return float(np.sqrt(np.dot(area, np.sum(g * g, axis=0))))
 
 
+REST_INCREMENT = 1e-6  # an increment below this fraction of the field is "at rest"
+
+
+def _floor(g: NDArray, area: NDArray) -> float:
+    """The increment below which the relative error is measured against a fixed scale.
+
+    A structure at rest (every front arrived or pinned) still relaxes by increments of
+    1e-11 to 1e-9 of its strain field per step, whose *relative* error stays near 5 %
+    at any dt: the OR gate, after its output switched, held the step at ``dt_min`` for
+    12 steps (``docs/continuum_adapt.md``). A front's increment is far larger (the shipped
+    strip's: median 1.2e-2, smallest 9e-4 of the field per accepted step), so measuring
+    increments below :data:`REST_INCREMENT` of the field against that scale changes no
+    moving front (the strip's speed is unchanged to 1e-6).
+    """
+    return max(1e-12 * math.sqrt(float(area.sum())), REST_INCREMENT * _norm(g, area))
+
+
 class TimeController:
     """Wraps a :class:`~continuum.solve.Stepper` and chooses each step by the estimate.
 
@@ -200,8 +217,7 @@ class TimeController:
         (g0, w), (g1, _), (g2, _) = (self._observed(x) for x in (x_old, x_now, x_new))
         inc = g2 - g1
         tau = 0.5 * (inc - (dt / dt_old) * (g1 - g0))
-        floor = 1e-12 * math.sqrt(float(w.sum()))
-        return _norm(tau, w) / max(_norm(inc, w), floor)
+        return _norm(tau, w) / max(_norm(inc, w), _floor(g1, w))
 
     def _halves(self, saved: tuple, dt: float) -> tuple[float, NDArray] | None:
         """Redo the step just taken as two halves; ``(e, midpoint x)``, ``None`` on failure.
@@ -222,8 +238,7 @@ class TimeController:
             return None
         self._half_record = (rec1, rec2, d1 + d2)
         (g0, w), (gf, _), (g2, _) = (self._observed(x) for x in (saved[0], x_full, st.x))
-        floor = 1e-12 * math.sqrt(float(w.sum()))
-        return _norm(gf - g2, w) / max(_norm(g2 - g0, w), floor), x_mid
+        return _norm(gf - g2, w) / max(_norm(g2 - g0, w), _floor(g0, w)), x_mid
 
     def _relax_step(self, t_left: float) -> StepOutcome:
         """An uncontrolled step (the first, ``relax_first``, or after a remesh, :meth:`rebind`).
