@@ -136,17 +136,21 @@ def test_bending_shipped_is_mesh_objective() -> None:
     s = _scene("bending.toml")
     assert s.model.length == 0.027
     assert s.geometry.mesher == "crossed"
+    assert s.solver.accuracy == 0.05
+    assert not s.solver.adapt_mesh
     r = simulate(s, None, progress=False)
     assert r.status == "completed", r.stop_reason
     bend = steady_bend(r)
-    # ell = 0.027 m, crossed 0.025 m: steady bend 0.8455 deg; 0.8426 at 0.0125 m (-0.3 %,
-    # benchmarks/README.md). The crossed mesh is the project's own (no mesher version):
-    # 1 % is the platform's room, far below the 20 % the mesh frame's rotation once put in
-    assert bend == pytest.approx(0.8455, rel=0.01), bend
-    # half the mesh size, cut at t = 0.03 s (front at 1.27 m, past the steady window's
-    # start): the 5 %
+    # ell = 0.027 m, crossed 0.025 m, error-controlled dt: steady bend 0.8186 deg; 0.8159 at
+    # 0.0125 m and accuracy 0.025 (-0.3 %, benchmarks/README.md). The crossed mesh is the
+    # project's own (no mesher version): 1 % is the platform's room (the step sizes the
+    # controller picks), far below the 3.3 % that the fixed dt = 1e-3 s added
+    assert bend == pytest.approx(0.8186, rel=0.01), bend
+    # half the mesh size and half the accuracy, cut at t = 0.03 s (front at 1.27 m, past
+    # the steady window's start): the 5 %
     fine = _scene("bending.toml", 0.0125, mesher="crossed")
-    fine = dc.replace(fine, time=dc.replace(fine.time, t_end=0.03))
+    fine = dc.replace(fine, time=dc.replace(fine.time, t_end=0.03),
+                      solver=dc.replace(fine.solver, accuracy=0.025))
     rf = simulate(fine, None, progress=False)
     assert steady_bend(rf) == pytest.approx(bend, rel=0.05), (steady_bend(rf), bend)
 
@@ -208,14 +212,15 @@ def test_serpentine_shipped_is_mesh_objective() -> None:
     s = _scene("serpentine.toml")
     assert s.model.length == 0.027
     lat = _check_serpentine(s).monitors["lateral"]
-    # ell = 0.027 m, crossed 0.025 m: swings [-1, 1, -1, 1], max deflection 16.36 mm;
-    # 16.47 mm at 0.0125 m (+0.7 %, benchmarks/README.md); 1 %: the platform's room on the
-    # project's own crossed mesh. The finer mesh (about 5 min): the same swings, the
-    # issue's 5 %
+    # ell = 0.027 m, crossed 0.025 m, error-controlled dt: swings [-1, 1, -1, 1], max
+    # deflection 15.85 mm; MESH2 (benchmarks/README.md); 1 %: the platform's room on the
+    # project's own crossed mesh. The finer mesh at half the accuracy (about 2 CPU min):
+    # the same swings, the 5 %
     assert lat["deflection_signs"] == [-1, 1, -1, 1], lat["deflection_signs"]
-    assert lat["max_deflection"] == pytest.approx(0.01636, rel=0.01), lat["max_deflection"]
-    fine = simulate(_scene("serpentine.toml", 0.0125, mesher="crossed"), None,
-                    progress=False).monitors["lateral"]
+    assert lat["max_deflection"] == pytest.approx(0.01585, rel=0.01), lat["max_deflection"]
+    fine = _scene("serpentine.toml", 0.0125, mesher="crossed")
+    fine = dc.replace(fine, solver=dc.replace(fine.solver, accuracy=0.025))
+    fine = simulate(fine, None, progress=False).monitors["lateral"]
     assert fine["deflection_signs"] == lat["deflection_signs"], fine["deflection_signs"]
     assert fine["max_deflection"] == pytest.approx(lat["max_deflection"], rel=0.05), (
         fine["max_deflection"], lat["max_deflection"])
