@@ -61,7 +61,7 @@ from continuum.model import CSTMesh, ElementProperties
 from continuum.monitors import MonitorSet, _Profile
 from continuum.observables import Probe
 from continuum.scene import Geometry, Scene, SceneError
-from continuum.solve import NewtonOptions, Stepper
+from continuum.solve import NewtonOptions, Stepper, bar_operator
 
 __all__ = [
     "FRONT_LEVELS",
@@ -369,13 +369,16 @@ class MeshAdapter:
         return xy if float(d.max()) > 0.5 * self.settings.pad else None
 
 
-def projector(mesh: CSTMesh, H: NDArray, mu: NDArray) -> Callable[[NDArray, NDArray], NDArray]:
+def projector(mesh: CSTMesh, H: NDArray, mu: NDArray,
+              bars: tuple[NDArray, NDArray, NDArray] | None = None
+              ) -> Callable[[NDArray, NDArray], NDArray]:
     r"""The map ``(u_i, phi) -> u`` of :func:`project_displacement`, factored once.
 
     ``u`` minimises
 
     .. math:: \sum_e A_e\big[H_e(\varepsilon_{vol}(u) - \bar\varphi_e)^2
               + \mu_e |\mathrm{dev}\,\varepsilon(u) - \mathrm{dev}\,\varepsilon(u_i)|^2\big]
+              + \sum_b EA_b L_b \big(\varepsilon_b(u) - \varepsilon_b(u_i)\big)^2
               + w_0 |u - u_i|^2 ,
 
     i.e. the volumetric strain follows the (smooth, interpolated) ``phi`` and the
@@ -385,6 +388,12 @@ def projector(mesh: CSTMesh, H: NDArray, mu: NDArray) -> Callable[[NDArray, NDAr
     coupling ``H (eps_vol - mean phi)^2`` (``H = kappa max |Psi''|``) turns into stored
     energy and a fast transient (rate ``H / beta``) that drives the time step down.
     An affine ``u`` with ``phi = eps_vol`` is reproduced (to the ``w_0`` regularisation).
+
+    ``bars`` (:func:`continuum.solve.bar_operator` of the defects on ``mesh``): the bars'
+    axial strains ``eps_b`` follow the interpolant, which is exact along the embedded
+    polylines. Without that term the correction strained the (stiff, ``1000 mu h``) bars:
+    a remesh of a strip with a defect behind the front added 50-300 J/m of bar energy
+    (+6 to +53 % of the stored energy) where the interpolant kept them unstrained.
     """
     bx, by, A = mesh.bx, mesh.by, mesh.area
     m = np.zeros((6, mesh.n_elems))
@@ -400,7 +409,16 @@ def projector(mesh: CSTMesh, H: NDArray, mu: NDArray) -> Callable[[NDArray, NDAr
     cols = np.broadcast_to(dofs[None, :, :], ke.shape).reshape(-1)
     w0 = 1e-9 * float(np.max(H))
     k = sp.csc_matrix((ke.reshape(-1), (rows, cols)), shape=(n, n))
-    lu = spla.splu((k + w0 * sp.identity(n, format="csc")).tocsc(), permc_spec="MMD_AT_PLUS_A")
+    if bars is not None:  # the bars' energy of the correction; its right-hand side is 0
+        bdof, bvec, kl = bars
+        kb = np.einsum("ib,jb,b->ijb", bvec, bvec, kl)
+        k_bars = sp.csc_matrix((kb.reshape(-1), (
+            np.broadcast_to(bdof[:, None, :], kb.shape).reshape(-1),
+            np.broadcast_to(bdof[None, :, :], kb.shape).reshape(-1))), shape=(n, n))
+    else:
+        k_bars = sp.csc_matrix((n, n))
+    lu = spla.splu((k + k_bars + w0 * sp.identity(n, format="csc")).tocsc(),
+                   permc_spec="MMD_AT_PLUS_A")
     rigid = _rigid_modes(mesh.p)
 
     def apply(u_i: NDArray, phi: NDArray) -> NDArray:
@@ -431,9 +449,10 @@ def _rigid_modes(p: NDArray) -> NDArray:
 
 
 def project_displacement(mesh: CSTMesh, u_i: NDArray, phi: NDArray, H: NDArray,
-                         mu: NDArray) -> NDArray:
+                         mu: NDArray, bars: tuple[NDArray, NDArray, NDArray] | None = None
+                         ) -> NDArray:
     """Displacement on ``mesh`` whose strains sit on the slow manifold (:func:`projector`)."""
-    return projector(mesh, H, mu)(u_i, phi)
+    return projector(mesh, H, mu, bars)(u_i, phi)
 
 
 def settle_initial(stepper: Stepper, sweeps: int = 100) -> None:
@@ -453,7 +472,7 @@ def settle_initial(stepper: Stepper, sweeps: int = 100) -> None:
         return
     n_u = 2 * stepper.mesh.n_nodes
     u, phi = stepper.x[:n_u], stepper.x[n_u:]
-    proj = projector(stepper.mesh, stepper.grad.H, stepper.props.mu)
+    proj = projector(stepper.mesh, stepper.grad.H, stepper.props.mu, stepper.bars)
     q = stepper._Q.tocsc()
     q_pu, lu_pp = q[n_u:, :n_u], spla.splu(q[n_u:, n_u:].tocsc(), permc_spec="MMD_AT_PLUS_A")
     for _ in range(sweeps):
@@ -481,6 +500,7 @@ def transfer(old: Stepper, mesh: CSTMesh, props: ElementProperties, rho: NDArray
     w = interpolation_weights(old.mesh, mesh.p)
     n_u_old = 2 * old.mesh.n_nodes
     grad = props.gradient
+    bar_op = None if bars is None else bar_operator(mesh, *bars)
     if (grad is None) != (old.grad is None):
         raise ValueError("transfer: the length term must exist on both meshes or neither")
 
@@ -490,7 +510,7 @@ def transfer(old: Stepper, mesh: CSTMesh, props: ElementProperties, rho: NDArray
             return u
         phi = interpolate_nodal(w, x[n_u_old:], 1)
         if project:
-            u = project_displacement(mesh, u, phi, grad.H, props.mu)
+            u = project_displacement(mesh, u, phi, grad.H, props.mu, bar_op)
         return np.concatenate([u, phi])
 
     x_new = carry(old.x)

@@ -54,6 +54,7 @@ __all__ = [
     "NewtonRecord",
     "StepFailure",
     "Stepper",
+    "bar_operator",
     "rigid_supports",
 ]
 
@@ -150,6 +151,28 @@ def rigid_supports(p: NDArray) -> NDArray:
         b = int(np.argmax(np.abs(p[1] - p[1, a])))
         return np.array([2 * a, 2 * a + 1, 2 * b], dtype=np.int64)
     return np.array([2 * a, 2 * a + 1, 2 * b + 1], dtype=np.int64)
+
+
+def bar_operator(mesh: CSTMesh, nodes: NDArray, ea: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    r"""Small-strain bars on mesh edges: their dofs, strain operator and ``EA L``.
+
+    A bar from node ``a`` to node ``b`` (length ``L``, direction ``n``) has the axial strain
+    ``n . (u_b - u_a) / L = bvec . u[bdof]`` and the energy ``EA L strain^2 / 2``.
+
+    Returns ``bdof`` (4, n_bars), ``bvec`` (4, n_bars) [1/m] and ``EA L`` (n_bars,) [N m].
+    """
+    nodes = np.asarray(nodes, dtype=np.int64)
+    x = mesh.p[:, nodes]  # (2, 2, n_bars)
+    d = x[:, 1] - x[:, 0]
+    length = np.linalg.norm(d, axis=0)
+    if np.any(length <= 0):
+        raise ValueError("defects: a bar joins a node to itself")
+    n = d / length
+    bdof = np.empty((4, nodes.shape[1]), dtype=np.int64)
+    bdof[0::2] = 2 * nodes
+    bdof[1::2] = 2 * nodes + 1
+    bvec = np.stack([-n[0], -n[1], n[0], n[1]]) / length  # d strain / d u
+    return bdof, bvec, np.asarray(ea, dtype=float) * length
 
 
 class Stepper:
@@ -291,19 +314,8 @@ class Stepper:
 
     # -- bars (defects) -------------------------------------------------------------------
     def _setup_bars(self, nodes: NDArray, ea: NDArray, u0: NDArray) -> None:
-        nodes = np.asarray(nodes, dtype=np.int64)
-        x = self.mesh.p[:, nodes]  # (2, 2, n_bars)
-        d = x[:, 1] - x[:, 0]
-        length = np.linalg.norm(d, axis=0)
-        if np.any(length <= 0):
-            raise ValueError("defects: a bar joins a node to itself")
-        n = d / length
-        # axial strain (small strain) = n . (u1 - u0) / L ; energy EA L / 2 strain^2
-        bdof = np.empty((4, nodes.shape[1]), dtype=np.int64)
-        bdof[0::2] = 2 * nodes
-        bdof[1::2] = 2 * nodes + 1
-        bvec = np.stack([-n[0], -n[1], n[0], n[1]]) / length  # d strain / d u
-        self.bars = (bdof, bvec, np.asarray(ea, dtype=float) * length)
+        self.bars = bar_operator(self.mesh, nodes, ea)
+        bdof, bvec = self.bars[0], self.bars[1]
         # a defect is a spacer that holds its cells in the state they start in (the open
         # state, Fig. 2A): the bars are unstrained in the initial configuration
         self._bar_strain0 = np.einsum("ib,ib->b", bvec, u0[bdof])
