@@ -10,10 +10,12 @@ strains and the interpolated ``phi`` where ``eps_vol`` varies (``docs/continuum_
 Its scale is the front's own energy, not the strip's (which falls to zero or below as
 the strip switches, or is negative where the open well is the lower one): the barrier
 energy of a band one ``ell`` wide across the strip, ``E_front = 3 chi_b W ell`` = 63 J/m
-for the paper's quartic. :data:`TRANSFER_BOUND` is 8 % of it per front, 5.0 J/m: the
-absolute size of the existing bound on this strip (0.5 % of its 750-1000 J/m stored
-energy at the remesh times, ``test_adapt.py::test_transfer_energy_change_is_bounded``),
-but one that does not shrink as the strip switches. Measured here: 0.4 to 2.9 J/m.
+for the paper's quartic. :data:`TRANSFER_BOUND` is 8 % of it per front, 5.0 J/m: about
+the absolute size of the existing bound on this strip (3.7-4.3 J/m, 0.5 % of its 740-850
+J/m stored energy at the remesh times, ``test_adapt.py::
+test_transfer_energy_change_is_bounded``), but one that does not shrink as the strip
+switches. Measured here: +0.4 to +2.9 J/m per remesh, at most 0.42 of the bound that
+applies (``docs/continuum_adapt.md``, "Stress tests").
 """
 
 from __future__ import annotations
@@ -151,18 +153,20 @@ def _check_run(res: SimulationResult, n_fronts: int) -> dict:
 
 
 @pytest.mark.timeout(120)
-def test_front_stalled_by_a_deep_region(remeshes):
+@pytest.mark.parametrize("eps_deep", [EPS_S, 0.25])
+def test_front_stalled_by_a_deep_region(remeshes, eps_deep):
     """A region whose open well lies below the closed one stops the front at its edge.
 
-    The deep region (x > 0.5 m, chi_s = -500 Pa) cannot be invaded by the closed phase: the
-    run ends ``stalled`` with the front at the region's edge, the last remesh is before
-    the stall window (the mesh is left alone while the front stands), the mesh behind
-    the front is coarse again and the mesh at the front is fine.
+    The deep region (x > 0.5 m, chi_s = -500 Pa; its open well at the base's strain or at
+    0.25, which marks its edge as a strain jump from t = 0) cannot be invaded by the
+    closed phase: the run ends ``stalled`` with the front at the region's edge, the last
+    remesh is before the stall window (the mesh is left alone while the front stands),
+    the mesh behind the front is coarse again and the mesh at the front is fine.
     """
     x_deep = 0.5
     t = _table(length=0.8, t_end=0.1, stop={"front_stalled": 10},
                regions=[{"design": "deep", "where": {"x_min": x_deep}}])
-    t["designs"]["deep"] = {"quartic": _quartic(-500.0)}
+    t["designs"]["deep"] = {"quartic": _quartic(-500.0, eps_s=eps_deep)}
     res = _run(t)
     assert res.status == "stalled", res.status
     assert res.stop_reason.startswith("front moved <"), res.stop_reason
@@ -175,11 +179,17 @@ def test_front_stalled_by_a_deep_region(remeshes):
     assert 1 <= ad["remeshes"] <= int(travel / (0.5 * PAD)) + 1, ad["remeshes"]
     window_start = res.times[-1] - 10 * t["time"]["dt"]
     assert all(r.t < window_start for r in remeshes), [r.t for r in remeshes]
-    # coarse behind (beyond pad and the grading to h_max), fine at the front
+    # coarse again behind (beyond pad and the grading to h_max from the last remesh's
+    # front), where the first remesh was fine; fine at the front. (sqrt(2 A) of a
+    # triangle of edge h is 0.93 h for an equilateral one: 0.7 h_max tells coarse from
+    # h_front = 0.4 h_max)
     h, c = _h(res.mesh), res.mesh.centroids
-    behind = c[0] < x_end - PAD - (H_MAX - H_FRONT) / GRADING - H_MAX
+    x_far = remeshes[-1].front_xy[0].min() - PAD - (H_MAX - H_FRONT) / GRADING - H_MAX
+    behind = c[0] < x_far
+    assert np.median(h[behind]) > 0.7 * H_MAX, (x_far, np.median(h[behind]))
+    first = remeshes[0].mesh
+    assert np.median(_h(first)[first.centroids[0] < x_far]) < 0.5 * H_MAX
     at_front = np.abs(c[0] - x_end) < H_FRONT
-    assert np.median(h[behind]) > 0.8 * H_MAX, np.median(h[behind])
     assert np.median(h[at_front]) == pytest.approx(H_FRONT, rel=0.3)
 
 
@@ -242,7 +252,7 @@ def test_impact_in_the_middle_splits_into_two_refined_fronts(remeshes):
         near = np.abs(c[0] - np.median(group)) < H_FRONT
         assert np.median(h[near]) == pytest.approx(H_FRONT, rel=0.3), np.median(h[near])
     middle = np.abs(c[0] - 0.5) < 0.05
-    assert np.median(h[middle]) > 0.8 * H_MAX, np.median(h[middle])
+    assert np.median(h[middle]) > 0.7 * H_MAX, np.median(h[middle])
     # both fronts ran out by more than 0.25 m, mirror images of each other
     half = 0.5 * EPS_S
     xl, xr = _crossings(res.probe_s, res.profiles[-1], half)[[0, -1]]
