@@ -36,6 +36,7 @@ from continuum.adapt import (
     front_elements,
 )
 from continuum.mesh import build_mesh, defect_bars
+from continuum.model import CSTMesh
 from continuum.scene import scene_from_dict
 from continuum.simulate import SimulationResult, simulate
 from continuum.solve import Stepper
@@ -85,25 +86,21 @@ class Remesh:
 
     t: float
     front_xy: np.ndarray  # centroids of the old mesh's front elements
-    mesh: object  # the new CSTMesh
-    eps_vol: np.ndarray  # the transferred state's eps_vol on the new mesh
-    eps_open: np.ndarray
+    mesh: CSTMesh  # the new mesh
     bars: np.ndarray | None  # (2, n_bars) node pairs of the new stepper's bars
 
 
 @pytest.fixture
 def remeshes(monkeypatch) -> list[Remesh]:
-    """Every remesh ``simulate`` makes, with the new mesh and the transferred state."""
+    """Every remesh ``simulate`` makes: its time, the front it followed, the new mesh."""
     seen: list[Remesh] = []
     real = simulate_module.adapt_mesh
 
     def spy(adapter, t, front_xy, stepper, x_hist):
         out = real(adapter, t, front_xy, stepper, x_hist)
-        mesh, props, new, _ = out
-        g = new.g
-        bars = None if new.bars is None else new.bars[0][[0, 2]] // 2
-        seen.append(Remesh(t, front_xy.copy(), mesh, 0.5 * (g[0] + g[1]),
-                           props.eps_open.copy(), bars))
+        mesh, _, new, _ = out
+        bars = None if new.bars is None else new.bars[0][[0, 2]] // 2  # dofs -> nodes
+        seen.append(Remesh(t, front_xy.copy(), mesh, bars))
         return out
 
     monkeypatch.setattr(simulate_module, "adapt_mesh", spy)
@@ -114,7 +111,8 @@ def _run(t: dict) -> SimulationResult:
     return simulate(scene_from_dict(t), progress=False)
 
 
-def _h(mesh) -> np.ndarray:
+def _h(mesh: CSTMesh) -> np.ndarray:
+    """Element sizes ``sqrt(2 A)`` (0.93 of the edge of an equilateral triangle)."""
     return np.sqrt(2.0 * mesh.area)
 
 
@@ -372,7 +370,7 @@ DEFECTS = [np.array([[0.05, 0.04], [0.05, 0.16]]),
            np.array([[0.1, 0.03], [0.2, 0.1], [0.12, 0.17]])]  # straight, and bent
 
 
-def _assert_bars_on_the_polylines(mesh, nodes: np.ndarray) -> None:
+def _assert_bars_on_the_polylines(mesh: CSTMesh, nodes: np.ndarray) -> None:
     """Each bar lies on one polyline, both nodes on it; per polyline the lengths add up."""
     x = mesh.p[:, nodes]  # (2, 2, n_bars)
     length = np.linalg.norm(x[:, 1] - x[:, 0], axis=0)
