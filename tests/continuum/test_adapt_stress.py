@@ -170,8 +170,10 @@ def test_front_stalled_by_a_deep_region(remeshes, eps_deep):
     assert res.stop_reason.startswith("front moved <"), res.stop_reason
     ad = _check_run(res, 1)
     x_end = float(res.front_positions[-1])
-    # the half-switched point sits at the edge: at most about a front half-width inside
-    assert x_deep - H_FRONT < x_end < x_deep + ELL, x_end
+    # the half-switched point sits at the edge, less than half the front's profile inside
+    # (0.13 m = 4.9 ell from 10 to 90 % in uniaxial strain, docs/continuum_length.md);
+    # measured 0.510 and 0.519 m
+    assert x_deep - H_FRONT < x_end < x_deep + 2.0 * ELL, x_end
     # not refining forever: one remesh per pad/2 of travel (+1), none while stalled
     travel = x_end - 0.1
     assert 1 <= ad["remeshes"] <= int(travel / (0.5 * PAD)) + 1, ad["remeshes"]
