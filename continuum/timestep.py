@@ -136,21 +136,23 @@ def _norm(g: NDArray, area: NDArray) -> float:
     return float(np.sqrt(np.dot(area, np.sum(g * g, axis=0))))
 
 
-REST_INCREMENT = 1e-6  # an increment below this fraction of the field is "at rest"
+REST_INCREMENT = 1e-6  # an increment below this fraction of the strain scale is "at rest"
 
 
-def _floor(g: NDArray, area: NDArray) -> float:
+def _floor(area: NDArray, eps_ref: float) -> float:
     """The increment below which the relative error is measured against a fixed scale.
 
     A structure at rest (every front arrived or pinned) still relaxes by increments of
     1e-11 to 1e-9 of its strain field per step, whose *relative* error stays near 5 %
     at any dt: the OR gate, after its output switched, held the step at ``dt_min`` for
-    12 steps (``docs/continuum_adapt.md``). A front's increment is far larger (the shipped
-    strip's: median 1.2e-2, smallest 9e-4 of the field per accepted step), so measuring
-    increments below :data:`REST_INCREMENT` of the field against that scale changes no
-    moving front (the strip's speed is unchanged to 1e-6).
+    12 steps, and a strip that has closed took 335 steps of ~1.3e-5 s after its front
+    left (``docs/continuum_adapt.md``). The scale is the problem's strain, the open well
+    ``eps_ref`` over the whole area (the field itself tends to 0 as a strip closes). A
+    front's increment is far larger (the shipped strip's: median 1.2e-2, smallest 9e-4
+    of the field per accepted step), so measuring increments below
+    :data:`REST_INCREMENT` of that scale against it changes no moving front.
     """
-    return max(1e-12 * math.sqrt(float(area.sum())), REST_INCREMENT * _norm(g, area))
+    return max(1e-12, REST_INCREMENT * eps_ref) * math.sqrt(float(area.sum()))
 
 
 class TimeController:
@@ -174,6 +176,8 @@ class TimeController:
         self._node_area: NDArray | None = None
         self._relax = control.relax_first > 0.0  # an uncontrolled step is pending
         self._relax_dt = control.relax_first * control.dt_max
+        eps_open = np.asarray(stepper.props.eps_open, dtype=float)
+        self._eps_ref = float(np.max(np.abs(eps_open))) if eps_open.size else 1.0
 
     def rebind(self, stepper: Stepper, x_old: NDArray | None, relax: bool = False) -> None:
         """Continue on a new stepper (a new mesh) with the transferred ``x_{n-1}``.
@@ -217,7 +221,7 @@ class TimeController:
         (g0, w), (g1, _), (g2, _) = (self._observed(x) for x in (x_old, x_now, x_new))
         inc = g2 - g1
         tau = 0.5 * (inc - (dt / dt_old) * (g1 - g0))
-        return _norm(tau, w) / max(_norm(inc, w), _floor(g1, w))
+        return _norm(tau, w) / max(_norm(inc, w), _floor(w, self._eps_ref))
 
     def _halves(self, saved: tuple, dt: float) -> tuple[float, NDArray] | None:
         """Redo the step just taken as two halves; ``(e, midpoint x)``, ``None`` on failure.
@@ -238,7 +242,7 @@ class TimeController:
             return None
         self._half_record = (rec1, rec2, d1 + d2)
         (g0, w), (gf, _), (g2, _) = (self._observed(x) for x in (saved[0], x_full, st.x))
-        return _norm(gf - g2, w) / max(_norm(g2 - g0, w), _floor(g0, w)), x_mid
+        return _norm(gf - g2, w) / max(_norm(g2 - g0, w), _floor(w, self._eps_ref)), x_mid
 
     def _relax_step(self, t_left: float) -> StepOutcome:
         """An uncontrolled step (the first, ``relax_first``, or after a remesh, :meth:`rebind`).
