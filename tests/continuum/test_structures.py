@@ -213,7 +213,8 @@ def test_serpentine_shipped_is_mesh_objective() -> None:
     assert s.model.length == 0.027
     lat = _check_serpentine(s).monitors["lateral"]
     # ell = 0.027 m, crossed 0.025 m, error-controlled dt: swings [-1, 1, -1, 1], max
-    # deflection 15.85 mm; MESH2 (benchmarks/README.md); 1 %: the platform's room on the
+    # deflection 15.85 mm; 15.81 mm at 0.0125 m and accuracy 0.025 (-0.3 %,
+    # benchmarks/README.md); 1 %: the platform's room on the
     # project's own crossed mesh. The finer mesh at half the accuracy (about 2 CPU min):
     # the same swings, the 5 %
     assert lat["deflection_signs"] == [-1, 1, -1, 1], lat["deflection_signs"]
