@@ -11,10 +11,9 @@ other input's neck meets that input's band with the wide open input ahead of it 
 stops. So the output switches exactly when A or B (or both) are impacted, and a front from
 one input does not run back up the other.
 
-The shipped gate has the paper cell's length (``[model] length = 0.027``) and runs at
-0.025 m (12 elements across a branch), 11 min for the four cases on a loaded 2-core
-machine (about 4 min per impacted case), so importing
-the module runs the four cases of the paper's Eq. 5 gate (``scenes/eq5/or_gate.toml``,
+The shipped gate has the paper cell's length (``[model] length = 0.027``) and runs
+adaptively (``[solver] accuracy = 0.05``, ``adapt_mesh``: about 1 CPU minute per
+impacted case, 3-4 minutes for the table), so importing the module runs the four cases of the paper's Eq. 5 gate (``scenes/eq5/or_gate.toml``,
 ``TABLE``, about 30 s at 0.05 m: the necks' corners lie on a 0.05 m grid, so no coarser
 crossed mesh fits); as a script it writes each case's files and the table of the
 shipped gate::

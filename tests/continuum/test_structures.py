@@ -174,22 +174,27 @@ def test_accelerating_shipped() -> None:
 def test_or_gate_shipped() -> None:
     s = _scene("or_gate.toml")
     assert s.model.length == 0.027
+    assert s.solver.adapt_mesh
+    assert s.defects  # the crotch's defect, kept on its polyline by every remesh
     _check_or_gate(s)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("chi_s", "runs_back"), [(1900.0, False), (2400.0, True)])
-def test_or_gate_window_shipped(chi_s: float, runs_back: bool) -> None:
-    # the band's tuning window at the shipped mesh (benchmarks/README.md, "Regularised
-    # continuum"): case A gives the OR row (out switched, B not) from chi_s <= 1900 Pa up to
-    # 2250 Pa; at 2400 Pa the front also runs back up input B
+@pytest.mark.parametrize(("chi_s", "out", "runs_back"),
+                         [(800.0, False, False), (1900.0, True, False), (2650.0, True, True)])
+def test_or_gate_window_shipped(chi_s: float, out: bool, runs_back: bool) -> None:
+    # the band's tuning window of the shipped (adaptive) scene, case A (benchmarks/README.md,
+    # "Design lines and the layered scenes"): its lower edge lies in 925-960 Pa (below it
+    # the front stops at A's own band), its upper edge in 2325-2400 Pa (above it the front
+    # also runs back up input B). The points lie 10-17 % outside the edges and mid-window:
+    # room for gmsh versions' meshes and remesh times
     s = _scene("or_gate.toml")
     assert s.logic is not None
     case = dc.replace(s, impact=(s.logic.inputs["A"],),
                       designs={**s.designs, "barrier": design_quartic(chi_s, name="barrier")})
     mon = simulate(case, None, progress=False).monitors
-    assert mon["out"]["switched"], mon
     assert mon["A_branch"]["switched"], mon
+    assert mon["out"]["switched"] == out, mon
     assert mon["B_branch"]["switched"] == runs_back, mon
 
 
