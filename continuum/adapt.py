@@ -48,9 +48,12 @@ from scipy.spatial import cKDTree
 
 from continuum.gradient import MIN_LENGTH_PER_ELEMENT, ResolutionWarning
 from continuum.mesh import (
+    Segment,
     _gmsh_session,
     _rcm_order,
     add_geometry,
+    defect_bars,
+    design_lines,
     element_properties,
     read_triangles,
 )
@@ -58,7 +61,7 @@ from continuum.model import CSTMesh, ElementProperties
 from continuum.monitors import MonitorSet, _Profile
 from continuum.observables import Probe
 from continuum.scene import Geometry, Scene, SceneError
-from continuum.solve import NewtonOptions, Stepper
+from continuum.solve import NewtonOptions, Stepper, bar_operator
 
 __all__ = [
     "FRONT_LEVELS",
@@ -226,11 +229,16 @@ def _background(gmsh: Any, geom: Geometry, front_xy: NDArray, st: AdaptSettings)
     return view
 
 
-def remesh(geom: Geometry, front_xy: NDArray, st: AdaptSettings) -> CSTMesh:
-    """A gmsh mesh of ``geom`` graded by :func:`size_field` around ``front_xy``."""
+def remesh(geom: Geometry, front_xy: NDArray, st: AdaptSettings,
+           lines: tuple[Segment, ...] = ()) -> CSTMesh:
+    """A gmsh mesh of ``geom`` graded by :func:`size_field` around ``front_xy``.
+
+    ``lines`` (the scene's :func:`continuum.mesh.design_lines`) are embedded: every mesh
+    conforms to the design boundaries and defects, however it is refined or coarsened.
+    """
     with _gmsh_session() as gmsh:
         gmsh.model.add("adapt")
-        add_geometry(gmsh.model.occ, geom)
+        add_geometry(gmsh.model.occ, geom, lines)
         view = _background(gmsh, geom, front_xy, st)
         fld = gmsh.model.mesh.field.add("PostView")
         gmsh.model.mesh.field.setNumber(fld, "ViewTag", view)
@@ -307,6 +315,10 @@ class MeshAdapter:
     settings: AdaptSettings
     front_xy: NDArray = field(default_factory=lambda: np.zeros((2, 0)))
     records: list[TransferRecord] = field(default_factory=list)
+    lines: tuple[Segment, ...] = ()  # embedded in every mesh (design_lines of the scene)
+    # the initial mesh and displacement: the defects' bars are unstrained there (their
+    # rest state is carried to each new mesh by interpolation, not reset at a remesh)
+    bar_rest: tuple[CSTMesh, NDArray] | None = None
     # per-step work kept between steps: the mesh's edge neighbours, the front's k-d tree
     _nb: tuple[CSTMesh | None, NDArray | None] = field(default=(None, None), repr=False)
     _tree: tuple[NDArray | None, cKDTree | None] = field(default=(None, None), repr=False)
@@ -338,7 +350,7 @@ class MeshAdapter:
             if not np.any(mask):
                 break
             self.front_xy = mesh.centroids[:, mask]
-            mesh = remesh(self.scene.geometry, self.front_xy, self.settings)
+            mesh = remesh(self.scene.geometry, self.front_xy, self.settings, self.lines)
         return mesh
 
     def due(self, mesh: CSTMesh, ev: NDArray, props: ElementProperties) -> NDArray | None:
@@ -357,13 +369,16 @@ class MeshAdapter:
         return xy if float(d.max()) > 0.5 * self.settings.pad else None
 
 
-def projector(mesh: CSTMesh, H: NDArray, mu: NDArray) -> Callable[[NDArray, NDArray], NDArray]:
+def projector(mesh: CSTMesh, H: NDArray, mu: NDArray,
+              bars: tuple[NDArray, NDArray, NDArray] | None = None
+              ) -> Callable[[NDArray, NDArray], NDArray]:
     r"""The map ``(u_i, phi) -> u`` of :func:`project_displacement`, factored once.
 
     ``u`` minimises
 
     .. math:: \sum_e A_e\big[H_e(\varepsilon_{vol}(u) - \bar\varphi_e)^2
               + \mu_e |\mathrm{dev}\,\varepsilon(u) - \mathrm{dev}\,\varepsilon(u_i)|^2\big]
+              + \sum_b EA_b L_b \big(\varepsilon_b(u) - \varepsilon_b(u_i)\big)^2
               + w_0 |u - u_i|^2 ,
 
     i.e. the volumetric strain follows the (smooth, interpolated) ``phi`` and the
@@ -373,6 +388,12 @@ def projector(mesh: CSTMesh, H: NDArray, mu: NDArray) -> Callable[[NDArray, NDAr
     coupling ``H (eps_vol - mean phi)^2`` (``H = kappa max |Psi''|``) turns into stored
     energy and a fast transient (rate ``H / beta``) that drives the time step down.
     An affine ``u`` with ``phi = eps_vol`` is reproduced (to the ``w_0`` regularisation).
+
+    ``bars`` (:func:`continuum.solve.bar_operator` of the defects on ``mesh``): the bars'
+    axial strains ``eps_b`` follow the interpolant, which is exact along the embedded
+    polylines. Without that term the correction strained the (stiff, ``1000 mu h``) bars:
+    a remesh of a strip with a defect behind the front added 50-300 J/m of bar energy
+    (+6 to +53 % of the stored energy) where the interpolant kept them unstrained.
     """
     bx, by, A = mesh.bx, mesh.by, mesh.area
     m = np.zeros((6, mesh.n_elems))
@@ -388,7 +409,16 @@ def projector(mesh: CSTMesh, H: NDArray, mu: NDArray) -> Callable[[NDArray, NDAr
     cols = np.broadcast_to(dofs[None, :, :], ke.shape).reshape(-1)
     w0 = 1e-9 * float(np.max(H))
     k = sp.csc_matrix((ke.reshape(-1), (rows, cols)), shape=(n, n))
-    lu = spla.splu((k + w0 * sp.identity(n, format="csc")).tocsc(), permc_spec="MMD_AT_PLUS_A")
+    if bars is not None:  # the bars' energy of the correction; its right-hand side is 0
+        bdof, bvec, kl = bars
+        kb = np.einsum("ib,jb,b->ijb", bvec, bvec, kl)
+        k_bars = sp.csc_matrix((kb.reshape(-1), (
+            np.broadcast_to(bdof[:, None, :], kb.shape).reshape(-1),
+            np.broadcast_to(bdof[None, :, :], kb.shape).reshape(-1))), shape=(n, n))
+    else:
+        k_bars = sp.csc_matrix((n, n))
+    lu = spla.splu((k + k_bars + w0 * sp.identity(n, format="csc")).tocsc(),
+                   permc_spec="MMD_AT_PLUS_A")
     rigid = _rigid_modes(mesh.p)
 
     def apply(u_i: NDArray, phi: NDArray) -> NDArray:
@@ -419,9 +449,10 @@ def _rigid_modes(p: NDArray) -> NDArray:
 
 
 def project_displacement(mesh: CSTMesh, u_i: NDArray, phi: NDArray, H: NDArray,
-                         mu: NDArray) -> NDArray:
+                         mu: NDArray, bars: tuple[NDArray, NDArray, NDArray] | None = None
+                         ) -> NDArray:
     """Displacement on ``mesh`` whose strains sit on the slow manifold (:func:`projector`)."""
-    return projector(mesh, H, mu)(u_i, phi)
+    return projector(mesh, H, mu, bars)(u_i, phi)
 
 
 def settle_initial(stepper: Stepper, sweeps: int = 100) -> None:
@@ -441,7 +472,7 @@ def settle_initial(stepper: Stepper, sweeps: int = 100) -> None:
         return
     n_u = 2 * stepper.mesh.n_nodes
     u, phi = stepper.x[:n_u], stepper.x[n_u:]
-    proj = projector(stepper.mesh, stepper.grad.H, stepper.props.mu)
+    proj = projector(stepper.mesh, stepper.grad.H, stepper.props.mu, stepper.bars)
     q = stepper._Q.tocsc()
     q_pu, lu_pp = q[n_u:, :n_u], spla.splu(q[n_u:, n_u:].tocsc(), permc_spec="MMD_AT_PLUS_A")
     for _ in range(sweeps):
@@ -453,7 +484,8 @@ def settle_initial(stepper: Stepper, sweeps: int = 100) -> None:
 
 def transfer(old: Stepper, mesh: CSTMesh, props: ElementProperties, rho: NDArray | float,
              options: NewtonOptions, bars: tuple[NDArray, NDArray] | None,
-             x_hist: NDArray | None = None) -> tuple[Stepper, NDArray | None]:
+             x_hist: NDArray | None = None, bar_rest: NDArray | None = None
+             ) -> tuple[Stepper, NDArray | None]:
     """A stepper on ``mesh`` carrying ``old``'s state; also returns the transferred history.
 
     Without a length ``u`` (and ``v``, ``a``) are interpolated at the new nodes. With one,
@@ -462,11 +494,13 @@ def transfer(old: Stepper, mesh: CSTMesh, props: ElementProperties, rho: NDArray
     stored-energy change per remesh falls from +1.4 % to +0.1 %). The new elements'
     previous strain is that of the new ``u``; ``x_hist`` (the state before the last step,
     for the time estimate and the extrapolated Newton guess) is carried the same way, so
-    the estimate compares states on the same manifold.
+    the estimate compares states on the same manifold. ``bar_rest``: the displacement on
+    ``mesh`` at which the ``bars`` are unstrained (default: the transferred one).
     """
     w = interpolation_weights(old.mesh, mesh.p)
     n_u_old = 2 * old.mesh.n_nodes
     grad = props.gradient
+    bar_op = None if bars is None else bar_operator(mesh, *bars)
     if (grad is None) != (old.grad is None):
         raise ValueError("transfer: the length term must exist on both meshes or neither")
 
@@ -476,11 +510,12 @@ def transfer(old: Stepper, mesh: CSTMesh, props: ElementProperties, rho: NDArray
             return u
         phi = interpolate_nodal(w, x[n_u_old:], 1)
         if project:
-            u = project_displacement(mesh, u, phi, grad.H, props.mu)
+            u = project_displacement(mesh, u, phi, grad.H, props.mu, bar_op)
         return np.concatenate([u, phi])
 
     x_new = carry(old.x)
-    new = Stepper(mesh, props, rho, x_new[: 2 * mesh.n_nodes], options, bars=bars)
+    new = Stepper(mesh, props, rho, x_new[: 2 * mesh.n_nodes], options, bars=bars,
+                  bar_rest=bar_rest)
     if grad is not None:
         new.x = x_new
         new.g = mesh.strain(new.u)
@@ -522,22 +557,30 @@ def for_scene(scene: Scene) -> MeshAdapter | None:
     if scene.geometry.mesher != "gmsh":
         raise SceneError("solver.adapt_mesh: needs geometry.mesher = 'gmsh' (remeshing), got "
                          f"{scene.geometry.mesher!r}")
-    if scene.defects:
-        raise SceneError("solver.adapt_mesh: defects are not supported yet (their bars are "
-                         "mesh edges; the remesh would have to keep them)")
-    return MeshAdapter(scene, AdaptSettings.from_scene(scene))
+    return MeshAdapter(scene, AdaptSettings.from_scene(scene), lines=design_lines(scene))
 
 
 def adapt(adapter: MeshAdapter, t: float, front_xy: NDArray, stepper: Stepper,
           x_hist: NDArray | None) -> tuple[CSTMesh, ElementProperties, Stepper, NDArray | None]:
-    """Remesh around ``front_xy`` and transfer the state; records the energy change."""
+    """Remesh around ``front_xy`` and transfer the state; records the energy change.
+
+    Defects: their bars are rebuilt on the new mesh's edges along the (embedded)
+    polylines, unstrained at the initial displacement ``adapter.bar_rest`` interpolated
+    to the new nodes (exact along the lines: both meshes have edges on them).
+    """
     scene = adapter.scene
     adapter.front_xy = front_xy
-    mesh = remesh(scene.geometry, front_xy, adapter.settings)
+    mesh = remesh(scene.geometry, front_xy, adapter.settings, adapter.lines)
     props = adapted_properties(scene, mesh)
     rho = props.rho if props.rho is not None else 0.0
     e0 = stepper.stored_energy()
-    new, hist = transfer(stepper, mesh, props, rho, stepper.options, None, x_hist)
+    bars, rest = None, None
+    if scene.defects:
+        bars = defect_bars(scene, mesh, props)
+        if adapter.bar_rest is not None:
+            m0, u0 = adapter.bar_rest
+            rest = interpolate_nodal(interpolation_weights(m0, mesh.p), u0, 2)
+    new, hist = transfer(stepper, mesh, props, rho, stepper.options, bars, x_hist, rest)
     rec = TransferRecord(t, stepper.mesh.n_elems, mesh.n_elems, e0, new.stored_energy())
     adapter.records.append(rec)
     logger.info("remesh at t = %.4g s: %d -> %d elements, stored energy %+.3g %%", t,

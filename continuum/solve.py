@@ -54,6 +54,7 @@ __all__ = [
     "NewtonRecord",
     "StepFailure",
     "Stepper",
+    "bar_operator",
     "rigid_supports",
 ]
 
@@ -152,6 +153,28 @@ def rigid_supports(p: NDArray) -> NDArray:
     return np.array([2 * a, 2 * a + 1, 2 * b + 1], dtype=np.int64)
 
 
+def bar_operator(mesh: CSTMesh, nodes: NDArray, ea: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    r"""Small-strain bars on mesh edges: their dofs, strain operator and ``EA L``.
+
+    A bar from node ``a`` to node ``b`` (length ``L``, direction ``n``) has the axial strain
+    ``n . (u_b - u_a) / L = bvec . u[bdof]`` and the energy ``EA L strain^2 / 2``.
+
+    Returns ``bdof`` (4, n_bars), ``bvec`` (4, n_bars) [1/m] and ``EA L`` (n_bars,) [N m].
+    """
+    nodes = np.asarray(nodes, dtype=np.int64)
+    x = mesh.p[:, nodes]  # (2, 2, n_bars)
+    d = x[:, 1] - x[:, 0]
+    length = np.linalg.norm(d, axis=0)
+    if np.any(length <= 0):
+        raise ValueError("defects: a bar joins a node to itself")
+    n = d / length
+    bdof = np.empty((4, nodes.shape[1]), dtype=np.int64)
+    bdof[0::2] = 2 * nodes
+    bdof[1::2] = 2 * nodes + 1
+    bvec = np.stack([-n[0], -n[1], n[0], n[1]]) / length  # d strain / d u
+    return bdof, bvec, np.asarray(ea, dtype=float) * length
+
+
 class Stepper:
     """Advances the state of one structure by variational updates.
 
@@ -174,6 +197,9 @@ class Stepper:
     held
         Optional displacement dofs held at their values in ``u0`` (e.g. every ``uy`` for
         uniaxial strain), in addition to the rigid supports.
+    bar_rest
+        Displacements (2 n_nodes,) at which the bars are unstrained (default ``u0``; a
+        remeshed state keeps the rest state of the initial mesh, :func:`continuum.adapt.adapt`).
     """
 
     def __init__(
@@ -185,6 +211,7 @@ class Stepper:
         options: NewtonOptions | None = None,
         bars: tuple[NDArray, NDArray] | None = None,
         held: NDArray | None = None,
+        bar_rest: NDArray | None = None,
     ) -> None:
         self.mesh = mesh
         self.props = props
@@ -220,7 +247,8 @@ class Stepper:
         self.linear_solver = make_solver(self.options.linear_solver)
         self.bars = None
         if bars is not None:
-            self._setup_bars(*bars, u0=np.asarray(u0, dtype=float))
+            rest = u0 if bar_rest is None else bar_rest
+            self._setup_bars(*bars, u0=np.asarray(rest, dtype=float))
         self.x = np.asarray(u0, dtype=float).copy()
         if self.grad is not None:
             self.x = np.concatenate([self.x, self._phi_of(self.x)])
@@ -286,19 +314,8 @@ class Stepper:
 
     # -- bars (defects) -------------------------------------------------------------------
     def _setup_bars(self, nodes: NDArray, ea: NDArray, u0: NDArray) -> None:
-        nodes = np.asarray(nodes, dtype=np.int64)
-        x = self.mesh.p[:, nodes]  # (2, 2, n_bars)
-        d = x[:, 1] - x[:, 0]
-        length = np.linalg.norm(d, axis=0)
-        if np.any(length <= 0):
-            raise ValueError("defects: a bar joins a node to itself")
-        n = d / length
-        # axial strain (small strain) = n . (u1 - u0) / L ; energy EA L / 2 strain^2
-        bdof = np.empty((4, nodes.shape[1]), dtype=np.int64)
-        bdof[0::2] = 2 * nodes
-        bdof[1::2] = 2 * nodes + 1
-        bvec = np.stack([-n[0], -n[1], n[0], n[1]]) / length  # d strain / d u
-        self.bars = (bdof, bvec, np.asarray(ea, dtype=float) * length)
+        self.bars = bar_operator(self.mesh, nodes, ea)
+        bdof, bvec = self.bars[0], self.bars[1]
         # a defect is a spacer that holds its cells in the state they start in (the open
         # state, Fig. 2A): the bars are unstrained in the initial configuration
         self._bar_strain0 = np.einsum("ib,ib->b", bvec, u0[bdof])
