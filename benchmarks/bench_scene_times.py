@@ -8,12 +8,14 @@ steps, Newton iterations, status and the largest mesh. ::
 
     python benchmarks/bench_scene_times.py --out benchmarks/results/scene_times.json
 
-About 4 minutes per repeat on a free 2-core machine; ``--only strip`` runs one scene.
+About 4 minutes per repeat on a free 2-core machine; ``--only strip`` runs one scene;
+``strip@0.02`` is the strip at ``accuracy = 0.02`` (the 2 % target).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -29,12 +31,18 @@ from continuum.scene import load_scene
 from continuum.simulate import simulate
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
-NAMES = ("strip", "bending", "accelerating", "or_gate", "timed_comb", "serpentine")
+NAMES = ("strip", "bending", "accelerating", "or_gate", "timed_comb", "serpentine",
+         "strip@0.02")  # the last: the strip's 2 % target (<= 60 s on 2 cores)
 TARGET_S = 120.0
 
 
 def _one(name: str) -> dict[str, Any]:
-    scene = load_scene(SCENES / f"{name}.toml")
+    """One run of ``name`` (``strip@0.02``: the strip at ``[solver] accuracy = 0.02``)."""
+    base, _, acc = name.partition("@")
+    scene = load_scene(SCENES / f"{base}.toml")
+    if acc:
+        scene = dataclasses.replace(scene, solver=dataclasses.replace(scene.solver,
+                                                                      accuracy=float(acc)))
     load = os.getloadavg()[0]
     w0, c0 = time.perf_counter(), time.process_time()
     r = simulate(scene, None, progress=False)
@@ -43,7 +51,8 @@ def _one(name: str) -> dict[str, Any]:
     return {"wall_s": wall, "cpu_s": cpu, "load_before": load, "status": r.status,
             "steps": r.steps, "newton_iterations": r.newton_iterations,
             "n_dofs": r.info.get("n_dofs"), "n_elems_max": adapt.get("n_elems_max"),
-            "adaptive": bool(scene.solver.adapt_mesh)}
+            "adaptive": bool(scene.solver.adapt_mesh), "accuracy": scene.solver.accuracy,
+            "velocity": r.velocity, "velocity_error_estimate": r.velocity_error_estimate}
 
 
 def main(argv: list[str] | None = None) -> int:
