@@ -106,6 +106,10 @@ def plastic_features(curve: Any) -> dict[str, Any]:
         out["W_reload_end"] = float(curve.W[i2[-1]])
         out["D_reload_end"] = float(curve.dissipated[i2[-1]])
         out["eps_reload_end"] = float(curve.eps_vol[i2[-1]])
+        # the trained (second) loading: its barrier and well, if any; W and D from the
+        # virgin state (the unloaded cell's work is the constant the reloading starts from)
+        out["reloading_extrema"] = _extrema(curve, i2)
+        out["reloading_switches"] = [float(v) for v in curve.eps_vol[(b == 2) & sw]]
     return out
 
 
