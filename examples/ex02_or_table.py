@@ -12,9 +12,10 @@ stops. So the output switches exactly when A or B (or both) are impacted, and a 
 one input does not run back up the other.
 
 The shipped gate has the paper cell's length (``[model] length = 0.027``) and runs
-adaptively (``[solver] accuracy = 0.05``, ``adapt_mesh``: about 1 CPU minute per
-impacted case, 3-4 minutes for the table), so importing the module runs the four cases of the paper's Eq. 5 gate (``scenes/eq5/or_gate.toml``,
-``TABLE``, about 30 s at 0.05 m: the necks' corners lie on a 0.05 m grid, so no coarser
+adaptively (``[solver] accuracy = 0.05``, ``adapt_mesh``: about 36 CPU s per impacted
+case, 2 minutes for the table), so importing the module runs the four cases of the
+paper's Eq. 5 gate (``scenes/eq5/or_gate.toml``, ``TABLE``, about 30 s at 0.05 m: the
+necks' corners lie on a 0.05 m grid, so no coarser
 crossed mesh fits); as a script it writes each case's files and the table of the
 shipped gate::
 
