@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import time
 from pathlib import Path
 from typing import Any
@@ -24,6 +23,7 @@ import numpy as np
 from bench_adapt_lines import adaptive_table, headline
 
 import continuum.simulate as simulate_module
+from cellfea.provenance import git_describe
 from continuum.scene import scene_from_dict
 
 OUT = Path(__file__).parent / "results" / "adapt_defects.json"
@@ -59,9 +59,7 @@ def main() -> None:
     ch = np.array([r["change"] for r in rows])
     rel = ch / np.array([r["energy_before"] for r in rows])
     bars = np.array([r["bars_change"] for r in rows])
-    code = subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True,
-                          text=True, cwd=Path(__file__).parent).stdout.strip()
-    row = {"scene": "or_gate", "code": code, "accuracy": a.accuracy,
+    row = {"scene": "or_gate", "code": git_describe(), "accuracy": a.accuracy,
            "mesh_size": a.mesh_size, "status": res.status, "stop_reason": res.stop_reason,
            "t_final": float(res.times[-1]), "steps": res.steps, "cpu_s": cpu,
            "bars": res.info.get("bars"), "remeshes": len(rows),

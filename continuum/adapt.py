@@ -46,7 +46,7 @@ from matplotlib.tri import Triangulation
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from continuum.gradient import MIN_LENGTH_PER_ELEMENT, ResolutionWarning
+from continuum.gradient import MIN_LENGTH_PER_ELEMENT, ResolutionWarning, assemble_full
 from continuum.mesh import (
     Segment,
     _gmsh_session,
@@ -405,20 +405,13 @@ def projector(mesh: CSTMesh, H: NDArray, mu: NDArray,
     ke = (np.einsum("ie,je,e->ije", m, m, A * H)
           + np.einsum("ie,je,e->ije", d1, d1, A * mu) + np.einsum("ie,je,e->ije", d2, d2, A * mu))
     n, dofs = 2 * mesh.n_nodes, mesh.dofs
-    rows = np.broadcast_to(dofs[:, None, :], ke.shape).reshape(-1)
-    cols = np.broadcast_to(dofs[None, :, :], ke.shape).reshape(-1)
     w0 = 1e-9 * float(np.max(H))
-    k = sp.csc_matrix((ke.reshape(-1), (rows, cols)), shape=(n, n))
+    k = assemble_full(ke, dofs, n)
+    a = k + w0 * sp.identity(n, format="csc")
     if bars is not None:  # the bars' energy of the correction; its right-hand side is 0
         bdof, bvec, kl = bars
-        kb = np.einsum("ib,jb,b->ijb", bvec, bvec, kl)
-        k_bars = sp.csc_matrix((kb.reshape(-1), (
-            np.broadcast_to(bdof[:, None, :], kb.shape).reshape(-1),
-            np.broadcast_to(bdof[None, :, :], kb.shape).reshape(-1))), shape=(n, n))
-    else:
-        k_bars = sp.csc_matrix((n, n))
-    lu = spla.splu((k + k_bars + w0 * sp.identity(n, format="csc")).tocsc(),
-                   permc_spec="MMD_AT_PLUS_A")
+        a = a + assemble_full(np.einsum("ib,jb,b->ijb", bvec, bvec, kl), bdof, n)
+    lu = spla.splu(a.tocsc(), permc_spec="MMD_AT_PLUS_A")
     rigid = _rigid_modes(mesh.p)
 
     def apply(u_i: NDArray, phi: NDArray) -> NDArray:
