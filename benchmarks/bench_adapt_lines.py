@@ -7,7 +7,9 @@ polyline are embedded in every mesh (``continuum.mesh.design_lines``). One run p
 in this process, one thread; CPU seconds from ``time.process_time``. Headline of each
 scene: the steady bend (bending, ``continuum.studies.steady_bend``), the lateral
 deflection's sign changes and amplitude (serpentine), the switched monitors (OR gate,
-case A of ``[impact]``). Appends to ``results/adapt_lines.json``.
+case A of ``[impact]``). Appends to ``results/adapt_lines.json``. ``--uniform``: the
+scene's own (crossed) mesher at ``--mesh-size`` with error-controlled dt only (no
+remeshing), appended to ``results/time_control_uniform.json``.
 
 Usage::
 
@@ -30,14 +32,21 @@ from continuum.studies import steady_bend
 
 ROOT = Path(__file__).parent.parent
 OUT = Path(__file__).parent / "results" / "adapt_lines.json"
+OUT_UNIFORM = Path(__file__).parent / "results" / "time_control_uniform.json"
 
 
 def adaptive_table(scene: str, accuracy: float, mesh_size: float,
-                   front_size: float | None = None) -> dict[str, Any]:
-    """The shipped scene's table on an adaptive gmsh mesh (``front_size``: else from accuracy)."""
+                   front_size: float | None = None, uniform: bool = False) -> dict[str, Any]:
+    """The shipped scene's table on an adaptive gmsh mesh (``front_size``: else from accuracy).
+
+    ``uniform``: the scene's own mesher, error-controlled dt only.
+    """
     t = tomllib.loads((ROOT / "scenes" / f"{scene}.toml").read_text())
-    t["geometry"].update(mesher="gmsh", mesh_size=mesh_size)
-    t["solver"] = {"accuracy": accuracy, "adapt_mesh": True}
+    t["geometry"]["mesh_size"] = mesh_size
+    t["solver"] = {"accuracy": accuracy}
+    if not uniform:
+        t["geometry"]["mesher"] = "gmsh"
+        t["solver"]["adapt_mesh"] = True
     if front_size is not None:
         t["solver"]["front_size"] = front_size
     t.setdefault("output", {})["xt"] = False
@@ -65,14 +74,16 @@ def main() -> None:
     ap.add_argument("--mesh-size", type=float, required=True)
     ap.add_argument("--front-size", type=float, default=None,
                     help="[solver] front_size [m] (default: from the accuracy)")
+    ap.add_argument("--uniform", action="store_true",
+                    help="the scene's own mesher, error-controlled dt only (no remeshing)")
     a = ap.parse_args()
-    table = adaptive_table(a.scene, a.accuracy, a.mesh_size, a.front_size)
+    table = adaptive_table(a.scene, a.accuracy, a.mesh_size, a.front_size, a.uniform)
     t0, c0 = time.perf_counter(), time.process_time()
     res = simulate(scene_from_dict(table), progress=False)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     ad = res.solver_stats.get("adapt", {})
-    row = {"scene": a.scene, "accuracy": a.accuracy, "mesh_size": a.mesh_size,
-           "front_size": a.front_size,
+    row = {"scene": a.scene, "mesher": table["geometry"]["mesher"], "accuracy": a.accuracy,
+           "mesh_size": a.mesh_size, "front_size": a.front_size,
            "status": res.status, "stop_reason": res.stop_reason, "t_final":
            float(res.times[-1]), "steps": res.steps, "newton": res.newton_iterations,
            "velocity": res.velocity, "cpu_s": cpu, "wall_s": wall,
@@ -80,9 +91,10 @@ def main() -> None:
            "n_elems_max": ad.get("n_elems_max"), "bars": res.info.get("bars"),
            **headline(a.scene, res)}
     print(json.dumps(row, indent=1))
-    rows = json.loads(OUT.read_text()) if OUT.exists() else []
+    out = OUT_UNIFORM if a.uniform else OUT
+    rows = json.loads(out.read_text()) if out.exists() else []
     rows.append(row)
-    OUT.write_text(json.dumps(rows, indent=1))
+    out.write_text(json.dumps(rows, indent=1))
 
 
 if __name__ == "__main__":
