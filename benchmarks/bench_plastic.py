@@ -149,7 +149,8 @@ def _run(mesh, name: str, args, stem: Path, order: int) -> dict[str, Any]:
     progress = _Progress(mesh)
     t0 = time.perf_counter()
     failure = None
-    opts = SolverOptions(order=order, d_eps_max=args.d_eps_max, penalty=args.penalty)
+    extra = {} if args.penalty is None else {"penalty": args.penalty}
+    opts = SolverOptions(order=order, d_eps_max=args.d_eps_max, **extra)
     try:
         curve = solve_cell(
             mesh, material_from_spec(name), args.eps_max, options=opts,
@@ -194,8 +195,9 @@ def main() -> None:
     ap.add_argument("--hinge-zone", type=float, default=None,
                     help="refined zone around each ligament's axis / c (default: the ball)")
     ap.add_argument("--d-eps-max", type=float, default=None, help="largest strain increment")
-    ap.add_argument("--penalty", type=float, default=10.0,
-                    help="contact penalty (SolverOptions.penalty; 1 for the thin c = 0.001 L cell)")
+    ap.add_argument("--penalty", type=float, default=None,
+                    help="contact penalty (default: SolverOptions.penalty's; 1 for the thin "
+                         "c = 0.001 L cell)")
     ap.add_argument("--verbose", action="store_true", help="log the path's steps and cut-backs")
     ap.add_argument("--prefix", default="plastic", help="file-name prefix of the curves")
     args = ap.parse_args()  # fmt: skip
