@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from continuum.gradient import check_resolution, gradient_term
+from continuum.lattice import lattice_cells
 from continuum.model import CSTMesh, ElementProperties
 from continuum.scene import (
     DEFAULT_MAX_ELEMENTS,
@@ -200,16 +201,28 @@ def build_mesh(geom: Geometry, max_elements: int | None = DEFAULT_MAX_ELEMENTS,
         raise SceneError(f"geometry.mesh_size = {geom.mesh_size:g}: about "
                          f"{geom.estimated_elements():,} triangles, more than the limit "
                          f"{max_elements:,} ([solver] max_elements)")
-    if geom.mesher == "crossed" and geom.kind == "union":
+    sites = None
+    if geom.lattice is not None:
+        p, t, sites = lattice_cells(geom.lattice, geom.bounds, geom.contains)
+        if t.shape[1] == 0:
+            raise SceneError(f"model.cell_size = {geom.mesh_size:g}: no whole "
+                             f"{geom.lattice.unit.value} of the lattice has its centroid in "
+                             "the geometry; the cells are too large for the structure")
+    elif geom.mesher == "crossed" and geom.kind == "union":
         p, t = _crossed_union(geom.rectangles or (), geom.mesh_size)  # type: ignore[arg-type]
     elif geom.mesher == "crossed":
         p, t = _crossed_mesh(float(geom.length), float(geom.width), geom.mesh_size)
     else:
         p, t = _gmsh_mesh(geom, lines)
     p, t = _rcm_order(p, t)
-    mesh = CSTMesh.from_arrays(p, t)
-    logger.info("mesh: %d nodes, %d triangles (%s, h = %g m)", mesh.n_nodes, mesh.n_elems,
-                geom.mesher, geom.mesh_size)
+    mesh = CSTMesh.from_arrays(p, t, sites)
+    if geom.lattice is not None:
+        logger.info("lattice: %d cells (blocks of side L = %g m, R1 at %g deg, whole %s "
+                    "units), %d nodes", mesh.n_elems, geom.mesh_size, geom.lattice.orientation,
+                    geom.lattice.unit.value, mesh.n_nodes)
+    else:
+        logger.info("mesh: %d nodes, %d triangles (%s, h = %g m)", mesh.n_nodes,
+                    mesh.n_elems, geom.mesher, geom.mesh_size)
     return mesh
 
 
@@ -422,7 +435,7 @@ def element_properties(scene: Scene, mesh: CSTMesh) -> ElementProperties:
     ``[model] length > 0`` the micromorphic term (:mod:`continuum.gradient`) is attached,
     and a length too small for the mesh warns (``ResolutionWarning``) here, before any step.
     """
-    xy = mesh.centroids
+    xy = mesh.selection_points
     n_e = mesh.n_elems
     n_pow = max(len(d.coeffs) for d in scene.designs.values())
     coeffs = np.zeros((n_pow, n_e))

@@ -59,6 +59,11 @@ class CSTMesh:
         Shape-function gradients ``dN_i/dx``, ``dN_i/dy``, shape ``(3, n_elems)`` [1/m].
     dofs
         Global dofs of each element, shape ``(6, n_elems)``.
+    sites
+        Where the scene's selectors (designs, regions, impact, monitors) are evaluated per
+        element, shape ``(2, n_elems)`` [m]: on a lattice of cells the centroid of the
+        element's repeating unit (:mod:`continuum.lattice`); ``None``: the element's own
+        centroid (:attr:`selection_points`).
     """
 
     p: NDArray
@@ -67,10 +72,11 @@ class CSTMesh:
     bx: NDArray
     by: NDArray
     dofs: NDArray
+    sites: NDArray | None = None
 
     @classmethod
-    def from_arrays(cls, p: NDArray, t: NDArray) -> CSTMesh:
-        """Build from nodes and triangles; orients every triangle counter-clockwise."""
+    def from_arrays(cls, p: NDArray, t: NDArray, sites: NDArray | None = None) -> CSTMesh:
+        """Build from nodes and triangles (and selector sites); orients every triangle CCW."""
         p = np.ascontiguousarray(p, dtype=float)
         t = np.ascontiguousarray(t, dtype=np.int64)
         if p.ndim != 2 or p.shape[0] != 2:
@@ -93,7 +99,11 @@ class CSTMesh:
         dofs = np.empty((6, t.shape[1]), dtype=np.int64)
         dofs[0::2] = 2 * t
         dofs[1::2] = 2 * t + 1
-        return cls(p=p, t=t, area=0.5 * det, bx=bx, by=by, dofs=dofs)
+        if sites is not None:
+            sites = np.ascontiguousarray(sites, dtype=float)
+            if sites.shape != (2, t.shape[1]):
+                raise ValueError(f"mesh sites: expected shape (2, {t.shape[1]}), got {sites.shape}")
+        return cls(p=p, t=t, area=0.5 * det, bx=bx, by=by, dofs=dofs, sites=sites)
 
     @property
     def n_nodes(self) -> int:
@@ -109,6 +119,16 @@ class CSTMesh:
     def centroids(self) -> NDArray:
         """Element centroids, shape ``(2, n_elems)`` [m]."""
         return self.p[:, self.t].mean(axis=1)
+
+    @property
+    def selection_points(self) -> NDArray:
+        """Per element, the point at which selectors are evaluated (:attr:`sites`), ``(2, n)``."""
+        return self.centroids if self.sites is None else self.sites
+
+    @property
+    def is_lattice(self) -> bool:
+        """Whether the elements are a lattice's cells (selected by their unit's centroid)."""
+        return self.sites is not None
 
     def strain(self, u: NDArray) -> NDArray:
         """Engineering strain ``(e11, e22, 2 e12)`` of nodal displacements ``u`` (2 n_nodes,)."""

@@ -198,13 +198,15 @@ class MonitorSet:
     def __init__(self, monitors: tuple[Monitor, ...], mesh: CSTMesh, props: ElementProperties,
                  probe: Probe) -> None:
         self.items: list[Any] = []
-        xy = mesh.centroids
+        xy = mesh.selection_points
         for i, m in enumerate(monitors):
             where = f"monitors[{i}]"
             name = m.name or f"{m.kind}{i}"
             if m.kind == "bend_angle":
                 x = mesh.p[0]
                 tol = 1e-9 * max(1.0, float(np.ptp(x)))
+                if mesh.is_lattice:  # a lattice's ends are zigzag: the end band of one cell
+                    tol = math.sqrt(4.0 / math.sqrt(3.0) * float(np.median(mesh.area)))
                 left = np.flatnonzero(x <= x.min() + tol)
                 right = np.flatnonzero(x >= x.max() - tol)
                 if left.size < 2 or right.size < 2:

@@ -30,7 +30,7 @@ Minimal scene::
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +39,7 @@ from continuum.scene_run import (
     DEFAULT_MAX_ELEMENTS,
     Logic,
     Model,
+    ModelKind,
     Monitor,
     Output,
     Solver,
@@ -58,6 +59,7 @@ __all__ = [
     "Grading",
     "Logic",
     "Model",
+    "ModelKind",
     "Monitor",
     "Output",
     "Region",
@@ -113,6 +115,19 @@ class Scene:
                 raise SceneError(f"monitors[{i}].name: {name!r} is already the name of "
                                  f"monitors[{seen[name]}]; monitor names must be unique")
             seen[name] = i
+        if self.model.lattice is not None:
+            if self.geometry.lattice != replace(self.model.lattice,
+                                                origin=self.geometry.bounds[:2]):
+                raise SceneError("geometry: a lattice model's geometry must be built from it "
+                                 "(Geometry.from_table(table, model.lattice))")
+            for key in ("adapt_mesh", "front_size"):
+                if getattr(self.solver, key) not in (None, False):
+                    raise SceneError(f"solver.{key}: the lattice has no mesh to adapt (its "
+                                     "elements are the cells); remove it, or use [model] "
+                                     "kind = 'continuum'")
+        elif self.geometry.lattice is not None:
+            raise SceneError("model.kind: the geometry is a lattice of cells but [model] is "
+                             "not kind = 'lattice'")
         if self.logic is not None:
             switched = [m.name for m in self.monitors if m.kind == "switched"]
             if self.logic.output not in switched:
@@ -216,11 +231,12 @@ def scene_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: 
                  "scene")
     if data.get("schema") != SCHEMA:
         raise SceneError(f"schema: this samm reads schema = {SCHEMA}, got {data.get('schema')!r}")
+    model = Model.from_table(data.get("model", {}))  # the lattice decides the geometry's keys
     for key in ("geometry", "designs", "material", "time"):
         if key not in data:
             raise SceneError(f"{key}: required table missing")
         if key == "geometry":  # check the geometry's own keys before the next table
-            geometry = Geometry.from_table(data["geometry"])
+            geometry = Geometry.from_table(data["geometry"], model.lattice)
     designs_t = data["designs"]
     _check_keys(designs_t, set(designs_t), "designs")
     if not designs_t:
@@ -252,7 +268,7 @@ def scene_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: 
         output=Output.from_table(data.get("output", {})),
         solver=Solver.from_table(data.get("solver", {})),
         logic=Logic.from_table(data["logic"]) if "logic" in data else None,
-        model=Model.from_table(data.get("model", {})),
+        model=model,
         source=source,
     )
 

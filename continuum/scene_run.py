@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import Any
 
+from continuum.lattice import MAX_ORIENTATION, Lattice, LatticeUnit
 from continuum.linsolve import DEFAULT_SOLVER
 from continuum.scene_readers import SceneError, _check_keys, _drop_none, _num, _points, _str
 from continuum.scene_shapes import Box
@@ -20,6 +22,7 @@ __all__ = [
     "MONITOR_KINDS",
     "Logic",
     "Model",
+    "ModelKind",
     "Monitor",
     "Output",
     "Solver",
@@ -343,31 +346,83 @@ class Solver:
         return d
 
 
+class ModelKind(StrEnum):
+    """Which structure model a scene runs (``docs/structure_models.md``)."""
+
+    LATTICE = "lattice"  #: Eq. 5 on the lattice of the sheet's own cells (no mesh)
+    CONTINUUM = "continuum"  #: Eq. 5 on a mesh (its continuum limit), or the length model
+
+
 @dataclass(frozen=True)
 class Model:
-    """``[model]``: the continuum's physical length (``docs/continuum_length.md``).
+    """``[model]``: the structure model (``docs/structure_models.md``).
 
     Attributes
     ----------
+    kind
+        :class:`ModelKind`. ``"continuum"`` (the default when the key is absent) meshes the
+        geometry (``geometry.mesh_size``); ``"lattice"`` builds the structure from its cells
+        (:mod:`continuum.lattice`) and has no mesh size, no adaptive mesh and no length.
     length
-        ``ell`` [m] of the micromorphic volumetric strain; 0 (default) is the paper's
-        Eq. 5 exactly (no auxiliary field). Its meaning is the cell size ``L``.
+        Continuum only: ``ell`` [m] of the micromorphic volumetric strain (the length
+        model, ``docs/continuum_length.md``); 0 (default) is the paper's Eq. 5 exactly.
     penalty
-        ``kappa``: the coupling penalty ``H = kappa max |Psi''|`` (default 100).
+        ``kappa``: the length model's coupling penalty ``H = kappa max |Psi''|`` (default 100).
+    lattice
+        Lattice only: the cell size ``L`` (``cell_size`` [m]), the orientation of ``R1``
+        (``orientation`` [deg], default 0) and the repeating unit (``unit``: ``"rhombus"``
+        default, ``"supercell"``, ``"triangle"``).
     """
 
     length: float = 0.0
     penalty: float = 100.0
+    kind: ModelKind = ModelKind.CONTINUUM
+    lattice: Lattice | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kind", ModelKind(self.kind))
+        if (self.kind is ModelKind.LATTICE) != (self.lattice is not None):
+            raise SceneError("model.kind: a lattice model needs model.cell_size, and only a "
+                             "lattice model has one")
+        if self.kind is ModelKind.LATTICE and self.length > 0.0:
+            raise SceneError(f"model.length = {self.length:g}: the lattice's length is its "
+                             "cell size (model.cell_size); a gradient length is a continuum "
+                             "model (kind = 'continuum')")
 
     @classmethod
     def from_table(cls, t: dict[str, Any]) -> Model:
         """Read ``[model]``."""
-        _check_keys(t, {"length", "penalty"}, "model")
-        length = _num(t, "length", "model", lo=0.0, default=0.0)
-        penalty = _num(t, "penalty", "model", lo=0.0, lo_open=True, default=100.0)
-        return cls(length=length, penalty=penalty)
+        kind = ModelKind(_str(t, "kind", "model", tuple(k.value for k in ModelKind),
+                              default=ModelKind.CONTINUUM.value))
+        if kind is ModelKind.CONTINUUM:
+            _check_keys(t, {"kind", "length", "penalty"}, "model")
+            length = _num(t, "length", "model", lo=0.0, default=0.0)
+            penalty = _num(t, "penalty", "model", lo=0.0, lo_open=True, default=100.0)
+            return cls(length=length, penalty=penalty)
+        for key in ("length", "penalty"):
+            if key in t:
+                raise SceneError(f"model.{key}: the lattice has no gradient term (its length "
+                                 "is model.cell_size); remove it or use kind = 'continuum'")
+        _check_keys(t, {"kind", "cell_size", "orientation", "unit"}, "model")
+        L = _num(t, "cell_size", "model", lo=0.0, lo_open=True)
+        theta = _num(t, "orientation", "model", lo=-MAX_ORIENTATION, hi=MAX_ORIENTATION,
+                     default=0.0)
+        unit = _str(t, "unit", "model", tuple(u.value for u in LatticeUnit),
+                    default=LatticeUnit.RHOMBUS.value)
+        return cls(kind=kind, lattice=Lattice(L, theta, LatticeUnit(unit)))
 
     def to_dict(self) -> dict[str, Any]:
         """Table form."""
+        if self.lattice is not None:
+            return {"kind": self.kind.value, **self.lattice.to_dict()}
         return {"length": self.length, "penalty": self.penalty}
 
+    def describe(self) -> str:
+        """One line naming the model, as logs and reports print it."""
+        if self.lattice is not None:
+            lat = self.lattice
+            return (f"lattice of cells (Eq. 5 on L = {lat.cell_size:g} m blocks, R1 at "
+                    f"{lat.orientation:g} deg, whole {lat.unit.value} units)")
+        if self.length > 0.0:
+            return f"length model (Eq. 5 + gradient modulus 6 c2 ell^2, ell = {self.length:g} m)"
+        return "Eq. 5 continuum on a mesh (its numbers belong to the mesh)"

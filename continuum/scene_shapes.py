@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
+from continuum.lattice import Lattice
 from continuum.polygons import bounds as polygon_bounds
 from continuum.polygons import check_polygon, signed_area
 from continuum.scene_readers import SceneError, _check_keys, _drop_none, _num, _points, _str
@@ -67,7 +68,9 @@ class Geometry:
     fused by gmsh). ``mesher``: ``"gmsh"`` (unstructured, the default) or ``"crossed"``
     (rectangles, and unions of rectangles whose corners lie on a grid of spacing
     ``mesh_size``: each square cell of side ``mesh_size`` cut into four triangles by its
-    diagonals; symmetric about both axes).
+    diagonals; symmetric about both axes). With ``[model] kind = "lattice"`` the mesher is
+    ``"lattice"`` and ``lattice`` holds the cells (:mod:`continuum.lattice`): the elements
+    are the cells, ``mesh_size`` is their side ``L`` and is not read from the table.
     """
 
     kind: str
@@ -77,23 +80,34 @@ class Geometry:
     vertices: tuple[tuple[float, float], ...] | None = None
     rectangles: tuple[tuple[float, float, float, float], ...] | None = None
     mesher: str = "gmsh"
+    lattice: Lattice | None = None
 
     @classmethod
-    def from_table(cls, t: dict[str, Any]) -> Geometry:
-        """Read ``[geometry]``."""
+    def from_table(cls, t: dict[str, Any], lattice: Lattice | None = None) -> Geometry:
+        """Read ``[geometry]``; ``lattice``: the scene's lattice of cells (no mesh keys)."""
         w = "geometry"
         _check_keys(t, {"kind", "length", "width", "mesh_size", "vertices", "rectangles",
                         "mesher"}, w)
         kind = _str(t, "kind", w, ("rectangle", "polygon", "union"))
-        mesher = _str(t, "mesher", w, ("gmsh", "crossed"), default="gmsh")
-        h = _num(t, "mesh_size", w, lo=0.0, lo_open=True)
+        if lattice is not None:
+            for key in ("mesh_size", "mesher"):
+                if key in t:
+                    raise SceneError(
+                        f"geometry.{key}: a lattice structure has no mesh to choose (its "
+                        f"elements are the cells, model.cell_size = {lattice.cell_size:g} m); "
+                        "remove it, or use [model] kind = 'continuum'")
+        mesher = "lattice" if lattice is not None else _str(t, "mesher", w, ("gmsh", "crossed"),
+                                                            default="gmsh")
+        h = (lattice.cell_size if lattice is not None
+             else _num(t, "mesh_size", w, lo=0.0, lo_open=True))
+        what = "model.cell_size" if lattice is not None else "geometry.mesh_size"
         kw: dict[str, Any] = {"kind": kind, "mesh_size": h, "mesher": mesher}
         if kind == "rectangle":
             kw["length"] = _num(t, "length", w, lo=0.0, lo_open=True)
             kw["width"] = _num(t, "width", w, lo=0.0, lo_open=True)
             if h > min(kw["length"], kw["width"]):
                 raise SceneError(
-                    f"geometry.mesh_size: must be <= min(length, width) = "
+                    f"{what}: must be <= min(geometry.length, geometry.width) = "
                     f"{min(kw['length'], kw['width']):g}, got {h:g}"
                 )
         elif kind == "polygon":
@@ -116,7 +130,7 @@ class Geometry:
         if kind != "rectangle":
             x0, y0, x1, y1 = polygon_bounds(kw.get("vertices"), kw.get("rectangles"))
             if h > min(x1 - x0, y1 - y0):
-                raise SceneError(f"geometry.mesh_size: must be <= the structure's smallest "
+                raise SceneError(f"{what}: must be <= the structure's smallest "
                                  f"extent {min(x1 - x0, y1 - y0):g}, got {h:g}")
         if mesher == "crossed" and kind == "polygon":
             raise SceneError("geometry.mesher: 'crossed' is only available for kind = "
@@ -128,11 +142,16 @@ class Geometry:
                     raise SceneError(
                         f"geometry.rectangles: with mesher = 'crossed' every corner must lie on "
                         f"the grid of spacing mesh_size = {h:g}; {list(r)} does not")
-        return cls(**kw)
+        geom = cls(**kw)
+        if lattice is not None:  # a lattice node at the lower-left corner of the bounds
+            geom = replace(geom, lattice=replace(lattice, origin=geom.bounds[:2]))
+        return geom
 
     def to_dict(self) -> dict[str, Any]:
-        """Table form."""
-        d: dict[str, Any] = {"kind": self.kind, "mesh_size": self.mesh_size, "mesher": self.mesher}
+        """Table form (a lattice geometry's cells are in ``[model]``)."""
+        d: dict[str, Any] = {"kind": self.kind}
+        if self.lattice is None:
+            d.update(mesh_size=self.mesh_size, mesher=self.mesher)
         if self.length is not None:
             d["length"], d["width"] = self.length, self.width
         if self.vertices is not None:
@@ -182,6 +201,8 @@ class Geometry:
         gmsh's Frontal-Delaunay makes near-equilateral triangles of side ``mesh_size``
         (area ``sqrt(3) / 4 h^2``); the crossed mesh cuts each ``h x h`` square into four.
         """
+        if self.lattice is not None:
+            return self.lattice.estimated_cells(self.area)
         per = 4.0 if self.mesher == "crossed" else 4.0 / math.sqrt(3.0)
         n = per * self.area / self.mesh_size / self.mesh_size  # h^2 could underflow to 0
         return min(math.ceil(n * (1 - 1e-12)), 10**18) if math.isfinite(n) else 10**18
