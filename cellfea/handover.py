@@ -2,8 +2,10 @@
 
 :func:`cell_handover` takes a solved curve and its states (``solve_cell(...,
 on_point=PathStates())``) and returns the curve with :attr:`EnergyCurve.homogenised`
-filled: Eq. 5's ``mu`` at the closed state and the open well
-(:func:`cellfea.homogenise.cell_mu`), the elastic-limit report
+filled: the open well found exactly (:func:`cellfea.well.find_open_well`: ``eps_s``,
+``W_s`` of the stable state with ``tr P = 0``), Eq. 5's ``mu`` and the full relaxed
+tangent at the closed state and at that well (:func:`cellfea.homogenise.cell_mu`), the
+elastic-limit report
 (:func:`cellfea.limits.elastic_limit_check`) and, optionally, the lowest-branch probe at
 the open well (:func:`cellfea.branches.lowest_open_well`). ``samm cell`` calls it after
 the solve.
@@ -68,8 +70,8 @@ def cell_handover(
     geometry
         The cell geometry: the independent open-state start of the lowest-branch probe.
     eps_s
-        Open-well strain (e.g. from :func:`fitting.features.curve_features`); default the
-        backward sweep's lowest sample.
+        Evaluate the open state at this strain instead of the open well found exactly
+        (:func:`cellfea.well.find_open_well`, the default).
     limit
         Overrides the material's preset elastic limit.
     probe_lowest
@@ -78,8 +80,11 @@ def cell_handover(
     Returns
     -------
     Handover
-        ``curve`` is a copy with ``homogenised = {"mu_closed", "mu_open", "mu",
-        "elastic_limit", "lowest_well"}``.
+        ``curve`` is a copy with ``homogenised = {"mu_closed", "mu_open", "open_well",
+        "tangent", "mu", "elastic_limit", "lowest_well"}``: ``open_well`` the exact well
+        (:class:`cellfea.well.OpenWell`, None without one), ``tangent`` the full relaxed
+        tangent at the closed state and the open well
+        (:class:`cellfea.homogenise.CellTangent`).
     """
     problem = CellProblem(mesh, material, options or SolverOptions())
     mu = cell_mu(problem, curve, states, eps_s=eps_s)
@@ -89,17 +94,23 @@ def cell_handover(
         lowest = lowest_open_well(problem, curve, states, geometry)
     lim_d = lim.to_dict()
     lim_d.pop("per_point")
+    mu_d = mu.to_dict()
     record = {
         "mu_closed": mu.mu_closed,
         "mu_open": mu.mu_open,
-        "mu": mu.to_dict(),
+        "open_well": mu_d.pop("open_well"),
+        "tangent": mu_d.pop("tangent"),
+        "mu": mu_d,
         "elastic_limit": lim_d,
         "lowest_well": None if lowest is None else lowest.to_dict(),
     }
+    well = "" if mu.well is None else (
+        f" at the open well eps_s {mu.well.eps_s:.8g} (W_s {mu.well.W_s:.8g} Pa)")
     logger.info(
-        "cell hand-over: mu closed %.6g Pa, open %s; %s",
+        "cell hand-over: mu closed %.6g Pa, open %s%s; %s",
         mu.mu_closed,
         "none" if mu.mu_open is None else f"{mu.mu_open:.6g} Pa",
+        well,
         lim.message(),
     )
     new = dataclasses.replace(curve, homogenised={**curve.homogenised, **record})

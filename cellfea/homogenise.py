@@ -21,7 +21,8 @@ for both directions, so ``mu = (2/3) d2W/dgamma2`` (docs/homogenisation.md).
 from __future__ import annotations
 
 import logging
-from dataclasses import asdict, dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -35,15 +36,22 @@ if TYPE_CHECKING:
     from cellfea.curve import EnergyCurve
     from cellfea.problem import CellProblem
     from cellfea.states import PathStates
+    from cellfea.well import OpenWell
 
 __all__ = [
     "MU_PER_G",
     "SHEAR_DIRECTIONS",
+    "TANGENT_DIRECTIONS",
+    "TANGENT_NAMES",
+    "VOIGT_OF_G",
     "CellMu",
+    "CellTangent",
     "ShearStiffness",
     "affine_derivatives",
+    "affine_hessian",
     "cell_mu",
     "deviatoric_stiffness",
+    "homogenised_tangent",
     "relaxed_energy",
 ]
 
@@ -55,6 +63,109 @@ SHEAR_DIRECTIONS = (
 )
 MU_PER_G = 2.0 / 3.0  # Eq. 5's mu per d2W/dgamma2 (docs/homogenisation.md)
 _ANISO_WARN = 0.05  # |G1 - G2| / mean beyond which the cell is reported anisotropic
+
+
+#: the directions of :func:`homogenised_tangent`: volumetric, shear along the axes, at 45 deg
+TANGENT_DIRECTIONS = (np.eye(2), *SHEAR_DIRECTIONS)
+TANGENT_NAMES = ("vol", "shear_axes", "shear_45")
+#: the Voigt strain (e11, e22, 2 e12) of g (vol, shear_axes, shear_45): e = VOIGT_OF_G g
+VOIGT_OF_G = np.array([[1.0, 1.0, 0.0], [1.0, -1.0, 0.0], [0.0, 0.0, 2.0]])
+
+
+@dataclass(frozen=True, eq=False)
+class CellTangent:
+    r"""The homogenised small-strain tangent of a cell state, relaxed (condensed).
+
+    The state at :math:`\bar{\mathbf F} = (1+\varepsilon)\mathbf I` is perturbed by
+    :math:`\sum_a g_a \mathbf D_a` with ``D = (I, diag(1, -1), [[0, 1], [1, 0]])``
+    (:data:`TANGENT_DIRECTIONS`): the volumetric direction (``g_0`` adds to ``eps``) and
+    the two isochoric shears. ``D[a, b] = d2W/dg_a dg_b`` with the fluctuation relaxed.
+
+    Attributes
+    ----------
+    eps
+        Volumetric strain of the state.
+    D
+        ``(3, 3)`` relaxed second derivatives [Pa]; ``D[0, 0] = W''(eps)`` (Eq. 5's
+        ``3 chi''``), ``D[1, 1]`` and ``D[2, 2]`` the shear stiffnesses ``G1, G2``, the
+        off-diagonal entries the couplings Eq. 5 leaves out.
+    D_affine
+        The same at fixed fluctuation (an upper bound) [Pa].
+    P
+        ``(2, 2)`` homogenised first Piola stress of the state [Pa]; ``dW/dg_a = P : D_a``.
+    n_neg
+        Negative pivots of the tangent at the state (0: stable).
+    residual
+        ``|r| / f_ref`` of the state.
+    """
+
+    eps: float
+    D: NDArray
+    D_affine: NDArray
+    P: NDArray
+    n_neg: int
+    residual: float
+
+    @property
+    def voigt(self) -> NDArray:
+        """``(3, 3)`` tangent in Voigt form, strains ``(e11, e22, 2 e12)`` [Pa].
+
+        ``W = W0 + s . e + e . C e / 2`` with ``e = VOIGT_OF_G g``: ``C = B^-T D B^-1``.
+        """
+        Binv = np.linalg.inv(VOIGT_OF_G)
+        return Binv.T @ self.D @ Binv
+
+    @property
+    def volumetric(self) -> float:
+        """``W''(eps)`` with the shears held at zero [Pa] (what Eq. 5's ``3 chi''`` is)."""
+        return float(self.D[0, 0])
+
+    @property
+    def volumetric_shear_free(self) -> float:
+        """``W''`` with the two shears free: ``D00 - D0s Dss^-1 Ds0`` [Pa]."""
+        Dss = self.D[1:, 1:]
+        return float(self.D[0, 0] - self.D[0, 1:] @ np.linalg.solve(Dss, self.D[1:, 0]))
+
+    @property
+    def mu(self) -> float:
+        """Eq. 5's deviatoric modulus ``(2/3) (G1 + G2) / 2`` [Pa]."""
+        return MU_PER_G * 0.5 * float(self.D[1, 1] + self.D[2, 2])
+
+    @property
+    def stress(self) -> dict[str, float]:
+        """``tr P``, ``P11 - P22`` and the symmetric ``P12`` [Pa] (``dW/dg_a``, scaled)."""
+        P = self.P
+        return {
+            "trP": float(P[0, 0] + P[1, 1]),
+            "P11_minus_P22": float(P[0, 0] - P[1, 1]),
+            "P12": float(0.5 * (P[0, 1] + P[1, 0])),
+        }
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, CellTangent):
+            return NotImplemented
+        return self.to_dict() == other.to_dict()
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable record (the basis named, Voigt form and the isotropic part)."""
+        return {
+            "eps": self.eps,
+            "basis": list(TANGENT_NAMES),
+            "D": np.asarray(self.D).tolist(),
+            "D_affine": np.asarray(self.D_affine).tolist(),
+            "voigt": self.voigt.tolist(),
+            "voigt_strains": ["e11", "e22", "2 e12"],
+            "volumetric": self.volumetric,
+            "volumetric_shear_free": self.volumetric_shear_free,
+            "mu": self.mu,
+            "P": np.asarray(self.P).tolist(),
+            **self.stress,
+            "n_neg": self.n_neg,
+            "residual": self.residual,
+            "units": "Pa",
+        }
 
 
 @dataclass(frozen=True)
@@ -86,6 +197,7 @@ class ShearStiffness:
     mu: float
     n_neg: int
     residual: float
+    tangent: CellTangent | None = field(default=None, compare=False, repr=False)
 
     @property
     def anisotropy(self) -> float:
@@ -93,8 +205,53 @@ class ShearStiffness:
         return abs(self.G1 - self.G2) / (0.5 * abs(self.G1 + self.G2) + 1e-300)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-serialisable dictionary (with the anisotropy)."""
-        return {**asdict(self), "anisotropy": self.anisotropy}
+        """JSON-serialisable dictionary (with the anisotropy; the tangent is its own record)."""
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "tangent"}
+        d["anisotropy"] = self.anisotropy
+        return d
+
+
+def affine_hessian(
+    problem: CellProblem, q: NDArray, eps: float, directions: Sequence[NDArray]
+) -> tuple[NDArray, NDArray, NDArray]:
+    """First and second derivatives of ``Pi`` at fixed ``q`` along ``Fbar += sum_a g_a D_a``.
+
+    Exact (the affine fields ``D_a X`` lie in the P1/P2 space); contact included.
+
+    Parameters
+    ----------
+    problem, q, eps
+        The cell and a state.
+    directions
+        ``n`` macroscopic directions ``D_a``, each ``(2, 2)``.
+
+    Returns
+    -------
+    tuple
+        ``(d1, d2, r_D)``: ``dPi/dg_a`` shape ``(n,)``, ``d2Pi/dg_a dg_b`` shape
+        ``(n, n)``, and ``dr/dg_a`` shape ``(n, n_dofs)``.
+    """
+    D = np.stack([np.asarray(S, dtype=float) for S in directions])  # (n, 2, 2)
+    _, r_e, K_e, _, _, _ = element_residual_tangent(
+        problem.G, problem.dx, problem._w_e(q), problem.Fbar(eps), problem.material
+    )
+    U = np.einsum("nij,jae->niae", D, problem.X[:, problem.edofs])  # D_a X at element dofs
+    rD_e = np.einsum("iakbe,nkbe->niae", K_e, U)
+    d1 = np.einsum("iae,niae->n", r_e, U)
+    d2 = np.einsum("niae,miae->nm", rD_e, U)
+    r_D = np.stack([problem._vec(v) for v in rD_e])
+    cf = problem._contact(q, eps)
+    if cf is not None and cf.n_active:
+        V = np.einsum("nij,jbk->nibk", D, cf.X_eff)  # dx/dg_a of the contact node instances
+        hV = np.einsum("iajbk,njbk->niak", cf.hess, V)
+        d1 = d1 + np.einsum("iak,niak->n", cf.grad, V)
+        d2 = d2 + np.einsum("niak,miak->nm", hV, V)
+        dmap = problem.pmap.dof_map
+        red = np.stack([dmap[2 * cf.nodes + i] for i in range(2)])  # (2, 3, k)
+        ok = red >= 0
+        for a in range(D.shape[0]):
+            np.add.at(r_D[a], red[ok], hV[a][ok])
+    return d1, 0.5 * (d2 + d2.T), r_D
 
 
 def affine_derivatives(
@@ -102,32 +259,66 @@ def affine_derivatives(
 ) -> tuple[float, float, NDArray]:
     """``(dPi/dgamma, d2Pi/dgamma2, r_gamma)`` at fixed ``q`` along ``Fbar += gamma S``.
 
-    Exact (the affine field ``S X`` lies in the P1/P2 space); contact included.
+    One direction of :func:`affine_hessian`.
     """
-    S = np.asarray(S, dtype=float)
-    _, r_e, K_e, _, _, _ = element_residual_tangent(
-        problem.G, problem.dx, problem._w_e(q), problem.Fbar(eps), problem.material
+    d1, d2, r_D = affine_hessian(problem, q, eps, [S])
+    return float(d1[0]), float(d2[0, 0]), r_D[0]
+
+
+def _check_state(problem: CellProblem, q: NDArray, who: str) -> NDArray:
+    q = np.asarray(q, dtype=float)
+    if q.shape != (problem.n_dofs,):
+        raise ValueError(f"{who}: q must have shape ({problem.n_dofs},), got {q.shape}")
+    if np.any(problem.Fbar_offset != 0):
+        raise ValueError(f"{who}: problem must have Fbar = (1 + eps) I (no offset)")
+    return q
+
+
+def homogenised_tangent(problem: CellProblem, q: NDArray, eps: float) -> CellTangent:
+    """The relaxed small-strain tangent of the cell at the converged state ``(q, eps)``.
+
+    Static condensation along the three symmetric directions :data:`TANGENT_DIRECTIONS`:
+    ``D_ab = (d2Pi/dg_a dg_b - r_a^T K^-1 r_b) / A``.
+
+    Parameters
+    ----------
+    problem
+        The discretised cell with ``Fbar = (1 + eps) I`` (zero offset).
+    q
+        Converged reduced fluctuation at ``eps``.
+    eps
+        Volumetric strain of the state.
+
+    Returns
+    -------
+    CellTangent
+
+    Raises
+    ------
+    ValueError
+        ``q`` has the wrong length or ``problem`` carries an offset.
+    """
+    q = _check_state(problem, q, "homogenised_tangent")
+    A = problem.cell_area
+    ev = problem.evaluate(q, eps)
+    lu = problem.factor(parts=ev.parts)
+    _, d2, r_D = affine_hessian(problem, q, eps, TANGENT_DIRECTIONS)
+    KinvR = np.stack([lu.solve(r) for r in r_D])
+    cond = r_D @ KinvR.T
+    return CellTangent(
+        eps=float(eps),
+        D=(d2 - 0.5 * (cond + cond.T)) / A,
+        D_affine=d2 / A,
+        P=ev.dPi_dFbar / A,
+        n_neg=int(lu.n_neg),
+        residual=float(np.linalg.norm(ev.r)) / problem.f_ref,
     )
-    U = np.einsum("ij,jae->iae", S, problem.X[:, problem.edofs])  # u_S at the element dofs
-    rS_e = np.einsum("iakbe,kbe->iae", K_e, U)
-    d1 = float(np.sum(r_e * U))
-    d2 = float(np.sum(rS_e * U))
-    r_S = problem._vec(rS_e)
-    cf = problem._contact(q, eps)
-    if cf is not None and cf.n_active:
-        V = np.einsum("ij,jbk->ibk", S, cf.X_eff)  # dx/dgamma of the contact node instances
-        hV = np.einsum("iajbk,jbk->iak", cf.hess, V)
-        d1 += float(np.sum(cf.grad * V))
-        d2 += float(np.sum(hV * V))
-        dmap = problem.pmap.dof_map
-        red = np.stack([dmap[2 * cf.nodes + i] for i in range(2)])  # (2, 3, k)
-        ok = red >= 0
-        np.add.at(r_S, red[ok], hV[ok])
-    return d1, d2, r_S
 
 
 def deviatoric_stiffness(problem: CellProblem, q: NDArray, eps: float) -> ShearStiffness:
     """Relaxed shear stiffnesses ``G1, G2`` and Eq. 5's ``mu`` at the converged state ``q``.
+
+    The shear block of :func:`homogenised_tangent`, which the result carries.
 
     Parameters
     ----------
@@ -147,30 +338,18 @@ def deviatoric_stiffness(problem: CellProblem, q: NDArray, eps: float) -> ShearS
     ValueError
         ``q`` has the wrong length or ``problem`` carries an offset.
     """
-    q = np.asarray(q, dtype=float)
-    if q.shape != (problem.n_dofs,):
-        raise ValueError(
-            f"deviatoric_stiffness: q must have shape ({problem.n_dofs},), got {q.shape}"
-        )
-    if np.any(problem.Fbar_offset != 0):
-        raise ValueError("deviatoric_stiffness: problem must have Fbar = (1 + eps) I (no offset)")
-    A = problem.cell_area
-    ev = problem.evaluate(q, eps)
-    lu = problem.factor(parts=ev.parts)
-    G, G_aff = [], []
-    for S in SHEAR_DIRECTIONS:
-        _, d2, r_S = affine_derivatives(problem, q, eps, S)
-        G.append((d2 - float(r_S @ lu.solve(r_S))) / A)
-        G_aff.append(d2 / A)
+    q = _check_state(problem, q, "deviatoric_stiffness")
+    t = homogenised_tangent(problem, q, eps)
     out = ShearStiffness(
         eps=float(eps),
-        G1=G[0],
-        G2=G[1],
-        G1_affine=G_aff[0],
-        G2_affine=G_aff[1],
-        mu=MU_PER_G * 0.5 * (G[0] + G[1]),
-        n_neg=int(lu.n_neg),
-        residual=float(np.linalg.norm(ev.r)) / problem.f_ref,
+        G1=float(t.D[1, 1]),
+        G2=float(t.D[2, 2]),
+        G1_affine=float(t.D_affine[1, 1]),
+        G2_affine=float(t.D_affine[2, 2]),
+        mu=t.mu,
+        n_neg=t.n_neg,
+        residual=t.residual,
+        tangent=t,
     )
     if out.n_neg:
         logger.warning(
@@ -234,6 +413,7 @@ class CellMu:
 
     closed: ShearStiffness
     open: ShearStiffness | None  # None for a monostable curve (no open well)
+    well: OpenWell | None = None  # the open well found exactly (cellfea.well), if it was
 
     @property
     def mu_closed(self) -> float:
@@ -246,14 +426,23 @@ class CellMu:
         return None if self.open is None else self.open.mu
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-serialisable record (``mu_closed``, ``mu_open`` and both states)."""
+        """JSON-serialisable record (``mu_closed``, ``mu_open``, both states, the well)."""
         return {
             "mu_closed": self.mu_closed,
             "mu_open": self.mu_open,
             "closed": self.closed.to_dict(),
             "open": None if self.open is None else self.open.to_dict(),
+            "open_well": None if self.well is None else self.well.to_dict(),
+            "tangent": {
+                "closed": _tangent_dict(self.closed),
+                "open": None if self.open is None else _tangent_dict(self.open),
+            },
             "mu_per_G": MU_PER_G,
         }
+
+
+def _tangent_dict(st: ShearStiffness) -> dict[str, Any] | None:
+    return None if st.tangent is None else st.tangent.to_dict()
 
 
 def cell_mu(
@@ -262,7 +451,7 @@ def cell_mu(
     states: PathStates,
     eps_s: float | None = None,
 ) -> CellMu:
-    """``mu`` at the closed state and at the open well of a solved curve.
+    """``mu`` (and the full tangent) at the closed state and at the open well of a curve.
 
     Parameters
     ----------
@@ -273,15 +462,17 @@ def cell_mu(
     states
         Its states (``solve_cell(..., on_point=states)``), one per curve point.
     eps_s
-        Open-well strain (e.g. :func:`fitting.features.curve_features`'s ``eps_s``); the
-        state is re-solved there from the nearest backward-sweep state. Default: the
-        backward sweep's lowest sample, if it is an interior minimum of that branch (else
-        ``open`` is None: no open well).
+        Evaluate the open state here instead, re-solved from the nearest backward-sweep
+        state. Default: the open well found exactly (:func:`cellfea.well.find_open_well`:
+        ``tr P = 0`` on the backward sweep, a stable state); ``open`` is None when the
+        backward sweep has no open well.
 
     Returns
     -------
     CellMu
     """
+    from cellfea.well import find_open_well
+
     if len(states) != curve.n:
         raise ValueError(
             f"cell_mu: states must hold one state per curve point ({curve.n}), got {len(states)}"
@@ -291,14 +482,11 @@ def cell_mu(
     if not np.any(back):
         return CellMu(closed=closed, open=None)
     if eps_s is None:
-        idx = np.flatnonzero(back)
-        W_b = np.asarray(curve.W)[idx]
-        k = int(np.argmin(W_b))
-        if k in (0, idx.size - 1):
+        well = find_open_well(problem, curve, states)
+        if well is None:
             return CellMu(closed=closed, open=None)
-        i = int(idx[k])
-        q_s, eps_s = states.q[i], states.eps[i]
-    else:
-        i = states.nearest(eps_s, back)
-        q_s, _ = problem.minimize(states.q[i], eps_s)
+        return CellMu(closed=closed, open=deviatoric_stiffness(problem, well.q, well.eps_s),
+                      well=well)
+    i = states.nearest(eps_s, back)
+    q_s, _ = problem.minimize(states.q[i], eps_s)
     return CellMu(closed=closed, open=deviatoric_stiffness(problem, q_s, eps_s))

@@ -72,6 +72,7 @@ __all__ = [
     "cut_off_well",
     "energy_features",
     "envelope_min_depth",
+    "exact_open_well",
     "sweep_segments",
 ]
 
@@ -148,6 +149,10 @@ class CurveFeatures:
         bistable).
     reason_code
         The same as a :class:`FeatureReason` (``NONE`` when bistable), for control flow.
+    open_well_exact
+        ``eps_s``, ``W_s``, ``barrier`` and ``stiffness_open`` are those of the open well
+        the cell stage found as an equilibrium (:func:`exact_open_well`), not
+        interpolated between samples.
     """
 
     bistable: bool
@@ -165,6 +170,7 @@ class CurveFeatures:
     domain: tuple[float, float]
     reason: str = ""
     reason_code: FeatureReason = FeatureReason.NONE
+    open_well_exact: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable dict, ``None`` for the missing (``nan``) features."""
@@ -188,6 +194,7 @@ class CurveFeatures:
             "domain": list(self.domain),
             "reason": self.reason,
             "reason_code": self.reason_code.value,
+            "open_well_exact": self.open_well_exact,
         }
 
     @classmethod
@@ -219,6 +226,7 @@ class CurveFeatures:
             domain=(float(data["domain"][0]), float(data["domain"][1])),
             reason=str(data.get("reason", "")),
             reason_code=code,
+            open_well_exact=bool(data.get("open_well_exact", False)),
         )
 
 
@@ -408,8 +416,41 @@ def cut_off_well(curve: EnergyCurve, eps_s: float) -> str:
     return ""
 
 
+def exact_open_well(f: CurveFeatures, well: dict[str, Any] | None) -> CurveFeatures:
+    """``f`` with the open well the cell stage found as an equilibrium, where there is one.
+
+    ``well`` is the hand-over's ``open_well`` record (:class:`cellfea.well.OpenWell`:
+    the stable state with ``tr P = 0`` between the two samples that bracket it). Its
+    ``eps_s``, ``W_s`` and ``W''`` replace the interpolated ones, and the barrier from the
+    open state follows, when the interpolated ``eps_s`` lies within one sample spacing of
+    that bracket (the same well); otherwise ``f`` is returned as it is, with a warning.
+    """
+    if not f.bistable or not well or well.get("eps_s") is None:
+        return f
+    lo, hi = (float(v) for v in well["bracket"])
+    if not lo - (hi - lo) <= f.eps_s <= hi + (hi - lo):
+        logger.warning(
+            "the open well found as an equilibrium (eps_s %.6g, bracket [%.6g, %.6g]) is not "
+            "the sampled envelope's (eps_s %.6g): the interpolated one is kept",
+            well["eps_s"], lo, hi, f.eps_s,
+        )  # fmt: skip
+        return f
+    W_s = float(well["W_s"])
+    return replace(
+        f,
+        eps_s=float(well["eps_s"]),
+        W_s=W_s,
+        barrier=f.W_b - W_s,
+        stiffness_open=float(well["stiffness"]),
+        open_well_exact=True,
+    )
+
+
 def curve_features(curve: EnergyCurve, **kwargs: Any) -> CurveFeatures:
     """:func:`energy_features` of an :class:`cellfea.curve.EnergyCurve`'s lower envelope.
+
+    A bistable curve whose hand-over holds the open well found as an equilibrium
+    (``curve.homogenised["open_well"]``) reports that well (:func:`exact_open_well`).
 
     Parameters
     ----------
@@ -432,6 +473,8 @@ def curve_features(curve: EnergyCurve, **kwargs: Any) -> CurveFeatures:
         if cut:
             f = replace(f, bistable=False, reason=cut, reason_code=FeatureReason.CUT_OFF)
             logger.warning("%s", f.reason)
+        else:
+            f = exact_open_well(f, curve.homogenised.get("open_well"))
     if not f.bistable and f.reason_code is not FeatureReason.CUT_OFF:
         bf = curve_branch_features(curve, min_depth=kwargs.get("min_depth", 0.0))
         if bf.hidden_open_well:

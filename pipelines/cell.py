@@ -473,8 +473,11 @@ def verdict_line(feat: Any, material: str = "") -> str:
                 "a scene accepts it only with monostable = true")
     kind = ("a kink: the fold where the closed and open branches cross"
             if feat.barrier_kink else "a smooth maximum")
+    well = ("the stable equilibrium with tr P = 0" if feat.open_well_exact
+            else "interpolated between samples")
     return (f"{head}: BISTABLE: barrier eps_b = {feat.eps_b:.4g}, W_b = {feat.W_b:.4g} Pa "
-            f"({kind}); open well eps_s = {feat.eps_s:.4g}, W_s = {feat.W_s:.4g} Pa; barrier "
+            f"({kind}); open well eps_s = {feat.eps_s:.6g}, W_s = {feat.W_s:.6g} Pa ({well}); "
+            "barrier "
             f"from the open state W_b - W_s = {feat.barrier:.4g} Pa "
             f"({100 * feat.barrier / feat.W_b:.3g} % of W_b)")
 
@@ -486,9 +489,10 @@ def _log_handover(cell: Any) -> None:
     if not h or cell.handover is None:
         logger.warning("samm cell: no hand-over (mu, elastic limit) for this curve")
         return
-    mo = h.get("mu_open")
-    logger.info("samm cell: Eq. 5 mu: closed %.6g Pa, open %s (curve.json homogenised)",
-                h["mu_closed"], "- (no open well)" if mo is None else f"{mo:.6g} Pa")
+    mo, well = h.get("mu_open"), h.get("open_well")
+    at = "" if well is None else f" at eps_s {well['eps_s']:.8g}"
+    logger.info("samm cell: Eq. 5 mu: closed %.6g Pa, open %s%s (curve.json homogenised)",
+                h["mu_closed"], "- (no open well)" if mo is None else f"{mo:.6g} Pa", at)
     logger.info("samm cell: %s", cell.handover.limit.message())
 
 
