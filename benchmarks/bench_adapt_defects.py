@@ -1,6 +1,6 @@
 """The stored-energy change of each remesh in an adaptive scene with defects, by term.
 
-``scenes/or_gate.toml`` on an adaptive gmsh mesh (``bench_adapt_lines.adaptive_table``):
+``scenes/length/or_gate.toml`` on an adaptive gmsh mesh (``bench_adapt_lines.adaptive_table``):
 its defect (stiff bars along the crotch polyline) is embedded in every mesh and its bars
 rebuilt on each new mesh. Each remesh's change is split into the bars' energy and the
 rest (``W`` and the length term), with where the front was. One run per call, one
@@ -23,8 +23,8 @@ import numpy as np
 from bench_adapt_lines import adaptive_table, headline
 
 import continuum.simulate as simulate_module
-from cellfea.provenance import git_describe
 from continuum.scene import scene_from_dict
+from core.provenance import git_describe
 
 OUT = Path(__file__).parent / "results" / "adapt_defects.json"
 

@@ -41,7 +41,7 @@ def adaptive_table(scene: str, accuracy: float, mesh_size: float,
 
     ``uniform``: the scene's own mesher, error-controlled dt only.
     """
-    t = tomllib.loads((ROOT / "scenes" / f"{scene}.toml").read_text())
+    t = tomllib.loads((ROOT / "scenes" / "length" / f"{scene}.toml").read_text())
     t["geometry"]["mesh_size"] = mesh_size
     t["solver"] = {"accuracy": accuracy}
     if not uniform:

@@ -32,7 +32,7 @@ from continuum.studies import design_quartic, logic_table, steady_bend
 PAPER = [585000.0, -3677630.0, 6041910.0]
 SHALLOW_CHI_S = 3700.0  # [Pa]: design_quartic: barrier 388 Pa above the open well
 OUT = Path(__file__).parent / "results"
-SCENES = Path(__file__).resolve().parents[1] / "scenes"
+SCENES = Path(__file__).resolve().parents[1] / "scenes" / "length"
 
 
 def strip(h: float, length: float, *, mu: float = 1.0e6, mesher: str = "crossed",

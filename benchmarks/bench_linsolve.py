@@ -10,7 +10,7 @@ Parts (each writes ``benchmarks/results/linsolve_<part>.json``):
 ``runs``      per Newton iteration and per factorisation, whole strip runs (``--t-end``):
               every (h, length, solver) once per repeat, the repeats interleaved, medians
               and the ratios length / no length, SuperLU / default, all from this run.
-``scene``     ``scenes/strip.toml`` (3 m strip, h = 0.025 m, ell = 0.027 m), whole run,
+``scene``     ``scenes/length/strip.toml`` (3 m strip, h = 0.025 m, ell = 0.027 m), whole run,
               SuperLU against the default, no output files.
 
     PYTHONPATH=$PWD python benchmarks/bench_linsolve.py --part tangents
@@ -166,7 +166,7 @@ def part_runs(repeats: int, t_end: float, hs: list[float]) -> dict[str, Any]:
 
 
 def part_scene(repeats: int) -> dict[str, Any]:
-    """``scenes/strip.toml`` whole run, SuperLU against the default."""
+    """``scenes/length/strip.toml`` whole run, SuperLU against the default."""
     base = load_scene(SCENES / "strip.toml")
     rows = []
     for rep in range(repeats):

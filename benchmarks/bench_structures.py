@@ -25,12 +25,12 @@ from typing import Any
 
 import numpy as np
 
-from cellfea.provenance import git_describe
 from continuum.scene import Scene, load_scene
 from continuum.simulate import simulate
 from continuum.studies import logic_table, steady_bend
+from core.provenance import git_describe
 
-SCENES = Path(__file__).resolve().parents[1] / "scenes"
+SCENES = Path(__file__).resolve().parents[1] / "scenes" / "length"
 logger = logging.getLogger("bench_structures")
 
 # structure -> (scene file, the other mesh size; the shipped one is the scene's own). The OR

@@ -588,8 +588,12 @@ def space_error_estimate(h_front: float, length: float, mesher: str = "gmsh"
 
     :data:`SPACE_ERROR_MODEL` of the mesher, measured on the 1 m strip at ``h = 0.32 ..
     0.79 ell`` (``docs/continuum_adapt.md``); ``None`` without a length (Eq. 5's error has no
-    such closed form).
+    such closed form). On the lattice of cells (``mesher = "lattice"``) it is 0: the
+    elements are the cells, there is no finer mesh whose limit the run approximates (the
+    model's own error against a resolved sheet is not part of this estimate).
     """
+    if mesher == "lattice":
+        return 0.0
     if length <= 0.0:
         return None
     coeff, order = SPACE_ERROR_MODEL.get(mesher, SPACE_ERROR_MODEL["gmsh"])

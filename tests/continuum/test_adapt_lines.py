@@ -28,7 +28,7 @@ from continuum.model import CSTMesh
 from continuum.scene import load_scene, scene_from_dict
 from continuum.solve import Stepper
 
-SCENES = Path(__file__).parents[2] / "scenes"
+SCENES = Path(__file__).parents[2] / "scenes" / "length"  # the adaptive length-model scenes
 PAPER = [585000.0, -3677630.0, 6041910.0]
 
 

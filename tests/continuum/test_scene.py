@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from continuum.adapt import AdaptSettings
-from continuum.scene import SceneError, load_scene, scene_from_dict
+from continuum.scene import ModelKind, SceneError, load_scene, scene_from_dict
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -20,15 +20,25 @@ def test_shipped_strip_scene_loads():
     f = sc.designs["paper"].features
     assert f.eps_s == pytest.approx(0.28900, abs=5e-6)
     assert f.chi_b == pytest.approx(3886.1, abs=0.05)
-    # the regularised model at the paper cell's size, resolved (docs/continuum_length.md)
-    # in the front by the adaptive mesh (docs/continuum_adapt.md)
-    assert sc.model.length == 0.027
-    assert sc.solver.adapt_mesh
-    assert AdaptSettings.from_scene(sc).h_front <= sc.model.length
+    # the lattice of the paper's cells (docs/structure_models.md), dt under error control
+    assert sc.model.kind is ModelKind.LATTICE
+    assert sc.model.lattice is not None
+    assert sc.model.lattice.cell_size == 0.027
+    assert sc.model.lattice.orientation == 0.0
+    assert sc.solver.accuracy is not None
+    assert not sc.solver.adapt_mesh
+    # the same strip as the length model (docs/continuum_length.md), resolved in the front
+    # by the adaptive mesh (docs/continuum_adapt.md), and as the paper's Eq. 5 on a mesh
+    ln = load_scene(ROOT / "scenes" / "length" / "strip.toml")
+    assert ln.model.kind is ModelKind.CONTINUUM
+    assert ln.model.length == 0.027
+    assert ln.solver.adapt_mesh
+    assert AdaptSettings.from_scene(ln).h_front <= ln.model.length
     eq5 = load_scene(ROOT / "scenes" / "eq5" / "strip.toml")  # the paper's Eq. 5
     assert eq5.model.length == 0.0
-    for key in ("kind", "length", "width"):
-        assert eq5.to_dict()["geometry"][key] == sc.to_dict()["geometry"][key]
+    for other in (ln, eq5):
+        for key in ("kind", "length", "width"):
+            assert other.to_dict()["geometry"][key] == sc.to_dict()["geometry"][key]
 
 
 def test_round_trip_load_dump_load(tmp_path):

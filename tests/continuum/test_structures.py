@@ -128,12 +128,12 @@ def test_serpentine_alternates() -> None:
 def test_bending_shipped_trends() -> None:
     # the regularised scene (crossed 0.025 m): steady bend 0.52 / 2.37 deg (m = 2) and
     # 0.41 / 1.84 deg (m = 4) at delta_chi = 250 / 1000 Pa (benchmarks/README.md); 3 min
-    _check_bending(_scene("bending.toml"), [2, 4], [250.0, 1000.0])
+    _check_bending(_scene("length/bending.toml"), [2, 4], [250.0, 1000.0])
 
 
 @pytest.mark.slow
 def test_bending_shipped_is_mesh_objective() -> None:
-    s = _scene("bending.toml")
+    s = _scene("length/bending.toml")
     assert s.model.length == 0.027
     assert s.geometry.mesher == "crossed"
     assert s.solver.accuracy == 0.05
@@ -148,7 +148,7 @@ def test_bending_shipped_is_mesh_objective() -> None:
     assert bend == pytest.approx(0.8186, rel=0.01), bend
     # half the mesh size and half the accuracy, cut at t = 0.03 s (front at 1.27 m, past
     # the steady window's start): the issue's 5 %
-    fine = _scene("bending.toml", 0.0125, mesher="crossed")
+    fine = _scene("length/bending.toml", 0.0125, mesher="crossed")
     fine = dc.replace(fine, time=dc.replace(fine.time, t_end=0.03),
                       solver=dc.replace(fine.solver, accuracy=0.025))
     rf = simulate(fine, None, progress=False)
@@ -157,7 +157,7 @@ def test_bending_shipped_is_mesh_objective() -> None:
 
 @pytest.mark.slow
 def test_accelerating_shipped() -> None:
-    s = _scene("accelerating.toml")
+    s = _scene("length/accelerating.toml")
     assert s.model.length == 0.027
     assert s.solver.adapt_mesh
     # adaptive at accuracy 0.05: the front gains 1.60x over the slab (the former uniform
@@ -172,7 +172,7 @@ def test_accelerating_shipped() -> None:
 
 @pytest.mark.slow
 def test_or_gate_shipped() -> None:
-    s = _scene("or_gate.toml")
+    s = _scene("length/or_gate.toml")
     assert s.model.length == 0.027
     assert s.solver.adapt_mesh
     assert s.defects  # the crotch's defect, kept on its polyline by every remesh
@@ -188,7 +188,7 @@ def test_or_gate_window_shipped(chi_s: float, out: bool, runs_back: bool) -> Non
     # the front stops at A's own band), its upper edge in 2325-2400 Pa (above it the front
     # also runs back up input B). The points lie 10-17 % outside the edges and mid-window:
     # room for gmsh versions' meshes and remesh times
-    s = _scene("or_gate.toml")
+    s = _scene("length/or_gate.toml")
     assert s.logic is not None
     case = dc.replace(s, impact=(s.logic.inputs["A"],),
                       designs={**s.designs, "barrier": design_quartic(chi_s, name="barrier")})
@@ -200,7 +200,7 @@ def test_or_gate_window_shipped(chi_s: float, out: bool, runs_back: bool) -> Non
 
 @pytest.mark.slow
 def test_comb_shipped() -> None:
-    s = _scene("timed_comb.toml")
+    s = _scene("length/timed_comb.toml")
     assert s.model.length == 0.027
     assert s.solver.adapt_mesh
     arr = _check_comb(s)
@@ -214,7 +214,7 @@ def test_comb_shipped() -> None:
 
 @pytest.mark.slow
 def test_serpentine_shipped_is_mesh_objective() -> None:
-    s = _scene("serpentine.toml")
+    s = _scene("length/serpentine.toml")
     assert s.model.length == 0.027
     lat = _check_serpentine(s).monitors["lateral"]
     # ell = 0.027 m, crossed 0.025 m, error-controlled dt: swings [-1, 1, -1, 1], max
@@ -224,7 +224,7 @@ def test_serpentine_shipped_is_mesh_objective() -> None:
     # the same swings, the issue's 5 %
     assert lat["deflection_signs"] == [-1, 1, -1, 1], lat["deflection_signs"]
     assert lat["max_deflection"] == pytest.approx(0.01585, rel=0.01), lat["max_deflection"]
-    fine = _scene("serpentine.toml", 0.0125, mesher="crossed")
+    fine = _scene("length/serpentine.toml", 0.0125, mesher="crossed")
     fine = dc.replace(fine, solver=dc.replace(fine.solver, accuracy=0.025))
     fine = simulate(fine, None, progress=False).monitors["lateral"]
     assert fine["deflection_signs"] == lat["deflection_signs"], fine["deflection_signs"]

@@ -114,7 +114,7 @@ def test_shipped_regularised_strip_front_velocity_and_width():
     from continuum.scene import load_scene
 
     root = Path(__file__).resolve().parents[2]
-    sc = load_scene(root / "scenes" / "strip.toml")
+    sc = load_scene(root / "scenes" / "length" / "strip.toml")
     assert sc.model.length == 0.027
     res = simulate(sc, progress=False)
     assert res.status == "completed"
