@@ -16,7 +16,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellfea.material import Material
-from cellfea.provenance import Provenance
+from core.jsonio import write_json
+from core.provenance import Provenance
 
 if TYPE_CHECKING:
     from cellfea.material import AnyMaterial
@@ -41,6 +42,7 @@ _ARRAYS = (
     "branch_switch",
     "stored",
     "dissipated",
+    "polish",
 )
 
 
@@ -77,6 +79,11 @@ class EnergyCurve:
         contact) and the plastic dissipation since the virgin state [Pa];
         ``W = stored + dissipated`` is the work done along the path
         (``docs/plasticity.md``). Files written before they existed load with ``(0,)``.
+    polish
+        ``(n,)`` the outcome of the stress polish at each point, a
+        :class:`cellfea.polish.PolishStatus` (0: polished, the residual at or below
+        ``POLISH_RTOL f_ref``; otherwise the code says why not). Files written before it
+        existed load with ``(0,)``.
     material
         The sheet material, :class:`cellfea.material.Material` (neo-Hookean) or
         :class:`cellfea.plasticity.J2Material` (its JSON records the model and table).
@@ -106,6 +113,7 @@ class EnergyCurve:
     branch_switch: NDArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     stored: NDArray = field(default_factory=lambda: np.zeros(0))
     dissipated: NDArray = field(default_factory=lambda: np.zeros(0))
+    polish: NDArray = field(default_factory=_empty_int)
     geometry: dict[str, Any] = field(default_factory=dict)
     provenance: Provenance = field(default_factory=Provenance)
     schema: int = SCHEMA
@@ -230,7 +238,7 @@ class EnergyCurve:
         }
 
     def save(self, stem: str | Path) -> None:
-        """Write ``stem.npz`` (arrays) and ``stem.json`` (metadata).
+        """Write ``stem.npz`` (arrays) and ``stem.json`` (metadata, standard JSON, atomically).
 
         ``stem`` may contain dots (``b0.06_c0.01``): only a trailing ``.npz``/``.json``
         is taken as a suffix.
@@ -238,7 +246,7 @@ class EnergyCurve:
         npz, js = _paths(stem)
         npz.parent.mkdir(parents=True, exist_ok=True)
         np.savez(npz, **{k: np.asarray(getattr(self, k)) for k in _ARRAYS})
-        js.write_text(json.dumps(self._meta(), indent=2, sort_keys=True))
+        write_json(js, self._meta(), sort_keys=True)
         logger.debug("saved EnergyCurve to %s.{npz,json}", stem)
 
     @classmethod

@@ -267,7 +267,8 @@ def sweep(
     while direction * (eps1 - pt.eps) > 1e-12 * max(1.0, abs(eps1)):
         d = min(d, abs(eps1 - pt.eps))
         res, eps, mismatch, cut, d = _increment(problem, pt, direction, d, sizes, step + 1, branch)
-        res = polish(problem, res, eps)  # the stress as good as the energy (cellfea.polish)
+        pol = polish(problem, res, eps)  # the stress as good as the energy (cellfea.polish)
+        res = pol.result
         step += 1
         pt = PathPoint(q=res.q, eps=eps, ev=res.ev, lu=res.lu, history=res.ev.history)
         problem.set_history(pt.history)  # the accepted step commits its history
@@ -285,6 +286,7 @@ def sweep(
                 n_neg=res.n_neg,
                 switch=switch,
                 mismatch=mismatch,
+                polish=int(pol.status),
             )
         )
         _log_step(step, branch, pt, res, switch, A)

@@ -1,4 +1,4 @@
-r"""A stress as good as the energy: one extra Newton step at each converged point.
+r"""A stress as good as the energy: extra Newton steps at each converged point.
 
 Newton stops at ``|r| <= rtol mu sqrt(A)`` with a small decrement. The energy's error is
 second order in the residual, ``Pi(q) - Pi(q*) = r^T K^{-1} r / 2``, but the homogenised
@@ -10,19 +10,27 @@ stress is first order: with the exact equilibrium ``q* = q - K^{-1} r``,
 
 and the reduced tangent of a cell near a mechanism is ill-conditioned (about 3e7 on the
 default cell), so the recorded ``P`` missed ``dW/deps`` by about 1e-3 while ``W`` was good
-to 1e-8. :func:`polish` takes up to two full Newton steps ``q <- q - K^{-1} r`` with the
-factor Newton already holds and evaluates there: ``P`` (and ``W``) then carry the
-second-order error only (``tr P`` within 8e-8 of ``dW/deps`` along the default cell's path
-on a coarse mesh, against 2e-3 before; tests/cellfea/test_polish.py and
-tests/cellfea/test_cell_checks.py). The path (:func:`cellfea.path.sweep`) polishes every
-converged increment.
+to 1e-8. :func:`polish` takes full Newton steps ``q <- q - K^{-1} r`` until the residual
+is at most :data:`POLISH_RTOL` ``f_ref``; ``P`` (and ``W``) then carry the second-order
+error only.
+
+The first step uses the factor Newton hands on. That factor is of the tangent of the
+last full Newton step, not of the converged state: it gains a factor 10 to 1000 per
+step, and near a fold or a contact change less than 10 (residuals left at 4e-8 to 6e-8
+on the default cell's coarse path), or the step raises the energy. Where a step with it
+is rejected or gains less than a factor 100 short of the target, the tangent is
+factored afresh at the current state, once, and the steps go on with that factor (a
+fresh factor takes a residual of 1e-7 to 1e-12 in one step). The outcome is a :class:`PolishStatus` per
+point, which the path records (``EnergyCurve.polish``): a point is either polished, or
+the record says why not.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import replace
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, replace
+from enum import IntEnum
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -30,56 +38,163 @@ if TYPE_CHECKING:
     from cellfea.newton import NewtonResult
     from cellfea.problem import CellProblem
 
-__all__ = ["polish"]
+__all__ = ["POLISH_RTOL", "PolishStatus", "Polished", "polish"]
 
 logger = logging.getLogger(__name__)
 
+POLISH_RTOL = 1e-10  # [-] residual |r| / f_ref at which a point counts as polished
+_ROUNDOFF = 1e-12  # a step may raise the energy by this much relative to |Pi| (round-off)
 
-def polish(problem: CellProblem, res: NewtonResult, eps: float, steps: int = 2) -> NewtonResult:
-    """Up to ``steps`` full Newton steps from the converged ``res`` at ``eps``.
 
-    The steps use the factor ``res`` hands on (of the unshifted tangent where that was
-    indefinite). A step is kept only if the residual falls and the energy does not rise
-    beyond round-off; the polishing stops at the first step that does not (``res``
-    unchanged if the first does not) or that gains less than a factor 10 on the residual.
+class PolishStatus(IntEnum):
+    """The outcome of :func:`polish` at one point (the curve records the integer)."""
+
+    POLISHED = 0  #: residual at or below POLISH_RTOL f_ref
+    FLOOR = 1  #: the steps lowered the residual but stopped above the target (round-off)
+    ENERGY_ROSE = 2  #: a step with a fresh factor raised the energy beyond round-off
+    RESIDUAL_ROSE = 3  #: a step with a fresh factor did not lower the residual
+    INADMISSIBLE = 4  #: a step with a fresh factor inverted an element (J <= 0)
+    NOT_CONVERGED = 5  #: the point was not converged: nothing done
+    NO_FACTOR = 6  #: no factor at hand and none could be made
+
+    @property
+    def reason(self) -> str:
+        """The outcome in words."""
+        return _REASONS[self]
+
+
+_REASONS = {
+    PolishStatus.POLISHED: f"residual at or below {POLISH_RTOL:g} f_ref",
+    PolishStatus.FLOOR: "the residual fell but stopped above the target: the round-off floor "
+    "of the tangent",
+    PolishStatus.ENERGY_ROSE: "a Newton step with a fresh factor raised the energy",
+    PolishStatus.RESIDUAL_ROSE: "a Newton step with a fresh factor did not lower the residual",
+    PolishStatus.INADMISSIBLE: "a Newton step with a fresh factor inverted an element",
+    PolishStatus.NOT_CONVERGED: "the point was not converged",
+    PolishStatus.NO_FACTOR: "no factor of the tangent",
+}
+
+
+@dataclass(frozen=True)
+class Polished:
+    """What :func:`polish` did at one point.
+
+    Attributes
+    ----------
+    result
+        The polished Newton result (``q``, ``ev``, ``residual``; its factor stays the one
+        Newton handed on).
+    status
+        The outcome.
+    residual0
+        ``|r| / f_ref`` before polishing.
+    steps
+        Newton steps taken.
+    refactored
+        The tangent was factored afresh at a polished state.
+    """
+
+    result: NewtonResult
+    status: PolishStatus
+    residual0: float
+    steps: int
+    refactored: bool
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable record (without the result)."""
+        return {
+            "status": self.status.name.lower(),
+            "reason": self.status.reason,
+            "residual0": self.residual0,
+            "residual": float(self.result.residual),
+            "steps": self.steps,
+            "refactored": self.refactored,
+        }
+
+
+def _step(problem: CellProblem, res: NewtonResult, lu: Any, eps: float):
+    """One Newton step with ``lu``: ``(evaluation, q, failure status or None)``."""
+    q1 = res.q - lu.solve(res.ev.r)
+    try:
+        ev1 = problem.evaluate(q1, eps)
+    except FloatingPointError:
+        return None, q1, PolishStatus.INADMISSIBLE
+    if not (np.isfinite(ev1.Pi) and ev1.J_min > 0):
+        return None, q1, PolishStatus.INADMISSIBLE
+    rn0, rn1 = float(np.linalg.norm(res.ev.r)), float(np.linalg.norm(ev1.r))
+    if not (np.isfinite(rn1) and rn1 < rn0):
+        return ev1, q1, PolishStatus.RESIDUAL_ROSE
+    if ev1.Pi > res.ev.Pi + _ROUNDOFF * max(abs(res.ev.Pi), 1e-300):
+        return ev1, q1, PolishStatus.ENERGY_ROSE
+    return ev1, q1, None
+
+
+def polish(
+    problem: CellProblem,
+    res: NewtonResult,
+    eps: float,
+    steps: int = 3,
+    rtol: float = POLISH_RTOL,
+) -> Polished:
+    """Newton steps from the converged ``res`` at ``eps`` until ``|r| <= rtol f_ref``.
+
+    A step is kept only if the residual falls and the energy does not rise beyond
+    round-off. The first steps use the factor ``res`` hands on (of the unshifted tangent
+    where that was indefinite); when a step with it is rejected or gains less than a
+    factor 100 short of the target, the tangent is factored afresh at the current state
+    (once) and the steps go on with that factor.
 
     Parameters
     ----------
     problem
         The discretised cell.
     res
-        A converged :class:`cellfea.newton.NewtonResult` (others are returned as they are).
+        A converged :class:`cellfea.newton.NewtonResult` (others are returned as they are,
+        ``NOT_CONVERGED``).
     eps
         Its strain.
     steps
-        Most Newton steps (the second takes the residual that the factor of a slightly
-        different tangent left: 1.5e-6 -> below 1e-6 on the default cell's stress).
+        Most Newton steps kept.
+    rtol
+        The target ``|r| / f_ref`` (default :data:`POLISH_RTOL`).
 
     Returns
     -------
-    NewtonResult
-        With the polished ``q``, ``ev`` and ``residual`` (the factor stays that of ``res``).
+    Polished
     """
     if not res.converged or res.ev is None:
-        return res
+        return Polished(res, PolishStatus.NOT_CONVERGED, float(res.residual), 0, False)
+    r0 = float(np.linalg.norm(res.ev.r)) / problem.f_ref
     lu = res.lu_K if (res.n_neg and res.lu_K is not None) else res.lu
-    if lu is None:
-        return res
-    for _ in range(steps):
+    fresh = False
+    n = 0
+    status = PolishStatus.POLISHED
+    while n < steps:
         rn0 = float(np.linalg.norm(res.ev.r))
-        if rn0 == 0.0:
+        if rn0 <= rtol * problem.f_ref:
             break
-        q1 = res.q - lu.solve(res.ev.r)
+        fail = PolishStatus.NO_FACTOR
+        if lu is not None:
+            ev1, q1, fail = _step(problem, res, lu, eps)
+        if fail is None:
+            n += 1
+            rn1 = float(np.linalg.norm(ev1.r))
+            res = replace(res, q=q1, ev=ev1, residual=rn1 / problem.f_ref)
+            if fresh or rn1 <= max(0.01 * rn0, rtol * problem.f_ref):
+                continue
+        elif fresh:
+            status = fail
+            break
+        # the held factor is of another tangent: factor the one of the current state
         try:
-            ev1 = problem.evaluate(q1, eps)
-        except FloatingPointError:
+            lu, fresh = problem.factor(parts=res.ev.parts), True
+        except (RuntimeError, np.linalg.LinAlgError):
+            status = PolishStatus.NO_FACTOR
             break
-        rn1 = float(np.linalg.norm(ev1.r))
-        roundoff = 1e-12 * max(abs(res.ev.Pi), 1e-300)
-        if not (np.isfinite(rn1) and rn1 < rn0 and ev1.Pi <= res.ev.Pi + roundoff):
-            logger.debug("polish at eps %.6g rejected: |r| %.3e -> %.3e", eps, rn0, rn1)
-            break
-        res = replace(res, q=q1, ev=ev1, residual=rn1 / problem.f_ref)
-        if rn1 > 0.1 * rn0:
-            break
-    return res
+    if status is PolishStatus.POLISHED and res.residual > rtol:
+        status = PolishStatus.FLOOR
+    out = Polished(res, status, r0, n, fresh)
+    if status is not PolishStatus.POLISHED:
+        logger.info("polish at eps %.6g: %s (|r|/f_ref %.2e -> %.2e, %d steps)", eps,
+                    status.reason, r0, res.residual, n)
+    return out

@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellfea.curve import EnergyCurve
-from cellfea.provenance import Provenance
+from core.provenance import Provenance
 
 if TYPE_CHECKING:
     from cellfea.material import AnyMaterial
@@ -52,6 +52,9 @@ class StepRecord:
         The point lies on another branch than the one before (energy jump).
     mismatch
         Relative miss of the trapezoidal Hill-Mandel estimate of ``W``.
+    polish
+        Outcome of the stress polish (:class:`cellfea.polish.PolishStatus`; 0: polished,
+        which the rest state, at zero residual, is).
     stored, dissipated
         Elastoplastic cells: stored energy (elastic and contact) and plastic dissipation
         since the virgin state per cell area [Pa], ``W = stored + dissipated``; NaN for an
@@ -70,6 +73,7 @@ class StepRecord:
     n_neg: int
     switch: bool
     mismatch: float
+    polish: int = 0
     stored: float = float("nan")
     dissipated: float = float("nan")
 
@@ -146,6 +150,7 @@ class PathRecord:
             branch_switch=col("switch", bool),
             stored=stored,
             dissipated=dissipated,
+            polish=col("polish", np.int64),
             material=material,
             geometry=geometry,
             provenance=provenance,

@@ -56,7 +56,7 @@ _MAX_ITER = 40
 
 
 def relax_tight(problem: CellProblem, q: NDArray, eps: float) -> NewtonResult:
-    """Newton at ``eps`` from ``q`` to ``|r| <= 1e-10 f_ref``, then polished.
+    """Newton at ``eps`` from ``q`` to ``|r| <= 1e-10 f_ref``, then polished to ``1e-13``.
 
     Raises
     ------
@@ -69,7 +69,7 @@ def relax_tight(problem: CellProblem, q: NDArray, eps: float) -> NewtonResult:
                  test=test)
     if not res.converged:
         raise CellSolveError(f"relax_tight: eps = {eps:.10g}: {res.message}")
-    return polish(problem, res, eps, steps=3)
+    return polish(problem, res, eps, rtol=1e-13).result
 
 
 def stress_slope(problem: CellProblem, res: NewtonResult, eps: float) -> tuple[float, NDArray]:

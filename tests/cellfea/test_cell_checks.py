@@ -25,6 +25,7 @@ from cellfea.material import Material
 from cellfea.newton import factor_pd
 from cellfea.options import StepSizes
 from cellfea.path import PathPoint, sweep
+from cellfea.polish import Polished, PolishStatus
 from cellfea.records import PathRecord
 from cellfea.solve import CellProblem, SolverOptions, solve_cell
 from cellfea.states import PathStates, contact_fields
@@ -105,7 +106,8 @@ def barrier_segment():
     p_old = CellProblem(old, mat, SolverOptions())
     slits = _segment(p_old, _point(p_old, at22.q, 0.22), 0.24, 0.01)
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(cellfea.path, "polish", lambda problem, res, eps: res)
+        mp.setattr(cellfea.path, "polish",
+                   lambda problem, res, eps: Polished(res, PolishStatus.NOT_CONVERGED, 0, 0, False))
         raw = _segment(prob, _point(prob, at22.q, 0.22), 0.23, 0.01)
     return g, prob, new, slits, raw
 
@@ -125,11 +127,15 @@ def test_ligament_sides_keep_the_penetration_below_two_percent_at_the_barrier(ba
 @pytest.mark.timeout(300)
 def test_recorded_stress_at_the_barrier_is_the_derivative_of_the_energy(barrier_segment):
     _, prob, (rec, states), _, (raw, _) = barrier_segment
-    i = 0  # eps 0.23: ligament contact active, just before the barrier
-    fd = energy_slope_fd(prob, states.q[i], states.eps[i])
-    # measured 4e-8 polished; the Newton state's stress alone misses by 2.7e-4
-    assert np.trace(rec.steps[i].P) == pytest.approx(fd, rel=1e-6)
-    assert abs(np.trace(raw.steps[i].P) / fd - 1) > 1e-5
+    # every state of the path across the barrier (ligament contact active from 0.2275)
+    for step, q, eps in zip(rec.steps, states.q, states.eps, strict=True):
+        assert step.polish == PolishStatus.POLISHED, (eps, step.residual)
+        fd = energy_slope_fd(prob, q, eps)
+        # measured 4e-8 polished
+        assert np.trace(step.P) == pytest.approx(fd, rel=1e-6), eps
+    # the Newton state's stress alone misses by 2.7e-4 at eps 0.23
+    fd = energy_slope_fd(prob, states.q[0], states.eps[0])
+    assert abs(np.trace(raw.steps[0].P) / fd - 1) > 1e-5
 
 
 @pytest.mark.timeout(300)

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from cellfea.homogenise import energy_slope_fd, relaxed_energy
 from cellfea.material import Material
-from cellfea.newton import DecrementTest, newton
-from cellfea.polish import polish
+from cellfea.newton import DecrementTest, factor_pd, newton
+from cellfea.polish import POLISH_RTOL, PolishStatus, polish
 from cellfea.solve import CellProblem, SolverOptions, solve_cell
 from cellfea.states import PathStates
 from cellfea.testmeshes import slit_cell
@@ -20,9 +22,14 @@ def test_recorded_stress_is_the_derivative_of_the_energy_along_the_path():
     states = PathStates()
     curve = solve_cell(mesh, m, 0.1, on_point=states)
     prob = CellProblem(mesh, m, SolverOptions())
-    for i in range(2, curve.n, 6):
+    # every point polished, and so recorded
+    assert curve.polish.shape == (curve.n,)
+    assert np.all(curve.polish == PolishStatus.POLISHED), curve.polish
+    assert np.all(curve.residual <= POLISH_RTOL), curve.residual.max()
+    for i in range(1, curve.n):
         fd = energy_slope_fd(prob, states.q[i], states.eps[i])
-        assert np.trace(curve.P[i]) == pytest.approx(fd, rel=1e-6)
+        # Richardson differences of W: truncation and round-off below 1e-8 of the stress
+        assert np.trace(curve.P[i]) == pytest.approx(fd, rel=1e-6), (i, curve.eps_vol[i])
 
 
 def test_polish_turns_a_loose_state_into_a_tight_stress():
@@ -34,7 +41,9 @@ def test_polish_turns_a_loose_state_into_a_tight_stress():
     assert res.converged
     P_t = prob.evaluate(relaxed_energy(prob, res.q, eps, np.zeros((2, 2)))[1], eps).dPi_dFbar
     err0 = np.linalg.norm(res.ev.dPi_dFbar - P_t) / np.linalg.norm(P_t)
-    pol = polish(prob, res, eps)
+    out = polish(prob, res, eps)
+    assert out.status is PolishStatus.POLISHED
+    pol = out.result
     err1 = np.linalg.norm(pol.ev.dPi_dFbar - P_t) / np.linalg.norm(P_t)
     # the loose state's stress is off by 5e-5; one Newton step: 5e-7 (measured)
     assert err0 > 1e-5
@@ -47,4 +56,22 @@ def test_polish_leaves_unconverged_results_alone():
     prob = CellProblem(slit_cell(4, 0.01), Material.latex(), SolverOptions())
     res = newton(prob, np.zeros(prob.n_dofs), 0.05, 1)
     assert not res.converged
-    assert polish(prob, res, 0.05) is res
+    out = polish(prob, res, 0.05)
+    assert out.result is res
+    assert out.status is PolishStatus.NOT_CONVERGED
+    assert out.steps == 0
+
+
+def test_a_factor_of_another_tangent_is_replaced():
+    # the factor handed on is the rest state's: its steps gain little at eps 0.08 on the
+    # slit cell, so the tangent is factored afresh there
+    prob = CellProblem(slit_cell(8, 0.01), Material.latex(), SolverOptions())
+    eps = 0.08
+    res = newton(prob, np.zeros(prob.n_dofs), eps, 40)
+    assert res.converged
+    stale = replace(res, lu=factor_pd(prob.evaluate(np.zeros(prob.n_dofs), 0.0), prob.factor).lu)
+    out = polish(prob, stale, eps)
+    assert out.status is PolishStatus.POLISHED, out.to_dict()
+    assert out.refactored
+    assert out.result.residual <= POLISH_RTOL
+    assert out.to_dict()["status"] == "polished"
