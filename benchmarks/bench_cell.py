@@ -34,8 +34,8 @@ from scipy.optimize import brentq
 
 from cellfea.geometry import CellGeometry, build_cell_mesh
 from cellfea.material import Material
-from cellfea.provenance import git_describe
 from cellfea.solve import CellSolveError, SolverOptions, solve_cell
+from core.provenance import git_describe
 
 logger = logging.getLogger("bench_cell")
 

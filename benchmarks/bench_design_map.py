@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cellfea.provenance import git_describe
+from core.provenance import git_describe
 from fitting.maps.design_map import DaskExecutor, LocalExecutor, axis, sweep
 from fitting.maps.map_points import analytic_point
 

@@ -26,9 +26,9 @@ from typing import Any
 
 import numpy as np
 
-from cellfea.provenance import git_describe
 from continuum.scene import load_scene
 from continuum.simulate import simulate
+from core.provenance import git_describe
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 NAMES = ("strip", "bending", "accelerating", "or_gate", "timed_comb", "serpentine",

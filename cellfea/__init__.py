@@ -1,22 +1,25 @@
 """cellfea: finite-strain plane-stress FEA of the bistable kirigami cell.
 
 Gives the energy density ``W(eps_vol)`` of a periodic cell under
-``Fbar = (1 + eps_vol) I``.
+``Fbar = (1 + eps_vol) I``. One cell computation is a :class:`CellJob`, run by
+:func:`run_cell`.
 """
 
 from cellfea.cellmesh import CellMesh, ContactPair
 from cellfea.curve import EnergyCurve
 from cellfea.geometry import CellGeometry, build_cell_mesh
+from cellfea.job import CellJob, CellRun, MeshSpec, SweepSpec, run_cell
 from cellfea.kinematics import Compatibility, RigidState, classify, frustration, frustration_curve
 from cellfea.material import Material
 from cellfea.pattern import CutPattern, Hinge, Piece, Slit, bistable_supercell
-from cellfea.provenance import Provenance, git_describe, hash_inputs, samm_version
 from cellfea.solve import CellProblem, CellSolveError, SolverOptions, solve_cell
 
 __all__ = [
     "CellGeometry",
+    "CellJob",
     "CellMesh",
     "CellProblem",
+    "CellRun",
     "CellSolveError",
     "Compatibility",
     "ContactPair",
@@ -24,18 +27,17 @@ __all__ = [
     "EnergyCurve",
     "Hinge",
     "Material",
+    "MeshSpec",
     "Piece",
-    "Provenance",
     "RigidState",
     "Slit",
     "SolverOptions",
+    "SweepSpec",
     "bistable_supercell",
     "build_cell_mesh",
     "classify",
     "frustration",
     "frustration_curve",
-    "git_describe",
-    "hash_inputs",
-    "samm_version",
+    "run_cell",
     "solve_cell",
 ]

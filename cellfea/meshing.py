@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from cellfea.cellmesh import CellMesh, ContactPair
 from cellfea.pattern import CutPattern
+from core.gmsh_session import gmsh_session
 
 if TYPE_CHECKING:
     from cellfea.geometry import CellGeometry
@@ -134,12 +135,11 @@ def build_cell_mesh(
     The cell boundary runs along three slits, so it crosses material only inside the
     ligaments of those slits; their halves on opposite sides are meshed periodically
     (``gmsh.model.mesh.setPeriodic``), and boundary vertices match under the lattice
-    translations. gmsh runs with ``General.Terminal = 0`` and is finalized on return,
-    also on error (if gmsh was already initialised by the caller, only the model made
-    here is removed).
+    translations. gmsh runs with ``General.Terminal = 0`` in a
+    :func:`core.gmsh_session.gmsh_session` (finalised on return, also on error, with the
+    signal handlers restored); if gmsh was already initialised by the caller, only the
+    model made here is removed.
     """
-    import gmsh
-
     g = geometry
     size_h, size_max = h_hinge * g.c, h_max * g.L
     if not (0 < size_h <= size_max):
@@ -154,9 +154,16 @@ def build_cell_mesh(
             f"hinge_zone = {hinge_zone!r} (x c): need >= 1 (the zone must cover the "
             f"ligament's width), or None for the ball of radius b/2 + c"
         )
-    own = not gmsh.isInitialized()
-    if own:
-        gmsh.initialize(readConfigFiles=False)
+    with gmsh_session(readConfigFiles=False) as gmsh:
+        return _mesh_cell(gmsh, g, (size_h, size_max, grading), h_corner, ligament_contact,
+                          hinge_zone, algorithm, dict(h_hinge=h_hinge, h_max=h_max))
+
+
+def _mesh_cell(gmsh: Any, g: CellGeometry, size: tuple[float, float, float],
+               h_corner: float | None, ligament_contact: bool, hinge_zone: float | None,
+               algorithm: int, rel: dict[str, float]) -> CellMesh:
+    """:func:`build_cell_mesh` in an open gmsh session: its own model, removed on return."""
+    size_h, size_max, grading = size
     gmsh.option.setNumber("General.Terminal", 0)
     model_name = f"samm-cell-{id(g)}"
     gmsh.model.add(model_name)
@@ -177,18 +184,14 @@ def build_cell_mesh(
         hinge_groups = _hinge_groups(cut.pattern, faces) if ligament_contact else None
         contact = _contact_pairs(gmsh, cut.pattern, faces.groups, index, hinge_groups)
         subdomains = _subdomains(g, cut, p, t)
-        sizes = dict(h_hinge=h_hinge, h_max=h_max, grading=grading, size_h=size_h,
-                     hinge_zone=hinge_zone)  # fmt: skip
+        sizes = dict(**rel, grading=grading, size_h=size_h, hinge_zone=hinge_zone)
         meta = _meta(gmsh, g, p, t, sizes, size_max, algorithm, n_periodic)
         return CellMesh(
             p=p, t=t, lattice=cut.A.copy(), contact=contact, subdomains=subdomains, meta=meta
         )
     finally:
-        if own:
-            gmsh.finalize()
-        else:
-            gmsh.model.setCurrent(model_name)
-            gmsh.model.remove()
+        gmsh.model.setCurrent(model_name)
+        gmsh.model.remove()
 
 
 @dataclass(frozen=True)

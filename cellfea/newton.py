@@ -31,7 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from cellfea.linalg import Factor, Factoriser
+from core.ldl import SUPERLU_SYMMETRIC_NARROW, Factor, KeptPatternLDL
 
 if TYPE_CHECKING:
     from cellfea.problem import CellProblem, Evaluation
@@ -64,7 +64,7 @@ class Factorisation:
     lu_K: Factor | None  # the factor of the unshifted K when indefinite, else None
 
 
-def factor_pd(ev: Evaluation, factor: Factoriser) -> Factorisation:
+def factor_pd(ev: Evaluation, factor: KeptPatternLDL) -> Factorisation:
     """Factor ``K``; if indefinite, shift by ``tau diag|K|`` until positive definite.
 
     The factor of the unshifted, indefinite ``K`` is kept too: its negative-curvature
@@ -92,7 +92,7 @@ def negative_curvature_direction(K: sp.csc_matrix, lu: Factor | None = None) -> 
     ``lu`` defaults to a fresh SuperLU factorisation of ``K``.
     """
     if lu is None:
-        lu = Factoriser("superlu")(K)
+        lu = KeptPatternLDL("superlu", SUPERLU_SYMMETRIC_NARROW)(K)
     return lu.negative_curvature_direction(K)
 
 
@@ -231,7 +231,7 @@ class _Iterate:
         )
 
 
-FactoriseFn = Callable[["Evaluation", Factoriser], Factorisation]
+FactoriseFn = Callable[["Evaluation", KeptPatternLDL], Factorisation]
 LineSearchFn = Callable[..., tuple[float, int]]
 
 

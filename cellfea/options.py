@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from numpy.typing import NDArray
 
 from cellfea.curve import EnergyCurve
-from cellfea.linalg import BACKENDS
+from core.ldl import BACKENDS
 
 __all__ = ["CellSolveError", "SolverOptions", "StepSizes"]
 
@@ -66,7 +66,7 @@ class SolverOptions:
         median contact segment length.
     linear_solver
         Factorisation of the tangent: ``"auto"`` (qdldl's LDL^T when installed, else
-        SuperLU), ``"qdldl"`` or ``"superlu"`` (:mod:`cellfea.linalg`).
+        SuperLU), ``"qdldl"`` or ``"superlu"`` (:mod:`core.ldl`).
     gap_max_factor
         Penetrations beyond ``gap_max_factor * h_c`` are not contact (the penalty tapers
         to zero, C1, from half of that). Real penetrations reach about ``0.25 h_c``

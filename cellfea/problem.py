@@ -49,12 +49,12 @@ from cellfea.kernels import (
     plastic_element_energy,
     plastic_element_residual_tangent,
 )
-from cellfea.linalg import Factoriser, assemble_parts
 from cellfea.material import Material
 from cellfea.newton import newton
 from cellfea.options import CellSolveError, SolverOptions
 from cellfea.periodic import PeriodicMap, build_periodic_map
 from cellfea.plasticity import J2Material, PlasticHistory
+from core.ldl import SUPERLU_SYMMETRIC_NARROW, KeptPatternLDL, assemble_parts
 
 __all__ = ["CellProblem", "Evaluation"]
 
@@ -74,7 +74,7 @@ class Evaluation:
     penetration: float
     n_contacts: int
     # the tangent as (elastic part with the mesh's fixed pattern, contact rows, cols,
-    # values): what the factoriser reads (cellfea.linalg.Factoriser)
+    # values): what the factoriser reads (core.ldl.KeptPatternLDL)
     parts: tuple[sp.csc_matrix, NDArray, NDArray, NDArray]
     # elastoplastic problems only (None for an elastic one): stored energy (psi and
     # contact) and dissipation since the virgin state [J/m], and the trial history of
@@ -154,7 +154,7 @@ class CellProblem:
         )
         self.search = prepare_search(self.surfaces)
         self.f_ref = material.mu * np.sqrt(self.cell_area)
-        self.factor = Factoriser(options.linear_solver)
+        self.factor = KeptPatternLDL(options.linear_solver, SUPERLU_SYMMETRIC_NARROW)
         self.history: PlasticHistory | None = None
         self._Phi_n = _NO_VALUE
         if isinstance(material, J2Material):

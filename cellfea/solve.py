@@ -42,8 +42,8 @@ from cellfea.options import CellSolveError, SolverOptions, StepSizes
 from cellfea.path import PathPoint, past_crossing, sweep
 from cellfea.plasticity import J2Material
 from cellfea.problem import CellProblem
-from cellfea.provenance import Provenance, hash_inputs
 from cellfea.records import PathRecord, StepRecord
+from core.provenance import Provenance, hash_inputs
 
 __all__ = [
     "CellProblem",

@@ -23,9 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from continuum.output import write_json
 from continuum.scene import Scene
 from continuum.simulate import simulate
+from core.jsonio import write_json
 
 __all__ = ["FrontMap", "FrontMapRow", "front_map", "plot_front_map", "strip_case"]
 

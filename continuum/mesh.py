@@ -32,6 +32,7 @@ from continuum.scene import (
     Scene,
     SceneError,
 )
+from core.gmsh_session import gmsh_session
 from fitting import DoubleWell, DoubleWellError
 
 __all__ = [
@@ -54,15 +55,10 @@ Segment = tuple[tuple[float, float], tuple[float, float]]
 
 @contextlib.contextmanager
 def _gmsh_session() -> Iterator[object]:
-    import gmsh
-
-    gmsh.initialize(interruptible=False)
-    try:
+    with gmsh_session(interruptible=False) as gmsh:
         gmsh.option.setNumber("General.Terminal", 0)
         gmsh.option.setNumber("General.Verbosity", 1)
         yield gmsh
-    finally:
-        gmsh.finalize()
 
 
 def add_geometry(occ: Any, geom: Geometry, lines: tuple[Segment, ...] = ()) -> None:

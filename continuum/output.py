@@ -10,7 +10,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from continuum.model import CSTMesh
-from fitting.io import jsonable, write_json, write_vtu
+from core.jsonio import jsonable
+from fitting.io import write_vtu
 
 __all__ = [
     "VtuSeries",
@@ -20,7 +21,6 @@ __all__ = [
     "plot_snapshots",
     "plot_xt",
     "quantity",
-    "write_json",
     "write_vtu",
 ]
 

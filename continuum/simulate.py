@@ -56,7 +56,6 @@ from continuum.output import (
     plot_snapshots,
     plot_xt,
     quantity,
-    write_json,
 )
 from continuum.preflight import preflight
 from continuum.scene import Scene, SceneError
@@ -68,7 +67,8 @@ from continuum.timestep import (
     speed_error,
     time_controller,
 )
-from fitting.io import samm_version
+from core.jsonio import write_json
+from core.provenance import samm_version
 
 __all__ = [
     "RunStatus",

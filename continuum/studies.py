@@ -28,9 +28,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from continuum.output import write_json
 from continuum.scene import Box, Scene, SceneError
 from continuum.simulate import SimulationResult, simulate
+from core.jsonio import write_json
 from fitting import DoubleWell, DoubleWellError, fit_quartic_to_features
 
 __all__ = [

@@ -330,7 +330,7 @@ class DoubleWell:
 
     def save(self, path: str | Path) -> None:
         """Write standard JSON to ``path`` (non-finite numbers in ``fit`` become null)."""
-        from fitting.io import write_json
+        from core.jsonio import write_json
 
         write_json(path, self.to_dict())
 

@@ -346,8 +346,9 @@ def run(args: argparse.Namespace) -> int:
     3 on an internal error (:mod:`pipelines.errors`).
     """
     from cellfea.job import run_cell
-    from cellfea.provenance import Provenance
-    from fitting.io import write_json, write_vtu
+    from core.jsonio import write_json
+    from core.provenance import Provenance
+    from fitting.io import write_vtu
     from pipelines.errors import check_cell_cost
 
     try:
@@ -452,7 +453,7 @@ def _store_verdict(path: Path, feat: Any) -> str:
     :meth:`cellfea.curve.EnergyCurve.load` ignores both keys.
     """
     verdict = "unknown" if feat is None else ("bistable" if feat.bistable else "monostable")
-    from fitting.io import write_json
+    from core.jsonio import write_json
 
     meta = json.loads(path.read_text())
     meta.update(verdict=verdict, features_W=None if feat is None else feat.to_dict())

@@ -57,8 +57,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from cellfea.provenance import Provenance
-from fitting.io import check_keys, write_json
+from core.jsonio import write_json
+from core.provenance import Provenance
+from fitting.io import check_keys
 from pipelines.errors import command
 
 if TYPE_CHECKING:

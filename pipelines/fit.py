@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from cellfea.provenance import Provenance, hash_inputs
+from core.provenance import Provenance, hash_inputs
 from fitting.fit import CurveFit, FitError, FitSpec, fit
 from fitting.samples import EnvelopeSamples
 from pipelines.errors import command
@@ -260,7 +260,7 @@ def run(args: argparse.Namespace) -> int:
 
     An internal error is 3 (:func:`pipelines.errors.command`).
     """
-    from fitting.io import write_json
+    from core.jsonio import write_json
     from fitting.maps.map_plots import plot_fit
 
     try:

@@ -78,13 +78,13 @@ from typing import Any
 import numpy as np
 
 from cellfea.job import CellJob, run_cell
-from cellfea.provenance import Provenance
 from continuum.output import quantity
 from continuum.scene import SceneError, scene_from_dict
 from continuum.simulate import RunStatus, simulate
+from core.jsonio import write_json
+from core.provenance import Provenance, samm_version
 from fitting import DoubleWell
 from fitting.fit import CHI_PER_W, CONVENTION, FitError, FitSpec, fit
-from fitting.io import samm_version, write_json
 from fitting.maps import CellCache, LocalExecutor
 from fitting.samples import EnvelopeSamples
 from pipelines.errors import command

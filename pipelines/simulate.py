@@ -10,11 +10,12 @@ import sys
 from importlib import resources
 from pathlib import Path
 
-from cellfea.provenance import Provenance
-from continuum.output import quantity, write_json
+from continuum.output import quantity
 from continuum.preflight import preflight
 from continuum.scene import SceneError, load_scene
 from continuum.simulate import simulate
+from core.jsonio import write_json
+from core.provenance import Provenance
 from pipelines.errors import InputError, command
 
 __all__ = ["add_parser", "main", "run"]

@@ -13,7 +13,7 @@ import pkgutil
 
 import pytest
 
-PACKAGES = ("cellfea", "fitting", "continuum", "pipelines")
+PACKAGES = ("core", "cellfea", "fitting", "continuum", "pipelines")
 
 
 def _modules() -> list[str]:

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from cellfea.provenance import Provenance
+from core.provenance import Provenance
 from fitting.maps.executors import (
     DaskExecutor,
     DesignMapError,

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from fitting.io import atomic_write_text, jsonable
+from core.jsonio import atomic_write_text, jsonable
 from fitting.maps.executors import DesignMapError
 
 __all__ = ["FIELDS", "SCHEMA", "Axis", "DesignMap", "InverseMatch", "axis"]

@@ -38,7 +38,9 @@ import numpy as np
 
 from cellfea.curve import EnergyCurve
 from cellfea.job import CellJob, CellRun
-from fitting.io import atomic_write_text, jsonable, samm_version, write_json, write_vtu
+from core.jsonio import atomic_write_text, jsonable, write_json
+from core.provenance import samm_version
+from fitting.io import write_vtu
 from fitting.maps.executors import PointRecord
 
 __all__ = [

@@ -8,9 +8,9 @@ import pytest
 
 from cellfea.curve import EnergyCurve
 from cellfea.material import Material
-from cellfea.provenance import Provenance
 from cellfea.solve import solve_cell
 from cellfea.testmeshes import block_cell
+from core.provenance import Provenance
 
 
 def _two_branch_curve() -> EnergyCurve:

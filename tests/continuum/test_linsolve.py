@@ -9,7 +9,7 @@ import pytest
 import scipy.sparse as sp
 
 from continuum import linsolve
-from continuum.linsolve import KeptPatternLDL, SuperLU, make_solver
+from continuum.linsolve import LDLSolve, SuperLU, make_solver
 from continuum.mesh import build_mesh, element_properties
 from continuum.scene import SceneError, scene_from_dict
 from continuum.simulate import _initial_target, initial_displacement, simulate
@@ -56,7 +56,7 @@ def tangents(request):
 def test_ldl_matches_superlu_on_real_tangents(tangents):
     """Both are backward-stable direct solves: they differ by at most ~cond(K) eps."""
     _, ks = tangents
-    ldl = KeptPatternLDL()
+    ldl = LDLSolve()
     for k, r in ks:
         x = ldl(k, -r, NewtonRecord())
         ref = SuperLU()(k, -r, NewtonRecord())
@@ -64,22 +64,22 @@ def test_ldl_matches_superlu_on_real_tangents(tangents):
         assert np.linalg.norm(k @ x + r) <= 1e-12 * np.linalg.norm(r) * max(1.0, cond * EPS * 1e4)
         # forward error of two backward-stable solves: <= c n cond eps; 100 cond eps here
         assert np.linalg.norm(x - ref) <= 100.0 * cond * EPS * np.linalg.norm(ref)
-    assert ldl.n_symbolic == 1, "one pattern per mesh: analysed once"
-    assert ldl.n_numeric == len(ks)
-    assert ldl.n_fallback == 0
-    assert ldl.last_fallback is None
+    assert ldl.ldl.n_symbolic == 1, "one pattern per mesh: analysed once"
+    assert ldl.ldl.n_numeric == len(ks)
+    assert ldl.ldl.n_fallback == 0
+    assert ldl.ldl.last_fallback is None
 
 
 def test_symbolic_reuse_equals_a_fresh_factorisation(tangents):
     """Refactoring on the kept analysis gives the same numbers as analysing afresh."""
     _, ks = tangents
-    kept = KeptPatternLDL()
+    kept = LDLSolve()
     for k, r in ks:
         x_kept = kept(k, -r, NewtonRecord())
-        x_fresh = KeptPatternLDL()(k, -r, NewtonRecord())
+        x_fresh = LDLSolve()(k, -r, NewtonRecord())
         np.testing.assert_array_equal(x_kept, x_fresh)  # same ordering, same operations
-    assert kept.n_symbolic == 1
-    assert kept.n_numeric == len(ks)
+    assert kept.ldl.n_symbolic == 1
+    assert kept.ldl.n_numeric == len(ks)
 
 
 def test_pattern_change_is_detected(tangents):
@@ -91,11 +91,11 @@ def test_pattern_change_is_detected(tangents):
     k2 = (k + extra).tocsr()  # couples the first and last dof: a new pair in the pattern
     assert k2[0, n - 1] == 1e3
     assert k[0, n - 1] == 0.0
-    ldl = KeptPatternLDL()
+    ldl = LDLSolve()
     ldl(k, -r, NewtonRecord())
     x2 = ldl(k2, -r, NewtonRecord())
-    assert ldl.n_pattern_changes == 1
-    assert ldl.n_symbolic == 2
+    assert ldl.ldl.n_pattern_changes == 1
+    assert ldl.ldl.n_symbolic == 2
     np.testing.assert_allclose(x2, SuperLU()(k2, -r, NewtonRecord()), rtol=1e-9, atol=0)
     # back to the first tangent (inside the grown pattern) and the same without its
     # explicit zeros (what a SciPy sum drops): mapped into the kept pattern, no analysis
@@ -104,15 +104,15 @@ def test_pattern_change_is_detected(tangents):
     k0.eliminate_zeros()
     assert k0.nnz < k.nnz, "the tangent stores structural zeros"
     x0 = ldl(k0, -r, NewtonRecord())
-    assert ldl.n_symbolic == 2
-    assert ldl.n_pattern_changes == 1
+    assert ldl.ldl.n_symbolic == 2
+    assert ldl.ldl.n_pattern_changes == 1
     np.testing.assert_allclose(x, SuperLU()(k, -r, NewtonRecord()), rtol=1e-9, atol=0)
     np.testing.assert_array_equal(x0, x)
     # a new mesh: another size
     small = sp.csr_matrix(k[:-3, :-3])
     xs = ldl(small, -r[:-3], NewtonRecord())
-    assert ldl.n_symbolic == 3
-    assert ldl.n_pattern_changes == 2
+    assert ldl.ldl.n_symbolic == 3
+    assert ldl.ldl.n_pattern_changes == 2
     assert np.linalg.norm(small @ xs + r[:-3]) <= 1e-10 * np.linalg.norm(r)
 
 
@@ -123,50 +123,46 @@ def test_singular_tangent_falls_back_to_superlu_and_logs(tangents, caplog):
     k[0, :] = 0.0
     k[:, 0] = 0.0
     k = k.tocsr()
-    ldl = KeptPatternLDL()
+    ldl = LDLSolve()
     b = np.ones(k.shape[0])
-    with caplog.at_level(logging.INFO, logger="continuum.linsolve"), \
+    with caplog.at_level(logging.INFO, logger="core.ldl"), \
             pytest.raises(RuntimeError, match=r"(?i)singular"):
         ldl(k, b, NewtonRecord())
-    assert ldl.n_fallback == 1
-    assert "qdldl" in ldl.last_fallback
+    assert ldl.ldl.n_fallback == 1
+    assert "qdldl" in ldl.ldl.last_fallback
     assert any("SuperLU solves this tangent" in m for m in caplog.messages)
 
 
 def test_zero_pivot_of_a_nonsingular_matrix_is_solved_by_superlu():
     """Zero diagonals: LDL^T without pivoting cannot start; SuperLU's answer is used."""
     k = sp.csr_matrix(np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 2.0]]))
-    ldl = KeptPatternLDL()
+    ldl = LDLSolve()
     x = ldl(k, np.array([1.0, 2.0, 3.0]), NewtonRecord())
     np.testing.assert_allclose(x, [2.0, 1.0, 1.5], rtol=1e-14)
-    assert ldl.n_fallback == 1
-    assert "qdldl factorisation failed" in ldl.last_fallback
+    assert ldl.ldl.n_fallback == 1
+    assert "qdldl factorisation failed" in ldl.ldl.last_fallback
 
 
 def test_a_bad_qdldl_solve_is_caught(tangents, monkeypatch):
     """A wrong or non-finite qdldl answer (forced) is detected by the checks and redone."""
     _, ks = tangents
     k, r = ks[0]
-    ldl = KeptPatternLDL()
+    ldl = LDLSolve()
     ldl(k, -r, NewtonRecord())
-
-    class Broken:
-        def __init__(self, value: float) -> None:
-            self.value = value
-
-        def update(self, *args, **kwargs) -> None:
-            pass
-
-        def solve(self, b):
-            return np.full_like(b, self.value)
+    factor = ldl.ldl
 
     ref = SuperLU()(k, -r, NewtonRecord())
     for value, reason in ((np.nan, "non-finite"), (1.0, "relative residual")):
-        ldl._solver = Broken(value)
+        def broken(*args, value=value, **kwargs):
+            f = factor(*args, **kwargs)
+            f._solve = lambda b: np.full_like(b, value)
+            return f
+
+        monkeypatch.setattr(ldl, "ldl", broken)
         x = ldl(k, -r, NewtonRecord())
-        assert reason in ldl.last_fallback
+        assert reason in factor.last_fallback
         np.testing.assert_array_equal(x, ref)
-    assert ldl.n_fallback == 2
+    assert factor.n_fallback == 2
 
 
 def test_default_is_kept_pattern_ldl_and_one_per_stepper():
@@ -178,7 +174,7 @@ def test_default_is_kept_pattern_ldl_and_one_per_stepper():
     props = element_properties(sc, mesh)
     a = Stepper(mesh, props, 0.0, np.zeros(2 * mesh.n_nodes))
     b = Stepper(mesh, props, 0.0, np.zeros(2 * mesh.n_nodes))
-    assert isinstance(a.linear_solver, KeptPatternLDL)
+    assert isinstance(a.linear_solver, LDLSolve)
     assert a.linear_solver is not b.linear_solver
     assert isinstance(make_solver("superlu"), SuperLU)
 
@@ -191,9 +187,9 @@ def test_stepper_analyses_its_pattern_once():
         rec, _ = st.step(1e-3)
         n_it += rec.iterations
     assert n_it > 0
-    assert st.linear_solver.n_symbolic == 1
-    assert st.linear_solver.n_numeric >= n_it  # + the modified retries
-    assert st.linear_solver.n_fallback == 0
+    assert st.linear_solver.ldl.n_symbolic == 1
+    assert st.linear_solver.ldl.n_numeric >= n_it  # + the modified retries
+    assert st.linear_solver.ldl.n_fallback == 0
 
 
 def test_names_are_validated_and_qdldl_can_be_missing(strip, monkeypatch, caplog):
@@ -245,6 +241,6 @@ def test_a_remesh_brings_its_own_pattern():
     assert b.pattern.n_free != a.pattern.n_free
     b.step(1e-3)
     for s in (a, b):
-        assert s.linear_solver.n_symbolic == 1
-        assert s.linear_solver.n_pattern_changes == 0
-        assert s.linear_solver.n_fallback == 0
+        assert s.linear_solver.ldl.n_symbolic == 1
+        assert s.linear_solver.ldl.n_pattern_changes == 0
+        assert s.linear_solver.ldl.n_fallback == 0

@@ -1,12 +1,14 @@
-"""The tangent factorisations: both backends agree on solves, inertia and curvature."""
+"""The kept-pattern LDL^T: backends agree on solves, inertia and curvature; checks, fallback."""
 
 from __future__ import annotations
+
+import logging
 
 import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from cellfea.linalg import Factoriser, available_backend
+from core.ldl import KeptPatternLDL, available_backend
 
 qdldl = pytest.importorskip("qdldl")
 
@@ -23,7 +25,7 @@ def test_backends_agree_on_solve_and_inertia(shift):
     eig = np.linalg.eigvalsh(K.toarray())
     results = {}
     for backend in ("qdldl", "superlu"):
-        f = Factoriser(backend)(K)
+        f = KeptPatternLDL(backend)(K)
         x = f.solve(b)
         # relative residual at round-off of the condition number (< 1e4 here)
         assert np.linalg.norm(K @ x - b) <= 1e-10 * np.linalg.norm(b)
@@ -42,7 +44,7 @@ def test_backends_agree_on_solve_and_inertia(shift):
 def test_pattern_is_kept_and_grown():
     n = 60
     K = sp.diags([-np.ones(n - 1), 3.0 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1], format="csc")
-    fac = Factoriser("qdldl")
+    fac = KeptPatternLDL("qdldl")
     fac(K)
     fac(2.0 * K)  # same pattern: numeric refactorisation only
     assert fac.n_symbolic == 1
@@ -68,7 +70,7 @@ def test_singular_tangent_raises_runtime_error(backend):
     """
     K = sp.csc_matrix(np.array([[1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 2.0]]))
     with pytest.raises(RuntimeError, match="singular"):
-        Factoriser(backend)(K)
+        KeptPatternLDL(backend)(K)
 
 
 def test_unknown_backend_is_refused():
@@ -84,10 +86,65 @@ def test_a_failed_factorisation_leaves_the_factoriser_usable():
     bad = K.copy()
     bad.data[bad.indptr[0] : bad.indptr[1]] = 0.0  # column 0 explicitly zero: singular
     none = np.zeros(0, dtype=np.int64)
-    fac = Factoriser("qdldl")
+    fac = KeptPatternLDL("qdldl")
     with pytest.raises(RuntimeError):
         fac(parts=(bad, none, none, np.zeros(0)))
     f = fac(parts=(K, none, none, np.zeros(0)))
     b = np.arange(n, dtype=float)
     assert np.allclose(K @ f.solve(b), b, rtol=1e-10, atol=1e-10)
     assert f.n_neg == 0
+
+
+def test_csr_and_csc_give_the_same_factor():
+    """A CSR row's lower triangle is the CSC column's upper one: the same data, bit for bit."""
+    K = _symmetric(60, 0.5, 4)
+    b = np.random.default_rng(1).normal(size=60)
+    f_csc = KeptPatternLDL("qdldl")(K)
+    f_csr = KeptPatternLDL("qdldl")(K.tocsr())
+    np.testing.assert_array_equal(f_csc.solve(b), f_csr.solve(b))
+    np.testing.assert_array_equal(f_csc.d, f_csr.d)
+
+
+def test_parts_and_matrix_agree():
+    K = _symmetric(50, 0.0, 5)
+    rows = np.array([0, 49, 3, 3])
+    cols = np.array([49, 0, 3, 3])
+    vals = np.array([0.2, 0.2, 1.0, 0.5])
+    shift = np.full(50, 0.25)
+    parts = (K, rows, cols, vals)
+    full = (K + sp.csr_matrix((vals, (rows, cols)), shape=K.shape) + sp.diags(shift)).tocsc()
+    b = np.arange(50.0)
+    x = KeptPatternLDL("qdldl")(parts=parts, diag_shift=shift).solve(b)
+    # same matrix, two assembly orders: round-off of a well-conditioned solve (cond < 1e3)
+    np.testing.assert_allclose(x, KeptPatternLDL("qdldl")(full).solve(b), rtol=1e-12)
+    assert np.linalg.norm(full @ x - b) <= 1e-12 * np.linalg.norm(b)
+
+
+@pytest.mark.parametrize("value", [np.nan, 1.0])
+def test_a_bad_qdldl_solve_is_redone_by_superlu(value, caplog):
+    """A wrong or non-finite answer (forced) fails the residual check: SuperLU solves."""
+    K = _symmetric(40, 0.0, 6)
+    b = np.random.default_rng(2).normal(size=40)
+    ldl = KeptPatternLDL("qdldl")
+    f = ldl(K)
+    assert f.backend == "qdldl"
+    f._solve = lambda rhs: np.full_like(rhs, value)
+    with caplog.at_level(logging.INFO, logger="core.ldl"):
+        x = f.solve(b)
+    ref = KeptPatternLDL("superlu")(K).solve(b)
+    np.testing.assert_array_equal(x, ref)
+    assert f.backend == "superlu"
+    assert ldl.n_fallback == 1
+    reason = "non-finite" if np.isnan(value) else "relative residual"
+    assert reason in ldl.last_fallback
+    assert any("SuperLU solves this tangent" in m for m in caplog.messages)
+
+
+def test_zero_pivot_of_a_nonsingular_matrix_is_factored_by_superlu():
+    K = sp.csr_matrix(np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 2.0]]))
+    ldl = KeptPatternLDL("qdldl")
+    f = ldl(K)
+    np.testing.assert_allclose(f.solve(np.array([1.0, 2.0, 3.0])), [2.0, 1.0, 1.5], rtol=1e-14)
+    assert f.backend == "superlu"
+    assert ldl.n_fallback == 1
+    assert "qdldl factorisation failed" in ldl.last_fallback

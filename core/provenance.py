@@ -1,10 +1,4 @@
-"""Provenance records shared by every stage: samm version, git state, time, inputs.
-
-Used by the cell FEA and by the stages above it that import ``cellfea`` anyway
-(design maps, pipelines). ``continuum`` and the curve -> well half of ``fitting`` do
-not import ``cellfea`` (importing ``cellfea.provenance`` runs ``cellfea/__init__``, which
-loads the solver): they take the version from :func:`fitting.io.samm_version`.
-"""
+"""Provenance records shared by every stage: samm version, git state, time, inputs."""
 
 from __future__ import annotations
 
