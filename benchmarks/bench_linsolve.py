@@ -33,7 +33,7 @@ import scipy.sparse.linalg as spla
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_length import SCENES, strip
 
-from continuum.linsolve import KeptPatternLDL, SuperLU
+from continuum.linsolve import LDLSolve, SuperLU
 from continuum.mesh import build_mesh
 from continuum.scene import load_scene, scene_from_dict
 from continuum.simulate import _initial_target, initial_displacement, simulate
@@ -79,14 +79,14 @@ def part_tangents(repeats: int) -> list[dict[str, Any]]:
             for k, b, kind in _tangents(h, length):
                 t_lu, lu = _median_time(lambda k=k: spla.splu(k.tocsc(), **kw), repeats)
                 t_lus, x_lu = _median_time(lambda lu=lu, b=b: lu.solve(b), repeats)
-                ldl = KeptPatternLDL()
+                ldl = LDLSolve()
                 rec = NewtonRecord()
-                t_first, _ = _median_time(lambda k=k: KeptPatternLDL()._factor(k), repeats)
-                ldl._factor(k)
-                t_num, _ = _median_time(lambda k=k, ldl=ldl: ldl._factor(k), repeats)
-                t_ls, x = _median_time(lambda b=b, ldl=ldl: ldl._solver.solve(b), repeats)
+                t_first, _ = _median_time(lambda k=k: LDLSolve().ldl(k), repeats)
+                ldl.ldl(k)
+                t_num, _ = _median_time(lambda k=k, ldl=ldl: ldl.ldl(k), repeats)
+                t_ls, x = _median_time(lambda b=b, ldl=ldl: ldl.ldl._solver.solve(b), repeats)
                 x_checked = ldl(k, b, rec)
-                L = ldl._solver.factors()[0]
+                L = ldl.ldl._solver.factors()[0]
                 bn = float(np.linalg.norm(b))
                 rows.append({
                     "h": h, "length": length, "tangent": kind, "n": k.shape[0], "nnz": k.nnz,
@@ -94,7 +94,7 @@ def part_tangents(repeats: int) -> list[dict[str, Any]]:
                     "superlu_fill_LU": int(lu.L.nnz + lu.U.nnz),
                     "ldl_first_ms": 1e3 * t_first, "ldl_refactor_ms": 1e3 * t_num,
                     "ldl_solve_ms": 1e3 * t_ls, "ldl_fill_L": int(L.nnz + k.shape[0]),
-                    "ldl_fallbacks": ldl.n_fallback,
+                    "ldl_fallbacks": ldl.ldl.n_fallback,
                     "rel_diff": float(np.linalg.norm(x_checked - x_lu) / np.linalg.norm(x_lu)),
                     "resid_ldl": float(np.linalg.norm(k @ x - b) / bn),
                     "resid_superlu": float(np.linalg.norm(k @ x_lu - b) / bn),
