@@ -10,6 +10,10 @@ the initial displacement is its least-squares fit,
 a linear solve with the rigid-body modes supported. Nothing is held afterwards: from
 t = 0 the closed region evolves freely, and a front forms if the released energy
 suffices. A homogeneous open structure without impact is exactly an equilibrium.
+
+The run is one loop over a :class:`continuum.clock.Clock` (fixed or error-controlled
+steps) on a :class:`MeshState` (mesh, stepper, probe, monitors), which
+:func:`mesh_state` builds at the start and after each remesh of a front-following mesh.
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ import time
 from dataclasses import dataclass, field
 from enum import StrEnum
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import scipy.sparse.linalg as spla
@@ -28,22 +32,23 @@ from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
-from continuum.adapt import adapt as adapt_mesh
 from continuum.adapt import (
+    MeshAdapter,
     adapt_summary,
     adapted_properties,
     rebuild_monitors,
-    settle_initial,
     space_error_estimate,
 )
+from continuum.adapt import adapt as adapt_mesh
 from continuum.adapt import for_scene as adapt_for_scene
+from continuum.clock import Clock, clock_for
+from continuum.history import History, Note, NoteCode, SolverStats
 from continuum.mesh import build_mesh, defect_bars, design_lines, element_properties, select
 from continuum.model import CSTMesh, ElementProperties, SparsityPattern
 from continuum.monitors import MonitorSet
 from continuum.observables import (
     Probe,
     fit_velocity,
-    front_state,
     remove_rigid_motion,
     steady_mask,
     velocity_profile,
@@ -60,21 +65,17 @@ from continuum.output import (
 from continuum.preflight import preflight
 from continuum.scene import Scene, SceneError
 from continuum.solve import StepFailure, Stepper, rigid_supports
-from continuum.timestep import (
-    RELAX_FIRST,
-    StepOutcome,
-    TimeController,
-    speed_error,
-    time_controller,
-)
+from continuum.timestep import speed_error
 from core.jsonio import write_json
 from core.provenance import samm_version
 
 __all__ = [
+    "MeshState",
     "RunStatus",
     "SimulationResult",
     "SimulationStatus",
     "initial_displacement",
+    "mesh_state",
     "simulate",
 ]
 
@@ -132,6 +133,7 @@ class RunStatus:
             ) from None
 
 
+
 @dataclass
 class SimulationResult:
     """Everything a run produced (also written to ``summary.json`` when an out dir is given).
@@ -153,24 +155,42 @@ class SimulationResult:
     stored_energy: NDArray
     dissipated: NDArray
     kinetic: NDArray
-    newton_iterations: int
     steps: int
     wall_s: float
     velocity: float
     width: float
-    timings: dict[str, float] = field(default_factory=dict)
+    solver: SolverStats
     info: dict[str, Any] = field(default_factory=dict)
     monitors: dict[str, Any] = field(default_factory=dict)
     monitor_series: dict[str, NDArray] = field(default_factory=dict)
     velocity_profile: NDArray = field(default_factory=lambda: np.zeros((0, 2)))
-    solver_stats: dict[str, Any] = field(default_factory=dict)
-    notes: list[str] = field(default_factory=list)
+    notes_coded: list[Note] = field(default_factory=list)
     velocity_error_estimate: dict[str, float | None] | None = None
 
     @property
     def status(self) -> str:
         """``"completed"``, ``"stalled"`` or ``"failed: ..."`` (as ``summary.json`` says)."""
         return str(self.outcome)
+
+    @property
+    def notes(self) -> list[str]:
+        """The notes' messages (``summary.json``'s ``notes``)."""
+        return [n.message for n in self.notes_coded]
+
+    @property
+    def newton_iterations(self) -> int:
+        """Newton iterations of all accepted steps."""
+        return self.solver.newton_iterations
+
+    @property
+    def solver_stats(self) -> dict[str, Any]:
+        """``summary.json``'s ``solver``."""
+        return self.solver.to_dict()
+
+    @property
+    def timings(self) -> dict[str, float]:
+        """``summary.json``'s ``timings`` [s]."""
+        return self.solver.timings()
 
     def summary(self, scene: Scene) -> dict[str, Any]:
         """The ``summary.json`` content."""
@@ -208,6 +228,8 @@ class SimulationResult:
         }
 
 
+
+
 def initial_displacement(mesh: CSTMesh, target_vol: NDArray) -> NDArray:
     """Least-squares displacement whose strain is closest to ``target_vol * I`` per element."""
     fixed = rigid_supports(mesh.p)
@@ -222,14 +244,14 @@ def initial_displacement(mesh: CSTMesh, target_vol: NDArray) -> NDArray:
     return u
 
 
-def _initial_target(scene: Scene, mesh: CSTMesh, graded: bool = False
+def _initial_target(scene: Scene, mesh: CSTMesh, meshing: _Meshing
                     ) -> tuple[NDArray, NDArray, ElementProperties]:
     """Target eps_vol per element (0 in the impact, the open well elsewhere).
 
-    Returns the target, the impact mask and the element properties (``graded``: of an
-    adapted mesh, whose resolution :mod:`continuum.adapt` checks).
+    Returns the target, the impact mask and the element properties (``meshing``'s: an
+    adapted mesh's resolution is checked, :func:`continuum.adapt.adapted_properties`).
     """
-    props = adapted_properties(scene, mesh) if graded else element_properties(scene, mesh)
+    props = meshing.properties(scene, mesh)
     xy = mesh.centroids
     closed = np.zeros(mesh.n_elems, dtype=bool)
     for i, box in enumerate(scene.impact):
@@ -251,11 +273,13 @@ def _probe_line(scene: Scene) -> tuple[tuple[float, float], tuple[float, float]]
 
 
 class _Stops:
-    """The scene's stop rules, evaluated after every step."""
+    """The scene's stop rules, evaluated after every step.
 
-    def __init__(self, scene: Scene, probe: Probe, h: float | None = None) -> None:
+    ``h``: the front's element size (the mesh size, or the front size when adapting).
+    """
+
+    def __init__(self, scene: Scene, probe: Probe, h: float, by_time: bool) -> None:
         st = scene.stop
-        h = scene.geometry.mesh_size if h is None else h  # the front's size when adapting
         self.reach = None
         if st.front_reached == "end":
             self.reach = float(probe.s[-1]) - 2.0 * h
@@ -265,14 +289,15 @@ class _Stops:
         self.stall_d = st.stall_distance if st.stall_distance is not None else 0.25 * h
         self.all_switched = st.all_switched
         self.dt = scene.time.dt
+        self.by_time = by_time
 
     def check(self, positions: list[float], switched_all: bool,
-              times: list[float] | None = None) -> tuple[SimulationStatus, str] | None:
+              times: list[float]) -> tuple[SimulationStatus, str] | None:
         """A stop rule that holds after this step, else ``None``.
 
-        ``times`` (with ``[solver] accuracy``): the stall window is the last
-        ``front_stalled`` scene steps of *time* (at least as many steps), so a run of short
-        controlled steps (an initial transient) is not taken for a stall.
+        ``by_time`` (steps of varying size): the stall window is the last ``front_stalled``
+        scene steps of *time* (at least as many steps), so a run of short controlled steps
+        (an initial transient) is not taken for a stall.
         """
         x = positions[-1]
         if self.reach is not None and math.isfinite(x) and x >= self.reach:
@@ -281,7 +306,7 @@ class _Stops:
             return SimulationStatus.COMPLETED, "all elements switched"
         n = self.stall_n
         k = None if n is None or len(positions) <= n else len(positions) - (n + 1)
-        if k is not None and times is not None:  # the window spans n scene steps of time
+        if k is not None and self.by_time:  # the window spans n scene steps of time
             t = np.asarray(times)
             k = min(k, int(np.searchsorted(t, t[-1] - n * self.dt * (1.0 - 1e-9), "right")) - 1)
             k = None if k < 0 else k
@@ -293,6 +318,193 @@ class _Stops:
             elif float(window.max() - window.min()) < self.stall_d:
                 return SimulationStatus.STALLED, f"front moved < {self.stall_d:.3g} m in {n} steps"
         return None
+
+
+
+class _Meshing(Protocol):
+    """The scene's mesh over a run: fixed, or following the front (:mod:`continuum.adapt`)."""
+
+    h: float  #: element size in the front [m]
+
+    def initial(self, scene: Scene) -> CSTMesh:
+        """The mesh at ``t = 0``."""
+        ...
+
+    def properties(self, scene: Scene, mesh: CSTMesh) -> ElementProperties:
+        """The element properties on ``mesh``."""
+        ...
+
+    def keep_rest(self, mesh: CSTMesh, u0: NDArray) -> None:
+        """Remember the state at which the defects' bars are unstrained."""
+        ...
+
+    def due(self, state: MeshState, ev: NDArray) -> NDArray | None:
+        """The front's points when a remesh is due, else ``None``."""
+        ...
+
+    def remesh(self, t: float, front_xy: NDArray, stepper: Stepper, x_prev: NDArray | None
+               ) -> tuple[CSTMesh, ElementProperties, Stepper]:
+        """A new mesh around ``front_xy`` and the state transferred to it."""
+        ...
+
+    def cells(self, mesh: CSTMesh) -> dict[str, NDArray]:
+        """Extra VTU cell fields."""
+        ...
+
+    def report(self, n_elems: int) -> dict[str, Any] | None:
+        """``solver.adapt`` of the summary (``None``: a fixed mesh)."""
+        ...
+
+
+class _FixedMesh:
+    """The scene's mesh, kept for the whole run."""
+
+    def __init__(self, scene: Scene) -> None:
+        self.h = scene.geometry.mesh_size
+
+    def initial(self, scene: Scene) -> CSTMesh:
+        lines = design_lines(scene) if scene.geometry.mesher == "gmsh" else ()
+        return build_mesh(scene.geometry, max_elements=scene.solver.max_elements, lines=lines)
+
+    def properties(self, scene: Scene, mesh: CSTMesh) -> ElementProperties:
+        return element_properties(scene, mesh)
+
+    def keep_rest(self, mesh: CSTMesh, u0: NDArray) -> None:
+        return None
+
+    def due(self, state: MeshState, ev: NDArray) -> NDArray | None:
+        return None
+
+    def remesh(self, t: float, front_xy: NDArray, stepper: Stepper, x_prev: NDArray | None
+               ) -> tuple[CSTMesh, ElementProperties, Stepper]:
+        raise AssertionError("a fixed mesh is never remeshed")
+
+    def cells(self, mesh: CSTMesh) -> dict[str, NDArray]:
+        return {}
+
+    def report(self, n_elems: int) -> dict[str, Any] | None:
+        return None
+
+
+class _AdaptiveMesh(_FixedMesh):
+    """A mesh refined around the front and rebuilt when the front leaves the refined zone."""
+
+    def __init__(self, scene: Scene, adapter: MeshAdapter) -> None:
+        self.adapter = adapter
+        self.h = adapter.settings.h_front
+
+    def initial(self, scene: Scene) -> CSTMesh:
+        def target_of(m: CSTMesh) -> tuple[NDArray, NDArray]:
+            # the front of the initial state itself (the least-squares fit smears the
+            # imposed jump over about the strip's width), not that of the target
+            target, _, pr = _initial_target(scene, m, self)
+            g = m.strain(initial_displacement(m, target))
+            return 0.5 * (g[0] + g[1]), pr.eps_open
+
+        return self.adapter.initial_mesh(super().initial(scene), target_of)
+
+    def properties(self, scene: Scene, mesh: CSTMesh) -> ElementProperties:
+        return adapted_properties(scene, mesh)  # checks the resolution
+
+    def keep_rest(self, mesh: CSTMesh, u0: NDArray) -> None:
+        self.adapter.bar_rest = (mesh, u0)
+
+    def due(self, state: MeshState, ev: NDArray) -> NDArray | None:
+        return self.adapter.due(state.mesh, ev, state.props)
+
+    def remesh(self, t: float, front_xy: NDArray, stepper: Stepper, x_prev: NDArray | None
+               ) -> tuple[CSTMesh, ElementProperties, Stepper]:
+        mesh, props, new, _ = adapt_mesh(self.adapter, t, front_xy, stepper, x_prev)
+        return mesh, props, new
+
+    def cells(self, mesh: CSTMesh) -> dict[str, NDArray]:
+        return {"element_size": np.sqrt(2.0 * mesh.area)}
+
+    def report(self, n_elems: int) -> dict[str, Any] | None:
+        return adapt_summary(self.adapter, n_elems)
+
+
+def _meshing_for(scene: Scene) -> _Meshing:
+    adapter = adapt_for_scene(scene)  # None unless [solver] adapt_mesh
+    return _FixedMesh(scene) if adapter is None else _AdaptiveMesh(scene, adapter)
+
+
+@dataclass(frozen=True)
+class MeshState:
+    """What lives on one mesh: the stepper and the probes built on that mesh."""
+
+    mesh: CSTMesh
+    props: ElementProperties
+    stepper: Stepper
+    probe: Probe  #: the front probe line
+    eo_probe: NDArray  #: eps_open along the probe
+    bistable: NDArray  #: elements with an open well (bool, n_elems)
+    monitors: MonitorSet
+
+    def eps_vol(self) -> NDArray:
+        """``eps_vol = tr(eps) / 2`` per element of the stepper's state."""
+        g = self.stepper.g
+        return 0.5 * (g[0] + g[1])
+
+    def switched_all(self, ev: NDArray) -> bool:
+        """Whether every bistable element is past half its open well towards closed."""
+        b = self.bistable
+        return bool(np.all(ev[b] < 0.5 * self.props.eps_open[b]))
+
+
+def mesh_state(scene: Scene, mesh: CSTMesh, props: ElementProperties, stepper: Stepper,
+               probe_h: float, monitors: MonitorSet | None = None) -> MeshState:
+    """The probe and monitors on ``mesh``; ``monitors``: those of the last mesh (kept)."""
+    probe = Probe(mesh, *_probe_line(scene), spacing=probe_h)
+    mon = (MonitorSet(scene.monitors, mesh, props, probe) if monitors is None
+           else rebuild_monitors(monitors, scene, mesh, props, probe))
+    return MeshState(mesh=mesh, props=props, stepper=stepper, probe=probe,
+                     eo_probe=probe.sample(props.eps_open), bistable=props.eps_open > 0,
+                     monitors=mon)
+
+
+class _Frames:
+    """VTU frames (every ``output.every`` steps and the last) and the snapshots to plot."""
+
+    def __init__(self, scene: Scene, out: Path | None, meshing: _Meshing) -> None:
+        self.vtu = VtuSeries(out) if (out is not None and scene.output.vtu) else None
+        self.every, self.dt, self.meshing = scene.output.every, scene.time.dt, meshing
+        self.snap_times = list(scene.output.snapshots)
+        self.snaps: list[tuple[Any, ...]] = []  # (t, u, eps_vol, mesh): meshes change
+
+    def _write(self, t: float, state: MeshState, ev: NDArray) -> None:
+        assert self.vtu is not None
+        cells = {"eps_vol": ev, "eps_open": state.props.eps_open,
+                 **self.meshing.cells(state.mesh)}
+        self.vtu.write(t, state.mesh, remove_rigid_motion(state.mesh, state.stepper.u), cells)
+
+    def step(self, n: int, t: float, state: MeshState, ev: NDArray) -> None:
+        """After step ``n`` (0: the initial state), at time ``t``."""
+        if self.vtu is not None and n % self.every == 0:
+            self._write(t, state, ev)
+        while self.snap_times and t >= self.snap_times[0] - 1e-9 * self.dt:
+            self.snap_times.pop(0)
+            self.snaps.append((t, remove_rigid_motion(state.mesh, state.stepper.u), ev.copy(),
+                               state.mesh))
+
+    def close(self, t: float, state: MeshState, ev: NDArray) -> None:
+        """The final state at ``t``, always."""
+        if self.vtu is not None and (not self.vtu.entries or self.vtu.entries[-1][0] < t):
+            self._write(t, state, ev)
+
+
+@dataclass
+class _Run:
+    """A run's parts that outlive a mesh."""
+
+    meshing: _Meshing
+    clock: Clock
+    stops: _Stops
+    history: History
+    stats: SolverStats
+    frames: _Frames
+    info: dict[str, Any]  # the initial mesh's sizes
+    notes: list[Note]
 
 
 def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = True
@@ -307,201 +519,136 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-    pre_notes = preflight(scene)  # mesh-free checks (cost, selectors, lines) first
-    t0 = time.perf_counter()
-    adapter = adapt_for_scene(scene)  # issue 13: None unless [solver] adapt_mesh
-    lines = design_lines(scene) if scene.geometry.mesher == "gmsh" else ()
-    mesh = build_mesh(scene.geometry, max_elements=scene.solver.max_elements, lines=lines)
-    if adapter is not None:
-        def target_of(m: CSTMesh) -> tuple[NDArray, NDArray]:
-            # the front of the initial state itself (the least-squares fit smears the
-            # imposed jump over about the strip's width), not that of the target
-            target, _, pr = _initial_target(scene, m, True)
-            g = m.strain(initial_displacement(m, target))
-            return 0.5 * (g[0] + g[1]), pr.eps_open
+    run, state = _start(scene, out)
+    clock, hist, n_steps = run.clock, run.history, run.clock.n_steps
+    ev = state.eps_vol()
+    status = RunStatus(SimulationStatus.COMPLETED)
+    reason = f"reached t_end = {scene.time.t_end:g} s"
+    step = 0
+    bar = tqdm(total=n_steps, desc=scene.name, unit="step", disable=None if progress else True,
+               leave=False)
+    with bar, threadpool_limits(limits=1):
+        for step in range(1, n_steps + 1):
+            if clock.done():
+                step -= 1
+                break
+            try:
+                tick = clock.step(step)
+            except StepFailure as exc:
+                status = RunStatus(SimulationStatus.FAILED,
+                                   f"step {step} (t = {clock.failed_at(step):.6g} s) could not "
+                                   f"be solved: {exc} (residual {exc.residual:.3e})")
+                reason = "solver failure"
+                logger.error("%s", status)
+                step -= 1
+                break
+            run.stats.add(tick.record, tick.dt)
+            ev = state.eps_vol()
+            fs = hist.record(tick.t, state.stepper, state.probe, state.eo_probe, ev,
+                             tick.dissipated)
+            state.monitors.record(state.mesh, state.stepper.u, ev, tick.t)
+            run.frames.step(step, tick.t, state, ev)
+            front_xy = run.meshing.due(state, ev)
+            if front_xy is not None:  # remesh, transfer, rebuild the probes
+                state = _remeshed(scene, run, state, tick.t, front_xy)
+                ev = state.eps_vol()
+            bar.update(1)
+            if n_steps >= 10 and step % max(1, n_steps // 10) == 0:
+                logger.info("step %d/%d t = %.4g s front at %s, %d Newton its", step, n_steps,
+                            tick.t, quantity(fs.position, "m"), tick.record.iterations)
+            hit = run.stops.check(hist.positions, state.switched_all(ev), hist.times)
+            if hit is not None:
+                status, reason = RunStatus(hit[0]), hit[1]
+                break
+        else:
+            if clock.capped:
+                reason = f"reached max_steps = {scene.time.max_steps}"
+    return _finish(scene, run, state, ev, (status, reason, step), t_start, out)
 
-        mesh = adapter.initial_mesh(mesh, target_of)
+
+def _start(scene: Scene, out: Path | None) -> tuple[_Run, MeshState]:
+    """Mesh, initial state, stepper, probes, clock and the first record (``t = 0``)."""
+    notes = [Note(NoteCode.SCENE, n) for n in preflight(scene)]  # mesh-free checks first
+    meshing = _meshing_for(scene)
+    t0 = time.perf_counter()
+    mesh = meshing.initial(scene)
     t_mesh = time.perf_counter() - t0
-    target, closed, props = _initial_target(scene, mesh, adapter is not None)
-    pre_notes += [f"regions[{i}]: selects no element, so it changes nothing"
-                  for i, r in enumerate(scene.regions)
-                  if r.where is not None and not np.any(select(r.where, mesh.centroids))]
+    target, closed, props = _initial_target(scene, mesh, meshing)
+    notes += [Note(NoteCode.REGION_EMPTY, f"regions[{i}]: selects no element, so it changes "
+                   "nothing", {"region": i}) for i, r in enumerate(scene.regions)
+              if r.where is not None and not np.any(select(r.where, mesh.centroids))]
     u0 = initial_displacement(mesh, target)
     rho = props.rho if props.rho is not None else 0.0
     bars = defect_bars(scene, mesh, props) if scene.defects else None
     stepper = Stepper(mesh, props, rho, u0, scene.solver.options(), bars=bars)
-    if adapter is not None and bars is not None:
-        adapter.bar_rest = (mesh, u0)
-    if scene.solver.accuracy is not None:  # issue 13: no stiff initial transient to resolve
-        settle_initial(stepper)
+    if bars is not None:
+        meshing.keep_rest(mesh, u0)
     info = stepper.info()
     logger.info("scene %r: %d dofs, %s, %d closed elements at t = 0", scene.name,
                 info["n_dofs"], "Newmark" if stepper.dynamic else "overdamped (no mass)",
                 int(closed.sum()))
-    probe_h = 0.5 * (scene.geometry.mesh_size if adapter is None else adapter.settings.h_front)
-    probe = Probe(mesh, *_probe_line(scene), spacing=probe_h)
-    eo_probe = probe.sample(props.eps_open)
-    stops = _Stops(scene, probe, None if adapter is None else adapter.settings.h_front)
-    bistable = props.eps_open > 0
-    monitors = MonitorSet(scene.monitors, mesh, props, probe)
+    state = mesh_state(scene, mesh, props, stepper, 0.5 * meshing.h)
+    clock = clock_for(scene, stepper)
+    run = _Run(meshing=meshing, clock=clock,
+               stops=_Stops(scene, state.probe, meshing.h, clock.variable),
+               history=History(), stats=SolverStats(min_dt=scene.time.dt, t_mesh=t_mesh),
+               frames=_Frames(scene, out, meshing), info=info, notes=notes)
+    ev = state.eps_vol()
+    run.history.record(0.0, stepper, state.probe, state.eo_probe, ev, 0.0)
+    state.monitors.record(mesh, stepper.u, ev, 0.0)
+    run.frames.step(0, 0.0, state, ev)
+    return run, state
 
-    def ev_of(g: NDArray) -> NDArray:
-        return 0.5 * (g[0] + g[1])
 
-    times, positions, widths, profiles = [0.0], [], [], []
-    stored, dissipated, kinetic = [stepper.stored_energy()], [0.0], [stepper.kinetic_energy()]
-    ev = ev_of(stepper.g)
-    prof = probe.sample(ev)
-    fs = front_state(probe.s, prof, eo_probe)
-    positions.append(fs.position)
-    widths.append(fs.width)
-    profiles.append(prof)
-    monitors.record(mesh, stepper.u, ev, 0.0)
-    vtu = VtuSeries(out) if (out is not None and scene.output.vtu) else None
-    snap_times = list(scene.output.snapshots)
-    frames: list[tuple[Any, ...]] = []  # (t, u, eps_vol, mesh): meshes change when adapting
+def _remeshed(scene: Scene, run: _Run, state: MeshState, t: float, front_xy: NDArray
+              ) -> MeshState:
+    """Remesh around ``front_xy``, transfer the state, rebuild what lives on the mesh."""
+    mesh, props, stepper = run.meshing.remesh(t, front_xy, state.stepper, run.clock.x_prev)
+    run.clock.rebind(stepper)
+    return mesh_state(scene, mesh, props, stepper, 0.5 * run.meshing.h, state.monitors)
 
-    def write_frame(t: float) -> None:
-        cells = {"eps_vol": ev, "eps_open": props.eps_open}
-        if adapter is not None:
-            cells["element_size"] = np.sqrt(2.0 * mesh.area)
-        vtu.write(t, mesh, remove_rigid_motion(mesh, stepper.u), cells)  # type: ignore[union-attr]
 
-    def maybe_output(n: int, t: float) -> None:
-        if vtu is not None and n % scene.output.every == 0:
-            write_frame(t)
-        while snap_times and t >= snap_times[0] - 1e-9 * scene.time.dt:
-            snap_times.pop(0)
-            frames.append((t, remove_rigid_motion(mesh, stepper.u), ev.copy(), mesh))
-
-    maybe_output(0, 0.0)
-    dt, t_end = scene.time.dt, scene.time.t_end
-    n_steps = min(scene.time.max_steps, math.ceil(t_end / dt - 1e-9))
-    # issue 13: error-controlled dt ([solver] accuracy) and front-following remeshing
-    clock = time_controller(stepper, dt, scene.solver.accuracy, RELAX_FIRST)
-    if clock is not None:
-        n_steps = scene.time.max_steps
-    t_now = 0.0
-    tc_stats = {"rejected": 0, "failed": 0, "not_met": 0, "errors": []}
-    status, reason = RunStatus(SimulationStatus.COMPLETED), f"reached t_end = {t_end:g} s"
-    newton_total = 0
-    timing = {"mesh": t_mesh, "assemble": 0.0, "factor": 0.0, "solve": 0.0, "energy": 0.0}
-    stats: dict[str, Any] = {"modified_iterations": 0, "factorisations": 0, "backtracks": 0,
-                             "cutbacks": 0, "steps_cut": 0, "min_dt": dt}
-    step = 0
-    bar = tqdm(total=n_steps, desc=scene.name, unit="step", disable=None if progress else True,
-               leave=False)
-    try:
-        with threadpool_limits(limits=1):
-            for step in range(1, n_steps + 1):
-                if clock is None:
-                    t = step * dt
-                elif t_now >= t_end * (1.0 - 1e-12):
-                    step -= 1
-                    break
-                try:
-                    if clock is None:
-                        rec, diss = stepper.step(dt)
-                    else:
-                        oc = clock.step(t_end - t_now)
-                        rec, diss = oc.record, oc.dissipated
-                        t = t_now = t_now + oc.dt
-                        _count(tc_stats, oc)
-                except StepFailure as exc:
-                    if clock is not None:
-                        t = t_now + clock.dt_next
-                    status = RunStatus(SimulationStatus.FAILED,
-                                       f"step {step} (t = {t:.6g} s) could not be solved: "
-                                       f"{exc} (residual {exc.residual:.3e})")
-                    reason = "solver failure"
-                    logger.error("%s", status)
-                    step -= 1
-                    break
-                newton_total += rec.iterations
-                timing["assemble"] += rec.t_assemble
-                timing["factor"] += rec.t_factor
-                timing["solve"] += rec.t_solve
-                timing["energy"] += rec.t_energy
-                stats["modified_iterations"] += rec.modified
-                stats["factorisations"] += rec.factorisations
-                stats["backtracks"] += rec.backtracks
-                stats["cutbacks"] += rec.cutbacks
-                stats["steps_cut"] += int(rec.min_dt < (dt if clock is None else oc.dt)
-                                          * (1 - 1e-12))
-                stats["min_dt"] = min(stats["min_dt"], rec.min_dt)
-                ev = ev_of(stepper.g)
-                prof = probe.sample(ev)
-                fs = front_state(probe.s, prof, eo_probe)
-                times.append(t)
-                positions.append(fs.position)
-                widths.append(fs.width)
-                profiles.append(prof)
-                stored.append(stepper.stored_energy())
-                dissipated.append(dissipated[-1] + diss)
-                kinetic.append(stepper.kinetic_energy())
-                monitors.record(mesh, stepper.u, ev, t)
-                maybe_output(step, t)
-                front_xy = None if adapter is None else adapter.due(mesh, ev, props)
-                if front_xy is not None:  # issue 13: remesh, transfer, rebuild the probes
-                    mesh, props, stepper, _hist = adapt_mesh(
-                        adapter, t, front_xy, stepper, None if clock is None else clock.x_old)
-                    if clock is not None:
-                        clock.rebind(stepper, None, relax=True)  # relax, then doubling
-                    ev = ev_of(stepper.g)
-                    probe = Probe(mesh, *_probe_line(scene), spacing=probe_h)
-                    eo_probe = probe.sample(props.eps_open)
-                    bistable = props.eps_open > 0
-                    monitors = rebuild_monitors(monitors, scene, mesh, props, probe)
-                bar.update(1)
-                if n_steps >= 10 and step % max(1, n_steps // 10) == 0:
-                    logger.info("step %d/%d t = %.4g s front at %s, %d Newton its",
-                                step, n_steps, t, quantity(fs.position, "m"), rec.iterations)
-                switched_all = bool(np.all(ev[bistable] < 0.5 * props.eps_open[bistable]))
-                hit = stops.check(positions, switched_all, None if clock is None else times)
-                if hit is not None:
-                    status, reason = RunStatus(hit[0]), hit[1]
-                    break
-            else:
-                if n_steps < math.ceil(t_end / dt - 1e-9) or clock is not None:
-                    reason = f"reached max_steps = {scene.time.max_steps}"
-    finally:
-        bar.close()
-    if vtu is not None and (not vtu.entries or vtu.entries[-1][0] < times[-1]):
-        write_frame(times[-1])  # the final state, always
-    if clock is not None:
-        status = _time_control_summary(clock, tc_stats, stats, status)
-    if adapter is not None:
-        stats["adapt"] = adapt_summary(adapter, info["n_elems"])
-    v_err = _velocity_error_estimate(scene, stats, adapter)
-    T = np.asarray(times)
-    X = np.asarray(positions)
-    Wd = np.asarray(widths)
+def _finish(scene: Scene, run: _Run, state: MeshState, ev: NDArray,
+            ended: tuple[RunStatus, str, int], t_start: float, out: Path | None
+            ) -> SimulationResult:
+    """Reports, fits and the result (written to ``out`` when given)."""
+    status, reason, step = ended
+    h = run.history.arrays()
+    run.frames.close(float(h["times"][-1]), state, ev)
+    missed = run.clock.missed()
+    if missed is not None and not status.failed:
+        logger.warning("%s", missed)
+        status = RunStatus(status.code, (status.message + "; " if status.message else "")
+                           + missed)
+    run.stats.time_control = run.clock.report()
+    run.stats.adapt = run.meshing.report(run.info["n_elems"])
+    v_err = _velocity_error_estimate(scene, run.stats, run.meshing.h)
+    T, X, Wd = h["times"], h["positions"], h["widths"]
     velocity, n_fit = fit_velocity(T, X)
     steady = steady_mask(X)
     width = float(np.nanmedian(Wd[steady])) if np.any(steady & np.isfinite(Wd)) else float("nan")
-    notes = pre_notes + _diagnose(velocity, n_fit, width, stats, scene,
-                                  None if adapter is None else adapter.settings.h_front)
+    notes = run.notes + _diagnose(velocity, n_fit, width, run.stats, run.meshing.h)
     for note in notes:
-        logger.warning("%s", note)
+        logger.warning("%s", note.message)
+    mon = state.monitors
     result = SimulationResult(
-        outcome=status, stop_reason=reason, mesh=mesh, props=props, u=stepper.u.copy(),
-        eps_vol=ev, times=T, front_positions=X, front_widths=Wd, probe_s=probe.s,
-        profiles=np.asarray(profiles), stored_energy=np.asarray(stored),
-        dissipated=np.asarray(dissipated), kinetic=np.asarray(kinetic),
-        newton_iterations=newton_total, steps=step, wall_s=time.perf_counter() - t_start,
-        velocity=velocity, width=width, timings=timing, info=info,
-        monitors=monitors.summary(T), monitor_series=monitors.series(),
-        velocity_profile=velocity_profile(T, X), solver_stats=stats, notes=notes,
+        outcome=status, stop_reason=reason, mesh=state.mesh, props=state.props,
+        u=state.stepper.u.copy(), eps_vol=ev, times=T, front_positions=X, front_widths=Wd,
+        probe_s=state.probe.s, profiles=h["profiles"], stored_energy=h["stored"],
+        dissipated=h["dissipated"], kinetic=h["kinetic"], steps=step,
+        wall_s=time.perf_counter() - t_start, velocity=velocity, width=width,
+        solver=run.stats, info=run.info, monitors=mon.summary(T), monitor_series=mon.series(),
+        velocity_profile=velocity_profile(T, X), notes_coded=notes,
         velocity_error_estimate=v_err,
     )
     logger.info("%s after %d steps (%s): v = %s, width = %s, %.3g s wall", status, step,
                 reason, quantity(velocity, "m/s"), quantity(width, "m"), result.wall_s)
     if out is not None:
-        _write_outputs(out, scene, result, frames)
+        _write_outputs(out, scene, result, run.frames.snaps)
     return result
 
 
-def _velocity_error_estimate(scene: Scene, stats: dict[str, Any], adapter: Any
+def _velocity_error_estimate(scene: Scene, stats: SolverStats, h: float
                              ) -> dict[str, float | None] | None:
     """Relative error estimate of ``front.velocity``: time part, mesh part, their sum.
 
@@ -511,61 +658,39 @@ def _velocity_error_estimate(scene: Scene, stats: dict[str, Any], adapter: Any
     when adapting, else the mesh size); ``None`` parts are unknown. ``None`` without
     accuracy control.
     """
-    tc = stats.get("time_control")
+    tc = stats.time_control
     if tc is None:
         return None
-    h = scene.geometry.mesh_size if adapter is None else adapter.settings.h_front
     space = space_error_estimate(h, scene.model.length, scene.geometry.mesher)
     time_part = speed_error(tc.get("error_median"))
     total = None if space is None or time_part is None else space + time_part
     return {"time": time_part, "mesh": space, "total": total, "accuracy": scene.solver.accuracy}
 
 
-def _count(tc: dict[str, Any], oc: StepOutcome) -> None:
-    tc["rejected"] += oc.rejected
-    tc["failed"] += oc.failed
-    tc["not_met"] += int(not oc.met)
-    tc["errors"].append(oc.error)
-
-
-def _time_control_summary(clock: TimeController, tc: dict[str, Any], stats: dict[str, Any],
-                          status: RunStatus) -> RunStatus:
-    """``solver.time_control`` in the summary; a missed tolerance is told in the status."""
-    err = np.asarray(tc["errors"], dtype=float)
-    fin = err[np.isfinite(err)]
-    c = clock.control
-    stats["time_control"] = {
-        "tolerance": c.tolerance, "dt_max": c.dt_max, "dt_min": c.dt_min,
-        "relax_first": c.relax_first * c.dt_max,
-        "rejected": tc["rejected"], "failed": tc["failed"], "not_met": tc["not_met"],
-        "error_max": float(fin.max()) if fin.size else None,
-        "error_median": float(np.median(fin)) if fin.size else None,
-    }
-    if tc["not_met"] and not status.failed:
-        msg = (f"{tc['not_met']} steps at dt_min = {c.dt_min:.3g} s missed the time "
-               f"tolerance {c.tolerance:g} (largest estimate {float(fin.max()):.3g})")
-        logger.warning("%s", msg)
-        status = RunStatus(status.code, (status.message + "; " if status.message else "") + msg)
-    return status
-
-
 FRONT_MIN_ELEMENTS = 3.0  # a front narrower than this many elements is mesh-dominated
 
 
-def _diagnose(velocity: float, n_fit: int, width: float, stats: dict[str, Any],
-              scene: Scene, h_front: float | None = None) -> list[str]:
-    """Plain-language notes on numbers a user should not take at face value."""
+def _diagnose(velocity: float, n_fit: int, width: float, stats: SolverStats, h: float
+              ) -> list[Note]:
+    """Plain-language notes on numbers a user should not take at face value.
+
+    ``h``: the front's element size (the mesh size, or the front size when adapting).
+    """
     notes = []
     if not math.isfinite(velocity):
-        notes.append(f"front.velocity is null: only {n_fit} front positions lie in the steady "
-                     "window (the front crossed too fast for dt, never formed, or stopped)")
-    h = scene.geometry.mesh_size if h_front is None else h_front
+        notes.append(Note(NoteCode.VELOCITY_UNFITTED, f"front.velocity is null: only {n_fit} "
+                          "front positions lie in the steady window (the front crossed too "
+                          "fast for dt, never formed, or stopped)", {"n_fit": n_fit}))
     if math.isfinite(width) and width < FRONT_MIN_ELEMENTS * h:
-        notes.append(f"the front spans {width / h:.1f} elements (< {FRONT_MIN_ELEMENTS:g}): its "
-                     "velocity is mesh-dominated and a stall may be mesh pinning; refine the mesh")
-    if stats["steps_cut"]:
-        notes.append(f"{stats['steps_cut']} steps needed sub-steps (smallest dt "
-                     f"{stats['min_dt']:.3g} s): the scene's dt is too large for Newton there")
+        notes.append(Note(NoteCode.FRONT_MESH_DOMINATED, f"the front spans {width / h:.1f} "
+                          f"elements (< {FRONT_MIN_ELEMENTS:g}): its velocity is mesh-dominated "
+                          "and a stall may be mesh pinning; refine the mesh",
+                          {"elements": width / h}))
+    if stats.steps_cut:
+        notes.append(Note(NoteCode.STEPS_SUB_STEPPED, f"{stats.steps_cut} steps needed "
+                          f"sub-steps (smallest dt {stats.min_dt:.3g} s): the scene's dt is too "
+                          "large for Newton there",
+                          {"steps_cut": stats.steps_cut, "min_dt": stats.min_dt}))
     return notes
 
 
