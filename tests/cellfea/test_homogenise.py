@@ -10,15 +10,17 @@ import pytest
 from cellfea.homogenise import (
     MU_PER_G,
     SHEAR_DIRECTIONS,
+    TANGENT_DIRECTIONS,
     affine_derivatives,
     cell_mu,
     deviatoric_stiffness,
+    homogenised_tangent,
     relaxed_energy,
 )
 from cellfea.material import Material, out_of_plane_stretch
 from cellfea.solve import CellProblem, SolverOptions, solve_cell
 from cellfea.states import PathStates
-from cellfea.testmeshes import RHOMBUS, block_cell, layer_cell
+from cellfea.testmeshes import RHOMBUS, block_cell, layer_cell, slit_cell
 
 
 def _neo_hookean_G(m: Material, eps: float) -> float:
@@ -150,5 +152,63 @@ def test_cell_handover_fills_the_curve_record(tmp_path):
     assert rec["mu_open"] == pytest.approx(MU_PER_G * _neo_hookean_G(m, 0.02), rel=1e-9)
     assert rec["elastic_limit"]["limit"] == 3.0
     assert rec["elastic_limit"]["exceeded"] is False
+    # the full tangent at both states; the open state taken at the given strain, no well
+    assert rec["open_well"] is None
+    closed, opened = rec["tangent"]["closed"], rec["tangent"]["open"]
+    assert closed["eps"] == 0.0
+    assert opened["eps"] == 0.02
+    assert closed["mu"] == pytest.approx(rec["mu_closed"], rel=1e-12)
+    assert opened["mu"] == pytest.approx(rec["mu_open"], rel=1e-12)
+    c = m.E / (1 - m.nu**2)
+    assert closed["voigt"][0][1] == pytest.approx(m.nu * c, rel=1e-10)
     out.curve.save(tmp_path / "c")
     assert type(curve).load(tmp_path / "c").homogenised["mu_closed"] == rec["mu_closed"]
+
+
+def test_tangent_of_a_homogeneous_sheet_is_plane_stress_linear_elasticity():
+    # a slit-free cell at rest: the sheet's own small-strain tangent, in Voigt form
+    # (e11, e22, 2 e12): E / (1 - nu^2) [[1, nu, 0], [nu, 1, 0], [0, 0, (1 - nu) / 2]]
+    m = Material.latex()
+    prob = CellProblem(block_cell(3, 0.01, lattice=RHOMBUS), m, SolverOptions())
+    t = homogenised_tangent(prob, np.zeros(prob.n_dofs), 0.0)
+    c = m.E / (1 - m.nu**2)
+    C = c * np.array([[1, m.nu, 0], [m.nu, 1, 0], [0, 0, (1 - m.nu) / 2]])
+    np.testing.assert_allclose(t.voigt, C, rtol=1e-10, atol=1e-10 * c)
+    # isotropic: no couplings, the shears equal, the volumetric part E / (1 - nu) * 2
+    assert t.volumetric == pytest.approx(2 * m.E / (1 - m.nu), rel=1e-10)
+    assert t.volumetric_shear_free == pytest.approx(t.volumetric, rel=1e-10)
+    assert t.mu == pytest.approx(8.0 / 3.0 * m.mu, rel=1e-10)
+    assert t.stress == {"trP": 0.0, "P11_minus_P22": 0.0, "P12": 0.0}
+
+
+def test_full_tangent_matches_relaxed_energy_differences():
+    # a slit cell: anisotropic, volumetric and shear coupled; every entry of D against
+    # second differences of the relaxed W along Fbar = (1 + eps) I + h (D_a +- D_b)
+    prob = CellProblem(slit_cell(8, 0.01), Material.latex(), SolverOptions())
+    eps, h = 0.05, 1e-3
+    q, _ = prob.minimize(np.zeros(prob.n_dofs), eps)
+    t = homogenised_tangent(prob, q, eps)
+    scale = np.max(np.abs(t.D))
+    assert abs(t.D[0, 1]) > 1e-3 * scale  # a coupling to check
+    W0, q0 = relaxed_energy(prob, q, eps, np.zeros((2, 2)))
+    dirs = TANGENT_DIRECTIONS
+    for a in range(3):
+        for b in range(a, 3):
+            w = {}
+            for sa in (1, -1):
+                for sb in (1, -1):
+                    H = h * (sa * dirs[a] + sb * dirs[b])
+                    w[sa, sb] = relaxed_energy(prob, q0, eps, H)[0]
+            fd = (w[1, 1] - w[1, -1] - w[-1, 1] + w[-1, -1]) / (4 * h * h)
+            if a == b:  # along 2 D_a: the second difference is over step 2h
+                fd = (w[1, 1] + w[-1, -1] - 2 * W0) / (4 * h * h)
+            # central differences: truncation O(h^2 W''''), measured 4e-6 of max |D|
+            assert fd == pytest.approx(t.D[a, b], abs=1e-5 * scale), (a, b, fd, t.D[a, b])
+    # the first derivatives are the stress: dW/dg_a = P : D_a
+    P = t.P
+    d1 = [np.sum(P * D) for D in dirs]
+    assert d1[0] == pytest.approx(t.stress["trP"], rel=1e-12)
+    assert d1[1] == pytest.approx(t.stress["P11_minus_P22"], rel=1e-12)
+    assert d1[2] == pytest.approx(2 * t.stress["P12"], rel=1e-12)
+    # the shear-free volumetric stiffness: the Schur complement, below the held one
+    assert 0 < t.volumetric_shear_free < t.volumetric
