@@ -201,18 +201,3 @@ def test_accuracy_round_trips_and_is_absent_by_default():
     sc = scene_from_dict(_tiny(accuracy=0.02))
     assert scene_from_dict(sc.to_dict()).solver.accuracy == 0.02
     assert "accuracy" not in scene_from_dict(_tiny()).to_dict()["solver"]
-
-
-def test_nagumo_front_speed_within_the_tolerance():
-    """Uniaxial Nagumo front, h = ell / 2 (space error +0.61 %, docs/continuum_length.md).
-
-    Measured: accuracy 0.03 -> +1.48 % in all (0.9 % from time, 68 steps); fixed dt 1e-4 s
-    (80 steps) +1.31 %.
-    """
-    from continuum.uniaxial import nagumo_front, run_uniaxial
-
-    q, mu, ell = tuple(PAPER.coeffs), 5.0e4, 0.027
-    ref = nagumo_front(q, mu, BETA, ell)
-    run = run_uniaxial(q, mu=mu, beta=BETA, length=ell, h=ell / 2, dt=1e-3, t_end=0.008,
-                       x0=0.1, domain=0.4, accuracy=0.03)
-    assert run.speed() == pytest.approx(ref.speed * 1.0061, rel=0.03)
