@@ -20,7 +20,8 @@ from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
 from cellfea.cellmesh import CellMesh
-from cellfea.geometry import CellGeometry, _frame, build_cell_mesh
+from cellfea.geometry import CellGeometry, build_cell_mesh
+from cellfea.meshing import slit_frame
 from cellfea.pattern import TUNING_HINGE
 
 logger = logging.getLogger(__name__)
@@ -103,7 +104,7 @@ def draw_states(
         if key not in m.subdomains:
             continue
         e = m.subdomains[key]
-        X, t, _ = _frame(pat, i)
+        X, t, _ = slit_frame(pat, i)
         for off in range(-1, 2):
             for off2 in range(-1, 2):
                 S = complex(*(m.lattice @ np.array([off, off2], dtype=float)))
@@ -287,7 +288,7 @@ def draw_cell(geometry: CellGeometry | None = None, mesh: CellMesh | None = None
     ax.set_title(f"periodic cell 2L x L (L = {L * 1e3:.1f} mm): pieces U0 D0 U1 D1, hinges h0..h5")
     # close-up of an interior hinge: b across the slit, c along it, kerf
     zoom = next(i for i, sl in enumerate(pat.slits) if sl.shift == (0, 0))
-    X, t, n = _frame(pat, zoom)
+    X, t, n = slit_frame(pat, zoom)
     if g.hinge_rotations()[zoom] > 0:  # keep the kerf mark on the opening side
         t, n = -t, n
     hb, hc = 0.5 * g.b, 0.5 * g.c

@@ -27,8 +27,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellfea.cellmesh import CellMesh
-from cellfea.kinematics import RigidState, _area, _clip, classify, near_states
-from cellfea.meshing import _frame, _images, _inset_polygon, build_cell_mesh
+from cellfea.kinematics import RigidState, classify, clip_polygon, near_states, polygon_area
+from cellfea.meshing import build_cell_mesh, inset_polygon, lattice_images, slit_frame
 from cellfea.pattern import (
     DEFAULT_FRACTIONS,
     DEFAULT_LAM_OPEN,
@@ -260,14 +260,14 @@ class CellGeometry:
             for side, poly, _ in self.notch_polygons(pat, i):
                 k, back = (s.piece_a, 0j) if side == "a" else (s.piece_b, pat.shift_vector(s.shift))
                 q = poly - back
-                if _area(list(q)) < 0:
+                if polygon_area(list(q)) < 0:
                     q = q[::-1]
                 by_piece.setdefault(k, []).append((i, q))
         for k, polys in by_piece.items():
             for m in range(len(polys)):
                 for n in range(m + 1, len(polys)):
                     (i, p), (j, q) = polys[m], polys[n]
-                    ov = abs(_area(_clip(list(p), q)))
+                    ov = abs(polygon_area(clip_polygon(list(p), q)))
                     if ov > 1e-9 * self.L**2:
                         raise ValueError(
                             f"notch = {self.notch} deg: the notches of hinges {i} and {j} "
@@ -322,7 +322,7 @@ class CellGeometry:
         if self.notch is None:
             return []
         psi = float(self.hinge_rotations()[i])
-        X, t, _ = _frame(pattern, i)
+        X, t, _ = slit_frame(pattern, i)
         sg = -1.0 if psi > 0 else 1.0  # closing side along the slit
         beta = 0.5 * (abs(psi) + np.deg2rad(self.notch))
         R = 3.0 * self.L
@@ -335,14 +335,14 @@ class CellGeometry:
             ray = sg * t * np.exp(1j * turn * beta)
             wedge = [X, X + R * sg * t, X + R * ray]
             verts = np.array([complex(*v) for v in pattern.pieces[piece].vertices]) + image
-            poly = _clip(wedge, _inset_polygon(verts, 0.5 * self.kerf))
-            if len(poly) >= 3 and abs(_area(poly)) > 1e-12 * self.L**2:
+            poly = clip_polygon(wedge, inset_polygon(verts, 0.5 * self.kerf))
+            if len(poly) >= 3 and abs(polygon_area(poly)) > 1e-12 * self.L**2:
                 out.append((side, np.asarray(poly), complex(ray)))
         return out
 
     def ligament_polygon(self, pattern: CutPattern, i: int, overlap: float = 0.0) -> NDArray:
         """The ligament strip of hinge ``i`` (``b`` across, ``c`` along), complex [m]."""
-        X, t, _ = _frame(pattern, i)
+        X, t, _ = slit_frame(pattern, i)
         hc, hb = 0.5 * self.c, 0.5 * self.b + overlap
         return X + np.array([-hc - hb * 1j, hc - hb * 1j, hc + hb * 1j, -hc + hb * 1j]) * t
 
@@ -364,7 +364,7 @@ class CellGeometry:
 
 def _window(pattern: CutPattern, i: int, b: float, c: float, pocket: float) -> NDArray:
     """The pocket window of hinge ``i``: ``c/2 + pocket`` along the slit, ``b/2`` across."""
-    X, t, _ = _frame(pattern, i)
+    X, t, _ = slit_frame(pattern, i)
     w = 0.5 * c + pocket
     hb = 0.5 * b
     return X + np.array([-w - hb * 1j, w - hb * 1j, w + hb * 1j, -w + hb * 1j]) * t
@@ -379,7 +379,7 @@ def _clearance(pat: CutPattern, i: int, b: float, c: float, pocket: float, kerf:
     """
     s = pat.slits[i]
     clear = np.inf
-    X, t, _n = _frame(pat, i)
+    X, t, _n = slit_frame(pat, i)
     for v in _window(pat, i, b, c, pocket):
         r = ((v - X) / t).imag
         piece, image = (s.piece_a, 0j) if r > 0 else (s.piece_b, pat.shift_vector(s.shift))
@@ -432,7 +432,7 @@ def rigid_positions(
     tol = 1e-9 * geometry.L
     for k, pc in enumerate(pat.pieces):
         V = np.array([complex(*v) for v in pc.vertices])
-        for _, S in _images(A):
+        for _, S in lattice_images(A):
             W = V + S
             inside = np.isnan(x.real)
             for j in range(len(W)):
@@ -440,10 +440,10 @@ def rigid_positions(
                 inside &= ((P - W[j]) * np.conj(e)).imag / abs(e) >= -tol
             x[inside] = st.z[k] * (P[inside] - S) + st.w[k] + st.lam * S
     for i, h in enumerate(pat.hinges):
-        X0, t, _ = _frame(pat, i)
+        X0, t, _ = slit_frame(pat, i)
         psi = st.theta[h.piece_a] - st.theta[h.piece_b]
         psi = float(np.angle(np.exp(1j * psi)))
-        for _, S in _images(A):
+        for _, S in lattice_images(A):
             loc = (P - X0 - S) / t
             lig = (np.abs(loc.real) <= 0.5 * geometry.c + tol) & (
                 np.abs(loc.imag) <= 0.5 * geometry.b + tol

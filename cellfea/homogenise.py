@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellfea.kernels import element_residual_tangent
-from cellfea.newton import DecrementTest, newton
+from cellfea.newton import DecrementTest, newton, relax
 from cellfea.options import CellSolveError
 
 if TYPE_CHECKING:
@@ -488,5 +488,5 @@ def cell_mu(
         return CellMu(closed=closed, open=deviatoric_stiffness(problem, well.q, well.eps_s),
                       well=well)
     i = states.nearest(eps_s, back)
-    q_s, _ = problem.minimize(states.q[i], eps_s)
+    q_s, _ = relax(problem, states.q[i], eps_s)
     return CellMu(closed=closed, open=deviatoric_stiffness(problem, q_s, eps_s))

@@ -50,6 +50,7 @@ __all__ = [
     "Compatibility",
     "RigidState",
     "classify",
+    "clip_polygon",
     "frustration",
     "frustration_curve",
     "hinge_strain",
@@ -57,6 +58,7 @@ __all__ = [
     "overlap_area",
     "pin_matrix",
     "pin_residual",
+    "polygon_area",
 ]
 
 
@@ -409,7 +411,7 @@ def near_states(
     return tuple(out)
 
 
-def _clip(subject: list[complex], clipper: NDArray) -> list[complex]:
+def clip_polygon(subject: list[complex], clipper: NDArray) -> list[complex]:
     """Sutherland-Hodgman: part of a polygon inside a convex CCW polygon."""
     out = list(subject)
     n = len(clipper)
@@ -434,7 +436,8 @@ def _clip(subject: list[complex], clipper: NDArray) -> list[complex]:
     return out
 
 
-def _area(poly: list[complex]) -> float:
+def polygon_area(poly: list[complex]) -> float:
+    """Signed area of a polygon (complex vertices; positive when CCW), 0 below 3 vertices."""
     if len(poly) < 3:
         return 0.0
     z = np.asarray(poly)
@@ -472,7 +475,7 @@ def overlap_area(pattern: CutPattern, state: RigidState) -> float:
                     if (m, n1, n2) <= (k, 0, 0):  # each unordered pair once
                         continue
                     S = state.lam * pattern.shift_vector((n1, n2))
-                    total += _area(_clip(list(polys[k]), polys[m] + S))
+                    total += polygon_area(clip_polygon(list(polys[k]), polys[m] + S))
     return total
 
 
@@ -499,12 +502,3 @@ def hinge_strain(rotation: NDArray, b: float, c: float) -> NDArray:
     0.125
     """
     return c * np.abs(np.asarray(rotation)) / (2.0 * b)
-
-
-def __getattr__(name: str):
-    """The design search moved to :mod:`cellfea.design_search`; its names stay importable here."""
-    if name in ("DesignCandidate", "search_open_state"):
-        from cellfea import design_search
-
-        return getattr(design_search, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -5,8 +5,8 @@
 curves (cell sides, slit faces, notch faces, ligament ends), makes the cell sides
 periodic, refines the hinges with one size-field helper, meshes, and extracts the
 :class:`cellfea.cellmesh.CellMesh` with its contact pairs, subdomains and checks. The
-polygon helpers of the cell (:func:`_frame`, :func:`_inset_polygon`, :func:`_images`)
-live here too; the geometry imports them.
+polygon helpers of the cell (:func:`slit_frame`, :func:`inset_polygon`,
+:func:`lattice_images`) live here too; the geometry and the drawings use them.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from core.gmsh_session import gmsh_session
 if TYPE_CHECKING:
     from cellfea.geometry import CellGeometry
 
-__all__ = ["build_cell_mesh"]
+__all__ = ["build_cell_mesh", "inset_polygon", "lattice_images", "slit_frame"]
 
 logger = logging.getLogger(__name__)
 
@@ -34,7 +34,7 @@ logger = logging.getLogger(__name__)
 _FaceKey = tuple[int, str, tuple[int, int]]
 
 
-def _frame(pattern: CutPattern, i: int) -> tuple[complex, complex, complex]:
+def slit_frame(pattern: CutPattern, i: int) -> tuple[complex, complex, complex]:
     """Origin (pin), unit tangent and left normal of hinge ``i``'s slit."""
     s = pattern.slits[i]
     t = complex(*s.end) - complex(*s.start)
@@ -49,7 +49,7 @@ def _occ_polygon(occ, pts: NDArray) -> int:
     return occ.addPlaneSurface([occ.addCurveLoop(lines)])
 
 
-def _inset_polygon(verts: NDArray, delta: float) -> NDArray:
+def inset_polygon(verts: NDArray, delta: float) -> NDArray:
     """Inset a convex CCW polygon (complex vertices) by ``delta``."""
     n = len(verts)
     lines = []
@@ -67,7 +67,8 @@ def _inset_polygon(verts: NDArray, delta: float) -> NDArray:
     return np.array(out)
 
 
-def _images(A: NDArray) -> list[tuple[tuple[int, int], complex]]:
+def lattice_images(A: NDArray) -> list[tuple[tuple[int, int], complex]]:
+    """The nine lattice offsets ``(n1, n2)``, ``n1, n2`` in -1..1, with their shifts ``A n``."""
     return [
         ((n1, n2), complex(*(A @ np.array([n1, n2], dtype=float))))
         for n1 in (-1, 0, 1)
@@ -213,12 +214,12 @@ def _occ_cell(gmsh: Any, g: CellGeometry) -> _Cut:
     A = pat.A
     L = g.L
     occ = gmsh.model.occ
-    images = _images(A)
+    images = lattice_images(A)
     corners = np.array([0, A[0, 0] + 1j * A[1, 0], complex(*(A @ [1, 1])), A[0, 1] + 1j * A[1, 1]])
     cell = _occ_polygon(occ, corners)
     pieces = [
         _occ_polygon(
-            occ, _inset_polygon(np.array([complex(*v) for v in pc.vertices]), 0.5 * g.kerf)
+            occ, inset_polygon(np.array([complex(*v) for v in pc.vertices]), 0.5 * g.kerf)
         )
         for pc in pat.pieces
     ]
@@ -328,7 +329,7 @@ def _slit_face(g: CellGeometry, pat: CutPattern, m: complex, tol: float) -> _Fac
     for i, s in enumerate(pat.slits):
         p0, p1 = complex(*s.start), complex(*s.end)
         t = (p1 - p0) / abs(p1 - p0)
-        for off, S in _images(pat.A):
+        for off, S in lattice_images(pat.A):
             loc = (m - p0 - S) / t
             sc = min(max(loc.real, 0.0), abs(p1 - p0))
             dist = abs(loc - sc)
@@ -452,7 +453,7 @@ def _hinge_groups(pat: CutPattern, faces: _Faces) -> dict[tuple[int, tuple[int, 
         for i, s in enumerate(pat.slits):
             p0, p1 = complex(*s.start), complex(*s.end)
             t = (p1 - p0) / abs(p1 - p0)
-            for off, S in _images(pat.A):
+            for off, S in lattice_images(pat.A):
                 loc = (m - p0 - S) / t
                 dist = abs(loc - min(max(loc.real, 0.0), abs(p1 - p0)))
                 if dist < best[0]:
@@ -515,7 +516,7 @@ def _subdomains(g: CellGeometry, cut: _Cut, p: NDArray, t: NDArray) -> dict[str,
     hinge_any = np.zeros(t.shape[1], dtype=bool)
     for i, poly in cut.lig_polys:
         X = complex(np.mean(poly))
-        _, tt, _ = _frame(cut.pattern, i)
+        _, tt, _ = slit_frame(cut.pattern, i)
         loc = (cz - X) / tt
         inside = (np.abs(loc.real) <= 0.5 * g.c * (1 + 1e-9)) & (
             np.abs(loc.imag) <= 0.5 * g.b * (1 + 1e-9)

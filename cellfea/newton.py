@@ -12,7 +12,8 @@ r"""One Newton solve of the cell at fixed strain, with its plug-ins.
   decrement.
 
 Where the tangent is indefinite, the iteration first moves along a direction of negative
-curvature as far as the energy keeps falling (:func:`curvature_step`).
+curvature as far as the energy keeps falling (:func:`curvature_step`). :func:`relax` is
+:func:`newton` with its defaults that raises when it does not converge.
 
 The problem is any object with the interface of :class:`cellfea.problem.CellProblem`
 (``evaluate``, ``energy``, ``factor``, ``options``, ``material``, ``cell_area``,
@@ -31,6 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from cellfea.options import CellSolveError
 from core.ldl import SUPERLU_SYMMETRIC_NARROW, Factor, KeptPatternLDL
 
 if TYPE_CHECKING:
@@ -44,6 +46,7 @@ __all__ = [
     "factor_pd",
     "negative_curvature_direction",
     "newton",
+    "relax",
 ]
 
 logger = logging.getLogger(__name__)
@@ -391,3 +394,36 @@ def _descend(
     )
     s.rn = rn_new
     return None
+
+
+def relax(
+    problem: CellProblem, q: NDArray, eps: float, max_iter: int | None = None
+) -> tuple[NDArray, Evaluation]:
+    """Relax the fluctuation at fixed ``eps`` from ``q``: :func:`newton` with its defaults.
+
+    Parameters
+    ----------
+    problem
+        The discretised cell.
+    q, eps
+        Start and the fixed strain.
+    max_iter
+        Newton iterations (default ``problem.options.max_iter``).
+
+    Returns
+    -------
+    tuple
+        ``(q, Evaluation)`` of the converged state.
+
+    Raises
+    ------
+    CellSolveError
+        Newton did not converge.
+    """
+    n_iter = max_iter or problem.options.max_iter
+    res = newton(problem, np.asarray(q, dtype=float), float(eps), n_iter)
+    if not res.converged:
+        raise CellSolveError(
+            f"relax: eps = {eps:.6g}, residual |r|/f_ref = {res.residual:.3e}: {res.message}"
+        )
+    return res.q, res.ev

@@ -28,7 +28,6 @@ import copy
 import time
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -50,8 +49,7 @@ from cellfea.kernels import (
     plastic_element_residual_tangent,
 )
 from cellfea.material import Material
-from cellfea.newton import newton
-from cellfea.options import CellSolveError, SolverOptions
+from cellfea.options import SolverOptions
 from cellfea.periodic import PeriodicMap, build_periodic_map
 from cellfea.plasticity import J2Material, PlasticHistory
 from core.ldl import SUPERLU_SYMMETRIC_NARROW, KeptPatternLDL, assemble_parts
@@ -343,26 +341,3 @@ class CellProblem:
             parts=parts,
             **plastic,
         )
-
-    def minimize(self, q: NDArray, eps: float, max_iter: int | None = None) -> tuple[NDArray, Any]:
-        """Relax the fluctuation at fixed ``eps`` from ``q`` (Newton, energy line search).
-
-        Returns
-        -------
-        tuple
-            ``(q, Evaluation)`` of the converged state.
-
-        Raises
-        ------
-        CellSolveError
-            Newton did not converge.
-        """
-        res = newton(
-            self, np.asarray(q, dtype=float), float(eps), max_iter or self.options.max_iter
-        )
-        if not res.converged:
-            raise CellSolveError(
-                f"CellProblem.minimize: eps = {eps:.6g}, residual |r|/f_ref = {res.residual:.3e}: "
-                f"{res.message}"
-            )
-        return res.q, res.ev

@@ -18,6 +18,7 @@ from cellfea.homogenise import (
     relaxed_energy,
 )
 from cellfea.material import Material, out_of_plane_stretch
+from cellfea.newton import relax
 from cellfea.solve import CellProblem, SolverOptions, solve_cell
 from cellfea.states import PathStates
 from cellfea.testmeshes import RHOMBUS, block_cell, layer_cell, slit_cell
@@ -38,7 +39,7 @@ def _neo_hookean_G(m: Material, eps: float) -> float:
 def test_slit_free_cell_gives_the_neo_hookean_shear_modulus(eps):
     m = Material.latex()
     prob = CellProblem(block_cell(3, 0.01, lattice=RHOMBUS), m, SolverOptions())
-    q, _ = prob.minimize(np.zeros(prob.n_dofs), eps)
+    q, _ = relax(prob, np.zeros(prob.n_dofs), eps)
     st = deviatoric_stiffness(prob, q, eps)
     G = _neo_hookean_G(m, eps)
     # homogeneous state: exact up to round-off
@@ -57,7 +58,7 @@ def test_condensed_stiffness_matches_relaxed_energy_differences():
         block_cell(8, 0.01, lattice=RHOMBUS, hole_radius=0.3), Material.latex(), SolverOptions()
     )
     eps, h = 0.05, 1e-3
-    q, _ = prob.minimize(np.zeros(prob.n_dofs), eps)
+    q, _ = relax(prob, np.zeros(prob.n_dofs), eps)
     st = deviatoric_stiffness(prob, q, eps)
     W0, q0 = relaxed_energy(prob, q, eps, np.zeros((2, 2)))
     for S, G, G_aff in zip(
@@ -78,7 +79,7 @@ def test_shear_derivatives_with_contact_match_differences():
     H0 = np.array([[0.0, 0.2], [0.0, 0.0]])
     prob = base.with_offset(H0)
     eps = -0.3  # compresses the 25 % gap shut
-    q, ev = prob.minimize(np.zeros(prob.n_dofs), eps)
+    q, ev = relax(prob, np.zeros(prob.n_dofs), eps)
     assert ev.n_contacts > 0
     h = 1e-6
     for S in SHEAR_DIRECTIONS:
@@ -186,7 +187,7 @@ def test_full_tangent_matches_relaxed_energy_differences():
     # second differences of the relaxed W along Fbar = (1 + eps) I + h (D_a +- D_b)
     prob = CellProblem(slit_cell(8, 0.01), Material.latex(), SolverOptions())
     eps, h = 0.05, 1e-3
-    q, _ = prob.minimize(np.zeros(prob.n_dofs), eps)
+    q, _ = relax(prob, np.zeros(prob.n_dofs), eps)
     t = homogenised_tangent(prob, q, eps)
     scale = np.max(np.abs(t.D))
     assert abs(t.D[0, 1]) > 1e-3 * scale  # a coupling to check

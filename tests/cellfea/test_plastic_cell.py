@@ -10,7 +10,7 @@ import pytest
 
 from cellfea.curve import EnergyCurve
 from cellfea.material import Material, material_from_spec
-from cellfea.newton import factor_pd
+from cellfea.newton import factor_pd, relax
 from cellfea.options import SolverOptions, StepSizes
 from cellfea.path import PathPoint, _attempt
 from cellfea.plasticity import J2Material, PlasticHistory, j2_response
@@ -63,7 +63,7 @@ def test_newton_converges_quadratically_in_a_plastic_cell(caplog):
         SolverOptions(order=2, rtol=1e-13, etol=1e-16),
     )  # fmt: skip
     with caplog.at_level(logging.DEBUG, logger="cellfea.newton"):
-        _q, ev = problem.minimize(np.zeros(problem.n_dofs), 0.03)
+        _q, ev = relax(problem, np.zeros(problem.n_dofs), 0.03)
     r = np.array(
         [float(m.split("|r|/f_ref=")[1].split()[0]) for m in caplog.messages if "|r|/f_ref=" in m]
     )

@@ -7,6 +7,7 @@ import pytest
 from scipy.optimize import brentq
 
 from cellfea.material import Material
+from cellfea.newton import relax
 from cellfea.solve import CellProblem, SolverOptions, solve_cell
 from cellfea.testmeshes import RHOMBUS, block_cell
 
@@ -50,10 +51,10 @@ def test_hill_mandel_along_the_path():
     prob = CellProblem(mesh, mat, SolverOptions())
     q = np.zeros(prob.n_dofs)
     for e in (0.05, 0.15, 0.25):
-        q, ev = prob.minimize(q, e)
+        q, ev = relax(prob, q, e)
         h = 1e-5
-        _, evp = prob.minimize(q, e + h)
-        _, evm = prob.minimize(q, e - h)
+        _, evp = relax(prob, q, e + h)
+        _, evm = relax(prob, q, e - h)
         dW = (evp.Pi - evm.Pi) / (2 * h * prob.cell_area)
         tr = np.trace(ev.dPi_dFbar) / prob.cell_area
         assert abs(dW - tr) < 1e-6 * abs(tr), (e, dW, tr)
@@ -62,7 +63,7 @@ def test_hill_mandel_along_the_path():
 def test_fluctuation_is_periodic_on_paired_nodes():
     mesh = block_cell(6, lattice=RHOMBUS, hole_radius=0.3)
     prob = CellProblem(mesh, Material.latex(), SolverOptions())
-    q, _ = prob.minimize(np.zeros(prob.n_dofs), 0.2)
+    q, _ = relax(prob, np.zeros(prob.n_dofs), 0.2)
     w = prob.fluctuation(q)
     assert np.max(np.abs(w)) > 1e-3, "the hole should make the fluctuation nonzero"
     # pairs found geometrically from the dof locations, independently of the constraint
@@ -105,7 +106,7 @@ def test_small_strain_limit_is_linear_plane_stress_elasticity():
     A = mat.tangent(np.eye(2)[:, :, None, None] * np.ones((1, 1, *prob.dx.shape)))
     K_ee = float(np.sum(np.einsum("iikk...->...", A) * prob.dx))
     W_fe_lin = 0.5 * e**2 * (K_ee - ev.r_eps @ spsolve(ev.K, ev.r_eps)) / prob.cell_area
-    _, evn = prob.minimize(np.zeros(prob.n_dofs), e)
+    _, evn = relax(prob, np.zeros(prob.n_dofs), e)
     W_nl = evn.Pi / prob.cell_area
     assert abs(W_nl / W_fe_lin - 1) < 1e-3, W_nl / W_fe_lin
     # and the hole softens the cell relative to the solid sheet
@@ -116,7 +117,7 @@ def test_cell_energy_is_frame_invariant():
     # psi(QF) = psi(F) at every quadrature point of a deformed holed cell
     mesh = block_cell(4, hole_radius=0.3)
     prob = CellProblem(mesh, Material.latex(), SolverOptions())
-    q, _ = prob.minimize(np.zeros(prob.n_dofs), 0.15)
+    q, _ = relax(prob, np.zeros(prob.n_dofs), 0.15)
     w_e = prob.fluctuation(q)[:, prob.edofs]
     F = 1.15 * np.eye(2)[:, :, None, None] + np.einsum("iae,aJeq->iJeq", w_e, prob.G)
     rng = np.random.default_rng(0)
