@@ -103,7 +103,10 @@ class ContactForces:
     hess
         ``d2Pi_c/dx2``, shape ``(2, 3, 2, 3, k)`` [Pa].
     max_penetration
-        Largest ``-g`` over all slave nodes [m] (0 when nothing penetrates).
+        Largest ``-g`` over the slave nodes that face their own segment [m]: the overlap
+        with the pair's own face; a node past a free end (faded contact along the face's
+        line) does not count (:func:`cellfea.contact_kernels.face_penetration`). 0 when
+        nothing penetrates.
     """
 
     energy: float

@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 __all__ = [
     "END_FADE",
+    "face_penetration",
     "fade",
     "gap_derivatives",
     "penalty",
@@ -167,6 +168,18 @@ def fade(d, t, fd, dg, d2g, A, B, phi, w, grad, hess):
     return phi
 
 
+def face_penetration(g: NDArray, fd: NDArray) -> float:
+    """The largest penetration ``-g`` [m] of the pairs whose slave faces its own segment.
+
+    A pair past a free end (``fd``, faded) is penalised along the face's line, but its
+    slave lies beyond the end of the face, not inside it: its line gap is not an overlap
+    (on the default cell, a node past a slit's end read as 1.02 % of the kerf while its
+    overlap was 3.6e-9 m), so it does not count. 0 when no pair faces its segment.
+    """
+    on_face = ~np.asarray(fd, dtype=bool)
+    return float(np.max(-g[on_face])) if np.any(on_face) else 0.0
+
+
 def penalty_derivatives(xs, v1, v2, fd, w, kappa, gap_max):
     """Energy, largest penetration, gradient and Hessian of contact pairs (columns).
 
@@ -185,7 +198,7 @@ def penalty_derivatives(xs, v1, v2, fd, w, kappa, gap_max):
         gv, dgv, d2gv = vertex_gap(xs[:, mask] - ve, end)
         g[mask], dg[:, :, mask], d2g[..., mask] = gv, dgv, d2gv
     phi, phi_p, phi_pp = penalty(-g, kappa, gap_max)
-    pen = float(np.max(-g))
+    pen = face_penetration(g, fd)
     A, B = -phi_p, phi_pp  # d phi / dg, d2 phi / dg2 (p = -g)
     grad = w * A * dg
     hess = w * (B * np.einsum("iak,jbk->iajbk", dg, dg) + A * d2g)
@@ -209,7 +222,7 @@ def penalty_energy(xs, v1, v2, fd, w, kappa, gap_max) -> tuple[float, float]:
             dv = xs[:, mask] - (v1[:, mask] if end == 1 else v2[:, mask])
             g[mask] = -np.sqrt(np.sum(dv * dv, axis=0))
     phi, _, _ = penalty(-g, kappa, gap_max)
-    pen = float(np.max(-g))
+    pen = face_penetration(g, fd)
     if np.any(fd):
         df, tf = d[:, fd], t[:, fd]
         xi_f = np.sum(df * tf, axis=0) / np.sum(tf * tf, axis=0)  # as in xi_derivatives

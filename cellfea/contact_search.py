@@ -130,8 +130,9 @@ def slave_gaps(cs: ContactSearch, x: NDArray, Fbar: NDArray) -> NDArray:
     """Signed gap of every slave (``cs.slaves`` order) to its pass's closest master segment.
 
     The gap of :func:`select_contacts` without the ``gap_max`` cut (negative: the node has
-    entered the other face; a node whose closest point is past a free end, and not within
-    the faded margin, has the distance to it, positive); ``inf`` where the pass has no
+    entered the other face); a node whose closest point is past a free end has the
+    distance to the face, positive (within the faded margin too: it lies beyond the face's
+    end, not inside it, so its line gap is no overlap); ``inf`` where the pass has no
     segment. For output (the deformed states), not for the solve: one unbounded kd-tree
     query per pass.
     """
@@ -157,8 +158,9 @@ def slave_gaps(cs: ContactSearch, x: NDArray, Fbar: NDArray) -> NDArray:
         sl_ = cs.slaves[lo:hi, None]
         shared = ((sl_ == cs.seg[0, cand]) | (sl_ == cs.seg[1, cand])) & cs.zero_shift[cand]
         dist = np.where(shared, np.inf, dist)
-        best, _, _, g = select_contacts(dist, sign, cand, xi_raw, t, dd, cs.ends, np.inf)
-        gaps[lo:hi] = np.where(best < 0, dist.min(axis=1), g)  # no segment: the distance
+        best, fd, _, g = select_contacts(dist, sign, cand, xi_raw, t, dd, cs.ends, np.inf)
+        # no segment, or past a free end: the distance to the face
+        gaps[lo:hi] = np.where((best < 0) | fd, dist.min(axis=1), g)
     return gaps
 
 

@@ -149,17 +149,22 @@ class LimitReport:
         return self.limit is not None and not self.elastoplastic and self.max_value > self.limit
 
     @property
-    def margin(self) -> float | None:
-        """``max_value / limit`` (below 1: elastic everywhere), None without a limit."""
+    def used(self) -> float | None:
+        """The fraction of the elastic limit used, ``max_value / limit`` (0.695: 69.5 %).
+
+        Below 1: elastic everywhere; None without a limit.
+        """
         return None if self.limit is None else self.max_value / self.limit
 
     def message(self) -> str:
         """One line for the CLI."""
-        lim = "no limit known" if self.limit is None else f"limit {self.limit:.4g}"
+        if self.used is None:
+            lim = "no limit known"
+        else:
+            lim = f"limit {self.limit:.4g}, {100 * self.used:.3g} % of it used"
         verdict = " EXCEEDED" if self.exceeded else ""
         return (
-            f"elastic limit ({self.measure}): max {self.max_value:.4g} ({lim}, margin "
-            f"{self.margin if self.margin is not None else float('nan'):.3g}){verdict} in "
+            f"elastic limit ({self.measure}): max {self.max_value:.4g} ({lim}){verdict} in "
             f"{self.region} at eps {self.eps:.5g} (branch {self.branch}, point {self.point})"
         )
 
@@ -176,7 +181,7 @@ class LimitReport:
             "element": self.element,
             "elastoplastic": self.elastoplastic,
             "exceeded": self.exceeded,
-            "margin": self.margin,
+            "used": self.used,
             "per_point": np.asarray(self.per_point).tolist(),
         }
 

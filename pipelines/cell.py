@@ -108,16 +108,17 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     m = p.add_argument_group(
         "mesh and solver",
-        "The defaults give eps_b, W_b, eps_s, W_s of the default cell within 1 % of their "
-        "mesh-converged limits (W_b 0.83 %, the worst). For a quick look use --order 1 "
+        "The defaults give eps_b, eps_s, W_s of the default cell within 0.2 % of their "
+        "extrapolated mesh limits and W_b 1.2 % above its limit. For a quick look use --order 1 "
         "--h-hinge 2 --h-max 0.3 (about 20 s of CPU; the stiff P1 hinges put the energies "
         "about 1.7x too high, the strains less so).",
     )
     m.add_argument("--order", type=int, choices=[1, 2], default=2,
                    help="element order: 1 (linear, fast, stiff hinges) or 2 (quadratic) "
                    "(default: 2)")
-    # the defaults: the fastest mesh under 1 % on eps_b, W_b, eps_s, W_s among the timed
-    # candidates (benchmarks/README.md, cell mechanics)
+    # the defaults: the fastest of the timed candidates (benchmarks/README.md, cell
+    # mechanics); measured against the extrapolated limits: eps_b -0.16 %, W_b +1.2 %,
+    # eps_s -0.08 %, W_s +0.14 %
     m.add_argument("--h-hinge", type=float, default=0.6,
                    help="mesh size in the hinges, as a fraction of the hinge thickness c "
                    "(default: 0.6, i.e. 0.6 c)")

@@ -157,7 +157,8 @@ def curve_handover(homogenised: dict[str, Any], geometry: dict[str, Any]
             else float(homogenised["mu_open"]),
             "L": None if L is None else float(L),
             "units": {"mu_closed": "Pa", "mu_open": "Pa", "L": "m"},
-            "elastic_limit_margin": lim.get("margin"),
+            # the fraction of the limit used (curves written before the name: "margin")
+            "elastic_limit_used": lim.get("used", lim.get("margin")),
             "elastic_limit_exceeded": lim.get("exceeded")}
 
 

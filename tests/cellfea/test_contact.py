@@ -311,3 +311,24 @@ def test_reference_exclusion_equals_the_one_pass_search(builder, contact_one_pas
             assert np.array_equal(side_k.weights, side.weights[~bad])
     assert n_dropped == n_bad
     assert (n_dropped > 0) == (builder == "pushed"), n_dropped
+
+
+def test_penetration_is_measured_against_the_pairs_own_face():
+    from cellfea.contact_kernels import face_penetration, penalty_derivatives, penalty_energy
+
+    # segment (0, 0) -> (1, 0), the gap g = (d_x t_y - d_y t_x) / |t| = -y: slave 0 over
+    # the face, 1e-6 inside; slave 1 just past the free end at x = 1, 1e-3 across the
+    # face's line: penalised along the line (faded), but beside the face, not inside it
+    xs = np.array([[0.5, 1.05], [1e-6, 1e-3]])
+    v1 = np.zeros((2, 2))
+    v2 = np.array([[1.0, 1.0], [0.0, 0.0]])
+    fd = np.array([False, True])
+    w = np.ones(2)
+    e, pen, _, _ = penalty_derivatives(xs, v1, v2, fd, w, 1e6, 1e-2)
+    e2, pen2 = penalty_energy(xs, v1, v2, fd, w, 1e6, 1e-2)
+    assert pen == pytest.approx(1e-6, rel=1e-9)
+    assert pen2 == pen
+    assert e == pytest.approx(e2, rel=1e-12)
+    assert e > 0.5 * 1e6 * 1e-12  # the faded pair still carries its energy
+    # only faded pairs: nothing penetrates its own face
+    assert face_penetration(np.array([-1e-3]), np.array([True])) == 0.0

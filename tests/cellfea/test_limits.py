@@ -50,7 +50,9 @@ def test_acetal_past_yield_warns_and_names_the_place(caplog):
     assert rep.exceeded
     assert (rep.eps, rep.branch, rep.point) == (0.03, 1, 2)
     assert rep.region == "hinge3"
-    assert rep.margin > 1
+    assert rep.used > 1
+    assert rep.to_dict()["used"] == rep.used
+    assert "% of it used" in rep.message()
     assert any("EXCEEDED" in r.message for r in caplog.records if r.levelno == logging.WARNING)
     assert rep.per_point[0] == pytest.approx(0.0, abs=1e-6)
     assert rep.to_dict()["exceeded"] is True
