@@ -55,7 +55,8 @@ class SolverOptions:
         increment is at or below ``d_eps_fold``, where a snap may need them).
     d_eps0, d_eps_max, d_eps_min
         First, largest and smallest increment; defaults ``span / 20``, ``span / 40``
-        and ``span * 1e-6`` with ``span`` the strain range of the sweep.
+        and ``span * 1e-6`` with ``span`` the strain range of the sweep. The first
+        increment is at most ``d_eps_max``: ``span / 40`` when both are defaults.
     d_eps_fold
         Increments at or below this size accept an energy jump as a branch switch;
         default ``span / 400``.
@@ -126,7 +127,9 @@ class StepSizes:
     def for_span(cls, opts: SolverOptions, span: float) -> StepSizes:
         """Increments of one sweep over ``span`` (option values win over the defaults).
 
-        The defaults are ``span / 20``, ``span / 40``, ``span * 1e-6`` and ``span / 400``.
+        The defaults are ``span / 20``, ``span / 40``, ``span * 1e-6`` and ``span / 400``;
+        ``d_eps0`` is capped at ``d_eps_max``, so the default first increment is
+        ``span / 40``.
 
         >>> StepSizes.for_span(SolverOptions(), 0.4).d_eps0
         0.01
