@@ -14,8 +14,7 @@ a lower one at a converged state ``(q, eps)``:
   shares nothing with the sweep.
 
 :func:`lowest_state` applies both at one state of a sweep and reports the lowest
-equilibrium found (:class:`LowestWell`); :func:`lowest_open_well` at the backward sweep's
-lowest sample.
+equilibrium found (:class:`LowestWell`); :func:`lowest_open_well` at the open well.
 """
 
 from __future__ import annotations
@@ -36,6 +35,7 @@ if TYPE_CHECKING:
     from cellfea.geometry import CellGeometry
     from cellfea.problem import CellProblem
     from cellfea.states import PathStates
+    from cellfea.well import OpenWell
 
 __all__ = [
     "LowestWell",
@@ -158,7 +158,7 @@ class LowestWell:
     Attributes
     ----------
     eps
-        Strain of the probed sample (the backward sweep's lowest).
+        Strain of the probed state (the open well, or the backward sweep's lowest sample).
     W_sweep
         The sweep's energy there [Pa].
     W_lowest
@@ -240,8 +240,12 @@ def lowest_open_well(
     states: PathStates,
     geometry: CellGeometry | None = None,
     n_modes: int = 3,
+    well: OpenWell | None = None,
 ) -> LowestWell:
-    """Probe the backward sweep's lowest sample for a lower equilibrium (:func:`lowest_state`).
+    """Probe the open well for a lower equilibrium (:func:`lowest_state`).
+
+    At ``well`` (the open well found exactly, :func:`cellfea.well.find_open_well`) when
+    given, else at the backward sweep's lowest sample.
 
     Raises
     ------
@@ -256,5 +260,7 @@ def lowest_open_well(
     back = np.flatnonzero(np.asarray(curve.branch) == 1)
     if not back.size:
         raise ValueError("lowest_open_well: the curve has no backward sweep (branch 1)")
+    if well is not None:
+        return lowest_state(problem, well.q, well.eps_s, geometry, n_modes)
     i = int(back[np.argmin(np.asarray(curve.W)[back])])
     return lowest_state(problem, states.q[i], states.eps[i], geometry, n_modes)

@@ -91,7 +91,7 @@ def cell_handover(
     lim = elastic_limit_check(problem, states, np.asarray(curve.branch), limit=limit)
     lowest = None
     if probe_lowest and np.any(np.asarray(curve.branch) == 1):
-        lowest = lowest_open_well(problem, curve, states, geometry)
+        lowest = lowest_open_well(problem, curve, states, geometry, well=mu.well)
     lim_d = lim.to_dict()
     lim_d.pop("per_point")
     mu_d = mu.to_dict()

@@ -52,9 +52,10 @@ def test_the_open_well_does_not_depend_on_the_sampling(two_paths):
     assert np.min(np.abs(back_a[:, None] - back_b[None, :])) > 1e-4
     mu_a, mu_b = cell_mu(pa, ca, sa), cell_mu(pb, cb, sb)
     wa, wb = mu_a.well, mu_b.well
-    assert wa is not None and wb is not None
+    assert wa is not None
+    assert wb is not None
     # round-off of the tight relaxation (|r| <= 1e-10 f_ref, polished): measured
-    # 1e-15 in eps_s, 1e-14 relative in W_s and mu_open
+    # 9e-12 in eps_s, 2e-13 relative in W_s, 9e-11 relative in mu_open
     assert abs(wa.eps_s - wb.eps_s) < 1e-9, (wa.eps_s, wb.eps_s)
     assert wa.W_s == pytest.approx(wb.W_s, rel=1e-9)
     assert mu_a.mu_open == pytest.approx(mu_b.mu_open, rel=1e-9)
@@ -71,7 +72,7 @@ def test_the_open_well_is_a_stable_root_of_the_stress(two_paths):
     assert w.lowest_eigenvalue > 0
     lo, hi = w.bracket
     assert lo < w.eps_s < hi
-    # tr P at the root: round-off of the stress (measured 2e-11 Pa against W'' 6.5e3 Pa)
+    # tr P at the root: round-off of the stress (measured 2e-10 Pa against W'' 6.5e3 Pa)
     assert abs(w.trP) < 1e-8 * w.stiffness
     # at or below every sample of the open branch (a minimum between two of them)
     assert w.W_s <= np.min(curve.W[curve.branch == 1]) + 1e-12
@@ -90,3 +91,19 @@ def test_a_curve_without_a_backward_sweep_has_no_open_well():
     assert find_open_well(prob, curve, states) is None
     with pytest.raises(ValueError, match="one state per curve point"):
         find_open_well(prob, curve, PathStates())
+
+
+@pytest.mark.timeout(600)
+def test_the_lowest_branch_probe_runs_at_the_open_well(two_paths):
+    from cellfea.branches import lowest_open_well
+
+    (curve, states, prob), _ = two_paths
+    w = find_open_well(prob, curve, states)
+    lw = lowest_open_well(prob, curve, states, CellGeometry.default(), n_modes=0, well=w)
+    assert lw.eps == w.eps_s
+    assert lw.W_sweep == pytest.approx(w.W_s, rel=1e-12)
+    # the independent minimisation from the rigid-unit open state finds the same well
+    # (the slow default-cell test: within 5e-4)
+    assert lw.W_independent is not None
+    assert lw.W_independent == pytest.approx(w.W_s, rel=5e-4)
+    assert not lw.metastable
