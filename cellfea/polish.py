@@ -20,9 +20,9 @@ step, and near a fold or a contact change less than 10 (residuals left at 4e-8 t
 on the default cell's coarse path), or the step raises the energy. Where a step with it
 is rejected or gains less than a factor 100 short of the target, the tangent is
 factored afresh at the current state, once, and the steps go on with that factor (a
-fresh factor takes a residual of 1e-7 to 1e-12 in one step). The outcome is a :class:`PolishStatus` per
-point, which the path records (``EnergyCurve.polish``): a point is either polished, or
-the record says why not.
+fresh factor takes a residual of 1e-7 to 1e-12 in one step). The outcome is a
+:class:`PolishStatus` per point, which the path records (``EnergyCurve.polish``): a
+point is either polished, or the record says why not.
 """
 
 from __future__ import annotations
