@@ -9,7 +9,7 @@ file (TOML) lists ``[[cells]]`` and a ``[scene]``:
     - ``geometry = {L, a, b, c, ...}``: the cell FEA (:class:`cellfea.geometry.CellGeometry`
       fields in m, unset ones keep the defaults; ``{}`` is the default bistable cell),
       with ``material`` (preset name), ``eps_max``, ``backward``, ``eps_min_backward``,
-      ``mesh = {h_hinge, h_max, ...}`` (:class:`cellfea.job.MeshSpec`) and
+      ``mesh = {h_hinge, h_max, ...}`` (:class:`cellfea.meshspec.MeshSpec`) and
       ``solver = {order, rtol, ...}`` (:class:`cellfea.solve.SolverOptions`): a
       :class:`cellfea.job.CellJob` (unset values: :data:`FEA_DEFAULTS` and
       :data:`FEA_MESH_DEFAULTS`, then the job's own defaults). The curve is cached under
@@ -78,6 +78,7 @@ from typing import Any
 import numpy as np
 
 from cellfea.job import CellJob, run_cell
+from cellfea.meshspec import MeshSpec
 from continuum.output import quantity
 from continuum.scene import SceneError, scene_from_dict
 from continuum.simulate import RunStatus, simulate
@@ -121,13 +122,13 @@ logger = logging.getLogger(__name__)
 
 # -- cells -----------------------------------------------------------------------------------
 # samm run's defaults where they differ from cellfea.job's (passed explicitly, so that the
-# command's numbers stay): a full backward sweep to eps = 0 and the mesh of
-# cellfea.geometry.build_cell_mesh's signature (hinges 0.25 c, far field 0.06 L, no corner
-# refinement); latex (issue 16: elastic acetal exceeds its elastic limit 20-150x in the
+# command's numbers stay): a full backward sweep to eps = 0 and the "ungraded" mesh preset
+# of cellfea.meshspec (hinges 0.25 c, far field 0.06 L, no corner refinement; the defaults
+# of build_cell_mesh); latex (issue 16: elastic acetal exceeds its elastic limit 20-150x in the
 # ligaments, latex stays elastic along the whole path)
 FEA_DEFAULTS: dict[str, Any] = {"material": "latex", "eps_max": 0.35, "backward": True,
                                 "eps_min_backward": 0.0}
-FEA_MESH_DEFAULTS: dict[str, Any] = {"h_hinge": 0.25, "h_max": 0.06, "h_corner": None}
+FEA_MESH_DEFAULTS: dict[str, Any] = dataclasses.asdict(MeshSpec.preset("ungraded"))
 
 
 def _fea_job(cell: dict[str, Any], smoke: bool, where: str = "cell") -> CellJob:
@@ -378,9 +379,9 @@ def _scene_table(data: dict[str, Any], cells: dict[str, dict[str, Any]], smoke: 
                 raise PipelineError(f"scene.designs.{dn}: cell {d['cell']!r} has no bistable "
                                     f"double well ({why})")
             t["designs"][dn] = {"coeffs": list(well.coeffs)}
-    if smoke:
-        g = t.setdefault("geometry", {})
-        g["mesh_size"] = 3.0 * float(g.get("mesh_size", 0.025))
+    if smoke and "mesh_size" in t.get("geometry", {}):  # a lattice has no mesh to coarsen
+        g = t["geometry"]
+        g["mesh_size"] = 3.0 * float(g["mesh_size"])
     return t
 
 

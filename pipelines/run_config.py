@@ -107,21 +107,28 @@ def _check_fit(fit: Any, where: str) -> dict[str, Any]:
 
 
 MU_STATES = ("open", "closed")
-HANDOVER_DEFAULTS: dict[str, Any] = {"mu": "open", "length": True, "compare_mu": False}
+MODEL_KINDS = ("lattice", "continuum")
+HANDOVER_DEFAULTS: dict[str, Any] = {"mu": "open", "length": True, "compare_mu": False,
+                                     "model": "lattice"}
 
 
 def _check_handover(t: Any) -> dict[str, Any]:
     """The ``[handover]`` table with its defaults (:data:`HANDOVER_DEFAULTS`).
 
     ``mu``: which state's Eq. 5 mu the cells hand over (``"open"``: the structure starts
-    open; ``"closed"``); ``length``: set the scene's ``[model] length`` to the cells' size
-    ``L`` when the scene does not give one; ``compare_mu``: also simulate with the other
-    state's mu (``simulation_<state>/``) and report the difference.
+    open; ``"closed"``); ``model``: the structure model when the scene's ``[model]``
+    names none (``"lattice"``, the default: the lattice of the cells, ``cell_size = L``;
+    ``"continuum"``: Eq. 5 on the scene's mesh, with ``length = L`` the length model);
+    ``length``: hand the cells' size ``L`` to that model when the scene does not give
+    one; ``compare_mu``: also simulate with the other state's mu
+    (``simulation_<state>/``) and report the difference.
     """
     _check_keys(t, set(HANDOVER_DEFAULTS), "handover")
     h = {**HANDOVER_DEFAULTS, **t}
     if h["mu"] not in MU_STATES:
         raise PipelineError(f"handover.mu: one of {list(MU_STATES)}, got {h['mu']!r}")
+    if h["model"] not in MODEL_KINDS:
+        raise PipelineError(f"handover.model: one of {list(MODEL_KINDS)}, got {h['model']!r}")
     for k in ("length", "compare_mu"):
         if not isinstance(h[k], bool):
             raise PipelineError(f"handover.{k}: true or false, got {h[k]!r}")

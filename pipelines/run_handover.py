@@ -65,10 +65,13 @@ def _region_mu(region: dict[str, Any], design_cell: dict[str, str],
 
 def _apply_handover(t: dict[str, Any], data: dict[str, Any], cells: dict[str, dict[str, Any]],
                     state: str, smoke: bool) -> dict[str, Any]:
-    """Fill the scene table's mu (per region) and ``[model] length`` from the cells.
+    """Fill the scene table's mu (per region) and its model's length from the cells.
 
-    A ``mu`` or ``[model] length`` the scene gives is kept (reported as ``given``).
-    Returns the record of what was set: ``regions`` (name, designs, mu, source), ``length``.
+    The model is the scene's ``[model] kind``, else ``[handover] model``: the lattice gets
+    ``cell_size = L`` (samm's 2L x L supercell, R1 along x), the continuum ``length = L``
+    (the length model). A ``mu`` or length the scene gives is kept (``given``). Returns
+    the record of what was set: ``regions`` (name, designs, mu, source), ``model``,
+    ``length`` (the lattice's ``L`` or the continuum's ``ell``).
     """
     design_cell = {dn: d["cell"] for dn, d in data["scene"].get("designs", {}).items()
                    if isinstance(d, dict) and "cell" in d}
@@ -89,19 +92,30 @@ def _apply_handover(t: dict[str, Any], data: dict[str, Any], cells: dict[str, di
     Ls = sorted({cells[c]["handover"]["L"] for c in design_cell.values()
                  if (cells[c].get("handover") or {}).get("L") is not None})
     model = t.setdefault("model", {})
-    if "length" in model:
-        rec["length"], rec["length_source"] = model["length"], "given"
+    kind = model.setdefault("kind", data["handover"]["model"])
+    key = "cell_size" if kind == "lattice" else "length"
+    rec["model"] = kind
+    if key in model:
+        rec["length"], rec["length_source"] = model[key], "given"
     elif data["handover"]["length"] and Ls:
         if Ls[-1] > Ls[0] * (1 + 1e-9):
-            raise PipelineError(f"scene.model.length: the cells have different sizes L {Ls} "
-                                f"m; give [scene.model] length explicitly")
-        model["length"] = Ls[0]
+            raise PipelineError(f"scene.model.{key}: the cells have different sizes L {Ls} "
+                                f"m; give [scene.model] {key} explicitly")
+        model[key] = Ls[0]
         rec["length"], rec["length_source"] = Ls[0], "cell L"
+        if kind == "lattice":  # samm's cell: a 2L x L supercell, its rows along x
+            model.setdefault("unit", "supercell")
+            model.setdefault("orientation", 0.0)
+    elif kind == "lattice":
+        raise PipelineError("scene.model.cell_size: the lattice needs the cells' size L and no "
+                            "cell hands one over; give [scene.model] cell_size [m]")
     else:
         rec["length"], rec["length_source"] = model.get("length", 0.0), "default"
+    if kind == "continuum":
+        model.pop("kind")  # the default kind
     if not model:
         t.pop("model")
-    if smoke and rec["length"]:  # the smoke scene's coarse mesh may not under-resolve ell
+    if smoke and kind == "continuum" and rec["length"]:  # a coarse mesh resolves ell
         g = t["geometry"]
         g["mesh_size"] = min(float(g["mesh_size"]), float(rec["length"]))
     return rec
@@ -115,5 +129,6 @@ def _sim_record(out: Path) -> dict[str, Any]:
     sim.update(velocity=summary["front"]["velocity"], width=summary["front"]["width"],
                velocity_profile=summary["front"]["velocity_profile"],
                monitors=summary["monitors"], notes=summary.get("notes", []),
+               velocity_error_estimate=summary["front"].get("velocity_error_estimate"),
                energy_balance=summary["energy"].get("balance"))
     return sim

@@ -110,15 +110,14 @@ def _markdown(rep: dict[str, Any]) -> str:
                   f"in dt, of order {_fmt(bal['expected_gap_scale'])} here (dt velocity / "
                   "width)."]
     lines += ["", *(f"Note: {n}" for n in sim.get("notes", []))] if sim.get("notes") else []
-    lines += ["", "Accuracy: the front velocity and width are those of the scene's mesh and "
-              "dt; on the shipped strip mesh (12 elements across) the velocity is tens of per "
-              "cent above its converged value (README, benchmarks/README.md); refine "
-              "mesh_size and dt for absolute numbers.", "",
+    lines += ["", _accuracy_text(rep), "",
               "Front velocity along the strip:", "", "| x [m] | v [m/s] |", "|---|---|"]
     lines += [f"| {_fmt(x)} | {_fmt(v)} |" for x, v in sim["velocity_profile"]]
-    lines += ["", "![x-t diagram](simulation/xt.png)", "",
-              "![front velocity](simulation/velocity.png)", "",
-              "![snapshots](simulation/snapshots.png)", "", "## Files", ""]
+    for name, what in (("xt", "x-t diagram"), ("velocity", "front velocity"),
+                       ("snapshots", "snapshots")):
+        if f"simulation/{name}.png" in rep["files"]:  # only files that exist
+            lines += ["", f"![{what}](simulation/{name}.png)"]
+    lines += ["", "## Files", ""]
     lines += [f"- `{f}`" for f in rep["files"]]
     return "\n".join(lines) + "\n"
 
@@ -126,15 +125,44 @@ def _markdown(rep: dict[str, Any]) -> str:
 # -- issue 16: the chain per cell in report.md --
 CHAIN_COLUMNS = ("c", "L", "curve_eps_b", "eps_b", "curve_barrier", "barrier",
                  "barrier_error", "curve_eps_s", "eps_s", "eps_s_error", "mu_closed", "mu_open",
-                 "limit_margin")
+                 "limit_used")
 
 
 def _chain_row(c: dict[str, Any]) -> list[Any]:
     h = c.get("handover") or {}
     geo = (c.get("geometry") or {})
     vals = {"c": geo.get("c"), "L": h.get("L", geo.get("L")), "mu_closed": h.get("mu_closed"),
-            "mu_open": h.get("mu_open"), "limit_margin": h.get("elastic_limit_margin")}
+            "mu_open": h.get("mu_open"),
+            "limit_used": h.get("elastic_limit_used", h.get("elastic_limit_margin"))}
     return [vals[k] if k in vals else c.get(k) for k in CHAIN_COLUMNS]
+
+
+def _accuracy_text(rep: dict[str, Any]) -> str:
+    """What the front's numbers are accurate to, for the model and solver that ran."""
+    sh = rep.get("scene_handover") or {}
+    est = rep["simulation"].get("velocity_error_estimate") or {}
+    t_err = est.get("time")
+    timing = ("dt was fixed: its error is not estimated (set [solver] accuracy)"
+              if t_err is None else f"the run's time-step error estimate is {_fmt(t_err)}")
+    if sh.get("model") == "lattice":
+        return ("Accuracy: the structure is the lattice of the cells, so there is no mesh "
+                f"error; {timing} (relative, front velocity). The model's own error against "
+                "a resolved sheet is not part of it (docs/structure_models.md).")
+    return (f"Accuracy: the front velocity and width belong to the scene's mesh; {timing}. "
+            "Eq. 5 on a mesh and the length model are not the sheet's numbers "
+            "(docs/structure_models.md).")
+
+
+def _model_text(sh: dict[str, Any]) -> str:
+    """Which structure model ran, with the length it got from the cells."""
+    L, src = _fmt(sh["length"]), sh["length_source"]
+    if sh.get("model", "continuum") == "lattice":
+        return (f"the structure is the **lattice of the cells** (Eq. 5 on one triangle per "
+                f"cell, [model] cell_size = L = {L} m, {src}; docs/structure_models.md)")
+    if sh["length"]:
+        return (f"the structure is the **length model** ([model] length = {L} m, {src}: an "
+                "assumed gradient modulus 6 c2 ell^2, docs/structure_models.md)")
+    return "the structure is **Eq. 5 on a mesh** (its numbers belong to the mesh)"
 
 
 def _handover_markdown(rep: dict[str, Any]) -> list[str]:
@@ -149,15 +177,15 @@ def _handover_markdown(rep: dict[str, Any]) -> list[str]:
              "strain eps_s beside the fitted chi's (curve_* = FEA curve, *_error = fit / "
              "curve - 1, held within 5 %); Eq. 5's mu [Pa] at the closed state and at the "
              "open well, from the cell FEA's isochoric shear (docs/homogenisation.md); "
-             "limit_margin = largest strain along the path / the material's elastic limit "
-             "(< 1: elastic).", "",
+             "limit_used = the fraction of the material's elastic limit used: largest "
+             "strain (or stress) along the path / the limit (< 1: elastic).", "",
              "| cell | " + " | ".join(CHAIN_COLUMNS) + " |",
              "|---|" + "---|" * len(CHAIN_COLUMNS)]
     lines += [f"| {c['name']} | " + " | ".join(_fmt(v) for v in _chain_row(c)) + " |"
               for c in cells]
     lines += ["", f"Scene: mu of the **{sh['mu_state']}** state, per region (a graded region "
               "takes the mean of its two end cells' mu; Eq. 5 has one mu per element); "
-              f"[model] length = {_fmt(sh['length'])} m ({sh['length_source']}); beta is the "
+              f"{_model_text(sh)}; beta is the "
               "scene's explicit input.", "", "| region | design | mu [Pa] | mu from |",
               "|---|---|---|---|"]
     for r in sh["regions"]:

@@ -349,15 +349,45 @@ def test_scene_gets_the_cells_mu_per_region_and_their_length(state, mu_a, mu_ab)
     assert t["regions"][1]["mu"] == 7.0
     assert "mu" not in t["regions"][2]
     assert [r["mu_source"] for r in rec["regions"]] == ["cell", "cell", "given", "base"]
-    assert t["model"] == {"length": 0.027}
+    # the default model: the lattice of the cells (samm's 2L x L supercell, rows along x)
+    assert t["model"] == {"kind": "lattice", "cell_size": 0.027, "unit": "supercell",
+                          "orientation": 0.0}
+    assert rec["model"] == "lattice"
     assert rec["length_source"] == "cell L"
+
+
+def test_handover_to_the_continuum_gives_the_length_model():
+    t = _scene_t()
+    rec = fas._apply_handover(t, _handover_data(model="continuum"), _cells(), "open", False)
+    assert t["model"] == {"length": 0.027}
+    assert rec["model"] == "continuum"
+    assert rec["length_source"] == "cell L"
+    t = _scene_t()  # the scene's own kind wins over [handover] model
+    t["model"] = {"kind": "continuum"}
+    fas._apply_handover(t, _handover_data(), _cells(), "open", False)
+    assert t["model"] == {"length": 0.027}
+    with pytest.raises(fas.PipelineError, match=r"handover\.model"):
+        fas._check_handover({"model": "fem"})
+
+
+def test_lattice_handover_needs_a_cell_size():
+    t = _scene_t()
+    t["material"]["mu"] = t["regions"][0]["mu"] = 1.0e6  # no mu wanted from the cells
+    cells = {"A": {"name": "A", "handover": None}, "B": {"name": "B", "handover": None}}
+    with pytest.raises(fas.PipelineError, match="scene.model.cell_size"):
+        fas._apply_handover(t, _handover_data(), cells, "open", False)
 
 
 def test_handover_keeps_a_given_length_and_refuses_mixed_sizes():
     t = _scene_t()
     t["model"] = {"length": 0.05}
-    rec = fas._apply_handover(t, _handover_data(), _cells(), "open", smoke=False)
+    rec = fas._apply_handover(t, _handover_data(model="continuum"), _cells(), "open", False)
     assert t["model"]["length"] == 0.05
+    assert rec["length_source"] == "given"
+    t = _scene_t()
+    t["model"] = {"kind": "lattice", "cell_size": 0.03}
+    rec = fas._apply_handover(t, _handover_data(), _cells(), "open", smoke=False)
+    assert t["model"]["cell_size"] == 0.03
     assert rec["length_source"] == "given"
     with pytest.raises(fas.PipelineError, match="different sizes L"):
         fas._apply_handover(_scene_t(), _handover_data(), _cells(L_b=0.03), "open", False)
