@@ -8,13 +8,15 @@ Gives the energy density ``W(eps_vol)`` of a periodic cell under
 from cellfea.cellmesh import CellMesh, ContactPair
 from cellfea.curve import EnergyCurve
 from cellfea.geometry import CellGeometry, build_cell_mesh
-from cellfea.job import CellJob, CellRun, MeshSpec, SweepSpec, run_cell
+from cellfea.job import CellJob, CellRun, SweepSpec, run_cell
 from cellfea.kinematics import Compatibility, RigidState, classify, frustration, frustration_curve
 from cellfea.material import Material
+from cellfea.meshspec import MESH_PRESETS, MeshSpec
 from cellfea.pattern import CutPattern, Hinge, Piece, Slit, bistable_supercell
 from cellfea.solve import CellProblem, CellSolveError, SolverOptions, solve_cell
 
 __all__ = [
+    "MESH_PRESETS",
     "CellGeometry",
     "CellJob",
     "CellMesh",

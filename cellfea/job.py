@@ -1,22 +1,24 @@
 """One cell computation: a frozen :class:`CellJob` and :func:`run_cell`.
 
 A job is everything that determines a cell's energy curve W(eps_vol): the geometry
-(:class:`~cellfea.geometry.CellGeometry`), the material, the mesh (:class:`MeshSpec`,
-the arguments of :func:`~cellfea.geometry.build_cell_mesh`), the solver
+(:class:`~cellfea.geometry.CellGeometry`), the material, the mesh
+(:class:`~cellfea.meshspec.MeshSpec`, the arguments of
+:func:`~cellfea.geometry.build_cell_mesh`), the solver
 (:class:`~cellfea.solve.SolverOptions`) and the strain path (:class:`SweepSpec`). It is
 validated on construction and round-trips through :meth:`CellJob.to_dict` /
 :meth:`CellJob.from_dict` (plain JSON), so its ``to_dict`` keys a cache. ``samm cell``,
 ``samm run`` and the design-map cell points all build a job and call :func:`run_cell`.
 
 The defaults (one set, used wherever a field is not given) are ``samm cell``'s: the
-benchmarked mesh (``h_hinge = 0.6 c``, ``h_max = 0.1 L``, corners ``0.06 c``, P2, the
-fastest mesh within 1 % of the extrapolated features of the default cell:
-``benchmarks/README.md``, cell mechanics), latex, forward to ``eps_max = 0.35`` and back
-to ``eps_min_backward = 0.15`` (the default cell's open well lies near 0.27; below 0.2 its
-open branch runs into contact), stopping two points past the branch crossing. Commands
+benchmarked mesh (the ``"graded"`` preset of :data:`cellfea.meshspec.MESH_PRESETS`:
+``h_hinge = 0.6 c``, ``h_max = 0.1 L``, corners ``0.06 c``), P2, latex, forward to
+``eps_max = 0.35`` and back to ``eps_min_backward = 0.15`` (the default cell's open well
+lies near 0.27; below 0.2 its open branch runs into contact), stopping two points past
+the branch crossing. Commands
 with other defaults pass them explicitly (``samm run``: ``FEA_DEFAULTS`` and
 ``FEA_MESH_DEFAULTS`` in ``pipelines/fit_and_simulate.py``; design maps:
-``MAP_MESH_DEFAULTS`` and ``_CELL_DEFAULTS`` in ``fitting/maps/map_points.py``).
+``MAP_MESH_DEFAULTS`` and ``_CELL_DEFAULTS`` in ``fitting/maps/map_points.py``; both
+meshes are the ``"ungraded"`` preset).
 
 A solve that stops early is a result, not an exception: :class:`CellRun` carries the
 converged part of the curve with ``complete = False`` and the failure message.
@@ -40,6 +42,7 @@ from cellfea.cellmesh import CellMesh
 from cellfea.curve import EnergyCurve
 from cellfea.geometry import CellGeometry
 from cellfea.material import Material, material_from_spec
+from cellfea.meshspec import MeshSpec
 from cellfea.plasticity import J2Material
 from cellfea.solve import SolverOptions
 from cellfea.states import PathStates
@@ -47,7 +50,7 @@ from cellfea.states import PathStates
 if TYPE_CHECKING:
     from cellfea.handover import Handover
 
-__all__ = ["CellJob", "CellRun", "MeshSpec", "SweepSpec", "run_cell"]
+__all__ = ["CellJob", "CellRun", "SweepSpec", "run_cell"]
 
 logger = logging.getLogger(__name__)
 
@@ -67,52 +70,6 @@ def _from_table(cls: type, d: Mapping[str, Any], owner: str) -> Any:
     if unknown:
         raise ValueError(f"{owner}: unknown key(s) {unknown}; allowed keys are {sorted(names)}")
     return cls(**d)
-
-
-@dataclass(frozen=True)
-class MeshSpec:
-    """Mesh settings: the arguments of :func:`cellfea.geometry.build_cell_mesh`.
-
-    Attributes
-    ----------
-    h_hinge
-        Mesh size in and around the ligaments, relative to the hinge thickness ``c``.
-    h_max
-        Mesh size far from the hinges, relative to the block side ``L``.
-    grading
-        Distance over which the size grows from ``h_hinge c`` to ``h_max L``, over ``L``.
-    algorithm
-        gmsh 2D algorithm (6: Frontal-Delaunay).
-    h_corner
-        Mesh size at the ligaments' re-entrant corners over ``c``, ``0 < h_corner <=
-        h_hinge``; ``None``: no corner refinement.
-    hinge_zone
-        Radius of the refined zone around each ligament's axis over ``c`` (``>= 1``);
-        ``None``: one ball of radius ``b/2 + c`` per ligament (see
-        :func:`cellfea.geometry.build_cell_mesh`).
-    """
-
-    h_hinge: float = 0.6
-    h_max: float = 0.1
-    grading: float = 0.15
-    algorithm: int = 6
-    h_corner: float | None = 0.06
-    hinge_zone: float | None = None
-
-    def __post_init__(self) -> None:
-        for name in ("h_hinge", "h_max", "grading"):
-            if not _finite(name, getattr(self, name), "MeshSpec") > 0:
-                raise ValueError(f"MeshSpec: {name} must be > 0, got {getattr(self, name)!r}")
-        if isinstance(self.algorithm, bool) or not isinstance(self.algorithm, int):
-            raise ValueError(f"MeshSpec: algorithm must be a gmsh algorithm number, got "
-                             f"{self.algorithm!r}")
-        hc = self.h_corner
-        if hc is not None and not (0 < _finite("h_corner", hc, "MeshSpec") <= self.h_hinge):
-            raise ValueError(f"MeshSpec: h_corner = {hc!r} (x c): need 0 < h_corner <= "
-                             f"h_hinge = {self.h_hinge}, or None")
-        hz = self.hinge_zone
-        if hz is not None and not _finite("hinge_zone", hz, "MeshSpec") >= 1.0:
-            raise ValueError(f"MeshSpec: hinge_zone = {hz!r} (x c): need >= 1, or None")
 
 
 @dataclass(frozen=True)

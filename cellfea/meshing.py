@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellfea.cellmesh import CellMesh, ContactPair
+from cellfea.meshspec import MESH_PRESETS
 from cellfea.pattern import CutPattern
 from core.gmsh_session import gmsh_session
 
@@ -80,17 +81,24 @@ def _frac(Ainv: NDArray, z: complex) -> NDArray:
     return Ainv @ np.array([z.real, z.imag])
 
 
+_UNGRADED = MESH_PRESETS["ungraded"]  # the defaults of build_cell_mesh
+
+
 def build_cell_mesh(
     geometry: CellGeometry,
-    h_hinge: float = 0.25,
-    h_max: float = 0.06,
-    grading: float = 0.15,
-    algorithm: int = 6,
-    h_corner: float | None = None,
+    h_hinge: float = _UNGRADED.h_hinge,
+    h_max: float = _UNGRADED.h_max,
+    grading: float = _UNGRADED.grading,
+    algorithm: int = _UNGRADED.algorithm,
+    h_corner: float | None = _UNGRADED.h_corner,
     ligament_contact: bool = True,
-    hinge_zone: float | None = None,
+    hinge_zone: float | None = _UNGRADED.hinge_zone,
 ) -> CellMesh:
     """Mesh the periodic ``2L x L`` cell with gmsh: linear triangles, refined hinges.
+
+    The mesh settings are those of a :class:`cellfea.meshspec.MeshSpec`; the defaults
+    are its ``"ungraded"`` preset (hinges ``0.25 c``, far field ``0.06 L``, no corner
+    refinement).
 
     Parameters
     ----------

@@ -314,7 +314,8 @@ def _mark_states(ax: Any, states: dict[str, Any] | None) -> None:
 
 def _job(args: argparse.Namespace):
     """The :class:`cellfea.job.CellJob` of the command line (``ValueError`` on bad input)."""
-    from cellfea.job import CellJob, MeshSpec, SweepSpec
+    from cellfea.job import CellJob, SweepSpec
+    from cellfea.meshspec import MeshSpec
     from cellfea.solve import SolverOptions
 
     _check_args(args)

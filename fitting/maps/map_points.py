@@ -30,9 +30,10 @@ import numpy as np
 
 from cellfea.curve import EnergyCurve
 from cellfea.geometry import CellGeometry
-from cellfea.job import CellJob, MeshSpec, SweepSpec, run_cell
+from cellfea.job import CellJob, SweepSpec, run_cell
 from cellfea.kinematics import frustration_curve
 from cellfea.material import Material
+from cellfea.meshspec import MeshSpec
 from cellfea.solve import SolverOptions
 from fitting.features import curve_branch_features, cut_off_well, energy_features, sweep_segments
 from fitting.fit import fit_curve, fit_energy_curve
@@ -125,10 +126,10 @@ analytic_point.code_packages = ("fitting",)  # type: ignore[attr-defined]
 
 # the cell FEA point ----------------------------------------------------------------------
 # the design maps' own defaults where they differ from cellfea.job's (passed explicitly, so
-# that maps computed before the one CellJob keep their numbers): the mesh of
-# cellfea.geometry.build_cell_mesh's signature (hinges 0.25 c, far field 0.06 L, no corner
-# refinement) and a forward sweep to 0.34, past the open well
-MAP_MESH_DEFAULTS: dict[str, Any] = {"h_hinge": 0.25, "h_max": 0.06, "h_corner": None}
+# that maps computed before the one CellJob keep their numbers): the "ungraded" mesh preset
+# of cellfea.meshspec (hinges 0.25 c, far field 0.06 L, no corner refinement; the defaults
+# of build_cell_mesh) and a forward sweep to 0.34, past the open well
+MAP_MESH_DEFAULTS: dict[str, Any] = dataclasses.asdict(MeshSpec.preset("ungraded"))
 _CELL_DEFAULTS: dict[str, Any] = {
     "material": "latex",  # cellfea.material.Material preset
     "eps_max": 0.34,  # [-] end of the forward sweep, past the open well
@@ -241,7 +242,7 @@ def cell_point(params: dict[str, Any]) -> dict[str, Any]:
     params
         Geometry fields (``L``, ``a``, ``b``, ``c``, ``d``, ``kerf``, ... in m; unset ones
         keep the :class:`~cellfea.geometry.CellGeometry` defaults), mesh settings
-        (``h_hinge``, ``h_max``, ... of :class:`~cellfea.job.MeshSpec`; unset:
+        (``h_hinge``, ``h_max``, ... of :class:`~cellfea.meshspec.MeshSpec`; unset:
         :data:`MAP_MESH_DEFAULTS`), solver options (``rtol``, ``d_eps_max``, ...) and
         ``material`` (a preset name), ``eps_max``, ``backward``, ``eps_min_backward``,
         ``timeout_s`` (give up after this long: the point is then recorded as failed;

@@ -13,8 +13,9 @@ from cellfea import job as job_mod
 from cellfea import solve
 from cellfea.curve import EnergyCurve
 from cellfea.geometry import CellGeometry
-from cellfea.job import CellJob, MeshSpec, SweepSpec, run_cell
+from cellfea.job import CellJob, SweepSpec, run_cell
 from cellfea.material import Material
+from cellfea.meshspec import MeshSpec
 from cellfea.plasticity import J2Material
 from cellfea.solve import SolverOptions
 

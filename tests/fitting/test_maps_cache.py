@@ -11,8 +11,9 @@ import pytest
 
 from cellfea.cellmesh import CellMesh
 from cellfea.curve import EnergyCurve
-from cellfea.job import CellJob, CellRun, MeshSpec, SweepSpec
+from cellfea.job import CellJob, CellRun, SweepSpec
 from cellfea.material import Material
+from cellfea.meshspec import MeshSpec
 from cellfea.solve import SolverOptions
 from fitting.maps import (
     CellCache,
