@@ -24,7 +24,6 @@ contributes to the homogenised stress through :math:`\partial\Pi_c/\partial\bar{
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 from dataclasses import dataclass, replace
 
@@ -33,13 +32,17 @@ from numpy.typing import NDArray
 
 from cellfea.cellmesh import CellMesh
 from cellfea.contact_kernels import penalty_derivatives, penalty_energy
-from cellfea.contact_search import ContactSearch, active_pairs, prepare_search
+from cellfea.contact_search import (
+    ContactSearch,
+    ContactSide,
+    ContactSurface,
+    active_pairs,
+    prepare_search,
+)
 
 __all__ = [
     "ContactForces",
     "ContactSearch",
-    "ContactSide",
-    "ContactSurface",
     "contact_forces",
     "exclude_reference_contacts",
     "prepare_contact",
@@ -49,41 +52,6 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 _IMAGE_MARGIN = 0.3  # periodic images of a face within this fraction of |A| are searched
-
-
-@dataclass(frozen=True)
-class ContactSide:
-    """One pass of a contact pair: slave nodes of one face against segments of the other.
-
-    Attributes
-    ----------
-    slaves
-        P-node indices of the slave face, shape ``(n_s,)``.
-    weights
-        Reference tributary length of each slave node [m], shape ``(n_s,)``.
-    segments
-        Node indices ``(2, n_seg)`` of the master face, oriented with the solid on the left.
-    shift
-        Reference lattice shift added to the master face, shape ``(2,)`` [m].
-    images
-        Further lattice translations of the master face that come near the slaves
-        (``(2, n_img)`` [m], the zero translation included), chosen once from the
-        reference configuration by :func:`prepare_contact`.
-    """
-
-    slaves: NDArray
-    weights: NDArray
-    segments: NDArray
-    shift: NDArray
-    images: NDArray = dataclasses.field(default_factory=lambda: np.zeros((2, 1)))
-
-
-@dataclass(frozen=True)
-class ContactSurface:
-    """Both passes of one contact pair."""
-
-    name: str
-    sides: tuple[ContactSide, ContactSide]
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,7 @@
-"""The stacked node-to-segment search of the contact passes of :mod:`cellfea.contact`.
+"""The contact passes of :mod:`cellfea.contact` and their stacked node-to-segment search.
+
+A :class:`ContactSurface` is one contact pair, its two passes :class:`ContactSide` (slave
+nodes of one face against the segments of the other).
 
 :func:`prepare_search` lists once per cell the master segments of every pass, once per
 periodic image near its slaves (:class:`ContactSearch`); :func:`active_pairs` then finds,
@@ -8,9 +11,9 @@ decides which slaves are in contact (:func:`closest_points`, :func:`select_conta
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,12 +21,11 @@ from scipy.spatial import cKDTree
 
 from cellfea.contact_kernels import END_FADE
 
-if TYPE_CHECKING:
-    from cellfea.contact import ContactSide, ContactSurface
-
 __all__ = [
     "N_CANDIDATES",
     "ContactSearch",
+    "ContactSide",
+    "ContactSurface",
     "active_pairs",
     "closest_points",
     "face_ends",
@@ -37,6 +39,41 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 N_CANDIDATES = 8  # nearest segments (by midpoint) examined per slave node
+
+
+@dataclass(frozen=True)
+class ContactSide:
+    """One pass of a contact pair: slave nodes of one face against segments of the other.
+
+    Attributes
+    ----------
+    slaves
+        P-node indices of the slave face, shape ``(n_s,)``.
+    weights
+        Reference tributary length of each slave node [m], shape ``(n_s,)``.
+    segments
+        Node indices ``(2, n_seg)`` of the master face, oriented with the solid on the left.
+    shift
+        Reference lattice shift added to the master face, shape ``(2,)`` [m].
+    images
+        Further lattice translations of the master face that come near the slaves
+        (``(2, n_img)`` [m], the zero translation included), chosen once from the
+        reference configuration by :func:`cellfea.contact.prepare_contact`.
+    """
+
+    slaves: NDArray
+    weights: NDArray
+    segments: NDArray
+    shift: NDArray
+    images: NDArray = dataclasses.field(default_factory=lambda: np.zeros((2, 1)))
+
+
+@dataclass(frozen=True)
+class ContactSurface:
+    """Both passes of one contact pair."""
+
+    name: str
+    sides: tuple[ContactSide, ContactSide]
 
 
 def face_ends(segments: NDArray) -> NDArray:

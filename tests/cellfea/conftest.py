@@ -14,10 +14,11 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from cellfea.contact import ContactSide, ContactSurface
 from cellfea.contact_kernels import penalty_derivatives
 from cellfea.contact_search import (
     N_CANDIDATES,
+    ContactSide,
+    ContactSurface,
     closest_points,
     face_ends,
     neighbours,

@@ -142,7 +142,7 @@ def test_layer_compression_stays_closed():
 
 def _two_segment_side():
     """A master face 0 -> 1 -> 2 (two segments) with slave node 3, unit weight."""
-    from cellfea.contact import ContactSide
+    from cellfea.contact_search import ContactSide
 
     return ContactSide(
         slaves=np.array([3]),
@@ -158,7 +158,7 @@ def test_no_contact_past_a_free_end_even_near_another_vertex():
     # the face line's contact fades out (C1). Masking the end segment and measuring to the next
     # one gave g = -|x_s - X_1| (here about -1.5, inside gap_max = 2): an energy that jumped
     # on and off as |x_s - X_1| crossed gap_max.
-    from cellfea.contact import ContactSurface
+    from cellfea.contact_search import ContactSurface
 
     side = _two_segment_side()
     surf = (ContactSurface("t", (side,)),)
@@ -184,7 +184,7 @@ def test_no_contact_past_a_free_end_even_near_another_vertex():
 
 
 def test_contact_past_a_free_end_by_finite_differences():
-    from cellfea.contact import ContactSurface
+    from cellfea.contact_search import ContactSurface
 
     side = _two_segment_side()
     surf = (ContactSurface("t", (side,)),)
@@ -241,7 +241,7 @@ def test_side_at_a_sharp_vertex_does_not_depend_on_the_segment():
     # A node at x > 0 is closest to the vertex (0, 0) for both segments, and outside. The
     # first segment's own normal calls it inside, the second's outside; the tie between the
     # two (equal distances) switched a contact of g = -|d| on and off (P1, eps 0.295 stall)
-    from cellfea.contact import ContactSurface
+    from cellfea.contact_search import ContactSurface
 
     side = _two_segment_side()
     surf = (ContactSurface("t", (side, side)),)
