@@ -15,7 +15,8 @@ import argparse
 import importlib
 import logging
 import sys
-from importlib import metadata
+
+from core.provenance import samm_version
 
 __all__ = ["SUBCOMMANDS", "HelpFormatter", "build_parser", "main"]
 
@@ -54,13 +55,6 @@ class HelpFormatter(argparse.HelpFormatter):
                 or d is argparse.SUPPRESS or (isinstance(d, str | list) and not d)):
             return text
         return text + " (default: %(default)s)"
-
-
-def _version() -> str:
-    try:
-        return metadata.version("samm")
-    except metadata.PackageNotFoundError:  # pragma: no cover - running from a bare tree
-        return "unknown"
 
 
 def _configure_logging(level: str) -> None:
@@ -111,7 +105,7 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         ),
         epilog=EPILOG,
     )
-    parser.add_argument("--version", action="version", version=f"samm {_version()}")
+    parser.add_argument("--version", action="version", version=f"samm {samm_version()}")
     parser.add_argument(
         "--log-level",
         default="INFO",
