@@ -381,7 +381,8 @@ def run(args: argparse.Namespace) -> int:
         logger.warning("backward sweep stopped early (curve kept): %s", failure)
     curve.save(out / "curve")
     feat = _features(curve)
-    verdict = _store_verdict(out / "curve.json", feat)
+    plastic = _plastic_verdict(curve, feat)
+    verdict = _store_verdict(out / "curve.json", feat, plastic)
     states, state_files = _write_states(out, cell, args, feat)
     plot_curve(curve, out / "curve.png", states)
     files = ["curve.npz", "curve.json", "curve.png", "mesh.vtu", *state_files]
@@ -432,7 +433,7 @@ def run(args: argparse.Namespace) -> int:
         int(np.sum(curve.branch_switch)),
         out,
     )
-    print(verdict_line(feat, curve.material.name))
+    print(verdict_line(feat, curve.material.name, plastic))
     return status
 
 
@@ -447,28 +448,53 @@ def _features(curve: Any):
         return None
 
 
-def _store_verdict(path: Path, feat: Any) -> str:
+def _plastic_verdict(curve: Any, feat: Any):
+    """:func:`fitting.plastic.plastic_verdict` of an elastoplastic curve, else ``None``."""
+    if not curve.elastoplastic:
+        return None
+    from fitting.plastic import plastic_verdict
+
+    pv = plastic_verdict(curve, feat)
+    logger.info("samm cell: %s", pv.reason)
+    return pv
+
+
+def _store_verdict(path: Path, feat: Any, plastic: Any = None) -> str:
     """Add ``verdict`` and ``features_W`` to the saved ``curve.json``; return the verdict.
 
-    ``verdict`` is ``"bistable"``, ``"monostable"`` or ``"unknown"`` (no features);
-    ``features_W`` holds the features in W units (Pa, JSON null where missing).
-    :meth:`cellfea.curve.EnergyCurve.load` ignores both keys.
+    ``verdict`` is ``"bistable"``, ``"monostable"`` or ``"unknown"`` (no features) for an
+    elastic cell; for an elastoplastic one (``plastic``, a
+    :class:`fitting.plastic.PlasticVerdict`, also stored as ``plastic_verdict``)
+    ``"bistable"`` or ``"not_bistable"`` by its rest state after unloading past the snap,
+    whatever the loading work's features. ``features_W`` holds the features in W units
+    (Pa, JSON null where missing; of the loading work for an elastoplastic cell).
+    :meth:`cellfea.curve.EnergyCurve.load` ignores these keys.
     """
-    verdict = "unknown" if feat is None else ("bistable" if feat.bistable else "monostable")
+    if plastic is not None:
+        verdict = "bistable" if plastic.bistable else "not_bistable"
+    else:
+        verdict = "unknown" if feat is None else ("bistable" if feat.bistable else "monostable")
     from core.jsonio import write_json
 
     meta = json.loads(path.read_text())
     meta.update(verdict=verdict, features_W=None if feat is None else feat.to_dict())
+    if plastic is not None:
+        meta["plastic_verdict"] = plastic.to_dict()
     write_json(path, meta, sort_keys=True)
     return verdict
 
 
-def verdict_line(feat: Any, material: str = "") -> str:
+def verdict_line(feat: Any, material: str = "", plastic: Any = None) -> str:
     """One line saying what the cell is: bistable with its features (units), or why not.
 
     Numbers to 4 significant digits; ``W`` is the energy per reference volume [Pa].
+    ``plastic``: the :class:`fitting.plastic.PlasticVerdict` of an elastoplastic cell,
+    which decides (its loading work's dip alone is reported as a dip).
     """
     head = "samm cell" + (f" ({material})" if material else "")
+    if plastic is not None:
+        tag = "BISTABLE" if plastic.bistable else "NOT BISTABLE"
+        return f"{head}: {tag} (elastoplastic): {plastic.reason}"
     if feat is None:
         return f"{head}: verdict unknown: too few points for features (see run.json failure)"
     if not feat.bistable:
