@@ -16,6 +16,11 @@ derivatives follow from the element residual and tangent alone:
 ``d2Pi/dgamma2 = sum_e u_S . K_e u_S``; the contact terms use ``dx/dgamma = S X_eff``.
 Eq. 5 stores ``3 chi + (3/8) mu e_dev : e_dev`` per area, and ``e_dev : e_dev = 2 gamma^2``
 for both directions, so ``mu = (2/3) d2W/dgamma2`` (docs/homogenisation.md).
+
+The same condensation along the volumetric direction ``I`` and both shears at once gives
+the cell's whole relaxed small-strain tangent (:func:`homogenised_tangent`,
+:class:`CellTangent`): the cell is anisotropic and its volumetric and shear directions
+are coupled, which Eq. 5's ``3 chi''`` and ``mu`` leave out (docs/homogenisation.md).
 """
 
 from __future__ import annotations
