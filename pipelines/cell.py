@@ -47,8 +47,10 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
             "Mesh the periodic kirigami cell (gmsh) and compute its stored energy per "
             "reference volume W(eps_vol) under Fbar = (1 + eps_vol) I (plane stress, "
             "finite strain, penalty contact), forward from the closed state and back from the "
-            "end state, and says whether the cell is bistable: the barrier (eps_b, W_b) and "
-            "the open well (eps_s, W_s) of the branches' lower envelope. Writes curve.npz/.json "
+            "end state, and says whether the cell is bistable: the barrier (eps_b, W_b) of the "
+            "branches' lower envelope and the open well (eps_s, W_s), the stable state of the "
+            "open branch with tr P = 0 (an elastoplastic cell is bistable only if, unloaded "
+            "from past the snap, it rests open in an elastic well). Writes curve.npz/.json "
             "(with the verdict and features), curve.png, mesh.vtu and run.json."
         ),
     )
