@@ -32,8 +32,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import brentq
 
-from cellfea.geometry import CellGeometry, build_cell_mesh
+from cellfea.geometry import CellGeometry
 from cellfea.material import Material
+from cellfea.meshing import build_cell_mesh
 from cellfea.solve import CellSolveError, SolverOptions, solve_cell
 from core.provenance import git_describe
 

@@ -27,10 +27,11 @@ from pathlib import Path
 import numpy as np
 
 from cellfea.branches import lowest_open_well
-from cellfea.geometry import CellGeometry, build_cell_mesh
+from cellfea.geometry import CellGeometry
 from cellfea.homogenise import cell_mu, energy_slope_fd
 from cellfea.limits import elastic_limit_check
 from cellfea.material import Material
+from cellfea.meshing import build_cell_mesh
 from cellfea.problem import CellProblem
 from cellfea.solve import SolverOptions, solve_cell
 from cellfea.states import PathStates

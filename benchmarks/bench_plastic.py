@@ -205,7 +205,8 @@ def main() -> None:
     logging.getLogger("cellfea.path").setLevel(logging.INFO if args.verbose else logging.WARNING)
     from dataclasses import replace
 
-    from cellfea.geometry import CellGeometry, build_cell_mesh
+    from cellfea.geometry import CellGeometry
+    from cellfea.meshing import build_cell_mesh
 
     geo = CellGeometry.default()
     L = geo.L

@@ -52,8 +52,9 @@ CASES: dict[str, tuple[dict, str, dict]] = {
 
 
 def _run(name: str, q: mp.Queue) -> None:
-    from cellfea.geometry import CellGeometry, build_cell_mesh
+    from cellfea.geometry import CellGeometry
     from cellfea.material import Material
+    from cellfea.meshing import build_cell_mesh
     from cellfea.solve import CellSolveError, SolverOptions, solve_cell
     from fitting.features import curve_features
 

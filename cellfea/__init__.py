@@ -7,10 +7,11 @@ Gives the energy density ``W(eps_vol)`` of a periodic cell under
 
 from cellfea.cellmesh import CellMesh, ContactPair
 from cellfea.curve import EnergyCurve
-from cellfea.geometry import CellGeometry, build_cell_mesh
+from cellfea.geometry import CellGeometry
 from cellfea.job import CellJob, CellRun, SweepSpec, run_cell
 from cellfea.kinematics import Compatibility, RigidState, classify, frustration, frustration_curve
 from cellfea.material import Material
+from cellfea.meshing import build_cell_mesh
 from cellfea.meshspec import MESH_PRESETS, MeshSpec
 from cellfea.pattern import CutPattern, Hinge, Piece, Slit, bistable_supercell
 from cellfea.solve import CellProblem, CellSolveError, SolverOptions, solve_cell

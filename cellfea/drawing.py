@@ -20,9 +20,9 @@ from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
 from cellfea.cellmesh import CellMesh
-from cellfea.geometry import CellGeometry, build_cell_mesh
-from cellfea.meshing import slit_frame
-from cellfea.pattern import TUNING_HINGE
+from cellfea.geometry import CellGeometry
+from cellfea.meshing import build_cell_mesh
+from cellfea.pattern import TUNING_HINGE, slit_frame
 
 logger = logging.getLogger(__name__)
 

@@ -1,4 +1,4 @@
-"""The bistable kirigami cell: parameters, validation and its periodic gmsh mesh.
+"""The bistable kirigami cell: parameters and validation (its mesh: :mod:`cellfea.meshing`).
 
 The cell is the default design of :mod:`cellfea.pattern`: a ``2L x L`` supercell of
 the equilateral triangle tiling (blocks of side ``L``), four triangular pieces
@@ -28,20 +28,22 @@ from numpy.typing import NDArray
 
 from cellfea.cellmesh import CellMesh
 from cellfea.kinematics import RigidState, classify, clip_polygon, near_states, polygon_area
-from cellfea.meshing import build_cell_mesh, inset_polygon, lattice_images, slit_frame
 from cellfea.pattern import (
     DEFAULT_FRACTIONS,
     DEFAULT_LAM_OPEN,
     TUNING_HINGE,
     CutPattern,
     hinge_rotations,
+    inset_polygon,
+    lattice_images,
+    slit_frame,
     triangle_supercell,
     with_fractions,
 )
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["CellGeometry", "build_cell_mesh", "rigid_positions"]
+__all__ = ["CellGeometry", "rigid_positions"]
 
 L_DEFAULT = 0.027  # block side [m] (the paper's L)
 

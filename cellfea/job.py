@@ -3,7 +3,7 @@
 A job is everything that determines a cell's energy curve W(eps_vol): the geometry
 (:class:`~cellfea.geometry.CellGeometry`), the material, the mesh
 (:class:`~cellfea.meshspec.MeshSpec`, the arguments of
-:func:`~cellfea.geometry.build_cell_mesh`), the solver
+:func:`~cellfea.meshing.build_cell_mesh`), the solver
 (:class:`~cellfea.solve.SolverOptions`) and the strain path (:class:`SweepSpec`). It is
 validated on construction and round-trips through :meth:`CellJob.to_dict` /
 :meth:`CellJob.from_dict` (plain JSON), so its ``to_dict`` keys a cache. ``samm cell``,
@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from cellfea import geometry as _geometry
+from cellfea import meshing as _meshing
 from cellfea import solve as _solve
 from cellfea.cellmesh import CellMesh
 from cellfea.curve import EnergyCurve
@@ -274,7 +274,7 @@ def run_cell(job: CellJob) -> CellRun:
         first point, so there is no curve at all.
     """
     t0 = time.perf_counter()
-    mesh = _geometry.build_cell_mesh(job.geometry, **dataclasses.asdict(job.mesh))
+    mesh = _meshing.build_cell_mesh(job.geometry, **dataclasses.asdict(job.mesh))
     t_mesh = time.perf_counter() - t0
     sw = job.sweep
     failure = None

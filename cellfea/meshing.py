@@ -1,12 +1,10 @@
 """The periodic gmsh mesh of the bistable cell, phase by phase.
 
-:func:`build_cell_mesh` (re-exported by :mod:`cellfea.geometry`) builds the material of a
+:func:`build_cell_mesh` builds the material of a
 :class:`cellfea.geometry.CellGeometry` with OpenCASCADE booleans, classifies the boundary
 curves (cell sides, slit faces, notch faces, ligament ends), makes the cell sides
 periodic, refines the hinges with one size-field helper, meshes, and extracts the
-:class:`cellfea.cellmesh.CellMesh` with its contact pairs, subdomains and checks. The
-polygon helpers of the cell (:func:`slit_frame`, :func:`inset_polygon`,
-:func:`lattice_images`) live here too; the geometry and the drawings use them.
+:class:`cellfea.cellmesh.CellMesh` with its contact pairs, subdomains and checks.
 """
 
 from __future__ import annotations
@@ -21,13 +19,13 @@ from numpy.typing import NDArray
 
 from cellfea.cellmesh import CellMesh, ContactPair
 from cellfea.meshspec import MESH_PRESETS
-from cellfea.pattern import CutPattern
+from cellfea.pattern import CutPattern, inset_polygon, lattice_images, slit_frame
 from core.gmsh_session import gmsh_session
 
 if TYPE_CHECKING:
     from cellfea.geometry import CellGeometry
 
-__all__ = ["build_cell_mesh", "inset_polygon", "lattice_images", "slit_frame"]
+__all__ = ["build_cell_mesh"]
 
 logger = logging.getLogger(__name__)
 
@@ -35,46 +33,10 @@ logger = logging.getLogger(__name__)
 _FaceKey = tuple[int, str, tuple[int, int]]
 
 
-def slit_frame(pattern: CutPattern, i: int) -> tuple[complex, complex, complex]:
-    """Origin (pin), unit tangent and left normal of hinge ``i``'s slit."""
-    s = pattern.slits[i]
-    t = complex(*s.end) - complex(*s.start)
-    t /= abs(t)
-    h = pattern.hinges[i]
-    return complex(*h.point), t, 1j * t
-
-
 def _occ_polygon(occ, pts: NDArray) -> int:
     tags = [occ.addPoint(float(z.real), float(z.imag), 0.0) for z in pts]
     lines = [occ.addLine(tags[k], tags[(k + 1) % len(tags)]) for k in range(len(tags))]
     return occ.addPlaneSurface([occ.addCurveLoop(lines)])
-
-
-def inset_polygon(verts: NDArray, delta: float) -> NDArray:
-    """Inset a convex CCW polygon (complex vertices) by ``delta``."""
-    n = len(verts)
-    lines = []
-    for k in range(n):
-        p, q = verts[k], verts[(k + 1) % n]
-        t = (q - p) / abs(q - p)
-        lines.append((p + 1j * t * delta, t))
-    out = []
-    for k in range(n):
-        (p1, t1), (p2, t2) = lines[k - 1], lines[k]
-        # p1 + s t1 = p2 + u t2
-        A = np.array([[t1.real, -t2.real], [t1.imag, -t2.imag]])
-        s = np.linalg.solve(A, [(p2 - p1).real, (p2 - p1).imag])[0]
-        out.append(p1 + s * t1)
-    return np.array(out)
-
-
-def lattice_images(A: NDArray) -> list[tuple[tuple[int, int], complex]]:
-    """The nine lattice offsets ``(n1, n2)``, ``n1, n2`` in -1..1, with their shifts ``A n``."""
-    return [
-        ((n1, n2), complex(*(A @ np.array([n1, n2], dtype=float))))
-        for n1 in (-1, 0, 1)
-        for n2 in (-1, 0, 1)
-    ]
 
 
 def _frac(Ainv: NDArray, z: complex) -> NDArray:

@@ -50,7 +50,10 @@ __all__ = [
     "Slit",
     "bistable_supercell",
     "hinge_rotations",
+    "inset_polygon",
+    "lattice_images",
     "place_hinges_at_poles",
+    "slit_frame",
     "triangle_supercell",
     "with_fractions",
 ]
@@ -401,3 +404,42 @@ def bistable_supercell(
 DEFAULT_FRACTIONS: tuple[float, ...] = tuple(
     float(h.fraction) for h in bistable_supercell().hinges if h.fraction is not None
 )
+
+
+# ---------------------------------------------------------------- polygon helpers
+
+
+def slit_frame(pattern: CutPattern, i: int) -> tuple[complex, complex, complex]:
+    """Origin (pin), unit tangent and left normal of hinge ``i``'s slit."""
+    s = pattern.slits[i]
+    t = complex(*s.end) - complex(*s.start)
+    t /= abs(t)
+    h = pattern.hinges[i]
+    return complex(*h.point), t, 1j * t
+
+
+def inset_polygon(verts: NDArray, delta: float) -> NDArray:
+    """Inset a convex CCW polygon (complex vertices) by ``delta``."""
+    n = len(verts)
+    lines = []
+    for k in range(n):
+        p, q = verts[k], verts[(k + 1) % n]
+        t = (q - p) / abs(q - p)
+        lines.append((p + 1j * t * delta, t))
+    out = []
+    for k in range(n):
+        (p1, t1), (p2, t2) = lines[k - 1], lines[k]
+        # p1 + s t1 = p2 + u t2
+        A = np.array([[t1.real, -t2.real], [t1.imag, -t2.imag]])
+        s = np.linalg.solve(A, [(p2 - p1).real, (p2 - p1).imag])[0]
+        out.append(p1 + s * t1)
+    return np.array(out)
+
+
+def lattice_images(A: NDArray) -> list[tuple[tuple[int, int], complex]]:
+    """The nine lattice offsets ``(n1, n2)``, ``n1, n2`` in -1..1, with their shifts ``A n``."""
+    return [
+        ((n1, n2), complex(*(A @ np.array([n1, n2], dtype=float))))
+        for n1 in (-1, 0, 1)
+        for n2 in (-1, 0, 1)
+    ]

@@ -18,10 +18,11 @@ import pytest
 import cellfea.path
 from cellfea.branches import lowest_open_well, lowest_state
 from cellfea.contact import prepare_contact
-from cellfea.geometry import CellGeometry, build_cell_mesh
+from cellfea.geometry import CellGeometry
 from cellfea.homogenise import cell_mu, energy_slope_fd
 from cellfea.limits import elastic_limit_check
 from cellfea.material import Material
+from cellfea.meshing import build_cell_mesh
 from cellfea.newton import factor_pd
 from cellfea.options import StepSizes
 from cellfea.path import PathPoint, sweep

@@ -112,7 +112,7 @@ def test_run_cell_returns_a_partial_curve_as_a_result(monkeypatch):
         err.curve = partial
         raise err
 
-    monkeypatch.setattr(job_mod._geometry, "build_cell_mesh", fake_mesh)
+    monkeypatch.setattr(job_mod._meshing, "build_cell_mesh", fake_mesh)
     monkeypatch.setattr(job_mod._solve, "solve_cell", fake_solve)
     job = _job()
     run = run_cell(job)

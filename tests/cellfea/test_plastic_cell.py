@@ -209,7 +209,8 @@ def test_default_cell_in_acetal_loading_unloading_reloading():
     # 0.34); unloaded, the cell rests open at eps = 0.330 (tr P = 0, no negative pivot)
     # and must be pushed closed against compression; dissipation only grows.
     pytest.importorskip("gmsh")
-    from cellfea.geometry import CellGeometry, build_cell_mesh
+    from cellfea.geometry import CellGeometry
+    from cellfea.meshing import build_cell_mesh
 
     mesh = build_cell_mesh(CellGeometry.default(), h_hinge=1.0, h_max=0.2)
     c = solve_cell(

@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 from threadpoolctl import threadpool_limits
 
-from cellfea.geometry import CellGeometry, build_cell_mesh
+from cellfea.geometry import CellGeometry
 from cellfea.homogenise import cell_mu
 from cellfea.material import Material
+from cellfea.meshing import build_cell_mesh
 from cellfea.solve import CellProblem, SolverOptions, solve_cell
 from cellfea.states import PathStates
 from cellfea.well import find_open_well

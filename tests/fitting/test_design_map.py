@@ -353,7 +353,7 @@ def test_cell_point_fails_or_keeps_a_partial_curve(monkeypatch):
     import types
 
     solve = pytest.importorskip("cellfea.solve")
-    geo = pytest.importorskip("cellfea.geometry")
+    geo = pytest.importorskip("cellfea.meshing")
     from cellfea.curve import EnergyCurve
     from cellfea.material import Material
     from fitting.maps.map_points import IncompleteCurveError, cell_point
