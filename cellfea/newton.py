@@ -328,9 +328,9 @@ def _newton_direction(
     s.fac_full = None
     try:
         fac = factorise(ev, problem.factor)
+        d = -fac.lu.solve(ev.r)  # a checked solve: its SuperLU fallback may find K singular
     except (RuntimeError, np.linalg.LinAlgError) as exc:
         return s.fail(it, rn / problem.f_ref, str(exc))
-    d = -fac.lu.solve(ev.r)
     problem.timing["linear_solve_s"] += time.perf_counter() - t0
     gd = float(ev.r @ d)
     s.decrements.append(abs(gd))

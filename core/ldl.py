@@ -163,7 +163,11 @@ class Factor:
         self._back_substitute = back_substitute
 
     def solve(self, b: NDArray) -> NDArray:
-        """``K^{-1} b``, checked; a failed qdldl solve is redone by SuperLU (logged)."""
+        """``K^{-1} b``, checked; a failed qdldl solve is redone by SuperLU (logged).
+
+        After such a fallback the factor is SuperLU's, its pivots (:attr:`d`,
+        :attr:`n_neg`) included; ``RuntimeError`` if SuperLU finds ``K`` singular.
+        """
         x = self._solve(b)
         if self.backend == "superlu":
             return x
