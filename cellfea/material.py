@@ -42,6 +42,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from cellfea.isotropic import ACETAL_E, ACETAL_NU, LATEX_E, LATEX_NU, LameConstants
+
 if TYPE_CHECKING:
     from cellfea.plasticity import J2Material
 
@@ -58,34 +60,12 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-ACETAL_E = 2.306e9  # [Pa], Khajehtourian & Kochmann (2021)
-ACETAL_NU = 0.35  # [-]
-LATEX_E = 1.5e6  # [Pa], natural latex rubber
-LATEX_NU = 0.45  # [-]
-
 # preset names: "acetal" is the elastoplastic (J2) acetal of cellfea.plasticity, the
 # neo-Hookean acetal of earlier samm versions is "acetal-elastic"
 PRESETS = ("acetal", "acetal-elastic", "latex")
 
 _S_TOL = 1e-14  # relative tolerance on g / (mu + |lam|) of the local plane-stress solve
 _S_MAX_ITER = 60
-
-
-class LameConstants:
-    """``mu`` and ``lam`` of an isotropic solid from its ``E`` and ``nu`` attributes."""
-
-    E: float
-    nu: float
-
-    @property
-    def mu(self) -> float:
-        """Shear modulus ``E / (2 (1 + nu))`` [Pa]."""
-        return self.E / (2.0 * (1.0 + self.nu))
-
-    @property
-    def lam(self) -> float:
-        """Three-dimensional Lamé constant ``E nu / ((1 + nu)(1 - 2 nu))`` [Pa]."""
-        return self.E * self.nu / ((1.0 + self.nu) * (1.0 - 2.0 * self.nu))
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellfea.hardening import ACETAL_HARDENING_ALPHA, ACETAL_HARDENING_TAU, IsotropicHardening
-from cellfea.material import ACETAL_E, ACETAL_NU, LameConstants
+from cellfea.isotropic import ACETAL_E, ACETAL_NU, LameConstants
 
 __all__ = [
     "J2Material",
