@@ -21,7 +21,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from pathlib import Path
 from typing import Any, Protocol
@@ -41,7 +41,7 @@ from continuum.adapt import (
 )
 from continuum.adapt import adapt as adapt_mesh
 from continuum.adapt import for_scene as adapt_for_scene
-from continuum.clock import Clock, clock_for
+from continuum.clock import DT_REDUCTIONS, Clock, CoarseTimeStep, clock_for
 from continuum.history import History, Note, NoteCode, SolverStats
 from continuum.mesh import build_mesh, defect_bars, design_lines, element_properties, select
 from continuum.model import CSTMesh, ElementProperties, SparsityPattern
@@ -206,6 +206,7 @@ class SimulationResult:
                               zip(self.times, self.front_positions, strict=True)],
             },
             "notes": self.notes,
+            "notes_coded": [n.to_dict() for n in self.notes_coded],
             "steps": self.steps,
             "newton_iterations": self.newton_iterations,
             "solver": self.solver_stats,
@@ -513,13 +514,40 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
 
     A step that cannot be solved ends the run with ``status = "failed: ..."`` (naming
     the step, the time and the residual); everything computed so far is returned and
-    written.
+    written. A ``time.dt`` too coarse for the error control
+    (:class:`continuum.clock.CoarseTimeStep`) is reduced, at most
+    :data:`continuum.clock.DT_REDUCTIONS` times: the run restarts with it, and a note
+    (code ``time_dt_reduced``) and the summary's scene say so.
     """
     t_start = time.perf_counter()
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-    run, state = _start(scene, out)
+    reduced: list[Note] = []
+    for attempt in range(DT_REDUCTIONS + 1):
+        try:
+            run, state = _start(scene, out, check=attempt < DT_REDUCTIONS)
+            ended = _march(scene, run, state, progress)
+        except CoarseTimeStep as exc:
+            retry: CoarseTimeStep | None = exc
+        else:
+            retry = None if ended[2].failed else run.clock.retry()
+            if retry is None:
+                break
+        logger.info("restarting: %s", retry)
+        reduced.append(retry.note())
+        scene = replace(scene, time=replace(scene.time, dt=retry.dt))
+    run.notes += reduced
+    return _finish(scene, run, ended, t_start, out)
+
+
+def _march(scene: Scene, run: _Run, state: MeshState, progress: bool
+           ) -> tuple[MeshState, NDArray, RunStatus, str, int]:
+    """The time loop: step, record, remesh when due, stop by rule, ``t_end`` or ``max_steps``.
+
+    Returns the last mesh state, its ``eps_vol``, the status, the stop reason and the
+    number of steps taken.
+    """
     clock, hist, n_steps = run.clock, run.history, run.clock.n_steps
     ev = state.eps_vol()
     status = RunStatus(SimulationStatus.COMPLETED)
@@ -563,11 +591,14 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
         else:
             if clock.capped:
                 reason = f"reached max_steps = {scene.time.max_steps}"
-    return _finish(scene, run, state, ev, (status, reason, step), t_start, out)
+    return state, ev, status, reason, step
 
 
-def _start(scene: Scene, out: Path | None) -> tuple[_Run, MeshState]:
-    """Mesh, initial state, stepper, probes, clock and the first record (``t = 0``)."""
+def _start(scene: Scene, out: Path | None, check: bool) -> tuple[_Run, MeshState]:
+    """Mesh, initial state, stepper, probes, clock and the first record (``t = 0``).
+
+    ``check``: the clock raises :class:`continuum.clock.CoarseTimeStep` on a coarse dt.
+    """
     notes = [Note(NoteCode.SCENE, n) for n in preflight(scene)]  # mesh-free checks first
     meshing = _meshing_for(scene)
     t0 = time.perf_counter()
@@ -588,7 +619,7 @@ def _start(scene: Scene, out: Path | None) -> tuple[_Run, MeshState]:
                 info["n_dofs"], "Newmark" if stepper.dynamic else "overdamped (no mass)",
                 int(closed.sum()))
     state = mesh_state(scene, mesh, props, stepper, 0.5 * meshing.h)
-    clock = clock_for(scene, stepper)
+    clock = clock_for(scene, stepper, check)
     run = _Run(meshing=meshing, clock=clock,
                stops=_Stops(scene, state.probe, meshing.h, clock.variable),
                history=History(), stats=SolverStats(min_dt=scene.time.dt, t_mesh=t_mesh),
@@ -608,11 +639,10 @@ def _remeshed(scene: Scene, run: _Run, state: MeshState, t: float, front_xy: NDA
     return mesh_state(scene, mesh, props, stepper, 0.5 * run.meshing.h, state.monitors)
 
 
-def _finish(scene: Scene, run: _Run, state: MeshState, ev: NDArray,
-            ended: tuple[RunStatus, str, int], t_start: float, out: Path | None
-            ) -> SimulationResult:
+def _finish(scene: Scene, run: _Run, ended: tuple[MeshState, NDArray, RunStatus, str, int],
+            t_start: float, out: Path | None) -> SimulationResult:
     """Reports, fits and the result (written to ``out`` when given)."""
-    status, reason, step = ended
+    state, ev, status, reason, step = ended
     h = run.history.arrays()
     run.frames.close(float(h["times"][-1]), state, ev)
     missed = run.clock.missed()
@@ -627,7 +657,8 @@ def _finish(scene: Scene, run: _Run, state: MeshState, ev: NDArray,
     velocity, n_fit = fit_velocity(T, X)
     steady = steady_mask(X)
     width = float(np.nanmedian(Wd[steady])) if np.any(steady & np.isfinite(Wd)) else float("nan")
-    notes = run.notes + _diagnose(velocity, n_fit, width, run.stats, run.meshing.h)
+    notes = (run.notes + run.clock.notes()
+             + _diagnose(velocity, n_fit, width, run.stats, run.meshing.h))
     for note in notes:
         logger.warning("%s", note.message)
     mon = state.monitors

@@ -176,6 +176,7 @@ class TimeController:
         self._node_area: NDArray | None = None
         self._relax = control.relax_first > 0.0  # an uncontrolled step is pending
         self._relax_dt = control.relax_first * control.dt_max
+        self._relaxed = False  # the last step was uncontrolled
         eps_open = np.asarray(stepper.props.eps_open, dtype=float)
         self._eps_ref = float(np.max(np.abs(eps_open))) if eps_open.size else 1.0
 
@@ -188,11 +189,13 @@ class TimeController:
         estimate would measure instead of the front's motion: restarting on it cut the
         step to 1/3 for 3-10 steps after every remesh, and to ``1e-7`` s twice in a strip
         run (``docs/continuum_adapt.md``). Backward Euler damps it in one step, whose
-        error in the front's motion is that of any step of that size.
+        error in the front's motion is that of any step of that size. Never two in a row:
+        after an uncontrolled step the next one restarts by doubling, so a run that remeshes
+        after every step is still estimated (and its steps cut to the tolerance).
         """
         self.stepper = stepper
         self.x_old = x_old
-        if relax:
+        if relax and not self._relaxed:
             self._relax, self._relax_dt = True, self.dt_next
 
     def _observed(self, x: NDArray) -> tuple[NDArray, NDArray]:
@@ -258,7 +261,7 @@ class TimeController:
         """
         dt = min(self._relax_dt, t_left)
         rec, diss = self.stepper.step(dt)
-        self.x_old, self.dt_next = None, dt
+        self.x_old, self.dt_next, self._relaxed = None, dt, True
         return StepOutcome(dt=dt, record=rec, dissipated=diss, error=float("nan"), rejected=0,
                            failed=0, met=True)
 
@@ -274,6 +277,7 @@ class TimeController:
         if self._relax:
             self._relax = False
             return self._relax_step(t_left)
+        self._relaxed = False
         rejected = failed = 0
         dt = min(self.dt_next, c.dt_max)
         while True:
