@@ -1,0 +1,276 @@
+r"""From optimised wells to cells to cut, and the closed loop through the cell FEA.
+
+Every well of a designed scene is a *site*: a design that a region names (a branch, a
+band, the base), or one layer of a layered grading (its coefficient blend). A site's
+cell is the design map's inverse lookup (:meth:`fitting.maps.DesignMap.inverse`) of its
+open well: :math:`\varepsilon_s` and :math:`W_s = 3\,\chi(\varepsilon_s) / k`, with ``k``
+the energy scale from the map's cells to the scene's (``[cells] chi_scale``).
+
+The closed loop computes every site's cell with the cell FEA exactly as the map's points
+were computed (:func:`fitting.maps.map_points.cell_job`: the map's mesh, material and
+strain path; ``[cells] mesh`` coarsens or refines it), fits its double well as ``samm
+run`` does (:func:`fitting.fit.fit`, ``FitSpec()``), scales it by ``k``, and re-runs the
+structure with these wells: a layered grading becomes one region per layer, each with
+its cell's well.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cellfea.job import CellJob, run_cell
+from continuum.scene import Box, Region, Scene
+from fitting import DoubleWell, DoubleWellError
+from fitting.fit import FitError, fit
+from fitting.maps import CellCache, DesignMap, Executor
+from fitting.maps.executors import run_point
+from fitting.maps.map_points import cell_job
+from fitting.samples import EnvelopeSamples
+from fitting.spec import FitSpec
+
+__all__ = ["CellSite", "cell_sites", "closed_loop_scene", "draw_cells", "fea_point",
+           "fea_wells", "lookup_cells"]
+
+logger = logging.getLogger(__name__)
+
+CELL_POINT = "fitting.map_points.cell_point"  # the point function of a cell-FEA design map
+
+
+@dataclass(frozen=True)
+class CellSite:
+    """A well of a designed scene that a cell has to realise.
+
+    Attributes
+    ----------
+    name
+        The design's name, or ``"<region>.layer<j>"`` (1 = the grading's start side).
+    used_by
+        The regions that use it (``"material"``, ``"regions[0]"``, ...).
+    well
+        Its double well (scene units).
+    """
+
+    name: str
+    used_by: tuple[str, ...]
+    well: DoubleWell
+
+
+def _layered(reg: Region) -> bool:
+    g = reg.grading
+    return g is not None and g.layers >= 2 and g.sections < 2
+
+
+def cell_sites(scene: Scene) -> list[CellSite]:
+    """Every well of ``scene`` a cell must realise (see the module docstring).
+
+    A grading without layers (continuous) or with sections contributes its two end
+    designs: its cells are the end points, the structure blends between them.
+    """
+    sites: dict[str, CellSite] = {}
+
+    def add(name: str, where: str, well: DoubleWell) -> None:
+        s = sites.get(name)
+        sites[name] = CellSite(name, (*s.used_by, where) if s else (where,), well)
+
+    for i, reg in enumerate((scene.material, *scene.regions)):
+        where = "material" if i == 0 else (reg.name or f"regions[{i - 1}]")
+        if reg.design is not None:
+            add(reg.design, where, scene.designs[reg.design])
+        elif reg.grading is not None and _layered(reg):
+            g = reg.grading
+            a = np.asarray(scene.designs[g.start].coeffs)
+            b = np.asarray(scene.designs[g.end].coeffs)
+            n = max(a.size, b.size)
+            a, b = np.pad(a, (0, n - a.size)), np.pad(b, (0, n - b.size))
+            for j in range(g.layers):
+                s = j / (g.layers - 1)
+                c = tuple(float(v) for v in (1.0 - s) * a + s * b)
+                add(f"{where}.layer{j + 1}", where, DoubleWell(c, name=f"{where}.layer{j + 1}"))
+        elif reg.grading is not None:
+            for d in (reg.grading.start, reg.grading.end):
+                add(d, where, scene.designs[d])
+    return list(sites.values())
+
+
+def lookup_cells(sites: list[CellSite], dmap: DesignMap, chi_scale: float
+                 ) -> list[dict[str, Any]]:
+    """The cell dimensions of every site from the map's inverse (open-well strain and energy).
+
+    Returns one record per site: ``a``, ``b``, ``c`` [m] and over ``L``, the map's
+    prediction, its relative mismatch and the full parameter set of the map's point.
+    """
+    L = float(dmap.fixed.get("L", 0.027))
+    out = []
+    for s in sites:
+        f = s.well.features
+        targets = {"eps_s": float(f.eps_s), "W_s": 3.0 * float(f.chi_s) / chi_scale}
+        m = dmap.inverse(targets)
+        dims = {k: float(m.params[k]) for k in ("a", "b", "c") if k in m.params}
+        out.append({
+            "site": s.name, "used_by": list(s.used_by), "chi_s": float(f.chi_s),
+            "eps_s": float(f.eps_s), "chi_b": float(f.chi_b), "eps_b": float(f.eps_b),
+            **dims, "over_L": {k: v / L for k, v in dims.items()}, "L": L,
+            "map_targets": targets, "map_predicted": m.predicted,
+            "map_rel_error": m.rel_error, "map_error": m.error,
+            "params": {k: v for k, v in m.params.items()},
+        })
+        if m.error > 0.01:
+            logger.warning("cell %s: chi(eps_s) = %.1f Pa, eps_s = %.4f lie outside the design "
+                           "map (the nearest cell misses by %.1f %% rms)", s.name, f.chi_s,
+                           f.eps_s, 100 * m.error)
+        logger.info("cell %s: a = %.4g L, b = %.4g L, c = %.4g L (map mismatch %.2g)", s.name,
+                    dims.get("a", math.nan) / L, dims.get("b", math.nan) / L,
+                    dims.get("c", math.nan) / L, m.error)
+    return out
+
+
+def fea_point(params: dict[str, Any]) -> dict[str, Any]:
+    """Executor entry point: run one :class:`cellfea.job.CellJob` into its cache entry."""
+    run = run_cell(CellJob.from_dict(params["job"]))
+    if not run.complete:
+        logger.warning("cell FEA stopped early (partial curve kept): %s", run.failure)
+    CellCache(params["cache"], params["version"]).put(run)
+    return {"wall_s": run.wall_s, "failure": run.failure}
+
+
+def fea_wells(cells: list[dict[str, Any]], chi_scale: float, mesh: dict[str, float],
+              cache_dir: Path, executor: Executor | None) -> list[dict[str, Any]]:
+    """Compute each cell with the cell FEA, fit its double well, scale it to the scene.
+
+    The job of a cell is the map's point job (:func:`fitting.maps.map_points.cell_job`
+    of the map's fixed settings, the cell's dimensions and ``mesh``); its curve is cached
+    in ``cache_dir`` (:class:`fitting.maps.CellCache`: a rerun reads it) and fitted as
+    ``samm run`` fits a cell (:func:`fitting.fit.fit` with ``FitSpec()``: the candidate
+    closest to the curve's barrier and open well).
+
+    Returns per cell ``{"site", "well" (scene units, or None), "curve_features" (W units),
+    "fit", "failure", "cached", "wall_s"}``.
+    """
+    cache = CellCache(cache_dir)
+    jobs = [cell_job({**c["params"], **mesh})[0] for c in cells]
+    todo = [k for k, j in enumerate(jobs) if cache.get(j) is None]
+    wall: dict[int, float] = {}
+    if todo:
+        logger.info("closed loop: cell FEA of %d cell(s)%s", len(todo),
+                    f" on {executor.name}" if executor is not None and len(todo) > 1 else "")
+        items = [{"job": jobs[k].to_dict(), "cache": str(cache.root), "version": cache.version}
+                 for k in todo]
+        if executor is None or len(todo) == 1:
+            done = ((j, run_point(fea_point, it)) for j, it in enumerate(items))
+        else:
+            done = executor.run(fea_point, items)
+        for j, rec in done:
+            if not rec.ok:
+                logger.warning("cell FEA of %s failed: %s", cells[todo[j]]["site"], rec.error)
+            wall[todo[j]] = rec.wall_s
+    out = []
+    for k, c in enumerate(cells):
+        entry: dict[str, Any] = {"site": c["site"], "cached": k not in wall,
+                                 "wall_s": wall.get(k, 0.0), "well": None, "failure": None}
+        hit = cache.get(jobs[k])
+        if hit is None:
+            entry["failure"] = "the cell FEA gave no curve"
+            out.append(entry)
+            continue
+        try:
+            cf = fit(EnvelopeSamples.from_curve(hit.curve), FitSpec(), name=c["site"])
+            entry["curve_features"] = cf.features.to_dict()
+            entry["fit"] = cf.chosen
+            w = cf.primary.well
+            entry["well"] = DoubleWell(tuple(chi_scale * float(v) for v in w.coeffs),
+                                       name=c["site"])
+            entry["fea_failure"] = hit.failure
+        except (FitError, DoubleWellError, ValueError) as exc:
+            entry["failure"] = f"{type(exc).__name__}: {exc}"
+        out.append(entry)
+    return out
+
+
+def closed_loop_scene(scene: Scene, wells: dict[str, DoubleWell]) -> Scene:
+    """``scene`` with every site's well replaced; a layered grading becomes layer regions.
+
+    ``wells`` maps site names (:func:`cell_sites`) to wells. Layer ``j`` of a grading
+    along ``y`` over ``[lo, hi]`` in ``m`` layers is the box ``lo + (j - 1) w <= y <=
+    lo + j w``, ``w = (hi - lo) / m``, intersected with the graded region's own box.
+    """
+    designs = dict(scene.designs)
+    for name, w in wells.items():
+        if name in designs:
+            designs[name] = replace(w, name=name)
+    material = scene.material
+    regions: list[Region] = []
+    for i, reg in enumerate((scene.material, *scene.regions)):
+        where = "material" if i == 0 else (reg.name or f"regions[{i - 1}]")
+        if not _layered(reg):
+            if i > 0:
+                regions.append(reg)
+            continue
+        g = reg.grading
+        assert g is not None
+        x0, y0, x1, y1 = scene.geometry.bounds
+        box = reg.where or Box()
+        if box.polygon is not None:
+            raise ValueError(f"{where}: a layered grading inside a polygon cannot be split "
+                             "into layer regions")
+        lo_d, hi_d = ((max(box.x_min, x0), min(box.x_max, x1)) if g.along == "x"
+                      else (max(box.y_min, y0), min(box.y_max, y1)))
+        lo = g.lo if g.lo is not None else lo_d
+        hi = g.hi if g.hi is not None else hi_d
+        width = (hi - lo) / g.layers
+        layers = []
+        for j in range(g.layers):
+            name = f"{where}.layer{j + 1}"
+            designs[name] = replace(wells[name], name=name)
+            a = -math.inf if j == 0 else lo + j * width  # the ends reach past lo, hi (clip)
+            b = math.inf if j == g.layers - 1 else lo + (j + 1) * width
+            k0, k1 = f"{g.along}_min", f"{g.along}_max"
+            cut = replace(box, **{k0: max(getattr(box, k0), a), k1: min(getattr(box, k1), b)})
+            layers.append(Region(where=cut, design=name, mu=reg.mu, beta=reg.beta,
+                                 rho=reg.rho, name=name))
+        if i == 0:
+            material = replace(reg, grading=None, design=layers[0].design)
+            regions.extend(layers[1:])
+        else:
+            regions.extend(layers)
+    return replace(scene, name=f"{scene.name}-closed-loop", designs=designs,
+                   material=material, regions=tuple(regions))
+
+
+def draw_cells(path: Path, cells: list[dict[str, Any]]) -> None:
+    """``cells.png``: :func:`cellfea.drawing.draw_cell` of every distinct cell, stacked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from cellfea.drawing import draw_cell
+    from cellfea.geometry import CellGeometry
+
+    images = []
+    for c in cells:
+        g = CellGeometry.from_dict({"L": c["L"], "a": c["a"], "b": c["b"], "c": c["c"]})
+        fig = draw_cell(g)
+        canvas = FigureCanvasAgg(fig)
+        buf = io.BytesIO()
+        canvas.print_png(buf)
+        buf.seek(0)
+        images.append((c, plt.imread(buf)))
+    fig, axes = plt.subplots(len(images), 1, figsize=(13, 5 * len(images)), squeeze=False)
+    for ax, (c, img) in zip(axes[:, 0], images, strict=True):
+        ax.imshow(img)
+        ax.set_axis_off()
+        o = c["over_L"]
+        ax.set_title(f"{c['site']} (used by {', '.join(c['used_by'])}): chi(eps_s) = "
+                     f"{c['chi_s']:.1f} Pa -> a = {o['a']:.4f} L, b = {o['b']:.4f} L, "
+                     f"c = {o['c']:.5f} L", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)

@@ -1,0 +1,453 @@
+r"""Design targets for ``samm design``: what to optimise, over which wells, to what tolerance.
+
+A target file (TOML) names a base scene, the design variables, the objective with its
+tolerance, how to search and which design map turns the wells into cells::
+
+    schema = 1
+    name = "bend-1deg"
+    scene = "../../scenes/bending.toml"   # relative to this file
+
+    [overrides]                  # optional: scene keys replaced before the search
+    "time.t_end" = 0.1           #   (dotted paths into the scene's tables)
+
+    [[variables]]                # the open-state energy chi(eps_s) of a scene design
+    design = "top"
+    lo = 2300.0                  # [Pa]
+    hi = 3600.0                  # [Pa]
+
+    [family]                     # the quartic through a barrier point and an open well
+    eps_b = 0.16752
+    chi_b = 3886.1               # [Pa]
+    eps_s = 0.289
+
+    [objective]
+    kind = "bend"                # steady bend angle of a bend_angle monitor [deg]
+    target = 1.0
+    tolerance = 0.01
+
+    [search]
+    method = "nelder-mead"       # "powell", "differential-evolution"
+    max_evaluations = 40
+
+    [cells]
+    map = "../design_maps/results/paper_fig2e/design_map"   # a DesignMap stem
+    material = "acetal-elastic"  # the scene's wells are this material's cells
+
+The variable of a design is its :math:`\chi(\varepsilon_s)`; the family turns it into a
+well (:class:`QuarticFamily`, docs/design.md says why this family). A design named by a
+grading's ``start`` or ``end`` makes that grading's end point a variable; one named by a
+region (a branch, a band) that region's well. Every key is checked against a fixed set
+and every value against its range before any simulation: :class:`DesignError` names the
+key (``variables[0].hi``) and the range.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from continuum.scene import Scene, SceneError, load_scene, scene_from_dict
+from fitting import DoubleWell, DoubleWellError, fit_quartic_to_features
+from pipelines.design_objectives import OBJECTIVES, Objective
+from pipelines.errors import InputError
+
+__all__ = [
+    "METHODS",
+    "SCHEMA",
+    "CellsSpec",
+    "DesignError",
+    "DesignTarget",
+    "QuarticFamily",
+    "SearchSpec",
+    "Variable",
+    "load_target",
+]
+
+SCHEMA = 1
+METHODS = ("nelder-mead", "powell", "differential-evolution")
+_TOP_KEYS = {"schema", "name", "scene", "overrides", "variables", "family", "objective",
+             "search", "cells"}
+
+
+class DesignError(InputError):
+    """A target file that cannot be run; the message names the key and the allowed range."""
+
+
+def _keys(t: Any, allowed: set[str], where: str) -> dict[str, Any]:
+    if not isinstance(t, dict):
+        raise DesignError(f"{where}: expected a table, got {t!r}")
+    unknown = sorted(set(t) - allowed)
+    if unknown:
+        raise DesignError(f"{where}: unknown key(s) {unknown}; allowed keys are "
+                          f"{sorted(allowed)}")
+    return t
+
+
+def number(t: dict[str, Any], key: str, where: str, *, lo: float = -math.inf,
+           hi: float = math.inf, open_lo: bool = False, default: float | None = None,
+           integer: bool = False) -> float:
+    """``t[key]`` checked to lie in ``[lo, hi]`` (``(lo, hi]`` with ``open_lo``).
+
+    Raises :class:`DesignError` naming ``where.key`` and the range; ``default`` when the key
+    is missing (required when ``default`` is ``None``).
+    """
+    name = f"{where}.{key}"
+    if key not in t:
+        if default is None:
+            raise DesignError(f"{name}: required")
+        return default
+    v = t[key]
+    if isinstance(v, bool) or not isinstance(v, int | float) or (integer and int(v) != v):
+        kind = "an integer" if integer else "a number"
+        raise DesignError(f"{name}: expected {kind}, got {v!r}")
+    v = float(v)
+    if not math.isfinite(v) or v > hi or (v <= lo if open_lo else v < lo):
+        lb = "(" if open_lo or math.isinf(lo) else "["
+        rb = ")" if math.isinf(hi) else "]"
+        raise DesignError(f"{name}: must be in {lb}{lo:g}, {hi:g}{rb}, got {v!r}")
+    return int(v) if integer else v
+
+
+def text(t: dict[str, Any], key: str, where: str, choices: tuple[str, ...] | None = None,
+         default: str | None = None) -> str:
+    """``t[key]`` checked to be a string (one of ``choices``)."""
+    name = f"{where}.{key}"
+    if key not in t:
+        if default is None:
+            raise DesignError(f"{name}: required")
+        return default
+    v = t[key]
+    if not isinstance(v, str) or (choices is not None and v not in choices):
+        allowed = f"one of {list(choices)}" if choices is not None else "a string"
+        raise DesignError(f"{name}: must be {allowed}, got {v!r}")
+    return v
+
+
+# -- the family ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class QuarticFamily:
+    r"""The paper's quartic through a barrier point and an open well, one member per chi_s.
+
+    :math:`\chi(\varepsilon) = c_2\varepsilon^2 + c_3\varepsilon^3 + c_4\varepsilon^4` with
+    :math:`\chi(\varepsilon_b) = \chi_b`, :math:`\chi'(\varepsilon_s) = 0` and
+    :math:`\chi(\varepsilon_s) = \chi_s` (:func:`fitting.fit_quartic_to_features`): linear
+    in :math:`\chi_s`, so a scene's coefficient blend of two members (a grading) is again a
+    member. Every design of the shipped layered scenes belongs to it with the defaults
+    (the paper's Fig. 3 quartic: eps_b = 0.16752, chi_b = 3886.1 Pa, eps_s = 0.289).
+
+    Attributes
+    ----------
+    eps_b, chi_b
+        A point of the barrier [-, Pa].
+    eps_s
+        Open-state strain [-].
+    """
+
+    eps_b: float = 0.16752
+    chi_b: float = 3886.1
+    eps_s: float = 0.289
+    kind: ClassVar[str] = "quartic"
+
+    @classmethod
+    def from_table(cls, t: dict[str, Any]) -> QuarticFamily:
+        """Read ``[family]``."""
+        _keys(t, {"kind", "eps_b", "chi_b", "eps_s"}, "family")
+        text(t, "kind", "family", ("quartic",), default="quartic")
+        d = cls()
+        eps_b = number(t, "eps_b", "family", lo=0.0, hi=1.0, open_lo=True, default=d.eps_b)
+        eps_s = number(t, "eps_s", "family", lo=eps_b, hi=1.0, open_lo=True, default=d.eps_s)
+        chi_b = number(t, "chi_b", "family", lo=0.0, open_lo=True, default=d.chi_b)
+        return cls(eps_b=eps_b, chi_b=chi_b, eps_s=eps_s)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Table form."""
+        return {"kind": self.kind, "eps_b": self.eps_b, "chi_b": self.chi_b,
+                "eps_s": self.eps_s}
+
+    def well(self, chi_s: float, name: str = "") -> DoubleWell:
+        """The member with open-state energy ``chi_s`` [Pa]; ``DoubleWellError`` if monostable."""
+        fit = fit_quartic_to_features(self.eps_b, self.chi_b, self.eps_s, chi_s, name=name)
+        dw = DoubleWell(tuple(float(c) for c in fit.well.coeffs), name=name)
+        f = dw.features
+        if not (f.bistable and abs(f.eps_s - self.eps_s) < 1e-6 and f.barrier > 0.0):
+            raise DoubleWellError(f"chi_s = {chi_s:g} Pa: no open well at eps_s = "
+                                  f"{self.eps_s:g} ({f.to_dict()})")
+        return dw
+
+    def chi_s_of(self, dw: DoubleWell) -> float:
+        """The variable of a scene design: its chi(eps_s) [Pa] (the well's own open well)."""
+        f = dw.features
+        return float(f.chi_s) if f.bistable else math.nan
+
+    def admissible(self, n: int = 400) -> tuple[float, float]:
+        """The interval of chi_s [Pa] whose members are bistable with eps_s where asked."""
+        ok = []
+        for c in np.linspace(0.0, self.chi_b, n + 1)[1:-1]:
+            try:
+                self.well(float(c))
+                ok.append(float(c))
+            except DoubleWellError:
+                if ok:
+                    break
+        if not ok:
+            raise DesignError(f"family: no bistable member for chi_s in (0, chi_b = "
+                              f"{self.chi_b:g} Pa) with {self.to_dict()}")
+        return ok[0], ok[-1]
+
+
+# -- variables, search, cells ---------------------------------------------------------------
+@dataclass(frozen=True)
+class Variable:
+    """One design variable: chi(eps_s) [Pa] of the scene design ``design``, in ``[lo, hi]``."""
+
+    design: str
+    lo: float
+    hi: float
+    start: float
+
+    @property
+    def name(self) -> str:
+        """Label (the design's name)."""
+        return self.design
+
+    def to_dict(self) -> dict[str, Any]:
+        """Table form."""
+        return {"design": self.design, "lo": self.lo, "hi": self.hi, "start": self.start,
+                "unit": "Pa (chi at eps_s)"}
+
+
+def _designs_used(scene: Scene) -> set[str]:
+    used = set()
+    for reg in (scene.material, *scene.regions):
+        if reg.design:
+            used.add(reg.design)
+        if reg.grading is not None:
+            used |= {reg.grading.start, reg.grading.end}
+    return used
+
+
+def _variables(items: Any, scene: Scene, family: QuarticFamily) -> tuple[Variable, ...]:
+    if not isinstance(items, list) or not items:
+        raise DesignError("variables: expected an array of tables [[variables]] (at least one)")
+    lo_f, hi_f = family.admissible()
+    used = _designs_used(scene)
+    out: list[Variable] = []
+    for i, t in enumerate(items):
+        where = f"variables[{i}]"
+        _keys(t, {"design", "lo", "hi", "start"}, where)
+        d = text(t, "design", where)
+        if d not in scene.designs:
+            raise DesignError(f"{where}.design: the scene has no design {d!r}; its designs "
+                              f"are {sorted(scene.designs)}")
+        if d not in used:
+            raise DesignError(f"{where}.design: no region or grading of the scene uses "
+                              f"{d!r}; used designs are {sorted(used)}")
+        if any(v.design == d for v in out):
+            raise DesignError(f"{where}.design: {d!r} is already a variable")
+        rng = dict(lo=lo_f, hi=hi_f)
+        lo = number(t, "lo", where, **rng, default=lo_f)
+        hi = number(t, "hi", where, **rng, default=hi_f)
+        if not hi > lo:
+            raise DesignError(f"{where}.hi: must be > {where}.lo = {lo:g} Pa, got {hi:g}")
+        own = family.chi_s_of(scene.designs[d])
+        dflt = min(max(own, lo), hi) if math.isfinite(own) else 0.5 * (lo + hi)
+        start = number(t, "start", where, lo=lo, hi=hi, default=dflt)
+        out.append(Variable(d, lo, hi, start))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class SearchSpec:
+    """How to search: the scipy method, the evaluation budget, parallel workers, a seed."""
+
+    method: str = "nelder-mead"
+    max_evaluations: int = 60
+    workers: int = 2
+    seed: int = 0
+
+    @classmethod
+    def from_table(cls, t: dict[str, Any]) -> SearchSpec:
+        """Read ``[search]``."""
+        _keys(t, {"method", "max_evaluations", "workers", "seed"}, "search")
+        return cls(method=text(t, "method", "search", METHODS, default="nelder-mead"),
+                   max_evaluations=int(number(t, "max_evaluations", "search", lo=1, hi=10000,
+                                              default=60, integer=True)),
+                   workers=int(number(t, "workers", "search", lo=1, hi=256, default=2,
+                                      integer=True)),
+                   seed=int(number(t, "seed", "search", lo=0, hi=2**31 - 1, default=0,
+                                   integer=True)))
+
+    def to_dict(self) -> dict[str, Any]:
+        """Table form."""
+        return {"method": self.method, "max_evaluations": self.max_evaluations,
+                "workers": self.workers, "seed": self.seed}
+
+
+CELL_MESH_KEYS = ("h_hinge", "h_max", "h_corner")
+
+
+@dataclass(frozen=True)
+class CellsSpec:
+    """From wells to cells: the design map, the energy scale and the closed loop's mesh.
+
+    Attributes
+    ----------
+    map
+        Stem of a :class:`fitting.maps.DesignMap` over two cell dimensions (``None``: no
+        cells, no closed loop).
+    chi_scale
+        Scene chi per map chi (= W / 3 of the map's cells) [-]: a neo-Hookean cell's
+        energies scale with E at fixed geometry (docs/homogenisation.md), so the scene's
+        wells are the map's cells cut from a material ``chi_scale`` times stiffer.
+    material
+        The material whose cells the scene's wells are (gives ``chi_scale`` as the ratio
+        of Young's moduli), or ``""`` when ``chi_scale`` was given.
+    mesh
+        Overrides of the map's own cell mesh for the closed loop (``h_hinge``, ``h_max``,
+        ``h_corner``); empty: the cells are computed exactly as the map's points were.
+    """
+
+    map: Path | None = None
+    chi_scale: float = 1.0
+    material: str = ""
+    mesh: dict[str, float] = field(default_factory=dict)
+
+    @classmethod
+    def from_table(cls, t: dict[str, Any], base: Path) -> CellsSpec:
+        """Read ``[cells]`` (``map`` relative to the target file)."""
+        from cellfea.material import PRESETS, Material
+
+        _keys(t, {"map", "chi_scale", "material", "mesh"}, "cells")
+        if "map" not in t:
+            return cls()
+        stem = Path(text(t, "map", "cells"))
+        stem = stem if stem.is_absolute() else base / stem
+        stem = stem.with_suffix("") if stem.suffix in (".json", ".npz") else stem
+        for suffix in (".json", ".npz"):
+            if not stem.with_name(stem.name + suffix).is_file():
+                raise DesignError(f"cells.map: no design map {str(stem)!r} (need "
+                                  f"{stem.name}.json and {stem.name}.npz; samm design-map "
+                                  "writes them)")
+        if "chi_scale" in t and "material" in t:
+            raise DesignError("cells: give chi_scale or material, not both")
+        material = ""
+        if "chi_scale" in t:
+            k = number(t, "chi_scale", "cells", lo=0.0, open_lo=True)
+        else:
+            material = text(t, "material", "cells", tuple(p for p in PRESETS if p != "acetal"),
+                            default="acetal-elastic")
+            k = float(Material.preset(material).E) / _map_material_E(stem)
+        mesh_t = _keys(t.get("mesh", {}), set(CELL_MESH_KEYS), "cells.mesh")
+        mesh = {k2: number(mesh_t, k2, "cells.mesh", lo=0.0, open_lo=True) for k2 in mesh_t}
+        return cls(map=stem, chi_scale=k, material=material, mesh=mesh)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Table form."""
+        return {"map": None if self.map is None else str(self.map),
+                "chi_scale": self.chi_scale, "material": self.material or None,
+                "mesh": dict(self.mesh)}
+
+
+def _map_material_E(stem: Path) -> float:
+    import json
+
+    from cellfea.material import Material
+
+    fixed = json.loads(stem.with_name(stem.name + ".json").read_text()).get("fixed", {})
+    name = fixed.get("material", "latex")
+    if not isinstance(name, str):
+        raise DesignError(f"cells.map: the map's material {name!r} is not a preset; give "
+                          "cells.chi_scale")
+    return float(Material.preset(name).E)
+
+
+# -- the target -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class DesignTarget:
+    """A checked target file: the base scene, variables, family, objective, search, cells."""
+
+    name: str
+    scene: Scene
+    variables: tuple[Variable, ...]
+    family: QuarticFamily
+    objective: Objective
+    search: SearchSpec
+    cells: CellsSpec
+    source: str = ""
+    overrides: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON form (design.json's ``target``), the scene by its file."""
+        return {"name": self.name, "source": self.source, "scene": self.scene.source,
+                "overrides": dict(self.overrides),
+                "variables": [v.to_dict() for v in self.variables],
+                "family": self.family.to_dict(), "objective": self.objective.to_dict(),
+                "search": self.search.to_dict(), "cells": self.cells.to_dict()}
+
+
+def _apply_overrides(scene: Scene, over: Any) -> Scene:
+    """The scene with dotted keys (``"time.t_end"``) replaced, checked by the scene reader."""
+    _keys(over, set(over) if isinstance(over, dict) else set(), "overrides")
+    if not over:
+        return scene
+    d = scene.to_dict()
+    for key, value in over.items():
+        parts = key.split(".")
+        node = d
+        for p in parts[:-1]:
+            if not isinstance(node.get(p), dict):
+                raise DesignError(f"overrides.{key}: the scene has no table {p!r} there")
+            node = node[p]
+        node[parts[-1]] = value
+    try:
+        return replace(scene_from_dict(d, source=scene.source), source=scene.source)
+    except SceneError as exc:
+        raise DesignError(f"overrides: the scene does not accept them: {exc}") from exc
+
+
+def load_target(path: str | Path) -> DesignTarget:
+    """Read and check a target file; every error is a :class:`DesignError` naming its key."""
+    path = Path(path)
+    if not path.is_file():
+        raise DesignError(f"target: no such file {str(path)!r}")
+    try:
+        t = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise DesignError(f"target {path}: not valid TOML: {exc}") from exc
+    _keys(t, _TOP_KEYS, "target")
+    if t.get("schema") != SCHEMA:
+        raise DesignError(f"schema: this samm reads schema = {SCHEMA}, got {t.get('schema')!r}")
+    name = text(t, "name", "target", default=path.stem)
+    scene_path = Path(text(t, "scene", "target"))
+    scene_path = scene_path if scene_path.is_absolute() else path.parent / scene_path
+    try:
+        scene = load_scene(scene_path)
+    except SceneError as exc:
+        raise DesignError(f"scene: {exc}") from exc
+    over = t.get("overrides", {})
+    scene = _apply_overrides(scene, over)
+    family = QuarticFamily.from_table(t.get("family", {}))
+    variables = _variables(t.get("variables"), scene, family)
+    if "objective" not in t:
+        raise DesignError("objective: required table missing ([objective] kind = ...)")
+    obj_t = t["objective"]
+    if not isinstance(obj_t, dict):
+        raise DesignError(f"objective: expected a table, got {obj_t!r}")
+    kind = text(obj_t, "kind", "objective", tuple(OBJECTIVES))
+    try:
+        objective = OBJECTIVES[kind].from_table(obj_t, scene)
+    except ValueError as exc:  # the objective's own checks
+        raise DesignError(str(exc)) from exc
+    if objective.window and len(variables) != 1:
+        raise DesignError(f"objective.kind = {kind!r} searches the window of one variable; "
+                          f"got {len(variables)} variables")
+    search = SearchSpec.from_table(t.get("search", {}))
+    cells = CellsSpec.from_table(t.get("cells", {}), path.parent)
+    return DesignTarget(name=name, scene=scene, variables=variables, family=family,
+                        objective=objective, search=search, cells=cells, source=str(path),
+                        overrides=dict(over))

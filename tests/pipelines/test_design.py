@@ -1,0 +1,201 @@
+"""``samm design``: a tiny layered strip bent to a target angle, its cache, its refusals."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from pipelines.cli import main
+from pipelines.design_cells import cell_sites, closed_loop_scene
+from pipelines.design_core import design_scene
+from pipelines.design_target import DesignError, load_target
+
+ROOT = Path(__file__).resolve().parents[2]
+MAP = ROOT / "examples" / "design_maps" / "results" / "paper_fig2e" / "design_map"
+
+# a strip of 1.0 x 0.2 m in two layers on a 0.067 m crossed mesh (Eq. 5, no length): under
+# a second a run; its steady bend grows from 0.4 deg (top chi_s 2300 Pa) to 5.0 deg (3300 Pa)
+SCENE = """
+schema = 1
+name = "tiny-bend"
+[geometry]
+kind = "rectangle"
+length = 1.0
+width = 0.2
+mesh_size = 0.0667
+mesher = "crossed"
+[designs.bottom]
+quartic = [585000.0, -3677630.0, 6041910.0]
+[designs.top]
+quartic = [540601.0, -3287519.0, 5295305.0]
+[material]
+grading = { start = "bottom", end = "top", along = "y", layers = 2 }
+mu = 1.0e6
+beta = 200.0
+[impact]
+x_max = 0.2
+[[monitors]]
+kind = "bend_angle"
+name = "bend"
+[time]
+dt = 1.0e-3
+t_end = 0.1
+[stop]
+front_reached = "end"
+front_stalled = 50
+[output]
+xt = false
+"""
+
+TARGET = f"""
+schema = 1
+name = "tiny"
+scene = "scene.toml"
+[[variables]]
+design = "top"
+lo = 2300.0
+hi = 3300.0
+[objective]
+kind = "bend"
+target = 3.0
+tolerance = 0.1
+[search]
+method = "nelder-mead"
+max_evaluations = 15
+workers = 1
+[cells]
+map = "{MAP.as_posix()}"
+"""
+
+
+def _write(tmp_path: Path, target: str = TARGET) -> Path:
+    (tmp_path / "scene.toml").write_text(SCENE)
+    p = tmp_path / "target.toml"
+    p.write_text(target)
+    return p
+
+
+def test_reaches_the_bend_and_resumes_from_its_cache(tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture) -> None:
+    target = _write(tmp_path)
+    out = tmp_path / "out"
+    assert main(["design", str(target), "--out", str(out), "--no-closed-loop"]) == 0
+    doc = json.loads((out / "design.json").read_text())
+    for key in ("target", "achieved", "closed_loop", "evaluations", "wall_s", "cells"):
+        assert key in doc, f"design.json lacks {key!r}: {sorted(doc)}"
+    a = doc["achieved"]
+    bend = a["measured"]["bend_deg"]
+    # the tolerance of the target file, 0.1 deg
+    assert abs(bend - 3.0) <= 0.1, f"steady bend {bend} deg, target 3.0 +- 0.1"
+    assert a["within_tolerance"], a
+    assert 2300.0 <= a["x"]["top"] <= 3300.0, a
+    assert doc["closed_loop"] is None
+    assert doc["closed_loop_reason"] == "--no-closed-loop"
+    ev = doc["evaluations"]
+    assert 1 <= ev["computed"] <= ev["total"] <= 15, ev
+    # two layers: two cells, the bottom one the paper's quartic (chi_s 2237.6 Pa), on the map
+    cells = doc["cells"]
+    assert [c["site"] for c in cells] == ["material.layer1", "material.layer2"], cells
+    assert abs(cells[0]["chi_s"] - 2237.6) < 1.0, cells[0]
+    assert all(c["map_error"] < 1e-3 for c in cells), [c["map_error"] for c in cells]
+    assert cells[1]["c"] > cells[0]["c"], "a higher open-state energy needs a thicker hinge"
+    for f in ("convergence.png", "cells.png", "scene.toml", "run.json"):
+        assert (out / f).is_file(), f
+    printed = capsys.readouterr().out
+    assert "cells to cut" in printed, printed
+    assert "material.layer2" in printed, printed
+    # the same target again: every design comes from the cache, the answer is the same
+    assert main(["design", str(target), "--out", str(out), "--no-closed-loop"]) == 0
+    doc2 = json.loads((out / "design.json").read_text())
+    assert doc2["evaluations"]["computed"] == 0, doc2["evaluations"]
+    assert doc2["achieved"]["x"] == a["x"]
+
+
+@pytest.mark.parametrize(("edit", "key"), [
+    (("[objective]", "[objective]\ntargt = 1.0"), "objective"),
+    (("lo = 2300.0", "lo = 5000.0"), "variables[0].lo"),
+    (("design = \"top\"", "design = \"nope\""), "variables[0].design"),
+    (("method = \"nelder-mead\"", "method = \"newton\""), "search.method"),
+    (("tolerance = 0.1", "tolerance = -1.0"), "objective.tolerance"),
+    (("[search]", "[serach]"), "target"),
+    (("kind = \"bend\"", "kind = \"logic\""), "logic"),
+    (("[[variables]]", "[overrides]\n\"time.t_endd\" = 0.1\n[[variables]]"), "overrides"),
+])
+def test_bad_targets_are_refused_before_any_run(tmp_path: Path, edit: tuple[str, str],
+                                                key: str, caplog: pytest.LogCaptureFixture
+                                                ) -> None:
+    target = _write(tmp_path, TARGET.replace(*edit))
+    with pytest.raises(DesignError, match=key.replace("[", r"\[").replace("]", r"\]")):
+        load_target(target)
+    out = tmp_path / "out"
+    assert main(["design", str(target), "--out", str(out)]) == 2
+    assert not (out / "design.json").exists()
+    assert not (out / "cache").exists()
+
+
+def test_closed_loop_scene_splits_the_grading_into_layers(tmp_path: Path) -> None:
+    t = load_target(_write(tmp_path))
+    scene = design_scene(t, [3000.0])
+    sites = cell_sites(scene)
+    wells = {s.name: s.well for s in sites}
+    split = closed_loop_scene(scene, wells)
+    # the same wells, layer by layer: the split scene is the graded one, element by element
+    from continuum.mesh import build_mesh, element_properties
+
+    mesh = build_mesh(scene.geometry)
+    a, b = element_properties(scene, mesh), element_properties(split, mesh)
+    assert math.isclose(float(abs(a.coeffs - b.coeffs).max()), 0.0, abs_tol=1e-6), \
+        "layer regions differ from the grading they replace"
+    assert split.material.grading is None
+    assert len(split.regions) == 1
+
+
+class _Analytic:
+    """An evaluator whose designs cost nothing: the error is a known function of x."""
+
+    def __init__(self, error) -> None:
+        self.error, self.history = error, []
+
+    def evaluate(self, xs):
+        from pipelines.design_core import Evaluation
+
+        out = []
+        for x in xs:
+            ev = Evaluation(len(self.history), tuple(float(v) for v in x), {},
+                            self.error(x), False, 0.0)
+            self.history.append(ev)
+            out.append(ev)
+        return out
+
+
+def test_window_search_brackets_the_or_window_to_its_tolerance() -> None:
+    from pipelines.design_core import window_search
+
+    t = load_target(ROOT / "examples" / "design" / "or_gate.toml")
+    lo, hi = 960.0, 2350.0  # a window like the OR gate's band (scenes/or_gate.toml)
+    res = window_search(t, _Analytic(lambda x: 0.0 if lo <= x[0] <= hi else 1.0))
+    w, tol = res.window, t.objective.tolerance
+    assert lo - 1e-9 <= w["lo"] <= lo + tol, w
+    assert hi - tol <= w["hi"] <= hi + 1e-9, w
+    assert abs(res.best.x[0] - 0.5 * (lo + hi)) <= tol, res.best.x
+    assert res.reached, "a window 1390 Pa wide has the 300 Pa margin asked for"
+    assert len(res.history) <= t.search.max_evaluations, len(res.history)
+
+
+@pytest.mark.parametrize("method", ["nelder-mead", "powell", "differential-evolution"])
+def test_each_method_reaches_a_tolerance_on_a_smooth_objective(tmp_path: Path,
+                                                              method: str) -> None:
+    from dataclasses import replace
+
+    from pipelines.design_core import search
+
+    t = load_target(_write(tmp_path))
+    t = replace(t, search=replace(t.search, method=method, max_evaluations=60))
+    # a bend rising smoothly with chi_s, 3.0 deg at 2950 Pa: |bend - 3| within 0.1 deg
+    res = search(t, _Analytic(lambda x: abs(0.005 * (x[0] - 2950.0) + 1e-6 * (x[0] - 2950.0)
+                                            ** 2)))
+    assert res.reached, (method, res.best)
+    assert res.best.error <= 0.1, res.best
