@@ -31,6 +31,7 @@ SUBCOMMANDS: tuple[tuple[str, str, str], ...] = (
     ("simulate", "pipelines.simulate", "run a continuum scene (transition fronts, Eq. 5)"),
     ("run", "pipelines.fit_and_simulate",
      "fit-and-simulate: cell designs -> cell FEA -> fits -> scene -> report"),
+    ("design", "pipelines.design", "inverse design: a scene's wells for a target, then the cells"),
 )
 
 #: third-party loggers that speak at INFO about their own internals (scikit-fem prints
