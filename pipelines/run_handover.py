@@ -67,7 +67,8 @@ def _apply_handover(t: dict[str, Any], data: dict[str, Any], cells: dict[str, di
                     state: str, smoke: bool) -> dict[str, Any]:
     """Fill the scene table's mu (per region) and its model's length from the cells.
 
-    The model is the scene's ``[model] kind``, else ``[handover] model``: the lattice gets
+    The model is the scene's ``[model] kind``, else the continuum when the scene gives a
+    ``geometry.mesh_size``, else ``[handover] model``: the lattice gets
     ``cell_size = L`` (samm's 2L x L supercell, R1 along x), the continuum ``length = L``
     (the length model). A ``mu`` or length the scene gives is kept (``given``). Returns
     the record of what was set: ``regions`` (name, designs, mu, source), ``model``,
@@ -92,7 +93,8 @@ def _apply_handover(t: dict[str, Any], data: dict[str, Any], cells: dict[str, di
     Ls = sorted({cells[c]["handover"]["L"] for c in design_cell.values()
                  if (cells[c].get("handover") or {}).get("L") is not None})
     model = t.setdefault("model", {})
-    kind = model.setdefault("kind", data["handover"]["model"])
+    meshed = "mesh_size" in t.get("geometry", {})  # a scene that gives a mesh is meshed
+    kind = model.setdefault("kind", "continuum" if meshed else data["handover"]["model"])
     key = "cell_size" if kind == "lattice" else "length"
     rec["model"] = kind
     if key in model:

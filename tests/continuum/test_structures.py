@@ -1,9 +1,12 @@
 """The five structures of Figs. 3D-F and 4 (scenes/*.toml): each one's qualitative claim.
 
-The default tests run the shipped scenes on coarse crossed meshes (4 elements across h,
-3 for the comb): a few seconds each; they are the paper's Eq. 5 (``scenes/eq5``), since
-the shipped ones have a length (``[model] length = 0.027``) that needs mesh_size <= 0.027
-m or an adaptive mesh. The ``slow`` tests run them at the shipped resolution.
+The shipped scenes are the lattice of the sheet's cells (``docs/structure_models.md``).
+The default tests run them at a fixed dt = 1e-3 s (their largest step; the claims are
+directions, orders and sign patterns, which the time error of about 13 % on the speed
+does not change) and the paper's Eq. 5 (``scenes/eq5``) on coarse crossed meshes (4
+elements across h, 3 for the comb): a few seconds each. The ``slow`` tests run the
+lattice scenes under their own error control, with their measured numbers, and the
+length-model scenes (``scenes/length``) at their shipped resolution.
 Thresholds are claims of the paper, not fitted numbers: a direction, an order, a sign
 pattern, a logic table; the regularised scenes' numbers are asserted where their mesh
 change is measured under 5 % (``benchmarks/README.md``).
@@ -29,6 +32,13 @@ def _scene(name: str, mesh_size: float | None = None, mesher: str = "crossed") -
     if mesh_size is None:
         return s
     return dc.replace(s, geometry=dc.replace(s.geometry, mesh_size=mesh_size, mesher=mesher))
+
+
+def _fixed_dt(name: str) -> Scene:
+    """A shipped lattice scene at its largest step, dt fixed."""
+    s = load_scene(SCENES / name)
+    assert s.model.lattice is not None, f"{name} is not on the lattice"
+    return dc.replace(s, solver=dc.replace(s.solver, accuracy=None))
 
 
 # -- claims, shared by the coarse and the shipped-resolution tests ------------------------------
@@ -121,6 +131,27 @@ def test_comb_arrival_order_follows_energy_release() -> None:
 def test_serpentine_alternates() -> None:
     # Eq. 5 (scenes/eq5): the shipped scene's length needs mesh_size <= 0.027 m
     _check_serpentine(_scene("eq5/serpentine.toml", 0.075))
+
+
+# -- the lattice of cells at fixed dt (default test set) ---------------------------------------
+def test_lattice_bending_grows_with_delta_chi_and_shrinks_with_m() -> None:
+    _check_bending(_fixed_dt("bending.toml"), [2, 4], [250.0, 1000.0])
+
+
+def test_lattice_accelerating_front() -> None:
+    _check_accelerating(_fixed_dt("accelerating.toml"))
+
+
+def test_lattice_or_gate_table() -> None:
+    _check_or_gate(_fixed_dt("or_gate.toml"))
+
+
+def test_lattice_comb_arrival_order_follows_energy_release() -> None:
+    _check_comb(_fixed_dt("timed_comb.toml"))
+
+
+def test_lattice_serpentine_alternates() -> None:
+    _check_serpentine(_fixed_dt("serpentine.toml"))
 
 
 # -- shipped resolution -------------------------------------------------------------------------

@@ -329,8 +329,8 @@ def _cells(L_b: float = 0.027):
             "B": {"name": "B", "handover": {"mu_closed": 300.0, "mu_open": 330.0, "L": L_b}}}
 
 
-def _scene_t():
-    return {"geometry": {"mesh_size": 0.025},
+def _scene_t(mesh_size: float | None = None):
+    return {"geometry": {} if mesh_size is None else {"mesh_size": mesh_size},
             "material": {"design": "a", "beta": 1.0},
             "regions": [{"where": {"x_min": 1.0}, "grading": {"start": "a", "end": "b"}},
                         {"where": {"x_min": 2.0}, "design": "q", "mu": 7.0},
@@ -366,6 +366,9 @@ def test_handover_to_the_continuum_gives_the_length_model():
     t["model"] = {"kind": "continuum"}
     fas._apply_handover(t, _handover_data(), _cells(), "open", False)
     assert t["model"] == {"length": 0.027}
+    t = _scene_t(mesh_size=0.025)  # and a scene that gives a mesh is meshed
+    rec = fas._apply_handover(t, _handover_data(), _cells(), "open", False)
+    assert (rec["model"], t["model"]) == ("continuum", {"length": 0.027})
     with pytest.raises(fas.PipelineError, match=r"handover\.model"):
         fas._check_handover({"model": "fem"})
 
@@ -379,7 +382,7 @@ def test_lattice_handover_needs_a_cell_size():
 
 
 def test_handover_keeps_a_given_length_and_refuses_mixed_sizes():
-    t = _scene_t()
+    t = _scene_t(mesh_size=0.025)
     t["model"] = {"length": 0.05}
     rec = fas._apply_handover(t, _handover_data(model="continuum"), _cells(), "open", False)
     assert t["model"]["length"] == 0.05
