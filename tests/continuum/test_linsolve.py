@@ -10,9 +10,9 @@ import scipy.sparse as sp
 
 from continuum import linsolve
 from continuum.linsolve import LDLSolve, SuperLU, make_solver
-from continuum.mesh import build_mesh, element_properties
+from continuum.mesh import build_mesh, element_properties, select
 from continuum.scene import SceneError, scene_from_dict
-from continuum.simulate import _initial_target, initial_displacement, simulate
+from continuum.simulate import initial_displacement, simulate
 from continuum.solve import NewtonOptions, NewtonRecord, Stepper
 
 PAPER = [585000.0, -3677630.0, 6041910.0]
@@ -38,7 +38,11 @@ def _tangents(length: float, steps: int = 3
     """Full and modified tangents with their residuals after ``steps`` steps of the strip."""
     sc = scene_from_dict(_tiny_strip(length, "superlu"))
     mesh = build_mesh(sc.geometry)
-    target, _, props = _initial_target(sc, mesh)
+    props = element_properties(sc, mesh)
+    closed = np.zeros(mesh.n_elems, dtype=bool)
+    for box in sc.impact:  # the impact starts closed, the rest in the open well
+        closed |= select(box, mesh.centroids)
+    target = np.where(closed, 0.0, props.eps_open)
     st = Stepper(mesh, props, 0.0, initial_displacement(mesh, target), sc.solver.options())
     out = []
     for _ in range(steps):
