@@ -34,9 +34,9 @@ sys.path.insert(0, str(Path(__file__).parent))
 from bench_length import SCENES, strip
 
 from continuum.linsolve import LDLSolve, SuperLU
-from continuum.mesh import build_mesh
+from continuum.mesh import build_mesh, element_properties, select
 from continuum.scene import load_scene, scene_from_dict
-from continuum.simulate import _initial_target, initial_displacement, simulate
+from continuum.simulate import initial_displacement, simulate
 from continuum.solve import NewtonRecord, Stepper
 
 OUT = Path(__file__).parent / "results"
@@ -62,7 +62,11 @@ def _median_time(f: Any, repeats: int) -> tuple[float, Any]:
 def _tangents(h: float, length: float) -> list[tuple[Any, np.ndarray, str]]:
     sc = scene_from_dict(strip(h, length))
     mesh = build_mesh(sc.geometry)
-    target, _, props = _initial_target(sc, mesh)
+    props = element_properties(sc, mesh)
+    closed = np.zeros(mesh.n_elems, dtype=bool)
+    for box in sc.impact:  # the impact starts closed, the rest in the open well
+        closed |= select(box, mesh.centroids)
+    target = np.where(closed, 0.0, props.eps_open)
     st = Stepper(mesh, props, 0.0, initial_displacement(mesh, target), sc.solver.options())
     for _ in range(3):
         st.step(1e-3)
