@@ -224,11 +224,22 @@ class SimulationResult:
             "monitors": self.monitors,
             "timings": self.timings,
             "mesh": self.info,
+            "model": _model_record(scene, self.mesh.n_elems),
             "scene": scene.to_dict(),
             "version": samm_version(),
         }
 
 
+
+
+def _model_record(scene: Scene, n_elems: int) -> dict[str, Any]:
+    """``summary["model"]``: which structure model ran, on how many cells or elements."""
+    rec: dict[str, Any] = {"kind": scene.model.kind.value, "description": scene.model.describe()}
+    if scene.model.lattice is not None:
+        rec.update(scene.model.lattice.to_dict(), cells=n_elems)
+    else:
+        rec.update(length=scene.model.length, elements=n_elems)
+    return rec
 
 
 def initial_displacement(mesh: CSTMesh, target_vol: NDArray) -> NDArray:
@@ -253,7 +264,7 @@ def _initial_target(scene: Scene, mesh: CSTMesh, meshing: _Meshing
     adapted mesh's resolution is checked, :func:`continuum.adapt.adapted_properties`).
     """
     props = meshing.properties(scene, mesh)
-    xy = mesh.centroids
+    xy = mesh.selection_points
     closed = np.zeros(mesh.n_elems, dtype=bool)
     for i, box in enumerate(scene.impact):
         hit = select(box, xy)
@@ -607,7 +618,7 @@ def _start(scene: Scene, out: Path | None, check: bool) -> tuple[_Run, MeshState
     target, closed, props = _initial_target(scene, mesh, meshing)
     notes += [Note(NoteCode.REGION_EMPTY, f"regions[{i}]: selects no element, so it changes "
                    "nothing", {"region": i}) for i, r in enumerate(scene.regions)
-              if r.where is not None and not np.any(select(r.where, mesh.centroids))]
+              if r.where is not None and not np.any(select(r.where, mesh.selection_points))]
     u0 = initial_displacement(mesh, target)
     rho = props.rho if props.rho is not None else 0.0
     bars = defect_bars(scene, mesh, props) if scene.defects else None
@@ -615,9 +626,9 @@ def _start(scene: Scene, out: Path | None, check: bool) -> tuple[_Run, MeshState
     if bars is not None:
         meshing.keep_rest(mesh, u0)
     info = stepper.info()
-    logger.info("scene %r: %d dofs, %s, %d closed elements at t = 0", scene.name,
-                info["n_dofs"], "Newmark" if stepper.dynamic else "overdamped (no mass)",
-                int(closed.sum()))
+    logger.info("scene %r, %s: %d dofs, %s, %d closed elements at t = 0", scene.name,
+                scene.model.describe(), info["n_dofs"],
+                "Newmark" if stepper.dynamic else "overdamped (no mass)", int(closed.sum()))
     state = mesh_state(scene, mesh, props, stepper, 0.5 * meshing.h)
     clock = clock_for(scene, stepper, check)
     run = _Run(meshing=meshing, clock=clock,

@@ -81,12 +81,16 @@ def run(args: argparse.Namespace) -> int:
     logger.info("wrote %s: status %s, front velocity %s, width %s", out, summary["status"],
                 quantity(summary["front"]["velocity"], "m/s"),
                 quantity(summary["front"]["width"], "m"))
+    model = summary["model"]
+    size = (f"{model['cells']} cells" if "cells" in model else f"{model['elements']} elements")
+    logger.info("structure model: %s, %s", model["description"], size)
     est = summary["front"].get("velocity_error_estimate")
     if est is not None:  # issue 13: [solver] accuracy
         def pct(x: float | None) -> str:
             return "unknown" if x is None else f"{100.0 * x:.2g} %"
 
-        logger.info("front velocity error estimate: %s (time %s, mesh %s) for accuracy %s",
+        logger.info("front velocity error estimate: %s (time %s, mesh %s) for accuracy %s "
+                    "(the structure model's own error not included)",
                     pct(est.get("total")), pct(est.get("time")), pct(est.get("mesh")),
                     pct(est.get("accuracy")))
     bal = summary["energy"]["balance"]

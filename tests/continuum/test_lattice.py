@@ -207,3 +207,17 @@ def test_lattice_cells_of_nothing_is_empty():
     p, t, s = lattice_cells(Lattice(1.0), (0.0, 0.0, 1.0, 1.0),
                             lambda xy, tol: np.zeros(xy.shape[1], dtype=bool))
     assert t.shape == (3, 0) and s.shape == (2, 0) and p.shape == (2, 0)
+
+
+def test_summary_says_which_model_ran_on_how_many_cells(tmp_path):
+    import json
+
+    from continuum.simulate import simulate
+
+    scene = _scene(time={"dt": 1.0e-3, "t_end": 0.003})
+    res = simulate(scene, tmp_path, progress=False)
+    model = json.loads((tmp_path / "summary.json").read_text())["model"]
+    assert model["kind"] == "lattice"
+    assert model["cells"] == res.mesh.n_elems == build_mesh(scene.geometry).n_elems
+    assert (model["cell_size"], model["orientation"], model["unit"]) == (L, 0.0, "rhombus")
+    assert "lattice of cells" in model["description"]
