@@ -669,7 +669,8 @@ def _finish(scene: Scene, run: _Run, ended: tuple[MeshState, NDArray, RunStatus,
     steady = steady_mask(X)
     width = float(np.nanmedian(Wd[steady])) if np.any(steady & np.isfinite(Wd)) else float("nan")
     notes = (run.notes + run.clock.notes()
-             + _diagnose(velocity, n_fit, width, run.stats, run.meshing.h))
+             + _diagnose(velocity, n_fit, width, run.stats, run.meshing.h,
+                         lattice=scene.model.lattice is not None))
     for note in notes:
         logger.warning("%s", note.message)
     mon = state.monitors
@@ -712,18 +713,25 @@ def _velocity_error_estimate(scene: Scene, stats: SolverStats, h: float
 FRONT_MIN_ELEMENTS = 3.0  # a front narrower than this many elements is mesh-dominated
 
 
-def _diagnose(velocity: float, n_fit: int, width: float, stats: SolverStats, h: float
-              ) -> list[Note]:
+def _diagnose(velocity: float, n_fit: int, width: float, stats: SolverStats, h: float,
+              lattice: bool = False) -> list[Note]:
     """Plain-language notes on numbers a user should not take at face value.
 
-    ``h``: the front's element size (the mesh size, or the front size when adapting).
+    ``h``: the front's element size (the mesh size, or the front size when adapting; on
+    the lattice the cell size, where a narrow front is the sheet's, not a mesh's).
     """
     notes = []
     if not math.isfinite(velocity):
         notes.append(Note(NoteCode.VELOCITY_UNFITTED, f"front.velocity is null: only {n_fit} "
                           "front positions lie in the steady window (the front crossed too "
                           "fast for dt, never formed, or stopped)", {"n_fit": n_fit}))
-    if math.isfinite(width) and width < FRONT_MIN_ELEMENTS * h:
+    if math.isfinite(width) and width < FRONT_MIN_ELEMENTS * h and lattice:
+        notes.append(Note(NoteCode.FRONT_FEW_CELLS, f"the front spans {width / h:.1f} cells "
+                          f"(< {FRONT_MIN_ELEMENTS:g}): a property of the sheet on the lattice, "
+                          "but one where the discreteness of the cells can pin the front and "
+                          "each cell's Eq. 5 energy (a homogenised cell) is least certain",
+                          {"cells": width / h}))
+    elif math.isfinite(width) and width < FRONT_MIN_ELEMENTS * h:
         notes.append(Note(NoteCode.FRONT_MESH_DOMINATED, f"the front spans {width / h:.1f} "
                           f"elements (< {FRONT_MIN_ELEMENTS:g}): its velocity is mesh-dominated "
                           "and a stall may be mesh pinning; refine the mesh",

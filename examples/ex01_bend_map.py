@@ -9,10 +9,10 @@ layers share :math:`\varepsilon_s` = 0.289 and :math:`\chi(\varepsilon_b = 0.167
 runs fastest in the top layer and the strip bends toward its top. The paper's claim: the
 bend angle grows with :math:`\delta\chi` and shrinks as m grows at fixed thickness.
 
-Run as a script for the map of the shipped scene (the regularised continuum, ``[model]
-length = 0.027``, crossed 0.025 m: 12 runs of about a minute each on 2 cores) and its
-plot; importing the module computes a coarse 2 x 2 map in seconds (``MAP``) of the
-paper's Eq. 5 (``scenes/eq5/bending.toml``: a mesh of 0.075 m cannot resolve the length)::
+Run as a script for the map of the shipped scene (the lattice of the sheet's cells,
+``[model] kind = "lattice"``, dt under error control: 12 runs of 15-20 CPU s each) and
+its plot; importing the module computes a coarse 2 x 2 map in seconds (``MAP``) of the
+paper's Eq. 5 on a coarse mesh (``scenes/eq5/bending.toml`` at 0.075 m)::
 
     python examples/ex01_bend_map.py --out out/bend_map
 """
@@ -66,14 +66,9 @@ def plot(bm: BendMap, path: Path) -> None:
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("out/bend_map"))
-    ap.add_argument("--mesh-size", type=float, default=None,
-                    help="mesh size [m] (default: the scene's, 0.025 m)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     scene = load_scene(SCENE)
-    if args.mesh_size is not None:
-        scene = dataclasses.replace(scene, geometry=dataclasses.replace(
-            scene.geometry, mesh_size=args.mesh_size))
     args.out.mkdir(parents=True, exist_ok=True)
     bm = bend_map(scene, MS, DELTA_CHI, out_dir=args.out)
     plot(bm, args.out / "bend_map.png")

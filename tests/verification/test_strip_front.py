@@ -130,3 +130,54 @@ def test_shipped_regularised_strip_front_velocity_and_width():
     assert est["total"] == pytest.approx(0.05, abs=0.005)
     # and far from Eq. 5's 8.57 m/s (scenes/eq5/strip.toml): the length sets the speed
     assert res.velocity > 2.5 * 8.57
+
+
+# -- the lattice of cells (the shipped model, docs/structure_models.md) ----------------------
+def test_shipped_lattice_strip_front_velocity_and_width():
+    from pathlib import Path
+
+    from continuum.scene import load_scene
+
+    root = Path(__file__).resolve().parents[2]
+    sc = load_scene(root / "scenes" / "strip.toml")
+    assert sc.model.lattice is not None
+    res = simulate(sc, progress=False)
+    assert res.status == "completed", res.stop_reason
+    assert res.mesh.n_elems == 2886  # 13 straight rows of whole rhombi, 111 per row
+    # accuracy 0.05 (time only): v = 7.891 m/s, width 0.1343 m (benchmarks/README.md,
+    # "Structures on the lattice"); 1 % / 2 % are the platform's room (the steps the
+    # controller picks), far below the 13 % that dt = 1e-3 s adds
+    assert res.velocity == pytest.approx(7.891, rel=0.01)
+    assert res.width == pytest.approx(0.1343, rel=0.02)
+    est = res.velocity_error_estimate
+    assert est is not None
+    assert est["mesh"] == 0.0  # the elements are the cells
+    assert 0.0 < est["time"] < sc.solver.accuracy
+    # the length model on the same strip runs at 27.2 m/s: the lattice is 3.4x slower
+    assert res.velocity < 27.2 / 3.0
+
+
+@pytest.mark.slow
+def test_fig3b_lattice_speed_and_width_grow_close_to_linearly_with_h_and_with_mu():
+    """The paper's Fig. 3B statements on the lattice of cells (examples/ex04_front_map.py)."""
+    from pathlib import Path
+
+    from continuum.front_map import front_map
+    from continuum.scene import load_scene
+
+    root = Path(__file__).resolve().parents[2]
+    base = load_scene(root / "scenes" / "strip.toml")
+    fm = front_map({"lattice": base}, [0.15, 0.3, 0.6], [0.5e6, 1.0e6, 2.0e6], progress=False)
+    assert all(r.status == "completed" for r in fm.rows), [r.status for r in fm.rows]
+    for mu in (0.5e6, 1.0e6, 2.0e6):
+        # speed and width grow with h: "close to linearly" read as a log-log slope of
+        # 0.3-1.3 (the length model's is about 0.1-0.25: flattened)
+        s_v, s_w = fm.slope("lattice", mu), fm.slope("lattice", mu, "width")
+        assert 0.3 < s_v < 1.3, (mu, s_v)
+        assert s_w > 0.2, (mu, s_w)
+    for h in (0.15, 0.3, 0.6):  # both grow with mu
+        rows = sorted((r for r in fm.rows if r.h == h), key=lambda r: r.mu)
+        v = [r.velocity for r in rows]
+        w = [r.width for r in rows]
+        assert np.all(np.diff(v) > 0), (h, v)
+        assert np.all(np.diff(w) > 0), (h, w)
