@@ -12,15 +12,18 @@ import scipy.sparse.linalg as spla
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
 from bench_adapt import _scene
 
-from continuum.mesh import build_mesh
+from continuum.adapt import adapted_properties
+from continuum.mesh import build_mesh, select
 from continuum.scene import scene_from_dict
-from continuum.simulate import _initial_target, initial_displacement
+from continuum.simulate import initial_displacement
 from continuum.solve import Stepper
 
 h = float(sys.argv[1])
 sc = scene_from_dict(_scene(h, 1e-4, {}))
 mesh = build_mesh(sc.geometry)
-target, _, props = _initial_target(sc, mesh, True)
+props = adapted_properties(sc, mesh)  # the start state from public functions
+closed = np.any([select(b, mesh.selection_points) for b in sc.impact], axis=0)
+target = np.where(closed, 0.0, props.eps_open)
 st = Stepper(mesh, props, 0.0, initial_displacement(mesh, target))
 Ks = []
 for k in range(4):

@@ -206,7 +206,9 @@ def test_lattice_scene_round_trips():
 def test_lattice_cells_of_nothing_is_empty():
     p, t, s = lattice_cells(Lattice(1.0), (0.0, 0.0, 1.0, 1.0),
                             lambda xy, tol: np.zeros(xy.shape[1], dtype=bool))
-    assert t.shape == (3, 0) and s.shape == (2, 0) and p.shape == (2, 0)
+    assert t.shape == (3, 0)
+    assert s.shape == (2, 0)
+    assert p.shape == (2, 0)
 
 
 def test_summary_says_which_model_ran_on_how_many_cells(tmp_path):

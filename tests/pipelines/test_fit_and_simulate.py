@@ -377,7 +377,7 @@ def test_lattice_handover_needs_a_cell_size():
     t = _scene_t()
     t["material"]["mu"] = t["regions"][0]["mu"] = 1.0e6  # no mu wanted from the cells
     cells = {"A": {"name": "A", "handover": None}, "B": {"name": "B", "handover": None}}
-    with pytest.raises(fas.PipelineError, match="scene.model.cell_size"):
+    with pytest.raises(fas.PipelineError, match=r"scene\.model\.cell_size"):
         fas._apply_handover(t, _handover_data(), cells, "open", False)
 
 
