@@ -11,8 +11,11 @@ stress is first order: with the exact equilibrium ``q* = q - K^{-1} r``,
 and the reduced tangent of a cell near a mechanism is ill-conditioned (about 3e7 on the
 default cell), so the recorded ``P`` missed ``dW/deps`` by about 1e-3 while ``W`` was good
 to 1e-8. :func:`polish` takes full Newton steps ``q <- q - K^{-1} r`` until the residual
-is at most :data:`POLISH_RTOL` ``f_ref``; ``P`` (and ``W``) then carry the second-order
-error only.
+is at most :data:`POLISH_RTOL` ``f_ref`` and the stress has settled (the next step would
+move ``P`` by at most :data:`STRESS_RTOL` of ``|P|``); ``P`` (and ``W``) then carry the
+second-order error only. A residual below the target alone is not enough where the
+stress is small: at eps 0.00875 on the default cell's path Newton stopped at 4.4e-11
+``f_ref`` with ``tr P`` 3.7e-6 off (2.7 Pa); one more step takes it to 5e-11.
 
 The first step uses the factor Newton hands on. That factor is of the tangent of the
 last full Newton step, not of the converged state: it gains a factor 10 to 1000 per
@@ -38,18 +41,19 @@ if TYPE_CHECKING:
     from cellfea.newton import NewtonResult
     from cellfea.problem import CellProblem
 
-__all__ = ["POLISH_RTOL", "PolishStatus", "Polished", "polish"]
+__all__ = ["POLISH_RTOL", "STRESS_RTOL", "PolishStatus", "Polished", "polish"]
 
 logger = logging.getLogger(__name__)
 
 POLISH_RTOL = 1e-10  # [-] residual |r| / f_ref at which a point counts as polished
+STRESS_RTOL = 1e-9  # [-] ... and the last step changed |P| by at most this, relatively
 _ROUNDOFF = 1e-12  # a step may raise the energy by this much relative to |Pi| (round-off)
 
 
 class PolishStatus(IntEnum):
     """The outcome of :func:`polish` at one point (the curve records the integer)."""
 
-    POLISHED = 0  #: residual at or below POLISH_RTOL f_ref
+    POLISHED = 0  #: residual at or below POLISH_RTOL f_ref, last step moved P <= STRESS_RTOL
     FLOOR = 1  #: the steps lowered the residual but stopped above the target (round-off)
     ENERGY_ROSE = 2  #: a step with a fresh factor raised the energy beyond round-off
     RESIDUAL_ROSE = 3  #: a step with a fresh factor did not lower the residual
@@ -64,9 +68,10 @@ class PolishStatus(IntEnum):
 
 
 _REASONS = {
-    PolishStatus.POLISHED: f"residual at or below {POLISH_RTOL:g} f_ref",
-    PolishStatus.FLOOR: "the residual fell but stopped above the target: the round-off floor "
-    "of the tangent",
+    PolishStatus.POLISHED: f"residual at or below {POLISH_RTOL:g} f_ref and the stress "
+    f"settled to {STRESS_RTOL:g}",
+    PolishStatus.FLOOR: "the residual or the stress still moved at the last step: the "
+    "round-off floor of the tangent",
     PolishStatus.ENERGY_ROSE: "a Newton step with a fresh factor raised the energy",
     PolishStatus.RESIDUAL_ROSE: "a Newton step with a fresh factor did not lower the residual",
     PolishStatus.INADMISSIBLE: "a Newton step with a fresh factor inverted an element",
@@ -129,17 +134,28 @@ def _step(problem: CellProblem, res: NewtonResult, lu: Any, eps: float):
     return ev1, q1, None
 
 
+def _done(problem: CellProblem, res: NewtonResult, rn: float, dP: float, rtol: float) -> bool:
+    """Residual at the target and the stress's next change ``dP`` below STRESS_RTOL."""
+    P = float(np.linalg.norm(res.ev.dPi_dFbar)) / problem.cell_area
+    return rn <= rtol * problem.f_ref and dP <= STRESS_RTOL * P + 1e-14 * problem.material.mu
+
+
 def polish(
     problem: CellProblem,
     res: NewtonResult,
     eps: float,
-    steps: int = 3,
+    steps: int = 4,
     rtol: float = POLISH_RTOL,
 ) -> Polished:
-    """Newton steps from the converged ``res`` at ``eps`` until ``|r| <= rtol f_ref``.
+    """Newton steps from the converged ``res`` at ``eps`` until the stress has settled.
 
-    A step is kept only if the residual falls and the energy does not rise beyond
-    round-off. The first steps use the factor ``res`` hands on (of the unshifted tangent
+    Settled: ``|r| <= rtol f_ref`` and the change of ``P`` a next step would make (the
+    last step's, times that step's gain on the residual) at most :data:`STRESS_RTOL` of
+    ``|P|`` (so at least one step is taken: a residual below the target can still leave a
+    first-order error in a small stress). A step is kept only if
+    the residual falls and the energy does not rise beyond round-off; a step that is not
+    kept but moves ``P`` by less than that is the round-off floor, and the state counts as
+    polished. The first steps use the factor ``res`` hands on (of the unshifted tangent
     where that was indefinite); when a step with it is rejected or gains less than a
     factor 100 short of the target, the tangent is factored afresh at the current state
     (once) and the steps go on with that factor.
@@ -168,20 +184,29 @@ def polish(
     lu = res.lu_K if (res.n_neg and res.lu_K is not None) else res.lu
     fresh = False
     n = 0
-    status = PolishStatus.POLISHED
+    status = PolishStatus.FLOOR
+    dP = np.inf  # change of the stress the next step would make, estimated [Pa]
     while n < steps:
         rn0 = float(np.linalg.norm(res.ev.r))
-        if rn0 <= rtol * problem.f_ref:
+        if rn0 == 0.0 or _done(problem, res, rn0, dP, rtol):
+            status = PolishStatus.POLISHED
             break
         fail = PolishStatus.NO_FACTOR
         if lu is not None:
             ev1, q1, fail = _step(problem, res, lu, eps)
+            if ev1 is not None:
+                dP = float(np.linalg.norm(ev1.dPi_dFbar - res.ev.dPi_dFbar)) / problem.cell_area
         if fail is None:
             n += 1
             rn1 = float(np.linalg.norm(ev1.r))
+            dP *= rn1 / rn0  # what the next step would move: the step's gain times this one
             res = replace(res, q=q1, ev=ev1, residual=rn1 / problem.f_ref)
             if fresh or rn1 <= max(0.01 * rn0, rtol * problem.f_ref):
                 continue
+        elif _done(problem, res, rn0, dP, rtol):
+            # at the round-off floor: the step moves nothing that matters, keep the state
+            status = PolishStatus.POLISHED
+            break
         elif fresh:
             status = fail
             break
@@ -191,8 +216,10 @@ def polish(
         except (RuntimeError, np.linalg.LinAlgError):
             status = PolishStatus.NO_FACTOR
             break
-    if status is PolishStatus.POLISHED and res.residual > rtol:
-        status = PolishStatus.FLOOR
+    else:
+        rn = float(np.linalg.norm(res.ev.r))
+        if _done(problem, res, rn, dP, rtol):
+            status = PolishStatus.POLISHED
     out = Polished(res, status, r0, n, fresh)
     if status is not PolishStatus.POLISHED:
         logger.info("polish at eps %.6g: %s (|r|/f_ref %.2e -> %.2e, %d steps)", eps,
