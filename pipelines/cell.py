@@ -75,6 +75,27 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="Young's modulus [Pa] (default: the material's)")
     p.add_argument("--nu", type=float, default=None,
                    help="Poisson's ratio [-] (default: the material's)")
+    _add_dimension_options(p)
+    _add_path_options(p)
+    _add_mesh_options(p)
+    p.add_argument("--plot", action="store_true",
+                   help="also draw the cell: cell_dimensions.png, cell_states.png")
+    p.add_argument("--max-elements", type=int, default=None,
+                   help="refuse cell meshes estimated beyond this many triangles (default "
+                        "100000; the default mesh has about 4300)")
+    # the deformed states along the path (states.pvd, pipelines.cell_states)
+    p.add_argument("--states-every", type=int, default=5,
+                   help="write every k-th sample's deformed state to states.pvd (default 5; "
+                   "the rest state, barrier, fold and open well always)")
+    p.add_argument("--all-states", action="store_true",
+                   help="write every sample's deformed state (states.pvd)")
+    p.set_defaults(run=run)
+    return p
+
+
+
+def _add_dimension_options(p: argparse.ArgumentParser) -> None:
+    """``samm cell``'s cell dimensions (:data:`_DIMENSIONS`)."""
     g = p.add_argument_group(
         "cell dimensions",
         "Lengths in metres, or as fractions of the block side L with a trailing L "
@@ -84,6 +105,10 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     for name, meaning, default in _DIMENSIONS:
         g.add_argument(f"--{name}", type=_length, default=None, metavar="LENGTH",
                        help=f"{meaning} (default: {default})")
+
+
+def _add_path_options(p: argparse.ArgumentParser) -> None:
+    """``samm cell``'s strain path: the forward and backward sweeps."""
     s = p.add_argument_group("strain path", "eps_vol = tr(eps) / 2 of the cell, 0 = closed")
     s.add_argument("--eps-max", type=float, default=0.35,
                    help="largest eps_vol of the forward sweep (default: 0.35)")
@@ -108,6 +133,10 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         default=None,
         help="largest strain increment (default: 1/40 of each sweep's range)",
     )
+
+
+def _add_mesh_options(p: argparse.ArgumentParser) -> None:
+    """``samm cell``'s mesh and solver options."""
     m = p.add_argument_group(
         "mesh and solver",
         "The defaults give eps_b, eps_s, W_s of the default cell within 0.2 % of their "
@@ -150,20 +179,6 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="factorisation of the tangent (default: auto, qdldl's LDL^T if installed, "
         "else SuperLU)",
     )
-    p.add_argument("--plot", action="store_true",
-                   help="also draw the cell: cell_dimensions.png, cell_states.png")
-    p.add_argument("--max-elements", type=int, default=None,
-                   help="refuse cell meshes estimated beyond this many triangles (default "
-                        "100000; the default mesh has about 4300)")
-    # -- issue 16: deformed states (PVD) --
-    p.add_argument("--states-every", type=int, default=5,
-                   help="write every k-th sample's deformed state to states.pvd (default 5; "
-                   "the rest state, barrier, fold and open well always)")
-    p.add_argument("--all-states", action="store_true",
-                   help="write every sample's deformed state (states.pvd)")
-    # -- end issue 16 --
-    p.set_defaults(run=run)
-    return p
 
 
 #: (option, meaning, default) of the cell dimensions ``samm cell`` accepts
@@ -351,7 +366,6 @@ def run(args: argparse.Namespace) -> int:
     """
     from cellfea.job import run_cell
     from core.jsonio import write_json
-    from core.provenance import Provenance
     from fitting.io import write_vtu
     from pipelines.errors import check_cell_cost
 
@@ -371,7 +385,7 @@ def run(args: argparse.Namespace) -> int:
     except RuntimeError as exc:  # pragma: no cover - failed before the first point
         logger.error("%s", exc)
         return 1
-    geometry, material, mesh, curve = job.geometry, job.material, cell.mesh, cell.curve
+    geometry, mesh, curve = job.geometry, cell.mesh, cell.curve
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     write_vtu(out / "mesh.vtu", mesh.p, mesh.t, cell_data={"subdomain": mesh.subdomain_tags()})
@@ -393,8 +407,26 @@ def run(args: argparse.Namespace) -> int:
         from cellfea.drawing import save_drawings
 
         files += [p.name for p in save_drawings(out, geometry)]
+    record = _run_record(args, job, cell, files, verdict, feat)
+    write_json(out / "run.json", record)  # standard JSON (no Infinity, no NaN)
+    logger.info(
+        "samm cell: %d points, %d branch switch(es), written to %s",
+        curve.n,
+        int(np.sum(curve.branch_switch)),
+        out,
+    )
+    print(verdict_line(feat, curve.material.name, plastic))
+    return status
+
+
+def _run_record(args: argparse.Namespace, job: Any, cell: Any, files: list[str], verdict: str,
+                feat: Any) -> dict[str, Any]:
+    """``run.json``: provenance, the job, counts, timings, failure, files and the verdict."""
+    from core.provenance import Provenance
+
+    material, mesh, curve, failure = job.material, cell.mesh, cell.curve, cell.failure
     settings = curve.provenance.settings
-    record = Provenance(
+    return Provenance(
         settings={
             "command": "samm cell",
             "args": {
@@ -428,15 +460,6 @@ def run(args: argparse.Namespace) -> int:
             **_energies(curve),
         }
     ).to_dict()
-    write_json(out / "run.json", record)  # standard JSON (no Infinity, no NaN)
-    logger.info(
-        "samm cell: %d points, %d branch switch(es), written to %s",
-        curve.n,
-        int(np.sum(curve.branch_switch)),
-        out,
-    )
-    print(verdict_line(feat, curve.material.name, plastic))
-    return status
 
 
 def _features(curve: Any):
