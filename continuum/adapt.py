@@ -58,7 +58,7 @@ from continuum.mesh import (
     read_triangles,
 )
 from continuum.model import CSTMesh, ElementProperties
-from continuum.monitors import MonitorSet, _Profile
+from continuum.monitors import MonitorSet
 from continuum.observables import Probe
 from continuum.scene import Geometry, Scene, SceneError
 from continuum.solve import NewtonOptions, Stepper, bar_operator
@@ -525,21 +525,11 @@ def rebuild_monitors(old: MonitorSet, scene: Scene, mesh: CSTMesh, props: Elemen
                      probe: Probe) -> MonitorSet:
     """The scene's monitors on a new mesh (from their coordinates), histories kept.
 
-    A profile monitor keeps its sample spacing, so its samples stay the same points.
+    Each monitor's :meth:`~continuum.monitors.Recorder.carry` says what it keeps (a
+    profile monitor its sample spacing, so its samples stay the same points).
     """
     new = MonitorSet(scene.monitors, mesh, props, probe)
-    for i, (a, b) in enumerate(zip(old.items, new.items, strict=True)):
-        b.values = a.values
-        if hasattr(a, "deflection"):
-            b.deflection = a.deflection
-        if hasattr(a, "arrived"):  # an arrival already seen stays (it was reset per remesh)
-            b.arrived = a.arrived
-        if isinstance(a, _Profile):
-            line = scene.monitors[i].line
-            assert line is not None
-            spacing = float(np.min(np.diff(a.probe.s))) * (1.0 + 1e-9)
-            b.probe = Probe(mesh, line[0], line[1], spacing=spacing)
-            b.threshold = a.threshold
+    new.carry(old, mesh)
     return new
 
 

@@ -16,7 +16,6 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-from matplotlib.path import Path as MplPath
 from numpy.typing import NDArray
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
@@ -25,13 +24,13 @@ from continuum.lattice import lattice_cells
 from continuum.model import CSTMesh, ElementProperties
 from continuum.scene import (
     DEFAULT_MAX_ELEMENTS,
-    Box,
     Geometry,
     Grading,
     Region,
     Scene,
     SceneError,
 )
+from continuum.scene_shapes import select
 from core.gmsh_session import gmsh_session
 from fitting import DoubleWell, DoubleWellError
 
@@ -220,15 +219,6 @@ def build_mesh(geom: Geometry, max_elements: int | None = DEFAULT_MAX_ELEMENTS,
         logger.info("mesh: %d nodes, %d triangles (%s, h = %g m)", mesh.n_nodes,
                     mesh.n_elems, geom.mesher, geom.mesh_size)
     return mesh
-
-
-def select(box: Box, xy: NDArray) -> NDArray:
-    """Boolean mask of the points ``xy`` (2, n) inside a selector."""
-    x, y = xy
-    inside = (x >= box.x_min) & (x <= box.x_max) & (y >= box.y_min) & (y <= box.y_max)
-    if box.polygon is not None:
-        inside &= MplPath(np.asarray(box.polygon)).contains_points(xy.T)
-    return inside
 
 
 def _extent(reg: Region, scene: Scene, axis: str) -> tuple[float, float]:

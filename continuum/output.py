@@ -10,6 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from continuum.model import CSTMesh
+from continuum.monitors import MONITORS
 from core.jsonio import jsonable
 from fitting.io import write_vtu
 
@@ -140,13 +141,6 @@ def plot_snapshots(path: Path, mesh: CSTMesh, frames: list[tuple[Any, ...]],
     plt.close(fig)
 
 
-_MONITOR_LABELS = {
-    "bend_angle": "bend angle [deg]",
-    "arrival": r"$\varepsilon_{vol}$ at the point",
-    "switched": "switched fraction",
-}
-
-
 def plot_monitors(path: Path, times: NDArray, series: dict[str, NDArray],
                   summary: dict[str, Any], title: str) -> None:
     """One panel per monitor: scalar series over time; lateral profiles at the peak."""
@@ -155,22 +149,7 @@ def plot_monitors(path: Path, times: NDArray, series: dict[str, NDArray],
     fig, axes = plt.subplots(len(names), 1, figsize=(6.0, 2.4 * len(names)), squeeze=False,
                              constrained_layout=True)
     for ax, name in zip(axes[:, 0], names, strict=True):
-        kind = summary[name]["kind"]
-        if kind == "lateral":
-            prof = series[name]
-            s = np.asarray(summary[name]["s"])
-            i_max = int(np.argmax(np.max(np.abs(prof), axis=1)))
-            for i in np.unique(np.linspace(0, i_max, 5).astype(int)):
-                ax.plot(s, prof[i], lw=1, label=f"t = {times[i]:.3g} s")
-            ax.set_xlabel("distance along probe line [m]")
-            ax.set_ylabel("lateral displacement [m]")
-            ax.legend(fontsize=7)
-        else:
-            ax.plot(times[: len(series[name])], series[name], lw=1.2)
-            ax.set_xlabel("t [s]")
-            ax.set_ylabel(_MONITOR_LABELS[kind])
-            if kind == "arrival" and summary[name]["time"] is not None:
-                ax.axvline(summary[name]["time"], ls="--", lw=0.8, color="k")
+        MONITORS[summary[name]["kind"]].plot(ax, times, series[name], summary[name])
         ax.set_title(name, fontsize=9)
     fig.suptitle(title, fontsize=10)
     fig.savefig(path, dpi=130)

@@ -11,12 +11,16 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any
 
+import numpy as np
+from matplotlib.path import Path as MplPath
+from numpy.typing import NDArray
+
 from continuum.lattice import Lattice
 from continuum.polygons import bounds as polygon_bounds
 from continuum.polygons import check_polygon, signed_area
 from continuum.scene_readers import SceneError, _check_keys, _drop_none, _num, _points, _str
 
-__all__ = ["Box", "Defect", "Geometry", "Grading", "Region"]
+__all__ = ["Box", "Defect", "Geometry", "Grading", "Region", "select"]
 
 
 @dataclass(frozen=True)
@@ -57,6 +61,15 @@ class Box:
         if self.polygon is not None:
             d["polygon"] = [list(p) for p in self.polygon]
         return d
+
+
+def select(box: Box, xy: NDArray) -> NDArray:
+    """Boolean mask of the points ``xy`` (2, n) inside a selector."""
+    x, y = xy
+    inside = (x >= box.x_min) & (x <= box.x_max) & (y >= box.y_min) & (y <= box.y_max)
+    if box.polygon is not None:
+        inside &= MplPath(np.asarray(box.polygon)).contains_points(xy.T)
+    return inside
 
 
 @dataclass(frozen=True)

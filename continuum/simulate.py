@@ -45,7 +45,7 @@ from continuum.clock import DT_REDUCTIONS, Clock, CoarseTimeStep, clock_for
 from continuum.history import History, Note, NoteCode, SolverStats
 from continuum.mesh import build_mesh, defect_bars, design_lines, element_properties, select
 from continuum.model import CSTMesh, ElementProperties, SparsityPattern
-from continuum.monitors import MonitorSet
+from continuum.monitors import MONITORS, MonitorSet
 from continuum.observables import (
     Probe,
     fit_velocity,
@@ -760,13 +760,13 @@ def _write_outputs(out: Path, scene: Scene, res: SimulationResult,
         if res.velocity_profile.shape[0] >= 2:
             _plot_velocity_profile(out / "velocity.png", res.velocity_profile,
                                   f"{scene.name}: front velocity along the probe")
-    plain = {k: v for k, v in res.monitor_series.items()
-             if res.monitors[k]["kind"] != "profile"}
+    panel = {k: MONITORS[res.monitors[k]["kind"]].panel for k in res.monitor_series}
+    plain = {k: v for k, v in res.monitor_series.items() if panel[k]}
     if plain:
         plot_monitors(out / "monitors.png", res.times, plain, res.monitors,
                       f"{scene.name}: monitors")
     for k, v in res.monitor_series.items():
-        if res.monitors[k]["kind"] == "profile":
+        if not panel[k]:  # a profile along a line: its own x-t map
             plot_xt(out / f"profile_{k}.png", np.asarray(res.monitors[k]["s"]), res.times, v,
                     f"{scene.name}: eps_vol along monitor {k!r}")
     if frames:

@@ -94,3 +94,57 @@ def test_monitor_keys_are_checked(strip):
     t["monitors"] = [{"kind": "bend", "name": "x"}]
     with pytest.raises(SceneError, match=r"monitors\[0\]\.kind: must be one of"):
         scene_from_dict(t)
+
+
+def test_every_kind_has_one_recorder_class():
+    from continuum.monitors import MONITOR_KINDS, MONITORS, Recorder
+
+    assert MONITOR_KINDS == ("bend_angle", "arrival", "switched", "lateral", "profile")
+    for kind, cls in MONITORS.items():
+        assert issubclass(cls, Recorder), cls
+        assert cls.kind == kind, (kind, cls)
+    # each TOML key belongs to one kind
+    keys = [c.key for c in MONITORS.values() if c.key is not None]
+    assert sorted(keys) == ["at", "line", "where"]
+
+
+@pytest.mark.parametrize("table", [
+    {"kind": "bend_angle", "name": "b"},
+    {"kind": "arrival", "at": [1.9, 0.2]},
+    {"kind": "switched", "name": "s", "where": {"x_min": 1.0}},
+    {"kind": "lateral"},
+    {"kind": "profile", "line": [[2.0, 0.0], [2.0, 0.4]]},
+])
+def test_monitor_table_round_trips(table):
+    m = Monitor.from_table(table, "monitors[0]")
+    assert m.to_dict() == table
+    assert Monitor.from_table(m.to_dict(), "monitors[0]") == m
+
+
+def test_monitor_set_carries_histories_to_a_new_mesh():
+    from continuum.monitors import Arrival, Lateral, Profile
+
+    specs = [Monitor("arrival", name="a", at=(1.9, 0.2)), Monitor("lateral", name="l"),
+             Monitor("profile", name="p", line=((2.0, 0.0), (2.0, 0.4)))]
+    mesh, ms = _setup(specs)
+    u = np.zeros(2 * mesh.n_nodes)
+    u[1::2] = 0.01 * np.cos(2 * np.pi * mesh.p[0] / 2.0)
+    ms.record(mesh, u, np.zeros(mesh.n_elems), 0.3)
+    fine = CSTMesh.from_arrays(*_crossed_mesh(2.0, 0.4, 0.05))
+    n = fine.n_elems
+    props = ElementProperties(np.tile([[585000.0], [-3677630.0], [6041910.0]], n),
+                              np.full(n, 1e6), np.full(n, 200.0), np.full(n, 0.289))
+    new = MonitorSet(tuple(specs), fine, props, Probe(fine, (0.0, 0.2), (2.0, 0.2), 0.05))
+    new.carry(ms, fine)
+    a, lat, p = new.items
+    assert isinstance(a, Arrival)
+    assert a.arrived == pytest.approx(0.3)
+    assert isinstance(lat, Lateral)
+    assert lat.deflection == ms.items[1].deflection
+    old_p = ms.items[2]
+    assert isinstance(p, Profile)
+    assert isinstance(old_p, Profile)
+    # the profile keeps its samples (the old spacing) and their thresholds
+    np.testing.assert_allclose(p.probe.s, old_p.probe.s, atol=1e-12)
+    assert p.threshold is old_p.threshold
+    assert all(b.values is c.values for b, c in zip(new.items, ms.items, strict=True))
