@@ -13,6 +13,7 @@ from typing import Any
 
 from continuum.lattice import MAX_ORIENTATION, Lattice, LatticeUnit
 from continuum.linsolve import DEFAULT_SOLVER
+from continuum.monitors import MONITOR_KINDS, Monitor
 from continuum.scene_readers import SceneError, _check_keys, _drop_none, _num, _points, _str
 from continuum.scene_shapes import Box
 from continuum.solve import NewtonOptions
@@ -34,70 +35,6 @@ __all__ = [
 # gmsh runs ([solver] max_elements or samm simulate --max-elements raises it); 23x the largest
 # shipped scene (timed_comb, 21 600 crossed triangles)
 DEFAULT_MAX_ELEMENTS = 500_000
-
-
-MONITOR_KINDS = ("bend_angle", "arrival", "switched", "lateral", "profile")
-
-
-@dataclass(frozen=True)
-class Monitor:
-    """A quantity to record every step (see :mod:`continuum.monitors`).
-
-    ``kind`` is one of ``bend_angle``, ``arrival`` (needs ``at = [x, y]``), ``switched``
-    (needs ``where``), ``lateral`` or ``profile`` (eps_vol along ``line = [[x0, y0],
-    [x1, y1]]``, e.g. a right edge); ``name`` labels it in ``summary.json``.
-    """
-
-    kind: str
-    name: str = ""
-    at: tuple[float, float] | None = None
-    where: Box | None = None
-    line: tuple[tuple[float, float], ...] | None = None
-
-    @classmethod
-    def from_table(cls, t: dict[str, Any], where: str) -> Monitor:
-        """Read one ``[[monitors]]`` entry."""
-        _check_keys(t, {"kind", "name", "at", "where", "line"}, where)
-        kind = _str(t, "kind", where, MONITOR_KINDS)
-        line = None
-        if kind == "profile":
-            if "line" not in t:
-                raise SceneError(f"{where}.line: required for kind = 'profile'")
-            line = _points(t["line"], f"{where}.line", 2)
-            if len(line) != 2:
-                raise SceneError(f"{where}.line: expected exactly two points [[x0, y0], [x1, y1]]")
-            if line[0] == line[1]:
-                raise SceneError(f"{where}.line: the two points coincide; the line needs a "
-                                 "length")
-        at = None
-        if kind == "arrival":
-            if "at" not in t:
-                raise SceneError(f"{where}.at: required for kind = 'arrival'")
-            at = _points([t["at"]], f"{where}.at", 1)[0]
-        box = None
-        if kind == "switched":
-            if "where" not in t:
-                raise SceneError(f"{where}.where: required for kind = 'switched'")
-            box = Box.from_table(t["where"], f"{where}.where")
-        extra = {k for k, owner in (("at", "arrival"), ("where", "switched"), ("line", "profile"))
-                 if k in t and kind != owner}
-        if extra:
-            raise SceneError(f"{where}: key(s) {sorted(extra)} do not apply to kind = {kind!r}")
-        return cls(kind=kind, name=_str(t, "name", where, default=""), at=at, where=box,
-                   line=line)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Table form."""
-        d: dict[str, Any] = {"kind": self.kind}
-        if self.name:
-            d["name"] = self.name
-        if self.at is not None:
-            d["at"] = list(self.at)
-        if self.where is not None:
-            d["where"] = self.where.to_dict()
-        if self.line is not None:
-            d["line"] = [list(p) for p in self.line]
-        return d
 
 
 @dataclass(frozen=True)
