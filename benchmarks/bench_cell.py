@@ -154,7 +154,7 @@ def run_case(
 
 
 FEATURES = ("eps_b", "W_b", "eps_s", "W_s", "barrier", "eps_fold", "W_fold")
-#: the features the 1 % rule applies to (issue 3: eps_b, eps_s, W(eps_b), W(eps_s))
+#: the features the 1 % rule applies to (eps_b, eps_s, W(eps_b), W(eps_s))
 RULE = ("eps_b", "W_b", "eps_s", "W_s")
 
 

@@ -1,4 +1,4 @@
-"""Cell FEA hand-over checks (issue 16): features before/after ligament contact, mu, limits.
+"""Cell FEA hand-over checks: features before/after ligament contact, mu, limits.
 
 For the default cell (latex, P2) on one mesh, solves the path forward to 0.35 and back
 (``solve_cell(..., on_point=PathStates())``) with and without the ligament-side contact

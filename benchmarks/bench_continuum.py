@@ -1,4 +1,4 @@
-r"""Benchmark of the continuum stage (issue 2): run time against error on the strip scene.
+r"""Benchmark of the continuum stage: run time against error on the strip scene.
 
 Run::
 

@@ -1,4 +1,4 @@
-r"""Baseline for issue 2: the strip scene through a straightforward scikit-fem implementation.
+r"""Continuum baseline: the strip scene through a straightforward scikit-fem implementation.
 
 The same Eq. 5 as :mod:`continuum.model`, written the way a scikit-fem user would write it:
 ``MeshTri`` + ``ElementVectorH1(ElementTriP1())``, the incremental energy as a

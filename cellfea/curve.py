@@ -117,8 +117,8 @@ class EnergyCurve:
     geometry: dict[str, Any] = field(default_factory=dict)
     provenance: Provenance = field(default_factory=Provenance)
     schema: int = SCHEMA
-    # issue 16: homogenised hand-over (cellfea.homogenise.CellMu.to_dict(): mu_closed,
-    # mu_open, ...) and checks (elastic limit, lowest well); JSON, optional ({} in old files)
+    # the homogenised hand-over (cellfea.homogenise.CellMu.to_dict(): mu_closed, mu_open,
+    # ...) and its checks (elastic limit, lowest well); JSON, optional ({} where a file has none)
     homogenised: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:

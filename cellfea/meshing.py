@@ -82,8 +82,8 @@ def build_cell_mesh(
         under uniform refinement.
     ligament_contact
         Also pair each ligament's side faces (``hinge_faces``) with both faces of its
-        slit (``hinge<i>_...`` pairs); ``False``: slit faces only (the meshes before
-        issue 16's contact change, for comparison).
+        slit (``hinge<i>_...`` pairs); ``False``: slit faces only (no ligament contact,
+        for comparison).
     hinge_zone
         Radius of the ``h_hinge c`` zone around each ligament's axis, relative to ``c``
         (``>= 1``): a chain of balls along the strip, from ``radius`` before one root to

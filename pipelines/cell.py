@@ -536,7 +536,6 @@ def verdict_line(feat: Any, material: str = "", plastic: Any = None) -> str:
             f"({100 * feat.barrier / feat.W_b:.3g} % of W_b)")
 
 
-# -- issue 16: hand-over summary and deformed states --
 def _log_handover(cell: Any) -> None:
     """Log mu (closed, open) with units and the elastic-limit margin line."""
     h = cell.curve.homogenised
@@ -567,7 +566,6 @@ def _write_states(out: Path, cell: Any, args: argparse.Namespace, feat: Any
     every = 1 if args.all_states else args.states_every
     files = write_state_series(out, cell, every, eps_b, eps_s)
     return json.loads((out / "states.json").read_text()), files
-# -- end issue 16 --
 
 
 def _energies(curve: Any) -> dict[str, Any]:

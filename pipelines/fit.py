@@ -298,7 +298,7 @@ def run(args: argparse.Namespace) -> int:
     except FitError as exc:
         logger.error("no double_well.json written: %s (see %s)", exc, out / "fit.json")
         return 1
-    if info.get("handover") is not None:  # issue 16: mu (closed, open) and L beside chi
+    if info.get("handover") is not None:  # the cell's mu (closed, open) and L beside chi
         well = dataclasses.replace(well, handover=info["handover"])
         h = info["handover"]
         logger.info("hand-over: mu closed %.6g Pa, open %s, L = %s m", h["mu_closed"],

@@ -40,7 +40,7 @@ file (TOML) lists ``[[cells]]`` and a ``[scene]``:
     ``cell = "cell name"``: the cell's fitted double well. Cells that no design names are
     computed and reported only.
 ``[handover]`` (optional)
-    What the cells hand the scene besides chi (issue 16). Every FEA cell computes Eq. 5's
+    What the cells hand the scene besides chi. Every FEA cell computes Eq. 5's
     mu at its closed state and its open well (:func:`cellfea.handover.cell_handover`) and
     has the size ``L`` (``CellGeometry.L``). A ``[scene.material]`` or ``[[scene.regions]]``
     table without ``mu`` gets the mu of the cell its ``design`` names, or for a
@@ -124,7 +124,7 @@ logger = logging.getLogger(__name__)
 # samm run's defaults where they differ from cellfea.job's (passed explicitly, so that the
 # command's numbers stay): a full backward sweep to eps = 0 and the "ungraded" mesh preset
 # of cellfea.meshspec (hinges 0.25 c, far field 0.06 L, no corner refinement; the defaults
-# of build_cell_mesh); latex (issue 16: elastic acetal exceeds its elastic limit 20-150x in the
+# of build_cell_mesh); latex (elastic acetal exceeds its elastic limit 20-150x in the
 # ligaments, latex stays elastic along the whole path)
 FEA_DEFAULTS: dict[str, Any] = {"material": "latex", "eps_max": 0.35, "backward": True,
                                 "eps_min_backward": 0.0}
@@ -385,7 +385,7 @@ def _scene_table(data: dict[str, Any], cells: dict[str, dict[str, Any]], smoke: 
     return t
 
 
-# -- issue 16: the cells' hand-over (mu, L) into the scene ------------------------------------
+# -- the cells' hand-over (mu, L) into the scene ----------------------------------------------
 
 
 

@@ -1,4 +1,4 @@
-"""The cells' hand-over (mu, L) into `samm run`'s scene (issue 16), and the simulation record."""
+"""The cells' hand-over (mu, L) into `samm run`'s scene, and the simulation record."""
 
 from __future__ import annotations
 

@@ -122,7 +122,7 @@ def _markdown(rep: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-# -- issue 16: the chain per cell in report.md --
+# -- the chain per cell in report.md --
 CHAIN_COLUMNS = ("c", "L", "curve_eps_b", "eps_b", "curve_barrier", "barrier",
                  "barrier_error", "curve_eps_s", "eps_s", "eps_s_error", "mu_closed", "mu_open",
                  "limit_used")

@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     size = (f"{model['cells']} cells" if "cells" in model else f"{model['elements']} elements")
     logger.info("structure model: %s, %s", model["description"], size)
     est = summary["front"].get("velocity_error_estimate")
-    if est is not None:  # issue 13: [solver] accuracy
+    if est is not None:  # the run had [solver] accuracy: the error estimates
         def pct(x: float | None) -> str:
             return "unknown" if x is None else f"{100.0 * x:.2g} %"
 

@@ -1,4 +1,4 @@
-"""The default cell's hand-over checks (issue 16): ligament contact, stress, mu, lowest well.
+"""The default cell's hand-over checks: ligament contact, stress, mu, lowest well.
 
 The fast tests solve a short piece of the default cell's path (latex, P2, a coarser mesh:
 h_max 0.2 L, h_corner 0.3 c, about 1300 elements): the closed branch in four large

@@ -1,4 +1,4 @@
-"""The fit handed on holds the curve's open well and barrier (issue 16, item 8).
+"""The fit handed on holds the curve's open well and barrier.
 
 The curve is a kinked envelope like the default cell's FEA curve (docs/fitting.md): a
 closed branch ``4e5 eps^2`` and an open parabola about ``eps_s = 0.267`` cross at

@@ -121,7 +121,7 @@ def test_samm_run_keeps_its_own_cell_defaults():
     import pipelines.fit_and_simulate as fas
 
     job = fas._fea_job({"name": "c", "geometry": {"c": 3e-4}, "eps_max": 0.34}, smoke=False)
-    # latex since the cells hand over mu and L (issue 16): acetal-elastic exceeds its
+    # latex, as the cells hand over mu and L: acetal-elastic exceeds its
     # elastic limit in the ligaments, and the J2 acetal cell is not bistable
     assert job.material == Material.latex()
     assert job.sweep == SweepSpec(eps_max=0.34, backward=True, eps_min_backward=0.0)

@@ -1,4 +1,4 @@
-"""Property-based fuzzing of every ``samm`` command (issue 15), in-process through ``main``.
+"""Property-based fuzzing of every ``samm`` command, in-process through ``main``.
 
 Hypothesis generates hostile-but-fair inputs: scenes (a small valid strip with some keys
 replaced by hostile values, random polygons, monitors, probes, defects, impacts), cell

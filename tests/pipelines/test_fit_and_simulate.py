@@ -71,7 +71,7 @@ def test_default_pipeline_writes_every_report_file(smoke_run):
         # (exact by construction; 5 % is the pipeline's tolerance)
         assert abs(c["barrier_error"]) < 0.05
         assert abs(c["eps_s_error"]) < 0.05
-        # issue 16: each FEA cell hands over mu (closed, open) and its size L; latex
+        # each FEA cell hands over mu (closed, open) and its size L; latex
         # stays elastic (margin < 1)
         h = c["handover"]
         assert h["L"] == pytest.approx(0.027)
@@ -318,7 +318,7 @@ def test_bad_pipelines_name_the_key(tmp_path, capsys):
         fas.load_pipeline(p)
 
 
-# -- issue 16: the cells' mu and L into the scene ------------------------------------------
+# -- the cells' mu and L into the scene ---------------------------------------------------
 def _handover_data(**handover):
     return {"handover": fas._check_handover(handover), "scene": {"designs": {
         "a": {"cell": "A"}, "b": {"cell": "B"}, "q": {"coeffs": [1.0, -3.0, 2.5]}}}}

@@ -1,4 +1,4 @@
-"""Hostile-but-fair input (issue 15): one clear line and exit 2, no traceback.
+"""Hostile-but-fair input: one clear line and exit 2, no traceback.
 
 Never a write outside ``--out``; each test is one class of the issue's 41 failures.
 """

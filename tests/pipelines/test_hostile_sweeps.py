@@ -1,4 +1,4 @@
-"""Caches that survive and sweeps that stop (issue 15).
+"""Caches that survive and sweeps that stop.
 
 Malformed cache entries are recomputed, two sweeps on one cache share the points, and
 Ctrl-C / SIGTERM / SIGKILL stop a sweep within seconds, keep its finished points and
