@@ -214,7 +214,8 @@ class Solver:
     linear_solver: str = DEFAULT_SOLVER
     newmark_beta: float = 0.25
     newmark_gamma: float = 0.5
-    # issue 13 (continuum/timestep.py, continuum/adapt.py): None = fixed dt, uniform mesh
+    # error control (continuum/timestep.py), remeshing (continuum/adapt.py); None: fixed dt,
+    # uniform mesh
     accuracy: float | None = None
     adapt_mesh: bool = False
     front_size: float | None = None
