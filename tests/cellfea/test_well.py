@@ -108,3 +108,30 @@ def test_the_lowest_branch_probe_runs_at_the_open_well(two_paths):
     assert lw.W_independent is not None
     assert lw.W_independent == pytest.approx(w.W_s, rel=5e-4)
     assert not lw.metastable
+
+
+@pytest.mark.timeout(600)
+def test_the_hand_over_carries_the_well_and_the_features_read_it(two_paths):
+    from cellfea.handover import cell_handover
+    from fitting.features import curve_features
+
+    (curve, states, prob), _ = two_paths
+    w = find_open_well(prob, curve, states)
+    out = cell_handover(prob.mesh, prob.material, curve, states)
+    rec = out.curve.homogenised
+    assert rec["open_well"]["eps_s"] == w.eps_s
+    assert rec["open_well"]["stable"] is True
+    opened = rec["tangent"]["open"]
+    assert opened["eps"] == w.eps_s
+    assert opened["mu"] == pytest.approx(rec["mu_open"], rel=1e-12)
+    assert abs(opened["trP"]) < 1e-8 * opened["volumetric"]
+    # the anisotropic cell: a shear stress at the well, couplings, a softer shear-free W''
+    assert opened["volumetric_shear_free"] < 0.5 * opened["volumetric"]
+    f = curve_features(out.curve)
+    assert f.open_well_exact
+    assert (f.eps_s, f.W_s) == (w.eps_s, w.W_s)
+    assert f.barrier == pytest.approx(f.W_b - w.W_s, rel=1e-12)
+    # the sampled curve alone: the interpolated well, close to it
+    g = curve_features(curve)
+    assert not g.open_well_exact
+    assert g.eps_s == pytest.approx(w.eps_s, abs=2e-3)
