@@ -117,7 +117,7 @@ def barrier_segment():
 def test_ligament_sides_keep_the_penetration_below_two_percent_at_the_barrier(barrier_segment):
     g, prob, (rec, states), (_, st_old), _ = barrier_segment
     assert np.allclose(states.eps, [0.23, 0.24, 0.25, 0.26])
-    # measured 0.03 % to 0.15 % of the kerf (the issue's bound: 2 %)
+    # measured 0.03 % to 0.15 % of the kerf (bound: 2 %)
     assert max(s.penetration for s in rec.steps) < 0.02 * g.kerf
     # without the ligament pairs the sides press into the pocket end: 38 % and 46 % of
     # the kerf measured (with the ligament pairs' search, on the same nodes)
