@@ -596,7 +596,7 @@ def _f(x: Any, fmt: str = ".4g") -> str:
 
 
 def tables(recs: list[dict[str, Any]], ana: dict[str, Any]) -> str:
-    """Markdown tables of a run (for ``benchmarks/README.md``)."""
+    """Markdown tables of a run (for ``benchmarks/continuum.md``)."""
     out: list[str] = []
     add = out.append
     add("| case | l [m] | dofs | v [m/s] | width [m] | dv vs longest |")

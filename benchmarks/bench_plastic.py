@@ -9,7 +9,7 @@ Writes ``benchmarks/results/plastic.json`` (features per mesh, timings) and save
 curves next to it (``plastic_<mesh>_<material>.npz/.json``).
 
 Other cells: ``--b`` and ``--c`` (over L) change the ligaments, ``--grading`` and
-``--hinge-zone`` the mesh around them (thin ligaments, ``benchmarks/README.md``), and
+``--hinge-zone`` the mesh around them (thin ligaments, ``benchmarks/cell.md``), and
 ``--materials`` takes preset names or material JSON files. ``--verbose`` logs every step;
 the progress log carries eps, the work, tr P, the stored and dissipated parts and the
 largest plastic strain of every converged point, so a run stopped by hand still reports.

@@ -7,7 +7,7 @@ A :class:`MeshSpec` holds the arguments of :func:`cellfea.meshing.build_cell_mes
 - ``"graded"`` (``MeshSpec()``, the :class:`cellfea.job.CellJob` and ``samm cell``
   default): hinges ``0.6 c``, far field ``0.1 L``, the ligaments' re-entrant corners
   ``0.06 c``, the fastest mesh within 1 % of the extrapolated features of the default
-  cell (``benchmarks/README.md``, cell mechanics);
+  cell (``benchmarks/cell.md``, cell mechanics);
 - ``"ungraded"`` (the defaults of :func:`cellfea.meshing.build_cell_mesh`, and the cells
   of ``samm run`` and of the design maps, which keep their numbers with it): hinges
   ``0.25 c``, far field ``0.06 L``, no corner refinement.

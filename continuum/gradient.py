@@ -45,7 +45,7 @@ Newton iteration, so the positive-definite modification of the element tangents 
 Unknowns are ordered in blocks, ``x = (ux0, uy0, ..., ux_n, uy_n, phi_0, ..., phi_n)``: the
 displacement dofs keep the numbers of the unregularised model (rigid supports, bars and
 outputs are unchanged) and SuperLU's own fill-reducing ordering makes the factor's cost
-insensitive to the input order (``benchmarks/README.md``, regularised continuum).
+insensitive to the input order (``benchmarks/continuum.md``, regularised continuum).
 """
 
 from __future__ import annotations

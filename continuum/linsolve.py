@@ -10,7 +10,7 @@ per tangent. Its upper triangle is gathered from the CSR data by positions preco
 for the pattern: for a symmetric ``K`` the lower triangle of each CSR row is the upper
 triangle of that CSC column, so no ``triu`` or format conversion is done per tangent.
 
-Why it is faster than SuperLU (``benchmarks/README.md``, section 3): SuperLU computes
+Why it is faster than SuperLU (``benchmarks/continuum.md``, section 3): SuperLU computes
 ``L`` and ``U`` (twice the flops of ``L D L^T``) and redoes the ordering and the symbolic
 analysis at every call. Without pivoting, LDL^T has the same stability as SuperLU in its
 symmetric mode (``diag_pivot_thresh = 0``), the project's previous default.
@@ -92,7 +92,7 @@ class SuperLU:
     permc
         SuperLU's ``permc_spec``.
     symmetric
-        Symmetric mode: diagonal pivots and the symmetric ordering (``benchmarks/README.md``).
+        Symmetric mode: diagonal pivots and the symmetric ordering (``benchmarks/continuum.md``).
     """
 
     def __init__(self, permc: str = "MMD_AT_PLUS_A", symmetric: bool = True) -> None:

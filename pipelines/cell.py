@@ -147,7 +147,7 @@ def _add_mesh_options(p: argparse.ArgumentParser) -> None:
     m.add_argument("--order", type=int, choices=[1, 2], default=2,
                    help="element order: 1 (linear, fast, stiff hinges) or 2 (quadratic) "
                    "(default: 2)")
-    # the defaults: the fastest of the timed candidates (benchmarks/README.md, cell
+    # the defaults: the fastest of the timed candidates (benchmarks/cell.md, cell
     # mechanics); measured against the extrapolated limits: eps_b -0.16 %, W_b +1.2 %,
     # eps_s -0.08 %, W_s +0.14 %
     m.add_argument("--h-hinge", type=float, default=0.6,

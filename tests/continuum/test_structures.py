@@ -9,7 +9,7 @@ lattice scenes under their own error control, with their measured numbers, and t
 length-model scenes (``scenes/length``) at their shipped resolution.
 Thresholds are claims of the paper, not fitted numbers: a direction, an order, a sign
 pattern, a logic table; the regularised scenes' numbers are asserted where their mesh
-change is measured under 5 % (``benchmarks/README.md``).
+change is measured under 5 % (``benchmarks/continuum.md``).
 """
 
 from __future__ import annotations
@@ -158,7 +158,7 @@ def test_lattice_serpentine_alternates() -> None:
 @pytest.mark.slow
 def test_bending_shipped_trends() -> None:
     # the regularised scene (crossed 0.025 m): steady bend 0.52 / 2.37 deg (m = 2) and
-    # 0.41 / 1.84 deg (m = 4) at delta_chi = 250 / 1000 Pa (benchmarks/README.md); 3 min
+    # 0.41 / 1.84 deg (m = 4) at delta_chi = 250 / 1000 Pa (benchmarks/continuum.md); 3 min
     _check_bending(_scene("length/bending.toml"), [2, 4], [250.0, 1000.0])
 
 
@@ -173,7 +173,7 @@ def test_bending_shipped_is_mesh_objective() -> None:
     assert r.status == "completed", r.stop_reason
     bend = steady_bend(r)
     # ell = 0.027 m, crossed 0.025 m, error-controlled dt: steady bend 0.8186 deg; 0.8159 at
-    # 0.0125 m and accuracy 0.025 (-0.3 %, benchmarks/README.md). The crossed mesh is the
+    # 0.0125 m and accuracy 0.025 (-0.3 %, benchmarks/continuum.md). The crossed mesh is the
     # project's own (no mesher version): 1 % is the platform's room (the step sizes the
     # controller picks), far below the 3.3 % that the fixed dt = 1e-3 s added
     assert bend == pytest.approx(0.8186, rel=0.01), bend
@@ -195,7 +195,7 @@ def test_accelerating_shipped() -> None:
     # run at fixed dt = 1e-3 s: 1.77x, its dt error growing with the speed); 1.5 leaves
     # room for gmsh versions' meshes and remesh times
     vp = _check_accelerating(s, gain=1.5)
-    # first / last bin 27.95 / 44.81 m/s (x = 0.53 / 2.73 m, benchmarks/README.md); 2 %
+    # first / last bin 27.95 / 44.81 m/s (x = 0.53 / 2.73 m, benchmarks/continuum.md); 2 %
     # covers gmsh versions' meshes and remesh times
     assert vp[0, 1] == pytest.approx(27.95, rel=0.02), vp.tolist()
     assert vp[-1, 1] == pytest.approx(44.81, rel=0.02), vp.tolist()
@@ -214,7 +214,7 @@ def test_or_gate_shipped() -> None:
 @pytest.mark.parametrize(("chi_s", "out", "runs_back"),
                          [(800.0, False, False), (1900.0, True, False), (2650.0, True, True)])
 def test_or_gate_window_shipped(chi_s: float, out: bool, runs_back: bool) -> None:
-    # the band's tuning window of the shipped (adaptive) scene, case A (benchmarks/README.md,
+    # the band's tuning window of the shipped (adaptive) scene, case A (benchmarks/continuum.md,
     # "Design lines and the layered scenes"): its lower edge lies in 925-960 Pa (below it
     # the front stops at A's own band), its upper edge in 2325-2400 Pa (above it the front
     # also runs back up input B). The points lie 10-17 % outside the edges and mid-window:
@@ -236,7 +236,7 @@ def test_comb_shipped() -> None:
     assert s.solver.adapt_mesh
     arr = _check_comb(s)
     # adaptive at accuracy 0.05: 59.6 / 65.1 / 70.7 / 76.5 / 83.6 ms for b2 / b4 / b0 / b3 /
-    # b1, within 5 % of accuracy 0.025 (benchmarks/README.md, "Regularised continuum"); 2 %
+    # b1, within 5 % of accuracy 0.025 (benchmarks/continuum.md, "Regularised continuum"); 2 %
     # covers gmsh versions' meshes and remesh times, as for the accelerating slab
     ref = {"b2": 0.05959, "b4": 0.06513, "b0": 0.07073, "b3": 0.07647, "b1": 0.08355}
     for b, t in ref.items():
@@ -250,7 +250,7 @@ def test_serpentine_shipped_is_mesh_objective() -> None:
     lat = _check_serpentine(s).monitors["lateral"]
     # ell = 0.027 m, crossed 0.025 m, error-controlled dt: swings [-1, 1, -1, 1], max
     # deflection 15.85 mm; 15.81 mm at 0.0125 m and accuracy 0.025 (-0.3 %,
-    # benchmarks/README.md); 1 %: the platform's room on the
+    # benchmarks/continuum.md); 1 %: the platform's room on the
     # project's own crossed mesh. The finer mesh at half the accuracy (about 2 CPU min):
     # the same swings, the issue's 5 %
     assert lat["deflection_signs"] == [-1, 1, -1, 1], lat["deflection_signs"]

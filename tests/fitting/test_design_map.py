@@ -266,7 +266,7 @@ def test_cell_point_rejects_unknown_parameters_before_meshing():
 @pytest.mark.slow
 @pytest.mark.gmsh
 def test_cell_point_of_the_default_cell_is_bistable():
-    # the default cell on the design maps' coarse mesh (benchmarks/README.md: envelope
+    # the default cell on the design maps' coarse mesh (benchmarks/cell.md: envelope
     # barrier 0.2326, open well 0.2676, W_s 8.99 Pa on this mesh, latex)
     pytest.importorskip("gmsh")
     from fitting.maps.map_points import cell_point

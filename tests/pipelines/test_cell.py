@@ -114,7 +114,7 @@ def _check_states_and_handover(out, curve, meshio):
 @pytest.mark.gmsh
 def test_samm_cell_default_resolution_finds_barrier_and_open_well(tmp_path):
     # the shipped defaults (P2, h_hinge 0.6 c, h_max 0.1 L, corners 0.06 c, eps to 0.35
-    # and back past the branch crossing): under a minute. benchmarks/README.md (cell
+    # and back past the branch crossing): under a minute. benchmarks/cell.md (cell
     # mechanics) measured on this mesh: fold at 0.283, barrier (branch crossing)
     # eps_b = 0.2329, open well eps_s = 0.2691 with W_s = 8.922 Pa (latex), 5.15 Pa deep;
     # the extrapolated limits are 0.2331, 0.2690, 8.895 Pa, and W_s moves by 0.2 - 0.5 %

@@ -139,7 +139,7 @@ def test_default_cell_is_bistable(preset):
     # acetal the same strains and 1540 x the energies. The bounds are the kinematic
     # eps_s = 0.25 pushed open by the bent ligaments (0.26 - 0.29 on every mesh) and a
     # barrier of at least a fifth of the open energy (0.60 observed: a mesh cannot move it
-    # by 3x; the ladder in benchmarks/README.md moves it by a few per cent).
+    # by 3x; the ladder in benchmarks/cell.md moves it by a few per cent).
     pytest.importorskip("gmsh")
     from cellfea.geometry import CellGeometry
     from cellfea.meshing import build_cell_mesh

@@ -102,7 +102,7 @@ def test_shipped_strip_front_velocity_and_width():
     res = simulate(load_scene(root / "scenes" / "eq5" / "strip.toml"), progress=False)
     assert res.status == "completed"
     # Eq. 5 (length = 0) at 12 elements across h (gmsh): v = 8.574 m/s, width = 0.134 m;
-    # the benchmark (benchmarks/README.md) puts the mesh error of v at the percent level
+    # the benchmark (benchmarks/continuum.md) puts the mesh error of v at the percent level
     assert res.velocity == pytest.approx(8.57, rel=0.02)
     assert res.width == pytest.approx(0.134, rel=0.05)
 
@@ -119,7 +119,7 @@ def test_shipped_regularised_strip_front_velocity_and_width():
     res = simulate(sc, progress=False)
     assert res.status == "completed"
     # adaptive at accuracy 0.05 (h_front = 0.71 ell): v = 27.22 m/s, width 0.193 m
-    # (benchmarks/README.md, "Space-time adaptivity"); 1 % / 2 % cover gmsh versions'
+    # (benchmarks/continuum.md, "Space-time adaptivity"); 1 % / 2 % cover gmsh versions'
     # meshes and remesh times. The stated accuracy against the converged 26.20 +- 0.06 m/s
     # (1 m strip, h and dt -> 0): measured +3.9 %, the run's own estimate 5.0 %.
     assert res.velocity == pytest.approx(27.22, rel=0.01)
@@ -144,9 +144,9 @@ def test_shipped_lattice_strip_front_velocity_and_width():
     res = simulate(sc, progress=False)
     assert res.status == "completed", res.stop_reason
     assert res.mesh.n_elems == 2886  # 13 straight rows of whole rhombi, 111 per row
-    # accuracy 0.05 (time only): v = 7.891 m/s, width 0.1343 m (benchmarks/README.md,
-    # "Structures on the lattice"); 1 % / 2 % are the platform's room (the steps the
-    # controller picks), far below the 13 % that dt = 1e-3 s adds
+    # accuracy 0.05 (time only): v = 7.891 m/s, width 0.1343 m (benchmarks/lattice.md);
+    # 1 % / 2 % are the platform's room (the steps the controller picks), far below the
+    # 13 % that dt = 1e-3 s adds
     assert res.velocity == pytest.approx(7.891, rel=0.01)
     assert res.width == pytest.approx(0.1343, rel=0.02)
     est = res.velocity_error_estimate
