@@ -7,7 +7,7 @@ Parts (``--part``, default all):
               (whole rhombi, whole 2L x L supercells, single triangles by centroid), at
               h = 0.3 m (13 whole rows) and h = 0.29 m (a row cut by the outline: the
               triangle rule keeps its up blocks, a ragged edge of hanging triangles);
-              ``[solver] accuracy = 0.05`` as shipped.
+              at fixed dt = 1e-3 s (the differences between outlines, not the time error).
 ``dt``        the shipped strip at fixed dt = 1e-3, 5e-4, 2.5e-4, 1.25e-4 s and under error
               control at accuracy 0.05, 0.02, 0.01: speed against steps and CPU time,
               with the fixed-dt speeds extrapolated to dt -> 0 (first order).
@@ -63,7 +63,8 @@ def outline(base: Scene) -> list[dict[str, Any]]:
                 lat = dc.replace(base.model.lattice, orientation=theta, unit=unit)
                 geom = dc.replace(base.geometry, width=h,
                                   lattice=dc.replace(lat, origin=(0.0, 0.0)))
-                sc = dc.replace(base, geometry=geom, model=dc.replace(base.model, lattice=lat))
+                sc = dc.replace(base, geometry=geom, model=dc.replace(base.model, lattice=lat),
+                                solver=dc.replace(base.solver, accuracy=None))
                 rows.append(_run(sc, part="outline", h=h, orientation=theta, unit=unit.value))
     return rows
 
