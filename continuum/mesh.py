@@ -61,7 +61,7 @@ def _gmsh_session() -> Iterator[object]:
 
 
 def add_geometry(occ: Any, geom: Geometry, lines: tuple[Segment, ...] = ()) -> None:
-    """The scene's shape in gmsh's OCC kernel (rectangle, polygon or union), synchronised.
+    """The scene's shape in gmsh's OCC kernel (:meth:`Shape.add_to_gmsh`), synchronised.
 
     ``lines`` (:func:`design_lines`) are embedded: the surfaces are fragmented by them, so
     the mesh has element edges along every line; the parts of a line outside the shape
@@ -69,18 +69,7 @@ def add_geometry(occ: Any, geom: Geometry, lines: tuple[Segment, ...] = ()) -> N
     """
     import gmsh
 
-    if geom.kind == "rectangle":
-        occ.addRectangle(0.0, 0.0, 0.0, geom.length, geom.width)
-    elif geom.kind == "polygon":
-        pts = [occ.addPoint(x, y, 0.0) for x, y in geom.vertices]  # type: ignore[union-attr]
-        edges = [occ.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
-        occ.addPlaneSurface([occ.addCurveLoop(edges)])
-    else:
-        tags = [occ.addRectangle(x0, y0, 0.0, x1 - x0, y1 - y0)
-                for x0, y0, x1, y1 in geom.rectangles]  # type: ignore[union-attr]
-        if len(tags) > 1:
-            occ.fuse([(2, tags[0])], [(2, t) for t in tags[1:]])
-            occ.removeAllDuplicates()
+    geom.shape.add_to_gmsh(occ)
     if lines:
         surfaces = occ.getEntities(2)
         curves = [(1, occ.addLine(occ.addPoint(a[0], a[1], 0.0), occ.addPoint(b[0], b[1], 0.0)))

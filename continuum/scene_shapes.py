@@ -9,7 +9,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from matplotlib.path import Path as MplPath
@@ -20,7 +20,19 @@ from continuum.polygons import bounds as polygon_bounds
 from continuum.polygons import check_polygon, signed_area
 from continuum.scene_readers import SceneError, _check_keys, _drop_none, _num, _points, _str
 
-__all__ = ["Box", "Defect", "Geometry", "Grading", "Region", "select"]
+__all__ = [
+    "SHAPES",
+    "Box",
+    "Defect",
+    "Geometry",
+    "Grading",
+    "Polygon",
+    "RectUnion",
+    "Rectangle",
+    "Region",
+    "Shape",
+    "select",
+]
 
 
 @dataclass(frozen=True)
@@ -72,13 +84,270 @@ def select(box: Box, xy: NDArray) -> NDArray:
     return inside
 
 
+class Shape:
+    """A structure's outline: one class per ``geometry.kind``, listed in :data:`SHAPES`.
+
+    Each kind reads its keys (``read``, which also checks the mesh size against the
+    outline), gives them back (``fields``: the :class:`Geometry` fields it sets), and
+    answers what the meshers and selectors ask: ``bounds``, ``area``, ``contains``,
+    ``add_to_gmsh`` and ``estimated_elements``. ``crossed``: whether the crossed mesher
+    can mesh it (``check_crossed`` checks a given ``mesh_size``).
+    """
+
+    kind: ClassVar[str]
+    keys: ClassVar[tuple[str, ...]]
+    crossed: ClassVar[bool] = False
+
+    @classmethod
+    def read(cls, t: dict[str, Any], h: float, what: str) -> Shape:
+        """The shape of a ``[geometry]`` table; ``h``: the element size ``what`` names."""
+        raise NotImplementedError
+
+    @classmethod
+    def of(cls, g: Geometry) -> Shape:
+        """The shape a :class:`Geometry`'s fields describe."""
+        raise NotImplementedError
+
+    def fields(self) -> dict[str, Any]:
+        """The :class:`Geometry` fields of this shape."""
+        raise NotImplementedError
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """``(x0, y0, x1, y1)``."""
+        raise NotImplementedError
+
+    @property
+    def area(self) -> float:
+        """Area [m^2]."""
+        raise NotImplementedError
+
+    def contains(self, xy: Any, tol: float = 0.0) -> NDArray:
+        """Boolean mask: which points ``xy`` (shape ``(2, n)``) lie in the shape (+ ``tol``)."""
+        raise NotImplementedError
+
+    def add_to_gmsh(self, occ: Any) -> None:
+        """Add the outline's surface(s) to gmsh's OCC kernel (not synchronised)."""
+        raise NotImplementedError
+
+    def check_crossed(self, h: float) -> None:
+        """Raise :class:`SceneError` unless the crossed mesher meshes it at size ``h``."""
+        raise SceneError(f"geometry.mesher: 'crossed' is only available for kind = "
+                         f"{' or '.join(repr(k) for k, c in SHAPES.items() if c.crossed)}")
+
+    def estimated_elements(self, h: float, mesher: str) -> int:
+        """Triangles ``mesher`` makes of the area at element size ``h`` (before meshing).
+
+        gmsh's Frontal-Delaunay makes near-equilateral triangles of side ``h`` (area
+        ``sqrt(3) / 4 h^2``); the crossed mesh cuts each ``h x h`` square into four.
+        """
+        per = 4.0 if mesher == "crossed" else 4.0 / math.sqrt(3.0)
+        n = per * self.area / h / h  # h^2 could underflow to 0
+        return min(math.ceil(n * (1 - 1e-12)), 10**18) if math.isfinite(n) else 10**18
+
+
+def _rects_contain(rects: list[tuple[float, float, float, float]], xy: Any, tol: float
+                   ) -> NDArray:
+    x, y = np.asarray(xy, dtype=float)
+    inside = np.zeros(x.shape, dtype=bool)
+    for x0, y0, x1, y1 in rects:
+        inside |= (x >= x0 - tol) & (x <= x1 + tol) & (y >= y0 - tol) & (y <= y1 + tol)
+    return inside
+
+
+def _check_extent(bounds: tuple[float, float, float, float], h: float, what: str) -> None:
+    x0, y0, x1, y1 = bounds
+    if h > min(x1 - x0, y1 - y0):
+        raise SceneError(f"{what}: must be <= the structure's smallest "
+                         f"extent {min(x1 - x0, y1 - y0):g}, got {h:g}")
+
+
+@dataclass(frozen=True)
+class Rectangle(Shape):
+    """``length`` x ``width`` [m], lower-left corner at the origin."""
+
+    kind: ClassVar[str] = "rectangle"
+    keys: ClassVar[tuple[str, ...]] = ("length", "width")
+    crossed: ClassVar[bool] = True
+
+    length: float
+    width: float
+
+    @classmethod
+    def read(cls, t: dict[str, Any], h: float, what: str) -> Rectangle:
+        """``length`` and ``width`` > 0, both at least ``h``."""
+        r = cls(_num(t, "length", "geometry", lo=0.0, lo_open=True),
+                _num(t, "width", "geometry", lo=0.0, lo_open=True))
+        if h > min(r.length, r.width):
+            raise SceneError(f"{what}: must be <= min(geometry.length, geometry.width) = "
+                             f"{min(r.length, r.width):g}, got {h:g}")
+        return r
+
+    @classmethod
+    def of(cls, g: Geometry) -> Rectangle:
+        """From ``g.length``, ``g.width``."""
+        return cls(float(g.length), float(g.width))  # type: ignore[arg-type]
+
+    def fields(self) -> dict[str, Any]:
+        """``length``, ``width``."""
+        return {"length": self.length, "width": self.width}
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """``(0, 0, length, width)``."""
+        return (0.0, 0.0, self.length, self.width)
+
+    @property
+    def area(self) -> float:
+        """``length * width``."""
+        return self.length * self.width
+
+    def contains(self, xy: Any, tol: float = 0.0) -> NDArray:
+        """Inside the rectangle grown by ``tol``."""
+        return _rects_contain([self.bounds], xy, tol)
+
+    def add_to_gmsh(self, occ: Any) -> None:
+        """One OCC rectangle."""
+        occ.addRectangle(0.0, 0.0, 0.0, self.length, self.width)
+
+    def check_crossed(self, h: float) -> None:
+        """Any ``h``: the crossed grid rounds to whole cells."""
+
+
+@dataclass(frozen=True)
+class Polygon(Shape):
+    """A simple polygon ``vertices = [[x, y], ...]`` [m]."""
+
+    kind: ClassVar[str] = "polygon"
+    keys: ClassVar[tuple[str, ...]] = ("vertices",)
+
+    vertices: tuple[tuple[float, float], ...]
+
+    @classmethod
+    def read(cls, t: dict[str, Any], h: float, what: str) -> Polygon:
+        """At least 3 vertices, simple (:func:`continuum.polygons.check_polygon`)."""
+        try:
+            v = check_polygon(_points(t.get("vertices"), "geometry.vertices", 3),
+                              "geometry.vertices")
+        except ValueError as exc:
+            raise SceneError(str(exc)) from exc
+        shape = cls(v)
+        _check_extent(shape.bounds, h, what)
+        return shape
+
+    @classmethod
+    def of(cls, g: Geometry) -> Polygon:
+        """From ``g.vertices``."""
+        return cls(tuple(g.vertices or ()))
+
+    def fields(self) -> dict[str, Any]:
+        """``vertices``."""
+        return {"vertices": self.vertices}
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """The vertices' bounding box."""
+        return polygon_bounds(self.vertices, None)
+
+    @property
+    def area(self) -> float:
+        """The shoelace area."""
+        return abs(signed_area(self.vertices))
+
+    def contains(self, xy: Any, tol: float = 0.0) -> NDArray:
+        """Inside the outline, or within ``tol`` of it."""
+        x, y = np.asarray(xy, dtype=float)
+        path = MplPath(np.asarray(self.vertices))
+        pts = np.column_stack([x, y])
+        # a radius of either sign: matplotlib's sign convention follows the orientation
+        return path.contains_points(pts, radius=tol) | path.contains_points(pts, radius=-tol)
+
+    def add_to_gmsh(self, occ: Any) -> None:
+        """One plane surface bounded by the polygon's edges."""
+        pts = [occ.addPoint(x, y, 0.0) for x, y in self.vertices]
+        edges = [occ.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
+        occ.addPlaneSurface([occ.addCurveLoop(edges)])
+
+
+@dataclass(frozen=True)
+class RectUnion(Shape):
+    """A union of rectangles ``rectangles = [[x0, y0, x1, y1], ...]`` [m], fused by gmsh."""
+
+    kind: ClassVar[str] = "union"
+    keys: ClassVar[tuple[str, ...]] = ("rectangles",)
+    crossed: ClassVar[bool] = True
+
+    rectangles: tuple[tuple[float, float, float, float], ...]
+
+    @classmethod
+    def read(cls, t: dict[str, Any], h: float, what: str) -> RectUnion:
+        """Each rectangle with ``x0 < x1``, ``y0 < y1``."""
+        rects = t.get("rectangles")
+        try:
+            rs = tuple(tuple(float(v) for v in r) for r in rects)  # type: ignore[union-attr]
+        except (TypeError, ValueError) as exc:
+            raise SceneError("geometry.rectangles: expected [[x0, y0, x1, y1], ...]") from exc
+        if not rs or any(len(r) != 4 or r[0] >= r[2] or r[1] >= r[3] for r in rs):
+            raise SceneError(
+                "geometry.rectangles: each must be [x0, y0, x1, y1] with x0 < x1, y0 < y1"
+            )
+        shape = cls(rs)  # type: ignore[arg-type]
+        _check_extent(shape.bounds, h, what)
+        return shape
+
+    @classmethod
+    def of(cls, g: Geometry) -> RectUnion:
+        """From ``g.rectangles``."""
+        return cls(tuple(g.rectangles or ()))
+
+    def fields(self) -> dict[str, Any]:
+        """``rectangles``."""
+        return {"rectangles": self.rectangles}
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """The rectangles' bounding box."""
+        return polygon_bounds(None, self.rectangles)
+
+    @property
+    def area(self) -> float:
+        """The sum of the rectangles' areas (an upper bound where they overlap)."""
+        return sum((r[2] - r[0]) * (r[3] - r[1]) for r in self.rectangles)
+
+    def contains(self, xy: Any, tol: float = 0.0) -> NDArray:
+        """Inside any rectangle grown by ``tol``."""
+        return _rects_contain(list(self.rectangles), xy, tol)
+
+    def add_to_gmsh(self, occ: Any) -> None:
+        """One OCC rectangle each, fused."""
+        tags = [occ.addRectangle(x0, y0, 0.0, x1 - x0, y1 - y0)
+                for x0, y0, x1, y1 in self.rectangles]
+        if len(tags) > 1:
+            occ.fuse([(2, tags[0])], [(2, t) for t in tags[1:]])
+            occ.removeAllDuplicates()
+
+    def check_crossed(self, h: float) -> None:
+        """Every corner on the grid of spacing ``h``."""
+        for r in self.rectangles:
+            q = [v / h for v in r]
+            if any(abs(v - round(v)) > 1e-6 for v in q):
+                raise SceneError(
+                    f"geometry.rectangles: with mesher = 'crossed' every corner must lie on "
+                    f"the grid of spacing mesh_size = {h:g}; {list(r)} does not")
+
+
+SHAPES: dict[str, type[Shape]] = {c.kind: c for c in (Rectangle, Polygon, RectUnion)}
+
+
 @dataclass(frozen=True)
 class Geometry:
     """The structure's shape and mesh.
 
-    ``kind`` is ``"rectangle"`` (``length`` x ``width``, lower-left corner at the origin),
-    ``"polygon"`` (``vertices``) or ``"union"`` (``rectangles = [[x0, y0, x1, y1], ...]``,
-    fused by gmsh). ``mesher``: ``"gmsh"`` (unstructured, the default) or ``"crossed"``
+    ``kind`` names the outline's class in :data:`SHAPES`: ``"rectangle"``
+    (:class:`Rectangle`: ``length`` x ``width``, lower-left corner at the origin),
+    ``"polygon"`` (:class:`Polygon`: ``vertices``) or ``"union"`` (:class:`RectUnion`:
+    ``rectangles = [[x0, y0, x1, y1], ...]``, fused by gmsh); :attr:`shape` is that
+    object. ``mesher``: ``"gmsh"`` (unstructured, the default) or ``"crossed"``
     (rectangles, and unions of rectangles whose corners lie on a grid of spacing
     ``mesh_size``: each square cell of side ``mesh_size`` cut into four triangles by its
     diagonals; symmetric about both axes). With ``[model] kind = "lattice"`` the mesher is
@@ -99,9 +368,9 @@ class Geometry:
     def from_table(cls, t: dict[str, Any], lattice: Lattice | None = None) -> Geometry:
         """Read ``[geometry]``; ``lattice``: the scene's lattice of cells (no mesh keys)."""
         w = "geometry"
-        _check_keys(t, {"kind", "length", "width", "mesh_size", "vertices", "rectangles",
-                        "mesher"}, w)
-        kind = _str(t, "kind", w, ("rectangle", "polygon", "union"))
+        _check_keys(t, {"kind", "mesh_size", "mesher"}
+                    | {k for c in SHAPES.values() for k in c.keys}, w)
+        kind = _str(t, "kind", w, tuple(SHAPES))
         if lattice is not None:
             for key in ("mesh_size", "mesher"):
                 if key in t:
@@ -114,48 +383,10 @@ class Geometry:
         h = (lattice.cell_size if lattice is not None
              else _num(t, "mesh_size", w, lo=0.0, lo_open=True))
         what = "model.cell_size" if lattice is not None else "geometry.mesh_size"
-        kw: dict[str, Any] = {"kind": kind, "mesh_size": h, "mesher": mesher}
-        if kind == "rectangle":
-            kw["length"] = _num(t, "length", w, lo=0.0, lo_open=True)
-            kw["width"] = _num(t, "width", w, lo=0.0, lo_open=True)
-            if h > min(kw["length"], kw["width"]):
-                raise SceneError(
-                    f"{what}: must be <= min(geometry.length, geometry.width) = "
-                    f"{min(kw['length'], kw['width']):g}, got {h:g}"
-                )
-        elif kind == "polygon":
-            try:
-                kw["vertices"] = check_polygon(_points(t.get("vertices"), "geometry.vertices",
-                                                       3), "geometry.vertices")
-            except ValueError as exc:
-                raise SceneError(str(exc)) from exc
-        else:
-            rects = t.get("rectangles")
-            try:
-                rs = tuple(tuple(float(v) for v in r) for r in rects)  # type: ignore[union-attr]
-            except (TypeError, ValueError) as exc:
-                raise SceneError("geometry.rectangles: expected [[x0, y0, x1, y1], ...]") from exc
-            if not rs or any(len(r) != 4 or r[0] >= r[2] or r[1] >= r[3] for r in rs):
-                raise SceneError(
-                    "geometry.rectangles: each must be [x0, y0, x1, y1] with x0 < x1, y0 < y1"
-                )
-            kw["rectangles"] = rs
-        if kind != "rectangle":
-            x0, y0, x1, y1 = polygon_bounds(kw.get("vertices"), kw.get("rectangles"))
-            if h > min(x1 - x0, y1 - y0):
-                raise SceneError(f"{what}: must be <= the structure's smallest "
-                                 f"extent {min(x1 - x0, y1 - y0):g}, got {h:g}")
-        if mesher == "crossed" and kind == "polygon":
-            raise SceneError("geometry.mesher: 'crossed' is only available for kind = "
-                             "'rectangle' or 'union'")
-        if mesher == "crossed" and kind == "union":
-            for r in kw["rectangles"]:
-                q = [v / h for v in r]
-                if any(abs(v - round(v)) > 1e-6 for v in q):
-                    raise SceneError(
-                        f"geometry.rectangles: with mesher = 'crossed' every corner must lie on "
-                        f"the grid of spacing mesh_size = {h:g}; {list(r)} does not")
-        geom = cls(**kw)
+        shape = SHAPES[kind].read(t, h, what)
+        if mesher == "crossed":
+            shape.check_crossed(h)
+        geom = cls(kind=kind, mesh_size=h, mesher=mesher, **shape.fields())
         if lattice is not None:  # a lattice node at the lower-left corner of the bounds
             geom = replace(geom, lattice=replace(lattice, origin=geom.bounds[:2]))
         return geom
@@ -174,51 +405,33 @@ class Geometry:
         return d
 
     @property
+    def shape(self) -> Shape:
+        """The outline as its :data:`SHAPES` class (built from the fields)."""
+        return SHAPES[self.kind].of(self)
+
+    @property
     def bounds(self) -> tuple[float, float, float, float]:
         """``(x0, y0, x1, y1)`` of the structure."""
-        if self.kind == "rectangle":
-            return (0.0, 0.0, float(self.length), float(self.width))  # type: ignore[arg-type]
-        return polygon_bounds(self.vertices, self.rectangles)
+        return self.shape.bounds
 
     @property
     def area(self) -> float:
         """Area of the structure [m^2] (of a union: the sum of its rectangles, an upper bound)."""
-        if self.kind == "rectangle":
-            return float(self.length) * float(self.width)  # type: ignore[arg-type]
-        if self.kind == "polygon":
-            return abs(signed_area(self.vertices or ()))
-        return sum((r[2] - r[0]) * (r[3] - r[1]) for r in self.rectangles or ())
+        return self.shape.area
 
     def contains(self, xy: Any, tol: float = 0.0) -> Any:
         """Boolean mask: which points ``xy`` (shape ``(2, n)``) lie in the structure (+ ``tol``)."""
-        import numpy as np
-
-        x, y = np.asarray(xy, dtype=float)
-        if self.kind == "polygon":
-            from matplotlib.path import Path as MplPath
-
-            path = MplPath(np.asarray(self.vertices))
-            pts = np.column_stack([x, y])
-            # a radius of either sign: matplotlib's sign convention follows the orientation
-            return path.contains_points(pts, radius=tol) | path.contains_points(pts, radius=-tol)
-        rects = ([(0.0, 0.0, float(self.length), float(self.width))]  # type: ignore[arg-type]
-                 if self.kind == "rectangle" else list(self.rectangles or ()))
-        inside = np.zeros(x.shape, dtype=bool)
-        for x0, y0, x1, y1 in rects:
-            inside |= (x >= x0 - tol) & (x <= x1 + tol) & (y >= y0 - tol) & (y <= y1 + tol)
-        return inside
+        return self.shape.contains(xy, tol)
 
     def estimated_elements(self) -> int:
         """Triangles the mesher will make, from the area and ``mesh_size`` (before meshing).
 
-        gmsh's Frontal-Delaunay makes near-equilateral triangles of side ``mesh_size``
-        (area ``sqrt(3) / 4 h^2``); the crossed mesh cuts each ``h x h`` square into four.
+        A lattice: its cells (:meth:`continuum.lattice.Lattice.estimated_cells`); a mesh:
+        :meth:`Shape.estimated_elements`.
         """
         if self.lattice is not None:
             return self.lattice.estimated_cells(self.area)
-        per = 4.0 if self.mesher == "crossed" else 4.0 / math.sqrt(3.0)
-        n = per * self.area / self.mesh_size / self.mesh_size  # h^2 could underflow to 0
-        return min(math.ceil(n * (1 - 1e-12)), 10**18) if math.isfinite(n) else 10**18
+        return self.shape.estimated_elements(self.mesh_size, self.mesher)
 
 
 @dataclass(frozen=True)
