@@ -2,9 +2,10 @@ r"""From optimised wells to cells to cut, and the closed loop through the cell F
 
 Every well of a designed scene is a *site*: a design that a region names (a branch, a
 band, the base), or one layer of a layered grading (its coefficient blend). A site's
-cell is the design map's inverse lookup (:meth:`fitting.maps.DesignMap.inverse`) of its
-open well: :math:`\varepsilon_s` and :math:`W_s = 3\,\chi(\varepsilon_s) / k`, with ``k``
-the energy scale from the map's cells to the scene's (``[cells] chi_scale``).
+cell is the design map's inverse lookup (:meth:`fitting.maps.DesignMap.inverse`, over the
+logarithms of the cell's lengths and of W_s: :func:`log_map`) of its open well:
+:math:`\varepsilon_s` and :math:`W_s = 3\,\chi(\varepsilon_s) / k`, with ``k`` the energy
+scale from the map's cells to the scene's (``[cells] chi_scale``).
 
 The closed loop computes every site's cell with the cell FEA exactly as the map's points
 were computed (:func:`fitting.maps.map_points.cell_job`: the map's mesh, material and
@@ -29,14 +30,14 @@ from cellfea.job import CellJob, run_cell
 from continuum.scene import Box, Region, Scene
 from fitting import DoubleWell, DoubleWellError
 from fitting.fit import FitError, fit
-from fitting.maps import CellCache, DesignMap, Executor
+from fitting.maps import Axis, CellCache, DesignMap, Executor
 from fitting.maps.executors import run_point
 from fitting.maps.map_points import cell_job
 from fitting.samples import EnvelopeSamples
 from fitting.spec import FitSpec
 
 __all__ = ["CellSite", "cell_sites", "closed_loop_scene", "draw_cells", "fea_point",
-           "fea_wells", "lookup_cells"]
+           "fea_wells", "log_map", "lookup_cells"]
 
 logger = logging.getLogger(__name__)
 
@@ -99,19 +100,47 @@ def cell_sites(scene: Scene) -> list[CellSite]:
     return list(sites.values())
 
 
+def log_map(dmap: DesignMap) -> DesignMap:
+    """The map over ``log`` of its two dimensions, with ``log W_s`` for ``W_s``.
+
+    The open-state energy is a power of the cell's lengths (W_s ~ c^2.9 along the hinge
+    thickness, ~ b^-0.8 along the hinge length: the maps' READMEs), a straight line in
+    these coordinates, while eps_s is linear in a (nearly linear in log a over the maps'
+    +-15 %). Bilinear interpolation in the lengths themselves overestimates W_s between
+    grid points (by 7-9 % at c = 0.0077-0.0081 L on the Fig. 2E map, against the cell FEA
+    there; 0.6-0.9 % in these coordinates).
+    """
+    W = np.asarray(dmap.fields["W_s"], dtype=float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        logW = np.where(W > 0.0, np.log(np.where(W > 0.0, W, 1.0)), np.nan)
+    return replace(dmap, x=Axis(dmap.x.name, tuple(np.log(dmap.x.array))),
+                   y=Axis(dmap.y.name, tuple(np.log(dmap.y.array))),
+                   fields={**dmap.fields, "W_s": logW})
+
+
 def lookup_cells(sites: list[CellSite], dmap: DesignMap, chi_scale: float
                  ) -> list[dict[str, Any]]:
     """The cell dimensions of every site from the map's inverse (open-well strain and energy).
 
-    Returns one record per site: ``a``, ``b``, ``c`` [m] and over ``L``, the map's
-    prediction, its relative mismatch and the full parameter set of the map's point.
+    The inverse runs on :func:`log_map` of ``dmap`` (mismatch scales: 0.001 in eps_s,
+    0.1 % in W_s). Returns one record per site: ``a``, ``b``, ``c`` [m] and over ``L``, the
+    map's prediction, its relative mismatch and the full parameter set of the map's point.
     """
     L = float(dmap.fixed.get("L", 0.027))
+    lm = log_map(dmap)
     out = []
     for s in sites:
         f = s.well.features
-        targets = {"eps_s": float(f.eps_s), "W_s": 3.0 * float(f.chi_s) / chi_scale}
-        m = dmap.inverse(targets)
+        W_s = 3.0 * float(f.chi_s) / chi_scale
+        targets = {"eps_s": float(f.eps_s), "W_s": W_s}
+        m = lm.inverse({"eps_s": targets["eps_s"], "W_s": math.log(W_s)},
+                       scales={"eps_s": 1e-3, "W_s": 1e-3})
+        params = {**m.params, dmap.x.name: math.exp(m.params[dmap.x.name]),
+                  dmap.y.name: math.exp(m.params[dmap.y.name])}
+        pred = {"eps_s": m.predicted["eps_s"], "W_s": math.exp(m.predicted["W_s"])}
+        m = replace(m, params=params, predicted=pred,
+                    rel_error={k: (pred[k] - v) / v for k, v in targets.items()},
+                    targets=targets)
         dims = {k: float(m.params[k]) for k in ("a", "b", "c") if k in m.params}
         out.append({
             "site": s.name, "used_by": list(s.used_by), "chi_s": float(f.chi_s),
@@ -121,6 +150,7 @@ def lookup_cells(sites: list[CellSite], dmap: DesignMap, chi_scale: float
             "map_rel_error": m.rel_error, "map_error": m.error,
             "params": {k: v for k, v in m.params.items()},
         })
+        m = replace(m, error=float(np.sqrt(np.mean(np.square(list(m.rel_error.values()))))))
         if m.error > 0.01:
             logger.warning("cell %s: chi(eps_s) = %.1f Pa, eps_s = %.4f lie outside the design "
                            "map (the nearest cell misses by %.1f %% rms)", s.name, f.chi_s,

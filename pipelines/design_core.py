@@ -6,12 +6,14 @@ into the base scene (:func:`dataclasses.replace`, no TOML round trip); one evalu
 the objective's cases (:func:`continuum.simulate.simulate`) and measures them.
 
 :class:`Evaluator` keeps every evaluation on disk (``DIR/cache/evaluations/KEY.json``,
-KEY the hash of the design's scene, the objective and the code of ``continuum`` and
-``fitting``), so that an interrupted search resumes and a repeated one computes nothing;
-the designs it has not seen run in parallel on a :mod:`fitting.maps.executors`
-executor (processes, or Dask with a scheduler address).
+KEY the hash of the design's scene, the objective and the code of ``core``,
+``continuum`` and ``fitting``), so that an interrupted search resumes and a repeated one
+computes nothing; the designs it has not seen run in parallel on a
+:mod:`fitting.maps.executors` executor (processes, or Dask with a scheduler address).
 
-:func:`search` minimises ``error / tolerance`` over the variables scaled to ``[0, 1]``
+:func:`search` minimises ``(error / tolerance)^2`` over the variables scaled to ``[0, 1]``
+(squared: smooth where a signed measure crosses its target, so that line searches
+interpolate it)
 with a bounded derivative-free method of :mod:`scipy.optimize` (``nelder-mead``,
 ``powell``, ``differential-evolution``) and stops at the first evaluation within the
 tolerance. A logic objective (true or false, no distance) is searched by
@@ -46,8 +48,8 @@ __all__ = ["Evaluation", "Evaluator", "SearchResult", "design_scene", "evaluate_
 
 logger = logging.getLogger(__name__)
 
-PENALTY = 1.0e6  # loss of an evaluation without a number (no front, a failed run) [-]
-CODE_PACKAGES = ("continuum", "fitting")
+PENALTY = 1.0e12  # loss of an evaluation without a number (no front, a failed run) [-]
+CODE_PACKAGES = ("core", "continuum", "fitting")
 
 
 def design_scene(target: DesignTarget, x: Sequence[float]) -> Scene:
@@ -295,7 +297,7 @@ def search(target: DesignTarget, evaluator: Evaluator) -> SearchResult:
         for ev in evs:
             if ev.error <= tol:
                 raise _Reached(ev)
-        out = [ev.error / tol if math.isfinite(ev.error) else PENALTY for ev in evs]
+        out = [(ev.error / tol) ** 2 if math.isfinite(ev.error) else PENALTY for ev in evs]
         return out + [PENALTY] * (len(us) - len(out))
 
     method = target.search.method
@@ -308,7 +310,7 @@ def search(target: DesignTarget, evaluator: Evaluator) -> SearchResult:
             optimize.minimize(lambda u: losses([u])[0], u0, method="Nelder-Mead",
                               bounds=bounds, options={"initial_simplex": simplex,
                                                       "maxfev": budget, "xatol": 1e-4,
-                                                      "fatol": 0.05})
+                                                      "fatol": 0.01})
         elif method == "powell":
             optimize.minimize(lambda u: losses([u])[0], u0, method="Powell", bounds=bounds,
                               options={"maxfev": budget, "xtol": 1e-4, "ftol": 1e-3})

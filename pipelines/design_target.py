@@ -26,7 +26,7 @@ tolerance, how to search and which design map turns the wells into cells::
     tolerance = 0.01
 
     [search]
-    method = "nelder-mead"       # "powell", "differential-evolution"
+    method = "powell"            # "nelder-mead", "differential-evolution"
     max_evaluations = 40
 
     [cells]
@@ -69,7 +69,7 @@ __all__ = [
 ]
 
 SCHEMA = 1
-METHODS = ("nelder-mead", "powell", "differential-evolution")
+METHODS = ("powell", "nelder-mead", "differential-evolution")
 _TOP_KEYS = {"schema", "name", "scene", "overrides", "variables", "family", "objective",
              "search", "cells"}
 
@@ -265,7 +265,7 @@ def _variables(items: Any, scene: Scene, family: QuarticFamily) -> tuple[Variabl
 class SearchSpec:
     """How to search: the scipy method, the evaluation budget, parallel workers, a seed."""
 
-    method: str = "nelder-mead"
+    method: str = "powell"
     max_evaluations: int = 60
     workers: int = 2
     seed: int = 0
@@ -274,7 +274,7 @@ class SearchSpec:
     def from_table(cls, t: dict[str, Any]) -> SearchSpec:
         """Read ``[search]``."""
         _keys(t, {"method", "max_evaluations", "workers", "seed"}, "search")
-        return cls(method=text(t, "method", "search", METHODS, default="nelder-mead"),
+        return cls(method=text(t, "method", "search", METHODS, default="powell"),
                    max_evaluations=int(number(t, "max_evaluations", "search", lo=1, hi=10000,
                                               default=60, integer=True)),
                    workers=int(number(t, "workers", "search", lo=1, hi=256, default=2,

@@ -199,3 +199,21 @@ def test_each_method_reaches_a_tolerance_on_a_smooth_objective(tmp_path: Path,
                                             ** 2)))
     assert res.reached, (method, res.best)
     assert res.best.error <= 0.1, res.best
+
+
+def test_a_grid_points_own_well_looks_up_its_own_cell() -> None:
+    import numpy as np
+
+    from fitting import DoubleWell
+    from fitting.maps import DesignMap
+    from pipelines.design_cells import CellSite, lookup_cells
+
+    dm = DesignMap.load(MAP)
+    k = 1537.3  # any scale: the lookup divides it out again
+    c = dm.coeffs[1, 1]
+    site = CellSite("p11", ("material",), DoubleWell(tuple(k * c[np.isfinite(c)])))
+    (cell,) = lookup_cells([site], dm, k)
+    # the map's quartic has the curve's open well exactly: the inverse lands on the point
+    assert math.isclose(cell["a"], dm.x.values[1], rel_tol=1e-4), cell
+    assert math.isclose(cell["c"], dm.y.values[1], rel_tol=1e-4), cell
+    assert cell["map_error"] < 1e-4, cell
