@@ -55,7 +55,6 @@ name = "my-strip"
 kind = "rectangle"
 length = 1.0          # [m]
 width = 0.2           # [m]
-mesh_size = 0.05      # [m]: 4 elements across; coarse, for a quick look
 
 [designs.mine]
 file = "fit/double_well.json"   # relative paths are read next to the scene file
@@ -67,7 +66,7 @@ beta = 1.6            # [Pa s] viscosity
 rho = 0.0             # overdamped
 
 [impact]
-x_max = 0.15          # elements with centroid x <= 0.15 m start closed
+x_max = 0.15          # cells with centroid x <= 0.15 m start closed
 
 [time]
 dt = 2.0e-3           # [s]
@@ -81,6 +80,10 @@ front_stalled = 50
 snapshots = [0.02, 0.05, 0.08]
 every = 10            # a VTU frame every 10 steps, and always the final state
 vtu = true
+
+[model]
+kind = "lattice"      # the sheet as the lattice of its cells (docs/structure_models.md)
+cell_size = 0.027     # [m] the cell's L (samm cell's default); no mesh to choose
 """
 
 

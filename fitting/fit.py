@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 from fitting.candidates import Candidate, choose, evaluate, limit_curvature
 from fitting.constrained import EXACT_DEGREES, fit_shape_constrained
 from fitting.double_well import DoubleWell, DoubleWellError
-from fitting.features import CurveFeatures, energy_features
+from fitting.features import CurveFeatures, energy_features, exact_open_well
 from fitting.polynomial import (
     WINDOW_FLOOR,
     WINDOW_SAMPLES,
@@ -234,6 +234,7 @@ def fit(samples: EnvelopeSamples, spec: FitSpec | None = None, *, name: str = ""
     spec = FitSpec() if spec is None else spec
     feats = energy_features(samples.eps, samples.W, min_depth=samples.min_depth,
                             kinks=samples.kinks)
+    feats = exact_open_well(feats, samples.open_well)  # the cell's own equilibrium
     return _fit_all(np.asarray(samples.eps), np.asarray(samples.W), feats, spec, name)
 
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -47,6 +47,10 @@ class EnvelopeSamples:
         sorted by strain; empty for a table.
     min_depth
         Extrema pairs shallower than this [Pa] are sampling noise (``>= 0``).
+    open_well
+        The open well the cell stage found as an equilibrium (an FEA curve's
+        ``homogenised["open_well"]``), which the features take instead of the interpolated
+        one (:func:`fitting.features.exact_open_well`); ``None`` for a table.
 
     Examples
     --------
@@ -59,6 +63,7 @@ class EnvelopeSamples:
     W: NDArray
     kinks: tuple[tuple[float, float], ...] = ()
     min_depth: float = 0.0
+    open_well: dict[str, Any] | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         e = np.array(self.eps, dtype=float)
@@ -97,7 +102,8 @@ class EnvelopeSamples:
         from fitting.features import curve_kinks, envelope_min_depth
 
         eps, W = curve.lower_envelope()
-        return cls(eps, W, tuple(curve_kinks(curve)), envelope_min_depth(W))
+        return cls(eps, W, tuple(curve_kinks(curve)), envelope_min_depth(W),
+                   open_well=(curve.homogenised or {}).get("open_well"))
 
     @classmethod
     def from_table(
