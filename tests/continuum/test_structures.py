@@ -261,3 +261,46 @@ def test_serpentine_shipped_is_mesh_objective() -> None:
     assert fine["deflection_signs"] == lat["deflection_signs"], fine["deflection_signs"]
     assert fine["max_deflection"] == pytest.approx(lat["max_deflection"], rel=0.05), (
         fine["max_deflection"], lat["max_deflection"])
+
+
+# -- the lattice of cells under the shipped error control (slow) ------------------------------
+@pytest.mark.slow
+def test_lattice_or_gate_shipped() -> None:
+    s = _scene("or_gate.toml")
+    assert s.model.lattice is not None
+    assert s.solver.accuracy == 0.05
+    assert s.defects  # the crotch's defect: lattice edges along its polyline
+    _check_or_gate(s)
+
+
+@pytest.mark.slow
+def test_lattice_accelerating_shipped() -> None:
+    s = _scene("accelerating.toml")
+    assert s.model.lattice is not None
+    vp = _check_accelerating(s)
+    # first / last bin 8.04 / 17.21 m/s (benchmarks/lattice.md); 2 % is the platform's room
+    # (the steps the controller picks)
+    assert vp[0, 1] == pytest.approx(8.04, rel=0.02), vp.tolist()
+    assert vp[-1, 1] == pytest.approx(17.21, rel=0.02), vp.tolist()
+
+
+@pytest.mark.slow
+def test_lattice_comb_shipped() -> None:
+    s = _scene("timed_comb.toml")
+    assert s.model.lattice is not None
+    arr = _check_comb(s)
+    # 147.4 / 180.4 / 198.0 / 225.0 / 272.2 ms (benchmarks/lattice.md); 2 % as above
+    ref = {"b2": 0.1474, "b4": 0.1804, "b0": 0.1980, "b3": 0.2250, "b1": 0.2722}
+    for b, t in ref.items():
+        assert arr[b] == pytest.approx(t, rel=0.02), (b, arr)
+
+
+@pytest.mark.slow
+def test_lattice_bending_and_serpentine_shipped() -> None:
+    b = simulate(_scene("bending.toml"), None, progress=False)
+    assert b.status == "completed", b.stop_reason
+    # largest bend 3.13 deg (benchmarks/lattice.md); toward the top (the high-energy side)
+    assert b.monitors["bend"]["signed_deg"] == pytest.approx(3.13, rel=0.03), b.monitors
+    lat = _check_serpentine(_scene("serpentine.toml")).monitors["lateral"]
+    assert lat["deflection_signs"] == [-1, 1, -1, 1], lat["deflection_signs"]
+    assert lat["max_deflection"] == pytest.approx(0.0414, rel=0.03), lat["max_deflection"]
