@@ -158,11 +158,20 @@ def design(target: DesignTarget, out: Path, *, closed_loop: bool = True,
     return doc
 
 
+def _brief(measured: dict[str, Any] | None) -> str:
+    """The scalar entries of a measurement, for one printed line."""
+    if not measured:
+        return "no measurement"
+    return ", ".join(f"{k} {v:.6g}" if isinstance(v, float) else f"{k} {v}"
+                     for k, v in measured.items() if isinstance(v, float | int | str))
+
+
 def _print_cells(doc: dict[str, Any]) -> None:
     a = doc["achieved"]
     print(f"{doc['name']}: error {a['error']} {a['unit']} after "
           f"{doc['evaluations']['total']} evaluations "
-          f"({'within' if a['within_tolerance'] else 'NOT within'} tolerance)")
+          f"({'within' if a['within_tolerance'] else 'NOT within'} tolerance): "
+          f"{_brief(a['measured'])}")
     if not doc["cells"]:
         print(f"no cells: {doc.get('closed_loop_reason')}")
         return
@@ -177,7 +186,8 @@ def _print_cells(doc: dict[str, Any]) -> None:
     cl = doc["closed_loop"]
     if cl is not None:
         print(f"closed loop (cell FEA wells): error {cl['error']} {a['unit']} "
-              f"({'within' if cl['within_tolerance'] else 'NOT within'} tolerance)")
+              f"({'within' if cl['within_tolerance'] else 'NOT within'} tolerance): "
+              f"{_brief(cl['measured']) if cl['measured'] else cl.get('reason')}")
 
 
 # -- command line -----------------------------------------------------------------------------
@@ -203,7 +213,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="Dask scheduler address (tcp://host:8786): evaluations and cell FEAs "
                         "run on that cluster")
     p.add_argument("--no-closed-loop", dest="closed_loop", action="store_false",
-                   help="skip the cell FEA of the chosen cells and the re-run with their wells")
+                   help="skip the cell FEA of the chosen cells and the re-run with their wells "
+                        "(default: both run)")
     p.set_defaults(run=run)
     return p
 

@@ -426,8 +426,9 @@ def plot_convergence(path: Path, target: DesignTarget, result: SearchResult) -> 
         fin = np.isfinite(err)
         floor = 1e-3 * obj.tolerance
         ax.semilogy(k[fin], np.maximum(err[fin], floor), "o", ms=4, label="evaluation")
-        ax.semilogy(k[~fin], np.full((~fin).sum(), max(err[fin].max(initial=1.0), 1.0)), "x",
-                    color="tab:red", label="no number (penalty)")
+        if (~fin).any():
+            ax.semilogy(k[~fin], np.full((~fin).sum(), max(err[fin].max(initial=1.0), 1.0)),
+                        "x", color="tab:red", label="no number (plotted at the top)")
         best = np.minimum.accumulate(np.where(fin, err, np.inf))
         ok = np.isfinite(best)
         ax.semilogy(k[ok], np.maximum(best[ok], floor), "-", color="k", lw=1,
