@@ -217,3 +217,23 @@ def test_a_grid_points_own_well_looks_up_its_own_cell() -> None:
     assert math.isclose(cell["a"], dm.x.values[1], rel_tol=1e-4), cell
     assert math.isclose(cell["c"], dm.y.values[1], rel_tol=1e-4), cell
     assert cell["map_error"] < 1e-4, cell
+
+
+def test_arrival_and_speed_errors_measure_the_largest_deviation() -> None:
+    from continuum.scene import load_scene
+    from pipelines.design_objectives import ArrivalObjective, SpeedObjective
+
+    t = load_target(ROOT / "examples" / "design" / "comb.toml")
+    obj = t.objective
+    assert isinstance(obj, ArrivalObjective)
+    assert obj.reference == "b0"
+    times = {"b0": 0.2, "b2": 0.1505, "b4": 0.175, "b3": 0.225, "b1": 0.252}
+    # delays -49.5, -25, +25, +52 ms against -50, -25, +25, +50: the largest miss is 2 ms
+    assert math.isclose(obj.error({"times": times}), 0.002, abs_tol=1e-12)
+    assert obj.error({"times": {**times, "b1": None}}) == math.inf
+    scene = load_scene(ROOT / "scenes" / "bending.toml")
+    sp = SpeedObjective.from_table({"kind": "speed", "profile": [[0.5, 10.0], [1.5, 12.0]],
+                                    "tolerance": 0.1}, scene)
+    prof = [[0.4, 9.0], [1.0, 10.0], [2.0, 11.0]]  # interpolated: 9.1667 at 0.5, 10.5 at 1.5
+    assert math.isclose(sp.error({"velocity_profile": prof}), 1.5, rel_tol=1e-12)
+    assert sp.error({"velocity_profile": [[0.6, 9.0], [1.0, 10.0]]}) == math.inf
