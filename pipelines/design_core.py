@@ -345,7 +345,7 @@ def window_search(target: DesignTarget, evaluator: Evaluator) -> SearchResult:
     tol = target.objective.tolerance
     budget = target.search.max_evaluations
     workers = target.search.workers
-    n0 = min(budget, max(5, 2 * workers))
+    n0 = min(budget - 2, max(5, 2 * workers))  # room for the start and the middle
     grid = sorted({*np.linspace(v.lo, v.hi, n0).tolist(), v.start})
     holds: dict[float, bool] = {}
     for ev in evaluator.evaluate([[g] for g in grid]):
@@ -372,12 +372,12 @@ def window_search(target: DesignTarget, evaluator: Evaluator) -> SearchResult:
     # brackets (holding side, failing side); None: the bound itself holds
     low = (xs[run[0]], xs[run[0] - 1]) if run[0] > 0 else (xs[0], None)
     high = (xs[run[1]], xs[run[1] + 1]) if run[1] < len(xs) - 1 else (xs[-1], None)
-    while len(evaluator.history) < budget:
+    while len(evaluator.history) < budget - 1:  # the last evaluation is the middle's
         open_ = [b for b in (low, high) if b[1] is not None and abs(b[1] - b[0]) > tol]
         if not open_:
             break
         per = max(1, workers // len(open_))
-        room = budget - len(evaluator.history)
+        room = budget - 1 - len(evaluator.history)
         pts = [h + (f - h) * (j + 1) / (per + 1) for h, f in open_ for j in range(per)][:room]
         for ev in evaluator.evaluate([[p] for p in pts]):
             holds[ev.x[0]] = ev.error == 0.0

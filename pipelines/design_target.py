@@ -447,6 +447,10 @@ def load_target(path: str | Path) -> DesignTarget:
         raise DesignError(f"objective.kind = {kind!r} searches the window of one variable; "
                           f"got {len(variables)} variables")
     search = SearchSpec.from_table(t.get("search", {}))
+    if objective.window and search.max_evaluations < 7:
+        raise DesignError(f"search.max_evaluations: the window search of a logic table needs "
+                          f"at least 7 (5 samples, the start, the middle), got "
+                          f"{search.max_evaluations}")
     cells = CellsSpec.from_table(t.get("cells", {}), path.parent)
     return DesignTarget(name=name, scene=scene, variables=variables, family=family,
                         objective=objective, search=search, cells=cells, source=str(path),
