@@ -11,18 +11,17 @@ other input's neck meets that input's band with the wide open input ahead of it 
 stops. So the output switches exactly when A or B (or both) are impacted, and a front from
 one input does not run back up the other.
 
-The shipped gate has the paper cell's length (``[model] length = 0.027``) and runs
-adaptively (``[solver] accuracy = 0.05``, ``adapt_mesh``: about 36 CPU s per impacted
-case, 2 minutes for the table), so importing the module runs the four cases of the
-paper's Eq. 5 gate (``scenes/eq5/or_gate.toml``, ``TABLE``, about 30 s at 0.05 m: the
-necks' corners lie on a 0.05 m grid, so no coarser
-crossed mesh fits); as a script it writes each case's files and the table of the
-shipped gate::
+The shipped gate is the lattice of the sheet's cells (``[model] kind = "lattice"``,
+5586 cells, dt under error control: a minute or two of CPU per impacted case on 2
+cores), so importing the module runs the four cases of the paper's Eq. 5 gate on a coarse
+mesh (``scenes/eq5/or_gate.toml``, ``TABLE``, about 30 s at 0.05 m: the necks' corners lie
+on a 0.05 m grid, so no coarser crossed mesh fits); as a script it writes each case's
+files and the table of the shipped gate::
 
     python examples/ex02_or_table.py --out out/or_table
 
 Eq. 5's table holds on the 0.05 m mesh only (its direction effect is lost at 0.025 m);
-the shipped gate's table and tuning window at two meshes: ``scenes/or_gate.toml``.
+the shipped lattice gate's table and its bands' window: ``benchmarks/lattice.md``.
 """
 
 from __future__ import annotations

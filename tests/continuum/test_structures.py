@@ -304,3 +304,20 @@ def test_lattice_bending_and_serpentine_shipped() -> None:
     lat = _check_serpentine(_scene("serpentine.toml")).monitors["lateral"]
     assert lat["deflection_signs"] == [-1, 1, -1, 1], lat["deflection_signs"]
     assert lat["max_deflection"] == pytest.approx(0.0414, rel=0.03), lat["max_deflection"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("chi_s", "out", "runs_back"),
+                         [(1000.0, False, False), (1500.0, True, False), (2100.0, True, True)])
+def test_lattice_or_gate_window_shipped(chi_s: float, out: bool, runs_back: bool) -> None:
+    # the bands' window of the shipped lattice gate, case A (benchmarks/lattice.md, "The OR
+    # gate"): below it the front stops at A's own band, above it the front also runs back up
+    # input B; 1500 Pa is the shipped band
+    s = _scene("or_gate.toml")
+    assert s.logic is not None
+    case = dc.replace(s, impact=(s.logic.inputs["A"],),
+                      designs={**s.designs, "barrier": design_quartic(chi_s, name="barrier")})
+    mon = simulate(case, None, progress=False).monitors
+    assert mon["A_branch"]["switched"], mon
+    assert mon["out"]["switched"] == out, mon
+    assert mon["B_branch"]["switched"] == runs_back, mon
