@@ -63,7 +63,7 @@ kind = "bend"
 target = 3.0
 tolerance = 0.1
 [search]
-method = "nelder-mead"
+method = "powell"
 max_evaluations = 15
 workers = 1
 [cells]
@@ -118,7 +118,7 @@ def test_reaches_the_bend_and_resumes_from_its_cache(tmp_path: Path,
     (("[objective]", "[objective]\ntargt = 1.0"), "objective"),
     (("lo = 2300.0", "lo = 5000.0"), "variables[0].lo"),
     (("design = \"top\"", "design = \"nope\""), "variables[0].design"),
-    (("method = \"nelder-mead\"", "method = \"newton\""), "search.method"),
+    (("method = \"powell\"", "method = \"newton\""), "search.method"),
     (("tolerance = 0.1", "tolerance = -1.0"), "objective.tolerance"),
     (("[search]", "[serach]"), "target"),
     (("kind = \"bend\"", "kind = \"logic\""), "logic"),
