@@ -88,6 +88,7 @@ class SimulationStatus(StrEnum):
     COMPLETED = "completed"  #: a stop rule or t_end / max_steps was reached
     STALLED = "stalled"  #: the front stopped moving (the scene's ``front_stalled`` rule)
     FAILED = "failed"  #: a step could not be solved
+    INTERRUPTED = "interrupted"  #: Ctrl-C / SIGTERM: the history so far is kept and written
 
 
 @dataclass(frozen=True)
@@ -525,7 +526,10 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
 
     A step that cannot be solved ends the run with ``status = "failed: ..."`` (naming
     the step, the time and the residual); everything computed so far is returned and
-    written. A ``time.dt`` too coarse for the error control
+    written. Ctrl-C (or SIGTERM under the ``samm`` command) during the time loop ends the
+    run as ``"interrupted: ..."``: the history so far is written (``summary.json``,
+    ``history.npz``, the plots), then :class:`KeyboardInterrupt` is raised again. A
+    ``time.dt`` too coarse for the error control
     (:class:`continuum.clock.CoarseTimeStep`) is reduced, at most
     :data:`continuum.clock.DT_REDUCTIONS` times: the run restarts with it, and a note
     (code ``time_dt_reduced``) and the summary's scene say so.
@@ -542,14 +546,19 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
         except CoarseTimeStep as exc:
             retry: CoarseTimeStep | None = exc
         else:
-            retry = None if ended[2].failed else run.clock.retry()
+            stopped = ended[2].failed or ended[2].code is SimulationStatus.INTERRUPTED
+            retry = None if stopped else run.clock.retry()
             if retry is None:
                 break
         logger.info("restarting: %s", retry)
         reduced.append(retry.note())
         scene = replace(scene, time=replace(scene.time, dt=retry.dt))
     run.notes += reduced
-    return _finish(scene, run, ended, t_start, out)
+    result = _finish(scene, run, ended, t_start, out)
+    if result.outcome.code is SimulationStatus.INTERRUPTED:
+        raise KeyboardInterrupt(f"simulation interrupted {result.outcome.message}; the "
+                                "history so far is written")
+    return result
 
 
 def _march(scene: Scene, run: _Run, state: MeshState, progress: bool
@@ -573,6 +582,13 @@ def _march(scene: Scene, run: _Run, state: MeshState, progress: bool
                 break
             try:
                 tick = clock.step(step)
+            except KeyboardInterrupt:
+                status = RunStatus(SimulationStatus.INTERRUPTED,
+                                   f"at step {step} (t = {clock.failed_at(step):.6g} s)")
+                reason = "interrupted"
+                logger.error("interrupted at step %d: writing the history so far", step)
+                step -= 1
+                break
             except StepFailure as exc:
                 status = RunStatus(SimulationStatus.FAILED,
                                    f"step {step} (t = {clock.failed_at(step):.6g} s) could not "
