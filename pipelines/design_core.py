@@ -28,7 +28,7 @@ import json
 import logging
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -185,31 +185,28 @@ class Evaluator:
         self._bar.close()
 
     def _compute(self, scenes: list[Scene], idx: list[int]
-                 ) -> list[tuple[int, tuple[dict[str, Any], float, str | None]]]:
+                 ) -> Iterator[tuple[int, tuple[dict[str, Any], float, str | None]]]:
+        """Yield each design's outcome as it finishes (the caller caches it at once)."""
         obj = self.target.objective
         if not scenes:
-            return []
+            return
         if self.executor is None or len(scenes) == 1:
-            out = []
             for k, s in zip(idx, scenes, strict=True):
                 t0 = time.perf_counter()
                 try:
                     m = evaluate_point({"scene": s, "objective": obj})
-                    out.append((k, (m, time.perf_counter() - t0, None)))
+                    yield k, (m, time.perf_counter() - t0, None)
                 except (ValueError, RuntimeError, ArithmeticError) as exc:
-                    out.append((k, ({}, time.perf_counter() - t0,
-                                    f"{type(exc).__name__}: {exc}")))
-            return out
+                    yield k, ({}, time.perf_counter() - t0, f"{type(exc).__name__}: {exc}")
+            return
         items = [{"scene": s, "objective": obj} for s in scenes]
-        res = []
         for j, rec in self.executor.run(evaluate_point, items):
             if rec.ok:
-                res.append((idx[j], (rec.result, rec.wall_s, None)))
+                yield idx[j], (rec.result, rec.wall_s, None)
             elif rec.cacheable:
-                res.append((idx[j], ({}, rec.wall_s, rec.error)))
+                yield idx[j], ({}, rec.wall_s, rec.error)
             else:  # the executor failed, not the design: not cached, counted as no number
                 raise RuntimeError(f"design evaluation: executor failure: {rec.error}")
-        return res
 
     def _path(self, key: str) -> Path:
         return self.cache_dir / f"{key}.json"
