@@ -3,6 +3,8 @@
 Two clocks share one protocol, :class:`Clock`. :class:`FixedClock` steps ``time.dt``
 until ``t_end`` (or ``max_steps``); :class:`ControlledClock` (``[solver] accuracy``) lets
 :class:`continuum.timestep.TimeController` choose each step, with ``time.dt`` the largest.
+Both take ``[solver] integrator``: backward Euler, or BDF2 (:mod:`continuum.bdf2`) from the
+second step on.
 
 The error control cannot be skipped unnoticed. The controlled run's first step is an
 uncontrolled step of ``dt / 16`` (:data:`continuum.timestep.RELAX_FIRST`); when the first
@@ -25,9 +27,10 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from continuum import bdf2
 from continuum.adapt import settle_initial
 from continuum.history import Note, NoteCode
-from continuum.scene import Scene
+from continuum.scene import Scene, SceneError
 from continuum.solve import NewtonRecord, Stepper
 from continuum.timestep import RELAX_FIRST, TimeController, time_controller
 
@@ -119,16 +122,30 @@ class Clock(Protocol):
 
 
 class FixedClock:
-    """Steps of ``time.dt``: step ``n`` ends at ``n dt``."""
+    """Steps of ``time.dt``: step ``n`` ends at ``n dt``.
+
+    ``integrator``: ``"backward_euler"``, or ``"bdf2"`` (constant-step BDF2 from the
+    second step on, and after every :meth:`rebind`; :mod:`continuum.bdf2`).
+    """
 
     variable = False
     x_prev = None
 
-    def __init__(self, stepper: Stepper, dt: float, t_end: float, max_steps: int) -> None:
+    def __init__(self, stepper: Stepper, dt: float, t_end: float, max_steps: int,
+                 integrator: str = "backward_euler") -> None:
+        if integrator not in bdf2.INTEGRATORS:
+            raise ValueError(f"solver.integrator: one of {', '.join(bdf2.INTEGRATORS)}, got "
+                             f"{integrator!r}")
+        if integrator == "bdf2" and stepper.dynamic:
+            raise ValueError("solver.integrator = 'bdf2' needs an overdamped structure "
+                             "(rho = 0)")
         self.stepper, self.dt = stepper, dt
         n_end = math.ceil(t_end / dt - 1e-9)
         self.n_steps = min(max_steps, n_end)
         self.capped = self.n_steps < n_end
+        self._multistep = integrator == "bdf2"
+        self._x_old: NDArray | None = None  # x_{n-1} and the slope at x_n, for BDF2
+        self._v_now: NDArray | None = None
 
     def done(self) -> bool:
         """Never before the loop's last step (``n_steps`` reaches ``t_end``)."""
@@ -136,16 +153,29 @@ class FixedClock:
 
     def step(self, n: int) -> Tick:
         """Step ``n``: ``(n - 1) dt -> n dt``."""
-        rec, diss = self.stepper.step(self.dt)
-        return Tick(t=n * self.dt, dt=self.dt, record=rec, dissipated=diss)
+        st, dt = self.stepper, self.dt
+        if not self._multistep:
+            rec, diss = st.step(dt)
+            return Tick(t=n * dt, dt=dt, record=rec, dissipated=diss)
+        x_now, ref = st.x, None
+        if self._x_old is not None and self._v_now is not None:
+            ref, x_hat = bdf2.reference(st, self._x_old, x_now, self._v_now, dt, dt)
+        rec, diss = st.step(dt, ref)
+        if ref is not None and rec.cutbacks == 0 and rec.min_dt >= dt * (1.0 - 1e-12):
+            self._v_now = bdf2.slope(st.x, x_hat, ref.dt)
+        else:  # backward Euler (the first step, Newton's halves): the chord's slope
+            self._v_now = bdf2.slope(st.x, x_now, dt)
+        self._x_old = x_now
+        return Tick(t=n * dt, dt=dt, record=rec, dissipated=diss)
 
     def failed_at(self, n: int) -> float:
         """``n dt``."""
         return n * self.dt
 
     def rebind(self, stepper: Stepper) -> None:
-        """Go on with ``stepper``."""
+        """Go on with ``stepper`` (BDF2 restarts with a backward-Euler step)."""
         self.stepper = stepper
+        self._x_old = self._v_now = None
 
     def report(self) -> dict[str, Any] | None:
         """``None``: no error control."""
@@ -236,7 +266,8 @@ class ControlledClock:
         return {
             "tolerance": c.tolerance, "dt_max": c.dt_max, "dt_min": c.dt_min,
             "relax_first": c.relax_first * c.dt_max,
-            "rejected": self.rejected, "failed": self.failed, "not_met": self.not_met,
+            "integrator": c.integrator, "rejected": self.rejected, "failed": self.failed,
+            "not_met": self.not_met,
             "error_max": float(fin.max()) if fin.size else None,
             "error_median": float(np.median(fin)) if fin.size else None,
         }
@@ -282,10 +313,14 @@ def clock_for(scene: Scene, stepper: Stepper, check: bool = True) -> Clock:
     :func:`continuum.adapt.settle_initial` (no stiff initial transient to resolve);
     ``check``: it raises :class:`CoarseTimeStep` on a too coarse ``time.dt``.
     """
-    tm = scene.time
+    tm, integrator = scene.time, scene.solver.integrator
+    if integrator == "bdf2" and stepper.dynamic:
+        raise SceneError("solver.integrator = 'bdf2': the overdamped structures only "
+                         "(material.rho = 0); use 'backward_euler' with a mass")
     if scene.solver.accuracy is None:
-        return FixedClock(stepper, tm.dt, tm.t_end, tm.max_steps)
+        return FixedClock(stepper, tm.dt, tm.t_end, tm.max_steps, integrator)
     settle_initial(stepper)
-    controller = time_controller(stepper, tm.dt, scene.solver.accuracy, RELAX_FIRST)
+    controller = time_controller(stepper, tm.dt, scene.solver.accuracy, RELAX_FIRST,
+                                 integrator)
     assert controller is not None
     return ControlledClock(controller, tm.t_end, tm.max_steps, check)

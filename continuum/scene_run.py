@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any
 
+from continuum.bdf2 import INTEGRATORS
 from continuum.lattice import MAX_ORIENTATION, Lattice, LatticeUnit
 from continuum.linsolve import DEFAULT_SOLVER
 from continuum.monitors import MONITOR_KINDS, Monitor
@@ -220,6 +221,7 @@ class Solver:
     adapt_mesh: bool = False
     front_size: float | None = None
     max_elements: int = DEFAULT_MAX_ELEMENTS
+    integrator: str = "backward_euler"
 
     @classmethod
     def from_table(cls, t: dict[str, Any]) -> Solver:
@@ -229,10 +231,16 @@ class Solver:
         (:mod:`continuum.timestep`); ``adapt_mesh = true`` the front-following remeshing
         (:mod:`continuum.adapt`), with the front's element size ``front_size`` [m]
         (default from ``[model] length`` and the accuracy); ``max_elements`` caps the mesh
-        (checked before meshing).
+        (checked before meshing); ``integrator`` is the overdamped update's time
+        integrator, ``"backward_euler"`` or ``"bdf2"`` (:mod:`continuum.bdf2`).
         """
         _check_keys(t, {"rtol", "max_iter", "max_cutbacks", "linear_solver", "newmark",
-                        "accuracy", "adapt_mesh", "front_size", "max_elements"}, "solver")
+                        "accuracy", "adapt_mesh", "front_size", "max_elements", "integrator"},
+                    "solver")
+        integrator = t.get("integrator", "backward_euler")
+        if integrator not in INTEGRATORS:
+            raise SceneError(f"solver.integrator: must be one of "
+                             f"{', '.join(repr(i) for i in INTEGRATORS)}, got {integrator!r}")
         acc = t.get("accuracy")
         if acc is not None:
             acc = _num(t, "accuracy", "solver", lo=0.0, lo_open=True, hi=0.5)
@@ -255,6 +263,7 @@ class Solver:
             accuracy=acc, adapt_mesh=adapt, front_size=fs,
             max_elements=int(_num(t, "max_elements", "solver", lo=1, hi=1e9,
                                   default=DEFAULT_MAX_ELEMENTS, integer=True)),
+            integrator=integrator,
         )
         try:
             s.options()
@@ -281,6 +290,8 @@ class Solver:
             d["front_size"] = self.front_size
         if self.max_elements != DEFAULT_MAX_ELEMENTS:
             d["max_elements"] = self.max_elements
+        if self.integrator != "backward_euler":
+            d["integrator"] = self.integrator
         return d
 
 

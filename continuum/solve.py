@@ -12,6 +12,11 @@ the energy does not see, are removed by a statically determinate support (two do
 one node, one of another), which restrains no deformation. With ``rho > 0`` the mass
 makes the system definite and nothing is supported: momentum is conserved.
 
+A step may be given another previous state (:class:`Reference`): it then minimises
+``sum_e A_e [W(eps) + dt_ref Phi((eps - g_ref)/dt_ref)]``, the update of a multistep
+integrator written as a backward-Euler step (:mod:`continuum.bdf2`); the energy it
+dissipates is still counted over the step's own increment.
+
 Newton uses the full tangent when it yields a descent direction, otherwise a
 positive-definite modification of the element tangents (eigenvalues floored), always
 with an Armijo backtracking on ``I_n``; a step that fails is cut in halves.
@@ -52,6 +57,7 @@ __all__ = [
     "LINEAR_SOLVERS",
     "NewtonOptions",
     "NewtonRecord",
+    "Reference",
     "StepFailure",
     "Stepper",
     "bar_operator",
@@ -71,6 +77,41 @@ class StepFailure(RuntimeError):
     def __init__(self, message: str, residual: float) -> None:
         super().__init__(message)
         self.residual = residual
+
+
+@dataclass(frozen=True)
+class Reference:
+    r"""The previous state and step of a variational update other than ``x_n`` and ``dt``.
+
+    A step of ``dt`` with a reference minimises
+
+    .. math:: \sum_e A_e \big[W(\varepsilon_e) + \Delta t_{ref}\,
+              \Phi\big((\varepsilon_e - g_{ref,e})/\Delta t_{ref}\big)\big],
+
+    whose stationarity is ``x - x_ref = dt_ref f(x)`` for the gradient flow
+    ``B x' = f(x) = -grad W``: backward Euler is ``x_ref = x_n``, ``dt_ref = dt``; a
+    linear multistep method with one implicit slope (BDF2, :mod:`continuum.bdf2`) is
+    another ``x_ref`` and ``dt_ref``. Overdamped steppers only.
+
+    Attributes
+    ----------
+    g
+        Strains ``(3, n_elems)`` of the reference state ``x_ref`` (strains are linear in
+        ``x``, so those of a combination of states).
+    dt
+        The effective step ``dt_ref`` [s].
+    guess
+        Where Newton starts (the integrator's predictor), ``(n_dofs,)``; the better of it
+        and ``x_n`` by the incremental energy.
+    """
+
+    g: NDArray
+    dt: float
+    guess: NDArray
+
+    def __post_init__(self) -> None:
+        if not self.dt > 0.0:
+            raise ValueError(f"Reference.dt: must be > 0, got {self.dt}")
 
 
 @dataclass(frozen=True)
@@ -349,10 +390,15 @@ class Stepper:
         bn = self.options.newmark_beta
         return self.x + dt * self.v + dt * dt * (0.5 - bn) * self.a
 
-    def incremental_energy(self, u: NDArray, dt: float, u_star: NDArray | None) -> float:
-        """``I_n(x)`` [J per unit thickness]; ``u`` is ``x = (u, phi)`` with a length."""
+    def incremental_energy(self, u: NDArray, dt: float, u_star: NDArray | None,
+                           g_ref: NDArray | None = None) -> float:
+        """``I_n(x)`` [J per unit thickness]; ``u`` is ``x = (u, phi)`` with a length.
+
+        ``g_ref``: the strains the rate is measured from (default: those of ``x_n``).
+        """
         g = self.mesh.strain(u[: self._n_u])
-        e = energy_density(self.props, g) + dissipation_density(self.props, g - self.g, dt)
+        g0 = self.g if g_ref is None else g_ref
+        e = energy_density(self.props, g) + dissipation_density(self.props, g - g0, dt)
         total = float(np.dot(self.mesh.area, e))
         if self.grad is not None:
             total += self._q_energy(u, g)
@@ -367,10 +413,11 @@ class Stepper:
         return total
 
     def _residual(
-        self, u: NDArray, dt: float, u_star: NDArray | None, with_tangent: bool
+        self, u: NDArray, dt: float, u_star: NDArray | None, with_tangent: bool,
+        g_ref: NDArray | None = None,
     ) -> tuple[NDArray, float, NDArray | None, NDArray]:
         g = self.mesh.strain(u[: self._n_u])
-        s, D = stress_and_tangent(self.props, g, g - self.g, dt)
+        s, D = stress_and_tangent(self.props, g, g - (self.g if g_ref is None else g_ref), dt)
         A = self.mesh.area
         fe = np.einsum("ije,ie->je", self.B, s) * A
         if self.grad is None:
@@ -420,17 +467,18 @@ class Stepper:
         return k
 
     # -- one (sub)step -------------------------------------------------------------------------
-    def _minimise(self, dt: float, u_guess: NDArray, rec: NewtonRecord) -> NDArray:
+    def _minimise(self, dt: float, u_guess: NDArray, rec: NewtonRecord,
+                  g_ref: NDArray | None = None) -> NDArray:
         opt = self.options
         u_star = self._predictor(dt)
         free = self.pattern.free
         u = u_guess.copy()
         t0 = time.perf_counter()
-        energy = self.incremental_energy(u, dt, u_star)
+        energy = self.incremental_energy(u, dt, u_star, g_ref)
         rec.t_energy += time.perf_counter() - t0
         for it in range(opt.max_iter + 1):
             t0 = time.perf_counter()
-            r, scale, D, _ = self._residual(u, dt, u_star, with_tangent=True)
+            r, scale, D, _ = self._residual(u, dt, u_star, with_tangent=True, g_ref=g_ref)
             rn = float(np.linalg.norm(r))
             rec.t_assemble += time.perf_counter() - t0
             rec.residual = rn
@@ -469,7 +517,7 @@ class Stepper:
             for _ in range(opt.max_backtracks):
                 trial = u.copy()
                 trial[free] += alpha * du
-                e_trial = self.incremental_energy(trial, dt, u_star)
+                e_trial = self.incremental_energy(trial, dt, u_star, g_ref)
                 if np.isfinite(e_trial) and e_trial <= energy + _ARMIJO * alpha * slope + e_tol:
                     accepted = True
                     break
@@ -507,8 +555,15 @@ class Stepper:
         self.x, self.g = u, g
         return diss
 
-    def step(self, dt: float) -> tuple[NewtonRecord, float]:
+    def step(self, dt: float, reference: Reference | None = None
+             ) -> tuple[NewtonRecord, float]:
         """Advance by ``dt``, halving on failure; return the record and the dissipation.
+
+        With a ``reference`` (overdamped only) the step is one update from it
+        (:class:`Reference`); when that fails, or while a remembered cut-back lasts, the
+        step is taken as backward-Euler sub-steps (``record.min_dt < dt``; a failed update
+        also counts in ``record.cutbacks``), the fallback of every failing step. The
+        dissipation is ``2 dt Phi`` of the step's increment over ``dt`` in either case.
 
         Raises
         ------
@@ -516,6 +571,15 @@ class Stepper:
             When even the smallest sub-step cannot be solved; the state is unchanged.
         """
         rec = NewtonRecord()
+        if reference is not None:
+            if self.dynamic:
+                raise ValueError("Stepper.step: a reference needs an overdamped stepper")
+            if self._depth == 0:
+                done = self._from_reference(dt, reference, rec)
+                if done is not None:
+                    return rec, done
+                rec.cutbacks += 1  # the update failed: backward-Euler halves
+                self._depth = 1
         # a step that needed halving is likely followed by more: start the next one at the
         # depth that worked, and coarsen again after _CALM_STEPS clean steps
         depth = self._depth
@@ -537,6 +601,22 @@ class Stepper:
                 self._depth -= 1
                 self._calm = 0
         return rec, dissipated
+
+    def _from_reference(self, dt: float, ref: Reference, rec: NewtonRecord) -> float | None:
+        """One update from ``ref``; the dissipation over ``dt``, ``None`` when Newton fails."""
+        t0 = time.perf_counter()
+        guess = ref.guess
+        if (self.incremental_energy(self.x, ref.dt, None, ref.g)
+                < self.incremental_energy(guess, ref.dt, None, ref.g)):
+            guess = self.x
+        rec.t_energy += time.perf_counter() - t0
+        try:
+            u = self._minimise(ref.dt, guess, rec, ref.g)
+        except StepFailure as exc:
+            logger.info("step from the reference failed (%s); backward-Euler halves", exc)
+            return None
+        rec.min_dt = min(rec.min_dt, dt)
+        return self._accept(u, dt, None)
 
     def _advance(self, dt: float, rec: NewtonRecord, depth: int) -> float:
         saved = (self.x, self.v, self.a, self.g)

@@ -34,6 +34,13 @@ by the scene's ``dt``. The first step has no history: it is tried at ``dt / 16``
 estimated by step doubling (the two halves are kept). A step already at the smallest
 allowed size (``dt_min``) that still misses the tolerance is accepted and counted; the
 run's status says so.
+
+``[solver] integrator = "bdf2"`` takes every step with a history as variable-step BDF2
+(:mod:`continuum.bdf2`), the same minimisation from another reference state, and
+estimates it by Milne's device against its quadratic predictor, on the same relative
+increment norm; its estimate is ``O(dt^2)``, so the factor is
+``clip(0.8 (tol/e)^(1/2), 0.2, 2)``. The first step and the restart after an uncontrolled
+step are backward Euler, estimated as above.
 """
 
 from __future__ import annotations
@@ -45,13 +52,18 @@ from dataclasses import dataclass, fields
 import numpy as np
 from numpy.typing import NDArray
 
+from continuum import bdf2
+from continuum.bdf2 import INTEGRATORS, ORDER
 from continuum.solve import NewtonRecord, StepFailure, Stepper
 
 __all__ = [
     "DT_MIN_FRACTION",
+    "INTEGRATORS",
     "RELAX_FIRST",
     "SPEED_ERROR_PER_ESTIMATE",
+    "SPEED_ERROR_PER_ESTIMATE_BDF2",
     "SPEED_ERROR_PER_TOLERANCE",
+    "SPEED_ERROR_PER_TOLERANCE_BDF2",
     "TIME_SHARE",
     "StepOutcome",
     "TimeControl",
@@ -86,6 +98,9 @@ class TimeControl:
         ``> 0``: the very first step is one uncontrolled backward-Euler step of
         ``relax_first * dt_max`` (the relaxation of an imposed initial state, whose stiff
         modes BE damps; :func:`time_controller`); ``0``: every step is controlled.
+    integrator
+        One of :data:`INTEGRATORS`: ``"backward_euler"`` (every step) or ``"bdf2"``
+        (:mod:`continuum.bdf2`; backward Euler where there is no history).
     """
 
     tolerance: float
@@ -93,6 +108,7 @@ class TimeControl:
     dt_min: float
     first_fraction: float = 1.0 / 16.0
     relax_first: float = 0.0
+    integrator: str = "backward_euler"
 
     def __post_init__(self) -> None:
         if not 0.0 < self.tolerance <= 0.5:
@@ -104,6 +120,9 @@ class TimeControl:
             raise ValueError(f"time control: first_fraction in (0, 1], got {self.first_fraction}")
         if not 0.0 <= self.relax_first <= 1.0:
             raise ValueError(f"time control: relax_first in [0, 1], got {self.relax_first}")
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"solver.integrator: one of {', '.join(INTEGRATORS)}, got "
+                             f"{self.integrator!r}")
 
 
 @dataclass(frozen=True)
@@ -161,10 +180,10 @@ class TimeController:
     Parameters
     ----------
     stepper
-        The structure's stepper (overdamped or Newmark; the estimate is that of backward
-        Euler and is used for both).
+        The structure's stepper (overdamped or Newmark; backward Euler's estimate is used
+        for both; BDF2, ``control.integrator``, is overdamped only).
     control
-        Tolerance and step bounds.
+        Tolerance, step bounds and integrator.
     """
 
     def __init__(self, stepper: Stepper, control: TimeControl) -> None:
@@ -173,6 +192,11 @@ class TimeController:
         self.dt_next = control.first_fraction * control.dt_max
         self.x_old: NDArray | None = None  # x_{n-1}
         self.dt_old = 0.0
+        self.v_now: NDArray | None = None  # the slope at x_n (BDF2's predictor)
+        self._order = ORDER[control.integrator]
+        if self._order > 1 and stepper.dynamic:
+            raise ValueError("solver.integrator = 'bdf2' needs an overdamped structure "
+                             "(rho = 0)")
         self._node_area: NDArray | None = None
         self._relax = control.relax_first > 0.0  # an uncontrolled step is pending
         self._relax_dt = control.relax_first * control.dt_max
@@ -194,7 +218,7 @@ class TimeController:
         after every step is still estimated (and its steps cut to the tolerance).
         """
         self.stepper = stepper
-        self.x_old = x_old
+        self.x_old, self.v_now = x_old, None
         if relax and not self._relaxed:
             self._relax, self._relax_dt = True, self.dt_next
 
@@ -225,6 +249,20 @@ class TimeController:
         inc = g2 - g1
         tau = 0.5 * (inc - (dt / dt_old) * (g1 - g0))
         return _norm(tau, w) / max(_norm(inc, w), _floor(w, self._eps_ref))
+
+    def estimate_bdf2(self, x_pred: NDArray, x_now: NDArray, x_new: NDArray,
+                      omega: float) -> float:
+        """Milne's estimate of the BDF2 step ``x_now -> x_new`` (:mod:`continuum.bdf2`)."""
+        (gp, w), (g1, _), (g2, _) = (self._observed(x) for x in (x_pred, x_now, x_new))
+        tau = bdf2.error_factor(omega) * (g2 - gp)
+        return _norm(tau, w) / max(_norm(g2 - g1, w), _floor(w, self._eps_ref))
+
+    def _factor(self, err: float) -> float:
+        """The step's change for the estimate ``err``: ``clip(0.8 (tol/e)^(1/p), 0.2, 2)``."""
+        if not math.isfinite(err) or err <= 0.0:
+            return _GROW
+        return min(_GROW, max(_SHRINK, _SAFETY * (self.control.tolerance / err)
+                              ** (1.0 / self._order)))
 
     def _halves(self, saved: tuple, dt: float) -> tuple[float, NDArray] | None:
         """Redo the step just taken as two halves; ``(e, midpoint x)``, ``None`` on failure.
@@ -261,7 +299,7 @@ class TimeController:
         """
         dt = min(self._relax_dt, t_left)
         rec, diss = self.stepper.step(dt)
-        self.x_old, self.dt_next, self._relaxed = None, dt, True
+        self.x_old, self.v_now, self.dt_next, self._relaxed = None, None, dt, True
         return StepOutcome(dt=dt, record=rec, dissipated=diss, error=float("nan"), rejected=0,
                            failed=0, met=True)
 
@@ -284,8 +322,14 @@ class TimeController:
             last = t_left <= dt * (1.0 + 1e-9)
             dt_try = t_left if last else dt
             saved = (st.x, st.v, st.a, st.g, st.u_prev, st.dt_prev)
+            ref = None
+            if self._order > 1 and self.x_old is not None:
+                if self.v_now is None:  # a transferred history: the chord's slope
+                    self.v_now = (st.x - self.x_old) / self.dt_old
+                ref, x_hat = bdf2.reference(st, self.x_old, st.x, self.v_now, self.dt_old,
+                                            dt_try)
             try:
-                rec, diss = st.step(dt_try)
+                rec, diss = st.step(dt_try, ref)
             except StepFailure:
                 if dt_try <= c.dt_min * (1.0 + 1e-9):
                     raise
@@ -302,6 +346,7 @@ class TimeController:
                 met = err <= c.tolerance
                 if met or dt_try <= c.dt_min * (1.0 + 1e-9):
                     self.x_old, self.dt_old = x_mid, 0.5 * dt_try
+                    self.v_now = bdf2.slope(st.x, x_mid, 0.5 * dt_try)
                     rec1, rec2, diss = self._half_record
                     rec = _merge(rec, rec1, rec2)
                     break
@@ -309,19 +354,25 @@ class TimeController:
                 rejected += 1
                 dt = max(c.dt_min, dt_try * max(_SHRINK, _SAFETY * c.tolerance / err))
                 continue
+            elif ref is not None:
+                err = self.estimate_bdf2(ref.guess, saved[0], st.x, dt_try / self.dt_old)
+                met = err <= c.tolerance
             else:
                 err = self.estimate(self.x_old, saved[0], st.x, self.dt_old, dt_try)
                 met = err <= c.tolerance
             if not met and dt_try > c.dt_min * (1.0 + 1e-9):
                 st.x, st.v, st.a, st.g, st.u_prev, st.dt_prev = saved
                 rejected += 1
-                dt = max(c.dt_min, dt_try * max(_SHRINK, _SAFETY * c.tolerance / err))
+                dt = max(c.dt_min, dt_try * self._factor(err))
                 logger.debug("step %.3e s rejected (e = %.3g > %.3g)", dt_try, err, c.tolerance)
                 continue
+            if ref is not None and rec.cutbacks == 0 and rec.min_dt >= dt_try * (1 - 1e-12):
+                self.v_now = bdf2.slope(st.x, x_hat, ref.dt)
+            else:  # backward Euler (no history, or Newton's halves): the chord's slope
+                self.v_now = bdf2.slope(st.x, saved[0], dt_try)
             self.x_old, self.dt_old = saved[0], dt_try
             break
-        factor = _GROW if not math.isfinite(err) or err <= 0.0 else min(
-            _GROW, max(_SHRINK, _SAFETY * c.tolerance / err))
+        factor = self._factor(err)
         # a shortened last step says nothing about the size the error allows
         base = dt if last else dt_try
         self.dt_next = min(c.dt_max, max(c.dt_min, base * factor))
@@ -338,28 +389,42 @@ SPEED_ERROR_PER_TOLERANCE = 0.35
 # the same against the median per-step estimate e (the controller keeps e ~ 0.8 tol):
 # Nagumo 0.36-0.43, strip 0.41
 SPEED_ERROR_PER_ESTIMATE = 0.43
+# the same two numbers of BDF2 (Milne's estimate), measured on the 3 m lattice strip
+# against its dt -> 0 front speed (docs/continuum_adapt.md): -0.13 / -0.51 / -0.87 / -1.07 %
+# at tol 0.017 / 0.05 / 0.1 / 0.15, i.e. 0.07-0.10 per tolerance and 0.11-0.17 per median
+# estimate (BDF2's speed error is negative, backward Euler's positive)
+SPEED_ERROR_PER_TOLERANCE_BDF2 = 0.10
+SPEED_ERROR_PER_ESTIMATE_BDF2 = 0.17
+_PER_TOLERANCE = {"backward_euler": SPEED_ERROR_PER_TOLERANCE,
+                  "bdf2": SPEED_ERROR_PER_TOLERANCE_BDF2}
+_PER_ESTIMATE = {"backward_euler": SPEED_ERROR_PER_ESTIMATE,
+                 "bdf2": SPEED_ERROR_PER_ESTIMATE_BDF2}
 RELAX_FIRST = 1.0 / 16.0  # the uncontrolled first step, as a fraction of the scene's dt
 
 
-def tolerance_for(accuracy: float) -> float:
+def tolerance_for(accuracy: float, integrator: str = "backward_euler") -> float:
     """The per-step tolerance that keeps the front-speed time error to ``TIME_SHARE`` of it."""
-    return min(0.5, TIME_SHARE * accuracy / SPEED_ERROR_PER_TOLERANCE)
+    return min(0.5, TIME_SHARE * accuracy / _PER_TOLERANCE[integrator])
 
 
-def speed_error(error_median: float | None) -> float | None:
+def speed_error(error_median: float | None, integrator: str = "backward_euler"
+                ) -> float | None:
     """Front-speed time error [relative] of a run whose median step estimate is given."""
-    return None if error_median is None else SPEED_ERROR_PER_ESTIMATE * error_median
+    return None if error_median is None else _PER_ESTIMATE[integrator] * error_median
 
 
 def time_controller(stepper: Stepper, dt: float, accuracy: float | None,
-                    relax_first: float = 0.0) -> TimeController | None:
+                    relax_first: float = 0.0, integrator: str = "backward_euler"
+                    ) -> TimeController | None:
     """The scene's controller: ``None`` (fixed ``dt``) unless ``[solver] accuracy`` is set.
 
-    The tolerance is :func:`tolerance_for` the accuracy; ``relax_first``: see
-    :class:`TimeControl` (scene runs pass :data:`RELAX_FIRST`).
+    The tolerance is :func:`tolerance_for` the accuracy and the integrator;
+    ``relax_first``, ``integrator``: see :class:`TimeControl` (scene runs pass
+    :data:`RELAX_FIRST`).
     """
     if accuracy is None:
         return None
-    return TimeController(stepper, TimeControl(tolerance=tolerance_for(accuracy), dt_max=dt,
-                                               dt_min=DT_MIN_FRACTION * dt,
-                                               relax_first=relax_first))
+    return TimeController(stepper, TimeControl(tolerance=tolerance_for(accuracy, integrator),
+                                               dt_max=dt, dt_min=DT_MIN_FRACTION * dt,
+                                               relax_first=relax_first,
+                                               integrator=integrator))
