@@ -172,6 +172,10 @@ def _print_cells(doc: dict[str, Any]) -> None:
           f"{doc['evaluations']['total']} evaluations "
           f"({'within' if a['within_tolerance'] else 'NOT within'} tolerance): "
           f"{_brief(a['measured'])}")
+    w = a.get("window")
+    if w and w.get("lo") is not None:
+        print(f"window: the table holds from {w['lo']:.1f} to {w['hi']:.1f} Pa (edges bracketed "
+              f"by {w['lo_bracket']} and {w['hi_bracket']}); margin {w['margin']:.1f} Pa")
     if not doc["cells"]:
         print(f"no cells: {doc.get('closed_loop_reason')}")
         return

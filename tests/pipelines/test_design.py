@@ -181,7 +181,7 @@ def test_window_search_brackets_the_or_window_to_its_tolerance() -> None:
     assert lo - 1e-9 <= w["lo"] <= lo + tol, w
     assert hi - tol <= w["hi"] <= hi + 1e-9, w
     assert abs(res.best.x[0] - 0.5 * (lo + hi)) <= tol, res.best.x
-    assert res.reached, "a window 1390 Pa wide has the 300 Pa margin asked for"
+    assert res.reached, "a window 1390 Pa wide has the 250 Pa margin asked for"
     assert len(res.history) <= t.search.max_evaluations, len(res.history)
 
 
