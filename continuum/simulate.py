@@ -721,7 +721,7 @@ def _velocity_error_estimate(scene: Scene, stats: SolverStats, h: float
     if tc is None:
         return None
     space = space_error_estimate(h, scene.model.length, scene.geometry.mesher)
-    time_part = speed_error(tc.get("error_median"))
+    time_part = speed_error(tc.get("error_median"), tc.get("integrator", "backward_euler"))
     total = None if space is None or time_part is None else space + time_part
     return {"time": time_part, "mesh": space, "total": total, "accuracy": scene.solver.accuracy}
 
