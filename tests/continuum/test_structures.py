@@ -81,6 +81,18 @@ def _check_or_gate(s: Scene) -> None:
     ], lt.markdown()
 
 
+def _check_or_window(s: Scene, chi_s: float, out: bool, runs_back: bool) -> None:
+    """Case A with the bands' chi(eps_s) set to ``chi_s``: does the output switch, does the
+    front run back up input B."""
+    assert s.logic is not None
+    case = dc.replace(s, impact=(s.logic.inputs["A"],),
+                      designs={**s.designs, "barrier": design_quartic(chi_s, name="barrier")})
+    mon = simulate(case, None, progress=False).monitors
+    assert mon["A_branch"]["switched"], mon
+    assert mon["out"]["switched"] == out, mon
+    assert mon["B_branch"]["switched"] == runs_back, mon
+
+
 def _check_comb(s: Scene) -> dict[str, float]:
     r = simulate(s, None, progress=False)
     arr = {k: v["time"] for k, v in r.monitors.items() if v["kind"] == "arrival"}
@@ -219,14 +231,7 @@ def test_or_gate_window_shipped(chi_s: float, out: bool, runs_back: bool) -> Non
     # the front stops at A's own band), its upper edge in 2325-2400 Pa (above it the front
     # also runs back up input B). The points lie 10-17 % outside the edges and mid-window:
     # room for gmsh versions' meshes and remesh times
-    s = _scene("length/or_gate.toml")
-    assert s.logic is not None
-    case = dc.replace(s, impact=(s.logic.inputs["A"],),
-                      designs={**s.designs, "barrier": design_quartic(chi_s, name="barrier")})
-    mon = simulate(case, None, progress=False).monitors
-    assert mon["A_branch"]["switched"], mon
-    assert mon["out"]["switched"] == out, mon
-    assert mon["B_branch"]["switched"] == runs_back, mon
+    _check_or_window(_scene("length/or_gate.toml"), chi_s, out, runs_back)
 
 
 @pytest.mark.slow
@@ -313,11 +318,4 @@ def test_lattice_or_gate_window_shipped(chi_s: float, out: bool, runs_back: bool
     # the bands' window of the shipped lattice gate, case A (benchmarks/lattice.md, "The OR
     # gate"): below it the front stops at A's own band, above it the front also runs back up
     # input B; 1500 Pa is the shipped band
-    s = _scene("or_gate.toml")
-    assert s.logic is not None
-    case = dc.replace(s, impact=(s.logic.inputs["A"],),
-                      designs={**s.designs, "barrier": design_quartic(chi_s, name="barrier")})
-    mon = simulate(case, None, progress=False).monitors
-    assert mon["A_branch"]["switched"], mon
-    assert mon["out"]["switched"] == out, mon
-    assert mon["B_branch"]["switched"] == runs_back, mon
+    _check_or_window(_scene("or_gate.toml"), chi_s, out, runs_back)
