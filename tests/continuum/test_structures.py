@@ -82,8 +82,8 @@ def _check_or_gate(s: Scene) -> None:
 
 
 def _check_or_window(s: Scene, chi_s: float, out: bool, runs_back: bool) -> None:
-    """Case A with the bands' chi(eps_s) set to ``chi_s``: does the output switch, does the
-    front run back up input B."""
+    # case A with the bands' chi(eps_s) set to chi_s: does the output switch, does the
+    # front run back up input B
     assert s.logic is not None
     case = dc.replace(s, impact=(s.logic.inputs["A"],),
                       designs={**s.designs, "barrier": design_quartic(chi_s, name="barrier")})
