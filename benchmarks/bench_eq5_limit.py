@@ -76,11 +76,12 @@ def strip(length: float, model: dict[str, Any], solver: dict[str, Any],
             "output": {"xt": False}, "model": model, "solver": solver}
 
 
-def adaptive(length: float, h_front: float, accuracy: float) -> dict[str, Any]:
-    """Eq. 5 on a gmsh mesh that follows the front."""
+def adaptive(length: float, h_front: float, accuracy: float, h_far: float = H_FAR
+             ) -> dict[str, Any]:
+    """Eq. 5 on a gmsh mesh that follows the front (``h_far`` away from it)."""
     return strip(length, {"length": 0.0},
                  {"accuracy": accuracy, "adapt_mesh": True, "front_size": h_front},
-                 {"mesh_size": H_FAR, "mesher": "gmsh"})
+                 {"mesh_size": h_far, "mesher": "gmsh"})
 
 
 def crossed(length: float, h: float, accuracy: float) -> dict[str, Any]:
@@ -168,6 +169,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--accuracy", type=float, default=0.02)
     ap.add_argument("--fronts", type=float, nargs="+",
                     default=[0.025, 0.0125, 0.00625, 0.003125])
+    ap.add_argument("--far", type=float, default=H_FAR,
+                    help="adaptive runs' mesh size away from the front [m]")
     ap.add_argument("--time-check", type=float, default=0.0125,
                     help="front size of the run at half the accuracy (0: none)")
     ap.add_argument("--crossed", type=float, nargs="+", default=[0.025, 0.0125])
@@ -197,8 +200,9 @@ def main(argv: list[str] | None = None) -> int:
 
     if "adaptive" in parts:
         for h in args.fronts:
-            records.append(run(f"gmsh adaptive front {h:g}", "gmsh_adaptive", h,
-                               adaptive(args.length, h, args.accuracy)))
+            family = "gmsh_adaptive" if args.far == H_FAR else f"gmsh_adaptive_far_{args.far:g}"
+            records.append(run(f"gmsh adaptive front {h:g} far {args.far:g}", family, h,
+                               adaptive(args.length, h, args.accuracy, args.far)))
             save()
             if h == args.time_check:  # the time part of the speed error at this front
                 records.append(run(f"gmsh adaptive front {h:g} accuracy {args.accuracy / 2:g}",

@@ -105,7 +105,8 @@ SPACE_ERROR_MODEL = {"gmsh": (0.053, 1.35), "crossed": (0.026, 2.0)}
 # v = v0 (1 + COEFF (h / w)^ORDER), w the strip's width (Eq. 5's only length). Measured on
 # the Fig. 3A strip (docs/eq5_limit.md): gmsh front-following meshes at h_front = 0.025 ..
 # 0.003125 m (w / 12 .. w / 96), dt under error control; v0 = 4.100 m/s, order 1.223 (the
-# lattice's structured meshes extrapolate to 3.4-3.6 m/s: v0 is known to 12-16 %)
+# crossed and the lattice's meshes, refined everywhere, extrapolate to 3.4-3.7 m/s: the
+# limit is known to 12-16 %)
 EQ5_SPACE_ERROR_MODEL = {"gmsh": (17.4, 1.223)}
 _GRID_CELLS = 200_000  # cap on the background grid
 
