@@ -29,6 +29,7 @@ class NoteCode(StrEnum):
     VELOCITY_UNFITTED = "velocity_unfitted"  #: too few steady front positions for a speed
     FRONT_MESH_DOMINATED = "front_mesh_dominated"  #: the front spans too few elements
     FRONT_FEW_CELLS = "front_few_cells"  #: on the lattice, the front spans few cells
+    EQ5_MESH_LIMIT = "eq5_mesh_limit"  #: Eq. 5 on a mesh: how far the speed is from its limit
     STEPS_SUB_STEPPED = "steps_sub_stepped"  #: Newton cut steps into sub-steps
     TIME_ERROR_UNESTIMATED = "time_error_unestimated"  #: no step's time error was estimated
     TIME_STEPS_FORCED = "time_steps_forced"  #: no step was chosen by the time error alone

@@ -36,8 +36,10 @@ from continuum.adapt import (
     MeshAdapter,
     adapt_summary,
     adapted_properties,
+    mesh_dependence_note,
     rebuild_monitors,
     space_error_estimate,
+    structure_width,
 )
 from continuum.adapt import adapt as adapt_mesh
 from continuum.adapt import for_scene as adapt_for_scene
@@ -686,7 +688,9 @@ def _finish(scene: Scene, run: _Run, ended: tuple[MeshState, NDArray, RunStatus,
     width = float(np.nanmedian(Wd[steady])) if np.any(steady & np.isfinite(Wd)) else float("nan")
     notes = (run.notes + run.clock.notes()
              + _diagnose(velocity, n_fit, width, run.stats, run.meshing.h,
-                         lattice=scene.model.lattice is not None))
+                         lattice=scene.model.lattice is not None)
+             + [Note(NoteCode.EQ5_MESH_LIMIT, m)
+                for m in [mesh_dependence_note(scene, run.meshing.h)] if m])
     for note in notes:
         logger.warning("%s", note.message)
     mon = state.monitors
@@ -720,7 +724,8 @@ def _velocity_error_estimate(scene: Scene, stats: SolverStats, h: float
     tc = stats.time_control
     if tc is None:
         return None
-    space = space_error_estimate(h, scene.model.length, scene.geometry.mesher)
+    space = space_error_estimate(h, scene.model.length, scene.geometry.mesher,
+                                 structure_width(scene.geometry))
     time_part = speed_error(tc.get("error_median"), tc.get("integrator", "backward_euler"))
     total = None if space is None or time_part is None else space + time_part
     return {"time": time_part, "mesh": space, "total": total, "accuracy": scene.solver.accuracy}
