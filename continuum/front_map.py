@@ -97,9 +97,7 @@ def strip_case(scene: Scene, h: float, mu: float) -> Scene:
     The probe (the front's measuring line) stays on the centre line; regions keep their
     own ``mu`` only where they set none.
     """
-    geom = replace(scene.geometry, width=float(h))
-    if geom.lattice is not None:
-        geom = replace(geom, lattice=replace(geom.lattice, origin=geom.bounds[:2]))
+    geom = replace(scene.geometry, width=float(h))  # a rectangle: the origin stays (0, 0)
     out = replace(scene.output, probe=None)
     return replace(scene, geometry=geom, material=replace(scene.material, mu=float(mu)),
                    output=out, name=f"{scene.name}-h{h:g}-mu{mu:g}")

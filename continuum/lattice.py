@@ -90,16 +90,6 @@ class Lattice:
         return (L * np.array([math.cos(th), math.sin(th)]),
                 L * np.array([math.cos(th + math.pi / 3), math.sin(th + math.pi / 3)]))
 
-    @property
-    def block_area(self) -> float:
-        """Area of one block, ``sqrt(3) / 4 L^2`` [m^2]."""
-        return math.sqrt(3.0) / 4.0 * self.cell_size ** 2
-
-    def estimated_cells(self, area: float) -> int:
-        """Blocks in a structure of ``area`` [m^2] (before building it)."""
-        n = area / self.block_area
-        return min(math.ceil(n * (1 - 1e-12)), 10**18) if math.isfinite(n) else 10**18
-
     def to_dict(self) -> dict[str, Any]:
         """The ``[model]`` keys of this lattice."""
         return {"cell_size": self.cell_size, "orientation": self.orientation,

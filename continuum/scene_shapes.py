@@ -426,11 +426,9 @@ class Geometry:
     def estimated_elements(self) -> int:
         """Triangles the mesher will make, from the area and ``mesh_size`` (before meshing).
 
-        A lattice: its cells (:meth:`continuum.lattice.Lattice.estimated_cells`); a mesh:
-        :meth:`Shape.estimated_elements`.
+        :meth:`Shape.estimated_elements`; a lattice's cells are its equilateral triangles of
+        side ``mesh_size = L``, which that count of near-equilateral triangles is exactly.
         """
-        if self.lattice is not None:
-            return self.lattice.estimated_cells(self.area)
         return self.shape.estimated_elements(self.mesh_size, self.mesher)
 
 

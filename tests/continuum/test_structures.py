@@ -93,7 +93,7 @@ def _check_or_window(s: Scene, chi_s: float, out: bool, runs_back: bool) -> None
     assert mon["B_branch"]["switched"] == runs_back, mon
 
 
-def _check_comb(s: Scene) -> dict[str, float]:
+def _check_comb(s: Scene, ref: dict[str, float] | None = None) -> dict[str, float]:
     r = simulate(s, None, progress=False)
     arr = {k: v["time"] for k, v in r.monitors.items() if v["kind"] == "arrival"}
     assert all(t is not None for t in arr.values()), arr
@@ -103,6 +103,8 @@ def _check_comb(s: Scene) -> dict[str, float]:
     by_time = sorted(arr, key=lambda b: arr[b])
     assert by_time == by_energy, f"arrivals {arr}, chi_s {chi_s}"
     assert r.monitors["right_edge"]["switched_fraction"] == 1.0
+    for b, t in (ref or {}).items():  # measured arrival times [s], 2 %: see the callers
+        assert arr[b] == pytest.approx(t, rel=0.02), (b, arr)
     return arr
 
 
@@ -239,13 +241,11 @@ def test_comb_shipped() -> None:
     s = _scene("length/timed_comb.toml")
     assert s.model.length == 0.027
     assert s.solver.adapt_mesh
-    arr = _check_comb(s)
     # adaptive at accuracy 0.05: 59.6 / 65.1 / 70.7 / 76.5 / 83.6 ms for b2 / b4 / b0 / b3 /
     # b1, within 5 % of accuracy 0.025 (benchmarks/continuum.md, "Regularised continuum"); 2 %
     # covers gmsh versions' meshes and remesh times, as for the accelerating slab
-    ref = {"b2": 0.05959, "b4": 0.06513, "b0": 0.07073, "b3": 0.07647, "b1": 0.08355}
-    for b, t in ref.items():
-        assert arr[b] == pytest.approx(t, rel=0.02), (b, arr)
+    _check_comb(s, ref={"b2": 0.05959, "b4": 0.06513, "b0": 0.07073, "b3": 0.07647,
+                        "b1": 0.08355})
 
 
 @pytest.mark.slow
@@ -293,11 +293,8 @@ def test_lattice_accelerating_shipped() -> None:
 def test_lattice_comb_shipped() -> None:
     s = _scene("timed_comb.toml")
     assert s.model.lattice is not None
-    arr = _check_comb(s)
     # 147.4 / 180.4 / 198.0 / 225.0 / 272.2 ms (benchmarks/lattice.md); 2 % as above
-    ref = {"b2": 0.1474, "b4": 0.1804, "b0": 0.1980, "b3": 0.2250, "b1": 0.2722}
-    for b, t in ref.items():
-        assert arr[b] == pytest.approx(t, rel=0.02), (b, arr)
+    _check_comb(s, ref={"b2": 0.1474, "b4": 0.1804, "b0": 0.1980, "b3": 0.2250, "b1": 0.2722})
 
 
 @pytest.mark.slow
