@@ -50,7 +50,7 @@ from cellfea.states import PathStates
 if TYPE_CHECKING:
     from cellfea.handover import Handover
 
-__all__ = ["CellJob", "CellRun", "SweepSpec", "run_cell"]
+__all__ = ["CellJob", "CellRun", "CellRunInterrupted", "SweepSpec", "run_cell"]
 
 logger = logging.getLogger(__name__)
 
@@ -251,6 +251,18 @@ class CellRun:
         return self.mesh_s + self.solve_s
 
 
+class CellRunInterrupted(KeyboardInterrupt):
+    """Ctrl-C (or SIGTERM under ``samm``) during :func:`run_cell`'s solve.
+
+    ``run`` is the :class:`CellRun` of the converged points so far (``complete = False``,
+    ``failure = "interrupted"``, no hand-over), for a command that writes it.
+    """
+
+    def __init__(self, run: CellRun) -> None:
+        super().__init__(f"cell run interrupted after {run.curve.n} converged points")
+        self.run = run
+
+
 def run_cell(job: CellJob) -> CellRun:
     """Mesh the job's cell and run its sweeps; a solve that stops early is a result.
 
@@ -272,6 +284,8 @@ def run_cell(job: CellJob) -> CellRun:
     RuntimeError
         (:class:`cellfea.solve.CellSolveError`) only when the solve failed before its
         first point, so there is no curve at all.
+    CellRunInterrupted
+        A :class:`KeyboardInterrupt` during the solve, with the run so far.
     """
     t0 = time.perf_counter()
     mesh = _meshing.build_cell_mesh(job.geometry, **dataclasses.asdict(job.mesh))
@@ -297,6 +311,10 @@ def run_cell(job: CellJob) -> CellRun:
             raise
         curve, failure = exc.curve, str(exc)
         logger.warning("cell solve stopped early (partial curve kept): %s", exc)
+    except _solve.CellSolveInterrupted as exc:
+        raise CellRunInterrupted(CellRun(
+            job, exc.curve, mesh, False, "interrupted", t_mesh,
+            time.perf_counter() - t0 - t_mesh, states=states)) from exc
     ho = _handover(job, mesh, curve, states) if sw.handover else None
     if ho is not None:
         curve = ho.curve

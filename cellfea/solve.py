@@ -48,6 +48,7 @@ from core.provenance import Provenance, hash_inputs
 __all__ = [
     "CellProblem",
     "CellSolveError",
+    "CellSolveInterrupted",
     "SolverOptions",
     "element_energy",
     "element_residual_tangent",
@@ -55,6 +56,14 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
+
+
+class CellSolveInterrupted(KeyboardInterrupt):
+    """Ctrl-C (or SIGTERM under ``samm``) during the sweeps; ``curve``: the converged points."""
+
+    def __init__(self, curve: EnergyCurve) -> None:
+        super().__init__(f"cell solve interrupted after {curve.n} converged points")
+        self.curve = curve
 
 
 def solve_cell(
@@ -118,6 +127,9 @@ def solve_cell(
     CellSolveError
         An increment failed even at the smallest step; the message names step, eps and
         the residual. Its ``curve`` holds the converged points up to the failure.
+    CellSolveInterrupted
+        A :class:`KeyboardInterrupt` during the sweeps; its ``curve`` holds the converged
+        points so far (provenance ``failure = "interrupted"``).
     """
     _check_input(eps_max, backward, eps_min_backward)
     if reload and not backward:
@@ -130,21 +142,30 @@ def solve_cell(
     sizes = StepSizes.for_span(opts, eps_max)
     back = (eps_min_backward, stop_past_crossing, reload) if backward else None
     failure: CellSolveError | None = None
+    interrupt: KeyboardInterrupt | None = None
     try:
         _sweeps(problem, rec, eps_max, sizes, back, on_point)
     except CellSolveError as exc:
         failure = exc
+    except KeyboardInterrupt as exc:
+        if not len(rec):  # not even the rest state: nothing to keep
+            raise
+        interrupt = exc
     wall = time.perf_counter() - t0
     settings = _settings(problem, eps_max, back, sizes, wall)
     _log_summary(problem, rec, wall)
     geo = geometry if geometry is not None else mesh.meta.get("geometry", {})
     if failure is not None:
         settings["failure"] = str(failure)
+    if interrupt is not None:
+        settings["failure"] = "interrupted"
     curve = rec.to_curve(
         material,
         dict(geo) if isinstance(geo, dict) else {"repr": repr(geo)},
         Provenance(settings=settings),
     )
+    if interrupt is not None:
+        raise CellSolveInterrupted(curve) from interrupt
     if failure is not None:
         failure.curve = curve
         raise failure

@@ -1,10 +1,17 @@
 """A gmsh session that leaves the process's signal handlers as it found them.
 
 ``gmsh.initialize`` replaces the handler of SIGINT (with ``interruptible = True``, its
-default) and ``gmsh.finalize`` does not put it back: after one mesh, Ctrl-C would no
-longer raise ``KeyboardInterrupt`` (and the commands' exit status 130 would be lost).
+default, by ``SIG_DFL``) and the C++ library installs its own SIGTERM handler behind
+Python's back (``signal.getsignal`` still reports the Python handler, but SIGTERM then
+kills the process with status 143); ``gmsh.finalize`` restores neither. After one mesh,
+Ctrl-C or SIGTERM would no longer raise ``KeyboardInterrupt`` (and the commands' exit
+status 130, and the partial results they write, would be lost).
+
 :func:`gmsh_session` records the SIGINT and SIGTERM handlers before it initialises gmsh
-and reinstalls them after it finalises it.
+and reinstalls them, unconditionally, right after ``gmsh.initialize`` and again after
+``gmsh.finalize``. So a signal that arrives while gmsh works is handled by Python once the
+gmsh call returns (a gmsh call is not interruptible; the mesh-size guards bound how long
+it runs), and one that arrives between gmsh calls raises at once.
 """
 
 from __future__ import annotations
@@ -42,10 +49,21 @@ def gmsh_session(**initialize: Any) -> Iterator[Any]:
     before = {sig: signal.getsignal(sig) for sig in _SIGNALS}
     gmsh.initialize(**initialize)
     try:
+        _restore(before)
         yield gmsh
     finally:
         gmsh.finalize()
-        if threading.current_thread() is threading.main_thread():
-            for sig, handler in before.items():
-                if handler is not None and signal.getsignal(sig) is not handler:
-                    signal.signal(sig, handler)
+        _restore(before)
+
+
+def _restore(handlers: dict[signal.Signals, Any]) -> None:
+    """Reinstall ``handlers`` (from the main thread only, the one that may set them).
+
+    Unconditionally: a handler gmsh's C++ library installed is invisible to
+    :func:`signal.getsignal`, so comparing with it would skip the restore.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for sig, handler in handlers.items():
+        if handler is not None:  # None: installed outside Python, nothing to restore
+            signal.signal(sig, handler)

@@ -17,7 +17,11 @@ unless ``--no-backward``, back from the end state. Writes
 
 Exit status: 0 on success (also when only the backward sweep stopped early: a warning,
 and ``failure`` in ``run.json``), 1 if the forward sweep stopped early (the partial curve
-is written), 2 on bad input.
+is written), 2 on bad input, 130 when interrupted (Ctrl-C, SIGTERM) during the solve: the
+curve so far is written (``curve.npz/json``, ``curve.png``, ``mesh.vtu``, ``run.json``),
+marked ``"complete": false`` and ``"interrupted": true`` in ``curve.json`` and
+``run.json``. Every finished run's ``curve.json`` and ``run.json`` say ``"complete"``
+(both sweeps reached their ends).
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from pipelines.errors import command
+from pipelines.errors import Interrupted, command
 
 __all__ = ["add_parser", "main", "plot_curve", "run", "verdict_line"]
 
@@ -364,7 +368,7 @@ def run(args: argparse.Namespace) -> int:
 
     3 on an internal error (:mod:`pipelines.errors`).
     """
-    from cellfea.job import run_cell
+    from cellfea.job import CellRunInterrupted, run_cell
     from core.jsonio import write_json
     from fitting.io import write_vtu
     from pipelines.errors import check_cell_cost
@@ -379,6 +383,11 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         cell = run_cell(job)
+    except CellRunInterrupted as exc:
+        _write_interrupted(args, job, exc.run)
+        raise Interrupted(
+            f"the curve so far ({exc.run.curve.n} points) is written to {args.out} "
+            "(curve.json and run.json: complete = false, interrupted = true)") from exc
     except ValueError as exc:  # the mesher refused the geometry
         logger.error("%s", exc)
         return 2
@@ -398,7 +407,7 @@ def run(args: argparse.Namespace) -> int:
     curve.save(out / "curve")
     feat = _features(curve)
     plastic = _plastic_verdict(curve, feat)
-    verdict = _store_verdict(out / "curve.json", feat, plastic)
+    verdict = _store_verdict(out / "curve.json", feat, plastic, complete=cell.complete)
     states, state_files = _write_states(out, cell, args, feat)
     plot_curve(curve, out / "curve.png", states)
     files = ["curve.npz", "curve.json", "curve.png", "mesh.vtu", *state_files]
@@ -408,7 +417,7 @@ def run(args: argparse.Namespace) -> int:
 
         files += [p.name for p in save_drawings(out, geometry)]
     record = _run_record(args, job, cell, files, verdict, feat)
-    write_json(out / "run.json", record)  # standard JSON (no Infinity, no NaN)
+    write_json(out / "run.json", {**record, "complete": cell.complete, "interrupted": False})
     logger.info(
         "samm cell: %d points, %d branch switch(es), written to %s",
         curve.n,
@@ -417,6 +426,31 @@ def run(args: argparse.Namespace) -> int:
     )
     print(verdict_line(feat, curve.material.name, plastic))
     return status
+
+
+def _write_interrupted(args: argparse.Namespace, job: Any, cell: Any) -> None:
+    """The curve so far of an interrupted run: mesh, curve, plot, ``run.json`` (incomplete).
+
+    Features and the verdict are those of the points so far (a forward sweep cut short
+    has no open branch: ``unknown`` or ``monostable`` says nothing about the cell).
+    """
+    from core.jsonio import write_json
+    from fitting.io import write_vtu
+
+    out: Path = args.out
+    mesh, curve = cell.mesh, cell.curve
+    write_vtu(out / "mesh.vtu", mesh.p, mesh.t, cell_data={"subdomain": mesh.subdomain_tags()})
+    curve.save(out / "curve")
+    feat = _features(curve) if curve.n >= 3 else None
+    verdict = _store_verdict(out / "curve.json", feat, None, complete=False, interrupted=True)
+    files = ["curve.npz", "curve.json", "mesh.vtu"]
+    if curve.n >= 2:
+        plot_curve(curve, out / "curve.png")
+        files.append("curve.png")
+    record = _run_record(args, job, cell, files, verdict, feat)
+    write_json(out / "run.json", {**record, "complete": False, "interrupted": True})
+    logger.warning("samm cell interrupted after %d points (eps up to %.4g): the curve so far "
+                   "is written (incomplete)", curve.n, float(np.max(curve.eps_vol)))
 
 
 def _run_record(args: argparse.Namespace, job: Any, cell: Any, files: list[str], verdict: str,
@@ -484,8 +518,12 @@ def _plastic_verdict(curve: Any, feat: Any):
     return pv
 
 
-def _store_verdict(path: Path, feat: Any, plastic: Any = None) -> str:
-    """Add ``verdict`` and ``features_W`` to the saved ``curve.json``; return the verdict.
+def _store_verdict(path: Path, feat: Any, plastic: Any = None, *, complete: bool = True,
+                   interrupted: bool = False) -> str:
+    """Add ``verdict``, ``features_W``, ``complete`` and ``interrupted`` to ``curve.json``.
+
+    Returns the verdict. ``complete``: both sweeps reached their ends; ``interrupted``:
+    the run was stopped by Ctrl-C or SIGTERM (the curve holds the points so far).
 
     ``verdict`` is ``"bistable"``, ``"monostable"`` or ``"unknown"`` (no features) for an
     elastic cell; for an elastoplastic one (``plastic``, a
@@ -502,7 +540,8 @@ def _store_verdict(path: Path, feat: Any, plastic: Any = None) -> str:
     from core.jsonio import write_json
 
     meta = json.loads(path.read_text())
-    meta.update(verdict=verdict, features_W=None if feat is None else feat.to_dict())
+    meta.update(verdict=verdict, features_W=None if feat is None else feat.to_dict(),
+                complete=bool(complete), interrupted=bool(interrupted))
     if plastic is not None:
         meta["plastic_verdict"] = plastic.to_dict()
     write_json(path, meta, sort_keys=True)

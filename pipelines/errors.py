@@ -16,8 +16,9 @@ status  meaning
 3       internal error: anything else; the traceback goes to a log file
         (``OUT/error.log`` when the output folder exists, else a file in the temporary
         folder) and the one line names it
-130     interrupted (Ctrl-C, or SIGTERM while the command runs): what was finished is
-        kept (the design-map cache keeps every finished point)
+130     interrupted (Ctrl-C, or SIGTERM while the command runs): the line says what was
+        kept (:data:`INTERRUPT_KEPT` per command, or the :class:`Interrupted` message of
+        a command that wrote its partial result)
 ======  ==================================================================================
 
 :func:`check_out_dir` refuses an ``--out`` that is a file, lies under a file or cannot be
@@ -47,7 +48,10 @@ __all__ = [
     "EXIT_INPUT",
     "EXIT_INTERNAL",
     "EXIT_INTERRUPTED",
+    "INTERRUPT_KEPT",
     "InputError",
+    "Interrupted",
+    "SignalInterrupt",
     "check_cell_cost",
     "check_finite",
     "check_out_dir",
@@ -70,8 +74,27 @@ _CELL_FAR, _CELL_HINGE = 17.0, 950.0
 CELL_MAX_ELEMENTS = 100_000  # 23x the default mesh (4285 triangles, 40 s a curve)
 
 
+#: what an interrupted command leaves behind, when it raised no :class:`Interrupted`
+INTERRUPT_KEPT: dict[str, str] = {
+    "cell": "nothing was written (the command stopped before its solve)",
+    "fit": "nothing was written (rerun the command)",
+    "design-map": "every finished point is in the point cache; a rerun resumes from it",
+    "simulate": "no history was written (the command stopped before its time loop)",
+    "run": "every finished cell FEA is in the cell cache; a rerun takes it from there",
+    "design": "every finished evaluation is in the cache; a rerun takes it from there",
+}
+
+
 class InputError(ValueError):
     """Bad input found by a command; the message names the input and what is allowed."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """An interrupt after the command wrote its partial result; the message says what."""
+
+
+class SignalInterrupt(KeyboardInterrupt):
+    """SIGTERM turned into an interrupt (:func:`sigterm_as_interrupt`)."""
 
 
 def check_finite(name: str, value: float | None, *, positive: bool = False) -> None:
@@ -138,7 +161,7 @@ def check_cell_cost(h_hinge: float, h_max: float, max_elements: int | None = Non
 def sigterm_as_interrupt() -> Iterator[None]:
     """While inside, SIGTERM raises ``KeyboardInterrupt`` in the main thread (as Ctrl-C)."""
     def _handler(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt(f"signal {signum}")
+        raise SignalInterrupt(signal.Signals(signum).name)
 
     try:
         old = signal.signal(signal.SIGTERM, _handler)
@@ -189,9 +212,8 @@ def command(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Name
                     if isinstance(p, Path):
                         check_out_dir(p, f"--{attr}")
                 return int(run(args))
-        except KeyboardInterrupt:
-            logger.error("interrupted: finished results are kept (a design-map sweep resumes "
-                         "from its cache)")
+        except KeyboardInterrupt as exc:
+            logger.error("interrupted: %s", _kept(args, exc))
             return EXIT_INTERRUPTED
         except MemoryError:
             logger.error("out of memory: the problem is too large for this machine (coarsen "
@@ -209,6 +231,14 @@ def command(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Name
             return _report_internal(args, exc)
 
     return guarded
+
+
+def _kept(args: argparse.Namespace, exc: KeyboardInterrupt) -> str:
+    """What an interrupted command kept: its own message, else :data:`INTERRUPT_KEPT`."""
+    if isinstance(exc, Interrupted) or (type(exc) is KeyboardInterrupt and str(exc)):
+        return _one_line(exc)  # the command (or the simulation) says what it wrote
+    name = str(getattr(args, "command", "") or "")
+    return INTERRUPT_KEPT.get(name, "results finished before the interrupt are kept")
 
 
 def _one_line(exc: BaseException) -> str:
