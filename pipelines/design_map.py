@@ -48,7 +48,6 @@ import argparse
 import itertools
 import logging
 import math
-import shutil
 import sys
 import tomllib
 from dataclasses import dataclass, field
@@ -60,7 +59,7 @@ import numpy as np
 from core.jsonio import write_json
 from core.provenance import Provenance
 from fitting.io import check_keys
-from pipelines.errors import command
+from pipelines.errors import InputError, command
 
 if TYPE_CHECKING:
     from fitting.maps.executors import Executor
@@ -259,8 +258,62 @@ def _check_plot(plot: dict[str, Any]) -> None:
         raise ConfigError(f"plot.wells: a list of grid indices [[i, j], ...], got {wells!r}")
 
 
+def _sample_points(cfg: MapConfig) -> list[tuple[str, dict[str, Any]]]:
+    """``(where, params)`` of every swept value (the other axis at its first value).
+
+    The first is the grid's first point (an error there is most likely the fixed
+    settings'), then ``x.values[i]`` and ``y.values[j]``.
+    """
+    (xn, xv), (yn, yv) = cfg.x, cfg.y
+    pts = [(f"[cell]/[fixed] at the first grid point ({xn} = {xv[0]:g}, {yn} = {yv[0]:g})",
+            {**cfg.fixed, xn: xv[0], yn: yv[0]})]
+    pts += [(f"x.values[{i}] ({xn} = {v:g})", {**cfg.fixed, xn: v, yn: yv[0]})
+            for i, v in enumerate(xv) if i]
+    pts += [(f"y.values[{j}] ({yn} = {v:g})", {**cfg.fixed, xn: xv[0], yn: v})
+            for j, v in enumerate(yv) if j]
+    return pts
+
+
+def _check_cell_config(cfg: MapConfig) -> None:
+    """Refuse a cell map whose ``[cell]`` or ``[fixed]`` settings no point could run.
+
+    Every swept value goes through :func:`fitting.maps.map_points.check_cell_settings`
+    (unknown keys, material, mesh, solver and sweep settings), and the geometry through
+    :class:`cellfea.geometry.CellGeometry` at the grid's four corners: a geometry no
+    corner can build is a config error, one only some corners cannot build is left to
+    those points (a map may reach past the family's range).
+    """
+    if cfg.point != "cell":
+        return
+    from cellfea.geometry import CellGeometry
+    from fitting.maps.map_points import _GEO_FIELDS, check_cell_settings
+
+    for where, params in _sample_points(cfg):
+        try:
+            check_cell_settings(params)
+        except ValueError as exc:
+            raise ConfigError(f"{where}: {exc}") from exc
+    (xn, xv), (yn, yv) = cfg.x, cfg.y
+    errors = []
+    for x in dict.fromkeys((xv[0], xv[-1])):
+        for y in dict.fromkeys((yv[0], yv[-1])):
+            geo = {k: v for k, v in {**cfg.fixed, xn: x, yn: y}.items() if k in _GEO_FIELDS}
+            try:
+                CellGeometry.from_dict(geo)
+            except (ValueError, TypeError) as exc:
+                errors.append(f"({xn} = {x:g}, {yn} = {y:g}): {exc}")
+            else:
+                return
+    raise ConfigError(f"[fixed]: no corner of the grid is a valid cell geometry; {errors[0]}")
+
+
 def _check_cost(cfg: MapConfig, max_elements: int | None) -> None:
-    """Refuse a cell map whose meshes would be too fine (before any point runs)."""
+    """Refuse a cell map whose finest mesh would be too large (before any point runs).
+
+    The estimate (:func:`pipelines.errors.check_cell_cost`) falls with both sizes, so
+    the largest mesh of the grid is the one at the smallest ``h_hinge`` and ``h_max``
+    over the swept values (or the fixed value, or the map default).
+    """
     if cfg.point != "cell":
         return
     from fitting.maps.map_points import MAP_MESH_DEFAULTS
@@ -268,10 +321,14 @@ def _check_cost(cfg: MapConfig, max_elements: int | None) -> None:
 
     sizes = {}
     for k in ("h_hinge", "h_max"):
-        v = cfg.fixed.get(k, MAP_MESH_DEFAULTS[k])
-        sizes[k] = _number(v, f"cell.{k}")
-        if not sizes[k] > 0:
-            raise ConfigError(f"cell.{k}: must be > 0, got {v!r}")
+        axis = next((ax for ax in (cfg.x, cfg.y) if ax[0] == k), None)
+        values = axis[1] if axis is not None else (cfg.fixed.get(k, MAP_MESH_DEFAULTS[k]),)
+        where = f"{'x' if axis is cfg.x else 'y'}.values" if axis is not None else f"cell.{k}"
+        nums = [_number(v, where) for v in values]
+        bad = [v for v in nums if not v > 0]
+        if bad:
+            raise ConfigError(f"{where}: {k} must be > 0, got {bad[0]!r}")
+        sizes[k] = min(nums)
     check_cell_cost(sizes["h_hinge"], sizes["h_max"], max_elements)
 
 
@@ -338,13 +395,14 @@ def run(args: argparse.Namespace) -> int:
     from fitting.maps.map_data import Axis
 
     try:
-        cfg, targets = _read_inputs(args)
+        cfg = _read_config(args)
     except (ConfigError, OSError, tomllib.TOMLDecodeError, ValueError) as exc:
         logger.error("%s: %s", args.config, exc)
         return 2
+    targets = _read_targets(args.target, cfg)  # InputError: status 2, naming --target
+    exc_cfg = _executor_config(cfg, args)  # InputError for --workers < 1
     out: Path = args.out
-    shutil.copyfile(args.config, out / "config.toml")
-    exc_cfg = _executor_config(cfg, args)
+    _copy_config(args.config, out / "config.toml")
     try:
         executor = make_executor(exc_cfg["kind"], exc_cfg["workers"], exc_cfg["address"])
     except (ValueError, OSError) as exc:  # DesignMapError, unreachable scheduler
@@ -357,28 +415,73 @@ def run(args: argparse.Namespace) -> int:
 
 
 # -- the steps of run ----------------------------------------------------------------------
-def _read_inputs(args: argparse.Namespace) -> tuple[MapConfig, dict[str, float]]:
-    """The checked config and ``--target`` values; raises on bad input, before any work."""
+def _read_config(args: argparse.Namespace) -> MapConfig:
+    """The checked config (its cell settings and mesh cost too); raises before any work."""
     cfg = load_config(args.config)
-    targets = {}
-    for t in args.target:
-        k, _, v = t.partition("=")
-        targets[k.strip()] = float(v)
-        if not np.isfinite(targets[k.strip()]):
-            raise ConfigError(f"--target {t}: the value must be finite")
+    _check_cell_config(cfg)
     _check_cost(cfg, args.max_elements)
-    return cfg, targets
+    return cfg
+
+
+def _read_targets(given: list[str], cfg: MapConfig) -> dict[str, float]:
+    """``--target FIELD=VALUE`` as ``{field: value}``; :class:`InputError` naming the flag."""
+    from fitting.maps.map_data import FIELDS
+
+    targets: dict[str, float] = {}
+    for t in given:
+        k, eq, v = (part.strip() for part in t.partition("="))
+        if not eq or not k:
+            raise InputError(f"--target {t!r}: expected FIELD=VALUE, e.g. --target W_s=6000")
+        if k not in FIELDS:
+            raise InputError(f"--target {t!r}: {k!r} is not a map field; known: "
+                             f"{', '.join(FIELDS)}")
+        try:
+            targets[k] = float(v)
+        except ValueError:
+            raise InputError(f"--target {t!r}: the value {v!r} is not a number") from None
+        if not math.isfinite(targets[k]):
+            raise InputError(f"--target {t!r}: the value must be finite")
+    if targets and min(len(cfg.x[1]), len(cfg.y[1])) < 2:
+        raise InputError("--target: the inverse needs at least two values on each axis "
+                         f"(x has {len(cfg.x[1])}, y has {len(cfg.y[1])})")
+    return targets
+
+
+def _copy_config(src: Path, dst: Path) -> None:
+    """``OUT/config.toml``: the config as read (nothing to do when it is that file).
+
+    Written as a new file (:func:`core.jsonio.atomic_write_text`): a link at ``dst`` is
+    replaced, never followed.
+    """
+    from core.jsonio import atomic_write_text
+
+    text = Path(src).read_text(encoding="utf-8")
+    if dst.is_file() and not dst.is_symlink() and dst.resolve() == Path(src).resolve():
+        return  # resuming from the sweep's own copy
+    atomic_write_text(dst, text)
 
 
 def _executor_config(cfg: MapConfig, args: argparse.Namespace) -> dict[str, Any]:
-    """The config's ``[executor]`` with the command line's overrides."""
+    """The config's ``[executor]`` with the command line's overrides, workers capped.
+
+    ``--workers`` must be >= 1; a local pool is capped at the cores this process may use
+    (:func:`pipelines.errors.cap_workers`, with a note on the log).
+    """
+    from pipelines.errors import cap_workers
+
     exc_cfg = dict(cfg.executor)
     if args.executor:
         exc_cfg["kind"] = args.executor
-    if args.workers:
+    if args.workers is not None:
+        if args.workers < 1:
+            raise InputError(f"--workers: need an integer >= 1, got {args.workers}")
         exc_cfg["workers"] = args.workers
     if args.scheduler:
         exc_cfg["address"] = args.scheduler
+    local = not exc_cfg.get("address") and exc_cfg.get("kind") in ("process", "thread")
+    if local and exc_cfg.get("workers") is not None:
+        flag = "--workers" if args.workers is not None else "executor.workers"
+        exc_cfg["workers"] = cap_workers(int(exc_cfg["workers"]), flag)
     return exc_cfg
 
 

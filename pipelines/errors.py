@@ -52,7 +52,10 @@ __all__ = [
     "InputError",
     "Interrupted",
     "SignalInterrupt",
+    "available_cores",
+    "cap_workers",
     "check_cell_cost",
+    "check_cell_job_cost",
     "check_finite",
     "check_out_dir",
     "command",
@@ -154,6 +157,43 @@ def check_cell_cost(h_hinge: float, h_max: float, max_elements: int | None = Non
             f"h_hinge = {h_hinge:g}, h_max = {h_max:g}: the cell mesh would have about {n:,} "
             f"triangles, more than the limit {limit:,} (the default mesh has about 4,300; "
             f"raise the limit with {flag} N if you mean it)")
+    return n
+
+
+def check_cell_job_cost(job: Any, where: str, max_elements: int | None = None,
+                        flag: str = "--max-elements") -> int:
+    """:func:`check_cell_cost` of a :class:`cellfea.job.CellJob`, the message led by ``where``.
+
+    For every command that builds cell jobs from a file (``samm run``'s ``[[cells]]``
+    tables): call it for each job before the first FEA.
+    """
+    try:
+        return check_cell_cost(job.mesh.h_hinge, job.mesh.h_max, max_elements, flag)
+    except InputError as exc:
+        raise InputError(f"{where}.mesh: {exc}") from exc
+
+
+def available_cores() -> int:
+    """Cores this process may run on (its CPU affinity where the system has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # no affinity (macOS, Windows)
+        return max(1, os.cpu_count() or 1)
+
+
+def cap_workers(n: int, flag: str = "--workers") -> int:
+    """``n`` worker processes, at most :func:`available_cores` (a note on the log when capped).
+
+    More processes than cores only share the cores (each cell FEA runs single-threaded)
+    and multiply the memory. Raises :class:`InputError` for ``n < 1``.
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise InputError(f"{flag}: need an integer >= 1, got {n!r}")
+    cores = available_cores()
+    if n > cores:
+        logger.warning("%s %d: capped at %d, the cores this process may use (more processes "
+                       "would only share them)", flag, n, cores)
+        return cores
     return n
 
 

@@ -47,6 +47,7 @@ __all__ = [
     "analytic_well",
     "cell_job",
     "cell_point",
+    "check_cell_settings",
     "kinematic_point",
 ]
 
@@ -176,22 +177,10 @@ def _time_limit(seconds: float) -> Iterator[None]:
         signal.signal(signal.SIGALRM, old)
 
 
-def cell_job(params: dict[str, Any]) -> tuple[CellJob, dict[str, Any]]:
-    """The :class:`cellfea.job.CellJob` of a cell point, and the point's own settings.
+def _split(params: dict[str, Any]) -> tuple[dict[str, Any], ...]:
+    """``(geometry, mesh, solver, settings)`` tables of flat point parameters.
 
-    Parameters
-    ----------
-    params
-        Flat parameters: geometry fields, mesh and solver settings, ``material``,
-        ``eps_max``, ``backward``, ``eps_min_backward``, ``timeout_s``,
-        ``on_solver_error`` (see :func:`cell_point`).
-
-    Returns
-    -------
-    tuple
-        The job (unset values: :data:`MAP_MESH_DEFAULTS` and ``_CELL_DEFAULTS``, then
-        the :class:`~cellfea.job.CellJob` defaults) and ``{"timeout_s",
-        "on_solver_error"}``.
+    Raises ``ValueError`` naming an unknown key or a bad ``on_solver_error``.
     """
     geo: dict[str, Any] = {}
     mesh: dict[str, Any] = dict(MAP_MESH_DEFAULTS)
@@ -215,19 +204,71 @@ def cell_job(params: dict[str, Any]) -> tuple[CellJob, dict[str, Any]]:
     policy = settings["on_solver_error"]
     if policy not in ("fail", "keep"):
         raise ValueError(f"cell_point: on_solver_error must be 'fail' or 'keep', got {policy!r}")
-    job = CellJob(
-        geometry=CellGeometry.from_dict(geo),
-        material=Material.preset(str(settings["material"])),
-        mesh=MeshSpec(**mesh),
-        solver=SolverOptions(**solver),
-        sweep=SweepSpec(
-            eps_max=float(settings["eps_max"]),
-            backward=bool(settings["backward"]),
-            eps_min_backward=float(settings["eps_min_backward"]),
-            handover=False,  # a map point records features, not mu: skip the shear solves
-        ),
+    return geo, mesh, solver, settings
+
+
+def _settings_job(mesh: dict[str, Any], solver: dict[str, Any], settings: dict[str, Any]
+                  ) -> tuple[Material, MeshSpec, SolverOptions, SweepSpec, dict[str, Any]]:
+    """Everything of a point's job but its geometry (``ValueError`` / ``TypeError``)."""
+    material = Material.preset(str(settings["material"]))
+    sweep = SweepSpec(
+        eps_max=float(settings["eps_max"]),
+        backward=bool(settings["backward"]),
+        eps_min_backward=float(settings["eps_min_backward"]),
+        handover=False,  # a map point records features, not mu: skip the shear solves
     )
-    return job, {"timeout_s": float(settings["timeout_s"]), "on_solver_error": policy}
+    own = {"timeout_s": float(settings["timeout_s"]),
+           "on_solver_error": settings["on_solver_error"]}
+    return material, MeshSpec(**mesh), SolverOptions(**solver), sweep, own
+
+
+def check_cell_settings(params: dict[str, Any]) -> None:
+    """Check a cell point's parameters except its geometry, without running anything.
+
+    Unknown keys, a material that is no preset, mesh and solver settings and the sweep
+    (``eps_max``, ``eps_min_backward``) are checked as :func:`cell_job` builds them: a
+    sweep calls this before any point, so that a typo in a config is bad input, not a
+    grid of failed (and cached) points. The geometry is left to the point: its
+    parameters are what a map sweeps, and a combination that does not exist is a
+    failed point.
+
+    Raises
+    ------
+    ValueError
+        Naming the key and what is allowed (a ``TypeError`` of a wrongly typed value
+        is raised as a ``ValueError`` naming the keys given).
+    """
+    _, mesh, solver, settings = _split(params)
+    try:
+        _settings_job(mesh, solver, settings)
+    except TypeError as exc:
+        keys = sorted(set(params) - _GEO_FIELDS)
+        raise ValueError(f"cell_point: a setting of the wrong type among {keys}: {exc}"
+                         ) from exc
+
+
+def cell_job(params: dict[str, Any]) -> tuple[CellJob, dict[str, Any]]:
+    """The :class:`cellfea.job.CellJob` of a cell point, and the point's own settings.
+
+    Parameters
+    ----------
+    params
+        Flat parameters: geometry fields, mesh and solver settings, ``material``,
+        ``eps_max``, ``backward``, ``eps_min_backward``, ``timeout_s``,
+        ``on_solver_error`` (see :func:`cell_point`).
+
+    Returns
+    -------
+    tuple
+        The job (unset values: :data:`MAP_MESH_DEFAULTS` and ``_CELL_DEFAULTS``, then
+        the :class:`~cellfea.job.CellJob` defaults) and ``{"timeout_s",
+        "on_solver_error"}``.
+    """
+    geo, mesh, solver, settings = _split(params)
+    material, mesh_spec, options, sweep, own = _settings_job(mesh, solver, settings)
+    job = CellJob(geometry=CellGeometry.from_dict(geo), material=material, mesh=mesh_spec,
+                  solver=options, sweep=sweep)
+    return job, own
 
 
 def cell_point(params: dict[str, Any]) -> dict[str, Any]:
