@@ -24,9 +24,9 @@ a killed sweep resumes where it stopped. A point that raises is recorded with it
 
 from __future__ import annotations
 
+import contextlib
 import logging
-import os
-import socket
+import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -57,7 +57,7 @@ from fitting.maps.map_data import (
     axis,
 )
 from fitting.maps.map_data import SCHEMA as SCHEMA
-from fitting.maps.point_cache import PointCache, code_version
+from fitting.maps.point_cache import CLAIM_STALE_S, ClaimOwner, PointCache, code_version
 from fitting.maps.trends import map_trends
 
 __all__ = [
@@ -83,6 +83,7 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 CLAIM_POLL_S = 0.5  # how often a sweep looks for points another sweep is computing [s]
+WAIT_LOG_S = 30.0  # [s] how often a waiting sweep says on the log what it waits for
 
 
 @dataclass(frozen=True)
@@ -165,8 +166,12 @@ def _compute(
     outcomes: dict[tuple[int, int], PointOutcome],
     on_point: Callable[[PointOutcome, int, int], None] | None,
     total: int,
+    owner: ClaimOwner | None = None,
 ) -> tuple[int, int]:
-    """Run the ``todo`` points into ``outcomes`` (and the cache); ``(n_computed, n_failed)``."""
+    """Run the ``todo`` points into ``outcomes`` (and the cache); ``(n_computed, n_failed)``.
+
+    ``owner``: the sweep whose claims are released as the points finish.
+    """
     n_computed = n_failed = 0
     if not todo:
         return 0, 0
@@ -183,7 +188,7 @@ def _compute(
         if cache is not None:
             if rec.cacheable:
                 cache.put(params, rec)
-            cache.release(params)
+            cache.release(params, owner)
         if on_point is not None:
             on_point(out, len(outcomes), total)
     return n_computed, n_failed
@@ -203,7 +208,7 @@ class _Claimed:
 
     fn: PointFunction
     cache: PointCache
-    owner: tuple[str, int]
+    owner: ClaimOwner
     retry_failed: bool = False
 
     def __call__(self, params: dict[str, Any]) -> dict[str, Any]:
@@ -226,12 +231,14 @@ def _claim_and_compute(
     on_point: Callable[[PointOutcome, int, int], None] | None,
     total: int,
     retry_failed: bool = False,
+    owner: ClaimOwner | None = None,
 ) -> tuple[int, int, int]:
     """Compute the ``todo`` points this sweep can claim; wait for those another sweep holds.
 
     Returns ``(n_computed, n_failed, n_shared)``, ``n_shared``: points another sweep on the
     same cache computed. A point whose claim is released without a result (the other
-    sweep was interrupted) or goes stale is claimed and computed here.
+    sweep was interrupted) or goes stale is claimed and computed here. While it waits,
+    the sweep says on the log (every :data:`WAIT_LOG_S`) how many points and whose.
     """
     n_computed = n_failed = n_shared = 0
 
@@ -244,12 +251,14 @@ def _claim_and_compute(
 
     fn: PointFunction = point_fn
     if cache is not None:
-        fn = _Claimed(point_fn, cache, (socket.gethostname(), os.getpid()), retry_failed)
+        owner = owner if owner is not None else ClaimOwner.new_sweep()
+        fn = _Claimed(point_fn, cache, owner, retry_failed)
     batch = list(todo)
+    logged = -math.inf
     while True:
         if batch:
             nc, nf = _compute(fn, ex, [(ij, params_of[ij]) for ij in batch], cache, outcomes,
-                              on_point, total)
+                              on_point, total, owner)
             n_computed, n_failed = n_computed + nc, n_failed + nf
         for ij in todo:
             if ij not in outcomes and (rec := cached(ij)) is not None:
@@ -260,7 +269,19 @@ def _claim_and_compute(
         # points whose claim was released without a result, or went stale: ours now
         batch = [ij for ij in left if cache is None or not cache.held(params_of[ij])]
         if not batch:  # the others are computing them: look again shortly
+            if time.monotonic() - logged >= WAIT_LOG_S:
+                logged = time.monotonic()
+                _log_waiting(cache, [params_of[ij] for ij in left])
             time.sleep(CLAIM_POLL_S)
+
+
+def _log_waiting(cache: PointCache | None, params: list[dict[str, Any]]) -> None:
+    """One line: how many points this sweep waits for, and which sweep holds them."""
+    holders = sorted({f"pid {h.get('pid')} on {h.get('host')}" for p in params
+                      if cache is not None and (h := cache.holder(p)) is not None})
+    logger.info("waiting for %d point(s) that another sweep on this cache is computing "
+                "(%s); its claims are taken over if its heartbeat stops for %g s",
+                len(params), ", ".join(holders[:3]) or "claims being written", CLAIM_STALE_S)
 
 
 def sweep(
@@ -328,14 +349,16 @@ def sweep(
         y.name,
     )
     ex: Executor = executor if executor is not None else LocalExecutor()
+    owner = ClaimOwner.new_sweep()
     t0 = time.perf_counter()
     try:
-        counts = _claim_and_compute(point_fn, ex, todo, params_of, cache, cached, outcomes,
-                                    on_point, total, retry_failed)
+        with cache.alive(owner) if cache is not None else contextlib.nullcontext():
+            counts = _claim_and_compute(point_fn, ex, todo, params_of, cache, cached,
+                                        outcomes, on_point, total, retry_failed, owner)
     finally:  # claims released (and our executor closed) whatever happened
         if cache is not None:
             for ij in todo:
-                cache.release(params_of[ij])
+                cache.release(params_of[ij], owner)
         if executor is None:
             ex.close()
     if counts[2]:

@@ -10,7 +10,11 @@ changes every key, and results of older code are recomputed, never served.
   :class:`~fitting.maps.executors.PointRecord`), read back into the type and validated;
   a malformed file is recomputed. A point being computed has a claim file
   (:meth:`PointCache.claim`), so that two sweeps on one cache share the points instead
-  of both computing every one.
+  of both computing every one. A claim names its sweep (:class:`ClaimOwner`: host, boot
+  id, pid, the process's start time and a random sweep id), and the sweep keeps a
+  heartbeat file (:meth:`PointCache.alive`) fresh while it runs: a claim whose sweep's
+  heartbeat is older than :data:`CLAIM_STALE_S`, or whose process is gone or is another
+  process with the same pid, is stale and taken over.
 - :class:`CellCache`: one folder per cell job (``curve.npz/json``, ``mesh.vtu``,
   ``fea.json``), written as a whole (a temporary folder, then renamed).
 
@@ -25,12 +29,15 @@ import importlib
 import json
 import logging
 import os
+import secrets
 import shutil
 import socket
+import threading
 import time
 import zipfile
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -45,8 +52,11 @@ from fitting.maps.executors import PointRecord
 
 __all__ = [
     "CELL_JOB",
+    "CLAIM_HEARTBEAT_S",
+    "CLAIM_STALE_S",
     "CachedCell",
     "CellCache",
+    "ClaimOwner",
     "PointCache",
     "atomic_write_text",
     "cache_key",
@@ -58,7 +68,10 @@ logger = logging.getLogger(__name__)
 
 CELL_JOB = "cellfea.job.run_cell"  # what computes a CellCache entry
 CELL_PACKAGES = ("cellfea",)  # whose sources a cell curve depends on
-CLAIM_STALE_S = 6 * 3600.0  # a claim older than this is stale even if its process lives
+CLAIM_HEARTBEAT_S = 5.0  # [s] a running sweep touches its heartbeat file this often
+CLAIM_STALE_S = 60.0  # [s] a claim whose sweep's heartbeat is older than this is stale
+CLAIM_GRACE_S = 10.0  # [s] a claim file that cannot be read yet (being written) is kept
+_LIVE_SWEEPS: set[str] = set()  # sweep ids of this process that are running
 ENTRY_FILES = ("curve.npz", "curve.json", "mesh.vtu", "fea.json")  # of a CellCache entry
 
 
@@ -171,45 +184,162 @@ class PointCache:
         """Claim file of the point ``params`` (``<key>.claim``)."""
         return self.root / f"{self.key(params)}.claim"
 
+    def heartbeat_path(self, owner: ClaimOwner) -> Path:
+        """Heartbeat file of the sweep ``owner`` (``<sweep id>.sweep``)."""
+        return self.root / f"{owner.sweep}.sweep"
+
+    @contextmanager
+    def alive(self, owner: ClaimOwner, period_s: float = CLAIM_HEARTBEAT_S
+              ) -> Iterator[None]:
+        """While inside, ``owner``'s heartbeat file is touched every ``period_s`` seconds.
+
+        The sweep ``owner`` runs inside: its claims are live while its heartbeat is
+        fresher than :data:`CLAIM_STALE_S` (a killed or hung sweep stops touching it; its
+        claims are then taken over). The file is removed on exit.
+        """
+        hb = self.heartbeat_path(owner)
+        self.root.mkdir(parents=True, exist_ok=True)
+        for old in self.root.glob("*.sweep"):  # of killed sweeps, long dead
+            if (age := _age(old)) is not None and age > 100 * CLAIM_STALE_S:
+                old.unlink(missing_ok=True)
+        write_json(hb, owner.to_dict())
+        _LIVE_SWEEPS.add(owner.sweep)
+        stop = threading.Event()
+
+        def beat() -> None:
+            while not stop.wait(period_s):
+                try:
+                    os.utime(hb)
+                except FileNotFoundError:  # removed by someone: write it again
+                    write_json(hb, owner.to_dict())
+                except OSError as exc:  # pragma: no cover - a cache that went away
+                    logger.warning("sweep heartbeat %s: %s", hb, exc)
+
+        thread = threading.Thread(target=beat, name=f"sweep-heartbeat-{owner.sweep}",
+                                  daemon=True)
+        thread.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            thread.join(timeout=2 * period_s)
+            _LIVE_SWEEPS.discard(owner.sweep)
+            hb.unlink(missing_ok=True)
+
     def claim(self, params: Mapping[str, Any], stale_s: float = CLAIM_STALE_S,
-              owner: tuple[str, int] | None = None) -> bool:
+              owner: ClaimOwner | None = None) -> bool:
         """Claim the point for a sweep; ``False`` if another live sweep holds it.
 
         The claim is a file created with ``O_CREAT | O_EXCL`` (atomic on local and NFSv3+
-        file systems) holding the owner's host, pid and time; ``owner`` is the sweep's
-        ``(host, pid)`` (default: this process), so that a pool worker claims for its
-        sweep. A claim is stale, and taken over, when its process is gone (same host) or
-        it is older than ``stale_s``.
+        file systems) holding its :class:`ClaimOwner` and the time; ``owner`` is the
+        sweep's (default: :meth:`ClaimOwner.of_this_process`), so that a pool worker
+        claims for its sweep. A claim held by another live sweep is kept; a stale one
+        (see :func:`claim_is_stale`) is taken over.
         """
-        host, pid = owner if owner is not None else (socket.gethostname(), os.getpid())
+        owner = owner if owner is not None else ClaimOwner.of_this_process()
         p = self.claim_path(params)
         self.root.mkdir(parents=True, exist_ok=True)
         for _ in range(2):
             try:
-                fd = os.open(p, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+                fd = os.open(p, os.O_CREAT | os.O_EXCL | os.O_WRONLY | _NOFOLLOW, 0o644)
             except FileExistsError:
-                if not _stale(p, stale_s):
+                why = claim_is_stale(p, stale_s, self)
+                if not why:
                     return False
-                logger.warning("taking over the stale claim %s", p)
+                logger.warning("taking over the claim %s: %s", p, why)
                 p.unlink(missing_ok=True)
                 continue
             with os.fdopen(fd, "w") as fh:
-                json.dump({"host": host, "pid": pid, "time": time.time()}, fh)
+                json.dump({**owner.to_dict(), "time": time.time()}, fh)
             return True
         return False
 
-    def release(self, params: Mapping[str, Any], owner: tuple[str, int] | None = None) -> None:
+    def release(self, params: Mapping[str, Any], owner: ClaimOwner | None = None) -> None:
         """Remove the claim of ``params`` if ``owner`` (default: this process) holds it."""
-        host, pid = owner if owner is not None else (socket.gethostname(), os.getpid())
+        owner = owner if owner is not None else ClaimOwner.of_this_process()
         p = self.claim_path(params)
         info = _claim_info(p)
-        if info is not None and info.get("pid") == pid and info.get("host") == host:
+        if info is not None and owner.holds(info):
             p.unlink(missing_ok=True)
 
     def held(self, params: Mapping[str, Any], stale_s: float = CLAIM_STALE_S) -> bool:
         """Whether a live sweep holds the claim of ``params`` (any sweep, this one too)."""
         p = self.claim_path(params)
-        return p.exists() and not _stale(p, stale_s)
+        return p.exists() and not claim_is_stale(p, stale_s, self)
+
+    def holder(self, params: Mapping[str, Any]) -> dict[str, Any] | None:
+        """The claim record of ``params`` (host, pid, sweep, ...), ``None`` if unclaimed."""
+        return _claim_info(self.claim_path(params))
+
+
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+
+
+@dataclass(frozen=True)
+class ClaimOwner:
+    """Who holds a claim: one sweep of one process on one machine.
+
+    A pid alone is no identity: after a SIGKILL or a restarted container the same pid
+    may be a live, unrelated process, or this very sweep. ``boot_id`` and ``start`` (the
+    process's start time since boot, in clock ticks) tell a reused pid from its first
+    owner, and ``sweep`` (random, one per sweep) tells two sweeps of one process apart.
+
+    Attributes
+    ----------
+    host
+        Host name.
+    pid
+        Process id of the sweep.
+    boot_id
+        The kernel's boot id (``/proc/sys/kernel/random/boot_id``; ``""`` where none).
+    start
+        The process's start time (``/proc/PID/stat`` field 22; ``""`` where unknown).
+    sweep
+        A random id of the sweep (``""``: any sweep of this process).
+    """
+
+    host: str
+    pid: int
+    boot_id: str = ""
+    start: str = ""
+    sweep: str = ""
+
+    @classmethod
+    def of_this_process(cls, sweep: str = "") -> ClaimOwner:
+        """The owner of claims made by this process (with a sweep id when given)."""
+        pid = os.getpid()
+        return cls(socket.gethostname(), pid, _boot_id(), _start_time(pid), sweep)
+
+    @classmethod
+    def new_sweep(cls) -> ClaimOwner:
+        """The owner of a new sweep of this process (a fresh random sweep id)."""
+        return cls.of_this_process(secrets.token_hex(8))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The claim file's owner fields."""
+        return asdict(self)
+
+    def holds(self, info: Mapping[str, Any]) -> bool:
+        """Whether the claim record ``info`` is this owner's."""
+        return (info.get("host") == self.host and info.get("pid") == self.pid
+                and info.get("sweep", "") == self.sweep
+                and info.get("start", "") == self.start)
+
+
+def _boot_id() -> str:
+    try:
+        return Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    except OSError:
+        return ""
+
+
+def _start_time(pid: int) -> str:
+    """Start time of process ``pid`` since boot (clock ticks), ``""`` if unknown or gone."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        return stat.rsplit(")", 1)[1].split()[19]  # field 22 (after pid, comm, state)
+    except (OSError, IndexError):
+        return ""
 
 
 def _claim_info(p: Path) -> dict[str, Any] | None:
@@ -230,22 +360,49 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def _stale(p: Path, stale_s: float) -> bool:
-    """Whether the claim file ``p`` belongs to no live sweep."""
+def _age(p: Path) -> float | None:
+    """Seconds since ``p`` was modified; ``None`` if it does not exist."""
     try:
-        age = time.time() - p.stat().st_mtime
+        return time.time() - p.stat().st_mtime
     except FileNotFoundError:
-        return True  # released meanwhile
-    if age > stale_s:
-        return True
+        return None
+
+
+def claim_is_stale(p: Path, stale_s: float = CLAIM_STALE_S, cache: PointCache | None = None
+                   ) -> str:
+    """Why the claim file ``p`` belongs to no live sweep; ``""`` when a live sweep holds it.
+
+    Stale: released meanwhile; unreadable and older than :data:`CLAIM_GRACE_S`; its
+    process is gone, or its pid now names another process (another start time), or
+    names this process whose sweep has ended; its sweep's heartbeat (``cache``'s
+    :meth:`PointCache.heartbeat_path`) is older than ``stale_s``, or missing while the
+    claim itself is older than ``stale_s``.
+    """
+    age = _age(p)
+    if age is None:
+        return "released meanwhile"
     info = _claim_info(p)
     if info is None:  # being written, or garbage: stale once it is a few seconds old
-        return age > 10.0
-    pid = info.get("pid")
-    if info.get("host") == socket.gethostname() and isinstance(pid, int) and \
-            not isinstance(pid, bool):
-        return not _pid_alive(pid)
-    return False
+        return f"unreadable for {age:.0f} s" if age > CLAIM_GRACE_S else ""
+    pid, host = info.get("pid"), info.get("host")
+    boot = info.get("boot_id", "")
+    if (host == socket.gethostname() and (not boot or boot == _boot_id())
+            and isinstance(pid, int) and not isinstance(pid, bool)):
+        start = str(info.get("start", ""))
+        if not _pid_alive(pid):
+            return f"its process {pid} is gone"
+        if start and _start_time(pid) not in ("", start):
+            return f"pid {pid} is another process now (started at another time)"
+        sweep = info.get("sweep", "")
+        if pid == os.getpid() and start == _start_time(pid) and sweep and \
+                sweep not in _LIVE_SWEEPS:
+            return "this process holds it for a sweep that has ended"
+    sweep = info.get("sweep", "")
+    hb = cache.root / f"{sweep}.sweep" if cache is not None and sweep else None
+    hb_age = _age(hb) if hb is not None else None
+    if hb_age is None:  # no heartbeat to go by: the claim's own age
+        return f"no heartbeat and {age:.0f} s old" if age > stale_s else ""
+    return f"its sweep's heartbeat is {hb_age:.0f} s old" if hb_age > stale_s else ""
 
 
 @dataclass(frozen=True)
