@@ -9,6 +9,12 @@ elastic-limit report
 (:func:`cellfea.limits.elastic_limit_check`) and, optionally, the lowest-branch probe at
 the open well (:func:`cellfea.branches.lowest_open_well`). ``samm cell`` calls it after
 the solve.
+
+:class:`HandoverRecord` is what the continuum takes of it (Eq. 5's mu at the closed state
+and the open well, the cell size ``L``, the fraction of the elastic limit used): built
+from a :class:`Handover` (:attr:`Handover.record`), from a stored curve
+(:meth:`HandoverRecord.from_curve`) or from a ``double_well.json`` hand-over table
+(:meth:`HandoverRecord.from_dict`).
 """
 
 from __future__ import annotations
@@ -16,7 +22,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -32,9 +38,88 @@ if TYPE_CHECKING:
     from cellfea.geometry import CellGeometry
     from cellfea.states import PathStates
 
-__all__ = ["Handover", "cell_handover"]
+__all__ = ["Handover", "HandoverRecord", "cell_handover"]
 
 logger = logging.getLogger(__name__)
+
+
+#: units of the record's dimensional fields, as its table form states them
+HANDOVER_UNITS: dict[str, str] = {"mu_closed": "Pa", "mu_open": "Pa", "L": "m"}
+
+
+@dataclass(frozen=True)
+class HandoverRecord:
+    """What a cell hands the continuum besides chi.
+
+    Attributes
+    ----------
+    mu_closed, mu_open
+        Eq. 5's ``mu`` [Pa] at the closed state and at the open well (``None``: none known,
+        e.g. a monostable cell has no open well).
+    L
+        The cell size [m] (:attr:`cellfea.geometry.CellGeometry.L`), ``None`` if unknown.
+    elastic_limit_used
+        The fraction of the material's elastic limit used along the path
+        (:attr:`cellfea.limits.LimitReport.used`; below 1: elastic), ``None`` without one.
+    elastic_limit_exceeded
+        Whether the path exceeds the elastic limit (``None``: not checked).
+    """
+
+    mu_closed: float | None
+    mu_open: float | None
+    L: float | None
+    elastic_limit_used: float | None = None
+    elastic_limit_exceeded: bool | None = None
+
+    def mu(self, state: str) -> float | None:
+        """``mu`` [Pa] of ``state``: ``"closed"`` or ``"open"``."""
+        if state not in ("closed", "open"):
+            raise ValueError(f"state: 'closed' or 'open', got {state!r}")
+        return self.mu_closed if state == "closed" else self.mu_open
+
+    def to_dict(self) -> dict[str, Any]:
+        """Table form (``double_well.json``'s ``handover``, the run report's)."""
+        return {"mu_closed": self.mu_closed, "mu_open": self.mu_open, "L": self.L,
+                "units": dict(HANDOVER_UNITS), "elastic_limit_used": self.elastic_limit_used,
+                "elastic_limit_exceeded": self.elastic_limit_exceeded}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> HandoverRecord:
+        """Read :meth:`to_dict`'s table.
+
+        Files written before the name ``elastic_limit_used`` hold the same number as
+        ``elastic_limit_margin``.
+        """
+        def num(key: str) -> float | None:
+            return None if d.get(key) is None else float(d[key])
+
+        used = d.get("elastic_limit_used", d.get("elastic_limit_margin"))
+        return cls(mu_closed=num("mu_closed"), mu_open=num("mu_open"), L=num("L"),
+                   elastic_limit_used=None if used is None else float(used),
+                   elastic_limit_exceeded=d.get("elastic_limit_exceeded"))
+
+    @classmethod
+    def from_curve(cls, curve: EnergyCurve) -> HandoverRecord | None:
+        """The record a stored curve carries; ``None`` when it has no hand-over.
+
+        From :attr:`EnergyCurve.homogenised` (written by :func:`cell_handover`).
+        """
+        return cls.from_homogenised(curve.homogenised, curve.geometry)
+
+    @classmethod
+    def from_homogenised(cls, homogenised: dict[str, Any], geometry: Any
+                         ) -> HandoverRecord | None:
+        """:meth:`from_curve` of the curve's ``homogenised`` and ``geometry`` tables."""
+        if not homogenised or homogenised.get("mu_closed") is None:
+            return None
+        L = geometry.get("L") if isinstance(geometry, dict) else None
+        lim = homogenised.get("elastic_limit") or {}
+        used = lim.get("used", lim.get("margin"))  # curves before the name "used"
+        return cls(mu_closed=float(homogenised["mu_closed"]),
+                   mu_open=None if homogenised.get("mu_open") is None
+                   else float(homogenised["mu_open"]),
+                   L=None if L is None else float(L),
+                   elastic_limit_used=used, elastic_limit_exceeded=lim.get("exceeded"))
 
 
 @dataclass(frozen=True)
@@ -45,6 +130,16 @@ class Handover:
     mu: CellMu
     limit: LimitReport
     lowest: LowestWell | None
+
+    @property
+    def record(self) -> HandoverRecord:
+        """What the continuum takes of it: mu closed and open, the cell's L, the limit."""
+        geo = self.curve.geometry
+        L = geo.get("L") if isinstance(geo, dict) else None
+        return HandoverRecord(mu_closed=self.mu.mu_closed, mu_open=self.mu.mu_open,
+                              L=None if L is None else float(L),
+                              elastic_limit_used=self.limit.used,
+                              elastic_limit_exceeded=self.limit.exceeded)
 
 
 def cell_handover(

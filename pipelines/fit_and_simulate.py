@@ -63,9 +63,7 @@ input.
 from __future__ import annotations
 
 import argparse
-import copy
 import dataclasses
-import json
 import logging
 import math
 import shutil
@@ -77,46 +75,38 @@ from typing import Any
 
 import numpy as np
 
+from cellfea.handover import HandoverRecord
 from cellfea.job import CellJob, run_cell
 from cellfea.meshspec import MeshSpec
 from continuum.output import quantity
-from continuum.scene import SceneError, scene_from_dict
+from continuum.scene import Scene, SceneError
 from continuum.simulate import RunStatus, simulate
-from core.jsonio import write_json
+from core.jsonio import jsonable, write_json
 from core.provenance import Provenance, samm_version
 from fitting import DoubleWell
 from fitting.fit import CHI_PER_W, CONVENTION, FitError, FitSpec, fit
 from fitting.maps import CellCache, LocalExecutor
 from fitting.samples import EnvelopeSamples
 from pipelines.errors import command
-from pipelines.run_config import (  # noqa: F401  (re-exported: the module's reading API)
-    DEFAULT_FIT,
-    HANDOVER_DEFAULTS,
-    MU_STATES,
-    SAFE_NAME,
-    SCHEMA,
+from pipelines.run_config import (
+    CellEntry,
+    CellSource,
+    Pipeline,
     PipelineError,
-    _check_fit,
-    _check_handover,
-    _check_keys,
     default_pipeline_path,
     load_pipeline,
 )
-from pipelines.run_handover import _apply_handover, _cell_handover, _sim_record
-from pipelines.run_report import (  # noqa: F401  (re-exported: the report's columns)
-    CELL_COLUMNS,
-    CHAIN_COLUMNS,
-    FIT_COLUMNS,
-    SIM_KEYS,
-    UNITS,
-    _chain_row,
-    _fit_spec,
-    _fmt,
-    _head,
-    _markdown,
+from pipelines.run_handover import (
+    CellResult,
+    build_scene,
+    simulation_record,
+    with_mu_state,
 )
+from pipelines.run_report import markdown_report
 
-__all__ = ["PipelineError", "add_parser", "default_pipeline_path", "main", "run", "run_pipeline"]
+__all__ = ["FEA_DEFAULTS", "FEA_MESH_DEFAULTS", "PipelineError", "add_parser",
+           "default_pipeline_path", "fea_job", "fit_cell", "main", "run", "run_fea",
+           "run_pipeline"]
 
 logger = logging.getLogger(__name__)
 
@@ -131,22 +121,27 @@ FEA_DEFAULTS: dict[str, Any] = {"material": "latex", "eps_max": 0.35, "backward"
 FEA_MESH_DEFAULTS: dict[str, Any] = dataclasses.asdict(MeshSpec.preset("ungraded"))
 
 
-def _fea_job(cell: dict[str, Any], smoke: bool, where: str = "cell") -> CellJob:
-    """The :class:`cellfea.job.CellJob` of a ``[[cells]]`` entry with ``geometry``."""
-    s = {k: cell.get(k, v) for k, v in FEA_DEFAULTS.items()}
+def fea_job(cell: CellEntry, smoke: bool) -> CellJob:
+    """The :class:`cellfea.job.CellJob` of a ``geometry`` cell (errors name ``cells.NAME``).
+
+    Unset values: :data:`FEA_DEFAULTS` and :data:`FEA_MESH_DEFAULTS`, then the job's own.
+    ``smoke``: a tiny P1 mesh on the same strain path.
+    """
+    where = f"cells.{cell.name}"
+    s = {k: cell.fea.get(k, v) for k, v in FEA_DEFAULTS.items()}
     for key in ("mesh", "solver"):
-        if not isinstance(cell.get(key, {}), dict):
+        if not isinstance(cell.fea.get(key, {}), dict):
             raise PipelineError(f"{where}.{key}: expected a table, got "
-                                f"{type(cell[key]).__name__}")
-    mesh = {**FEA_MESH_DEFAULTS, **cell.get("mesh", {})}
-    solver = dict(cell.get("solver", {}))
+                                f"{type(cell.fea[key]).__name__}")
+    mesh = {**FEA_MESH_DEFAULTS, **cell.fea.get("mesh", {})}
+    solver = dict(cell.fea.get("solver", {}))
     if smoke:  # a tiny P1 mesh on the same strain path: still bistable (P1 hinges are
         # about 3x too stiff, so chi_s is too), it checks the plumbing, not the numbers
         mesh.update(h_hinge=2.0, h_max=0.3, h_corner=None)  # corners on 2 c make slivers
         solver.update(order=1)
     try:
         return CellJob.from_dict({
-            "geometry": cell.get("geometry", {}), "material": s["material"], "mesh": mesh,
+            "geometry": cell.value, "material": s["material"], "mesh": mesh,
             "solver": solver, "sweep": {"eps_max": s["eps_max"], "backward": s["backward"],
                                         "eps_min_backward": s["eps_min_backward"]}})
     except (ValueError, TypeError) as exc:
@@ -172,7 +167,7 @@ def _precompute_fea(jobs_todo: list[CellJob], cache: CellCache, jobs: int) -> se
     """Solve the uncached cells, ``jobs`` at a time; returns the entries written now.
 
     One cell, or ``jobs = 1``, runs in this process. A cell that fails in a worker is
-    left to :func:`_run_fea`, which solves it again here so that its error surfaces.
+    left to :func:`run_fea`, which solves it again here so that its error surfaces.
     """
     if len(jobs_todo) < 2 or jobs < 2:
         return set()
@@ -191,12 +186,13 @@ def _precompute_fea(jobs_todo: list[CellJob], cache: CellCache, jobs: int) -> se
     return done
 
 
-def _run_fea(job: CellJob, cell_dir: Path, cache: CellCache,
-             fresh: Collection[Path] = ()) -> tuple[Any, dict[str, Any]]:
-    """The cell's EnergyCurve, from the cache when the same job ran on the same code.
+def run_fea(job: CellJob, cell_dir: Path, cache: CellCache,
+            fresh: Collection[Path] = ()) -> tuple[Any, dict[str, Any]]:
+    """The cell's EnergyCurve and its record, from the cache when the same job ran before.
 
-    ``fresh``: entries that :func:`_precompute_fea` wrote in this run (reported as
-    computed, not cached).
+    The cache entry is keyed by the job and the cell FEA's code; its files are copied
+    into ``cell_dir``. ``fresh``: entries that the parallel pre-computation wrote in this
+    run (reported as computed, not cached).
     """
     entry = cache.path(job)
     info: dict[str, Any] = {"cache_key": entry.name}
@@ -219,21 +215,16 @@ def _run_fea(job: CellJob, cell_dir: Path, cache: CellCache,
     return hit.curve, info
 
 
-def _fit_spec_of(table: dict[str, Any]) -> FitSpec:
-    """The :class:`~fitting.spec.FitSpec` of a checked ``fit`` table (as ``samm fit``)."""
-    return FitSpec.from_dict(table)
-
-
-def _fit(samples: EnvelopeSamples, table: dict[str, Any]
-         ) -> tuple[DoubleWell | None, dict[str, Any]]:
-    """Fit chi = W / 3 as the ``fit`` table says; returns the well and the fit's record.
+def fit_cell(samples: EnvelopeSamples, spec: FitSpec
+             ) -> tuple[DoubleWell | None, dict[str, Any]]:
+    """Fit chi = W / 3 as ``spec`` says; returns the well (``None``: failed) and its record.
 
     The record holds the curve's features (``curve_features_W``, W units, and
     ``curve_eps_b, curve_chi_b, curve_eps_s, curve_chi_s``, chi units), the fit actually
-    used (``fit``, with its window) and its residuals (``fit_residual_rms``,
-    ``fit_residual_max`` [Pa]).
+    used (``fit``, with its window), every candidate, and the residuals
+    (``fit_residual_rms``, ``fit_residual_max`` [Pa]); ``fit_failure`` when it failed.
     """
-    cf = fit(samples, _fit_spec_of(table))
+    cf = fit(samples, spec)
     f = cf.features
     info: dict[str, Any] = {"curve_features_W": f.to_dict(), "fit": cf.spec.to_dict(),
                             "fit_candidates": [c.to_dict() for c in cf.candidates],
@@ -258,63 +249,72 @@ def _fit(samples: EnvelopeSamples, table: dict[str, Any]
     return well, info
 
 
-def _cell(cell: dict[str, Any], base: Path, out: Path, cache: CellCache, job: CellJob | None,
-          fresh: Collection[Path] = ()) -> dict[str, Any]:
-    """Compute (``job``, for a cell with ``geometry``), fit and record one cell.
+def _curve_cell(cell: CellEntry, base: Path, cell_dir: Path
+                ) -> tuple[EnvelopeSamples, dict[str, Any], HandoverRecord | None]:
+    """A ``curve`` cell's samples, record and hand-over; its curve copied to ``cell_dir``."""
+    from pipelines.fit import load_curve_samples
 
-    Returns its report entry (with ``well``).
-    """
-    name = cell["name"]
-    cell_dir = out / "cells" / name
+    path = Path(cell.value)
+    path = path if path.is_absolute() else base / path
+    samples, src = load_curve_samples(path)
+    if src.get("kind") == "EnergyCurve":
+        for suffix in (".npz", ".json"):
+            shutil.copyfile(path.with_suffix(suffix), cell_dir / f"curve{suffix}")
+    else:  # a table: its samples as an eps_vol, W table
+        np.savez(cell_dir / "curve.npz", eps_vol=np.asarray(samples.eps),
+                 W=np.asarray(samples.W))
+    h = src.get("handover")
+    return (samples, {"source": "curve", "path": str(path), "curve": src},
+            HandoverRecord.from_dict(h) if h else None)
+
+
+def _given_well(cell: CellEntry, base: Path) -> tuple[DoubleWell, dict[str, Any]]:
+    """The well of a ``file``, ``quartic`` or ``coeffs`` cell and its record."""
+    if cell.source is CellSource.FILE:
+        p = Path(cell.value)
+        return DoubleWell.load(p if p.is_absolute() else base / p), {"source": "file"}
+    return (DoubleWell(tuple(float(c) for c in cell.value), name=cell.name),
+            {"source": cell.source.value})
+
+
+def _cell(cell: CellEntry, base: Path, out: Path, cache: CellCache, job: CellJob | None,
+          fresh: Collection[Path] = ()) -> CellResult:
+    """Compute (``job``, for a ``geometry`` cell), fit and record one cell."""
+    cell_dir = out / "cells" / cell.name
     cell_dir.mkdir(parents=True, exist_ok=True)
-    rec: dict[str, Any] = {"name": name}
-    eps = W = curve = None
+    rec: dict[str, Any] = {"name": cell.name}
+    samples = None
     if job is not None:
-        curve, info = _run_fea(job, cell_dir, cache, fresh)
+        curve, info = run_fea(job, cell_dir, cache, fresh)
         rec.update(source="fea", geometry=curve.geometry, **info)
         samples = EnvelopeSamples.from_curve(curve)
-        eps, W = samples.eps, samples.W
-        well, finfo = _fit(samples, _check_fit(cell.get("fit", DEFAULT_FIT), "fit"))
-    elif "curve" in cell:
-        from pipelines.fit import load_curve_samples
-
-        path = Path(cell["curve"])
-        path = path if path.is_absolute() else base / path
-        samples, src = load_curve_samples(path)
-        eps, W = samples.eps, samples.W
-        rec.update(source="curve", path=str(path), curve=src)
-        if src.get("kind") == "EnergyCurve":
-            for suffix in (".npz", ".json"):
-                shutil.copyfile(path.with_suffix(suffix), cell_dir / f"curve{suffix}")
-        else:  # a table: its samples as an eps_vol, W table
-            np.savez(cell_dir / "curve.npz", eps_vol=np.asarray(eps), W=np.asarray(W))
-        well, finfo = _fit(samples, _check_fit(cell.get("fit", DEFAULT_FIT), "fit"))
+        handover = HandoverRecord.from_curve(curve)
+    elif cell.source is CellSource.CURVE:
+        samples, info, handover = _curve_cell(cell, base, cell_dir)
+        rec.update(info)
     else:
-        if "file" in cell:
-            p = Path(cell["file"])
-            well = DoubleWell.load(p if p.is_absolute() else base / p)
-            rec["source"] = "file"
-        else:
-            key = "quartic" if "quartic" in cell else "coeffs"
-            well = DoubleWell(tuple(float(c) for c in cell[key]), name=name)
-            rec["source"] = key
-        finfo = {}
-    rec.update(finfo)
-    rec["handover"] = _cell_handover(job, curve if job is not None else None, rec, well)
+        well, info = _given_well(cell, base)
+        rec.update(info)
+        handover = None if not well.handover else HandoverRecord.from_dict(well.handover)
+    if samples is not None:
+        well, finfo = fit_cell(samples, cell.fit or FitSpec())
+        rec.update(finfo)
+    rec["handover"] = None if handover is None else handover.to_dict()
     if well is not None:
-        well = dataclasses.replace(well, name=name, handover=rec["handover"] or well.handover)
+        well = dataclasses.replace(well, name=cell.name, handover=rec["handover"])
         well.save(cell_dir / "double_well.json")
         f = well.features
         rec.update(coeffs=list(well.coeffs), bistable=f.bistable, eps_b=f.eps_b, chi_b=f.chi_b,
                    eps_s=f.eps_s, chi_s=f.chi_s, barrier=f.barrier)
     else:
         rec.update(coeffs=None, bistable=False)
-    if eps is not None:
-        rec["W_max"] = float(np.max(W))
-        _plot_cell(cell_dir / "curve.png", name, np.asarray(eps), np.asarray(W), well)
+    if samples is not None:
+        rec["W_max"] = float(np.max(samples.W))
+        _plot_cell(cell_dir / "curve.png", cell.name, np.asarray(samples.eps),
+                   np.asarray(samples.W), well)
     write_json(cell_dir / "cell.json", rec)
-    rec["well"] = well
-    return rec
+    return CellResult(name=cell.name, source=cell.source, well=well, handover=handover,
+                      record=rec, samples=samples, fit_failure=rec.get("fit_failure"))
 
 
 # -- plots -----------------------------------------------------------------------------------------
@@ -367,29 +367,6 @@ def _plot_wells(path: Path, cells: list[dict[str, Any]]) -> None:
     plt.close(fig)
 
 
-# -- the scene and the report -------------------------------------------------------------
-def _scene_table(data: dict[str, Any], cells: dict[str, dict[str, Any]], smoke: bool
-                 ) -> dict[str, Any]:
-    t = copy.deepcopy(data["scene"])
-    for dn, d in t.get("designs", {}).items():
-        if isinstance(d, dict) and "cell" in d:
-            well = cells[d["cell"]]["well"]
-            if well is None or not well.features.bistable:
-                why = cells[d["cell"]].get("fit_failure", "its fit is monostable")
-                raise PipelineError(f"scene.designs.{dn}: cell {d['cell']!r} has no bistable "
-                                    f"double well ({why})")
-            t["designs"][dn] = {"coeffs": list(well.coeffs)}
-    if smoke and "mesh_size" in t.get("geometry", {}):  # a lattice has no mesh to coarsen
-        g = t["geometry"]
-        g["mesh_size"] = 3.0 * float(g["mesh_size"])
-    return t
-
-
-# -- the cells' hand-over (mu, L) into the scene ----------------------------------------------
-
-
-
-
 def _cells_plot(path: Path, out: Path, cells: list[dict[str, Any]]) -> None:
     plt = _mpl()
     fig, ax = plt.subplots(figsize=(5.6, 3.8), constrained_layout=True)
@@ -417,6 +394,29 @@ def _cells_plot(path: Path, out: Path, cells: list[dict[str, Any]]) -> None:
     plt.close(fig)
 
 
+def _compute_cells(pipeline: Pipeline, out: Path, cache: CellCache, smoke: bool, jobs: int
+                   ) -> tuple[list[CellResult], dict[str, Any]]:
+    """Every cell, the uncached FEAs first (``jobs`` processes); and the FEA record."""
+    fea_jobs = {c.name: fea_job(c, smoke) for c in pipeline.cells
+                if c.source is CellSource.GEOMETRY}  # all checked before any FEA
+    todo = {cache.path(j): j for j in fea_jobs.values()}
+    todo = {e: j for e, j in todo.items() if cache.get(j) is None}
+    t_fea = time.perf_counter()
+    fresh = _precompute_fea(list(todo.values()), cache, jobs)
+    fea = {"jobs": jobs, "computed": len(todo), "in_parallel": len(fresh),
+           "wall_s": time.perf_counter() - t_fea}
+    cells = [_cell(c, pipeline.base, out, cache, fea_jobs.get(c.name), fresh)
+             for c in pipeline.cells]
+    return cells, fea
+
+
+def _simulate(scene: Scene, out: Path, name: str) -> dict[str, Any]:
+    """Write ``scene_NAME.toml``, simulate into ``simulation_NAME/``; the run's record."""
+    (out / f"scene{name}.toml").write_text(scene.dumps())
+    res = simulate(scene, out / f"simulation{name}", progress=False)
+    return simulation_record(res, scene)
+
+
 def run_pipeline(path: Path, out: Path, cache: Path | None = None, smoke: bool = False,
                  jobs: int = 2) -> dict[str, Any]:
     """Run a pipeline file; returns the report (also written to ``out/report.json``).
@@ -424,66 +424,39 @@ def run_pipeline(path: Path, out: Path, cache: Path | None = None, smoke: bool =
     ``jobs``: processes for the uncached cell FEAs (they run before the fits).
     """
     t0 = time.perf_counter()
-    data = load_pipeline(path)
+    pipeline = load_pipeline(path)
     out.mkdir(parents=True, exist_ok=True)
     cache = cache if cache is not None else out / "cache"
-    base = path.parent
-    fea_jobs = {c["name"]: _fea_job(c, smoke, f"cells.{c['name']}")
-                for c in data["cells"] if "geometry" in c}  # all checked before any FEA
-    cell_cache = CellCache(cache)
-    todo = {cell_cache.path(j): j for j in fea_jobs.values()}
-    todo = {e: j for e, j in todo.items() if cell_cache.get(j) is None}
-    t_fea = time.perf_counter()
-    fresh = _precompute_fea(list(todo.values()), cell_cache, jobs)
-    fea_wall = time.perf_counter() - t_fea
-    cells = [_cell(c, base, out, cell_cache, fea_jobs.get(c["name"]), fresh)
-             for c in data["cells"]]
-    by_name = {c["name"]: c for c in cells}
-    _plot_wells(out / "chi.png", cells)
-    _cells_plot(out / "cells.png", out, cells)
-    table = _scene_table(data, by_name, smoke)
-    state = data["handover"]["mu"]
-    scene_handover = _apply_handover(table, data, by_name, state, smoke)
-    try:
-        scene = scene_from_dict(table, base_dir=base, source=str(path))
-    except SceneError as exc:
-        raise PipelineError(f"scene: {exc}") from exc
-    (out / "scene.toml").write_text(scene.dumps())
-    res = simulate(scene, out / "simulation", progress=False)
-    sim = _sim_record(out / "simulation")
-    if data["handover"]["compare_mu"]:  # the same scene with the other state's mu
-        other = next(m for m in MU_STATES if m != state)
-        t2 = _scene_table(data, by_name, smoke)
-        scene_handover["compare"] = _apply_handover(t2, data, by_name, other, smoke)
-        try:
-            scene2 = scene_from_dict(t2, base_dir=base, source=str(path))
-        except SceneError as exc:
-            raise PipelineError(f"scene ({other}-state mu): {exc}") from exc
-        (out / f"scene_{other}.toml").write_text(scene2.dumps())
-        simulate(scene2, out / f"simulation_{other}", progress=False)
-        scene_handover["compare"]["simulation"] = _sim_record(out / f"simulation_{other}")
+    cells, fea = _compute_cells(pipeline, out, CellCache(cache), smoke, jobs)
+    by_name = {c.name: c for c in cells}
+    plotted = [{**c.record, "well": c.well} for c in cells]
+    _plot_wells(out / "chi.png", plotted)
+    _cells_plot(out / "cells.png", out, plotted)
+    scene, handover = build_scene(pipeline, by_name, smoke)
+    sim = _simulate(scene, out, "")
+    scene_handover = handover.to_dict()
+    if pipeline.handover.compare_mu:  # the same scene with the other state's mu
+        other = pipeline.handover.mu.other
+        scene2, handover2 = with_mu_state(scene, pipeline, by_name, handover, other)
+        scene_handover["compare"] = {**handover2.to_dict(),
+                                     "simulation": _simulate(scene2, out, f"_{other.value}")}
     files = sorted(str(p.relative_to(out)) for p in out.rglob("*")
                    if p.is_file() and "cache" not in p.relative_to(out).parts)
     files += ["report.json", "report.md", "run.json"]
-    rep = {
-        "schema": 1, "name": data.get("name", path.stem), "version": samm_version(),
+    rep = jsonable({
+        "schema": 1, "name": pipeline.name, "version": samm_version(),
         "created": Provenance().created, "pipeline": str(path), "scene": scene.name,
-        "smoke": smoke,
-        "cells": [{k: v for k, v in c.items() if k != "well"} for c in cells],
-        "design_cells": {dn: d["cell"] for dn, d in data["scene"].get("designs", {}).items()
-                         if isinstance(d, dict) and "cell" in d},
-        "simulation": sim, "scene_handover": scene_handover, "files": sorted(set(files)),
-        "fea_parallel": {"jobs": jobs, "computed": len(todo), "in_parallel": len(fresh),
-                         "wall_s": fea_wall},
+        "smoke": smoke, "cells": [c.record for c in cells],
+        "design_cells": pipeline.design_cells, "simulation": sim,
+        "scene_handover": scene_handover, "files": sorted(set(files)), "fea_parallel": fea,
         "wall_s": time.perf_counter() - t0,
-    }
+    })
     write_json(out / "report.json", rep)
-    rep = json.loads((out / "report.json").read_text())  # the numbers exactly as written
-    (out / "report.md").write_text(_markdown(rep))
+    (out / "report.md").write_text(markdown_report(rep))
     write_json(out / "run.json", {"provenance": Provenance(settings={
         "command": "samm run", "pipeline": str(path), "smoke": smoke,
         "cache": str(cache)}).to_dict(), "argv": sys.argv[1:]})
-    logger.info("samm run %s: %s, v = %s, %s; report in %s", rep["name"], res.status,
+    logger.info("samm run %s: %s, v = %s, %s; report in %s", rep["name"], sim["status"],
                 quantity(sim["velocity"], "m/s"), quantity(rep["wall_s"], "s", 3),
                 out / "report.md")
     return rep

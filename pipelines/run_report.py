@@ -8,7 +8,7 @@ from typing import Any
 
 logger = logging.getLogger(__name__)
 
-def _fmt(v: Any) -> str:
+def format_value(v: Any) -> str:
     """How report.md writes a number (the test reads it back against report.json)."""
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
@@ -29,7 +29,7 @@ UNITS: dict[str, str] = {
 }
 
 
-def _head(key: str) -> str:
+def heading(key: str) -> str:
     """A column heading with its unit: ``chi_b [Pa]``."""
     return f"{key} [{UNITS[key]}]" if key in UNITS else key
 
@@ -42,7 +42,7 @@ SIM_KEYS = ("status", "stop_reason", "velocity", "width", "steps", "newton_itera
             "wall_s", "t_final")
 
 
-def _fit_spec(spec: dict[str, Any], chosen: str | None = None) -> str:
+def fit_text(spec: dict[str, Any], chosen: str | None = None) -> str:
     """``auto: exact_deg14, eps <= 0.302, relative`` style text of a fit (spec and choice)."""
     em = spec.get("eps_max")
     head = spec["method"] + ("" if not chosen or chosen == spec["method"] else f": {chosen}")
@@ -53,26 +53,27 @@ def _fea_line(rep: dict[str, Any]) -> str:
     n_fea = sum(c["source"] == "fea" for c in rep["cells"])
     n_cached = sum(bool(c.get("cached")) for c in rep["cells"] if c["source"] == "fea")
     par = rep["fea_parallel"]
-    where = (f" in {par['jobs']} processes ({_fmt(par['wall_s'])} s wall)"
+    where = (f" in {par['jobs']} processes ({format_value(par['wall_s'])} s wall)"
              if par["in_parallel"] else "")
     return (f"Cell FEA: {n_fea} cells, {n_cached} from the cache, {par['computed']} "
             f"computed{where}.")
 
 
-def _markdown(rep: dict[str, Any]) -> str:
+def markdown_report(rep: dict[str, Any]) -> str:
+    """``report.md`` of a run's report (``report.json``'s content, as written)."""
     lines = [f"# samm run: {rep['name']}", "",
              f"samm {rep['version']}, {rep['created']}; total wall time "
-             f"{_fmt(rep['wall_s'])} s.", "",
+             f"{format_value(rep['wall_s'])} s.", "",
              *(["**Smoke run** (`--smoke`): tiny P1 cell meshes and a coarse scene; the "
                 "numbers check the plumbing and are not converged.", ""]
                if rep.get("smoke") else []),
              "## Cells", "", _fea_line(rep), "",
              "chi = W / 3; features of the fitted chi (eps_b, eps_s dimensionless; chi_b, "
              "chi_s, barrier = chi_b - chi_s in Pa).", "",
-             "| cell | " + " | ".join(_head(k) for k in CELL_COLUMNS) + " |",
+             "| cell | " + " | ".join(heading(k) for k in CELL_COLUMNS) + " |",
              "|---|" + "---|" * len(CELL_COLUMNS)]
     for c in rep["cells"]:
-        lines.append(f"| {c['name']} | " + " | ".join(_fmt(c.get(k)) for k in CELL_COLUMNS)
+        lines.append(f"| {c['name']} | " + " | ".join(format_value(c.get(k)) for k in CELL_COLUMNS)
                      + " |")
     fitted = [c for c in rep["cells"] if c.get("fit")]
     if fitted:
@@ -81,18 +82,18 @@ def _markdown(rep: dict[str, Any]) -> str:
                   "well; *_error = fit / curve - 1; fit_rms_window = rms of chi_fit - chi [Pa] "
                   "over the samples up to eps_max. Every candidate's error is in "
                   "report.json (fit_candidates).", "",
-                  "| cell | " + " | ".join(_head(k) for k in FIT_COLUMNS) + " |",
+                  "| cell | " + " | ".join(heading(k) for k in FIT_COLUMNS) + " |",
                   "|---|" + "---|" * len(FIT_COLUMNS)]
         for c in fitted:
             lines.append(f"| {c['name']} | " + " | ".join(
-                _fmt(_fit_spec(c["fit"], c.get("fit_chosen")) if k == "fit" else c.get(k))
+                format_value(fit_text(c["fit"], c.get("fit_chosen")) if k == "fit" else c.get(k))
                 for k in FIT_COLUMNS)
                 + " |")
     lines += ["", "Coefficients (c2, c3, c4, ...) [Pa], to 4 digits (exact: report.json and "
               "cells/NAME/double_well.json):", ""]
     for c in rep["cells"]:
         co = c.get("coeffs")
-        lines.append(f"- {c['name']}: " + (", ".join(_fmt(x) for x in co) if co else "none")
+        lines.append(f"- {c['name']}: " + (", ".join(format_value(x) for x in co) if co else "none")
                      + (f" (fit failed: {c['fit_failure']})" if c.get("fit_failure") else "")
                      + (f" (FEA stopped early: {c['failure']})" if c.get("failure") else ""))
     lines += ["", "![fitted wells](chi.png)", "", "![cell curves](cells.png)", ""]
@@ -101,18 +102,20 @@ def _markdown(rep: dict[str, Any]) -> str:
     lines += ["## Simulation", "", f"Scene `{rep['scene']}` (scene.toml); designs from cells: "
               + ", ".join(f"{k} <- {v}" for k, v in rep["design_cells"].items()) + ".", "",
               "| quantity | value | unit |", "|---|---|---|"]
-    lines += [f"| {k} | {_fmt(sim.get(k))} | {UNITS.get(k, '')} |" for k in SIM_KEYS]
+    lines += [f"| {k} | {format_value(sim.get(k))} | {UNITS.get(k, '')} |" for k in SIM_KEYS]
     bal = sim.get("energy_balance") or {}
     if bal:
-        lines += ["", f"Energy balance (J per unit thickness): released {_fmt(bal['released'])}, "
-                  f"dissipated {_fmt(bal['dissipated'])}, relative gap "
-                  f"{_fmt(bal['relative_gap'])}; the time discretisation makes it first order "
-                  f"in dt, of order {_fmt(bal['expected_gap_scale'])} here (dt velocity / "
+        lines += ["", "Energy balance (J per unit thickness): released "
+                  f"{format_value(bal['released'])}, dissipated "
+                  f"{format_value(bal['dissipated'])}, relative gap "
+                  f"{format_value(bal['relative_gap'])}; the time discretisation makes it "
+                  f"first order in dt, of order {format_value(bal['expected_gap_scale'])} "
+                  "here (dt velocity / "
                   "width)."]
     lines += ["", *(f"Note: {n}" for n in sim.get("notes", []))] if sim.get("notes") else []
     lines += ["", _accuracy_text(rep), "",
               "Front velocity along the strip:", "", "| x [m] | v [m/s] |", "|---|---|"]
-    lines += [f"| {_fmt(x)} | {_fmt(v)} |" for x, v in sim["velocity_profile"]]
+    lines += [f"| {format_value(x)} | {format_value(v)} |" for x, v in sim["velocity_profile"]]
     for name, what in (("xt", "x-t diagram"), ("velocity", "front velocity"),
                        ("snapshots", "snapshots")):
         if f"simulation/{name}.png" in rep["files"]:  # only files that exist
@@ -128,7 +131,8 @@ CHAIN_COLUMNS = ("c", "L", "curve_eps_b", "eps_b", "curve_barrier", "barrier",
                  "limit_used")
 
 
-def _chain_row(c: dict[str, Any]) -> list[Any]:
+def chain_row(c: dict[str, Any]) -> list[Any]:
+    """The values of :data:`CHAIN_COLUMNS` for one cell's report entry."""
     h = c.get("handover") or {}
     geo = (c.get("geometry") or {})
     vals = {"c": geo.get("c"), "L": h.get("L", geo.get("L")), "mu_closed": h.get("mu_closed"),
@@ -143,7 +147,7 @@ def _accuracy_text(rep: dict[str, Any]) -> str:
     est = rep["simulation"].get("velocity_error_estimate") or {}
     t_err = est.get("time")
     timing = ("dt was fixed: its error is not estimated (set [solver] accuracy)"
-              if t_err is None else f"the run's time-step error estimate is {_fmt(t_err)}")
+              if t_err is None else f"the run's time-step error estimate is {format_value(t_err)}")
     if sh.get("model") == "lattice":
         return ("Accuracy: the structure is the lattice of the cells, so there is no mesh "
                 f"error; {timing} (relative, front velocity). The model's own error against "
@@ -155,7 +159,7 @@ def _accuracy_text(rep: dict[str, Any]) -> str:
 
 def _model_text(sh: dict[str, Any]) -> str:
     """Which structure model ran, with the length it got from the cells."""
-    L, src = _fmt(sh["length"]), sh["length_source"]
+    L, src = format_value(sh["length"]), sh["length_source"]
     if sh.get("model", "continuum") == "lattice":
         return (f"the structure is the **lattice of the cells** (Eq. 5 on one triangle per "
                 f"cell, [model] cell_size = L = {L} m, {src}; docs/structure_models.md)")
@@ -181,7 +185,7 @@ def _handover_markdown(rep: dict[str, Any]) -> list[str]:
              "strain (or stress) along the path / the limit (< 1: elastic).", "",
              "| cell | " + " | ".join(CHAIN_COLUMNS) + " |",
              "|---|" + "---|" * len(CHAIN_COLUMNS)]
-    lines += [f"| {c['name']} | " + " | ".join(_fmt(v) for v in _chain_row(c)) + " |"
+    lines += [f"| {c['name']} | " + " | ".join(format_value(v) for v in chain_row(c)) + " |"
               for c in cells]
     lines += ["", f"Scene: mu of the **{sh['mu_state']}** state, per region (a graded region "
               "takes the mean of its two end cells' mu; Eq. 5 has one mu per element); "
@@ -190,7 +194,7 @@ def _handover_markdown(rep: dict[str, Any]) -> list[str]:
               "|---|---|---|---|"]
     for r in sh["regions"]:
         d = r["design"] or ("" if not r["grading"] else " -> ".join(r["grading"]))
-        lines.append(f"| {r['region']} | {d} | {_fmt(r['mu'])} | {r['mu_source']} |")
+        lines.append(f"| {r['region']} | {d} | {format_value(r['mu'])} | {r['mu_source']} |")
     cmp_ = sh.get("compare")
     if cmp_:
         a, b = rep["simulation"], cmp_["simulation"]
@@ -198,8 +202,8 @@ def _handover_markdown(rep: dict[str, Any]) -> list[str]:
                   f"{cmp_['mu_state']}-state mu (same scene otherwise; "
                   f"`simulation_{cmp_['mu_state']}/`):", "",
                   f"| front | mu {sh['mu_state']} | mu {cmp_['mu_state']} |", "|---|---|---|"]
-        lines += [f"| {k} | {_fmt(a.get(k))} | {_fmt(b.get(k))} |"
+        lines += [f"| {k} | {format_value(a.get(k))} | {format_value(b.get(k))} |"
                   for k in ("status", "velocity", "width", "steps", "t_final")]
-        lines += [f"| mu ({r['region']}) | {_fmt(r['mu'])} | {_fmt(q['mu'])} |"
+        lines += [f"| mu ({r['region']}) | {format_value(r['mu'])} | {format_value(q['mu'])} |"
                   for r, q in zip(sh["regions"], cmp_["regions"], strict=True)]
     return [*lines, ""]

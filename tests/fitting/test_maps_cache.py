@@ -92,6 +92,13 @@ def test_cell_cache_round_trip_and_keys(tmp_path):
     assert cache.get(job) is None
 
 
+def _cell_entry(**table):
+    """A samm run [[cells]] entry named "c"."""
+    from pipelines.run_config import CellEntry
+
+    return CellEntry.from_table({"name": "c", **table}, "cells[0]")
+
+
 def test_samm_run_recomputes_a_cell_after_a_code_change(tmp_path, monkeypatch):
     # the bug this cache fixes: samm run keyed its curves on the version string only, so
     # a changed solver served the old curves. Same code: served; other code: recomputed.
@@ -105,12 +112,12 @@ def test_samm_run_recomputes_a_cell_after_a_code_change(tmp_path, monkeypatch):
         return _fake_run(job)
 
     monkeypatch.setattr(fas, "run_cell", fake_run_cell)
-    job = fas._fea_job({"name": "c", "geometry": {}}, smoke=True)
+    job = fas.fea_job(_cell_entry(geometry={}), smoke=True)
     cell_dir = tmp_path / "cell"
     cell_dir.mkdir()
     infos = []
     for version in ("samm+aaaa", "samm+aaaa", "samm+bbbb"):
-        _, info = fas._run_fea(job, cell_dir, CellCache(tmp_path / "cache", version))
+        _, info = fas.run_fea(job, cell_dir, CellCache(tmp_path / "cache", version))
         infos.append(info)
     assert [i["cached"] for i in infos] == [False, True, False]
     assert len(calls) == 2
@@ -120,18 +127,18 @@ def test_samm_run_recomputes_a_cell_after_a_code_change(tmp_path, monkeypatch):
 def test_samm_run_keeps_its_own_cell_defaults():
     import pipelines.fit_and_simulate as fas
 
-    job = fas._fea_job({"name": "c", "geometry": {"c": 3e-4}, "eps_max": 0.34}, smoke=False)
+    job = fas.fea_job(_cell_entry(geometry={"c": 3e-4}, eps_max=0.34), smoke=False)
     # latex, as the cells hand over mu and L: acetal-elastic exceeds its
     # elastic limit in the ligaments, and the J2 acetal cell is not bistable
     assert job.material == Material.latex()
     assert job.sweep == SweepSpec(eps_max=0.34, backward=True, eps_min_backward=0.0)
     assert job.mesh == MeshSpec(h_hinge=0.25, h_max=0.06, h_corner=None)
     assert job.solver == SolverOptions()
-    smoke = fas._fea_job({"name": "c", "geometry": {}, "mesh": {"h_corner": 0.1}}, smoke=True)
+    smoke = fas.fea_job(_cell_entry(geometry={}, mesh={"h_corner": 0.1}), smoke=True)
     assert (smoke.mesh.h_hinge, smoke.mesh.h_max, smoke.mesh.h_corner) == (2.0, 0.3, None)
     assert smoke.solver.order == 1
     with pytest.raises(fas.PipelineError, match=r"cells.c: .*h_hinge must be > 0"):
-        fas._fea_job({"name": "c", "geometry": {}, "mesh": {"h_hinge": 0}}, False, "cells.c")
+        fas.fea_job(_cell_entry(geometry={}, mesh={"h_hinge": 0}), False)
 
 
 def test_design_map_cell_points_keep_their_defaults():

@@ -2,13 +2,27 @@ from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from cellfea.handover import HandoverRecord
+from continuum.scene import ModelKind
+from fitting import DoubleWell
 from fitting.samples import EnvelopeSamples
 from pipelines import fit_and_simulate as fas
+from pipelines import run_report as rr
 from pipelines.cli import main
+from pipelines.run_config import (
+    CellSource,
+    HandoverSpec,
+    MuState,
+    Pipeline,
+    check_fit,
+    load_pipeline,
+)
+from pipelines.run_handover import CellResult, build_scene, with_mu_state
 
 FEA_CELLS = ("c009", "c010", "c011")  # the default's FEA cells, hinge c = 0.009 ... 0.011 L
 
@@ -108,13 +122,14 @@ def test_report_md_numbers_equal_report_json(smoke_run):
     rows = {r[0]: r[1:] for r in _table(md, "| cell |")}
     assert set(rows) == {c["name"] for c in rep["cells"]}
     for c in rep["cells"]:
-        assert rows[c["name"]] == [fas._fmt(c.get(k)) for k in fas.CELL_COLUMNS], c["name"]
+        assert rows[c["name"]] == [rr.format_value(c.get(k)) for k in rr.CELL_COLUMNS], c["name"]
         co = re.search(rf"^- {c['name']}: (.*)$", md, re.M).group(1)
-        assert co.split(" (")[0] == ", ".join(fas._fmt(x) for x in c["coeffs"])
+        assert co.split(" (")[0] == ", ".join(rr.format_value(x) for x in c["coeffs"])
     sim = {r[0]: r[1] for r in _table(md, "| quantity |")}
-    assert sim == {k: fas._fmt(rep["simulation"].get(k)) for k in fas.SIM_KEYS}
+    assert sim == {k: rr.format_value(rep["simulation"].get(k)) for k in rr.SIM_KEYS}
     vel = _table(md, "| x [m] | v [m/s] |")
-    assert vel == [[fas._fmt(x), fas._fmt(v)] for x, v in rep["simulation"]["velocity_profile"]]
+    assert vel == [[rr.format_value(x), rr.format_value(v)]
+                   for x, v in rep["simulation"]["velocity_profile"]]
     # and report.json's simulation numbers are those of the simulation's own summary
     summ = json.loads((smoke_run / "simulation" / "summary.json").read_text())
     assert rep["simulation"]["velocity"] == summ["front"]["velocity"]
@@ -124,13 +139,13 @@ def test_report_md_numbers_equal_report_json(smoke_run):
     c010 = next(c for c in rep["cells"] if c["name"] == "c010")
     assert well["handover"] == c010["handover"]  # mu and L travel beside chi
     chain = {r[0]: r[1:] for r in _table(md, "| cell | c |")}
-    assert chain["c010"] == [fas._fmt(v) for v in fas._chain_row(c010)]
+    assert chain["c010"] == [rr.format_value(v) for v in rr.chain_row(c010)]
     fits = {r[0]: r[1:] for r in _table(md, "| cell | fit |")}
     assert set(fits) == set(FEA_CELLS)
     for c in rep["cells"]:
         if c["name"] in fits:
-            assert fits[c["name"]] == [fas._fit_spec(c["fit"], c.get("fit_chosen")) if k == "fit"
-                                       else fas._fmt(c.get(k)) for k in fas.FIT_COLUMNS]
+            assert fits[c["name"]] == [rr.fit_text(c["fit"], c.get("fit_chosen")) if k == "fit"
+                                       else rr.format_value(c.get(k)) for k in rr.FIT_COLUMNS]
 
 
 @pytest.mark.slow
@@ -244,31 +259,31 @@ def test_curve_cells_with_the_lsq_fit(tmp_path):
 
 def test_fit_option_features_and_degree(tmp_path):
     s = EnvelopeSamples.from_table(*_kinked_curve())
-    w, info = fas._fit(s, fas._check_fit({}, "fit"))  # auto: the exact fit, within 5 %
+    w, info = fas.fit_cell(s, check_fit({}, "fit"))  # auto: the exact fit, within 5 %
     assert info["fit_chosen"].startswith("exact_deg"), info["fit_choice"]
     assert abs(info["barrier_error"]) < 1e-6
     assert abs(info["eps_s_error"]) < 1e-6
     assert w.features.barrier == pytest.approx(info["curve_barrier"], rel=1e-6)
-    q, info = fas._fit(s, fas._check_fit({"method": "features"}, "fit"))
+    q, info = fas.fit_cell(s, check_fit({"method": "features"}, "fit"))
     f = q.features
     # the paper's quartic is exact at eps_s but its own barrier lands far below the kink
     assert f.bistable
     assert f.eps_s == pytest.approx(info["curve_eps_s"], abs=1e-9)
     assert f.eps_b < info["curve_eps_b"] - 0.05, (f.eps_b, info["curve_eps_b"])
-    assert info["fit_residual_rms"] > 10 * fas._fit(s, fas._check_fit(
+    assert info["fit_residual_rms"] > 10 * fas.fit_cell(s, check_fit(
         {"method": "lsq"}, "fit"))[1]["fit_residual_rms"]
     for deg in (6, 8):
-        w, info = fas._fit(s, fas._check_fit({"method": "lsq", "degree": deg}, "fit"))
+        w, info = fas.fit_cell(s, check_fit({"method": "lsq", "degree": deg}, "fit"))
         assert w.features.bistable, deg
         assert abs(w.features.eps_s - info["curve_eps_s"]) < 0.01, (deg, w.features.eps_s)
         assert len(w.coeffs) == deg - 1
-    w, info = fas._fit(s, fas._check_fit({"method": "lsq", "eps_max": 0.3}, "fit"))
+    w, info = fas.fit_cell(s, check_fit({"method": "lsq", "eps_max": 0.3}, "fit"))
     assert (info["fit"]["method"], info["fit"]["degree"], info["fit"]["weight"],
             info["fit"]["eps_max"]) == ("lsq", 8, "relative", 0.3)
     assert w.features.bistable
     # uniform weights follow the large energies and lose the closed well (c2 < 0) here:
     # no well, and the record says why
-    w, info = fas._fit(s, fas._check_fit({"method": "lsq", "weight": "uniform"}, "fit"))
+    w, info = fas.fit_cell(s, check_fit({"method": "lsq", "weight": "uniform"}, "fit"))
     assert w is None
     assert "c2 must be > 0" in info["fit_failure"], info
     assert "would be 'exact_deg" in info["fit_failure"]  # no silent fallback
@@ -290,7 +305,7 @@ def test_fit_option_features_and_degree(tmp_path):
 def test_bad_fit_option_names_the_key(tmp_path, fit, match):
     p = _no_fea_pipeline(tmp_path, fit)
     with pytest.raises(fas.PipelineError, match=match):
-        fas.load_pipeline(p)
+        load_pipeline(p)
 
 
 def test_fit_option_only_on_fitted_cells(tmp_path):
@@ -299,7 +314,7 @@ def test_fit_option_only_on_fitted_cells(tmp_path):
                  '6041910.0]\nfit = { method = "lsq" }\n[scene]\n')
     with pytest.raises(fas.PipelineError, match=r"cells\[0\]\.fit: applies only to cells "
                        r"with 'geometry' or 'curve'"):
-        fas.load_pipeline(p)
+        load_pipeline(p)
 
 
 def test_bad_pipelines_name_the_key(tmp_path, capsys):
@@ -311,100 +326,139 @@ def test_bad_pipelines_name_the_key(tmp_path, capsys):
     assert "cells[0]: key(s) ['mesh'] apply only to cells with 'geometry'" in err
     p.write_text('schema = 1\n[[cells]]\nname = "x"\nquartc = [1.0]\n[scene]\n')
     with pytest.raises(fas.PipelineError, match=r"cells\[0\]: unknown key\(s\) \['quartc'\]"):
-        fas.load_pipeline(p)
+        load_pipeline(p)
     p.write_text('schema = 1\n[[cells]]\nname = "x"\nquartic = [585000.0, -3677630.0, '
                  '6041910.0]\n[scene.designs.d]\ncell = "y"\n')
     with pytest.raises(fas.PipelineError, match=r"scene\.designs\.d\.cell: unknown cell 'y'"):
-        fas.load_pipeline(p)
+        load_pipeline(p)
 
 
 # -- the cells' mu and L into the scene ---------------------------------------------------
-def _handover_data(**handover):
-    return {"handover": fas._check_handover(handover), "scene": {"designs": {
-        "a": {"cell": "A"}, "b": {"cell": "B"}, "q": {"coeffs": [1.0, -3.0, 2.5]}}}}
+PAPER = (585000.0, -3677630.0, 6041910.0)  # a bistable quartic [Pa]
 
 
-def _cells(L_b: float = 0.027):
-    return {"A": {"name": "A", "handover": {"mu_closed": 100.0, "mu_open": 110.0, "L": 0.027}},
-            "B": {"name": "B", "handover": {"mu_closed": 300.0, "mu_open": 330.0, "L": L_b}}}
+def _cells(L_b: float = 0.027, handover: bool = True) -> dict[str, CellResult]:
+    """Two FEA-like cells A, B with mu closed / open 100 / 110 and 300 / 330 Pa."""
+    h = {"A": HandoverRecord(100.0, 110.0, 0.027), "B": HandoverRecord(300.0, 330.0, L_b)}
+    return {n: CellResult(n, CellSource.GEOMETRY, DoubleWell(PAPER, name=n),
+                          h[n] if handover else None, {"name": n}) for n in "AB"}
 
 
-def _scene_t(mesh_size: float | None = None):
-    return {"geometry": {} if mesh_size is None else {"mesh_size": mesh_size},
-            "material": {"design": "a", "beta": 1.0},
-            "regions": [{"where": {"x_min": 1.0}, "grading": {"start": "a", "end": "b"}},
-                        {"where": {"x_min": 2.0}, "design": "q", "mu": 7.0},
-                        {"where": {"x_min": 2.5}, "beta": 2.0}]}
+def _pipeline(mesh_size: float | None = None, scene_model: dict | None = None,
+              base_design: str = "a", q_mu: float | None = 7.0, **handover) -> Pipeline:
+    """A pipeline whose scene has designs a, b (cells A, B) and q (a quartic).
+
+    Base a, a graded region a -> b, a region q (mu 7 Pa unless ``q_mu`` is None) and a
+    region with beta only.
+    """
+    geometry = {"kind": "rectangle", "length": 3.0, "width": 0.3}
+    if mesh_size is not None:
+        geometry["mesh_size"] = mesh_size
+    q_region = {"where": {"x_min": 2.0}, "design": "q"}
+    if q_mu is not None:
+        q_region["mu"] = q_mu
+    scene = {"schema": 1, "name": "s", "geometry": geometry,
+             "designs": {"a": {"cell": "A"}, "b": {"cell": "B"}, "q": {"coeffs": list(PAPER)}},
+             "material": {"design": base_design, "beta": 1.0},
+             "regions": [{"where": {"x_min": 1.0}, "grading": {"start": "a", "end": "b"}},
+                         q_region, {"where": {"x_min": 2.5}, "beta": 2.0}],
+             "impact": {"x_max": 0.3}, "time": {"dt": 1e-3, "t_end": 0.1}}
+    if scene_model is not None:
+        scene["model"] = scene_model
+    return Pipeline(path=Path("p.toml"), name="p", cells=(), scene=scene,
+                    handover=HandoverSpec.from_table(handover))
 
 
 @pytest.mark.parametrize(("state", "mu_a", "mu_ab"), [("open", 110.0, 220.0),
                                                       ("closed", 100.0, 200.0)])
 def test_scene_gets_the_cells_mu_per_region_and_their_length(state, mu_a, mu_ab):
-    t = _scene_t()
-    rec = fas._apply_handover(t, _handover_data(mu=state), _cells(), state, smoke=False)
+    pipe = _pipeline(mu=state)
+    scene, rec = build_scene(pipe, _cells())
     # a design: its cell's mu; a grading: the mean of its end cells' (exact arithmetic);
-    # a given mu is kept; a region that names no design keeps the base's (no mu key)
-    assert t["material"]["mu"] == mu_a
-    assert t["regions"][0]["mu"] == mu_ab
-    assert t["regions"][1]["mu"] == 7.0
-    assert "mu" not in t["regions"][2]
-    assert [r["mu_source"] for r in rec["regions"]] == ["cell", "cell", "given", "base"]
+    # a given mu is kept; a region that names no design keeps the base's (no mu)
+    assert scene.material.mu == mu_a
+    assert [r.mu for r in scene.regions] == [mu_ab, 7.0, None]
+    assert [r.source for r in rec.regions] == ["cell", "cell", "given", "base"]
     # the default model: the lattice of the cells (samm's 2L x L supercell, rows along x)
-    assert t["model"] == {"kind": "lattice", "cell_size": 0.027, "unit": "supercell",
-                          "orientation": 0.0}
-    assert rec["model"] == "lattice"
-    assert rec["length_source"] == "cell L"
+    assert scene.model.to_dict() == {"kind": "lattice", "cell_size": 0.027,
+                                     "orientation": 0.0, "unit": "supercell"}
+    assert (rec.model, rec.length_source) == (ModelKind.LATTICE, "cell L")
+    # the designs that name cells are the cells' wells
+    assert scene.designs["a"].coeffs == PAPER
+    # the other state's scene: the same scene with the other mu where the cells gave it
+    other = MuState(state).other
+    scene2, rec2 = with_mu_state(scene, pipe, _cells(), rec, other)
+    mu2 = {"open": (110.0, 220.0), "closed": (100.0, 200.0)}[other.value]
+    assert scene2.material.mu == mu2[0]
+    assert [r.mu for r in scene2.regions] == [mu2[1], 7.0, None]
+    assert rec2.mu_state is other
+    assert scene2.regions[1:] == scene.regions[1:]
+    assert (scene2.geometry, scene2.model, scene2.designs) == (
+        scene.geometry, scene.model, scene.designs)
 
 
 def test_handover_to_the_continuum_gives_the_length_model():
-    t = _scene_t()
-    rec = fas._apply_handover(t, _handover_data(model="continuum"), _cells(), "open", False)
-    assert t["model"] == {"length": 0.027}
-    assert rec["model"] == "continuum"
-    assert rec["length_source"] == "cell L"
-    t = _scene_t()  # the scene's own kind wins over [handover] model
-    t["model"] = {"kind": "continuum"}
-    fas._apply_handover(t, _handover_data(), _cells(), "open", False)
-    assert t["model"] == {"length": 0.027}
-    t = _scene_t(mesh_size=0.025)  # and a scene that gives a mesh is meshed
-    rec = fas._apply_handover(t, _handover_data(), _cells(), "open", False)
-    assert (rec["model"], t["model"]) == ("continuum", {"length": 0.027})
+    scene, rec = build_scene(_pipeline(mesh_size=0.025, model="continuum"), _cells())
+    assert scene.model.to_dict() == {"length": 0.027, "penalty": 100.0}
+    assert (rec.model, rec.length_source) == (ModelKind.CONTINUUM, "cell L")
+    # the scene's own kind wins over [handover] model
+    scene, _ = build_scene(_pipeline(mesh_size=0.025, scene_model={"kind": "continuum"}), _cells())
+    assert scene.model.length == 0.027
+    # and a scene that gives a mesh is meshed
+    scene, rec = build_scene(_pipeline(mesh_size=0.025), _cells())
+    assert (rec.model, scene.model.length) == (ModelKind.CONTINUUM, 0.027)
+    # --smoke: a 3x coarser mesh, at most ell
+    scene, _ = build_scene(_pipeline(mesh_size=0.025), _cells(), smoke=True)
+    assert scene.geometry.mesh_size == pytest.approx(0.027)
     with pytest.raises(fas.PipelineError, match=r"handover\.model"):
-        fas._check_handover({"model": "fem"})
+        HandoverSpec.from_table({"model": "fem"})
 
 
 def test_lattice_handover_needs_a_cell_size():
-    t = _scene_t()
-    t["material"]["mu"] = t["regions"][0]["mu"] = 1.0e6  # no mu wanted from the cells
-    cells = {"A": {"name": "A", "handover": None}, "B": {"name": "B", "handover": None}}
+    pipe = _pipeline()
+    pipe.scene["material"]["mu"] = pipe.scene["regions"][0]["mu"] = 1.0e6
     with pytest.raises(fas.PipelineError, match=r"scene\.model\.cell_size"):
-        fas._apply_handover(t, _handover_data(), cells, "open", False)
+        build_scene(pipe, _cells(handover=False))
 
 
 def test_handover_keeps_a_given_length_and_refuses_mixed_sizes():
-    t = _scene_t(mesh_size=0.025)
-    t["model"] = {"length": 0.05}
-    rec = fas._apply_handover(t, _handover_data(model="continuum"), _cells(), "open", False)
-    assert t["model"]["length"] == 0.05
-    assert rec["length_source"] == "given"
-    t = _scene_t()
-    t["model"] = {"kind": "lattice", "cell_size": 0.03}
-    rec = fas._apply_handover(t, _handover_data(), _cells(), "open", smoke=False)
-    assert t["model"]["cell_size"] == 0.03
-    assert rec["length_source"] == "given"
+    scene, rec = build_scene(_pipeline(mesh_size=0.025, scene_model={"length": 0.05}), _cells())
+    assert scene.model.length == 0.05
+    assert rec.length_source == "given"
+    lattice = {"kind": "lattice", "cell_size": 0.03}
+    scene, rec = build_scene(_pipeline(scene_model=lattice), _cells())
+    assert scene.model.lattice.cell_size == 0.03
+    assert rec.length_source == "given"
     with pytest.raises(fas.PipelineError, match="different sizes L"):
-        fas._apply_handover(_scene_t(), _handover_data(), _cells(L_b=0.03), "open", False)
-    t = _scene_t()
-    t["regions"][1].pop("mu")  # a quartic design has no cell mu: the region keeps the base's
-    rec = fas._apply_handover(t, _handover_data(), _cells(), "open", smoke=False)
-    assert "mu" not in t["regions"][1]
-    assert rec["regions"][2]["mu_source"] == "base"  # [0] is the base material
-    t = _scene_t()
-    t["material"]["design"] = "q"  # ... but the base table must have one: name it
+        build_scene(_pipeline(), _cells(L_b=0.03))
+    # a quartic design has no cell mu: the region keeps the base's
+    scene, rec = build_scene(_pipeline(q_mu=None), _cells())
+    assert scene.regions[1].mu is None
+    assert rec.regions[2].source == "base"  # [0] is the base material
     with pytest.raises(fas.PipelineError, match=r"scene.material.*design 'q'"):
-        fas._apply_handover(t, _handover_data(), _cells(), "open", smoke=False)
+        build_scene(_pipeline(base_design="q"), _cells())  # ... but the base needs one
     with pytest.raises(fas.PipelineError, match=r"handover\.mu"):
-        fas._check_handover({"mu": "middle"})
+        HandoverSpec.from_table({"mu": "middle"})
+
+
+def test_a_design_naming_a_cell_without_a_bistable_well_is_refused():
+    cells = _cells()
+    cells["B"] = CellResult("B", CellSource.CURVE, None, None, {"name": "B"},
+                            fit_failure="c2 must be > 0")
+    with pytest.raises(fas.PipelineError, match=r"scene\.designs\.b: cell 'B' has no bistable "
+                       r"double well \(c2 must be > 0\)"):
+        build_scene(_pipeline(), cells)
+
+
+def test_handover_record_round_trips_and_reads_the_older_name():
+    h = HandoverRecord(6074.0, 6225.0, 0.027, 0.5, False)
+    assert HandoverRecord.from_dict(h.to_dict()) == h
+    old = {**h.to_dict(), "elastic_limit_margin": 0.5}
+    old.pop("elastic_limit_used")
+    assert HandoverRecord.from_dict(old) == h
+    assert (h.mu("open"), h.mu("closed")) == (6225.0, 6074.0)
+    with pytest.raises(ValueError, match="state"):
+        h.mu("middle")
 
 
 def test_double_well_carries_the_handover_and_reads_old_files(tmp_path):
