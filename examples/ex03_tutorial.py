@@ -6,8 +6,8 @@ script reads back what the stage wrote and says what it found:
 
 1. ``samm cell``: a coarse P1 cell with a thicker hinge, c = 0.012 L (the default
    design has c = 0.01 L), L = 27 mm, latex. Verdict and features in ``curve.json``.
-2. ``samm fit``: the paper's quartic chi(eps) through that curve's barrier and open well
-   (chi = W / 3), in ``double_well.json``.
+2. ``samm fit``: the double well chi(eps) (chi = W / 3) that holds that curve's barrier,
+   open well and closed well, in ``double_well.json``.
 3. A scene file written by hand (:data:`SCENE`): a 1 m x 0.2 m strip of that cell, closed
    at its left end, with ``file = "double_well.json"``.
 4. ``samm simulate``: the front, ``summary.json`` and the ParaView series ``fields.pvd``.
@@ -38,10 +38,10 @@ CELL_ARGS: tuple[str, ...] = (
     "--d-eps-max", "0.025", "--eps-max", "0.33",
 )
 
-#: ``samm fit``'s options of step 2: the paper's quartic through the features, named
-#: explicitly (the default ``auto`` would hand on the candidate closest to the curve, a
-#: sharper high-degree polynomial that this tutorial's coarse strip does not need).
-FIT_ARGS: tuple[str, ...] = ("--use", "features")
+#: ``samm fit``'s options of step 2: ``auto``, the default, named: the candidate that
+#: holds the curve's barrier from the open well, open well and closed well (chi''(0))
+#: within 5 %, smooth enough for the continuum, with the smallest rms (docs/fitting.md)
+FIT_ARGS: tuple[str, ...] = ("--use", "auto")
 
 #: The scene of step 3. Energies in Pa: this latex cell's quartic has chi_b ~ 30 Pa, about
 #: 1/125 of the paper's (3.9 kPa), so mu and beta are the paper's strip's (1 MPa, 200 Pa s)

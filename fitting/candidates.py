@@ -10,16 +10,26 @@ exact) is measured against the curve it was fitted to, in chi units
 - the rms of :math:`\chi_{fit} - \chi` over the samples in the window
   :math:`[0, \varepsilon_{max}]` (the same window for every candidate).
 
+- the closed well's curvature :math:`\chi''(0)` against the curve's
+  (:func:`fitting.features.closed_stiffness`, ``closed`` in the tables);
 - the **spinodal curvature** :math:`\kappa = -\min \chi''` over the window (the
-  steepest negative curvature, at the barrier) and :math:`\chi''(0)`.
+  steepest negative curvature, at the barrier).
 
 A candidate is *admissible* when it is a double well whose only stationary points on
 :math:`(0, \varepsilon_{max}]` are one barrier and one open well; it *meets the
-tolerance* when, besides, the barrier height from the open well and the open-well strain
-are within ``tolerance`` (relative) of the curve's, and it is *smooth enough*
-(:func:`limit_curvature`): its spinodal curvature at most ``SPINODAL_FACTOR`` times the
-smallest among the candidates within the tolerance. :func:`choose` picks the candidate
-that meets both with the smallest rms.
+tolerance* when, besides, the barrier height from the open well, the open-well strain and
+the closed well's curvature are within ``tolerance`` (relative) of the curve's, and it is
+*smooth enough* (:func:`limit_curvature`): its spinodal curvature at most
+``SPINODAL_FACTOR`` times the smallest among the candidates within the tolerance.
+:func:`choose` picks the candidate that meets both with the smallest rms.
+
+Why the closed well counts: every front starts there (the impact closes a region, and
+the front runs into the closed state), so :math:`\chi''(0)` sets how the closed region
+pulls on its open neighbours, and the length model's gradient modulus is
+:math:`6 c_2 \ell^2`. A fit that holds the barrier and the open well but not the closed
+well hands the continuum a cell 6-13 times stiffer there than the one computed (the
+shape-constrained fits with :math:`\chi''(0)` left to the misfit, on the default latex
+cells); the fits with the closed well exact (:mod:`fitting.constrained`) hold it.
 
 Why the curvature bound (docs/fitting.md, "Why auto bounds the curvature"): the FEA
 barrier is a kink, so a smooth fit that puts its barrier closer to the kink must turn
@@ -46,7 +56,8 @@ from fitting.polynomial import FitResult
 
 __all__ = ["SPINODAL_FACTOR", "Candidate", "choose", "evaluate", "limit_curvature"]
 
-_KEYS = ("eps_b", "barrier", "eps_s", "chi_s")
+_KEYS = ("eps_b", "barrier", "eps_s", "chi_s", "closed")
+_CHECKED = ("barrier", "eps_s", "closed")  # what the tolerance is on
 SPINODAL_FACTOR = 1.5  # most kappa of a candidate over the smoothest one within the tolerance
 _N_CURV = 2001  # strains on which chi'' is sampled over the window
 
@@ -64,15 +75,16 @@ class Candidate:
     reason
         Why it is not admissible, or why it misses the tolerance; ``""`` when it meets it.
     curve, fitted
-        ``eps_b, barrier, eps_s, chi_s`` of the curve and of the fit (chi units [Pa]);
-        ``barrier = chi_b - chi_s``.
+        ``eps_b, barrier, eps_s, chi_s, closed`` of the curve and of the fit (chi units
+        [Pa]); ``barrier = chi_b - chi_s``, ``closed = chi''(0)``.
     rel_error
         ``fitted / curve - 1`` of each.
     rms
         rms of ``chi_fit - chi`` over the window's samples [Pa].
     admissible, meets
         A double well with one barrier and one open well in the window; and within the
-        tolerance on ``barrier`` and ``eps_s`` and smooth enough (:func:`limit_curvature`).
+        tolerance on ``barrier``, ``eps_s`` and ``closed`` and smooth enough
+        (:func:`limit_curvature`).
     curvature
         ``spinodal`` (:math:`-\min \chi''` over the window), ``max`` (:math:`\max
         \chi''` there) and ``closed`` (:math:`\chi''(0)`) [Pa].
@@ -119,7 +131,8 @@ def evaluate(name: str, result: FitResult | None, reason: str, feats: CurveFeatu
     """
     nan = math.nan
     curve = {"eps_b": feats.eps_b, "barrier": (feats.W_b - feats.W_s) / 3.0,
-             "eps_s": feats.eps_s, "chi_s": feats.W_s / 3.0} if feats.bistable else {
+             "eps_s": feats.eps_s, "chi_s": feats.W_s / 3.0,
+             "closed": feats.stiffness_closed / 3.0} if feats.bistable else {
         k: nan for k in _KEYS}
     if result is None:
         return Candidate(name, None, reason or "not fitted", curve)
@@ -127,7 +140,8 @@ def evaluate(name: str, result: FitResult | None, reason: str, feats: CurveFeatu
     m = eps <= eps_max
     rms = float(np.sqrt(np.mean((well.chi(eps[m]) - chi[m]) ** 2))) if m.any() else nan
     f = well.features
-    fitted = {"eps_b": f.eps_b, "barrier": f.barrier, "eps_s": f.eps_s, "chi_s": f.chi_s}
+    fitted = {"eps_b": f.eps_b, "barrier": f.barrier, "eps_s": f.eps_s, "chi_s": f.chi_s,
+              "closed": float(well.d2chi(0.0))}
     rel = {k: fitted[k] / curve[k] - 1.0 if curve[k] else nan for k in _KEYS}
     k2 = well.d2chi(np.linspace(0.0, eps_max, _N_CURV))
     curv = {"spinodal": float(-np.min(k2)), "max": float(np.max(k2)),
@@ -141,7 +155,10 @@ def evaluate(name: str, result: FitResult | None, reason: str, feats: CurveFeatu
                            f"({np.round(sp, 4).tolist()}), not one barrier and one open well")
     if not feats.bistable:
         return _with(base, "", admissible=True)
-    worst = [k for k in ("barrier", "eps_s") if not abs(rel[k]) <= tolerance]
+    # a curve without samples on its closed branch's near half has no closed curvature
+    # to hold (nan): that one is not checked
+    worst = [k for k in _CHECKED if not (abs(rel[k]) <= tolerance
+                                         or (k == "closed" and math.isnan(curve[k])))]
     if worst:
         why = "; ".join(f"{k} {fitted[k]:.4g} against the curve's {curve[k]:.4g} "
                         f"({100 * rel[k]:+.1f} %)" for k in worst)

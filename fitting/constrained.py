@@ -17,6 +17,11 @@ domain, for conditioning) that is **positive** on the domain. Then, by construct
 - two linear equalities make :math:`\chi(\varepsilon_s) = \chi_s` and
   :math:`\chi(\hat\varepsilon_b) = \chi_b` exact, so the open well's strain and level
   and the barrier height seen from it, :math:`\chi_b - \chi_s`, are the curve's;
+- a third, when the curve's closed-well curvature is given, makes
+  :math:`\chi''(0) = \hat\varepsilon_b \varepsilon_s q(0)` the curve's: the closed
+  well, where every front starts, is the cell's and not whatever stiffness the misfit
+  elsewhere would pick (left free, it comes out 6-13 times the cell's on the default
+  latex cells);
 - the remaining coefficients minimise the (weighted) misfit on the window
   :math:`[0, \varepsilon_{max}]`, subject to :math:`q \ge \eta > 0` on a grid: a
   least-squares problem with linear inequalities, solved exactly by the Lawson-Hanson
@@ -57,6 +62,7 @@ _ETA = 1e-3  # q >= _ETA q_ref: strict barrier and wells (q_ref: the constant q 
 _N_GRID = 1000  # grid of the positivity constraint on the domain
 _N_SCAN = 17  # barrier strains tried with barrier_at = "free"
 _SCAN_LEFT = 0.8  # ... over [eps_b - 0.8 (eps_s - eps_b), eps_b]
+_FIXED_RTOL = 1e-4  # slack of lsi's inequalities when the equalities fix every coefficient
 _ROOT_ATOL = 1e-5  # [-] a stationary point this close to eps_b_hat / eps_s is that one
 
 
@@ -75,6 +81,12 @@ def lsi(A: NDArray, y: NDArray, E: NDArray, d: NDArray, G: NDArray, h: NDArray) 
     x0 = np.linalg.lstsq(E, d, rcond=None)[0]
     _, sv, vt = np.linalg.svd(E)
     N = vt[int(np.sum(sv > sv[0] * 1e-12)):].T
+    if N.shape[1] == 0:  # the equalities fix x: it holds the inequalities or nothing does
+        # up to _FIXED_RTOL of x's size: equalities taken from sampled features (a quartic's
+        # own, recovered to 3e-7 in strain) leave 3e-5 of round-off in its zero terms
+        if np.all(G @ x0 >= h - _FIXED_RTOL * float(np.max(np.abs(x0)))):
+            return x0
+        raise ValueError("the inequality constraints cannot all hold")
     Q, R = np.linalg.qr(A @ N)
     f = Q.T @ (y - A @ x0)
     Gr = np.linalg.solve(R.T, (G @ N).T).T  # G N R^-1
@@ -111,17 +123,31 @@ def _basis(degree: int, xb: float, xs: float) -> tuple[NDArray, NDArray]:
 
 
 def _solve(g: NDArray, y: NDArray, sw: NDArray, degree: int, D: float, eb: float,
-           chi_b: float, eps_s: float, chi_s: float) -> NDArray:
-    """Coefficients (c2..cn) of the constrained fit with its barrier at ``eb``."""
+           chi_b: float, eps_s: float, chi_s: float, closed: float | None) -> NDArray:
+    """Coefficients (c2..cn) of the constrained fit with its barrier at ``eb``.
+
+    ``closed``: chi''(0) to hold exactly [Pa], or ``None``.
+    """
     xb, xs = eb / D, eps_s / D
     C, Q = _basis(degree, xb, xs)
     pw = np.arange(degree + 1)
     A = ((g / D)[:, None] ** pw @ C) * sw[:, None]
     E = np.array([xb**pw @ C, xs**pw @ C])
+    d = np.array([chi_b, chi_s])
+    if closed is not None:  # chi''(0) = 2 c2 = 2 p2 / D^2
+        E, d = np.vstack([E, C[2]]), np.r_[d, 0.5 * closed * D**2]
     q_ref = chi_b / (xb**3 * (xs / 6.0 - xb / 12.0))  # the constant q with chi(eb) = chi_b
     h = np.r_[np.full(Q.shape[0] - 1, _ETA * abs(q_ref)), 0.0]
-    p = C @ lsi(A, y * sw, E, np.array([chi_b, chi_s]), Q, h)
-    return p[2:] / D ** pw[2:]
+    p = C @ lsi(A, y * sw, E, d, Q, h)
+    # a negative leading term within lsi's slack is a zero one (a quartic fitted with a
+    # degree-6 basis whose equalities fix it): dropped, not refused as unbounded
+    tiny = _FIXED_RTOL * float(np.max(np.abs(p)))
+    if p[-1] < 0.0 and -p[-1] <= tiny:
+        q = p.copy()
+        while q.size > 5 and abs(q[-1]) <= tiny and (q.size % 2 == 0 or q[-1] <= 0.0):
+            q = q[:-1]
+        p = q if q.size % 2 == 1 else p  # an even degree (odd length) or nothing dropped
+    return p[2:] / D ** pw[2 : p.size]
 
 
 def fit_shape_constrained(
@@ -136,6 +162,7 @@ def fit_shape_constrained(
     eps_max: float | None = None,
     weight: str = "relative",
     barrier_at: str = "free",
+    closed: float | None = None,
     n_samples: int = WINDOW_SAMPLES,
     name: str = "",
 ) -> FitResult:
@@ -158,6 +185,9 @@ def fit_shape_constrained(
         ``"relative"`` (weights ``1 / (chi + 0.1 max chi)^2``) or ``"uniform"``.
     barrier_at
         ``"free"``: the barrier strain minimising the misfit; ``"curve"``: ``eps_b``.
+    closed
+        The curve's closed-well curvature :math:`\chi''(0)` [Pa] (``> 0``), held exactly;
+        ``None`` leaves it to the misfit.
     n_samples
         The window is resampled on this many uniform strains, as in
         :func:`fitting.polynomial.fit_window`.
@@ -195,6 +225,9 @@ def fit_shape_constrained(
         raise ValueError(f"weight: 'relative' or 'uniform', got {weight!r}")
     if barrier_at not in BARRIER_AT:
         raise ValueError(f"barrier_at: one of {list(BARRIER_AT)}, got {barrier_at!r}")
+    if closed is not None and not (math.isfinite(closed) and closed > 0.0):
+        raise ValueError(f"closed: the closed well's curvature chi''(0) > 0 [Pa] or None, "
+                         f"got {closed!r}")
     e = np.asarray(eps, dtype=float).ravel()
     x = np.asarray(chi, dtype=float).ravel()
     order = np.argsort(e, kind="stable")
@@ -214,7 +247,7 @@ def fit_shape_constrained(
     why = "no barrier strain tried"
     for eb in (t for t in tops if t > 0.0):
         try:
-            well = _admissible(_solve(g, y, sw, degree, D, eb, chi_b, eps_s, chi_s),
+            well = _admissible(_solve(g, y, sw, degree, D, eb, chi_b, eps_s, chi_s, closed),
                                eb, eps_s, D, name)
         except (ValueError, DoubleWellError, np.linalg.LinAlgError) as exc:
             why = str(exc)
@@ -223,8 +256,9 @@ def fit_shape_constrained(
         if best is None or rms < best[0]:
             best = (rms, eb, well)
     if best is None:
-        raise DoubleWellError(f"no degree-{degree} polynomial has the curve's open well and "
-                              f"barrier height with one barrier between them ({why})")
+        held = "open well, barrier height" + (" and closed well chi''(0)" if closed else "")
+        raise DoubleWellError(f"no degree-{degree} polynomial has the curve's {held} with "
+                              f"one barrier between them ({why})")
     _, eb, well = best
     r = well.chi(g) - y
     exact = ("chi(0) = 0", "chi'(0) = 0", f"chi({eps_s:.6g}) = {chi_s:.6g}",
@@ -232,6 +266,8 @@ def fit_shape_constrained(
              f"chi' > 0 on (0, {eb:.4g}) and ({eps_s:.4g}, {D:.4g}], < 0 between",
              f"barrier strain {'of the curve' if barrier_at == 'curve' else 'by least squares'}",
              f"window [{g[0]:.4g}, {hi:.4g}], {weight} weights")
+    if closed is not None:
+        exact += (f"chi''(0) = {closed:.6g}",)
     logger.debug("exact degree %d: %s", degree, well.describe())
     return FitResult(well, "exact", exact, eb - eps_b, float(np.sqrt(np.mean(r**2))),
                      float(np.max(np.abs(r))))

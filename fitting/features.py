@@ -8,7 +8,9 @@ A bistable cell's energy density (docs/conventions.md, "States and fronts") has
   :math:`W_s = W(\varepsilon_s)`;
 - past the open well the curve rises again with the stiffness
   :math:`k_s = W''(\varepsilon_s)` (the paper's "stiffness upon straining past the open
-  configuration").
+  configuration");
+- the closed well's curvature :math:`k_0 = W''(0)` (:func:`closed_stiffness`), which sets
+  how a front leaves the closed state and what a fitted well must keep there.
 
 Samples are what the cell FEA gives, so the extrema are located by local interpolation
 (a least-squares cubic through the neighbouring samples, exact for a cubic), not at the
@@ -66,6 +68,7 @@ __all__ = [
     "FeatureReason",
     "branch_crossings",
     "branch_features",
+    "closed_stiffness",
     "curve_branch_features",
     "curve_features",
     "curve_kinks",
@@ -153,6 +156,9 @@ class CurveFeatures:
         ``eps_s``, ``W_s``, ``barrier`` and ``stiffness_open`` are those of the open well
         the cell stage found as an equilibrium (:func:`exact_open_well`), not
         interpolated between samples.
+    stiffness_closed
+        ``W''(0)``, the closed well's curvature [Pa] (:func:`closed_stiffness`); ``nan``
+        when no sample lies on the closed branch's near half, ``(0, eps_b / 2]``.
     """
 
     bistable: bool
@@ -171,6 +177,7 @@ class CurveFeatures:
     reason: str = ""
     reason_code: FeatureReason = FeatureReason.NONE
     open_well_exact: bool = False
+    stiffness_closed: float = _NAN
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable dict, ``None`` for the missing (``nan``) features."""
@@ -195,6 +202,7 @@ class CurveFeatures:
             "reason": self.reason,
             "reason_code": self.reason_code.value,
             "open_well_exact": self.open_well_exact,
+            "stiffness_closed": _f(self.stiffness_closed),
         }
 
     @classmethod
@@ -227,6 +235,7 @@ class CurveFeatures:
             reason=str(data.get("reason", "")),
             reason_code=code,
             open_well_exact=bool(data.get("open_well_exact", False)),
+            stiffness_closed=_g("stiffness_closed"),
         )
 
 
@@ -285,6 +294,7 @@ def energy_features(
         return _monostable(W0, domain, *unresolved)
     (ib, _), (i_s, _) = ext[0], ext[1]
     eps_b, W_b, use_kink = _refine_barrier(e, w, ib, kink, kinks)
+    k0 = closed_stiffness(e, w, CLOSED_REACH * eps_b)
     eps_s, W_s, k_open = refine_smooth(e, w, i_s, "min")
     if not eps_b < eps_s:
         return _monostable(
@@ -315,6 +325,7 @@ def energy_features(
         barrier_kink=bool(use_kink),
         n_wells=n_wells,
         domain=domain,
+        stiffness_closed=k0,
     )
 
 
@@ -382,6 +393,40 @@ def _refine_barrier(
     if not use_kink:
         eps_b, W_b, _ = refine_smooth(e, w, ib, "max")
     return eps_b, W_b, use_kink
+
+
+#: the closed well's curvature is fitted on (0, CLOSED_REACH eps_b]: the closed branch's
+#: near half, where W is its Taylor series (a quartic there is within 0.2 % of the FEA's
+#: own closed-state tangent on the default latex cells, c = 0.009-0.011 L)
+CLOSED_REACH = 0.5
+_CLOSED_TERMS = 4  # most terms of W - W0 = a2 e^2 + a3 e^3 + ... fitted there
+
+
+def closed_stiffness(eps: ArrayLike, W: ArrayLike, reach: float) -> float:
+    """The closed well's curvature ``W''(0)`` [Pa] from the samples on ``(0, reach]``.
+
+    Least squares of ``W - W(0) = a2 e^2 + a3 e^3 + a4 e^4 + a5 e^5`` (as many terms as
+    there are samples, at most four) over the samples with ``0 < e <= reach``; returns
+    ``2 a2``. ``nan`` when no sample lies there.
+
+    Examples
+    --------
+    >>> e = np.linspace(0.0, 0.3, 31)
+    >>> round(closed_stiffness(e, 3 * (585000 * e**2 - 3677630 * e**3), 0.1))
+    3510000
+    """
+    e = np.asarray(eps, dtype=float).ravel()
+    w = np.asarray(W, dtype=float).ravel()
+    order = np.argsort(e, kind="stable")
+    e, w = e[order], w[order]
+    m = (e > 0.0) & (e <= reach) & np.isfinite(w)
+    n = int(m.sum())
+    if n == 0:
+        return _NAN
+    w0 = float(np.interp(0.0, e, w)) if e[0] <= 0.0 else 0.0
+    A = np.column_stack([e[m] ** k for k in range(2, 2 + min(n, _CLOSED_TERMS))])
+    a = np.linalg.lstsq(A, w[m] - w0, rcond=None)[0]
+    return float(2.0 * a[0])
 
 
 def _stiffness_past(e: NDArray, w: NDArray, eps_s: float, W_s: float) -> float:

@@ -248,7 +248,8 @@ def _fit_all(e: NDArray, w: NDArray, feats: CurveFeatures, spec: FitSpec, name: 
     spec = replace(spec, eps_max=float(em))
     quartic, failures = _quartic(e, chi, feats, name)
     degrees = spec.extra_degrees or (EXACT_DEGREES if exact_default else ())
-    extra = _exact_fits(e, chi, feats, spec, degrees, name, failures)
+    by_degree = _exact_fits(e, chi, feats, spec, degrees, name, failures)
+    extra = [r for _, r in by_degree]
     eps_b = feats.eps_b if feats.bistable else None
     lsq = None
     try:
@@ -262,7 +263,7 @@ def _fit_all(e: NDArray, w: NDArray, feats: CurveFeatures, spec: FitSpec, name: 
         logger.info("least-squares degree-%d fit is not an admissible well: %s",
                     spec.degree, exc)
     named = [("features", quartic), ("lsq", lsq)]
-    named += [(f"exact_deg{r.well.powers[-1]}", r) for r in extra]
+    named += [(f"exact_deg{deg}", r) for deg, r in by_degree]  # by the degree asked for
     named += [(k.replace("lsq_features_exact_deg", "exact_deg"), None) for k in failures
               if k.startswith("lsq_features_exact_deg")]
     reasons = {"features": failures.get("quartic_features", feats.reason),
@@ -348,18 +349,24 @@ def _quartic(e: NDArray, chi: NDArray, feats: CurveFeatures, name: str
 
 def _exact_fits(e: NDArray, chi: NDArray, feats: CurveFeatures, spec: FitSpec,
                 degrees: tuple[int, ...], name: str, failures: dict[str, str]
-                ) -> list[FitResult]:
-    """The shape-constrained fits of ``degrees`` (failures recorded in ``failures``)."""
-    out: list[FitResult] = []
+                ) -> list[tuple[int, FitResult]]:
+    """``(degree, fit)`` of the shape-constrained fits of ``degrees`` that exist.
+
+    Failures are recorded in ``failures``. A fit's polynomial can be of lower degree than
+    asked for (a quartic curve fitted with degree 6); it keeps the degree asked for.
+    """
+    out: list[tuple[int, FitResult]] = []
     if not feats.bistable:
         return out
+    k0 = float(chi_from_W(feats.stiffness_closed))  # the curve's chi''(0), held exactly
+    closed = k0 if math.isfinite(k0) and k0 > 0.0 else None
     for deg in degrees:
         try:
-            out.append(fit_shape_constrained(
+            out.append((deg, fit_shape_constrained(
                 e, chi, deg, eps_b=feats.eps_b, chi_b=float(chi_from_W(feats.W_b)),
                 eps_s=feats.eps_s, chi_s=float(chi_from_W(feats.W_s)),
                 eps_max=spec.eps_max, weight=spec.weight, barrier_at=spec.barrier_at,
-                name=name))
+                closed=closed, name=name)))
         except (DoubleWellError, ValueError) as exc:
             failures[f"lsq_features_exact_deg{deg}"] = str(exc)
             logger.info("degree-%d fit with exact features failed: %s", deg, exc)

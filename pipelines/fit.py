@@ -233,7 +233,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def _report(fit: CurveFit) -> dict[str, Any]:
     fits = {"quartic_features": fit.quartic, "lsq": fit.lsq}
-    fits.update({f"exact_deg{r.well.powers[-1]}": r for r in fit.extra})
+    fits.update({c.name: c.result for c in fit.candidates
+                 if c.name.startswith("exact_deg") and c.result is not None})
     return {
         "features_W": fit.features.to_dict(),
         "convention": "chi = W / 3",
@@ -262,7 +263,7 @@ def run(args: argparse.Namespace) -> int:
     An internal error is 3 (:func:`pipelines.errors.command`).
     """
     from core.jsonio import write_json
-    from fitting.maps.map_plots import plot_fit
+    from pipelines.plots import fit_figure
 
     try:
         if args.min_depth is not None and not (math.isfinite(args.min_depth)
@@ -288,11 +289,11 @@ def run(args: argparse.Namespace) -> int:
     write_json(out / "fit.json", report)
     verdict = "bistable" if cf.features.bistable else "monostable"
     label = f" {args.name}" if args.name else ""
-    fig = plot_fit(cf, title=f"double well chi = W / 3 fitted to the cell curve{label} "
-                   f"({verdict}): samples, fits, features and residuals")
+    fig = fit_figure(cf, title=f"double well chi = W / 3 fitted to the cell curve{label} "
+                     f"({verdict}): samples, fits, features and residuals")
     fig.savefig(out / "fit.png", dpi=130)
     for c in cf.candidates:
-        logger.info("candidate %s: %s", c.name, _candidate_line(c))
+        logger.info("candidate %s", _candidate_line(c))
     try:
         well = cf.well(source=info["path"])
     except FitError as exc:
@@ -319,13 +320,18 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _candidate_line(c: Any) -> str:
-    if c.result is None or not c.admissible:
-        return f"rejected: {c.reason}"
-    e = c.rel_error
-    return (f"barrier from the open well {c.fitted['barrier']:.4g} Pa "
-            f"({100 * e['barrier']:+.1f} %), eps_s {c.fitted['eps_s']:.4f} "
-            f"({100 * e['eps_s']:+.2f} %), eps_b {c.fitted['eps_b']:.4f} "
-            f"({100 * e['eps_b']:+.2f} %), rms {c.rms:.3g} Pa"
+    """``NAME: rms X Pa`` (as fit.png labels it), its errors on the curve (chi units)."""
+    from pipelines.plots import candidate_label
+
+    if c.result is None:
+        return f"{c.name}: rejected: {c.reason}"
+    if not c.admissible:
+        return f"{candidate_label(c)}; rejected: {c.reason}"
+    e, v = c.rel_error, c.fitted
+    return (f"{candidate_label(c)}; barrier from the open well {v['barrier']:.4g} Pa "
+            f"({100 * e['barrier']:+.1f} %), eps_s {v['eps_s']:.4f} ({100 * e['eps_s']:+.2f} "
+            f"%), eps_b {v['eps_b']:.4f} ({100 * e['eps_b']:+.2f} %), chi''(0) "
+            f"{v['closed']:.4g} Pa ({100 * e['closed']:+.1f} %)"
             + ("" if c.meets else f"; {c.reason}"))
 
 

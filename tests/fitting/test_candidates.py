@@ -53,11 +53,11 @@ def test_auto_holds_the_kinked_barrier_and_open_well_within_5_percent():
     assert len(sp) == 2
     assert cf.primary.well.d2chi(f.eps_b) < 0 < cf.primary.well.d2chi(f.eps_s)
     # its barrier strain lies left of the kink (a smooth fit cannot turn at a kink):
-    # 8.7 % here with degree 10 (degree 6 on samm run's FEA cells: 10.1-10.6 %)
+    # 8.7 % here with degree 10 (degree 10 on samm run's FEA cells: 6.1-6.4 %)
     assert -0.10 < f.eps_b / EPS_B - 1.0 < 0.0, f.eps_b
     c = cf.candidate(cf.chosen)
     assert c.meets
-    assert c.rms < 0.15 * W_S / 3, c.rms  # 12.8 % of chi_s, most of it at the kink
+    assert c.rms < 0.15 * W_S / 3, c.rms  # 14.5 % of chi_s, most of it at the kink
 
 
 def test_auto_bounds_the_spinodal_curvature():
@@ -66,8 +66,8 @@ def test_auto_bounds_the_spinodal_curvature():
     kappa = {c.name: c.curvature["spinodal"] for c in cf.candidates if c.result is not None}
     ref = min(c.curvature["spinodal"] for c in ok)
     # the chosen fit is at most SPINODAL_FACTOR = 1.5 times as sharp as the smoothest that
-    # holds the curve (degree 10 here, 1.49 times degree 6's); degrees 12 and 14 (2.3 and
-    # 2.8 times, with the smaller rms) are not
+    # holds the curve (degree 10 here, 1.18 times degree 8's); degrees 12 and 14 (1.8 and
+    # 2.3 times, with the smaller rms) are not
     assert kappa[cf.chosen] <= 1.5 * ref
     for name in ("exact_deg12", "exact_deg14"):
         c = cf.candidate(name)
@@ -79,7 +79,7 @@ def test_auto_bounds_the_spinodal_curvature():
     # open well, so chi_b - chi_s <= kappa (eps_s - eps_b^)^2 / 2 for every smooth fit;
     # the closer to the kink the barrier, the sharper (measured 1.8-2.1 times the bound)
     for c in cf.candidates:
-        if c.name.startswith("exact_deg"):
+        if c.name.startswith("exact_deg") and c.result is not None:
             lower = 2 * c.fitted["barrier"] / (c.fitted["eps_s"] - c.fitted["eps_b"]) ** 2
             assert lower <= kappa[c.name] <= 3 * lower
     # chi'' sampled over the window, FD check of the recorded minimum
@@ -115,17 +115,22 @@ def test_candidate_table_lists_every_fit_with_its_error_and_reason():
     assert chosen["curvature"]["spinodal"] > 0  # reported: -min chi'' over the window
 
 
-def test_exact_with_degree_6_works_and_is_reported():
-    cf = fit(SAMPLES, FitSpec("exact", extra_degrees=(6,)))
-    assert cf.chosen == "exact_deg6"
+def test_exact_of_one_degree_works_or_is_refused_with_its_reason():
+    cf = fit(SAMPLES, FitSpec("exact", extra_degrees=(8,)))
+    assert cf.chosen == "exact_deg8"
     well = cf.primary.well
-    assert len(well.coeffs) == 5
+    assert len(well.coeffs) == 7
     assert well.features.barrier == pytest.approx(BARRIER, rel=1e-6)
     assert well.features.eps_s == pytest.approx(EPS_S, abs=1e-6)
-    # with its barrier pinned at the kink (barrier_at = "curve") no degree-6 polynomial
-    # with a positive q exists (docs/fitting.md): rejected, with the reason
-    with pytest.raises(FitError, match=r"exact fit was rejected.*cannot all hold"):
-        _ = fit(SAMPLES, FitSpec("exact", extra_degrees=(6,), barrier_at="curve")).primary
+    assert float(well.d2chi(0.0)) == pytest.approx(2 * K_C / 3, rel=1e-9)  # chi''(0)
+    # degree 6 has as many coefficients as conditions (q quadratic: the barrier, the open
+    # well, chi''(0)), and no barrier strain gives it a positive q on this curve; with
+    # its barrier pinned at the kink (barrier_at = "curve") neither has degree 8
+    # (docs/fitting.md): rejected, with the reason
+    for deg, at in ((6, "free"), (8, "curve")):
+        with pytest.raises(FitError, match=r"exact fit was rejected.*closed well.*cannot all "
+                           "hold"):
+            _ = fit(SAMPLES, FitSpec("exact", extra_degrees=(deg,), barrier_at=at)).primary
     with pytest.raises(ValueError, match="degree: an even integer >= 6"):
         fit_shape_constrained(E, chi_from_W(W), 4, eps_b=0.23, chi_b=7000.0, eps_s=0.267,
                               chi_s=4600.0)

@@ -37,10 +37,12 @@ def test_fit_cli_on_a_table(tmp_path):
     rows = {r["name"]: r for r in report["candidates"]}
     assert set(rows) == {"features", "lsq", "exact_deg6"}
     # the paper's quartic is its own curve: every candidate within 5 %, the barrier
-    # from the open well to the features' accuracy
+    # from the open well to the features' accuracy (the degree-6 fit with the closed well
+    # exact has as many coefficients as conditions; its two terms past the quartic are the
+    # features' round-off, 3e-5, and dropped: 3e-4 on the barrier)
     for r in rows.values():
         assert r["meets_tolerance"], r
-        assert abs(r["rel_error"]["barrier"]) < 1e-4, r
+        assert abs(r["rel_error"]["barrier"]) < (1e-3 if r["name"] == "exact_deg6" else 1e-4), r
     assert report["chosen"] == "features"
     assert (out / "fit.png").stat().st_size > 10_000
     assert json.loads((out / "run.json").read_text())["provenance"]["settings"]["command"] == "fit"
@@ -228,10 +230,11 @@ def test_fit_cli_every_method_on_a_kinked_curve(tmp_path):
     assert abs(chosen["rel_error"]["eps_s"]) < 0.05
     dw = DoubleWell.load(out / "double_well.json")
     assert dw.features.eps_s == pytest.approx(chosen["curve"]["eps_s"], abs=1e-6)
-    out6 = tmp_path / "exact6"
-    assert fit_main([str(table), "--out", str(out6), "--use", "exact",
-                     "--extra-degree", "6"]) == 0
-    assert len(DoubleWell.load(out6 / "double_well.json").coeffs) == 5
+    assert abs(chosen["rel_error"]["closed"]) < 0.05  # chi''(0) = 2 * 4e5 / 3
+    out8 = tmp_path / "exact8"
+    assert fit_main([str(table), "--out", str(out8), "--use", "exact",
+                     "--extra-degree", "8"]) == 0
+    assert len(DoubleWell.load(out8 / "double_well.json").coeffs) == 7
     # a rejected fit is an error naming the fit the error on the curve would choose
     bad = tmp_path / "bad"
     assert fit_main([str(table), "--out", str(bad), "--use", "lsq", "--no-window",
