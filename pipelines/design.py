@@ -37,6 +37,7 @@ from pipelines.design_cells import (
     draw_cells,
     fea_wells,
     lookup_cells,
+    map_cells,
 )
 from pipelines.design_core import (
     Evaluator,
@@ -46,6 +47,7 @@ from pipelines.design_core import (
     plot_convergence,
     search,
 )
+from pipelines.design_family import MapFamily
 from pipelines.design_target import DesignTarget, load_target
 from pipelines.errors import command
 
@@ -55,18 +57,18 @@ logger = logging.getLogger(__name__)
 
 
 def _well_record(target: DesignTarget, x: tuple[float, ...]) -> list[dict[str, Any]]:
-    out = []
-    for v, chi_s in zip(target.variables, x, strict=True):
-        w = target.family.well(chi_s, name=v.design)
-        out.append({"design": v.design, "chi_s": chi_s, "coeffs": list(w.coeffs),
-                    "features": w.features.to_dict()})
-    return out
+    """Every well the design sets (variables, fixed designs, layers) with its value."""
+    values = target.values(x)
+    return [{"design": d, "value": values.get(d), "unit": target.family.unit,
+             "chi_s": float(w.features.chi_s), "coeffs": list(w.coeffs),
+             "features": w.features.to_dict()} for d, w in target.wells(x).items()]
 
 
 def _achieved(target: DesignTarget, res: SearchResult) -> dict[str, Any]:
     b = res.best
     d = {"x": {v.design: xi for v, xi in zip(target.variables, b.x, strict=True)},
-         "measured": b.measured, "error": b.error if math.isfinite(b.error) else None,
+         "x_unit": target.family.unit, "measured": b.measured,
+         "error": b.error if math.isfinite(b.error) else None,
          "unit": target.objective.unit, "within_tolerance": res.reached,
          "wells": _well_record(target, b.x), "evaluation": b.index}
     if res.window is not None:
@@ -74,12 +76,27 @@ def _achieved(target: DesignTarget, res: SearchResult) -> dict[str, Any]:
     return d
 
 
+def _difference(a: Any, b: Any) -> Any:
+    """``a - b`` over the numbers both measurements hold (nested tables kept as tables)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        d = {k: _difference(a[k], b[k]) for k in a if k in b}
+        return {k: v for k, v in d.items() if v is not None and v != {}}
+    if isinstance(a, int | float) and isinstance(b, int | float) and not isinstance(a, bool) \
+            and not isinstance(b, bool):
+        return float(a) - float(b)
+    return None
+
+
 def _closed_loop(target: DesignTarget, best: Scene, cells: list[dict[str, Any]], out: Path,
-                 executor: Any) -> dict[str, Any]:
-    """Cell FEA of every cell, fitted, and the structure re-run with those wells."""
+                 executor: Any, achieved: dict[str, Any]) -> dict[str, Any]:
+    """Cell FEA of every cell, fitted, and the structure re-run with those wells.
+
+    ``difference`` is the closed loop's measurement minus the optimised one (``achieved``,
+    on the family's wells), number by number.
+    """
     t0 = time.perf_counter()
     fea = fea_wells(cells, target.cells.chi_scale, target.cells.mesh, out / "cache" / "cells",
-                    executor)
+                    executor, target.family)
     rec: dict[str, Any] = {
         "mesh": target.cells.mesh or "the design map's own cell mesh",
         "cells": [{k: v for k, v in f.items() if k != "well"} | (
@@ -95,7 +112,8 @@ def _closed_loop(target: DesignTarget, best: Scene, cells: list[dict[str, Any]],
     (out / "scene_closed_loop.toml").write_text(scene.dumps())
     measured = evaluate_point({"scene": scene, "objective": target.objective})
     err = target.objective.error(measured)
-    rec.update(measured=measured, error=err if math.isfinite(err) else None,
+    rec.update(measured=measured, difference=_difference(measured, achieved),
+               error=err if math.isfinite(err) else None,
                within_tolerance=bool(err <= target.objective.tolerance
                                      if not target.objective.window else err == 0.0),
                wall_s=time.perf_counter() - t0)
@@ -133,7 +151,11 @@ def design(target: DesignTarget, out: Path, *, closed_loop: bool = True,
         reason = "no [cells] map in the target file"
     else:
         dmap = DesignMap.load(target.cells.map)
-        cells = lookup_cells(cell_sites(best_scene), dmap, target.cells.chi_scale)
+        sites = cell_sites(best_scene)
+        if isinstance(target.family, MapFamily):  # every site is a cell of the map's line
+            cells = map_cells(sites, target.family, target.values(res.best.x))
+        else:
+            cells = lookup_cells(sites, dmap, target.cells.chi_scale)
         draw_cells(out / "cells.png", cells)
         if not closed_loop:
             reason = "--no-closed-loop"
@@ -143,7 +165,8 @@ def design(target: DesignTarget, out: Path, *, closed_loop: bool = True,
             write_json(out / "design.json", {**doc, "closed_loop": None, "cells": cells,
                                              "closed_loop_reason": "running",
                                              "wall_s": time.perf_counter() - t0})
-            loop = _closed_loop(target, best_scene, cells, out, executor)
+            loop = _closed_loop(target, best_scene, cells, out, executor,
+                                res.best.measured)
     if executor is not None:
         executor.close()
     doc["closed_loop"] = loop
@@ -174,8 +197,10 @@ def _print_cells(doc: dict[str, Any]) -> None:
           f"{_brief(a['measured'])}")
     w = a.get("window")
     if w and w.get("lo") is not None:
-        print(f"window: the table holds from {w['lo']:.1f} to {w['hi']:.1f} Pa (edges bracketed "
-              f"by {w['lo_bracket']} and {w['hi_bracket']}); margin {w['margin']:.1f} Pa")
+        u = a["x_unit"]
+        print(f"window: the table holds from {w['lo']:.6g} to {w['hi']:.6g} {u} (edges "
+              f"bracketed by {w['lo_bracket']} and {w['hi_bracket']}); margin "
+              f"{w['margin']:.4g} {u}")
     if not doc["cells"]:
         print(f"no cells: {doc.get('closed_loop_reason')}")
         return
@@ -192,6 +217,8 @@ def _print_cells(doc: dict[str, Any]) -> None:
         print(f"closed loop (cell FEA wells): error {cl['error']} {a['unit']} "
               f"({'within' if cl['within_tolerance'] else 'NOT within'} tolerance): "
               f"{_brief(cl['measured']) if cl['measured'] else cl.get('reason')}")
+        if cl.get("difference"):
+            print(f"closed loop - optimised: {_brief(cl['difference'])}")
 
 
 # -- command line -----------------------------------------------------------------------------

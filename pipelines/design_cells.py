@@ -2,17 +2,20 @@ r"""From optimised wells to cells to cut, and the closed loop through the cell F
 
 Every well of a designed scene is a *site*: a design that a region names (a branch, a
 band, the base), or one layer of a layered grading (its coefficient blend). A site's
-cell is the design map's inverse lookup (:meth:`fitting.maps.DesignMap.inverse`, over the
-logarithms of the cell's lengths and of W_s: :func:`log_map`) of its open well:
-:math:`\varepsilon_s` and :math:`W_s = 3\,\chi(\varepsilon_s) / k`, with ``k`` the energy
-scale from the map's cells to the scene's (``[cells] chi_scale``).
+cell, for a well of the paper's quartic family, is the design map's inverse lookup
+(:meth:`fitting.maps.DesignMap.inverse`, over the logarithms of the cell's lengths and
+of W_s: :func:`log_map`) of its open well: :math:`\varepsilon_s` and :math:`W_s = 3\,
+\chi(\varepsilon_s) / k`, with ``k`` the energy scale from the map's cells to the
+scene's (``[cells] chi_scale``); for a member of a map family
+(:class:`pipelines.design_family.MapFamily`) it is the map's cell at the member's value
+(:func:`map_cells`).
 
 The closed loop computes every site's cell with the cell FEA exactly as the map's points
 were computed (:func:`fitting.maps.map_points.cell_job`: the map's mesh, material and
-strain path; ``[cells] mesh`` coarsens or refines it), fits its double well as ``samm
-run`` does (:func:`fitting.fit.fit`, ``FitSpec()``), scales it by ``k``, and re-runs the
-structure with these wells: a layered grading becomes one region per layer, each with
-its cell's well.
+strain path; ``[cells] mesh`` coarsens or refines it), fits its double well as the
+family says (a map family: as the map fitted its points; the quartic family: as ``samm
+run`` fits a cell), scales it by ``k``, and re-runs the structure with these wells: a
+layered grading becomes one region per layer, each with its cell's well.
 """
 
 from __future__ import annotations
@@ -29,17 +32,19 @@ import numpy as np
 from cellfea.job import CellJob, run_cell
 from continuum.scene import Box, Region, Scene
 from fitting import DoubleWell, DoubleWellError
-from fitting.fit import FitError, fit
+from fitting.fit import FitError
 from fitting.maps import Axis, CellCache, DesignMap, Executor
 from fitting.maps.executors import run_point
 from fitting.maps.map_points import cell_job
-from fitting.samples import EnvelopeSamples
-from fitting.spec import FitSpec
+from pipelines.design_family import MapFamily, QuarticFamily
 
-__all__ = ["CellSite", "cell_sites", "closed_loop_scene", "draw_cells", "fea_point",
-           "fea_wells", "log_map", "lookup_cells"]
+__all__ = ["CellSite", "blend_wells", "cell_sites", "closed_loop_scene", "draw_cells",
+           "fea_point", "fea_wells", "layer_links", "log_map", "lookup_cells", "map_cells",
+           "split_layers"]
 
 logger = logging.getLogger(__name__)
+
+Family = QuarticFamily | MapFamily
 
 CELL_POINT = "fitting.map_points.cell_point"  # the point function of a cell-FEA design map
 
@@ -68,6 +73,34 @@ def _layered(reg: Region) -> bool:
     return g is not None and g.layers >= 2 and g.sections < 2
 
 
+def _where(i: int, reg: Region) -> str:
+    return "material" if i == 0 else (reg.name or f"regions[{i - 1}]")
+
+
+def blend_wells(a: DoubleWell, b: DoubleWell, s: float, name: str = "") -> DoubleWell:
+    """The coefficient blend ``(1 - s) a + s b`` (a grading's layer between its ends)."""
+    ca, cb = np.asarray(a.coeffs), np.asarray(b.coeffs)
+    n = max(ca.size, cb.size)
+    ca, cb = np.pad(ca, (0, n - ca.size)), np.pad(cb, (0, n - cb.size))
+    return DoubleWell(tuple(float(v) for v in (1.0 - s) * ca + s * cb), name=name)
+
+
+def layer_links(scene: Scene) -> dict[str, tuple[str, str, float]]:
+    """Every layer of the scene's layered gradings: ``name -> (start, end, fraction)``.
+
+    Layer ``j`` (1 = the start side) of the grading of region ``where`` is
+    ``"<where>.layer<j>"``, its fraction ``(j - 1) / (layers - 1)`` of the way to ``end``.
+    """
+    out = {}
+    for i, reg in enumerate((scene.material, *scene.regions)):
+        if _layered(reg):
+            g = reg.grading
+            assert g is not None
+            for j in range(g.layers):
+                out[f"{_where(i, reg)}.layer{j + 1}"] = (g.start, g.end, j / (g.layers - 1))
+    return out
+
+
 def cell_sites(scene: Scene) -> list[CellSite]:
     """Every well of ``scene`` a cell must realise (see the module docstring).
 
@@ -75,25 +108,20 @@ def cell_sites(scene: Scene) -> list[CellSite]:
     designs: its cells are the end points, the structure blends between them.
     """
     sites: dict[str, CellSite] = {}
+    links = layer_links(scene)
 
     def add(name: str, where: str, well: DoubleWell) -> None:
         s = sites.get(name)
         sites[name] = CellSite(name, (*s.used_by, where) if s else (where,), well)
 
     for i, reg in enumerate((scene.material, *scene.regions)):
-        where = "material" if i == 0 else (reg.name or f"regions[{i - 1}]")
+        where = _where(i, reg)
         if reg.design is not None:
             add(reg.design, where, scene.designs[reg.design])
         elif reg.grading is not None and _layered(reg):
-            g = reg.grading
-            a = np.asarray(scene.designs[g.start].coeffs)
-            b = np.asarray(scene.designs[g.end].coeffs)
-            n = max(a.size, b.size)
-            a, b = np.pad(a, (0, n - a.size)), np.pad(b, (0, n - b.size))
-            for j in range(g.layers):
-                s = j / (g.layers - 1)
-                c = tuple(float(v) for v in (1.0 - s) * a + s * b)
-                add(f"{where}.layer{j + 1}", where, DoubleWell(c, name=f"{where}.layer{j + 1}"))
+            for name, (a, b, s) in links.items():
+                if name.startswith(f"{where}.layer"):
+                    add(name, where, blend_wells(scene.designs[a], scene.designs[b], s, name))
         elif reg.grading is not None:
             for d in (reg.grading.start, reg.grading.end):
                 add(d, where, scene.designs[d])
@@ -161,6 +189,38 @@ def lookup_cells(sites: list[CellSite], dmap: DesignMap, chi_scale: float
     return out
 
 
+def map_cells(sites: list[CellSite], family: MapFamily, values: dict[str, float]
+              ) -> list[dict[str, Any]]:
+    """The cells of a map family's sites: each site is the map's cell at its value.
+
+    The same records as :func:`lookup_cells`; the map's prediction is the family's own
+    interpolated features, so the mismatch is 0 by construction.
+    """
+    out = []
+    for s in sites:
+        if s.name not in values:
+            raise ValueError(f"cell {s.name}: its well is not a member of the family (no value)")
+        v = values[s.name]
+        params = family.cell(v)
+        L = family.L
+        dims = {k: float(params[k]) for k in ("a", "b", "c") if k in params}
+        f = s.well.features
+        pred = family.cell_features(v)
+        targets = {"eps_s": float(f.eps_s), "W_s": 3.0 * float(f.chi_s) / family.chi_scale}
+        out.append({
+            "site": s.name, "used_by": list(s.used_by), "chi_s": float(f.chi_s),
+            "eps_s": float(f.eps_s), "chi_b": float(f.chi_b), "eps_b": float(f.eps_b),
+            "value": v, "unit": family.unit,
+            **dims, "over_L": {k: x / L for k, x in dims.items()}, "L": L,
+            "map_targets": targets, "map_predicted": {k: pred[k] for k in targets},
+            "map_rel_error": {k: (pred[k] - t) / t for k, t in targets.items()},
+            "map_error": 0.0, "map_interpolated": pred, "params": params,
+        })
+        logger.info("cell %s: %s = %.5g L on the map's line %s = %.4g L", s.name, family.vary,
+                    v, family.other, family.at / L)
+    return out
+
+
 def fea_point(params: dict[str, Any]) -> dict[str, Any]:
     """Executor entry point: run one :class:`cellfea.job.CellJob` into its cache entry."""
     run = run_cell(CellJob.from_dict(params["job"]))
@@ -171,14 +231,16 @@ def fea_point(params: dict[str, Any]) -> dict[str, Any]:
 
 
 def fea_wells(cells: list[dict[str, Any]], chi_scale: float, mesh: dict[str, float],
-              cache_dir: Path, executor: Executor | None) -> list[dict[str, Any]]:
+              cache_dir: Path, executor: Executor | None, family: Family
+              ) -> list[dict[str, Any]]:
     """Compute each cell with the cell FEA, fit its double well, scale it to the scene.
 
     The job of a cell is the map's point job (:func:`fitting.maps.map_points.cell_job`
     of the map's fixed settings, the cell's dimensions and ``mesh``); its curve is cached
     in ``cache_dir`` (:class:`fitting.maps.CellCache`: a rerun reads it) and fitted as
-    ``samm run`` fits a cell (:func:`fitting.fit.fit` with ``FitSpec()``: the candidate
-    closest to the curve's barrier and open well).
+    the family says (:meth:`~pipelines.design_family.MapFamily.fit_cell`: a map family's
+    cells as the map fitted its points, the paper's quartic's cells as ``samm run`` fits
+    a cell).
 
     Returns per cell ``{"site", "well" (scene units, or None), "curve_features" (W units),
     "fit", "failure", "cached", "wall_s"}``.
@@ -210,11 +272,10 @@ def fea_wells(cells: list[dict[str, Any]], chi_scale: float, mesh: dict[str, flo
             out.append(entry)
             continue
         try:
-            cf = fit(EnvelopeSamples.from_curve(hit.curve), FitSpec(), name=c["site"])
-            entry["curve_features"] = cf.features.to_dict()
-            entry["fit"] = cf.chosen
-            w = cf.primary.well
-            entry["well"] = DoubleWell(tuple(chi_scale * float(v) for v in w.coeffs),
+            cf = family.fit_cell(hit.curve, name=c["site"])
+            entry["curve_features"] = cf.features
+            entry["fit"] = cf.method
+            entry["well"] = DoubleWell(tuple(chi_scale * float(v) for v in cf.well.coeffs),
                                        name=c["site"])
             entry["fea_failure"] = hit.failure
         except (FitError, DoubleWellError, ValueError) as exc:
@@ -237,7 +298,7 @@ def closed_loop_scene(scene: Scene, wells: dict[str, DoubleWell]) -> Scene:
     material = scene.material
     regions: list[Region] = []
     for i, reg in enumerate((scene.material, *scene.regions)):
-        where = "material" if i == 0 else (reg.name or f"regions[{i - 1}]")
+        where = _where(i, reg)
         if not _layered(reg):
             if i > 0:
                 regions.append(reg)
@@ -271,6 +332,17 @@ def closed_loop_scene(scene: Scene, wells: dict[str, DoubleWell]) -> Scene:
             regions.extend(layers)
     return replace(scene, name=f"{scene.name}-closed-loop", designs=designs,
                    material=material, regions=tuple(regions))
+
+
+def split_layers(scene: Scene) -> Scene:
+    """``scene`` with each layered grading as layer regions of its own designs.
+
+    The layers' wells are the grading's coefficient blends (:func:`blend_wells`), so the
+    split scene is the graded one, element by element; each layer is then a design
+    (``"<where>.layer<j>"``) that a search or a cell can set on its own.
+    """
+    wells = {s.name: s.well for s in cell_sites(scene) if s.name in layer_links(scene)}
+    return replace(closed_loop_scene(scene, wells), name=scene.name)
 
 
 def draw_cells(path: Path, cells: list[dict[str, Any]]) -> None:

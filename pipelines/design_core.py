@@ -1,6 +1,7 @@
 """The search of ``samm design``: evaluate designs (cached, in parallel), optimise, plot.
 
-A design is a vector ``x`` of open-state energies chi(eps_s) [Pa], one per
+A design is a vector ``x`` of family values (open-state energies chi(eps_s) [Pa] of the
+paper's quartic family, or a cell dimension over L of a map family), one per
 :class:`pipelines.design_target.Variable`. :func:`design_scene` puts the family's wells
 into the base scene (:func:`dataclasses.replace`, no TOML round trip); one evaluation runs
 the objective's cases (:func:`continuum.simulate.simulate`) and measures them.
@@ -15,7 +16,9 @@ computes nothing; the designs it has not seen run in parallel on a
 (squared: smooth where a signed measure crosses its target, so that line searches
 interpolate it)
 with a bounded derivative-free method of :mod:`scipy.optimize` (``nelder-mead``,
-``powell``, ``differential-evolution``) and stops at the first evaluation within the
+``powell``, ``differential-evolution``), or solves for the objective's residuals with
+:func:`scipy.optimize.least_squares` (``least-squares``: a forward-difference Jacobian
+evaluated as one parallel batch), and stops at the first evaluation within the
 tolerance. A logic objective (true or false, no distance) is searched by
 :func:`window_search` instead: the window of the one variable where the table holds,
 bracketed to the tolerance, and its middle.
@@ -53,11 +56,8 @@ CODE_PACKAGES = ("core", "continuum", "fitting")
 
 
 def design_scene(target: DesignTarget, x: Sequence[float]) -> Scene:
-    """The base scene with the family's member ``x[i]`` as design ``variables[i]``."""
-    designs = dict(target.scene.designs)
-    for v, chi_s in zip(target.variables, x, strict=True):
-        designs[v.design] = target.family.well(float(chi_s), name=v.design)
-    return replace(target.scene, designs=designs)
+    """The base scene with the wells the variables ``x`` set (:meth:`DesignTarget.wells`)."""
+    return replace(target.scene, designs={**target.scene.designs, **target.wells(x)})
 
 
 def evaluate_point(params: dict[str, Any]) -> dict[str, Any]:
@@ -80,7 +80,7 @@ class Evaluation:
     index
         Its place in this search (0-based).
     x
-        chi(eps_s) per variable [Pa].
+        The family value per variable (its ``unit``).
     measured
         The objective's :meth:`~pipelines.design_objectives.Objective.measure`.
     error
@@ -249,7 +249,8 @@ class SearchResult:
     history
         Every evaluation, in order.
     window
-        Logic objectives: ``{"lo", "hi", "lo_bracket", "hi_bracket", "margin"}`` [Pa].
+        Logic objectives: ``{"lo", "hi", "lo_bracket", "hi_bracket", "margin"}`` (the
+        variable's unit).
     """
 
     best: Evaluation
@@ -311,6 +312,8 @@ def search(target: DesignTarget, evaluator: Evaluator) -> SearchResult:
         elif method == "powell":
             optimize.minimize(lambda u: losses([u])[0], u0, method="Powell", bounds=bounds,
                               options={"maxfev": budget, "xtol": 1e-4, "ftol": 1e-3})
+        elif method == "least-squares":
+            _least_squares(target, evaluator, u0, to_x, budget)
         else:
             pop = max(5, 2 * target.search.workers)
             optimize.differential_evolution(
@@ -325,6 +328,53 @@ def search(target: DesignTarget, evaluator: Evaluator) -> SearchResult:
     hist = tuple(evaluator.history)
     best = min(hist, key=lambda e: e.error)
     return SearchResult(best=best, reached=best.error <= tol, method=method, history=hist)
+
+
+FD_STEP = 0.05  # finite-difference step of least-squares, in the scaled variables [-]
+NO_NUMBER = 1.0e3  # residual of a run without a number, in tolerances [-]
+
+
+def _least_squares(target: DesignTarget, evaluator: Evaluator, u0: Any, to_x: Any,
+                   budget: int) -> None:
+    """Bounded least squares on the objective's residuals, the Jacobian in one batch.
+
+    :func:`scipy.optimize.least_squares` (``dogbox``: a rectangular trust region inside
+    the bounds [0, 1], full Gauss-Newton steps where they fit) on the residuals over
+    the tolerance; its Jacobian is a forward difference of step :data:`FD_STEP` (into
+    the box), whose ``n`` designs are evaluated as one parallel batch. Raises
+    :class:`_Reached` at the first design within the tolerance, :class:`_Spent` when the
+    budget is spent.
+    """
+    from scipy import optimize
+
+    tol = target.objective.tolerance
+    memo: dict[tuple[float, ...], Any] = {}
+
+    def batch(us: list[Any]) -> list[Any]:
+        todo = [u for u in us if tuple(u) not in memo]
+        room = budget - len(evaluator.history)
+        if todo and room < len(todo):
+            raise _Spent
+        for u, ev in zip(todo, evaluator.evaluate([to_x(u) for u in todo]), strict=True):
+            if ev.error <= tol:
+                raise _Reached(ev)
+            r = np.array(target.objective.residuals(ev.measured) if ev.measured else
+                         [math.inf], dtype=float) / tol
+            memo[tuple(u)] = np.where(np.isfinite(r), r, NO_NUMBER)
+        return [memo[tuple(u)] for u in us]
+
+    def fun(u: Any) -> Any:
+        return batch([np.asarray(u, dtype=float)])[0]
+
+    def jac(u: Any) -> Any:
+        u = np.asarray(u, dtype=float)
+        steps = np.where(u + FD_STEP <= 1.0, FD_STEP, -FD_STEP)
+        pts = [np.clip(u + np.eye(u.size)[i] * steps[i], 0.0, 1.0) for i in range(u.size)]
+        f0, *fs = batch([u, *pts])
+        return np.column_stack([(f - f0) / h for f, h in zip(fs, steps, strict=True)])
+
+    optimize.least_squares(fun, u0, jac=jac, bounds=(0.0, 1.0), method="dogbox",
+                           max_nfev=budget, xtol=1e-6, ftol=1e-6)
 
 
 def window_search(target: DesignTarget, evaluator: Evaluator) -> SearchResult:
@@ -385,8 +435,8 @@ def window_search(target: DesignTarget, evaluator: Evaluator) -> SearchResult:
     window = {"lo": low[0], "hi": high[0], "lo_bracket": list(low), "hi_bracket": list(high),
               "margin": margin}
     reached = ev.error == 0.0 and margin >= target.objective.margin
-    logger.info("window search: the table holds for %s in [%.6g, %.6g] Pa (edges within "
-                "%s / %s Pa); middle %.6g Pa, margin %.4g Pa", v.design, low[0], high[0],
+    logger.info("window search: the table holds for %s in [%.6g, %.6g] %s (edges within "
+                "%s / %s); middle %.6g, margin %.4g", v.design, low[0], high[0], v.unit,
                 None if low[1] is None else abs(low[1] - low[0]),
                 None if high[1] is None else abs(high[1] - high[0]), centre, margin)
     return SearchResult(ev, reached, "window", tuple(evaluator.history), window)
@@ -440,7 +490,7 @@ def plot_convergence(path: Path, target: DesignTarget, result: SearchResult) -> 
         w = result.window
         if w.get("lo") is not None:
             ax.axhspan(w["lo"], w["hi"], color="tab:green", alpha=0.12, label="window")
-        ax.set_ylabel(f"chi(eps_s) of {target.variables[0].design} [Pa]")
+        ax.set_ylabel(f"{target.variables[0].design} [{target.variables[0].unit}]")
     ax.set_xlabel("evaluation")
     ax.set_title(f"{target.name}: {result.method}, {len(hist)} evaluations "
                  f"({sum(not e.cached for e in hist)} computed)")

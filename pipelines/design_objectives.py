@@ -87,6 +87,13 @@ class Objective:
         """Distance from the target in :attr:`unit` (``inf`` without a number)."""
         raise NotImplementedError
 
+    def residuals(self, measured: dict[str, Any]) -> list[float]:
+        """Signed deviations from the target (:attr:`unit`): ``error`` is their largest size.
+
+        ``inf`` where the runs gave no number; a true-or-false objective has none.
+        """
+        raise NotImplementedError(f"objective kind {self.kind!r} has no residuals")
+
     def to_dict(self) -> dict[str, Any]:
         """design.json's form of the objective."""
         raise NotImplementedError
@@ -127,8 +134,12 @@ class BendObjective(Objective):
 
     def error(self, measured: dict[str, Any]) -> float:
         """``|bend - target|`` [deg]."""
+        return abs(self.residuals(measured)[0])
+
+    def residuals(self, measured: dict[str, Any]) -> list[float]:
+        """``[bend - target]`` [deg]."""
         v = measured.get("bend_deg")
-        return math.inf if v is None else abs(float(v) - self.target)
+        return [math.inf if v is None else float(v) - self.target]
 
     def to_dict(self) -> dict[str, Any]:
         """JSON form."""
@@ -177,15 +188,18 @@ class ArrivalObjective(Objective):
 
     def error(self, measured: dict[str, Any]) -> float:
         """Largest ``|time (or delay) - target|`` [s]."""
+        return max(abs(r) for r in self.residuals(measured))
+
+    def residuals(self, measured: dict[str, Any]) -> list[float]:
+        """``time (or delay) - target`` per monitor of ``targets`` [s]."""
         times = measured["times"]
         t0 = 0.0
         if self.reference is not None:
             if times.get(self.reference) is None:
-                return math.inf
+                return [math.inf] * len(self.targets)
             t0 = float(times[self.reference])
-        errs = [math.inf if times.get(n) is None else abs(float(times[n]) - t0 - v)
+        return [math.inf if times.get(n) is None else float(times[n]) - t0 - v
                 for n, v in self.targets.items()]
-        return max(errs)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON form."""
@@ -225,13 +239,16 @@ class SpeedObjective(Objective):
 
     def error(self, measured: dict[str, Any]) -> float:
         """Largest ``|v(x) - v_target|`` [m/s] (``inf`` for an ``x`` outside the measured bins)."""
+        return max(abs(r) for r in self.residuals(measured))
+
+    def residuals(self, measured: dict[str, Any]) -> list[float]:
+        """``v(x) - v_target`` per profile point [m/s]."""
         vp = np.asarray(measured["velocity_profile"], dtype=float).reshape(-1, 2)
         if vp.shape[0] < 2:
-            return math.inf
+            return [math.inf] * len(self.profile)
         vp = vp[np.argsort(vp[:, 0])]
-        errs = [math.inf if not vp[0, 0] <= x <= vp[-1, 0] else
-                abs(float(np.interp(x, vp[:, 0], vp[:, 1])) - v) for x, v in self.profile]
-        return max(errs)
+        return [math.inf if not vp[0, 0] <= x <= vp[-1, 0] else
+                float(np.interp(x, vp[:, 0], vp[:, 1])) - v for x, v in self.profile]
 
     def to_dict(self) -> dict[str, Any]:
         """JSON form."""

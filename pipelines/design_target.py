@@ -45,14 +45,16 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, ClassVar
-
-import numpy as np
+from typing import Any
 
 from continuum.scene import Scene, SceneError, load_scene, scene_from_dict
-from fitting import DoubleWell, DoubleWellError, fit_quartic_to_features
+from fitting import DoubleWell
+from fitting.maps import DesignMap
+from pipelines.design_cells import blend_wells, layer_links, split_layers
+from pipelines.design_family import FAMILIES, MapFamily, QuarticFamily
 from pipelines.design_objectives import OBJECTIVES, Objective
 from pipelines.errors import InputError
 
@@ -62,6 +64,8 @@ __all__ = [
     "CellsSpec",
     "DesignError",
     "DesignTarget",
+    "Family",
+    "MapFamily",
     "QuarticFamily",
     "SearchSpec",
     "Variable",
@@ -69,7 +73,7 @@ __all__ = [
 ]
 
 SCHEMA = 1
-METHODS = ("powell", "nelder-mead", "differential-evolution")
+METHODS = ("powell", "nelder-mead", "differential-evolution", "least-squares")
 _TOP_KEYS = {"schema", "name", "scene", "overrides", "variables", "family", "objective",
              "search", "cells"}
 
@@ -129,86 +133,42 @@ def text(t: dict[str, Any], key: str, where: str, choices: tuple[str, ...] | Non
 
 
 # -- the family ---------------------------------------------------------------------------
-@dataclass(frozen=True)
-class QuarticFamily:
-    r"""The paper's quartic through a barrier point and an open well, one member per chi_s.
+Family = QuarticFamily | MapFamily
 
-    :math:`\chi(\varepsilon) = c_2\varepsilon^2 + c_3\varepsilon^3 + c_4\varepsilon^4` with
-    :math:`\chi(\varepsilon_b) = \chi_b`, :math:`\chi'(\varepsilon_s) = 0` and
-    :math:`\chi(\varepsilon_s) = \chi_s` (:func:`fitting.fit_quartic_to_features`): linear
-    in :math:`\chi_s`, so a scene's coefficient blend of two members (a grading) is again a
-    member. Every design of the shipped layered scenes belongs to it with the defaults
-    (the paper's Fig. 3 quartic: eps_b = 0.16752, chi_b = 3886.1 Pa, eps_s = 0.289).
 
-    Attributes
-    ----------
-    eps_b, chi_b
-        A point of the barrier [-, Pa].
-    eps_s
-        Open-state strain [-].
-    """
-
-    eps_b: float = 0.16752
-    chi_b: float = 3886.1
-    eps_s: float = 0.289
-    kind: ClassVar[str] = "quartic"
-
-    @classmethod
-    def from_table(cls, t: dict[str, Any]) -> QuarticFamily:
-        """Read ``[family]``."""
-        _keys(t, {"kind", "eps_b", "chi_b", "eps_s"}, "family")
-        text(t, "kind", "family", ("quartic",), default="quartic")
-        d = cls()
+def _family(t: Any, cells: CellsSpec) -> Family:
+    """Read ``[family]``: the paper's quartic (default) or a design map's line."""
+    t = _keys(t, {"kind", "eps_b", "chi_b", "eps_s", "vary", "at"}, "family")
+    kind = text(t, "kind", "family", tuple(FAMILIES), default="quartic")
+    if kind == "quartic":
+        _keys(t, {"kind", "eps_b", "chi_b", "eps_s"}, "family (kind = 'quartic')")
+        d = QuarticFamily()
         eps_b = number(t, "eps_b", "family", lo=0.0, hi=1.0, open_lo=True, default=d.eps_b)
         eps_s = number(t, "eps_s", "family", lo=eps_b, hi=1.0, open_lo=True, default=d.eps_s)
         chi_b = number(t, "chi_b", "family", lo=0.0, open_lo=True, default=d.chi_b)
-        return cls(eps_b=eps_b, chi_b=chi_b, eps_s=eps_s)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Table form."""
-        return {"kind": self.kind, "eps_b": self.eps_b, "chi_b": self.chi_b,
-                "eps_s": self.eps_s}
-
-    def well(self, chi_s: float, name: str = "") -> DoubleWell:
-        """The member with open-state energy ``chi_s`` [Pa]; ``DoubleWellError`` if monostable."""
-        fit = fit_quartic_to_features(self.eps_b, self.chi_b, self.eps_s, chi_s, name=name)
-        dw = DoubleWell(tuple(float(c) for c in fit.well.coeffs), name=name)
-        f = dw.features
-        if not (f.bistable and abs(f.eps_s - self.eps_s) < 1e-6 and f.barrier > 0.0):
-            raise DoubleWellError(f"chi_s = {chi_s:g} Pa: no open well at eps_s = "
-                                  f"{self.eps_s:g} ({f.to_dict()})")
-        return dw
-
-    def chi_s_of(self, dw: DoubleWell) -> float:
-        """The variable of a scene design: its chi(eps_s) [Pa] (the well's own open well)."""
-        f = dw.features
-        return float(f.chi_s) if f.bistable else math.nan
-
-    def admissible(self, n: int = 400) -> tuple[float, float]:
-        """The interval of chi_s [Pa] whose members are bistable with eps_s where asked."""
-        ok = []
-        for c in np.linspace(0.0, self.chi_b, n + 1)[1:-1]:
-            try:
-                self.well(float(c))
-                ok.append(float(c))
-            except DoubleWellError:
-                if ok:
-                    break
-        if not ok:
-            raise DesignError(f"family: no bistable member for chi_s in (0, chi_b = "
-                              f"{self.chi_b:g} Pa) with {self.to_dict()}")
-        return ok[0], ok[-1]
+        return QuarticFamily(eps_b=eps_b, chi_b=chi_b, eps_s=eps_s)
+    _keys(t, {"kind", "vary", "at"}, "family (kind = 'map')")
+    if cells.map is None:
+        raise DesignError("family.kind = 'map': needs the design map of [cells] (cells.map)")
+    dmap = DesignMap.load(cells.map)
+    vary = text(t, "vary", "family", (dmap.x.name, dmap.y.name), default=dmap.y.name)
+    at = number(t, "at", "family", lo=0.0, open_lo=True)
+    try:
+        return MapFamily.from_map(dmap, cells.map, at=at, chi_scale=cells.chi_scale, vary=vary)
+    except ValueError as exc:
+        raise DesignError(str(exc)) from exc
 
 
 # -- variables, search, cells ---------------------------------------------------------------
 @dataclass(frozen=True)
 class Variable:
-    """One design variable: chi(eps_s) [Pa] of the scene design ``design``, in ``[lo, hi]``."""
+    """One design variable: the family value (``unit``) of the scene design ``design``."""
 
     design: str
     lo: float
     hi: float
     start: float
+    unit: str = QuarticFamily.unit
 
     @property
     def name(self) -> str:
@@ -218,7 +178,7 @@ class Variable:
     def to_dict(self) -> dict[str, Any]:
         """Table form."""
         return {"design": self.design, "lo": self.lo, "hi": self.hi, "start": self.start,
-                "unit": "Pa (chi at eps_s)"}
+                "unit": self.unit}
 
 
 def _designs_used(scene: Scene) -> set[str]:
@@ -231,20 +191,25 @@ def _designs_used(scene: Scene) -> set[str]:
     return used
 
 
-def _variables(items: Any, scene: Scene, family: QuarticFamily) -> tuple[Variable, ...]:
+def _variables(items: Any, scene: Scene, family: Family, layers: dict[str, DoubleWell]
+               ) -> tuple[Variable, ...]:
+    """The ``[[variables]]``: designs the scene uses, or layers (``layers``: their wells)."""
     if not isinstance(items, list) or not items:
         raise DesignError("variables: expected an array of tables [[variables]] (at least one)")
-    lo_f, hi_f = family.admissible()
+    try:
+        lo_f, hi_f = family.admissible()
+    except ValueError as exc:
+        raise DesignError(str(exc)) from exc
     used = _designs_used(scene)
     out: list[Variable] = []
     for i, t in enumerate(items):
         where = f"variables[{i}]"
         _keys(t, {"design", "lo", "hi", "start"}, where)
         d = text(t, "design", where)
-        if d not in scene.designs:
+        if d not in scene.designs and d not in layers:
             raise DesignError(f"{where}.design: the scene has no design {d!r}; its designs "
-                              f"are {sorted(scene.designs)}")
-        if d not in used:
+                              f"are {sorted(scene.designs)}, its layers {sorted(layers)}")
+        if d not in used and d not in layers:
             raise DesignError(f"{where}.design: no region or grading of the scene uses "
                               f"{d!r}; used designs are {sorted(used)}")
         if any(v.design == d for v in out):
@@ -253,12 +218,53 @@ def _variables(items: Any, scene: Scene, family: QuarticFamily) -> tuple[Variabl
         lo = number(t, "lo", where, **rng, default=lo_f)
         hi = number(t, "hi", where, **rng, default=hi_f)
         if not hi > lo:
-            raise DesignError(f"{where}.hi: must be > {where}.lo = {lo:g} Pa, got {hi:g}")
-        own = family.chi_s_of(scene.designs[d])
+            raise DesignError(f"{where}.hi: must be > {where}.lo = {lo:g}, got {hi:g}")
+        own = family.value_of(scene.designs[d] if d in scene.designs else layers[d])
         dflt = min(max(own, lo), hi) if math.isfinite(own) else 0.5 * (lo + hi)
         start = number(t, "start", where, lo=lo, hi=hi, default=dflt)
-        out.append(Variable(d, lo, hi, start))
+        out.append(Variable(d, lo, hi, start, family.unit))
     return tuple(out)
+
+
+def _fixed_values(scene: Scene, family: Family, names: set[str]) -> dict[str, float]:
+    """A map family's value of every used design that is not a variable (its projection)."""
+    if family.linear:
+        return {}
+    lo, hi = family.admissible()
+    out = {}
+    for d in sorted(_designs_used(scene) - names):
+        v = family.value_of(scene.designs[d])
+        if not math.isfinite(v):
+            chi_s = scene.designs[d].features.chi_s
+            raise DesignError(f"scene design {d!r}: no member of the family has its chi(eps_s) "
+                              f"= {chi_s} Pa (the family spans {family.unit} in [{lo:g}, "
+                              f"{hi:g}], chi(eps_s) in [{family.well(lo).features.chi_s:.1f}, "
+                              f"{family.well(hi).features.chi_s:.1f}] Pa); make it a variable "
+                              "or change the scene")
+        out[d] = v
+    return out
+
+
+def _split(scene: Scene, family: Family, names: set[str]
+           ) -> tuple[Scene, dict[str, tuple[str, str, float]]]:
+    """The scene with its layered gradings as layer regions, when the design needs them.
+
+    A nonlinear family needs one member per layer, and a variable that names a layer
+    needs that layer as a design of its own; otherwise the scene stays as it is. Returns
+    the scene and, per layer design, ``(start design, end design, fraction)``.
+    """
+    links = layer_links(scene)
+    if family.linear and not names & set(links):
+        return scene, {}
+    if not family.linear:
+        for i, reg in enumerate((scene.material, *scene.regions)):
+            g = reg.grading
+            if g is not None and (g.layers < 2 or g.sections >= 2):
+                where = "material" if i == 0 else (reg.name or f"regions[{i - 1}]")
+                raise DesignError(f"{where}.grading: a family of cells (family.kind = 'map') "
+                                  "needs a layered grading (layers >= 2, no sections): one "
+                                  "cell per layer")
+    return split_layers(scene), links
 
 
 @dataclass(frozen=True)
@@ -369,24 +375,66 @@ def _map_material_E(stem: Path) -> float:
 # -- the target -----------------------------------------------------------------------------
 @dataclass(frozen=True)
 class DesignTarget:
-    """A checked target file: the base scene, variables, family, objective, search, cells."""
+    """A checked target file: the base scene, variables, family, objective, search, cells.
+
+    Attributes
+    ----------
+    scene
+        The base scene, overrides applied; its layered gradings are layer regions when
+        the family is not linear or a variable names a layer (``layers``).
+    fixed
+        The family value of every design the scene uses that is not a variable (a
+        nonlinear family only: the member with the design's chi(eps_s)).
+    layers
+        Per layer design of a split grading: ``(start design, end design, fraction)``.
+    """
 
     name: str
     scene: Scene
     variables: tuple[Variable, ...]
-    family: QuarticFamily
+    family: Family
     objective: Objective
     search: SearchSpec
     cells: CellsSpec
     source: str = ""
     overrides: dict[str, Any] = field(default_factory=dict)
+    fixed: dict[str, float] = field(default_factory=dict)
+    layers: dict[str, tuple[str, str, float]] = field(default_factory=dict)
+
+    def values(self, x: Sequence[float]) -> dict[str, float]:
+        """The family value of every design the family sets, for the variables ``x``.
+
+        Variables and fixed designs, and for a nonlinear family every layer that is not a
+        variable: its value blended linearly between its grading's end designs.
+        """
+        vals = dict(self.fixed)
+        vals.update({v.design: float(xi) for v, xi in zip(self.variables, x, strict=True)})
+        if not self.family.linear:
+            for name, (a, b, s) in self.layers.items():
+                if name not in vals:
+                    vals[name] = (1.0 - s) * vals[a] + s * vals[b]
+        return vals
+
+    def wells(self, x: Sequence[float]) -> dict[str, DoubleWell]:
+        """Every design the variables ``x`` set: the family's members, blended layers."""
+        designs = {d: self.family.well(v, name=d) for d, v in self.values(x).items()}
+        if self.family.linear:  # a coefficient blend of members is a member
+            names = {v.design for v in self.variables}
+            for name, (a, b, s) in self.layers.items():
+                if name not in names:
+                    designs[name] = blend_wells(designs.get(a, self.scene.designs[a]),
+                                                designs.get(b, self.scene.designs[b]), s,
+                                                name=name)
+        return designs
 
     def to_dict(self) -> dict[str, Any]:
         """JSON form (design.json's ``target``), the scene by its file."""
         return {"name": self.name, "source": self.source, "scene": self.scene.source,
                 "overrides": dict(self.overrides),
                 "variables": [v.to_dict() for v in self.variables],
-                "family": self.family.to_dict(), "objective": self.objective.to_dict(),
+                "family": self.family.to_dict(), "fixed": dict(self.fixed),
+                "layers": {k: list(v) for k, v in self.layers.items()},
+                "objective": self.objective.to_dict(),
                 "search": self.search.to_dict(), "cells": self.cells.to_dict()}
 
 
@@ -431,8 +479,16 @@ def load_target(path: str | Path) -> DesignTarget:
         raise DesignError(f"scene: {exc}") from exc
     over = t.get("overrides", {})
     scene = _apply_overrides(scene, over)
-    family = QuarticFamily.from_table(t.get("family", {}))
-    variables = _variables(t.get("variables"), scene, family)
+    cells = CellsSpec.from_table(t.get("cells", {}), path.parent)
+    family = _family(t.get("family", {}), cells)
+    items = t.get("variables")
+    names = {it.get("design") for it in items if isinstance(it, dict)} \
+        if isinstance(items, list) else set()
+    links = layer_links(scene)
+    layer_wells = {k: split_layers(scene).designs[k] for k in links} if links else {}
+    variables = _variables(items, scene, family, layer_wells)
+    fixed = _fixed_values(scene, family, names)
+    scene, layers = _split(scene, family, names)
     if "objective" not in t:
         raise DesignError("objective: required table missing ([objective] kind = ...)")
     obj_t = t["objective"]
@@ -451,7 +507,6 @@ def load_target(path: str | Path) -> DesignTarget:
         raise DesignError(f"search.max_evaluations: the window search of a logic table needs "
                           f"at least 7 (5 samples, the start, the middle), got "
                           f"{search.max_evaluations}")
-    cells = CellsSpec.from_table(t.get("cells", {}), path.parent)
     return DesignTarget(name=name, scene=scene, variables=variables, family=family,
                         objective=objective, search=search, cells=cells, source=str(path),
-                        overrides=dict(over))
+                        overrides=dict(over), fixed=fixed, layers=layers)

@@ -237,3 +237,140 @@ def test_arrival_and_speed_errors_measure_the_largest_deviation() -> None:
     prof = [[0.4, 9.0], [1.0, 10.0], [2.0, 11.0]]  # interpolated: 9.1667 at 0.5, 10.5 at 1.5
     assert math.isclose(sp.error({"velocity_profile": prof}), 1.5, rel_tol=1e-12)
     assert sp.error({"velocity_profile": [[0.6, 9.0], [1.0, 10.0]]}) == math.inf
+
+
+class _AnalyticComb(_Analytic):
+    """Arrival times that fall linearly with each branch's chi_s, weakly coupled."""
+
+    def __init__(self, target) -> None:
+        self.target = target
+        super().__init__(None)
+
+    def evaluate(self, xs):
+        from pipelines.design_core import Evaluation
+
+        out = []
+        names = ("b2", "b4", "b3", "b1")
+        for x in xs:
+            x = [float(v) for v in x]
+            mean = sum(x) / len(x)
+            # 80 us per Pa of its own branch, 5 us per Pa of the mean (the spine they share)
+            times = {n: 0.4 - 8e-5 * xi - 5e-6 * mean for n, xi in zip(names, x, strict=True)}
+            times["b0"] = 0.4 - 8e-5 * 3000.0 - 5e-6 * mean
+            m = {"times": times}
+            ev = Evaluation(len(self.history), tuple(x), m, self.target.objective.error(m),
+                            False, 0.0)
+            self.history.append(ev)
+            out.append(ev)
+        return out
+
+
+def test_least_squares_solves_four_delays_in_few_evaluations() -> None:
+    from pipelines.design_core import search
+
+    t = load_target(ROOT / "examples" / "design" / "comb.toml")
+    assert t.search.method == "least-squares"
+    ev = _AnalyticComb(t)
+    res = search(t, ev)
+    assert res.reached, res.best
+    assert res.best.error <= t.objective.tolerance, res.best
+    # a linear problem: the start, one Jacobian batch of 4 and one Gauss-Newton step (the
+    # coupling is in the Jacobian): at most 6 evaluations
+    assert len(ev.history) <= 6, [e.x for e in ev.history]
+    # the delays asked for: -50 / -25 / +25 / +50 ms -> x = 3000 + 625 / 312.5 / -312.5 / -625
+    for name, want in zip(("c3400", "c3200", "c2800", "c2600"), (3625.0, 3312.5, 2687.5,
+                                                                  2375.0), strict=True):
+        i = [v.design for v in t.variables].index(name)
+        assert abs(res.best.x[i] - want) < 1.0e-3 / 8e-5, (name, res.best.x)
+
+
+ACETAL_PER_LATEX = 1537.3  # E of acetal / E of latex: the examples' chi_scale
+
+
+def test_map_family_member_at_a_map_point_is_that_points_quartic() -> None:
+    import numpy as np
+
+    from fitting.maps import DesignMap
+    from pipelines.design_family import MapFamily
+
+    dm = DesignMap.load(MAP)
+    fam = MapFamily.from_map(dm, MAP, at=0.55, chi_scale=ACETAL_PER_LATEX)
+    assert fam.admissible() == pytest.approx((0.006, 0.015)), fam.admissible()
+    # at a node the interpolation returns the node: the member is the map point's own fit
+    for j, c in enumerate((0.006, 0.009, 0.012, 0.015)):
+        got = np.array(fam.well(c).coeffs) / ACETAL_PER_LATEX
+        assert np.allclose(got, dm.coeffs[1, j], rtol=1e-9), (c, got, dm.coeffs[1, j])
+    # value_of inverts well through the open-state energy
+    for c in (0.0065, 0.0083, 0.0131):
+        assert math.isclose(fam.value_of(fam.well(c)), c, rel_tol=1e-9), c
+    # chi(eps_s) grows with the hinge thickness (about c^2.9 on this line)
+    chi = [fam.well(c).features.chi_s for c in (0.006, 0.012)]
+    slope = math.log(chi[1] / chi[0]) / math.log(2.0)
+    assert 2.6 < slope < 3.2, f"chi_s ~ c^{slope:.3f}"
+    with pytest.raises(ValueError, match=r"family\.at"):
+        MapFamily.from_map(dm, MAP, at=0.7, chi_scale=1.0)
+
+
+def test_bend_example_grades_its_cells_along_the_map() -> None:
+    from continuum.scene import load_scene
+    from pipelines.design_cells import map_cells
+    from pipelines.design_family import MapFamily
+
+    t = load_target(ROOT / "examples" / "design" / "bend.toml")
+    fam = t.family
+    assert isinstance(fam, MapFamily)
+    # the bottom keeps the shipped bottom's chi(eps_s) (2237.6 Pa), as a cell of the line
+    c0 = t.fixed["bottom"]
+    own = load_scene(ROOT / "scenes" / "bending.toml").designs["bottom"].features.chi_s
+    assert math.isclose(fam.well(c0).features.chi_s, own, rel_tol=1e-9), (c0, own)
+    top = 0.0095
+    scene = design_scene(t, [top])
+    sites = cell_sites(scene)
+    assert [s.name for s in sites] == [f"material.layer{j}" for j in (1, 2, 3, 4)], sites
+    cells = map_cells(sites, fam, t.values([top]))
+    want = [c0 + (top - c0) * j / 3 for j in range(4)]
+    got = [c["over_L"]["c"] for c in cells]
+    assert got == pytest.approx(want, rel=1e-9), got
+    assert all(c["over_L"]["a"] == pytest.approx(0.55) for c in cells), cells
+    # each layer's well is the member of its c (not a coefficient blend of the ends)
+    for s, c in zip(sites, want, strict=True):
+        assert s.well.coeffs == pytest.approx(fam.well(c).coeffs, rel=1e-12), s.name
+
+
+def test_a_layer_variable_sets_its_own_layer(tmp_path: Path) -> None:
+    target = TARGET.replace('design = "top"', 'design = "material.layer1"')
+    t = load_target(_write(tmp_path, target))
+    assert set(t.layers) == {"material.layer1", "material.layer2"}, t.layers
+    scene = design_scene(t, [2500.0])
+    chi = {s.name: s.well.features.chi_s for s in cell_sites(scene)}
+    assert math.isclose(chi["material.layer1"], 2500.0, rel_tol=1e-6), chi
+    # the other layer keeps its grading's blend: the top design's 2737.6 Pa
+    assert math.isclose(chi["material.layer2"], 2737.6, abs_tol=0.5), chi
+
+
+def test_a_map_family_needs_a_map_and_a_line_on_it(tmp_path: Path) -> None:
+    fam = '[family]\nkind = "map"\nat = 0.55\n[[variables]]'
+    base = TARGET.replace("[[variables]]", fam).replace("lo = 2300.0", "lo = 0.008") \
+        .replace("hi = 3300.0", "hi = 0.011")
+    no_map = base.replace(f'[cells]\nmap = "{MAP.as_posix()}"', "")
+    with pytest.raises(DesignError, match=r"cells\.map"):
+        load_target(_write(tmp_path, no_map))
+    with pytest.raises(DesignError, match=r"family\.at"):
+        load_target(_write(tmp_path, base.replace("at = 0.55", "at = 0.9")))
+    with pytest.raises(DesignError, match=r"variables\[0\]\.hi"):
+        load_target(_write(tmp_path, base.replace("hi = 0.011", "hi = 0.02")))
+    t = load_target(_write(tmp_path, base))
+    assert t.variables[0].unit == "c/L"
+    assert math.isclose(t.family.well(t.fixed["bottom"]).features.chi_s, 2237.6,
+                        abs_tol=0.05), t.fixed
+
+
+def test_closed_loop_difference_is_taken_number_by_number() -> None:
+    from pipelines.design import _difference
+
+    a = {"bend_deg": 0.31, "status": "completed", "times": {"b0": 0.2, "b1": None}}
+    b = {"bend_deg": 0.30, "status": "completed", "times": {"b0": 0.19, "b1": 0.25}}
+    d = _difference(a, b)
+    assert d["bend_deg"] == pytest.approx(0.01)
+    assert d["times"] == {"b0": pytest.approx(0.01)}
+    assert "status" not in d
