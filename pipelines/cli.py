@@ -14,11 +14,12 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import re
 import sys
 
 from core.provenance import samm_version
 
-__all__ = ["SUBCOMMANDS", "HelpFormatter", "build_parser", "main"]
+__all__ = ["SUBCOMMANDS", "HelpFormatter", "SammParser", "build_parser", "main"]
 
 #: (subcommand, module, one-line help) in the order ``samm --help`` lists them
 SUBCOMMANDS: tuple[tuple[str, str, str], ...] = (
@@ -44,6 +45,22 @@ EPILOG = (
     "of the cell (0: closed state); chi = W / 3 is the continuum's double well. "
     "A newcomer's walk-through: docs/tutorial.md."
 )
+
+
+class SammParser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` that takes ``-1e-3`` and ``-0.01L`` as values, not as options.
+
+    argparse reads an argument that starts with ``-`` as an option unless it looks like a
+    negative number (``-1``, ``-0.5``), so ``--c -0.01L`` (a length in L) or ``--E -1e9``
+    failed with "expected one argument" before the value could be checked. With exponents
+    and the ``L`` suffix counted as numbers, the value reaches the option's own check,
+    which names the option and its range. No samm option looks like a number.
+    """
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        self._negative_number_matcher = re.compile(
+            r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?[lL]?$")
 
 
 class HelpFormatter(argparse.HelpFormatter):
@@ -97,7 +114,7 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         parser (its module is imported); the others are listed with their one-line help.
         ``None`` registers every subcommand in full.
     """
-    parser = argparse.ArgumentParser(
+    parser = SammParser(
         prog="samm",
         description=(
             "samm: soft adaptive mechanical metamaterials. From a bistable kirigami cell "
