@@ -66,15 +66,34 @@ def markdown_report(rep: dict[str, Any]) -> str:
              f"{format_value(rep['wall_s'])} s.", "",
              *(["**Smoke run** (`--smoke`): tiny P1 cell meshes and a coarse scene; the "
                 "numbers check the plumbing and are not converged.", ""]
-               if rep.get("smoke") else []),
-             "## Cells", "", _fea_line(rep), "",
+               if rep.get("smoke") else [])]
+    lines += _cells_markdown(rep)
+    lines += _link(rep, "chi.png", "fitted wells") + _link(rep, "cells.png", "cell curves")
+    lines += [""]
+    lines += _handover_markdown(rep)
+    lines += _simulation_markdown(rep)
+    lines += ["", "## Files", ""]
+    lines += [f"- `{f}`" for f in rep["files"]]
+    return "\n".join(lines) + "\n"
+
+
+def _link(rep: dict[str, Any], path: str, what: str) -> list[str]:
+    """An image line for ``path`` when the run wrote it (``rep["files"]``), else none."""
+    return ["", f"![{what}]({path})"] if path in rep["files"] else []
+
+
+def _row(name: str, values: list[Any]) -> str:
+    return f"| {name} | " + " | ".join(format_value(v) for v in values) + " |"
+
+
+def _cells_markdown(rep: dict[str, Any]) -> list[str]:
+    """The cells' table, their fits against their curves, and the coefficients."""
+    lines = ["## Cells", "", _fea_line(rep), "",
              "chi = W / 3; features of the fitted chi (eps_b, eps_s dimensionless; chi_b, "
              "chi_s, barrier = chi_b - chi_s in Pa).", "",
              "| cell | " + " | ".join(heading(k) for k in CELL_COLUMNS) + " |",
              "|---|" + "---|" * len(CELL_COLUMNS)]
-    for c in rep["cells"]:
-        lines.append(f"| {c['name']} | " + " | ".join(format_value(c.get(k)) for k in CELL_COLUMNS)
-                     + " |")
+    lines += [_row(c["name"], [c.get(k) for k in CELL_COLUMNS]) for c in rep["cells"]]
     fitted = [c for c in rep["cells"] if c.get("fit")]
     if fitted:
         lines += ["", "Fits: the curve's features (chi = W / 3 of the FEA or curve samples) "
@@ -84,24 +103,25 @@ def markdown_report(rep: dict[str, Any]) -> str:
                   "report.json (fit_candidates).", "",
                   "| cell | " + " | ".join(heading(k) for k in FIT_COLUMNS) + " |",
                   "|---|" + "---|" * len(FIT_COLUMNS)]
-        for c in fitted:
-            lines.append(f"| {c['name']} | " + " | ".join(
-                format_value(fit_text(c["fit"], c.get("fit_chosen")) if k == "fit" else c.get(k))
-                for k in FIT_COLUMNS)
-                + " |")
+        lines += [_row(c["name"], [fit_text(c["fit"], c.get("fit_chosen")) if k == "fit"
+                                   else c.get(k) for k in FIT_COLUMNS]) for c in fitted]
     lines += ["", "Coefficients (c2, c3, c4, ...) [Pa], to 4 digits (exact: report.json and "
               "cells/NAME/double_well.json):", ""]
     for c in rep["cells"]:
         co = c.get("coeffs")
-        lines.append(f"- {c['name']}: " + (", ".join(format_value(x) for x in co) if co else "none")
+        lines.append(f"- {c['name']}: "
+                     + (", ".join(format_value(x) for x in co) if co else "none")
                      + (f" (fit failed: {c['fit_failure']})" if c.get("fit_failure") else "")
                      + (f" (FEA stopped early: {c['failure']})" if c.get("failure") else ""))
-    lines += ["", "![fitted wells](chi.png)", "", "![cell curves](cells.png)", ""]
-    lines += _handover_markdown(rep)
+    return lines
+
+
+def _simulation_markdown(rep: dict[str, Any]) -> list[str]:
+    """The simulation's numbers, energy balance, notes, accuracy and plots."""
     sim = rep["simulation"]
-    lines += ["## Simulation", "", f"Scene `{rep['scene']}` (scene.toml); designs from cells: "
-              + ", ".join(f"{k} <- {v}" for k, v in rep["design_cells"].items()) + ".", "",
-              "| quantity | value | unit |", "|---|---|---|"]
+    lines = ["## Simulation", "", f"Scene `{rep['scene']}` (scene.toml); designs from cells: "
+             + ", ".join(f"{k} <- {v}" for k, v in rep["design_cells"].items()) + ".", "",
+             "| quantity | value | unit |", "|---|---|---|"]
     lines += [f"| {k} | {format_value(sim.get(k))} | {UNITS.get(k, '')} |" for k in SIM_KEYS]
     bal = sim.get("energy_balance") or {}
     if bal:
@@ -110,19 +130,32 @@ def markdown_report(rep: dict[str, Any]) -> str:
                   f"{format_value(bal['dissipated'])}, relative gap "
                   f"{format_value(bal['relative_gap'])}; the time discretisation makes it "
                   f"first order in dt, of order {format_value(bal['expected_gap_scale'])} "
-                  "here (dt velocity / "
-                  "width)."]
-    lines += ["", *(f"Note: {n}" for n in sim.get("notes", []))] if sim.get("notes") else []
-    lines += ["", _accuracy_text(rep), "",
+                  "here at the largest step (dt velocity / width)"
+                  + _mean_step_text(sim.get("energy_check") or {}) + "."]
+    notes = [*sim.get("notes", []), *report_notes(sim)]
+    lines += ["", *(f"Note: {n}" for n in notes)] if notes else []
+    lines += ["", accuracy_text(sim), "",
               "Front velocity along the strip:", "", "| x [m] | v [m/s] |", "|---|---|"]
     lines += [f"| {format_value(x)} | {format_value(v)} |" for x, v in sim["velocity_profile"]]
     for name, what in (("xt", "x-t diagram"), ("velocity", "front velocity"),
                        ("snapshots", "snapshots")):
-        if f"simulation/{name}.png" in rep["files"]:  # only files that exist
-            lines += ["", f"![{what}](simulation/{name}.png)"]
-    lines += ["", "## Files", ""]
-    lines += [f"- `{f}`" for f in rep["files"]]
-    return "\n".join(lines) + "\n"
+        lines += _link(rep, f"simulation/{name}.png", what)
+    return lines
+
+
+def _mean_step_text(check: dict[str, Any]) -> str:
+    """The gap against its expected size at the run's mean step (report's energy check)."""
+    if check.get("expected_gap") is None:
+        return ""
+    return (f", {format_value(check['expected_gap'])} at the run's mean step "
+            f"{format_value(check['dt_mean'])} s (the gap is {format_value(check['ratio'])} "
+            "of that)")
+
+
+def report_notes(sim: dict[str, Any]) -> list[str]:
+    """The report's own notes on a simulation record (besides the simulation's)."""
+    check = sim.get("energy_check") or {}
+    return [check["note"]] if check.get("note") else []
 
 
 # -- the chain per cell in report.md --
@@ -137,24 +170,42 @@ def chain_row(c: dict[str, Any]) -> list[Any]:
     geo = (c.get("geometry") or {})
     vals = {"c": geo.get("c"), "L": h.get("L", geo.get("L")), "mu_closed": h.get("mu_closed"),
             "mu_open": h.get("mu_open"),
-            "limit_used": h.get("elastic_limit_used", h.get("elastic_limit_margin"))}
+            "limit_used": h.get("elastic_limit_used")}
     return [vals[k] if k in vals else c.get(k) for k in CHAIN_COLUMNS]
 
 
-def _accuracy_text(rep: dict[str, Any]) -> str:
-    """What the front's numbers are accurate to, for the model and solver that ran."""
-    sh = rep.get("scene_handover") or {}
-    est = rep["simulation"].get("velocity_error_estimate") or {}
-    t_err = est.get("time")
-    timing = ("dt was fixed: its error is not estimated (set [solver] accuracy)"
-              if t_err is None else f"the run's time-step error estimate is {format_value(t_err)}")
-    if sh.get("model") == "lattice":
-        return ("Accuracy: the structure is the lattice of the cells, so there is no mesh "
-                f"error; {timing} (relative, front velocity). The model's own error against "
-                "a resolved sheet is not part of it (docs/structure_models.md).")
-    return (f"Accuracy: the front velocity and width belong to the scene's mesh; {timing}. "
-            "Eq. 5 on a mesh and the length model are not the sheet's numbers "
-            "(docs/structure_models.md).")
+def accuracy_text(sim: dict[str, Any]) -> str:
+    """What the front's numbers are accurate to, for the model and solver that ran.
+
+    ``sim``: the run's record (:func:`pipelines.run_handover.simulation_record`): its
+    ``model`` (``summary.json``'s), ``time_stepping`` and ``velocity_error_estimate``.
+    """
+    model = sim.get("model") or {}
+    ts = sim.get("time_stepping") or {}
+    est = sim.get("velocity_error_estimate") or {}
+    integrator = ts.get("integrator", "backward_euler")
+    if ts.get("accuracy") is None:
+        timing = (f"dt was fixed at {format_value(ts.get('dt'))} s ({integrator}): its error "
+                  "is not estimated (set [solver] accuracy)")
+    elif est.get("time") is None:
+        timing = (f"dt was error-controlled ([solver] accuracy {format_value(ts['accuracy'])}, "
+                  f"{integrator}) but the run's time error could not be estimated (see the "
+                  "notes)")
+    else:
+        timing = (f"the run's time-step error estimate is {format_value(est['time'])} "
+                  f"(relative, front velocity; [solver] accuracy "
+                  f"{format_value(ts['accuracy'])}, {integrator})")
+    what = model.get("description", "the scene's model")
+    if model.get("kind") == "lattice":
+        return (f"Accuracy: the structure is the {what}: there is no mesh error; {timing}. "
+                "The model's own error against a resolved sheet is not part of it "
+                "(docs/structure_models.md).")
+    mesh = est.get("mesh")
+    mesh_text = ("" if mesh is None else
+                 f" (the estimate's mesh part: {format_value(mesh)}, relative)")
+    return (f"Accuracy: the structure is the {what}: the front velocity and width belong "
+            f"to the scene's mesh{mesh_text}; {timing}. Eq. 5 on a mesh and the length model "
+            "are not the sheet's numbers (docs/structure_models.md).")
 
 
 def _model_text(sh: dict[str, Any]) -> str:
