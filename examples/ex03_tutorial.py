@@ -43,10 +43,10 @@ CELL_ARGS: tuple[str, ...] = (
 #: within 5 %, smooth enough for the continuum, with the smallest rms (docs/fitting.md)
 FIT_ARGS: tuple[str, ...] = ("--use", "auto")
 
-#: The scene of step 3. Energies in Pa: this latex cell's quartic has chi_b ~ 30 Pa, about
-#: 1/125 of the paper's (3.9 kPa), so mu and beta are the paper's strip's (1 MPa, 200 Pa s)
-#: divided by 100 and 125: scaling chi, mu and beta by one factor leaves Eq. 5's motion
-#: unchanged, so the front runs on about the paper's time scale beta / chi.
+#: The scene of step 3. Energies in Pa: this latex cell's fitted well has chi_b = 14.5 Pa,
+#: about 1/270 of the paper's (3.9 kPa); mu and beta are the paper's strip's (1 MPa,
+#: 200 Pa s) divided by 100 and 125, which run the front across the strip (divided by 270
+#: it stalls: the wells differ in shape, not only in scale; docs/tutorial.md).
 SCENE = """\
 schema = 1
 name = "my-strip"
@@ -77,7 +77,7 @@ front_reached = "end"
 front_stalled = 50
 
 [output]
-snapshots = [0.02, 0.05, 0.08]
+snapshots = [0.01, 0.03, 0.05]
 every = 10            # a VTU frame every 10 steps, and always the final state
 vtu = true
 

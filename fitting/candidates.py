@@ -27,7 +27,7 @@ Why the closed well counts: every front starts there (the impact closes a region
 the front runs into the closed state), so :math:`\chi''(0)` sets how the closed region
 pulls on its open neighbours, and the length model's gradient modulus is
 :math:`6 c_2 \ell^2`. A fit that holds the barrier and the open well but not the closed
-well hands the continuum a cell 6-13 times stiffer there than the one computed (the
+well hands the continuum a cell 8-14 times stiffer there than the one computed (the
 shape-constrained fits with :math:`\chi''(0)` left to the misfit, on the default latex
 cells); the fits with the closed well exact (:mod:`fitting.constrained`) hold it.
 

@@ -20,7 +20,7 @@ domain, for conditioning) that is **positive** on the domain. Then, by construct
 - a third, when the curve's closed-well curvature is given, makes
   :math:`\chi''(0) = \hat\varepsilon_b \varepsilon_s q(0)` the curve's: the closed
   well, where every front starts, is the cell's and not whatever stiffness the misfit
-  elsewhere would pick (left free, it comes out 6-13 times the cell's on the default
+  elsewhere would pick (left free, it comes out 8-14 times the cell's on the default
   latex cells);
 - the remaining coefficients minimise the (weighted) misfit on the window
   :math:`[0, \varepsilon_{max}]`, subject to :math:`q \ge \eta > 0` on a grid: a
