@@ -74,6 +74,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib.figure import Figure
 
 from cellfea.handover import HandoverRecord
 from cellfea.job import CellJob, run_cell
@@ -88,6 +89,7 @@ from fitting.fit import CHI_PER_W, CONVENTION, FitError, FitSpec, fit
 from fitting.maps import CellCache, LocalExecutor
 from fitting.samples import EnvelopeSamples
 from pipelines.errors import command
+from pipelines.plots import plot_cell_fit, plot_wells
 from pipelines.run_config import (
     CellEntry,
     CellSource,
@@ -105,7 +107,8 @@ from pipelines.run_handover import (
 from pipelines.run_report import markdown_report
 
 __all__ = ["FEA_DEFAULTS", "FEA_MESH_DEFAULTS", "PipelineError", "add_parser",
-           "default_pipeline_path", "fea_job", "fit_cell", "main", "run", "run_fea",
+           "default_pipeline_path", "fea_job", "fit_cell", "main", "plot_cell_curves", "run",
+           "run_fea",
            "run_pipeline"]
 
 logger = logging.getLogger(__name__)
@@ -310,74 +313,22 @@ def _cell(cell: CellEntry, base: Path, out: Path, cache: CellCache, job: CellJob
         rec.update(coeffs=None, bistable=False)
     if samples is not None:
         rec["W_max"] = float(np.max(samples.W))
-        _plot_cell(cell_dir / "curve.png", cell.name, np.asarray(samples.eps),
-                   np.asarray(samples.W), well)
+        plot_cell_fit(cell_dir / "curve.png", cell.name, np.asarray(samples.eps),
+                      np.asarray(samples.W), well)
     write_json(cell_dir / "cell.json", rec)
     return CellResult(name=cell.name, source=cell.source, well=well, handover=handover,
                       record=rec, samples=samples, fit_failure=rec.get("fit_failure"))
 
 
 # -- plots -----------------------------------------------------------------------------------------
-def _mpl() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _plot_cell(path: Path, name: str, eps: Any, W: Any, well: DoubleWell | None) -> None:
-    plt = _mpl()
-    fig, ax = plt.subplots(figsize=(5.0, 3.6), constrained_layout=True)
-    ax.plot(eps, W, ".", ms=3, label="W (curve)")
-    if well is not None:
-        e = np.linspace(0.0, float(np.max(eps)), 200)
-        ax.plot(e, 3.0 * well.chi(e), "-", lw=1, label="3 chi (fit)")
-    ax.set_xlabel(r"$\varepsilon_{vol}$")
-    ax.set_ylabel("W [Pa]")
-    ax.set_title(f"cell {name}")
-    ax.legend(fontsize=8)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def _plot_wells(path: Path, cells: list[dict[str, Any]]) -> None:
-    plt = _mpl()
-    fig, ax = plt.subplots(figsize=(5.6, 3.8), constrained_layout=True)
-    e = np.linspace(0.0, 0.36, 300)
-    lo, hi = 0.0, 0.0
+def plot_cell_curves(path: Path, cells: list[CellResult]) -> None:
+    """``cells.png``: the W samples of every cell with a curve (FEA or table), symlog."""
+    fig = Figure(figsize=(5.6, 3.8), layout="constrained")
+    ax = fig.subplots()
     for c in cells:
-        w = c["well"]
-        if w is not None:
-            chi = w.chi(e)
-            ax.plot(e, chi, lw=1.2, label=c["name"])
-            lo = min(lo, float(chi.min()))
-            # the scale of the well: its barrier, or what it reaches by its open well
-            f = w.features
-            ref = f.chi_b if f.bistable else float(np.interp(0.3, e, chi))
-            hi = max(hi, 2.0 * ref)
-    if hi > lo:  # the wells in view; the steep rise past eps_s runs off the top
-        ax.set_ylim(lo - 0.04 * (hi - lo), hi)
-    ax.set_xlabel(r"$\varepsilon_{vol}$ = tr $\varepsilon$ / 2 [-]")
-    ax.set_ylabel(r"$\chi$ [Pa]")
-    ax.set_title(r"fitted double wells $\chi(\varepsilon_{vol})$ = W / 3, per cell")
-    ax.legend(fontsize=8)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def _cells_plot(path: Path, out: Path, cells: list[dict[str, Any]]) -> None:
-    plt = _mpl()
-    fig, ax = plt.subplots(figsize=(5.6, 3.8), constrained_layout=True)
-    for c in cells:
-        p = out / "cells" / c["name"] / "curve.npz"
-        if p.is_file() and c["source"] in ("fea", "curve"):
-            from pipelines.fit import load_curve_samples
-
-            s, _ = load_curve_samples(p.with_suffix("") if p.with_suffix(".json").is_file()
-                                      else p)
-            ax.plot(s.eps, s.W, ".", ms=2, label=f"{c['name']} ({c['source']})")
+        if c.samples is not None:
+            ax.plot(c.samples.eps, c.samples.W, ".", ms=2,
+                    label=f"{c.name} ({c.record.get('source', c.source.value)})")
     ax.set_xlabel(r"$\varepsilon_{vol}$ = tr $\varepsilon$ / 2 [-]")
     top = max((float(np.max(line.get_ydata())) for line in ax.get_lines()), default=1.0)
     # linear up to the wells' scale, logarithmic above it; ticks at 0 and whole decades
@@ -391,7 +342,6 @@ def _cells_plot(path: Path, out: Path, cells: list[dict[str, Any]]) -> None:
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)
     fig.savefig(path, dpi=120)
-    plt.close(fig)
 
 
 def _compute_cells(pipeline: Pipeline, out: Path, cache: CellCache, smoke: bool, jobs: int
@@ -429,9 +379,8 @@ def run_pipeline(path: Path, out: Path, cache: Path | None = None, smoke: bool =
     cache = cache if cache is not None else out / "cache"
     cells, fea = _compute_cells(pipeline, out, CellCache(cache), smoke, jobs)
     by_name = {c.name: c for c in cells}
-    plotted = [{**c.record, "well": c.well} for c in cells]
-    _plot_wells(out / "chi.png", plotted)
-    _cells_plot(out / "cells.png", out, plotted)
+    plot_wells(out / "chi.png", [{"name": c.name, "well": c.well} for c in cells])
+    plot_cell_curves(out / "cells.png", cells)
     scene, handover = build_scene(pipeline, by_name, smoke)
     sim = _simulate(scene, out, "")
     scene_handover = handover.to_dict()

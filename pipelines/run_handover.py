@@ -18,13 +18,13 @@ from typing import Any
 import numpy as np
 
 from cellfea.handover import HandoverRecord
-from continuum.history import NoteCode
 from continuum.scene import ModelKind, Scene, SceneError, scene_from_dict
 from continuum.simulate import SimulationResult
 from core.jsonio import jsonable
 from fitting import DoubleWell
 from fitting.samples import EnvelopeSamples
 from pipelines.run_config import CellSource, HandoverSpec, MuState, Pipeline, PipelineError
+from pipelines.simulate import scene_that_ran, summary_of
 
 __all__ = ["GAP_FACTOR", "CellResult", "RegionMu", "SceneHandover", "build_scene",
            "energy_check", "region_mus", "simulation_record", "with_mu_state"]
@@ -326,11 +326,8 @@ def simulation_record(result: SimulationResult, scene: Scene) -> dict[str, Any]:
     summary's), ``time_stepping`` (``dt`` [s], ``accuracy``, ``integrator``) and
     ``energy_check`` (:func:`energy_check`).
     """
-    reduced = [n for n in result.notes_coded if n.code is NoteCode.TIME_DT_REDUCED]
-    if reduced:
-        scene = dataclasses.replace(scene, time=dataclasses.replace(
-            scene.time, dt=reduced[-1].data["dt_used"]))
-    summary = jsonable(result.summary(scene))
+    summary = summary_of(scene, result)
+    scene = scene_that_ran(scene, result)
     sim = {k: summary[k] for k in ("status", "stop_reason", "steps", "newton_iterations",
                                    "wall_s", "t_final")}
     sim.update(velocity=summary["front"]["velocity"], width=summary["front"]["width"],

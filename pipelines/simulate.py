@@ -4,21 +4,22 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import logging
 import sys
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
+from continuum.history import NoteCode
 from continuum.output import quantity
 from continuum.preflight import preflight
-from continuum.scene import SceneError, load_scene
-from continuum.simulate import simulate
-from core.jsonio import write_json
+from continuum.scene import Scene, SceneError, load_scene
+from continuum.simulate import SimulationResult, simulate
+from core.jsonio import jsonable, write_json
 from core.provenance import Provenance
 from pipelines.errors import InputError, command
 
-__all__ = ["add_parser", "main", "run"]
+__all__ = ["add_parser", "main", "run", "scene_that_ran", "summary_of"]
 
 logger = logging.getLogger(__name__)
 
@@ -26,6 +27,24 @@ logger = logging.getLogger(__name__)
 def default_scene_path() -> Path:
     """The built-in strip scene (Fig. 3A), shipped inside the package."""
     return Path(str(resources.files("pipelines") / "data" / "strip.toml"))
+
+
+def scene_that_ran(scene: Scene, result: SimulationResult) -> Scene:
+    """``scene`` as :func:`continuum.simulate.simulate` ran it.
+
+    A ``time.dt`` too coarse for the error control was reduced (note
+    ``time_dt_reduced``): the run, and its ``summary.json``, used the reduced step.
+    """
+    reduced = [n for n in result.notes_coded if n.code is NoteCode.TIME_DT_REDUCED]
+    if not reduced:
+        return scene
+    return dataclasses.replace(scene, time=dataclasses.replace(
+        scene.time, dt=reduced[-1].data["dt_used"]))
+
+
+def summary_of(scene: Scene, result: SimulationResult) -> dict[str, Any]:
+    """The content of the run's ``summary.json``, from the result in memory."""
+    return jsonable(result.summary(scene_that_ran(scene, result)))
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -77,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     prov = Provenance(settings={"command": "simulate", "scene": str(path)})
     write_json(out / "run.json", {"provenance": prov.to_dict(), "argv": sys.argv[1:]})
     result = simulate(scene, out, progress=not args.no_progress)
-    summary = json.loads((out / "summary.json").read_text())
+    summary = summary_of(scene, result)
     logger.info("wrote %s: status %s, front velocity %s, width %s", out, summary["status"],
                 quantity(summary["front"]["velocity"], "m/s"),
                 quantity(summary["front"]["width"], "m"))

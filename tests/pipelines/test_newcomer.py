@@ -201,6 +201,9 @@ def test_every_figure_function_runs(tmp_path, strip):
     from fitting.samples import EnvelopeSamples
     from pipelines import fit_and_simulate as fas
     from pipelines.cell import plot_curve
+    from pipelines.plots import plot_wells
+    from pipelines.run_config import CellSource
+    from pipelines.run_handover import CellResult
 
     curve = _two_branch_curve()
     plot_curve(curve, tmp_path / "curve.png")
@@ -218,13 +221,11 @@ def test_every_figure_function_runs(tmp_path, strip):
                   "t")
     _plot_velocity_profile(tmp_path / "vel.png", np.column_stack([s[:5], 5.0 + s[:5]]), "t")
     well = DoubleWell((585000.0, -3677630.0, 6041910.0), name="paper")
-    d = tmp_path / "cells" / "paper"
-    d.mkdir(parents=True)
     e = np.linspace(0.0, 0.35, 30)
-    np.savez(d / "curve.npz", eps_vol=e, W=3.0 * well.chi(e))
-    cells = [{"name": "paper", "well": well, "source": "curve"}]
-    fas._plot_wells(tmp_path / "chi.png", cells)
-    fas._cells_plot(tmp_path / "cells.png", tmp_path, cells)
+    samples = EnvelopeSamples.from_table(e, 3.0 * well.chi(e))
+    plot_wells(tmp_path / "chi.png", [{"name": "paper", "well": well}])
+    fas.plot_cell_curves(tmp_path / "cells.png", [CellResult(
+        "paper", CellSource.CURVE, well, None, {"source": "curve"}, samples=samples)])
     for name in ("curve.png", "fit.png", "snap.png", "xt.png", "front.png", "mon.png",
                  "vel.png", "chi.png", "cells.png"):
         assert (tmp_path / name).stat().st_size > 5_000, name
@@ -237,7 +238,7 @@ def test_chi_plot_starts_at_its_lowest_value_not_below():
     import matplotlib.pyplot as plt
 
     from fitting import DoubleWell
-    from pipelines import fit_and_simulate as fas
+    from pipelines.plots import plot_wells
 
     well = DoubleWell((585000.0, -3677630.0, 6041910.0), name="paper")
     seen = {}
@@ -249,7 +250,7 @@ def test_chi_plot_starts_at_its_lowest_value_not_below():
 
     plt.Figure.savefig = grab
     try:
-        fas._plot_wells(Path("/dev/null"), [{"name": "p", "well": well}])
+        plot_wells(Path("/dev/null"), [{"name": "p", "well": well}])
     finally:
         plt.Figure.savefig = orig
     lo, hi = seen["ylim"]

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import re
 import tomllib
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -178,3 +179,19 @@ def test_energy_check_notes_a_gap_beyond_its_expected_size():
     # no front measured: no expected size, no verdict
     check = energy_check(bal, 10, 0.01, None, None, stored, dissipated, kinetic)
     assert (check["expected_gap"], check["exceeded"]) == (None, False)
+
+
+def test_summary_in_memory_is_the_written_one_after_a_reduced_dt(tmp_path):
+    # dt 100x the shipped largest step: the error control reduces it and restarts; the
+    # summary rebuilt from the result (as samm run and samm simulate report it) is the
+    # written summary.json, energy balance at the reduced dt included
+    from continuum.scene import load_scene
+    from continuum.simulate import simulate
+    from pipelines.simulate import scene_that_ran, summary_of
+
+    scene = load_scene(Path(__file__).resolve().parents[2] / "scenes" / "strip.toml")
+    scene = replace(scene, time=replace(scene.time, dt=0.1, t_end=0.01))
+    res = simulate(scene, tmp_path, progress=False)
+    assert any(n.code.value == "time_dt_reduced" for n in res.notes_coded)
+    assert scene_that_ran(scene, res).time.dt < scene.time.dt
+    assert summary_of(scene, res) == json.loads((tmp_path / "summary.json").read_text())
