@@ -10,7 +10,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
-from bench_adapt import _scene
+from bench_adapt import strip
 
 from continuum.adapt import adapted_properties
 from continuum.mesh import build_mesh, select
@@ -19,7 +19,7 @@ from continuum.simulate import initial_displacement
 from continuum.solve import Stepper
 
 h = float(sys.argv[1])
-sc = scene_from_dict(_scene(h, 1e-4, {}))
+sc = scene_from_dict(strip(h, 1e-4, {}))
 mesh = build_mesh(sc.geometry)
 props = adapted_properties(sc, mesh)  # the start state from public functions
 closed = np.any([select(b, mesh.selection_points) for b in sc.impact], axis=0)

@@ -48,7 +48,7 @@ from numpy.typing import NDArray
 
 from continuum.model import CSTMesh, ElementProperties
 from continuum.observables import Probe, remove_rigid_motion
-from continuum.scene_readers import SceneError, _check_keys, _points, _str
+from continuum.scene_readers import SceneError, check_keys, points, text
 from continuum.scene_shapes import Box, select
 
 __all__ = [
@@ -87,8 +87,8 @@ class Monitor:
     def from_table(cls, t: dict[str, Any], where: str) -> Monitor:
         """Read one ``[[monitors]]`` entry; the kind's recorder reads its own key."""
         keys = {"kind", "name"} | {r.key for r in MONITORS.values() if r.key is not None}
-        _check_keys(t, keys, where)
-        kind = _str(t, "kind", where, MONITOR_KINDS)
+        check_keys(t, keys, where)
+        kind = text(t, "kind", where, MONITOR_KINDS)
         rec = MONITORS[kind]
         own: dict[str, Any] = {}
         if rec.key is not None:
@@ -98,7 +98,7 @@ class Monitor:
         extra = {k for k in keys - {"kind", "name", rec.key} if k in t}
         if extra:
             raise SceneError(f"{where}: key(s) {sorted(extra)} do not apply to kind = {kind!r}")
-        return cls(kind=kind, name=_str(t, "name", where, default=""), **own)
+        return cls(kind=kind, name=text(t, "name", where, default=""), **own)
 
     def to_dict(self) -> dict[str, Any]:
         """Table form."""
@@ -223,7 +223,7 @@ class Arrival(Recorder):
     @classmethod
     def read(cls, value: Any, where: str) -> tuple[float, float]:
         """``at = [x, y]``."""
-        return _points([value], where, 1)[0]
+        return points([value], where, 1)[0]
 
     @classmethod
     def build(cls, spec: Monitor, name: str, where: str, mesh: CSTMesh,
@@ -406,7 +406,7 @@ class Profile(Recorder):
     @classmethod
     def read(cls, value: Any, where: str) -> tuple[tuple[float, float], ...]:
         """``line = [[x0, y0], [x1, y1]]``, two distinct points."""
-        line = _points(value, where, 2)
+        line = points(value, where, 2)
         if len(line) != 2:
             raise SceneError(f"{where}: expected exactly two points [[x0, y0], [x1, y1]]")
         if line[0] == line[1]:

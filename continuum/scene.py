@@ -34,7 +34,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from continuum.scene_readers import SceneError, _check_keys
+from continuum.scene_readers import SceneError, check_keys
 from continuum.scene_run import (
     DEFAULT_MAX_ELEMENTS,
     Logic,
@@ -181,7 +181,7 @@ def _design_to_dict(dw: DoubleWell) -> dict[str, Any]:
 
 
 def _read_design(t: dict[str, Any], where: str, base_dir: Path | None) -> DoubleWell:
-    _check_keys(t, {"quartic", "coeffs", "file", "monostable"}, where)
+    check_keys(t, {"quartic", "coeffs", "file", "monostable"}, where)
     mono = t.get("monostable", False)
     if not isinstance(mono, bool):
         raise SceneError(f"{where}.monostable: expected true or false, got {mono!r}")
@@ -225,7 +225,7 @@ def _read_design(t: dict[str, Any], where: str, base_dir: Path | None) -> Double
 
 def scene_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: str = "") -> Scene:
     """Build a :class:`Scene` from a parsed TOML table (relative files resolve in ``base_dir``)."""
-    _check_keys(data, {"schema", "name", "geometry", "designs", "material", "regions", "impact",
+    check_keys(data, {"schema", "name", "geometry", "designs", "material", "regions", "impact",
                        "defects", "monitors", "time", "stop", "output", "solver", "logic",
                        "model"},
                  "scene")
@@ -238,7 +238,7 @@ def scene_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: 
         if key == "geometry":  # check the geometry's own keys before the next table
             geometry = Geometry.from_table(data["geometry"], model.lattice)
     designs_t = data["designs"]
-    _check_keys(designs_t, set(designs_t), "designs")
+    check_keys(designs_t, set(designs_t), "designs")
     if not designs_t:
         raise SceneError("designs: define at least one design")
     designs = {n: _read_design(t, f"designs.{n}", base_dir) for n, t in designs_t.items()}

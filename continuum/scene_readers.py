@@ -10,9 +10,9 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from fitting.io import check_keys
+from fitting.io import check_keys as check_table_keys
 
-__all__ = ["SceneError"]
+__all__ = ["SceneError", "check_keys", "drop_none", "num", "points", "text"]
 
 
 class SceneError(ValueError):
@@ -20,11 +20,12 @@ class SceneError(ValueError):
 
 
 # -- small checked readers ---------------------------------------------------------------
-def _check_keys(table: dict[str, Any], allowed: set[str], where: str) -> None:
-    check_keys(table, allowed, where, SceneError)
+def check_keys(table: dict[str, Any], allowed: set[str], where: str) -> None:
+    """Raise :class:`SceneError` unless ``table`` is a table with keys in ``allowed``."""
+    check_table_keys(table, allowed, where, SceneError)
 
 
-def _num(
+def num(
     table: dict[str, Any],
     key: str,
     where: str,
@@ -35,6 +36,7 @@ def _num(
     default: float | None = None,
     integer: bool = False,
 ) -> float:
+    """``table[key]`` as a number in the given range (``default`` when absent, if given)."""
     name = f"{where}.{key}" if where else key
     if key not in table:
         if default is None:
@@ -58,8 +60,9 @@ def _num(
     return int(val) if integer else val
 
 
-def _str(table: dict[str, Any], key: str, where: str, choices: tuple[str, ...] | None = None,
+def text(table: dict[str, Any], key: str, where: str, choices: tuple[str, ...] | None = None,
          default: str | None = None) -> str:
+    """``table[key]`` as a string, one of ``choices`` if given (``default`` when absent)."""
     name = f"{where}.{key}"
     if key not in table:
         if default is None:
@@ -73,7 +76,8 @@ def _str(table: dict[str, Any], key: str, where: str, choices: tuple[str, ...] |
     return val
 
 
-def _points(val: Any, name: str, min_len: int) -> tuple[tuple[float, float], ...]:
+def points(val: Any, name: str, min_len: int) -> tuple[tuple[float, float], ...]:
+    """``val`` as at least ``min_len`` finite ``(x, y)`` points."""
     try:
         pts = tuple((float(x), float(y)) for x, y in val)
     except (TypeError, ValueError) as exc:
@@ -83,6 +87,7 @@ def _points(val: Any, name: str, min_len: int) -> tuple[tuple[float, float], ...
     return pts
 
 
-def _drop_none(d: dict[str, Any]) -> dict[str, Any]:
+def drop_none(d: dict[str, Any]) -> dict[str, Any]:
+    """``d`` without its ``None`` values (a table's optional keys)."""
     return {k: v for k, v in d.items() if v is not None}
 

@@ -15,7 +15,7 @@ from continuum.bdf2 import INTEGRATORS
 from continuum.lattice import MAX_ORIENTATION, Lattice, LatticeUnit
 from continuum.linsolve import DEFAULT_SOLVER
 from continuum.monitors import MONITOR_KINDS, Monitor
-from continuum.scene_readers import SceneError, _check_keys, _drop_none, _num, _points, _str
+from continuum.scene_readers import SceneError, check_keys, drop_none, num, points, text
 from continuum.scene_shapes import Box
 from continuum.solve import NewtonOptions
 
@@ -54,8 +54,8 @@ class Logic:
     @classmethod
     def from_table(cls, t: dict[str, Any]) -> Logic:
         """Read ``[logic]`` with ``output`` and ``[logic.inputs.NAME]`` selectors."""
-        _check_keys(t, {"inputs", "output"}, "logic")
-        output = _str(t, "output", "logic")
+        check_keys(t, {"inputs", "output"}, "logic")
+        output = text(t, "output", "logic")
         ins = t.get("inputs")
         if not isinstance(ins, dict) or not ins:
             raise SceneError("logic.inputs: expected a table of named selectors "
@@ -80,12 +80,12 @@ class TimeSpec:
     @classmethod
     def from_table(cls, t: dict[str, Any]) -> TimeSpec:
         """Read ``[time]``."""
-        _check_keys(t, {"dt", "t_end", "max_steps"}, "time")
-        dt = _num(t, "dt", "time", lo=0.0, lo_open=True)
-        t_end = _num(t, "t_end", "time", lo=0.0, lo_open=True)
+        check_keys(t, {"dt", "t_end", "max_steps"}, "time")
+        dt = num(t, "dt", "time", lo=0.0, lo_open=True)
+        t_end = num(t, "t_end", "time", lo=0.0, lo_open=True)
         if dt > t_end:
             raise SceneError(f"time.dt: must be <= time.t_end = {t_end:g}, got {dt:g}")
-        n = int(_num(t, "max_steps", "time", lo=1, hi=10**7, default=100000, integer=True))
+        n = int(num(t, "max_steps", "time", lo=1, hi=10**7, default=100000, integer=True))
         return cls(dt=dt, t_end=t_end, max_steps=n)
 
     def to_dict(self) -> dict[str, Any]:
@@ -119,17 +119,17 @@ class Stop:
     @classmethod
     def from_table(cls, t: dict[str, Any]) -> Stop:
         """Read ``[stop]``."""
-        _check_keys(t, {"front_reached", "front_stalled", "stall_distance", "all_switched"},
+        check_keys(t, {"front_reached", "front_stalled", "stall_distance", "all_switched"},
                     "stop")
         fr = t.get("front_reached")
         if fr is not None and fr != "end":
-            fr = _num(t, "front_reached", "stop", lo=0.0)
+            fr = num(t, "front_reached", "stop", lo=0.0)
         if isinstance(fr, str) and fr != "end":
             raise SceneError(f"stop.front_reached: a distance [m] or 'end', got {fr!r}")
         fs = t.get("front_stalled")
         if fs is not None:
-            fs = int(_num(t, "front_stalled", "stop", lo=1, hi=10**6, integer=True))
-        sd = _num(t, "stall_distance", "stop", lo=0.0, lo_open=True) \
+            fs = int(num(t, "front_stalled", "stop", lo=1, hi=10**6, integer=True))
+        sd = num(t, "stall_distance", "stop", lo=0.0, lo_open=True) \
             if "stall_distance" in t else None
         al = t.get("all_switched", False)
         if not isinstance(al, bool):
@@ -138,7 +138,7 @@ class Stop:
 
     def to_dict(self) -> dict[str, Any]:
         """Table form."""
-        return _drop_none({"front_reached": self.front_reached,
+        return drop_none({"front_reached": self.front_reached,
                            "front_stalled": self.front_stalled,
                            "stall_distance": self.stall_distance,
                            "all_switched": self.all_switched})
@@ -172,8 +172,8 @@ class Output:
     @classmethod
     def from_table(cls, t: dict[str, Any]) -> Output:
         """Read ``[output]``."""
-        _check_keys(t, {"probe", "every", "snapshots", "xt", "vtu"}, "output")
-        probe = _points(t["probe"], "output.probe", 2) if "probe" in t else None
+        check_keys(t, {"probe", "every", "snapshots", "xt", "vtu"}, "output")
+        probe = points(t["probe"], "output.probe", 2) if "probe" in t else None
         if probe is not None and len(probe) != 2:
             raise SceneError("output.probe: expected exactly two points [[x0, y0], [x1, y1]]")
         if probe is not None and probe[0] == probe[1]:
@@ -189,7 +189,7 @@ class Output:
         for k in ("xt", "vtu"):
             if not isinstance(t.get(k, True), bool):
                 raise SceneError(f"output.{k}: expected true or false, got {t[k]!r}")
-        every = int(_num(t, "every", "output", lo=0, hi=10**6, default=0, integer=True))
+        every = int(num(t, "every", "output", lo=0, hi=10**6, default=0, integer=True))
         vtu = bool(t.get("vtu", every > 0))
         if vtu and every == 0:
             every = 10
@@ -234,7 +234,7 @@ class Solver:
         (checked before meshing); ``integrator`` is the overdamped update's time
         integrator, ``"backward_euler"`` or ``"bdf2"`` (:mod:`continuum.bdf2`).
         """
-        _check_keys(t, {"rtol", "max_iter", "max_cutbacks", "linear_solver", "newmark",
+        check_keys(t, {"rtol", "max_iter", "max_cutbacks", "linear_solver", "newmark",
                         "accuracy", "adapt_mesh", "front_size", "max_elements", "integrator"},
                     "solver")
         integrator = t.get("integrator", "backward_euler")
@@ -243,25 +243,25 @@ class Solver:
                              f"{', '.join(repr(i) for i in INTEGRATORS)}, got {integrator!r}")
         acc = t.get("accuracy")
         if acc is not None:
-            acc = _num(t, "accuracy", "solver", lo=0.0, lo_open=True, hi=0.5)
+            acc = num(t, "accuracy", "solver", lo=0.0, lo_open=True, hi=0.5)
         adapt = t.get("adapt_mesh", False)
         if not isinstance(adapt, bool):
             raise SceneError(f"solver.adapt_mesh: must be true or false, got {adapt!r}")
         fs = t.get("front_size")
         if fs is not None:
-            fs = _num(t, "front_size", "solver", lo=0.0, lo_open=True)
+            fs = num(t, "front_size", "solver", lo=0.0, lo_open=True)
         nm = t.get("newmark", {})
-        _check_keys(nm, {"beta", "gamma"}, "solver.newmark")
+        check_keys(nm, {"beta", "gamma"}, "solver.newmark")
         s = cls(
-            rtol=_num(t, "rtol", "solver", lo=0.0, lo_open=True, default=1e-8),
-            max_iter=int(_num(t, "max_iter", "solver", lo=1, hi=1000, default=30, integer=True)),
-            max_cutbacks=int(_num(t, "max_cutbacks", "solver", lo=0, hi=20, default=6,
+            rtol=num(t, "rtol", "solver", lo=0.0, lo_open=True, default=1e-8),
+            max_iter=int(num(t, "max_iter", "solver", lo=1, hi=1000, default=30, integer=True)),
+            max_cutbacks=int(num(t, "max_cutbacks", "solver", lo=0, hi=20, default=6,
                                   integer=True)),
-            linear_solver=_str(t, "linear_solver", "solver", default=DEFAULT_SOLVER),
-            newmark_beta=_num(nm, "beta", "solver.newmark", default=0.25),
-            newmark_gamma=_num(nm, "gamma", "solver.newmark", default=0.5),
+            linear_solver=text(t, "linear_solver", "solver", default=DEFAULT_SOLVER),
+            newmark_beta=num(nm, "beta", "solver.newmark", default=0.25),
+            newmark_gamma=num(nm, "gamma", "solver.newmark", default=0.5),
             accuracy=acc, adapt_mesh=adapt, front_size=fs,
-            max_elements=int(_num(t, "max_elements", "solver", lo=1, hi=1e9,
+            max_elements=int(num(t, "max_elements", "solver", lo=1, hi=1e9,
                                   default=DEFAULT_MAX_ELEMENTS, integer=True)),
             integrator=integrator,
         )
@@ -341,22 +341,22 @@ class Model:
     @classmethod
     def from_table(cls, t: dict[str, Any]) -> Model:
         """Read ``[model]``."""
-        kind = ModelKind(_str(t, "kind", "model", tuple(k.value for k in ModelKind),
+        kind = ModelKind(text(t, "kind", "model", tuple(k.value for k in ModelKind),
                               default=ModelKind.CONTINUUM.value))
         if kind is ModelKind.CONTINUUM:
-            _check_keys(t, {"kind", "length", "penalty"}, "model")
-            length = _num(t, "length", "model", lo=0.0, default=0.0)
-            penalty = _num(t, "penalty", "model", lo=0.0, lo_open=True, default=100.0)
+            check_keys(t, {"kind", "length", "penalty"}, "model")
+            length = num(t, "length", "model", lo=0.0, default=0.0)
+            penalty = num(t, "penalty", "model", lo=0.0, lo_open=True, default=100.0)
             return cls(length=length, penalty=penalty)
         for key in ("length", "penalty"):
             if key in t:
                 raise SceneError(f"model.{key}: the lattice has no gradient term (its length "
                                  "is model.cell_size); remove it or use kind = 'continuum'")
-        _check_keys(t, {"kind", "cell_size", "orientation", "unit"}, "model")
-        L = _num(t, "cell_size", "model", lo=0.0, lo_open=True)
-        theta = _num(t, "orientation", "model", lo=-MAX_ORIENTATION, hi=MAX_ORIENTATION,
+        check_keys(t, {"kind", "cell_size", "orientation", "unit"}, "model")
+        L = num(t, "cell_size", "model", lo=0.0, lo_open=True)
+        theta = num(t, "orientation", "model", lo=-MAX_ORIENTATION, hi=MAX_ORIENTATION,
                      default=0.0)
-        unit = _str(t, "unit", "model", tuple(u.value for u in LatticeUnit),
+        unit = text(t, "unit", "model", tuple(u.value for u in LatticeUnit),
                     default=LatticeUnit.RHOMBUS.value)
         return cls(kind=kind, lattice=Lattice(L, theta, LatticeUnit(unit)))
 

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from continuum.lattice import Lattice
 from continuum.polygons import bounds as polygon_bounds
 from continuum.polygons import check_polygon, signed_area
-from continuum.scene_readers import SceneError, _check_keys, _drop_none, _num, _points, _str
+from continuum.scene_readers import SceneError, check_keys, drop_none, num, points, text
 
 __all__ = [
     "SHAPES",
@@ -48,14 +48,14 @@ class Box:
     @classmethod
     def from_table(cls, table: dict[str, Any], where: str) -> Box:
         """Read ``{x_min, x_max, y_min, y_max}`` and/or ``polygon``."""
-        _check_keys(table, {"x_min", "x_max", "y_min", "y_max", "polygon"}, where)
+        check_keys(table, {"x_min", "x_max", "y_min", "y_max", "polygon"}, where)
         kw: dict[str, Any] = {}
         for k in ("x_min", "x_max", "y_min", "y_max"):
             if k in table:
-                kw[k] = _num(table, k, where)
+                kw[k] = num(table, k, where)
         poly = table.get("polygon")
         if poly is not None:
-            kw["polygon"] = _points(poly, f"{where}.polygon", 3)
+            kw["polygon"] = points(poly, f"{where}.polygon", 3)
         box = cls(**kw)
         if box.x_min >= box.x_max or box.y_min >= box.y_max:
             raise SceneError(f"{where}: empty box (need x_min < x_max and y_min < y_max)")
@@ -176,8 +176,8 @@ class Rectangle(Shape):
     @classmethod
     def read(cls, t: dict[str, Any], h: float, what: str) -> Rectangle:
         """``length`` and ``width`` > 0, both at least ``h``."""
-        r = cls(_num(t, "length", "geometry", lo=0.0, lo_open=True),
-                _num(t, "width", "geometry", lo=0.0, lo_open=True))
+        r = cls(num(t, "length", "geometry", lo=0.0, lo_open=True),
+                num(t, "width", "geometry", lo=0.0, lo_open=True))
         if h > min(r.length, r.width):
             raise SceneError(f"{what}: must be <= min(geometry.length, geometry.width) = "
                              f"{min(r.length, r.width):g}, got {h:g}")
@@ -227,7 +227,7 @@ class Polygon(Shape):
     def read(cls, t: dict[str, Any], h: float, what: str) -> Polygon:
         """At least 3 vertices, simple (:func:`continuum.polygons.check_polygon`)."""
         try:
-            v = check_polygon(_points(t.get("vertices"), "geometry.vertices", 3),
+            v = check_polygon(points(t.get("vertices"), "geometry.vertices", 3),
                               "geometry.vertices")
         except ValueError as exc:
             raise SceneError(str(exc)) from exc
@@ -368,9 +368,9 @@ class Geometry:
     def from_table(cls, t: dict[str, Any], lattice: Lattice | None = None) -> Geometry:
         """Read ``[geometry]``; ``lattice``: the scene's lattice of cells (no mesh keys)."""
         w = "geometry"
-        _check_keys(t, {"kind", "mesh_size", "mesher"}
+        check_keys(t, {"kind", "mesh_size", "mesher"}
                     | {k for c in SHAPES.values() for k in c.keys}, w)
-        kind = _str(t, "kind", w, tuple(SHAPES))
+        kind = text(t, "kind", w, tuple(SHAPES))
         if lattice is not None:
             for key in ("mesh_size", "mesher"):
                 if key in t:
@@ -378,10 +378,10 @@ class Geometry:
                         f"geometry.{key}: a lattice structure has no mesh to choose (its "
                         f"elements are the cells, model.cell_size = {lattice.cell_size:g} m); "
                         "remove it, or use [model] kind = 'continuum'")
-        mesher = "lattice" if lattice is not None else _str(t, "mesher", w, ("gmsh", "crossed"),
+        mesher = "lattice" if lattice is not None else text(t, "mesher", w, ("gmsh", "crossed"),
                                                             default="gmsh")
         h = (lattice.cell_size if lattice is not None
-             else _num(t, "mesh_size", w, lo=0.0, lo_open=True))
+             else num(t, "mesh_size", w, lo=0.0, lo_open=True))
         what = "model.cell_size" if lattice is not None else "geometry.mesh_size"
         shape = SHAPES[kind].read(t, h, what)
         if mesher == "crossed":
@@ -462,18 +462,18 @@ class Grading:
     @classmethod
     def from_table(cls, t: dict[str, Any], where: str) -> Grading:
         """Read ``grading = {start, end, along, layers, lo, hi, sections, smoothing, ...}``."""
-        _check_keys(t, {"start", "end", "along", "layers", "lo", "hi", "sections", "smoothing",
+        check_keys(t, {"start", "end", "along", "layers", "lo", "hi", "sections", "smoothing",
                         "smoothing_width"}, where)
         g = cls(
-            start=_str(t, "start", where),
-            end=_str(t, "end", where),
-            along=_str(t, "along", where, ("x", "y"), default="x"),
-            layers=int(_num(t, "layers", where, lo=0, hi=10000, default=0, integer=True)),
-            lo=_num(t, "lo", where) if "lo" in t else None,
-            hi=_num(t, "hi", where) if "hi" in t else None,
-            sections=int(_num(t, "sections", where, lo=0, hi=10000, default=0, integer=True)),
-            smoothing=int(_num(t, "smoothing", where, lo=0, hi=10000, default=0, integer=True)),
-            smoothing_width=_num(t, "smoothing_width", where, lo=0.0, lo_open=True)
+            start=text(t, "start", where),
+            end=text(t, "end", where),
+            along=text(t, "along", where, ("x", "y"), default="x"),
+            layers=int(num(t, "layers", where, lo=0, hi=10000, default=0, integer=True)),
+            lo=num(t, "lo", where) if "lo" in t else None,
+            hi=num(t, "hi", where) if "hi" in t else None,
+            sections=int(num(t, "sections", where, lo=0, hi=10000, default=0, integer=True)),
+            smoothing=int(num(t, "smoothing", where, lo=0, hi=10000, default=0, integer=True)),
+            smoothing_width=num(t, "smoothing_width", where, lo=0.0, lo_open=True)
             if "smoothing_width" in t else None,
         )
         if g.layers == 1:
@@ -492,10 +492,10 @@ class Grading:
 
     def to_dict(self) -> dict[str, Any]:
         """Table form (section keys only when used)."""
-        d = _drop_none({"start": self.start, "end": self.end, "along": self.along,
+        d = drop_none({"start": self.start, "end": self.end, "along": self.along,
                         "layers": self.layers, "lo": self.lo, "hi": self.hi})
         if self.sections:
-            d.update(_drop_none({"sections": self.sections, "smoothing": self.smoothing,
+            d.update(drop_none({"sections": self.sections, "smoothing": self.smoothing,
                                  "smoothing_width": self.smoothing_width}))
         return d
 
@@ -520,16 +520,16 @@ class Region:
     def from_table(cls, t: dict[str, Any], where: str, base: bool) -> Region:
         """Read ``[material]`` (``base``) or one ``[[regions]]`` entry."""
         keys = {"design", "grading", "mu", "beta", "rho", "name"} | (set() if base else {"where"})
-        _check_keys(t, keys, where)
+        check_keys(t, keys, where)
         r = cls(
             where=None if base else Box.from_table(t.get("where", {}), f"{where}.where"),
-            design=_str(t, "design", where) if "design" in t else None,
+            design=text(t, "design", where) if "design" in t else None,
             grading=Grading.from_table(t["grading"], f"{where}.grading") if "grading" in t
             else None,
-            mu=_num(t, "mu", where, lo=0.0, lo_open=True) if "mu" in t else None,
-            beta=_num(t, "beta", where, lo=0.0, lo_open=True) if "beta" in t else None,
-            rho=_num(t, "rho", where, lo=0.0) if "rho" in t else None,
-            name=_str(t, "name", where, default=""),
+            mu=num(t, "mu", where, lo=0.0, lo_open=True) if "mu" in t else None,
+            beta=num(t, "beta", where, lo=0.0, lo_open=True) if "beta" in t else None,
+            rho=num(t, "rho", where, lo=0.0) if "rho" in t else None,
+            name=text(t, "name", where, default=""),
         )
         if r.design == "":
             raise SceneError(f"{where}.design: the name of a design, got ''")
@@ -545,7 +545,7 @@ class Region:
 
     def to_dict(self) -> dict[str, Any]:
         """Table form."""
-        d = _drop_none({"design": self.design, "mu": self.mu, "beta": self.beta,
+        d = drop_none({"design": self.design, "mu": self.mu, "beta": self.beta,
                         "rho": self.rho})
         if self.name:
             d["name"] = self.name
@@ -570,18 +570,18 @@ class Defect:
     @classmethod
     def from_table(cls, t: dict[str, Any], where: str) -> Defect:
         """Read one ``[[defects]]`` entry."""
-        _check_keys(t, {"polyline", "stiffness"}, where)
-        line = _points(t.get("polyline"), f"{where}.polyline", 2)
+        check_keys(t, {"polyline", "stiffness"}, where)
+        line = points(t.get("polyline"), f"{where}.polyline", 2)
         if any(a == b for a, b in itertools.pairwise(line)):
             raise SceneError(f"{where}.polyline: two consecutive points coincide (a segment "
                              "of zero length)")
         return cls(
             polyline=line,
-            stiffness=_num(t, "stiffness", where, lo=0.0, lo_open=True)
+            stiffness=num(t, "stiffness", where, lo=0.0, lo_open=True)
             if "stiffness" in t else None,
         )
 
     def to_dict(self) -> dict[str, Any]:
         """Table form."""
-        return _drop_none({"polyline": [list(p) for p in self.polyline],
+        return drop_none({"polyline": [list(p) for p in self.polyline],
                            "stiffness": self.stiffness})
