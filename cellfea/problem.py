@@ -1,7 +1,7 @@
 r"""The discretised periodic cell: energy, reduced residual and tangent with contact.
 
 The cell carries the displacement :math:`\mathbf u = (\bar{\mathbf F} - \mathbf I)\mathbf X
-+ \mathbf w` with the periodic fluctuation ``w`` (see :mod:`cellfea.periodic`), discretised
++ \mathbf w` with the periodic fluctuation ``w`` (see :mod:`core.periodic`), discretised
 with Lagrange triangles of order 1 or 2 (scikit-fem bases; the element kernels of
 :mod:`cellfea.kernels` are scattered with a fixed sparsity pattern). The total energy per
 unit thickness is
@@ -50,9 +50,9 @@ from cellfea.kernels import (
 )
 from cellfea.material import Material
 from cellfea.options import SolverOptions
-from cellfea.periodic import PeriodicMap, build_periodic_map
 from cellfea.plasticity import J2Material, PlasticHistory
 from core.ldl import SUPERLU_SYMMETRIC_NARROW, KeptPatternLDL, assemble_parts
+from core.periodic import PeriodicMap, build_periodic_map
 
 __all__ = ["CellProblem", "Evaluation"]
 

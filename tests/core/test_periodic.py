@@ -5,9 +5,9 @@ import pytest
 import scipy.sparse as sp
 
 from cellfea.material import Material
-from cellfea.periodic import build_periodic_map, periodic_pairs
 from cellfea.solve import CellProblem, SolverOptions
 from cellfea.testmeshes import RHOMBUS, block_cell
+from core.periodic import build_periodic_map, periodic_pairs
 
 
 @pytest.mark.parametrize("lattice", [np.eye(2), RHOMBUS], ids=["square", "rhombus"])
