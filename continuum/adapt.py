@@ -36,7 +36,7 @@ import logging
 import math
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -71,6 +71,7 @@ __all__ = [
     "adapt",
     "adapt_summary",
     "adapted_properties",
+    "estimated_remesh_elements",
     "for_scene",
     "front_elements",
     "interpolate_nodal",
@@ -85,6 +86,7 @@ __all__ = [
     "space_error_estimate",
     "structure_width",
     "transfer",
+    "within_limit",
 ]
 
 logger = logging.getLogger(__name__)
@@ -109,6 +111,10 @@ SPACE_ERROR_MODEL = {"gmsh": (0.053, 1.35), "crossed": (0.026, 2.0)}
 # limit is known to 12-16 %)
 EQ5_SPACE_ERROR_MODEL = {"gmsh": (17.4, 1.223)}
 _GRID_CELLS = 200_000  # cap on the background grid
+# gmsh's front-following meshes of the 3 m length-model strip had 1.08-1.09x the triangles
+# estimated_remesh_elements gives (h_front = 0.019, 0.0096, 0.0048 m; 17 774 for 17 249 at
+# 0.0027 m): a remesh is kept within max_elements / this
+REMESH_ESTIMATE_MARGIN = 1.15
 
 
 @dataclass(frozen=True)
@@ -123,11 +129,15 @@ class AdaptSettings:
         Element size away from it [m] (the scene's ``mesh_size``).
     pad
         Half-width of the refined zone around the front's elements [m].
+    max_elements
+        Largest mesh a remesh may make (``[solver] max_elements``; ``None``: no limit). A
+        size field whose mesh would be larger is coarsened (:func:`within_limit`).
     """
 
     h_front: float
     h_max: float
     pad: float
+    max_elements: int | None = None
 
     def __post_init__(self) -> None:
         if not 0.0 < self.h_front <= self.h_max:
@@ -171,7 +181,7 @@ class AdaptSettings:
             warnings.warn(f"solver.front_size = {h:g} m exceeds model.length = "
                           f"{scene.model.length:g} m: the front is not resolved",
                           ResolutionWarning, stacklevel=2)
-        return cls(h_front=h, h_max=h_max, pad=PAD_ELEMENTS * h)
+        return cls(h_front=h, h_max=h_max, pad=PAD_ELEMENTS * h, max_elements=s.max_elements)
 
 
 def adapted_properties(scene: Scene, mesh: CSTMesh) -> ElementProperties:
@@ -224,8 +234,9 @@ def size_field(points: NDArray, front_xy: NDArray, st: AdaptSettings) -> NDArray
     return np.minimum(st.h_max, st.h_front + GRADING * np.maximum(0.0, d - st.pad))
 
 
-def _background(gmsh: Any, geom: Geometry, front_xy: NDArray, st: AdaptSettings) -> int:
-    """A list-based quad view of the size field on a regular grid over the bounds."""
+def _size_grid(geom: Geometry, front_xy: NDArray, st: AdaptSettings
+               ) -> tuple[NDArray, NDArray, NDArray]:
+    """The size field on a regular grid over the bounds: ``(xs, ys, H)``, ``H[i, j]``."""
     x0, y0, x1, y1 = geom.bounds
     pad = 2.0 * st.h_front
     x0, y0, x1, y1 = x0 - pad, y0 - pad, x1 + pad, y1 + pad
@@ -234,6 +245,64 @@ def _background(gmsh: Any, geom: Geometry, front_xy: NDArray, st: AdaptSettings)
     xs, ys = np.linspace(x0, x1, nx + 1), np.linspace(y0, y1, ny + 1)
     X, Y = np.meshgrid(xs, ys, indexing="ij")
     H = size_field(np.vstack([X.ravel(), Y.ravel()]), front_xy, st).reshape(X.shape)
+    return xs, ys, H
+
+
+def estimated_remesh_elements(geom: Geometry, front_xy: NDArray, st: AdaptSettings) -> int:
+    r"""Triangles of the mesh :func:`remesh` would make, from its size field.
+
+    Near-equilateral triangles of side ``h`` number :math:`\tfrac{4}{\sqrt 3} / h^2` per
+    unit area (as :meth:`continuum.scene.Geometry.estimated_elements`), so the mesh has
+    about :math:`\tfrac{4}{\sqrt 3}\int 1/h(x)^2\,dA` of them: summed over the size
+    grid's cells that lie in the structure, with the mean of :math:`1/h^2` at each
+    cell's corners (at least the integral of the bilinear field gmsh reads; the grid is
+    the one gmsh is given).
+    """
+    xs, ys, H = _size_grid(geom, front_xy, st)
+    inv = 1.0 / np.maximum(H, 0.5 * st.h_front) ** 2  # gmsh's MeshSizeMin
+    cell = 0.25 * (inv[:-1, :-1] + inv[1:, :-1] + inv[:-1, 1:] + inv[1:, 1:])
+    xc, yc = 0.5 * (xs[:-1] + xs[1:]), 0.5 * (ys[:-1] + ys[1:])
+    Xc, Yc = np.meshgrid(xc, yc, indexing="ij")
+    inside = geom.contains(np.vstack([Xc.ravel(), Yc.ravel()]), 0.5 * (xs[1] - xs[0]))
+    area = (xs[1] - xs[0]) * (ys[1] - ys[0])
+    n = 4.0 / math.sqrt(3.0) * area * float(cell.ravel()[np.asarray(inside)].sum())
+    return int(min(n, 1e18))
+
+
+def within_limit(geom: Geometry, front_xy: NDArray, st: AdaptSettings) -> AdaptSettings:
+    """``st``, or ``st`` with a coarser front whose remesh stays within ``st.max_elements``.
+
+    The front's size and pad grow together by the square root of the estimated excess
+    (:func:`estimated_remesh_elements`, counted with a margin of
+    :data:`REMESH_ESTIMATE_MARGIN`), at most ``h_max``; logged as a warning. A uniform
+    mesh at ``h_max`` is within the limit (the run's preflight checked it).
+    """
+    if st.max_elements is None:
+        return st
+    limit = st.max_elements / REMESH_ESTIMATE_MARGIN
+    n = estimated_remesh_elements(geom, front_xy, st)
+    if n <= limit:
+        return st
+    new = st
+    for _ in range(8):
+        k = 1.1 * math.sqrt(n / limit)
+        h = min(new.h_max, new.h_front * k)
+        new = replace(new, h_front=h, pad=new.pad * h / new.h_front)
+        n = estimated_remesh_elements(geom, front_xy, new)
+        if n <= limit or h >= new.h_max:
+            break
+    logger.warning("remesh: the front-following mesh at front size %.4g m would have more "
+                   "than %d triangles ([solver] max_elements); front size coarsened to %.4g "
+                   "m (about %d triangles): the mesh part of the error is that of %.4g m",
+                   st.h_front, st.max_elements, new.h_front, n, new.h_front)
+    return new
+
+
+def _background(gmsh: Any, geom: Geometry, front_xy: NDArray, st: AdaptSettings) -> int:
+    """A list-based quad view of the size field on a regular grid over the bounds."""
+    xs, ys, H = _size_grid(geom, front_xy, st)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    nx, ny = xs.size - 1, ys.size - 1
     i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
     i, j = i.ravel(), j.ravel()
     ci, cj = [i, i + 1, i + 1, i], [j, j, j + 1, j + 1]
@@ -252,7 +321,10 @@ def remesh(geom: Geometry, front_xy: NDArray, st: AdaptSettings,
 
     ``lines`` (the scene's :func:`continuum.mesh.design_lines`) are embedded: every mesh
     conforms to the design boundaries and defects, however it is refined or coarsened.
+    A size field whose mesh would exceed ``st.max_elements`` is coarsened first
+    (:func:`within_limit`).
     """
+    st = within_limit(geom, front_xy, st)
     with _gmsh_session() as gmsh:
         gmsh.model.add("adapt")
         add_geometry(gmsh.model.occ, geom, lines)
@@ -339,6 +411,7 @@ class MeshAdapter:
     # per-step work kept between steps: the mesh's edge neighbours, the front's k-d tree
     _nb: tuple[CSTMesh | None, NDArray | None] = field(default=(None, None), repr=False)
     _tree: tuple[NDArray | None, cKDTree | None] = field(default=(None, None), repr=False)
+    limited: int = 0  # remeshes whose front was coarsened to stay within max_elements
 
     def _neighbours(self, mesh: CSTMesh) -> NDArray:
         if self._nb[0] is not mesh:
@@ -367,8 +440,20 @@ class MeshAdapter:
             if not np.any(mask):
                 break
             self.front_xy = mesh.centroids[:, mask]
-            mesh = remesh(self.scene.geometry, self.front_xy, self.settings, self.lines)
+            mesh = remesh(self.scene.geometry, self.front_xy, self.limit(), self.lines)
         return mesh
+
+    def limit(self) -> AdaptSettings:
+        """The settings for a remesh around ``front_xy`` within ``max_elements``.
+
+        A coarsened front (:func:`within_limit`) is kept for the rest of the run (the
+        summary's ``h_front`` is the coarsest used; ``limited`` counts the remeshes).
+        """
+        st = within_limit(self.scene.geometry, self.front_xy, self.settings)
+        if st is not self.settings:
+            self.limited += 1
+            self.settings = st
+        return st
 
     def due(self, mesh: CSTMesh, ev: NDArray, props: ElementProperties) -> NDArray | None:
         """The front's element centroids when the front left the refined zone, else ``None``.
@@ -570,7 +655,7 @@ def adapt(adapter: MeshAdapter, t: float, front_xy: NDArray, stepper: Stepper,
     """
     scene = adapter.scene
     adapter.front_xy = front_xy
-    mesh = remesh(scene.geometry, front_xy, adapter.settings, adapter.lines)
+    mesh = remesh(scene.geometry, front_xy, adapter.limit(), adapter.lines)
     props = adapted_properties(scene, mesh)
     rho = props.rho if props.rho is not None else 0.0
     e0 = stepper.stored_energy()
@@ -664,5 +749,7 @@ def adapt_summary(adapter: MeshAdapter, n0: int) -> dict[str, Any]:
     rel = [abs(r["energy_change_rel"]) for r in recs]
     return {"h_front": adapter.settings.h_front, "h_max": adapter.settings.h_max,
             "pad": adapter.settings.pad, "remeshes": len(recs),
+            "max_elements": adapter.settings.max_elements,
+            "coarsened_to_limit": adapter.limited,
             "n_elems_initial": n0, "n_elems_final": counts[-1], "n_elems_max": max(counts),
             "energy_change_rel_max": max(rel) if rel else 0.0, "transfers": recs}

@@ -16,7 +16,13 @@ import numpy as np
 
 from continuum.scene import Box, Geometry, Scene, SceneError
 
-__all__ = ["preflight"]
+__all__ = ["MIN_ACCURACY", "preflight"]
+
+# the smallest [solver] accuracy accepted: backward Euler's steps grow like 1 / accuracy
+# (the 3 m lattice strip took 4216 steps at 0.03, docs/continuum_adapt.md), so 1e-3 is
+# about 130 000 steps, past the default time.max_steps; below it a run would only spend
+# its max_steps at the smallest step and stop short of t_end
+MIN_ACCURACY = 1e-3
 
 
 def _line_hits(geom: Geometry, pts: tuple[tuple[float, float], ...], tol: float) -> bool:
@@ -35,16 +41,34 @@ def _box_hits(geom: Geometry, box: Box) -> bool:
     return not (box.x_max < x0 or box.x_min > x1 or box.y_max < y0 or box.y_min > y1)
 
 
+def _check_time(scene: Scene) -> list[str]:
+    """The accuracy's lower bound (:class:`SceneError`); a note when steps run out."""
+    acc, tm = scene.solver.accuracy, scene.time
+    if acc is not None and acc < MIN_ACCURACY:
+        raise SceneError(
+            f"solver.accuracy: must be in [{MIN_ACCURACY:g}, 0.5], got {acc:g} (the error "
+            f"control's steps grow like 1 / accuracy: at {MIN_ACCURACY:g} a front run takes "
+            f"of order 1e5 steps)")
+    if acc is None and tm.t_end / tm.dt > tm.max_steps:
+        return [f"time.max_steps = {tm.max_steps}: t_end / dt = {tm.t_end / tm.dt:.4g} steps "
+                f"are needed to reach time.t_end = {tm.t_end:g} s; the run stops at t = "
+                f"{tm.max_steps * tm.dt:.4g} s"]
+    return []
+
+
 def preflight(scene: Scene, max_elements: int | None = None) -> list[str]:
     """The checks that need no mesh, run before meshing; returns warnings for the summary.
 
     Raises :class:`SceneError` when the mesh would exceed ``max_elements`` (default the
-    scene's ``[solver] max_elements``), or when an impact, a monitor point, the probe, a
-    profile line or a defect lies outside the structure. Snapshot times past ``t_end``
-    are a warning (harmless, but likely a typo); regions that select nothing are noted by
-    :func:`continuum.simulate.simulate` once the mesh exists.
+    scene's ``[solver] max_elements``), when ``[solver] accuracy`` is below
+    :data:`MIN_ACCURACY`, or when an impact, a monitor point, the probe, a profile line or
+    a defect lies outside the structure. Snapshot times past ``t_end`` are a warning
+    (harmless, but likely a typo), and so is a fixed ``dt`` whose ``t_end / dt`` steps
+    exceed ``time.max_steps`` (the run would stop short of ``t_end``); regions that
+    select nothing are noted by :func:`continuum.simulate.simulate` once the mesh exists.
     """
     g, notes = scene.geometry, []
+    notes += _check_time(scene)
     limit = scene.solver.max_elements if max_elements is None else int(max_elements)
     n = g.estimated_elements()
     if n > limit and g.lattice is not None:

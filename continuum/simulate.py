@@ -406,7 +406,11 @@ class _AdaptiveMesh(_FixedMesh):
 
     def __init__(self, scene: Scene, adapter: MeshAdapter) -> None:
         self.adapter = adapter
-        self.h = adapter.settings.h_front
+
+    @property
+    def h(self) -> float:  # type: ignore[override]
+        """The front's size (a remesh coarsened to stay within max_elements keeps it)."""
+        return self.adapter.settings.h_front
 
     def initial(self, scene: Scene) -> CSTMesh:
         def target_of(m: CSTMesh) -> tuple[NDArray, NDArray]:

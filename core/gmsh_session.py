@@ -8,10 +8,11 @@ Ctrl-C or SIGTERM would no longer raise ``KeyboardInterrupt`` (and the commands'
 status 130, and the partial results they write, would be lost).
 
 :func:`gmsh_session` records the SIGINT and SIGTERM handlers before it initialises gmsh
-and reinstalls them, unconditionally, right after ``gmsh.initialize`` and again after
-``gmsh.finalize``. So a signal that arrives while gmsh works is handled by Python once the
-gmsh call returns (a gmsh call is not interruptible; the mesh-size guards bound how long
-it runs), and one that arrives between gmsh calls raises at once.
+and reinstalls them, unconditionally, after ``gmsh.finalize``. Inside the session gmsh's
+own handling stands, on purpose: a signal during a gmsh call ends the process at once
+(status 130 for SIGINT, 143 for SIGTERM), since a Python handler would run only once the
+call returns, and a large mesh could then not be stopped for minutes. Outside a session
+(the solves, where the partial results are) the commands' handlers raise at once.
 """
 
 from __future__ import annotations
@@ -49,7 +50,6 @@ def gmsh_session(**initialize: Any) -> Iterator[Any]:
     before = {sig: signal.getsignal(sig) for sig in _SIGNALS}
     gmsh.initialize(**initialize)
     try:
-        _restore(before)
         yield gmsh
     finally:
         gmsh.finalize()

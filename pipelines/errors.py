@@ -22,8 +22,9 @@ status  meaning
 ======  ==================================================================================
 
 :func:`check_out_dir` refuses an ``--out`` that is a file, lies under a file or cannot be
-written, before anything is computed; :func:`command` applies it to ``args.out`` (and
-``args.cache``) of every command. :func:`estimate_cell_elements` is the cost guard of
+written, and :func:`check_no_links` one that holds a symbolic link, before anything is
+computed; :func:`command` applies both to ``args.out`` (and ``args.cache``) of every
+command. :func:`estimate_cell_elements` is the cost guard of
 the cell FEA (``samm cell``, ``samm run``), the continuum's is
 :func:`continuum.mesh.estimate_elements`.
 """
@@ -57,6 +58,7 @@ __all__ = [
     "check_cell_cost",
     "check_cell_job_cost",
     "check_finite",
+    "check_no_links",
     "check_out_dir",
     "command",
     "estimate_cell_elements",
@@ -134,6 +136,37 @@ def check_out_dir(path: Path, name: str = "--out") -> Path:
     if not os.access(path, os.W_OK | os.X_OK):
         raise InputError(f"{name}: the folder {str(path)!r} is not writable")
     return path
+
+
+def check_no_links(path: Path, name: str = "--out") -> None:
+    """Refuse a symbolic link anywhere inside the folder ``path`` (``path`` itself may be one).
+
+    Every file a command writes lies inside ``--out`` (or ``--cache``); a link there,
+    to a file or a folder, would make the command write outside it (``OUT/report.md ->
+    ~/notes.md`` overwritten, ``OUT/cells/q -> /elsewhere`` filled). The folders are
+    walked without following links.
+
+    Raises
+    ------
+    InputError
+        Naming the first link found and where it points.
+    """
+    stack = [Path(path)]
+    while stack:
+        folder = stack.pop()
+        try:
+            entries = list(os.scandir(folder))
+        except FileNotFoundError:
+            continue
+        for entry in entries:
+            if entry.is_symlink():
+                target = os.readlink(entry.path)
+                raise InputError(
+                    f"{name}: {entry.path!r} is a symbolic link (to {target!r}); samm writes "
+                    f"only plain files inside {name}, never through a link: remove it or "
+                    f"choose another {name}")
+            if entry.is_dir(follow_symlinks=False):
+                stack.append(Path(entry.path))
 
 
 def estimate_cell_elements(h_hinge: float, h_max: float) -> int:
@@ -240,7 +273,7 @@ def command(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Name
     """Wrap a command's ``run(args)`` in the error boundary (see the module docstring).
 
     Before ``run``: ``args.out`` and ``args.cache`` (when set) are checked and created
-    (:func:`check_out_dir`). Then expected failures give one line and status 2,
+    (:func:`check_out_dir`) and must hold no symbolic link (:func:`check_no_links`). Then expected failures give one line and status 2,
     interrupts status 130, anything else status 3 with the traceback in a log file.
     """
     @functools.wraps(run)
@@ -251,6 +284,7 @@ def command(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Name
                     p = getattr(args, attr, None)
                     if isinstance(p, Path):
                         check_out_dir(p, f"--{attr}")
+                        check_no_links(p, f"--{attr}")
                 return int(run(args))
         except KeyboardInterrupt as exc:
             logger.error("interrupted: %s", _kept(args, exc))
