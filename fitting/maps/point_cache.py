@@ -162,18 +162,31 @@ class PointCache:
             return None
         return rec
 
-    def put(self, params: Mapping[str, Any], record: PointRecord) -> Path:
-        """Write ``record`` for ``params`` atomically; returns its path."""
+    def put(self, params: Mapping[str, Any], record: PointRecord) -> Path | None:
+        """Write ``record`` for ``params`` atomically; returns its path.
+
+        A cache file that cannot be written (a folder in its place, a full disk) is a
+        warning, not an error: the sweep keeps the result, only a rerun recomputes it.
+        ``None`` then.
+        """
         if not record.cacheable:
             raise ValueError("PointCache.put: executor failures are not cached")
         p = self.path(params)
+        if p.is_dir() and not p.is_symlink():
+            logger.warning("cache file %s is a folder: the point is not cached (remove the "
+                           "folder)", p)
+            return None
         data = {
             **jsonable(record.to_dict()),
             "params": jsonable(_canonical_params(params)),
             "point": self.point,
             "version": self.version,
         }
-        write_json(p, data, indent=1, sort_keys=True)
+        try:
+            write_json(p, data, indent=1, sort_keys=True)
+        except OSError as exc:
+            logger.warning("the point is not cached: %s: %s", p, exc.strerror or exc)
+            return None
         return p
 
     def __len__(self) -> int:
@@ -405,6 +418,15 @@ def claim_is_stale(p: Path, stale_s: float = CLAIM_STALE_S, cache: PointCache | 
     return f"its sweep's heartbeat is {hb_age:.0f} s old" if hb_age > stale_s else ""
 
 
+def _check_vtu(path: Path) -> None:
+    """``ValueError`` unless ``path`` is a whole VTU file (it ends with ``</VTKFile>``)."""
+    with path.open("rb") as fh:
+        fh.seek(max(0, path.stat().st_size - 64))
+        tail = fh.read()
+    if b"</VTKFile>" not in tail:
+        raise ValueError(f"{path.name} is truncated (no closing </VTKFile>)")
+
+
 @dataclass(frozen=True)
 class CachedCell:
     """A :class:`CellCache` entry read back.
@@ -468,9 +490,12 @@ class CellCache:
             missing = [f for f in ENTRY_FILES if not (entry / f).is_file()]
             if missing:
                 raise ValueError(f"missing {missing}")
+            _check_vtu(entry / "mesh.vtu")
             curve = EnergyCurve.load(entry / "curve")
             if curve.n < 1:
                 raise ValueError("the curve has no point")
+            if not np.all(np.isfinite(curve.W)) or not np.all(np.isfinite(curve.eps_vol)):
+                raise ValueError("the curve holds non-finite strains or energies")
         except (OSError, ValueError, KeyError, TypeError, IndexError, EOFError,
                 zipfile.BadZipFile) as exc:  # a truncated curve.npz is a BadZipFile
             logger.warning("ignoring cache entry %s (recomputing the cell): %s", entry, exc)
@@ -481,8 +506,7 @@ class CellCache:
         """Write the entry of ``run`` as a whole; returns its folder."""
         entry = self.path(run.job)
         tmp = entry.with_name(entry.name + ".part")  # a killed run leaves no half entry
-        if tmp.exists():
-            shutil.rmtree(tmp)
+        _remove(tmp)
         tmp.mkdir(parents=True)
         run.curve.save(tmp / "curve")
         write_vtu(tmp / "mesh.vtu", run.mesh.p, run.mesh.t,
@@ -490,7 +514,14 @@ class CellCache:
         write_json(tmp / "fea.json", {"job": run.job.to_dict(), "failure": run.failure,
                                       "wall_s": run.wall_s, "n_elems": int(run.mesh.t.shape[1]),
                                       "code_version": self.version})
-        if entry.exists():
-            shutil.rmtree(entry)
+        _remove(entry)  # an older entry, or a file or link in its place
         tmp.rename(entry)
         return entry
+
+
+def _remove(path: Path) -> None:
+    """Remove ``path``: a folder with its files, or a file or link (never its target)."""
+    if path.is_symlink() or path.is_file():
+        path.unlink()
+    elif path.exists():
+        shutil.rmtree(path)
