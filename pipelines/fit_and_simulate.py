@@ -51,11 +51,16 @@ file (TOML) lists ``[[cells]]`` and a ``[scene]``:
     ``simulation_<state>/`` and put both fronts in the report. ``beta`` [Pa s] is never
     derived (an elastic cell has no dissipation): the scene gives it.
 
-Writes into ``--out``: ``cells/NAME/`` (``curve.npz/json``, ``curve.png``, ``mesh.vtu`` for
-FEA cells, ``double_well.json``, ``cell.json``), ``cells.png`` (every W(eps) with its fit
-3 chi), ``chi.png``, ``scene.toml``, ``simulation/`` (``summary.json`` and the plots of
-``samm simulate``), ``report.json`` (every number), ``report.md`` (the same numbers beside
-the plots) and ``run.json``. Relative paths in the pipeline file resolve next to it.
+Writes into ``--out``: ``cells/NAME/`` (``curve.npz/json``, ``curve.png`` with the fit
+3 chi, ``mesh.vtu`` for FEA cells, ``double_well.json``, ``cell.json``), ``cells.png``
+(every cell's W samples), ``chi.png`` (the fitted wells, one axis per energy scale),
+``scene.toml``, ``simulation/`` (``summary.json`` and the plots of ``samm simulate``),
+``report.json`` (every number), ``report.md`` (the same numbers beside the plots) and
+``run.json``. The report is built from the results in memory: its simulation numbers
+are the summary's; its energy-balance gap is checked against its expected size at the
+run's mean step, with a note beyond :data:`pipelines.run_handover.GAP_FACTOR` times it;
+it links only the plots the run wrote; its accuracy text follows the structure model and
+the time stepping that ran. Relative paths in the pipeline file resolve next to it.
 Exit status: 0 when the simulation ran (completed or stalled), 1 when it failed, 2 on bad
 input.
 """

@@ -135,7 +135,7 @@ def _simulation_markdown(rep: dict[str, Any]) -> list[str]:
     notes = [*sim.get("notes", []), *report_notes(sim)]
     lines += ["", *(f"Note: {n}" for n in notes)] if notes else []
     lines += ["", accuracy_text(sim), "",
-              "Front velocity along the strip:", "", "| x [m] | v [m/s] |", "|---|---|"]
+              "Front velocity along the probe line:", "", "| x [m] | v [m/s] |", "|---|---|"]
     lines += [f"| {format_value(x)} | {format_value(v)} |" for x, v in sim["velocity_profile"]]
     for name, what in (("xt", "x-t diagram"), ("velocity", "front velocity"),
                        ("snapshots", "snapshots")):
