@@ -272,25 +272,30 @@ def estimated_remesh_elements(geom: Geometry, front_xy: NDArray, st: AdaptSettin
 def within_limit(geom: Geometry, front_xy: NDArray, st: AdaptSettings) -> AdaptSettings:
     """``st``, or ``st`` with a coarser front whose remesh stays within ``st.max_elements``.
 
-    The front's size and pad grow together by the square root of the estimated excess
-    (:func:`estimated_remesh_elements`, counted with a margin of
-    :data:`REMESH_ESTIMATE_MARGIN`), at most ``h_max``; logged as a warning. A uniform
-    mesh at ``h_max`` is within the limit (the run's preflight checked it).
+    The front's size and pad grow together (their ratio kept) to the smallest size, found
+    by bisection in ``log h`` between ``h_front`` and ``h_max``, whose
+    :func:`estimated_remesh_elements` times :data:`REMESH_ESTIMATE_MARGIN` is within the
+    limit; logged as a warning. A uniform mesh at ``h_max`` is within the limit (the
+    run's preflight checked it).
     """
     if st.max_elements is None:
         return st
     limit = st.max_elements / REMESH_ESTIMATE_MARGIN
-    n = estimated_remesh_elements(geom, front_xy, st)
-    if n <= limit:
+
+    def at(h: float) -> AdaptSettings:
+        return replace(st, h_front=h, pad=st.pad * h / st.h_front)
+
+    if estimated_remesh_elements(geom, front_xy, st) <= limit:
         return st
-    new = st
-    for _ in range(8):
-        k = 1.1 * math.sqrt(n / limit)
-        h = min(new.h_max, new.h_front * k)
-        new = replace(new, h_front=h, pad=new.pad * h / new.h_front)
-        n = estimated_remesh_elements(geom, front_xy, new)
-        if n <= limit or h >= new.h_max:
-            break
+    lo, hi = math.log(st.h_front), math.log(st.h_max)  # too fine at lo, within at hi
+    for _ in range(14):  # to 0.1 % of log(h_max / h_front) or better
+        mid = 0.5 * (lo + hi)
+        if estimated_remesh_elements(geom, front_xy, at(math.exp(mid))) <= limit:
+            hi = mid
+        else:
+            lo = mid
+    new = at(math.exp(hi))
+    n = estimated_remesh_elements(geom, front_xy, new)
     logger.warning("remesh: the front-following mesh at front size %.4g m would have more "
                    "than %d triangles ([solver] max_elements); front size coarsened to %.4g "
                    "m (about %d triangles): the mesh part of the error is that of %.4g m",
