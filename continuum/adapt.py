@@ -49,12 +49,12 @@ from scipy.spatial import cKDTree
 from continuum.gradient import MIN_LENGTH_PER_ELEMENT, ResolutionWarning, assemble_full
 from continuum.mesh import (
     Segment,
-    _gmsh_session,
-    _rcm_order,
     add_geometry,
     defect_bars,
     design_lines,
     element_properties,
+    quiet_gmsh_session,
+    rcm_order,
     read_triangles,
 )
 from continuum.model import CSTMesh, ElementProperties
@@ -330,7 +330,7 @@ def remesh(geom: Geometry, front_xy: NDArray, st: AdaptSettings,
     (:func:`within_limit`).
     """
     st = within_limit(geom, front_xy, st)
-    with _gmsh_session() as gmsh:
+    with quiet_gmsh_session() as gmsh:
         gmsh.model.add("adapt")
         add_geometry(gmsh.model.occ, geom, lines)
         view = _background(gmsh, geom, front_xy, st)
@@ -345,7 +345,7 @@ def remesh(geom: Geometry, front_xy: NDArray, st: AdaptSettings,
         gmsh.option.setNumber("Mesh.Algorithm", 6)
         gmsh.model.mesh.generate(2)
         p, t = read_triangles(gmsh, "remeshing")
-    p, t = _rcm_order(p, t)
+    p, t = rcm_order(p, t)
     return CSTMesh.from_arrays(p, t)
 
 

@@ -40,6 +40,8 @@ __all__ = [
     "defect_bars",
     "design_lines",
     "element_properties",
+    "quiet_gmsh_session",
+    "rcm_order",
     "select",
     "straddling_elements",
 ]
@@ -53,7 +55,8 @@ Segment = tuple[tuple[float, float], tuple[float, float]]
 
 
 @contextlib.contextmanager
-def _gmsh_session() -> Iterator[object]:
+def quiet_gmsh_session() -> Iterator[object]:
+    """:func:`core.gmsh_session.gmsh_session` with gmsh's terminal output off."""
     with gmsh_session(interruptible=False) as gmsh:
         gmsh.option.setNumber("General.Terminal", 0)
         gmsh.option.setNumber("General.Verbosity", 1)
@@ -111,7 +114,7 @@ def read_triangles(gmsh: Any, what: str = "meshing") -> tuple[NDArray, NDArray]:
 
 
 def _gmsh_mesh(geom: Geometry, lines: tuple[Segment, ...] = ()) -> tuple[NDArray, NDArray]:
-    with _gmsh_session() as gmsh:
+    with quiet_gmsh_session() as gmsh:
         gmsh.model.add("structure")  # type: ignore[attr-defined]
         add_geometry(gmsh.model.occ, geom, lines)  # type: ignore[attr-defined]
         gmsh.option.setNumber("Mesh.MeshSizeMin", geom.mesh_size)  # type: ignore[attr-defined]
@@ -159,7 +162,7 @@ def _crossed_union(rects: tuple[tuple[float, float, float, float], ...], h: floa
     return p, t[:, np.sort(keep)]
 
 
-def _rcm_order(p: NDArray, t: NDArray) -> tuple[NDArray, NDArray]:
+def rcm_order(p: NDArray, t: NDArray) -> tuple[NDArray, NDArray]:
     """Renumber nodes by reverse Cuthill-McKee: gmsh's order makes SuperLU 2-3x slower."""
     n = p.shape[1]
     rows = np.repeat(t, 3, axis=0).reshape(-1)
@@ -198,7 +201,7 @@ def build_mesh(geom: Geometry, max_elements: int | None = DEFAULT_MAX_ELEMENTS,
         p, t = _crossed_mesh(float(geom.length), float(geom.width), geom.mesh_size)
     else:
         p, t = _gmsh_mesh(geom, lines)
-    p, t = _rcm_order(p, t)
+    p, t = rcm_order(p, t)
     mesh = CSTMesh.from_arrays(p, t, sites)
     if geom.lattice is not None:
         logger.info("lattice: %d cells (blocks of side L = %g m, R1 at %g deg, whole %s "
