@@ -25,8 +25,12 @@ from cellfea.plasticity import J2Material, J2Response, PlasticHistory, j2_respon
 __all__ = [
     "element_energy",
     "element_residual_tangent",
+    "green_lagrange",
+    "green_lagrange_rate",
     "plastic_element_energy",
     "plastic_element_residual_tangent",
+    "viscous_energy",
+    "viscous_residual_tangent",
 ]
 
 
@@ -200,3 +204,68 @@ def plastic_element_residual_tangent(
     r_eps = _contract_gradients(A[:, :, 0, 0] + A[:, :, 1, 1], G)
     int_P = np.einsum("iJeq,eq->iJ", res.P, dx)
     return energy, r, K, r_eps, int_P, J_min, res
+
+
+def green_lagrange(G: NDArray, w_e: NDArray, Fbar: NDArray) -> NDArray:
+    """``E = (F^T F - I) / 2`` at every quadrature point, ``(2, 2, n_elems, n_qp)``."""
+    F, _ = _deformation(Fbar, w_e, G)
+    E = 0.5 * np.einsum("kIeq,kJeq->IJeq", F, F)
+    E[0, 0] -= 0.5
+    E[1, 1] -= 0.5
+    return E
+
+
+def viscous_energy(G: NDArray, dx: NDArray, w_e: NDArray, Fbar: NDArray, E_n: NDArray,
+                   c: float) -> NDArray:
+    r"""Element incremental dissipation :math:`c \int |\mathbf E - \mathbf E_n|^2 dA` [J/m].
+
+    ``c = eta / dt`` [Pa]: the Kelvin-Voigt potential :math:`\phi = \eta\,|\dot{\mathbf E}|^2`
+    integrated over a backward-Euler step (:mod:`cellfea.viscous`).
+    """
+    dE = green_lagrange(G, w_e, Fbar) - E_n
+    return c * np.sum(np.einsum("IJeq,IJeq->eq", dE, dE) * dx, axis=1)
+
+
+def viscous_residual_tangent(
+    G: NDArray, dx: NDArray, w_e: NDArray, Fbar: NDArray, E_n: NDArray, c: float
+) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+    r"""Energy, residual, tangent, load vector and stress integral of :func:`viscous_energy`.
+
+    With :math:`\mathbf S = \mathbf E - \mathbf E_n`, the first Piola stress is
+    :math:`\mathbf P = 2c\,\mathbf F\mathbf S` and its tangent
+    :math:`A_{iJkL} = 2c\,[\delta_{ik} S_{JL} + \tfrac12 (\mathbf F\mathbf F^T)_{ik}\delta_{JL}
+    + \tfrac12 F_{iL} F_{kJ}]`.
+
+    Returns
+    -------
+    tuple
+        ``(energy (n_elems,), r, K, r_eps, int_P)`` shaped as in
+        :func:`element_residual_tangent`.
+    """
+    F, _ = _deformation(Fbar, w_e, G)
+    E = 0.5 * np.einsum("kIeq,kJeq->IJeq", F, F)
+    E[0, 0] -= 0.5
+    E[1, 1] -= 0.5
+    S = E - E_n
+    energy = c * np.sum(np.einsum("IJeq,IJeq->eq", S, S) * dx, axis=1)
+    P = 2.0 * c * np.einsum("iKeq,KJeq->iJeq", F, S)
+    eye = np.eye(2)
+    FFt = np.einsum("iMeq,kMeq->ikeq", F, F)
+    A = (np.einsum("ik,JLeq->iJkLeq", eye, S)
+         + 0.5 * np.einsum("ikeq,JL->iJkLeq", FFt, eye)
+         + 0.5 * np.einsum("iLeq,kJeq->iJkLeq", F, F)) * (2.0 * c)
+    A = A * dx
+    r = _contract_gradients(P * dx, G)
+    K = _element_stiffness(G, A)
+    r_eps = _contract_gradients(A[:, :, 0, 0] + A[:, :, 1, 1], G)
+    int_P = np.einsum("iJeq,eq->iJ", P, dx)
+    return energy, r, K, r_eps, int_P
+
+
+def green_lagrange_rate(G: NDArray, w_e: NDArray, Fbar: NDArray, wdot_e: NDArray,
+                        Fbar_dot: NDArray) -> NDArray:
+    """``Edot = sym(F^T Fdot)``, ``Fdot = Fbar_dot + grad wdot``: ``(2, 2, n_elems, n_qp)``."""
+    F, _ = _deformation(Fbar, w_e, G)
+    Fd = Fbar_dot[:, :, None, None] + _displacement_gradient(wdot_e, G)
+    FtFd = np.einsum("kIeq,kJeq->IJeq", F, Fd)
+    return 0.5 * (FtFd + FtFd.transpose(1, 0, 2, 3))

@@ -45,8 +45,11 @@ from cellfea.contact import (
 from cellfea.kernels import (
     element_energy,
     element_residual_tangent,
+    green_lagrange,
     plastic_element_energy,
     plastic_element_residual_tangent,
+    viscous_energy,
+    viscous_residual_tangent,
 )
 from cellfea.material import Material
 from cellfea.options import SolverOptions
@@ -209,6 +212,29 @@ class CellProblem:
         self.history = history
         self._Phi_n = self.material.hardening.plastic_work(history.alpha)
 
+    # ---------------------------------------------------------------- viscosity
+
+    # the incremental Kelvin-Voigt dissipation c int |E - E_n|^2 (c = eta / dt), or None
+    viscous: tuple[float, NDArray] | None = None
+
+    def set_viscous(self, c: float, q_n: NDArray | None = None, eps_n: float = 0.0) -> None:
+        """Add the step's viscous dissipation ``c int |E - E_n|^2 dA`` to every evaluation.
+
+        ``c = eta / dt`` [Pa] (:mod:`cellfea.viscous`); ``E_n`` is the Green-Lagrange strain
+        of the last accepted state ``(q_n, eps_n)``. ``c = 0`` removes the term (the
+        static problem). Elastic materials only.
+        """
+        if not (np.isfinite(c) and c >= 0.0):
+            raise ValueError(f"CellProblem.set_viscous: c = eta / dt must be >= 0 [Pa], got {c!r}")
+        if c == 0.0:
+            self.viscous = None
+            return
+        if self.history is not None:
+            raise ValueError("CellProblem.set_viscous: the Kelvin-Voigt term is for elastic "
+                             "materials (an elastoplastic cell dissipates through its history)")
+        q_n = np.zeros(self.n_dofs) if q_n is None else np.asarray(q_n, dtype=float)
+        self.viscous = (float(c), green_lagrange(self.G, self._w_e(q_n), self.Fbar(eps_n)))
+
     # ---------------------------------------------------------------- helpers
 
     # ---- general macroscopic deformation (cellfea.homogenise): Fbar = (1 + eps) I + offset
@@ -240,9 +266,11 @@ class CellProblem:
         """Current node positions ``x = Fbar X + w``, shape ``(2, n_nodes)``."""
         return self.Fbar(eps) @ self.X + self.fluctuation(q)
 
-    def _w_e(self, q: NDArray) -> NDArray:
-        w = self.fluctuation(q)
-        return w[:, self.edofs]
+    def element_values(self, q: NDArray) -> NDArray:
+        """The fluctuation at each element's dofs, ``(2, n_loc, n_elems)`` [m]."""
+        return self.fluctuation(q)[:, self.edofs]
+
+    _w_e = element_values
 
     def _vec(self, v_e: NDArray) -> NDArray:
         return np.bincount(self._vidx, weights=v_e.reshape(-1)[self._vmask], minlength=self.n_dofs)
@@ -276,6 +304,9 @@ class CellProblem:
                 self.G, self.dx, self._w_e(q), self.Fbar(eps), self.material, self.history,
                 self._Phi_n,
             )  # fmt: skip
+        if self.viscous is not None and np.all(np.isfinite(e)):
+            c, E_n = self.viscous
+            e = e + viscous_energy(self.G, self.dx, self._w_e(q), self.Fbar(eps), E_n, c)
         self.timing["assembly_s"] += time.perf_counter() - t0
         Pi = float(np.sum(e))
         if not np.isfinite(Pi):
@@ -298,6 +329,11 @@ class CellProblem:
                 self.G, self.dx, self._w_e(q), self.Fbar(eps), self.material, self.history,
                 self._Phi_n,
             )  # fmt: skip
+        if self.viscous is not None:
+            c, E_n = self.viscous
+            v = viscous_residual_tangent(self.G, self.dx, self._w_e(q), self.Fbar(eps), E_n, c)
+            e, r_e, K_e, reps_e, int_P = (a + b for a, b in zip((e, r_e, K_e, reps_e, int_P), v,
+                                                                  strict=True))
         n = self.n_dofs
         ne = K_e.shape[-1]
         Kf = K_e.reshape(2 * self.n_loc, 2 * self.n_loc, ne)
