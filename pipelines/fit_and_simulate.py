@@ -291,7 +291,8 @@ def _cell(cell: CellEntry, base: Path, out: Path, cache: CellCache, job: CellJob
     cell_dir = out / "cells" / cell.name
     cell_dir.mkdir(parents=True, exist_ok=True)
     rec: dict[str, Any] = {"name": cell.name}
-    samples = None
+    samples: EnvelopeSamples | None = None
+    well: DoubleWell | None = None
     if job is not None:
         curve, info = run_fea(job, cell_dir, cache, fresh)
         rec.update(source="fea", geometry=curve.geometry, **info)
