@@ -1,0 +1,110 @@
+"""SIGINT and SIGTERM after gmsh: status 130, the partial result written, the line true.
+
+gmsh's initialize replaces SIGINT's handler and its C++ library installs its own SIGTERM
+handler (invisible to ``signal.getsignal``); ``core.gmsh_session`` reinstalls the
+commands' handlers after every session. The commands run here as subprocesses and get
+the signal once their log shows the solve running (after meshing).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cellfea.curve import EnergyCurve
+from core.gmsh_session import gmsh_session
+from pipelines.errors import SignalInterrupt, sigterm_as_interrupt
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.gmsh
+
+
+def _term_self() -> None:
+    os.kill(os.getpid(), signal.SIGTERM)  # gmsh's C++ handler would end the process
+    time.sleep(5.0)  # the handler raises before this ends
+
+
+def test_sigterm_after_a_gmsh_session_raises_in_python():
+    pytest.importorskip("gmsh")
+    with sigterm_as_interrupt():
+        with gmsh_session(readConfigFiles=False) as g:
+            g.model.add("probe")
+        with pytest.raises(SignalInterrupt):
+            _term_self()
+
+
+def _run_until(argv: list[str], marker: str, sig: int, delay: float = 0.0,
+               timeout: float = 120.0) -> tuple[int, str]:
+    """Run ``samm argv``; send ``sig`` once stderr shows ``marker`` (+ ``delay``)."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    lines: list[str] = []
+    seen = threading.Event()
+    with subprocess.Popen([sys.executable, "-m", "pipelines.cli", *argv], cwd=ROOT, env=env,
+                          stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                          text=True) as proc:
+
+        def read() -> None:
+            assert proc.stderr is not None
+            for line in proc.stderr:
+                lines.append(line)
+                if marker in line:
+                    seen.set()
+
+        reader = threading.Thread(target=read, daemon=True)
+        reader.start()
+        try:
+            assert seen.wait(timeout), f"{marker!r} never logged:\n{''.join(lines)}"
+            time.sleep(delay)
+            proc.send_signal(sig)
+            rc = proc.wait(timeout)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+            reader.join(10.0)
+    return rc, "".join(lines)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_samm_cell_interrupted_writes_its_curve_so_far(tmp_path, sig):
+    out = tmp_path / "cell"
+    # the forward sweep's third converged step: meshed, solving
+    rc, log = _run_until(["cell", "--out", str(out), "--no-backward"], "step 3 branch 0", sig)
+    assert rc == 130, log
+    assert "Traceback" not in log
+    assert "interrupted: the curve so far (" in log
+    curve = EnergyCurve.load(out / "curve")
+    assert curve.n >= 4  # the rest state and at least the three logged steps
+    assert np.all(np.diff(curve.eps_vol) > 0)  # a forward sweep, in order
+    assert float(curve.eps_vol[-1]) < 0.35  # stopped before its end
+    meta = json.loads((out / "curve.json").read_text())
+    assert (meta["complete"], meta["interrupted"]) == (False, True)
+    run = json.loads((out / "run.json").read_text())
+    assert (run["complete"], run["interrupted"]) == (False, True)
+    assert run["settings"]["n_points"] == curve.n
+    assert (out / "mesh.vtu").is_file()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, pytest.param(signal.SIGINT,
+                                                               marks=pytest.mark.slow)])
+def test_samm_simulate_interrupted_writes_its_history(tmp_path, sig):
+    out = tmp_path / "sim"
+    rc, log = _run_until(["simulate", str(ROOT / "scenes" / "strip.toml"), "--out", str(out),
+                          "--no-progress"], "closed elements at t = 0", sig, delay=2.0)
+    assert rc == 130, log
+    assert "Traceback" not in log
+    assert "the history so far is written" in log
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"].startswith("interrupted"), summary["status"]
+    assert (out / "history.npz").is_file()
+    with np.load(out / "history.npz") as h:
+        assert h["t"].size >= 2  # steps were taken and kept
