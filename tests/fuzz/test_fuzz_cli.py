@@ -1,8 +1,10 @@
 """Property-based fuzzing of every ``samm`` command, in-process through ``main``.
 
 Hypothesis generates hostile-but-fair inputs: scenes (a small valid strip with some keys
-replaced by hostile values, random polygons, monitors, probes, defects, impacts), cell
-arguments, curve tables and design-map configs. Each case runs through
+replaced by hostile values, the error control and remeshing keys among them; random
+polygons, monitors, probes, defects, impacts), cell arguments, curve tables, design-map
+configs (closed-form points, and cell maps whose swept or fixed mesh sizes and cell
+settings are hostile) and symbolic links planted inside ``--out``. Each case runs through
 :func:`pipelines.cli.main` in a fresh folder and must
 
 - exit with a documented status: 0, 2 (bad input), or 1 where the command's computation
@@ -14,7 +16,7 @@ arguments, curve tables and design-map configs. Each case runs through
 
 Expensive paths stay out: scenes run at most 3 steps and ``--max-elements 3000``, the cell
 FEA is replaced by a stub once the command's checks have passed (so only validation
-runs), design maps use the closed-form point, serially. Budget: :data:`CI_EXAMPLES`
+runs; also for cell maps), design maps run serially. Budget: :data:`CI_EXAMPLES`
 cases per strategy in the default run (a few seconds), :data:`SLOW_EXAMPLES` under
 ``-m slow``; docs/robustness.md reports the outcome.
 """
@@ -39,7 +41,7 @@ from hypothesis import strategies as st
 
 from pipelines.cli import main
 
-CI_EXAMPLES = {"scene": 6, "cell": 12, "table": 12, "map": 3}
+CI_EXAMPLES = {"scene": 6, "cell": 12, "table": 12, "map": 3, "cell_map": 6, "links": 4}
 SLOW_EXAMPLES = 300
 OUTCOMES: dict[tuple[str, int], int] = {}  # (command, exit status) -> cases, for the docs
 WALL_S = 60.0
@@ -79,7 +81,9 @@ SCENE_KEYS = [("geometry", "kind"), ("geometry", "length"), ("geometry", "width"
               ("material", "rho"), ("material", "design"), ("impact", "x_max"),
               ("impact", "x_min"), ("time", "dt"), ("time", "t_end"), ("output", "probe"),
               ("output", "snapshots"), ("output", "every"), ("solver", "rtol"),
-              ("solver", "max_iter"), ("model", "length"), ("stop", "front_stalled")]
+              ("solver", "max_iter"), ("model", "length"), ("stop", "front_stalled"),
+              ("solver", "accuracy"), ("solver", "adapt_mesh"), ("solver", "front_size"),
+              ("solver", "max_elements")]
 
 # coordinates mostly in and around the 1.5 m x 0.3 m strip
 xs = st.floats(min_value=-0.3, max_value=1.8, allow_nan=False, allow_infinity=False)
@@ -151,7 +155,8 @@ def _run(argv: list[str], root: Path, allowed: set[int]) -> int:
     after = {p for p in root.rglob("*") if "out" not in p.relative_to(root).parts}
     assert after == before, f"written outside --out: {sorted(map(str, after - before))}"
     for p in (root / "out").rglob("*.json"):
-        _json_ok(p)
+        if not p.is_symlink():  # a link planted by the case is not samm's file
+            _json_ok(p)
     return code
 
 
@@ -249,15 +254,74 @@ def _map_case(t: dict[str, Any]) -> None:
              {0, 1, 2})
 
 
+CELL_MAP_KEYS = [("cell", "h_hinge"), ("cell", "h_max"), ("cell", "h_hinje"),
+                 ("cell", "material"), ("cell", "eps_max"), ("cell", "eps_min_backward"),
+                 ("cell", "rtol"), ("cell", "order"), ("fixed", "c"), ("fixed", "b")]
+
+
+@st.composite
+def cell_map_configs(draw: Any) -> dict[str, Any]:
+    """A cell map: a swept parameter (often a mesh size) and hostile cell settings."""
+    name = draw(st.sampled_from(["a", "h_hinge", "h_max", "eps_max"]))
+    values = draw(st.one_of(
+        st.lists(st.floats(-0.1, 1.0), min_size=1, max_size=3, unique=True).map(sorted),
+        st.sampled_from([[1e-3, 0.3], [0.01, 0.3], [1e-300, 1.0], [0.3, 0.6]])))
+    t: dict[str, Any] = {"schema": 1, "point": "cell", "fixed": {"L": 0.027, "c": 0.025},
+                         "x": {"name": name, "values": values},
+                         "y": {"name": "b", "values": [0.06, 0.1]}}
+    for table, key in draw(st.lists(st.sampled_from(CELL_MAP_KEYS), max_size=2, unique=True)):
+        if key != name:
+            t.setdefault(table, {})[key] = draw(st.one_of(HOSTILE, st.sampled_from(
+                ["steel", "latex", 1e-3, 0.3, 0.06])))
+    return t
+
+
+def _cell_map_case(t: dict[str, Any]) -> None:
+    with tempfile.TemporaryDirectory() as d:
+        root = Path(d)
+        cfg = root / "m.toml"
+        try:
+            cfg.write_text(tomli_w.dumps(t))
+        except (TypeError, ValueError):
+            return
+        code = _run(["design-map", str(cfg), "--no-progress", "--executor", "serial"], root,
+                    {0, 1, 2})
+        if code == 2:  # refused before any point: nothing computed, nothing cached
+            assert not list((root / "out").glob("cache/*.json"))
+
+
+LINKED = ["summary.json", "fields/fields_0000.vtu", "curve.npz", "design_map.png",
+          "cache/x.json", "report.md", "cells/q", "a/b/c/d.png"]
+
+
+def _links_case(cmd: str, rel: str, to_folder: bool) -> None:
+    with tempfile.TemporaryDirectory() as d:
+        root = Path(d)
+        target = root / "outside"
+        if to_folder:
+            target.mkdir()
+        else:
+            target.write_text("mine\n")
+        link = root / "out" / rel
+        link.parent.mkdir(parents=True, exist_ok=True)
+        link.symlink_to(target, target_is_directory=to_folder)
+        argv = {"simulate": ["simulate", "--no-progress"], "cell": ["cell"],
+                "design-map": ["design-map", str(root / "m.toml")]}[cmd]
+        assert _run(argv, root, {2}) == 2
+        assert (to_folder and not list(target.iterdir())) or target.read_text() == "mine\n"
+
+
 # -- the tests: a small budget in CI, a large one under -m slow -----------------------------
 @pytest.fixture
 def stub_fea(monkeypatch):
     import cellfea.job
+    import fitting.maps.map_points
 
     def stub(job: Any) -> Any:
         raise ReachedSolve
 
     monkeypatch.setattr(cellfea.job, "run_cell", stub)
+    monkeypatch.setattr(fitting.maps.map_points, "run_cell", stub)
 
 
 def _tests(slow: bool) -> dict[str, Any]:
@@ -284,16 +348,31 @@ def _tests(slow: bool) -> dict[str, Any]:
     def design_map(t: dict[str, Any]) -> None:
         _map_case(t)
 
-    return {"scene": scene, "cell": cell, "table": table, "map": design_map}
+    @_budget("cell_map", slow)
+    @given(cell_map_configs())
+    def cell_map(t: dict[str, Any]) -> None:
+        _cell_map_case(t)
+
+    @_budget("links", slow)
+    @given(st.sampled_from(["simulate", "cell", "design-map"]), st.sampled_from(LINKED),
+           st.booleans())
+    def links(cmd: str, rel: str, to_folder: bool) -> None:
+        _links_case(cmd, rel, to_folder)
+
+    return {"scene": scene, "cell": cell, "table": table, "map": design_map,
+            "cell_map": cell_map, "links": links}
 
 
-@pytest.mark.parametrize("kind", ["scene", "cell", "table", "map"])
+KINDS = ["scene", "cell", "table", "map", "cell_map", "links"]
+
+
+@pytest.mark.parametrize("kind", KINDS)
 def test_fuzz_ci(kind, stub_fea):
     _tests(slow=False)[kind]()
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("kind", ["scene", "cell", "table", "map"])
+@pytest.mark.parametrize("kind", KINDS)
 def test_fuzz_slow(kind, stub_fea):
     _tests(slow=True)[kind]()
     print(f"fuzz outcomes so far (command, exit status): cases = {sorted(OUTCOMES.items())}")
