@@ -16,13 +16,18 @@ import numpy as np
 
 from continuum.scene import Box, Geometry, Scene, SceneError
 
-__all__ = ["MIN_ACCURACY", "preflight"]
+__all__ = ["MIN_ACCURACY", "MIN_LENGTH_RESOLUTION", "preflight"]
 
 # the smallest [solver] accuracy accepted: backward Euler's steps grow like 1 / accuracy
 # (the 3 m lattice strip took 4216 steps at 0.03, docs/continuum_adapt.md), so 1e-3 is
 # about 130 000 steps, past the default time.max_steps; below it a run would only spend
 # its max_steps at the smallest step and stop short of t_end
 MIN_ACCURACY = 1e-3
+# the smallest [model] length accepted, as a fraction of the element size that carries the
+# front (front_size, or the uniform mesh_size): a length model 100x finer than its mesh
+# has no resolved gradient term, yet its coupled phi field still changes the front: it
+# is neither the length model nor Eq. 5 (length = 0)
+MIN_LENGTH_RESOLUTION = 0.01
 
 
 def _line_hits(geom: Geometry, pts: tuple[tuple[float, float], ...], tol: float) -> bool:
@@ -56,19 +61,40 @@ def _check_time(scene: Scene) -> list[str]:
     return []
 
 
+def _check_length(scene: Scene) -> None:
+    """Refuse a ``[model] length`` far below the element size in the front."""
+    ell, s = scene.model.length, scene.solver
+    if not ell > 0.0:
+        return
+    if s.front_size is not None:
+        h, what = s.front_size, "solver.front_size"
+    elif not s.adapt_mesh:
+        h, what = scene.geometry.mesh_size, "geometry.mesh_size"
+    else:  # the front's size follows from the length itself
+        return
+    if ell < MIN_LENGTH_RESOLUTION * h:
+        raise SceneError(
+            f"model.length: {ell:g} m is below {MIN_LENGTH_RESOLUTION:g} x {what} = {h:g} m: "
+            "the gradient term cannot be resolved on this mesh (the run would be neither "
+            "the length model nor Eq. 5); use length = 0 for Eq. 5, or an element size "
+            "of order the length (adapt_mesh takes it from the length)")
+
+
 def preflight(scene: Scene, max_elements: int | None = None) -> list[str]:
     """The checks that need no mesh, run before meshing; returns warnings for the summary.
 
     Raises :class:`SceneError` when the mesh would exceed ``max_elements`` (default the
     scene's ``[solver] max_elements``), when ``[solver] accuracy`` is below
-    :data:`MIN_ACCURACY`, or when an impact, a monitor point, the probe, a profile line or
-    a defect lies outside the structure. Snapshot times past ``t_end`` are a warning
-    (harmless, but likely a typo), and so is a fixed ``dt`` whose ``t_end / dt`` steps
+    :data:`MIN_ACCURACY`, when ``[model] length`` is below :data:`MIN_LENGTH_RESOLUTION`
+    times the element size in the front, or when an impact, a monitor point, the probe,
+    a profile line or a defect lies outside the structure. Snapshot times past ``t_end``
+    are a warning (harmless, but likely a typo), and so is a fixed ``dt`` whose ``t_end / dt`` steps
     exceed ``time.max_steps`` (the run would stop short of ``t_end``); regions that
     select nothing are noted by :func:`continuum.simulate.simulate` once the mesh exists.
     """
     g, notes = scene.geometry, []
     notes += _check_time(scene)
+    _check_length(scene)
     limit = scene.solver.max_elements if max_elements is None else int(max_elements)
     n = g.estimated_elements()
     if n > limit and g.lattice is not None:

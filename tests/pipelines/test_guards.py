@@ -206,6 +206,26 @@ def test_accuracy_below_its_bound_is_refused_and_capped_steps_are_noted():
     assert "time.max_steps = 10" in notes[0]
 
 
+def test_a_length_far_below_the_mesh_is_refused():
+    from continuum.preflight import MIN_LENGTH_RESOLUTION, preflight
+    from continuum.scene import SceneError, load_scene
+
+    scene = load_scene(ROOT / "scenes" / "eq5" / "strip.toml")  # a uniform continuum mesh
+    h = scene.geometry.mesh_size
+
+    def with_length(ell: float) -> object:
+        return dataclasses.replace(scene, model=dataclasses.replace(scene.model, length=ell))
+
+    with pytest.raises(SceneError, match=r"model.length: 1e-09 m is below 0.01 x "
+                                         r"geometry.mesh_size"):
+        preflight(with_length(1e-9))
+    preflight(with_length(0.0))  # Eq. 5
+    preflight(with_length(MIN_LENGTH_RESOLUTION * h))  # at the bound: the length model
+    adaptive = load_scene(ROOT / "scenes" / "length" / "strip.toml")  # h from the length
+    preflight(dataclasses.replace(adaptive, model=dataclasses.replace(adaptive.model,
+                                                                      length=1e-5)))
+
+
 @pytest.mark.gmsh
 def test_every_remesh_stays_within_max_elements(caplog):
     pytest.importorskip("gmsh")
