@@ -16,7 +16,8 @@ exact) is measured against the curve it was fitted to, in chi units
   steepest negative curvature, at the barrier).
 
 A candidate is *admissible* when it is a double well whose only stationary points on
-:math:`(0, \varepsilon_{max}]` are one barrier and one open well; it *meets the
+:math:`[-\varepsilon_{max} / 2, \varepsilon_{max}]` are the closed well, one barrier and
+one open well (no well or barrier in compression); it *meets the
 tolerance* when, besides, the barrier height from the open well, the open-well strain and
 the closed well's curvature are within ``tolerance`` (relative) of the curve's, and it is
 *smooth enough* (:func:`limit_curvature`): its spinodal curvature at most
@@ -54,11 +55,15 @@ from numpy.typing import NDArray
 from fitting.features import CurveFeatures
 from fitting.polynomial import FitResult
 
-__all__ = ["SPINODAL_FACTOR", "Candidate", "choose", "evaluate", "limit_curvature"]
+__all__ = ["COMPRESSION", "SPINODAL_FACTOR", "Candidate", "choose", "evaluate",
+           "limit_curvature"]
 
 _KEYS = ("eps_b", "barrier", "eps_s", "chi_s", "closed")
 _CHECKED = ("barrier", "eps_s", "closed")  # what the tolerance is on
 SPINODAL_FACTOR = 1.5  # most kappa of a candidate over the smoothest one within the tolerance
+#: no stationary point on [-COMPRESSION eps_max, 0): the closed state is a well in compression
+#: too (the continuum's strains dip below 0 next to a closed region)
+COMPRESSION = 0.5
 _N_CURV = 2001  # strains on which chi'' is sampled over the window
 
 
@@ -149,7 +154,13 @@ def evaluate(name: str, result: FitResult | None, reason: str, feats: CurveFeatu
     base = Candidate(name, result, "", curve, fitted, rel, rms, curvature=curv)
     if not f.bistable:
         return _with(base, f"monostable: {well.describe()}")
-    sp = [float(r) for r in well.stationary_points() if 0.0 < r <= eps_max]
+    roots = [float(r) for r in well.stationary_points()]
+    squeezed = [r for r in roots if -COMPRESSION * eps_max <= r < 0.0]
+    if squeezed:
+        return _with(base, f"a stationary point in compression, at eps = {squeezed[0]:.4g}: "
+                           "chi must rise on both sides of the closed state (on "
+                           f"[-{COMPRESSION:g} eps_max, 0))")
+    sp = [r for r in roots if 0.0 < r <= eps_max]
     if len(sp) != 2:
         return _with(base, f"{len(sp)} stationary points on (0, {eps_max:.4g}] "
                            f"({np.round(sp, 4).tolist()}), not one barrier and one open well")

@@ -60,6 +60,10 @@ logger = logging.getLogger(__name__)
 EXACT_DEGREES = (6, 8, 10, 12, 14)  # degrees tried by the exact method when none are given
 _ETA = 1e-3  # q >= _ETA q_ref: strict barrier and wells (q_ref: the constant q through chi_b)
 _N_GRID = 1000  # grid of the positivity constraint on the domain
+#: q > 0 also on [-_COMPRESSION D, 0]: chi rises in compression, so the closed state is a
+#: well on both sides (a degree-8 fit with q > 0 on [0, D] only fell to -7.6 kPa at
+#: eps = -0.3 on samm run's c009, past a maximum at -0.006, and the strip's Newton diverged)
+_COMPRESSION = 0.5
 _N_SCAN = 17  # barrier strains tried with barrier_at = "free"
 _SCAN_LEFT = 0.8  # ... over [eps_b - 0.8 (eps_s - eps_b), eps_b]
 _FIXED_RTOL = 1e-4  # slack of lsi's inequalities when the equalities fix every coefficient
@@ -115,8 +119,8 @@ def _basis(degree: int, xb: float, xs: float) -> tuple[NDArray, NDArray]:
         qj = Chebyshev.basis(j, domain=[0.0, 1.0]).convert(kind=Polynomial)
         P = (w3 * qj).integ(lbnd=0.0)
         C[: P.coef.size, j] = P.coef
-    Q = np.column_stack([Chebyshev.basis(j, domain=[0.0, 1.0])(np.linspace(0, 1, _N_GRID))
-                         for j in range(m + 1)])
+    x = np.linspace(-_COMPRESSION, 1.0, _N_GRID)
+    Q = np.column_stack([Chebyshev.basis(j, domain=[0.0, 1.0])(x) for j in range(m + 1)])
     lead = np.zeros((1, m + 1))
     lead[0, m] = 1.0  # q's leading coefficient >= 0: chi bounded below past the domain
     return C, np.vstack([Q, lead])

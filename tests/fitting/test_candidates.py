@@ -66,7 +66,7 @@ def test_auto_bounds_the_spinodal_curvature():
     kappa = {c.name: c.curvature["spinodal"] for c in cf.candidates if c.result is not None}
     ref = min(c.curvature["spinodal"] for c in ok)
     # the chosen fit is at most SPINODAL_FACTOR = 1.5 times as sharp as the smoothest that
-    # holds the curve (degree 10 here, 1.18 times degree 8's); degrees 12 and 14 (1.8 and
+    # holds the curve (degree 10 here, 1.20 times degree 8's); degrees 12 and 14 (1.8 and
     # 2.3 times, with the smaller rms) are not
     assert kappa[cf.chosen] <= 1.5 * ref
     for name in ("exact_deg12", "exact_deg14"):

@@ -144,3 +144,35 @@ def test_the_tutorial_hands_on_a_fit_that_meets_its_own_rules():
     assert c is not None, cf.choice
     assert c.meets, cf.choice
     assert abs(c.rel_error["closed"]) <= 0.05
+
+
+@pytest.mark.parametrize("name", CELLS)
+def test_exact_fits_rise_in_compression(cell_fits, name):
+    _, cf = cell_fits[name]
+    for c in cf.candidates:
+        if c.name.startswith("exact_deg") and c.result is not None:
+            w = c.result.well
+            e = np.linspace(-0.5 * cf.spec.eps_max, 0.0, 201)[:-1]
+            assert np.all(w.dchi(e) < 0.0), c.name  # chi falls towards the closed state
+            assert not [r for r in w.stationary_points() if -0.5 * cf.spec.eps_max <= r < 0]
+
+
+def test_a_well_in_compression_is_not_admissible():
+    from numpy.polynomial import Polynomial
+
+    from fitting.candidates import evaluate
+    from fitting.double_well import DoubleWell
+    from fitting.polynomial import FitResult
+
+    # chi' = k e (e + 0.02)(e - 0.2)(e - 0.3)(e + 2): barrier 0.2, open well 0.3, and a
+    # maximum at eps = -0.02 in compression
+    d = Polynomial.fromroots([0.0, -0.02, 0.2, 0.3, -2.0]) * 1.0e6
+    chi = d.integ(lbnd=0.0)
+    well = DoubleWell(tuple(chi.coef[2:]))
+    e = np.linspace(0.0, 0.45, 181)
+    feats = energy_features(e, 3.0 * well.chi(e))
+    c = evaluate(
+        "lsq", FitResult(well, "lsq", (), 0.0, 0.0, 0.0), "", feats, e, well.chi(e), 0.4, 0.05
+    )
+    assert not c.admissible
+    assert "compression, at eps = -0.02" in c.reason
