@@ -29,6 +29,7 @@ __all__ = [
     "green_lagrange_rate",
     "plastic_element_energy",
     "plastic_element_residual_tangent",
+    "proximal_terms",
     "viscous_energy",
     "viscous_residual_tangent",
 ]
@@ -269,3 +270,28 @@ def green_lagrange_rate(G: NDArray, w_e: NDArray, Fbar: NDArray, wdot_e: NDArray
     Fd = Fbar_dot[:, :, None, None] + _displacement_gradient(wdot_e, G)
     FtFd = np.einsum("kIeq,kJeq->IJeq", F, Fd)
     return 0.5 * (FtFd + FtFd.transpose(1, 0, 2, 3))
+
+
+def proximal_terms(G: NDArray, dx: NDArray, dw_e: NDArray, c: float, tangent: bool = True):
+    r"""A relaxation step's proximal term :math:`c\int|\nabla_0(\mathbf w - \mathbf w_n)|^2 dA`.
+
+    ``dw_e = w_e - w_n,e``. Unlike the Kelvin-Voigt dissipation it also resists rigid
+    rotations of the pieces, so a step is strictly convex for large ``c``: a path to a
+    static state, not a physical motion (:func:`cellfea.overdamped.relax_overdamped`).
+
+    Returns
+    -------
+    tuple
+        ``(energy (n_elems,), r, K, r_eps, int_P)`` shaped as in
+        :func:`element_residual_tangent` (``r_eps`` and ``int_P`` are zero: the term
+        does not depend on ``Fbar``); with ``tangent=False`` only the energy.
+    """
+    H = _displacement_gradient(dw_e, G)  # (2, 2, e, q)
+    energy = c * np.sum(np.einsum("iJeq,iJeq->eq", H, H) * dx, axis=1)
+    if not tangent:
+        return energy
+    r = _contract_gradients(2.0 * c * H * dx, G)
+    eye = np.eye(2)
+    A = 2.0 * c * np.einsum("ik,JL,eq->iJkLeq", eye, eye, dx)
+    K = _element_stiffness(G, A)
+    return energy, r, K, np.zeros_like(r), np.zeros((2, 2))

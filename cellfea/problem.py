@@ -48,6 +48,7 @@ from cellfea.kernels import (
     green_lagrange,
     plastic_element_energy,
     plastic_element_residual_tangent,
+    proximal_terms,
     viscous_energy,
     viscous_residual_tangent,
 )
@@ -216,6 +217,22 @@ class CellProblem:
 
     # the incremental Kelvin-Voigt dissipation c int |E - E_n|^2 (c = eta / dt), or None
     viscous: tuple[float, NDArray] | None = None
+    # the proximal term c int |grad (w - w_n)|^2 of a relaxation step, or None
+    proximal: tuple[float, NDArray] | None = None
+
+    def set_proximal(self, c: float, q_n: NDArray | None = None) -> None:
+        """Add ``c int |grad (w - w_n)|^2 dA`` (:func:`cellfea.kernels.proximal_terms`).
+
+        ``c`` [Pa] ``>= 0``; ``0`` removes it. A relaxation path's step, not a physical
+        motion (:func:`cellfea.overdamped.relax_overdamped`).
+        """
+        if not (np.isfinite(c) and c >= 0.0):
+            raise ValueError(f"CellProblem.set_proximal: c must be >= 0 [Pa], got {c!r}")
+        if c == 0.0:
+            self.proximal = None
+            return
+        q_n = np.zeros(self.n_dofs) if q_n is None else np.asarray(q_n, dtype=float)
+        self.proximal = (float(c), self.element_values(q_n))
 
     def set_viscous(self, c: float, q_n: NDArray | None = None, eps_n: float = 0.0) -> None:
         """Add the step's viscous dissipation ``c int |E - E_n|^2 dA`` to every evaluation.
@@ -307,6 +324,9 @@ class CellProblem:
         if self.viscous is not None and np.all(np.isfinite(e)):
             c, E_n = self.viscous
             e = e + viscous_energy(self.G, self.dx, self._w_e(q), self.Fbar(eps), E_n, c)
+        if self.proximal is not None and np.all(np.isfinite(e)):
+            c, w_n = self.proximal
+            e = e + proximal_terms(self.G, self.dx, self._w_e(q) - w_n, c, tangent=False)
         self.timing["assembly_s"] += time.perf_counter() - t0
         Pi = float(np.sum(e))
         if not np.isfinite(Pi):
@@ -334,6 +354,10 @@ class CellProblem:
             v = viscous_residual_tangent(self.G, self.dx, self._w_e(q), self.Fbar(eps), E_n, c)
             e, r_e, K_e, reps_e, int_P = (a + b for a, b in zip((e, r_e, K_e, reps_e, int_P), v,
                                                                   strict=True))
+        if self.proximal is not None:
+            c, w_n = self.proximal
+            v = proximal_terms(self.G, self.dx, self._w_e(q) - w_n, c)
+            e, r_e, K_e = e + v[0], r_e + v[1], K_e + v[2]
         n = self.n_dofs
         ne = K_e.shape[-1]
         Kf = K_e.reshape(2 * self.n_loc, 2 * self.n_loc, ne)

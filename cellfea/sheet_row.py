@@ -12,8 +12,9 @@ The seed (:func:`seed_row`): a wall-normal uniaxial stretch of each phase
 ``n`` normal to the walls) that keeps the stretch along the walls at ``eps_m``, with
 ``eps_vol = 0`` in the closed phase and ``eps_s`` in the open one, their widths set so
 that the mean is ``eps_m``, blended over ``width`` cells by ``tanh`` steps; the periodic
-cell's open fluctuation in the open phase and the closed one (zero) in the closed. Newton
-(:func:`cellfea.newton.newton`, the cell's safeguards) relaxes it.
+cell's open fluctuation in the open phase and the closed one (zero) in the closed. The
+overdamped path (:func:`cellfea.overdamped.relax_overdamped`: Kelvin-Voigt steps, then
+Newton with the cell's safeguards) relaxes it to the static state.
 
 Measured (:class:`RowState`): per-cell ``eps_vol`` (:meth:`cellfea.sheet.Patch.cell_strain`)
 along the row, the walls' width in cells (10-90 % of the jump between the two phases'
@@ -36,10 +37,11 @@ from numpy.typing import NDArray
 
 from cellfea.cellmesh import CellMesh
 from cellfea.material import Material
-from cellfea.newton import newton
+from cellfea.overdamped import relax_overdamped
 from cellfea.options import CellSolveError, SolverOptions
 from cellfea.problem import CellProblem
 from cellfea.sheet import Patch, tile_cell
+from cellfea.viscous import DEFAULT_ETA
 
 __all__ = ["RowState", "seed_patch", "solve_patch", "tiled_state", "two_phase_displacement",
            "wall_energy", "wall_profile"]
@@ -201,11 +203,11 @@ def two_phase_displacement(X: NDArray, period: float, eps_s: float, eps_mean: fl
     P = float(period)
     hi = eps_mean / eps_s * P
 
-    def phase(x: NDArray) -> NDArray:
+    def phase(x: NDArray) -> NDArray:  # a smooth periodic box: the box and its images
         a = np.mod(x - start, P)
         k = 0.5 * width
-        s = 0.5 * (np.tanh(a / k) - np.tanh((a - hi) / k))
-        s += 0.5 * (np.tanh((a - P) / k) + 1.0)  # the next period's rise
+        s = sum(0.5 * (np.tanh((a - j * P) / k) - np.tanh((a - hi - j * P) / k))
+                for j in (-2, -1, 0, 1, 2))
         return np.clip(s, 0.0, 1.0)
 
     grid = np.linspace(0.0, P, 4001)
@@ -268,11 +270,12 @@ def solve_patch(cell_mesh: CellMesh, material: Material, options: SolverOptions,
     prob = CellProblem(patch.mesh, material, options)
     if q0 is None:
         q0 = seed_patch(patch, prob, cell, q_open, eps_s, eps_mean, width)
-    res = newton(prob, q0, eps_mean, max_iter)
-    if not res.converged:
-        raise CellSolveError(f"solve_patch: {n} x {m} cells, eps_mean = {eps_mean:.6g}: Newton "
-                             f"stopped at |r|/f_ref = {res.residual:.3e} after {res.iters} "
-                             f"iterations: {res.message}")
+    try:  # the overdamped path from the seed: robust where Newton alone wanders
+        res, rec = relax_overdamped(prob, q0, eps_mean, DEFAULT_ETA,
+                                    DEFAULT_ETA / material.E, max_steps=max_iter)
+    except CellSolveError as exc:
+        raise CellSolveError(f"solve_patch: {n} x {m} cells, eps_mean = {eps_mean:.6g}: "
+                             f"{exc}") from exc
     x = prob.positions(res.q, eps_mean)
     strain = _along_row(patch, patch.cell_strain(x))
     width_c, plateaus = wall_profile(strain)
@@ -282,7 +285,7 @@ def solve_patch(cell_mesh: CellMesh, material: Material, options: SolverOptions,
                 res.iters, time.perf_counter() - t0)
     return RowState(n=n, eps_mean=float(eps_mean), Pi=float(res.ev.Pi),
                     W=float(res.ev.Pi / area), strain=strain, width=width_c, plateaus=plateaus,
-                    residual=float(res.residual), iterations=int(res.iters),
+                    residual=float(res.residual), iterations=int(rec.newton_iterations),
                     elements=int(patch.mesh.t.shape[1]), dofs=int(prob.n_dofs),
                     wall_s=time.perf_counter() - t0, q=res.q)
 

@@ -72,3 +72,31 @@ def test_dissipation_factor_of_a_solid_block(problem):
 def test_bad_eta(bad):
     with pytest.raises(ValueError, match="eta"):
         check_eta(bad)
+
+
+def test_proximal_terms_by_differences(problem):
+    """The relaxation path's proximal term: zero at the last state, derivatives by differences."""
+    rng = np.random.default_rng(11)
+    q_n = 2e-4 * rng.standard_normal(problem.n_dofs)
+    q = q_n + 2e-4 * rng.standard_normal(problem.n_dofs)
+    elastic = problem.evaluate(q, 0.06)
+    problem.set_proximal(2e5, q_n)
+    try:
+        # at the last state the term vanishes: the energy is the elastic one
+        problem.set_proximal(0.0)
+        base = problem.energy(q_n, 0.06)[0]
+        problem.set_proximal(2e5, q_n)
+        assert problem.energy(q_n, 0.06)[0] == pytest.approx(base, rel=1e-14)
+        ev = problem.evaluate(q, 0.06)
+        d = rng.standard_normal(problem.n_dofs)
+        h = 1e-7
+        fd = (problem.energy(q + h * d, 0.06)[0] - problem.energy(q - h * d, 0.06)[0]) / (2 * h)
+        assert ev.r @ d == pytest.approx(fd, rel=1e-6)
+        r1 = problem.evaluate(q + h * d, 0.06).r
+        r0 = problem.evaluate(q - h * d, 0.06).r
+        Kd = ev.K @ d
+        assert np.allclose(Kd, (r1 - r0) / (2 * h), rtol=0, atol=1e-6 * np.abs(Kd).max())
+        assert ev.Pi > elastic.Pi
+    finally:
+        problem.set_proximal(0.0)
+    assert problem.proximal is None
