@@ -144,7 +144,9 @@ def check_no_links(path: Path, name: str = "--out") -> None:
     Every file a command writes lies inside ``--out`` (or ``--cache``); a link there,
     to a file or a folder, would make the command write outside it (``OUT/report.md ->
     ~/notes.md`` overwritten, ``OUT/cells/q -> /elsewhere`` filled). The folders are
-    walked without following links.
+    walked without following links; hidden entries (names starting with ``.``, such as a
+    virtual environment's ``.venv`` in an ``--out .``) are skipped: samm writes none (its
+    temporary files are created new, with ``O_EXCL``).
 
     Raises
     ------
@@ -159,6 +161,8 @@ def check_no_links(path: Path, name: str = "--out") -> None:
         except FileNotFoundError:
             continue
         for entry in entries:
+            if entry.name.startswith("."):
+                continue
             if entry.is_symlink():
                 target = os.readlink(entry.path)
                 raise InputError(
@@ -273,8 +277,9 @@ def command(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Name
     """Wrap a command's ``run(args)`` in the error boundary (see the module docstring).
 
     Before ``run``: ``args.out`` and ``args.cache`` (when set) are checked and created
-    (:func:`check_out_dir`) and must hold no symbolic link (:func:`check_no_links`). Then expected failures give one line and status 2,
-    interrupts status 130, anything else status 3 with the traceback in a log file.
+    (:func:`check_out_dir`) and must hold no symbolic link (:func:`check_no_links`). Then
+    expected failures give one line and status 2, interrupts status 130 (the line says
+    what was kept), anything else status 3 with the traceback in a log file.
     """
     @functools.wraps(run)
     def guarded(args: argparse.Namespace) -> int:

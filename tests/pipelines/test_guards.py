@@ -395,6 +395,9 @@ def test_a_link_to_a_folder_inside_out_is_refused_out_itself_may_be_one(tmp_path
     alias = tmp_path / "alias"
     alias.symlink_to(real, target_is_directory=True)
     check_no_links(alias)  # the folder named by --out may be a link; nothing inside it
+    (real / ".venv" / "bin").mkdir(parents=True)  # an --out . with a virtual environment
+    (real / ".venv" / "bin" / "python").symlink_to(sys.executable)
+    check_no_links(real)  # hidden entries are not samm's
 
 
 def test_design_map_config_copy_replaces_a_link(tmp_path):
