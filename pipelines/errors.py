@@ -81,8 +81,9 @@ CELL_MAX_ELEMENTS = 100_000  # 23x the default mesh (4285 triangles, 40 s a curv
 
 #: what an interrupted command leaves behind, when it raised no :class:`Interrupted`
 INTERRUPT_KEPT: dict[str, str] = {
-    "cell": "nothing was written (the command stopped before its solve)",
-    "fit": "nothing was written (rerun the command)",
+    "cell": "no curve was solved, or it was written in full: run.json, written last, is "
+            "missing when the folder is incomplete",
+    "fit": "the fit is incomplete (rerun the command)",
     "design-map": "every finished point is in the point cache; a rerun resumes from it",
     "simulate": "no history was written (the command stopped before its time loop)",
     "run": "every finished cell FEA is in the cell cache; a rerun takes it from there",
