@@ -10,7 +10,7 @@ and its finished worker processes), the machine's load average before and after 
 progress while it runs). ::
 
     python benchmarks/bench_design.py --out benchmarks/results/design.json
-    python benchmarks/bench_design.py --only bend --methods nelder-mead powell \
+    python benchmarks/bench_design.py --only bend_quartic --methods nelder-mead powell \
         differential-evolution --out benchmarks/results/design_methods.json
 """
 
@@ -34,7 +34,7 @@ from pipelines.design import design
 from pipelines.design_target import METHODS, load_target
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "design"
-NAMES = ("bend", "comb", "or_gate")
+NAMES = ("bend", "bend_quartic", "comb", "or_gate")
 
 
 def _cpu_s() -> float:

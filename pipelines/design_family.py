@@ -199,10 +199,14 @@ class MapFamily:
         if not grid[0] - 1e-9 <= at <= grid[-1] + 1e-9:
             raise ValueError(f"family.at: {o_axis.name} / L must be in [{grid[0]:g}, "
                              f"{grid[-1]:g}] (the map's range), got {at!r}")
-        k = int(np.clip(np.searchsorted(grid, at), 1, grid.size - 1))
-        w = (math.log(at) - math.log(grid[k - 1])) / (math.log(grid[k]) - math.log(grid[k - 1]))
-        cols = [(k - 1, 1.0 - w), (k, w)] if 1e-9 < w < 1.0 - 1e-9 else \
-            [(k - 1 if w <= 1e-9 else k, 1.0)]
+        if grid.size == 1:  # a map of one line
+            cols = [(0, 1.0)]
+        else:
+            k = int(np.clip(np.searchsorted(grid, at), 1, grid.size - 1))
+            w = (math.log(at) - math.log(grid[k - 1])) / (math.log(grid[k])
+                                                          - math.log(grid[k - 1]))
+            cols = [(k - 1, 1.0 - w), (k, w)] if 1e-9 < w < 1.0 - 1e-9 else \
+                [(k - 1 if w <= 1e-9 else k, 1.0)]
         ok = dmap.bistable & (dmap.status == STATUS_OK)
 
         def line(name: str, j: int) -> tuple[float, bool]:

@@ -374,3 +374,25 @@ def test_closed_loop_difference_is_taken_number_by_number() -> None:
     assert d["bend_deg"] == pytest.approx(0.01)
     assert d["times"] == {"b0": pytest.approx(0.01)}
     assert "status" not in d
+
+
+@pytest.mark.slow
+def test_closed_loop_recomputes_a_map_point_as_the_map_did(tmp_path: Path) -> None:
+    """The closed loop's cell at a map point: the map's own features (one cell FEA)."""
+    from fitting.maps import DesignMap
+    from pipelines.design_cells import fea_wells
+    from pipelines.design_family import MapFamily
+
+    dm = DesignMap.load(MAP)
+    fam = MapFamily.from_map(dm, MAP, at=0.55, chi_scale=1.0)
+    (got,) = fea_wells([{"site": "a055_c009", "params": fam.cell(0.009)}], 1.0, {},
+                       tmp_path, None, fam)
+    assert got["well"] is not None, got
+    f = got["curve_features"]
+    # the same job and fit as the map's point (1, 1): what differs is the code since the
+    # map was computed; 1 % in the energies, 0.003 in strain (the sweep's step)
+    for k, tol in (("W_s", 0.01), ("W_b", 0.01)):
+        want = float(dm.fields[k][1, 1])
+        assert abs(f[k] / want - 1.0) < tol, (k, f[k], want)
+    for k in ("eps_s", "eps_b"):
+        assert abs(f[k] - float(dm.fields[k][1, 1])) < 3e-3, (k, f[k])
