@@ -35,12 +35,13 @@ cells); the fits with the closed well exact (:mod:`fitting.constrained`) hold it
 Why the curvature bound (docs/fitting.md, "Why auto bounds the curvature"): the FEA
 barrier is a kink, so a smooth fit that puts its barrier closer to the kink must turn
 faster, :math:`\kappa \ge 2 (\chi_b - \chi_s) / (\varepsilon_s - \hat\varepsilon_b)^2`,
-and the high-degree fits that win on rms do (degree 14 on the default cells: 2.8 times
-the degree-6 fit's :math:`\kappa`). The continuum's implicit step is convex only for
+and the high-degree fits that win on rms do (degree 14 on ``samm run``'s cells: 2.2 times
+the degree-8 fit's :math:`\kappa`). The continuum's implicit step is convex only for
 :math:`\Delta t \lesssim \beta / \kappa` (overdamped), so such a fit cuts the scene's
-time step. On ``samm run``'s strip the degree-6 fits (the smoothest) run without a cut,
-degree 10 (1.5-1.6 times as sharp) with one cut-back and 40 line-search backtracks in
-150 steps, degrees 12 and 14 (2.3-3 times) cut most steps.
+time step. On ``samm run``'s strip (the lattice, accuracy 0.05) the fits of degree 8 and
+10 (auto's choice, 1.14-1.15 times as sharp) run to the end without a cut-back or a
+line-search backtrack; degree 14 fails at its fourth step (2815 backtracks, dt halved six
+times).
 """
 
 from __future__ import annotations
