@@ -9,10 +9,12 @@ status 130, and the partial results they write, would be lost).
 
 :func:`gmsh_session` records the SIGINT and SIGTERM handlers before it initialises gmsh
 and reinstalls them, unconditionally, after ``gmsh.finalize``. Inside the session gmsh's
-own handling stands, on purpose: a signal during a gmsh call ends the process at once
-(status 130 for SIGINT, 143 for SIGTERM), since a Python handler would run only once the
-call returns, and a large mesh could then not be stopped for minutes. Outside a session
-(the solves, where the partial results are) the commands' handlers raise at once.
+own handling stands, on purpose: SIGTERM (and SIGINT with ``interruptible = True``) during
+a gmsh call ends the process at once (killed by the signal: a shell reports 143, or 130),
+since a Python handler would run only once the call returns, and a large mesh could then
+not be stopped for minutes. With ``interruptible = False`` Python's SIGINT handler stays
+and raises once the gmsh call returns. Outside a session (the solves, where the partial
+results are) the commands' handlers raise at once.
 """
 
 from __future__ import annotations
