@@ -290,11 +290,14 @@ def fit_figure(cf: CurveFit, *, title: str = "") -> Figure:
 
 
 # -- samm run: cells/NAME/curve.png and chi.png ----------------------------------------------------
-def cell_fit_figure(name: str, eps: Any, W: Any, well: DoubleWell | None) -> Figure:
+def cell_fit_figure(
+    name: str, eps: Any, W: Any, well: DoubleWell | None, features: CurveFeatures | None = None
+) -> Figure:
     """A cell's samples W, its fitted ``3 chi`` and both wells' features.
 
     The axes span the samples (the fit past them is clipped); the curve's barrier and
-    open well (:func:`fitting.features.energy_features` of the samples) and the fit's own
+    open well (``features``, the fit's record of the curve, as ``cell.json`` reports it;
+    default :func:`fitting.features.energy_features` of the samples) and the fit's own
     are marked (gids ``barrier``, ``open_well``, ``barrier:fit``, ``open_well:fit``).
     """
     from fitting.features import energy_features
@@ -303,10 +306,12 @@ def cell_fit_figure(name: str, eps: Any, W: Any, well: DoubleWell | None) -> Fig
     fig = Figure(figsize=(5.6, 3.9), layout="constrained")
     ax = fig.subplots()
     ax.plot(e, w, ".", ms=3, color="k", label="W (curve)", gid="samples")
-    try:
-        feat = energy_features(e, w)
-    except ValueError:
-        feat = None
+    feat = features
+    if feat is None:
+        try:
+            feat = energy_features(e, w)
+        except ValueError:
+            feat = None
     if feat is not None and feat.bistable:
         _mark_features(ax, feat)
     if well is not None:
@@ -343,9 +348,16 @@ def cell_fit_figure(name: str, eps: Any, W: Any, well: DoubleWell | None) -> Fig
     return fig
 
 
-def plot_cell_fit(path: Path, name: str, eps: Any, W: Any, well: DoubleWell | None) -> None:
+def plot_cell_fit(
+    path: Path,
+    name: str,
+    eps: Any,
+    W: Any,
+    well: DoubleWell | None,
+    features: CurveFeatures | None = None,
+) -> None:
     """Write :func:`cell_fit_figure` to ``path``."""
-    cell_fit_figure(name, eps, W, well).savefig(path, dpi=120)
+    cell_fit_figure(name, eps, W, well, features).savefig(path, dpi=120)
 
 
 def _well_scale(well: DoubleWell) -> float:

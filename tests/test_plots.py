@@ -149,7 +149,8 @@ def _cells():
     out = []
     for name in CELLS:
         s = EnvelopeSamples.from_curve(_curve(name))
-        out.append({"name": name, "well": fit(s, FitSpec()).well(), "samples": s})
+        cf = fit(s, FitSpec())
+        out.append({"name": name, "well": cf.well(), "samples": s, "features": cf.features})
     out.append({"name": "paper", "well": DoubleWell((585000.0, -3677630.0, 6041910.0))})
     return out
 
@@ -180,12 +181,17 @@ def test_chi_png_draws_the_cells_wells_on_their_own_axis(tmp_path):
 def test_samm_run_cell_curve_png_marks_the_curve_and_the_fit(tmp_path):
     for c in _cells()[:3]:
         s = c["samples"]
-        fig = plots.cell_fit_figure(c["name"], s.eps, s.W, c["well"])
-        from fitting.features import energy_features
-
-        f = energy_features(s.eps, s.W)
+        # the curve's features as the fit reports them (cell.json's curve_features_W)
+        f = c["features"]
+        fig = plots.cell_fit_figure(c["name"], s.eps, s.W, c["well"], f)
         (b,) = _line(fig, "barrier")
+        assert _xy(b)[0][0] == pytest.approx(f.eps_b, rel=1e-12)
         assert _xy(b)[1][0] == pytest.approx(f.W_b, rel=1e-12)
+        (o,) = _line(fig, "open_well")
+        assert _xy(o)[1][0] == pytest.approx(f.W_s, rel=1e-12)
+        # the barrier marker sits on the samples' kink: between the two samples around it
+        i = np.searchsorted(s.eps, f.eps_b)
+        assert min(s.W[i - 1], s.W[i]) < f.W_b < 1.1 * max(s.W[i - 1], s.W[i])
         wf = c["well"].features
         (bf,) = _line(fig, "barrier:fit")
         (of,) = _line(fig, "open_well:fit")
