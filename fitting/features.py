@@ -396,7 +396,7 @@ def _refine_barrier(
 
 
 #: the closed well's curvature is fitted on (0, CLOSED_REACH eps_b]: the closed branch's
-#: near half, where W is its Taylor series (a quartic there is within 0.2 % of the FEA's
+#: near half, where W is its Taylor series (its fit to e^5 is within 0.2 % of the FEA's
 #: own closed-state tangent on the default latex cells, c = 0.009-0.011 L)
 CLOSED_REACH = 0.5
 _CLOSED_TERMS = 4  # most terms of W - W0 = a2 e^2 + a3 e^3 + ... fitted there
