@@ -56,7 +56,7 @@ from cellfea.material import Material
 from cellfea.options import SolverOptions
 from cellfea.plasticity import J2Material, PlasticHistory
 from core.ldl import SUPERLU_SYMMETRIC_NARROW, KeptPatternLDL, assemble_parts
-from core.periodic import PeriodicMap, build_periodic_map
+from core.periodic import PeriodicMap, PinnedMap, build_periodic_map, rotation_pin
 
 __all__ = ["CellProblem", "Evaluation"]
 
@@ -103,6 +103,10 @@ class CellProblem:
         :class:`cellfea.plasticity.J2Material` (elastoplastic, with history).
     options
         Solver settings (element order, quadrature, penalty).
+    hold_rotation
+        Also hold the ``y`` fluctuation of the node farthest along ``x`` from the pinned
+        one: a patch free along both directions (:func:`cellfea.sheet.tile_cell`) has no
+        periodic constraint against its rigid rotation.
 
     Attributes
     ----------
@@ -112,7 +116,8 @@ class CellProblem:
     """
 
     def __init__(
-        self, mesh: CellMesh, material: Material | J2Material, options: SolverOptions
+        self, mesh: CellMesh, material: Material | J2Material, options: SolverOptions,
+        hold_rotation: bool = False,
     ) -> None:
         t0 = time.perf_counter()
         self.mesh = mesh
@@ -132,6 +137,8 @@ class CellProblem:
         self.n_loc = self.edofs.shape[0]
         self.cell_area = mesh.cell_area
         self.pmap: PeriodicMap = build_periodic_map(self.X, mesh.lattice)
+        if hold_rotation:  # a free patch: hold one more dof against the rigid rotation
+            self.pmap = PinnedMap(self.pmap, [rotation_pin(self.X, self.pmap.pinned)])
         self.n_dofs = self.pmap.n_dofs
         dmap = self.pmap.dof_map
         # element dof (i, a) -> reduced dof

@@ -36,10 +36,17 @@ from numpy.typing import NDArray
 from scipy.optimize import minimize
 
 from continuum.gradient import gradient_term, quadratic_form
-from continuum.model import CSTMesh, ElementProperties, energy_density, make_psd, stress_and_tangent
-from core.periodic import build_periodic_map
+from continuum.model import (
+    CSTMesh,
+    ElementProperties,
+    dissipation_density,
+    energy_density,
+    make_psd,
+    stress_and_tangent,
+)
+from core.periodic import PinnedMap, align_to_pins, build_periodic_map, rotation_pin
 
-__all__ = ["MODELS", "RowMesh", "RowModelState", "row_mesh", "solve_row_model"]
+__all__ = ["MODELS", "RowMesh", "RowModelState", "row_mesh", "run_front_model", "solve_row_model"]
 
 logger = logging.getLogger(__name__)
 
@@ -171,7 +178,8 @@ class _RowEnergy:
     """Energy, gradient and (PD-modified) Hessian of a row in the reduced unknowns."""
 
     def __init__(self, rm: RowMesh, coeffs: NDArray, mu: float, eps_mean: float,
-                 length: float | None, domain: tuple[float, float] | None = None) -> None:
+                 length: float | None, domain: tuple[float, float] | None = None,
+                 beta: float = 0.0) -> None:
         mesh = rm.mesh
         self.rm, self.eps_mean = rm, float(eps_mean)
         ne, nn = mesh.n_elems, mesh.n_nodes
@@ -181,11 +189,16 @@ class _RowEnergy:
         if not rm.periodic[0]:
             lat[:, 0] = (n + 2) * A[:, 0]
         self.pmap = build_periodic_map(mesh.p, lat)
+        if not any(rm.periodic):  # a free strip: hold its rigid rotation too
+            self.pmap = PinnedMap(self.pmap, [rotation_pin(mesh.p, self.pmap.pinned)])
         T = self.pmap.matrix()  # (2 nn, n_dofs)
         c = np.asarray(coeffs, dtype=float).reshape(-1, 1) * np.ones((1, ne))
         lo, hi = domain if domain is not None else (-np.inf, np.inf)
-        self.props = _ExtendedChi(coeffs=c, mu=np.full(ne, float(mu)), beta=np.zeros(ne),
-                                  eps_open=np.zeros(ne), lo=float(lo), hi=float(hi))
+        self.props = _ExtendedChi(coeffs=c, mu=np.full(ne, float(mu)),
+                                  beta=np.full(ne, float(beta)), eps_open=np.zeros(ne),
+                                  lo=float(lo), hi=float(hi))
+        self.g_n: NDArray | None = None  # strains of the last step (dissipation), or None
+        self.dt = 1.0
         self.B = mesh.bmatrix()  # (3, 6, ne)
         self.u_aff = (self.eps_mean * mesh.p).T.reshape(-1)  # u = eps_m X
         self.Q = None
@@ -218,9 +231,15 @@ class _RowEnergy:
         ue = x[: self.n_u][self.dofs]  # (6, ne)
         return np.einsum("ije,je->ie", self.B, ue)
 
+    def _dissipation(self, g: NDArray) -> float:
+        if self.g_n is None:
+            return 0.0
+        return float(np.sum(self.area * dissipation_density(self.props, g - self.g_n, self.dt)))
+
     def energy(self, z: NDArray) -> float:
         x = self.full(z)
-        E = float(np.sum(self.area * energy_density(self.props, self.strains(x))))
+        g = self.strains(x)
+        E = float(np.sum(self.area * energy_density(self.props, g))) + self._dissipation(g)
         if self.Q is not None:
             E += 0.5 * float(x @ (self.Q @ x))
         return E
@@ -229,8 +248,11 @@ class _RowEnergy:
                     ) -> tuple[float, NDArray, sp.csc_matrix]:
         x = self.full(z)
         g = self.strains(x)
-        E = float(np.sum(self.area * energy_density(self.props, g)))
-        s, D = stress_and_tangent(self.props, g, np.zeros_like(g), 1.0)
+        E = float(np.sum(self.area * energy_density(self.props, g))) + self._dissipation(g)
+        if self.g_n is None:
+            s, D = stress_and_tangent(self.props, g, np.zeros_like(g), 1.0)
+        else:
+            s, D = stress_and_tangent(self.props, g, g - self.g_n, self.dt)
         floor = 1e-8 * (np.abs(self.props.mu) + 1.0)
         Dm = D if exact else make_psd(D, floor)
         fe = np.einsum("ije,ie,e->je", self.B, s, self.area)  # (6, ne)
@@ -298,26 +320,22 @@ def solve_row_model(rm: RowMesh, model: str, coeffs: NDArray, mu: float, eps_mea
         raise ValueError(f"solve_row_model: model must be one of {MODELS}, got {model!r}")
     t0 = time.perf_counter()
     en = _RowEnergy(rm, coeffs, mu, eps_mean, length, domain)
-    w = np.asarray(seed, dtype=float) - eps_mean * rm.mesh.p
-    w = w - w[:, [en.pmap.pinned]]
-    dm = en.pmap.dof_map
-    ok = dm >= 0
-    q = np.zeros(en.pmap.n_dofs)
-    q[dm[ok]] = w.T.reshape(-1)[ok]
-    z = q
-    if en.Q is not None:  # phi starts at the nodes' mean eps_vol of their triangles
-        n_phi = en.T.shape[1] - q.size
-        g = en.strains(en.full(np.concatenate([q, np.zeros(n_phi)])))
-        ev = np.repeat((0.5 * (g[0] + g[1]))[None, :], 3, axis=0).reshape(-1)
-        tt = rm.mesh.t.reshape(-1)
-        node_ev = np.bincount(tt, ev, rm.mesh.n_nodes) / np.bincount(tt, None, rm.mesh.n_nodes)
-        cls = en.pmap.node_class.copy()
-        cls[cls < 0] = en.pmap.n_classes
-        phi = np.zeros(n_phi)
-        phi[cls] = node_ev
-        z = np.concatenate([q, phi])
+    z = _start(en, rm, np.asarray(seed, dtype=float), eps_mean)
     area = float(np.sum(rm.mesh.area))
+    z, it, gn = _minimise(en, z, tol * mu * np.sqrt(area), max_iter, model)
     f_ref = mu * np.sqrt(area)
+    E = en.energy(z)
+    strain = rm.cell_strain(en.strains(en.full(z)))
+    n, m = rm.shape
+    strain = strain.reshape(m, n).mean(axis=0)
+    return RowModelState(model=model, n=n, m=m, eps_mean=float(eps_mean), Pi=E, W=E / area,
+                         strain=strain, iterations=it, gradient_norm=gn / f_ref,
+                         elements=rm.mesh.n_elems, wall_s=time.perf_counter() - t0)
+
+
+def _minimise(en: _RowEnergy, z: NDArray, gtol: float, max_iter: int, model: str
+              ) -> tuple[NDArray, int, float]:
+    """Trust-region Newton (scipy ``trust-ncg``, exact Hessian) on ``en`` from ``z``."""
     cache: dict[str, Any] = {}
 
     def derivs(zz: NDArray) -> tuple[float, NDArray, sp.csc_matrix]:
@@ -327,18 +345,87 @@ def solve_row_model(rm: RowMesh, model: str, coeffs: NDArray, mu: float, eps_mea
 
     res = minimize(lambda zz: derivs(zz)[0], z, jac=lambda zz: derivs(zz)[1],
                    hessp=lambda zz, p: derivs(zz)[2] @ p, method="trust-ncg",
-                   options={"gtol": tol * f_ref, "maxiter": max_iter})
-    z = res.x
-    gn = float(np.linalg.norm(derivs(z)[1]))
-    if gn > 10 * tol * f_ref:
+                   options={"gtol": gtol, "maxiter": max_iter})
+    gn = float(np.linalg.norm(derivs(res.x)[1]))
+    if gn > 10 * gtol:
         raise RuntimeError(f"solve_row_model ({model}): no convergence in {res.nit} "
-                           f"trust-region Newton iterations, |grad| / f_ref = {gn / f_ref:.3e} "
-                           f"({res.message})")
-    it = int(res.nit)
-    E = en.energy(z)
-    strain = rm.cell_strain(en.strains(en.full(z)))
+                           f"trust-region Newton iterations, |grad| = {gn:.3e} against "
+                           f"{gtol:.3e} ({res.message})")
+    return res.x, int(res.nit), gn
+
+
+def run_front_model(rm: RowMesh, model: str, coeffs: NDArray, mu: float, beta: float,
+                    seed: NDArray, t_end: float, dt: float, length: float | None = None,
+                    domain: tuple[float, float] | None = None, tol: float = 1e-8,
+                    on_step=None) -> dict[str, Any]:
+    """A free strip's overdamped motion in a structure model from the displacement ``seed``.
+
+    Backward-Euler steps of fixed ``dt`` [s] (each minimises Eq. 5's incremental energy,
+    :func:`continuum.model.dissipation_density` with ``beta`` [Pa s]) to ``t_end``; the
+    strip has no periodic direction (``rm.periodic`` both False) and no load.
+
+    Returns
+    -------
+    dict
+        ``times`` (``(k,)`` [s]), ``strains`` (``(k, n)``: per-cell ``eps_vol`` along the
+        strip), ``energies`` [J/m], ``wall_s``.
+    """
+    if model not in MODELS:
+        raise ValueError(f"run_front_model: model must be one of {MODELS}, got {model!r}")
+    if any(rm.periodic):
+        raise ValueError("run_front_model: the strip must be free (row_mesh periodic=(False, "
+                         "False))")
+    for name, v in (("beta", beta), ("t_end", t_end), ("dt", dt)):
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"run_front_model: {name} must be > 0, got {v!r}")
+    t0 = time.perf_counter()
+    en = _RowEnergy(rm, coeffs, mu, 0.0, length, domain, beta)
+    z = _start(en, rm, np.asarray(seed, dtype=float), 0.0)
+    area = float(np.sum(rm.mesh.area))
     n, m = rm.shape
-    strain = strain.reshape(m, n).mean(axis=0)
-    return RowModelState(model=model, n=n, m=m, eps_mean=float(eps_mean), Pi=E, W=E / area,
-                         strain=strain, iterations=it, gradient_norm=gn / f_ref,
-                         elements=rm.mesh.n_elems, wall_s=time.perf_counter() - t0)
+
+    def profile(zz: NDArray) -> NDArray:
+        return rm.cell_strain(en.strains(en.full(zz))).reshape(m, n).mean(axis=0)
+
+    times, strains, energies = [0.0], [profile(z)], [en.energy(z)]
+    t = 0.0
+    en.dt = float(dt)
+    while t < t_end * (1 - 1e-12):
+        en.g_n = en.strains(en.full(z))
+        z, _, _ = _minimise(en, z, tol * mu * np.sqrt(area), 2000, model)
+        t += dt
+        times.append(t)
+        strains.append(profile(z))
+        en_g = en.g_n
+        en.g_n = None
+        energies.append(en.energy(z))
+        en.g_n = en_g
+        if on_step is not None:
+            on_step(t, strains[-1])
+    return {"times": np.asarray(times), "strains": np.asarray(strains),
+            "energies": np.asarray(energies), "wall_s": time.perf_counter() - t0}
+
+
+def _start(en: _RowEnergy, rm: RowMesh, seed: NDArray, eps_mean: float) -> NDArray:
+    """The reduced unknowns of a seed displacement (and phi at the nodes' mean eps_vol)."""
+    w = seed - eps_mean * rm.mesh.p
+    if isinstance(en.pmap, PinnedMap):  # a free strip: its seed's rigid rotation removed
+        w = align_to_pins(rm.mesh.p, w, en.pmap.pinned, rotation_pin(rm.mesh.p,
+                                                                     en.pmap.pinned))
+    w = w - w[:, [en.pmap.pinned]]
+    dm = en.pmap.dof_map
+    ok = dm >= 0
+    q = np.zeros(en.pmap.n_dofs)
+    q[dm[ok]] = w.T.reshape(-1)[ok]
+    if en.Q is None:
+        return q
+    n_phi = en.T.shape[1] - q.size
+    g = en.strains(en.full(np.concatenate([q, np.zeros(n_phi)])))
+    ev = np.repeat((0.5 * (g[0] + g[1]))[None, :], 3, axis=0).reshape(-1)
+    tt = rm.mesh.t.reshape(-1)
+    node_ev = np.bincount(tt, ev, rm.mesh.n_nodes) / np.bincount(tt, None, rm.mesh.n_nodes)
+    cls = en.pmap.node_class.copy()
+    cls[cls < 0] = en.pmap.n_classes
+    phi = np.zeros(n_phi)
+    phi[cls] = node_ev
+    return np.concatenate([q, phi])

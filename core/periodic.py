@@ -25,7 +25,8 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-__all__ = ["PeriodicMap", "build_periodic_map", "periodic_pairs"]
+__all__ = ["PeriodicMap", "PinnedMap", "align_to_pins", "build_periodic_map", "periodic_pairs",
+           "rotation_pin"]
 
 logger = logging.getLogger(__name__)
 
@@ -165,3 +166,81 @@ def build_periodic_map(
     node_class = order[labels]
     logger.debug("periodic map: %d nodes, %d pairs, %d free classes", n, pairs.shape[0], k)
     return PeriodicMap(node_class=node_class, n_classes=k, pairs=pairs, pinned=int(pinned))
+
+
+class PinnedMap(PeriodicMap):
+    """A :class:`PeriodicMap` with some further full dofs held at zero.
+
+    A free patch (no periodic direction) keeps a rigid rotation after the one pinned
+    class; holding the ``y`` component of a second node far from the pinned one removes
+    it without restraining any deformation.
+    """
+
+    def __init__(self, base: PeriodicMap, fixed: NDArray) -> None:
+        object.__setattr__(self, "node_class", base.node_class)
+        object.__setattr__(self, "n_classes", base.n_classes)
+        object.__setattr__(self, "pairs", base.pairs)
+        object.__setattr__(self, "pinned", base.pinned)
+        m = PeriodicMap.dof_map.fget(base).copy()  # type: ignore[attr-defined]
+        fixed = np.asarray(fixed, dtype=np.int64)
+        drop = np.unique(m[fixed][m[fixed] >= 0])
+        keep = np.ones(base.n_dofs, dtype=bool)
+        keep[drop] = False
+        new = np.cumsum(keep) - 1
+        m = np.where(m >= 0, np.where(keep[np.maximum(m, 0)], new[np.maximum(m, 0)], -1), -1)
+        object.__setattr__(self, "_map", m)
+        object.__setattr__(self, "_n", int(keep.sum()))
+
+    @property
+    def n_dofs(self) -> int:
+        """Number of reduced unknowns."""
+        return self._n
+
+    @property
+    def dof_map(self) -> NDArray:
+        """Reduced dof of full dof ``2 * node + comp``; ``-1`` where held."""
+        return self._map
+
+    def matrix(self) -> sp.csr_matrix:
+        """Constraint matrix ``T``, shape ``(2 n_nodes, n_dofs)``."""
+        m = self._map
+        rows = np.nonzero(m >= 0)[0]
+        return sp.csr_matrix((np.ones(rows.shape[0]), (rows, m[rows])), shape=(m.shape[0],
+                                                                             self._n))
+
+
+def rotation_pin(X: NDArray, pinned: int) -> int:
+    """The full dof (``2 node + 1``: its ``y``) that removes a free body's rigid rotation.
+
+    The node farthest from ``pinned`` along ``x``; holding its ``y`` with the pinned node
+    held fixes the rotation about it.
+    """
+    X = np.asarray(X, dtype=float)
+    node = int(np.argmax(np.abs(X[0] - X[0, pinned])))
+    return 2 * node + 1
+
+
+def align_to_pins(X: NDArray, w: NDArray, pinned: int, dof: int) -> NDArray:
+    """``w`` after the rigid motion that zeroes it at the pinned node and at the held ``dof``.
+
+    ``x = X + w`` is translated so that the pinned node returns to its place and rotated
+    about it (exactly, not linearised) until the node of ``dof`` (``2 node + 1``: its ``y``)
+    is back at its reference ``y``; a free body's displacement then fits a
+    :class:`PinnedMap` with these pins without straining anything.
+    """
+    X = np.asarray(X, dtype=float)
+    x = X + np.asarray(w, dtype=float)
+    node = dof // 2
+    v = x[:, node] - x[:, pinned]
+    h = X[1, node] - X[1, pinned]
+    r = float(np.hypot(*v))
+    if r == 0.0 or abs(h) > r:
+        raise ValueError("align_to_pins: the held node cannot be brought back to its height")
+    # rotate by phi: (R v)_y = v_x sin(phi) + v_y cos(phi) = r cos(phi - a), a = atan2(v_x, v_y)
+    a = float(np.arctan2(v[0], v[1]))
+    cands = [a + np.arccos(h / r), a - np.arccos(h / r)]
+    phi = min(cands, key=lambda p: abs(np.angle(np.exp(1j * p))))
+    c, s = np.cos(phi), np.sin(phi)
+    R = np.array([[c, -s], [s, c]])
+    xr = R @ (x - x[:, [pinned]]) + X[:, [pinned]]
+    return xr - X

@@ -111,3 +111,17 @@ def test_two_phase_seed_holds_the_mean_strain(free):
     assert s.max() == pytest.approx(1.0, abs=1e-3)
     with pytest.raises(ValueError, match="eps_mean"):
         two_phase_displacement(X, P, eps_s, 0.3, 0.05, free_transverse=free)
+
+
+def test_front_measures_of_a_travelling_tanh():
+    """A tanh front moving at 7 cells/s: speed within 0.5 %, width 2 w atanh(0.8) within 3 %."""
+    from cellfea.sheet_front import front_measures
+
+    n, w, v, eps_s = 40, 3.0, 7.0, 0.27
+    t = np.linspace(0.0, 3.5, 71)
+    x = np.arange(n) + 0.5
+    S = np.array([0.5 * eps_s * (1 + np.tanh((x - 8 - v * tt) / w)) for tt in t])
+    m = front_measures(t, S, eps_s, 0.054)
+    assert m["speed_cells"] == pytest.approx(v, rel=5e-3)
+    assert m["speed"] == pytest.approx(v * 0.054, rel=5e-3)
+    assert m["width_cells"] == pytest.approx(2 * w * np.arctanh(0.8), rel=0.03)

@@ -86,3 +86,25 @@ def test_no_pairs_warns(caplog):
     pm = build_periodic_map(X, np.eye(2))
     assert pm.n_classes == 1
     assert "no periodic node pairs" in caplog.text
+
+
+def test_pinned_map_holds_one_more_dof_and_aligned_rigid_motions_fit_it():
+    """A free body: the pinned class plus one held y remove translation and rotation; a
+    rigid motion aligned to the pins (align_to_pins) is zero at both, exactly."""
+    from core.periodic import PinnedMap, align_to_pins, rotation_pin
+
+    rng = np.random.default_rng(5)
+    X = rng.uniform(0.0, 1.0, (2, 30)) * np.array([[3.0], [1.0]])
+    base = build_periodic_map(X, 100.0 * np.eye(2))  # no pairs: a free body
+    dof = rotation_pin(X, base.pinned)
+    pm = PinnedMap(base, [dof])
+    assert pm.n_dofs == base.n_dofs - 1
+    assert pm.dof_map[dof] == -1
+    assert np.array_equal(np.sort(pm.dof_map[pm.dof_map >= 0]), np.arange(pm.n_dofs))
+    th = 0.3
+    R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    w = R @ X + np.array([[0.2], [-0.1]]) - X
+    wa = align_to_pins(X, w, base.pinned, dof)
+    assert np.max(np.abs(wa)) < 1e-12  # a rigid motion aligns back to rest
+    q = np.zeros(pm.n_dofs)
+    assert np.array_equal(pm.expand(q), np.zeros((2, 30)))
