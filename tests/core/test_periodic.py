@@ -89,8 +89,7 @@ def test_no_pairs_warns(caplog):
 
 
 def test_pinned_map_holds_one_more_dof_and_aligned_rigid_motions_fit_it():
-    """A free body: the pinned class plus one held y remove translation and rotation; a
-    rigid motion aligned to the pins (align_to_pins) is zero at both, exactly."""
+    """A free body's pins: one class and one y; an aligned rigid motion vanishes exactly."""
     from core.periodic import PinnedMap, align_to_pins, rotation_pin
 
     rng = np.random.default_rng(5)
