@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 from cellfea.cellmesh import CellMesh
 from cellfea.material import Material
 from cellfea.options import SolverOptions
-from cellfea.overdamped import overdamped_step
+from cellfea.overdamped import overdamped_step, proximal_step
 from cellfea.problem import CellProblem
 from cellfea.sheet import Patch, tile_cell
 from cellfea.viscous import check_eta
@@ -123,9 +123,13 @@ def _along(patch: Patch, values: NDArray) -> NDArray:
 def run_front(cell_mesh: CellMesh, material: Material, options: SolverOptions,
               shape: tuple[int, int], cell: CellProblem, q_open: NDArray, eps_s: float,
               eta: float, t_end: float, dt0: float, dt_max: float, dt_min: float | None = None,
-              closed: float = 1.0, max_steps: int = 2000,
+              closed: float = 1.0, max_steps: int = 2000, pre_steps: int = 3,
               on_step: Callable[[FrontRun], None] | None = None) -> FrontRun:
     """Run the resolved strip's front from :func:`initial_state` to ``t_end`` [s].
+
+    The start is first smoothed by ``pre_steps`` proximal steps with ``c = E``
+    (:func:`cellfea.overdamped.proximal_step`: they relax the seed's local mismatch, the
+    fast modes, and leave the phases where they are).
 
     A step that fails at ``dt_min`` ends the run with ``complete = False`` and the message
     (the states so far kept); so does ``KeyboardInterrupt`` (re-raised after the record is
@@ -140,6 +144,10 @@ def run_front(cell_mesh: CellMesh, material: Material, options: SolverOptions,
     patch = tile_cell(cell_mesh, *shape, periodic=(False, False))
     prob = CellProblem(patch.mesh, material, options, hold_rotation=True)
     q = initial_state(patch, prob, cell, q_open, eps_s, closed)
+    for _ in range(pre_steps):  # smooth the start's local mismatch (fast modes only)
+        res = proximal_step(prob, q, 0.0, material.E)
+        if res.converged:
+            q = res.q
     rec = FrontRun(shape=tuple(shape), eta=eta, elements=int(patch.mesh.t.shape[1]),
                    dofs=int(prob.n_dofs), patch=patch)
     rec.times.append(0.0)
@@ -155,6 +163,7 @@ def run_front(cell_mesh: CellMesh, material: Material, options: SolverOptions,
             res = overdamped_step(prob, q, 0.0, eta, h)
             if not res.converged:
                 rec.rejected += 1
+                logger.info("front step at t=%.5g s rejected at dt=%.3g: %s", t, h, res.message)
                 if h <= dt_min:
                     rec.message = (f"step at t = {t:.6g} s failed at the smallest dt "
                                    f"{h:.3g} s: |r|/f_ref = {res.residual:.3e}, {res.message}")

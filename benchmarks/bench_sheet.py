@@ -1,0 +1,288 @@
+"""The resolved sheet against the structure models: FEA cells tiled into a strip.
+
+    python benchmarks/bench_sheet.py --out DIR [--smoke] [--n N] [--eps-mean E]
+
+1. The cell on the per-cell mesh of the patch (coarse: ``h_hinge = 1.0 c``, ``h_max = 0.2
+   L``) and on ``samm cell``'s default mesh: their features side by side are the patch
+   mesh's error.
+2. The resolved strip: ``n x 1`` cells, periodic along the row (period ``n A1``), free
+   transverse edges, at a mean strain ``eps_mean`` between the wells, relaxed from a
+   two-phase seed (:func:`cellfea.sheet_row.solve_patch`); again with ``2 n`` cells for the
+   wall energy (:func:`cellfea.sheet_row.wall_energy`).
+3. The same strip in the structure models with the cell's own chi (the shape-constrained
+   degree-8 fit: closed curvature, barrier and open well exact), mu (open well) and L
+   (:mod:`continuum.row`): the lattice of cells, Eq. 5 on finer triangles (refine 4, 8),
+   the length model (ell = L, refine 4).
+4. ``DIR/sheet.json``: ``cell`` (both meshes, the mesh error), ``resolved`` (per-cell
+   strain, wall width, wall energy, plateaus, elements, wall time), one entry per model
+   with the same fields and its error against the resolved strip; ``DIR/strip.pvd`` (the
+   resolved strip's deformed state with per-cell eps_vol, for ParaView);
+   ``DIR/strip.png`` (the strain profiles).
+
+``--smoke``: ``n = 6`` (and 12) at the coarse mesh, a few minutes; the default ``n = 12``
+(and 24) is a benchmark run (tens of minutes on two cores), not a test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from cellfea import CellJob, MeshSpec, SolverOptions, run_cell
+from cellfea.options import CellSolveError
+from cellfea.problem import CellProblem
+from cellfea.sheet import tile_cell
+from cellfea.sheet_front import closed_end_displacement, front_measures, run_front
+from cellfea.sheet_row import solve_patch, two_phase_displacement, wall_energy, wall_profile
+from cellfea.viscous import DEFAULT_ETA, cell_beta
+from continuum.model import CSTMesh
+from continuum.output import VtuSeries
+from continuum.row import row_mesh, run_front_model, solve_row_model
+from core.jsonio import write_json
+from fitting import fit_curve
+
+logger = logging.getLogger("bench_sheet")
+
+PATCH_MESH = MeshSpec(h_hinge=1.0, h_max=0.2, h_corner=None)
+MODELS = (("lattice", 1, False), ("eq5", 4, False), ("eq5", 8, False), ("length", 4, True))
+
+
+def cell_record(run) -> dict:
+    """Features, mu and the open well of one cell run."""
+    f = fit_curve(run.curve).features
+    mu = run.handover.mu
+    return {"elements": int(run.mesh.t.shape[1]), "wall_s": run.wall_s,
+            "eps_b": f.eps_b, "W_b": f.W_b, "eps_s": mu.well.eps_s, "W_s": mu.well.W_s,
+            "barrier": f.barrier, "mu_closed": mu.mu_closed, "mu_open": mu.mu_open}
+
+
+def mesh_error(coarse: dict, fine: dict) -> dict:
+    keys = ("eps_b", "W_b", "eps_s", "W_s", "barrier", "mu_closed", "mu_open")
+    return {k: coarse[k] / fine[k] - 1.0 for k in keys}
+
+
+def chi_of(run) -> tuple[np.ndarray, str]:
+    """The cell's chi for the models: the degree-8 shape-constrained fit (else the primary)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        f = fit_curve(run.curve, extra_degrees=(8,))
+    for c in f.candidates:
+        if c.name == "exact_deg8" and c.result is not None:
+            return np.asarray(c.result.well.coeffs, dtype=float), c.name
+    return np.asarray(f.primary.well.coeffs, dtype=float), f.chosen
+
+
+def resolved(run, n: int, eps_mean: float, width: float) -> tuple:
+    mat, opt = run.job.material, SolverOptions()
+    cp = CellProblem(run.mesh, mat, opt)
+    well = run.handover.mu.well
+    st = solve_patch(run.mesh, mat, opt, (n, 1), (True, False), eps_mean, cp, well.q,
+                     well.eps_s, width=width)
+    return st, cp
+
+
+def model_states(coeffs, mu, L, n, eps_mean, eps_s, width) -> list[dict]:
+    out = []
+    for name, k, grad in MODELS:
+        rows = []
+        for nn in (n, 2 * n):
+            rm = row_mesh(nn, 1, L, k, periodic=(True, False))
+            u, _ = two_phase_displacement(rm.mesh.p, nn * 2 * L, eps_s, eps_mean, width * 2 * L,
+                                          free_transverse=True,
+                                          y_centre=0.25 * np.sqrt(3.0) * L)
+            rows.append(solve_row_model(rm, name, coeffs, mu, eps_mean, u,
+                                        length=L if grad else None, domain=(0.0, 0.35)))
+        wdt, pl = wall_profile(rows[0].strain)
+        out.append({"model": name, "refine": k, "length": L if grad else None,
+                    "strain": rows[0].strain.tolist(), "width_cells": wdt,
+                    "plateaus": list(pl), "W": rows[0].W,
+                    "wall_energy": (2 * rows[0].Pi - rows[1].Pi) / (2 * L),
+                    "elements": rows[0].elements,
+                    "wall_s": rows[0].wall_s + rows[1].wall_s})
+        logger.info("%s (refine %d): walls %.3g cells, plateaus %.4g / %.4g", name, k, wdt, *pl)
+    return out
+
+
+def front_resolved(run, shape, t_end: float, dt: float) -> dict:
+    """The resolved strip's front (:func:`cellfea.sheet_front.run_front`) and its measures."""
+    mat, opt = run.job.material, SolverOptions()
+    cp = CellProblem(run.mesh, mat, opt)
+    well = run.handover.mu.well
+    rec = run_front(run.mesh, mat, opt, shape, cp, well.q, well.eps_s, DEFAULT_ETA, t_end, dt,
+                    dt)
+    a1 = float(np.linalg.norm(run.mesh.lattice[:, 0]))
+    meas = front_measures(np.asarray(rec.times), np.asarray(rec.strains), well.eps_s, a1)
+    return {"record": rec, **meas, "cells": shape[0] * shape[1], "elements": rec.elements,
+            "dofs": rec.dofs, "wall_s": rec.wall_s, "complete": rec.complete,
+            "message": rec.message, "times": rec.times,
+            "strains": [e.tolist() for e in rec.strains]}
+
+
+def front_models(coeffs, mu, beta, L, shape, eps_s, t_end, dt) -> list[dict]:
+    """The same strip's front in each structure model (fixed dt, backward Euler)."""
+    out = []
+    n, m = shape
+    for name, k, grad in MODELS:
+        rm = row_mesh(n, m, L, k, periodic=(False, False))
+        u, _ = closed_end_displacement(rm.mesh.p, 2 * L, 2 * L, eps_s,
+                                       0.25 * m * np.sqrt(3.0) * L)
+        r = run_front_model(rm, name, coeffs, mu, beta, u, t_end, dt,
+                            length=L if grad else None, domain=(0.0, 0.35))
+        meas = front_measures(r["times"], r["strains"], eps_s, 2 * L)
+        out.append({"model": name, "refine": k, "length": L if grad else None, **meas,
+                    "elements": rm.mesh.n_elems, "wall_s": r["wall_s"],
+                    "strains": r["strains"].tolist(), "times": r["times"].tolist()})
+        logger.info("front %s (refine %d): %.4g m/s, width %.3g cells", name, k,
+                    meas["speed"], meas["width_cells"])
+    return out
+
+
+def write_front_pvd(out: Path, run, rec) -> None:
+    """The resolved strip's last state: deformed mesh and per-cell eps_vol."""
+    patch = rec.patch
+    prob = CellProblem(patch.mesh, run.job.material, SolverOptions(), hold_rotation=True)
+    x = prob.positions(rec.q, 0.0)
+    nv = patch.mesh.p.shape[1]
+    u = (x[:, :nv] - patch.mesh.p).T.reshape(-1)
+    cells = patch.cell_strain(x)
+    series = VtuSeries(out, "front")
+    series.write(rec.times[-1], CSTMesh.from_arrays(patch.mesh.p, patch.mesh.t), u,
+                 {"eps_vol_cell": cells[patch.cell_of_element],
+                  "cell": patch.cell_of_element.astype(float)})
+
+
+def write_pvd(out: Path, run, st, n: int) -> None:
+    patch = tile_cell(run.mesh, n, 1, (True, False))
+    prob = CellProblem(patch.mesh, run.job.material, SolverOptions())
+    x = prob.positions(st.q, st.eps_mean)
+    nv = patch.mesh.p.shape[1]
+    u = (x[:, :nv] - patch.mesh.p).T.reshape(-1)
+    cells = patch.cell_strain(x)
+    mesh = CSTMesh.from_arrays(patch.mesh.p, patch.mesh.t)
+    series = VtuSeries(out, "strip")
+    series.write(0.0, mesh, u, {"eps_vol_cell": cells[patch.cell_of_element],
+                                "cell": patch.cell_of_element.astype(float)})
+
+
+def plot(out: Path, rec: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 3.6), constrained_layout=True)
+    e = rec["resolved"]["strain"]
+    ax.plot(np.arange(len(e)) + 0.5, e, "ko-", lw=2, label="resolved sheet (FEA cells)")
+    for m in rec["models"]:
+        lab = f"{m['model']} (refine {m['refine']})"
+        ax.plot(np.arange(len(m["strain"])) + 0.5, m["strain"], ".-", label=lab)
+    ax.set_xlabel("cell along the strip")
+    ax.set_ylabel("eps_vol of the cell")
+    ax.legend(fontsize=7)
+    fig.savefig(out / "strip.png", dpi=130)
+    plt.close(fig)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--smoke", action="store_true", help="n = 6 (and 12): a few minutes")
+    ap.add_argument("--n", type=int, default=None, help="cells along the strip (default 12)")
+    ap.add_argument("--eps-mean", type=float, default=0.2, help="the strip's mean strain")
+    ap.add_argument("--width", type=float, default=2.0, help="seed walls' width [cells]")
+    ap.add_argument("--no-fine", action="store_true", help="skip the default-mesh cell")
+    ap.add_argument("--no-static", action="store_true", help="skip the static strip")
+    ap.add_argument("--front", type=int, nargs=2, default=None, metavar=("N", "M"),
+                    help="also run the moving front on an N x M free strip (smoke: 6 x 1)")
+    ap.add_argument("--t-end", type=float, default=0.12, help="front run's end [s]")
+    ap.add_argument("--dt", type=float, default=2e-3, help="front run's step [s]")
+    a = ap.parse_args()
+    n = a.n or (6 if a.smoke else 12)
+    if not (2 <= n <= 40):
+        ap.error(f"--n must lie in [2, 40], got {n}")
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    for name in ("cellfea.path", "cellfea.solve", "cellfea.newton", "cellfea.meshing",
+                 "cellfea.handover", "cellfea.homogenise", "cellfea.well", "cellfea.limits",
+                 "skfem"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+    a.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    coarse = run_cell(CellJob(mesh=PATCH_MESH))
+    cell = {"patch_mesh": cell_record(coarse), "mesh": PATCH_MESH.__dict__}
+    if not a.no_fine:
+        fine = run_cell(CellJob())
+        cell["default_mesh"] = cell_record(fine)
+        cell["mesh_error"] = mesh_error(cell["patch_mesh"], cell["default_mesh"])
+    eps_s = coarse.handover.mu.well.eps_s
+    if not (0 < a.eps_mean < eps_s):
+        ap.error(f"--eps-mean must lie between the wells (0, {eps_s:.4f}), got {a.eps_mean}")
+    coeffs, fit_name = chi_of(coarse)
+    mu, L = coarse.handover.mu.mu_open, coarse.job.geometry.L
+    logger.info("cell: eps_s %.4f, mu_open %.5g Pa, L %.4g m, chi %s", eps_s, mu, L, fit_name)
+    cp = CellProblem(coarse.mesh, coarse.job.material, SolverOptions())
+    beta = cell_beta(cp, coarse.curve, coarse.states, eps_s, DEFAULT_ETA)
+    cell["beta"] = beta.to_dict()
+    front = None
+    front_shape = tuple(a.front) if a.front else ((6, 1) if a.smoke else None)
+    if front_shape is not None:
+        fr = front_resolved(coarse, front_shape, a.t_end, a.dt)
+        rec_front = fr.pop("record")
+        fm = front_models(coeffs, mu, beta.mean, L, front_shape, eps_s, a.t_end, a.dt)
+        for m in fm:
+            m["speed_error"] = m["speed"] / fr["speed"] - 1.0
+            m["width_error"] = m["width_cells"] / fr["width_cells"] - 1.0
+        front = {"shape": list(front_shape), "eta": DEFAULT_ETA, "beta": beta.mean,
+                 "dt": a.dt, "t_end": a.t_end, "resolved": fr, "models": fm}
+        write_front_pvd(a.out, coarse, rec_front)
+    if a.no_static:
+        write_json(a.out / "sheet.json", {"cell": cell, "front": front,
+                                          "wall_s": time.perf_counter() - t0})
+        return
+    models = model_states(coeffs, mu, L, n, a.eps_mean, eps_s, a.width)
+    try:
+        short, _ = resolved(coarse, n, a.eps_mean, a.width)
+        long, _ = resolved(coarse, 2 * n, a.eps_mean, a.width)
+    except CellSolveError as exc:  # kept: the models' numbers and why the reference failed
+        logger.warning("resolved strip: %s", exc)
+        write_json(a.out / "sheet.json", {
+            "setup": {"strip": f"{n} x 1 cells, periodic along A1, free transverse edges",
+                      "eps_mean": a.eps_mean, "chi": fit_name, "mu": mu, "L": L},
+            "cell": cell, "resolved": {"failure": str(exc)}, "models": models,
+            "front": front, "wall_s": time.perf_counter() - t0})
+        print(f"resolved strip failed: {exc}; wrote {a.out / 'sheet.json'}")
+        return
+    a2 = float(np.linalg.norm(coarse.mesh.lattice[:, 1]))
+    res = {"n": n, "m": 1, "eps_mean": a.eps_mean, "strain": short.strain.tolist(),
+           "width_cells": short.width, "plateaus": list(short.plateaus), "W": short.W,
+           "wall_energy": wall_energy(short, long, a2), "elements": short.elements,
+           "dofs": short.dofs, "wall_s": short.wall_s + long.wall_s,
+           "residual": max(short.residual, long.residual)}
+    for m in models:
+        m["width_error"] = m["width_cells"] / res["width_cells"] - 1.0
+        m["wall_energy_error"] = m["wall_energy"] / res["wall_energy"] - 1.0
+        m["closed_plateau_error"] = m["plateaus"][0] - res["plateaus"][0]
+    rec = {"setup": {"strip": f"{n} x 1 cells, periodic along A1, free transverse edges",
+                     "eps_mean": a.eps_mean, "chi": fit_name, "mu": mu, "L": L},
+           "cell": cell, "resolved": res, "models": models,
+           "front": front, "wall_s": time.perf_counter() - t0}
+    write_json(a.out / "sheet.json", rec)
+    write_pvd(a.out, coarse, short, n)
+    plot(a.out, rec)
+    print(f"resolved: walls {res['width_cells']:.3g} cells, wall energy "
+          f"{res['wall_energy']:.4g} J/m^2, plateaus {res['plateaus'][0]:.4f} / "
+          f"{res['plateaus'][1]:.4f}")
+    for m in models:
+        print(f"{m['model']:8s} refine {m['refine']}: walls {m['width_cells']:.3g} cells "
+              f"({100 * m['width_error']:+.0f} %), wall energy {m['wall_energy']:.4g} "
+              f"({100 * m['wall_energy_error']:+.0f} %), closed plateau "
+              f"{m['plateaus'][0]:.4f}")
+    print(f"wrote {a.out / 'sheet.json'}, {a.out / 'strip.pvd'}, {a.out / 'strip.png'}")
+
+
+if __name__ == "__main__":
+    main()
