@@ -37,8 +37,8 @@ from numpy.typing import NDArray
 
 from cellfea.cellmesh import CellMesh
 from cellfea.material import Material
-from cellfea.overdamped import relax_overdamped
 from cellfea.options import CellSolveError, SolverOptions
+from cellfea.overdamped import relax_overdamped
 from cellfea.problem import CellProblem
 from cellfea.sheet import Patch, tile_cell
 from cellfea.viscous import DEFAULT_ETA
@@ -241,10 +241,20 @@ def seed_patch(patch: Patch, problem: CellProblem, cell: CellProblem, q_open: ND
     A = patch.cell_lattice
     a1 = float(np.linalg.norm(A[:, 0]))
     n, m = patch.shape
-    y_c = 0.5 * m * float(A[1, 1])
-    u, s = two_phase_displacement(problem.X, n * a1, eps_s, eps_mean, width * a1,
-                                  free_transverse=not patch.periodic[1], y_centre=y_c,
-                                  start=start * a1)
+    if patch.periodic[1]:
+        # walls parallel to A2 (the periodicity across): the seed is a function of the
+        # position along A1 only, stretched along the walls' normal
+        xi = np.linalg.solve(A, problem.X)[0] * a1
+        u1, s = two_phase_displacement(np.stack([xi, np.zeros_like(xi)]), n * a1, eps_s,
+                                       eps_mean, width * a1, free_transverse=False,
+                                       start=start * a1)
+        nrm = _normal(A)
+        shift = (u1[0] - eps_mean * xi) * (nrm @ A[:, 0]) / a1
+        u = eps_mean * problem.X + nrm[:, None] * shift[None, :]
+    else:
+        y_c = 0.5 * m * float(A[1, 1])
+        u, s = two_phase_displacement(problem.X, n * a1, eps_s, eps_mean, width * a1,
+                                      free_transverse=True, y_centre=y_c, start=start * a1)
     src = patch.source_nodes(problem.X, problem.edofs, cell.X)
     w = u - eps_mean * problem.X + s[None, :] * cell.fluctuation(q_open)[:, src]
     return _reduce(problem, w)
