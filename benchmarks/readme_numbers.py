@@ -79,8 +79,11 @@ def _run(out: Path) -> dict[str, Any]:
         row["c2"] = (c.get("coeffs") or [None])[0]
         row["mu_open"] = (c.get("handover") or {}).get("mu_open")
         row["fea_wall_s"] = c.get("fea_wall_s")
+        row["cached"] = c.get("cached")
         cells.append(row)
     closed = (r.get("scene_handover") or {}).get("compare") or {}
+    other = out / "simulation_closed" / "summary.json"
+    v_other = (_json(other).get("front") or {}).get("velocity") if other.is_file() else None
     return {
         "velocity": sim.get("velocity"),
         "width": sim.get("width"),
@@ -90,6 +93,7 @@ def _run(out: Path) -> dict[str, Any]:
         "cells": cells,
         "wall_s_reported": r.get("wall_s"),
         "compare_mu": closed.get("mu_state"),
+        "velocity_compare_mu": v_other,
     }
 
 
@@ -245,6 +249,12 @@ def blocks(data: dict[str, Any]) -> dict[str, str]:
                 what += f", largest bend {max(bends):.3g} deg"
         elif name.startswith("run:") and n:
             what = f"{n['status']}, v = {_f(n['velocity'])} m/s"
+            fea = [x for x in n["cells"] if x["source"] == "fea"]
+            if name == "run:cached" and not all(x.get("cached") for x in fea):
+                what += (
+                    "; its cells were recomputed, not read from the cache (the cell "
+                    "code changed between the two runs)"
+                )
         elif name == "tutorial" and n:
             what = f"{n['simulation']['status']}, v = {_f(n['simulation']['velocity'])} m/s"
         label = " ".join(rec["argv"][1:]).replace(str(ROOT) + "/", "")
@@ -285,7 +295,14 @@ def blocks(data: dict[str, Any]) -> dict[str, str]:
             )
             + f". The front crosses the strip at {_f(run['velocity'], '.4g')} m/s "
             f"({run['status']}, time-error estimate {100 * (run['error_estimate'] or 0):.1f} "
-            "%)."
+            "%)"
+            + (
+                f"; with the {run['compare_mu']}-state mu at "
+                f"{_f(run['velocity_compare_mu'], '.4g')} m/s"
+                if run.get("velocity_compare_mu")
+                else ""
+            )
+            + "."
         )
     return out
 
