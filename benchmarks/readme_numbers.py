@@ -260,8 +260,11 @@ def blocks(data: dict[str, Any]) -> dict[str, str]:
         label = " ".join(rec["argv"][1:]).replace(str(ROOT) + "/", "")
         label = re.sub(r"--out \S+", "--out DIR", label).replace("-m pipelines.cli", "samm")
         label = re.sub(r"\S*/readme_numbers_[^/\s]+/(\S+)", r"DIR/\1", label)
+        label = f"`{label}`" + {"run:cold": " (first run)", "run:cached": " (again, same DIR)"}.get(
+            name, ""
+        )
         rows.append(
-            f"| `{label}` | {_t(rec['wall_s'])} | {_t(rec['cpu_s'])} | {_load(rec)} | {what} |"
+            f"| {label} | {_t(rec['wall_s'])} | {_t(rec['cpu_s'])} | {_load(rec)} | {what} |"
         )
     out["timings"] = "\n".join(
         [
