@@ -13,7 +13,7 @@ commit) once. ::
 The second form rewrites the README's generated blocks (between ``<!-- numbers:NAME -->``
 and ``<!-- /numbers:NAME -->``) from that record and nothing else, so every number and
 time in them comes from the same run. ``--only CASE`` (repeatable) runs some cases.
-On a shared 2-core machine the whole run takes 15-40 minutes of wall time.
+On a shared 2-core machine at load 10 the whole run took 41 minutes of wall time.
 """
 
 from __future__ import annotations
@@ -266,6 +266,9 @@ def blocks(data: dict[str, Any]) -> dict[str, str]:
         rows.append(
             f"| {label} | {_t(rec['wall_s'])} | {_t(rec['cpu_s'])} | {_load(rec)} | {what} |"
         )
+    total_wall = sum(r["wall_s"] for r in c.values())
+    total_cpu = sum(r["cpu_s"] for r in c.values())
+    rows.append(f"| the whole run | {total_wall / 60:.0f} min | {total_cpu / 60:.0f} min | | |")
     out["timings"] = "\n".join(
         [
             f"One run of `python benchmarks/readme_numbers.py` ({mach}; "
