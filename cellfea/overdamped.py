@@ -19,25 +19,54 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from cellfea.newton import NewtonResult, newton
+from cellfea.newton import NewtonResult, energy_line_search, newton
 from cellfea.options import CellSolveError
 from cellfea.problem import CellProblem
 from cellfea.viscous import check_eta
 
-__all__ = ["RelaxRecord", "overdamped_step", "proximal_step", "relax_overdamped"]
+__all__ = [
+    "RelaxRecord",
+    "capped_line_search",
+    "overdamped_step",
+    "proximal_step",
+    "relax_overdamped",
+]
 
 logger = logging.getLogger(__name__)
 
 
+def capped_line_search(cap: float):
+    """:func:`cellfea.newton.energy_line_search` with the step's largest nodal move <= ``cap`` [m].
+
+    A patch with a free outline has nearly floppy modes (pieces hanging by one ligament):
+    there the Newton direction is long and the energy far from quadratic along it, and
+    the plain backtracking from ``alpha = 1`` gives up. Starting from the capped step
+    keeps the trial within the range where the model of the energy holds.
+    """
+
+    def search(problem: CellProblem, q, d, eps, Pi0, gd) -> tuple[float, int]:
+        big = float(np.max(np.abs(d))) if d.size else 0.0
+        scale = min(1.0, cap / big) if big > 0 else 1.0
+        alpha, k = energy_line_search(problem, q, scale * d, eps, Pi0, scale * gd)
+        return alpha * scale, k
+
+    return search
+
+
 def overdamped_step(problem: CellProblem, q_n: NDArray, eps: float, eta: float, dt: float,
-                    max_iter: int = 40) -> NewtonResult:
-    """One backward-Euler step of length ``dt`` [s] from ``q_n`` at the strain ``eps``."""
+                    max_iter: int = 40, cap: float | None = None) -> NewtonResult:
+    """One backward-Euler step of length ``dt`` [s] from ``q_n`` at the strain ``eps``.
+
+    ``cap``: the largest nodal move of a Newton step [m] (:func:`capped_line_search`);
+    ``None``: the plain energy line search.
+    """
     eta = check_eta(eta)
     if not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"overdamped_step: dt must be > 0 [s], got {dt!r}")
     problem.set_viscous(eta / dt, q_n, eps)
+    ls = energy_line_search if cap is None else capped_line_search(cap)
     try:
-        return newton(problem, q_n, eps, max_iter)
+        return newton(problem, q_n, eps, max_iter, line_search=ls)
     finally:
         problem.set_viscous(0.0)
 

@@ -8,7 +8,9 @@ left of ``closed`` cell lengths are set to the closed state, blended over one ce
 :mod:`cellfea.viscous`) and the motion overdamped: each backward-Euler step minimises the
 incremental energy (:func:`cellfea.overdamped.overdamped_step`). The step grows by 1.5
 after a step that converged in at most 6 Newton iterations and is halved (the step
-retried) when Newton fails, between ``dt_min`` and ``dt_max``.
+retried) when Newton fails, between ``dt_min`` and ``dt_max``; a Newton step moves no
+node by more than the contact segment length (:func:`cellfea.overdamped.capped_line_search`:
+the outline's pieces hanging by one ligament are nearly floppy).
 
 The front is where the per-cell ``eps_vol`` along the strip
 (:meth:`cellfea.sheet.Patch.cell_strain`, mean over the strip's rows) crosses the middle
@@ -160,7 +162,7 @@ def run_front(cell_mesh: CellMesh, material: Material, options: SolverOptions,
                 rec.complete = True
                 break
             h = min(dt, t_end - t)
-            res = overdamped_step(prob, q, 0.0, eta, h)
+            res = overdamped_step(prob, q, 0.0, eta, h, cap=prob.h_c)
             if not res.converged:
                 rec.rejected += 1
                 logger.info("front step at t=%.5g s rejected at dt=%.3g: %s", t, h, res.message)
