@@ -101,7 +101,7 @@ def model_states(coeffs, mu, L, n, eps_mean, eps_s, width) -> list[dict]:
         out.append({"model": name, "refine": k, "length": L if grad else None,
                     "strain": rows[0].strain.tolist(), "width_cells": wdt,
                     "plateaus": list(pl), "W": rows[0].W,
-                    "wall_energy": (2 * rows[0].Pi - rows[1].Pi) / (2 * L),
+                    "wall_energy": (2 * rows[0].Pi - rows[1].Pi) / (np.sqrt(3.0) * L),
                     "elements": rows[0].elements,
                     "wall_s": rows[0].wall_s + rows[1].wall_s})
         logger.info("%s (refine %d): walls %.3g cells, plateaus %.4g / %.4g", name, k, wdt, *pl)
@@ -256,7 +256,7 @@ def main() -> None:
             "front": front, "wall_s": time.perf_counter() - t0})
         print(f"resolved strip failed: {exc}; wrote {a.out / 'sheet.json'}")
         return
-    a2 = float(np.linalg.norm(coarse.mesh.lattice[:, 1]))
+    a2 = float(coarse.mesh.lattice[1, 1])  # a wall's length: the strip's height (one row)
     res = {"n": n, "m": 1, "eps_mean": a.eps_mean, "strain": short.strain.tolist(),
            "width_cells": short.width, "plateaus": list(short.plateaus), "W": short.W,
            "wall_energy": wall_energy(short, long, a2), "elements": short.elements,

@@ -20,9 +20,9 @@ Measured (:class:`RowState`): per-cell ``eps_vol`` (:meth:`cellfea.sheet.Patch.c
 along the row, the walls' width in cells (10-90 % of the jump between the two phases'
 plateaus, interpolated between cells) and the energy. The wall energy is the excess over
 the bulk: two rows of ``n`` and ``2 n`` cells at the same ``eps_m`` hold the same phase
-fractions and two walls each, so ``Pi(2 n) - 2 Pi(n) = -2 gamma |A2|`` and
-:math:`\gamma = (2\Pi_n - \Pi_{2n}) / (2 |\mathbf A_2|)` [J/m^2 per unit thickness, i.e. per
-wall length] (:func:`wall_energy`), provided the walls do not interact.
+fractions and two walls each, so ``Pi(2 n) - 2 Pi(n) = -2 gamma l`` (``l`` a wall's
+length) and :math:`\gamma = (2\Pi_n - \Pi_{2n}) / (2 l)` [J/m^2 per unit thickness]
+(:func:`wall_energy`), provided the walls do not interact.
 """
 
 from __future__ import annotations
@@ -307,7 +307,10 @@ def _along_row(patch: Patch, values: NDArray) -> NDArray:
 
 
 def wall_energy(short: RowState, long: RowState, wall_length: float) -> float:
-    """``gamma = (2 Pi_n - Pi_2n) / (2 |A2|)`` [J/m^2]: the walls' excess over the bulk.
+    """``gamma = (2 Pi_n - Pi_2n) / (2 l)`` [J/m^2]: the walls' excess over the bulk.
+
+    ``l`` is a wall's length: the row's height (``m`` times the cell's height
+    ``A2 . e_y``) for walls across a strip.
 
     Raises
     ------
