@@ -125,3 +125,23 @@ def test_front_measures_of_a_travelling_tanh():
     assert m["speed_cells"] == pytest.approx(v, rel=5e-3)
     assert m["speed"] == pytest.approx(v * 0.054, rel=5e-3)
     assert m["width_cells"] == pytest.approx(2 * w * np.arctanh(0.8), rel=0.03)
+
+
+@pytest.mark.slow
+def test_resolved_row_periodic_both_ways_keeps_no_domains():
+    """The resolved row seeded with a closed and an open domain relaxes to one phase.
+
+    Both phases would share the row's transverse stretch, at a shear cost far above the
+    wells (docs/resolved_sheet.md): every cell ends within 0.05 of eps_m, no cell near the
+    closed (0) or open (0.27) well, at a residual below 1e-6 f_ref.
+    """
+    from cellfea import CellJob, MeshSpec, run_cell
+    from cellfea.sheet_row import solve_patch
+
+    run = run_cell(CellJob(mesh=MeshSpec(h_hinge=1.0, h_max=0.2, h_corner=None)))
+    well = run.handover.mu.well
+    cp = CellProblem(run.mesh, run.job.material, SolverOptions())
+    st = solve_patch(run.mesh, cp.material, cp.options, (4, 1), (True, True), 0.2, cp,
+                     well.q, well.eps_s, width=1.0)
+    assert st.residual < 1e-6
+    assert np.all(np.abs(st.strain - 0.2) < 0.05), st.strain
