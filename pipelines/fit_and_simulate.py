@@ -93,7 +93,7 @@ from fitting import DoubleWell
 from fitting.fit import CHI_PER_W, CONVENTION, FitError, FitSpec, fit
 from fitting.maps import CellCache, LocalExecutor
 from fitting.samples import EnvelopeSamples
-from pipelines.errors import command
+from pipelines.errors import cap_workers, check_cell_job_cost, command
 from pipelines.plots import plot_cell_fit, plot_wells
 from pipelines.run_config import (
     CellEntry,
@@ -355,6 +355,8 @@ def _compute_cells(pipeline: Pipeline, out: Path, cache: CellCache, smoke: bool,
     """Every cell, the uncached FEAs first (``jobs`` processes); and the FEA record."""
     fea_jobs = {c.name: fea_job(c, smoke) for c in pipeline.cells
                 if c.source is CellSource.GEOMETRY}  # all checked before any FEA
+    for name, job in fea_jobs.items():  # and none too large to mesh
+        check_cell_job_cost(job, f"cells.{name}")
     todo = {cache.path(j): j for j in fea_jobs.values()}
     todo = {e: j for e, j in todo.items() if cache.get(j) is None}
     t_fea = time.perf_counter()
@@ -455,7 +457,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         if args.jobs < 1:
             raise PipelineError(f"--jobs: need >= 1, got {args.jobs}")
-        rep = run_pipeline(path, args.out, cache=args.cache, smoke=args.smoke, jobs=args.jobs)
+        jobs = cap_workers(args.jobs, "--jobs")
+        rep = run_pipeline(path, args.out, cache=args.cache, smoke=args.smoke, jobs=jobs)
     except (PipelineError, SceneError) as exc:
         logger.error("%s", exc)
         return 2

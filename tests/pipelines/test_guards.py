@@ -456,3 +456,18 @@ def test_point_cache_file_that_is_a_folder_is_a_warning(tmp_path, caplog):
     assert cache.put(params, rec) is None
     assert "is a folder: the point is not cached" in caplog.text
     assert cache.get(params) is None
+
+
+def test_samm_run_refuses_a_cell_mesh_too_large_before_gmsh(tmp_path, capsys):
+    """A [[cells]] mesh of ~26.5 million triangles: exit 2 at once, naming the cell."""
+    from pipelines import fit_and_simulate as fas
+
+    src = (Path(fas.__file__).parent / "data" / "fit_and_simulate.toml").read_text()
+    bad = src.replace("mesh = { h_hinge = 1.0, h_max = 0.12, h_corner = 0.2 }",
+                      "mesh = { h_hinge = 0.01, h_max = 0.001, h_corner = 0.005 }", 1)
+    assert bad != src
+    p = tmp_path / "p.toml"
+    p.write_text(bad)
+    assert fas.main([str(p), "--out", str(tmp_path / "o")]) == 2
+    assert not (tmp_path / "o" / "cache").exists()  # refused before any cell ran
+    assert "cells.c009.mesh: h_hinge = 0.01, h_max = 0.001" in capsys.readouterr().err
