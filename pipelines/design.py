@@ -31,7 +31,7 @@ from core.jsonio import write_json
 from core.provenance import Provenance
 from fitting.maps import DesignMap, make_executor
 from pipelines.design_cells import (
-    CELL_POINT,
+    CELL_POINTS,
     cell_sites,
     closed_loop_scene,
     draw_cells,
@@ -159,7 +159,7 @@ def design(target: DesignTarget, out: Path, *, closed_loop: bool = True,
         draw_cells(out / "cells.png", cells)
         if not closed_loop:
             reason = "--no-closed-loop"
-        elif CELL_POINT not in dmap.point:  # a map of the cell FEA: its jobs can be rerun
+        elif dmap.point not in CELL_POINTS:  # a map of the cell FEA: its jobs can be rerun
             reason = f"the design map's points are {dmap.point!r}, not the cell FEA"
         else:  # the search's result is on disk before the cell FEAs start
             write_json(out / "design.json", {**doc, "closed_loop": None, "cells": cells,

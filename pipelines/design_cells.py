@@ -38,15 +38,16 @@ from fitting.maps.executors import run_point
 from fitting.maps.map_points import cell_job
 from pipelines.design_family import MapFamily, QuarticFamily
 
-__all__ = ["CellSite", "blend_wells", "cell_sites", "closed_loop_scene", "draw_cells",
-           "fea_point", "fea_wells", "layer_links", "log_map", "lookup_cells", "map_cells",
-           "split_layers"]
+__all__ = ["CELL_POINTS", "CellSite", "blend_wells", "cell_sites", "closed_loop_scene",
+           "draw_cells", "fea_point", "fea_wells", "layer_links", "log_map", "lookup_cells",
+           "map_cells", "split_layers"]
 
 logger = logging.getLogger(__name__)
 
 Family = QuarticFamily | MapFamily
 
-CELL_POINT = "fitting.map_points.cell_point"  # the point function of a cell-FEA design map
+CELL_POINTS = ("fitting.maps.map_points.cell_point",  # the point function of a cell-FEA
+               "fitting.map_points.cell_point")  # design map (and its name in older maps)
 
 
 @dataclass(frozen=True)

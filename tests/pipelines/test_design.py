@@ -332,6 +332,11 @@ def test_bend_example_grades_its_cells_along_the_map() -> None:
     got = [c["over_L"]["c"] for c in cells]
     assert got == pytest.approx(want, rel=1e-9), got
     assert all(c["over_L"]["a"] == pytest.approx(0.55) for c in cells), cells
+    # a map of the cell FEA, so that the closed loop can compute its cells again
+    from fitting.maps import DesignMap
+    from pipelines.design_cells import CELL_POINTS
+
+    assert DesignMap.load(t.cells.map).point in CELL_POINTS
     # each layer's well is the member of its c (not a coefficient blend of the ends)
     for s, c in zip(sites, want, strict=True):
         assert s.well.coeffs == pytest.approx(fam.well(c).coeffs, rel=1e-12), s.name
