@@ -13,7 +13,7 @@ commit) once. ::
 The second form rewrites the README's generated blocks (between ``<!-- numbers:NAME -->``
 and ``<!-- /numbers:NAME -->``) from that record and nothing else, so every number and
 time in them comes from the same run. ``--only CASE`` (repeatable) runs some cases.
-On a shared 2-core machine at load 10 the whole run took 41 minutes of wall time.
+On a shared 2-core machine at load 5-11 the whole run took 28 minutes of wall time.
 """
 
 from __future__ import annotations
