@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from pipelines.errors import Interrupted, command
+from pipelines.plots import plot_curve
 
 __all__ = ["add_parser", "main", "plot_curve", "run", "verdict_line"]
 
@@ -244,72 +245,6 @@ def _material(args: argparse.Namespace):
     return m
 
 
-def plot_curve(curve: Any, path: Path, states: dict[str, Any] | None = None) -> None:
-    """W(eps) of both branches and the lower envelope; a second panel zooms on the well.
-
-    ``states``: ``states.json``'s record; its tagged samples are marked and named by file.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from fitting.features import curve_features
-
-    try:
-        feat = curve_features(curve)
-    except ValueError:
-        feat = None
-    well = feat is not None and feat.bistable
-    fig, axes = plt.subplots(1, 2 if well else 1, figsize=(10 if well else 6, 4), squeeze=False)
-    labels = {0: "forward (from closed)", 1: "backward (from end state)", 2: "reloading"}
-    e_env, W_env = curve.lower_envelope()
-    sw = np.asarray(curve.branch_switch)
-    for ax in axes[0]:
-        for b in np.unique(curve.branch):
-            e, W = curve.branch_curve(int(b))
-            ax.plot(e, W, "o-", ms=2.5, lw=1, label=labels.get(int(b), f"branch {b}"))
-        ax.plot(e_env, W_env, "k--", lw=0.8, label="lower envelope")
-        if np.any(sw):
-            ax.plot(curve.eps_vol[sw], curve.W[sw], "rx", label="branch switch")
-        if well:  # on the envelope at the features' strains (a kink's W_b is the crossing
-            # of the branches' interpolants, which can lie a little above the samples)
-            wb, ws = np.interp([feat.eps_b, feat.eps_s], e_env, W_env)
-            ax.plot([feat.eps_b], [wb], "v", color="C3", ms=8,
-                    label=f"barrier eps_b = {feat.eps_b:.4g}, W_b = {feat.W_b:.4g} Pa")
-            ax.plot([feat.eps_s], [ws], "^", color="C2", ms=8,
-                    label=f"open well eps_s = {feat.eps_s:.4g}, W_s = {feat.W_s:.4g} Pa")
-        _mark_states(ax, states)
-        ax.set_xlabel(r"$\varepsilon_{vol}$ = tr $\varepsilon$ / 2 [-]")
-        ax.set_ylabel(r"$W$ [Pa] (per reference volume)")
-        ax.grid(alpha=0.3)
-    verdict = "bistable" if well else "not bistable"
-    axes[0, 0].set_title(f"cell energy W(eps_vol), {curve.material.name}: {verdict}")
-    axes[0, 0].legend(fontsize=8)
-    if well:
-        ax = axes[0, 1]
-        lo, hi = feat.eps_b - 0.05, min(feat.eps_s + 0.04, float(curve.eps_vol.max()))
-        m = (e_env >= lo) & (e_env <= hi)
-        span = float(np.ptp(W_env[m])) if np.any(m) else 1.0
-        ax.set_xlim(lo, hi)
-        ax.set_ylim(float(W_env[m].min()) - 0.3 * span, float(W_env[m].max()) + 0.3 * span)
-        ax.set_title(
-            f"the well: barrier {feat.barrier:.4g} Pa from the open state "
-            f"({100 * feat.barrier / feat.W_s:.0f} % of W_s)",
-            fontsize=9,
-        )
-    if states:
-        named = [f"{Path(r['file']).name}: {'+'.join(r['tags'])}" for r in states["states"]
-                 if r["tags"]]
-        fig.text(0.01, 0.005, "deformed states (ParaView): states.pvd, "
-                 f"{len(states['states'])} files; " + ", ".join(named), fontsize=6)
-        fig.tight_layout(rect=(0, 0.04, 1, 1))
-    else:
-        fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
 def _check_args(args: argparse.Namespace) -> None:
     """Early checks of the numbers (``InputError``): finite, positive where they must be."""
     from pipelines.errors import check_finite
@@ -322,15 +257,6 @@ def _check_args(args: argparse.Namespace) -> None:
     for name in ("L", "a", "b", "c", "kerf"):  # lengths: (value, relative to L) or None
         length = getattr(args, name)
         check_finite(f"--{name}", None if length is None else length[0], positive=True)
-
-
-def _mark_states(ax: Any, states: dict[str, Any] | None) -> None:
-    """Open circles at the samples written to ``states.pvd``."""
-    if not states:
-        return
-    e = [r["eps_vol"] for r in states["states"]]
-    W = [r["W"] for r in states["states"]]
-    ax.plot(e, W, "o", mfc="none", mec="0.3", ms=6, lw=0, label="in states.pvd")
 
 
 def _job(args: argparse.Namespace):
