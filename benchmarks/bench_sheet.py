@@ -197,6 +197,8 @@ def main() -> None:
     ap.add_argument("--width", type=float, default=2.0, help="seed walls' width [cells]")
     ap.add_argument("--no-fine", action="store_true", help="skip the default-mesh cell")
     ap.add_argument("--no-static", action="store_true", help="skip the static strip")
+    ap.add_argument("--models-only", action="store_true",
+                    help="the cell and the structure models only (no resolved patch)")
     ap.add_argument("--front", type=int, nargs=2, default=None, metavar=("N", "M"),
                     help="also run the moving front on an N x M free strip (smoke: 6 x 1)")
     ap.add_argument("--t-end", type=float, default=0.12, help="front run's end [s]")
@@ -229,7 +231,11 @@ def main() -> None:
     cell["beta"] = beta.to_dict()
     front = None
     front_shape = tuple(a.front) if a.front else ((6, 1) if a.smoke else None)
-    if front_shape is not None:
+    if front_shape is not None and a.models_only:
+        fm = front_models(coeffs, mu, beta.mean, L, front_shape, eps_s, a.t_end, a.dt)
+        front = {"shape": list(front_shape), "eta": DEFAULT_ETA, "beta": beta.mean,
+                 "dt": a.dt, "t_end": a.t_end, "resolved": None, "models": fm}
+    elif front_shape is not None:
         fr = front_resolved(coarse, front_shape, a.t_end, a.dt)
         rec_front = fr.pop("record")
         fm = front_models(coeffs, mu, beta.mean, L, front_shape, eps_s, a.t_end, a.dt)
@@ -244,6 +250,20 @@ def main() -> None:
                                           "wall_s": time.perf_counter() - t0})
         return
     models = model_states(coeffs, mu, L, n, a.eps_mean, eps_s, a.width)
+    if a.models_only:
+        rec = {"setup": {"strip": f"{n} x 1 cells, periodic along A1, free transverse edges",
+                         "eps_mean": a.eps_mean, "chi": fit_name, "mu": mu, "L": L},
+               "cell": cell, "resolved": None, "models": models, "front": front,
+               "wall_s": time.perf_counter() - t0}
+        write_json(a.out / "sheet.json", rec)
+        for m in models:
+            print(f"{m['model']:8s} refine {m['refine']}: walls {m['width_cells']:.3g} cells, "
+                  f"wall energy {m['wall_energy']:.4g} J/m^2")
+        for m in (front or {}).get("models", []):
+            print(f"front {m['model']:8s} refine {m['refine']}: {m['speed']:.4g} m/s, "
+                  f"width {m['width_cells']:.3g} cells")
+        print(f"wrote {a.out / 'sheet.json'}")
+        return
     try:
         short, _ = resolved(coarse, n, a.eps_mean, a.width)
         long, _ = resolved(coarse, 2 * n, a.eps_mean, a.width)
