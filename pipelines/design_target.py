@@ -16,9 +16,9 @@ tolerance, how to search and which design map turns the wells into cells::
     hi = 3600.0                  # [Pa]
 
     [family]                     # the quartic through a barrier point and an open well
-    eps_b = 0.16752
-    chi_b = 3886.1               # [Pa]
-    eps_s = 0.289
+    eps_b = 0.16752              #   (kind = "map", vary = "c", at = 0.55: the wells
+    chi_b = 3886.1               #   of the [cells] map's cells along a line, the
+    eps_s = 0.289                #   variables c / L)
 
     [objective]
     kind = "bend"                # steady bend angle of a bend_angle monitor [deg]
@@ -26,17 +26,20 @@ tolerance, how to search and which design map turns the wells into cells::
     tolerance = 0.01
 
     [search]
-    method = "powell"            # "nelder-mead", "differential-evolution"
+    method = "powell"            # "nelder-mead", "differential-evolution", "least-squares"
     max_evaluations = 40
 
     [cells]
     map = "../design_maps/results/paper_fig2e/design_map"   # a DesignMap stem
     material = "acetal-elastic"  # the scene's wells are this material's cells
 
-The variable of a design is its :math:`\chi(\varepsilon_s)`; the family turns it into a
-well (:class:`QuarticFamily`, docs/design.md says why this family). A design named by a
-grading's ``start`` or ``end`` makes that grading's end point a variable; one named by a
-region (a branch, a band) that region's well. Every key is checked against a fixed set
+The variable of a design is its value in the family (:mod:`pipelines.design_family`):
+:math:`\chi(\varepsilon_s)` of :class:`QuarticFamily`, a cell dimension over L of
+:class:`MapFamily` (docs/design.md says when each). A design named by a grading's
+``start`` or ``end`` makes that grading's end point a variable; one named by a region (a
+branch, a band) that region's well; ``"<region>.layer<j>"`` one layer of a layered
+grading, which then becomes one region per layer (as it does for a map family, whose
+layers are members of their own). Every key is checked against a fixed set
 and every value against its range before any simulation: :class:`DesignError` names the
 key (``variables[0].hi``) and the range.
 """
