@@ -1,12 +1,13 @@
 """``samm design TARGET.toml --out DIR``: the wells, then the cells, that make a structure do X.
 
-Reads a target file (:mod:`pipelines.design_target`: a base scene, design variables
-chi(eps_s) with bounds, an objective with its tolerance), searches the variables
+Reads a target file (:mod:`pipelines.design_target`: a base scene, design variables of
+a family with bounds, an objective with its tolerance), searches the variables
 (:mod:`pipelines.design_core`: scipy, evaluations in parallel and cached in
-``DIR/cache``), maps every optimised well to the cell dimensions a, b, c through a
-design map's inverse (:mod:`pipelines.design_cells`), computes those cells with the cell
-FEA and re-runs the structure with their fitted wells (the closed loop;
-``--no-closed-loop`` skips it), and prints the cells to cut.
+``DIR/cache``), maps every optimised well to the cell dimensions a, b, c
+(:mod:`pipelines.design_cells`: a map family's members are the map's cells, a quartic
+well goes through the map's inverse), computes those cells with the cell FEA and re-runs
+the structure with their fitted wells (the closed loop; ``--no-closed-loop`` skips it),
+and prints the cells to cut and the closed loop's difference from the optimised design.
 
 Writes into ``--out``: ``design.json`` (``target``, ``achieved``, ``closed_loop``,
 ``evaluations``, ``wall_s``, ``cells``), ``convergence.png``, ``cells.png``,
