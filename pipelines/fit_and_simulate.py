@@ -171,26 +171,36 @@ def _fea_point(params: dict[str, Any]) -> dict[str, Any]:
                         CellCache(params["cache"], params["version"]))
 
 
-def _precompute_fea(jobs_todo: list[CellJob], cache: CellCache, jobs: int) -> set[Path]:
-    """Solve the uncached cells, ``jobs`` at a time; returns the entries written now.
+def _precompute_fea(todo: dict[str, CellJob], cache: CellCache, jobs: int) -> set[Path]:
+    """Solve the uncached cells (name -> job), ``jobs`` at a time; the entries written now.
 
     One cell, or ``jobs = 1``, runs in this process. A cell that fails in a worker is
-    left to :func:`run_fea`, which solves it again here so that its error surfaces.
+    left to :func:`run_fea`, which solves it again here so that its error surfaces. Each
+    finished cell is logged by name with the count done and an estimate of the time left
+    (the finished cells' mean wall time over the cells still to run, per process).
     """
-    if len(jobs_todo) < 2 or jobs < 2:
+    if len(todo) < 2 or jobs < 2:
         return set()
+    names, jobs_todo = list(todo), list(todo.values())
     ex = LocalExecutor(workers=min(jobs, len(jobs_todo)))
-    logger.info("cell FEA: %d cells in %d processes", len(jobs_todo), ex.workers)
-    done = set()
+    logger.info("cell FEA: %d cells (%s) in %d processes; each logs when it finishes",
+                len(jobs_todo), ", ".join(names), ex.workers)
+    done: set[Path] = set()
     items = [{"job": job.to_dict(), "cache": str(cache.root), "version": cache.version}
              for job in jobs_todo]
+    t0, n_done = time.perf_counter(), 0
     for k, rec in ex.run(_fea_point, items):
         entry = cache.path(jobs_todo[k])
+        n_done += 1
+        left = len(jobs_todo) - n_done
+        eta = (time.perf_counter() - t0) / n_done * left / max(1, min(ex.workers, left)) \
+            if left else 0.0
         if rec.ok:
             done.add(entry)
-            logger.info("cell FEA %s: %.1f s", entry.name, rec.result["wall_s"])
+            logger.info("cell FEA %s: %.1f s (%d of %d done, about %.0f s left)", names[k],
+                        rec.result["wall_s"], n_done, len(jobs_todo), eta)
         else:
-            logger.warning("cell FEA %s failed in a worker: %s", entry.name, rec.error)
+            logger.warning("cell FEA %s failed in a worker: %s", names[k], rec.error)
     return done
 
 
@@ -357,10 +367,13 @@ def _compute_cells(pipeline: Pipeline, out: Path, cache: CellCache, smoke: bool,
                 if c.source is CellSource.GEOMETRY}  # all checked before any FEA
     for name, job in fea_jobs.items():  # and none too large to mesh
         check_cell_job_cost(job, f"cells.{name}")
-    todo = {cache.path(j): j for j in fea_jobs.values()}
-    todo = {e: j for e, j in todo.items() if cache.get(j) is None}
+    todo: dict[str, CellJob] = {}
+    for name, job in fea_jobs.items():  # one per distinct cache entry, by its first name
+        if cache.get(job) is None and all(cache.path(job) != cache.path(j)
+                                          for j in todo.values()):
+            todo[name] = job
     t_fea = time.perf_counter()
-    fresh = _precompute_fea(list(todo.values()), cache, jobs)
+    fresh = _precompute_fea(todo, cache, jobs)
     fea = {"jobs": jobs, "computed": len(todo), "in_parallel": len(fresh),
            "wall_s": time.perf_counter() - t_fea}
     cells = [_cell(c, pipeline.base, out, cache, fea_jobs.get(c.name), fresh)
