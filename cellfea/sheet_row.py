@@ -145,16 +145,7 @@ def tiled_state(patch: Patch, row: CellProblem, cell: CellProblem, q_cell: NDArr
     """The reduced unknowns of ``row`` for the cell's state ``q_cell`` in every copy."""
     src = patch.source_nodes(row.X, row.edofs, cell.X)
     w = cell.fluctuation(q_cell)[:, src]
-    return _reduce(row, w)
-
-
-def _reduce(row: CellProblem, w: NDArray) -> NDArray:
-    w = w - w[:, [row.pmap.pinned]]
-    dm = row.pmap.dof_map
-    ok = dm >= 0
-    q = np.zeros(row.n_dofs)
-    q[dm[ok]] = w.T.reshape(-1)[ok]
-    return q
+    return row.reduced(w)
 
 
 def _normal(A: NDArray) -> NDArray:
@@ -257,7 +248,7 @@ def seed_patch(patch: Patch, problem: CellProblem, cell: CellProblem, q_open: ND
                                       free_transverse=True, y_centre=y_c, start=start * a1)
     src = patch.source_nodes(problem.X, problem.edofs, cell.X)
     w = u - eps_mean * problem.X + s[None, :] * cell.fluctuation(q_open)[:, src]
-    return _reduce(problem, w)
+    return problem.reduced(w)
 
 
 def solve_patch(cell_mesh: CellMesh, material: Material, options: SolverOptions,

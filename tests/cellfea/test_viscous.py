@@ -24,6 +24,22 @@ def problem():
                        SolverOptions())
 
 
+def check_derivatives(problem, q, eps, rng):
+    """Residual against the energy, tangent and load vector against the residual (differences)."""
+    ev = problem.evaluate(q, eps)
+    d = rng.standard_normal(problem.n_dofs)
+    h = 1e-7
+    fd = (problem.energy(q + h * d, eps)[0] - problem.energy(q - h * d, eps)[0]) / (2 * h)
+    assert ev.r @ d == pytest.approx(fd, rel=1e-6)
+    r1 = problem.evaluate(q + h * d, eps).r
+    r0 = problem.evaluate(q - h * d, eps).r
+    Kd = ev.K @ d
+    assert np.allclose(Kd, (r1 - r0) / (2 * h), rtol=0, atol=1e-6 * np.abs(Kd).max())
+    fe = (problem.evaluate(q, eps + h).r - problem.evaluate(q, eps - h).r) / (2 * h)
+    assert np.allclose(ev.r_eps, fe, rtol=0, atol=1e-6 * max(np.abs(ev.r_eps).max(), 1e-30))
+    return ev
+
+
 def test_viscous_terms_by_differences(problem):
     rng = np.random.default_rng(7)
     q_n = 2e-4 * rng.standard_normal(problem.n_dofs)
@@ -32,17 +48,7 @@ def test_viscous_terms_by_differences(problem):
     problem.set_viscous(3e5, q_n, 0.05)
     try:
         assert problem.energy(q_n, 0.05)[0] == pytest.approx(elastic, rel=1e-14)
-        ev = problem.evaluate(q, 0.06)
-        d = rng.standard_normal(problem.n_dofs)
-        h = 1e-7
-        fd = (problem.energy(q + h * d, 0.06)[0] - problem.energy(q - h * d, 0.06)[0]) / (2 * h)
-        assert ev.r @ d == pytest.approx(fd, rel=1e-6)
-        r1 = problem.evaluate(q + h * d, 0.06).r
-        r0 = problem.evaluate(q - h * d, 0.06).r
-        Kd = ev.K @ d
-        assert np.allclose(Kd, (r1 - r0) / (2 * h), rtol=0, atol=1e-6 * np.abs(Kd).max())
-        fe = (problem.evaluate(q, 0.06 + h).r - problem.evaluate(q, 0.06 - h).r) / (2 * h)
-        assert np.allclose(ev.r_eps, fe, rtol=0, atol=1e-6 * np.abs(ev.r_eps).max())
+        check_derivatives(problem, q, 0.06, rng)
     finally:
         problem.set_viscous(0.0)
     assert problem.viscous is None
@@ -87,15 +93,7 @@ def test_proximal_terms_by_differences(problem):
         base = problem.energy(q_n, 0.06)[0]
         problem.set_proximal(2e5, q_n)
         assert problem.energy(q_n, 0.06)[0] == pytest.approx(base, rel=1e-14)
-        ev = problem.evaluate(q, 0.06)
-        d = rng.standard_normal(problem.n_dofs)
-        h = 1e-7
-        fd = (problem.energy(q + h * d, 0.06)[0] - problem.energy(q - h * d, 0.06)[0]) / (2 * h)
-        assert ev.r @ d == pytest.approx(fd, rel=1e-6)
-        r1 = problem.evaluate(q + h * d, 0.06).r
-        r0 = problem.evaluate(q - h * d, 0.06).r
-        Kd = ev.K @ d
-        assert np.allclose(Kd, (r1 - r0) / (2 * h), rtol=0, atol=1e-6 * np.abs(Kd).max())
+        ev = check_derivatives(problem, q, 0.06, rng)
         assert ev.Pi > elastic.Pi
     finally:
         problem.set_proximal(0.0)
