@@ -50,7 +50,7 @@ from pipelines.design_core import (
 )
 from pipelines.design_family import MapFamily
 from pipelines.design_target import DesignTarget, load_target
-from pipelines.errors import command
+from pipelines.errors import cap_workers, command
 
 __all__ = ["add_parser", "design", "main", "run"]
 
@@ -126,7 +126,7 @@ def design(target: DesignTarget, out: Path, *, closed_loop: bool = True,
     """Run the whole design; returns design.json's content (also written to ``out``)."""
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
-    n_workers = workers or target.search.workers
+    n_workers = cap_workers(workers or target.search.workers, "--workers")
     executor = make_executor("process", n_workers, scheduler) \
         if (scheduler or n_workers > 1) else None
     ev = Evaluator(target, out / "cache" / "evaluations", executor,
