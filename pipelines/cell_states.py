@@ -23,9 +23,12 @@ Which samples: every ``every``-th sample of each branch plus the tagged ones, th
 state, the barrier (the closed branch's sample nearest the curve's ``eps_b``), the fold
 (the forward sweep's last state before it snaps, i.e. before its branch switch; also the
 last sample of each sweep and every branch switch) and the
-open well (the backward branch's sample nearest ``eps_s``); all samples with
-``every = 1`` (``samm cell --all-states``). ``states.json`` lists every written file with
-its index, strain, branch, W and tags.
+open well: the state :mod:`cellfea.well` found exactly (``states/open_well.vtu``, tagged
+``open_well`` and ``exact``, its time half a sample after the backward branch's sample
+nearest ``eps_s``, which is tagged ``open_well_sample``), or that sample when the run has
+no exact well; all samples with ``every = 1`` (``samm cell --all-states``).
+``states.json`` lists every written file with its index (``null`` for the exact well),
+strain, branch, W and tags.
 """
 
 from __future__ import annotations
@@ -106,6 +109,14 @@ def _fields(problem: Any, q: Any, eps: float, n_vertices: int) -> tuple[dict, di
     return point, cell
 
 
+def _exact_well(run: Any) -> Any:
+    """The run's open well found exactly (:class:`cellfea.well.OpenWell`), or ``None``."""
+    ho = getattr(run, "handover", None)
+    mu = getattr(ho, "mu", None)
+    well = getattr(mu, "well", None)
+    return well if well is not None and getattr(well, "q", None) is not None else None
+
+
 def _nanmin(a: Any) -> float | None:
     a = np.asarray(a, dtype=float)
     return float(np.nanmin(a)) if np.any(np.isfinite(a)) else None
@@ -152,6 +163,25 @@ def write_state_series(out: Path, run: Any, every: int = DEFAULT_EVERY,
         rows.append(f'    <DataSet timestep="{i}" group="" part="0" file="{name}"/>')
         index.append({"file": name, "index": i, "eps_vol": float(curve.eps_vol[i]),
                       "branch": int(curve.branch[i]), "W": float(curve.W[i]), "tags": tags,
+                      "max_principal_strain": float(cell["principal_strain"].max()),
+                      "max_von_mises_kirchhoff": float(cell["von_mises_kirchhoff"].max()),
+                      "max_contact_pressure": float(point["contact_pressure"].max()),
+                      "min_contact_gap": _nanmin(point["contact_gap"])})
+    well = _exact_well(run)
+    if well is not None:  # the open well itself (cellfea.well), not its nearest sample
+        name = "states/open_well.vtu"
+        point, cell = _fields(problem, well.q, well.eps_s, nv)
+        cell.update(subdomain=sub, eps_vol=np.full(mesh.t.shape[1], well.eps_s))
+        write_vtu(out / name, mesh.p, mesh.t, point_data=point, cell_data=cell)
+        pos = next((k + 1 for k, r in enumerate(index) if "open_well" in r["tags"]),
+                   len(index))  # after the sample nearest it (in the order of the path)
+        near = index[pos - 1]["index"] if pos > 0 else 0
+        for r in index:  # the sample beside it keeps its place, tagged as what it is
+            r["tags"] = ["open_well_sample" if t == "open_well" else t for t in r["tags"]]
+        rows.insert(pos, f'    <DataSet timestep="{near + 0.5}" group="" part="0" '
+                         f'file="{name}"/>')
+        index.insert(pos, {"file": name, "index": None, "eps_vol": well.eps_s, "branch": 1,
+                      "W": well.W_s, "tags": ["open_well", "exact"],
                       "max_principal_strain": float(cell["principal_strain"].max()),
                       "max_von_mises_kirchhoff": float(cell["von_mises_kirchhoff"].max()),
                       "max_contact_pressure": float(point["contact_pressure"].max()),

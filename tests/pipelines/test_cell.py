@@ -169,3 +169,30 @@ def test_samm_cell_linear_solvers_give_the_same_curve(tmp_path):
     a, b = curves["qdldl"], curves["superlu"]
     assert np.array_equal(a.eps_vol, b.eps_vol)
     np.testing.assert_allclose(a.W, b.W, rtol=1e-6, atol=1e-12)
+
+
+@pytest.mark.gmsh
+def test_states_pvd_holds_the_exact_open_well(tmp_path):
+    """states.pvd writes the open well found exactly, not its nearest sample.
+
+    A coarse P2 cell (~10 s): the exact state's strain and energy are the reported
+    eps_s and W_s to round-off, it sits in the series right after the sample nearest it
+    (tagged ``open_well_sample``), and the VTU exists.
+    """
+    pytest.importorskip("gmsh")
+    meshio = pytest.importorskip("meshio")
+    out = tmp_path / "cell"
+    assert main(["cell", "--out", str(out), "--h-hinge", "1.0", "--h-max", "0.2"]) == 0
+    f = json.loads((out / "curve.json").read_text())["features_W"]
+    states = json.loads((out / "states.json").read_text())["states"]
+    k = next(i for i, r in enumerate(states) if "exact" in r["tags"])
+    well = states[k]
+    assert well["index"] is None
+    assert "open_well" in well["tags"]
+    assert well["eps_vol"] == pytest.approx(f["eps_s"], rel=1e-12)
+    assert well["W"] == pytest.approx(f["W_s"], rel=1e-12)
+    assert "open_well_sample" in states[k - 1]["tags"]
+    assert sum("open_well" in r["tags"] for r in states) == 1
+    m = meshio.read(out / well["file"])
+    assert np.allclose(m.cell_data["eps_vol"][0], f["eps_s"], rtol=1e-12)
+    assert well["file"] in (out / "states.pvd").read_text()
