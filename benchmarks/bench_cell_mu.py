@@ -5,8 +5,12 @@ For the default cell (latex, P2) on one mesh, solves the path forward to 0.35 an
 pairs, and writes one JSON record per case::
 
     {case, ligament_contact, h_hinge, h_corner, n_elems, wall_s, eps_b, W_b, eps_s, W_s,
-     max_penetration_over_kerf, mu (closed/open, G1, G2, anisotropy), limit (latex and
-     acetal margins, where), lowest_well, stress_check (max |tr P / dW/deps - 1|)}
+     open_well_exact, max_penetration_over_kerf, mu (closed/open, G1, G2, anisotropy),
+     limit (latex and acetal margins, where), lowest_well, stress_check (max |tr P / dW/deps - 1|)}
+
+``eps_s``, ``W_s`` and the open-state mu are those of the open well found exactly
+(:func:`cellfea.well.find_open_well`; ``open_well_exact`` false: the features' values,
+when the backward sweep has no well to find).
 
 Run (minutes per case on 2 shared cores; the coarse mesh by default)::
 
@@ -65,10 +69,12 @@ def run_case(g: CellGeometry, h_hinge: float, h_corner: float, lig: bool, stress
     wall = time.perf_counter() - t0
     f = curve_features(curve)
     prob = CellProblem(mesh, mat, SolverOptions())
-    mu = cell_mu(prob, curve, states, eps_s=f.eps_s if f.bistable else None)
+    mu = cell_mu(prob, curve, states)  # at the open well found exactly (cellfea.well)
     lim = elastic_limit_check(prob, states, curve.branch)
     lim_ac = elastic_limit_check(CellProblem(mesh, Material.acetal(), SolverOptions()), states)
-    i_s = states.nearest(f.eps_s, np.asarray(curve.branch) == 1)
+    well = mu.well
+    eps_s, W_s = (well.eps_s, well.W_s) if well is not None else (f.eps_s, f.W_s)
+    i_s = states.nearest(eps_s, np.asarray(curve.branch) == 1)
     rec = {
         "case": f"h{h_hinge}_c{h_corner}_{'lig' if lig else 'slits'}",
         "ligament_contact": lig,
@@ -76,7 +82,8 @@ def run_case(g: CellGeometry, h_hinge: float, h_corner: float, lig: bool, stress
         "h_corner": h_corner,
         "n_elems": int(mesh.t.shape[1]),
         "wall_s": wall,
-        **{k: getattr(f, k) for k in ("eps_b", "W_b", "eps_s", "W_s")},
+        "eps_b": f.eps_b, "W_b": f.W_b, "eps_s": eps_s, "W_s": W_s,
+        "open_well_exact": well is not None,
         "max_penetration_over_kerf": float(np.max(curve.penetration) / g.kerf),
         "mu": mu.to_dict(),
         "limit_latex": {**lim.to_dict(), "at_open_well": float(lim.per_point[i_s])},
