@@ -286,7 +286,7 @@ def _check_cell_config(cfg: MapConfig) -> None:
     if cfg.point != "cell":
         return
     from cellfea.geometry import CellGeometry
-    from fitting.maps.map_points import _GEO_FIELDS, check_cell_settings
+    from fitting.maps.map_points import GEO_FIELDS, check_cell_settings
 
     for where, params in _sample_points(cfg):
         try:
@@ -297,7 +297,7 @@ def _check_cell_config(cfg: MapConfig) -> None:
     errors = []
     for x in dict.fromkeys((xv[0], xv[-1])):
         for y in dict.fromkeys((yv[0], yv[-1])):
-            geo = {k: v for k, v in {**cfg.fixed, xn: x, yn: y}.items() if k in _GEO_FIELDS}
+            geo = {k: v for k, v in {**cfg.fixed, xn: x, yn: y}.items() if k in GEO_FIELDS}
             try:
                 CellGeometry.from_dict(geo)
             except (ValueError, TypeError) as exc:

@@ -40,6 +40,7 @@ from fitting.fit import fit_curve, fit_energy_curve
 
 __all__ = [
     "ANALYTIC_CHI_S",
+    "GEO_FIELDS",
     "MAP_MESH_DEFAULTS",
     "IncompleteCurveError",
     "PointTimeoutError",
@@ -141,7 +142,7 @@ _CELL_DEFAULTS: dict[str, Any] = {
     "on_solver_error": "fail",  # "fail": a solve that stops early fails the point; "keep":
     #                             its partial curve (e.g. the closed branch up to its fold)
 }
-_GEO_FIELDS = frozenset(f.name for f in dataclasses.fields(CellGeometry))
+GEO_FIELDS = frozenset(f.name for f in dataclasses.fields(CellGeometry))  # a point's geometry keys
 _MESH_KEYS = frozenset(f.name for f in dataclasses.fields(MeshSpec))
 _SOLVER_KEYS = frozenset(f.name for f in dataclasses.fields(SolverOptions))
 
@@ -187,7 +188,7 @@ def _split(params: dict[str, Any]) -> tuple[dict[str, Any], ...]:
     solver: dict[str, Any] = {}
     settings = dict(_CELL_DEFAULTS)
     for k, v in params.items():
-        if k in _GEO_FIELDS:
+        if k in GEO_FIELDS:
             geo[k] = v
         elif k in settings:
             settings[k] = v
@@ -198,7 +199,7 @@ def _split(params: dict[str, Any]) -> tuple[dict[str, Any], ...]:
         else:
             raise ValueError(
                 f"cell_point: unknown parameter {k!r}; geometry fields are "
-                f"{sorted(_GEO_FIELDS)}, mesh settings {sorted(_MESH_KEYS)}, solver settings "
+                f"{sorted(GEO_FIELDS)}, mesh settings {sorted(_MESH_KEYS)}, solver settings "
                 f"{sorted(_SOLVER_KEYS)}, others {sorted(_CELL_DEFAULTS)}"
             )
     policy = settings["on_solver_error"]
@@ -242,7 +243,7 @@ def check_cell_settings(params: dict[str, Any]) -> None:
     try:
         _settings_job(mesh, solver, settings)
     except TypeError as exc:
-        keys = sorted(set(params) - _GEO_FIELDS)
+        keys = sorted(set(params) - GEO_FIELDS)
         raise ValueError(f"cell_point: a setting of the wrong type among {keys}: {exc}"
                          ) from exc
 
@@ -374,10 +375,10 @@ def kinematic_point(params: dict[str, Any]) -> dict[str, Any]:
     -------
     dict
     """
-    unknown = sorted(set(params) - _GEO_FIELDS)
+    unknown = sorted(set(params) - GEO_FIELDS)
     if unknown:
         raise ValueError(
-            f"kinematic_point: unknown parameters {unknown}; known {sorted(_GEO_FIELDS)}"
+            f"kinematic_point: unknown parameters {unknown}; known {sorted(GEO_FIELDS)}"
         )
     geometry = CellGeometry.from_dict(dict(params))
     g, _ = frustration_curve(geometry.pattern(), _KIN_EPS, n_starts=4)
