@@ -93,7 +93,7 @@ from fitting import DoubleWell
 from fitting.fit import CHI_PER_W, CONVENTION, FitError, FitSpec, fit
 from fitting.maps import CellCache, LocalExecutor
 from fitting.samples import EnvelopeSamples
-from pipelines.errors import cap_workers, check_cell_job_cost, command
+from pipelines.errors import Interrupted, cap_workers, check_cell_job_cost, command
 from pipelines.plots import plot_cell_fit, plot_wells
 from pipelines.run_config import (
     CellEntry,
@@ -403,7 +403,23 @@ def run_pipeline(path: Path, out: Path, cache: Path | None = None, smoke: bool =
     plot_wells(out / "chi.png", [{"name": c.name, "well": c.well} for c in cells])
     plot_cell_curves(out / "cells.png", cells)
     scene, handover = build_scene(pipeline, by_name, smoke)
-    sim = _simulate(scene, out, "")
+    try:
+        sim = _simulate(scene, out, "")
+    except KeyboardInterrupt as exc:  # keep what is done: the cells and the partial history
+        rep = jsonable({
+            "schema": 1, "name": pipeline.name, "version": samm_version(),
+            "created": Provenance().created, "pipeline": str(path), "scene": scene.name,
+            "smoke": smoke, "complete": False, "interrupted": True,
+            "cells": [c.record for c in cells], "design_cells": pipeline.design_cells,
+            "simulation": {"status": "interrupted",
+                           "summary": "simulation/summary.json (history so far)"},
+            "scene_handover": handover.to_dict(), "fea_parallel": fea,
+            "wall_s": time.perf_counter() - t0})
+        write_json(out / "report.json", rep)
+        raise Interrupted(f"samm run interrupted in the simulation: {out / 'report.json'} holds "
+                          f"the cells' fits and hand-over (complete: false), "
+                          f"{out / 'simulation'} the history so far, and the cell cache every "
+                          f"finished cell FEA") from exc
     scene_handover = handover.to_dict()
     if pipeline.handover.compare_mu:  # the same scene with the other state's mu
         other = pipeline.handover.mu.other

@@ -472,3 +472,22 @@ def test_double_well_carries_the_handover_and_reads_old_files(tmp_path):
     old.pop("handover")  # a file written before the hand-over existed
     assert "handover" not in DoubleWell((585000.0, -3677630.0, 6041910.0)).to_dict()
     assert DoubleWell.from_dict(old).handover is None
+
+
+def test_an_interrupt_in_the_simulation_keeps_the_cells_report(tmp_path, monkeypatch):
+    """Ctrl-C during the simulation: report.json with the cells' fits, complete false."""
+    from pipelines.errors import Interrupted
+
+    def stop(*_a, **_k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(fas, "_simulate", stop)
+    out = tmp_path / "out"
+    with pytest.raises(Interrupted, match="interrupted in the simulation"):
+        fas.run_pipeline(_no_fea_pipeline(tmp_path), out)
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["complete"] is False
+    assert rep["interrupted"] is True
+    assert rep["simulation"]["status"] == "interrupted"
+    assert [c["name"] for c in rep["cells"]] == ["paper", "kinked"]
+    assert rep["cells"][1]["fit_chosen"].startswith("exact_deg")
