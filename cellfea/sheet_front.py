@@ -74,17 +74,19 @@ class FrontRun:
 
 
 def closed_end_displacement(X: NDArray, x0: float, cell_length: float, eps_s: float,
-                            y_centre: float) -> tuple[NDArray, NDArray]:
+                            y_centre: float, width: float = 1.0) -> tuple[NDArray, NDArray]:
     r"""The macroscopic start of the strip: closed left of ``x0``, open (``eps_s``) right of it.
 
-    The stretch :math:`\lambda = 1 + \varepsilon_s s(x)` with a ``tanh`` step ``s`` a
-    quarter cell wide at ``x0``; ``u = (int_{x_min}^x (\lambda - 1) dx,
-    (\lambda - 1)(y - y_centre))``. Returns ``(u (2, k), s (k,))``.
+    The stretch :math:`\lambda = 1 + \varepsilon_s s(x)` with a ``tanh`` step ``s`` of
+    ``width`` cells at ``x0`` (``tanh((x - x0) / (width L_cell / 2))``; a strip of several
+    rows needs a cell or more, or the shear across it inverts the hinges);
+    ``u = (int_{x_min}^x (\lambda - 1) dx, (\lambda - 1)(y - y_centre))``.
+    Returns ``(u (2, k), s (k,))``.
     """
     X = np.asarray(X, dtype=float)
 
     def step(x: NDArray) -> NDArray:
-        return 0.5 * (1.0 + np.tanh((x - x0) / (0.25 * cell_length)))
+        return 0.5 * (1.0 + np.tanh((x - x0) / (0.5 * width * cell_length)))
 
     grid = np.linspace(X[0].min(), X[0].max(), 4001)
     lam = 1.0 + eps_s * step(grid)
