@@ -238,7 +238,7 @@ def affine_hessian(
     """
     D = np.stack([np.asarray(S, dtype=float) for S in directions])  # (n, 2, 2)
     _, r_e, K_e, _, _, _ = element_residual_tangent(
-        problem.G, problem.dx, problem._w_e(q), problem.Fbar(eps), problem.material
+        problem.G, problem.dx, problem.element_values(q), problem.Fbar(eps), problem.material
     )
     U = np.einsum("nij,jae->niae", D, problem.X[:, problem.edofs])  # D_a X at element dofs
     rD_e = np.einsum("iakbe,nkbe->niae", K_e, U)

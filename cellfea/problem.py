@@ -136,7 +136,7 @@ class CellProblem:
         self.dx = np.asarray(basis.dx, dtype=float)
         self.n_loc = self.edofs.shape[0]
         self.cell_area = mesh.cell_area
-        self.pmap: PeriodicMap = build_periodic_map(self.X, mesh.lattice)
+        self.pmap: PeriodicMap = build_periodic_map(self.X, mesh.lattice, free=hold_rotation)
         if hold_rotation:  # a free patch: hold one more dof against the rigid rotation
             self.pmap = PinnedMap(self.pmap, [rotation_pin(self.X, self.pmap.pinned)])
         self.n_dofs = self.pmap.n_dofs
@@ -257,7 +257,8 @@ class CellProblem:
             raise ValueError("CellProblem.set_viscous: the Kelvin-Voigt term is for elastic "
                              "materials (an elastoplastic cell dissipates through its history)")
         q_n = np.zeros(self.n_dofs) if q_n is None else np.asarray(q_n, dtype=float)
-        self.viscous = (float(c), green_lagrange(self.G, self._w_e(q_n), self.Fbar(eps_n)))
+        E_n = green_lagrange(self.G, self.element_values(q_n), self.Fbar(eps_n))
+        self.viscous = (float(c), E_n)
 
     # ---------------------------------------------------------------- helpers
 
@@ -308,8 +309,6 @@ class CellProblem:
         """The fluctuation at each element's dofs, ``(2, n_loc, n_elems)`` [m]."""
         return self.fluctuation(q)[:, self.edofs]
 
-    _w_e = element_values
-
     def _vec(self, v_e: NDArray) -> NDArray:
         return np.bincount(self._vidx, weights=v_e.reshape(-1)[self._vmask], minlength=self.n_dofs)
 
@@ -335,19 +334,19 @@ class CellProblem:
     def energy(self, q: NDArray, eps: float) -> tuple[float, float]:
         """Total energy per unit thickness [J/m] and ``J_min``; ``inf`` if ``J <= 0``."""
         t0 = time.perf_counter()
+        w_e, Fbar = self.element_values(q), self.Fbar(eps)
         if self.history is None:
-            e, J_min = element_energy(self.G, self.dx, self._w_e(q), self.Fbar(eps), self.material)
+            e, J_min = element_energy(self.G, self.dx, w_e, Fbar, self.material)
         else:
             e, J_min = plastic_element_energy(
-                self.G, self.dx, self._w_e(q), self.Fbar(eps), self.material, self.history,
-                self._Phi_n,
+                self.G, self.dx, w_e, Fbar, self.material, self.history, self._Phi_n,
             )  # fmt: skip
         if self.viscous is not None and np.all(np.isfinite(e)):
             c, E_n = self.viscous
-            e = e + viscous_energy(self.G, self.dx, self._w_e(q), self.Fbar(eps), E_n, c)
+            e = e + viscous_energy(self.G, self.dx, w_e, Fbar, E_n, c)
         if self.proximal is not None and np.all(np.isfinite(e)):
             c, w_n = self.proximal
-            e = e + proximal_terms(self.G, self.dx, self._w_e(q) - w_n, c, tangent=False)
+            e = e + proximal_terms(self.G, self.dx, w_e - w_n, c, tangent=False)
         self.timing["assembly_s"] += time.perf_counter() - t0
         Pi = float(np.sum(e))
         if not np.isfinite(Pi):
@@ -361,23 +360,23 @@ class CellProblem:
         """Energy, reduced residual, tangent, load vector and ``dPi/dFbar`` at ``(q, eps)``."""
         t0 = time.perf_counter()
         resp = None
+        w_e, Fbar = self.element_values(q), self.Fbar(eps)
         if self.history is None:
             e, r_e, K_e, reps_e, int_P, J_min = element_residual_tangent(
-                self.G, self.dx, self._w_e(q), self.Fbar(eps), self.material
+                self.G, self.dx, w_e, Fbar, self.material
             )
         else:
             e, r_e, K_e, reps_e, int_P, J_min, resp = plastic_element_residual_tangent(
-                self.G, self.dx, self._w_e(q), self.Fbar(eps), self.material, self.history,
-                self._Phi_n,
+                self.G, self.dx, w_e, Fbar, self.material, self.history, self._Phi_n,
             )  # fmt: skip
         if self.viscous is not None:
             c, E_n = self.viscous
-            v = viscous_residual_tangent(self.G, self.dx, self._w_e(q), self.Fbar(eps), E_n, c)
+            v = viscous_residual_tangent(self.G, self.dx, w_e, Fbar, E_n, c)
             e, r_e, K_e, reps_e, int_P = (a + b for a, b in zip((e, r_e, K_e, reps_e, int_P), v,
                                                                   strict=True))
         if self.proximal is not None:
             c, w_n = self.proximal
-            v = proximal_terms(self.G, self.dx, self._w_e(q) - w_n, c)
+            v = proximal_terms(self.G, self.dx, w_e - w_n, c)
             e, r_e, K_e = e + v[0], r_e + v[1], K_e + v[2]
         n = self.n_dofs
         ne = K_e.shape[-1]

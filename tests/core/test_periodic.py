@@ -63,7 +63,7 @@ def test_reduced_assembly_equals_PtKP():
     from cellfea.solve import element_residual_tangent
 
     _, r_e, K_e, _, _, _ = element_residual_tangent(
-        prob.G, prob.dx, prob._w_e(q), prob.Fbar(0.05), prob.material
+        prob.G, prob.dx, prob.element_values(q), prob.Fbar(0.05), prob.material
     )
     n_full = 2 * prob.X.shape[1]
     dofs = np.stack([2 * prob.edofs + i for i in range(2)])  # (2, n_loc, ne)
@@ -94,7 +94,7 @@ def test_pinned_map_holds_one_more_dof_and_aligned_rigid_motions_fit_it():
 
     rng = np.random.default_rng(5)
     X = rng.uniform(0.0, 1.0, (2, 30)) * np.array([[3.0], [1.0]])
-    base = build_periodic_map(X, 100.0 * np.eye(2))  # no pairs: a free body
+    base = build_periodic_map(X, 100.0 * np.eye(2), free=True)  # no pairs: a free body
     dof = rotation_pin(X, base.pinned)
     pm = PinnedMap(base, [dof])
     assert pm.n_dofs == base.n_dofs - 1
@@ -105,5 +105,8 @@ def test_pinned_map_holds_one_more_dof_and_aligned_rigid_motions_fit_it():
     w = R @ X + np.array([[0.2], [-0.1]]) - X
     wa = align_to_pins(X, w, base.pinned, dof)
     assert np.max(np.abs(wa)) < 1e-12  # a rigid motion aligns back to rest
-    q = np.zeros(pm.n_dofs)
-    assert np.array_equal(pm.expand(q), np.zeros((2, 30)))
+    q = np.arange(1.0, pm.n_dofs + 1.0)
+    T = pm.matrix()  # the base's matrix from the pinned map's dof_map and n_dofs
+    assert T.shape == (60, pm.n_dofs)
+    assert np.array_equal((T @ q).reshape(-1, 2).T, pm.expand(q))
+    assert pm.expand(q)[1, dof // 2] == 0.0
