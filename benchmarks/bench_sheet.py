@@ -142,31 +142,28 @@ def front_models(coeffs, mu, beta, L, shape, eps_s, t_end, dt) -> list[dict]:
     return out
 
 
-def write_front_pvd(out: Path, run, rec) -> None:
-    """The resolved strip's last state: deformed mesh and per-cell eps_vol."""
-    patch = rec.patch
-    prob = CellProblem(patch.mesh, run.job.material, SolverOptions(), hold_rotation=True)
-    x = prob.positions(rec.q, 0.0)
+def write_patch_pvd(out: Path, stem: str, patch, prob, q, eps: float, t: float) -> None:
+    """A patch's state as ``out/stem.pvd``: the deformed mesh and per-cell eps_vol."""
+    x = prob.positions(q, eps)
     nv = patch.mesh.p.shape[1]
     u = (x[:, :nv] - patch.mesh.p).T.reshape(-1)
     cells = patch.cell_strain(x)
-    series = VtuSeries(out, "front")
-    series.write(rec.times[-1], CSTMesh.from_arrays(patch.mesh.p, patch.mesh.t), u,
-                 {"eps_vol_cell": cells[patch.cell_of_element],
-                  "cell": patch.cell_of_element.astype(float)})
+    VtuSeries(out, stem).write(t, CSTMesh.from_arrays(patch.mesh.p, patch.mesh.t), u,
+                               {"eps_vol_cell": cells[patch.cell_of_element],
+                                "cell": patch.cell_of_element.astype(float)})
+
+
+def write_front_pvd(out: Path, run, rec) -> None:
+    """The resolved strip's last state (``front.pvd``)."""
+    prob = CellProblem(rec.patch.mesh, run.job.material, SolverOptions(), hold_rotation=True)
+    write_patch_pvd(out, "front", rec.patch, prob, rec.q, 0.0, rec.times[-1])
 
 
 def write_pvd(out: Path, run, st, n: int) -> None:
+    """The resolved static strip (``strip.pvd``)."""
     patch = tile_cell(run.mesh, n, 1, (True, False))
     prob = CellProblem(patch.mesh, run.job.material, SolverOptions())
-    x = prob.positions(st.q, st.eps_mean)
-    nv = patch.mesh.p.shape[1]
-    u = (x[:, :nv] - patch.mesh.p).T.reshape(-1)
-    cells = patch.cell_strain(x)
-    mesh = CSTMesh.from_arrays(patch.mesh.p, patch.mesh.t)
-    series = VtuSeries(out, "strip")
-    series.write(0.0, mesh, u, {"eps_vol_cell": cells[patch.cell_of_element],
-                                "cell": patch.cell_of_element.astype(float)})
+    write_patch_pvd(out, "strip", patch, prob, st.q, st.eps_mean, 0.0)
 
 
 def plot(out: Path, rec: dict) -> None:

@@ -207,13 +207,17 @@ def plastic_element_residual_tangent(
     return energy, r, K, r_eps, int_P, J_min, res
 
 
-def green_lagrange(G: NDArray, w_e: NDArray, Fbar: NDArray) -> NDArray:
-    """``E = (F^T F - I) / 2`` at every quadrature point, ``(2, 2, n_elems, n_qp)``."""
-    F, _ = _deformation(Fbar, w_e, G)
+def _strain_of(F: NDArray) -> NDArray:
+    """``E = (F^T F - I) / 2`` of deformation gradients ``(2, 2, e, q)``."""
     E = 0.5 * np.einsum("kIeq,kJeq->IJeq", F, F)
     E[0, 0] -= 0.5
     E[1, 1] -= 0.5
     return E
+
+
+def green_lagrange(G: NDArray, w_e: NDArray, Fbar: NDArray) -> NDArray:
+    """``E = (F^T F - I) / 2`` at every quadrature point, ``(2, 2, n_elems, n_qp)``."""
+    return _strain_of(_deformation(Fbar, w_e, G)[0])
 
 
 def viscous_energy(G: NDArray, dx: NDArray, w_e: NDArray, Fbar: NDArray, E_n: NDArray,
@@ -244,10 +248,7 @@ def viscous_residual_tangent(
         :func:`element_residual_tangent`.
     """
     F, _ = _deformation(Fbar, w_e, G)
-    E = 0.5 * np.einsum("kIeq,kJeq->IJeq", F, F)
-    E[0, 0] -= 0.5
-    E[1, 1] -= 0.5
-    S = E - E_n
+    S = _strain_of(F) - E_n
     energy = c * np.sum(np.einsum("IJeq,IJeq->eq", S, S) * dx, axis=1)
     P = 2.0 * c * np.einsum("iKeq,KJeq->iJeq", F, S)
     eye = np.eye(2)

@@ -160,6 +160,20 @@ class Patch:
                              f"every cell node; the bases do not match")
         return idx
 
+    def tiled_fluctuation(self, problem: Any, cell: Any, q_cell: NDArray) -> NDArray:
+        """The cell's state ``q_cell`` in every copy: the patch's full fluctuation ``(2, n)``.
+
+        ``problem`` and ``cell`` are the :class:`cellfea.problem.CellProblem` of the patch
+        and of the cell (their bases give the nodes, :meth:`source_nodes`).
+        """
+        src = self.source_nodes(problem.X, problem.edofs, cell.X)
+        return cell.fluctuation(q_cell)[:, src]
+
+    def along_rows(self, values: NDArray) -> NDArray:
+        """Per-cell values in order along ``A1``, the mean over the copies along ``A2``."""
+        n1, n2 = self.shape
+        return np.asarray(values, dtype=float).reshape(n2, n1).mean(axis=0)
+
     def to_dict(self) -> dict[str, Any]:
         """The patch's description (JSON): shape, periodicity, counts."""
         return {

@@ -109,19 +109,13 @@ def initial_state(patch: Patch, problem: CellProblem, cell: CellProblem, q_open:
     y_c = 0.5 * patch.shape[1] * float(A[1, 1])
     x0 = float(patch.mesh.p[0].min()) + closed * a1
     u, s = closed_end_displacement(X, x0, a1, eps_s, y_c)
-    src = patch.source_nodes(X, problem.edofs, cell.X)
-    w = u + s[None, :] * cell.fluctuation(q_open)[:, src]
+    w = u + s[None, :] * patch.tiled_fluctuation(problem, cell, q_open)
     w = align_to_pins(X, w, problem.pmap.pinned, rotation_pin(X, problem.pmap.pinned))
     dm = problem.pmap.dof_map
     ok = dm >= 0
     q = np.zeros(problem.n_dofs)
     q[dm[ok]] = w.T.reshape(-1)[ok]
     return q
-
-
-def _along(patch: Patch, values: NDArray) -> NDArray:
-    n1, n2 = patch.shape
-    return np.asarray(values, dtype=float).reshape(n2, n1).mean(axis=0)
 
 
 def run_front(cell_mesh: CellMesh, material: Material, options: SolverOptions,
@@ -155,7 +149,7 @@ def run_front(cell_mesh: CellMesh, material: Material, options: SolverOptions,
     rec = FrontRun(shape=tuple(shape), eta=eta, elements=int(patch.mesh.t.shape[1]),
                    dofs=int(prob.n_dofs), patch=patch)
     rec.times.append(0.0)
-    rec.strains.append(_along(patch, patch.cell_strain(prob.positions(q, 0.0))))
+    rec.strains.append(patch.along_rows(patch.cell_strain(prob.positions(q, 0.0))))
     rec.energies.append(prob.energy(q, 0.0)[0])
     t, dt = 0.0, float(dt0)
     try:
@@ -176,7 +170,7 @@ def run_front(cell_mesh: CellMesh, material: Material, options: SolverOptions,
                 continue
             q, t = res.q, t + h
             rec.times.append(t)
-            rec.strains.append(_along(patch, patch.cell_strain(prob.positions(q, 0.0))))
+            rec.strains.append(patch.along_rows(patch.cell_strain(prob.positions(q, 0.0))))
             rec.energies.append(float(res.ev.Pi))
             rec.newton.append(int(res.iters))
             logger.info("front t=%.5g s dt=%.3g: %d it, Pi %.6g, strains %s", t, h, res.iters,

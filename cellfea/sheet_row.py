@@ -143,9 +143,7 @@ def wall_profile(strain: NDArray) -> tuple[float, tuple[float, float]]:
 
 def tiled_state(patch: Patch, row: CellProblem, cell: CellProblem, q_cell: NDArray) -> NDArray:
     """The reduced unknowns of ``row`` for the cell's state ``q_cell`` in every copy."""
-    src = patch.source_nodes(row.X, row.edofs, cell.X)
-    w = cell.fluctuation(q_cell)[:, src]
-    return row.reduced(w)
+    return row.reduced(patch.tiled_fluctuation(row, cell, q_cell))
 
 
 def _normal(A: NDArray) -> NDArray:
@@ -246,8 +244,7 @@ def seed_patch(patch: Patch, problem: CellProblem, cell: CellProblem, q_open: ND
         y_c = 0.5 * m * float(A[1, 1])
         u, s = two_phase_displacement(problem.X, n * a1, eps_s, eps_mean, width * a1,
                                       free_transverse=True, y_centre=y_c, start=start * a1)
-    src = patch.source_nodes(problem.X, problem.edofs, cell.X)
-    w = u - eps_mean * problem.X + s[None, :] * cell.fluctuation(q_open)[:, src]
+    w = u - eps_mean * problem.X + s[None, :] * patch.tiled_fluctuation(problem, cell, q_open)
     return problem.reduced(w)
 
 
@@ -278,7 +275,7 @@ def solve_patch(cell_mesh: CellMesh, material: Material, options: SolverOptions,
         raise CellSolveError(f"solve_patch: {n} x {m} cells, eps_mean = {eps_mean:.6g}: "
                              f"{exc}") from exc
     x = prob.positions(res.q, eps_mean)
-    strain = _along_row(patch, patch.cell_strain(x))
+    strain = patch.along_rows(patch.cell_strain(x))
     width_c, plateaus = wall_profile(strain)
     area = patch.n_cells * patch.cell.cell_area
     logger.info("row %d x %d eps_m=%.4g: W %.6g Pa, walls %.3g cells, plateaus %.4g/%.4g, "
@@ -289,12 +286,6 @@ def solve_patch(cell_mesh: CellMesh, material: Material, options: SolverOptions,
                     residual=float(res.residual), iterations=int(rec.newton_iterations),
                     elements=int(patch.mesh.t.shape[1]), dofs=int(prob.n_dofs),
                     wall_s=time.perf_counter() - t0, q=res.q)
-
-
-def _along_row(patch: Patch, values: NDArray) -> NDArray:
-    """Per-cell values in order along ``A1`` (mean over the copies along ``A2``)."""
-    n1, n2 = patch.shape
-    return np.asarray(values, dtype=float).reshape(n2, n1).mean(axis=0)
 
 
 def wall_energy(short: RowState, long: RowState, wall_length: float) -> float:

@@ -83,7 +83,7 @@ class RowMesh:
     @property
     def lattice(self) -> NDArray:
         """The cell's lattice ``[A1 A2]`` (columns) [m]."""
-        return self.L * np.array([[2.0, 0.5], [0.0, np.sqrt(3.0) / 2.0]])
+        return _cell_lattice(self.L)
 
     def cell_strain(self, g: NDArray) -> NDArray:
         """Area-weighted ``eps_vol`` of every cell from the triangles' strains, ``(n m,)``."""
@@ -91,6 +91,16 @@ class RowMesh:
         A = self.mesh.area
         n = self.shape[0] * self.shape[1]
         return np.bincount(self.cell, A * ev, n) / np.bincount(self.cell, A, n)
+
+    def strain_along(self, g: NDArray) -> NDArray:
+        """:meth:`cell_strain` in order along ``A1``, the mean over the rows, ``(n,)``."""
+        n, m = self.shape
+        return self.cell_strain(g).reshape(m, n).mean(axis=0)
+
+
+def _cell_lattice(L: float) -> NDArray:
+    """samm's ``2L x L`` cell's lattice ``[A1 A2] = [2L e_x, L e_60]`` (columns) [m]."""
+    return L * np.array([[2.0, 0.5], [0.0, np.sqrt(3.0) / 2.0]])
 
 
 def row_mesh(n: int, m: int, L: float, refine: int = 1,
@@ -119,8 +129,7 @@ def row_mesh(n: int, m: int, L: float, refine: int = 1,
     down = np.stack([node(a + 1, b), node(a + 1, b + 1), node(a, b + 1)])
     t = np.concatenate([up, down], axis=1)
     mesh = CSTMesh.from_arrays(P, t)
-    lat = L * np.array([[2.0, 0.5], [0.0, np.sqrt(3.0) / 2.0]])
-    frac = np.linalg.solve(lat, mesh.centroids)
+    frac = np.linalg.solve(_cell_lattice(L), mesh.centroids)
     ci = np.clip(np.floor(frac[0]).astype(np.int64), 0, n - 1)
     cj = np.clip(np.floor(frac[1]).astype(np.int64), 0, m - 1)
     return RowMesh(mesh=mesh, cell=ci + n * cj, shape=(n, m), periodic=tuple(periodic),
@@ -188,7 +197,7 @@ class _RowEnergy:
         lat = np.stack([n * A[:, 0], (m if rm.periodic[1] else m + 2) * A[:, 1]], axis=1)
         if not rm.periodic[0]:
             lat[:, 0] = (n + 2) * A[:, 0]
-        self.pmap = build_periodic_map(mesh.p, lat)
+        self.pmap = build_periodic_map(mesh.p, lat, free=not any(rm.periodic))
         if not any(rm.periodic):  # a free strip: hold its rigid rotation too
             self.pmap = PinnedMap(self.pmap, [rotation_pin(mesh.p, self.pmap.pinned)])
         T = self.pmap.matrix()  # (2 nn, n_dofs)
@@ -322,12 +331,11 @@ def solve_row_model(rm: RowMesh, model: str, coeffs: NDArray, mu: float, eps_mea
     en = _RowEnergy(rm, coeffs, mu, eps_mean, length, domain)
     z = _start(en, rm, np.asarray(seed, dtype=float), eps_mean)
     area = float(np.sum(rm.mesh.area))
-    z, it, gn = _minimise(en, z, tol * mu * np.sqrt(area), max_iter, model)
     f_ref = mu * np.sqrt(area)
+    z, it, gn = _minimise(en, z, tol * f_ref, max_iter, model)
     E = en.energy(z)
-    strain = rm.cell_strain(en.strains(en.full(z)))
+    strain = rm.strain_along(en.strains(en.full(z)))
     n, m = rm.shape
-    strain = strain.reshape(m, n).mean(axis=0)
     return RowModelState(model=model, n=n, m=m, eps_mean=float(eps_mean), Pi=E, W=E / area,
                          strain=strain, iterations=it, gradient_norm=gn / f_ref,
                          elements=rm.mesh.n_elems, wall_s=time.perf_counter() - t0)
@@ -382,10 +390,9 @@ def run_front_model(rm: RowMesh, model: str, coeffs: NDArray, mu: float, beta: f
     en = _RowEnergy(rm, coeffs, mu, 0.0, length, domain, beta)
     z = _start(en, rm, np.asarray(seed, dtype=float), 0.0)
     area = float(np.sum(rm.mesh.area))
-    n, m = rm.shape
 
     def profile(zz: NDArray) -> NDArray:
-        return rm.cell_strain(en.strains(en.full(zz))).reshape(m, n).mean(axis=0)
+        return rm.strain_along(en.strains(en.full(zz)))
 
     times, strains, energies = [0.0], [profile(z)], [en.energy(z)]
     t = 0.0
@@ -396,10 +403,8 @@ def run_front_model(rm: RowMesh, model: str, coeffs: NDArray, mu: float, beta: f
         t += dt
         times.append(t)
         strains.append(profile(z))
-        en_g = en.g_n
-        en.g_n = None
+        en.g_n = None  # the stored energy (the next step sets its own g_n)
         energies.append(en.energy(z))
-        en.g_n = en_g
         if on_step is not None:
             on_step(t, strains[-1])
     return {"times": np.asarray(times), "strains": np.asarray(strains),

@@ -125,7 +125,8 @@ class PeriodicMap:
 
 
 def build_periodic_map(
-    X: NDArray, lattice: NDArray, pinned: int | None = None, tol: float | None = None
+    X: NDArray, lattice: NDArray, pinned: int | None = None, tol: float | None = None,
+    free: bool = False,
 ) -> PeriodicMap:
     """Group periodic images of nodes into classes and pin one class.
 
@@ -139,6 +140,9 @@ def build_periodic_map(
         Node whose class is pinned (``w = 0``); default the node nearest the centroid.
     tol
         Matching distance, see :func:`periodic_pairs`.
+    free
+        The body has no periodic direction (a free patch): finding no pairs is expected,
+        not a warning.
 
     Returns
     -------
@@ -149,7 +153,7 @@ def build_periodic_map(
     pairs = periodic_pairs(X, lattice, tol)
     graph = sp.coo_matrix((np.ones(pairs.shape[0]), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     n_comp, labels = sp.csgraph.connected_components(graph, directed=False)
-    if pairs.shape[0] == 0:
+    if pairs.shape[0] == 0 and not free:
         logger.warning("build_periodic_map: no periodic node pairs found; is the mesh periodic?")
     if pinned is None:
         c = X.mean(axis=1)
@@ -200,13 +204,6 @@ class PinnedMap(PeriodicMap):
     def dof_map(self) -> NDArray:
         """Reduced dof of full dof ``2 * node + comp``; ``-1`` where held."""
         return self._map
-
-    def matrix(self) -> sp.csr_matrix:
-        """Constraint matrix ``T``, shape ``(2 n_nodes, n_dofs)``."""
-        m = self._map
-        rows = np.nonzero(m >= 0)[0]
-        return sp.csr_matrix((np.ones(rows.shape[0]), (rows, m[rows])), shape=(m.shape[0],
-                                                                             self._n))
 
 
 def rotation_pin(X: NDArray, pinned: int) -> int:
