@@ -34,6 +34,7 @@ class NoteCode(StrEnum):
     TIME_ERROR_UNESTIMATED = "time_error_unestimated"  #: no step's time error was estimated
     TIME_STEPS_FORCED = "time_steps_forced"  #: no step was chosen by the time error alone
     TIME_DT_REDUCED = "time_dt_reduced"  #: time.dt was too coarse for the error control
+    ENERGY_GAP = "energy_gap"  #: the energy-balance gap exceeds its expected size
 
 
 @dataclass(frozen=True)

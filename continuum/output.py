@@ -15,8 +15,10 @@ from core.jsonio import jsonable
 from fitting.io import write_vtu
 
 __all__ = [
+    "GAP_FACTOR",
     "VtuSeries",
     "energy_balance",
+    "energy_check",
     "plot_front",
     "plot_monitors",
     "plot_snapshots",
@@ -65,6 +67,68 @@ def energy_balance(stored: NDArray, dissipated: NDArray, kinetic: NDArray, dt: f
             "expected_gap_scale": scale,
             "note": "J per unit thickness; relative_gap = (released - dissipated) / released, "
                     "first order in dt; expected_gap_scale = dt velocity / width"}
+
+
+#: a relative energy-balance gap beyond this many times its expected size (mean step x
+#: velocity / width, the first-order scale of the time discretisation's loss) gets a note
+GAP_FACTOR = 3.0
+
+
+def _finite(x: Any) -> float | None:
+    """``x`` as a float, ``None`` when missing or not finite."""
+    return None if x is None or not math.isfinite(float(x)) else float(x)
+
+
+def energy_check(balance: dict[str, Any], steps: int, t_final: float, velocity: Any,
+                 width: Any, stored: NDArray, dissipated: NDArray, kinetic: NDArray
+                 ) -> dict[str, Any]:
+    """The energy-balance gap against its expected size, and the first step's part of it.
+
+    The gap ``(released - dissipated) / released`` is first order in the step: of the
+    order of ``dt_mean velocity / width`` with the run's mean step ``dt_mean = t_final /
+    steps`` (:func:`energy_balance`'s ``expected_gap_scale`` takes the scene's ``time.dt``,
+    the largest step of an error-controlled run, and is larger).
+
+    Parameters
+    ----------
+    balance
+        :func:`energy_balance` of the run (``summary.json``'s ``energy.balance``).
+    steps, t_final, velocity, width
+        The run's accepted steps, its end time [s], front velocity [m/s] and width [m]
+        (``None`` or ``nan`` when not measured).
+    stored, dissipated, kinetic
+        The run's history [J per thickness] at t = 0 and after each step (``dissipated``
+        cumulative).
+
+    Returns
+    -------
+    dict
+        ``relative_gap``, ``dt_mean`` [s], ``expected_gap`` (``None`` without a measured
+        front), ``ratio`` (``|gap| / expected_gap``), ``factor`` (:data:`GAP_FACTOR`),
+        ``exceeded``, ``first_step_gap`` ((released - dissipated) in the first step / all
+        released) and ``note`` (the words of the run's note when exceeded, else ``None``).
+    """
+    gap, released = balance.get("relative_gap"), balance.get("released")
+    velocity, width = _finite(velocity), _finite(width)
+    first = None
+    if len(stored) > 1 and released:
+        first = float((stored[0] - stored[1] - kinetic[1]) - dissipated[1]) / released
+    dt_mean = t_final / steps if steps else None
+    expected = (dt_mean * velocity / width if dt_mean and velocity and width else None)
+    ratio = None if gap is None or not expected else abs(gap) / expected
+    exceeded = ratio is not None and ratio > GAP_FACTOR
+    note = None
+    if exceeded:
+        part = ("" if first is None else
+                f"; the first step alone leaves {first:.3g} of the released energy "
+                f"undissipated ({100.0 * first / gap:.0f} % of the gap)")
+        note = (f"energy balance: the relative gap {gap:.3g} is {ratio:.3g}x its expected "
+                f"size {expected:.3g} (mean step {dt_mean:.3g} s x velocity / width; more "
+                f"than {GAP_FACTOR:g}x){part}. The gap is first order in dt: a smaller dt (or "
+                "[solver] accuracy) should shrink it in proportion; one that does not points "
+                "at the solver")
+    return {"relative_gap": gap, "dt_mean": dt_mean, "expected_gap": expected, "ratio": ratio,
+            "factor": GAP_FACTOR, "exceeded": exceeded, "first_step_gap": first, "note": note}
 
 
 def _mpl():  # type: ignore[no-untyped-def]

@@ -58,6 +58,7 @@ from continuum.observables import (
 from continuum.output import (
     VtuSeries,
     energy_balance,
+    energy_check,
     plot_front,
     plot_monitors,
     plot_snapshots,
@@ -169,6 +170,7 @@ class SimulationResult:
     velocity_profile: NDArray = field(default_factory=lambda: np.zeros((0, 2)))
     notes_coded: list[Note] = field(default_factory=list)
     velocity_error_estimate: dict[str, float | None] | None = None
+    energy_check: dict[str, Any] = field(default_factory=dict)  #: output.energy_check
 
     @property
     def status(self) -> str:
@@ -223,6 +225,7 @@ class SimulationResult:
                 "kinetic_final": float(self.kinetic[-1]),
                 "balance": energy_balance(self.stored_energy, self.dissipated, self.kinetic,
                                           scene.time.dt, self.velocity, self.width),
+                "check": self.energy_check,
             },
             "monitors": self.monitors,
             "timings": self.timings,
@@ -695,6 +698,14 @@ def _finish(scene: Scene, run: _Run, ended: tuple[MeshState, NDArray, RunStatus,
                          lattice=scene.model.lattice is not None)
              + [Note(NoteCode.EQ5_MESH_LIMIT, m)
                 for m in [mesh_dependence_note(scene, run.meshing.h)] if m])
+    check = energy_check(energy_balance(h["stored"], h["dissipated"], h["kinetic"],
+                                        scene.time.dt, velocity, width),
+                         step, float(T[-1]), velocity, width, h["stored"], h["dissipated"],
+                         h["kinetic"])
+    if check["note"] is not None:
+        notes.append(Note(NoteCode.ENERGY_GAP, check["note"],
+                          {k: check[k] for k in ("relative_gap", "expected_gap", "ratio",
+                                                 "factor", "dt_mean", "first_step_gap")}))
     for note in notes:
         logger.warning("%s", note.message)
     mon = state.monitors
@@ -706,7 +717,7 @@ def _finish(scene: Scene, run: _Run, ended: tuple[MeshState, NDArray, RunStatus,
         wall_s=time.perf_counter() - t_start, velocity=velocity, width=width,
         solver=run.stats, info=run.info, monitors=mon.summary(T), monitor_series=mon.series(),
         velocity_profile=velocity_profile(T, X), notes_coded=notes,
-        velocity_error_estimate=v_err,
+        velocity_error_estimate=v_err, energy_check=check,
     )
     logger.info("%s after %d steps (%s): v = %s, width = %s, %.3g s wall", status, step,
                 reason, quantity(velocity, "m/s"), quantity(width, "m"), result.wall_s)

@@ -58,7 +58,7 @@ Writes into ``--out``: ``cells/NAME/`` (``curve.npz/json``, ``curve.png`` with t
 ``report.json`` (every number), ``report.md`` (the same numbers beside the plots) and
 ``run.json``. The report is built from the results in memory: its simulation numbers
 are the summary's; its energy-balance gap is checked against its expected size at the
-run's mean step, with a note beyond :data:`pipelines.run_handover.GAP_FACTOR` times it;
+run's mean step, with a note beyond :data:`continuum.output.GAP_FACTOR` times it;
 it links only the plots the run wrote; its accuracy text follows the structure model and
 the time stepping that ran. Relative paths in the pipeline file resolve next to it.
 Exit status: 0 when the simulation ran (completed or stalled), 1 when it failed, 2 on bad

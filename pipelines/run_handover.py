@@ -20,14 +20,13 @@ import numpy as np
 from cellfea.handover import HandoverRecord
 from continuum.scene import ModelKind, Scene, SceneError, scene_from_dict
 from continuum.simulate import SimulationResult
-from core.jsonio import jsonable
 from fitting import DoubleWell
 from fitting.samples import EnvelopeSamples
 from pipelines.run_config import CellSource, HandoverSpec, MuState, Pipeline, PipelineError
 from pipelines.simulate import scene_that_ran, summary_of
 
-__all__ = ["GAP_FACTOR", "CellResult", "RegionMu", "SceneHandover", "build_scene",
-           "energy_check", "region_mus", "simulation_record", "with_mu_state"]
+__all__ = ["CellResult", "RegionMu", "SceneHandover", "build_scene", "region_mus",
+           "simulation_record", "with_mu_state"]
 
 logger = logging.getLogger(__name__)
 
@@ -262,61 +261,6 @@ def with_mu_state(scene: Scene, pipeline: Pipeline, cells: Mapping[str, CellResu
 
 
 # -- the simulation's record ------------------------------------------------------------------
-#: a relative energy-balance gap beyond this many times its expected size (mean step x
-#: velocity / width, the first-order scale of the time discretisation's loss) gets a note
-GAP_FACTOR = 3.0
-
-
-def energy_check(balance: Mapping[str, Any], steps: int, t_final: float, velocity: Any,
-                 width: Any, stored: Any, dissipated: Any, kinetic: Any) -> dict[str, Any]:
-    """The energy-balance gap against its expected size, and the first step's part of it.
-
-    The gap ``(released - dissipated) / released`` is first order in the step: of the
-    order of ``dt_mean velocity / width`` with the run's mean step ``dt_mean = t_final /
-    steps`` (``summary.json``'s ``expected_gap_scale`` takes the scene's ``time.dt``, the
-    largest step of an error-controlled run, and is larger).
-
-    Parameters
-    ----------
-    balance
-        ``summary.json``'s ``energy.balance`` (:func:`continuum.output.energy_balance`).
-    steps, t_final, velocity, width
-        The run's accepted steps, its end time [s], front velocity [m/s] and width [m]
-        (``None`` when not measured).
-    stored, dissipated, kinetic
-        The run's history [J per thickness] at t = 0 and after each step (``dissipated``
-        cumulative).
-
-    Returns
-    -------
-    dict
-        ``relative_gap``, ``dt_mean`` [s], ``expected_gap`` (``None`` without a measured
-        front), ``ratio`` (``|gap| / expected_gap``), ``factor`` (:data:`GAP_FACTOR`),
-        ``exceeded``, ``first_step_gap`` ((released - dissipated) in the first step / all
-        released) and ``note`` (the report's words when exceeded, else ``None``).
-    """
-    gap, released = balance.get("relative_gap"), balance.get("released")
-    first = None
-    if len(stored) > 1 and released:
-        first = float((stored[0] - stored[1] - kinetic[1]) - dissipated[1]) / released
-    dt_mean = t_final / steps if steps else None
-    expected = (dt_mean * velocity / width if dt_mean and velocity and width else None)
-    ratio = None if gap is None or not expected else abs(gap) / expected
-    exceeded = ratio is not None and ratio > GAP_FACTOR
-    note = None
-    if exceeded:
-        part = ("" if first is None else
-                f"; the first step alone leaves {first:.3g} of the released energy "
-                f"undissipated ({100.0 * first / gap:.0f} % of the gap)")
-        note = (f"energy balance: the relative gap {gap:.3g} is {ratio:.3g}x its expected "
-                f"size {expected:.3g} (mean step {dt_mean:.3g} s x velocity / width; more "
-                f"than {GAP_FACTOR:g}x){part}. The gap is first order in dt: a smaller dt (or "
-                "[solver] accuracy) should shrink it in proportion; one that does not points "
-                "at the solver")
-    return {"relative_gap": gap, "dt_mean": dt_mean, "expected_gap": expected, "ratio": ratio,
-            "factor": GAP_FACTOR, "exceeded": exceeded, "first_step_gap": first, "note": note}
-
-
 def simulation_record(result: SimulationResult, scene: Scene) -> dict[str, Any]:
     """The report's numbers of a simulation, from its result (as its ``summary.json``).
 
@@ -324,7 +268,9 @@ def simulation_record(result: SimulationResult, scene: Scene) -> dict[str, Any]:
     ``time.dt`` the error control reduced (note ``time_dt_reduced``) reports with the
     reduced step, as its summary does. Besides the summary's numbers: ``model`` (the
     summary's), ``time_stepping`` (``dt`` [s], ``accuracy``, ``integrator``) and
-    ``energy_check`` (:func:`energy_check`).
+    ``energy_check`` (the summary's ``energy.check``,
+    :func:`continuum.output.energy_check`: the gap against its expected size at the run's
+    mean step; its note, when exceeded, is among the summary's ``notes``).
     """
     summary = summary_of(scene, result)
     scene = scene_that_ran(scene, result)
@@ -338,8 +284,5 @@ def simulation_record(result: SimulationResult, scene: Scene) -> dict[str, Any]:
     sim.update(model=summary["model"],
                time_stepping={"dt": scene.time.dt, "accuracy": scene.solver.accuracy,
                               "integrator": scene.solver.integrator},
-               energy_check=jsonable(energy_check(
-                   summary["energy"]["balance"], summary["steps"], summary["t_final"],
-                   summary["front"]["velocity"], summary["front"]["width"],
-                   result.stored_energy, result.dissipated, result.kinetic)))
+               energy_check=summary["energy"]["check"])
     return sim

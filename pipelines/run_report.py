@@ -8,6 +8,7 @@ from typing import Any
 
 logger = logging.getLogger(__name__)
 
+
 def format_value(v: Any) -> str:
     """How report.md writes a number (the test reads it back against report.json)."""
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
@@ -132,7 +133,7 @@ def _simulation_markdown(rep: dict[str, Any]) -> list[str]:
                   f"first order in dt, of order {format_value(bal['expected_gap_scale'])} "
                   "here at the largest step (dt velocity / width)"
                   + _mean_step_text(sim.get("energy_check") or {}) + "."]
-    notes = [*sim.get("notes", []), *report_notes(sim)]
+    notes = sim.get("notes", [])  # the energy-balance check's among them when exceeded
     lines += ["", *(f"Note: {n}" for n in notes)] if notes else []
     lines += ["", accuracy_text(sim), "",
               "Front velocity along the probe line:", "", "| x [m] | v [m/s] |", "|---|---|"]
@@ -150,12 +151,6 @@ def _mean_step_text(check: dict[str, Any]) -> str:
     return (f", {format_value(check['expected_gap'])} at the run's mean step "
             f"{format_value(check['dt_mean'])} s (the gap is {format_value(check['ratio'])} "
             "of that)")
-
-
-def report_notes(sim: dict[str, Any]) -> list[str]:
-    """The report's own notes on a simulation record (besides the simulation's)."""
-    check = sim.get("energy_check") or {}
-    return [check["note"]] if check.get("note") else []
 
 
 # -- the chain per cell in report.md --

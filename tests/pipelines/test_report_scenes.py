@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 import tomli_w
 
+from continuum.output import GAP_FACTOR, energy_check
 from pipelines import fit_and_simulate as fas
 from pipelines import run_report as rr
-from pipelines.run_handover import GAP_FACTOR, energy_check
 
 SCENES = [pytest.param(p, marks=pytest.mark.slow) if p.stem in ("or_gate", "timed_comb")
           else p  # 40-65 s each to T_END (unions of many cells); the others 10-15 s
@@ -108,6 +108,13 @@ def test_summary_energy_balance_is_the_history(scene_run):
     assert check["exceeded"] is exceeded
     assert (check["note"] is not None) is exceeded
     assert ("Note: energy balance: the relative gap" in md) is exceeded
+    # summary.json carries the same check, and its note with a code
+    assert summ["energy"]["check"] == check
+    coded = [n for n in summ["notes_coded"] if n["code"] == "energy_gap"]
+    assert bool(coded) is exceeded
+    if exceeded:
+        assert coded[0]["message"] == check["note"] in summ["notes"]
+        assert coded[0]["ratio"] == pytest.approx(abs(gap) / expected, rel=1e-9)
     if expected is not None:
         f = rr.format_value
         assert f"{f(expected)} at the run's mean step {f(dt_mean)} s" in md
@@ -195,3 +202,27 @@ def test_summary_in_memory_is_the_written_one_after_a_reduced_dt(tmp_path):
     assert any(n.code.value == "time_dt_reduced" for n in res.notes_coded)
     assert scene_that_ran(scene, res).time.dt < scene.time.dt
     assert summary_of(scene, res) == json.loads((tmp_path / "summary.json").read_text())
+
+
+def test_summary_json_notes_an_energy_gap_beyond_its_factor(tmp_path, monkeypatch):
+    # with the factor at 0 every measured gap exceeds it: summary.json's notes carry the
+    # check's words under the code energy_gap, with the numbers it quotes
+    import continuum.output as output
+    from continuum.scene import load_scene
+    from continuum.simulate import simulate
+
+    monkeypatch.setattr(output, "GAP_FACTOR", 0.0)
+    scene = load_scene(Path(__file__).resolve().parents[2] / "scenes" / "strip.toml")
+    scene = replace(scene, time=replace(scene.time, t_end=0.03),
+                    output=replace(scene.output, snapshots=()))
+    simulate(scene, tmp_path, progress=False)
+    summ = json.loads((tmp_path / "summary.json").read_text())
+    check = summ["energy"]["check"]
+    assert check["exceeded"] is True
+    assert check["expected_gap"] > 0.0
+    (note,) = [n for n in summ["notes_coded"] if n["code"] == "energy_gap"]
+    assert note["message"] == check["note"]
+    assert note["message"] in summ["notes"]
+    assert note["relative_gap"] == summ["energy"]["balance"]["relative_gap"]
+    assert note["ratio"] == pytest.approx(abs(check["relative_gap"]) / check["expected_gap"],
+                                          rel=1e-12)
