@@ -43,7 +43,10 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-__all__ = ["BARRIER_AT", "FIT_METHODS", "FIT_WEIGHTS", "FitSpec"]
+import numpy as np
+from numpy.typing import ArrayLike
+
+__all__ = ["BARRIER_AT", "FIT_METHODS", "FIT_WEIGHTS", "FitSpec", "check_fit_strains"]
 
 FIT_METHODS = ("auto", "features", "lsq", "exact")
 BARRIER_AT = ("free", "curve")
@@ -152,3 +155,26 @@ class FitSpec:
 
 def _even_int(x: Any, lo: int) -> bool:
     return not isinstance(x, bool) and isinstance(x, int) and x >= lo and x % 2 == 0
+
+
+def check_fit_strains(eps: ArrayLike, where: str = "eps_vol") -> None:
+    """Raise ``ValueError`` unless the strains ``eps`` reach above 0, where a well is fitted.
+
+    The double well is fitted from the closed state (``eps_vol = 0``) to past the open
+    well (``eps_s > 0``); a fit's window ends at ``eps_max > 0`` (given, or from the
+    curve's features, or the largest strain of a monostable curve). A table whose
+    strains are all ``<= 0`` (a cell compressed, or a column of the wrong sign) has no
+    part there: the message names ``where`` (the input) and the range allowed.
+
+    >>> check_fit_strains([-0.3, -0.2, -0.1], "table.csv: eps_vol")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    ValueError: table.csv: eps_vol: every strain is <= 0 (the largest is -0.1); a double ...
+    """
+    e = np.asarray(eps, dtype=float).ravel()
+    if e.size and not np.any(e > 0.0):
+        raise ValueError(
+            f"{where}: every strain is <= 0 (the largest is {float(np.max(e)):g}); a double "
+            "well is fitted on 0 <= eps_vol < 1, from the closed state at 0 to past the open "
+            "well eps_s > 0: give strains above 0 (eps_vol > 0 opens the cell; check the "
+            "column's sign)")

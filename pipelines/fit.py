@@ -37,6 +37,7 @@ import numpy as np
 from core.provenance import Provenance, hash_inputs
 from fitting.fit import CurveFit, FitError, FitSpec, fit
 from fitting.samples import EnvelopeSamples
+from fitting.spec import check_fit_strains
 from pipelines.errors import command
 
 __all__ = ["add_parser", "load_curve_samples", "main", "run"]
@@ -135,7 +136,9 @@ def _table(eps: Any, W: Any, path: Path) -> EnvelopeSamples:
                               f"or inf), the first at row {int(np.flatnonzero(bad)[0])}; "
                               "remove them")
     try:
-        return EnvelopeSamples.from_table(e, w).check_plausible(str(path))
+        samples = EnvelopeSamples.from_table(e, w).check_plausible(str(path))
+        check_fit_strains(samples.eps, f"{path}: eps_vol")
+        return samples
     except ValueError as exc:
         raise CurveInputError(str(exc)) from exc
 

@@ -117,6 +117,30 @@ def test_fit_cli_monostable_and_bad_input(tmp_path):
     assert fit_main([str(tmp_path / "missing.csv"), "--out", str(tmp_path / "x")]) == 2
 
 
+@pytest.mark.parametrize("suffix", [".csv", ".npz"])
+def test_fit_cli_all_negative_strains_name_the_strain_column(tmp_path, capsys, suffix):
+    # a compressed cell (or a column of the wrong sign): no strain above 0, where a well
+    # is fitted; the message names the table's eps_vol and the range allowed, not an
+    # eps_max the user never gave
+    e = np.linspace(-0.3, -0.05, 11)
+    path = tmp_path / f"neg{suffix}"
+    if suffix == ".csv":
+        np.savetxt(path, np.column_stack([e, 1.0e5 * e**2]), delimiter=",", header="eps, W")
+    else:
+        np.savez(path, eps_vol=e, W=1.0e5 * e**2)
+    assert fit_main([str(path), "--out", str(tmp_path / "o")]) == 2
+    msg = " ".join(capsys.readouterr().err.split())
+    assert f"{path}: eps_vol: every strain is <= 0 (the largest is -0.05)" in msg
+    assert "0 <= eps_vol < 1" in msg
+    assert "eps_max" not in msg
+    assert not (tmp_path / "o" / "double_well.json").exists()
+    # one strain above 0 is enough to get past the check (to the fit's own rules)
+    e2 = np.append(e, [0.0, 0.1, 0.2, 0.3])
+    np.savez(tmp_path / "ok.npz", eps_vol=e2, W=1.0e5 * e2**2)
+    fit_main([str(tmp_path / "ok.npz"), "--out", str(tmp_path / "o2")])
+    assert "every strain is <= 0" not in capsys.readouterr().err
+
+
 CONFIG = """
 schema = 1
 name = "tiny"
