@@ -75,6 +75,7 @@ from core.provenance import samm_version
 __all__ = [
     "MeshState",
     "RunStatus",
+    "SimulationInterrupted",
     "SimulationResult",
     "SimulationStatus",
     "initial_displacement",
@@ -136,6 +137,18 @@ class RunStatus:
                 f"followed by ': message'), got {text!r}"
             ) from None
 
+
+
+class SimulationInterrupted(KeyboardInterrupt):
+    """Ctrl-C (or SIGTERM under ``samm``) in the time loop, after the history so far.
+
+    ``result`` is the :class:`SimulationResult` of the steps taken (status
+    ``"interrupted: ..."``), for a caller that reports it.
+    """
+
+    def __init__(self, message: str, result: SimulationResult) -> None:
+        super().__init__(message)
+        self.result = result
 
 
 @dataclass
@@ -537,7 +550,8 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     the step, the time and the residual); everything computed so far is returned and
     written. Ctrl-C (or SIGTERM under the ``samm`` command) during the time loop ends the
     run as ``"interrupted: ..."``: the history so far is written (``summary.json``,
-    ``history.npz``, the plots), then :class:`KeyboardInterrupt` is raised again. A
+    ``history.npz``, the plots), then :class:`SimulationInterrupted` (a
+    :class:`KeyboardInterrupt` that holds the result so far) is raised. A
     ``time.dt`` too coarse for the error control
     (:class:`continuum.clock.CoarseTimeStep`) is reduced, at most
     :data:`continuum.clock.DT_REDUCTIONS` times: the run restarts with it, and a note
@@ -565,8 +579,9 @@ def simulate(scene: Scene, out_dir: str | Path | None = None, progress: bool = T
     run.notes += reduced
     result = _finish(scene, run, ended, t_start, out)
     if result.outcome.code is SimulationStatus.INTERRUPTED:
-        raise KeyboardInterrupt(f"simulation interrupted {result.outcome.message}; the "
-                                "history so far is written")
+        raise SimulationInterrupted(
+            f"simulation interrupted {result.outcome.message}; the history so far is "
+            + ("written" if out is not None else "in the result (no out_dir given)"), result)
     return result
 
 

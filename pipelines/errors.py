@@ -315,7 +315,10 @@ def command(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Name
 
 def _kept(args: argparse.Namespace, exc: KeyboardInterrupt) -> str:
     """What an interrupted command kept: its own message, else :data:`INTERRUPT_KEPT`."""
-    if isinstance(exc, Interrupted) or (type(exc) is KeyboardInterrupt and str(exc)):
+    from continuum.simulate import SimulationInterrupted  # the simulation says what it kept
+
+    said = type(exc) is KeyboardInterrupt or isinstance(exc, SimulationInterrupted)
+    if isinstance(exc, Interrupted) or (said and str(exc)):
         return _one_line(exc)  # the command (or the simulation) says what it wrote
     name = str(getattr(args, "command", "") or "")
     return INTERRUPT_KEPT.get(name, "results finished before the interrupt are kept")

@@ -82,11 +82,11 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from cellfea.handover import HandoverRecord
-from cellfea.job import CellJob, run_cell
+from cellfea.job import CellJob, CellRunInterrupted, run_cell
 from cellfea.meshspec import MeshSpec
 from continuum.output import quantity
 from continuum.scene import Scene, SceneError
-from continuum.simulate import RunStatus, simulate
+from continuum.simulate import RunStatus, SimulationInterrupted, simulate
 from core.jsonio import jsonable, write_json
 from core.provenance import Provenance, samm_version
 from fitting import DoubleWell
@@ -171,21 +171,23 @@ def _fea_point(params: dict[str, Any]) -> dict[str, Any]:
                         CellCache(params["cache"], params["version"]))
 
 
-def _precompute_fea(todo: dict[str, CellJob], cache: CellCache, jobs: int) -> set[Path]:
-    """Solve the uncached cells (name -> job), ``jobs`` at a time; the entries written now.
+def _precompute_fea(todo: dict[str, CellJob], cache: CellCache, jobs: int,
+                    done: set[Path]) -> None:
+    """Solve the uncached cells (name -> job), ``jobs`` at a time, into the cache.
 
-    One cell, or ``jobs = 1``, runs in this process. A cell that fails in a worker is
-    left to :func:`run_fea`, which solves it again here so that its error surfaces. Each
-    finished cell is logged by name with the count done and an estimate of the time left
-    (the finished cells' mean wall time over the cells still to run, per process).
+    Each entry written is added to ``done`` as its cell finishes (an interrupt leaves
+    ``done`` holding the finished ones). One cell, or ``jobs = 1``, runs in this process.
+    A cell that fails in a worker is left to :func:`run_fea`, which solves it again here
+    so that its error surfaces. Each finished cell is logged by name with the count done
+    and an estimate of the time left (the finished cells' mean wall time over the cells
+    still to run, per process).
     """
     if len(todo) < 2 or jobs < 2:
-        return set()
+        return
     names, jobs_todo = list(todo), list(todo.values())
     ex = LocalExecutor(workers=min(jobs, len(jobs_todo)))
     logger.info("cell FEA: %d cells (%s) in %d processes; each logs when it finishes",
                 len(jobs_todo), ", ".join(names), ex.workers)
-    done: set[Path] = set()
     items = [{"job": job.to_dict(), "cache": str(cache.root), "version": cache.version}
              for job in jobs_todo]
     t0, n_done = time.perf_counter(), 0
@@ -201,7 +203,6 @@ def _precompute_fea(todo: dict[str, CellJob], cache: CellCache, jobs: int) -> se
                         rec.result["wall_s"], n_done, len(jobs_todo), eta)
         else:
             logger.warning("cell FEA %s failed in a worker: %s", names[k], rec.error)
-    return done
 
 
 def run_fea(job: CellJob, cell_dir: Path, cache: CellCache,
@@ -360,88 +361,194 @@ def plot_cell_curves(path: Path, cells: list[CellResult]) -> None:
     fig.savefig(path, dpi=120)
 
 
-def _compute_cells(pipeline: Pipeline, out: Path, cache: CellCache, smoke: bool, jobs: int
-                   ) -> tuple[list[CellResult], dict[str, Any]]:
-    """Every cell, the uncached FEAs first (``jobs`` processes); and the FEA record."""
+@dataclasses.dataclass
+class CellsSoFar:
+    """What :func:`_compute_cells` has finished: the report of an interrupted run reads it.
+
+    ``jobs``: the FEA cells' jobs (name -> job); ``fresh``: cache entries computed in this
+    run; ``done``: the cells computed (or read) and fitted, in order; ``interrupted``: the
+    FEA interrupted in this process, ``{"name", "points", "eps_reached", "eps_max"}``.
+    """
+
+    jobs: dict[str, CellJob] = dataclasses.field(default_factory=dict)
+    fresh: set[Path] = dataclasses.field(default_factory=set)
+    done: list[CellResult] = dataclasses.field(default_factory=list)
+    interrupted: dict[str, Any] | None = None
+
+    def missing(self, pipeline: Pipeline, cache: CellCache) -> list[dict[str, Any]]:
+        """The cells not finished, with their source.
+
+        For FEA cells also whether the cache holds their curve (a rerun takes it from
+        there), and for the one interrupted in this process how far it got.
+        """
+        finished = {c.name for c in self.done}
+        rows = []
+        for c in pipeline.cells:
+            if c.name in finished:
+                continue
+            row: dict[str, Any] = {"name": c.name, "source": c.source.value}
+            job = self.jobs.get(c.name)
+            if job is not None:
+                row["fea_in_cache"] = cache.get(job) is not None
+            if self.interrupted is not None and self.interrupted["name"] == c.name:
+                row["fea_interrupted"] = {k: v for k, v in self.interrupted.items()
+                                          if k != "name"}
+            rows.append(row)
+        return rows
+
+
+def _compute_cells(pipeline: Pipeline, out: Path, cache: CellCache, smoke: bool, jobs: int,
+                   so_far: CellsSoFar) -> tuple[list[CellResult], dict[str, Any]]:
+    """Every cell, the uncached FEAs first (``jobs`` processes); and the FEA record.
+
+    ``so_far`` is filled as the cells finish (:class:`CellsSoFar`).
+    """
     fea_jobs = {c.name: fea_job(c, smoke) for c in pipeline.cells
                 if c.source is CellSource.GEOMETRY}  # all checked before any FEA
     for name, job in fea_jobs.items():  # and none too large to mesh
         check_cell_job_cost(job, f"cells.{name}")
+    so_far.jobs = fea_jobs
     todo: dict[str, CellJob] = {}
     for name, job in fea_jobs.items():  # one per distinct cache entry, by its first name
         if cache.get(job) is None and all(cache.path(job) != cache.path(j)
                                           for j in todo.values()):
             todo[name] = job
     t_fea = time.perf_counter()
-    fresh = _precompute_fea(todo, cache, jobs)
-    fea = {"jobs": jobs, "computed": len(todo), "in_parallel": len(fresh),
+    _precompute_fea(todo, cache, jobs, so_far.fresh)
+    fea = {"jobs": jobs, "computed": len(todo), "in_parallel": len(so_far.fresh),
            "wall_s": time.perf_counter() - t_fea}
-    cells = [_cell(c, pipeline.base, out, cache, fea_jobs.get(c.name), fresh)
-             for c in pipeline.cells]
-    return cells, fea
+    for c in pipeline.cells:
+        try:
+            so_far.done.append(_cell(c, pipeline.base, out, cache, fea_jobs.get(c.name),
+                                     so_far.fresh))
+        except CellRunInterrupted as exc:  # keep the curve so far beside the report
+            run = exc.run
+            eps = np.asarray(run.curve.eps_vol)
+            so_far.interrupted = {
+                "name": c.name, "points": int(run.curve.n),
+                "eps_reached": float(eps.max()) if eps.size else None,
+                "eps_max": run.job.sweep.eps_max,
+                "curve_so_far": f"cells/{c.name}/curve_so_far" if run.curve.n else None}
+            if run.curve.n:
+                run.curve.save(out / "cells" / c.name / "curve_so_far")
+            raise
+    return so_far.done, fea
+
+
+class _SimulationInterrupted(KeyboardInterrupt):
+    """An interrupted simulation's result with the scene it ran (for the report)."""
+
+    def __init__(self, exc: SimulationInterrupted, scene: Scene) -> None:
+        super().__init__(str(exc))
+        self.result, self.scene = exc.result, scene
+
+
+#: an interrupted simulation's status in the report when it returned no result (the
+#: interrupt came before its time loop or while it wrote its files)
+NO_RESULT = "interrupted (no result: outside the time loop)"
 
 
 def _simulate(scene: Scene, out: Path, name: str) -> dict[str, Any]:
     """Write ``scene_NAME.toml``, simulate into ``simulation_NAME/``; the run's record."""
     (out / f"scene{name}.toml").write_text(scene.dumps())
-    res = simulate(scene, out / f"simulation{name}", progress=False)
+    try:
+        res = simulate(scene, out / f"simulation{name}", progress=False)
+    except SimulationInterrupted as exc:
+        raise _SimulationInterrupted(exc, scene) from exc
     return simulation_record(res, scene)
+
+
+def _files(out: Path) -> list[str]:
+    """The files of the report folder (the cache left out), with those written last."""
+    files = [str(p.relative_to(out)) for p in out.rglob("*")
+             if p.is_file() and "cache" not in p.relative_to(out).parts]
+    return sorted({*files, "report.json", "report.md", "run.json"})
+
+
+def _write_report(out: Path, rep: dict[str, Any], path: Path, smoke: bool, cache: Path
+                  ) -> None:
+    """``report.json``, ``report.md`` and ``run.json`` of a run (complete or not)."""
+    write_json(out / "report.json", rep)
+    (out / "report.md").write_text(markdown_report(rep))
+    write_json(out / "run.json", {"provenance": Provenance(settings={
+        "command": "samm run", "pipeline": str(path), "smoke": smoke,
+        "cache": str(cache)}).to_dict(), "argv": sys.argv[1:],
+        "complete": rep["complete"]})
 
 
 def run_pipeline(path: Path, out: Path, cache: Path | None = None, smoke: bool = False,
                  jobs: int = 2) -> dict[str, Any]:
     """Run a pipeline file; returns the report (also written to ``out/report.json``).
 
-    ``jobs``: processes for the uncached cell FEAs (they run before the fits).
+    ``jobs``: processes for the uncached cell FEAs (they run before the fits). An
+    interrupt (Ctrl-C, SIGTERM under ``samm``) writes the report so far (``complete:
+    false``, ``interrupted: true``; in the cell FEAs: the cells finished and those
+    missing; in the simulation: the cells and the history so far) and raises
+    :class:`pipelines.errors.Interrupted` saying what was kept.
     """
     t0 = time.perf_counter()
     pipeline = load_pipeline(path)
     out.mkdir(parents=True, exist_ok=True)
     cache = cache if cache is not None else out / "cache"
-    cells, fea = _compute_cells(pipeline, out, CellCache(cache), smoke, jobs)
+    head = {"schema": 1, "name": pipeline.name, "version": samm_version(),
+            "created": Provenance().created, "pipeline": str(path), "smoke": smoke}
+    so_far = CellsSoFar()
+    cell_cache = CellCache(cache)
+    try:
+        cells, fea = _compute_cells(pipeline, out, cell_cache, smoke, jobs, so_far)
+    except KeyboardInterrupt as exc:  # keep the cells finished, name those missing
+        missing = so_far.missing(pipeline, cell_cache)
+        rep = jsonable({
+            **head, "scene": None, "complete": False, "interrupted": True,
+            "interrupted_in": "cell FEA", "cells": [c.record for c in so_far.done],
+            "cells_missing": missing, "design_cells": pipeline.design_cells,
+            "simulation": {"status": "not run (interrupted in the cell FEAs)"},
+            "files": _files(out), "wall_s": time.perf_counter() - t0})
+        _write_report(out, rep, path, smoke, cache)
+        cached = [m["name"] for m in missing if m.get("fea_in_cache")]
+        raise Interrupted(
+            f"samm run interrupted in the cell FEAs: {out / 'report.md'} and report.json "
+            f"(complete: false) hold the {len(so_far.done)} cell(s) finished and the "
+            f"{len(missing)} missing ({', '.join(m['name'] for m in missing)})"
+            + (f"; the cell cache holds the FEA of {', '.join(cached)}" if cached else "")
+            + "; a rerun takes every finished cell FEA from the cache") from exc
     by_name = {c.name: c for c in cells}
     plot_wells(out / "chi.png", [{"name": c.name, "well": c.well} for c in cells])
     plot_cell_curves(out / "cells.png", cells)
     scene, handover = build_scene(pipeline, by_name, smoke)
+    head.update(scene=scene.name, cells=[c.record for c in cells],
+                design_cells=pipeline.design_cells, fea_parallel=fea)
+    scene_handover: dict[str, Any] = handover.to_dict()
+    sim: dict[str, Any] = {"status": NO_RESULT}
     try:
         sim = _simulate(scene, out, "")
+        if pipeline.handover.compare_mu:  # the same scene with the other state's mu
+            other = pipeline.handover.mu.other
+            scene2, handover2 = with_mu_state(scene, pipeline, by_name, handover, other)
+            scene_handover["compare"] = {**handover2.to_dict(), "simulation": {
+                "status": NO_RESULT}}
+            scene_handover["compare"]["simulation"] = _simulate(scene2, out, f"_{other.value}")
     except KeyboardInterrupt as exc:  # keep what is done: the cells and the partial history
-        rep = jsonable({
-            "schema": 1, "name": pipeline.name, "version": samm_version(),
-            "created": Provenance().created, "pipeline": str(path), "scene": scene.name,
-            "smoke": smoke, "complete": False, "interrupted": True,
-            "cells": [c.record for c in cells], "design_cells": pipeline.design_cells,
-            "simulation": {"status": "interrupted",
-                           "summary": "simulation/summary.json (history so far)"},
-            "scene_handover": handover.to_dict(), "fea_parallel": fea,
-            "wall_s": time.perf_counter() - t0})
-        write_json(out / "report.json", rep)
-        raise Interrupted(f"samm run interrupted in the simulation: {out / 'report.json'} holds "
-                          f"the cells' fits and hand-over (complete: false), "
+        part = (simulation_record(exc.result, exc.scene)
+                if isinstance(exc, _SimulationInterrupted) else None)
+        if part is not None and "compare" in scene_handover:
+            scene_handover["compare"]["simulation"] = part
+        elif part is not None:
+            sim = part
+        rep = jsonable({**head, "complete": False, "interrupted": True,
+                        "interrupted_in": "simulation", "simulation": sim,
+                        "scene_handover": scene_handover, "files": _files(out),
+                        "wall_s": time.perf_counter() - t0})
+        _write_report(out, rep, path, smoke, cache)
+        raise Interrupted(f"samm run interrupted in the simulation: {out / 'report.md'} and "
+                          "report.json (complete: false) hold the cells' fits, the hand-over "
+                          "and the simulation so far, "
                           f"{out / 'simulation'} the history so far, and the cell cache every "
                           f"finished cell FEA") from exc
-    scene_handover = handover.to_dict()
-    if pipeline.handover.compare_mu:  # the same scene with the other state's mu
-        other = pipeline.handover.mu.other
-        scene2, handover2 = with_mu_state(scene, pipeline, by_name, handover, other)
-        scene_handover["compare"] = {**handover2.to_dict(),
-                                     "simulation": _simulate(scene2, out, f"_{other.value}")}
-    files = sorted(str(p.relative_to(out)) for p in out.rglob("*")
-                   if p.is_file() and "cache" not in p.relative_to(out).parts)
-    files += ["report.json", "report.md", "run.json"]
-    rep = jsonable({
-        "schema": 1, "name": pipeline.name, "version": samm_version(),
-        "created": Provenance().created, "pipeline": str(path), "scene": scene.name,
-        "smoke": smoke, "cells": [c.record for c in cells],
-        "design_cells": pipeline.design_cells, "simulation": sim,
-        "scene_handover": scene_handover, "files": sorted(set(files)), "fea_parallel": fea,
-        "wall_s": time.perf_counter() - t0,
-    })
-    write_json(out / "report.json", rep)
-    (out / "report.md").write_text(markdown_report(rep))
-    write_json(out / "run.json", {"provenance": Provenance(settings={
-        "command": "samm run", "pipeline": str(path), "smoke": smoke,
-        "cache": str(cache)}).to_dict(), "argv": sys.argv[1:]})
+    rep = jsonable({**head, "complete": True, "interrupted": False, "simulation": sim,
+                    "scene_handover": scene_handover, "files": _files(out),
+                    "wall_s": time.perf_counter() - t0})
+    _write_report(out, rep, path, smoke, cache)
     logger.info("samm run %s: %s, v = %s, %s; report in %s", rep["name"], sim["status"],
                 quantity(sim["velocity"], "m/s"), quantity(rep["wall_s"], "s", 3),
                 out / "report.md")

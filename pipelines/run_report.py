@@ -53,7 +53,10 @@ def fit_text(spec: dict[str, Any], chosen: str | None = None) -> str:
 def _fea_line(rep: dict[str, Any]) -> str:
     n_fea = sum(c["source"] == "fea" for c in rep["cells"])
     n_cached = sum(bool(c.get("cached")) for c in rep["cells"] if c["source"] == "fea")
-    par = rep["fea_parallel"]
+    par = rep.get("fea_parallel")
+    if par is None:  # interrupted before every cell was computed
+        return (f"Cell FEA: {n_fea} cells finished ({n_cached} from the cache) before the "
+                "interrupt.")
     where = (f" in {par['jobs']} processes ({format_value(par['wall_s'])} s wall)"
              if par["in_parallel"] else "")
     return (f"Cell FEA: {n_fea} cells, {n_cached} from the cache, {par['computed']} "
@@ -68,6 +71,7 @@ def markdown_report(rep: dict[str, Any]) -> str:
              *(["**Smoke run** (`--smoke`): tiny P1 cell meshes and a coarse scene; the "
                 "numbers check the plumbing and are not converged.", ""]
                if rep.get("smoke") else [])]
+    lines += _interrupted_markdown(rep)
     lines += _cells_markdown(rep)
     lines += _link(rep, "chi.png", "fitted wells") + _link(rep, "cells.png", "cell curves")
     lines += [""]
@@ -76,6 +80,33 @@ def markdown_report(rep: dict[str, Any]) -> str:
     lines += ["", "## Files", ""]
     lines += [f"- `{f}`" for f in rep["files"]]
     return "\n".join(lines) + "\n"
+
+
+def _interrupted_markdown(rep: dict[str, Any]) -> list[str]:
+    """An interrupted run's account: where it stopped, which cells are missing."""
+    if rep.get("complete", True):
+        return []
+    lines = [f"**Interrupted** in the {rep.get('interrupted_in', 'run')} (complete: false): "
+             "this report holds what was finished.", ""]
+    missing = rep.get("cells_missing") or []
+    if missing:
+        lines += [f"Cells missing ({len(missing)}; a rerun takes every finished cell FEA "
+                  "from the cache):", ""]
+        for m in missing:
+            more = []
+            if "fea_in_cache" in m:
+                more.append("its FEA is in the cache" if m["fea_in_cache"]
+                            else "its FEA is not in the cache")
+            part = m.get("fea_interrupted")
+            if part:
+                more.append(f"its FEA was interrupted after {part['points']} points, eps "
+                            f"{format_value(part['eps_reached'])} of "
+                            f"{format_value(part['eps_max'])}"
+                            + (f" (`{part['curve_so_far']}`)" if part["points"] else ""))
+            lines.append(f"- {m['name']} ({m['source']}" + "".join(f"; {x}" for x in more)
+                         + ")")
+        lines.append("")
+    return lines
 
 
 def _link(rep: dict[str, Any], path: str, what: str) -> list[str]:
@@ -120,6 +151,8 @@ def _cells_markdown(rep: dict[str, Any]) -> list[str]:
 def _simulation_markdown(rep: dict[str, Any]) -> list[str]:
     """The simulation's numbers, energy balance, notes, accuracy and plots."""
     sim = rep["simulation"]
+    if "velocity_profile" not in sim:  # interrupted before the simulation had a result
+        return ["## Simulation", "", f"Status: {sim['status']}."]
     lines = ["## Simulation", "", f"Scene `{rep['scene']}` (scene.toml); designs from cells: "
              + ", ".join(f"{k} <- {v}" for k, v in rep["design_cells"].items()) + ".", "",
              "| quantity | value | unit |", "|---|---|---|"]

@@ -108,3 +108,93 @@ def test_samm_simulate_interrupted_writes_its_history(tmp_path, sig):
     assert (out / "history.npz").is_file()
     with np.load(out / "history.npz") as h:
         assert h["t"].size >= 2  # steps were taken and kept
+
+
+_RUN_PIPELINE = """schema = 1
+[[cells]]
+name = "paper"
+quartic = [585000.0, -3677630.0, 6041910.0]
+[[cells]]
+name = "fea"
+geometry = {}
+eps_max = 0.34
+backward = false
+[scene]
+schema = 1
+name = "strip"
+[scene.geometry]
+kind = "rectangle"
+length = 3.0
+width = 0.3
+mesh_size = 0.075
+[scene.designs.paper]
+cell = "paper"
+[scene.material]
+design = "paper"
+mu = 1.0e6
+beta = 200.0
+[scene.impact]
+x_max = 0.3
+[scene.time]
+dt = 1.0e-3
+t_end = 1.0
+"""
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_samm_run_interrupted_in_a_cell_fea_writes_its_partial_report(tmp_path, sig):
+    # a quartic cell (finished at once) and one FEA cell, interrupted in its solve (in
+    # this process: a single uncached FEA does not go to a pool)
+    p = tmp_path / "p.toml"
+    p.write_text(_RUN_PIPELINE)
+    out = tmp_path / "run"
+    rc, log = _run_until(["run", str(p), "--out", str(out), "--smoke"], "step 3 branch 0",
+                         sig)
+    assert rc == 130, log
+    assert "Traceback" not in log
+    assert "interrupted: samm run interrupted in the cell FEAs" in log
+    assert "1 cell(s) finished and the 1 missing (fea)" in log
+    rep = json.loads((out / "report.json").read_text())
+    assert (rep["complete"], rep["interrupted"], rep["interrupted_in"]) == (
+        False, True, "cell FEA")
+    assert [c["name"] for c in rep["cells"]] == ["paper"]
+    (miss,) = rep["cells_missing"]
+    assert (miss["name"], miss["source"], miss["fea_in_cache"]) == ("fea", "geometry", False)
+    part = miss["fea_interrupted"]
+    assert part["points"] >= 4  # the rest state and the three logged steps
+    assert 0.0 < part["eps_reached"] < part["eps_max"] == 0.34
+    curve = EnergyCurve.load(out / part["curve_so_far"])
+    assert curve.n == part["points"]
+    assert float(curve.eps_vol.max()) == pytest.approx(part["eps_reached"], rel=1e-12)
+    md = (out / "report.md").read_text()
+    assert "**Interrupted** in the cell FEA (complete: false)" in md
+    assert (f"- fea (geometry; its FEA is not in the cache; its FEA was interrupted after "
+            f"{part['points']} points") in md
+    assert json.loads((out / "run.json").read_text())["complete"] is False
+
+
+def test_samm_run_interrupted_in_the_simulation_writes_its_report(tmp_path):
+    p = tmp_path / "p.toml"
+    # no FEA; 10 000 steps of about 1 ms each: the signal, sent once the tenth of them
+    # is logged, arrives in the time loop
+    p.write_text(_RUN_PIPELINE.replace('geometry = {}', 'quartic = [585000.0, -3677630.0, '
+                                       '6041910.0]').replace("eps_max = 0.34\nbackward = "
+                                                             "false\n", "")
+                 .replace("dt = 1.0e-3", "dt = 1.0e-4"))
+    out = tmp_path / "run"
+    rc, log = _run_until(["run", str(p), "--out", str(out)], "step 1000/10000",
+                         signal.SIGINT)
+    assert rc == 130, log
+    assert "Traceback" not in log
+    assert "interrupted: samm run interrupted in the simulation" in log
+    rep = json.loads((out / "report.json").read_text())
+    assert (rep["complete"], rep["interrupted"], rep["interrupted_in"]) == (
+        False, True, "simulation")
+    sim = rep["simulation"]
+    assert sim["status"].startswith("interrupted: at step"), sim["status"]
+    summary = json.loads((out / "simulation" / "summary.json").read_text())
+    assert (sim["steps"], sim["t_final"]) == (summary["steps"], summary["t_final"])
+    assert sim["steps"] >= 1
+    md = (out / "report.md").read_text()
+    assert "**Interrupted** in the simulation (complete: false)" in md
+    assert f"| steps | {sim['steps']} |" in md

@@ -488,6 +488,84 @@ def test_an_interrupt_in_the_simulation_keeps_the_cells_report(tmp_path, monkeyp
     rep = json.loads((out / "report.json").read_text())
     assert rep["complete"] is False
     assert rep["interrupted"] is True
-    assert rep["simulation"]["status"] == "interrupted"
+    assert rep["interrupted_in"] == "simulation"
+    assert rep["simulation"]["status"] == fas.NO_RESULT
     assert [c["name"] for c in rep["cells"]] == ["paper", "kinked"]
     assert rep["cells"][1]["fit_chosen"].startswith("exact_deg")
+    md = (out / "report.md").read_text()
+    assert "**Interrupted** in the simulation (complete: false)" in md
+    assert "| kinked |" in md  # the cells' table
+    assert f"Status: {fas.NO_RESULT}." in md
+    assert json.loads((out / "run.json").read_text())["complete"] is False
+
+
+def test_an_interrupt_in_the_time_loop_reports_the_history_so_far(tmp_path, monkeypatch):
+    """Ctrl-C after some steps: report.md and report.json carry the simulation so far."""
+    from continuum import simulate as sim_mod
+    from pipelines.errors import Interrupted
+
+    real = sim_mod._march
+    calls = []
+
+    def march(scene, run, state, progress):  # interrupt the clock's fourth step
+        step = run.clock.step
+
+        def interrupted_step(k):
+            if k == 4:
+                raise KeyboardInterrupt
+            calls.append(k)
+            return step(k)
+
+        run.clock.step = interrupted_step
+        return real(scene, run, state, progress)
+
+    monkeypatch.setattr(sim_mod, "_march", march)
+    out = tmp_path / "out"
+    with pytest.raises(Interrupted, match="interrupted in the simulation"):
+        fas.run_pipeline(_no_fea_pipeline(tmp_path), out)
+    assert calls == [1, 2, 3]
+    rep = json.loads((out / "report.json").read_text())
+    assert (rep["complete"], rep["interrupted"]) == (False, True)
+    sim = rep["simulation"]
+    assert sim["status"].startswith("interrupted: at step 4"), sim["status"]
+    assert sim["steps"] == 3
+    summ = json.loads((out / "simulation" / "summary.json").read_text())
+    assert sim["t_final"] == summ["t_final"] > 0.0
+    assert summ["status"] == sim["status"]
+    md = (out / "report.md").read_text()
+    assert "**Interrupted** in the simulation" in md
+    assert f"| steps | {sim['steps']} |" in md
+    assert f"| status | {sim['status']} |" in md
+
+
+def test_an_interrupt_in_the_cells_reports_those_finished_and_missing(tmp_path, monkeypatch):
+    """Ctrl-C while the second cell is computed: the first in the report, the second missing."""
+    from pipelines.errors import Interrupted
+
+    real = fas._cell
+
+    def cell(c, *a, **k):
+        if c.name == "kinked":
+            raise KeyboardInterrupt
+        return real(c, *a, **k)
+
+    monkeypatch.setattr(fas, "_cell", cell)
+    out = tmp_path / "out"
+    with pytest.raises(Interrupted, match=r"interrupted in the cell FEAs: .*1 cell\(s\) "
+                                          r"finished and the 1 missing \(kinked\)"):
+        fas.run_pipeline(_no_fea_pipeline(tmp_path), out)
+    rep = json.loads((out / "report.json").read_text())
+    assert (rep["complete"], rep["interrupted"], rep["interrupted_in"]) == (
+        False, True, "cell FEA")
+    assert [c["name"] for c in rep["cells"]] == ["paper"]
+    assert rep["cells_missing"] == [{"name": "kinked", "source": "curve"}]
+    assert not (out / "simulation").exists()
+    md = (out / "report.md").read_text()
+    assert "**Interrupted** in the cell FEA (complete: false)" in md
+    assert "- kinked (curve)" in md
+    assert "| paper |" in md
+    listed = re.findall(r"^- `([^`]+)`$", md, re.M)
+    assert listed == rep["files"]
+    assert {"report.json", "report.md", "run.json", "cells/paper/cell.json"} <= set(listed)
+    for f in listed:
+        assert (out / f).is_file(), f
