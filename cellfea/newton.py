@@ -1,7 +1,8 @@
 r"""One Newton solve of the cell at fixed strain, with its plug-ins.
 
 :func:`newton` minimises :math:`\Pi(\mathbf q, \varepsilon)` over the reduced fluctuation
-``q`` by modified Newton. Three steps are arguments, each with the default the path uses:
+``q`` by modified Newton, the loop of :func:`core.minimise.minimise` with the cell's
+plug-ins. Three of them are arguments, each with the default the path uses:
 
 - the **PD modification** (``factorise``, default :func:`factor_pd`): an indefinite
   tangent (negative pivots of a symmetric factorisation, Sylvester's law of inertia) is
@@ -25,7 +26,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -34,6 +35,7 @@ from numpy.typing import NDArray
 
 from cellfea.options import CellSolveError
 from core.ldl import SUPERLU_SYMMETRIC_NARROW, Factor, KeptPatternLDL
+from core.minimise import Direction, LazyDirection, MinimiseFailure, minimise
 
 if TYPE_CHECKING:
     from cellfea.problem import CellProblem, Evaluation
@@ -199,39 +201,155 @@ class NewtonResult:
     lu_K: Any = None  # factor of the unshifted tangent when indefinite (for the saddle escape)
 
 
-@dataclass
-class _Iterate:
-    """The running state of one :func:`newton` (internal, changed in place)."""
+class _CellNewton:
+    """The plug-ins of one :func:`newton` solve for :func:`core.minimise.minimise`.
 
-    q: NDArray
-    ev: Evaluation
-    rn: float
-    n_ls: int = 0
-    n_neg_seen: int = 0
-    decrements: list[float] = field(default_factory=list)
-    small_steps: int = 0
-    last_was_curvature: bool = False
-    fac_full: Factorisation | None = None  # factor of the last full step's PD tangent
+    It keeps what the cell's Newton counts and remembers between iterations: line-search
+    evaluations, the most negative pivots seen, the decrements, the factor of the last
+    full step (a converged step is tested with it before refactoring) and the factor at
+    the solution.
+    """
 
-    def fail(self, iters: int, residual: float, message: str) -> NewtonResult:
-        return NewtonResult(
-            self.q, self.ev, iters, self.n_ls, self.n_neg_seen, residual, False, message
+    def __init__(
+        self,
+        problem: CellProblem,
+        eps: float,
+        factorise: FactoriseFn,
+        line_search: LineSearchFn,
+        test: DecrementTest,
+        Pi_abort: float | None,
+    ) -> None:
+        self.problem = problem
+        self.eps = eps
+        self._factorise = factorise
+        self._line_search = line_search
+        self.test = test
+        self.Pi_abort = Pi_abort
+        self.n_ls = 0
+        self.n_neg_seen = 0
+        self.decrements: list[float] = []
+        self.small_steps = 0
+        self.last_was_curvature = False
+        self.fac_full: Factorisation | None = None  # factor of the last full step's PD tangent
+        self.solution: Factorisation | None = None  # the factor at the converged state
+
+    def evaluate(self, q: NDArray) -> Evaluation:
+        """The cell's state at ``q`` and the fixed strain."""
+        return self.problem.evaluate(q, self.eps)
+
+    def converged(self, ev: Evaluation, direction: LazyDirection, k: int) -> bool:
+        """Residual and decrement test (:class:`DecrementTest`); every iterate is factored.
+
+        After a full Newton step from a positive definite tangent, convergence is tested
+        with that factor before refactoring: the states differ by the last (tiny) update,
+        and a converged step saves one factorisation. The decrement stops falling at the
+        round-off floor of an ill-conditioned tangent (``stalled``), which counts as
+        converged too.
+        """
+        rn = float(np.linalg.norm(ev.r))
+        if not np.isfinite(rn):
+            raise MinimiseFailure("non-finite residual")
+        test, timing = self.test, self.problem.timing
+        if test.residual_ok(rn) and self.fac_full is not None:
+            t0 = time.perf_counter()
+            gd = -float(ev.r @ self.fac_full.lu.solve(ev.r))
+            timing["linear_solve_s"] += time.perf_counter() - t0
+            if test.decrement_ok(gd, ev.Pi):
+                self.solution = self.fac_full
+                return True
+        self.fac_full = None
+        d = direction()
+        dec = self.decrements
+        stalled = len(dec) > 3 and min(dec[-3:]) >= 0.5 * dec[-4]
+        if test.residual_ok(rn) and (test.decrement_ok(d.slope, ev.Pi) or stalled):
+            self.solution = d.info
+            return True
+        return False
+
+    def factorise(self, ev: Evaluation, k: int) -> Direction:
+        """The Newton step of the PD-modified tangent, ``info`` its :class:`Factorisation`."""
+        t0 = time.perf_counter()
+        try:
+            fac = self._factorise(ev, self.problem.factor)
+            d = -fac.lu.solve(ev.r)  # a checked solve: its SuperLU fallback may find K singular
+        except (RuntimeError, np.linalg.LinAlgError) as exc:
+            raise MinimiseFailure(str(exc)) from exc
+        self.problem.timing["linear_solve_s"] += time.perf_counter() - t0
+        gd = float(ev.r @ d)
+        self.decrements.append(abs(gd))
+        return Direction(d, gd, fac)
+
+    def escape(
+        self, q: NDArray, ev: Evaluation, d: Direction, k: int
+    ) -> tuple[NDArray, Evaluation] | None:
+        """At an indefinite tangent, first move along negative curvature (not twice running).
+
+        The shifted Newton step crawls along the unstable mode, so the iterate first moves
+        along a direction of negative curvature as far as the energy keeps falling.
+        """
+        fac: Factorisation = d.info
+        self.n_neg_seen = max(self.n_neg_seen, fac.n_neg)
+        if fac.n_neg > 0 and not self.last_was_curvature:
+            q_nc = curvature_step(self.problem, q, ev, self.eps, fac.lu_K)
+            if q_nc is not None:
+                ev_nc = self.problem.evaluate(q_nc, self.eps)
+                logger.debug(
+                    "newton eps=%.6g iter %d negative-curvature step, |r|=%.3e",
+                    self.eps,
+                    k + 1,
+                    float(np.linalg.norm(ev_nc.r)),
+                )
+                self.last_was_curvature = True
+                return q_nc, ev_nc
+        self.last_was_curvature = False
+        return None
+
+    def descend(
+        self, q: NDArray, ev: Evaluation, d: Direction, k: int
+    ) -> tuple[NDArray, Evaluation] | None:
+        """Line search along ``d`` (steepest descent if ``d`` is not downhill).
+
+        ``None`` when the line search finds no lower energy at a converged residual (the
+        energy cannot resolve the remaining decrease).
+        """
+        problem, fac = self.problem, d.info
+        rn = float(np.linalg.norm(ev.r))
+        step, gd = d.step, d.slope
+        if not gd < 0:
+            step, gd = -ev.r, -float(ev.r @ ev.r)
+        alpha, n = self._line_search(problem, q, step, self.eps, ev.Pi, gd)
+        self.n_ls += n
+        self.small_steps = self.small_steps + 1 if 0.0 < alpha < 1e-3 else 0
+        if self.small_steps >= 4:
+            raise MinimiseFailure("line search stagnates (4 steps with alpha < 1e-3)")
+        if alpha == 0.0:
+            if self.test.residual_ok(rn):
+                self.solution = fac
+                return None
+            raise MinimiseFailure("line search failed")
+        du = alpha * step
+        q_new = q + du
+        self.fac_full = fac if (alpha == 1.0 and fac.n_neg == 0) else None
+        ev_new = problem.evaluate(q_new, self.eps)
+        rn_new = float(np.linalg.norm(ev_new.r))
+        if self.Pi_abort is not None and ev_new.Pi < self.Pi_abort:
+            msg = "energy jump (the iterate fell below the branch's extrapolation), localising"
+            raise MinimiseFailure(msg, x=q_new, state=ev_new)
+        logger.debug(
+            "newton eps=%.6g iter %d |r|=%.3e |r|/f_ref=%.3e |du|=%.3e "
+            "decrement=%.3e alpha=%.3g neg=%d tau=%.1e contacts=%d",
+            self.eps,
+            k + 1,
+            rn_new,
+            rn_new / problem.f_ref,
+            float(np.linalg.norm(du)),
+            -gd,
+            alpha,
+            fac.n_neg,
+            fac.tau,
+            ev_new.n_contacts,
         )
-
-    def done(self, iters: int, residual: float, fac: Factorisation) -> NewtonResult:
-        """A converged result that hands on the factorisation at the solution."""
-        return NewtonResult(
-            self.q,
-            self.ev,
-            iters,
-            self.n_ls,
-            self.n_neg_seen,
-            residual,
-            True,
-            lu=fac.lu,
-            n_neg=fac.n_neg,
-            lu_K=fac.lu_K,
-        )
+        return q_new, ev_new
 
 
 FactoriseFn = Callable[["Evaluation", KeptPatternLDL], Factorisation]
@@ -250,6 +368,9 @@ def newton(
     test: DecrementTest | None = None,
 ) -> NewtonResult:
     """Minimise Pi(., eps) from ``q`` by modified Newton with an energy line search.
+
+    The loop is :func:`core.minimise.minimise`; this function supplies the cell's
+    plug-ins.
 
     Parameters
     ----------
@@ -276,124 +397,36 @@ def newton(
         ev = problem.evaluate(q, eps)
     except FloatingPointError as exc:
         return NewtonResult(q, None, 0, 0, 0, np.inf, False, str(exc))  # type: ignore[arg-type]
-    s = _Iterate(q=q, ev=ev, rn=float(np.linalg.norm(ev.r)))
-    for it in range(1, max_iter + 2):
-        if not np.isfinite(s.rn):
-            return s.fail(it, s.rn, "non-finite residual")
-        step = _newton_direction(problem, s, it, factorise, test)
-        if isinstance(step, NewtonResult):
-            return step
-        fac, d, gd = step
-        if it > max_iter:
-            break
-        s.n_neg_seen = max(s.n_neg_seen, fac.n_neg)
-        if fac.n_neg > 0 and not s.last_was_curvature:
-            # indefinite tangent: the shifted Newton step crawls along the unstable mode,
-            # so first move along negative curvature as far as the energy keeps falling
-            q_nc = curvature_step(problem, s.q, s.ev, eps, fac.lu_K)
-            if q_nc is not None:
-                s.q = q_nc
-                s.ev = problem.evaluate(s.q, eps)
-                s.rn = float(np.linalg.norm(s.ev.r))
-                logger.debug(
-                    "newton eps=%.6g iter %d negative-curvature step, |r|=%.3e", eps, it, s.rn
-                )
-                s.last_was_curvature = True
-                continue
-        s.last_was_curvature = False
-        out = _descend(problem, s, it, eps, fac, d, gd, line_search, test, Pi_abort)
-        if out is not None:
-            return out
-    return s.fail(max_iter, s.rn / problem.f_ref, f"no convergence in {max_iter} iterations")
-
-
-def _newton_direction(
-    problem: CellProblem, s: _Iterate, it: int, factorise: FactoriseFn, test: DecrementTest
-) -> NewtonResult | tuple[Factorisation, NDArray, float]:
-    """The Newton step of iterate ``s``: ``(factorisation, d, r . d)``, or the result.
-
-    After a full Newton step from a positive definite tangent, convergence is tested with
-    that factor before refactoring: the states differ by the last (tiny) update, and a
-    converged step saves one factorisation. The decrement stops falling at the round-off
-    floor of an ill-conditioned tangent (``stalled``), which counts as converged too.
-    """
-    ev, rn = s.ev, s.rn
-    t0 = time.perf_counter()
-    if test.residual_ok(rn) and s.fac_full is not None:
-        gd = -float(ev.r @ s.fac_full.lu.solve(ev.r))
-        problem.timing["linear_solve_s"] += time.perf_counter() - t0
-        if test.decrement_ok(gd, ev.Pi):
-            return s.done(it - 1, rn / problem.f_ref, s.fac_full)
-        t0 = time.perf_counter()
-    s.fac_full = None
-    try:
-        fac = factorise(ev, problem.factor)
-        d = -fac.lu.solve(ev.r)  # a checked solve: its SuperLU fallback may find K singular
-    except (RuntimeError, np.linalg.LinAlgError) as exc:
-        return s.fail(it, rn / problem.f_ref, str(exc))
-    problem.timing["linear_solve_s"] += time.perf_counter() - t0
-    gd = float(ev.r @ d)
-    s.decrements.append(abs(gd))
-    dec = s.decrements
-    stalled = len(dec) > 3 and min(dec[-3:]) >= 0.5 * dec[-4]
-    if test.residual_ok(rn) and (test.decrement_ok(gd, ev.Pi) or stalled):
-        return s.done(it - 1, rn / problem.f_ref, fac)
-    return fac, d, gd
-
-
-def _descend(
-    problem: CellProblem,
-    s: _Iterate,
-    it: int,
-    eps: float,
-    fac: Factorisation,
-    d: NDArray,
-    gd: float,
-    line_search: LineSearchFn,
-    test: DecrementTest,
-    Pi_abort: float | None,
-) -> NewtonResult | None:
-    """Line search along ``d`` (steepest descent if ``d`` is not downhill) and update ``s``.
-
-    Returns the result when the solve ends here (converged at the round-off floor, or
-    failed), else None.
-    """
-    ev, rn = s.ev, s.rn
-    if not gd < 0:
-        d, gd = -ev.r, -float(ev.r @ ev.r)
-    alpha, k = line_search(problem, s.q, d, eps, ev.Pi, gd)
-    s.n_ls += k
-    s.small_steps = s.small_steps + 1 if 0.0 < alpha < 1e-3 else 0
-    if s.small_steps >= 4:
-        return s.fail(it, rn / problem.f_ref, "line search stagnates (4 steps with alpha < 1e-3)")
-    if alpha == 0.0:
-        if test.residual_ok(rn):  # the energy cannot resolve the remaining decrease
-            return s.done(it, rn / problem.f_ref, fac)
-        return s.fail(it, rn / problem.f_ref, "line search failed")
-    du = alpha * d
-    s.q = s.q + du
-    s.fac_full = fac if (alpha == 1.0 and fac.n_neg == 0) else None
-    s.ev = problem.evaluate(s.q, eps)
-    rn_new = float(np.linalg.norm(s.ev.r))
-    if Pi_abort is not None and s.ev.Pi < Pi_abort:
-        msg = "energy jump (the iterate fell below the branch's extrapolation), localising"
-        return s.fail(it, rn_new / problem.f_ref, msg)
-    logger.debug(
-        "newton eps=%.6g iter %d |r|=%.3e |r|/f_ref=%.3e |du|=%.3e "
-        "decrement=%.3e alpha=%.3g neg=%d tau=%.1e contacts=%d",
-        eps,
-        it,
-        rn_new,
-        rn_new / problem.f_ref,
-        float(np.linalg.norm(du)),
-        -gd,
-        alpha,
-        fac.n_neg,
-        fac.tau,
-        s.ev.n_contacts,
+    cn = _CellNewton(problem, eps, factorise, line_search, test, Pi_abort)
+    res = minimise(
+        cn,
+        q,
+        factorise=cn.factorise,
+        line_search=cn.descend,
+        converged=cn.converged,
+        escape=cn.escape,
+        max_iter=max_iter,
+        state0=ev,
     )
-    s.rn = rn_new
-    return None
+    residual = float(np.linalg.norm(res.state.r)) / problem.f_ref
+    if not res.converged:
+        return NewtonResult(
+            res.x, res.state, res.iterations, cn.n_ls, cn.n_neg_seen, residual, False, res.message
+        )
+    fac = cn.solution
+    assert fac is not None
+    return NewtonResult(
+        res.x,
+        res.state,
+        res.iterations,
+        cn.n_ls,
+        cn.n_neg_seen,
+        residual,
+        True,
+        lu=fac.lu,
+        n_neg=fac.n_neg,
+        lu_K=fac.lu_K,
+    )
 
 
 def relax(

@@ -52,6 +52,7 @@ from continuum.model import (
     make_psd,
     stress_and_tangent,
 )
+from core.minimise import Direction, MinimiseFailure, Outcome, minimise
 
 __all__ = [
     "LINEAR_SOLVERS",
@@ -469,67 +470,22 @@ class Stepper:
     # -- one (sub)step -------------------------------------------------------------------------
     def _minimise(self, dt: float, u_guess: NDArray, rec: NewtonRecord,
                   g_ref: NDArray | None = None) -> NDArray:
-        opt = self.options
-        u_star = self._predictor(dt)
-        free = self.pattern.free
-        u = u_guess.copy()
-        t0 = time.perf_counter()
-        energy = self.incremental_energy(u, dt, u_star, g_ref)
-        rec.t_energy += time.perf_counter() - t0
-        for it in range(opt.max_iter + 1):
-            t0 = time.perf_counter()
-            r, scale, D, _ = self._residual(u, dt, u_star, with_tangent=True, g_ref=g_ref)
-            rn = float(np.linalg.norm(r))
-            rec.t_assemble += time.perf_counter() - t0
-            rec.residual = rn
-            if not np.isfinite(rn) or not np.isfinite(energy):
-                raise StepFailure("non-finite residual or energy", rn)
-            tol = max(opt.rtol * scale, self._f_floor)
-            logger.debug("newton iter %d |r| = %.3e tol = %.3e", it, rn, tol)
-            if rn <= tol:
-                rec.iterations += it
-                return u
-            if it == opt.max_iter:
-                break
-            du = None
-            for modified in (False, True):
-                t0 = time.perf_counter()
-                k = self._tangent(D, dt, modified)
-                rec.t_assemble += time.perf_counter() - t0
-                rec.factorisations += 1
-                try:
-                    step = self.linear_solver(k, -r, rec)
-                except RuntimeError:  # singular factor
-                    continue
-                if not np.all(np.isfinite(step)):
-                    continue
-                slope = float(np.dot(r, step))
-                if slope < 0.0:
-                    du, modified_used = step, modified
-                    break
-            if du is None:
-                raise StepFailure(f"no descent direction at Newton iteration {it}", rn)
-            rec.modified += int(modified_used)
-            # Armijo backtracking on the incremental energy
-            alpha, accepted = 1.0, False
-            e_tol = 1e-13 * (abs(energy) + self._stress_unit * float(self.mesh.area.sum()) * 1e-12)
-            t0 = time.perf_counter()
-            for _ in range(opt.max_backtracks):
-                trial = u.copy()
-                trial[free] += alpha * du
-                e_trial = self.incremental_energy(trial, dt, u_star, g_ref)
-                if np.isfinite(e_trial) and e_trial <= energy + _ARMIJO * alpha * slope + e_tol:
-                    accepted = True
-                    break
-                alpha *= 0.5
-                rec.backtracks += 1
-            rec.t_energy += time.perf_counter() - t0
-            if not accepted:
-                raise StepFailure(f"line search failed at Newton iteration {it}", rn)
-            rec.history.append((it, rn, alpha * float(np.linalg.norm(du))))
-            u, energy = trial, e_trial
-        rec.iterations += opt.max_iter
-        raise StepFailure(f"no convergence in {opt.max_iter} Newton iterations", rec.residual)
+        """Minimise the incremental energy from ``u_guess``; raises :class:`StepFailure`.
+
+        The loop is :func:`core.minimise.minimise` with the plug-ins of
+        :class:`_IncrementNewton`.
+        """
+        max_iter = self.options.max_iter
+        inc = _IncrementNewton(self, dt, rec, g_ref)
+        res = minimise(inc, u_guess.copy(), factorise=inc.factorise, line_search=inc.backtrack,
+                       converged=inc.converged, max_iter=max_iter)
+        if res.converged:
+            rec.iterations += res.iterations
+            return res.x
+        if res.outcome is Outcome.EXHAUSTED:
+            rec.iterations += max_iter
+            raise StepFailure(f"no convergence in {max_iter} Newton iterations", rec.residual)
+        raise StepFailure(res.message, rec.residual)
 
     def _guess(self, dt: float) -> NDArray:
         """Start of Newton: the Newmark predictor, or the better of u_n and its extrapolation."""
@@ -667,3 +623,97 @@ class Stepper:
             "bars": 0 if self.bars is None else int(self.bars[0].shape[1]),
             "length": 0.0 if self.grad is None else self.grad.length,
         }
+
+
+@dataclass
+class _IncrementState:
+    """An iterate of one step's Newton: incremental energy, residual, scale and ``D``."""
+
+    energy: float
+    r: NDArray
+    rn: float
+    scale: float
+    D: NDArray
+
+
+class _IncrementNewton:
+    """The plug-ins of one (sub)step's Newton for :func:`core.minimise.minimise`.
+
+    Converged when ``|r| <= max(rtol |f_int|, floor)``; the direction is the full
+    tangent's Newton step when it descends, else the PD-modified one's; the line search is
+    an Armijo backtracking on ``I_n``. The counts and timings go to the step's
+    :class:`NewtonRecord`.
+    """
+
+    def __init__(self, st: Stepper, dt: float, rec: NewtonRecord, g_ref: NDArray | None) -> None:
+        self.st = st
+        self.dt = dt
+        self.rec = rec
+        self.g_ref = g_ref
+        self.u_star = st._predictor(dt)
+
+    def evaluate(self, u: NDArray, energy: float | None = None) -> _IncrementState:
+        """The iterate at ``u`` (``energy`` when the line search has it already)."""
+        st, rec = self.st, self.rec
+        if energy is None:
+            t0 = time.perf_counter()
+            energy = st.incremental_energy(u, self.dt, self.u_star, self.g_ref)
+            rec.t_energy += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        r, scale, D, _ = st._residual(u, self.dt, self.u_star, with_tangent=True,
+                                      g_ref=self.g_ref)
+        rec.t_assemble += time.perf_counter() - t0
+        assert D is not None
+        return _IncrementState(energy, r, float(np.linalg.norm(r)), scale, D)
+
+    def converged(self, s: _IncrementState, direction: object, k: int) -> bool:
+        """``|r|`` below the tolerance; a non-finite residual or energy fails."""
+        self.rec.residual = s.rn
+        if not np.isfinite(s.rn) or not np.isfinite(s.energy):
+            raise MinimiseFailure("non-finite residual or energy")
+        tol = max(self.st.options.rtol * s.scale, self.st._f_floor)
+        logger.debug("newton iter %d |r| = %.3e tol = %.3e", k, s.rn, tol)
+        return s.rn <= tol
+
+    def factorise(self, s: _IncrementState, k: int) -> Direction:
+        """The full tangent's Newton step if it descends, else the PD-modified tangent's."""
+        st, rec = self.st, self.rec
+        for modified in (False, True):
+            t0 = time.perf_counter()
+            k_mat = st._tangent(s.D, self.dt, modified)
+            rec.t_assemble += time.perf_counter() - t0
+            rec.factorisations += 1
+            try:
+                step = st.linear_solver(k_mat, -s.r, rec)
+            except RuntimeError:  # singular factor
+                continue
+            if not np.all(np.isfinite(step)):
+                continue
+            slope = float(np.dot(s.r, step))
+            if slope < 0.0:
+                rec.modified += int(modified)
+                return Direction(step, slope, modified)
+        raise MinimiseFailure(f"no descent direction at Newton iteration {k}")
+
+    def backtrack(self, u: NDArray, s: _IncrementState, d: Direction, k: int
+                  ) -> tuple[NDArray, _IncrementState]:
+        """Armijo backtracking on the incremental energy along ``d``."""
+        st, rec = self.st, self.rec
+        free = st.pattern.free
+        alpha, accepted = 1.0, False
+        e_tol = 1e-13 * (abs(s.energy) + st._stress_unit * float(st.mesh.area.sum()) * 1e-12)
+        t0 = time.perf_counter()
+        for _ in range(st.options.max_backtracks):
+            trial = u.copy()
+            trial[free] += alpha * d.step
+            e_trial = st.incremental_energy(trial, self.dt, self.u_star, self.g_ref)
+            if np.isfinite(e_trial) and e_trial <= s.energy + _ARMIJO * alpha * d.slope + e_tol:
+                accepted = True
+                break
+            alpha *= 0.5
+            rec.backtracks += 1
+        rec.t_energy += time.perf_counter() - t0
+        if not accepted:
+            raise MinimiseFailure(f"line search failed at Newton iteration {k}")
+        rec.history.append((k, s.rn, alpha * float(np.linalg.norm(d.step))))
+        return trial, self.evaluate(trial, e_trial)
