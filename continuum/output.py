@@ -19,12 +19,15 @@ __all__ = [
     "VtuSeries",
     "energy_balance",
     "energy_check",
+    "front_figure",
     "plot_front",
     "plot_monitors",
     "plot_snapshots",
     "plot_xt",
     "quantity",
+    "snapshots_figure",
     "write_vtu",
+    "xt_figure",
 ]
 
 
@@ -140,51 +143,82 @@ def _mpl():  # type: ignore[no-untyped-def]
     return plt
 
 
-def plot_xt(path: Path, s: NDArray, times: NDArray, profiles: NDArray, title: str) -> None:
-    """x-t diagram of eps_vol along the probe (distance on x, time upward)."""
-    plt = _mpl()
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), constrained_layout=True)
+def _figure(figsize: tuple[float, float], **kw: Any) -> Any:
+    """A matplotlib ``Figure`` outside pyplot (nothing global to close)."""
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=figsize, **kw)
+
+
+def xt_figure(s: NDArray, times: NDArray, profiles: NDArray, title: str,
+              front: NDArray | None = None) -> Any:
+    """The x-t diagram's figure: eps_vol along the probe (distance on x, time upward).
+
+    The map is the ``QuadMesh`` with gid ``"eps_vol"`` (``profiles[k]`` at ``times[k]``
+    over ``s``); ``front`` (the front's position along the probe at each time, ``nan``
+    where there is none) is drawn over it as the line with gid ``"front"``.
+    """
+    fig = _figure((6.4, 4.0), layout="constrained")
+    ax = fig.subplots()
     mesh = ax.pcolormesh(s, times, profiles, shading="nearest", cmap="viridis")
+    mesh.set_gid("eps_vol")
     fig.colorbar(mesh, ax=ax, label=r"$\varepsilon_{vol}$")
+    if front is not None and np.any(np.isfinite(front)):
+        ax.plot(front, times, "w.", ms=2, gid="front", label="front position")
+        ax.legend(loc="upper left", fontsize=8)
     ax.set_xlabel("distance along probe line [m]")
     ax.set_ylabel("t [s]")
     ax.set_title(title)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    return fig
 
 
-def plot_front(path: Path, t: NDArray, x: NDArray, velocity: float, title: str) -> None:
-    """Front position over time, with the fitted steady velocity."""
-    plt = _mpl()
-    fig, ax = plt.subplots(figsize=(5.0, 3.6), constrained_layout=True)
-    ax.plot(t, x, ".", ms=3, label="front position")
+def plot_xt(path: Path, s: NDArray, times: NDArray, profiles: NDArray, title: str,
+            front: NDArray | None = None) -> None:
+    """Write :func:`xt_figure` to ``path``."""
+    xt_figure(s, times, profiles, title, front).savefig(path, dpi=130)
+
+
+def front_figure(t: NDArray, x: NDArray, velocity: float, title: str) -> Any:
+    """Front position over time (gid ``"positions"``), with the fitted steady velocity.
+
+    The fit is drawn as the line of slope ``velocity`` through the mean of the finite
+    positions (gid ``"velocity_fit"``), where ``velocity`` is finite.
+    """
+    fig = _figure((5.0, 3.6), layout="constrained")
+    ax = fig.subplots()
+    ax.plot(t, x, ".", ms=3, label="front position", gid="positions")
     ok = np.isfinite(x)
     if math.isfinite(velocity) and ok.any():
         tm, xm = float(np.mean(t[ok])), float(np.mean(x[ok]))
         ax.plot(t[ok], xm + velocity * (t[ok] - tm), "-", lw=1,
-                label=f"fit: v = {velocity:.3g} m/s")
+                label=f"fit: v = {velocity:.3g} m/s", gid="velocity_fit")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("front position [m]")
     ax.set_title(title)
     ax.legend()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    return fig
 
 
-def plot_snapshots(path: Path, mesh: CSTMesh, frames: list[tuple[Any, ...]],
-                   vmax: float, title: str) -> None:
+def plot_front(path: Path, t: NDArray, x: NDArray, velocity: float, title: str) -> None:
+    """Write :func:`front_figure` to ``path``."""
+    front_figure(t, x, velocity, title).savefig(path, dpi=130)
+
+
+def snapshots_figure(mesh: CSTMesh, frames: list[tuple[Any, ...]], vmax: float,
+                     title: str) -> Any:
     """eps_vol on the deformed mesh (true scale) at each frame ``(t, u, eps_vol)``.
 
     A frame ``(t, u, eps_vol, frame_mesh)`` is drawn on its own mesh (adaptive runs).
+    Panel k (``fig.axes[k]``) is titled ``t = ...`` and holds one ``PolyCollection``
+    (gid ``"snapshot"``) whose face colours are the frame's ``eps_vol``.
     """
-    plt = _mpl()
     n = len(frames)
     x0, x1 = float(mesh.p[0].min()), float(mesh.p[0].max())
     y0, y1 = float(mesh.p[1].min()), float(mesh.p[1].max())
     aspect = (y1 - y0) / max(x1 - x0, 1e-300)
     # each panel at least 0.95 in tall, so that the y ticks and their label fit
-    fig, axes = plt.subplots(n, 1, figsize=(7.5, 0.9 + n * max(0.95, 6.5 * aspect * 1.6)),
-                             squeeze=False, constrained_layout=True, sharex=True)
+    fig = _figure((7.5, 0.9 + n * max(0.95, 6.5 * aspect * 1.6)), layout="constrained")
+    axes = fig.subplots(n, 1, squeeze=False, sharex=True)
     art = None
     for ax, frame in zip(axes[:, 0], frames, strict=True):
         t, u, ev = frame[:3]
@@ -192,6 +226,7 @@ def plot_snapshots(path: Path, mesh: CSTMesh, frames: list[tuple[Any, ...]],
         xd = m.p[0] + u[0::2]
         yd = m.p[1] + u[1::2]
         art = ax.tripcolor(xd, yd, m.t.T, facecolors=ev, vmin=0.0, vmax=vmax, cmap="viridis")
+        art.set_gid("snapshot")
         ax.set_aspect("equal")
         ax.set_title(f"t = {t:.4g} s", fontsize=9)
         ax.set_ylabel("y [m]", fontsize=8)
@@ -201,8 +236,14 @@ def plot_snapshots(path: Path, mesh: CSTMesh, frames: list[tuple[Any, ...]],
         fig.colorbar(art, ax=axes[:, 0].tolist(),
                      label=r"$\varepsilon_{vol}$ = tr $\varepsilon$ / 2 [-]", shrink=0.8)
     fig.suptitle(title, fontsize=10)
-    fig.savefig(path, dpi=130, bbox_inches="tight", pad_inches=0.08)  # no label cut off
-    plt.close(fig)
+    return fig
+
+
+def plot_snapshots(path: Path, mesh: CSTMesh, frames: list[tuple[Any, ...]],
+                   vmax: float, title: str) -> None:
+    """Write :func:`snapshots_figure` to ``path`` (no label cut off)."""
+    snapshots_figure(mesh, frames, vmax, title).savefig(path, dpi=130, bbox_inches="tight",
+                                                        pad_inches=0.08)
 
 
 def plot_monitors(path: Path, times: NDArray, series: dict[str, NDArray],

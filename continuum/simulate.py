@@ -184,6 +184,8 @@ class SimulationResult:
     notes_coded: list[Note] = field(default_factory=list)
     velocity_error_estimate: dict[str, float | None] | None = None
     energy_check: dict[str, Any] = field(default_factory=dict)  #: output.energy_check
+    #: the snapshot frames ``(t, u, eps_vol, mesh)`` drawn in ``snapshots.png``
+    snapshots: list[tuple[Any, ...]] = field(default_factory=list)
 
     @property
     def status(self) -> str:
@@ -732,12 +734,12 @@ def _finish(scene: Scene, run: _Run, ended: tuple[MeshState, NDArray, RunStatus,
         wall_s=time.perf_counter() - t_start, velocity=velocity, width=width,
         solver=run.stats, info=run.info, monitors=mon.summary(T), monitor_series=mon.series(),
         velocity_profile=velocity_profile(T, X), notes_coded=notes,
-        velocity_error_estimate=v_err, energy_check=check,
+        velocity_error_estimate=v_err, energy_check=check, snapshots=run.frames.snaps,
     )
     logger.info("%s after %d steps (%s): v = %s, width = %s, %.3g s wall", status, step,
                 reason, quantity(velocity, "m/s"), quantity(width, "m"), result.wall_s)
     if out is not None:
-        _write_outputs(out, scene, result, run.frames.snaps)
+        _write_outputs(out, scene, result)
     return result
 
 
@@ -795,8 +797,7 @@ def _diagnose(velocity: float, n_fit: int, width: float, stats: SolverStats, h: 
     return notes
 
 
-def _write_outputs(out: Path, scene: Scene, res: SimulationResult,
-                   frames: list[tuple[Any, ...]]) -> None:
+def _write_outputs(out: Path, scene: Scene, res: SimulationResult) -> None:
     write_json(out / "summary.json", res.summary(scene))
     np.savez_compressed(out / "history.npz", t=res.times, front=res.front_positions,
                         width=res.front_widths, probe_s=res.probe_s, profiles=res.profiles,
@@ -805,7 +806,7 @@ def _write_outputs(out: Path, scene: Scene, res: SimulationResult,
     vmax = float(max(np.max(res.props.eps_open), 1e-12)) * 1.1
     if scene.output.xt:
         plot_xt(out / "xt.png", res.probe_s, res.times, res.profiles,
-                f"{scene.name}: eps_vol along the probe line")
+                f"{scene.name}: eps_vol along the probe line", front=res.front_positions)
         plot_front(out / "front.png", res.times, res.front_positions, res.velocity,
                    f"{scene.name}: front position")
         if res.velocity_profile.shape[0] >= 2:
@@ -820,8 +821,8 @@ def _write_outputs(out: Path, scene: Scene, res: SimulationResult,
         if not panel[k]:  # a profile along a line: its own x-t map
             plot_xt(out / f"profile_{k}.png", np.asarray(res.monitors[k]["s"]), res.times, v,
                     f"{scene.name}: eps_vol along monitor {k!r}")
-    if frames:
-        plot_snapshots(out / "snapshots.png", res.mesh, frames, vmax,
+    if res.snapshots:
+        plot_snapshots(out / "snapshots.png", res.mesh, res.snapshots, vmax,
                        f"{scene.name}: eps_vol on the deformed structure")
 
 

@@ -4,7 +4,9 @@ Rendered from cached curves (``tests/data/curves``: the tutorial's coarse P1 cel
 ``samm run``'s three built-in cells), so no FEA runs here. Marker coordinates are read back
 from the matplotlib artists (``Line2D`` data, by ``gid``) and compared with the numbers the
 commands print: ``samm cell``'s verdict line (``curve.json``'s ``features_W``), ``samm fit``'s
-candidate lines, the fitted wells' own features.
+candidate lines, the fitted wells' own features. ``samm simulate``'s front, x-t and
+snapshot figures are rendered from a short run of the shipped strip and read back against
+its ``history.npz`` and ``summary.json``.
 """
 
 from __future__ import annotations
@@ -205,3 +207,118 @@ def test_samm_run_cell_curve_png_marks_the_curve_and_the_fit(tmp_path):
         assert lo < 0.0 < hi < 1.1 * float(np.max(s.W))
         fig.savefig(tmp_path / f"{c['name']}.png")
         assert (tmp_path / f"{c['name']}.png").stat().st_size > 5_000
+
+
+# -- samm simulate's front, x-t and snapshot plots ---------------------------------------------
+SNAP_TIMES = (0.04, 0.08)  # [s]
+
+
+@pytest.fixture(scope="module")
+def strip_run(tmp_path_factory):
+    """The shipped Fig. 3A strip (the lattice of cells) to t = 0.1 s, with its files."""
+    from dataclasses import replace
+
+    from continuum.scene import load_scene
+    from continuum.simulate import simulate
+
+    scene = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "strip.toml")
+    scene = replace(scene, time=replace(scene.time, t_end=0.1),
+                    output=replace(scene.output, snapshots=SNAP_TIMES, vtu=False))
+    out = tmp_path_factory.mktemp("strip")
+    res = simulate(scene, out, progress=False)
+    with np.load(out / "history.npz") as h:
+        hist = {k: h[k] for k in h.files}
+    return {"res": res, "scene": scene, "out": out, "history": hist,
+            "summary": json.loads((out / "summary.json").read_text())}
+
+
+def test_front_png_draws_the_runs_positions_and_its_fitted_velocity(strip_run, tmp_path):
+    from continuum.observables import steady_mask
+    from continuum.output import front_figure
+
+    res, h, summ = strip_run["res"], strip_run["history"], strip_run["summary"]
+    v = summ["front"]["velocity"]
+    assert v == res.velocity
+    assert 5.0 < v < 15.0  # the lattice strip's front, about 9 m/s at this dt
+    fig = front_figure(res.times, res.front_positions, res.velocity, "front")
+    (pos,) = _line(fig, "positions")
+    x, y = _xy(pos)
+    np.testing.assert_array_equal(x, h["t"])  # the history's times and positions
+    np.testing.assert_array_equal(y, h["front"])
+    (fl,) = _line(fig, "velocity_fit")
+    fx, fy = _xy(fl)
+    assert (fy[-1] - fy[0]) / (fx[-1] - fx[0]) == pytest.approx(v, rel=1e-9)
+    ok = np.isfinite(h["front"])
+    assert np.interp(np.mean(h["t"][ok]), fx, fy) == pytest.approx(np.mean(h["front"][ok]),
+                                                                   rel=1e-9)
+    assert f"v = {v:.3g} m/s" in fl.get_label()
+    # the line is the positions' steady part: a least-squares line through the steady
+    # window, whose positions lie on it to within one cell (the lattice's front moves
+    # cell by cell, L = 0.027 m)
+    steady = steady_mask(h["front"])
+    assert steady.sum() >= 10
+    slope, _ = np.polyfit(h["t"][steady], h["front"][steady], 1)
+    assert slope == pytest.approx(v, rel=0.02)
+    assert np.max(np.abs(np.interp(h["t"][steady], fx, fy) - h["front"][steady])) < 0.027
+    fig.savefig(tmp_path / "front.png")
+    assert (tmp_path / "front.png").stat().st_size > 5_000
+
+
+def test_xt_png_maps_the_probe_profiles_with_the_front_on_them(strip_run, tmp_path):
+    from continuum.observables import SWITCH_LEVEL
+    from continuum.output import xt_figure
+
+    res, h = strip_run["res"], strip_run["history"]
+    fig = xt_figure(res.probe_s, res.times, res.profiles, "xt", front=res.front_positions)
+    (qm,) = [c for c in fig.axes[0].collections if c.get_gid() == "eps_vol"]
+    np.testing.assert_array_equal(np.asarray(qm.get_array()).ravel(), h["profiles"].ravel())
+    xy = qm.get_coordinates()  # cell edges; "nearest": halfway between the samples
+    s, t = h["probe_s"], h["t"]
+    np.testing.assert_allclose(xy[0, 1:-1, 0], 0.5 * (s[1:] + s[:-1]), rtol=1e-12)
+    np.testing.assert_allclose(xy[1:-1, 0, 1], 0.5 * (t[1:] + t[:-1]), rtol=1e-12)
+    (front,) = _line(fig, "front")
+    fx, ft = _xy(front)
+    np.testing.assert_array_equal(ft, h["t"])
+    np.testing.assert_array_equal(fx, h["front"])
+    # each front marker sits where its profile crosses the switch level (SWITCH_LEVEL of
+    # the open well eps_s, uniform on this strip): a linear crossing of the samples
+    eps_s = float(np.max(res.props.eps_open))
+    inside = np.isfinite(fx) & (fx < h["probe_s"][-1])
+    assert inside.sum() >= 50
+    for k in np.flatnonzero(inside):
+        at = np.interp(fx[k], h["probe_s"], h["profiles"][k])
+        assert at == pytest.approx(SWITCH_LEVEL * eps_s, rel=1e-9), k
+    fig.savefig(tmp_path / "xt.png")
+    assert (tmp_path / "xt.png").stat().st_size > 5_000
+
+
+def test_snapshots_png_panels_are_the_runs_frames(strip_run, tmp_path):
+    from continuum.output import snapshots_figure
+
+    res, scene, out = strip_run["res"], strip_run["scene"], strip_run["out"]
+    assert (out / "snapshots.png").is_file()
+    frames = res.snapshots
+    assert len(frames) == len(SNAP_TIMES)
+    fig = snapshots_figure(res.mesh, frames, 0.3, "snaps")
+    panels = [ax for ax in fig.axes if any(c.get_gid() == "snapshot" for c in ax.collections)]
+    assert len(panels) == len(SNAP_TIMES)
+    closed = []
+    for ax, frame, t_req in zip(panels, frames, SNAP_TIMES, strict=True):
+        t, u, ev, mesh = frame
+        # the first accepted step at or past the requested time: at most the largest dt
+        assert t_req - 1e-12 <= t <= t_req + scene.time.dt
+        assert t in set(res.times.tolist())
+        assert ax.get_title() == f"t = {t:.4g} s"
+        (col,) = [c for c in ax.collections if c.get_gid() == "snapshot"]
+        np.testing.assert_array_equal(np.asarray(col.get_array()), ev)
+        # the triangles drawn at the deformed nodes, element by element
+        xd, yd = mesh.p[0] + u[0::2], mesh.p[1] + u[1::2]
+        for e in (0, mesh.n_elems // 2, mesh.n_elems - 1):
+            verts = col.get_paths()[e].vertices[:3]
+            np.testing.assert_allclose(verts[:, 0], xd[mesh.t[:, e]], rtol=1e-12)
+            np.testing.assert_allclose(verts[:, 1], yd[mesh.t[:, e]], rtol=1e-12)
+        closed.append(float(np.mean(ev < 0.5 * float(np.max(res.props.eps_open)))))
+    # the closed part (eps_vol below half the open well) grows as the front runs
+    assert 0.0 < closed[0] < closed[1] < 1.0
+    fig.savefig(tmp_path / "snapshots.png")
+    assert (tmp_path / "snapshots.png").stat().st_size > 5_000
