@@ -11,7 +11,7 @@ where the homogenised stress vanishes,
           = \frac1A\Big(\frac{\partial^2\Pi}{\partial\varepsilon^2}
           - \mathbf r_\varepsilon^T \mathbf K^{-1} \mathbf r_\varepsilon\Big)
 
-(static condensation, :func:`cellfea.homogenise.affine_hessian` along ``I``).
+(static condensation, :func:`cellfea.affine.affine_hessian` along ``I``).
 :func:`find_open_well` brackets the root between the two backward-sweep samples around
 the branch's lowest sample where ``tr P`` changes sign, and runs a safeguarded Newton
 iteration on ``g``: each trial strain is relaxed tightly (residual below ``1e-10 f_ref``,
@@ -37,7 +37,7 @@ import numpy as np
 import scipy.sparse.linalg as spla
 from numpy.typing import NDArray
 
-from cellfea.homogenise import affine_hessian
+from cellfea.affine import affine_hessian
 from cellfea.newton import DecrementTest, NewtonResult, newton
 from cellfea.options import CellSolveError
 from cellfea.polish import polish

@@ -53,18 +53,16 @@ from __future__ import annotations
 import logging
 import math
 import warnings
-from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from continuum.model import CSTMesh
+from continuum.model import CSTMesh, GradientTerm
 
 __all__ = [
     "DEFAULT_PENALTY",
     "MIN_LENGTH_PER_ELEMENT",
-    "GradientTerm",
     "ResolutionWarning",
     "gradient_term",
     "quadratic_form",
@@ -80,28 +78,6 @@ _SAMPLES = 241
 
 class ResolutionWarning(UserWarning):
     """The length is too small against the mesh for the front to be resolved."""
-
-
-@dataclass(frozen=True)
-class GradientTerm:
-    """Per-element data of the micromorphic term.
-
-    Attributes
-    ----------
-    length
-        The length ``ell`` [m] (one value for the structure).
-    penalty
-        ``kappa`` (dimensionless).
-    lam
-        Gradient modulus ``lambda_e = 6 c2 ell^2``, shape ``(n_elems,)`` [Pa m^2].
-    H
-        Coupling penalty ``H_e``, shape ``(n_elems,)`` [Pa].
-    """
-
-    length: float
-    penalty: float
-    lam: NDArray
-    H: NDArray
 
 
 def _max_curvature(coeffs: NDArray, eps_open: NDArray) -> NDArray:

@@ -23,18 +23,15 @@ Strains are carried in engineering Voigt form ``g = (e11, e22, 2 e12)``, shape
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-if TYPE_CHECKING:
-    from continuum.gradient import GradientTerm
-
 __all__ = [
     "CSTMesh",
     "ElementProperties",
+    "GradientTerm",
     "SparsityPattern",
     "dissipation_density",
     "energy_density",
@@ -150,6 +147,28 @@ class CSTMesh:
         b[2, 0::2] = self.by
         b[2, 1::2] = self.bx
         return b
+
+
+@dataclass(frozen=True)
+class GradientTerm:
+    """Per-element data of the micromorphic term (:func:`continuum.gradient.gradient_term`).
+
+    Attributes
+    ----------
+    length
+        The length ``ell`` [m] (one value for the structure).
+    penalty
+        ``kappa`` (dimensionless).
+    lam
+        Gradient modulus ``lambda_e = 6 c2 ell^2``, shape ``(n_elems,)`` [Pa m^2].
+    H
+        Coupling penalty ``H_e``, shape ``(n_elems,)`` [Pa].
+    """
+
+    length: float
+    penalty: float
+    lam: NDArray
+    H: NDArray
 
 
 @dataclass(frozen=True)

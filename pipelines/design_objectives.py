@@ -36,6 +36,7 @@ import numpy as np
 from continuum.scene import Box, Scene
 from continuum.simulate import SimulationResult
 from continuum.studies import steady_bend
+from pipelines.design_readers import number
 
 __all__ = ["OBJECTIVES", "ArrivalObjective", "BendObjective", "LogicObjective", "Objective",
            "SpeedObjective"]
@@ -50,8 +51,6 @@ def _check(t: dict[str, Any], allowed: set[str]) -> None:
 
 def _num(t: dict[str, Any], key: str, lo: float = -math.inf, open_lo: bool = False,
          default: float | None = None) -> float:
-    from pipelines.design_target import number
-
     return number(t, key, "objective", lo=lo, open_lo=open_lo, default=default)
 
 

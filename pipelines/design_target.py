@@ -59,13 +59,12 @@ from fitting.maps import DesignMap
 from pipelines.design_cells import blend_wells, layer_links, split_layers
 from pipelines.design_family import FAMILIES, MapFamily, QuarticFamily
 from pipelines.design_objectives import OBJECTIVES, Objective
-from pipelines.errors import InputError
+from pipelines.design_readers import DesignError, number, text
 
 __all__ = [
     "METHODS",
     "SCHEMA",
     "CellsSpec",
-    "DesignError",
     "DesignTarget",
     "Family",
     "MapFamily",
@@ -81,10 +80,6 @@ _TOP_KEYS = {"schema", "name", "scene", "overrides", "variables", "family", "obj
              "search", "cells"}
 
 
-class DesignError(InputError):
-    """A target file that cannot be run; the message names the key and the allowed range."""
-
-
 def _keys(t: Any, allowed: set[str], where: str) -> dict[str, Any]:
     if not isinstance(t, dict):
         raise DesignError(f"{where}: expected a table, got {t!r}")
@@ -93,46 +88,6 @@ def _keys(t: Any, allowed: set[str], where: str) -> dict[str, Any]:
         raise DesignError(f"{where}: unknown key(s) {unknown}; allowed keys are "
                           f"{sorted(allowed)}")
     return t
-
-
-def number(t: dict[str, Any], key: str, where: str, *, lo: float = -math.inf,
-           hi: float = math.inf, open_lo: bool = False, default: float | None = None,
-           integer: bool = False) -> float:
-    """``t[key]`` checked to lie in ``[lo, hi]`` (``(lo, hi]`` with ``open_lo``).
-
-    Raises :class:`DesignError` naming ``where.key`` and the range; ``default`` when the key
-    is missing (required when ``default`` is ``None``).
-    """
-    name = f"{where}.{key}"
-    if key not in t:
-        if default is None:
-            raise DesignError(f"{name}: required")
-        return default
-    v = t[key]
-    if isinstance(v, bool) or not isinstance(v, int | float) or (integer and int(v) != v):
-        kind = "an integer" if integer else "a number"
-        raise DesignError(f"{name}: expected {kind}, got {v!r}")
-    v = float(v)
-    if not math.isfinite(v) or v > hi or (v <= lo if open_lo else v < lo):
-        lb = "(" if open_lo or math.isinf(lo) else "["
-        rb = ")" if math.isinf(hi) else "]"
-        raise DesignError(f"{name}: must be in {lb}{lo:g}, {hi:g}{rb}, got {v!r}")
-    return int(v) if integer else v
-
-
-def text(t: dict[str, Any], key: str, where: str, choices: tuple[str, ...] | None = None,
-         default: str | None = None) -> str:
-    """``t[key]`` checked to be a string (one of ``choices``)."""
-    name = f"{where}.{key}"
-    if key not in t:
-        if default is None:
-            raise DesignError(f"{name}: required")
-        return default
-    v = t[key]
-    if not isinstance(v, str) or (choices is not None and v not in choices):
-        allowed = f"one of {list(choices)}" if choices is not None else "a string"
-        raise DesignError(f"{name}: must be {allowed}, got {v!r}")
-    return v
 
 
 # -- the family ---------------------------------------------------------------------------

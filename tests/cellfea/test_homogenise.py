@@ -7,11 +7,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from cellfea.affine import affine_derivatives
 from cellfea.homogenise import (
     MU_PER_G,
     SHEAR_DIRECTIONS,
     TANGENT_DIRECTIONS,
-    affine_derivatives,
     cell_mu,
     deviatoric_stiffness,
     homogenised_tangent,

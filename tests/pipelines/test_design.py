@@ -11,7 +11,8 @@ import pytest
 from pipelines.cli import main
 from pipelines.design_cells import cell_sites, closed_loop_scene
 from pipelines.design_core import design_scene
-from pipelines.design_target import DesignError, load_target
+from pipelines.design_readers import DesignError
+from pipelines.design_target import load_target
 
 ROOT = Path(__file__).resolve().parents[2]
 MAP = ROOT / "examples" / "design_maps" / "results" / "paper_fig2e" / "design_map"
