@@ -30,11 +30,13 @@ import argparse
 import dataclasses
 import json
 import logging
+import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from pipelines.cell_progress import path_progress
 from pipelines.errors import Interrupted, command
 from pipelines.plots import plot_curve
 
@@ -89,6 +91,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="refuse cell meshes estimated beyond this many triangles (default "
                         "100000; the default mesh has about 4300)")
     # the deformed states along the path (states.pvd, pipelines.cell_states)
+    p.add_argument("--progress-every", type=float, default=30.0, metavar="S",
+                   help="log the path's progress (strain reached of the target, an estimate "
+                   "of the time left) every S seconds of solving (default 30)")
     p.add_argument("--states-every", type=int, default=5,
                    help="write every k-th sample's deformed state to states.pvd (default 5; "
                    "the rest state, barrier, fold and open well always)")
@@ -302,13 +307,17 @@ def run(args: argparse.Namespace) -> int:
     try:
         if args.states_every < 1:
             raise ValueError(f"--states-every: need an integer >= 1, got {args.states_every}")
+        every = getattr(args, "progress_every", 30.0)
+        if not (math.isfinite(every) and every > 0):
+            raise ValueError(f"--progress-every: need seconds > 0, got {every!r}")
         job = _job(args)
         check_cell_cost(job.mesh.h_hinge, job.mesh.h_max, getattr(args, "max_elements", None))
     except (ValueError, TypeError) as exc:
         logger.error("%s", exc)
         return 2
     try:
-        cell = run_cell(job)
+        with path_progress(job.sweep, f"cell FEA ({job.material.name})", every):
+            cell = run_cell(job)
     except CellRunInterrupted as exc:
         _write_interrupted(args, job, exc.run)
         raise Interrupted(

@@ -93,6 +93,7 @@ from fitting import DoubleWell
 from fitting.fit import CHI_PER_W, CONVENTION, FitError, FitSpec, fit
 from fitting.maps import CellCache, LocalExecutor
 from fitting.samples import EnvelopeSamples
+from pipelines.cell_progress import path_progress
 from pipelines.errors import Interrupted, cap_workers, check_cell_job_cost, command
 from pipelines.plots import plot_cell_fit, plot_wells
 from pipelines.run_config import (
@@ -156,9 +157,13 @@ def fea_job(cell: CellEntry, smoke: bool) -> CellJob:
         raise PipelineError(f"{where}: {exc}") from exc
 
 
-def _compute_fea(job: CellJob, cache: CellCache) -> dict[str, Any]:
-    """Run one cell job and write its cache entry (``curve``, ``mesh.vtu``, ``fea.json``)."""
-    run = run_cell(job)
+def _compute_fea(job: CellJob, cache: CellCache, name: str = "cell") -> dict[str, Any]:
+    """Run one cell job and write its cache entry (``curve``, ``mesh.vtu``, ``fea.json``).
+
+    Its path's progress is logged under ``name`` (:mod:`pipelines.cell_progress`).
+    """
+    with path_progress(job.sweep, f"cell FEA {name}"):
+        run = run_cell(job)
     if not run.complete:  # the partial curve is kept and reported
         logger.warning("cell FEA stopped early: %s", run.failure)
     cache.put(run)
@@ -206,18 +211,18 @@ def _precompute_fea(todo: dict[str, CellJob], cache: CellCache, jobs: int,
 
 
 def run_fea(job: CellJob, cell_dir: Path, cache: CellCache,
-            fresh: Collection[Path] = ()) -> tuple[Any, dict[str, Any]]:
+            fresh: Collection[Path] = (), name: str = "cell") -> tuple[Any, dict[str, Any]]:
     """The cell's EnergyCurve and its record, from the cache when the same job ran before.
 
     The cache entry is keyed by the job and the cell FEA's code; its files are copied
     into ``cell_dir``. ``fresh``: entries that the parallel pre-computation wrote in this
-    run (reported as computed, not cached).
+    run (reported as computed, not cached). ``name``: the cell's, in the progress lines.
     """
     entry = cache.path(job)
     info: dict[str, Any] = {"cache_key": entry.name}
     hit = cache.get(job)
     if hit is None:
-        _compute_fea(job, cache)
+        _compute_fea(job, cache, name)
         hit = cache.get(job)
         if hit is None:  # pragma: no cover - the entry was just written
             raise PipelineError(f"cell FEA cache entry {entry} unreadable after writing it")
@@ -305,7 +310,7 @@ def _cell(cell: CellEntry, base: Path, out: Path, cache: CellCache, job: CellJob
     samples: EnvelopeSamples | None = None
     well: DoubleWell | None = None
     if job is not None:
-        curve, info = run_fea(job, cell_dir, cache, fresh)
+        curve, info = run_fea(job, cell_dir, cache, fresh, cell.name)
         rec.update(source="fea", geometry=curve.geometry, **info)
         samples = EnvelopeSamples.from_curve(curve)
         handover = HandoverRecord.from_curve(curve)
