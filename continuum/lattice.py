@@ -16,7 +16,9 @@ the set of whole units (:class:`LatticeUnit`) whose centroid lies in the scene's
 a unit's design, impact, region and monitor membership are decided at the same centroid
 (:attr:`continuum.model.CSTMesh.sites`), so every triangle of a unit shares them.
 
-Node ``(i, j)`` sits at ``origin + i a1 + j a2`` with ``a1 = R_1``, ``a2 = R_2``; block
+Node ``(i, j)`` sits at ``(x0, y0) + i a1 + j a2`` with ``a1 = R_1``, ``a2 = R_2``, ``(x0, y0)``
+the lower-left corner of the structure's bounds (the lattice is placed by the shape it
+fills, :func:`lattice_cells`); block
 ``(i, j)`` of the up kind has nodes ``(i, j), (i+1, j), (i, j+1)``, of the down kind
 ``(i+1, j), (i+1, j+1), (i, j+1)``. A rhombus is the up and the down block ``(i, j)``;
 the ``2L x L`` supercell (lattice vectors ``2 a1`` and ``a2``) is the rhombi ``(2k, j)``
@@ -65,14 +67,11 @@ class Lattice:
         Angle of ``R1`` from the x axis [deg] (0: the paper's Fig. 2A, R1 along x).
     unit
         The repeating unit (:class:`LatticeUnit`).
-    origin
-        A lattice node [m] (the geometry's lower-left bound when built from a scene).
     """
 
     cell_size: float
     orientation: float = 0.0
     unit: LatticeUnit = LatticeUnit.RHOMBUS
-    origin: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "unit", LatticeUnit(self.unit))
@@ -102,7 +101,7 @@ def _index_range(lat: Lattice, bounds: tuple[float, float, float, float]
     a1, a2 = lat.vectors
     inv = np.linalg.inv(np.column_stack([a1, a2]))
     x0, y0, x1, y1 = bounds
-    corners = np.array([[x0, x1, x0, x1], [y0, y0, y1, y1]]) - np.asarray(lat.origin)[:, None]
+    corners = np.array([[x0, x1, x0, x1], [y0, y0, y1, y1]]) - np.array([[x0], [y0]])
     ij = inv @ corners
     lo = np.floor(ij.min(axis=1)).astype(int) - 2
     hi = np.ceil(ij.max(axis=1)).astype(int) + 2
@@ -118,7 +117,8 @@ def lattice_cells(lat: Lattice, bounds: tuple[float, float, float, float],
     lat
         The lattice.
     bounds
-        ``(x0, y0, x1, y1)`` of the shape [m].
+        ``(x0, y0, x1, y1)`` of the shape [m]; node ``(0, 0)`` of the lattice sits at
+        ``(x0, y0)``.
     contains
         ``contains(xy, tol) -> bool mask`` for points ``xy`` of shape ``(2, n)``
         (:meth:`continuum.scene.Geometry.contains`).
@@ -142,7 +142,7 @@ def lattice_cells(lat: Lattice, bounds: tuple[float, float, float, float],
     gi, gj = np.meshgrid(np.asarray(ri), np.asarray(rj), indexing="ij")
     gi, gj = gi.ravel(), gj.ravel()
     a1, a2 = lat.vectors
-    org = np.asarray(lat.origin, dtype=float)
+    org = np.asarray(bounds[:2], dtype=float)
 
     def at(fi: NDArray, fj: NDArray) -> NDArray:
         return org[:, None] + a1[:, None] * fi + a2[:, None] * fj

@@ -30,7 +30,7 @@ Minimal scene::
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -116,9 +116,8 @@ class Scene:
                                  f"monitors[{seen[name]}]; monitor names must be unique")
             seen[name] = i
         if self.model.lattice is not None:
-            if self.geometry.lattice != replace(self.model.lattice,
-                                                origin=self.geometry.bounds[:2]):
-                raise SceneError("geometry: a lattice model's geometry must be built from it "
+            if self.geometry.lattice != self.model.lattice:
+                raise SceneError("geometry: a lattice model's geometry must carry its lattice "
                                  "(Geometry.from_table(table, model.lattice))")
             for key in ("adapt_mesh", "front_size"):
                 if getattr(self.solver, key) not in (None, False):

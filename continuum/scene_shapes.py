@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
@@ -351,8 +351,11 @@ class Geometry:
     (rectangles, and unions of rectangles whose corners lie on a grid of spacing
     ``mesh_size``: each square cell of side ``mesh_size`` cut into four triangles by its
     diagonals; symmetric about both axes). With ``[model] kind = "lattice"`` the mesher is
-    ``"lattice"`` and ``lattice`` holds the cells (:mod:`continuum.lattice`): the elements
-    are the cells, ``mesh_size`` is their side ``L`` and is not read from the table.
+    ``"lattice"`` and ``lattice`` is the model's lattice of cells (``Model.lattice``, which
+    owns it; :class:`continuum.scene.Scene` checks that the geometry carries that one),
+    placed with a node at the lower-left corner of the bounds (:mod:`continuum.lattice`):
+    the elements are the cells, ``mesh_size`` is their side ``L`` and is not read from the
+    table.
     """
 
     kind: str
@@ -366,7 +369,7 @@ class Geometry:
 
     @classmethod
     def from_table(cls, t: dict[str, Any], lattice: Lattice | None = None) -> Geometry:
-        """Read ``[geometry]``; ``lattice``: the scene's lattice of cells (no mesh keys)."""
+        """Read ``[geometry]``; ``lattice``: the scene's ``model.lattice`` (no mesh keys)."""
         w = "geometry"
         check_keys(t, {"kind", "mesh_size", "mesher"}
                     | {k for c in SHAPES.values() for k in c.keys}, w)
@@ -386,10 +389,7 @@ class Geometry:
         shape = SHAPES[kind].read(t, h, what)
         if mesher == "crossed":
             shape.check_crossed(h)
-        geom = cls(kind=kind, mesh_size=h, mesher=mesher, **shape.fields())
-        if lattice is not None:  # a lattice node at the lower-left corner of the bounds
-            geom = replace(geom, lattice=replace(lattice, origin=geom.bounds[:2]))
-        return geom
+        return cls(kind=kind, mesh_size=h, mesher=mesher, lattice=lattice, **shape.fields())
 
     def to_dict(self) -> dict[str, Any]:
         """Table form (a lattice geometry's cells are in ``[model]``)."""
