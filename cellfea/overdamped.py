@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,6 +27,7 @@ from cellfea.viscous import check_eta
 __all__ = [
     "RelaxRecord",
     "capped_line_search",
+    "minimise_by_proximal_path",
     "overdamped_step",
     "proximal_step",
     "relax_overdamped",
@@ -54,11 +55,22 @@ def capped_line_search(cap: float):
 
 
 def overdamped_step(problem: CellProblem, q_n: NDArray, eps: float, eta: float, dt: float,
-                    max_iter: int = 40, cap: float | None = None) -> NewtonResult:
-    """One backward-Euler step of length ``dt`` [s] from ``q_n`` at the strain ``eps``.
+                    max_iter: int = 40, cap: float | None = None,
+                    fallback: bool = True) -> NewtonResult:
+    r"""One backward-Euler step of length ``dt`` [s] from ``q_n`` at the strain ``eps``.
 
-    ``cap``: the largest nodal move of a Newton step [m] (:func:`capped_line_search`);
-    ``None``: the plain energy line search.
+    The step's state is the local minimiser of the incremental energy
+    :math:`I(\mathbf w) = \Pi(\mathbf w) + \frac{\eta}{\Delta t}\int|\mathbf E -
+    \mathbf E_n|^2 dA` reached by descent from ``q_n``. Newton finds it first
+    (``cap``: the largest nodal move of a Newton step [m], :func:`capped_line_search`;
+    ``None``: the plain energy line search). ``I`` need not be convex however small
+    ``dt``: the Kelvin-Voigt term damps only the strain rate, and a piece of a patch that
+    turns nearly rigidly (its hinges are much smaller than the piece) while it carries
+    compression has negative curvature that no viscosity offsets (the seed of a front, a
+    cell snapping). Newton then crawls along negative-curvature steps; with ``fallback``
+    the same minimisation is finished by :func:`minimise_by_proximal_path` (proximal
+    steps on ``I`` from ``q_n``, then Newton on ``I`` alone), which converges to the
+    same kind of point: the physics of the step is unchanged, only the solver.
     """
     eta = check_eta(eta)
     if not (np.isfinite(dt) and dt > 0):
@@ -66,9 +78,36 @@ def overdamped_step(problem: CellProblem, q_n: NDArray, eps: float, eta: float, 
     problem.set_viscous(eta / dt, q_n, eps)
     ls = energy_line_search if cap is None else capped_line_search(cap)
     try:
-        return newton(problem, q_n, eps, max_iter, line_search=ls)
+        res = newton(problem, q_n, eps, max_iter, line_search=ls)
+        if res.converged or not fallback or res.ev is None:
+            return res
+        logger.info("backward-Euler step (dt %.3g s): Newton %s after %d iterations "
+                    "(|r|/f_ref %.2e, %d negative pivots seen); finishing by a proximal path",
+                    dt, res.message, res.iters, res.residual, res.n_neg_seen)
+        path = minimise_by_proximal_path(problem, q_n, eps, c0=problem.material.E)
+        return replace(path, iters=path.iters + res.iters)
     finally:
         problem.set_viscous(0.0)
+
+
+def minimise_by_proximal_path(problem: CellProblem, q0: NDArray, eps: float, c0: float,
+                              max_steps: int = 60, final_iter: int = 20) -> NewtonResult:
+    """A local minimiser of the problem's energy (with any viscous term set) below ``q0``.
+
+    :func:`relax_overdamped` with ``eta / dt0 = c0`` [Pa] (the proximal metric starts at
+    ``c0 int |grad dw|^2``, convex for ``c0`` above the compressive stresses; ``E`` is
+    safe) and halves ``c`` after every easy step; ``final_iter``: the Newton iterations of
+    each try to finish without the proximal term. Returns an unconverged
+    :class:`cellfea.newton.NewtonResult` (with the message) when the path gives up.
+    """
+    try:
+        res, rec = relax_overdamped(problem, q0, eps, c0, 1.0, max_steps=max_steps,
+                                    final_iter=final_iter)
+    except CellSolveError as exc:
+        ev = problem.evaluate(q0, eps)
+        return NewtonResult(q0, ev, max_steps, 0, 0, float(np.linalg.norm(ev.r)) / problem.f_ref,
+                            False, str(exc))
+    return replace(res, iters=rec.newton_iterations)
 
 
 @dataclass(frozen=True)

@@ -122,6 +122,7 @@ def run_front(cell_mesh: CellMesh, material: Material, options: SolverOptions,
               shape: tuple[int, int], cell: CellProblem, q_open: NDArray, eps_s: float,
               eta: float, t_end: float, dt0: float, dt_max: float, dt_min: float | None = None,
               closed: float = 1.0, max_steps: int = 2000, pre_steps: int = 3,
+              newton_iter: int = 15,
               on_step: Callable[[FrontRun], None] | None = None) -> FrontRun:
     """Run the resolved strip's front from :func:`initial_state` to ``t_end`` [s].
 
@@ -129,8 +130,15 @@ def run_front(cell_mesh: CellMesh, material: Material, options: SolverOptions,
     (:func:`cellfea.overdamped.proximal_step`: they relax the seed's local mismatch, the
     fast modes, and leave the phases where they are).
 
-    A step that fails at ``dt_min`` ends the run with ``complete = False`` and the message
-    (the states so far kept); so does ``KeyboardInterrupt`` (re-raised after the record is
+    ``on_step(rec)`` is called after every accepted step (``rec.q`` is that step's state:
+    progress, output).
+
+    A step whose Newton solve does not converge in ``newton_iter`` iterations is finished
+    by a proximal path on the same incremental energy (:func:`cellfea.overdamped.overdamped_step`).
+    The run ends (``complete = True``) at ``t_end`` or as soon as every cell along the
+    strip is below the middle strain ``eps_s / 2`` (the front has left the strip). A step
+    that fails at ``dt_min`` ends the run with ``complete = False`` and the message (the
+    states so far kept); so does ``KeyboardInterrupt`` (re-raised after the record is
     closed).
     """
     eta = check_eta(eta)
@@ -158,7 +166,7 @@ def run_front(cell_mesh: CellMesh, material: Material, options: SolverOptions,
                 rec.complete = True
                 break
             h = min(dt, t_end - t)
-            res = overdamped_step(prob, q, 0.0, eta, h, cap=prob.h_c)
+            res = overdamped_step(prob, q, 0.0, eta, h, max_iter=newton_iter, cap=prob.h_c)
             if not res.converged:
                 rec.rejected += 1
                 logger.info("front step at t=%.5g s rejected at dt=%.3g: %s", t, h, res.message)
@@ -175,8 +183,13 @@ def run_front(cell_mesh: CellMesh, material: Material, options: SolverOptions,
             rec.newton.append(int(res.iters))
             logger.info("front t=%.5g s dt=%.3g: %d it, Pi %.6g, strains %s", t, h, res.iters,
                         res.ev.Pi, np.array2string(rec.strains[-1], precision=3))
+            rec.q = q
             if on_step is not None:
                 on_step(rec)
+            if float(np.max(rec.strains[-1])) < 0.5 * eps_s:
+                rec.complete = True
+                rec.message = f"the front left the strip at t = {t:.6g} s"
+                break
             if res.iters <= 6:
                 dt = min(1.5 * h, dt_max)
         else:

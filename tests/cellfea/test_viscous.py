@@ -13,6 +13,7 @@ import pytest
 
 from cellfea import Material, SolverOptions
 from cellfea.kernels import green_lagrange, viscous_energy
+from cellfea.overdamped import overdamped_step
 from cellfea.problem import CellProblem
 from cellfea.testmeshes import RHOMBUS, block_cell
 from cellfea.viscous import check_eta, dissipation_factor
@@ -98,3 +99,28 @@ def test_proximal_terms_by_differences(problem):
     finally:
         problem.set_proximal(0.0)
     assert problem.proximal is None
+
+
+def test_backward_euler_step_finished_by_the_proximal_path(problem):
+    """A step whose Newton solve is cut short is finished on the same incremental energy.
+
+    From a perturbed state the step's Newton needs several iterations; with one allowed,
+    :func:`cellfea.overdamped.overdamped_step` falls back to the proximal path. The block
+    is a convex solid at this strain, so both must reach the one minimiser: energies to
+    1e-10 relative, states to 1e-6 of the perturbation (the solves stop at rtol 1e-6).
+    """
+    rng = np.random.default_rng(5)
+    q_n = 3e-4 * rng.standard_normal(problem.n_dofs)
+    full = overdamped_step(problem, q_n, 0.05, 1e3, 1e-3, max_iter=40, fallback=False)
+    short = overdamped_step(problem, q_n, 0.05, 1e3, 1e-3, max_iter=1, fallback=False)
+    assert full.converged and full.iters > 1 and not short.converged
+    res = overdamped_step(problem, q_n, 0.05, 1e3, 1e-3, max_iter=1)
+    assert res.converged and res.iters > 1
+    assert problem.viscous is None  # the step leaves the problem static
+    problem.set_viscous(1e3 / 1e-3, q_n, 0.05)
+    try:
+        e_full, e_res = problem.energy(full.q, 0.05)[0], problem.energy(res.q, 0.05)[0]
+    finally:
+        problem.set_viscous(0.0)
+    assert e_res == pytest.approx(e_full, rel=1e-10)
+    assert np.max(np.abs(res.q - full.q)) < 1e-6 * np.max(np.abs(q_n))
