@@ -17,7 +17,6 @@ import argparse
 import json
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from bench_adapt_lines import adaptive_table, headline
@@ -29,11 +28,6 @@ from core.provenance import git_describe
 OUT = Path(__file__).parent / "results" / "adapt_defects.json"
 
 
-def _bar_energy(stepper: Any) -> float:
-    bars = stepper._bar_terms(stepper.x)
-    return 0.0 if bars is None else float(bars[0])
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--accuracy", type=float, default=0.05)
@@ -43,9 +37,9 @@ def main() -> None:
     real = simulate_module.adapt_mesh
 
     def spy(adapter, t, front_xy, stepper, x_hist):  # type: ignore[no-untyped-def]
-        e0, b0 = stepper.stored_energy(), _bar_energy(stepper)
+        e0, b0 = stepper.stored_energy(), stepper.bar_energy
         out = real(adapter, t, front_xy, stepper, x_hist)
-        e1, b1 = out[2].stored_energy(), _bar_energy(out[2])
+        e1, b1 = out[2].stored_energy(), out[2].bar_energy
         rows.append({"t": t, "x_front_min": float(front_xy[0].min()),
                      "x_front_max": float(front_xy[0].max()), "energy_before": e0,
                      "change": e1 - e0, "bars_change": b1 - b0, "bars_after": b1})

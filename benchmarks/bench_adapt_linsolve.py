@@ -28,8 +28,7 @@ st = Stepper(mesh, props, 0.0, initial_displacement(mesh, target))
 Ks = []
 for k in range(4):
     st.step(1e-4)
-    r, scale, D, g = st._residual(st.x, 1e-4, None, True)
-    Ks.append((st._tangent(D, 1e-4, False), r))
+    Ks.append(st.newton_system(1e-4))
 n = Ks[0][0].shape[0]
 def tm(f, rep=3):
     best = 1e9

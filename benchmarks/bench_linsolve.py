@@ -70,8 +70,8 @@ def _tangents(h: float, length: float) -> list[tuple[Any, np.ndarray, str]]:
     st = Stepper(mesh, props, 0.0, initial_displacement(mesh, target), sc.solver.options())
     for _ in range(3):
         st.step(1e-3)
-    r, _, D, _ = st._residual(st.x, 1e-3, None, True)
-    return [(st._tangent(D, 1e-3, m), -r, "modified" if m else "full") for m in (False, True)]
+    systems = [(st.newton_system(1e-3, modified=m), m) for m in (False, True)]
+    return [(k, -r, "modified" if m else "full") for (k, r), m in systems]
 
 
 def part_tangents(repeats: int) -> list[dict[str, Any]]:

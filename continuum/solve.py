@@ -598,7 +598,27 @@ class Stepper:
         rec.min_dt = min(rec.min_dt, dt)
         return self._accept(u, dt, self._predictor(dt) if self.dynamic else None)
 
-    # -- energies --------------------------------------------------------------------------
+    # -- the state's linear system and energies ---------------------------------------------
+    def newton_system(self, dt: float, *, modified: bool = False) -> tuple[sp.csr_matrix, NDArray]:
+        """``(K, r)`` on the free dofs at the current state, for a step of ``dt`` from it.
+
+        The tangent and residual of the incremental energy (rates measured from the current
+        state, the Newmark predictor of ``dt`` when ``rho > 0``) that the first Newton
+        iteration of such a step would solve, ``K du = -r``; ``modified``: the tangent with
+        the element-wise positive-definite modification.
+        """
+        if not dt > 0.0:
+            raise ValueError(f"Stepper.newton_system: dt must be > 0, got {dt}")
+        r, _, D, _ = self._residual(self.x, dt, self._predictor(dt), with_tangent=True)
+        assert D is not None
+        return self._tangent(D, dt, modified), r
+
+    @property
+    def bar_energy(self) -> float:
+        """Energy of the defect bars at the current state [J per unit thickness], 0 without."""
+        bars = self._bar_terms(self.x)
+        return 0.0 if bars is None else float(bars[0])
+
     def stored_energy(self) -> float:
         """Stored energy ``sum_e A_e W(eps_e)`` (+ the length term, bars) [J per thickness]."""
         e = float(np.dot(self.mesh.area, energy_density(self.props, self.g)))

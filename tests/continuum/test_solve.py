@@ -145,3 +145,58 @@ def test_defect_holds_its_cells_in_the_initial_open_state(strip):
     res = simulate(scene_from_dict(t), progress=False)
     assert res.info["bars"] > 0
     assert np.max(np.abs(res.eps_vol - res.props.eps_open)) < 1e-10
+
+
+def test_newton_system_is_the_gradient_and_hessian_of_the_incremental_energy(strip):
+    from continuum.mesh import build_mesh, element_properties
+    from continuum.solve import Stepper
+
+    sc = scene_from_dict(strip(geometry__length=0.3, geometry__width=0.1))
+    mesh = build_mesh(sc.geometry)
+    props = element_properties(sc, mesh)
+    rng = np.random.default_rng(3)
+    # a dilation to eps_vol = 0.15, between the wells, where chi'' < 0 (3 chi'' = -1.5 MPa)
+    u0 = 0.15 * mesh.p.T.reshape(-1)
+    u0 += 2e-3 * rng.standard_normal(u0.size)
+    st = Stepper(mesh, props, 0.0, u0)
+    dt = 0.1  # beta / dt = 2 kPa: too little viscosity to make the step convex
+    K, r = st.newton_system(dt)
+    free = st.pattern.free
+    v = np.zeros(st.x.size)
+    v[free] = rng.standard_normal(free.size) * 1e-3
+    h = 1e-3
+
+    def energy(s):
+        return st.incremental_energy(st.x + s * h * v, dt, None)
+
+    e0, ep, em = energy(0.0), energy(1.0), energy(-1.0)
+    # the energy is a quartic in u: central differences err by h^2 times its third and
+    # fourth derivatives along v, about 1e-6 of the first and second here
+    slope = (ep - em) / (2 * h)
+    curv = (ep - 2 * e0 + em) / h**2
+    assert float(r @ v[free]) == pytest.approx(slope, rel=1e-5)
+    assert float(v[free] @ (K @ v[free])) == pytest.approx(curv, rel=1e-4)
+    Km = st.newton_system(dt, modified=True)[0].toarray()
+    assert np.linalg.eigvalsh(Km).min() > 0.0
+    assert np.linalg.eigvalsh(K.toarray()).min() < 0.0  # the test is on the non-convex part
+    with pytest.raises(ValueError, match="dt must be > 0"):
+        st.newton_system(0.0)
+
+
+def test_bar_energy_of_a_uniformly_stretched_bar(strip):
+    from continuum.mesh import build_mesh, element_properties
+    from continuum.solve import Stepper
+
+    sc = scene_from_dict(strip(geometry__length=0.3, geometry__width=0.1))
+    mesh = build_mesh(sc.geometry)
+    props = element_properties(sc, mesh)
+    a = int(np.argmin(mesh.p[0] + mesh.p[1]))  # the lower-left corner
+    b = int(np.argmin(np.abs(mesh.p[0] - 0.3) + mesh.p[1]))  # the lower-right corner
+    eps, ea = 0.01, 5.0e4  # bar strain, stiffness EA [N]
+    u0 = eps * np.repeat(mesh.p[0], 2) * np.tile([1.0, 0.0], mesh.n_nodes)
+    bars = (np.array([[a], [b]]), np.array([ea]))
+    st = Stepper(mesh, props, 0.0, u0, bars=bars, bar_rest=np.zeros_like(u0))
+    # a bar of length 0.3 m at strain 0.01 stores EA L eps^2 / 2
+    assert st.bar_energy == pytest.approx(0.5 * ea * 0.3 * eps**2, rel=1e-12)
+    assert Stepper(mesh, props, 0.0, u0, bars=bars).bar_energy == 0.0  # at rest in u0
+    assert Stepper(mesh, props, 0.0, u0).bar_energy == 0.0  # no bars
