@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,6 +42,7 @@ from cellfea.contact_search import (
 )
 
 __all__ = [
+    "SEARCH",
     "ContactForces",
     "ContactSearch",
     "contact_forces",
@@ -52,6 +54,7 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 _IMAGE_MARGIN = 0.3  # periodic images of a face within this fraction of |A| are searched
+SEARCH: Any = object()  # contact_forces(pairs=SEARCH): run the search (no result given)
 
 
 @dataclass(frozen=True)
@@ -216,15 +219,19 @@ def prepare_contact(mesh: CellMesh, skfem_mesh, order: int) -> tuple[ContactSurf
     return tuple(out)
 
 
-def _all_sides(cs: ContactSearch, X, x, Fbar, kappa, gap_max, derivatives: bool):
+def _all_sides(
+    cs: ContactSearch, X, x, Fbar, kappa, gap_max, derivatives: bool, pairs: Any = SEARCH
+):
     """Penalty terms of every pass (:func:`~cellfea.contact_search.active_pairs`, :func:`_terms`).
 
     Returns a list with one entry per pass: None, or the pass's terms (with ``ids`` and
-    the rest None unless ``derivatives``: energy only).
+    the rest None unless ``derivatives``: energy only). ``pairs``: the search's result
+    for ``x`` if the caller has it, else :data:`SEARCH` (search here).
     """
     n_pass = cs.side_bounds.shape[0] - 1
     out: list = [None] * n_pass
-    pairs = active_pairs(cs, x, Fbar, gap_max)
+    if pairs is SEARCH:
+        pairs = active_pairs(cs, x, Fbar, gap_max)
     if pairs is None:
         return out
     sl_all, sg_all, fd_all, xs_all, x1, x2 = pairs
@@ -263,6 +270,7 @@ def contact_forces(
     *,
     search: ContactSearch | None = None,
     derivatives: bool = True,
+    pairs: Any = SEARCH,
 ) -> ContactForces:
     """Evaluate the penalty contact of the current configuration.
 
@@ -286,6 +294,10 @@ def contact_forces(
     derivatives
         ``False``: only ``energy`` and ``max_penetration`` (no interactions listed), for
         line searches.
+    pairs
+        ``active_pairs(search, x, Fbar, gap_max)`` when the caller already has it for this
+        ``x`` (:func:`cellfea.contact_search.active_pairs`; ``None``: nothing touches);
+        the default :data:`SEARCH` searches here.
 
     Returns
     -------
@@ -296,7 +308,7 @@ def contact_forces(
     nodes, Xe, grads, hesss = [], [], [], []
     energy = 0.0
     max_pen = 0.0
-    for out in _all_sides(search, X, x, Fbar, kappa, gap_max, derivatives):
+    for out in _all_sides(search, X, x, Fbar, kappa, gap_max, derivatives, pairs):
         if out is None:
             continue
         e, pen, ids, Xr, gr, he = out

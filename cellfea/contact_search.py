@@ -326,7 +326,14 @@ def active_pairs(cs: ContactSearch, x: NDArray, Fbar: NDArray, gap_max: float):
     )
     dq, cand = dq.reshape(xs_all.shape[1], k), cand.reshape(xs_all.shape[1], k)
     found = np.isfinite(dq)  # sorted by distance: the found ones come first
-    near = np.nonzero(found[:, 0])[0]
+    # A slave is in contact only if its closest candidate b lies within
+    # hypot(gap_max, END_FADE l_b) of it (else |g| > gap_max, on the segment or along a
+    # faded end's line), and a segment's distance is at least its midpoint's minus l / 2:
+    # a slave none of whose candidates can pass that test is not in contact, and it is
+    # left out before the closest points are computed (the others are unchanged).
+    ell_c = np.sqrt(np.sum(tl * tl, axis=0))[np.where(found, cand, 0)]
+    reach = 1.01 * np.hypot(gap_max, END_FADE * ell_c) + 0.5 * ell_c
+    near = np.nonzero(np.any(found & (dq <= reach), axis=1))[0]
     if near.size == 0:
         return None
     k = int(np.max(np.sum(found[near], axis=1)))

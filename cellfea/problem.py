@@ -28,6 +28,7 @@ import copy
 import time
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -42,6 +43,7 @@ from cellfea.contact import (
     prepare_contact,
     prepare_search,
 )
+from cellfea.contact_search import active_pairs
 from cellfea.kernels import (
     element_energy,
     element_residual_tangent,
@@ -162,6 +164,7 @@ class CellProblem:
             self.surfaces, self.X, self.gap_max
         )
         self.search = prepare_search(self.surfaces)
+        self._last_search: tuple[NDArray, NDArray, Any] | None = None
         self.f_ref = material.mu * np.sqrt(self.cell_area)
         self.factor = KeptPatternLDL(options.linear_solver, SUPERLU_SYMMETRIC_NARROW)
         self.history: PlasticHistory | None = None
@@ -316,15 +319,25 @@ class CellProblem:
         if not self.surfaces:
             return None
         t0 = time.perf_counter()
+        x, Fbar = self.positions(q, eps), self.Fbar(eps)
+        # the search of the last configuration is kept: a Newton step evaluates the state
+        # its line search has just tried (and the path the predictor it chose)
+        last = self._last_search
+        if last is not None and np.array_equal(last[1], Fbar) and np.array_equal(last[0], q):
+            pairs = last[2]
+        else:
+            pairs = active_pairs(self.search, x, Fbar, self.gap_max)
+            self._last_search = (q.copy(), Fbar, pairs)
         cf = contact_forces(
             self.surfaces,
             self.X,
-            self.positions(q, eps),
-            self.Fbar(eps),
+            x,
+            Fbar,
             self.kappa,
             self.gap_max,
             search=self.search,
             derivatives=derivatives,
+            pairs=pairs,
         )
         self.timing["contact_s"] += time.perf_counter() - t0
         return cf

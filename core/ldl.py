@@ -205,6 +205,17 @@ def _unset(b: NDArray) -> NDArray:  # pragma: no cover - replaced before any use
     raise RuntimeError("Factor: not factored")
 
 
+def _merge_keys(keys: NDArray, new: NDArray) -> NDArray:
+    """``np.union1d(keys, new)`` for sorted unique ``keys`` and a few ``new``, in O(n).
+
+    >>> _merge_keys(np.array([1, 4, 9]), np.array([9, 2, 2, 12])).tolist()
+    [1, 2, 4, 9, 12]
+    """
+    pos = np.minimum(np.searchsorted(keys, new), max(keys.size - 1, 0))
+    missing = np.unique(new[keys[pos] != new]) if keys.size else np.unique(new)
+    return np.insert(keys, np.searchsorted(keys, missing), missing)
+
+
 def _symmetric_matvec(U: sp.csc_matrix) -> Callable[[NDArray], NDArray]:
     """``x -> K x`` for the symmetric ``K`` whose upper triangle is ``U``."""
     diag = U.diagonal()
@@ -439,7 +450,7 @@ class KeptPatternLDL:
         c_keys = cols[up].astype(np.int64) * n + rows[up]
         c_pos = self._contains(c_keys)
         if c_pos is None:  # contact couples new pairs of unknowns: grow the pattern
-            self._set_pattern(np.union1d(self._keys, c_keys), n)
+            self._set_pattern(_merge_keys(self._keys, c_keys), n)
             c_pos = np.searchsorted(self._keys, c_keys)
         assert self._keys is not None
         if self._fixed_pos is None:
