@@ -91,30 +91,10 @@ def draw_states(
     """
     g = geometry if geometry is not None else CellGeometry.default()
     m = mesh if mesh is not None else build_cell_mesh(g, h_hinge=0.6, h_max=0.05)
-    pat = g.pattern()
     st = g.open_state()
-    owner, image = _owners(g, m)
+    owner, image = _element_owners(g, m)
     hinge = np.zeros(m.t.shape[1], dtype=bool)
     hinge[m.subdomains.get("hinge", np.zeros(0, dtype=int))] = True
-    # ligament elements follow the piece on their side of the slit
-    cen = m.p[:, m.t].mean(axis=1)
-    cz = cen[0] + 1j * cen[1]
-    for i, s in enumerate(pat.slits):
-        key = f"hinge{i}"
-        if key not in m.subdomains:
-            continue
-        e = m.subdomains[key]
-        X, t, _ = slit_frame(pat, i)
-        for off in range(-1, 2):
-            for off2 in range(-1, 2):
-                S = complex(*(m.lattice @ np.array([off, off2], dtype=float)))
-                loc = (cz[e] - X - S) / t
-                near = (np.abs(loc.real) <= g.c) & (np.abs(loc.imag) <= g.b)
-                a_side = near & (loc.imag > 0)
-                b_side = near & (loc.imag <= 0)
-                owner[e[a_side]], image[e[a_side]] = s.piece_a, S
-                owner[e[b_side]] = s.piece_b
-                image[e[b_side]] = S + pat.shift_vector(s.shift)
     P = m.p[0] + 1j * m.p[1]
     tri = P[m.t].T  # (n_elems, 3)
     colours = [
@@ -144,7 +124,44 @@ def draw_states(
         ax.set_title(title)
         ax.set_aspect("equal")
         ax.set_axis_off()
-    # labels: pieces at their centroids (and their lattice images), hinges at the pins
+    centres = _label_pieces(axes, g.pattern(), st, m.lattice)
+    _label_hinges(axes, g, st, centres)
+    for ax, lam in ((axes[0], 1.0), (axes[1], st.lam)):
+        A = lam * m.lattice
+        span = A[:, 0] + A[:, 1]
+        pad = 0.6 * g.L * lam
+        ax.set_xlim(-pad, span[0] + pad)
+        ax.set_ylim(-pad, span[1] + pad)
+    return fig
+
+
+def _element_owners(g: CellGeometry, m: CellMesh) -> tuple[NDArray, NDArray]:
+    """:func:`_owners`, with each ligament element given to the piece on its side of the slit."""
+    pat = g.pattern()
+    owner, image = _owners(g, m)
+    cen = m.p[:, m.t].mean(axis=1)
+    cz = cen[0] + 1j * cen[1]
+    for i, s in enumerate(pat.slits):
+        key = f"hinge{i}"
+        if key not in m.subdomains:
+            continue
+        e = m.subdomains[key]
+        X, t, _ = slit_frame(pat, i)
+        for off in range(-1, 2):
+            for off2 in range(-1, 2):
+                S = complex(*(m.lattice @ np.array([off, off2], dtype=float)))
+                loc = (cz[e] - X - S) / t
+                near = (np.abs(loc.real) <= g.c) & (np.abs(loc.imag) <= g.b)
+                a_side = near & (loc.imag > 0)
+                b_side = near & (loc.imag <= 0)
+                owner[e[a_side]], image[e[a_side]] = s.piece_a, S
+                owner[e[b_side]] = s.piece_b
+                image[e[b_side]] = S + pat.shift_vector(s.shift)
+    return owner, image
+
+
+def _label_pieces(axes, pat, st, lattice: NDArray) -> tuple[list[complex], list[complex]]:
+    """Name each piece at its centroid in both states; the centroids and their images."""
     centres: tuple[list[complex], list[complex]] = ([], [])
     for k, pc in enumerate(pat.pieces):
         c0 = np.mean([complex(*v) for v in pc.vertices])
@@ -156,10 +173,16 @@ def draw_states(
         for lam, c, out in ((1.0, c0, centres[0]), (st.lam, c1, centres[1])):
             for n1 in (-1, 0, 1):
                 for n2 in (-1, 0, 1):
-                    out.append(c + lam * complex(*(m.lattice @ np.array([n1, n2], float))))
+                    out.append(c + lam * complex(*(lattice @ np.array([n1, n2], float))))
+    return centres
+
+
+def _label_hinges(axes, g: CellGeometry, st, centres: tuple[list[complex], list[complex]]
+                  ) -> None:
+    """Mark each pin and name it (with its rotation in the open state), off the piece labels."""
     psi = np.rad2deg(g.hinge_rotations())
     box = {"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8}
-    for i, h in enumerate(pat.hinges):
+    for i, h in enumerate(g.pattern().hinges):
         X = complex(*h.point)
         Xo = st.z[h.piece_a] * X + st.w[h.piece_a]
         for ax, P, text, cen in (
@@ -172,13 +195,6 @@ def draw_states(
                         textcoords="offset points", fontsize=8, bbox=box,
                         ha="left" if d.real >= 0 else "right",
                         va="bottom" if d.imag >= 0 else "top")
-    for ax, lam in ((axes[0], 1.0), (axes[1], st.lam)):
-        A = lam * m.lattice
-        span = A[:, 0] + A[:, 1]
-        pad = 0.6 * g.L * lam
-        ax.set_xlim(-pad, span[0] + pad)
-        ax.set_ylim(-pad, span[1] + pad)
-    return fig
 
 
 def _away(P: complex, centres: list[complex], L: float) -> complex:
