@@ -2,11 +2,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from testmeshes import layer_cell, slit_cell
 
 from cellfea.contact import contact_forces, prepare_contact
 from cellfea.material import Material
 from cellfea.solve import CellProblem, SolverOptions, solve_cell
-from cellfea.testmeshes import layer_cell, slit_cell
 
 
 def _setup(mesh):

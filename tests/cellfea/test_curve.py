@@ -5,11 +5,11 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from testmeshes import block_cell
 
 from cellfea.curve import EnergyCurve
 from cellfea.material import Material
 from cellfea.solve import solve_cell
-from cellfea.testmeshes import block_cell
 from core.provenance import Provenance
 
 

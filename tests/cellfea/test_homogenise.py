@@ -6,6 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from testmeshes import RHOMBUS, block_cell, layer_cell, slit_cell
 
 from cellfea.affine import affine_derivatives
 from cellfea.homogenise import (
@@ -21,7 +22,6 @@ from cellfea.material import Material, out_of_plane_stretch
 from cellfea.newton import relax
 from cellfea.solve import CellProblem, SolverOptions, solve_cell
 from cellfea.states import PathStates
-from cellfea.testmeshes import RHOMBUS, block_cell, layer_cell, slit_cell
 
 
 def _neo_hookean_G(m: Material, eps: float) -> float:

@@ -8,13 +8,13 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from testmeshes import RHOMBUS, block_cell
 
 from cellfea.limits import ElasticLimit, elastic_limit, elastic_limit_check, state_measures
 from cellfea.material import Material, out_of_plane_stretch
 from cellfea.plasticity import J2Material
 from cellfea.solve import CellProblem, SolverOptions
 from cellfea.states import PathStates
-from cellfea.testmeshes import RHOMBUS, block_cell
 
 
 def _homogeneous(material, eps_list, mesh=None):

@@ -7,6 +7,7 @@ import logging
 
 import numpy as np
 import pytest
+from testmeshes import block_cell
 
 from cellfea.curve import EnergyCurve
 from cellfea.material import Material, material_from_spec
@@ -16,7 +17,6 @@ from cellfea.path import PathPoint, _attempt
 from cellfea.plasticity import J2Material, PlasticHistory, j2_response
 from cellfea.problem import CellProblem
 from cellfea.solve import solve_cell
-from cellfea.testmeshes import block_cell
 
 
 def _start(problem: CellProblem) -> PathPoint:

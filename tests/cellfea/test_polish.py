@@ -6,6 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from testmeshes import slit_cell
 
 from cellfea.homogenise import energy_slope_fd, relaxed_energy
 from cellfea.material import Material
@@ -13,7 +14,6 @@ from cellfea.newton import DecrementTest, factor_pd, newton
 from cellfea.polish import POLISH_RTOL, PolishStatus, polish
 from cellfea.solve import CellProblem, SolverOptions, solve_cell
 from cellfea.states import PathStates
-from cellfea.testmeshes import slit_cell
 
 
 def test_recorded_stress_is_the_derivative_of_the_energy_along_the_path():

@@ -4,6 +4,7 @@ import logging
 
 import numpy as np
 import pytest
+from testmeshes import RHOMBUS, block_cell, layer_cell
 
 from cellfea.material import Material
 from cellfea.solve import (
@@ -14,7 +15,6 @@ from cellfea.solve import (
     element_residual_tangent,
     solve_cell,
 )
-from cellfea.testmeshes import RHOMBUS, block_cell, layer_cell
 
 
 def test_element_residual_and_tangent_by_finite_differences():

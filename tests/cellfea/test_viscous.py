@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from testmeshes import RHOMBUS, block_cell
 
 from cellfea import Material, SolverOptions
 from cellfea.kernels import green_lagrange, viscous_energy
 from cellfea.overdamped import overdamped_step
 from cellfea.problem import CellProblem
-from cellfea.testmeshes import RHOMBUS, block_cell
 from cellfea.viscous import check_eta, dissipation_factor
 
 

@@ -83,7 +83,7 @@ def test_the_open_well_is_a_stable_root_of_the_stress(two_paths):
 
 
 def test_a_curve_without_a_backward_sweep_has_no_open_well():
-    from cellfea.testmeshes import RHOMBUS, block_cell
+    from testmeshes import RHOMBUS, block_cell
 
     mesh = block_cell(2, 0.01, lattice=RHOMBUS)
     states = PathStates()

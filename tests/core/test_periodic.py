@@ -3,10 +3,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from testmeshes import RHOMBUS, block_cell
 
 from cellfea.material import Material
 from cellfea.solve import CellProblem, SolverOptions
-from cellfea.testmeshes import RHOMBUS, block_cell
 from core.periodic import build_periodic_map, periodic_pairs
 
 

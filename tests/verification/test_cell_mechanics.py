@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.optimize import brentq
+from testmeshes import RHOMBUS, block_cell
 
 from cellfea.material import Material
 from cellfea.newton import relax
 from cellfea.solve import CellProblem, SolverOptions, solve_cell
-from cellfea.testmeshes import RHOMBUS, block_cell
 
 
 def _analytic_W(e: float, mat: Material) -> float:

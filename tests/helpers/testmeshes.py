@@ -1,4 +1,4 @@
-"""Small periodic cell meshes built without gmsh, for tests, checks and benchmarks.
+"""Small periodic cell meshes built without gmsh: the cells the tests check the FEA on.
 
 All start from a structured ``n x n`` triangulation of the unit square (scikit-fem's
 ``MeshTri.init_tensor``), mapped affinely onto the cell ``M [0, 1]^2`` whose lattice
