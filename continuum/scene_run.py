@@ -21,6 +21,7 @@ from continuum.solve import NewtonOptions
 
 __all__ = [
     "DEFAULT_MAX_ELEMENTS",
+    "MESH_ERROR_METHODS",
     "MONITOR_KINDS",
     "Logic",
     "Model",
@@ -205,6 +206,10 @@ class Output:
         return d
 
 
+#: how the mesh part of the velocity's error estimate is found (``[solver] mesh_error``)
+MESH_ERROR_METHODS = ("model", "replay")
+
+
 @dataclass(frozen=True)
 class Solver:
     """Newton settings (see :class:`continuum.solve.NewtonOptions`)."""
@@ -222,6 +227,7 @@ class Solver:
     front_size: float | None = None
     max_elements: int = DEFAULT_MAX_ELEMENTS
     integrator: str = "backward_euler"
+    mesh_error: str = "model"
 
     @classmethod
     def from_table(cls, t: dict[str, Any]) -> Solver:
@@ -233,10 +239,19 @@ class Solver:
         (default from ``[model] length`` and the accuracy); ``max_elements`` caps the mesh
         (checked before meshing); ``integrator`` is the overdamped update's time
         integrator, ``"backward_euler"`` or ``"bdf2"`` (:mod:`continuum.bdf2`).
+        ``mesh_error`` says how the mesh part of the front velocity's error estimate is
+        found on a mesh model (:data:`MESH_ERROR_METHODS`): ``"model"`` (default) from the
+        convergence law measured on a strip (not on this run), ``"replay"`` measured by
+        running the scene again on a mesh twice as coarse (``continuum.simulate``).
         """
         check_keys(t, {"rtol", "max_iter", "max_cutbacks", "linear_solver", "newmark",
-                        "accuracy", "adapt_mesh", "front_size", "max_elements", "integrator"},
-                    "solver")
+                        "accuracy", "adapt_mesh", "front_size", "max_elements", "integrator",
+                        "mesh_error"}, "solver")
+        mesh_error = t.get("mesh_error", "model")
+        if mesh_error not in MESH_ERROR_METHODS:
+            raise SceneError(f"solver.mesh_error: must be one of "
+                             f"{', '.join(repr(m) for m in MESH_ERROR_METHODS)}, got "
+                             f"{mesh_error!r}")
         integrator = t.get("integrator", "backward_euler")
         if integrator not in INTEGRATORS:
             raise SceneError(f"solver.integrator: must be one of "
@@ -263,7 +278,7 @@ class Solver:
             accuracy=acc, adapt_mesh=adapt, front_size=fs,
             max_elements=int(num(t, "max_elements", "solver", lo=1, hi=1e9,
                                   default=DEFAULT_MAX_ELEMENTS, integer=True)),
-            integrator=integrator,
+            integrator=integrator, mesh_error=mesh_error,
         )
         try:
             s.options()
@@ -292,6 +307,8 @@ class Solver:
             d["max_elements"] = self.max_elements
         if self.integrator != "backward_euler":
             d["integrator"] = self.integrator
+        if self.mesh_error != "model":
+            d["mesh_error"] = self.mesh_error
         return d
 
 

@@ -38,12 +38,11 @@ from continuum.adapt import (
     adapted_properties,
     mesh_dependence_note,
     rebuild_monitors,
-    space_error_estimate,
-    structure_width,
 )
 from continuum.adapt import adapt as adapt_mesh
 from continuum.adapt import for_scene as adapt_for_scene
 from continuum.clock import DT_REDUCTIONS, Clock, CoarseTimeStep, clock_for
+from continuum.error_estimate import mesh_replay, velocity_error_estimate
 from continuum.history import History, Note, NoteCode, SolverStats
 from continuum.mesh import build_mesh, defect_bars, design_lines, element_properties, select
 from continuum.model import CSTMesh, ElementProperties, SparsityPattern
@@ -68,7 +67,6 @@ from continuum.output import (
 from continuum.preflight import preflight
 from continuum.scene import Scene, SceneError
 from continuum.solve import StepFailure, Stepper, rigid_supports
-from continuum.timestep import speed_error
 from core.jsonio import write_json
 from core.provenance import samm_version
 
@@ -182,7 +180,7 @@ class SimulationResult:
     monitor_series: dict[str, NDArray] = field(default_factory=dict)
     velocity_profile: NDArray = field(default_factory=lambda: np.zeros((0, 2)))
     notes_coded: list[Note] = field(default_factory=list)
-    velocity_error_estimate: dict[str, float | None] | None = None
+    velocity_error_estimate: dict[str, Any] | None = None  #: continuum.error_estimate
     energy_check: dict[str, Any] = field(default_factory=dict)  #: output.energy_check
     #: the snapshot frames ``(t, u, eps_vol, mesh)`` drawn in ``snapshots.png``
     snapshots: list[tuple[Any, ...]] = field(default_factory=list)
@@ -705,9 +703,13 @@ def _finish(scene: Scene, run: _Run, ended: tuple[MeshState, NDArray, RunStatus,
                            + missed)
     run.stats.time_control = run.clock.report()
     run.stats.adapt = run.meshing.report(run.info["n_elems"])
-    v_err = _velocity_error_estimate(scene, run.stats, run.meshing.h)
     T, X, Wd = h["times"], h["positions"], h["widths"]
     velocity, n_fit = fit_velocity(T, X)
+    replay = None
+    if (scene.solver.mesh_error == "replay" and scene.model.lattice is None
+            and not status.failed and status.code is not SimulationStatus.INTERRUPTED):
+        replay, status = _replay(scene, run.meshing.h, velocity, status)
+    v_err = velocity_error_estimate(scene, run.stats.time_control, run.meshing.h, replay)
     steady = steady_mask(X)
     width = float(np.nanmedian(Wd[steady])) if np.any(steady & np.isfinite(Wd)) else float("nan")
     notes = (run.notes + run.clock.notes()
@@ -743,24 +745,27 @@ def _finish(scene: Scene, run: _Run, ended: tuple[MeshState, NDArray, RunStatus,
     return result
 
 
-def _velocity_error_estimate(scene: Scene, stats: SolverStats, h: float
-                             ) -> dict[str, float | None] | None:
-    """Relative error estimate of ``front.velocity``: time part, mesh part, their sum.
+def _replay(scene: Scene, h: float, velocity: float, status: RunStatus
+            ) -> tuple[dict[str, Any], RunStatus]:
+    """The mesh-error replay (:func:`continuum.error_estimate.mesh_replay`) and the status.
 
-    Time: :func:`continuum.timestep.speed_error` of the median per-step estimate (the
-    front-speed error per estimate measured in ``docs/continuum_adapt.md``). Mesh:
-    :func:`continuum.adapt.space_error_estimate` with a length (``h``: the front size
-    when adapting, else the mesh size); ``None`` parts are unknown. ``None`` without
-    accuracy control.
+    An interrupt during the replay keeps the run's own result, its status
+    ``"interrupted: ..."`` saying where; a replay that cannot run says why in its record.
     """
-    tc = stats.time_control
-    if tc is None:
-        return None
-    space = space_error_estimate(h, scene.model.length, scene.geometry.mesher,
-                                 structure_width(scene.geometry))
-    time_part = speed_error(tc.get("error_median"), tc.get("integrator", "backward_euler"))
-    total = None if space is None or time_part is None else space + time_part
-    return {"time": time_part, "mesh": space, "total": total, "accuracy": scene.solver.accuracy}
+    try:
+        return mesh_replay(scene, h, velocity,
+                           lambda sc: simulate(sc, None, progress=False)), status
+    except KeyboardInterrupt:
+        logger.error("interrupted in the mesh-error replay: writing the run's own results")
+        return ({"h": h, "velocity": velocity, "estimate": None,
+                 "reason": "the replay was interrupted"},
+                RunStatus(SimulationStatus.INTERRUPTED,
+                          "in the mesh-error replay (the run itself had ended: "
+                          f"{status})"))
+    except (ValueError, RuntimeError, ArithmeticError) as exc:
+        logger.warning("mesh-error replay failed: %s", exc)
+        return ({"h": h, "velocity": velocity, "estimate": None,
+                 "reason": f"the replay failed: {type(exc).__name__}: {exc}"}, status)
 
 
 FRONT_MIN_ELEMENTS = 3.0  # a front narrower than this many elements is mesh-dominated

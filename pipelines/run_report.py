@@ -228,9 +228,9 @@ def accuracy_text(sim: dict[str, Any]) -> str:
         return (f"Accuracy: the structure is the {what}: there is no mesh error; {timing}. "
                 "The model's own error against a resolved sheet is not part of it "
                 "(docs/structure_models.md).")
-    mesh = est.get("mesh")
-    mesh_text = ("" if mesh is None else
-                 f" (the estimate's mesh part: {format_value(mesh)}, relative)")
+    mesh, basis = est.get("mesh"), est.get("mesh_basis")
+    mesh_text = ("" if mesh is None and basis is None else
+                 f" (the estimate's mesh part: {format_value(mesh)}, relative; {basis})")
     return (f"Accuracy: the structure is the {what}: the front velocity and width belong "
             f"to the scene's mesh{mesh_text}; {timing}. Eq. 5 on a mesh and the length model "
             "are not the sheet's numbers (docs/structure_models.md).")

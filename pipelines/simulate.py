@@ -109,9 +109,9 @@ def run(args: argparse.Namespace) -> int:
             return "unknown" if x is None else f"{100.0 * x:.2g} %"
 
         logger.info("front velocity error estimate: %s (time %s, mesh %s) for accuracy %s "
-                    "(the structure model's own error not included)",
+                    "(the structure model's own error not included); mesh part: %s",
                     pct(est.get("total")), pct(est.get("time")), pct(est.get("mesh")),
-                    pct(est.get("accuracy")))
+                    pct(est.get("accuracy")), est.get("mesh_basis", "unknown"))
     bal = summary["energy"]["balance"]
     logger.info("energy balance: released %s, dissipated %s J/m, gap %s (expected of order %s)",
                 quantity(bal["released"]), quantity(bal["dissipated"]),

@@ -226,3 +226,17 @@ def test_summary_json_notes_an_energy_gap_beyond_its_factor(tmp_path, monkeypatc
     assert note["relative_gap"] == summ["energy"]["balance"]["relative_gap"]
     assert note["ratio"] == pytest.approx(abs(check["relative_gap"]) / check["expected_gap"],
                                           rel=1e-12)
+
+
+def test_accuracy_text_says_how_the_mesh_part_was_found():
+    sim = {"model": {"kind": "continuum", "description": "length model"},
+           "time_stepping": {"accuracy": 0.05, "integrator": "backward_euler"},
+           "velocity_error_estimate": {
+               "time": 0.0164, "mesh": 0.0272, "mesh_method": "replay",
+               "mesh_basis": "measured: this scene replayed at h = 0.0383 m against h = "
+                             "0.0192 m"}}
+    acc = rr.accuracy_text(sim)
+    assert ("the estimate's mesh part: 0.0272, relative; measured: this scene replayed at "
+            "h = 0.0383 m against h = 0.0192 m") in acc
+    sim["velocity_error_estimate"].update(mesh=None, mesh_basis="not measured: x")
+    assert "the estimate's mesh part: -, relative; not measured: x" in rr.accuracy_text(sim)
