@@ -83,7 +83,7 @@ SCENE_KEYS = [("geometry", "kind"), ("geometry", "length"), ("geometry", "width"
               ("output", "snapshots"), ("output", "every"), ("solver", "rtol"),
               ("solver", "max_iter"), ("model", "length"), ("stop", "front_stalled"),
               ("solver", "accuracy"), ("solver", "adapt_mesh"), ("solver", "front_size"),
-              ("solver", "max_elements")]
+              ("solver", "max_elements"), ("solver", "mesh_error")]
 
 # coordinates mostly in and around the 1.5 m x 0.3 m strip
 xs = st.floats(min_value=-0.3, max_value=1.8, allow_nan=False, allow_infinity=False)
