@@ -198,3 +198,31 @@ def test_samm_run_interrupted_in_the_simulation_writes_its_report(tmp_path):
     md = (out / "report.md").read_text()
     assert "**Interrupted** in the simulation (complete: false)" in md
     assert f"| steps | {sim['steps']} |" in md
+
+
+def test_samm_run_interrupted_in_its_parallel_cell_feas_names_what_the_cache_holds(tmp_path):
+    # two FEA cells in two processes: a short path (to eps 0.05) and the full one; the
+    # interrupt comes once the short one is done, while the other still runs
+    p = tmp_path / "p.toml"
+    p.write_text(_RUN_PIPELINE.replace('name = "paper"\nquartic = [585000.0, -3677630.0, '
+                                       '6041910.0]', 'name = "short"\ngeometry = {}\n'
+                                       'eps_max = 0.05\nbackward = false')
+                 .replace('cell = "paper"', 'cell = "fea"').replace("[scene.designs.paper]",
+                                                                  "[scene.designs.fea]")
+                 .replace('design = "paper"', 'design = "fea"'))
+    out = tmp_path / "run"
+    rc, log = _run_until(["run", str(p), "--out", str(out), "--smoke", "--jobs", "2"],
+                         "(1 of 2 done", signal.SIGINT)
+    assert rc == 130, log
+    assert "Traceback" not in log
+    assert "interrupted: samm run interrupted in the cell FEAs" in log
+    assert "the cell cache holds the FEA of short" in log
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["interrupted_in"] == "cell FEA"
+    assert rep["cells"] == []  # the fits come after every FEA
+    miss = {m["name"]: m for m in rep["cells_missing"]}
+    assert miss["short"]["fea_in_cache"] is True
+    assert miss["fea"]["fea_in_cache"] is False
+    md = (out / "report.md").read_text()
+    assert "- short (geometry; its FEA is in the cache)" in md
+    assert "- fea (geometry; its FEA is not in the cache)" in md
