@@ -3,11 +3,17 @@
 :class:`History` holds the series ``summary.json`` and ``history.npz`` report (times, front
 position and width, the probe profile, stored, dissipated and kinetic energy);
 :class:`SolverStats` the Newton counts and timings (``summary.json``'s ``solver`` and
-``timings``); :class:`Note` a plain-language warning with a code a program can test.
+``timings``); :class:`Note` a plain-language warning with a code a program can test;
+:func:`deferred_interrupts` keeps a step's records whole when Ctrl-C or SIGTERM arrives
+while they are written.
 """
 
 from __future__ import annotations
 
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
@@ -18,7 +24,7 @@ from numpy.typing import NDArray
 from continuum.observables import FrontState, Probe, front_state
 from continuum.solve import NewtonRecord, Stepper
 
-__all__ = ["History", "Note", "NoteCode", "SolverStats"]
+__all__ = ["History", "Note", "NoteCode", "SolverStats", "deferred_interrupts"]
 
 
 class NoteCode(StrEnum):
@@ -131,3 +137,39 @@ class History:
         """The series as arrays (``profiles``: (n_times, n_samples))."""
         return {k: np.asarray(getattr(self, k)) for k in
                 ("times", "positions", "widths", "profiles", "stored", "dissipated", "kinetic")}
+
+
+_DEFERRED = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextmanager
+def deferred_interrupts() -> Iterator[None]:
+    """SIGINT and SIGTERM that arrive inside are delivered when it ends.
+
+    A step's records (history, monitors, frames) are appended to several series; an
+    interrupt between two of them would leave series of different lengths. Inside, the
+    two signals are held and, on leaving, raised again with their own handlers (Ctrl-C's
+    ``KeyboardInterrupt``, the command's SIGTERM handler) after the records are whole.
+    Off the main thread, or where a handler was not installed from Python, nothing is
+    deferred.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+
+    def hold(signum: int, frame: Any) -> None:
+        pending.append(signum)
+
+    old: dict[signal.Signals, Any] = {}
+    try:
+        for sig in _DEFERRED:
+            handler = signal.getsignal(sig)
+            if handler is not None:  # None: installed outside Python, leave it
+                old[sig] = signal.signal(sig, hold)
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+        for sig in dict.fromkeys(pending):
+            signal.raise_signal(sig)

@@ -43,7 +43,7 @@ from continuum.adapt import adapt as adapt_mesh
 from continuum.adapt import for_scene as adapt_for_scene
 from continuum.clock import DT_REDUCTIONS, Clock, CoarseTimeStep, clock_for
 from continuum.error_estimate import mesh_replay, velocity_error_estimate
-from continuum.history import History, Note, NoteCode, SolverStats
+from continuum.history import History, Note, NoteCode, SolverStats, deferred_interrupts
 from continuum.mesh import build_mesh, defect_bars, design_lines, element_properties, select
 from continuum.model import CSTMesh, ElementProperties, SparsityPattern
 from continuum.monitors import MONITORS, MonitorSet
@@ -604,14 +604,34 @@ def _march(scene: Scene, run: _Run, state: MeshState, progress: bool
             if clock.done():
                 step -= 1
                 break
+            recorded = False
             try:
                 tick = clock.step(step)
+                with deferred_interrupts():  # the step's records whole, or not at all
+                    run.stats.add(tick.record, tick.dt)
+                    ev = state.eps_vol()
+                    fs = hist.record(tick.t, state.stepper, state.probe, state.eo_probe, ev,
+                                     tick.dissipated)
+                    state.monitors.record(state.mesh, state.stepper.u, ev, tick.t)
+                    run.frames.step(step, tick.t, state, ev)
+                    recorded = True
+                front_xy = run.meshing.due(state, ev)
+                if front_xy is not None:  # remesh, transfer, rebuild the probes
+                    state = _remeshed(scene, run, state, tick.t, front_xy)
+                    ev = state.eps_vol()
+                bar.update(1)
+                if n_steps >= 10 and step % max(1, n_steps // 10) == 0:
+                    logger.info("step %d/%d t = %.4g s front at %s, %d Newton its", step,
+                                n_steps, tick.t, quantity(fs.position, "m"),
+                                tick.record.iterations)
+                hit = run.stops.check(hist.positions, state.switched_all(ev), hist.times)
             except KeyboardInterrupt:
-                status = RunStatus(SimulationStatus.INTERRUPTED,
-                                   f"at step {step} (t = {clock.failed_at(step):.6g} s)")
+                where = (f"after step {step} (t = {tick.t:.6g} s)" if recorded else
+                         f"at step {step} (t = {clock.failed_at(step):.6g} s)")
+                status = RunStatus(SimulationStatus.INTERRUPTED, where)
                 reason = "interrupted"
-                logger.error("interrupted at step %d: writing the history so far", step)
-                step -= 1
+                logger.error("interrupted %s: writing the history so far", where)
+                step -= 0 if recorded else 1
                 break
             except StepFailure as exc:
                 status = RunStatus(SimulationStatus.FAILED,
@@ -621,21 +641,6 @@ def _march(scene: Scene, run: _Run, state: MeshState, progress: bool
                 logger.error("%s", status)
                 step -= 1
                 break
-            run.stats.add(tick.record, tick.dt)
-            ev = state.eps_vol()
-            fs = hist.record(tick.t, state.stepper, state.probe, state.eo_probe, ev,
-                             tick.dissipated)
-            state.monitors.record(state.mesh, state.stepper.u, ev, tick.t)
-            run.frames.step(step, tick.t, state, ev)
-            front_xy = run.meshing.due(state, ev)
-            if front_xy is not None:  # remesh, transfer, rebuild the probes
-                state = _remeshed(scene, run, state, tick.t, front_xy)
-                ev = state.eps_vol()
-            bar.update(1)
-            if n_steps >= 10 and step % max(1, n_steps // 10) == 0:
-                logger.info("step %d/%d t = %.4g s front at %s, %d Newton its", step, n_steps,
-                            tick.t, quantity(fs.position, "m"), tick.record.iterations)
-            hit = run.stops.check(hist.positions, state.switched_all(ev), hist.times)
             if hit is not None:
                 status, reason = RunStatus(hit[0]), hit[1]
                 break

@@ -191,7 +191,8 @@ def test_samm_run_interrupted_in_the_simulation_writes_its_report(tmp_path):
     assert (rep["complete"], rep["interrupted"], rep["interrupted_in"]) == (
         False, True, "simulation")
     sim = rep["simulation"]
-    assert sim["status"].startswith("interrupted: at step"), sim["status"]
+    assert sim["status"].startswith("interrupted: "), sim["status"]
+    assert " step " in sim["status"]  # at (in its solve) or after (in its records) a step
     summary = json.loads((out / "simulation" / "summary.json").read_text())
     assert (sim["steps"], sim["t_final"]) == (summary["steps"], summary["t_final"])
     assert sim["steps"] >= 1

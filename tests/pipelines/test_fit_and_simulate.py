@@ -527,7 +527,7 @@ def test_an_interrupt_in_the_time_loop_reports_the_history_so_far(tmp_path, monk
     rep = json.loads((out / "report.json").read_text())
     assert (rep["complete"], rep["interrupted"]) == (False, True)
     sim = rep["simulation"]
-    assert sim["status"].startswith("interrupted: at step 4"), sim["status"]
+    assert sim["status"].startswith("interrupted: at step 4 (t = "), sim["status"]
     assert sim["steps"] == 3
     summ = json.loads((out / "simulation" / "summary.json").read_text())
     assert sim["t_final"] == summ["t_final"] > 0.0
