@@ -62,7 +62,9 @@ run's mean step, with a note beyond :data:`continuum.output.GAP_FACTOR` times it
 it links only the plots the run wrote; its accuracy text follows the structure model and
 the time stepping that ran. Relative paths in the pipeline file resolve next to it.
 Exit status: 0 when the simulation ran (completed or stalled), 1 when it failed, 2 on bad
-input.
+input, 130 when interrupted (Ctrl-C, SIGTERM): ``report.json`` and ``report.md`` then hold
+what was finished (``complete: false``; in the cell FEAs the cells finished and
+``cells_missing``, in the simulation its numbers so far).
 """
 
 from __future__ import annotations
