@@ -313,7 +313,11 @@ def active_pairs(cs: ContactSearch, x: NDArray, Fbar: NDArray, gap_max: float):
     # between passes, keeps each slave's nearest midpoints on its own pass's master face
     mid = 0.5 * (x1 + x2)
     big = 1e3 * (float(np.max(np.abs(x))) + float(np.max(np.abs(off))) + 1.0)
-    tree = cKDTree(np.column_stack([mid.T, big * cs.seg_side]))
+    # a tree built unbalanced (sliding midpoint, no node compaction) answers the same
+    # queries and is built in about half the time, which matters: it is rebuilt each call
+    tree = cKDTree(
+        np.column_stack([mid.T, big * cs.seg_side]), balanced_tree=False, compact_nodes=False
+    )
     # A slave in contact has its segment within sqrt(gap_max^2 + (END_FADE l)^2) (the
     # faded end included), so that segment's midpoint lies within R of it; candidates
     # beyond R (distance > gap_max) can neither be chosen nor change the choice, and a

@@ -16,7 +16,13 @@ from numpy.typing import NDArray
 from cellfea.curve import EnergyCurve
 from core.ldl import BACKENDS
 
-__all__ = ["CellSolveError", "SolverOptions", "StepSizes"]
+__all__ = ["FORWARD_MAX_DIVISOR", "CellSolveError", "SolverOptions", "StepSizes"]
+
+# the largest default increment of an elastic cell's forward sweep is its span over this:
+# the closed branch is smooth (2-3 Newton iterations and a Hill-Mandel miss near 1e-4 of
+# W at span / 40, so about 8e-4 at twice that, below the branch-switch threshold 2e-3);
+# the other sweeps (the open branch, elastoplastic paths) keep span / 40
+FORWARD_MAX_DIVISOR = 20.0
 
 
 class CellSolveError(RuntimeError):
@@ -55,8 +61,10 @@ class SolverOptions:
         increment is at or below ``d_eps_fold``, where a snap may need them).
     d_eps0, d_eps_max, d_eps_min
         First, largest and smallest increment; defaults ``span / 20``, ``span / 40``
-        and ``span * 1e-6`` with ``span`` the strain range of the sweep. The first
-        increment is at most ``d_eps_max``: ``span / 40`` when both are defaults.
+        and ``span * 1e-6`` with ``span`` the strain range of the sweep, except the
+        largest increment of an elastic cell's first (forward) sweep, ``span / 20``
+        (:meth:`StepSizes.for_span`). The first increment is at most ``d_eps_max``:
+        ``span / 40`` when both are defaults.
     d_eps_fold
         Increments at or below this size accept an energy jump as a branch switch;
         default ``span / 400``.
@@ -124,19 +132,27 @@ class StepSizes:
     d_eps_fold: float
 
     @classmethod
-    def for_span(cls, opts: SolverOptions, span: float) -> StepSizes:
+    def for_span(cls, opts: SolverOptions, span: float, max_divisor: float = 40.0) -> StepSizes:
         """Increments of one sweep over ``span`` (option values win over the defaults).
 
-        The defaults are ``span / 20``, ``span / 40``, ``span * 1e-6`` and ``span / 400``;
-        ``d_eps0`` is capped at ``d_eps_max``, so the default first increment is
-        ``span / 40``.
+        The defaults are ``d_eps0 = span / 20``, ``d_eps_max = span / max_divisor``,
+        ``d_eps_min = span * 1e-6`` and ``d_eps_fold = span / 400``; ``d_eps0`` is capped
+        at ``d_eps_max`` and, unless ``d_eps_max`` is given, at ``span / 40``, so the
+        default first increment is ``span / 40``. :func:`cellfea.solve.solve_cell` passes
+        ``max_divisor = 20`` (:data:`FORWARD_MAX_DIVISOR`) for an elastic cell's forward
+        sweep.
 
-        >>> StepSizes.for_span(SolverOptions(), 0.4).d_eps0
-        0.01
+        >>> s = StepSizes.for_span(SolverOptions(), 0.4)
+        >>> s.d_eps0, s.d_eps_max
+        (0.01, 0.01)
+        >>> StepSizes.for_span(SolverOptions(), 0.4, FORWARD_MAX_DIVISOR).d_eps_max
+        0.02
         """
-        d_eps_max = opts.d_eps_max or span / 40.0
+        if not max_divisor >= 1.0:
+            raise ValueError(f"StepSizes.for_span: max_divisor must be >= 1, got {max_divisor!r}")
+        d_eps_max = opts.d_eps_max or span / max_divisor
         return cls(
-            d_eps0=min(opts.d_eps0 or span / 20.0, d_eps_max),
+            d_eps0=min(opts.d_eps0 or span / 20.0, opts.d_eps_max or span / 40.0, d_eps_max),
             d_eps_max=d_eps_max,
             d_eps_min=opts.d_eps_min or span * 1e-6,
             d_eps_fold=opts.d_eps_fold or span / 400.0,

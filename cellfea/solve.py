@@ -38,7 +38,7 @@ from cellfea.curve import EnergyCurve
 from cellfea.kernels import element_energy, element_residual_tangent
 from cellfea.material import Material
 from cellfea.newton import factor_pd
-from cellfea.options import CellSolveError, SolverOptions, StepSizes
+from cellfea.options import FORWARD_MAX_DIVISOR, CellSolveError, SolverOptions, StepSizes
 from cellfea.path import PathPoint, past_crossing, sweep
 from cellfea.plasticity import J2Material
 from cellfea.problem import CellProblem
@@ -139,7 +139,10 @@ def solve_cell(
     problem = CellProblem(mesh, material, opts)
     _log_start(problem, eps_max)
     rec = PathRecord()
-    sizes = StepSizes.for_span(opts, eps_max)
+    # an elastic cell's forward sweep starts on the smooth closed branch: larger increments
+    sizes = StepSizes.for_span(
+        opts, eps_max, FORWARD_MAX_DIVISOR if problem.history is None else 40.0
+    )
     back = (eps_min_backward, stop_past_crossing, reload) if backward else None
     failure: CellSolveError | None = None
     interrupt: KeyboardInterrupt | None = None

@@ -204,12 +204,16 @@ def test_backward_sweep_stop_after_the_crossing():
 def test_step_sizes_defaults_and_overrides():
     from cellfea.options import StepSizes
 
-    s = StepSizes.for_span(SolverOptions(), 0.4)  # span / 20 capped at span / 40
+    s = StepSizes.for_span(SolverOptions(), 0.4)  # span / 40 each
     assert (s.d_eps0, s.d_eps_max, s.d_eps_min, s.d_eps_fold) == pytest.approx(
         (0.01, 0.01, 4e-7, 1e-3), rel=1e-15
     )
-    s = StepSizes.for_span(SolverOptions(d_eps0=0.002, d_eps_max=0.05), 0.4)
+    s = StepSizes.for_span(SolverOptions(), 0.4, 20.0)  # the forward sweep's largest
+    assert (s.d_eps0, s.d_eps_max) == pytest.approx((0.01, 0.02), rel=1e-15)
+    s = StepSizes.for_span(SolverOptions(d_eps0=0.002, d_eps_max=0.05), 0.4, 20.0)
     assert (s.d_eps0, s.d_eps_max) == (0.002, 0.05)
+    with pytest.raises(ValueError, match="max_divisor"):
+        StepSizes.for_span(SolverOptions(), 0.4, 0.5)
 
 
 def test_newton_plugins_are_used():
