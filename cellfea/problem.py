@@ -191,6 +191,16 @@ class CellProblem:
             (np.ones(flat.size), (inv, flat)), shape=(uniq.shape[0], mask.size)
         )
         self._scatter.sort_indices()
+        # the same matvec reading the element tangent in its element-major memory order
+        # (e, a, i, k, b) as the kernels build it: the column of each entry is moved, the
+        # entries (and so the order of every sum) are kept, and no transposed copy is made
+        nl = self.n_loc
+        ne = re.shape[1]
+        i, a, k, b, e = np.unravel_index(self._scatter.indices, (2, nl, 2, nl, ne))
+        emajor = np.ravel_multi_index((e, a, i, k, b), (ne, nl, 2, 2, nl))
+        self._scatter_emajor = sp.csr_matrix(
+            (self._scatter.data, emajor, self._scatter.indptr), shape=self._scatter.shape
+        )
         c_u, r_u = uniq // n, uniq % n
         indptr = np.searchsorted(c_u, np.arange(n + 1))
         self._csc_indices = r_u.astype(np.int32)
@@ -392,9 +402,11 @@ class CellProblem:
             v = proximal_terms(self.G, self.dx, w_e - w_n, c)
             e, r_e, K_e = e + v[0], r_e + v[1], K_e + v[2]
         n = self.n_dofs
-        ne = K_e.shape[-1]
-        Kf = K_e.reshape(2 * self.n_loc, 2 * self.n_loc, ne)
-        data = self._scatter @ Kf.reshape(-1)
+        K_emajor = K_e.transpose(4, 1, 0, 2, 3)  # (e, a, i, k, b): the kernels' memory order
+        if K_emajor.flags.c_contiguous:
+            data = self._scatter_emajor @ K_emajor.reshape(-1)
+        else:
+            data = self._scatter @ K_e.reshape(-1)
         K = sp.csc_matrix((data, self._csc_indices, self._csc_indptr), shape=(n, n))
         r = self._vec(r_e)
         r_eps = self._vec(reps_e)

@@ -332,3 +332,45 @@ def test_penetration_is_measured_against_the_pairs_own_face():
     assert e > 0.5 * 1e6 * 1e-12  # the faded pair still carries its energy
     # only faded pairs: nothing penetrates its own face
     assert face_penetration(np.array([-1e-3]), np.array([True])) == 0.0
+
+
+def test_the_kept_search_follows_the_configuration():
+    """CellProblem reuses the last contact search only for the same (q, Fbar).
+
+    A layer cell compressed into contact across its seam (the sweep's last state) and a
+    state of the same sweep without contact: evaluations in any order, energy first or
+    not, equal those of a fresh problem bitwise, and the contact set of one state never
+    carries into the other.
+    """
+    mesh = layer_cell(4)
+    opts = SolverOptions(penalty=100.0)
+    pts = []
+    solve_cell(
+        mesh,
+        Material.latex(),
+        0.02,
+        backward=True,
+        eps_min_backward=-0.34,
+        options=opts,
+        on_point=pts.append,
+    )
+    touching, free = pts[-1], next(p for p in pts if p.ev.n_contacts == 0)
+    assert touching.ev.n_contacts > 0
+    prob = CellProblem(mesh, Material.latex(), opts)
+    dq = 1e-9 * np.ones(prob.n_dofs)
+    states = [
+        (touching.q, touching.eps),
+        (free.q, free.eps),
+        (touching.q + dq, touching.eps),
+        (touching.q, touching.eps),
+        (touching.q, free.eps),
+    ]
+    fresh = [CellProblem(mesh, Material.latex(), opts).evaluate(q, e) for q, e in states]
+    assert [ev.n_contacts > 0 for ev in fresh] == [True, False, True, True, False]
+    for (q, e), ref in zip(states, fresh, strict=True):
+        Pi, _ = prob.energy(q, e)
+        ev = prob.evaluate(q, e)
+        assert Pi == ref.Pi == ev.Pi
+        assert ev.n_contacts == ref.n_contacts
+        assert np.array_equal(ev.r, ref.r)
+        assert np.array_equal(ev.parts[3], ref.parts[3])
