@@ -19,9 +19,17 @@ class DesignError(InputError):
     """A target file that cannot be run; the message names the key and the allowed range."""
 
 
-def number(t: dict[str, Any], key: str, where: str, *, lo: float = -math.inf,
-           hi: float = math.inf, open_lo: bool = False, default: float | None = None,
-           integer: bool = False) -> float:
+def number(
+    t: dict[str, Any],
+    key: str,
+    where: str,
+    *,
+    lo: float = -math.inf,
+    hi: float = math.inf,
+    open_lo: bool = False,
+    default: float | None = None,
+    integer: bool = False,
+) -> float:
     """``t[key]`` checked to lie in ``[lo, hi]`` (``(lo, hi]`` with ``open_lo``).
 
     Raises :class:`DesignError` naming ``where.key`` and the range; ``default`` when the key
@@ -44,8 +52,13 @@ def number(t: dict[str, Any], key: str, where: str, *, lo: float = -math.inf,
     return int(v) if integer else v
 
 
-def text(t: dict[str, Any], key: str, where: str, choices: tuple[str, ...] | None = None,
-         default: str | None = None) -> str:
+def text(
+    t: dict[str, Any],
+    key: str,
+    where: str,
+    choices: tuple[str, ...] | None = None,
+    default: str | None = None,
+) -> str:
     """``t[key]`` checked to be a string (one of ``choices``)."""
     name = f"{where}.{key}"
     if key not in t:

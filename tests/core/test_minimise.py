@@ -53,8 +53,14 @@ class _Rosenbrock:
 
 def test_newton_with_backtracking_finds_the_rosenbrock_minimum():
     p = _Rosenbrock()
-    res = minimise(p, np.array([-1.2, 1.0]), factorise=p.factorise, line_search=p.line_search,
-                   converged=p.converged, max_iter=100)
+    res = minimise(
+        p,
+        np.array([-1.2, 1.0]),
+        factorise=p.factorise,
+        line_search=p.line_search,
+        converged=p.converged,
+        max_iter=100,
+    )
     assert res.converged
     assert res.outcome is Outcome.CONVERGED
     # the minimum is (1, 1); |r| <= 1e-10 with K of order 1e3 puts x within about 1e-12
@@ -66,8 +72,14 @@ def test_newton_with_backtracking_finds_the_rosenbrock_minimum():
 
 def test_too_few_iterations_are_reported_as_exhausted():
     p = _Rosenbrock()
-    res = minimise(p, np.array([-1.2, 1.0]), factorise=p.factorise, line_search=p.line_search,
-                   converged=p.converged, max_iter=3)
+    res = minimise(
+        p,
+        np.array([-1.2, 1.0]),
+        factorise=p.factorise,
+        line_search=p.line_search,
+        converged=p.converged,
+        max_iter=3,
+    )
     assert res.outcome is Outcome.EXHAUSTED
     assert not res.converged
     assert res.iterations == 3
@@ -84,8 +96,14 @@ def test_a_plug_in_failure_ends_the_loop_with_its_message_and_trial_state():
             raise MinimiseFailure("rejected", x=trial, state=p.evaluate(trial))
         return p.line_search(x, s, d, k)
 
-    res = minimise(p, np.array([-1.2, 1.0]), factorise=p.factorise, line_search=reject,
-                   converged=p.converged, max_iter=50)
+    res = minimise(
+        p,
+        np.array([-1.2, 1.0]),
+        factorise=p.factorise,
+        line_search=reject,
+        converged=p.converged,
+        max_iter=50,
+    )
     assert res.outcome is Outcome.FAILED
     assert res.message == "rejected"
     assert res.iterations == 3  # the failing iteration, counted from 1
@@ -103,8 +121,14 @@ def test_a_direction_asked_for_by_the_test_is_computed_once():
         seen.append(-d.slope)
         return -d.slope <= 1e-20
 
-    res = minimise(p, np.array([0.5, 0.5]), factorise=p.factorise, line_search=p.line_search,
-                   converged=decrement_test, max_iter=100)
+    res = minimise(
+        p,
+        np.array([0.5, 0.5]),
+        factorise=p.factorise,
+        line_search=p.line_search,
+        converged=decrement_test,
+        max_iter=100,
+    )
     assert res.converged
     assert p.factorisations == res.iterations + 1  # the converged iterate was factored too
     assert seen[-1] <= 1e-20 < seen[0]
@@ -118,15 +142,28 @@ def test_escape_replaces_the_line_search_and_none_from_the_line_search_converges
         calls.append(k)
         return (np.array([1.0, 1.0]), p.evaluate(np.array([1.0, 1.0]))) if k == 0 else None
 
-    res = minimise(p, np.array([0.0, 0.0]), factorise=p.factorise, line_search=p.line_search,
-                   converged=p.converged, escape=escape, max_iter=10)
+    res = minimise(
+        p,
+        np.array([0.0, 0.0]),
+        factorise=p.factorise,
+        line_search=p.line_search,
+        converged=p.converged,
+        escape=escape,
+        max_iter=10,
+    )
     assert res.converged
     assert res.iterations == 1
     assert calls == [0]
     assert np.array_equal(res.x, [1.0, 1.0])
 
-    res = minimise(p, np.array([0.0, 0.0]), factorise=p.factorise,
-                   line_search=lambda x, s, d, k: None, converged=p.converged, max_iter=10)
+    res = minimise(
+        p,
+        np.array([0.0, 0.0]),
+        factorise=p.factorise,
+        line_search=lambda x, s, d, k: None,
+        converged=p.converged,
+        max_iter=10,
+    )
     assert res.converged
     assert res.iterations == 1
     assert np.array_equal(res.x, [0.0, 0.0])
@@ -135,5 +172,11 @@ def test_escape_replaces_the_line_search_and_none_from_the_line_search_converges
 def test_negative_max_iter_is_rejected():
     p = _Rosenbrock()
     with pytest.raises(ValueError, match="max_iter must be >= 0"):
-        minimise(p, np.zeros(2), factorise=p.factorise, line_search=p.line_search,
-                 converged=p.converged, max_iter=-1)
+        minimise(
+            p,
+            np.zeros(2),
+            factorise=p.factorise,
+            line_search=p.line_search,
+            converged=p.converged,
+            max_iter=-1,
+        )
