@@ -202,18 +202,20 @@ def test_samm_run_interrupted_in_the_simulation_writes_its_report(tmp_path):
 
 
 def test_samm_run_interrupted_in_its_parallel_cell_feas_names_what_the_cache_holds(tmp_path):
-    # two FEA cells in two processes: a short path (to eps 0.05) and the full one; the
-    # interrupt comes once the short one is done, while the other still runs
+    # two FEA cells in two processes: a short path on a tiny P1 mesh (to eps 0.05, about a
+    # second) and the default P2 cell's whole path (minutes); the interrupt comes once the
+    # short one is done, while the other still runs
     p = tmp_path / "p.toml"
+    short = ('name = "short"\ngeometry = {}\neps_max = 0.05\nbackward = false\n'
+             'mesh = { h_hinge = 2.0, h_max = 0.3 }\nsolver = { order = 1 }')
     p.write_text(_RUN_PIPELINE.replace('name = "paper"\nquartic = [585000.0, -3677630.0, '
-                                       '6041910.0]', 'name = "short"\ngeometry = {}\n'
-                                       'eps_max = 0.05\nbackward = false')
+                                       '6041910.0]', short)
                  .replace('cell = "paper"', 'cell = "fea"').replace("[scene.designs.paper]",
                                                                   "[scene.designs.fea]")
                  .replace('design = "paper"', 'design = "fea"'))
     out = tmp_path / "run"
-    rc, log = _run_until(["run", str(p), "--out", str(out), "--smoke", "--jobs", "2"],
-                         "(1 of 2 done", signal.SIGINT)
+    rc, log = _run_until(["run", str(p), "--out", str(out), "--jobs", "2"], "(1 of 2 done",
+                         signal.SIGINT)
     assert rc == 130, log
     assert "Traceback" not in log
     assert "interrupted: samm run interrupted in the cell FEAs" in log
