@@ -103,3 +103,11 @@ def test_mesh_error_is_read_checked_and_written():
     with pytest.raises(SceneError, match=r"solver.mesh_error: must be one of 'model', "
                                          r"'replay', got 'guess'"):
         scene_from_dict(d)
+
+
+def test_without_a_law_the_mesh_part_is_not_measured_and_says_how_to_measure_it():
+    sc = load_scene(SCENES / "eq5" / "or_gate.toml")  # Eq. 5 on a union: no law there
+    est = velocity_error_estimate(sc, TC, 0.01)
+    assert (est["mesh"], est["mesh_model"], est["total"]) == (None, None, None)
+    assert est["mesh_basis"].startswith("not measured: no convergence law for this union")
+    assert 'mesh_error = "replay"' in est["mesh_basis"]
