@@ -1,6 +1,7 @@
 """The resolved sheet against the structure models: FEA cells tiled into a strip.
 
     python benchmarks/bench_sheet.py --out DIR [--smoke] [--n N] [--eps-mean E]
+        [--cell-c C] [--front N M] [--no-static]
 
 1. The cell on the per-cell mesh of the patch (coarse: ``h_hinge = 1.0 c``, ``h_max = 0.2
    L``) and on ``samm cell``'s default mesh: their features side by side are the patch
@@ -19,6 +20,13 @@
    resolved strip's deformed state with per-cell eps_vol, for ParaView);
    ``DIR/strip.png`` (the strain profiles).
 
+``--front N M``: also the moving front on a free ``N x M`` strip (``DIR/front.pvd``: the
+deformed strip with per-cell eps_vol every ``--pvd-every`` steps; ``sheet.json``'s
+``front``: speed, width, cells, elements, wall time of the resolved strip and of each
+model on the same strip, with their errors). ``--cell-c C``: the cell with hinge ``c = C
+L`` (the default cell's free strips close by themselves, see docs/resolved_sheet.md; ``C
+= 0.007`` keeps the open state).
+
 ``--smoke``: ``n = 6`` (and 12) at the coarse mesh, a few minutes; the default ``n = 12``
 (and 24) is a benchmark run (tens of minutes on two cores), not a test.
 """
@@ -32,8 +40,9 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
-from cellfea import CellJob, MeshSpec, SolverOptions, run_cell
+from cellfea import CellGeometry, CellJob, MeshSpec, SolverOptions, run_cell
 from cellfea.options import CellSolveError
 from cellfea.problem import CellProblem
 from cellfea.sheet import tile_cell
@@ -49,6 +58,9 @@ from fitting import fit_curve
 logger = logging.getLogger("bench_sheet")
 
 PATCH_MESH = MeshSpec(h_hinge=1.0, h_max=0.2, h_corner=None)
+# the strip's solves stop at |r| <= 1e-5 mu sqrt(A_strip) (with the decrement test): the free
+# outline's nearly floppy pieces hold the residual near 1e-6 for tens of iterations
+FRONT_OPTIONS = SolverOptions(rtol=1e-5)
 MODELS = (("lattice", 1, False), ("eq5", 4, False), ("eq5", 8, False), ("length", 4, True))
 
 
@@ -108,13 +120,37 @@ def model_states(coeffs, mu, L, n, eps_mean, eps_s, width) -> list[dict]:
     return out
 
 
-def front_resolved(run, shape, t_end: float, dt: float) -> dict:
-    """The resolved strip's front (:func:`cellfea.sheet_front.run_front`) and its measures."""
+def front_resolved(run, shape, t_end: float, dt: float, out: Path | None = None,
+                   pvd_every: int = 5) -> dict:
+    """The resolved strip's front (:func:`cellfea.sheet_front.run_front`) and its measures.
+
+    With ``out``, ``out/front.pvd`` gets the start and every ``pvd_every``-th step (and the
+    last); a bar shows the time reached.
+    """
     mat, opt = run.job.material, SolverOptions()
     cp = CellProblem(run.mesh, mat, opt)
     well = run.handover.mu.well
-    rec = run_front(run.mesh, mat, opt, shape, cp, well.q, well.eps_s, DEFAULT_ETA, t_end, dt,
-                    dt)
+    series = VtuSeries(out, "front") if out is not None else None
+    bar = tqdm(total=t_end, desc=f"resolved front {shape[0]} x {shape[1]}", unit="s",
+               bar_format="{l_bar}{bar}| {n:.4f}/{total:.4f} s [{elapsed}<{remaining}]")
+    prob_out: list = []
+
+    def on_step(rec) -> None:
+        bar.update(rec.times[-1] - bar.n)
+        bar.set_postfix(newton=rec.newton[-1], rejected=rec.rejected)
+        k = len(rec.times) - 1
+        if series is not None and (k == 1 or k % pvd_every == 0):
+            if not prob_out:
+                prob_out.append(CellProblem(rec.patch.mesh, mat, opt, hold_rotation=True))
+            write_patch_frame(series, rec.patch, prob_out[0], rec.q, 0.0, rec.times[-1])
+
+    try:
+        rec = run_front(run.mesh, mat, FRONT_OPTIONS, shape, cp, well.q, well.eps_s, DEFAULT_ETA,
+                        t_end, dt / 4, dt, on_step=on_step)
+    finally:
+        bar.close()
+    if series is not None and prob_out and (len(rec.times) - 1) % pvd_every:
+        write_patch_frame(series, rec.patch, prob_out[0], rec.q, 0.0, rec.times[-1])
     a1 = float(np.linalg.norm(run.mesh.lattice[:, 0]))
     meas = front_measures(np.asarray(rec.times), np.asarray(rec.strains), well.eps_s, a1)
     return {"record": rec, **meas, "cells": shape[0] * shape[1], "elements": rec.elements,
@@ -129,8 +165,7 @@ def front_models(coeffs, mu, beta, L, shape, eps_s, t_end, dt) -> list[dict]:
     n, m = shape
     for name, k, grad in MODELS:
         rm = row_mesh(n, m, L, k, periodic=(False, False))
-        u, _ = closed_end_displacement(rm.mesh.p, 2 * L, 2 * L, eps_s,
-                                       0.25 * m * np.sqrt(3.0) * L)
+        u, _ = closed_end_displacement(rm.mesh.p, rm.lattice, eps_s, 1.0, m)
         r = run_front_model(rm, name, coeffs, mu, beta, u, t_end, dt,
                             length=L if grad else None, domain=(0.0, 0.35))
         meas = front_measures(r["times"], r["strains"], eps_s, 2 * L)
@@ -142,21 +177,20 @@ def front_models(coeffs, mu, beta, L, shape, eps_s, t_end, dt) -> list[dict]:
     return out
 
 
-def write_patch_pvd(out: Path, stem: str, patch, prob, q, eps: float, t: float) -> None:
-    """A patch's state as ``out/stem.pvd``: the deformed mesh and per-cell eps_vol."""
+def write_patch_frame(series: VtuSeries, patch, prob, q, eps: float, t: float) -> None:
+    """One frame of a patch: the deformed mesh and per-cell eps_vol."""
     x = prob.positions(q, eps)
     nv = patch.mesh.p.shape[1]
     u = (x[:, :nv] - patch.mesh.p).T.reshape(-1)
     cells = patch.cell_strain(x)
-    VtuSeries(out, stem).write(t, CSTMesh.from_arrays(patch.mesh.p, patch.mesh.t), u,
-                               {"eps_vol_cell": cells[patch.cell_of_element],
-                                "cell": patch.cell_of_element.astype(float)})
+    series.write(t, CSTMesh.from_arrays(patch.mesh.p, patch.mesh.t), u,
+                 {"eps_vol_cell": cells[patch.cell_of_element],
+                  "cell": patch.cell_of_element.astype(float)})
 
 
-def write_front_pvd(out: Path, run, rec) -> None:
-    """The resolved strip's last state (``front.pvd``)."""
-    prob = CellProblem(rec.patch.mesh, run.job.material, SolverOptions(), hold_rotation=True)
-    write_patch_pvd(out, "front", rec.patch, prob, rec.q, 0.0, rec.times[-1])
+def write_patch_pvd(out: Path, stem: str, patch, prob, q, eps: float, t: float) -> None:
+    """A patch's state as ``out/stem.pvd`` (one frame)."""
+    write_patch_frame(VtuSeries(out, stem), patch, prob, q, eps, t)
 
 
 def write_pvd(out: Path, run, st, n: int) -> None:
@@ -199,7 +233,10 @@ def main() -> None:
     ap.add_argument("--front", type=int, nargs=2, default=None, metavar=("N", "M"),
                     help="also run the moving front on an N x M free strip (smoke: 6 x 1)")
     ap.add_argument("--t-end", type=float, default=0.12, help="front run's end [s]")
-    ap.add_argument("--dt", type=float, default=2e-3, help="front run's step [s]")
+    ap.add_argument("--dt", type=float, default=2e-3, help="front run's largest step [s]")
+    ap.add_argument("--pvd-every", type=int, default=5, help="front.pvd: a frame every k steps")
+    ap.add_argument("--cell-c", type=float, default=None,
+                    help="the cell's hinge c as a fraction of L (default: the default cell)")
     a = ap.parse_args()
     n = a.n or (6 if a.smoke else 12)
     if not (2 <= n <= 40):
@@ -209,12 +246,20 @@ def main() -> None:
                  "cellfea.handover", "cellfea.homogenise", "cellfea.well", "cellfea.limits",
                  "skfem"):
         logging.getLogger(name).setLevel(logging.WARNING)
+    geometry = CellGeometry.default()
+    if a.cell_c is not None:
+        if not (0.003 <= a.cell_c <= 0.03):
+            ap.error(f"--cell-c must lie in [0.003, 0.03] (a fraction of L), got {a.cell_c}")
+        geometry = CellGeometry.from_dict({**geometry.to_dict(), "c": a.cell_c * geometry.L})
+    if a.pvd_every < 1:
+        ap.error(f"--pvd-every must be >= 1, got {a.pvd_every}")
     a.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    coarse = run_cell(CellJob(mesh=PATCH_MESH))
-    cell = {"patch_mesh": cell_record(coarse), "mesh": PATCH_MESH.__dict__}
+    coarse = run_cell(CellJob(geometry=geometry, mesh=PATCH_MESH))
+    cell = {"patch_mesh": cell_record(coarse), "mesh": PATCH_MESH.__dict__,
+            "geometry": geometry.to_dict()}
     if not a.no_fine:
-        fine = run_cell(CellJob())
+        fine = run_cell(CellJob(geometry=geometry))
         cell["default_mesh"] = cell_record(fine)
         cell["mesh_error"] = mesh_error(cell["patch_mesh"], cell["default_mesh"])
     eps_s = coarse.handover.mu.well.eps_s
@@ -233,15 +278,14 @@ def main() -> None:
         front = {"shape": list(front_shape), "eta": DEFAULT_ETA, "beta": beta.mean,
                  "dt": a.dt, "t_end": a.t_end, "resolved": None, "models": fm}
     elif front_shape is not None:
-        fr = front_resolved(coarse, front_shape, a.t_end, a.dt)
-        rec_front = fr.pop("record")
+        fr = front_resolved(coarse, front_shape, a.t_end, a.dt, a.out, a.pvd_every)
+        fr.pop("record")
         fm = front_models(coeffs, mu, beta.mean, L, front_shape, eps_s, a.t_end, a.dt)
         for m in fm:
             m["speed_error"] = m["speed"] / fr["speed"] - 1.0
             m["width_error"] = m["width_cells"] / fr["width_cells"] - 1.0
         front = {"shape": list(front_shape), "eta": DEFAULT_ETA, "beta": beta.mean,
                  "dt": a.dt, "t_end": a.t_end, "resolved": fr, "models": fm}
-        write_front_pvd(a.out, coarse, rec_front)
     if a.no_static:
         write_json(a.out / "sheet.json", {"cell": cell, "front": front,
                                           "wall_s": time.perf_counter() - t0})

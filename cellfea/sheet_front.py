@@ -2,15 +2,16 @@ r"""The moving front of the resolved sheet: a free strip of FEA cells closing fr
 
 A strip of ``n x m`` cells, free on its whole outline (:func:`cellfea.sheet.tile_cell` with
 no periodic direction; the rigid rotation held by one dof, :class:`core.periodic.PinnedMap`),
-starts with every cell in the periodic cell's open state, except a closed end: the cells
-left of ``closed`` cell lengths are set to the closed state, blended over one cell
-(:func:`initial_state`). The base material is Kelvin-Voigt (viscosity ``eta``,
-:mod:`cellfea.viscous`) and the motion overdamped: each backward-Euler step minimises the
-incremental energy (:func:`cellfea.overdamped.overdamped_step`). The step grows by 1.5
-after a step that converged in at most 6 Newton iterations and is halved (the step
-retried) when Newton fails, between ``dt_min`` and ``dt_max``; a Newton step moves no
-node by more than the contact segment length (:func:`cellfea.overdamped.capped_line_search`:
-the outline's pieces hanging by one ligament are nearly floppy).
+starts with every cell in the periodic cell's open state, except a closed end: every
+row's first ``closed`` cells are set to the closed state, blended over one cell
+(:func:`initial_state`; the wall lies along ``A2``). The base material is Kelvin-Voigt
+(viscosity ``eta``, :mod:`cellfea.viscous`) and the motion overdamped: each
+backward-Euler step minimises the incremental energy
+(:func:`cellfea.overdamped.overdamped_step`). The step grows by 1.5 after a step that
+converged in at most ``grow_iter`` Newton iterations and is halved (the step retried) when
+it fails, between ``dt_min`` and ``dt_max``; a Newton step moves no node by more than the
+contact segment length (:func:`cellfea.overdamped.capped_line_search`: the outline's
+pieces hanging by one ligament are nearly floppy).
 
 The front is where the per-cell ``eps_vol`` along the strip
 (:meth:`cellfea.sheet.Patch.cell_strain`, mean over the strip's rows) crosses the middle
@@ -73,42 +74,44 @@ class FrontRun:
                 "elements": self.elements, "dofs": self.dofs, "wall_s": self.wall_s}
 
 
-def closed_end_displacement(X: NDArray, x0: float, cell_length: float, eps_s: float,
-                            y_centre: float, width: float = 1.0) -> tuple[NDArray, NDArray]:
-    r"""The macroscopic start of the strip: closed left of ``x0``, open (``eps_s``) right of it.
+def closed_end_displacement(X: NDArray, lattice: NDArray, eps_s: float, closed: float,
+                            rows: int, width: float = 1.0) -> tuple[NDArray, NDArray]:
+    r"""The macroscopic start of a strip of cells: closed for ``xi_1 < closed``, open beyond.
 
-    The stretch :math:`\lambda = 1 + \varepsilon_s s(x)` with a ``tanh`` step ``s`` of
-    ``width`` cells at ``x0`` (``tanh((x - x0) / (width L_cell / 2))``; a strip of several
-    rows needs a cell or more, or the shear across it inverts the hinges);
-    ``u = (int_{x_min}^x (\lambda - 1) dx, (\lambda - 1)(y - y_centre))``.
-    Returns ``(u (2, k), s (k,))``.
+    ``xi = A^{-1} X`` are the lattice coordinates (cell units; copy ``(0, 0)`` at the
+    origin), so every row's first ``closed`` cells are closed and the wall lies along
+    ``A2``, as walls do in this lattice. With the step :math:`s(\xi_1) = \frac12(1 +
+    \tanh((\xi_1 - \text{closed}) / (\text{width}/2)))` (``width`` in cells; a strip of
+    several rows needs a cell or more, or the shear across it inverts the hinges) and
+    :math:`S(\xi_1) = \int_0^{\xi_1} s`,
+    :math:`\mathbf u = \varepsilon_s [S(\xi_1) \mathbf A_1 + s(\xi_1)(\xi_2 - m/2)
+    \mathbf A_2]`: the isotropic open stretch ``eps_s s`` of both lattice vectors, plus
+    the shear across the rows inside the step. Returns ``(u (2, k), s (k,))``.
     """
     X = np.asarray(X, dtype=float)
+    A = np.asarray(lattice, dtype=float)
+    xi = np.linalg.solve(A, X)
+    w = 0.5 * width
+    z = (xi[0] - closed) / w
+    s = 0.5 * (1.0 + np.tanh(z))
 
-    def step(x: NDArray) -> NDArray:
-        return 0.5 * (1.0 + np.tanh((x - x0) / (0.5 * width * cell_length)))
+    def log_cosh(v: NDArray) -> NDArray:
+        return np.logaddexp(v, -v) - np.log(2.0)
 
-    grid = np.linspace(X[0].min(), X[0].max(), 4001)
-    lam = 1.0 + eps_s * step(grid)
-    cum = np.concatenate([[0.0], np.cumsum(0.5 * (lam[1:] + lam[:-1]) * np.diff(grid))])
-    xp = grid[0] + np.interp(X[0], grid, cum)
-    s = step(X[0])
-    yp = y_centre + (1.0 + eps_s * s) * (X[1] - y_centre)
-    return np.stack([xp - X[0], yp - X[1]]), s
+    S = 0.5 * (xi[0] + w * (log_cosh(z) - log_cosh(np.asarray(-closed / w))))
+    u = eps_s * (S[None, :] * A[:, [0]] + (s * (xi[1] - 0.5 * rows))[None, :] * A[:, [1]])
+    return u, s
 
 
 def initial_state(patch: Patch, problem: CellProblem, cell: CellProblem, q_open: NDArray,
                   eps_s: float, closed: float = 1.0) -> NDArray:
-    """Open everywhere (the periodic open state in every cell), closed left of ``closed`` cells.
+    """Open everywhere (the periodic open state in every cell), closed for ``closed`` cells.
 
-    :func:`closed_end_displacement` plus ``s`` times the open cell's fluctuation.
+    :func:`closed_end_displacement` (every row's first ``closed`` cells) plus ``s`` times
+    the open cell's fluctuation.
     """
-    A = patch.cell_lattice
-    a1 = float(np.linalg.norm(A[:, 0]))
     X = problem.X
-    y_c = 0.5 * patch.shape[1] * float(A[1, 1])
-    x0 = float(patch.mesh.p[0].min()) + closed * a1
-    u, s = closed_end_displacement(X, x0, a1, eps_s, y_c)
+    u, s = closed_end_displacement(X, patch.cell_lattice, eps_s, closed, patch.shape[1])
     w = u + s[None, :] * patch.tiled_fluctuation(problem, cell, q_open)
     w = align_to_pins(X, w, problem.pmap.pinned, rotation_pin(X, problem.pmap.pinned))
     dm = problem.pmap.dof_map
@@ -121,14 +124,20 @@ def initial_state(patch: Patch, problem: CellProblem, cell: CellProblem, q_open:
 def run_front(cell_mesh: CellMesh, material: Material, options: SolverOptions,
               shape: tuple[int, int], cell: CellProblem, q_open: NDArray, eps_s: float,
               eta: float, t_end: float, dt0: float, dt_max: float, dt_min: float | None = None,
-              closed: float = 1.0, max_steps: int = 2000, pre_steps: int = 3,
-              newton_iter: int = 15,
+              closed: float = 1.0, max_steps: int = 2000, pre_steps: int = 16,
+              newton_iter: int = 15, grow_iter: int = 10, q_start: NDArray | None = None,
               on_step: Callable[[FrontRun], None] | None = None) -> FrontRun:
     """Run the resolved strip's front from :func:`initial_state` to ``t_end`` [s].
 
-    The start is first smoothed by ``pre_steps`` proximal steps with ``c = E``
-    (:func:`cellfea.overdamped.proximal_step`: they relax the seed's local mismatch, the
-    fast modes, and leave the phases where they are).
+    The seed is far from equilibrium where it blends the closed into the open cells (the
+    open fluctuation scaled by ``s`` is not a state of the cell: 305 J/m on the
+    ``c = 0.007 L`` cell's 6 x 3 strip, against 0.074 J/m open everywhere), so it is first
+    relaxed by up to ``pre_steps`` proximal steps (:func:`cellfea.overdamped.proximal_step`,
+    ``c`` from ``E``, halved after a step of at most 6 iterations): they relax the seed's
+    mismatch and leave the phases where they are (on that strip the energy falls to
+    0.088 J/m in 16 steps while the closed column stays at eps_vol 0.06). The physical
+    time starts after them. ``q_start``: start from this state instead (no seed, no
+    pre-relaxation).
 
     ``on_step(rec)`` is called after every accepted step (``rec.q`` is that step's state:
     progress, output).
@@ -149,11 +158,23 @@ def run_front(cell_mesh: CellMesh, material: Material, options: SolverOptions,
     t0 = time.perf_counter()
     patch = tile_cell(cell_mesh, *shape, periodic=(False, False))
     prob = CellProblem(patch.mesh, material, options, hold_rotation=True)
-    q = initial_state(patch, prob, cell, q_open, eps_s, closed)
-    for _ in range(pre_steps):  # smooth the start's local mismatch (fast modes only)
-        res = proximal_step(prob, q, 0.0, material.E)
-        if res.converged:
+    if q_start is not None:
+        q = np.asarray(q_start, dtype=float)
+        if q.shape != (prob.n_dofs,):
+            raise ValueError(f"run_front: q_start must have shape ({prob.n_dofs},), got {q.shape}")
+    else:
+        q = initial_state(patch, prob, cell, q_open, eps_s, closed)
+        c = material.E
+        for _ in range(pre_steps):  # relax the seed's mismatch (fast modes only)
+            res = proximal_step(prob, q, 0.0, c)
+            if not res.converged:
+                c *= 4.0
+                continue
             q = res.q
+            logger.info("front pre-relaxation c = %.3g E: %d it, Pi %.6g", c / material.E,
+                        res.iters, res.ev.Pi)
+            if res.iters <= 6:
+                c *= 0.5
     rec = FrontRun(shape=tuple(shape), eta=eta, elements=int(patch.mesh.t.shape[1]),
                    dofs=int(prob.n_dofs), patch=patch)
     rec.times.append(0.0)
@@ -190,7 +211,7 @@ def run_front(cell_mesh: CellMesh, material: Material, options: SolverOptions,
                 rec.complete = True
                 rec.message = f"the front left the strip at t = {t:.6g} s"
                 break
-            if res.iters <= 6:
+            if res.iters <= grow_iter:
                 dt = min(1.5 * h, dt_max)
         else:
             rec.message = f"stopped after {max_steps} steps at t = {t:.6g} s"

@@ -127,6 +127,38 @@ def test_front_measures_of_a_travelling_tanh():
     assert m["width_cells"] == pytest.approx(2 * w * np.arctanh(0.8), rel=0.03)
 
 
+def test_closed_end_start_in_lattice_coordinates():
+    """The front's macroscopic start, in lattice coordinates.
+
+    ``u = 0`` at ``xi = (0, m / 2)``; grad u = 0 behind the closed end and eps_s I ahead of
+    it (central differences, 1e-7 of a cell: truncation ~1e-12); continuous across the step;
+    the step ``s`` equal along every row at the same ``xi_1``.
+    """
+    from cellfea.sheet_front import closed_end_displacement
+
+    A = np.array([[0.054, 0.0135], [0.0, 0.0233827]])
+    eps_s, h = 0.27, 1e-7
+
+    def grad(xi):
+        X = A @ np.array([[xi[0], xi[0] + h, xi[0] - h, xi[0], xi[0]],
+                          [xi[1], xi[1], xi[1], xi[1] + h, xi[1] - h]])
+        u, _ = closed_end_displacement(X, A, eps_s, 1.0, 3)
+        G_xi = np.column_stack([(u[:, 1] - u[:, 2]) / (2 * h), (u[:, 3] - u[:, 4]) / (2 * h)])
+        return G_xi @ np.linalg.inv(A)
+
+    assert np.allclose(grad((5.5, 2.0)), eps_s * np.eye(2), atol=1e-6)
+    assert np.allclose(grad((-6.0, 0.5)), 0.0, atol=1e-6)
+    u0, _ = closed_end_displacement(A @ np.array([[0.0], [1.5]]), A, eps_s, 1.0, 3)
+    assert np.allclose(u0, 0.0, atol=1e-15)
+    xi1 = np.linspace(0.0, 3.0, 3001)
+    X = A @ np.stack([xi1, np.full_like(xi1, 2.5)])
+    u, s = closed_end_displacement(X, A, eps_s, 1.0, 3)
+    assert np.max(np.abs(np.diff(u, axis=1))) < 1e-3 * 0.054  # no jump along the strip
+    _, s_low = closed_end_displacement(A @ np.stack([xi1, np.zeros_like(xi1)]), A, eps_s, 1.0, 3)
+    assert np.allclose(s, s_low, atol=1e-15)
+    assert s[1000] == pytest.approx(0.5, abs=1e-12)  # xi_1 = closed
+
+
 @pytest.mark.slow
 def test_resolved_row_periodic_both_ways_keeps_no_domains():
     """The resolved row seeded with a closed and an open domain relaxes to one phase.

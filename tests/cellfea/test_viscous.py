@@ -113,9 +113,12 @@ def test_backward_euler_step_finished_by_the_proximal_path(problem):
     q_n = 3e-4 * rng.standard_normal(problem.n_dofs)
     full = overdamped_step(problem, q_n, 0.05, 1e3, 1e-3, max_iter=40, fallback=False)
     short = overdamped_step(problem, q_n, 0.05, 1e3, 1e-3, max_iter=1, fallback=False)
-    assert full.converged and full.iters > 1 and not short.converged
+    assert full.converged
+    assert full.iters > 1
+    assert not short.converged
     res = overdamped_step(problem, q_n, 0.05, 1e3, 1e-3, max_iter=1)
-    assert res.converged and res.iters > 1
+    assert res.converged
+    assert res.iters > 1
     assert problem.viscous is None  # the step leaves the problem static
     problem.set_viscous(1e3 / 1e-3, q_n, 0.05)
     try:
