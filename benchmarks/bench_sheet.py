@@ -27,8 +27,10 @@ model on the same strip, with their errors). ``--cell-c C``: the cell with hinge
 L`` (the default cell's free strips close by themselves, see docs/resolved_sheet.md; ``C
 = 0.007`` keeps the open state).
 
-``--smoke``: ``n = 6`` (and 12) at the coarse mesh, a few minutes; the default ``n = 12``
-(and 24) is a benchmark run (tens of minutes on two cores), not a test.
+``--smoke``: the pipeline end to end in a few minutes: the cell on the patch mesh only, the
+front on a free 6 x 2 strip for 0.01 s (``--t-end`` caps it), the models on the same
+strip, no static strip. The default static strip (``n = 12`` and 24) and a front of a few
+tenths of a second are benchmark runs (tens of minutes to hours on two cores), not tests.
 """
 
 from __future__ import annotations
@@ -153,10 +155,21 @@ def front_resolved(run, shape, t_end: float, dt: float, out: Path | None = None,
         write_patch_frame(series, rec.patch, prob_out[0], rec.q, 0.0, rec.times[-1])
     a1 = float(np.linalg.norm(run.mesh.lattice[:, 0]))
     meas = front_measures(np.asarray(rec.times), np.asarray(rec.strains), well.eps_s, a1)
-    return {"record": rec, **meas, "cells": shape[0] * shape[1], "elements": rec.elements,
+    return {"record": rec, **meas, "travel_cells": travel(meas["position_cells"]),
+            "pinned": bool(travel(meas["position_cells"]) < 0.5), "cells": shape[0] * shape[1],
+            "elements": rec.elements,
             "dofs": rec.dofs, "wall_s": rec.wall_s, "complete": rec.complete,
             "message": rec.message, "times": rec.times,
             "strains": [e.tolist() for e in rec.strains]}
+
+
+def travel(positions: list[float]) -> float:
+    """How far the front moved [cells]: its last position found minus its first (or nan)."""
+    pos = np.asarray(positions, dtype=float)
+    ok = np.flatnonzero(np.isfinite(pos))
+    if ok.size == 0:
+        return float("nan")
+    return float(pos[ok[-1]] - pos[ok[0]])
 
 
 def front_models(coeffs, mu, beta, L, shape, eps_s, t_end, dt) -> list[dict]:
@@ -170,6 +183,7 @@ def front_models(coeffs, mu, beta, L, shape, eps_s, t_end, dt) -> list[dict]:
                             length=L if grad else None, domain=(0.0, 0.35))
         meas = front_measures(r["times"], r["strains"], eps_s, 2 * L)
         out.append({"model": name, "refine": k, "length": L if grad else None, **meas,
+                    "travel_cells": travel(meas["position_cells"]),
                     "elements": rm.mesh.n_elems, "wall_s": r["wall_s"],
                     "strains": r["strains"].tolist(), "times": r["times"].tolist()})
         logger.info("front %s (refine %d): %.4g m/s, width %.3g cells", name, k,
@@ -219,10 +233,22 @@ def plot(out: Path, rec: dict) -> None:
     plt.close(fig)
 
 
+def print_front(front: dict | None) -> None:
+    """The front table: speed, width and travel of the resolved strip and of each model."""
+    if not front:
+        return
+    rows = ([("resolved sheet", front["resolved"])] if front["resolved"] else []) + [
+        (f"{m['model']} (refine {m['refine']})", m) for m in front["models"]]
+    for name, r in rows:
+        print(f"front {name:20s}: {r['speed']:.4g} m/s, width {r['width_cells']:.3g} cells, "
+              f"travel {r['travel_cells']:.3g} cells")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--smoke", action="store_true", help="n = 6 (and 12): a few minutes")
+    ap.add_argument("--smoke", action="store_true",
+                    help="6 x 2 front for 0.01 s, no static strip or fine cell: a few minutes")
     ap.add_argument("--n", type=int, default=None, help="cells along the strip (default 12)")
     ap.add_argument("--eps-mean", type=float, default=0.2, help="the strip's mean strain")
     ap.add_argument("--width", type=float, default=2.0, help="seed walls' width [cells]")
@@ -231,14 +257,16 @@ def main() -> None:
     ap.add_argument("--models-only", action="store_true",
                     help="the cell and the structure models only (no resolved patch)")
     ap.add_argument("--front", type=int, nargs=2, default=None, metavar=("N", "M"),
-                    help="also run the moving front on an N x M free strip (smoke: 6 x 1)")
+                    help="also run the moving front on an N x M free strip (smoke: 6 x 2)")
     ap.add_argument("--t-end", type=float, default=0.12, help="front run's end [s]")
     ap.add_argument("--dt", type=float, default=2e-3, help="front run's largest step [s]")
     ap.add_argument("--pvd-every", type=int, default=5, help="front.pvd: a frame every k steps")
     ap.add_argument("--cell-c", type=float, default=None,
                     help="the cell's hinge c as a fraction of L (default: the default cell)")
     a = ap.parse_args()
-    n = a.n or (6 if a.smoke else 12)
+    n = a.n or 12
+    if a.smoke:
+        a.no_fine, a.no_static, a.t_end = True, True, min(a.t_end, 0.01)
     if not (2 <= n <= 40):
         ap.error(f"--n must lie in [2, 40], got {n}")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
@@ -272,7 +300,7 @@ def main() -> None:
     beta = cell_beta(cp, coarse.curve, coarse.states, eps_s, DEFAULT_ETA)
     cell["beta"] = beta.to_dict()
     front = None
-    front_shape = tuple(a.front) if a.front else ((6, 1) if a.smoke else None)
+    front_shape = tuple(a.front) if a.front else ((6, 2) if a.smoke else None)
     if front_shape is not None and a.models_only:
         fm = front_models(coeffs, mu, beta.mean, L, front_shape, eps_s, a.t_end, a.dt)
         front = {"shape": list(front_shape), "eta": DEFAULT_ETA, "beta": beta.mean,
@@ -282,13 +310,17 @@ def main() -> None:
         fr.pop("record")
         fm = front_models(coeffs, mu, beta.mean, L, front_shape, eps_s, a.t_end, a.dt)
         for m in fm:
+            # nan where the resolved front has no speed (pinned: see fr["travel_cells"])
             m["speed_error"] = m["speed"] / fr["speed"] - 1.0
             m["width_error"] = m["width_cells"] / fr["width_cells"] - 1.0
         front = {"shape": list(front_shape), "eta": DEFAULT_ETA, "beta": beta.mean,
                  "dt": a.dt, "t_end": a.t_end, "resolved": fr, "models": fm}
+    print_front(front)
     if a.no_static:
         write_json(a.out / "sheet.json", {"cell": cell, "front": front,
                                           "wall_s": time.perf_counter() - t0})
+        print(f"wrote {a.out / 'sheet.json'}" + (f", {a.out / 'front.pvd'}" if front and
+                                                 front["resolved"] else ""))
         return
     models = model_states(coeffs, mu, L, n, a.eps_mean, eps_s, a.width)
     if a.models_only:
@@ -300,9 +332,6 @@ def main() -> None:
         for m in models:
             print(f"{m['model']:8s} refine {m['refine']}: walls {m['width_cells']:.3g} cells, "
                   f"wall energy {m['wall_energy']:.4g} J/m^2")
-        for m in (front or {}).get("models", []):
-            print(f"front {m['model']:8s} refine {m['refine']}: {m['speed']:.4g} m/s, "
-                  f"width {m['width_cells']:.3g} cells")
         print(f"wrote {a.out / 'sheet.json'}")
         return
     try:
