@@ -156,8 +156,7 @@ def front_resolved(run, shape, t_end: float, dt: float, out: Path | None = None,
     a1 = float(np.linalg.norm(run.mesh.lattice[:, 0]))
     meas = front_measures(np.asarray(rec.times), np.asarray(rec.strains), well.eps_s, a1)
     return {"record": rec, **meas, "travel_cells": travel(meas["position_cells"]),
-            "pinned": bool(travel(meas["position_cells"]) < 0.5), "cells": shape[0] * shape[1],
-            "elements": rec.elements,
+            "cells": shape[0] * shape[1], "elements": rec.elements,
             "dofs": rec.dofs, "wall_s": rec.wall_s, "complete": rec.complete,
             "message": rec.message, "times": rec.times,
             "strains": [e.tolist() for e in rec.strains]}
@@ -310,7 +309,7 @@ def main() -> None:
         fr.pop("record")
         fm = front_models(coeffs, mu, beta.mean, L, front_shape, eps_s, a.t_end, a.dt)
         for m in fm:
-            # nan where the resolved front has no speed (pinned: see fr["travel_cells"])
+            # nan where the resolved front has no speed (compare the travels then)
             m["speed_error"] = m["speed"] / fr["speed"] - 1.0
             m["width_error"] = m["width_cells"] / fr["width_cells"] - 1.0
         front = {"shape": list(front_shape), "eta": DEFAULT_ETA, "beta": beta.mean,
