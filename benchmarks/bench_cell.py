@@ -32,10 +32,10 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import brentq
 
-from cellfea.geometry import CellGeometry
-from cellfea.material import Material
-from cellfea.meshing import build_cell_mesh
-from cellfea.solve import CellSolveError, SolverOptions, solve_cell
+from cellfea.geom.geometry import CellGeometry
+from cellfea.geom.meshing import build_cell_mesh
+from cellfea.materials.material import Material
+from cellfea.solver.solve import CellSolveError, SolverOptions, solve_cell
 from core.provenance import git_describe
 
 logger = logging.getLogger("bench_cell")

@@ -9,7 +9,7 @@ pairs, and writes one JSON record per case::
      limit (latex and acetal margins, where), lowest_well, stress_check (max |tr P / dW/deps - 1|)}
 
 ``eps_s``, ``W_s`` and the open-state mu are those of the open well found exactly
-(:func:`cellfea.well.find_open_well`; ``open_well_exact`` false: the features' values,
+(:func:`cellfea.post.well.find_open_well`; ``open_well_exact`` false: the features' values,
 when the backward sweep has no well to find).
 
 Run (minutes per case on 2 shared cores; the coarse mesh by default)::
@@ -30,15 +30,15 @@ from pathlib import Path
 
 import numpy as np
 
-from cellfea.branches import lowest_open_well
-from cellfea.geometry import CellGeometry
-from cellfea.homogenise import cell_mu, energy_slope_fd
-from cellfea.limits import elastic_limit_check
-from cellfea.material import Material
-from cellfea.meshing import build_cell_mesh
-from cellfea.problem import CellProblem
-from cellfea.solve import SolverOptions, solve_cell
-from cellfea.states import PathStates
+from cellfea.fe.problem import CellProblem
+from cellfea.geom.geometry import CellGeometry
+from cellfea.geom.meshing import build_cell_mesh
+from cellfea.materials.material import Material
+from cellfea.post.branches import lowest_open_well
+from cellfea.post.homogenise import cell_mu, energy_slope_fd
+from cellfea.post.limits import elastic_limit_check
+from cellfea.solver.solve import SolverOptions, solve_cell
+from cellfea.solver.states import PathStates
 from fitting.features import curve_features
 
 logger = logging.getLogger("bench_cell_mu")
@@ -69,7 +69,7 @@ def run_case(g: CellGeometry, h_hinge: float, h_corner: float, lig: bool, stress
     wall = time.perf_counter() - t0
     f = curve_features(curve)
     prob = CellProblem(mesh, mat, SolverOptions())
-    mu = cell_mu(prob, curve, states)  # at the open well found exactly (cellfea.well)
+    mu = cell_mu(prob, curve, states)  # at the open well found exactly (cellfea.post.well)
     lim = elastic_limit_check(prob, states, curve.branch)
     lim_ac = elastic_limit_check(CellProblem(mesh, Material.acetal(), SolverOptions()), states)
     well = mu.well

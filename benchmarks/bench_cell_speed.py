@@ -17,7 +17,7 @@ against the baseline's. ::
     python benchmarks/bench_cell_speed.py --baseline 7cc10c6 --repeat 3 --out RECORD.json
     python benchmarks/bench_cell_speed.py --worker '{}'     # one run, JSON on stdout
 
-``--solver '{"d_eps_max": 0.01}'`` passes :class:`cellfea.solve.SolverOptions` fields to
+``--solver '{"d_eps_max": 0.01}'`` passes :class:`cellfea.solver.solve.SolverOptions` fields to
 this tree's runs (not the baseline's). Not part of the test suite (a minute per run).
 """
 
@@ -71,9 +71,9 @@ def worker(solver: dict[str, Any]) -> dict[str, Any]:
 
     import numpy as np
 
-    import cellfea.problem as problem_mod
+    import cellfea.fe.problem as problem_mod
     from cellfea.job import CellJob, run_cell
-    from cellfea.solve import SolverOptions
+    from cellfea.solver.solve import SolverOptions
     from fitting.features import curve_features
 
     logging.basicConfig(

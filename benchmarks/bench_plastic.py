@@ -143,8 +143,8 @@ class _Progress:
 
 
 def _run(mesh, name: str, args, stem: Path, order: int) -> dict[str, Any]:
-    from cellfea.material import material_from_spec
-    from cellfea.solve import CellSolveError, SolverOptions, solve_cell
+    from cellfea.materials.material import material_from_spec
+    from cellfea.solver.solve import CellSolveError, SolverOptions, solve_cell
 
     progress = _Progress(mesh)
     t0 = time.perf_counter()
@@ -202,11 +202,13 @@ def main() -> None:
     ap.add_argument("--prefix", default="plastic", help="file-name prefix of the curves")
     args = ap.parse_args()  # fmt: skip
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    logging.getLogger("cellfea.path").setLevel(logging.INFO if args.verbose else logging.WARNING)
+    logging.getLogger("cellfea.solver.path").setLevel(
+        logging.INFO if args.verbose else logging.WARNING
+    )
     from dataclasses import replace
 
-    from cellfea.geometry import CellGeometry
-    from cellfea.meshing import build_cell_mesh
+    from cellfea.geom.geometry import CellGeometry
+    from cellfea.geom.meshing import build_cell_mesh
 
     geo = CellGeometry.default()
     L = geo.L

@@ -8,8 +8,8 @@
    mesh's error.
 2. The resolved strip: ``n x 1`` cells, periodic along the row (period ``n A1``), free
    transverse edges, at a mean strain ``eps_mean`` between the wells, relaxed from a
-   two-phase seed (:func:`cellfea.sheet_row.solve_patch`); again with ``2 n`` cells for the
-   wall energy (:func:`cellfea.sheet_row.wall_energy`).
+   two-phase seed (:func:`cellfea.sheet.sheet_row.solve_patch`); again with ``2 n`` cells for the
+   wall energy (:func:`cellfea.sheet.sheet_row.wall_energy`).
 3. The same strip in the structure models with the cell's own chi (the shape-constrained
    degree-8 fit: closed curvature, barrier and open well exact), mu (open well) and L
    (:mod:`continuum.row`): the lattice of cells, Eq. 5 on finer triangles (refine 4, 8),
@@ -45,12 +45,12 @@ import numpy as np
 from tqdm import tqdm
 
 from cellfea import CellGeometry, CellJob, MeshSpec, SolverOptions, run_cell
-from cellfea.options import CellSolveError
-from cellfea.problem import CellProblem
-from cellfea.sheet import tile_cell
-from cellfea.sheet_front import closed_end_displacement, front_measures, run_front
-from cellfea.sheet_row import solve_patch, two_phase_displacement, wall_energy, wall_profile
-from cellfea.viscous import DEFAULT_ETA, cell_beta
+from cellfea.fe.options import CellSolveError
+from cellfea.fe.problem import CellProblem
+from cellfea.post.viscous import DEFAULT_ETA, cell_beta
+from cellfea.sheet.sheet import tile_cell
+from cellfea.sheet.sheet_front import closed_end_displacement, front_measures, run_front
+from cellfea.sheet.sheet_row import solve_patch, two_phase_displacement, wall_energy, wall_profile
 from continuum.model import CSTMesh
 from continuum.output import VtuSeries
 from continuum.row import row_mesh, run_front_model, solve_row_model
@@ -124,7 +124,7 @@ def model_states(coeffs, mu, L, n, eps_mean, eps_s, width) -> list[dict]:
 
 def front_resolved(run, shape, t_end: float, dt: float, out: Path | None = None,
                    pvd_every: int = 5) -> dict:
-    """The resolved strip's front (:func:`cellfea.sheet_front.run_front`) and its measures.
+    """The resolved strip's front (:func:`cellfea.sheet.sheet_front.run_front`) and its measures.
 
     With ``out``, ``out/front.pvd`` gets the start and every ``pvd_every``-th step (and the
     last); a bar shows the time reached.
@@ -270,9 +270,17 @@ def main() -> None:
     if not (2 <= n <= 40):
         ap.error(f"--n must lie in [2, 40], got {n}")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
-    for name in ("cellfea.path", "cellfea.solve", "cellfea.newton", "cellfea.meshing",
-                 "cellfea.handover", "cellfea.homogenise", "cellfea.well", "cellfea.limits",
-                 "skfem"):
+    for name in (
+        "cellfea.solver.path",
+        "cellfea.solver.solve",
+        "cellfea.solver.newton",
+        "cellfea.geom.meshing",
+        "cellfea.handover",
+        "cellfea.post.homogenise",
+        "cellfea.post.well",
+        "cellfea.post.limits",
+        "skfem",
+    ):
         logging.getLogger(name).setLevel(logging.WARNING)
     geometry = CellGeometry.default()
     if a.cell_c is not None:

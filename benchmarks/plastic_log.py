@@ -3,7 +3,7 @@
 A run stopped by hand writes no curve; its log still holds every converged point. Two
 log formats are read:
 
-- ``benchmarks/bench_plastic.py --verbose``: a ``cellfea.path`` step line (branch, eps to
+- ``benchmarks/bench_plastic.py --verbose``: a ``cellfea.solver.path`` step line (branch, eps to
   six digits, W, branch-switch mark) followed by the ``__main__ point`` line of the same
   point (``Pi``, ``trP``, ``stored``, ``dissipated`` per unit sheet thickness [J/m] and the
   point's largest equivalent plastic strain);

@@ -52,10 +52,10 @@ CASES: dict[str, tuple[dict, str, dict]] = {
 
 
 def _run(name: str, q: mp.Queue) -> None:
-    from cellfea.geometry import CellGeometry
-    from cellfea.material import Material
-    from cellfea.meshing import build_cell_mesh
-    from cellfea.solve import CellSolveError, SolverOptions, solve_cell
+    from cellfea.geom.geometry import CellGeometry
+    from cellfea.geom.meshing import build_cell_mesh
+    from cellfea.materials.material import Material
+    from cellfea.solver.solve import CellSolveError, SolverOptions, solve_cell
     from fitting.features import curve_features
 
     geo, mat, opts = CASES[name]

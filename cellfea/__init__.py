@@ -5,16 +5,22 @@ Gives the energy density ``W(eps_vol)`` of a periodic cell under
 :func:`run_cell`.
 """
 
-from cellfea.cellmesh import CellMesh, ContactPair
 from cellfea.curve import EnergyCurve
-from cellfea.geometry import CellGeometry
+from cellfea.geom.cellmesh import CellMesh, ContactPair
+from cellfea.geom.geometry import CellGeometry
+from cellfea.geom.kinematics import (
+    Compatibility,
+    RigidState,
+    classify,
+    frustration,
+    frustration_curve,
+)
+from cellfea.geom.meshing import build_cell_mesh
+from cellfea.geom.meshspec import MESH_PRESETS, MeshSpec
+from cellfea.geom.pattern import CutPattern, Hinge, Piece, Slit, bistable_supercell
 from cellfea.job import CellJob, CellRun, SweepSpec, run_cell
-from cellfea.kinematics import Compatibility, RigidState, classify, frustration, frustration_curve
-from cellfea.material import Material
-from cellfea.meshing import build_cell_mesh
-from cellfea.meshspec import MESH_PRESETS, MeshSpec
-from cellfea.pattern import CutPattern, Hinge, Piece, Slit, bistable_supercell
-from cellfea.solve import CellProblem, CellSolveError, SolverOptions, solve_cell
+from cellfea.materials.material import Material
+from cellfea.solver.solve import CellProblem, CellSolveError, SolverOptions, solve_cell
 
 __all__ = [
     "MESH_PRESETS",

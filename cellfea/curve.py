@@ -15,12 +15,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from cellfea.material import Material
+from cellfea.materials.material import Material
 from core.jsonio import write_json
 from core.provenance import Provenance
 
 if TYPE_CHECKING:
-    from cellfea.material import AnyMaterial
+    from cellfea.materials.material import AnyMaterial
 
 __all__ = ["SCHEMA", "EnergyCurve"]
 
@@ -81,20 +81,20 @@ class EnergyCurve:
         (``docs/plasticity.md``). Files written before they existed load with ``(0,)``.
     polish
         ``(n,)`` the outcome of the stress polish at each point, a
-        :class:`cellfea.polish.PolishStatus` (0: polished, the residual at or below
+        :class:`cellfea.solver.polish.PolishStatus` (0: polished, the residual at or below
         ``POLISH_RTOL f_ref``; otherwise the code says why not). Files written before it
         existed load with ``(0,)``.
     material
-        The sheet material, :class:`cellfea.material.Material` (neo-Hookean) or
-        :class:`cellfea.plasticity.J2Material` (its JSON records the model and table).
+        The sheet material, :class:`cellfea.materials.material.Material` (neo-Hookean) or
+        :class:`cellfea.materials.plasticity.J2Material` (its JSON records the model and table).
     geometry
         JSON description of the cell (L, a, b, c, d, kerf, ... as given by the mesher).
     provenance
         Version, git state, time, mesh size, element order, tolerances, input hash.
     homogenised
         Optional JSON record of what the cell hands the continuum besides W: ``mu_closed``,
-        ``mu_open`` [Pa] (:class:`cellfea.homogenise.CellMu`) and the run's checks
-        (:class:`cellfea.limits.LimitReport`, :class:`cellfea.branches.LowestWell`).
+        ``mu_open`` [Pa] (:class:`cellfea.post.homogenise.CellMu`) and the run's checks
+        (:class:`cellfea.post.limits.LimitReport`, :class:`cellfea.post.branches.LowestWell`).
     schema
         File format version.
     """
@@ -117,7 +117,7 @@ class EnergyCurve:
     geometry: dict[str, Any] = field(default_factory=dict)
     provenance: Provenance = field(default_factory=Provenance)
     schema: int = SCHEMA
-    # the homogenised hand-over (cellfea.homogenise.CellMu.to_dict(): mu_closed, mu_open,
+    # the homogenised hand-over (cellfea.post.homogenise.CellMu.to_dict(): mu_closed, mu_open,
     # ...) and its checks (elastic limit, lowest well); JSON, optional ({} where a file has none)
     homogenised: dict[str, Any] = field(default_factory=dict)
 

@@ -2,12 +2,12 @@
 
 :func:`cell_handover` takes a solved curve and its states (``solve_cell(...,
 on_point=PathStates())``) and returns the curve with :attr:`EnergyCurve.homogenised`
-filled: the open well found exactly (:func:`cellfea.well.find_open_well`: ``eps_s``,
+filled: the open well found exactly (:func:`cellfea.post.well.find_open_well`: ``eps_s``,
 ``W_s`` of the stable state with ``tr P = 0``), Eq. 5's ``mu`` and the full relaxed
-tangent at the closed state and at that well (:func:`cellfea.homogenise.cell_mu`), the
+tangent at the closed state and at that well (:func:`cellfea.post.homogenise.cell_mu`), the
 elastic-limit report
-(:func:`cellfea.limits.elastic_limit_check`) and, optionally, the lowest-branch probe at
-the open well (:func:`cellfea.branches.lowest_open_well`). ``samm cell`` calls it after
+(:func:`cellfea.post.limits.elastic_limit_check`) and, optionally, the lowest-branch probe at
+the open well (:func:`cellfea.post.branches.lowest_open_well`). ``samm cell`` calls it after
 the solve.
 
 :class:`HandoverRecord` is what the continuum takes of it (Eq. 5's mu at the closed state
@@ -26,17 +26,17 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from cellfea.branches import LowestWell, lowest_open_well
-from cellfea.homogenise import CellMu, cell_mu
-from cellfea.limits import ElasticLimit, LimitReport, elastic_limit_check
-from cellfea.options import SolverOptions
-from cellfea.problem import CellProblem
+from cellfea.fe.options import SolverOptions
+from cellfea.fe.problem import CellProblem
+from cellfea.post.branches import LowestWell, lowest_open_well
+from cellfea.post.homogenise import CellMu, cell_mu
+from cellfea.post.limits import ElasticLimit, LimitReport, elastic_limit_check
 
 if TYPE_CHECKING:
-    from cellfea.cellmesh import CellMesh
     from cellfea.curve import EnergyCurve
-    from cellfea.geometry import CellGeometry
-    from cellfea.states import PathStates
+    from cellfea.geom.cellmesh import CellMesh
+    from cellfea.geom.geometry import CellGeometry
+    from cellfea.solver.states import PathStates
 
 __all__ = ["Handover", "HandoverRecord", "cell_handover"]
 
@@ -57,10 +57,10 @@ class HandoverRecord:
         Eq. 5's ``mu`` [Pa] at the closed state and at the open well (``None``: none known,
         e.g. a monostable cell has no open well).
     L
-        The cell size [m] (:attr:`cellfea.geometry.CellGeometry.L`), ``None`` if unknown.
+        The cell size [m] (:attr:`cellfea.geom.geometry.CellGeometry.L`), ``None`` if unknown.
     elastic_limit_used
         The fraction of the material's elastic limit used along the path
-        (:attr:`cellfea.limits.LimitReport.used`; below 1: elastic), ``None`` without one.
+        (:attr:`cellfea.post.limits.LimitReport.used`; below 1: elastic), ``None`` without one.
     elastic_limit_exceeded
         Whether the path exceeds the elastic limit (``None``: not checked).
     """
@@ -159,14 +159,14 @@ def cell_handover(
     Parameters
     ----------
     mesh, material, options
-        As given to :func:`cellfea.solve.solve_cell` (the problem is rebuilt from them).
+        As given to :func:`cellfea.solver.solve.solve_cell` (the problem is rebuilt from them).
     curve, states
         The solve's curve and states, one state per curve point.
     geometry
         The cell geometry: the independent open-state start of the lowest-branch probe.
     eps_s
         Evaluate the open state at this strain instead of the open well found exactly
-        (:func:`cellfea.well.find_open_well`, the default).
+        (:func:`cellfea.post.well.find_open_well`, the default).
     limit
         Overrides the material's preset elastic limit.
     probe_lowest
@@ -177,9 +177,9 @@ def cell_handover(
     Handover
         ``curve`` is a copy with ``homogenised = {"mu_closed", "mu_open", "open_well",
         "tangent", "mu", "elastic_limit", "lowest_well"}``: ``open_well`` the exact well
-        (:class:`cellfea.well.OpenWell`, None without one), ``tangent`` the full relaxed
+        (:class:`cellfea.post.well.OpenWell`, None without one), ``tangent`` the full relaxed
         tangent at the closed state and the open well
-        (:class:`cellfea.homogenise.CellTangent`).
+        (:class:`cellfea.post.homogenise.CellTangent`).
     """
     problem = CellProblem(mesh, material, options or SolverOptions())
     mu = cell_mu(problem, curve, states, eps_s=eps_s)

@@ -1,16 +1,16 @@
 """One cell computation: a frozen :class:`CellJob` and :func:`run_cell`.
 
 A job is everything that determines a cell's energy curve W(eps_vol): the geometry
-(:class:`~cellfea.geometry.CellGeometry`), the material, the mesh
-(:class:`~cellfea.meshspec.MeshSpec`, the arguments of
-:func:`~cellfea.meshing.build_cell_mesh`), the solver
-(:class:`~cellfea.solve.SolverOptions`) and the strain path (:class:`SweepSpec`). It is
+(:class:`~cellfea.geom.geometry.CellGeometry`), the material, the mesh
+(:class:`~cellfea.geom.meshspec.MeshSpec`, the arguments of
+:func:`~cellfea.geom.meshing.build_cell_mesh`), the solver
+(:class:`~cellfea.solver.solve.SolverOptions`) and the strain path (:class:`SweepSpec`). It is
 validated on construction and round-trips through :meth:`CellJob.to_dict` /
 :meth:`CellJob.from_dict` (plain JSON), so its ``to_dict`` keys a cache. ``samm cell``,
 ``samm run`` and the design-map cell points all build a job and call :func:`run_cell`.
 
 The defaults (one set, used wherever a field is not given) are ``samm cell``'s: the
-benchmarked mesh (the ``"graded"`` preset of :data:`cellfea.meshspec.MESH_PRESETS`:
+benchmarked mesh (the ``"graded"`` preset of :data:`cellfea.geom.meshspec.MESH_PRESETS`:
 ``h_hinge = 0.6 c``, ``h_max = 0.1 L``, corners ``0.06 c``), P2, latex, forward to
 ``eps_max = 0.35`` and back to ``eps_min_backward = 0.15`` (the default cell's open well
 lies near 0.27; below 0.2 its open branch runs into contact), stopping two points past
@@ -36,16 +36,16 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from cellfea import meshing as _meshing
-from cellfea import solve as _solve
-from cellfea.cellmesh import CellMesh
 from cellfea.curve import EnergyCurve
-from cellfea.geometry import CellGeometry
-from cellfea.material import Material, material_from_spec
-from cellfea.meshspec import MeshSpec
-from cellfea.plasticity import J2Material
-from cellfea.solve import SolverOptions
-from cellfea.states import PathStates
+from cellfea.geom import meshing as _meshing
+from cellfea.geom.cellmesh import CellMesh
+from cellfea.geom.geometry import CellGeometry
+from cellfea.geom.meshspec import MeshSpec
+from cellfea.materials.material import Material, material_from_spec
+from cellfea.materials.plasticity import J2Material
+from cellfea.solver import solve as _solve
+from cellfea.solver.solve import SolverOptions
+from cellfea.solver.states import PathStates
 
 if TYPE_CHECKING:
     from cellfea.handover import Handover
@@ -74,7 +74,7 @@ def _from_table(cls: type, d: Mapping[str, Any], owner: str) -> Any:
 
 @dataclass(frozen=True)
 class SweepSpec:
-    """The strain path of :func:`cellfea.solve.solve_cell`.
+    """The strain path of :func:`cellfea.solver.solve.solve_cell`.
 
     Attributes
     ----------
@@ -224,7 +224,7 @@ class CellRun:
     mesh_s, solve_s
         Wall times [s] of meshing and of the solve (the hand-over included).
     states
-        The converged states, one per curve point (:class:`cellfea.states.PathStates`).
+        The converged states, one per curve point (:class:`cellfea.solver.states.PathStates`).
     handover
         The hand-over (:class:`cellfea.handover.Handover`: mu, elastic limit) when the
         sweep asked for it and it could be computed, else ``None``.
@@ -282,7 +282,7 @@ def run_cell(job: CellJob) -> CellRun:
     ValueError
         A mesh that cannot be built (gmsh) or bad input.
     RuntimeError
-        (:class:`cellfea.solve.CellSolveError`) only when the solve failed before its
+        (:class:`cellfea.solver.solve.CellSolveError`) only when the solve failed before its
         first point, so there is no curve at all.
     CellRunInterrupted
         A :class:`KeyboardInterrupt` during the solve, with the run so far.

@@ -1,6 +1,6 @@
 r"""Static states of a row or strip of cells in the structure models, beside the resolved sheet.
 
-The resolved sheet (:mod:`cellfea.sheet_row`) holds a patch of ``n x m`` FEA cells, periodic
+The resolved sheet (:mod:`cellfea.sheet.sheet_row`) holds a patch of ``n x m`` FEA cells, periodic
 along the cell's :math:`\mathbf A_1` (period :math:`n\mathbf A_1`), free or periodic along
 :math:`\mathbf A_2`, at a mean strain ``eps_m`` (``Fbar = (1 + eps_m) I``). This module
 holds the **same** region in a structure model of the cells, with the cells' own chi, mu

@@ -1,6 +1,6 @@
 r"""Symmetric sparse LDL^T with the sparsity pattern kept: solves, inertia, checks, fallback.
 
-Both Newton solvers (the cell's, :mod:`cellfea.newton`, and the continuum's,
+Both Newton solvers (the cell's, :mod:`cellfea.solver.newton`, and the continuum's,
 :mod:`continuum.solve`) factor a sequence of symmetric tangents ``K`` whose sparsity
 pattern hardly changes: fixed by the mesh, plus the cell's contact couplings. They need
 three things from a factorisation ``K = P L D L^T P^T`` without pivoting (the tangents

@@ -21,7 +21,7 @@ one method, ``evaluate(x) -> state``; the state is whatever the plug-ins read (r
 energy, tangent). The plug-ins are usually methods of one object that keeps what a solver
 counts (line-search evaluations, factorisations, timings).
 
-The cell (:mod:`cellfea.newton`) and the continuum (:mod:`continuum.solve`) each build
+The cell (:mod:`cellfea.solver.newton`) and the continuum (:mod:`continuum.solve`) each build
 their Newton from this loop.
 """
 

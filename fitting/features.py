@@ -464,7 +464,7 @@ def cut_off_well(curve: EnergyCurve, eps_s: float) -> str:
 def exact_open_well(f: CurveFeatures, well: dict[str, Any] | None) -> CurveFeatures:
     """``f`` with the open well the cell stage found as an equilibrium, where there is one.
 
-    ``well`` is the hand-over's ``open_well`` record (:class:`cellfea.well.OpenWell`:
+    ``well`` is the hand-over's ``open_well`` record (:class:`cellfea.post.well.OpenWell`:
     the stable state with ``tr P = 0`` between the two samples that bracket it). Its
     ``eps_s``, ``W_s`` and ``W''`` replace the interpolated ones, and the barrier from the
     open state follows, when the interpolated ``eps_s`` lies within one sample spacing of

@@ -1,8 +1,8 @@
 """``samm cell --out DIR``: the energy curve W(eps_vol) of one periodic kirigami cell.
 
-Builds the cell (:class:`cellfea.geometry.CellGeometry`, the default bistable design unless
+Builds the cell (:class:`cellfea.geom.geometry.CellGeometry`, the default bistable design unless
 dimensions are given), meshes it with gmsh, and runs the finite-strain periodic solve
-(:func:`cellfea.solve.solve_cell`) forward from the closed state to ``--eps-max`` and,
+(:func:`cellfea.solver.solve.solve_cell`) forward from the closed state to ``--eps-max`` and,
 unless ``--no-backward``, back from the end state. Writes
 
 - ``curve.npz`` + ``curve.json``: the :class:`cellfea.curve.EnergyCurve` (for ``samm fit``);
@@ -216,7 +216,7 @@ def _length(text: str) -> tuple[float, bool]:
 
 def _geometry(args: argparse.Namespace):
     """The cell of the command line: lengths in m, or fractions of L (``0.012L``)."""
-    from cellfea.geometry import CellGeometry
+    from cellfea.geom.geometry import CellGeometry
 
     L_opt = args.L
     if L_opt is not None and L_opt[1]:
@@ -231,7 +231,7 @@ def _geometry(args: argparse.Namespace):
 
 
 def _material(args: argparse.Namespace):
-    from cellfea.material import Material, material_from_spec
+    from cellfea.materials.material import Material, material_from_spec
 
     m = material_from_spec(args.material)
     if m.model == "j2-hencky" and (args.E is not None or args.nu is not None):
@@ -266,9 +266,9 @@ def _check_args(args: argparse.Namespace) -> None:
 
 def _job(args: argparse.Namespace):
     """The :class:`cellfea.job.CellJob` of the command line (``ValueError`` on bad input)."""
+    from cellfea.geom.meshspec import MeshSpec
     from cellfea.job import CellJob, SweepSpec
-    from cellfea.meshspec import MeshSpec
-    from cellfea.solve import SolverOptions
+    from cellfea.solver.solve import SolverOptions
 
     _check_args(args)
     h_corner = args.h_hinge / 10.0 if args.h_corner is None else (args.h_corner or None)
@@ -348,7 +348,7 @@ def run(args: argparse.Namespace) -> int:
     files = ["curve.npz", "curve.json", "curve.png", "mesh.vtu", *state_files]
     _log_handover(cell)
     if args.plot:
-        from cellfea.drawing import save_drawings
+        from cellfea.geom.drawing import save_drawings
 
         files += [p.name for p in save_drawings(out, geometry)]
     record = _run_record(args, job, cell, files, verdict, feat)

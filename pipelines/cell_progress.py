@@ -1,11 +1,11 @@
 """Progress of a cell FEA's strain path on the log: the strain reached of its target, an ETA.
 
-A cell's path (:func:`cellfea.solve.solve_cell`) runs forward from the closed state
+A cell's path (:func:`cellfea.solver.solve.solve_cell`) runs forward from the closed state
 ``eps = 0`` to ``eps_max`` (branch 0), then, with ``backward``, back to
 ``eps_min_backward`` (branch 1) and, with ``reload``, forward again to ``eps_max``
 (branch 2). Its length in strain is the sum of the sweeps' spans; the path has travelled
 the spans of the sweeps before the current one plus the current one's distance from its
-start. :class:`PathProgress` reads each converged step as ``cellfea.path`` logs it (the
+start. :class:`PathProgress` reads each converged step as ``cellfea.solver.path`` logs it (the
 step's branch and strain: the path's only per-step channel besides its ``on_point``
 callback, which :func:`cellfea.job.run_cell` keeps for its own states) and logs, every
 ``every_s`` seconds, one line::
@@ -35,12 +35,12 @@ logger = logging.getLogger(__name__)
 
 #: the logger whose step records :class:`PathProgress` reads, and the function that logs
 #: one record per converged step with ``(step, branch, eps, ...)`` as its arguments
-PATH_LOGGER, STEP_RECORD = "cellfea.path", "_log_step"
+PATH_LOGGER, STEP_RECORD = "cellfea.solver.path", "_log_step"
 SWEEP_NAMES = ("forward sweep", "backward sweep", "reload sweep")
 
 
 class PathProgress(logging.Handler):
-    """A handler on ``cellfea.path`` that logs the path's progress (module docstring).
+    """A handler on ``cellfea.solver.path`` that logs the path's progress (module docstring).
 
     Parameters
     ----------

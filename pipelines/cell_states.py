@@ -12,10 +12,10 @@ P2 midside values are not written):
 - point data ``contact_gap`` [m] (on the nodes of contact faces: the signed gap to the
   other face of the pair, negative where the penalty lets it penetrate; ``nan`` on all
   other nodes) and ``contact_pressure`` [Pa] (the penalty force over the node's
-  tributary length; zero where nothing touches), :func:`cellfea.states.contact_fields`;
+  tributary length; zero where nothing touches), :func:`cellfea.solver.states.contact_fields`;
 - cell data, the largest value over the element's quadrature points of
   ``principal_strain`` (``max |lambda_i - 1|`` over the in-plane principal stretches and the
-  out-of-plane stretch, the elastic-limit measure of :mod:`cellfea.limits`),
+  out-of-plane stretch, the elastic-limit measure of :mod:`cellfea.post.limits`),
   ``von_mises_kirchhoff`` [Pa] (von Mises of the Kirchhoff stress) and
   ``out_of_plane_stretch`` ``s`` (plane stress), and the mesh's ``subdomain`` tag.
 
@@ -23,7 +23,7 @@ Which samples: every ``every``-th sample of each branch plus the tagged ones, th
 state, the barrier (the closed branch's sample nearest the curve's ``eps_b``), the fold
 (the forward sweep's last state before it snaps, i.e. before its branch switch; also the
 last sample of each sweep and every branch switch) and the
-open well: the state :mod:`cellfea.well` found exactly (``states/open_well.vtu``, tagged
+open well: the state :mod:`cellfea.post.well` found exactly (``states/open_well.vtu``, tagged
 ``open_well`` and ``exact``, its time half a sample after the backward branch's sample
 nearest ``eps_s``, which is tagged ``open_well_sample``), or that sample when the run has
 no exact well; all samples with ``every = 1`` (``samm cell --all-states``).
@@ -85,9 +85,9 @@ def select_states(curve: Any, every: int, eps_b: float | None = None,
 
 
 def _fields(problem: Any, q: Any, eps: float, n_vertices: int) -> tuple[dict, dict]:
-    from cellfea.limits import state_measures
-    from cellfea.material import out_of_plane_stretch
-    from cellfea.states import contact_fields
+    from cellfea.materials.material import out_of_plane_stretch
+    from cellfea.post.limits import state_measures
+    from cellfea.solver.states import contact_fields
 
     w = problem.fluctuation(q)
     X = problem.X
@@ -110,7 +110,7 @@ def _fields(problem: Any, q: Any, eps: float, n_vertices: int) -> tuple[dict, di
 
 
 def _exact_well(run: Any) -> Any:
-    """The run's open well found exactly (:class:`cellfea.well.OpenWell`), or ``None``."""
+    """The run's open well found exactly (:class:`cellfea.post.well.OpenWell`), or ``None``."""
     ho = getattr(run, "handover", None)
     mu = getattr(ho, "mu", None)
     well = getattr(mu, "well", None)
@@ -140,7 +140,7 @@ def write_state_series(out: Path, run: Any, every: int = DEFAULT_EVERY,
     list of str
         The written files, relative to ``out``.
     """
-    from cellfea.problem import CellProblem
+    from cellfea.fe.problem import CellProblem
 
     curve, mesh, states = run.curve, run.mesh, run.states
     if states is None or len(states) != curve.n:
@@ -168,7 +168,7 @@ def write_state_series(out: Path, run: Any, every: int = DEFAULT_EVERY,
                       "max_contact_pressure": float(point["contact_pressure"].max()),
                       "min_contact_gap": _nanmin(point["contact_gap"])})
     well = _exact_well(run)
-    if well is not None:  # the open well itself (cellfea.well), not its nearest sample
+    if well is not None:  # the open well itself (cellfea.post.well), not its nearest sample
         name = "states/open_well.vtu"
         point, cell = _fields(problem, well.q, well.eps_s, nv)
         cell.update(subdomain=sub, eps_vol=np.full(mesh.t.shape[1], well.eps_s))

@@ -347,15 +347,15 @@ def split_layers(scene: Scene) -> Scene:
 
 
 def draw_cells(path: Path, cells: list[dict[str, Any]]) -> None:
-    """``cells.png``: :func:`cellfea.drawing.draw_cell` of every distinct cell, stacked."""
+    """``cells.png``: :func:`cellfea.geom.drawing.draw_cell` of every distinct cell, stacked."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-    from cellfea.drawing import draw_cell
-    from cellfea.geometry import CellGeometry
+    from cellfea.geom.drawing import draw_cell
+    from cellfea.geom.geometry import CellGeometry
 
     images = []
     for c in cells:

@@ -279,13 +279,13 @@ def _check_cell_config(cfg: MapConfig) -> None:
 
     Every swept value goes through :func:`fitting.maps.map_points.check_cell_settings`
     (unknown keys, material, mesh, solver and sweep settings), and the geometry through
-    :class:`cellfea.geometry.CellGeometry` at the grid's four corners: a geometry no
+    :class:`cellfea.geom.geometry.CellGeometry` at the grid's four corners: a geometry no
     corner can build is a config error, one only some corners cannot build is left to
     those points (a map may reach past the family's range).
     """
     if cfg.point != "cell":
         return
-    from cellfea.geometry import CellGeometry
+    from cellfea.geom.geometry import CellGeometry
     from fitting.maps.map_points import GEO_FIELDS, check_cell_settings
 
     for where, params in _sample_points(cfg):

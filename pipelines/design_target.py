@@ -284,7 +284,7 @@ class CellsSpec:
     @classmethod
     def from_table(cls, t: dict[str, Any], base: Path) -> CellsSpec:
         """Read ``[cells]`` (``map`` relative to the target file)."""
-        from cellfea.material import PRESETS, Material
+        from cellfea.materials.material import PRESETS, Material
 
         _keys(t, {"map", "chi_scale", "material", "mesh"}, "cells")
         if "map" not in t:
@@ -320,7 +320,7 @@ class CellsSpec:
 def _map_material_E(stem: Path) -> float:
     import json
 
-    from cellfea.material import Material
+    from cellfea.materials.material import Material
 
     fixed = json.loads(stem.with_name(stem.name + ".json").read_text()).get("fixed", {})
     name = fixed.get("material", "latex")

@@ -6,11 +6,11 @@ file (TOML) lists ``[[cells]]`` and a ``[scene]``:
 ``[[cells]]``
     ``name`` and exactly one source:
 
-    - ``geometry = {L, a, b, c, ...}``: the cell FEA (:class:`cellfea.geometry.CellGeometry`
+    - ``geometry = {L, a, b, c, ...}``: the cell FEA (:class:`cellfea.geom.geometry.CellGeometry`
       fields in m, unset ones keep the defaults; ``{}`` is the default bistable cell),
       with ``material`` (preset name), ``eps_max``, ``backward``, ``eps_min_backward``,
-      ``mesh = {h_hinge, h_max, ...}`` (:class:`cellfea.meshspec.MeshSpec`) and
-      ``solver = {order, rtol, ...}`` (:class:`cellfea.solve.SolverOptions`): a
+      ``mesh = {h_hinge, h_max, ...}`` (:class:`cellfea.geom.meshspec.MeshSpec`) and
+      ``solver = {order, rtol, ...}`` (:class:`cellfea.solver.solve.SolverOptions`): a
       :class:`cellfea.job.CellJob` (unset values: :data:`FEA_DEFAULTS` and
       :data:`FEA_MESH_DEFAULTS`, then the job's own defaults). The curve is cached under
       ``--cache`` (default ``DIR/cache``, :class:`fitting.maps.CellCache`) by the job and a
@@ -83,9 +83,9 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
+from cellfea.geom.meshspec import MeshSpec
 from cellfea.handover import HandoverRecord
 from cellfea.job import CellJob, CellRunInterrupted, run_cell
-from cellfea.meshspec import MeshSpec
 from continuum.output import quantity
 from continuum.scene import Scene, SceneError
 from continuum.simulate import RunStatus, SimulationInterrupted, simulate
@@ -124,7 +124,7 @@ logger = logging.getLogger(__name__)
 # -- cells -----------------------------------------------------------------------------------
 # samm run's defaults where they differ from cellfea.job's (passed explicitly, so that the
 # command's numbers stay): a full backward sweep to eps = 0 and the "ungraded" mesh preset
-# of cellfea.meshspec (hinges 0.25 c, far field 0.06 L, no corner refinement; the defaults
+# of cellfea.geom.meshspec (hinges 0.25 c, far field 0.06 L, no corner refinement; the defaults
 # of build_cell_mesh); latex (elastic acetal exceeds its elastic limit 20-150x in the
 # ligaments, latex stays elastic along the whole path)
 FEA_DEFAULTS: dict[str, Any] = {"material": "latex", "eps_max": 0.35, "backward": True,

@@ -29,12 +29,12 @@ from typing import Any
 import numpy as np
 
 from cellfea.curve import EnergyCurve
-from cellfea.geometry import CellGeometry
+from cellfea.geom.geometry import CellGeometry
+from cellfea.geom.kinematics import frustration_curve
+from cellfea.geom.meshspec import MeshSpec
 from cellfea.job import CellJob, SweepSpec, run_cell
-from cellfea.kinematics import frustration_curve
-from cellfea.material import Material
-from cellfea.meshspec import MeshSpec
-from cellfea.solve import SolverOptions
+from cellfea.materials.material import Material
+from cellfea.solver.solve import SolverOptions
 from fitting.features import curve_branch_features, cut_off_well, energy_features, sweep_segments
 from fitting.fit import fit_curve, fit_energy_curve
 
@@ -129,11 +129,11 @@ analytic_point.code_packages = ("fitting",)  # type: ignore[attr-defined]
 # the cell FEA point ----------------------------------------------------------------------
 # the design maps' own defaults where they differ from cellfea.job's (passed explicitly, so
 # that maps computed before the one CellJob keep their numbers): the "ungraded" mesh preset
-# of cellfea.meshspec (hinges 0.25 c, far field 0.06 L, no corner refinement; the defaults
+# of cellfea.geom.meshspec (hinges 0.25 c, far field 0.06 L, no corner refinement; the defaults
 # of build_cell_mesh) and a forward sweep to 0.34, past the open well
 MAP_MESH_DEFAULTS: dict[str, Any] = dataclasses.asdict(MeshSpec.preset("ungraded"))
 _CELL_DEFAULTS: dict[str, Any] = {
-    "material": "latex",  # cellfea.material.Material preset
+    "material": "latex",  # cellfea.materials.material.Material preset
     "eps_max": 0.34,  # [-] end of the forward sweep, past the open well
     "backward": True,  # also sweep back from eps_max (the open branch)
     "eps_min_backward": 0.15,  # [-] end of the backward sweep: the open well of the
@@ -283,8 +283,8 @@ def cell_point(params: dict[str, Any]) -> dict[str, Any]:
     ----------
     params
         Geometry fields (``L``, ``a``, ``b``, ``c``, ``d``, ``kerf``, ... in m; unset ones
-        keep the :class:`~cellfea.geometry.CellGeometry` defaults), mesh settings
-        (``h_hinge``, ``h_max``, ... of :class:`~cellfea.meshspec.MeshSpec`; unset:
+        keep the :class:`~cellfea.geom.geometry.CellGeometry` defaults), mesh settings
+        (``h_hinge``, ``h_max``, ... of :class:`~cellfea.geom.meshspec.MeshSpec`; unset:
         :data:`MAP_MESH_DEFAULTS`), solver options (``rtol``, ``d_eps_max``, ...) and
         ``material`` (a preset name), ``eps_max``, ``backward``, ``eps_min_backward``,
         ``timeout_s`` (give up after this long: the point is then recorded as failed;
@@ -357,8 +357,8 @@ def kinematic_point(params: dict[str, Any]) -> dict[str, Any]:
     r"""Design-map record of the rigid-unit (pin) model of the cell: no FEA, ~0.1 s.
 
     Computes the hinge mismatch :math:`g(\varepsilon)` of
-    :func:`cellfea.kinematics.frustration_curve` (pieces rigid, hinges pins) for
-    ``cellfea.geometry.CellGeometry(**params)`` and runs it through
+    :func:`cellfea.geom.kinematics.frustration_curve` (pieces rigid, hinges pins) for
+    ``cellfea.geom.geometry.CellGeometry(**params)`` and runs it through
     :func:`~fitting.features.energy_features`: ``eps_s`` is the compatible open state
     (the FEA's open well sits near it), ``eps_b`` the strain of largest frustration.
     The "energies" ``W_b``, ``W_s``, ``barrier`` are values of ``g`` (a dimensionless

@@ -1,6 +1,6 @@
 """Test helpers of the cell FEA.
 
-The per-pass contact search (an oracle for the stacked search of :mod:`cellfea.contact_search`)
+The per-pass contact search (an oracle for the stacked search of :mod:`cellfea.fe.contact_search`)
 and contact surfaces seen with all nine images.
 Fixtures, because the tests import the installed package only (``--import-mode=importlib``
 puts no test directory on ``sys.path``).
@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from cellfea.contact_kernels import penalty_derivatives
-from cellfea.contact_search import (
+from cellfea.fe.contact_kernels import penalty_derivatives
+from cellfea.fe.contact_search import (
     N_CANDIDATES,
     ContactSide,
     ContactSurface,
@@ -30,7 +30,7 @@ from cellfea.contact_search import (
 def one_pass(side: ContactSide, X, x, Fbar, kappa: float, gap_max: float):
     """Node-to-segment search and penalty terms of one pass, on its own.
 
-    The search of :func:`cellfea.contact.contact_forces` one pass at a time, with the
+    The search of :func:`cellfea.fe.contact.contact_forces` one pass at a time, with the
     ``N_CANDIDATES`` nearest midpoints of every slave (no distance bound) and one tree per
     pass. Returns None when nothing touches, else ``(energy, penetration, ids (3, k),
     X_eff (2, 3, k), grad, hess)`` like one pass of the stacked search.
@@ -74,7 +74,7 @@ def one_pass(side: ContactSide, X, x, Fbar, kappa: float, gap_max: float):
 def all_images(surfaces: tuple[ContactSurface, ...], lattice) -> tuple[ContactSurface, ...]:
     """``surfaces`` with every master face seen with all nine images ``n1 A1 + n2 A2``.
 
-    ``n1, n2`` in -1..1, in the order of ``cellfea.contact._near_images`` (which keeps only
+    ``n1, n2`` in -1..1, in the order of ``cellfea.fe.contact._near_images`` (which keeps only
     those near the slaves): a superset of the production search's images.
     """
     A = np.asarray(lattice, dtype=float)

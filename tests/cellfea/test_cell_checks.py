@@ -15,21 +15,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import cellfea.path
-from cellfea.branches import lowest_open_well, lowest_state
-from cellfea.contact import prepare_contact
-from cellfea.geometry import CellGeometry
-from cellfea.homogenise import cell_mu, energy_slope_fd
-from cellfea.limits import elastic_limit_check
-from cellfea.material import Material
-from cellfea.meshing import build_cell_mesh
-from cellfea.newton import factor_pd
-from cellfea.options import StepSizes
-from cellfea.path import PathPoint, sweep
-from cellfea.polish import Polished, PolishStatus
-from cellfea.records import PathRecord
-from cellfea.solve import CellProblem, SolverOptions, solve_cell
-from cellfea.states import PathStates, contact_fields
+import cellfea.solver.path
+from cellfea.fe.contact import prepare_contact
+from cellfea.fe.options import StepSizes
+from cellfea.geom.geometry import CellGeometry
+from cellfea.geom.meshing import build_cell_mesh
+from cellfea.materials.material import Material
+from cellfea.post.branches import lowest_open_well, lowest_state
+from cellfea.post.homogenise import cell_mu, energy_slope_fd
+from cellfea.post.limits import elastic_limit_check
+from cellfea.solver.newton import factor_pd
+from cellfea.solver.path import PathPoint, sweep
+from cellfea.solver.polish import Polished, PolishStatus
+from cellfea.solver.records import PathRecord
+from cellfea.solver.solve import CellProblem, SolverOptions, solve_cell
+from cellfea.solver.states import PathStates, contact_fields
 
 pytestmark = pytest.mark.gmsh
 
@@ -107,7 +107,7 @@ def barrier_segment():
     p_old = CellProblem(old, mat, SolverOptions())
     slits = _segment(p_old, _point(p_old, at22.q, 0.22), 0.24, 0.01)
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(cellfea.path, "polish",
+        mp.setattr(cellfea.solver.path, "polish",
                    lambda problem, res, eps: Polished(res, PolishStatus.NOT_CONVERGED, 0, 0, False))
         raw = _segment(prob, _point(prob, at22.q, 0.22), 0.23, 0.01)
     return g, prob, new, slits, raw

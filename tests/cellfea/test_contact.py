@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from testmeshes import layer_cell, slit_cell
 
-from cellfea.contact import contact_forces, prepare_contact
-from cellfea.material import Material
-from cellfea.solve import CellProblem, SolverOptions, solve_cell
+from cellfea.fe.contact import contact_forces, prepare_contact
+from cellfea.materials.material import Material
+from cellfea.solver.solve import CellProblem, SolverOptions, solve_cell
 
 
 def _setup(mesh):
@@ -142,7 +142,7 @@ def test_layer_compression_stays_closed():
 
 def _two_segment_side():
     """A master face 0 -> 1 -> 2 (two segments) with slave node 3, unit weight."""
-    from cellfea.contact_search import ContactSide
+    from cellfea.fe.contact_search import ContactSide
 
     return ContactSide(
         slaves=np.array([3]),
@@ -158,7 +158,7 @@ def test_no_contact_past_a_free_end_even_near_another_vertex():
     # the face line's contact fades out (C1). Masking the end segment and measuring to the next
     # one gave g = -|x_s - X_1| (here about -1.5, inside gap_max = 2): an energy that jumped
     # on and off as |x_s - X_1| crossed gap_max.
-    from cellfea.contact_search import ContactSurface
+    from cellfea.fe.contact_search import ContactSurface
 
     side = _two_segment_side()
     surf = (ContactSurface("t", (side,)),)
@@ -169,7 +169,7 @@ def test_no_contact_past_a_free_end_even_near_another_vertex():
         x[0, 3] = xs
         return contact_forces(surf, X, x, np.eye(2), 1.0, 2.0).energy
 
-    from cellfea.contact_kernels import END_FADE
+    from cellfea.fe.contact_kernels import END_FADE
 
     for xs in np.linspace(-0.9, -END_FADE, 5):
         assert energy(xs) == 0.0, f"slave at x = {xs:.3f} in contact: energy {energy(xs):.3g}"
@@ -184,7 +184,7 @@ def test_no_contact_past_a_free_end_even_near_another_vertex():
 
 
 def test_contact_past_a_free_end_by_finite_differences():
-    from cellfea.contact_search import ContactSurface
+    from cellfea.fe.contact_search import ContactSurface
 
     side = _two_segment_side()
     surf = (ContactSurface("t", (side,)),)
@@ -218,7 +218,7 @@ def test_contact_past_a_free_end_by_finite_differences():
 def test_penalty_is_continuous_at_the_contact_window():
     # a node behind a face by more than gap_max is not in contact; the energy fades to 0
     # (C1) on the way there instead of jumping by kappa/2 w gap_max^2
-    from cellfea.contact_kernels import penalty
+    from cellfea.fe.contact_kernels import penalty
 
     kappa, gap_max = 7.0, 0.2
     p = np.linspace(1e-3, 1.2 * gap_max, 2001)
@@ -241,7 +241,7 @@ def test_side_at_a_sharp_vertex_does_not_depend_on_the_segment():
     # A node at x > 0 is closest to the vertex (0, 0) for both segments, and outside. The
     # first segment's own normal calls it inside, the second's outside; the tie between the
     # two (equal distances) switched a contact of g = -|d| on and off (P1, eps 0.295 stall)
-    from cellfea.contact_search import ContactSurface
+    from cellfea.fe.contact_search import ContactSurface
 
     side = _two_segment_side()
     surf = (ContactSurface("t", (side, side)),)
@@ -293,7 +293,7 @@ def test_reference_exclusion_equals_the_one_pass_search(builder, contact_one_pas
     ``pushed``: the slit cell with its upper part moved into the lower one (penetration
     about 0.015 against gap_max 0.07), as a reference state with nodes behind a face.
     """
-    from cellfea.contact import exclude_reference_contacts, prepare_contact
+    from cellfea.fe.contact import exclude_reference_contacts, prepare_contact
 
     mesh = layer_cell(8) if builder == "layer" else slit_cell(8)
     prob, X = _setup(mesh)
@@ -314,7 +314,7 @@ def test_reference_exclusion_equals_the_one_pass_search(builder, contact_one_pas
 
 
 def test_penetration_is_measured_against_the_pairs_own_face():
-    from cellfea.contact_kernels import face_penetration, penalty_derivatives, penalty_energy
+    from cellfea.fe.contact_kernels import face_penetration, penalty_derivatives, penalty_energy
 
     # segment (0, 0) -> (1, 0), the gap g = (d_x t_y - d_y t_x) / |t| = -y: slave 0 over
     # the face, 1e-6 inside; slave 1 just past the free end at x = 1, 1e-3 across the

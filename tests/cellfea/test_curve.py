@@ -8,8 +8,8 @@ import pytest
 from testmeshes import block_cell
 
 from cellfea.curve import EnergyCurve
-from cellfea.material import Material
-from cellfea.solve import solve_cell
+from cellfea.materials.material import Material
+from cellfea.solver.solve import solve_cell
 from core.provenance import Provenance
 
 

@@ -7,9 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from cellfea.geometry import CellGeometry
-from cellfea.kinematics import classify
-from cellfea.meshing import build_cell_mesh
+from cellfea.geom.geometry import CellGeometry
+from cellfea.geom.kinematics import classify
+from cellfea.geom.meshing import build_cell_mesh
 
 L = 0.027
 
@@ -285,7 +285,7 @@ def test_notches_remove_the_open_state_overlap():
 
 @pytest.mark.gmsh
 def test_drawings_are_written(tmp_path):
-    from cellfea.drawing import save_drawings
+    from cellfea.geom.drawing import save_drawings
 
     paths = save_drawings(tmp_path, dpi=40)
     assert [p.name for p in paths] == ["cell_states.png", "cell_dimensions.png"]
@@ -295,7 +295,7 @@ def test_drawings_are_written(tmp_path):
 
 @pytest.mark.gmsh
 def test_rigid_open_positions_are_periodic_and_not_inverted(coarse):
-    from cellfea.geometry import rigid_positions
+    from cellfea.geom.geometry import rigid_positions
 
     g, m = coarse
     st = g.open_state()

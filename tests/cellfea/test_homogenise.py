@@ -1,4 +1,4 @@
-"""Homogenised deviatoric stiffness (cellfea.homogenise): closed forms and differences."""
+"""Homogenised deviatoric stiffness (cellfea.post.homogenise): closed forms and differences."""
 
 from __future__ import annotations
 
@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from testmeshes import RHOMBUS, block_cell, layer_cell, slit_cell
 
-from cellfea.affine import affine_derivatives
-from cellfea.homogenise import (
+from cellfea.fe.affine import affine_derivatives
+from cellfea.materials.material import Material, out_of_plane_stretch
+from cellfea.post.homogenise import (
     MU_PER_G,
     SHEAR_DIRECTIONS,
     TANGENT_DIRECTIONS,
@@ -18,10 +19,9 @@ from cellfea.homogenise import (
     homogenised_tangent,
     relaxed_energy,
 )
-from cellfea.material import Material, out_of_plane_stretch
-from cellfea.newton import relax
-from cellfea.solve import CellProblem, SolverOptions, solve_cell
-from cellfea.states import PathStates
+from cellfea.solver.newton import relax
+from cellfea.solver.solve import CellProblem, SolverOptions, solve_cell
+from cellfea.solver.states import PathStates
 
 
 def _neo_hookean_G(m: Material, eps: float) -> float:

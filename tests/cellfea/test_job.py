@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 
 from cellfea import job as job_mod
-from cellfea import solve
 from cellfea.curve import EnergyCurve
-from cellfea.geometry import CellGeometry
+from cellfea.geom.geometry import CellGeometry
+from cellfea.geom.meshspec import MeshSpec
 from cellfea.job import CellJob, SweepSpec, run_cell
-from cellfea.material import Material
-from cellfea.meshspec import MeshSpec
-from cellfea.plasticity import J2Material
-from cellfea.solve import SolverOptions
+from cellfea.materials.material import Material
+from cellfea.materials.plasticity import J2Material
+from cellfea.solver import solve
+from cellfea.solver.solve import SolverOptions
 
 
 def _job() -> CellJob:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cellfea.kinematics import classify, frustration, frustration_curve, pin_residual
-from cellfea.pattern import (
+from cellfea.geom.kinematics import classify, frustration, frustration_curve, pin_residual
+from cellfea.geom.pattern import (
     CutPattern,
     Hinge,
     Piece,
@@ -177,7 +177,7 @@ def test_default_design_reproduces_design_md():
 
 
 def test_search_returns_an_exact_admissible_design():
-    from cellfea.design_search import search_open_state
+    from cellfea.geom.design_search import search_open_state
 
     th0 = np.deg2rad([-58.1, 47.3, -34.3, 47.3])  # near the eps_s = 0.25, g_min = 5e-5 optimum
     best = search_open_state(
@@ -206,7 +206,7 @@ def test_default_supercell_with_centred_pins_is_not_bistable():
     # four blocks with every pin at its edge's midpoint are a mechanism that only
     # contracts; under tension the frustration grows as eps^2 with no second zero, so
     # there is no open state. Only the pole positions make the cell bistable.
-    from cellfea.pattern import bistable_supercell, with_fractions
+    from cellfea.geom.pattern import bistable_supercell, with_fractions
 
     base = bistable_supercell()
     centred = with_fractions(base, (0.5,) * 6)

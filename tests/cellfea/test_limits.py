@@ -1,4 +1,4 @@
-"""Elastic-limit check (cellfea.limits): closed forms on a homogeneous cell, warnings, regions."""
+"""Elastic-limit check (post.limits): closed forms on a homogeneous cell, warnings, regions."""
 
 from __future__ import annotations
 
@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from testmeshes import RHOMBUS, block_cell
 
-from cellfea.limits import ElasticLimit, elastic_limit, elastic_limit_check, state_measures
-from cellfea.material import Material, out_of_plane_stretch
-from cellfea.plasticity import J2Material
-from cellfea.solve import CellProblem, SolverOptions
-from cellfea.states import PathStates
+from cellfea.materials.material import Material, out_of_plane_stretch
+from cellfea.materials.plasticity import J2Material
+from cellfea.post.limits import ElasticLimit, elastic_limit, elastic_limit_check, state_measures
+from cellfea.solver.solve import CellProblem, SolverOptions
+from cellfea.solver.states import PathStates
 
 
 def _homogeneous(material, eps_list, mesh=None):
@@ -45,7 +45,7 @@ def test_acetal_past_yield_warns_and_names_the_place(caplog):
     # tag element 0 as ligament 3: the largest value of a homogeneous state is element 0
     mesh = replace(prob.mesh, subdomains={"hinge": np.array([0]), "hinge3": np.array([0])})
     prob.mesh = mesh
-    with caplog.at_level(logging.WARNING, logger="cellfea.limits"):
+    with caplog.at_level(logging.WARNING, logger="cellfea.post.limits"):
         rep = elastic_limit_check(prob, st, branch=np.array([0, 0, 1]))
     assert rep.exceeded
     assert (rep.eps, rep.branch, rep.point) == (0.03, 1, 2)
@@ -60,7 +60,7 @@ def test_acetal_past_yield_warns_and_names_the_place(caplog):
 
 def test_latex_within_its_limit_does_not_warn(caplog):
     prob, st = _homogeneous(Material.latex(), [0.0, 0.3])
-    with caplog.at_level(logging.WARNING, logger="cellfea.limits"):
+    with caplog.at_level(logging.WARNING, logger="cellfea.post.limits"):
         rep = elastic_limit_check(prob, st)
     assert rep.limit == 3.0
     assert not rep.exceeded
@@ -75,7 +75,7 @@ def test_elastoplastic_material_is_reported_not_warned(caplog):
     prob, st = _homogeneous(Material.acetal(), [0.03])
     prob_j2 = copy.copy(prob)
     prob_j2.material = J2Material.acetal()
-    with caplog.at_level(logging.WARNING, logger="cellfea.limits"):
+    with caplog.at_level(logging.WARNING, logger="cellfea.post.limits"):
         rep = elastic_limit_check(prob_j2, st)
     assert rep.elastoplastic
     assert rep.max_value > rep.limit

@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cellfea.material import (
+from cellfea.materials.material import (
     Material,
     neo_hookean_P,
     neo_hookean_psi,
@@ -151,7 +151,7 @@ def test_no_plane_stress_state_is_nan():
 
 
 def test_response_is_the_three_functions_at_once():
-    from cellfea.material import neo_hookean_response
+    from cellfea.materials.material import neo_hookean_response
 
     mat = Material.latex()
     rng = np.random.default_rng(7)

@@ -7,8 +7,8 @@ import inspect
 
 import pytest
 
-from cellfea.meshing import build_cell_mesh
-from cellfea.meshspec import MESH_PRESETS, MeshSpec
+from cellfea.geom.meshing import build_cell_mesh
+from cellfea.geom.meshspec import MESH_PRESETS, MeshSpec
 
 
 def test_presets_are_the_job_default_and_build_cell_mesh_defaults():

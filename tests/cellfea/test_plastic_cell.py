@@ -10,13 +10,13 @@ import pytest
 from testmeshes import block_cell
 
 from cellfea.curve import EnergyCurve
-from cellfea.material import Material, material_from_spec
-from cellfea.newton import factor_pd, relax
-from cellfea.options import SolverOptions, StepSizes
-from cellfea.path import PathPoint, _attempt
-from cellfea.plasticity import J2Material, PlasticHistory, j2_response
-from cellfea.problem import CellProblem
-from cellfea.solve import solve_cell
+from cellfea.fe.options import SolverOptions, StepSizes
+from cellfea.fe.problem import CellProblem
+from cellfea.materials.material import Material, material_from_spec
+from cellfea.materials.plasticity import J2Material, PlasticHistory, j2_response
+from cellfea.solver.newton import factor_pd, relax
+from cellfea.solver.path import PathPoint, _attempt
+from cellfea.solver.solve import solve_cell
 
 
 def _start(problem: CellProblem) -> PathPoint:
@@ -62,7 +62,7 @@ def test_newton_converges_quadratically_in_a_plastic_cell(caplog):
         block_cell(4, hole_radius=0.3), J2Material.acetal(),
         SolverOptions(order=2, rtol=1e-13, etol=1e-16),
     )  # fmt: skip
-    with caplog.at_level(logging.DEBUG, logger="cellfea.newton"):
+    with caplog.at_level(logging.DEBUG, logger="cellfea.solver.newton"):
         _q, ev = relax(problem, np.zeros(problem.n_dofs), 0.03)
     r = np.array(
         [float(m.split("|r|/f_ref=")[1].split()[0]) for m in caplog.messages if "|r|/f_ref=" in m]
@@ -209,8 +209,8 @@ def test_default_cell_in_acetal_loading_unloading_reloading():
     # 0.34); unloaded, the cell rests open at eps = 0.330 (tr P = 0, no negative pivot)
     # and must be pushed closed against compression; dissipation only grows.
     pytest.importorskip("gmsh")
-    from cellfea.geometry import CellGeometry
-    from cellfea.meshing import build_cell_mesh
+    from cellfea.geom.geometry import CellGeometry
+    from cellfea.geom.meshing import build_cell_mesh
 
     mesh = build_cell_mesh(CellGeometry.default(), h_hinge=1.0, h_max=0.2)
     c = solve_cell(

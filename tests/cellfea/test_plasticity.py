@@ -1,4 +1,4 @@
-"""Verification of the J2 plane-stress integration point (cellfea.plasticity)."""
+"""Verification of the J2 plane-stress integration point (cellfea.materials.plasticity)."""
 
 from __future__ import annotations
 
@@ -6,8 +6,12 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from cellfea.hardening import ACETAL_HARDENING_ALPHA, ACETAL_HARDENING_TAU, IsotropicHardening
-from cellfea.plasticity import J2Material, PlasticHistory, j2_response
+from cellfea.materials.hardening import (
+    ACETAL_HARDENING_ALPHA,
+    ACETAL_HARDENING_TAU,
+    IsotropicHardening,
+)
+from cellfea.materials.plasticity import J2Material, PlasticHistory, j2_response
 
 MAT = J2Material.acetal()
 TAB_A = np.array(ACETAL_HARDENING_ALPHA)
@@ -327,8 +331,8 @@ def test_work_on_a_closed_cycle_is_stored_plus_dissipated():
 
 
 def test_solver_kernels_residual_and_tangent_are_derivatives_of_the_energy():
-    # the element kernels the cell solver uses (cellfea.kernels) on a plastic history
-    from cellfea.kernels import plastic_element_energy, plastic_element_residual_tangent
+    # the element kernels the cell solver uses (cellfea.fe.kernels) on a plastic history
+    from cellfea.fe.kernels import plastic_element_energy, plastic_element_residual_tangent
 
     rng = np.random.default_rng(8)
     n_loc, n_e, n_q = 6, 3, 3

@@ -1,4 +1,4 @@
-"""The recorded stress agrees with dW/deps (cellfea.polish): differences of W along the path."""
+"""The recorded stress agrees with dW/deps (solver.polish): differences of W along the path."""
 
 from __future__ import annotations
 
@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 from testmeshes import slit_cell
 
-from cellfea.homogenise import energy_slope_fd, relaxed_energy
-from cellfea.material import Material
-from cellfea.newton import DecrementTest, factor_pd, newton
-from cellfea.polish import POLISH_RTOL, PolishStatus, polish
-from cellfea.solve import CellProblem, SolverOptions, solve_cell
-from cellfea.states import PathStates
+from cellfea.materials.material import Material
+from cellfea.post.homogenise import energy_slope_fd, relaxed_energy
+from cellfea.solver.newton import DecrementTest, factor_pd, newton
+from cellfea.solver.polish import POLISH_RTOL, PolishStatus, polish
+from cellfea.solver.solve import CellProblem, SolverOptions, solve_cell
+from cellfea.solver.states import PathStates
 
 
 def test_recorded_stress_is_the_derivative_of_the_energy_along_the_path():

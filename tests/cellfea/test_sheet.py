@@ -1,4 +1,4 @@
-"""The resolved sheet: a tiled patch of FEA cells (cellfea.sheet, cellfea.sheet_row).
+"""The resolved sheet: a tiled patch of FEA cells (cellfea.sheet.sheet, cellfea.sheet.sheet_row).
 
 A tiled copy of a periodic state is an exact state of the patch: the patch's energy is
 ``n1 n2`` times the cell's and its residual ``sqrt(n1 n2)`` times the cell's (the same
@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from cellfea import CellGeometry, Material, SolverOptions, build_cell_mesh
-from cellfea.newton import relax
-from cellfea.problem import CellProblem
-from cellfea.sheet import tile_cell
-from cellfea.sheet_row import tiled_state, two_phase_displacement, wall_profile
+from cellfea.fe.problem import CellProblem
+from cellfea.sheet.sheet import tile_cell
+from cellfea.sheet.sheet_row import tiled_state, two_phase_displacement, wall_profile
+from cellfea.solver.newton import relax
 
 
 @pytest.fixture(scope="module")
@@ -115,7 +115,7 @@ def test_two_phase_seed_holds_the_mean_strain(free):
 
 def test_front_measures_of_a_travelling_tanh():
     """A tanh front moving at 7 cells/s: speed within 0.5 %, width 2 w atanh(0.8) within 3 %."""
-    from cellfea.sheet_front import front_measures
+    from cellfea.sheet.sheet_front import front_measures
 
     n, w, v, eps_s = 40, 3.0, 7.0, 0.27
     t = np.linspace(0.0, 3.5, 71)
@@ -134,7 +134,7 @@ def test_closed_end_start_in_lattice_coordinates():
     it (central differences, 1e-7 of a cell: truncation ~1e-12); continuous across the step;
     the step ``s`` equal along every row at the same ``xi_1``.
     """
-    from cellfea.sheet_front import closed_end_displacement
+    from cellfea.sheet.sheet_front import closed_end_displacement
 
     A = np.array([[0.054, 0.0135], [0.0, 0.0233827]])
     eps_s, h = 0.27, 1e-7
@@ -168,7 +168,7 @@ def test_resolved_row_periodic_both_ways_keeps_no_domains():
     closed (0) or open (0.27) well, at a residual below 1e-6 f_ref.
     """
     from cellfea import CellJob, MeshSpec, run_cell
-    from cellfea.sheet_row import solve_patch
+    from cellfea.sheet.sheet_row import solve_patch
 
     run = run_cell(CellJob(mesh=MeshSpec(h_hinge=1.0, h_max=0.2, h_corner=None)))
     well = run.handover.mu.well

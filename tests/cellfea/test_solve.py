@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from testmeshes import RHOMBUS, block_cell, layer_cell
 
-from cellfea.material import Material
-from cellfea.solve import (
+from cellfea.materials.material import Material
+from cellfea.solver.solve import (
     CellProblem,
     CellSolveError,
     SolverOptions,
@@ -80,7 +80,7 @@ def test_assembled_periodic_system_by_finite_differences(builder):
 
 def test_newton_converges_quadratically(caplog):
     mesh = block_cell(4, hole_radius=0.3)
-    with caplog.at_level(logging.DEBUG, logger="cellfea.newton"):
+    with caplog.at_level(logging.DEBUG, logger="cellfea.solver.newton"):
         solve_cell(
             mesh,
             Material.latex(),
@@ -146,7 +146,7 @@ def test_inverting_state_is_rejected():
 def testnegative_curvature_direction():
     import scipy.sparse as sp
 
-    from cellfea.newton import negative_curvature_direction
+    from cellfea.solver.newton import negative_curvature_direction
 
     n = 60
     B = sp.random(n, n, density=0.1, random_state=4)
@@ -160,7 +160,7 @@ def testnegative_curvature_direction():
 
 def test_newton_gives_up_once_the_energy_falls_below_pi_abort():
     """A snap on a too-large increment is rejected without being converged."""
-    from cellfea.newton import newton
+    from cellfea.solver.newton import newton
 
     mesh = block_cell(4, hole_radius=0.3)
     prob = CellProblem(mesh, Material.latex(), SolverOptions())
@@ -177,8 +177,8 @@ def test_newton_gives_up_once_the_energy_falls_below_pi_abort():
 
 
 def test_backward_sweep_stop_after_the_crossing():
-    from cellfea.path import past_crossing
-    from cellfea.records import PathRecord, StepRecord
+    from cellfea.solver.path import past_crossing
+    from cellfea.solver.records import PathRecord, StepRecord
 
     def point(e: float, W: float, switch: bool) -> StepRecord:
         counts = dict(iters=0, residual=0.0, cutbacks=0, line_search=0, n_neg=0, mismatch=0.0)
@@ -202,7 +202,7 @@ def test_backward_sweep_stop_after_the_crossing():
 
 
 def test_step_sizes_defaults_and_overrides():
-    from cellfea.options import StepSizes
+    from cellfea.fe.options import StepSizes
 
     s = StepSizes.for_span(SolverOptions(), 0.4)  # span / 40 each
     assert (s.d_eps0, s.d_eps_max, s.d_eps_min, s.d_eps_fold) == pytest.approx(
@@ -218,7 +218,7 @@ def test_step_sizes_defaults_and_overrides():
 
 def test_newton_plugins_are_used():
     """A line search and a convergence test given to newton replace the defaults."""
-    from cellfea.newton import DecrementTest, energy_line_search, newton
+    from cellfea.solver.newton import DecrementTest, energy_line_search, newton
 
     mesh = block_cell(4, hole_radius=0.3)
     prob = CellProblem(mesh, Material.latex(), SolverOptions())

@@ -1,4 +1,4 @@
-"""The Kelvin-Voigt base material (cellfea.viscous, CellProblem.set_viscous).
+"""The Kelvin-Voigt base material (cellfea.post.viscous, CellProblem.set_viscous).
 
 Central differences check the step's incremental dissipation, its residual and tangent
 (step 1e-7 of the fluctuation; truncation ~1e-9 relative, round-off ~1e-8); the
@@ -13,10 +13,10 @@ import pytest
 from testmeshes import RHOMBUS, block_cell
 
 from cellfea import Material, SolverOptions
-from cellfea.kernels import green_lagrange, viscous_energy
-from cellfea.overdamped import overdamped_step
-from cellfea.problem import CellProblem
-from cellfea.viscous import check_eta, dissipation_factor
+from cellfea.fe.kernels import green_lagrange, viscous_energy
+from cellfea.fe.problem import CellProblem
+from cellfea.post.viscous import check_eta, dissipation_factor
+from cellfea.sheet.overdamped import overdamped_step
 
 
 @pytest.fixture(scope="module")
@@ -105,7 +105,7 @@ def test_backward_euler_step_finished_by_the_proximal_path(problem):
     """A step whose Newton solve is cut short is finished on the same incremental energy.
 
     From a perturbed state the step's Newton needs several iterations; with one allowed,
-    :func:`cellfea.overdamped.overdamped_step` falls back to the proximal path. The block
+    :func:`cellfea.sheet.overdamped.overdamped_step` falls back to the proximal path. The block
     is a convex solid at this strain, so both must reach the one minimiser: energies to
     1e-10 relative, states to 1e-6 of the perturbation (the solves stop at rtol 1e-6).
     """

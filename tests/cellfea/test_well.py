@@ -1,4 +1,4 @@
-"""The open well found exactly (cellfea.well): independent of how the sweep sampled it.
+"""The open well found exactly (cellfea.post.well): independent of how the sweep sampled it.
 
 The default cell on a coarse P2 mesh (h_max 0.2 L, h_corner 0.3 c: about 1300 elements),
 latex, forward to 0.3 and back to 0.2: the backward sweep brackets the open well near
@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 from threadpoolctl import threadpool_limits
 
-from cellfea.geometry import CellGeometry
-from cellfea.homogenise import cell_mu
-from cellfea.material import Material
-from cellfea.meshing import build_cell_mesh
-from cellfea.solve import CellProblem, SolverOptions, solve_cell
-from cellfea.states import PathStates
-from cellfea.well import find_open_well
+from cellfea.geom.geometry import CellGeometry
+from cellfea.geom.meshing import build_cell_mesh
+from cellfea.materials.material import Material
+from cellfea.post.homogenise import cell_mu
+from cellfea.post.well import find_open_well
+from cellfea.solver.solve import CellProblem, SolverOptions, solve_cell
+from cellfea.solver.states import PathStates
 
 pytestmark = pytest.mark.gmsh
 
@@ -96,7 +96,7 @@ def test_a_curve_without_a_backward_sweep_has_no_open_well():
 
 @pytest.mark.timeout(600)
 def test_the_lowest_branch_probe_runs_at_the_open_well(two_paths):
-    from cellfea.branches import lowest_open_well
+    from cellfea.post.branches import lowest_open_well
 
     (curve, states, prob), _ = two_paths
     w = find_open_well(prob, curve, states)

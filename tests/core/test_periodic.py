@@ -5,8 +5,8 @@ import pytest
 import scipy.sparse as sp
 from testmeshes import RHOMBUS, block_cell
 
-from cellfea.material import Material
-from cellfea.solve import CellProblem, SolverOptions
+from cellfea.materials.material import Material
+from cellfea.solver.solve import CellProblem, SolverOptions
 from core.periodic import build_periodic_map, periodic_pairs
 
 
@@ -60,7 +60,7 @@ def test_reduced_assembly_equals_PtKP():
     q = 1e-3 * rng.standard_normal(prob.n_dofs)
     ev = prob.evaluate(q, 0.05)
     # full (unconstrained) assembly from the element kernels
-    from cellfea.solve import element_residual_tangent
+    from cellfea.solver.solve import element_residual_tangent
 
     _, r_e, K_e, _, _, _ = element_residual_tangent(
         prob.G, prob.dx, prob.element_values(q), prob.Fbar(0.05), prob.material

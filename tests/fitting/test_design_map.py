@@ -245,7 +245,7 @@ def test_plots(tmp_path):
 
 
 def test_kinematic_point_of_the_default_cell():
-    pytest.importorskip("cellfea.geometry")
+    pytest.importorskip("cellfea.geom.geometry")
     from fitting.maps.map_points import kinematic_point
 
     rec = kinematic_point({"L": L})
@@ -256,7 +256,7 @@ def test_kinematic_point_of_the_default_cell():
 
 
 def test_cell_point_rejects_unknown_parameters_before_meshing():
-    pytest.importorskip("cellfea.geometry")
+    pytest.importorskip("cellfea.geom.geometry")
     from fitting.maps.map_points import cell_point
 
     with pytest.raises(ValueError, match="unknown parameter 'hinge_len'"):
@@ -327,7 +327,7 @@ def test_trends_of_the_analytic_family():
 
 def test_trends_of_the_cell_pin_model():
     """eps_s of the real cell's pin model over the tuning-hinge position a (no FEA)."""
-    pytest.importorskip("cellfea.geometry")
+    pytest.importorskip("cellfea.geom.geometry")
     from fitting.maps.design_map import map_trends
     from fitting.maps.map_points import kinematic_point
 
@@ -352,10 +352,10 @@ def test_cell_point_fails_or_keeps_a_partial_curve(monkeypatch):
     """A solve stopped at the closed branch's fold: a failed point, or its partial curve."""
     import types
 
-    solve = pytest.importorskip("cellfea.solve")
-    geo = pytest.importorskip("cellfea.meshing")
+    solve = pytest.importorskip("cellfea.solver.solve")
+    geo = pytest.importorskip("cellfea.geom.meshing")
     from cellfea.curve import EnergyCurve
-    from cellfea.material import Material
+    from cellfea.materials.material import Material
     from fitting.maps.map_points import IncompleteCurveError, cell_point
 
     e = np.linspace(0.0, 0.3157, 40)

@@ -125,7 +125,7 @@ def test_noisy_samples_give_close_features_and_no_false_kink():
 
 def test_curve_features_of_an_energy_curve():
     curve_mod = pytest.importorskip("cellfea.curve")
-    material_mod = pytest.importorskip("cellfea.material")
+    material_mod = pytest.importorskip("cellfea.materials.material")
     from fitting.features import curve_features
 
     e_f = np.linspace(0.0, 0.30, 61)  # closed branch up to its fold
@@ -207,7 +207,7 @@ def test_open_well_hidden_under_the_envelope_is_reported():
 
 def test_curve_features_says_why_the_envelope_is_monostable():
     curve_mod = pytest.importorskip("cellfea.curve")
-    material_mod = pytest.importorskip("cellfea.material")
+    material_mod = pytest.importorskip("cellfea.materials.material")
     from fitting.features import curve_features
 
     eps = np.concatenate([CLOSED[0], OPENED[0][::-1]])
@@ -234,7 +234,7 @@ def test_branch_features_cut_each_sweep_at_its_first_switch():
     # forward switch.
     pytest.importorskip("cellfea.curve")
     from cellfea.curve import EnergyCurve
-    from cellfea.material import Material
+    from cellfea.materials.material import Material
     from fitting.features import curve_branch_features
 
     closed = lambda e: 100.0 * e**2  # noqa: E731
@@ -269,7 +269,7 @@ def test_a_backward_sweep_cut_off_below_the_closed_branch_is_not_a_well():
     # at 0.15, which curve_features must not report as an open well
     pytest.importorskip("cellfea.curve")
     from cellfea.curve import EnergyCurve
-    from cellfea.material import Material
+    from cellfea.materials.material import Material
     from fitting.features import curve_features
 
     e0 = np.linspace(0.0, 0.34, 40)
@@ -304,7 +304,7 @@ def test_a_contact_dip_beside_the_open_well_is_noise():
     """
     pytest.importorskip("cellfea.curve")
     from cellfea.curve import EnergyCurve
-    from cellfea.material import Material
+    from cellfea.materials.material import Material
     from fitting.features import curve_features, envelope_min_depth
 
     e0 = np.linspace(0.0, 0.29, 34)

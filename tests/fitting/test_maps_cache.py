@@ -9,12 +9,12 @@ import sys
 import numpy as np
 import pytest
 
-from cellfea.cellmesh import CellMesh
 from cellfea.curve import EnergyCurve
+from cellfea.geom.cellmesh import CellMesh
+from cellfea.geom.meshspec import MeshSpec
 from cellfea.job import CellJob, CellRun, SweepSpec
-from cellfea.material import Material
-from cellfea.meshspec import MeshSpec
-from cellfea.solve import SolverOptions
+from cellfea.materials.material import Material
+from cellfea.solver.solve import SolverOptions
 from fitting.maps import (
     CellCache,
     LocalExecutor,

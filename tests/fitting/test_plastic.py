@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from cellfea.curve import EnergyCurve
-from cellfea.material import Material
-from cellfea.plasticity import J2Material
+from cellfea.materials.material import Material
+from cellfea.materials.plasticity import J2Material
 from fitting.features import curve_features
 from fitting.plastic import PlasticReason, plastic_verdict
 from pipelines.cell import verdict_line

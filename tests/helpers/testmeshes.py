@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 from skfem import MeshTri
 
-from cellfea.cellmesh import CellMesh, ContactPair
+from cellfea.geom.cellmesh import CellMesh, ContactPair
 
 __all__ = ["block_cell", "layer_cell", "slit_cell"]
 

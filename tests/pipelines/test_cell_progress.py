@@ -8,7 +8,7 @@ from types import SimpleNamespace
 import pytest
 
 from cellfea.job import SweepSpec
-from cellfea.path import _log_step
+from cellfea.solver.path import _log_step
 from pipelines.cell import main as cell_main
 from pipelines.cell_progress import path_progress
 

@@ -151,12 +151,12 @@ def test_report_md_numbers_equal_report_json(smoke_run):
 @pytest.mark.slow
 @pytest.mark.gmsh
 def test_rerun_reuses_the_cell_fea(smoke_run, tmp_path, monkeypatch):
-    import cellfea.solve
+    import cellfea.solver.solve
 
     def _no_fea(*args, **kwargs):
         raise AssertionError("the cell FEA ran again")
 
-    monkeypatch.setattr(cellfea.solve, "solve_cell", _no_fea)
+    monkeypatch.setattr(cellfea.solver.solve, "solve_cell", _no_fea)
     out = tmp_path / "again"
     assert fas.main(["--out", str(out), "--smoke", "--cache", str(smoke_run / "cache")]) == 0
     rep = json.loads((out / "report.json").read_text())

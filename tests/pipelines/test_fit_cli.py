@@ -50,7 +50,7 @@ def test_fit_cli_on_a_table(tmp_path):
 
 def test_fit_cli_on_an_energy_curve(tmp_path):
     curve_mod = pytest.importorskip("cellfea.curve")
-    material_mod = pytest.importorskip("cellfea.material")
+    material_mod = pytest.importorskip("cellfea.materials.material")
     e_f = np.linspace(0.0, 0.34, 69)
     e_b = e_f[::-1]
     closed, opened = 1.0e5 * e_f**2, 40.0 + 3.0e4 * (e_b - 0.28) ** 2
@@ -80,7 +80,7 @@ def test_fit_cli_ignores_a_contact_dip_of_an_energy_curve(tmp_path):
     # the default cell's curve at samm cell's mesh has a 0.006 Pa dip 0.005 left of its
     # open well (a contact event); samm fit reads an EnergyCurve with the FEA noise floor
     curve_mod = pytest.importorskip("cellfea.curve")
-    material_mod = pytest.importorskip("cellfea.material")
+    material_mod = pytest.importorskip("cellfea.materials.material")
     e0 = np.linspace(0.0, 0.29, 34)
     e1 = np.union1d(np.linspace(0.22, 0.35, 53), [0.2639, 0.2642, 0.2646])[::-1]
     W1 = 8.9 + 3.0e3 * (e1 - 0.269) ** 2

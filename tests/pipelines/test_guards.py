@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cellfea.cellmesh import CellMesh
 from cellfea.curve import EnergyCurve
+from cellfea.geom.cellmesh import CellMesh
 from cellfea.job import CellJob, CellRun
 from fitting.maps import CellCache
 from fitting.maps.design_map import Axis, LocalExecutor, PointCache, sweep

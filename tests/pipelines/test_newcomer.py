@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[2]
 def _two_branch_curve():
     """Closed 1e5 e^2, open 40 + 3e4 (e - 0.28)^2 [Pa]: open well at 0.28, W_s = 40 Pa."""
     from cellfea.curve import EnergyCurve
-    from cellfea.material import Material
+    from cellfea.materials.material import Material
 
     e_f = np.linspace(0.0, 0.34, 69)
     e_b = e_f[::-1]
@@ -262,7 +262,7 @@ def test_chi_plot_starts_at_its_lowest_value_not_below():
 @pytest.mark.gmsh
 def test_cell_drawings_run(tmp_path):
     pytest.importorskip("gmsh")
-    from cellfea.drawing import save_drawings
+    from cellfea.geom.drawing import save_drawings
 
     paths = save_drawings(tmp_path)
     assert sorted(p.name for p in paths) == ["cell_dimensions.png", "cell_states.png"]

@@ -1,4 +1,4 @@
-"""Physics checks of the cell mechanics solver (cellfea.material/periodic/contact/solve)."""
+"""Physics checks of the cell mechanics solver (materials.material/periodic/contact/solve)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import pytest
 from scipy.optimize import brentq
 from testmeshes import RHOMBUS, block_cell
 
-from cellfea.material import Material
-from cellfea.newton import relax
-from cellfea.solve import CellProblem, SolverOptions, solve_cell
+from cellfea.materials.material import Material
+from cellfea.solver.newton import relax
+from cellfea.solver.solve import CellProblem, SolverOptions, solve_cell
 
 
 def _analytic_W(e: float, mat: Material) -> float:
@@ -141,8 +141,8 @@ def test_default_cell_is_bistable(preset):
     # barrier of at least a fifth of the open energy (0.60 observed: a mesh cannot move it
     # by 3x; the ladder in benchmarks/cell.md moves it by a few per cent).
     pytest.importorskip("gmsh")
-    from cellfea.geometry import CellGeometry
-    from cellfea.meshing import build_cell_mesh
+    from cellfea.geom.geometry import CellGeometry
+    from cellfea.geom.meshing import build_cell_mesh
     from fitting.features import curve_features
 
     mesh = build_cell_mesh(CellGeometry.default(), h_hinge=1.0, h_max=0.12)
@@ -171,8 +171,8 @@ def test_backward_sweep_follows_the_open_branch_to_eps_zero():
     # small steps where the notch faces meet (observed at eps 0.184 and 0.174 on this mesh)
     # and snaps back onto the closed branch near eps = 0.1 (observed 0.0967)
     pytest.importorskip("gmsh")
-    from cellfea.geometry import CellGeometry
-    from cellfea.meshing import build_cell_mesh
+    from cellfea.geom.geometry import CellGeometry
+    from cellfea.geom.meshing import build_cell_mesh
 
     mesh = build_cell_mesh(CellGeometry.default(), h_hinge=1.0, h_max=0.2)
     curve = solve_cell(
