@@ -258,6 +258,8 @@ def blocks(data: dict[str, Any]) -> dict[str, str]:
         elif name == "tutorial" and n:
             what = f"{n['simulation']['status']}, v = {_f(n['simulation']['velocity'])} m/s"
         label = " ".join(rec["argv"][1:]).replace(str(ROOT) + "/", "")
+        # a record made in another checkout: its paths relative to that checkout's root
+        label = re.sub(r"\S*/((?:scenes|examples)/\S+)", r"\1", label)
         label = re.sub(r"--out \S+", "--out DIR", label).replace("-m pipelines.cli", "samm")
         label = re.sub(r"\S*/readme_numbers_[^/\s]+/(\S+)", r"DIR/\1", label)
         label = f"`{label}`" + {"run:cold": " (first run)", "run:cached": " (again, same DIR)"}.get(
