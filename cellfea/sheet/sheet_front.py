@@ -54,7 +54,7 @@ class FrontRun:
     eta: float
     times: list[float] = field(default_factory=list)
     strains: list[NDArray] = field(default_factory=list)  # per cell along the strip
-    energies: list[float] = field(default_factory=list)
+    energies: list[float] = field(default_factory=list)  # elastic Pi [J/m] at each time
     newton: list[int] = field(default_factory=list)
     rejected: int = 0
     complete: bool = False
@@ -201,7 +201,7 @@ def run_front(cell_mesh: CellMesh, material: Material, options: SolverOptions,
             q, t = res.q, t + h
             rec.times.append(t)
             rec.strains.append(patch.along_rows(patch.cell_strain(prob.positions(q, 0.0))))
-            rec.energies.append(float(res.ev.Pi))
+            rec.energies.append(prob.energy(q, 0.0)[0])  # elastic (the step's I adds D)
             rec.newton.append(int(res.iters))
             logger.info("front t=%.5g s dt=%.3g: %d it, Pi %.6g, strains %s", t, h, res.iters,
                         res.ev.Pi, np.array2string(rec.strains[-1], precision=3))

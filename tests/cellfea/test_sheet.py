@@ -177,3 +177,31 @@ def test_resolved_row_periodic_both_ways_keeps_no_domains():
                      well.q, well.eps_s, width=1.0)
     assert st.residual < 1e-6
     assert np.all(np.abs(st.strain - 0.2) < 0.05), st.strain
+
+
+@pytest.mark.slow
+def test_resolved_front_run_of_a_small_strip_descends():
+    """run_front end to end on a free 3 x 2 strip of the c = 0.007 L cell, closed at one end.
+
+    The seed's mismatch is relaxed before the clock starts (its energy falls by orders
+    of magnitude, docs/resolved_sheet.md); every Kelvin-Voigt step then lowers the elastic
+    energy (backward Euler: Pi_{n+1} + dissipation <= Pi_n, so Pi is non-increasing up to
+    the solves' tolerance, 1e-6 relative), the closed column stays closed (below the
+    middle strain) and the open cells open (within 0.03 of eps_s).
+    """
+    from cellfea import CellJob, MeshSpec, run_cell
+    from cellfea.sheet.sheet_front import run_front
+
+    g0 = CellGeometry.default()
+    g = CellGeometry.from_dict({**g0.to_dict(), "c": 0.007 * g0.L})
+    run = run_cell(CellJob(geometry=g, mesh=MeshSpec(h_hinge=1.0, h_max=0.2, h_corner=None)))
+    well = run.handover.mu.well
+    cp = CellProblem(run.mesh, run.job.material, SolverOptions())
+    rec = run_front(run.mesh, run.job.material, SolverOptions(rtol=1e-5), (3, 2), cp, well.q,
+                    well.eps_s, 1e3, 4e-3, 1e-3, 2e-3)
+    assert rec.complete, rec.message
+    E = np.asarray(rec.energies)
+    assert np.all(np.diff(E) <= 1e-6 * E[0]), E
+    last = rec.strains[-1]
+    assert last[0] < 0.5 * well.eps_s
+    assert np.all(np.abs(last[1:] - well.eps_s) < 0.03), last
