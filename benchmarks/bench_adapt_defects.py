@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 from bench_adapt_lines import adaptive_table, headline
 
+import continuum.mesh_state as mesh_state_module
 import continuum.simulate as simulate_module
 from continuum.scene import scene_from_dict
 from core.provenance import git_describe
@@ -34,7 +35,7 @@ def main() -> None:
     ap.add_argument("--mesh-size", type=float, default=0.05)
     a = ap.parse_args()
     rows: list[dict[str, float]] = []
-    real = simulate_module.adapt_mesh
+    real = mesh_state_module.adapt_mesh
 
     def spy(adapter, t, front_xy, stepper, x_hist):  # type: ignore[no-untyped-def]
         e0, b0 = stepper.stored_energy(), stepper.bar_energy
@@ -45,7 +46,7 @@ def main() -> None:
                      "change": e1 - e0, "bars_change": b1 - b0, "bars_after": b1})
         return out
 
-    simulate_module.adapt_mesh = spy
+    mesh_state_module.adapt_mesh = spy
     table = adaptive_table("or_gate", a.accuracy, a.mesh_size)
     c0 = time.process_time()
     res = simulate_module.simulate(scene_from_dict(table), progress=False)

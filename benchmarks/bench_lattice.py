@@ -61,7 +61,7 @@ def outline(base: Scene) -> list[dict[str, Any]]:
                 if theta != 0.0 and unit is LatticeUnit.SUPERCELL:
                     continue
                 lat = dc.replace(base.model.lattice, orientation=theta, unit=unit)
-                geom = dc.replace(base.geometry, width=h, lattice=lat)
+                geom = dc.replace(base.geometry, width=h)
                 sc = dc.replace(base, geometry=geom, model=dc.replace(base.model, lattice=lat),
                                 solver=dc.replace(base.solver, accuracy=None))
                 rows.append(_run(sc, part="outline", h=h, orientation=theta, unit=unit.value))

@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from continuum.gradient import check_resolution, gradient_term
-from continuum.lattice import lattice_cells
+from continuum.lattice import Lattice, lattice_cells
 from continuum.model import CSTMesh, ElementProperties
 from continuum.scene import (
     DEFAULT_MAX_ELEMENTS,
@@ -175,25 +175,30 @@ def rcm_order(p: NDArray, t: NDArray) -> tuple[NDArray, NDArray]:
 
 
 def build_mesh(geom: Geometry, max_elements: int | None = DEFAULT_MAX_ELEMENTS,
-               lines: tuple[Segment, ...] = ()) -> CSTMesh:
+               lines: tuple[Segment, ...] = (), *, lattice: Lattice | None = None) -> CSTMesh:
     """Mesh a scene geometry with constant-strain triangles.
 
     ``max_elements``: refuse (:class:`SceneError`, before any allocation) a geometry whose
     estimated mesh (:meth:`Geometry.estimated_elements`) has more triangles; ``None``: no
     limit. ``lines``: segments the gmsh mesh must have element edges along (the scene's
     :func:`design_lines`); a crossed mesh ignores them (its designs are laid out on its
-    cells).
+    cells). ``lattice``: the lattice model's cells (``scene.model.lattice``), required for
+    a geometry whose mesher is ``"lattice"`` and refused for any other.
     """
+    if (geom.mesher == "lattice") != (lattice is not None):
+        raise SceneError("lattice: a geometry with mesher = 'lattice' is meshed by its "
+                         "model's lattice and no other geometry is; pass "
+                         "build_mesh(scene.geometry, lattice=scene.model.lattice)")
     if max_elements is not None and geom.estimated_elements() > max_elements:
         raise SceneError(f"geometry.mesh_size = {geom.mesh_size:g}: about "
                          f"{geom.estimated_elements():,} triangles, more than the limit "
                          f"{max_elements:,} ([solver] max_elements)")
     sites = None
-    if geom.lattice is not None:
-        p, t, sites = lattice_cells(geom.lattice, geom.bounds, geom.contains)
+    if lattice is not None:
+        p, t, sites = lattice_cells(lattice, geom.bounds, geom.contains)
         if t.shape[1] == 0:
             raise SceneError(f"model.cell_size = {geom.mesh_size:g}: no whole "
-                             f"{geom.lattice.unit.value} of the lattice has its centroid in "
+                             f"{lattice.unit.value} of the lattice has its centroid in "
                              "the geometry; the cells are too large for the structure")
     elif geom.mesher == "crossed" and geom.kind == "union":
         p, t = _crossed_union(geom.rectangles or (), geom.mesh_size)  # type: ignore[arg-type]
@@ -203,10 +208,10 @@ def build_mesh(geom: Geometry, max_elements: int | None = DEFAULT_MAX_ELEMENTS,
         p, t = _gmsh_mesh(geom, lines)
     p, t = rcm_order(p, t)
     mesh = CSTMesh.from_arrays(p, t, sites)
-    if geom.lattice is not None:
+    if lattice is not None:
         logger.info("lattice: %d cells (blocks of side L = %g m, R1 at %g deg, whole %s "
-                    "units), %d nodes", mesh.n_elems, geom.mesh_size, geom.lattice.orientation,
-                    geom.lattice.unit.value, mesh.n_nodes)
+                    "units), %d nodes", mesh.n_elems, geom.mesh_size, lattice.orientation,
+                    lattice.unit.value, mesh.n_nodes)
     else:
         logger.info("mesh: %d nodes, %d triangles (%s, h = %g m)", mesh.n_nodes,
                     mesh.n_elems, geom.mesher, geom.mesh_size)

@@ -23,6 +23,7 @@ __all__ = [
     "plot_front",
     "plot_monitors",
     "plot_snapshots",
+    "plot_velocity_profile",
     "plot_xt",
     "quantity",
     "snapshots_figure",
@@ -289,3 +290,19 @@ class VtuSeries:
         text = ('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n'
                 f"  <Collection>\n{rows}\n  </Collection>\n</VTKFile>\n")
         (self.dir / f"{self.stem}.pvd").write_text(text)
+
+
+def plot_velocity_profile(path: Path, profile: NDArray, title: str) -> None:
+    """Local front velocity against front position (``[[x, v], ...]``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.0, 3.6), constrained_layout=True)
+    ax.plot(profile[:, 0], profile[:, 1], "o-", ms=4)
+    ax.set_xlabel("front position along probe [m]")
+    ax.set_ylabel("front velocity [m/s]")
+    ax.set_title(title)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)

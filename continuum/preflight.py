@@ -97,7 +97,7 @@ def preflight(scene: Scene, max_elements: int | None = None) -> list[str]:
     _check_length(scene)
     limit = scene.solver.max_elements if max_elements is None else int(max_elements)
     n = g.estimated_elements()
-    if n > limit and g.lattice is not None:
+    if n > limit and scene.model.lattice is not None:
         raise SceneError(
             f"model.cell_size = {g.mesh_size:g}: the lattice would have about {n:,} cells "
             f"(area {g.area:.4g} m^2), more than the limit {limit:,}; raise [solver] "

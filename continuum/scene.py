@@ -116,15 +116,17 @@ class Scene:
                                  f"monitors[{seen[name]}]; monitor names must be unique")
             seen[name] = i
         if self.model.lattice is not None:
-            if self.geometry.lattice != self.model.lattice:
-                raise SceneError("geometry: a lattice model's geometry must carry its lattice "
-                                 "(Geometry.from_table(table, model.lattice))")
+            L = self.model.lattice.cell_size
+            if self.geometry.mesher != "lattice" or self.geometry.mesh_size != L:
+                raise SceneError("geometry: a lattice model's geometry has mesher = 'lattice' "
+                                 f"and mesh_size = model.cell_size = {L:g} m "
+                                 "(Geometry.from_table(table, model.lattice.cell_size))")
             for key in ("adapt_mesh", "front_size"):
                 if getattr(self.solver, key) not in (None, False):
                     raise SceneError(f"solver.{key}: the lattice has no mesh to adapt (its "
                                      "elements are the cells); remove it, or use [model] "
                                      "kind = 'continuum'")
-        elif self.geometry.lattice is not None:
+        elif self.geometry.mesher == "lattice":
             raise SceneError("model.kind: the geometry is a lattice of cells but [model] is "
                              "not kind = 'lattice'")
         if self.logic is not None:
@@ -235,7 +237,8 @@ def scene_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: 
         if key not in data:
             raise SceneError(f"{key}: required table missing")
         if key == "geometry":  # check the geometry's own keys before the next table
-            geometry = Geometry.from_table(data["geometry"], model.lattice)
+            geometry = Geometry.from_table(
+                data["geometry"], None if model.lattice is None else model.lattice.cell_size)
     designs_t = data["designs"]
     check_keys(designs_t, set(designs_t), "designs")
     if not designs_t:

@@ -15,7 +15,6 @@ import numpy as np
 from matplotlib.path import Path as MplPath
 from numpy.typing import NDArray
 
-from continuum.lattice import Lattice
 from continuum.polygons import bounds as polygon_bounds
 from continuum.polygons import check_polygon, signed_area
 from continuum.scene_readers import SceneError, check_keys, drop_none, num, points, text
@@ -351,11 +350,10 @@ class Geometry:
     (rectangles, and unions of rectangles whose corners lie on a grid of spacing
     ``mesh_size``: each square cell of side ``mesh_size`` cut into four triangles by its
     diagonals; symmetric about both axes). With ``[model] kind = "lattice"`` the mesher is
-    ``"lattice"`` and ``lattice`` is the model's lattice of cells (``Model.lattice``, which
-    owns it; :class:`continuum.scene.Scene` checks that the geometry carries that one),
-    placed with a node at the lower-left corner of the bounds (:mod:`continuum.lattice`):
-    the elements are the cells, ``mesh_size`` is their side ``L`` and is not read from the
-    table.
+    ``"lattice"``: the elements are the cells of the model's lattice (``Model.lattice``,
+    the lattice's one owner, handed to :func:`continuum.mesh.build_mesh` as ``lattice``),
+    placed with a node at the lower-left corner of the bounds (:mod:`continuum.lattice`);
+    ``mesh_size`` is their side ``L`` (``model.cell_size``) and is not read from the table.
     """
 
     kind: str
@@ -365,36 +363,36 @@ class Geometry:
     vertices: tuple[tuple[float, float], ...] | None = None
     rectangles: tuple[tuple[float, float, float, float], ...] | None = None
     mesher: str = "gmsh"
-    lattice: Lattice | None = None
 
     @classmethod
-    def from_table(cls, t: dict[str, Any], lattice: Lattice | None = None) -> Geometry:
-        """Read ``[geometry]``; ``lattice``: the scene's ``model.lattice`` (no mesh keys)."""
+    def from_table(cls, t: dict[str, Any], cell_size: float | None = None) -> Geometry:
+        """Read ``[geometry]``; ``cell_size``: a lattice model's ``L`` (then no mesh keys)."""
         w = "geometry"
         check_keys(t, {"kind", "mesh_size", "mesher"}
                     | {k for c in SHAPES.values() for k in c.keys}, w)
         kind = text(t, "kind", w, tuple(SHAPES))
-        if lattice is not None:
+        if cell_size is not None:
             for key in ("mesh_size", "mesher"):
                 if key in t:
                     raise SceneError(
                         f"geometry.{key}: a lattice structure has no mesh to choose (its "
-                        f"elements are the cells, model.cell_size = {lattice.cell_size:g} m); "
+                        f"elements are the cells, model.cell_size = {cell_size:g} m); "
                         "remove it, or use [model] kind = 'continuum'")
-        mesher = "lattice" if lattice is not None else text(t, "mesher", w, ("gmsh", "crossed"),
-                                                            default="gmsh")
-        h = (lattice.cell_size if lattice is not None
+        mesher = "lattice" if cell_size is not None else text(t, "mesher", w,
+                                                              ("gmsh", "crossed"),
+                                                              default="gmsh")
+        h = (float(cell_size) if cell_size is not None
              else num(t, "mesh_size", w, lo=0.0, lo_open=True))
-        what = "model.cell_size" if lattice is not None else "geometry.mesh_size"
+        what = "model.cell_size" if cell_size is not None else "geometry.mesh_size"
         shape = SHAPES[kind].read(t, h, what)
         if mesher == "crossed":
             shape.check_crossed(h)
-        return cls(kind=kind, mesh_size=h, mesher=mesher, lattice=lattice, **shape.fields())
+        return cls(kind=kind, mesh_size=h, mesher=mesher, **shape.fields())
 
     def to_dict(self) -> dict[str, Any]:
         """Table form (a lattice geometry's cells are in ``[model]``)."""
         d: dict[str, Any] = {"kind": self.kind}
-        if self.lattice is None:
+        if self.mesher != "lattice":
             d.update(mesh_size=self.mesh_size, mesher=self.mesher)
         if self.length is not None:
             d["length"], d["width"] = self.length, self.width

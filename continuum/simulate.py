@@ -1,19 +1,12 @@
 """Run a scene: mesh, initial state, time stepping with stop rules, observables, files.
 
-The initial state. Every element starts in the open well ``eps_s`` of its own design,
-except the elements of the impact region (selected by centroid), which start closed
-(``eps = 0``). Such a target strain field is incompatible wherever designs change, so
-the initial displacement is its least-squares fit,
-
-    u0 = argmin_u  sum_e A_e |eps(u)_e - eps*_e|^2,   eps*_e = eps_open,e I  or  0,
-
-a linear solve with the rigid-body modes supported. Nothing is held afterwards: from
-t = 0 the closed region evolves freely, and a front forms if the released energy
-suffices. A homogeneous open structure without impact is exactly an equilibrium.
-
 The run is one loop over a :class:`continuum.clock.Clock` (fixed or error-controlled
-steps) on a :class:`MeshState` (mesh, stepper, probe, monitors), which
-:func:`mesh_state` builds at the start and after each remesh of a front-following mesh.
+steps) on a :class:`continuum.mesh_state.MeshState` (mesh, stepper, probe, monitors),
+which :func:`continuum.mesh_state.mesh_state` builds at the start and after each remesh
+of a front-following mesh; the initial state is described in :mod:`continuum.mesh_state`.
+What a run returns and writes (:class:`continuum.result.SimulationResult`,
+:func:`continuum.result.write_outputs`) is in :mod:`continuum.result`; this module
+exports those names too.
 """
 
 from __future__ import annotations
@@ -21,32 +14,28 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field, replace
-from enum import StrEnum
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
-import scipy.sparse.linalg as spla
 from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
-from continuum.adapt import (
-    MeshAdapter,
-    adapt_summary,
-    adapted_properties,
-    mesh_dependence_note,
-    rebuild_monitors,
-)
-from continuum.adapt import adapt as adapt_mesh
-from continuum.adapt import for_scene as adapt_for_scene
+from continuum.adapt import mesh_dependence_note
 from continuum.clock import DT_REDUCTIONS, Clock, CoarseTimeStep, clock_for
 from continuum.error_estimate import mesh_replay, velocity_error_estimate
 from continuum.history import History, Note, NoteCode, SolverStats, deferred_interrupts
-from continuum.mesh import build_mesh, defect_bars, design_lines, element_properties, select
-from continuum.model import CSTMesh, ElementProperties, SparsityPattern
-from continuum.monitors import MONITORS, MonitorSet
+from continuum.mesh import defect_bars, select
+from continuum.mesh_state import (
+    Meshing,
+    MeshState,
+    initial_displacement,
+    initial_target,
+    mesh_state,
+    meshing_for,
+)
 from continuum.observables import (
     Probe,
     fit_velocity,
@@ -54,21 +43,17 @@ from continuum.observables import (
     steady_mask,
     velocity_profile,
 )
-from continuum.output import (
-    VtuSeries,
-    energy_balance,
-    energy_check,
-    plot_front,
-    plot_monitors,
-    plot_snapshots,
-    plot_xt,
-    quantity,
-)
+from continuum.output import VtuSeries, energy_balance, energy_check, quantity
 from continuum.preflight import preflight
-from continuum.scene import Scene, SceneError
-from continuum.solve import StepFailure, Stepper, rigid_supports
-from core.jsonio import write_json
-from core.provenance import samm_version
+from continuum.result import (
+    RunStatus,
+    SimulationInterrupted,
+    SimulationResult,
+    SimulationStatus,
+    write_outputs,
+)
+from continuum.scene import Scene
+from continuum.solve import StepFailure, Stepper
 
 __all__ = [
     "MeshState",
@@ -82,225 +67,6 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
-
-
-class SimulationStatus(StrEnum):
-    """How a run ended."""
-
-    COMPLETED = "completed"  #: a stop rule or t_end / max_steps was reached
-    STALLED = "stalled"  #: the front stopped moving (the scene's ``front_stalled`` rule)
-    FAILED = "failed"  #: a step could not be solved
-    INTERRUPTED = "interrupted"  #: Ctrl-C / SIGTERM: the history so far is kept and written
-
-
-@dataclass(frozen=True)
-class RunStatus:
-    """A run's :class:`SimulationStatus` and, for a failed run, what failed.
-
-    ``str(status)`` is the text ``summary.json`` carries: ``"completed"``, ``"stalled"``
-    or ``"failed: <message>"``; :meth:`parse` reads it back.
-
-    Examples
-    --------
-    >>> s = RunStatus(SimulationStatus.FAILED, "step 3 (t = 0.003 s) could not be solved")
-    >>> str(s)
-    'failed: step 3 (t = 0.003 s) could not be solved'
-    >>> RunStatus.parse(str(s)) == s, RunStatus.parse("stalled").failed
-    (True, False)
-    """
-
-    code: SimulationStatus
-    message: str = ""
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "code", SimulationStatus(self.code))
-
-    @property
-    def failed(self) -> bool:
-        """Whether the run failed (a step could not be solved)."""
-        return self.code is SimulationStatus.FAILED
-
-    def __str__(self) -> str:
-        return f"{self.code.value}: {self.message}" if self.message else self.code.value
-
-    @classmethod
-    def parse(cls, text: str) -> RunStatus:
-        """Inverse of ``str()``: ``"failed: ..."`` -> ``RunStatus(FAILED, "...")``."""
-        code, sep, message = str(text).partition(": ")
-        try:
-            return cls(SimulationStatus(code), message if sep else "")
-        except ValueError:
-            raise ValueError(
-                f"status: one of {[s.value for s in SimulationStatus]} (optionally "
-                f"followed by ': message'), got {text!r}"
-            ) from None
-
-
-
-class SimulationInterrupted(KeyboardInterrupt):
-    """Ctrl-C (or SIGTERM under ``samm``) in the time loop, after the history so far.
-
-    ``result`` is the :class:`SimulationResult` of the steps taken (status
-    ``"interrupted: ..."``), for a caller that reports it.
-    """
-
-    def __init__(self, message: str, result: SimulationResult) -> None:
-        super().__init__(message)
-        self.result = result
-
-
-@dataclass
-class SimulationResult:
-    """Everything a run produced (also written to ``summary.json`` when an out dir is given).
-
-    ``outcome`` is how the run ended; ``status`` is its text (``str(outcome)``).
-    """
-
-    outcome: RunStatus
-    stop_reason: str
-    mesh: CSTMesh
-    props: ElementProperties
-    u: NDArray
-    eps_vol: NDArray
-    times: NDArray
-    front_positions: NDArray
-    front_widths: NDArray
-    probe_s: NDArray
-    profiles: NDArray
-    stored_energy: NDArray
-    dissipated: NDArray
-    kinetic: NDArray
-    steps: int
-    wall_s: float
-    velocity: float
-    width: float
-    solver: SolverStats
-    info: dict[str, Any] = field(default_factory=dict)
-    monitors: dict[str, Any] = field(default_factory=dict)
-    monitor_series: dict[str, NDArray] = field(default_factory=dict)
-    velocity_profile: NDArray = field(default_factory=lambda: np.zeros((0, 2)))
-    notes_coded: list[Note] = field(default_factory=list)
-    velocity_error_estimate: dict[str, Any] | None = None  #: continuum.error_estimate
-    energy_check: dict[str, Any] = field(default_factory=dict)  #: output.energy_check
-    #: the snapshot frames ``(t, u, eps_vol, mesh)`` drawn in ``snapshots.png``
-    snapshots: list[tuple[Any, ...]] = field(default_factory=list)
-
-    @property
-    def status(self) -> str:
-        """``"completed"``, ``"stalled"`` or ``"failed: ..."`` (as ``summary.json`` says)."""
-        return str(self.outcome)
-
-    @property
-    def notes(self) -> list[str]:
-        """The notes' messages (``summary.json``'s ``notes``)."""
-        return [n.message for n in self.notes_coded]
-
-    @property
-    def newton_iterations(self) -> int:
-        """Newton iterations of all accepted steps."""
-        return self.solver.newton_iterations
-
-    @property
-    def solver_stats(self) -> dict[str, Any]:
-        """``summary.json``'s ``solver``."""
-        return self.solver.to_dict()
-
-    @property
-    def timings(self) -> dict[str, float]:
-        """``summary.json``'s ``timings`` [s]."""
-        return self.solver.timings()
-
-    def summary(self, scene: Scene) -> dict[str, Any]:
-        """The ``summary.json`` content."""
-        return {
-            "status": self.status,
-            "stop_reason": self.stop_reason,
-            "front": {
-                "velocity": self.velocity,
-                "velocity_error_estimate": self.velocity_error_estimate,
-                "width": self.width,
-                "velocity_profile": self.velocity_profile.tolist(),
-                "positions": [[float(t), float(x)] for t, x in
-                              zip(self.times, self.front_positions, strict=True)],
-            },
-            "notes": self.notes,
-            "notes_coded": [n.to_dict() for n in self.notes_coded],
-            "steps": self.steps,
-            "newton_iterations": self.newton_iterations,
-            "solver": self.solver_stats,
-            "wall_s": self.wall_s,
-            "t_final": float(self.times[-1]) if self.times.size else 0.0,
-            "energy": {
-                "unit": "J per unit thickness (J/m)",
-                "stored_initial": float(self.stored_energy[0]),
-                "stored_final": float(self.stored_energy[-1]),
-                "dissipated": float(self.dissipated[-1]),
-                "kinetic_final": float(self.kinetic[-1]),
-                "balance": energy_balance(self.stored_energy, self.dissipated, self.kinetic,
-                                          scene.time.dt, self.velocity, self.width),
-                "check": self.energy_check,
-            },
-            "monitors": self.monitors,
-            "timings": self.timings,
-            "mesh": self.info,
-            "model": _model_record(scene, self.mesh.n_elems),
-            "scene": scene.to_dict(),
-            "version": samm_version(),
-        }
-
-
-
-
-def _model_record(scene: Scene, n_elems: int) -> dict[str, Any]:
-    """``summary["model"]``: which structure model ran, on how many cells or elements."""
-    rec: dict[str, Any] = {"kind": scene.model.kind.value, "description": scene.model.describe()}
-    if scene.model.lattice is not None:
-        rec.update(scene.model.lattice.to_dict(), cells=n_elems)
-    else:
-        rec.update(length=scene.model.length, elements=n_elems)
-    return rec
-
-
-def initial_displacement(mesh: CSTMesh, target_vol: NDArray) -> NDArray:
-    """Least-squares displacement whose strain is closest to ``target_vol * I`` per element."""
-    fixed = rigid_supports(mesh.p)
-    pat = SparsityPattern(mesh.dofs, 2 * mesh.n_nodes, fixed)
-    B = mesh.bmatrix()
-    ke = np.einsum("mie,mje,e->ije", B, B, mesh.area)
-    g_star = np.vstack([target_vol, target_vol, np.zeros_like(target_vol)])
-    fe = np.einsum("mie,me,e->ie", B, g_star, mesh.area)
-    k = pat.matrix(ke).tocsc()
-    u = np.zeros(2 * mesh.n_nodes)
-    u[pat.free] = spla.splu(k, permc_spec="MMD_AT_PLUS_A").solve(pat.vector(fe))
-    return u
-
-
-def _initial_target(scene: Scene, mesh: CSTMesh, meshing: _Meshing
-                    ) -> tuple[NDArray, NDArray, ElementProperties]:
-    """Target eps_vol per element (0 in the impact, the open well elsewhere).
-
-    Returns the target, the impact mask and the element properties (``meshing``'s: an
-    adapted mesh's resolution is checked, :func:`continuum.adapt.adapted_properties`).
-    """
-    props = meshing.properties(scene, mesh)
-    xy = mesh.selection_points
-    closed = np.zeros(mesh.n_elems, dtype=bool)
-    for i, box in enumerate(scene.impact):
-        hit = select(box, xy)
-        if not np.any(hit):
-            where = f"impact[{i}]" if len(scene.impact) > 1 else "impact"
-            raise SceneError(f"{where}: the box {box.to_dict()} selects no element (by "
-                             "centroid); widen it or refine the mesh")
-        closed |= hit
-    return np.where(closed, 0.0, props.eps_open), closed, props
-
-
-def _probe_line(scene: Scene) -> tuple[tuple[float, float], tuple[float, float]]:
-    if scene.output.probe is not None:
-        return scene.output.probe[0], scene.output.probe[1]
-    x0, y0, x1, y1 = scene.geometry.bounds
-    ym = 0.5 * (y0 + y1)
-    return (x0, ym), (x1, ym)
 
 
 class _Stops:
@@ -351,157 +117,10 @@ class _Stops:
         return None
 
 
-
-class _Meshing(Protocol):
-    """The scene's mesh over a run: fixed, or following the front (:mod:`continuum.adapt`)."""
-
-    h: float  #: element size in the front [m]
-
-    def initial(self, scene: Scene) -> CSTMesh:
-        """The mesh at ``t = 0``."""
-        ...
-
-    def properties(self, scene: Scene, mesh: CSTMesh) -> ElementProperties:
-        """The element properties on ``mesh``."""
-        ...
-
-    def keep_rest(self, mesh: CSTMesh, u0: NDArray) -> None:
-        """Remember the state at which the defects' bars are unstrained."""
-        ...
-
-    def due(self, state: MeshState, ev: NDArray) -> NDArray | None:
-        """The front's points when a remesh is due, else ``None``."""
-        ...
-
-    def remesh(self, t: float, front_xy: NDArray, stepper: Stepper, x_prev: NDArray | None
-               ) -> tuple[CSTMesh, ElementProperties, Stepper]:
-        """A new mesh around ``front_xy`` and the state transferred to it."""
-        ...
-
-    def cells(self, mesh: CSTMesh) -> dict[str, NDArray]:
-        """Extra VTU cell fields."""
-        ...
-
-    def report(self, n_elems: int) -> dict[str, Any] | None:
-        """``solver.adapt`` of the summary (``None``: a fixed mesh)."""
-        ...
-
-
-class _FixedMesh:
-    """The scene's mesh, kept for the whole run."""
-
-    def __init__(self, scene: Scene) -> None:
-        self.h = scene.geometry.mesh_size
-
-    def initial(self, scene: Scene) -> CSTMesh:
-        lines = design_lines(scene) if scene.geometry.mesher == "gmsh" else ()
-        return build_mesh(scene.geometry, max_elements=scene.solver.max_elements, lines=lines)
-
-    def properties(self, scene: Scene, mesh: CSTMesh) -> ElementProperties:
-        return element_properties(scene, mesh)
-
-    def keep_rest(self, mesh: CSTMesh, u0: NDArray) -> None:
-        return None
-
-    def due(self, state: MeshState, ev: NDArray) -> NDArray | None:
-        return None
-
-    def remesh(self, t: float, front_xy: NDArray, stepper: Stepper, x_prev: NDArray | None
-               ) -> tuple[CSTMesh, ElementProperties, Stepper]:
-        raise AssertionError("a fixed mesh is never remeshed")
-
-    def cells(self, mesh: CSTMesh) -> dict[str, NDArray]:
-        return {}
-
-    def report(self, n_elems: int) -> dict[str, Any] | None:
-        return None
-
-
-class _AdaptiveMesh(_FixedMesh):
-    """A mesh refined around the front and rebuilt when the front leaves the refined zone."""
-
-    def __init__(self, scene: Scene, adapter: MeshAdapter) -> None:
-        self.adapter = adapter
-
-    @property
-    def h(self) -> float:  # type: ignore[override]
-        """The front's size (a remesh coarsened to stay within max_elements keeps it)."""
-        return self.adapter.settings.h_front
-
-    def initial(self, scene: Scene) -> CSTMesh:
-        def target_of(m: CSTMesh) -> tuple[NDArray, NDArray]:
-            # the front of the initial state itself (the least-squares fit smears the
-            # imposed jump over about the strip's width), not that of the target
-            target, _, pr = _initial_target(scene, m, self)
-            g = m.strain(initial_displacement(m, target))
-            return 0.5 * (g[0] + g[1]), pr.eps_open
-
-        return self.adapter.initial_mesh(super().initial(scene), target_of)
-
-    def properties(self, scene: Scene, mesh: CSTMesh) -> ElementProperties:
-        return adapted_properties(scene, mesh)  # checks the resolution
-
-    def keep_rest(self, mesh: CSTMesh, u0: NDArray) -> None:
-        self.adapter.bar_rest = (mesh, u0)
-
-    def due(self, state: MeshState, ev: NDArray) -> NDArray | None:
-        return self.adapter.due(state.mesh, ev, state.props)
-
-    def remesh(self, t: float, front_xy: NDArray, stepper: Stepper, x_prev: NDArray | None
-               ) -> tuple[CSTMesh, ElementProperties, Stepper]:
-        mesh, props, new, _ = adapt_mesh(self.adapter, t, front_xy, stepper, x_prev)
-        return mesh, props, new
-
-    def cells(self, mesh: CSTMesh) -> dict[str, NDArray]:
-        return {"element_size": np.sqrt(2.0 * mesh.area)}
-
-    def report(self, n_elems: int) -> dict[str, Any] | None:
-        return adapt_summary(self.adapter, n_elems)
-
-
-def _meshing_for(scene: Scene) -> _Meshing:
-    adapter = adapt_for_scene(scene)  # None unless [solver] adapt_mesh
-    return _FixedMesh(scene) if adapter is None else _AdaptiveMesh(scene, adapter)
-
-
-@dataclass(frozen=True)
-class MeshState:
-    """What lives on one mesh: the stepper and the probes built on that mesh."""
-
-    mesh: CSTMesh
-    props: ElementProperties
-    stepper: Stepper
-    probe: Probe  #: the front probe line
-    eo_probe: NDArray  #: eps_open along the probe
-    bistable: NDArray  #: elements with an open well (bool, n_elems)
-    monitors: MonitorSet
-
-    def eps_vol(self) -> NDArray:
-        """``eps_vol = tr(eps) / 2`` per element of the stepper's state."""
-        g = self.stepper.g
-        return 0.5 * (g[0] + g[1])
-
-    def switched_all(self, ev: NDArray) -> bool:
-        """Whether every bistable element is past half its open well towards closed."""
-        b = self.bistable
-        return bool(np.all(ev[b] < 0.5 * self.props.eps_open[b]))
-
-
-def mesh_state(scene: Scene, mesh: CSTMesh, props: ElementProperties, stepper: Stepper,
-               probe_h: float, monitors: MonitorSet | None = None) -> MeshState:
-    """The probe and monitors on ``mesh``; ``monitors``: those of the last mesh (kept)."""
-    probe = Probe(mesh, *_probe_line(scene), spacing=probe_h)
-    mon = (MonitorSet(scene.monitors, mesh, props, probe) if monitors is None
-           else rebuild_monitors(monitors, scene, mesh, props, probe))
-    return MeshState(mesh=mesh, props=props, stepper=stepper, probe=probe,
-                     eo_probe=probe.sample(props.eps_open), bistable=props.eps_open > 0,
-                     monitors=mon)
-
-
 class _Frames:
     """VTU frames (every ``output.every`` steps and the last) and the snapshots to plot."""
 
-    def __init__(self, scene: Scene, out: Path | None, meshing: _Meshing) -> None:
+    def __init__(self, scene: Scene, out: Path | None, meshing: Meshing) -> None:
         self.vtu = VtuSeries(out) if (out is not None and scene.output.vtu) else None
         self.every, self.dt, self.meshing = scene.output.every, scene.time.dt, meshing
         self.snap_times = list(scene.output.snapshots)
@@ -532,7 +151,7 @@ class _Frames:
 class _Run:
     """A run's parts that outlive a mesh."""
 
-    meshing: _Meshing
+    meshing: Meshing
     clock: Clock
     stops: _Stops
     history: History
@@ -656,11 +275,11 @@ def _start(scene: Scene, out: Path | None, check: bool) -> tuple[_Run, MeshState
     ``check``: the clock raises :class:`continuum.clock.CoarseTimeStep` on a coarse dt.
     """
     notes = [Note(NoteCode.SCENE, n) for n in preflight(scene)]  # mesh-free checks first
-    meshing = _meshing_for(scene)
+    meshing = meshing_for(scene)
     t0 = time.perf_counter()
     mesh = meshing.initial(scene)
     t_mesh = time.perf_counter() - t0
-    target, closed, props = _initial_target(scene, mesh, meshing)
+    target, closed, props = initial_target(scene, mesh, meshing)
     notes += [Note(NoteCode.REGION_EMPTY, f"regions[{i}]: selects no element, so it changes "
                    "nothing", {"region": i}) for i, r in enumerate(scene.regions)
               if r.where is not None and not np.any(select(r.where, mesh.selection_points))]
@@ -746,7 +365,7 @@ def _finish(scene: Scene, run: _Run, ended: tuple[MeshState, NDArray, RunStatus,
     logger.info("%s after %d steps (%s): v = %s, width = %s, %.3g s wall", status, step,
                 reason, quantity(velocity, "m/s"), quantity(width, "m"), result.wall_s)
     if out is not None:
-        _write_outputs(out, scene, result)
+        write_outputs(out, scene, result)
     return result
 
 
@@ -805,48 +424,3 @@ def _diagnose(velocity: float, n_fit: int, width: float, stats: SolverStats, h: 
                           "large for Newton there",
                           {"steps_cut": stats.steps_cut, "min_dt": stats.min_dt}))
     return notes
-
-
-def _write_outputs(out: Path, scene: Scene, res: SimulationResult) -> None:
-    write_json(out / "summary.json", res.summary(scene))
-    np.savez_compressed(out / "history.npz", t=res.times, front=res.front_positions,
-                        width=res.front_widths, probe_s=res.probe_s, profiles=res.profiles,
-                        stored=res.stored_energy, dissipated=res.dissipated, kinetic=res.kinetic,
-                        **{f"monitor_{k}": v for k, v in res.monitor_series.items()})
-    vmax = float(max(np.max(res.props.eps_open), 1e-12)) * 1.1
-    if scene.output.xt:
-        plot_xt(out / "xt.png", res.probe_s, res.times, res.profiles,
-                f"{scene.name}: eps_vol along the probe line", front=res.front_positions)
-        plot_front(out / "front.png", res.times, res.front_positions, res.velocity,
-                   f"{scene.name}: front position")
-        if res.velocity_profile.shape[0] >= 2:
-            _plot_velocity_profile(out / "velocity.png", res.velocity_profile,
-                                  f"{scene.name}: front velocity along the probe")
-    panel = {k: MONITORS[res.monitors[k]["kind"]].panel for k in res.monitor_series}
-    plain = {k: v for k, v in res.monitor_series.items() if panel[k]}
-    if plain:
-        plot_monitors(out / "monitors.png", res.times, plain, res.monitors,
-                      f"{scene.name}: monitors")
-    for k, v in res.monitor_series.items():
-        if not panel[k]:  # a profile along a line: its own x-t map
-            plot_xt(out / f"profile_{k}.png", np.asarray(res.monitors[k]["s"]), res.times, v,
-                    f"{scene.name}: eps_vol along monitor {k!r}")
-    if res.snapshots:
-        plot_snapshots(out / "snapshots.png", res.mesh, res.snapshots, vmax,
-                       f"{scene.name}: eps_vol on the deformed structure")
-
-
-def _plot_velocity_profile(path: Path, profile: NDArray, title: str) -> None:
-    """Local front velocity against front position (``[[x, v], ...]``)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5.0, 3.6), constrained_layout=True)
-    ax.plot(profile[:, 0], profile[:, 1], "o-", ms=4)
-    ax.set_xlabel("front position along probe [m]")
-    ax.set_ylabel("front velocity [m/s]")
-    ax.set_title(title)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)

@@ -36,7 +36,7 @@ def test_every_package_has_modules_with_examples():
         if any(t.examples for t in finder.find(importlib.import_module(m)))
     ]
     # the fits and features, and the run status, carry examples
-    assert {"fitting.fit", "fitting.features", "continuum.simulate"} <= set(with_examples)
+    assert {"fitting.fit", "fitting.features", "continuum.result"} <= set(with_examples)
 
 
 @pytest.mark.parametrize("name", MODULES)

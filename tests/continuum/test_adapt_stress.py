@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-import continuum.simulate as simulate_module
+import continuum.mesh_state as mesh_state_module
 from continuum.adapt import (
     GRADING,
     MeshAdapter,
@@ -94,7 +94,7 @@ class Remesh:
 def remeshes(monkeypatch) -> list[Remesh]:
     """Every remesh ``simulate`` makes: its time, the front it followed, the new mesh."""
     seen: list[Remesh] = []
-    real = simulate_module.adapt_mesh
+    real = mesh_state_module.adapt_mesh
 
     def spy(adapter, t, front_xy, stepper, x_hist):
         out = real(adapter, t, front_xy, stepper, x_hist)
@@ -103,7 +103,7 @@ def remeshes(monkeypatch) -> list[Remesh]:
         seen.append(Remesh(t, front_xy.copy(), mesh, bars))
         return out
 
-    monkeypatch.setattr(simulate_module, "adapt_mesh", spy)
+    monkeypatch.setattr(mesh_state_module, "adapt_mesh", spy)
     return seen
 
 

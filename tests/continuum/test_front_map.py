@@ -46,7 +46,8 @@ def test_strip_case_changes_width_and_mu_only():
     assert sc.geometry.width == 0.15
     assert sc.material.mu == 2.0e6
     assert sc.model == base.model
-    assert sc.geometry.lattice == base.geometry.lattice
+    assert sc.geometry.mesher == base.geometry.mesher == "lattice"
+    assert sc.geometry.mesh_size == base.geometry.mesh_size
     assert sc.designs == base.designs
 
 

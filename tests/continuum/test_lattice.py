@@ -40,6 +40,11 @@ def _scene(geometry=None, model=None, **tables):
     return scene_from_dict(d)
 
 
+def _mesh(scene):
+    """The lattice scene's cells as a mesh."""
+    return build_mesh(scene.geometry, lattice=scene.model.lattice)
+
+
 def _key(xy: np.ndarray) -> np.ndarray:
     """Points ``(2, n)`` as complex numbers in units of L, rounded (for sets and sorting)."""
     return np.round(xy[0] / L, 9) + 1j * np.round(xy[1] / L, 9)
@@ -52,7 +57,7 @@ def _edges(mesh: CSTMesh) -> np.ndarray:
 
 @pytest.mark.parametrize("theta", [0.0, 15.0, 30.0, -42.0])
 def test_blocks_are_equilateral_with_edges_along_the_lattice_directions(theta):
-    mesh = build_mesh(_scene(model={"orientation": theta}).geometry)
+    mesh = _mesh(_scene(model={"orientation": theta}))
     e = _edges(mesh)
     d = mesh.p[:, e[1]] - mesh.p[:, e[0]]
     np.testing.assert_allclose(np.hypot(*d), L, rtol=1e-12)
@@ -64,7 +69,7 @@ def test_blocks_are_equilateral_with_edges_along_the_lattice_directions(theta):
 
 def test_affine_patch_test_is_exact():
     """An affine displacement gives the same strain in every cell (to round-off)."""
-    mesh = build_mesh(_scene(model={"orientation": 15.0}).geometry)
+    mesh = _mesh(_scene(model={"orientation": 15.0}))
     H = np.array([[0.03, -0.01], [0.02, 0.05]])
     u = (H @ mesh.p).T.ravel()
     g = mesh.strain(u)
@@ -75,7 +80,7 @@ def test_affine_patch_test_is_exact():
 @pytest.mark.parametrize(("ev", "shear"), [(0.12, 0.0), (0.289, 0.0), (0.05, 0.02)])
 def test_homogeneous_energy_is_area_times_3chi_plus_deviatoric(ev, shear):
     scene = _scene()
-    mesh = build_mesh(scene.geometry)
+    mesh = build_mesh(scene.geometry, lattice=scene.model.lattice)
     props = element_properties(scene, mesh)
     F = np.array([[ev + shear, 0.0], [0.0, ev - shear]])
     g = mesh.strain((F @ mesh.p).T.ravel())
@@ -89,7 +94,7 @@ def test_homogeneous_energy_is_area_times_3chi_plus_deviatoric(ev, shear):
 
 def test_rhombus_and_supercell_units_are_whole():
     for unit, blocks in (("rhombus", 2), ("supercell", 4)):
-        mesh = build_mesh(_scene(model={"unit": unit, "orientation": 30.0}).geometry)
+        mesh = _mesh(_scene(model={"unit": unit, "orientation": 30.0}))
         _, counts = np.unique(_key(mesh.sites), return_counts=True)
         assert np.all(counts == blocks), f"{unit}: units with {set(counts.tolist())} blocks"
         assert LatticeUnit(unit).blocks == blocks
@@ -97,7 +102,7 @@ def test_rhombus_and_supercell_units_are_whole():
 
 def test_strip_rows_are_straight_and_counted():
     """R1 along x: 0.15 m / (sqrt(3)/2 L) = 6.4 rows; whole rhombi by centroid keep 6."""
-    mesh = build_mesh(_scene().geometry)
+    mesh = _mesh(_scene())
     row = math.sqrt(3.0) / 2.0 * L
     y = mesh.p[1]
     np.testing.assert_allclose(np.unique(np.round(y / row, 9)), np.arange(7), atol=1e-9)
@@ -108,7 +113,7 @@ def test_strip_rows_are_straight_and_counted():
 def test_lattice_equals_eq5_on_the_same_triangles_built_by_hand():
     """The same blocks written out by hand give the same mesh and the same steps."""
     scene = _scene(geometry={"kind": "rectangle", "length": 0.2, "width": 0.05})
-    mesh = build_mesh(scene.geometry)
+    mesh = build_mesh(scene.geometry, lattice=scene.model.lattice)
     # by hand: rows j = 0, 1 (centroids at 0.25 and 0.75 row heights < 0.05 m)
     a1, a2 = np.array([L, 0.0]), np.array([0.5 * L, math.sqrt(3.0) / 2.0 * L])
     tris = []
@@ -139,13 +144,13 @@ def test_lattice_equals_eq5_on_the_same_triangles_built_by_hand():
 
 def test_cells_selected_by_polygon_and_union():
     poly = _scene(geometry={"kind": "polygon", "vertices": [[0, 0], [0.4, 0], [0.0, 0.2]]})
-    mesh = build_mesh(poly.geometry)
+    mesh = build_mesh(poly.geometry, lattice=poly.model.lattice)
     assert poly.geometry.contains(mesh.sites, 1e-12).all()
     area = 0.5 * 0.4 * 0.2
     assert mesh.n_elems * math.sqrt(3.0) / 4.0 * L**2 == pytest.approx(area, rel=0.15)
     union = _scene(geometry={"kind": "union",
                              "rectangles": [[0, 0, 0.6, 0.1], [0.4, 0.0, 0.6, 0.4]]})
-    um = build_mesh(union.geometry)
+    um = build_mesh(union.geometry, lattice=union.model.lattice)
     inside = union.geometry.contains(um.sites, 1e-12)
     assert inside.all()
     arm = um.sites[1] > 0.15
@@ -157,7 +162,7 @@ def test_designs_and_impact_follow_the_unit():
     scene = _scene(regions=[{"where": {"x_max": 0.3}, "design": "soft"}],
                    designs={"paper": {"quartic": QUARTIC},
                             "soft": {"quartic": [0.5 * c for c in QUARTIC]}})
-    mesh = build_mesh(scene.geometry)
+    mesh = build_mesh(scene.geometry, lattice=scene.model.lattice)
     props = element_properties(scene, mesh)
     split = (mesh.centroids[0] <= 0.3) != (mesh.sites[0] <= 0.3)
     assert np.any(split), "the region edge cuts no rhombus: the test checks nothing"
@@ -203,6 +208,24 @@ def test_lattice_scene_round_trips():
                                         "unit": "supercell"}
 
 
+def test_the_model_owns_the_lattice_and_build_mesh_takes_it():
+    import dataclasses
+
+    scene = _scene(model={"orientation": 15.0})
+    g = scene.geometry
+    assert not hasattr(g, "lattice")  # one owner: Model.lattice
+    assert (g.mesher, g.mesh_size) == ("lattice", L)
+    with pytest.raises(SceneError, match="lattice: a geometry with mesher = 'lattice'"):
+        build_mesh(g)  # the cells need the model's lattice
+    meshed = dataclasses.replace(g, mesher="gmsh", mesh_size=0.05)
+    with pytest.raises(SceneError, match="lattice: a geometry with mesher = 'lattice'"):
+        build_mesh(meshed, lattice=scene.model.lattice)  # a mesh takes no lattice
+    with pytest.raises(SceneError, match="geometry: a lattice model's geometry"):
+        dataclasses.replace(scene, geometry=meshed)
+    with pytest.raises(SceneError, match=r"mesh_size = model\.cell_size"):
+        dataclasses.replace(scene, geometry=dataclasses.replace(g, mesh_size=2 * L))
+
+
 def test_lattice_cells_of_nothing_is_empty():
     p, t, s = lattice_cells(Lattice(1.0), (0.0, 0.0, 1.0, 1.0),
                             lambda xy, tol: np.zeros(xy.shape[1], dtype=bool))
@@ -220,6 +243,6 @@ def test_summary_says_which_model_ran_on_how_many_cells(tmp_path):
     res = simulate(scene, tmp_path, progress=False)
     model = json.loads((tmp_path / "summary.json").read_text())["model"]
     assert model["kind"] == "lattice"
-    assert model["cells"] == res.mesh.n_elems == build_mesh(scene.geometry).n_elems
+    assert model["cells"] == res.mesh.n_elems == _mesh(scene).n_elems
     assert (model["cell_size"], model["orientation"], model["unit"]) == (L, 0.0, "rhombus")
     assert "lattice of cells" in model["description"]

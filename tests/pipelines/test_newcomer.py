@@ -192,9 +192,14 @@ def test_final_state_is_the_last_vtu_frame_and_the_summary_has_the_balance(tmp_p
 # -- every figure function runs ---------------------------------------------------------------
 def test_every_figure_function_runs(tmp_path, strip):
     from continuum.mesh import build_mesh
-    from continuum.output import plot_front, plot_monitors, plot_snapshots, plot_xt
+    from continuum.output import (
+        plot_front,
+        plot_monitors,
+        plot_snapshots,
+        plot_velocity_profile,
+        plot_xt,
+    )
     from continuum.scene import scene_from_dict
-    from continuum.simulate import _plot_velocity_profile
     from fitting import DoubleWell
     from fitting.fit import FitSpec, fit
     from fitting.maps.map_plots import plot_fit
@@ -219,7 +224,7 @@ def test_every_figure_function_runs(tmp_path, strip):
     plot_front(tmp_path / "front.png", ts, 5.0 * ts, 5.0, "t")
     plot_monitors(tmp_path / "mon.png", ts, {"sw": ts / 0.3}, {"sw": {"kind": "switched"}},
                   "t")
-    _plot_velocity_profile(tmp_path / "vel.png", np.column_stack([s[:5], 5.0 + s[:5]]), "t")
+    plot_velocity_profile(tmp_path / "vel.png", np.column_stack([s[:5], 5.0 + s[:5]]), "t")
     well = DoubleWell((585000.0, -3677630.0, 6041910.0), name="paper")
     e = np.linspace(0.0, 0.35, 30)
     samples = EnvelopeSamples.from_table(e, 3.0 * well.chi(e))
