@@ -190,6 +190,39 @@ def front_models(coeffs, mu, beta, L, shape, eps_s, t_end, dt) -> list[dict]:
     return out
 
 
+MU_FACTORS = (1.0, 0.5, 0.45, 0.4, 0.35, 0.3, 0.25)
+
+
+def volume_free_mu(tangent) -> dict:
+    """The cell's shear stiffnesses with its volumetric strain left free, at one state.
+
+    From the relaxed tangent ``D`` (volumetric, two shears): ``G_a = D_aa - D_0a^2 / D_00``
+    and Eq. 5's ``mu = (2/3) (G_1 + G_2) / 2`` from them (as ``mu`` from ``D_11, D_22``).
+    """
+    D = np.asarray(tangent.D, dtype=float)
+    G = [float(D[a, a] - D[0, a] ** 2 / D[0, 0]) for a in (1, 2)]
+    return {"G1": G[0], "G2": G[1], "mu": (2.0 / 3.0) * 0.5 * (G[0] + G[1])}
+
+
+def mu_scan(coeffs, mu, mu_vf, beta, L, shape, eps_s, t_end, dt) -> list[dict]:
+    """The lattice model's front on the same strip with mu scaled (and the volume-free mu)."""
+    out = []
+    n, m = shape
+    rm = row_mesh(n, m, L, 1, periodic=(False, False))
+    u, _ = closed_end_displacement(rm.mesh.p, rm.lattice, eps_s, 1.0, m)
+    cases = [(f, f * mu, "mu_open x factor") for f in MU_FACTORS]
+    cases.append((mu_vf / mu, mu_vf, "volume-free mu at the open well"))
+    for f, mm, what in cases:
+        r = run_front_model(rm, "lattice", coeffs, mm, beta, u, t_end, dt, domain=(0.0, 0.35))
+        meas = front_measures(r["times"], r["strains"], eps_s, 2 * L)
+        out.append({"mu": mm, "factor": f, "what": what, "speed": meas["speed"],
+                    "travel_cells": travel(meas["position_cells"]),
+                    "end_strain": r["strains"][-1].tolist()})
+        logger.info("lattice front with mu = %.4g Pa (%.3g mu_open, %s): %.4g m/s, travel %.3g "
+                    "cells", mm, f, what, meas["speed"], out[-1]["travel_cells"])
+    return out
+
+
 def write_patch_frame(series: VtuSeries, patch, prob, q, eps: float, t: float) -> None:
     """One frame of a patch: the deformed mesh and per-cell eps_vol."""
     x = prob.positions(q, eps)
@@ -260,6 +293,9 @@ def main() -> None:
     ap.add_argument("--t-end", type=float, default=0.12, help="front run's end [s]")
     ap.add_argument("--dt", type=float, default=2e-3, help="front run's largest step [s]")
     ap.add_argument("--pvd-every", type=int, default=5, help="front.pvd: a frame every k steps")
+    ap.add_argument("--mu-scan", action="store_true",
+                    help="with --front: the lattice model's front with mu scaled and with the "
+                         "cell's volume-free mu (what coupling the resolved front needs)")
     ap.add_argument("--cell-c", type=float, default=None,
                     help="the cell's hinge c as a fraction of L (default: the default cell)")
     a = ap.parse_args()
@@ -322,6 +358,14 @@ def main() -> None:
             m["width_error"] = m["width_cells"] / fr["width_cells"] - 1.0
         front = {"shape": list(front_shape), "eta": DEFAULT_ETA, "beta": beta.mean,
                  "dt": a.dt, "t_end": a.t_end, "resolved": fr, "models": fm}
+    if front is not None and a.mu_scan:
+        vf = volume_free_mu(coarse.handover.mu.open.tangent)
+        front["volume_free_mu_open"] = vf
+        front["mu_scan"] = mu_scan(coeffs, mu, vf["mu"], beta.mean, L, front_shape, eps_s,
+                                   a.t_end, a.dt)
+        for r in front["mu_scan"]:
+            print(f"lattice, mu = {r['mu']:.4g} Pa ({r['factor']:.3g} mu_open, {r['what']}): "
+                  f"{r['speed']:.4g} m/s, travel {r['travel_cells']:.3g} cells")
     print_front(front)
     if a.no_static:
         write_json(a.out / "sheet.json", {"cell": cell, "front": front,
