@@ -248,6 +248,9 @@ class KeptPatternLDL:
         the kept pattern grow or be replaced.
     n_fallback, last_fallback
         SuperLU fallbacks and the reason of the last one.
+    shift_index
+        Kept for a caller that shifts indefinite tangents (the index of the last diagonal
+        shift that made one definite); the factoriser does not read it.
     """
 
     def __init__(self, backend: str = "auto", superlu: dict[str, Any] | None = None) -> None:
@@ -258,6 +261,7 @@ class KeptPatternLDL:
         self.n_pattern_changes = 0
         self.n_fallback = 0
         self.last_fallback: str | None = None
+        self.shift_index = 0
         self.reset()
 
     def reset(self) -> None:

@@ -69,11 +69,28 @@ class Factorisation:
     lu_K: Factor | None  # the factor of the unshifted K when indefinite, else None
 
 
+def _shift_ladder() -> tuple[float, ...]:
+    """The diagonal shifts tried on an indefinite tangent: 1e-4, 1e-3, ..., 1e7."""
+    taus = [1e-4]
+    for _ in range(11):
+        taus.append(taus[-1] * 10.0)
+    return tuple(taus)
+
+
+_SHIFTS = _shift_ladder()
+
+
 def factor_pd(ev: Evaluation, factor: KeptPatternLDL) -> Factorisation:
     """Factor ``K``; if indefinite, shift by ``tau diag|K|`` until positive definite.
 
-    The factor of the unshifted, indefinite ``K`` is kept too: its negative-curvature
-    direction (:meth:`Factor.negative_curvature_direction`) serves the saddle escape.
+    ``tau`` is the smallest of ``1e-4, 1e-3, ..., 1e7`` that makes ``K + tau diag|K|``
+    positive definite (the negative pivots of ``K + tau D``, ``D >= 0``, do not grow with
+    ``tau``). The search starts one below the shift that the last indefinite tangent of
+    this factoriser needed (``factor.shift_index``) and walks up or down from there: the
+    same ``tau`` as walking up from ``1e-4``, found in fewer factorisations where
+    successive tangents need about the same shift. The factor of the unshifted,
+    indefinite ``K`` is kept too: its negative-curvature direction
+    (:meth:`Factor.negative_curvature_direction`) serves the saddle escape.
     """
     lu = factor(parts=ev.parts)
     n_neg = lu.n_neg
@@ -81,13 +98,29 @@ def factor_pd(ev: Evaluation, factor: KeptPatternLDL) -> Factorisation:
         return Factorisation(lu, 0, 0.0, None)
     d = np.abs(ev.K.diagonal())
     d = np.where(d > 0, d, np.max(d) if d.size and np.max(d) > 0 else 1.0)
-    tau = 1e-4
-    for _ in range(12):
-        lu_s = factor(parts=ev.parts, diag_shift=tau * d)
-        if lu_s.n_neg == 0:
-            return Factorisation(lu_s, n_neg, tau, lu)
-        tau *= 10.0
-    raise np.linalg.LinAlgError("tangent stays indefinite after shifting by 1e8 diag|K|")
+
+    def shifted(i: int) -> Factor:
+        return factor(parts=ev.parts, diag_shift=_SHIFTS[i] * d)
+
+    i = max(0, min(factor.shift_index, len(_SHIFTS) - 1) - 1)
+    lu_s = shifted(i)
+    if lu_s.n_neg == 0:  # definite: walk down while the next smaller shift is definite too
+        while i > 0:
+            lower = shifted(i - 1)
+            if lower.n_neg > 0:
+                lu_s = shifted(i)  # the last factor made is the one that solves
+                break
+            i, lu_s = i - 1, lower
+    else:  # indefinite: walk up
+        while lu_s.n_neg > 0:
+            i += 1
+            if i == len(_SHIFTS):
+                raise np.linalg.LinAlgError(
+                    "tangent stays indefinite after shifting by 1e8 diag|K|"
+                )
+            lu_s = shifted(i)
+    factor.shift_index = i
+    return Factorisation(lu_s, n_neg, _SHIFTS[i], lu)
 
 
 def negative_curvature_direction(K: sp.csc_matrix, lu: Factor | None = None) -> NDArray | None:
