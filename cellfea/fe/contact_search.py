@@ -323,7 +323,8 @@ def active_pairs(cs: ContactSearch, x: NDArray, Fbar: NDArray, gap_max: float):
     # beyond R (distance > gap_max) can neither be chosen nor change the choice, and a
     # slave without any is not in contact. Only the midpoints within R are searched.
     tl = x2 - x1
-    ell = float(np.sqrt(np.max(np.sum(tl * tl, axis=0))))
+    ell_s = np.sqrt(np.sum(tl * tl, axis=0))  # segment lengths
+    ell = float(np.max(ell_s))
     R = 1.01 * (float(np.hypot(gap_max, END_FADE * ell)) + 0.5 * ell)
     dq, cand = tree.query(
         np.column_stack([xs_all.T, big * cs.slave_side]), k=k, distance_upper_bound=R
@@ -335,9 +336,8 @@ def active_pairs(cs: ContactSearch, x: NDArray, Fbar: NDArray, gap_max: float):
     # faded end's line), and a segment's distance is at least its midpoint's minus l / 2:
     # a slave none of whose candidates can pass that test is not in contact, and it is
     # left out before the closest points are computed (the others are unchanged).
-    ell_c = np.sqrt(np.sum(tl * tl, axis=0))[np.where(found, cand, 0)]
-    reach = 1.01 * np.hypot(gap_max, END_FADE * ell_c) + 0.5 * ell_c
-    near = np.nonzero(np.any(found & (dq <= reach), axis=1))[0]
+    reach_s = 1.01 * np.hypot(gap_max, END_FADE * ell_s) + 0.5 * ell_s  # of each segment
+    near = np.nonzero(np.any(found & (dq <= reach_s[np.where(found, cand, 0)]), axis=1))[0]
     if near.size == 0:
         return None
     k = int(np.max(np.sum(found[near], axis=1)))
