@@ -417,11 +417,7 @@ def _start(en: _RowEnergy, rm: RowMesh, seed: NDArray, eps_mean: float) -> NDArr
     if isinstance(en.pmap, PinnedMap):  # a free strip: its seed's rigid rotation removed
         w = align_to_pins(rm.mesh.p, w, en.pmap.pinned, rotation_pin(rm.mesh.p,
                                                                      en.pmap.pinned))
-    w = w - w[:, [en.pmap.pinned]]
-    dm = en.pmap.dof_map
-    ok = dm >= 0
-    q = np.zeros(en.pmap.n_dofs)
-    q[dm[ok]] = w.T.reshape(-1)[ok]
+    q = en.pmap.reduce(w)
     if en.Q is None:
         return q
     n_phi = en.T.shape[1] - q.size

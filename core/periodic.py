@@ -123,6 +123,21 @@ class PeriodicMap:
         w = np.where(m >= 0, q[np.maximum(m, 0)], 0.0)
         return w.reshape(-1, 2).T.copy()
 
+    def reduce(self, w: NDArray) -> NDArray:
+        """The reduced unknowns ``q`` of a full fluctuation ``w`` ``(2, n_nodes)``.
+
+        ``w`` is shifted to vanish at the pinned node; at nodes of one periodic class the
+        value of one of them is taken (equal for a periodic field); held dofs are dropped.
+        ``reduce(expand(q)) == q``.
+        """
+        w = np.asarray(w, dtype=float)
+        w = w - w[:, [self.pinned]]
+        m = self.dof_map
+        ok = m >= 0
+        q = np.zeros(self.n_dofs)
+        q[m[ok]] = w.T.reshape(-1)[ok]
+        return q
+
 
 def build_periodic_map(
     X: NDArray, lattice: NDArray, pinned: int | None = None, tol: float | None = None,

@@ -297,18 +297,8 @@ class CellProblem:
     # ---- end general macroscopic deformation
 
     def reduced(self, w: NDArray) -> NDArray:
-        """The reduced unknowns ``q`` of a full fluctuation ``w`` ``(2, n_nodes)``.
-
-        ``w`` is shifted to vanish at the pinned node; at nodes of one periodic class the
-        value of one of them is taken (equal for a periodic field); held dofs are dropped.
-        """
-        w = np.asarray(w, dtype=float)
-        w = w - w[:, [self.pmap.pinned]]
-        dm = self.pmap.dof_map
-        ok = dm >= 0
-        q = np.zeros(self.n_dofs)
-        q[dm[ok]] = w.T.reshape(-1)[ok]
-        return q
+        """The reduced ``q`` of a full fluctuation ``w`` (``PeriodicMap.reduce``)."""
+        return self.pmap.reduce(w)
 
     def fluctuation(self, q: NDArray) -> NDArray:
         """Full fluctuation ``w``, shape ``(2, n_nodes)``."""

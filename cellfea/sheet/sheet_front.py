@@ -114,11 +114,7 @@ def initial_state(patch: Patch, problem: CellProblem, cell: CellProblem, q_open:
     u, s = closed_end_displacement(X, patch.cell_lattice, eps_s, closed, patch.shape[1])
     w = u + s[None, :] * patch.tiled_fluctuation(problem, cell, q_open)
     w = align_to_pins(X, w, problem.pmap.pinned, rotation_pin(X, problem.pmap.pinned))
-    dm = problem.pmap.dof_map
-    ok = dm >= 0
-    q = np.zeros(problem.n_dofs)
-    q[dm[ok]] = w.T.reshape(-1)[ok]
-    return q
+    return problem.reduced(w)
 
 
 def run_front(cell_mesh: CellMesh, material: Material, options: SolverOptions,

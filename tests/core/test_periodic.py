@@ -110,3 +110,13 @@ def test_pinned_map_holds_one_more_dof_and_aligned_rigid_motions_fit_it():
     assert T.shape == (60, pm.n_dofs)
     assert np.array_equal((T @ q).reshape(-1, 2).T, pm.expand(q))
     assert pm.expand(q)[1, dof // 2] == 0.0
+
+
+def test_reduce_inverts_expand_and_drops_the_pinned_shift():
+    """``reduce(expand(q)) == q`` exactly; a uniform shift of ``w`` does not change ``q``."""
+    X = np.stack(np.meshgrid(np.arange(4.0), np.arange(3.0), indexing="ij")).reshape(2, -1)
+    pmap = build_periodic_map(X, np.diag([4.0, 3.0]))
+    q = np.random.default_rng(3).standard_normal(pmap.n_dofs)
+    w = pmap.expand(q)
+    assert np.array_equal(pmap.reduce(w), q)
+    assert np.allclose(pmap.reduce(w + np.array([[0.3], [-1.2]])), q, rtol=0, atol=1e-15)
