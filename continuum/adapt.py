@@ -46,6 +46,12 @@ from matplotlib.tri import Triangulation
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from continuum.error_estimate import (
+    EQ5_SPACE_ERROR_MODEL,
+    SPACE_ERROR_MODEL,
+    SPACE_SHARE,
+    structure_width,
+)
 from continuum.gradient import MIN_LENGTH_PER_ELEMENT, ResolutionWarning, assemble_full
 from continuum.mesh import (
     Segment,
@@ -76,15 +82,12 @@ __all__ = [
     "front_elements",
     "interpolate_nodal",
     "interpolation_weights",
-    "mesh_dependence_note",
     "project_displacement",
     "projector",
     "rebuild_monitors",
     "remesh",
     "settle_initial",
     "size_field",
-    "space_error_estimate",
-    "structure_width",
     "transfer",
     "within_limit",
 ]
@@ -97,19 +100,6 @@ FRONT_LEVELS = (0.1, 0.9)
 JUMP_LEVEL = 0.05  # an edge jump of eps_vol larger than this times eps_open marks the front
 GRADING = 0.5  # size growth per unit distance away from the refined zone
 PAD_ELEMENTS = 8.0  # default pad: this many front elements around the front
-SPACE_SHARE = 2.0 / 3.0  # the share of [solver] accuracy given to the mesh
-# front-speed error of the mesh ~ COEFF (h / ell)^ORDER, measured on the 1 m strip
-# (docs/continuum_adapt.md): gmsh meshes (adaptive: fitted to eight accuracy runs at
-# h = 0.32-0.79 ell, each run's error less its time estimate, COEFF the bound of all
-# eight), crossed meshes
-SPACE_ERROR_MODEL = {"gmsh": (0.053, 1.35), "crossed": (0.026, 2.0)}
-# Eq. 5 without a length: the front speed has a mesh limit v0, approached like
-# v = v0 (1 + COEFF (h / w)^ORDER), w the strip's width (Eq. 5's only length). Measured on
-# the Fig. 3A strip (docs/eq5_limit.md): gmsh front-following meshes at h_front = 0.025 ..
-# 0.003125 m (w / 12 .. w / 96), dt under error control; v0 = 4.100 m/s, order 1.223 (the
-# crossed and the lattice's meshes, refined everywhere, extrapolate to 3.4-3.7 m/s: the
-# limit is known to 12-16 %)
-EQ5_SPACE_ERROR_MODEL = {"gmsh": (17.4, 1.223)}
 _GRID_CELLS = 200_000  # cap on the background grid
 # gmsh's front-following meshes of the 3 m length-model strip had 1.08-1.09x the triangles
 # estimated_remesh_elements gives (h_front = 0.019, 0.0096, 0.0048 m; 17 774 for 17 249 at
@@ -677,74 +667,6 @@ def adapt(adapter: MeshAdapter, t: float, front_xy: NDArray, stepper: Stepper,
                 rec.n_elems_before, rec.n_elems_after,
                 100.0 * rec.to_dict()["energy_change_rel"])
     return mesh, props, new, hist
-
-
-def structure_width(geometry: Geometry) -> float | None:
-    """The width ``w`` of :data:`EQ5_SPACE_ERROR_MODEL`: a rectangle's shorter side [m].
-
-    ``None`` for polygons and unions: the model is measured on a strip, whose width is
-    the only length of Eq. 5 there; a branched shape has several.
-    """
-    if geometry.kind != "rectangle":
-        return None
-    return float(min(geometry.length, geometry.width))  # type: ignore[type-var]
-
-
-def space_error_estimate(h_front: float, length: float, mesher: str = "gmsh",
-                         width: float | None = None) -> float | None:
-    """Relative front-speed error of the mesh, ``COEFF (h / ell)^ORDER``.
-
-    :data:`SPACE_ERROR_MODEL` of the mesher, measured on the 1 m strip at ``h = 0.32 ..
-    0.79 ell`` (``docs/continuum_adapt.md``). Without a length (Eq. 5) the speed's mesh
-    limit is approached like ``COEFF (h / w)^ORDER`` (:data:`EQ5_SPACE_ERROR_MODEL`, the
-    Fig. 3A strip at ``h = w / 12 .. w / 96`` on gmsh meshes, ``docs/eq5_limit.md``) with
-    ``width`` the strip's width ``w`` (:func:`structure_width`); ``None`` without a width
-    or on another mesher (unmeasured). On the lattice of cells (``mesher = "lattice"``)
-    it is 0: the elements are the cells, there is no finer mesh whose limit the run
-    approximates (the model's own error against a resolved sheet is not part of this
-    estimate).
-
-    >>> round(space_error_estimate(0.025, 0.0, "gmsh", width=0.3), 3)  # 12 across: +83 %
-    0.833
-    >>> space_error_estimate(0.025, 0.0, "gmsh") is None
-    True
-    """
-    if mesher == "lattice":
-        return 0.0
-    if length <= 0.0:
-        if width is None or mesher not in EQ5_SPACE_ERROR_MODEL:
-            return None
-        coeff, order = EQ5_SPACE_ERROR_MODEL[mesher]
-        return coeff * (h_front / width) ** order
-    coeff, order = SPACE_ERROR_MODEL.get(mesher, SPACE_ERROR_MODEL["gmsh"])
-    return coeff * (h_front / length) ** order
-
-
-def mesh_dependence_note(scene: Scene, h_front: float | None) -> str | None:
-    """A run's note on how far Eq. 5's front speed is from its mesh limit.
-
-    Only for Eq. 5 on a mesh (``[model] length = 0``, kind ``"continuum"``); ``None``
-    for the lattice of cells and the length model. ``h_front``: the front's element size
-    of an adaptive run, ``None`` for a uniform mesh (``geometry.mesh_size``). The speed
-    converges to a limit like ``h^1.22`` (:data:`EQ5_SPACE_ERROR_MODEL`), so a run on a
-    practical mesh is tens of percent above it; the note says by how much where the
-    model applies (a strip on a gmsh mesh), and that the error is unmeasured elsewhere.
-    """
-    if scene.model.lattice is not None or scene.model.length > 0.0:
-        return None
-    g = scene.geometry
-    h = g.mesh_size if h_front is None else h_front
-    w = structure_width(g)
-    err = space_error_estimate(h, 0.0, g.mesher, w)
-    if err is None:
-        return (f"Eq. 5 (model.length = 0): the front speed depends on the mesh (it falls "
-                f"like h^1.22 towards its limit on a strip, docs/eq5_limit.md); at h = "
-                f"{h:g} m on this {g.kind} ({g.mesher}) the mesh part is not estimated: "
-                "halve the element size to measure it")
-    return (f"Eq. 5 (model.length = 0): the front speed at h = {h:g} m (w / {w / h:.0f}, w = "
-            f"{w:g} m) is about {100.0 * err:.0f} % above its mesh limit (17.4 (h / w)^1.223 "
-            "on gmsh meshes, the limit known to 12-16 %, docs/eq5_limit.md); set [solver] "
-            "accuracy with adapt_mesh to approach it, or report the speed with its mesh")
 
 
 def adapt_summary(adapter: MeshAdapter, n0: int) -> dict[str, Any]:

@@ -23,9 +23,8 @@ from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
-from continuum.adapt import mesh_dependence_note
 from continuum.clock import DT_REDUCTIONS, Clock, CoarseTimeStep, clock_for
-from continuum.error_estimate import mesh_replay, velocity_error_estimate
+from continuum.error_estimate import mesh_dependence_note, mesh_replay, velocity_error_estimate
 from continuum.history import History, Note, NoteCode, SolverStats, deferred_interrupts
 from continuum.mesh import defect_bars, select
 from continuum.mesh_state import (

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from continuum.adapt import (
+from continuum.adapt import AdaptSettings
+from continuum.error_estimate import (
     EQ5_SPACE_ERROR_MODEL,
-    AdaptSettings,
     mesh_dependence_note,
     space_error_estimate,
     structure_width,

@@ -8,8 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from continuum.adapt import SPACE_SHARE
-from continuum.error_estimate import coarse_scene, velocity_error_estimate
+from continuum.error_estimate import SPACE_SHARE, coarse_scene, velocity_error_estimate
 from continuum.scene import SceneError, load_scene, scene_from_dict
 from continuum.simulate import simulate
 
