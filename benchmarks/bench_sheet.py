@@ -135,24 +135,21 @@ def front_resolved(run, shape, t_end: float, dt: float, out: Path | None = None,
     series = VtuSeries(out, "front") if out is not None else None
     bar = tqdm(total=t_end, desc=f"resolved front {shape[0]} x {shape[1]}", unit="s",
                bar_format="{l_bar}{bar}| {n:.4f}/{total:.4f} s [{elapsed}<{remaining}]")
-    prob_out: list = []
-
     def on_step(rec) -> None:
         bar.update(rec.times[-1] - bar.n)
         bar.set_postfix(newton=rec.newton[-1], rejected=rec.rejected)
         k = len(rec.times) - 1
         if series is not None and (k == 1 or k % pvd_every == 0):
-            if not prob_out:
-                prob_out.append(CellProblem(rec.patch.mesh, mat, opt, hold_rotation=True))
-            write_patch_frame(series, rec.patch, prob_out[0], rec.q, 0.0, rec.times[-1])
+            write_patch_frame(series, rec.patch, rec.problem, rec.q, 0.0, rec.times[-1])
 
     try:
         rec = run_front(run.mesh, mat, FRONT_OPTIONS, shape, cp, well.q, well.eps_s, DEFAULT_ETA,
                         t_end, dt / 4, dt, on_step=on_step)
     finally:
         bar.close()
-    if series is not None and prob_out and (len(rec.times) - 1) % pvd_every:
-        write_patch_frame(series, rec.patch, prob_out[0], rec.q, 0.0, rec.times[-1])
+    k = len(rec.times) - 1
+    if series is not None and k > 1 and k % pvd_every:
+        write_patch_frame(series, rec.patch, rec.problem, rec.q, 0.0, rec.times[-1])
     a1 = float(np.linalg.norm(run.mesh.lattice[:, 0]))
     meas = front_measures(np.asarray(rec.times), np.asarray(rec.strains), well.eps_s, a1)
     return {"record": rec, **meas, "travel_cells": travel(meas["position_cells"]),

@@ -64,6 +64,7 @@ class FrontRun:
     wall_s: float = 0.0
     q: NDArray | None = None
     patch: Patch | None = None
+    problem: CellProblem | None = None  # the strip's problem (evaluate rec.q with it)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON record (the states left out)."""
@@ -173,7 +174,7 @@ def run_front(cell_mesh: CellMesh, material: Material, options: SolverOptions,
             if res.iters <= 6:
                 c *= 0.5
     rec = FrontRun(shape=tuple(shape), eta=eta, elements=int(patch.mesh.t.shape[1]),
-                   dofs=int(prob.n_dofs), patch=patch)
+                   dofs=int(prob.n_dofs), patch=patch, problem=prob)
     rec.times.append(0.0)
     rec.strains.append(patch.along_rows(patch.cell_strain(prob.positions(q, 0.0))))
     rec.energies.append(prob.energy(q, 0.0)[0])
